@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 
 from graphpose import __version__
 from graphpose.estimate import write_estimate
 from graphpose.joints import JOINTS
+from graphpose.kinematics import SegmentLengths
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import SENSOR_MODES, problem_for_session
 from graphpose.progress import ProgressBar
@@ -28,7 +29,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     chosen = backend(args.backend)
     session = _load(args.session)
     problem = problem_for_session(session, args.sensors)
-    options = BackendOptions(seed=args.seed, particles=args.particles, validity=args.validity)
+    options = BackendOptions(seed=args.seed, particles=args.particles, validity=args.validity,
+                             estimate_lengths=args.estimate_lengths)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
     estimate = chosen.run(session, problem, options, bar)
@@ -47,13 +49,21 @@ def _run_estimate(args: argparse.Namespace) -> int:
         summary["deviation_from_reference_deg"] = {
             "median": stats.median, "q75": stats.q75, "whisker": stats.whisker,
             "per_joint_median": {j.name: float(m) for j, m in zip(JOINTS, np.median(deviation, axis=0))}}
-    write_estimate(args.out, estimate, session.body, summary)
+    body = session.body
+    lengths = estimate.diagnostics.get("segment_lengths_m")
+    if lengths is not None:      # the landmarks of an estimate are those of its own lengths
+        body = replace(body, lengths=SegmentLengths(**lengths))
+    write_estimate(args.out, estimate, body, summary)
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
     if "deviation_from_reference_deg" in summary:
         d = summary["deviation_from_reference_deg"]
         print(f"deviation from the reference: median {d['median']:.1f}, q75 {d['q75']:.1f}, "
               f"whisker {d['whisker']:.1f} deg")
+    if lengths is not None:
+        prior = estimate.diagnostics["segment_lengths_prior_m"]
+        print("segment lengths (estimate, from the session's): " + ", ".join(
+            f"{name} {100 * value:.1f} cm ({100 * prior[name]:.1f})" for name, value in lengths.items()))
     print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json")
     return 0
 
@@ -117,6 +127,9 @@ def register(commands) -> None:
     estimate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     estimate.add_argument("--particles", type=int, default=500, help="particle-filter population (default 500, the paper's)")
     estimate.add_argument("--validity", action="store_true", help="weight particles by the posture validity v_p")
+    estimate.add_argument("--estimate-lengths", action="store_true",
+                          help="nlp backend: estimate the five segment lengths with the posture (prior: the session's "
+                               "lengths, 5 %% deviation; bounds +-25 %%); printed and stored in summary.json")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(

@@ -28,11 +28,16 @@ class BackendOptions:
     the paper's 0.17 px is far below real detections). The particle filters keep the problem's."""
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
+    estimate_lengths: bool = False
+    """NLP: estimate the five segment lengths jointly with the posture."""
 
 
 def _particle_filter(variant: str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+
+        if options.estimate_lengths:
+            raise ValueError("only the nlp backend estimates segment lengths; drop --estimate-lengths")
 
         base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
             ParticleFilterConfig(n_particles=options.particles)
@@ -44,15 +49,22 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
     return run
 
 
-def _smoother(online: bool) -> Callable[..., Estimate]:
+def _smoother(online: bool | str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from dataclasses import replace
 
+        if options.estimate_lengths and online != "nlp":
+            raise ValueError("only the nlp backend estimates segment lengths; drop --estimate-lengths")
         if options.validity:
             raise ValueError("the smoothers do not use the posture validity v_p yet; drop --validity")
         if problem.keypoints is not None:
             K = len(problem.keypoints.landmarks)
             problem = replace(problem, keypoints=replace(problem.keypoints, std_px=(options.keypoint_std_px,) * K))
+        if online == "nlp":
+            from solvers.nlp import NlpConfig, run_nlp
+
+            return run_nlp(session, problem, NlpConfig(estimate_lengths=options.estimate_lengths), options.seed,
+                           progress)
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 
@@ -79,6 +91,8 @@ BACKENDS: dict[str, Backend] = {
                         "filter), with marginal standard deviations", _smoother(False)),
     "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag",
                          _smoother(True)),
+    "nlp": Backend("nlp", "whole-session NLP (CasADi + IPOPT) with hard joint limits, from the particle filter; "
+                   "optionally estimates the segment lengths", _smoother("nlp")),
 }
 
 

@@ -1,0 +1,671 @@
+"""The NLP backend: the paper's constrained argmin solved by IPOPT, with hard joint limits.
+
+The problem is the factor graph's (:class:`graphpose.smoothing.SmoothingProblem`: same knots,
+same Gaussian-process attachment of every robot sample and camera frame, same whitened
+residuals, same robust loss on the keypoints, same weak prior on the first knot), but the
+joint limits are the paper's ``q_min <= q <= q_max`` as IPOPT bounds instead of hinge factors.
+Every residual is traced symbolically from the shared model (:mod:`graphpose.symbolic`), one
+CasADi ``SX`` function per residual type ``map`` ped over its factors, so the NLP has exact
+sparse first derivatives. The Hessian of the Lagrangian is the Gauss-Newton matrix
+``J^T W J`` (``W`` the robust loss's IRLS weights; four times faster than the exact Hessian of
+a mapped graph and positive semi-definite, /work/shared/MEASUREMENTS.md), passed as IPOPT's
+``hess_lag``.
+
+Extra unknowns a factor graph handles awkwardly are decision variables shared by the whole
+session: the subject's five segment lengths (the paper's psi, its Eqs. 9-10), with a Gaussian
+prior centred on the session's lengths (the stature or CPA estimate) and physiological bounds.
+
+Long sessions are solved in overlapping windows (:attr:`NlpConfig.window_s`); each window keeps
+the knots of its core and its margins absorb the boundary effect (the seams are tested).
+
+A solve that IPOPT does not report as successful falls back to the warm start, with the
+status in the diagnostics and a :class:`NlpWarning`.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import asdict, dataclass, field
+from typing import Literal, NamedTuple
+
+import numpy as np
+
+from graphpose.estimate import Estimate
+from graphpose.joints import LOWER, N_JOINTS, UPPER
+from graphpose.kinematics import SEGMENTS, SegmentLengths
+from graphpose.motion import STATE_SIZE
+from graphpose.problem import Problem
+from graphpose.smoothing import (
+    Attachment,
+    SmoothingConfig,
+    SmoothingProblem,
+    initial_trajectory,
+)
+
+SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+"""IPOPT return statuses whose solution is kept."""
+
+LENGTH_BOUNDS = (0.75, 1.25)
+"""Physiological bounds of each segment length, as fractions of its prior mean: Drillis and
+Contini's segment-to-stature ratios vary by about 5-10 % between adults (Winter, *Biomechanics
+and Motor Control of Human Movement*, Table 4.1), and statures between 1.50 and 1.92 m cover
+the paper's participants; 25 % keeps every plausible adult inside without admitting a collapsed
+or doubled segment."""
+
+
+class NlpWarning(UserWarning):
+    """IPOPT did not converge; the warm start is returned instead."""
+
+
+def _ca():
+    try:
+        import casadi
+    except ImportError as error:  # pragma: no cover - casadi is a declared extra
+        raise ImportError("the NLP backend needs CasADi: pip install 'graphpose[casadi]'") from error
+    return casadi
+
+
+@dataclass(frozen=True)
+class NlpConfig:
+    """Settings of the NLP backend."""
+
+    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
+    """Knots, robust loss and first-knot prior: the factor graph's."""
+    estimate_lengths: bool = False
+    """Estimate the five segment lengths jointly with the trajectory."""
+    length_prior_std: float = 0.05
+    """Deviation of the lengths' prior, as a fraction of each prior mean (the session's lengths):
+    stature-based regressions of segment lengths are good to about 5 %."""
+    window_s: float | None = 60.0
+    """Sessions longer than this are solved in overlapping windows of this length; None: one NLP."""
+    overlap_s: float = 4.0
+    """Margin on each side of a window's core, s; its knots are solved but not kept."""
+    max_iterations: int = 200
+    tolerance: float = 1e-8
+    """IPOPT's ``tol`` (scaled NLP error)."""
+    linear_solver: Literal["mumps", "spral"] = "mumps"
+    """IPOPT's sparse symmetric solver (the HSL solvers are not shipped with CasADi's IPOPT)."""
+    compile: Literal["auto", "jit", "none"] = "auto"
+    """Compile the traced residuals and Jacobians to machine code with a C compiler (``auto``:
+    when gcc or cc is on the PATH; about 2 s once per solve, and 2-3x faster iterations);
+    ``none``: CasADi's virtual machine."""
+    warm_start: Literal["pf", "smoother"] = "pf"
+    """Initialiser when none is given: the particle filter, or the factor graph (itself started
+    from the particle filter)."""
+    marginals: bool = True
+    """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
+    mu_init: float = 1e-4
+    """Initial barrier parameter: small, because the warm start is already near the optimum and
+    the default 0.1 would first push every joint away from its limits."""
+
+    def __post_init__(self) -> None:
+        if not self.length_prior_std > 0:
+            raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
+        if self.window_s is not None and not self.window_s > 0:
+            raise ValueError(f"window_s must be positive or None, got {self.window_s}")
+        if not self.overlap_s >= 0:
+            raise ValueError(f"overlap_s must be non-negative, got {self.overlap_s}")
+        if self.window_s is not None and not self.window_s > 2 * self.overlap_s:
+            raise ValueError(f"window_s ({self.window_s}) must exceed twice overlap_s ({self.overlap_s})")
+        if self.compile not in ("auto", "jit", "none"):
+            raise ValueError(f"compile must be 'auto', 'jit' or 'none', got {self.compile!r}")
+        if self.warm_start not in ("pf", "smoother"):
+            raise ValueError(f"warm_start must be 'pf' or 'smoother', got {self.warm_start!r}")
+        if self.linear_solver not in ("mumps", "spral"):
+            raise ValueError(f"linear_solver must be 'mumps' or 'spral', got {self.linear_solver!r}")
+        if self.max_iterations < 1 or not self.tolerance > 0 or not self.mu_init > 0:
+            raise ValueError("max_iterations, tolerance and mu_init must be positive")
+
+
+# The residuals of one factor of each type, traced from the shared model.
+
+
+def _interpolated_state(ca, xa, xb, c):
+    """``x(tau) = Lambda x_k + Psi x_k1`` (graphpose.smoothing's attachment) from the per-joint
+    2x2 blocks ``c = [Lambda (row-major), Psi (row-major)]``: the state is ``[q (10), qdot (10)]``,
+    so each block acts on it as ``kron(block, I_10)``."""
+    eye = ca.DM.eye(N_JOINTS)
+    lam, psi = ca.reshape(c[0:4], 2, 2).T, ca.reshape(c[4:8], 2, 2).T
+    return ca.mtimes(ca.kron(lam, eye), xa) + ca.mtimes(ca.kron(psi, eye), xb)
+
+
+def _coefficients(att: Attachment) -> np.ndarray:
+    """(8, n) interpolation blocks per observation, in :func:`_interpolated_state` 's order."""
+    n = len(att.interval)
+    return np.concatenate([att.lam.reshape(n, 4), att.psi.reshape(n, 4)], axis=1).T
+
+
+@dataclass(frozen=True, eq=False)
+class _FactorType:
+    """One residual type on ``(x_k, x_k1, lengths, data)``: its value and its (IRLS-weighted)
+    Jacobian with respect to ``[x_k, x_k1]`` (and the lengths when they are estimated)."""
+
+    residual: object
+    jacobian: object
+    rows: int
+    uses_lengths: bool
+
+
+def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float) -> dict:
+    """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced from the shared model."""
+    from graphpose import symbolic
+
+    ca = _ca()
+    xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
+    lengths = ca.SX.sym("lengths", len(SEGMENTS))
+
+    def factor(name, data, value, uses_lengths, weights=None):
+        wrt = ca.vertcat(xa, xb, lengths) if uses_lengths and estimate_lengths else ca.vertcat(xa, xb)
+        J = ca.densify(ca.jacobian(value, wrt))
+        if weights is not None:
+            J = ca.mtimes(ca.diag(weights), J)
+        inputs, names = [xa, xb, lengths, data], ["xa", "xb", "lengths", "data"]
+        return _FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
+                           ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
+                           value.numel(), uses_lengths and estimate_lengths)
+
+    types = {}
+    dt = ca.SX.sym("dt")
+    value = [symbolic.motion_residual_function(problem.motion)(xa, xb, dt)]
+    if problem.motion.velocity_smoothness_std is not None:
+        value.append((xb[N_JOINTS:] - xa[N_JOINTS:]) / ca.DM(problem.motion.velocity_smoothness_std))
+    types["motion"] = factor("motion", dt, ca.vertcat(*value), False)
+    if problem.uses_stylus:
+        data = ca.SX.sym("data", 8 + 18)                       # interpolation blocks, then the sample
+        x, m = _interpolated_state(ca, xa, xb, data[:8]), data[8:]
+        stylus = symbolic.stylus_residual_function(problem.body, problem.stylus)
+        types["robot"] = factor("robot", data, stylus(x[:N_JOINTS], x[N_JOINTS:], lengths, m[0:3],
+                                                      ca.reshape(m[3:12], 3, 3), m[12:15], m[15:18]), True)
+    if problem.uses_keypoints:
+        K = len(problem.keypoints.landmarks)
+        data = ca.SX.sym("data", 8 + 3 * K)                    # interpolation blocks, pixels, weights
+        x = _interpolated_state(ca, xa, xb, data[:8])
+        keypoint = symbolic.keypoint_residual_function(problem.body, problem.keypoints)
+        value = keypoint(x[:N_JOINTS], lengths, data[8:8 + 2 * K], data[8 + 2 * K:])
+        _, irls = _robust_terms(ca, robust, value[0::2] ** 2 + value[1::2] ** 2, robust_scale)
+        weights = None if irls is None else ca.kron(ca.sqrt(irls), ca.DM.ones(2, 1))
+        types["keypoint"] = factor("keypoint", data, value, True, weights)
+    return types
+
+
+def _robust_terms(ca, kind: str, s2, c: float):
+    """CasADi ``rho(s^2)`` and IRLS weight of :func:`graphpose.smoothing.robust_loss` (same
+    conventions; the test checks they agree)."""
+    if kind == "none":
+        return 0.5 * s2, None
+    if kind == "huber":
+        s = ca.sqrt(s2 + 1e-300)
+        return ca.if_else(s <= c, 0.5 * s2, c * s - 0.5 * c * c), ca.if_else(s <= c, 1.0, c / s)
+    if kind == "cauchy":
+        return 0.5 * c * c * ca.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
+    if kind == "geman-mcclure":
+        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
+    raise ValueError(f"unknown robust loss {kind!r}")
+
+
+# One NLP over a stretch of knots.
+
+
+@dataclass(frozen=True)
+class LengthPrior:
+    """Gaussian prior and bounds of the five segment lengths (SEGMENTS order), m."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def around(cls, lengths: SegmentLengths, relative_std: float) -> "LengthPrior":
+        mean = lengths.as_array()
+        return cls(mean, relative_std * mean, LENGTH_BOUNDS[0] * mean, LENGTH_BOUNDS[1] * mean)
+
+
+class NlpSolution(NamedTuple):
+    X: np.ndarray
+    """(T, 20) knot states."""
+    lengths: np.ndarray
+    """(5,) segment lengths used or estimated, m."""
+    diagnostics: dict
+
+
+def _hessian_layout(T: int, n_lengths: int):
+    """The upper triangle of the block-tridiagonal (plus lengths' arrow) Gauss-Newton matrix as
+    compressed columns: ``(colind, row, source)`` with ``source`` indexing the concatenation
+    ``[D (T, 20, 20), B (T-1, 20, 20), H_xL (T, 20, L), H_LL (L, L)]`` raveled."""
+    n = STATE_SIZE
+    k, r, c = np.meshgrid(np.arange(T), np.arange(n), np.arange(n), indexing="ij")
+    upper = r <= c
+    cols = [(n * k + c)[upper]]
+    rows = [(n * k + r)[upper]]
+    src = [(k * n * n + r * n + c)[upper]]
+    offset = T * n * n
+    if T > 1:                                           # B_k couples x_k (rows) and x_{k+1} (columns)
+        cols.append((n * (k[:-1] + 1) + c[:-1]).ravel())
+        rows.append((n * k[:-1] + r[:-1]).ravel())
+        src.append((offset + k[:-1] * n * n + r[:-1] * n + c[:-1]).ravel())
+    offset += (T - 1) * n * n
+    if n_lengths:
+        kk, rr, ll = np.meshgrid(np.arange(T), np.arange(n), np.arange(n_lengths), indexing="ij")
+        cols.append((n * T + ll).ravel())
+        rows.append((n * kk + rr).ravel())
+        src.append((offset + kk * n * n_lengths + rr * n_lengths + ll).ravel())
+        offset += T * n * n_lengths
+        a, b = np.triu_indices(n_lengths)
+        cols.append(n * T + b)
+        rows.append(n * T + a)
+        src.append(offset + a * n_lengths + b)
+    cols, rows, src = (np.concatenate(x) for x in (cols, rows, src))
+    order = np.lexsort((rows, cols))
+    colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=n * T + n_lengths))])
+    return colind, rows[order], src[order]
+
+
+def _jit_options(compile: str) -> dict:
+    """CasADi options that compile a function to machine code, when asked and possible."""
+    import shutil
+
+    if compile == "none" or (compile == "auto" and shutil.which("gcc") is None and shutil.which("cc") is None):
+        return {}
+    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
+
+
+class _Stacking:
+    """How one residual type's per-factor Jacobians ``J^T`` (n, width, rows) become per-interval
+    products ``sum J^T J``: the factors of an interval side by side in a zero-padded
+    (T-1, width, S rows) stack, one batched product for all intervals; the few factors beyond
+    ``S`` in an interval (robot samples in a camera gap) in extra rounds, one factor per
+    interval per round, so that the fancy ``+=`` of the caller is exact."""
+
+    def __init__(self, interval: np.ndarray, T: int):
+        self.interval = interval
+        counts = np.bincount(interval, minlength=T - 1)
+        self.slot = np.arange(len(interval)) - (np.cumsum(counts) - counts)[interval]
+        self.S = max(1, int(np.ceil(np.percentile(counts, 98))))
+        self.stacked = np.flatnonzero(self.slot < self.S)
+        self.rounds = [np.flatnonzero(self.slot == s) for s in range(self.S, int(counts.max(initial=0)))]
+        self.T = T
+
+    def products(self, Jt: np.ndarray):
+        """``(intervals, sum_i J_i^T J_i)`` pairs with distinct intervals within each pair."""
+        m, width, rows = Jt.shape
+        P = np.zeros((self.T - 1, width, self.S, rows))
+        i = self.stacked
+        P[self.interval[i], :, self.slot[i], :] = Jt[i]
+        P = P.reshape(self.T - 1, width, self.S * rows)
+        yield np.arange(self.T - 1), P @ np.swapaxes(P, 1, 2)
+        for i in self.rounds:
+            yield self.interval[i], Jt[i] @ np.swapaxes(Jt[i], 1, 2)
+
+
+def _compiled(function, jit: dict):
+    """``function`` compiled with the options ``jit`` (unchanged when empty)."""
+    if not jit:
+        return function
+    ca = _ca()
+    return ca.Function(function.name(), function.sx_in(), function.call(function.sx_in()), jit)
+
+
+class _Traced(NamedTuple):
+    """The factor types of a problem, compiled once for every window."""
+
+    residual: dict
+    jacobian: dict
+    types: dict
+    estimate_lengths: bool
+    compiled: bool
+
+    @classmethod
+    def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str) -> "_Traced":
+        types = _factor_types(problem, estimate_lengths, config.robust, config.robust_scale)
+        jit = _jit_options(compile)
+        return cls({k: _compiled(t.residual, jit) for k, t in types.items()},
+                   {k: _compiled(t.jacobian, jit) for k, t in types.items()}, types, estimate_lengths, bool(jit))
+
+
+def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, prior: "LengthPrior | None",
+                          lengths: np.ndarray):
+    """IPOPT's ``hess_lag``: ``lam_f J^T W J`` from the mapped per-factor Jacobians, the
+    products batched in numpy and summed per knot interval (block tridiagonal)."""
+    ca = _ca()
+    T, n = sp.n_knots, STATE_SIZE
+    n_lengths = len(SEGMENTS) if prior is not None else 0
+    n_w = n * T + n_lengths
+    colind, row, source = _hessian_layout(T, n_lengths)
+    sparsity = ca.Sparsity(n_w, n_w, colind.tolist(), row.tolist())
+    evaluations, keep_alive = [], []
+    for name, interval, data in blocks:
+        ft, m = types.types[name], len(interval)
+        mapped = types.jacobian[name].map(m)
+        buffer, run = mapped.buffer()
+        width = 2 * n + (n_lengths if ft.uses_lengths else 0)
+        arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
+                  np.ascontiguousarray(data.T), np.zeros((m, width, ft.rows))]
+        for i, a in enumerate(arrays[:4]):
+            buffer.set_arg(i, memoryview(a))
+        buffer.set_res(0, memoryview(arrays[4]))
+        evaluations.append((run, arrays, _Stacking(interval, T), ft.uses_lengths))
+        keep_alive.append((mapped, buffer))   # the buffer points into them
+    prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
+    length_block = None if prior is None else np.diag(1.0 / prior.std**2)
+
+    class GaussNewtonHessian(ca.Callback):
+        def __init__(self):
+            ca.Callback.__init__(self)
+            self.construct("gauss_newton_hessian", {})
+            self.keep_alive = keep_alive
+
+        def get_n_in(self):
+            return 4
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ("x", "p", "lam_f", "lam_g")[i]
+
+        def get_name_out(self, i):
+            return "triu_hess_gamma_x_x"
+
+        def get_sparsity_in(self, i):
+            return (ca.Sparsity.dense(n_w, 1), ca.Sparsity(0, 1), ca.Sparsity.dense(1, 1), ca.Sparsity(0, 1))[i]
+
+        def get_sparsity_out(self, i):
+            return sparsity
+
+        def has_eval_buffer(self):
+            return True
+
+        def eval_buffer(self, arg, res):
+            w = np.frombuffer(arg[0], dtype=np.float64)
+            X = w[:n * T].reshape(T, n)
+            D, B = np.zeros((T, n, n)), np.zeros((max(T - 1, 0), n, n))
+            HxL, HLL = np.zeros((T, n, n_lengths)), np.zeros((n_lengths, n_lengths))
+            for run, arrays, stacking, uses_lengths in evaluations:
+                arrays[0][...] = X[stacking.interval]
+                arrays[1][...] = X[stacking.interval + 1]
+                if n_lengths:
+                    arrays[2][...] = w[n * T:]              # every factor's copy of the lengths
+                run()
+                for at, G in stacking.products(arrays[4]):
+                    D[at] += G[:, :n, :n]
+                    D[at + 1] += G[:, n:2 * n, n:2 * n]
+                    B[at] += G[:, :n, n:2 * n]
+                    if uses_lengths:
+                        HxL[at] += G[:, :n, 2 * n:]
+                        HxL[at + 1] += G[:, n:2 * n, 2 * n:]
+                        HLL += G[:, 2 * n:, 2 * n:].sum(axis=0)
+            if prior_block is not None:
+                D[0] += prior_block
+            if length_block is not None:
+                HLL += length_block
+            out = np.frombuffer(res[0], dtype=np.float64)
+            np.take(np.concatenate([D.ravel(), B.ravel(), HxL.ravel(), HLL.ravel()]), source, out=out)
+            out *= np.frombuffer(arg[2], dtype=np.float64)[0]
+            return 0
+
+    return GaussNewtonHessian()
+
+
+class _Nlp:
+    """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?]``.
+
+    The objective is traced through the mapped residual functions (its gradient by reverse AD);
+    the Gauss-Newton Hessian ``J^T W J`` comes from the mapped per-factor Jacobians, multiplied
+    and summed per knot interval in numpy (:func:`_gauss_newton_hessian`): CasADi's own
+    Jacobian of the whole mapped graph colours it into hundreds of directions (0.5 s per
+    evaluation on a 10 s session) and its sparse ``J^T J`` costs as much again."""
+
+    def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "_Traced"):
+        ca = _ca()
+        started = time.perf_counter()
+        T = sp.n_knots
+        self.T, self.estimate_lengths = T, prior is not None
+        if T < 2:
+            raise ValueError("the NLP needs at least two knots")
+        if types.estimate_lengths != (prior is not None):
+            raise ValueError("the traced factors and the length prior disagree")
+        n_w = STATE_SIZE * T + (len(SEGMENTS) if prior is not None else 0)
+        w = ca.MX.sym("w", n_w)
+        X = ca.reshape(w[:STATE_SIZE * T], STATE_SIZE, T)
+        L = w[STATE_SIZE * T:] if prior is not None else ca.DM(lengths)
+        blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
+        if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
+            att, m = sp.robot_attachment, sp.robot
+            n = len(att.interval)
+            blocks.append(("robot", att.interval, np.concatenate(
+                [_coefficients(att).T, m.position, np.swapaxes(m.rotation, 1, 2).reshape(n, 9), m.linear_velocity,
+                 m.angular_velocity], axis=1).T))
+        if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
+            att = sp.camera_attachment
+            C, K = sp.confidence.shape
+            weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
+            pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
+            blocks.append(("keypoint", att.interval, np.concatenate([_coefficients(att).T, pixels, weights], axis=1).T))
+        for name, interval, _ in blocks:
+            if np.any(np.diff(interval) < 0):
+                raise ValueError(f"{name} observations must be in time order")
+        f = 0
+        for name, interval, data in blocks:
+            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, ca.DM(data))
+            value = ca.vec(types.residual[name].map(len(interval))(*args))
+            if name == "keypoint":
+                rho, _ = _robust_terms(ca, sp.config.robust, value[0::2] ** 2 + value[1::2] ** 2, sp.config.robust_scale)
+                f = f + ca.sum1(rho)
+            else:
+                f = f + 0.5 * ca.sumsqr(value)
+        if sp.prior_mean is not None:
+            f = f + 0.5 * ca.sumsqr(ca.mtimes(ca.DM(sp.prior_sqrt_information), X[:, 0] - ca.DM(sp.prior_mean)))
+        if prior is not None:
+            f = f + 0.5 * ca.sumsqr((L - ca.DM(prior.mean)) / ca.DM(prior.std))
+        self.compiled = types.compiled
+        self.hess_lag = _gauss_newton_hessian(sp, types, blocks, prior, lengths)
+        self.nlp = {"x": w, "f": f}
+        lower = np.tile(np.concatenate([LOWER, np.full(N_JOINTS, -np.inf)]), T)
+        upper = np.tile(np.concatenate([UPPER, np.full(N_JOINTS, np.inf)]), T)
+        if prior is not None:
+            lower, upper = np.concatenate([lower, prior.lower]), np.concatenate([upper, prior.upper])
+        self.lower, self.upper = lower, upper
+        self.build_s = time.perf_counter() - started
+
+    def solve(self, X0: np.ndarray, lengths0: np.ndarray, config: NlpConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+        ca = _ca()
+        started = time.perf_counter()
+        options = {"hess_lag": self.hess_lag, "print_time": False,
+                   "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
+                   "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
+                   "ipopt.mu_init": config.mu_init, "ipopt.mu_strategy": "adaptive", "error_on_fail": False}
+        solver = ca.nlpsol("graphpose_nlp", "ipopt", self.nlp, options)
+        setup_s = time.perf_counter() - started
+        x0 = np.asarray(X0, dtype=float).copy()
+        margin = 1e-6 * (UPPER - LOWER)
+        x0[:, :N_JOINTS] = np.clip(x0[:, :N_JOINTS], LOWER + margin, UPPER - margin)
+        w0 = np.concatenate([x0.ravel()] + ([np.asarray(lengths0, dtype=float)] if self.estimate_lengths else []))
+        started = time.perf_counter()
+        try:
+            solution = solver(x0=w0, lbx=self.lower, ubx=self.upper)
+        except RuntimeError as error:          # an evaluation error inside IPOPT: reported, not raised
+            return x0, np.asarray(lengths0, dtype=float), {
+                "status": f"error: {str(error).splitlines()[0][:200]}", "iterations": -1, "success": False,
+                "final_cost": float("nan"), "build_s": self.build_s, "setup_s": setup_s,
+                "solve_s": time.perf_counter() - started}
+        solve_s = time.perf_counter() - started
+        stats = solver.stats()
+        w = np.asarray(solution["x"]).ravel()
+        X = w[:STATE_SIZE * self.T].reshape(self.T, STATE_SIZE)
+        lengths = w[STATE_SIZE * self.T:] if self.estimate_lengths else np.asarray(lengths0, dtype=float)
+        status = str(stats.get("return_status", "unknown"))
+        self.stats = stats
+        return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
+                            "success": status in SUCCESS, "final_cost": float(solution["f"]),
+                            "build_s": self.build_s, "setup_s": setup_s, "solve_s": solve_s}
+
+
+# Windows, the whole session, the backend.
+
+
+def windows(knots: np.ndarray, window_s: float | None, overlap_s: float) -> list[tuple[int, int, int, int]]:
+    """Overlapping knot windows ``(start, stop, keep_start, keep_stop)`` covering the session:
+    each solves knots ``[start, stop)`` and keeps ``[keep_start, keep_stop)``, its core; the
+    cores tile the session and every core has ``overlap_s`` of solved margin on each inner side."""
+    T = len(knots)
+    if window_s is None or knots[-1] - knots[0] <= window_s:
+        return [(0, T, 0, T)]
+    core = window_s - 2 * overlap_s
+    edges = knots[0] + core * np.arange(1, int(np.ceil((knots[-1] - knots[0]) / core)))
+    cuts = [0] + np.searchsorted(knots, edges).tolist() + [T]
+    cuts = sorted(set(cuts))
+    out = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        start = int(np.searchsorted(knots, knots[a] - overlap_s))
+        stop = int(np.searchsorted(knots, knots[b - 1] + overlap_s, side="right"))
+        out.append((start, max(stop, min(start + 2, T)), a, b))
+    return out
+
+
+def restrict(sp: SmoothingProblem, start: int, stop: int) -> SmoothingProblem:
+    """The problem on knots ``[start, stop)``: the observations attached to its intervals, no prior."""
+    if sp.linear is not None:
+        raise ValueError("the NLP backend does not take generic linear observations")
+
+    def subset(att: Attachment | None):
+        if att is None:
+            return None, None
+        keep = np.flatnonzero((att.interval >= start) & (att.interval < stop - 1))
+        return keep, Attachment(att.interval[keep] - start, att.lam[keep], att.psi[keep])
+
+    robot_keep, robot_att = subset(sp.robot_attachment)
+    camera_keep, camera_att = subset(sp.camera_attachment)
+    robot = None if sp.robot is None else type(sp.robot)(*(f[robot_keep] for f in sp.robot))
+    return SmoothingProblem(sp.problem, sp.knots[start:stop], robot, robot_att,
+                            None if sp.pixels is None else sp.pixels[camera_keep],
+                            None if sp.confidence is None else sp.confidence[camera_keep], camera_att, sp.config)
+
+
+def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(), progress=None) -> NlpSolution:
+    """Solve ``sp`` from the warm start ``X0`` (T, 20), window by window.
+
+    The first window keeps ``sp`` 's prior on the first knot; each later window has the same
+    weak prior (``config.smoothing.prior_std``) on its first knot, centred on the previous
+    window's solution there. Segment lengths, when estimated, come from the first window and
+    are then held for the others. A window that IPOPT does not solve keeps its warm start.
+    """
+    X0 = np.asarray(X0, dtype=float)
+    if X0.shape != (sp.n_knots, STATE_SIZE):
+        raise ValueError(f"warm start: expected shape ({sp.n_knots}, {STATE_SIZE}), got {X0.shape}")
+    if not np.all(np.isfinite(X0)):
+        raise ValueError("warm start contains non-finite values")
+    body = sp.problem.body
+    lengths = body.lengths.as_array()
+    prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
+    X = X0.copy()
+    reports = []
+    plan = windows(sp.knots, config.window_s, config.overlap_s)
+    started = time.perf_counter()
+    traced = {False: _Traced.of(sp.problem, sp.config, False, config.compile)} if prior is None or len(plan) > 1 else {}
+    if prior is not None:
+        traced[True] = _Traced.of(sp.problem, sp.config, True, config.compile)
+    trace_s = time.perf_counter() - started
+    for number, (start, stop, keep_start, keep_stop) in enumerate(plan):
+        part = restrict(sp, start, stop)
+        if start == 0 and sp.prior_mean is not None:
+            part = part.with_prior(sp.prior_mean, sp.prior_sqrt_information)
+        elif start > 0:
+            part = part.with_prior(X[start])
+        window_prior = prior if number == 0 else None
+        nlp = _Nlp(part, lengths, window_prior, traced[window_prior is not None])
+        Xw, Lw, report = nlp.solve(X[start:stop], lengths, config)
+        report |= {"window": number, "t_start": float(sp.knots[start]), "t_stop": float(sp.knots[stop - 1]),
+                   "knots": stop - start, "compiled": nlp.compiled}
+        if report["success"]:
+            X[keep_start:keep_stop] = Xw[keep_start - start:keep_stop - start]
+            if keep_stop < stop:     # the next window starts from this one's margin
+                X[keep_stop:stop] = Xw[keep_stop - start:]
+            if number == 0 and prior is not None:
+                lengths = Lw
+        else:
+            warnings.warn(f"NLP window {number} ({report['t_start']:.2f}-{report['t_stop']:.2f} s): IPOPT "
+                          f"returned {report['status']}; keeping the warm start there", NlpWarning, stacklevel=2)
+        reports.append(report)
+        if progress is not None:
+            progress((number + 1) / len(plan))
+    diagnostics = {
+        "status": "Solve_Succeeded" if all(r["success"] for r in reports) else "failed windows kept their warm start",
+        "windows": reports, "iterations": int(sum(max(r["iterations"], 0) for r in reports)),
+        "failed_windows": [r["window"] for r in reports if not r["success"]],
+        "trace_compile_s": trace_s,
+        "build_s": float(sum(r["build_s"] for r in reports)),
+        "solve_s": float(sum(r["setup_s"] + r["solve_s"] for r in reports)),
+        "active_bounds": int(np.sum(np.isclose(X[:, :N_JOINTS], LOWER, atol=1e-6, rtol=0)
+                                    | np.isclose(X[:, :N_JOINTS], UPPER, atol=1e-6, rtol=0))),
+        "within_limits": bool(np.all((X[:, :N_JOINTS] >= LOWER - 1e-9) & (X[:, :N_JOINTS] <= UPPER + 1e-9))),
+    }
+    if prior is not None:
+        diagnostics["segment_lengths_m"] = dict(zip(SEGMENTS, map(float, lengths)))
+        diagnostics["segment_lengths_prior_m"] = dict(zip(SEGMENTS, map(float, prior.mean)))
+        diagnostics["lengths_estimated"] = bool(reports[0]["success"])
+    return NlpSolution(X, lengths, diagnostics)
+
+
+def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: int = 0, progress=None,
+            initial: Estimate | None = None) -> Estimate:
+    """Solve a recorded session's NLP; one estimate per knot (default: the camera frames).
+
+    ``initial`` is the warm start; by default the particle filter
+    (``ParticleFilterConfig.recommended()``, ``seed``) is run first and its posterior mean used,
+    or the factor-graph smoother when ``config.warm_start == "smoother"``.
+    """
+    started = time.perf_counter()
+    sp = SmoothingProblem.from_session(session, problem, config.smoothing)
+    warm_s = 0.0
+    if initial is None:
+        warm_start = time.perf_counter()
+        share = None if progress is None else (lambda f: progress(0.7 * f))
+        if config.warm_start == "smoother":
+            from solvers.factor_graph import SmootherConfig, run_smoother
+
+            initial = run_smoother(session, problem, SmootherConfig(smoothing=config.smoothing, marginals=False),
+                                   seed, share)
+        else:
+            from solvers.particle_filter import (
+                ParticleFilterConfig,
+                run_particle_filter,
+            )
+
+            initial = run_particle_filter(session, problem, ParticleFilterConfig.recommended(), seed, share)
+        warm_s = time.perf_counter() - warm_start
+    start_q = initial.mean if initial.mean is not None else initial.q
+    qdot = initial.qdot if initial.backend in ("smoother", "nlp") else None
+    X0 = initial_trajectory(sp.knots, initial.t, start_q, qdot)
+    sp = sp.with_prior(X0[0])
+    solution = solve(sp, X0, config, None if progress is None else (lambda f: progress(0.7 + 0.3 * f)))
+    X, diagnostics = solution.X, solution.diagnostics
+    q_std = None
+    if config.marginals:
+        q_std = _marginal_std(sp, X, solution.lengths)
+    diagnostics |= {"warm_start": initial.backend or "given", "warm_start_s": warm_s, "knots": sp.n_knots,
+                    "wall_time_s": time.perf_counter() - started, "config": asdict(config), "seed": seed}
+    return Estimate(sp.knots.copy(), X[:, :N_JOINTS], X[:, N_JOINTS:], q_std, None, "nlp", problem.mode, diagnostics)
+
+
+def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray) -> np.ndarray | None:
+    """Joint-angle deviations from the factor graph's marginals at the NLP's optimum (given the
+    lengths: their own uncertainty is not propagated); None when they cannot be computed."""
+    from dataclasses import replace
+
+    from solvers.factor_graph import marginal_covariances
+
+    body = sp.problem.body
+    if not np.allclose(lengths, body.lengths.as_array()):
+        problem = replace(sp.problem, body=replace(body, lengths=SegmentLengths(*map(float, lengths))))
+        sp = replace(sp, problem=problem)
+    try:
+        P = marginal_covariances(sp, sp.evaluate(X))
+    except (RuntimeError, np.linalg.LinAlgError, ValueError):
+        return None
+    return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))
+
+
+__all__ = ["LENGTH_BOUNDS", "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "restrict",
+           "run_nlp", "solve", "windows"]
