@@ -1,18 +1,29 @@
 """Time per particle-filter step, fused mode (a robot sample and a camera frame of 5 keypoints).
 
-For N = 500, 5,000 and 50,000 particles on one core: the paper's bootstrap step (predict,
-robot likelihood, keypoint likelihood, resampling) and the manifold step of graphpose's default
-filter (predict, Gauss-Newton move onto the stylus pose and twist, keypoint likelihood,
-resampling), with the ratio of the two measured in the same process. Milliseconds per step;
-the median of --repeats steps on a simulated session.
+For N = 500, 5,000 and 50,000 particles on one core, two filters: the paper's bootstrap step
+(predict, robot likelihood, predict, keypoint likelihood, resampling) and the manifold step of
+graphpose's default filter (predict, Gauss-Newton move onto the stylus pose and twist,
+predict, keypoint likelihood, resampling with roughening). Each is timed three ways in the
+same process, so the ratios are not disturbed by how busy the machine is:
 
-Run: python bench/bench_particle_filter.py [--repeats 20]
-Targets (issue 4): bootstrap N = 500 under 1 ms, N = 50,000 under 33 ms per step.
+- ``numpy``: the numpy residuals (``compiled=False``; the implementation before the compiled path);
+- ``C f64``: the compiled C of the same model (solvers/pf_compiled.py), float64 throughout;
+- ``C f32``: the same with ``precision="float32"`` (Box-Muller float32 noise, float32 trig).
+
+Milliseconds per step, the median of --repeats steps on a simulated session. ``--breakdown``
+adds what one step of each compiled variant spends where (predict with its random draws, the
+draws alone, the trig that feeds the compiled functions, the likelihood or manifold move, the
+reweighting with the estimate's summary, resampling with roughening), each the fastest of
+--repeats calls.
+
+Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown]
+Targets (issue 4): N = 500 under 1 ms, N = 50,000 under 33 ms per step.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 
@@ -23,13 +34,26 @@ import numpy as np  # noqa: E402
 from graphpose.problem import problem_for_session  # noqa: E402
 from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
 from solvers.particle_filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
+from solvers.pf_compiled import compiled_model, measurement_vector  # noqa: E402
+
+PATHS = {
+    "numpy": dict(compiled=False),
+    "C f64": dict(compiled=True, precision="float64"),
+    "C f32": dict(compiled=True, precision="float32"),
+}
+
+
+def _filter(session, config: ParticleFilterConfig) -> ParticleFilter:
+    problem = problem_for_session(session, "fused")
+    robot = session.robot
+    pf = ParticleFilter(problem, config, np.random.default_rng(0), float(robot.t[0]))
+    pf.update_robot(float(robot.t[0]), robot.measurement(0))   # first projection, not timed
+    return pf
 
 
 def step_times(session, config: ParticleFilterConfig, repeats: int) -> np.ndarray:
-    problem = problem_for_session(session, "fused")
     robot, camera = session.robot, session.keypoints
-    pf = ParticleFilter(problem, config, np.random.default_rng(0), float(robot.t[0]))
-    pf.update_robot(float(robot.t[0]), robot.measurement(0))   # first projection, not timed
+    pf = _filter(session, config)
     times = []
     for k in range(1, repeats + 1):
         i = min(k * 7, len(robot.t) - 1)
@@ -43,17 +67,92 @@ def step_times(session, config: ParticleFilterConfig, repeats: int) -> np.ndarra
     return np.array(times)
 
 
+def _fastest(function, repeats: int) -> float:
+    function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return 1e3 * min(times)
+
+
+def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, float]:
+    """Milliseconds per fused step spent in each part (two predictions and two trig evaluations
+    per step: one before each sensor's update)."""
+    pf = _filter(session, config)
+    robot, camera = session.robot, session.keypoints
+    x0, n = pf.x.copy(order="K"), config.n_particles    # keeps the filter's memory order
+    m = measurement_vector(robot.measurement(5))
+    sensor = pf.problem.keypoints
+    pixels = np.ascontiguousarray(np.nan_to_num(camera.pixels[3]).ravel())
+    weights = sensor.weights(camera.pixels[3], camera.confidence[3])
+    w = np.random.default_rng(2).random(n)
+    w /= w.sum()
+    log_likelihood = -np.random.default_rng(3).random(n)
+
+    def predict():
+        pf.x, pf.t = x0, 0.0
+        pf.predict(0.005)
+
+    def reweight():
+        pf.x, pf.log_w = x0, np.full(n, -np.log(n))
+        pf._reweight(log_likelihood)
+
+    def resample():
+        pf.x = x0
+        pf._resample(w)
+
+    trig = pf._trig()
+    if config.proposal == "manifold":
+        robot_update = ("manifold move", lambda: pf.fast.project(trig, x0, pf._body, pf._robot, m))
+    else:
+        robot_update = ("robot likelihood", lambda: pf.fast.stylus_sum_of_squares(trig, x0, pf._body, pf._robot, m))
+    parts = {
+        "predict x2": 2 * _fastest(predict, repeats),
+        "  of which draws": 2 * _fastest(lambda: pf.normals.standard_normal((2, n, 10)), repeats),
+        "trig x2": 2 * _fastest(pf._trig, repeats),
+        robot_update[0]: _fastest(robot_update[1], repeats),
+        "keypoint likelihood": _fastest(lambda: pf.fast.keypoint_sum_of_squares(trig, pf._body, pf._camera,
+                                                                                pixels, weights), repeats),
+        "reweight+summary x2": 2 * _fastest(reweight, repeats),
+        "resample" + ("+roughen" if config.roughening > 0 else ""): _fastest(resample, repeats),
+    }
+    return parts
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--breakdown", action="store_true", help="per-component times of the compiled steps")
     args = parser.parse_args()
     session = simulate_session(1, "c", 0, SimulationSettings(duration=4.0)).session
-    print(f"{'N':>7} {'bootstrap ms/step':>18} {'manifold ms/step':>17} {'ratio':>6}")
+    paths = dict(PATHS)
+    if compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices) is None:
+        print("no CasADi or C compiler: numpy only")
+        paths = {"numpy": PATHS["numpy"]}
+    filters = {"bootstrap": ParticleFilterConfig, "manifold": ParticleFilterConfig.recommended}
+    header = " ".join(f"{f + ' ' + p:>18}" for f in filters for p in paths)
+    print(f"ms per fused step (median), ratio = numpy / this path, same process\n{'N':>7} {header}")
     for n in (500, 5_000, 50_000):
         repeats = args.repeats if n < 50_000 else max(3, args.repeats // 4)
-        boot = np.median(step_times(session, ParticleFilterConfig(n_particles=n), repeats))
-        manifold = np.median(step_times(session, ParticleFilterConfig.recommended(n), repeats))
-        print(f"{n:>7} {1e3 * boot:18.2f} {1e3 * manifold:17.2f} {manifold / boot:5.1f}x")
+        cells = []
+        for make in filters.values():
+            base = None
+            for options in paths.values():
+                t = float(np.median(step_times(session, dataclasses.replace(make(n_particles=n), **options),
+                                               repeats)))
+                base = base or t
+                cells.append(f"{1e3 * t:9.2f} ({base / t:4.1f}x)")
+        print(f"{n:>7} " + " ".join(f"{c:>18}" for c in cells))
+    if args.breakdown and len(paths) > 1:
+        for name, make in filters.items():
+            for label in ("C f64", "C f32"):
+                print(f"\n{name} {label}: ms per fused step by component (fastest of {args.repeats})")
+                for n in (500, 5_000, 50_000):
+                    config = dataclasses.replace(make(n_particles=n), **PATHS[label])
+                    parts = breakdown(session, config, args.repeats if n < 50_000 else max(3, args.repeats // 4))
+                    print(f"{n:>7}  " + "  ".join(f"{k} {v:.2f}" for k, v in parts.items()))
 
 
 if __name__ == "__main__":

@@ -243,6 +243,13 @@ def stylus_residual(sensor: StylusSensor, kinematics: Kinematics, qdot: object,
     return StylusResidual(value, d_q * inv_std, d_qdot * inv_std)
 
 
+def keypoint_inputs(sensor: KeypointSensor, pixels: np.ndarray, confidence: object) -> tuple[np.ndarray, np.ndarray]:
+    """What the keypoint residual formula takes: pixels with undetected (NaN) ones set to 0,
+    and the weights (0 for a keypoint not detected or below the confidence threshold)."""
+    pixels = np.asarray(pixels, dtype=float)
+    return np.where(np.isfinite(pixels), pixels, 0.0), sensor.weights(pixels, confidence)
+
+
 def keypoint_residual(sensor: KeypointSensor, kinematics: Kinematics, pixels: object,
                       confidence: object, *, jacobians: bool = False) -> KeypointResidual:
     """Whitened keypoint residuals for a batch of postures against detections.
@@ -255,8 +262,7 @@ def keypoint_residual(sensor: KeypointSensor, kinematics: Kinematics, pixels: ob
     if pixels.shape[-2:] != (K, 2):
         raise ValueError(f"keypoint pixels: expected shape (..., {K}, 2) for {', '.join(sensor.landmarks)}, "
                          f"got {pixels.shape}")
-    weight = sensor.weights(pixels, confidence)
-    observed = np.where(np.isfinite(pixels), pixels, 0.0)
+    observed, weight = keypoint_inputs(sensor, pixels, confidence)
     values = keypoint_residual_values(
         NUMPY, kinematics.frames, sensor.camera.parameters(), sensor.landmark_indices,
         [(observed[..., k, 0], observed[..., k, 1]) for k in range(K)],

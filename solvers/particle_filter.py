@@ -27,6 +27,19 @@ last estimate and is counted in the diagnostics. Particles outside the joint lim
 weight (the paper's truncated limits); the manifold proposal instead clips its predictions and
 corrections to the limits, so that a cloud still spread over the whole range (where roughening
 leaves many particles on a limit) is not wiped out by one prediction.
+
+Speed (``python bench/bench_particle_filter.py --breakdown`` prints the figures, the ratios
+against the numpy path in the same process and where the time goes):
+
+- ``compiled`` (default on): the robot and keypoint likelihoods and the manifold step run as
+  CasADi-generated C of the same scalar model (:mod:`solvers.pf_compiled`), one call per
+  update; numpy computes the joint angles' cosines and sines for it. Without CasADi or a C
+  compiler, numpy. Both give the same estimates to round-off (tested).
+- The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
+  prediction, limit checks and weighted moments several times faster than on ``x[:, :10]``
+  views of a row-major array.
+- ``precision="float32"``: Box-Muller noise from float32 uniforms and float32 trig (see
+  :class:`ParticleFilterConfig`); the likelihoods stay float64.
 """
 
 from __future__ import annotations
@@ -41,11 +54,25 @@ from graphpose.estimate import Estimate
 from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
 from graphpose.kinematics import forward_kinematics
 from graphpose.motion import STATE_SIZE
-from graphpose.observations import StylusMeasurement, keypoint_residual, stylus_residual
+from graphpose.observations import (
+    StylusMeasurement,
+    keypoint_inputs,
+    keypoint_residual,
+    stylus_residual,
+)
 from graphpose.problem import Problem
+from solvers.pf_compiled import (
+    DAMPING,
+    body_parameters,
+    camera_parameters,
+    compiled_model,
+    measurement_vector,
+    robot_parameters,
+)
 from solvers.resampling import SCHEMES, Resampling
 
 Proposal = Literal["bootstrap", "manifold"]
+Precision = Literal["float64", "float32"]
 _FIRST_PROJECTION_ITERATIONS = 8
 """Gauss-Newton steps that bring the uniform initial particles onto the first stylus pose."""
 _POSE_ROWS = np.eye(6, 12)
@@ -72,6 +99,17 @@ class ParticleFilterConfig:
     """Gauss-Newton steps of the manifold proposal per robot sample."""
     use_validity: bool = False
     """Multiply the weights by the posture validity v_p (Jiang & Liu 2018)."""
+    compiled: bool = True
+    """Evaluate the likelihoods and the manifold step with the compiled C of the same model
+    (:mod:`solvers.pf_compiled`) when CasADi and a C compiler are present; False (or neither
+    present) uses numpy. Both give the same filter to round-off (tests/test_particle_filter.py);
+    bench/bench_particle_filter.py measures the difference."""
+    precision: Precision = "float64"
+    """``float32``: the process and roughening noise are drawn by Box-Muller from float32
+    uniforms (:class:`Float32Normals`) instead of numpy's float64 ziggurat, and the compiled
+    path takes the joint angles' cosines and sines computed in float32 (the likelihood itself
+    stays float64). Faster at large N; what it changes is measured in the bench and checked
+    in tests/test_particle_filter.py."""
 
     @classmethod
     def paper(cls) -> "ParticleFilterConfig":
@@ -89,6 +127,8 @@ class ParticleFilterConfig:
     def __post_init__(self) -> None:
         if self.n_particles < 2:
             raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
+        if self.precision not in ("float64", "float32"):
+            raise ValueError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
         if self.proposal not in ("bootstrap", "manifold"):
             raise ValueError(f"proposal must be 'bootstrap' or 'manifold', got {self.proposal!r}")
         if self.resampling not in SCHEMES:
@@ -122,19 +162,40 @@ class ParticleFilter:
 
     def __init__(self, problem: Problem, config: ParticleFilterConfig, rng: np.random.Generator, t0: float):
         self.problem, self.config, self.rng = problem, config, rng
+        self.normals = Float32Normals(rng) if config.precision == "float32" else ColumnNormals(rng)
+        """Where the process and roughening noise come from."""
         self.validity = None
         if config.use_validity:
             from graphpose.validity import PostureValidity
 
             self.validity = PostureValidity.from_package("float32")
         n = config.n_particles
-        self.x = np.zeros((n, STATE_SIZE))
-        self.x[:, :N_JOINTS] = sample_uniform(rng, n)
+        self._x = np.zeros((n, STATE_SIZE), order="F")
+        self._x[:, :N_JOINTS] = sample_uniform(rng, n)
         self.log_w = np.full(n, -np.log(n))
         self.t = float(t0)
         self.projected = False
         self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n)}
         self._last = self._summary(float(n))
+        self.fast = None
+        if config.compiled:
+            indices = problem.keypoints.landmark_indices if problem.keypoints is not None else ()
+            self.fast = compiled_model(indices)
+        if self.fast is not None:
+            self._body = body_parameters(problem.body)
+            self._robot = robot_parameters(problem.stylus) if problem.stylus is not None else None
+            self._camera = camera_parameters(problem.keypoints) if problem.keypoints is not None else None
+
+    @property
+    def x(self) -> np.ndarray:
+        """(N, 20) the particles' states. Stored with each coordinate contiguous over the
+        particles (Fortran order): numpy's element-wise work on the joint angles or rates alone
+        (``x[:, :10]``) is then one long loop instead of N loops of 10 (2-7x faster at 50,000)."""
+        return self._x
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._x = np.asfortranarray(value, dtype=float)
 
     # The filter steps.
 
@@ -144,10 +205,10 @@ class ParticleFilter:
         if dt < 0:
             raise ValueError(f"observations must come in time order: {t} s after {self.t} s")
         if dt > 0:
-            self.x = self.problem.motion.sample(self.rng, self.x, dt)
+            self.x = self.problem.motion.sample(self.normals, self.x, dt)
             if self.config.proposal == "manifold":
                 # the manifold proposal keeps its particles inside the limits (see the module docstring)
-                self.x[:, :N_JOINTS] = np.clip(self.x[:, :N_JOINTS], LOWER, UPPER)
+                np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
             self.t = t
 
     def update_robot(self, t: float, measurement: StylusMeasurement) -> FilterState:
@@ -156,11 +217,15 @@ class ParticleFilter:
         if not self.problem.uses_stylus:
             return self._last
         if self.config.proposal == "manifold":
-            r = self._project(measurement)
+            squares = self._project(measurement)
+        elif self.fast is not None:
+            squares = self.fast.stylus_sum_of_squares(self._trig(), self.x, self._body, self._robot,
+                                                      measurement_vector(measurement))
         else:
             kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
             r = stylus_residual(self.problem.stylus, kin, self.x[:, N_JOINTS:], measurement).value
-        return self._reweight(-0.5 * np.sum(r * r, axis=1) / self.config.likelihood_inflation**2)
+            squares = np.sum(r * r, axis=1)
+        return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
 
     def update_likelihood(self, t: float, log_likelihood: Callable[[np.ndarray], np.ndarray]) -> FilterState:
         """Any other measurement: predict to ``t`` and weight by ``log_likelihood(states (N, 20)) -> (N,)``."""
@@ -172,17 +237,43 @@ class ParticleFilter:
         self.predict(t)
         if not self.problem.uses_keypoints:
             return self._record()
-        kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
-        r = keypoint_residual(self.problem.keypoints, kin, pixels, confidence)
-        if not np.any(r.weight):
-            return self._record()          # nothing detected: no information
-        return self._reweight(-0.5 * np.sum(r.value**2, axis=(1, 2)) / self.config.likelihood_inflation**2)
+        if self.fast is not None:
+            sensor = self.problem.keypoints
+            pixels, weight = keypoint_inputs(sensor, pixels, confidence)
+            if not np.any(weight):
+                return self._record()      # nothing detected: no information
+            squares = self.fast.keypoint_sum_of_squares(self._trig(), self._body, self._camera,
+                                                        np.ascontiguousarray(pixels.ravel()),
+                                                        np.ascontiguousarray(weight, dtype=float))
+        else:
+            kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
+            r = keypoint_residual(self.problem.keypoints, kin, pixels, confidence)
+            if not np.any(r.weight):
+                return self._record()      # nothing detected: no information
+            squares = np.sum(r.value**2, axis=(1, 2))
+        return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
+
+    def _trig(self) -> np.ndarray:
+        """(N, 20): cosines then sines of the particles' joint angles (the compiled functions' input)."""
+        q = self.x[:, :N_JOINTS]
+        trig = np.empty((len(q), 2 * N_JOINTS), order="F")
+        if self.config.precision == "float32":
+            q = q.astype(np.float32)
+        np.cos(q, out=trig[:, :N_JOINTS])
+        np.sin(q, out=trig[:, N_JOINTS:])
+        return trig
 
     def _project(self, measurement: StylusMeasurement) -> np.ndarray:
         """The manifold proposal: the smallest corrections onto the measured pose (in q) and twist
-        (in qdot); returns the whitened residual left, to first order."""
-        q, qdot = self.x[:, :N_JOINTS], self.x[:, N_JOINTS:]
+        (in qdot); returns the sum of squares of the whitened residual left, to first order."""
         iterations = self.config.manifold_iterations if self.projected else _FIRST_PROJECTION_ITERATIONS
+        self.projected = True
+        if self.fast is not None:
+            m = measurement_vector(measurement)
+            for _ in range(iterations):
+                self.x, squares = self.fast.project(self._trig(), self.x, self._body, self._robot, m)
+            return squares
+        q, qdot = self.x[:, :N_JOINTS], self.x[:, N_JOINTS:]
         for _ in range(iterations):
             kin = forward_kinematics(self.problem.body, q, jacobians=True)
             r = stylus_residual(self.problem.stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
@@ -192,8 +283,7 @@ class ParticleFilter:
                 + np.einsum("nij,nj->ni", r.d_qdot, dqdot)
             q, qdot = q_new, qdot + dqdot
         self.x = np.concatenate([q, qdot], axis=1)
-        self.projected = True
-        return left
+        return np.sum(left * left, axis=1)
 
     def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
         log_w = self.log_w + log_likelihood
@@ -221,13 +311,13 @@ class ParticleFilter:
     def _resample(self, w: np.ndarray) -> None:
         n = self.config.n_particles
         ancestors = SCHEMES[self.config.resampling](w, self.rng)
-        self.x = self.x[ancestors]
+        self.x = np.take(self.x.T, ancestors, axis=1).T     # keeps the memory order
         self.log_w = np.full(n, -np.log(n))
         self.stats["resamplings"] += 1
         if self.config.roughening > 0:
             spread = np.ptp(self.x, axis=0) * self.config.roughening * n ** (-1.0 / STATE_SIZE)
-            self.x = self.x + self.rng.standard_normal(self.x.shape) * spread
-            self.x[:, :N_JOINTS] = np.clip(self.x[:, :N_JOINTS], LOWER, UPPER)
+            self.x = self.x + self.normals.standard_normal(self.x.shape) * spread
+            np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
 
     def _recover(self) -> None:
         """Every weight vanished: re-spread the particles around the last estimate."""
@@ -264,7 +354,42 @@ class ParticleFilter:
                 "ess_min": self.stats["ess_min"]}
 
 
-def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = 1e-6) -> np.ndarray:
+class ColumnNormals:
+    """``rng.standard_normal`` drawn in the filter's memory order (each coordinate contiguous
+    over the particles), so that the motion model's arithmetic on them stays fast."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def standard_normal(self, size) -> np.ndarray:
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        return self.rng.standard_normal(shape[::-1]).T
+
+
+class Float32Normals:
+    """Standard normal draws by the Box-Muller transform of float32 uniforms from ``rng``.
+
+    Stands in for the Generator where the filter draws noise (``MotionModel.sample`` calls its
+    ``standard_normal``). The tails end at sqrt(-2 ln 2^-24) = 5.8 sd (probability 7e-9 beyond).
+    """
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def standard_normal(self, size) -> np.ndarray:
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        n = int(np.prod(shape))
+        half = (n + 1) // 2
+        u = self.rng.random(2 * half, dtype=np.float32)
+        radius = np.sqrt(np.float32(-2.0) * np.log(np.float32(1.0) - u[:half]))  # 1 - u in (0, 1]
+        angle = np.float32(2.0 * np.pi) * u[half:]
+        out = np.empty(2 * half, dtype=np.float32)
+        np.multiply(radius, np.cos(angle), out=out[:half])
+        np.multiply(radius, np.sin(angle), out=out[half:])
+        return out[:n].reshape(shape[::-1]).T      # the filter's memory order, as ColumnNormals
+
+
+def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = DAMPING) -> np.ndarray:
     """Batched ``J^T (J J^T + damping I)^-1 r``: the smallest step with ``J step = r``."""
     A = J @ np.swapaxes(J, -1, -2) + damping * np.eye(J.shape[-2])
     return np.einsum("nij,ni->nj", J, np.linalg.solve(A, r[..., None])[..., 0])

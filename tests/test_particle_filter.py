@@ -2,15 +2,26 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from graphpose.joints import LOWER, N_JOINTS, UPPER
+from graphpose.kinematics import forward_kinematics
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.motion import MotionModel
+from graphpose.observations import keypoint_inputs, keypoint_residual, stylus_residual
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
-from solvers.particle_filter import ParticleFilter, ParticleFilterConfig, run_particle_filter
+from solvers.particle_filter import (
+    ColumnNormals,
+    Float32Normals,
+    ParticleFilter,
+    ParticleFilterConfig,
+    run_particle_filter,
+)
+from solvers.pf_compiled import compiled_model, measurement_vector
 from solvers.resampling import SCHEMES
 
 
@@ -142,3 +153,80 @@ def test_the_posture_validity_weights_the_particles(session):
     inside = np.all((pf.x[:, :N_JOINTS] >= LOWER) & (pf.x[:, :N_JOINTS] <= UPPER), axis=1)
     expected = np.where(inside, valid, 0.0)
     np.testing.assert_allclose(np.exp(pf.log_w), expected / expected.sum(), rtol=1e-4, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["fused", "robot", "camera"])
+@pytest.mark.parametrize("make", [lambda: ParticleFilterConfig(n_particles=200),
+                                  lambda: ParticleFilterConfig.recommended(n_particles=200)],
+                         ids=["bootstrap", "manifold"])
+def test_the_compiled_path_gives_the_numpy_filter(session, mode, make):
+    """Same seed, same model: the compiled C (when CasADi and a compiler are present) and numpy
+    give the same estimates to round-off; without them the filter falls back to numpy."""
+    problem = problem_for_session(session, mode)
+    config = make()
+    fast = ParticleFilter(problem, config, np.random.default_rng(0), 0.0).fast
+    if compiled_model(problem.keypoints.landmark_indices) is None:
+        assert fast is None
+    else:
+        assert fast is not None
+    a = run_particle_filter(session, problem, dataclasses.replace(config, compiled=False), 4)
+    b = run_particle_filter(session, problem, dataclasses.replace(config, compiled=True), 4)
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(b.q_std, a.q_std, rtol=0, atol=1e-9)
+
+
+def test_the_compiled_functions_match_the_shared_residuals(session):
+    model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
+    if model is None:          # no CasADi or compiler: nothing compiled to check
+        assert ParticleFilter(problem_for_session(session, "fused"), ParticleFilterConfig(),
+                              np.random.default_rng(0), 0.0).fast is None
+        return
+    problem = problem_for_session(session, "fused")
+    pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=300), np.random.default_rng(3), 0.0)
+    pf.x[:, N_JOINTS:] = np.random.default_rng(4).normal(0.0, 0.5, (300, N_JOINTS))
+    measurement = session.robot.measurement(10)
+    kin = forward_kinematics(problem.body, pf.x[:, :N_JOINTS])
+    r = stylus_residual(problem.stylus, kin, pf.x[:, N_JOINTS:], measurement).value
+    ss = model.stylus_sum_of_squares(pf._trig(), pf.x, pf._body, pf._robot, measurement_vector(measurement))
+    np.testing.assert_allclose(ss, np.sum(r * r, axis=1), rtol=1e-12)
+    pixels, confidence = session.keypoints.pixels[5], session.keypoints.confidence[5]
+    k = keypoint_residual(problem.keypoints, kin, pixels, confidence).value
+    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    kss = model.keypoint_sum_of_squares(pf._trig(), pf._body, pf._camera, np.ascontiguousarray(observed.ravel()), weight)
+    np.testing.assert_allclose(kss, np.sum(k * k, axis=(1, 2)), rtol=1e-12)
+    # the manifold step, in both memory orders
+    x_numpy = ParticleFilter(problem, dataclasses.replace(pf.config, compiled=False), np.random.default_rng(0), 0.0)
+    x_numpy.x, x_numpy.projected = pf.x.copy(), True
+    left = x_numpy._project(measurement)
+    for x in (pf.x, np.ascontiguousarray(pf.x)):
+        x_new, squares = model.project(pf._trig(), x, pf._body, pf._robot, measurement_vector(measurement))
+        np.testing.assert_allclose(x_new, x_numpy.x, rtol=0, atol=1e-10)
+        np.testing.assert_allclose(squares, left, rtol=1e-6, atol=1e-12)
+
+
+def test_the_particles_are_stored_coordinate_major(session):
+    pf = ParticleFilter(problem_for_session(session, "fused"), ParticleFilterConfig(n_particles=50),
+                        np.random.default_rng(0), 0.0)
+    assert pf.x.flags.f_contiguous
+    pf.x = np.zeros((50, 2 * N_JOINTS))            # a C-ordered assignment is stored Fortran-ordered
+    assert pf.x.flags.f_contiguous
+    pf.update_robot(0.01, session.robot.measurement(0))
+    assert pf.x.flags.f_contiguous
+
+
+def test_float32_normals_are_standard_normal():
+    z = Float32Normals(np.random.default_rng(0)).standard_normal((200_001, 3))
+    assert z.shape == (200_001, 3) and z.dtype == np.float32 and z.flags.f_contiguous
+    assert abs(float(z.mean())) < 0.01 and abs(float(z.std()) - 1.0) < 0.01
+    assert abs(float(np.mean(z.astype(float) ** 4)) - 3.0) < 0.05           # Gaussian kurtosis
+    assert abs(float(np.corrcoef(z[:-1, 0], z[1:, 0])[0, 1])) < 0.01
+    c = ColumnNormals(np.random.default_rng(0)).standard_normal((7, 3))
+    assert c.shape == (7, 3) and c.flags.f_contiguous
+
+
+def test_float32_precision_runs_and_is_refused_when_misspelt(session):
+    config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=200), precision="float32")
+    estimate = run_particle_filter(session, problem_for_session(session, "fused"), config, 2)
+    assert np.all(np.isfinite(estimate.q)) and estimate.diagnostics["collapses"] == 0
+    with pytest.raises(ValueError, match="precision"):
+        ParticleFilterConfig(precision="float16")

@@ -1,0 +1,331 @@
+"""The particle filter's optional fast path: the shared residuals as compiled C, one call per update.
+
+Nothing here re-states the model. The scalar definitions that every backend evaluates
+(:func:`graphpose.kinematics.evaluate_chain`, :func:`graphpose.observations.stylus_residual_values`,
+:func:`graphpose.observations.keypoint_residual_values`) are traced on CasADi ``SX`` symbols,
+as :mod:`graphpose.symbolic` does; the only differences are what is an input: the cosines
+and sines of the joint angles (numpy computes them for the whole batch, vectorised) and
+every model constant (segment lengths, chair and stylus transforms, camera, robot base,
+deviations), so that one compiled library serves every subject and session. CasADi
+generates C for three per-particle functions:
+
+- ``stylus``: the sum of squares of the whitened stylus residual (the bootstrap robot update);
+- ``keypoints``: the sum of squares of the whitened keypoint residuals (the camera update);
+- ``project``: one Gauss-Newton step of the manifold proposal, exactly the numpy path's
+  (:meth:`solvers.particle_filter.ParticleFilter._project`): the minimum-norm damped pose
+  correction in q, clipped to the joint limits, the twist correction in qdot, and the sum of
+  squares of the residual left to first order. Its Jacobians come from CasADi's automatic
+  differentiation of the same residual (``d/dq = -sin d/dcos + cos d/dsin``).
+
+A C loop over the particles (appended to the generated code) calls each one, gathering each
+particle's entries from arrays of any memory layout (the filter keeps its particles with each
+coordinate contiguous, see :class:`solvers.particle_filter.ParticleFilter`); gcc compiles
+the file once into a shared library cached on disk (``GRAPHPOSE_CACHE`` or
+``~/.cache/graphpose``), keyed by a hash of the source, the compiler command and the host, and
+``ctypes`` calls it. Without CasADi or a C compiler :func:`compiled_model` returns None and the
+filter stays on numpy; tests/test_particle_filter.py checks that both paths agree.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from graphpose.joints import LOWER, N_JOINTS, UPPER
+from graphpose.kinematics import BodyModel, evaluate_chain
+from graphpose.observations import (
+    KeypointSensor,
+    StylusSensor,
+    keypoint_residual_values,
+    stylus_residual_values,
+)
+
+DAMPING = 1e-6
+"""Levenberg damping of the manifold proposal's minimum-norm steps (both paths use it)."""
+COMPILER_FLAGS = ("-O2", "-march=native", "-fPIC", "-shared")
+"""No fast-math (NaN and infinity behave as in numpy); ``-march=native`` (fused multiply-adds,
+wider registers) made the manifold step 1.7x faster than ``-O2`` alone here and moves results
+by round-off only. The library is therefore cached per host (see :func:`_compile`)."""
+_BODY_SIZE = 5 + 9 + 3 + 9 + 3
+_ROBOT_SIZE = 9 + 3 + 12
+
+
+def _columns(v, offset: int) -> tuple:
+    """Nine entries of a flat vector as a rotation's columns (row-major matrix entries)."""
+    return tuple(tuple(v[offset + 3 * i + j] for i in range(3)) for j in range(3))
+
+
+def _triple(v, offset: int) -> tuple:
+    return (v[offset], v[offset + 1], v[offset + 2])
+
+
+def body_parameters(body: BodyModel) -> np.ndarray:
+    """Lengths, ``T_world_pelvis`` and ``T_grasp_stylus`` as one vector (the ``body`` input)."""
+    return np.concatenate([body.lengths.as_array(), body.T_world_pelvis.rotation.ravel(),
+                           body.T_world_pelvis.translation, body.T_grasp_stylus.rotation.ravel(),
+                           body.T_grasp_stylus.translation])
+
+
+def robot_parameters(sensor: StylusSensor) -> np.ndarray:
+    """``T_robot_world`` and the 12 deviations (the ``robot`` input)."""
+    T = sensor.T_world_robot.inverse()
+    return np.concatenate([T.rotation.ravel(), T.translation, sensor.std])
+
+
+def camera_parameters(sensor: KeypointSensor) -> np.ndarray:
+    """fx, fy, cx, cy, 12 distortion coefficients, ``T_camera_world``, the K deviations."""
+    p = sensor.camera.parameters()
+    R = np.array(p.R_camera_world).T      # columns -> matrix
+    return np.concatenate([[p.fx, p.fy, p.cx, p.cy], p.distortion, R.ravel(), p.t_camera_world, sensor.std_px])
+
+
+def measurement_vector(measurement) -> np.ndarray:
+    return np.concatenate([np.ravel(measurement.position), np.ravel(measurement.rotation),
+                           np.ravel(measurement.linear_velocity), np.ravel(measurement.angular_velocity)])
+
+
+def _functions(landmark_indices: tuple[int, ...]):
+    """The three CasADi functions, traced from the shared scalar definitions."""
+    import casadi as ca
+
+    from graphpose.camera import CameraParameters
+    from graphpose.ops import casadi_ops
+
+    ops = casadi_ops()
+    K = len(landmark_indices)
+    c, s, qdot, q = (ca.SX.sym(name, N_JOINTS) for name in ("cos", "sin", "qdot", "q"))
+    body, robot = ca.SX.sym("body", _BODY_SIZE), ca.SX.sym("robot", _ROBOT_SIZE)
+    meas = ca.SX.sym("measurement", 18)
+    cam = ca.SX.sym("camera", 4 + 12 + 12 + K)
+    pixels, weights = ca.SX.sym("pixels", 2 * K), ca.SX.sym("weights", K)
+
+    entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
+    frames = evaluate_chain(entries(c, N_JOINTS), entries(s, N_JOINTS), entries(body, 5),
+                            _columns(body, 5), _triple(body, 14), _columns(body, 17), _triple(body, 26))
+    measured = (_triple(meas, 0), _columns(meas, 3), _triple(meas, 12), _triple(meas, 15))
+    r = ca.vertcat(*stylus_residual_values(ops, frames, entries(qdot, N_JOINTS), _columns(robot, 0),
+                                           _triple(robot, 9), measured, [robot[12 + i] for i in range(12)]))
+    stylus = ca.Function("gp_pf_stylus", [c, s, qdot, body, robot, meas], [ca.sumsqr(r)])
+
+    camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
+                              _columns(cam, 16), _triple(cam, 25))
+    k = ca.vertcat(*keypoint_residual_values(ops, frames, camera, landmark_indices,
+                                             [(pixels[2 * i], pixels[2 * i + 1]) for i in range(K)],
+                                             entries(weights, K), [cam[28 + i] for i in range(K)]))
+    keypoints = ca.Function("gp_pf_keypoints", [c, s, body, cam, pixels, weights], [ca.sumsqr(k)])
+
+    # One Gauss-Newton step of the manifold proposal (the numpy path's _project).
+    pose = r[0:6]
+    J_cs = ca.jacobian(pose, ca.vertcat(c, s))      # one sweep for both (half the code of two)
+    J_pose = J_cs[:, :N_JOINTS] @ ca.diag(-s) + J_cs[:, N_JOINTS:] @ ca.diag(c)
+    J_twist = ca.jacobian(r[6:12], qdot)
+    step = _min_norm(J_pose, r[0:6])
+    q_new = ca.fmin(ca.fmax(q - step, ca.DM(LOWER)), ca.DM(UPPER))
+    dqdot = -_min_norm(J_twist, r[6:12])
+    left = r + ca.vertcat(J_pose @ (q_new - q), J_twist @ dqdot)
+    project = ca.Function("gp_pf_project", [q, c, s, qdot, body, robot, meas],
+                          [ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)])
+    return stylus, keypoints, project
+
+
+def _min_norm(J, r):
+    """``J^T (J J^T + DAMPING I)^-1 r`` on SX, by Cholesky (the matrix is symmetric positive definite)."""
+    import casadi as ca
+
+    m = J.shape[0]
+    rows = [J[i, :] for i in range(m)]
+    A = [[None] * m for _ in range(m)]
+    for i in range(m):
+        for j in range(i + 1):
+            A[i][j] = ca.dot(rows[i], rows[j]) + (DAMPING if i == j else 0.0)
+    L = [[None] * m for _ in range(m)]       # A = L L^T
+    for i in range(m):
+        for j in range(i + 1):
+            acc = A[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))
+            L[i][j] = ca.sqrt(acc) if i == j else acc / L[j][j]
+    y = [None] * m
+    for i in range(m):
+        y[i] = (r[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i]
+    z = [None] * m
+    for i in reversed(range(m)):
+        z[i] = (y[i] - sum((L[k][i] * z[k] for k in range(i + 1, m)), ca.SX(0))) / L[i][i]
+    return J.T @ ca.vertcat(*z)
+
+
+_LOOP = """
+static const int {name}_in_size[{n_in}] = {{{in_sizes}}};
+static const int {name}_out_size[{n_out}] = {{{out_sizes}}};
+CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, const long long* step,
+                                     const long long* elem, casadi_real** out, const long long* out_step,
+                                     const long long* out_elem) {{
+  const casadi_real* arg[{sz_arg}];
+  casadi_real* res[{sz_res}];
+  casadi_int iw[{sz_iw}];
+  casadi_real w[{sz_w}];
+  casadi_real in_buf[{n_in}][{max_in}];
+  casadi_real out_buf[{n_out}][{max_out}];
+  long long i, j;
+  int k;
+  for (k = 0; k < {sz_arg}; ++k) arg[k] = 0;
+  for (k = 0; k < {sz_res}; ++k) res[k] = 0;
+  for (i = 0; i < n; ++i) {{
+    for (k = 0; k < {n_in}; ++k) {{
+      if (elem[k] == 1) {{
+        arg[k] = base[k] + i * step[k];
+      }} else {{
+        for (j = 0; j < {name}_in_size[k]; ++j) in_buf[k][j] = base[k][i * step[k] + j * elem[k]];
+        arg[k] = in_buf[k];
+      }}
+    }}
+    for (k = 0; k < {n_out}; ++k) res[k] = out_elem[k] == 1 ? out[k] + i * out_step[k] : out_buf[k];
+    if ({name}(arg, res, iw, w, 0)) return 1;
+    for (k = 0; k < {n_out}; ++k) {{
+      if (out_elem[k] != 1) {{
+        for (j = 0; j < {name}_out_size[k]; ++j) out[k][i * out_step[k] + j * out_elem[k]] = out_buf[k][j];
+      }}
+    }}
+  }}
+  return 0;
+}}
+"""
+
+
+def _source(functions) -> str:
+    import casadi as ca
+
+    generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
+    for f in functions:
+        generator.add(f)
+    code = generator.dump()
+    for f in functions:
+        sizes_in = [f.nnz_in(k) for k in range(f.n_in())]
+        sizes_out = [f.nnz_out(k) for k in range(f.n_out())]
+        code += _LOOP.format(name=f.name(), sz_arg=max(1, f.sz_arg()), sz_res=max(1, f.sz_res()),
+                             sz_iw=max(1, f.sz_iw()), sz_w=max(1, f.sz_w()), n_in=f.n_in(), n_out=f.n_out(),
+                             in_sizes=", ".join(map(str, sizes_in)), out_sizes=", ".join(map(str, sizes_out)),
+                             max_in=max(sizes_in), max_out=max(sizes_out))
+    return code
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("GRAPHPOSE_CACHE") or Path.home() / ".cache" / "graphpose") / "pf"
+
+
+def _compile(code: str, compiler: str) -> Path:
+    """The shared library of ``code``, compiled once and cached under a hash of source and command."""
+    command = (compiler,) + COMPILER_FLAGS
+    key = hashlib.sha256((platform.node() + " " + " ".join(command) + "\n" + code).encode()).hexdigest()[:20]
+    directory = _cache_dir()
+    library = directory / f"gp_pf_{key}.so"
+    if library.exists():
+        return library
+    directory.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=directory) as work:
+        source = Path(work) / "gp_pf_model.c"
+        source.write_text(code)
+        built = Path(work) / "lib.so"
+        subprocess.run(list(command) + [str(source), "-o", str(built), "-lm"], check=True, capture_output=True)
+        os.replace(built, library)     # atomic: parallel processes may race to build the same file
+    return library
+
+
+class CompiledModel:
+    """The three compiled per-particle functions, looped over a batch in C."""
+
+    def __init__(self, library: Path, functions):
+        self._lib = ctypes.CDLL(str(library))
+        self._n_in = {f.name(): f.n_in() for f in functions}
+        self._n_out = {f.name(): f.n_out() for f in functions}
+        self._loops = {}
+        for name in self._n_in:
+            loop = getattr(self._lib, f"{name}_loop")
+            loop.restype = ctypes.c_int
+            loop.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 6
+            self._loops[name] = loop
+
+    def _call(self, name: str, n: int, inputs, outputs) -> None:
+        """``inputs``/``outputs``: (array, first column) for a per-particle block of an (N, m)
+        array of any memory layout, or a 1-D array shared by every particle."""
+        def spec(a: np.ndarray, column) -> tuple[int, int, int]:
+            if a.dtype != np.float64 or a.strides[-1] % 8 or (a.ndim == 2 and a.shape[0] != n):
+                raise ValueError(f"compiled {name}: bad array argument {a.dtype} {a.shape}")
+            if column is None:                          # shared: contiguous vector
+                if not a.flags.c_contiguous:
+                    raise ValueError(f"compiled {name}: a shared input must be contiguous")
+                return a.ctypes.data, 0, 1
+            return a.ctypes.data + column * a.strides[1], a.strides[0] // 8, a.strides[1] // 8
+
+        def arrays(items):
+            specs = [spec(a, c) for a, c in items]
+            return ((ctypes.c_void_p * len(specs))(*[p for p, _, _ in specs]),
+                    (ctypes.c_longlong * len(specs))(*[s for _, s, _ in specs]),
+                    (ctypes.c_longlong * len(specs))(*[e for _, _, e in specs]))
+
+        if self._loops[name](n, *arrays(inputs), *arrays(outputs)):
+            raise RuntimeError(f"compiled {name} failed")
+
+    def stylus_sum_of_squares(self, trig: np.ndarray, x: np.ndarray, body, robot, measurement) -> np.ndarray:
+        """(N,) sum of squares of the whitened stylus residual. ``trig`` (N, 20): cos then sin
+        of the joint angles; ``x`` (N, 20) the states; float64, any layout."""
+        out = np.empty((len(x), 1))
+        self._call("gp_pf_stylus", len(x), [(trig, 0), (trig, N_JOINTS), (x, N_JOINTS), (body, None),
+                                            (robot, None), (measurement, None)], [(out, 0)])
+        return out[:, 0]
+
+    def keypoint_sum_of_squares(self, trig: np.ndarray, body, camera, pixels, weights) -> np.ndarray:
+        """(N,) sum of squares of the whitened, weighted keypoint residuals."""
+        out = np.empty((len(trig), 1))
+        self._call("gp_pf_keypoints", len(trig), [(trig, 0), (trig, N_JOINTS), (body, None), (camera, None),
+                                                  (pixels, None), (weights, None)], [(out, 0)])
+        return out[:, 0]
+
+    def project(self, trig: np.ndarray, x: np.ndarray, body, robot, measurement):
+        """One manifold step: the new states (N, 20), in ``x``'s memory order, and the sum of
+        squares of the residual left (N,)."""
+        n = len(x)
+        x_new = np.empty((n, 2 * N_JOINTS), order="F" if x.flags.f_contiguous else "C")
+        left = np.empty((n, 1))
+        self._call("gp_pf_project", n, [(x, 0), (trig, 0), (trig, N_JOINTS), (x, N_JOINTS),
+                                        (body, None), (robot, None), (measurement, None)],
+                   [(x_new, 0), (x_new, N_JOINTS), (left, 0)])
+        return x_new, left[:, 0]
+
+
+def compiler() -> str | None:
+    """The C compiler to use (``CC`` or gcc / cc on the path), or None."""
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+@lru_cache(maxsize=None)
+def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
+    cc = compiler()
+    if cc is None:
+        return None
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return None
+    functions = _functions(landmark_indices)
+    try:
+        library = _compile(_source(functions), cc)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return CompiledModel(library, functions)
+
+
+def compiled_model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
+    """The compiled functions for keypoints at these landmark indices, or None when CasADi or a
+    C compiler is missing (the filter then uses numpy)."""
+    return _model(tuple(int(i) for i in landmark_indices))
