@@ -38,7 +38,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from graphpose.joints import JOINTS, N_JOINTS
+from graphpose.joints import JOINTS, N_JOINTS, limit_excess
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import SENSOR_MODES
 from graphpose.rula import ACTION_LEVELS, action_level, score_postures
@@ -479,6 +479,23 @@ def timing_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
                      "median_ms_per_step": float(np.median([1e3 * r.wall_s / r.steps for r in runs])),
                      "real_time_factor": float(sum(r.session_s for r in runs) / wall.sum()) if wall.sum() > 0
                      else float("nan")})
+    return rows
+
+
+def limit_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
+    """Per backend and mode: the share of estimated steps with a joint outside its range of
+    motion and the largest excess (deg), with its joint: the NLP's hard bounds against the soft
+    hinge of the factor graphs and the particle filters' clipping."""
+    rows = []
+    for (b, m, scene), runs in _groups(results).items():
+        if scene != "all":
+            continue
+        excess = np.rad2deg(np.concatenate([limit_excess(r.q) for r in runs]))
+        worst = np.unravel_index(int(np.argmax(excess)), excess.shape)
+        rows.append({"backend": b, "mode": m, "steps": len(excess),
+                     "steps_outside_pct": 100.0 * float(np.mean(np.any(excess > 0, axis=1))),
+                     "max_excess_deg": float(excess.max()),
+                     "worst_joint": JOINTS[worst[1]].name if excess.max() > 0 else ""})
     return rows
 
 

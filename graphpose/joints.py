@@ -149,6 +149,12 @@ def within_limits(q: np.ndarray) -> np.ndarray:
     return np.all((q >= LOWER) & (q <= UPPER), axis=-1)
 
 
+def limit_excess(q: object) -> np.ndarray:
+    """How far each joint angle lies outside its range, rad (0 inside), same shape as ``q``."""
+    q = np.asarray(q, dtype=float)
+    return np.maximum(LOWER - q, 0.0) + np.maximum(q - UPPER, 0.0)
+
+
 def sample_uniform(rng: np.random.Generator, size: int | tuple[int, ...]) -> np.ndarray:
     """Postures drawn uniformly over the box of joint ranges (the paper's initial particles)."""
     shape = (size,) if isinstance(size, int) else tuple(size)

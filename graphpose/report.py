@@ -6,7 +6,7 @@ overwritten). The page references its PNGs by relative path and loads nothing fr
 
 Folder: ``index.html``; ``summary.json`` (command, versions, settings, headline, failed runs);
 ``deviation.csv``, ``rula_agreement.csv``, ``rula_trials.csv``, ``risk.csv``, ``timing.csv``,
-``timing_runs.csv``, ``runs.csv``; ``figures/*.png``.
+``timing_runs.csv``, ``runs.csv``, ``limits.csv``; ``figures/*.png``.
 """
 
 from __future__ import annotations
@@ -277,6 +277,7 @@ _COLUMNS = {
                "reference_level", "estimate_level"],
     "risk": ["backend", "mode", "scene", "steps", "coverage_90_pct", "mean_p_reference_level", "mean_set_size"],
     "timing": ["backend", "mode", "runs", "total_wall_s", "median_wall_s", "median_ms_per_step", "real_time_factor"],
+    "limits": ["backend", "mode", "steps", "steps_outside_pct", "max_excess_deg", "worst_joint"],
     "timing_runs": ["session", "backend", "mode", "status", "wall_s", "steps", "ms_per_step", "session_s",
                     "real_time_factor"],
     "runs": ["session", "subject", "task", "scene", "backend", "mode", "seed", "status", "error"],
@@ -305,9 +306,10 @@ def _write_into(folder: Path, results: Sequence[RunResult], command: str, settin
         tables |= {"headline": cmp.headline(results), "deviation": cmp.deviation_table(results),
                    "rula": cmp.rula_table(results), "trials": cmp.rula_trials(results),
                    "risk": cmp.risk_table(results), "timing": cmp.timing_table(results),
-                   "findings": cmp.findings(results)}
+                   "limits": cmp.limit_table(results), "findings": cmp.findings(results)}
     files = {"deviation": "deviation.csv", "rula": "rula_agreement.csv", "trials": "rula_trials.csv",
-             "risk": "risk.csv", "timing": "timing.csv", "timing_runs": "timing_runs.csv", "runs": "runs.csv"}
+             "risk": "risk.csv", "timing": "timing.csv", "timing_runs": "timing_runs.csv", "runs": "runs.csv",
+             "limits": "limits.csv"}
     for key, name in files.items():
         write_text_atomic(folder / name, _csv(tables.get(key, []), _COLUMNS[key]))
 
@@ -397,6 +399,8 @@ def _page(tables: dict[str, list], figures: list[tuple[str, str, str]], summary:
         "<h2>Timing</h2><p>Wall time of the backend's run (parallel runs share the cores), per step, and the "
         "session's duration over the wall time (above 1: faster than real time).</p>", table("timing"),
         "<h3>Per run</h3>", table("timing_runs"),
+        "<h2>Joint limits</h2><p>Share of estimated steps with a joint outside its range of motion and the largest "
+        "excess: the NLP holds the limits as hard bounds, the factor graphs as a soft hinge.</p>", table("limits"),
         "<h2>Runs</h2>",
         (f"<p class='bad'>{len(failed)} run(s) failed and are left out of every statistic above:</p>"
          if failed else "<p>Every run succeeded.</p>"), table("runs"),

@@ -95,6 +95,8 @@ class NlpConfig:
     from the particle filter)."""
     marginals: bool = True
     """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
+    print_level: int = 0
+    """IPOPT's own iteration log (0: silent, 5: one line per iteration)."""
     mu_init: float = 1e-4
     """Initial barrier parameter: small, because the warm start is already near the optimum and
     the default 0.1 would first push every joint away from its limits."""
@@ -473,7 +475,7 @@ class _Nlp:
         ca = _ca()
         started = time.perf_counter()
         options = {"hess_lag": self.hess_lag, "print_time": False,
-                   "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
+                   "ipopt.print_level": config.print_level, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
                    "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
                    "ipopt.mu_init": config.mu_init, "ipopt.mu_strategy": "adaptive", "error_on_fail": False}
         solver = ca.nlpsol("graphpose_nlp", "ipopt", self.nlp, options)

@@ -166,3 +166,22 @@ def test_a_backend_whose_library_is_missing_is_refused_before_the_runs(study, mo
     assert not (tmp_path / "r").exists()
     assert main(["compare", str(study), "--backends", "smoother-x", "--out", str(tmp_path / "r")]) == 2
     assert f"unknown backend 'smoother-x'; available: {', '.join(registry.BACKENDS)}" in capsys.readouterr().err
+
+
+def test_limit_table_reports_the_share_of_steps_outside_the_range_and_the_largest_excess():
+    from dataclasses import replace
+
+    from graphpose.joints import JOINTS, LOWER, UPPER, limit_excess
+
+    inside = _fake(np.zeros((4, 10)), [3] * 4, [3] * 4, backend="nlp")
+    q = np.tile(0.5 * (LOWER + UPPER), (4, 1))
+    q[1, 6] = UPPER[6] + np.deg2rad(2.0)          # elbow 2 deg beyond its range
+    q[3, 0] = LOWER[0] - np.deg2rad(0.5)
+    outside = replace(_fake(np.zeros((4, 10)), [3] * 4, [3] * 4, backend="smoother"), q=q)
+    assert np.allclose(np.rad2deg(limit_excess(q))[[1, 3], [6, 0]], [2.0, 0.5])
+    rows = {r["backend"]: r for r in cmp.limit_table([replace(inside, q=np.tile(0.5 * (LOWER + UPPER), (4, 1))),
+                                                      outside])}
+    assert rows["nlp"]["steps_outside_pct"] == 0.0 and rows["nlp"]["max_excess_deg"] == 0.0
+    assert rows["smoother"]["steps_outside_pct"] == pytest.approx(50.0)
+    assert rows["smoother"]["max_excess_deg"] == pytest.approx(2.0)
+    assert rows["smoother"]["worst_joint"] == JOINTS[6].name

@@ -1,0 +1,68 @@
+"""Speed of the NLP backend (CasADi + IPOPT), fused, 30 Hz knots, one core.
+
+On a simulated 60 s session (1,800 knots; 12,000 robot samples): the particle filter (the warm
+start, timed as the baseline), the factor-graph smoother from the same start, and the NLP from
+the same start, compiled (JIT, when a C compiler is present) and, with --vm, in CasADi's virtual
+machine; their optimum agreement and deviation from the simulated truth, in the same process.
+
+Run: python bench/bench_nlp.py [--durations 60] [--vm] [--window 60]
+Target (issue 6): the 60 s session solved in under 10 s, with the factor graph's time beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import _timing  # noqa: F401  (one core)
+import numpy as np
+
+from graphpose.metrics import joint_deviation_deg, summarise
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.factor_graph import SmootherConfig, run_smoother
+from solvers.nlp import NlpConfig, run_nlp
+from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+
+
+def _deviation(estimate, truth) -> str:
+    s = summarise(joint_deviation_deg(estimate.t, estimate.q, truth.t, truth.q))
+    return f"{s.median:.2f}/{s.q75:.2f}/{s.whisker:.2f}"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--durations", type=float, nargs="+", default=[60.0])
+    parser.add_argument("--vm", action="store_true", help="also solve in CasADi's virtual machine (no compilation)")
+    parser.add_argument("--window", type=float, default=60.0, help="NLP window, s (sessions longer are windowed)")
+    args = parser.parse_args()
+    for duration in args.durations:
+        sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
+        problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+        start = time.perf_counter()
+        pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
+        pf_s = time.perf_counter() - start
+        start = time.perf_counter()
+        fg = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0, initial=pf)
+        fg_s = time.perf_counter() - start
+        print(f"{duration:.0f} s session, {fg.diagnostics['knots']} knots, {len(sim.session.robot.t)} robot samples: "
+              f"particle filter {pf_s:.1f} s | factor graph {fg_s:.2f} s ({fg.diagnostics['iterations']} LM steps), "
+              f"deviation median/q75/whisker PF {_deviation(pf, sim.truth)}, FG {_deviation(fg, sim.truth)} deg",
+              flush=True)
+        variants = [("compiled", "auto")] + ([("virtual machine", "none")] if args.vm else [])
+        for label, compile in variants:
+            start = time.perf_counter()
+            est = run_nlp(sim.session, problem, NlpConfig(compile=compile, marginals=False, window_s=args.window),
+                          0, initial=pf)
+            total = time.perf_counter() - start
+            d = est.diagnostics
+            windows = d["windows"]
+            print(f"  NLP {label:>15}: {total:6.2f} s = {total / fg_s:4.1f}x the factor graph (trace+compile "
+                  f"{d['trace_compile_s']:.2f}, build {d['build_s']:.2f}, IPOPT {d['solve_s']:.2f} s; "
+                  f"{len(windows)} window(s), {d['iterations']} iterations, {d['status']}; compiled "
+                  f"{windows[0]['compiled']}) | max |NLP - FG| {np.rad2deg(np.max(np.abs(est.q - fg.q))):.3f} deg, "
+                  f"deviation {_deviation(est, sim.truth)} deg", flush=True)
+
+
+if __name__ == "__main__":
+    main()
