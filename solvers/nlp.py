@@ -82,7 +82,7 @@ class NlpConfig:
     overlap_s: float = 4.0
     """Margin on each side of a window's core, s; its knots are solved but not kept."""
     max_iterations: int = 200
-    tolerance: float = 1e-8
+    tolerance: float = 1e-6
     """IPOPT's ``tol`` (scaled NLP error)."""
     linear_solver: Literal["mumps", "spral"] = "mumps"
     """IPOPT's sparse symmetric solver (the HSL solvers are not shipped with CasADi's IPOPT)."""
@@ -157,11 +157,11 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
     lengths = ca.SX.sym("lengths", len(SEGMENTS))
 
-    def factor(name, data, value, uses_lengths, weights=None):
+    def factor(name, data, value, uses_lengths, row_weights=None):
         wrt = ca.vertcat(xa, xb, lengths) if uses_lengths and estimate_lengths else ca.vertcat(xa, xb)
         J = ca.densify(ca.jacobian(value, wrt))
-        if weights is not None:
-            J = ca.mtimes(ca.diag(weights), J)
+        if row_weights is not None:
+            J = ca.mtimes(row_weights, J)
         inputs, names = [xa, xb, lengths, data], ["xa", "xb", "lengths", "data"]
         return _FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
                            ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
@@ -185,10 +185,34 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
         x = _interpolated_state(ca, xa, xb, data[:8])
         keypoint = symbolic.keypoint_residual_function(problem.body, problem.keypoints)
         value = keypoint(x[:N_JOINTS], lengths, data[8:8 + 2 * K], data[8 + 2 * K:])
-        _, irls = _robust_terms(ca, robust, value[0::2] ** 2 + value[1::2] ** 2, robust_scale)
-        weights = None if irls is None else ca.kron(ca.sqrt(irls), ca.DM.ones(2, 1))
-        types["keypoint"] = factor("keypoint", data, value, True, weights)
+        types["keypoint"] = factor("keypoint", data, value, True, _robust_row_weights(ca, value, robust, robust_scale))
     return types
+
+
+def _robust_row_weights(ca, value, kind: str, c: float):
+    """``A`` (2K x 2K, block diagonal) with ``A^T A`` the robust loss's Hessian with respect to
+    each keypoint's 2-vector ``r``, clipped to be positive semi-definite:
+    ``rho'' = w I + 2 w'(s^2) r r^T`` (``w`` the IRLS weight), i.e. ``w`` across ``r`` and
+    ``max(w + 2 w' s^2, 0)`` along it (Triggs et al. 2000, as Ceres corrects robust losses).
+    Plain IRLS (``w I``) overstates the curvature along the residual of a down-weighted
+    keypoint, which made IPOPT's last iterations converge only linearly. None for no loss."""
+    if kind == "none":
+        return None
+    s2 = ca.SX.sym("s2")
+    _, w = _robust_terms(ca, kind, s2, c)
+    weight = ca.Function("weight", [s2], [w, ca.gradient(w, s2)])
+    blocks = []
+    for k in range(value.numel() // 2):
+        r = value[2 * k:2 * k + 2]
+        norm2 = ca.sumsqr(r)
+        w_k, dw_k = weight(norm2)
+        along = ca.sqrt(ca.fmax(w_k + 2 * dw_k * norm2, 0.0))
+        u = r / ca.sqrt(norm2 + 1e-300)
+        P = ca.mtimes(u, u.T)
+        # At r = 0 (a missing keypoint, or an exact fit) the direction is undefined: w I there.
+        blocks.append(ca.if_else(norm2 > 1e-24, ca.sqrt(w_k) * (ca.DM.eye(2) - P) + along * P,
+                                 ca.sqrt(w_k) * ca.DM.eye(2)))
+    return ca.diagcat(*blocks)
 
 
 def _robust_terms(ca, kind: str, s2, c: float):
