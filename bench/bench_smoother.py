@@ -4,7 +4,7 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 (1,800 knots) and 5 min (9,000 knots), with the particle filter's own time in the same run as
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
-Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--reference] [--band N]
+Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--reference] [--unrefined] [--band N]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
 """
@@ -24,53 +24,80 @@ from solvers.factor_graph import SmootherConfig, run_smoother
 from solvers.fixed_lag import FixedLagConfig, replay
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
-
-REFERENCE = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7)
+REFERENCE = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7,
+                           refine_start=None)
 """The first implementation (commit 418c942)."""
+
+
+PHASES = (("build", "build_s"), ("refine", "refine_s"), ("evaluate", "evaluate_s"), ("assemble", "assemble_s"),
+          ("solve", "solve_s"), ("marginals", "marginals_s"))
+"""Phases of the batch smoother (diagnostics keys): problem building and attachment, the
+knot-by-knot refinement of the start, residual and Jacobian evaluation, normal-equation
+assembly, block cyclic reduction, gtsam.Marginals."""
+
+
+def _phases(d: dict, lm_s: float) -> dict:
+    out = {name: d.get(key, 0.0) for name, key in PHASES}
+    out["LM"] = lm_s
+    out["iterations"] = d["iterations"]
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--durations", type=float, nargs="+", default=[60.0, 300.0])
-    parser.add_argument("--online", type=float, default=20.0, help="session length for the fixed-lag run, s")
+    parser.add_argument("--durations", type=float, nargs="*", default=[60.0, 300.0])
+    parser.add_argument("--online", type=float, default=20.0, help="session length for the fixed-lag run, s (0: none)")
     parser.add_argument("--reference", action="store_true",
                         help="also run the first implementation (GTSAM elimination, tenfold damping) and compare")
+    parser.add_argument("--unrefined", action="store_true",
+                        help="also run LM from the particle filter's estimate itself (no knot-by-knot refinement)")
     parser.add_argument("--band", type=int, default=None, help="fixed-lag relinearize_band (default: none)")
     args = parser.parse_args()
-    batch = {}
+    batch: dict[tuple[str, float], dict] = {}
     for duration in args.durations:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         start = time.perf_counter()
         pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
         pf_s = time.perf_counter() - start
-        start = time.perf_counter()
-        est = run_smoother(sim.session, problem, SmootherConfig(), 0, initial=pf)
-        total = time.perf_counter() - start
-        d = est.diagnostics
-        lm = total - d.get("marginals_s", 0.0)
-        batch[duration] = lm
         dev_pf = summarise(joint_deviation_deg(pf.t, pf.q, sim.truth.t, sim.truth.q))
-        dev = summarise(joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q))
-        if args.reference:
+        print(f"{duration:6.0f} s: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/{dev_pf.q75:.1f}/"
+              f"{dev_pf.whisker:.1f} deg", flush=True)
+        variants = [("smoother", SmootherConfig())] + ([("unrefined", SmootherConfig(refine_start=None))]
+                                                       if args.unrefined else [])
+        for name, config in variants:
             start = time.perf_counter()
-            ref = run_smoother(sim.session, problem, REFERENCE, 0, initial=pf)
-            r = ref.diagnostics
-            ref_lm = time.perf_counter() - start - r.get("marginals_s", 0.0)
-            print(f"{duration:6.0f} s reference: LM {ref_lm:6.2f} s ({r['iterations']} iterations, {r['stop_reason']}), "
-                  f"final cost {r['final_cost']:.6f} against {d['final_cost']:.6f}; |dq| max "
-                  f"{np.rad2deg(np.max(np.abs(est.q - ref.q))):.4f} deg = {np.max(np.abs(est.q - ref.q) / ref.q_std):.4f} "
-                  f"sigma, q_std max relative difference {np.max(np.abs(est.q_std - ref.q_std) / ref.q_std):.1e}",
-                  flush=True)
-        print(f"{duration:6.0f} s, {d['knots']} knots: PF {pf_s:6.1f} s | smoother LM {lm:6.2f} s "
-              f"({d['iterations']} iterations, {d['accepted']} accepted, {d['stop_reason']}; evaluate "
-              f"{d['evaluate_s']:.2f}, assemble {d['assemble_s']:.2f}, solve {d['solve_s']:.2f} s), marginals "
-              f"{d['marginals_s']:.2f} s = {1e3 * d['marginals_s'] / d['knots']:.3f} ms/knot | deviation median/q75/"
-              f"whisker PF {dev_pf.median:.1f}/{dev_pf.q75:.1f}/{dev_pf.whisker:.1f}, smoother "
-              f"{dev.median:.1f}/{dev.q75:.1f}/{dev.whisker:.1f} deg", flush=True)
-    if len(batch) >= 2:
-        a, b = sorted(batch)[:2]
-        print(f"cost ratio {b:.0f} s / {a:.0f} s: {batch[b] / batch[a]:.2f} (duration ratio {b / a:.1f})")
+            est = run_smoother(sim.session, problem, config, 0, initial=pf)
+            total = time.perf_counter() - start
+            d = est.diagnostics
+            lm = total - d.get("marginals_s", 0.0)
+            batch[name, duration] = _phases(d, lm) | {"knots": d["knots"], "pf": pf_s}
+            dev = summarise(joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q))
+            print(f"{duration:6.0f} s, {d['knots']} knots, {name}: {lm:6.2f} s without marginals = {pf_s / lm:.0f}x "
+                  f"faster than the PF ({d['iterations']} iterations, {d['accepted']} accepted, {d['stop_reason']}; "
+                  f"build {d['build_s']:.2f}, refine {d.get('refine_s', 0.0):.2f}, evaluate {d['evaluate_s']:.2f}, "
+                  f"assemble {d['assemble_s']:.2f}, solve {d['solve_s']:.2f} s), marginals {d['marginals_s']:.2f} s = "
+                  f"{1e3 * d['marginals_s'] / d['knots']:.3f} ms/knot | final cost {d['final_cost']:.2f} | deviation "
+                  f"median/q75/whisker {dev.median:.1f}/{dev.q75:.1f}/{dev.whisker:.1f} deg", flush=True)
+            if args.reference and name == "smoother":
+                start = time.perf_counter()
+                ref = run_smoother(sim.session, problem, REFERENCE, 0, initial=pf)
+                r = ref.diagnostics
+                ref_lm = time.perf_counter() - start - r.get("marginals_s", 0.0)
+                print(f"{duration:6.0f} s reference: LM {ref_lm:6.2f} s ({r['iterations']} iterations, "
+                      f"{r['stop_reason']}), final cost {r['final_cost']:.6f} against {d['final_cost']:.6f}; |dq| max "
+                      f"{np.rad2deg(np.max(np.abs(est.q - ref.q))):.4f} deg", flush=True)
+    durations = sorted({d for _, d in batch})
+    if len(durations) >= 2:
+        a, b = durations[:2]
+        for name in dict.fromkeys(n for n, _ in batch):
+            A, B = batch[name, a], batch[name, b]
+            print(f"{name}: {b:.0f} s / {a:.0f} s (duration ratio {b / a:.1f}, knots {B['knots'] / A['knots']:.2f}): "
+                  + ", ".join(f"{k} {B[k]:.2f}/{A[k]:.2f} s = {B[k] / A[k]:.2f}" if A[k] > 0 else f"{k} -"
+                              for k in ("LM", "build", "refine", "evaluate", "assemble", "solve", "marginals"))
+                  + f"; iterations {B['iterations']}/{A['iterations']}; PF {B['pf'] / A['pf']:.2f}", flush=True)
+            print(f"{name}: cost ratio {b:.0f} s / {a:.0f} s: {B['LM'] / A['LM']:.2f} (target < 5.5; "
+                  f"per iteration {(B['LM'] / B['iterations']) / (A['LM'] / A['iterations']):.2f})", flush=True)
     if args.online > 0:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=args.online))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

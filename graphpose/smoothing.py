@@ -325,6 +325,33 @@ class SmoothingProblem:
     def n_knots(self) -> int:
         return len(self.knots)
 
+    def segment(self, first: int, stop: int) -> "SmoothingProblem":
+        """The problem of knots ``first .. stop - 1`` alone: the observations attached to its
+        intervals (an observation on a knot shared with a neighbouring segment stays with the
+        interval it was attached to), the first knot's prior only if ``first`` is 0."""
+        T = self.n_knots
+        if not 0 <= first < stop - 1 < T:
+            raise ValueError(f"segment [{first}, {stop}) of {T} knots: need 0 <= first and first + 2 <= stop <= {T}")
+
+        def cut(att: Attachment | None) -> tuple[np.ndarray | None, Attachment | None]:
+            if att is None:
+                return None, None
+            keep = (att.interval >= first) & (att.interval < stop - 1)
+            return keep, Attachment(att.interval[keep] - first, att.lam[keep], att.psi[keep])
+
+        keep_r, robot_att = cut(self.robot_attachment)
+        keep_c, camera_att = cut(self.camera_attachment)
+        keep_l, linear_att = cut(self.linear_attachment)
+        robot = None if keep_r is None else StylusMeasurement(*(f[keep_r] for f in self.robot))
+        linear = None if keep_l is None else LinearObservations(self.linear.t[keep_l], self.linear.y[keep_l],
+                                                                self.linear.H, self.linear.std)
+        prior = first == 0 and self.prior_mean is not None
+        return SmoothingProblem(self.problem, self.knots[first:stop], robot, robot_att,
+                                None if keep_c is None else self.pixels[keep_c],
+                                None if keep_c is None else self.confidence[keep_c], camera_att, self.config,
+                                self.prior_mean if prior else None, self.prior_sqrt_information if prior else None,
+                                linear, linear_att)
+
     def evaluate(self, X: np.ndarray, jacobians: bool = True) -> Evaluation:
         """Every residual (and its Jacobians on the knots) at the knot states ``X`` (T, 20)."""
         X = np.asarray(X, dtype=float)

@@ -21,8 +21,12 @@ copies the ``Values`` into every callback, see /work/shared/MEASUREMENTS.md) and
 Uncertainty: ``gtsam.Marginals`` of the undamped Gauss-Newton graph at the optimum gives each
 knot's 20x20 covariance; ``Estimate.q_std`` holds the joint angles' deviations.
 
-Initialiser: the particle filter's estimate (its posterior mean, interpolated onto the knots,
-velocities by finite differences), see :func:`run_smoother`.
+Initialiser: the particle filter's estimate (its posterior mean, interpolated onto the knots),
+refined knot by knot (:mod:`solvers.knot_init`: stylus pose, keypoints and limits per knot,
+batched, then a running median; velocities by finite differences), see :func:`run_smoother`.
+Why: the filter loses the directions the robot does not see on long sessions (40-55 deg off
+after 30 s on the 5-minute bench session), and LM's iteration count grew with that share of
+the session (13 at 60 s, 26 at 5 min); from the refined start it is 8-9 at both.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ from graphpose.smoothing import (
     SmoothingProblem,
     initial_trajectory,
 )
+from solvers.knot_init import KnotRefinement, refine_knots
 
 
 def _gtsam():
@@ -83,6 +88,11 @@ class SmootherConfig:
     """``"nielsen"``: lambda scaled by ``max(min_lambda_factor, 1 - (2 rho - 1)^3)`` after an accepted step
     (``rho``: actual over predicted decrease), by ``nu`` (doubling) after a rejected one;
     ``"tenfold"``: lambda / 10 on acceptance, x 10 on rejection."""
+
+    refine_start: KnotRefinement | None = field(default_factory=KnotRefinement)
+    """Refine the start knot by knot before LM (:mod:`solvers.knot_init`); None: start from the
+    given estimate itself. From the particle filter's estimate this took the iterations from
+    13 (60 s) and 26 (5 min) to 8 and 9 on the bench sessions."""
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -419,6 +429,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
     """
     started = time.perf_counter()
     sp = SmoothingProblem.from_session(session, problem, config.smoothing)
+    build_s = time.perf_counter() - started
     pf_s = 0.0
     if initial is None:
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
@@ -429,8 +440,14 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         pf_s = time.perf_counter() - pf_start
     start_q = initial.mean if initial.mean is not None else initial.q
     X0 = initial_trajectory(sp.knots, initial.t, start_q)
+    refinement = {}
+    if config.refine_start is not None:
+        start = time.perf_counter()
+        X0, refinement = refine_knots(sp, X0, config.refine_start)
+        refinement["refine_s"] = time.perf_counter() - start
     sp = sp.with_prior(X0[0])
     X, P, diagnostics = smooth(sp, X0, config)
+    diagnostics |= refinement | {"build_s": build_s}
     if progress is not None:
         progress(1.0)
     q_std = None if P is None else np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))

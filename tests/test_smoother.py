@@ -22,8 +22,15 @@ from graphpose.motion import STATE_SIZE, MotionModel
 from graphpose.observations import KeypointSensor, StylusMeasurement, StylusSensor
 from graphpose.problem import Problem
 from graphpose.simulate import SimulationSettings, default_camera, robot_base
-from graphpose.smoothing import (LinearObservations, SmoothingConfig, SmoothingProblem, attach, interpolate,
-                                 interpolation_coefficients, robust_loss)
+from graphpose.smoothing import (
+    LinearObservations,
+    SmoothingConfig,
+    SmoothingProblem,
+    attach,
+    interpolate,
+    interpolation_coefficients,
+    robust_loss,
+)
 from solvers.factor_graph import SmootherConfig, _Assembler, smooth
 
 Q_WORK = np.deg2rad([5, 0, 0, 20, 35, 10, 80, 0, 5, -5])
@@ -315,8 +322,11 @@ def test_fast_lm_reaches_the_optimum_of_the_first_implementation():
     truth = sim.truth
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     start = Estimate(truth.t, truth.q + np.deg2rad(8.0), np.zeros_like(truth.q), backend="start")
-    reference = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7)
-    old, new = (run_smoother(sim.session, problem, c, initial=start) for c in (reference, SmootherConfig()))
+    # The same start for both (no knot-by-knot refinement): this compares the two LMs.
+    reference = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7,
+                               refine_start=None)
+    old, new = (run_smoother(sim.session, problem, c, initial=start)
+                for c in (reference, SmootherConfig(refine_start=None)))
     assert old.diagnostics["converged"] and new.diagnostics["converged"]
     assert new.diagnostics["final_cost"] == pytest.approx(old.diagnostics["final_cost"], rel=1e-6)
     # Both stop within their tolerances of the optimum: well inside its deviations (0.006 here).
@@ -344,7 +354,11 @@ def test_camera_only_marginals_survive_the_unobserved_wrist():
     IndeterminateSystemException in the marginals, since no factor observes the wrist there."""
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
-    from solvers.factor_graph import UNOBSERVED_REGULARISATION, SmootherConfig, run_smoother
+    from solvers.factor_graph import (
+        UNOBSERVED_REGULARISATION,
+        SmootherConfig,
+        run_smoother,
+    )
 
     session = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0)).session   # singular at 6 s
     estimate = run_smoother(session, problem_for_session(session, "camera", keypoint_std_px=(10.0,) * 5),
@@ -354,3 +368,22 @@ def test_camera_only_marginals_survive_the_unobserved_wrist():
     observed = [0, 3, 4, 6]
     assert np.median(estimate.q_std[:, wrist]) > 10 * np.median(estimate.q_std[:, observed])
     assert estimate.diagnostics["marginals_regularised"] == UNOBSERVED_REGULARISATION
+
+
+def test_a_segment_holds_its_intervals_observations(rng):
+    sp, X_true = _model_session(rng, duration=0.5)
+    sp = sp.with_prior(X_true[0])
+    X = X_true + rng.normal(0, 0.02, X_true.shape)
+    whole = sp.evaluate(X)
+    a, b = 4, 11
+    for first, stop in ((0, a + 1), (a, b), (b - 1, sp.n_knots)):
+        part = sp.segment(first, stop).evaluate(X[first:stop])
+        assert (part.prior @ part.prior > 0) == (first == 0)
+        for w, p in zip(whole.binary, part.binary):
+            mine = (w.interval >= first) & (w.interval < stop - 1)
+            assert np.array_equal(w.interval[mine] - first, p.interval)
+            assert np.allclose(w.value[mine], p.value, atol=1e-12)
+            assert np.allclose(w.d_k[mine], p.d_k, atol=1e-12) and np.allclose(w.d_k1[mine], p.d_k1, atol=1e-12)
+        assert np.allclose(part.limit, whole.limit[first:stop])
+    with pytest.raises(ValueError, match="segment"):
+        sp.segment(3, 4)
