@@ -17,6 +17,7 @@ before that are reported from the particle filter.
 
 from __future__ import annotations
 
+import bisect
 import time
 from dataclasses import asdict, dataclass, field
 from typing import NamedTuple
@@ -29,6 +30,7 @@ from graphpose.motion import STATE_SIZE
 from graphpose.observations import STYLUS_RESIDUAL_SIZE, StylusMeasurement
 from graphpose.problem import Problem
 from graphpose.smoothing import (
+    Attachment,
     LinearObservations,
     SmoothingConfig,
     SmoothingProblem,
@@ -45,7 +47,9 @@ class FixedLagConfig:
     """Window length, s."""
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
     relinearize_threshold: float = 0.05
-    """iSAM2 relinearises a knot whose update exceeds this (rad, rad/s)."""
+    """iSAM2 relinearises a knot whose joint angles' update exceeds this (rad) ..."""
+    relinearize_threshold_velocity: float | None = None
+    """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``)."""
     extra_iterations: int = 0
     """Further iSAM2 iterations after each new frame."""
     warmup_s: float = 0.5
@@ -63,6 +67,8 @@ class FixedLagConfig:
             raise ValueError(f"lag_s must be positive, got {self.lag_s}")
         if not self.relinearize_threshold > 0:
             raise ValueError(f"relinearize_threshold must be positive, got {self.relinearize_threshold}")
+        if self.relinearize_threshold_velocity is not None and not self.relinearize_threshold_velocity > 0:
+            raise ValueError(f"relinearize_threshold_velocity must be positive, got {self.relinearize_threshold_velocity}")
         if self.extra_iterations < 0:
             raise ValueError(f"extra_iterations must be non-negative, got {self.extra_iterations}")
         if self.warmup_s < 0:
@@ -86,28 +92,144 @@ class FixedLagState(NamedTuple):
 
 
 class _IntervalFactor:
-    """The residuals of one knot interval as a CustomFactor error function."""
+    """The residuals of one knot interval as a CustomFactor error function.
 
-    def __init__(self, sp: SmoothingProblem):
-        self.sp = sp
+    Its linearisations come from the smoother's :class:`_WindowLinearisation`: a call at the
+    point of its last linearisation returns that one; any other call linearises every window
+    interval whose point changed at once (one batched evaluation), which is what iSAM2 asks
+    next (it relinearises all factors of the relinearised knots on one ``Values``)."""
+
+    def __init__(self, sp: SmoothingProblem, k: int, window: "_WindowLinearisation | None" = None):
+        self.sp, self.k, self.window = sp, k, window
         self.linearisation: tuple | None = None
-        """(X (2, 20), H_k, H_k1, error) of the last call with Jacobians."""
+        """(X (2, 20), H_k, H_k1, error) of the last linearisation."""
 
     def __call__(self, this, values, H):
         keys = this.keys()
         X = np.stack([values.atVector(keys[0]), values.atVector(keys[1])])
-        ev = self.sp.evaluate(X, jacobians=True)
-        A, rhs, _ = _Assembler.rows(ev)
-        n = N_JOINTS
-        error = np.concatenate([-rhs, ev.limit[1]])
+        lin = self.linearisation
+        if lin is None or not np.array_equal(lin[0], X):
+            if self.window is not None:
+                self.window.linearise(values, self)
+            else:
+                self.linearisation = _linearise_interval(self.sp, X)
+            lin = self.linearisation
         if H is not None:
-            L = np.zeros((n, STATE_SIZE))
-            L[np.arange(n), np.arange(n)] = ev.limit_d[1]
-            H0 = np.vstack([A[:, :STATE_SIZE], np.zeros((n, STATE_SIZE))])
-            H1 = np.vstack([A[:, STATE_SIZE:], L])
-            H[0], H[1] = H0, H1
-            self.linearisation = (X, H0, H1, error)
-        return error
+            H[0], H[1] = lin[1], lin[2]
+        return lin[3]
+
+
+def _interval_rows(ev, i: int, A: np.ndarray, rhs: np.ndarray, bounds: np.ndarray) -> tuple:
+    """(H_k, H_k1, error) of interval ``i`` of an evaluation (its binary rows, then the limit
+    hinge of its later knot)."""
+    n = N_JOINTS
+    rows = slice(bounds[i], bounds[i + 1])
+    L = np.zeros((n, STATE_SIZE))
+    L[np.arange(n), np.arange(n)] = ev.limit_d[i + 1]
+    H0 = np.vstack([A[rows, :STATE_SIZE], np.zeros((n, STATE_SIZE))])
+    H1 = np.vstack([A[rows, STATE_SIZE:], L])
+    return H0, H1, np.concatenate([-rhs[rows], ev.limit[i + 1]])
+
+
+def _linearise_interval(sp: SmoothingProblem, X: np.ndarray) -> tuple:
+    """(X, H_k, H_k1, error) of a one-interval problem at ``X`` (2, 20)."""
+    ev = sp.evaluate(X, jacobians=True)
+    A, rhs, bounds = _Assembler.rows(ev)
+    bounds = np.r_[bounds[:1], len(rhs)]
+    return (X, *_interval_rows(ev, 0, A, rhs, bounds))
+
+
+class _WindowLinearisation:
+    """Every window interval linearised together: one batched evaluation of the shared
+    residuals per iSAM2 linearisation pass instead of one Python callback evaluation per factor
+    (whose cost is mostly the residuals' fixed overhead, ~2 ms each on 7 robot samples)."""
+
+    def __init__(self):
+        self.factors: dict[int, _IntervalFactor] = {}
+        """Interval factors by their later knot."""
+        self.evaluations = 0
+        """Batched evaluations so far."""
+        self.linearised = 0
+        """Interval linearisations so far."""
+
+    def add(self, factor: _IntervalFactor) -> None:
+        self.factors[factor.k] = factor
+
+    def drop_before(self, oldest: int) -> None:
+        """Forget the intervals of marginalised knots."""
+        for k in [k for k in self.factors if k - 1 < oldest]:
+            del self.factors[k]
+
+    def linearise(self, values, requested: _IntervalFactor) -> None:
+        """Linearise ``requested`` and every other interval whose knots in ``values`` moved."""
+        states: dict[int, np.ndarray] = {}
+
+        def state(j: int) -> np.ndarray | None:
+            if j not in states:
+                states[j] = values.atVector(j) if values.exists(j) else None
+            return states[j]
+
+        stale = []
+        for k, f in self.factors.items():
+            a, b = state(k - 1), state(k)
+            if a is None or b is None:
+                continue
+            lin = f.linearisation
+            if f is requested or lin is None or not (np.array_equal(lin[0][0], a) and np.array_equal(lin[0][1], b)):
+                stale.append(f)
+        if requested not in stale:   # its keys are not both in values: cannot happen inside iSAM2
+            stale.append(requested)
+        batchable = [f for f in stale if state(f.k - 1) is not None and state(f.k) is not None
+                     and f.sp.linear_attachment is None]
+        for f in stale:
+            if f not in batchable:
+                keys = (f.k - 1, f.k)
+                f.linearisation = _linearise_interval(f.sp, np.stack([values.atVector(j) for j in keys]))
+                self.linearised += 1
+        if not batchable:
+            return
+        batchable.sort(key=lambda f: f.k)
+        first, last = batchable[0].k - 1, batchable[-1].k
+        X = np.stack([state(j) for j in range(first, last + 1)])
+        sp = _combined_problem([f.sp for f in batchable], [f.k - 1 - first for f in batchable], X.shape[0])
+        ev = sp.evaluate(X, jacobians=True)
+        A, rhs, bounds = _Assembler.rows(ev)
+        bounds = np.r_[bounds, len(rhs)]
+        for f in batchable:
+            i = f.k - 1 - first
+            f.linearisation = (X[i:i + 2].copy(), *_interval_rows(ev, i, A, rhs, bounds))
+        self.evaluations += 1
+        self.linearised += len(batchable)
+
+
+def _combined_problem(parts: list[SmoothingProblem], at: list[int], n_knots: int) -> SmoothingProblem:
+    """One problem over ``n_knots`` knots holding the observations of the one-interval problems
+    ``parts``, part ``p`` on interval ``at[p]`` (the knot times of the others are placeholders:
+    only the motion residual uses them, and only the parts' intervals are read)."""
+    first = parts[0]
+    knots = np.zeros(n_knots)
+    dts = np.full(n_knots - 1, np.nan)
+    for p, i in zip(parts, at):
+        dts[i] = p.knots[1] - p.knots[0]
+    dts[np.isnan(dts)] = np.nanmax(dts)
+    knots[1:] = np.cumsum(dts)
+
+    def shifted(atts: list, keep: list[int]):
+        return Attachment(np.concatenate([np.full(len(a.interval), at[p]) for p, a in zip(keep, atts)]),
+                          np.concatenate([a.lam for a in atts]), np.concatenate([a.psi for a in atts]))
+
+    robot = [p for p, sp in enumerate(parts) if sp.robot_attachment is not None]
+    camera = [p for p, sp in enumerate(parts) if sp.camera_attachment is not None]
+    sp = SmoothingProblem(first.problem, knots, None, None, None, None, None, first.config)
+    if robot:
+        object.__setattr__(sp, "robot", StylusMeasurement(*(np.concatenate([getattr(parts[p].robot, f) for p in robot])
+                                                            for f in StylusMeasurement._fields)))
+        object.__setattr__(sp, "robot_attachment", shifted([parts[p].robot_attachment for p in robot], robot))
+    if camera:
+        object.__setattr__(sp, "pixels", np.concatenate([parts[p].pixels for p in camera]))
+        object.__setattr__(sp, "confidence", np.concatenate([parts[p].confidence for p in camera]))
+        object.__setattr__(sp, "camera_attachment", shifted([parts[p].camera_attachment for p in camera], camera))
+    return sp
 
 
 def _residual_rows(sp: SmoothingProblem) -> int:
@@ -137,7 +259,13 @@ class FixedLagSmoother:
         if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be a finite state of shape ({STATE_SIZE},)")
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(config.relinearize_threshold)
+        if config.relinearize_threshold_velocity is None:
+            params.setRelinearizeThreshold(config.relinearize_threshold)
+        else:   # one threshold per state entry, for the keys of symbol 0 (plain integer keys)
+            thresholds = gtsam.ISAM2ThresholdMap()
+            thresholds.insert(("\x00", np.r_[np.full(N_JOINTS, config.relinearize_threshold),
+                                              np.full(N_JOINTS, config.relinearize_threshold_velocity)]))
+            params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = 1
         self.smoother = gtsam.IncrementalFixedLagSmoother(config.lag_s, params)
         self.t = [float(t0)]
@@ -149,6 +277,8 @@ class FixedLagSmoother:
         graph.add(gtsam.PriorFactorVector(0, x0, noise))
         values.insert(0, x0)
         self.smoother.update(graph, values, {0: float(t0)})
+        self._window = _WindowLinearisation()
+        self._oldest = 0
         self._band: list[tuple[int, _IntervalFactor, int]] = []
         """(knot, factor, iSAM2 factor index) of the nonlinear interval factors, oldest first."""
         self._robot_t: list[float] = []
@@ -198,7 +328,8 @@ class FixedLagSmoother:
         gtsam = self.gtsam
         t, k = float(sp.knots[1]), len(self.t)
         rows = _residual_rows(sp)
-        interval = _IntervalFactor(sp)
+        interval = _IntervalFactor(sp, k, self._window)
+        self._window.add(interval)
         factor = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows + N_JOINTS), [k - 1, k], interval)
         guess = self.problem.motion.transition(t - self.t[-1]) @ self.x[k - 1]
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -211,11 +342,14 @@ class FixedLagSmoother:
         for _ in range(self.config.extra_iterations):
             self.smoother.update()
         estimate = self.smoother.calculateEstimate()
-        window = [j for j in range(k, -1, -1) if estimate.exists(j)]
+        while not estimate.exists(self._oldest):   # the window's knots: self._oldest .. k
+            self._oldest += 1
+        window = range(k, self._oldest - 1, -1)
         for j in window:
             self.x[j] = estimate.atVector(j)
         for j in [j for j in self.x if j < window[-1] - 1]:
             del self.x[j]
+        self._window.drop_before(window[-1])
         lag = window[-1]
         self.update_times.append(time.perf_counter() - self._start)
         x, xl = self.x[k], self.x[lag]
@@ -251,7 +385,8 @@ class FixedLagSmoother:
         u = np.array(self.update_times) * 1e3
         return {"updates": len(u), "update_ms_median": float(np.median(u)) if len(u) else None,
                 "update_ms_p95": float(np.percentile(u, 95)) if len(u) else None,
-                "update_ms_max": float(u.max()) if len(u) else None}
+                "update_ms_max": float(u.max()) if len(u) else None,
+                "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised}
 
 
 def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,
@@ -289,7 +424,7 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
         s = fls.update_camera(t, camera.pixels[i], camera.confidence[i])
         frame_of_knot[len(fls.t) - 1] = i
         q_f[i], v_f[i] = s.q, s.qdot
-        lag = int(np.searchsorted(fls.t, s.t_lag))
+        lag = bisect.bisect_left(fls.t, s.t_lag)
         q_l[frame_of_knot[lag]], v_l[frame_of_knot[lag]] = s.q_lag, s.qdot_lag
         if progress is not None and step % 200 == 0:
             progress(step / len(times))

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_smoother import _linear_case, _rts
 
 from graphpose.joints import N_JOINTS
 from graphpose.motion import STATE_SIZE
 from graphpose.smoothing import LinearObservations, SmoothingProblem
 from solvers.fixed_lag import FixedLagConfig, FixedLagSmoother, replay
-from test_smoother import _linear_case, _rts
 
 
 @pytest.mark.parametrize("band", [None, 1])
@@ -76,3 +76,42 @@ def test_online_errors():
         fls.update_linear(0.5, LinearObservations(np.zeros(0), np.zeros((0, N_JOINTS)), obs.H, obs.std))
     with pytest.raises(ValueError, match="x0"):
         FixedLagSmoother(problem, FixedLagConfig(), 0.0, np.zeros(3))
+
+
+def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch):
+    """Every window interval whose knots moved is linearised in one batched evaluation per
+    update; the estimates equal those of one evaluation per factor callback."""
+    import solvers.fixed_lag as fixed_lag
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, relinearize_threshold=0.005)
+    batched, batched_f = replay(sim.session, problem, config)
+    d = batched.diagnostics
+    assert d["batched_evaluations"] <= d["updates"] + 1
+    assert d["interval_linearisations"] > 2 * d["batched_evaluations"]   # several intervals per evaluation
+    original = fixed_lag._IntervalFactor.__init__
+    monkeypatch.setattr(fixed_lag._IntervalFactor, "__init__",
+                        lambda self, sp, k, window=None: original(self, sp, k, None))
+    single, single_f = replay(sim.session, problem, config)
+    assert single.diagnostics["batched_evaluations"] == 0
+    assert np.max(np.abs(batched.q - single.q)) < 1e-9
+    assert np.max(np.abs(batched_f.q - single_f.q)) < 1e-9
+
+
+def test_velocity_relinearisation_threshold(rng):
+    with pytest.raises(ValueError, match="relinearize_threshold_velocity"):
+        FixedLagConfig(relinearize_threshold_velocity=0.0)
+    knots, motion, obs, m0, P0 = _linear_case(rng, T=12)
+    keep = obs.t > knots[0]
+    obs = LinearObservations(obs.t[keep], obs.y[keep], obs.H, obs.std)
+    problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
+    fls = FixedLagSmoother(problem, FixedLagConfig(lag_s=0.3, relinearize_threshold_velocity=0.5), knots[0], m0,
+                           np.linalg.inv(np.linalg.cholesky(P0)))
+    for k in range(1, len(knots)):
+        at = np.isclose(obs.t, knots[k])
+        s = fls.update_linear(knots[k], LinearObservations(obs.t[at], obs.y[at], obs.H, obs.std))
+    _, _, mf, _ = _rts(knots, motion, obs, m0, P0)
+    assert np.allclose(np.r_[s.q, s.qdot], mf[-1], atol=1e-7)   # linear: thresholds do not matter
