@@ -8,7 +8,7 @@ truth (median / 75th percentile / upper whisker, deg) with the wrong lengths hel
 the lengths estimated, and with the true lengths. The particle filter, run with the wrong
 lengths, is the warm start of both NLP runs.
 
-Run: python bench/study_nlp_lengths.py [--sessions 4] [--duration 30] [--seed 11]
+Run: python bench/study_nlp_lengths.py [--sessions 4] [--duration 30] [--seed 11] [--unbiased]
 Target (issue 6): every length within 1 cm of the truth; deviation better than with the wrong lengths.
 """
 
@@ -42,13 +42,19 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=30.0, help="session length, s")
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--error", type=float, default=0.10, help="relative error of the given lengths")
+    parser.add_argument("--unbiased", action="store_true",
+                        help="simulate OpenPose without its constant per-keypoint offsets (9 mm s.d. per axis by "
+                             "default), to separate the estimator from the detector's bias")
     args = parser.parse_args()
     signs = np.array([1, -1, 1, -1, 1])[: len(SEGMENTS)]
     worst, improved = [], 0
     print(f"{'session':>8} {'length errors before -> after, cm (' + ', '.join(SEGMENTS) + ')':>70} | "
           f"deviation median/q75/whisker deg: wrong fixed | estimated | true")
     for i in range(args.sessions):
-        sim = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed, SimulationSettings(duration=args.duration))
+        settings = SimulationSettings(duration=args.duration)
+        if args.unbiased:
+            settings = replace(settings, openpose=replace(settings.openpose, bias_m=0.0))
+        sim = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed, settings)
         true = sim.session.body.lengths.as_array()
         wrong = SegmentLengths(*map(float, true * (1 + args.error * signs)))
         truth_problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

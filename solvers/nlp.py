@@ -87,9 +87,10 @@ class NlpConfig:
     linear_solver: Literal["mumps", "spral"] = "mumps"
     """IPOPT's sparse symmetric solver (the HSL solvers are not shipped with CasADi's IPOPT)."""
     compile: Literal["auto", "jit", "none"] = "auto"
-    """Compile the traced residuals and Jacobians to machine code with a C compiler (``auto``:
-    when gcc or cc is on the PATH; about 2 s once per solve, and 2-3x faster iterations);
-    ``none``: CasADi's virtual machine."""
+    """Compile the traced residuals and Jacobians to C (``auto``: when a C compiler is found;
+    ``jit``: required). The library is cached on disk (``GRAPHPOSE_CACHE`` or
+    ``~/.cache/graphpose``) and serves every session, since the session's constants are inputs;
+    the first compile takes tens of seconds once per machine. ``none``: CasADi's virtual machine."""
     warm_start: Literal["pf", "smoother"] = "pf"
     """Initialiser when none is given: the particle filter, or the factor graph (itself started
     from the particle filter)."""
@@ -140,52 +141,97 @@ def _coefficients(att: Attachment) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class _FactorType:
-    """One residual type on ``(x_k, x_k1, lengths, data)``: its value and its (IRLS-weighted)
-    Jacobian with respect to ``[x_k, x_k1]`` (and the lengths when they are estimated)."""
+    """One residual type on ``(x_k, x_k1, lengths, data, params)``: its value and its
+    (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the lengths when they are
+    estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
+    deviations), so that the compiled code serves every session; ``values`` is this problem's."""
 
     residual: object
     jacobian: object
     rows: int
     uses_lengths: bool
+    values: np.ndarray
 
 
 def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float) -> dict:
-    """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced from the shared model."""
-    from graphpose import symbolic
+    """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
+    symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
+    :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input."""
+    from graphpose.camera import CameraParameters
+    from graphpose.kinematics import evaluate_chain
+    from graphpose.motion import motion_residual_values, velocity_smoothness_values
+    from graphpose.observations import keypoint_residual_values, stylus_residual_values
+    from graphpose.ops import casadi_ops
+    from solvers.pf_compiled import (
+        _columns,
+        _triple,
+        body_parameters,
+        camera_parameters,
+        robot_parameters,
+    )
 
-    ca = _ca()
+    ca, ops = _ca(), casadi_ops()
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
     lengths = ca.SX.sym("lengths", len(SEGMENTS))
+    entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
+    tag = "_L" if estimate_lengths else ""
 
-    def factor(name, data, value, uses_lengths, row_weights=None):
+    def factor(name, data, params, values, value, uses_lengths, row_weights=None):
         wrt = ca.vertcat(xa, xb, lengths) if uses_lengths and estimate_lengths else ca.vertcat(xa, xb)
         J = ca.densify(ca.jacobian(value, wrt))
         if row_weights is not None:
             J = ca.mtimes(row_weights, J)
-        inputs, names = [xa, xb, lengths, data], ["xa", "xb", "lengths", "data"]
+        inputs, names = [xa, xb, lengths, data, params], ["xa", "xb", "lengths", "data", "params"]
+        name = f"gp_nlp_{name}{tag if uses_lengths else ''}"
         return _FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
                            ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
-                           value.numel(), uses_lengths and estimate_lengths)
+                           value.numel(), uses_lengths and estimate_lengths, np.asarray(values, dtype=float))
+
+    def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
+        q = x[:N_JOINTS]
+        return evaluate_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
+                              entries(lengths, len(SEGMENTS)), _columns(body, 0), _triple(body, 9),
+                              _columns(body, 12), _triple(body, 21))
 
     types = {}
-    dt = ca.SX.sym("dt")
-    value = [symbolic.motion_residual_function(problem.motion)(xa, xb, dt)]
-    if problem.motion.velocity_smoothness_std is not None:
-        value.append((xb[N_JOINTS:] - xa[N_JOINTS:]) / ca.DM(problem.motion.velocity_smoothness_std))
-    types["motion"] = factor("motion", dt, ca.vertcat(*value), False)
+    smooth = problem.motion.velocity_smoothness_std
+    dt, params = ca.SX.sym("dt"), ca.SX.sym("params", N_JOINTS * (2 if smooth is not None else 1))
+    value = motion_residual_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE), dt, entries(params, N_JOINTS))
+    values = list(problem.motion.acceleration_psd)
+    if smooth is not None:
+        value += velocity_smoothness_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE),
+                                            [params[N_JOINTS + j] for j in range(N_JOINTS)])
+        values += list(smooth)
+    types["motion"] = factor("motion" + ("_smooth" if smooth is not None else ""), dt, params, values,
+                             ca.vertcat(*value), False)
+    body_values = body_parameters(problem.body)[len(SEGMENTS):]
     if problem.uses_stylus:
-        data = ca.SX.sym("data", 8 + 18)                       # interpolation blocks, then the sample
+        data, params = ca.SX.sym("data", 8 + 18), ca.SX.sym("params", 24 + 24)   # interpolation, sample
         x, m = _interpolated_state(ca, xa, xb, data[:8]), data[8:]
-        stylus = symbolic.stylus_residual_function(problem.body, problem.stylus)
-        types["robot"] = factor("robot", data, stylus(x[:N_JOINTS], x[N_JOINTS:], lengths, m[0:3],
-                                                      ca.reshape(m[3:12], 3, 3), m[12:15], m[15:18]), True)
+        measured = (_triple(m, 0), tuple(tuple(m[3 + 3 * j + i] for i in range(3)) for j in range(3)),
+                    _triple(m, 12), _triple(m, 15))                        # rotation stored by columns
+        robot = params[24:]
+        value = stylus_residual_values(ops, chain(x, params[:24]), entries(x[N_JOINTS:], N_JOINTS),
+                                       _columns(robot, 0), _triple(robot, 9), measured, entries(robot[12:], 12))
+        types["robot"] = factor("robot", data, params, np.concatenate([body_values, robot_parameters(problem.stylus)]),
+                                ca.vertcat(*value), True)
     if problem.uses_keypoints:
-        K = len(problem.keypoints.landmarks)
+        sensor = problem.keypoints
+        K = len(sensor.landmarks)
         data = ca.SX.sym("data", 8 + 3 * K)                    # interpolation blocks, pixels, weights
+        params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
         x = _interpolated_state(ca, xa, xb, data[:8])
-        keypoint = symbolic.keypoint_residual_function(problem.body, problem.keypoints)
-        value = keypoint(x[:N_JOINTS], lengths, data[8:8 + 2 * K], data[8 + 2 * K:])
-        types["keypoint"] = factor("keypoint", data, value, True, _robust_row_weights(ca, value, robust, robust_scale))
+        cam = params[24:]
+        camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
+                                  _columns(cam, 16), _triple(cam, 25))
+        pixels, weights = data[8:8 + 2 * K], data[8 + 2 * K:]
+        value = ca.vertcat(*keypoint_residual_values(
+            ops, chain(x, params[:24]), camera, sensor.landmark_indices,
+            [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)], entries(weights, K), entries(cam[28:28 + K], K)))
+        name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
+        types["keypoint"] = factor(name, data, params,
+                                   np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
+                                   True, _robust_row_weights(ca, value, robust, params[-1]))
     return types
 
 
@@ -198,14 +244,14 @@ def _robust_row_weights(ca, value, kind: str, c: float):
     keypoint, which made IPOPT's last iterations converge only linearly. None for no loss."""
     if kind == "none":
         return None
-    s2 = ca.SX.sym("s2")
-    _, w = _robust_terms(ca, kind, s2, c)
-    weight = ca.Function("weight", [s2], [w, ca.gradient(w, s2)])
+    s2, scale = ca.SX.sym("s2"), ca.SX.sym("scale")
+    _, w = _robust_terms(ca, kind, s2, scale)
+    weight = ca.Function("weight", [s2, scale], [w, ca.gradient(w, s2)])
     blocks = []
     for k in range(value.numel() // 2):
         r = value[2 * k:2 * k + 2]
         norm2 = ca.sumsqr(r)
-        w_k, dw_k = weight(norm2)
+        w_k, dw_k = weight(norm2, c)
         along = ca.sqrt(ca.fmax(w_k + 2 * dw_k * norm2, 0.0))
         u = r / ca.sqrt(norm2 + 1e-300)
         P = ca.mtimes(u, u.T)
@@ -288,15 +334,6 @@ def _hessian_layout(T: int, n_lengths: int):
     return colind, rows[order], src[order]
 
 
-def _jit_options(compile: str) -> dict:
-    """CasADi options that compile a function to machine code, when asked and possible."""
-    import shutil
-
-    if compile == "none" or (compile == "auto" and shutil.which("gcc") is None and shutil.which("cc") is None):
-        return {}
-    return {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}}
-
-
 class _Stacking:
     """How one residual type's per-factor Jacobians ``J^T`` (n, width, rows) become per-interval
     products ``sum J^T J``: the factors of an interval side by side in a zero-padded
@@ -325,14 +362,6 @@ class _Stacking:
             yield self.interval[i], Jt[i] @ np.swapaxes(Jt[i], 1, 2)
 
 
-def _compiled(function, jit: dict):
-    """``function`` compiled with the options ``jit`` (unchanged when empty)."""
-    if not jit:
-        return function
-    ca = _ca()
-    return ca.Function(function.name(), function.sx_in(), function.call(function.sx_in()), jit)
-
-
 class _Traced(NamedTuple):
     """The factor types of a problem, compiled once for every window."""
 
@@ -344,10 +373,38 @@ class _Traced(NamedTuple):
 
     @classmethod
     def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str) -> "_Traced":
+        """The problem's factor types, as C compiled once per machine (cached, see
+        :func:`_compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
+        (``"jit"`` then raises), else CasADi's virtual machine."""
         types = _factor_types(problem, estimate_lengths, config.robust, config.robust_scale)
-        jit = _jit_options(compile)
-        return cls({k: _compiled(t.residual, jit) for k, t in types.items()},
-                   {k: _compiled(t.jacobian, jit) for k, t in types.items()}, types, estimate_lengths, bool(jit))
+        residual = {k: t.residual for k, t in types.items()}
+        jacobian = {k: t.jacobian for k, t in types.items()}
+        compiled = False
+        if compile != "none":
+            from solvers.pf_compiled import compiler
+
+            if compiler() is None:
+                if compile == "jit":
+                    raise RuntimeError("compile='jit' needs a C compiler (gcc or cc on the PATH, or CC)")
+            else:
+                ca = _ca()
+                for k, t in types.items():
+                    library = _compiled_library([t.residual, t.residual.reverse(1), t.jacobian])
+                    residual[k] = ca.external(t.residual.name(), str(library))
+                    jacobian[k] = ca.external(t.jacobian.name(), str(library))
+                compiled = True
+        return cls(residual, jacobian, types, estimate_lengths, compiled)
+
+
+def _compiled_library(functions):
+    """The path of a shared library of CasADi-generated C for ``functions``, compiled once and cached on disk
+    (keyed by the code, so any change of the model compiles anew)."""
+    from solvers.pf_compiled import _compile, compiler
+
+    generator = _ca().CodeGenerator("gp_nlp.c", {"with_header": False})
+    for f in functions:
+        generator.add(f)
+    return _compile(generator.dump(), compiler())
 
 
 def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, prior: "LengthPrior | None",
@@ -367,10 +424,10 @@ def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, pr
         buffer, run = mapped.buffer()
         width = 2 * n + (n_lengths if ft.uses_lengths else 0)
         arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
-                  np.ascontiguousarray(data.T), np.zeros((m, width, ft.rows))]
-        for i, a in enumerate(arrays[:4]):
+                  np.ascontiguousarray(data.T), np.tile(ft.values, (m, 1)), np.zeros((m, width, ft.rows))]
+        for i, a in enumerate(arrays[:5]):
             buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(arrays[4]))
+        buffer.set_res(0, memoryview(arrays[5]))
         evaluations.append((run, arrays, _Stacking(interval, T), ft.uses_lengths))
         keep_alive.append((mapped, buffer))   # the buffer points into them
     prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
@@ -414,7 +471,7 @@ def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, pr
                 if n_lengths:
                     arrays[2][...] = w[n * T:]              # every factor's copy of the lengths
                 run()
-                for at, G in stacking.products(arrays[4]):
+                for at, G in stacking.products(arrays[5]):
                     D[at] += G[:, :n, :n]
                     D[at + 1] += G[:, n:2 * n, n:2 * n]
                     B[at] += G[:, :n, n:2 * n]
@@ -474,7 +531,8 @@ class _Nlp:
                 raise ValueError(f"{name} observations must be in time order")
         f = 0
         for name, interval, data in blocks:
-            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, ca.DM(data))
+            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, ca.DM(data),
+                    ca.DM(types.types[name].values))
             value = ca.vec(types.residual[name].map(len(interval))(*args))
             if name == "keypoint":
                 rho, _ = _robust_terms(ca, sp.config.robust, value[0::2] ** 2 + value[1::2] ** 2, sp.config.robust_scale)
