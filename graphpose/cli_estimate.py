@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import asdict, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -30,7 +31,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     session = _load(args.session)
     problem = problem_for_session(session, args.sensors)
     options = BackendOptions(seed=args.seed, particles=args.particles, validity=args.validity,
-                             estimate_lengths=args.estimate_lengths)
+                             estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
     estimate = chosen.run(session, problem, options, bar)
@@ -53,7 +54,16 @@ def _run_estimate(args: argparse.Namespace) -> int:
     lengths = estimate.diagnostics.get("segment_lengths_m")
     if lengths is not None:      # the landmarks of an estimate are those of its own lengths
         body = replace(body, lengths=SegmentLengths(**lengths))
+    correction = estimate.diagnostics.get("camera_correction")
     write_estimate(args.out, estimate, body, summary)
+    if correction is not None:
+        from graphpose.camera import write_camera
+        from graphpose.geometry import Transform
+
+        T = correction["T_camera_world"]
+        write_camera(Path(args.out) / "camera_estimated.yml",
+                     session.camera.with_extrinsics(Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
+                     comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
     if "deviation_from_reference_deg" in summary:
@@ -64,7 +74,11 @@ def _run_estimate(args: argparse.Namespace) -> int:
         prior = estimate.diagnostics["segment_lengths_prior_m"]
         print("segment lengths (estimate, from the session's): " + ", ".join(
             f"{name} {100 * value:.1f} cm ({100 * prior[name]:.1f})" for name, value in lengths.items()))
-    print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json")
+    if correction is not None:
+        print(f"camera correction: {correction['angle_deg']:.2f} deg, "
+              f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
+    print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json"
+          + (" camera_estimated.yml" if correction is not None else ""))
     return 0
 
 
@@ -130,6 +144,9 @@ def register(commands) -> None:
     estimate.add_argument("--estimate-lengths", action="store_true",
                           help="nlp backend: estimate the five segment lengths with the posture (prior: the session's "
                                "lengths, 5 %% deviation; bounds +-25 %%); printed and stored in summary.json")
+    estimate.add_argument("--estimate-camera", action="store_true",
+                          help="nlp backend: estimate a correction of the camera's extrinsic pose with the posture "
+                               "(prior 0.05 rad, 5 cm); written to OUT/camera_estimated.yml")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(

@@ -163,6 +163,18 @@ def rotation_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * K + b * (K @ K)
 
 
+def cayley_rotation(b: Vec3) -> Mat3:
+    """The Cayley map of ``b`` (scalars of any namespace), as columns:
+    ``R = I + 2 / (1 + |b|^2) ([b]x + [b]x^2)``, a rotation by ``2 atan|b|`` about ``b``.
+    Rational, so its derivatives are exact everywhere (no special case at zero, unlike
+    Rodrigues' formula): the parametrisation of small rotations that an optimiser estimates."""
+    n = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
+    s = 2.0 / (1.0 + n)
+    S = ((0.0, b[2], -b[1]), (-b[2], 0.0, b[0]), (b[1], -b[0], 0.0))      # columns of [b]x
+    return tuple(tuple((1.0 if i == j else 0.0) + s * (S[j][i] + b[i] * b[j] - (n if i == j else 0.0))
+                       for i in range(3)) for j in range(3))
+
+
 def rotation_from_quaternion(quaternion: object, *, scalar_first: bool = True,
                              tolerance: float = 1e-3, name: str = "quaternion") -> np.ndarray:
     """Rotation matrices from quaternions of shape (..., 4).

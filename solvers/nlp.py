@@ -42,9 +42,14 @@ from graphpose.smoothing import (
     SmoothingProblem,
     initial_trajectory,
 )
+from solvers.knot_init import KnotRefinement, refine_knots
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 """IPOPT return statuses whose solution is kept."""
+
+CAMERA_BOUNDS = (0.5, 0.5)
+"""Largest camera correction the NLP may estimate: rotation parameter (rad) and translation (m)
+per axis; beyond that the calibration is not spoilt but wrong, and should be redone."""
 
 LENGTH_BOUNDS = (0.75, 1.25)
 """Physiological bounds of each segment length, as fractions of its prior mean: Drillis and
@@ -77,6 +82,14 @@ class NlpConfig:
     length_prior_std: float = 0.05
     """Deviation of the lengths' prior, as a fraction of each prior mean (the session's lengths):
     stature-based regressions of segment lengths are good to about 5 %."""
+    estimate_camera: bool = False
+    """Estimate a correction of the camera's extrinsic pose jointly with the trajectory: a
+    rotation ``a`` (3, rad to first order) and a translation ``d`` (3, m) with
+    ``T_camera_world' = (Cay(a / 2), d) T_camera_world`` (``Cay`` the Cayley map,
+    :func:`graphpose.geometry.cayley_rotation`)."""
+    camera_prior_std: tuple[float, float] = (0.05, 0.05)
+    """Deviations of the camera correction's zero-mean prior: rotation (rad, about 3 deg) and
+    translation (m): an extrinsic calibration that a bumped tripod or a re-placed camera spoils."""
     window_s: float | None = 60.0
     """Sessions longer than this are solved in overlapping windows of this length; None: one NLP."""
     overlap_s: float = 4.0
@@ -94,6 +107,9 @@ class NlpConfig:
     warm_start: Literal["pf", "smoother"] = "pf"
     """Initialiser when none is given: the particle filter, or the factor graph (itself started
     from the particle filter)."""
+    refine_start: KnotRefinement | None = field(default_factory=KnotRefinement)
+    """Refine the warm start knot by knot first, as the factor graph does
+    (:func:`solvers.knot_init.refine_knots`); None: start from it as it is."""
     marginals: bool = True
     """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
     print_level: int = 0
@@ -103,6 +119,8 @@ class NlpConfig:
     the default 0.1 would first push every joint away from its limits."""
 
     def __post_init__(self) -> None:
+        if len(self.camera_prior_std) != 2 or not all(s > 0 for s in self.camera_prior_std):
+            raise ValueError(f"camera_prior_std must be two positive deviations, got {self.camera_prior_std}")
         if not self.length_prior_std > 0:
             raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
         if self.window_s is not None and not self.window_s > 0:
@@ -149,19 +167,23 @@ class _FactorType:
     residual: object
     jacobian: object
     rows: int
-    uses_lengths: bool
+    globals: np.ndarray
+    """Indices, in the session-wide unknowns ``[lengths?, camera?]``, of the Jacobian's columns
+    after the 40 of the two knots."""
     values: np.ndarray
 
 
-def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float) -> dict:
+def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float,
+                  estimate_camera: bool = False) -> dict:
     """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
     symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
     :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input."""
     from graphpose.camera import CameraParameters
+    from graphpose.geometry import cayley_rotation
     from graphpose.kinematics import evaluate_chain
     from graphpose.motion import motion_residual_values, velocity_smoothness_values
     from graphpose.observations import keypoint_residual_values, stylus_residual_values
-    from graphpose.ops import casadi_ops
+    from graphpose.ops import add, casadi_ops, matvec
     from solvers.pf_compiled import (
         _columns,
         _triple,
@@ -172,20 +194,24 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
 
     ca, ops = _ca(), casadi_ops()
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
-    lengths = ca.SX.sym("lengths", len(SEGMENTS))
+    lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", 6)
     entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
-    tag = "_L" if estimate_lengths else ""
+    n_lengths = len(SEGMENTS) if estimate_lengths else 0
 
-    def factor(name, data, params, values, value, uses_lengths, row_weights=None):
-        wrt = ca.vertcat(xa, xb, lengths) if uses_lengths and estimate_lengths else ca.vertcat(xa, xb)
-        J = ca.densify(ca.jacobian(value, wrt))
+    def factor(name, data, params, values, value, uses, row_weights=None):
+        wrt, columns, tag = [xa, xb], [], ""
+        if "lengths" in uses and estimate_lengths:
+            wrt, columns, tag = wrt + [lengths], columns + list(range(n_lengths)), tag + "_L"
+        if "camera" in uses and estimate_camera:
+            wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + 6)), tag + "_C"
+        J = ca.densify(ca.jacobian(value, ca.vertcat(*wrt)))
         if row_weights is not None:
             J = ca.mtimes(row_weights, J)
-        inputs, names = [xa, xb, lengths, data, params], ["xa", "xb", "lengths", "data", "params"]
-        name = f"gp_nlp_{name}{tag if uses_lengths else ''}"
+        inputs, names = [xa, xb, lengths, correction, data, params], ["xa", "xb", "lengths", "camera", "data", "params"]
+        name = f"gp_nlp_{name}{tag}"
         return _FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
                            ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
-                           value.numel(), uses_lengths and estimate_lengths, np.asarray(values, dtype=float))
+                           value.numel(), np.array(columns, dtype=int), np.asarray(values, dtype=float))
 
     def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
         q = x[:N_JOINTS]
@@ -203,7 +229,7 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
                                             [params[N_JOINTS + j] for j in range(N_JOINTS)])
         values += list(smooth)
     types["motion"] = factor("motion" + ("_smooth" if smooth is not None else ""), dt, params, values,
-                             ca.vertcat(*value), False)
+                             ca.vertcat(*value), ())
     body_values = body_parameters(problem.body)[len(SEGMENTS):]
     if problem.uses_stylus:
         data, params = ca.SX.sym("data", 8 + 18), ca.SX.sym("params", 24 + 24)   # interpolation, sample
@@ -214,7 +240,7 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
         value = stylus_residual_values(ops, chain(x, params[:24]), entries(x[N_JOINTS:], N_JOINTS),
                                        _columns(robot, 0), _triple(robot, 9), measured, entries(robot[12:], 12))
         types["robot"] = factor("robot", data, params, np.concatenate([body_values, robot_parameters(problem.stylus)]),
-                                ca.vertcat(*value), True)
+                                ca.vertcat(*value), ("lengths",))
     if problem.uses_keypoints:
         sensor = problem.keypoints
         K = len(sensor.landmarks)
@@ -222,8 +248,12 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
         params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
         x = _interpolated_state(ca, xa, xb, data[:8])
         cam = params[24:]
+        # The corrected extrinsics (an identity correction when the camera is not estimated).
+        C = cayley_rotation(tuple(0.5 * correction[i] for i in range(3)))
+        R0 = _columns(cam, 16)
         camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
-                                  _columns(cam, 16), _triple(cam, 25))
+                                  tuple(matvec(C, column) for column in R0),
+                                  add(matvec(C, _triple(cam, 25)), _triple(correction, 3)))
         pixels, weights = data[8:8 + 2 * K], data[8 + 2 * K:]
         value = ca.vertcat(*keypoint_residual_values(
             ops, chain(x, params[:24]), camera, sensor.landmark_indices,
@@ -231,7 +261,7 @@ def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_
         name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
         types["keypoint"] = factor(name, data, params,
                                    np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
-                                   True, _robust_row_weights(ca, value, robust, params[-1]))
+                                   ("lengths", "camera"), _robust_row_weights(ca, value, robust, params[-1]))
     return types
 
 
@@ -294,17 +324,43 @@ class LengthPrior:
         return cls(mean, relative_std * mean, LENGTH_BOUNDS[0] * mean, LENGTH_BOUNDS[1] * mean)
 
 
+@dataclass(frozen=True)
+class CameraPrior:
+    """Zero-mean Gaussian prior and bounds of the camera correction ``[a (3), d (3)]``."""
+
+    std: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def of(cls, std: tuple[float, float]) -> "CameraPrior":
+        bound = np.repeat(CAMERA_BOUNDS, 3)
+        return cls(np.repeat(np.asarray(std, dtype=float), 3), -bound, bound)
+
+
+def corrected_extrinsics(T_camera_world, correction: np.ndarray):
+    """``T_camera_world`` with the correction ``[a, d]`` applied (see :attr:`NlpConfig.estimate_camera`)."""
+    from graphpose.geometry import Transform, array_from_columns, cayley_rotation
+
+    a, d = np.asarray(correction[:3], dtype=float), np.asarray(correction[3:], dtype=float)
+    C = array_from_columns(cayley_rotation(tuple(0.5 * a)))
+    return Transform(C @ T_camera_world.rotation, C @ T_camera_world.translation + d)
+
+
 class NlpSolution(NamedTuple):
     X: np.ndarray
     """(T, 20) knot states."""
     lengths: np.ndarray
     """(5,) segment lengths used or estimated, m."""
     diagnostics: dict
+    camera: np.ndarray | None = None
+    """(6,) the estimated camera correction ``[a, d]``, when estimated."""
 
 
 def _hessian_layout(T: int, n_lengths: int):
-    """The upper triangle of the block-tridiagonal (plus lengths' arrow) Gauss-Newton matrix as
-    compressed columns: ``(colind, row, source)`` with ``source`` indexing the concatenation
+    """The upper triangle of the block-tridiagonal Gauss-Newton matrix, with the arrow of the
+    ``n_lengths`` session-wide unknowns (lengths, camera) last, as compressed columns:
+    ``(colind, row, source)`` with ``source`` indexing the concatenation
     ``[D (T, 20, 20), B (T-1, 20, 20), H_xL (T, 20, L), H_LL (L, L)]`` raveled."""
     n = STATE_SIZE
     k, r, c = np.meshgrid(np.arange(T), np.arange(n), np.arange(n), indexing="ij")
@@ -370,13 +426,19 @@ class _Traced(NamedTuple):
     types: dict
     estimate_lengths: bool
     compiled: bool
+    estimate_camera: bool = False
+
+    @property
+    def n_globals(self) -> int:
+        return len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera
 
     @classmethod
-    def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str) -> "_Traced":
+    def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
+           estimate_camera: bool = False) -> "_Traced":
         """The problem's factor types, as C compiled once per machine (cached, see
         :func:`_compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
         (``"jit"`` then raises), else CasADi's virtual machine."""
-        types = _factor_types(problem, estimate_lengths, config.robust, config.robust_scale)
+        types = _factor_types(problem, estimate_lengths, config.robust, config.robust_scale, estimate_camera)
         residual = {k: t.residual for k, t in types.items()}
         jacobian = {k: t.jacobian for k, t in types.items()}
         compiled = False
@@ -393,7 +455,7 @@ class _Traced(NamedTuple):
                     residual[k] = ca.external(t.residual.name(), str(library))
                     jacobian[k] = ca.external(t.jacobian.name(), str(library))
                 compiled = True
-        return cls(residual, jacobian, types, estimate_lengths, compiled)
+        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera)
 
 
 def _compiled_library(functions):
@@ -408,30 +470,39 @@ def _compiled_library(functions):
 
 
 def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, prior: "LengthPrior | None",
-                          lengths: np.ndarray):
+                          lengths: np.ndarray, camera_prior: CameraPrior | None = None,
+                          camera: np.ndarray | None = None):
     """IPOPT's ``hess_lag``: ``lam_f J^T W J`` from the mapped per-factor Jacobians, the
-    products batched in numpy and summed per knot interval (block tridiagonal)."""
+    products batched in numpy and summed per knot interval (block tridiagonal), with the
+    session-wide unknowns (lengths, camera correction) as the arrow's last rows."""
     ca = _ca()
     T, n = sp.n_knots, STATE_SIZE
-    n_lengths = len(SEGMENTS) if prior is not None else 0
-    n_w = n * T + n_lengths
-    colind, row, source = _hessian_layout(T, n_lengths)
+    n_g = types.n_globals
+    n_lengths = len(SEGMENTS) if types.estimate_lengths else 0
+    n_w = n * T + n_g
+    colind, row, source = _hessian_layout(T, n_g)
     sparsity = ca.Sparsity(n_w, n_w, colind.tolist(), row.tolist())
+    camera = np.zeros(6) if camera is None else np.asarray(camera, dtype=float)
     evaluations, keep_alive = [], []
     for name, interval, data in blocks:
         ft, m = types.types[name], len(interval)
         mapped = types.jacobian[name].map(m)
         buffer, run = mapped.buffer()
-        width = 2 * n + (n_lengths if ft.uses_lengths else 0)
         arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
-                  np.ascontiguousarray(data.T), np.tile(ft.values, (m, 1)), np.zeros((m, width, ft.rows))]
-        for i, a in enumerate(arrays[:5]):
+                  np.tile(camera, (m, 1)), np.ascontiguousarray(data.T), np.tile(ft.values, (m, 1)),
+                  np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
+        for i, a in enumerate(arrays[:6]):
             buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(arrays[5]))
-        evaluations.append((run, arrays, _Stacking(interval, T), ft.uses_lengths))
+        buffer.set_res(0, memoryview(arrays[6]))
+        evaluations.append((run, arrays, _Stacking(interval, T), ft.globals))
         keep_alive.append((mapped, buffer))   # the buffer points into them
     prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
-    length_block = None if prior is None else np.diag(1.0 / prior.std**2)
+    global_block = np.zeros((n_g, n_g))
+    if prior is not None:
+        global_block[:n_lengths, :n_lengths] = np.diag(1.0 / prior.std**2)
+    if camera_prior is not None:
+        global_block[n_lengths:, n_lengths:] = np.diag(1.0 / camera_prior.std**2)
+    rows_of_state = np.arange(n)[None, :, None]
 
     class GaussNewtonHessian(ca.Callback):
         def __init__(self):
@@ -464,27 +535,27 @@ def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, pr
             w = np.frombuffer(arg[0], dtype=np.float64)
             X = w[:n * T].reshape(T, n)
             D, B = np.zeros((T, n, n)), np.zeros((max(T - 1, 0), n, n))
-            HxL, HLL = np.zeros((T, n, n_lengths)), np.zeros((n_lengths, n_lengths))
-            for run, arrays, stacking, uses_lengths in evaluations:
+            HxG, HGG = np.zeros((T, n, n_g)), global_block.copy()
+            for run, arrays, stacking, columns in evaluations:
                 arrays[0][...] = X[stacking.interval]
                 arrays[1][...] = X[stacking.interval + 1]
                 if n_lengths:
-                    arrays[2][...] = w[n * T:]              # every factor's copy of the lengths
+                    arrays[2][...] = w[n * T:n * T + n_lengths]   # every factor's copy of the unknowns
+                if types.estimate_camera:
+                    arrays[3][...] = w[n * T + n_lengths:]
                 run()
-                for at, G in stacking.products(arrays[5]):
+                for at, G in stacking.products(arrays[6]):
                     D[at] += G[:, :n, :n]
                     D[at + 1] += G[:, n:2 * n, n:2 * n]
                     B[at] += G[:, :n, n:2 * n]
-                    if uses_lengths:
-                        HxL[at] += G[:, :n, 2 * n:]
-                        HxL[at + 1] += G[:, n:2 * n, 2 * n:]
-                        HLL += G[:, 2 * n:, 2 * n:].sum(axis=0)
+                    if len(columns):                              # distinct knots and columns: exact
+                        HxG[at[:, None, None], rows_of_state, columns] += G[:, :n, 2 * n:]
+                        HxG[at[:, None, None] + 1, rows_of_state, columns] += G[:, n:2 * n, 2 * n:]
+                        HGG[np.ix_(columns, columns)] += G[:, 2 * n:, 2 * n:].sum(axis=0)
             if prior_block is not None:
                 D[0] += prior_block
-            if length_block is not None:
-                HLL += length_block
             out = np.frombuffer(res[0], dtype=np.float64)
-            np.take(np.concatenate([D.ravel(), B.ravel(), HxL.ravel(), HLL.ravel()]), source, out=out)
+            np.take(np.concatenate([D.ravel(), B.ravel(), HxG.ravel(), HGG.ravel()]), source, out=out)
             out *= np.frombuffer(arg[2], dtype=np.float64)[0]
             return 0
 
@@ -492,7 +563,7 @@ def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, pr
 
 
 class _Nlp:
-    """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?]``.
+    """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?, camera?]``.
 
     The objective is traced through the mapped residual functions (its gradient by reverse AD);
     the Gauss-Newton Hessian ``J^T W J`` comes from the mapped per-factor Jacobians, multiplied
@@ -500,19 +571,23 @@ class _Nlp:
     Jacobian of the whole mapped graph colours it into hundreds of directions (0.5 s per
     evaluation on a 10 s session) and its sparse ``J^T J`` costs as much again."""
 
-    def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "_Traced"):
+    def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "_Traced",
+                 camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None):
         ca = _ca()
         started = time.perf_counter()
         T = sp.n_knots
-        self.T, self.estimate_lengths = T, prior is not None
+        self.T, self.estimate_lengths, self.estimate_camera = T, prior is not None, camera_prior is not None
         if T < 2:
             raise ValueError("the NLP needs at least two knots")
-        if types.estimate_lengths != (prior is not None):
-            raise ValueError("the traced factors and the length prior disagree")
-        n_w = STATE_SIZE * T + (len(SEGMENTS) if prior is not None else 0)
+        if types.estimate_lengths != (prior is not None) or types.estimate_camera != (camera_prior is not None):
+            raise ValueError("the traced factors and the priors of the session-wide unknowns disagree")
+        self.camera0 = np.zeros(6) if camera is None else np.asarray(camera, dtype=float)
+        n_lengths = len(SEGMENTS) if prior is not None else 0
+        n_w = STATE_SIZE * T + types.n_globals
         w = ca.MX.sym("w", n_w)
         X = ca.reshape(w[:STATE_SIZE * T], STATE_SIZE, T)
-        L = w[STATE_SIZE * T:] if prior is not None else ca.DM(lengths)
+        L = w[STATE_SIZE * T:STATE_SIZE * T + n_lengths] if prior is not None else ca.DM(lengths)
+        Cam = w[STATE_SIZE * T + n_lengths:] if camera_prior is not None else ca.DM(self.camera0)
         blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
             att, m = sp.robot_attachment, sp.robot
@@ -531,7 +606,7 @@ class _Nlp:
                 raise ValueError(f"{name} observations must be in time order")
         f = 0
         for name, interval, data in blocks:
-            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, ca.DM(data),
+            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, Cam, ca.DM(data),
                     ca.DM(types.types[name].values))
             value = ca.vec(types.residual[name].map(len(interval))(*args))
             if name == "keypoint":
@@ -543,13 +618,17 @@ class _Nlp:
             f = f + 0.5 * ca.sumsqr(ca.mtimes(ca.DM(sp.prior_sqrt_information), X[:, 0] - ca.DM(sp.prior_mean)))
         if prior is not None:
             f = f + 0.5 * ca.sumsqr((L - ca.DM(prior.mean)) / ca.DM(prior.std))
+        if camera_prior is not None:
+            f = f + 0.5 * ca.sumsqr(Cam / ca.DM(camera_prior.std))
         self.compiled = types.compiled
-        self.hess_lag = _gauss_newton_hessian(sp, types, blocks, prior, lengths)
+        self.hess_lag = _gauss_newton_hessian(sp, types, blocks, prior, lengths, camera_prior, self.camera0)
         self.nlp = {"x": w, "f": f}
         lower = np.tile(np.concatenate([LOWER, np.full(N_JOINTS, -np.inf)]), T)
         upper = np.tile(np.concatenate([UPPER, np.full(N_JOINTS, np.inf)]), T)
         if prior is not None:
             lower, upper = np.concatenate([lower, prior.lower]), np.concatenate([upper, prior.upper])
+        if camera_prior is not None:
+            lower, upper = np.concatenate([lower, camera_prior.lower]), np.concatenate([upper, camera_prior.upper])
         self.lower, self.upper = lower, upper
         self.build_s = time.perf_counter() - started
 
@@ -565,7 +644,8 @@ class _Nlp:
         x0 = np.asarray(X0, dtype=float).copy()
         margin = 1e-6 * (UPPER - LOWER)
         x0[:, :N_JOINTS] = np.clip(x0[:, :N_JOINTS], LOWER + margin, UPPER - margin)
-        w0 = np.concatenate([x0.ravel()] + ([np.asarray(lengths0, dtype=float)] if self.estimate_lengths else []))
+        w0 = np.concatenate([x0.ravel()] + ([np.asarray(lengths0, dtype=float)] if self.estimate_lengths else [])
+                            + ([self.camera0] if self.estimate_camera else []))
         started = time.perf_counter()
         try:
             solution = solver(x0=w0, lbx=self.lower, ubx=self.upper)
@@ -578,7 +658,10 @@ class _Nlp:
         stats = solver.stats()
         w = np.asarray(solution["x"]).ravel()
         X = w[:STATE_SIZE * self.T].reshape(self.T, STATE_SIZE)
-        lengths = w[STATE_SIZE * self.T:] if self.estimate_lengths else np.asarray(lengths0, dtype=float)
+        n_lengths = len(SEGMENTS) if self.estimate_lengths else 0
+        lengths = w[STATE_SIZE * self.T:STATE_SIZE * self.T + n_lengths] if self.estimate_lengths \
+            else np.asarray(lengths0, dtype=float)
+        self.camera = w[STATE_SIZE * self.T + n_lengths:] if self.estimate_camera else self.camera0
         status = str(stats.get("return_status", "unknown"))
         self.stats = stats
         return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
@@ -632,8 +715,9 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
 
     The first window keeps ``sp`` 's prior on the first knot; each later window has the same
     weak prior (``config.smoothing.prior_std``) on its first knot, centred on the previous
-    window's solution there. Segment lengths, when estimated, come from the first window and
-    are then held for the others. A window that IPOPT does not solve keeps its warm start.
+    window's solution there. Segment lengths and the camera correction, when estimated, come
+    from the first window and are then held for the others. A window that IPOPT does not solve
+    keeps its warm start.
     """
     X0 = np.asarray(X0, dtype=float)
     if X0.shape != (sp.n_knots, STATE_SIZE):
@@ -643,13 +727,17 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     body = sp.problem.body
     lengths = body.lengths.as_array()
     prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
+    camera_prior = CameraPrior.of(config.camera_prior_std) \
+        if config.estimate_camera and sp.camera_attachment is not None else None
+    camera = np.zeros(6)
     X = X0.copy()
     reports = []
     plan = windows(sp.knots, config.window_s, config.overlap_s)
     started = time.perf_counter()
-    traced = {False: _Traced.of(sp.problem, sp.config, False, config.compile)} if prior is None or len(plan) > 1 else {}
-    if prior is not None:
-        traced[True] = _Traced.of(sp.problem, sp.config, True, config.compile)
+    first = (prior is not None, camera_prior is not None)
+    traced = {first: _Traced.of(sp.problem, sp.config, first[0], config.compile, first[1])}
+    if len(plan) > 1 and first != (False, False):
+        traced[False, False] = _Traced.of(sp.problem, sp.config, False, config.compile)
     trace_s = time.perf_counter() - started
     for number, (start, stop, keep_start, keep_stop) in enumerate(plan):
         part = restrict(sp, start, stop)
@@ -657,8 +745,9 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             part = part.with_prior(sp.prior_mean, sp.prior_sqrt_information)
         elif start > 0:
             part = part.with_prior(X[start])
-        window_prior = prior if number == 0 else None
-        nlp = _Nlp(part, lengths, window_prior, traced[window_prior is not None])
+        unknowns = first if number == 0 else (False, False)
+        nlp = _Nlp(part, lengths, prior if unknowns[0] else None, traced[unknowns],
+                   camera_prior if unknowns[1] else None, camera)
         Xw, Lw, report = nlp.solve(X[start:stop], lengths, config)
         report |= {"window": number, "t_start": float(sp.knots[start]), "t_stop": float(sp.knots[stop - 1]),
                    "knots": stop - start, "compiled": nlp.compiled}
@@ -666,8 +755,8 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             X[keep_start:keep_stop] = Xw[keep_start - start:keep_stop - start]
             if keep_stop < stop:     # the next window starts from this one's margin
                 X[keep_stop:stop] = Xw[keep_stop - start:]
-            if number == 0 and prior is not None:
-                lengths = Lw
+            if number == 0:
+                lengths, camera = Lw, nlp.camera
         else:
             warnings.warn(f"NLP window {number} ({report['t_start']:.2f}-{report['t_stop']:.2f} s): IPOPT "
                           f"returned {report['status']}; keeping the warm start there", NlpWarning, stacklevel=2)
@@ -689,7 +778,18 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
         diagnostics["segment_lengths_m"] = dict(zip(SEGMENTS, map(float, lengths)))
         diagnostics["segment_lengths_prior_m"] = dict(zip(SEGMENTS, map(float, prior.mean)))
         diagnostics["lengths_estimated"] = bool(reports[0]["success"])
-    return NlpSolution(X, lengths, diagnostics)
+    if camera_prior is not None:
+        from graphpose.geometry import (
+            array_from_columns,
+            cayley_rotation,
+            rotvec_from_rotation,
+        )
+
+        rotation = rotvec_from_rotation(array_from_columns(cayley_rotation(tuple(0.5 * camera[:3]))))
+        diagnostics["camera_correction"] = {
+            "rotation_vector_deg": np.rad2deg(rotation).tolist(), "angle_deg": float(np.rad2deg(np.linalg.norm(rotation))),
+            "translation_m": camera[3:].tolist(), "estimated": bool(reports[0]["success"])}
+    return NlpSolution(X, lengths, diagnostics, camera if camera_prior is not None else None)
 
 
 def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: int = 0, progress=None,
@@ -722,27 +822,43 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
     start_q = initial.mean if initial.mean is not None else initial.q
     qdot = initial.qdot if initial.backend in ("smoother", "nlp") else None
     X0 = initial_trajectory(sp.knots, initial.t, start_q, qdot)
+    refinement = {}
+    if config.refine_start is not None and qdot is None:      # a smoother's optimum needs no refining
+        refine_started = time.perf_counter()
+        X0, refinement = refine_knots(sp, X0, config.refine_start)
+        refinement["refine_s"] = time.perf_counter() - refine_started
     sp = sp.with_prior(X0[0])
     solution = solve(sp, X0, config, None if progress is None else (lambda f: progress(0.7 + 0.3 * f)))
     X, diagnostics = solution.X, solution.diagnostics
     q_std = None
+    if solution.camera is not None:
+        corrected = corrected_extrinsics(problem.keypoints.camera.T_camera_world, solution.camera)
+        diagnostics["camera_correction"]["T_camera_world"] = {"rotation": corrected.rotation.tolist(),
+                                                              "translation_m": corrected.translation.tolist()}
     if config.marginals:
-        q_std = _marginal_std(sp, X, solution.lengths)
-    diagnostics |= {"warm_start": initial.backend or "given", "warm_start_s": warm_s, "knots": sp.n_knots,
+        q_std = _marginal_std(sp, X, solution.lengths, solution.camera)
+    diagnostics |= refinement | {"warm_start": initial.backend or "given", "warm_start_s": warm_s, "knots": sp.n_knots,
                     "wall_time_s": time.perf_counter() - started, "config": asdict(config), "seed": seed}
     return Estimate(sp.knots.copy(), X[:, :N_JOINTS], X[:, N_JOINTS:], q_std, None, "nlp", problem.mode, diagnostics)
 
 
-def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray) -> np.ndarray | None:
+def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
+                  camera: np.ndarray | None = None) -> np.ndarray | None:
     """Joint-angle deviations from the factor graph's marginals at the NLP's optimum (given the
-    lengths: their own uncertainty is not propagated); None when they cannot be computed."""
+    lengths and the camera correction: their own uncertainty is not propagated); None when
+    they cannot be computed."""
     from dataclasses import replace
 
     from solvers.factor_graph import marginal_covariances
 
-    body = sp.problem.body
-    if not np.allclose(lengths, body.lengths.as_array()):
-        problem = replace(sp.problem, body=replace(body, lengths=SegmentLengths(*map(float, lengths))))
+    problem = sp.problem
+    if not np.allclose(lengths, problem.body.lengths.as_array()):
+        problem = replace(problem, body=replace(problem.body, lengths=SegmentLengths(*map(float, lengths))))
+    if camera is not None:
+        sensor = problem.keypoints
+        T = corrected_extrinsics(sensor.camera.T_camera_world, camera)
+        problem = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(T)))
+    if problem is not sp.problem:
         sp = replace(sp, problem=problem)
     try:
         P = marginal_covariances(sp, sp.evaluate(X))
@@ -751,5 +867,5 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray) -> n
     return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))
 
 
-__all__ = ["LENGTH_BOUNDS", "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "restrict",
+__all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "LENGTH_BOUNDS", "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "restrict",
            "run_nlp", "solve", "windows"]

@@ -30,14 +30,17 @@ class BackendOptions:
     """Window of the fixed-lag smoother, s."""
     estimate_lengths: bool = False
     """NLP: estimate the five segment lengths jointly with the posture."""
+    estimate_camera: bool = False
+    """NLP: estimate a correction of the camera's extrinsic pose jointly with the posture."""
 
 
 def _particle_filter(variant: str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
-        if options.estimate_lengths:
-            raise ValueError("only the nlp backend estimates segment lengths; drop --estimate-lengths")
+        if options.estimate_lengths or options.estimate_camera:
+            raise ValueError("only the nlp backend estimates segment lengths or the camera; drop "
+                             "--estimate-lengths / --estimate-camera")
 
         base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
             ParticleFilterConfig(n_particles=options.particles)
@@ -53,8 +56,9 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from dataclasses import replace
 
-        if options.estimate_lengths and online != "nlp":
-            raise ValueError("only the nlp backend estimates segment lengths; drop --estimate-lengths")
+        if (options.estimate_lengths or options.estimate_camera) and online != "nlp":
+            raise ValueError("only the nlp backend estimates segment lengths or the camera; drop "
+                             "--estimate-lengths / --estimate-camera")
         if options.validity:
             raise ValueError("the smoothers do not use the posture validity v_p yet; drop --validity")
         if problem.keypoints is not None:
@@ -63,8 +67,8 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
         if online == "nlp":
             from solvers.nlp import NlpConfig, run_nlp
 
-            return run_nlp(session, problem, NlpConfig(estimate_lengths=options.estimate_lengths), options.seed,
-                           progress)
+            config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera)
+            return run_nlp(session, problem, config, options.seed, progress)
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 

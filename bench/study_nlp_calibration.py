@@ -1,0 +1,119 @@
+"""Joint estimation of session-wide unknowns by the NLP backend, from deliberately wrong values.
+
+For each simulated session (fused):
+
+- ``lengths``: the problem is given segment lengths each off by ``--error`` (alternately + and -,
+  torso first); the NLP's prior is centred there (5 % deviation, its default) and the NLP
+  estimates the five lengths with the posture. Printed: every length's error before and after
+  (cm).
+- ``camera``: the problem's camera extrinsics are spoilt by a rotation of ``--camera-deg``
+  about a random axis and a translation of ``--camera-m`` in a random direction; the NLP
+  estimates the correction. Printed: the remaining rotation (deg) and translation (cm) errors.
+
+Both: the posture's deviation from the simulated truth (median / 75th percentile / upper
+whisker, deg) with the wrong values held fixed, with them estimated, and with the true ones.
+The particle filter, run on the wrong problem, is the warm start of every NLP run.
+
+Run: python bench/study_nlp_calibration.py [--what lengths|camera|both] [--sessions 4] [--duration 30]
+     [--seed 11] [--unbiased]
+Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
+wrong lengths.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import _timing  # noqa: F401  (one core)
+import numpy as np
+
+from graphpose.geometry import Transform, rotation_from_rotvec, rotvec_from_rotation
+from graphpose.kinematics import SEGMENTS, SegmentLengths
+from graphpose.metrics import joint_deviation_deg, summarise
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.nlp import NlpConfig, run_nlp
+from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+
+TASKS = "abcd"
+
+
+def _stats(estimate, truth) -> tuple[str, float]:
+    s = summarise(joint_deviation_deg(estimate.t, estimate.q, truth.t, truth.q))
+    return f"{s.median:4.1f}/{s.q75:4.1f}/{s.whisker:5.1f}", s.median
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--what", choices=["lengths", "camera", "both"], default="lengths")
+    parser.add_argument("--sessions", type=int, default=4, help="simulated sessions (subjects 1.., tasks a-d)")
+    parser.add_argument("--duration", type=float, default=30.0, help="session length, s")
+    parser.add_argument("--seed", type=int, default=11)
+    parser.add_argument("--error", type=float, default=0.10, help="relative error of the given lengths")
+    parser.add_argument("--camera-deg", type=float, default=2.0, help="rotation spoiling the extrinsics, deg")
+    parser.add_argument("--camera-m", type=float, default=0.03, help="translation spoiling the extrinsics, m")
+    parser.add_argument("--unbiased", action="store_true",
+                        help="simulate OpenPose without its constant per-keypoint offsets (9 mm s.d. per axis by "
+                             "default), to separate the estimator from the detector's bias")
+    args = parser.parse_args()
+    lengths, camera = args.what in ("lengths", "both"), args.what in ("camera", "both")
+    signs = np.array([1, -1, 1, -1, 1])[: len(SEGMENTS)]
+    rng = np.random.default_rng(args.seed)
+    worst_length, worst_angle, worst_shift, improved = [], [], [], 0
+    print("deviation median/q75/whisker deg: wrong fixed | estimated | true")
+    for i in range(args.sessions):
+        settings = SimulationSettings(duration=args.duration)
+        if args.unbiased:
+            settings = replace(settings, openpose=replace(settings.openpose, bias_m=0.0))
+        sim = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed, settings)
+        true_problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+        problem, notes = true_problem, []
+        if lengths:
+            wrong = SegmentLengths(*map(float, sim.session.body.lengths.as_array() * (1 + args.error * signs)))
+            problem = replace(problem, body=replace(problem.body, lengths=wrong))
+        T_true = sim.session.camera.T_camera_world
+        if camera:
+            axis, direction = rng.normal(size=3), rng.normal(size=3)
+            spoil = Transform(rotation_from_rotvec(np.deg2rad(args.camera_deg) * axis / np.linalg.norm(axis)),
+                              args.camera_m * direction / np.linalg.norm(direction))
+            sensor = problem.keypoints
+            problem = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(spoil @ T_true)))
+        started = time.perf_counter()
+        pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), args.seed)
+        fixed = run_nlp(sim.session, problem, NlpConfig(marginals=False), args.seed, initial=pf)
+        joint = run_nlp(sim.session, problem, NlpConfig(estimate_lengths=lengths, estimate_camera=camera,
+                                                        marginals=False), args.seed, initial=pf)
+        exact = run_nlp(sim.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
+        if lengths:
+            true = sim.session.body.lengths.as_array()
+            estimated = np.array([joint.diagnostics["segment_lengths_m"][s] for s in SEGMENTS])
+            before, after = 100 * (problem.body.lengths.as_array() - true), 100 * (estimated - true)
+            worst_length.append(np.max(np.abs(after)))
+            notes.append("lengths cm (" + ", ".join(SEGMENTS) + "): " +
+                         ", ".join(f"{b:+.1f}->{a:+.1f}" for b, a in zip(before, after)))
+        if camera:
+            c = joint.diagnostics["camera_correction"]
+            R = np.array(c["T_camera_world"]["rotation"])
+            t = np.array(c["T_camera_world"]["translation_m"])
+            angle = np.rad2deg(np.linalg.norm(rotvec_from_rotation(R @ T_true.rotation.T)))
+            # Compare camera centres (the translation of T_camera_world mixes in the rotation).
+            shift = np.linalg.norm(-R.T @ t - (-T_true.rotation.T @ T_true.translation))
+            worst_angle.append(angle)
+            worst_shift.append(shift)
+            notes.append(f"camera: spoilt {args.camera_deg:.1f} deg / {100 * args.camera_m:.1f} cm -> "
+                         f"{angle:.2f} deg / centre {100 * shift:.1f} cm")
+        (a, m_fixed), (b, m_joint), (c_, _) = _stats(fixed, sim.truth), _stats(joint, sim.truth), _stats(exact, sim.truth)
+        improved += m_joint < m_fixed
+        print(f"{sim.session.name}: {a} | {b} | {c_}  ({time.perf_counter() - started:.0f} s); " + "; ".join(notes),
+              flush=True)
+    if lengths:
+        print(f"largest length error after estimation: {max(worst_length):.2f} cm (target 1 cm)")
+    if camera:
+        print(f"largest camera error after estimation: {max(worst_angle):.2f} deg, centre {100 * max(worst_shift):.1f} cm")
+    print(f"deviation median improved in {improved} of {args.sessions} sessions")
+
+
+if __name__ == "__main__":
+    main()
