@@ -2,21 +2,27 @@
 
 The problem is the factor graph's (:class:`graphpose.smoothing.SmoothingProblem`: same knots,
 same Gaussian-process attachment of every robot sample and camera frame, same whitened
-residuals, same robust loss on the keypoints, same weak prior on the first knot), but the
-joint limits are the paper's ``q_min <= q <= q_max`` as IPOPT bounds instead of hinge factors.
-Every residual is traced symbolically from the shared model (:mod:`graphpose.symbolic`), one
-CasADi ``SX`` function per residual type ``map`` ped over its factors, so the NLP has exact
-sparse first derivatives. The Hessian of the Lagrangian is the Gauss-Newton matrix
-``J^T W J`` (``W`` the robust loss's IRLS weights; four times faster than the exact Hessian of
-a mapped graph and positive semi-definite, /work/shared/MEASUREMENTS.md), passed as IPOPT's
-``hess_lag``.
+residuals, same robust loss on the keypoints, same weak prior on the first knot, same
+knot-by-knot refinement of the warm start), but the joint limits are the paper's
+``q_min <= q <= q_max`` as IPOPT bounds instead of hinge factors. Every residual type is traced
+on CasADi ``SX`` symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
+:mod:`graphpose.observations`, :mod:`graphpose.motion`) and ``map`` ped over its factors, so the
+NLP has exact sparse first derivatives (reverse AD of the objective). The Hessian of the
+Lagrangian is the Gauss-Newton matrix ``J^T W J`` (``W`` the robust loss's second derivative
+per keypoint, clipped to be positive semi-definite, :func:`_robust_row_weights`), assembled
+from the mapped per-factor Jacobians in numpy (:func:`_gauss_newton_hessian`) and passed as
+IPOPT's ``hess_lag``: a Gauss-Newton Hessian was 4x faster than CasADi's exact one of a mapped
+graph (/work/shared/MEASUREMENTS.md), and CasADi's own Jacobian of the whole graph 10x slower
+than the per-factor one. The session's constants are inputs of the traced functions, so they
+are compiled to C once per machine and cached (:attr:`NlpConfig.compile`).
 
 Extra unknowns a factor graph handles awkwardly are decision variables shared by the whole
 session: the subject's five segment lengths (the paper's psi, its Eqs. 9-10), with a Gaussian
-prior centred on the session's lengths (the stature or CPA estimate) and physiological bounds.
+prior centred on the session's lengths (the stature or CPA estimate) and physiological
+bounds; and a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`).
 
 Long sessions are solved in overlapping windows (:attr:`NlpConfig.window_s`); each window keeps
-the knots of its core and its margins absorb the boundary effect (the seams are tested).
+the knots of its core and its margins absorb the boundary effect.
 
 A solve that IPOPT does not report as successful falls back to the warm start, with the
 status in the diagnostics and a :class:`NlpWarning`.
@@ -638,7 +644,9 @@ class _Nlp:
         options = {"hess_lag": self.hess_lag, "print_time": False,
                    "ipopt.print_level": config.print_level, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
                    "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
-                   "ipopt.mu_init": config.mu_init, "ipopt.mu_strategy": "adaptive", "error_on_fail": False}
+                   "ipopt.mu_init": config.mu_init, "ipopt.mu_strategy": "adaptive", "error_on_fail": False,
+                   # IPOPT relaxes every bound by 1e-8 while it works; the answer must honour them.
+                   "ipopt.honor_original_bounds": "yes"}
         solver = ca.nlpsol("graphpose_nlp", "ipopt", self.nlp, options)
         setup_s = time.perf_counter() - started
         x0 = np.asarray(X0, dtype=float).copy()

@@ -1,0 +1,109 @@
+"""The NLP backend's camera-extrinsics correction and the Cayley map it is parametrised by."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from graphpose.cli import main
+from graphpose.geometry import (
+    Transform,
+    array_from_columns,
+    cayley_rotation,
+    rotation_from_rotvec,
+    rotvec_from_rotation,
+)
+from graphpose.metrics import joint_deviation_deg, summarise
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.nlp import CAMERA_BOUNDS, NlpConfig, corrected_extrinsics, run_nlp
+from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+
+
+@pytest.mark.parametrize("b", [(0.0, 0.0, 0.0), (0.1, -0.2, 0.05), (1.5, 0.3, -2.0)])
+def test_the_cayley_map_is_a_rotation_by_twice_the_arctangent_about_its_vector(b):
+    R = array_from_columns(cayley_rotation(b))
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+    n = np.linalg.norm(b)
+    np.testing.assert_allclose(rotvec_from_rotation(R), 2 * np.arctan(n) * np.asarray(b) / max(n, 1e-300), atol=1e-12)
+
+
+def test_the_cayley_map_is_exact_to_first_order_and_the_same_in_casadi():
+    import casadi as ca
+
+    a = np.array([1e-4, -2e-4, 3e-4])
+    np.testing.assert_allclose(array_from_columns(cayley_rotation(tuple(a / 2))), rotation_from_rotvec(a), atol=1e-11)
+    b = ca.SX.sym("b", 3)
+    columns = cayley_rotation((b[0], b[1], b[2]))
+    f = ca.Function("cayley", [b], [ca.horzcat(*[ca.vertcat(*c) for c in columns])])
+    x = np.array([0.3, -0.1, 0.7])
+    np.testing.assert_allclose(np.array(f(x)), array_from_columns(cayley_rotation(tuple(x))), atol=1e-15)
+
+
+def test_a_zero_correction_leaves_the_extrinsics_and_a_correction_composes_on_the_left():
+    T = Transform(rotation_from_rotvec(np.array([0.2, -0.4, 1.0])), np.array([0.3, -0.2, 2.0]))
+    same = corrected_extrinsics(T, np.zeros(6))
+    np.testing.assert_allclose(same.rotation, T.rotation, atol=1e-15)
+    np.testing.assert_allclose(same.translation, T.translation, atol=1e-15)
+    c = np.array([0.02, -0.01, 0.03, 0.05, 0.0, -0.02])
+    moved = corrected_extrinsics(T, c)
+    C = array_from_columns(cayley_rotation(tuple(c[:3] / 2)))
+    np.testing.assert_allclose(moved.rotation, C @ T.rotation, atol=1e-15)
+    np.testing.assert_allclose(moved.translation, C @ T.translation + c[3:], atol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def spoilt():
+    """A fused session whose problem has extrinsics spoilt by 2 deg and 3 cm, the filter run on it."""
+    sim = simulate_session(2, "b", 21, SimulationSettings(duration=5.0))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    spoil = Transform(rotation_from_rotvec(np.deg2rad(2.0) * np.array([0.6, 0.8, 0.0])), np.array([0.03, 0.0, 0.0]))
+    sensor = problem.keypoints
+    wrong = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(
+        spoil @ sim.session.camera.T_camera_world)))
+    pf = run_particle_filter(sim.session, wrong, ParticleFilterConfig.recommended(), 0)
+    return sim, wrong, pf
+
+
+def test_estimating_the_camera_correction_improves_the_posture_over_the_spoilt_camera(spoilt):
+    sim, wrong, pf = spoilt
+    fixed = run_nlp(sim.session, wrong, NlpConfig(marginals=False), initial=pf)
+    joint = run_nlp(sim.session, wrong, NlpConfig(estimate_camera=True), initial=pf)
+    c = joint.diagnostics["camera_correction"]
+    assert c["estimated"] and joint.diagnostics["status"] == "Solve_Succeeded"
+    assert 0 < c["angle_deg"] < np.rad2deg(2 * np.arctan(CAMERA_BOUNDS[0] / 2)) + 1e-9
+    assert np.all(np.abs(c["translation_m"]) <= CAMERA_BOUNDS[1] + 1e-12)
+    T = np.array(c["T_camera_world"]["rotation"])
+    np.testing.assert_allclose(T.T @ T, np.eye(3), atol=1e-12)
+    dev_fixed = summarise(joint_deviation_deg(fixed.t, fixed.q, sim.truth.t, sim.truth.q)).median
+    dev_joint = summarise(joint_deviation_deg(joint.t, joint.q, sim.truth.t, sim.truth.q)).median
+    assert dev_joint < dev_fixed
+    assert joint.q_std is not None and np.all(joint.q_std > 0)
+
+
+def test_robot_only_problems_have_no_camera_to_correct(spoilt):
+    sim, wrong, pf = spoilt
+    robot = replace(wrong, mode="robot")
+    est = run_nlp(sim.session, robot, NlpConfig(estimate_camera=True, marginals=False), initial=pf)
+    assert "camera_correction" not in est.diagnostics
+
+
+def test_estimate_camera_writes_the_corrected_camera_and_the_filters_refuse_it(tmp_path, capsys):
+    from graphpose.camera import read_camera
+
+    folder = tmp_path / "S04_c"
+    assert main(["simulate", str(folder), "--task", "c", "--subject", "4", "--seed", "2", "--duration", "3"]) == 0
+    out = tmp_path / "nlp"
+    assert main(["estimate", str(folder), "--backend", "nlp", "--estimate-camera", "--out", str(out)]) == 0
+    assert "camera correction:" in capsys.readouterr().out
+    camera = read_camera(out / "camera_estimated.yml")
+    original = read_camera(folder / "camera.yml")
+    np.testing.assert_allclose(camera.camera_matrix, original.camera_matrix)
+    assert camera.T_camera_world is not None
+    assert not np.allclose(camera.T_camera_world.translation, original.T_camera_world.translation, atol=1e-9)
+    assert main(["estimate", str(folder), "--backend", "pf", "--estimate-camera", "--out", str(tmp_path / "pf")]) == 2
+    assert "only the nlp backend" in capsys.readouterr().err
+    assert not (tmp_path / "pf").exists()
