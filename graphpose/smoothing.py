@@ -352,6 +352,32 @@ class SmoothingProblem:
                                 self.prior_mean if prior else None, self.prior_sqrt_information if prior else None,
                                 linear, linear_att)
 
+    def _shared_kinematics(self, X: np.ndarray, jacobians: bool) -> tuple | None:
+        """(stylus residual, keypoint residual) from ONE forward-kinematics call on the robot
+        samples' and the camera frames' states together, for small problems (a fixed-lag
+        window: the shared functions' cost is then mostly their fixed overhead). Each residual
+        is evaluated on all the states and its own rows kept (the camera rows' stylus residual
+        against a robot sample of the same interval, the robot rows' keypoints undetected).
+        None: evaluate them apart."""
+        ra, ca = self.robot_attachment, self.camera_attachment
+        if ra is None or ca is None:
+            return None
+        n, m = len(ra.interval), len(ca.interval)
+        if n == 0 or m == 0 or n + m > SHARED_KINEMATICS_MAX or n > ROBOT_CHUNK:
+            return None
+        problem = self.problem
+        x = np.concatenate([interpolate(X, ra), interpolate(X, ca)])
+        kin = forward_kinematics(problem.body, x[:, :N_JOINTS], jacobians=jacobians)
+        near = np.minimum(np.searchsorted(ra.interval, ca.interval), n - 1)
+        measured = StylusMeasurement(*(np.concatenate([f, f[near]]) for f in self.robot))
+        r = stylus_residual(problem.stylus, kin, x[:, N_JOINTS:], measured, jacobians=jacobians)
+        K = self.pixels.shape[1]
+        pixels = np.concatenate([np.full((n, K, 2), np.nan), self.pixels])
+        confidence = np.concatenate([np.zeros((n, K)), self.confidence])
+        k = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=jacobians)
+        return (type(r)(*(None if f is None else f[:n] for f in r)),
+                type(k)(*(None if f is None else f[n:] for f in k)))
+
     def evaluate(self, X: np.ndarray, jacobians: bool = True) -> Evaluation:
         """Every residual (and its Jacobians on the knots) at the knot states ``X`` (T, 20)."""
         X = np.asarray(X, dtype=float)
@@ -386,6 +412,7 @@ class SmoothingProblem:
                                 np.broadcast_to(d, (T - 1,) + d.shape) if jacobians else None, np.arange(T - 1)))
             parts["smoothness"] = 0.5 * float(np.sum(value**2))
 
+        shared = self._shared_kinematics(X, jacobians)
         if self.robot_attachment is not None:
             att = self.robot_attachment
             x = interpolate(X, att)
@@ -396,9 +423,12 @@ class SmoothingProblem:
             # at once they made the evaluation 2x slower per sample).
             for a in range(0, n, ROBOT_CHUNK):
                 c = slice(a, min(a + ROBOT_CHUNK, n))
-                kin = forward_kinematics(problem.body, x[c, :N_JOINTS], jacobians=jacobians)
-                measured = StylusMeasurement(*(f[c] for f in self.robot))
-                r = stylus_residual(problem.stylus, kin, x[c, N_JOINTS:], measured, jacobians=jacobians)
+                if shared is not None:
+                    r = shared[0]
+                else:
+                    kin = forward_kinematics(problem.body, x[c, :N_JOINTS], jacobians=jacobians)
+                    measured = StylusMeasurement(*(f[c] for f in self.robot))
+                    r = stylus_residual(problem.stylus, kin, x[c, N_JOINTS:], measured, jacobians=jacobians)
                 value[c] = r.value
                 if jacobians:
                     d[c] = stacked_chain_rule(np.concatenate([r.d_q, r.d_qdot], axis=-1),
@@ -409,9 +439,12 @@ class SmoothingProblem:
 
         if self.camera_attachment is not None:
             att = self.camera_attachment
-            x = interpolate(X, att)
-            kin = forward_kinematics(problem.body, x[:, :N_JOINTS], jacobians=jacobians)
-            r = keypoint_residual(problem.keypoints, kin, self.pixels, self.confidence, jacobians=jacobians)
+            if shared is not None:
+                r = shared[1]
+            else:
+                x = interpolate(X, att)
+                kin = forward_kinematics(problem.body, x[:, :N_JOINTS], jacobians=jacobians)
+                r = keypoint_residual(problem.keypoints, kin, self.pixels, self.confidence, jacobians=jacobians)
             rho, w = robust_loss(self.config.robust, np.sum(r.value**2, axis=-1), self.config.robust_scale)
             sw = np.sqrt(w)                                                   # (C, K)
             C, K = r.value.shape[:2]
@@ -439,6 +472,10 @@ class SmoothingProblem:
             prior = self.prior_sqrt_information @ (X[0] - self.prior_mean)
             parts["prior"] = 0.5 * float(prior @ prior)
         return Evaluation(float(sum(parts.values())), binary, limit, limit_d if jacobians else None, prior, parts)
+
+
+SHARED_KINEMATICS_MAX = 256
+"""Up to this many robot samples plus camera frames, one forward-kinematics call serves both."""
 
 
 def _attached_block(value: np.ndarray, J: np.ndarray | None, att: Attachment) -> Block:

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -42,6 +42,7 @@ from graphpose.joints import N_JOINTS
 from graphpose.motion import STATE_SIZE
 from graphpose.problem import Problem
 from graphpose.smoothing import (
+    Block,
     Evaluation,
     SmoothingConfig,
     SmoothingProblem,
@@ -306,13 +307,88 @@ class _NormalEquations:
             return None
 
 
+SEGMENT_KNOTS = 256
+"""Knots per segment of the numpy path's evaluation and normal-equation assembly."""
+
+
+class _SegmentEvaluation(NamedTuple):
+    """An :class:`Evaluation` kept per segment (see :class:`_Segments`)."""
+
+    cost: float
+    parts: dict[str, float]
+    evaluations: list[Evaluation]
+
+
+class _Segments:
+    """The problem as consecutive segments of ``size`` knots sharing their end knots, evaluated
+    and assembled one after the other: the arrays of one segment (a few MB) stay in the cache
+    and are reused, where the whole session's (the robot rows alone are 230 MB at 5 minutes)
+    made the per-iteration cost grow faster than the session. Each segment is a
+    :meth:`SmoothingProblem.segment`; a shared knot's limit hinge, which both segments
+    evaluate, is counted once."""
+
+    def __init__(self, sp: SmoothingProblem, size: int = SEGMENT_KNOTS):
+        if size < 2:
+            raise ValueError(f"segments need at least 2 knots, got {size}")
+        self.sp, T = sp, sp.n_knots
+        cuts = list(range(0, T - 1, size - 1)) + [T - 1]
+        self.spans = [(a, b + 1) for a, b in zip(cuts[:-1], cuts[1:])]
+        self.parts = [sp.segment(a, stop) for a, stop in self.spans]
+        self.normal = [_NormalEquations(p) for p in self.parts]
+
+    def evaluate(self, X: np.ndarray, jacobians: bool = True) -> _SegmentEvaluation:
+        X = np.asarray(X, dtype=float)
+        evs = [p.evaluate(X[a:stop], jacobians) for p, (a, stop) in zip(self.parts, self.spans)]
+        parts: dict[str, float] = {}
+        for ev in evs:
+            for key, value in ev.parts.items():
+                parts[key] = parts.get(key, 0.0) + value
+        parts["limits"] -= sum(0.5 * float(ev.limit[0] @ ev.limit[0]) for ev in evs[1:])
+        return _SegmentEvaluation(float(sum(parts.values())), parts, evs)
+
+    def build(self, sev: _SegmentEvaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_NormalEquations.build` of the whole problem, segment by segment."""
+        n, T = STATE_SIZE, self.sp.n_knots
+        D, B, g = np.zeros((T, n, n)), np.zeros((T - 1, n, n)), np.zeros((T, n))
+        j = np.arange(N_JOINTS)
+        for i, (ne, ev, (a, stop)) in enumerate(zip(self.normal, sev.evaluations, self.spans)):
+            Di, Bi, gi = ne.build(ev)
+            if i:   # the previous segment has the shared knot's hinge already
+                Di[0, j, j] -= ev.limit_d[0] ** 2
+                gi[0, :N_JOINTS] -= ev.limit_d[0] * ev.limit[0]
+            D[a:stop] += Di
+            B[a:stop - 1] += Bi
+            g[a:stop] += gi
+        return D, B, g
+
+    solve = staticmethod(_NormalEquations.solve)
+
+    def merge(self, sev: _SegmentEvaluation) -> Evaluation:
+        """The whole problem's :class:`Evaluation` from its segments' (blocks concatenated)."""
+        evs = sev.evaluations
+        binary = []
+        for blocks in zip(*(ev.binary for ev in evs)):
+            cat = lambda name: (None if getattr(blocks[0], name) is None  # noqa: E731
+                                else np.concatenate([getattr(b, name) for b in blocks]))
+            interval = np.concatenate([b.interval + a for b, (a, _) in zip(blocks, self.spans)])
+            d = cat("d")
+            d_k, d_k1 = (d[..., :STATE_SIZE], d[..., STATE_SIZE:]) if d is not None else (cat("d_k"), cat("d_k1"))
+            binary.append(Block(cat("value"), d_k, d_k1, interval, d))
+        limit = np.concatenate([evs[0].limit] + [ev.limit[1:] for ev in evs[1:]])
+        limit_d = None if evs[0].limit_d is None else \
+            np.concatenate([evs[0].limit_d] + [ev.limit_d[1:] for ev in evs[1:]])
+        return Evaluation(sev.cost, binary, limit, limit_d, evs[0].prior, sev.parts)
+
+
 def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = SmootherConfig()
                         ) -> tuple[np.ndarray, dict, Evaluation]:
     """Minimise the smoothing cost from ``X0`` (T, 20); returns the knot states, the
     diagnostics (iterations, costs, convergence, timings) and the final evaluation."""
     in_numpy, nielsen = config.linear_solver == "numpy", config.damping == "nielsen"
     asm = None if in_numpy else _Assembler(sp)
-    ne = _NormalEquations(sp) if in_numpy or nielsen else None
+    segments = _Segments(sp) if in_numpy and sp.n_knots > SEGMENT_KNOTS else None
+    ne = segments if segments is not None else _NormalEquations(sp) if in_numpy or nielsen else None
+    evaluate = segments.evaluate if segments is not None else sp.evaluate
     X = np.array(X0, dtype=float)
     lam, nu = config.initial_lambda, 2.0
     timing = {"evaluate_s": 0.0, "assemble_s": 0.0, "solve_s": 0.0}
@@ -334,7 +410,7 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
         graph = asm.graph(binary + asm.unary(ev, lam))
         return graph.optimize().vector().reshape(sp.n_knots, STATE_SIZE)
 
-    ev = timed("evaluate_s", sp.evaluate, X, True)
+    ev = timed("evaluate_s", evaluate, X, True)
     cost0 = ev.cost
     system = timed("assemble_s", linearise, ev)
     history, accepted, rejected, converged, reason = [ev.cost], 0, 0, False, "max_iterations"
@@ -344,7 +420,7 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
         ok = delta is not None and bool(np.all(np.isfinite(delta)))
         # Nielsen's schedule rarely rejects a step: evaluate the trial with its Jacobians,
         # which the next iteration then reuses.
-        trial = timed("evaluate_s", sp.evaluate, X + delta, nielsen) if ok else None
+        trial = timed("evaluate_s", evaluate, X + delta, nielsen) if ok else None
         rho = None
         if trial is not None and system[2] is not None:
             predicted = 0.5 * float(np.sum(delta * (lam * delta - system[2])))
@@ -360,7 +436,7 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
             X, accepted = X + delta, accepted + 1
             small_step = float(np.max(np.abs(delta))) < config.step_tolerance
             small_decrease = decrease <= config.relative_tolerance * max(ev.cost, 1e-300)
-            ev = trial if nielsen else timed("evaluate_s", sp.evaluate, X, True)
+            ev = trial if nielsen else timed("evaluate_s", evaluate, X, True)
             history.append(ev.cost)
             if small_step or small_decrease:
                 converged, reason = True, "step" if small_step else "cost"
@@ -375,6 +451,8 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
             if lam > config.max_lambda:
                 converged, reason = True, "lambda"  # no descent left at any damping: a minimum
                 break
+    if segments is not None:
+        ev = timed("evaluate_s", segments.merge, ev)
     diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": ev.cost,
                    "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts,

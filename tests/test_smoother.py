@@ -221,7 +221,11 @@ def test_configuration_errors():
 
 
 def test_nees_within_chi_square_bounds(rng):
-    runs, nees = 12, []
+    """Data drawn from the model's own assumptions (motion from the white-noise-acceleration
+    prior, robot samples and keypoints with white Gaussian noise at the sensors' deviations, the
+    first knot's prior): the joint angles' NEES per knot, summed over the Monte-Carlo runs, is
+    chi-square with 10 M degrees of freedom."""
+    runs, eps = 12, []
     prior_std = np.repeat(SmoothingConfig().prior_std, N_JOINTS)
     for _ in range(runs):
         sp, X_true = _model_session(rng, duration=1.5)
@@ -229,12 +233,24 @@ def test_nees_within_chi_square_bounds(rng):
         X, P, diagnostics = smooth(sp, X_true.copy(), SmootherConfig())
         assert diagnostics["converged"]
         e = (X - X_true)[:, :N_JOINTS]
-        Pq = P[:, :N_JOINTS, :N_JOINTS]
-        nees.append(np.mean(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e)) / N_JOINTS)
-    # Each run's knot-averaged NEES varies less than one chi2(10)/10 draw: the chi2(10 M)
-    # bounds of the mean over M runs are conservative.
-    lo, hi = stats.chi2.ppf([0.005, 0.995], N_JOINTS * runs) / (N_JOINTS * runs)
-    assert lo < np.mean(nees) < hi, (np.mean(nees), lo, hi)
+        eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(P[:, :N_JOINTS, :N_JOINTS]), e))
+    eps = np.array(eps)                                                     # (runs, knots)
+    dof = N_JOINTS * runs
+    # Per knot: inside the two-sided 99 % region of chi2(10 M) / M for most knots. The knots of
+    # one run are correlated and one poor run lifts them all, so the fraction scatters far more
+    # than a binomial's: 0.67-1.0 over seeds 0-5 (bench/nees_smoother.py prints it).
+    lo99, hi99 = stats.chi2.ppf([0.005, 0.995], dof) / runs
+    per_knot = eps.mean(axis=0)
+    inside = np.mean((per_knot > lo99) & (per_knot < hi99))
+    assert inside >= 0.6, (inside, per_knot.min(), per_knot.max())
+    # Over all knots and runs: each run's knot-averaged NEES varies less than one chi2(10)
+    # draw, so the chi2(10 M) bounds of its mean are conservative. (Its value, 10.3-12.0 over
+    # seeds 0-5, is a little above 10: the Gauss-Newton covariance at the optimum is mildly
+    # overconfident on the nonlinear problem.)
+    lo, hi = stats.chi2.ppf([0.005, 0.995], dof) / runs
+    assert lo < eps.mean() < hi, (eps.mean(), lo, hi)
+    # The test has power: a covariance 2x too small (overconfident) or too large fails it.
+    assert not lo < 2 * eps.mean() < hi and not lo < 0.5 * eps.mean() < hi
 
 
 # A simulated session, end to end.
@@ -387,3 +403,51 @@ def test_a_segment_holds_its_intervals_observations(rng):
         assert np.allclose(part.limit, whole.limit[first:stop])
     with pytest.raises(ValueError, match="segment"):
         sp.segment(3, 4)
+
+
+def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
+    from solvers.factor_graph import _NormalEquations, _Segments
+
+    sp, X_true = _model_session(rng, duration=0.6)
+    sp = sp.with_prior(X_true[0])
+    X = X_true + rng.normal(0, 0.02, X_true.shape)
+    X[:, 6] += 3.0   # elbow flexion beyond its range: the limit hinges are active
+    whole = sp.evaluate(X)
+    D, B, g = _NormalEquations(sp).build(whole)
+    for size in (2, 5, 7):
+        seg = _Segments(sp, size)
+        sev = seg.evaluate(X)
+        assert sev.cost == pytest.approx(whole.cost, rel=1e-12)
+        assert sev.parts.keys() == whole.parts.keys()
+        assert all(sev.parts[k] == pytest.approx(whole.parts[k], rel=1e-12) for k in whole.parts)
+        Ds, Bs, gs = seg.build(sev)
+        scale = np.abs(D).max()
+        assert np.max(np.abs(Ds - D)) < 1e-12 * scale and np.max(np.abs(Bs - B)) < 1e-12 * scale
+        assert np.allclose(gs, g, rtol=1e-12, atol=1e-12 * np.abs(g).max())
+        merged = seg.merge(sev)
+        assert np.array_equal(merged.limit, whole.limit) and np.array_equal(merged.prior, whole.prior)
+        for a, b in zip(whole.binary, merged.binary):
+            order = np.argsort(b.interval, kind="stable")
+            assert np.array_equal(a.interval, b.interval[order])
+            assert np.allclose(a.value, b.value[order], atol=1e-12)
+            assert np.allclose(a.d_k, b.d_k[order], atol=1e-12) and np.allclose(a.d_k1, b.d_k1[order], atol=1e-12)
+
+
+def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, monkeypatch):
+    import graphpose.smoothing as smoothing
+
+    sp, X_true = _model_session(rng, duration=0.2)
+    X = X_true + rng.normal(0, 0.02, X_true.shape)
+    assert sp._shared_kinematics(X, True) is not None
+    calls = []
+    original = smoothing.forward_kinematics
+    monkeypatch.setattr(smoothing, "forward_kinematics", lambda *a, **k: calls.append(1) or original(*a, **k))
+    shared = sp.evaluate(X)
+    assert len(calls) == 1
+    monkeypatch.setattr(smoothing, "SHARED_KINEMATICS_MAX", 0)
+    apart = sp.evaluate(X)
+    assert len(calls) == 3
+    assert shared.cost == pytest.approx(apart.cost, rel=1e-13)
+    for a, b in zip(shared.binary, apart.binary):
+        assert np.allclose(a.value, b.value, rtol=0, atol=1e-12)
+        assert np.allclose(a.d_k, b.d_k, rtol=0, atol=1e-12) and np.allclose(a.d_k1, b.d_k1, rtol=0, atol=1e-12)
