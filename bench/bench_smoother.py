@@ -52,6 +52,10 @@ def main() -> None:
     parser.add_argument("--unrefined", action="store_true",
                         help="also run LM from the particle filter's estimate itself (no knot-by-knot refinement)")
     parser.add_argument("--band", type=int, default=None, help="fixed-lag relinearize_band (default: none)")
+    parser.add_argument("--threshold", type=float, default=FixedLagConfig().relinearize_threshold,
+                        help="fixed-lag relinearisation threshold, rad (default: FixedLagConfig's)")
+    parser.add_argument("--velocity-threshold", type=float, default=FixedLagConfig().relinearize_threshold_velocity,
+                        help="fixed-lag relinearisation threshold of the joint rates, rad/s (default: FixedLagConfig's)")
     args = parser.parse_args()
     batch: dict[tuple[str, float], dict] = {}
     for duration in args.durations:
@@ -101,14 +105,25 @@ def main() -> None:
     if args.online > 0:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=args.online))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-        lagged, filtered = replay(sim.session, problem, FixedLagConfig(lag_s=1.0, relinearize_band=args.band))
+        config = FixedLagConfig(lag_s=1.0, relinearize_band=args.band, relinearize_threshold=args.threshold,
+                                relinearize_threshold_velocity=args.velocity_threshold)
+        lagged, filtered = replay(sim.session, problem, config)
         d = lagged.diagnostics
         after = lagged.t > lagged.t[0] + 1.0
         dev = summarise(joint_deviation_deg(lagged.t[after], lagged.q[after], sim.truth.t, sim.truth.q))
         dev_f = summarise(joint_deviation_deg(filtered.t[after], filtered.q[after], sim.truth.t, sim.truth.q))
-        print(f"fixed-lag, 1 s lag, band {args.band}, {args.online:.0f} s: update median {d['update_ms_median']:.2f} ms, "
-              f"p95 {d['update_ms_p95']:.2f} ms, max {d['update_ms_max']:.1f} ms per camera frame | deviation "
-              f"median/q75 lagged {dev.median:.2f}/{dev.q75:.2f}, filtered {dev_f.median:.2f}/{dev_f.q75:.2f} deg")
+        # The batch smoother on the same session and frames (from the particle filter, as the default).
+        batch_est = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0)
+        keep = batch_est.t > lagged.t[0] + 1.0
+        dev_b = summarise(joint_deviation_deg(batch_est.t[keep], batch_est.q[keep], sim.truth.t, sim.truth.q))
+        print(f"fixed-lag, 1 s lag, band {args.band}, relinearisation threshold {args.threshold} rad / "
+              f"{args.velocity_threshold or args.threshold} rad/s, {args.online:.0f} s: update median "
+              f"{d['update_ms_median']:.2f} ms, p95 {d['update_ms_p95']:.2f} ms, max {d['update_ms_max']:.1f} ms per "
+              f"camera frame ({d['batched_evaluations'] / d['updates']:.2f} batched evaluations and "
+              f"{d['interval_linearisations'] / d['updates']:.1f} interval linearisations per frame) | deviation "
+              f"median/q75 lagged {dev.median:.2f}/{dev.q75:.2f}, filtered {dev_f.median:.2f}/{dev_f.q75:.2f}, batch "
+              f"smoother {dev_b.median:.2f}/{dev_b.q75:.2f} deg: lagged median = {dev.median / dev_b.median:.2f}x the "
+              f"batch's (target <= 1.10)")
 
 
 if __name__ == "__main__":

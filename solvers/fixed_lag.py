@@ -46,10 +46,15 @@ class FixedLagConfig:
     lag_s: float = 1.0
     """Window length, s."""
     smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
-    relinearize_threshold: float = 0.05
-    """iSAM2 relinearises a knot whose joint angles' update exceeds this (rad) ..."""
-    relinearize_threshold_velocity: float | None = None
-    """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``)."""
+    relinearize_threshold: float = 0.005
+    """iSAM2 relinearises a knot whose joint angles' update exceeds this (rad) ...
+
+    With the window linearised in one batched evaluation, relinearising more knots costs
+    little: on the 20 s bench session (bench/bench_smoother.py) 0.05 rad gave a lagged median
+    deviation 1.24x the batch smoother's, 0.01 1.10x, 0.005 1.08x, 0.002 1.07x."""
+    relinearize_threshold_velocity: float | None = 0.05
+    """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``;
+    0.05 and 0.5 gave the same estimates there)."""
     extra_iterations: int = 0
     """Further iSAM2 iterations after each new frame."""
     warmup_s: float = 0.5

@@ -115,3 +115,22 @@ def test_velocity_relinearisation_threshold(rng):
         s = fls.update_linear(knots[k], LinearObservations(obs.t[at], obs.y[at], obs.H, obs.std))
     _, _, mf, _ = _rts(knots, motion, obs, m0, P0)
     assert np.allclose(np.r_[s.q, s.qdot], mf[-1], atol=1e-7)   # linear: thresholds do not matter
+
+
+def test_lagged_estimate_within_ten_percent_of_the_batch_smoother():
+    """Issue 5: the lagged estimate's median deviation at most 1.1x the batch smoother's on the
+    same frames (from the particle filter, as by default)."""
+    from graphpose.metrics import joint_deviation_deg, summarise
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from solvers.factor_graph import SmootherConfig, run_smoother
+
+    sim = simulate_session(3, "c", 7, SimulationSettings(duration=8.0))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    lagged, _ = replay(sim.session, problem, FixedLagConfig(lag_s=1.0))
+    batch = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0)
+    start = lagged.t[0] + 1.0
+    a, b = lagged.t > start, batch.t > start
+    dev_lagged = summarise(joint_deviation_deg(lagged.t[a], lagged.q[a], sim.truth.t, sim.truth.q)).median
+    dev_batch = summarise(joint_deviation_deg(batch.t[b], batch.q[b], sim.truth.t, sim.truth.q)).median
+    assert dev_lagged <= 1.1 * dev_batch, (dev_lagged, dev_batch)

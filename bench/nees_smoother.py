@@ -1,0 +1,104 @@
+"""Consistency of the batch smoother's marginals: NEES of the joint angles per knot.
+
+Two kinds of data, the same smoother and NEES formula (``e_k^T P_k^-1 e_k`` over the 10 joint
+angles of knot k, chi-square with 10 degrees of freedom when the model is right):
+
+- ``model``: data drawn from the model's own assumptions (tests/test_smoother.py's
+  ``_model_session``: motion from the white-noise-acceleration prior, robot samples and
+  keypoints with white Gaussian noise at the sensors' deviations), M Monte-Carlo runs; per
+  knot the NEES summed over the runs is chi2(10 M);
+- ``simulator``: the study simulator (graphpose/simulate.py with the OpenPose noise of
+  graphpose/openpose_noise.py: per-session keypoint offsets, jitter, outliers, swaps), the
+  smoother started from the particle filter as ``graphpose estimate`` does.
+
+For each it prints the mean NEES / 10 (the factor by which the covariances would have to be
+inflated for the mean to be right; the deviations by its square root), the share of knots
+inside chi2(10)'s two-sided 95 % region (per run), and the per-joint factors
+``mean(e_j^2 / P_jj)``.
+
+Run: python bench/nees_smoother.py [--runs 12] [--sessions 8] [--duration 10] [--keypoint-std 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import _timing  # noqa: F401  (one core)
+import numpy as np
+
+from graphpose.joints import JOINTS, N_JOINTS
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from graphpose.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
+from solvers.factor_graph import SmootherConfig, smooth
+from solvers.knot_init import refine_knots
+from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+
+CHI2_10_95 = (3.247, 20.483)
+"""Two-sided 95 % region of chi2(10) (scipy.stats.chi2.ppf([0.025, 0.975], 10))."""
+
+
+def _summary(name: str, eps: np.ndarray, ratio: np.ndarray) -> None:
+    """``eps`` (n,) NEES per knot, ``ratio`` (n, 10) e_j^2 / P_jj."""
+    inside = np.mean((eps > CHI2_10_95[0]) & (eps < CHI2_10_95[1]))
+    factor = float(eps.mean() / N_JOINTS)
+    per_joint = ratio.mean(axis=0)
+    print(f"{name}: {len(eps)} knots, mean NEES {eps.mean():.2f} (10 if consistent) -> covariance inflation "
+          f"{factor:.2f} (deviations x{np.sqrt(factor):.2f}); median NEES {np.median(eps):.2f} (9.34); inside chi2(10) "
+          f"95 % region {100 * inside:.0f} % of knots (95 %)", flush=True)
+    print("    per joint mean e^2/P: " + ", ".join(f"{j.name} {r:.1f}" for j, r in zip(JOINTS, per_joint)), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=12, help="Monte-Carlo runs on the model's own data (0: none)")
+    parser.add_argument("--sessions", type=int, default=8, help="simulated study sessions (0: none)")
+    parser.add_argument("--duration", type=float, default=10.0, help="simulated session length, s")
+    parser.add_argument("--keypoint-std", type=float, default=10.0, help="keypoint deviation the smoother assumes, px")
+    parser.add_argument("--seed", type=int, default=5)
+    args = parser.parse_args()
+    rng = np.random.default_rng(args.seed)
+    if args.runs:
+        sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+        from test_smoother import _model_session
+
+        eps, ratio = [], []
+        prior_std = np.repeat(SmoothingConfig().prior_std, N_JOINTS)
+        for _ in range(args.runs):
+            sp, X_true = _model_session(rng, duration=1.5, keypoint_std=args.keypoint_std)
+            sp = sp.with_prior(X_true[0] + rng.normal(0, prior_std))
+            X, P, _ = smooth(sp, X_true.copy(), SmootherConfig())
+            e, Pq = (X - X_true)[:, :N_JOINTS], P[:, :N_JOINTS, :N_JOINTS]
+            eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))
+            ratio.append(e**2 / np.diagonal(Pq, axis1=1, axis2=2))
+        eps = np.array(eps)
+        per_knot = eps.mean(axis=0) * args.runs          # chi2(10 M) per knot
+        _summary(f"model's own noise, {args.runs} runs", eps.ravel(), np.concatenate(ratio))
+        dof = N_JOINTS * args.runs   # Wilson-Hilferty 95 % bounds of chi2(dof)
+        lo, hi = (dof * (1 - 2 / (9 * dof) + z * np.sqrt(2 / (9 * dof))) ** 3 for z in (-1.96, 1.96))
+        print(f"    per knot, summed over the runs: inside chi2({dof}) 95 % region "
+              f"{100 * np.mean((per_knot > lo) & (per_knot < hi)):.0f} % of {len(per_knot)} knots", flush=True)
+    if args.sessions:
+        tasks = "abcd"
+        eps, ratio = [], []
+        for i in range(args.sessions):
+            sim = simulate_session(1 + i % 8, tasks[i % 4], args.seed + i, SimulationSettings(duration=args.duration))
+            problem = problem_for_session(sim.session, "fused", keypoint_std_px=(args.keypoint_std,) * 5)
+            # What run_smoother does (particle filter, refined start, LM, marginals), keeping
+            # the whole 20x20 covariance of every knot.
+            sp = SmoothingProblem.from_session(sim.session, problem)
+            pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), args.seed)
+            X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean))
+            X, P, _ = smooth(sp.with_prior(X0[0]), X0, SmootherConfig())
+            truth = np.column_stack([np.interp(sp.knots, sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])
+            e, Pq = X[:, :N_JOINTS] - truth, P[:, :N_JOINTS, :N_JOINTS]
+            eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))
+            ratio.append(e**2 / np.diagonal(Pq, axis1=1, axis2=2))
+        _summary(f"study simulator (OpenPose noise model), {args.sessions} sessions x {args.duration:.0f} s, "
+                 f"keypoints assumed {args.keypoint_std:g} px", np.concatenate(eps), np.concatenate(ratio))
+
+
+if __name__ == "__main__":
+    main()
