@@ -18,7 +18,7 @@ run: $(BIN)/activate
 	rm -rf $(OUT)
 	$(BIN)/graphpose demo --out $(OUT)/demo
 	$(BIN)/graphpose simulate-study $(OUT)/study --subjects 2 --duration 4 --seed 1
-	$(BIN)/graphpose compare $(OUT)/study --backends pf,pf-paper,smoother --out $(OUT)/compare
+	$(BIN)/graphpose compare $(OUT)/study --backends pf,pf-paper,smoother,nlp --out $(OUT)/compare
 
 # Installs graphpose with every backend and the test tools, and runs the whole test suite.
 test: $(BIN)/activate

@@ -4,7 +4,8 @@ For each simulated session (fused):
 
 - ``lengths``: the problem is given segment lengths each off by ``--error`` (alternately + and -,
   torso first); the NLP's prior is centred there (5 % deviation, its default) and the NLP
-  estimates the five lengths with the posture. Printed: every length's error before and after
+  estimates the five lengths with the posture (``--prior-std`` widens that prior). Printed:
+  every length's error before and after
   (cm).
 - ``camera``: the problem's camera extrinsics are spoilt by a rotation of ``--camera-deg``
   about a random axis and a translation of ``--camera-m`` in a random direction; the NLP
@@ -15,7 +16,7 @@ whisker, deg) with the wrong values held fixed, with them estimated, and with th
 The particle filter, run on the wrong problem, is the warm start of every NLP run.
 
 Run: python bench/study_nlp_calibration.py [--what lengths|camera|both] [--sessions 4] [--duration 30]
-     [--seed 11] [--unbiased]
+     [--seed 11] [--unbiased] [--prior-std 0.05]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
 """
@@ -52,6 +53,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=30.0, help="session length, s")
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--error", type=float, default=0.10, help="relative error of the given lengths")
+    parser.add_argument("--prior-std", type=float, default=NlpConfig().length_prior_std,
+                        help="relative deviation of the lengths' prior (centred on the wrong lengths)")
     parser.add_argument("--camera-deg", type=float, default=2.0, help="rotation spoiling the extrinsics, deg")
     parser.add_argument("--camera-m", type=float, default=0.03, help="translation spoiling the extrinsics, m")
     parser.add_argument("--unbiased", action="store_true",
@@ -84,7 +87,8 @@ def main() -> None:
         pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), args.seed)
         fixed = run_nlp(sim.session, problem, NlpConfig(marginals=False), args.seed, initial=pf)
         joint = run_nlp(sim.session, problem, NlpConfig(estimate_lengths=lengths, estimate_camera=camera,
-                                                        marginals=False), args.seed, initial=pf)
+                                                        length_prior_std=args.prior_std, marginals=False),
+                        args.seed, initial=pf)
         exact = run_nlp(sim.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
         if lengths:
             true = sim.session.body.lengths.as_array()
