@@ -5,7 +5,10 @@ start, timed as the baseline), the factor-graph smoother from the same start, an
 the same start, compiled (JIT, when a C compiler is present) and, with --vm, in CasADi's virtual
 machine; their optimum agreement and deviation from the simulated truth, in the same process.
 
-Run: python bench/bench_nlp.py [--durations 60] [--vm] [--window 60]
+With --seams D: a D-second session solved in windows (--window, default 60 s, 4 s margins) and as
+one NLP, their largest difference overall and near the seams, and both deviations from the truth.
+
+Run: python bench/bench_nlp.py [--durations 60] [--vm] [--window 60] [--seams 150]
 Target (issue 6): the 60 s session solved in under 10 s, with the factor graph's time beside it.
 """
 
@@ -35,7 +38,12 @@ def main() -> None:
     parser.add_argument("--durations", type=float, nargs="+", default=[60.0])
     parser.add_argument("--vm", action="store_true", help="also solve in CasADi's virtual machine (no compilation)")
     parser.add_argument("--window", type=float, default=60.0, help="NLP window, s (sessions longer are windowed)")
+    parser.add_argument("--seams", type=float, default=None,
+                        help="instead: windowed against single-NLP solve of a session this long, s")
     args = parser.parse_args()
+    if args.seams is not None:
+        seams(args.seams, args.window)
+        return
     for duration in args.durations:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -62,6 +70,27 @@ def main() -> None:
                   f"{len(windows)} window(s), {d['iterations']} iterations, {d['status']}; compiled "
                   f"{windows[0]['compiled']}) | max |NLP - FG| {np.rad2deg(np.max(np.abs(est.q - fg.q))):.3f} deg, "
                   f"deviation {_deviation(est, sim.truth)} deg", flush=True)
+
+
+def seams(duration: float, window: float) -> None:
+    sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
+    runs = {}
+    for label, window_s in (("windowed", window), ("single", None)):
+        start = time.perf_counter()
+        runs[label] = run_nlp(sim.session, problem, NlpConfig(window_s=window_s, marginals=False), 0, initial=pf)
+        print(f"{label:>9}: {time.perf_counter() - start:6.1f} s, {len(runs[label].diagnostics['windows'])} "
+              f"window(s), {runs[label].diagnostics['iterations']} iterations, deviation "
+              f"{_deviation(runs[label], sim.truth)} deg", flush=True)
+    w, one = runs["windowed"], runs["single"]
+    difference = np.rad2deg(np.max(np.abs(w.q - one.q), axis=1))
+    cuts = [r["t_start"] + NlpConfig().overlap_s for r in w.diagnostics["windows"][1:]]
+    near = np.zeros(len(w.t), bool)
+    for cut in cuts:
+        near |= np.abs(w.t - cut) < 2.0
+    print(f"|windowed - single|: max {difference.max():.3f} deg, median {np.median(difference):.4f} deg; within 2 s "
+          f"of the {len(cuts)} seam(s): max {difference[near].max() if near.any() else float('nan'):.3f} deg")
 
 
 if __name__ == "__main__":

@@ -103,6 +103,10 @@ class NlpConfig:
     max_iterations: int = 200
     tolerance: float = 1e-6
     """IPOPT's ``tol`` (scaled NLP error)."""
+    acceptable_tolerance: float = 1e-4
+    """IPOPT's ``acceptable_tol``: after 10 iterations in a row below it (a stall, e.g. on a
+    session whose model is wrong: its Gauss-Newton steps then shrink only linearly) the solve
+    ends as ``Solved_To_Acceptable_Level``, which is kept."""
     linear_solver: Literal["mumps", "spral"] = "mumps"
     """IPOPT's sparse symmetric solver (the HSL solvers are not shipped with CasADi's IPOPT)."""
     compile: Literal["auto", "jit", "none"] = "auto"
@@ -141,8 +145,10 @@ class NlpConfig:
             raise ValueError(f"warm_start must be 'pf' or 'smoother', got {self.warm_start!r}")
         if self.linear_solver not in ("mumps", "spral"):
             raise ValueError(f"linear_solver must be 'mumps' or 'spral', got {self.linear_solver!r}")
-        if self.max_iterations < 1 or not self.tolerance > 0 or not self.mu_init > 0:
-            raise ValueError("max_iterations, tolerance and mu_init must be positive")
+        if self.max_iterations < 1 or not self.tolerance > 0 or not self.mu_init > 0 \
+                or not self.acceptable_tolerance >= self.tolerance:
+            raise ValueError("max_iterations, tolerance and mu_init must be positive, and acceptable_tolerance "
+                             "at least tolerance")
 
 
 # The residuals of one factor of each type, traced from the shared model.
@@ -646,7 +652,8 @@ class _Nlp:
                    "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
                    "ipopt.mu_init": config.mu_init, "ipopt.mu_strategy": "adaptive", "error_on_fail": False,
                    # IPOPT relaxes every bound by 1e-8 while it works; the answer must honour them.
-                   "ipopt.honor_original_bounds": "yes"}
+                   "ipopt.honor_original_bounds": "yes", "ipopt.acceptable_tol": config.acceptable_tolerance,
+                   "ipopt.acceptable_iter": 10}
         solver = ca.nlpsol("graphpose_nlp", "ipopt", self.nlp, options)
         setup_s = time.perf_counter() - started
         x0 = np.asarray(X0, dtype=float).copy()
