@@ -9,8 +9,8 @@ on CasADi ``SX`` symbols from the shared scalar definitions (:func:`graphpose.ki
 :mod:`graphpose.observations`, :mod:`graphpose.motion`) and ``map`` ped over its factors, so the
 NLP has exact sparse first derivatives (reverse AD of the objective). The Hessian of the
 Lagrangian is the Gauss-Newton matrix ``J^T W J`` (``W`` the robust loss's second derivative
-per keypoint, clipped to be positive semi-definite, :func:`_robust_row_weights`), assembled
-from the mapped per-factor Jacobians in numpy (:func:`_gauss_newton_hessian`) and passed as
+per keypoint, clipped to be positive semi-definite, :func:`robust_row_weights`), assembled
+from the mapped per-factor Jacobians in numpy (:func:`gauss_newton_hessian`) and passed as
 IPOPT's ``hess_lag``: a Gauss-Newton Hessian was 4x faster than CasADi's exact one of a mapped
 graph (/work/shared/MEASUREMENTS.md), and CasADi's own Jacobian of the whole graph 10x slower
 than the per-factor one. The session's constants are inputs of the traced functions, so they
@@ -49,6 +49,8 @@ from graphpose.smoothing import (
     initial_trajectory,
 )
 from solvers.knot_init import KnotRefinement, refine_knots
+from solvers.nlp_hessian import gauss_newton_hessian
+from solvers.nlp_model import TracedFactors, coefficients, load_casadi, robust_terms
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 """IPOPT return statuses whose solution is kept."""
@@ -67,14 +69,6 @@ or doubled segment."""
 
 class NlpWarning(UserWarning):
     """IPOPT did not converge; the warm start is returned instead."""
-
-
-def _ca():
-    try:
-        import casadi
-    except ImportError as error:  # pragma: no cover - casadi is a declared extra
-        raise ImportError("the NLP backend needs CasADi: pip install 'graphpose[casadi]'") from error
-    return casadi
 
 
 @dataclass(frozen=True)
@@ -151,176 +145,6 @@ class NlpConfig:
                              "at least tolerance")
 
 
-# The residuals of one factor of each type, traced from the shared model.
-
-
-def _interpolated_state(ca, xa, xb, c):
-    """``x(tau) = Lambda x_k + Psi x_k1`` (graphpose.smoothing's attachment) from the per-joint
-    2x2 blocks ``c = [Lambda (row-major), Psi (row-major)]``: the state is ``[q (10), qdot (10)]``,
-    so each block acts on it as ``kron(block, I_10)``."""
-    eye = ca.DM.eye(N_JOINTS)
-    lam, psi = ca.reshape(c[0:4], 2, 2).T, ca.reshape(c[4:8], 2, 2).T
-    return ca.mtimes(ca.kron(lam, eye), xa) + ca.mtimes(ca.kron(psi, eye), xb)
-
-
-def _coefficients(att: Attachment) -> np.ndarray:
-    """(8, n) interpolation blocks per observation, in :func:`_interpolated_state` 's order."""
-    n = len(att.interval)
-    return np.concatenate([att.lam.reshape(n, 4), att.psi.reshape(n, 4)], axis=1).T
-
-
-@dataclass(frozen=True, eq=False)
-class _FactorType:
-    """One residual type on ``(x_k, x_k1, lengths, data, params)``: its value and its
-    (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the lengths when they are
-    estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
-    deviations), so that the compiled code serves every session; ``values`` is this problem's."""
-
-    residual: object
-    jacobian: object
-    rows: int
-    globals: np.ndarray
-    """Indices, in the session-wide unknowns ``[lengths?, camera?]``, of the Jacobian's columns
-    after the 40 of the two knots."""
-    values: np.ndarray
-
-
-def _factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float,
-                  estimate_camera: bool = False) -> dict:
-    """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
-    symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
-    :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input."""
-    from graphpose.camera import CameraParameters
-    from graphpose.geometry import cayley_rotation
-    from graphpose.kinematics import evaluate_chain
-    from graphpose.motion import motion_residual_values, velocity_smoothness_values
-    from graphpose.observations import keypoint_residual_values, stylus_residual_values
-    from graphpose.ops import add, casadi_ops, matvec
-    from solvers.pf_compiled import (
-        _columns,
-        _triple,
-        body_parameters,
-        camera_parameters,
-        robot_parameters,
-    )
-
-    ca, ops = _ca(), casadi_ops()
-    xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
-    lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", 6)
-    entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
-    n_lengths = len(SEGMENTS) if estimate_lengths else 0
-
-    def factor(name, data, params, values, value, uses, row_weights=None):
-        wrt, columns, tag = [xa, xb], [], ""
-        if "lengths" in uses and estimate_lengths:
-            wrt, columns, tag = wrt + [lengths], columns + list(range(n_lengths)), tag + "_L"
-        if "camera" in uses and estimate_camera:
-            wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + 6)), tag + "_C"
-        J = ca.densify(ca.jacobian(value, ca.vertcat(*wrt)))
-        if row_weights is not None:
-            J = ca.mtimes(row_weights, J)
-        inputs, names = [xa, xb, lengths, correction, data, params], ["xa", "xb", "lengths", "camera", "data", "params"]
-        name = f"gp_nlp_{name}{tag}"
-        return _FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
-                           ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
-                           value.numel(), np.array(columns, dtype=int), np.asarray(values, dtype=float))
-
-    def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
-        q = x[:N_JOINTS]
-        return evaluate_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
-                              entries(lengths, len(SEGMENTS)), _columns(body, 0), _triple(body, 9),
-                              _columns(body, 12), _triple(body, 21))
-
-    types = {}
-    smooth = problem.motion.velocity_smoothness_std
-    dt, params = ca.SX.sym("dt"), ca.SX.sym("params", N_JOINTS * (2 if smooth is not None else 1))
-    value = motion_residual_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE), dt, entries(params, N_JOINTS))
-    values = list(problem.motion.acceleration_psd)
-    if smooth is not None:
-        value += velocity_smoothness_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE),
-                                            [params[N_JOINTS + j] for j in range(N_JOINTS)])
-        values += list(smooth)
-    types["motion"] = factor("motion" + ("_smooth" if smooth is not None else ""), dt, params, values,
-                             ca.vertcat(*value), ())
-    body_values = body_parameters(problem.body)[len(SEGMENTS):]
-    if problem.uses_stylus:
-        data, params = ca.SX.sym("data", 8 + 18), ca.SX.sym("params", 24 + 24)   # interpolation, sample
-        x, m = _interpolated_state(ca, xa, xb, data[:8]), data[8:]
-        measured = (_triple(m, 0), tuple(tuple(m[3 + 3 * j + i] for i in range(3)) for j in range(3)),
-                    _triple(m, 12), _triple(m, 15))                        # rotation stored by columns
-        robot = params[24:]
-        value = stylus_residual_values(ops, chain(x, params[:24]), entries(x[N_JOINTS:], N_JOINTS),
-                                       _columns(robot, 0), _triple(robot, 9), measured, entries(robot[12:], 12))
-        types["robot"] = factor("robot", data, params, np.concatenate([body_values, robot_parameters(problem.stylus)]),
-                                ca.vertcat(*value), ("lengths",))
-    if problem.uses_keypoints:
-        sensor = problem.keypoints
-        K = len(sensor.landmarks)
-        data = ca.SX.sym("data", 8 + 3 * K)                    # interpolation blocks, pixels, weights
-        params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
-        x = _interpolated_state(ca, xa, xb, data[:8])
-        cam = params[24:]
-        # The corrected extrinsics (an identity correction when the camera is not estimated).
-        C = cayley_rotation(tuple(0.5 * correction[i] for i in range(3)))
-        R0 = _columns(cam, 16)
-        camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
-                                  tuple(matvec(C, column) for column in R0),
-                                  add(matvec(C, _triple(cam, 25)), _triple(correction, 3)))
-        pixels, weights = data[8:8 + 2 * K], data[8 + 2 * K:]
-        value = ca.vertcat(*keypoint_residual_values(
-            ops, chain(x, params[:24]), camera, sensor.landmark_indices,
-            [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)], entries(weights, K), entries(cam[28:28 + K], K)))
-        name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
-        types["keypoint"] = factor(name, data, params,
-                                   np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
-                                   ("lengths", "camera"), _robust_row_weights(ca, value, robust, params[-1]))
-    return types
-
-
-def _robust_row_weights(ca, value, kind: str, c: float):
-    """``A`` (2K x 2K, block diagonal) with ``A^T A`` the robust loss's Hessian with respect to
-    each keypoint's 2-vector ``r``, clipped to be positive semi-definite:
-    ``rho'' = w I + 2 w'(s^2) r r^T`` (``w`` the IRLS weight), i.e. ``w`` across ``r`` and
-    ``max(w + 2 w' s^2, 0)`` along it (Triggs et al. 2000, as Ceres corrects robust losses).
-    Plain IRLS (``w I``) overstates the curvature along the residual of a down-weighted
-    keypoint, which made IPOPT's last iterations converge only linearly. None for no loss."""
-    if kind == "none":
-        return None
-    s2, scale = ca.SX.sym("s2"), ca.SX.sym("scale")
-    _, w = _robust_terms(ca, kind, s2, scale)
-    weight = ca.Function("weight", [s2, scale], [w, ca.gradient(w, s2)])
-    blocks = []
-    for k in range(value.numel() // 2):
-        r = value[2 * k:2 * k + 2]
-        norm2 = ca.sumsqr(r)
-        w_k, dw_k = weight(norm2, c)
-        along = ca.sqrt(ca.fmax(w_k + 2 * dw_k * norm2, 0.0))
-        u = r / ca.sqrt(norm2 + 1e-300)
-        P = ca.mtimes(u, u.T)
-        # At r = 0 (a missing keypoint, or an exact fit) the direction is undefined: w I there.
-        blocks.append(ca.if_else(norm2 > 1e-24, ca.sqrt(w_k) * (ca.DM.eye(2) - P) + along * P,
-                                 ca.sqrt(w_k) * ca.DM.eye(2)))
-    return ca.diagcat(*blocks)
-
-
-def _robust_terms(ca, kind: str, s2, c: float):
-    """CasADi ``rho(s^2)`` and IRLS weight of :func:`graphpose.smoothing.robust_loss` (same
-    conventions; the test checks they agree)."""
-    if kind == "none":
-        return 0.5 * s2, None
-    if kind == "huber":
-        s = ca.sqrt(s2 + 1e-300)
-        return ca.if_else(s <= c, 0.5 * s2, c * s - 0.5 * c * c), ca.if_else(s <= c, 1.0, c / s)
-    if kind == "cauchy":
-        return 0.5 * c * c * ca.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
-    if kind == "geman-mcclure":
-        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
-    raise ValueError(f"unknown robust loss {kind!r}")
-
-
-# One NLP over a stretch of knots.
-
-
 @dataclass(frozen=True)
 class LengthPrior:
     """Gaussian prior and bounds of the five segment lengths (SEGMENTS order), m."""
@@ -369,223 +193,18 @@ class NlpSolution(NamedTuple):
     """(6,) the estimated camera correction ``[a, d]``, when estimated."""
 
 
-def _hessian_layout(T: int, n_lengths: int):
-    """The upper triangle of the block-tridiagonal Gauss-Newton matrix, with the arrow of the
-    ``n_lengths`` session-wide unknowns (lengths, camera) last, as compressed columns:
-    ``(colind, row, source)`` with ``source`` indexing the concatenation
-    ``[D (T, 20, 20), B (T-1, 20, 20), H_xL (T, 20, L), H_LL (L, L)]`` raveled."""
-    n = STATE_SIZE
-    k, r, c = np.meshgrid(np.arange(T), np.arange(n), np.arange(n), indexing="ij")
-    upper = r <= c
-    cols = [(n * k + c)[upper]]
-    rows = [(n * k + r)[upper]]
-    src = [(k * n * n + r * n + c)[upper]]
-    offset = T * n * n
-    if T > 1:                                           # B_k couples x_k (rows) and x_{k+1} (columns)
-        cols.append((n * (k[:-1] + 1) + c[:-1]).ravel())
-        rows.append((n * k[:-1] + r[:-1]).ravel())
-        src.append((offset + k[:-1] * n * n + r[:-1] * n + c[:-1]).ravel())
-    offset += (T - 1) * n * n
-    if n_lengths:
-        kk, rr, ll = np.meshgrid(np.arange(T), np.arange(n), np.arange(n_lengths), indexing="ij")
-        cols.append((n * T + ll).ravel())
-        rows.append((n * kk + rr).ravel())
-        src.append((offset + kk * n * n_lengths + rr * n_lengths + ll).ravel())
-        offset += T * n * n_lengths
-        a, b = np.triu_indices(n_lengths)
-        cols.append(n * T + b)
-        rows.append(n * T + a)
-        src.append(offset + a * n_lengths + b)
-    cols, rows, src = (np.concatenate(x) for x in (cols, rows, src))
-    order = np.lexsort((rows, cols))
-    colind = np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=n * T + n_lengths))])
-    return colind, rows[order], src[order]
-
-
-class _Stacking:
-    """How one residual type's per-factor Jacobians ``J^T`` (n, width, rows) become per-interval
-    products ``sum J^T J``: the factors of an interval side by side in a zero-padded
-    (T-1, width, S rows) stack, one batched product for all intervals; the few factors beyond
-    ``S`` in an interval (robot samples in a camera gap) in extra rounds, one factor per
-    interval per round, so that the fancy ``+=`` of the caller is exact."""
-
-    def __init__(self, interval: np.ndarray, T: int):
-        self.interval = interval
-        counts = np.bincount(interval, minlength=T - 1)
-        self.slot = np.arange(len(interval)) - (np.cumsum(counts) - counts)[interval]
-        self.S = max(1, int(np.ceil(np.percentile(counts, 98))))
-        self.stacked = np.flatnonzero(self.slot < self.S)
-        self.rounds = [np.flatnonzero(self.slot == s) for s in range(self.S, int(counts.max(initial=0)))]
-        self.T = T
-
-    def products(self, Jt: np.ndarray):
-        """``(intervals, sum_i J_i^T J_i)`` pairs with distinct intervals within each pair."""
-        m, width, rows = Jt.shape
-        P = np.zeros((self.T - 1, width, self.S, rows))
-        i = self.stacked
-        P[self.interval[i], :, self.slot[i], :] = Jt[i]
-        P = P.reshape(self.T - 1, width, self.S * rows)
-        yield np.arange(self.T - 1), P @ np.swapaxes(P, 1, 2)
-        for i in self.rounds:
-            yield self.interval[i], Jt[i] @ np.swapaxes(Jt[i], 1, 2)
-
-
-class _Traced(NamedTuple):
-    """The factor types of a problem, compiled once for every window."""
-
-    residual: dict
-    jacobian: dict
-    types: dict
-    estimate_lengths: bool
-    compiled: bool
-    estimate_camera: bool = False
-
-    @property
-    def n_globals(self) -> int:
-        return len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera
-
-    @classmethod
-    def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
-           estimate_camera: bool = False) -> "_Traced":
-        """The problem's factor types, as C compiled once per machine (cached, see
-        :func:`_compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
-        (``"jit"`` then raises), else CasADi's virtual machine."""
-        types = _factor_types(problem, estimate_lengths, config.robust, config.robust_scale, estimate_camera)
-        residual = {k: t.residual for k, t in types.items()}
-        jacobian = {k: t.jacobian for k, t in types.items()}
-        compiled = False
-        if compile != "none":
-            from solvers.pf_compiled import compiler
-
-            if compiler() is None:
-                if compile == "jit":
-                    raise RuntimeError("compile='jit' needs a C compiler (gcc or cc on the PATH, or CC)")
-            else:
-                ca = _ca()
-                for k, t in types.items():
-                    library = _compiled_library([t.residual, t.residual.reverse(1), t.jacobian])
-                    residual[k] = ca.external(t.residual.name(), str(library))
-                    jacobian[k] = ca.external(t.jacobian.name(), str(library))
-                compiled = True
-        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera)
-
-
-def _compiled_library(functions):
-    """The path of a shared library of CasADi-generated C for ``functions``, compiled once and cached on disk
-    (keyed by the code, so any change of the model compiles anew)."""
-    from solvers.pf_compiled import _compile, compiler
-
-    generator = _ca().CodeGenerator("gp_nlp.c", {"with_header": False})
-    for f in functions:
-        generator.add(f)
-    return _compile(generator.dump(), compiler())
-
-
-def _gauss_newton_hessian(sp: SmoothingProblem, types: _Traced, blocks: list, prior: "LengthPrior | None",
-                          lengths: np.ndarray, camera_prior: CameraPrior | None = None,
-                          camera: np.ndarray | None = None):
-    """IPOPT's ``hess_lag``: ``lam_f J^T W J`` from the mapped per-factor Jacobians, the
-    products batched in numpy and summed per knot interval (block tridiagonal), with the
-    session-wide unknowns (lengths, camera correction) as the arrow's last rows."""
-    ca = _ca()
-    T, n = sp.n_knots, STATE_SIZE
-    n_g = types.n_globals
-    n_lengths = len(SEGMENTS) if types.estimate_lengths else 0
-    n_w = n * T + n_g
-    colind, row, source = _hessian_layout(T, n_g)
-    sparsity = ca.Sparsity(n_w, n_w, colind.tolist(), row.tolist())
-    camera = np.zeros(6) if camera is None else np.asarray(camera, dtype=float)
-    evaluations, keep_alive = [], []
-    for name, interval, data in blocks:
-        ft, m = types.types[name], len(interval)
-        mapped = types.jacobian[name].map(m)
-        buffer, run = mapped.buffer()
-        arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
-                  np.tile(camera, (m, 1)), np.ascontiguousarray(data.T), np.tile(ft.values, (m, 1)),
-                  np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
-        for i, a in enumerate(arrays[:6]):
-            buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(arrays[6]))
-        evaluations.append((run, arrays, _Stacking(interval, T), ft.globals))
-        keep_alive.append((mapped, buffer))   # the buffer points into them
-    prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
-    global_block = np.zeros((n_g, n_g))
-    if prior is not None:
-        global_block[:n_lengths, :n_lengths] = np.diag(1.0 / prior.std**2)
-    if camera_prior is not None:
-        global_block[n_lengths:, n_lengths:] = np.diag(1.0 / camera_prior.std**2)
-    rows_of_state = np.arange(n)[None, :, None]
-
-    class GaussNewtonHessian(ca.Callback):
-        def __init__(self):
-            ca.Callback.__init__(self)
-            self.construct("gauss_newton_hessian", {})
-            self.keep_alive = keep_alive
-
-        def get_n_in(self):
-            return 4
-
-        def get_n_out(self):
-            return 1
-
-        def get_name_in(self, i):
-            return ("x", "p", "lam_f", "lam_g")[i]
-
-        def get_name_out(self, i):
-            return "triu_hess_gamma_x_x"
-
-        def get_sparsity_in(self, i):
-            return (ca.Sparsity.dense(n_w, 1), ca.Sparsity(0, 1), ca.Sparsity.dense(1, 1), ca.Sparsity(0, 1))[i]
-
-        def get_sparsity_out(self, i):
-            return sparsity
-
-        def has_eval_buffer(self):
-            return True
-
-        def eval_buffer(self, arg, res):
-            w = np.frombuffer(arg[0], dtype=np.float64)
-            X = w[:n * T].reshape(T, n)
-            D, B = np.zeros((T, n, n)), np.zeros((max(T - 1, 0), n, n))
-            HxG, HGG = np.zeros((T, n, n_g)), global_block.copy()
-            for run, arrays, stacking, columns in evaluations:
-                arrays[0][...] = X[stacking.interval]
-                arrays[1][...] = X[stacking.interval + 1]
-                if n_lengths:
-                    arrays[2][...] = w[n * T:n * T + n_lengths]   # every factor's copy of the unknowns
-                if types.estimate_camera:
-                    arrays[3][...] = w[n * T + n_lengths:]
-                run()
-                for at, G in stacking.products(arrays[6]):
-                    D[at] += G[:, :n, :n]
-                    D[at + 1] += G[:, n:2 * n, n:2 * n]
-                    B[at] += G[:, :n, n:2 * n]
-                    if len(columns):                              # distinct knots and columns: exact
-                        HxG[at[:, None, None], rows_of_state, columns] += G[:, :n, 2 * n:]
-                        HxG[at[:, None, None] + 1, rows_of_state, columns] += G[:, n:2 * n, 2 * n:]
-                        HGG[np.ix_(columns, columns)] += G[:, 2 * n:, 2 * n:].sum(axis=0)
-            if prior_block is not None:
-                D[0] += prior_block
-            out = np.frombuffer(res[0], dtype=np.float64)
-            np.take(np.concatenate([D.ravel(), B.ravel(), HxG.ravel(), HGG.ravel()]), source, out=out)
-            out *= np.frombuffer(arg[2], dtype=np.float64)[0]
-            return 0
-
-    return GaussNewtonHessian()
-
-
 class _Nlp:
     """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?, camera?]``.
 
     The objective is traced through the mapped residual functions (its gradient by reverse AD);
     the Gauss-Newton Hessian ``J^T W J`` comes from the mapped per-factor Jacobians, multiplied
-    and summed per knot interval in numpy (:func:`_gauss_newton_hessian`): CasADi's own
+    and summed per knot interval in numpy (:func:`gauss_newton_hessian`): CasADi's own
     Jacobian of the whole mapped graph colours it into hundreds of directions (0.5 s per
     evaluation on a 10 s session) and its sparse ``J^T J`` costs as much again."""
 
-    def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "_Traced",
+    def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "TracedFactors",
                  camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None):
-        ca = _ca()
+        ca = load_casadi()
         started = time.perf_counter()
         T = sp.n_knots
         self.T, self.estimate_lengths, self.estimate_camera = T, prior is not None, camera_prior is not None
@@ -605,14 +224,14 @@ class _Nlp:
             att, m = sp.robot_attachment, sp.robot
             n = len(att.interval)
             blocks.append(("robot", att.interval, np.concatenate(
-                [_coefficients(att).T, m.position, np.swapaxes(m.rotation, 1, 2).reshape(n, 9), m.linear_velocity,
+                [coefficients(att).T, m.position, np.swapaxes(m.rotation, 1, 2).reshape(n, 9), m.linear_velocity,
                  m.angular_velocity], axis=1).T))
         if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
             att = sp.camera_attachment
             C, K = sp.confidence.shape
             weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
             pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
-            blocks.append(("keypoint", att.interval, np.concatenate([_coefficients(att).T, pixels, weights], axis=1).T))
+            blocks.append(("keypoint", att.interval, np.concatenate([coefficients(att).T, pixels, weights], axis=1).T))
         for name, interval, _ in blocks:
             if np.any(np.diff(interval) < 0):
                 raise ValueError(f"{name} observations must be in time order")
@@ -622,7 +241,7 @@ class _Nlp:
                     ca.DM(types.types[name].values))
             value = ca.vec(types.residual[name].map(len(interval))(*args))
             if name == "keypoint":
-                rho, _ = _robust_terms(ca, sp.config.robust, value[0::2] ** 2 + value[1::2] ** 2, sp.config.robust_scale)
+                rho, _ = robust_terms(ca, sp.config.robust, value[0::2] ** 2 + value[1::2] ** 2, sp.config.robust_scale)
                 f = f + ca.sum1(rho)
             else:
                 f = f + 0.5 * ca.sumsqr(value)
@@ -633,7 +252,9 @@ class _Nlp:
         if camera_prior is not None:
             f = f + 0.5 * ca.sumsqr(Cam / ca.DM(camera_prior.std))
         self.compiled = types.compiled
-        self.hess_lag = _gauss_newton_hessian(sp, types, blocks, prior, lengths, camera_prior, self.camera0)
+        information = np.diag(np.concatenate([[] if prior is None else 1.0 / prior.std**2,
+                                              [] if camera_prior is None else 1.0 / camera_prior.std**2]))
+        self.hess_lag = gauss_newton_hessian(sp, types, blocks, lengths, self.camera0, information)
         self.nlp = {"x": w, "f": f}
         lower = np.tile(np.concatenate([LOWER, np.full(N_JOINTS, -np.inf)]), T)
         upper = np.tile(np.concatenate([UPPER, np.full(N_JOINTS, np.inf)]), T)
@@ -645,7 +266,7 @@ class _Nlp:
         self.build_s = time.perf_counter() - started
 
     def solve(self, X0: np.ndarray, lengths0: np.ndarray, config: NlpConfig) -> tuple[np.ndarray, np.ndarray, dict]:
-        ca = _ca()
+        ca = load_casadi()
         started = time.perf_counter()
         options = {"hess_lag": self.hess_lag, "print_time": False,
                    "ipopt.print_level": config.print_level, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
@@ -750,9 +371,9 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     plan = windows(sp.knots, config.window_s, config.overlap_s)
     started = time.perf_counter()
     first = (prior is not None, camera_prior is not None)
-    traced = {first: _Traced.of(sp.problem, sp.config, first[0], config.compile, first[1])}
+    traced = {first: TracedFactors.of(sp.problem, sp.config, first[0], config.compile, first[1])}
     if len(plan) > 1 and first != (False, False):
-        traced[False, False] = _Traced.of(sp.problem, sp.config, False, config.compile)
+        traced[False, False] = TracedFactors.of(sp.problem, sp.config, False, config.compile)
     trace_s = time.perf_counter() - started
     for number, (start, stop, keep_start, keep_stop) in enumerate(plan):
         part = restrict(sp, start, stop)

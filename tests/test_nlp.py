@@ -49,13 +49,12 @@ from solvers.nlp import (
     NlpConfig,
     NlpWarning,
     _Nlp,
-    _robust_terms,
-    _Traced,
     restrict,
     run_nlp,
     solve,
     windows,
 )
+from solvers.nlp_model import TracedFactors, robust_terms
 
 KEYPOINT_STD = (10.0,) * 5
 WRIST_DEVIATION = [j.name for j in JOINTS].index("wrist_deviation")
@@ -233,7 +232,7 @@ def test_gauss_newton_hessian_objective_and_gradient_equal_an_independent_refere
     assert 8 <= sp.n_knots <= 12
     lengths = problem.body.lengths.as_array()
     prior = LengthPrior.around(problem.body.lengths, 0.05) if estimate_lengths else None
-    nlp = _Nlp(sp, lengths, prior, _Traced.of(problem, sp.config, estimate_lengths, "none"))
+    nlp = _Nlp(sp, lengths, prior, TracedFactors.of(problem, sp.config, estimate_lengths, "none"))
     X = _perturbed(rng, sp, sim.truth)
     at = lengths * np.array([1.04, 0.97, 1.02, 1.05, 0.96]) if estimate_lengths else lengths  # off the prior's mean
     w = np.r_[X.ravel(), at] if estimate_lengths else X.ravel()
@@ -264,7 +263,7 @@ def test_gauss_newton_hessian_objective_and_gradient_equal_an_independent_refere
 def test_casadi_robust_terms_equal_the_numpy_losses(kind):
     c = 2.0
     s2 = np.r_[0.0, 1e-10, 0.5, c * c * (1 - 1e-6), c * c, c * c * (1 + 1e-6), 5.0, 30.0, 1e3, 1e6]
-    rho, weight = _robust_terms(ca, kind, ca.DM(s2), c)
+    rho, weight = robust_terms(ca, kind, ca.DM(s2), c)
     expected_rho, expected_weight = robust_loss(kind, s2, c)
     assert np.allclose(np.asarray(ca.DM(rho).full()).ravel(), expected_rho, rtol=1e-12, atol=1e-15)
     weight = np.ones_like(s2) if weight is None else np.asarray(ca.DM(weight).full()).ravel()
@@ -272,7 +271,7 @@ def test_casadi_robust_terms_equal_the_numpy_losses(kind):
     if kind == "huber":     # both sides of the threshold are exercised
         assert weight[3] == 1.0 and weight[5] < 1.0
     with pytest.raises(ValueError, match="robust loss"):
-        _robust_terms(ca, "tukey", ca.DM(s2), c)
+        robust_terms(ca, "tukey", ca.DM(s2), c)
 
 
 # The optimum: the factor graph's where no limit is active, the limits' where they are.

@@ -1,0 +1,252 @@
+"""The NLP's residuals: one CasADi function per factor type, traced from the shared model.
+
+A factor type (motion, robot sample, camera frame) is a residual on two consecutive knots,
+traced on ``SX`` symbols from the shared scalar definitions
+(:func:`graphpose.kinematics.evaluate_chain`, :mod:`graphpose.observations`,
+:mod:`graphpose.motion`), with its Jacobian with respect to the two knots and to the
+session-wide unknowns it depends on (segment lengths, camera correction). Every constant of a
+session (chair, stylus, robot base, camera, deviations, loss scale) is an input, so the C that
+CasADi generates for a factor type serves every session: :class:`TracedFactors` compiles it
+once per machine into a cached library (:func:`solvers.pf_compiled._compile`), or keeps
+CasADi's virtual machine when there is no C compiler.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from graphpose.joints import N_JOINTS
+from graphpose.kinematics import SEGMENTS
+from graphpose.motion import STATE_SIZE
+from graphpose.problem import Problem
+from graphpose.smoothing import Attachment, SmoothingConfig
+
+
+def load_casadi():
+    """The casadi module, or an ImportError that names the extra to install."""
+    try:
+        import casadi
+    except ImportError as error:  # pragma: no cover - casadi is a declared extra
+        raise ImportError("the NLP backend needs CasADi: pip install 'graphpose[casadi]'") from error
+    return casadi
+
+
+def interpolated_state(ca, xa, xb, c):
+    """``x(tau) = Lambda x_k + Psi x_k1`` (graphpose.smoothing's attachment) from the per-joint
+    2x2 blocks ``c = [Lambda (row-major), Psi (row-major)]``: the state is ``[q (10), qdot (10)]``,
+    so each block acts on it as ``kron(block, I_10)``."""
+    eye = ca.DM.eye(N_JOINTS)
+    lam, psi = ca.reshape(c[0:4], 2, 2).T, ca.reshape(c[4:8], 2, 2).T
+    return ca.mtimes(ca.kron(lam, eye), xa) + ca.mtimes(ca.kron(psi, eye), xb)
+
+
+def coefficients(att: Attachment) -> np.ndarray:
+    """(8, n) interpolation blocks per observation, in :func:`interpolated_state` 's order."""
+    n = len(att.interval)
+    return np.concatenate([att.lam.reshape(n, 4), att.psi.reshape(n, 4)], axis=1).T
+
+
+@dataclass(frozen=True, eq=False)
+class FactorType:
+    """One residual type on ``(x_k, x_k1, lengths, data, params)``: its value and its
+    (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the lengths when they are
+    estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
+    deviations), so that the compiled code serves every session; ``values`` is this problem's."""
+
+    residual: object
+    jacobian: object
+    rows: int
+    globals: np.ndarray
+    """Indices, in the session-wide unknowns ``[lengths?, camera?]``, of the Jacobian's columns
+    after the 40 of the two knots."""
+    values: np.ndarray
+
+
+def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float,
+                  estimate_camera: bool = False) -> dict:
+    """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
+    symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
+    :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input."""
+    from graphpose.camera import CameraParameters
+    from graphpose.geometry import cayley_rotation
+    from graphpose.kinematics import evaluate_chain
+    from graphpose.motion import motion_residual_values, velocity_smoothness_values
+    from graphpose.observations import keypoint_residual_values, stylus_residual_values
+    from graphpose.ops import add, casadi_ops, matvec
+    from solvers.pf_compiled import (
+        _columns,
+        _triple,
+        body_parameters,
+        camera_parameters,
+        robot_parameters,
+    )
+
+    ca, ops = load_casadi(), casadi_ops()
+    xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
+    lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", 6)
+    entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
+    n_lengths = len(SEGMENTS) if estimate_lengths else 0
+
+    def factor(name, data, params, values, value, uses, row_weights=None):
+        wrt, columns, tag = [xa, xb], [], ""
+        if "lengths" in uses and estimate_lengths:
+            wrt, columns, tag = wrt + [lengths], columns + list(range(n_lengths)), tag + "_L"
+        if "camera" in uses and estimate_camera:
+            wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + 6)), tag + "_C"
+        J = ca.densify(ca.jacobian(value, ca.vertcat(*wrt)))
+        if row_weights is not None:
+            J = ca.mtimes(row_weights, J)
+        inputs, names = [xa, xb, lengths, correction, data, params], ["xa", "xb", "lengths", "camera", "data", "params"]
+        name = f"gp_nlp_{name}{tag}"
+        return FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
+                           ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
+                           value.numel(), np.array(columns, dtype=int), np.asarray(values, dtype=float))
+
+    def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
+        q = x[:N_JOINTS]
+        return evaluate_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
+                              entries(lengths, len(SEGMENTS)), _columns(body, 0), _triple(body, 9),
+                              _columns(body, 12), _triple(body, 21))
+
+    types = {}
+    smooth = problem.motion.velocity_smoothness_std
+    dt, params = ca.SX.sym("dt"), ca.SX.sym("params", N_JOINTS * (2 if smooth is not None else 1))
+    value = motion_residual_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE), dt, entries(params, N_JOINTS))
+    values = list(problem.motion.acceleration_psd)
+    if smooth is not None:
+        value += velocity_smoothness_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE),
+                                            [params[N_JOINTS + j] for j in range(N_JOINTS)])
+        values += list(smooth)
+    types["motion"] = factor("motion" + ("_smooth" if smooth is not None else ""), dt, params, values,
+                             ca.vertcat(*value), ())
+    body_values = body_parameters(problem.body)[len(SEGMENTS):]
+    if problem.uses_stylus:
+        data, params = ca.SX.sym("data", 8 + 18), ca.SX.sym("params", 24 + 24)   # interpolation, sample
+        x, m = interpolated_state(ca, xa, xb, data[:8]), data[8:]
+        measured = (_triple(m, 0), tuple(tuple(m[3 + 3 * j + i] for i in range(3)) for j in range(3)),
+                    _triple(m, 12), _triple(m, 15))                        # rotation stored by columns
+        robot = params[24:]
+        value = stylus_residual_values(ops, chain(x, params[:24]), entries(x[N_JOINTS:], N_JOINTS),
+                                       _columns(robot, 0), _triple(robot, 9), measured, entries(robot[12:], 12))
+        types["robot"] = factor("robot", data, params, np.concatenate([body_values, robot_parameters(problem.stylus)]),
+                                ca.vertcat(*value), ("lengths",))
+    if problem.uses_keypoints:
+        sensor = problem.keypoints
+        K = len(sensor.landmarks)
+        data = ca.SX.sym("data", 8 + 3 * K)                    # interpolation blocks, pixels, weights
+        params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
+        x = interpolated_state(ca, xa, xb, data[:8])
+        cam = params[24:]
+        # The corrected extrinsics (an identity correction when the camera is not estimated).
+        C = cayley_rotation(tuple(0.5 * correction[i] for i in range(3)))
+        R0 = _columns(cam, 16)
+        camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
+                                  tuple(matvec(C, column) for column in R0),
+                                  add(matvec(C, _triple(cam, 25)), _triple(correction, 3)))
+        pixels, weights = data[8:8 + 2 * K], data[8 + 2 * K:]
+        value = ca.vertcat(*keypoint_residual_values(
+            ops, chain(x, params[:24]), camera, sensor.landmark_indices,
+            [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)], entries(weights, K), entries(cam[28:28 + K], K)))
+        name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
+        types["keypoint"] = factor(name, data, params,
+                                   np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
+                                   ("lengths", "camera"), robust_row_weights(ca, value, robust, params[-1]))
+    return types
+
+
+def robust_row_weights(ca, value, kind: str, c: float):
+    """``A`` (2K x 2K, block diagonal) with ``A^T A`` the robust loss's Hessian with respect to
+    each keypoint's 2-vector ``r``, clipped to be positive semi-definite:
+    ``rho'' = w I + 2 w'(s^2) r r^T`` (``w`` the IRLS weight), i.e. ``w`` across ``r`` and
+    ``max(w + 2 w' s^2, 0)`` along it (Triggs et al. 2000, as Ceres corrects robust losses).
+    Plain IRLS (``w I``) overstates the curvature along the residual of a down-weighted
+    keypoint, which made IPOPT's last iterations converge only linearly. None for no loss."""
+    if kind == "none":
+        return None
+    s2, scale = ca.SX.sym("s2"), ca.SX.sym("scale")
+    _, w = robust_terms(ca, kind, s2, scale)
+    weight = ca.Function("weight", [s2, scale], [w, ca.gradient(w, s2)])
+    blocks = []
+    for k in range(value.numel() // 2):
+        r = value[2 * k:2 * k + 2]
+        norm2 = ca.sumsqr(r)
+        w_k, dw_k = weight(norm2, c)
+        along = ca.sqrt(ca.fmax(w_k + 2 * dw_k * norm2, 0.0))
+        u = r / ca.sqrt(norm2 + 1e-300)
+        P = ca.mtimes(u, u.T)
+        # At r = 0 (a missing keypoint, or an exact fit) the direction is undefined: w I there.
+        blocks.append(ca.if_else(norm2 > 1e-24, ca.sqrt(w_k) * (ca.DM.eye(2) - P) + along * P,
+                                 ca.sqrt(w_k) * ca.DM.eye(2)))
+    return ca.diagcat(*blocks)
+
+
+def robust_terms(ca, kind: str, s2, c: float):
+    """CasADi ``rho(s^2)`` and IRLS weight of :func:`graphpose.smoothing.robust_loss` (same
+    conventions; the test checks they agree)."""
+    if kind == "none":
+        return 0.5 * s2, None
+    if kind == "huber":
+        s = ca.sqrt(s2 + 1e-300)
+        return ca.if_else(s <= c, 0.5 * s2, c * s - 0.5 * c * c), ca.if_else(s <= c, 1.0, c / s)
+    if kind == "cauchy":
+        return 0.5 * c * c * ca.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
+    if kind == "geman-mcclure":
+        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
+    raise ValueError(f"unknown robust loss {kind!r}")
+
+
+# One NLP over a stretch of knots.
+
+
+class TracedFactors(NamedTuple):
+    """The factor types of a problem, compiled once for every window."""
+
+    residual: dict
+    jacobian: dict
+    types: dict
+    estimate_lengths: bool
+    compiled: bool
+    estimate_camera: bool = False
+
+    @property
+    def n_globals(self) -> int:
+        return len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera
+
+    @classmethod
+    def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
+           estimate_camera: bool = False) -> "TracedFactors":
+        """The problem's factor types, as C compiled once per machine (cached, see
+        :func:`compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
+        (``"jit"`` then raises), else CasADi's virtual machine."""
+        types = factor_types(problem, estimate_lengths, config.robust, config.robust_scale, estimate_camera)
+        residual = {k: t.residual for k, t in types.items()}
+        jacobian = {k: t.jacobian for k, t in types.items()}
+        compiled = False
+        if compile != "none":
+            from solvers.pf_compiled import compiler
+
+            if compiler() is None:
+                if compile == "jit":
+                    raise RuntimeError("compile='jit' needs a C compiler (gcc or cc on the PATH, or CC)")
+            else:
+                ca = load_casadi()
+                for k, t in types.items():
+                    library = compiled_library([t.residual, t.residual.reverse(1), t.jacobian])
+                    residual[k] = ca.external(t.residual.name(), str(library))
+                    jacobian[k] = ca.external(t.jacobian.name(), str(library))
+                compiled = True
+        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera)
+
+
+def compiled_library(functions):
+    """The path of a shared library of CasADi-generated C for ``functions``, compiled once and cached on disk
+    (keyed by the code, so any change of the model compiles anew)."""
+    from solvers.pf_compiled import _compile, compiler
+
+    generator = load_casadi().CodeGenerator("gp_nlp.c", {"with_header": False})
+    for f in functions:
+        generator.add(f)
+    return _compile(generator.dump(), compiler())
