@@ -17,15 +17,12 @@ from __future__ import annotations
 import argparse
 import time
 
-import _timing  # noqa: F401  (one core)
+import _timing  # one core: imported before numpy
 import numpy as np
 
 from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph import SmootherConfig, run_smoother
 from solvers.nlp import NlpConfig, run_nlp
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
 
 def _deviation(estimate, truth) -> str:
@@ -45,11 +42,7 @@ def main() -> None:
         seams(args.seams, args.window)
         return
     for duration in args.durations:
-        sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
-        problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-        start = time.perf_counter()
-        pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
-        pf_s = time.perf_counter() - start
+        sim, problem, pf, pf_s = _timing.fused_bench_session(duration)
         start = time.perf_counter()
         fg = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0, initial=pf)
         fg_s = time.perf_counter() - start
@@ -73,9 +66,7 @@ def main() -> None:
 
 
 def seams(duration: float, window: float) -> None:
-    sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
-    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
+    sim, problem, pf, _ = _timing.fused_bench_session(duration)
     runs = {}
     for label, window_s in (("windowed", window), ("single", None)):
         start = time.perf_counter()
