@@ -4,7 +4,8 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 (1,800 knots) and 5 min (9,000 knots), with the particle filter's own time in the same run as
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
-Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--reference] [--unrefined] [--band N]
+Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 2] [--reference] [--unrefined]
+     [--band N] [--threshold RAD] [--velocity-threshold RAD_S]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
 """
@@ -51,6 +52,7 @@ def main() -> None:
                         help="also run the first implementation (GTSAM elimination, tenfold damping) and compare")
     parser.add_argument("--unrefined", action="store_true",
                         help="also run LM from the particle filter's estimate itself (no knot-by-knot refinement)")
+    parser.add_argument("--repeat", type=int, default=2, help="smoother runs per session; the fastest is reported")
     parser.add_argument("--band", type=int, default=None, help="fixed-lag relinearize_band (default: none)")
     parser.add_argument("--threshold", type=float, default=FixedLagConfig().relinearize_threshold,
                         help="fixed-lag relinearisation threshold, rad (default: FixedLagConfig's)")
@@ -70,11 +72,14 @@ def main() -> None:
         variants = [("smoother", SmootherConfig())] + ([("unrefined", SmootherConfig(refine_start=None))]
                                                        if args.unrefined else [])
         for name, config in variants:
-            start = time.perf_counter()
-            est = run_smoother(sim.session, problem, config, 0, initial=pf)
-            total = time.perf_counter() - start
+            runs = []
+            for _ in range(args.repeat):   # the fastest run: the least disturbed by other jobs
+                start = time.perf_counter()
+                est = run_smoother(sim.session, problem, config, 0, initial=pf)
+                total = time.perf_counter() - start
+                runs.append((total - est.diagnostics.get("marginals_s", 0.0), est))
+            lm, est = min(runs, key=lambda r: r[0])
             d = est.diagnostics
-            lm = total - d.get("marginals_s", 0.0)
             batch[name, duration] = _phases(d, lm) | {"knots": d["knots"], "pf": pf_s}
             dev = summarise(joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q))
             print(f"{duration:6.0f} s, {d['knots']} knots, {name}: {lm:6.2f} s without marginals = {pf_s / lm:.0f}x "

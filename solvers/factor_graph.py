@@ -255,6 +255,26 @@ class _NormalEquations:
         """Diagonal blocks ``D`` (T, 20, 20), upper blocks ``B`` (T-1, 20, 20) of ``H`` (undamped)
         and the gradient ``g`` (T, 20) at ``ev``."""
         n, T = STATE_SIZE, self.T
+        Hi, gi = self.intervals(ev)
+        D = np.zeros((T, n, n))
+        D[:-1] += Hi[:, :n, :n]
+        D[1:] += Hi[:, n:, n:]
+        g = np.zeros((T, n))
+        g[:-1] += gi[:, :n, 0]
+        g[1:] += gi[:, n:, 0]
+        j = np.arange(N_JOINTS)
+        D[:, j, j] += ev.limit_d**2
+        g[:, :N_JOINTS] += ev.limit_d * ev.limit
+        if self.sp.prior_mean is not None:
+            L = self.sp.prior_sqrt_information
+            D[0] += L.T @ L
+            g[0] += L.T @ ev.prior
+        return D, Hi[:, :n, n:].copy(), g
+
+    def intervals(self, ev: Evaluation) -> tuple[np.ndarray, np.ndarray]:
+        """Each interval's Gauss-Newton information (T-1, 40, 40) on ``[x_k, x_k+1]`` and
+        gradient (T-1, 40, 1) from its binary rows (no limit hinge, no prior)."""
+        n, T = STATE_SIZE, self.T
         Hi = np.zeros((T - 1, 2 * n, 2 * n))
         gi = np.zeros((T - 1, 2 * n, 1))
         for blk in ev.binary:
@@ -280,20 +300,7 @@ class _NormalEquations:
             PT = np.swapaxes(P, 1, 2)
             Hi += PT @ P
             gi += PT @ r[..., None]
-        D = np.zeros((T, n, n))
-        D[:-1] += Hi[:, :n, :n]
-        D[1:] += Hi[:, n:, n:]
-        g = np.zeros((T, n))
-        g[:-1] += gi[:, :n, 0]
-        g[1:] += gi[:, n:, 0]
-        j = np.arange(N_JOINTS)
-        D[:, j, j] += ev.limit_d**2
-        g[:, :N_JOINTS] += ev.limit_d * ev.limit
-        if self.sp.prior_mean is not None:
-            L = self.sp.prior_sqrt_information
-            D[0] += L.T @ L
-            g[0] += L.T @ ev.prior
-        return D, Hi[:, :n, n:].copy(), g
+        return Hi, gi
 
     @staticmethod
     def solve(D: np.ndarray, B: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray | None:
@@ -467,12 +474,43 @@ no factor observes. Such directions then report tens of degrees (the weak priors
 add up along the motion model): read them as unknown; diagnostics say when this was needed."""
 
 
-def marginal_covariances(sp: SmoothingProblem, ev: Evaluation, regularisation: float = 0.0) -> np.ndarray:
-    """(T, 20, 20) marginal covariance of every knot from the Gauss-Newton graph at ``ev``
-    (plus ``regularisation * I`` on every knot's information, when asked)."""
+def _information_graph(sp: SmoothingProblem, ev: Evaluation, regularisation: float):
+    """The Gauss-Newton information at ``ev`` as one ``gtsam.HessianFactor`` per interval (its
+    rows' ``J^T J`` from :class:`_NormalEquations` in numpy, the knots' limit hinges, the prior
+    and the regularisation folded into the diagonal blocks): 40x40 per interval instead of the
+    stacked rows (~130 per interval), and no Python work per row."""
     gtsam = _gtsam()
-    asm = _Assembler(sp)
-    g = asm.graph(asm.binary(ev) + asm.unary(ev, regularisation))
+    n, T = STATE_SIZE, sp.n_knots
+    Hi, _ = _NormalEquations(sp).intervals(ev)
+    U = np.zeros((T, n, n))
+    j = np.arange(N_JOINTS)
+    U[:, j, j] = ev.limit_d**2
+    U[:, np.arange(n), np.arange(n)] += regularisation
+    if sp.prior_mean is not None:
+        L = sp.prior_sqrt_information
+        U[0] += L.T @ L
+    Hi[:, :n, :n] += U[:-1]
+    Hi[-1, n:, n:] += U[-1]
+    zero = np.zeros(n)
+    graph = gtsam.GaussianFactorGraph()
+    for k in range(T - 1):
+        H = Hi[k]
+        graph.push_back(gtsam.HessianFactor(k, k + 1, H[:n, :n], H[:n, n:], zero, H[n:, n:], zero, 0.0))
+    return graph
+
+
+def marginal_covariances(sp: SmoothingProblem, ev: Evaluation, regularisation: float = 0.0,
+                         hessian: bool = True) -> np.ndarray:
+    """(T, 20, 20) marginal covariance of every knot from the Gauss-Newton graph at ``ev``
+    (plus ``regularisation * I`` on every knot's information, when asked): by default from its
+    information per interval (:func:`_information_graph`); ``hessian=False``: from the stacked
+    rows, one ``JacobianFactor`` per interval (the first implementation)."""
+    gtsam = _gtsam()
+    if hessian:
+        g = _information_graph(sp, ev, regularisation)
+    else:
+        asm = _Assembler(sp)
+        g = asm.graph(asm.binary(ev) + asm.unary(ev, regularisation))
     zero = gtsam.VectorValues()
     for k in range(sp.n_knots):
         zero.insert(k, np.zeros(STATE_SIZE))

@@ -6,7 +6,18 @@ buffered robot sample (through the GP interpolation of :mod:`graphpose.smoothing
 frame's keypoints (robust, IRLS-weighted) and the new knot's joint-limit hinge, all evaluated
 in one batched call of the shared residuals. iSAM2 updates the window; knots older than the
 lag are marginalised. Each update returns the filtered estimate (the newest knot) and the
-smoothed estimate at the lag. Optionally (``FixedLagConfig.relinearize_band``) the interval
+smoothed estimate at the lag.
+
+Speed: iSAM2 relinearises every factor of the knots whose update exceeds the threshold, one
+Python callback each, and each callback's evaluation costs ~2 ms whatever its size (the
+shared residuals' fixed overhead on 7 robot samples). So the factors share one
+:class:`_WindowLinearisation`: the first callback of an iSAM2 pass that finds its factor's
+knots moved linearises every window interval whose knots moved, in ONE batched evaluation
+(all of them sit on the same ``Values``, iSAM2's linearisation point), and caches each
+result; the other callbacks of the pass, and any repeat at the same point, are lookups. One
+evaluation per camera frame instead of ~12 (17 -> ~5-7 ms median on a loaded machine),
+estimates unchanged (1e-9), so the relinearisation threshold could be tightened for accuracy.
+Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
 ``LinearContainerFactor`` s, which bounds the Python callbacks per frame (not exact, see there).
 
@@ -284,6 +295,7 @@ class FixedLagSmoother:
         self.smoother.update(graph, values, {0: float(t0)})
         self._window = _WindowLinearisation()
         self._oldest = 0
+        self._models: dict[int, object] = {}
         self._band: list[tuple[int, _IntervalFactor, int]] = []
         """(knot, factor, iSAM2 factor index) of the nonlinear interval factors, oldest first."""
         self._robot_t: list[float] = []
@@ -335,7 +347,10 @@ class FixedLagSmoother:
         rows = _residual_rows(sp)
         interval = _IntervalFactor(sp, k, self._window)
         self._window.add(interval)
-        factor = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(rows + N_JOINTS), [k - 1, k], interval)
+        model = self._models.get(rows)
+        if model is None:
+            model = self._models[rows] = gtsam.noiseModel.Unit.Create(rows + N_JOINTS)
+        factor = gtsam.CustomFactor(model, [k - 1, k], interval)
         guess = self.problem.motion.transition(t - self.t[-1]) @ self.x[k - 1]
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(factor)

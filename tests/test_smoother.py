@@ -451,3 +451,17 @@ def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, m
     for a, b in zip(shared.binary, apart.binary):
         assert np.allclose(a.value, b.value, rtol=0, atol=1e-12)
         assert np.allclose(a.d_k, b.d_k, rtol=0, atol=1e-12) and np.allclose(a.d_k1, b.d_k1, rtol=0, atol=1e-12)
+
+
+def test_marginals_from_the_interval_information_equal_those_from_the_stacked_rows(rng):
+    from solvers.factor_graph import marginal_covariances
+
+    sp, X_true = _model_session(rng, duration=0.5)
+    sp = sp.with_prior(X_true[0])
+    X = X_true + rng.normal(0, 0.02, X_true.shape)
+    X[:, 6] += 3.0   # an active limit hinge
+    ev = sp.evaluate(X)
+    for regularisation in (0.0, 1e-2):
+        P = marginal_covariances(sp, ev, regularisation)
+        P_rows = marginal_covariances(sp, ev, regularisation, hessian=False)
+        assert np.max(np.abs(P - P_rows)) < 1e-9 * np.abs(P_rows).max()
