@@ -4,7 +4,7 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 (1,800 knots) and 5 min (9,000 knots), with the particle filter's own time in the same run as
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
-Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 2] [--reference] [--unrefined]
+Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 3] [--reference] [--unrefined]
      [--band N] [--threshold RAD] [--velocity-threshold RAD_S]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
@@ -52,7 +52,8 @@ def main() -> None:
                         help="also run the first implementation (GTSAM elimination, tenfold damping) and compare")
     parser.add_argument("--unrefined", action="store_true",
                         help="also run LM from the particle filter's estimate itself (no knot-by-knot refinement)")
-    parser.add_argument("--repeat", type=int, default=2, help="smoother runs per session; the fastest is reported")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="smoother runs per session, the lengths alternating; the fastest is reported")
     parser.add_argument("--band", type=int, default=None, help="fixed-lag relinearize_band (default: none)")
     parser.add_argument("--threshold", type=float, default=FixedLagConfig().relinearize_threshold,
                         help="fixed-lag relinearisation threshold, rad (default: FixedLagConfig's)")
@@ -60,6 +61,7 @@ def main() -> None:
                         help="fixed-lag relinearisation threshold of the joint rates, rad/s (default: FixedLagConfig's)")
     args = parser.parse_args()
     batch: dict[tuple[str, float], dict] = {}
+    sessions = {}
     for duration in args.durations:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -69,20 +71,27 @@ def main() -> None:
         dev_pf = summarise(joint_deviation_deg(pf.t, pf.q, sim.truth.t, sim.truth.q))
         print(f"{duration:6.0f} s: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/{dev_pf.q75:.1f}/"
               f"{dev_pf.whisker:.1f} deg", flush=True)
-        variants = [("smoother", SmootherConfig())] + ([("unrefined", SmootherConfig(refine_start=None))]
-                                                       if args.unrefined else [])
-        for name, config in variants:
-            runs = []
-            for _ in range(args.repeat):   # the fastest run: the least disturbed by other jobs
+        sessions[duration] = (sim, problem, pf, pf_s)
+    variants = [("smoother", SmootherConfig())] + ([("unrefined", SmootherConfig(refine_start=None))]
+                                                   if args.unrefined else [])
+    # The lengths alternate within every repeat, so that a busy spell of the machine does not
+    # fall on one length only; the fastest run of each is reported.
+    runs: dict[tuple[str, float], list] = {}
+    for _ in range(args.repeat):
+        for duration, (sim, problem, pf, _) in sessions.items():
+            for name, config in variants:
                 start = time.perf_counter()
                 est = run_smoother(sim.session, problem, config, 0, initial=pf)
                 total = time.perf_counter() - start
-                runs.append((total - est.diagnostics.get("marginals_s", 0.0), est))
-            lm, est = min(runs, key=lambda r: r[0])
+                runs.setdefault((name, duration), []).append((total - est.diagnostics.get("marginals_s", 0.0), est))
+    for duration, (sim, problem, pf, pf_s) in sessions.items():
+        for name, config in variants:
+            lm, est = min(runs[name, duration], key=lambda r: r[0])
             d = est.diagnostics
             batch[name, duration] = _phases(d, lm) | {"knots": d["knots"], "pf": pf_s}
             dev = summarise(joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q))
-            print(f"{duration:6.0f} s, {d['knots']} knots, {name}: {lm:6.2f} s without marginals = {pf_s / lm:.0f}x "
+            print(f"{duration:6.0f} s, {d['knots']} knots, {name}: {lm:6.2f} s without marginals (fastest of "
+                  f"{args.repeat}: {', '.join(f'{r[0]:.2f}' for r in runs[name, duration])}) = {pf_s / lm:.0f}x "
                   f"faster than the PF ({d['iterations']} iterations, {d['accepted']} accepted, {d['stop_reason']}; "
                   f"build {d['build_s']:.2f}, refine {d.get('refine_s', 0.0):.2f}, evaluate {d['evaluate_s']:.2f}, "
                   f"assemble {d['assemble_s']:.2f}, solve {d['solve_s']:.2f} s), marginals {d['marginals_s']:.2f} s = "
