@@ -95,8 +95,11 @@ def main() -> None:
             estimated = np.array([joint.diagnostics["segment_lengths_m"][s] for s in SEGMENTS])
             before, after = 100 * (problem.body.lengths.as_array() - true), 100 * (estimated - true)
             worst_length.append(np.max(np.abs(after)))
+            std = joint.diagnostics.get("segment_lengths_std_m")
             notes.append("lengths cm (" + ", ".join(SEGMENTS) + "): " +
-                         ", ".join(f"{b:+.1f}->{a:+.1f}" for b, a in zip(before, after)))
+                         ", ".join(f"{b:+.1f}->{a:+.1f}" for b, a in zip(before, after)) +
+                         ("" if std is None else " (reported sd " + ", ".join(f"{100 * std[s]:.1f}" for s in SEGMENTS)
+                          + " cm)"))
         if camera:
             c = joint.diagnostics["camera_correction"]
             R = np.array(c["T_camera_world"]["rotation"])

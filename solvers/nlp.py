@@ -49,7 +49,7 @@ from graphpose.smoothing import (
     initial_trajectory,
 )
 from solvers.knot_init import KnotRefinement, refine_knots
-from solvers.nlp_hessian import gauss_newton_hessian
+from solvers.nlp_hessian import gauss_newton_hessian, unknowns_covariance
 from solvers.nlp_model import TracedFactors, coefficients, load_casadi, robust_terms
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -298,6 +298,7 @@ class _Nlp:
         lengths = w[STATE_SIZE * self.T:STATE_SIZE * self.T + n_lengths] if self.estimate_lengths \
             else np.asarray(lengths0, dtype=float)
         self.camera = w[STATE_SIZE * self.T + n_lengths:] if self.estimate_camera else self.camera0
+        self.solution = w
         status = str(stats.get("return_status", "unknown"))
         self.stats = stats
         return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
@@ -365,7 +366,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
     camera_prior = CameraPrior.of(config.camera_prior_std) \
         if config.estimate_camera and sp.camera_attachment is not None else None
-    camera = np.zeros(6)
+    camera, unknowns_std = np.zeros(6), None
     X = X0.copy()
     reports = []
     plan = windows(sp.knots, config.window_s, config.overlap_s)
@@ -393,6 +394,11 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                 X[keep_stop:stop] = Xw[keep_stop - start:]
             if number == 0:
                 lengths, camera = Lw, nlp.camera
+                if first != (False, False):
+                    try:
+                        unknowns_std = np.sqrt(np.diag(unknowns_covariance(nlp.hess_lag.blocks(nlp.solution))))
+                    except np.linalg.LinAlgError:
+                        unknowns_std = None
         else:
             warnings.warn(f"NLP window {number} ({report['t_start']:.2f}-{report['t_stop']:.2f} s): IPOPT "
                           f"returned {report['status']}; keeping the warm start there", NlpWarning, stacklevel=2)
@@ -413,6 +419,8 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     if prior is not None:
         diagnostics["segment_lengths_m"] = dict(zip(SEGMENTS, map(float, lengths)))
         diagnostics["segment_lengths_prior_m"] = dict(zip(SEGMENTS, map(float, prior.mean)))
+        if unknowns_std is not None:
+            diagnostics["segment_lengths_std_m"] = dict(zip(SEGMENTS, map(float, unknowns_std[:len(SEGMENTS)])))
         diagnostics["lengths_estimated"] = bool(reports[0]["success"])
     if camera_prior is not None:
         from graphpose.geometry import (
@@ -425,6 +433,9 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
         diagnostics["camera_correction"] = {
             "rotation_vector_deg": np.rad2deg(rotation).tolist(), "angle_deg": float(np.rad2deg(np.linalg.norm(rotation))),
             "translation_m": camera[3:].tolist(), "estimated": bool(reports[0]["success"])}
+        if unknowns_std is not None:     # first order: the parameter a is the rotation vector
+            diagnostics["camera_correction"] |= {"rotation_std_deg": np.rad2deg(unknowns_std[-6:-3]).tolist(),
+                                                 "translation_std_m": unknowns_std[-3:].tolist()}
     return NlpSolution(X, lengths, diagnostics, camera if camera_prior is not None else None)
 
 

@@ -114,11 +114,38 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
     global_block = np.asarray(unknowns_information, dtype=float).reshape(n_g, n_g)
     rows_of_state = np.arange(n)[None, :, None]
 
+    def blocks(w: np.ndarray):
+        """``(D, B, H_xU, H_UU)`` of ``J^T W J`` at ``w``: diagonal (T, 20, 20) and upper
+        (T-1, 20, 20) knot blocks, the knots' coupling to the unknowns (T, 20, U) and theirs."""
+        X = w[:n * T].reshape(T, n)
+        D, B = np.zeros((T, n, n)), np.zeros((max(T - 1, 0), n, n))
+        HxG, HGG = np.zeros((T, n, n_g)), global_block.copy()
+        for run, arrays, stacking, columns in evaluations:
+            arrays[0][...] = X[stacking.interval]
+            arrays[1][...] = X[stacking.interval + 1]
+            if n_lengths:
+                arrays[2][...] = w[n * T:n * T + n_lengths]   # every factor's copy of the unknowns
+            if types.estimate_camera:
+                arrays[3][...] = w[n * T + n_lengths:]
+            run()
+            for at, G in stacking.products(arrays[6]):
+                D[at] += G[:, :n, :n]
+                D[at + 1] += G[:, n:2 * n, n:2 * n]
+                B[at] += G[:, :n, n:2 * n]
+                if len(columns):                              # distinct knots and columns: exact
+                    HxG[at[:, None, None], rows_of_state, columns] += G[:, :n, 2 * n:]
+                    HxG[at[:, None, None] + 1, rows_of_state, columns] += G[:, n:2 * n, 2 * n:]
+                    HGG[np.ix_(columns, columns)] += G[:, 2 * n:, 2 * n:].sum(axis=0)
+        if prior_block is not None:
+            D[0] += prior_block
+        return D, B, HxG, HGG
+
     class GaussNewtonHessian(ca.Callback):
         def __init__(self):
             ca.Callback.__init__(self)
             self.construct("gauss_newton_hessian", {})
             self.keep_alive = keep_alive
+            self.blocks = blocks
 
         def get_n_in(self):
             return 4
@@ -142,31 +169,24 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
             return True
 
         def eval_buffer(self, arg, res):
-            w = np.frombuffer(arg[0], dtype=np.float64)
-            X = w[:n * T].reshape(T, n)
-            D, B = np.zeros((T, n, n)), np.zeros((max(T - 1, 0), n, n))
-            HxG, HGG = np.zeros((T, n, n_g)), global_block.copy()
-            for run, arrays, stacking, columns in evaluations:
-                arrays[0][...] = X[stacking.interval]
-                arrays[1][...] = X[stacking.interval + 1]
-                if n_lengths:
-                    arrays[2][...] = w[n * T:n * T + n_lengths]   # every factor's copy of the unknowns
-                if types.estimate_camera:
-                    arrays[3][...] = w[n * T + n_lengths:]
-                run()
-                for at, G in stacking.products(arrays[6]):
-                    D[at] += G[:, :n, :n]
-                    D[at + 1] += G[:, n:2 * n, n:2 * n]
-                    B[at] += G[:, :n, n:2 * n]
-                    if len(columns):                              # distinct knots and columns: exact
-                        HxG[at[:, None, None], rows_of_state, columns] += G[:, :n, 2 * n:]
-                        HxG[at[:, None, None] + 1, rows_of_state, columns] += G[:, n:2 * n, 2 * n:]
-                        HGG[np.ix_(columns, columns)] += G[:, 2 * n:, 2 * n:].sum(axis=0)
-            if prior_block is not None:
-                D[0] += prior_block
+            D, B, HxG, HGG = blocks(np.frombuffer(arg[0], dtype=np.float64))
             out = np.frombuffer(res[0], dtype=np.float64)
             np.take(np.concatenate([D.ravel(), B.ravel(), HxG.ravel(), HGG.ravel()]), source, out=out)
             out *= np.frombuffer(arg[2], dtype=np.float64)[0]
             return 0
 
     return GaussNewtonHessian()
+
+
+def unknowns_covariance(blocks) -> np.ndarray:
+    """The Gauss-Newton (Laplace) covariance of the session-wide unknowns from the blocks of
+    :func:`gauss_newton_hessian`: the inverse of their Schur complement
+    ``H_UU - H_Ux H_xx^-1 H_xU`` (the trajectory marginalised, by block-tridiagonal solves).
+    Raises ``numpy.linalg.LinAlgError`` when the matrix is not positive definite."""
+    from solvers.factor_graph import block_tridiagonal_solve
+
+    D, B, HxG, HGG = blocks
+    Y = np.stack([block_tridiagonal_solve(D, B, HxG[..., j]) for j in range(HGG.shape[0])], axis=-1)
+    S = HGG - np.einsum("tiu,tiv->uv", HxG, Y)
+    np.linalg.cholesky(S)
+    return np.linalg.inv(S)

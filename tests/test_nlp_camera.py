@@ -76,6 +76,8 @@ def test_estimating_the_camera_correction_improves_the_posture_over_the_spoilt_c
     assert c["estimated"] and joint.diagnostics["status"] == "Solve_Succeeded"
     assert 0 < c["angle_deg"] < np.rad2deg(2 * np.arctan(CAMERA_BOUNDS[0] / 2)) + 1e-9
     assert np.all(np.abs(c["translation_m"]) <= CAMERA_BOUNDS[1] + 1e-12)
+    assert np.all(np.array(c["rotation_std_deg"]) > 0) and np.all(np.array(c["translation_std_m"]) > 0)
+    assert np.all(np.array(c["translation_std_m"]) < 0.05)      # the data tell more than the prior
     T = np.array(c["T_camera_world"]["rotation"])
     np.testing.assert_allclose(T.T @ T, np.eye(3), atol=1e-12)
     dev_fixed = summarise(joint_deviation_deg(fixed.t, fixed.q, sim.truth.t, sim.truth.q)).median
@@ -107,3 +109,26 @@ def test_estimate_camera_writes_the_corrected_camera_and_the_filters_refuse_it(t
     assert main(["estimate", str(folder), "--backend", "pf", "--estimate-camera", "--out", str(tmp_path / "pf")]) == 2
     assert "only the nlp backend" in capsys.readouterr().err
     assert not (tmp_path / "pf").exists()
+
+
+def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_problem():
+    import casadi as ca
+
+    from graphpose.smoothing import SmoothingProblem, initial_trajectory
+    from solvers.nlp import CameraPrior, LengthPrior, _Nlp
+    from solvers.nlp_hessian import unknowns_covariance
+    from solvers.nlp_model import TracedFactors
+
+    sim = simulate_session(1, "a", 3, SimulationSettings(duration=0.4))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    sp = SmoothingProblem.from_session(sim.session, problem)
+    X0 = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
+    sp = sp.with_prior(X0[0])
+    traced = TracedFactors.of(problem, sp.config, True, "none", True)
+    lengths = problem.body.lengths.as_array()
+    nlp = _Nlp(sp, lengths, LengthPrior.around(problem.body.lengths, 0.05), traced, CameraPrior.of((0.05, 0.05)))
+    w = np.concatenate([X0.ravel(), lengths, np.full(6, 0.01)])
+    H = np.array(ca.densify(nlp.hess_lag(w, [], 1.0, [])))
+    H = H + np.triu(H, 1).T
+    expected = np.linalg.inv(H)[-11:, -11:]
+    np.testing.assert_allclose(unknowns_covariance(nlp.hess_lag.blocks(w)), expected, rtol=1e-8, atol=1e-14)
