@@ -12,11 +12,16 @@ of the statistics, as in the paper's plots of converged filters; --keep-start co
 Run: python bench/study_particle_filter.py [--seed 2026] [--duration 10] [--variants recommended,paper]
 Ablation: python bench/study_particle_filter.py --subjects 2 --no-occlusion --modes fused \
     --variants paper,tempered,roughened,manifold,manifold-tempered,recommended
+Occlusion (roughening of the joints whose keypoint is hidden; figures in
+solvers/particle_filter.py at ParticleFilterConfig.roughening_unobserved):
+    python bench/study_particle_filter.py --seed 77 --duration 10 --modes fused \
+    --variants gordon,rough-observed,rough-observed-25,rough-preserve
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -32,6 +37,11 @@ from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E40
 from graphpose.tasks import TASKS  # noqa: E402
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
 
+
+def _gordon() -> ParticleFilterConfig:
+    return dataclasses.replace(ParticleFilterConfig.recommended(), unobserved_kernel="scaled", roughening_unobserved=1.0)
+
+
 VARIANTS = {
     # what each remedy buys, one at a time (see solvers/particle_filter.py)
     "paper": ParticleFilterConfig.paper,
@@ -40,6 +50,14 @@ VARIANTS = {
     "manifold": lambda: ParticleFilterConfig(proposal="manifold"),
     "manifold-tempered": lambda: ParticleFilterConfig(proposal="manifold", likelihood_inflation=30.0),
     "recommended": ParticleFilterConfig.recommended,
+    # occlusion: the recommended filter with Gordon's roughening of every joint (its previous
+    # default), and with less roughening where the keypoints are hidden
+    "gordon": lambda: _gordon(),
+    "rough-observed": lambda: dataclasses.replace(_gordon(), roughening_unobserved=0.0),
+    "rough-observed-25": lambda: dataclasses.replace(_gordon(), roughening_unobserved=0.25),
+    "rough-preserve": lambda: dataclasses.replace(_gordon(), unobserved_kernel="preserve"),
+    # float32 noise and trig (solvers/particle_filter.py, precision), against "gordon"
+    "gordon-f32": lambda: dataclasses.replace(_gordon(), precision="float32"),
 }
 PAPER = {"fused": (5.0, 10.0, 23.0)}
 
@@ -50,7 +68,7 @@ def run_one(job):
     session = sim.session
     config = VARIANTS[variant]()
     if particles:
-        config = ParticleFilterConfig(**{**config.__dict__, "n_particles": particles})
+        config = dataclasses.replace(config, n_particles=particles)
     estimate = run_particle_filter(session, problem_for_session(session, mode), config, seed + subject)
     deviation = joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
     if not keep_start:

@@ -52,7 +52,7 @@ import numpy as np
 
 from graphpose.estimate import Estimate
 from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
-from graphpose.kinematics import forward_kinematics
+from graphpose.kinematics import forward_kinematics, frames_numpy
 from graphpose.motion import STATE_SIZE
 from graphpose.observations import (
     StylusMeasurement,
@@ -75,6 +75,9 @@ Proposal = Literal["bootstrap", "manifold"]
 Precision = Literal["float64", "float32"]
 _FIRST_PROJECTION_ITERATIONS = 8
 """Gauss-Newton steps that bring the uniform initial particles onto the first stylus pose."""
+PREDICT_CHUNK = 8192
+"""Particles per call of the motion model: its temporaries then stay small enough to be reused
+instead of freshly mapped (the whole of 50,000 particles at once took ~2x as long here)."""
 _POSE_ROWS = np.eye(6, 12)
 """Embeds the 6 pose rows of the stylus residual into its 12."""
 
@@ -95,6 +98,48 @@ class ParticleFilterConfig:
     update, as the paper does)."""
     roughening: float = 0.0
     """Gordon's K; 0 turns roughening off."""
+    roughening_unobserved: float = 1.0
+    """Fraction of the roughening given to a joint (and its rate) whose nearest keypoint down
+    the chain was not detected in the latest camera frame with detections (the shoulder's
+    three joints: the elbow; elbow flexion and pronation: the wrist; the trunk's: Neck and
+    RShoulder). The wrist's two joints move no keypoint (the stylus fixes them) and are always
+    roughened in full. 1 roughens every joint alike (Gordon's); 0 leaves such joints to the
+    motion model while their keypoint is hidden, so that the arm's swivel, which only the
+    elbow shows, is not re-spread at every resampling.
+
+    What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
+    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
+    gordon,rough-observed,rough-observed-25,rough-preserve``; measured as ``recommended`` (then
+    Gordon's), ``rough-observed``, ``rough-observed-25`` in one run and ``rough-preserve`` in
+    another, same seeds):
+
+    ============================  =====================  =====================
+    variant (seed 2026 | 77)       clear                  occluded
+    ============================  =====================  =====================
+    Gordon, every joint (1.0)      3.67/7.72/17.0 |       14.0/29.7/67.2 |
+                                   3.38/6.94/15.2         14.5/30.9/70.4
+    scaled 0 (``rough-observed``)  3.65/7.90/17.5 |       11.8/26.3/59.7 |
+                                   3.68/7.91/17.5         10.8/28.7/66.6
+    scaled 0.25                    3.91/8.58/19.0 |       9.66/21.8/49.4 |
+                                   3.50/7.22/15.9         9.99/25.1/57.6
+    ``preserve`` (the default of   3.74/8.08/17.9 |       8.18/19.0/43.2 |
+    :meth:`recommended`)           3.51/7.35/16.2         10.4/23.6/53.7
+    ============================  =====================  =====================
+
+    For scale, Gordon's with another random stream (``precision="float32"``, variant
+    ``gordon-f32``) gave occluded 12.0/26.2/59.1 | 13.4/31.2/71.5: differences of ~2 deg in the
+    occluded median are Monte-Carlo noise. Switching the roughening off where the elbow is hidden (0) lets
+    resampling collapse the cloud there; scaling it or preserving the spread helps on both
+    seeds without losing the clear headline (< 5 / < 10 / < 23). Fused still degrades under
+    occlusion (about 3.5 -> 8-10 deg): the cloud can still collapse onto a wrong trunk-rotation
+    / swivel combination while the elbow is hidden and not recover when it reappears."""
+    unobserved_kernel: Literal["scaled", "preserve"] = "scaled"
+    """What the joints of ``roughening_unobserved`` get instead of Gordon's jitter: ``scaled``
+    (that fraction of it) or ``preserve``: Liu & West's (2001) shrinkage kernel, which keeps the
+    weighted mean and spread those coordinates had before resampling (``x <- m + a (x - m) +
+    h sd eps``, ``h = roughening``, ``a = sqrt(1 - h^2)``): the cloud neither grows along the
+    unobserved swivel, as ptp-scaled roughening makes it, nor collapses by resampling alone.
+    With ``preserve`` the fraction ``roughening_unobserved`` is not used. Figures: above."""
     manifold_iterations: int = 1
     """Gauss-Newton steps of the manifold proposal per robot sample."""
     use_validity: bool = False
@@ -108,8 +153,14 @@ class ParticleFilterConfig:
     """``float32``: the process and roughening noise are drawn by Box-Muller from float32
     uniforms (:class:`Float32Normals`) instead of numpy's float64 ziggurat, and the compiled
     path takes the joint angles' cosines and sines computed in float32 (the likelihood itself
-    stays float64). Faster at large N; what it changes is measured in the bench and checked
-    in tests/test_particle_filter.py."""
+    stays float64). Faster at large N (bench/bench_particle_filter.py). What it changes: the
+    float32 trig moves a particle's log-weight by up to ~1e-3 nats in the recommended filter
+    (its x30 inflation) but up to ~0.2 nats in the paper's (its 0.17 px keypoint noise makes
+    the sums of squares ~1e6), measured on 5,000 particles of a simulated session; on the
+    study (fused, clear, 8 x 4 x 10 s; ``--variants gordon,gordon-f32``) Gordon's recommended
+    filter gave 3.67/7.72/17.0 (float64) vs 3.73/8.30/18.5 (float32) at seed 2026 and
+    3.38/6.94/15.2 vs 3.46/7.19/15.8 at seed 77: slightly worse on both seeds, so not a default
+    until a larger comparison says it is noise."""
 
     @classmethod
     def paper(cls) -> "ParticleFilterConfig":
@@ -119,10 +170,11 @@ class ParticleFilterConfig:
     @classmethod
     def recommended(cls, n_particles: int = 500) -> "ParticleFilterConfig":
         """graphpose's default: the manifold proposal, deviations x30 in the weights, roughening
-        0.2 and resampling below half the particles, chosen on the simulated study
-        (bench/study_particle_filter.py)."""
+        0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden) and
+        resampling below half the particles, chosen on the simulated study
+        (bench/study_particle_filter.py; figures at ``roughening_unobserved``)."""
         return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
-                   roughening=0.2, ess_threshold=0.5)
+                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve")
 
     def __post_init__(self) -> None:
         if self.n_particles < 2:
@@ -139,6 +191,12 @@ class ParticleFilterConfig:
             raise ValueError(f"ess_threshold must be in (0, 1], got {self.ess_threshold}")
         if self.roughening < 0:
             raise ValueError(f"roughening must be non-negative, got {self.roughening}")
+        if self.unobserved_kernel not in ("scaled", "preserve"):
+            raise ValueError(f"unobserved_kernel must be 'scaled' or 'preserve', got {self.unobserved_kernel!r}")
+        if self.unobserved_kernel == "preserve" and not self.roughening < 1.0:
+            raise ValueError(f"the preserving kernel needs roughening below 1, got {self.roughening}")
+        if not 0.0 <= self.roughening_unobserved <= 1.0:
+            raise ValueError(f"roughening_unobserved must be in [0, 1], got {self.roughening_unobserved}")
 
 
 class FilterState(NamedTuple):
@@ -177,6 +235,11 @@ class ParticleFilter:
         self.projected = False
         self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n)}
         self._last = self._summary(float(n))
+        self.roughening_scale = np.ones(STATE_SIZE)
+        self.preserved = np.zeros(STATE_SIZE, dtype=bool)
+        """State coordinates that get the spread-preserving kernel (``unobserved_kernel``)."""
+        """Per state coordinate, the fraction of the roughening applied (see ``roughening_unobserved``)."""
+        self._nearest_keypoints = _nearest_keypoints(problem) if problem.keypoints is not None else None
         self.fast = None
         if config.compiled:
             indices = problem.keypoints.landmark_indices if problem.keypoints is not None else ()
@@ -205,7 +268,15 @@ class ParticleFilter:
         if dt < 0:
             raise ValueError(f"observations must come in time order: {t} s after {self.t} s")
         if dt > 0:
-            self.x = self.problem.motion.sample(self.normals, self.x, dt)
+            x, n = self.x, len(self.x)
+            if n <= PREDICT_CHUNK:
+                x_new = self.problem.motion.sample(self.normals, x, dt)
+            else:
+                x_new = np.empty_like(x, order="F")
+                for start in range(0, n, PREDICT_CHUNK):
+                    x_new[start:start + PREDICT_CHUNK] = self.problem.motion.sample(
+                        self.normals, x[start:start + PREDICT_CHUNK], dt)
+            self.x = x_new
             if self.config.proposal == "manifold":
                 # the manifold proposal keeps its particles inside the limits (see the module docstring)
                 np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
@@ -242,6 +313,7 @@ class ParticleFilter:
             pixels, weight = keypoint_inputs(sensor, pixels, confidence)
             if not np.any(weight):
                 return self._record()      # nothing detected: no information
+            self._note_detections(weight)
             squares = self.fast.keypoint_sum_of_squares(self._trig(), self._body, self._camera,
                                                         np.ascontiguousarray(pixels.ravel()),
                                                         np.ascontiguousarray(weight, dtype=float))
@@ -250,8 +322,23 @@ class ParticleFilter:
             r = keypoint_residual(self.problem.keypoints, kin, pixels, confidence)
             if not np.any(r.weight):
                 return self._record()      # nothing detected: no information
+            self._note_detections(r.weight)
             squares = np.sum(r.value**2, axis=(1, 2))
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
+
+    def _note_detections(self, weight: np.ndarray) -> None:
+        """Which joints the frame's detections inform: sets :attr:`roughening_scale`."""
+        preserve = self.config.unobserved_kernel == "preserve"
+        if self.config.roughening_unobserved == 1.0 and not preserve:
+            return
+        detected = np.asarray(weight) > 0
+        informed = np.array([k is None or bool(np.any(detected[k])) for k in self._nearest_keypoints])
+        informed = np.concatenate([informed, informed])
+        if preserve:
+            self.preserved = ~informed
+            self.roughening_scale = informed.astype(float)
+        else:
+            self.roughening_scale = np.where(informed, 1.0, self.config.roughening_unobserved)
 
     def _trig(self) -> np.ndarray:
         """(N, 20): cosines then sines of the particles' joint angles (the compiled functions' input)."""
@@ -310,13 +397,22 @@ class ParticleFilter:
 
     def _resample(self, w: np.ndarray) -> None:
         n = self.config.n_particles
+        keep = self.config.roughening > 0 and bool(np.any(self.preserved))
+        if keep:                                 # the spread-preserving kernel's moments, before resampling
+            kept = self.x[:, self.preserved]
+            mean = w @ kept
+            sd = np.sqrt(np.maximum(w @ (kept - mean) ** 2, 0.0))
         ancestors = SCHEMES[self.config.resampling](w, self.rng)
         self.x = np.take(self.x.T, ancestors, axis=1).T     # keeps the memory order
         self.log_w = np.full(n, -np.log(n))
         self.stats["resamplings"] += 1
         if self.config.roughening > 0:
-            spread = np.ptp(self.x, axis=0) * self.config.roughening * n ** (-1.0 / STATE_SIZE)
+            spread = np.ptp(self.x, axis=0) * self.config.roughening * n ** (-1.0 / STATE_SIZE) * self.roughening_scale
             self.x = self.x + self.normals.standard_normal(self.x.shape) * spread
+            if keep:
+                h = self.config.roughening
+                noise = self.normals.standard_normal(kept.shape)
+                self.x[:, self.preserved] = mean + np.sqrt(1.0 - h * h) * (self.x[:, self.preserved] - mean) + h * sd * noise
             np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
 
     def _recover(self) -> None:
@@ -352,6 +448,18 @@ class ParticleFilter:
         return {"updates": self.stats["updates"], "resamplings": self.stats["resamplings"],
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"]}
+
+
+def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:
+    """Per joint, the sensor's keypoints nearest down the chain among those the joint moves
+    (None for a joint that moves none)."""
+    frames, _ = frames_numpy(problem.body, np.zeros(N_JOINTS))
+    moves = np.array([frames.upstream[i] for i in problem.keypoints.landmark_indices])  # joints moving each
+    nearest: list[np.ndarray | None] = []
+    for j in range(N_JOINTS):
+        downstream = moves[moves > j]
+        nearest.append(np.flatnonzero(moves == downstream.min()) if downstream.size else None)
+    return nearest
 
 
 class ColumnNormals:
