@@ -75,9 +75,11 @@ Proposal = Literal["bootstrap", "manifold"]
 Precision = Literal["float64", "float32"]
 _FIRST_PROJECTION_ITERATIONS = 8
 """Gauss-Newton steps that bring the uniform initial particles onto the first stylus pose."""
-PREDICT_CHUNK = 8192
+PREDICT_CHUNK = 4096
 """Particles per call of the motion model: its temporaries then stay small enough to be reused
-instead of freshly mapped (the whole of 50,000 particles at once took ~2x as long here)."""
+instead of freshly mapped. One prediction of 50,000 particles, fastest of 30 interleaved calls
+on the busy 2-core machine: 14.5 ms whole vs 10.9 ms in chunks of 4,096 (float32 noise),
+28.1 vs 19.6 ms (float64); chunks of 8,192 were in between."""
 _POSE_ROWS = np.eye(6, 12)
 """Embeds the 6 pose rows of the stylus residual into its 12."""
 
