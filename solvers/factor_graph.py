@@ -168,15 +168,25 @@ class _Assembler:
         return g
 
 
-def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray) -> np.ndarray:
+SOLVE_CHUNK = 256
+"""Odd blocks eliminated per batched step of :func:`block_tridiagonal_solve`."""
+
+
+def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: int | None = None) -> np.ndarray:
     """Solve ``H x = b`` for a symmetric positive definite block-tridiagonal ``H`` with diagonal
     blocks ``D`` (T, n, n) and upper blocks ``B`` (T-1, n, n) (``B[k] = H[k, k+1]``).
 
-    Block cyclic reduction: every odd block is eliminated at once (batched numpy linear
-    algebra, no Python loop over the knots), which leaves a block-tridiagonal system half the
-    size on the even blocks; log2(T) levels. Raises ``numpy.linalg.LinAlgError`` when ``H``
-    is not positive definite (a pivot block's Cholesky factorisation fails).
+    Block cyclic reduction: the odd blocks are eliminated (batched numpy linear algebra,
+    ``chunk`` blocks at a time, default :data:`SOLVE_CHUNK`, so that every step's arrays stay
+    in the cache: eliminating all of them at once made one level stream the whole session's
+    blocks through memory a dozen times, and the solve grew 6-8x for 5x the knots), which
+    leaves a block-tridiagonal system half the size on the even blocks; log2(T) levels. Raises
+    ``numpy.linalg.LinAlgError`` when ``H`` is not positive definite (a pivot block's Cholesky
+    factorisation fails).
     """
+    chunk = SOLVE_CHUNK if chunk is None else chunk
+    if chunk < 1:
+        raise ValueError(f"chunk must be positive, got {chunk}")
     T, n = b.shape
     if T <= 2:
         A = np.zeros((T * n, T * n))
@@ -190,20 +200,30 @@ def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray) -> np.n
         D = np.concatenate([D, np.eye(n)[None]])
         B = np.concatenate([B, np.zeros((1, n, n))])
         b = np.concatenate([b, np.zeros((1, n))])
-    Do, Bl, Br, bo = D[1::2], B[0::2], B[1::2], b[1::2]     # odd i: Bl = H[i-1, i], Br = H[i, i+1]
-    np.linalg.cholesky(Do)                                  # positive definiteness of the pivots
-    W = np.linalg.inv(Do) @ np.concatenate([np.swapaxes(Bl, 1, 2), Br, bo[..., None]], axis=2)
-    Wl, Wr, wb = W[..., :n], W[..., n:2 * n], W[..., 2 * n:]
-    BrT = np.swapaxes(Br, 1, 2)
-    De, be = D[0::2].copy(), b[0::2].copy()
-    De[:-1] -= Bl @ Wl
-    be[:-1] -= (Bl @ wb)[..., 0]
-    De[1:] -= BrT @ Wr
-    be[1:] -= (BrT @ wb)[..., 0]
-    xe = block_tridiagonal_solve(De, -(Bl @ Wr), be)
+    m = len(b) // 2                       # odd blocks 2j+1, j < m; even blocks 2j, j <= m
+    W = np.empty((m, n, 2 * n + 1))
+    De, be, Be = D[0::2].copy(), b[0::2].copy(), np.empty((m, n, n))
+    for s in range(0, m, chunk):
+        e = min(s + chunk, m)
+        Do, bo = D[2 * s + 1:2 * e + 1:2], b[2 * s + 1:2 * e + 1:2]
+        Bl, Br = B[2 * s:2 * e:2], B[2 * s + 1:2 * e + 1:2]       # Bl = H[2j, 2j+1], Br = H[2j+1, 2j+2]
+        np.linalg.cholesky(Do)                                   # positive definiteness of the pivots
+        Wc = W[s:e] = np.linalg.inv(Do) @ np.concatenate([np.swapaxes(Bl, 1, 2), Br, bo[..., None]], axis=2)
+        Wl, Wr, wb = Wc[..., :n], Wc[..., n:2 * n], Wc[..., 2 * n:]
+        BrT = np.swapaxes(Br, 1, 2)
+        De[s:e] -= Bl @ Wl
+        be[s:e] -= (Bl @ wb)[..., 0]
+        De[s + 1:e + 1] -= BrT @ Wr
+        be[s + 1:e + 1] -= (BrT @ wb)[..., 0]
+        Be[s:e] = -(Bl @ Wr)
+    xe = block_tridiagonal_solve(De, Be, be, chunk)
     x = np.empty((len(b), n))
     x[0::2] = xe
-    x[1::2] = wb[..., 0] - (Wl @ xe[:-1, :, None])[..., 0] - (Wr @ xe[1:, :, None])[..., 0]
+    for s in range(0, m, chunk):
+        e = min(s + chunk, m)
+        Wc = W[s:e]
+        x[2 * s + 1:2 * e + 1:2] = Wc[..., 2 * n] - (Wc[..., :n] @ xe[s:e, :, None])[..., 0] \
+            - (Wc[..., n:2 * n] @ xe[s + 1:e + 1, :, None])[..., 0]
     return x[:T]
 
 

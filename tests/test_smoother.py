@@ -294,6 +294,8 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
         b = rng.normal(size=(T, n))
         x = block_tridiagonal_solve(D, B, b)
         assert np.allclose(x.ravel(), np.linalg.solve(H, b.ravel()), atol=1e-10)
+        for chunk in (1, 2, 3):   # the odd blocks eliminated a few at a time: the same answer
+            assert np.allclose(block_tridiagonal_solve(D, B, b, chunk), x, rtol=0, atol=1e-12)
     with pytest.raises(np.linalg.LinAlgError):
         block_tridiagonal_solve(-D, -B, b)
 
