@@ -324,12 +324,12 @@ class ParticleFilter:
             r = keypoint_residual(self.problem.keypoints, kin, pixels, confidence)
             if not np.any(r.weight):
                 return self._record()      # nothing detected: no information
-            self._note_detections(r.weight)
+            self._note_detections(r.weight.reshape(-1, r.weight.shape[-1])[0])   # one frame: same for all
             squares = np.sum(r.value**2, axis=(1, 2))
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
 
     def _note_detections(self, weight: np.ndarray) -> None:
-        """Which joints the frame's detections inform: sets :attr:`roughening_scale`."""
+        """Which joints the frame's detections, weights (K,), inform: sets :attr:`roughening_scale`."""
         preserve = self.config.unobserved_kernel == "preserve"
         if self.config.roughening_unobserved == 1.0 and not preserve:
             return

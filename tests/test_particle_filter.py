@@ -236,12 +236,14 @@ def test_float32_precision_runs_and_is_refused_when_misspelt(session):
         ParticleFilterConfig(precision="float16")
 
 
-def test_roughening_spares_the_joints_whose_keypoint_is_hidden(session):
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled-if-present"])
+def test_roughening_spares_the_joints_whose_keypoint_is_hidden(session, compiled):
     """roughening_unobserved = 0: with the elbow hidden, the shoulder's joints (whose nearest
     keypoint down the chain is the elbow) and their rates are resampled without jitter; the
     other coordinates are roughened as before."""
     problem = problem_for_session(session, "camera")
-    config = ParticleFilterConfig(n_particles=400, roughening=0.2, ess_threshold=1e-9, roughening_unobserved=0.0)
+    config = ParticleFilterConfig(n_particles=400, roughening=0.2, ess_threshold=1e-9, roughening_unobserved=0.0,
+                                  compiled=compiled)
     pf = ParticleFilter(problem, config, np.random.default_rng(0), 0.0)
     elbow = problem.keypoints.landmarks.index("RElbow")
     pixels, confidence = session.keypoints.pixels[3].copy(), session.keypoints.confidence[3].copy()
