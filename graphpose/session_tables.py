@@ -361,9 +361,9 @@ def read_reference_csv(path: str | os.PathLike) -> PostureTrack:
     :class:`SessionWarning` naming their lines.
 
     Raises:
-        ValueError: missing columns, a time that is not finite or not strictly increasing, an
-            infinite value, or an angle that is not degrees (beyond +-360); the message names the
-            file and line.
+        ValueError: missing columns, no row, a time that is not finite or not strictly
+            increasing, an infinite value, or an angle that is not degrees (beyond +-360); the
+            message names the file and line.
     """
     table = _read_table(path, REFERENCE_COLUMNS, "reference posture (reference.csv)", nan_ok=REFERENCE_COLUMNS[1:])
     extra = [h for h in table.header if h not in REFERENCE_COLUMNS]
@@ -384,6 +384,9 @@ def read_reference_csv(path: str | os.PathLike) -> PostureTrack:
                       f"(lines {_listing([table.line(int(r)) for r in gaps])})", SessionWarning, stacklevel=2)
         keep = np.setdiff1d(np.arange(len(t)), gaps)
         t, q_deg = t[keep], q_deg[keep]
+    if not len(t):
+        raise ValueError(f"{table.path}: no reference posture (expected at least one row of {', '.join(REFERENCE_COLUMNS)} "
+                         "after the header)")
     if len(t) > 10 and np.max(np.abs(q_deg)) <= math.pi:
         warnings.warn(f"{table.path}: every joint angle lies within +-pi degrees: are the <joint>_deg columns "
                       "radians?", SessionWarning, stacklevel=2)

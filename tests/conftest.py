@@ -3,6 +3,9 @@
 `make test` installs every extra, so a skip there means a dependency or a data file is
 missing: that is a broken set-up, not a pass. Set GRAPHPOSE_ALLOW_SKIPS=1 to relax the skip
 rule on a partial local install.
+
+Property tests (Hypothesis) draw the same examples on every run (``derandomize``), so that a
+CI run is reproducible; ``HYPOTHESIS_PROFILE=explore`` draws new ones, to hunt for bugs.
 """
 
 from __future__ import annotations
@@ -11,6 +14,11 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("ci", derandomize=True, deadline=None, database=None)
+settings.register_profile("explore", deadline=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 DATA = Path(__file__).parent / "data"
 

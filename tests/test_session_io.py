@@ -862,3 +862,12 @@ if __name__ == "__main__":  # python tests/test_session_io.py DIR: write the bro
         for case in BROKEN:
             build_broken(valid, target / case[0], case[0])
     print(f"wrote {len(BROKEN)} broken sessions and the valid one to {target}/")
+
+
+def test_a_reference_without_rows_is_an_error_naming_the_file(tmp_path):
+    from graphpose.session_tables import REFERENCE_COLUMNS, read_reference_csv
+
+    path = tmp_path / "reference.csv"
+    path.write_text(",".join(REFERENCE_COLUMNS) + "\n")
+    with pytest.raises(ValueError, match=r"reference\.csv: no reference posture"):
+        read_reference_csv(path)
