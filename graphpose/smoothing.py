@@ -39,6 +39,7 @@ from graphpose.motion import (
     STATE_SIZE,
     MotionModel,
     motion_residual,
+    motion_residual_values,
     velocity_smoothness_values,
 )
 from graphpose.observations import (
@@ -394,12 +395,16 @@ class SmoothingProblem:
         value = np.empty((T - 1, STATE_SIZE))
         d_k = np.empty((T - 1, STATE_SIZE, STATE_SIZE)) if jacobians else None
         d_k1 = np.empty((T - 1, STATE_SIZE, STATE_SIZE)) if jacobians else None
-        for dt in np.unique(keys):
-            idx = np.flatnonzero(keys == dt)
-            m = motion_residual(problem.motion, X[idx], X[idx + 1], float(dts[idx[0]]))
-            value[idx] = m.value
-            if jacobians:
-                d_k[idx], d_k1[idx] = m.d_x0, m.d_x1
+        groups = np.unique(keys)
+        if len(groups) <= MOTION_GROUPS_MAX:
+            for dt in groups:
+                idx = np.flatnonzero(keys == dt)
+                m = motion_residual(problem.motion, X[idx], X[idx + 1], float(dts[idx[0]]))
+                value[idx] = m.value
+                if jacobians:
+                    d_k[idx], d_k1[idx] = m.d_x0, m.d_x1
+        else:   # every interval its own length (camera timestamps with jitter): one call with dt per interval
+            value[:], d_k, d_k1 = _motion_by_interval(problem.motion, X, dts, jacobians)
         binary.append(Block(value, d_k, d_k1, np.arange(T - 1)))
         parts["motion"] = 0.5 * float(np.sum(value**2))
 
@@ -472,6 +477,34 @@ class SmoothingProblem:
             prior = self.prior_sqrt_information @ (X[0] - self.prior_mean)
             parts["prior"] = 0.5 * float(prior @ prior)
         return Evaluation(float(sum(parts.values())), binary, limit, limit_d if jacobians else None, prior, parts)
+
+
+MOTION_GROUPS_MAX = 16
+"""Up to this many distinct knot intervals, the motion residual is evaluated per interval length
+(:func:`graphpose.motion.motion_residual`, ~0.1 ms a call); beyond, all at once."""
+
+
+def _motion_by_interval(motion: MotionModel, X: np.ndarray, dts: np.ndarray, jacobians: bool) -> tuple:
+    """The motion residual of every interval with its own ``dt`` in one evaluation of the shared
+    scalar definition (:func:`graphpose.motion.motion_residual_values`, with arrays for ``dt``),
+    and its Jacobians: the residual is linear in ``(x_k, x_k+1)``, so its columns are the
+    values at unit states."""
+    if np.any(~np.isfinite(dts)) or np.any(dts <= 0):
+        raise ValueError("knot intervals must be positive and finite")
+    qc = np.asarray(motion.acceleration_psd)
+    n = len(dts)
+
+    def values(x0, x1) -> np.ndarray:
+        return np.stack(np.broadcast_arrays(*motion_residual_values(x0, x1, dts, qc), np.zeros(n)), axis=-1)[:, :-1]
+
+    value = values(list(X[:-1].T), list(X[1:].T))
+    if not jacobians:
+        return value, None, None
+    zero, d_k, d_k1 = [0.0] * STATE_SIZE, np.empty((n, STATE_SIZE, STATE_SIZE)), np.empty((n, STATE_SIZE, STATE_SIZE))
+    for i in range(STATE_SIZE):
+        unit = [1.0 if j == i else 0.0 for j in range(STATE_SIZE)]
+        d_k[:, :, i], d_k1[:, :, i] = values(unit, zero), values(zero, unit)
+    return value, d_k, d_k1
 
 
 SHARED_KINEMATICS_MAX = 256

@@ -467,3 +467,18 @@ def test_marginals_from_the_interval_information_equal_those_from_the_stacked_ro
         P = marginal_covariances(sp, ev, regularisation)
         P_rows = marginal_covariances(sp, ev, regularisation, hessian=False)
         assert np.max(np.abs(P - P_rows)) < 1e-9 * np.abs(P_rows).max()
+
+
+def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(rng, monkeypatch):
+    import graphpose.smoothing as smoothing
+
+    knots, motion, obs, m0, P0 = _linear_case(rng, T=30)   # every interval its own length
+    sp = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0)
+    X = rng.normal(size=(30, STATE_SIZE))
+    monkeypatch.setattr(smoothing, "MOTION_GROUPS_MAX", 10**6)
+    grouped = sp.evaluate(X).binary[0]
+    monkeypatch.setattr(smoothing, "MOTION_GROUPS_MAX", 0)
+    at_once = sp.evaluate(X).binary[0]
+    assert np.allclose(at_once.value, grouped.value, rtol=1e-12, atol=1e-12)
+    assert np.allclose(at_once.d_k, grouped.d_k, rtol=1e-12, atol=1e-9)
+    assert np.allclose(at_once.d_k1, grouped.d_k1, rtol=1e-12, atol=1e-9)
