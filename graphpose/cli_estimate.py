@@ -83,38 +83,59 @@ def _run_estimate(args: argparse.Namespace) -> int:
 
 
 def _run_track(args: argparse.Namespace) -> int:
-    from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
-
     session = _load(args.session)
     problem = problem_for_session(session, args.sensors)
-    config = ParticleFilterConfig.recommended(args.particles) if args.backend == "pf" else \
-        ParticleFilterConfig(n_particles=args.particles)
     robot, camera = session.robot, session.keypoints
     times, kinds, index = session.observations()
     events = list(zip(times.tolist(), kinds.tolist(), index.tolist()))
     if not events:
         raise ValueError(f"{args.session}: no robot samples and no camera frames to replay")
-    pf = ParticleFilter(problem, config, np.random.default_rng(args.seed), events[0][0])
     shown = [JOINTS[i] for i in (0, 3, 4, 6)]
-    print(f"{'t (s)':>7} " + " ".join(f"{j.name:>22}" for j in shown) + f" {'ESS':>6} {'update ms':>9}")
-    start_wall, next_print = time.perf_counter(), events[0][0]
+    if args.backend == "fixed-lag":
+        from solvers.fixed_lag import FixedLagConfig, OnlineSmoother
+        from solvers.registry import BackendOptions
+
+        K = len(problem.keypoints.landmarks)       # the smoothers' keypoint deviation (see BackendOptions)
+        problem = replace(problem, keypoints=replace(problem.keypoints, std_px=(BackendOptions().keypoint_std_px,) * K))
+        tracker = OnlineSmoother(problem, FixedLagConfig(lag_s=args.lag), args.seed, events[0][0])
+        header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
+
+        def cells(state) -> str:
+            return " ".join(f"{np.rad2deg(state.q[j.index]):8.1f} ({np.rad2deg(state.q_lag[j.index]):8.1f}) deg    "
+                            for j in shown) + f" {'smoothing' if state.smoothing else 'warm-up':>9}"
+    else:
+        from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
+
+        config = ParticleFilterConfig.recommended(args.particles) if args.backend == "pf" else \
+            ParticleFilterConfig(n_particles=args.particles)
+        tracker = ParticleFilter(problem, config, np.random.default_rng(args.seed), events[0][0])
+        header = " ".join(f"{j.name:>22}" for j in shown) + f" {'ESS':>6} {'frame ms':>9}"
+
+        def cells(state) -> str:
+            return " ".join(f"{np.rad2deg(state.q[j.index]):8.1f} +- {np.rad2deg(state.std[j.index]):5.1f} deg"
+                            for j in shown) + f" {state.ess:6.0f}"
+    print(f"{'t (s)':>7} " + header)
+    start_wall, next_print, state, update_ms = time.perf_counter(), events[0][0], None, float("nan")
     for t, kind, i in events:
         if args.realtime:
             wait = (t - events[0][0]) - (time.perf_counter() - start_wall)
             if wait > 0:
                 time.sleep(wait)
         tick = time.perf_counter()
-        state = pf.update_robot(t, robot.measurement(i)) if kind == 0 else \
-            pf.update_camera(t, camera.pixels[i], camera.confidence[i])
-        update_ms = 1e3 * (time.perf_counter() - tick)
-        if t >= next_print:
-            cells = " ".join(f"{np.rad2deg(state.q[j.index]):8.1f} +- {np.rad2deg(state.std[j.index]):5.1f} deg"
-                             for j in shown)
-            print(f"{t:7.2f} {cells} {state.ess:6.0f} {update_ms:9.2f}", flush=True)
+        if kind == 0:
+            robot_state = tracker.update_robot(t, robot.measurement(i))
+            state = robot_state if robot_state is not None else state
+        else:
+            state = tracker.update_camera(t, camera.pixels[i], camera.confidence[i])
+            update_ms = 1e3 * (time.perf_counter() - tick)      # the last camera frame's update
+        if t >= next_print and state is not None:
+            print(f"{t:7.2f} {cells(state)} {update_ms:9.2f}", flush=True)
             next_print = t + args.every
     wall = time.perf_counter() - start_wall
+    diagnostics = tracker.diagnostics() if args.backend != "fixed-lag" else \
+        (tracker.smoother.diagnostics() if tracker.smoother is not None else {})
     print(f"replayed {len(events)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
-          f"diagnostics: {pf.diagnostics()}")
+          f"diagnostics: {diagnostics}")
     return 0
 
 
@@ -151,14 +172,19 @@ def register(commands) -> None:
 
     track = commands.add_parser(
         "track", help="replay a recorded session through the online filter, showing the live estimate",
-        description=("Feed a session's robot samples and camera frames, in time order, to the online particle filter "
-                     "and print its current estimate (four joints with their spread), effective sample size and "
+        description=("Feed a session's robot samples and camera frames, in time order, to an online estimator (the "
+                     "particle filter, or the fixed-lag smoother) and print its current estimate of four joints (with "
+                     "the filter's spread and effective sample size, or the smoother's estimate at the lag) and the "
                      "update time as it goes; as fast as possible, or at the recording's pace with --realtime."),
-        epilog="example: graphpose track sim/S03_c --realtime --every 0.5",
+        epilog="examples: graphpose track sim/S03_c --realtime --every 0.5; "
+               "graphpose track sim/S03_c --backend fixed-lag --lag 1",
     )
     track.add_argument("session", help="session folder")
-    track.add_argument("--backend", default="pf", choices=["pf", "pf-paper"],
-                       help="filter variant (default pf); the online smoother is 'estimate --backend fixed-lag'")
+    track.add_argument("--backend", default="pf", choices=["pf", "pf-paper", "fixed-lag"],
+                       help="pf (default) or pf-paper: the particle filters, each estimate with its spread; fixed-lag: "
+                            "the online factor-graph smoother (after a 1 s particle-filter warm-up), the current "
+                            "estimate and, in brackets, the smoothed one at the lag")
+    track.add_argument("--lag", type=float, default=1.0, help="fixed-lag: the smoother's lag, s (default 1)")
     track.add_argument("--sensors", default="fused", choices=SENSOR_MODES, help="sensor mode (default fused)")
     track.add_argument("--particles", type=int, default=500)
     track.add_argument("--seed", type=int, default=0)

@@ -409,14 +409,61 @@ class FixedLagSmoother:
                 "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised}
 
 
+class OnlineState(NamedTuple):
+    """What :class:`OnlineSmoother` returns after a camera frame."""
+
+    t: float
+    q: np.ndarray
+    """(10,) the current (filtered) estimate: the newest knot, or the filter's mean while warming up."""
+    qdot: np.ndarray
+    t_lag: float
+    q_lag: np.ndarray
+    """(10,) the smoothed estimate at the lag (the filter's while warming up)."""
+    qdot_lag: np.ndarray
+    smoothing: bool
+    """False during the particle filter's warm-up."""
+
+
+class OnlineSmoother:
+    """The fixed-lag smoother behind the particle filter's online API.
+
+    Feed robot samples and camera frames in time order (:meth:`update_robot`,
+    :meth:`update_camera`). The recommended particle filter runs until ``config.warmup_s`` of
+    camera frames have passed; the fixed-lag smoother then starts from its estimate and takes
+    every later observation."""
+
+    def __init__(self, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0, t0: float = 0.0):
+        from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
+
+        self.problem, self.config = problem, config
+        self.filter = ParticleFilter(problem, ParticleFilterConfig.recommended(), np.random.default_rng(seed), float(t0))
+        self.smoother: FixedLagSmoother | None = None
+        self._first_frame: float | None = None
+
+    def update_robot(self, t: float, measurement: StylusMeasurement) -> None:
+        if self.smoother is None:
+            self.filter.update_robot(t, measurement)
+        else:
+            self.smoother.update_robot(t, measurement)
+
+    def update_camera(self, t: float, pixels: np.ndarray, confidence: np.ndarray, *, start: bool = False) -> OnlineState:
+        """The estimate after this frame; ``start`` ends the warm-up now (e.g. near a replay's end)."""
+        if self.smoother is not None:
+            s = self.smoother.update_camera(t, pixels, confidence)
+            return OnlineState(s.t, s.q, s.qdot, s.t_lag, s.q_lag, s.qdot_lag, True)
+        state = self.filter.update_camera(t, pixels, confidence)
+        self._first_frame = t if self._first_frame is None else self._first_frame
+        if t - self._first_frame >= self.config.warmup_s or start:
+            self.smoother = FixedLagSmoother(self.problem, self.config, t, np.concatenate([state.mean, state.qdot]))
+        return OnlineState(t, state.mean, state.qdot, t, state.mean, state.qdot, False)
+
+
 def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,
            progress=None) -> tuple[Estimate, Estimate]:
     """Replay a recorded session online: (lagged, filtered) estimates at the camera frames.
 
     The lagged estimate of a frame is the smoothed one when the frame reached the lag (frames
     within the last ``lag_s`` take the final window's estimates)."""
-    from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
-
     started = time.perf_counter()
     robot, camera = session.robot, session.keypoints
     times, kinds, index = session.observations()
@@ -425,29 +472,26 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
     F = len(camera.t)
     q_f, v_f, q_l, v_l = (np.zeros((F, N_JOINTS)) for _ in range(4))
     frame_of_knot: dict[int, int] = {}
-    pf = ParticleFilter(problem, ParticleFilterConfig.recommended(), np.random.default_rng(seed), float(times[0]))
-    fls: FixedLagSmoother | None = None
+    online = OnlineSmoother(problem, config, seed, float(times[0]))
     for step, (t, kind, i) in enumerate(zip(times.tolist(), kinds, index)):
-        if fls is None:
-            state = pf.update_robot(t, robot.measurement(i)) if kind == 0 else \
-                pf.update_camera(t, camera.pixels[i], camera.confidence[i])
-            if kind == 1:
-                q_f[i] = q_l[i] = state.mean
-                v_f[i] = v_l[i] = state.qdot
-                if t - camera.t[0] >= config.warmup_s or i == F - 2:
-                    fls = FixedLagSmoother(problem, config, t, np.concatenate([state.mean, state.qdot]))
-                    frame_of_knot[0] = i
-            continue
         if kind == 0:
-            fls.update_robot(t, robot.measurement(i))
+            online.update_robot(t, robot.measurement(i))
             continue
-        s = fls.update_camera(t, camera.pixels[i], camera.confidence[i])
-        frame_of_knot[len(fls.t) - 1] = i
+        warming = online.smoother is None
+        s = online.update_camera(t, camera.pixels[i], camera.confidence[i], start=i == F - 2)
+        fls = online.smoother
         q_f[i], v_f[i] = s.q, s.qdot
-        lag = bisect.bisect_left(fls.t, s.t_lag)
-        q_l[frame_of_knot[lag]], v_l[frame_of_knot[lag]] = s.q_lag, s.qdot_lag
+        if warming:
+            q_l[i], v_l[i] = s.q_lag, s.qdot_lag
+            if fls is not None:
+                frame_of_knot[0] = i
+        else:
+            frame_of_knot[len(fls.t) - 1] = i
+            lag = bisect.bisect_left(fls.t, s.t_lag)
+            q_l[frame_of_knot[lag]], v_l[frame_of_knot[lag]] = s.q_lag, s.qdot_lag
         if progress is not None and step % 200 == 0:
             progress(step / len(times))
+    fls = online.smoother
     for j, x in fls.window().items():
         q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
     diagnostics = fls.diagnostics() | {"wall_time_s": time.perf_counter() - started, "knots": len(fls.t),

@@ -51,6 +51,16 @@ def test_track_prints_the_live_estimate(folder, capsys):
     assert lines[-1].startswith("replayed")
 
 
+def test_track_with_the_fixed_lag_smoother_prints_the_estimate_and_the_one_at_the_lag(folder, capsys):
+    assert main(["track", str(folder), "--backend", "fixed-lag", "--lag", "0.5", "--every", "0.5"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "(at the lag)" in lines[0]
+    rows = [line for line in lines if line.strip()[:1].isdigit()]
+    assert any(row.split()[-2] == "warm-up" for row in rows) and any(row.split()[-2] == "smoothing" for row in rows)
+    assert all(float(row.split()[-1]) > 0 for row in rows if row.split()[-2] == "smoothing")  # a frame's update time
+    assert lines[-1].startswith("replayed") and "update_ms_median" in lines[-1]
+
+
 def test_a_missing_session_is_an_error_and_writes_nothing(tmp_path, capsys):
     assert main(["estimate", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out")]) == 2
     assert "session folder not found" in capsys.readouterr().err
