@@ -105,6 +105,9 @@ class FixedLagState(NamedTuple):
     q_lag: np.ndarray
     """(10,) smoothed estimate at the lag."""
     qdot_lag: np.ndarray
+    smoothing: bool = True
+    """False while :class:`OnlineSmoother` still runs its particle-filter warm-up (``q`` and
+    ``q_lag`` are then the filter's mean)."""
 
 
 class _IntervalFactor:
@@ -409,21 +412,6 @@ class FixedLagSmoother:
                 "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised}
 
 
-class OnlineState(NamedTuple):
-    """What :class:`OnlineSmoother` returns after a camera frame."""
-
-    t: float
-    q: np.ndarray
-    """(10,) the current (filtered) estimate: the newest knot, or the filter's mean while warming up."""
-    qdot: np.ndarray
-    t_lag: float
-    q_lag: np.ndarray
-    """(10,) the smoothed estimate at the lag (the filter's while warming up)."""
-    qdot_lag: np.ndarray
-    smoothing: bool
-    """False during the particle filter's warm-up."""
-
-
 class OnlineSmoother:
     """The fixed-lag smoother behind the particle filter's online API.
 
@@ -446,16 +434,16 @@ class OnlineSmoother:
         else:
             self.smoother.update_robot(t, measurement)
 
-    def update_camera(self, t: float, pixels: np.ndarray, confidence: np.ndarray, *, start: bool = False) -> OnlineState:
+    def update_camera(self, t: float, pixels: np.ndarray, confidence: np.ndarray, *,
+                      start: bool = False) -> FixedLagState:
         """The estimate after this frame; ``start`` ends the warm-up now (e.g. near a replay's end)."""
         if self.smoother is not None:
-            s = self.smoother.update_camera(t, pixels, confidence)
-            return OnlineState(s.t, s.q, s.qdot, s.t_lag, s.q_lag, s.qdot_lag, True)
+            return self.smoother.update_camera(t, pixels, confidence)
         state = self.filter.update_camera(t, pixels, confidence)
         self._first_frame = t if self._first_frame is None else self._first_frame
         if t - self._first_frame >= self.config.warmup_s or start:
             self.smoother = FixedLagSmoother(self.problem, self.config, t, np.concatenate([state.mean, state.qdot]))
-        return OnlineState(t, state.mean, state.qdot, t, state.mean, state.qdot, False)
+        return FixedLagState(t, state.mean, state.qdot, t, state.mean, state.qdot, False)
 
 
 def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,
