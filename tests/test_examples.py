@@ -47,3 +47,8 @@ def test_compare(session, tmp_path):
                    "--particles", "30", "--workers", "1")
     assert "fused" in printed and (tmp_path / "rep" / "index.html").is_file()
     assert json.loads((tmp_path / "rep" / "summary.json").read_text())["runs"] == 3
+
+
+def test_subject_calibration(session):
+    printed = _run("04_subject_calibration.py", str(session), "--camera")
+    assert "upper_arm" in printed and "camera correction" in printed and "lengths estimated" in printed
