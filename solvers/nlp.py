@@ -300,7 +300,6 @@ class _Nlp:
         self.camera = w[STATE_SIZE * self.T + n_lengths:] if self.estimate_camera else self.camera0
         self.solution = w
         status = str(stats.get("return_status", "unknown"))
-        self.stats = stats
         return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
                             "success": status in SUCCESS, "final_cost": float(solution["f"]),
                             "build_s": self.build_s, "setup_s": setup_s, "solve_s": solve_s}
