@@ -95,8 +95,9 @@ BACKENDS: dict[str, Backend] = {
                         "filter), with marginal standard deviations", _smoother(False)),
     "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag",
                          _smoother(True)),
-    "nlp": Backend("nlp", "whole-session NLP (CasADi + IPOPT) with hard joint limits, from the particle filter; "
-                   "optionally estimates the segment lengths", _smoother("nlp")),
+    "nlp": Backend("nlp", "whole-session NLP (CasADi + IPOPT) with hard joint limits, from the particle filter, "
+                   "with marginal standard deviations; optionally estimates the segment lengths and a camera "
+                   "correction", _smoother("nlp")),
 }
 
 
