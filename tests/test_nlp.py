@@ -513,8 +513,15 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
 
 
 def test_compiled_and_virtual_machine_give_the_same_solution(fused, fused_vm, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)          # CasADi's JIT writes its sources in the working directory
+    from solvers.pf_compiled import compiler
+
+    monkeypatch.chdir(tmp_path)
     _, _, sp, X0 = fused
+    if compiler() is None:       # a machine without a C compiler: "jit" says so, "auto" falls back
+        with pytest.raises(RuntimeError, match="C compiler"):
+            solve(sp, X0, NlpConfig(compile="jit"))
+        assert solve(sp, X0, NlpConfig(compile="auto")).diagnostics["windows"][0]["compiled"] is False
+        return
     jit = solve(sp, X0, NlpConfig(compile="jit"))
     assert jit.diagnostics["windows"][0]["compiled"] is True
     assert fused_vm.diagnostics["windows"][0]["compiled"] is False
