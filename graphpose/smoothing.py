@@ -176,8 +176,14 @@ class SmoothingConfig:
     knot_rate: float | None = None
     """Knots per second; None: one knot per camera frame (robot mode: 30 Hz if there are none)."""
     robust: RobustLoss = "cauchy"
-    """Robust loss on each keypoint (Cauchy by default against OpenPose outliers and occlusion; not yet
-    compared with the others on the study)."""
+    """Robust loss on each keypoint (Cauchy by default against OpenPose outliers and occlusion).
+    ``python bench/study_robust_loss.py`` (64 sessions x 10 s, seed 1, fused, scale 2; median /
+    q75 / whisker deg, clear | occluded): none 2.30/4.48/9.69 | 3.99/9.92/22.50, Huber
+    2.25/4.42/9.57 | 3.50/8.66/19.51, Cauchy 2.28/4.51/9.78 | 3.54/8.66/19.55, Geman-McClure
+    2.34/4.64/10.05 | 3.77/9.53/21.62; seed 2: none 2.19/4.25/9.12 | 3.34/6.92/15.24, Huber
+    2.13/4.06/8.70 | 2.86/5.82/12.72, Cauchy 2.14/4.09/8.75 | 2.80/5.68/12.43, Geman-McClure
+    2.17/4.17/8.94 | 3.07/6.42/14.15. A robust loss matters under occlusion (occluded median
+    -11 % / -16 % against none); Huber and Cauchy tie within the seeds' spread, so Cauchy stays."""
     robust_scale: float = 2.0
     """The loss's scale, in keypoint deviations."""
     prior_std: tuple[float, float] = (1.0, 2.0)

@@ -1,0 +1,74 @@
+"""The smoother's robust loss on the simulated study: which loss the default should be.
+
+Simulates the paper's study (8 subjects x 4 tasks, clear and occluded; the same sessions for
+every loss), runs the particle filter once per session (fused) as the common start, then the
+batch factor-graph smoother with each robust loss on the keypoints (none, Huber, Cauchy,
+Geman-McClure; scale in keypoint deviations, --scale), and prints per loss and scene the
+median / 75th percentile / upper whisker of the joint-angle deviation (pooled over joints,
+steps, subjects and tasks) and the occluded-over-clear median ratio. Fused mode, keypoints at
+10 px as the backends assume.
+
+Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from graphpose.metrics import joint_deviation_deg, summarise  # noqa: E402
+from graphpose.problem import problem_for_session  # noqa: E402
+from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
+from graphpose.smoothing import ROBUST_LOSSES, SmoothingConfig  # noqa: E402
+from graphpose.tasks import TASKS  # noqa: E402
+from solvers.factor_graph import SmootherConfig, run_smoother  # noqa: E402
+from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
+
+
+def _one(job: tuple) -> dict:
+    subject, task, occluded, seed, duration, scale = job
+    sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), seed)
+    out = {}
+    for kind in ROBUST_LOSSES:
+        config = SmootherConfig(smoothing=SmoothingConfig(robust=kind, robust_scale=scale), marginals=False)
+        est = run_smoother(sim.session, problem, config, seed, initial=pf)
+        out[kind] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
+    return {"occluded": occluded, "deviation": out}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--subjects", type=int, default=8)
+    parser.add_argument("--duration", type=float, default=10.0)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--scale", type=float, default=SmoothingConfig().robust_scale,
+                        help="the loss's scale, keypoint deviations (default: SmoothingConfig's)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count())
+    args = parser.parse_args()
+    jobs = [(s, t, o, args.seed, args.duration, args.scale) for o in (False, True)
+            for s in range(1, args.subjects + 1) for t in TASKS]
+    started = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(pool.map(_one, jobs))
+    print(f"{len(jobs)} sessions x {len(ROBUST_LOSSES)} losses (scale {args.scale:g}) in "
+          f"{time.perf_counter() - started:.0f} s; fused, median/q75/whisker deg")
+    print(f"{'loss':>14} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
+    for kind in ROBUST_LOSSES:
+        cells, medians = [], []
+        for occluded in (False, True):
+            s = summarise(np.concatenate([r["deviation"][kind] for r in results if r["occluded"] == occluded]))
+            cells.append(f"{s.median:5.2f}/{s.q75:5.2f}/{s.whisker:6.2f}")
+            medians.append(s.median)
+        print(f"{kind:>14} {cells[0]:>20} {cells[1]:>20} {medians[1] / medians[0]:15.2f}")
+
+
+if __name__ == "__main__":
+    main()
