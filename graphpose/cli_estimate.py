@@ -72,8 +72,10 @@ def _run_estimate(args: argparse.Namespace) -> int:
               f"whisker {d['whisker']:.1f} deg")
     if lengths is not None:
         prior = estimate.diagnostics["segment_lengths_prior_m"]
-        print("segment lengths (estimate, from the session's): " + ", ".join(
-            f"{name} {100 * value:.1f} cm ({100 * prior[name]:.1f})" for name, value in lengths.items()))
+        std = estimate.diagnostics.get("segment_lengths_std_m", {})
+        print("segment lengths (estimate +- sd, from the session's): " + ", ".join(
+            f"{name} {100 * value:.1f}" + (f" +- {100 * std[name]:.1f}" if name in std else "")
+            + f" cm ({100 * prior[name]:.1f})" for name, value in lengths.items()))
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")

@@ -132,3 +132,20 @@ def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_probl
     H = H + np.triu(H, 1).T
     expected = np.linalg.inv(H)[-11:, -11:]
     np.testing.assert_allclose(unknowns_covariance(nlp.hess_lag.blocks(w)), expected, rtol=1e-8, atol=1e-14)
+
+
+def test_estimate_lengths_prints_them_and_draws_the_landmarks_with_them(tmp_path, capsys):
+    import json
+
+    from graphpose.kinematics import LANDMARKS
+
+    folder = tmp_path / "S02_a"
+    assert main(["simulate", str(folder), "--task", "a", "--subject", "2", "--seed", "5", "--duration", "2"]) == 0
+    out = tmp_path / "nlp"
+    assert main(["estimate", str(folder), "--backend", "nlp", "--estimate-lengths", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "segment lengths (estimate +- sd" in printed and "upper_arm" in printed
+    lengths = json.loads((out / "summary.json").read_text())["diagnostics"]["segment_lengths_m"]
+    points = np.loadtxt(out / "keypoints3d.csv", delimiter=",", skiprows=1)[:, 1:].reshape(-1, len(LANDMARKS), 3)
+    torso = np.linalg.norm(points[:, LANDMARKS.index("Neck")] - points[:, LANDMARKS.index("MidHip")], axis=1)
+    np.testing.assert_allclose(torso, lengths["torso"], atol=1e-9)
