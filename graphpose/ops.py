@@ -37,6 +37,7 @@ class Ops:
     """``where(condition, if_true, if_false)``; both branches are evaluated, so each must be
     finite (and have finite derivatives) wherever it is not selected."""
     fmax: Callable[[Scalar, Scalar], Scalar]
+    log1p: Callable[[Scalar], Scalar]
 
 
 NUMPY = Ops(
@@ -47,6 +48,7 @@ NUMPY = Ops(
     atan2=np.arctan2,
     where=np.where,
     fmax=np.maximum,
+    log1p=np.log1p,
 )
 
 
@@ -66,6 +68,7 @@ def casadi_ops() -> Ops:
         atan2=ca.atan2,
         where=ca.if_else,
         fmax=ca.fmax,
+        log1p=ca.log1p,
     )
 
 

@@ -49,6 +49,7 @@ from graphpose.observations import (
     keypoint_residual,
     stylus_residual,
 )
+from graphpose.ops import NUMPY, Ops
 from graphpose.problem import Problem
 
 ROBOT_CHUNK = 4096
@@ -147,23 +148,31 @@ def stacked_chain_rule(J: np.ndarray, att: Attachment) -> np.ndarray:
 # Robust losses on a whitened residual's norm (GTSAM's mEstimator conventions).
 
 
+def robust_loss_values(ops: Ops, kind: RobustLoss, s2, c):
+    """``rho(s^2)`` and the IRLS weight ``rho'(s) / s`` on scalars of any namespace: the one
+    definition of the losses (``kind`` "none" gives the weight 1). The square root is taken of
+    ``s2 + 1e-300``, so that its derivative stays finite at an exact zero (a missing keypoint),
+    where the other branch of ``where`` is selected anyway."""
+    if kind == "none":
+        return 0.5 * s2, 1.0
+    if kind == "huber":
+        s = ops.sqrt(s2 + 1e-300)
+        return ops.where(s <= c, 0.5 * s2, c * s - 0.5 * c * c), ops.where(s <= c, 1.0, c / s)
+    if kind == "cauchy":
+        return 0.5 * c * c * ops.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
+    if kind == "geman-mcclure":
+        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
+    raise ValueError(f"robust loss must be one of {', '.join(ROBUST_LOSSES)}, got {kind!r}")
+
+
 def robust_loss(kind: RobustLoss, s2: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
     """``rho(s^2)`` (equal to ``s^2 / 2`` near 0) and the IRLS weight ``rho'(s) / s`` for the
     squared whitened norms ``s2``; ``c`` is the loss's scale in whitened units."""
     s2 = np.asarray(s2, dtype=float)
-    if kind == "none":
-        return 0.5 * s2, np.ones_like(s2)
-    if not c > 0:
+    if kind != "none" and not c > 0:
         raise ValueError(f"robust loss scale must be positive, got {c}")
-    if kind == "huber":
-        s = np.sqrt(s2)
-        inside = s <= c
-        return np.where(inside, 0.5 * s2, c * s - 0.5 * c * c), np.where(inside, 1.0, c / np.maximum(s, 1e-300))
-    if kind == "cauchy":
-        return 0.5 * c * c * np.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
-    if kind == "geman-mcclure":
-        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
-    raise ValueError(f"robust loss must be one of {', '.join(ROBUST_LOSSES)}, got {kind!r}")
+    rho, weight = robust_loss_values(NUMPY, kind, s2, c)
+    return rho, np.broadcast_to(weight, s2.shape).astype(float)
 
 
 # The problem.
@@ -553,4 +562,4 @@ def initial_trajectory(knots: np.ndarray, t: np.ndarray, q: np.ndarray, qdot: np
 
 __all__ = ["Attachment", "Block", "Evaluation", "LinearObservations", "ROBUST_LOSSES", "SmoothingConfig",
            "SmoothingProblem", "attach", "chain_rule", "stacked_chain_rule", "initial_trajectory", "interpolate",
-           "interpolation_coefficients", "knot_times", "robust_loss", "STYLUS_RESIDUAL_SIZE"]
+           "interpolation_coefficients", "knot_times", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]

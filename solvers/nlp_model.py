@@ -184,18 +184,13 @@ def robust_row_weights(ca, value, kind: str, c: float):
 
 
 def robust_terms(ca, kind: str, s2, c: float):
-    """CasADi ``rho(s^2)`` and IRLS weight of :func:`graphpose.smoothing.robust_loss` (same
-    conventions; the test checks they agree)."""
-    if kind == "none":
-        return 0.5 * s2, None
-    if kind == "huber":
-        s = ca.sqrt(s2 + 1e-300)
-        return ca.if_else(s <= c, 0.5 * s2, c * s - 0.5 * c * c), ca.if_else(s <= c, 1.0, c / s)
-    if kind == "cauchy":
-        return 0.5 * c * c * ca.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
-    if kind == "geman-mcclure":
-        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
-    raise ValueError(f"unknown robust loss {kind!r}")
+    """CasADi ``rho(s^2)`` and IRLS weight (None for no loss): the shared definition,
+    :func:`graphpose.smoothing.robust_loss_values`, traced."""
+    from graphpose.ops import casadi_ops
+    from graphpose.smoothing import robust_loss_values
+
+    rho, weight = robust_loss_values(casadi_ops(), kind, s2, c)
+    return rho, (None if kind == "none" else weight)
 
 
 # One NLP over a stretch of knots.
