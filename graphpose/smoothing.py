@@ -118,14 +118,20 @@ def attach(knots: np.ndarray, t: object) -> Attachment:
     return Attachment(k, lam, psi)
 
 
+def interpolated_values(lam, psi, qa, va, qb, vb):
+    """``(q(tau), qdot(tau))`` from the per-joint 2x2 blocks ``lam``, ``psi`` (nested
+    ``((a, b), (c, d))``) and the two knots' angles and rates, in any namespace that multiplies
+    and adds (numpy arrays, CasADi vectors): the one definition of applying the interpolation."""
+    q = lam[0][0] * qa + lam[0][1] * va + psi[0][0] * qb + psi[0][1] * vb
+    v = lam[1][0] * qa + lam[1][1] * va + psi[1][0] * qb + psi[1][1] * vb
+    return q, v
+
+
 def interpolate(X: np.ndarray, att: Attachment) -> np.ndarray:
     """States (n, 20) at the attached instants from the knot states ``X`` (T, 20)."""
     a, b = X[att.interval], X[att.interval + 1]
-    lam, psi = att.lam, att.psi
-    qa, va, qb, vb = a[:, :N_JOINTS], a[:, N_JOINTS:], b[:, :N_JOINTS], b[:, N_JOINTS:]
-    c = lambda m, i, j: m[:, i, j, None]  # noqa: E731
-    q = c(lam, 0, 0) * qa + c(lam, 0, 1) * va + c(psi, 0, 0) * qb + c(psi, 0, 1) * vb
-    v = c(lam, 1, 0) * qa + c(lam, 1, 1) * va + c(psi, 1, 0) * qb + c(psi, 1, 1) * vb
+    blocks = [tuple(tuple(m[:, i, j, None] for j in range(2)) for i in range(2)) for m in (att.lam, att.psi)]
+    q, v = interpolated_values(*blocks, a[:, :N_JOINTS], a[:, N_JOINTS:], b[:, :N_JOINTS], b[:, N_JOINTS:])
     return np.concatenate([q, v], axis=1)
 
 
@@ -562,4 +568,4 @@ def initial_trajectory(knots: np.ndarray, t: np.ndarray, q: np.ndarray, qdot: np
 
 __all__ = ["Attachment", "Block", "Evaluation", "LinearObservations", "ROBUST_LOSSES", "SmoothingConfig",
            "SmoothingProblem", "attach", "chain_rule", "stacked_chain_rule", "initial_trajectory", "interpolate",
-           "interpolation_coefficients", "knot_times", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]
+           "interpolated_values", "interpolation_coefficients", "knot_times", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]

@@ -35,12 +35,13 @@ def load_casadi():
 
 
 def interpolated_state(ca, xa, xb, c):
-    """``x(tau) = Lambda x_k + Psi x_k1`` (graphpose.smoothing's attachment) from the per-joint
-    2x2 blocks ``c = [Lambda (row-major), Psi (row-major)]``: the state is ``[q (10), qdot (10)]``,
-    so each block acts on it as ``kron(block, I_10)``."""
-    eye = ca.DM.eye(N_JOINTS)
-    lam, psi = ca.reshape(c[0:4], 2, 2).T, ca.reshape(c[4:8], 2, 2).T
-    return ca.mtimes(ca.kron(lam, eye), xa) + ca.mtimes(ca.kron(psi, eye), xb)
+    """``x(tau)`` from the two knots and the per-joint 2x2 blocks ``c = [Lambda (row-major),
+    Psi (row-major)]`` of graphpose.smoothing's attachment, through its
+    :func:`graphpose.smoothing.interpolated_values`."""
+    from graphpose.smoothing import interpolated_values
+
+    lam, psi = ((c[0], c[1]), (c[2], c[3])), ((c[4], c[5]), (c[6], c[7]))
+    return ca.vertcat(*interpolated_values(lam, psi, xa[:N_JOINTS], xa[N_JOINTS:], xb[:N_JOINTS], xb[N_JOINTS:]))
 
 
 def coefficients(att: Attachment) -> np.ndarray:
