@@ -430,7 +430,8 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
 
         rotation = rotvec_from_rotation(array_from_columns(cayley_rotation(tuple(0.5 * camera[:3]))))
         diagnostics["camera_correction"] = {
-            "rotation_vector_deg": np.rad2deg(rotation).tolist(), "angle_deg": float(np.rad2deg(np.linalg.norm(rotation))),
+            "rotation_vector_deg": np.rad2deg(rotation).tolist(),
+            "angle_deg": float(np.rad2deg(np.linalg.norm(rotation))),
             "translation_m": camera[3:].tolist(), "estimated": bool(reports[0]["success"])}
         if unknowns_std is not None:     # first order: the parameter a is the rotation vector
             diagnostics["camera_correction"] |= {"rotation_std_deg": np.rad2deg(unknowns_std[-6:-3]).tolist(),
@@ -513,5 +514,6 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
     return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))
 
 
-__all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "LENGTH_BOUNDS", "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "restrict",
+__all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "LENGTH_BOUNDS", "LengthPrior", "NlpConfig",
+           "NlpSolution", "NlpWarning", "SUCCESS", "restrict",
            "run_nlp", "solve", "windows"]

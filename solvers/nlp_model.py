@@ -7,7 +7,7 @@ traced on ``SX`` symbols from the shared scalar definitions
 session-wide unknowns it depends on (segment lengths, camera correction). Every constant of a
 session (chair, stylus, robot base, camera, deviations, loss scale) is an input, so the C that
 CasADi generates for a factor type serves every session: :class:`TracedFactors` compiles it
-once per machine into a cached library (:func:`solvers.pf_compiled._compile`), or keeps
+once per machine into a cached library (:func:`solvers.pf_compiled.compile_cached`), or keeps
 CasADi's virtual machine when there is no C compiler.
 """
 
@@ -78,11 +78,11 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     from graphpose.observations import keypoint_residual_values, stylus_residual_values
     from graphpose.ops import add, casadi_ops, matvec
     from solvers.pf_compiled import (
-        _columns,
-        _triple,
         body_parameters,
         camera_parameters,
+        columns_from_flat,
         robot_parameters,
+        triple_from_flat,
     )
 
     ca, ops = load_casadi(), casadi_ops()
@@ -109,8 +109,8 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
         q = x[:N_JOINTS]
         return evaluate_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
-                              entries(lengths, len(SEGMENTS)), _columns(body, 0), _triple(body, 9),
-                              _columns(body, 12), _triple(body, 21))
+                              entries(lengths, len(SEGMENTS)), columns_from_flat(body, 0), triple_from_flat(body, 9),
+                              columns_from_flat(body, 12), triple_from_flat(body, 21))
 
     types = {}
     smooth = problem.motion.velocity_smoothness_std
@@ -127,11 +127,12 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     if problem.uses_stylus:
         data, params = ca.SX.sym("data", 8 + 18), ca.SX.sym("params", 24 + 24)   # interpolation, sample
         x, m = interpolated_state(ca, xa, xb, data[:8]), data[8:]
-        measured = (_triple(m, 0), tuple(tuple(m[3 + 3 * j + i] for i in range(3)) for j in range(3)),
-                    _triple(m, 12), _triple(m, 15))                        # rotation stored by columns
+        measured = (triple_from_flat(m, 0), tuple(tuple(m[3 + 3 * j + i] for i in range(3)) for j in range(3)),
+                    triple_from_flat(m, 12), triple_from_flat(m, 15))        # rotation stored by columns
         robot = params[24:]
         value = stylus_residual_values(ops, chain(x, params[:24]), entries(x[N_JOINTS:], N_JOINTS),
-                                       _columns(robot, 0), _triple(robot, 9), measured, entries(robot[12:], 12))
+                                       columns_from_flat(robot, 0), triple_from_flat(robot, 9), measured,
+                                       entries(robot[12:], 12))
         types["robot"] = factor("robot", data, params, np.concatenate([body_values, robot_parameters(problem.stylus)]),
                                 ca.vertcat(*value), ("lengths",))
     if problem.uses_keypoints:
@@ -143,10 +144,10 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         cam = params[24:]
         # The corrected extrinsics (an identity correction when the camera is not estimated).
         C = cayley_rotation(tuple(0.5 * correction[i] for i in range(3)))
-        R0 = _columns(cam, 16)
+        R0 = columns_from_flat(cam, 16)
         camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
                                   tuple(matvec(C, column) for column in R0),
-                                  add(matvec(C, _triple(cam, 25)), _triple(correction, 3)))
+                                  add(matvec(C, triple_from_flat(cam, 25)), triple_from_flat(correction, 3)))
         pixels, weights = data[8:8 + 2 * K], data[8 + 2 * K:]
         value = ca.vertcat(*keypoint_residual_values(
             ops, chain(x, params[:24]), camera, sensor.landmark_indices,
@@ -240,9 +241,9 @@ class TracedFactors(NamedTuple):
 def compiled_library(functions):
     """The path of a shared library of CasADi-generated C for ``functions``, compiled once and cached on disk
     (keyed by the code, so any change of the model compiles anew)."""
-    from solvers.pf_compiled import _compile, compiler
+    from solvers.pf_compiled import compile_cached, compiler
 
     generator = load_casadi().CodeGenerator("gp_nlp.c", {"with_header": False})
     for f in functions:
         generator.add(f)
-    return _compile(generator.dump(), compiler())
+    return compile_cached(generator.dump(), compiler())

@@ -54,17 +54,20 @@ DAMPING = 1e-6
 COMPILER_FLAGS = ("-O2", "-march=native", "-fPIC", "-shared")
 """No fast-math (NaN and infinity behave as in numpy); ``-march=native`` (fused multiply-adds,
 wider registers) made the manifold step 1.7x faster than ``-O2`` alone here and moves results
-by round-off only. The library is therefore cached per host (see :func:`_compile`)."""
+by round-off only. The library is therefore cached per host (see :func:`compile_cached`)."""
 _BODY_SIZE = 5 + 9 + 3 + 9 + 3
 _ROBOT_SIZE = 9 + 3 + 12
 
 
-def _columns(v, offset: int) -> tuple:
-    """Nine entries of a flat vector as a rotation's columns (row-major matrix entries)."""
+def columns_from_flat(v, offset: int) -> tuple:
+    """Nine entries of a flat vector as a rotation's columns (row-major matrix entries); with
+    :func:`triple_from_flat`, how a traced function reads the parameter vectors packed by
+    :func:`body_parameters`, :func:`robot_parameters` and :func:`camera_parameters` (the NLP's
+    traced factors use them too)."""
     return tuple(tuple(v[offset + 3 * i + j] for i in range(3)) for j in range(3))
 
 
-def _triple(v, offset: int) -> tuple:
+def triple_from_flat(v, offset: int) -> tuple:
     return (v[offset], v[offset + 1], v[offset + 2])
 
 
@@ -110,14 +113,16 @@ def _functions(landmark_indices: tuple[int, ...]):
 
     entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
     frames = evaluate_chain(entries(c, N_JOINTS), entries(s, N_JOINTS), entries(body, 5),
-                            _columns(body, 5), _triple(body, 14), _columns(body, 17), _triple(body, 26))
-    measured = (_triple(meas, 0), _columns(meas, 3), _triple(meas, 12), _triple(meas, 15))
-    r = ca.vertcat(*stylus_residual_values(ops, frames, entries(qdot, N_JOINTS), _columns(robot, 0),
-                                           _triple(robot, 9), measured, [robot[12 + i] for i in range(12)]))
+                            columns_from_flat(body, 5), triple_from_flat(body, 14), columns_from_flat(body, 17),
+                            triple_from_flat(body, 26))
+    measured = (triple_from_flat(meas, 0), columns_from_flat(meas, 3), triple_from_flat(meas, 12),
+                triple_from_flat(meas, 15))
+    r = ca.vertcat(*stylus_residual_values(ops, frames, entries(qdot, N_JOINTS), columns_from_flat(robot, 0),
+                                           triple_from_flat(robot, 9), measured, [robot[12 + i] for i in range(12)]))
     stylus = ca.Function("gp_pf_stylus", [c, s, qdot, body, robot, meas], [ca.sumsqr(r)])
 
     camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
-                              _columns(cam, 16), _triple(cam, 25))
+                              columns_from_flat(cam, 16), triple_from_flat(cam, 25))
     k = ca.vertcat(*keypoint_residual_values(ops, frames, camera, landmark_indices,
                                              [(pixels[2 * i], pixels[2 * i + 1]) for i in range(K)],
                                              entries(weights, K), [cam[28 + i] for i in range(K)]))
@@ -217,15 +222,16 @@ def _source(functions) -> str:
 
 
 def _cache_dir() -> Path:
-    return Path(os.environ.get("GRAPHPOSE_CACHE") or Path.home() / ".cache" / "graphpose") / "pf"
+    return Path(os.environ.get("GRAPHPOSE_CACHE") or Path.home() / ".cache" / "graphpose") / "compiled"
 
 
-def _compile(code: str, compiler: str) -> Path:
-    """The shared library of ``code``, compiled once and cached under a hash of source and command."""
+def compile_cached(code: str, compiler: str) -> Path:
+    """The shared library of ``code``, compiled once and cached under a hash of source and command
+    (the particle filter's and the NLP's generated C alike)."""
     command = (compiler,) + COMPILER_FLAGS
     key = hashlib.sha256((platform.node() + " " + " ".join(command) + "\n" + code).encode()).hexdigest()[:20]
     directory = _cache_dir()
-    library = directory / f"gp_pf_{key}.so"
+    library = directory / f"gp_{key}.so"
     if library.exists():
         return library
     directory.mkdir(parents=True, exist_ok=True)
@@ -319,7 +325,7 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
         return None
     functions = _functions(landmark_indices)
     try:
-        library = _compile(_source(functions), cc)
+        library = compile_cached(_source(functions), cc)
     except (OSError, subprocess.CalledProcessError):
         return None
     return CompiledModel(library, functions)
