@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 
-import _timing  # noqa: F401  (one core)
+import _timing  # one core: imported before numpy
 import numpy as np
 
 from graphpose.metrics import joint_deviation_deg, summarise
@@ -23,7 +23,6 @@ from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph import SmootherConfig, run_smoother
 from solvers.fixed_lag import FixedLagConfig, replay
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
 REFERENCE = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7,
                            refine_start=None)
@@ -63,11 +62,7 @@ def main() -> None:
     batch: dict[tuple[str, float], dict] = {}
     sessions = {}
     for duration in args.durations:
-        sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
-        problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-        start = time.perf_counter()
-        pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
-        pf_s = time.perf_counter() - start
+        sim, problem, pf, pf_s = _timing.fused_bench_session(duration)
         dev_pf = summarise(joint_deviation_deg(pf.t, pf.q, sim.truth.t, sim.truth.q))
         print(f"{duration:6.0f} s: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/{dev_pf.q75:.1f}/"
               f"{dev_pf.whisker:.1f} deg", flush=True)
