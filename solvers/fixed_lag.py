@@ -17,6 +17,9 @@ knots moved linearises every window interval whose knots moved, in ONE batched e
 result; the other callbacks of the pass, and any repeat at the same point, are lookups. One
 evaluation per camera frame instead of ~12 (17 -> ~5-7 ms median on a loaded machine),
 estimates unchanged (1e-9), so the relinearisation threshold could be tightened for accuracy.
+That evaluation is, by default, the NLP's traced factor types compiled to C
+(:class:`_CompiledRows`, ``FixedLagConfig.compile``): the numpy residuals cost ~1.7 ms a call
+whatever the number of intervals, the compiled ones ~0.3 ms for a 1 s window.
 Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
 ``LinearContainerFactor`` s, which bounds the Python callbacks per frame (not exact, see there).
@@ -31,12 +34,12 @@ from __future__ import annotations
 import bisect
 import time
 from dataclasses import asdict, dataclass, field
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 
 from graphpose.estimate import Estimate
-from graphpose.joints import N_JOINTS
+from graphpose.joints import N_JOINTS, limit_residual
 from graphpose.motion import STATE_SIZE
 from graphpose.observations import STYLUS_RESIDUAL_SIZE, StylusMeasurement
 from graphpose.problem import Problem
@@ -46,6 +49,7 @@ from graphpose.smoothing import (
     SmoothingConfig,
     SmoothingProblem,
     attach,
+    robust_loss,
 )
 from solvers.factor_graph import _Assembler, _gtsam
 
@@ -77,6 +81,13 @@ class FixedLagConfig:
     callbacks. None (default): never freeze, every window factor stays nonlinear. Freezing is
     not exact: on a simulated 10 s session, band 2 or 5 cut the update time 2-3x but raised the
     lagged median deviation from 3.6 to 4.4 deg (iSAM2 keeps relinearising the whole window)."""
+    compile: Literal["auto", "jit", "none"] = "auto"
+    """Evaluate the robot, keypoint and motion rows of the window through the NLP's traced
+    factor types compiled to C (:class:`solvers.nlp_model.TracedFactors`; ``auto``: when a C
+    compiler is found, ``jit``: required) instead of the batched numpy residuals of
+    :meth:`graphpose.smoothing.SmoothingProblem.evaluate` (``none``). The same scalar
+    definitions, so the same rows to round-off; the numpy evaluation's fixed overhead (~1.7 ms
+    a call however few intervals) is what it saves."""
 
     def __post_init__(self) -> None:
         if not self.lag_s > 0:
@@ -91,6 +102,8 @@ class FixedLagConfig:
             raise ValueError(f"warmup_s must be non-negative, got {self.warmup_s}")
         if self.relinearize_band is not None and self.relinearize_band < 0:
             raise ValueError(f"relinearize_band must be non-negative or None, got {self.relinearize_band}")
+        if self.compile not in ("auto", "jit", "none"):
+            raise ValueError(f"compile must be 'auto', 'jit' or 'none', got {self.compile!r}")
 
 
 class FixedLagState(NamedTuple):
@@ -118,21 +131,26 @@ class _IntervalFactor:
     interval whose point changed at once (one batched evaluation), which is what iSAM2 asks
     next (it relinearises all factors of the relinearised knots on one ``Values``)."""
 
-    def __init__(self, sp: SmoothingProblem, k: int, window: "_WindowLinearisation | None" = None):
-        self.sp, self.k, self.window = sp, k, window
+    def __init__(self, sp: SmoothingProblem, k: int, window: "_WindowLinearisation | None" = None,
+                 data: "_IntervalData | None" = None):
+        self.sp, self.k, self.window, self.data = sp, k, window, data
         self.linearisation: tuple | None = None
         """(X (2, 20), H_k, H_k1, error) of the last linearisation."""
+        self.point: bytes | None = None
+        """The bytes of its ``X``: comparing them is the cheapest test of a repeated call."""
+
+    def linearised_at(self, X: np.ndarray, linearisation: tuple) -> None:
+        self.linearisation, self.point = linearisation, X.tobytes()
 
     def __call__(self, this, values, H):
-        keys = this.keys()
-        X = np.stack([values.atVector(keys[0]), values.atVector(keys[1])])
-        lin = self.linearisation
-        if lin is None or not np.array_equal(lin[0], X):
+        a, b = values.atVector(self.k - 1), values.atVector(self.k)
+        if self.point != a.tobytes() + b.tobytes():
             if self.window is not None:
                 self.window.linearise(values, self)
             else:
-                self.linearisation = _linearise_interval(self.sp, X)
-            lin = self.linearisation
+                X = np.stack([a, b])
+                self.linearised_at(X, _linearise_interval(self.sp, X))
+        lin = self.linearisation
         if H is not None:
             H[0], H[1] = lin[1], lin[2]
         return lin[3]
@@ -158,14 +176,144 @@ def _linearise_interval(sp: SmoothingProblem, X: np.ndarray) -> tuple:
     return (X, *_interval_rows(ev, 0, A, rhs, bounds))
 
 
+class _IntervalData(NamedTuple):
+    """One interval's observations as the inputs of the traced factor types (the layout of
+    :class:`solvers.nlp_model.TracedFactors`' ``data``, as :mod:`solvers.nlp` packs it)."""
+
+    dt: float
+    robot: np.ndarray | None
+    """(n, 26): interpolation blocks, stylus position, rotation (by columns), twist."""
+    keypoints: np.ndarray | None
+    """(c, 8 + 3 K): interpolation blocks, pixels (0 where missing), detection weights."""
+
+    @classmethod
+    def of(cls, sp: SmoothingProblem) -> "_IntervalData | None":
+        """None for what the traced types do not cover (generic linear observations)."""
+        from solvers.nlp_model import coefficients
+
+        if sp.linear_attachment is not None:
+            return None
+        robot = keypoints = None
+        if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
+            m, n = sp.robot, len(sp.robot_attachment.interval)
+            robot = np.concatenate([coefficients(sp.robot_attachment).T, m.position,
+                                    np.swapaxes(m.rotation, 1, 2).reshape(n, 9), m.linear_velocity,
+                                    m.angular_velocity], axis=1)
+        if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
+            C, K = sp.confidence.shape
+            weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)
+            pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
+            keypoints = np.concatenate([coefficients(sp.camera_attachment).T, pixels, weights], axis=1)
+        return cls(float(sp.knots[1] - sp.knots[0]), robot, keypoints)
+
+
+MAPPED_SIZE_STEP = 32
+"""The compiled types are mapped over a multiple of this many factors (the rest evaluated on
+copies and ignored): creating a mapped function costs ~0.4 ms, more than 32 robot samples."""
+
+
+class _CompiledRows:
+    """The window's interval rows from the NLP's factor types compiled to C (one mapped call per
+    residual type and per value/Jacobian), in the numpy evaluation's row order: motion (and
+    smoothness), robot samples, keypoints (IRLS-weighted as
+    :meth:`graphpose.smoothing.SmoothingProblem.evaluate` does, through the same
+    :func:`graphpose.smoothing.robust_loss`), then the later knot's limit hinge."""
+
+    def __init__(self, problem: Problem, config: SmoothingConfig, compile: str):
+        from solvers.nlp_model import TracedFactors
+
+        # Traced without a robust loss: the keypoint rows then are the plain whitened residual
+        # and its Jacobian, which the IRLS weights scale here (the NLP's robust types carry its
+        # own curvature correction instead).
+        self.types = TracedFactors.of(problem, SmoothingConfig(robust="none"), False, compile)
+        self.problem, self.config = problem, config
+        self.lengths = problem.body.lengths.as_array()
+        self._mapped: dict[tuple[str, int], tuple] = {}
+
+    @property
+    def compiled(self) -> bool:
+        return self.types.compiled
+
+    def _run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values (M, rows) and Jacobians (M, rows, 40) of ``M`` factors of type ``name``."""
+        n = len(xa)
+        M = -(-n // MAPPED_SIZE_STEP) * MAPPED_SIZE_STEP
+        entry = self._mapped.get((name, M))
+        if entry is None:   # mapped functions and their buffers per size, reused frame to frame
+            ft, types = self.types.types[name], self.types
+            f = types.residual[name]
+            # The inputs by name (the session-wide unknowns at their fixed values: the lengths,
+            # no camera correction or time offset), so an added unknown does not shift them.
+            fixed = {"lengths": self.lengths, "params": ft.values}
+            inputs = []
+            for i, input_name in enumerate(f.name_in()):
+                size = f.size1_in(i) * f.size2_in(i)
+                inputs.append(np.tile(fixed[input_name], (M, 1)) if input_name in fixed else np.zeros((M, size)))
+            order = {n: i for i, n in enumerate(f.name_in())}
+            i_xa, i_xb, i_data = order["xa"], order["xb"], order["data"]
+            value, jacobian = np.zeros((M, ft.rows)), np.zeros((M, 2 * STATE_SIZE, ft.rows))
+            runs, keep = [], []
+            for f, out in ((types.residual[name], value), (types.jacobian[name], jacobian)):
+                mapped = f.map(M)
+                buffer, run = mapped.buffer()
+                for i, a in enumerate(inputs):
+                    buffer.set_arg(i, memoryview(a))
+                buffer.set_res(0, memoryview(out))
+                runs.append(run)
+                keep.append((mapped, buffer))
+            keep.append(inputs)   # the buffers point into every one of them
+            entry = self._mapped[name, M] = ((inputs[i_xa], inputs[i_xb], inputs[i_data]), value, jacobian, runs, keep)
+            for a, b in zip(entry[0], (xa, xb, data)):   # the rows past n: a valid input, evaluated and ignored
+                a[...] = b[0]
+        (ina, inb, indata), value, jacobian, runs, _ = entry
+        ina[:n], inb[:n], indata[:n] = xa, xb, data
+        for run in runs:
+            run()
+        return value[:n], np.swapaxes(jacobian[:n], 1, 2)
+
+    def linearise(self, XA: np.ndarray, XB: np.ndarray, data: list[_IntervalData]) -> list[tuple]:
+        """(H_k, H_k1, error) of the intervals with knot states ``XA``, ``XB`` (S, 20)."""
+        S = len(data)
+        mv, mJ = self._run("motion", XA, XB, np.array([[d.dt] for d in data]))
+        blocks = [(mv, mJ, np.ones(S, dtype=int))]
+        for name, attribute in (("robot", "robot"), ("keypoint", "keypoints")):
+            parts = [getattr(d, attribute) for d in data]
+            counts = np.array([0 if p is None else len(p) for p in parts])
+            if not counts.any():
+                continue
+            at = np.repeat(np.arange(S), counts)
+            value, J = self._run(name, XA[at], XB[at], np.concatenate([p for p in parts if p is not None]))
+            if name == "keypoint":
+                config = self.config
+                _, w = robust_loss(config.robust, np.sum(value.reshape(len(at), -1, 2) ** 2, axis=-1),
+                                   config.robust_scale)
+                sw = np.repeat(np.sqrt(w), 2, axis=1)
+                value, J = value * sw, J * sw[..., None]
+            blocks.append((value, J, counts))
+        limit, limit_d = limit_residual(XB[:, :N_JOINTS], self.problem.limit_std)
+        L = np.zeros((S, N_JOINTS, 2 * STATE_SIZE))
+        j = np.arange(N_JOINTS)
+        L[:, j, STATE_SIZE + j] = limit_d
+        starts = [np.concatenate([[0], np.cumsum(c)]) for _, _, c in blocks]
+        out = []
+        for i in range(S):
+            rows = [J[s[i]:s[i + 1]].reshape(-1, 2 * STATE_SIZE) for (_, J, _), s in zip(blocks, starts)] + [L[i]]
+            error = [v[s[i]:s[i + 1]].ravel() for (v, _, _), s in zip(blocks, starts)] + [limit[i]]
+            H = np.concatenate(rows)
+            out.append((H[:, :STATE_SIZE], H[:, STATE_SIZE:], np.concatenate(error)))
+        return out
+
+
 class _WindowLinearisation:
     """Every window interval linearised together: one batched evaluation of the shared
     residuals per iSAM2 linearisation pass instead of one Python callback evaluation per factor
     (whose cost is mostly the residuals' fixed overhead, ~2 ms each on 7 robot samples)."""
 
-    def __init__(self):
+    def __init__(self, compiled: _CompiledRows | None = None):
         self.factors: dict[int, _IntervalFactor] = {}
         """Interval factors by their later knot."""
+        self.compiled = compiled
+        """The compiled rows (None: the numpy evaluation)."""
         self.evaluations = 0
         """Batched evaluations so far."""
         self.linearised = 0
@@ -188,35 +336,42 @@ class _WindowLinearisation:
                 states[j] = values.atVector(j) if values.exists(j) else None
             return states[j]
 
-        stale = []
+        stale, points = [], {}
         for k, f in self.factors.items():
             a, b = state(k - 1), state(k)
             if a is None or b is None:
                 continue
-            lin = f.linearisation
-            if f is requested or lin is None or not (np.array_equal(lin[0][0], a) and np.array_equal(lin[0][1], b)):
+            if f is requested or f.point != a.tobytes() + b.tobytes():
                 stale.append(f)
+                points[k] = np.stack([a, b])
         if requested not in stale:   # its keys are not both in values: cannot happen inside iSAM2
             stale.append(requested)
-        batchable = [f for f in stale if state(f.k - 1) is not None and state(f.k) is not None
-                     and f.sp.linear_attachment is None]
+            points[requested.k] = np.stack([values.atVector(requested.k - 1), values.atVector(requested.k)])
+        compiled = self.compiled is not None
+        batchable = [f for f in stale if f.k in points and (f.data is not None if compiled
+                                                             else f.sp.linear_attachment is None)]
         for f in stale:
             if f not in batchable:
-                keys = (f.k - 1, f.k)
-                f.linearisation = _linearise_interval(f.sp, np.stack([values.atVector(j) for j in keys]))
+                f.linearised_at(points[f.k], _linearise_interval(f.sp, points[f.k]))
                 self.linearised += 1
         if not batchable:
             return
         batchable.sort(key=lambda f: f.k)
-        first, last = batchable[0].k - 1, batchable[-1].k
-        X = np.stack([state(j) for j in range(first, last + 1)])
-        sp = _combined_problem([f.sp for f in batchable], [f.k - 1 - first for f in batchable], X.shape[0])
-        ev = sp.evaluate(X, jacobians=True)
-        A, rhs, bounds = _Assembler.rows(ev)
-        bounds = np.r_[bounds, len(rhs)]
-        for f in batchable:
-            i = f.k - 1 - first
-            f.linearisation = (X[i:i + 2].copy(), *_interval_rows(ev, i, A, rhs, bounds))
+        if compiled:
+            XA = np.stack([points[f.k][0] for f in batchable])
+            XB = np.stack([points[f.k][1] for f in batchable])
+            for f, rows in zip(batchable, self.compiled.linearise(XA, XB, [f.data for f in batchable])):
+                f.linearised_at(points[f.k], (points[f.k], *rows))
+        else:
+            first, last = batchable[0].k - 1, batchable[-1].k
+            X = np.stack([state(j) for j in range(first, last + 1)])
+            sp = _combined_problem([f.sp for f in batchable], [f.k - 1 - first for f in batchable], X.shape[0])
+            ev = sp.evaluate(X, jacobians=True)
+            A, rhs, bounds = _Assembler.rows(ev)
+            bounds = np.r_[bounds, len(rhs)]
+            for f in batchable:
+                i = f.k - 1 - first
+                f.linearised_at(points[f.k], (points[f.k], *_interval_rows(ev, i, A, rhs, bounds)))
         self.evaluations += 1
         self.linearised += len(batchable)
 
@@ -296,7 +451,7 @@ class FixedLagSmoother:
         graph.add(gtsam.PriorFactorVector(0, x0, noise))
         values.insert(0, x0)
         self.smoother.update(graph, values, {0: float(t0)})
-        self._window = _WindowLinearisation()
+        self._window = _WindowLinearisation(self._compiled_rows(problem, config))
         self._oldest = 0
         self._models: dict[int, object] = {}
         self._band: list[tuple[int, _IntervalFactor, int]] = []
@@ -304,6 +459,19 @@ class FixedLagSmoother:
         self._robot_t: list[float] = []
         self._robot: list[StylusMeasurement] = []
         self.update_times: list[float] = []
+
+    @staticmethod
+    def _compiled_rows(problem: Problem, config: FixedLagConfig) -> _CompiledRows | None:
+        """The compiled rows per ``config.compile`` (None: the numpy evaluation)."""
+        if config.compile == "none":
+            return None
+        try:
+            rows = _CompiledRows(problem, config.smoothing, config.compile)
+        except ImportError:   # no CasADi
+            if config.compile == "jit":
+                raise
+            return None
+        return rows if rows.compiled else None   # CasADi's virtual machine is slower than numpy here
 
     def update_robot(self, t: float, measurement: StylusMeasurement) -> None:
         """Buffer a robot sample until the next camera frame."""
@@ -348,7 +516,8 @@ class FixedLagSmoother:
         gtsam = self.gtsam
         t, k = float(sp.knots[1]), len(self.t)
         rows = _residual_rows(sp)
-        interval = _IntervalFactor(sp, k, self._window)
+        interval = _IntervalFactor(sp, k, self._window,
+                                   None if self._window.compiled is None else _IntervalData.of(sp))
         self._window.add(interval)
         model = self._models.get(rows)
         if model is None:
@@ -409,7 +578,8 @@ class FixedLagSmoother:
         return {"updates": len(u), "update_ms_median": float(np.median(u)) if len(u) else None,
                 "update_ms_p95": float(np.percentile(u, 95)) if len(u) else None,
                 "update_ms_max": float(u.max()) if len(u) else None,
-                "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised}
+                "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
+                "compiled": self._window.compiled is not None}
 
 
 class OnlineSmoother:

@@ -69,6 +69,8 @@ def test_online_errors():
         FixedLagConfig(lag_s=0.0)
     with pytest.raises(ValueError, match="relinearize_band"):
         FixedLagConfig(relinearize_band=-1)
+    with pytest.raises(ValueError, match="compile"):
+        FixedLagConfig(compile="yes")
     knots, motion, obs, m0, P0 = _linear_case(np.random.default_rng(0), T=5)
     problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
     fls = FixedLagSmoother(problem, FixedLagConfig(), 1.0, np.zeros(STATE_SIZE))
@@ -78,27 +80,65 @@ def test_online_errors():
         FixedLagSmoother(problem, FixedLagConfig(), 0.0, np.zeros(3))
 
 
-def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch):
+@pytest.mark.parametrize("compile", ["none", "auto"])
+def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, compile):
     """Every window interval whose knots moved is linearised in one batched evaluation per
-    update; the estimates equal those of one evaluation per factor callback."""
+    update (numpy, or the compiled rows); the estimates equal those of one numpy evaluation per
+    factor callback."""
     import solvers.fixed_lag as fixed_lag
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, relinearize_threshold=0.005)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, relinearize_threshold=0.005, compile=compile)
     batched, batched_f = replay(sim.session, problem, config)
     d = batched.diagnostics
+    if compile == "auto" and not d["compiled"]:
+        pytest.skip("no C compiler or CasADi: the compiled rows are not available")
+    assert d["compiled"] == (compile != "none")
     assert d["batched_evaluations"] <= d["updates"] + 1
     assert d["interval_linearisations"] > 2 * d["batched_evaluations"]   # several intervals per evaluation
     original = fixed_lag._IntervalFactor.__init__
     monkeypatch.setattr(fixed_lag._IntervalFactor, "__init__",
-                        lambda self, sp, k, window=None: original(self, sp, k, None))
+                        lambda self, sp, k, window=None, data=None: original(self, sp, k, None, None))
     single, single_f = replay(sim.session, problem, config)
     assert single.diagnostics["batched_evaluations"] == 0
-    assert np.max(np.abs(batched.q - single.q)) < 1e-9
-    assert np.max(np.abs(batched_f.q - single_f.q)) < 1e-9
+    # Compiled: the same scalar definitions, so round-off apart (rows agree to ~1e-12 relative).
+    tolerance = 1e-9 if compile == "none" else 1e-8
+    assert np.max(np.abs(batched.q - single.q)) < tolerance
+    assert np.max(np.abs(batched_f.q - single_f.q)) < tolerance
+
+
+def test_compiled_rows_equal_the_numpy_evaluation():
+    """The compiled rows of several intervals (robot samples, a keypoint frame with a missing
+    keypoint, joints past their limits) equal the numpy evaluation's, interval by interval."""
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.smoothing import SmoothingConfig, initial_trajectory
+    from solvers.fixed_lag import _CompiledRows, _IntervalData, _linearise_interval
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(robust="cauchy", robust_scale=1.0))
+    pixels = sp.pixels.copy()
+    pixels[6, 1] = np.nan
+    object.__setattr__(sp, "pixels", pixels)
+    rows = _CompiledRows(problem, sp.config, "auto")
+    if not rows.compiled:
+        pytest.skip("no C compiler: the compiled rows are not available")
+    X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
+    X[7, :3] += 3.0                                            # past the upper limits
+    knots = range(3, 10)
+    segments = [sp.segment(k, k + 2) for k in knots]
+    assert any(np.isnan(s.pixels).any() for s in segments if s.pixels is not None)
+    out = rows.linearise(X[3:10], X[4:11], [_IntervalData.of(s) for s in segments])
+    for s, k, (H0, H1, error) in zip(segments, knots, out):
+        _, R0, R1, r = _linearise_interval(s, X[k:k + 2])
+        scale = max(np.abs(R0).max(), np.abs(R1).max())
+        assert H0.shape == R0.shape and H1.shape == R1.shape and error.shape == r.shape
+        assert np.allclose(H0, R0, rtol=0, atol=1e-10 * scale) and np.allclose(H1, R1, rtol=0, atol=1e-10 * scale)
+        assert np.allclose(error, r, rtol=0, atol=1e-10 * max(1.0, np.abs(r).max()))
 
 
 def test_velocity_relinearisation_threshold(rng):
