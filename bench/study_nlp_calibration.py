@@ -10,13 +10,19 @@ For each simulated session (fused):
 - ``camera``: the problem's camera extrinsics are spoilt by a rotation of ``--camera-deg``
   about a random axis and a translation of ``--camera-m`` in a random direction; the NLP
   estimates the correction. Printed: the remaining rotation (deg) and translation (cm) errors.
+- ``time-offset``: the simulated camera's frames are stamped ``--offset`` s early (the frame
+  stamped ``t`` was taken at ``t + offset`` on the robot's clock); the NLP estimates the offset
+  (zero-mean prior of ``--offset-prior-std``). Printed: the estimate, its reported sd and the
+  error in sds; at the end the RMS of those z-scores (about 1 when the sd is honest).
 
-Both: the posture's deviation from the simulated truth (median / 75th percentile / upper
-whisker, deg) with the wrong values held fixed, with them estimated, and with the true ones.
-The particle filter, run on the wrong problem, is the warm start of every NLP run.
+All: the posture's deviation from the simulated truth (median / 75th percentile / upper
+whisker, deg) with the wrong values held fixed, with them estimated, and with the true ones
+(for the time offset: the same session stamped without it). The particle filter, run on the
+wrong problem, is the warm start of every NLP run. ``both`` is lengths and camera; ``all``
+adds the time offset.
 
-Run: python bench/study_nlp_calibration.py [--what lengths|camera|both] [--sessions 4] [--duration 30]
-     [--seed 11] [--unbiased] [--prior-std 0.05]
+Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|both|all] [--sessions 4]
+     [--duration 30] [--seed 11] [--unbiased] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
 """
@@ -48,7 +54,7 @@ def _stats(estimate, truth) -> tuple[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--what", choices=["lengths", "camera", "both"], default="lengths")
+    parser.add_argument("--what", choices=["lengths", "camera", "time-offset", "both", "all"], default="lengths")
     parser.add_argument("--sessions", type=int, default=4, help="simulated sessions (subjects 1.., tasks a-d)")
     parser.add_argument("--duration", type=float, default=30.0, help="session length, s")
     parser.add_argument("--seed", type=int, default=11)
@@ -57,20 +63,29 @@ def main() -> None:
                         help="relative deviation of the lengths' prior (centred on the wrong lengths)")
     parser.add_argument("--camera-deg", type=float, default=2.0, help="rotation spoiling the extrinsics, deg")
     parser.add_argument("--camera-m", type=float, default=0.03, help="translation spoiling the extrinsics, m")
+    parser.add_argument("--offset", type=float, default=0.04,
+                        help="camera-robot time offset simulated, s (frame stamped t taken at t + offset)")
+    parser.add_argument("--offset-prior-std", type=float, default=NlpConfig().time_offset_prior_std,
+                        help="deviation of the time offset's zero-mean prior, s")
     parser.add_argument("--unbiased", action="store_true",
                         help="simulate OpenPose without its constant per-keypoint offsets (9 mm s.d. per axis by "
                              "default), to separate the estimator from the detector's bias")
     args = parser.parse_args()
-    lengths, camera = args.what in ("lengths", "both"), args.what in ("camera", "both")
+    lengths, camera = args.what in ("lengths", "both", "all"), args.what in ("camera", "both", "all")
+    offset = args.what in ("time-offset", "all")
     signs = np.array([1, -1, 1, -1, 1])[: len(SEGMENTS)]
     rng = np.random.default_rng(args.seed)
     worst_length, worst_angle, worst_shift, improved = [], [], [], 0
+    offset_errors, offset_z = [], []
     print("deviation median/q75/whisker deg: wrong fixed | estimated | true")
     for i in range(args.sessions):
         settings = SimulationSettings(duration=args.duration)
         if args.unbiased:
             settings = replace(settings, openpose=replace(settings.openpose, bias_m=0.0))
-        sim = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed, settings)
+        synced = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed, settings)
+        # The same trial (same random streams) with the camera's stamps off by the offset.
+        sim = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed,
+                               replace(settings, camera_time_offset_s=args.offset)) if offset else synced
         true_problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         problem, notes = true_problem, []
         if lengths:
@@ -87,9 +102,10 @@ def main() -> None:
         pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), args.seed)
         fixed = run_nlp(sim.session, problem, NlpConfig(marginals=False), args.seed, initial=pf)
         joint = run_nlp(sim.session, problem, NlpConfig(estimate_lengths=lengths, estimate_camera=camera,
-                                                        length_prior_std=args.prior_std, marginals=False),
+                                                        estimate_time_offset=offset, length_prior_std=args.prior_std,
+                                                        time_offset_prior_std=args.offset_prior_std, marginals=False),
                         args.seed, initial=pf)
-        exact = run_nlp(sim.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
+        exact = run_nlp(synced.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
         if lengths:
             true = sim.session.body.lengths.as_array()
             estimated = np.array([joint.diagnostics["segment_lengths_m"][s] for s in SEGMENTS])
@@ -111,6 +127,14 @@ def main() -> None:
             worst_shift.append(shift)
             notes.append(f"camera: spoilt {args.camera_deg:.1f} deg / {100 * args.camera_m:.1f} cm -> "
                          f"{angle:.2f} deg / centre {100 * shift:.1f} cm")
+        if offset:
+            o = joint.diagnostics["time_offset"]
+            error = o["offset_s"] - args.offset
+            offset_errors.append(error)
+            z = error / o["std_s"] if "std_s" in o else float("nan")
+            offset_z.append(z)
+            notes.append(f"time offset: {1e3 * args.offset:+.1f} -> {1e3 * o['offset_s']:+.1f} +- "
+                         f"{1e3 * o.get('std_s', float('nan')):.1f} ms (error {z:+.1f} sd, {o['solves']} solves)")
         (a, m_fixed), (b, m_joint), (c_, _) = _stats(fixed, sim.truth), _stats(joint, sim.truth), _stats(exact, sim.truth)
         improved += m_joint < m_fixed
         print(f"{sim.session.name}: {a} | {b} | {c_}  ({time.perf_counter() - started:.0f} s); " + "; ".join(notes),
@@ -119,6 +143,10 @@ def main() -> None:
         print(f"largest length error after estimation: {max(worst_length):.2f} cm (target 1 cm)")
     if camera:
         print(f"largest camera error after estimation: {max(worst_angle):.2f} deg, centre {100 * max(worst_shift):.1f} cm")
+    if offset:
+        e = 1e3 * np.array(offset_errors)
+        print(f"time offset error: mean {e.mean():+.1f} ms, largest {np.max(np.abs(e)):.1f} ms; "
+              f"RMS of error / reported sd {np.sqrt(np.nanmean(np.square(offset_z))):.2f}")
     print(f"deviation median improved in {improved} of {args.sessions} sessions")
 
 

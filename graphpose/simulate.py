@@ -78,6 +78,11 @@ class SimulationSettings:
     """World point the camera looks at; default: between the right shoulder and the hand."""
     mocap_noise_deg: float = 0.0
     """S.d. of a slowly varying error added to the reference posture (0: the reference is the truth)."""
+    camera_time_offset_s: float = 0.0
+    """Camera-robot clock offset, s, in solvers.nlp's convention: the camera frame stamped ``t``
+    was taken at ``t + camera_time_offset_s`` on the robot's (the truth's) clock. The frames'
+    stamps are shifted by ``-camera_time_offset_s``; the truth, the reference and the random
+    streams are those of the unshifted session."""
 
     def __post_init__(self) -> None:
         for name in ("duration", "camera_rate", "robot_rate"):
@@ -87,6 +92,8 @@ class SimulationSettings:
             raise ValueError(f"frame_drop_rate must be in [0, 1), got {self.frame_drop_rate}")
         if self.mocap_noise_deg < 0:
             raise ValueError("mocap_noise_deg must be non-negative")
+        if not np.isfinite(self.camera_time_offset_s):
+            raise ValueError(f"camera_time_offset_s must be finite, got {self.camera_time_offset_s}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,7 +205,7 @@ def simulate_session(subject_number: int, task: Task, seed: int,
     kept = rng.random(len(camera_t)) >= settings.frame_drop_rate
     kept[0] = True
     frames = np.flatnonzero(kept)
-    keypoints = observed_keypoint_stream(detections[kept], camera_t[kept], frames)
+    keypoints = observed_keypoint_stream(detections[kept], camera_t[kept] - settings.camera_time_offset_s, frames)
 
     reference_q = q_cam[kept]
     if settings.mocap_noise_deg > 0:

@@ -29,6 +29,7 @@ of ``ROBOT_CHUNK``); a backend only assembles and solves. Nothing here depends o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -62,8 +63,30 @@ ROBUST_LOSSES: tuple[RobustLoss, ...] = ("none", "huber", "cauchy", "geman-mcclu
 # Gaussian-process interpolation of the white-noise-acceleration prior.
 
 
+def interpolation_coefficient_values(tau, dt):
+    """The per-joint 2x2 blocks ``Lambda(tau)``, ``Psi(tau)`` as nested ``((a, b), (c, d))`` of
+    scalars of any namespace that multiplies and adds (floats, numpy arrays, CasADi symbols):
+    the one definition of the interpolation coefficients.
+
+    With one white-acceleration density per joint, ``Psi = Q(tau) Phi(dt - tau)^T Q(dt)^-1`` and
+    ``Lambda = Phi(tau) - Psi Phi(dt)`` reduce (``q_c`` cancels) to the cubic Hermite basis in
+    ``u = tau / dt``: ``q(tau)`` is the cubic matching both knots' angles and rates, ``qdot(tau)``
+    its derivative. Written in that form it is better conditioned than the matrix products
+    (tests/test_smoother.py checks it against motion.MotionModel's matrices). It is a polynomial
+    in ``tau``: outside ``[0, dt]`` it extrapolates the cubic (the NLP's camera time offset uses
+    it up to half an interval beyond, solvers.nlp); :func:`interpolation_coefficients` checks
+    the range."""
+    u = tau / dt
+    u2 = u * u
+    u3 = u2 * u
+    lam = ((1 - 3 * u2 + 2 * u3, dt * (u - 2 * u2 + u3)), (6 * (u2 - u) / dt, 1 - 4 * u + 3 * u2))
+    psi = ((3 * u2 - 2 * u3, dt * (u3 - u2)), (6 * (u - u2) / dt, 3 * u2 - 2 * u))
+    return lam, psi
+
+
 def interpolation_coefficients(tau: object, dt: object) -> tuple[np.ndarray, np.ndarray]:
-    """Per-joint 2x2 blocks (..., 2, 2) of ``Lambda(tau)`` and ``Psi(tau)`` for ``0 <= tau <= dt``.
+    """Per-joint 2x2 blocks (..., 2, 2) of ``Lambda(tau)`` and ``Psi(tau)`` for ``0 <= tau <= dt``
+    (:func:`interpolation_coefficient_values` on arrays).
 
     ``x(tau)`` of one joint, ``[q, qdot]``, is ``Lambda @ [q_k, qdot_k] + Psi @ [q_k1, qdot_k1]``.
     """
@@ -74,21 +97,8 @@ def interpolation_coefficients(tau: object, dt: object) -> tuple[np.ndarray, np.
     if np.any(tau < -1e-9 * dt) or np.any(tau > dt * (1 + 1e-9)):
         raise ValueError("interpolation instants must lie inside their knot interval")
     tau = np.clip(tau, 0.0, dt)
-    s = dt - tau
-    # Q(tau) / q_c, Phi(s)^T, Q(dt)^-1 * q_c: closed forms of motion.MotionModel's matrices per joint.
-    Qt = np.stack([np.stack([tau**3 / 3, tau**2 / 2], -1), np.stack([tau**2 / 2, tau], -1)], -2)
-    PhiT = np.zeros(tau.shape + (2, 2))
-    PhiT[..., 0, 0] = PhiT[..., 1, 1] = 1.0
-    PhiT[..., 1, 0] = s
-    Qinv = np.stack([np.stack([12 / dt**3, -6 / dt**2], -1), np.stack([-6 / dt**2, 4 / dt], -1)], -2)
-    Psi = Qt @ PhiT @ Qinv
-    Phi_tau = np.zeros(tau.shape + (2, 2))
-    Phi_tau[..., 0, 0] = Phi_tau[..., 1, 1] = 1.0
-    Phi_tau[..., 0, 1] = tau
-    Phi_dt = np.zeros(tau.shape + (2, 2))
-    Phi_dt[..., 0, 0] = Phi_dt[..., 1, 1] = 1.0
-    Phi_dt[..., 0, 1] = dt
-    return Phi_tau - Psi @ Phi_dt, Psi
+    lam, psi = interpolation_coefficient_values(tau, dt)
+    return tuple(np.stack([np.stack(np.broadcast_arrays(*row), -1) for row in m], -2) for m in (lam, psi))
 
 
 class Attachment(NamedTuple):
@@ -100,6 +110,10 @@ class Attachment(NamedTuple):
     """(n, 2, 2) per-joint block on x_k."""
     psi: np.ndarray
     """(n, 2, 2) per-joint block on x_{k+1}."""
+    tau: np.ndarray | None = None
+    """(n,) s, each instant's time from its interval's first knot, ``t - t_k`` (set by
+    :func:`attach`; None in attachments assembled without it). The NLP's camera time offset
+    re-attaches the frames from it."""
 
 
 def attach(knots: np.ndarray, t: object) -> Attachment:
@@ -114,8 +128,9 @@ def attach(knots: np.ndarray, t: object) -> Attachment:
                          f"[{knots[0]:.4f}, {knots[-1]:.4f}] s")
     k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
     dt = knots[k + 1] - knots[k]
-    lam, psi = interpolation_coefficients(np.clip(t - knots[k], 0.0, dt), dt)
-    return Attachment(k, lam, psi)
+    tau = np.clip(t - knots[k], 0.0, dt)
+    lam, psi = interpolation_coefficients(tau, dt)
+    return Attachment(k, lam, psi, tau)
 
 
 def interpolated_values(lam, psi, qa, va, qb, vb):
@@ -204,6 +219,10 @@ class SmoothingConfig:
     prior_std: tuple[float, float] = (1.0, 2.0)
     """Deviation (rad, rad/s) of a weak prior on the first knot, centred on the initial guess,
     which keeps robot-only problems (whose arm redundancy no sensor sees) well posed."""
+    validity_weight: float = 0.0
+    """Weight of the posture validity prior ``-log v_p`` (:mod:`graphpose.validity`, Jiang & Liu
+    2018) on every knot but the last; 0: off. 1 is the paper's weighting: its filter multiplies
+    the weights by v_p once per update, and the knots are the camera frames by default."""
 
     def __post_init__(self) -> None:
         if self.knot_rate is not None and not (np.isfinite(self.knot_rate) and self.knot_rate > 0):
@@ -214,6 +233,8 @@ class SmoothingConfig:
             raise ValueError(f"robust_scale must be positive, got {self.robust_scale}")
         if len(self.prior_std) != 2 or not all(s > 0 for s in self.prior_std):
             raise ValueError(f"prior_std must be two positive deviations, got {self.prior_std}")
+        if not (np.isfinite(self.validity_weight) and self.validity_weight >= 0):
+            raise ValueError(f"validity_weight must be finite and non-negative, got {self.validity_weight}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -491,6 +512,10 @@ class SmoothingProblem:
             binary.append(_attached_block(value, J, att))
             parts["linear"] = 0.5 * float(np.sum(value**2))
 
+        if self.config.validity_weight > 0:
+            binary.append(_validity_rows(X, self.config.validity_weight, jacobians))
+            parts["validity"] = 0.5 * float(np.sum(binary[-1].value**2))
+
         limit, limit_d = limit_residual(X[:, :N_JOINTS], problem.limit_std)
         parts["limits"] = 0.5 * float(np.sum(limit**2))
         prior = np.zeros(STATE_SIZE)
@@ -503,6 +528,29 @@ class SmoothingProblem:
 MOTION_GROUPS_MAX = 16
 """Up to this many distinct knot intervals, the motion residual is evaluated per interval length
 (:func:`graphpose.motion.motion_residual`, ~0.1 ms a call); beyond, all at once."""
+
+
+@lru_cache(maxsize=1)
+def _posture_validity():
+    from graphpose.validity import PostureValidity
+
+    return PostureValidity.from_package()
+
+
+def _validity_rows(X: np.ndarray, weight: float, jacobians: bool) -> Block:
+    """The validity prior as one residual per knot but the last, ``r = sqrt(-2 w log v_p)``
+    (so that ``r^2 / 2 = -w log v_p``), each on the interval the knot starts (a per-knot term
+    then belongs to exactly one interval however the knots are segmented)."""
+    log_v, grad = _posture_validity().log_validity_and_gradient(X[:-1, :N_JOINTS])
+    # -log v_p >= exp(-logit bound) > 0, so r never vanishes and the division is safe.
+    r = np.sqrt(-2.0 * weight * log_v)
+    value = r[:, None]
+    d_k = d_k1 = None
+    if jacobians:
+        d_k = np.zeros((len(r), 1, STATE_SIZE))
+        d_k[:, 0, :N_JOINTS] = -weight * grad / r[:, None]
+        d_k1 = np.zeros_like(d_k)
+    return Block(value, d_k, d_k1, np.arange(len(r)))
 
 
 def _motion_by_interval(motion: MotionModel, X: np.ndarray, dts: np.ndarray, jacobians: bool) -> tuple:
@@ -568,4 +616,4 @@ def initial_trajectory(knots: np.ndarray, t: np.ndarray, q: np.ndarray, qdot: np
 
 __all__ = ["Attachment", "Block", "Evaluation", "LinearObservations", "ROBUST_LOSSES", "SmoothingConfig",
            "SmoothingProblem", "attach", "chain_rule", "stacked_chain_rule", "initial_trajectory", "interpolate",
-           "interpolated_values", "interpolation_coefficients", "knot_times", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]
+           "interpolated_values", "interpolation_coefficient_values", "interpolation_coefficients", "knot_times", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]

@@ -19,7 +19,13 @@ are compiled to C once per machine and cached (:attr:`NlpConfig.compile`).
 Extra unknowns a factor graph handles awkwardly are decision variables shared by the whole
 session: the subject's five segment lengths (the paper's psi, its Eqs. 9-10), with a Gaussian
 prior centred on the session's lengths (the stature or CPA estimate) and physiological
-bounds; and a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`).
+bounds; a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`); and
+the camera-robot time offset (:attr:`NlpConfig.estimate_time_offset`): the camera frame stamped
+``t`` was taken at ``t + tau`` on the robot's clock. Each frame stays attached to one knot
+interval while ``tau`` moves within a trust region of half a knot interval, its interpolation
+coefficients traced as functions of ``tau`` (the cubic extrapolated at most half an interval
+beyond); when the solve ends on the trust region's edge the frames are re-attached at the new
+``tau`` and the NLP solved again from there, up to ``|tau| <=`` :attr:`NlpConfig.time_offset_bound_s`.
 
 Long sessions are solved in overlapping windows (:attr:`NlpConfig.window_s`); each window keeps
 the knots of its core and its margins absorb the boundary effect.
@@ -46,6 +52,7 @@ from graphpose.smoothing import (
     Attachment,
     SmoothingConfig,
     SmoothingProblem,
+    attach,
     initial_trajectory,
 )
 from solvers.knot_init import KnotRefinement, refine_knots
@@ -90,6 +97,18 @@ class NlpConfig:
     camera_prior_std: tuple[float, float] = (0.05, 0.05)
     """Deviations of the camera correction's zero-mean prior: rotation (rad, about 3 deg) and
     translation (m): an extrinsic calibration that a bumped tripod or a re-placed camera spoils."""
+    estimate_time_offset: bool = False
+    """Estimate the camera-robot time offset ``tau`` (s), one for the session, jointly with the
+    trajectory. Sign: the camera frame stamped ``t`` shows the operator at ``t + tau`` on the
+    robot's clock (``tau > 0``: the frames are stamped ``tau`` too early, e.g. stamped when
+    the exposure was triggered but taken later)."""
+    time_offset_prior_std: float = 0.02
+    """Deviation of the time offset's zero-mean prior, s: a camera and a robot stamped by one
+    PC's clock but through different drivers (USB capture, exposure, network) differ by tens of
+    milliseconds."""
+    time_offset_bound_s: float = 0.1
+    """Largest ``|tau|`` the NLP estimates, s (three frames at 30 Hz); a larger offset is a
+    synchronisation fault to fix at the source."""
     window_s: float | None = 60.0
     """Sessions longer than this are solved in overlapping windows of this length; None: one NLP."""
     overlap_s: float = 4.0
@@ -125,6 +144,10 @@ class NlpConfig:
     def __post_init__(self) -> None:
         if len(self.camera_prior_std) != 2 or not all(s > 0 for s in self.camera_prior_std):
             raise ValueError(f"camera_prior_std must be two positive deviations, got {self.camera_prior_std}")
+        if not self.time_offset_prior_std > 0:
+            raise ValueError(f"time_offset_prior_std must be positive (s), got {self.time_offset_prior_std}")
+        if not (np.isfinite(self.time_offset_bound_s) and self.time_offset_bound_s > 0):
+            raise ValueError(f"time_offset_bound_s must be positive and finite (s), got {self.time_offset_bound_s}")
         if not self.length_prior_std > 0:
             raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
         if self.window_s is not None and not self.window_s > 0:
@@ -174,6 +197,43 @@ class CameraPrior:
         return cls(np.repeat(np.asarray(std, dtype=float), 3), -bound, bound)
 
 
+@dataclass(frozen=True)
+class TimeOffsetPrior:
+    """Zero-mean Gaussian prior of the camera time offset, s, and the bounds of one solve."""
+
+    std: float
+    lower: float
+    upper: float
+
+
+def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> SmoothingProblem:
+    """``sp`` with its camera frames re-attached at their stamps plus ``offset`` (s), the
+    instants they show on the robot's clock (:attr:`NlpConfig.estimate_time_offset`).
+
+    Frames whose instant leaves the knots are dropped, and so, with ``reach`` > 0, are frames
+    that would move more than half their interval beyond it while the offset moves by up to
+    ``reach`` (the extrapolated cubic is only trusted that far). ``sp`` 's camera attachment
+    must hold the frames' times in their intervals (:attr:`graphpose.smoothing.Attachment.tau`)."""
+    from dataclasses import replace
+
+    att = sp.camera_attachment
+    if att is None:
+        return sp
+    if att.tau is None:
+        raise ValueError("the camera attachment has no in-interval times (Attachment.tau); build it with "
+                         "graphpose.smoothing.attach")
+    knots = sp.knots
+    t = knots[att.interval] + att.tau + offset
+    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+    dt, s = knots[k + 1] - knots[k], t - knots[k]
+    eps = 1e-9 * (knots[-1] - knots[0])
+    keep = (t >= knots[0] - eps) & (t <= knots[-1] + eps) & (s - reach >= -0.5 * dt - eps) \
+        & (s + reach <= 1.5 * dt + eps)
+    keep = np.flatnonzero(keep)
+    return replace(sp, pixels=sp.pixels[keep], confidence=sp.confidence[keep],
+                   camera_attachment=attach(knots, np.clip(t[keep], knots[0], knots[-1])))
+
+
 def corrected_extrinsics(T_camera_world, correction: np.ndarray):
     """``T_camera_world`` with the correction ``[a, d]`` applied (see :attr:`NlpConfig.estimate_camera`)."""
     from graphpose.geometry import Transform, array_from_columns, cayley_rotation
@@ -191,10 +251,12 @@ class NlpSolution(NamedTuple):
     diagnostics: dict
     camera: np.ndarray | None = None
     """(6,) the estimated camera correction ``[a, d]``, when estimated."""
+    time_offset: float | None = None
+    """The estimated camera time offset, s, when estimated."""
 
 
 class _Nlp:
-    """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?, camera?]``.
+    """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?, camera?, offset?]``.
 
     The objective is traced through the mapped residual functions (its gradient by reverse AD);
     the Gauss-Newton Hessian ``J^T W J`` comes from the mapped per-factor Jacobians, multiplied
@@ -203,22 +265,32 @@ class _Nlp:
     evaluation on a 10 s session) and its sparse ``J^T J`` costs as much again."""
 
     def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "TracedFactors",
-                 camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None):
+                 camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None,
+                 offset_prior: TimeOffsetPrior | None = None, offset: float = 0.0):
+        """``sp`` 's camera frames are attached at their instants with the time offset
+        ``offset`` (:func:`shifted_camera`); with ``offset_prior`` the offset is estimated from
+        there, each frame kept on its interval."""
         ca = load_casadi()
         started = time.perf_counter()
         T = sp.n_knots
         self.T, self.estimate_lengths, self.estimate_camera = T, prior is not None, camera_prior is not None
+        self.estimate_time_offset = offset_prior is not None
         if T < 2:
             raise ValueError("the NLP needs at least two knots")
-        if types.estimate_lengths != (prior is not None) or types.estimate_camera != (camera_prior is not None):
+        if types.estimate_lengths != (prior is not None) or types.estimate_camera != (camera_prior is not None) \
+                or types.estimate_time_offset != (offset_prior is not None):
             raise ValueError("the traced factors and the priors of the session-wide unknowns disagree")
         self.camera0 = np.zeros(6) if camera is None else np.asarray(camera, dtype=float)
+        self.offset0 = float(offset)
         n_lengths = len(SEGMENTS) if prior is not None else 0
+        n_camera = 6 if camera_prior is not None else 0
         n_w = STATE_SIZE * T + types.n_globals
         w = ca.MX.sym("w", n_w)
         X = ca.reshape(w[:STATE_SIZE * T], STATE_SIZE, T)
         L = w[STATE_SIZE * T:STATE_SIZE * T + n_lengths] if prior is not None else ca.DM(lengths)
-        Cam = w[STATE_SIZE * T + n_lengths:] if camera_prior is not None else ca.DM(self.camera0)
+        Cam = w[STATE_SIZE * T + n_lengths:STATE_SIZE * T + n_lengths + n_camera] if camera_prior is not None \
+            else ca.DM(self.camera0)
+        Off = w[-1] if offset_prior is not None else ca.DM(self.offset0)
         blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
             att, m = sp.robot_attachment, sp.robot
@@ -231,13 +303,19 @@ class _Nlp:
             C, K = sp.confidence.shape
             weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
             pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
-            blocks.append(("keypoint", att.interval, np.concatenate([coefficients(att).T, pixels, weights], axis=1).T))
+            if offset_prior is not None:       # the frame's stamp in its interval and the interval's length
+                if att.tau is None:
+                    raise ValueError("estimating the time offset needs the camera attachment's in-interval times")
+                where = np.column_stack([att.tau - self.offset0, np.diff(sp.knots)[att.interval]])
+            else:
+                where = coefficients(att).T
+            blocks.append(("keypoint", att.interval, np.concatenate([where, pixels, weights], axis=1).T))
         for name, interval, _ in blocks:
             if np.any(np.diff(interval) < 0):
                 raise ValueError(f"{name} observations must be in time order")
         f = 0
         for name, interval, data in blocks:
-            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, Cam, ca.DM(data),
+            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, Cam, Off, ca.DM(data),
                     ca.DM(types.types[name].values))
             value = ca.vec(types.residual[name].map(len(interval))(*args))
             if name == "keypoint":
@@ -251,10 +329,13 @@ class _Nlp:
             f = f + 0.5 * ca.sumsqr((L - ca.DM(prior.mean)) / ca.DM(prior.std))
         if camera_prior is not None:
             f = f + 0.5 * ca.sumsqr(Cam / ca.DM(camera_prior.std))
+        if offset_prior is not None:
+            f = f + 0.5 * (Off / offset_prior.std) ** 2
         self.compiled = types.compiled
         information = np.diag(np.concatenate([[] if prior is None else 1.0 / prior.std**2,
-                                              [] if camera_prior is None else 1.0 / camera_prior.std**2]))
-        self.hess_lag = gauss_newton_hessian(sp, types, blocks, lengths, self.camera0, information)
+                                              [] if camera_prior is None else 1.0 / camera_prior.std**2,
+                                              [] if offset_prior is None else [1.0 / offset_prior.std**2]]))
+        self.hess_lag = gauss_newton_hessian(sp, types, blocks, lengths, self.camera0, information, self.offset0)
         self.nlp = {"x": w, "f": f}
         lower = np.tile(np.concatenate([LOWER, np.full(N_JOINTS, -np.inf)]), T)
         upper = np.tile(np.concatenate([UPPER, np.full(N_JOINTS, np.inf)]), T)
@@ -262,12 +343,15 @@ class _Nlp:
             lower, upper = np.concatenate([lower, prior.lower]), np.concatenate([upper, prior.upper])
         if camera_prior is not None:
             lower, upper = np.concatenate([lower, camera_prior.lower]), np.concatenate([upper, camera_prior.upper])
+        if offset_prior is not None:
+            lower, upper = np.append(lower, offset_prior.lower), np.append(upper, offset_prior.upper)
         self.lower, self.upper = lower, upper
         self.build_s = time.perf_counter() - started
 
     def solve(self, X0: np.ndarray, lengths0: np.ndarray, config: NlpConfig) -> tuple[np.ndarray, np.ndarray, dict]:
         ca = load_casadi()
         started = time.perf_counter()
+        self.camera, self.offset = self.camera0, self.offset0      # unless IPOPT returns better
         options = {"hess_lag": self.hess_lag, "print_time": False,
                    "ipopt.print_level": config.print_level, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
                    "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
@@ -281,7 +365,9 @@ class _Nlp:
         margin = 1e-6 * (UPPER - LOWER)
         x0[:, :N_JOINTS] = np.clip(x0[:, :N_JOINTS], LOWER + margin, UPPER - margin)
         w0 = np.concatenate([x0.ravel()] + ([np.asarray(lengths0, dtype=float)] if self.estimate_lengths else [])
-                            + ([self.camera0] if self.estimate_camera else []))
+                            + ([self.camera0] if self.estimate_camera else [])
+                            + ([[np.clip(self.offset0, self.lower[-1], self.upper[-1])]]
+                               if self.estimate_time_offset else []))
         started = time.perf_counter()
         try:
             solution = solver(x0=w0, lbx=self.lower, ubx=self.upper)
@@ -297,7 +383,9 @@ class _Nlp:
         n_lengths = len(SEGMENTS) if self.estimate_lengths else 0
         lengths = w[STATE_SIZE * self.T:STATE_SIZE * self.T + n_lengths] if self.estimate_lengths \
             else np.asarray(lengths0, dtype=float)
-        self.camera = w[STATE_SIZE * self.T + n_lengths:] if self.estimate_camera else self.camera0
+        self.camera = w[STATE_SIZE * self.T + n_lengths:STATE_SIZE * self.T + n_lengths + 6] \
+            if self.estimate_camera else self.camera0
+        self.offset = float(w[-1]) if self.estimate_time_offset else self.offset0
         self.solution = w
         status = str(stats.get("return_status", "unknown"))
         return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
@@ -336,7 +424,8 @@ def restrict(sp: SmoothingProblem, start: int, stop: int) -> SmoothingProblem:
         if att is None:
             return None, None
         keep = np.flatnonzero((att.interval >= start) & (att.interval < stop - 1))
-        return keep, Attachment(att.interval[keep] - start, att.lam[keep], att.psi[keep])
+        return keep, Attachment(att.interval[keep] - start, att.lam[keep], att.psi[keep],
+                                None if att.tau is None else att.tau[keep])
 
     robot_keep, robot_att = subset(sp.robot_attachment)
     camera_keep, camera_att = subset(sp.camera_attachment)
@@ -351,9 +440,10 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
 
     The first window keeps ``sp`` 's prior on the first knot; each later window has the same
     weak prior (``config.smoothing.prior_std``) on its first knot, centred on the previous
-    window's solution there. Segment lengths and the camera correction, when estimated, come
-    from the first window and are then held for the others. A window that IPOPT does not solve
-    keeps its warm start.
+    window's solution there. Segment lengths, the camera correction and the time offset, when
+    estimated, come from the first window and are then held for the others (the time offset
+    by re-attaching their camera frames, :func:`shifted_camera`). A window that IPOPT does not
+    solve keeps its warm start.
     """
     X0 = np.asarray(X0, dtype=float)
     if X0.shape != (sp.n_knots, STATE_SIZE):
@@ -362,29 +452,42 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
         raise ValueError("warm start contains non-finite values")
     body = sp.problem.body
     lengths = body.lengths.as_array()
+    has_camera = sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0
     prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
     camera_prior = CameraPrior.of(config.camera_prior_std) \
         if config.estimate_camera and sp.camera_attachment is not None else None
-    camera, unknowns_std = np.zeros(6), None
+    estimate_offset = config.estimate_time_offset and has_camera
+    if estimate_offset and sp.camera_attachment.tau is None:
+        raise ValueError("estimating the time offset needs the camera attachment's in-interval times "
+                         "(graphpose.smoothing.attach sets them)")
+    camera, offset, unknowns_std, offset_solves = np.zeros(6), 0.0, None, 0
     X = X0.copy()
     reports = []
     plan = windows(sp.knots, config.window_s, config.overlap_s)
     started = time.perf_counter()
-    first = (prior is not None, camera_prior is not None)
-    traced = {first: TracedFactors.of(sp.problem, sp.config, first[0], config.compile, first[1])}
-    if len(plan) > 1 and first != (False, False):
-        traced[False, False] = TracedFactors.of(sp.problem, sp.config, False, config.compile)
+    first = (prior is not None, camera_prior is not None, estimate_offset)
+    none = (False, False, False)
+    traced = {first: TracedFactors.of(sp.problem, sp.config, first[0], config.compile, first[1], first[2])}
+    if len(plan) > 1 and first != none:
+        traced[none] = TracedFactors.of(sp.problem, sp.config, False, config.compile)
     trace_s = time.perf_counter() - started
+    held = sp                          # the problem the later windows see (frames at the estimated offset)
     for number, (start, stop, keep_start, keep_stop) in enumerate(plan):
-        part = restrict(sp, start, stop)
-        if start == 0 and sp.prior_mean is not None:
-            part = part.with_prior(sp.prior_mean, sp.prior_sqrt_information)
-        elif start > 0:
-            part = part.with_prior(X[start])
-        unknowns = first if number == 0 else (False, False)
-        nlp = _Nlp(part, lengths, prior if unknowns[0] else None, traced[unknowns],
-                   camera_prior if unknowns[1] else None, camera)
-        Xw, Lw, report = nlp.solve(X[start:stop], lengths, config)
+        unknowns = first if number == 0 else none
+
+        def window(at: SmoothingProblem) -> SmoothingProblem:
+            part = restrict(at, start, stop)
+            if start == 0 and sp.prior_mean is not None:
+                return part.with_prior(sp.prior_mean, sp.prior_sqrt_information)
+            return part.with_prior(X[start]) if start > 0 else part
+
+        if unknowns[2]:
+            Xw, Lw, report, nlp, offset_solves = _solve_with_offset(window, sp, X[start:stop], lengths, prior,
+                                                                  camera_prior, traced[unknowns], config)
+        else:
+            nlp = _Nlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
+                       camera_prior if unknowns[1] else None, camera)
+            Xw, Lw, report = nlp.solve(X[start:stop], lengths, config)
         report |= {"window": number, "t_start": float(sp.knots[start]), "t_stop": float(sp.knots[stop - 1]),
                    "knots": stop - start, "compiled": nlp.compiled}
         if report["success"]:
@@ -392,8 +495,10 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             if keep_stop < stop:     # the next window starts from this one's margin
                 X[keep_stop:stop] = Xw[keep_stop - start:]
             if number == 0:
-                lengths, camera = Lw, nlp.camera
-                if first != (False, False):
+                lengths, camera, offset = Lw, nlp.camera, nlp.offset
+                if estimate_offset:
+                    held = shifted_camera(sp, offset)
+                if first != none:
                     try:
                         unknowns_std = np.sqrt(np.diag(unknowns_covariance(nlp.hess_lag.blocks(nlp.solution))))
                     except np.linalg.LinAlgError:
@@ -415,11 +520,12 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                                     | np.isclose(X[:, :N_JOINTS], UPPER, atol=1e-6, rtol=0))),
         "within_limits": bool(np.all((X[:, :N_JOINTS] >= LOWER - 1e-9) & (X[:, :N_JOINTS] <= UPPER + 1e-9))),
     }
+    n_lengths = len(SEGMENTS) if prior is not None else 0
     if prior is not None:
         diagnostics["segment_lengths_m"] = dict(zip(SEGMENTS, map(float, lengths)))
         diagnostics["segment_lengths_prior_m"] = dict(zip(SEGMENTS, map(float, prior.mean)))
         if unknowns_std is not None:
-            diagnostics["segment_lengths_std_m"] = dict(zip(SEGMENTS, map(float, unknowns_std[:len(SEGMENTS)])))
+            diagnostics["segment_lengths_std_m"] = dict(zip(SEGMENTS, map(float, unknowns_std[:n_lengths])))
         diagnostics["lengths_estimated"] = bool(reports[0]["success"])
     if camera_prior is not None:
         from graphpose.geometry import (
@@ -434,9 +540,52 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             "angle_deg": float(np.rad2deg(np.linalg.norm(rotation))),
             "translation_m": camera[3:].tolist(), "estimated": bool(reports[0]["success"])}
         if unknowns_std is not None:     # first order: the parameter a is the rotation vector
-            diagnostics["camera_correction"] |= {"rotation_std_deg": np.rad2deg(unknowns_std[-6:-3]).tolist(),
-                                                 "translation_std_m": unknowns_std[-3:].tolist()}
-    return NlpSolution(X, lengths, diagnostics, camera if camera_prior is not None else None)
+            std = unknowns_std[n_lengths:n_lengths + 6]
+            diagnostics["camera_correction"] |= {"rotation_std_deg": np.rad2deg(std[:3]).tolist(),
+                                                 "translation_std_m": std[3:].tolist()}
+    if estimate_offset:
+        diagnostics["time_offset"] = {
+            "offset_s": float(offset), "estimated": bool(reports[0]["success"]),
+            "prior_std_s": config.time_offset_prior_std, "bound_s": config.time_offset_bound_s,
+            "solves": offset_solves, "frames": int(len(held.camera_attachment.interval)),
+            "convention": "the camera frame stamped t was taken at t + offset_s on the robot's clock"}
+        if unknowns_std is not None:
+            diagnostics["time_offset"]["std_s"] = float(unknowns_std[-1])
+    return NlpSolution(X, lengths, diagnostics, camera if camera_prior is not None else None,
+                       float(offset) if estimate_offset else None)
+
+
+def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np.ndarray,
+                       prior: LengthPrior | None, camera_prior: CameraPrior | None, traced: TracedFactors,
+                       config: NlpConfig):
+    """The first window's NLP with the time offset estimated: each solve keeps every camera
+    frame on the interval of its instant at the current offset ``ref`` and lets the offset move
+    within ``ref +- r`` (``r`` half the window's median knot interval, so the interpolation's
+    cubic is never extrapolated more than half an interval); a solve that ends on that trust
+    region's edge is repeated with the frames re-attached there. ``window(problem)`` restricts a
+    problem to the window. Returns the last solve's ``(X, lengths, report, nlp)`` and the
+    number of solves; the report's iterations and times are summed over the solves."""
+    bound = config.time_offset_bound_s
+    reach = 0.5 * float(np.median(np.diff(window(sp).knots)))
+    ref, camera = 0.0, np.zeros(6)
+    totals = {"iterations": 0, "build_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
+    for solves in range(1, int(np.ceil(2 * bound / reach)) + 3):
+        offset_prior = TimeOffsetPrior(config.time_offset_prior_std, max(-bound, ref - reach), min(bound, ref + reach))
+        nlp = _Nlp(window(shifted_camera(sp, ref, reach)), lengths, prior, traced, camera_prior, camera,
+                   offset_prior, ref)
+        Xw, Lw, report = nlp.solve(X0, lengths, config)
+        for key in totals:
+            totals[key] += max(report[key], 0)
+        if not report["success"]:
+            break
+        tau, edge = nlp.offset, 1e-3 * reach
+        on_edge = (tau - offset_prior.lower < edge and offset_prior.lower > -bound) \
+            or (offset_prior.upper - tau < edge and offset_prior.upper < bound)
+        if not on_edge:
+            break
+        # Re-attach at the new offset and start from this solve's trajectory, lengths and camera.
+        ref, X0, lengths, camera = tau, Xw, Lw, nlp.camera
+    return Xw, Lw, report | totals | {"time_offset_solves": solves}, nlp, solves
 
 
 def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: int = 0, progress=None,
@@ -483,17 +632,17 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
         diagnostics["camera_correction"]["T_camera_world"] = {"rotation": corrected.rotation.tolist(),
                                                               "translation_m": corrected.translation.tolist()}
     if config.marginals:
-        q_std = _marginal_std(sp, X, solution.lengths, solution.camera)
+        q_std = _marginal_std(sp, X, solution.lengths, solution.camera, solution.time_offset)
     diagnostics |= refinement | {"warm_start": initial.backend or "given", "warm_start_s": warm_s, "knots": sp.n_knots,
                     "wall_time_s": time.perf_counter() - started, "config": asdict(config), "seed": seed}
     return Estimate(sp.knots.copy(), X[:, :N_JOINTS], X[:, N_JOINTS:], q_std, None, "nlp", problem.mode, diagnostics)
 
 
 def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
-                  camera: np.ndarray | None = None) -> np.ndarray | None:
+                  camera: np.ndarray | None = None, offset: float | None = None) -> np.ndarray | None:
     """Joint-angle deviations from the factor graph's marginals at the NLP's optimum (given the
-    lengths and the camera correction: their own uncertainty is not propagated); None when
-    they cannot be computed."""
+    lengths, the camera correction and the time offset: their own uncertainty is not
+    propagated); None when they cannot be computed."""
     from dataclasses import replace
 
     from solvers.factor_graph import marginal_covariances
@@ -507,6 +656,8 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
         problem = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(T)))
     if problem is not sp.problem:
         sp = replace(sp, problem=problem)
+    if offset is not None:
+        sp = shifted_camera(sp, offset)
     try:
         P = marginal_covariances(sp, sp.evaluate(X))
     except (RuntimeError, np.linalg.LinAlgError, ValueError):
@@ -515,5 +666,5 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
 
 
 __all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "LENGTH_BOUNDS", "LengthPrior", "NlpConfig",
-           "NlpSolution", "NlpWarning", "SUCCESS", "restrict",
-           "run_nlp", "solve", "windows"]
+           "NlpSolution", "NlpWarning", "SUCCESS", "TimeOffsetPrior", "restrict",
+           "run_nlp", "shifted_camera", "solve", "windows"]

@@ -21,7 +21,7 @@ from solvers.nlp_model import TracedFactors, load_casadi
 
 def hessian_layout(T: int, n_lengths: int):
     """The upper triangle of the block-tridiagonal Gauss-Newton matrix, with the arrow of the
-    ``n_lengths`` session-wide unknowns (lengths, camera) last, as compressed columns:
+    ``n_lengths`` session-wide unknowns (lengths, camera, time offset) last, as compressed columns:
     ``(colind, row, source)`` with ``source`` indexing the concatenation
     ``[D (T, 20, 20), B (T-1, 20, 20), H_xL (T, 20, L), H_LL (L, L)]`` raveled."""
     n = STATE_SIZE
@@ -81,18 +81,20 @@ class Stacking:
 
 
 def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: list, lengths: np.ndarray,
-                         camera: np.ndarray, unknowns_information: np.ndarray):
+                         camera: np.ndarray, unknowns_information: np.ndarray, offset: float = 0.0):
     """IPOPT's ``hess_lag`` (a casadi Callback): ``lam_f J^T W J`` from the mapped per-factor
     Jacobians, the products batched in numpy and summed per knot interval (block tridiagonal),
-    with the session-wide unknowns (lengths, camera correction) as the arrow's last rows.
+    with the session-wide unknowns ``[lengths?, camera correction?, time offset?]`` as the
+    arrow's last rows.
 
-    ``blocks``: ``(factor type, interval (n,), data (d, n))`` per residual type; ``lengths``
-    and ``camera``: the values of the unknowns that are not estimated; ``unknowns_information``:
-    the information matrix of the unknowns' priors (n_unknowns square)."""
+    ``blocks``: ``(factor type, interval (n,), data (d, n))`` per residual type; ``lengths``,
+    ``camera`` and ``offset``: the values of the unknowns that are not estimated;
+    ``unknowns_information``: the information matrix of the unknowns' priors (n_unknowns square)."""
     ca = load_casadi()
     T, n = sp.n_knots, STATE_SIZE
     n_g = types.n_globals
-    n_lengths = n_g - 6 * types.estimate_camera
+    n_lengths = n_g - 6 * types.estimate_camera - types.estimate_time_offset
+    camera_at = slice(n * T + n_lengths, n * T + n_lengths + 6 * types.estimate_camera)
     n_w = n * T + n_g
     colind, row, source = hessian_layout(T, n_g)
     sparsity = ca.Sparsity(n_w, n_w, colind.tolist(), row.tolist())
@@ -103,11 +105,11 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
         mapped = types.jacobian[name].map(m)
         buffer, run = mapped.buffer()
         arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
-                  np.tile(camera, (m, 1)), np.ascontiguousarray(data.T), np.tile(ft.values, (m, 1)),
-                  np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
-        for i, a in enumerate(arrays[:6]):
+                  np.tile(camera, (m, 1)), np.full((m, 1), float(offset)), np.ascontiguousarray(data.T),
+                  np.tile(ft.values, (m, 1)), np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
+        for i, a in enumerate(arrays[:7]):
             buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(arrays[6]))
+        buffer.set_res(0, memoryview(arrays[7]))
         evaluations.append((run, arrays, Stacking(interval, T), ft.globals))
         keep_alive.append((mapped, buffer))   # the buffer points into them
     prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
@@ -126,9 +128,11 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
             if n_lengths:
                 arrays[2][...] = w[n * T:n * T + n_lengths]   # every factor's copy of the unknowns
             if types.estimate_camera:
-                arrays[3][...] = w[n * T + n_lengths:]
+                arrays[3][...] = w[camera_at]
+            if types.estimate_time_offset:
+                arrays[4][...] = w[-1]
             run()
-            for at, G in stacking.products(arrays[6]):
+            for at, G in stacking.products(arrays[7]):
                 D[at] += G[:, :n, :n]
                 D[at + 1] += G[:, n:2 * n, n:2 * n]
                 B[at] += G[:, :n, n:2 * n]

@@ -4,7 +4,8 @@ A factor type (motion, robot sample, camera frame) is a residual on two consecut
 traced on ``SX`` symbols from the shared scalar definitions
 (:func:`graphpose.kinematics.evaluate_chain`, :mod:`graphpose.observations`,
 :mod:`graphpose.motion`), with its Jacobian with respect to the two knots and to the
-session-wide unknowns it depends on (segment lengths, camera correction). Every constant of a
+session-wide unknowns it depends on (segment lengths, camera correction, camera time offset).
+Every constant of a
 session (chair, stylus, robot base, camera, deviations, loss scale) is an input, so the C that
 CasADi generates for a factor type serves every session: :class:`TracedFactors` compiles it
 once per machine into a cached library (:func:`solvers.pf_compiled.compile_cached`), or keeps
@@ -50,27 +51,41 @@ def coefficients(att: Attachment) -> np.ndarray:
     return np.concatenate([att.lam.reshape(n, 4), att.psi.reshape(n, 4)], axis=1).T
 
 
+def offset_coefficients(tau, dt, offset) -> list:
+    """The 8 blocks of :func:`interpolated_state` at ``tau + offset`` in an interval ``dt`` long,
+    as CasADi expressions of the camera time offset: graphpose.smoothing's one definition,
+    :func:`graphpose.smoothing.interpolation_coefficient_values`, traced."""
+    from graphpose.smoothing import interpolation_coefficient_values
+
+    lam, psi = interpolation_coefficient_values(tau + offset, dt)
+    return [c for m in (lam, psi) for row in m for c in row]
+
+
 @dataclass(frozen=True, eq=False)
 class FactorType:
-    """One residual type on ``(x_k, x_k1, lengths, data, params)``: its value and its
-    (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the lengths when they are
-    estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
+    """One residual type on ``(x_k, x_k1, lengths, camera, offset, data, params)``: its value
+    and its (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the session-wide
+    unknowns it depends on, when they are estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
     deviations), so that the compiled code serves every session; ``values`` is this problem's."""
 
     residual: object
     jacobian: object
     rows: int
     globals: np.ndarray
-    """Indices, in the session-wide unknowns ``[lengths?, camera?]``, of the Jacobian's columns
-    after the 40 of the two knots."""
+    """Indices, in the session-wide unknowns ``[lengths?, camera?, offset?]``, of the Jacobian's
+    columns after the 40 of the two knots."""
     values: np.ndarray
 
 
 def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float,
-                  estimate_camera: bool = False) -> dict:
+                  estimate_camera: bool = False, estimate_time_offset: bool = False) -> dict:
     """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
     symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
-    :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input."""
+    :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input.
+
+    With ``estimate_time_offset`` the keypoint factor's data start with the frame's nominal time
+    in its interval and the interval's length, ``[tau, dt]``, instead of the 8 interpolation
+    blocks, which it computes at ``tau + offset`` (:func:`offset_coefficients`)."""
     from graphpose.camera import CameraParameters
     from graphpose.geometry import cayley_rotation
     from graphpose.kinematics import evaluate_chain
@@ -88,6 +103,7 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     ca, ops = load_casadi(), casadi_ops()
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
     lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", 6)
+    offset = ca.SX.sym("offset")
     entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
     n_lengths = len(SEGMENTS) if estimate_lengths else 0
 
@@ -97,10 +113,14 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
             wrt, columns, tag = wrt + [lengths], columns + list(range(n_lengths)), tag + "_L"
         if "camera" in uses and estimate_camera:
             wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + 6)), tag + "_C"
+        if "offset" in uses and estimate_time_offset:
+            n_camera = 6 if estimate_camera else 0
+            wrt, columns, tag = wrt + [offset], columns + [n_lengths + n_camera], tag + "_T"
         J = ca.densify(ca.jacobian(value, ca.vertcat(*wrt)))
         if row_weights is not None:
             J = ca.mtimes(row_weights, J)
-        inputs, names = [xa, xb, lengths, correction, data, params], ["xa", "xb", "lengths", "camera", "data", "params"]
+        inputs = [xa, xb, lengths, correction, offset, data, params]
+        names = ["xa", "xb", "lengths", "camera", "offset", "data", "params"]
         name = f"gp_nlp_{name}{tag}"
         return FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
                            ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
@@ -138,9 +158,12 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     if problem.uses_keypoints:
         sensor = problem.keypoints
         K = len(sensor.landmarks)
-        data = ca.SX.sym("data", 8 + 3 * K)                    # interpolation blocks, pixels, weights
+        # Interpolation blocks (or, with a time offset, the frame's nominal [tau, dt]), pixels, weights.
+        n_att = 2 if estimate_time_offset else 8
+        data = ca.SX.sym("data", n_att + 3 * K)
         params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
-        x = interpolated_state(ca, xa, xb, data[:8])
+        blocks = ca.vertcat(*offset_coefficients(data[0], data[1], offset)) if estimate_time_offset else data[:8]
+        x = interpolated_state(ca, xa, xb, blocks)
         cam = params[24:]
         # The corrected extrinsics (an identity correction when the camera is not estimated).
         C = cayley_rotation(tuple(0.5 * correction[i] for i in range(3)))
@@ -148,14 +171,14 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
                                   tuple(matvec(C, column) for column in R0),
                                   add(matvec(C, triple_from_flat(cam, 25)), triple_from_flat(correction, 3)))
-        pixels, weights = data[8:8 + 2 * K], data[8 + 2 * K:]
+        pixels, weights = data[n_att:n_att + 2 * K], data[n_att + 2 * K:]
         value = ca.vertcat(*keypoint_residual_values(
             ops, chain(x, params[:24]), camera, sensor.landmark_indices,
             [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)], entries(weights, K), entries(cam[28:28 + K], K)))
         name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
         types["keypoint"] = factor(name, data, params,
                                    np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
-                                   ("lengths", "camera"), robust_row_weights(ca, value, robust, params[-1]))
+                                   ("lengths", "camera", "offset"), robust_row_weights(ca, value, robust, params[-1]))
     return types
 
 
@@ -207,18 +230,21 @@ class TracedFactors(NamedTuple):
     estimate_lengths: bool
     compiled: bool
     estimate_camera: bool = False
+    estimate_time_offset: bool = False
 
     @property
     def n_globals(self) -> int:
-        return len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera
+        """Session-wide unknowns ``[lengths (5)?, camera (6)?, time offset (1)?]``."""
+        return len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera + self.estimate_time_offset
 
     @classmethod
     def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
-           estimate_camera: bool = False) -> "TracedFactors":
+           estimate_camera: bool = False, estimate_time_offset: bool = False) -> "TracedFactors":
         """The problem's factor types, as C compiled once per machine (cached, see
         :func:`compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
         (``"jit"`` then raises), else CasADi's virtual machine."""
-        types = factor_types(problem, estimate_lengths, config.robust, config.robust_scale, estimate_camera)
+        types = factor_types(problem, estimate_lengths, config.robust, config.robust_scale, estimate_camera,
+                             estimate_time_offset)
         residual = {k: t.residual for k, t in types.items()}
         jacobian = {k: t.jacobian for k, t in types.items()}
         compiled = False
@@ -235,7 +261,7 @@ class TracedFactors(NamedTuple):
                     residual[k] = ca.external(t.residual.name(), str(library))
                     jacobian[k] = ca.external(t.jacobian.name(), str(library))
                 compiled = True
-        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera)
+        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera, estimate_time_offset)
 
 
 def compiled_library(functions):
