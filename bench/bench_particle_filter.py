@@ -3,8 +3,10 @@
 For N = 500, 5,000 and 50,000 particles on one core, two filters: the paper's bootstrap step
 (predict, robot likelihood, predict, keypoint likelihood, resampling) and the manifold step of
 graphpose's default filter (predict, Gauss-Newton move onto the stylus pose and twist,
-predict, keypoint likelihood, resampling with roughening). Each is timed three ways in the
-same process, so the ratios are not disturbed by how busy the machine is:
+predict, keypoint likelihood, resampling with roughening), and with ``--filters`` also
+``reset``: the default with sensor resetting (``reset_fraction=0.1``, solvers/pf_reset.py: the
+per-frame inverse kinematics and the mixture proposal at each camera frame). Each is timed
+three ways in the same process, so the ratios are not disturbed by how busy the machine is:
 
 - ``numpy``: the numpy residuals (``compiled=False``; the implementation before the compiled path);
 - ``C f64``: the compiled C of the same model (solvers/pf_compiled.py), float64 throughout;
@@ -16,7 +18,8 @@ draws alone, the trig that feeds the compiled functions, the likelihood or manif
 reweighting with the estimate's summary, resampling with roughening), each the fastest of
 --repeats calls.
 
-Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown]
+Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown] [--filters manifold,reset]
+[--sizes 500,5000]
 Targets (issue 4): N = 500 under 1 ms, N = 50,000 under 33 ms per step.
 """
 
@@ -31,11 +34,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from graphpose.observations import keypoint_inputs  # noqa: E402
 from graphpose.problem import problem_for_session  # noqa: E402
 from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
 from solvers.particle_filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
 from solvers.pf_compiled import compiled_model, measurement_vector  # noqa: E402
 
+FILTERS = {
+    "bootstrap": ParticleFilterConfig,
+    "manifold": ParticleFilterConfig.recommended,
+    "reset": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles), reset_fraction=0.1),
+}
 PATHS = {
     "numpy": dict(compiled=False),
     "C f64": dict(compiled=True, precision="float64"),
@@ -118,6 +127,14 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
         "reweight+summary x2": 2 * _fastest(reweight, repeats),
         "resample" + ("+roughen" if config.roughening > 0 else ""): _fastest(resample, repeats),
     }
+    if pf.reset is not None:
+        observed, weight = keypoint_inputs(sensor, camera.pixels[3], camera.confidence[3])
+
+        def reset():
+            pf.x, pf.log_w = x0, np.full(n, -np.log(n))
+            pf._reset(camera.pixels[3], camera.confidence[3], observed, weight)
+
+        parts["reset"] = _fastest(reset, repeats)
     return parts
 
 
@@ -125,16 +142,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--breakdown", action="store_true", help="per-component times of the compiled steps")
+    parser.add_argument("--filters", default="bootstrap,manifold", help=f"of {', '.join(FILTERS)}")
+    parser.add_argument("--sizes", default="500,5000,50000", help="particle counts")
     args = parser.parse_args()
+    sizes = [int(n) for n in args.sizes.split(",")]
     session = simulate_session(1, "c", 0, SimulationSettings(duration=4.0)).session
     paths = dict(PATHS)
     if compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices) is None:
         print("no CasADi or C compiler: numpy only")
         paths = {"numpy": PATHS["numpy"]}
-    filters = {"bootstrap": ParticleFilterConfig, "manifold": ParticleFilterConfig.recommended}
+    filters = {name: FILTERS[name] for name in args.filters.split(",")}
     header = " ".join(f"{f + ' ' + p:>18}" for f in filters for p in paths)
     print(f"ms per fused step (median), ratio = numpy / this path, same process\n{'N':>7} {header}")
-    for n in (500, 5_000, 50_000):
+    for n in sizes:
         repeats = args.repeats if n < 50_000 else max(3, args.repeats // 4)
         cells = []
         for make in filters.values():
@@ -149,7 +169,7 @@ def main() -> None:
         for name, make in filters.items():
             for label in ("C f64", "C f32"):
                 print(f"\n{name} {label}: ms per fused step by component (fastest of {args.repeats})")
-                for n in (500, 5_000, 50_000):
+                for n in sizes:
                     config = dataclasses.replace(make(n_particles=n), **PATHS[label])
                     parts = breakdown(session, config, args.repeats if n < 50_000 else max(3, args.repeats // 4))
                     print(f"{n:>7}  " + "  ".join(f"{k} {v:.2f}" for k, v in parts.items()))

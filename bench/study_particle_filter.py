@@ -58,7 +58,19 @@ VARIANTS = {
     "rough-preserve": lambda: dataclasses.replace(_gordon(), unobserved_kernel="preserve"),
     # float32 noise and trig (solvers/particle_filter.py, precision), against "gordon"
     "gordon-f32": lambda: dataclasses.replace(_gordon(), precision="float32"),
+    # sensor resetting (solvers/pf_reset.py): the recommended filter with a fraction of the
+    # particles drawn around the per-frame inverse kinematics, and its prior probability
+    "reset": lambda: _reset(),
+    "reset-05": lambda: _reset(reset_fraction=0.05),
+    "reset-20": lambda: _reset(reset_fraction=0.2),
+    "reset-eps2": lambda: _reset(reset_probability=1e-2),
+    "reset-eps5": lambda: _reset(reset_probability=1e-5),
+    "no-reset": lambda: dataclasses.replace(ParticleFilterConfig.recommended(), reset_fraction=0.0),
 }
+
+
+def _reset(**options) -> ParticleFilterConfig:
+    return dataclasses.replace(ParticleFilterConfig.recommended(), **({"reset_fraction": 0.1} | options))
 PAPER = {"fused": (5.0, 10.0, 23.0)}
 
 

@@ -69,6 +69,7 @@ from solvers.pf_compiled import (
     measurement_vector,
     robot_parameters,
 )
+from solvers.pf_reset import SensorReset, ik_step
 from solvers.resampling import SCHEMES, Resampling
 
 Proposal = Literal["bootstrap", "manifold"]
@@ -144,6 +145,22 @@ class ParticleFilterConfig:
     With ``preserve`` the fraction ``roughening_unobserved`` is not used. Figures: above."""
     manifold_iterations: int = 1
     """Gauss-Newton steps of the manifold proposal per robot sample."""
+    reset_fraction: float = 0.0
+    """Sensor resetting (:mod:`solvers.pf_reset`, manifold proposal only): at every camera frame
+    with detections, this fraction of the particles is drawn around the best per-frame inverse
+    kinematics of the stylus pose and the keypoints instead of by the motion model, with weights
+    corrected for that mixture proposal. 0 turns it off."""
+    reset_probability: float = 1e-3
+    """The reset's model: the prior probability, per camera frame, that the posture is redrawn
+    from the initial prior (uniform over the limits, on the stylus manifold). The reset
+    particles' weights are about this small unless the keypoints favour them over the cloud."""
+    reset_hypotheses: int = 8
+    """Inverse-kinematics hypotheses tracked from frame to frame (the worst and any duplicate
+    restarted from a uniform draw at each frame, one from the filter's estimate)."""
+    reset_iterations: int = 2
+    """Gauss-Newton steps of each hypothesis per camera frame."""
+    reset_widening: float = 1.5
+    """The reset proposal's deviations are this multiple of the Laplace approximation's."""
     use_validity: bool = False
     """Multiply the weights by the posture validity v_p (Jiang & Liu 2018)."""
     compiled: bool = True
@@ -199,6 +216,16 @@ class ParticleFilterConfig:
             raise ValueError(f"the preserving kernel needs roughening below 1, got {self.roughening}")
         if not 0.0 <= self.roughening_unobserved <= 1.0:
             raise ValueError(f"roughening_unobserved must be in [0, 1], got {self.roughening_unobserved}")
+        if not 0.0 <= self.reset_fraction < 1.0:
+            raise ValueError(f"reset_fraction must be in [0, 1), got {self.reset_fraction}")
+        if self.reset_fraction > 0:
+            if self.proposal != "manifold":
+                raise ValueError("sensor resetting (reset_fraction > 0) needs the manifold proposal")
+            if not 0.0 < self.reset_probability < 1.0:
+                raise ValueError(f"reset_probability must be in (0, 1), got {self.reset_probability}")
+            if self.reset_hypotheses < 2 or self.reset_iterations < 1 or not self.reset_widening > 0:
+                raise ValueError("reset_hypotheses must be at least 2, reset_iterations at least 1 and "
+                                 "reset_widening positive")
 
 
 class FilterState(NamedTuple):
@@ -235,7 +262,8 @@ class ParticleFilter:
         self.log_w = np.full(n, -np.log(n))
         self.t = float(t0)
         self.projected = False
-        self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n)}
+        self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n),
+                      "resets": 0, "reset_takeovers": 0}
         self._last = self._summary(float(n))
         self.roughening_scale = np.ones(STATE_SIZE)
         self.preserved = np.zeros(STATE_SIZE, dtype=bool)
@@ -250,6 +278,14 @@ class ParticleFilter:
             self._body = body_parameters(problem.body)
             self._robot = robot_parameters(problem.stylus) if problem.stylus is not None else None
             self._camera = camera_parameters(problem.keypoints) if problem.keypoints is not None else None
+        self._measurement: StylusMeasurement | None = None
+        """The latest robot sample (the reset's inverse kinematics puts the hand there)."""
+        self.reset = None
+        if config.reset_fraction > 0 and problem.uses_stylus and problem.uses_keypoints:
+            self.reset = SensorReset(rng, config.reset_hypotheses, config.reset_iterations, config.reset_widening,
+                                     config.likelihood_inflation)
+        self._reset_rows: np.ndarray | None = None
+        """The rows drawn by the reset at the latest camera frame (for the diagnostics)."""
 
     @property
     def x(self) -> np.ndarray:
@@ -289,6 +325,7 @@ class ParticleFilter:
         self.predict(t)
         if not self.problem.uses_stylus:
             return self._last
+        self._measurement = measurement
         if self.config.proposal == "manifold":
             squares = self._project(measurement)
         elif self.fast is not None:
@@ -310,6 +347,10 @@ class ParticleFilter:
         self.predict(t)
         if not self.problem.uses_keypoints:
             return self._record()
+        if self.reset is not None and self._measurement is not None:
+            observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+            if np.any(weight):
+                self._reset(pixels, confidence, observed, weight)
         if self.fast is not None:
             sensor = self.problem.keypoints
             pixels, weight = keypoint_inputs(sensor, pixels, confidence)
@@ -328,6 +369,44 @@ class ParticleFilter:
             squares = np.sum(r.value**2, axis=(1, 2))
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
 
+    def inject(self, rows: np.ndarray, states: np.ndarray, log_ratio: np.ndarray) -> None:
+        """The mixture proposal's weights: particles ``rows`` are replaced by ``states`` (n, 20),
+        drawn from a reset proposal ``g`` for a model in which the state is redrawn from ``r``
+        with probability ``reset_probability``; ``log_ratio`` (n,) is ``log r - log g`` of each.
+        Call after :meth:`predict` and before the likelihood (see :mod:`solvers.pf_reset`)."""
+        eps, beta = self.config.reset_probability, len(rows) / self.config.n_particles
+        log_w = self.log_w + (np.log1p(-eps) - np.log1p(-beta))
+        log_w[rows] = self.log_w[rows] + np.log(eps) - np.log(beta) + log_ratio
+        self.log_w = log_w
+        self.x[rows] = states
+        self._reset_rows = rows
+        self.stats["resets"] += 1
+
+    def _reset(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray, weight: np.ndarray) -> None:
+        """Sensor resetting at a camera frame: refine the inverse-kinematics hypotheses, draw
+        ``reset_fraction`` of the particles around the best one, move them onto the stylus
+        manifold and weight them for the mixture proposal (:meth:`inject`)."""
+        measurement = self._measurement
+        if self.fast is not None:
+            m, cam_pixels = measurement_vector(measurement), np.ascontiguousarray(observed.ravel())
+            w = np.ascontiguousarray(weight, dtype=float)
+
+            def step(q, scales):
+                trig = np.concatenate([np.cos(q), np.sin(q)], axis=1)
+                return self.fast.ik_step(q, trig, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
+        else:
+            def step(q, scales):
+                return ik_step(self.problem, q, measurement, pixels, confidence, scales)
+        centre, J_pose, J_k = self.reset.refine(self._last.q, step)
+        n = self.config.n_particles
+        count = max(1, int(round(self.config.reset_fraction * n)))
+        rows = np.sort(self.rng.choice(n, count, replace=False))
+        q, log_ratio = self.reset.draw(centre, J_pose, J_k, count)
+        states = np.concatenate([q, self.x[rows, N_JOINTS:]], axis=1)
+        states, left = self._manifold_steps(np.asfortranarray(states), measurement, 1)
+        # the residual the manifold step leaves is weighted as at a robot sample
+        self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
+
     def _note_detections(self, weight: np.ndarray) -> None:
         """Which joints the frame's detections, weights (K,), inform: sets :attr:`roughening_scale`."""
         preserve = self.config.unobserved_kernel == "preserve"
@@ -342,9 +421,10 @@ class ParticleFilter:
         else:
             self.roughening_scale = np.where(informed, 1.0, self.config.roughening_unobserved)
 
-    def _trig(self) -> np.ndarray:
-        """(N, 20): cosines then sines of the particles' joint angles (the compiled functions' input)."""
-        q = self.x[:, :N_JOINTS]
+    def _trig(self, x: np.ndarray | None = None) -> np.ndarray:
+        """(N, 20): cosines then sines of the particles' (or ``x``'s) joint angles (the compiled
+        functions' input)."""
+        q = (self.x if x is None else x)[:, :N_JOINTS]
         trig = np.empty((len(q), 2 * N_JOINTS), order="F")
         if self.config.precision == "float32":
             q = q.astype(np.float32)
@@ -357,12 +437,19 @@ class ParticleFilter:
         (in qdot); returns the sum of squares of the whitened residual left, to first order."""
         iterations = self.config.manifold_iterations if self.projected else _FIRST_PROJECTION_ITERATIONS
         self.projected = True
+        self.x, squares = self._manifold_steps(self.x, measurement, iterations)
+        return squares
+
+    def _manifold_steps(self, x: np.ndarray, measurement: StylusMeasurement,
+                        iterations: int) -> tuple[np.ndarray, np.ndarray]:
+        """``iterations`` Gauss-Newton steps of the manifold proposal on states ``x`` (n, 20):
+        the moved states and the sum of squares of the residual left, to first order."""
         if self.fast is not None:
             m = measurement_vector(measurement)
             for _ in range(iterations):
-                self.x, squares = self.fast.project(self._trig(), self.x, self._body, self._robot, m)
-            return squares
-        q, qdot = self.x[:, :N_JOINTS], self.x[:, N_JOINTS:]
+                x, squares = self.fast.project(self._trig(x), x, self._body, self._robot, m)
+            return x, squares
+        q, qdot = x[:, :N_JOINTS], x[:, N_JOINTS:]
         for _ in range(iterations):
             kin = forward_kinematics(self.problem.body, q, jacobians=True)
             r = stylus_residual(self.problem.stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
@@ -371,8 +458,7 @@ class ParticleFilter:
             left = r.value + np.einsum("nij,nj->ni", r.d_q[:, :6], q_new - q) @ _POSE_ROWS \
                 + np.einsum("nij,nj->ni", r.d_qdot, dqdot)
             q, qdot = q_new, qdot + dqdot
-        self.x = np.concatenate([q, qdot], axis=1)
-        return np.sum(left * left, axis=1)
+        return np.asfortranarray(np.concatenate([q, qdot], axis=1)), np.sum(left * left, axis=1)
 
     def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
         log_w = self.log_w + log_likelihood
@@ -381,6 +467,7 @@ class ParticleFilter:
         if self.validity is not None:
             log_w = log_w + self.validity.log_validity(q)
         finite = np.isfinite(log_w)
+        rows, self._reset_rows = self._reset_rows, None
         if not np.any(finite):
             self._recover()
             return self._record()
@@ -388,6 +475,8 @@ class ParticleFilter:
         log_w -= np.log(np.sum(np.exp(log_w)))
         self.log_w = log_w
         w = np.exp(log_w)
+        if rows is not None and np.sum(w[rows]) > 0.5:
+            self.stats["reset_takeovers"] += 1     # the reset's particles carry most of the weight
         ess = float(1.0 / np.sum(w * w))
         self.stats["updates"] += 1
         self.stats["ess_sum"] += ess
@@ -449,7 +538,8 @@ class ParticleFilter:
         updates = max(1, self.stats["updates"])
         return {"updates": self.stats["updates"], "resamplings": self.stats["resamplings"],
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
-                "ess_min": self.stats["ess_min"]}
+                "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
+                "reset_takeovers": self.stats["reset_takeovers"]}
 
 
 def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:

@@ -7,7 +7,7 @@ as :mod:`graphpose.symbolic` does; the only differences are what is an input: th
 and sines of the joint angles (numpy computes them for the whole batch, vectorised) and
 every model constant (segment lengths, chair and stylus transforms, camera, robot base,
 deviations), so that one compiled library serves every subject and session. CasADi
-generates C for three per-particle functions:
+generates C for four per-particle functions:
 
 - ``stylus``: the sum of squares of the whitened stylus residual (the bootstrap robot update);
 - ``keypoints``: the sum of squares of the whitened keypoint residuals (the camera update);
@@ -15,7 +15,9 @@ generates C for three per-particle functions:
   (:meth:`solvers.particle_filter.ParticleFilter._project`): the minimum-norm damped pose
   correction in q, clipped to the joint limits, the twist correction in qdot, and the sum of
   squares of the residual left to first order. Its Jacobians come from CasADi's automatic
-  differentiation of the same residual (``d/dq = -sin d/dcos + cos d/dsin``).
+  differentiation of the same residual (``d/dq = -sin d/dcos + cos d/dsin``);
+- ``ik``: one damped Gauss-Newton step of the reset's inverse kinematics (stylus pose and
+  keypoints together, :func:`solvers.pf_reset.ik_step`), with the Jacobians it used.
 
 A C loop over the particles (appended to the generated code) calls each one, gathering each
 particle's entries from arrays of any memory layout (the filter keeps its particles with each
@@ -97,7 +99,7 @@ def measurement_vector(measurement) -> np.ndarray:
 
 
 def _functions(landmark_indices: tuple[int, ...]):
-    """The three CasADi functions, traced from the shared scalar definitions."""
+    """The CasADi functions, traced from the shared scalar definitions."""
     import casadi as ca
 
     from graphpose.camera import CameraParameters
@@ -139,7 +141,21 @@ def _functions(landmark_indices: tuple[int, ...]):
     left = r + ca.vertcat(J_pose @ (q_new - q), J_twist @ dqdot)
     project = ca.Function("gp_pf_project", [q, c, s, qdot, body, robot, meas],
                           [ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)])
-    return stylus, keypoints, project
+
+    # One damped Gauss-Newton step of the reset's inverse kinematics (the numpy path's
+    # solvers.pf_reset.ik_step): the stylus pose rows times ``scales[0]``, the keypoint rows
+    # divided by ``scales[1]`` (the filter's likelihood inflation), damping ``scales[2]``.
+    scales = ca.SX.sym("scales", 3)
+    J_k_cs = ca.jacobian(k, ca.vertcat(c, s))
+    J_k = J_k_cs[:, :N_JOINTS] @ ca.diag(-s) + J_k_cs[:, N_JOINTS:] @ ca.diag(c)
+    J_ik = ca.vertcat(scales[0] * J_pose, J_k / scales[1])
+    r_ik = ca.vertcat(scales[0] * pose, k / scales[1])
+    ik_step = _solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
+    q_ik = ca.fmin(ca.fmax(q - ik_step, ca.DM(LOWER)), ca.DM(UPPER))
+    ik = ca.Function("gp_pf_ik", [q, c, s, body, robot, meas, cam, pixels, weights, scales],
+                     [ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
+                      ca.densify(ca.reshape(J_k.T, -1, 1))])
+    return stylus, keypoints, project, ik
 
 
 def _min_norm(J, r):
@@ -152,6 +168,20 @@ def _min_norm(J, r):
     for i in range(m):
         for j in range(i + 1):
             A[i][j] = ca.dot(rows[i], rows[j]) + (DAMPING if i == j else 0.0)
+    return J.T @ _cholesky_solve(A, r)
+
+
+def _solve_spd(A, b):
+    """``A^-1 b`` on SX for a symmetric positive definite ``A`` (its lower triangle is read)."""
+    m = A.shape[0]
+    return _cholesky_solve([[A[i, j] for j in range(i + 1)] for i in range(m)], b)
+
+
+def _cholesky_solve(A, r):
+    """``A^-1 r`` by Cholesky; ``A`` given as its lower triangle (a list of rows of SX entries)."""
+    import casadi as ca
+
+    m = len(A)
     L = [[None] * m for _ in range(m)]       # A = L L^T
     for i in range(m):
         for j in range(i + 1):
@@ -163,7 +193,7 @@ def _min_norm(J, r):
     z = [None] * m
     for i in reversed(range(m)):
         z[i] = (y[i] - sum((L[k][i] * z[k] for k in range(i + 1, m)), ca.SX(0))) / L[i][i]
-    return J.T @ ca.vertcat(*z)
+    return ca.vertcat(*z)
 
 
 _LOOP = """
@@ -245,7 +275,7 @@ def compile_cached(code: str, compiler: str) -> Path:
 
 
 class CompiledModel:
-    """The three compiled per-particle functions, looped over a batch in C."""
+    """The compiled per-particle functions, looped over a batch in C."""
 
     def __init__(self, library: Path, functions):
         self._lib = ctypes.CDLL(str(library))
@@ -304,6 +334,21 @@ class CompiledModel:
                                         (body, None), (robot, None), (measurement, None)],
                    [(x_new, 0), (x_new, N_JOINTS), (left, 0)])
         return x_new, left[:, 0]
+
+    def ik_step(self, q: np.ndarray, trig: np.ndarray, body, robot, measurement, camera, pixels, weights,
+                scales) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One Gauss-Newton step of the reset's inverse kinematics for M postures ``q`` (M, 10):
+        the new postures (M, 10), the cost at ``q`` (M,), the whitened stylus pose Jacobian
+        (M, 6, 10) and the keypoint Jacobian (M, 2K, 10) at ``q`` (see
+        :func:`solvers.pf_reset.ik_step`, the numpy path)."""
+        n, K2 = len(q), len(pixels)
+        q_new, cost = np.empty((n, N_JOINTS)), np.empty((n, 1))
+        J_pose, J_k = np.empty((n, 6 * N_JOINTS)), np.empty((n, K2 * N_JOINTS))
+        self._call("gp_pf_ik", n, [(q, 0), (trig, 0), (trig, N_JOINTS), (body, None), (robot, None),
+                                   (measurement, None), (camera, None), (pixels, None), (weights, None),
+                                   (np.ascontiguousarray(scales, dtype=float), None)],
+                   [(q_new, 0), (cost, 0), (J_pose, 0), (J_k, 0)])
+        return q_new, cost[:, 0], J_pose.reshape(n, 6, N_JOINTS), J_k.reshape(n, K2, N_JOINTS)
 
 
 def compiler() -> str | None:

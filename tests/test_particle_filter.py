@@ -306,3 +306,152 @@ def test_the_preserving_kernel_keeps_the_hidden_joints_mean_and_spread(session):
         spreads[kernel] = pf.x[:, shoulder].std(axis=0) / sd[shoulder]
     np.testing.assert_allclose(spreads["preserve"], 1.0, atol=0.03)
     assert np.all(spreads["scaled"] > 1.2)
+
+
+# Sensor resetting (solvers/pf_reset.py).
+
+
+def _log_normal(x, mean, cov):
+    d = x - mean
+    _, logdet = np.linalg.slogdet(cov)
+    return -0.5 * (logdet + len(mean) * np.log(2 * np.pi) + np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d))
+
+
+def test_the_mixture_weights_give_the_exact_posterior_of_a_model_with_resets(session):
+    """inject(): a linear-Gaussian model whose state is, with probability eps, redrawn from
+    r = N(mu_r, P_r); a fraction beta of the particles drawn from another Gaussian g. The
+    weighted particles must give the exact posterior: a two-component Gaussian mixture (two
+    Kalman updates, mixed by their evidence), in the reset's posterior probability and the mean."""
+    rng = np.random.default_rng(11)
+    motion = MotionModel(acceleration_psd=np.full(N_JOINTS, 0.02))
+    problem = problem_for_session(session, "fused", motion=motion)
+    n, eps, beta, dt = 40_000, 0.05, 0.3, 0.05
+    pf = ParticleFilter(problem, ParticleFilterConfig(n_particles=n, ess_threshold=1e-3, reset_probability=eps),
+                        rng, 0.0)
+    centre = 0.5 * (LOWER + UPPER)
+    m0 = np.concatenate([centre, np.zeros(N_JOINTS)])
+    P0 = np.diag(np.concatenate([np.full(N_JOINTS, np.deg2rad(3.0) ** 2), np.full(N_JOINTS, 0.05**2)]))
+    mu_r = m0 + np.concatenate([np.full(N_JOINTS, np.deg2rad(6.0)), np.zeros(N_JOINTS)])
+    P_r = np.diag(np.concatenate([np.full(N_JOINTS, np.deg2rad(4.0) ** 2), np.full(N_JOINTS, 0.05**2)]))
+    widen = np.concatenate([np.full(N_JOINTS, 1.15), np.ones(N_JOINTS)])
+    mu_g, P_g = mu_r + np.deg2rad(0.5), P_r * np.outer(widen, widen)    # the proposal: off-centre, wider
+    pf.x = rng.multivariate_normal(m0, P0, size=n)
+    pf.predict(dt)
+    rows = np.sort(rng.choice(n, int(beta * n), replace=False))
+    drawn = rng.multivariate_normal(mu_g, P_g, size=len(rows))
+    pf.inject(rows, drawn, _log_normal(drawn, mu_r, P_r) - _log_normal(drawn, mu_g, P_g))
+    H = np.hstack([np.eye(N_JOINTS), np.zeros((N_JOINTS, N_JOINTS))])
+    sigma = np.deg2rad(10.0)
+    R = np.eye(N_JOINTS) * sigma**2
+    z = H @ (0.5 * (m0 + mu_r)) + rng.normal(0.0, sigma, N_JOINTS)
+    pf.update_likelihood(dt, lambda x: -0.5 * np.sum(((x @ H.T) - z) ** 2, axis=1) / sigma**2)
+
+    F, Q = motion.transition(dt), motion.covariance(dt)
+    components = []
+    for prior, mean, cov in ((1 - eps, F @ m0, F @ P0 @ F.T + Q), (eps, mu_r, P_r)):
+        S = H @ cov @ H.T + R
+        K = cov @ H.T @ np.linalg.inv(S)
+        evidence = np.exp(_log_normal((z - H @ mean)[None], np.zeros(N_JOINTS), S)[0])
+        components.append((prior * evidence, mean + K @ (z - H @ mean)))
+    p_reset = components[1][0] / (components[0][0] + components[1][0])
+    exact_mean = (1 - p_reset) * components[0][1] + p_reset * components[1][1]
+    assert 0.1 < p_reset < 0.9              # both components matter: the test can tell
+    w = np.exp(pf.log_w)
+    ess = 1.0 / np.sum(w * w)
+    assert ess > 1_000
+    assert abs(np.sum(w[rows]) - p_reset) < 4.0 * np.sqrt(p_reset * (1 - p_reset) / ess)
+    sd = np.sqrt(np.diag(H @ np.diag(np.diag(P_r)) @ H.T))
+    np.testing.assert_array_less(np.abs(H @ (w @ pf.x) - H @ exact_mean), 5.0 * sd / np.sqrt(ess))
+
+
+def _filter_with_a_wrong_cloud(session, config, frame, seed=1, steps=7):
+    """Filter the session, replacing the cloud at camera frame ``frame`` by one concentrated on
+    another posture that holds the stylus (a walk along the stylus manifold: shoulder rotation
+    in ``steps`` steps of 10 deg, each put back on the measured pose); returns the deviation per camera frame (deg, mean over joints) and the filter."""
+    problem = problem_for_session(session, "fused")
+    times, kinds, index = session.observations()
+    pf = ParticleFilter(problem, config, np.random.default_rng(seed), float(times[0]))
+    q = np.zeros((len(session.keypoints), N_JOINTS))
+    measurement = None
+    for t, kind, i in zip(times, kinds, index):
+        if kind == 0:
+            measurement = session.robot.measurement(i)
+            pf.update_robot(float(t), measurement)
+            continue
+        if i == frame:
+            # walk along the stylus manifold: shoulder rotation in steps, each put back on the pose
+            x = np.asfortranarray(np.concatenate([pf.state.q, pf.state.qdot])[None])
+            for _ in range(steps):
+                x[:, 5] = np.clip(x[:, 5] + np.deg2rad(10.0), LOWER[5], UPPER[5])
+                x, _ = pf._manifold_steps(x, measurement, 4)
+            x = np.tile(x, (len(pf.x), 1))
+            x[:, :N_JOINTS] += np.random.default_rng(0).normal(0.0, np.deg2rad(0.2), (len(x), N_JOINTS))
+            pf.x, _ = pf._manifold_steps(np.asfortranarray(x), measurement, 4)
+            pf.log_w = np.full(len(x), -np.log(len(x)))
+        q[i] = pf.update_camera(float(t), session.keypoints.pixels[i], session.keypoints.confidence[i]).q
+    deviation = joint_deviation_deg(session.keypoints.t, q, session.reference.t, session.reference.q)
+    return deviation.mean(axis=1), pf
+
+
+def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session):
+    """After the cloud is moved onto a wrong arm posture that still holds the stylus, the reset
+    brings the estimate back within 10 camera frames; without it the filter stays lost."""
+    frame, k = 60, 10
+    base = ParticleFilterConfig.recommended(n_particles=300)
+    lost, _ = _filter_with_a_wrong_cloud(session, base, frame)
+    reset, pf = _filter_with_a_wrong_cloud(session, dataclasses.replace(base, reset_fraction=0.1), frame)
+    before = np.median(reset[frame // 2:frame])
+    assert lost[frame] > 10.0                                  # the wrong cloud is wrong
+    assert np.median(reset[frame + k:]) < max(1.5 * before, before + 2.0)
+    assert np.median(lost[frame + k:]) > 2.0 * np.median(reset[frame + k:])
+    d = pf.diagnostics()
+    assert d["resets"] > 0 and d["reset_takeovers"] >= 1 and d["collapses"] == 0
+
+
+def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
+    problem = problem_for_session(session, "fused")
+    config = ParticleFilterConfig.recommended(n_particles=100)
+    assert config.reset_fraction == 0.0 and ParticleFilterConfig.paper().reset_fraction == 0.0
+    assert ParticleFilter(problem, config, np.random.default_rng(0), 0.0).reset is None
+    with_reset = dataclasses.replace(config, reset_fraction=0.1)
+    a, b = (run_particle_filter(session, problem, with_reset, 3) for _ in range(2))
+    np.testing.assert_array_equal(a.q, b.q)
+    assert np.all(np.isfinite(a.q)) and np.all(np.isfinite(a.q_std)) and a.diagnostics["resets"] > 0
+    # the numpy path (no compiler) resets too, and as accurately
+    c = run_particle_filter(session, problem, dataclasses.replace(with_reset, compiled=False), 3)
+    assert c.diagnostics["resets"] == a.diagnostics["resets"] and np.all(np.isfinite(c.q))
+    deviation = [summarise(joint_deviation_deg(e.t, e.q, session.reference.t, session.reference.q)[len(e.t) // 4:]).median
+                 for e in (a, c)]
+    assert deviation[1] < 1.5 * deviation[0] + 1.0
+    # camera or robot alone: nothing to reset from
+    assert ParticleFilter(problem_for_session(session, "camera"), with_reset, np.random.default_rng(0), 0.0).reset is None
+    for bad in (dict(reset_fraction=1.0), dict(reset_fraction=0.1, proposal="bootstrap"),
+                dict(reset_fraction=0.1, reset_probability=0.0), dict(reset_fraction=0.1, reset_hypotheses=1)):
+        with pytest.raises(ValueError, match="reset"):
+            dataclasses.replace(config, **bad)
+
+
+def test_the_compiled_ik_step_matches_numpy(session):
+    from solvers.pf_reset import IK_DAMPING, IK_STYLUS_WEIGHT, ik_step
+
+    problem = problem_for_session(session, "fused")
+    model = compiled_model(problem.keypoints.landmark_indices)
+    pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=20), np.random.default_rng(0), 0.0)
+    if model is None:
+        assert pf.fast is None
+        return
+    q = np.random.default_rng(5).uniform(LOWER, UPPER, (16, N_JOINTS))
+    measurement = session.robot.measurement(10)
+    pixels, confidence = session.keypoints.pixels[5].copy(), session.keypoints.confidence[5].copy()
+    confidence[2] = 0.0                                   # one keypoint not detected
+    scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
+    expected = ik_step(problem, q, measurement, pixels, confidence, scales)
+    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    trig = np.concatenate([np.cos(q), np.sin(q)], axis=1)
+    got = model.ik_step(q, trig, pf._body, pf._robot, measurement_vector(measurement), pf._camera,
+                        np.ascontiguousarray(observed.ravel()), weight, scales)
+    for a, b in zip(got, expected):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)     # a damped solve from random starts: round-off
+    # the step lowers the cost it measures (damped Gauss-Newton from these starts)
+    after = ik_step(problem, expected[0], measurement, pixels, confidence, scales)[1]
+    assert np.median(after / expected[1]) < 0.9

@@ -1,0 +1,148 @@
+"""Sensor resetting for the particle filter: a mixture proposal around per-frame inverse kinematics.
+
+Why: under occlusion the manifold filter's cloud can settle, while the elbow is hidden, on a
+wrong trunk-rotation / arm-swivel combination (another branch of the arm's redundancy that
+puts the hand on the stylus). Resampling then collapses it there (spreads of ~0.3 deg), and
+when the elbow reappears 100 px from where the cloud predicts it, no particle lies near the
+truth: the motion model and Gordon's roughening (proportional to the cloud's own range) cannot
+move a collapsed cloud across 50-100 deg of the null space. The keypoints carry the
+information; the particles do not (sample impoverishment).
+
+The remedy, in the filter's model and its weights:
+
+- **Model.** At each camera frame, with a small prior probability ``epsilon``
+  (``ParticleFilterConfig.reset_probability``) the posture is redrawn from the filter's initial
+  prior, the uniform distribution over the joint limits, restricted to the postures that put
+  the hand on the measured stylus pose. Locally that set is the plane ``q* + B z`` through a
+  posture ``q*`` on the stylus manifold, ``B`` (10, 4) an orthonormal basis of the null space of
+  the stylus pose Jacobian; the uniform prior, moment-matched by a Gaussian (mean the centre of
+  the limits, variance ``range^2 / 12`` per joint), is conditioned on that plane: a Gaussian
+  ``r(z)`` in the plane's coordinates. The joint rates are the ancestor's (the twist
+  projection at the next robot sample corrects them).
+- **Proposal.** A fraction ``beta`` (``reset_fraction``) of the particles, chosen at random,
+  is drawn instead from ``g(z) = N(0, c^2 Lambda^-1)`` around the best of M inverse-kinematics
+  hypotheses ``q*``: postures that minimise the stylus pose residual and the (inflated)
+  keypoint residual of the frame, tracked from frame to frame by damped Gauss-Newton
+  (:func:`ik_step`, compiled in :mod:`solvers.pf_compiled`), the worst and any duplicate
+  restarted from a uniform draw each frame, one always restarted from the filter's estimate.
+  ``Lambda = B^T J_k^T J_k B / k^2 + r``'s precision is the Laplace precision of the frame's
+  keypoint likelihood (inflation ``k``) times ``r`` in the plane; ``c`` widens it
+  (``reset_widening``).
+- **Weights.** Each particle carries which component drew it (an auxiliary variable), so the
+  importance weight is exact on the extended space and costs O(N): a drawn-from-``g`` particle
+  gets ``w_prev * epsilon r(z) / (beta g(z))``, every other ``w_prev * (1 - epsilon) / (1 -
+  beta)``, then all get the likelihood. When the cloud explains the keypoints the reset
+  particles' weights are ~``epsilon`` small and the filter is unchanged; when the cloud is on a
+  wrong branch (a likelihood ratio of exp(100) and more), they take over at once.
+  tests/test_particle_filter.py checks these weights against the exact posterior of a
+  linear-Gaussian model with such a jump component.
+
+Approximations (as for the manifold proposal itself): the plane is the tangent of the stylus
+manifold at ``q*`` and each reset particle is moved onto the manifold by one Gauss-Newton step
+after it is drawn (``r`` and ``g`` are evaluated before that step); the uniform prior is
+replaced by its moment-matched Gaussian.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform
+from graphpose.kinematics import forward_kinematics
+from graphpose.observations import StylusMeasurement, keypoint_residual, stylus_residual
+from graphpose.problem import Problem
+
+IK_STYLUS_WEIGHT = 10.0
+"""The stylus pose rows of the inverse kinematics are multiplied by this: the hand's pose is
+near-exact, the keypoints are not, so the solution lies (to ~1/10 of a deviation) on the stylus
+manifold and the keypoints choose the posture along it."""
+IK_DAMPING = 1e-2
+"""Levenberg damping of the inverse kinematics' Gauss-Newton step (whitened units)."""
+DUPLICATE_DEG = 2.0
+"""Hypotheses closer than this (every joint) to a better one are restarted: they add nothing."""
+_NULL_SIZE = N_JOINTS - 6
+_PRIOR_MEAN = 0.5 * (LOWER + UPPER)
+_PRIOR_PRECISION = 12.0 / (UPPER - LOWER) ** 2
+"""The uniform prior over the joint limits, moment-matched: mean and 1 / variance per joint."""
+
+
+def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pixels: np.ndarray,
+            confidence: np.ndarray, scales: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One damped Gauss-Newton step of the reset's inverse kinematics for postures ``q`` (M, 10).
+
+    The residual: the whitened stylus pose (6 rows) times ``scales[0]`` and the whitened
+    keypoint residuals (2K rows) divided by ``scales[1]``; damping ``scales[2]``. Returns the new
+    postures (clipped to the limits), the sum of squares at ``q`` (M,), and at ``q`` the whitened
+    stylus pose Jacobian (M, 6, 10) and keypoint Jacobian (M, 2K, 10), neither scaled. The
+    compiled :meth:`solvers.pf_compiled.CompiledModel.ik_step` computes the same.
+    """
+    kin = forward_kinematics(problem.body, q, jacobians=True)
+    rs = stylus_residual(problem.stylus, kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
+    M = len(q)
+    J_pose, J_k = rs.d_q[:, :6], rk.d_q.reshape(M, -1, N_JOINTS)
+    J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)
+    r = np.concatenate([scales[0] * rs.value[:, :6], rk.value.reshape(M, -1) / scales[1]], axis=1)
+    A = np.swapaxes(J, 1, 2) @ J + scales[2] * np.eye(N_JOINTS)
+    step = np.linalg.solve(A, np.einsum("mij,mi->mj", J, r)[..., None])[..., 0]
+    return np.clip(q - step, LOWER, UPPER), np.sum(r * r, axis=1), J_pose, J_k
+
+
+class SensorReset:
+    """The reset proposal of one filter: its inverse-kinematics hypotheses and the draws."""
+
+    def __init__(self, rng: np.random.Generator, hypotheses: int, iterations: int, widening: float,
+                 inflation: float):
+        self.rng, self.iterations, self.widening = rng, iterations, widening
+        self.scales = np.array([IK_STYLUS_WEIGHT, inflation, IK_DAMPING])
+        self.q = sample_uniform(rng, hypotheses)
+        """(M, 10) the hypotheses, refined at every camera frame."""
+        self.cost = np.full(hypotheses, np.inf)
+        self.best: np.ndarray | None = None
+        """The best hypothesis of the latest frame."""
+
+    def refine(self, anchor: np.ndarray, step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gauss-Newton on every hypothesis (the first restarted from ``anchor``, the filter's
+        estimate); returns the best posture, its stylus pose and keypoint Jacobians.
+        ``step(q, scales)`` is this frame's :func:`ik_step` (numpy or compiled)."""
+        self.q[0] = anchor
+        q = self.q
+        for _ in range(self.iterations):
+            q = step(q, self.scales)[0]
+        _, cost, J_pose, J_k = step(q, self.scales)
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        order = np.argsort(cost, kind="stable")
+        self.q, self.cost = q[order], cost[order]
+        best = 0
+        self.best = self.q[best].copy()
+        J_pose, J_k = J_pose[order[best]], J_k[order[best]]
+        # restart the duplicates of better hypotheses and the worst one (exploration)
+        close = np.all(np.abs(self.q[:, None, :] - self.q[None, :, :]) < np.deg2rad(DUPLICATE_DEG), axis=2)
+        restart = np.any(np.tril(close, -1), axis=1)
+        restart[-1] = True
+        restart[0] = False
+        if np.any(restart):
+            self.q[restart] = sample_uniform(self.rng, int(restart.sum()))
+            self.cost[restart] = np.inf
+        return self.best, J_pose, J_k
+
+    def draw(self, centre: np.ndarray, J_pose: np.ndarray, J_k: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` postures (n, 10) from ``g`` around ``centre`` in the null space of ``J_pose``,
+        and their ``log r(z) - log g(z)`` (n,)."""
+        B = np.linalg.svd(J_pose)[2][6:].T                       # (10, 4) orthonormal null-space basis
+        prior = (B.T * _PRIOR_PRECISION) @ B                       # r's precision in the plane
+        prior_mean = np.linalg.solve(prior, B.T @ (_PRIOR_PRECISION * (_PRIOR_MEAN - centre)))
+        JB = J_k @ B / self.scales[1]
+        precision = (JB.T @ JB + prior) / self.widening**2        # g's
+        L = np.linalg.cholesky(precision)
+        z = np.linalg.solve(L.T, self.rng.standard_normal((_NULL_SIZE, n))).T   # z ~ N(0, precision^-1)
+        log_g = _log_gaussian(z, np.zeros(_NULL_SIZE), precision)
+        log_r = _log_gaussian(z, prior_mean, prior)
+        return np.clip(centre + z @ B.T, LOWER, UPPER), log_r - log_g
+
+
+def _log_gaussian(z: np.ndarray, mean: np.ndarray, precision: np.ndarray) -> np.ndarray:
+    """log N(z; mean, precision^-1) for rows z (n, d)."""
+    d = z - mean
+    _, logdet = np.linalg.slogdet(precision)
+    return 0.5 * (logdet - len(mean) * np.log(2 * np.pi)) - 0.5 * np.einsum("ni,ij,nj->n", d, precision, d)
