@@ -115,6 +115,27 @@ def branch_weight(ops: Ops, q6: Scalar) -> Scalar:
     return u * u * (3.0 - 2.0 * u)
 
 
+def _arm_feature_jacobian(q4, q5, q6, q7, sign) -> np.ndarray:
+    """(n, 6, 4) derivatives of :func:`arm_feature_values` with respect to (q4, q5, q6, q7)."""
+    t = 2.0 * np.pi / 3.0 - q6
+    J = np.zeros(np.shape(q4) + (6, 4))
+    J[..., 0, 0] = -sign * np.sin(q4)
+    J[..., 1, 0] = -sign * np.cos(q4)
+    J[..., 2, 1] = -sign * np.sin(q5)
+    J[..., 3, 1] = -np.cos(q5)
+    J[..., 4, 2] = sign * np.sin(t)
+    J[..., 5, 3] = -np.sin(q7)
+    return J
+
+
+def _branch_weight_derivative(q6: np.ndarray) -> np.ndarray:
+    """d :func:`branch_weight` / d q6 (0 outside the seam, where the weight is clipped)."""
+    t = 2.0 * np.pi / 3.0 - q6
+    u = 0.5 + np.sin(t) / (2.0 * np.sin(SEAM_BLEND))
+    inside = (u > 0.0) & (u < 1.0)
+    return np.where(inside, 6.0 * u * (1.0 - u) * -np.cos(t) / (2.0 * np.sin(SEAM_BLEND)), 0.0)
+
+
 def _wrap(angle: np.ndarray) -> np.ndarray:
     """Angles in [-pi, pi)."""
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
@@ -208,6 +229,21 @@ def _network(h, layers: Sequence[tuple], tanh: Callable):
         h = tanh(h @ W + b)
     W, b = layers[-1]
     return h @ W + b
+
+
+def _network_with_gradient(h: np.ndarray, layers: Sequence[tuple]) -> tuple[np.ndarray, np.ndarray]:
+    """The logit (n,) of :func:`_network` on rows ``h`` (n, n_in) and its gradient (n, n_in)
+    by back-propagation through the tanh layers."""
+    slopes = []
+    for W, b in layers[:-1]:
+        h = np.tanh(h @ W + b)
+        slopes.append(1.0 - h * h)
+    W, b = layers[-1]
+    z = (h @ W + b)[:, 0]
+    g = W[:, 0]
+    for (W, _), slope in zip(reversed(layers[:-1]), reversed(slopes)):
+        g = (g * slope) @ W.T
+    return z, g
 
 
 def _casadi():
@@ -349,6 +385,41 @@ class PostureValidity:
         """``log v_p`` (...,) without rounding to -inf (``-log1p(exp(-logit))``), for a soft
         prior ``-log v_p``, which is at most :attr:`logit_bound`."""
         return -np.log1p(np.exp(-self.logit(q)))
+
+    def log_validity_and_gradient(self, q: object) -> tuple[np.ndarray, np.ndarray]:
+        """``log v_p`` (...,) of postures ``q`` (..., 10), rad, and its exact gradient (..., 10)
+        with respect to ``q`` (back-propagation through the network and the feature map, the
+        seam blend included; zero outside the shoulder and elbow): for the smoothers' soft
+        prior ``-log v_p``."""
+        q = check_posture(q)
+        flat = q.reshape(-1, len(JOINTS))
+        q4, q5, q6, q7 = (flat[:, j] for j in (3, 4, 5, ELBOW))
+        w = branch_weight(NUMPY, q6)
+        sign = np.where(w >= 0.5, 1.0, -1.0)
+        z, dz = self._logit_and_gradient(q4, q5, q6, q7, sign)
+        seam = (w > 0.0) & (w < 1.0)
+        if np.any(seam):  # z = w z(+1) + (1 - w) z(-1) there, as in :meth:`logit`
+            z_o, dz_o = self._logit_and_gradient(q4[seam], q5[seam], q6[seam], q7[seam], -sign[seam])
+            own = w[seam] >= 0.5
+            z_p, z_m = np.where(own, z[seam], z_o), np.where(own, z_o, z[seam])
+            dz_p, dz_m = np.where(own[:, None], dz[seam], dz_o), np.where(own[:, None], dz_o, dz[seam])
+            ws = w[seam][:, None]
+            dz[seam] = ws * dz_p + (1.0 - ws) * dz_m
+            dz[seam, 2] += _branch_weight_derivative(q6[seam]) * (z_p - z_m)
+            z[seam] = w[seam] * z_p + (1.0 - w[seam]) * z_m
+        gradient = np.zeros_like(flat)
+        gradient[:, [3, 4, 5, ELBOW]] = dz / (1.0 + np.exp(z))[:, None]  # d log v / dz = sigmoid(-z)
+        return -np.log1p(np.exp(-z)).reshape(q.shape[:-1]), gradient.reshape(q.shape)
+
+    def _logit_and_gradient(self, q4, q5, q6, q7, sign) -> tuple[np.ndarray, np.ndarray]:
+        """The logit (n,) in representation ``sign`` and its derivatives (n, 4) on (q4, q5, q6, q7)."""
+        x = np.stack(arm_feature_values(NUMPY, q4, q5, q6, q7, sign), axis=-1).astype(self.dtype)
+        layers = list(zip(self.weights, self.biases))
+        z, g = np.empty(len(x)), np.empty(x.shape)
+        block = max(256, _BLOCK_BYTES // (self.weights[0].shape[1] * x.itemsize))
+        for start in range(0, len(x), block):  # blocks of rows, not a loop over postures
+            z[start:start + block], g[start:start + block] = _network_with_gradient(x[start:start + block], layers)
+        return z, np.einsum("nf,nfj->nj", g, _arm_feature_jacobian(q4, q5, q6, q7, sign))
 
     def of_dart_angles(self, angles: object) -> np.ndarray:
         """The network's output for DART left-arm angles (qz, qx, qy, qe) (..., 4), rad, as DART

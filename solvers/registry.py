@@ -22,7 +22,8 @@ class BackendOptions:
     particles: int = 500
     """Particle-filter population."""
     validity: bool = False
-    """Use the posture validity v_p."""
+    """Use the posture validity v_p: the particle filters weigh particles by it, the smoother and
+    the fixed-lag smoother add ``-log v_p`` on every knot (the nlp backend refuses it)."""
     keypoint_std_px: float = 10.0
     """Keypoint deviation the smoothers assume, px (OpenPose-level, as the simulator's data;
     the paper's 0.17 px is far below real detections). The particle filters keep the problem's."""
@@ -32,15 +33,22 @@ class BackendOptions:
     """NLP: estimate the five segment lengths jointly with the posture."""
     estimate_camera: bool = False
     """NLP: estimate a correction of the camera's extrinsic pose jointly with the posture."""
+    estimate_time_offset: bool = False
+    """NLP: estimate the camera-robot time offset jointly with the posture."""
+
+    @property
+    def session_unknowns(self) -> bool:
+        """Whether any session-wide unknown (only the nlp backend's) is asked for."""
+        return self.estimate_lengths or self.estimate_camera or self.estimate_time_offset
 
 
 def _particle_filter(variant: str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
-        if options.estimate_lengths or options.estimate_camera:
-            raise ValueError("only the nlp backend estimates segment lengths or the camera; drop "
-                             "--estimate-lengths / --estimate-camera")
+        if options.session_unknowns:
+            raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
+                             "--estimate-lengths / --estimate-camera / --estimate-time-offset")
 
         base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
             ParticleFilterConfig(n_particles=options.particles)
@@ -56,26 +64,33 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from dataclasses import replace
 
-        if (options.estimate_lengths or options.estimate_camera) and online != "nlp":
-            raise ValueError("only the nlp backend estimates segment lengths or the camera; drop "
-                             "--estimate-lengths / --estimate-camera")
-        if options.validity:
-            raise ValueError("the smoothers do not use the posture validity v_p yet; drop --validity")
+        if options.session_unknowns and online != "nlp":
+            raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
+                             "--estimate-lengths / --estimate-camera / --estimate-time-offset")
+        if options.validity and online == "nlp":
+            raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
+                             "or use the smoother")
         if problem.keypoints is not None:
             K = len(problem.keypoints.landmarks)
             problem = replace(problem, keypoints=replace(problem.keypoints, std_px=(options.keypoint_std_px,) * K))
+        from graphpose.smoothing import SmoothingConfig
+
+        # v_p as the soft prior -log v_p on every knot, weighted as the paper's filter weighs it
+        smoothing = SmoothingConfig(validity_weight=1.0 if options.validity else 0.0)
         if online == "nlp":
             from solvers.nlp import NlpConfig, run_nlp
 
-            config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera)
+            config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera,
+                               estimate_time_offset=options.estimate_time_offset)
             return run_nlp(session, problem, config, options.seed, progress)
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 
-            return run_fixed_lag(session, problem, FixedLagConfig(lag_s=options.lag_s), options.seed, progress)
+            return run_fixed_lag(session, problem, FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing),
+                                 options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 
-        return run_smoother(session, problem, SmootherConfig(), options.seed, progress)
+        return run_smoother(session, problem, SmootherConfig(smoothing=smoothing), options.seed, progress)
 
     return run
 
