@@ -31,7 +31,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     session = _load(args.session)
     problem = problem_for_session(session, args.sensors)
     options = BackendOptions(seed=args.seed, particles=args.particles, validity=args.validity,
-                             estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera)
+                             estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera,
+                             estimate_time_offset=args.estimate_time_offset)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
     estimate = chosen.run(session, problem, options, bar)
@@ -76,6 +77,11 @@ def _run_estimate(args: argparse.Namespace) -> int:
         print("segment lengths (estimate +- sd, from the session's): " + ", ".join(
             f"{name} {100 * value:.1f}" + (f" +- {100 * std[name]:.1f}" if name in std else "")
             + f" cm ({100 * prior[name]:.1f})" for name, value in lengths.items()))
+    offset = estimate.diagnostics.get("time_offset")
+    if offset is not None:
+        sd = f" +- {1e3 * offset['std_s']:.1f}" if "std_s" in offset else ""
+        print(f"camera time offset: {1e3 * offset['offset_s']:+.1f}{sd} ms (the frame stamped t was taken at "
+              f"t + offset on the robot's clock; prior 0 +- {1e3 * offset['prior_std_s']:.0f} ms)")
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
@@ -170,6 +176,10 @@ def register(commands) -> None:
     estimate.add_argument("--estimate-camera", action="store_true",
                           help="nlp backend: estimate a correction of the camera's extrinsic pose with the posture "
                                "(prior 0.05 rad, 5 cm); written to OUT/camera_estimated.yml")
+    estimate.add_argument("--estimate-time-offset", action="store_true",
+                          help="nlp backend: estimate the camera-robot time offset tau with the posture (the frame "
+                               "stamped t was taken at t + tau on the robot's clock; prior 0 +- 20 ms, |tau| <= "
+                               "0.1 s); printed with its sd and stored in summary.json")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(
