@@ -5,7 +5,7 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
 Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 3] [--reference] [--unrefined]
-     [--band N] [--threshold RAD] [--velocity-threshold RAD_S]
+     [--band N] [--threshold RAD] [--velocity-threshold RAD_S] [--fixed-lag-baseline] [--online-repeat N]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
 """
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import _timing  # one core: imported before numpy
 import numpy as np
@@ -58,6 +59,12 @@ def main() -> None:
                         help="fixed-lag relinearisation threshold, rad (default: FixedLagConfig's)")
     parser.add_argument("--velocity-threshold", type=float, default=FixedLagConfig().relinearize_threshold_velocity,
                         help="fixed-lag relinearisation threshold of the joint rates, rad/s (default: FixedLagConfig's)")
+    parser.add_argument("--fixed-lag-baseline", action="store_true",
+                        help="also replay the fixed-lag smoother as configured before the compiled rows (numpy evaluation "
+                             "of the window, full rows: compile='none', square_root=False) in the same process, runs "
+                             "alternating")
+    parser.add_argument("--online-repeat", type=int, default=1,
+                        help="fixed-lag replays per configuration (alternating with the baseline's)")
     args = parser.parse_args()
     batch: dict[tuple[str, float], dict] = {}
     sessions = {}
@@ -116,23 +123,50 @@ def main() -> None:
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         config = FixedLagConfig(lag_s=1.0, relinearize_band=args.band, relinearize_threshold=args.threshold,
                                 relinearize_threshold_velocity=args.velocity_threshold)
-        lagged, filtered = replay(sim.session, problem, config)
-        d = lagged.diagnostics
-        after = lagged.t > lagged.t[0] + 1.0
-        dev = summarise(joint_deviation_deg(lagged.t[after], lagged.q[after], sim.truth.t, sim.truth.q))
-        dev_f = summarise(joint_deviation_deg(filtered.t[after], filtered.q[after], sim.truth.t, sim.truth.q))
+        configs = {"fixed-lag": config}
+        if args.fixed_lag_baseline:
+            configs["baseline (numpy rows)"] = replace(config, compile="none", square_root=False)
+        # Alternating replays, so that a busy spell of the shared machine falls on both.
+        replays: dict[str, list] = {name: [] for name in configs}
+        for _ in range(args.online_repeat):
+            for name, c in configs.items():
+                replays[name].append(replay(sim.session, problem, c))
         # The batch smoother on the same session and frames (from the particle filter, as the default).
         batch_est = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0)
-        keep = batch_est.t > lagged.t[0] + 1.0
+        first = replays["fixed-lag"][0][0]
+        keep = batch_est.t > first.t[0] + 1.0
         dev_b = summarise(joint_deviation_deg(batch_est.t[keep], batch_est.q[keep], sim.truth.t, sim.truth.q))
-        print(f"fixed-lag, 1 s lag, band {args.band}, relinearisation threshold {args.threshold} rad / "
-              f"{args.velocity_threshold or args.threshold} rad/s, {args.online:.0f} s: update median "
-              f"{d['update_ms_median']:.2f} ms, p95 {d['update_ms_p95']:.2f} ms, max {d['update_ms_max']:.1f} ms per "
-              f"camera frame ({d['batched_evaluations'] / d['updates']:.2f} batched evaluations and "
-              f"{d['interval_linearisations'] / d['updates']:.1f} interval linearisations per frame) | deviation "
-              f"median/q75 lagged {dev.median:.2f}/{dev.q75:.2f}, filtered {dev_f.median:.2f}/{dev_f.q75:.2f}, batch "
-              f"smoother {dev_b.median:.2f}/{dev_b.q75:.2f} deg: lagged median = {dev.median / dev_b.median:.2f}x the "
-              f"batch's (target <= 1.10)")
+        medians = {}
+        for name, runs in replays.items():
+            lagged, filtered = runs[0]
+            d = lagged.diagnostics
+            medians[name] = [r[0].diagnostics["update_ms_median"] for r in runs]
+            after = lagged.t > lagged.t[0] + 1.0
+            dev = summarise(joint_deviation_deg(lagged.t[after], lagged.q[after], sim.truth.t, sim.truth.q))
+            dev_f = summarise(joint_deviation_deg(filtered.t[after], filtered.q[after], sim.truth.t, sim.truth.q))
+            p95 = [r[0].diagnostics["update_ms_p95"] for r in runs]
+            cpu = [(r[0].diagnostics["update_cpu_ms_median"], r[0].diagnostics["update_cpu_ms_p95"]) for r in runs]
+            print(f"{name}, 1 s lag, band {args.band}, relinearisation threshold {args.threshold} rad / "
+                  f"{args.velocity_threshold or args.threshold} rad/s, {args.online:.0f} s, compiled rows "
+                  f"{d['compiled']}: update median {min(medians[name]):.2f} ms, p95 {min(p95):.2f} ms (best of "
+                  f"{len(runs)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "
+                  f"{', '.join(f'{m:.2f}' for m in p95)}), max {d['update_ms_max']:.1f} ms per camera frame; CPU "
+                  f"time median/p95 {', '.join(f'{a:.2f}/{b:.2f}' for a, b in cpu)} ms "
+                  f"({d['batched_evaluations'] / d['updates']:.2f} batched evaluations and "
+                  f"{d['interval_linearisations'] / d['updates']:.1f} interval linearisations per frame) | deviation "
+                  f"median/q75 lagged {dev.median:.2f}/{dev.q75:.2f}, filtered {dev_f.median:.2f}/{dev_f.q75:.2f}, "
+                  f"batch smoother {dev_b.median:.2f}/{dev_b.q75:.2f} deg: lagged median = "
+                  f"{dev.median / dev_b.median:.2f}x the batch's (target <= 1.10)", flush=True)
+        if args.fixed_lag_baseline:
+            base = replays["baseline (numpy rows)"]
+            ratios = [a[0].diagnostics["update_ms_median"] / b[0].diagnostics["update_ms_median"]
+                      for a, b in zip(replays["fixed-lag"], base)]
+            cpu_ratios = [a[0].diagnostics["update_cpu_ms_median"] / b[0].diagnostics["update_cpu_ms_median"]
+                          for a, b in zip(replays["fixed-lag"], base)]
+            dq = max(np.max(np.abs(a[0].q - b[0].q)) for a, b in zip(replays["fixed-lag"], base))
+            print(f"fixed-lag / baseline update median, replay by replay: wall {', '.join(f'{r:.2f}' for r in ratios)}, "
+                  f"CPU {', '.join(f'{r:.2f}' for r in cpu_ratios)}; "
+                  f"lagged estimates differ by at most {dq:.1e} rad")
 
 
 if __name__ == "__main__":

@@ -89,6 +89,11 @@ class FixedLagConfig:
     definitions, so the same rows to round-off; the numpy evaluation's fixed overhead (~1.7 ms
     a call however few intervals) is what it saves."""
 
+    square_root: bool = True
+    """Hand iSAM2 each interval's linearisation in square-root form, 41 rows instead of ~120
+    (:func:`_square_root`): the same normal equations, so the same estimates to round-off, but
+    iSAM2 re-eliminates every factor of the affected window at each update and pays per row."""
+
     def __post_init__(self) -> None:
         if not self.lag_s > 0:
             raise ValueError(f"lag_s must be positive, got {self.lag_s}")
@@ -132,8 +137,8 @@ class _IntervalFactor:
     next (it relinearises all factors of the relinearised knots on one ``Values``)."""
 
     def __init__(self, sp: SmoothingProblem, k: int, window: "_WindowLinearisation | None" = None,
-                 data: "_IntervalData | None" = None):
-        self.sp, self.k, self.window, self.data = sp, k, window, data
+                 data: "_IntervalData | None" = None, square_root: bool = False):
+        self.sp, self.k, self.window, self.data, self.square_root = sp, k, window, data, square_root
         self.linearisation: tuple | None = None
         """(X (2, 20), H_k, H_k1, error) of the last linearisation."""
         self.point: bytes | None = None
@@ -149,7 +154,7 @@ class _IntervalFactor:
                 self.window.linearise(values, self)
             else:
                 X = np.stack([a, b])
-                self.linearised_at(X, _linearise_interval(self.sp, X))
+                self.linearised_at(X, _linearise_interval(self.sp, X, self.square_root))
         lin = self.linearisation
         if H is not None:
             H[0], H[1] = lin[1], lin[2]
@@ -168,12 +173,14 @@ def _interval_rows(ev, i: int, A: np.ndarray, rhs: np.ndarray, bounds: np.ndarra
     return H0, H1, np.concatenate([-rhs[rows], ev.limit[i + 1]])
 
 
-def _linearise_interval(sp: SmoothingProblem, X: np.ndarray) -> tuple:
-    """(X, H_k, H_k1, error) of a one-interval problem at ``X`` (2, 20)."""
+def _linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = False) -> tuple:
+    """(X, H_k, H_k1, error) of a one-interval problem at ``X`` (2, 20) (its rows, or their
+    :func:`_square_root`)."""
     ev = sp.evaluate(X, jacobians=True)
     A, rhs, bounds = _Assembler.rows(ev)
     bounds = np.r_[bounds[:1], len(rhs)]
-    return (X, *_interval_rows(ev, 0, A, rhs, bounds))
+    rows = _interval_rows(ev, 0, A, rhs, bounds)
+    return (X, *(_square_root(*rows) if square_root else rows))
 
 
 class _IntervalData(NamedTuple):
@@ -271,8 +278,11 @@ class _CompiledRows:
             run()
         return value[:n], np.swapaxes(jacobian[:n], 1, 2)
 
-    def linearise(self, XA: np.ndarray, XB: np.ndarray, data: list[_IntervalData]) -> list[tuple]:
-        """(H_k, H_k1, error) of the intervals with knot states ``XA``, ``XB`` (S, 20)."""
+    def linearise(self, XA: np.ndarray, XB: np.ndarray, data: list[_IntervalData],
+                  square_root: bool = False) -> list[tuple]:
+        """(H_k, H_k1, error) of the intervals with knot states ``XA``, ``XB`` (S, 20): their
+        rows, or with ``square_root`` their :func:`_square_root` (from the rows' Gram matrices,
+        summed block by block without stacking the rows)."""
         S = len(data)
         mv, mJ = self._run("motion", XA, XB, np.array([[d.dt] for d in data]))
         blocks = [(mv, mJ, np.ones(S, dtype=int))]
@@ -295,13 +305,73 @@ class _CompiledRows:
         j = np.arange(N_JOINTS)
         L[:, j, STATE_SIZE + j] = limit_d
         starts = [np.concatenate([[0], np.cumsum(c)]) for _, _, c in blocks]
-        out = []
-        for i in range(S):
-            rows = [J[s[i]:s[i + 1]].reshape(-1, 2 * STATE_SIZE) for (_, J, _), s in zip(blocks, starts)] + [L[i]]
-            error = [v[s[i]:s[i + 1]].ravel() for (v, _, _), s in zip(blocks, starts)] + [limit[i]]
-            H = np.concatenate(rows)
-            out.append((H[:, :STATE_SIZE], H[:, STATE_SIZE:], np.concatenate(error)))
-        return out
+
+        def rows(i: int) -> tuple:
+            H = np.concatenate([J[s[i]:s[i + 1]].reshape(-1, 2 * STATE_SIZE) for (_, J, _), s in zip(blocks, starts)]
+                               + [L[i]])
+            error = np.concatenate([v[s[i]:s[i + 1]].ravel() for (v, _, _), s in zip(blocks, starts)] + [limit[i]])
+            return H[:, :STATE_SIZE], H[:, STATE_SIZE:], error
+
+        if not square_root:
+            return [rows(i) for i in range(S)]
+        # Every interval's augmented rows [J | e] in one zero-padded array (a block's factors at
+        # their place within the interval: robot samples one after the other), so that one
+        # batched product gives every Gram matrix.
+        width = [J.shape[1] * int(counts.max()) for _, J, counts in blocks]
+        A = np.zeros((S, sum(width) + N_JOINTS, SQUARE_ROOT_ROWS))
+        offset = 0
+        for (value, J, counts), start, w in zip(blocks, starts, width):
+            augmented = np.concatenate([J, value[..., None]], axis=-1)
+            if len(J) == S and np.all(counts == 1):
+                A[:, offset:offset + w] = augmented
+            else:
+                at = np.repeat(np.arange(S), counts)
+                place = A[:, offset:offset + w].reshape(S, w // J.shape[1], J.shape[1], SQUARE_ROOT_ROWS)
+                place[at, np.arange(len(at)) - start[at]] = augmented
+            offset += w
+        A[:, offset:, :-1], A[:, offset:, -1] = L, limit
+        G = np.swapaxes(A, 1, 2) @ A
+        return _square_root_of_gram(G, rows)
+
+
+SQUARE_ROOT_ROWS = 2 * STATE_SIZE + 1
+"""Rows of an interval's linearisation in square-root form (:func:`_square_root`)."""
+
+
+def _square_root(H0: np.ndarray, H1: np.ndarray, error: np.ndarray) -> tuple:
+    """The same linearisation in 41 rows: ``[H_k H_k1 error] = Q R`` (R 41 x 41 upper
+    triangular) and ``R = [R_k R_k1 r]`` replaces it. The normal equations are the same, so
+    iSAM2's step is, to round-off, and so is the cost (``|r|^2 = |error|^2``); what changes is
+    what iSAM2 pays to re-eliminate the factor, which it does every update while its knot is
+    in the affected part of the window (~120 rows -> 41)."""
+    A = np.concatenate([H0, H1, error[:, None]], axis=1)
+    if len(A) < SQUARE_ROOT_ROWS:   # fewer rows than columns: pad with zero rows
+        A = np.vstack([A, np.zeros((SQUARE_ROOT_ROWS - len(A), SQUARE_ROOT_ROWS))])
+    R = np.linalg.qr(A, mode="r")
+    return R[:, :STATE_SIZE], R[:, STATE_SIZE:2 * STATE_SIZE], R[:, -1]
+
+
+def _square_root_of_gram(G: np.ndarray, rows) -> list[tuple]:
+    """:func:`_square_root` of several intervals from their augmented Gram matrices ``G``
+    (S, 41, 41) by Cholesky (``R = chol(G)^T``, what GTSAM's Cholesky elimination forms itself);
+    an interval whose Gram matrix is not positive definite (rank-deficient rows, or an exact
+    fit) by the QR of its ``rows(i)`` instead."""
+    try:
+        R = np.swapaxes(np.linalg.cholesky(G), 1, 2)
+    except np.linalg.LinAlgError:
+        R = None
+    out = []
+    for i in range(len(G)):
+        if R is None:
+            try:
+                Ri = np.linalg.cholesky(G[i]).T
+            except np.linalg.LinAlgError:
+                out.append(_square_root(*rows(i)))
+                continue
+        else:
+            Ri = R[i]
+        out.append((Ri[:, :STATE_SIZE], Ri[:, STATE_SIZE:2 * STATE_SIZE], Ri[:, -1]))
+    return out
 
 
 class _WindowLinearisation:
@@ -309,11 +379,13 @@ class _WindowLinearisation:
     residuals per iSAM2 linearisation pass instead of one Python callback evaluation per factor
     (whose cost is mostly the residuals' fixed overhead, ~2 ms each on 7 robot samples)."""
 
-    def __init__(self, compiled: _CompiledRows | None = None):
+    def __init__(self, compiled: _CompiledRows | None = None, square_root: bool = False):
         self.factors: dict[int, _IntervalFactor] = {}
         """Interval factors by their later knot."""
         self.compiled = compiled
         """The compiled rows (None: the numpy evaluation)."""
+        self.square_root = square_root
+        """Linearisations in square-root form (:func:`_square_root`)."""
         self.evaluations = 0
         """Batched evaluations so far."""
         self.linearised = 0
@@ -352,7 +424,7 @@ class _WindowLinearisation:
                                                              else f.sp.linear_attachment is None)]
         for f in stale:
             if f not in batchable:
-                f.linearised_at(points[f.k], _linearise_interval(f.sp, points[f.k]))
+                f.linearised_at(points[f.k], _linearise_interval(f.sp, points[f.k], self.square_root))
                 self.linearised += 1
         if not batchable:
             return
@@ -360,7 +432,8 @@ class _WindowLinearisation:
         if compiled:
             XA = np.stack([points[f.k][0] for f in batchable])
             XB = np.stack([points[f.k][1] for f in batchable])
-            for f, rows in zip(batchable, self.compiled.linearise(XA, XB, [f.data for f in batchable])):
+            for f, rows in zip(batchable, self.compiled.linearise(XA, XB, [f.data for f in batchable],
+                                                                  self.square_root)):
                 f.linearised_at(points[f.k], (points[f.k], *rows))
         else:
             first, last = batchable[0].k - 1, batchable[-1].k
@@ -371,7 +444,8 @@ class _WindowLinearisation:
             bounds = np.r_[bounds, len(rhs)]
             for f in batchable:
                 i = f.k - 1 - first
-                f.linearised_at(points[f.k], (points[f.k], *_interval_rows(ev, i, A, rhs, bounds)))
+                rows = _interval_rows(ev, i, A, rhs, bounds)
+                f.linearised_at(points[f.k], (points[f.k], *(_square_root(*rows) if self.square_root else rows)))
         self.evaluations += 1
         self.linearised += len(batchable)
 
@@ -451,7 +525,7 @@ class FixedLagSmoother:
         graph.add(gtsam.PriorFactorVector(0, x0, noise))
         values.insert(0, x0)
         self.smoother.update(graph, values, {0: float(t0)})
-        self._window = _WindowLinearisation(self._compiled_rows(problem, config))
+        self._window = _WindowLinearisation(self._compiled_rows(problem, config), config.square_root)
         self._oldest = 0
         self._models: dict[int, object] = {}
         self._band: list[tuple[int, _IntervalFactor, int]] = []
@@ -459,6 +533,10 @@ class FixedLagSmoother:
         self._robot_t: list[float] = []
         self._robot: list[StylusMeasurement] = []
         self.update_times: list[float] = []
+        """Wall time of each update, s."""
+        self.update_cpu_times: list[float] = []
+        """This thread's CPU time of each update, s: on a shared machine, what the update
+        would take on a quiet one, less disturbed by the other jobs than the wall time."""
 
     @staticmethod
     def _compiled_rows(problem: Problem, config: FixedLagConfig) -> _CompiledRows | None:
@@ -499,7 +577,7 @@ class FixedLagSmoother:
         return self._add_knot(sp)
 
     def _interval(self, t: float) -> SmoothingProblem:
-        self._start = time.perf_counter()
+        self._start, self._start_cpu = time.perf_counter(), time.thread_time()
         t = float(t)
         if not t > self.t[-1]:
             raise ValueError(f"observation at {t} s is not after the last knot at {self.t[-1]} s")
@@ -515,9 +593,10 @@ class FixedLagSmoother:
     def _add_knot(self, sp: SmoothingProblem) -> FixedLagState:
         gtsam = self.gtsam
         t, k = float(sp.knots[1]), len(self.t)
-        rows = _residual_rows(sp)
+        rows = SQUARE_ROOT_ROWS - N_JOINTS if self.config.square_root else _residual_rows(sp)
         interval = _IntervalFactor(sp, k, self._window,
-                                   None if self._window.compiled is None else _IntervalData.of(sp))
+                                   None if self._window.compiled is None else _IntervalData.of(sp),
+                                   self.config.square_root)
         self._window.add(interval)
         model = self._models.get(rows)
         if model is None:
@@ -544,6 +623,7 @@ class FixedLagSmoother:
         self._window.drop_before(window[-1])
         lag = window[-1]
         self.update_times.append(time.perf_counter() - self._start)
+        self.update_cpu_times.append(time.thread_time() - self._start_cpu)
         x, xl = self.x[k], self.x[lag]
         return FixedLagState(t, x[:N_JOINTS], x[N_JOINTS:], self.t[lag], xl[:N_JOINTS], xl[N_JOINTS:])
 
@@ -574,10 +654,12 @@ class FixedLagSmoother:
         return {j: estimate.atVector(j) for j in range(len(self.t)) if estimate.exists(j)}
 
     def diagnostics(self) -> dict:
-        u = np.array(self.update_times) * 1e3
+        u, c = np.array(self.update_times) * 1e3, np.array(self.update_cpu_times) * 1e3
         return {"updates": len(u), "update_ms_median": float(np.median(u)) if len(u) else None,
                 "update_ms_p95": float(np.percentile(u, 95)) if len(u) else None,
                 "update_ms_max": float(u.max()) if len(u) else None,
+                "update_cpu_ms_median": float(np.median(c)) if len(c) else None,
+                "update_cpu_ms_p95": float(np.percentile(c, 95)) if len(c) else None,
                 "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
                 "compiled": self._window.compiled is not None}
 

@@ -101,7 +101,8 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
     assert d["interval_linearisations"] > 2 * d["batched_evaluations"]   # several intervals per evaluation
     original = fixed_lag._IntervalFactor.__init__
     monkeypatch.setattr(fixed_lag._IntervalFactor, "__init__",
-                        lambda self, sp, k, window=None, data=None: original(self, sp, k, None, None))
+                        lambda self, sp, k, window=None, data=None, square_root=False:
+                        original(self, sp, k, None, None, square_root))
     single, single_f = replay(sim.session, problem, config)
     assert single.diagnostics["batched_evaluations"] == 0
     # Compiled: the same scalar definitions, so round-off apart (rows agree to ~1e-12 relative).
@@ -174,3 +175,39 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother():
     dev_lagged = summarise(joint_deviation_deg(lagged.t[a], lagged.q[a], sim.truth.t, sim.truth.q)).median
     dev_batch = summarise(joint_deviation_deg(batch.t[b], batch.q[b], sim.truth.t, sim.truth.q)).median
     assert dev_lagged <= 1.1 * dev_batch, (dev_lagged, dev_batch)
+
+
+def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
+    """An interval's linearisation in 41 rows (QR, or Cholesky of its Gram matrix, with QR where
+    that matrix is singular) has the same normal equations and the same squared error."""
+    from solvers.fixed_lag import _square_root, _square_root_of_gram
+
+    cases = [(rng.normal(size=(m, 20)), rng.normal(size=(m, 20)), rng.normal(size=m)) for m in (120, 30)]
+    H0, H1, e = cases[0]
+    cases.append((H0, H1, np.concatenate([H0, H1], axis=1) @ rng.normal(size=40)))   # exact fit: singular Gram
+    grams = []
+    for H0, H1, e in cases:
+        A = np.concatenate([H0, H1, e[:, None]], axis=1)
+        grams.append(A.T @ A)
+    results = [_square_root(*c) for c in cases]
+    results_gram = _square_root_of_gram(np.stack(grams), lambda i: cases[i])
+    for (H0, H1, e), G, *forms in zip(cases, grams, results, results_gram):
+        for R0, R1, r in forms:
+            assert R0.shape == R1.shape == (41, 20) and r.shape == (41,)
+            B = np.concatenate([R0, R1, r[:, None]], axis=1)
+            assert np.allclose(B.T @ B, G, rtol=0, atol=1e-9 * np.abs(G).max())
+            assert np.isclose(r @ r, e @ e)
+
+
+@pytest.mark.parametrize("compile", ["none", "auto"])
+def test_square_root_form_gives_the_estimates_of_the_full_rows(compile):
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, compile=compile, square_root=False)
+    full, full_f = replay(sim.session, problem, config)
+    root, root_f = replay(sim.session, problem, FixedLagConfig(**{**config.__dict__, "square_root": True}))
+    assert root.diagnostics["interval_linearisations"] == full.diagnostics["interval_linearisations"]
+    assert np.max(np.abs(root.q - full.q)) < 1e-8 and np.max(np.abs(root_f.q - full_f.q)) < 1e-8
