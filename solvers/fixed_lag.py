@@ -70,6 +70,11 @@ class FixedLagConfig:
     relinearize_threshold_velocity: float | None = 0.05
     """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``;
     0.05 and 0.5 gave the same estimates there)."""
+    relinearize_skip: int = 1
+    """iSAM2 checks the relinearisation thresholds every this many updates."""
+    partial_relinearization_check: bool = False
+    """iSAM2's partial check: descend the Bayes tree from its root only through cliques whose
+    knots exceed the threshold (cheaper; may skip a deeper knot that exceeds it)."""
     extra_iterations: int = 0
     """Further iSAM2 iterations after each new frame."""
     warmup_s: float = 0.5
@@ -101,6 +106,8 @@ class FixedLagConfig:
             raise ValueError(f"relinearize_threshold must be positive, got {self.relinearize_threshold}")
         if self.relinearize_threshold_velocity is not None and not self.relinearize_threshold_velocity > 0:
             raise ValueError(f"relinearize_threshold_velocity must be positive, got {self.relinearize_threshold_velocity}")
+        if self.relinearize_skip < 1:
+            raise ValueError(f"relinearize_skip must be at least 1, got {self.relinearize_skip}")
         if self.extra_iterations < 0:
             raise ValueError(f"extra_iterations must be non-negative, got {self.extra_iterations}")
         if self.warmup_s < 0:
@@ -242,7 +249,8 @@ class _CompiledRows:
         return self.types.compiled
 
     def _run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values (M, rows) and Jacobians (M, rows, 40) of ``M`` factors of type ``name``."""
+        """Values (n, rows) and transposed Jacobians (n, 40, rows) of ``n`` factors of type
+        ``name`` (views into buffers that the next call of the type overwrites)."""
         n = len(xa)
         M = -(-n // MAPPED_SIZE_STEP) * MAPPED_SIZE_STEP
         entry = self._mapped.get((name, M))
@@ -276,7 +284,7 @@ class _CompiledRows:
         ina[:n], inb[:n], indata[:n] = xa, xb, data
         for run in runs:
             run()
-        return value[:n], np.swapaxes(jacobian[:n], 1, 2)
+        return value[:n], jacobian[:n]
 
     def linearise(self, XA: np.ndarray, XB: np.ndarray, data: list[_IntervalData],
                   square_root: bool = False) -> list[tuple]:
@@ -285,7 +293,7 @@ class _CompiledRows:
         summed block by block without stacking the rows)."""
         S = len(data)
         mv, mJ = self._run("motion", XA, XB, np.array([[d.dt] for d in data]))
-        blocks = [(mv, mJ, np.ones(S, dtype=int))]
+        blocks = [(mv, mJ, None)]                        # (values, transposed Jacobians, factors per interval)
         for name, attribute in (("robot", "robot"), ("keypoint", "keypoints")):
             parts = [getattr(d, attribute) for d in data]
             counts = np.array([0 if p is None else len(p) for p in parts])
@@ -298,39 +306,46 @@ class _CompiledRows:
                 _, w = robust_loss(config.robust, np.sum(value.reshape(len(at), -1, 2) ** 2, axis=-1),
                                    config.robust_scale)
                 sw = np.repeat(np.sqrt(w), 2, axis=1)
-                value, J = value * sw, J * sw[..., None]
+                value, J = value * sw, J * sw[:, None, :]
             blocks.append((value, J, counts))
         limit, limit_d = limit_residual(XB[:, :N_JOINTS], self.problem.limit_std)
-        L = np.zeros((S, N_JOINTS, 2 * STATE_SIZE))
         j = np.arange(N_JOINTS)
-        L[:, j, STATE_SIZE + j] = limit_d
-        starts = [np.concatenate([[0], np.cumsum(c)]) for _, _, c in blocks]
-
-        def rows(i: int) -> tuple:
-            H = np.concatenate([J[s[i]:s[i + 1]].reshape(-1, 2 * STATE_SIZE) for (_, J, _), s in zip(blocks, starts)]
-                               + [L[i]])
-            error = np.concatenate([v[s[i]:s[i + 1]].ravel() for (v, _, _), s in zip(blocks, starts)] + [limit[i]])
-            return H[:, :STATE_SIZE], H[:, STATE_SIZE:], error
-
         if not square_root:
-            return [rows(i) for i in range(S)]
-        # Every interval's augmented rows [J | e] in one zero-padded array (a block's factors at
-        # their place within the interval: robot samples one after the other), so that one
-        # batched product gives every Gram matrix.
-        width = [J.shape[1] * int(counts.max()) for _, J, counts in blocks]
-        A = np.zeros((S, sum(width) + N_JOINTS, SQUARE_ROOT_ROWS))
+            L = np.zeros((S, N_JOINTS, 2 * STATE_SIZE))
+            L[:, j, STATE_SIZE + j] = limit_d
+            starts = [np.arange(S + 1) if c is None else np.concatenate([[0], np.cumsum(c)]) for _, _, c in blocks]
+            out = []
+            for i in range(S):
+                H = np.concatenate([np.swapaxes(J[s[i]:s[i + 1]], 1, 2).reshape(-1, 2 * STATE_SIZE)
+                                    for (_, J, _), s in zip(blocks, starts)] + [L[i]])
+                error = np.concatenate([v[s[i]:s[i + 1]].ravel() for (v, _, _), s in zip(blocks, starts)]
+                                       + [limit[i]])
+                out.append((H[:, :STATE_SIZE], H[:, STATE_SIZE:], error))
+            return out
+        # Every interval's augmented rows [J | e], transposed, in one zero-padded array B
+        # (S, 41, rows): a block's factors side by side (robot samples one after the other),
+        # so that one batched product B B^T gives every Gram matrix.
+        width = [v.shape[1] * (1 if c is None else int(c.max())) for v, _, c in blocks]
+        B = np.zeros((S, SQUARE_ROOT_ROWS, sum(width) + N_JOINTS))
         offset = 0
-        for (value, J, counts), start, w in zip(blocks, starts, width):
-            augmented = np.concatenate([J, value[..., None]], axis=-1)
-            if len(J) == S and np.all(counts == 1):
-                A[:, offset:offset + w] = augmented
+        for (value, J, counts), w in zip(blocks, width):
+            m = value.shape[1]
+            if counts is None:
+                B[:, :-1, offset:offset + w], B[:, -1, offset:offset + w] = J, value
             else:
                 at = np.repeat(np.arange(S), counts)
-                place = A[:, offset:offset + w].reshape(S, w // J.shape[1], J.shape[1], SQUARE_ROOT_ROWS)
-                place[at, np.arange(len(at)) - start[at]] = augmented
+                place = np.concatenate([[0], np.cumsum(counts)])
+                at_place = np.arange(len(at)) - place[at]
+                view = B[:, :, offset:offset + w].reshape(S, SQUARE_ROOT_ROWS, w // m, m)
+                view[at, :-1, at_place], view[at, -1, at_place] = J, value
             offset += w
-        A[:, offset:, :-1], A[:, offset:, -1] = L, limit
-        G = np.swapaxes(A, 1, 2) @ A
+        B[:, STATE_SIZE + j, offset + j], B[:, -1, offset:] = limit_d, limit
+        G = B @ np.swapaxes(B, 1, 2)
+
+        def rows(i: int) -> tuple:   # one interval's rows from B (for the QR fallback)
+            A = B[i].T
+            return A[:, :STATE_SIZE], A[:, STATE_SIZE:2 * STATE_SIZE], A[:, -1]
+
         return _square_root_of_gram(G, rows)
 
 
@@ -514,7 +529,8 @@ class FixedLagSmoother:
             thresholds.insert(("\x00", np.r_[np.full(N_JOINTS, config.relinearize_threshold),
                                               np.full(N_JOINTS, config.relinearize_threshold_velocity)]))
             params.setRelinearizeThreshold(thresholds)
-        params.relinearizeSkip = 1
+        params.relinearizeSkip = config.relinearize_skip
+        params.enablePartialRelinearizationCheck = config.partial_relinearization_check
         self.smoother = gtsam.IncrementalFixedLagSmoother(config.lag_s, params)
         self.t = [float(t0)]
         self.x = {0: x0.copy()}
@@ -562,33 +578,42 @@ class FixedLagSmoother:
     def update_camera(self, t: float, pixels: np.ndarray, confidence: np.ndarray) -> FixedLagState:
         """Add a knot at the frame with its interval's factor (motion, buffered robot samples,
         the keypoints, the limits) and update the window."""
-        sp = self._interval(t)
-        if self.problem.uses_keypoints:
+        sp, camera = self._interval(t, self.problem.uses_keypoints)
+        if camera is not None:
             object.__setattr__(sp, "pixels", np.asarray(pixels, dtype=float)[None])
             object.__setattr__(sp, "confidence", np.asarray(confidence, dtype=float)[None])
-            object.__setattr__(sp, "camera_attachment", attach(sp.knots, [float(t)]))
+            object.__setattr__(sp, "camera_attachment", camera)
         return self._add_knot(sp)
 
     def update_linear(self, t: float, observation: LinearObservations) -> FixedLagState:
         """Add a knot at ``t`` with generic linear observations inside its interval (tests)."""
-        sp = self._interval(t)
+        sp, _ = self._interval(t)
         object.__setattr__(sp, "linear", observation)
         object.__setattr__(sp, "linear_attachment", attach(sp.knots, observation.t))
         return self._add_knot(sp)
 
-    def _interval(self, t: float) -> SmoothingProblem:
+    def _interval(self, t: float, frame: bool = False) -> tuple[SmoothingProblem, Attachment | None]:
+        """The new interval's problem with its buffered robot samples, and with ``frame`` the
+        attachment of a camera frame at ``t`` (one :func:`attach` for both)."""
         self._start, self._start_cpu = time.perf_counter(), time.thread_time()
         t = float(t)
         if not t > self.t[-1]:
             raise ValueError(f"observation at {t} s is not after the last knot at {self.t[-1]} s")
         knots = np.array([self.t[-1], t])
         sp = SmoothingProblem(self.problem, knots, None, None, None, None, None, self.config.smoothing)
-        if self._robot:
+        n = len(self._robot)
+        camera = None
+        if n or frame:
+            att = attach(knots, np.array(self._robot_t + [t] if frame else self._robot_t))
+            if frame:
+                camera = Attachment(att.interval[n:], att.lam[n:], att.psi[n:])
+            att = Attachment(att.interval[:n], att.lam[:n], att.psi[:n])
+        if n:
             m = StylusMeasurement(*(np.stack([getattr(r, f) for r in self._robot]) for f in StylusMeasurement._fields))
             object.__setattr__(sp, "robot", m)
-            object.__setattr__(sp, "robot_attachment", attach(knots, np.array(self._robot_t)))
+            object.__setattr__(sp, "robot_attachment", att)
         self._robot_t, self._robot = [], []
-        return sp
+        return sp, camera
 
     def _add_knot(self, sp: SmoothingProblem) -> FixedLagState:
         gtsam = self.gtsam

@@ -71,6 +71,8 @@ def test_online_errors():
         FixedLagConfig(relinearize_band=-1)
     with pytest.raises(ValueError, match="compile"):
         FixedLagConfig(compile="yes")
+    with pytest.raises(ValueError, match="relinearize_skip"):
+        FixedLagConfig(relinearize_skip=0)
     knots, motion, obs, m0, P0 = _linear_case(np.random.default_rng(0), T=5)
     problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
     fls = FixedLagSmoother(problem, FixedLagConfig(), 1.0, np.zeros(STATE_SIZE))
