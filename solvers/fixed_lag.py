@@ -160,7 +160,7 @@ class _IntervalFactor:
             if self.window is not None:
                 self.window.linearise(values, self)
             else:
-                X = np.stack([a, b])
+                X = np.array((a, b))
                 self.linearised_at(X, _linearise_interval(self.sp, X, self.square_root))
         lin = self.linearisation
         if H is not None:
@@ -430,10 +430,10 @@ class _WindowLinearisation:
                 continue
             if f is requested or f.point != a.tobytes() + b.tobytes():
                 stale.append(f)
-                points[k] = np.stack([a, b])
+                points[k] = np.array((a, b))
         if requested not in stale:   # its keys are not both in values: cannot happen inside iSAM2
             stale.append(requested)
-            points[requested.k] = np.stack([values.atVector(requested.k - 1), values.atVector(requested.k)])
+            points[requested.k] = np.array((values.atVector(requested.k - 1), values.atVector(requested.k)))
         compiled = self.compiled is not None
         batchable = [f for f in stale if f.k in points and (f.data is not None if compiled
                                                              else f.sp.linear_attachment is None)]
@@ -445,8 +445,8 @@ class _WindowLinearisation:
             return
         batchable.sort(key=lambda f: f.k)
         if compiled:
-            XA = np.stack([points[f.k][0] for f in batchable])
-            XB = np.stack([points[f.k][1] for f in batchable])
+            X = np.array([points[f.k] for f in batchable])
+            XA, XB = X[:, 0], X[:, 1]
             for f, rows in zip(batchable, self.compiled.linearise(XA, XB, [f.data for f in batchable],
                                                                   self.square_root)):
                 f.linearised_at(points[f.k], (points[f.k], *rows))
@@ -609,7 +609,8 @@ class FixedLagSmoother:
                 camera = Attachment(att.interval[n:], att.lam[n:], att.psi[n:])
             att = Attachment(att.interval[:n], att.lam[:n], att.psi[:n])
         if n:
-            m = StylusMeasurement(*(np.stack([getattr(r, f) for r in self._robot]) for f in StylusMeasurement._fields))
+            m = StylusMeasurement(*(np.array([getattr(r, f) for r in self._robot], dtype=float)
+                                    for f in StylusMeasurement._fields))
             object.__setattr__(sp, "robot", m)
             object.__setattr__(sp, "robot_attachment", att)
         self._robot_t, self._robot = [], []
