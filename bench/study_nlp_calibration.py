@@ -25,6 +25,23 @@ Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|bo
      [--duration 30] [--seed 11] [--unbiased] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
+
+Measured (defaults: 4 sessions x 30 s, seed 11, 10 % wrong start; errors after estimation, cm,
+torso / shoulder / upper arm / lower arm / hand):
+
+- ``--what lengths``: S01_a +1.7/-0.7/+1.7/+0.8/-0.2, S02_b -0.4/+0.9/-1.9/+1.6/-1.8, S03_c
+  -1.4/-0.1/+3.4/-0.5/-0.3, S04_d -1.5/+0.9/+3.0/-1.4/+0.8 (largest 3.38; reported sds 0.1-0.4).
+- ``--what lengths --unbiased``: S01_a +1.7/-1.0/-0.3/+0.3/-0.1, S02_b -1.4/+1.4/+0.9/-0.6/-0.2,
+  S03_c -0.4/-0.0/+1.1/-0.3/-0.0, S04_d -0.7/+1.1/+0.7/+0.1/-0.0 (largest 1.65). Without the
+  constant per-keypoint offsets the arm and hand lengths come within about 1 cm; the torso and
+  shoulder do not. With every OpenPose error off (bias, jitter, outliers, swaps, misses; a
+  separate script, same sessions) torso / shoulder stayed +1.0/-0.8, -1.1/+1.0, -0.3/-0.0,
+  -0.7/+1.1 cm off (arms within 1.0), 3-7 reported sds; on S01_a the NLP's cost at its estimate
+  (2781.2) was below that at the true lengths with the trajectory re-solved (2792.3): the model's
+  optimum, not a local minimum and not the detector's bias.
+- ``--what time-offset`` (40 ms): 42.6 +- 3.7, 25.1 +- 6.8, 38.3 +- 4.5, 40.7 +- 2.7 ms; RMS error /
+  reported sd 1.17; median deviation unchanged to 0.1 deg (the hands move at 0.08-0.2 m/s).
+  ``--offset 0``: +4.0 +- 3.7, -8.5 +- 6.8, +0.5 +- 4.5, +1.4 +- 2.7 ms; RMS error / sd 0.87.
 """
 
 from __future__ import annotations
