@@ -9,17 +9,21 @@ lag are marginalised. Each update returns the filtered estimate (the newest knot
 smoothed estimate at the lag.
 
 Speed: iSAM2 relinearises every factor of the knots whose update exceeds the threshold, one
-Python callback each, and each callback's evaluation costs ~2 ms whatever its size (the
-shared residuals' fixed overhead on 7 robot samples). So the factors share one
-:class:`_WindowLinearisation`: the first callback of an iSAM2 pass that finds its factor's
-knots moved linearises every window interval whose knots moved, in ONE batched evaluation
-(all of them sit on the same ``Values``, iSAM2's linearisation point), and caches each
-result; the other callbacks of the pass, and any repeat at the same point, are lookups. One
-evaluation per camera frame instead of ~12 (17 -> ~5-7 ms median on a loaded machine),
-estimates unchanged (1e-9), so the relinearisation threshold could be tightened for accuracy.
-That evaluation is, by default, the NLP's traced factor types compiled to C
+Python callback each (on a 1 s window at 0.005 rad, ~18 of the ~30 intervals per frame). So
+the factors share one :class:`_WindowLinearisation`: the first callback of an iSAM2 pass that
+finds its factor's knots moved linearises every window interval whose knots moved, in ONE
+batched evaluation (all of them sit on the same ``Values``, iSAM2's linearisation point), and
+caches each result; the other callbacks of the pass, and any repeat at the same point, are
+lookups. That evaluation is, by default, the NLP's traced factor types compiled to C
 (:class:`_CompiledRows`, ``FixedLagConfig.compile``): the numpy residuals cost ~1.7 ms a call
-whatever the number of intervals, the compiled ones ~0.3 ms for a 1 s window.
+whatever the number of intervals, the compiled ones ~0.4 ms for the moved intervals of a 1 s
+window. Each linearisation is handed to iSAM2 in square-root form (41 rows instead of ~120,
+``FixedLagConfig.square_root``), because iSAM2 re-eliminates the cached linear factors of the
+whole affected window at every update and pays per row. Estimates unchanged by all three
+(1e-11 rad on the bench session). Per frame on the 20 s bench session (one core, CPU time,
+2 loaded cores): compiled rows + Gram/Cholesky ~1.4 ms, iSAM2 ~1.0 ms, callbacks and
+bookkeeping ~0.5 ms; the numpy evaluation with full rows took ~2.1x as long in the same run
+(``python bench/bench_smoother.py --durations --online 20 --fixed-lag-baseline``).
 Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
 ``LinearContainerFactor`` s, which bounds the Python callbacks per frame (not exact, see there).
@@ -71,10 +75,15 @@ class FixedLagConfig:
     """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``;
     0.05 and 0.5 gave the same estimates there)."""
     relinearize_skip: int = 1
-    """iSAM2 checks the relinearisation thresholds every this many updates."""
+    """iSAM2 checks the relinearisation thresholds every this many updates (see below)."""
     partial_relinearization_check: bool = False
     """iSAM2's partial check: descend the Bayes tree from its root only through cliques whose
-    knots exceed the threshold (cheaper; may skip a deeper knot that exceeds it)."""
+    knots exceed the threshold (cheaper; may skip a deeper knot that exceeds it). Not exact:
+    on four simulated 10 s sessions (3c7, 4a2, 1b3, 2d5) it relinearised ~8 % fewer intervals
+    and took ~12 % less CPU per update, the lagged median deviation going from 1.083, 1.050,
+    1.068, 0.901x the batch smoother's to 1.083, 1.052, 1.079, 0.993x; off by default. (Checking
+    only every other update, ``relinearize_skip=2``, left each new knot's factor at its motion
+    guess for a frame: 4.4x the batch's deviation.)"""
     extra_iterations: int = 0
     """Further iSAM2 iterations after each new frame."""
     warmup_s: float = 0.5
