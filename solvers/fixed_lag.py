@@ -335,7 +335,8 @@ class _CompiledRows:
         # (S, 41, rows): a block's factors side by side (robot samples one after the other),
         # so that one batched product B B^T gives every Gram matrix.
         width = [v.shape[1] * (1 if c is None else int(c.max())) for v, _, c in blocks]
-        B = np.zeros((S, SQUARE_ROOT_ROWS, sum(width) + N_JOINTS))
+        limits = bool(limit_d.any())   # the hinge rows are zero while every knot is within its limits
+        B = np.zeros((S, SQUARE_ROOT_ROWS, sum(width) + (N_JOINTS if limits else 0)))
         offset = 0
         for (value, J, counts), w in zip(blocks, width):
             m = value.shape[1]
@@ -348,7 +349,8 @@ class _CompiledRows:
                 view = B[:, :, offset:offset + w].reshape(S, SQUARE_ROOT_ROWS, w // m, m)
                 view[at, :-1, at_place], view[at, -1, at_place] = J, value
             offset += w
-        B[:, STATE_SIZE + j, offset + j], B[:, -1, offset:] = limit_d, limit
+        if limits:
+            B[:, STATE_SIZE + j, offset + j], B[:, -1, offset:] = limit_d, limit
         G = B @ np.swapaxes(B, 1, 2)
 
         def rows(i: int) -> tuple:   # one interval's rows from B (for the QR fallback)
@@ -382,19 +384,17 @@ def _square_root_of_gram(G: np.ndarray, rows) -> list[tuple]:
     fit) by the QR of its ``rows(i)`` instead."""
     try:
         R = np.swapaxes(np.linalg.cholesky(G), 1, 2)
-    except np.linalg.LinAlgError:
-        R = None
-    out = []
-    for i in range(len(G)):
-        if R is None:
+    except np.linalg.LinAlgError:   # one at a time, to find the singular ones
+        out = []
+        for i in range(len(G)):
             try:
                 Ri = np.linalg.cholesky(G[i]).T
             except np.linalg.LinAlgError:
                 out.append(_square_root(*rows(i)))
-                continue
-        else:
-            Ri = R[i]
-        out.append((Ri[:, :STATE_SIZE], Ri[:, STATE_SIZE:2 * STATE_SIZE], Ri[:, -1]))
+            else:
+                out.append((Ri[:, :STATE_SIZE], Ri[:, STATE_SIZE:2 * STATE_SIZE], Ri[:, -1]))
+        return out
+    return list(zip(R[:, :, :STATE_SIZE], R[:, :, STATE_SIZE:2 * STATE_SIZE], R[:, :, -1]))
     return out
 
 
@@ -446,8 +446,9 @@ class _WindowLinearisation:
         compiled = self.compiled is not None
         batchable = [f for f in stale if f.k in points and (f.data is not None if compiled
                                                              else f.sp.linear_attachment is None)]
+        batched = {f.k for f in batchable}
         for f in stale:
-            if f not in batchable:
+            if f.k not in batched:
                 f.linearised_at(points[f.k], _linearise_interval(f.sp, points[f.k], self.square_root))
                 self.linearised += 1
         if not batchable:

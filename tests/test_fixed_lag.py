@@ -142,6 +142,17 @@ def test_compiled_rows_equal_the_numpy_evaluation():
         assert H0.shape == R0.shape and H1.shape == R1.shape and error.shape == r.shape
         assert np.allclose(H0, R0, rtol=0, atol=1e-10 * scale) and np.allclose(H1, R1, rtol=0, atol=1e-10 * scale)
         assert np.allclose(error, r, rtol=0, atol=1e-10 * max(1.0, np.abs(r).max()))
+    # In square-root form (the Gram matrices of the same rows, with and without a knot past its
+    # limits in the batch): the same normal equations and squared error.
+    for first in (3, 12):
+        batch = range(first, first + 6)
+        segments = [sp.segment(k, k + 2) for k in batch]
+        out = rows.linearise(X[first:first + 6], X[first + 1:first + 7], [_IntervalData.of(s) for s in segments], True)
+        for s, k, (H0, H1, error) in zip(segments, batch, out):
+            _, R0, R1, r = _linearise_interval(s, X[k:k + 2])
+            A, B = np.concatenate([R0, R1, r[:, None]], axis=1), np.concatenate([H0, H1, error[:, None]], axis=1)
+            assert B.shape == (41, 41)
+            assert np.allclose(B.T @ B, A.T @ A, rtol=0, atol=1e-9 * np.abs(A.T @ A).max())
 
 
 def test_velocity_relinearisation_threshold(rng):
