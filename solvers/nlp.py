@@ -52,8 +52,8 @@ from graphpose.smoothing import (
     Attachment,
     SmoothingConfig,
     SmoothingProblem,
-    attach,
     initial_trajectory,
+    interpolation_coefficients,
 )
 from solvers.knot_init import KnotRefinement, refine_knots
 from solvers.nlp_hessian import gauss_newton_hessian, unknowns_covariance
@@ -212,8 +212,10 @@ def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> S
 
     Frames whose instant leaves the knots are dropped, and so, with ``reach`` > 0, are frames
     that would move more than half their interval beyond it while the offset moves by up to
-    ``reach`` (the extrapolated cubic is only trusted that far). ``sp`` 's camera attachment
-    must hold the frames' times in their intervals (:attr:`graphpose.smoothing.Attachment.tau`)."""
+    ``reach`` (the extrapolated cubic is only trusted that far); a frame on a knot goes to
+    whichever of its two intervals allows that (the end of the earlier one when the later is
+    too short). ``sp`` 's camera attachment must hold the frames' times in their intervals
+    (:attr:`graphpose.smoothing.Attachment.tau`)."""
     from dataclasses import replace
 
     att = sp.camera_attachment
@@ -223,15 +225,23 @@ def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> S
         raise ValueError("the camera attachment has no in-interval times (Attachment.tau); build it with "
                          "graphpose.smoothing.attach")
     knots = sp.knots
-    t = knots[att.interval] + att.tau + offset
-    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-    dt, s = knots[k + 1] - knots[k], t - knots[k]
     eps = 1e-9 * (knots[-1] - knots[0])
-    keep = (t >= knots[0] - eps) & (t <= knots[-1] + eps) & (s - reach >= -0.5 * dt - eps) \
-        & (s + reach <= 1.5 * dt + eps)
-    keep = np.flatnonzero(keep)
+    t = np.clip(knots[att.interval] + att.tau + offset, knots[0] - 2 * eps, knots[-1] + 2 * eps)
+    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
+    dt = knots[k + 1] - knots[k]
+    s = np.clip(t - knots[k], 0.0, dt)
+
+    def reachable(s, dt):
+        return (s - reach >= -0.5 * dt - eps) & (s + reach <= 1.5 * dt + eps)
+
+    earlier = ~reachable(s, dt) & (s <= eps) & (k > 0)
+    k = np.where(earlier, k - 1, k)
+    dt = knots[k + 1] - knots[k]
+    s = np.where(earlier, dt, s)
+    keep = np.flatnonzero((t >= knots[0] - eps) & (t <= knots[-1] + eps) & reachable(s, dt))
+    lam, psi = interpolation_coefficients(s[keep], dt[keep])
     return replace(sp, pixels=sp.pixels[keep], confidence=sp.confidence[keep],
-                   camera_attachment=attach(knots, np.clip(t[keep], knots[0], knots[-1])))
+                   camera_attachment=Attachment(k[keep], lam, psi, s[keep]))
 
 
 def corrected_extrinsics(T_camera_world, correction: np.ndarray):

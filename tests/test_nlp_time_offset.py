@@ -118,7 +118,14 @@ def test_shifted_camera_attaches_the_frames_at_their_instants_and_drops_those_of
     np.testing.assert_array_equal(moved.pixels, sp.pixels[inside])
     np.testing.assert_allclose(interpolate(X, moved.camera_attachment),
                                interpolate(X, attach(sp.knots, t[inside] - 0.05)), atol=1e-12)
-    # With a reach, a frame that could move more than half its interval beyond it is dropped.
+    # A frame on a knot before a short last interval goes to the end of the one before, so
+    # that half a regular interval of reach keeps every frame; a longer reach drops it.
+    assert sp.knots[-1] - t[-1] < np.median(np.diff(sp.knots))
+    reached = shifted_camera(sp, 0.0, 0.5 * np.median(np.diff(sp.knots)))
+    assert len(reached.camera_attachment.interval) == len(t)
+    assert reached.camera_attachment.interval[-1] == sp.n_knots - 3
+    np.testing.assert_allclose(interpolate(X, reached.camera_attachment), interpolate(X, sp.camera_attachment),
+                               atol=1e-9)
     assert len(shifted_camera(sp, 0.0, 0.6 * np.max(np.diff(sp.knots))).camera_attachment.interval) < len(t)
     bare = replace(sp, camera_attachment=Attachment(*sp.camera_attachment[:3]))
     with pytest.raises(ValueError, match="in-interval times"):
@@ -168,9 +175,13 @@ def test_the_objective_gradient_and_hessian_in_the_offset_are_the_numpy_models(s
     value, gradient = (np.asarray(a).ravel() for a in f(w))
 
     def model(offset: float, jacobians: bool = False):
-        moved = shifted_camera(at_ref, offset - ref)
-        assert len(moved.camera_attachment.interval) == len(at_ref.camera_attachment.interval)
-        return _rows(moved, X, jacobians)
+        """The numpy model with the frames on the NLP's intervals at their instants (the
+        coefficients from the one scalar definition, extrapolated where the NLP's are)."""
+        att = at_ref.camera_attachment
+        tau_k = att.tau + offset - ref
+        lam, psi = (np.stack([np.stack(np.broadcast_arrays(*row), -1) for row in m], -2)
+                    for m in interpolation_coefficient_values(tau_k, np.diff(at_ref.knots)[att.interval]))
+        return _rows(replace(at_ref, camera_attachment=Attachment(att.interval, lam, psi, tau_k)), X, jacobians)
 
     r, J, ev = model(tau, True)
     assert value == pytest.approx(ev.cost + 0.5 * (tau / std) ** 2, rel=1e-10)
@@ -261,6 +272,22 @@ def test_the_reported_sd_is_the_curvature_of_the_profiled_cost(late):
         costs.append(report["final_cost"])
     rises = np.array([costs[0] - costs[1], costs[2] - costs[1]])
     assert np.all((rises > 0.3) & (rises < 0.75)), rises
+
+
+def test_windows_after_the_first_hold_its_offset(late):
+    """A windowed solve: the first window estimates the offset, the later ones see their frames
+    re-attached at it (and solve as well as the single NLP's posture)."""
+    sim, problem, _, estimated = late
+    sp = SmoothingProblem.from_session(sim.session, problem)
+    X0 = initial_trajectory(sp.knots, estimated.t, estimated.q, estimated.qdot)
+    solution = solve(sp.with_prior(X0[0]), X0, NlpConfig(estimate_time_offset=True, window_s=3.0, overlap_s=1.0))
+    d = solution.diagnostics
+    assert len(d["windows"]) >= 2 and d["status"] == "Solve_Succeeded"
+    assert d["windows"][0]["time_offset_solves"] >= 1 and "time_offset_solves" not in d["windows"][1]
+    o = d["time_offset"]
+    assert abs(o["offset_s"] - OFFSET) < 3 * o["std_s"]
+    median = lambda q: summarise(joint_deviation_deg(sp.knots, q, sim.truth.t, sim.truth.q)).median  # noqa: E731
+    assert median(solution.X[:, :N_JOINTS]) < median(estimated.q) + 0.2
 
 
 def test_a_session_without_offset_gives_one_near_zero():
