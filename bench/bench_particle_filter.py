@@ -3,10 +3,11 @@
 For N = 500, 5,000 and 50,000 particles on one core, two filters: the paper's bootstrap step
 (predict, robot likelihood, predict, keypoint likelihood, resampling) and the manifold step of
 graphpose's default filter (predict, Gauss-Newton move onto the stylus pose and twist,
-predict, keypoint likelihood, resampling with roughening), and with ``--filters`` also
-``reset``: the default with sensor resetting (``reset_fraction=0.1``, solvers/pf_reset.py: the
-per-frame inverse kinematics and the mixture proposal at each camera frame). Each is timed
-three ways in the same process, so the ratios are not disturbed by how busy the machine is:
+predict, keypoint likelihood, resampling with roughening) without sensor resetting, and
+``recommended``: graphpose's default, the same with sensor resetting (``reset_fraction=0.1``,
+solvers/pf_reset.py: the per-frame inverse kinematics and the mixture proposal at each camera
+frame). Each is timed three ways in the same process, so the ratios are not disturbed by how
+busy the machine is:
 
 - ``numpy``: the numpy residuals (``compiled=False``; the implementation before the compiled path);
 - ``C f64``: the compiled C of the same model (solvers/pf_compiled.py), float64 throughout;
@@ -18,8 +19,8 @@ draws alone, the trig that feeds the compiled functions, the likelihood or manif
 reweighting with the estimate's summary, resampling with roughening), each the fastest of
 --repeats calls.
 
-Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown] [--filters manifold,reset]
-[--sizes 500,5000]
+Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown] [--filters manifold,recommended]
+[--sizes 500,5000] (default: bootstrap,manifold,recommended at 500, 5,000, 50,000)
 Targets (issue 4): N = 500 under 1 ms, N = 50,000 under 33 ms per step.
 """
 
@@ -42,8 +43,8 @@ from solvers.pf_compiled import compiled_model, measurement_vector  # noqa: E402
 
 FILTERS = {
     "bootstrap": ParticleFilterConfig,
-    "manifold": ParticleFilterConfig.recommended,
-    "reset": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles), reset_fraction=0.1),
+    "manifold": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles), reset_fraction=0.0),
+    "recommended": ParticleFilterConfig.recommended,
 }
 PATHS = {
     "numpy": dict(compiled=False),
@@ -142,7 +143,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--breakdown", action="store_true", help="per-component times of the compiled steps")
-    parser.add_argument("--filters", default="bootstrap,manifold", help=f"of {', '.join(FILTERS)}")
+    parser.add_argument("--filters", default=",".join(FILTERS), help=f"of {', '.join(FILTERS)}")
     parser.add_argument("--sizes", default="500,5000,50000", help="particle counts")
     args = parser.parse_args()
     sizes = [int(n) for n in args.sizes.split(",")]

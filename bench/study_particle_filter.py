@@ -16,6 +16,11 @@ Occlusion (roughening of the joints whose keypoint is hidden; figures in
 solvers/particle_filter.py at ParticleFilterConfig.roughening_unobserved):
     python bench/study_particle_filter.py --seed 77 --duration 10 --modes fused \
     --variants gordon,rough-observed,rough-observed-25,rough-preserve
+Sensor resetting (figures in solvers/particle_filter.py at ParticleFilterConfig.reset_fraction;
+``no-reset`` is the recommended filter without it, ``reset`` with 10 % of the particles, the
+recommended filter):
+    python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
+    --variants no-reset,reset,reset-eps2,reset-eps5,reset-it2,reset-05,reset-20
 """
 
 from __future__ import annotations
@@ -39,7 +44,9 @@ from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  #
 
 
 def _gordon() -> ParticleFilterConfig:
-    return dataclasses.replace(ParticleFilterConfig.recommended(), unobserved_kernel="scaled", roughening_unobserved=1.0)
+    """The recommended filter before the spread-preserving kernel and sensor resetting."""
+    return dataclasses.replace(ParticleFilterConfig.recommended(), unobserved_kernel="scaled", roughening_unobserved=1.0,
+                               reset_fraction=0.0)
 
 
 VARIANTS = {
@@ -60,11 +67,12 @@ VARIANTS = {
     "gordon-f32": lambda: dataclasses.replace(_gordon(), precision="float32"),
     # sensor resetting (solvers/pf_reset.py): the recommended filter with a fraction of the
     # particles drawn around the per-frame inverse kinematics, and its prior probability
-    "reset": lambda: _reset(),
+    "reset": lambda: _reset(),                      # = recommended
     "reset-05": lambda: _reset(reset_fraction=0.05),
     "reset-20": lambda: _reset(reset_fraction=0.2),
     "reset-eps2": lambda: _reset(reset_probability=1e-2),
     "reset-eps5": lambda: _reset(reset_probability=1e-5),
+    "reset-it2": lambda: _reset(reset_iterations=2),
     "no-reset": lambda: dataclasses.replace(ParticleFilterConfig.recommended(), reset_fraction=0.0),
 }
 

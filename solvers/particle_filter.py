@@ -20,6 +20,12 @@ effective sample size falls to a handful). The documented remedies are options h
   projects the uniform initial particles the same way. The correction is treated as part of
   the proposal and not weighted (the robot residual left after it is); this is an
   approximation of the optimal proposal for a near-exact robot measurement.
+- ``reset_fraction`` (sensor resetting, :mod:`solvers.pf_reset`): at every camera frame a
+  fraction of the particles is drawn around a per-frame inverse-kinematics solution of the
+  stylus pose and the keypoints, in the null space of the stylus, with the weights of that
+  mixture proposal for a model in which the posture is, with a small probability per frame,
+  redrawn from the initial prior. It undoes sample impoverishment: under occlusion the cloud
+  can collapse on a wrong trunk-rotation / arm-swivel branch and, without it, never come back.
 
 Numerics: log-weights throughout, resampling when the effective sample size falls below
 ``ess_threshold * N``, and a collapse (no finite weight) re-spreads the particles around the
@@ -135,7 +141,8 @@ class ParticleFilterConfig:
     resampling collapse the cloud there; scaling it or preserving the spread helps on both
     seeds without losing the clear headline (< 5 / < 10 / < 23). Fused still degrades under
     occlusion (about 3.5 -> 8-10 deg): the cloud can still collapse onto a wrong trunk-rotation
-    / swivel combination while the elbow is hidden and not recover when it reappears."""
+    / swivel combination while the elbow is hidden and not recover when it reappears; sensor
+    resetting (``reset_fraction``) is the remedy for that."""
     unobserved_kernel: Literal["scaled", "preserve"] = "scaled"
     """What the joints of ``roughening_unobserved`` get instead of Gordon's jitter: ``scaled``
     (that fraction of it) or ``preserve``: Liu & West's (2001) shrinkage kernel, which keeps the
@@ -149,7 +156,36 @@ class ParticleFilterConfig:
     """Sensor resetting (:mod:`solvers.pf_reset`, manifold proposal only): at every camera frame
     with detections, this fraction of the particles is drawn around the best per-frame inverse
     kinematics of the stylus pose and the keypoints instead of by the motion model, with weights
-    corrected for that mixture proposal. 0 turns it off."""
+    corrected for that mixture proposal. 0 turns it off; :meth:`recommended` uses 0.1.
+
+    What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
+    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
+    no-reset,reset,...``; seed 11 chose, seed 77 confirmed; ``no-reset`` is the previous
+    default, bit-identical to the filter before resetting existed):
+
+    ==========================================  =====================  =====================
+    variant (seed 11 | 77)                      clear                  occluded
+    ==========================================  =====================  =====================
+    no reset                                    3.28/6.73/14.8 |       8.72/21.1/48.0 |
+                                                3.51/7.35/16.2         10.4/23.6/53.7
+    reset 0.1 (``reset``, the default)          2.77/5.57/12.1 |       4.44/11.1/25.1 |
+                                                2.83/5.61/12.2         5.05/12.5/28.5
+    reset 0.05 (``reset-05``)                   2.71/5.47/11.9         4.50/11.9/27.3
+    reset 0.2 (``reset-20``)                    2.81/5.64/12.3         4.72/12.7/29.2
+    ``reset_probability`` 1e-2 (``reset-eps2``)  2.71/5.47/11.9         4.54/11.3/25.6
+    ``reset_probability`` 1e-5 (``reset-eps5``)  2.73/5.52/12.0         4.54/11.6/26.6
+    ``reset_iterations`` 2 (``reset-it2``)       2.70/5.44/11.9         4.41/11.3/25.8
+    ==========================================  =====================  =====================
+
+    The occluded median halves on both seeds (and the clear one improves too: the cloud was
+    sometimes on a wrong branch there as well); the prior probability, the number of
+    Gauss-Newton steps and the fraction change the figures by less than the Monte-Carlo noise
+    (~0.2 deg), because when the cloud is on a wrong branch the keypoints favour the reset's
+    particles by a likelihood ratio of exp(100) and more. The occluded error left is mostly
+    the arm's swivel while the elbow is hidden (shoulder abduction and rotation), which no
+    sensor shows. Cost: about 0.35 ms per fused step at N = 500 (one compiled Gauss-Newton
+    step of 8 hypotheses, the draw, one manifold step of the 50 drawn particles; ~1.3x the
+    step), 1.1 ms at N = 5,000 (``python bench/bench_particle_filter.py --breakdown``)."""
     reset_probability: float = 1e-3
     """The reset's model: the prior probability, per camera frame, that the posture is redrawn
     from the initial prior (uniform over the limits, on the stylus manifold). The reset
@@ -157,8 +193,8 @@ class ParticleFilterConfig:
     reset_hypotheses: int = 8
     """Inverse-kinematics hypotheses tracked from frame to frame (the worst and any duplicate
     restarted from a uniform draw at each frame, one from the filter's estimate)."""
-    reset_iterations: int = 2
-    """Gauss-Newton steps of each hypothesis per camera frame."""
+    reset_iterations: int = 1
+    """Gauss-Newton steps of each hypothesis per camera frame (they carry over from frame to frame)."""
     reset_widening: float = 1.5
     """The reset proposal's deviations are this multiple of the Laplace approximation's."""
     use_validity: bool = False
@@ -189,11 +225,12 @@ class ParticleFilterConfig:
     @classmethod
     def recommended(cls, n_particles: int = 500) -> "ParticleFilterConfig":
         """graphpose's default: the manifold proposal, deviations x30 in the weights, roughening
-        0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden) and
-        resampling below half the particles, chosen on the simulated study
-        (bench/study_particle_filter.py; figures at ``roughening_unobserved``)."""
+        0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden),
+        resampling below half the particles and sensor resetting of 10 % of the particles at
+        each camera frame, chosen on the simulated study (bench/study_particle_filter.py;
+        figures at ``roughening_unobserved`` and ``reset_fraction``)."""
         return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
-                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve")
+                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
 
     def __post_init__(self) -> None:
         if self.n_particles < 2:
@@ -400,7 +437,9 @@ class ParticleFilter:
         centre, J_pose, J_k = self.reset.refine(self._last.q, step)
         n = self.config.n_particles
         count = max(1, int(round(self.config.reset_fraction * n)))
-        rows = np.sort(self.rng.choice(n, count, replace=False))
+        # which particles the reset draws: a systematic subset, independent of their states
+        rows = (self.rng.random() + np.arange(count)) * (n / count)
+        rows = np.minimum(rows.astype(np.intp), n - 1)
         q, log_ratio = self.reset.draw(centre, J_pose, J_k, count)
         states = np.concatenate([q, self.x[rows, N_JOINTS:]], axis=1)
         states, left = self._manifold_steps(np.asfortranarray(states), measurement, 1)

@@ -102,20 +102,21 @@ class SensorReset:
         """The best hypothesis of the latest frame."""
 
     def refine(self, anchor: np.ndarray, step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Gauss-Newton on every hypothesis (the first restarted from ``anchor``, the filter's
-        estimate); returns the best posture, its stylus pose and keypoint Jacobians.
-        ``step(q, scales)`` is this frame's :func:`ik_step` (numpy or compiled)."""
+        """``iterations`` Gauss-Newton steps of every hypothesis (the first restarted from
+        ``anchor``, the filter's estimate); returns the best one after its steps (best by the
+        cost before the last step, where the Jacobians returned were evaluated: the proposal only
+        needs a centre and a precision, not an exact optimum). ``step(q, scales)`` is this
+        frame's :func:`ik_step` (numpy or compiled)."""
         self.q[0] = anchor
         q = self.q
         for _ in range(self.iterations):
-            q = step(q, self.scales)[0]
-        _, cost, J_pose, J_k = step(q, self.scales)
+            q_next, cost, J_pose, J_k = step(q, self.scales)
+            q = q_next
         cost = np.where(np.isfinite(cost), cost, np.inf)
         order = np.argsort(cost, kind="stable")
         self.q, self.cost = q[order], cost[order]
-        best = 0
-        self.best = self.q[best].copy()
-        J_pose, J_k = J_pose[order[best]], J_k[order[best]]
+        self.best = self.q[0].copy()
+        J_pose, J_k = J_pose[order[0]], J_k[order[0]]
         # restart the duplicates of better hypotheses and the worst one (exploration)
         close = np.all(np.abs(self.q[:, None, :] - self.q[None, :, :]) < np.deg2rad(DUPLICATE_DEG), axis=2)
         restart = np.any(np.tril(close, -1), axis=1)
@@ -135,14 +136,12 @@ class SensorReset:
         JB = J_k @ B / self.scales[1]
         precision = (JB.T @ JB + prior) / self.widening**2        # g's
         L = np.linalg.cholesky(precision)
-        z = np.linalg.solve(L.T, self.rng.standard_normal((_NULL_SIZE, n))).T   # z ~ N(0, precision^-1)
-        log_g = _log_gaussian(z, np.zeros(_NULL_SIZE), precision)
-        log_r = _log_gaussian(z, prior_mean, prior)
-        return np.clip(centre + z @ B.T, LOWER, UPPER), log_r - log_g
-
-
-def _log_gaussian(z: np.ndarray, mean: np.ndarray, precision: np.ndarray) -> np.ndarray:
-    """log N(z; mean, precision^-1) for rows z (n, d)."""
-    d = z - mean
-    _, logdet = np.linalg.slogdet(precision)
-    return 0.5 * (logdet - len(mean) * np.log(2 * np.pi)) - 0.5 * np.einsum("ni,ij,nj->n", d, precision, d)
+        e = self.rng.standard_normal((_NULL_SIZE, n))
+        z = np.linalg.solve(L.T, e).T                              # z ~ N(0, precision^-1)
+        log_g = np.sum(np.log(np.diag(L))) - 0.5 * np.sum(e * e, axis=0)
+        L_r = np.linalg.cholesky(prior)
+        d = (z - prior_mean) @ L_r
+        log_r = np.sum(np.log(np.diag(L_r))) - 0.5 * np.sum(d * d, axis=1)   # (the 2 pi terms cancel)
+        q = centre + z @ B.T
+        inside = np.all((q >= LOWER) & (q <= UPPER), axis=1)     # r, the uniform prior, is 0 outside
+        return np.clip(q, LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)

@@ -397,7 +397,7 @@ def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session):
     """After the cloud is moved onto a wrong arm posture that still holds the stylus, the reset
     brings the estimate back within 10 camera frames; without it the filter stays lost."""
     frame, k = 60, 10
-    base = ParticleFilterConfig.recommended(n_particles=300)
+    base = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=300), reset_fraction=0.0)
     lost, _ = _filter_with_a_wrong_cloud(session, base, frame)
     reset, pf = _filter_with_a_wrong_cloud(session, dataclasses.replace(base, reset_fraction=0.1), frame)
     before = np.median(reset[frame // 2:frame])
@@ -410,8 +410,9 @@ def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session):
 
 def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
     problem = problem_for_session(session, "fused")
-    config = ParticleFilterConfig.recommended(n_particles=100)
-    assert config.reset_fraction == 0.0 and ParticleFilterConfig.paper().reset_fraction == 0.0
+    config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=100), reset_fraction=0.0)
+    assert ParticleFilterConfig.paper().reset_fraction == 0.0                     # the paper's filter: none
+    assert ParticleFilterConfig.recommended().reset_fraction == 0.1               # chosen on the study
     assert ParticleFilter(problem, config, np.random.default_rng(0), 0.0).reset is None
     with_reset = dataclasses.replace(config, reset_fraction=0.1)
     a, b = (run_particle_filter(session, problem, with_reset, 3) for _ in range(2))
