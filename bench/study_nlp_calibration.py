@@ -41,7 +41,11 @@ torso / shoulder / upper arm / lower arm / hand):
   optimum, not a local minimum and not the detector's bias.
 - ``--what time-offset`` (40 ms): 42.6 +- 3.7, 25.1 +- 6.8, 38.3 +- 4.5, 40.7 +- 2.7 ms; RMS error /
   reported sd 1.17; median deviation unchanged to 0.1 deg (the hands move at 0.08-0.2 m/s).
-  ``--offset 0``: +4.0 +- 3.7, -8.5 +- 6.8, +0.5 +- 4.5, +1.4 +- 2.7 ms; RMS error / sd 0.87.
+  ``--offset 0``: +4.0 +- 3.7, -8.2 +- 6.8, +0.4 +- 4.5, +1.3 +- 2.7 ms; RMS error / sd 0.85.
+  ``--seed 12`` (40 ms): 37.5 +- 4.5, 36.7 +- 3.2, 35.6 +- 4.5, 41.6 +- 2.6 ms; RMS error / sd 0.83.
+  ``--offset 0.08``: 81.3 +- 3.7, 58.4 +- 6.7, 76.3 +- 4.5, 79.9 +- 2.7 ms (4-5 solves each); RMS
+  error / sd 1.66 (S02_b, the least informative session, is pulled toward the prior's 0 and
+  lies -3.2 sd off); ignoring 80 ms raises the upper whisker by 0.0-1.1 deg, the median not.
 """
 
 from __future__ import annotations
