@@ -5,7 +5,8 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
 Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 3] [--reference] [--unrefined]
-     [--band N] [--threshold RAD] [--velocity-threshold RAD_S] [--fixed-lag-baseline] [--online-repeat N]
+     [--band N] [--threshold RAD] [--velocity-threshold RAD_S] [--partial-check] [--fixed-lag-baseline]
+     [--online-repeat N]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
 """
@@ -59,6 +60,8 @@ def main() -> None:
                         help="fixed-lag relinearisation threshold, rad (default: FixedLagConfig's)")
     parser.add_argument("--velocity-threshold", type=float, default=FixedLagConfig().relinearize_threshold_velocity,
                         help="fixed-lag relinearisation threshold of the joint rates, rad/s (default: FixedLagConfig's)")
+    parser.add_argument("--partial-check", action="store_true",
+                        help="fixed-lag: iSAM2's partial relinearisation check (not exact, see FixedLagConfig)")
     parser.add_argument("--fixed-lag-baseline", action="store_true",
                         help="also replay the fixed-lag smoother as configured before the compiled rows (numpy evaluation "
                              "of the window, full rows: compile='none', square_root=False) in the same process, runs "
@@ -122,10 +125,12 @@ def main() -> None:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=args.online))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         config = FixedLagConfig(lag_s=1.0, relinearize_band=args.band, relinearize_threshold=args.threshold,
-                                relinearize_threshold_velocity=args.velocity_threshold)
+                                relinearize_threshold_velocity=args.velocity_threshold,
+                                partial_relinearization_check=args.partial_check)
         configs = {"fixed-lag": config}
         if args.fixed_lag_baseline:
-            configs["baseline (numpy rows)"] = replace(config, compile="none", square_root=False)
+            configs["baseline (numpy rows)"] = replace(config, compile="none", square_root=False,
+                                                       partial_relinearization_check=False)
         # Alternating replays, so that a busy spell of the shared machine falls on both.
         replays: dict[str, list] = {name: [] for name in configs}
         for _ in range(args.online_repeat):
@@ -147,7 +152,8 @@ def main() -> None:
             p95 = [r[0].diagnostics["update_ms_p95"] for r in runs]
             cpu = [(r[0].diagnostics["update_cpu_ms_median"], r[0].diagnostics["update_cpu_ms_p95"]) for r in runs]
             print(f"{name}, 1 s lag, band {args.band}, relinearisation threshold {args.threshold} rad / "
-                  f"{args.velocity_threshold or args.threshold} rad/s, {args.online:.0f} s, compiled rows "
+                  f"{args.velocity_threshold or args.threshold} rad/s, partial check "
+                  f"{runs[0][0].diagnostics['config']['partial_relinearization_check']}, {args.online:.0f} s, compiled rows "
                   f"{d['compiled']}: update median {min(medians[name]):.2f} ms, p95 {min(p95):.2f} ms (best of "
                   f"{len(runs)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "
                   f"{', '.join(f'{m:.2f}' for m in p95)}), max {d['update_ms_max']:.1f} ms per camera frame; CPU "

@@ -43,7 +43,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from graphpose.estimate import Estimate
-from graphpose.joints import N_JOINTS, limit_residual
+from graphpose.joints import LOWER, N_JOINTS, UPPER, limit_residual
 from graphpose.motion import STATE_SIZE
 from graphpose.observations import STYLUS_RESIDUAL_SIZE, StylusMeasurement
 from graphpose.problem import Problem
@@ -317,7 +317,12 @@ class _CompiledRows:
                 sw = np.repeat(np.sqrt(w), 2, axis=1)
                 value, J = value * sw, J * sw[:, None, :]
             blocks.append((value, J, counts))
-        limit, limit_d = limit_residual(XB[:, :N_JOINTS], self.problem.limit_std)
+        q = XB[:, :N_JOINTS]
+        # The hinge and its Jacobian are zero within the joint ranges (joints.limit_residual):
+        # the square-root form then leaves its rows out rather than evaluate them.
+        limits = not square_root or not np.all((q >= LOWER) & (q <= UPPER))
+        if limits:
+            limit, limit_d = limit_residual(q, self.problem.limit_std)
         j = np.arange(N_JOINTS)
         if not square_root:
             L = np.zeros((S, N_JOINTS, 2 * STATE_SIZE))
@@ -335,7 +340,6 @@ class _CompiledRows:
         # (S, 41, rows): a block's factors side by side (robot samples one after the other),
         # so that one batched product B B^T gives every Gram matrix.
         width = [v.shape[1] * (1 if c is None else int(c.max())) for v, _, c in blocks]
-        limits = bool(limit_d.any())   # the hinge rows are zero while every knot is within its limits
         B = np.zeros((S, SQUARE_ROOT_ROWS, sum(width) + (N_JOINTS if limits else 0)))
         offset = 0
         for (value, J, counts), w in zip(blocks, width):
@@ -651,13 +655,9 @@ class FixedLagSmoother:
         estimate = self.smoother.calculateEstimate()
         while not estimate.exists(self._oldest):   # the window's knots: self._oldest .. k
             self._oldest += 1
-        window = range(k, self._oldest - 1, -1)
-        for j in window:
-            self.x[j] = estimate.atVector(j)
-        for j in [j for j in self.x if j < window[-1] - 1]:
-            del self.x[j]
-        self._window.drop_before(window[-1])
-        lag = window[-1]
+        lag = self._oldest
+        self.x = {k: estimate.atVector(k), lag: estimate.atVector(lag)}   # what the next guess and the answer use
+        self._window.drop_before(lag)
         self.update_times.append(time.perf_counter() - self._start)
         self.update_cpu_times.append(time.thread_time() - self._start_cpu)
         x, xl = self.x[k], self.x[lag]
