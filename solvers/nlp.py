@@ -142,6 +142,9 @@ class NlpConfig:
     the default 0.1 would first push every joint away from its limits."""
 
     def __post_init__(self) -> None:
+        if self.smoothing.validity_weight > 0:  # the traced factor types have no validity term
+            raise ValueError("the NLP does not use the posture validity prior (smoothing.validity_weight); "
+                             "set it to 0 or use the factor-graph smoother")
         if len(self.camera_prior_std) != 2 or not all(s > 0 for s in self.camera_prior_std):
             raise ValueError(f"camera_prior_std must be two positive deviations, got {self.camera_prior_std}")
         if not self.time_offset_prior_std > 0:

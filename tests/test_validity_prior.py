@@ -101,3 +101,7 @@ def test_backends_take_the_validity_option():
     assert est.diagnostics["cost_parts"]["validity"] > 0.0
     with pytest.raises(ValueError, match="nlp backend does not use the posture validity"):
         BACKENDS["nlp"].run(sim.session, problem, replace(BackendOptions(), validity=True))
+    from solvers.nlp import NlpConfig
+
+    with pytest.raises(ValueError, match="does not use the posture validity prior"):
+        NlpConfig(smoothing=SmoothingConfig(validity_weight=1.0))
