@@ -527,9 +527,11 @@ class FixedLagSmoother:
     """Online smoother: feed robot samples and camera frames in time order."""
 
     def __init__(self, problem: Problem, config: FixedLagConfig, t0: float, x0: np.ndarray,
-                 x0_sqrt_information: np.ndarray | None = None):
+                 x0_sqrt_information: np.ndarray | None = None, compiled_rows: "_CompiledRows | None | str" = "build"):
         """``x0``: the first knot's prior mean at ``t0`` (default deviations: the smoothing
-        config's ``prior_std``; or give its whitening matrix)."""
+        config's ``prior_std``; or give its whitening matrix). ``compiled_rows``: built here per
+        ``config.compile`` (``"build"``; the first build on a machine compiles C for tens of
+        seconds), or given (from :meth:`compiled_rows_for`; None: the numpy evaluation)."""
         gtsam = self.gtsam = _gtsam()
         self.problem, self.config = problem, config
         x0 = np.asarray(x0, dtype=float)
@@ -555,7 +557,9 @@ class FixedLagSmoother:
         graph.add(gtsam.PriorFactorVector(0, x0, noise))
         values.insert(0, x0)
         self.smoother.update(graph, values, {0: float(t0)})
-        self._window = _WindowLinearisation(self._compiled_rows(problem, config), config.square_root)
+        if isinstance(compiled_rows, str):
+            compiled_rows = self.compiled_rows_for(problem, config)
+        self._window = _WindowLinearisation(compiled_rows, config.square_root)
         self._oldest = 0
         self._models: dict[int, object] = {}
         self._band: list[tuple[int, _IntervalFactor, int]] = []
@@ -569,7 +573,7 @@ class FixedLagSmoother:
         would take on a quiet one, less disturbed by the other jobs than the wall time."""
 
     @staticmethod
-    def _compiled_rows(problem: Problem, config: FixedLagConfig) -> _CompiledRows | None:
+    def compiled_rows_for(problem: Problem, config: FixedLagConfig) -> _CompiledRows | None:
         """The compiled rows per ``config.compile`` (None: the numpy evaluation)."""
         if config.compile == "none":
             return None
@@ -713,6 +717,8 @@ class OnlineSmoother:
 
         self.problem, self.config = problem, config
         self.filter = ParticleFilter(problem, ParticleFilterConfig.recommended(), np.random.default_rng(seed), float(t0))
+        # Built now, so that a first compile on this machine does not stall the frame that ends the warm-up.
+        self._rows = FixedLagSmoother.compiled_rows_for(problem, config)
         self.smoother: FixedLagSmoother | None = None
         self._first_frame: float | None = None
 
@@ -730,7 +736,8 @@ class OnlineSmoother:
         state = self.filter.update_camera(t, pixels, confidence)
         self._first_frame = t if self._first_frame is None else self._first_frame
         if t - self._first_frame >= self.config.warmup_s or start:
-            self.smoother = FixedLagSmoother(self.problem, self.config, t, np.concatenate([state.mean, state.qdot]))
+            self.smoother = FixedLagSmoother(self.problem, self.config, t, np.concatenate([state.mean, state.qdot]),
+                                             compiled_rows=self._rows)
         return FixedLagState(t, state.mean, state.qdot, t, state.mean, state.qdot, False)
 
 
