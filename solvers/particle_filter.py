@@ -160,16 +160,18 @@ class ParticleFilterConfig:
 
     What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
     ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
-    no-reset,reset,...``; seed 11 chose, seed 77 confirmed; ``no-reset`` is the previous
-    default, bit-identical to the filter before resetting existed):
+    no-reset,reset,...``; seed 11 chose, seeds 77 and 2026 confirmed; ``no-reset`` is the
+    previous default, bit-identical to the filter before resetting existed):
 
     ==========================================  =====================  =====================
-    variant (seed 11 | 77)                      clear                  occluded
+    variant (seed 11 | 77 | 2026)               clear                  occluded
     ==========================================  =====================  =====================
     no reset                                    3.28/6.73/14.8 |       8.72/21.1/48.0 |
-                                                3.51/7.35/16.2         10.4/23.6/53.7
+                                                3.51/7.35/16.2 |       10.4/23.6/53.7 |
+                                                3.74/8.08/17.9         8.18/19.0/43.2
     reset 0.1 (``reset``, the default)          2.77/5.57/12.1 |       4.44/11.1/25.1 |
-                                                2.83/5.61/12.2         5.05/12.5/28.5
+                                                2.83/5.61/12.2 |       5.05/12.5/28.5 |
+                                                2.97/6.08/13.3         4.53/10.5/23.7
     reset 0.05 (``reset-05``)                   2.71/5.47/11.9         4.50/11.9/27.3
     reset 0.2 (``reset-20``)                    2.81/5.64/12.3         4.72/12.7/29.2
     ``reset_probability`` 1e-2 (``reset-eps2``)  2.71/5.47/11.9         4.54/11.3/25.6
@@ -177,15 +179,18 @@ class ParticleFilterConfig:
     ``reset_iterations`` 2 (``reset-it2``)       2.70/5.44/11.9         4.41/11.3/25.8
     ==========================================  =====================  =====================
 
-    The occluded median halves on both seeds (and the clear one improves too: the cloud was
+    The occluded median halves on every seed (and the clear one improves too: the cloud was
     sometimes on a wrong branch there as well); the prior probability, the number of
     Gauss-Newton steps and the fraction change the figures by less than the Monte-Carlo noise
     (~0.2 deg), because when the cloud is on a wrong branch the keypoints favour the reset's
     particles by a likelihood ratio of exp(100) and more. The occluded error left is mostly
     the arm's swivel while the elbow is hidden (shoulder abduction and rotation), which no
-    sensor shows. Cost: about 0.35 ms per fused step at N = 500 (one compiled Gauss-Newton
-    step of 8 hypotheses, the draw, one manifold step of the 50 drawn particles; ~1.3x the
-    step), 1.1 ms at N = 5,000 (``python bench/bench_particle_filter.py --breakdown``)."""
+    sensor shows. Cost (``python bench/bench_particle_filter.py --breakdown``, compiled,
+    float64, busy 2-core machine): the reset takes 0.34 ms per fused step at N = 500 (one
+    compiled Gauss-Newton step of the 8 hypotheses 0.04, the draw 0.07, one manifold step of the
+    50 drawn particles 0.08, the rest numpy overhead), 1.0 ms at 5,000 and 8 ms at 50,000; the
+    median step in the same process went 1.20 -> 1.68 ms (1.4x) at N = 500, 10.3 -> 11.8 ms at
+    5,000 and 107 -> 120 ms at 50,000."""
     reset_probability: float = 1e-3
     """The reset's model: the prior probability, per camera frame, that the posture is redrawn
     from the initial prior (uniform over the limits, on the stylus manifold). The reset
