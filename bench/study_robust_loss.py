@@ -1,14 +1,17 @@
-"""The smoother's robust loss on the simulated study: which loss the default should be.
+"""The smoother's robust loss (or validity prior) on the simulated study: what the default should be.
 
 Simulates the paper's study (8 subjects x 4 tasks, clear and occluded; the same sessions for
-every loss), runs the particle filter once per session (fused) as the common start, then the
+every variant), runs the particle filter once per session (fused) as the common start, then the
 batch factor-graph smoother with each robust loss on the keypoints (none, Huber, Cauchy,
-Geman-McClure; scale in keypoint deviations, --scale), and prints per loss and scene the
-median / 75th percentile / upper whisker of the joint-angle deviation (pooled over joints,
-steps, subjects and tasks) and the occluded-over-clear median ratio. Fused mode, keypoints at
-10 px as the backends assume.
+Geman-McClure; scale in keypoint deviations, --scale) or, with --validity-weights, with the
+default loss and each weight of the posture validity prior -log v_p
+(``SmoothingConfig.validity_weight``; 0 = off), and prints per variant and scene the median /
+75th percentile / upper whisker of the joint-angle deviation (pooled over joints, steps,
+subjects and tasks) and the occluded-over-clear median ratio. Fused mode, keypoints at 10 px as
+the backends assume.
 
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
+                                       [--validity-weights 0 1]
 """
 
 from __future__ import annotations
@@ -32,15 +35,14 @@ from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  #
 
 
 def _one(job: tuple) -> dict:
-    subject, task, occluded, seed, duration, scale = job
+    subject, task, occluded, seed, duration, variants = job
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), seed)
     out = {}
-    for kind in ROBUST_LOSSES:
-        config = SmootherConfig(smoothing=SmoothingConfig(robust=kind, robust_scale=scale), marginals=False)
-        est = run_smoother(sim.session, problem, config, seed, initial=pf)
-        out[kind] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
+    for name, smoothing in variants:
+        est = run_smoother(sim.session, problem, SmootherConfig(smoothing=smoothing, marginals=False), seed, initial=pf)
+        out[name] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
     return {"occluded": occluded, "deviation": out}
 
 
@@ -51,17 +53,24 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--scale", type=float, default=SmoothingConfig().robust_scale,
                         help="the loss's scale, keypoint deviations (default: SmoothingConfig's)")
+    parser.add_argument("--validity-weights", type=float, nargs="+", default=None, metavar="W",
+                        help="compare these weights of the validity prior (default loss) instead of the losses")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     args = parser.parse_args()
-    jobs = [(s, t, o, args.seed, args.duration, args.scale) for o in (False, True)
+    if args.validity_weights is None:
+        variants = [(kind, SmoothingConfig(robust=kind, robust_scale=args.scale)) for kind in ROBUST_LOSSES]
+    else:
+        variants = [(f"v_p x {w:g}", SmoothingConfig(robust_scale=args.scale, validity_weight=w))
+                    for w in args.validity_weights]
+    jobs = [(s, t, o, args.seed, args.duration, variants) for o in (False, True)
             for s in range(1, args.subjects + 1) for t in TASKS]
     started = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(_one, jobs))
-    print(f"{len(jobs)} sessions x {len(ROBUST_LOSSES)} losses (scale {args.scale:g}) in "
+    print(f"{len(jobs)} sessions x {len(variants)} variants (scale {args.scale:g}) in "
           f"{time.perf_counter() - started:.0f} s; fused, median/q75/whisker deg")
-    print(f"{'loss':>14} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
-    for kind in ROBUST_LOSSES:
+    print(f"{'variant':>14} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
+    for kind, _ in variants:
         cells, medians = [], []
         for occluded in (False, True):
             s = summarise(np.concatenate([r["deviation"][kind] for r in results if r["occluded"] == occluded]))
