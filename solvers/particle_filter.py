@@ -439,7 +439,10 @@ class ParticleFilter:
         else:
             def step(q, scales):
                 return ik_step(self.problem, q, measurement, pixels, confidence, scales)
-        centre, J_pose, J_k = self.reset.refine(self._last.q, step)
+        refined = self.reset.refine(self._last.q, step)
+        if refined is None:
+            return
+        centre, J_pose, J_k = refined
         n = self.config.n_particles
         count = max(1, int(round(self.config.reset_fraction * n)))
         # which particles the reset draws: a systematic subset, independent of their states

@@ -101,12 +101,13 @@ class SensorReset:
         self.best: np.ndarray | None = None
         """The best hypothesis of the latest frame."""
 
-    def refine(self, anchor: np.ndarray, step) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def refine(self, anchor: np.ndarray, step) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """``iterations`` Gauss-Newton steps of every hypothesis (the first restarted from
         ``anchor``, the filter's estimate); returns the best one after its steps (best by the
         cost before the last step, where the Jacobians returned were evaluated: the proposal only
         needs a centre and a precision, not an exact optimum). ``step(q, scales)`` is this
-        frame's :func:`ik_step` (numpy or compiled)."""
+        frame's :func:`ik_step` (numpy or compiled). None when no hypothesis has a finite cost
+        and Jacobians (the frame then gets no reset)."""
         self.q[0] = anchor
         q = self.q
         for _ in range(self.iterations):
@@ -117,15 +118,18 @@ class SensorReset:
         self.q, self.cost = q[order], cost[order]
         self.best = self.q[0].copy()
         J_pose, J_k = J_pose[order[0]], J_k[order[0]]
+        usable = np.isfinite(self.cost[0]) and np.all(np.isfinite(J_pose)) and np.all(np.isfinite(J_k)) \
+            and np.all(np.isfinite(self.best))
         # restart the duplicates of better hypotheses and the worst one (exploration)
         close = np.all(np.abs(self.q[:, None, :] - self.q[None, :, :]) < np.deg2rad(DUPLICATE_DEG), axis=2)
         restart = np.any(np.tril(close, -1), axis=1)
         restart[-1] = True
         restart[0] = False
+        restart |= ~np.all(np.isfinite(self.q), axis=1)
         if np.any(restart):
             self.q[restart] = sample_uniform(self.rng, int(restart.sum()))
             self.cost[restart] = np.inf
-        return self.best, J_pose, J_k
+        return (self.best, J_pose, J_k) if usable else None
 
     def draw(self, centre: np.ndarray, J_pose: np.ndarray, J_k: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``n`` postures (n, 10) from ``g`` around ``centre`` in the null space of ``J_pose``,

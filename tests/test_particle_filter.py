@@ -456,3 +456,18 @@ def test_the_compiled_ik_step_matches_numpy(session):
     # the step lowers the cost it measures (damped Gauss-Newton from these starts)
     after = ik_step(problem, expected[0], measurement, pixels, confidence, scales)[1]
     assert np.median(after / expected[1]) < 0.9
+
+
+def test_a_reset_without_a_finite_inverse_kinematics_is_skipped():
+    """A frame whose inverse kinematics gives no finite cost or Jacobian draws nothing, and the
+    hypotheses are restarted inside the limits."""
+    from solvers.pf_reset import SensorReset
+
+    reset = SensorReset(np.random.default_rng(0), 4, 1, 1.5, 30.0)
+
+    def broken(q, scales):
+        nan = np.full(len(q), np.nan)
+        return q * np.nan, nan, np.full((len(q), 6, N_JOINTS), np.nan), np.full((len(q), 10, N_JOINTS), np.nan)
+
+    assert reset.refine(0.5 * (LOWER + UPPER), broken) is None
+    assert np.all(np.isfinite(reset.q)) and np.all((reset.q >= LOWER) & (reset.q <= UPPER))
