@@ -20,9 +20,11 @@ whatever the number of intervals, the compiled ones ~0.4 ms for the moved interv
 window. Each linearisation is handed to iSAM2 in square-root form (41 rows instead of ~120,
 ``FixedLagConfig.square_root``), because iSAM2 re-eliminates the cached linear factors of the
 whole affected window at every update and pays per row. Estimates unchanged by all three
-(1e-11 rad on the bench session). Per frame on the 20 s bench session (one core, CPU time,
-2 loaded cores): compiled rows + Gram/Cholesky ~1.4 ms, iSAM2 ~1.0 ms, callbacks and
-bookkeeping ~0.5 ms; the numpy evaluation with full rows took ~2.1x as long in the same run
+(1e-11 rad on the bench session). Per frame on the 20 s bench session (one core, CPU time):
+compiled rows ~0.5 ms, their Gram matrices and Cholesky factors ~0.6 ms, other row assembly
+~0.3 ms, iSAM2 ~0.95 ms (~0.45 of it without any relinearisation), callbacks and bookkeeping
+~0.3 ms, the new interval's attachment ~0.3 ms: 2.7 ms median against 5.9 ms for the numpy
+evaluation with full rows in the same run
 (``python bench/bench_smoother.py --durations --online 20 --fixed-lag-baseline``).
 Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
