@@ -576,8 +576,11 @@ class FixedLagSmoother:
 
     @staticmethod
     def compiled_rows_for(problem: Problem, config: FixedLagConfig) -> _CompiledRows | None:
-        """The compiled rows per ``config.compile`` (None: the numpy evaluation)."""
-        if config.compile == "none":
+        """The compiled rows per ``config.compile`` (None: the numpy evaluation, also whenever
+        the validity prior is on: the traced factor types have no validity term)."""
+        if config.compile == "none" or config.smoothing.validity_weight > 0:
+            if config.compile == "jit" and config.smoothing.validity_weight > 0:
+                raise ValueError("compile='jit' cannot evaluate the validity prior; use compile='auto' or 'none'")
             return None
         try:
             rows = _CompiledRows(problem, config.smoothing, config.compile)

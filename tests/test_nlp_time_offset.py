@@ -214,8 +214,10 @@ def test_the_covariance_of_every_unknown_with_the_offset_is_the_inverse_hessian_
     w = np.concatenate([X.ravel(), lengths, np.full(6, 0.01), [0.004]])
     H = np.array(ca.densify(nlp.hess_lag(w, [], 1.0, [])))
     H = H + np.triu(H, 1).T
-    np.testing.assert_allclose(unknowns_covariance(nlp.hess_lag.blocks(w)), np.linalg.inv(H)[-12:, -12:],
-                               rtol=1e-8, atol=1e-14)
+    expected = np.linalg.inv(H)[-12:, -12:]
+    # two routes through a matrix of condition ~1e8: agreement relative to its largest entry
+    np.testing.assert_allclose(unknowns_covariance(nlp.hess_lag.blocks(w)), expected,
+                               rtol=1e-8, atol=1e-9 * np.abs(expected).max())
 
 
 # Recovery on simulated sessions.

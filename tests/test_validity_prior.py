@@ -105,3 +105,17 @@ def test_backends_take_the_validity_option():
 
     with pytest.raises(ValueError, match="does not use the posture validity prior"):
         NlpConfig(smoothing=SmoothingConfig(validity_weight=1.0))
+
+
+def test_the_fixed_lag_smoother_adds_the_prior(validity):
+    from solvers.fixed_lag import FixedLagConfig, FixedLagSmoother, run_fixed_lag
+
+    sim, problem = _short_session(2.0, occlusion=True)
+    with_prior = FixedLagConfig(smoothing=SmoothingConfig(validity_weight=20.0))
+    assert FixedLagSmoother.compiled_rows_for(problem, with_prior) is None      # numpy rows: they hold v_p
+    with pytest.raises(ValueError, match="validity prior"):
+        FixedLagSmoother.compiled_rows_for(problem, replace(with_prior, compile="jit"))
+    runs = {w: run_fixed_lag(sim.session, problem, FixedLagConfig(smoothing=SmoothingConfig(validity_weight=w)))
+            for w in (0.0, 20.0)}
+    assert not np.allclose(runs[0.0].q, runs[20.0].q)
+    assert -validity.log_validity(runs[20.0].q).mean() < -validity.log_validity(runs[0.0].q).mean()
