@@ -103,7 +103,8 @@ class Backend:
 
 
 BACKENDS: dict[str, Backend] = {
-    "pf": Backend("pf", "particle filter with the robot-informed (manifold) proposal (graphpose's default)",
+    "pf": Backend("pf", "particle filter with the robot-informed (manifold) proposal and sensor resetting "
+                  "(graphpose's default)",
                   _particle_filter("recommended")),
     "pf-paper": Backend("pf-paper", "the paper's bootstrap particle filter, as published", _particle_filter("paper")),
     "smoother": Backend("smoother", "batch factor-graph smoother (GTSAM, Levenberg-Marquardt from the particle "
