@@ -131,7 +131,9 @@ def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_probl
     H = np.array(ca.densify(nlp.hess_lag(w, [], 1.0, [])))
     H = H + np.triu(H, 1).T
     expected = np.linalg.inv(H)[-11:, -11:]
-    np.testing.assert_allclose(unknowns_covariance(nlp.hess_lag.blocks(w)), expected, rtol=1e-8, atol=1e-14)
+    # two routes through an ill-conditioned matrix: agreement relative to its largest entry
+    np.testing.assert_allclose(unknowns_covariance(nlp.hess_lag.blocks(w)), expected, rtol=1e-8,
+                               atol=1e-9 * np.abs(expected).max())
 
 
 def test_estimate_lengths_prints_them_and_draws_the_landmarks_with_them(tmp_path, capsys):
