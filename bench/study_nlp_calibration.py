@@ -22,7 +22,7 @@ wrong problem, is the warm start of every NLP run. ``both`` is lengths and camer
 adds the time offset.
 
 Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|both|all] [--sessions 4]
-     [--duration 30] [--seed 11] [--unbiased] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
+     [--duration 30] [--seed 11] [--unbiased | --clean] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
 
@@ -34,11 +34,12 @@ torso / shoulder / upper arm / lower arm / hand):
 - ``--what lengths --unbiased``: S01_a +1.7/-1.0/-0.3/+0.3/-0.1, S02_b -1.4/+1.4/+0.9/-0.6/-0.2,
   S03_c -0.4/-0.0/+1.1/-0.3/-0.0, S04_d -0.7/+1.1/+0.7/+0.1/-0.0 (largest 1.65). Without the
   constant per-keypoint offsets the arm and hand lengths come within about 1 cm; the torso and
-  shoulder do not. With every OpenPose error off (bias, jitter, outliers, swaps, misses; a
-  separate script, same sessions) torso / shoulder stayed +1.0/-0.8, -1.1/+1.0, -0.3/-0.0,
-  -0.7/+1.1 cm off (arms within 1.0), 3-7 reported sds; on S01_a the NLP's cost at its estimate
-  (2781.2) was below that at the true lengths with the trajectory re-solved (2792.3): the model's
-  optimum, not a local minimum and not the detector's bias.
+  shoulder do not.
+- ``--what lengths --clean`` (every OpenPose error off: offsets, jitter, outliers, misses, swaps):
+  S01_a +1.0/-0.8/-0.2/+0.4/-0.1, S02_b -1.1/+1.0/+0.8/-0.4/-0.2, S03_c -0.3/-0.0/+1.0/-0.4/-0.0,
+  S04_d -0.6/+1.1/+0.5/+0.1/-0.0 (largest 1.13; reported sds 0.0-0.4, so the errors are 3-7 sd):
+  with perfect detections the torso and shoulder still miss by about 1 cm, the limit of what one
+  camera and the stylus determine against the motion prior, not the detector's bias.
 - ``--what time-offset`` (40 ms): 42.6 +- 3.7, 25.1 +- 6.8, 38.3 +- 4.5, 40.7 +- 2.7 ms; RMS error /
   reported sd 1.17; median deviation unchanged to 0.1 deg (the hands move at 0.08-0.2 m/s).
   ``--offset 0``: +4.0 +- 3.7, -8.2 +- 6.8, +0.4 +- 4.5, +1.3 +- 2.7 ms; RMS error / sd 0.85.
@@ -91,6 +92,9 @@ def main() -> None:
     parser.add_argument("--unbiased", action="store_true",
                         help="simulate OpenPose without its constant per-keypoint offsets (9 mm s.d. per axis by "
                              "default), to separate the estimator from the detector's bias")
+    parser.add_argument("--clean", action="store_true",
+                        help="simulate OpenPose without any detection error (no offsets, jitter, outliers, misses "
+                             "or swaps), to separate the estimator from the detector")
     args = parser.parse_args()
     lengths, camera = args.what in ("lengths", "both", "all"), args.what in ("camera", "both", "all")
     offset = args.what in ("time-offset", "all")
@@ -103,6 +107,9 @@ def main() -> None:
         settings = SimulationSettings(duration=args.duration)
         if args.unbiased:
             settings = replace(settings, openpose=replace(settings.openpose, bias_m=0.0))
+        if args.clean:
+            settings = replace(settings, openpose=replace(settings.openpose.scaled(0.0), outlier_rate=0.0,
+                                                          miss_rate=0.0, swap_rate=0.0))
         synced = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed, settings)
         # The same trial (same random streams) with the camera's stamps off by the offset.
         sim = simulate_session(i + 1, TASKS[i % len(TASKS)], args.seed,
