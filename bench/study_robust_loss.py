@@ -5,13 +5,14 @@ every variant), runs the particle filter once per session (fused) as the common 
 batch factor-graph smoother with each robust loss on the keypoints (none, Huber, Cauchy,
 Geman-McClure; scale in keypoint deviations, --scale) or, with --validity-weights, with the
 default loss and each weight of the posture validity prior -log v_p
-(``SmoothingConfig.validity_weight``; 0 = off), and prints per variant and scene the median /
+(``SmoothingConfig.validity_weight``; 0 = off) -- with --from-truth each also from the true
+trajectory, which tells the optimum's error from the start's -- and prints per variant and scene the median /
 75th percentile / upper whisker of the joint-angle deviation (pooled over joints, steps,
 subjects and tasks) and the occluded-over-clear median ratio. Fused mode, keypoints at 10 px as
 the backends assume.
 
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
-                                       [--validity-weights 0 1]
+                                       [--validity-weights 0 1] [--from-truth]
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from graphpose.estimate import Estimate  # noqa: E402
 from graphpose.metrics import joint_deviation_deg, summarise  # noqa: E402
 from graphpose.problem import problem_for_session  # noqa: E402
 from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
@@ -35,14 +37,17 @@ from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  #
 
 
 def _one(job: tuple) -> dict:
-    subject, task, occluded, seed, duration, variants = job
+    subject, task, occluded, seed, duration, variants, from_truth = job
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), seed)
     out = {}
+    truth = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
     for name, smoothing in variants:
-        est = run_smoother(sim.session, problem, SmootherConfig(smoothing=smoothing, marginals=False), seed, initial=pf)
-        out[name] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
+        for start, label in ((pf, name), (truth, name + " from truth"))[:2 if from_truth else 1]:
+            est = run_smoother(sim.session, problem, SmootherConfig(smoothing=smoothing, marginals=False), seed,
+                               initial=start)
+            out[label] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
     return {"occluded": occluded, "deviation": out}
 
 
@@ -55,6 +60,9 @@ def main() -> None:
                         help="the loss's scale, keypoint deviations (default: SmoothingConfig's)")
     parser.add_argument("--validity-weights", type=float, nargs="+", default=None, metavar="W",
                         help="compare these weights of the validity prior (default loss) instead of the losses")
+    parser.add_argument("--from-truth", action="store_true",
+                        help="also run each variant from the true trajectory: whether the error is the optimum's "
+                             "or the start's")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     args = parser.parse_args()
     if args.validity_weights is None:
@@ -62,21 +70,21 @@ def main() -> None:
     else:
         variants = [(f"v_p x {w:g}", SmoothingConfig(robust_scale=args.scale, validity_weight=w))
                     for w in args.validity_weights]
-    jobs = [(s, t, o, args.seed, args.duration, variants) for o in (False, True)
+    jobs = [(s, t, o, args.seed, args.duration, variants, args.from_truth) for o in (False, True)
             for s in range(1, args.subjects + 1) for t in TASKS]
     started = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(_one, jobs))
     print(f"{len(jobs)} sessions x {len(variants)} variants (scale {args.scale:g}) in "
           f"{time.perf_counter() - started:.0f} s; fused, median/q75/whisker deg")
-    print(f"{'variant':>14} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
-    for kind, _ in variants:
+    print(f"{'variant':>22} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
+    for kind in [label for name, _ in variants for label in (name, name + " from truth")[:2 if args.from_truth else 1]]:
         cells, medians = [], []
         for occluded in (False, True):
             s = summarise(np.concatenate([r["deviation"][kind] for r in results if r["occluded"] == occluded]))
             cells.append(f"{s.median:5.2f}/{s.q75:5.2f}/{s.whisker:6.2f}")
             medians.append(s.median)
-        print(f"{kind:>14} {cells[0]:>20} {cells[1]:>20} {medians[1] / medians[0]:15.2f}")
+        print(f"{kind:>22} {cells[0]:>20} {cells[1]:>20} {medians[1] / medians[0]:15.2f}")
 
 
 if __name__ == "__main__":
