@@ -31,5 +31,5 @@ def fused_bench_session(duration: float):
     sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     start = time.perf_counter()
-    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
+    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), 0)
     return sim, problem, pf, time.perf_counter() - start

@@ -89,7 +89,7 @@ def main() -> None:
             # What run_smoother does (particle filter, refined start, LM, marginals), keeping
             # the whole 20x20 covariance of every knot.
             sp = SmoothingProblem.from_session(sim.session, problem)
-            pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), args.seed)
+            pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), args.seed)
             X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean))
             X, P, _ = smooth(sp.with_prior(X0[0]), X0, SmootherConfig())
             truth = np.column_stack([np.interp(sp.knots, sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])

@@ -127,7 +127,7 @@ def main() -> None:
             sensor = problem.keypoints
             problem = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(spoil @ T_true)))
         started = time.perf_counter()
-        pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), args.seed)
+        pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), args.seed)
         fixed = run_nlp(sim.session, problem, NlpConfig(marginals=False), args.seed, initial=pf)
         joint = run_nlp(sim.session, problem, NlpConfig(estimate_lengths=lengths, estimate_camera=camera,
                                                         estimate_time_offset=offset, length_prior_std=args.prior_std,

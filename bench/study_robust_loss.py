@@ -40,7 +40,7 @@ def _one(job: tuple) -> dict:
     subject, task, occluded, seed, duration, variants, from_truth = job
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), seed)
+    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
     out = {}
     truth = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
     for name, smoothing in variants:

@@ -29,7 +29,7 @@ args = parser.parse_args()
 
 session = read_session(args.session)
 problem = problem_for_session(session, args.sensors, keypoint_std_px=(10.0,) * len(session.keypoints.landmarks))
-start = run_particle_filter(session, problem, ParticleFilterConfig.recommended(), 0)   # one warm start for both
+start = run_particle_filter(session, problem, ParticleFilterConfig.warm_start(), 0)   # one warm start for both
 fixed = run_nlp(session, problem, NlpConfig(marginals=False), initial=start)
 joint = run_nlp(session, problem, NlpConfig(estimate_lengths=True, estimate_camera=args.camera, marginals=False),
                 initial=start)

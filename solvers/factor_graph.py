@@ -561,7 +561,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
     """Smooth a recorded session; one estimate per knot (default: the camera frames).
 
     ``initial`` is the estimate to start from; by default the particle filter
-    (``ParticleFilterConfig.recommended()``, ``seed``) is run first and its posterior mean used.
+    (``ParticleFilterConfig.warm_start()``, ``seed``) is run first and its posterior mean used.
     """
     started = time.perf_counter()
     sp = SmoothingProblem.from_session(session, problem, config.smoothing)
@@ -571,7 +571,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
         pf_start = time.perf_counter()
-        initial = run_particle_filter(session, problem, ParticleFilterConfig.recommended(), seed,
+        initial = run_particle_filter(session, problem, ParticleFilterConfig.warm_start(), seed,
                                       None if progress is None else (lambda f: progress(0.8 * f)))
         pf_s = time.perf_counter() - pf_start
     start_q = initial.mean if initial.mean is not None else initial.q

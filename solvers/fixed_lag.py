@@ -713,15 +713,15 @@ class OnlineSmoother:
     """The fixed-lag smoother behind the particle filter's online API.
 
     Feed robot samples and camera frames in time order (:meth:`update_robot`,
-    :meth:`update_camera`). The recommended particle filter runs until ``config.warmup_s`` of
-    camera frames have passed; the fixed-lag smoother then starts from its estimate and takes
-    every later observation."""
+    :meth:`update_camera`). The warm-start particle filter (``ParticleFilterConfig.warm_start``)
+    runs until ``config.warmup_s`` of camera frames have passed; the fixed-lag smoother then
+    starts from its estimate and takes every later observation."""
 
     def __init__(self, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0, t0: float = 0.0):
         from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
 
         self.problem, self.config = problem, config
-        self.filter = ParticleFilter(problem, ParticleFilterConfig.recommended(), np.random.default_rng(seed), float(t0))
+        self.filter = ParticleFilter(problem, ParticleFilterConfig.warm_start(), np.random.default_rng(seed), float(t0))
         # Built now, so that a first compile on this machine does not stall the frame that ends the warm-up.
         self._rows = FixedLagSmoother.compiled_rows_for(problem, config)
         self.smoother: FixedLagSmoother | None = None

@@ -606,7 +606,7 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
     """Solve a recorded session's NLP; one estimate per knot (default: the camera frames).
 
     ``initial`` is the warm start; by default the particle filter
-    (``ParticleFilterConfig.recommended()``, ``seed``) is run first and its posterior mean used,
+    (``ParticleFilterConfig.warm_start()``, ``seed``) is run first and its posterior mean used,
     or the factor-graph smoother when ``config.warm_start == "smoother"``.
     """
     started = time.perf_counter()
@@ -626,7 +626,7 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
                 run_particle_filter,
             )
 
-            initial = run_particle_filter(session, problem, ParticleFilterConfig.recommended(), seed, share)
+            initial = run_particle_filter(session, problem, ParticleFilterConfig.warm_start(), seed, share)
         warm_s = time.perf_counter() - warm_start
     start_q = initial.mean if initial.mean is not None else initial.q
     qdot = initial.qdot if initial.backend in ("smoother", "nlp") else None

@@ -51,7 +51,7 @@ against the numpy path in the same process and where the time goes):
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Callable, Literal, NamedTuple
 
 import numpy as np
@@ -236,6 +236,16 @@ class ParticleFilterConfig:
         figures at ``roughening_unobserved`` and ``reset_fraction``)."""
         return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
                    roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
+
+    @classmethod
+    def warm_start(cls, n_particles: int = 500) -> "ParticleFilterConfig":
+        """The smoothers' warm start (factor graph, fixed-lag warm-up, NLP): :meth:`recommended`
+        without sensor resetting. The smoothers run it on their own problem, whose keypoint
+        deviation is OpenPose-level (10 px, x30 in the weights: 300 px), where the keypoints
+        say too little to choose the reset's draws: on the benches' 60 s session (subject 3,
+        task c, seed 7) resetting took the filter from 10.7 to 35.3 deg median and the batch
+        smoother from 9 LM iterations (1.9 s) to the 50-iteration cap (9.0 s)."""
+        return replace(cls.recommended(n_particles), reset_fraction=0.0)
 
     def __post_init__(self) -> None:
         if self.n_particles < 2:

@@ -64,7 +64,7 @@ def spoilt():
     sensor = problem.keypoints
     wrong = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(
         spoil @ sim.session.camera.T_camera_world)))
-    pf = run_particle_filter(sim.session, wrong, ParticleFilterConfig.recommended(), 0)
+    pf = run_particle_filter(sim.session, wrong, ParticleFilterConfig.warm_start(), 0)
     return sim, wrong, pf
 
 

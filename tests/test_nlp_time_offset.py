@@ -226,7 +226,7 @@ def test_the_covariance_of_every_unknown_with_the_offset_is_the_inverse_hessian_
 def _session(offset: float):
     sim = simulate_session(2, "b", 21, SimulationSettings(duration=6.0, camera_time_offset_s=offset))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=KEYPOINT_STD)
-    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.recommended(), 0)
+    pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), 0)
     return sim, problem, pf
 
 

@@ -471,3 +471,9 @@ def test_a_reset_without_a_finite_inverse_kinematics_is_skipped():
 
     assert reset.refine(0.5 * (LOWER + UPPER), broken) is None
     assert np.all(np.isfinite(reset.q)) and np.all((reset.q >= LOWER) & (reset.q <= UPPER))
+
+
+def test_the_smoothers_warm_start_is_the_recommended_filter_without_resetting():
+    warm, default = ParticleFilterConfig.warm_start(300), ParticleFilterConfig.recommended(300)
+    assert warm.reset_fraction == 0.0 and default.reset_fraction > 0.0
+    assert dataclasses.replace(warm, reset_fraction=default.reset_fraction) == default
