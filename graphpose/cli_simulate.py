@@ -46,6 +46,7 @@ def _settings(args: argparse.Namespace, occlusion: bool) -> SimulationSettings:
         openpose=OpenPoseNoise().scaled(args.keypoint_noise), frame_drop_rate=args.frame_drops,
         occlusion=occlusion, camera_position=_triple(args.camera_position, "--camera-position"),
         camera_target=_triple(args.camera_target, "--camera-target"), mocap_noise_deg=args.mocap_noise,
+        camera_time_offset_s=args.camera_time_offset / 1000.0,
     )
 
 
@@ -109,6 +110,10 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-target", metavar="X,Y,Z", help="world point the camera looks at, m")
     parser.add_argument("--mocap-noise", type=float, default=0.0, metavar="DEG",
                         help="add a slowly varying MoCap-like error of DEG (s.d.) to the reference posture")
+    parser.add_argument("--camera-time-offset", type=float, default=0.0, metavar="MS",
+                        help="stamp the camera frames MS milliseconds early: the frame stamped t shows the operator "
+                             "at t + MS on the robot's clock (what graphpose estimate --backend nlp "
+                             "--estimate-time-offset recovers; default 0)")
 
 
 def register(commands) -> None:

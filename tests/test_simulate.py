@@ -189,3 +189,16 @@ def test_simulate_refuses_an_existing_folder(tmp_path):
     (tmp_path / "taken").mkdir()
     assert main(["simulate", str(tmp_path / "taken"), "--duration", "1"]) == 2
     assert list((tmp_path / "taken").iterdir()) == []
+
+
+def test_simulate_stamps_the_camera_early_by_the_time_offset(tmp_path):
+    from graphpose.cli import main
+    from graphpose.session_io import read_session
+
+    for name, offset in (("synced", "0"), ("late", "40")):
+        assert main(["simulate", str(tmp_path / name), "--task", "b", "--subject", "2", "--seed", "3",
+                     "--duration", "1", "--camera-time-offset", offset]) == 0
+    synced, late = (read_session(tmp_path / name) for name in ("synced", "late"))
+    assert np.allclose(late.keypoints.t, synced.keypoints.t - 0.040, atol=1e-9)
+    assert np.array_equal(late.keypoints.pixels, synced.keypoints.pixels, equal_nan=True)
+    assert np.array_equal(late.robot.t, synced.robot.t)
