@@ -616,4 +616,5 @@ def initial_trajectory(knots: np.ndarray, t: np.ndarray, q: np.ndarray, qdot: np
 
 __all__ = ["Attachment", "Block", "Evaluation", "LinearObservations", "ROBUST_LOSSES", "SmoothingConfig",
            "SmoothingProblem", "attach", "chain_rule", "stacked_chain_rule", "initial_trajectory", "interpolate",
-           "interpolated_values", "interpolation_coefficient_values", "interpolation_coefficients", "knot_times", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]
+           "interpolated_values", "interpolation_coefficient_values", "interpolation_coefficients", "knot_times",
+           "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]

@@ -401,7 +401,6 @@ def _square_root_of_gram(G: np.ndarray, rows) -> list[tuple]:
                 out.append((Ri[:, :STATE_SIZE], Ri[:, STATE_SIZE:2 * STATE_SIZE], Ri[:, -1]))
         return out
     return list(zip(R[:, :, :STATE_SIZE], R[:, :, STATE_SIZE:2 * STATE_SIZE], R[:, :, -1]))
-    return out
 
 
 class _WindowLinearisation:
