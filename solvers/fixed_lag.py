@@ -202,8 +202,9 @@ def _linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool =
 
 
 class _IntervalData(NamedTuple):
-    """One interval's observations as the inputs of the traced factor types (the layout of
-    :class:`solvers.nlp_model.TracedFactors`' ``data``, as :mod:`solvers.nlp` packs it)."""
+    """One interval's observations as the inputs of the traced factor types
+    (:func:`solvers.nlp_model.robot_data`, :func:`solvers.nlp_model.keypoint_data`, as
+    :mod:`solvers.nlp` packs them)."""
 
     dt: float
     robot: np.ndarray | None
@@ -214,21 +215,15 @@ class _IntervalData(NamedTuple):
     @classmethod
     def of(cls, sp: SmoothingProblem) -> "_IntervalData | None":
         """None for what the traced types do not cover (generic linear observations)."""
-        from solvers.nlp_model import coefficients
+        from solvers.nlp_model import keypoint_data, robot_data
 
         if sp.linear_attachment is not None:
             return None
         robot = keypoints = None
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
-            m, n = sp.robot, len(sp.robot_attachment.interval)
-            robot = np.concatenate([coefficients(sp.robot_attachment).T, m.position,
-                                    np.swapaxes(m.rotation, 1, 2).reshape(n, 9), m.linear_velocity,
-                                    m.angular_velocity], axis=1)
+            robot = robot_data(sp.robot_attachment, sp.robot)
         if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
-            C, K = sp.confidence.shape
-            weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)
-            pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
-            keypoints = np.concatenate([coefficients(sp.camera_attachment).T, pixels, weights], axis=1)
+            keypoints = keypoint_data(sp)
         return cls(float(sp.knots[1] - sp.knots[0]), robot, keypoints)
 
 

@@ -57,7 +57,13 @@ from graphpose.smoothing import (
 )
 from solvers.knot_init import KnotRefinement, refine_knots
 from solvers.nlp_hessian import gauss_newton_hessian, unknowns_covariance
-from solvers.nlp_model import TracedFactors, coefficients, load_casadi, robust_terms
+from solvers.nlp_model import (
+    TracedFactors,
+    keypoint_data,
+    load_casadi,
+    robot_data,
+    robust_terms,
+)
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 """IPOPT return statuses whose solution is kept."""
@@ -306,23 +312,14 @@ class _Nlp:
         Off = w[-1] if offset_prior is not None else ca.DM(self.offset0)
         blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
-            att, m = sp.robot_attachment, sp.robot
-            n = len(att.interval)
-            blocks.append(("robot", att.interval, np.concatenate(
-                [coefficients(att).T, m.position, np.swapaxes(m.rotation, 1, 2).reshape(n, 9), m.linear_velocity,
-                 m.angular_velocity], axis=1).T))
+            blocks.append(("robot", sp.robot_attachment.interval, robot_data(sp.robot_attachment, sp.robot).T))
         if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
-            att = sp.camera_attachment
-            C, K = sp.confidence.shape
-            weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
-            pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
+            att, where = sp.camera_attachment, None
             if offset_prior is not None:       # the frame's stamp in its interval and the interval's length
                 if att.tau is None:
                     raise ValueError("estimating the time offset needs the camera attachment's in-interval times")
                 where = np.column_stack([att.tau - self.offset0, np.diff(sp.knots)[att.interval]])
-            else:
-                where = coefficients(att).T
-            blocks.append(("keypoint", att.interval, np.concatenate([where, pixels, weights], axis=1).T))
+            blocks.append(("keypoint", att.interval, keypoint_data(sp, where).T))
         for name, interval, _ in blocks:
             if np.any(np.diff(interval) < 0):
                 raise ValueError(f"{name} observations must be in time order")

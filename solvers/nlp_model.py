@@ -51,6 +51,25 @@ def coefficients(att: Attachment) -> np.ndarray:
     return np.concatenate([att.lam.reshape(n, 4), att.psi.reshape(n, 4)], axis=1).T
 
 
+def robot_data(att: Attachment, measurement) -> np.ndarray:
+    """(n, 26) rows of the robot factor type's ``data``: interpolation blocks
+    (:func:`coefficients`), stylus position, rotation (by columns), linear and angular velocity."""
+    m, n = measurement, len(att.interval)
+    return np.concatenate([coefficients(att).T, m.position, np.swapaxes(m.rotation, 1, 2).reshape(n, 9),
+                           m.linear_velocity, m.angular_velocity], axis=1)
+
+
+def keypoint_data(sp, where: np.ndarray | None = None) -> np.ndarray:
+    """(C, w + 3 K) rows of the keypoint factor type's ``data`` for the camera frames of ``sp``
+    (a :class:`graphpose.smoothing.SmoothingProblem`): ``where`` (default: the interpolation
+    blocks, :func:`coefficients`), the pixels (0 where not detected) and the detection weights."""
+    C, K = sp.confidence.shape
+    weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
+    pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
+    where = coefficients(sp.camera_attachment).T if where is None else where
+    return np.concatenate([where, pixels, weights], axis=1)
+
+
 def offset_coefficients(tau, dt, offset) -> list:
     """The 8 blocks of :func:`interpolated_state` at ``tau + offset`` in an interval ``dt`` long,
     as CasADi expressions of the camera time offset: graphpose.smoothing's one definition,
