@@ -101,10 +101,9 @@ def _run_track(args: argparse.Namespace) -> int:
     shown = [JOINTS[i] for i in (0, 3, 4, 6)]
     if args.backend == "fixed-lag":
         from solvers.fixed_lag import FixedLagConfig, OnlineSmoother
-        from solvers.registry import BackendOptions
+        from solvers.registry import smoothers_problem
 
-        K = len(problem.keypoints.landmarks)       # the smoothers' keypoint deviation (see BackendOptions)
-        problem = replace(problem, keypoints=replace(problem.keypoints, std_px=(BackendOptions().keypoint_std_px,) * K))
+        problem = smoothers_problem(problem)       # the smoothers' keypoint deviation (see BackendOptions)
         tracker = OnlineSmoother(problem, FixedLagConfig(lag_s=args.lag), args.seed, events[0][0])
         header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
 

@@ -42,6 +42,16 @@ class BackendOptions:
         return self.estimate_lengths or self.estimate_camera or self.estimate_time_offset
 
 
+def smoothers_problem(problem: Problem, options: BackendOptions = BackendOptions()) -> Problem:
+    """``problem`` with the keypoint deviation the smoothers assume (``options.keypoint_std_px``)."""
+    from dataclasses import replace
+
+    if problem.keypoints is None:
+        return problem
+    K = len(problem.keypoints.landmarks)
+    return replace(problem, keypoints=replace(problem.keypoints, std_px=(options.keypoint_std_px,) * K))
+
+
 def _particle_filter(variant: str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
@@ -62,17 +72,13 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
 
 def _smoother(online: bool | str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
-        from dataclasses import replace
-
         if options.session_unknowns and online != "nlp":
             raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
                              "--estimate-lengths / --estimate-camera / --estimate-time-offset")
         if options.validity and online == "nlp":
             raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
                              "or use the smoother")
-        if problem.keypoints is not None:
-            K = len(problem.keypoints.landmarks)
-            problem = replace(problem, keypoints=replace(problem.keypoints, std_px=(options.keypoint_std_px,) * K))
+        problem = smoothers_problem(problem, options)
         from graphpose.smoothing import SmoothingConfig
 
         # v_p as the soft prior -log v_p on every knot, weighted as the paper's filter weighs it
