@@ -346,13 +346,28 @@ class _SegmentEvaluation(NamedTuple):
     evaluations: list[Evaluation]
 
 
+class _LinearisedSegments(NamedTuple):
+    """The whole problem's cost and Gauss-Newton system at one trajectory, from
+    :meth:`_Segments.linearise` (no residual or Jacobian kept)."""
+
+    cost: float
+    parts: dict[str, float]
+    D: np.ndarray
+    """(T, 20, 20) diagonal blocks of ``H`` (undamped)."""
+    B: np.ndarray
+    """(T-1, 20, 20) upper blocks."""
+    g: np.ndarray
+    """(T, 20) gradient."""
+
+
 class _Segments:
     """The problem as consecutive segments of ``size`` knots sharing their end knots, evaluated
     and assembled one after the other: the arrays of one segment (a few MB) stay in the cache
     and are reused, where the whole session's (the robot rows alone are 230 MB at 5 minutes)
     made the per-iteration cost grow faster than the session. Each segment is a
     :meth:`SmoothingProblem.segment`; a shared knot's limit hinge, which both segments
-    evaluate, is counted once."""
+    evaluate, is counted once. LM uses :meth:`linearise` (each segment's Jacobians go into the
+    normal equations as soon as they are evaluated, and are not kept)."""
 
     def __init__(self, sp: SmoothingProblem, size: int = SEGMENT_KNOTS):
         if size < 2:
@@ -373,20 +388,57 @@ class _Segments:
         parts["limits"] -= sum(0.5 * float(ev.limit[0] @ ev.limit[0]) for ev in evs[1:])
         return _SegmentEvaluation(float(sum(parts.values())), parts, evs)
 
+    def _add(self, i: int, ev: Evaluation, D: np.ndarray, B: np.ndarray, g: np.ndarray) -> None:
+        """Segment ``i``'s normal equations at its evaluation ``ev`` added into the whole's."""
+        a, stop = self.spans[i]
+        Di, Bi, gi = self.normal[i].build(ev)
+        if i:   # the previous segment has the shared knot's hinge already
+            j = np.arange(N_JOINTS)
+            Di[0, j, j] -= ev.limit_d[0] ** 2
+            gi[0, :N_JOINTS] -= ev.limit_d[0] * ev.limit[0]
+        D[a:stop] += Di
+        B[a:stop - 1] += Bi
+        g[a:stop] += gi
+
+    def _zeros(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n, T = STATE_SIZE, self.sp.n_knots
+        return np.zeros((T, n, n)), np.zeros((T - 1, n, n)), np.zeros((T, n))
+
     def build(self, sev: _SegmentEvaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`_NormalEquations.build` of the whole problem, segment by segment."""
-        n, T = STATE_SIZE, self.sp.n_knots
-        D, B, g = np.zeros((T, n, n)), np.zeros((T - 1, n, n)), np.zeros((T, n))
-        j = np.arange(N_JOINTS)
-        for i, (ne, ev, (a, stop)) in enumerate(zip(self.normal, sev.evaluations, self.spans)):
-            Di, Bi, gi = ne.build(ev)
-            if i:   # the previous segment has the shared knot's hinge already
-                Di[0, j, j] -= ev.limit_d[0] ** 2
-                gi[0, :N_JOINTS] -= ev.limit_d[0] * ev.limit[0]
-            D[a:stop] += Di
-            B[a:stop - 1] += Bi
-            g[a:stop] += gi
+        D, B, g = self._zeros()
+        for i, ev in enumerate(sev.evaluations):
+            self._add(i, ev, D, B, g)
         return D, B, g
+
+    def linearise(self, X: np.ndarray, timing: dict | None = None) -> _LinearisedSegments:
+        """:meth:`evaluate` (with Jacobians) and :meth:`build` fused: each segment's residuals and
+        Jacobians are multiplied into the normal equations right after they are evaluated,
+        while they are in the cache, and then dropped. Keeping every segment's Jacobians until
+        the assembly (the robot rows alone are 230 MB at 5 minutes, two trajectories' worth
+        alive in LM) and concatenating them for the final evaluation made both grow faster
+        than the session. Equal to ``build(evaluate(X))``; ``timing`` (when given) gets the
+        seconds of the evaluation and the assembly added to its ``evaluate_s`` and
+        ``assemble_s``."""
+        X = np.asarray(X, dtype=float)
+        D, B, g = self._zeros()
+        parts: dict[str, float] = {}
+        shared_limit = 0.0
+        clock = time.perf_counter
+        for i, (p, (a, stop)) in enumerate(zip(self.parts, self.spans)):
+            start = clock()
+            ev = p.evaluate(X[a:stop], True)
+            for key, value in ev.parts.items():
+                parts[key] = parts.get(key, 0.0) + value
+            if i:
+                shared_limit += 0.5 * float(ev.limit[0] @ ev.limit[0])
+            middle = clock()
+            self._add(i, ev, D, B, g)
+            if timing is not None:
+                timing["evaluate_s"] += middle - start
+                timing["assemble_s"] += clock() - middle
+        parts["limits"] -= shared_limit
+        return _LinearisedSegments(float(sum(parts.values())), parts, D, B, g)
 
     solve = staticmethod(_NormalEquations.solve)
 
@@ -411,6 +463,18 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
                         ) -> tuple[np.ndarray, dict, Evaluation]:
     """Minimise the smoothing cost from ``X0`` (T, 20); returns the knot states, the
     diagnostics (iterations, costs, convergence, timings) and the final evaluation."""
+    X, diagnostics, final = _levenberg_marquardt(sp, X0, config)
+    if isinstance(final, _LinearisedSegments):   # the residuals and Jacobians were not kept
+        segments = _Segments(sp)
+        final = segments.merge(segments.evaluate(X, True))
+    return X, diagnostics, final
+
+
+def _levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig
+                         ) -> tuple[np.ndarray, dict, Evaluation | _LinearisedSegments]:
+    """:func:`levenberg_marquardt`; the final evaluation of a problem of more than
+    :data:`SEGMENT_KNOTS` knots on the numpy path is its :class:`_LinearisedSegments` (the cost
+    and the undamped normal equations at the result, no residual kept)."""
     in_numpy, nielsen = config.linear_solver == "numpy", config.damping == "nielsen"
     asm = None if in_numpy else _Assembler(sp)
     segments = _Segments(sp) if in_numpy and sp.n_knots > SEGMENT_KNOTS else None
@@ -430,6 +494,17 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
         D, B, g = ne.build(ev) if ne is not None else (None, None, None)
         return D, B, g, (None if in_numpy else asm.binary(ev))
 
+    # Segments: with Jacobians, evaluation and assembly fused per segment (_Segments.linearise).
+    def evaluation(X, jacobians):
+        if segments is not None and jacobians:
+            return segments.linearise(X, timing)
+        return timed("evaluate_s", evaluate, X, jacobians)
+
+    def system_of(ev):
+        if segments is not None:
+            return ev.D, ev.B, ev.g, None
+        return timed("assemble_s", linearise, ev)
+
     def step(system, lam):
         D, B, g, binary = system
         if in_numpy:
@@ -437,9 +512,9 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
         graph = asm.graph(binary + asm.unary(ev, lam))
         return graph.optimize().vector().reshape(sp.n_knots, STATE_SIZE)
 
-    ev = timed("evaluate_s", evaluate, X, True)
+    ev = evaluation(X, True)
     cost0 = ev.cost
-    system = timed("assemble_s", linearise, ev)
+    system = system_of(ev)
     history, accepted, rejected, converged, reason = [ev.cost], 0, 0, False, "max_iterations"
     steps = []  # (lambda, trial cost, gain ratio) of every step tried (None: not available)
     for _ in range(config.max_iterations):
@@ -447,7 +522,7 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
         ok = delta is not None and bool(np.all(np.isfinite(delta)))
         # Nielsen's schedule rarely rejects a step: evaluate the trial with its Jacobians,
         # which the next iteration then reuses.
-        trial = timed("evaluate_s", evaluate, X + delta, nielsen) if ok else None
+        trial = evaluation(X + delta, nielsen) if ok else None
         rho = None
         if trial is not None and system[2] is not None:
             predicted = 0.5 * float(np.sum(delta * (lam * delta - system[2])))
@@ -463,12 +538,12 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
             X, accepted = X + delta, accepted + 1
             small_step = float(np.max(np.abs(delta))) < config.step_tolerance
             small_decrease = decrease <= config.relative_tolerance * max(ev.cost, 1e-300)
-            ev = trial if nielsen else timed("evaluate_s", evaluate, X, True)
+            ev = trial if nielsen else evaluation(X, True)
             history.append(ev.cost)
             if small_step or small_decrease:
                 converged, reason = True, "step" if small_step else "cost"
                 break
-            system = timed("assemble_s", linearise, ev)
+            system = system_of(ev)
         else:
             rejected += 1
             if nielsen:
@@ -478,8 +553,6 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
             if lam > config.max_lambda:
                 converged, reason = True, "lambda"  # no descent left at any damping: a minimum
                 break
-    if segments is not None:
-        ev = timed("evaluate_s", segments.merge, ev)
     diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": ev.cost,
                    "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts,
@@ -519,38 +592,67 @@ def _information_graph(sp: SmoothingProblem, ev: Evaluation, regularisation: flo
     return graph
 
 
+def _blocks_graph(D: np.ndarray, B: np.ndarray, regularisation: float):
+    """The block-tridiagonal information ``H`` (diagonal blocks ``D``, upper blocks ``B``, plus
+    ``regularisation * I`` on the diagonal) as one ``gtsam.HessianFactor`` per interval: the
+    interval's upper block and its first knot's diagonal block (the last interval both knots'),
+    so that the factors add up to ``H`` exactly (the parts need not be positive definite on
+    their own; every pivot of the elimination is a Schur complement of ``H``)."""
+    gtsam = _gtsam()
+    n, T = STATE_SIZE, len(D)
+    U = D.copy()
+    U[:, np.arange(n), np.arange(n)] += regularisation
+    zero, Z = np.zeros(n), np.zeros((n, n))
+    graph = gtsam.GaussianFactorGraph()
+    for k in range(T - 1):
+        graph.push_back(gtsam.HessianFactor(k, k + 1, U[k], B[k], zero, U[k + 1] if k == T - 2 else Z, zero, 0.0))
+    return graph
+
+
+def _marginals_of(graph, T: int) -> np.ndarray:
+    gtsam = _gtsam()
+    zero = gtsam.VectorValues()
+    for k in range(T):
+        zero.insert(k, np.zeros(STATE_SIZE))
+    marginals = gtsam.Marginals(graph, zero)
+    return np.stack([marginals.marginalCovariance(k) for k in range(T)])
+
+
 def marginal_covariances(sp: SmoothingProblem, ev: Evaluation, regularisation: float = 0.0,
                          hessian: bool = True) -> np.ndarray:
     """(T, 20, 20) marginal covariance of every knot from the Gauss-Newton graph at ``ev``
     (plus ``regularisation * I`` on every knot's information, when asked): by default from its
     information per interval (:func:`_information_graph`); ``hessian=False``: from the stacked
     rows, one ``JacobianFactor`` per interval (the first implementation)."""
-    gtsam = _gtsam()
     if hessian:
         g = _information_graph(sp, ev, regularisation)
     else:
         asm = _Assembler(sp)
         g = asm.graph(asm.binary(ev) + asm.unary(ev, regularisation))
-    zero = gtsam.VectorValues()
-    for k in range(sp.n_knots):
-        zero.insert(k, np.zeros(STATE_SIZE))
-    marginals = gtsam.Marginals(g, zero)
-    return np.stack([marginals.marginalCovariance(k) for k in range(sp.n_knots)])
+    return _marginals_of(g, sp.n_knots)
 
 
 def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = SmootherConfig()
            ) -> tuple[np.ndarray, np.ndarray | None, dict]:
-    """LM from ``X0`` then (optionally) the marginals: knot states, covariances, diagnostics."""
-    X, diagnostics, ev = levenberg_marquardt(sp, X0, config)
+    """LM from ``X0`` then (optionally) the marginals: knot states, covariances, diagnostics.
+    The marginals of a segmented problem come from the normal equations LM built at its result
+    (:func:`_blocks_graph`), else from the final evaluation (:func:`marginal_covariances`)."""
+    X, diagnostics, ev = _levenberg_marquardt(sp, X0, config)
     P = None
     if config.marginals:
         start = time.perf_counter()
+
+        def marginals(regularisation: float) -> np.ndarray:
+            if isinstance(ev, _LinearisedSegments):
+                return _marginals_of(_blocks_graph(ev.D, ev.B, regularisation), sp.n_knots)
+            return marginal_covariances(sp, ev, regularisation)
+
         try:
-            P = marginal_covariances(sp, ev)
+            P = marginals(0.0)
         except RuntimeError as exc:  # gtsam's IndeterminateSystemException: an unobserved direction
             if "Indeterminate" not in str(exc):
                 raise
-            P = marginal_covariances(sp, ev, UNOBSERVED_REGULARISATION)
+            P = marginals(UNOBSERVED_REGULARISATION)
             diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
         diagnostics["marginals_s"] = time.perf_counter() - start
     return X, P, diagnostics

@@ -482,3 +482,67 @@ def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(
     assert np.allclose(at_once.value, grouped.value, rtol=1e-12, atol=1e-12)
     assert np.allclose(at_once.d_k, grouped.d_k, rtol=1e-12, atol=1e-9)
     assert np.allclose(at_once.d_k1, grouped.d_k1, rtol=1e-12, atol=1e-9)
+
+
+def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
+    from solvers.factor_graph import _Segments
+
+    sp, X_true = _model_session(rng, duration=0.6)
+    sp = sp.with_prior(X_true[0])
+    X = X_true + rng.normal(0, 0.02, X_true.shape)
+    X[:, 6] += 3.0   # active limit hinges, on the knots the segments share too
+    for size in (2, 5, 7):
+        seg = _Segments(sp, size)
+        sev = seg.evaluate(X)
+        D, B, g = seg.build(sev)
+        timing = {"evaluate_s": 0.0, "assemble_s": 0.0}
+        lin = seg.linearise(X, timing)
+        assert lin.cost == sev.cost and lin.parts == sev.parts   # the same sums in the same order
+        assert np.array_equal(lin.D, D) and np.array_equal(lin.B, B) and np.array_equal(lin.g, g)
+        assert timing["evaluate_s"] > 0 and timing["assemble_s"] > 0
+
+
+def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
+    """LM on segments (evaluation and assembly fused per segment, marginals from the normal
+    equations LM built) against the same problem in one piece: same steps, same result."""
+    import solvers.factor_graph as fg
+
+    sp, X_true = _model_session(rng, duration=2.0)
+    sp = sp.with_prior(X_true[0])
+    X0 = X_true + rng.normal(0, 0.01, X_true.shape)
+    X0[:, 6] += 3.0
+    _, _, ev_whole = fg.levenberg_marquardt(sp, X0, SmootherConfig())   # 60 knots: in one piece
+    for damping in ("nielsen", "tenfold"):
+        monkeypatch.setattr(fg, "SEGMENT_KNOTS", 10**6)
+        X_ref, P_ref, d_ref = fg.smooth(sp, X0, SmootherConfig(damping=damping))
+        monkeypatch.setattr(fg, "SEGMENT_KNOTS", 16)
+        X, P, d = fg.smooth(sp, X0, SmootherConfig(damping=damping))
+        assert d["iterations"] == d_ref["iterations"] and d["stop_reason"] == d_ref["stop_reason"]
+        assert d["final_cost"] == pytest.approx(d_ref["final_cost"], rel=1e-12)
+        assert np.allclose(X, X_ref, rtol=0, atol=1e-9)
+        assert np.max(np.abs(P - P_ref)) < 1e-8 * np.abs(P_ref).max()
+    # The public LM still returns the whole problem's evaluation.
+    X, _, ev = fg.levenberg_marquardt(sp, X0, SmootherConfig())
+    assert ev.cost == pytest.approx(ev_whole.cost, rel=1e-12) and np.allclose(ev.limit, ev_whole.limit)
+    assert sum(len(b.interval) for b in ev.binary) == sum(len(b.interval) for b in ev_whole.binary)
+
+
+def test_segmented_marginals_regularised_when_a_direction_is_unobserved(monkeypatch):
+    """The camera-only case of test_camera_only_marginals_survive_the_unobserved_wrist on
+    segments: the normal equations' marginals fall back to the same regularisation."""
+    import solvers.factor_graph as fg
+    from graphpose.estimate import Estimate
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import simulate_session
+
+    sim = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0))
+    problem = problem_for_session(sim.session, "camera", keypoint_std_px=(10.0,) * 5)
+    start = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
+    whole = fg.run_smoother(sim.session, problem, SmootherConfig(), initial=start)
+    monkeypatch.setattr(fg, "SEGMENT_KNOTS", 64)
+    segmented = fg.run_smoother(sim.session, problem, SmootherConfig(), initial=start)
+    assert len(whole.t) > 64
+    for est in (whole, segmented):
+        assert est.diagnostics["marginals_regularised"] == fg.UNOBSERVED_REGULARISATION
+    assert np.allclose(segmented.q, whole.q, rtol=0, atol=1e-9)
+    assert np.allclose(segmented.q_std, whole.q_std, rtol=1e-6)
