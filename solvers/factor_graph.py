@@ -172,41 +172,63 @@ SOLVE_CHUNK = 256
 """Odd blocks eliminated per batched step of :func:`block_tridiagonal_solve`."""
 
 
-def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: int | None = None) -> np.ndarray:
-    """Solve ``H x = b`` for a symmetric positive definite block-tridiagonal ``H`` with diagonal
-    blocks ``D`` (T, n, n) and upper blocks ``B`` (T-1, n, n) (``B[k] = H[k, k+1]``).
+def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: int | None = None,
+                            shift: float = 0.0) -> np.ndarray:
+    """Solve ``(H + shift I) x = b`` for a symmetric positive definite block-tridiagonal ``H``
+    with diagonal blocks ``D`` (T, n, n) and upper blocks ``B`` (T-1, n, n) (``B[k] = H[k, k+1]``);
+    ``D``, ``B`` and ``b`` are not modified.
 
     Block cyclic reduction: the odd blocks are eliminated (batched numpy linear algebra,
     ``chunk`` blocks at a time, default :data:`SOLVE_CHUNK`, so that every step's arrays stay
     in the cache: eliminating all of them at once made one level stream the whole session's
     blocks through memory a dozen times, and the solve grew 6-8x for 5x the knots), which
-    leaves a block-tridiagonal system half the size on the even blocks; log2(T) levels. Raises
-    ``numpy.linalg.LinAlgError`` when ``H`` is not positive definite (a pivot block's Cholesky
-    factorisation fails).
+    leaves a block-tridiagonal system half the size on the even blocks; log2(T) levels. The
+    shift, and for an even T an identity block appended at the end (so that every odd block
+    has two even neighbours), are applied chunk by chunk as the blocks are read, not to copies
+    of the whole ``D`` and ``B`` (three passes over the session's blocks per solve). Raises
+    ``numpy.linalg.LinAlgError`` when ``H + shift I`` is not positive definite (a pivot block's
+    Cholesky factorisation fails).
     """
     chunk = SOLVE_CHUNK if chunk is None else chunk
     if chunk < 1:
         raise ValueError(f"chunk must be positive, got {chunk}")
     T, n = b.shape
+    eye, diag = np.eye(n), np.arange(n)
     if T <= 2:
         A = np.zeros((T * n, T * n))
         for k in range(T):
             A[k * n:(k + 1) * n, k * n:(k + 1) * n] = D[k]
         if T == 2:
             A[:n, n:], A[n:, :n] = B[0], B[0].T
+        if shift:
+            A[np.arange(T * n), np.arange(T * n)] += shift
         L = np.linalg.cholesky(A)
         return np.linalg.solve(L.T, np.linalg.solve(L, b.ravel())).reshape(T, n)
-    if T % 2 == 0:  # an identity block at the end: every odd block then has two even neighbours
-        D = np.concatenate([D, np.eye(n)[None]])
-        B = np.concatenate([B, np.zeros((1, n, n))])
-        b = np.concatenate([b, np.zeros((1, n))])
-    m = len(b) // 2                       # odd blocks 2j+1, j < m; even blocks 2j, j <= m
+    pad = T % 2 == 0
+    m = (T + pad) // 2                    # odd blocks 2j+1, j < m; even blocks 2j, j <= m (with the pad)
     W = np.empty((m, n, 2 * n + 1))
-    De, be, Be = D[0::2].copy(), b[0::2].copy(), np.empty((m, n, n))
+    De, be, Be = np.empty((m + 1, n, n)), np.empty((m + 1, n)), np.empty((m, n, n))
+
+    def even(lo: int, hi: int) -> None:
+        """Even blocks lo .. hi-1 of the (shifted) system, before any elimination into them."""
+        real = min(hi, m + 1 - pad)
+        De[lo:real], be[lo:real] = D[2 * lo:2 * real:2], b[2 * lo:2 * real:2]
+        if shift:
+            De[lo:real, diag, diag] += shift
+        if pad and hi == m + 1:
+            De[m], be[m] = eye, 0.0
+
+    even(0, 1)
     for s in range(0, m, chunk):
         e = min(s + chunk, m)
+        even(s + 1, e + 1)
         Do, bo = D[2 * s + 1:2 * e + 1:2], b[2 * s + 1:2 * e + 1:2]
         Bl, Br = B[2 * s:2 * e:2], B[2 * s + 1:2 * e + 1:2]       # Bl = H[2j, 2j+1], Br = H[2j+1, 2j+2]
+        if len(Br) < e - s:                                      # the pad's: no coupling
+            Br = np.concatenate([Br, np.zeros((1, n, n))])
+        if shift:
+            Do = Do.copy()
+            Do[:, diag, diag] += shift
         np.linalg.cholesky(Do)                                   # positive definiteness of the pivots
         Wc = W[s:e] = np.linalg.inv(Do) @ np.concatenate([np.swapaxes(Bl, 1, 2), Br, bo[..., None]], axis=2)
         Wl, Wr, wb = Wc[..., :n], Wc[..., n:2 * n], Wc[..., 2 * n:]
@@ -217,7 +239,7 @@ def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: 
         be[s + 1:e + 1] -= (BrT @ wb)[..., 0]
         Be[s:e] = -(Bl @ Wr)
     xe = block_tridiagonal_solve(De, Be, be, chunk)
-    x = np.empty((len(b), n))
+    x = np.empty((2 * m + 1, n))
     x[0::2] = xe
     for s in range(0, m, chunk):
         e = min(s + chunk, m)
@@ -325,11 +347,8 @@ class _NormalEquations:
     @staticmethod
     def solve(D: np.ndarray, B: np.ndarray, g: np.ndarray, lam: float) -> np.ndarray | None:
         """The step ``-(H + lam I)^-1 g`` (T, 20); None when not positive definite."""
-        j = np.arange(STATE_SIZE)
-        damped = D.copy()
-        damped[:, j, j] += lam
         try:
-            return block_tridiagonal_solve(damped, B, -g)
+            return block_tridiagonal_solve(D, B, -g, shift=lam)
         except np.linalg.LinAlgError:
             return None
 

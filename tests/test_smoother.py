@@ -296,8 +296,19 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
         assert np.allclose(x.ravel(), np.linalg.solve(H, b.ravel()), atol=1e-10)
         for chunk in (1, 2, 3):   # the odd blocks eliminated a few at a time: the same answer
             assert np.allclose(block_tridiagonal_solve(D, B, b, chunk), x, rtol=0, atol=1e-12)
+        # The shift (LM's damping) applied as the blocks are read: the same bits as a shifted
+        # copy of D, and the inputs left as they were.
+        shifted = D.copy()
+        shifted[:, np.arange(n), np.arange(n)] += 0.7
+        kept = D.copy(), B.copy(), b.copy()
+        for chunk in (1, 2, None):
+            assert np.array_equal(block_tridiagonal_solve(D, B, b, chunk, shift=0.7),
+                                  block_tridiagonal_solve(shifted, B, b, chunk))
+        assert all(np.array_equal(u, v) for u, v in zip((D, B, b), kept))
     with pytest.raises(np.linalg.LinAlgError):
         block_tridiagonal_solve(-D, -B, b)
+    with pytest.raises(np.linalg.LinAlgError):
+        block_tridiagonal_solve(D, B, b, shift=-10.0 * np.abs(D).max())
 
 
 def test_numpy_normal_equations_equal_the_gtsam_graph(rng):
