@@ -13,7 +13,8 @@ independent): the stylus pose of the robot sample nearest the knot, the keypoint
 camera frame nearest it (robust, as in the smoother), the joint-limit hinge and a weak prior
 on the start (the smoothing config's ``prior_std``, which keeps knots that see no keypoint
 well posed), minimised by a batched Levenberg-Marquardt with one damping per knot; a knot
-stops when its cost stops falling, so the work is linear in the number of knots. A few knots
+stops when its cost stops falling, so the work is linear in the number of knots (in groups of
+at most ``KnotRefinement.chunk`` knots, whose arrays stay in the cache). A few knots
 fall into another branch of the inverse kinematics (an elbow or a shoulder flipped for one
 frame): a running median over ``median_window`` knots per joint removes them, and the
 velocities are the finite differences of the result. The smoother then needs 8-9 iterations
@@ -42,6 +43,13 @@ class KnotRefinement:
     initial_lambda: float = 10.0
     median_window: int = 7
     """Knots in the running median (odd; 1: none)."""
+    chunk: int | None = 2048
+    """At most this many knots refined together (batched), in groups of equal size one after
+    the other; None: all at once. The knots are independent, so the result does not depend on
+    it (bit for bit). All 8,968 knots of the 5-minute bench session at once (their kinematics,
+    Jacobians and fancy-indexed copies per iteration) took 117 us a knot against 92 at 60 s
+    (1,788 knots, one group); in groups of <= 2048, 95 us (best of 9 each). Much smaller groups
+    pay the fixed cost of every batched linearisation more often: 169 us a knot in groups of 256."""
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -50,6 +58,8 @@ class KnotRefinement:
             raise ValueError(f"median_window must be a positive odd number, got {self.median_window}")
         if not (self.relative_tolerance > 0 and self.initial_lambda > 0):
             raise ValueError("relative_tolerance and initial_lambda must be positive")
+        if self.chunk is not None and self.chunk < 1:
+            raise ValueError(f"chunk must be positive or None, got {self.chunk}")
 
 
 def nearest_to_knots(att: Attachment, n_knots: int) -> np.ndarray:
@@ -79,7 +89,8 @@ def running_median(q: np.ndarray, window: int) -> np.ndarray:
 def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement = KnotRefinement()
                  ) -> tuple[np.ndarray, dict]:
     """The start ``X0`` (T, 20) refined knot by knot (see the module); returns the new knot
-    states and diagnostics (iterations, knots still moving at the end)."""
+    states and diagnostics (iterations of the group that took the most, knots still moving at
+    the end)."""
     problem, config, T = sp.problem, sp.config, sp.n_knots
     Q0 = np.asarray(X0, dtype=float)[:, :N_JOINTS]
     prior_w = 1.0 / config.prior_std[0]
@@ -120,31 +131,42 @@ def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement 
             g += (np.swapaxes(J, 1, 2) @ value[..., None])[..., 0]
         return cost, H, g
 
-    Q = Q0.copy()
-    everything = np.arange(T)
-    cost, H, g = linearise(Q, everything)
-    lam = np.full(T, settings.initial_lambda)
-    active, iterations, eye = everything, 0, np.eye(N_JOINTS)
-    while len(active) and iterations < settings.max_iterations:
-        iterations += 1
-        step = -np.linalg.solve(H[active] + lam[active, None, None] * eye, g[active][..., None])[..., 0]
-        trial = Q[active] + step
-        c, Ht, gt = linearise(trial, active)
-        better = c <= cost[active]
-        a = active[better]
-        small = cost[a] - c[better] <= settings.relative_tolerance * np.maximum(cost[a], 1e-300)
-        Q[a], cost[a], H[a], g[a] = trial[better], c[better], Ht[better], gt[better]
-        lam[a] /= 3.0
-        lam[active[~better]] *= 4.0
-        done = np.zeros(T, dtype=bool)
-        done[a[small]] = True
-        done[active[lam[active] > 1e8]] = True
-        active = active[~done[active]]
+    def refine(ix: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """The knots ``ix`` refined together: their joint angles, the iterations, the knots
+        still moving at the end."""
+        n = len(ix)
+        Q = Q0[ix].copy()
+        cost, H, g = linearise(Q, ix)
+        lam = np.full(n, settings.initial_lambda)
+        active, iterations, eye = np.arange(n), 0, np.eye(N_JOINTS)
+        while len(active) and iterations < settings.max_iterations:
+            iterations += 1
+            step = -np.linalg.solve(H[active] + lam[active, None, None] * eye, g[active][..., None])[..., 0]
+            trial = Q[active] + step
+            c, Ht, gt = linearise(trial, ix[active])
+            better = c <= cost[active]
+            a = active[better]
+            small = cost[a] - c[better] <= settings.relative_tolerance * np.maximum(cost[a], 1e-300)
+            Q[a], cost[a], H[a], g[a] = trial[better], c[better], Ht[better], gt[better]
+            lam[a] /= 3.0
+            lam[active[~better]] *= 4.0
+            done = np.zeros(n, dtype=bool)
+            done[a[small]] = True
+            done[active[lam[active] > 1e8]] = True
+            active = active[~done[active]]
+        return Q, iterations, len(active)
+
+    Q = np.empty_like(Q0)
+    iterations = unconverged = 0
+    groups = 1 if settings.chunk is None else -(-T // settings.chunk)   # of equal size: no small remainder
+    for ix in np.array_split(np.arange(T), groups):
+        Q[ix], it, left = refine(ix)
+        iterations, unconverged = max(iterations, it), unconverged + left
     Q = running_median(Q, settings.median_window)
     qdot = np.gradient(Q, sp.knots, axis=0) if T > 1 else np.zeros_like(Q)
     X = np.concatenate([Q, qdot], axis=1)
     assert X.shape == (T, STATE_SIZE)
-    return X, {"refine_iterations": iterations, "refine_unconverged_knots": int(len(active))}
+    return X, {"refine_iterations": iterations, "refine_unconverged_knots": int(unconverged)}
 
 
 __all__ = ["KnotRefinement", "nearest_to_knots", "refine_knots", "running_median"]

@@ -57,3 +57,16 @@ def test_refinement_brings_a_poor_start_close_and_lm_needs_fewer_iterations(rng)
     assert runs[1][1]["iterations"] < runs[0][1]["iterations"]
     assert runs[1][1]["final_cost"] <= runs[0][1]["final_cost"] * (1 + 1e-6)
     assert np.max(np.abs(runs[1][0] - runs[0][0])[:, :N_JOINTS]) < np.deg2rad(0.5)
+
+
+def test_refinement_in_groups_of_knots_equals_all_at_once(rng):
+    sp, X_true = _model_session(rng, duration=1.0)
+    X0 = X_true.copy()
+    X0[:, [2, 3, 5]] += np.deg2rad(30.0)
+    X_all, info_all = refine_knots(sp, X0, KnotRefinement(chunk=None))
+    for chunk in (1, 7, 10, sp.n_knots - 1, sp.n_knots, 10**6):
+        X, info = refine_knots(sp, X0, KnotRefinement(chunk=chunk))
+        assert np.array_equal(X, X_all), chunk   # the knots are independent: the same bits
+        assert info == info_all
+    with pytest.raises(ValueError, match="chunk"):
+        KnotRefinement(chunk=0)
