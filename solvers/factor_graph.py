@@ -26,7 +26,8 @@ refined knot by knot (:mod:`solvers.knot_init`: stylus pose, keypoints and limit
 batched, then a running median; velocities by finite differences), see :func:`run_smoother`.
 Why: the filter loses the directions the robot does not see on long sessions (40-55 deg off
 after 30 s on the 5-minute bench session), and LM's iteration count grew with that share of
-the session (13 at 60 s, 26 at 5 min); from the refined start it is 8-9 at both.
+the session (13 at 60 s, 26 at 5 min); from the refined start it was 8-9 at both (9 and 10
+with the current warm start, ``ParticleFilterConfig.warm_start()``).
 """
 
 from __future__ import annotations

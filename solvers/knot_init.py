@@ -17,8 +17,9 @@ stops when its cost stops falling, so the work is linear in the number of knots 
 at most ``KnotRefinement.chunk`` knots, whose arrays stay in the cache). A few knots
 fall into another branch of the inverse kinematics (an elbow or a shoulder flipped for one
 frame): a running median over ``median_window`` knots per joint removes them, and the
-velocities are the finite differences of the result. The smoother then needs 8-9 iterations
-at 60 s and at 5 minutes alike and reaches a slightly lower cost than from the filter itself.
+velocities are the finite differences of the result. The smoother then needed 8-9 iterations
+at 60 s and at 5 minutes alike (9 and 10 from the current warm start) and reaches a slightly
+lower cost than from the filter itself.
 """
 
 from __future__ import annotations
