@@ -40,12 +40,20 @@ from graphpose.problem import problem_for_session  # noqa: E402
 from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
 from solvers.particle_filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
 from solvers.pf_compiled import compiled_model, measurement_vector  # noqa: E402
+from solvers.pf_reset import evidence_gap  # noqa: E402
 
 FILTERS = {
     "bootstrap": ParticleFilterConfig,
     "manifold": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles), reset_fraction=0.0),
     "recommended": ParticleFilterConfig.recommended,
+    # the reset with and without its gate (solvers/particle_filter.py, reset_gate_nats)
+    "reset-ungated": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles),
+                                                             reset_fraction=0.1, reset_gate_nats=0.0),
+    "reset-gated": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles),
+                                                           reset_fraction=0.1, reset_gate_nats=GATE_NATS),
 }
+GATE_NATS = 10.0
+"""The gate's margin of ``reset-gated``."""
 PATHS = {
     "numpy": dict(compiled=False),
     "C f64": dict(compiled=True, precision="float64"),
@@ -129,13 +137,25 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
         "resample" + ("+roughen" if config.roughening > 0 else ""): _fastest(resample, repeats),
     }
     if pf.reset is not None:
-        observed, weight = keypoint_inputs(sensor, camera.pixels[3], camera.confidence[3])
+        pixels3, confidence3 = camera.pixels[3], camera.confidence[3]
+        observed, weight = keypoint_inputs(sensor, pixels3, confidence3)
 
         def reset():
             pf.x, pf.log_w = x0, np.full(n, -np.log(n))
-            pf._reset(camera.pixels[3], camera.confidence[3], observed, weight)
+            pf._reset(pixels3, confidence3, observed, weight)
 
-        parts["reset"] = _fastest(reset, repeats)
+        parts["reset (IK + draw)"] = _fastest(reset, repeats)
+        parts["  of which IK"] = _fastest(lambda: pf._refine(pixels3, confidence3, observed, weight), repeats)
+        if config.reset_gate_nats > 0:
+            refined = pf._refine(pixels3, confidence3, observed, weight)
+            squares = pf.fast.keypoint_sum_of_squares(trig, pf._body, pf._camera, pixels, weights)
+
+            def gate():       # the gate's own work (the cloud's likelihood is computed anyway)
+                k2 = config.likelihood_inflation**2
+                centre = -0.5 * pf._keypoint_squares(refined[0][None], pixels3, confidence3)[0] / k2
+                return evidence_gap(pf.log_w, -0.5 * squares / k2, centre)
+
+            parts["gate"] = _fastest(gate, repeats)
     return parts
 
 
@@ -143,7 +163,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--breakdown", action="store_true", help="per-component times of the compiled steps")
-    parser.add_argument("--filters", default=",".join(FILTERS), help=f"of {', '.join(FILTERS)}")
+    parser.add_argument("--filters", default="bootstrap,manifold,recommended", help=f"of {', '.join(FILTERS)}")
     parser.add_argument("--sizes", default="500,5000,50000", help="particle counts")
     args = parser.parse_args()
     sizes = [int(n) for n in args.sizes.split(",")]

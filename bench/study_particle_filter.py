@@ -41,6 +41,7 @@ from graphpose.problem import SENSOR_MODES, problem_for_session  # noqa: E402
 from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
 from graphpose.tasks import TASKS  # noqa: E402
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
+from solvers.registry import BackendOptions, smoothers_problem  # noqa: E402
 
 
 def _gordon() -> ParticleFilterConfig:
@@ -74,6 +75,10 @@ VARIANTS = {
     "reset-eps5": lambda: _reset(reset_probability=1e-5),
     "reset-it2": lambda: _reset(reset_iterations=2),
     "no-reset": lambda: dataclasses.replace(ParticleFilterConfig.recommended(), reset_fraction=0.0),
+    # the gated reset (reset_gate_nats): a frame draws only when the keypoints contradict the cloud
+    "reset-gate3": lambda: _reset(reset_gate_nats=3.0),
+    "reset-gate10": lambda: _reset(reset_gate_nats=10.0),
+    "reset-gate30": lambda: _reset(reset_gate_nats=30.0),
 }
 
 
@@ -83,17 +88,22 @@ PAPER = {"fused": (5.0, 10.0, 23.0)}
 
 
 def run_one(job):
-    variant, subject, task, occluded, mode, seed, duration, particles, keep_start = job
+    variant, subject, task, occluded, mode, seed, duration, particles, keep_start, keypoint_std_px, stream = job
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     session = sim.session
     config = VARIANTS[variant]()
     if particles:
         config = dataclasses.replace(config, n_particles=particles)
-    estimate = run_particle_filter(session, problem_for_session(session, mode), config, seed + subject)
-    deviation = joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
+    problem = problem_for_session(session, mode)
+    if keypoint_std_px:         # the smoothers' problem (solvers/registry.py, smoothers_problem)
+        problem = smoothers_problem(problem, BackendOptions(keypoint_std_px=keypoint_std_px))
+    estimate = run_particle_filter(session, problem, config, seed + subject + 1000 * stream)
+    deviations = [joint_deviation_deg(estimate.t, q, session.reference.t, session.reference.q)
+                  for q in (estimate.q, estimate.mean)]
     if not keep_start:
-        deviation = deviation[len(deviation) // 4:]
-    return job, deviation, estimate.diagnostics["wall_time_s"], estimate.diagnostics["collapses"]
+        deviations = [d[len(d) // 4:] for d in deviations]
+    d = estimate.diagnostics
+    return job, deviations, d["wall_time_s"], d["collapses"], (d["resets"], d["reset_gated"])
 
 
 def main() -> None:
@@ -107,31 +117,47 @@ def main() -> None:
     parser.add_argument("--no-occlusion", action="store_true")
     parser.add_argument("--keep-start", action="store_true")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--keypoint-std-px", type=float, default=0.0,
+                        help="run the filters on the smoothers' problem: this keypoint deviation, px, for every "
+                             "keypoint (the smoothers' warm start runs at 10; 0: the problem's, the paper's)")
+    parser.add_argument("--filter-stream", type=int, default=0,
+                        help="another random stream of the filters on the same simulated sessions (0: the filter's "
+                             "seed is --seed + subject; K: plus 1000 K), for the Monte-Carlo spread of a variant")
     args = parser.parse_args()
     variants, modes = args.variants.split(","), args.modes.split(",")
     occlusions = [False] if args.no_occlusion else [False, True]
-    jobs = [(v, s, t, o, m, args.seed, args.duration, args.particles, args.keep_start)
+    jobs = [(v, s, t, o, m, args.seed, args.duration, args.particles, args.keep_start, args.keypoint_std_px,
+             args.filter_stream)
             for v in variants for o in occlusions for m in modes
             for s in range(1, args.subjects + 1) for t in TASKS]
-    results: dict[tuple, list[np.ndarray]] = {}
+    results: dict[tuple, list[list[np.ndarray]]] = {}
+    resets: dict[tuple, np.ndarray] = {}
     cpu, collapses = 0.0, 0
     started = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
-        for n, (job, deviation, seconds, collapsed) in enumerate(pool.map(run_one, jobs), 1):
-            results.setdefault((job[0], job[3], job[4]), []).append(deviation)
+        for n, (job, deviations, seconds, collapsed, drawn) in enumerate(pool.map(run_one, jobs), 1):
+            key = (job[0], job[3], job[4])
+            results.setdefault(key, []).append(deviations)
+            resets[key] = resets.get(key, np.zeros(2, dtype=int)) + drawn
             cpu += seconds
             collapses += collapsed
             print(f"\r[{n}/{len(jobs)}]", end="", flush=True)
     wall = time.perf_counter() - started
-    print(f"\n{len(jobs)} runs, seed {args.seed}, {args.subjects} subjects x {len(TASKS)} tasks x {args.duration:g} s; "
-          f"filter time {cpu:.0f} s on {args.workers} workers, wall {wall:.0f} s; collapses {collapses}")
-    print(f"\n{'variant':<12} {'scene':<9} {'mode':<7} {'median':>7} {'q75':>7} {'whisker':>8}   per-joint median (deg)")
-    for (variant, occluded, mode), deviations in results.items():
-        d = np.concatenate(deviations)
-        s = summarise(d)
-        per_joint = " ".join(f"{m:4.1f}" for m in np.median(d, axis=0))
+    problem = (f"keypoints at {args.keypoint_std_px:g} px (the smoothers' problem)" if args.keypoint_std_px
+               else "the paper's keypoint deviation")
+    print(f"\n{len(jobs)} runs, seed {args.seed}, {args.subjects} subjects x {len(TASKS)} tasks x {args.duration:g} s, "
+          f"{problem}, filter stream {args.filter_stream}; filter time {cpu:.0f} s on {args.workers} workers, wall {wall:.0f} s; collapses {collapses}")
+    print("estimate: the most probable particle (the paper's); mean: the posterior mean (the smoothers' warm start); "
+          "frames drawn / gated off by the reset")
+    print(f"\n{'variant':<12} {'scene':<9} {'mode':<7} {'median':>7} {'q75':>7} {'whisker':>8}   "
+          f"{'mean: median':>12} {'q75':>6} {'whisker':>7}  {'drawn':>6} {'gated':>6}   per-joint median (deg)")
+    for (variant, occluded, mode), runs in results.items():
+        d, d_mean = (np.concatenate([r[k] for r in runs]) for k in (0, 1))
+        s, m = summarise(d), summarise(d_mean)
+        drawn, gated = resets[variant, occluded, mode]
+        per_joint = " ".join(f"{v:4.1f}" for v in np.median(d, axis=0))
         print(f"{variant:<12} {'occluded' if occluded else 'clear':<9} {mode:<7} {s.median:7.2f} {s.q75:7.2f} "
-              f"{s.whisker:8.2f}   {per_joint}")
+              f"{s.whisker:8.2f}   {m.median:12.2f} {m.q75:6.2f} {m.whisker:7.2f}  {drawn:6d} {gated:6d}   {per_joint}")
     print("joints: " + ", ".join(j.name for j in JOINTS))
     print("the paper (robot + OpenPose, real study): median < 5, q75 10, whisker 23 deg")
 

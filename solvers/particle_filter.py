@@ -75,7 +75,7 @@ from solvers.pf_compiled import (
     measurement_vector,
     robot_parameters,
 )
-from solvers.pf_reset import SensorReset, ik_step
+from solvers.pf_reset import SensorReset, evidence_gap, ik_step
 from solvers.resampling import SCHEMES, Resampling
 
 Proposal = Literal["bootstrap", "manifold"]
@@ -191,6 +191,18 @@ class ParticleFilterConfig:
     50 drawn particles 0.08, the rest numpy overhead), 1.0 ms at 5,000 and 8 ms at 50,000; the
     median step in the same process went 1.20 -> 1.68 ms (1.4x) at N = 500, 10.3 -> 11.8 ms at
     5,000 and 107 -> 120 ms at 50,000."""
+    reset_gate_nats: float = 0.0
+    """The reset's gate, nats (0: no gate, a draw at every camera frame; bit-identical to the
+    filter before the gate existed). With a margin ``m`` > 0 a camera frame draws only when its
+    best inverse-kinematics hypothesis explains the keypoints better than the predicted cloud
+    by more than ``m`` in the filter's own (inflated) log-likelihood: ``log L(q*) - log sum_i
+    w_i L_i > m`` (:func:`solvers.pf_reset.evidence_gap`), i.e. when the frame's keypoints
+    contradict the cloud. The decision is taken before drawing, from the frame and the predicted
+    particles, so the mixture fraction is ``reset_fraction`` or 0 at each frame and the weights
+    stay those of the mixture proposal; a frame gated off leaves out the reset component, whose
+    posterior probability there is below about ``reset_probability * e^m``. Gated-off frames
+    are counted in the diagnostics (``reset_gated``). The inverse kinematics runs at every
+    frame either way (its hypotheses are tracked from frame to frame)."""
     reset_probability: float = 1e-3
     """The reset's model: the prior probability, per camera frame, that the posture is redrawn
     from the initial prior (uniform over the limits, on the stylus manifold). The reset
@@ -278,6 +290,8 @@ class ParticleFilterConfig:
             if self.reset_hypotheses < 2 or self.reset_iterations < 1 or not self.reset_widening > 0:
                 raise ValueError("reset_hypotheses must be at least 2, reset_iterations at least 1 and "
                                  "reset_widening positive")
+        if not (np.isfinite(self.reset_gate_nats) and self.reset_gate_nats >= 0):
+            raise ValueError(f"reset_gate_nats must be finite and non-negative, got {self.reset_gate_nats}")
 
 
 class FilterState(NamedTuple):
@@ -315,7 +329,7 @@ class ParticleFilter:
         self.t = float(t0)
         self.projected = False
         self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n),
-                      "resets": 0, "reset_takeovers": 0}
+                      "resets": 0, "reset_takeovers": 0, "reset_gated": 0}
         self._last = self._summary(float(n))
         self.roughening_scale = np.ones(STATE_SIZE)
         self.preserved = np.zeros(STATE_SIZE, dtype=bool)
@@ -399,10 +413,13 @@ class ParticleFilter:
         self.predict(t)
         if not self.problem.uses_keypoints:
             return self._record()
+        refined = None
         if self.reset is not None and self._measurement is not None:
             observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
             if np.any(weight):
-                self._reset(pixels, confidence, observed, weight)
+                refined = self._refine(pixels, confidence, observed, weight)
+                if refined is not None and self.config.reset_gate_nats == 0:
+                    self._draw(refined)            # ungated: draw at every frame (before the likelihood)
         if self.fast is not None:
             sensor = self.problem.keypoints
             pixels, weight = keypoint_inputs(sensor, pixels, confidence)
@@ -419,6 +436,8 @@ class ParticleFilter:
                 return self._record()      # nothing detected: no information
             self._note_detections(r.weight.reshape(-1, r.weight.shape[-1])[0])   # one frame: same for all
             squares = np.sum(r.value**2, axis=(1, 2))
+        if refined is not None and self.config.reset_gate_nats > 0:
+            squares = self._gated_draw(refined, squares, pixels, confidence)
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
 
     def inject(self, rows: np.ndarray, states: np.ndarray, log_ratio: np.ndarray) -> None:
@@ -435,9 +454,17 @@ class ParticleFilter:
         self.stats["resets"] += 1
 
     def _reset(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray, weight: np.ndarray) -> None:
-        """Sensor resetting at a camera frame: refine the inverse-kinematics hypotheses, draw
-        ``reset_fraction`` of the particles around the best one, move them onto the stylus
+        """Sensor resetting at a camera frame, ungated: refine the inverse-kinematics hypotheses,
+        draw ``reset_fraction`` of the particles around the best one, move them onto the stylus
         manifold and weight them for the mixture proposal (:meth:`inject`)."""
+        refined = self._refine(pixels, confidence, observed, weight)
+        if refined is not None:
+            self._draw(refined)
+
+    def _refine(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray,
+                weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The reset's inverse kinematics at a camera frame (:meth:`SensorReset.refine`): the best
+        hypothesis and its Jacobians, None when the frame gets no reset."""
         measurement = self._measurement
         if self.fast is not None:
             m, cam_pixels = measurement_vector(measurement), np.ascontiguousarray(observed.ravel())
@@ -449,9 +476,12 @@ class ParticleFilter:
         else:
             def step(q, scales):
                 return ik_step(self.problem, q, measurement, pixels, confidence, scales)
-        refined = self.reset.refine(self._last.q, step)
-        if refined is None:
-            return
+        return self.reset.refine(self._last.q, step)
+
+    def _draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """Draw ``reset_fraction`` of the particles around the refined hypothesis, move them onto
+        the stylus manifold and weight them for the mixture proposal (:meth:`inject`); returns
+        the rows drawn."""
         centre, J_pose, J_k = refined
         n = self.config.n_particles
         count = max(1, int(round(self.config.reset_fraction * n)))
@@ -460,9 +490,40 @@ class ParticleFilter:
         rows = np.minimum(rows.astype(np.intp), n - 1)
         q, log_ratio = self.reset.draw(centre, J_pose, J_k, count)
         states = np.concatenate([q, self.x[rows, N_JOINTS:]], axis=1)
-        states, left = self._manifold_steps(np.asfortranarray(states), measurement, 1)
+        states, left = self._manifold_steps(np.asfortranarray(states), self._measurement, 1)
         # the residual the manifold step leaves is weighted as at a robot sample
         self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
+        return rows
+
+    def _gated_draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray], squares: np.ndarray,
+                    pixels: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+        """The gated reset (``reset_gate_nats`` > 0), after the predicted cloud's keypoint sums of
+        squares ``squares`` (N,): draw only when the best hypothesis explains the frame's
+        keypoints better than the cloud by more than the margin (:func:`solvers.pf_reset.evidence_gap`);
+        returns the sums of squares of the particles as they then are (the drawn rows'
+        recomputed)."""
+        k2 = self.config.likelihood_inflation**2
+        centre = refined[0]
+        gap = evidence_gap(self.log_w, -0.5 * squares / k2,
+                           -0.5 * self._keypoint_squares(centre[None], pixels, confidence)[0] / k2)
+        if not gap > self.config.reset_gate_nats:
+            self.stats["reset_gated"] += 1
+            return squares
+        rows = self._draw(refined)
+        squares = squares.copy()
+        squares[rows] = self._keypoint_squares(self.x[rows], pixels, confidence)
+        return squares
+
+    def _keypoint_squares(self, x: np.ndarray, pixels: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+        """The keypoint sums of squares (n,) of states or postures ``x`` (n, >= 10) at a frame."""
+        q = np.asfortranarray(x[:, :N_JOINTS])
+        if self.fast is not None:
+            observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+            return self.fast.keypoint_sum_of_squares(self._trig(q), self._body, self._camera,
+                                                     np.ascontiguousarray(observed.ravel()),
+                                                     np.ascontiguousarray(weight, dtype=float))
+        kin = forward_kinematics(self.problem.body, q)
+        return np.sum(keypoint_residual(self.problem.keypoints, kin, pixels, confidence).value ** 2, axis=(1, 2))
 
     def _note_detections(self, weight: np.ndarray) -> None:
         """Which joints the frame's detections, weights (K,), inform: sets :attr:`roughening_scale`."""
@@ -596,7 +657,7 @@ class ParticleFilter:
         return {"updates": self.stats["updates"], "resamplings": self.stats["resamplings"],
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
-                "reset_takeovers": self.stats["reset_takeovers"]}
+                "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
 
 
 def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:

@@ -36,6 +36,14 @@ The remedy, in the filter's model and its weights:
   wrong branch (a likelihood ratio of exp(100) and more), they take over at once.
   tests/test_particle_filter.py checks these weights against the exact posterior of a
   linear-Gaussian model with such a jump component.
+- **Gate** (``ParticleFilterConfig.reset_gate_nats``, optional). The fraction may depend on
+  the frame's data and the predicted particles, decided before drawing: ``beta_t`` is
+  ``beta`` or 0. With 0 every particle's factor is ``(1 - epsilon)``, the same for all, i.e. the
+  frame is the plain filter's (the model's reset component is left out at that frame). The gate
+  draws only when the best hypothesis explains the keypoints better than the predicted cloud
+  by more than a margin in the filter's own inflated log-likelihood (:func:`evidence_gap`):
+  the keypoints contradict the cloud. Where they say little (the smoothers' 10 px keypoints,
+  300 px in the weights), the gap stays below a nat and no frame draws.
 
 Approximations (as for the manifold proposal itself): the plane is the tangent of the stylus
 manifold at ``q*`` and each reset particle is moved onto the manifold by one Gauss-Newton step
@@ -149,3 +157,42 @@ class SensorReset:
         q = centre + z @ B.T
         inside = np.all((q >= LOWER) & (q <= UPPER), axis=1)     # r, the uniform prior, is 0 outside
         return np.clip(q, LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)
+
+
+def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_centre: float) -> float:
+    """The reset gate's statistic, nats: how much better the frame's best inverse-kinematics
+    hypothesis explains the keypoints than the predicted cloud does.
+
+    ``log_likelihood_centre`` is the filter's (inflated) keypoint log-likelihood of the frame at
+    the best hypothesis, ``log_likelihood`` (N,) that of each predicted particle and ``log_w``
+    (N,) their log-weights before the frame: the statistic is ``log L(q*) - log sum_i w_i L_i``,
+    the hypothesis' likelihood against the cloud's predictive likelihood of the frame (the
+    evidence its update computes), -inf when the hypothesis' is not finite, +inf when no
+    particle's is.
+
+    Why it gates soundly: the posterior probability of the model's reset component at the frame
+    is ``eps E_r[L] / ((1 - eps) sum_i w_i L_i + eps E_r[L])`` and ``E_r[L] <= max L`` over the
+    stylus manifold, which ``L(q*)`` approximates (``q*`` maximises the keypoint likelihood on
+    the manifold, locally). So a frame whose gap is below ``m`` nats has a reset probability
+    below about ``eps e^m / (1 - eps + eps e^m)``: leaving out its reset component (a mixture
+    fraction of 0 at that frame, every particle's weight times ``1 - eps``) drops at most that
+    posterior mass, while the frames where the keypoints contradict the cloud (gaps of 100 nats
+    and more on a wrong branch) still draw. The bound is loose: ``E_r[L]`` is ``max L`` times
+    the prior mass of the likelihood's peak, a few degrees wide against joint ranges of 100 deg
+    and more in each of the plane's 4 coordinates (roughly 10-15 nats less), so the reset
+    component's posterior at a shut gate is far smaller than the bound; the exact posterior
+    test in tests/test_particle_filter.py checks it on a linear-Gaussian model with that
+    geometry. A cloud at the true posture still has gaps of a few nats (the inverse kinematics
+    fits the keypoints' noise with its 4 free coordinates).
+    """
+    if not np.isfinite(log_likelihood_centre):
+        return -np.inf
+    a = log_w + log_likelihood
+    finite = np.isfinite(a)
+    if not np.any(finite):
+        return np.inf
+    top = np.max(a[finite])
+    log_evidence = top + np.log(np.sum(np.exp(a[finite] - top)))
+    w_top = np.max(log_w)
+    log_total = w_top + np.log(np.sum(np.exp(log_w - w_top)))
+    return float(log_likelihood_centre - (log_evidence - log_total))

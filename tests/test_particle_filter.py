@@ -393,11 +393,14 @@ def _filter_with_a_wrong_cloud(session, config, frame, seed=1, steps=7):
     return deviation.mean(axis=1), pf
 
 
-def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session):
+@pytest.mark.parametrize("gate", [0.0, 10.0], ids=["ungated", "gated"])
+def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session, gate):
     """After the cloud is moved onto a wrong arm posture that still holds the stylus, the reset
-    brings the estimate back within 10 camera frames; without it the filter stays lost."""
+    (with or without its gate: the wrong cloud's keypoints open it) brings the estimate back
+    within 10 camera frames; without it the filter stays lost."""
     frame, k = 60, 10
-    base = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=300), reset_fraction=0.0)
+    base = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=300), reset_fraction=0.0,
+                               reset_gate_nats=gate)
     lost, _ = _filter_with_a_wrong_cloud(session, base, frame)
     reset, pf = _filter_with_a_wrong_cloud(session, dataclasses.replace(base, reset_fraction=0.1), frame)
     before = np.median(reset[frame // 2:frame])
@@ -406,6 +409,7 @@ def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session):
     assert np.median(lost[frame + k:]) > 2.0 * np.median(reset[frame + k:])
     d = pf.diagnostics()
     assert d["resets"] > 0 and d["reset_takeovers"] >= 1 and d["collapses"] == 0
+    assert (d["reset_gated"] > d["resets"]) if gate else d["reset_gated"] == 0     # the gate drew where needed
 
 
 def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
@@ -427,7 +431,8 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
     # camera or robot alone: nothing to reset from
     assert ParticleFilter(problem_for_session(session, "camera"), with_reset, np.random.default_rng(0), 0.0).reset is None
     for bad in (dict(reset_fraction=1.0), dict(reset_fraction=0.1, proposal="bootstrap"),
-                dict(reset_fraction=0.1, reset_probability=0.0), dict(reset_fraction=0.1, reset_hypotheses=1)):
+                dict(reset_fraction=0.1, reset_probability=0.0), dict(reset_fraction=0.1, reset_hypotheses=1),
+                dict(reset_gate_nats=-1.0), dict(reset_gate_nats=float("nan"))):
         with pytest.raises(ValueError, match="reset"):
             dataclasses.replace(config, **bad)
 
@@ -477,3 +482,138 @@ def test_the_smoothers_warm_start_is_the_recommended_filter_without_resetting():
     warm, default = ParticleFilterConfig.warm_start(300), ParticleFilterConfig.recommended(300)
     assert warm.reset_fraction == 0.0 and default.reset_fraction > 0.0
     assert dataclasses.replace(warm, reset_fraction=default.reset_fraction) == default
+
+
+# The reset's gate (ParticleFilterConfig.reset_gate_nats, solvers/pf_reset.py evidence_gap).
+
+GATE = 10.0
+"""The gate's margin the tests use, nats."""
+
+
+class _UngatedBeforeTheGate(ParticleFilter):
+    """The camera update as it was before the gate existed: the reset (inverse kinematics and
+    draw) at every frame with detections, then the keypoint likelihood of the whole cloud."""
+
+    def update_camera(self, t, pixels, confidence):
+        self.predict(t)
+        observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+        if np.any(weight) and self.reset is not None and self._measurement is not None:
+            self._reset(pixels, confidence, observed, weight)
+        if not np.any(weight):
+            return self._record()
+        self._note_detections(weight)
+        squares = self._keypoint_squares(self.x, pixels, confidence)
+        return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
+
+
+def _camera_estimates(session, filter_type, config, seed=3):
+    problem = problem_for_session(session, "fused")
+    times, kinds, index = session.observations()
+    pf = filter_type(problem, config, np.random.default_rng(seed), float(times[0]))
+    q = np.zeros((len(session.keypoints), N_JOINTS))
+    for t, kind, i in zip(times, kinds, index):
+        if kind == 0:
+            pf.update_robot(float(t), session.robot.measurement(i))
+        else:
+            q[i] = pf.update_camera(float(t), session.keypoints.pixels[i], session.keypoints.confidence[i]).q
+    return q, pf
+
+
+@pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled-if-present"])
+def test_gate_zero_is_the_ungated_reset_and_an_open_gate_draws_the_same(session, compiled, monkeypatch):
+    """reset_gate_nats = 0 (the field's default) is the reset before the gate, bit for bit; a
+    gate that opens at every frame gives the same filter too (the gated path draws the same
+    particles with the same weights: only the order of the likelihood and the draw differs)."""
+    import solvers.particle_filter as pf_module
+
+    assert ParticleFilterConfig().reset_gate_nats == 0.0
+    config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=150), reset_gate_nats=0.0,
+                                 compiled=compiled)
+    before, pf_before = _camera_estimates(session, _UngatedBeforeTheGate, config)
+    gate_zero, pf_zero = _camera_estimates(session, ParticleFilter, config)
+    np.testing.assert_array_equal(gate_zero, before)
+    np.testing.assert_array_equal(pf_zero.log_w, pf_before.log_w)
+    assert pf_zero.diagnostics()["reset_gated"] == 0 and pf_zero.diagnostics()["resets"] > 100
+    monkeypatch.setattr(pf_module, "evidence_gap", lambda *args: np.inf)
+    always_open, pf_open = _camera_estimates(session, ParticleFilter, dataclasses.replace(config, reset_gate_nats=5.0))
+    np.testing.assert_allclose(always_open, before, rtol=0, atol=1e-12)
+    assert pf_open.diagnostics()["resets"] == pf_zero.diagnostics()["resets"]
+    assert pf_open.diagnostics()["reset_gated"] == 0
+
+
+@pytest.mark.parametrize(("margin", "most"), [(GATE, 0.15), (30.0, 0.03)])
+def test_the_gate_stays_shut_for_a_cloud_at_the_truth(session, margin, most):
+    """A cloud put at the true posture (0.5 deg spread, on the stylus pose) before every camera
+    frame: the keypoints do not contradict it, so few frames draw (the ungated reset draws at
+    every one). Not none at 10 nats: the inverse kinematics fits the keypoints' noise too (its
+    4 free coordinates), and the frame's gap at the truth exceeded 10 nats at about 1 frame in
+    10 here; at 30 nats (almost) none. (A cloud on a wrong branch opens the gate: the
+    recovery test above.)"""
+    problem = problem_for_session(session, "fused")
+    config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=200), reset_gate_nats=margin)
+    times, kinds, index = session.observations()
+    pf = ParticleFilter(problem, config, np.random.default_rng(1), float(times[0]))
+    measurement, frames = None, 0
+    for t, kind, i in zip(times, kinds, index):
+        if kind == 0:
+            measurement = session.robot.measurement(i)
+            pf.update_robot(float(t), measurement)
+            continue
+        if i >= 5:                        # a few frames for the hypotheses to converge
+            q = np.array([np.interp(t, session.reference.t, session.reference.q[:, j]) for j in range(N_JOINTS)])
+            x = np.tile(np.concatenate([q, np.zeros(N_JOINTS)]), (len(pf.x), 1))
+            x[:, :N_JOINTS] += np.random.default_rng(i).normal(0.0, np.deg2rad(0.5), (len(x), N_JOINTS))
+            pf.x, _ = pf._manifold_steps(np.asfortranarray(x), measurement, 4)
+            pf.log_w = np.full(len(x), -np.log(len(x)))
+            frames += 1
+            if i == 5:
+                before = dict(pf.stats)
+        pf.update_camera(float(t), session.keypoints.pixels[i], session.keypoints.confidence[i])
+    drawn = pf.stats["resets"] - before["resets"]
+    gated = pf.stats["reset_gated"] - before["reset_gated"]
+    assert drawn + gated == frames > 100
+    assert drawn <= most * frames
+
+
+def test_a_shut_gate_drops_no_more_than_its_bound_of_the_reset_posterior():
+    """The gate's soundness (solvers/pf_reset.py evidence_gap) on a linear-Gaussian model with
+    resets, where everything is exact: the state (d = 4, the null space's size) is, with
+    probability eps, redrawn from a broad prior r; the cloud is a weighted sample of the
+    predicted Gaussian. At any observation the exact posterior probability of the reset
+    component is at most eps e^gap / (1 - eps + eps e^gap) (the bound the gate's docstring
+    states), from the gap computed on the particles; near the cloud that bound is small and the
+    gate shuts, far from it the gap is large and the gate opens. (When the gate opens, the
+    particles' weights are inject()'s: the exact-posterior test above and the always-open test
+    cover them; when it shuts, the frame's filter is the exact one for the model without the
+    reset component at that frame, and this bounds what it leaves out.)"""
+    from solvers.pf_reset import evidence_gap
+
+    rng = np.random.default_rng(3)
+    d, n, eps, sigma = 4, 20_000, 1e-3, 0.05
+    mean, cov = np.zeros(d), np.diag(np.full(d, 0.03**2))
+    prior_sd = 0.8                                              # r: broad, as the joint limits
+    x = rng.multivariate_normal(mean, cov, size=n)
+    log_w = np.log(rng.random(n) + 0.5)
+    log_w -= np.log(np.sum(np.exp(log_w)))
+    shut = opened = 0
+    for distance in (0.0, 0.02, 0.05, 0.1, 0.2, 0.4, 0.8):
+        z = mean + distance / np.sqrt(d) + rng.normal(0.0, sigma, d)
+        log_likelihood = -0.5 * np.sum((x - z) ** 2, axis=1) / sigma**2
+        gap = evidence_gap(log_w, log_likelihood, 0.0)          # the likelihood's maximum, at x = z
+        # exact evidences (log, up to the same constant as the likelihood's)
+        def log_evidence(m, c):
+            S = c + np.eye(d) * sigma**2
+            return (-0.5 * (z - m) @ np.linalg.solve(S, z - m) - 0.5 * np.linalg.slogdet(S)[1]
+                    + d * np.log(sigma))
+        log_cloud = np.log(np.exp(log_w) @ np.exp(log_likelihood))     # the particles' predictive
+        log_reset = log_evidence(np.zeros(d), np.eye(d) * prior_sd**2)
+        p_reset = 1.0 / (1.0 + (1 - eps) / eps * np.exp(log_cloud - log_reset))
+        bound = eps * np.exp(gap) / (1 - eps + eps * np.exp(gap))
+        assert p_reset <= bound
+        assert abs(log_cloud - log_evidence(mean, cov)) < 0.5 + 0.1 * abs(log_cloud)   # the particles are sound
+        if gap <= GATE:
+            shut += 1
+            assert p_reset < 1e-3
+        else:
+            opened += 1
+    assert shut >= 2 and opened >= 2
