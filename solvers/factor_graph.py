@@ -485,7 +485,7 @@ def levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherCo
     diagnostics (iterations, costs, convergence, timings) and the final evaluation."""
     X, diagnostics, final = _levenberg_marquardt(sp, X0, config)
     if isinstance(final, _LinearisedSegments):   # the residuals and Jacobians were not kept
-        segments = _Segments(sp)
+        segments = _Segments(sp, SEGMENT_KNOTS)
         final = segments.merge(segments.evaluate(X, True))
     return X, diagnostics, final
 
@@ -497,7 +497,7 @@ def _levenberg_marquardt(sp: SmoothingProblem, X0: np.ndarray, config: SmootherC
     and the undamped normal equations at the result, no residual kept)."""
     in_numpy, nielsen = config.linear_solver == "numpy", config.damping == "nielsen"
     asm = None if in_numpy else _Assembler(sp)
-    segments = _Segments(sp) if in_numpy and sp.n_knots > SEGMENT_KNOTS else None
+    segments = _Segments(sp, SEGMENT_KNOTS) if in_numpy and sp.n_knots > SEGMENT_KNOTS else None
     ne = segments if segments is not None else _NormalEquations(sp) if in_numpy or nielsen else None
     evaluate = segments.evaluate if segments is not None else sp.evaluate
     X = np.array(X0, dtype=float)

@@ -523,13 +523,15 @@ def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
     X0 = X_true + rng.normal(0, 0.01, X_true.shape)
     X0[:, 6] += 3.0
     _, _, ev_whole = fg.levenberg_marquardt(sp, X0, SmootherConfig())   # 60 knots: in one piece
+    assert sp.n_knots > 3 * 16 and len(fg._Segments(sp, 16).spans) >= 4
     for damping in ("nielsen", "tenfold"):
         monkeypatch.setattr(fg, "SEGMENT_KNOTS", 10**6)
         X_ref, P_ref, d_ref = fg.smooth(sp, X0, SmootherConfig(damping=damping))
         monkeypatch.setattr(fg, "SEGMENT_KNOTS", 16)
         X, P, d = fg.smooth(sp, X0, SmootherConfig(damping=damping))
         assert d["iterations"] == d_ref["iterations"] and d["stop_reason"] == d_ref["stop_reason"]
-        assert d["final_cost"] == pytest.approx(d_ref["final_cost"], rel=1e-12)
+        # Round-off only (the segments' sums are in another order): 1e-12 in the cost, 1e-11 in X.
+        assert d["final_cost"] == pytest.approx(d_ref["final_cost"], rel=1e-10)
         assert np.allclose(X, X_ref, rtol=0, atol=1e-9)
         assert np.max(np.abs(P - P_ref)) < 1e-8 * np.abs(P_ref).max()
     # The public LM still returns the whole problem's evaluation.
