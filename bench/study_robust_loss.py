@@ -1,18 +1,26 @@
-"""The smoother's robust loss (or validity prior) on the simulated study: what the default should be.
+"""The smoother's robust loss (or validity prior, or motion prior) on the simulated study: what the default should be.
 
 Simulates the paper's study (8 subjects x 4 tasks, clear and occluded; the same sessions for
 every variant), runs the particle filter once per session (fused) as the common start, then the
 batch factor-graph smoother with each robust loss on the keypoints (none, Huber, Cauchy,
 Geman-McClure; scale in keypoint deviations, --scale) or, with --validity-weights, with the
 default loss and each weight of the posture validity prior -log v_p
-(``SmoothingConfig.validity_weight``; 0 = off) -- with --from-truth each also from the true
-trajectory, which tells the optimum's error from the start's -- and prints per variant and scene the median /
-75th percentile / upper whisker of the joint-angle deviation (pooled over joints, steps,
-subjects and tasks) and the occluded-over-clear median ratio. Fused mode, keypoints at 10 px as
-the backends assume.
+(``SmoothingConfig.validity_weight``; 0 = off), or, with --psd-scales, with the default loss and
+the motion prior's acceleration spectral density (the paper's Sigma_v) times each factor -- with
+--from-truth each also from the true trajectory, which tells the optimum's error from the
+start's -- and prints per variant and scene the median / 75th percentile / upper whisker of the
+joint-angle deviation (pooled over joints, steps, subjects and tasks) and the occluded-over-clear
+median ratio. Fused mode, keypoints at 10 px as the backends assume.
+
+Measured, ``--psd-scales 1 3 10`` (seed 1; clear | occluded): x1 2.28/4.51/9.78 |
+3.54/8.66/19.55, x3 2.21/4.38/9.55 | 3.40/8.31/18.78, x10 2.20/4.34/9.49 | 3.29/8.14/18.42. A
+looser motion prior helps a little (most under occlusion); the default stays the paper's: the
+maximum-likelihood spectral density of the simulated motion itself is 0.01-2.6x the paper's per
+joint (30 s sessions, seed 11), so the gain is the prior's quadratic tails over-smoothing the
+reaches, not a wrong scale.
 
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
-                                       [--validity-weights 0 1] [--from-truth]
+                                       [--validity-weights 0 1 | --psd-scales 1 3 10] [--from-truth]
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ import argparse
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -43,9 +52,11 @@ def _one(job: tuple) -> dict:
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
     out = {}
     truth = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
-    for name, smoothing in variants:
+    for name, smoothing, psd_scale in variants:
+        scaled = replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(
+            psd_scale * np.asarray(problem.motion.acceleration_psd))))
         for start, label in ((pf, name), (truth, name + " from truth"))[:2 if from_truth else 1]:
-            est = run_smoother(sim.session, problem, SmootherConfig(smoothing=smoothing, marginals=False), seed,
+            est = run_smoother(sim.session, scaled, SmootherConfig(smoothing=smoothing, marginals=False), seed,
                                initial=start)
             out[label] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
     return {"occluded": occluded, "deviation": out}
@@ -60,16 +71,23 @@ def main() -> None:
                         help="the loss's scale, keypoint deviations (default: SmoothingConfig's)")
     parser.add_argument("--validity-weights", type=float, nargs="+", default=None, metavar="W",
                         help="compare these weights of the validity prior (default loss) instead of the losses")
+    parser.add_argument("--psd-scales", type=float, nargs="+", default=None, metavar="S",
+                        help="compare the motion prior's acceleration spectral density times these factors "
+                             "(default loss; the filter's warm start keeps the default) instead of the losses")
     parser.add_argument("--from-truth", action="store_true",
                         help="also run each variant from the true trajectory: whether the error is the optimum's "
                              "or the start's")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     args = parser.parse_args()
-    if args.validity_weights is None:
-        variants = [(kind, SmoothingConfig(robust=kind, robust_scale=args.scale)) for kind in ROBUST_LOSSES]
-    else:
-        variants = [(f"v_p x {w:g}", SmoothingConfig(robust_scale=args.scale, validity_weight=w))
+    if args.validity_weights is not None and args.psd_scales is not None:
+        parser.error("--validity-weights and --psd-scales are separate studies: give one")
+    if args.validity_weights is not None:
+        variants = [(f"v_p x {w:g}", SmoothingConfig(robust_scale=args.scale, validity_weight=w), 1.0)
                     for w in args.validity_weights]
+    elif args.psd_scales is not None:
+        variants = [(f"psd x {f:g}", SmoothingConfig(robust_scale=args.scale), f) for f in args.psd_scales]
+    else:
+        variants = [(kind, SmoothingConfig(robust=kind, robust_scale=args.scale), 1.0) for kind in ROBUST_LOSSES]
     jobs = [(s, t, o, args.seed, args.duration, variants, args.from_truth) for o in (False, True)
             for s in range(1, args.subjects + 1) for t in TASKS]
     started = time.perf_counter()
@@ -78,7 +96,7 @@ def main() -> None:
     print(f"{len(jobs)} sessions x {len(variants)} variants (scale {args.scale:g}) in "
           f"{time.perf_counter() - started:.0f} s; fused, median/q75/whisker deg")
     print(f"{'variant':>22} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
-    for kind in [label for name, _ in variants for label in (name, name + " from truth")[:2 if args.from_truth else 1]]:
+    for kind in [label for name, *_ in variants for label in (name, name + " from truth")[:2 if args.from_truth else 1]]:
         cells, medians = [], []
         for occluded in (False, True):
             s = summarise(np.concatenate([r["deviation"][kind] for r in results if r["occluded"] == occluded]))
