@@ -132,6 +132,34 @@ def motion_residual(model: MotionModel, x0: object, x1: object, dt: float) -> Mo
     return MotionResidual(value, -W @ model.transition(dt), W)
 
 
+def fitted_acceleration_psd(t: object, q: object, qdot: object | None = None) -> np.ndarray:
+    """(10,) the spectral density ``q_c`` per joint that makes a reference trajectory most likely
+    under this motion model (rad^2/s^3): e.g. of motion capture retargeted to the model, to
+    compare a session's motion with the prior's (``MotionModel.acceleration_psd``).
+
+    The whitened residual of :func:`motion_residual_values` scales as ``q_c^-1/2``, so the
+    maximum-likelihood ``q_c`` of joint ``j`` is the mean over intervals of its two squared
+    residuals at unit density, halved. ``qdot`` defaults to central differences of ``q``
+    (``numpy.gradient``), which smooth the velocity and bias the fit low on coarse samples;
+    give the true rates where they are known. ``t`` (T,) s, strictly increasing; ``q``, ``qdot`` (T, 10).
+    """
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float)
+    if t.ndim != 1 or len(t) < 2 or q.shape != (len(t), N_JOINTS):
+        raise ValueError(f"expected t (T,) with T >= 2 and q (T, {N_JOINTS}), got {t.shape} and {q.shape}")
+    dt = np.diff(t)
+    if not np.all(np.isfinite(dt) & (dt > 0)):
+        raise ValueError("times must be finite and strictly increasing")
+    qdot = np.gradient(q, t, axis=0) if qdot is None else np.asarray(qdot, dtype=float)
+    if qdot.shape != q.shape:
+        raise ValueError(f"qdot must have the shape of q {q.shape}, got {qdot.shape}")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
+        raise ValueError("the trajectory contains non-finite values")
+    x = np.concatenate([q, qdot], axis=1)
+    w = np.stack(motion_residual_values(x[:-1].T, x[1:].T, dt, np.ones(N_JOINTS)), axis=-1)
+    return 0.5 * np.mean(w[:, :N_JOINTS] ** 2 + w[:, N_JOINTS:] ** 2, axis=0)
+
+
 def velocity_smoothness_values(x0: Sequence[Scalar], x1: Sequence[Scalar],
                                std: Sequence[float]) -> list[Scalar]:
     """The paper's Sigma_4 term, whitened: ``(qdot_1 - qdot_0) / std`` (10 entries)."""
