@@ -9,6 +9,18 @@ Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat
      [--online-repeat N]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
+
+Batch only: ``python bench/bench_smoother.py --online 0``. Measured so, three runs on the shared
+2-core machine (load 3-4, runs +-5-10 %): 60 s 2.00 / 1.89 / 1.90 s (9 LM iterations), 5 min
+10.99 / 10.78 / 9.78 s (10 iterations) = 5.50x / 5.69x / 5.15x the 60 s, per iteration 4.95x /
+5.12x / 4.63x for 5.02x the knots; marginals 0.06-0.15 ms per knot. The work per iteration
+now grows with the knots (each segment's Jacobians go into the normal equations while in the
+cache, the solve's damping applied chunk by chunk, the refinement in groups of knots); the
+10th iteration at 5 min is the data (the stop is on the relative decrease of the cost,
+scale-free: 3.0e-6 after the 9th step there, 7.8e-8 after the 9th at 60 s). Before (commit
+e1320b6, the same command, two runs interleaved with those): 2.02 / 2.89 s and 11.36 / 18.56 s = 5.62x /
+6.43x (5.06x / 5.78x per iteration; the second at load up to 5), marginals 0.10 / 0.17 and
+0.23 / 0.39 ms per knot.
 """
 
 from __future__ import annotations
