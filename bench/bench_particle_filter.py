@@ -6,7 +6,9 @@ graphpose's default filter (predict, Gauss-Newton move onto the stylus pose and 
 predict, keypoint likelihood, resampling with roughening) without sensor resetting, and
 ``recommended``: graphpose's default, the same with sensor resetting (``reset_fraction=0.1``,
 solvers/pf_reset.py: the per-frame inverse kinematics and the mixture proposal at each camera
-frame). Each is timed three ways in the same process, so the ratios are not disturbed by how
+frame); on request (``--filters``) ``reset-ungated`` and ``reset-gated``: the reset without and
+with its gate (``reset_gate_nats``, GATE_NATS here), whose median step depends on how many of the
+timed frames draw (printed). Each is timed three ways in the same process, so the ratios are not disturbed by how
 busy the machine is:
 
 - ``numpy``: the numpy residuals (``compiled=False``; the implementation before the compiled path);
@@ -16,7 +18,8 @@ busy the machine is:
 Milliseconds per step, the median of --repeats steps on a simulated session. ``--breakdown``
 adds what one step of each compiled variant spends where (predict with its random draws, the
 draws alone, the trig that feeds the compiled functions, the likelihood or manifold move, the
-reweighting with the estimate's summary, resampling with roughening), each the fastest of
+reweighting with the estimate's summary, resampling with roughening; with a reset: the reset at
+a frame that draws, its inverse kinematics alone, and the gate's own work), each the fastest of
 --repeats calls.
 
 Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown] [--filters manifold,recommended]
@@ -82,6 +85,7 @@ def step_times(session, config: ParticleFilterConfig, repeats: int) -> np.ndarra
         pf.update_camera(t_cam, camera.pixels[f], camera.confidence[f])
         times.append(time.perf_counter() - start)
         pf.t = float(robot.t[i])  # keep replaying the same stretch of the session
+    step_times.draws = (pf.stats["resets"], pf.stats["resets"] + pf.stats["reset_gated"])
     return np.array(times)
 
 
@@ -177,15 +181,19 @@ def main() -> None:
     print(f"ms per fused step (median), ratio = numpy / this path, same process\n{'N':>7} {header}")
     for n in sizes:
         repeats = args.repeats if n < 50_000 else max(3, args.repeats // 4)
-        cells = []
-        for make in filters.values():
+        cells, draws = [], []
+        for name, make in filters.items():
             base = None
-            for options in paths.values():
+            for path, options in paths.items():
                 t = float(np.median(step_times(session, dataclasses.replace(make(n_particles=n), **options),
                                                repeats)))
                 base = base or t
                 cells.append(f"{1e3 * t:9.2f} ({base / t:4.1f}x)")
+                if step_times.draws[1]:
+                    draws.append(f"{name} {path} {step_times.draws[0]}/{step_times.draws[1]}")
         print(f"{n:>7} " + " ".join(f"{c:>18}" for c in cells))
+        if draws:
+            print(f"{'':>7} camera frames the reset drew at / timed: " + ", ".join(draws))
     if args.breakdown and len(paths) > 1:
         for name, make in filters.items():
             for label in ("C f64", "C f32"):

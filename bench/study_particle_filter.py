@@ -21,6 +21,14 @@ Sensor resetting (figures in solvers/particle_filter.py at ParticleFilterConfig.
 recommended filter):
     python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
     --variants no-reset,reset,reset-eps2,reset-eps5,reset-it2,reset-05,reset-20
+The reset's gate (figures at ParticleFilterConfig.reset_gate_nats; the margin chosen at seed 11,
+confirmed at 77 and 2026, each also with --filter-stream 1, another random stream of the filter):
+    python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
+    --variants no-reset,reset,reset-gate3,reset-gate10,reset-gate30
+    python bench/study_particle_filter.py --seed 77 --duration 10 --modes fused --variants reset,reset-gate10
+On the smoothers' problem (keypoints at 10 px, their warm start's weak keypoint likelihood):
+    python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
+    --variants no-reset,reset,reset-gate10 --keypoint-std-px 10
 """
 
 from __future__ import annotations

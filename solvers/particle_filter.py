@@ -26,6 +26,7 @@ effective sample size falls to a handful). The documented remedies are options h
   mixture proposal for a model in which the posture is, with a small probability per frame,
   redrawn from the initial prior. It undoes sample impoverishment: under occlusion the cloud
   can collapse on a wrong trunk-rotation / arm-swivel branch and, without it, never come back.
+  ``reset_gate_nats`` optionally draws only at the frames whose keypoints contradict the cloud.
 
 Numerics: log-weights throughout, resampling when the effective sample size falls below
 ``ess_threshold * N``, and a collapse (no finite weight) re-spreads the particles around the
@@ -177,7 +178,16 @@ class ParticleFilterConfig:
     ``reset_probability`` 1e-2 (``reset-eps2``)  2.71/5.47/11.9         4.54/11.3/25.6
     ``reset_probability`` 1e-5 (``reset-eps5``)  2.73/5.52/12.0         4.54/11.6/26.6
     ``reset_iterations`` 2 (``reset-it2``)       2.70/5.44/11.9         4.41/11.3/25.8
+    gated, ``reset_gate_nats`` 10                2.72/5.42/11.8 |       4.39/10.8/24.4 |
+    (``reset-gate10``)                          2.80/5.56/12.1 |       5.20/13.4/30.7 |
+                                                2.92/5.90/12.9         4.61/10.9/24.6
     ==========================================  =====================  =====================
+
+    Re-measured with the gate in the code (``--variants no-reset,reset,reset-gate3,reset-gate10,
+    reset-gate30`` at seed 11, ``--variants reset,reset-gate10`` at 77 and 2026): ``no-reset``
+    and ``reset`` gave the figures above to the last digit. The gate (``reset_gate_nats``, its
+    margin chosen at seed 11) is within ~0.2 deg of the ungated reset but not better under
+    occlusion: see there.
 
     The occluded median halves on every seed (and the clear one improves too: the cloud was
     sometimes on a wrong branch there as well); the prior probability, the number of
@@ -202,7 +212,51 @@ class ParticleFilterConfig:
     stay those of the mixture proposal; a frame gated off leaves out the reset component, whose
     posterior probability there is below about ``reset_probability * e^m``. Gated-off frames
     are counted in the diagnostics (``reset_gated``). The inverse kinematics runs at every
-    frame either way (its hypotheses are tracked from frame to frame)."""
+    frame either way (its hypotheses are tracked from frame to frame).
+
+    What it gives (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
+    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
+    reset,reset-gate10 [--filter-stream 1]``; the margin chosen at seed 11 among 3, 10 and 30,
+    then 77 and 2026 run without retuning, each also with another random stream of the filter,
+    ``--filter-stream 1``; drawn: the fraction of camera frames that drew):
+
+    ===========================  ==================  ==================  ==================
+    seed, variant                clear               occluded            drawn (clr / occ)
+    ===========================  ==================  ==================  ==================
+    11  ungated (``reset``)      2.77/5.57/12.1      4.44/11.1/25.1      100 %
+    11  gate 3                   2.72/5.44/11.8      4.41/11.7/26.7      59 / 50 %
+    11  gate 10                  2.72/5.42/11.8      4.39/10.8/24.4      8.8 / 7.6 %
+    11  gate 30                  2.79/5.61/12.2      5.00/12.7/28.9      1.6 / 2.6 %
+    77  ungated | stream 1       2.83/5.61/12.2 |    5.05/12.5/28.5 |
+                                 2.89/5.74/12.5      4.79/12.1/27.6
+    77  gate 10 | stream 1       2.80/5.56/12.1 |    5.20/13.4/30.7 |    7.5 / 6.4 %
+                                 2.82/5.59/12.2      5.02/12.6/28.6
+    2026 ungated | stream 1      2.97/6.08/13.3 |    4.53/10.5/23.7 |
+                                 2.96/6.08/13.3      4.65/10.8/24.4
+    2026 gate 10 | stream 1      2.92/5.90/12.9 |    4.61/10.9/24.6 |    8.5 / 7.2 %
+                                 3.00/6.11/13.4      4.67/11.1/24.9
+    ===========================  ==================  ==================  ==================
+
+    At 10 nats about 1 camera frame in 12 draws; the clear medians are within 0.07 deg of the
+    ungated reset's (lower on 4 of the 5 runs), the occluded ones 0.02-0.23 deg worse (and
+    q75 0.2-0.9 deg worse) on the four confirmation runs, comparable to the spread between two
+    random streams of one variant (0.06-0.26 deg) but all on one side: not at least as good, so
+    :meth:`recommended` keeps the ungated reset. Where the keypoints are weak the gate does what
+    it is for: on the smoothers' problem (keypoints at 10 px, x30: 300 px; ``--keypoint-std-px
+    10``, seed 11) no frame draws (no gap reached 10 nats; on a 6 s session at 10 px the gap
+    stayed below 0.6 nats), and the gated filter gives the
+    unreset one's figures (clear 6.33/12.6/27.3 against 6.50/13.0/28.1 without resetting and
+    7.74/15.6/34.0 ungated; occluded 8.71/20.3/45.6, 9.18/20.4/45.7, 9.92/23.2/52.6); on the
+    benches' 60 s session (subject 3, task c, seed 7, the warm start's seed 0) 11.3 deg median
+    against 10.7 without resetting and 35.3 ungated. There it equals no reset (with another
+    random stream, the inverse kinematics' restarts) at the cost of the inverse kinematics, so
+    :meth:`warm_start` keeps no reset. Cost (``python bench/bench_particle_filter.py --breakdown
+    --sizes 500,5000 --filters manifold,reset-ungated,reset-gated``, compiled float64, a
+    2-core machine at load ~5, same process): the median fused step 1.17 / 1.73 / 1.44 ms at
+    N = 500 (no reset / ungated / gated, on a replay where 3 of 20 frames drew) and 10.2 / 11.5
+    / 10.6 ms at 5,000 (1 of 20 drew); a frame that does not draw costs the inverse
+    kinematics (~0.1 ms) and the gate (0.05 ms at 500, 0.13 at 5,000) instead of the ungated
+    0.32 and 1.04 ms."""
     reset_probability: float = 1e-3
     """The reset's model: the prior probability, per camera frame, that the posture is redrawn
     from the initial prior (uniform over the limits, on the stylus manifold). The reset
@@ -244,8 +298,9 @@ class ParticleFilterConfig:
         """graphpose's default: the manifold proposal, deviations x30 in the weights, roughening
         0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden),
         resampling below half the particles and sensor resetting of 10 % of the particles at
-        each camera frame, chosen on the simulated study (bench/study_particle_filter.py;
-        figures at ``roughening_unobserved`` and ``reset_fraction``)."""
+        each camera frame (ungated: ``reset_gate_nats`` 0, the gate was not as good under
+        occlusion), chosen on the simulated study (bench/study_particle_filter.py; figures at
+        ``roughening_unobserved``, ``reset_fraction`` and ``reset_gate_nats``)."""
         return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
                    roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
 
@@ -256,7 +311,10 @@ class ParticleFilterConfig:
         deviation is OpenPose-level (10 px, x30 in the weights: 300 px), where the keypoints
         say too little to choose the reset's draws: on the benches' 60 s session (subject 3,
         task c, seed 7) resetting took the filter from 10.7 to 35.3 deg median and the batch
-        smoother from 9 LM iterations (1.9 s) to the 50-iteration cap (9.0 s)."""
+        smoother from 9 LM iterations (1.9 s) to the 50-iteration cap (9.0 s). The gated reset
+        (``reset_gate_nats`` 10) avoids that harm (11.3 deg there; no frame draws, the keypoints
+        never contradict the cloud by 10 nats at 300 px) but is then no reset with extra work,
+        and :meth:`recommended` keeps the ungated reset (figures at ``reset_gate_nats``)."""
         return replace(cls.recommended(n_particles), reset_fraction=0.0)
 
     def __post_init__(self) -> None:

@@ -188,11 +188,15 @@ def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_c
     if not np.isfinite(log_likelihood_centre):
         return -np.inf
     a = log_w + log_likelihood
-    finite = np.isfinite(a)
-    if not np.any(finite):
-        return np.inf
-    top = np.max(a[finite])
-    log_evidence = top + np.log(np.sum(np.exp(a[finite] - top)))
-    w_top = np.max(log_w)
+    top, w_top = np.max(a), np.max(log_w)
+    if not (np.isfinite(top) and np.isfinite(w_top)):       # rare: a NaN or no finite term
+        finite = np.isfinite(a)
+        if not np.any(finite):
+            return np.inf
+        top = np.max(a[finite])
+        a = np.where(finite, a, -np.inf)
+        log_w = np.where(np.isfinite(log_w), log_w, -np.inf)
+        w_top = np.max(log_w)
+    log_evidence = top + np.log(np.sum(np.exp(a - top)))    # (exp(-inf) = 0: a particle with no weight)
     log_total = w_top + np.log(np.sum(np.exp(log_w - w_top)))
     return float(log_likelihood_centre - (log_evidence - log_total))

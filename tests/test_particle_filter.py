@@ -417,6 +417,7 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
     config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=100), reset_fraction=0.0)
     assert ParticleFilterConfig.paper().reset_fraction == 0.0                     # the paper's filter: none
     assert ParticleFilterConfig.recommended().reset_fraction == 0.1               # chosen on the study
+    assert ParticleFilterConfig.recommended().reset_gate_nats == 0.0   # the gate: not as good occluded (study)
     assert ParticleFilter(problem, config, np.random.default_rng(0), 0.0).reset is None
     with_reset = dataclasses.replace(config, reset_fraction=0.1)
     a, b = (run_particle_filter(session, problem, with_reset, 3) for _ in range(2))
@@ -487,7 +488,8 @@ def test_the_smoothers_warm_start_is_the_recommended_filter_without_resetting():
 # The reset's gate (ParticleFilterConfig.reset_gate_nats, solvers/pf_reset.py evidence_gap).
 
 GATE = 10.0
-"""The gate's margin the tests use, nats."""
+"""The gate's margin the tests use, nats (the study's choice at seed 11, see
+ParticleFilterConfig.reset_gate_nats; not the default, which is 0)."""
 
 
 class _UngatedBeforeTheGate(ParticleFilter):
