@@ -15,9 +15,11 @@ median ratio. Fused mode, keypoints at 10 px as the backends assume.
 Measured, ``--psd-scales 1 3 10`` (seed 1; clear | occluded): x1 2.28/4.51/9.78 |
 3.54/8.66/19.55, x3 2.21/4.38/9.55 | 3.40/8.31/18.78, x10 2.20/4.34/9.49 | 3.29/8.14/18.42. A
 looser motion prior helps a little (most under occlusion); the default stays the paper's: the
-maximum-likelihood spectral density of the simulated motion itself is 0.01-2.6x the paper's per
-joint (30 s sessions, seed 11), so the gain is the prior's quadratic tails over-smoothing the
-reaches, not a wrong scale.
+same command prints the maximum-likelihood spectral density of the true motion
+(:func:`graphpose.motion.fitted_acceleration_psd`), and it is below the prior's on every joint
+(median ratio per joint 0.012-0.87 over the clear sessions; torso and shoulder 0.01-0.13), so
+the gain is the quadratic prior over-smoothing the reaches (human motion is bursty), not a prior
+too tight on average.
 
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
                                        [--validity-weights 0 1 | --psd-scales 1 3 10] [--from-truth]
@@ -36,7 +38,9 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from graphpose.estimate import Estimate  # noqa: E402
+from graphpose.joints import JOINT_NAMES  # noqa: E402
 from graphpose.metrics import joint_deviation_deg, summarise  # noqa: E402
+from graphpose.motion import fitted_acceleration_psd  # noqa: E402
 from graphpose.problem import problem_for_session  # noqa: E402
 from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
 from graphpose.smoothing import ROBUST_LOSSES, SmoothingConfig  # noqa: E402
@@ -59,7 +63,8 @@ def _one(job: tuple) -> dict:
             est = run_smoother(sim.session, scaled, SmootherConfig(smoothing=smoothing, marginals=False), seed,
                                initial=start)
             out[label] = joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q)
-    return {"occluded": occluded, "deviation": out}
+    psd = fitted_acceleration_psd(sim.truth.t, sim.truth.q) / np.asarray(problem.motion.acceleration_psd)
+    return {"occluded": occluded, "deviation": out, "psd_ratio": psd}
 
 
 def main() -> None:
@@ -103,6 +108,12 @@ def main() -> None:
             cells.append(f"{s.median:5.2f}/{s.q75:5.2f}/{s.whisker:6.2f}")
             medians.append(s.median)
         print(f"{kind:>22} {cells[0]:>20} {cells[1]:>20} {medians[1] / medians[0]:15.2f}")
+    if args.psd_scales is not None:
+        ratio = np.array([r["psd_ratio"] for r in results if not r["occluded"]])
+        print("the true motion's fitted spectral density / the prior's, per joint (graphpose.motion."
+              "fitted_acceleration_psd, velocities by differences), median [min, max] over the clear sessions:")
+        for name, column in zip(JOINT_NAMES, ratio.T):
+            print(f"{name:>26} {np.median(column):7.3f} [{column.min():.3f}, {column.max():.3f}]")
 
 
 if __name__ == "__main__":
