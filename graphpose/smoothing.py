@@ -379,8 +379,15 @@ class SmoothingProblem:
         def cut(att: Attachment | None) -> tuple[np.ndarray | None, Attachment | None]:
             if att is None:
                 return None, None
-            keep = (att.interval >= first) & (att.interval < stop - 1)
-            return keep, Attachment(att.interval[keep] - first, att.lam[keep], att.psi[keep])
+            interval = att.interval
+            if len(interval) < 2 or np.all(interval[1:] >= interval[:-1]):
+                # Time-ordered observations (as attach makes them): the segment's are one run,
+                # found by bisection, so cutting S segments costs O(n), not O(n S).
+                keep = np.arange(*np.searchsorted(interval, [first, stop - 1]))
+            else:
+                keep = np.flatnonzero((interval >= first) & (interval < stop - 1))
+            return keep, Attachment(interval[keep] - first, att.lam[keep], att.psi[keep],
+                                    None if att.tau is None else att.tau[keep])
 
         keep_r, robot_att = cut(self.robot_attachment)
         keep_c, camera_att = cut(self.camera_attachment)

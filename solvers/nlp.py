@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -225,8 +225,6 @@ def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> S
     whichever of its two intervals allows that (the end of the earlier one when the later is
     too short). ``sp`` 's camera attachment must hold the frames' times in their intervals
     (:attr:`graphpose.smoothing.Attachment.tau`)."""
-    from dataclasses import replace
-
     att = sp.camera_attachment
     if att is None:
         return sp
@@ -426,23 +424,11 @@ def windows(knots: np.ndarray, window_s: float | None, overlap_s: float) -> list
 
 
 def restrict(sp: SmoothingProblem, start: int, stop: int) -> SmoothingProblem:
-    """The problem on knots ``[start, stop)``: the observations attached to its intervals, no prior."""
+    """The problem on knots ``[start, stop)``: the observations attached to its intervals
+    (:meth:`SmoothingProblem.segment`), no prior."""
     if sp.linear is not None:
         raise ValueError("the NLP backend does not take generic linear observations")
-
-    def subset(att: Attachment | None):
-        if att is None:
-            return None, None
-        keep = np.flatnonzero((att.interval >= start) & (att.interval < stop - 1))
-        return keep, Attachment(att.interval[keep] - start, att.lam[keep], att.psi[keep],
-                                None if att.tau is None else att.tau[keep])
-
-    robot_keep, robot_att = subset(sp.robot_attachment)
-    camera_keep, camera_att = subset(sp.camera_attachment)
-    robot = None if sp.robot is None else type(sp.robot)(*(f[robot_keep] for f in sp.robot))
-    return SmoothingProblem(sp.problem, sp.knots[start:stop], robot, robot_att,
-                            None if sp.pixels is None else sp.pixels[camera_keep],
-                            None if sp.confidence is None else sp.confidence[camera_keep], camera_att, sp.config)
+    return replace(sp.segment(start, stop), prior_mean=None, prior_sqrt_information=None)
 
 
 def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(), progress=None) -> NlpSolution:
@@ -653,8 +639,6 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
     """Joint-angle deviations from the factor graph's marginals at the NLP's optimum (given the
     lengths, the camera correction and the time offset: their own uncertainty is not
     propagated); None when they cannot be computed."""
-    from dataclasses import replace
-
     from solvers.factor_graph import marginal_covariances
 
     problem = sp.problem

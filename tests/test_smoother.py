@@ -418,6 +418,28 @@ def test_a_segment_holds_its_intervals_observations(rng):
         sp.segment(3, 4)
 
 
+def test_a_segment_of_observations_out_of_time_order_holds_the_same_ones(rng):
+    """segment() bisects time-ordered attachments; observations in any other order take the
+    general path and give the same segment, their in-interval times (tau) carried along."""
+    from dataclasses import replace
+
+    sp, X_true = _model_session(rng, duration=0.5)
+    order = rng.permutation(len(sp.robot_attachment.interval))
+    att = sp.robot_attachment
+    shuffled = replace(sp, robot=type(sp.robot)(*(f[order] for f in sp.robot)),
+                       robot_attachment=type(att)(*(None if a is None else a[order] for a in att)))
+    for first, stop in ((0, 5), (4, 11), (10, sp.n_knots)):
+        a, b = sp.segment(first, stop), shuffled.segment(first, stop)
+        back = np.lexsort((b.robot_attachment.tau, b.robot_attachment.interval))   # time order
+        assert np.array_equal(a.robot_attachment.interval, b.robot_attachment.interval[back])
+        assert np.array_equal(a.robot_attachment.tau, b.robot_attachment.tau[back])
+        assert np.array_equal(a.robot.position, b.robot.position[back])
+        assert np.array_equal(a.camera_attachment.tau, sp.camera_attachment.tau[
+            (sp.camera_attachment.interval >= first) & (sp.camera_attachment.interval < stop - 1)])
+        assert np.isclose(a.evaluate(X_true[first:stop], jacobians=False).cost,
+                          b.evaluate(X_true[first:stop], jacobians=False).cost, rtol=1e-12)
+
+
 def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
     from solvers.factor_graph import _NormalEquations, _Segments
 
