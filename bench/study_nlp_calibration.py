@@ -23,6 +23,7 @@ adds the time offset.
 
 Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|both|all] [--sessions 4]
      [--duration 30] [--seed 11] [--unbiased | --clean] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
+     [--from-truth]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
 
@@ -58,12 +59,14 @@ from dataclasses import replace
 import _timing  # noqa: F401  (one core)
 import numpy as np
 
+from graphpose.estimate import Estimate
 from graphpose.geometry import Transform, rotation_from_rotvec, rotvec_from_rotation
 from graphpose.kinematics import SEGMENTS, SegmentLengths
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
-from solvers.nlp import NlpConfig, run_nlp
+from graphpose.smoothing import SmoothingProblem
+from solvers.nlp import LengthPrior, NlpConfig, run_nlp
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
 TASKS = "abcd"
@@ -72,6 +75,17 @@ TASKS = "abcd"
 def _stats(estimate, truth) -> tuple[str, float]:
     s = summarise(joint_deviation_deg(estimate.t, estimate.q, truth.t, truth.q))
     return f"{s.median:4.1f}/{s.q75:4.1f}/{s.whisker:5.1f}", s.median
+
+
+def _cost_parts(session, problem, estimate, lengths, prior_std: float) -> str:
+    """The cost per residual type at ``estimate`` with ``lengths``, and the lengths' prior
+    (:class:`solvers.nlp.LengthPrior` around ``problem``'s lengths)."""
+    with_lengths = replace(problem, body=replace(problem.body, lengths=SegmentLengths(*map(float, lengths))))
+    X = np.concatenate([estimate.q, estimate.qdot], axis=1)
+    parts = SmoothingProblem.from_session(session, with_lengths).evaluate(X, jacobians=False).parts
+    prior = LengthPrior.around(problem.body.lengths, prior_std)
+    parts["length prior"] = 0.5 * float(np.sum(((lengths - prior.mean) / prior.std) ** 2))
+    return " ".join(f"{k} {v:.1f}" for k, v in parts.items() if k != "limits" or v > 0)
 
 
 def main() -> None:
@@ -95,6 +109,10 @@ def main() -> None:
     parser.add_argument("--clean", action="store_true",
                         help="simulate OpenPose without any detection error (no offsets, jitter, outliers, misses "
                              "or swaps), to separate the estimator from the detector")
+    parser.add_argument("--from-truth", action="store_true",
+                        help="lengths: also start the joint estimate from the true trajectory (lengths still from "
+                             "the wrong ones), and print each solution's cost per residual type: whether the "
+                             "lengths' error is the optimum's or the start's, and which term pays for it")
     args = parser.parse_args()
     lengths, camera = args.what in ("lengths", "both", "all"), args.what in ("camera", "both", "all")
     offset = args.what in ("time-offset", "all")
@@ -134,6 +152,18 @@ def main() -> None:
                                                         time_offset_prior_std=args.offset_prior_std, marginals=False),
                         args.seed, initial=pf)
         exact = run_nlp(synced.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
+        if lengths and args.from_truth:
+            truth_start = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
+            from_truth = run_nlp(sim.session, problem, NlpConfig(estimate_lengths=True, length_prior_std=args.prior_std,
+                                                                 marginals=False), args.seed, initial=truth_start)
+            true = sim.session.body.lengths.as_array()
+            L_truth = np.array([from_truth.diagnostics["segment_lengths_m"][s] for s in SEGMENTS])
+            L_joint = np.array([joint.diagnostics["segment_lengths_m"][s] for s in SEGMENTS])
+            notes.append("from the truth: lengths cm " + ", ".join(f"{e:+.1f}" for e in 100 * (L_truth - true))
+                         + f", deviation {_stats(from_truth, sim.truth)[0]}; cost at the joint estimate: "
+                         + _cost_parts(sim.session, problem, joint, L_joint, args.prior_std)
+                         + "; at the true lengths' optimum: " + _cost_parts(sim.session, problem, exact, true,
+                                                                            args.prior_std))
         if lengths:
             true = sim.session.body.lengths.as_array()
             estimated = np.array([joint.diagnostics["segment_lengths_m"][s] for s in SEGMENTS])
