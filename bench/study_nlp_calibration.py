@@ -41,6 +41,17 @@ torso / shoulder / upper arm / lower arm / hand):
   S04_d -0.6/+1.1/+0.5/+0.1/-0.0 (largest 1.13; reported sds 0.0-0.4, so the errors are 3-7 sd):
   with perfect detections the torso and shoulder still miss by about 1 cm, the limit of what one
   camera and the stylus determine against the motion prior, not the detector's bias.
+- ``--what lengths --clean --prior-std 0.2 --from-truth``: a prior 4x wider changes little
+  (largest 1.38 cm: torso / shoulder S01_a +0.6/-0.5, S02_b -1.2/+1.3, S03_c -0.3/+0.1, S04_d
+  -0.7/+1.4), and the joint estimate started from the true trajectory lands on the same lengths
+  to 0.1 cm: the error is the optimum's, not the start's or the prior's. Against the optimum at
+  the true lengths the joint estimate lowers the motion prior's cost (by 9-43) and pays in the
+  keypoints' (+4 to +19; S02_b motion 2435.2 -> 2396.4, camera 163.3 -> 181.9): at 10 px the
+  keypoints let the constant-velocity prior trade torso length against shoulder width (their
+  errors have opposite signs) for a smoother joint trajectory.
+- ``true`` column (the NLP at the true lengths), default against ``--unbiased``: median 1.3 / 4.2 /
+  2.4 / 2.1 deg against 0.7 / 0.7 / 0.6 / 1.1: the detector's constant per-keypoint offsets are
+  the largest part of the posture error too.
 - ``--what time-offset`` (40 ms): 42.6 +- 3.7, 25.1 +- 6.8, 38.3 +- 4.5, 40.7 +- 2.7 ms; RMS error /
   reported sd 1.17; median deviation unchanged to 0.1 deg (the hands move at 0.08-0.2 m/s).
   ``--offset 0``: +4.0 +- 3.7, -8.2 +- 6.8, +0.4 +- 4.5, +1.3 +- 2.7 ms; RMS error / sd 0.85.
