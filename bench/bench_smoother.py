@@ -20,7 +20,11 @@ cache, the solve's damping applied chunk by chunk, the refinement in groups of k
 scale-free: 3.0e-6 after the 9th step there, 7.8e-8 after the 9th at 60 s). Before (commit
 e1320b6, the same command, two runs interleaved with those): 2.02 / 2.89 s and 11.36 / 18.56 s = 5.62x /
 6.43x (5.06x / 5.78x per iteration; the second at load up to 5), marginals 0.10 / 0.17 and
-0.23 / 0.39 ms per knot.
+0.23 / 0.39 ms per knot. On the quiet machine (nothing else running), three runs of the same
+command: 60 s 1.77 / 1.96 / 1.93 s, 5 min 9.52 / 10.47 / 9.99 s = 5.37x / 5.35x / 5.17x (per
+iteration 4.83x / 4.81x / 4.66x), marginals 0.07-0.10 ms per knot; with ``--online 20
+--fixed-lag-baseline``: 5.33x, the fixed-lag update 2.50 ms median / 3.43 ms p95 against the
+previous configuration's 5.62 / 7.07 ms in the same run, lagged median 1.08x the batch's.
 """
 
 from __future__ import annotations
