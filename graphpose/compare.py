@@ -31,6 +31,7 @@ import json
 import os
 import time
 import traceback
+import warnings
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -219,7 +220,10 @@ def run_one(spec: RunSpec) -> RunResult:
         chosen = backend(spec.backend)
         problem = problem_for_session(session, spec.mode)
         run_started = time.perf_counter()
-        estimate = chosen.run(session, problem, BackendOptions(seed=spec.seed, particles=spec.particles))
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            estimate = chosen.run(session, problem, BackendOptions(seed=spec.seed, particles=spec.particles))
+        messages = _reissued(caught, spec)
         wall = float(estimate.diagnostics.get("wall_time_s", time.perf_counter() - run_started))
         ref = session.reference
         covered = (estimate.t >= ref.t[0]) & (estimate.t <= ref.t[-1])
@@ -235,12 +239,26 @@ def run_one(spec: RunSpec) -> RunResult:
             probability = level_distribution(body, center[used], estimate.q_std[used], spec.risk_samples,
                                              np.random.default_rng(spec.seed))
         diagnostics = {k: v for k, v in estimate.diagnostics.items() if isinstance(v, (int, float, str, bool))}
+        if messages:
+            diagnostics["warnings"] = " | ".join(messages)
         return RunResult(spec, None, estimate.t, estimate.q, center, estimate.q_std, used, deviation,
                          score_postures(body, ref_q)[1].final, score_postures(body, estimate.q[used])[1].final,
                          probability, wall, session.duration, diagnostics)
     except Exception as exc:  # noqa: BLE001 -- a failed run is reported, not fatal
         lines = traceback.format_exception_only(type(exc), exc)
         return RunResult(spec, "".join(lines).strip(), wall_s=time.perf_counter() - started)
+
+
+def _reissued(caught: list[warnings.WarningMessage], spec: RunSpec) -> list[str]:
+    """Issue again the warnings a backend gave, each prefixed with the run it came from (in a
+    comparison of hundreds of runs a bare "IPOPT returned Maximum_Iterations_Exceeded" names
+    no session), and return their messages."""
+    messages = []
+    for w in caught:
+        text = f"{spec.session.key}, {spec.backend}, {spec.mode}: {w.message}"
+        warnings.warn_explicit(text, w.category, w.filename, w.lineno)
+        messages.append(str(w.message))
+    return messages
 
 
 # --------------------------------------------------------------------------- executing

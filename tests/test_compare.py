@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -185,3 +187,19 @@ def test_limit_table_reports_the_share_of_steps_outside_the_range_and_the_larges
     assert rows["smoother"]["steps_outside_pct"] == pytest.approx(50.0)
     assert rows["smoother"]["max_excess_deg"] == pytest.approx(2.0)
     assert rows["smoother"]["worst_joint"] == JOINTS[6].name
+
+
+def test_a_backends_warning_names_the_run_and_is_kept_with_it(study, monkeypatch):
+    from solvers import registry
+
+    def warns(session, problem, options):
+        estimate = registry.BACKENDS["pf"].run(session, problem, options)
+        warnings.warn("window 0: IPOPT returned Maximum_Iterations_Exceeded", UserWarning, stacklevel=2)
+        return estimate
+
+    monkeypatch.setitem(registry.BACKENDS, "warns", registry.Backend("warns", "test", warns))
+    spec = replace(_specs(study)[0], backend="warns")
+    with pytest.warns(UserWarning, match=rf"^{spec.session.key}, warns, {spec.mode}: window 0: IPOPT"):
+        result = cmp.run_one(spec)
+    assert result.ok
+    assert result.diagnostics["warnings"] == "window 0: IPOPT returned Maximum_Iterations_Exceeded"
