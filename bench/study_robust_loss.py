@@ -1,4 +1,4 @@
-"""The smoother's robust loss (or validity prior, or motion prior) on the simulated study: what the default should be.
+"""The smoother's robust loss (or validity prior, motion prior, keypoint deviation) on the simulated study: what the default should be.
 
 Simulates the paper's study (8 subjects x 4 tasks, clear and occluded; the same sessions for
 every variant), runs the particle filter once per session (fused) as the common start, then the
@@ -6,7 +6,8 @@ batch factor-graph smoother with each robust loss on the keypoints (none, Huber,
 Geman-McClure; scale in keypoint deviations, --scale) or, with --validity-weights, with the
 default loss and each weight of the posture validity prior -log v_p
 (``SmoothingConfig.validity_weight``; 0 = off), or, with --psd-scales, with the default loss and
-the motion prior's acceleration spectral density (the paper's Sigma_v) times each factor -- with
+the motion prior's acceleration spectral density (the paper's Sigma_v) times each factor, or,
+with --keypoint-stds, with each keypoint deviation (px; the filter's start keeps 10) -- with
 --from-truth each also from the true trajectory, which tells the optimum's error from the
 start's -- and prints per variant and scene the median / 75th percentile / upper whisker of the
 joint-angle deviation (pooled over joints, steps, subjects and tasks) and the occluded-over-clear
@@ -21,8 +22,16 @@ same command prints the maximum-likelihood spectral density of the true motion
 the gain is the quadratic prior over-smoothing the reaches (human motion is bursty), not a prior
 too tight on average.
 
+Measured, ``--keypoint-stds 6 10 15`` (seed 1): 6 px 2.24/4.43/9.64 | 3.39/8.25/18.60, 10 px
+2.28/4.51/9.78 | 3.54/8.66/19.55, 15 px 2.38/4.66/10.06 | 3.85/9.58/21.69. Slightly better
+tighter, though 10 px is the simulated detector's own level on this study's camera (fx 1400 px
+at ~1.8 m: 790 px/m, so its 9 mm offset and 10 mm jitter per axis are ~7 and ~8 px): the
+constant offsets do not average out, and leaning harder on the keypoints helps the arm's swivel,
+which only they see. Left at 10 px (0.04 deg clear, 0.15 occluded).
+
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
-                                       [--validity-weights 0 1 | --psd-scales 1 3 10] [--from-truth]
+                                       [--validity-weights 0 1 | --psd-scales 1 3 10 | --keypoint-stds 6 10 15]
+                                       [--from-truth]
 """
 
 from __future__ import annotations
@@ -54,11 +63,13 @@ def _one(job: tuple) -> dict:
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
+    K = len(problem.keypoints.std_px)
     out = {}
     truth = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
-    for name, smoothing, psd_scale in variants:
+    for name, smoothing, psd_scale, keypoint_std in variants:
         scaled = replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(
-            psd_scale * np.asarray(problem.motion.acceleration_psd))))
+            psd_scale * np.asarray(problem.motion.acceleration_psd))),
+            keypoints=replace(problem.keypoints, std_px=(keypoint_std,) * K))
         for start, label in ((pf, name), (truth, name + " from truth"))[:2 if from_truth else 1]:
             est = run_smoother(sim.session, scaled, SmootherConfig(smoothing=smoothing, marginals=False), seed,
                                initial=start)
@@ -79,20 +90,25 @@ def main() -> None:
     parser.add_argument("--psd-scales", type=float, nargs="+", default=None, metavar="S",
                         help="compare the motion prior's acceleration spectral density times these factors "
                              "(default loss; the filter's warm start keeps the default) instead of the losses")
+    parser.add_argument("--keypoint-stds", type=float, nargs="+", default=None, metavar="PX",
+                        help="compare these keypoint deviations in the smoother, px (default loss; the filter's "
+                             "warm start keeps 10 px) instead of the losses")
     parser.add_argument("--from-truth", action="store_true",
                         help="also run each variant from the true trajectory: whether the error is the optimum's "
                              "or the start's")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     args = parser.parse_args()
-    if args.validity_weights is not None and args.psd_scales is not None:
-        parser.error("--validity-weights and --psd-scales are separate studies: give one")
+    if sum(a is not None for a in (args.validity_weights, args.psd_scales, args.keypoint_stds)) > 1:
+        parser.error("--validity-weights, --psd-scales and --keypoint-stds are separate studies: give one")
+    default = SmoothingConfig(robust_scale=args.scale)
     if args.validity_weights is not None:
-        variants = [(f"v_p x {w:g}", SmoothingConfig(robust_scale=args.scale, validity_weight=w), 1.0)
-                    for w in args.validity_weights]
+        variants = [(f"v_p x {w:g}", replace(default, validity_weight=w), 1.0, 10.0) for w in args.validity_weights]
     elif args.psd_scales is not None:
-        variants = [(f"psd x {f:g}", SmoothingConfig(robust_scale=args.scale), f) for f in args.psd_scales]
+        variants = [(f"psd x {f:g}", default, f, 10.0) for f in args.psd_scales]
+    elif args.keypoint_stds is not None:
+        variants = [(f"keypoints {px:g} px", default, 1.0, px) for px in args.keypoint_stds]
     else:
-        variants = [(kind, SmoothingConfig(robust=kind, robust_scale=args.scale), 1.0) for kind in ROBUST_LOSSES]
+        variants = [(kind, replace(default, robust=kind), 1.0, 10.0) for kind in ROBUST_LOSSES]
     jobs = [(s, t, o, args.seed, args.duration, variants, args.from_truth) for o in (False, True)
             for s in range(1, args.subjects + 1) for t in TASKS]
     started = time.perf_counter()
