@@ -22,12 +22,14 @@ same command prints the maximum-likelihood spectral density of the true motion
 the gain is the quadratic prior over-smoothing the reaches (human motion is bursty), not a prior
 too tight on average.
 
-Measured, ``--keypoint-stds 6 10 15`` (seed 1): 6 px 2.24/4.43/9.64 | 3.39/8.25/18.60, 10 px
+Measured, ``--keypoint-stds 6 10 15`` and ``3 4.5`` (seed 1): 3 px 2.25/4.43/9.66 |
+3.27/7.88/17.72, 4.5 px 2.24/4.41/9.61 | 3.32/8.04/18.12, 6 px 2.24/4.43/9.64 | 3.39/8.25/18.60, 10 px
 2.28/4.51/9.78 | 3.54/8.66/19.55, 15 px 2.38/4.66/10.06 | 3.85/9.58/21.69. Slightly better
 tighter, though 10 px is the simulated detector's own level on this study's camera (fx 1400 px
 at ~1.8 m: 790 px/m, so its 9 mm offset and 10 mm jitter per axis are ~7 and ~8 px): the
 constant offsets do not average out, and leaning harder on the keypoints helps the arm's swivel,
-which only they see. Left at 10 px (0.04 deg clear, 0.15 occluded).
+which only they see (the robust loss's scale is in deviations, so it also cuts outliers
+sooner). Left at 10 px: flat clear (2.24-2.28 from 3 to 10 px), 0.27 deg better occluded at 3 px.
 
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
                                        [--validity-weights 0 1 | --psd-scales 1 3 10 | --keypoint-stds 6 10 15]
