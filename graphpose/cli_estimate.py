@@ -168,7 +168,10 @@ def register(commands) -> None:
     estimate.add_argument("--out", required=True, help="output folder")
     estimate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     estimate.add_argument("--particles", type=int, default=500, help="particle-filter population (default 500, the paper's)")
-    estimate.add_argument("--validity", action="store_true", help="weight particles by the posture validity v_p")
+    estimate.add_argument("--validity", action="store_true",
+                          help="the posture validity v_p (Jiang & Liu's arm network): the particle filters weight "
+                               "particles by it; smoother and fixed-lag add -log v_p per knot as a soft prior; the "
+                               "nlp backend refuses it")
     estimate.add_argument("--estimate-lengths", action="store_true",
                           help="nlp backend: estimate the five segment lengths with the posture (prior: the session's "
                                "lengths, 5 %% deviation; bounds +-25 %%); printed and stored in summary.json")
