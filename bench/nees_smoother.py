@@ -16,13 +16,25 @@ inflated for the mean to be right; the deviations by its square root), the share
 inside chi2(10)'s two-sided 95 % region (per run), and the per-joint factors
 ``mean(e_j^2 / P_jj)``.
 
+Measured (``--runs 0 --sessions 8``, seed 5, 8 x 10 s, keypoints assumed 10 px): with the
+OpenPose detector as simulated, mean NEES 145.7 (deviations 3.8x too small; per joint
+e^2/P 7.8-17.5), 6 % of knots inside the 95 % region; ``--detector unbiased`` (no constant
+offsets) 13.2 (x1.15; per joint 1.0-3.2), 57 %; ``--detector white`` 12.2 (x1.10), 55 %: the
+constant per-keypoint offsets are what the marginals miss. ``--consider 0.009`` (the offsets'
+own deviation, :mod:`solvers.consider`): per joint e^2/P 0.9-1.8, i.e. the reported deviations
+right to within x1.34 joint by joint, but the mean NEES only 98.5 (31 % inside): the errors
+also lie along directions the robot pins (hand pose) where the covariance stays tiny, which
+the joint-by-joint deviations do not see.
+
 Run: python bench/nees_smoother.py [--runs 12] [--sessions 8] [--duration 10] [--keypoint-std 10]
+     [--detector openpose|unbiased|white] [--consider 0.009]
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import _timing  # noqa: F401  (one core)
@@ -58,6 +70,13 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="simulated session length, s")
     parser.add_argument("--keypoint-std", type=float, default=10.0, help="keypoint deviation the smoother assumes, px")
     parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--detector", choices=["openpose", "unbiased", "white"], default="openpose",
+                        help="simulator: the OpenPose noise model as is; without its constant per-keypoint offsets; "
+                             "or only white jitter (no offsets, no slowly varying part, outliers, misses or swaps), "
+                             "to see which part of the detector's error the reported spread misses")
+    parser.add_argument("--consider", type=float, default=0.0, metavar="M",
+                        help="simulator: consider the detector's constant keypoint offsets of this deviation (m per "
+                             "image axis; OpenPose's ~0.009) in the marginals (SmootherConfig.keypoint_offset_std_m)")
     args = parser.parse_args()
     rng = np.random.default_rng(args.seed)
     if args.runs:
@@ -84,20 +103,31 @@ def main() -> None:
         tasks = "abcd"
         eps, ratio = [], []
         for i in range(args.sessions):
-            sim = simulate_session(1 + i % 8, tasks[i % 4], args.seed + i, SimulationSettings(duration=args.duration))
+            sim = simulate_session(1 + i % 8, tasks[i % 4], args.seed + i, _settings(args.detector, args.duration))
             problem = problem_for_session(sim.session, "fused", keypoint_std_px=(args.keypoint_std,) * 5)
             # What run_smoother does (particle filter, refined start, LM, marginals), keeping
             # the whole 20x20 covariance of every knot.
             sp = SmoothingProblem.from_session(sim.session, problem)
             pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), args.seed)
             X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean))
-            X, P, _ = smooth(sp.with_prior(X0[0]), X0, SmootherConfig())
+            X, P, _ = smooth(sp.with_prior(X0[0]), X0, SmootherConfig(keypoint_offset_std_m=args.consider))
             truth = np.column_stack([np.interp(sp.knots, sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])
             e, Pq = X[:, :N_JOINTS] - truth, P[:, :N_JOINTS, :N_JOINTS]
             eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))
             ratio.append(e**2 / np.diagonal(Pq, axis1=1, axis2=2))
-        _summary(f"study simulator (OpenPose noise model), {args.sessions} sessions x {args.duration:.0f} s, "
-                 f"keypoints assumed {args.keypoint_std:g} px", np.concatenate(eps), np.concatenate(ratio))
+        _summary(f"study simulator (detector: {args.detector}), {args.sessions} sessions x {args.duration:.0f} s, "
+                 f"keypoints assumed {args.keypoint_std:g} px, offsets considered {1e3 * args.consider:g} mm",
+                 np.concatenate(eps), np.concatenate(ratio))
+
+
+def _settings(detector: str, duration: float) -> SimulationSettings:
+    settings = SimulationSettings(duration=duration)
+    noise = settings.openpose
+    if detector == "unbiased":
+        noise = replace(noise, bias_m=0.0)
+    elif detector == "white":      # the same per-frame deviation, all of it white
+        noise = replace(noise, bias_m=0.0, jitter_time_s=1e-6, outlier_rate=0.0, miss_rate=0.0, swap_rate=0.0)
+    return replace(settings, openpose=noise)
 
 
 if __name__ == "__main__":

@@ -45,6 +45,7 @@ from graphpose.motion import (
 )
 from graphpose.observations import (
     STYLUS_RESIDUAL_SIZE,
+    KeypointResidual,
     StylusMeasurement,
     StylusSensor,
     keypoint_residual,
@@ -492,24 +493,9 @@ class SmoothingProblem:
             parts["robot"] = 0.5 * float(np.sum(value**2))
 
         if self.camera_attachment is not None:
-            att = self.camera_attachment
-            if shared is not None:
-                r = shared[1]
-            else:
-                x = interpolate(X, att)
-                kin = forward_kinematics(problem.body, x[:, :N_JOINTS], jacobians=jacobians)
-                r = keypoint_residual(problem.keypoints, kin, self.pixels, self.confidence, jacobians=jacobians)
-            rho, w = robust_loss(self.config.robust, np.sum(r.value**2, axis=-1), self.config.robust_scale)
-            sw = np.sqrt(w)                                                   # (C, K)
-            C, K = r.value.shape[:2]
-            value = (r.value * sw[..., None]).reshape(C, 2 * K)
-            J = None
-            if jacobians:
-                J = np.zeros((C, K, 2, STATE_SIZE))
-                J[..., :N_JOINTS] = r.d_q * sw[..., None, None]
-                J = J.reshape(C, 2 * K, STATE_SIZE)
-            binary.append(_attached_block(value, J, att))
-            parts["camera"] = float(np.sum(rho))
+            rows = self.camera_rows(X, jacobians, None if shared is None else shared[1])
+            binary.append(rows.block)
+            parts["camera"] = float(np.sum(rows.rho))
 
         if self.linear_attachment is not None:
             att, lin = self.linear_attachment, self.linear
@@ -530,6 +516,42 @@ class SmoothingProblem:
             prior = self.prior_sqrt_information @ (X[0] - self.prior_mean)
             parts["prior"] = 0.5 * float(prior @ prior)
         return Evaluation(float(sum(parts.values())), binary, limit, limit_d if jacobians else None, prior, parts)
+
+    def camera_rows(self, X: np.ndarray, jacobians: bool = True, residual: KeypointResidual | None = None
+                    ) -> "CameraRows":
+        """The camera frames' rows at the knot states ``X``: the keypoint residuals with their
+        robust (IRLS) weights, attached to the knots (``residual``: the frames' keypoint
+        residual, when already computed)."""
+        att = self.camera_attachment
+        if residual is None:
+            x = interpolate(X, att)
+            kin = forward_kinematics(self.problem.body, x[:, :N_JOINTS], jacobians=jacobians)
+            residual = keypoint_residual(self.problem.keypoints, kin, self.pixels, self.confidence,
+                                         jacobians=jacobians)
+        r = residual
+        rho, w = robust_loss(self.config.robust, np.sum(r.value**2, axis=-1), self.config.robust_scale)
+        sw = np.sqrt(w)                                                   # (C, K)
+        C, K = r.value.shape[:2]
+        value = (r.value * sw[..., None]).reshape(C, 2 * K)
+        J = None
+        if jacobians:
+            J = np.zeros((C, K, 2, STATE_SIZE))
+            J[..., :N_JOINTS] = r.d_q * sw[..., None, None]
+            J = J.reshape(C, 2 * K, STATE_SIZE)
+        return CameraRows(_attached_block(value, J, att), rho, r, sw)
+
+
+class CameraRows(NamedTuple):
+    """:meth:`SmoothingProblem.camera_rows`."""
+
+    block: Block
+    """(C, 2 K) rows (u then v of each keypoint), IRLS-weighted, and their Jacobians."""
+    rho: np.ndarray
+    """(C, K) robust cost per keypoint."""
+    residual: KeypointResidual
+    """The keypoint residual before the IRLS weights."""
+    sqrt_weight: np.ndarray
+    """(C, K) square roots of the IRLS weights."""
 
 
 MOTION_GROUPS_MAX = 16

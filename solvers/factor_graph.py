@@ -78,6 +78,10 @@ class SmootherConfig:
     max_lambda: float = 1e8
     marginals: bool = True
     """Compute the per-knot marginal covariances (``Estimate.q_std``)."""
+    keypoint_offset_std_m: float = 0.0
+    """Consider the detector's constant per-keypoint offsets in the marginals
+    (:mod:`solvers.consider`): their deviation per image axis at the subject, m (OpenPose's is
+    about 0.009, graphpose.openpose_noise); 0 = off (the marginals assume white detection errors)."""
     linear_solver: Literal["numpy", "gtsam"] = "numpy"
     """``"numpy"``: the block-tridiagonal normal equations built in numpy and solved by block
     cyclic reduction (:func:`block_tridiagonal_solve`); ``"gtsam"``: one JacobianFactor per
@@ -108,6 +112,8 @@ class SmootherConfig:
             raise ValueError(f"linear_solver must be 'numpy' or 'gtsam', got {self.linear_solver!r}")
         if self.damping not in ("nielsen", "tenfold"):
             raise ValueError(f"damping must be 'nielsen' or 'tenfold', got {self.damping!r}")
+        if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
+            raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
 
 
 class _Assembler:
@@ -667,13 +673,21 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
                 return _marginals_of(_blocks_graph(ev.D, ev.B, regularisation), sp.n_knots)
             return marginal_covariances(sp, ev, regularisation)
 
+        shift = 0.0
         try:
             P = marginals(0.0)
         except RuntimeError as exc:  # gtsam's IndeterminateSystemException: an unobserved direction
             if "Indeterminate" not in str(exc):
                 raise
-            P = marginals(UNOBSERVED_REGULARISATION)
+            shift = UNOBSERVED_REGULARISATION
+            P = marginals(shift)
             diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
+        if config.keypoint_offset_std_m > 0:
+            from solvers.consider import consider_covariance, offset_sensitivities
+
+            D, B = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) else _NormalEquations(sp).build(ev)[:2]
+            P = P + consider_covariance(offset_sensitivities(sp, X, D, B, shift), config.keypoint_offset_std_m)
+            diagnostics["keypoint_offset_std_m"] = config.keypoint_offset_std_m
         diagnostics["marginals_s"] = time.perf_counter() - start
     return X, P, diagnostics
 

@@ -1,0 +1,71 @@
+"""The smoother's marginals with the detector's constant keypoint offsets considered.
+
+OpenPose's keypoint is not the joint centre: each keypoint of a session is off by an offset
+that stays (graphpose.openpose_noise models it as 9 mm per image axis at the subject, measured
+on real detections). The smoother does not estimate it (per-keypoint offsets trade against the
+torso posture, which the camera alone sees), so its marginals, which assume white detection
+errors, leave it out: on the simulated study the normalised estimation error squared is
+~15x its expectation with the offsets and ~1.3x without them
+(``python bench/nees_smoother.py --runs 0 --detector openpose|unbiased``).
+
+This module adds the offsets' effect as a *consider* covariance (Schmidt): an offset ``b_j``
+(keypoint k, image axis a, metres at the subject, zero-mean with deviation ``sigma``) shifts
+every detection of that keypoint by ``b_j fx / depth`` pixels, and the smoother's optimum by
+``s_j b_j`` to first order, with ``s_j = H^-1 J^T c_j`` (``H`` the Gauss-Newton information at
+the optimum, ``J`` the camera rows' Jacobians, ``c_j`` the rows' derivative with respect to the
+offset: the confidence weight over the deviation, times the IRLS weight, times ``fx / depth``).
+The marginal covariance of knot t becomes ``P_t + sigma^2 sum_j s_j[t] s_j[t]^T``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphpose.joints import N_JOINTS
+from graphpose.motion import STATE_SIZE
+from graphpose.smoothing import SmoothingProblem, interpolate
+
+
+def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: np.ndarray,
+                         shift: float = 0.0) -> np.ndarray:
+    """(2 K, T, 20) ``s_j``: how the optimum ``X`` moves per metre of a constant offset of
+    keypoint ``j // 2`` along image axis ``j % 2`` (u, v), given the optimum's Gauss-Newton
+    information as block-tridiagonal ``D`` (T, 20, 20) and ``B`` (T-1, 20, 20) (plus
+    ``shift`` on the diagonal, as the marginals' regularisation)."""
+    from solvers.factor_graph import block_tridiagonal_solve
+
+    T = sp.n_knots
+    K = len(sp.problem.keypoints.std_px) if sp.problem.keypoints is not None else 0
+    if sp.camera_attachment is None or not len(sp.camera_attachment.interval) or K == 0:
+        return np.zeros((2 * K, T, STATE_SIZE))
+    rows = sp.camera_rows(X, jacobians=True)
+    sensor, att = sp.problem.keypoints, sp.camera_attachment
+    # The rows' derivative with respect to a pixel of the detection, then per metre at the subject.
+    landmarks = _landmarks(sp, interpolate(X, att))                              # (C, K, 3)
+    depth = sensor.camera.T_camera_world.apply(landmarks)[..., 2]
+    per_pixel = rows.residual.weight / np.asarray(sensor.std_px, dtype=float) * rows.sqrt_weight   # (C, K)
+    c = per_pixel * sensor.camera.fx / np.maximum(depth, 0.1)
+    C = len(att.interval)
+    G = np.zeros((2 * K, T, STATE_SIZE))
+    d_k = rows.block.d_k.reshape(C, K, 2, STATE_SIZE)
+    d_k1 = rows.block.d_k1.reshape(C, K, 2, STATE_SIZE)
+    for a in range(2):
+        # g_j at knot k: sum over the frames of J_row^T c_row (each frame on its interval's two knots)
+        left = d_k[:, :, a, :] * c[..., None]                                    # (C, K, 20)
+        right = d_k1[:, :, a, :] * c[..., None]
+        for k in range(K):
+            np.add.at(G[2 * k + a], att.interval, left[:, k])
+            np.add.at(G[2 * k + a], att.interval + 1, right[:, k])
+    return np.stack([block_tridiagonal_solve(D, B, g, shift=shift) for g in G])
+
+
+def consider_covariance(S: np.ndarray, offset_std_m: float) -> np.ndarray:
+    """(T, 20, 20) ``sigma^2 sum_j s_j[t] s_j[t]^T`` from :func:`offset_sensitivities`."""
+    return offset_std_m**2 * np.einsum("jta,jtb->tab", S, S)
+
+
+def _landmarks(sp: SmoothingProblem, x: np.ndarray) -> np.ndarray:
+    """(C, K, 3) the observed landmarks of the interpolated states ``x`` (world frame)."""
+    from graphpose.kinematics import forward_kinematics
+
+    return forward_kinematics(sp.problem.body, x[:, :N_JOINTS]).landmarks[:, list(sp.problem.keypoints.landmark_indices)]

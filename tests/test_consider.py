@@ -1,0 +1,82 @@
+"""The smoother's marginals with the detector's constant keypoint offsets considered (solvers.consider)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_smoother import _model_session
+
+from graphpose.noise import paper_stylus_std
+from graphpose.smoothing import interpolate
+from solvers.consider import _landmarks, consider_covariance, offset_sensitivities
+from solvers.factor_graph import (
+    SmootherConfig,
+    _NormalEquations,
+    levenberg_marquardt,
+    smooth,
+)
+
+
+def _optimum(sp, X0):
+    config = SmootherConfig(relative_tolerance=1e-14, step_tolerance=1e-12, max_iterations=100)
+    X, _, ev = levenberg_marquardt(sp, X0, config)
+    return X, config
+
+
+def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(rng):
+    # The Gauss-Newton sensitivity is the derivative of the optimum up to the residuals' own
+    # curvature, which the marginals leave out too: it scales with the noise (measured here:
+    # 16-21 % of the largest entry at 10 px and the paper's stylus deviations, 2-3 % at a tenth
+    # of them), so the check runs at a tenth, without a robust loss (its weights' change is
+    # left out the same way).
+    stylus_std = tuple(0.1 * np.asarray(paper_stylus_std()))
+    sp, X_true = _model_session(rng, duration=0.4, keypoint_std=1.0, stylus_std=stylus_std)
+    sp = replace(sp, config=replace(sp.config, robust="none")).with_prior(X_true[0])
+    X, config = _optimum(sp, X_true)
+    D, B, _ = _NormalEquations(sp).build(sp.evaluate(X))
+    S = offset_sensitivities(sp, X, D, B)
+    K = sp.pixels.shape[1]
+    assert S.shape == (2 * K, sp.n_knots, 20)
+    camera = sp.problem.keypoints.camera
+    depth = camera.T_camera_world.apply(_landmarks(sp, interpolate(X, sp.camera_attachment)))[..., 2]
+    b = 1e-4                                          # m at the subject: ~0.1 px
+    moving = 0
+    for j in range(2 * K):
+        k, a = divmod(j, 2)
+        pixels = sp.pixels.copy()
+        pixels[:, k, a] += b * camera.fx / depth[:, k]
+        moved, _ = _optimum(replace(sp, pixels=pixels), X)
+        fd = (moved - X) / b
+        scale = np.max(np.abs(fd))
+        if scale == 0:                                 # a keypoint never detected moves nothing
+            assert np.all(S[j] == 0)
+            continue
+        moving += 1
+        np.testing.assert_allclose(S[j], fd, atol=0.05 * scale)
+    assert moving >= 6
+
+
+def test_the_considered_marginals_add_the_offsets_spread_and_nothing_at_zero(rng):
+    sp, X_true = _model_session(rng, duration=0.4)
+    sp = sp.with_prior(X_true[0])
+    _, P, _ = smooth(sp, X_true, SmootherConfig())
+    _, P0, _ = smooth(sp, X_true, SmootherConfig(keypoint_offset_std_m=0.0))
+    np.testing.assert_array_equal(P, P0)
+    X, P9, diagnostics = smooth(sp, X_true, SmootherConfig(keypoint_offset_std_m=0.009))
+    assert diagnostics["keypoint_offset_std_m"] == 0.009
+    D, B, _ = _NormalEquations(sp).build(sp.evaluate(X))
+    np.testing.assert_allclose(P9 - P, consider_covariance(offset_sensitivities(sp, X, D, B), 0.009),
+                               rtol=1e-9, atol=1e-12 * np.max(np.abs(P)))
+    added = np.diagonal(P9 - P, axis1=1, axis2=2)[:, :10]
+    assert np.all(added >= 0) and np.max(added) > 0
+    # quadratic in the deviation
+    np.testing.assert_allclose(consider_covariance(np.ones((2, 3, 20)), 0.02),
+                               4.0 * consider_covariance(np.ones((2, 3, 20)), 0.01))
+
+
+def test_a_negative_or_infinite_offset_deviation_is_refused():
+    for bad in (-0.001, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="keypoint_offset_std_m"):
+            SmootherConfig(keypoint_offset_std_m=bad)
