@@ -22,9 +22,9 @@ e^2/P 7.8-17.5), 6 % of knots inside the 95 % region; ``--detector unbiased`` (n
 offsets) 13.2 (x1.15; per joint 1.0-3.2), 57 %; ``--detector white`` 12.2 (x1.10), 55 %: the
 constant per-keypoint offsets are what the marginals miss. ``--consider 0.009`` (the offsets'
 own deviation, :mod:`solvers.consider`): per joint e^2/P 0.9-1.8, i.e. the reported deviations
-right to within x1.34 joint by joint, but the mean NEES only 98.5 (31 % inside): the errors
-also lie along directions the robot pins (hand pose) where the covariance stays tiny, which
-the joint-by-joint deviations do not see.
+right to within x1.34 joint by joint, but the mean NEES only 98.5 (31 % inside): some error
+lies along joint combinations the covariance calls very precise (presumably those the stylus
+pins; not traced), which the joint-by-joint deviations do not see.
 
 Run: python bench/nees_smoother.py [--runs 12] [--sessions 8] [--duration 10] [--keypoint-std 10]
      [--detector openpose|unbiased|white] [--consider 0.009]
