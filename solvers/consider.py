@@ -59,6 +59,15 @@ def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: 
     return np.stack([block_tridiagonal_solve(D, B, g, shift=shift) for g in G])
 
 
+def with_offsets_considered(sp: SmoothingProblem, X: np.ndarray, P: np.ndarray, D: np.ndarray, B: np.ndarray,
+                            offset_std_m: float, shift: float = 0.0) -> np.ndarray:
+    """The marginal covariances ``P`` (T, 20, 20) of the optimum ``X`` with the offsets of
+    deviation ``offset_std_m`` considered (``D``, ``B``, ``shift``: see :func:`offset_sensitivities`)."""
+    if offset_std_m == 0:
+        return P
+    return P + consider_covariance(offset_sensitivities(sp, X, D, B, shift), offset_std_m)
+
+
 def consider_covariance(S: np.ndarray, offset_std_m: float) -> np.ndarray:
     """(T, 20, 20) ``sigma^2 sum_j s_j[t] s_j[t]^T`` from :func:`offset_sensitivities`."""
     return offset_std_m**2 * np.einsum("jta,jtb->tab", S, S)

@@ -683,10 +683,10 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
             P = marginals(shift)
             diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
         if config.keypoint_offset_std_m > 0:
-            from solvers.consider import consider_covariance, offset_sensitivities
+            from solvers.consider import with_offsets_considered
 
             D, B = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) else _NormalEquations(sp).build(ev)[:2]
-            P = P + consider_covariance(offset_sensitivities(sp, X, D, B, shift), config.keypoint_offset_std_m)
+            P = with_offsets_considered(sp, X, P, D, B, config.keypoint_offset_std_m, shift)
             diagnostics["keypoint_offset_std_m"] = config.keypoint_offset_std_m
         diagnostics["marginals_s"] = time.perf_counter() - start
     return X, P, diagnostics

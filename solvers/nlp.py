@@ -141,6 +141,9 @@ class NlpConfig:
     (:func:`solvers.knot_init.refine_knots`); None: start from it as it is."""
     marginals: bool = True
     """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
+    keypoint_offset_std_m: float = 0.0
+    """The detector's constant keypoint offsets considered in those deviations, m per image axis
+    at the subject (``SmootherConfig.keypoint_offset_std_m``, :mod:`solvers.consider`); 0 = off."""
     print_level: int = 0
     """IPOPT's own iteration log (0: silent, 5: one line per iteration)."""
     mu_init: float = 1e-4
@@ -159,6 +162,8 @@ class NlpConfig:
             raise ValueError(f"time_offset_bound_s must be positive and finite (s), got {self.time_offset_bound_s}")
         if not self.length_prior_std > 0:
             raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
+        if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
+            raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
         if self.window_s is not None and not self.window_s > 0:
             raise ValueError(f"window_s must be positive or None, got {self.window_s}")
         if not self.overlap_s >= 0:
@@ -628,17 +633,20 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
         diagnostics["camera_correction"]["T_camera_world"] = {"rotation": corrected.rotation.tolist(),
                                                               "translation_m": corrected.translation.tolist()}
     if config.marginals:
-        q_std = _marginal_std(sp, X, solution.lengths, solution.camera, solution.time_offset)
+        q_std = _marginal_std(sp, X, solution.lengths, solution.camera, solution.time_offset,
+                              config.keypoint_offset_std_m)
     diagnostics |= refinement | {"warm_start": initial.backend or "given", "warm_start_s": warm_s, "knots": sp.n_knots,
                     "wall_time_s": time.perf_counter() - started, "config": asdict(config), "seed": seed}
     return Estimate(sp.knots.copy(), X[:, :N_JOINTS], X[:, N_JOINTS:], q_std, None, "nlp", problem.mode, diagnostics)
 
 
 def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
-                  camera: np.ndarray | None = None, offset: float | None = None) -> np.ndarray | None:
+                  camera: np.ndarray | None = None, offset: float | None = None,
+                  keypoint_offset_std_m: float = 0.0) -> np.ndarray | None:
     """Joint-angle deviations from the factor graph's marginals at the NLP's optimum (given the
     lengths, the camera correction and the time offset: their own uncertainty is not
-    propagated); None when they cannot be computed."""
+    propagated; with the detector's keypoint offsets considered as the smoother's, see
+    :attr:`NlpConfig.keypoint_offset_std_m`); None when they cannot be computed."""
     from solvers.factor_graph import marginal_covariances
 
     problem = sp.problem
@@ -653,7 +661,14 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
     if offset is not None:
         sp = shifted_camera(sp, offset)
     try:
-        P = marginal_covariances(sp, sp.evaluate(X))
+        ev = sp.evaluate(X)
+        P = marginal_covariances(sp, ev)
+        if keypoint_offset_std_m > 0:
+            from solvers.consider import with_offsets_considered
+            from solvers.factor_graph import _NormalEquations
+
+            D, B, _ = _NormalEquations(sp).build(ev)
+            P = with_offsets_considered(sp, X, P, D, B, keypoint_offset_std_m)
     except (RuntimeError, np.linalg.LinAlgError, ValueError):
         return None
     return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))

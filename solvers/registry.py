@@ -27,6 +27,12 @@ class BackendOptions:
     keypoint_std_px: float = 10.0
     """Keypoint deviation the smoothers assume, px (OpenPose-level, as the simulator's data;
     the paper's 0.17 px is far below real detections). The particle filters keep the problem's."""
+    keypoint_offset_std_m: float = 0.009
+    """The detector's constant per-keypoint offsets, m per image axis at the subject (OpenPose's
+    level, graphpose.openpose_noise), considered in the smoother's and the NLP's reported
+    deviations (:mod:`solvers.consider`): without them those deviations were 3.8x too small on
+    the simulated study (bench/nees_smoother.py). 0: off. (The fixed-lag smoother reports no
+    deviations.)"""
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
     estimate_lengths: bool = False
@@ -87,7 +93,8 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             from solvers.nlp import NlpConfig, run_nlp
 
             config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera,
-                               estimate_time_offset=options.estimate_time_offset)
+                               estimate_time_offset=options.estimate_time_offset,
+                               keypoint_offset_std_m=options.keypoint_offset_std_m)
             return run_nlp(session, problem, config, options.seed, progress)
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
@@ -96,7 +103,9 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
                                  options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 
-        return run_smoother(session, problem, SmootherConfig(smoothing=smoothing), options.seed, progress)
+        return run_smoother(session, problem, SmootherConfig(smoothing=smoothing,
+                                                             keypoint_offset_std_m=options.keypoint_offset_std_m),
+                            options.seed, progress)
 
     return run
 

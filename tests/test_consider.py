@@ -80,3 +80,18 @@ def test_a_negative_or_infinite_offset_deviation_is_refused():
     for bad in (-0.001, float("inf"), float("nan")):
         with pytest.raises(ValueError, match="keypoint_offset_std_m"):
             SmootherConfig(keypoint_offset_std_m=bad)
+
+
+@pytest.mark.parametrize("name", ["smoother", "nlp"])
+def test_the_smoothing_backends_report_deviations_with_the_offsets_considered(name):
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from solvers.registry import BackendOptions, backend
+
+    sim = simulate_session(2, "b", 3, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused")
+    white = backend(name).run(sim.session, problem, BackendOptions(particles=100, keypoint_offset_std_m=0.0))
+    considered = backend(name).run(sim.session, problem, BackendOptions(particles=100))
+    assert BackendOptions().keypoint_offset_std_m == 0.009
+    np.testing.assert_allclose(considered.q, white.q)          # the estimate itself is unchanged
+    assert np.all(considered.q_std >= white.q_std - 1e-12) and np.median(considered.q_std / white.q_std) > 1.2
