@@ -24,6 +24,16 @@ def _load(path: str):
     return read_session(path)
 
 
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
 def _run_estimate(args: argparse.Namespace) -> int:
     from solvers.registry import BackendOptions, backend
 
@@ -32,7 +42,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     problem = problem_for_session(session, args.sensors)
     options = BackendOptions(seed=args.seed, particles=args.particles, validity=args.validity,
                              estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera,
-                             estimate_time_offset=args.estimate_time_offset)
+                             estimate_time_offset=args.estimate_time_offset,
+                             keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
     estimate = chosen.run(session, problem, options, bar)
@@ -182,6 +193,10 @@ def register(commands) -> None:
                           help="nlp backend: estimate the camera-robot time offset tau with the posture (the frame "
                                "stamped t was taken at t + tau on the robot's clock; prior 0 +- 20 ms, |tau| <= "
                                "0.1 s); printed with its sd and stored in summary.json")
+    estimate.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
+                          help="smoother and nlp backends: the detector's constant per-keypoint offset, mm per image "
+                               "axis at the subject, counted in the reported deviations (default 9, OpenPose's; "
+                               "0: white detection errors only)")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(

@@ -65,3 +65,27 @@ def test_a_missing_session_is_an_error_and_writes_nothing(tmp_path, capsys):
     assert main(["estimate", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out")]) == 2
     assert "session folder not found" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_smoothers_deviations_count_the_keypoint_offsets_unless_told_not_to(folder, tmp_path, capsys):
+    def std_columns(out):
+        posture = np.loadtxt(out / "posture.csv", delimiter=",", skiprows=1)
+        return posture[:, 1:], json.loads((out / "summary.json").read_text())
+
+    runs = {}
+    for name, extra in (("default", []), ("white", ["--keypoint-offset-mm", "0"])):
+        out = tmp_path / name
+        assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(out)]
+                    + extra) == 0
+        runs[name] = std_columns(out)
+    (q, summary), (q_white, summary_white) = runs["default"], runs["white"]
+    n = len(JOINTS)
+    np.testing.assert_allclose(q[:, :n], q_white[:, :n])                      # same posture
+    assert np.median(q[:, n:] / q_white[:, n:]) > 1.2                         # wider deviations
+    assert summary["diagnostics"]["keypoint_offset_std_m"] == 0.009
+    assert "keypoint_offset_std_m" not in summary_white["diagnostics"]
+    with pytest.raises(SystemExit):
+        main(["estimate", str(folder), "--backend", "smoother", "--out", str(tmp_path / "x"),
+              "--keypoint-offset-mm", "-1"])
+    assert "expected a finite number >= 0, got '-1'" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
