@@ -25,6 +25,9 @@ command: 60 s 1.77 / 1.96 / 1.93 s, 5 min 9.52 / 10.47 / 9.99 s = 5.37x / 5.35x 
 iteration 4.83x / 4.81x / 4.66x), marginals 0.07-0.10 ms per knot; with ``--online 20
 --fixed-lag-baseline``: 5.33x, the fixed-lag update 2.50 ms median / 3.43 ms p95 against the
 previous configuration's 5.62 / 7.07 ms in the same run, lagged median 1.08x the batch's.
+Since the batch variant's marginals consider the detector's keypoint offsets (as the
+``smoother`` backend's, :mod:`solvers.consider`), two more quiet runs: 5.40x / 5.32x, marginals
+0.276 / 0.280 ms per knot (60 s / 5 min; ten extra block-tridiagonal solves).
 """
 
 from __future__ import annotations
@@ -41,6 +44,7 @@ from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph import SmootherConfig, run_smoother
 from solvers.fixed_lag import FixedLagConfig, replay
+from solvers.registry import BackendOptions
 
 REFERENCE = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7,
                            refine_start=None)
@@ -93,8 +97,10 @@ def main() -> None:
         print(f"{duration:6.0f} s: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/{dev_pf.q75:.1f}/"
               f"{dev_pf.whisker:.1f} deg", flush=True)
         sessions[duration] = (sim, problem, pf, pf_s)
-    variants = [("smoother", SmootherConfig())] + ([("unrefined", SmootherConfig(refine_start=None))]
-                                                   if args.unrefined else [])
+    # The backend's marginals: with the detector's keypoint offsets considered (solvers.consider).
+    default = SmootherConfig(keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
+    variants = [("smoother", default)] + ([("unrefined", replace(default, refine_start=None))]
+                                          if args.unrefined else [])
     # The lengths alternate within every repeat, so that a busy spell of the machine does not
     # fall on one length only; the fastest run of each is reported.
     runs: dict[tuple[str, float], list] = {}
