@@ -478,22 +478,11 @@ class ParticleFilter:
                 refined = self._refine(pixels, confidence, observed, weight)
                 if refined is not None and self.config.reset_gate_nats == 0:
                     self._draw(refined)            # ungated: draw at every frame (before the likelihood)
-        if self.fast is not None:
-            sensor = self.problem.keypoints
-            pixels, weight = keypoint_inputs(sensor, pixels, confidence)
-            if not np.any(weight):
-                return self._record()      # nothing detected: no information
-            self._note_detections(weight)
-            squares = self.fast.keypoint_sum_of_squares(self._trig(), self._body, self._camera,
-                                                        np.ascontiguousarray(pixels.ravel()),
-                                                        np.ascontiguousarray(weight, dtype=float))
-        else:
-            kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
-            r = keypoint_residual(self.problem.keypoints, kin, pixels, confidence)
-            if not np.any(r.weight):
-                return self._record()      # nothing detected: no information
-            self._note_detections(r.weight.reshape(-1, r.weight.shape[-1])[0])   # one frame: same for all
-            squares = np.sum(r.value**2, axis=(1, 2))
+        _, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+        if not np.any(weight):
+            return self._record()      # nothing detected: no information
+        self._note_detections(weight)
+        squares = self._keypoint_squares(self.x, pixels, confidence)
         if refined is not None and self.config.reset_gate_nats > 0:
             squares = self._gated_draw(refined, squares, pixels, confidence)
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
