@@ -22,7 +22,9 @@ from __future__ import annotations
 import numpy as np
 
 from graphpose.joints import N_JOINTS
+from graphpose.kinematics import forward_kinematics
 from graphpose.motion import STATE_SIZE
+from graphpose.observations import keypoint_residual
 from graphpose.smoothing import SmoothingProblem, interpolate
 
 
@@ -38,24 +40,25 @@ def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: 
     K = len(sp.problem.keypoints.std_px) if sp.problem.keypoints is not None else 0
     if sp.camera_attachment is None or not len(sp.camera_attachment.interval) or K == 0:
         return np.zeros((2 * K, T, STATE_SIZE))
-    rows = sp.camera_rows(X, jacobians=True)
     sensor, att = sp.problem.keypoints, sp.camera_attachment
+    # One forward kinematics for the camera rows and the landmarks' depths.
+    kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
+    rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, sp.pixels, sp.confidence, jacobians=True))
+    depth = sensor.camera.T_camera_world.apply(kin.landmarks[:, list(sensor.landmark_indices)])[..., 2]   # (C, K)
     # The rows' derivative with respect to a pixel of the detection, then per metre at the subject.
-    landmarks = _landmarks(sp, interpolate(X, att))                              # (C, K, 3)
-    depth = sensor.camera.T_camera_world.apply(landmarks)[..., 2]
     per_pixel = rows.residual.weight / np.asarray(sensor.std_px, dtype=float) * rows.sqrt_weight   # (C, K)
     c = per_pixel * sensor.camera.fx / np.maximum(depth, 0.1)
     C = len(att.interval)
+
+    def per_offset(d: np.ndarray) -> np.ndarray:
+        """(2 K, C, 20) each frame's J_row^T c_row, row j = 2 k + axis."""
+        J = d.reshape(C, K, 2, STATE_SIZE) * c[:, :, None, None]
+        return np.moveaxis(J, 0, 2).reshape(2 * K, C, STATE_SIZE)
+
+    # g_j: summed over the frames, each on its interval's two knots.
     G = np.zeros((2 * K, T, STATE_SIZE))
-    d_k = rows.block.d_k.reshape(C, K, 2, STATE_SIZE)
-    d_k1 = rows.block.d_k1.reshape(C, K, 2, STATE_SIZE)
-    for a in range(2):
-        # g_j at knot k: sum over the frames of J_row^T c_row (each frame on its interval's two knots)
-        left = d_k[:, :, a, :] * c[..., None]                                    # (C, K, 20)
-        right = d_k1[:, :, a, :] * c[..., None]
-        for k in range(K):
-            np.add.at(G[2 * k + a], att.interval, left[:, k])
-            np.add.at(G[2 * k + a], att.interval + 1, right[:, k])
+    np.add.at(G, (slice(None), att.interval), per_offset(rows.block.d_k))
+    np.add.at(G, (slice(None), att.interval + 1), per_offset(rows.block.d_k1))
     return np.stack([block_tridiagonal_solve(D, B, g, shift=shift) for g in G])
 
 
@@ -71,10 +74,3 @@ def with_offsets_considered(sp: SmoothingProblem, X: np.ndarray, P: np.ndarray, 
 def consider_covariance(S: np.ndarray, offset_std_m: float) -> np.ndarray:
     """(T, 20, 20) ``sigma^2 sum_j s_j[t] s_j[t]^T`` from :func:`offset_sensitivities`."""
     return offset_std_m**2 * np.einsum("jta,jtb->tab", S, S)
-
-
-def _landmarks(sp: SmoothingProblem, x: np.ndarray) -> np.ndarray:
-    """(C, K, 3) the observed landmarks of the interpolated states ``x`` (world frame)."""
-    from graphpose.kinematics import forward_kinematics
-
-    return forward_kinematics(sp.problem.body, x[:, :N_JOINTS]).landmarks[:, list(sp.problem.keypoints.landmark_indices)]

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from test_smoother import _model_session
 
+from graphpose.kinematics import forward_kinematics
 from graphpose.noise import paper_stylus_std
 from graphpose.smoothing import interpolate
-from solvers.consider import _landmarks, consider_covariance, offset_sensitivities
+from solvers.consider import consider_covariance, offset_sensitivities
 from solvers.factor_graph import (
     SmootherConfig,
     _NormalEquations,
@@ -40,7 +41,8 @@ def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(r
     K = sp.pixels.shape[1]
     assert S.shape == (2 * K, sp.n_knots, 20)
     camera = sp.problem.keypoints.camera
-    depth = camera.T_camera_world.apply(_landmarks(sp, interpolate(X, sp.camera_attachment)))[..., 2]
+    landmarks = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :10]).landmarks
+    depth = camera.T_camera_world.apply(landmarks[:, list(sp.problem.keypoints.landmark_indices)])[..., 2]
     b = 1e-4                                          # m at the subject: ~0.1 px
     moving = 0
     for j in range(2 * K):
