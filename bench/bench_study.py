@@ -9,6 +9,7 @@ deviation also as a ratio to the particle filter ("pf") in the same run. Not run
 (about 192 runs of 20 s sessions: tens of minutes on 2 cores).
 
 Run: python bench/bench_study.py [--subjects 8] [--duration 20] [--backends all] [--occlusion] [--workers N]
+     [--keypoint-offset MM]
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def main() -> None:
     parser.add_argument("--backends", default="all")
     parser.add_argument("--particles", type=int, default=500)
     parser.add_argument("--occlusion", action="store_true", help="also the occluded sessions")
+    parser.add_argument("--keypoint-offset", default=None, metavar="MM",
+                        help="the simulated detector's constant per-keypoint offset, mm per image axis (default: "
+                             "OpenPose's measured 9; 0: none, what the estimators could do without it)")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address")
     args = parser.parse_args()
@@ -41,7 +45,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_study.") as tmp:
         study = Path(tmp) / "study"
         graphpose(["simulate-study", str(study), "--subjects", str(args.subjects), "--duration", str(args.duration),
-                   "--seed", str(args.seed)] + ([] if args.occlusion else ["--no-occlusion"]))
+                   "--seed", str(args.seed)] + ([] if args.occlusion else ["--no-occlusion"])
+                  + ([] if args.keypoint_offset is None else ["--keypoint-offset", args.keypoint_offset]))
         sessions, _ = compare.find_sessions(study)
         specs = compare.make_specs(sessions, backends, ["robot", "camera", "fused"], args.seed, particles=args.particles)
         compare.preflight(specs)
@@ -63,6 +68,13 @@ def main() -> None:
     print(table_text(rows, ["backend", "mode", "s_per_session", "ms_per_step", "x_real_time", "time_vs_pf",
                             "median_deg", "q75_deg", "whisker_deg", "median_vs_pf", "same_max_pct", "same_level_pct"]),
           end="")
+    deviation = {(d["backend"], d["mode"], d["scene"]): d for d in compare.deviation_table(results) if d["by"] == "all"}
+    occluded = [{**d, "median_vs_clear": d["median_deg"] / deviation[(b, m, "clear")]["median_deg"]}
+                for (b, m, scene), d in deviation.items() if scene == "occluded" and (b, m, "clear") in deviation]
+    if occluded:
+        print("occluded sessions:")
+        print(table_text(occluded, ["backend", "mode", "median_deg", "q75_deg", "whisker_deg", "median_vs_clear"]),
+              end="")
     print("the paper (fused, real study): median < 5, q75 10, whisker 23 deg; RULA same max / level: robot 18.75 / "
           "31.25, OpenPose 21.88 / 40.62, fused 75 / 87.5 %")
     for r in failed:

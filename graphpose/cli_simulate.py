@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from graphpose.files import new_folder, write_text_atomic
@@ -43,11 +43,20 @@ def write_simulated(out: str | Path, sim: SimulatedSession) -> Path:
 def _settings(args: argparse.Namespace, occlusion: bool) -> SimulationSettings:
     return SimulationSettings(
         duration=args.duration, camera_rate=args.camera_rate, robot_rate=args.robot_rate,
-        openpose=OpenPoseNoise().scaled(args.keypoint_noise), frame_drop_rate=args.frame_drops,
+        openpose=_openpose_noise(args), frame_drop_rate=args.frame_drops,
         occlusion=occlusion, camera_position=_triple(args.camera_position, "--camera-position"),
         camera_target=_triple(args.camera_target, "--camera-target"), mocap_noise_deg=args.mocap_noise,
         camera_time_offset_s=args.camera_time_offset / 1000.0,
     )
+
+
+def _openpose_noise(args: argparse.Namespace) -> OpenPoseNoise:
+    noise = OpenPoseNoise().scaled(args.keypoint_noise)
+    if args.keypoint_offset is None:
+        return noise
+    if not args.keypoint_offset >= 0:
+        raise ValueError(f"--keypoint-offset must be a non-negative number of mm, got {args.keypoint_offset}")
+    return replace(noise, bias_m=args.keypoint_offset / 1000.0)
 
 
 def _triple(text: str | None, option: str) -> tuple[float, float, float] | None:
@@ -104,6 +113,10 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-rate", type=float, default=200.0, help="robot samples per second (default 200)")
     parser.add_argument("--keypoint-noise", type=float, default=1.0, metavar="SCALE",
                         help="multiply OpenPose's measured keypoint error by SCALE (default 1)")
+    parser.add_argument("--keypoint-offset", type=float, default=None, metavar="MM",
+                        help="s.d. per image axis of the detector's constant per-keypoint offset, mm at the "
+                             "subject (default: OpenPose's measured 9 mm, times --keypoint-noise; 0: detection "
+                             "errors that average out over a session)")
     parser.add_argument("--frame-drops", type=float, default=0.005, metavar="RATE",
                         help="fraction of camera frames dropped (default 0.005)")
     parser.add_argument("--camera-position", metavar="X,Y,Z", help="camera position in the world, m")

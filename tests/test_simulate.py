@@ -202,3 +202,18 @@ def test_simulate_stamps_the_camera_early_by_the_time_offset(tmp_path):
     assert np.allclose(late.keypoints.t, synced.keypoints.t - 0.040, atol=1e-9)
     assert np.array_equal(late.keypoints.pixels, synced.keypoints.pixels, equal_nan=True)
     assert np.array_equal(late.robot.t, synced.robot.t)
+
+
+def test_simulate_sets_the_detectors_constant_offset(tmp_path):
+    from graphpose.cli import main
+    from graphpose.openpose_noise import OpenPoseNoise
+
+    for name, extra in (("default", []), ("doubled", ["--keypoint-noise", "2"]), ("none", ["--keypoint-offset", "0"]),
+                        ("large", ["--keypoint-noise", "2", "--keypoint-offset", "20"])):
+        assert main(["simulate", str(tmp_path / name), "--duration", "1"] + extra) == 0
+    bias = {name: json.loads((tmp_path / name / "truth.json").read_text())["settings"]["openpose"]["bias_m"]
+            for name in ("default", "doubled", "none", "large")}
+    assert bias == {"default": OpenPoseNoise().bias_m, "doubled": 2 * OpenPoseNoise().bias_m, "none": 0.0,
+                    "large": 0.020}
+    assert main(["simulate", str(tmp_path / "bad"), "--duration", "1", "--keypoint-offset", "-1"]) == 2
+    assert not (tmp_path / "bad").exists()
