@@ -22,7 +22,12 @@ from typing import Literal, NamedTuple, Sequence
 
 import numpy as np
 
-from graphpose.camera import Camera, CameraParameters, project_point
+from graphpose.camera import (
+    Camera,
+    CameraParameters,
+    project_point,
+    project_point_jacobian,
+)
 from graphpose.geometry import (
     Transform,
     array_from_columns,
@@ -35,6 +40,7 @@ from graphpose.keypoints import OBSERVED_LANDMARKS, landmark_index
 from graphpose.kinematics import (
     ChainFrames,
     Kinematics,
+    point_jacobian,
     stylus_twist_jacobian,
     stylus_twist_of,
 )
@@ -47,8 +53,10 @@ from graphpose.ops import (
     Vec3,
     add,
     columns_from_array,
+    dot,
     matmul,
     matTmat,
+    matTvec,
     matvec,
     vec_from_array,
 )
@@ -168,6 +176,53 @@ def keypoint_residual_values(ops: Ops, frames: ChainFrames, camera: CameraParame
         u, v, _ = project_point(ops, camera, frames.landmarks[index])
         out += [(u - u_m) * (weight / std), (v - v_m) * (weight / std)]
     return out
+
+
+
+def stylus_jacobian_values(ops: Ops, frames: ChainFrames, R_robot_world: Mat3, rotation_error: Vec3,
+                           std: Sequence[Scalar]) -> tuple[list[list[Scalar]], list[list[Scalar]]]:
+    """The whitened stylus residual's analytic Jacobians on scalars, ``(d_pose, d_twist)``: for
+    each joint ``i`` (10 columns), ``d_pose[i]`` the 6 entries ``d (pose rows) / d q_i`` and
+    ``d_twist[i]`` the 6 entries ``d (twist rows) / d qdot_i``.
+
+    The formulas of :func:`stylus_residual` (``jacobians=True, twist_jacobian=False``), from the
+    geometric Jacobian of the stylus (linear columns :func:`graphpose.kinematics.point_jacobian`
+    of the stylus point, angular columns ``frames.axes``): pose rows ``[R_rw J_pos ;
+    Jr^-1(rotation_error) R_ws^T J_rot] / std``, twist rows ``[R_rw J_pos ; R_rw J_rot] / std``.
+    ``rotation_error`` is the unwhitened orientation error ``Log(R_meas^T R_pred)`` (the residual's
+    entries 3:6 times their deviations). The twist rows' ``d / d q`` (second order) is not here.
+    """
+    inv_std = [1.0 / s for s in std]
+    Jr_inv = so3_right_jacobian_inverse(ops, rotation_error)
+    d_pose, d_twist = [], []
+    for linear, axis in zip(point_jacobian(frames, frames.stylus_position, N_JOINTS), frames.axes):
+        v, w = matvec(R_robot_world, linear), matvec(R_robot_world, axis)  # type: ignore[arg-type]
+        rotation = matvec(Jr_inv, matTvec(frames.R_world_stylus, axis))
+        d_pose.append([x * k for x, k in zip(v + rotation, inv_std[:6])])
+        d_twist.append([x * k for x, k in zip(v + w, inv_std[6:])])
+    return d_pose, d_twist
+
+
+def keypoint_jacobian_values(ops: Ops, frames: ChainFrames, camera: CameraParameters,
+                             landmark_indices: Sequence[int], weights: Sequence[Scalar],
+                             std_px: Sequence[Scalar]) -> list[list[Scalar]]:
+    """The analytic Jacobian ``d / d q`` of :func:`keypoint_residual_values` on scalars: ``2 K``
+    rows (u then v of each keypoint) of 10 entries, 0.0 for the joints that do not move the
+    landmark.
+
+    The formula of :func:`keypoint_residual` (``jacobians=True``): the projection's derivative
+    with respect to the world point (:func:`graphpose.camera.project_point_jacobian`, 2x3) times
+    the landmark's :func:`graphpose.kinematics.point_jacobian`, times ``weight / std``.
+    """
+    rows = []
+    for index, weight, std in zip(landmark_indices, weights, std_px):
+        point = frames.landmarks[index]
+        _, _, _, d_uv = project_point_jacobian(ops, camera, point)
+        columns = point_jacobian(frames, point, frames.upstream[index])
+        scale = weight / std
+        for d in d_uv:
+            rows.append([0.0 if column is None else dot(d, column) * scale for column in columns])
+    return rows
 
 
 # Batched numpy evaluation with analytic Jacobians.

@@ -14,10 +14,16 @@ generates C for four per-particle functions:
 - ``project``: one Gauss-Newton step of the manifold proposal, exactly the numpy path's
   (:meth:`solvers.particle_filter.ParticleFilter._project`): the minimum-norm damped pose
   correction in q, clipped to the joint limits, the twist correction in qdot, and the sum of
-  squares of the residual left to first order. Its Jacobians come from CasADi's automatic
-  differentiation of the same residual (``d/dq = -sin d/dcos + cos d/dsin``);
+  squares of the residual left to first order. Its Jacobians are the numpy path's analytic
+  ones, traced from their scalar definitions (:func:`graphpose.observations.stylus_jacobian_values`:
+  the geometric Jacobian of the stylus, ``axes[i] x (p - origins[i])`` and ``axes[i]``), not
+  automatic differentiation through the chain (which took 1.8x the instructions);
 - ``ik``: one damped Gauss-Newton step of the reset's inverse kinematics (stylus pose and
-  keypoints together, :func:`solvers.pf_reset.ik_step`), with the Jacobians it used.
+  keypoints together, :func:`solvers.pf_reset.ik_step`), with the Jacobians it used: the same
+  stylus pose rows and the keypoints' (:func:`graphpose.observations.keypoint_jacobian_values`:
+  the projection's 2x3 derivative times each landmark's point Jacobian; 2x fewer instructions
+  than automatic differentiation). tests/test_pf_compiled.py checks both against CasADi's
+  automatic differentiation of the residuals and the numpy Jacobians.
 
 A C loop over the particles (appended to the generated code) calls each one, gathering each
 particle's entries from arrays of any memory layout (the filter keeps its particles with each
@@ -47,7 +53,9 @@ from graphpose.kinematics import BodyModel, evaluate_chain
 from graphpose.observations import (
     KeypointSensor,
     StylusSensor,
+    keypoint_jacobian_values,
     keypoint_residual_values,
+    stylus_jacobian_values,
     stylus_residual_values,
 )
 
@@ -119,22 +127,26 @@ def _functions(landmark_indices: tuple[int, ...]):
                             triple_from_flat(body, 26))
     measured = (triple_from_flat(meas, 0), columns_from_flat(meas, 3), triple_from_flat(meas, 12),
                 triple_from_flat(meas, 15))
-    r = ca.vertcat(*stylus_residual_values(ops, frames, entries(qdot, N_JOINTS), columns_from_flat(robot, 0),
-                                           triple_from_flat(robot, 9), measured, [robot[12 + i] for i in range(12)]))
+    R_rw, std = columns_from_flat(robot, 0), [robot[12 + i] for i in range(12)]
+    r = ca.vertcat(*stylus_residual_values(ops, frames, entries(qdot, N_JOINTS), R_rw, triple_from_flat(robot, 9),
+                                           measured, std))
     stylus = ca.Function("gp_pf_stylus", [c, s, qdot, body, robot, meas], [ca.sumsqr(r)])
 
     camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
                               columns_from_flat(cam, 16), triple_from_flat(cam, 25))
+    std_px = [cam[28 + i] for i in range(K)]
     k = ca.vertcat(*keypoint_residual_values(ops, frames, camera, landmark_indices,
                                              [(pixels[2 * i], pixels[2 * i + 1]) for i in range(K)],
-                                             entries(weights, K), [cam[28 + i] for i in range(K)]))
+                                             entries(weights, K), std_px))
     keypoints = ca.Function("gp_pf_keypoints", [c, s, body, cam, pixels, weights], [ca.sumsqr(k)])
 
     # One Gauss-Newton step of the manifold proposal (the numpy path's _project).
+    # The Jacobians are the analytic ones of the numpy path (the geometric Jacobian of the stylus,
+    # graphpose.observations.stylus_jacobian_values), not automatic differentiation of r.
     pose = r[0:6]
-    J_cs = ca.jacobian(pose, ca.vertcat(c, s))      # one sweep for both (half the code of two)
-    J_pose = J_cs[:, :N_JOINTS] @ ca.diag(-s) + J_cs[:, N_JOINTS:] @ ca.diag(c)
-    J_twist = ca.jacobian(r[6:12], qdot)
+    rotation_error = tuple(r[3 + i] * std[3 + i] for i in range(3))
+    d_pose, d_twist = stylus_jacobian_values(ops, frames, R_rw, rotation_error, std)
+    J_pose, J_twist = _from_columns(d_pose), _from_columns(d_twist)
     step = _min_norm(J_pose, r[0:6])
     q_new = ca.fmin(ca.fmax(q - step, ca.DM(LOWER)), ca.DM(UPPER))
     dqdot = -_min_norm(J_twist, r[6:12])
@@ -146,8 +158,8 @@ def _functions(landmark_indices: tuple[int, ...]):
     # solvers.pf_reset.ik_step): the stylus pose rows times ``scales[0]``, the keypoint rows
     # divided by ``scales[1]`` (the filter's likelihood inflation), damping ``scales[2]``.
     scales = ca.SX.sym("scales", 3)
-    J_k_cs = ca.jacobian(k, ca.vertcat(c, s))
-    J_k = J_k_cs[:, :N_JOINTS] @ ca.diag(-s) + J_k_cs[:, N_JOINTS:] @ ca.diag(c)
+    J_k = ca.vertcat(*[ca.horzcat(*row) for row in
+                       keypoint_jacobian_values(ops, frames, camera, landmark_indices, entries(weights, K), std_px)])
     J_ik = ca.vertcat(scales[0] * J_pose, J_k / scales[1])
     r_ik = ca.vertcat(scales[0] * pose, k / scales[1])
     ik_step = _solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
@@ -156,6 +168,13 @@ def _functions(landmark_indices: tuple[int, ...]):
                      [ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
                       ca.densify(ca.reshape(J_k.T, -1, 1))])
     return stylus, keypoints, project, ik
+
+
+def _from_columns(columns):
+    """An SX matrix from a list of columns (lists of SX entries or floats)."""
+    import casadi as ca
+
+    return ca.horzcat(*[ca.vertcat(*column) for column in columns])
 
 
 def _min_norm(J, r):

@@ -1,0 +1,130 @@
+"""The compiled particle-filter functions' Jacobians: the analytic (geometric) ones of the numpy
+path, equal to CasADi's automatic differentiation of the same residuals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graphpose.joints import LOWER, N_JOINTS, UPPER
+from graphpose.kinematics import forward_kinematics
+from graphpose.observations import (
+    keypoint_inputs,
+    keypoint_jacobian_values,
+    keypoint_residual,
+    stylus_jacobian_values,
+    stylus_residual,
+)
+from graphpose.ops import NUMPY, columns_from_array
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
+from solvers.pf_compiled import compiled_model, measurement_vector
+from solvers.pf_reset import IK_DAMPING, IK_STYLUS_WEIGHT
+
+RTOL = 1e-9
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    return simulate_session(2, "c", 21, SimulationSettings(duration=2.0))
+
+
+def _postures(simulated, rng, n):
+    """Postures near the truth of a robot sample (moderate orientation errors) and uniform ones."""
+    near = simulated.truth.q[len(simulated.truth.q) // 2] + rng.normal(0.0, 0.3, (n, N_JOINTS))
+    return np.concatenate([np.clip(near, LOWER, UPPER), rng.uniform(LOWER, UPPER, (n, N_JOINTS))])
+
+
+def _close(a, b):
+    """Equal to ~1e-9 of the Jacobian's scale (entries that are exactly 0 in one need not be in both)."""
+    np.testing.assert_allclose(a, b, rtol=RTOL, atol=RTOL * np.max(np.abs(b)))
+
+
+def _automatic(problem, measurement, pixels, weight, q, qdot):
+    """CasADi's automatic differentiation of the shared residuals (graphpose.symbolic) at each posture:
+    d pose rows / dq, d twist rows / d qdot, d keypoints / dq."""
+    import casadi as ca
+
+    from graphpose.symbolic import keypoint_residual_function, stylus_residual_function
+
+    stylus = stylus_residual_function(problem.body, problem.stylus)
+    keypoints = keypoint_residual_function(problem.body, problem.keypoints)
+    qs, qdots = ca.SX.sym("q", N_JOINTS), ca.SX.sym("qdot", N_JOINTS)
+    lengths = problem.body.lengths.as_array()
+    r = stylus(qs, qdots, lengths, measurement.position, measurement.rotation, measurement.linear_velocity,
+               measurement.angular_velocity)
+    k = keypoints(qs, lengths, pixels, weight)
+    f = ca.Function("jacobians", [qs, qdots], [ca.jacobian(r[0:6], qs), ca.jacobian(r[6:12], qdots),
+                                               ca.jacobian(k, qs)])
+    out = [f(a, b) for a, b in zip(q, qdot)]
+    return [np.array([np.array(o[i]) for o in out]) for i in range(3)]
+
+
+def test_the_analytic_jacobians_equal_automatic_differentiation_and_numpy(simulated):
+    """The scalar Jacobians the compiled manifold and IK steps are traced from, evaluated on numpy:
+    equal to the numpy path's (stylus_residual / keypoint_residual with jacobians=True) and to
+    CasADi's automatic differentiation of the residuals, to ~1e-9 relative."""
+    session = simulated.session
+    problem = problem_for_session(session, "fused")
+    rng = np.random.default_rng(11)
+    q = _postures(simulated, rng, 12)
+    qdot = rng.normal(0.0, 0.5, q.shape)
+    measurement = session.robot.measurement(len(session.robot.t) // 2)
+    pixels, confidence = session.keypoints.pixels[5].copy(), session.keypoints.confidence[5].copy()
+    confidence[1] = 0.0                                   # one keypoint not detected
+    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+
+    kin = forward_kinematics(problem.body, q, jacobians=True)
+    rs = stylus_residual(problem.stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
+    assert np.all(rk.in_front)
+    std = np.asarray(problem.stylus.std)
+    d_pose, d_twist = stylus_jacobian_values(
+        NUMPY, kin.frames, columns_from_array(problem.stylus.T_world_robot.inverse().rotation),
+        tuple(rs.value[:, 3 + i] * std[3 + i] for i in range(3)), problem.stylus.std)
+    d_pose, d_twist = (np.moveaxis(np.array(np.broadcast_arrays(*[x for c in d for x in c])).reshape(
+        N_JOINTS, 6, len(q)), -1, 0).swapaxes(1, 2) for d in (d_pose, d_twist))
+    rows = keypoint_jacobian_values(NUMPY, kin.frames, problem.keypoints.camera.parameters(),
+                                    problem.keypoints.landmark_indices, list(weight), problem.keypoints.std_px)
+    d_keypoints = np.stack([np.stack(np.broadcast_arrays(*[np.zeros(len(q)) + x for x in row]), -1)
+                            for row in rows], axis=1)
+    _close(d_pose, rs.d_q[:, :6])
+    _close(d_twist, rs.d_qdot[:, 6:])
+    _close(d_keypoints, rk.d_q.reshape(len(q), -1, N_JOINTS))
+    assert np.all(d_keypoints[:, 2:4] == 0.0)             # the undetected keypoint's rows
+
+    ad_pose, ad_twist, ad_keypoints = _automatic(problem, measurement, observed.ravel(), weight, q, qdot)
+    _close(d_pose, ad_pose)
+    _close(d_twist, ad_twist)
+    _close(d_keypoints, ad_keypoints)
+
+
+def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(simulated):
+    """The compiled IK step's Jacobians (the same expressions as the manifold step's pose rows)
+    against the numpy path's and CasADi's automatic differentiation at random postures."""
+    session = simulated.session
+    problem = problem_for_session(session, "fused")
+    model = compiled_model(problem.keypoints.landmark_indices)
+    pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=20), np.random.default_rng(0), 0.0)
+    if model is None:              # no CasADi or compiler: nothing compiled to check
+        assert pf.fast is None
+        return
+    rng = np.random.default_rng(12)
+    q = _postures(simulated, rng, 12)
+    measurement = session.robot.measurement(len(session.robot.t) // 2)
+    pixels, confidence = session.keypoints.pixels[5].copy(), session.keypoints.confidence[5].copy()
+    confidence[3] = 0.0
+    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
+    trig = np.concatenate([np.cos(q), np.sin(q)], axis=1)
+    _, _, J_pose, J_k = model.ik_step(q, trig, pf._body, pf._robot, measurement_vector(measurement), pf._camera,
+                                      np.ascontiguousarray(observed.ravel()), weight, scales)
+    kin = forward_kinematics(problem.body, q, jacobians=True)
+    rs = stylus_residual(problem.stylus, kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
+    _close(J_pose, rs.d_q[:, :6])
+    _close(J_k, rk.d_q.reshape(len(q), -1, N_JOINTS))
+    ad_pose, _, ad_keypoints = _automatic(problem, measurement, observed.ravel(), weight, q, np.zeros_like(q))
+    _close(J_pose, ad_pose)
+    _close(J_k, ad_keypoints)
