@@ -180,7 +180,7 @@ def keypoint_residual_values(ops: Ops, frames: ChainFrames, camera: CameraParame
 
 
 def stylus_jacobian_values(ops: Ops, frames: ChainFrames, R_robot_world: Mat3, rotation_error: Vec3,
-                           std: Sequence[Scalar]) -> tuple[list[list[Scalar]], list[list[Scalar]]]:
+                           inverse_std: Sequence[Scalar]) -> tuple[list[list[Scalar]], list[list[Scalar]]]:
     """The whitened stylus residual's analytic Jacobians on scalars, ``(d_pose, d_twist)``: for
     each joint ``i`` (10 columns), ``d_pose[i]`` the 6 entries ``d (pose rows) / d q_i`` and
     ``d_twist[i]`` the 6 entries ``d (twist rows) / d qdot_i``.
@@ -190,9 +190,11 @@ def stylus_jacobian_values(ops: Ops, frames: ChainFrames, R_robot_world: Mat3, r
     of the stylus point, angular columns ``frames.axes``): pose rows ``[R_rw J_pos ;
     Jr^-1(rotation_error) R_ws^T J_rot] / std``, twist rows ``[R_rw J_pos ; R_rw J_rot] / std``.
     ``rotation_error`` is the unwhitened orientation error ``Log(R_meas^T R_pred)`` (the residual's
-    entries 3:6 times their deviations). The twist rows' ``d / d q`` (second order) is not here.
+    entries 3:6 times their deviations); ``inverse_std`` the reciprocals of the 12 deviations (as
+    :func:`stylus_residual` multiplies by them). The twist rows' ``d / d q`` (second order) is not
+    here.
     """
-    inv_std = [1.0 / s for s in std]
+    inv_std = list(inverse_std)
     Jr_inv = so3_right_jacobian_inverse(ops, rotation_error)
     d_pose, d_twist = [], []
     for linear, axis in zip(point_jacobian(frames, frames.stylus_position, N_JOINTS), frames.axes):

@@ -117,6 +117,7 @@ def _functions(landmark_indices: tuple[int, ...]):
     K = len(landmark_indices)
     c, s, qdot, q = (ca.SX.sym(name, N_JOINTS) for name in ("cos", "sin", "qdot", "q"))
     body, robot = ca.SX.sym("body", _BODY_SIZE), ca.SX.sym("robot", _ROBOT_SIZE)
+    inverse_std = ca.SX.sym("inverse_std", 12)    # 1 / the robot's deviations (an input: no divisions)
     meas = ca.SX.sym("measurement", 18)
     cam = ca.SX.sym("camera", 4 + 12 + 12 + K)
     pixels, weights = ca.SX.sym("pixels", 2 * K), ca.SX.sym("weights", K)
@@ -145,14 +146,14 @@ def _functions(landmark_indices: tuple[int, ...]):
     # graphpose.observations.stylus_jacobian_values), not automatic differentiation of r.
     pose = r[0:6]
     rotation_error = tuple(r[3 + i] * std[3 + i] for i in range(3))
-    d_pose, d_twist = stylus_jacobian_values(ops, frames, R_rw, rotation_error, std)
+    d_pose, d_twist = stylus_jacobian_values(ops, frames, R_rw, rotation_error, entries(inverse_std, 12))
     J_pose, J_twist = _from_columns(d_pose), _from_columns(d_twist)
     step = _min_norm(J_pose, r[0:6])
     q_new = ca.fmin(ca.fmax(q - step, ca.DM(LOWER)), ca.DM(UPPER))
     dqdot = -_min_norm(J_twist, r[6:12])
     left = r + ca.vertcat(J_pose @ (q_new - q), J_twist @ dqdot)
-    project = ca.Function("gp_pf_project", [q, c, s, qdot, body, robot, meas],
-                          [ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)])
+    project = ca.Function("gp_pf_project", [q, c, s, qdot, body, robot, inverse_std, meas],
+                          ca.cse([ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)]))
 
     # One damped Gauss-Newton step of the reset's inverse kinematics (the numpy path's
     # solvers.pf_reset.ik_step): the stylus pose rows times ``scales[0]``, the keypoint rows
@@ -164,7 +165,7 @@ def _functions(landmark_indices: tuple[int, ...]):
     r_ik = ca.vertcat(scales[0] * pose, k / scales[1])
     ik_step = _solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
     q_ik = ca.fmin(ca.fmax(q - ik_step, ca.DM(LOWER)), ca.DM(UPPER))
-    ik = ca.Function("gp_pf_ik", [q, c, s, body, robot, meas, cam, pixels, weights, scales],
+    ik = ca.Function("gp_pf_ik", [q, c, s, body, robot, inverse_std, meas, cam, pixels, weights, scales],
                      [ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
                       ca.densify(ca.reshape(J_k.T, -1, 1))])
     return stylus, keypoints, project, ik
@@ -202,16 +203,20 @@ def _cholesky_solve(A, r):
 
     m = len(A)
     L = [[None] * m for _ in range(m)]       # A = L L^T
-    for i in range(m):
+    inv = [None] * m                         # 1 / L[j][j], as sqrt(1 / a): CasADi would turn
+    for i in range(m):                       # x * (1 / d) back into a division, x * sqrt(1 / a) it keeps
         for j in range(i + 1):
             acc = A[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))
-            L[i][j] = ca.sqrt(acc) if i == j else acc / L[j][j]
+            if i == j:
+                inv[j] = ca.sqrt(1.0 / acc)
+            else:
+                L[i][j] = acc * inv[j]
     y = [None] * m
     for i in range(m):
-        y[i] = (r[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) / L[i][i]
+        y[i] = (r[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) * inv[i]
     z = [None] * m
     for i in reversed(range(m)):
-        z[i] = (y[i] - sum((L[k][i] * z[k] for k in range(i + 1, m)), ca.SX(0))) / L[i][i]
+        z[i] = (y[i] - sum((L[k][i] * z[k] for k in range(i + 1, m)), ca.SX(0))) * inv[i]
     return ca.vertcat(*z)
 
 
@@ -350,7 +355,8 @@ class CompiledModel:
         x_new = np.empty((n, 2 * N_JOINTS), order="F" if x.flags.f_contiguous else "C")
         left = np.empty((n, 1))
         self._call("gp_pf_project", n, [(x, 0), (trig, 0), (trig, N_JOINTS), (x, N_JOINTS),
-                                        (body, None), (robot, None), (measurement, None)],
+                                        (body, None), (robot, None), (_inverse_std(robot), None),
+                                        (measurement, None)],
                    [(x_new, 0), (x_new, N_JOINTS), (left, 0)])
         return x_new, left[:, 0]
 
@@ -364,10 +370,16 @@ class CompiledModel:
         q_new, cost = np.empty((n, N_JOINTS)), np.empty((n, 1))
         J_pose, J_k = np.empty((n, 6 * N_JOINTS)), np.empty((n, K2 * N_JOINTS))
         self._call("gp_pf_ik", n, [(q, 0), (trig, 0), (trig, N_JOINTS), (body, None), (robot, None),
-                                   (measurement, None), (camera, None), (pixels, None), (weights, None),
+                                   (_inverse_std(robot), None), (measurement, None), (camera, None),
+                                   (pixels, None), (weights, None),
                                    (np.ascontiguousarray(scales, dtype=float), None)],
                    [(q_new, 0), (cost, 0), (J_pose, 0), (J_k, 0)])
         return q_new, cost[:, 0], J_pose.reshape(n, 6, N_JOINTS), J_k.reshape(n, K2, N_JOINTS)
+
+
+def _inverse_std(robot: np.ndarray) -> np.ndarray:
+    """The reciprocals of the 12 deviations packed in a ``robot`` vector (:func:`robot_parameters`)."""
+    return 1.0 / robot[12:]
 
 
 def compiler() -> str | None:

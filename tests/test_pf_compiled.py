@@ -82,7 +82,7 @@ def test_the_analytic_jacobians_equal_automatic_differentiation_and_numpy(simula
     std = np.asarray(problem.stylus.std)
     d_pose, d_twist = stylus_jacobian_values(
         NUMPY, kin.frames, columns_from_array(problem.stylus.T_world_robot.inverse().rotation),
-        tuple(rs.value[:, 3 + i] * std[3 + i] for i in range(3)), problem.stylus.std)
+        tuple(rs.value[:, 3 + i] * std[3 + i] for i in range(3)), 1.0 / std)
     d_pose, d_twist = (np.moveaxis(np.array(np.broadcast_arrays(*[x for c in d for x in c])).reshape(
         N_JOINTS, 6, len(q)), -1, 0).swapaxes(1, 2) for d in (d_pose, d_twist))
     rows = keypoint_jacobian_values(NUMPY, kin.frames, problem.keypoints.camera.parameters(),
