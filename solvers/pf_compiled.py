@@ -43,6 +43,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 from functools import lru_cache
 from pathlib import Path
 
@@ -66,6 +67,8 @@ COMPILER_FLAGS = ("-O2", "-march=native", "-fPIC", "-shared")
 wider registers) made the manifold step 1.7x faster than ``-O2`` alone here and moves results
 by round-off only. The library is therefore cached per host (see :func:`compile_cached`)."""
 _BODY_SIZE = 5 + 9 + 3 + 9 + 3
+_ADDRESS_CACHE = 32
+_FLOAT64 = np.dtype(np.float64)
 _ROBOT_SIZE = 9 + 3 + 12
 
 
@@ -157,17 +160,18 @@ def _functions(landmark_indices: tuple[int, ...]):
 
     # One damped Gauss-Newton step of the reset's inverse kinematics (the numpy path's
     # solvers.pf_reset.ik_step): the stylus pose rows times ``scales[0]``, the keypoint rows
-    # divided by ``scales[1]`` (the filter's likelihood inflation), damping ``scales[2]``.
-    scales = ca.SX.sym("scales", 3)
+    # divided by ``scales[1]`` (the filter's likelihood inflation; multiplied by its reciprocal
+    # ``scales[3]``, given, so that no division is left), damping ``scales[2]``.
+    scales = ca.SX.sym("scales", 4)
     J_k = ca.vertcat(*[ca.horzcat(*row) for row in
                        keypoint_jacobian_values(ops, frames, camera, landmark_indices, entries(weights, K), std_px)])
-    J_ik = ca.vertcat(scales[0] * J_pose, J_k / scales[1])
-    r_ik = ca.vertcat(scales[0] * pose, k / scales[1])
+    J_ik = ca.vertcat(scales[0] * J_pose, J_k * scales[3])
+    r_ik = ca.vertcat(scales[0] * pose, k * scales[3])
     ik_step = _solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
     q_ik = ca.fmin(ca.fmax(q - ik_step, ca.DM(LOWER)), ca.DM(UPPER))
     ik = ca.Function("gp_pf_ik", [q, c, s, body, robot, inverse_std, meas, cam, pixels, weights, scales],
-                     [ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
-                      ca.densify(ca.reshape(J_k.T, -1, 1))])
+                     ca.cse([ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
+                             ca.densify(ca.reshape(J_k.T, -1, 1))]))
     return stylus, keypoints, project, ik
 
 
@@ -311,26 +315,57 @@ class CompiledModel:
             loop.restype = ctypes.c_int
             loop.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 6
             self._loops[name] = loop
+        self._local = threading.local()
+        """Per thread and function, the ctypes arrays of pointers, steps and strides handed to the
+        loop (reused: building them cost more than the loop at a few particles)."""
+        self._addresses: dict[int, tuple[np.ndarray, int]] = {}
+        """Data addresses of recently passed shared inputs (the filter passes the same body, robot
+        and camera vectors at every call; reading an address costs ~1 us), by ``id``, with the
+        array itself (kept alive, so that the ``id`` is not reused while cached)."""
+
+    def _shared(self, name: str, a: np.ndarray) -> int:
+        """The address of a shared input (checked when first seen)."""
+        hit = self._addresses.get(id(a))
+        if hit is not None and hit[0] is a:
+            return hit[1]
+        if a.dtype is not _FLOAT64 or a.ndim != 1 or not a.flags.c_contiguous:
+            raise ValueError(f"compiled {name}: a shared input must be a contiguous float64 vector, "
+                             f"got {a.dtype} {a.shape}")
+        if len(self._addresses) >= _ADDRESS_CACHE:
+            self._addresses.clear()
+        address = a.ctypes.data
+        self._addresses[id(a)] = (a, address)
+        return address
+
+    def _buffers(self, name: str):
+        buffers = getattr(self._local, "buffers", None)
+        if buffers is None:
+            buffers = self._local.buffers = {}
+        if name not in buffers:
+            n_in, n_out = self._n_in[name], self._n_out[name]
+            buffers[name] = ((ctypes.c_void_p * n_in)(), (ctypes.c_longlong * n_in)(), (ctypes.c_longlong * n_in)(),
+                             (ctypes.c_void_p * n_out)(), (ctypes.c_longlong * n_out)(),
+                             (ctypes.c_longlong * n_out)())
+        return buffers[name]
 
     def _call(self, name: str, n: int, inputs, outputs) -> None:
         """``inputs``/``outputs``: (array, first column) for a per-particle block of an (N, m)
         array of any memory layout, or a 1-D array shared by every particle."""
-        def spec(a: np.ndarray, column) -> tuple[int, int, int]:
-            if a.dtype != np.float64 or a.strides[-1] % 8 or (a.ndim == 2 and a.shape[0] != n):
-                raise ValueError(f"compiled {name}: bad array argument {a.dtype} {a.shape}")
-            if column is None:                          # shared: contiguous vector
-                if not a.flags.c_contiguous:
-                    raise ValueError(f"compiled {name}: a shared input must be contiguous")
-                return a.ctypes.data, 0, 1
-            return a.ctypes.data + column * a.strides[1], a.strides[0] // 8, a.strides[1] // 8
-
-        def arrays(items):
-            specs = [spec(a, c) for a, c in items]
-            return ((ctypes.c_void_p * len(specs))(*[p for p, _, _ in specs]),
-                    (ctypes.c_longlong * len(specs))(*[s for _, s, _ in specs]),
-                    (ctypes.c_longlong * len(specs))(*[e for _, _, e in specs]))
-
-        if self._loops[name](n, *arrays(inputs), *arrays(outputs)):
+        buffers = self._buffers(name)
+        per_call: dict[int, tuple[int, int, int, int]] = {}    # a per-particle array's, once per call
+        for items, (base, step, elem) in ((inputs, buffers[:3]), (outputs, buffers[3:])):
+            for k, (a, column) in enumerate(items):
+                if column is None:
+                    base[k], step[k], elem[k] = self._shared(name, a), 0, 1
+                    continue
+                layout = per_call.get(id(a))
+                if layout is None:
+                    strides = a.strides
+                    if a.dtype is not _FLOAT64 or a.ndim != 2 or a.shape[0] != n or strides[0] % 8 or strides[1] % 8:
+                        raise ValueError(f"compiled {name}: bad array argument {a.dtype} {a.shape}")
+                    layout = per_call[id(a)] = (a.ctypes.data, strides[0] // 8, strides[1] // 8, strides[1])
+                base[k], step[k], elem[k] = layout[0] + column * layout[3], layout[1], layout[2]
+        if self._loops[name](n, *buffers):
             raise RuntimeError(f"compiled {name} failed")
 
     def stylus_sum_of_squares(self, trig: np.ndarray, x: np.ndarray, body, robot, measurement) -> np.ndarray:
@@ -372,7 +407,7 @@ class CompiledModel:
         self._call("gp_pf_ik", n, [(q, 0), (trig, 0), (trig, N_JOINTS), (body, None), (robot, None),
                                    (_inverse_std(robot), None), (measurement, None), (camera, None),
                                    (pixels, None), (weights, None),
-                                   (np.ascontiguousarray(scales, dtype=float), None)],
+                                   (np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float), None)],
                    [(q_new, 0), (cost, 0), (J_pose, 0), (J_k, 0)])
         return q_new, cost[:, 0], J_pose.reshape(n, 6, N_JOINTS), J_k.reshape(n, K2, N_JOINTS)
 
