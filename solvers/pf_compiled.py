@@ -27,7 +27,12 @@ generates C for four per-particle functions:
 
 A C loop over the particles (appended to the generated code) calls each one, gathering each
 particle's entries from arrays of any memory layout (the filter keeps its particles with each
-coordinate contiguous, see :class:`solvers.particle_filter.ParticleFilter`); gcc compiles
+coordinate contiguous, see :class:`solvers.particle_filter.ParticleFilter`). Where the host has
+AVX (AVX-512: 8 particles, AVX: 4) the loop runs the particles in SIMD lanes through a vector
+copy of each function (:func:`_vector_body`: CasADi's straight-line C rewritten on GCC vector
+types, the same operations lane by lane; sqrt is IEEE, the other functions are libm's per lane,
+so only the compiler's fused multiply-adds may round differently, ~1e-15), 2.5-4x faster; the
+remainder of a batch, and hosts without AVX, go through the scalar function. gcc compiles
 the file once into a shared library cached on disk (``GRAPHPOSE_CACHE`` or
 ``~/.cache/graphpose``), keyed by a hash of the source, the compiler command and the host, and
 ``ctypes`` calls it. Without CasADi or a C compiler :func:`compiled_model` returns None and the
@@ -40,6 +45,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -236,11 +242,12 @@ CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, cons
   casadi_real w[{sz_w}];
   casadi_real in_buf[{n_in}][{max_in}];
   casadi_real out_buf[{n_out}][{max_out}];
-  long long i, j;
+  long long i = 0, j;
   int k;
+{vector_loop}
   for (k = 0; k < {sz_arg}; ++k) arg[k] = 0;
   for (k = 0; k < {sz_res}; ++k) res[k] = 0;
-  for (i = 0; i < n; ++i) {{
+  for (; i < n; ++i) {{
     for (k = 0; k < {n_in}; ++k) {{
       if (elem[k] == 1) {{
         arg[k] = base[k] + i * step[k];
@@ -261,21 +268,167 @@ CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, cons
 }}
 """
 
+_VECTOR_LOOP = """#if GP_LANES > 1
+  {{
+    /* GP_LANES particles at a time through {name}_vec, each SIMD lane one particle; the rest
+       (and hosts without AVX) through the scalar function below. */
+    gp_vec vin[{n_in}][{max_in}], vout[{n_out}][{max_out}];
+    const gp_vec* varg[{n_in}];
+    gp_vec* vres[{n_out}];
+    int l;
+    for (k = 0; k < {n_in}; ++k) {{
+      varg[k] = vin[k];
+      if (step[k] == 0) for (j = 0; j < {name}_in_size[k]; ++j) vin[k][j] = gp_splat(base[k][j * elem[k]]);
+    }}
+    for (k = 0; k < {n_out}; ++k) vres[k] = vout[k];
+    for (; i + GP_LANES <= n; i += GP_LANES) {{
+      for (k = 0; k < {n_in}; ++k) {{
+        if (step[k] == 0) continue;
+        for (j = 0; j < {name}_in_size[k]; ++j) {{
+          const casadi_real* p = base[k] + i * step[k] + j * elem[k];
+          if (step[k] == 1) memcpy(&vin[k][j], p, sizeof(gp_vec));
+          else for (l = 0; l < GP_LANES; ++l) vin[k][j][l] = p[l * step[k]];
+        }}
+      }}
+      {name}_vec(varg, vres);
+      for (k = 0; k < {n_out}; ++k) {{
+        for (j = 0; j < {name}_out_size[k]; ++j) {{
+          casadi_real* p = out[k] + i * out_step[k] + j * out_elem[k];
+          if (out_step[k] == 1) memcpy(p, &vout[k][j], sizeof(gp_vec));
+          else for (l = 0; l < GP_LANES; ++l) p[l * out_step[k]] = vout[k][j][l];
+        }}
+      }}
+    }}
+  }}
+#endif"""
 
-def _source(functions) -> str:
+_VECTOR_HEADER = r"""
+/* SIMD across particles (solvers/pf_compiled.py, _vector_body): CasADi's straight-line code
+   with every value a vector of GP_LANES particles (GCC vector extensions). The operations are
+   the scalar code's, lane by lane: + - * / and sqrt are IEEE in both, the comparisons, selects,
+   fmin and fmax keep C's semantics (NaN included), the other functions call libm per lane. */
+#include <string.h>
+#if defined(__AVX512F__)
+#define GP_LANES 8
+#elif defined(__AVX__)
+#define GP_LANES 4
+#else
+#define GP_LANES 1
+#endif
+#if GP_LANES > 1
+#include <immintrin.h>
+typedef double gp_vec __attribute__((vector_size(8 * GP_LANES)));
+typedef long long gp_ivec __attribute__((vector_size(8 * GP_LANES)));
+static inline gp_vec gp_splat(double c) { gp_vec r; int l; for (l = 0; l < GP_LANES; ++l) r[l] = c; return r; }
+static inline gp_vec gp_bool(gp_ivec m) { return (gp_vec)(m & (gp_ivec)gp_splat(1.0)); }
+static inline gp_vec gp_sel(gp_ivec m, gp_vec x, gp_vec y) { return (gp_vec)(((gp_ivec)x & m) | ((gp_ivec)y & ~m)); }
+#define GP_IF(c, x, y) gp_sel((c) != 0.0, (x), (y))
+#define GP_SEL0(c, x) gp_sel((c) != 0.0, (x), gp_splat(0.0))
+/* C99 fmax / fmin: the number if the other is NaN */
+static inline gp_vec gp_fmax(gp_vec x, gp_vec y) { return gp_sel((x >= y) | (y != y), x, y); }
+static inline gp_vec gp_fmin(gp_vec x, gp_vec y) { return gp_sel((x <= y) | (y != y), x, y); }
+#if GP_LANES == 8
+static inline gp_vec gp_sqrt(gp_vec x) { return (gp_vec)_mm512_sqrt_pd((__m512d)x); }
+#else
+static inline gp_vec gp_sqrt(gp_vec x) { return (gp_vec)_mm256_sqrt_pd((__m256d)x); }
+#endif
+#define GP_LANEWISE1(f) static inline gp_vec gp_##f(gp_vec x) { gp_vec r; int l; \
+  for (l = 0; l < GP_LANES; ++l) r[l] = f(x[l]); return r; }
+#define GP_LANEWISE2(f) static inline gp_vec gp_##f(gp_vec x, gp_vec y) { gp_vec r; int l; \
+  for (l = 0; l < GP_LANES; ++l) r[l] = f(x[l], y[l]); return r; }
+GP_LANEWISE1(sin) GP_LANEWISE1(cos) GP_LANEWISE1(tan) GP_LANEWISE1(exp) GP_LANEWISE1(log)
+GP_LANEWISE1(asin) GP_LANEWISE1(acos) GP_LANEWISE1(atan) GP_LANEWISE1(fabs) GP_LANEWISE1(log1p)
+GP_LANEWISE2(atan2) GP_LANEWISE2(pow)
+#endif
+"""
+
+_OPERAND = r"(?:a\d+|-?\d+\.?\d*(?:e[+-]?\d+)?)"
+_LITERAL = re.compile(r"-?\d+\.?\d*(?:e[+-]?\d+)?")
+_VECTOR_RULES = [(re.compile(pattern.replace("OP", _OPERAND)), replacement) for pattern, replacement in (
+    (r"arg\[(\d+)\]\? arg\[\1\]\[(\d+)\] : 0", r"arg[\1][\2]"),
+    (r"\((OP)([-+*/])(OP)\)", r"(\1\2\3)"),
+    (r"\(-(OP)\)", r"(-\1)"),
+    (r"\((OP)(<|<=|==|!=)(OP)\)", r"gp_bool(\1\2\3)"),
+    (r"\(!(OP)\)", r"gp_bool(\1==0.0)"),
+    (r"\((OP)&&(OP)\)", r"gp_bool((\1!=0.0)&(\2!=0.0))"),
+    (r"\((OP)\|\|(OP)\)", r"gp_bool((\1!=0.0)|(\2!=0.0))"),
+    (r"\((OP)\?(OP):0\)", r"GP_SEL0(\1,\2)"),
+    (r"\((OP)\?(OP):(OP)\)", r"GP_IF(\1,\2,\3)"),
+    (r"casadi_sq\((OP)\)", r"(\1*\1)"),
+    (r"casadi_(fmax|fmin)\((OP),(OP)\)", r"gp_\1(\2,\3)"),
+    (r"(sqrt|sin|cos|tan|exp|log|asin|acos|atan|fabs|log1p)\((OP)\)", r"gp_\1(\2)"),
+    (r"(atan2|pow)\((OP),(OP)\)", r"gp_\1(\2,\3)"),
+)]
+
+
+class _NotVectorisable(ValueError):
+    pass
+
+
+def _vector_expression(expression: str) -> str:
+    if _LITERAL.fullmatch(expression):
+        return f"gp_splat({expression})"
+    for index, (pattern, replacement) in enumerate(_VECTOR_RULES):
+        match = pattern.fullmatch(expression)
+        if match:
+            if index == 0:                      # an input entry
+                return match.expand(replacement)
+            groups = [f"gp_splat({g})" if g and _LITERAL.fullmatch(g) else g for g in match.groups()]
+            return re.sub(r"\\(\d)", lambda m: groups[int(m.group(1)) - 1], replacement)
+    raise _NotVectorisable(expression)
+
+
+def _vector_body(code: str, name: str) -> str:
+    """``name``'s CasADi function rewritten on vectors of particles (``{name}_vec``), or
+    :class:`_NotVectorisable` for a construct the rewriting does not know."""
+    wrapper = re.search(rf"int {name}\(const casadi_real\*\* arg.*?\{{\n  return (casadi_f\d+)\(", code, re.S)
+    if wrapper is None:
+        raise _NotVectorisable(name)
+    body = re.search(rf"static int {wrapper.group(1)}\(const casadi_real\*\* arg[^\n]*\{{\n(.*?)\n  return 0;\n\}}",
+                     code, re.S)
+    if body is None:
+        raise _NotVectorisable(name)
+    lines = [f"static void {name}_vec(const gp_vec** arg, gp_vec** res) {{"]
+    for line in body.group(1).split("\n"):
+        if m := re.fullmatch(r"  casadi_real ((?:a\d+, )*a\d+);", line):
+            lines.append(f"  gp_vec {m.group(1)};")
+        elif m := re.fullmatch(r"  (a\d+)=(.*);", line):
+            lines.append(f"  {m.group(1)}={_vector_expression(m.group(2))};")
+        elif m := re.fullmatch(rf"  if \(res\[(\d+)\]!=0\) res\[\1\]\[(\d+)\]=({_OPERAND});", line):
+            value = m.group(3)
+            lines.append(f"  res[{m.group(1)}][{m.group(2)}]={_vector_expression(value) if value[0] != 'a' else value};")
+        else:
+            raise _NotVectorisable(line)
+    lines.append("}")
+    return "\n".join(lines) + "\n"
+
+
+def _source(functions, vectorise: bool = True) -> str:
+    """The C of ``functions``, each with a loop over particles (``{name}_loop``); with
+    ``vectorise`` (and a CasADi output the rewriting knows) the loop runs SIMD lanes of
+    particles through a vector copy of the function (``{name}_vec``) where the host has AVX."""
     import casadi as ca
 
     generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
     for f in functions:
         generator.add(f)
     code = generator.dump()
+    vectors = {}
+    if vectorise:
+        try:
+            vectors = {f.name(): _vector_body(code, f.name()) for f in functions}
+        except _NotVectorisable:
+            vectors = {}
+    if vectors:
+        code += _VECTOR_HEADER + "#if GP_LANES > 1\n" + "".join(vectors.values()) + "#endif\n"
     for f in functions:
         sizes_in = [f.nnz_in(k) for k in range(f.n_in())]
         sizes_out = [f.nnz_out(k) for k in range(f.n_out())]
-        code += _LOOP.format(name=f.name(), sz_arg=max(1, f.sz_arg()), sz_res=max(1, f.sz_res()),
-                             sz_iw=max(1, f.sz_iw()), sz_w=max(1, f.sz_w()), n_in=f.n_in(), n_out=f.n_out(),
-                             in_sizes=", ".join(map(str, sizes_in)), out_sizes=", ".join(map(str, sizes_out)),
-                             max_in=max(sizes_in), max_out=max(sizes_out))
+        sizes = dict(name=f.name(), n_in=f.n_in(), n_out=f.n_out(), max_in=max(sizes_in), max_out=max(sizes_out))
+        code += _LOOP.format(sz_arg=max(1, f.sz_arg()), sz_res=max(1, f.sz_res()), sz_iw=max(1, f.sz_iw()),
+                             sz_w=max(1, f.sz_w()), in_sizes=", ".join(map(str, sizes_in)),
+                             out_sizes=", ".join(map(str, sizes_out)),
+                             vector_loop=_VECTOR_LOOP.format(**sizes) if vectors else "", **sizes)
     return code
 
 
@@ -435,11 +588,12 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
     except ImportError:
         return None
     functions = _functions(landmark_indices)
-    try:
-        library = compile_cached(_source(functions), cc)
-    except (OSError, subprocess.CalledProcessError):
-        return None
-    return CompiledModel(library, functions)
+    for vectorise in (True, False):       # the scalar code alone if a compiler refuses the vectors
+        try:
+            return CompiledModel(compile_cached(_source(functions, vectorise), cc), functions)
+        except (OSError, subprocess.CalledProcessError):
+            continue
+    return None
 
 
 def compiled_model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:

@@ -128,3 +128,79 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
     ad_pose, _, ad_keypoints = _automatic(problem, measurement, observed.ravel(), weight, q, np.zeros_like(q))
     _close(J_pose, ad_pose)
     _close(J_k, ad_keypoints)
+
+
+def _libraries(functions):
+    """The same functions compiled with and without the SIMD loop (None without a compiler)."""
+    from solvers.pf_compiled import CompiledModel, _source, compile_cached, compiler
+
+    cc = compiler()
+    if cc is None:
+        return None
+    return tuple(CompiledModel(compile_cached(_source(functions, vectorise), cc), functions)
+                 for vectorise in (True, False))
+
+
+def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
+    """Every compiled function, on a batch that is not a multiple of the SIMD width (the rest
+    goes through the scalar code), in both memory orders: the vector lanes give the scalar
+    code's results to round-off (fused multiply-adds may be placed differently)."""
+    pytest.importorskip("casadi")
+    from solvers.pf_compiled import _functions
+
+    session = simulated.session
+    problem = problem_for_session(session, "fused")
+    libraries = _libraries(_functions(problem.keypoints.landmark_indices))
+    if libraries is None:
+        return
+    vector, scalar = libraries
+    pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=13), np.random.default_rng(1), 0.0)
+    pf.x[:, N_JOINTS:] = np.random.default_rng(2).normal(0.0, 0.5, (13, N_JOINTS))
+    m = measurement_vector(session.robot.measurement(10))
+    observed, weight = keypoint_inputs(problem.keypoints, session.keypoints.pixels[5], session.keypoints.confidence[5])
+    pixels = np.ascontiguousarray(observed.ravel())
+    scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
+    for x in (pf.x, np.ascontiguousarray(pf.x)):
+        trig = pf._trig(x)
+        q = x[:, :N_JOINTS]
+        got, expected = ([model.stylus_sum_of_squares(trig, x, pf._body, pf._robot, m),
+                          model.keypoint_sum_of_squares(trig, pf._body, pf._camera, pixels, weight),
+                          *model.project(trig, x, pf._body, pf._robot, m),
+                          *model.ik_step(q, trig, pf._body, pf._robot, m, pf._camera, pixels, weight, scales)[1:]]
+                         for model in (vector, scalar))
+        for a, b in zip(got, expected):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
+        # the IK's new postures: a damped solve from random starts amplifies round-off
+        a = vector.ik_step(q, trig, pf._body, pf._robot, m, pf._camera, pixels, weight, scales)[0]
+        b = scalar.ik_step(q, trig, pf._body, pf._robot, m, pf._camera, pixels, weight, scales)[0]
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
+
+
+def test_the_simd_rewriting_keeps_c_semantics_nan_included():
+    """Selects, comparisons, logic, fmin / fmax and the libm functions, lane by lane, equal the
+    scalar C bit for bit, NaN and infinities included; a construct the rewriting does not know
+    leaves the library scalar."""
+    ca = pytest.importorskip("casadi")
+    from solvers.pf_compiled import _NotVectorisable, _source, _vector_expression
+
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    outputs = [ca.if_else(x < y, x, y), ca.if_else(x, y, 2.0), ca.fmax(x, y), ca.fmin(x, y), ca.fmax(x, 1e-300),
+               x <= y, x == y, x != y, ca.logic_not(x), ca.logic_and(x, y), ca.logic_or(x, y),
+               ca.atan2(x, y), ca.sqrt(x), ca.sin(x), ca.cos(y), -x, x / y, x * x]
+    f = ca.Function("gp_test_semantics", [x, y], [ca.vertcat(*outputs)])
+    libraries = _libraries([f])
+    if libraries is None:
+        return
+    values = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -2.5, 1e-300, 3.0])
+    grid = np.array([(a, b) for a in values for b in values])
+    results = []
+    for model in libraries:
+        out = np.empty((len(grid), len(outputs)))
+        model._call("gp_test_semantics", len(grid), [(grid, 0), (grid, 1)], [(out, 0)])
+        results.append(out)
+    vector, scalar = results
+    same = (vector == scalar) | (np.isnan(vector) & np.isnan(scalar))
+    assert np.all(same), grid[~np.all(same, axis=1)]
+    assert "gp_vec" in _source([f], True) and "gp_vec" not in _source([f], False)
+    with pytest.raises(_NotVectorisable):
+        _vector_expression("erfinv(a1)")
