@@ -25,6 +25,21 @@ a frame that draws, its inverse kinematics alone, and the gate's own work), each
 Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown] [--filters manifold,recommended]
 [--sizes 500,5000] (default: bootstrap,manifold,recommended at 500, 5,000, 50,000)
 Targets (issue 4): N = 500 under 1 ms, N = 50,000 under 33 ms per step.
+
+Figures (C f64, ms per step at N = 500 / 5,000 / 50,000, ``--repeats 30``, 2-core machine at
+load 0.1-1.5, three runs each, before = commit 3b67aa8), after the compiled path's Jacobians
+became the analytic ones, its divisions multiplications and its particle loops SIMD lanes
+(solvers/pf_compiled.py):
+
+- bootstrap    0.60-0.64 / 4.6-5.1 / 44-45   ->  0.50-0.52 / 3.7-3.9 / 35-36
+- manifold     1.20-1.27 / 10.3-10.6 / 103-105  ->  0.71-0.73 / 5.2-5.4 / 52-56
+- recommended  1.71-1.85 / 11.7-11.9 / 112-115  ->  1.16-1.22 / 6.2-6.3 / 56-69
+- the manifold move alone (``--breakdown``)  0.52 / 5.2 / 52.5  ->  0.08 / 0.75 / 7.3
+
+What the recommended step then spends (``--breakdown``, C f64, N = 500 / 50,000): predict
+0.29 / 31 (its normal draws 0.20 / 21), the reset 0.28 / 3.4 (its inverse kinematics 0.08),
+resampling with roughening 0.17 / 15.5 (mostly its normal draws), the trig 0.11 / 15, the
+reweighting 0.08 / 3.4, the manifold move 0.08 / 8.7, the keypoint likelihood 0.02 / 1.0.
 """
 
 from __future__ import annotations
