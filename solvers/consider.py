@@ -19,6 +19,8 @@ The marginal covariance of knot t becomes ``P_t + sigma^2 sum_j s_j[t] s_j[t]^T`
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from graphpose.joints import N_JOINTS
@@ -28,18 +30,24 @@ from graphpose.observations import keypoint_residual
 from graphpose.smoothing import SmoothingProblem, interpolate
 
 
-def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: np.ndarray,
-                         shift: float = 0.0) -> np.ndarray:
-    """(2 K, T, 20) ``s_j``: how the optimum ``X`` moves per metre of a constant offset of
-    keypoint ``j // 2`` along image axis ``j % 2`` (u, v), given the optimum's Gauss-Newton
-    information as block-tridiagonal ``D`` (T, 20, 20) and ``B`` (T-1, 20, 20) (plus
-    ``shift`` on the diagonal, as the marginals' regularisation)."""
-    from solvers.factor_graph import block_tridiagonal_solve
+class OffsetColumns(NamedTuple):
+    """How the camera rows at an optimum depend on the constant keypoint offsets ``b_j``
+    (keypoint ``j // 2``, image axis ``j % 2``, metres at the subject)."""
 
+    g: np.ndarray
+    """(2 K, T, 20) ``J^T c_j``, summed over the frames onto their intervals' knots."""
+    c: np.ndarray
+    """(C, 2 K) each row's derivative with respect to its own keypoint's offset."""
+    residual: np.ndarray
+    """(C, 2 K) the rows' whitened, weighted values at the optimum."""
+
+
+def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
+    """:class:`OffsetColumns` of the camera rows at the knot states ``X``."""
     T = sp.n_knots
     K = len(sp.problem.keypoints.std_px) if sp.problem.keypoints is not None else 0
     if sp.camera_attachment is None or not len(sp.camera_attachment.interval) or K == 0:
-        return np.zeros((2 * K, T, STATE_SIZE))
+        return OffsetColumns(np.zeros((2 * K, T, STATE_SIZE)), np.zeros((0, 2 * K)), np.zeros((0, 2 * K)))
     sensor, att = sp.problem.keypoints, sp.camera_attachment
     # One forward kinematics for the camera rows and the landmarks' depths.
     kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
@@ -59,6 +67,21 @@ def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: 
     G = np.zeros((2 * K, T, STATE_SIZE))
     np.add.at(G, (slice(None), att.interval), per_offset(rows.block.d_k))
     np.add.at(G, (slice(None), att.interval + 1), per_offset(rows.block.d_k1))
+    return OffsetColumns(G, np.repeat(c, 2, axis=1), rows.block.value)
+
+
+def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: np.ndarray,
+                         shift: float = 0.0, columns: OffsetColumns | None = None) -> np.ndarray:
+    """(2 K, T, 20) ``s_j``: how the optimum ``X`` moves per metre of a constant offset of
+    keypoint ``j // 2`` along image axis ``j % 2`` (u, v), given the optimum's Gauss-Newton
+    information as block-tridiagonal ``D`` (T, 20, 20) and ``B`` (T-1, 20, 20) (plus
+    ``shift`` on the diagonal, as the marginals' regularisation; ``columns``: the optimum's
+    :func:`offset_columns`, when already computed)."""
+    from solvers.factor_graph import block_tridiagonal_solve
+
+    G = (columns or offset_columns(sp, X)).g
+    if not np.any(G):             # no keypoints, or no frame sees one
+        return np.zeros_like(G)
     return np.stack([block_tridiagonal_solve(D, B, g, shift=shift) for g in G])
 
 
