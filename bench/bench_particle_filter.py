@@ -17,7 +17,8 @@ busy the machine is:
 
 Milliseconds per step, the median of --repeats steps on a simulated session. ``--breakdown``
 adds what one step of each compiled variant spends where (predict with its random draws, the
-draws alone, the trig that feeds the compiled functions, the likelihood or manifold move, the
+draws alone, the likelihood or manifold move (with the joint angles' cosines and sines, which the
+compiled loops compute), the
 reweighting with the estimate's summary, resampling with roughening; with a reset: the reset at
 a frame that draws, its inverse kinematics alone, and the gate's own work), each the fastest of
 --repeats calls.
@@ -140,18 +141,19 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
         pf.x = x0
         pf._resample(w)
 
-    trig = pf._trig()
+    single = config.precision == "float32"
     if config.proposal == "manifold":
-        robot_update = ("manifold move", lambda: pf.fast.project(trig, x0, pf._body, pf._robot, m))
+        robot_update = ("manifold move", lambda: pf.fast.project(None, x0, pf._body, pf._robot, m, single))
     else:
-        robot_update = ("robot likelihood", lambda: pf.fast.stylus_sum_of_squares(trig, x0, pf._body, pf._robot, m))
+        robot_update = ("robot likelihood",
+                        lambda: pf.fast.stylus_sum_of_squares(None, x0, pf._body, pf._robot, m, single))
     parts = {
         "predict x2": 2 * _fastest(predict, repeats),
         "  of which draws": 2 * _fastest(lambda: pf.normals.standard_normal((2, n, 10)), repeats),
-        "trig x2": 2 * _fastest(pf._trig, repeats),
         robot_update[0]: _fastest(robot_update[1], repeats),
-        "keypoint likelihood": _fastest(lambda: pf.fast.keypoint_sum_of_squares(trig, pf._body, pf._camera,
-                                                                                pixels, weights), repeats),
+        "keypoint likelihood": _fastest(lambda: pf.fast.keypoint_sum_of_squares(None, pf._body, pf._camera,
+                                                                                pixels, weights, q=x0,
+                                                                                single=single), repeats),
         "reweight+summary x2": 2 * _fastest(reweight, repeats),
         "resample" + ("+roughen" if config.roughening > 0 else ""): _fastest(resample, repeats),
     }
@@ -167,7 +169,7 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
         parts["  of which IK"] = _fastest(lambda: pf._refine(pixels3, confidence3, observed, weight), repeats)
         if config.reset_gate_nats > 0:
             refined = pf._refine(pixels3, confidence3, observed, weight)
-            squares = pf.fast.keypoint_sum_of_squares(trig, pf._body, pf._camera, pixels, weights)
+            squares = pf.fast.keypoint_sum_of_squares(None, pf._body, pf._camera, pixels, weights, q=x0)
 
             def gate():       # the gate's own work (the cloud's likelihood is computed anyway)
                 k2 = config.likelihood_inflation**2

@@ -40,8 +40,9 @@ against the numpy path in the same process and where the time goes):
 
 - ``compiled`` (default on): the robot and keypoint likelihoods and the manifold step run as
   CasADi-generated C of the same scalar model (:mod:`solvers.pf_compiled`), one call per
-  update; numpy computes the joint angles' cosines and sines for it. Without CasADi or a C
-  compiler, numpy. Both give the same estimates to round-off (tested).
+  update; the C loop computes the joint angles' cosines and sines itself (glibc's vector
+  cos / sin over the SIMD lanes, 10x faster than numpy's pass over an (N, 20) temporary).
+  Without CasADi or a C compiler, numpy. Both give the same estimates to round-off (tested).
 - The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
   prediction, limit checks and weighted moments several times faster than on ``x[:, :10]``
   views of a row-major array.
@@ -395,6 +396,8 @@ class ParticleFilter:
         """Per state coordinate, the fraction of the roughening applied (see ``roughening_unobserved``)."""
         self._nearest_keypoints = _nearest_keypoints(problem) if problem.keypoints is not None else None
         self.fast = None
+        self._single = config.precision == "float32"
+        """The compiled loops compute the joint angles' cosines and sines in float32."""
         if config.compiled:
             indices = problem.keypoints.landmark_indices if problem.keypoints is not None else ()
             self.fast = compiled_model(indices)
@@ -453,8 +456,8 @@ class ParticleFilter:
         if self.config.proposal == "manifold":
             squares = self._project(measurement)
         elif self.fast is not None:
-            squares = self.fast.stylus_sum_of_squares(self._trig(), self.x, self._body, self._robot,
-                                                      measurement_vector(measurement))
+            squares = self.fast.stylus_sum_of_squares(None, self.x, self._body, self._robot,
+                                                      measurement_vector(measurement), self._single)
         else:
             kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
             r = stylus_residual(self.problem.stylus, kin, self.x[:, N_JOINTS:], measurement).value
@@ -518,8 +521,7 @@ class ParticleFilter:
             w = np.ascontiguousarray(weight, dtype=float)
 
             def step(q, scales):
-                trig = np.concatenate([np.cos(q), np.sin(q)], axis=1)
-                return self.fast.ik_step(q, trig, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
+                return self.fast.ik_step(q, None, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
         else:
             def step(q, scales):
                 return ik_step(self.problem, q, measurement, pixels, confidence, scales)
@@ -563,12 +565,13 @@ class ParticleFilter:
 
     def _keypoint_squares(self, x: np.ndarray, pixels: np.ndarray, confidence: np.ndarray) -> np.ndarray:
         """The keypoint sums of squares (n,) of states or postures ``x`` (n, >= 10) at a frame."""
-        q = np.asfortranarray(x[:, :N_JOINTS])
         if self.fast is not None:
             observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
-            return self.fast.keypoint_sum_of_squares(self._trig(q), self._body, self._camera,
+            return self.fast.keypoint_sum_of_squares(None, self._body, self._camera,
                                                      np.ascontiguousarray(observed.ravel()),
-                                                     np.ascontiguousarray(weight, dtype=float))
+                                                     np.ascontiguousarray(weight, dtype=float), q=x,
+                                                     single=self._single)
+        q = np.asfortranarray(x[:, :N_JOINTS])
         kin = forward_kinematics(self.problem.body, q)
         return np.sum(keypoint_residual(self.problem.keypoints, kin, pixels, confidence).value ** 2, axis=(1, 2))
 
@@ -587,8 +590,8 @@ class ParticleFilter:
             self.roughening_scale = np.where(informed, 1.0, self.config.roughening_unobserved)
 
     def _trig(self, x: np.ndarray | None = None) -> np.ndarray:
-        """(N, 20): cosines then sines of the particles' (or ``x``'s) joint angles (the compiled
-        functions' input)."""
+        """(N, 20): cosines then sines of the particles' (or ``x``'s) joint angles, by numpy (the
+        compiled functions' ``trig`` input; the filter lets their loops compute them instead)."""
         q = (self.x if x is None else x)[:, :N_JOINTS]
         trig = np.empty((len(q), 2 * N_JOINTS), order="F")
         if self.config.precision == "float32":
@@ -612,7 +615,7 @@ class ParticleFilter:
         if self.fast is not None:
             m = measurement_vector(measurement)
             for _ in range(iterations):
-                x, squares = self.fast.project(self._trig(x), x, self._body, self._robot, m)
+                x, squares = self.fast.project(None, x, self._body, self._robot, m, self._single)
             return x, squares
         q, qdot = x[:, :N_JOINTS], x[:, N_JOINTS:]
         for _ in range(iterations):

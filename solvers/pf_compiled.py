@@ -4,7 +4,7 @@ Nothing here re-states the model. The scalar definitions that every backend eval
 (:func:`graphpose.kinematics.evaluate_chain`, :func:`graphpose.observations.stylus_residual_values`,
 :func:`graphpose.observations.keypoint_residual_values`) are traced on CasADi ``SX`` symbols,
 as :mod:`graphpose.symbolic` does; the only differences are what is an input: the cosines
-and sines of the joint angles (numpy computes them for the whole batch, vectorised) and
+and sines of the joint angles (computed by the loop, below, or given) and
 every model constant (segment lengths, chair and stylus transforms, camera, robot base,
 deviations), so that one compiled library serves every subject and session. CasADi
 generates C for four per-particle functions:
@@ -32,7 +32,13 @@ AVX (AVX-512: 8 particles, AVX: 4) the loop runs the particles in SIMD lanes thr
 copy of each function (:func:`_vector_body`: CasADi's straight-line C rewritten on GCC vector
 types, the same operations lane by lane; sqrt is IEEE, the other functions are libm's per lane,
 so only the compiler's fused multiply-adds may round differently, ~1e-15), 2.5-4x faster; the
-remainder of a batch, and hosts without AVX, go through the scalar function. gcc compiles
+remainder of a batch, and hosts without AVX, go through the scalar function. The loop also
+computes each particle's joint-angle cosines and sines (the functions' ``cos`` / ``sin``
+inputs) from its state unless they are given (``trig``): libm for the scalar particles, glibc's
+vector cos / sin (libmvec, max 4 ulp; ~10x faster than libm or numpy, which removes numpy's
+separate pass and its (N, 20) temporary) for the SIMD lanes where the library links it, else
+libm per lane; ``single``: cosf / sinf of the angle rounded to float32 (the filter's
+``precision="float32"``). tests/test_pf_compiled.py checks these against numpy's. gcc compiles
 the file once into a shared library cached on disk (``GRAPHPOSE_CACHE`` or
 ``~/.cache/graphpose``), keyed by a hash of the source, the compiler command and the host, and
 ``ctypes`` calls it. Without CasADi or a C compiler :func:`compiled_model` returns None and the
@@ -235,7 +241,7 @@ static const int {name}_in_size[{n_in}] = {{{in_sizes}}};
 static const int {name}_out_size[{n_out}] = {{{out_sizes}}};
 CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, const long long* step,
                                      const long long* elem, casadi_real** out, const long long* out_step,
-                                     const long long* out_elem) {{
+                                     const long long* out_elem, const long long* trig) {{
   const casadi_real* arg[{sz_arg}];
   casadi_real* res[{sz_res}];
   casadi_int iw[{sz_iw}];
@@ -244,11 +250,17 @@ CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, cons
   casadi_real out_buf[{n_out}][{max_out}];
   long long i = 0, j;
   int k;
+  /* trig[0] 1 (2): the cos and sin inputs are computed here in float64 (float32) from the
+     joint angles at address trig[1], particle step trig[2], joint step trig[3]; 0: given */
+  const long long tmode = trig[0], tstep = trig[2], telem = trig[3];
+  const casadi_real* tq = (const casadi_real*)(size_t)trig[1];
+  (void)tmode; (void)tstep; (void)telem; (void)tq;
 {vector_loop}
   for (k = 0; k < {sz_arg}; ++k) arg[k] = 0;
   for (k = 0; k < {sz_res}; ++k) res[k] = 0;
   for (; i < n; ++i) {{
     for (k = 0; k < {n_in}; ++k) {{
+      if ({skip}) continue;
       if (elem[k] == 1) {{
         arg[k] = base[k] + i * step[k];
       }} else {{
@@ -256,6 +268,7 @@ CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, cons
         arg[k] = in_buf[k];
       }}
     }}
+{scalar_trig}
     for (k = 0; k < {n_out}; ++k) res[k] = out_elem[k] == 1 ? out[k] + i * out_step[k] : out_buf[k];
     if ({name}(arg, res, iw, w, 0)) return 1;
     for (k = 0; k < {n_out}; ++k) {{
@@ -268,6 +281,84 @@ CASADI_SYMBOL_EXPORT int {name}_loop(long long n, const casadi_real** base, cons
 }}
 """
 
+_SCALAR_TRIG = """    if (tmode) {{
+      gp_trig(tq + i * tstep, telem, {n_trig}, tmode, in_buf[{tc}], in_buf[{ts}]);
+      arg[{tc}] = in_buf[{tc}];
+      arg[{ts}] = in_buf[{ts}];
+    }}"""
+
+_VECTOR_TRIG = """      if (tmode) {{
+        for (j = 0; j < {n_trig}; ++j) {{
+          gp_vec a;
+          const casadi_real* p = tq + i * tstep + j * telem;
+          if (tstep == 1) memcpy(&a, p, sizeof(gp_vec));
+          else for (l = 0; l < GP_LANES; ++l) a[l] = p[l * tstep];
+          gp_vtrig(a, tmode, &vin[{tc}][j], &vin[{ts}][j]);
+        }}
+      }}"""
+
+_TRIG_HEADER = r"""
+/* The joint angles' cosines and sines (the functions' cos / sin inputs) computed in the loops
+   (solvers/pf_compiled.py, CompiledModel): libm per particle, and for SIMD lanes glibc's vector
+   functions (libmvec, GP_MVEC; max 4 ulp) where linked, libm per lane otherwise. Mode 2 rounds
+   the angle to float32 and takes cosf / sinf (the filter's precision="float32"). */
+#include <math.h>
+#include <stddef.h>
+static void gp_trig(const double* q, long long elem, int m, long long mode, double* c, double* s) {
+  int j;
+  for (j = 0; j < m; ++j) {
+    double a = q[j * elem];
+    if (mode == 1) {
+      c[j] = cos(a);
+      s[j] = sin(a);
+    } else {
+      float f = (float)a;
+      c[j] = (double)cosf(f);
+      s[j] = (double)sinf(f);
+    }
+  }
+}
+"""
+
+_VECTOR_TRIG_HEADER = r"""
+#if GP_LANES == 8 && defined(GP_MVEC)
+extern __m512d _ZGVeN8v_cos(__m512d);
+extern __m512d _ZGVeN8v_sin(__m512d);
+extern __m256 _ZGVdN8v_cosf(__m256);
+extern __m256 _ZGVdN8v_sinf(__m256);
+static inline void gp_vtrig(gp_vec a, long long mode, gp_vec* c, gp_vec* s) {
+  if (mode == 1) {
+    *c = (gp_vec)_ZGVeN8v_cos((__m512d)a);
+    *s = (gp_vec)_ZGVeN8v_sin((__m512d)a);
+  } else {
+    __m256 f = _mm512_cvtpd_ps((__m512d)a);
+    *c = (gp_vec)_mm512_cvtps_pd(_ZGVdN8v_cosf(f));
+    *s = (gp_vec)_mm512_cvtps_pd(_ZGVdN8v_sinf(f));
+  }
+}
+#elif GP_LANES == 4 && defined(GP_MVEC)
+extern __m256d _ZGVdN4v_cos(__m256d);
+extern __m256d _ZGVdN4v_sin(__m256d);
+extern __m128 _ZGVbN4v_cosf(__m128);
+extern __m128 _ZGVbN4v_sinf(__m128);
+static inline void gp_vtrig(gp_vec a, long long mode, gp_vec* c, gp_vec* s) {
+  if (mode == 1) {
+    *c = (gp_vec)_ZGVdN4v_cos((__m256d)a);
+    *s = (gp_vec)_ZGVdN4v_sin((__m256d)a);
+  } else {
+    __m128 f = _mm256_cvtpd_ps((__m256d)a);
+    *c = (gp_vec)_mm256_cvtps_pd(_ZGVbN4v_cosf(f));
+    *s = (gp_vec)_mm256_cvtps_pd(_ZGVbN4v_sinf(f));
+  }
+}
+#else
+static inline void gp_vtrig(gp_vec a, long long mode, gp_vec* c, gp_vec* s) {
+  int l;
+  for (l = 0; l < GP_LANES; ++l) gp_trig(&a[l], 1, 1, mode, &(*c)[l], &(*s)[l]);
+}
+#endif
+"""
+
 _VECTOR_LOOP = """#if GP_LANES > 1
   {{
     /* GP_LANES particles at a time through {name}_vec, each SIMD lane one particle; the rest
@@ -278,18 +369,20 @@ _VECTOR_LOOP = """#if GP_LANES > 1
     int l;
     for (k = 0; k < {n_in}; ++k) {{
       varg[k] = vin[k];
+      if ({skip}) continue;
       if (step[k] == 0) for (j = 0; j < {name}_in_size[k]; ++j) vin[k][j] = gp_splat(base[k][j * elem[k]]);
     }}
     for (k = 0; k < {n_out}; ++k) vres[k] = vout[k];
     for (; i + GP_LANES <= n; i += GP_LANES) {{
       for (k = 0; k < {n_in}; ++k) {{
-        if (step[k] == 0) continue;
+        if (step[k] == 0 || {skip}) continue;
         for (j = 0; j < {name}_in_size[k]; ++j) {{
           const casadi_real* p = base[k] + i * step[k] + j * elem[k];
           if (step[k] == 1) memcpy(&vin[k][j], p, sizeof(gp_vec));
           else for (l = 0; l < GP_LANES; ++l) vin[k][j][l] = p[l * step[k]];
         }}
       }}
+{vector_trig}
       {name}_vec(varg, vres);
       for (k = 0; k < {n_out}; ++k) {{
         for (j = 0; j < {name}_out_size[k]; ++j) {{
@@ -403,16 +496,19 @@ def _vector_body(code: str, name: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _source(functions, vectorise: bool = True) -> str:
+def _source(functions, vectorise: bool = True, mvec: bool = False) -> str:
     """The C of ``functions``, each with a loop over particles (``{name}_loop``); with
     ``vectorise`` (and a CasADi output the rewriting knows) the loop runs SIMD lanes of
-    particles through a vector copy of the function (``{name}_vec``) where the host has AVX."""
+    particles through a vector copy of the function (``{name}_vec``) where the host has AVX.
+    A function with ``cos`` and ``sin`` inputs (the joint angles') can have the loop compute
+    them from the angles (:meth:`CompiledModel._call`), in the lanes with glibc's vector
+    functions if ``mvec`` (the library then links libmvec)."""
     import casadi as ca
 
     generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
     for f in functions:
         generator.add(f)
-    code = generator.dump()
+    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER
     vectors = {}
     if vectorise:
         try:
@@ -420,11 +516,19 @@ def _source(functions, vectorise: bool = True) -> str:
         except _NotVectorisable:
             vectors = {}
     if vectors:
-        code += _VECTOR_HEADER + "#if GP_LANES > 1\n" + "".join(vectors.values()) + "#endif\n"
+        code += _VECTOR_HEADER + "#if GP_LANES > 1\n" + _VECTOR_TRIG_HEADER + "".join(vectors.values()) + "#endif\n"
     for f in functions:
         sizes_in = [f.nnz_in(k) for k in range(f.n_in())]
         sizes_out = [f.nnz_out(k) for k in range(f.n_out())]
         sizes = dict(name=f.name(), n_in=f.n_in(), n_out=f.n_out(), max_in=max(sizes_in), max_out=max(sizes_out))
+        trig = _trig_inputs(f)
+        if trig is None:
+            sizes.update(skip="0", scalar_trig="", vector_trig="")
+        else:
+            tc, ts = trig
+            sizes["skip"] = f"(tmode && (k == {tc} || k == {ts}))"
+            sizes["scalar_trig"] = _SCALAR_TRIG.format(tc=tc, ts=ts, n_trig=f.nnz_in(tc))
+            sizes["vector_trig"] = _VECTOR_TRIG.format(tc=tc, ts=ts, n_trig=f.nnz_in(tc))
         code += _LOOP.format(sz_arg=max(1, f.sz_arg()), sz_res=max(1, f.sz_res()), sz_iw=max(1, f.sz_iw()),
                              sz_w=max(1, f.sz_w()), in_sizes=", ".join(map(str, sizes_in)),
                              out_sizes=", ".join(map(str, sizes_out)),
@@ -432,14 +536,23 @@ def _source(functions, vectorise: bool = True) -> str:
     return code
 
 
+def _trig_inputs(f) -> tuple[int, int] | None:
+    """The indices of ``f``'s ``cos`` and ``sin`` inputs, or None."""
+    names = [f.sx_in(k)[0].name().rsplit("_", 1)[0] if f.nnz_in(k) else "" for k in range(f.n_in())]
+    if "cos" in names and "sin" in names:
+        return names.index("cos"), names.index("sin")
+    return None
+
+
 def _cache_dir() -> Path:
     return Path(os.environ.get("GRAPHPOSE_CACHE") or Path.home() / ".cache" / "graphpose") / "compiled"
 
 
-def compile_cached(code: str, compiler: str) -> Path:
+def compile_cached(code: str, compiler: str, libraries: tuple[str, ...] = ()) -> Path:
     """The shared library of ``code``, compiled once and cached under a hash of source and command
-    (the particle filter's and the NLP's generated C alike)."""
-    command = (compiler,) + COMPILER_FLAGS
+    (the particle filter's and the NLP's generated C alike); ``libraries``: further linker
+    arguments (``-lmvec``) besides libm."""
+    command = (compiler,) + COMPILER_FLAGS + tuple(libraries)
     key = hashlib.sha256((platform.node() + " " + " ".join(command) + "\n" + code).encode()).hexdigest()[:20]
     directory = _cache_dir()
     library = directory / f"gp_{key}.so"
@@ -450,7 +563,8 @@ def compile_cached(code: str, compiler: str) -> Path:
         source = Path(work) / "gp_pf_model.c"
         source.write_text(code)
         built = Path(work) / "lib.so"
-        subprocess.run(list(command) + [str(source), "-o", str(built), "-lm"], check=True, capture_output=True)
+        subprocess.run([compiler, *COMPILER_FLAGS, str(source), "-o", str(built), *libraries, "-lm"], check=True,
+                       capture_output=True)
         os.replace(built, library)     # atomic: parallel processes may race to build the same file
     return library
 
@@ -466,7 +580,7 @@ class CompiledModel:
         for name in self._n_in:
             loop = getattr(self._lib, f"{name}_loop")
             loop.restype = ctypes.c_int
-            loop.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 6
+            loop.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 7
             self._loops[name] = loop
         self._local = threading.local()
         """Per thread and function, the ctypes arrays of pointers, steps and strides handed to the
@@ -498,71 +612,107 @@ class CompiledModel:
             n_in, n_out = self._n_in[name], self._n_out[name]
             buffers[name] = ((ctypes.c_void_p * n_in)(), (ctypes.c_longlong * n_in)(), (ctypes.c_longlong * n_in)(),
                              (ctypes.c_void_p * n_out)(), (ctypes.c_longlong * n_out)(),
-                             (ctypes.c_longlong * n_out)())
+                             (ctypes.c_longlong * n_out)(), (ctypes.c_longlong * 4)())
         return buffers[name]
 
-    def _call(self, name: str, n: int, inputs, outputs) -> None:
+    def _call(self, name: str, n: int, inputs, outputs, angles=None) -> None:
         """``inputs``/``outputs``: (array, first column) for a per-particle block of an (N, m)
-        array of any memory layout, or a 1-D array shared by every particle."""
+        array of any memory layout, or a 1-D array shared by every particle; ``angles``: None
+        (the ``cos`` and ``sin`` inputs given) or (array, first column, mode): the loop computes
+        them from these joint angles, in float64 (mode 1) or float32 (mode 2), and their
+        entries in ``inputs`` are ``(None, None)``."""
         buffers = self._buffers(name)
         per_call: dict[int, tuple[int, int, int, int]] = {}    # a per-particle array's, once per call
-        for items, (base, step, elem) in ((inputs, buffers[:3]), (outputs, buffers[3:])):
+        trig = buffers[6]
+        trig[0] = 0
+        if angles is not None:
+            a, column, mode = angles
+            layout = self._layout(name, a, n, per_call)
+            trig[0], trig[1], trig[2], trig[3] = mode, layout[0] + column * layout[3], layout[1], layout[2]
+        for items, (base, step, elem) in ((inputs, buffers[:3]), (outputs, buffers[3:6])):
             for k, (a, column) in enumerate(items):
+                if a is None:                    # computed by the loop (angles)
+                    base[k], step[k], elem[k] = None, 0, 1
+                    continue
                 if column is None:
                     base[k], step[k], elem[k] = self._shared(name, a), 0, 1
                     continue
-                layout = per_call.get(id(a))
-                if layout is None:
-                    strides = a.strides
-                    if a.dtype is not _FLOAT64 or a.ndim != 2 or a.shape[0] != n or strides[0] % 8 or strides[1] % 8:
-                        raise ValueError(f"compiled {name}: bad array argument {a.dtype} {a.shape}")
-                    layout = per_call[id(a)] = (a.ctypes.data, strides[0] // 8, strides[1] // 8, strides[1])
+                layout = self._layout(name, a, n, per_call)
                 base[k], step[k], elem[k] = layout[0] + column * layout[3], layout[1], layout[2]
         if self._loops[name](n, *buffers):
             raise RuntimeError(f"compiled {name} failed")
 
-    def stylus_sum_of_squares(self, trig: np.ndarray, x: np.ndarray, body, robot, measurement) -> np.ndarray:
+    @staticmethod
+    def _layout(name: str, a: np.ndarray, n: int, per_call: dict) -> tuple[int, int, int, int]:
+        """A per-particle array's address, particle and column steps (entries) and column stride
+        (bytes), checked; read once per call."""
+        layout = per_call.get(id(a))
+        if layout is None:
+            strides = a.strides
+            if a.dtype is not _FLOAT64 or a.ndim != 2 or a.shape[0] != n or strides[0] % 8 or strides[1] % 8:
+                raise ValueError(f"compiled {name}: bad array argument {a.dtype} {a.shape}")
+            layout = per_call[id(a)] = (a.ctypes.data, strides[0] // 8, strides[1] // 8, strides[1])
+        return layout
+
+    def stylus_sum_of_squares(self, trig: np.ndarray | None, x: np.ndarray, body, robot, measurement,
+                              single: bool = False) -> np.ndarray:
         """(N,) sum of squares of the whitened stylus residual. ``trig`` (N, 20): cos then sin
-        of the joint angles; ``x`` (N, 20) the states; float64, any layout."""
+        of the joint angles, or None: computed in the loop from ``x``'s (in float32 if
+        ``single``); ``x`` (N, 20) the states; float64, any layout."""
         out = np.empty((len(x), 1))
-        self._call("gp_pf_stylus", len(x), [(trig, 0), (trig, N_JOINTS), (x, N_JOINTS), (body, None),
-                                            (robot, None), (measurement, None)], [(out, 0)])
+        trig_in, angles = _trig_arguments(trig, x, single)
+        self._call("gp_pf_stylus", len(x), [*trig_in, (x, N_JOINTS), (body, None), (robot, None),
+                                            (measurement, None)], [(out, 0)], angles)
         return out[:, 0]
 
-    def keypoint_sum_of_squares(self, trig: np.ndarray, body, camera, pixels, weights) -> np.ndarray:
-        """(N,) sum of squares of the whitened, weighted keypoint residuals."""
-        out = np.empty((len(trig), 1))
-        self._call("gp_pf_keypoints", len(trig), [(trig, 0), (trig, N_JOINTS), (body, None), (camera, None),
-                                                  (pixels, None), (weights, None)], [(out, 0)])
+    def keypoint_sum_of_squares(self, trig: np.ndarray | None, body, camera, pixels, weights,
+                                q: np.ndarray | None = None, single: bool = False) -> np.ndarray:
+        """(N,) sum of squares of the whitened, weighted keypoint residuals; ``trig`` None: the
+        cosines and sines computed in the loop from ``q`` (N, >= 10), the joint angles first."""
+        n = len(trig) if trig is not None else len(q)
+        out = np.empty((n, 1))
+        trig_in, angles = _trig_arguments(trig, q, single)
+        self._call("gp_pf_keypoints", n, [*trig_in, (body, None), (camera, None), (pixels, None),
+                                          (weights, None)], [(out, 0)], angles)
         return out[:, 0]
 
-    def project(self, trig: np.ndarray, x: np.ndarray, body, robot, measurement):
+    def project(self, trig: np.ndarray | None, x: np.ndarray, body, robot, measurement, single: bool = False):
         """One manifold step: the new states (N, 20), in ``x``'s memory order, and the sum of
-        squares of the residual left (N,)."""
+        squares of the residual left (N,); ``trig`` None: computed in the loop from ``x``."""
         n = len(x)
         x_new = np.empty((n, 2 * N_JOINTS), order="F" if x.flags.f_contiguous else "C")
         left = np.empty((n, 1))
-        self._call("gp_pf_project", n, [(x, 0), (trig, 0), (trig, N_JOINTS), (x, N_JOINTS),
-                                        (body, None), (robot, None), (_inverse_std(robot), None),
-                                        (measurement, None)],
-                   [(x_new, 0), (x_new, N_JOINTS), (left, 0)])
+        trig_in, angles = _trig_arguments(trig, x, single)
+        self._call("gp_pf_project", n, [(x, 0), *trig_in, (x, N_JOINTS), (body, None), (robot, None),
+                                        (_inverse_std(robot), None), (measurement, None)],
+                   [(x_new, 0), (x_new, N_JOINTS), (left, 0)], angles)
         return x_new, left[:, 0]
 
-    def ik_step(self, q: np.ndarray, trig: np.ndarray, body, robot, measurement, camera, pixels, weights,
+    def ik_step(self, q: np.ndarray, trig: np.ndarray | None, body, robot, measurement, camera, pixels, weights,
                 scales) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One Gauss-Newton step of the reset's inverse kinematics for M postures ``q`` (M, 10):
         the new postures (M, 10), the cost at ``q`` (M,), the whitened stylus pose Jacobian
         (M, 6, 10) and the keypoint Jacobian (M, 2K, 10) at ``q`` (see
-        :func:`solvers.pf_reset.ik_step`, the numpy path)."""
+        :func:`solvers.pf_reset.ik_step`, the numpy path); ``trig`` None: computed in the loop
+        (float64)."""
         n, K2 = len(q), len(pixels)
         q_new, cost = np.empty((n, N_JOINTS)), np.empty((n, 1))
         J_pose, J_k = np.empty((n, 6 * N_JOINTS)), np.empty((n, K2 * N_JOINTS))
-        self._call("gp_pf_ik", n, [(q, 0), (trig, 0), (trig, N_JOINTS), (body, None), (robot, None),
+        trig_in, angles = _trig_arguments(trig, q, False)
+        self._call("gp_pf_ik", n, [(q, 0), *trig_in, (body, None), (robot, None),
                                    (_inverse_std(robot), None), (measurement, None), (camera, None),
                                    (pixels, None), (weights, None),
                                    (np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float), None)],
-                   [(q_new, 0), (cost, 0), (J_pose, 0), (J_k, 0)])
+                   [(q_new, 0), (cost, 0), (J_pose, 0), (J_k, 0)], angles)
         return q_new, cost[:, 0], J_pose.reshape(n, 6, N_JOINTS), J_k.reshape(n, K2, N_JOINTS)
+
+
+def _trig_arguments(trig: np.ndarray | None, angles: np.ndarray, single: bool):
+    """The ``cos`` / ``sin`` input entries and the ``angles`` argument of :meth:`CompiledModel._call`:
+    the given (N, 20) cosines and sines, or the joint angles (columns 0-9 of ``angles``)."""
+    if trig is not None:
+        return ((trig, 0), (trig, N_JOINTS)), None
+    return ((None, None), (None, None)), (angles, 0, 2 if single else 1)
 
 
 def _inverse_std(robot: np.ndarray) -> np.ndarray:
@@ -588,9 +738,12 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
     except ImportError:
         return None
     functions = _functions(landmark_indices)
-    for vectorise in (True, False):       # the scalar code alone if a compiler refuses the vectors
+    # the vector trig from libmvec; without it libm per lane; the scalar code alone if a compiler
+    # refuses the vectors
+    for vectorise, mvec in ((True, True), (True, False), (False, False)):
         try:
-            return CompiledModel(compile_cached(_source(functions, vectorise), cc), functions)
+            library = compile_cached(_source(functions, vectorise, mvec), cc, ("-lmvec",) if mvec else ())
+            return CompiledModel(library, functions)
         except (OSError, subprocess.CalledProcessError):
             continue
     return None

@@ -204,3 +204,57 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
     assert "gp_vec" in _source([f], True) and "gp_vec" not in _source([f], False)
     with pytest.raises(_NotVectorisable):
         _vector_expression("erfinv(a1)")
+
+
+def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
+    """The compiled loops computing the joint angles' cosines and sines themselves (``trig=None``:
+    libm per particle, glibc's vector functions over the SIMD lanes) give the results of the
+    cosines and sines numpy computes (``ParticleFilter._trig``) to round-off, on a batch that is
+    not a multiple of the SIMD width, in both memory orders, with and without libmvec; in
+    float32 (``single``), those of numpy's float32 trig to float32 round-off."""
+    pytest.importorskip("casadi")
+    from solvers.pf_compiled import (
+        CompiledModel,
+        _functions,
+        _source,
+        compile_cached,
+        compiler,
+    )
+
+    cc = compiler()
+    if cc is None:
+        return
+    session = simulated.session
+    problem = problem_for_session(session, "fused")
+    functions = _functions(problem.keypoints.landmark_indices)
+    models = [CompiledModel(compile_cached(_source(functions, True, False), cc), functions)]
+    try:
+        models.append(CompiledModel(compile_cached(_source(functions, True, True), cc, ("-lmvec",)), functions))
+    except Exception:            # no libmvec here: libm per lane only
+        pass
+    n = 21
+    pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=n), np.random.default_rng(1), 0.0)
+    pf.x[:, N_JOINTS:] = np.random.default_rng(2).normal(0.0, 0.5, (n, N_JOINTS))
+    m = measurement_vector(session.robot.measurement(10))
+    observed, weight = keypoint_inputs(problem.keypoints, session.keypoints.pixels[5], session.keypoints.confidence[5])
+    pixels = np.ascontiguousarray(observed.ravel())
+    scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
+    for model in models:
+        for x in (pf.x, np.ascontiguousarray(pf.x)):
+            q = x[:, :N_JOINTS]
+            for single, rtol in ((False, 1e-12), (True, 1e-5)):
+                qs = q.astype(np.float32) if single else q
+                trig = np.concatenate([np.cos(qs), np.sin(qs)], axis=1).astype(float)
+                got, expected = ([model.stylus_sum_of_squares(t, x, pf._body, pf._robot, m, single),
+                                  model.keypoint_sum_of_squares(t, pf._body, pf._camera, pixels, weight, q=x,
+                                                                single=single),
+                                  *model.project(t, x, pf._body, pf._robot, m, single)]
+                                 for t in (None, trig))
+                for a, b in zip(got, expected):
+                    np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * np.max(np.abs(b)))
+            trig = pf._trig(x)
+            got, expected = (model.ik_step(q, t, pf._body, pf._robot, m, pf._camera, pixels, weight, scales)
+                             for t in (None, trig))
+            np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=1e-8)
+            for a, b in zip(got[1:], expected[1:]):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
