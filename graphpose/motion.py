@@ -80,6 +80,16 @@ class MotionModel:
         q, qdot = x[..., :N_JOINTS], x[..., N_JOINTS:]
         return np.concatenate([q + dt * qdot + a * n1, qdot + b * n1 + c * n2], axis=-1)
 
+    def sample_factors(self, dt: float) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        """What :meth:`sample` applies, for a compiled loop that applies the same: ``(dt, a, b,
+        c)``, the transition's rate coupling (``F = [[I, dt I], [0, I]]``) and per joint the
+        entries (10,) of the Cholesky factor ``[[a, 0], [b, c]]`` of ``Q(dt)``, so that ``q' = q
+        + dt qdot + a n1`` and ``qdot' = qdot + b n1 + c n2`` for standard normals ``n1``, ``n2``
+        (drawn in that order)."""
+        _check_dt(dt)
+        a, b, c = _cholesky_entries(np.asarray(self.acceleration_psd), dt)
+        return float(dt), a, b, c
+
 
 def _check_dt(dt: float) -> None:
     if not (np.isfinite(dt) and dt > 0):

@@ -43,6 +43,11 @@ against the numpy path in the same process and where the time goes):
   update; the C loop computes the joint angles' cosines and sines itself (glibc's vector
   cos / sin over the SIMD lanes, 10x faster than numpy's pass over an (N, 20) temporary).
   Without CasADi or a C compiler, numpy. Both give the same estimates to round-off (tested).
+- The compiled path also runs the prediction (the motion model's step and the manifold
+  proposal's clip to the limits) as one C loop (:meth:`solvers.pf_compiled.CompiledModel.predict`,
+  the factors from :meth:`graphpose.motion.MotionModel.sample_factors`), on the same standard
+  normals drawn in the same order into a reused buffer: bit-identical to numpy's (tested); what
+  is left of a prediction is numpy's normal draws (~10 ns each, 20 per particle).
 - The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
   prediction, limit checks and weighted moments several times faster than on ``x[:, :10]``
   views of a row-major array.
@@ -405,6 +410,8 @@ class ParticleFilter:
             self._body = body_parameters(problem.body)
             self._robot = robot_parameters(problem.stylus) if problem.stylus is not None else None
             self._camera = camera_parameters(problem.keypoints) if problem.keypoints is not None else None
+        self._noise: np.ndarray | None = None
+        """The compiled prediction's standard normals (reused)."""
         self._measurement: StylusMeasurement | None = None
         """The latest robot sample (the reset's inverse kinematics puts the hand there)."""
         self.reset = None
@@ -432,7 +439,11 @@ class ParticleFilter:
         dt = t - self.t
         if dt < 0:
             raise ValueError(f"observations must come in time order: {t} s after {self.t} s")
-        if dt > 0:
+        if dt > 0 and self.fast is not None:
+            self._x = self.fast.predict(self.x, self._draw_motion_noise(len(self.x)), PREDICT_CHUNK,
+                                        self.problem.motion.sample_factors(dt), self.config.proposal == "manifold")
+            self.t = t
+        elif dt > 0:
             x, n = self.x, len(self.x)
             if n <= PREDICT_CHUNK:
                 x_new = self.problem.motion.sample(self.normals, x, dt)
@@ -446,6 +457,21 @@ class ParticleFilter:
                 # the manifold proposal keeps its particles inside the limits (see the module docstring)
                 np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
             self.t = t
+
+    def _draw_motion_noise(self, n: int) -> np.ndarray:
+        """The standard normals of one prediction of ``n`` states (the compiled path's input,
+        :meth:`solvers.pf_compiled.CompiledModel.predict`), drawn as :meth:`predict`'s numpy path
+        draws them (``MotionModel.sample`` per chunk of ``PREDICT_CHUNK``: ``n1`` then ``n2``, each
+        ``normals.standard_normal((m, 10))``): the same random stream, into a reused buffer."""
+        if self._noise is None or len(self._noise) != 2 * N_JOINTS * n:
+            self._noise = np.empty(2 * N_JOINTS * n)
+        noise = self._noise
+        for start in range(0, n, PREDICT_CHUNK):
+            m = min(PREDICT_CHUNK, n - start)
+            for block in (0, 1):
+                offset = 2 * N_JOINTS * start + block * N_JOINTS * m
+                self.normals.fill(noise[offset:offset + N_JOINTS * m].reshape(N_JOINTS, m))
+        return noise
 
     def update_robot(self, t: float, measurement: StylusMeasurement) -> FilterState:
         """A robot sample: predict to ``t``, then weight (and, for the manifold proposal, move)."""
@@ -733,6 +759,10 @@ class ColumnNormals:
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
         return self.rng.standard_normal(shape[::-1]).T
 
+    def fill(self, out: np.ndarray) -> None:
+        """``out`` (k, m) float64, C-contiguous, set to ``standard_normal((m, k)).T`` (the same draws)."""
+        self.rng.standard_normal(out=out)
+
 
 class Float32Normals:
     """Standard normal draws by the Box-Muller transform of float32 uniforms from ``rng``.
@@ -755,6 +785,10 @@ class Float32Normals:
         np.multiply(radius, np.cos(angle), out=out[:half])
         np.multiply(radius, np.sin(angle), out=out[half:])
         return out[:n].reshape(shape[::-1]).T      # the filter's memory order, as ColumnNormals
+
+    def fill(self, out: np.ndarray) -> None:
+        """``out`` (k, m) float64 set to ``standard_normal((m, k)).T`` (the same draws, exactly in float64)."""
+        out[...] = self.standard_normal(out.shape[::-1]).T
 
 
 def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = DAMPING) -> np.ndarray:

@@ -82,6 +82,7 @@ _BODY_SIZE = 5 + 9 + 3 + 9 + 3
 _ADDRESS_CACHE = 32
 _FLOAT64 = np.dtype(np.float64)
 _ROBOT_SIZE = 9 + 3 + 12
+_LOWER, _UPPER = (np.ascontiguousarray(v, dtype=float) for v in (LOWER, UPPER))
 
 
 def columns_from_flat(v, offset: int) -> tuple:
@@ -320,6 +321,62 @@ static void gp_trig(const double* q, long long elem, int m, long long mode, doub
 }
 """
 
+_MOTION = r"""
+/* The particle filter's prediction (solvers/pf_compiled.py, CompiledModel.predict): per joint j
+   q' = q + dt qdot + a_j n1, qdot' = qdot + b_j n1 + c_j n2 (graphpose.motion.MotionModel.sample,
+   its factors given by MotionModel.sample_factors), then optionally np.clip's to [lo_j, hi_j]
+   (NaN kept; the max first, comparisons as numpy's). The operations and their order are numpy's
+   and no multiply-add is fused, so the results are bit-identical to numpy's. The normals: chunks
+   of `chunk` particles, each n1 then n2 as (10, m) row-major blocks (the order the filter draws
+   them in). */
+static inline double gp_clip(double v, double lo, double hi) {
+  double t = v != v ? v : (v > lo ? v : lo);
+  return t != t ? t : (t < hi ? t : hi);
+}
+__attribute__((optimize("fp-contract=off")))
+CASADI_SYMBOL_EXPORT int gp_pf_motion(long long n, long long chunk, const double* x, long long xs, long long xe,
+                                      double* out, long long os, long long oe, const double* noise,
+                                      const double* factors, const double* lo, const double* hi, int clip) {
+  /* factors: dt, then a (10), b (10), c (10) */
+  const double dt = factors[0];
+  const double *a = factors + 1, *b = factors + 11, *c = factors + 21;
+  long long start, i, m;
+  int j;
+  for (start = 0; start < n; start += chunk) {
+    const double *n1, *n2;
+    m = n - start < chunk ? n - start : chunk;
+    n1 = noise + 20 * start;
+    n2 = n1 + 10 * m;
+    for (j = 0; j < 10; ++j) {
+      const double aj = a[j], bj = b[j], cj = c[j], loj = lo[j], hij = hi[j];
+      const double* e1 = n1 + j * m;
+      const double* e2 = n2 + j * m;
+      if (xs == 1 && os == 1) {
+        const double* __restrict q = x + start + j * xe;
+        const double* __restrict v = x + start + (j + 10) * xe;
+        double* __restrict qo = out + start + j * oe;
+        double* __restrict vo = out + start + (j + 10) * oe;
+        if (clip) {
+          for (i = 0; i < m; ++i) qo[i] = gp_clip(q[i] + dt * v[i] + aj * e1[i], loj, hij);
+        } else {
+          for (i = 0; i < m; ++i) qo[i] = q[i] + dt * v[i] + aj * e1[i];
+        }
+        for (i = 0; i < m; ++i) vo[i] = v[i] + bj * e1[i] + cj * e2[i];
+      } else {
+        for (i = 0; i < m; ++i) {
+          const long long p = start + i;
+          const double q = x[p * xs + j * xe], v = x[p * xs + (j + 10) * xe];
+          double qn = q + dt * v + aj * e1[i];
+          out[p * os + j * oe] = clip ? gp_clip(qn, loj, hij) : qn;
+          out[p * os + (j + 10) * oe] = v + bj * e1[i] + cj * e2[i];
+        }
+      }
+    }
+  }
+  return 0;
+}
+"""
+
 _VECTOR_TRIG_HEADER = r"""
 #if GP_LANES == 8 && defined(GP_MVEC)
 extern __m512d _ZGVeN8v_cos(__m512d);
@@ -508,7 +565,7 @@ def _source(functions, vectorise: bool = True, mvec: bool = False) -> str:
     generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
     for f in functions:
         generator.add(f)
-    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER
+    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION
     vectors = {}
     if vectorise:
         try:
@@ -582,6 +639,11 @@ class CompiledModel:
             loop.restype = ctypes.c_int
             loop.argtypes = [ctypes.c_longlong] + [ctypes.c_void_p] * 7
             self._loops[name] = loop
+        self._motion = self._lib.gp_pf_motion
+        self._motion.restype = ctypes.c_int
+        self._motion.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong,
+                                 ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong,
+                                 ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
         self._local = threading.local()
         """Per thread and function, the ctypes arrays of pointers, steps and strides handed to the
         loop (reused: building them cost more than the loop at a few particles)."""
@@ -653,6 +715,26 @@ class CompiledModel:
                 raise ValueError(f"compiled {name}: bad array argument {a.dtype} {a.shape}")
             layout = per_call[id(a)] = (a.ctypes.data, strides[0] // 8, strides[1] // 8, strides[1])
         return layout
+
+    def predict(self, x: np.ndarray, noise: np.ndarray, chunk: int, factors, clip: bool) -> np.ndarray:
+        """The motion model's draw for every state in ``x`` (N, 20), float64, any layout: ``q' = q +
+        dt qdot + a n1``, ``qdot' = qdot + b n1 + c n2`` with ``factors = (dt, a, b, c)`` from
+        :meth:`graphpose.motion.MotionModel.sample_factors`, then, with ``clip``, the joint angles
+        clipped to the limits as ``np.clip`` does; numpy's operations in numpy's order, no fused
+        multiply-adds: bit-identical to ``MotionModel.sample`` and ``np.clip``. ``noise`` (20 N,)
+        float64: per chunk of ``chunk`` particles (the last one shorter), its ``n1`` then ``n2``
+        as (10, m) row-major blocks. Returns the new states (N, 20), Fortran-ordered."""
+        n = len(x)
+        if x.dtype is not _FLOAT64 or x.shape != (n, 2 * N_JOINTS) or x.strides[0] % 8 or x.strides[1] % 8:
+            raise ValueError(f"compiled predict: bad states {x.dtype} {x.shape}")
+        if noise.dtype is not _FLOAT64 or noise.shape != (2 * N_JOINTS * n,) or not noise.flags.c_contiguous:
+            raise ValueError(f"compiled predict: bad noise {noise.dtype} {noise.shape}")
+        dt, a, b, c = factors
+        packed = np.concatenate([[dt], a, b, c]).astype(float, copy=False)
+        out = np.empty((n, 2 * N_JOINTS), order="F")
+        self._motion(n, chunk, x.ctypes.data, x.strides[0] // 8, x.strides[1] // 8, out.ctypes.data, 1, n,
+                     noise.ctypes.data, packed.ctypes.data, _LOWER.ctypes.data, _UPPER.ctypes.data, int(clip))
+        return out
 
     def stylus_sum_of_squares(self, trig: np.ndarray | None, x: np.ndarray, body, robot, measurement,
                               single: bool = False) -> np.ndarray:

@@ -619,3 +619,31 @@ def test_a_shut_gate_drops_no_more_than_its_bound_of_the_reset_posterior():
         else:
             opened += 1
     assert shut >= 2 and opened >= 2
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("make", [ParticleFilterConfig, ParticleFilterConfig.recommended], ids=["bootstrap", "manifold"])
+def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, make):
+    """The compiled prediction (motion model and, for the manifold proposal, the clip to the
+    limits, in one C loop without fused multiply-adds) gives numpy's states bit for bit, NaN,
+    infinities and signed zeros included, from the same random stream (left in the same state),
+    in one chunk and several (PREDICT_CHUNK)."""
+    from solvers.particle_filter import PREDICT_CHUNK
+
+    problem = problem_for_session(session, "fused")
+    for n in (13, PREDICT_CHUNK + 5):
+        config = dataclasses.replace(make(n_particles=n), precision=precision)
+        fast = ParticleFilter(problem, config, np.random.default_rng(3), 0.0)
+        if fast.fast is None:
+            return
+        slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
+        x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
+        x0[0, 0], x0[1, 3], x0[2, 11], x0[3, 4], x0[4, 1] = np.nan, -0.0, np.inf, -np.inf, LOWER[1]
+        fast.x, slow.x = x0, x0
+        for t in (0.004, 0.011, 0.0305):
+            fast.predict(t)
+            slow.predict(t)
+            assert fast.x.flags.f_contiguous
+            assert np.array_equal(fast.x, slow.x, equal_nan=True)
+            assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
+        assert fast.rng.random() == slow.rng.random()
