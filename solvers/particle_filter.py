@@ -400,6 +400,8 @@ class ParticleFilter:
         """State coordinates that get the spread-preserving kernel (``unobserved_kernel``)."""
         """Per state coordinate, the fraction of the roughening applied (see ``roughening_unobserved``)."""
         self._nearest_keypoints = _nearest_keypoints(problem) if problem.keypoints is not None else None
+        self._detections: dict[bytes, tuple[np.ndarray | None, np.ndarray]] = {}
+        """:meth:`_note_detections`' results by detection pattern."""
         self.fast = None
         self._single = config.precision == "float32"
         """The compiled loops compute the joint angles' cosines and sines in float32."""
@@ -458,14 +460,18 @@ class ParticleFilter:
                 np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
             self.t = t
 
+    def _noise_buffer(self, n: int) -> np.ndarray:
+        """A reused (20 n,) float64 buffer for the compiled path's standard normals."""
+        if self._noise is None or len(self._noise) != STATE_SIZE * n:
+            self._noise = np.empty(STATE_SIZE * n)
+        return self._noise
+
     def _draw_motion_noise(self, n: int) -> np.ndarray:
         """The standard normals of one prediction of ``n`` states (the compiled path's input,
         :meth:`solvers.pf_compiled.CompiledModel.predict`), drawn as :meth:`predict`'s numpy path
         draws them (``MotionModel.sample`` per chunk of ``PREDICT_CHUNK``: ``n1`` then ``n2``, each
         ``normals.standard_normal((m, 10))``): the same random stream, into a reused buffer."""
-        if self._noise is None or len(self._noise) != 2 * N_JOINTS * n:
-            self._noise = np.empty(2 * N_JOINTS * n)
-        noise = self._noise
+        noise = self._noise_buffer(n)
         for start in range(0, n, PREDICT_CHUNK):
             m = min(PREDICT_CHUNK, n - start)
             for block in (0, 1):
@@ -500,20 +506,20 @@ class ParticleFilter:
         self.predict(t)
         if not self.problem.uses_keypoints:
             return self._record()
+        observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+        detected = bool(np.any(weight))
+        frame = self._frame_inputs(observed, weight)
         refined = None
-        if self.reset is not None and self._measurement is not None:
-            observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
-            if np.any(weight):
-                refined = self._refine(pixels, confidence, observed, weight)
-                if refined is not None and self.config.reset_gate_nats == 0:
-                    self._draw(refined)            # ungated: draw at every frame (before the likelihood)
-        _, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
-        if not np.any(weight):
+        if self.reset is not None and self._measurement is not None and detected:
+            refined = self._refine(pixels, confidence, observed, weight, frame)
+            if refined is not None and self.config.reset_gate_nats == 0:
+                self._draw(refined)            # ungated: draw at every frame (before the likelihood)
+        if not detected:
             return self._record()      # nothing detected: no information
         self._note_detections(weight)
-        squares = self._keypoint_squares(self.x, pixels, confidence)
+        squares = self._keypoint_squares(self.x, pixels, confidence, frame)
         if refined is not None and self.config.reset_gate_nats > 0:
-            squares = self._gated_draw(refined, squares, pixels, confidence)
+            squares = self._gated_draw(refined, squares, pixels, confidence, frame)
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
 
     def inject(self, rows: np.ndarray, states: np.ndarray, log_ratio: np.ndarray) -> None:
@@ -537,14 +543,22 @@ class ParticleFilter:
         if refined is not None:
             self._draw(refined)
 
+    def _frame_inputs(self, observed: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """A frame's keypoint inputs as the compiled functions take them (contiguous pixels (2K,)
+        and weights (K,)), None on the numpy path."""
+        if self.fast is None:
+            return None
+        return np.ascontiguousarray(observed.ravel()), np.ascontiguousarray(weight, dtype=float)
+
     def _refine(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray,
-                weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+                weight: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The reset's inverse kinematics at a camera frame (:meth:`SensorReset.refine`): the best
         hypothesis and its Jacobians, None when the frame gets no reset."""
         measurement = self._measurement
         if self.fast is not None:
-            m, cam_pixels = measurement_vector(measurement), np.ascontiguousarray(observed.ravel())
-            w = np.ascontiguousarray(weight, dtype=float)
+            m = measurement_vector(measurement)
+            cam_pixels, w = frame if frame is not None else self._frame_inputs(observed, weight)
 
             def step(q, scales):
                 return self.fast.ik_step(q, None, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
@@ -571,7 +585,8 @@ class ParticleFilter:
         return rows
 
     def _gated_draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray], squares: np.ndarray,
-                    pixels: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+                    pixels: np.ndarray, confidence: np.ndarray,
+                    frame: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The gated reset (``reset_gate_nats`` > 0), after the predicted cloud's keypoint sums of
         squares ``squares`` (N,): draw only when the best hypothesis explains the frame's
         keypoints better than the cloud by more than the margin (:func:`solvers.pf_reset.evidence_gap`);
@@ -580,22 +595,23 @@ class ParticleFilter:
         k2 = self.config.likelihood_inflation**2
         centre = refined[0]
         gap = evidence_gap(self.log_w, -0.5 * squares / k2,
-                           -0.5 * self._keypoint_squares(centre[None], pixels, confidence)[0] / k2)
+                           -0.5 * self._keypoint_squares(centre[None], pixels, confidence, frame)[0] / k2)
         if not gap > self.config.reset_gate_nats:
             self.stats["reset_gated"] += 1
             return squares
         rows = self._draw(refined)
         squares = squares.copy()
-        squares[rows] = self._keypoint_squares(self.x[rows], pixels, confidence)
+        squares[rows] = self._keypoint_squares(self.x[rows], pixels, confidence, frame)
         return squares
 
-    def _keypoint_squares(self, x: np.ndarray, pixels: np.ndarray, confidence: np.ndarray) -> np.ndarray:
-        """The keypoint sums of squares (n,) of states or postures ``x`` (n, >= 10) at a frame."""
+    def _keypoint_squares(self, x: np.ndarray, pixels: np.ndarray, confidence: np.ndarray,
+                          frame: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The keypoint sums of squares (n,) of states or postures ``x`` (n, >= 10) at a frame
+        (``frame``: its :meth:`_frame_inputs`, computed here if not given)."""
         if self.fast is not None:
-            observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
-            return self.fast.keypoint_sum_of_squares(None, self._body, self._camera,
-                                                     np.ascontiguousarray(observed.ravel()),
-                                                     np.ascontiguousarray(weight, dtype=float), q=x,
+            if frame is None:
+                frame = self._frame_inputs(*keypoint_inputs(self.problem.keypoints, pixels, confidence))
+            return self.fast.keypoint_sum_of_squares(None, self._body, self._camera, frame[0], frame[1], q=x,
                                                      single=self._single)
         q = np.asfortranarray(x[:, :N_JOINTS])
         kin = forward_kinematics(self.problem.body, q)
@@ -607,13 +623,19 @@ class ParticleFilter:
         if self.config.roughening_unobserved == 1.0 and not preserve:
             return
         detected = np.asarray(weight) > 0
-        informed = np.array([k is None or bool(np.any(detected[k])) for k in self._nearest_keypoints])
-        informed = np.concatenate([informed, informed])
+        key = detected.tobytes()
+        cached = self._detections.get(key)          # a few detection patterns recur frame after frame
+        if cached is None:
+            informed = np.array([k is None or bool(np.any(detected[k])) for k in self._nearest_keypoints])
+            informed = np.concatenate([informed, informed])
+            if preserve:
+                cached = (~informed, informed.astype(float))
+            else:
+                cached = (None, np.where(informed, 1.0, self.config.roughening_unobserved))
+            self._detections[key] = cached
         if preserve:
-            self.preserved = ~informed
-            self.roughening_scale = informed.astype(float)
-        else:
-            self.roughening_scale = np.where(informed, 1.0, self.config.roughening_unobserved)
+            self.preserved = cached[0].copy()
+        self.roughening_scale = cached[1].copy()
 
     def _trig(self, x: np.ndarray | None = None) -> np.ndarray:
         """(N, 20): cosines then sines of the particles' (or ``x``'s) joint angles, by numpy (the
@@ -688,6 +710,21 @@ class ParticleFilter:
             mean = w @ kept
             sd = np.sqrt(np.maximum(w @ (kept - mean) ** 2, 0.0))
         ancestors = SCHEMES[self.config.resampling](w, self.rng)
+        if self.fast is not None and self.config.roughening > 0:
+            # the same in one compiled pass, on the same draws (bit-identical)
+            z = self._noise_buffer(n)[:STATE_SIZE * n].reshape(STATE_SIZE, n)
+            self.normals.fill(z)
+            kernel = {}
+            if keep:
+                h = self.config.roughening
+                noise = np.empty(kept.shape[::-1])
+                self.normals.fill(noise)
+                kernel = dict(preserved=self.preserved, noise=noise, mean=mean, hsd=h * sd, shrink=np.sqrt(1.0 - h * h))
+            self._x = self.fast.roughen(self.x, ancestors, z, self.config.roughening, n ** (-1.0 / STATE_SIZE),
+                                        self.roughening_scale, **kernel)
+            self.log_w = np.full(n, -np.log(n))
+            self.stats["resamplings"] += 1
+            return
         self.x = np.take(self.x.T, ancestors, axis=1).T     # keeps the memory order
         self.log_w = np.full(n, -np.log(n))
         self.stats["resamplings"] += 1

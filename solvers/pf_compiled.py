@@ -329,11 +329,13 @@ _MOTION = r"""
    and no multiply-add is fused, so the results are bit-identical to numpy's. The normals: chunks
    of `chunk` particles, each n1 then n2 as (10, m) row-major blocks (the order the filter draws
    them in). */
-static inline double gp_clip(double v, double lo, double hi) {
-  double t = v != v ? v : (v > lo ? v : lo);
-  return t != t ? t : (t < hi ? t : hi);
-}
-__attribute__((optimize("fp-contract=off")))
+/* a macro, not a function: GCC does not inline a function into one with other optimize
+   attributes (fp-contract=off below), and a call per entry took 3x the loop's time */
+#define GP_CLIP_LO(v, lo) (((v) > (lo) || (v) != (v)) ? (v) : (lo))
+#define GP_CLIP_HI(t, hi) (((t) < (hi) || (t) != (t)) ? (t) : (hi))
+/* no fused multiply-adds (numpy rounds each operation); the selects vectorised */
+#define GP_EXACT __attribute__((optimize("fp-contract=off", "tree-vectorize", "vect-cost-model=dynamic")))
+GP_EXACT
 CASADI_SYMBOL_EXPORT int gp_pf_motion(long long n, long long chunk, const double* x, long long xs, long long xe,
                                       double* out, long long os, long long oe, const double* noise,
                                       const double* factors, const double* lo, const double* hi, int clip) {
@@ -357,7 +359,11 @@ CASADI_SYMBOL_EXPORT int gp_pf_motion(long long n, long long chunk, const double
         double* __restrict qo = out + start + j * oe;
         double* __restrict vo = out + start + (j + 10) * oe;
         if (clip) {
-          for (i = 0; i < m; ++i) qo[i] = gp_clip(q[i] + dt * v[i] + aj * e1[i], loj, hij);
+          for (i = 0; i < m; ++i) {
+            const double u = q[i] + dt * v[i] + aj * e1[i];
+            const double t = GP_CLIP_LO(u, loj);
+            qo[i] = GP_CLIP_HI(t, hij);
+          }
         } else {
           for (i = 0; i < m; ++i) qo[i] = q[i] + dt * v[i] + aj * e1[i];
         }
@@ -366,11 +372,90 @@ CASADI_SYMBOL_EXPORT int gp_pf_motion(long long n, long long chunk, const double
         for (i = 0; i < m; ++i) {
           const long long p = start + i;
           const double q = x[p * xs + j * xe], v = x[p * xs + (j + 10) * xe];
-          double qn = q + dt * v + aj * e1[i];
-          out[p * os + j * oe] = clip ? gp_clip(qn, loj, hij) : qn;
+          const double qn = q + dt * v + aj * e1[i];
+          const double t = GP_CLIP_LO(qn, loj);
+          out[p * os + j * oe] = clip ? GP_CLIP_HI(t, hij) : qn;
           out[p * os + (j + 10) * oe] = v + bj * e1[i] + cj * e2[i];
         }
       }
+    }
+  }
+  return 0;
+}
+"""
+
+_ROUGHEN = r"""
+/* Resampling with roughening (solvers/particle_filter.py, ParticleFilter._resample): the states
+   of the ancestors (np.take), each coordinate's range over them (np.ptp; NaN if any), the
+   jitter x + z * spread with spread = ptp * r * c * scale (Gordon's roughening), for the
+   preserved coordinates Liu & West's kernel m + s (x - m) + hsd * noise, and np.clip of the joint
+   angles; numpy's operations in numpy's order, no fused multiply-adds: bit-identical. out is
+   (n, 20) column-major; z (20, n) and noise (k, n) row-major; keep[j] the row of coordinate j in
+   noise, m and hsd (-1: not preserved). */
+GP_EXACT
+CASADI_SYMBOL_EXPORT int gp_pf_roughen(long long n, const double* x, long long xs, long long xe,
+                                       const long long* ancestors, double* out, const double* z,
+                                       double r, double c, const double* scale, const long long* keep,
+                                       const double* noise, const double* m, const double* hsd, double s,
+                                       const double* lo, const double* hi) {
+  long long i;
+  int j;
+  for (j = 0; j < 20; ++j) {
+    double* __restrict col = out + j * n;
+    const double* src = x + j * xe;
+    const double* __restrict zj = z + j * n;
+    double mx[8], mn[8], spread;       /* 8 running extremes: no chain of dependent max */
+    int nan[8], l;
+    for (l = 0; l < 8; ++l) { mx[l] = -INFINITY; mn[l] = INFINITY; nan[l] = 0; }
+    for (i = 0; i + 8 <= n; i += 8) {
+      for (l = 0; l < 8; ++l) {
+        const double v = src[ancestors[i + l] * xs];
+        col[i + l] = v;
+        nan[l] |= v != v;
+        mx[l] = v > mx[l] ? v : mx[l];
+        mn[l] = v < mn[l] ? v : mn[l];
+      }
+    }
+    for (; i < n; ++i) {
+      const double v = src[ancestors[i] * xs];
+      col[i] = v;
+      nan[0] |= v != v;
+      mx[0] = v > mx[0] ? v : mx[0];
+      mn[0] = v < mn[0] ? v : mn[0];
+    }
+    for (l = 1; l < 8; ++l) {
+      nan[0] |= nan[l];
+      mx[0] = mx[l] > mx[0] ? mx[l] : mx[0];
+      mn[0] = mn[l] < mn[0] ? mn[l] : mn[0];
+    }
+    spread = nan[0] ? NAN : mx[0] - mn[0];
+    spread = spread * r * c * scale[j];
+    if (keep[j] >= 0) {
+      const double* __restrict e = noise + keep[j] * n;
+      const double mj = m[keep[j]], hj = hsd[keep[j]];
+      if (j < 10) {
+        const double loj = lo[j], hij = hi[j];
+        for (i = 0; i < n; ++i) {
+          const double v = col[i] + zj[i] * spread;
+          const double u = mj + s * (v - mj) + hj * e[i];
+          const double t = GP_CLIP_LO(u, loj);
+          col[i] = GP_CLIP_HI(t, hij);
+        }
+      } else {
+        for (i = 0; i < n; ++i) {
+          const double v = col[i] + zj[i] * spread;
+          col[i] = mj + s * (v - mj) + hj * e[i];
+        }
+      }
+    } else if (j < 10) {
+      const double loj = lo[j], hij = hi[j];
+      for (i = 0; i < n; ++i) {
+        const double u = col[i] + zj[i] * spread;
+        const double t = GP_CLIP_LO(u, loj);
+        col[i] = GP_CLIP_HI(t, hij);
+      }
+    } else {
+      for (i = 0; i < n; ++i) col[i] = col[i] + zj[i] * spread;
     }
   }
   return 0;
@@ -565,7 +650,7 @@ def _source(functions, vectorise: bool = True, mvec: bool = False) -> str:
     generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
     for f in functions:
         generator.add(f)
-    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION
+    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION + _ROUGHEN
     vectors = {}
     if vectorise:
         try:
@@ -644,6 +729,11 @@ class CompiledModel:
         self._motion.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong,
                                  ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong,
                                  ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._roughen = self._lib.gp_pf_roughen
+        self._roughen.restype = ctypes.c_int
+        self._roughen.argtypes = ([ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
+                                  + [ctypes.c_void_p] * 3 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 5
+                                  + [ctypes.c_double] + [ctypes.c_void_p] * 2)
         self._local = threading.local()
         """Per thread and function, the ctypes arrays of pointers, steps and strides handed to the
         loop (reused: building them cost more than the loop at a few particles)."""
@@ -734,6 +824,44 @@ class CompiledModel:
         out = np.empty((n, 2 * N_JOINTS), order="F")
         self._motion(n, chunk, x.ctypes.data, x.strides[0] // 8, x.strides[1] // 8, out.ctypes.data, 1, n,
                      noise.ctypes.data, packed.ctypes.data, _LOWER.ctypes.data, _UPPER.ctypes.data, int(clip))
+        return out
+
+    def roughen(self, x: np.ndarray, ancestors: np.ndarray, z: np.ndarray, factor: float, rate: float,
+                scale: np.ndarray, preserved: np.ndarray | None = None, noise: np.ndarray | None = None,
+                mean: np.ndarray | None = None, hsd: np.ndarray | None = None, shrink: float = 1.0) -> np.ndarray:
+        """Resampling with roughening, as :meth:`solvers.particle_filter.ParticleFilter._resample`'s
+        numpy code does it, bit for bit: the ancestors' states ``x[ancestors]``, then ``x + z.T *
+        spread`` with ``spread = np.ptp(x, axis=0) * factor * rate * scale``; for the ``preserved``
+        coordinates (boolean (20,), with ``noise`` (k, N), ``mean`` and ``hsd`` (k,)) then ``mean +
+        shrink * (x - mean) + hsd * noise.T``; then the joint angles clipped to the limits.
+        ``x`` (N, 20) float64 any layout, ``ancestors`` (N,) indices, ``z`` (20, N) row-major.
+        Returns the new states (N, 20), Fortran-ordered."""
+        n = len(ancestors)
+        if x.dtype is not _FLOAT64 or x.ndim != 2 or x.shape[1] != 2 * N_JOINTS or x.strides[0] % 8 or x.strides[1] % 8:
+            raise ValueError(f"compiled roughen: bad states {x.dtype} {x.shape}")
+        ancestors = np.ascontiguousarray(ancestors, dtype=np.int64)
+        if n and not (0 <= ancestors.min() and ancestors.max() < len(x)):
+            raise ValueError("compiled roughen: ancestor out of range")
+        z = np.ascontiguousarray(z, dtype=float)
+        if z.shape != (2 * N_JOINTS, n):
+            raise ValueError(f"compiled roughen: bad normals {z.shape}")
+        keep = np.full(2 * N_JOINTS, -1, dtype=np.int64)
+        if preserved is not None and np.any(preserved):
+            keep[np.flatnonzero(preserved)] = np.arange(int(np.count_nonzero(preserved)))
+            noise, mean, hsd = (np.ascontiguousarray(a, dtype=float) for a in (noise, mean, hsd))
+            k = int(np.count_nonzero(preserved))
+            if noise.shape != (k, n) or mean.shape != (k,) or hsd.shape != (k,):
+                raise ValueError("compiled roughen: bad preserved-kernel inputs")
+        else:
+            noise = mean = hsd = np.zeros(1)
+        scale = np.ascontiguousarray(scale, dtype=float)
+        if scale.shape != (2 * N_JOINTS,):
+            raise ValueError(f"compiled roughen: bad scale {scale.shape}")
+        out = np.empty((n, 2 * N_JOINTS), order="F")
+        self._roughen(n, x.ctypes.data, x.strides[0] // 8, x.strides[1] // 8, ancestors.ctypes.data,
+                      out.ctypes.data, z.ctypes.data, float(factor), float(rate), scale.ctypes.data,
+                      keep.ctypes.data, noise.ctypes.data, mean.ctypes.data, hsd.ctypes.data, float(shrink),
+                      _LOWER.ctypes.data, _UPPER.ctypes.data)
         return out
 
     def stylus_sum_of_squares(self, trig: np.ndarray | None, x: np.ndarray, body, robot, measurement,

@@ -53,6 +53,8 @@ replaced by its moment-matched Gaussian.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform
@@ -69,9 +71,18 @@ IK_DAMPING = 1e-2
 DUPLICATE_DEG = 2.0
 """Hypotheses closer than this (every joint) to a better one are restarted: they add nothing."""
 _NULL_SIZE = N_JOINTS - 6
+_DUPLICATE_RAD = np.deg2rad(DUPLICATE_DEG)
 _PRIOR_MEAN = 0.5 * (LOWER + UPPER)
 _PRIOR_PRECISION = 12.0 / (UPPER - LOWER) ** 2
 """The uniform prior over the joint limits, moment-matched: mean and 1 / variance per joint."""
+
+
+@lru_cache(maxsize=8)
+def _below_diagonal(m: int) -> np.ndarray:
+    """(m, m) True strictly below the diagonal (``np.tril(ones, -1)``)."""
+    mask = np.tril(np.ones((m, m), dtype=bool), -1)
+    mask.flags.writeable = False
+    return mask
 
 
 def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pixels: np.ndarray,
@@ -126,15 +137,15 @@ class SensorReset:
         self.q, self.cost = q[order], cost[order]
         self.best = self.q[0].copy()
         J_pose, J_k = J_pose[order[0]], J_k[order[0]]
-        usable = np.isfinite(self.cost[0]) and np.all(np.isfinite(J_pose)) and np.all(np.isfinite(J_k)) \
-            and np.all(np.isfinite(self.best))
+        usable = np.isfinite(self.cost[0]) and np.isfinite(J_pose).all() and np.isfinite(J_k).all() \
+            and np.isfinite(self.best).all()
         # restart the duplicates of better hypotheses and the worst one (exploration)
-        close = np.all(np.abs(self.q[:, None, :] - self.q[None, :, :]) < np.deg2rad(DUPLICATE_DEG), axis=2)
-        restart = np.any(np.tril(close, -1), axis=1)
+        close = (np.abs(self.q[:, None, :] - self.q[None, :, :]) < _DUPLICATE_RAD).all(axis=2)
+        restart = (close & _below_diagonal(len(close))).any(axis=1)
         restart[-1] = True
         restart[0] = False
-        restart |= ~np.all(np.isfinite(self.q), axis=1)
-        if np.any(restart):
+        restart |= ~np.isfinite(self.q).all(axis=1)
+        if restart.any():
             self.q[restart] = sample_uniform(self.rng, int(restart.sum()))
             self.cost[restart] = np.inf
         return (self.best, J_pose, J_k) if usable else None
@@ -150,13 +161,13 @@ class SensorReset:
         L = np.linalg.cholesky(precision)
         e = self.rng.standard_normal((_NULL_SIZE, n))
         z = np.linalg.solve(L.T, e).T                              # z ~ N(0, precision^-1)
-        log_g = np.sum(np.log(np.diag(L))) - 0.5 * np.sum(e * e, axis=0)
+        log_g = np.log(L.diagonal()).sum() - 0.5 * (e * e).sum(axis=0)
         L_r = np.linalg.cholesky(prior)
         d = (z - prior_mean) @ L_r
-        log_r = np.sum(np.log(np.diag(L_r))) - 0.5 * np.sum(d * d, axis=1)   # (the 2 pi terms cancel)
+        log_r = np.log(L_r.diagonal()).sum() - 0.5 * (d * d).sum(axis=1)   # (the 2 pi terms cancel)
         q = centre + z @ B.T
-        inside = np.all((q >= LOWER) & (q <= UPPER), axis=1)     # r, the uniform prior, is 0 outside
-        return np.clip(q, LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)
+        inside = ((q >= LOWER) & (q <= UPPER)).all(axis=1)       # r, the uniform prior, is 0 outside
+        return q.clip(LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)
 
 
 def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_centre: float) -> float:

@@ -647,3 +647,34 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
             assert np.array_equal(fast.x, slow.x, equal_nan=True)
             assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
         assert fast.rng.random() == slow.rng.random()
+
+
+@pytest.mark.parametrize("precision", ["float64", "float32"])
+@pytest.mark.parametrize("kernel", ["preserve", "scaled"])
+def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(session, precision, kernel):
+    """Resampling with Gordon's roughening, the scaled fraction or the spread-preserving kernel
+    and the clip, in one compiled pass: numpy's states bit for bit from the same draws (NaN and
+    infinities included; the random stream left in the same state)."""
+    problem = problem_for_session(session, "fused")
+    n = 301
+    config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=n), precision=precision,
+                                 unobserved_kernel=kernel, roughening_unobserved=0.3)
+    fast = ParticleFilter(problem, config, np.random.default_rng(3), 0.0)
+    if fast.fast is None:
+        return
+    slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
+    x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
+    x0[:, 7] = -0.0
+    x0[0, 15], x0[1, 16] = np.nan, np.inf
+    w = np.random.default_rng(6).random(n)
+    w /= w.sum()
+    for weight in (np.array([1.0, 0.0, 1.0, 0.0, 1.0]), np.ones(5)):
+        for pf in (fast, slow):
+            pf.x = x0
+            pf._note_detections(weight)
+            with np.errstate(invalid="ignore"):          # the infinite coordinate's moments and range
+                pf._resample(w)
+        assert fast.x.flags.f_contiguous
+        assert np.array_equal(fast.x, slow.x, equal_nan=True)
+        assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
+        assert fast.rng.random() == slow.rng.random()
