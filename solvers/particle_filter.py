@@ -64,7 +64,7 @@ from typing import Callable, Literal, NamedTuple
 import numpy as np
 
 from graphpose.estimate import Estimate
-from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
+from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform
 from graphpose.kinematics import forward_kinematics, frames_numpy
 from graphpose.motion import STATE_SIZE
 from graphpose.observations import (
@@ -412,6 +412,7 @@ class ParticleFilter:
             self._body = body_parameters(problem.body)
             self._robot = robot_parameters(problem.stylus) if problem.stylus is not None else None
             self._camera = camera_parameters(problem.keypoints) if problem.keypoints is not None else None
+        self._measurement_cache: tuple[StylusMeasurement, np.ndarray] | None = None
         self._noise: np.ndarray | None = None
         """The compiled prediction's standard normals (reused)."""
         self._measurement: StylusMeasurement | None = None
@@ -485,11 +486,12 @@ class ParticleFilter:
         if not self.problem.uses_stylus:
             return self._last
         self._measurement = measurement
+        self._measurement_cache = None            # (a caller may reuse a sample object with new values)
         if self.config.proposal == "manifold":
             squares = self._project(measurement)
         elif self.fast is not None:
             squares = self.fast.stylus_sum_of_squares(None, self.x, self._body, self._robot,
-                                                      measurement_vector(measurement), self._single)
+                                                      self._measurement_vector(measurement), self._single)
         else:
             kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
             r = stylus_residual(self.problem.stylus, kin, self.x[:, N_JOINTS:], measurement).value
@@ -543,6 +545,14 @@ class ParticleFilter:
         if refined is not None:
             self._draw(refined)
 
+    def _measurement_vector(self, measurement: StylusMeasurement) -> np.ndarray:
+        """:func:`solvers.pf_compiled.measurement_vector` of a robot sample, computed once per sample
+        (the manifold step, the inverse kinematics and the reset's manifold step take it)."""
+        cached = self._measurement_cache
+        if cached is None or cached[0] is not measurement:
+            cached = self._measurement_cache = (measurement, measurement_vector(measurement))
+        return cached[1]
+
     def _frame_inputs(self, observed: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """A frame's keypoint inputs as the compiled functions take them (contiguous pixels (2K,)
         and weights (K,)), None on the numpy path."""
@@ -557,7 +567,7 @@ class ParticleFilter:
         hypothesis and its Jacobians, None when the frame gets no reset."""
         measurement = self._measurement
         if self.fast is not None:
-            m = measurement_vector(measurement)
+            m = self._measurement_vector(measurement)
             cam_pixels, w = frame if frame is not None else self._frame_inputs(observed, weight)
 
             def step(q, scales):
@@ -661,7 +671,7 @@ class ParticleFilter:
         """``iterations`` Gauss-Newton steps of the manifold proposal on states ``x`` (n, 20):
         the moved states and the sum of squares of the residual left, to first order."""
         if self.fast is not None:
-            m = measurement_vector(measurement)
+            m = self._measurement_vector(measurement)
             for _ in range(iterations):
                 x, squares = self.fast.project(None, x, self._body, self._robot, m, self._single)
             return x, squares
@@ -679,7 +689,7 @@ class ParticleFilter:
     def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
         log_w = self.log_w + log_likelihood
         q = self.x[:, :N_JOINTS]
-        log_w = np.where(within_limits(q), log_w, -np.inf)
+        log_w = np.where(_within_limits(q), log_w, -np.inf)
         if self.validity is not None:
             log_w = log_w + self.validity.log_validity(q)
         finite = np.isfinite(log_w)
@@ -697,7 +707,8 @@ class ParticleFilter:
         self.stats["updates"] += 1
         self.stats["ess_sum"] += ess
         self.stats["ess_min"] = min(self.stats["ess_min"], ess)
-        state = self._record(ess)
+        self._last = self._summary(ess, w)
+        state = self._last
         if ess < self.config.ess_threshold * self.config.n_particles:
             self._resample(w)
         return state
@@ -709,7 +720,10 @@ class ParticleFilter:
             kept = self.x[:, self.preserved]
             mean = w @ kept
             sd = np.sqrt(np.maximum(w @ (kept - mean) ** 2, 0.0))
-        ancestors = SCHEMES[self.config.resampling](w, self.rng)
+        if self.fast is not None and self.config.resampling == "systematic":
+            ancestors = self.fast.systematic(w, self.rng.random())     # the same draw and indices
+        else:
+            ancestors = SCHEMES[self.config.resampling](w, self.rng)
         if self.fast is not None and self.config.roughening > 0:
             # the same in one compiled pass, on the same draws (bit-identical)
             z = self._noise_buffer(n)[:STATE_SIZE * n].reshape(STATE_SIZE, n)
@@ -749,8 +763,9 @@ class ParticleFilter:
 
     # Reporting.
 
-    def _summary(self, ess: float) -> FilterState:
-        w = np.exp(self.log_w)
+    def _summary(self, ess: float, w: np.ndarray | None = None) -> FilterState:
+        """The estimate of the current particles; ``w``: ``exp(log_w)`` if already computed."""
+        w = np.exp(self.log_w) if w is None else w
         best = int(np.argmax(self.log_w))
         q = self.x[:, :N_JOINTS]
         mean = w @ q
@@ -771,6 +786,16 @@ class ParticleFilter:
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
                 "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
+
+
+_LOWER_COLUMN, _UPPER_COLUMN = LOWER[:, None], UPPER[:, None]
+
+
+def _within_limits(q: np.ndarray) -> np.ndarray:
+    """:func:`graphpose.joints.within_limits` of (n, 10) joint angles, compared coordinate by
+    coordinate (contiguous for the filter's coordinate-major particles): the same booleans."""
+    q = q.T
+    return ((q >= _LOWER_COLUMN) & (q <= _UPPER_COLUMN)).all(axis=0)
 
 
 def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:

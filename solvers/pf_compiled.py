@@ -462,6 +462,26 @@ CASADI_SYMBOL_EXPORT int gp_pf_roughen(long long n, const double* x, long long x
 }
 """
 
+_SYSTEMATIC = r"""
+/* Systematic resampling (solvers/resampling.py, systematic): the cumulative weights as
+   np.cumsum (sequential sums) with the last set to 1, the positions (u + i) / n, and
+   np.searchsorted(side="right") as one merge (both sorted), capped at n - 1: the same indices. */
+GP_EXACT
+CASADI_SYMBOL_EXPORT int gp_pf_systematic(long long n, const double* w, double u, long long* out, double* cum) {
+  long long i, j = 0;
+  if (n <= 0) return 0;
+  cum[0] = w[0];
+  for (i = 1; i < n; ++i) cum[i] = cum[i - 1] + w[i];
+  cum[n - 1] = 1.0;
+  for (i = 0; i < n; ++i) {
+    const double position = (u + (double)i) / (double)n;
+    while (j < n && cum[j] <= position) ++j;
+    out[i] = j < n - 1 ? j : n - 1;
+  }
+  return 0;
+}
+"""
+
 _VECTOR_TRIG_HEADER = r"""
 #if GP_LANES == 8 && defined(GP_MVEC)
 extern __m512d _ZGVeN8v_cos(__m512d);
@@ -650,7 +670,7 @@ def _source(functions, vectorise: bool = True, mvec: bool = False) -> str:
     generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
     for f in functions:
         generator.add(f)
-    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION + _ROUGHEN
+    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION + _ROUGHEN + _SYSTEMATIC
     vectors = {}
     if vectorise:
         try:
@@ -734,9 +754,16 @@ class CompiledModel:
         self._roughen.argtypes = ([ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
                                   + [ctypes.c_void_p] * 3 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 5
                                   + [ctypes.c_double] + [ctypes.c_void_p] * 2)
+        self._systematic = self._lib.gp_pf_systematic
+        self._systematic.restype = ctypes.c_int
+        self._systematic.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
+                                     ctypes.c_void_p]
         self._local = threading.local()
         """Per thread and function, the ctypes arrays of pointers, steps and strides handed to the
         loop (reused: building them cost more than the loop at a few particles)."""
+        self._derived: dict[tuple, tuple] = {}
+        """Inputs derived from shared ones (the reciprocal deviations, the IK's scales), kept so that
+        the same array is passed again (and its address found in ``_addresses``)."""
         self._addresses: dict[int, tuple[np.ndarray, int]] = {}
         """Data addresses of recently passed shared inputs (the filter passes the same body, robot
         and camera vectors at every call; reading an address costs ~1 us), by ``id``, with the
@@ -826,6 +853,18 @@ class CompiledModel:
                      noise.ctypes.data, packed.ctypes.data, _LOWER.ctypes.data, _UPPER.ctypes.data, int(clip))
         return out
 
+    def systematic(self, weights: np.ndarray, u: float) -> np.ndarray:
+        """:func:`solvers.resampling.systematic`'s ancestors (N,) for normalised ``weights`` (N,)
+        and its uniform draw ``u``, by one merge instead of a binary search per particle: the
+        same indices."""
+        weights = np.ascontiguousarray(weights, dtype=float)
+        if weights.ndim != 1:
+            raise ValueError(f"compiled systematic: bad weights {weights.shape}")
+        n = len(weights)
+        out, cumulative = np.empty(n, dtype=np.intp), np.empty(n)
+        self._systematic(n, weights.ctypes.data, float(u), out.ctypes.data, cumulative.ctypes.data)
+        return out
+
     def roughen(self, x: np.ndarray, ancestors: np.ndarray, z: np.ndarray, factor: float, rate: float,
                 scale: np.ndarray, preserved: np.ndarray | None = None, noise: np.ndarray | None = None,
                 mean: np.ndarray | None = None, hsd: np.ndarray | None = None, shrink: float = 1.0) -> np.ndarray:
@@ -864,6 +903,25 @@ class CompiledModel:
                       _LOWER.ctypes.data, _UPPER.ctypes.data)
         return out
 
+    def _inverse_std(self, robot: np.ndarray) -> np.ndarray:
+        """:func:`_inverse_std` of a shared ``robot`` vector, kept while the vector is (the same
+        array object is then passed at every call and its address cached)."""
+        hit = self._derived.get(("inverse_std", id(robot)))
+        if hit is None or hit[0] is not robot or hit[2] != robot.tobytes():     # (its values checked)
+            if len(self._derived) >= _ADDRESS_CACHE:
+                self._derived.clear()
+            hit = self._derived[("inverse_std", id(robot))] = (robot, _inverse_std(robot), robot.tobytes())
+        return hit[1]
+
+    def _ik_scales(self, scales) -> np.ndarray:
+        key = ("ik_scales",) + tuple(float(v) for v in scales[:3])
+        hit = self._derived.get(key)
+        if hit is None:
+            if len(self._derived) >= _ADDRESS_CACHE:
+                self._derived.clear()
+            hit = self._derived[key] = (None, _ik_input_scales(scales), None)
+        return hit[1]
+
     def stylus_sum_of_squares(self, trig: np.ndarray | None, x: np.ndarray, body, robot, measurement,
                               single: bool = False) -> np.ndarray:
         """(N,) sum of squares of the whitened stylus residual. ``trig`` (N, 20): cos then sin
@@ -894,7 +952,7 @@ class CompiledModel:
         left = np.empty((n, 1))
         trig_in, angles = _trig_arguments(trig, x, single)
         self._call("gp_pf_project", n, [(x, 0), *trig_in, (x, N_JOINTS), (body, None), (robot, None),
-                                        (_inverse_std(robot), None), (measurement, None)],
+                                        (self._inverse_std(robot), None), (measurement, None)],
                    [(x_new, 0), (x_new, N_JOINTS), (left, 0)], angles)
         return x_new, left[:, 0]
 
@@ -910,9 +968,8 @@ class CompiledModel:
         J_pose, J_k = np.empty((n, 6 * N_JOINTS)), np.empty((n, K2 * N_JOINTS))
         trig_in, angles = _trig_arguments(trig, q, False)
         self._call("gp_pf_ik", n, [(q, 0), *trig_in, (body, None), (robot, None),
-                                   (_inverse_std(robot), None), (measurement, None), (camera, None),
-                                   (pixels, None), (weights, None),
-                                   (np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float), None)],
+                                   (self._inverse_std(robot), None), (measurement, None), (camera, None),
+                                   (pixels, None), (weights, None), (self._ik_scales(scales), None)],
                    [(q_new, 0), (cost, 0), (J_pose, 0), (J_k, 0)], angles)
         return q_new, cost[:, 0], J_pose.reshape(n, 6, N_JOINTS), J_k.reshape(n, K2, N_JOINTS)
 
@@ -928,6 +985,11 @@ def _trig_arguments(trig: np.ndarray | None, angles: np.ndarray, single: bool):
 def _inverse_std(robot: np.ndarray) -> np.ndarray:
     """The reciprocals of the 12 deviations packed in a ``robot`` vector (:func:`robot_parameters`)."""
     return 1.0 / robot[12:]
+
+
+def _ik_input_scales(scales) -> np.ndarray:
+    """The IK step's ``scales`` input: the three scales and the reciprocal of the inflation."""
+    return np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float)
 
 
 def compiler() -> str | None:

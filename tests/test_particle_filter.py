@@ -678,3 +678,29 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
         assert np.array_equal(fast.x, slow.x, equal_nan=True)
         assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
         assert fast.rng.random() == slow.rng.random()
+
+
+def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(session):
+    """The filter's coordinate-by-coordinate limit check gives graphpose.joints.within_limits'
+    booleans (NaN, infinities and the limits themselves included, both memory orders), and the
+    compiled systematic resampling (one merge) solvers.resampling.systematic's ancestors from the
+    same draw."""
+    from graphpose.joints import within_limits
+    from solvers.particle_filter import _within_limits
+
+    rng = np.random.default_rng(8)
+    q = rng.uniform(LOWER - 0.2, UPPER + 0.2, (200, N_JOINTS))
+    q[0, 0], q[1, 1], q[2, 2], q[3, 3], q[4, 4] = np.nan, np.inf, -np.inf, LOWER[3], UPPER[4]
+    for a in (q, np.asfortranarray(q)):
+        np.testing.assert_array_equal(_within_limits(a), within_limits(a))
+    model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
+    if model is None:
+        return
+    for n in (1, 2, 7, 500, 5001):
+        for trial in range(10):
+            w = rng.random(n) ** rng.integers(1, 30)
+            w[rng.random(n) < 0.3 * (trial % 2)] = 0.0
+            w[0] += 1e-300 if not w.sum() else 0.0
+            w /= w.sum()
+            expected = SCHEMES["systematic"](w, np.random.default_rng(trial))
+            np.testing.assert_array_equal(model.systematic(w, np.random.default_rng(trial).random()), expected)
