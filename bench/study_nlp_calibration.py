@@ -23,7 +23,7 @@ adds the time offset.
 
 Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|both|all] [--sessions 4]
      [--duration 30] [--seed 11] [--unbiased | --clean] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
-     [--from-truth]
+     [--from-truth] [--calibration-psd-scale S]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
 
@@ -49,6 +49,12 @@ torso / shoulder / upper arm / lower arm / hand):
   keypoints' (+4 to +19; S02_b motion 2435.2 -> 2396.4, camera 163.3 -> 181.9): at 10 px the
   keypoints let the constant-velocity prior trade torso length against shoulder width (their
   errors have opposite signs) for a smoother joint trajectory.
+- ``--what lengths --unbiased --calibration-psd-scale 100`` (the lengths under a 100x looser
+  motion prior, then the posture at them), stopped after its first session: S01_a lengths
+  +4.4->+0.5, -2.0->-2.5, +2.9->+6.3, -2.3->-4.3, +0.8->-0.2 cm, posture 17.8 deg median (the
+  joint estimate: +1.7/-1.0/-0.3/+0.3/-0.1 and 0.7 deg): with jittery detections a loose prior
+  lets the arm wander and the arm lengths with it, although with perfect detections (scratch,
+  S02_b) it brought every length within 0.42 cm. Not pursued.
 - ``true`` column (the NLP at the true lengths), default against ``--unbiased``: median 1.3 / 4.2 /
   2.4 / 2.1 deg against 0.7 / 0.7 / 0.6 / 1.1: the detector's constant per-keypoint offsets are
   the largest part of the posture error too.
@@ -120,6 +126,9 @@ def main() -> None:
     parser.add_argument("--clean", action="store_true",
                         help="simulate OpenPose without any detection error (no offsets, jitter, outliers, misses "
                              "or swaps), to separate the estimator from the detector")
+    parser.add_argument("--calibration-psd-scale", type=float, default=1.0, metavar="S",
+                        help="lengths: estimate them with the motion prior's spectral density times S, then the "
+                             "posture at them with the prior as is (two NLP solves; 1: one joint solve)")
     parser.add_argument("--from-truth", action="store_true",
                         help="lengths: also start the joint estimate from the true trajectory (lengths still from "
                              "the wrong ones), and print each solution's cost per residual type: whether the "
@@ -162,6 +171,17 @@ def main() -> None:
                                                         estimate_time_offset=offset, length_prior_std=args.prior_std,
                                                         time_offset_prior_std=args.offset_prior_std, marginals=False),
                         args.seed, initial=pf)
+        if lengths and args.calibration_psd_scale != 1:
+            # Two stages: the lengths under a looser motion prior, then the posture at them.
+            loose = replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(
+                args.calibration_psd_scale * np.asarray(problem.motion.acceleration_psd))))
+            calibration = run_nlp(sim.session, loose, NlpConfig(estimate_lengths=True, length_prior_std=args.prior_std,
+                                                                marginals=False), args.seed, initial=pf)
+            calibrated = SegmentLengths(*(calibration.diagnostics["segment_lengths_m"][s] for s in SEGMENTS))
+            joint = run_nlp(sim.session, replace(problem, body=replace(problem.body, lengths=calibrated)),
+                            NlpConfig(marginals=False), args.seed, initial=calibration)
+            joint.diagnostics["segment_lengths_m"] = calibration.diagnostics["segment_lengths_m"]
+            joint.diagnostics["segment_lengths_std_m"] = calibration.diagnostics.get("segment_lengths_std_m")
         exact = run_nlp(synced.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
         if lengths and args.from_truth:
             truth_start = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")

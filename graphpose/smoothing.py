@@ -369,6 +369,17 @@ class SmoothingProblem:
     def n_knots(self) -> int:
         return len(self.knots)
 
+    def data_rows(self) -> int:
+        """How many whitened residual rows the motion prior, the robot samples and the detected
+        keypoints contribute: a trajectory that fits them has a cost (half the sum of squares)
+        near half this, and one far above it does not fit its data."""
+        rows = (self.n_knots - 1) * STATE_SIZE
+        if self.robot is not None and self.problem.uses_stylus:
+            rows += len(self.robot_attachment.interval) * STYLUS_RESIDUAL_SIZE
+        if self.pixels is not None and self.problem.uses_keypoints:
+            rows += 2 * int(np.count_nonzero(self.problem.keypoints.weights(self.pixels, self.confidence)))
+        return rows
+
     def segment(self, first: int, stop: int) -> "SmoothingProblem":
         """The problem of knots ``first .. stop - 1`` alone: the observations attached to its
         intervals (an observation on a knot shared with a neighbouring segment stays with the

@@ -698,11 +698,14 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
 
     ``initial`` is the estimate to start from; by default the particle filter
     (``ParticleFilterConfig.warm_start()``, ``seed``) is run first and its posterior mean used.
+    When LM from a given start ends with a cost above :meth:`SmoothingProblem.data_rows` (a
+    trajectory that does not fit its data), it is run again from that default start and the
+    lower cost kept; ``poor_fit_start`` / ``poor_fit_cost`` in the diagnostics say so.
     """
     started = time.perf_counter()
     sp = SmoothingProblem.from_session(session, problem, config.smoothing)
     build_s = time.perf_counter() - started
-    pf_s = 0.0
+    pf_s, given = 0.0, initial is not None
     if initial is None:
         from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
@@ -719,6 +722,17 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         refinement["refine_s"] = time.perf_counter() - start
     sp = sp.with_prior(X0[0])
     X, P, diagnostics = smooth(sp, X0, config)
+    if given and diagnostics["final_cost"] > sp.data_rows():
+        # LM from the given start ended far from fitting its data (mean squared whitened residual
+        # above 2; bench/study_warm_start.py: one occluded session of 32 from the pf backend's
+        # start): the smoothers' own warm-start filter too, keeping the lower cost.
+        other = run_smoother(session, problem, config, seed)
+        poor = {"poor_fit_start": initial.backend or "given", "poor_fit_cost": diagnostics["final_cost"],
+                "data_rows": sp.data_rows()}
+        if other.diagnostics["final_cost"] < diagnostics["final_cost"]:
+            other.diagnostics.update(poor, wall_time_s=time.perf_counter() - started)
+            return other
+        diagnostics |= poor
     diagnostics |= refinement | {"build_s": build_s}
     if progress is not None:
         progress(1.0)

@@ -7,6 +7,7 @@ ImportError that names the extra to install.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -76,6 +77,29 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
     return run
 
 
+def filter_start(session, problem: Problem, options: BackendOptions = BackendOptions(), progress=None) -> Estimate:
+    """The batch smoothers' start: the ``pf`` backend's estimate of ``session`` on ``problem`` (the
+    session's own, with the filter's keypoint deviations), i.e. what ``graphpose estimate
+    --backend pf`` gives with the same options and seed."""
+    from dataclasses import replace
+
+    plain = replace(options, estimate_lengths=False, estimate_camera=False, estimate_time_offset=False)
+    return BACKENDS["pf"].run(session, problem, plain, progress)
+
+
+def _scaled(progress, start: float, stop: float):
+    """``progress`` (a callable of a fraction, or None) mapped onto ``[start, stop]``."""
+    return None if progress is None else (lambda f: progress(start + (stop - start) * f))
+
+
+def _timed_start(estimate: Estimate, key: str, start_s: float) -> Estimate:
+    """``estimate`` with the time of the start it was given counted in its wall time."""
+    if start_s:
+        estimate.diagnostics[key] = start_s
+        estimate.diagnostics["wall_time_s"] = estimate.diagnostics.get("wall_time_s", 0.0) + start_s
+    return estimate
+
+
 def _smoother(online: bool | str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
         if options.session_unknowns and online != "nlp":
@@ -84,6 +108,15 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
         if options.validity and online == "nlp":
             raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
                              "or use the smoother")
+        initial, start_s = None, 0.0
+        if online is not True:
+            # The batch smoothers start from the pf backend's own estimate (its filter on the
+            # session's own problem): under occlusion the smoothers' weaker warm-start filter left
+            # LM in worse local optima (bench/study_warm_start.py).
+            started = time.perf_counter()
+            initial = filter_start(session, problem, options, _scaled(progress, 0.0, 0.7))
+            start_s = time.perf_counter() - started
+            progress = _scaled(progress, 0.7, 1.0)
         problem = smoothers_problem(problem, options)
         from graphpose.smoothing import SmoothingConfig
 
@@ -95,7 +128,8 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera,
                                estimate_time_offset=options.estimate_time_offset,
                                keypoint_offset_std_m=options.keypoint_offset_std_m)
-            return run_nlp(session, problem, config, options.seed, progress)
+            return _timed_start(run_nlp(session, problem, config, options.seed, progress, initial=initial),
+                                "warm_start_s", start_s)
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 
@@ -103,9 +137,9 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
                                  options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 
-        return run_smoother(session, problem, SmootherConfig(smoothing=smoothing,
-                                                             keypoint_offset_std_m=options.keypoint_offset_std_m),
-                            options.seed, progress)
+        config = SmootherConfig(smoothing=smoothing, keypoint_offset_std_m=options.keypoint_offset_std_m)
+        return _timed_start(run_smoother(session, problem, config, options.seed, progress, initial=initial),
+                            "initialiser_s", start_s)
 
     return run
 

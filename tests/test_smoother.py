@@ -275,6 +275,31 @@ def test_smoother_on_a_simulated_session_reaches_the_same_optimum_from_a_poor_st
     assert np.max(np.abs(runs[1].q - runs[0].q)) < np.deg2rad(0.5)
 
 
+def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_warm_start_filter():
+    from graphpose.estimate import Estimate
+    from graphpose.joints import LOWER, UPPER
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import simulate_session
+    from solvers.factor_graph import run_smoother
+
+    sim = simulate_session(2, "b", 4, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = SmootherConfig(max_iterations=3, marginals=False)
+    sp = SmoothingProblem.from_session(sim.session, problem)
+    assert sp.data_rows() == ((sp.n_knots - 1) * STATE_SIZE + 12 * len(sim.session.robot.t)
+                              + 2 * int(np.count_nonzero(problem.keypoints.weights(sp.pixels, sp.confidence))))
+    rng = np.random.default_rng(0)
+    t = sim.truth.t
+    jumping = rng.uniform(LOWER, UPPER, size=(len(t), N_JOINTS))      # a posture drawn anew every frame
+    retried = run_smoother(sim.session, problem, config, initial=Estimate(t, jumping, np.zeros_like(jumping),
+                                                                          backend="jumps"))
+    assert retried.diagnostics["poor_fit_start"] == "jumps"
+    assert retried.diagnostics["poor_fit_cost"] > retried.diagnostics["data_rows"] > retried.diagnostics["final_cost"]
+    assert retried.diagnostics["initialiser"] != "jumps"
+    good = run_smoother(sim.session, problem, config, initial=Estimate(t, sim.truth.q, np.zeros_like(sim.truth.q)))
+    assert "poor_fit_start" not in good.diagnostics
+
+
 # The numpy normal equations and the faster LM against the first implementation.
 
 

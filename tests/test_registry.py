@@ -1,0 +1,49 @@
+"""The backend registry: what each backend runs, and from where the batch smoothers start."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.registry import BackendOptions, backend, filter_start, smoothers_problem
+
+
+@pytest.fixture(scope="module")
+def session():
+    return simulate_session(2, "b", 3, SimulationSettings(duration=1.5)).session
+
+
+@pytest.mark.parametrize("name", ["smoother", "nlp"])
+def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
+    from solvers.factor_graph import SmootherConfig, run_smoother
+    from solvers.nlp import NlpConfig, run_nlp
+
+    problem = problem_for_session(session, "fused")
+    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
+    fractions = []
+    estimate = backend(name).run(session, problem, options, fractions.append)
+    pf = backend("pf").run(session, problem, options)
+    np.testing.assert_array_equal(filter_start(session, problem, options).q, pf.q)
+    if name == "smoother":
+        direct = run_smoother(session, smoothers_problem(problem, options), SmootherConfig(), options.seed,
+                              initial=pf)
+        key, given = "initialiser_s", estimate.diagnostics["initialiser"]
+    else:
+        direct = run_nlp(session, smoothers_problem(problem, options), NlpConfig(), options.seed, initial=pf)
+        key, given = "warm_start_s", estimate.diagnostics["warm_start"]
+    np.testing.assert_allclose(estimate.q, direct.q, atol=1e-9)
+    assert given == "pf"
+    # The filter's time is counted in the run's.
+    assert 0 < estimate.diagnostics[key] < estimate.diagnostics["wall_time_s"]
+    assert fractions and all(0 <= f <= 1 for f in fractions) and fractions == sorted(fractions)
+    assert fractions[-1] == pytest.approx(1.0)
+
+
+def test_the_pf_start_ignores_the_nlps_session_unknowns(session):
+    problem = problem_for_session(session, "fused")
+    options = BackendOptions(particles=100, estimate_lengths=True)
+    with pytest.raises(ValueError, match="only the nlp backend"):
+        backend("pf").run(session, problem, options)
+    assert filter_start(session, problem, options).backend == "pf"
