@@ -149,7 +149,7 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
                         lambda: pf.fast.stylus_sum_of_squares(None, x0, pf._body, pf._robot, m, single))
     parts = {
         "predict x2": 2 * _fastest(predict, repeats),
-        "  of which draws": 2 * _fastest(lambda: pf.normals.standard_normal((2, n, 10)), repeats),
+        "  of which draws": 2 * _fastest(lambda: pf._draw_motion_noise(n), repeats),
         robot_update[0]: _fastest(robot_update[1], repeats),
         "keypoint likelihood": _fastest(lambda: pf.fast.keypoint_sum_of_squares(None, pf._body, pf._camera,
                                                                                 pixels, weights, q=x0,

@@ -409,6 +409,8 @@ class ParticleFilter:
             indices = problem.keypoints.landmark_indices if problem.keypoints is not None else ()
             self.fast = compiled_model(indices)
         if self.fast is not None:
+            if isinstance(self.normals, Float32Normals):
+                self.normals.model = self.fast
             self._body = body_parameters(problem.body)
             self._robot = robot_parameters(problem.stylus) if problem.stylus is not None else None
             self._camera = camera_parameters(problem.keypoints) if problem.keypoints is not None else None
@@ -588,8 +590,10 @@ class ParticleFilter:
         rows = (self.rng.random() + np.arange(count)) * (n / count)
         rows = np.minimum(rows.astype(np.intp), n - 1)
         q, log_ratio = self.reset.draw(centre, J_pose, J_k, count)
-        states = np.concatenate([q, self.x[rows, N_JOINTS:]], axis=1)
-        states, left = self._manifold_steps(np.asfortranarray(states), self._measurement, 1)
+        states = np.empty((count, STATE_SIZE), order="F")
+        states[:, :N_JOINTS] = q
+        states[:, N_JOINTS:] = self.x[rows, N_JOINTS:]
+        states, left = self._manifold_steps(states, self._measurement, 1)
         # the residual the manifold step leaves is weighted as at a robot sample
         self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
         return rows
@@ -833,8 +837,11 @@ class Float32Normals:
     ``standard_normal``). The tails end at sqrt(-2 ln 2^-24) = 5.8 sd (probability 7e-9 beyond).
     """
 
-    def __init__(self, rng: np.random.Generator):
+    def __init__(self, rng: np.random.Generator, model=None):
         self.rng = rng
+        self.model = model
+        """A :class:`solvers.pf_compiled.CompiledModel` that does :meth:`fill`'s transform (the
+        compiled filter's), or None: numpy."""
 
     def standard_normal(self, size) -> np.ndarray:
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
@@ -849,8 +856,14 @@ class Float32Normals:
         return out[:n].reshape(shape[::-1]).T      # the filter's memory order, as ColumnNormals
 
     def fill(self, out: np.ndarray) -> None:
-        """``out`` (k, m) float64 set to ``standard_normal((m, k)).T`` (the same draws, exactly in float64)."""
-        out[...] = self.standard_normal(out.shape[::-1]).T
+        """``out`` (k, m) float64, C-contiguous, set to ``standard_normal((m, k)).T``: the same
+        uniforms and transform, by numpy or, with :attr:`model`, compiled (glibc's vector log / cos
+        / sin: a few float32 ulp from numpy's; 6.5 -> ~1.5 ms per million draws here)."""
+        if self.model is None:
+            out[...] = self.standard_normal(out.shape[::-1]).T
+            return
+        n = out.size
+        self.model.box_muller(self.rng.random(2 * ((n + 1) // 2), dtype=np.float32), out.reshape(-1))
 
 
 def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = DAMPING) -> np.ndarray:

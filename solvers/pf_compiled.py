@@ -482,6 +482,47 @@ CASADI_SYMBOL_EXPORT int gp_pf_systematic(long long n, const double* w, double u
 }
 """
 
+_BOX_MULLER = r"""
+/* Box-Muller from float32 uniforms (solvers/particle_filter.py, Float32Normals: the filter's
+   precision="float32" noise): for i < half, r = sqrt(-2 log(1 - u[i])), a = 2 pi u[half + i],
+   out[i] = r cos a and out[half + i] = r sin a (those below n), each operation in float32 as
+   numpy does it; log / cos / sin are glibc's vector functions (libmvec) where linked, else
+   libm's: they may differ from numpy's float32 ones by a few float32 ulp. */
+#if defined(GP_MVEC) && defined(__AVX512F__)
+#include <immintrin.h>
+extern __m512 _ZGVeN16v_logf(__m512);
+extern __m512 _ZGVeN16v_cosf(__m512);
+extern __m512 _ZGVeN16v_sinf(__m512);
+#define GP_BM_LANES 16
+#endif
+GP_EXACT
+CASADI_SYMBOL_EXPORT int gp_pf_box_muller(long long half, long long n, const float* u, double* out) {
+  const float two_pi = (float)(2.0 * 3.14159265358979323846);
+  long long i = 0;
+#ifdef GP_BM_LANES
+  for (; i + GP_BM_LANES <= half && half + i + GP_BM_LANES <= n; i += GP_BM_LANES) {
+    __m512 u1 = _mm512_loadu_ps(u + i), u2 = _mm512_loadu_ps(u + half + i);
+    __m512 radius = _mm512_sqrt_ps(_mm512_mul_ps(_mm512_set1_ps(-2.0f),
+                                                 _ZGVeN16v_logf(_mm512_sub_ps(_mm512_set1_ps(1.0f), u1))));
+    __m512 angle = _mm512_mul_ps(_mm512_set1_ps(two_pi), u2);
+    __m512 c = _mm512_mul_ps(radius, _ZGVeN16v_cosf(angle)), s = _mm512_mul_ps(radius, _ZGVeN16v_sinf(angle));
+    _mm512_storeu_pd(out + i, _mm512_cvtps_pd(_mm512_castps512_ps256(c)));
+    _mm512_storeu_pd(out + i + 8, _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(c), 1))));
+    _mm512_storeu_pd(out + half + i, _mm512_cvtps_pd(_mm512_castps512_ps256(s)));
+    _mm512_storeu_pd(out + half + i + 8,
+                     _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd(_mm512_castps_pd(s), 1))));
+  }
+#endif
+  for (; i < half; ++i) {
+    const float radius = sqrtf(-2.0f * logf(1.0f - u[i]));
+    const float angle = two_pi * u[half + i];
+    out[i] = (double)(radius * cosf(angle));
+    if (half + i < n) out[half + i] = (double)(radius * sinf(angle));
+  }
+  return 0;
+}
+"""
+
 _VECTOR_TRIG_HEADER = r"""
 #if GP_LANES == 8 && defined(GP_MVEC)
 extern __m512d _ZGVeN8v_cos(__m512d);
@@ -670,7 +711,7 @@ def _source(functions, vectorise: bool = True, mvec: bool = False) -> str:
     generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
     for f in functions:
         generator.add(f)
-    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION + _ROUGHEN + _SYSTEMATIC
+    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION + _ROUGHEN + _SYSTEMATIC + _BOX_MULLER
     vectors = {}
     if vectorise:
         try:
@@ -758,6 +799,9 @@ class CompiledModel:
         self._systematic.restype = ctypes.c_int
         self._systematic.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
                                      ctypes.c_void_p]
+        self._box_muller = self._lib.gp_pf_box_muller
+        self._box_muller.restype = ctypes.c_int
+        self._box_muller.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p]
         self._local = threading.local()
         """Per thread and function, the ctypes arrays of pointers, steps and strides handed to the
         loop (reused: building them cost more than the loop at a few particles)."""
@@ -852,6 +896,17 @@ class CompiledModel:
         self._motion(n, chunk, x.ctypes.data, x.strides[0] // 8, x.strides[1] // 8, out.ctypes.data, 1, n,
                      noise.ctypes.data, packed.ctypes.data, _LOWER.ctypes.data, _UPPER.ctypes.data, int(clip))
         return out
+
+    def box_muller(self, uniforms: np.ndarray, out: np.ndarray) -> None:
+        """:class:`solvers.particle_filter.Float32Normals`' transform of ``2 half`` float32
+        ``uniforms`` into the first ``out.size`` standard normals, written to ``out`` (float64,
+        C-contiguous, at most ``2 half`` entries) in its order; float32 arithmetic as numpy's, glibc's
+        vector log / cos / sin (a few float32 ulp from numpy's)."""
+        if uniforms.dtype != np.float32 or uniforms.ndim != 1 or len(uniforms) % 2 or not uniforms.flags.c_contiguous:
+            raise ValueError(f"compiled box_muller: bad uniforms {uniforms.dtype} {uniforms.shape}")
+        if out.dtype is not _FLOAT64 or not out.flags.c_contiguous or out.size > len(uniforms):
+            raise ValueError(f"compiled box_muller: bad output {out.dtype} {out.shape}")
+        self._box_muller(len(uniforms) // 2, out.size, uniforms.ctypes.data, out.ctypes.data)
 
     def systematic(self, weights: np.ndarray, u: float) -> np.ndarray:
         """:func:`solvers.resampling.systematic`'s ancestors (N,) for normalised ``weights`` (N,)

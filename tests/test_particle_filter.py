@@ -637,6 +637,8 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
         if fast.fast is None:
             return
         slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
+        if precision == "float32":      # numpy's Box-Muller on both sides (the compiled one: its own test)
+            fast.normals.model = None
         x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
         x0[0, 0], x0[1, 3], x0[2, 11], x0[3, 4], x0[4, 1] = np.nan, -0.0, np.inf, -np.inf, LOWER[1]
         fast.x, slow.x = x0, x0
@@ -663,6 +665,8 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
     if fast.fast is None:
         return
     slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
+    if precision == "float32":          # numpy's Box-Muller on both sides (the compiled one: its own test)
+        fast.normals.model = None
     x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
     x0[:, 7] = -0.0
     x0[0, 15], x0[1, 16] = np.nan, np.inf
@@ -704,3 +708,23 @@ def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(s
             w /= w.sum()
             expected = SCHEMES["systematic"](w, np.random.default_rng(trial))
             np.testing.assert_array_equal(model.systematic(w, np.random.default_rng(trial).random()), expected)
+
+
+def test_the_compiled_float32_normals_are_numpys_to_a_few_ulp(session):
+    """Float32Normals.fill with the compiled transform (precision="float32" on the compiled path):
+    the same uniforms, numpy's float32 Box-Muller to a few float32 ulp (glibc's vector log / cos /
+    sin against numpy's), the random stream left in the same state, odd sizes included."""
+    model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
+    if model is None:
+        return
+    for shape in ((1, 1), (3, 5), (10, 4097)):
+        a, b = np.empty(shape), np.empty(shape)
+        slow, fast = Float32Normals(np.random.default_rng(1)), Float32Normals(np.random.default_rng(1), model)
+        slow.fill(a)
+        fast.fill(b)
+        assert a.dtype == b.dtype == np.float64 and np.all(np.isfinite(b))
+        ulp = np.abs(a.astype(np.float32).view(np.int32).astype(np.int64)
+                     - b.astype(np.float32).view(np.int32).astype(np.int64))
+        assert ulp.max() <= 8, ulp.max()
+        np.testing.assert_array_equal(b, b.astype(np.float32))        # float32 values
+        assert slow.rng.random() == fast.rng.random()
