@@ -45,14 +45,17 @@ against the numpy path in the same process and where the time goes):
   Without CasADi or a C compiler, numpy. Both give the same estimates to round-off (tested).
 - The compiled path also runs the prediction (the motion model's step and the manifold
   proposal's clip to the limits) as one C loop (:meth:`solvers.pf_compiled.CompiledModel.predict`,
-  the factors from :meth:`graphpose.motion.MotionModel.sample_factors`), on the same standard
-  normals drawn in the same order into a reused buffer: bit-identical to numpy's (tested); what
-  is left of a prediction is numpy's normal draws (~10 ns each, 20 per particle).
+  the factors from :meth:`graphpose.motion.MotionModel.sample_factors`), and likewise the
+  systematic resampling and the roughening (:meth:`_resample`), on the same standard normals
+  drawn in the same order into a reused buffer: bit-identical to numpy's (tested). What is left
+  of a prediction or a roughening is numpy's normal draws (~10 ns each, 20 per particle): about
+  two thirds of the default filter's step at N = 50,000.
 - The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
   prediction, limit checks and weighted moments several times faster than on ``x[:, :10]``
   views of a row-major array.
-- ``precision="float32"``: Box-Muller noise from float32 uniforms and float32 trig (see
-  :class:`ParticleFilterConfig`); the likelihoods stay float64.
+- ``precision="float32"``: Box-Muller noise from float32 uniforms (its transform compiled on
+  the compiled path) and float32 trig (see :class:`ParticleFilterConfig`); the likelihoods stay
+  float64.
 """
 
 from __future__ import annotations

@@ -38,7 +38,18 @@ inputs) from its state unless they are given (``trig``): libm for the scalar par
 vector cos / sin (libmvec, max 4 ulp; ~10x faster than libm or numpy, which removes numpy's
 separate pass and its (N, 20) temporary) for the SIMD lanes where the library links it, else
 libm per lane; ``single``: cosf / sinf of the angle rounded to float32 (the filter's
-``precision="float32"``). tests/test_pf_compiled.py checks these against numpy's. gcc compiles
+``precision="float32"``). tests/test_pf_compiled.py checks these against numpy's.
+
+Hand-written loops in the same library do the filter's numpy work that is not the model's
+residuals, each bit-identical to the numpy code it replaces (numpy's operations in numpy's
+order, compiled without fused multiply-adds, ``GP_EXACT``; tests/test_particle_filter.py
+compares bit for bit, NaN, infinities and signed zeros included): the prediction
+(:meth:`CompiledModel.predict`: the motion model's step with the factors
+:meth:`graphpose.motion.MotionModel.sample_factors` gives, and the manifold proposal's clip),
+resampling with roughening (:meth:`CompiledModel.roughen`) and systematic resampling
+(:meth:`CompiledModel.systematic`); the random draws stay numpy's, in the same order. The
+float32 option's Box-Muller transform (:meth:`CompiledModel.box_muller`) uses glibc's vector
+log / cos / sin and so matches numpy's to a few float32 ulp only. gcc compiles
 the file once into a shared library cached on disk (``GRAPHPOSE_CACHE`` or
 ``~/.cache/graphpose``), keyed by a hash of the source, the compiler command and the host, and
 ``ctypes`` calls it. Without CasADi or a C compiler :func:`compiled_model` returns None and the
@@ -333,12 +344,20 @@ _MOTION = r"""
    attributes (fp-contract=off below), and a call per entry took 3x the loop's time */
 #define GP_CLIP_LO(v, lo) (((v) > (lo) || (v) != (v)) ? (v) : (lo))
 #define GP_CLIP_HI(t, hi) (((t) < (hi) || (t) != (t)) ? (t) : (hi))
-/* no fused multiply-adds (numpy rounds each operation); the selects vectorised */
+/* no fused multiply-adds (numpy rounds each operation); the selects vectorised. GCC: the
+   function attribute; clang (which ignores it): GP_EXACT_BODY, a block-scope pragma */
+#if defined(__clang__)
+#define GP_EXACT
+#define GP_EXACT_BODY _Pragma("clang fp contract(off)")
+#else
 #define GP_EXACT __attribute__((optimize("fp-contract=off", "tree-vectorize", "vect-cost-model=dynamic")))
+#define GP_EXACT_BODY
+#endif
 GP_EXACT
 CASADI_SYMBOL_EXPORT int gp_pf_motion(long long n, long long chunk, const double* x, long long xs, long long xe,
                                       double* out, long long os, long long oe, const double* noise,
                                       const double* factors, const double* lo, const double* hi, int clip) {
+  GP_EXACT_BODY
   /* factors: dt, then a (10), b (10), c (10) */
   const double dt = factors[0];
   const double *a = factors + 1, *b = factors + 11, *c = factors + 21;
@@ -398,6 +417,7 @@ CASADI_SYMBOL_EXPORT int gp_pf_roughen(long long n, const double* x, long long x
                                        double r, double c, const double* scale, const long long* keep,
                                        const double* noise, const double* m, const double* hsd, double s,
                                        const double* lo, const double* hi) {
+  GP_EXACT_BODY
   long long i;
   int j;
   for (j = 0; j < 20; ++j) {
@@ -468,6 +488,7 @@ _SYSTEMATIC = r"""
    np.searchsorted(side="right") as one merge (both sorted), capped at n - 1: the same indices. */
 GP_EXACT
 CASADI_SYMBOL_EXPORT int gp_pf_systematic(long long n, const double* w, double u, long long* out, double* cum) {
+  GP_EXACT_BODY
   long long i, j = 0;
   if (n <= 0) return 0;
   cum[0] = w[0];
@@ -497,6 +518,7 @@ extern __m512 _ZGVeN16v_sinf(__m512);
 #endif
 GP_EXACT
 CASADI_SYMBOL_EXPORT int gp_pf_box_muller(long long half, long long n, const float* u, double* out) {
+  GP_EXACT_BODY
   const float two_pi = (float)(2.0 * 3.14159265358979323846);
   long long i = 0;
 #ifdef GP_BM_LANES
