@@ -701,16 +701,17 @@ class ParticleFilter:
             log_w = log_w + self.validity.log_validity(q)
         finite = np.isfinite(log_w)
         rows, self._reset_rows = self._reset_rows, None
-        if not np.any(finite):
+        if not finite.any():
             self._recover()
             return self._record()
-        log_w = np.where(finite, log_w - np.max(log_w[finite]), -np.inf)
-        log_w -= np.log(np.sum(np.exp(log_w)))
+        # (the array methods: numpy's reductions without the function wrappers' overhead)
+        log_w = np.where(finite, log_w - log_w[finite].max(), -np.inf)
+        log_w -= np.log(np.exp(log_w).sum())
         self.log_w = log_w
         w = np.exp(log_w)
-        if rows is not None and np.sum(w[rows]) > 0.5:
+        if rows is not None and w[rows].sum() > 0.5:
             self.stats["reset_takeovers"] += 1     # the reset's particles carry most of the weight
-        ess = float(1.0 / np.sum(w * w))
+        ess = float(1.0 / (w * w).sum())
         self.stats["updates"] += 1
         self.stats["ess_sum"] += ess
         self.stats["ess_min"] = min(self.stats["ess_min"], ess)
@@ -773,7 +774,7 @@ class ParticleFilter:
     def _summary(self, ess: float, w: np.ndarray | None = None) -> FilterState:
         """The estimate of the current particles; ``w``: ``exp(log_w)`` if already computed."""
         w = np.exp(self.log_w) if w is None else w
-        best = int(np.argmax(self.log_w))
+        best = int(self.log_w.argmax())
         q = self.x[:, :N_JOINTS]
         mean = w @ q
         std = np.sqrt(np.maximum(w @ (q - mean) ** 2, 0.0))
