@@ -37,10 +37,33 @@ became the analytic ones, its divisions multiplications and its particle loops S
 - recommended  1.71-1.85 / 11.7-11.9 / 112-115  ->  1.16-1.22 / 6.2-6.3 / 56-69
 - the manifold move alone (``--breakdown``)  0.52 / 5.2 / 52.5  ->  0.08 / 0.75 / 7.3
 
-What the recommended step then spends (``--breakdown``, C f64, N = 500 / 50,000): predict
+What the recommended step then spent (``--breakdown``, C f64, N = 500 / 50,000): predict
 0.29 / 31 (its normal draws 0.20 / 21), the reset 0.28 / 3.4 (its inverse kinematics 0.08),
 resampling with roughening 0.17 / 15.5 (mostly its normal draws), the trig 0.11 / 15, the
 reweighting 0.08 / 3.4, the manifold move 0.08 / 8.7, the keypoint likelihood 0.02 / 1.0.
+
+Then (before = 4a2bb14, after = ddd5009; the same process alternately, ``--repeats 30``, load
+2.7-2.9 on the 2-core machine: two runs before, three after), with the joint angles' cosines
+and sines computed in the compiled loops (glibc's vector cos / sin), the prediction, the
+roughening and the systematic resampling as bit-identical C loops on numpy's draws, the glue
+of a camera frame and the reweighting trimmed, and the float32 option's Box-Muller compiled:
+
+- bootstrap    C f64 0.50 / 3.69-3.71 / 36.8-37.1  ->  0.37-0.39 / 2.39-2.58 / 23.7-26.8
+               C f32 0.40 / 2.56-2.57 / 23.5-24.7  ->  0.29-0.30 / 1.68-1.76 / 15.3-17.9
+- manifold     C f64 0.70-0.71 / 5.13-5.16 / 53.5-55.4  ->  0.53-0.56 / 3.85-4.09 / 40.1-42.9
+               C f32 0.55 / 3.39-3.41 / 35.9-36.2  ->  0.38-0.40 / 2.40-2.61 / 23.2-24.0
+- recommended  C f64 1.15-1.20 / 6.05-6.17 / 58.9-61.2  ->  0.89-0.95 / 4.55-4.81 / 44.7-45.1
+               C f32 0.99-1.00 / 4.24-4.38 / 39.2-39.9  ->  0.71-0.75 / 3.12-3.32 / 27.3-28.7
+
+(at load 1.1, f276e68: recommended C f64 0.89 / 4.50 / 41.7, C f32 0.79 / 3.36 / 27.4). The
+default filter's estimates are those of 4a2bb14 to ~1e-11 rad (the vector cos / sin, a few
+ulp), and bit-identical from the second change on. What the recommended step now spends
+(``--breakdown``, C f64, N = 500 / 50,000): predict 0.24 / 24.2 (its normal draws 0.20 / 21.2),
+the reset 0.21 / 2.9 (its inverse kinematics 0.06), resampling with roughening 0.15 / 14.8 (its
+normal draws ~0.10 / ~10), the manifold move with its trig 0.08 / 7.8, the reweighting 0.07 /
+3.0, the keypoint likelihood with its trig 0.02 / 1.5: numpy's normal draws (~10 ns each, 40
+per particle and step) are a third of the step at 500 and two thirds at 50,000, so the 33 ms
+target at 50,000 needs another random stream (``precision="float32"``: 27-29 ms).
 """
 
 from __future__ import annotations
