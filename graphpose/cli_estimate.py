@@ -40,8 +40,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     chosen = backend(args.backend)
     session = _load(args.session)
     problem = problem_for_session(session, args.sensors)
-    options = BackendOptions(seed=args.seed, particles=args.particles, validity=args.validity,
-                             estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera,
+    options = BackendOptions(seed=args.seed, particles=args.particles, precision=args.precision,
+                             validity=args.validity, estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera,
                              estimate_time_offset=args.estimate_time_offset,
                              keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
@@ -126,6 +126,7 @@ def _run_track(args: argparse.Namespace) -> int:
 
         config = ParticleFilterConfig.recommended(args.particles) if args.backend == "pf" else \
             ParticleFilterConfig(n_particles=args.particles)
+        config = replace(config, precision=args.precision)
         tracker = ParticleFilter(problem, config, np.random.default_rng(args.seed), events[0][0])
         header = " ".join(f"{j.name:>22}" for j in shown) + f" {'ESS':>6} {'frame ms':>9}"
 
@@ -157,6 +158,11 @@ def _run_track(args: argparse.Namespace) -> int:
     return 0
 
 
+PRECISION_HELP = ("particle filters: float64 (default) or float32 noise and trigonometry (faster; "
+                  "at 50,000 particles 27-29 ms per fused step against 45, the Monte-Carlo error far above "
+                  "float32's rounding; a different random realisation)")
+
+
 def register(commands) -> None:
     estimate = commands.add_parser(
         "estimate", help="estimate the posture over a recorded session with one backend",
@@ -179,6 +185,7 @@ def register(commands) -> None:
     estimate.add_argument("--out", required=True, help="output folder")
     estimate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     estimate.add_argument("--particles", type=int, default=500, help="particle-filter population (default 500, the paper's)")
+    estimate.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)
     estimate.add_argument("--validity", action="store_true",
                           help="the posture validity v_p (Jiang & Liu's arm network): the particle filters weight "
                                "particles by it; smoother and fixed-lag add -log v_p per knot as a soft prior; the "
@@ -216,6 +223,7 @@ def register(commands) -> None:
     track.add_argument("--lag", type=float, default=1.0, help="fixed-lag: the smoother's lag, s (default 1)")
     track.add_argument("--sensors", default="fused", choices=SENSOR_MODES, help="sensor mode (default fused)")
     track.add_argument("--particles", type=int, default=500)
+    track.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)
     track.add_argument("--seed", type=int, default=0)
     track.add_argument("--realtime", action="store_true", help="replay at the recording's pace")
     track.add_argument("--every", type=float, default=1.0, help="print every this many seconds of session time")

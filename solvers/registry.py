@@ -22,6 +22,9 @@ class BackendOptions:
     seed: int = 0
     particles: int = 500
     """Particle-filter population."""
+    precision: str = "float64"
+    """The particle filters' arithmetic for noise and trigonometry, ``"float64"`` or ``"float32"``
+    (``ParticleFilterConfig.precision``; the smoothers' starting filter follows it)."""
     validity: bool = False
     """Use the posture validity v_p: the particle filters weigh particles by it, the smoother and
     the fixed-lag smoother add ``-log v_p`` on every knot (the nlp backend refuses it)."""
@@ -69,7 +72,8 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
 
         base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
             ParticleFilterConfig(n_particles=options.particles)
-        config = ParticleFilterConfig(**{**base.__dict__, "use_validity": options.validity})
+        config = ParticleFilterConfig(**{**base.__dict__, "use_validity": options.validity,
+                                         "precision": options.precision})
         estimate = run_particle_filter(session, problem, config, options.seed, progress)
         return Estimate(estimate.t, estimate.q, estimate.qdot, estimate.q_std, estimate.mean,
                         "pf" if variant == "recommended" else "pf-paper", estimate.mode, estimate.diagnostics)

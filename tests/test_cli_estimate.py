@@ -43,6 +43,24 @@ def test_the_paper_filter_is_a_backend_too(folder, tmp_path):
     assert json.loads((tmp_path / "paper" / "summary.json").read_text())["backend"] == "pf-paper"
 
 
+def test_the_particle_filters_run_in_float32_when_asked(folder, tmp_path, capsys):
+    runs = {}
+    for precision in ("float64", "float32"):
+        out = tmp_path / precision
+        assert main(["estimate", str(folder), "--backend", "pf", "--particles", "100", "--precision", precision,
+                     "--out", str(out)]) == 0
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["settings"]["precision"] == precision
+        assert 0 < summary["deviation_from_reference_deg"]["median"] < 30
+        runs[precision] = np.loadtxt(out / "posture.csv", delimiter=",", skiprows=1)
+    assert not np.array_equal(runs["float64"], runs["float32"])   # another realisation of the same filter
+    assert main(["track", str(folder), "--particles", "100", "--precision", "float32", "--every", "1"]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith("replayed")
+    with pytest.raises(SystemExit):
+        main(["estimate", str(folder), "--precision", "float16", "--out", str(tmp_path / "bad")])
+    assert not (tmp_path / "bad").exists()
+
+
 def test_track_prints_the_live_estimate(folder, capsys):
     assert main(["track", str(folder), "--particles", "100", "--every", "1"]) == 0
     lines = capsys.readouterr().out.splitlines()
