@@ -82,7 +82,7 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
 
 
 def filter_start(session, problem: Problem, options: BackendOptions = BackendOptions(), progress=None) -> Estimate:
-    """The batch smoothers' start: the ``pf`` backend's estimate of ``session`` on ``problem`` (the
+    """The batch smoothers' start in fused mode: the ``pf`` backend's estimate of ``session`` on ``problem`` (the
     session's own, with the filter's keypoint deviations), i.e. what ``graphpose estimate
     --backend pf`` gives with the same options and seed."""
     from dataclasses import replace
@@ -113,10 +113,14 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
                              "or use the smoother")
         initial, start_s = None, 0.0
-        if online is not True:
-            # The batch smoothers start from the pf backend's own estimate (its filter on the
-            # session's own problem): under occlusion the smoothers' weaker warm-start filter left
-            # LM in worse local optima (bench/study_warm_start.py).
+        if online is not True and problem.uses_stylus and problem.uses_keypoints:
+            # Fused, the batch smoothers start from the pf backend's own estimate (its filter on
+            # the session's own problem, sensor resetting included): under occlusion the
+            # smoothers' weaker warm-start filter left LM in worse local optima
+            # (bench/study_warm_start.py). Camera alone, that filter's tight keypoint deviations
+            # make it a poorer start than the warm-start filter at the smoothers' 10 px (the
+            # smoother's occluded camera-only median 26.7 -> 34.0 deg from it, bench/bench_study.py);
+            # robot alone the two filters are the same.
             started = time.perf_counter()
             initial = filter_start(session, problem, options, _scaled(progress, 0.0, 0.7))
             start_s = time.perf_counter() - started

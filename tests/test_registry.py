@@ -41,6 +41,16 @@ def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
     assert fractions[-1] == pytest.approx(1.0)
 
 
+def test_camera_alone_the_smoother_starts_from_its_own_warm_start_filter(session):
+    from solvers.factor_graph import SmootherConfig, run_smoother
+
+    problem = problem_for_session(session, "camera")
+    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
+    estimate = backend("smoother").run(session, problem, options)
+    own = run_smoother(session, smoothers_problem(problem, options), SmootherConfig(), options.seed)
+    np.testing.assert_array_equal(estimate.q, own.q)
+
+
 def test_the_pf_start_ignores_the_nlps_session_unknowns(session):
     problem = problem_for_session(session, "fused")
     options = BackendOptions(particles=100, estimate_lengths=True)
