@@ -144,9 +144,14 @@ def check_posture(q: object, name: str = "q") -> np.ndarray:
 
 
 def within_limits(q: np.ndarray) -> np.ndarray:
-    """Boolean (...,) array: every angle of the posture inside its closed range."""
-    q = np.asarray(q, dtype=float)
-    return np.all((q >= LOWER) & (q <= UPPER), axis=-1)
+    """Boolean (...,) array: every angle of the posture inside its closed range.
+
+    Compared joint by joint (the joint axis first), which is contiguous for coordinate-major
+    batches such as the particle filter's particles (several times faster there than comparing
+    along the last axis) and gives the same booleans for any layout."""
+    q = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    shape = (N_JOINTS,) + (1,) * (q.ndim - 1)
+    return ((q >= LOWER.reshape(shape)) & (q <= UPPER.reshape(shape))).all(axis=0)
 
 
 def limit_excess(q: object) -> np.ndarray:

@@ -67,7 +67,7 @@ from typing import Callable, Literal, NamedTuple
 import numpy as np
 
 from graphpose.estimate import Estimate
-from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform
+from graphpose.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
 from graphpose.kinematics import forward_kinematics, frames_numpy
 from graphpose.motion import STATE_SIZE
 from graphpose.observations import (
@@ -696,7 +696,7 @@ class ParticleFilter:
     def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
         log_w = self.log_w + log_likelihood
         q = self.x[:, :N_JOINTS]
-        log_w = np.where(_within_limits(q), log_w, -np.inf)
+        log_w = np.where(within_limits(q), log_w, -np.inf)
         if self.validity is not None:
             log_w = log_w + self.validity.log_validity(q)
         finite = np.isfinite(log_w)
@@ -794,16 +794,6 @@ class ParticleFilter:
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
                 "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
-
-
-_LOWER_COLUMN, _UPPER_COLUMN = LOWER[:, None], UPPER[:, None]
-
-
-def _within_limits(q: np.ndarray) -> np.ndarray:
-    """:func:`graphpose.joints.within_limits` of (n, 10) joint angles, compared coordinate by
-    coordinate (contiguous for the filter's coordinate-major particles): the same booleans."""
-    q = q.T
-    return ((q >= _LOWER_COLUMN) & (q <= _UPPER_COLUMN)).all(axis=0)
 
 
 def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:

@@ -685,18 +685,17 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
 
 
 def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(session):
-    """The filter's coordinate-by-coordinate limit check gives graphpose.joints.within_limits'
-    booleans (NaN, infinities and the limits themselves included, both memory orders), and the
-    compiled systematic resampling (one merge) solvers.resampling.systematic's ancestors from the
-    same draw."""
+    """The coordinate-by-coordinate limit check the filter uses (graphpose.joints.within_limits)
+    gives the booleans of the closed ranges compared along the last axis (NaN, infinities and the
+    limits themselves included, both memory orders, any batch shape), and the compiled systematic
+    resampling (one merge) solvers.resampling.systematic's ancestors from the same draw."""
     from graphpose.joints import within_limits
-    from solvers.particle_filter import _within_limits
 
     rng = np.random.default_rng(8)
     q = rng.uniform(LOWER - 0.2, UPPER + 0.2, (200, N_JOINTS))
     q[0, 0], q[1, 1], q[2, 2], q[3, 3], q[4, 4] = np.nan, np.inf, -np.inf, LOWER[3], UPPER[4]
-    for a in (q, np.asfortranarray(q)):
-        np.testing.assert_array_equal(_within_limits(a), within_limits(a))
+    for a in (q, np.asfortranarray(q), q.reshape(20, 10, N_JOINTS), q[7]):
+        np.testing.assert_array_equal(within_limits(a), np.all((a >= LOWER) & (a <= UPPER), axis=-1))
     model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
     if model is None:
         return
