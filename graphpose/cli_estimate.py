@@ -41,8 +41,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     session = _load(args.session)
     problem = problem_for_session(session, args.sensors)
     options = BackendOptions(seed=args.seed, particles=args.particles, precision=args.precision,
-                             validity=args.validity, estimate_lengths=args.estimate_lengths, estimate_camera=args.estimate_camera,
-                             estimate_time_offset=args.estimate_time_offset,
+                             validity=args.validity, estimate_lengths=args.estimate_lengths,
+                             estimate_camera=args.estimate_camera, estimate_time_offset=args.estimate_time_offset,
                              keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
@@ -158,9 +158,9 @@ def _run_track(args: argparse.Namespace) -> int:
     return 0
 
 
-PRECISION_HELP = ("particle filters: float64 (default) or float32 noise and trigonometry (faster; "
-                  "at 50,000 particles 27-29 ms per fused step against 45, the Monte-Carlo error far above "
-                  "float32's rounding; a different random realisation)")
+PRECISION_HELP = ("particle filters: float64 (default) or float32 noise and trigonometry (faster: at 50,000 "
+                  "particles about 25 ms per fused step against 44, bench/bench_particle_filter.py; the "
+                  "Monte-Carlo error far above float32's rounding; another random realisation)")
 
 
 def register(commands) -> None:

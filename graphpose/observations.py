@@ -178,7 +178,6 @@ def keypoint_residual_values(ops: Ops, frames: ChainFrames, camera: CameraParame
     return out
 
 
-
 def stylus_jacobian_values(ops: Ops, frames: ChainFrames, R_robot_world: Mat3, rotation_error: Vec3,
                            inverse_std: Sequence[Scalar]) -> tuple[list[list[Scalar]], list[list[Scalar]]]:
     """The whitened stylus residual's analytic Jacobians on scalars, ``(d_pose, d_twist)``: for
