@@ -58,7 +58,7 @@ from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingProblem, initial_trajectory, interpolate
-from solvers.consider import offset_columns, offset_sensitivities
+from solvers.consider import offset_columns, offset_information, offset_sensitivities
 from solvers.factor_graph import SmootherConfig, _NormalEquations, smooth
 from solvers.knot_init import refine_knots
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
@@ -86,7 +86,7 @@ def map_step(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray, sigma: float) -
     D, B, _ = _NormalEquations(sp).build(sp.evaluate(X, True))
     columns = offset_columns(sp, X)
     S = offset_sensitivities(sp, X, D, B, columns=columns)
-    A = np.eye(len(b)) / sigma**2 + np.diag(np.sum(columns.c**2, axis=0)) - np.einsum("jta,lta->jl", columns.g, S)
+    A = np.eye(len(b)) / sigma**2 + offset_information(columns, S)
     gradient = np.sum(columns.c * columns.residual, axis=0) + b / sigma**2
     db = -np.linalg.solve(A, gradient)
     return db, -np.einsum("jta,j->ta", S, db)

@@ -15,6 +15,15 @@ every detection of that keypoint by ``b_j fx / depth`` pixels, and the smoother'
 the optimum, ``J`` the camera rows' Jacobians, ``c_j`` the rows' derivative with respect to the
 offset: the confidence weight over the deviation, times the IRLS weight, times ``fx / depth``).
 The marginal covariance of knot t becomes ``P_t + sigma^2 sum_j s_j[t] s_j[t]^T``.
+
+Had the offsets been estimated jointly with the trajectory (zero-mean prior of deviation
+``sigma``), the trajectory's covariance would be the trajectory block of the augmented
+information's inverse: ``P_t + sum_jl s_j[t] M_jl s_l[t]^T`` with ``M = (I / sigma^2 + I_b)^-1``
+and ``I_b = W - G^T S`` what the data say of the offsets once the trajectory is marginalised
+(:func:`offset_information`; ``W`` the offsets' own information). In a linear-Gaussian model no
+estimator's error is smaller (the Bayesian Cramer-Rao bound, attained by the joint posterior
+mean); ``M <= sigma^2 I``, so it never exceeds the consider covariance, and equals it in the
+directions the data cannot see (``I_b = 0``).
 """
 
 from __future__ import annotations
@@ -92,6 +101,21 @@ def with_offsets_considered(sp: SmoothingProblem, X: np.ndarray, P: np.ndarray, 
     if offset_std_m == 0:
         return P
     return P + consider_covariance(offset_sensitivities(sp, X, D, B, shift), offset_std_m)
+
+
+def offset_information(columns: OffsetColumns, S: np.ndarray) -> np.ndarray:
+    """(2 K, 2 K) ``I_b = W - G^T S``: the Gauss-Newton information the camera rows carry about the
+    offsets once the trajectory is marginalised (``columns`` and ``S`` of the same optimum,
+    :func:`offset_columns` and :func:`offset_sensitivities`; metres at the subject)."""
+    return np.diag(np.sum(columns.c**2, axis=0)) - np.einsum("jta,lta->jl", columns.g, S)
+
+
+def estimated_offsets_covariance(S: np.ndarray, information: np.ndarray, offset_std_m: float) -> np.ndarray:
+    """(T, 20, 20) what estimating the offsets (prior deviation ``offset_std_m``) jointly with the
+    trajectory adds to its marginals ``P``: ``sum_jl s_j[t] M_jl s_l[t]^T``, ``M = (I / sigma^2 +
+    information)^-1`` (``information`` from :func:`offset_information`; see the module)."""
+    M = np.linalg.inv(np.eye(len(information)) / offset_std_m**2 + information)
+    return np.einsum("jta,jl,ltb->tab", S, 0.5 * (M + M.T), S)
 
 
 def consider_covariance(S: np.ndarray, offset_std_m: float) -> np.ndarray:

@@ -11,7 +11,13 @@ from test_smoother import _model_session
 from graphpose.kinematics import forward_kinematics
 from graphpose.noise import paper_stylus_std
 from graphpose.smoothing import interpolate
-from solvers.consider import consider_covariance, offset_sensitivities
+from solvers.consider import (
+    consider_covariance,
+    estimated_offsets_covariance,
+    offset_columns,
+    offset_information,
+    offset_sensitivities,
+)
 from solvers.factor_graph import (
     SmootherConfig,
     _NormalEquations,
@@ -76,6 +82,40 @@ def test_the_considered_marginals_add_the_offsets_spread_and_nothing_at_zero(rng
     # quadratic in the deviation
     np.testing.assert_allclose(consider_covariance(np.ones((2, 3, 20)), 0.02),
                                4.0 * consider_covariance(np.ones((2, 3, 20)), 0.01))
+
+
+def test_estimating_the_offsets_gives_the_augmented_informations_inverse_below_the_consider_covariance(rng):
+    # The bound's definition: the trajectory block of the inverse of the Gauss-Newton information
+    # of trajectory and offsets together, the offsets with their zero-mean prior (dense here).
+    sp, X_true = _model_session(rng, duration=0.4)
+    sp = sp.with_prior(X_true[0])
+    X, P, _ = smooth(sp, X_true, SmootherConfig())
+    D, B, _ = _NormalEquations(sp).build(sp.evaluate(X))
+    columns = offset_columns(sp, X)
+    S = offset_sensitivities(sp, X, D, B, columns=columns)
+    T, n, J = sp.n_knots, 20, S.shape[0]
+    H = np.zeros((T * n + J, T * n + J))
+    for k in range(T):
+        H[k * n:(k + 1) * n, k * n:(k + 1) * n] = D[k]
+    for k in range(T - 1):
+        H[k * n:(k + 1) * n, (k + 1) * n:(k + 2) * n] = B[k]
+        H[(k + 1) * n:(k + 2) * n, k * n:(k + 1) * n] = B[k].T
+    sigma = 0.009
+    G = columns.g.reshape(J, T * n).T                   # the rows' coupling: H_xb = -G (sign immaterial)
+    H[:T * n, T * n:], H[T * n:, :T * n] = -G, -G.T
+    H[T * n:, T * n:] = np.diag(np.sum(columns.c**2, axis=0)) + np.eye(J) / sigma**2
+    inverse = np.linalg.inv(H)[:T * n, :T * n]
+    dense = np.stack([inverse[k * n:(k + 1) * n, k * n:(k + 1) * n] for k in range(T)])
+    information = offset_information(columns, S)
+    bound = P + estimated_offsets_covariance(S, information, sigma)
+    np.testing.assert_allclose(bound, dense, rtol=1e-6, atol=1e-9 * np.max(np.abs(dense)))
+    np.testing.assert_allclose(information, information.T, atol=1e-9 * np.max(np.abs(information)))
+    assert np.min(np.linalg.eigvalsh(information)) > -1e-9 * np.max(np.abs(information))
+    # never above the consider covariance (the offsets ignored), per knot in the Loewner order,
+    # and strictly below it where the data see an offset
+    gap = consider_covariance(S, sigma) - estimated_offsets_covariance(S, information, sigma)
+    assert np.min(np.linalg.eigvalsh(gap)) > -1e-12 * np.max(np.abs(P))
+    assert np.max(np.diagonal(gap, axis1=1, axis2=2)) > 0
 
 
 def test_a_negative_or_infinite_offset_deviation_is_refused():
