@@ -182,8 +182,9 @@ SOLVE_CHUNK = 256
 def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: int | None = None,
                             shift: float = 0.0) -> np.ndarray:
     """Solve ``(H + shift I) x = b`` for a symmetric positive definite block-tridiagonal ``H``
-    with diagonal blocks ``D`` (T, n, n) and upper blocks ``B`` (T-1, n, n) (``B[k] = H[k, k+1]``);
-    ``D``, ``B`` and ``b`` are not modified.
+    with diagonal blocks ``D`` (T, n, n) and upper blocks ``B`` (T-1, n, n) (``B[k] = H[k, k+1]``),
+    for one right-hand side ``b`` (T, n) or several at once (T, n, r); ``D``, ``B`` and ``b`` are
+    not modified.
 
     Block cyclic reduction: the odd blocks are eliminated (batched numpy linear algebra,
     ``chunk`` blocks at a time, default :data:`SOLVE_CHUNK`, so that every step's arrays stay
@@ -199,7 +200,9 @@ def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: 
     chunk = SOLVE_CHUNK if chunk is None else chunk
     if chunk < 1:
         raise ValueError(f"chunk must be positive, got {chunk}")
-    T, n = b.shape
+    if b.ndim == 2:
+        return block_tridiagonal_solve(D, B, b[..., None], chunk, shift)[..., 0]
+    T, n, r = b.shape
     eye, diag = np.eye(n), np.arange(n)
     if T <= 2:
         A = np.zeros((T * n, T * n))
@@ -210,11 +213,11 @@ def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: 
         if shift:
             A[np.arange(T * n), np.arange(T * n)] += shift
         L = np.linalg.cholesky(A)
-        return np.linalg.solve(L.T, np.linalg.solve(L, b.ravel())).reshape(T, n)
+        return np.linalg.solve(L.T, np.linalg.solve(L, b.reshape(T * n, r))).reshape(T, n, r)
     pad = T % 2 == 0
     m = (T + pad) // 2                    # odd blocks 2j+1, j < m; even blocks 2j, j <= m (with the pad)
-    W = np.empty((m, n, 2 * n + 1))
-    De, be, Be = np.empty((m + 1, n, n)), np.empty((m + 1, n)), np.empty((m, n, n))
+    W = np.empty((m, n, 2 * n + r))
+    De, be, Be = np.empty((m + 1, n, n)), np.empty((m + 1, n, r)), np.empty((m, n, n))
 
     def even(lo: int, hi: int) -> None:
         """Even blocks lo .. hi-1 of the (shifted) system, before any elimination into them."""
@@ -237,22 +240,21 @@ def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: 
             Do = Do.copy()
             Do[:, diag, diag] += shift
         np.linalg.cholesky(Do)                                   # positive definiteness of the pivots
-        Wc = W[s:e] = np.linalg.inv(Do) @ np.concatenate([np.swapaxes(Bl, 1, 2), Br, bo[..., None]], axis=2)
+        Wc = W[s:e] = np.linalg.inv(Do) @ np.concatenate([np.swapaxes(Bl, 1, 2), Br, bo], axis=2)
         Wl, Wr, wb = Wc[..., :n], Wc[..., n:2 * n], Wc[..., 2 * n:]
         BrT = np.swapaxes(Br, 1, 2)
         De[s:e] -= Bl @ Wl
-        be[s:e] -= (Bl @ wb)[..., 0]
+        be[s:e] -= Bl @ wb
         De[s + 1:e + 1] -= BrT @ Wr
-        be[s + 1:e + 1] -= (BrT @ wb)[..., 0]
+        be[s + 1:e + 1] -= BrT @ wb
         Be[s:e] = -(Bl @ Wr)
     xe = block_tridiagonal_solve(De, Be, be, chunk)
-    x = np.empty((2 * m + 1, n))
+    x = np.empty((2 * m + 1, n, r))
     x[0::2] = xe
     for s in range(0, m, chunk):
         e = min(s + chunk, m)
         Wc = W[s:e]
-        x[2 * s + 1:2 * e + 1:2] = Wc[..., 2 * n] - (Wc[..., :n] @ xe[s:e, :, None])[..., 0] \
-            - (Wc[..., n:2 * n] @ xe[s + 1:e + 1, :, None])[..., 0]
+        x[2 * s + 1:2 * e + 1:2] = Wc[..., 2 * n:] - Wc[..., :n] @ xe[s:e] - Wc[..., n:2 * n] @ xe[s + 1:e + 1]
     return x[:T]
 
 

@@ -321,6 +321,12 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
         assert np.allclose(x.ravel(), np.linalg.solve(H, b.ravel()), atol=1e-10)
         for chunk in (1, 2, 3):   # the odd blocks eliminated a few at a time: the same answer
             assert np.allclose(block_tridiagonal_solve(D, B, b, chunk), x, rtol=0, atol=1e-12)
+        # several right-hand sides at once (the offsets' columns): each column as solved alone
+        many = rng.normal(size=(T, n, 3))
+        X = block_tridiagonal_solve(D, B, many, 2)
+        assert X.shape == (T, n, 3)
+        for j in range(3):
+            assert np.allclose(X[..., j], block_tridiagonal_solve(D, B, many[..., j], 2), rtol=0, atol=1e-12)
         # The shift (LM's damping) applied as the blocks are read: the same bits as a shifted
         # copy of D, and the inputs left as they were.
         shifted = D.copy()
