@@ -43,7 +43,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     options = BackendOptions(seed=args.seed, particles=args.particles, precision=args.precision,
                              validity=args.validity, estimate_lengths=args.estimate_lengths,
                              estimate_camera=args.estimate_camera, estimate_time_offset=args.estimate_time_offset,
-                             keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0)
+                             keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
+                             estimate_keypoint_offsets=not args.no_offset_estimate)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
     estimate = chosen.run(session, problem, options, bar)
@@ -202,8 +203,12 @@ def register(commands) -> None:
                                "0.1 s); printed with its sd and stored in summary.json")
     estimate.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
                           help="smoother and nlp backends: the detector's constant per-keypoint offset, mm per image "
-                               "axis at the subject, counted in the reported deviations (default 9, OpenPose's; "
-                               "0: white detection errors only)")
+                               "axis at the subject (default 9, OpenPose's; 0: white detection errors only). The "
+                               "smoother estimates the offsets in fused mode with this prior (written to "
+                               "summary.json); otherwise they are counted in the reported deviations")
+    estimate.add_argument("--no-offset-estimate", action="store_true",
+                          help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
+                               "deviations (the paper's motion prior throughout)")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(

@@ -81,7 +81,16 @@ class SmootherConfig:
     keypoint_offset_std_m: float = 0.0
     """Consider the detector's constant per-keypoint offsets in the marginals
     (:mod:`solvers.consider`): their deviation per image axis at the subject, m (OpenPose's is
-    about 0.009, graphpose.openpose_noise); 0 = off (the marginals assume white detection errors)."""
+    about 0.009, graphpose.openpose_noise); 0 = off (the marginals assume white detection errors).
+    In fused mode :func:`run_smoother` estimates them instead (``estimate_keypoint_offsets``),
+    with this as their prior deviation."""
+    estimate_keypoint_offsets: bool = True
+    """Fused, with ``keypoint_offset_std_m > 0``: estimate the offsets jointly with the trajectory
+    (:mod:`solvers.keypoint_offsets`), the motion prior loosened by ``offsets_motion_psd_scale``."""
+    offsets_motion_psd_scale: float = 100.0
+    """The motion prior's spectral density x this while the offsets are estimated (see
+    :mod:`solvers.keypoint_offsets`: the paper's prior moved the posture to configurations it
+    prefers and let the offsets absorb the difference)."""
     linear_solver: Literal["numpy", "gtsam"] = "numpy"
     """``"numpy"``: the block-tridiagonal normal equations built in numpy and solved by block
     cyclic reduction (:func:`block_tridiagonal_solve`); ``"gtsam"``: one JacobianFactor per
@@ -114,6 +123,8 @@ class SmootherConfig:
             raise ValueError(f"damping must be 'nielsen' or 'tenfold', got {self.damping!r}")
         if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
             raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
+        if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
+            raise ValueError(f"offsets_motion_psd_scale must be finite and positive, got {self.offsets_motion_psd_scale}")
 
 
 class _Assembler:
@@ -723,7 +734,13 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         X0, refinement = refine_knots(sp, X0, config.refine_start)
         refinement["refine_s"] = time.perf_counter() - start
     sp = sp.with_prior(X0[0])
-    X, P, diagnostics = smooth(sp, X0, config)
+    if config.estimate_keypoint_offsets and config.keypoint_offset_std_m > 0 and problem.uses_stylus \
+            and problem.uses_keypoints:
+        from solvers.keypoint_offsets import smooth_estimating_offsets
+
+        X, P, diagnostics = smooth_estimating_offsets(sp, X0, config)
+    else:
+        X, P, diagnostics = smooth(sp, X0, config)
     if given and diagnostics["final_cost"] > sp.data_rows():
         # LM from the given start ended far from fitting its data (mean squared whitened residual
         # above 2; bench/study_warm_start.py: one occluded session of 32 from the pf backend's

@@ -33,10 +33,13 @@ class BackendOptions:
     the paper's 0.17 px is far below real detections). The particle filters keep the problem's."""
     keypoint_offset_std_m: float = 0.009
     """The detector's constant per-keypoint offsets, m per image axis at the subject (OpenPose's
-    level, graphpose.openpose_noise), considered in the smoother's and the NLP's reported
-    deviations (:mod:`solvers.consider`): without them those deviations were 3.8x too small on
-    the simulated study (bench/nees_smoother.py). 0: off. (The fixed-lag smoother reports no
-    deviations.)"""
+    level, graphpose.openpose_noise). The smoother estimates them in fused mode (their prior
+    deviation, :mod:`solvers.keypoint_offsets`); otherwise, and in the NLP, they are considered
+    in the reported deviations (:mod:`solvers.consider`): without them those deviations were
+    3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
+    errors only. (The fixed-lag smoother reports no deviations.)"""
+    estimate_keypoint_offsets: bool = True
+    """The smoother, fused: estimate the offsets jointly with the posture (False: only consider them)."""
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
     estimate_lengths: bool = False
@@ -145,7 +148,8 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
                                  options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 
-        config = SmootherConfig(smoothing=smoothing, keypoint_offset_std_m=options.keypoint_offset_std_m)
+        config = SmootherConfig(smoothing=smoothing, keypoint_offset_std_m=options.keypoint_offset_std_m,
+                                estimate_keypoint_offsets=options.estimate_keypoint_offsets)
         return _timed_start(run_smoother(session, problem, config, options.seed, progress, initial=initial),
                             "initialiser_s", start_s)
 

@@ -85,23 +85,33 @@ def test_a_missing_session_is_an_error_and_writes_nothing(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
 
 
-def test_the_smoothers_deviations_count_the_keypoint_offsets_unless_told_not_to(folder, tmp_path, capsys):
+def test_the_smoother_estimates_the_keypoint_offsets_fused_or_counts_them_in_its_deviations(folder, tmp_path, capsys):
     def std_columns(out):
         posture = np.loadtxt(out / "posture.csv", delimiter=",", skiprows=1)
         return posture[:, 1:], json.loads((out / "summary.json").read_text())
 
     runs = {}
-    for name, extra in (("default", []), ("white", ["--keypoint-offset-mm", "0"])):
+    for name, extra in (("estimated", []), ("considered", ["--no-offset-estimate"]),
+                        ("white", ["--keypoint-offset-mm", "0"])):
         out = tmp_path / name
         assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(out)]
                     + extra) == 0
         runs[name] = std_columns(out)
-    (q, summary), (q_white, summary_white) = runs["default"], runs["white"]
+    (q_est, estimated), (q, considered), (q_white, white) = runs["estimated"], runs["considered"], runs["white"]
     n = len(JOINTS)
-    np.testing.assert_allclose(q[:, :n], q_white[:, :n])                      # same posture
-    assert np.median(q[:, n:] / q_white[:, n:]) > 1.2                         # wider deviations
-    assert summary["diagnostics"]["keypoint_offset_std_m"] == 0.009
-    assert "keypoint_offset_std_m" not in summary_white["diagnostics"]
+    # considered only: the white run's posture, wider deviations
+    np.testing.assert_allclose(q[:, :n], q_white[:, :n])
+    assert np.median(q[:, n:] / q_white[:, n:]) > 1.2
+    assert considered["diagnostics"]["keypoint_offset_std_m"] == 0.009
+    assert "keypoint_offset_std_m" not in white["diagnostics"]
+    assert "keypoint_offsets_m" not in considered["diagnostics"] and "keypoint_offsets_m" not in white["diagnostics"]
+    # estimated (the default): another posture, the ten offsets and their deviations in summary.json
+    offsets = np.array(estimated["diagnostics"]["keypoint_offsets_m"])
+    offsets_std = np.array(estimated["diagnostics"]["keypoint_offsets_std_m"])
+    assert offsets.shape == offsets_std.shape == (5, 2)
+    assert np.all(np.abs(offsets) < 0.1) and np.all((offsets_std > 0) & (offsets_std <= 0.009))
+    assert np.max(np.abs(q_est[:, :n] - q[:, :n])) > 1e-3
+    assert np.all(q_est[:, n:] > 0)
     with pytest.raises(SystemExit):
         main(["estimate", str(folder), "--backend", "smoother", "--out", str(tmp_path / "x"),
               "--keypoint-offset-mm", "-1"])

@@ -133,7 +133,8 @@ def test_the_smoothing_backends_report_deviations_with_the_offsets_considered(na
     sim = simulate_session(2, "b", 3, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused")
     white = backend(name).run(sim.session, problem, BackendOptions(particles=100, keypoint_offset_std_m=0.0))
-    considered = backend(name).run(sim.session, problem, BackendOptions(particles=100))
+    # (the smoother estimates them, fused, unless told not to: tests/test_keypoint_offsets.py)
+    considered = backend(name).run(sim.session, problem, BackendOptions(particles=100, estimate_keypoint_offsets=False))
     assert BackendOptions().keypoint_offset_std_m == 0.009
     np.testing.assert_allclose(considered.q, white.q)          # the estimate itself is unchanged
     assert np.all(considered.q_std >= white.q_std - 1e-12) and np.median(considered.q_std / white.q_std) > 1.2

@@ -1,0 +1,175 @@
+"""The detector's constant keypoint offsets estimated jointly with the trajectory (fused smoothing).
+
+OpenPose's keypoint is not the joint centre: each keypoint of a session sits off it by an offset
+that stays (graphpose.openpose_noise: 9 mm per image axis at the subject, measured on real
+detections), and on the simulated study it is most of the batch smoother's error
+(``bench/study_keypoint_offsets.py``: 2.3 deg median as is, 0.75 with the true offsets known).
+Here the ten offsets ``b`` (keypoint ``j // 2``, image axis ``j % 2``, metres at the subject,
+zero-mean prior of deviation ``sigma``) are unknowns of the smoother beside the knot states: a
+detection of keypoint k is modelled as its landmark's projection plus ``b_k fx / depth`` pixels
+(the depth at the current estimate).
+
+Levenberg-Marquardt on the joint cost (the smoother's plus ``|b / sigma|^2 / 2``): the normal
+equations are the trajectory's block-tridiagonal ``H`` bordered by the offsets' columns
+``G = J^T c`` (:func:`solvers.consider.offset_columns`); the border is eliminated exactly (one
+factorisation of ``H`` for the step and the ten columns, then a 10x10 system).
+
+The motion prior is loosened while the offsets are free (``motion_psd_scale``, default x100 on
+its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
+stylus's path it also prefers some arm and torso configurations (those that follow the hand with
+the least joint acceleration). With the offsets free, the paper's prior used that preference to
+move the posture and let the offsets absorb the keypoints' disagreement: on a simulated session
+the joint optimum had a lower motion cost than the truth's re-smoothed with the true offsets
+(1,446 against 1,495) and lay 12 deg from it, the neck's offset 23 mm for a true 5. Loosened, the
+keypoints' geometry decides the offsets (``bench/study_keypoint_offsets.py --psd-scale``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from graphpose.joints import N_JOINTS
+from graphpose.kinematics import forward_kinematics
+from graphpose.smoothing import SmoothingProblem, interpolate
+from solvers.consider import (
+    estimated_offsets_covariance,
+    offset_columns,
+    offset_information,
+    offset_sensitivities,
+)
+
+
+def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
+    """(C, K) pixels per metre across the line of sight at each camera frame's predicted landmarks."""
+    sensor = sp.problem.keypoints
+    kin = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
+    depth = sensor.camera.T_camera_world.apply(kin.landmarks[:, list(sensor.landmark_indices)])[..., 2]
+    return sensor.camera.fx / np.maximum(depth, 0.1)
+
+
+def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray) -> SmoothingProblem:
+    """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths."""
+    shift = np.asarray(b, dtype=float).reshape(-1, 2)[None] * pixels_per_metre(sp, X)[..., None]
+    return replace(sp, pixels=sp.pixels - shift)
+
+
+def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
+    """``sp`` with its motion prior's spectral density multiplied by ``scale``."""
+    if scale == 1.0:
+        return sp
+    motion = sp.problem.motion
+    psd = tuple(float(v) for v in scale * np.asarray(motion.acceleration_psd))
+    return replace(sp, problem=replace(sp.problem, motion=replace(motion, acceleration_psd=psd)))
+
+
+def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config,
+                        b0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The joint optimum of the knot states and the offsets (prior deviation ``offset_std_m``) on
+    ``sp`` as given (loosen its prior first with :func:`loosened`), by LM from ``X0`` and ``b0``
+    (default zero) with the iteration limits and tolerances of ``config``
+    (:class:`solvers.factor_graph.SmootherConfig`, Nielsen's damping): ``(X, b, diagnostics)``,
+    ``b`` (2 K,) m."""
+    from solvers.factor_graph import _NormalEquations, block_tridiagonal_solve
+
+    if sp.camera_attachment is None or sp.pixels is None:
+        raise ValueError("keypoint offsets need camera frames in the smoothing problem (fused or camera mode)")
+    if not (np.isfinite(offset_std_m) and offset_std_m > 0):
+        raise ValueError(f"the keypoint offsets' deviation must be finite and positive, got {offset_std_m}")
+    K2 = 2 * sp.pixels.shape[1]
+    inv_var = 1.0 / offset_std_m**2
+    ne = _NormalEquations(sp)    # its layout serves every corrected copy (same attachments, same prior)
+
+    def evaluate(X, b):
+        ev = corrected(sp, X, b).evaluate(X, True)
+        return ev, ev.cost + 0.5 * inv_var * float(b @ b)
+
+    X = np.array(X0, dtype=float)
+    b = np.zeros(K2) if b0 is None else np.array(b0, dtype=float)
+    ev, cost = evaluate(X, b)
+    cost0, lam, nu = cost, config.initial_lambda, 2.0
+    history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
+    system = None
+    for _ in range(config.max_iterations):
+        if system is None:
+            D, B, g = ne.build(ev)
+            columns = offset_columns(corrected(sp, X, b), X)
+            gb = np.sum(columns.c * columns.residual, axis=0) + inv_var * b
+            A = np.diag(np.sum(columns.c**2, axis=0) + inv_var)
+            G = np.moveaxis(columns.g, 0, -1)                                 # (T, 20, 2 K)
+            system = D, B, g, gb, A, G
+        D, B, g, gb, A, G = system
+        # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
+        Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
+        xg, S = Z[..., 0], Z[..., 1:]
+        schur = A + lam * np.eye(K2) - np.einsum("taj,tal->jl", G, S)
+        db = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg))
+        dX = xg - S @ db
+        trial_ev, trial_cost = evaluate(X + dX, b + db)
+        if np.isfinite(trial_cost) and trial_cost <= cost:
+            predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db @ (lam * db - gb)))
+            rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
+            lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
+            decrease, small_step = cost - trial_cost, float(np.max(np.abs(dX))) < config.step_tolerance
+            X, b, ev, cost, accepted, system = X + dX, b + db, trial_ev, trial_cost, accepted + 1, None
+            history.append(cost)
+            if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
+                converged, reason = True, "step" if small_step else "cost"
+                break
+        else:
+            rejected += 1
+            lam, nu = lam * nu, nu * 2.0
+            if lam > config.max_lambda:
+                converged, reason = True, "lambda"
+                break
+    diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
+                   "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
+                   "cost_history": history, "final_lambda": lam, "cost_parts": ev.parts, "knots": sp.n_knots,
+                   "offsets_prior_cost": 0.5 * inv_var * float(b @ b)}
+    return X, b, diagnostics
+
+
+def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    """:func:`solvers.factor_graph.smooth` with the keypoint offsets estimated (fused): the joint
+    optimum on the problem loosened by ``config.offsets_motion_psd_scale``, with the offsets' prior
+    ``config.keypoint_offset_std_m``, then (``config.marginals``) the knots' marginal covariances
+    with the offsets' remaining uncertainty in them (:func:`solvers.consider.estimated_offsets_covariance`).
+    The diagnostics add ``keypoint_offsets_m`` (K, 2) and, with the marginals, their
+    ``keypoint_offsets_std_m``."""
+    from solvers.factor_graph import (
+        UNOBSERVED_REGULARISATION,
+        _NormalEquations,
+        marginal_covariances,
+    )
+
+    sigma = config.keypoint_offset_std_m
+    loose = loosened(sp, config.offsets_motion_psd_scale)
+    X, b, diagnostics = smooth_with_offsets(loose, X0, sigma, config)
+    K = len(b) // 2
+    diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
+                    "offsets_motion_psd_scale": config.offsets_motion_psd_scale}
+    P = None
+    if config.marginals:
+        start = time.perf_counter()
+        at = corrected(loose, X, b)
+        ev = at.evaluate(X, True)
+        shift = 0.0
+        try:
+            P = marginal_covariances(at, ev)
+        except RuntimeError as exc:  # gtsam's IndeterminateSystemException: an unobserved direction
+            if "Indeterminate" not in str(exc):
+                raise
+            shift = UNOBSERVED_REGULARISATION
+            P = marginal_covariances(at, ev, shift)
+            diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
+        D, B, _ = _NormalEquations(at).build(ev)
+        columns = offset_columns(at, X)
+        S = offset_sensitivities(at, X, D, B, shift, columns)
+        information = offset_information(columns, S)
+        P = P + estimated_offsets_covariance(S, information, sigma)
+        posterior = np.linalg.inv(np.eye(2 * K) / sigma**2 + information)
+        diagnostics["keypoint_offsets_std_m"] = np.sqrt(np.maximum(np.diag(posterior), 0.0)).reshape(K, 2).tolist()
+        diagnostics["marginals_s"] = time.perf_counter() - start
+    return X, P, diagnostics
