@@ -1,0 +1,110 @@
+"""The detector's constant keypoint offsets estimated jointly with the trajectory (solvers.keypoint_offsets)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_smoother import _model_session
+
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.factor_graph import SmootherConfig, run_smoother, smooth
+from solvers.keypoint_offsets import (
+    corrected,
+    loosened,
+    pixels_per_metre,
+    smooth_estimating_offsets,
+    smooth_with_offsets,
+)
+
+SIGMA = 0.009
+
+
+def _with_offsets(rng, duration=3.0):
+    """A session on the model's own noise (states from the motion prior) whose detections carry
+    constant offsets drawn from their prior; the problem, the true knots and the offsets."""
+    sp, X_true = _model_session(rng, duration=duration)
+    b_true = rng.normal(0.0, SIGMA, 2 * sp.pixels.shape[1])
+    shifted = sp.pixels + b_true.reshape(-1, 2)[None] * pixels_per_metre(sp, X_true)[..., None]
+    return replace(sp, pixels=shifted).with_prior(X_true[0]), X_true, b_true
+
+
+def test_corrected_detections_move_by_the_offsets_in_pixels_at_the_landmarks_depth(rng):
+    sp, X_true = _model_session(rng, duration=0.4)
+    b = np.arange(10) * 1e-3
+    moved = corrected(sp, X_true, b)
+    per_metre = pixels_per_metre(sp, X_true)
+    assert np.all((per_metre > 100) & (per_metre < 5000))              # fx / depth, px per m
+    np.testing.assert_allclose(sp.pixels - moved.pixels, b.reshape(5, 2)[None] * per_metre[..., None])
+    assert moved.camera_attachment is sp.camera_attachment             # the same problem otherwise
+
+
+def test_loosened_scales_only_the_motion_priors_spectral_density(rng):
+    sp, _ = _model_session(rng, duration=0.4)
+    loose = loosened(sp, 100.0)
+    np.testing.assert_allclose(loose.problem.motion.acceleration_psd,
+                               100.0 * np.asarray(sp.problem.motion.acceleration_psd))
+    assert loose.problem.keypoints is sp.problem.keypoints and loose.knots is sp.knots
+    assert loosened(sp, 1.0) is sp
+
+
+def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_deviations():
+    # States from the motion prior itself: the paper's prior is right here, so it is not loosened.
+    # Three fixed sessions in the linear regime (the model's random walk can end near a
+    # singularity, where even the plain smoother's errors are hundreds of times its variances).
+    config = SmootherConfig(marginals=False, keypoint_offset_std_m=SIGMA, offsets_motion_psd_scale=1.0)
+    ratios = []
+    for seed in (0, 1, 2):
+        sp, X_true, b_true = _with_offsets(np.random.default_rng(seed))
+        X, b, diagnostics = smooth_with_offsets(sp, X_true, SIGMA, config)
+        assert diagnostics["converged"] and b.shape == (10,)
+        X_reported, P, reported = smooth_estimating_offsets(sp, X_true, replace(config, marginals=True))
+        np.testing.assert_array_equal(X_reported, X)
+        np.testing.assert_allclose(np.ravel(reported["keypoint_offsets_m"]), b)
+        std = np.ravel(reported["keypoint_offsets_std_m"])
+        error = np.abs(b - b_true)
+        # within their own reported deviations, which are inside the prior's
+        assert np.all(error < 4.0 * std) and np.all(std < SIGMA), (seed, error / std)
+        ratios.append((X - X_true)[:, :10] ** 2 / np.diagonal(P, axis1=1, axis2=2)[:, :10])
+        # the joint optimum: the trajectory is the smoother's optimum given the offsets ...
+        X_given, _, _ = smooth(corrected(sp, X, b), X, replace(config, relative_tolerance=1e-12))
+        assert np.max(np.abs(X_given - X)[:, :10]) < 1e-3
+
+        # ... and no single offset lowers the joint cost from it
+        def joint_cost(bb):
+            return corrected(sp, X, bb).evaluate(X, False).cost + 0.5 * np.sum((bb / SIGMA) ** 2)
+
+        best = joint_cost(b)
+        for j in range(10):
+            for h in (-2e-4, 2e-4):
+                assert joint_cost(b + h * np.eye(10)[j]) >= best - 1e-6 * best
+    # the posture's errors as wide as its reported deviations (the offsets' uncertainty in them)
+    assert 0.4 < np.mean(ratios) < 2.5
+
+
+def test_a_bad_offset_deviation_or_a_problem_without_camera_frames_is_refused(rng):
+    sp, X_true = _model_session(rng, duration=0.4)
+    for bad in (0.0, -0.01, float("nan")):
+        with pytest.raises(ValueError, match="deviation"):
+            smooth_with_offsets(sp, X_true, bad, SmootherConfig())
+    with pytest.raises(ValueError, match="camera frames"):
+        smooth_with_offsets(replace(sp, camera_attachment=None, pixels=None), X_true, SIGMA, SmootherConfig())
+    with pytest.raises(ValueError, match="offsets_motion_psd_scale"):
+        SmootherConfig(offsets_motion_psd_scale=0.0)
+
+
+def test_run_smoother_estimates_them_fused_only_and_reports_them():
+    sim = simulate_session(3, "c", 4, SimulationSettings(duration=4.0))
+    config = SmootherConfig(keypoint_offset_std_m=SIGMA)
+    fused = run_smoother(sim.session, problem_for_session(sim.session, "fused"), config, seed=1)
+    d = fused.diagnostics
+    assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and d["offsets_motion_psd_scale"] == 100.0
+    assert np.all(np.array(d["keypoint_offsets_std_m"]) <= SIGMA) and np.all(np.isfinite(fused.q_std))
+    assert d["converged"]
+    off = run_smoother(sim.session, problem_for_session(sim.session, "fused"),
+                       replace(config, estimate_keypoint_offsets=False), seed=1)
+    assert "keypoint_offsets_m" not in off.diagnostics
+    camera = run_smoother(sim.session, problem_for_session(sim.session, "camera"), config, seed=1)
+    assert "keypoint_offsets_m" not in camera.diagnostics     # without the stylus they trade against the posture
