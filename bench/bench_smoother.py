@@ -99,8 +99,8 @@ def main() -> None:
         sessions[duration] = (sim, problem, pf, pf_s)
     # The backend's marginals: with the detector's keypoint offsets considered (solvers.consider).
     default = SmootherConfig(keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
-    variants = [("smoother", default)] + ([("unrefined", replace(default, refine_start=None))]
-                                          if args.unrefined else [])
+    variants = [("smoother", default), ("offsets considered", replace(default, estimate_keypoint_offsets=False))] \
+        + ([("unrefined", replace(default, refine_start=None))] if args.unrefined else [])
     # The lengths alternate within every repeat, so that a busy spell of the machine does not
     # fall on one length only; the fastest run of each is reported.
     runs: dict[tuple[str, float], list] = {}
@@ -159,10 +159,13 @@ def main() -> None:
             for name, c in configs.items():
                 replays[name].append(replay(sim.session, problem, c))
         # The batch smoother on the same session and frames (from the particle filter, as the default).
-        batch_est = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0)
+        batch_est = run_smoother(sim.session, problem, replace(default, marginals=False), 0)
+        plain_est = run_smoother(sim.session, problem, replace(default, marginals=False, estimate_keypoint_offsets=False),
+                                 0)
         first = replays["fixed-lag"][0][0]
         keep = batch_est.t > first.t[0] + 1.0
         dev_b = summarise(joint_deviation_deg(batch_est.t[keep], batch_est.q[keep], sim.truth.t, sim.truth.q))
+        dev_p = summarise(joint_deviation_deg(plain_est.t[keep], plain_est.q[keep], sim.truth.t, sim.truth.q))
         medians = {}
         for name, runs in replays.items():
             lagged, filtered = runs[0]
@@ -184,7 +187,9 @@ def main() -> None:
                   f"{d['interval_linearisations'] / d['updates']:.1f} interval linearisations per frame) | deviation "
                   f"median/q75 lagged {dev.median:.2f}/{dev.q75:.2f}, filtered {dev_f.median:.2f}/{dev_f.q75:.2f}, "
                   f"batch smoother {dev_b.median:.2f}/{dev_b.q75:.2f} deg: lagged median = "
-                  f"{dev.median / dev_b.median:.2f}x the batch's (target <= 1.10)", flush=True)
+                  f"{dev.median / dev_b.median:.2f}x the batch's (target <= 1.10); the batch smoother with the "
+                  f"keypoint offsets only considered (as the fixed-lag, which does not estimate them) "
+                  f"{dev_p.median:.2f}/{dev_p.q75:.2f} deg: {dev.median / dev_p.median:.2f}x", flush=True)
         if args.fixed_lag_baseline:
             base = replays["baseline (numpy rows)"]
             ratios = [a[0].diagnostics["update_ms_median"] / b[0].diagnostics["update_ms_median"]

@@ -9,7 +9,8 @@ Per session of the simulated study (the same sessions, seeds and backends as
 ``bench/bench_study.py``: the ``pf`` backend, then the smoother from its estimate, fused), at the
 smoother's optimum, from its Gauss-Newton information (:mod:`solvers.consider`):
 
-- ``white``: the smoother's marginals as the detections' errors were white (no offsets);
+- ``white``: the marginals of the smoother that does not estimate the offsets
+  (``--no-offset-estimate``), as if the detections' errors were white;
 - ``offsets ignored``: plus the consider covariance of the offsets, which the smoother does not
   estimate (what it reports; the spread of its actual errors, bench/nees_smoother.py);
 - ``offsets estimated``: the trajectory's covariance had the ten offsets been estimated jointly
@@ -24,8 +25,10 @@ smoother's optimum, from its Gauss-Newton information (:mod:`solvers.consider`):
 Each covariance's pooled median / 75th percentile / upper whisker of |deviation| is the box plot
 of zero-mean normal draws with its per-joint, per-knot deviations (``--draws`` per entry, on
 the steps the comparison scores, past its burn-in), next to the actual figures of the filter
-and the smoother. Also printed: how many of the ten offset directions the data inform less
-than the prior does (eigenvalues of ``sigma^2 I_b`` below 1), per session's median.
+and of the smoother both ways (the ``smoother`` backend estimates the offsets in fused mode,
+:mod:`solvers.keypoint_offsets`, under a loosened motion prior). Also printed: how many of the
+ten offset directions the data inform less than the prior does (eigenvalues of ``sigma^2 I_b``
+below 1), per session's median.
 
 Measured (defaults: seed 1, 8 subjects x 4 tasks x 20 s, clear and occluded), median / q75 /
 whisker deg: see README (Accuracy) and the closing notes of issue 5.
@@ -82,10 +85,13 @@ def session_figures(path: str, key: str, seed: int, offset_m: float, psd_scale: 
             psd_scale * np.asarray(problem.motion.acceleration_psd))))
     options = BackendOptions(seed=seed, keypoint_offset_std_m=offset_m)
     pf = backend("pf").run(session, problem, options)
-    # What the smoother backend does in fused mode (registry._smoother), from the filter just run.
+    # The smoother that does not estimate the offsets (the covariances are its model's), and the
+    # smoother backend as it is in fused mode (registry._smoother: it estimates them), both from
+    # the filter just run.
     config = SmootherConfig(smoothing=SmoothingConfig(), keypoint_offset_std_m=offset_m)
     sproblem = smoothers_problem(problem, options)
-    sm = run_smoother(session, sproblem, config, seed, initial=pf)
+    sm = run_smoother(session, sproblem, replace(config, estimate_keypoint_offsets=False), seed, initial=pf)
+    est = run_smoother(session, sproblem, config, seed, initial=pf)
     X = np.column_stack([sm.q, sm.qdot])
     sp = SmoothingProblem.from_session(session, sproblem, config.smoothing).with_prior(X[0])  # centre immaterial
     ev = sp.evaluate(X, True)
@@ -111,6 +117,7 @@ def session_figures(path: str, key: str, seed: int, offset_m: float, psd_scale: 
     out = {"key": key, "occluded": key.startswith("occluded"),
            "pf": joint_deviation_deg(pf.t[pf_used], pf.q[pf_used], ref.t, ref.q),
            "smoother": joint_deviation_deg(sm.t[sm_used], sm.q[sm_used], ref.t, ref.q),
+           "estimating": joint_deviation_deg(est.t[sm_used], est.q[sm_used], ref.t, ref.q),
            "blind": int(np.sum(np.linalg.eigvalsh(offset_m**2 * 0.5 * (information + information.T)) < 1.0))}
     for name, C in covariances.items():
         out[name] = np.rad2deg(np.sqrt(np.maximum(np.diagonal(C, axis1=1, axis2=2)[sm_used, :N_JOINTS], 0.0)))
@@ -148,7 +155,8 @@ def main() -> None:
             results = []
             for r in pool.map(session_figures, *zip(*jobs)):
                 results.append(r)
-                print(f"{r['key']}: median deg pf {np.median(r['pf']):.2f}, smoother {np.median(r['smoother']):.2f}; "
+                print(f"{r['key']}: median deg pf {np.median(r['pf']):.2f}, smoother {np.median(r['smoother']):.2f}, "
+                      f"estimating the offsets {np.median(r['estimating']):.2f}; "
                       f"predicted median |dev| (0.674 sd) " + ", ".join(
                           f"{c} {0.674 * np.median(r[c]):.2f}" for c in COVARIANCES)
                       + f"; offset directions the data inform less than the prior: {r['blind']} of 10", flush=True)
@@ -159,7 +167,8 @@ def main() -> None:
     for scene in scenes:
         runs = [r for r in results if r["occluded"] == (scene == "occluded")]
         rows = {"pf (actual)": summarise(np.concatenate([r["pf"] for r in runs])),
-                "smoother (actual)": summarise(np.concatenate([r["smoother"] for r in runs]))}
+                "smoother, offsets ignored (actual)": summarise(np.concatenate([r["smoother"] for r in runs])),
+                "smoother, offsets estimated (actual)": summarise(np.concatenate([r["estimating"] for r in runs]))}
         for c in COVARIANCES:
             rows[f"smoother's model, {c}"] = predicted(np.concatenate([r[c] for r in runs]), args.draws, rng)
         figures[scene] = rows
@@ -170,8 +179,10 @@ def main() -> None:
                   f"x{s.median / pf.median:.2f} / x{s.whisker / pf.whisker:.2f} the filter's median / whisker")
         bound = np.concatenate([r["offsets estimated"] for r in runs])
         actual = np.concatenate([r["smoother"] for r in runs])
-        print("  per joint, median deg, smoother actual | bound: " + ", ".join(
-            f"{j.name} {np.median(actual[:, i]):.1f}|{predicted(bound[:, i], args.draws, rng).median:.1f}"
+        estimating = np.concatenate([r["estimating"] for r in runs])
+        print("  per joint, median deg, smoother (offsets ignored | estimated) | bound: " + ", ".join(
+            f"{j.name} {np.median(actual[:, i]):.1f}|{np.median(estimating[:, i]):.1f}|"
+            f"{predicted(bound[:, i], args.draws, rng).median:.1f}"
             for i, j in enumerate(JOINTS)))
         print(f"  offset directions the data inform less than the prior: median "
               f"{np.median([r['blind'] for r in runs]):.0f} of 10 per session")

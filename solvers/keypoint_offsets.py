@@ -82,8 +82,12 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     inv_var = 1.0 / offset_std_m**2
     ne = _NormalEquations(sp)    # its layout serves every corrected copy (same attachments, same prior)
 
+    timing = {"evaluate_s": 0.0, "assemble_s": 0.0, "solve_s": 0.0}
+
     def evaluate(X, b):
+        start = time.perf_counter()
         ev = corrected(sp, X, b).evaluate(X, True)
+        timing["evaluate_s"] += time.perf_counter() - start
         return ev, ev.cost + 0.5 * inv_var * float(b @ b)
 
     X = np.array(X0, dtype=float)
@@ -91,22 +95,26 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     ev, cost = evaluate(X, b)
     cost0, lam, nu = cost, config.initial_lambda, 2.0
     history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
-    system = None
+    system, steps = None, []
     for _ in range(config.max_iterations):
         if system is None:
+            start = time.perf_counter()
             D, B, g = ne.build(ev)
             columns = offset_columns(corrected(sp, X, b), X)
             gb = np.sum(columns.c * columns.residual, axis=0) + inv_var * b
             A = np.diag(np.sum(columns.c**2, axis=0) + inv_var)
             G = np.moveaxis(columns.g, 0, -1)                                 # (T, 20, 2 K)
             system = D, B, g, gb, A, G
+            timing["assemble_s"] += time.perf_counter() - start
         D, B, g, gb, A, G = system
+        start = time.perf_counter()
         # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
         Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
         xg, S = Z[..., 0], Z[..., 1:]
         schur = A + lam * np.eye(K2) - np.einsum("taj,tal->jl", G, S)
         db = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg))
         dX = xg - S @ db
+        timing["solve_s"] += time.perf_counter() - start
         trial_ev, trial_cost = evaluate(X + dX, b + db)
         if np.isfinite(trial_cost) and trial_cost <= cost:
             predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db @ (lam * db - gb)))
@@ -115,6 +123,7 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
             decrease, small_step = cost - trial_cost, float(np.max(np.abs(dX))) < config.step_tolerance
             X, b, ev, cost, accepted, system = X + dX, b + db, trial_ev, trial_cost, accepted + 1, None
             history.append(cost)
+            steps.append((lam, rho, float(np.max(np.abs(db)))))
             if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
                 converged, reason = True, "step" if small_step else "cost"
                 break
@@ -126,8 +135,8 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
                 break
     diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
-                   "cost_history": history, "final_lambda": lam, "cost_parts": ev.parts, "knots": sp.n_knots,
-                   "offsets_prior_cost": 0.5 * inv_var * float(b @ b)}
+                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts, "knots": sp.n_knots,
+                   "offsets_prior_cost": 0.5 * inv_var * float(b @ b), **timing}
     return X, b, diagnostics
 
 
