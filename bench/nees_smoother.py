@@ -26,8 +26,12 @@ right to within x1.34 joint by joint, but the mean NEES only 98.5 (31 % inside):
 lies along joint combinations the covariance calls very precise (presumably those the stylus
 pins; not traced), which the joint-by-joint deviations do not see.
 
+``--consider 0.009 --estimate-offsets``: the ``smoother`` backend's fused default, the offsets
+estimated with the trajectory (:mod:`solvers.keypoint_offsets`), its marginals carrying their
+remaining uncertainty.
+
 Run: python bench/nees_smoother.py [--runs 12] [--sessions 8] [--duration 10] [--keypoint-std 10]
-     [--detector openpose|unbiased|white] [--consider 0.009]
+     [--detector openpose|unbiased|white] [--consider 0.009 [--estimate-offsets]]
 """
 
 from __future__ import annotations
@@ -45,6 +49,7 @@ from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
 from solvers.factor_graph import SmootherConfig, smooth
+from solvers.keypoint_offsets import smooth_estimating_offsets
 from solvers.knot_init import refine_knots
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
@@ -77,7 +82,12 @@ def main() -> None:
     parser.add_argument("--consider", type=float, default=0.0, metavar="M",
                         help="simulator: consider the detector's constant keypoint offsets of this deviation (m per "
                              "image axis; OpenPose's ~0.009) in the marginals (SmootherConfig.keypoint_offset_std_m)")
+    parser.add_argument("--estimate-offsets", action="store_true",
+                        help="simulator: estimate those offsets with the trajectory (the smoother backend's fused "
+                             "default, SmootherConfig.estimate_keypoint_offsets); needs --consider > 0")
     args = parser.parse_args()
+    if args.estimate_offsets and not args.consider > 0:
+        parser.error("--estimate-offsets needs --consider M > 0 (the offsets' prior deviation)")
     rng = np.random.default_rng(args.seed)
     if args.runs:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
@@ -110,13 +120,18 @@ def main() -> None:
             sp = SmoothingProblem.from_session(sim.session, problem)
             pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), args.seed)
             X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean))
-            X, P, _ = smooth(sp.with_prior(X0[0]), X0, SmootherConfig(keypoint_offset_std_m=args.consider))
+            config = SmootherConfig(keypoint_offset_std_m=args.consider)
+            if args.estimate_offsets:
+                X, P, _ = smooth_estimating_offsets(sp.with_prior(X0[0]), X0, config)
+            else:
+                X, P, _ = smooth(sp.with_prior(X0[0]), X0, config)
             truth = np.column_stack([np.interp(sp.knots, sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])
             e, Pq = X[:, :N_JOINTS] - truth, P[:, :N_JOINTS, :N_JOINTS]
             eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))
             ratio.append(e**2 / np.diagonal(Pq, axis1=1, axis2=2))
         _summary(f"study simulator (detector: {args.detector}), {args.sessions} sessions x {args.duration:.0f} s, "
-                 f"keypoints assumed {args.keypoint_std:g} px, offsets considered {1e3 * args.consider:g} mm",
+                 f"keypoints assumed {args.keypoint_std:g} px, offsets {'estimated' if args.estimate_offsets else 'considered'} "
+                 f"{1e3 * args.consider:g} mm",
                  np.concatenate(eps), np.concatenate(ratio))
 
 

@@ -87,8 +87,8 @@ def main() -> None:
         sp = sp.with_prior(X0[0])
         X, _, _ = smooth(sp, X0, config)
         b_true = true_offsets(sim, sp)
-        X1, b1, _ = smooth_with_offsets(sp, X0, sigma, config)
-        X2, b2, _ = smooth_with_offsets(loosened(sp, args.psd_scale), X0, sigma, config)
+        X1, b1 = smooth_with_offsets(sp, X0, sigma, config)[:2]
+        X2, b2 = smooth_with_offsets(loosened(sp, args.psd_scale), X0, sigma, config)[:2]
         Xo, _, _ = smooth(corrected(sp, X, b_true), X, config)
         deviations = {}
         for name, Y in zip(names, (X, X1, X2, Xo)):

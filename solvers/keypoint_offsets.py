@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -65,14 +66,30 @@ def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
     return replace(sp, problem=replace(sp.problem, motion=replace(motion, acceleration_psd=psd)))
 
 
+class JointOptimum(NamedTuple):
+    X: np.ndarray
+    """(T, 20) knot states."""
+    b: np.ndarray
+    """(2 K,) offsets, m at the subject (keypoint ``j // 2``, image axis ``j % 2``)."""
+    diagnostics: dict
+    D: np.ndarray
+    """(T, 20, 20) the trajectory's Gauss-Newton information at the optimum: diagonal blocks ..."""
+    B: np.ndarray
+    """(T-1, 20, 20) ... and upper blocks (the detections corrected by ``b``)."""
+
+
 def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config,
-                        b0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+                        b0: np.ndarray | None = None) -> JointOptimum:
     """The joint optimum of the knot states and the offsets (prior deviation ``offset_std_m``) on
     ``sp`` as given (loosen its prior first with :func:`loosened`), by LM from ``X0`` and ``b0``
     (default zero) with the iteration limits and tolerances of ``config``
-    (:class:`solvers.factor_graph.SmootherConfig`, Nielsen's damping): ``(X, b, diagnostics)``,
-    ``b`` (2 K,) m."""
-    from solvers.factor_graph import _NormalEquations, block_tridiagonal_solve
+    (:class:`solvers.factor_graph.SmootherConfig`, Nielsen's damping)."""
+    from solvers.factor_graph import (
+        SEGMENT_KNOTS,
+        _NormalEquations,
+        _Segments,
+        block_tridiagonal_solve,
+    )
 
     if sp.camera_attachment is None or sp.pixels is None:
         raise ValueError("keypoint offsets need camera frames in the smoothing problem (fused or camera mode)")
@@ -80,33 +97,48 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         raise ValueError(f"the keypoint offsets' deviation must be finite and positive, got {offset_std_m}")
     K2 = 2 * sp.pixels.shape[1]
     inv_var = 1.0 / offset_std_m**2
-    ne = _NormalEquations(sp)    # its layout serves every corrected copy (same attachments, same prior)
-
     timing = {"evaluate_s": 0.0, "assemble_s": 0.0, "solve_s": 0.0}
+    # As the plain smoother: long sessions evaluated and assembled segment by segment (each
+    # segment's detections corrected on its own), while its arrays are in the cache.
+    segments = _Segments(sp, SEGMENT_KNOTS) if sp.n_knots > SEGMENT_KNOTS else None
+    plain = None if segments is not None else _NormalEquations(sp)
+    base = None if segments is None else list(segments.parts)
 
     def evaluate(X, b):
+        """The corrected problem's normal equations (D, B, g), joint cost and cost parts at (X, b)."""
+        prior = 0.5 * inv_var * float(b @ b)
+        if segments is not None:
+            segments.parts = [corrected(part, X[a:stop], b) for part, (a, stop) in zip(base, segments.spans)]
+            lin = segments.linearise(X, timing)
+            return (lin.D, lin.B, lin.g), lin.cost + prior, lin.parts
         start = time.perf_counter()
         ev = corrected(sp, X, b).evaluate(X, True)
-        timing["evaluate_s"] += time.perf_counter() - start
-        return ev, ev.cost + 0.5 * inv_var * float(b @ b)
+        middle = time.perf_counter()
+        system = plain.build(ev)
+        timing["evaluate_s"] += middle - start
+        timing["assemble_s"] += time.perf_counter() - middle
+        return system, ev.cost + prior, ev.parts
+
+    def border(X, b):
+        """The offsets' side of the bordered normal equations at (X, b): gradient, own block, columns."""
+        start = time.perf_counter()
+        columns = offset_columns(corrected(sp, X, b), X)
+        gb = np.sum(columns.c * columns.residual, axis=0) + inv_var * b
+        A = np.diag(np.sum(columns.c**2, axis=0) + inv_var)
+        G = np.moveaxis(columns.g, 0, -1)                                     # (T, 20, 2 K)
+        timing["assemble_s"] += time.perf_counter() - start
+        return gb, A, G
 
     X = np.array(X0, dtype=float)
     b = np.zeros(K2) if b0 is None else np.array(b0, dtype=float)
-    ev, cost = evaluate(X, b)
+    (D, B, g), cost, parts = evaluate(X, b)
     cost0, lam, nu = cost, config.initial_lambda, 2.0
     history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
-    system, steps = None, []
+    offsets_side, steps = None, []
     for _ in range(config.max_iterations):
-        if system is None:
-            start = time.perf_counter()
-            D, B, g = ne.build(ev)
-            columns = offset_columns(corrected(sp, X, b), X)
-            gb = np.sum(columns.c * columns.residual, axis=0) + inv_var * b
-            A = np.diag(np.sum(columns.c**2, axis=0) + inv_var)
-            G = np.moveaxis(columns.g, 0, -1)                                 # (T, 20, 2 K)
-            system = D, B, g, gb, A, G
-            timing["assemble_s"] += time.perf_counter() - start
-        D, B, g, gb, A, G = system
+        if offsets_side is None:
+            offsets_side = border(X, b)
+        gb, A, G = offsets_side
         start = time.perf_counter()
         # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
         Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
@@ -115,13 +147,15 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         db = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg))
         dX = xg - S @ db
         timing["solve_s"] += time.perf_counter() - start
-        trial_ev, trial_cost = evaluate(X + dX, b + db)
+        # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
+        trial_system, trial_cost, trial_parts = evaluate(X + dX, b + db)
         if np.isfinite(trial_cost) and trial_cost <= cost:
             predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db @ (lam * db - gb)))
             rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
             lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
             decrease, small_step = cost - trial_cost, float(np.max(np.abs(dX))) < config.step_tolerance
-            X, b, ev, cost, accepted, system = X + dX, b + db, trial_ev, trial_cost, accepted + 1, None
+            X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
+            (D, B, g), offsets_side = trial_system, None
             history.append(cost)
             steps.append((lam, rho, float(np.max(np.abs(db)))))
             if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
@@ -135,9 +169,9 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
                 break
     diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
-                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts, "knots": sp.n_knots,
+                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": parts, "knots": sp.n_knots,
                    "offsets_prior_cost": 0.5 * inv_var * float(b @ b), **timing}
-    return X, b, diagnostics
+    return JointOptimum(X, b, diagnostics, D, B)
 
 
 def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> tuple[np.ndarray, np.ndarray | None, dict]:
@@ -149,31 +183,29 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
     ``keypoint_offsets_std_m``."""
     from solvers.factor_graph import (
         UNOBSERVED_REGULARISATION,
-        _NormalEquations,
-        marginal_covariances,
+        _blocks_graph,
+        _marginals_of,
     )
 
     sigma = config.keypoint_offset_std_m
     loose = loosened(sp, config.offsets_motion_psd_scale)
-    X, b, diagnostics = smooth_with_offsets(loose, X0, sigma, config)
+    X, b, diagnostics, D, B = smooth_with_offsets(loose, X0, sigma, config)
     K = len(b) // 2
     diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
                     "offsets_motion_psd_scale": config.offsets_motion_psd_scale}
     P = None
     if config.marginals:
         start = time.perf_counter()
-        at = corrected(loose, X, b)
-        ev = at.evaluate(X, True)
         shift = 0.0
-        try:
-            P = marginal_covariances(at, ev)
+        try:   # from the normal equations LM ended with (those of the optimum)
+            P = _marginals_of(_blocks_graph(D, B, 0.0), loose.n_knots)
         except RuntimeError as exc:  # gtsam's IndeterminateSystemException: an unobserved direction
             if "Indeterminate" not in str(exc):
                 raise
             shift = UNOBSERVED_REGULARISATION
-            P = marginal_covariances(at, ev, shift)
+            P = _marginals_of(_blocks_graph(D, B, shift), loose.n_knots)
             diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
-        D, B, _ = _NormalEquations(at).build(ev)
+        at = corrected(loose, X, b)
         columns = offset_columns(at, X)
         S = offset_sensitivities(at, X, D, B, shift, columns)
         information = offset_information(columns, S)

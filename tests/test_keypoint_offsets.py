@@ -58,7 +58,7 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
     ratios = []
     for seed in (0, 1, 2):
         sp, X_true, b_true = _with_offsets(np.random.default_rng(seed))
-        X, b, diagnostics = smooth_with_offsets(sp, X_true, SIGMA, config)
+        X, b, diagnostics = smooth_with_offsets(sp, X_true, SIGMA, config)[:3]
         assert diagnostics["converged"] and b.shape == (10,)
         X_reported, P, reported = smooth_estimating_offsets(sp, X_true, replace(config, marginals=True))
         np.testing.assert_array_equal(X_reported, X)
