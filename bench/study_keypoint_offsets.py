@@ -22,8 +22,17 @@ pooled median / 75th percentile / upper whisker (deg) of each and, per keypoint,
 true offsets and of each estimate's error (an offset is recovered when its error is well below
 its own size).
 
-Measured: see the end of this docstring's history in the README (Accuracy) and the closing
-notes of issue 5.
+Measured (defaults: 8 x 20 s clear, seed 100, prior 9 mm), median / q75 / whisker deg: the
+smoother 2.31 / 4.30 / 9.20; the joint MAP under the paper's prior 3.87 / 9.74 / 21.95, under
+the prior x100 1.42 / 2.95 / 6.42 (``--psd-scale 10 / 30 / 300``: 1.46 / 3.61 / 8.03, 1.25 /
+3.21 / 7.21, 1.49 / 2.95 / 6.38); the oracle 0.75 / 1.46 / 3.15. Per keypoint (RMS over the
+sessions, u | v, mm) the true offsets against the estimates' errors, paper's prior / x100: Neck
+6.8 | 10.6 -> 15.1 | 8.3 / 5.7 | 5.8, RShoulder 8.5 | 8.7 -> 15.5 | 8.9 / 4.6 | 2.9, RElbow
+7.5 | 3.9 -> 16.2 | 22.5 / 4.9 | 3.8, RWrist 8.6 | 6.8 -> 0.2 | 0.2 both, MidHip 8.3 | 14.7 ->
+0.3 | 0.4 both. Under the paper's prior the neck's, shoulder's and elbow's offsets absorb a
+posture the prior prefers (:mod:`solvers.keypoint_offsets`); loosened, the keypoints' geometry
+recovers them to about half their size, and the wrist's and mid-hip's (the stylus and the seated
+pelvis pin them) to a fraction of a millimetre either way.
 
 Run: python bench/study_keypoint_offsets.py [--sessions 8] [--duration 20] [--seed 100]
      [--prior-mm 9] [--psd-scale 100] [--occlusion]

@@ -30,8 +30,16 @@ and of the smoother both ways (the ``smoother`` backend estimates the offsets in
 ten offset directions the data inform less than the prior does (eigenvalues of ``sigma^2 I_b``
 below 1), per session's median.
 
-Measured (defaults: seed 1, 8 subjects x 4 tasks x 20 s, clear and occluded), median / q75 /
-whisker deg: see README (Accuracy) and the closing notes of issue 5.
+Measured (defaults: seed 1, 8 subjects x 4 tasks x 20 s), median / q75 / whisker deg, clear |
+occluded: the filter 2.77 / 5.50 / 11.92 | 5.40 / 13.49 / 30.74; the smoother ignoring the
+offsets 2.39 / 4.56 / 9.79 | 3.63 / 7.89 / 17.57, estimating them 1.65 / 3.36 / 7.28 | 3.02 /
+6.64 / 14.77; predicted: white 0.62 / 1.20 / 2.58 | 0.90 / 1.90 / 4.18, offsets ignored 2.02 /
+4.00 / 8.69 | 2.35 / 4.80 / 10.51, offsets estimated (the bound) 1.06 / 2.01 / 4.31 | 1.31 /
+2.63 / 5.73. The model explains most of the ignoring smoother's error on the clear sessions
+(2.02 of 2.39) and less under occlusion (2.35 of 3.63: the occluded detections' displaced
+guesses are not in it); the bound says the data, under the paper's prior, hold 0.38x the
+filter's median, the estimating smoother reaches 0.60x. One offset direction of ten per
+session (two occluded) is informed by the data less than by the prior.
 
 Run: python bench/study_offset_bound.py [--subjects 8] [--duration 20] [--seed 1] [--no-occlusion]
      [--offset-mm 9] [--psd-scale 1] [--workers N] [--draws 20]

@@ -18,10 +18,15 @@ The motion prior is loosened while the offsets are free (``motion_psd_scale``, d
 its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
 stylus's path it also prefers some arm and torso configurations (those that follow the hand with
 the least joint acceleration). With the offsets free, the paper's prior used that preference to
-move the posture and let the offsets absorb the keypoints' disagreement: on a simulated session
-the joint optimum had a lower motion cost than the truth's re-smoothed with the true offsets
-(1,446 against 1,495) and lay 12 deg from it, the neck's offset 23 mm for a true 5. Loosened, the
-keypoints' geometry decides the offsets (``bench/study_keypoint_offsets.py --psd-scale``).
+move the posture and let the offsets absorb the keypoints' disagreement: on the simulated
+session S02_b of ``bench/study_keypoint_offsets.py`` the joint optimum under the paper's prior
+lies 12.9 deg (median) from the truth, against 5.2 for the smoother ignoring the offsets, and
+(scratch diagnosis of the same session) with a lower motion cost than the truth re-smoothed with
+the true offsets, 1,446 against 1,495. Loosened x100, the keypoints' geometry decides the offsets:
+2.9 deg there, and over that script's eight sessions 1.42 / 2.95 / 6.42 deg (median / q75 /
+whisker) against 2.31 / 4.30 / 9.20 ignoring them and 3.87 / 9.74 / 21.95 under the paper's
+prior. (On data drawn from the motion prior itself the paper's prior is right and is not
+loosened in the tests.)
 """
 
 from __future__ import annotations
