@@ -94,6 +94,14 @@ def _run_estimate(args: argparse.Namespace) -> int:
         sd = f" +- {1e3 * offset['std_s']:.1f}" if "std_s" in offset else ""
         print(f"camera time offset: {1e3 * offset['offset_s']:+.1f}{sd} ms (the frame stamped t was taken at "
               f"t + offset on the robot's clock; prior 0 +- {1e3 * offset['prior_std_s']:.0f} ms)")
+    offsets = estimate.diagnostics.get("keypoint_offsets_m")
+    if offsets is not None:
+        std = estimate.diagnostics.get("keypoint_offsets_std_m")
+        cells = [f"{name} {1e3 * u:+.1f}/{1e3 * v:+.1f}" + ("" if std is None else
+                 f" (+-{1e3 * std[k][0]:.1f}/{1e3 * std[k][1]:.1f})")
+                 for k, (name, (u, v)) in enumerate(zip(problem.keypoints.landmarks, offsets))]
+        print(f"keypoint offsets estimated, mm at the subject along the image's u/v (prior 0 +- "
+              f"{1e3 * estimate.diagnostics['keypoint_offset_std_m']:.0f}): " + ", ".join(cells))
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")

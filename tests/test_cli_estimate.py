@@ -112,6 +112,8 @@ def test_the_smoother_estimates_the_keypoint_offsets_fused_or_counts_them_in_its
     assert np.all(np.abs(offsets) < 0.1) and np.all((offsets_std > 0) & (offsets_std <= 0.009))
     assert np.max(np.abs(q_est[:, :n] - q[:, :n])) > 1e-3
     assert np.all(q_est[:, n:] > 0)
+    printed = capsys.readouterr().out
+    assert printed.count("keypoint offsets estimated, mm at the subject") == 1 and "RElbow" in printed
     with pytest.raises(SystemExit):
         main(["estimate", str(folder), "--backend", "smoother", "--out", str(tmp_path / "x"),
               "--keypoint-offset-mm", "-1"])
