@@ -34,9 +34,9 @@ bench runs it (``smoother``) and the previous configuration (``offsets considere
 run. Quiet machine, the segmented joint LM: 60 s 5.34 / 5.48 s (26 iterations), 5 min 29.73 /
 29.33 s (28) = 5.57x / 5.35x, marginals 0.31-0.33 ms per knot; offsets considered 1.74 / 1.84 s
 and 9.98 / 10.06 s = 5.73x / 5.47x (9 and 10 iterations), marginals 0.24-0.27. The joint LM's
-cost falls linearly (gain ratio about 0.5 for tens of steps under the loosened prior: the plain
-LM on the loosened problem takes 16 iterations too), hence the 60 s target missed with the
-estimate. Fixed-lag (``--online 20``): lagged median 1.51 deg, 1.32x the estimating batch
+cost falls linearly (the gain ratio stays far from 1 for tens of steps with the damping
+negligible; the plain LM on the loosened problem takes 16 iterations too), hence the 60 s target
+missed with the estimate. Fixed-lag (``--online 20``): lagged median 1.51 deg, 1.32x the estimating batch
 smoother's 1.15 and 1.08x the batch without the estimate (1.40), which is its own model.
 """
 

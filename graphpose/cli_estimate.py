@@ -101,7 +101,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
                  f" (+-{1e3 * std[k][0]:.1f}/{1e3 * std[k][1]:.1f})")
                  for k, (name, (u, v)) in enumerate(zip(problem.keypoints.landmarks, offsets))]
         print(f"keypoint offsets estimated, mm at the subject along the image's u/v (prior 0 +- "
-              f"{1e3 * estimate.diagnostics['keypoint_offset_std_m']:.0f}): " + ", ".join(cells))
+              f"{1e3 * estimate.diagnostics['keypoint_offset_std_m']:.1f}): " + ", ".join(cells))
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
@@ -211,9 +211,10 @@ def register(commands) -> None:
                                "0.1 s); printed with its sd and stored in summary.json")
     estimate.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
                           help="smoother and nlp backends: the detector's constant per-keypoint offset, mm per image "
-                               "axis at the subject (default 9, OpenPose's; 0: white detection errors only). The "
-                               "smoother estimates the offsets in fused mode with this prior (written to "
-                               "summary.json); otherwise they are counted in the reported deviations")
+                               "axis at the subject (default 9, OpenPose's). The smoother estimates the offsets in "
+                               "fused mode with this prior, its motion prior loosened meanwhile (written to "
+                               "summary.json); otherwise they are counted in the reported deviations. 0: white "
+                               "detection errors only, neither estimated nor counted, the paper's motion prior")
     estimate.add_argument("--no-offset-estimate", action="store_true",
                           help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
                                "deviations (the paper's motion prior throughout)")

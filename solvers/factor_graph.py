@@ -671,6 +671,19 @@ def marginal_covariances(sp: SmoothingProblem, ev: Evaluation, regularisation: f
     return _marginals_of(g, sp.n_knots)
 
 
+def marginals_or_regularised(marginals, diagnostics: dict) -> tuple[np.ndarray, float]:
+    """``marginals(0.0)`` (a callable of the regularisation), or, when the system has an
+    unobserved direction (gtsam's IndeterminateSystemException), ``marginals`` with
+    :data:`UNOBSERVED_REGULARISATION` (noted in ``diagnostics``); and the regularisation used."""
+    try:
+        return marginals(0.0), 0.0
+    except RuntimeError as exc:
+        if "Indeterminate" not in str(exc):
+            raise
+        diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
+        return marginals(UNOBSERVED_REGULARISATION), UNOBSERVED_REGULARISATION
+
+
 def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = SmootherConfig()
            ) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """LM from ``X0`` then (optionally) the marginals: knot states, covariances, diagnostics.
@@ -686,15 +699,7 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
                 return _marginals_of(_blocks_graph(ev.D, ev.B, regularisation), sp.n_knots)
             return marginal_covariances(sp, ev, regularisation)
 
-        shift = 0.0
-        try:
-            P = marginals(0.0)
-        except RuntimeError as exc:  # gtsam's IndeterminateSystemException: an unobserved direction
-            if "Indeterminate" not in str(exc):
-                raise
-            shift = UNOBSERVED_REGULARISATION
-            P = marginals(shift)
-            diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
+        P, shift = marginals_or_regularised(marginals, diagnostics)
         if config.keypoint_offset_std_m > 0:
             from solvers.consider import with_offsets_considered
 
@@ -735,7 +740,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         refinement["refine_s"] = time.perf_counter() - start
     sp = sp.with_prior(X0[0])
     if config.estimate_keypoint_offsets and config.keypoint_offset_std_m > 0 and problem.uses_stylus \
-            and problem.uses_keypoints:
+            and problem.uses_keypoints and sp.pixels is not None and len(sp.camera_attachment.interval):
         from solvers.keypoint_offsets import smooth_estimating_offsets
 
         X, P, diagnostics = smooth_estimating_offsets(sp, X0, config)

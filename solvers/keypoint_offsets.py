@@ -12,7 +12,12 @@ detection of keypoint k is modelled as its landmark's projection plus ``b_k fx /
 Levenberg-Marquardt on the joint cost (the smoother's plus ``|b / sigma|^2 / 2``): the normal
 equations are the trajectory's block-tridiagonal ``H`` bordered by the offsets' columns
 ``G = J^T c`` (:func:`solvers.consider.offset_columns`); the border is eliminated exactly (one
-factorisation of ``H`` for the step and the ten columns, then a 10x10 system).
+factorisation of ``H`` for the step and the ten columns, then a 10x10 system). Numpy's solver and
+Nielsen's damping always (``SmootherConfig.linear_solver`` and ``damping`` are not used here).
+The Jacobians leave out that the correction ``b fx / depth`` moves with the posture's depth (a
+relative effect of about 1e-3): the result is the optimum of that Gauss-Newton model, which a
+review measured within 0.1 deg and 0.15 mm of the exact stationary point on a model session
+(freezing the depths instead, for exact Jacobians, changed neither the iterations nor much else).
 
 The motion prior is loosened while the offsets are free (``motion_psd_scale``, default x100 on
 its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
@@ -97,7 +102,7 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     )
 
     if sp.camera_attachment is None or sp.pixels is None:
-        raise ValueError("keypoint offsets need camera frames in the smoothing problem (fused or camera mode)")
+        raise ValueError("keypoint offsets need camera frames in the smoothing problem")
     if not (np.isfinite(offset_std_m) and offset_std_m > 0):
         raise ValueError(f"the keypoint offsets' deviation must be finite and positive, got {offset_std_m}")
     K2 = 2 * sp.pixels.shape[1]
@@ -146,23 +151,30 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         gb, A, G = offsets_side
         start = time.perf_counter()
         # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
-        Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
-        xg, S = Z[..., 0], Z[..., 1:]
-        schur = A + lam * np.eye(K2) - np.einsum("taj,tal->jl", G, S)
-        db = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg))
-        dX = xg - S @ db
+        try:
+            Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
+            xg, S = Z[..., 0], Z[..., 1:]
+            schur = A + lam * np.eye(K2) - np.einsum("taj,tal->jl", G, S)
+            db = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg))
+            dX = xg - S @ db
+            ok = bool(np.all(np.isfinite(dX)) and np.all(np.isfinite(db)))
+        except np.linalg.LinAlgError:   # not positive definite at this damping: a rejected step
+            ok = False
         timing["solve_s"] += time.perf_counter() - start
         # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
-        trial_system, trial_cost, trial_parts = evaluate(X + dX, b + db)
-        if np.isfinite(trial_cost) and trial_cost <= cost:
+        trial_system, trial_cost, trial_parts = evaluate(X + dX, b + db) if ok else (None, np.inf, None)
+        rho = None
+        if ok and np.isfinite(trial_cost):
             predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db @ (lam * db - gb)))
             rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
+        steps.append((lam, trial_cost if np.isfinite(trial_cost) else None, rho))
+        if np.isfinite(trial_cost) and trial_cost <= cost:
             lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
-            decrease, small_step = cost - trial_cost, float(np.max(np.abs(dX))) < config.step_tolerance
+            decrease = cost - trial_cost
+            small_step = max(float(np.max(np.abs(dX))), float(np.max(np.abs(db)))) < config.step_tolerance
             X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
             (D, B, g), offsets_side = trial_system, None
             history.append(cost)
-            steps.append((lam, rho, float(np.max(np.abs(db)))))
             if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
                 converged, reason = True, "step" if small_step else "cost"
                 break
@@ -187,9 +199,9 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
     The diagnostics add ``keypoint_offsets_m`` (K, 2) and, with the marginals, their
     ``keypoint_offsets_std_m``."""
     from solvers.factor_graph import (
-        UNOBSERVED_REGULARISATION,
         _blocks_graph,
         _marginals_of,
+        marginals_or_regularised,
     )
 
     sigma = config.keypoint_offset_std_m
@@ -201,15 +213,9 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
     P = None
     if config.marginals:
         start = time.perf_counter()
-        shift = 0.0
-        try:   # from the normal equations LM ended with (those of the optimum)
-            P = _marginals_of(_blocks_graph(D, B, 0.0), loose.n_knots)
-        except RuntimeError as exc:  # gtsam's IndeterminateSystemException: an unobserved direction
-            if "Indeterminate" not in str(exc):
-                raise
-            shift = UNOBSERVED_REGULARISATION
-            P = _marginals_of(_blocks_graph(D, B, shift), loose.n_knots)
-            diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
+        # from the normal equations LM ended with (those of the optimum)
+        P, shift = marginals_or_regularised(lambda r: _marginals_of(_blocks_graph(D, B, r), loose.n_knots),
+                                            diagnostics)
         at = corrected(loose, X, b)
         columns = offset_columns(at, X)
         S = offset_sensitivities(at, X, D, B, shift, columns)

@@ -101,8 +101,8 @@ def test_estimating_the_offsets_gives_the_augmented_informations_inverse_below_t
         H[k * n:(k + 1) * n, (k + 1) * n:(k + 2) * n] = B[k]
         H[(k + 1) * n:(k + 2) * n, k * n:(k + 1) * n] = B[k].T
     sigma = 0.009
-    G = columns.g.reshape(J, T * n).T                   # the rows' coupling: H_xb = -G (sign immaterial)
-    H[:T * n, T * n:], H[T * n:, :T * n] = -G, -G.T
+    G = columns.g.reshape(J, T * n).T                   # the rows' coupling: H_xb = G
+    H[:T * n, T * n:], H[T * n:, :T * n] = G, G.T
     H[T * n:, T * n:] = np.diag(np.sum(columns.c**2, axis=0)) + np.eye(J) / sigma**2
     inverse = np.linalg.inv(H)[:T * n, :T * n]
     dense = np.stack([inverse[k * n:(k + 1) * n, k * n:(k + 1) * n] for k in range(T)])

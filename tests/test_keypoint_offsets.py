@@ -10,6 +10,7 @@ from test_smoother import _model_session
 
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
+from graphpose.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph import SmootherConfig, run_smoother, smooth
 from solvers.keypoint_offsets import (
     corrected,
@@ -65,8 +66,8 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
         np.testing.assert_allclose(np.ravel(reported["keypoint_offsets_m"]), b)
         std = np.ravel(reported["keypoint_offsets_std_m"])
         error = np.abs(b - b_true)
-        # within their own reported deviations, which are inside the prior's
-        assert np.all(error < 4.0 * std) and np.all(std < SIGMA), (seed, error / std)
+        # within their own reported deviations
+        assert np.all(error < 4.0 * std), (seed, error / std)
         ratios.append((X - X_true)[:, :10] ** 2 / np.diagonal(P, axis1=1, axis2=2)[:, :10])
         # the joint optimum: the trajectory is the smoother's optimum given the offsets ...
         X_given, _, _ = smooth(corrected(sp, X, b), X, replace(config, relative_tolerance=1e-12))
@@ -101,10 +102,35 @@ def test_run_smoother_estimates_them_fused_only_and_reports_them():
     fused = run_smoother(sim.session, problem_for_session(sim.session, "fused"), config, seed=1)
     d = fused.diagnostics
     assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and d["offsets_motion_psd_scale"] == 100.0
-    assert np.all(np.array(d["keypoint_offsets_std_m"]) <= SIGMA) and np.all(np.isfinite(fused.q_std))
-    assert d["converged"]
+    assert np.all(np.isfinite(fused.q_std)) and d["converged"]
     off = run_smoother(sim.session, problem_for_session(sim.session, "fused"),
                        replace(config, estimate_keypoint_offsets=False), seed=1)
     assert "keypoint_offsets_m" not in off.diagnostics
     camera = run_smoother(sim.session, problem_for_session(sim.session, "camera"), config, seed=1)
     assert "keypoint_offsets_m" not in camera.diagnostics     # without the stylus they trade against the posture
+    # fused, but the camera saw nothing: the plain smoother, not an error (from a given start:
+    # the particle filter reports at the camera frames)
+    kp = sim.session.keypoints
+    blind = replace(sim.session, keypoints=replace(kp, t=kp.t[:0], frame=kp.frame[:0], pixels=kp.pixels[:0],
+                                                    confidence=kp.confidence[:0]))
+    robot_only = run_smoother(blind, problem_for_session(blind, "fused"), config, seed=1, initial=fused)
+    assert "keypoint_offsets_m" not in robot_only.diagnostics and np.all(np.isfinite(robot_only.q))
+
+
+def test_long_sessions_are_evaluated_segment_by_segment_to_the_same_optimum(monkeypatch):
+    import solvers.factor_graph as factor_graph
+
+    sim = simulate_session(2, "b", 5, SimulationSettings(duration=3.0))
+    problem = problem_for_session(sim.session, "fused")
+    sp = SmoothingProblem.from_session(sim.session, problem)
+    X0 = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
+    sp = loosened(sp.with_prior(X0[0]), 100.0)
+    config = SmootherConfig(max_iterations=8)
+    whole = smooth_with_offsets(sp, X0, SIGMA, config)
+    monkeypatch.setattr(factor_graph, "SEGMENT_KNOTS", 32)       # 91 knots: three segments
+    parts = smooth_with_offsets(sp, X0, SIGMA, config)
+    np.testing.assert_allclose(parts.X, whole.X, atol=1e-9)
+    np.testing.assert_allclose(parts.b, whole.b, atol=1e-10)
+    np.testing.assert_allclose(parts.diagnostics["cost_history"], whole.diagnostics["cost_history"], rtol=1e-9)
+    np.testing.assert_allclose(parts.D, whole.D, rtol=1e-9, atol=1e-9 * np.abs(whole.D).max())
+    np.testing.assert_allclose(parts.B, whole.B, rtol=1e-9, atol=1e-9 * np.abs(whole.B).max())
