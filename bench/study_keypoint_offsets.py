@@ -13,7 +13,8 @@ Per session (fused, keypoints at 10 px, the smoother started as ``graphpose esti
 1. the batch smoother ignoring the offsets (``--no-offset-estimate``);
 2. the joint MAP of trajectory and offsets under the paper's motion prior;
 3. the same with the prior's spectral density x ``--psd-scale`` (default 100: the ``smoother``
-   backend's, ``SmootherConfig.offsets_motion_psd_scale``);
+   backend's, ``SmootherConfig.offsets_motion_psd_scale``), and only the offsets of keypoints
+   detected in most frames (``SmootherConfig.offsets_min_visible``; all on the clear sessions);
 4. the oracle: the detections corrected by the true offsets (their median over the session of
    the detection minus the projected true landmark), smoothed: what knowing them would give.
 
@@ -51,7 +52,7 @@ from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph import SmootherConfig, smooth
-from solvers.keypoint_offsets import corrected, loosened, smooth_with_offsets
+from solvers.keypoint_offsets import corrected, loosened, smooth_with_offsets, well_seen
 from solvers.knot_init import refine_knots
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
@@ -97,7 +98,9 @@ def main() -> None:
         X, _, _ = smooth(sp, X0, config)
         b_true = true_offsets(sim, sp)
         X1, b1 = smooth_with_offsets(sp, X0, sigma, config)[:2]
-        X2, b2 = smooth_with_offsets(loosened(sp, args.psd_scale), X0, sigma, config)[:2]
+        # the backend's: the offsets of keypoints seen in most frames only (SmootherConfig.offsets_min_visible)
+        X2, b2 = smooth_with_offsets(loosened(sp, args.psd_scale), X0, sigma, config,
+                                     estimated=well_seen(sp, config.offsets_min_visible))[:2]
         Xo, _, _ = smooth(corrected(sp, X, b_true), X, config)
         deviations = {}
         for name, Y in zip(names, (X, X1, X2, Xo)):

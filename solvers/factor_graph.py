@@ -91,6 +91,10 @@ class SmootherConfig:
     """The motion prior's spectral density x this while the offsets are estimated (see
     :mod:`solvers.keypoint_offsets`: the paper's prior moved the posture to configurations it
     prefers and let the offsets absorb the difference)."""
+    offsets_min_visible: float = 0.8
+    """Only the offsets of keypoints detected in at least this fraction of the camera frames are
+    estimated; the others stay at zero, considered in the deviations (a keypoint hidden most of
+    the session, as the elbow behind the occluder, had its offset estimated 33 mm RMS off)."""
     linear_solver: Literal["numpy", "gtsam"] = "numpy"
     """``"numpy"``: the block-tridiagonal normal equations built in numpy and solved by block
     cyclic reduction (:func:`block_tridiagonal_solve`); ``"gtsam"``: one JacobianFactor per
@@ -123,6 +127,8 @@ class SmootherConfig:
             raise ValueError(f"damping must be 'nielsen' or 'tenfold', got {self.damping!r}")
         if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
             raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
+        if not 0.0 <= self.offsets_min_visible <= 1.0:
+            raise ValueError(f"offsets_min_visible must be in [0, 1], got {self.offsets_min_visible}")
         if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
             raise ValueError(f"offsets_motion_psd_scale must be finite and positive, got {self.offsets_motion_psd_scale}")
 

@@ -46,6 +46,7 @@ from graphpose.joints import N_JOINTS
 from graphpose.kinematics import forward_kinematics
 from graphpose.smoothing import SmoothingProblem, interpolate
 from solvers.consider import (
+    consider_covariance,
     estimated_offsets_covariance,
     offset_columns,
     offset_information,
@@ -88,12 +89,20 @@ class JointOptimum(NamedTuple):
     """(T-1, 20, 20) ... and upper blocks (the detections corrected by ``b``)."""
 
 
+def well_seen(sp: SmoothingProblem, min_fraction: float) -> np.ndarray:
+    """(2 K,) whether each offset's keypoint is detected (weight > 0: present, above the
+    confidence threshold) in at least ``min_fraction`` of the camera frames."""
+    weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)          # (C, K)
+    return np.repeat(np.mean(weights > 0, axis=0) >= min_fraction, 2)
+
+
 def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config,
-                        b0: np.ndarray | None = None) -> JointOptimum:
+                        b0: np.ndarray | None = None, estimated: np.ndarray | None = None) -> JointOptimum:
     """The joint optimum of the knot states and the offsets (prior deviation ``offset_std_m``) on
     ``sp`` as given (loosen its prior first with :func:`loosened`), by LM from ``X0`` and ``b0``
     (default zero) with the iteration limits and tolerances of ``config``
-    (:class:`solvers.factor_graph.SmootherConfig`, Nielsen's damping)."""
+    (:class:`solvers.factor_graph.SmootherConfig`, Nielsen's damping). ``estimated`` (2 K,) bool:
+    the offsets estimated (default all); the others stay at ``b0``."""
     from solvers.factor_graph import (
         SEGMENT_KNOTS,
         _NormalEquations,
@@ -133,14 +142,17 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         """The offsets' side of the bordered normal equations at (X, b): gradient, own block, columns."""
         start = time.perf_counter()
         columns = offset_columns(corrected(sp, X, b), X)
-        gb = np.sum(columns.c * columns.residual, axis=0) + inv_var * b
-        A = np.diag(np.sum(columns.c**2, axis=0) + inv_var)
-        G = np.moveaxis(columns.g, 0, -1)                                     # (T, 20, 2 K)
+        gb = (np.sum(columns.c * columns.residual, axis=0) + inv_var * b)[free]
+        A = np.diag(np.sum(columns.c**2, axis=0)[free] + inv_var)
+        G = np.moveaxis(columns.g[free], 0, -1)                               # (T, 20, free)
         timing["assemble_s"] += time.perf_counter() - start
         return gb, A, G
 
     X = np.array(X0, dtype=float)
     b = np.zeros(K2) if b0 is None else np.array(b0, dtype=float)
+    free = np.ones(K2, dtype=bool) if estimated is None else np.asarray(estimated, dtype=bool)
+    if free.shape != (K2,):
+        raise ValueError(f"estimated: expected {K2} flags (keypoint x image axis), got shape {free.shape}")
     (D, B, g), cost, parts = evaluate(X, b)
     cost0, lam, nu = cost, config.initial_lambda, 2.0
     history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
@@ -154,9 +166,11 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         try:
             Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
             xg, S = Z[..., 0], Z[..., 1:]
-            schur = A + lam * np.eye(K2) - np.einsum("taj,tal->jl", G, S)
-            db = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg))
-            dX = xg - S @ db
+            schur = A + lam * np.eye(len(gb)) - np.einsum("taj,tal->jl", G, S)
+            db_free = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg)) if len(gb) else np.zeros(0)
+            dX = xg - S @ db_free
+            db = np.zeros(K2)
+            db[free] = db_free
             ok = bool(np.all(np.isfinite(dX)) and np.all(np.isfinite(db)))
         except np.linalg.LinAlgError:   # not positive definite at this damping: a rejected step
             ok = False
@@ -165,7 +179,7 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         trial_system, trial_cost, trial_parts = evaluate(X + dX, b + db) if ok else (None, np.inf, None)
         rho = None
         if ok and np.isfinite(trial_cost):
-            predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db @ (lam * db - gb)))
+            predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))
             rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
         steps.append((lam, trial_cost if np.isfinite(trial_cost) else None, rho))
         if np.isfinite(trial_cost) and trial_cost <= cost:
@@ -206,9 +220,11 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
 
     sigma = config.keypoint_offset_std_m
     loose = loosened(sp, config.offsets_motion_psd_scale)
-    X, b, diagnostics, D, B = smooth_with_offsets(loose, X0, sigma, config)
+    free = well_seen(loose, config.offsets_min_visible)
+    X, b, diagnostics, D, B = smooth_with_offsets(loose, X0, sigma, config, estimated=free)
     K = len(b) // 2
     diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
+                    "keypoint_offsets_estimated": free[::2].tolist(),
                     "offsets_motion_psd_scale": config.offsets_motion_psd_scale}
     P = None
     if config.marginals:
@@ -219,9 +235,12 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
         at = corrected(loose, X, b)
         columns = offset_columns(at, X)
         S = offset_sensitivities(at, X, D, B, shift, columns)
-        information = offset_information(columns, S)
-        P = P + estimated_offsets_covariance(S, information, sigma)
-        posterior = np.linalg.inv(np.eye(2 * K) / sigma**2 + information)
-        diagnostics["keypoint_offsets_std_m"] = np.sqrt(np.maximum(np.diag(posterior), 0.0)).reshape(K, 2).tolist()
+        information = offset_information(columns, S)[np.ix_(free, free)]
+        # the estimated offsets' remaining uncertainty, and the others' considered (their effect
+        # through the estimated ones' adjustment left out)
+        P = P + estimated_offsets_covariance(S[free], information, sigma) + consider_covariance(S[~free], sigma)
+        std = np.full(2 * K, sigma)
+        std[free] = np.sqrt(np.maximum(np.diag(np.linalg.inv(np.eye(int(free.sum())) / sigma**2 + information)), 0.0))
+        diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()
         diagnostics["marginals_s"] = time.perf_counter() - start
     return X, P, diagnostics

@@ -18,6 +18,7 @@ from solvers.keypoint_offsets import (
     pixels_per_metre,
     smooth_estimating_offsets,
     smooth_with_offsets,
+    well_seen,
 )
 
 SIGMA = 0.009
@@ -134,3 +135,29 @@ def test_long_sessions_are_evaluated_segment_by_segment_to_the_same_optimum(monk
     np.testing.assert_allclose(parts.diagnostics["cost_history"], whole.diagnostics["cost_history"], rtol=1e-9)
     np.testing.assert_allclose(parts.D, whole.D, rtol=1e-9, atol=1e-9 * np.abs(whole.D).max())
     np.testing.assert_allclose(parts.B, whole.B, rtol=1e-9, atol=1e-9 * np.abs(whole.B).max())
+
+
+def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_but_considered():
+    sim = simulate_session(3, "c", 4, SimulationSettings(duration=4.0, occlusion=True))
+    problem = problem_for_session(sim.session, "fused")
+    sp = SmoothingProblem.from_session(sim.session, problem)
+    seen = well_seen(sp, 0.8)
+    visible = np.mean(problem.keypoints.weights(sp.pixels, sp.confidence) > 0, axis=0)
+    np.testing.assert_array_equal(seen, np.repeat(visible >= 0.8, 2))
+    assert seen.any() and not seen.all()                     # the occluder hides the elbow (and wrist)
+    config = SmootherConfig(keypoint_offset_std_m=SIGMA)
+    est = run_smoother(sim.session, problem, config, seed=1)
+    d = est.diagnostics
+    assert d["keypoint_offsets_estimated"] == list(seen[::2])
+    b, std = np.ravel(d["keypoint_offsets_m"]), np.ravel(d["keypoint_offsets_std_m"])
+    assert np.all(b[~seen] == 0.0) and np.all(std[~seen] == SIGMA)      # left at the prior ...
+    assert np.any(b[seen] != 0.0) and np.all(std[seen] < SIGMA)
+    everything = run_smoother(sim.session, problem, replace(config, offsets_min_visible=0.0), seed=1)
+    assert all(everything.diagnostics["keypoint_offsets_estimated"])
+    # ... and counted in the deviations: wider than had they been estimated too
+    assert np.median(est.q_std / everything.q_std) > 1.0
+    with pytest.raises(ValueError, match="offsets_min_visible"):
+        SmootherConfig(offsets_min_visible=1.5)
+    with pytest.raises(ValueError, match="estimated"):
+        smooth_with_offsets(sp.with_prior(np.zeros(20)), np.zeros((sp.n_knots, 20)), SIGMA, config,
+                            estimated=np.ones(3, dtype=bool))
