@@ -47,7 +47,6 @@ from graphpose.kinematics import forward_kinematics
 from graphpose.smoothing import SmoothingProblem, interpolate
 from solvers.consider import (
     consider_covariance,
-    estimated_offsets_covariance,
     offset_columns,
     offset_information,
     offset_sensitivities,
@@ -208,13 +207,24 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
 def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """:func:`solvers.factor_graph.smooth` with the keypoint offsets estimated (fused): the joint
     optimum on the problem loosened by ``config.offsets_motion_psd_scale``, with the offsets' prior
-    ``config.keypoint_offset_std_m``, then (``config.marginals``) the knots' marginal covariances
-    with the offsets' remaining uncertainty in them (:func:`solvers.consider.estimated_offsets_covariance`).
-    The diagnostics add ``keypoint_offsets_m`` (K, 2) and, with the marginals, their
-    ``keypoint_offsets_std_m``."""
+    ``config.keypoint_offset_std_m``, of the offsets of the keypoints seen in most frames
+    (``config.offsets_min_visible``). When some keypoint is hidden most of the session, the
+    trajectory is then smoothed again under the paper's prior, the detections corrected by the
+    offsets: the loosened prior lets the arm wander while the elbow is hidden
+    (``bench/study_keypoint_offsets.py --occlusion``, seed 100: 4.46 / 13.30 / 30.84 deg with the
+    loosened trajectory, 3.58 / 10.90 / 25.17 re-smoothed, 4.15 / 11.91 / 27.58 ignoring the
+    offsets; on the clear sessions the loosened one is the better, 1.42 against 1.61 median).
+    With ``config.marginals``, the knots' marginal covariances carry the estimated offsets'
+    remaining uncertainty (their posterior at the joint optimum) and the others' prior, through
+    the final trajectory's sensitivities (:mod:`solvers.consider`). The diagnostics add
+    ``keypoint_offsets_m`` (K, 2), ``keypoint_offsets_estimated`` (K,), ``resmoothed`` and, with
+    the marginals, ``keypoint_offsets_std_m``."""
     from solvers.factor_graph import (
         _blocks_graph,
+        _levenberg_marquardt,
+        _LinearisedSegments,
         _marginals_of,
+        _NormalEquations,
         marginals_or_regularised,
     )
 
@@ -225,22 +235,36 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
     K = len(b) // 2
     diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
                     "keypoint_offsets_estimated": free[::2].tolist(),
-                    "offsets_motion_psd_scale": config.offsets_motion_psd_scale}
+                    "offsets_motion_psd_scale": config.offsets_motion_psd_scale, "resmoothed": not free.all()}
+    X_joint, final, D_final, B_final = X, loose, D, B
+    if not free.all():
+        final = corrected(sp, X, b)
+        X, again, ev = _levenberg_marquardt(final, X, config)
+        D_final, B_final = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) else _NormalEquations(final).build(ev)[:2]
+        diagnostics |= {"joint_final_cost": diagnostics["final_cost"], "final_cost": again["final_cost"],
+                        "resmoothing_iterations": again["iterations"], "cost_parts": again["cost_parts"]}
     P = None
     if config.marginals:
         start = time.perf_counter()
         # from the normal equations LM ended with (those of the optimum)
-        P, shift = marginals_or_regularised(lambda r: _marginals_of(_blocks_graph(D, B, r), loose.n_knots),
-                                            diagnostics)
-        at = corrected(loose, X, b)
-        columns = offset_columns(at, X)
-        S = offset_sensitivities(at, X, D, B, shift, columns)
-        information = offset_information(columns, S)[np.ix_(free, free)]
+        P, shift = marginals_or_regularised(
+            lambda r: _marginals_of(_blocks_graph(D_final, B_final, r), final.n_knots), diagnostics)
+        # the estimated offsets' posterior, at the joint optimum
+        at = corrected(loose, X_joint, b)
+        columns = offset_columns(at, X_joint)
+        information = offset_information(columns, offset_sensitivities(at, X_joint, D, B, shift, columns))
+        posterior = np.linalg.inv(np.eye(int(free.sum())) / sigma**2 + information[np.ix_(free, free)])
+        # how the final trajectory moves with each offset
+        if final is loose:
+            S = offset_sensitivities(at, X, D, B, shift, columns)
+        else:
+            S = offset_sensitivities(final, X, D_final, B_final, shift)
         # the estimated offsets' remaining uncertainty, and the others' considered (their effect
         # through the estimated ones' adjustment left out)
-        P = P + estimated_offsets_covariance(S[free], information, sigma) + consider_covariance(S[~free], sigma)
+        P = P + np.einsum("jta,jl,ltb->tab", S[free], 0.5 * (posterior + posterior.T), S[free]) \
+            + consider_covariance(S[~free], sigma)
         std = np.full(2 * K, sigma)
-        std[free] = np.sqrt(np.maximum(np.diag(np.linalg.inv(np.eye(int(free.sum())) / sigma**2 + information)), 0.0))
+        std[free] = np.sqrt(np.maximum(np.diag(posterior), 0.0))
         diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()
         diagnostics["marginals_s"] = time.perf_counter() - start
     return X, P, diagnostics

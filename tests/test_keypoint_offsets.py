@@ -149,11 +149,13 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     est = run_smoother(sim.session, problem, config, seed=1)
     d = est.diagnostics
     assert d["keypoint_offsets_estimated"] == list(seen[::2])
+    assert d["resmoothed"]                                   # the trajectory again under the paper's prior
+    assert d["final_cost"] != d["joint_final_cost"] and d["resmoothing_iterations"] >= 1
     b, std = np.ravel(d["keypoint_offsets_m"]), np.ravel(d["keypoint_offsets_std_m"])
     assert np.all(b[~seen] == 0.0) and np.all(std[~seen] == SIGMA)      # left at the prior ...
     assert np.any(b[seen] != 0.0) and np.all(std[seen] < SIGMA)
     everything = run_smoother(sim.session, problem, replace(config, offsets_min_visible=0.0), seed=1)
-    assert all(everything.diagnostics["keypoint_offsets_estimated"])
+    assert all(everything.diagnostics["keypoint_offsets_estimated"]) and not everything.diagnostics["resmoothed"]
     # ... and counted in the deviations: wider than had they been estimated too
     assert np.median(est.q_std / everything.q_std) > 1.0
     with pytest.raises(ValueError, match="offsets_min_visible"):
