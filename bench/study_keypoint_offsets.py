@@ -15,7 +15,10 @@ Per session (fused, keypoints at 10 px, the smoother started as ``graphpose esti
 3. the same with the prior's spectral density x ``--psd-scale`` (default 100: the ``smoother``
    backend's, ``SmootherConfig.offsets_motion_psd_scale``), and only the offsets of keypoints
    detected in most frames (``SmootherConfig.offsets_min_visible``; all on the clear sessions);
-4. the oracle: the detections corrected by the true offsets (their median over the session of
+4. the ``smoother`` backend's estimate (:func:`solvers.keypoint_offsets.smooth_estimating_offsets`:
+   3., then, when a keypoint is hidden most of the session, the trajectory re-smoothed under the
+   paper's prior with the detections corrected);
+5. the oracle: the detections corrected by the true offsets (their median over the session of
    the detection minus the projected true landmark), smoothed: what knowing them would give.
 
 Printed: per session the median deviation of each and the offsets' errors (mm); at the end the
@@ -42,6 +45,7 @@ Run: python bench/study_keypoint_offsets.py [--sessions 8] [--duration 20] [--se
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import _timing  # noqa: F401  (one core)
 import numpy as np
@@ -52,7 +56,13 @@ from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph import SmootherConfig, smooth
-from solvers.keypoint_offsets import corrected, loosened, smooth_with_offsets, well_seen
+from solvers.keypoint_offsets import (
+    corrected,
+    loosened,
+    smooth_estimating_offsets,
+    smooth_with_offsets,
+    well_seen,
+)
 from solvers.knot_init import refine_knots
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
@@ -81,7 +91,8 @@ def main() -> None:
     parser.add_argument("--occlusion", action="store_true", help="the occluded sessions")
     args = parser.parse_args()
     sigma = args.prior_mm / 1000.0
-    names = ("smoother", "joint MAP, paper's prior", f"joint MAP, prior x{args.psd_scale:g}", "oracle")
+    names = ("smoother", "joint MAP, paper's prior", f"joint MAP, prior x{args.psd_scale:g}", "smoother backend",
+             "oracle")
     errors = {name: [] for name in names}
     offset_errors = {name: [] for name in names[1:3]}
     true_all = []
@@ -101,9 +112,13 @@ def main() -> None:
         # the backend's: the offsets of keypoints seen in most frames only (SmootherConfig.offsets_min_visible)
         X2, b2 = smooth_with_offsets(loosened(sp, args.psd_scale), X0, sigma, config,
                                      estimated=well_seen(sp, config.offsets_min_visible))[:2]
+        # the smoother backend's estimate (with the prior x --psd-scale; re-smoothed under the
+        # paper's prior when a keypoint is hidden most of the session)
+        X3, _, _ = smooth_estimating_offsets(sp, X0, replace(config, keypoint_offset_std_m=sigma,
+                                                             offsets_motion_psd_scale=args.psd_scale))
         Xo, _, _ = smooth(corrected(sp, X, b_true), X, config)
         deviations = {}
-        for name, Y in zip(names, (X, X1, X2, Xo)):
+        for name, Y in zip(names, (X, X1, X2, X3, Xo)):
             e = joint_deviation_deg(sp.knots, Y[:, :N_JOINTS], sim.truth.t, sim.truth.q)
             errors[name].append(np.ravel(e))
             deviations[name] = float(np.median(e))
