@@ -36,7 +36,17 @@ sessions, u | v, mm) the true offsets against the estimates' errors, paper's pri
 0.3 | 0.4 both. Under the paper's prior the neck's, shoulder's and elbow's offsets absorb a
 posture the prior prefers (:mod:`solvers.keypoint_offsets`); loosened, the keypoints' geometry
 recovers them to about half their size, and the wrist's and mid-hip's (the stylus and the seated
-pelvis pin them) to a fraction of a millimetre either way.
+pelvis pin them) to a fraction of a millimetre either way. The smoother backend's row equals the
+x100 one on these clear sessions (every keypoint seen).
+
+``--occlusion`` (the same seeds with the paper's occluder; the elbow is detected in 3-48 % of
+the frames, the wrist in 18-49 %): the smoother 4.15 / 11.91 / 27.58, the joint MAP under the
+paper's prior 10.23 / 24.94 / 57.21, under the prior x100 (elbow and wrist offsets left at zero
+by the visibility rule) 4.46 / 13.30 / 30.84, the smoother backend (that, re-smoothed under the
+paper's prior) 3.75 / 11.41 / 26.39, the oracle 1.64 / 5.37 / 12.56. Under occlusion the neck's
+and shoulder's offsets come out 32 | 16 and 40 | 9 mm RMS off (u | v) at x100, in two sessions
+(S04_d, S05_a) by 40-100 mm: with the elbow hidden the torso's posture and those offsets trade
+freely, and those sessions lose 6-12 deg against the smoother that ignores the offsets.
 
 Run: python bench/study_keypoint_offsets.py [--sessions 8] [--duration 20] [--seed 100]
      [--prior-mm 9] [--psd-scale 100] [--occlusion]
