@@ -51,6 +51,18 @@ class OffsetColumns(NamedTuple):
     """(C, 2 K) the rows' whitened, weighted values at the optimum."""
 
 
+def _depth(sensor, landmarks: np.ndarray) -> np.ndarray:
+    """(..., K) the camera depth of the sensor's landmarks (..., L, 3), floored at 0.1 m."""
+    return np.maximum(sensor.camera.T_camera_world.apply(landmarks[..., list(sensor.landmark_indices), :])[..., 2], 0.1)
+
+
+def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
+    """(C, K) the offsets' scale to pixels: pixels per metre across the line of sight at each
+    camera frame's predicted landmarks, at the knot states ``X``."""
+    kin = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
+    return sp.problem.keypoints.camera.fx / _depth(sp.problem.keypoints, kin.landmarks)
+
+
 def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     """:class:`OffsetColumns` of the camera rows at the knot states ``X``."""
     T = sp.n_knots
@@ -61,10 +73,9 @@ def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     # One forward kinematics for the camera rows and the landmarks' depths.
     kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
     rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, sp.pixels, sp.confidence, jacobians=True))
-    depth = sensor.camera.T_camera_world.apply(kin.landmarks[:, list(sensor.landmark_indices)])[..., 2]   # (C, K)
     # The rows' derivative with respect to a pixel of the detection, then per metre at the subject.
     per_pixel = rows.residual.weight / np.asarray(sensor.std_px, dtype=float) * rows.sqrt_weight   # (C, K)
-    c = per_pixel * sensor.camera.fx / np.maximum(depth, 0.1)
+    c = per_pixel * sensor.camera.fx / _depth(sensor, kin.landmarks)
     C = len(att.interval)
 
     def per_offset(d: np.ndarray) -> np.ndarray:
@@ -110,12 +121,18 @@ def offset_information(columns: OffsetColumns, S: np.ndarray) -> np.ndarray:
     return np.diag(np.sum(columns.c**2, axis=0)) - np.einsum("jta,lta->jl", columns.g, S)
 
 
+def offsets_covariance(S: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """(T, 20, 20) ``sum_jl s_j[t] M_jl s_l[t]^T``: what offsets with covariance ``M`` (J, J)
+    add to the marginals of a trajectory whose sensitivities to them are ``S`` (J, T, 20)."""
+    return np.einsum("jta,jl,ltb->tab", S, 0.5 * (M + M.T), S)
+
+
 def estimated_offsets_covariance(S: np.ndarray, information: np.ndarray, offset_std_m: float) -> np.ndarray:
     """(T, 20, 20) what estimating the offsets (prior deviation ``offset_std_m``) jointly with the
-    trajectory adds to its marginals ``P``: ``sum_jl s_j[t] M_jl s_l[t]^T``, ``M = (I / sigma^2 +
-    information)^-1`` (``information`` from :func:`offset_information`; see the module)."""
-    M = np.linalg.inv(np.eye(len(information)) / offset_std_m**2 + information)
-    return np.einsum("jta,jl,ltb->tab", S, 0.5 * (M + M.T), S)
+    trajectory adds to its marginals ``P``: :func:`offsets_covariance` with their posterior
+    ``M = (I / sigma^2 + information)^-1`` (``information`` from :func:`offset_information`; see
+    the module)."""
+    return offsets_covariance(S, np.linalg.inv(np.eye(len(information)) / offset_std_m**2 + information))
 
 
 def consider_covariance(S: np.ndarray, offset_std_m: float) -> np.ndarray:

@@ -19,8 +19,8 @@ relative effect of about 1e-3): the result is the optimum of that Gauss-Newton m
 review measured within 0.1 deg and 0.15 mm of the exact stationary point on a model session
 (freezing the depths instead, for exact Jacobians, changed neither the iterations nor much else).
 
-The motion prior is loosened while the offsets are free (``motion_psd_scale``, default x100 on
-its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
+The motion prior is loosened while the offsets are free (``SmootherConfig.offsets_motion_psd_scale``,
+default x100 on its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
 stylus's path it also prefers some arm and torso configurations (those that follow the hand with
 the least joint acceleration). With the offsets free, the paper's prior used that preference to
 move the posture and let the offsets absorb the keypoints' disagreement: on the simulated
@@ -42,23 +42,15 @@ from typing import NamedTuple
 
 import numpy as np
 
-from graphpose.joints import N_JOINTS
-from graphpose.kinematics import forward_kinematics
-from graphpose.smoothing import SmoothingProblem, interpolate
+from graphpose.smoothing import SmoothingProblem
 from solvers.consider import (
     consider_covariance,
     offset_columns,
     offset_information,
     offset_sensitivities,
+    offsets_covariance,
+    pixels_per_metre,
 )
-
-
-def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
-    """(C, K) pixels per metre across the line of sight at each camera frame's predicted landmarks."""
-    sensor = sp.problem.keypoints
-    kin = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
-    depth = sensor.camera.T_camera_world.apply(kin.landmarks[:, list(sensor.landmark_indices)])[..., 2]
-    return sensor.camera.fx / np.maximum(depth, 0.1)
 
 
 def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray) -> SmoothingProblem:
@@ -199,12 +191,14 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
                 break
     diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
-                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": parts, "knots": sp.n_knots,
+                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": parts,
+                   "knots": sp.n_knots,
                    "offsets_prior_cost": 0.5 * inv_var * float(b @ b), **timing}
     return JointOptimum(X, b, diagnostics, D, B)
 
 
-def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> tuple[np.ndarray, np.ndarray | None, dict]:
+def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
+                              config) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """:func:`solvers.factor_graph.smooth` with the keypoint offsets estimated (fused): the joint
     optimum on the problem loosened by ``config.offsets_motion_psd_scale``, with the offsets' prior
     ``config.keypoint_offset_std_m``, of the offsets of the keypoints seen in most frames
@@ -212,8 +206,9 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
     trajectory is then smoothed again under the paper's prior, the detections corrected by the
     offsets: the loosened prior lets the arm wander while the elbow is hidden
     (``bench/study_keypoint_offsets.py --occlusion``, seed 100: 4.46 / 13.30 / 30.84 deg with the
-    loosened trajectory, 3.58 / 10.90 / 25.17 re-smoothed, 4.15 / 11.91 / 27.58 ignoring the
-    offsets; on the clear sessions the loosened one is the better, 1.42 against 1.61 median).
+    loosened trajectory, 3.75 / 11.41 / 26.39 re-smoothed, 4.15 / 11.91 / 27.58 ignoring the
+    offsets; on the clear sessions the loosened one is the better, 1.42 against 1.61 median in a
+    scratch run of the same sessions).
     With ``config.marginals``, the knots' marginal covariances carry the estimated offsets'
     remaining uncertainty (their posterior at the joint optimum) and the others' prior, through
     the final trajectory's sensitivities (:mod:`solvers.consider`). The diagnostics add
@@ -240,7 +235,8 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
     if not free.all():
         final = corrected(sp, X, b)
         X, again, ev = _levenberg_marquardt(final, X, config)
-        D_final, B_final = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) else _NormalEquations(final).build(ev)[:2]
+        D_final, B_final = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) \
+            else _NormalEquations(final).build(ev)[:2]
         diagnostics |= {"joint_final_cost": diagnostics["final_cost"], "final_cost": again["final_cost"],
                         "resmoothing_iterations": again["iterations"], "cost_parts": again["cost_parts"]}
     P = None
@@ -252,17 +248,14 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray, config) -> t
         # the estimated offsets' posterior, at the joint optimum
         at = corrected(loose, X_joint, b)
         columns = offset_columns(at, X_joint)
-        information = offset_information(columns, offset_sensitivities(at, X_joint, D, B, shift, columns))
+        S = offset_sensitivities(at, X_joint, D, B, shift, columns)
+        information = offset_information(columns, S)
         posterior = np.linalg.inv(np.eye(int(free.sum())) / sigma**2 + information[np.ix_(free, free)])
-        # how the final trajectory moves with each offset
-        if final is loose:
-            S = offset_sensitivities(at, X, D, B, shift, columns)
-        else:
+        if final is not loose:    # how the re-smoothed trajectory moves with each offset
             S = offset_sensitivities(final, X, D_final, B_final, shift)
         # the estimated offsets' remaining uncertainty, and the others' considered (their effect
         # through the estimated ones' adjustment left out)
-        P = P + np.einsum("jta,jl,ltb->tab", S[free], 0.5 * (posterior + posterior.T), S[free]) \
-            + consider_covariance(S[~free], sigma)
+        P = P + offsets_covariance(S[free], posterior) + consider_covariance(S[~free], sigma)
         std = np.full(2 * K, sigma)
         std[free] = np.sqrt(np.maximum(np.diag(posterior), 0.0))
         diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()

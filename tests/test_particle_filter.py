@@ -621,6 +621,18 @@ def test_a_shut_gate_drops_no_more_than_its_bound_of_the_reset_posterior():
     assert shut >= 2 and opened >= 2
 
 
+def _compiled_and_numpy(problem, config):
+    """The same filter twice from the same seed, compiled and numpy (None without the compiled
+    path); in float32 both draw with numpy's Box-Muller (the compiled one has its own test)."""
+    fast = ParticleFilter(problem, config, np.random.default_rng(3), 0.0)
+    if fast.fast is None:
+        return None
+    slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
+    if config.precision == "float32":
+        fast.normals.model = None
+    return fast, slow
+
+
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 @pytest.mark.parametrize("make", [ParticleFilterConfig, ParticleFilterConfig.recommended], ids=["bootstrap", "manifold"])
 def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, make):
@@ -632,13 +644,10 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
 
     problem = problem_for_session(session, "fused")
     for n in (13, PREDICT_CHUNK + 5):
-        config = dataclasses.replace(make(n_particles=n), precision=precision)
-        fast = ParticleFilter(problem, config, np.random.default_rng(3), 0.0)
-        if fast.fast is None:
+        pair = _compiled_and_numpy(problem, dataclasses.replace(make(n_particles=n), precision=precision))
+        if pair is None:
             return
-        slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
-        if precision == "float32":      # numpy's Box-Muller on both sides (the compiled one: its own test)
-            fast.normals.model = None
+        fast, slow = pair
         x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
         x0[0, 0], x0[1, 3], x0[2, 11], x0[3, 4], x0[4, 1] = np.nan, -0.0, np.inf, -np.inf, LOWER[1]
         fast.x, slow.x = x0, x0
@@ -661,12 +670,10 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
     n = 301
     config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=n), precision=precision,
                                  unobserved_kernel=kernel, roughening_unobserved=0.3)
-    fast = ParticleFilter(problem, config, np.random.default_rng(3), 0.0)
-    if fast.fast is None:
+    pair = _compiled_and_numpy(problem, config)
+    if pair is None:
         return
-    slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
-    if precision == "float32":          # numpy's Box-Muller on both sides (the compiled one: its own test)
-        fast.normals.model = None
+    fast, slow = pair
     x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
     x0[:, 7] = -0.0
     x0[0, 15], x0[1, 16] = np.nan, np.inf
