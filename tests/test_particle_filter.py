@@ -397,19 +397,28 @@ def _filter_with_a_wrong_cloud(session, config, frame, seed=1, steps=7):
 def test_the_reset_recovers_a_cloud_on_a_wrong_branch(session, gate):
     """After the cloud is moved onto a wrong arm posture that still holds the stylus, the reset
     (with or without its gate: the wrong cloud's keypoints open it) brings the estimate back
-    within 10 camera frames; without it the filter stays lost."""
+    within 10 camera frames; without it the filter stays lost for far longer. (Without the reset
+    the cloud sometimes finds its way back after tens of frames, depending on the random stream
+    and on the compiled filter's SIMD path: on an AVX2 machine, seed 1 after 36 frames, which
+    failed this test's earlier single-seed form; hence three filter seeds and the frames spent
+    lost.)"""
     frame, k = 60, 10
     base = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=300), reset_fraction=0.0,
                                reset_gate_nats=gate)
-    lost, _ = _filter_with_a_wrong_cloud(session, base, frame)
-    reset, pf = _filter_with_a_wrong_cloud(session, dataclasses.replace(base, reset_fraction=0.1), frame)
-    before = np.median(reset[frame // 2:frame])
-    assert lost[frame] > 10.0                                  # the wrong cloud is wrong
-    assert np.median(reset[frame + k:]) < max(1.5 * before, before + 2.0)
-    assert np.median(lost[frame + k:]) > 2.0 * np.median(reset[frame + k:])
-    d = pf.diagnostics()
-    assert d["resets"] > 0 and d["reset_takeovers"] >= 1 and d["collapses"] == 0
-    assert (d["reset_gated"] > d["resets"]) if gate else d["reset_gated"] == 0     # the gate drew where needed
+    lost_frames = reset_frames = 0
+    for seed in (1, 2, 3):
+        lost, _ = _filter_with_a_wrong_cloud(session, base, frame, seed)
+        reset, pf = _filter_with_a_wrong_cloud(session, dataclasses.replace(base, reset_fraction=0.1), frame, seed)
+        before = np.median(reset[frame // 2:frame])
+        assert lost[frame] > 10.0                                  # the wrong cloud is wrong
+        assert np.sum(reset[frame:] > 10.0) <= k                   # back within k frames ...
+        assert np.median(reset[frame + k:]) < max(1.5 * before, before + 2.0)    # ... and as good as before
+        lost_frames += int(np.sum(lost[frame:] > 10.0))
+        reset_frames += int(np.sum(reset[frame:] > 10.0))
+        d = pf.diagnostics()
+        assert d["resets"] > 0 and d["reset_takeovers"] >= 1 and d["collapses"] == 0
+        assert (d["reset_gated"] > d["resets"]) if gate else d["reset_gated"] == 0     # the gate drew where needed
+    assert lost_frames > 5 * reset_frames
 
 
 def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):

@@ -255,6 +255,8 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
             trig = pf._trig(x)
             got, expected = (model.ik_step(q, t, pf._body, pf._robot, m, pf._camera, pixels, weight, scales)
                              for t in (None, trig))
-            np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=1e-8)
+            # the step solves a damped system, which amplifies the vector trig's last-ulp
+            # differences (libmvec's are within 4 ulp): 7.5e-8 rad seen on an AVX2 machine
+            np.testing.assert_allclose(got[0], expected[0], rtol=0, atol=1e-6)
             for a, b in zip(got[1:], expected[1:]):
                 np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)))
