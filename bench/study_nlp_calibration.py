@@ -83,7 +83,7 @@ from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingProblem
-from solvers.nlp import LengthPrior, NlpConfig, run_nlp
+from solvers.nlp import LengthPrior, NlpConfig, run_nlp, unknowns_covariance_at
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
 TASKS = "abcd"
@@ -103,6 +103,35 @@ def _cost_parts(session, problem, estimate, lengths, prior_std: float) -> str:
     prior = LengthPrior.around(problem.body.lengths, prior_std)
     parts["length prior"] = 0.5 * float(np.sum(((lengths - prior.mean) / prior.std) ** 2))
     return " ".join(f"{k} {v:.1f}" for k, v in parts.items() if k != "limits" or v > 0)
+
+
+def lengths_bound(sim, problem, prior_std: float, offsets_std_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(5,) the lengths' Bayesian Cramer-Rao bound (sd, m) on ``sim`` 's data, the detector's
+    offsets known (the detections corrected by the true ones) and estimated (zero-mean prior
+    ``offsets_std_m``): the Laplace covariance of the NLP's linearised model at the truth
+    (:func:`solvers.nlp.unknowns_covariance_at`), lengths prior ``prior_std`` around the truth."""
+    from study_keypoint_offsets import true_offsets
+
+    from graphpose.smoothing import initial_trajectory
+    from solvers.keypoint_offsets import corrected
+
+    sp = SmoothingProblem.from_session(sim.session, problem)
+    X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
+    sp = sp.with_prior(X[0])
+    b = true_offsets(sim, sp)
+    n = len(SEGMENTS)
+    config = NlpConfig(estimate_lengths=True, length_prior_std=prior_std)
+    known = unknowns_covariance_at(corrected(sp, X, b), X, config)
+    estimated = unknowns_covariance_at(sp, X, replace(config, estimate_keypoint_offsets=True,
+                                                      keypoint_offset_std_m=offsets_std_m), b)
+    return np.sqrt(np.diag(known)[:n]), np.sqrt(np.diag(estimated)[:n])
+
+
+def _within(std: np.ndarray, tolerance: float) -> float:
+    """P(every length within ``tolerance``) for independent zero-mean errors of deviations ``std``."""
+    from math import erf, sqrt
+
+    return float(np.prod([erf(tolerance / (s * sqrt(2.0))) for s in std]))
 
 
 def main() -> None:
@@ -129,6 +158,15 @@ def main() -> None:
     parser.add_argument("--calibration-psd-scale", type=float, default=1.0, metavar="S",
                         help="lengths: estimate them with the motion prior's spectral density times S, then the "
                              "posture at them with the prior as is (two NLP solves; 1: one joint solve)")
+    parser.add_argument("--estimate-offsets", action="store_true",
+                        help="estimate the detector's constant keypoint offsets too (NlpConfig.estimate_keypoint_offsets, "
+                             "prior --offsets-prior-mm)")
+    parser.add_argument("--offsets-prior-mm", type=float, default=9.0,
+                        help="the detector's keypoint offsets' deviation per image axis, mm: their prior with "
+                             "--estimate-offsets, else considered in the lengths' reported sd")
+    parser.add_argument("--bound", action="store_true",
+                        help="lengths: also print the lengths' Cramer-Rao bound at the truth, with the detector's "
+                             "offsets known and estimated, and the chance that every length lands within 1 cm")
     parser.add_argument("--from-truth", action="store_true",
                         help="lengths: also start the joint estimate from the true trajectory (lengths still from "
                              "the wrong ones), and print each solution's cost per residual type: whether the "
@@ -140,6 +178,9 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     worst_length, worst_angle, worst_shift, improved = [], [], [], 0
     offset_errors, offset_z = [], []
+    # the offsets estimated, or (the default) considered in the lengths' reported sd
+    offsets = {"estimate_keypoint_offsets": args.estimate_offsets,
+               "keypoint_offset_std_m": args.offsets_prior_mm / 1000.0}
     print("deviation median/q75/whisker deg: wrong fixed | estimated | true")
     for i in range(args.sessions):
         settings = SimulationSettings(duration=args.duration)
@@ -169,17 +210,18 @@ def main() -> None:
         fixed = run_nlp(sim.session, problem, NlpConfig(marginals=False), args.seed, initial=pf)
         joint = run_nlp(sim.session, problem, NlpConfig(estimate_lengths=lengths, estimate_camera=camera,
                                                         estimate_time_offset=offset, length_prior_std=args.prior_std,
-                                                        time_offset_prior_std=args.offset_prior_std, marginals=False),
+                                                        time_offset_prior_std=args.offset_prior_std, marginals=False,
+                                                        **offsets),
                         args.seed, initial=pf)
         if lengths and args.calibration_psd_scale != 1:
             # Two stages: the lengths under a looser motion prior, then the posture at them.
             loose = replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(
                 args.calibration_psd_scale * np.asarray(problem.motion.acceleration_psd))))
             calibration = run_nlp(sim.session, loose, NlpConfig(estimate_lengths=True, length_prior_std=args.prior_std,
-                                                                marginals=False), args.seed, initial=pf)
+                                                                marginals=False, **offsets), args.seed, initial=pf)
             calibrated = SegmentLengths(*(calibration.diagnostics["segment_lengths_m"][s] for s in SEGMENTS))
             joint = run_nlp(sim.session, replace(problem, body=replace(problem.body, lengths=calibrated)),
-                            NlpConfig(marginals=False), args.seed, initial=calibration)
+                            NlpConfig(marginals=False, **offsets), args.seed, initial=calibration)
             joint.diagnostics["segment_lengths_m"] = calibration.diagnostics["segment_lengths_m"]
             joint.diagnostics["segment_lengths_std_m"] = calibration.diagnostics.get("segment_lengths_std_m")
         exact = run_nlp(synced.session, true_problem, NlpConfig(marginals=False), args.seed, initial=pf)
@@ -201,10 +243,18 @@ def main() -> None:
             before, after = 100 * (problem.body.lengths.as_array() - true), 100 * (estimated - true)
             worst_length.append(np.max(np.abs(after)))
             std = joint.diagnostics.get("segment_lengths_std_m")
+            white = joint.diagnostics.get("segment_lengths_std_white_m")
             notes.append("lengths cm (" + ", ".join(SEGMENTS) + "): " +
                          ", ".join(f"{b:+.1f}->{a:+.1f}" for b, a in zip(before, after)) +
                          ("" if std is None else " (reported sd " + ", ".join(f"{100 * std[s]:.1f}" for s in SEGMENTS)
-                          + " cm)"))
+                          + " cm" + ("" if white is None else "; without the offsets considered "
+                                     + ", ".join(f"{100 * white[s]:.1f}" for s in SEGMENTS)) + ")"))
+        if lengths and args.bound:
+            known, unknown = lengths_bound(sim, true_problem, args.prior_std, args.offsets_prior_mm / 1000.0)
+            notes.append("bound sd cm, offsets known: " + ", ".join(f"{100 * s:.2f}" for s in known)
+                         + f" (P all within 1 cm {_within(known, 0.01):.2f}); offsets estimated: "
+                         + ", ".join(f"{100 * s:.2f}" for s in unknown)
+                         + f" (P {_within(unknown, 0.01):.2f})")
         if camera:
             c = joint.diagnostics["camera_correction"]
             R = np.array(c["T_camera_world"]["rotation"])

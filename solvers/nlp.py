@@ -19,8 +19,9 @@ are compiled to C once per machine and cached (:attr:`NlpConfig.compile`).
 Extra unknowns a factor graph handles awkwardly are decision variables shared by the whole
 session: the subject's five segment lengths (the paper's psi, its Eqs. 9-10), with a Gaussian
 prior centred on the session's lengths (the stature or CPA estimate) and physiological
-bounds; a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`); and
-the camera-robot time offset (:attr:`NlpConfig.estimate_time_offset`): the camera frame stamped
+bounds; a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`); the
+detector's constant keypoint offsets (:attr:`NlpConfig.estimate_keypoint_offsets`, the model
+of :mod:`solvers.keypoint_offsets`); and the camera-robot time offset (:attr:`NlpConfig.estimate_time_offset`): the camera frame stamped
 ``t`` was taken at ``t + tau`` on the robot's clock. Each frame stays attached to one knot
 interval while ``tau`` moves within a trust region of half a knot interval, its interpolation
 coefficients traced as functions of ``tau`` (the cubic extrapolated at most half an interval
@@ -143,7 +144,18 @@ class NlpConfig:
     """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
     keypoint_offset_std_m: float = 0.0
     """The detector's constant keypoint offsets considered in those deviations, m per image axis
-    at the subject (``SmootherConfig.keypoint_offset_std_m``, :mod:`solvers.consider`); 0 = off."""
+    at the subject (``SmootherConfig.keypoint_offset_std_m``, :mod:`solvers.consider`); 0 = off.
+    With :attr:`estimate_keypoint_offsets`, their zero-mean prior's deviation."""
+    estimate_keypoint_offsets: bool = False
+    """Fused: estimate the detector's constant keypoint offsets (two per keypoint, m per image
+    axis at the subject, :mod:`solvers.keypoint_offsets`' model with the pixel scale at the warm
+    start) jointly with the trajectory and the other unknowns, those of the keypoints detected
+    in at least :attr:`offsets_min_visible` of the frames (the others stay zero and are
+    considered in the deviations). The offsets move the keypoints as the segment lengths do, so
+    they matter most with :attr:`estimate_lengths` (``bench/study_nlp_calibration.py``)."""
+    offsets_min_visible: float = 0.8
+    """:attr:`estimate_keypoint_offsets`: the fraction of frames a keypoint must be detected in
+    (``SmootherConfig.offsets_min_visible``)."""
     print_level: int = 0
     """IPOPT's own iteration log (0: silent, 5: one line per iteration)."""
     mu_init: float = 1e-4
@@ -164,6 +176,10 @@ class NlpConfig:
             raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
         if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
             raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
+        if self.estimate_keypoint_offsets and not self.keypoint_offset_std_m > 0:
+            raise ValueError("estimate_keypoint_offsets needs the offsets' prior deviation keypoint_offset_std_m > 0")
+        if not 0 < self.offsets_min_visible <= 1:
+            raise ValueError(f"offsets_min_visible must be in (0, 1], got {self.offsets_min_visible}")
         if self.window_s is not None and not self.window_s > 0:
             raise ValueError(f"window_s must be positive or None, got {self.window_s}")
         if not self.overlap_s >= 0:
@@ -218,6 +234,25 @@ class TimeOffsetPrior:
     std: float
     lower: float
     upper: float
+
+
+@dataclass(frozen=True)
+class KeypointOffsetsPrior:
+    """Zero-mean Gaussian prior and bounds of the keypoint offsets (2 K,), m; the offsets not
+    estimated are bounded to zero."""
+
+    std: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def of(cls, estimated: np.ndarray, std: float, bound_sds: float = 6.0) -> "KeypointOffsetsPrior":
+        bound = np.where(np.asarray(estimated, dtype=bool), bound_sds * std, 0.0)
+        return cls(np.full(len(bound), float(std)), -bound, bound)
+
+    @property
+    def estimated(self) -> np.ndarray:
+        return self.upper > self.lower
 
 
 def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> SmoothingProblem:
@@ -275,10 +310,17 @@ class NlpSolution(NamedTuple):
     """(6,) the estimated camera correction ``[a, d]``, when estimated."""
     time_offset: float | None = None
     """The estimated camera time offset, s, when estimated."""
+    keypoint_offsets: np.ndarray | None = None
+    """(2 K,) the estimated keypoint offsets, m (keypoint ``j // 2``, image axis ``j % 2``), when estimated."""
+    keypoint_offsets_estimated: np.ndarray | None = None
+    """(2 K,) which of them were free (the others held at zero)."""
+    keypoint_offsets_covariance: np.ndarray | None = None
+    """The free offsets' Laplace covariance (the trajectory and the other unknowns marginalised)."""
 
 
 class _Nlp:
-    """The CasADi NLP of one smoothing problem: decision variables ``[vec(X), lengths?, camera?, offset?]``.
+    """The CasADi NLP of one smoothing problem: decision variables
+    ``[vec(X), lengths?, camera?, keypoint offsets?, time offset?]``.
 
     The objective is traced through the mapped residual functions (its gradient by reverse AD);
     the Gauss-Newton Hessian ``J^T W J`` comes from the mapped per-factor Jacobians, multiplied
@@ -288,10 +330,12 @@ class _Nlp:
 
     def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "TracedFactors",
                  camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None,
-                 offset_prior: TimeOffsetPrior | None = None, offset: float = 0.0):
+                 offset_prior: TimeOffsetPrior | None = None, offset: float = 0.0,
+                 keypoint_offsets_prior: KeypointOffsetsPrior | None = None, scale_at: np.ndarray | None = None):
         """``sp`` 's camera frames are attached at their instants with the time offset
         ``offset`` (:func:`shifted_camera`); with ``offset_prior`` the offset is estimated from
-        there, each frame kept on its interval."""
+        there, each frame kept on its interval. With ``keypoint_offsets_prior`` the keypoint
+        offsets are estimated, their pixel scale at the knot states ``scale_at`` (the warm start)."""
         ca = load_casadi()
         started = time.perf_counter()
         T = sp.n_knots
@@ -300,8 +344,14 @@ class _Nlp:
         if T < 2:
             raise ValueError("the NLP needs at least two knots")
         if types.estimate_lengths != (prior is not None) or types.estimate_camera != (camera_prior is not None) \
-                or types.estimate_time_offset != (offset_prior is not None):
+                or types.estimate_time_offset != (offset_prior is not None) \
+                or (types.n_keypoint_offsets > 0) != (keypoint_offsets_prior is not None):
             raise ValueError("the traced factors and the priors of the session-wide unknowns disagree")
+        K2 = 2 * len(sp.problem.keypoints.landmarks) if sp.problem.uses_keypoints else 0
+        n_b = types.n_keypoint_offsets
+        self.estimate_keypoint_offsets = n_b > 0
+        if n_b and scale_at is None:
+            raise ValueError("estimating the keypoint offsets needs the knot states of their pixel scale (scale_at)")
         self.camera0 = np.zeros(6) if camera is None else np.asarray(camera, dtype=float)
         self.offset0 = float(offset)
         n_lengths = len(SEGMENTS) if prior is not None else 0
@@ -313,6 +363,9 @@ class _Nlp:
         Cam = w[STATE_SIZE * T + n_lengths:STATE_SIZE * T + n_lengths + n_camera] if camera_prior is not None \
             else ca.DM(self.camera0)
         Off = w[-1] if offset_prior is not None else ca.DM(self.offset0)
+        first_b = STATE_SIZE * T + n_lengths + n_camera
+        self.offsets_at = slice(first_b, first_b + n_b)
+        Kp = w[self.offsets_at] if n_b else ca.DM.zeros(K2, 1)
         blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
             blocks.append(("robot", sp.robot_attachment.interval, robot_data(sp.robot_attachment, sp.robot).T))
@@ -322,14 +375,19 @@ class _Nlp:
                 if att.tau is None:
                     raise ValueError("estimating the time offset needs the camera attachment's in-interval times")
                 where = np.column_stack([att.tau - self.offset0, np.diff(sp.knots)[att.interval]])
-            blocks.append(("keypoint", att.interval, keypoint_data(sp, where).T))
+            scale = None
+            if n_b:
+                from solvers.consider import pixels_per_metre
+
+                scale = pixels_per_metre(sp, np.asarray(scale_at, dtype=float))
+            blocks.append(("keypoint", att.interval, keypoint_data(sp, where, scale).T))
         for name, interval, _ in blocks:
             if np.any(np.diff(interval) < 0):
                 raise ValueError(f"{name} observations must be in time order")
         f = 0
         for name, interval, data in blocks:
             args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, Cam, Off, ca.DM(data),
-                    ca.DM(types.types[name].values))
+                    ca.DM(types.types[name].values), Kp)
             value = ca.vec(types.residual[name].map(len(interval))(*args))
             if name == "keypoint":
                 rho, _ = robust_terms(ca, sp.config.robust, value[0::2] ** 2 + value[1::2] ** 2, sp.config.robust_scale)
@@ -342,11 +400,14 @@ class _Nlp:
             f = f + 0.5 * ca.sumsqr((L - ca.DM(prior.mean)) / ca.DM(prior.std))
         if camera_prior is not None:
             f = f + 0.5 * ca.sumsqr(Cam / ca.DM(camera_prior.std))
+        if n_b:
+            f = f + 0.5 * ca.sumsqr(Kp / ca.DM(keypoint_offsets_prior.std))
         if offset_prior is not None:
             f = f + 0.5 * (Off / offset_prior.std) ** 2
         self.compiled = types.compiled
         information = np.diag(np.concatenate([[] if prior is None else 1.0 / prior.std**2,
                                               [] if camera_prior is None else 1.0 / camera_prior.std**2,
+                                              [] if not n_b else 1.0 / keypoint_offsets_prior.std**2,
                                               [] if offset_prior is None else [1.0 / offset_prior.std**2]]))
         self.hess_lag = gauss_newton_hessian(sp, types, blocks, lengths, self.camera0, information, self.offset0)
         self.nlp = {"x": w, "f": f}
@@ -356,15 +417,22 @@ class _Nlp:
             lower, upper = np.concatenate([lower, prior.lower]), np.concatenate([upper, prior.upper])
         if camera_prior is not None:
             lower, upper = np.concatenate([lower, camera_prior.lower]), np.concatenate([upper, camera_prior.upper])
+        if n_b:
+            lower = np.concatenate([lower, keypoint_offsets_prior.lower])
+            upper = np.concatenate([upper, keypoint_offsets_prior.upper])
         if offset_prior is not None:
             lower, upper = np.append(lower, offset_prior.lower), np.append(upper, offset_prior.upper)
         self.lower, self.upper = lower, upper
+        self.fixed_unknowns = (lower == upper)[STATE_SIZE * T:]
+        """Session-wide unknowns held by their bounds (the offsets not estimated)."""
         self.build_s = time.perf_counter() - started
 
-    def solve(self, X0: np.ndarray, lengths0: np.ndarray, config: NlpConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+    def solve(self, X0: np.ndarray, lengths0: np.ndarray, config: NlpConfig,
+              keypoint_offsets0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
         ca = load_casadi()
         started = time.perf_counter()
         self.camera, self.offset = self.camera0, self.offset0      # unless IPOPT returns better
+        self.keypoint_offsets = None
         options = {"hess_lag": self.hess_lag, "print_time": False,
                    "ipopt.print_level": config.print_level, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
                    "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
@@ -379,6 +447,10 @@ class _Nlp:
         x0[:, :N_JOINTS] = np.clip(x0[:, :N_JOINTS], LOWER + margin, UPPER - margin)
         w0 = np.concatenate([x0.ravel()] + ([np.asarray(lengths0, dtype=float)] if self.estimate_lengths else [])
                             + ([self.camera0] if self.estimate_camera else [])
+                            + ([np.clip(np.zeros(self.offsets_at.stop - self.offsets_at.start)
+                                        if keypoint_offsets0 is None else keypoint_offsets0,
+                                        self.lower[self.offsets_at], self.upper[self.offsets_at])]
+                               if self.estimate_keypoint_offsets else [])
                             + ([[np.clip(self.offset0, self.lower[-1], self.upper[-1])]]
                                if self.estimate_time_offset else []))
         started = time.perf_counter()
@@ -399,6 +471,7 @@ class _Nlp:
         self.camera = w[STATE_SIZE * self.T + n_lengths:STATE_SIZE * self.T + n_lengths + 6] \
             if self.estimate_camera else self.camera0
         self.offset = float(w[-1]) if self.estimate_time_offset else self.offset0
+        self.keypoint_offsets = w[self.offsets_at].copy() if self.estimate_keypoint_offsets else None
         self.solution = w
         status = str(stats.get("return_status", "unknown"))
         return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
@@ -441,10 +514,11 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
 
     The first window keeps ``sp`` 's prior on the first knot; each later window has the same
     weak prior (``config.smoothing.prior_std``) on its first knot, centred on the previous
-    window's solution there. Segment lengths, the camera correction and the time offset, when
-    estimated, come from the first window and are then held for the others (the time offset
-    by re-attaching their camera frames, :func:`shifted_camera`). A window that IPOPT does not
-    solve keeps its warm start.
+    window's solution there. Segment lengths, the camera correction, the keypoint offsets and the
+    time offset, when estimated, come from the first window and are then held for the others
+    (the time offset by re-attaching their camera frames, :func:`shifted_camera`; the keypoint
+    offsets by correcting their detections, :func:`solvers.keypoint_offsets.corrected`). A
+    window that IPOPT does not solve keeps its warm start.
     """
     X0 = np.asarray(X0, dtype=float)
     if X0.shape != (sp.n_knots, STATE_SIZE):
@@ -461,14 +535,22 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     if estimate_offset and sp.camera_attachment.tau is None:
         raise ValueError("estimating the time offset needs the camera attachment's in-interval times "
                          "(graphpose.smoothing.attach sets them)")
-    camera, offset, unknowns_std, offset_solves = np.zeros(6), 0.0, None, 0
+    offsets_prior = None
+    if config.estimate_keypoint_offsets and has_camera and sp.problem.uses_stylus:   # fused only
+        from solvers.keypoint_offsets import well_seen
+
+        offsets_prior = KeypointOffsetsPrior.of(well_seen(sp, config.offsets_min_visible),
+                                                config.keypoint_offset_std_m)
+    camera, offset, unknowns_std, offset_solves, keypoint_offsets = np.zeros(6), 0.0, None, 0, None
+    unknowns_cov = offsets_cov = lengths_considered = None
     X = X0.copy()
     reports = []
     plan = windows(sp.knots, config.window_s, config.overlap_s)
     started = time.perf_counter()
-    first = (prior is not None, camera_prior is not None, estimate_offset)
-    none = (False, False, False)
-    traced = {first: TracedFactors.of(sp.problem, sp.config, first[0], config.compile, first[1], first[2])}
+    first = (prior is not None, camera_prior is not None, estimate_offset, offsets_prior is not None)
+    none = (False, False, False, False)
+    traced = {first: TracedFactors.of(sp.problem, sp.config, first[0], config.compile, first[1], first[2],
+                                      first[3])}
     if len(plan) > 1 and first != none:
         traced[none] = TracedFactors.of(sp.problem, sp.config, False, config.compile)
     trace_s = time.perf_counter() - started
@@ -482,13 +564,26 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                 return part.with_prior(sp.prior_mean, sp.prior_sqrt_information)
             return part.with_prior(X[start]) if start > 0 else part
 
+        offsets = offsets_prior if unknowns[3] else None
         if unknowns[2]:
             Xw, Lw, report, nlp, offset_solves = _solve_with_offset(window, sp, X[start:stop], lengths, prior,
-                                                                  camera_prior, traced[unknowns], config)
+                                                                  camera_prior, traced[unknowns], config, offsets)
         else:
-            nlp = _Nlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
-                       camera_prior if unknowns[1] else None, camera)
-            Xw, Lw, report = nlp.solve(X[start:stop], lengths, config)
+            def solved(scale_at, X_start, lengths_start, offsets_start=None):
+                nlp = _Nlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
+                           camera_prior if unknowns[1] else None, camera, keypoint_offsets_prior=offsets,
+                           scale_at=scale_at)
+                return nlp, *nlp.solve(X_start, lengths_start, config, offsets_start)
+
+            nlp, Xw, Lw, report = solved(X[start:stop], X[start:stop], lengths)
+            if offsets is not None and report["success"]:
+                # The offsets' pixel scale at the solution, solved once more from there: the
+                # optimum of :mod:`solvers.keypoint_offsets`' model (scale at the estimate).
+                again, Xa, La, second = solved(Xw, Xw, Lw, nlp.keypoint_offsets)
+                if second["success"]:
+                    totals = {key: report[key] + second[key] for key in ("iterations", "build_s", "setup_s",
+                                                                         "solve_s")}
+                    nlp, Xw, Lw, report = again, Xa, La, second | totals | {"scale_solves": 2}
         report |= {"window": number, "t_start": float(sp.knots[start]), "t_stop": float(sp.knots[stop - 1]),
                    "knots": stop - start, "compiled": nlp.compiled}
         if report["success"]:
@@ -496,14 +591,26 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             if keep_stop < stop:     # the next window starts from this one's margin
                 X[keep_stop:stop] = Xw[keep_stop - start:]
             if number == 0:
-                lengths, camera, offset = Lw, nlp.camera, nlp.offset
+                lengths, camera, offset, keypoint_offsets = Lw, nlp.camera, nlp.offset, nlp.keypoint_offsets
                 if estimate_offset:
                     held = shifted_camera(sp, offset)
+                if keypoint_offsets is not None and len(plan) > 1:
+                    from solvers.keypoint_offsets import corrected
+
+                    held = corrected(held, X, keypoint_offsets)
                 if first != none:
                     try:
-                        unknowns_std = np.sqrt(np.diag(unknowns_covariance(nlp.hess_lag.blocks(nlp.solution))))
+                        unknowns_cov = unknowns_covariance(nlp.hess_lag.blocks(nlp.solution), nlp.fixed_unknowns)
+                        unknowns_std = np.sqrt(np.diag(unknowns_cov))
                     except np.linalg.LinAlgError:
-                        unknowns_std = None
+                        unknowns_cov = unknowns_std = None
+                if prior is not None and offsets_prior is None and config.keypoint_offset_std_m > 0 \
+                        and has_camera and sp.problem.uses_stylus and camera_prior is None and not estimate_offset:
+                    try:
+                        lengths_considered = np.sqrt(np.diag(lengths_covariance_considering_offsets(
+                            window(held), Xw, Lw, config)))
+                    except np.linalg.LinAlgError:
+                        pass
         else:
             warnings.warn(f"NLP window {number} ({report['t_start']:.2f}-{report['t_stop']:.2f} s): IPOPT "
                           f"returned {report['status']}; keeping the warm start there", NlpWarning, stacklevel=2)
@@ -527,6 +634,10 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
         diagnostics["segment_lengths_prior_m"] = dict(zip(SEGMENTS, map(float, prior.mean)))
         if unknowns_std is not None:
             diagnostics["segment_lengths_std_m"] = dict(zip(SEGMENTS, map(float, unknowns_std[:n_lengths])))
+        if lengths_considered is not None:     # the reported sd, the one without kept beside it
+            diagnostics["segment_lengths_std_white_m"] = diagnostics.get("segment_lengths_std_m")
+            diagnostics["segment_lengths_std_m"] = dict(zip(SEGMENTS, map(float, lengths_considered)))
+            diagnostics["segment_lengths_offsets_considered_m"] = config.keypoint_offset_std_m
         diagnostics["lengths_estimated"] = bool(reports[0]["success"])
     if camera_prior is not None:
         from graphpose.geometry import (
@@ -552,13 +663,97 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             "convention": "the camera frame stamped t was taken at t + offset_s on the robot's clock"}
         if unknowns_std is not None:
             diagnostics["time_offset"]["std_s"] = float(unknowns_std[-1])
+    if offsets_prior is not None:
+        K = len(offsets_prior.std) // 2
+        estimated = offsets_prior.estimated
+        b = np.zeros(2 * K) if keypoint_offsets is None else keypoint_offsets
+        diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(),
+                        "keypoint_offsets_estimated": estimated[::2].tolist(),
+                        "keypoint_offset_std_m": config.keypoint_offset_std_m}
+        if unknowns_std is not None:
+            at = n_lengths + (6 if camera_prior is not None else 0)
+            std = np.where(estimated, unknowns_std[at:at + 2 * K], config.keypoint_offset_std_m)
+            diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()
+            offsets_cov = unknowns_cov[at:at + 2 * K, at:at + 2 * K][np.ix_(estimated, estimated)]
     return NlpSolution(X, lengths, diagnostics, camera if camera_prior is not None else None,
-                       float(offset) if estimate_offset else None)
+                       float(offset) if estimate_offset else None, keypoint_offsets,
+                       None if offsets_prior is None else offsets_prior.estimated, offsets_cov)
+
+
+def unknowns_covariance_at(sp: SmoothingProblem, X: np.ndarray, config: NlpConfig,
+                           keypoint_offsets: np.ndarray | None = None,
+                           lengths: np.ndarray | None = None) -> np.ndarray:
+    """The Gauss-Newton (Laplace) covariance of the session-wide unknowns ``config`` estimates
+    (lengths, keypoint offsets; ``[lengths?, keypoint offsets?]``, in :func:`solve` 's order) at
+    the knot states ``X`` and the segment ``lengths`` (default ``sp`` 's own, also the prior's
+    centre), with the offsets at ``keypoint_offsets`` (default zero): their priors'
+    information plus what the whole session's residuals carry
+    once the trajectory is marginalised. At the simulated truth it is the Bayesian Cramer-Rao
+    bound of the linearised model: no estimator of these data does better on average
+    (``bench/study_nlp_calibration.py --bound``). Raises ``numpy.linalg.LinAlgError`` when the
+    information is singular."""
+    if config.estimate_camera or config.estimate_time_offset:
+        raise ValueError("unknowns_covariance_at covers the lengths and the keypoint offsets only")
+    X = np.asarray(X, dtype=float)
+    if X.shape != (sp.n_knots, STATE_SIZE):
+        raise ValueError(f"X: expected shape ({sp.n_knots}, {STATE_SIZE}), got {X.shape}")
+    body = sp.problem.body
+    lengths = body.lengths.as_array() if lengths is None else np.asarray(lengths, dtype=float)
+    prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
+    offsets_prior = None
+    if config.estimate_keypoint_offsets:
+        from solvers.keypoint_offsets import well_seen
+
+        offsets_prior = KeypointOffsetsPrior.of(well_seen(sp, config.offsets_min_visible),
+                                                config.keypoint_offset_std_m)
+    if prior is None and offsets_prior is None:
+        raise ValueError("config estimates neither the lengths nor the keypoint offsets")
+    traced = TracedFactors.of(sp.problem, sp.config, prior is not None, config.compile,
+                              estimate_keypoint_offsets=offsets_prior is not None)
+    nlp = _Nlp(sp, lengths, prior, traced, keypoint_offsets_prior=offsets_prior, scale_at=X)
+    parts = [X.ravel()] + ([lengths] if prior is not None else [])
+    if offsets_prior is not None:
+        K2 = len(offsets_prior.std)
+        parts.append(np.zeros(K2) if keypoint_offsets is None else np.asarray(keypoint_offsets, dtype=float))
+    return unknowns_covariance(nlp.hess_lag.blocks(np.concatenate(parts)), nlp.fixed_unknowns)
+
+
+def lengths_offset_sensitivity(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
+                               config: NlpConfig) -> tuple[np.ndarray, np.ndarray]:
+    """At the optimum ``(X, lengths)`` of the lengths estimated without the detector's keypoint
+    offsets: their covariance given the offsets (5, 5) and ``A`` (5, 2 K), the lengths' shift
+    per metre of each offset of the detector (its detections moved by it: ``S_LL^-1 S_Lb``, ``b``
+    the model's correction of the detections), from the Schur complement ``S`` over
+    ``[lengths, offsets]`` of the trajectory (:func:`unknowns_covariance_at`, without the
+    offsets' prior). Offsets of keypoints never detected get zero columns."""
+    sigma = max(config.keypoint_offset_std_m, 1e-3)     # a prior to take off again: any scale serves
+    both = replace(config, estimate_lengths=True, estimate_keypoint_offsets=True, offsets_min_visible=1e-9,
+                   keypoint_offset_std_m=sigma)
+    n = len(SEGMENTS)
+    full = unknowns_covariance_at(sp, X, both, lengths=lengths)
+    free = np.concatenate([np.ones(n, dtype=bool), np.diag(full)[n:] > 0])
+    information = np.linalg.inv(full[np.ix_(free, free)])
+    information[n:, n:] -= np.eye(len(information) - n) / sigma**2            # the offsets not estimated
+    conditional = np.linalg.inv(information[:n, :n])
+    A = np.zeros((n, len(free) - n))
+    A[:, free[n:]] = conditional @ information[:n, n:]
+    return conditional, A
+
+
+def lengths_covariance_considering_offsets(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
+                                           config: NlpConfig) -> np.ndarray:
+    """(5, 5) the estimated lengths' covariance at the optimum ``(X, lengths)`` with the
+    detector's constant keypoint offsets (deviation ``config.keypoint_offset_std_m``, not
+    estimated) considered: ``C + sigma^2 A A^T`` from :func:`lengths_offset_sensitivity`. The
+    offsets move the keypoints as the lengths do; leaving them out made the reported sd
+    0.1-0.4 cm against errors up to 3.4 cm (``bench/study_nlp_calibration.py``)."""
+    conditional, A = lengths_offset_sensitivity(sp, X, lengths, config)
+    return conditional + config.keypoint_offset_std_m**2 * A @ A.T
 
 
 def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np.ndarray,
                        prior: LengthPrior | None, camera_prior: CameraPrior | None, traced: TracedFactors,
-                       config: NlpConfig):
+                       config: NlpConfig, keypoint_offsets_prior: KeypointOffsetsPrior | None = None):
     """The first window's NLP with the time offset estimated: each solve keeps every camera
     frame on the interval of its instant at the current offset ``ref`` and lets the offset move
     within ``ref +- r`` (``r`` half the window's median knot interval, so the interpolation's
@@ -573,7 +768,7 @@ def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np
     for solves in range(1, int(np.ceil(2 * bound / reach)) + 3):
         offset_prior = TimeOffsetPrior(config.time_offset_prior_std, max(-bound, ref - reach), min(bound, ref + reach))
         nlp = _Nlp(window(shifted_camera(sp, ref, reach)), lengths, prior, traced, camera_prior, camera,
-                   offset_prior, ref)
+                   offset_prior, ref, keypoint_offsets_prior, X0)
         Xw, Lw, report = nlp.solve(X0, lengths, config)
         for key in totals:
             totals[key] += max(report[key], 0)
@@ -634,7 +829,7 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
                                                               "translation_m": corrected.translation.tolist()}
     if config.marginals:
         q_std = _marginal_std(sp, X, solution.lengths, solution.camera, solution.time_offset,
-                              config.keypoint_offset_std_m)
+                              config.keypoint_offset_std_m, solution)
     diagnostics |= refinement | {"warm_start": initial.backend or "given", "warm_start_s": warm_s, "knots": sp.n_knots,
                     "wall_time_s": time.perf_counter() - started, "config": asdict(config), "seed": seed}
     return Estimate(sp.knots.copy(), X[:, :N_JOINTS], X[:, N_JOINTS:], q_std, None, "nlp", problem.mode, diagnostics)
@@ -642,11 +837,13 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
 
 def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
                   camera: np.ndarray | None = None, offset: float | None = None,
-                  keypoint_offset_std_m: float = 0.0) -> np.ndarray | None:
+                  keypoint_offset_std_m: float = 0.0, solution: NlpSolution | None = None) -> np.ndarray | None:
     """Joint-angle deviations from the factor graph's marginals at the NLP's optimum (given the
     lengths, the camera correction and the time offset: their own uncertainty is not
     propagated; with the detector's keypoint offsets considered as the smoother's, see
-    :attr:`NlpConfig.keypoint_offset_std_m`); None when they cannot be computed."""
+    :attr:`NlpConfig.keypoint_offset_std_m`; when ``solution`` holds estimated offsets, the
+    detections corrected by them, their remaining uncertainty propagated and the others'
+    considered); None when they cannot be computed."""
     from solvers.factor_graph import marginal_covariances
 
     problem = sp.problem
@@ -660,20 +857,37 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
         sp = replace(sp, problem=problem)
     if offset is not None:
         sp = shifted_camera(sp, offset)
+    estimated = None if solution is None else solution.keypoint_offsets_estimated
+    if solution is not None and solution.keypoint_offsets is not None:
+        from solvers.keypoint_offsets import corrected
+
+        sp = corrected(sp, X, solution.keypoint_offsets)
     try:
         ev = sp.evaluate(X)
         P = marginal_covariances(sp, ev)
         if keypoint_offset_std_m > 0:
-            from solvers.consider import with_offsets_considered
+            from solvers.consider import (
+                consider_covariance,
+                offset_sensitivities,
+                offsets_covariance,
+            )
             from solvers.factor_graph import _NormalEquations
 
             D, B, _ = _NormalEquations(sp).build(ev)
-            P = with_offsets_considered(sp, X, P, D, B, keypoint_offset_std_m)
+            S = offset_sensitivities(sp, X, D, B)
+            if estimated is None or solution.keypoint_offsets_covariance is None:
+                free = np.zeros(len(S), dtype=bool) if estimated is None else np.zeros_like(estimated)
+            else:
+                free = estimated
+                P = P + offsets_covariance(S[free], solution.keypoint_offsets_covariance)
+            P = P + consider_covariance(S[~free], keypoint_offset_std_m)
     except (RuntimeError, np.linalg.LinAlgError, ValueError):
         return None
     return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))
 
 
-__all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "LENGTH_BOUNDS", "LengthPrior", "NlpConfig",
+__all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "KeypointOffsetsPrior", "LENGTH_BOUNDS",
+           "LengthPrior", "NlpConfig",
            "NlpSolution", "NlpWarning", "SUCCESS", "TimeOffsetPrior", "restrict",
-           "run_nlp", "shifted_camera", "solve", "windows"]
+           "lengths_covariance_considering_offsets", "lengths_offset_sensitivity", "run_nlp", "shifted_camera", "solve", "unknowns_covariance_at",
+           "windows"]

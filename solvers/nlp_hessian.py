@@ -21,7 +21,7 @@ from solvers.nlp_model import TracedFactors, load_casadi
 
 def hessian_layout(T: int, n_lengths: int):
     """The upper triangle of the block-tridiagonal Gauss-Newton matrix, with the arrow of the
-    ``n_lengths`` session-wide unknowns (lengths, camera, time offset) last, as compressed columns:
+    ``n_lengths`` session-wide unknowns (lengths, camera, keypoint offsets, time offset) last, as compressed columns:
     ``(colind, row, source)`` with ``source`` indexing the concatenation
     ``[D (T, 20, 20), B (T-1, 20, 20), H_xL (T, 20, L), H_LL (L, L)]`` raveled."""
     n = STATE_SIZE
@@ -81,24 +81,31 @@ class Stacking:
 
 
 def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: list, lengths: np.ndarray,
-                         camera: np.ndarray, unknowns_information: np.ndarray, offset: float = 0.0):
+                         camera: np.ndarray, unknowns_information: np.ndarray, offset: float = 0.0,
+                         keypoint_offsets: np.ndarray | None = None):
     """IPOPT's ``hess_lag`` (a casadi Callback): ``lam_f J^T W J`` from the mapped per-factor
     Jacobians, the products batched in numpy and summed per knot interval (block tridiagonal),
-    with the session-wide unknowns ``[lengths?, camera correction?, time offset?]`` as the
-    arrow's last rows.
+    with the session-wide unknowns ``[lengths?, camera correction?, keypoint offsets?, time offset?]``
+    as the arrow's last rows.
 
     ``blocks``: ``(factor type, interval (n,), data (d, n))`` per residual type; ``lengths``,
-    ``camera`` and ``offset``: the values of the unknowns that are not estimated;
+    ``camera``, ``offset`` and ``keypoint_offsets`` (default zero): the values of the unknowns
+    that are not estimated;
     ``unknowns_information``: the information matrix of the unknowns' priors (n_unknowns square)."""
     ca = load_casadi()
     T, n = sp.n_knots, STATE_SIZE
     n_g = types.n_globals
-    n_lengths = n_g - 6 * types.estimate_camera - types.estimate_time_offset
+    n_b = types.n_keypoint_offsets
+    n_lengths = n_g - 6 * types.estimate_camera - n_b - types.estimate_time_offset
     camera_at = slice(n * T + n_lengths, n * T + n_lengths + 6 * types.estimate_camera)
+    offsets_at = slice(camera_at.stop, camera_at.stop + n_b)
     n_w = n * T + n_g
     colind, row, source = hessian_layout(T, n_g)
     sparsity = ca.Sparsity(n_w, n_w, colind.tolist(), row.tolist())
     camera = np.asarray(camera, dtype=float)
+    n_inputs = types.types[blocks[0][0]].residual.n_in()
+    K2 = types.types[blocks[0][0]].residual.size1_in(n_inputs - 1)
+    keypoint_offsets = np.zeros(K2) if keypoint_offsets is None else np.asarray(keypoint_offsets, dtype=float)
     evaluations, keep_alive = [], []
     for name, interval, data in blocks:
         ft, m = types.types[name], len(interval)
@@ -106,10 +113,11 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
         buffer, run = mapped.buffer()
         arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
                   np.tile(camera, (m, 1)), np.full((m, 1), float(offset)), np.ascontiguousarray(data.T),
-                  np.tile(ft.values, (m, 1)), np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
-        for i, a in enumerate(arrays[:7]):
+                  np.tile(ft.values, (m, 1)), np.tile(keypoint_offsets, (m, 1)),
+                  np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
+        for i, a in enumerate(arrays[:8]):
             buffer.set_arg(i, memoryview(a))
-        buffer.set_res(0, memoryview(arrays[7]))
+        buffer.set_res(0, memoryview(arrays[8]))
         evaluations.append((run, arrays, Stacking(interval, T), ft.globals))
         keep_alive.append((mapped, buffer))   # the buffer points into them
     prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
@@ -131,8 +139,10 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
                 arrays[3][...] = w[camera_at]
             if types.estimate_time_offset:
                 arrays[4][...] = w[-1]
+            if n_b:
+                arrays[7][...] = w[offsets_at]
             run()
-            for at, G in stacking.products(arrays[7]):
+            for at, G in stacking.products(arrays[8]):
                 D[at] += G[:, :n, :n]
                 D[at + 1] += G[:, n:2 * n, n:2 * n]
                 B[at] += G[:, :n, n:2 * n]
@@ -182,15 +192,21 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
     return GaussNewtonHessian()
 
 
-def unknowns_covariance(blocks) -> np.ndarray:
+def unknowns_covariance(blocks, fixed: np.ndarray | None = None) -> np.ndarray:
     """The Gauss-Newton (Laplace) covariance of the session-wide unknowns from the blocks of
     :func:`gauss_newton_hessian`: the inverse of their Schur complement
     ``H_UU - H_Ux H_xx^-1 H_xU`` (the trajectory marginalised, by block-tridiagonal solves).
+    ``fixed`` (bool per unknown): unknowns held by their bounds (e.g. the offsets of hidden
+    keypoints), conditioned on rather than marginalised; their rows and columns are zero.
     Raises ``numpy.linalg.LinAlgError`` when the matrix is not positive definite."""
     from solvers.factor_graph import block_tridiagonal_solve
 
     D, B, HxG, HGG = blocks
-    Y = np.stack([block_tridiagonal_solve(D, B, HxG[..., j]) for j in range(HGG.shape[0])], axis=-1)
+    Y = block_tridiagonal_solve(D, B, HxG)
     S = HGG - np.einsum("tiu,tiv->uv", HxG, Y)
+    free = np.ones(len(S), dtype=bool) if fixed is None else ~np.asarray(fixed, dtype=bool)
+    S = S[np.ix_(free, free)]
     np.linalg.cholesky(S)
-    return np.linalg.inv(S)
+    covariance = np.zeros((len(free), len(free)))
+    covariance[np.ix_(free, free)] = np.linalg.inv(S)
+    return covariance

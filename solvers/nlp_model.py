@@ -4,7 +4,8 @@ A factor type (motion, robot sample, camera frame) is a residual on two consecut
 traced on ``SX`` symbols from the shared scalar definitions
 (:func:`graphpose.kinematics.evaluate_chain`, :mod:`graphpose.observations`,
 :mod:`graphpose.motion`), with its Jacobian with respect to the two knots and to the
-session-wide unknowns it depends on (segment lengths, camera correction, camera time offset).
+session-wide unknowns it depends on (segment lengths, camera correction, the detector's constant
+keypoint offsets, camera time offset).
 Every constant of a
 session (chair, stylus, robot base, camera, deviations, loss scale) is an input, so the C that
 CasADi generates for a factor type serves every session: :class:`TracedFactors` compiles it
@@ -59,15 +60,18 @@ def robot_data(att: Attachment, measurement) -> np.ndarray:
                            m.linear_velocity, m.angular_velocity], axis=1)
 
 
-def keypoint_data(sp, where: np.ndarray | None = None) -> np.ndarray:
-    """(C, w + 3 K) rows of the keypoint factor type's ``data`` for the camera frames of ``sp``
+def keypoint_data(sp, where: np.ndarray | None = None, pixels_per_metre: np.ndarray | None = None) -> np.ndarray:
+    """(C, w + 3 K [+ K]) rows of the keypoint factor type's ``data`` for the camera frames of ``sp``
     (a :class:`graphpose.smoothing.SmoothingProblem`): ``where`` (default: the interpolation
-    blocks, :func:`coefficients`), the pixels (0 where not detected) and the detection weights."""
+    blocks, :func:`coefficients`), the pixels (0 where not detected), the detection weights and,
+    when the keypoint offsets are estimated, their scale to pixels (C, K)
+    (:func:`solvers.consider.pixels_per_metre`)."""
     C, K = sp.confidence.shape
     weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
     pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
     where = coefficients(sp.camera_attachment).T if where is None else where
-    return np.concatenate([where, pixels, weights], axis=1)
+    scale = [] if pixels_per_metre is None else [np.asarray(pixels_per_metre, dtype=float).reshape(C, K)]
+    return np.concatenate([where, pixels, weights] + scale, axis=1)
 
 
 def offset_coefficients(tau, dt, offset) -> list:
@@ -82,29 +86,36 @@ def offset_coefficients(tau, dt, offset) -> list:
 
 @dataclass(frozen=True, eq=False)
 class FactorType:
-    """One residual type on ``(x_k, x_k1, lengths, camera, offset, data, params)``: its value
-    and its (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the session-wide
-    unknowns it depends on, when they are estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
+    """One residual type on ``(x_k, x_k1, lengths, camera, offset, data, params, keypoint_offsets)``:
+    its value and its (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the
+    session-wide unknowns it depends on, when they are estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
     deviations), so that the compiled code serves every session; ``values`` is this problem's."""
 
     residual: object
     jacobian: object
     rows: int
     globals: np.ndarray
-    """Indices, in the session-wide unknowns ``[lengths?, camera?, offset?]``, of the Jacobian's
-    columns after the 40 of the two knots."""
+    """Indices, in the session-wide unknowns ``[lengths?, camera?, keypoint offsets?, time offset?]``,
+    of the Jacobian's columns after the 40 of the two knots."""
     values: np.ndarray
 
 
 def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float,
-                  estimate_camera: bool = False, estimate_time_offset: bool = False) -> dict:
+                  estimate_camera: bool = False, estimate_time_offset: bool = False,
+                  estimate_keypoint_offsets: bool = False) -> dict:
     """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
     symbols from the shared scalar definitions (:func:`graphpose.kinematics.evaluate_chain`,
     :mod:`graphpose.observations`, :mod:`graphpose.motion`) with every constant an input.
 
     With ``estimate_time_offset`` the keypoint factor's data start with the frame's nominal time
     in its interval and the interval's length, ``[tau, dt]``, instead of the 8 interpolation
-    blocks, which it computes at ``tau + offset`` (:func:`offset_coefficients`)."""
+    blocks, which it computes at ``tau + offset`` (:func:`offset_coefficients`).
+
+    With ``estimate_keypoint_offsets`` the keypoint factor's data end with each keypoint's
+    pixels per metre at the subject (:func:`keypoint_data`), and a detection is its landmark's
+    projection plus the keypoint's offset (2 K unknowns, m per image axis, keypoint ``j // 2``,
+    axis ``j % 2``) times that scale: :mod:`solvers.keypoint_offsets`' model, the scale held at
+    the warm start's depths."""
     from graphpose.camera import CameraParameters
     from graphpose.geometry import cayley_rotation
     from graphpose.kinematics import evaluate_chain
@@ -123,8 +134,12 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
     lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", 6)
     offset = ca.SX.sym("offset")
+    K = len(problem.keypoints.landmarks) if problem.uses_keypoints else 0
+    keypoint_offsets = ca.SX.sym("keypoint_offsets", 2 * K)
     entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
     n_lengths = len(SEGMENTS) if estimate_lengths else 0
+    n_camera = 6 if estimate_camera else 0
+    n_keypoint_offsets = 2 * K if estimate_keypoint_offsets else 0
 
     def factor(name, data, params, values, value, uses, row_weights=None):
         wrt, columns, tag = [xa, xb], [], ""
@@ -132,14 +147,18 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
             wrt, columns, tag = wrt + [lengths], columns + list(range(n_lengths)), tag + "_L"
         if "camera" in uses and estimate_camera:
             wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + 6)), tag + "_C"
+        if "keypoint_offsets" in uses and estimate_keypoint_offsets:
+            first = n_lengths + n_camera
+            wrt, columns = wrt + [keypoint_offsets], columns + list(range(first, first + n_keypoint_offsets))
+            tag += "_B"
         if "offset" in uses and estimate_time_offset:
-            n_camera = 6 if estimate_camera else 0
-            wrt, columns, tag = wrt + [offset], columns + [n_lengths + n_camera], tag + "_T"
+            wrt, columns = wrt + [offset], columns + [n_lengths + n_camera + n_keypoint_offsets]
+            tag += "_T"
         J = ca.densify(ca.jacobian(value, ca.vertcat(*wrt)))
         if row_weights is not None:
             J = ca.mtimes(row_weights, J)
-        inputs = [xa, xb, lengths, correction, offset, data, params]
-        names = ["xa", "xb", "lengths", "camera", "offset", "data", "params"]
+        inputs = [xa, xb, lengths, correction, offset, data, params, keypoint_offsets]
+        names = ["xa", "xb", "lengths", "camera", "offset", "data", "params", "keypoint_offsets"]
         name = f"gp_nlp_{name}{tag}"
         return FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
                            ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
@@ -176,10 +195,10 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
                                 ca.vertcat(*value), ("lengths",))
     if problem.uses_keypoints:
         sensor = problem.keypoints
-        K = len(sensor.landmarks)
-        # Interpolation blocks (or, with a time offset, the frame's nominal [tau, dt]), pixels, weights.
+        # Interpolation blocks (or, with a time offset, the frame's nominal [tau, dt]), pixels,
+        # weights (and, with the keypoint offsets estimated, their pixels per metre).
         n_att = 2 if estimate_time_offset else 8
-        data = ca.SX.sym("data", n_att + 3 * K)
+        data = ca.SX.sym("data", n_att + 3 * K + (K if estimate_keypoint_offsets else 0))
         params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
         blocks = ca.vertcat(*offset_coefficients(data[0], data[1], offset)) if estimate_time_offset else data[:8]
         x = interpolated_state(ca, xa, xb, blocks)
@@ -190,14 +209,20 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
                                   tuple(matvec(C, column) for column in R0),
                                   add(matvec(C, triple_from_flat(cam, 25)), triple_from_flat(correction, 3)))
-        pixels, weights = data[n_att:n_att + 2 * K], data[n_att + 2 * K:]
+        pixels, weights = data[n_att:n_att + 2 * K], data[n_att + 2 * K:n_att + 3 * K]
+        detected = [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)]
+        if estimate_keypoint_offsets:      # the detection less its offset, in pixels at the subject
+            scale = data[n_att + 3 * K:]
+            detected = [(u - keypoint_offsets[2 * k] * scale[k], v - keypoint_offsets[2 * k + 1] * scale[k])
+                        for k, (u, v) in enumerate(detected)]
         value = ca.vertcat(*keypoint_residual_values(
-            ops, chain(x, params[:24]), camera, sensor.landmark_indices,
-            [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)], entries(weights, K), entries(cam[28:28 + K], K)))
+            ops, chain(x, params[:24]), camera, sensor.landmark_indices, detected, entries(weights, K),
+            entries(cam[28:28 + K], K)))
         name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
         types["keypoint"] = factor(name, data, params,
                                    np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
-                                   ("lengths", "camera", "offset"), robust_row_weights(ca, value, robust, params[-1]))
+                                   ("lengths", "camera", "keypoint_offsets", "offset"),
+                                   robust_row_weights(ca, value, robust, params[-1]))
     return types
 
 
@@ -250,20 +275,25 @@ class TracedFactors(NamedTuple):
     compiled: bool
     estimate_camera: bool = False
     estimate_time_offset: bool = False
+    n_keypoint_offsets: int = 0
+    """The detector's keypoint offsets estimated (2 per keypoint), 0 when not."""
 
     @property
     def n_globals(self) -> int:
-        """Session-wide unknowns ``[lengths (5)?, camera (6)?, time offset (1)?]``."""
-        return len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera + self.estimate_time_offset
+        """Session-wide unknowns ``[lengths (5)?, camera (6)?, keypoint offsets (2 K)?, time offset (1)?]``."""
+        return (len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera + self.n_keypoint_offsets
+                + self.estimate_time_offset)
 
     @classmethod
     def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
-           estimate_camera: bool = False, estimate_time_offset: bool = False) -> "TracedFactors":
+           estimate_camera: bool = False, estimate_time_offset: bool = False,
+           estimate_keypoint_offsets: bool = False) -> "TracedFactors":
         """The problem's factor types, as C compiled once per machine (cached, see
         :func:`compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
         (``"jit"`` then raises), else CasADi's virtual machine."""
+        estimate_keypoint_offsets = estimate_keypoint_offsets and problem.uses_keypoints
         types = factor_types(problem, estimate_lengths, config.robust, config.robust_scale, estimate_camera,
-                             estimate_time_offset)
+                             estimate_time_offset, estimate_keypoint_offsets)
         residual = {k: t.residual for k, t in types.items()}
         jacobian = {k: t.jacobian for k, t in types.items()}
         compiled = False
@@ -280,7 +310,9 @@ class TracedFactors(NamedTuple):
                     residual[k] = ca.external(t.residual.name(), str(library))
                     jacobian[k] = ca.external(t.jacobian.name(), str(library))
                 compiled = True
-        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera, estimate_time_offset)
+        n_offsets = 2 * len(problem.keypoints.landmarks) if estimate_keypoint_offsets else 0
+        return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera, estimate_time_offset,
+                   n_offsets)
 
 
 def compiled_library(functions):

@@ -1,0 +1,144 @@
+"""The NLP backend estimating the detector's constant keypoint offsets (NlpConfig.estimate_keypoint_offsets)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_keypoint_offsets import SIGMA, _with_offsets
+
+from graphpose.joints import N_JOINTS
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.factor_graph import SmootherConfig
+from solvers.keypoint_offsets import (
+    corrected,
+    smooth_estimating_offsets,
+    smooth_with_offsets,
+)
+from solvers.nlp import (
+    KeypointOffsetsPrior,
+    NlpConfig,
+    run_nlp,
+    solve,
+    unknowns_covariance_at,
+)
+
+ESTIMATING = NlpConfig(estimate_keypoint_offsets=True, keypoint_offset_std_m=SIGMA, marginals=False, window_s=None)
+
+
+def test_the_nlp_and_the_smoother_reach_the_same_joint_optimum_of_trajectory_and_offsets():
+    # The paper's prior (not loosened) on the model's own data: one model, two solvers.
+    config = SmootherConfig(marginals=True, keypoint_offset_std_m=SIGMA, offsets_motion_psd_scale=1.0,
+                            relative_tolerance=1e-12)
+    for seed in (0, 1, 2):
+        sp, X_true, b_true = _with_offsets(np.random.default_rng(seed))
+        X, b = smooth_with_offsets(sp, X_true, SIGMA, config)[:2]
+        _, _, smoothed = smooth_estimating_offsets(sp, X_true, config)
+        solution = solve(sp, X_true, replace(ESTIMATING, smoothing=sp.config))
+        assert solution.diagnostics["status"] == "Solve_Succeeded"
+        assert solution.diagnostics["active_bounds"] == 0
+        assert np.rad2deg(np.max(np.abs(solution.X - X)[:, :N_JOINTS])) < 0.1
+        assert np.max(np.abs(solution.keypoint_offsets - b)) < 1e-4                      # 0.1 mm
+        np.testing.assert_allclose(np.ravel(solution.diagnostics["keypoint_offsets_m"]), solution.keypoint_offsets)
+        # the same posterior deviations: the NLP's Laplace covariance of its unknowns and the
+        # smoother's offsets' posterior at the joint optimum
+        np.testing.assert_allclose(np.ravel(solution.diagnostics["keypoint_offsets_std_m"]),
+                                   np.ravel(smoothed["keypoint_offsets_std_m"]), rtol=0.05)
+        assert np.all(np.abs(solution.keypoint_offsets - b_true)
+                      < 4.0 * np.ravel(solution.diagnostics["keypoint_offsets_std_m"]))
+
+
+def test_the_offsets_of_keypoints_hidden_most_of_the_session_stay_zero_and_out_of_the_covariance(rng):
+    sp, X_true, _ = _with_offsets(rng, duration=2.0)
+    confidence = sp.confidence.copy()
+    confidence[: int(0.7 * len(confidence)), 2] = 0.0                 # the elbow missed in 70 % of the frames
+    sp = replace(sp, confidence=confidence)
+    solution = solve(sp, X_true, replace(ESTIMATING, smoothing=sp.config))
+    d = solution.diagnostics
+    assert d["keypoint_offsets_estimated"] == [True, True, False, True, True]
+    assert np.all(solution.keypoint_offsets[4:6] == 0.0)
+    assert np.all(solution.keypoint_offsets[[0, 1, 2, 3, 6, 7, 8, 9]] != 0.0)
+    # the hidden ones are reported at their prior deviation, the others below it
+    std = np.array(d["keypoint_offsets_std_m"])
+    np.testing.assert_allclose(std[2], SIGMA)
+    assert np.all(std[[0, 1, 3, 4]] < SIGMA)
+    assert solution.keypoint_offsets_covariance.shape == (8, 8)
+
+
+def test_run_nlp_estimates_them_fused_only_and_propagates_their_uncertainty():
+    sim = simulate_session(1, "a", 4, SimulationSettings(duration=2.0))
+    fused = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = replace(ESTIMATING, marginals=True)
+    estimated = run_nlp(sim.session, fused, config, seed=4)
+    considered = run_nlp(sim.session, fused, replace(config, estimate_keypoint_offsets=False), seed=4)
+    d = estimated.diagnostics
+    assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and all(d["keypoint_offsets_estimated"])
+    assert "keypoint_offsets_m" not in considered.diagnostics
+    assert np.all(np.isfinite(estimated.q_std)) and np.all(estimated.q_std > 0)
+    # the estimated offsets' remaining uncertainty is smaller than their prior's, so are the deviations
+    assert np.mean(estimated.q_std) < np.mean(considered.q_std)
+    camera = problem_for_session(sim.session, "camera", keypoint_std_px=(10.0,) * 5)
+    alone = run_nlp(sim.session, camera, replace(config, marginals=False), seed=4)
+    assert "keypoint_offsets_m" not in alone.diagnostics        # without the stylus they trade with the posture
+
+
+def test_a_missing_offsets_prior_is_refused():
+    with pytest.raises(ValueError, match="keypoint_offset_std_m"):
+        NlpConfig(estimate_keypoint_offsets=True)
+    with pytest.raises(ValueError, match="offsets_min_visible"):
+        NlpConfig(offsets_min_visible=0.0)
+
+
+def test_the_bound_is_the_laplace_covariance_at_the_point_and_estimating_the_offsets_widens_it():
+    sp, X_true, b_true = _with_offsets(np.random.default_rng(0), duration=2.0)
+    lengths = NlpConfig(estimate_lengths=True)
+    known = unknowns_covariance_at(corrected(sp, X_true, b_true), X_true, lengths)
+    both = unknowns_covariance_at(sp, X_true, replace(lengths, estimate_keypoint_offsets=True,
+                                                      keypoint_offset_std_m=SIGMA), b_true)
+    assert known.shape == (5, 5) and both.shape == (15, 15)
+    np.testing.assert_allclose(known, known.T, atol=1e-15)
+    # marginalising more unknowns can only widen the lengths' deviations
+    assert np.all(np.diag(both)[:5] >= np.diag(known)[:5] * (1 - 1e-9))
+    # the prior bounds them: no length is less certain than its prior (5 % of its length)
+    prior_var = (lengths.length_prior_std * sp.problem.body.lengths.as_array()) ** 2
+    assert np.all(np.diag(both)[:5] <= prior_var)
+    offsets = unknowns_covariance_at(sp, X_true, replace(ESTIMATING), b_true)
+    assert offsets.shape == (10, 10) and np.all(np.diag(offsets) < SIGMA**2)
+    with pytest.raises(ValueError, match="neither"):
+        unknowns_covariance_at(sp, X_true, NlpConfig())
+
+
+def test_keypoint_offsets_prior_bounds_the_hidden_ones_to_zero():
+    prior = KeypointOffsetsPrior.of(np.array([True, False, True]), 0.01)
+    np.testing.assert_array_equal(prior.estimated, [True, False, True])
+    np.testing.assert_allclose(prior.upper, [0.06, 0.0, 0.06])
+    np.testing.assert_allclose(prior.lower, -prior.upper)
+
+
+def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sensitivity():
+    from graphpose.kinematics import SEGMENTS
+    from solvers.keypoint_offsets import pixels_per_metre
+    from solvers.nlp import lengths_offset_sensitivity
+
+    sp, X_true, b_true = _with_offsets(np.random.default_rng(1), duration=2.0)
+    sp = corrected(sp, X_true, b_true)                          # detections without offsets
+    config = NlpConfig(estimate_lengths=True, keypoint_offset_std_m=SIGMA, marginals=False, window_s=None,
+                       smoothing=sp.config)
+    solution = solve(sp, X_true, config)
+    d = solution.diagnostics
+    considered = np.array([d["segment_lengths_std_m"][s] for s in SEGMENTS])
+    white = np.array([d["segment_lengths_std_white_m"][s] for s in SEGMENTS])
+    assert np.all(considered > white) and d["segment_lengths_offsets_considered_m"] == SIGMA
+    conditional, A = lengths_offset_sensitivity(sp, solution.X, solution.lengths, config)
+    np.testing.assert_allclose(np.sqrt(np.diag(conditional)), white, rtol=1e-3)
+    np.testing.assert_allclose(considered, np.sqrt(np.diag(conditional + SIGMA**2 * A @ A.T)), rtol=1e-9)
+    # A is the lengths' first-order response: detections moved by 3 mm offsets, solved again
+    shift = np.zeros(10)
+    shift[[1, 2, 4]] = (0.003, -0.003, 0.003)                   # neck v, shoulder u, elbow u
+    moved = replace(sp, pixels=sp.pixels + shift.reshape(-1, 2)[None] * pixels_per_metre(sp, solution.X)[..., None])
+    again = solve(moved, solution.X, config)
+    predicted = A @ shift
+    assert np.max(np.abs(predicted)) > 1e-3                     # the offsets do move the lengths (mm)
+    np.testing.assert_allclose(again.lengths - solution.lengths, predicted, atol=0.15 * np.max(np.abs(predicted)))
