@@ -23,19 +23,39 @@ adds the time offset.
 
 Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|both|all] [--sessions 4]
      [--duration 30] [--seed 11] [--unbiased | --clean] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
-     [--from-truth] [--calibration-psd-scale S]
+     [--from-truth] [--calibration-psd-scale S] [--estimate-offsets] [--offsets-prior-mm 9] [--bound]
 Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
 wrong lengths.
+
+Unless ``--estimate-offsets``, the lengths' reported sd consider the detector's constant keypoint
+offsets (``--offsets-prior-mm``, :func:`solvers.nlp.lengths_covariance_considering_offsets`),
+as ``graphpose estimate --backend nlp --estimate-lengths`` reports them.
 
 Measured (defaults: 4 sessions x 30 s, seed 11, 10 % wrong start; errors after estimation, cm,
 torso / shoulder / upper arm / lower arm / hand):
 
-- ``--what lengths``: S01_a +1.7/-0.7/+1.7/+0.8/-0.2, S02_b -0.4/+0.9/-1.9/+1.6/-1.8, S03_c
-  -1.4/-0.1/+3.4/-0.5/-0.3, S04_d -1.5/+0.9/+3.0/-1.4/+0.8 (largest 3.38; reported sds 0.1-0.4).
+- ``--what lengths --bound`` (an AVX2 machine): S01_a +1.8/-0.7/+1.7/+0.8/-0.2, S02_b
+  -0.4/+0.9/-1.9/+1.5/-1.8, S03_c -1.4/-0.1/+3.4/-0.5/-0.3, S04_d -1.5/+0.8/+3.0/-1.4/+0.8
+  (largest 3.37), posture median 3.7 / 3.8 / 4.7 / 3.2 deg against 13.1 / 11.3 / 9.8 / 12.4 with
+  the wrong lengths held. Reported sd with the offsets considered 0.7-3.4 cm (RMS of error / sd
+  1.09, largest 2.6); without them 0.1-0.4 cm (RMS 8.3, largest 18: what was reported before).
+  The bound (the Cramer-Rao bound of the NLP's linearised model at the truth, prior 5 %): with the
+  offsets known 0.06-0.39 cm per length, every length within 1 cm with probability 0.99-1.00 per
+  session; with them unknown (estimated, prior 9 mm) 0.17-0.77 cm, probability 0.67 / 0.50 /
+  0.56 / 0.64, about 0.12 for all four sessions. The detector's offsets move the keypoints as
+  the lengths do (a constant shift of the neck's keypoint reads as a longer torso), so on data
+  with OpenPose's 9 mm offsets no estimator meets the 1 cm target reliably; the estimator here,
+  which ignores them, is biased by them (and by the motion prior, below) to 3.4 cm.
+- ``--what lengths --estimate-offsets``: the offsets as unknowns too make the lengths worse
+  (largest 8.44 cm; ``--calibration-psd-scale 10``: 5.51 cm): under the paper's motion prior
+  the offsets absorb the posture the prior prefers, as in the factor graph
+  (:mod:`solvers.keypoint_offsets`), and the lengths follow.
 - ``--what lengths --unbiased``: S01_a +1.7/-1.0/-0.3/+0.3/-0.1, S02_b -1.4/+1.4/+0.9/-0.6/-0.2,
   S03_c -0.4/-0.0/+1.1/-0.3/-0.0, S04_d -0.7/+1.1/+0.7/+0.1/-0.0 (largest 1.65). Without the
   constant per-keypoint offsets the arm and hand lengths come within about 1 cm; the torso and
-  shoulder do not.
+  shoulder do not. With ``--calibration-psd-scale 10`` (an AVX2 machine): S01_a
+  +1.3/-0.7/-0.4/+0.0/-0.0, S02_b -0.3/+0.2/+0.1/+0.3/+0.0, S03_c -0.0/-0.2/+0.2/-0.2/-0.0, S04_d
+  +0.1/-0.4/+0.3/+0.0/+0.0 (largest 1.29), posture 2.0 / 1.0 / 0.8 / 1.2 deg median.
 - ``--what lengths --clean`` (every OpenPose error off: offsets, jitter, outliers, misses, swaps):
   S01_a +1.0/-0.8/-0.2/+0.4/-0.1, S02_b -1.1/+1.0/+0.8/-0.4/-0.2, S03_c -0.3/-0.0/+1.0/-0.4/-0.0,
   S04_d -0.6/+1.1/+0.5/+0.1/-0.0 (largest 1.13; reported sds 0.0-0.4, so the errors are 3-7 sd):
@@ -177,7 +197,7 @@ def main() -> None:
     signs = np.array([1, -1, 1, -1, 1])[: len(SEGMENTS)]
     rng = np.random.default_rng(args.seed)
     worst_length, worst_angle, worst_shift, improved = [], [], [], 0
-    offset_errors, offset_z = [], []
+    offset_errors, offset_z, length_z = [], [], []
     # the offsets estimated, or (the default) considered in the lengths' reported sd
     offsets = {"estimate_keypoint_offsets": args.estimate_offsets,
                "keypoint_offset_std_m": args.offsets_prior_mm / 1000.0}
@@ -243,6 +263,8 @@ def main() -> None:
             before, after = 100 * (problem.body.lengths.as_array() - true), 100 * (estimated - true)
             worst_length.append(np.max(np.abs(after)))
             std = joint.diagnostics.get("segment_lengths_std_m")
+            if std is not None:
+                length_z.extend(after / (100 * np.array([std[s] for s in SEGMENTS])))
             white = joint.diagnostics.get("segment_lengths_std_white_m")
             notes.append("lengths cm (" + ", ".join(SEGMENTS) + "): " +
                          ", ".join(f"{b:+.1f}->{a:+.1f}" for b, a in zip(before, after)) +
@@ -280,6 +302,9 @@ def main() -> None:
               flush=True)
     if lengths:
         print(f"largest length error after estimation: {max(worst_length):.2f} cm (target 1 cm)")
+        if length_z:
+            print(f"lengths: RMS of error / reported sd {np.sqrt(np.mean(np.square(length_z))):.2f}, "
+                  f"largest {np.max(np.abs(length_z)):.1f}")
     if camera:
         print(f"largest camera error after estimation: {max(worst_angle):.2f} deg, centre {100 * max(worst_shift):.1f} cm")
     if offset:
