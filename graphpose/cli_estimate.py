@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -79,6 +80,11 @@ def _run_estimate(args: argparse.Namespace) -> int:
                      comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
+    if estimate.diagnostics.get("converged") is False:
+        d = estimate.diagnostics
+        print(f"warning: {chosen.name} stopped at its iteration limit ({d.get('iterations')} iterations, last cost "
+              f"{d.get('final_cost', float('nan')):.1f}) before converging; the estimate is the last iterate "
+              f"(diagnostics.stop_reason in summary.json)", file=sys.stderr)
     if "deviation_from_reference_deg" in summary:
         d = summary["deviation_from_reference_deg"]
         print(f"deviation from the reference: median {d['median']:.1f}, q75 {d['q75']:.1f}, "

@@ -119,3 +119,25 @@ def test_the_smoother_estimates_the_keypoint_offsets_fused_or_counts_them_in_its
               "--keypoint-offset-mm", "-1"])
     assert "expected a finite number >= 0, got '-1'" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_path, capsys, monkeypatch):
+    import dataclasses
+
+    from solvers import registry
+
+    original = registry.BACKENDS["smoother"]
+
+    def unconverged(*args, **kwargs):
+        estimate = original.run(*args, **kwargs)
+        estimate.diagnostics.update(converged=False, iterations=50, final_cost=123.4, stop_reason="max_iterations")
+        return estimate
+
+    monkeypatch.setitem(registry.BACKENDS, "smoother", dataclasses.replace(original, run=unconverged))
+    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "u")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: smoother stopped at its iteration limit (50 iterations, last cost 123.4)" in err
+    assert json.loads((tmp_path / "u" / "summary.json").read_text())["diagnostics"]["stop_reason"] == "max_iterations"
+    monkeypatch.undo()                                       # the smoother as it is converges here: no warning
+    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "c")]) == 0
+    assert "warning" not in capsys.readouterr().err
