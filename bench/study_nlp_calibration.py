@@ -38,7 +38,7 @@ torso / shoulder / upper arm / lower arm / hand):
   -0.4/+0.9/-1.9/+1.5/-1.8, S03_c -1.4/-0.1/+3.4/-0.5/-0.3, S04_d -1.5/+0.8/+3.0/-1.4/+0.8
   (largest 3.37), posture median 3.7 / 3.8 / 4.7 / 3.2 deg against 13.1 / 11.3 / 9.8 / 12.4 with
   the wrong lengths held. Reported sd with the offsets considered 0.7-3.4 cm (RMS of error / sd
-  1.09, largest 2.6); without them 0.1-0.4 cm (RMS 8.3, largest 18: what was reported before).
+  1.07, largest 2.4); without them 0.1-0.4 cm (RMS 8.3, largest 18: what was reported before).
   The bound (the Cramer-Rao bound of the NLP's linearised model at the truth, prior 5 %): with the
   offsets known 0.06-0.39 cm per length, every length within 1 cm with probability 0.99-1.00 per
   session; with them unknown (estimated, prior 9 mm) 0.17-0.77 cm, probability 0.67 / 0.50 /
@@ -197,7 +197,7 @@ def main() -> None:
     signs = np.array([1, -1, 1, -1, 1])[: len(SEGMENTS)]
     rng = np.random.default_rng(args.seed)
     worst_length, worst_angle, worst_shift, improved = [], [], [], 0
-    offset_errors, offset_z, length_z = [], [], []
+    offset_errors, offset_z, length_z, length_z_white = [], [], [], []
     # the offsets estimated, or (the default) considered in the lengths' reported sd
     offsets = {"estimate_keypoint_offsets": args.estimate_offsets,
                "keypoint_offset_std_m": args.offsets_prior_mm / 1000.0}
@@ -266,6 +266,8 @@ def main() -> None:
             if std is not None:
                 length_z.extend(after / (100 * np.array([std[s] for s in SEGMENTS])))
             white = joint.diagnostics.get("segment_lengths_std_white_m")
+            if white is not None:
+                length_z_white.extend(after / (100 * np.array([white[s] for s in SEGMENTS])))
             notes.append("lengths cm (" + ", ".join(SEGMENTS) + "): " +
                          ", ".join(f"{b:+.1f}->{a:+.1f}" for b, a in zip(before, after)) +
                          ("" if std is None else " (reported sd " + ", ".join(f"{100 * std[s]:.1f}" for s in SEGMENTS)
@@ -304,7 +306,9 @@ def main() -> None:
         print(f"largest length error after estimation: {max(worst_length):.2f} cm (target 1 cm)")
         if length_z:
             print(f"lengths: RMS of error / reported sd {np.sqrt(np.mean(np.square(length_z))):.2f}, "
-                  f"largest {np.max(np.abs(length_z)):.1f}")
+                  f"largest {np.max(np.abs(length_z)):.1f}"
+                  + ("" if not length_z_white else f"; without the offsets considered "
+                     f"{np.sqrt(np.mean(np.square(length_z_white))):.2f}, largest {np.max(np.abs(length_z_white)):.1f}"))
     if camera:
         print(f"largest camera error after estimation: {max(worst_angle):.2f} deg, centre {100 * max(worst_shift):.1f} cm")
     if offset:
