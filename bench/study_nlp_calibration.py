@@ -126,10 +126,13 @@ def _cost_parts(session, problem, estimate, lengths, prior_std: float) -> str:
 
 
 def lengths_bound(sim, problem, prior_std: float, offsets_std_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """(5,) the lengths' Bayesian Cramer-Rao bound (sd, m) on ``sim`` 's data, the detector's
-    offsets known (the detections corrected by the true ones) and estimated (zero-mean prior
-    ``offsets_std_m``): the Laplace covariance of the NLP's linearised model at the truth
-    (:func:`solvers.nlp.unknowns_covariance_at`), lengths prior ``prior_std`` around the truth."""
+    """(5, 5) the lengths' covariance bound (m^2) on ``sim`` 's data, the detector's offsets known
+    (the detections corrected by the true ones) and estimated (zero-mean prior ``offsets_std_m``):
+    the Laplace covariance of the NLP's linearised model at the truth
+    (:func:`solvers.nlp.unknowns_covariance_at`), the lengths' prior ``prior_std`` centred on the
+    truth. It is the spread of an efficient estimator of these data (the Bayesian Cramer-Rao
+    bound of the linearised, Gaussian model); the estimator here starts from a prior centred on
+    the wrong lengths, and its robust loss weighs the detections by its own residuals."""
     from study_keypoint_offsets import true_offsets
 
     from graphpose.smoothing import initial_trajectory
@@ -144,14 +147,14 @@ def lengths_bound(sim, problem, prior_std: float, offsets_std_m: float) -> tuple
     known = unknowns_covariance_at(corrected(sp, X, b), X, config)
     estimated = unknowns_covariance_at(sp, X, replace(config, estimate_keypoint_offsets=True,
                                                       keypoint_offset_std_m=offsets_std_m), b)
-    return np.sqrt(np.diag(known)[:n]), np.sqrt(np.diag(estimated)[:n])
+    return known[:n, :n], estimated[:n, :n]
 
 
-def _within(std: np.ndarray, tolerance: float) -> float:
-    """P(every length within ``tolerance``) for independent zero-mean errors of deviations ``std``."""
-    from math import erf, sqrt
-
-    return float(np.prod([erf(tolerance / (s * sqrt(2.0))) for s in std]))
+def _within(covariance: np.ndarray, tolerance: float, draws: int = 200_000) -> float:
+    """P(every length within ``tolerance``) for zero-mean Gaussian errors of ``covariance`` (the
+    lengths' errors are correlated: Monte Carlo, a fixed stream)."""
+    errors = np.random.default_rng(0).multivariate_normal(np.zeros(len(covariance)), covariance, draws)
+    return float(np.mean(np.all(np.abs(errors) < tolerance, axis=1)))
 
 
 def main() -> None:
@@ -197,7 +200,7 @@ def main() -> None:
     signs = np.array([1, -1, 1, -1, 1])[: len(SEGMENTS)]
     rng = np.random.default_rng(args.seed)
     worst_length, worst_angle, worst_shift, improved = [], [], [], 0
-    offset_errors, offset_z, length_z, length_z_white = [], [], [], []
+    offset_errors, offset_z, length_z, length_z_white, within = [], [], [], [], []
     # the offsets estimated, or (the default) considered in the lengths' reported sd
     offsets = {"estimate_keypoint_offsets": args.estimate_offsets,
                "keypoint_offset_std_m": args.offsets_prior_mm / 1000.0}
@@ -275,10 +278,11 @@ def main() -> None:
                                      + ", ".join(f"{100 * white[s]:.1f}" for s in SEGMENTS)) + ")"))
         if lengths and args.bound:
             known, unknown = lengths_bound(sim, true_problem, args.prior_std, args.offsets_prior_mm / 1000.0)
-            notes.append("bound sd cm, offsets known: " + ", ".join(f"{100 * s:.2f}" for s in known)
+            within.append(_within(unknown, 0.01))
+            notes.append("bound sd cm, offsets known: " + ", ".join(f"{100 * s:.2f}" for s in np.sqrt(np.diag(known)))
                          + f" (P all within 1 cm {_within(known, 0.01):.2f}); offsets estimated: "
-                         + ", ".join(f"{100 * s:.2f}" for s in unknown)
-                         + f" (P {_within(unknown, 0.01):.2f})")
+                         + ", ".join(f"{100 * s:.2f}" for s in np.sqrt(np.diag(unknown)))
+                         + f" (P {within[-1]:.2f})")
         if camera:
             c = joint.diagnostics["camera_correction"]
             R = np.array(c["T_camera_world"]["rotation"])
@@ -315,6 +319,9 @@ def main() -> None:
         e = 1e3 * np.array(offset_errors)
         print(f"time offset error: mean {e.mean():+.1f} ms, largest {np.max(np.abs(e)):.1f} ms; "
               f"RMS of error / reported sd {np.sqrt(np.nanmean(np.square(offset_z))):.2f}")
+    if within:
+        print(f"the bound, offsets estimated: every length of every session within 1 cm with probability "
+              f"{np.prod(within):.2f}")
     print(f"deviation median improved in {improved} of {args.sessions} sessions")
 
 

@@ -81,10 +81,9 @@ def _run_estimate(args: argparse.Namespace) -> int:
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
     if estimate.diagnostics.get("converged") is False:
-        d = estimate.diagnostics
-        print(f"warning: {chosen.name} stopped at its iteration limit ({d.get('iterations')} iterations, last cost "
-              f"{d.get('final_cost', float('nan')):.1f}) before converging; the estimate is the last iterate "
-              f"(diagnostics.stop_reason in summary.json)", file=sys.stderr)
+        print(f"warning: {chosen.name} did not converge within its iteration limit: "
+              f"{_unconverged(estimate.diagnostics)}; the estimate is written from where it stopped "
+              f"(summary.json: diagnostics)", file=sys.stderr)
     if "deviation_from_reference_deg" in summary:
         d = summary["deviation_from_reference_deg"]
         print(f"deviation from the reference: median {d['median']:.1f}, q75 {d['q75']:.1f}, "
@@ -114,6 +113,18 @@ def _run_estimate(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json"
           + (" camera_estimated.yml" if correction is not None else ""))
     return 0
+
+
+def _unconverged(d: dict) -> str:
+    """Which stage of a backend stopped at its iteration limit, for the warning."""
+    if "resmoothing_converged" not in d:
+        return f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
+    stages = []
+    if not d.get("joint_converged", True):
+        stages.append(f"the joint trajectory-and-offsets stage stopped after {d.get('iterations')} iterations")
+    if not d["resmoothing_converged"]:
+        stages.append(f"the re-smoothing stopped after {d.get('resmoothing_iterations')} iterations")
+    return "; ".join(stages)
 
 
 def _run_track(args: argparse.Namespace) -> int:

@@ -114,6 +114,18 @@ def with_offsets_considered(sp: SmoothingProblem, X: np.ndarray, P: np.ndarray, 
     return P + consider_covariance(offset_sensitivities(sp, X, D, B, shift), offset_std_m)
 
 
+def with_offsets_estimated(P: np.ndarray, S: np.ndarray, estimated: np.ndarray, covariance: np.ndarray | None,
+                           offset_std_m: float) -> np.ndarray:
+    """The marginal covariances ``P`` (T, 20, 20) of a trajectory whose sensitivities to the
+    offsets are ``S`` (2 K, T, 20), with the ``estimated`` offsets' remaining uncertainty
+    (their ``covariance``, free x free; None: considered at ``offset_std_m`` like the others)
+    and the other offsets considered at their prior deviation (their effect through the
+    estimated ones' adjustment left out)."""
+    free = np.asarray(estimated, dtype=bool) if covariance is not None else np.zeros(len(S), dtype=bool)
+    out = P + consider_covariance(S[~free], offset_std_m)
+    return out + offsets_covariance(S[free], covariance) if free.any() else out
+
+
 def offset_information(columns: OffsetColumns, S: np.ndarray) -> np.ndarray:
     """(2 K, 2 K) ``I_b = W - G^T S``: the Gauss-Newton information the camera rows carry about the
     offsets once the trajectory is marginalised (``columns`` and ``S`` of the same optimum,

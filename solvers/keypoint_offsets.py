@@ -44,12 +44,11 @@ import numpy as np
 
 from graphpose.smoothing import SmoothingProblem
 from solvers.consider import (
-    consider_covariance,
     offset_columns,
     offset_information,
     offset_sensitivities,
-    offsets_covariance,
     pixels_per_metre,
+    with_offsets_estimated,
 )
 
 
@@ -238,7 +237,9 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
         D_final, B_final = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) \
             else _NormalEquations(final).build(ev)[:2]
         diagnostics |= {"joint_final_cost": diagnostics["final_cost"], "final_cost": again["final_cost"],
-                        "resmoothing_iterations": again["iterations"], "cost_parts": again["cost_parts"]}
+                        "resmoothing_iterations": again["iterations"], "cost_parts": again["cost_parts"],
+                        "joint_converged": diagnostics["converged"], "resmoothing_converged": again["converged"],
+                        "converged": diagnostics["converged"] and again["converged"]}
     P = None
     if config.marginals:
         start = time.perf_counter()
@@ -253,9 +254,7 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
         posterior = np.linalg.inv(np.eye(int(free.sum())) / sigma**2 + information[np.ix_(free, free)])
         if final is not loose:    # how the re-smoothed trajectory moves with each offset
             S = offset_sensitivities(final, X, D_final, B_final, shift)
-        # the estimated offsets' remaining uncertainty, and the others' considered (their effect
-        # through the estimated ones' adjustment left out)
-        P = P + offsets_covariance(S[free], posterior) + consider_covariance(S[~free], sigma)
+        P = with_offsets_estimated(P, S, free, posterior, sigma)
         std = np.full(2 * K, sigma)
         std[free] = np.sqrt(np.maximum(np.diag(posterior), 0.0))
         diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()

@@ -148,8 +148,9 @@ class NlpConfig:
     With :attr:`estimate_keypoint_offsets`, their zero-mean prior's deviation."""
     estimate_keypoint_offsets: bool = False
     """Fused: estimate the detector's constant keypoint offsets (two per keypoint, m per image
-    axis at the subject, :mod:`solvers.keypoint_offsets`' model with the pixel scale at the warm
-    start) jointly with the trajectory and the other unknowns, those of the keypoints detected
+    axis at the subject, :mod:`solvers.keypoint_offsets`' model: the pixel scale held at the warm
+    start, then the solve repeated once with it at the solution) jointly with the trajectory and
+    the other unknowns, those of the keypoints detected
     in at least :attr:`offsets_min_visible` of the frames (the others stay zero and are
     considered in the deviations). The offsets move the keypoints as the segment lengths do, so
     they matter most with :attr:`estimate_lengths` (``bench/study_nlp_calibration.py``)."""
@@ -253,6 +254,22 @@ class KeypointOffsetsPrior:
     @property
     def estimated(self) -> np.ndarray:
         return self.upper > self.lower
+
+
+def _fused(sp: SmoothingProblem) -> bool:
+    """Whether ``sp`` has camera frames and the stylus: the keypoint offsets are estimated only
+    then (without the stylus they trade freely against the posture)."""
+    return sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0 and sp.problem.uses_stylus
+
+
+def _offsets_prior(sp: SmoothingProblem, config: "NlpConfig") -> KeypointOffsetsPrior | None:
+    """The keypoint offsets' prior when ``config`` estimates them on ``sp`` (fused): those of the
+    keypoints detected in at least ``config.offsets_min_visible`` of the frames free."""
+    if not (config.estimate_keypoint_offsets and _fused(sp)):
+        return None
+    from solvers.keypoint_offsets import well_seen
+
+    return KeypointOffsetsPrior.of(well_seen(sp, config.offsets_min_visible), config.keypoint_offset_std_m)
 
 
 def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> SmoothingProblem:
@@ -535,12 +552,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     if estimate_offset and sp.camera_attachment.tau is None:
         raise ValueError("estimating the time offset needs the camera attachment's in-interval times "
                          "(graphpose.smoothing.attach sets them)")
-    offsets_prior = None
-    if config.estimate_keypoint_offsets and has_camera and sp.problem.uses_stylus:   # fused only
-        from solvers.keypoint_offsets import well_seen
-
-        offsets_prior = KeypointOffsetsPrior.of(well_seen(sp, config.offsets_min_visible),
-                                                config.keypoint_offset_std_m)
+    offsets_prior = _offsets_prior(sp, config)
     camera, offset, unknowns_std, offset_solves, keypoint_offsets = np.zeros(6), 0.0, None, 0, None
     unknowns_cov = offsets_cov = lengths_considered = None
     X = X0.copy()
@@ -569,17 +581,17 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             Xw, Lw, report, nlp, offset_solves = _solve_with_offset(window, sp, X[start:stop], lengths, prior,
                                                                   camera_prior, traced[unknowns], config, offsets)
         else:
-            def solved(scale_at, X_start, lengths_start, offsets_start=None):
+            def solved(scale_at, X_start, lengths_start, camera_start, offsets_start=None):
                 nlp = _Nlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
-                           camera_prior if unknowns[1] else None, camera, keypoint_offsets_prior=offsets,
+                           camera_prior if unknowns[1] else None, camera_start, keypoint_offsets_prior=offsets,
                            scale_at=scale_at)
                 return nlp, *nlp.solve(X_start, lengths_start, config, offsets_start)
 
-            nlp, Xw, Lw, report = solved(X[start:stop], X[start:stop], lengths)
+            nlp, Xw, Lw, report = solved(X[start:stop], X[start:stop], lengths, camera)
             if offsets is not None and report["success"]:
                 # The offsets' pixel scale at the solution, solved once more from there: the
                 # optimum of :mod:`solvers.keypoint_offsets`' model (scale at the estimate).
-                again, Xa, La, second = solved(Xw, Xw, Lw, nlp.keypoint_offsets)
+                again, Xa, La, second = solved(Xw, Xw, Lw, nlp.camera, nlp.keypoint_offsets)
                 if second["success"]:
                     totals = {key: report[key] + second[key] for key in ("iterations", "build_s", "setup_s",
                                                                          "solve_s")}
@@ -605,7 +617,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                     except np.linalg.LinAlgError:
                         unknowns_cov = unknowns_std = None
                 if prior is not None and offsets_prior is None and config.keypoint_offset_std_m > 0 \
-                        and has_camera and sp.problem.uses_stylus and camera_prior is None and not estimate_offset:
+                        and _fused(sp) and camera_prior is None and not estimate_offset:
                     try:
                         lengths_considered = np.sqrt(np.diag(lengths_covariance_considering_offsets(
                             window(held), Xw, Lw, config)))
@@ -700,12 +712,7 @@ def unknowns_covariance_at(sp: SmoothingProblem, X: np.ndarray, config: NlpConfi
     body = sp.problem.body
     lengths = body.lengths.as_array() if lengths is None else np.asarray(lengths, dtype=float)
     prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
-    offsets_prior = None
-    if config.estimate_keypoint_offsets:
-        from solvers.keypoint_offsets import well_seen
-
-        offsets_prior = KeypointOffsetsPrior.of(well_seen(sp, config.offsets_min_visible),
-                                                config.keypoint_offset_std_m)
+    offsets_prior = _offsets_prior(sp, config)
     if prior is None and offsets_prior is None:
         raise ValueError("config estimates neither the lengths nor the keypoint offsets")
     traced = TracedFactors.of(sp.problem, sp.config, prior is not None, config.compile,
@@ -763,13 +770,16 @@ def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np
     number of solves; the report's iterations and times are summed over the solves."""
     bound = config.time_offset_bound_s
     reach = 0.5 * float(np.median(np.diff(window(sp).knots)))
-    ref, camera = 0.0, np.zeros(6)
+    ref, camera, offsets0 = 0.0, np.zeros(6), None
+    # With the keypoint offsets estimated, a solve that ends inside the trust region is repeated
+    # once with their pixel scale at its solution (as :func:`solve` does without a time offset).
+    rescaled = keypoint_offsets_prior is None
     totals = {"iterations": 0, "build_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
-    for solves in range(1, int(np.ceil(2 * bound / reach)) + 3):
+    for solves in range(1, int(np.ceil(2 * bound / reach)) + 4):
         offset_prior = TimeOffsetPrior(config.time_offset_prior_std, max(-bound, ref - reach), min(bound, ref + reach))
         nlp = _Nlp(window(shifted_camera(sp, ref, reach)), lengths, prior, traced, camera_prior, camera,
                    offset_prior, ref, keypoint_offsets_prior, X0)
-        Xw, Lw, report = nlp.solve(X0, lengths, config)
+        Xw, Lw, report = nlp.solve(X0, lengths, config, offsets0)
         for key in totals:
             totals[key] += max(report[key], 0)
         if not report["success"]:
@@ -778,9 +788,11 @@ def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np
         on_edge = (tau - offset_prior.lower < edge and offset_prior.lower > -bound) \
             or (offset_prior.upper - tau < edge and offset_prior.upper < bound)
         if not on_edge:
-            break
-        # Re-attach at the new offset and start from this solve's trajectory, lengths and camera.
-        ref, X0, lengths, camera = tau, Xw, Lw, nlp.camera
+            if rescaled:
+                break
+            rescaled = True
+        # Re-attach at the new offset and start from this solve's trajectory and unknowns.
+        ref, X0, lengths, camera, offsets0 = tau, Xw, Lw, nlp.camera, nlp.keypoint_offsets
     return Xw, Lw, report | totals | {"time_offset_solves": solves}, nlp, solves
 
 
@@ -866,21 +878,14 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
         ev = sp.evaluate(X)
         P = marginal_covariances(sp, ev)
         if keypoint_offset_std_m > 0:
-            from solvers.consider import (
-                consider_covariance,
-                offset_sensitivities,
-                offsets_covariance,
-            )
+            from solvers.consider import offset_sensitivities, with_offsets_estimated
             from solvers.factor_graph import _NormalEquations
 
             D, B, _ = _NormalEquations(sp).build(ev)
             S = offset_sensitivities(sp, X, D, B)
-            if estimated is None or solution.keypoint_offsets_covariance is None:
-                free = np.zeros(len(S), dtype=bool) if estimated is None else np.zeros_like(estimated)
-            else:
-                free = estimated
-                P = P + offsets_covariance(S[free], solution.keypoint_offsets_covariance)
-            P = P + consider_covariance(S[~free], keypoint_offset_std_m)
+            covariance = None if solution is None else solution.keypoint_offsets_covariance
+            P = with_offsets_estimated(P, S, np.zeros(len(S), dtype=bool) if estimated is None else estimated,
+                                       covariance, keypoint_offset_std_m)
     except (RuntimeError, np.linalg.LinAlgError, ValueError):
         return None
     return np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))

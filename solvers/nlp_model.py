@@ -115,7 +115,8 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     pixels per metre at the subject (:func:`keypoint_data`), and a detection is its landmark's
     projection plus the keypoint's offset (2 K unknowns, m per image axis, keypoint ``j // 2``,
     axis ``j % 2``) times that scale: :mod:`solvers.keypoint_offsets`' model, the scale held at
-    the warm start's depths."""
+    the depths of the knot states the NLP is built at (:func:`solvers.nlp.solve` builds it at
+    the warm start, then once more at the solution)."""
     from graphpose.camera import CameraParameters
     from graphpose.geometry import cayley_rotation
     from graphpose.kinematics import evaluate_chain

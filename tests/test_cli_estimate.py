@@ -136,8 +136,14 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
     monkeypatch.setitem(registry.BACKENDS, "smoother", dataclasses.replace(original, run=unconverged))
     assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "u")]) == 0
     err = capsys.readouterr().err
-    assert "warning: smoother stopped at its iteration limit (50 iterations, last cost 123.4)" in err
+    assert "warning: smoother did not converge within its iteration limit: stopped after 50 iterations " \
+           "(max_iterations)" in err
     assert json.loads((tmp_path / "u" / "summary.json").read_text())["diagnostics"]["stop_reason"] == "max_iterations"
+    from graphpose.cli_estimate import _unconverged
+
+    staged = {"resmoothing_converged": True, "joint_converged": False, "iterations": 50, "resmoothing_iterations": 7}
+    assert _unconverged(staged) == "the joint trajectory-and-offsets stage stopped after 50 iterations"
+    assert _unconverged(staged | {"resmoothing_converged": False}).endswith("; the re-smoothing stopped after 7 iterations")
     monkeypatch.undo()                                       # the smoother as it is converges here: no warning
     assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "c")]) == 0
     assert "warning" not in capsys.readouterr().err

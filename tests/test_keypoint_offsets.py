@@ -151,6 +151,10 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     assert d["keypoint_offsets_estimated"] == list(seen[::2])
     assert d["resmoothed"]                                   # the trajectory again under the paper's prior
     assert d["final_cost"] != d["joint_final_cost"] and d["resmoothing_iterations"] >= 1
+    # converged only when both stages did (graphpose estimate names the stage that did not)
+    assert d["converged"] == (d["joint_converged"] and d["resmoothing_converged"])
+    short = run_smoother(sim.session, problem, replace(config, max_iterations=2, marginals=False), seed=1)
+    assert short.diagnostics["joint_converged"] is False and short.diagnostics["converged"] is False
     b, std = np.ravel(d["keypoint_offsets_m"]), np.ravel(d["keypoint_offsets_std_m"])
     assert np.all(b[~seen] == 0.0) and np.all(std[~seen] == SIGMA)      # left at the prior ...
     assert np.any(b[seen] != 0.0) and np.all(std[seen] < SIGMA)

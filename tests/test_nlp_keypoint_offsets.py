@@ -11,6 +11,7 @@ from test_keypoint_offsets import SIGMA, _with_offsets
 from graphpose.joints import N_JOINTS
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
+from graphpose.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph import SmootherConfig
 from solvers.keypoint_offsets import (
     corrected,
@@ -142,3 +143,82 @@ def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sens
     predicted = A @ shift
     assert np.max(np.abs(predicted)) > 1e-3                     # the offsets do move the lengths (mm)
     np.testing.assert_allclose(again.lengths - solution.lengths, predicted, atol=0.15 * np.max(np.abs(predicted)))
+
+
+def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_ones_are_conditioned_on():
+    """Lengths, camera, offsets (two held at zero) and time offset at once: the Gauss-Newton
+    matrix's offset columns equal CasADi's exact Hessian (the offsets enter the residual
+    linearly, without a robust loss), and the unknowns' covariance equals the dense inverse of
+    the matrix without the held ones."""
+    import casadi as ca
+
+    from graphpose.smoothing import SmoothingConfig
+    from solvers.nlp import (
+        CameraPrior,
+        LengthPrior,
+        TimeOffsetPrior,
+        _Nlp,
+        shifted_camera,
+    )
+    from solvers.nlp_hessian import unknowns_covariance
+    from solvers.nlp_model import TracedFactors
+
+    sim = simulate_session(1, "c", 3, SimulationSettings(duration=0.4))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(robust="none"))
+    X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
+    sp = sp.with_prior(X[0] + 0.01)
+    reach = 0.5 * float(np.median(np.diff(sp.knots)))
+    lengths = problem.body.lengths.as_array()
+    free = np.ones(10, dtype=bool)
+    free[4:6] = False                                            # the elbow's held at zero
+    traced = TracedFactors.of(problem, sp.config, True, "none", True, True, True)
+    nlp = _Nlp(shifted_camera(sp, 0.0, reach), lengths, LengthPrior.around(problem.body.lengths, 0.05), traced,
+               CameraPrior.of((0.05, 0.05)), None, TimeOffsetPrior(0.02, -reach, reach), 0.0,
+               KeypointOffsetsPrior.of(free, SIGMA), X)
+    b = np.where(free, np.linspace(-0.01, 0.01, 10), 0.0)
+    w = np.concatenate([X.ravel(), 1.01 * lengths, np.full(6, 0.002), b, [0.003]])
+    assert len(w) == nlp.nlp["x"].numel() == len(nlp.lower)
+    np.testing.assert_array_equal(np.flatnonzero(nlp.fixed_unknowns), [11 + 4, 11 + 5])
+    H = np.array(ca.densify(nlp.hess_lag(w, [], 1.0, [])))
+    H = H + np.triu(H, 1).T
+    exact = np.array(ca.Function("h", [nlp.nlp["x"]], [ca.hessian(nlp.nlp["f"], nlp.nlp["x"])[0]])(w))
+    n = 20 * sp.n_knots
+    offsets = slice(n + 11, n + 21)
+    np.testing.assert_allclose(H[:, offsets], exact[:, offsets], atol=1e-9 * np.abs(exact[:, offsets]).max())
+    covariance = unknowns_covariance(nlp.hess_lag.blocks(w), nlp.fixed_unknowns)
+    keep = np.concatenate([np.ones(n, dtype=bool), ~nlp.fixed_unknowns])
+    dense = np.zeros((22, 22))
+    dense[np.ix_(~nlp.fixed_unknowns, ~nlp.fixed_unknowns)] = np.linalg.inv(H[np.ix_(keep, keep)])[n:, n:]
+    np.testing.assert_allclose(covariance, dense, rtol=1e-6, atol=1e-9 * np.abs(dense).max())
+
+
+def test_the_covariance_at_a_point_is_the_solves_own_at_its_optimum():
+    # (the solve's pixel scale is its first solution's, this one's the final's: 1e-5 apart)
+    sp, X_true, _ = _with_offsets(np.random.default_rng(2), duration=2.0)
+    config = replace(ESTIMATING, estimate_lengths=True, smoothing=sp.config)
+    solution = solve(sp, X_true, config)
+    at = unknowns_covariance_at(sp, solution.X, config, solution.keypoint_offsets, solution.lengths)
+    np.testing.assert_allclose(at[5:, 5:], solution.keypoint_offsets_covariance, rtol=1e-3,
+                               atol=1e-3 * np.abs(at[5:, 5:]).max())
+    from graphpose.kinematics import SEGMENTS
+
+    reported = [solution.diagnostics["segment_lengths_std_m"][s] for s in SEGMENTS]
+    np.testing.assert_allclose(np.sqrt(np.diag(at)[:5]), reported, rtol=1e-3)
+
+
+def test_later_windows_see_the_detections_corrected_by_the_first_windows_offsets(monkeypatch):
+    import solvers.keypoint_offsets as keypoint_offsets
+
+    sp, X_true, b_true = _with_offsets(np.random.default_rng(0), duration=3.0)
+    config = replace(ESTIMATING, smoothing=sp.config, window_s=1.0, overlap_s=0.3)
+    windowed = solve(sp, X_true, config)
+    assert len(windowed.diagnostics["windows"]) > 2 and windowed.diagnostics["status"] == "Solve_Succeeded"
+    monkeypatch.setattr(keypoint_offsets, "corrected", lambda problem, X, b: problem)
+    uncorrected = solve(sp, X_true, config)
+    np.testing.assert_allclose(uncorrected.keypoint_offsets, windowed.keypoint_offsets)    # the first window's
+    first = windowed.diagnostics["windows"][0]
+    core = sp.knots < first["t_stop"] - config.overlap_s
+    np.testing.assert_array_equal(uncorrected.X[core], windowed.X[core])
+    # the later windows solved on the corrected detections: their knots move with the correction
+    assert np.rad2deg(np.max(np.abs(uncorrected.X[~core] - windowed.X[~core])[:, :N_JOINTS])) > 0.01
