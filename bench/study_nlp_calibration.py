@@ -38,12 +38,12 @@ torso / shoulder / upper arm / lower arm / hand):
   -0.4/+0.9/-1.9/+1.5/-1.8, S03_c -1.4/-0.1/+3.4/-0.5/-0.3, S04_d -1.5/+0.8/+3.0/-1.4/+0.8
   (largest 3.37), posture median 3.7 / 3.8 / 4.7 / 3.2 deg against 13.1 / 11.3 / 9.8 / 12.4 with
   the wrong lengths held. Reported sd with the offsets considered 0.7-3.4 cm (RMS of error / sd
-  1.07, largest 2.4); without them 0.1-0.4 cm (RMS 8.3, largest 18: what was reported before).
+  1.07, largest 2.4); without them 0.1-0.4 cm (RMS 9.6, largest 25: what was reported before).
   The bound (the Cramer-Rao bound of the NLP's linearised model at the truth, prior 5 %): with the
   offsets known 0.06-0.39 cm per length, every length within 1 cm with probability 0.99-1.00 per
-  session; with them unknown (estimated, prior 9 mm) 0.17-0.77 cm, probability 0.67 / 0.50 /
-  0.56 / 0.64, about 0.12 for all four sessions. The detector's offsets move the keypoints as
-  the lengths do (a constant shift of the neck's keypoint reads as a longer torso), so on data
+  session; with them unknown (estimated, prior 9 mm) 0.17-0.77 cm, probability 0.68 / 0.51 /
+  0.57 / 0.65, 0.13 for all four sessions (Monte Carlo from the correlated covariance). The
+  detector's offsets move the keypoints as the lengths do (a constant shift of the neck's keypoint reads as a longer torso), so on data
   with OpenPose's 9 mm offsets no estimator meets the 1 cm target reliably; the estimator here,
   which ignores them, is biased by them (and by the motion prior, below) to 3.4 cm.
 - ``--what lengths --estimate-offsets``: the offsets as unknowns too make the lengths worse
