@@ -218,7 +218,9 @@ def register(commands) -> None:
                                "nlp backend refuses it")
     estimate.add_argument("--estimate-lengths", action="store_true",
                           help="nlp backend: estimate the five segment lengths with the posture (prior: the session's "
-                               "lengths, 5 %% deviation; bounds +-25 %%); printed and stored in summary.json")
+                               "lengths, 5 %% deviation; bounds +-25 %%); printed and stored in summary.json, their sd "
+                               "counting the detector's keypoint offsets (--keypoint-offset-mm), which move the "
+                               "keypoints as the lengths do")
     estimate.add_argument("--estimate-camera", action="store_true",
                           help="nlp backend: estimate a correction of the camera's extrinsic pose with the posture "
                                "(prior 0.05 rad, 5 cm); written to OUT/camera_estimated.yml")
