@@ -21,10 +21,11 @@ session: the subject's five segment lengths (the paper's psi, its Eqs. 9-10), wi
 prior centred on the session's lengths (the stature or CPA estimate) and physiological
 bounds; a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`); the
 detector's constant keypoint offsets (:attr:`NlpConfig.estimate_keypoint_offsets`, the model
-of :mod:`solvers.keypoint_offsets`); and the camera-robot time offset (:attr:`NlpConfig.estimate_time_offset`): the camera frame stamped
-``t`` was taken at ``t + tau`` on the robot's clock. Each frame stays attached to one knot
-interval while ``tau`` moves within a trust region of half a knot interval, its interpolation
-coefficients traced as functions of ``tau`` (the cubic extrapolated at most half an interval
+of :mod:`solvers.keypoint_offsets`); and the camera-robot time offset
+(:attr:`NlpConfig.estimate_time_offset`): the camera frame stamped ``t`` was taken at
+``t + tau`` on the robot's clock. Each frame stays attached to one knot interval while
+``tau`` moves within a trust region of half a knot interval, its interpolation coefficients
+traced as functions of ``tau`` (the cubic extrapolated at most half an interval
 beyond); when the solve ends on the trust region's edge the frames are re-attached at the new
 ``tau`` and the NLP solved again from there, up to ``|tau| <=`` :attr:`NlpConfig.time_offset_bound_s`.
 
@@ -364,7 +365,6 @@ class _Nlp:
                 or types.estimate_time_offset != (offset_prior is not None) \
                 or (types.n_keypoint_offsets > 0) != (keypoint_offsets_prior is not None):
             raise ValueError("the traced factors and the priors of the session-wide unknowns disagree")
-        K2 = 2 * len(sp.problem.keypoints.landmarks) if sp.problem.uses_keypoints else 0
         n_b = types.n_keypoint_offsets
         self.estimate_keypoint_offsets = n_b > 0
         if n_b and scale_at is None:
@@ -382,7 +382,7 @@ class _Nlp:
         Off = w[-1] if offset_prior is not None else ca.DM(self.offset0)
         first_b = STATE_SIZE * T + n_lengths + n_camera
         self.offsets_at = slice(first_b, first_b + n_b)
-        Kp = w[self.offsets_at] if n_b else ca.DM.zeros(K2, 1)
+        Kp = w[self.offsets_at] if n_b else ca.DM.zeros(types.n_keypoint_inputs, 1)
         blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
             blocks.append(("robot", sp.robot_attachment.interval, robot_data(sp.robot_attachment, sp.robot).T))
@@ -700,9 +700,9 @@ def unknowns_covariance_at(sp: SmoothingProblem, X: np.ndarray, config: NlpConfi
     the knot states ``X`` and the segment ``lengths`` (default ``sp`` 's own, also the prior's
     centre), with the offsets at ``keypoint_offsets`` (default zero): their priors'
     information plus what the whole session's residuals carry
-    once the trajectory is marginalised. At the simulated truth it is the Bayesian Cramer-Rao
-    bound of the linearised model: no estimator of these data does better on average
-    (``bench/study_nlp_calibration.py --bound``). Raises ``numpy.linalg.LinAlgError`` when the
+    once the trajectory is marginalised. At the simulated truth, with the lengths' prior centred
+    there, it is the Bayesian Cramer-Rao bound of the linearised, Gaussian model: the spread of
+    an efficient estimator of these data (``bench/study_nlp_calibration.py --bound``). Raises ``numpy.linalg.LinAlgError`` when the
     information is singular."""
     if config.estimate_camera or config.estimate_time_offset:
         raise ValueError("unknowns_covariance_at covers the lengths and the keypoint offsets only")
@@ -892,7 +892,6 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
 
 
 __all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "KeypointOffsetsPrior", "LENGTH_BOUNDS",
-           "LengthPrior", "NlpConfig",
-           "NlpSolution", "NlpWarning", "SUCCESS", "TimeOffsetPrior", "restrict",
-           "lengths_covariance_considering_offsets", "lengths_offset_sensitivity", "run_nlp", "shifted_camera", "solve", "unknowns_covariance_at",
-           "windows"]
+           "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "TimeOffsetPrior",
+           "lengths_covariance_considering_offsets", "lengths_offset_sensitivity", "restrict", "run_nlp",
+           "shifted_camera", "solve", "unknowns_covariance_at", "windows"]

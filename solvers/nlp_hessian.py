@@ -81,16 +81,15 @@ class Stacking:
 
 
 def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: list, lengths: np.ndarray,
-                         camera: np.ndarray, unknowns_information: np.ndarray, offset: float = 0.0,
-                         keypoint_offsets: np.ndarray | None = None):
+                         camera: np.ndarray, unknowns_information: np.ndarray, offset: float = 0.0):
     """IPOPT's ``hess_lag`` (a casadi Callback): ``lam_f J^T W J`` from the mapped per-factor
     Jacobians, the products batched in numpy and summed per knot interval (block tridiagonal),
     with the session-wide unknowns ``[lengths?, camera correction?, keypoint offsets?, time offset?]``
     as the arrow's last rows.
 
     ``blocks``: ``(factor type, interval (n,), data (d, n))`` per residual type; ``lengths``,
-    ``camera``, ``offset`` and ``keypoint_offsets`` (default zero): the values of the unknowns
-    that are not estimated;
+    ``camera`` and ``offset``: the values of the unknowns that are not estimated (the keypoint
+    offsets, when not estimated, are zero);
     ``unknowns_information``: the information matrix of the unknowns' priors (n_unknowns square)."""
     ca = load_casadi()
     T, n = sp.n_knots, STATE_SIZE
@@ -103,9 +102,6 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
     colind, row, source = hessian_layout(T, n_g)
     sparsity = ca.Sparsity(n_w, n_w, colind.tolist(), row.tolist())
     camera = np.asarray(camera, dtype=float)
-    n_inputs = types.types[blocks[0][0]].residual.n_in()
-    K2 = types.types[blocks[0][0]].residual.size1_in(n_inputs - 1)
-    keypoint_offsets = np.zeros(K2) if keypoint_offsets is None else np.asarray(keypoint_offsets, dtype=float)
     evaluations, keep_alive = [], []
     for name, interval, data in blocks:
         ft, m = types.types[name], len(interval)
@@ -113,7 +109,7 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
         buffer, run = mapped.buffer()
         arrays = [np.zeros((m, n)), np.zeros((m, n)), np.tile(np.asarray(lengths, dtype=float), (m, 1)),
                   np.tile(camera, (m, 1)), np.full((m, 1), float(offset)), np.ascontiguousarray(data.T),
-                  np.tile(ft.values, (m, 1)), np.tile(keypoint_offsets, (m, 1)),
+                  np.tile(ft.values, (m, 1)), np.zeros((m, types.n_keypoint_inputs)),
                   np.zeros((m, 2 * n + len(ft.globals), ft.rows))]
         for i, a in enumerate(arrays[:8]):
             buffer.set_arg(i, memoryview(a))

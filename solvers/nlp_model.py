@@ -280,6 +280,12 @@ class TracedFactors(NamedTuple):
     """The detector's keypoint offsets estimated (2 per keypoint), 0 when not."""
 
     @property
+    def n_keypoint_inputs(self) -> int:
+        """Length of every factor function's ``keypoint_offsets`` input (2 per keypoint; zeros
+        when the offsets are not estimated)."""
+        return next(iter(self.types.values())).residual.size1_in("keypoint_offsets")
+
+    @property
     def n_globals(self) -> int:
         """Session-wide unknowns ``[lengths (5)?, camera (6)?, keypoint offsets (2 K)?, time offset (1)?]``."""
         return (len(SEGMENTS) * self.estimate_lengths + 6 * self.estimate_camera + self.n_keypoint_offsets
