@@ -28,9 +28,9 @@ of ``ROBOT_CHUNK``); a backend only assembles and solves. Nothing here depends o
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, Protocol
 
 import numpy as np
 
@@ -322,6 +322,10 @@ class SmoothingProblem:
     """(20, 20) whitening of the prior."""
     linear: LinearObservations | None = None
     linear_attachment: Attachment | None = None
+    observation_rows: "ObservationRows | None" = field(default=None, compare=False)
+    """Another evaluator of the robot samples' and camera frames' rows (the same residuals): the
+    smoothers' compiled ones (:class:`solvers.mapped_factors.CompiledObservationRows`). None: the
+    numpy functions of :mod:`graphpose.observations`."""
 
     @classmethod
     def from_session(cls, session, problem: Problem, config: SmoothingConfig = SmoothingConfig()) -> "SmoothingProblem":
@@ -369,7 +373,8 @@ class SmoothingProblem:
             raise ValueError(f"prior mean must have shape ({STATE_SIZE},), got {mean.shape}")
         return SmoothingProblem(self.problem, self.knots, self.robot, self.robot_attachment, self.pixels,
                                 self.confidence, self.camera_attachment, self.config, mean,
-                                np.asarray(sqrt_information, dtype=float), self.linear, self.linear_attachment)
+                                np.asarray(sqrt_information, dtype=float), self.linear, self.linear_attachment,
+                                self.observation_rows)
 
     @property
     def n_knots(self) -> int:
@@ -418,7 +423,7 @@ class SmoothingProblem:
                                 None if keep_c is None else self.pixels[keep_c],
                                 None if keep_c is None else self.confidence[keep_c], camera_att, self.config,
                                 self.prior_mean if prior else None, self.prior_sqrt_information if prior else None,
-                                linear, linear_att)
+                                linear, linear_att, self.observation_rows)
 
     def _shared_kinematics(self, X: np.ndarray, jacobians: bool) -> tuple | None:
         """(stylus residual, keypoint residual) from ONE forward-kinematics call on the robot
@@ -484,8 +489,15 @@ class SmoothingProblem:
                                 np.broadcast_to(d, (T - 1,) + d.shape) if jacobians else None, np.arange(T - 1)))
             parts["smoothness"] = 0.5 * float(np.sum(value**2))
 
-        shared = self._shared_kinematics(X, jacobians)
-        if self.robot_attachment is not None:
+        other = self.observation_rows
+        shared = None if other is not None else self._shared_kinematics(X, jacobians)
+        if self.robot_attachment is not None and other is not None:
+            att = self.robot_attachment
+            value, d = other.stylus(X, att, self.robot, jacobians)
+            binary.append(Block(value, None if d is None else d[..., :STATE_SIZE],
+                                None if d is None else d[..., STATE_SIZE:], att.interval, d))
+            parts["robot"] = 0.5 * float(np.sum(value**2))
+        elif self.robot_attachment is not None:
             att = self.robot_attachment
             x = interpolate(X, att)
             n = len(x)
@@ -509,7 +521,19 @@ class SmoothingProblem:
                                 None if d is None else d[..., STATE_SIZE:], att.interval, d))
             parts["robot"] = 0.5 * float(np.sum(value**2))
 
-        if self.camera_attachment is not None:
+        if self.camera_attachment is not None and other is not None:
+            att = self.camera_attachment
+            value, d = other.keypoints(X, att, self.pixels, self.confidence, jacobians)
+            C = len(value)
+            rho, w = robust_loss(self.config.robust, np.sum(value.reshape(C, -1, 2) ** 2, axis=-1),
+                                 self.config.robust_scale)
+            sw = np.repeat(np.sqrt(w), 2, axis=1)
+            value = value * sw
+            d = None if d is None else d * sw[..., None]
+            binary.append(Block(value, None if d is None else d[..., :STATE_SIZE],
+                                None if d is None else d[..., STATE_SIZE:], att.interval, d))
+            parts["camera"] = float(np.sum(rho))
+        elif self.camera_attachment is not None:
             rows = self.camera_rows(X, jacobians, None if shared is None else shared[1])
             binary.append(rows.block)
             parts["camera"] = float(np.sum(rows.rho))
@@ -556,6 +580,20 @@ class SmoothingProblem:
             J[..., :N_JOINTS] = r.d_q * sw[..., None, None]
             J = J.reshape(C, 2 * K, STATE_SIZE)
         return CameraRows(_attached_block(value, J, att), rho, r, sw)
+
+
+class ObservationRows(Protocol):
+    """What :attr:`SmoothingProblem.observation_rows` provides: the same rows as the numpy
+    functions, before any robust weight, with their Jacobians on ``[x_k, x_k+1]`` (or None)."""
+
+    def stylus(self, X: np.ndarray, att: Attachment, robot: StylusMeasurement, jacobians: bool
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+        """(n, 12) the robot samples' whitened residuals and (n, 12, 40) Jacobians."""
+
+    def keypoints(self, X: np.ndarray, att: Attachment, pixels: np.ndarray, confidence: np.ndarray,
+                  jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """(C, 2 K) the camera frames' whitened, confidence-weighted residuals (u then v of each
+        keypoint; 0 where not detected) and (C, 2 K, 40) Jacobians."""
 
 
 class CameraRows(NamedTuple):

@@ -33,7 +33,7 @@ with the current warm start, ``ParticleFilterConfig.warm_start()``).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -113,7 +113,16 @@ class SmootherConfig:
     given estimate itself. From the particle filter's estimate this took the iterations from
     13 (60 s) and 26 (5 min) to 8 and 9 on the bench sessions."""
 
+    compile: Literal["auto", "jit", "none"] = "auto"
+    """Evaluate the robot samples' and camera frames' rows through the NLP's factor types
+    compiled to C (:class:`solvers.mapped_factors.CompiledObservationRows`; ``auto``: when a C
+    compiler is found, ``jit``: required) instead of the numpy functions (``none``). The same
+    scalar definitions, so the same rows to round-off; on the 60 s bench session ~41 ms against
+    ~140 ms per evaluation."""
+
     def __post_init__(self) -> None:
+        if self.compile not in ("auto", "jit", "none"):
+            raise ValueError(f"compile must be 'auto', 'jit' or 'none', got {self.compile!r}")
         if self.max_iterations < 1:
             raise ValueError(f"max_iterations must be at least 1, got {self.max_iterations}")
         for name in ("relative_tolerance", "step_tolerance", "initial_lambda", "max_lambda"):
@@ -728,6 +737,10 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
     """
     started = time.perf_counter()
     sp = SmoothingProblem.from_session(session, problem, config.smoothing)
+    if sp.linear_attachment is None:
+        from solvers.mapped_factors import CompiledObservationRows
+
+        sp = replace(sp, observation_rows=CompiledObservationRows.for_problem(problem, config.compile))
     build_s = time.perf_counter() - started
     pf_s, given = 0.0, initial is not None
     if initial is None:

@@ -227,70 +227,25 @@ class _IntervalData(NamedTuple):
         return cls(float(sp.knots[1] - sp.knots[0]), robot, keypoints)
 
 
-MAPPED_SIZE_STEP = 32
-"""The compiled types are mapped over a multiple of this many factors (the rest evaluated on
-copies and ignored): creating a mapped function costs ~0.4 ms, more than 32 robot samples."""
-
-
 class _CompiledRows:
     """The window's interval rows from the NLP's factor types compiled to C (one mapped call per
-    residual type and per value/Jacobian), in the numpy evaluation's row order: motion (and
-    smoothness), robot samples, keypoints (IRLS-weighted as
-    :meth:`graphpose.smoothing.SmoothingProblem.evaluate` does, through the same
-    :func:`graphpose.smoothing.robust_loss`), then the later knot's limit hinge."""
+    residual type and per value/Jacobian, :class:`solvers.mapped_factors.MappedFactors`), in the
+    numpy evaluation's row order: motion (and smoothness), robot samples, keypoints
+    (IRLS-weighted as :meth:`graphpose.smoothing.SmoothingProblem.evaluate` does, through the
+    same :func:`graphpose.smoothing.robust_loss`), then the later knot's limit hinge."""
 
     def __init__(self, problem: Problem, config: SmoothingConfig, compile: str):
-        from solvers.nlp_model import TracedFactors
+        from solvers.mapped_factors import MappedFactors
 
-        # Traced without a robust loss: the keypoint rows then are the plain whitened residual
-        # and its Jacobian, which the IRLS weights scale here (the NLP's robust types carry its
-        # own curvature correction instead).
-        self.types = TracedFactors.of(problem, SmoothingConfig(robust="none"), False, compile)
+        self.mapped = MappedFactors(problem, config, compile)
         self.problem, self.config = problem, config
-        self.lengths = problem.body.lengths.as_array()
-        self._mapped: dict[tuple[str, int], tuple] = {}
 
     @property
     def compiled(self) -> bool:
-        return self.types.compiled
+        return self.mapped.compiled
 
     def _run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values (n, rows) and transposed Jacobians (n, 40, rows) of ``n`` factors of type
-        ``name`` (views into buffers that the next call of the type overwrites)."""
-        n = len(xa)
-        M = -(-n // MAPPED_SIZE_STEP) * MAPPED_SIZE_STEP
-        entry = self._mapped.get((name, M))
-        if entry is None:   # mapped functions and their buffers per size, reused frame to frame
-            ft, types = self.types.types[name], self.types
-            f = types.residual[name]
-            # The inputs by name (the session-wide unknowns at their fixed values: the lengths,
-            # no camera correction or time offset), so an added unknown does not shift them.
-            fixed = {"lengths": self.lengths, "params": ft.values}
-            inputs = []
-            for i, input_name in enumerate(f.name_in()):
-                size = f.size1_in(i) * f.size2_in(i)
-                inputs.append(np.tile(fixed[input_name], (M, 1)) if input_name in fixed else np.zeros((M, size)))
-            order = {n: i for i, n in enumerate(f.name_in())}
-            i_xa, i_xb, i_data = order["xa"], order["xb"], order["data"]
-            value, jacobian = np.zeros((M, ft.rows)), np.zeros((M, 2 * STATE_SIZE, ft.rows))
-            runs, keep = [], []
-            for f, out in ((types.residual[name], value), (types.jacobian[name], jacobian)):
-                mapped = f.map(M)
-                buffer, run = mapped.buffer()
-                for i, a in enumerate(inputs):
-                    buffer.set_arg(i, memoryview(a))
-                buffer.set_res(0, memoryview(out))
-                runs.append(run)
-                keep.append((mapped, buffer))
-            keep.append(inputs)   # the buffers point into every one of them
-            entry = self._mapped[name, M] = ((inputs[i_xa], inputs[i_xb], inputs[i_data]), value, jacobian, runs, keep)
-            for a, b in zip(entry[0], (xa, xb, data)):   # the rows past n: a valid input, evaluated and ignored
-                a[...] = b[0]
-        (ina, inb, indata), value, jacobian, runs, _ = entry
-        ina[:n], inb[:n], indata[:n] = xa, xb, data
-        for run in runs:
-            run()
-        return value[:n], jacobian[:n]
+        return self.mapped.run(name, xa, xb, data)
 
     def linearise(self, XA: np.ndarray, XB: np.ndarray, data: list[_IntervalData],
                   square_root: bool = False) -> list[tuple]:

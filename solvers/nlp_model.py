@@ -66,10 +66,18 @@ def keypoint_data(sp, where: np.ndarray | None = None, pixels_per_metre: np.ndar
     blocks, :func:`coefficients`), the pixels (0 where not detected), the detection weights and,
     when the keypoint offsets are estimated, their scale to pixels (C, K)
     (:func:`solvers.consider.pixels_per_metre`)."""
-    C, K = sp.confidence.shape
-    weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)              # (C, K)
-    pixels = np.where(weights[..., None] > 0, sp.pixels, 0.0).reshape(C, 2 * K)
-    where = coefficients(sp.camera_attachment).T if where is None else where
+    return frames_data(sp.problem.keypoints, sp.camera_attachment, sp.pixels, sp.confidence, where,
+                       pixels_per_metre)
+
+
+def frames_data(sensor, att: Attachment, pixels: np.ndarray, confidence: np.ndarray, where: np.ndarray | None = None,
+                pixels_per_metre: np.ndarray | None = None) -> np.ndarray:
+    """:func:`keypoint_data` of camera frames attached by ``att`` with detections ``pixels`` (C, K, 2)
+    and ``confidence`` (C, K) seen by ``sensor`` (a :class:`graphpose.observations.KeypointSensor`)."""
+    C, K = confidence.shape
+    weights = sensor.weights(pixels, confidence)                                 # (C, K)
+    pixels = np.where(weights[..., None] > 0, pixels, 0.0).reshape(C, 2 * K)
+    where = coefficients(att).T if where is None else where
     scale = [] if pixels_per_metre is None else [np.asarray(pixels_per_metre, dtype=float).reshape(C, K)]
     return np.concatenate([where, pixels, weights] + scale, axis=1)
 

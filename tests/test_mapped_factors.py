@@ -1,0 +1,93 @@
+"""The batch smoother's compiled observation rows (solvers/mapped_factors.py).
+
+- the compiled robot and keypoint rows give the numpy evaluation's residuals, Jacobians and
+  cost parts (a missing keypoint, a frame below the confidence threshold, robust weights, a
+  segment of the problem, the detections moved as the keypoint offsets correct them);
+- the smoother reaches the same estimate, iterations and deviations with and without them;
+- a misnamed ``compile`` is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from graphpose.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
+from solvers.factor_graph import SmootherConfig, run_smoother
+from solvers.mapped_factors import CompiledObservationRows
+from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+
+
+@pytest.fixture(scope="module")
+def fused():
+    sim = simulate_session(2, "b", 5, SimulationSettings(duration=3.0))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    rows = CompiledObservationRows.for_problem(problem, "auto")
+    if rows is None:
+        pytest.skip("no C compiler: the compiled rows are not available")
+    sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(robust="cauchy", robust_scale=1.0))
+    pixels, confidence = sp.pixels.copy(), sp.confidence.copy()
+    pixels[6, 1] = np.nan                                  # not detected
+    confidence[9, 3] = 0.1                                 # below the threshold: weight 0
+    sp = replace(sp, pixels=pixels, confidence=confidence)
+    X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q + np.deg2rad(4.0))
+    return sim, problem, sp, rows, X
+
+
+def _assert_same_evaluation(plain, compiled, X):
+    for jacobians in (True, False):
+        a, b = plain.evaluate(X, jacobians), compiled.evaluate(X, jacobians)
+        assert a.parts.keys() == b.parts.keys()
+        for key in a.parts:
+            assert b.parts[key] == pytest.approx(a.parts[key], rel=1e-10, abs=1e-12), key
+        assert len(a.binary) == len(b.binary)
+        for p, q in zip(a.binary, b.binary):
+            np.testing.assert_array_equal(p.interval, q.interval)
+            scale = max(1.0, np.abs(p.value).max())
+            np.testing.assert_allclose(q.value, p.value, rtol=0, atol=1e-10 * scale)
+            assert (p.d_k is None) == (q.d_k is None) == (not jacobians)
+            if jacobians:
+                for dp, dq in ((p.d_k, q.d_k), (p.d_k1, q.d_k1)):
+                    np.testing.assert_allclose(dq, dp, rtol=0, atol=1e-10 * max(1.0, np.abs(dp).max()))
+
+
+def test_compiled_rows_equal_the_numpy_evaluation(fused):
+    _, _, sp, rows, X = fused
+    compiled = replace(sp, observation_rows=rows)
+    assert np.isnan(sp.pixels).any() and (sp.confidence < sp.problem.keypoints.confidence_threshold).any()
+    _assert_same_evaluation(sp, compiled, X)
+    # a segment carries them (the smoother evaluates long sessions segment by segment) ...
+    part = compiled.segment(20, 60)
+    assert part.observation_rows is rows
+    _assert_same_evaluation(sp.segment(20, 60), part, X[20:60])
+    # ... and so do the detections corrected by the keypoint offsets (moved every LM step)
+    from solvers.keypoint_offsets import corrected
+
+    b = np.linspace(-0.01, 0.012, 10)
+    moved = corrected(compiled, X, b)
+    assert moved.observation_rows is rows
+    _assert_same_evaluation(corrected(sp, X, b), moved, X)
+
+
+def test_the_smoother_reaches_the_same_estimate_with_the_compiled_rows(fused):
+    sim, problem, _, _, _ = fused
+    config = SmootherConfig(keypoint_offset_std_m=0.009)
+    # one start for both (the smoothers' warm-start filter)
+    initial = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), 0)
+    a = run_smoother(sim.session, problem, replace(config, compile="none"), 0, initial=initial)
+    b = run_smoother(sim.session, problem, replace(config, compile="auto"), 0, initial=initial)
+    assert a.diagnostics["iterations"] == b.diagnostics["iterations"] > 1
+    assert b.diagnostics["final_cost"] == pytest.approx(a.diagnostics["final_cost"], rel=1e-9)
+    np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(b.q_std, a.q_std, rtol=1e-6, atol=1e-10)
+    np.testing.assert_allclose(b.diagnostics["keypoint_offsets_m"], a.diagnostics["keypoint_offsets_m"],
+                               rtol=0, atol=1e-9)
+
+
+def test_a_misnamed_compile_is_refused():
+    with pytest.raises(ValueError, match="compile must be"):
+        SmootherConfig(compile="yes")
