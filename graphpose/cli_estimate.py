@@ -177,8 +177,7 @@ def _run_track(args: argparse.Namespace) -> int:
             print(f"{t:7.2f} {cells(state)} {update_ms:9.2f}", flush=True)
             next_print = t + args.every
     wall = time.perf_counter() - start_wall
-    diagnostics = tracker.diagnostics() if args.backend != "fixed-lag" else \
-        (tracker.smoother.diagnostics() if tracker.smoother is not None else {})
+    diagnostics = tracker.diagnostics()
     print(f"replayed {len(events)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
           f"diagnostics: {diagnostics}")
     return 0

@@ -1,7 +1,9 @@
 """The batch factor-graph smoother: the paper's argmin over a whole session.
 
 The problem (knots, attachments, residuals) is :class:`graphpose.smoothing.SmoothingProblem`:
-all residuals and Jacobians are evaluated in one batched numpy call per residual type. Every
+all residuals and Jacobians are evaluated in one batched call per residual type, the robot
+samples' and the camera frames' through the NLP's factor types compiled to C when a compiler
+is found (``SmootherConfig.compile``, :mod:`solvers.mapped_factors`; numpy otherwise). Every
 residual touches at most two consecutive knots, so the Gauss-Newton normal equations are block
 tridiagonal (20x20 blocks): :class:`_NormalEquations` builds them in numpy (per interval, the
 rows of every factor in it stacked and multiplied in one batched product; the limit hinges,

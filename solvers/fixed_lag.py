@@ -648,14 +648,23 @@ class FixedLagSmoother:
         return {j: estimate.atVector(j) for j in range(len(self.t)) if estimate.exists(j)}
 
     def diagnostics(self) -> dict:
-        u, c = np.array(self.update_times) * 1e3, np.array(self.update_cpu_times) * 1e3
-        return {"updates": len(u), "update_ms_median": float(np.median(u)) if len(u) else None,
-                "update_ms_p95": float(np.percentile(u, 95)) if len(u) else None,
-                "update_ms_max": float(u.max()) if len(u) else None,
-                "update_cpu_ms_median": float(np.median(c)) if len(c) else None,
-                "update_cpu_ms_p95": float(np.percentile(c, 95)) if len(c) else None,
-                "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
-                "compiled": self._window.compiled is not None}
+        return update_times_summary(self.update_times, self.update_cpu_times) | {
+            "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
+            "compiled": self._window.compiled is not None}
+
+
+def update_times_summary(wall_s: list[float], cpu_s: list[float]) -> dict:
+    """Median, p95 and maximum of updates' wall and CPU times, ms."""
+    u, c = np.array(wall_s) * 1e3, np.array(cpu_s) * 1e3
+    return {"updates": len(u), "update_ms_median": float(np.median(u)) if len(u) else None,
+            "update_ms_p95": float(np.percentile(u, 95)) if len(u) else None,
+            "update_ms_max": float(u.max()) if len(u) else None,
+            "update_cpu_ms_median": float(np.median(c)) if len(c) else None,
+            "update_cpu_ms_p95": float(np.percentile(c, 95)) if len(c) else None}
+
+
+RESTART_BEYOND_LIMITS_RAD = 0.5
+""":class:`OnlineSmoother` restarts when the newest knot has a joint this far beyond its range."""
 
 
 class OnlineSmoother:
@@ -664,17 +673,35 @@ class OnlineSmoother:
     Feed robot samples and camera frames in time order (:meth:`update_robot`,
     :meth:`update_camera`). The warm-start particle filter (``ParticleFilterConfig.warm_start``)
     runs until ``config.warmup_s`` of camera frames have passed; the fixed-lag smoother then
-    starts from its estimate and takes every later observation."""
+    starts from its estimate and takes every later observation.
+
+    iSAM2 takes plain Gauss-Newton steps, which nothing rejects: on one simulated session of 24
+    (seed 300, S08_d) a step 0.25 s after the start moved the torso's rotation and the shoulder
+    by 30-40 deg along the arm's redundancy, the keypoints then too far off for the robust loss
+    to pull back, and within 0.15 s the estimate ran hundreds of degrees past the joint ranges
+    and stayed wrong for the whole session (29 deg median). iSAM2's Dogleg steps prevent it, at
+    twice the update time (7-11 ms on the bench session against 3.3-3.6). So the estimate is
+    checked instead: when a joint of the newest knot lies more than
+    :data:`RESTART_BEYOND_LIMITS_RAD` beyond its range (no posture the hinge allows), the
+    smoother is dropped and the warm-up filter started afresh (:attr:`restarts` records when)."""
 
     def __init__(self, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0, t0: float = 0.0):
-        from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
-
-        self.problem, self.config = problem, config
-        self.filter = ParticleFilter(problem, ParticleFilterConfig.warm_start(), np.random.default_rng(seed), float(t0))
+        self.problem, self.config, self.seed = problem, config, seed
+        self.restarts: list[float] = []
+        """Times of the restarts, s."""
+        self.previous: list[FixedLagSmoother] = []
+        """The smoothers dropped at a restart, oldest first."""
+        self.filter = self._filter(float(t0))
         # Built now, so that a first compile on this machine does not stall the frame that ends the warm-up.
         self._rows = FixedLagSmoother.compiled_rows_for(problem, config)
         self.smoother: FixedLagSmoother | None = None
         self._first_frame: float | None = None
+
+    def _filter(self, t0: float):
+        from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
+
+        rng = np.random.default_rng(self.seed if not self.restarts else [self.seed, len(self.restarts)])
+        return ParticleFilter(self.problem, ParticleFilterConfig.warm_start(), rng, t0)
 
     def update_robot(self, t: float, measurement: StylusMeasurement) -> None:
         if self.smoother is None:
@@ -686,13 +713,38 @@ class OnlineSmoother:
                       start: bool = False) -> FixedLagState:
         """The estimate after this frame; ``start`` ends the warm-up now (e.g. near a replay's end)."""
         if self.smoother is not None:
-            return self.smoother.update_camera(t, pixels, confidence)
+            state = self.smoother.update_camera(t, pixels, confidence)
+            if diverged(state.q):
+                self.restarts.append(float(t))
+                self.previous.append(self.smoother)
+                self.smoother, self._first_frame = None, None
+                self.filter = self._filter(float(t))
+            return state
         state = self.filter.update_camera(t, pixels, confidence)
         self._first_frame = t if self._first_frame is None else self._first_frame
         if t - self._first_frame >= self.config.warmup_s or start:
             self.smoother = FixedLagSmoother(self.problem, self.config, t, np.concatenate([state.mean, state.qdot]),
                                              compiled_rows=self._rows)
         return FixedLagState(t, state.mean, state.qdot, t, state.mean, state.qdot, False)
+
+    def diagnostics(self) -> dict:
+        """The smoothers' update times over every one of them (restarts included), and the restarts."""
+        smoothers = self.previous + ([self.smoother] if self.smoother is not None else [])
+        out = {"restarts": list(self.restarts)}
+        if not smoothers:
+            return out
+        parts = [f.diagnostics() for f in smoothers]
+        return parts[-1] | {key: sum(p[key] for p in parts) for key in ("batched_evaluations", "interval_linearisations")} \
+            | update_times_summary([u for f in smoothers for u in f.update_times],
+                                   [u for f in smoothers for u in f.update_cpu_times]) | out
+
+
+def diverged(q: np.ndarray) -> bool:
+    """Whether the joint angles ``q`` (10,) are not finite or lie more than
+    :data:`RESTART_BEYOND_LIMITS_RAD` beyond the joint ranges."""
+    q = np.asarray(q, dtype=float)
+    return not (np.all(np.isfinite(q)) and np.all(q >= LOWER - RESTART_BEYOND_LIMITS_RAD)
+                and np.all(q <= UPPER + RESTART_BEYOND_LIMITS_RAD))
 
 
 def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,
@@ -710,6 +762,11 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
     q_f, v_f, q_l, v_l = (np.zeros((F, N_JOINTS)) for _ in range(4))
     frame_of_knot: dict[int, int] = {}
     online = OnlineSmoother(problem, config, seed, float(times[0]))
+    def rest_of_window(fls: FixedLagSmoother) -> None:
+        """The frames of the window that have not reached the lag: its current estimates."""
+        for j, x in fls.window().items():
+            q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
+
     for step, (t, kind, i) in enumerate(zip(times.tolist(), kinds, index)):
         if kind == 0:
             online.update_robot(t, robot.measurement(i))
@@ -721,18 +778,24 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
         if warming:
             q_l[i], v_l[i] = s.q_lag, s.qdot_lag
             if fls is not None:
-                frame_of_knot[0] = i
+                frame_of_knot = {0: i}
         else:
+            if fls is None:    # restarted at this frame: the dropped smoother's window as it stands
+                fls = online.previous[-1]
             frame_of_knot[len(fls.t) - 1] = i
             lag = bisect.bisect_left(fls.t, s.t_lag)
             q_l[frame_of_knot[lag]], v_l[frame_of_knot[lag]] = s.q_lag, s.qdot_lag
+            if online.smoother is None:
+                rest_of_window(fls)
         if progress is not None and step % 200 == 0:
             progress(step / len(times))
     fls = online.smoother
-    for j, x in fls.window().items():
-        q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
-    diagnostics = fls.diagnostics() | {"wall_time_s": time.perf_counter() - started, "knots": len(fls.t),
-                                       "first_knot_s": fls.t[0], "config": asdict(config), "seed": seed}
+    if fls is not None:
+        rest_of_window(fls)
+    smoothers = online.previous + ([fls] if fls is not None else [])
+    diagnostics = online.diagnostics() | {"wall_time_s": time.perf_counter() - started,
+                                          "knots": sum(len(f.t) for f in smoothers),
+                                          "first_knot_s": smoothers[0].t[0], "config": asdict(config), "seed": seed}
     t = camera.t.copy()
     return (Estimate(t, q_l, v_l, None, None, "fixed-lag", problem.mode, diagnostics),
             Estimate(t, q_f, v_f, None, None, "fixed-lag-filtered", problem.mode, diagnostics))

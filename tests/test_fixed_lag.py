@@ -3,7 +3,8 @@
 - linear-Gaussian: every update's filtered estimate equals the Kalman filter and its estimate
   at the lag equals the Rauch-Tung-Striebel smoother of the data received so far (the exact
   fixed-lag answer); at the end the window equals the batch smoother;
-- a short simulated session replays end to end through the online API.
+- a short simulated session replays end to end through the online API;
+- a smoother whose estimate runs past the joint ranges is restarted from the warm-up filter.
 """
 
 from __future__ import annotations
@@ -224,3 +225,72 @@ def test_square_root_form_gives_the_estimates_of_the_full_rows(compile):
     root, root_f = replay(sim.session, problem, FixedLagConfig(**{**config.__dict__, "square_root": True}))
     assert root.diagnostics["interval_linearisations"] == full.diagnostics["interval_linearisations"]
     assert np.max(np.abs(root.q - full.q)) < 1e-8 and np.max(np.abs(root_f.q - full_f.q)) < 1e-8
+
+
+def test_divergence_is_a_posture_beyond_the_joint_ranges_by_the_margin():
+    from graphpose.joints import LOWER, UPPER
+    from solvers.fixed_lag import RESTART_BEYOND_LIMITS_RAD, diverged
+
+    inside = 0.5 * (LOWER + UPPER)
+    assert not diverged(inside) and not diverged(UPPER + 0.9 * RESTART_BEYOND_LIMITS_RAD)
+    for j in (0, 6, 9):
+        for q in (inside.copy(), inside.copy()):
+            q[j] = UPPER[j] + 1.1 * RESTART_BEYOND_LIMITS_RAD
+            assert diverged(q)
+            q[j] = LOWER[j] - 1.1 * RESTART_BEYOND_LIMITS_RAD
+            assert diverged(q)
+    assert diverged(np.r_[inside[:-1], np.nan])
+
+
+def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_estimate(monkeypatch):
+    """A restart forced at one frame: that smoother's window is kept as the frames' lagged
+    estimates, the warm-up filter reports the next ones, a new smoother takes over after its
+    warm-up, and the update times and restarts count both smoothers."""
+    import solvers.fixed_lag as fixed_lag
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2)
+    plain, _ = replay(sim.session, problem, config)
+    t_restart = float(sim.session.keypoints.t[20])
+    calls = []
+
+    def forced(q, _t=iter(sim.session.keypoints.t[7:])):   # the smoother's frames from the 8th on
+        calls.append(next(_t))
+        return abs(calls[-1] - t_restart) < 1e-9
+
+    monkeypatch.setattr(fixed_lag, "diverged", forced)
+    lagged, filtered = replay(sim.session, problem, config)
+    d = lagged.diagnostics
+    assert d["restarts"] == [pytest.approx(t_restart)]
+    assert np.all(np.isfinite(lagged.q)) and np.all(np.any(lagged.q != 0, axis=1))
+    before = lagged.t < t_restart - config.lag_s
+    np.testing.assert_allclose(lagged.q[before], plain.q[before], rtol=0, atol=1e-9)   # unchanged before
+    # the frames of the new warm-up: the filter's (its mean), reported as lagged and filtered alike
+    rewarm = (lagged.t > t_restart) & (lagged.t < t_restart + 0.19)
+    assert rewarm.sum() >= 4 and np.array_equal(lagged.q[rewarm], filtered.q[rewarm])
+    # The filter's frames are not updates of a smoother, nor is the frame that starts the new one
+    # (its first knot, whose lagged estimate the new smoother gives): the rest are, across both.
+    after = np.flatnonzero(lagged.t > t_restart)
+    n_filter = int(np.argmax(np.any(lagged.q[after] != filtered.q[after], axis=1)))
+    assert n_filter >= 5
+    assert d["updates"] == plain.diagnostics["updates"] - n_filter - 1 and d["knots"] == d["updates"] + 2
+
+
+def test_the_online_smoother_recovers_from_a_diverging_step():
+    """On this simulated session a Gauss-Newton step soon after the start sends the estimate
+    past the joint ranges (OnlineSmoother); restarted, it is back with the truth (here 2.1 deg
+    median after 2.5 s; 8.5 without the restart)."""
+    from graphpose.metrics import joint_deviation_deg
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from solvers.registry import smoothers_problem
+
+    sim = simulate_session(8, "d", 300, SimulationSettings(duration=6.0))
+    problem = smoothers_problem(problem_for_session(sim.session, "fused"))
+    lagged, _ = replay(sim.session, problem, FixedLagConfig())
+    later = lagged.t > 2.5
+    dev = joint_deviation_deg(lagged.t[later], lagged.q[later], sim.truth.t, sim.truth.q)
+    assert np.median(dev) < 4.5, lagged.diagnostics["restarts"]
