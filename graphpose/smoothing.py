@@ -300,6 +300,10 @@ class Evaluation(NamedTuple):
     """(20,) whitened prior on knot 0 (Jacobian: ``SmoothingProblem.prior_sqrt_information``)."""
     parts: dict[str, float]
     """Cost per residual type."""
+    camera: "Block | None" = None
+    """The camera frames' block of ``binary`` (None: no camera frames)."""
+    camera_sqrt_weight: np.ndarray | None = None
+    """(C, K) the square roots of its IRLS weights."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -527,16 +531,21 @@ class SmoothingProblem:
             C = len(value)
             rho, w = robust_loss(self.config.robust, np.sum(value.reshape(C, -1, 2) ** 2, axis=-1),
                                  self.config.robust_scale)
-            sw = np.repeat(np.sqrt(w), 2, axis=1)
+            camera_sw = np.sqrt(w)
+            sw = np.repeat(camera_sw, 2, axis=1)
             value = value * sw
             d = None if d is None else d * sw[..., None]
-            binary.append(Block(value, None if d is None else d[..., :STATE_SIZE],
-                                None if d is None else d[..., STATE_SIZE:], att.interval, d))
+            camera = Block(value, None if d is None else d[..., :STATE_SIZE],
+                           None if d is None else d[..., STATE_SIZE:], att.interval, d)
+            binary.append(camera)
             parts["camera"] = float(np.sum(rho))
         elif self.camera_attachment is not None:
             rows = self.camera_rows(X, jacobians, None if shared is None else shared[1])
-            binary.append(rows.block)
+            camera, camera_sw = rows.block, rows.sqrt_weight
+            binary.append(camera)
             parts["camera"] = float(np.sum(rows.rho))
+        else:
+            camera = camera_sw = None
 
         if self.linear_attachment is not None:
             att, lin = self.linear_attachment, self.linear
@@ -556,7 +565,8 @@ class SmoothingProblem:
         if self.prior_mean is not None:
             prior = self.prior_sqrt_information @ (X[0] - self.prior_mean)
             parts["prior"] = 0.5 * float(prior @ prior)
-        return Evaluation(float(sum(parts.values())), binary, limit, limit_d if jacobians else None, prior, parts)
+        return Evaluation(float(sum(parts.values())), binary, limit, limit_d if jacobians else None, prior, parts,
+                          camera, camera_sw)
 
     def camera_rows(self, X: np.ndarray, jacobians: bool = True, residual: KeypointResidual | None = None
                     ) -> "CameraRows":

@@ -73,21 +73,41 @@ def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     # One forward kinematics for the camera rows and the landmarks' depths.
     kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
     rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, sp.pixels, sp.confidence, jacobians=True))
-    # The rows' derivative with respect to a pixel of the detection, then per metre at the subject.
-    per_pixel = rows.residual.weight / np.asarray(sensor.std_px, dtype=float) * rows.sqrt_weight   # (C, K)
-    c = per_pixel * sensor.camera.fx / _depth(sensor, kin.landmarks)
-    C = len(att.interval)
+    c = offset_derivatives(sp, sensor.camera.fx / _depth(sensor, kin.landmarks), rows.sqrt_weight)
+    return columns_of(rows.block, c, T)
+
+
+def offset_derivatives(sp: SmoothingProblem, pixels_per_metre: np.ndarray, sqrt_weight: np.ndarray) -> np.ndarray:
+    """(C, K) each camera row's derivative with respect to its own keypoint's offset (both image
+    axes alike): the detection's weight over the deviation (the row per pixel), times the IRLS
+    weight's square root ``sqrt_weight`` (C, K), times ``pixels_per_metre`` (C, K)."""
+    sensor = sp.problem.keypoints
+    weight = sensor.weights(sp.pixels, sp.confidence)
+    return weight / np.asarray(sensor.std_px, dtype=float) * sqrt_weight * pixels_per_metre
+
+
+def columns_of(block, c: np.ndarray, T: int) -> OffsetColumns:
+    """:class:`OffsetColumns` of a camera block (its rows and Jacobians on the knots, a
+    :class:`graphpose.smoothing.Block`) with the rows' derivatives ``c`` (C, K) from
+    :func:`offset_derivatives`, on ``T`` knots."""
+    C, K = c.shape
 
     def per_offset(d: np.ndarray) -> np.ndarray:
         """(2 K, C, 20) each frame's J_row^T c_row, row j = 2 k + axis."""
         J = d.reshape(C, K, 2, STATE_SIZE) * c[:, :, None, None]
         return np.moveaxis(J, 0, 2).reshape(2 * K, C, STATE_SIZE)
 
-    # g_j: summed over the frames, each on its interval's two knots.
+    # g_j: summed over the frames, each on its interval's two knots (one frame per interval, as
+    # with knots at the camera frames: a plain indexed sum; else np.add.at, ~10x slower).
     G = np.zeros((2 * K, T, STATE_SIZE))
-    np.add.at(G, (slice(None), att.interval), per_offset(rows.block.d_k))
-    np.add.at(G, (slice(None), att.interval + 1), per_offset(rows.block.d_k1))
-    return OffsetColumns(G, np.repeat(c, 2, axis=1), rows.block.value)
+    interval = block.interval
+    distinct = len(interval) < 2 or bool(np.all(np.diff(interval) > 0))
+    for at, d in ((interval, block.d_k), (interval + 1, block.d_k1)):
+        if distinct:
+            G[:, at] += per_offset(d)
+        else:
+            np.add.at(G, (slice(None), at), per_offset(d))
+    return OffsetColumns(G, np.repeat(c, 2, axis=1), block.value)
 
 
 def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: np.ndarray,

@@ -467,7 +467,7 @@ class _Segments:
             self._add(i, ev, D, B, g)
         return D, B, g
 
-    def linearise(self, X: np.ndarray, timing: dict | None = None) -> _LinearisedSegments:
+    def linearise(self, X: np.ndarray, timing: dict | None = None, each=None) -> _LinearisedSegments:
         """:meth:`evaluate` (with Jacobians) and :meth:`build` fused: each segment's residuals and
         Jacobians are multiplied into the normal equations right after they are evaluated,
         while they are in the cache, and then dropped. Keeping every segment's Jacobians until
@@ -475,7 +475,8 @@ class _Segments:
         alive in LM) and concatenating them for the final evaluation made both grow faster
         than the session. Equal to ``build(evaluate(X))``; ``timing`` (when given) gets the
         seconds of the evaluation and the assembly added to its ``evaluate_s`` and
-        ``assemble_s``."""
+        ``assemble_s``; ``each`` (when given) is called as ``each(i, evaluation)`` with every
+        segment's evaluation before it is dropped (its time counted as the assembly's)."""
         X = np.asarray(X, dtype=float)
         D, B, g = self._zeros()
         parts: dict[str, float] = {}
@@ -490,6 +491,8 @@ class _Segments:
                 shared_limit += 0.5 * float(ev.limit[0] @ ev.limit[0])
             middle = clock()
             self._add(i, ev, D, B, g)
+            if each is not None:
+                each(i, ev)
             if timing is not None:
                 timing["evaluate_s"] += middle - start
                 timing["assemble_s"] += clock() - middle

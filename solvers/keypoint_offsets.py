@@ -42,9 +42,12 @@ from typing import NamedTuple
 
 import numpy as np
 
+from graphpose.motion import STATE_SIZE
 from graphpose.smoothing import SmoothingProblem
 from solvers.consider import (
+    columns_of,
     offset_columns,
+    offset_derivatives,
     offset_information,
     offset_sensitivities,
     pixels_per_metre,
@@ -52,10 +55,12 @@ from solvers.consider import (
 )
 
 
-def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray) -> SmoothingProblem:
-    """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths."""
-    shift = np.asarray(b, dtype=float).reshape(-1, 2)[None] * pixels_per_metre(sp, X)[..., None]
-    return replace(sp, pixels=sp.pixels - shift)
+def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray,
+              scale: np.ndarray | None = None) -> SmoothingProblem:
+    """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths
+    (``scale``: their :func:`solvers.consider.pixels_per_metre` there, when already computed)."""
+    scale = pixels_per_metre(sp, X) if scale is None else scale
+    return replace(sp, pixels=sp.pixels - np.asarray(b, dtype=float).reshape(-1, 2)[None] * scale[..., None])
 
 
 def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
@@ -114,42 +119,54 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     base = None if segments is None else list(segments.parts)
 
     def evaluate(X, b):
-        """The corrected problem's normal equations (D, B, g), joint cost and cost parts at (X, b)."""
+        """The corrected problem's normal equations (D, B, g), joint cost, cost parts and the
+        offsets' side (gradient, own block, columns) at (X, b), from one evaluation: the
+        camera rows' offset columns (:func:`solvers.consider.columns_of`) from each segment's
+        camera block and IRLS weights, at the depths its correction used."""
         prior = 0.5 * inv_var * float(b @ b)
+        G, cc, cr = np.zeros((K2, sp.n_knots, STATE_SIZE)), np.zeros(K2), np.zeros(K2)
+
+        def add_border(part, a, ev, scale):
+            if ev.camera is None or not len(ev.camera.interval):
+                return
+            columns = columns_of(ev.camera, offset_derivatives(part, scale, ev.camera_sqrt_weight), part.n_knots)
+            G[:, a:a + part.n_knots] += columns.g
+            cc[:] += np.sum(columns.c**2, axis=0)
+            cr[:] += np.sum(columns.c * columns.residual, axis=0)
+
+        def side():
+            return (cr + inv_var * b)[free], np.diag(cc[free] + inv_var), np.moveaxis(G[free], 0, -1)
+
         if segments is not None:
-            segments.parts = [corrected(part, X[a:stop], b) for part, (a, stop) in zip(base, segments.spans)]
-            lin = segments.linearise(X, timing)
-            return (lin.D, lin.B, lin.g), lin.cost + prior, lin.parts
+            start = time.perf_counter()
+            scales = [pixels_per_metre(part, X[a:stop]) for part, (a, stop) in zip(base, segments.spans)]
+            segments.parts = [corrected(part, X[a:stop], b, scale)
+                              for part, (a, stop), scale in zip(base, segments.spans, scales)]
+            timing["evaluate_s"] += time.perf_counter() - start
+            lin = segments.linearise(X, timing, lambda i, ev: add_border(segments.parts[i], segments.spans[i][0], ev,
+                                                                          scales[i]))
+            return (lin.D, lin.B, lin.g), lin.cost + prior, lin.parts, side()
         start = time.perf_counter()
-        ev = corrected(sp, X, b).evaluate(X, True)
+        scale = pixels_per_metre(sp, X)
+        part = corrected(sp, X, b, scale)
+        ev = part.evaluate(X, True)
         middle = time.perf_counter()
         system = plain.build(ev)
+        add_border(part, 0, ev, scale)
         timing["evaluate_s"] += middle - start
         timing["assemble_s"] += time.perf_counter() - middle
-        return system, ev.cost + prior, ev.parts
-
-    def border(X, b):
-        """The offsets' side of the bordered normal equations at (X, b): gradient, own block, columns."""
-        start = time.perf_counter()
-        columns = offset_columns(corrected(sp, X, b), X)
-        gb = (np.sum(columns.c * columns.residual, axis=0) + inv_var * b)[free]
-        A = np.diag(np.sum(columns.c**2, axis=0)[free] + inv_var)
-        G = np.moveaxis(columns.g[free], 0, -1)                               # (T, 20, free)
-        timing["assemble_s"] += time.perf_counter() - start
-        return gb, A, G
+        return system, ev.cost + prior, ev.parts, side()
 
     X = np.array(X0, dtype=float)
     b = np.zeros(K2) if b0 is None else np.array(b0, dtype=float)
     free = np.ones(K2, dtype=bool) if estimated is None else np.asarray(estimated, dtype=bool)
     if free.shape != (K2,):
         raise ValueError(f"estimated: expected {K2} flags (keypoint x image axis), got shape {free.shape}")
-    (D, B, g), cost, parts = evaluate(X, b)
+    (D, B, g), cost, parts, offsets_side = evaluate(X, b)
     cost0, lam, nu = cost, config.initial_lambda, 2.0
     history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
-    offsets_side, steps = None, []
+    steps = []
     for _ in range(config.max_iterations):
-        if offsets_side is None:
-            offsets_side = border(X, b)
         gb, A, G = offsets_side
         start = time.perf_counter()
         # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
@@ -166,7 +183,7 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
             ok = False
         timing["solve_s"] += time.perf_counter() - start
         # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
-        trial_system, trial_cost, trial_parts = evaluate(X + dX, b + db) if ok else (None, np.inf, None)
+        trial_system, trial_cost, trial_parts, trial_side = evaluate(X + dX, b + db) if ok else (None, np.inf, None, None)
         rho = None
         if ok and np.isfinite(trial_cost):
             predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))
@@ -177,7 +194,7 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
             decrease = cost - trial_cost
             small_step = max(float(np.max(np.abs(dX))), float(np.max(np.abs(db)))) < config.step_tolerance
             X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
-            (D, B, g), offsets_side = trial_system, None
+            (D, B, g), offsets_side = trial_system, trial_side
             history.append(cost)
             if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
                 converged, reason = True, "step" if small_step else "cost"

@@ -138,3 +138,39 @@ def test_the_smoothing_backends_report_deviations_with_the_offsets_considered(na
     assert BackendOptions().keypoint_offset_std_m == 0.009
     np.testing.assert_allclose(considered.q, white.q)          # the estimate itself is unchanged
     assert np.all(considered.q_std >= white.q_std - 1e-12) and np.median(considered.q_std / white.q_std) > 1.2
+
+
+@pytest.mark.parametrize("knot_rate", [None, 12.0])
+def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_problem(knot_rate):
+    """What the joint LM takes from each evaluation (the camera block, its IRLS weights, the
+    depths of the correction) gives :func:`offset_columns`' columns, with the rows computed in
+    numpy or compiled, one frame per interval (knots at the frames) or several (12 Hz knots)."""
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.smoothing import (
+        SmoothingConfig,
+        SmoothingProblem,
+        initial_trajectory,
+    )
+    from solvers.consider import columns_of, offset_derivatives, pixels_per_metre
+    from solvers.keypoint_offsets import corrected
+    from solvers.mapped_factors import CompiledObservationRows
+
+    sim = simulate_session(3, "c", 4, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(knot_rate=knot_rate, robust_scale=1.0))
+    pixels = sp.pixels.copy()
+    pixels[5, 2] = np.nan
+    sp = replace(sp, pixels=pixels)
+    X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q + np.deg2rad(3.0))
+    b = np.linspace(-0.012, 0.01, 10)
+    scale = pixels_per_metre(sp, X)
+    moved = corrected(sp, X, b, scale)
+    expected = offset_columns(moved, X)
+    assert (len(np.unique(sp.camera_attachment.interval)) < len(sp.camera_attachment.interval)) == (knot_rate is not None)
+    rows = CompiledObservationRows.for_problem(problem, "auto")
+    for evaluator in [None] + ([rows] if rows is not None else []):
+        ev = replace(moved, observation_rows=evaluator).evaluate(X)
+        got = columns_of(ev.camera, offset_derivatives(moved, scale, ev.camera_sqrt_weight), sp.n_knots)
+        for a, e in zip(got, expected):
+            np.testing.assert_allclose(a, e, rtol=1e-9, atol=1e-9 * np.abs(e).max())
