@@ -328,8 +328,9 @@ class SmoothingProblem:
     linear_attachment: Attachment | None = None
     observation_rows: "ObservationRows | None" = field(default=None, compare=False)
     """Another evaluator of the robot samples' and camera frames' rows (the same residuals): the
-    smoothers' compiled ones (:class:`solvers.mapped_factors.CompiledObservationRows`). None: the
-    numpy functions of :mod:`graphpose.observations`."""
+    smoothers' compiled ones (:class:`solvers.mapped_factors.CompiledObservationRows`). None (and
+    for an attachment without observations, as a segment in a gap): the numpy functions of
+    :mod:`graphpose.observations`."""
 
     @classmethod
     def from_session(cls, session, problem: Problem, config: SmoothingConfig = SmoothingConfig()) -> "SmoothingProblem":
@@ -495,7 +496,7 @@ class SmoothingProblem:
 
         other = self.observation_rows
         shared = None if other is not None else self._shared_kinematics(X, jacobians)
-        if self.robot_attachment is not None and other is not None:
+        if self.robot_attachment is not None and other is not None and len(self.robot_attachment.interval):
             att = self.robot_attachment
             value, d = other.stylus(X, att, self.robot, jacobians)
             binary.append(Block(value, None if d is None else d[..., :STATE_SIZE],
@@ -525,7 +526,7 @@ class SmoothingProblem:
                                 None if d is None else d[..., STATE_SIZE:], att.interval, d))
             parts["robot"] = 0.5 * float(np.sum(value**2))
 
-        if self.camera_attachment is not None and other is not None:
+        if self.camera_attachment is not None and other is not None and len(self.camera_attachment.interval):
             att = self.camera_attachment
             value, d = other.keypoints(X, att, self.pixels, self.confidence, jacobians)
             C = len(value)

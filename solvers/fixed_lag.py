@@ -144,6 +144,10 @@ class FixedLagState(NamedTuple):
     smoothing: bool = True
     """False while :class:`OnlineSmoother` still runs its particle-filter warm-up (``q`` and
     ``q_lag`` are then the filter's mean)."""
+    passed: tuple = ()
+    """``(knot, state (20,))`` of the knots that left the window in this update without being
+    the one at the lag (the lag moved on by more than one knot: camera stamps a hair off their
+    period): their estimates one update earlier, one knot short of the lag."""
 
 
 class _IntervalFactor:
@@ -512,6 +516,8 @@ class FixedLagSmoother:
             compiled_rows = self.compiled_rows_for(problem, config)
         self._window = _WindowLinearisation(compiled_rows, config.square_root)
         self._oldest = 0
+        self._estimate = None
+        """iSAM2's estimate after the last update (the passed knots' values)."""
         self._models: dict[int, object] = {}
         self._band: list[tuple[int, _IntervalFactor, int]] = []
         """(knot, factor, iSAM2 factor index) of the nonlinear interval factors, oldest first."""
@@ -611,15 +617,20 @@ class FixedLagSmoother:
         for _ in range(self.config.extra_iterations):
             self.smoother.update()
         estimate = self.smoother.calculateEstimate()
+        reported, passed = self._oldest, []
         while not estimate.exists(self._oldest):   # the window's knots: self._oldest .. k
             self._oldest += 1
+            if reported < self._oldest - 1 and self._estimate is not None:
+                passed.append((self._oldest - 1, self._estimate.atVector(self._oldest - 1)))
         lag = self._oldest
+        self._estimate = estimate
         self.x = {k: estimate.atVector(k), lag: estimate.atVector(lag)}   # what the next guess and the answer use
         self._window.drop_before(lag)
         self.update_times.append(time.perf_counter() - self._start)
         self.update_cpu_times.append(time.thread_time() - self._start_cpu)
         x, xl = self.x[k], self.x[lag]
-        return FixedLagState(t, x[:N_JOINTS], x[N_JOINTS:], self.t[lag], xl[:N_JOINTS], xl[N_JOINTS:])
+        return FixedLagState(t, x[:N_JOINTS], x[N_JOINTS:], self.t[lag], xl[:N_JOINTS], xl[N_JOINTS:],
+                             passed=tuple(passed))
 
     def _freeze(self, graph) -> list[int]:
         """Replace the interval factors older than the band by their last linearisation (native
@@ -714,12 +725,13 @@ class OnlineSmoother:
         """The estimate after this frame; ``start`` ends the warm-up now (e.g. near a replay's end)."""
         if self.smoother is not None:
             state = self.smoother.update_camera(t, pixels, confidence)
-            if diverged(state.q):
-                self.restarts.append(float(t))
-                self.previous.append(self.smoother)
-                self.smoother, self._first_frame = None, None
-                self.filter = self._filter(float(t))
-            return state
+            if not diverged(state.q):
+                return state
+            # dropped; the frame goes to the new warm-up filter, which reports it
+            self.restarts.append(float(t))
+            self.previous.append(self.smoother)
+            self.smoother, self._first_frame = None, None
+            self.filter = self._filter(float(t))
         state = self.filter.update_camera(t, pixels, confidence)
         self._first_frame = t if self._first_frame is None else self._first_frame
         if t - self._first_frame >= self.config.warmup_s or start:
@@ -759,39 +771,41 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
     if len(camera.t) < 2:
         raise ValueError(f"session {session.name}: the online smoother needs at least two camera frames")
     F = len(camera.t)
-    q_f, v_f, q_l, v_l = (np.zeros((F, N_JOINTS)) for _ in range(4))
+    # NaN until written: every frame gets a lagged estimate (a zero posture would look like one)
+    q_f, v_f, q_l, v_l = (np.full((F, N_JOINTS), np.nan) for _ in range(4))
     frame_of_knot: dict[int, int] = {}
     online = OnlineSmoother(problem, config, seed, float(times[0]))
-    def rest_of_window(fls: FixedLagSmoother) -> None:
-        """The frames of the window that have not reached the lag: its current estimates."""
-        for j, x in fls.window().items():
-            q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
-
     for step, (t, kind, i) in enumerate(zip(times.tolist(), kinds, index)):
         if kind == 0:
             online.update_robot(t, robot.measurement(i))
             continue
-        warming = online.smoother is None
+        warming, restarts = online.smoother is None, len(online.restarts)
         s = online.update_camera(t, camera.pixels[i], camera.confidence[i], start=i == F - 2)
         fls = online.smoother
         q_f[i], v_f[i] = s.q, s.qdot
-        if warming:
+        if len(online.restarts) > restarts:
+            # The dropped smoother's window ran off with the step that diverged: its frames keep
+            # their filtered estimates (each from when it was the newest knot), this one the new
+            # warm-up filter's.
+            for j in online.previous[-1].window():
+                if j in frame_of_knot:
+                    f = frame_of_knot[j]
+                    q_l[f], v_l[f] = q_f[f], v_f[f]
+            q_l[i], v_l[i] = s.q_lag, s.qdot_lag
+        elif warming:
             q_l[i], v_l[i] = s.q_lag, s.qdot_lag
             if fls is not None:
                 frame_of_knot = {0: i}
         else:
-            if fls is None:    # restarted at this frame: the dropped smoother's window as it stands
-                fls = online.previous[-1]
             frame_of_knot[len(fls.t) - 1] = i
-            lag = bisect.bisect_left(fls.t, s.t_lag)
-            q_l[frame_of_knot[lag]], v_l[frame_of_knot[lag]] = s.q_lag, s.qdot_lag
-            if online.smoother is None:
-                rest_of_window(fls)
+            for j, x in s.passed + ((bisect.bisect_left(fls.t, s.t_lag), np.r_[s.q_lag, s.qdot_lag]),):
+                q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
         if progress is not None and step % 200 == 0:
             progress(step / len(times))
     fls = online.smoother
-    if fls is not None:
-        rest_of_window(fls)
+    if fls is not None:      # the frames that have not reached the lag: the window's current estimates
+        for j, x in fls.window().items():
+            q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
     smoothers = online.previous + ([fls] if fls is not None else [])
     diagnostics = online.diagnostics() | {"wall_time_s": time.perf_counter() - started,
                                           "knots": sum(len(f.t) for f in smoothers),

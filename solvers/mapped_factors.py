@@ -106,11 +106,16 @@ class CompiledObservationRows:
     @classmethod
     def for_problem(cls, problem: Problem, compile: str) -> "CompiledObservationRows | None":
         """The compiled rows of ``problem``'s observations; None when ``compile`` is ``"none"``,
-        or no C compiler is found and ``compile`` is ``"auto"`` (CasADi's virtual machine would
-        be no faster than the numpy functions)."""
+        or when no C compiler (or no CasADi) is found and ``compile`` is ``"auto"`` (CasADi's
+        virtual machine would be no faster than the numpy functions)."""
         if compile == "none":
             return None
-        factors = MappedFactors(problem, SmoothingConfig(), compile)
+        try:
+            factors = MappedFactors(problem, SmoothingConfig(), compile)
+        except ImportError:      # no CasADi (an optional extra)
+            if compile == "jit":
+                raise
+            return None
         return cls(factors, problem.keypoints) if factors.compiled else None
 
     def _robot_data(self, att: Attachment, robot) -> np.ndarray:

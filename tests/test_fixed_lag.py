@@ -234,11 +234,11 @@ def test_divergence_is_a_posture_beyond_the_joint_ranges_by_the_margin():
     inside = 0.5 * (LOWER + UPPER)
     assert not diverged(inside) and not diverged(UPPER + 0.9 * RESTART_BEYOND_LIMITS_RAD)
     for j in (0, 6, 9):
-        for q in (inside.copy(), inside.copy()):
-            q[j] = UPPER[j] + 1.1 * RESTART_BEYOND_LIMITS_RAD
-            assert diverged(q)
-            q[j] = LOWER[j] - 1.1 * RESTART_BEYOND_LIMITS_RAD
-            assert diverged(q)
+        q = inside.copy()
+        q[j] = UPPER[j] + 1.1 * RESTART_BEYOND_LIMITS_RAD
+        assert diverged(q)
+        q[j] = LOWER[j] - 1.1 * RESTART_BEYOND_LIMITS_RAD
+        assert diverged(q)
     assert diverged(np.r_[inside[:-1], np.nan])
 
 
@@ -253,7 +253,7 @@ def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_est
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     config = FixedLagConfig(lag_s=0.3, warmup_s=0.2)
-    plain, _ = replay(sim.session, problem, config)
+    plain, plain_filtered = replay(sim.session, problem, config)
     t_restart = float(sim.session.keypoints.t[20])
     calls = []
 
@@ -265,9 +265,13 @@ def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_est
     lagged, filtered = replay(sim.session, problem, config)
     d = lagged.diagnostics
     assert d["restarts"] == [pytest.approx(t_restart)]
-    assert np.all(np.isfinite(lagged.q)) and np.all(np.any(lagged.q != 0, axis=1))
-    before = lagged.t < t_restart - config.lag_s
+    assert np.all(np.isfinite(lagged.q)) and np.all(np.isfinite(filtered.q))
+    before = lagged.t < t_restart - config.lag_s - 0.05
     np.testing.assert_allclose(lagged.q[before], plain.q[before], rtol=0, atol=1e-9)   # unchanged before
+    # the dropped window's frames keep their filtered estimates; the restart frame is the new filter's
+    window = (lagged.t > t_restart - config.lag_s + 0.05) & (lagged.t <= t_restart)
+    assert window.sum() >= 8 and np.array_equal(lagged.q[window], filtered.q[window])
+    np.testing.assert_allclose(filtered.q[window][:-1], plain_filtered.q[window][:-1], rtol=0, atol=1e-9)
     # the frames of the new warm-up: the filter's (its mean), reported as lagged and filtered alike
     rewarm = (lagged.t > t_restart) & (lagged.t < t_restart + 0.19)
     assert rewarm.sum() >= 4 and np.array_equal(lagged.q[rewarm], filtered.q[rewarm])
@@ -291,6 +295,7 @@ def test_the_online_smoother_recovers_from_a_diverging_step():
     sim = simulate_session(8, "d", 300, SimulationSettings(duration=6.0))
     problem = smoothers_problem(problem_for_session(sim.session, "fused"))
     lagged, _ = replay(sim.session, problem, FixedLagConfig())
+    assert np.all(np.isfinite(lagged.q))      # every frame has its lagged estimate
     later = lagged.t > 2.5
     dev = joint_deviation_deg(lagged.t[later], lagged.q[later], sim.truth.t, sim.truth.q)
     assert np.median(dev) < 4.5, lagged.diagnostics["restarts"]

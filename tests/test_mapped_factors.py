@@ -3,7 +3,10 @@
 - the compiled robot and keypoint rows give the numpy evaluation's residuals, Jacobians and
   cost parts (a missing keypoint, a frame below the confidence threshold, robust weights, a
   segment of the problem, the detections moved as the keypoint offsets correct them);
+- segments evaluated one after the other keep their own rows (shared buffers), also where a
+  segment has no robot samples;
 - the smoother reaches the same estimate, iterations and deviations with and without them;
+- without CasADi, ``auto`` falls back to numpy;
 - a misnamed ``compile`` is refused.
 """
 
@@ -86,6 +89,38 @@ def test_the_smoother_reaches_the_same_estimate_with_the_compiled_rows(fused):
     np.testing.assert_allclose(b.q_std, a.q_std, rtol=1e-6, atol=1e-10)
     np.testing.assert_allclose(b.diagnostics["keypoint_offsets_m"], a.diagnostics["keypoint_offsets_m"],
                                rtol=0, atol=1e-9)
+
+
+def test_segments_evaluated_one_after_the_other_keep_their_own_rows_also_in_a_robot_gap(fused):
+    """Segments of one size share the mapped functions' buffers: each evaluation keeps its own
+    rows (the merged evaluation equals the numpy one); a segment without robot samples (a gap
+    in the robot's stream) or without frames is evaluated too."""
+    from graphpose.observations import StylusMeasurement
+    from graphpose.smoothing import Attachment
+    from solvers.factor_graph import _Segments
+
+    _, _, sp, rows, X = fused
+    att = sp.robot_attachment
+    keep = (att.interval < 30) | (att.interval >= 60)                  # no robot samples on knots 30-59
+    gap = replace(sp, robot=StylusMeasurement(*(f[keep] for f in sp.robot)),
+                  robot_attachment=Attachment(att.interval[keep], att.lam[keep], att.psi[keep]))
+    plain, compiled = _Segments(gap, 21), _Segments(replace(gap, observation_rows=rows), 21)
+    assert any(len(p.robot_attachment.interval) == 0 for p in compiled.parts)
+    a, b = plain.merge(plain.evaluate(X)), compiled.merge(compiled.evaluate(X))
+    assert b.cost == pytest.approx(a.cost, rel=1e-10)
+    for p, q in zip(a.binary, b.binary):
+        np.testing.assert_allclose(q.value, p.value, rtol=0, atol=1e-10 * max(1.0, np.abs(p.value).max()))
+        np.testing.assert_allclose(q.d_k1, p.d_k1, rtol=0, atol=1e-10 * max(1.0, np.abs(p.d_k1).max()))
+
+
+def test_without_casadi_auto_falls_back_to_numpy_and_jit_says_what_is_missing(fused, monkeypatch):
+    import sys
+
+    _, problem, _, _, _ = fused
+    monkeypatch.setitem(sys.modules, "casadi", None)          # import casadi then raises ImportError
+    assert CompiledObservationRows.for_problem(problem, "auto") is None
+    with pytest.raises(ImportError, match="CasADi"):
+        CompiledObservationRows.for_problem(problem, "jit")
 
 
 def test_a_misnamed_compile_is_refused():
