@@ -110,7 +110,17 @@ class FixedLagConfig:
     (:func:`_square_root`): the same normal equations, so the same estimates to round-off, but
     iSAM2 re-eliminates every factor of the affected window at each update and pays per row."""
 
+    factorization: Literal["auto", "cholesky", "qr"] = "auto"
+    """iSAM2's elimination. Camera alone, the forearm's pronation and the wrist are seen by no
+    keypoint: their information is the motion prior's alone, and Cholesky on the normal
+    equations (which squares the condition number) stopped every simulated camera-only session
+    of the study after about 5 s ("indeterminate linear system"); QR on the rows goes on, but
+    took 1.5-1.75x the update time on the fused bench session. ``auto``: QR unless the stylus
+    is used."""
+
     def __post_init__(self) -> None:
+        if self.factorization not in ("auto", "cholesky", "qr"):
+            raise ValueError(f"factorization must be 'auto', 'cholesky' or 'qr', got {self.factorization!r}")
         if not self.lag_s > 0:
             raise ValueError(f"lag_s must be positive, got {self.lag_s}")
         if not self.relinearize_threshold > 0:
@@ -501,6 +511,8 @@ class FixedLagSmoother:
                                               np.full(N_JOINTS, config.relinearize_threshold_velocity)]))
             params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = config.relinearize_skip
+        qr = config.factorization == "qr" or (config.factorization == "auto" and not problem.uses_stylus)
+        params.setFactorization("QR" if qr else "CHOLESKY")
         params.enablePartialRelinearizationCheck = config.partial_relinearization_check
         self.smoother = gtsam.IncrementalFixedLagSmoother(config.lag_s, params)
         self.t = [float(t0)]

@@ -299,3 +299,18 @@ def test_the_online_smoother_recovers_from_a_diverging_step():
     later = lagged.t > 2.5
     dev = joint_deviation_deg(lagged.t[later], lagged.q[later], sim.truth.t, sim.truth.q)
     assert np.median(dev) < 4.5, lagged.diagnostics["restarts"]
+
+
+def test_camera_alone_the_online_smoother_keeps_going_where_the_wrist_is_seen_by_nothing():
+    """No keypoint sees the forearm's pronation or the wrist: with Cholesky elimination iSAM2
+    stopped on this session after 5 s ("indeterminate linear system"); ``auto`` takes QR."""
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from solvers.registry import smoothers_problem
+
+    sim = simulate_session(1, "a", 1, SimulationSettings(duration=8.0))
+    problem = smoothers_problem(problem_for_session(sim.session, "camera"))
+    lagged, _ = replay(sim.session, problem, FixedLagConfig())
+    assert np.all(np.isfinite(lagged.q)) and lagged.diagnostics["updates"] > 200
+    with pytest.raises(ValueError, match="factorization"):
+        FixedLagConfig(factorization="lu")
