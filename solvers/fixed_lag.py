@@ -797,11 +797,11 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
         q_f[i], v_f[i] = s.q, s.qdot
         if len(online.restarts) > restarts:
             # The dropped smoother's window ran off with the step that diverged: its frames keep
-            # their filtered estimates (each from when it was the newest knot), this one the new
-            # warm-up filter's.
-            for j in online.previous[-1].window():
-                if j in frame_of_knot:
-                    f = frame_of_knot[j]
+            # their filtered estimates (each from when it was the newest knot), as does any of its
+            # frames that left the window in that step; this one is the new warm-up filter's.
+            window = online.previous[-1].window()
+            for j, f in frame_of_knot.items():
+                if j in window or np.isnan(q_l[f, 0]):
                     q_l[f], v_l[f] = q_f[f], v_f[f]
             q_l[i], v_l[i] = s.q_lag, s.qdot_lag
         elif warming:

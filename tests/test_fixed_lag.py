@@ -242,10 +242,12 @@ def test_divergence_is_a_posture_beyond_the_joint_ranges_by_the_margin():
     assert diverged(np.r_[inside[:-1], np.nan])
 
 
-def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_estimate(monkeypatch):
-    """A restart forced at one frame: that smoother's window is kept as the frames' lagged
-    estimates, the warm-up filter reports the next ones, a new smoother takes over after its
-    warm-up, and the update times and restarts count both smoothers."""
+@pytest.mark.parametrize("frame", [20, 25])
+def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_estimate(monkeypatch, frame):
+    """A restart forced at one frame: that smoother's window keeps its filtered estimates as the
+    frames' lagged ones, the warm-up filter reports the next ones, a new smoother takes over
+    after its warm-up, and the update times and restarts count both smoothers. (At frame 25 the
+    lag moves on by two knots: the one passed over leaves the window in the restarting step.)"""
     import solvers.fixed_lag as fixed_lag
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
@@ -254,7 +256,7 @@ def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_est
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     config = FixedLagConfig(lag_s=0.3, warmup_s=0.2)
     plain, plain_filtered = replay(sim.session, problem, config)
-    t_restart = float(sim.session.keypoints.t[20])
+    t_restart = float(sim.session.keypoints.t[frame])
     calls = []
 
     def forced(q, _t=iter(sim.session.keypoints.t[7:])):   # the smoother's frames from the 8th on
