@@ -128,6 +128,18 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             initial = filter_start(session, problem, options, _scaled(progress, 0.0, 0.7))
             start_s = time.perf_counter() - started
             progress = _scaled(progress, 0.7, 1.0)
+        elif online is False and problem.uses_keypoints and not problem.uses_stylus:
+            # Camera alone, the smoother from the fixed-lag smoother's estimate: that follows the
+            # depth-ambiguous arm causally from its warm-up and keeps to one branch, where the
+            # filter's start left LM in far worse optima (8 simulated 20 s sessions, seed 300:
+            # 25.09 / 56.18 / 129.98 deg from its warm-start filter, 7.99 / 22.67 / 53.44 from the
+            # fixed-lag's estimate, which is 9.78 / 25.01 / 58.31 itself). The NLP, whose hard
+            # joint limits keep the arm from the start it has, gained nothing from it there
+            # (5.94 / 14.67 / 33.70 against 6.05 / 14.29 / 32.75) and keeps its own filter.
+            started = time.perf_counter()
+            initial = BACKENDS["fixed-lag"].run(session, problem, options, _scaled(progress, 0.0, 0.7))
+            start_s = time.perf_counter() - started
+            progress = _scaled(progress, 0.7, 1.0)
         problem = smoothers_problem(problem, options)
         from graphpose.smoothing import SmoothingConfig
 

@@ -41,14 +41,29 @@ def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
     assert fractions[-1] == pytest.approx(1.0)
 
 
-def test_camera_alone_the_smoother_starts_from_its_own_warm_start_filter(session):
+def test_camera_alone_the_smoother_starts_from_the_fixed_lag_smoothers_estimate(session):
     from solvers.factor_graph import SmootherConfig, run_smoother
 
     problem = problem_for_session(session, "camera")
     options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
-    estimate = backend("smoother").run(session, problem, options)
-    own = run_smoother(session, smoothers_problem(problem, options), SmootherConfig(), options.seed)
-    np.testing.assert_array_equal(estimate.q, own.q)
+    fractions = []
+    estimate = backend("smoother").run(session, problem, options, fractions.append)
+    online = backend("fixed-lag").run(session, problem, options)
+    direct = run_smoother(session, smoothers_problem(problem, options), SmootherConfig(), options.seed, initial=online)
+    np.testing.assert_allclose(estimate.q, direct.q, atol=1e-9)
+    assert estimate.diagnostics["initialiser"] == "fixed-lag"
+    assert 0 < estimate.diagnostics["initialiser_s"] < estimate.diagnostics["wall_time_s"]
+    assert fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
+
+
+def test_camera_alone_the_nlp_starts_from_its_own_warm_start_filter(session):
+    from solvers.nlp import NlpConfig, run_nlp
+
+    problem = problem_for_session(session, "camera")
+    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
+    estimate = backend("nlp").run(session, problem, options)
+    own = run_nlp(session, smoothers_problem(problem, options), NlpConfig(), options.seed)
+    np.testing.assert_allclose(estimate.q, own.q, atol=1e-9)
 
 
 def test_the_pf_start_ignores_the_nlps_session_unknowns(session):
