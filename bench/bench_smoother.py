@@ -38,6 +38,13 @@ cost falls linearly (the gain ratio stays far from 1 for tens of steps with the 
 negligible; the plain LM on the loosened problem takes 16 iterations too), hence the 60 s target
 missed with the estimate. Fixed-lag (``--online 20``): lagged median 1.51 deg, 1.32x the estimating batch
 smoother's 1.15 and 1.08x the batch without the estimate (1.40), which is its own model.
+
+Since the robot samples' and the frames' rows are the NLP's factor types compiled to C
+(``SmootherConfig.compile``), on a slower, busy AVX2 machine, interleaved with the numpy rows'
+commit (``--durations 60 --online 0``, two rounds): 5.15 / 6.24 s against 7.67 / 7.73 s with the
+estimate, 2.03 / 1.91 s against 2.49 / 2.51 s without. The fixed-lag replay's lagged median is
+1.47 deg (1.23x, 1.05x) since a knot the lag passes over keeps its estimate (it was left at a
+zero posture, ``FixedLagState.passed``).
 """
 
 from __future__ import annotations
