@@ -181,8 +181,8 @@ BACKENDS: dict[str, Backend] = {
                   _particle_filter("recommended")),
     "pf-paper": Backend("pf-paper", "the paper's bootstrap particle filter, as published", _particle_filter("paper")),
     "smoother": Backend("smoother", "batch factor-graph smoother (GTSAM, Levenberg-Marquardt from the particle "
-                        "filter), with marginal standard deviations; fused, it estimates OpenPose's constant "
-                        "keypoint offsets with the posture", _smoother(False)),
+                        "filter; camera alone, from the fixed-lag smoother), with marginal standard deviations; "
+                        "fused, it estimates OpenPose's constant keypoint offsets with the posture", _smoother(False)),
     "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag",
                          _smoother(True)),
     "nlp": Backend("nlp", "whole-session NLP (CasADi + IPOPT) with hard joint limits, from the particle filter, "
