@@ -203,6 +203,15 @@ def robust_loss(kind: RobustLoss, s2: np.ndarray, c: float) -> tuple[np.ndarray,
     return rho, np.broadcast_to(weight, s2.shape).astype(float)
 
 
+def keypoint_irls(config: "SmoothingConfig", residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(rho, sqrt_weight)`` (C, K) of whitened keypoint residuals ``residual`` (C, K, 2) or
+    (C, 2 K) (u then v of each keypoint): each keypoint's robust cost and the square root of its
+    IRLS weight under ``config``'s loss, the same for its two rows."""
+    C = len(residual)
+    rho, w = robust_loss(config.robust, np.sum(np.reshape(residual, (C, -1, 2)) ** 2, axis=-1), config.robust_scale)
+    return rho, np.sqrt(w)
+
+
 # The problem.
 
 
@@ -499,8 +508,7 @@ class SmoothingProblem:
         if self.robot_attachment is not None and other is not None and len(self.robot_attachment.interval):
             att = self.robot_attachment
             value, d = other.stylus(X, att, self.robot, jacobians)
-            binary.append(Block(value, None if d is None else d[..., :STATE_SIZE],
-                                None if d is None else d[..., STATE_SIZE:], att.interval, d))
+            binary.append(_block(value, d, att.interval))
             parts["robot"] = 0.5 * float(np.sum(value**2))
         elif self.robot_attachment is not None:
             att = self.robot_attachment
@@ -522,22 +530,15 @@ class SmoothingProblem:
                 if jacobians:
                     d[c] = stacked_chain_rule(np.concatenate([r.d_q, r.d_qdot], axis=-1),
                                               Attachment(att.interval[c], att.lam[c], att.psi[c]))
-            binary.append(Block(value, None if d is None else d[..., :STATE_SIZE],
-                                None if d is None else d[..., STATE_SIZE:], att.interval, d))
+            binary.append(_block(value, d, att.interval))
             parts["robot"] = 0.5 * float(np.sum(value**2))
 
         if self.camera_attachment is not None and other is not None and len(self.camera_attachment.interval):
             att = self.camera_attachment
             value, d = other.keypoints(X, att, self.pixels, self.confidence, jacobians)
-            C = len(value)
-            rho, w = robust_loss(self.config.robust, np.sum(value.reshape(C, -1, 2) ** 2, axis=-1),
-                                 self.config.robust_scale)
-            camera_sw = np.sqrt(w)
+            rho, camera_sw = keypoint_irls(self.config, value)
             sw = np.repeat(camera_sw, 2, axis=1)
-            value = value * sw
-            d = None if d is None else d * sw[..., None]
-            camera = Block(value, None if d is None else d[..., :STATE_SIZE],
-                           None if d is None else d[..., STATE_SIZE:], att.interval, d)
+            camera = _block(value * sw, None if d is None else d * sw[..., None], att.interval)
             binary.append(camera)
             parts["camera"] = float(np.sum(rho))
         elif self.camera_attachment is not None:
@@ -581,8 +582,7 @@ class SmoothingProblem:
             residual = keypoint_residual(self.problem.keypoints, kin, self.pixels, self.confidence,
                                          jacobians=jacobians)
         r = residual
-        rho, w = robust_loss(self.config.robust, np.sum(r.value**2, axis=-1), self.config.robust_scale)
-        sw = np.sqrt(w)                                                   # (C, K)
+        rho, sw = keypoint_irls(self.config, r.value)                     # (C, K)
         C, K = r.value.shape[:2]
         value = (r.value * sw[..., None]).reshape(C, 2 * K)
         J = None
@@ -678,10 +678,15 @@ SHARED_KINEMATICS_MAX = 256
 def _attached_block(value: np.ndarray, J: np.ndarray | None, att: Attachment) -> Block:
     """The block of observations attached through ``att``, from their Jacobians ``J`` (n, m, 20)
     with respect to the interpolated state (None: no Jacobians)."""
-    if J is None:
-        return Block(value, None, None, att.interval)
-    d = stacked_chain_rule(J, att)
-    return Block(value, d[..., :STATE_SIZE], d[..., STATE_SIZE:], att.interval, d)
+    return _block(value, None if J is None else stacked_chain_rule(J, att), att.interval)
+
+
+def _block(value: np.ndarray, d: np.ndarray | None, interval: np.ndarray) -> Block:
+    """The block of observations on ``interval`` from their Jacobians ``d`` (n, m, 40) on
+    ``[x_k, x_k+1]`` (None: no Jacobians)."""
+    if d is None:
+        return Block(value, None, None, interval)
+    return Block(value, d[..., :STATE_SIZE], d[..., STATE_SIZE:], interval, d)
 
 
 def knot_times(camera_t: np.ndarray, t0: float, t1: float, rate: float | None) -> np.ndarray:
@@ -712,4 +717,4 @@ def initial_trajectory(knots: np.ndarray, t: np.ndarray, q: np.ndarray, qdot: np
 __all__ = ["Attachment", "Block", "Evaluation", "LinearObservations", "ROBUST_LOSSES", "SmoothingConfig",
            "SmoothingProblem", "attach", "chain_rule", "stacked_chain_rule", "initial_trajectory", "interpolate",
            "interpolated_values", "interpolation_coefficient_values", "interpolation_coefficients", "knot_times",
-           "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]
+           "keypoint_irls", "robust_loss", "robust_loss_values", "STYLUS_RESIDUAL_SIZE"]

@@ -55,7 +55,7 @@ from graphpose.smoothing import (
     SmoothingConfig,
     SmoothingProblem,
     attach,
-    robust_loss,
+    keypoint_irls,
 )
 from solvers.factor_graph import _Assembler, _gtsam
 
@@ -246,7 +246,7 @@ class _CompiledRows:
     residual type and per value/Jacobian, :class:`solvers.mapped_factors.MappedFactors`), in the
     numpy evaluation's row order: motion (and smoothness), robot samples, keypoints
     (IRLS-weighted as :meth:`graphpose.smoothing.SmoothingProblem.evaluate` does, through the
-    same :func:`graphpose.smoothing.robust_loss`), then the later knot's limit hinge."""
+    same :func:`graphpose.smoothing.keypoint_irls`), then the later knot's limit hinge."""
 
     def __init__(self, problem: Problem, config: SmoothingConfig, compile: str):
         from solvers.mapped_factors import MappedFactors
@@ -277,10 +277,7 @@ class _CompiledRows:
             at = np.repeat(np.arange(S), counts)
             value, J = self._run(name, XA[at], XB[at], np.concatenate([p for p in parts if p is not None]))
             if name == "keypoint":
-                config = self.config
-                _, w = robust_loss(config.robust, np.sum(value.reshape(len(at), -1, 2) ** 2, axis=-1),
-                                   config.robust_scale)
-                sw = np.repeat(np.sqrt(w), 2, axis=1)
+                sw = np.repeat(keypoint_irls(self.config, value)[1], 2, axis=1)
                 value, J = value * sw, J * sw[:, None, :]
             blocks.append((value, J, counts))
         q = XB[:, :N_JOINTS]

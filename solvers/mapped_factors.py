@@ -40,10 +40,6 @@ class MappedFactors:
         """Whether the types run as C (else CasADi's virtual machine)."""
         return self.types.compiled
 
-    def rows(self, name: str) -> int:
-        """Residual rows of one factor of type ``name``."""
-        return self.types.types[name].rows
-
     def run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray,
             jacobians: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Values (n, rows) and transposed Jacobians (n, 40, rows) on ``[x_a, x_b]`` of ``n``

@@ -115,7 +115,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
         if options.validity and online == "nlp":
             raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
                              "or use the smoother")
-        initial, start_s = None, 0.0
+        initial, start_s, start = None, 0.0, None
         if online is not True and problem.uses_stylus and problem.uses_keypoints:
             # Fused, the batch smoothers start from the pf backend's own estimate (its filter on
             # the session's own problem, sensor resetting included): under occlusion the
@@ -124,10 +124,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             # make it a poorer start than the warm-start filter at the smoothers' 10 px (the
             # smoother's occluded camera-only median 26.7 -> 34.0 deg from it, bench/bench_study.py);
             # robot alone the two filters are the same.
-            started = time.perf_counter()
-            initial = filter_start(session, problem, options, _scaled(progress, 0.0, 0.7))
-            start_s = time.perf_counter() - started
-            progress = _scaled(progress, 0.7, 1.0)
+            start = lambda fraction: filter_start(session, problem, options, fraction)  # noqa: E731
         elif online is False and problem.uses_keypoints and not problem.uses_stylus:
             # Camera alone, the smoother from the fixed-lag smoother's estimate: that follows the
             # depth-ambiguous arm causally from its warm-up and keeps to one branch, where the
@@ -136,8 +133,10 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             # fixed-lag's estimate, which is 9.78 / 25.01 / 58.31 itself). The NLP, whose hard
             # joint limits keep the arm from the start it has, gained nothing from it there
             # (5.94 / 14.67 / 33.70 against 6.05 / 14.29 / 32.75) and keeps its own filter.
+            start = lambda fraction: BACKENDS["fixed-lag"].run(session, problem, options, fraction)  # noqa: E731
+        if start is not None:
             started = time.perf_counter()
-            initial = BACKENDS["fixed-lag"].run(session, problem, options, _scaled(progress, 0.0, 0.7))
+            initial = start(_scaled(progress, 0.0, 0.7))
             start_s = time.perf_counter() - started
             progress = _scaled(progress, 0.7, 1.0)
         problem = smoothers_problem(problem, options)
