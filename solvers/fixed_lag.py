@@ -274,11 +274,22 @@ class _CompiledRows:
             counts = np.array([0 if p is None else len(p) for p in parts])
             if not counts.any():
                 continue
-            at = np.repeat(np.arange(S), counts)
-            value, J = self._run(name, XA[at], XB[at], np.concatenate([p for p in parts if p is not None]))
+            factor_data = np.concatenate([p for p in parts if p is not None])
+            if square_root:   # every interval's factors padded to the largest count (its first repeated, weighted zero)
+                slot = np.arange(counts.max())
+                first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+                take = np.minimum(first[:, None] + np.minimum(slot, np.maximum(counts - 1, 0)[:, None]),
+                                  len(factor_data) - 1)
+                at, factor_data = np.repeat(np.arange(S), len(slot)), factor_data[take.ravel()]
+            else:
+                at = np.repeat(np.arange(S), counts)
+            value, J = self._run(name, XA[at], XB[at], factor_data)
             if name == "keypoint":
                 sw = np.repeat(keypoint_irls(self.config, value)[1], 2, axis=1)
                 value, J = value * sw, J * sw[:, None, :]
+            if square_root:   # (in place: the buffers are this call's until the next one)
+                pad = (slot >= counts[:, None]).ravel()
+                value[pad], J[pad] = 0.0, 0.0
             blocks.append((value, J, counts))
         q = XB[:, :N_JOINTS]
         # The hinge and its Jacobian are zero within the joint ranges (joints.limit_residual):
@@ -299,24 +310,20 @@ class _CompiledRows:
                                        + [limit[i]])
                 out.append((H[:, :STATE_SIZE], H[:, STATE_SIZE:], error))
             return out
-        # Every interval's augmented rows [J | e], transposed, in one zero-padded array B
-        # (S, 41, rows): a block's factors side by side (robot samples one after the other),
-        # so that one batched product B B^T gives every Gram matrix.
+        # Every interval's augmented rows [J | e], transposed, in one array B (S, 41, rows): a
+        # block's factors side by side (padded as above), so that one batched product B B^T gives
+        # every Gram matrix.
         width = [v.shape[1] * (1 if c is None else int(c.max())) for v, _, c in blocks]
-        B = np.zeros((S, SQUARE_ROOT_ROWS, sum(width) + (N_JOINTS if limits else 0)))
+        B = np.empty((S, SQUARE_ROOT_ROWS, sum(width) + (N_JOINTS if limits else 0)))
         offset = 0
         for (value, J, counts), w in zip(blocks, width):
             m = value.shape[1]
-            if counts is None:
-                B[:, :-1, offset:offset + w], B[:, -1, offset:offset + w] = J, value
-            else:
-                at = np.repeat(np.arange(S), counts)
-                place = np.concatenate([[0], np.cumsum(counts)])
-                at_place = np.arange(len(at)) - place[at]
-                view = B[:, :, offset:offset + w].reshape(S, SQUARE_ROOT_ROWS, w // m, m)
-                view[at, :-1, at_place], view[at, -1, at_place] = J, value
+            view = B[:, :, offset:offset + w].reshape(S, SQUARE_ROOT_ROWS, w // m, m)   # a view: the last axis split
+            view[:, :-1] = J.reshape(S, w // m, 2 * STATE_SIZE, m).transpose(0, 2, 1, 3)
+            view[:, -1] = value.reshape(S, w // m, m)
             offset += w
         if limits:
+            B[:, :, offset:] = 0.0
             B[:, STATE_SIZE + j, offset + j], B[:, -1, offset:] = limit_d, limit
         G = B @ np.swapaxes(B, 1, 2)
 

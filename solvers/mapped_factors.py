@@ -54,10 +54,10 @@ class MappedFactors:
                 a[...] = b[0]
         (ina, inb, indata), value, jacobian, (run_value, run_jacobian), _ = entry
         ina[:n], inb[:n], indata[:n] = xa, xb, data
-        run_value()
         if not jacobians:
+            run_value()
             return value[:n], None
-        run_jacobian()
+        run_jacobian()   # the value too (one pass shares the chain's subexpressions)
         return value[:n], jacobian[:n]
 
     def _map(self, name: str, M: int) -> tuple:
@@ -73,12 +73,13 @@ class MappedFactors:
         order = {n: i for i, n in enumerate(f.name_in())}
         value, jacobian = np.zeros((M, ft.rows)), np.zeros((M, 2 * STATE_SIZE, ft.rows))
         runs, keep = [], []
-        for f, out in ((types.residual[name], value), (types.jacobian[name], jacobian)):
+        for f, outputs in ((types.residual[name], [value]), (types.jacobian[name], [jacobian, value])):
             mapped = f.map(M)
             buffer, run = mapped.buffer()
             for i, a in enumerate(inputs):
                 buffer.set_arg(i, memoryview(a))
-            buffer.set_res(0, memoryview(out))
+            for i, out in enumerate(outputs):
+                buffer.set_res(i, memoryview(out))
             runs.append(run)
             keep.append((mapped, buffer))
         keep.append(inputs)   # the buffers point into every one of them

@@ -96,7 +96,8 @@ def offset_coefficients(tau, dt, offset) -> list:
 class FactorType:
     """One residual type on ``(x_k, x_k1, lengths, camera, offset, data, params, keypoint_offsets)``:
     its value and its (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the
-    session-wide unknowns it depends on, when they are estimated). ``params`` holds the session's constants (chair, stylus, robot base, camera,
+    session-wide unknowns it depends on, when they are estimated), the latter with the value as
+    a second output (one pass of the generated code for both). ``params`` holds the session's constants (chair, stylus, robot base, camera,
     deviations), so that the compiled code serves every session; ``values`` is this problem's."""
 
     residual: object
@@ -170,7 +171,7 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         names = ["xa", "xb", "lengths", "camera", "offset", "data", "params", "keypoint_offsets"]
         name = f"gp_nlp_{name}{tag}"
         return FactorType(ca.Function(f"{name}_residual", inputs, [value], names, ["residual"]),
-                           ca.Function(f"{name}_jacobian", inputs, [J], names, ["jacobian"]),
+                           ca.Function(f"{name}_jacobian", inputs, [J, value], names, ["jacobian", "residual"]),
                            value.numel(), np.array(columns, dtype=int), np.asarray(values, dtype=float))
 
     def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
