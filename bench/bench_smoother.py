@@ -166,7 +166,9 @@ def main() -> None:
         config = FixedLagConfig(lag_s=1.0, relinearize_band=args.band, relinearize_threshold=args.threshold,
                                 relinearize_threshold_velocity=args.velocity_threshold,
                                 partial_relinearization_check=args.partial_check)
-        configs = {"fixed-lag": config}
+        # The backend's configuration (the offsets estimated online), and without the offsets.
+        configs = {"fixed-lag": replace(config, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m),
+                   "fixed-lag, offsets not estimated": config}
         if args.fixed_lag_baseline:
             configs["baseline (numpy rows)"] = replace(config, compile="none", square_root=False,
                                                        partial_relinearization_check=False)
@@ -205,16 +207,16 @@ def main() -> None:
                   f"median/q75 lagged {dev.median:.2f}/{dev.q75:.2f}, filtered {dev_f.median:.2f}/{dev_f.q75:.2f}, "
                   f"batch smoother {dev_b.median:.2f}/{dev_b.q75:.2f} deg: lagged median = "
                   f"{dev.median / dev_b.median:.2f}x the batch's (target <= 1.10); the batch smoother with the "
-                  f"keypoint offsets only considered (as the fixed-lag, which does not estimate them) "
-                  f"{dev_p.median:.2f}/{dev_p.q75:.2f} deg: {dev.median / dev_p.median:.2f}x", flush=True)
+                  f"keypoint offsets only considered {dev_p.median:.2f}/{dev_p.q75:.2f} deg: "
+                  f"{dev.median / dev_p.median:.2f}x", flush=True)
         if args.fixed_lag_baseline:
             base = replays["baseline (numpy rows)"]
             ratios = [a[0].diagnostics["update_ms_median"] / b[0].diagnostics["update_ms_median"]
-                      for a, b in zip(replays["fixed-lag"], base)]
+                      for a, b in zip(replays["fixed-lag, offsets not estimated"], base)]
             cpu_ratios = [a[0].diagnostics["update_cpu_ms_median"] / b[0].diagnostics["update_cpu_ms_median"]
-                          for a, b in zip(replays["fixed-lag"], base)]
-            dq = max(np.max(np.abs(a[0].q - b[0].q)) for a, b in zip(replays["fixed-lag"], base))
-            print(f"fixed-lag / baseline update median, replay by replay: wall {', '.join(f'{r:.2f}' for r in ratios)}, "
+                          for a, b in zip(replays["fixed-lag, offsets not estimated"], base)]
+            dq = max(np.max(np.abs(a[0].q - b[0].q)) for a, b in zip(replays["fixed-lag, offsets not estimated"], base))
+            print(f"fixed-lag (offsets not estimated) / baseline update median, replay by replay: wall {', '.join(f'{r:.2f}' for r in ratios)}, "
                   f"CPU {', '.join(f'{r:.2f}' for r in cpu_ratios)}; "
                   f"lagged estimates differ by at most {dq:.1e} rad")
 

@@ -30,6 +30,14 @@ Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
 ``LinearContainerFactor`` s, which bounds the Python callbacks per frame (not exact, see there).
 
+Keypoint offsets (``FixedLagConfig.keypoint_offset_std_m``; the ``fixed-lag`` backend's default
+in fused mode): the detector's constant per-keypoint offsets are most of what separated the
+fixed-lag smoother from the batch smoother, which estimates them (:mod:`solvers.keypoint_offsets`).
+Here they are one more iSAM2 variable on which every frame's factor depends, kept in the window
+for the whole session, so that the marginalised frames' information on them stays in the
+window's prior: an online version of the batch smoother's joint estimate, under the same
+loosened motion prior.
+
 Initialiser: the online particle filter runs for ``warmup_s`` (robot samples and frames until
 then); its estimate seeds the first knot with the weak prior of the smoothing config. Frames
 before that are reported from the particle filter.
@@ -118,7 +126,28 @@ class FixedLagConfig:
     took 1.5-1.75x the update time on the fused bench session. ``auto``: QR unless the stylus
     is used."""
 
+    keypoint_offset_std_m: float = 0.0
+    """Fused: estimate the detector's constant keypoint offsets online, as the batch smoother
+    does (:mod:`solvers.keypoint_offsets`: 2 per keypoint, m at the subject, zero-mean prior of
+    this deviation; OpenPose's is about 0.009); 0: not estimated. They are one more iSAM2
+    variable, kept in the window for the whole session (its timestamp renewed at every update,
+    so what the marginalised frames said of them stays in the window's prior), and every
+    frame's factor depends on them. Their scale to pixels is held at the depths of the frame's
+    first guess (the batch smoother takes it at each evaluation: a relative effect of ~1e-3)."""
+    offsets_motion_psd_scale: float = 100.0
+    """The motion prior's spectral density x this while the offsets are estimated (as
+    ``SmootherConfig.offsets_motion_psd_scale``, see :mod:`solvers.keypoint_offsets`)."""
+    offsets_relinearize_threshold_m: float = 1e-3
+    """iSAM2 relinearises the factors on the offsets when their update exceeds this, m (the
+    rows are linear in them but for the IRLS weights)."""
+
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
+            raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
+        if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
+            raise ValueError(f"offsets_motion_psd_scale must be positive, got {self.offsets_motion_psd_scale}")
+        if not self.offsets_relinearize_threshold_m > 0:
+            raise ValueError(f"offsets_relinearize_threshold_m must be positive, got {self.offsets_relinearize_threshold_m}")
         if self.factorization not in ("auto", "cholesky", "qr"):
             raise ValueError(f"factorization must be 'auto', 'cholesky' or 'qr', got {self.factorization!r}")
         if not self.lag_s > 0:
@@ -161,7 +190,8 @@ class FixedLagState(NamedTuple):
 
 
 class _IntervalFactor:
-    """The residuals of one knot interval as a CustomFactor error function.
+    """The residuals of one knot interval as a CustomFactor error function (on its two knots,
+    and on the keypoint offsets when they are estimated: ``offsets``, their key).
 
     Its linearisations come from the smoother's :class:`_WindowLinearisation`: a call at the
     point of its last linearisation returns that one; any other call linearises every window
@@ -169,28 +199,43 @@ class _IntervalFactor:
     next (it relinearises all factors of the relinearised knots on one ``Values``)."""
 
     def __init__(self, sp: SmoothingProblem, k: int, window: "_WindowLinearisation | None" = None,
-                 data: "_IntervalData | None" = None, square_root: bool = False):
+                 data: "_IntervalData | None" = None, square_root: bool = False, offsets: int | None = None,
+                 scale: np.ndarray | None = None):
         self.sp, self.k, self.window, self.data, self.square_root = sp, k, window, data, square_root
+        self.offsets, self.scale = offsets, scale
+        """The offsets' key (None: not estimated) and the frame's pixels per metre (1, K)."""
         self.linearisation: tuple | None = None
-        """(X (2, 20), H_k, H_k1, error) of the last linearisation."""
+        """(X (2, 20), Jacobians (H_k, H_k1[, H_b]), error) of the last linearisation."""
         self.point: bytes | None = None
-        """The bytes of its ``X``: comparing them is the cheapest test of a repeated call."""
+        """The bytes of its variables' values: comparing them is the cheapest test of a repeated call."""
 
-    def linearised_at(self, X: np.ndarray, linearisation: tuple) -> None:
-        self.linearisation, self.point = linearisation, X.tobytes()
+    def at(self, values) -> tuple[np.ndarray, np.ndarray | None, bytes]:
+        """Its knots' states (2, 20), the offsets (or None) and their bytes in ``values``."""
+        a, b = values.atVector(self.k - 1), values.atVector(self.k)
+        if self.offsets is None:
+            return np.array((a, b)), None, a.tobytes() + b.tobytes()
+        offsets = values.atVector(self.offsets)
+        return np.array((a, b)), offsets, a.tobytes() + b.tobytes() + offsets.tobytes()
+
+    def linearised_at(self, point: bytes, X: np.ndarray, rows: tuple) -> None:
+        """Keep ``rows`` (H_k, H_k1[, H_b], error) as the linearisation at ``point``."""
+        self.linearisation, self.point = (X, rows[:-1], rows[-1]), point
 
     def __call__(self, this, values, H):
-        a, b = values.atVector(self.k - 1), values.atVector(self.k)
-        if self.point != a.tobytes() + b.tobytes():
-            if self.window is not None:
+        if self.window is not None:
+            a, b = values.atVector(self.k - 1), values.atVector(self.k)
+            point = a.tobytes() + b.tobytes() + (b"" if self.offsets is None else values.atVector(self.offsets).tobytes())
+            if self.point != point:
                 self.window.linearise(values, self)
-            else:
-                X = np.array((a, b))
-                self.linearised_at(X, _linearise_interval(self.sp, X, self.square_root))
-        lin = self.linearisation
+        else:
+            X, offsets, point = self.at(values)
+            if self.point != point:
+                self.linearised_at(point, X, _linearise_interval(self.sp, X, self.square_root, offsets, self.scale))
+        _, jacobians, error = self.linearisation
         if H is not None:
-            H[0], H[1] = lin[1], lin[2]
-        return lin[3]
+            for i, J in enumerate(jacobians):
+                H[i] = J
+        return error
 
 
 def _interval_rows(ev, i: int, A: np.ndarray, rhs: np.ndarray, bounds: np.ndarray) -> tuple:
@@ -205,14 +250,32 @@ def _interval_rows(ev, i: int, A: np.ndarray, rhs: np.ndarray, bounds: np.ndarra
     return H0, H1, np.concatenate([-rhs[rows], ev.limit[i + 1]])
 
 
-def _linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = False) -> tuple:
-    """(X, H_k, H_k1, error) of a one-interval problem at ``X`` (2, 20) (its rows, or their
-    :func:`_square_root`)."""
+def _linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = False,
+                        offsets: np.ndarray | None = None, scale: np.ndarray | None = None) -> tuple:
+    """(H_k, H_k1[, H_b], error) of a one-interval problem at ``X`` (2, 20) (its rows, or their
+    :func:`_square_root`); with the keypoint ``offsets`` (2 K,) at the frame's ``scale`` (1, K)
+    pixels per metre, the detections corrected by them and the rows' columns on them
+    (:func:`solvers.consider.offset_derivatives`), as :mod:`solvers.keypoint_offsets` has them."""
+    camera = sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0
+    if offsets is not None and camera:
+        from solvers.keypoint_offsets import corrected
+
+        sp = corrected(sp, X, offsets, scale)
     ev = sp.evaluate(X, jacobians=True)
     A, rhs, bounds = _Assembler.rows(ev)
     bounds = np.r_[bounds[:1], len(rhs)]
     rows = _interval_rows(ev, 0, A, rhs, bounds)
-    return (X, *(_square_root(*rows) if square_root else rows))
+    if offsets is not None:
+        Hb = np.zeros((len(rows[2]), len(offsets)))
+        if camera:   # the frame's rows: after the blocks before the camera's, keypoint j // 2, axis j % 2
+            from solvers.consider import offset_derivatives
+
+            first = sum(b.value.size for b in ev.binary[:next(i for i, b in enumerate(ev.binary) if b is ev.camera)])
+            c = offset_derivatives(sp, scale, ev.camera_sqrt_weight)[0]
+            j = np.arange(len(offsets))
+            Hb[first + j, j] = np.repeat(c, 2)
+        rows = (rows[0], rows[1], Hb, rows[2])
+    return _square_root(*rows) if square_root else rows
 
 
 class _IntervalData(NamedTuple):
@@ -224,11 +287,13 @@ class _IntervalData(NamedTuple):
     robot: np.ndarray | None
     """(n, 26): interpolation blocks, stylus position, rotation (by columns), twist."""
     keypoints: np.ndarray | None
-    """(c, 8 + 3 K): interpolation blocks, pixels (0 where missing), detection weights."""
+    """(c, 8 + 3 K [+ K]): interpolation blocks, pixels (0 where missing), detection weights
+    [, the offsets' pixels per metre]."""
 
     @classmethod
-    def of(cls, sp: SmoothingProblem) -> "_IntervalData | None":
-        """None for what the traced types do not cover (generic linear observations)."""
+    def of(cls, sp: SmoothingProblem, pixels_per_metre: np.ndarray | None = None) -> "_IntervalData | None":
+        """None for what the traced types do not cover (generic linear observations);
+        ``pixels_per_metre`` (c, K): the keypoint offsets' scale, when they are estimated."""
         from solvers.nlp_model import keypoint_data, robot_data
 
         if sp.linear_attachment is not None:
@@ -237,7 +302,7 @@ class _IntervalData(NamedTuple):
         if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
             robot = robot_data(sp.robot_attachment, sp.robot)
         if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
-            keypoints = keypoint_data(sp)
+            keypoints = keypoint_data(sp, pixels_per_metre=pixels_per_metre)
         return cls(float(sp.knots[1] - sp.knots[0]), robot, keypoints)
 
 
@@ -246,29 +311,36 @@ class _CompiledRows:
     residual type and per value/Jacobian, :class:`solvers.mapped_factors.MappedFactors`), in the
     numpy evaluation's row order: motion (and smoothness), robot samples, keypoints
     (IRLS-weighted as :meth:`graphpose.smoothing.SmoothingProblem.evaluate` does, through the
-    same :func:`graphpose.smoothing.keypoint_irls`), then the later knot's limit hinge."""
+    same :func:`graphpose.smoothing.keypoint_irls`), then the later knot's limit hinge. With
+    ``keypoint_offsets`` the keypoint type has the offsets as an input and its Jacobian their
+    columns (the other rows' are zero)."""
 
-    def __init__(self, problem: Problem, config: SmoothingConfig, compile: str):
+    def __init__(self, problem: Problem, config: SmoothingConfig, compile: str, keypoint_offsets: bool = False):
         from solvers.mapped_factors import MappedFactors
 
-        self.mapped = MappedFactors(problem, config, compile)
+        self.mapped = MappedFactors(problem, config, compile, keypoint_offsets)
         self.problem, self.config = problem, config
+        self.n_offsets = self.mapped.types.n_keypoint_offsets
+        """Columns on the keypoint offsets (0: not estimated)."""
 
     @property
     def compiled(self) -> bool:
         return self.mapped.compiled
 
-    def _run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.mapped.run(name, xa, xb, data)
-
     def linearise(self, XA: np.ndarray, XB: np.ndarray, data: list[_IntervalData],
-                  square_root: bool = False) -> list[tuple]:
-        """(H_k, H_k1, error) of the intervals with knot states ``XA``, ``XB`` (S, 20): their
-        rows, or with ``square_root`` their :func:`_square_root` (from the rows' Gram matrices,
-        summed block by block without stacking the rows)."""
-        S = len(data)
-        mv, mJ = self._run("motion", XA, XB, np.array([[d.dt] for d in data]))
-        blocks = [(mv, mJ, None)]                        # (values, transposed Jacobians, factors per interval)
+                  square_root: bool = False, offsets: np.ndarray | None = None) -> list[tuple]:
+        """(H_k, H_k1[, H_b], error) of the intervals with knot states ``XA``, ``XB`` (S, 20)
+        (and the keypoint ``offsets`` (2 K,), when estimated): their rows, or with
+        ``square_root`` their :func:`_square_root` (from the rows' Gram matrices, summed block
+        by block without stacking the rows)."""
+        S, n_b = len(data), self.n_offsets
+        columns = 2 * STATE_SIZE + n_b
+
+        def widened(J):   # (n, 40, rows) -> (n, columns, rows): zero on the offsets
+            return J if J.shape[1] == columns else np.concatenate([J, np.zeros((len(J), n_b, J.shape[2]))], axis=1)
+
+        mv, mJ = self.mapped.run("motion", XA, XB, np.array([[d.dt] for d in data]))
+        blocks = [(mv, widened(mJ), None)]               # (values, transposed Jacobians, factors per interval)
         for name, attribute in (("robot", "robot"), ("keypoint", "keypoints")):
             parts = [getattr(d, attribute) for d in data]
             counts = np.array([0 if p is None else len(p) for p in parts])
@@ -283,10 +355,12 @@ class _CompiledRows:
                 at, factor_data = np.repeat(np.arange(S), len(slot)), factor_data[take.ravel()]
             else:
                 at = np.repeat(np.arange(S), counts)
-            value, J = self._run(name, XA[at], XB[at], factor_data)
+            value, J = self.mapped.run(name, XA[at], XB[at], factor_data,
+                                       keypoint_offsets=offsets if name == "keypoint" else None)
             if name == "keypoint":
                 sw = np.repeat(keypoint_irls(self.config, value)[1], 2, axis=1)
                 value, J = value * sw, J * sw[:, None, :]
+            J = widened(J)
             if square_root:   # (in place: the buffers are this call's until the next one)
                 pad = (slot >= counts[:, None]).ravel()
                 value[pad], J[pad] = 0.0, 0.0
@@ -298,28 +372,29 @@ class _CompiledRows:
         if limits:
             limit, limit_d = limit_residual(q, self.problem.limit_std)
         j = np.arange(N_JOINTS)
+        keys = [slice(0, STATE_SIZE), slice(STATE_SIZE, 2 * STATE_SIZE)] + ([slice(2 * STATE_SIZE, columns)] if n_b else [])
         if not square_root:
-            L = np.zeros((S, N_JOINTS, 2 * STATE_SIZE))
+            L = np.zeros((S, N_JOINTS, columns))
             L[:, j, STATE_SIZE + j] = limit_d
             starts = [np.arange(S + 1) if c is None else np.concatenate([[0], np.cumsum(c)]) for _, _, c in blocks]
             out = []
             for i in range(S):
-                H = np.concatenate([np.swapaxes(J[s[i]:s[i + 1]], 1, 2).reshape(-1, 2 * STATE_SIZE)
+                H = np.concatenate([np.swapaxes(J[s[i]:s[i + 1]], 1, 2).reshape(-1, columns)
                                     for (_, J, _), s in zip(blocks, starts)] + [L[i]])
                 error = np.concatenate([v[s[i]:s[i + 1]].ravel() for (v, _, _), s in zip(blocks, starts)]
                                        + [limit[i]])
-                out.append((H[:, :STATE_SIZE], H[:, STATE_SIZE:], error))
+                out.append(tuple(H[:, key] for key in keys) + (error,))
             return out
-        # Every interval's augmented rows [J | e], transposed, in one array B (S, 41, rows): a
-        # block's factors side by side (padded as above), so that one batched product B B^T gives
-        # every Gram matrix.
+        # Every interval's augmented rows [J | e], transposed, in one array B (S, columns + 1,
+        # rows): a block's factors side by side (padded as above), so that one batched product
+        # B B^T gives every Gram matrix.
         width = [v.shape[1] * (1 if c is None else int(c.max())) for v, _, c in blocks]
-        B = np.empty((S, SQUARE_ROOT_ROWS, sum(width) + (N_JOINTS if limits else 0)))
+        B = np.empty((S, columns + 1, sum(width) + (N_JOINTS if limits else 0)))
         offset = 0
         for (value, J, counts), w in zip(blocks, width):
             m = value.shape[1]
-            view = B[:, :, offset:offset + w].reshape(S, SQUARE_ROOT_ROWS, w // m, m)   # a view: the last axis split
-            view[:, :-1] = J.reshape(S, w // m, 2 * STATE_SIZE, m).transpose(0, 2, 1, 3)
+            view = B[:, :, offset:offset + w].reshape(S, columns + 1, w // m, m)   # a view: the last axis split
+            view[:, :-1] = J.reshape(S, w // m, columns, m).transpose(0, 2, 1, 3)
             view[:, -1] = value.reshape(S, w // m, m)
             offset += w
         if limits:
@@ -329,33 +404,37 @@ class _CompiledRows:
 
         def rows(i: int) -> tuple:   # one interval's rows from B (for the QR fallback)
             A = B[i].T
-            return A[:, :STATE_SIZE], A[:, STATE_SIZE:2 * STATE_SIZE], A[:, -1]
+            return tuple(A[:, key] for key in keys) + (A[:, -1],)
 
-        return _square_root_of_gram(G, rows)
+        return _square_root_of_gram(G, rows, keys)
 
 
 SQUARE_ROOT_ROWS = 2 * STATE_SIZE + 1
-"""Rows of an interval's linearisation in square-root form (:func:`_square_root`)."""
+"""Rows of an interval's linearisation in square-root form (:func:`_square_root`), without the
+keypoint offsets' columns (with them: 2 K more)."""
 
 
-def _square_root(H0: np.ndarray, H1: np.ndarray, error: np.ndarray) -> tuple:
-    """The same linearisation in 41 rows: ``[H_k H_k1 error] = Q R`` (R 41 x 41 upper
-    triangular) and ``R = [R_k R_k1 r]`` replaces it. The normal equations are the same, so
-    iSAM2's step is, to round-off, and so is the cost (``|r|^2 = |error|^2``); what changes is
-    what iSAM2 pays to re-eliminate the factor, which it does every update while its knot is
-    in the affected part of the window (~120 rows -> 41)."""
-    A = np.concatenate([H0, H1, error[:, None]], axis=1)
-    if len(A) < SQUARE_ROOT_ROWS:   # fewer rows than columns: pad with zero rows
-        A = np.vstack([A, np.zeros((SQUARE_ROOT_ROWS - len(A), SQUARE_ROOT_ROWS))])
+def _square_root(*rows: np.ndarray) -> tuple:
+    """The same linearisation ``rows`` (H_k, H_k1[, H_b], error) in as many rows as columns
+    (41, or 41 + 2 K): ``[H_k H_k1 (H_b) error] = Q R`` (R square, upper triangular) and ``R``'s
+    column blocks replace them. The normal equations are the same, so iSAM2's step is, to
+    round-off, and so is the cost (``|r|^2 = |error|^2``); what changes is what iSAM2 pays to
+    re-eliminate the factor, which it does every update while its knot is in the affected part
+    of the window (~120 rows -> 41)."""
+    A = np.concatenate([*rows[:-1], rows[-1][:, None]], axis=1)
+    n = A.shape[1]
+    if len(A) < n:   # fewer rows than columns: pad with zero rows
+        A = np.vstack([A, np.zeros((n - len(A), n))])
     R = np.linalg.qr(A, mode="r")
-    return R[:, :STATE_SIZE], R[:, STATE_SIZE:2 * STATE_SIZE], R[:, -1]
+    edges = np.cumsum([0] + [H.shape[1] for H in rows[:-1]])
+    return tuple(R[:, a:b] for a, b in zip(edges[:-1], edges[1:])) + (R[:, -1],)
 
 
-def _square_root_of_gram(G: np.ndarray, rows) -> list[tuple]:
+def _square_root_of_gram(G: np.ndarray, rows, keys: list[slice]) -> list[tuple]:
     """:func:`_square_root` of several intervals from their augmented Gram matrices ``G``
-    (S, 41, 41) by Cholesky (``R = chol(G)^T``, what GTSAM's Cholesky elimination forms itself);
-    an interval whose Gram matrix is not positive definite (rank-deficient rows, or an exact
-    fit) by the QR of its ``rows(i)`` instead."""
+    (S, n, n) by Cholesky (``R = chol(G)^T``, what GTSAM's Cholesky elimination forms itself),
+    cut into the column blocks ``keys`` and the error; an interval whose Gram matrix is not
+    positive definite (rank-deficient rows, or an exact fit) by the QR of its ``rows(i)`` instead."""
     try:
         R = np.swapaxes(np.linalg.cholesky(G), 1, 2)
     except np.linalg.LinAlgError:   # one at a time, to find the singular ones
@@ -366,9 +445,9 @@ def _square_root_of_gram(G: np.ndarray, rows) -> list[tuple]:
             except np.linalg.LinAlgError:
                 out.append(_square_root(*rows(i)))
             else:
-                out.append((Ri[:, :STATE_SIZE], Ri[:, STATE_SIZE:2 * STATE_SIZE], Ri[:, -1]))
+                out.append(tuple(Ri[:, key] for key in keys) + (Ri[:, -1],))
         return out
-    return list(zip(R[:, :, :STATE_SIZE], R[:, :, STATE_SIZE:2 * STATE_SIZE], R[:, :, -1]))
+    return list(zip(*(R[:, :, key] for key in keys), R[:, :, -1]))
 
 
 class _WindowLinearisation:
@@ -397,7 +476,7 @@ class _WindowLinearisation:
             del self.factors[k]
 
     def linearise(self, values, requested: _IntervalFactor) -> None:
-        """Linearise ``requested`` and every other interval whose knots in ``values`` moved."""
+        """Linearise ``requested`` and every other interval whose variables in ``values`` moved."""
         states: dict[int, np.ndarray] = {}
 
         def state(j: int) -> np.ndarray | None:
@@ -405,34 +484,40 @@ class _WindowLinearisation:
                 states[j] = values.atVector(j) if values.exists(j) else None
             return states[j]
 
+        key = requested.offsets
+        offsets = None if key is None else values.atVector(key)
+        tail = b"" if offsets is None else offsets.tobytes()
         stale, points = [], {}
         for k, f in self.factors.items():
             a, b = state(k - 1), state(k)
             if a is None or b is None:
                 continue
-            if f is requested or f.point != a.tobytes() + b.tobytes():
+            point = a.tobytes() + b.tobytes() + tail
+            if f is requested or f.point != point:
                 stale.append(f)
-                points[k] = np.array((a, b))
+                points[k] = (point, np.array((a, b)))
         if requested not in stale:   # its keys are not both in values: cannot happen inside iSAM2
             stale.append(requested)
-            points[requested.k] = np.array((values.atVector(requested.k - 1), values.atVector(requested.k)))
+            X, _, point = requested.at(values)
+            points[requested.k] = (point, X)
         compiled = self.compiled is not None
-        batchable = [f for f in stale if f.k in points and (f.data is not None if compiled
-                                                             else f.sp.linear_attachment is None)]
+        # the numpy batch (one combined problem) has no offsets' columns: those one by one
+        batchable = [f for f in stale if f.data is not None] if compiled else \
+            [f for f in stale if f.sp.linear_attachment is None and f.offsets is None]
         batched = {f.k for f in batchable}
         for f in stale:
             if f.k not in batched:
-                f.linearised_at(points[f.k], _linearise_interval(f.sp, points[f.k], self.square_root))
+                point, X = points[f.k]
+                f.linearised_at(point, X, _linearise_interval(f.sp, X, self.square_root, offsets, f.scale))
                 self.linearised += 1
         if not batchable:
             return
         batchable.sort(key=lambda f: f.k)
         if compiled:
-            X = np.array([points[f.k] for f in batchable])
-            XA, XB = X[:, 0], X[:, 1]
-            for f, rows in zip(batchable, self.compiled.linearise(XA, XB, [f.data for f in batchable],
-                                                                  self.square_root)):
-                f.linearised_at(points[f.k], (points[f.k], *rows))
+            X = np.array([points[f.k][1] for f in batchable])
+            for f, rows in zip(batchable, self.compiled.linearise(X[:, 0], X[:, 1], [f.data for f in batchable],
+                                                                  self.square_root, offsets)):
+                f.linearised_at(*points[f.k], rows)
         else:
             first, last = batchable[0].k - 1, batchable[-1].k
             X = np.stack([state(j) for j in range(first, last + 1)])
@@ -441,9 +526,8 @@ class _WindowLinearisation:
             A, rhs, bounds = _Assembler.rows(ev)
             bounds = np.r_[bounds, len(rhs)]
             for f in batchable:
-                i = f.k - 1 - first
-                rows = _interval_rows(ev, i, A, rhs, bounds)
-                f.linearised_at(points[f.k], (points[f.k], *(_square_root(*rows) if self.square_root else rows)))
+                rows = _interval_rows(ev, f.k - 1 - first, A, rhs, bounds)
+                f.linearised_at(*points[f.k], _square_root(*rows) if self.square_root else rows)
         self.evaluations += 1
         self.linearised += len(batchable)
 
@@ -507,12 +591,18 @@ class FixedLagSmoother:
         if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be a finite state of shape ({STATE_SIZE},)")
         params = gtsam.ISAM2Params()
-        if config.relinearize_threshold_velocity is None:
+        self.offsets = gtsam.symbol("b", 0) if estimates_offsets(problem, config) else None
+        """The keypoint offsets' key (None: not estimated)."""
+        if config.relinearize_threshold_velocity is None and self.offsets is None:
             params.setRelinearizeThreshold(config.relinearize_threshold)
-        else:   # one threshold per state entry, for the keys of symbol 0 (plain integer keys)
+        else:   # one threshold per entry, for the knots (plain integer keys: symbol 0) and the offsets
             thresholds = gtsam.ISAM2ThresholdMap()
+            velocity = config.relinearize_threshold_velocity or config.relinearize_threshold
             thresholds.insert(("\x00", np.r_[np.full(N_JOINTS, config.relinearize_threshold),
-                                              np.full(N_JOINTS, config.relinearize_threshold_velocity)]))
+                                              np.full(N_JOINTS, velocity)]))
+            if self.offsets is not None:
+                thresholds.insert(("b", np.full(2 * len(problem.keypoints.landmarks),
+                                                config.offsets_relinearize_threshold_m)))
             params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = config.relinearize_skip
         qr = config.factorization == "qr" or (config.factorization == "auto" and not problem.uses_stylus)
@@ -527,7 +617,16 @@ class FixedLagSmoother:
             gtsam.noiseModel.Gaussian.SqrtInformation(np.asarray(x0_sqrt_information, dtype=float))
         graph.add(gtsam.PriorFactorVector(0, x0, noise))
         values.insert(0, x0)
-        self.smoother.update(graph, values, {0: float(t0)})
+        stamps = {0: float(t0)}
+        if self.offsets is not None:
+            n_b = 2 * len(problem.keypoints.landmarks)
+            graph.add(gtsam.PriorFactorVector(self.offsets, np.zeros(n_b),
+                                              gtsam.noiseModel.Isotropic.Sigma(n_b, config.keypoint_offset_std_m)))
+            values.insert(self.offsets, np.zeros(n_b))
+            stamps[self.offsets] = float(t0)
+        self.smoother.update(graph, values, stamps)
+        self.interval_problem = interval_problem(problem, config)
+        """The problem of each interval (the motion prior loosened while the offsets are estimated)."""
         if isinstance(compiled_rows, str):
             compiled_rows = self.compiled_rows_for(problem, config)
         self._window = _WindowLinearisation(compiled_rows, config.square_root)
@@ -554,7 +653,8 @@ class FixedLagSmoother:
                 raise ValueError("compile='jit' cannot evaluate the validity prior; use compile='auto' or 'none'")
             return None
         try:
-            rows = _CompiledRows(problem, config.smoothing, config.compile)
+            rows = _CompiledRows(interval_problem(problem, config), config.smoothing, config.compile,
+                                 estimates_offsets(problem, config))
         except ImportError:   # no CasADi
             if config.compile == "jit":
                 raise
@@ -594,7 +694,7 @@ class FixedLagSmoother:
         if not t > self.t[-1]:
             raise ValueError(f"observation at {t} s is not after the last knot at {self.t[-1]} s")
         knots = np.array([self.t[-1], t])
-        sp = SmoothingProblem(self.problem, knots, None, None, None, None, None, self.config.smoothing)
+        sp = SmoothingProblem(self.interval_problem, knots, None, None, None, None, None, self.config.smoothing)
         n = len(self._robot)
         camera = None
         if n or frame:
@@ -613,22 +713,30 @@ class FixedLagSmoother:
     def _add_knot(self, sp: SmoothingProblem) -> FixedLagState:
         gtsam = self.gtsam
         t, k = float(sp.knots[1]), len(self.t)
-        rows = SQUARE_ROOT_ROWS - N_JOINTS if self.config.square_root else _residual_rows(sp)
+        guess = self.problem.motion.transition(t - self.t[-1]) @ self.x[k - 1]
+        scale, n_b = None, 0
+        if self.offsets is not None:
+            n_b = 2 * len(self.problem.keypoints.landmarks)
+            if sp.camera_attachment is not None:   # the frame's pixels per metre, at its first guess
+                from solvers.consider import pixels_per_metre
+
+                scale = pixels_per_metre(sp, np.array((self.x[k - 1], guess)))
+        rows = SQUARE_ROOT_ROWS + n_b - N_JOINTS if self.config.square_root else _residual_rows(sp)
         interval = _IntervalFactor(sp, k, self._window,
-                                   None if self._window.compiled is None else _IntervalData.of(sp),
-                                   self.config.square_root)
+                                   None if self._window.compiled is None else _IntervalData.of(sp, scale),
+                                   self.config.square_root, self.offsets, scale)
         self._window.add(interval)
         model = self._models.get(rows)
         if model is None:
             model = self._models[rows] = gtsam.noiseModel.Unit.Create(rows + N_JOINTS)
-        factor = gtsam.CustomFactor(model, [k - 1, k], interval)
-        guess = self.problem.motion.transition(t - self.t[-1]) @ self.x[k - 1]
+        factor = gtsam.CustomFactor(model, [k - 1, k] + ([] if self.offsets is None else [self.offsets]), interval)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(factor)
         remove = self._freeze(graph)
         values.insert(k, guess)
         self.t.append(t)
-        self.smoother.update(graph, values, {k: t}, remove)
+        stamps = {k: t} if self.offsets is None else {k: t, self.offsets: t}   # the offsets stay in the window
+        self.smoother.update(graph, values, stamps, remove)
         self._band.append((k, interval, int(self.smoother.getISAM2Result().getNewFactorsIndices()[0])))
         for _ in range(self.config.extra_iterations):
             self.smoother.update()
@@ -660,11 +768,15 @@ class FixedLagSmoother:
             lin = interval.linearisation
             if lin is None or not (point.exists(k - 1) and point.exists(k)):
                 continue   # marginalised already: the smoother has removed the factor itself
-            X, H0, H1, error = lin
-            linear = gtsam.JacobianFactor(k - 1, H0, k, H1, -error, gtsam.noiseModel.Unit.Create(len(error)))
+            X, jacobians, error = lin
+            keys = [k - 1, k] + ([] if self.offsets is None else [self.offsets])
+            blocks = [a for key, J in zip(keys, jacobians) for a in (key, J)]
+            linear = gtsam.JacobianFactor(*blocks, -error, gtsam.noiseModel.Unit.Create(len(error)))
             at = gtsam.Values()
             at.insert(k - 1, X[0])
             at.insert(k, X[1])
+            if self.offsets is not None:   # where its factors were last linearised, as the knots'
+                at.insert(self.offsets, point.atVector(self.offsets))
             graph.add(gtsam.LinearContainerFactor(linear, at))
             remove.append(index)
         return remove
@@ -674,10 +786,33 @@ class FixedLagSmoother:
         estimate = self.smoother.calculateEstimate()
         return {j: estimate.atVector(j) for j in range(len(self.t)) if estimate.exists(j)}
 
+    def keypoint_offsets(self) -> np.ndarray | None:
+        """(K, 2) the current estimate of the keypoint offsets, m at the subject (None: not estimated)."""
+        if self.offsets is None:
+            return None
+        return self.smoother.calculateEstimate().atVector(self.offsets).reshape(-1, 2)
+
     def diagnostics(self) -> dict:
+        offsets = self.keypoint_offsets()
         return update_times_summary(self.update_times, self.update_cpu_times) | {
             "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
-            "compiled": self._window.compiled is not None}
+            "compiled": self._window.compiled is not None} | (
+            {} if offsets is None else {"keypoint_offsets_m": offsets.tolist()})
+
+
+def estimates_offsets(problem: Problem, config: FixedLagConfig) -> bool:
+    """Whether the fixed-lag smoother estimates the keypoint offsets: fused, with a prior deviation."""
+    return config.keypoint_offset_std_m > 0 and problem.uses_stylus and problem.uses_keypoints
+
+
+def interval_problem(problem: Problem, config: FixedLagConfig) -> Problem:
+    """The problem of the fixed-lag smoother's intervals: its motion prior loosened by
+    ``config.offsets_motion_psd_scale`` while the offsets are estimated."""
+    if not estimates_offsets(problem, config):
+        return problem
+    from solvers.keypoint_offsets import loosened_problem
+
+    return loosened_problem(problem, config.offsets_motion_psd_scale)
 
 
 def update_times_summary(wall_s: list[float], cpu_s: list[float]) -> dict:

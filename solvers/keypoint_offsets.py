@@ -43,6 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 from graphpose.motion import STATE_SIZE
+from graphpose.problem import Problem
 from graphpose.smoothing import SmoothingProblem
 from solvers.consider import (
     columns_of,
@@ -65,11 +66,15 @@ def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray,
 
 def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
     """``sp`` with its motion prior's spectral density multiplied by ``scale``."""
+    return sp if scale == 1.0 else replace(sp, problem=loosened_problem(sp.problem, scale))
+
+
+def loosened_problem(problem: Problem, scale: float) -> Problem:
+    """``problem`` with its motion prior's spectral density multiplied by ``scale``."""
     if scale == 1.0:
-        return sp
-    motion = sp.problem.motion
-    psd = tuple(float(v) for v in scale * np.asarray(motion.acceleration_psd))
-    return replace(sp, problem=replace(sp.problem, motion=replace(motion, acceleration_psd=psd)))
+        return problem
+    psd = tuple(float(v) for v in scale * np.asarray(problem.motion.acceleration_psd))
+    return replace(problem, motion=replace(problem.motion, acceleration_psd=psd))
 
 
 class JointOptimum(NamedTuple):

@@ -25,13 +25,17 @@ copies and ignored): creating a mapped function costs ~0.4 ms, more than 32 robo
 class MappedFactors:
     """Values and Jacobians of many factors of one traced type per call (see the module)."""
 
-    def __init__(self, problem: Problem, config: SmoothingConfig, compile: str):
+    def __init__(self, problem: Problem, config: SmoothingConfig, compile: str, keypoint_offsets: bool = False):
+        """``keypoint_offsets``: the keypoint type with the detector's offsets as an input (set
+        by :meth:`run`), its data ending with their scale to pixels, its Jacobians with their
+        columns after the knots' (:func:`solvers.nlp_model.factor_types`)."""
         from solvers.nlp_model import TracedFactors
 
         # Traced without a robust loss: the keypoint rows then are the plain whitened residual
         # and its Jacobian, which the callers' IRLS weights scale (the NLP's robust types carry
         # its own curvature correction instead).
-        self.types = TracedFactors.of(problem, SmoothingConfig(robust="none"), False, compile)
+        self.types = TracedFactors.of(problem, SmoothingConfig(robust="none"), False, compile,
+                                      estimate_keypoint_offsets=keypoint_offsets)
         self.lengths = problem.body.lengths.as_array()
         self._mapped: dict[tuple[str, int], tuple] = {}
 
@@ -41,10 +45,11 @@ class MappedFactors:
         return self.types.compiled
 
     def run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray,
-            jacobians: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-        """Values (n, rows) and transposed Jacobians (n, 40, rows) on ``[x_a, x_b]`` of ``n``
-        factors of type ``name`` (views into buffers that the next call of the type and size
-        overwrites; Jacobians None without ``jacobians``)."""
+            jacobians: bool = True, keypoint_offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """Values (n, rows) and transposed Jacobians (n, 40 [+ 2 K], rows) on ``[x_a, x_b]``
+        (and the keypoint offsets, when traced with them) of ``n`` factors of type ``name``
+        (views into buffers that the next call of the type and size overwrites; Jacobians None
+        without ``jacobians``). ``keypoint_offsets`` (2 K,): their values (default zero)."""
         n = len(xa)
         M = -(-n // MAPPED_SIZE_STEP) * MAPPED_SIZE_STEP
         entry = self._mapped.get((name, M))
@@ -52,8 +57,9 @@ class MappedFactors:
             entry = self._mapped[name, M] = self._map(name, M)
             for a, b in zip(entry[0], (xa, xb, data)):   # the rows past n: a valid input, evaluated and ignored
                 a[...] = b[0]
-        (ina, inb, indata), value, jacobian, (run_value, run_jacobian), _ = entry
+        (ina, inb, indata, inoffsets), value, jacobian, (run_value, run_jacobian), _ = entry
         ina[:n], inb[:n], indata[:n] = xa, xb, data
+        inoffsets[...] = 0.0 if keypoint_offsets is None else keypoint_offsets
         if not jacobians:
             run_value()
             return value[:n], None
@@ -71,7 +77,7 @@ class MappedFactors:
             size = f.size1_in(i) * f.size2_in(i)
             inputs.append(np.tile(fixed[input_name], (M, 1)) if input_name in fixed else np.zeros((M, size)))
         order = {n: i for i, n in enumerate(f.name_in())}
-        value, jacobian = np.zeros((M, ft.rows)), np.zeros((M, 2 * STATE_SIZE, ft.rows))
+        value, jacobian = np.zeros((M, ft.rows)), np.zeros((M, 2 * STATE_SIZE + len(ft.globals), ft.rows))
         runs, keep = [], []
         for f, outputs in ((types.residual[name], [value]), (types.jacobian[name], [jacobian, value])):
             mapped = f.map(M)
@@ -83,7 +89,8 @@ class MappedFactors:
             runs.append(run)
             keep.append((mapped, buffer))
         keep.append(inputs)   # the buffers point into every one of them
-        return ((inputs[order["xa"]], inputs[order["xb"]], inputs[order["data"]]), value, jacobian, runs, keep)
+        return ((inputs[order["xa"]], inputs[order["xb"]], inputs[order["data"]], inputs[order["keypoint_offsets"]]),
+                value, jacobian, runs, keep)
 
 
 class CompiledObservationRows:

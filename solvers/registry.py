@@ -37,9 +37,11 @@ class BackendOptions:
     deviation, :mod:`solvers.keypoint_offsets`); otherwise, and in the NLP, they are considered
     in the reported deviations (:mod:`solvers.consider`): without them those deviations were
     3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
-    errors only. (The fixed-lag smoother reports no deviations.)"""
+    errors only. The fixed-lag smoother estimates them online in fused mode (and reports no
+    deviations)."""
     estimate_keypoint_offsets: bool = True
-    """The smoother, fused: estimate the offsets jointly with the posture (False: only consider them)."""
+    """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
+    posture (False: the smoother only considers them, the fixed-lag ignores them)."""
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
     estimate_lengths: bool = False
@@ -155,7 +157,9 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 
-            return run_fixed_lag(session, problem, FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing),
+            return run_fixed_lag(session, problem, FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing,
+                                                                   keypoint_offset_std_m=options.keypoint_offset_std_m
+                                                                   if options.estimate_keypoint_offsets else 0.0),
                                  options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 

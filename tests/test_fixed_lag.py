@@ -9,6 +9,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from test_smoother import _linear_case, _rts
@@ -104,8 +106,8 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
     assert d["interval_linearisations"] > 2 * d["batched_evaluations"]   # several intervals per evaluation
     original = fixed_lag._IntervalFactor.__init__
     monkeypatch.setattr(fixed_lag._IntervalFactor, "__init__",
-                        lambda self, sp, k, window=None, data=None, square_root=False:
-                        original(self, sp, k, None, None, square_root))
+                        lambda self, sp, k, window=None, data=None, square_root=False, offsets=None, scale=None:
+                        original(self, sp, k, None, None, square_root, offsets, scale))
     single, single_f = replay(sim.session, problem, config)
     assert single.diagnostics["batched_evaluations"] == 0
     # Compiled: the same scalar definitions, so round-off apart (rows agree to ~1e-12 relative).
@@ -138,7 +140,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     assert any(np.isnan(s.pixels).any() for s in segments if s.pixels is not None)
     out = rows.linearise(X[3:10], X[4:11], [_IntervalData.of(s) for s in segments])
     for s, k, (H0, H1, error) in zip(segments, knots, out):
-        _, R0, R1, r = _linearise_interval(s, X[k:k + 2])
+        R0, R1, r = _linearise_interval(s, X[k:k + 2])
         scale = max(np.abs(R0).max(), np.abs(R1).max())
         assert H0.shape == R0.shape and H1.shape == R1.shape and error.shape == r.shape
         assert np.allclose(H0, R0, rtol=0, atol=1e-10 * scale) and np.allclose(H1, R1, rtol=0, atol=1e-10 * scale)
@@ -150,7 +152,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
         segments = [sp.segment(k, k + 2) for k in batch]
         out = rows.linearise(X[first:first + 6], X[first + 1:first + 7], [_IntervalData.of(s) for s in segments], True)
         for s, k, (H0, H1, error) in zip(segments, batch, out):
-            _, R0, R1, r = _linearise_interval(s, X[k:k + 2])
+            R0, R1, r = _linearise_interval(s, X[k:k + 2])
             A, B = np.concatenate([R0, R1, r[:, None]], axis=1), np.concatenate([H0, H1, error[:, None]], axis=1)
             assert B.shape == (41, 41)
             assert np.allclose(B.T @ B, A.T @ A, rtol=0, atol=1e-9 * np.abs(A.T @ A).max())
@@ -172,9 +174,11 @@ def test_velocity_relinearisation_threshold(rng):
     assert np.allclose(np.r_[s.q, s.qdot], mf[-1], atol=1e-7)   # linear: thresholds do not matter
 
 
-def test_lagged_estimate_within_ten_percent_of_the_batch_smoother():
+@pytest.mark.parametrize("offset_std_m", [0.0, 0.009])
+def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
     """Issue 5: the lagged estimate's median deviation at most 1.1x the batch smoother's on the
-    same frames (from the particle filter, as by default)."""
+    same frames (from the particle filter, as by default), both ignoring the detector's keypoint
+    offsets or both estimating them."""
     from graphpose.metrics import joint_deviation_deg, summarise
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
@@ -182,8 +186,9 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother():
 
     sim = simulate_session(3, "c", 7, SimulationSettings(duration=8.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-    lagged, _ = replay(sim.session, problem, FixedLagConfig(lag_s=1.0))
-    batch = run_smoother(sim.session, problem, SmootherConfig(marginals=False), 0)
+    lagged, _ = replay(sim.session, problem, FixedLagConfig(lag_s=1.0, keypoint_offset_std_m=offset_std_m))
+    batch = run_smoother(sim.session, problem, SmootherConfig(marginals=False, keypoint_offset_std_m=offset_std_m), 0)
+    assert ("keypoint_offsets_m" in lagged.diagnostics) == (offset_std_m > 0)
     start = lagged.t[0] + 1.0
     a, b = lagged.t > start, batch.t > start
     dev_lagged = summarise(joint_deviation_deg(lagged.t[a], lagged.q[a], sim.truth.t, sim.truth.q)).median
@@ -204,7 +209,7 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
         A = np.concatenate([H0, H1, e[:, None]], axis=1)
         grams.append(A.T @ A)
     results = [_square_root(*c) for c in cases]
-    results_gram = _square_root_of_gram(np.stack(grams), lambda i: cases[i])
+    results_gram = _square_root_of_gram(np.stack(grams), lambda i: cases[i], [slice(0, 20), slice(20, 40)])
     for (H0, H1, e), G, *forms in zip(cases, grams, results, results_gram):
         for R0, R1, r in forms:
             assert R0.shape == R1.shape == (41, 20) and r.shape == (41,)
@@ -316,3 +321,91 @@ def test_camera_alone_the_online_smoother_keeps_going_where_the_wrist_is_seen_by
     assert np.all(np.isfinite(lagged.q)) and lagged.diagnostics["updates"] > 200
     with pytest.raises(ValueError, match="factorization"):
         FixedLagConfig(factorization="lu")
+
+
+def _offsets_case():
+    """An interval with a camera frame, its states, offsets and the frame's pixels per metre."""
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.smoothing import SmoothingConfig, initial_trajectory
+    from solvers.consider import pixels_per_metre
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(robust="cauchy", robust_scale=1.0))
+    X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
+    b = np.random.default_rng(5).normal(0.0, 0.009, 10)
+    segments = [sp.segment(k, k + 2) for k in range(3, 9)]
+    return problem, sp, X, b, segments, [pixels_per_metre(s, X[k:k + 2]) for s, k in zip(segments, range(3, 9))]
+
+
+def test_offsets_columns_are_the_rows_derivatives():
+    """The offsets' columns of an interval's rows (the frame's rows: keypoint j // 2, axis j % 2)
+    are the rows' derivatives with the IRLS weights held (no robust loss: exactly linear)."""
+    from graphpose.smoothing import SmoothingConfig
+    from solvers.consider import pixels_per_metre
+    from solvers.fixed_lag import _linearise_interval
+
+    _, sp, X, b, _, _ = _offsets_case()
+
+    sp = replace(sp, config=SmoothingConfig(robust="none"))
+    s, Xs = sp.segment(5, 7), X[5:7]
+    scale = pixels_per_metre(s, Xs)
+    H0, H1, Hb, e = _linearise_interval(s, Xs, False, b, scale)
+    assert Hb.shape == (len(e), 10) and np.count_nonzero(np.abs(Hb).max(axis=1)) == 10
+    numeric = np.stack([(_linearise_interval(s, Xs, False, b + 1e-6 * np.eye(10)[j], scale)[-1] - e) / 1e-6
+                        for j in range(10)], axis=1)
+    assert np.allclose(Hb, numeric, rtol=0, atol=1e-5 * np.abs(Hb).max())
+    e0 = _linearise_interval(s, Xs)[-1]      # at zero offsets: the rows without them
+    assert np.allclose(_linearise_interval(s, Xs, False, np.zeros(10), scale)[-1], e0)
+
+
+def test_compiled_rows_with_offsets_equal_the_numpy_rows():
+    """The compiled keypoint type with the offsets as input gives the numpy rows with the
+    detections corrected and the offsets' columns, as rows and in square-root form."""
+    from solvers.fixed_lag import _CompiledRows, _IntervalData, _linearise_interval
+
+    problem, sp, X, b, segments, scales = _offsets_case()
+    rows = _CompiledRows(problem, sp.config, "auto", keypoint_offsets=True)
+    if not rows.compiled:
+        pytest.skip("no C compiler: the compiled rows are not available")
+    data = [_IntervalData.of(s, scale) for s, scale in zip(segments, scales)]
+    for square_root in (False, True):
+        out = rows.linearise(X[3:9], X[4:10], data, square_root, b)
+        for s, k, scale, got in zip(segments, range(3, 9), scales, out):
+            want = _linearise_interval(s, X[k:k + 2], False, b, scale)
+            A = np.concatenate([*want[:-1], want[-1][:, None]], axis=1)
+            B = np.concatenate([*got[:-1], got[-1][:, None]], axis=1)
+            assert len(got) == 4 and B.shape[1] == 51
+            if square_root:   # the same normal equations and squared error
+                assert np.allclose(B.T @ B, A.T @ A, rtol=0, atol=1e-9 * np.abs(A.T @ A).max())
+            else:
+                assert np.allclose(B, A, rtol=0, atol=1e-9 * np.abs(A).max())
+
+
+def test_offsets_estimated_online():
+    """Fused, with the offsets' prior: the offsets stay in the window the whole session (their
+    estimate reported), the compiled and numpy rows give the same estimates, and frozen bands
+    (3-key linear factors) run through."""
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    with pytest.raises(ValueError, match="keypoint_offset_std_m"):
+        FixedLagConfig(keypoint_offset_std_m=-1.0)
+    with pytest.raises(ValueError, match="offsets_motion_psd_scale"):
+        FixedLagConfig(offsets_motion_psd_scale=0.0)
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=2.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=0.009)
+    lagged, filtered = replay(sim.session, problem, config)
+    offsets = np.array(lagged.diagnostics["keypoint_offsets_m"])
+    assert offsets.shape == (5, 2) and np.all(np.isfinite(offsets)) and np.any(offsets != 0)
+    assert np.all(np.isfinite(lagged.q)) and np.all(np.isfinite(filtered.q))
+    numpy, _ = replay(sim.session, problem, replace(config, compile="none"))
+    if lagged.diagnostics["compiled"]:
+        assert np.max(np.abs(numpy.q - lagged.q)) < 1e-7
+        assert np.allclose(numpy.diagnostics["keypoint_offsets_m"], offsets, rtol=0, atol=1e-9)
+    frozen, _ = replay(sim.session, problem, replace(config, relinearize_band=3))
+    assert np.all(np.isfinite(frozen.q)) and "keypoint_offsets_m" in frozen.diagnostics
+    robot_only = problem_for_session(sim.session, "robot")
+    assert "keypoint_offsets_m" not in replay(sim.session, robot_only, config)[0].diagnostics
