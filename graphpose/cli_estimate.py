@@ -138,10 +138,12 @@ def _run_track(args: argparse.Namespace) -> int:
     shown = [JOINTS[i] for i in (0, 3, 4, 6)]
     if args.backend == "fixed-lag":
         from solvers.fixed_lag import FixedLagConfig, OnlineSmoother
-        from solvers.registry import smoothers_problem
+        from solvers.registry import BackendOptions, smoothers_problem
 
         problem = smoothers_problem(problem)       # the smoothers' keypoint deviation (see BackendOptions)
-        tracker = OnlineSmoother(problem, FixedLagConfig(lag_s=args.lag), args.seed, events[0][0])
+        # as the fixed-lag backend: fused, the detector's keypoint offsets estimated online
+        config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
+        tracker = OnlineSmoother(problem, config, args.seed, events[0][0])
         header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
 
         def cells(state) -> str:

@@ -77,6 +77,7 @@ def test_track_with_the_fixed_lag_smoother_prints_the_estimate_and_the_one_at_th
     assert any(row.split()[-2] == "warm-up" for row in rows) and any(row.split()[-2] == "smoothing" for row in rows)
     assert all(float(row.split()[-1]) > 0 for row in rows if row.split()[-2] == "smoothing")  # a frame's update time
     assert lines[-1].startswith("replayed") and "update_ms_median" in lines[-1]
+    assert "keypoint_offsets_m" in lines[-1]        # fused: the detector's offsets estimated online
 
 
 def test_a_missing_session_is_an_error_and_writes_nothing(tmp_path, capsys):
