@@ -340,7 +340,7 @@ class _CompiledRows:
             return J if J.shape[1] == columns else np.concatenate([J, np.zeros((len(J), n_b, J.shape[2]))], axis=1)
 
         mv, mJ = self.mapped.run("motion", XA, XB, np.array([[d.dt] for d in data]))
-        blocks = [(mv, widened(mJ), None)]               # (values, transposed Jacobians, factors per interval)
+        blocks = [(mv, mJ, None)]                        # (values, transposed Jacobians, factors per interval)
         for name, attribute in (("robot", "robot"), ("keypoint", "keypoints")):
             parts = [getattr(d, attribute) for d in data]
             counts = np.array([0 if p is None else len(p) for p in parts])
@@ -360,7 +360,6 @@ class _CompiledRows:
             if name == "keypoint":
                 sw = np.repeat(keypoint_irls(self.config, value)[1], 2, axis=1)
                 value, J = value * sw, J * sw[:, None, :]
-            J = widened(J)
             if square_root:   # (in place: the buffers are this call's until the next one)
                 pad = (slot >= counts[:, None]).ravel()
                 value[pad], J[pad] = 0.0, 0.0
@@ -378,6 +377,7 @@ class _CompiledRows:
             L[:, j, STATE_SIZE + j] = limit_d
             starts = [np.arange(S + 1) if c is None else np.concatenate([[0], np.cumsum(c)]) for _, _, c in blocks]
             out = []
+            blocks = [(v, widened(J), c) for v, J, c in blocks]
             for i in range(S):
                 H = np.concatenate([np.swapaxes(J[s[i]:s[i + 1]], 1, 2).reshape(-1, columns)
                                     for (_, J, _), s in zip(blocks, starts)] + [L[i]])
@@ -394,7 +394,9 @@ class _CompiledRows:
         for (value, J, counts), w in zip(blocks, width):
             m = value.shape[1]
             view = B[:, :, offset:offset + w].reshape(S, columns + 1, w // m, m)   # a view: the last axis split
-            view[:, :-1] = J.reshape(S, w // m, columns, m).transpose(0, 2, 1, 3)
+            c = J.shape[1]           # 40, or the columns on the offsets too (zero on the others' rows)
+            view[:, :c] = J.reshape(S, w // m, c, m).transpose(0, 2, 1, 3)
+            view[:, c:-1] = 0.0
             view[:, -1] = value.reshape(S, w // m, m)
             offset += w
         if limits:
