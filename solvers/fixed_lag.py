@@ -503,9 +503,8 @@ class _WindowLinearisation:
             X, _, point = requested.at(values)
             points[requested.k] = (point, X)
         compiled = self.compiled is not None
-        # the numpy batch (one combined problem) has no offsets' columns: those one by one
         batchable = [f for f in stale if f.data is not None] if compiled else \
-            [f for f in stale if f.sp.linear_attachment is None and f.offsets is None]
+            [f for f in stale if f.sp.linear_attachment is None]
         batched = {f.k for f in batchable}
         for f in stale:
             if f.k not in batched:
@@ -523,15 +522,47 @@ class _WindowLinearisation:
         else:
             first, last = batchable[0].k - 1, batchable[-1].k
             X = np.stack([state(j) for j in range(first, last + 1)])
-            sp = _combined_problem([f.sp for f in batchable], [f.k - 1 - first for f in batchable], X.shape[0])
+            parts = [f.sp for f in batchable]
+            if offsets is not None:   # each frame's detections corrected, as _linearise_interval does
+                from solvers.keypoint_offsets import corrected
+
+                parts = [p if f.scale is None else corrected(p, None, offsets, f.scale) for p, f in zip(parts, batchable)]
+            sp = _combined_problem(parts, [f.k - 1 - first for f in batchable], X.shape[0])
             ev = sp.evaluate(X, jacobians=True)
             A, rhs, bounds = _Assembler.rows(ev)
             bounds = np.r_[bounds, len(rhs)]
+            columns = None if offsets is None else _offset_columns_by_interval(sp, ev, batchable, first, len(offsets))
             for f in batchable:
                 rows = _interval_rows(ev, f.k - 1 - first, A, rhs, bounds)
+                if columns is not None:
+                    rows = rows[:2] + (columns(f, len(rows[2])), rows[2])
                 f.linearised_at(*points[f.k], _square_root(*rows) if self.square_root else rows)
         self.evaluations += 1
         self.linearised += len(batchable)
+
+
+def _offset_columns_by_interval(sp: SmoothingProblem, ev, factors: list, first: int, n_b: int):
+    """``columns(f, rows)``: the offsets' columns (rows, 2 K) of factor ``f``'s rows in the
+    evaluation ``ev`` of the combined problem ``sp`` (its intervals from knot ``first``): its
+    frame's 2 K rows, the last of its binary rows (the camera block comes last), as
+    :func:`_linearise_interval` has them."""
+    from solvers.consider import offset_derivatives
+
+    with_frame = [f for f in factors if f.scale is not None]
+    if ev.camera is None or not with_frame:
+        return lambda f, rows: np.zeros((rows, n_b))
+    c = offset_derivatives(sp, np.concatenate([f.scale for f in with_frame]), ev.camera_sqrt_weight)
+    frame = dict(zip(ev.camera.interval.tolist(), c))      # one frame per interval, by interval
+    j = np.arange(n_b)
+
+    def columns(f, rows: int) -> np.ndarray:
+        out = np.zeros((rows, n_b))
+        cf = frame.get(f.k - 1 - first)
+        if cf is not None:
+            out[rows - N_JOINTS - n_b + j, j] = np.repeat(cf, 2)
+        return out
+
+    return columns
 
 
 def _combined_problem(parts: list[SmoothingProblem], at: list[int], n_knots: int) -> SmoothingProblem:
