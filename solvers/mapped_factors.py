@@ -3,7 +3,7 @@
 :class:`MappedFactors` maps one type of :class:`solvers.nlp_model.TracedFactors` (compiled to C
 when a compiler is found) over ``n`` factors and keeps the mapped function and its buffers per
 size, so that the next call of that size only copies its inputs in. The fixed-lag smoother's
-window rows (:class:`solvers.fixed_lag._CompiledRows`) and the batch smoother's robot rows
+window rows (:class:`solvers.window_rows.CompiledRows`) and the batch smoother's robot rows
 (:class:`CompiledObservationRows`) both use it: the same scalar definitions as the numpy residuals of
 :mod:`graphpose.observations`, traced once (:mod:`graphpose.symbolic`), so the same rows to
 round-off.

@@ -90,7 +90,7 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
     """Every window interval whose knots moved is linearised in one batched evaluation per
     update (numpy, or the compiled rows); the estimates equal those of one numpy evaluation per
     factor callback."""
-    import solvers.fixed_lag as fixed_lag
+    import solvers.window_rows as window_rows
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
 
@@ -104,8 +104,8 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
     assert d["compiled"] == (compile != "none")
     assert d["batched_evaluations"] <= d["updates"] + 1
     assert d["interval_linearisations"] > 2 * d["batched_evaluations"]   # several intervals per evaluation
-    original = fixed_lag._IntervalFactor.__init__
-    monkeypatch.setattr(fixed_lag._IntervalFactor, "__init__",
+    original = window_rows.IntervalFactor.__init__
+    monkeypatch.setattr(window_rows.IntervalFactor, "__init__",
                         lambda self, sp, k, window=None, data=None, square_root=False, offsets=None, scale=None:
                         original(self, sp, k, None, None, square_root, offsets, scale))
     single, single_f = replay(sim.session, problem, config)
@@ -122,7 +122,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
     from graphpose.smoothing import SmoothingConfig, initial_trajectory
-    from solvers.fixed_lag import _CompiledRows, _IntervalData, _linearise_interval
+    from solvers.window_rows import CompiledRows, IntervalData, linearise_interval
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -130,7 +130,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     pixels = sp.pixels.copy()
     pixels[6, 1] = np.nan
     object.__setattr__(sp, "pixels", pixels)
-    rows = _CompiledRows(problem, sp.config, "auto")
+    rows = CompiledRows(problem, sp.config, "auto")
     if not rows.compiled:
         pytest.skip("no C compiler: the compiled rows are not available")
     X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
@@ -138,9 +138,9 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     knots = range(3, 10)
     segments = [sp.segment(k, k + 2) for k in knots]
     assert any(np.isnan(s.pixels).any() for s in segments if s.pixels is not None)
-    out = rows.linearise(X[3:10], X[4:11], [_IntervalData.of(s) for s in segments])
+    out = rows.linearise(X[3:10], X[4:11], [IntervalData.of(s) for s in segments])
     for s, k, (H0, H1, error) in zip(segments, knots, out):
-        R0, R1, r = _linearise_interval(s, X[k:k + 2])
+        R0, R1, r = linearise_interval(s, X[k:k + 2])
         scale = max(np.abs(R0).max(), np.abs(R1).max())
         assert H0.shape == R0.shape and H1.shape == R1.shape and error.shape == r.shape
         assert np.allclose(H0, R0, rtol=0, atol=1e-10 * scale) and np.allclose(H1, R1, rtol=0, atol=1e-10 * scale)
@@ -150,9 +150,9 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     for first in (3, 12):
         batch = range(first, first + 6)
         segments = [sp.segment(k, k + 2) for k in batch]
-        out = rows.linearise(X[first:first + 6], X[first + 1:first + 7], [_IntervalData.of(s) for s in segments], True)
+        out = rows.linearise(X[first:first + 6], X[first + 1:first + 7], [IntervalData.of(s) for s in segments], True)
         for s, k, (H0, H1, error) in zip(segments, batch, out):
-            R0, R1, r = _linearise_interval(s, X[k:k + 2])
+            R0, R1, r = linearise_interval(s, X[k:k + 2])
             A, B = np.concatenate([R0, R1, r[:, None]], axis=1), np.concatenate([H0, H1, error[:, None]], axis=1)
             assert B.shape == (41, 41)
             assert np.allclose(B.T @ B, A.T @ A, rtol=0, atol=1e-9 * np.abs(A.T @ A).max())
@@ -199,7 +199,7 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
 def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
     """An interval's linearisation in 41 rows (QR, or Cholesky of its Gram matrix, with QR where
     that matrix is singular) has the same normal equations and the same squared error."""
-    from solvers.fixed_lag import _square_root, _square_root_of_gram
+    from solvers.window_rows import square_root_form, square_root_of_gram
 
     cases = [(rng.normal(size=(m, 20)), rng.normal(size=(m, 20)), rng.normal(size=m)) for m in (120, 30)]
     H0, H1, e = cases[0]
@@ -208,8 +208,8 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
     for H0, H1, e in cases:
         A = np.concatenate([H0, H1, e[:, None]], axis=1)
         grams.append(A.T @ A)
-    results = [_square_root(*c) for c in cases]
-    results_gram = _square_root_of_gram(np.stack(grams), lambda i: cases[i], [slice(0, 20), slice(20, 40)])
+    results = [square_root_form(*c) for c in cases]
+    results_gram = square_root_of_gram(np.stack(grams), lambda i: cases[i], [slice(0, 20), slice(20, 40)])
     for (H0, H1, e), G, *forms in zip(cases, grams, results, results_gram):
         for R0, R1, r in forms:
             assert R0.shape == R1.shape == (41, 20) and r.shape == (41,)
@@ -344,36 +344,36 @@ def test_offsets_columns_are_the_rows_derivatives():
     are the rows' derivatives with the IRLS weights held (no robust loss: exactly linear)."""
     from graphpose.smoothing import SmoothingConfig
     from solvers.consider import pixels_per_metre
-    from solvers.fixed_lag import _linearise_interval
+    from solvers.window_rows import linearise_interval
 
     _, sp, X, b, _, _ = _offsets_case()
 
     sp = replace(sp, config=SmoothingConfig(robust="none"))
     s, Xs = sp.segment(5, 7), X[5:7]
     scale = pixels_per_metre(s, Xs)
-    H0, H1, Hb, e = _linearise_interval(s, Xs, False, b, scale)
+    H0, H1, Hb, e = linearise_interval(s, Xs, False, b, scale)
     assert Hb.shape == (len(e), 10) and np.count_nonzero(np.abs(Hb).max(axis=1)) == 10
-    numeric = np.stack([(_linearise_interval(s, Xs, False, b + 1e-6 * np.eye(10)[j], scale)[-1] - e) / 1e-6
+    numeric = np.stack([(linearise_interval(s, Xs, False, b + 1e-6 * np.eye(10)[j], scale)[-1] - e) / 1e-6
                         for j in range(10)], axis=1)
     assert np.allclose(Hb, numeric, rtol=0, atol=1e-5 * np.abs(Hb).max())
-    e0 = _linearise_interval(s, Xs)[-1]      # at zero offsets: the rows without them
-    assert np.allclose(_linearise_interval(s, Xs, False, np.zeros(10), scale)[-1], e0)
+    e0 = linearise_interval(s, Xs)[-1]      # at zero offsets: the rows without them
+    assert np.allclose(linearise_interval(s, Xs, False, np.zeros(10), scale)[-1], e0)
 
 
 def test_compiled_rows_with_offsets_equal_the_numpy_rows():
     """The compiled keypoint type with the offsets as input gives the numpy rows with the
     detections corrected and the offsets' columns, as rows and in square-root form."""
-    from solvers.fixed_lag import _CompiledRows, _IntervalData, _linearise_interval
+    from solvers.window_rows import CompiledRows, IntervalData, linearise_interval
 
     problem, sp, X, b, segments, scales = _offsets_case()
-    rows = _CompiledRows(problem, sp.config, "auto", keypoint_offsets=True)
+    rows = CompiledRows(problem, sp.config, "auto", keypoint_offsets=True)
     if not rows.compiled:
         pytest.skip("no C compiler: the compiled rows are not available")
-    data = [_IntervalData.of(s, scale) for s, scale in zip(segments, scales)]
+    data = [IntervalData.of(s, scale) for s, scale in zip(segments, scales)]
     for square_root in (False, True):
         out = rows.linearise(X[3:9], X[4:10], data, square_root, b)
         for s, k, scale, got in zip(segments, range(3, 9), scales, out):
-            want = _linearise_interval(s, X[k:k + 2], False, b, scale)
+            want = linearise_interval(s, X[k:k + 2], False, b, scale)
             A = np.concatenate([*want[:-1], want[-1][:, None]], axis=1)
             B = np.concatenate([*got[:-1], got[-1][:, None]], axis=1)
             assert len(got) == 4 and B.shape[1] == 51
