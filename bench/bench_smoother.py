@@ -45,6 +45,11 @@ commit (``--durations 60 --online 0``, two rounds): 5.15 / 6.24 s against 7.67 /
 estimate, 2.03 / 1.91 s against 2.49 / 2.51 s without. The fixed-lag replay's lagged median is
 1.47 deg (1.23x, 1.05x) since a knot the lag passes over keeps its estimate (it was left at a
 zero posture, ``FixedLagState.passed``).
+
+The fixed-lag replay runs the backend's configuration (fused: the keypoint offsets estimated
+online, ``FixedLagConfig.keypoint_offset_std_m``) and, alternating with it, the same without
+them. Two runs: 4.53 / 5.42 ms median with them (lagged median 1.17 deg, 0.98x the batch
+smoother's 1.19), 3.00 / 3.10 ms without (1.47 deg).
 """
 
 from __future__ import annotations
