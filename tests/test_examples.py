@@ -52,3 +52,9 @@ def test_compare(session, tmp_path):
 def test_subject_calibration(session):
     printed = _run("04_subject_calibration.py", str(session), "--camera")
     assert "upper_arm" in printed and "camera correction" in printed and "lengths estimated" in printed
+
+
+def test_online_smoothing(session):
+    printed = _run("05_online_smoothing.py", str(session), "--lag", "0.3", "--every", "0.2")
+    assert "at t" in printed and "smoothing" in printed and "observations in" in printed
+    assert "keypoint offsets (u, v), mm at the subject" in printed
