@@ -275,20 +275,32 @@ def square_root_of_gram(G: np.ndarray, rows, keys: list[slice]) -> list[tuple]:
     """:func:`square_root_form` of several intervals from their augmented Gram matrices ``G``
     (S, n, n) by Cholesky (``R = chol(G)^T``, what GTSAM's Cholesky elimination forms itself),
     cut into the column blocks ``keys`` and the error; an interval whose Gram matrix is not
-    positive definite (rank-deficient rows, or an exact fit) by the QR of its ``rows(i)`` instead."""
+    positive definite (rank-deficient rows, or an exact fit) by the QR of its ``rows(i)`` instead.
+
+    A column no row touches (the offsets of a keypoint the frame does not see) has a zero
+    diagonal: it gets a 1 there, and the unit row that then comes out of the factor is zeroed,
+    which leaves ``R^T R = G`` exact (zero rows and columns of a PSD matrix split off)."""
+    absent = np.nonzero(np.diagonal(G, axis1=1, axis2=2) == 0.0)
+    if len(absent[0]):
+        G = G.copy()
+        G[absent[0], absent[1], absent[1]] = 1.0
     try:
         R = np.swapaxes(np.linalg.cholesky(G), 1, 2)
     except np.linalg.LinAlgError:   # one at a time, to find the singular ones
-        out = []
+        R = np.empty_like(G)
+        singular = []
         for i in range(len(G)):
             try:
-                Ri = np.linalg.cholesky(G[i]).T
+                R[i] = np.linalg.cholesky(G[i]).T
             except np.linalg.LinAlgError:
-                out.append(square_root_form(*rows(i)))
-            else:
-                out.append(tuple(Ri[:, key] for key in keys) + (Ri[:, -1],))
-        return out
-    return list(zip(*(R[:, :, key] for key in keys), R[:, :, -1]))
+                singular.append(i)
+    else:
+        singular = []
+    R[absent[0], absent[1], :] = 0.0
+    out = list(zip(*(R[:, :, key] for key in keys), R[:, :, -1]))
+    for i in singular:
+        out[i] = square_root_form(*rows(i))
+    return out
 
 
 class WindowLinearisation:

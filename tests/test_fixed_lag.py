@@ -204,6 +204,9 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
     cases = [(rng.normal(size=(m, 20)), rng.normal(size=(m, 20)), rng.normal(size=m)) for m in (120, 30)]
     H0, H1, e = cases[0]
     cases.append((H0, H1, np.concatenate([H0, H1], axis=1) @ rng.normal(size=40)))   # exact fit: singular Gram
+    H1 = cases[0][1].copy()
+    H1[:, [3, 17]] = 0.0                       # columns no row touches (a keypoint's offsets, unseen)
+    cases.append((cases[0][0], H1, cases[0][2]))
     grams = []
     for H0, H1, e in cases:
         A = np.concatenate([H0, H1, e[:, None]], axis=1)
@@ -216,6 +219,15 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
             B = np.concatenate([R0, R1, r[:, None]], axis=1)
             assert np.allclose(B.T @ B, G, rtol=0, atol=1e-9 * np.abs(G).max())
             assert np.isclose(r @ r, e @ e)
+
+    def no_fallback(i):
+        raise AssertionError("zero columns need no QR")
+
+    # unseen columns alone: the batched Cholesky, exact
+    for (R0, R1, r), G in zip(square_root_of_gram(np.stack([grams[0], grams[3]]), no_fallback,
+                                                  [slice(0, 20), slice(20, 40)]), [grams[0], grams[3]]):
+        B = np.concatenate([R0, R1, r[:, None]], axis=1)
+        assert np.allclose(B.T @ B, G, rtol=0, atol=1e-9 * np.abs(G).max())
 
 
 @pytest.mark.parametrize("compile", ["none", "auto"])
