@@ -48,8 +48,8 @@ zero posture, ``FixedLagState.passed``).
 
 The fixed-lag replay runs the backend's configuration (fused: the keypoint offsets estimated
 online, ``FixedLagConfig.keypoint_offset_std_m``) and, alternating with it, the same without
-them. Two runs: 4.53 / 5.42 ms median with them (lagged median 1.17 deg, 0.98x the batch
-smoother's 1.19), 3.00 / 3.10 ms without (1.47 deg).
+them. Two runs: 4.64 / 4.20 ms median with them (lagged median 1.17 deg, 0.98x the batch
+smoother's 1.19), 3.28 / 2.89 ms without (1.47 deg).
 """
 
 from __future__ import annotations
