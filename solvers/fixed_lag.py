@@ -147,6 +147,12 @@ class FixedLagConfig:
     offsets_relinearize_threshold_m: float = 1e-3
     """iSAM2 relinearises the factors on the offsets when their update exceeds this, m (the
     rows are linear in them but for the IRLS weights)."""
+    marginals: bool = False
+    """After every update, the marginal covariances of the knot at the lag, of the two after it
+    (which a lag jump may pass over) and of the newest (iSAM2's, of the window's posterior: with
+    the offsets estimated, their uncertainty is in it): the standard deviations of the lagged and
+    the filtered estimates, ``FixedLagState.q_std_lag`` and ``q_std`` (outside the update times,
+    ``diagnostics.marginals_ms_median``; the ``fixed-lag`` backend's replay turns them on)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
@@ -191,9 +197,15 @@ class FixedLagState(NamedTuple):
     """False while :class:`OnlineSmoother` still runs its particle-filter warm-up (``q`` and
     ``q_lag`` are then the filter's mean)."""
     passed: tuple = ()
-    """``(knot, state (20,))`` of the knots that left the window in this update without being
-    the one at the lag (the lag moved on by more than one knot: camera stamps a hair off their
-    period): their estimates one update earlier, one knot short of the lag."""
+    """``(knot, state (20,), joint deviations (10,) or None)`` of the knots that left the window
+    in this update without being the one at the lag (the lag moved on by more than one knot:
+    camera stamps a hair off their period): their estimates one update earlier, one knot short
+    of the lag (deviations with ``FixedLagConfig.marginals``)."""
+    q_std_lag: np.ndarray | None = None
+    """(10,) the lagged joint angles' marginal standard deviations (``FixedLagConfig.marginals``;
+    in the warm-up, the particle filter's spread)."""
+    q_std: np.ndarray | None = None
+    """(10,) the same of the filtered joint angles (the newest knot)."""
 
 
 def _residual_rows(sp: SmoothingProblem) -> int:
@@ -277,6 +289,10 @@ class FixedLagSmoother:
         self.update_cpu_times: list[float] = []
         """This thread's CPU time of each update, s: on a shared machine, what the update
         would take on a quiet one, less disturbed by the other jobs than the wall time."""
+        self.marginal_times: list[float] = []
+        """Wall time of each update's marginals (``config.marginals``), s."""
+        self._std: dict[int, np.ndarray] = {}
+        """The joint deviations of the last update's lag knot and the one after it."""
 
     @staticmethod
     def compiled_rows_for(problem: Problem, config: FixedLagConfig) -> CompiledRows | None:
@@ -379,16 +395,25 @@ class FixedLagSmoother:
         while not estimate.exists(self._oldest):   # the window's knots: self._oldest .. k
             self._oldest += 1
             if reported < self._oldest - 1 and self._estimate is not None:
-                passed.append((self._oldest - 1, self._estimate.atVector(self._oldest - 1)))
+                j = self._oldest - 1
+                passed.append((j, self._estimate.atVector(j), self._std.get(j)))
         lag = self._oldest
         self._estimate = estimate
         self.x = {k: estimate.atVector(k), lag: estimate.atVector(lag)}   # what the next guess and the answer use
         self._window.drop_before(lag)
         self.update_times.append(time.perf_counter() - self._start)
         self.update_cpu_times.append(time.thread_time() - self._start_cpu)
+        if self.config.marginals:   # the lag's, the next two (which a lag jump passes over), the newest's
+            start = time.perf_counter()
+            self._std = {j: self.joint_std(j) for j in {lag, min(lag + 1, k), min(lag + 2, k), k}}
+            self.marginal_times.append(time.perf_counter() - start)
         x, xl = self.x[k], self.x[lag]
         return FixedLagState(t, x[:N_JOINTS], x[N_JOINTS:], self.t[lag], xl[:N_JOINTS], xl[N_JOINTS:],
-                             passed=tuple(passed))
+                             passed=tuple(passed), q_std_lag=self._std.get(lag), q_std=self._std.get(k))
+
+    def joint_std(self, knot: int) -> np.ndarray:
+        """(10,) the marginal standard deviations of a window knot's joint angles, rad."""
+        return np.sqrt(np.maximum(np.diag(self.smoother.marginalCovariance(knot))[:N_JOINTS], 0.0))
 
     def _freeze(self, graph) -> list[int]:
         """Replace the interval factors older than the band by their last linearisation (native
@@ -420,6 +445,10 @@ class FixedLagSmoother:
         estimate = self.smoother.calculateEstimate()
         return {j: estimate.atVector(j) for j in range(len(self.t)) if estimate.exists(j)}
 
+    def window_std(self) -> dict[int, np.ndarray]:
+        """The joint deviations (10,) of the knots in the window, by knot index."""
+        return {j: self.joint_std(j) for j in self.window()}
+
     def keypoint_offsets(self) -> np.ndarray | None:
         """(K, 2) the current estimate of the keypoint offsets, m at the subject (None: not estimated)."""
         if self.offsets is None:
@@ -431,7 +460,8 @@ class FixedLagSmoother:
         return update_times_summary(self.update_times, self.update_cpu_times) | {
             "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
             "compiled": self._window.compiled is not None} | (
-            {} if offsets is None else {"keypoint_offsets_m": offsets.tolist()})
+            {} if offsets is None else {"keypoint_offsets_m": offsets.tolist()}) | (
+            {} if not self.marginal_times else {"marginals_ms_median": 1e3 * float(np.median(self.marginal_times))})
 
 
 def estimates_offsets(problem: Problem, config: FixedLagConfig) -> bool:
@@ -522,7 +552,8 @@ class OnlineSmoother:
         if t - self._first_frame >= self.config.warmup_s or start:
             self.smoother = FixedLagSmoother(self.problem, self.config, t, np.concatenate([state.mean, state.qdot]),
                                              compiled_rows=self._rows)
-        return FixedLagState(t, state.mean, state.qdot, t, state.mean, state.qdot, False)
+        return FixedLagState(t, state.mean, state.qdot, t, state.mean, state.qdot, False, q_std_lag=state.std,
+                             q_std=state.std)
 
     def diagnostics(self) -> dict:
         """The smoothers' update times over every one of them (restarts included), and the restarts."""
@@ -557,7 +588,7 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
         raise ValueError(f"session {session.name}: the online smoother needs at least two camera frames")
     F = len(camera.t)
     # NaN until written: every frame gets a lagged estimate (a zero posture would look like one)
-    q_f, v_f, q_l, v_l = (np.full((F, N_JOINTS), np.nan) for _ in range(4))
+    q_f, v_f, q_l, v_l, s_f, s_l = (np.full((F, N_JOINTS), np.nan) for _ in range(6))
     frame_of_knot: dict[int, int] = {}
     online = OnlineSmoother(problem, config, seed, float(times[0]))
     for step, (t, kind, i) in enumerate(zip(times.tolist(), kinds, index)):
@@ -568,6 +599,8 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
         s = online.update_camera(t, camera.pixels[i], camera.confidence[i], start=i == F - 2)
         fls = online.smoother
         q_f[i], v_f[i] = s.q, s.qdot
+        if s.q_std is not None:
+            s_f[i] = s.q_std
         if len(online.restarts) > restarts:
             # The dropped smoother's window ran off with the step that diverged: its frames keep
             # their filtered estimates (each from when it was the newest knot), as does any of its
@@ -575,29 +608,34 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
             window = online.previous[-1].window()
             for j, f in frame_of_knot.items():
                 if j in window or np.isnan(q_l[f, 0]):
-                    q_l[f], v_l[f] = q_f[f], v_f[f]
-            q_l[i], v_l[i] = s.q_lag, s.qdot_lag
+                    q_l[f], v_l[f], s_l[f] = q_f[f], v_f[f], s_f[f]
+            q_l[i], v_l[i], s_l[i] = s.q_lag, s.qdot_lag, s.q_std_lag
         elif warming:
-            q_l[i], v_l[i] = s.q_lag, s.qdot_lag
+            q_l[i], v_l[i], s_l[i] = s.q_lag, s.qdot_lag, s.q_std_lag
             if fls is not None:
                 frame_of_knot = {0: i}
         else:
             frame_of_knot[len(fls.t) - 1] = i
-            for j, x in s.passed + ((bisect.bisect_left(fls.t, s.t_lag), np.r_[s.q_lag, s.qdot_lag]),):
-                q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
+            for j, x, std in s.passed + ((bisect.bisect_left(fls.t, s.t_lag), np.r_[s.q_lag, s.qdot_lag], s.q_std_lag),):
+                f = frame_of_knot[j]   # (a knot passed over without a marginal: its filtered one, wider)
+                q_l[f], v_l[f], s_l[f] = x[:N_JOINTS], x[N_JOINTS:], s_f[f] if std is None else std
         if progress is not None and step % 200 == 0:
             progress(step / len(times))
     fls = online.smoother
     if fls is not None:      # the frames that have not reached the lag: the window's current estimates
         for j, x in fls.window().items():
             q_l[frame_of_knot[j]], v_l[frame_of_knot[j]] = x[:N_JOINTS], x[N_JOINTS:]
+        if config.marginals:
+            for j, std in fls.window_std().items():
+                s_l[frame_of_knot[j]] = std
     smoothers = online.previous + ([fls] if fls is not None else [])
     diagnostics = online.diagnostics() | {"wall_time_s": time.perf_counter() - started,
                                           "knots": sum(len(f.t) for f in smoothers),
                                           "first_knot_s": smoothers[0].t[0], "config": asdict(config), "seed": seed}
     t = camera.t.copy()
-    return (Estimate(t, q_l, v_l, None, None, "fixed-lag", problem.mode, diagnostics),
-            Estimate(t, q_f, v_f, None, None, "fixed-lag-filtered", problem.mode, diagnostics))
+    return (Estimate(t, q_l, v_l, s_l if config.marginals else None, None, "fixed-lag", problem.mode, diagnostics),
+            Estimate(t, q_f, v_f, s_f if config.marginals else None, None, "fixed-lag-filtered", problem.mode,
+                     diagnostics))
 
 
 def run_fixed_lag(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,

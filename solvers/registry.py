@@ -37,8 +37,8 @@ class BackendOptions:
     deviation, :mod:`solvers.keypoint_offsets`); otherwise, and in the NLP, they are considered
     in the reported deviations (:mod:`solvers.consider`): without them those deviations were
     3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
-    errors only. The fixed-lag smoother estimates them online in fused mode (and reports no
-    deviations)."""
+    errors only. The fixed-lag smoother estimates them online in fused mode (and reports
+    deviations in fused mode only)."""
     estimate_keypoint_offsets: bool = True
     """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
     posture (False: the smoother only considers them, the fixed-lag ignores them)."""
@@ -157,10 +157,14 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
         if online:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 
-            return run_fixed_lag(session, problem, FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing,
-                                                                   keypoint_offset_std_m=options.keypoint_offset_std_m
-                                                                   if options.estimate_keypoint_offsets else 0.0),
-                                 options.seed, progress)
+            offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
+            # Deviations fused only: there the lagged estimates' e^2 / sigma^2 is about its
+            # expectation (1.25 pooled, bench/nees_fixed_lag.py); robot or camera alone, where the
+            # arm's redundancy or the wrist goes unseen, 1,099 and 63.
+            fused = problem.uses_stylus and problem.uses_keypoints
+            config = FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing, keypoint_offset_std_m=offsets,
+                                    marginals=fused)
+            return run_fixed_lag(session, problem, config, options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 
         config = SmootherConfig(smoothing=smoothing, keypoint_offset_std_m=options.keypoint_offset_std_m,

@@ -28,7 +28,7 @@ def test_linear_gaussian_fixed_lag_equals_rts_at_the_lag(rng, band):
     keep = obs.t > knots[0]
     obs = LinearObservations(obs.t[keep], obs.y[keep], obs.H, obs.std)
     problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
-    config = FixedLagConfig(lag_s=0.3, relinearize_band=band)
+    config = FixedLagConfig(lag_s=0.3, relinearize_band=band, marginals=True)
     fls = FixedLagSmoother(problem, config, knots[0], m0, np.linalg.inv(np.linalg.cholesky(P0)))
     checked = 0
     for k in range(1, len(knots)):
@@ -42,12 +42,18 @@ def test_linear_gaussian_fixed_lag_equals_rts_at_the_lag(rng, band):
         assert knots[k] - s.t_lag <= config.lag_s + 1e-9
         assert np.allclose(np.r_[s.q, s.qdot], mf[k], atol=1e-7)
         assert np.allclose(np.r_[s.q_lag, s.qdot_lag], ms[j], atol=1e-7)
+        # the lag's marginal deviations: RTS's on the data seen so far
+        _, Ps, _, _ = _rts(knots[:k + 1], motion, LinearObservations(obs.t[seen], obs.y[seen], obs.H, obs.std), m0, P0)
+        assert np.allclose(s.q_std_lag, np.sqrt(np.diag(Ps[j])[:N_JOINTS]), rtol=1e-6, atol=1e-9)
         checked += 1
     assert checked >= 5
-    window = fls.window()
-    ms, _, _, _ = _rts(knots, motion, obs, m0, P0)
+    window, window_std = fls.window(), fls.window_std()
+    ms, Ps, _, _ = _rts(knots, motion, obs, m0, P0)
+    assert window.keys() == window_std.keys()
     for j, x in window.items():
         assert np.allclose(x, ms[j], atol=1e-7)
+        assert np.allclose(window_std[j], np.sqrt(np.diag(Ps[j])[:N_JOINTS]), rtol=1e-6, atol=1e-9)
+    assert len(fls.marginal_times) == len(knots) - 1
 
 
 def test_replay_of_a_simulated_session():
@@ -408,8 +414,13 @@ def test_offsets_estimated_online():
         FixedLagConfig(offsets_motion_psd_scale=0.0)
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=2.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-    config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=0.009)
+    config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=0.009, marginals=True)
     lagged, filtered = replay(sim.session, problem, config)
+    # every frame's deviations (the warm-up's the filter's spread), the smoothed below the filtered
+    assert lagged.q_std is not None and np.all(lagged.q_std > 0) and np.all(filtered.q_std > 0)
+    smoothing = lagged.t >= lagged.diagnostics["first_knot_s"] + 0.1
+    assert np.median(lagged.q_std[smoothing] / filtered.q_std[smoothing]) < 1.0
+    assert lagged.diagnostics["marginals_ms_median"] > 0
     offsets = np.array(lagged.diagnostics["keypoint_offsets_m"])
     assert offsets.shape == (5, 2) and np.all(np.isfinite(offsets)) and np.any(offsets != 0)
     assert np.all(np.isfinite(lagged.q)) and np.all(np.isfinite(filtered.q))
