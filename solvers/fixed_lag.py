@@ -455,12 +455,18 @@ class FixedLagSmoother:
             return None
         return self.smoother.calculateEstimate().atVector(self.offsets).reshape(-1, 2)
 
+    def _offsets_diagnostics(self, offsets: np.ndarray) -> dict:
+        """The offsets' estimate (K, 2), their marginal deviations and their prior's, m."""
+        std = np.sqrt(np.maximum(np.diag(self.smoother.marginalCovariance(self.offsets)), 0.0))
+        return {"keypoint_offsets_m": offsets.tolist(), "keypoint_offsets_std_m": std.reshape(-1, 2).tolist(),
+                "keypoint_offset_std_m": self.config.keypoint_offset_std_m}
+
     def diagnostics(self) -> dict:
         offsets = self.keypoint_offsets()
         return update_times_summary(self.update_times, self.update_cpu_times) | {
             "batched_evaluations": self._window.evaluations, "interval_linearisations": self._window.linearised,
             "compiled": self._window.compiled is not None} | (
-            {} if offsets is None else {"keypoint_offsets_m": offsets.tolist()}) | (
+            {} if offsets is None else self._offsets_diagnostics(offsets)) | (
             {} if not self.marginal_times else {"marginals_ms_median": 1e3 * float(np.median(self.marginal_times))})
 
 

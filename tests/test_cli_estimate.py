@@ -80,6 +80,15 @@ def test_track_with_the_fixed_lag_smoother_prints_the_estimate_and_the_one_at_th
     assert "keypoint_offsets_m" in lines[-1]        # fused: the detector's offsets estimated online
 
 
+def test_estimate_with_the_fixed_lag_smoother_writes_deviations_and_prints_the_offsets(folder, tmp_path, capsys):
+    out = tmp_path / "fl"
+    assert main(["estimate", str(folder), "--backend", "fixed-lag", "--out", str(out)]) == 0
+    header = (out / "posture.csv").read_text().splitlines()[0]
+    assert "elbow_flexion_std_deg" in header                 # fused: the lagged estimates' deviations
+    printed = capsys.readouterr().out
+    assert "keypoint offsets estimated" in printed and "(+-" in printed
+
+
 def test_a_missing_session_is_an_error_and_writes_nothing(tmp_path, capsys):
     assert main(["estimate", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out")]) == 2
     assert "session folder not found" in capsys.readouterr().err
