@@ -190,7 +190,8 @@ BACKENDS: dict[str, Backend] = {
     "smoother": Backend("smoother", "batch factor-graph smoother (GTSAM, Levenberg-Marquardt from the particle "
                         "filter; camera alone, from the fixed-lag smoother), with marginal standard deviations; "
                         "fused, it estimates OpenPose's constant keypoint offsets with the posture", _smoother(False)),
-    "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag",
+    "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag; "
+                         "fused, it estimates the keypoint offsets online and gives marginal standard deviations",
                          _smoother(True)),
     "nlp": Backend("nlp", "whole-session NLP (CasADi + IPOPT) with hard joint limits, from the particle filter, "
                    "with marginal standard deviations; optionally estimates the segment lengths and a camera "
