@@ -25,7 +25,9 @@ unchanged by all three (1e-11 rad on the bench session). Per frame on the 20 s b
 other row assembly ~0.3 ms, iSAM2 ~0.95 ms (~0.45 of it without any relinearisation),
 callbacks and bookkeeping ~0.3 ms, the new interval's attachment ~0.3 ms: 2.7 ms median
 against 5.9 ms for the numpy evaluation with full rows in the same run
-(``python bench/bench_smoother.py --durations --online 20 --fixed-lag-baseline``).
+(``python bench/bench_smoother.py --durations --online 20 --fixed-lag-baseline``; with the
+keypoint offsets estimated, the fused backend's default, ~1.4x that: 51 columns per interval
+instead of 41, and the offsets in every clique of iSAM2's tree).
 Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
 ``LinearContainerFactor`` s, which bounds the Python callbacks per frame (not exact, see there).
@@ -145,14 +147,18 @@ class FixedLagConfig:
     """The motion prior's spectral density x this while the offsets are estimated (as
     ``SmootherConfig.offsets_motion_psd_scale``, see :mod:`solvers.keypoint_offsets`)."""
     offsets_relinearize_threshold_m: float = 1e-3
-    """iSAM2 relinearises the factors on the offsets when their update exceeds this, m (the
-    rows are linear in them but for the IRLS weights)."""
+    """iSAM2 relinearises the factors on the offsets when their update exceeds this, m: in the
+    first ``lag_s`` only, because iSAM2 then fixes the linearisation point of every variable of
+    its marginal factors, which the offsets are in from the first marginalisation on. The rows
+    are linear in them, so only the IRLS weights stay at those early offsets (0.96-1.04x the
+    weights at the current estimate on a 2.5 s session, review, scratch)."""
     marginals: bool = False
     """After every update, the marginal covariances of the knot at the lag, of the two after it
     (which a lag jump may pass over) and of the newest (iSAM2's, of the window's posterior: with
     the offsets estimated, their uncertainty is in it): the standard deviations of the lagged and
     the filtered estimates, ``FixedLagState.q_std_lag`` and ``q_std`` (outside the update times,
-    ``diagnostics.marginals_ms_median``; the ``fixed-lag`` backend's replay turns them on)."""
+    ``diagnostics.marginals_ms_median``; the ``fixed-lag`` backend's replay turns them on in fused
+    mode with the offsets estimated, where they are about right: bench/nees_fixed_lag.py)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
@@ -200,7 +206,8 @@ class FixedLagState(NamedTuple):
     """``(knot, state (20,), joint deviations (10,) or None)`` of the knots that left the window
     in this update without being the one at the lag (the lag moved on by more than one knot:
     camera stamps a hair off their period): their estimates one update earlier, one knot short
-    of the lag (deviations with ``FixedLagConfig.marginals``)."""
+    of the lag (deviations with ``FixedLagConfig.marginals``, None for a knot more than two past
+    the lag)."""
     q_std_lag: np.ndarray | None = None
     """(10,) the lagged joint angles' marginal standard deviations (``FixedLagConfig.marginals``;
     in the warm-up, the particle filter's spread)."""
@@ -292,7 +299,7 @@ class FixedLagSmoother:
         self.marginal_times: list[float] = []
         """Wall time of each update's marginals (``config.marginals``), s."""
         self._std: dict[int, np.ndarray] = {}
-        """The joint deviations of the last update's lag knot and the one after it."""
+        """The joint deviations of the last update's lag knot, the two after it and the newest."""
 
     @staticmethod
     def compiled_rows_for(problem: Problem, config: FixedLagConfig) -> CompiledRows | None:
@@ -457,9 +464,12 @@ class FixedLagSmoother:
 
     def _offsets_diagnostics(self, offsets: np.ndarray) -> dict:
         """The offsets' estimate (K, 2), their marginal deviations and their prior's, m."""
-        std = np.sqrt(np.maximum(np.diag(self.smoother.marginalCovariance(self.offsets)), 0.0))
-        return {"keypoint_offsets_m": offsets.tolist(), "keypoint_offsets_std_m": std.reshape(-1, 2).tolist(),
-                "keypoint_offset_std_m": self.config.keypoint_offset_std_m}
+        out = {"keypoint_offsets_m": offsets.tolist(), "keypoint_offset_std_m": self.config.keypoint_offset_std_m}
+        try:
+            std = np.sqrt(np.maximum(np.diag(self.smoother.marginalCovariance(self.offsets)), 0.0))
+        except RuntimeError:   # a window that ran off (a smoother dropped at a restart) may not factor
+            return out
+        return out | {"keypoint_offsets_std_m": std.reshape(-1, 2).tolist()}
 
     def diagnostics(self) -> dict:
         offsets = self.keypoint_offsets()
@@ -616,6 +626,8 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
                 if j in window or np.isnan(q_l[f, 0]):
                     q_l[f], v_l[f], s_l[f] = q_f[f], v_f[f], s_f[f]
             q_l[i], v_l[i], s_l[i] = s.q_lag, s.qdot_lag, s.q_std_lag
+            # the dropped smoother's knots are gone; a new one may start at this very frame
+            frame_of_knot = {0: i} if fls is not None else {}
         elif warming:
             q_l[i], v_l[i], s_l[i] = s.q_lag, s.qdot_lag, s.q_std_lag
             if fls is not None:

@@ -38,7 +38,7 @@ class BackendOptions:
     in the reported deviations (:mod:`solvers.consider`): without them those deviations were
     3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
     errors only. The fixed-lag smoother estimates them online in fused mode (and reports
-    deviations in fused mode only)."""
+    deviations only then)."""
     estimate_keypoint_offsets: bool = True
     """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
     posture (False: the smoother only considers them, the fixed-lag ignores them)."""
@@ -158,12 +158,13 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
 
             offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
-            # Deviations fused only: there the lagged estimates' e^2 / sigma^2 is about its
-            # expectation (1.25 pooled, bench/nees_fixed_lag.py); robot or camera alone, where the
-            # arm's redundancy or the wrist goes unseen, 1,099 and 63.
+            # Deviations fused with the offsets estimated only: there the lagged estimates' e^2 /
+            # sigma^2 is about its expectation (1.25 pooled, bench/nees_fixed_lag.py); robot or
+            # camera alone, where the arm's redundancy or the wrist goes unseen, 1,099 and 63; fused
+            # with the offsets ignored 2.2-7.2 on two sessions (review, scratch).
             fused = problem.uses_stylus and problem.uses_keypoints
             config = FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing, keypoint_offset_std_m=offsets,
-                                    marginals=fused)
+                                    marginals=fused and offsets > 0)
             return run_fixed_lag(session, problem, config, options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother
 

@@ -395,8 +395,8 @@ class WindowLinearisation:
 def offset_columns_by_interval(sp: SmoothingProblem, ev, factors: list, first: int, n_b: int):
     """``columns(f, rows)``: the offsets' columns (rows, 2 K) of factor ``f``'s rows in the
     evaluation ``ev`` of the combined problem ``sp`` (its intervals from knot ``first``): its
-    frame's 2 K rows, the last of its binary rows (the camera block comes last), as
-    :func:`linearise_interval` has them."""
+    frame's 2 K rows, after the rows its interval has in the blocks before the camera's (the
+    interval's rows keep the blocks' order), as :func:`linearise_interval` has them."""
     from solvers.consider import offset_derivatives
 
     with_frame = [f for f in factors if f.scale is not None]
@@ -404,13 +404,20 @@ def offset_columns_by_interval(sp: SmoothingProblem, ev, factors: list, first: i
         return lambda f, rows: np.zeros((rows, n_b))
     c = offset_derivatives(sp, np.concatenate([f.scale for f in with_frame]), ev.camera_sqrt_weight)
     frame = dict(zip(ev.camera.interval.tolist(), c))      # one frame per interval, by interval
+    intervals = len(ev.limit) - 1
+    before = np.zeros(intervals, dtype=int)                 # each interval's rows ahead of its frame's
+    for block in ev.binary:
+        if block is ev.camera:
+            break
+        before += np.bincount(block.interval, minlength=intervals) * block.value.shape[1]
     j = np.arange(n_b)
 
     def columns(f, rows: int) -> np.ndarray:
         out = np.zeros((rows, n_b))
-        cf = frame.get(f.k - 1 - first)
+        i = f.k - 1 - first
+        cf = frame.get(i)
         if cf is not None:
-            out[rows - N_JOINTS - n_b + j, j] = np.repeat(cf, 2)
+            out[before[i] + j, j] = np.repeat(cf, 2)
         return out
 
     return columns

@@ -308,6 +308,31 @@ def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_est
     assert d["updates"] == plain.diagnostics["updates"] - n_filter - 1 and d["knots"] == d["updates"] + 2
 
 
+def test_a_restart_where_the_replay_starts_a_new_smoother_at_once(monkeypatch):
+    """A restart at the frame where the replay ends the warm-up at once (the last but one): the
+    new smoother's first knot is that frame, and the dropped window's frames keep their own
+    filtered estimates and deviations (none takes the new smoother's)."""
+    import solvers.fixed_lag as fixed_lag
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, keypoint_offset_std_m=0.009, marginals=True)
+    t = sim.session.keypoints.t
+    plain, _ = replay(sim.session, problem, config)
+    monkeypatch.setattr(fixed_lag, "diverged", lambda q, _t=iter(t[7:]): abs(next(_t) - t[-2]) < 1e-9)
+    lagged, filtered = replay(sim.session, problem, config)
+    assert lagged.diagnostics["restarts"] == [pytest.approx(t[-2])]
+    before = lagged.t < t[-2] - config.lag_s - 0.05      # reached the lag before the restart: unchanged
+    np.testing.assert_allclose(lagged.q[before], plain.q[before], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(lagged.q_std[before], plain.q_std[before], rtol=0, atol=1e-12)
+    window = (lagged.t > t[-2] - config.lag_s + 0.05) & (lagged.t < t[-2])
+    assert window.sum() >= 5
+    assert np.array_equal(lagged.q[window], filtered.q[window])
+    assert np.array_equal(lagged.q_std[window], filtered.q_std[window])
+
+
 def test_the_online_smoother_recovers_from_a_diverging_step():
     """On this simulated session a Gauss-Newton step soon after the start sends the estimate
     past the joint ranges (OnlineSmoother); restarted, it is back with the truth (here 2.1 deg
@@ -432,3 +457,46 @@ def test_offsets_estimated_online():
     assert np.all(np.isfinite(frozen.q)) and "keypoint_offsets_m" in frozen.diagnostics
     robot_only = problem_for_session(sim.session, "robot")
     assert "keypoint_offsets_m" not in replay(sim.session, robot_only, config)[0].diagnostics
+
+
+class _Values:
+    """What the window reads of iSAM2's Values: states by key."""
+
+    def __init__(self, states: dict):
+        self.states = states
+
+    def atVector(self, key):
+        return self.states[key]
+
+    def exists(self, key):
+        return key in self.states
+
+
+@pytest.mark.parametrize("validity_weight", [0.0, 1.0])
+def test_numpy_window_batch_with_offsets_equals_interval_by_interval(validity_weight):
+    """The window's one combined numpy evaluation places each frame's offsets' columns on its
+    own rows (also with the validity prior's rows after the camera's), as one interval alone."""
+    from graphpose.smoothing import SmoothingConfig
+    from solvers.window_rows import (
+        IntervalFactor,
+        WindowLinearisation,
+        linearise_interval,
+    )
+
+    problem, sp, X, b, segments, scales = _offsets_case()
+    sp = replace(sp, config=SmoothingConfig(robust="cauchy", robust_scale=1.0, validity_weight=validity_weight))
+    segments = [sp.segment(k, k + 2) for k in range(3, 9)]
+    key = 10**6
+    values = _Values({j: X[j] for j in range(3, 10)} | {key: b})
+    window = WindowLinearisation(None, False)
+    factors = [IntervalFactor(s, k + 1, window, None, False, key, scale)
+               for s, k, scale in zip(segments, range(3, 9), scales)]
+    for f in factors:
+        window.add(f)
+    window.linearise(values, factors[0])
+    assert window.evaluations == 1
+    for f, s, k, scale in zip(factors, segments, range(3, 9), scales):
+        want = linearise_interval(s, X[k:k + 2], False, b, scale)
+        _, jacobians, error = f.linearisation
+        for got, expected in zip((*jacobians, error), want):
+            assert np.allclose(got, expected, rtol=0, atol=1e-9 * max(1.0, np.abs(expected).max()))

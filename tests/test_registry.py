@@ -76,10 +76,14 @@ def test_the_pf_start_ignores_the_nlps_session_unknowns(session):
 
 def test_the_fixed_lag_backend_reports_deviations_and_estimates_the_offsets_fused(session):
     """Fused, its lagged estimates carry their marginal deviations (posture.csv's std columns)
-    and the keypoint offsets are estimated online; camera alone neither (its deviations would
-    be far too small: the offsets and the wrist unseen)."""
+    and the keypoint offsets are estimated online; camera alone, or fused with the offsets
+    ignored, no deviations (they would be far too small: bench/nees_fixed_lag.py)."""
     fused = backend("fixed-lag").run(session, problem_for_session(session, "fused"), BackendOptions(particles=100))
     assert fused.q_std is not None and np.all(fused.q_std > 0) and fused.q_std.shape == fused.q.shape
     assert np.array(fused.diagnostics["keypoint_offsets_m"]).shape == (5, 2)
     camera = backend("fixed-lag").run(session, problem_for_session(session, "camera"), BackendOptions(particles=100))
     assert camera.q_std is None and "keypoint_offsets_m" not in camera.diagnostics
+    # fused with the offsets ignored, the deviations would miss them: none either
+    ignored = backend("fixed-lag").run(session, problem_for_session(session, "fused"),
+                                       BackendOptions(particles=100, estimate_keypoint_offsets=False))
+    assert ignored.q_std is None and "keypoint_offsets_m" not in ignored.diagnostics
