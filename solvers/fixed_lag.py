@@ -441,8 +441,8 @@ class FixedLagSmoother:
             at = gtsam.Values()
             at.insert(k - 1, X[0])
             at.insert(k, X[1])
-            if self.offsets is not None:   # where its factors were last linearised, as the knots'
-                at.insert(self.offsets, point.atVector(self.offsets))
+            if self.offsets is not None:   # where this linearisation was taken, as the knots'
+                at.insert(self.offsets, interval.linearised_offsets)
             graph.add(gtsam.LinearContainerFactor(linear, at))
             remove.append(index)
         return remove

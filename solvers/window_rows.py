@@ -45,6 +45,8 @@ class IntervalFactor:
         """The offsets' key (None: not estimated) and the frame's pixels per metre (1, K)."""
         self.linearisation: tuple | None = None
         """(X (2, 20), Jacobians (H_k, H_k1[, H_b]), error) of the last linearisation."""
+        self.linearised_offsets: np.ndarray | None = None
+        """The keypoint offsets it was taken at (None: not estimated)."""
         self.point: bytes | None = None
         """The bytes of its variables' values: comparing them is the cheapest test of a repeated call."""
 
@@ -56,9 +58,10 @@ class IntervalFactor:
         offsets = values.atVector(self.offsets)
         return np.array((a, b)), offsets, a.tobytes() + b.tobytes() + offsets.tobytes()
 
-    def linearised_at(self, point: bytes, X: np.ndarray, rows: tuple) -> None:
-        """Keep ``rows`` (H_k, H_k1[, H_b], error) as the linearisation at ``point``."""
-        self.linearisation, self.point = (X, rows[:-1], rows[-1]), point
+    def linearised_at(self, point: bytes, X: np.ndarray, rows: tuple, offsets: np.ndarray | None = None) -> None:
+        """Keep ``rows`` (H_k, H_k1[, H_b], error) as the linearisation at ``point`` (knot states
+        ``X``, the keypoint ``offsets``)."""
+        self.linearisation, self.point, self.linearised_offsets = (X, rows[:-1], rows[-1]), point, offsets
 
     def __call__(self, this, values, H):
         if self.window is not None:
@@ -69,7 +72,8 @@ class IntervalFactor:
         else:
             X, offsets, point = self.at(values)
             if self.point != point:
-                self.linearised_at(point, X, linearise_interval(self.sp, X, self.square_root, offsets, self.scale))
+                self.linearised_at(point, X, linearise_interval(self.sp, X, self.square_root, offsets, self.scale),
+                                   offsets)
         _, jacobians, error = self.linearisation
         if H is not None:
             for i, J in enumerate(jacobians):
@@ -360,7 +364,7 @@ class WindowLinearisation:
         for f in stale:
             if f.k not in batched:
                 point, X = points[f.k]
-                f.linearised_at(point, X, linearise_interval(f.sp, X, self.square_root, offsets, f.scale))
+                f.linearised_at(point, X, linearise_interval(f.sp, X, self.square_root, offsets, f.scale), offsets)
                 self.linearised += 1
         if not batchable:
             return
@@ -369,7 +373,7 @@ class WindowLinearisation:
             X = np.array([points[f.k][1] for f in batchable])
             for f, rows in zip(batchable, self.compiled.linearise(X[:, 0], X[:, 1], [f.data for f in batchable],
                                                                   self.square_root, offsets)):
-                f.linearised_at(*points[f.k], rows)
+                f.linearised_at(*points[f.k], rows, offsets)
         else:
             first, last = batchable[0].k - 1, batchable[-1].k
             X = np.stack([state(j) for j in range(first, last + 1)])
@@ -387,7 +391,7 @@ class WindowLinearisation:
                 rows = interval_rows(ev, f.k - 1 - first, A, rhs, bounds)
                 if columns is not None:
                     rows = rows[:2] + (columns(f, len(rows[2])), rows[2])
-                f.linearised_at(*points[f.k], square_root_form(*rows) if self.square_root else rows)
+                f.linearised_at(*points[f.k], square_root_form(*rows) if self.square_root else rows, offsets)
         self.evaluations += 1
         self.linearised += len(batchable)
 
