@@ -226,6 +226,8 @@ def _residual_rows(sp: SmoothingProblem) -> int:
         rows += 2 * len(sp.problem.keypoints.landmarks) * len(sp.camera_attachment.interval)
     if sp.linear_attachment is not None:
         rows += sp.linear.H.shape[0] * len(sp.linear_attachment.interval)
+    if sp.config.validity_weight > 0:                                    # one per interval
+        rows += 1
     return rows
 
 

@@ -500,3 +500,17 @@ def test_numpy_window_batch_with_offsets_equals_interval_by_interval(validity_we
         _, jacobians, error = f.linearisation
         for got, expected in zip((*jacobians, error), want):
             assert np.allclose(got, expected, rtol=0, atol=1e-9 * max(1.0, np.abs(expected).max()))
+
+
+def test_full_rows_with_the_validity_prior_give_the_square_root_forms_estimates():
+    """The full rows' noise model counts the validity prior's row of each interval."""
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.smoothing import SmoothingConfig
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, smoothing=SmoothingConfig(validity_weight=1.0))
+    square_root, _ = replay(sim.session, problem, config)
+    full, _ = replay(sim.session, problem, replace(config, square_root=False))
+    assert np.max(np.abs(full.q - square_root.q)) < 1e-8
