@@ -109,15 +109,8 @@ def linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = 
     bounds = np.r_[bounds[:1], len(rhs)]
     rows = interval_rows(ev, 0, A, rhs, bounds)
     if offsets is not None:
-        Hb = np.zeros((len(rows[2]), len(offsets)))
-        if camera:   # the frame's rows: after the blocks before the camera's, keypoint j // 2, axis j % 2
-            from solvers.consider import offset_derivatives
-
-            first = sum(b.value.size for b in ev.binary[:next(i for i, b in enumerate(ev.binary) if b is ev.camera)])
-            c = offset_derivatives(sp, scale, ev.camera_sqrt_weight)[0]
-            j = np.arange(len(offsets))
-            Hb[first + j, j] = np.repeat(c, 2)
-        rows = (rows[0], rows[1], Hb, rows[2])
+        columns = offset_columns(sp, ev, scale if camera else None, len(offsets))
+        rows = (rows[0], rows[1], columns(0, len(rows[2])), rows[2])
     return square_root_form(*rows) if square_root else rows
 
 
@@ -386,27 +379,31 @@ class WindowLinearisation:
             ev = sp.evaluate(X, jacobians=True)
             A, rhs, bounds = _Assembler.rows(ev)
             bounds = np.r_[bounds, len(rhs)]
-            columns = None if offsets is None else offset_columns_by_interval(sp, ev, batchable, first, len(offsets))
+            columns = None
+            if offsets is not None:   # the frames' scales in the combined problem's order
+                scales = [f.scale for f in batchable if f.scale is not None]
+                columns = offset_columns(sp, ev, np.concatenate(scales) if scales else None, len(offsets))
             for f in batchable:
                 rows = interval_rows(ev, f.k - 1 - first, A, rhs, bounds)
                 if columns is not None:
-                    rows = rows[:2] + (columns(f, len(rows[2])), rows[2])
+                    rows = rows[:2] + (columns(f.k - 1 - first, len(rows[2])), rows[2])
                 f.linearised_at(*points[f.k], square_root_form(*rows) if self.square_root else rows, offsets)
         self.evaluations += 1
         self.linearised += len(batchable)
 
 
-def offset_columns_by_interval(sp: SmoothingProblem, ev, factors: list, first: int, n_b: int):
-    """``columns(f, rows)``: the offsets' columns (rows, 2 K) of factor ``f``'s rows in the
-    evaluation ``ev`` of the combined problem ``sp`` (its intervals from knot ``first``): its
-    frame's 2 K rows, after the rows its interval has in the blocks before the camera's (the
-    interval's rows keep the blocks' order), as :func:`linearise_interval` has them."""
+def offset_columns(sp: SmoothingProblem, ev, scale: np.ndarray | None, n_b: int):
+    """``columns(i, rows)``: the keypoint offsets' columns (rows, 2 K) of interval ``i``'s
+    ``rows`` binary-then-limit rows in the evaluation ``ev`` of ``sp`` (at most one frame per
+    interval; ``scale`` (C, K): its frames' pixels per metre, None: no frame): the frame's 2 K
+    rows (keypoint ``j // 2``, axis ``j % 2``) follow the rows its interval has in the blocks
+    before the camera's (an interval's rows keep the blocks' order), each the rows' derivative
+    :func:`solvers.consider.offset_derivatives`."""
     from solvers.consider import offset_derivatives
 
-    with_frame = [f for f in factors if f.scale is not None]
-    if ev.camera is None or not with_frame:
-        return lambda f, rows: np.zeros((rows, n_b))
-    c = offset_derivatives(sp, np.concatenate([f.scale for f in with_frame]), ev.camera_sqrt_weight)
+    if ev.camera is None or scale is None or not len(ev.camera.interval):
+        return lambda i, rows: np.zeros((rows, n_b))
+    c = offset_derivatives(sp, scale, ev.camera_sqrt_weight)
     frame = dict(zip(ev.camera.interval.tolist(), c))      # one frame per interval, by interval
     intervals = len(ev.limit) - 1
     before = np.zeros(intervals, dtype=int)                 # each interval's rows ahead of its frame's
@@ -416,12 +413,10 @@ def offset_columns_by_interval(sp: SmoothingProblem, ev, factors: list, first: i
         before += np.bincount(block.interval, minlength=intervals) * block.value.shape[1]
     j = np.arange(n_b)
 
-    def columns(f, rows: int) -> np.ndarray:
+    def columns(i: int, rows: int) -> np.ndarray:
         out = np.zeros((rows, n_b))
-        i = f.k - 1 - first
-        cf = frame.get(i)
-        if cf is not None:
-            out[before[i] + j, j] = np.repeat(cf, 2)
+        if i in frame:
+            out[before[i] + j, j] = np.repeat(frame[i], 2)
         return out
 
     return columns
