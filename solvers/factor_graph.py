@@ -97,6 +97,13 @@ class SmootherConfig:
     """Only the offsets of keypoints detected in at least this fraction of the camera frames are
     estimated; the others stay at zero, considered in the deviations (a keypoint hidden most of
     the session, as the elbow behind the occluder, had its offset estimated 33 mm RMS off)."""
+    offsets_start_tolerance: float | None = 1e-2
+    """Before the joint LM, smooth with the offsets at zero under the paper's prior until a step
+    lowers the cost by less than this fraction, and start the joint LM there (at that LM's
+    damping); None: the joint LM from the start itself. The loosened prior holds badly started
+    knots more weakly, and from the refined particle filter's start the joint LM crawled: 148
+    against 110 iterations in all (148 the joint LM alone) on eight 20 s sessions, 27 against 14
+    on the 60 s bench session, the same optimum (see :mod:`solvers.keypoint_offsets`)."""
     linear_solver: Literal["numpy", "gtsam"] = "numpy"
     """``"numpy"``: the block-tridiagonal normal equations built in numpy and solved by block
     cyclic reduction (:func:`block_tridiagonal_solve`); ``"gtsam"``: one JacobianFactor per
@@ -140,6 +147,9 @@ class SmootherConfig:
             raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
         if not 0.0 <= self.offsets_min_visible <= 1.0:
             raise ValueError(f"offsets_min_visible must be in [0, 1], got {self.offsets_min_visible}")
+        if self.offsets_start_tolerance is not None and not (
+                np.isfinite(self.offsets_start_tolerance) and self.offsets_start_tolerance > 0):
+            raise ValueError(f"offsets_start_tolerance must be positive or None, got {self.offsets_start_tolerance}")
         if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
             raise ValueError(f"offsets_motion_psd_scale must be finite and positive, got {self.offsets_motion_psd_scale}")
 

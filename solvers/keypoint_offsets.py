@@ -19,6 +19,24 @@ relative effect of about 1e-3): the result is the optimum of that Gauss-Newton m
 review measured within 0.1 deg and 0.15 mm of the exact stationary point on a model session
 (freezing the depths instead, for exact Jacobians, changed neither the iterations nor much else).
 
+Where the joint LM starts (:func:`smooth_estimating_offsets`, ``SmootherConfig.offsets_start_tolerance``):
+from the refined particle filter's start it took 27 iterations on the 60 s bench session,
+against 9 for the smoother ignoring the offsets, and the tail crawled: for 15 iterations the
+gain ratio stayed at 0.4-0.8 (the Gauss-Newton model of the few knots still far off, moving up
+to 0.1 rad a step, was poor), which held the damping near 0.4, while the whole trajectory and
+the offsets slid along a direction the data hardly fix (the cost fell by 22 of 4,800 in those
+steps, the posture moved 2 deg median). Under the paper's prior the far-off knots are held by
+their neighbours and come in within a few steps, so the basin is found there first (offsets at
+zero, until a step gains less than 1 %) and the joint LM continues from it at that LM's
+damping: 14 iterations in all on the 60 s session, 18 against 28 on the 5-minute one, 110
+against 148 on eight 20 s sessions (seed 100), to the same optimum (cost within 1e-3). On the
+occluded sessions the joint LM often stops at its iteration limit either way (the elbow's
+posture is barely held with the prior loosened; the backend then re-smooths under the paper's
+prior): 354 against 371 iterations on the eight. Under the paper's keypoint deviation (0.17 px,
+not the 10 px the backend assumes: ``solvers.registry.smoothers_problem``) nearly every
+detection lies in the Cauchy loss's tail and the joint LM crawls either way (gain ratios near 2,
+the IRLS model too pessimistic; 50 iterations, the limit, on eight 20 s sessions of seed 1).
+
 The motion prior is loosened while the offsets are free (``SmootherConfig.offsets_motion_psd_scale``,
 default x100 on its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
 stylus's path it also prefers some arm and torso configurations (those that follow the hand with
@@ -234,7 +252,10 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     remaining uncertainty (their posterior at the joint optimum) and the others' prior, through
     the final trajectory's sensitivities (:mod:`solvers.consider`). The diagnostics add
     ``keypoint_offsets_m`` (K, 2), ``keypoint_offsets_estimated`` (K,), ``resmoothed`` and, with
-    the marginals, ``keypoint_offsets_std_m``."""
+    the marginals, ``keypoint_offsets_std_m``; with ``config.offsets_start_tolerance``, the
+    joint LM starts where LM under the paper's prior, the offsets at zero, stops making progress
+    (``start_iterations``, ``start_initial_cost``, ``start_final_cost``; its iterations and
+    times are counted in ``iterations``, ``accepted``, ``rejected`` and the ``*_s``)."""
     from solvers.factor_graph import (
         _blocks_graph,
         _levenberg_marquardt,
@@ -247,7 +268,17 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     sigma = config.keypoint_offset_std_m
     loose = loosened(sp, config.offsets_motion_psd_scale)
     free = well_seen(loose, config.offsets_min_visible)
-    X, b, diagnostics, D, B = smooth_with_offsets(loose, X0, sigma, config, estimated=free)
+    X_start, joint_config, start = X0, config, None
+    if config.offsets_start_tolerance is not None:
+        # the basin under the paper's prior first (SmootherConfig.offsets_start_tolerance)
+        X_start, start, _ = _levenberg_marquardt(sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
+        joint_config = replace(config, initial_lambda=start["final_lambda"])
+    X, b, diagnostics, D, B = smooth_with_offsets(loose, X_start, sigma, joint_config, estimated=free)
+    if start is not None:
+        diagnostics |= {key: diagnostics[key] + start[key]
+                        for key in ("iterations", "accepted", "rejected", "evaluate_s", "assemble_s", "solve_s")}
+        diagnostics |= {"start_iterations": start["iterations"], "start_initial_cost": start["initial_cost"],
+                        "start_final_cost": start["final_cost"]}
     K = len(b) // 2
     diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
                     "keypoint_offsets_estimated": free[::2].tolist(),

@@ -20,6 +20,7 @@ from solvers.keypoint_offsets import (
     smooth_with_offsets,
     well_seen,
 )
+from solvers.registry import smoothers_problem
 
 SIGMA = 0.009
 
@@ -56,7 +57,8 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
     # States from the motion prior itself: the paper's prior is right here, so it is not loosened.
     # Three fixed sessions in the linear regime (the model's random walk can end near a
     # singularity, where even the plain smoother's errors are hundreds of times its variances).
-    config = SmootherConfig(marginals=False, keypoint_offset_std_m=SIGMA, offsets_motion_psd_scale=1.0)
+    config = SmootherConfig(marginals=False, keypoint_offset_std_m=SIGMA, offsets_motion_psd_scale=1.0,
+                            offsets_start_tolerance=None)
     ratios = []
     for seed in (0, 1, 2):
         sp, X_true, b_true = _with_offsets(np.random.default_rng(seed))
@@ -86,6 +88,25 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
     assert 0.4 < np.mean(ratios) < 2.5
 
 
+def test_the_joint_lm_started_from_the_paper_priors_basin_reaches_the_same_optimum(rng):
+    sp, X_true, _ = _with_offsets(rng)
+    X0 = X_true + rng.normal(0.0, 0.05, X_true.shape) * np.r_[np.ones(10), np.zeros(10)]
+    config = SmootherConfig(marginals=False, keypoint_offset_std_m=SIGMA, relative_tolerance=1e-10)
+    direct, _, plain = smooth_estimating_offsets(sp, X0, replace(config, offsets_start_tolerance=None))
+    started, _, warm = smooth_estimating_offsets(sp, X0, config)
+    assert "start_iterations" not in plain and warm["start_iterations"] >= 1
+    assert warm["start_initial_cost"] > warm["start_final_cost"]
+    joint = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X0, SIGMA, config)[2]
+    assert plain["iterations"] == joint["iterations"]
+    assert warm["converged"] and plain["converged"]
+    np.testing.assert_allclose(warm["final_cost"], plain["final_cost"], rtol=1e-7)
+    # (the valley the offsets and the posture share is flat: the same cost, angles within 0.03 deg)
+    np.testing.assert_allclose(started[:, :10], direct[:, :10], atol=5e-4)
+    np.testing.assert_allclose(warm["keypoint_offsets_m"], plain["keypoint_offsets_m"], atol=2e-5)
+    with pytest.raises(ValueError, match="offsets_start_tolerance"):
+        SmootherConfig(offsets_start_tolerance=0.0)
+
+
 def test_a_bad_offset_deviation_or_a_problem_without_camera_frames_is_refused(rng):
     sp, X_true = _model_session(rng, duration=0.4)
     for bad in (0.0, -0.01, float("nan")):
@@ -100,7 +121,9 @@ def test_a_bad_offset_deviation_or_a_problem_without_camera_frames_is_refused(rn
 def test_run_smoother_estimates_them_fused_only_and_reports_them():
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=4.0))
     config = SmootherConfig(keypoint_offset_std_m=SIGMA)
-    fused = run_smoother(sim.session, problem_for_session(sim.session, "fused"), config, seed=1)
+    # the keypoint deviation the smoother backend assumes (under the paper's, 0.17 px, the joint
+    # LM crawls here for 40-50 iterations: see solvers.keypoint_offsets)
+    fused = run_smoother(sim.session, smoothers_problem(problem_for_session(sim.session, "fused")), config, seed=1)
     d = fused.diagnostics
     assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and d["offsets_motion_psd_scale"] == 100.0
     assert np.all(np.isfinite(fused.q_std)) and d["converged"]
