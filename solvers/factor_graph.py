@@ -101,9 +101,9 @@ class SmootherConfig:
     """Before the joint LM, smooth with the offsets at zero under the paper's prior until a step
     lowers the cost by less than this fraction, and start the joint LM there (at that LM's
     damping); None: the joint LM from the start itself. The loosened prior holds badly started
-    knots more weakly, and from the refined particle filter's start the joint LM crawled: 148
-    against 110 iterations in all (148 the joint LM alone) on eight 20 s sessions, 27 against 14
-    on the 60 s bench session, the same optimum (see :mod:`solvers.keypoint_offsets`)."""
+    knots more weakly, and from the refined particle filter's start the joint LM crawled: with
+    this start 110 iterations in all against 148 on eight 20 s sessions, 14 against 27 on the
+    60 s bench session, to the same optimum (see :mod:`solvers.keypoint_offsets`)."""
     linear_solver: Literal["numpy", "gtsam"] = "numpy"
     """``"numpy"``: the block-tridiagonal normal equations built in numpy and solved by block
     cyclic reduction (:func:`block_tridiagonal_solve`); ``"gtsam"``: one JacobianFactor per
