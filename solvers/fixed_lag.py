@@ -143,6 +143,14 @@ class FixedLagConfig:
     so what the marginalised frames said of them stays in the window's prior), and every
     frame's factor depends on them. Their scale to pixels is held at the depths of the frame's
     first guess (the batch smoother takes it at each evaluation: a relative effect of ~1e-3)."""
+    keypoint_offsets_prior_m: tuple[float, ...] | None = None
+    """The offsets' prior mean (2 per keypoint: keypoint ``j // 2``, image axis ``j % 2``, m at
+    the subject), e.g. a batch smoother's estimate on this session or on one recorded in the
+    same set-up (``summary.json``'s ``diagnostics.keypoint_offsets_m``); None: zero. Online, the
+    offsets are known only from the frames so far: on the 20 s sessions of
+    ``bench/study_fixed_lag_offsets.py`` given the batch smoother's offsets the fixed-lag
+    smoother's lagged deviations equal the batch's, and most of its gap to the batch comes from
+    its own online estimate of them."""
     offsets_motion_psd_scale: float = 100.0
     """The motion prior's spectral density x this while the offsets are estimated (as
     ``SmootherConfig.offsets_motion_psd_scale``, see :mod:`solvers.keypoint_offsets`)."""
@@ -165,6 +173,14 @@ class FixedLagConfig:
             raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
         if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
             raise ValueError(f"offsets_motion_psd_scale must be positive, got {self.offsets_motion_psd_scale}")
+        if self.keypoint_offsets_prior_m is not None:
+            prior = np.asarray(self.keypoint_offsets_prior_m, dtype=float)
+            if prior.ndim != 1 or not np.all(np.isfinite(prior)):
+                raise ValueError("keypoint_offsets_prior_m must be a flat sequence of finite offsets (m), "
+                                 f"got {self.keypoint_offsets_prior_m!r}")
+            if not self.keypoint_offset_std_m > 0:
+                raise ValueError("keypoint_offsets_prior_m needs keypoint_offset_std_m > 0 (the offsets estimated)")
+            object.__setattr__(self, "keypoint_offsets_prior_m", tuple(float(v) for v in prior))
         if not self.offsets_relinearize_threshold_m > 0:
             raise ValueError(f"offsets_relinearize_threshold_m must be positive, got {self.offsets_relinearize_threshold_m}")
         if self.factorization not in ("auto", "cholesky", "qr"):
@@ -275,9 +291,14 @@ class FixedLagSmoother:
         stamps = {0: float(t0)}
         if self.offsets is not None:
             n_b = 2 * len(problem.keypoints.landmarks)
-            graph.add(gtsam.PriorFactorVector(self.offsets, np.zeros(n_b),
+            mean = np.zeros(n_b) if config.keypoint_offsets_prior_m is None \
+                else np.asarray(config.keypoint_offsets_prior_m, dtype=float)
+            if mean.shape != (n_b,):
+                raise ValueError(f"keypoint_offsets_prior_m: expected {n_b} offsets (2 per keypoint of "
+                                 f"{', '.join(problem.keypoints.landmarks)}), got {mean.size}")
+            graph.add(gtsam.PriorFactorVector(self.offsets, mean,
                                               gtsam.noiseModel.Isotropic.Sigma(n_b, config.keypoint_offset_std_m)))
-            values.insert(self.offsets, np.zeros(n_b))
+            values.insert(self.offsets, mean)
             stamps[self.offsets] = float(t0)
         self.smoother.update(graph, values, stamps)
         self.interval_problem = interval_problem(problem, config)

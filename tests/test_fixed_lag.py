@@ -459,6 +459,30 @@ def test_offsets_estimated_online():
     assert "keypoint_offsets_m" not in replay(sim.session, robot_only, config)[0].diagnostics
 
 
+def test_the_offsets_prior_mean_is_where_their_estimate_starts_and_stays_under_a_tight_prior():
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    with pytest.raises(ValueError, match="keypoint_offset_std_m > 0"):
+        FixedLagConfig(keypoint_offsets_prior_m=(0.0,) * 10)
+    with pytest.raises(ValueError, match="finite"):
+        FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(float("nan"),) * 10)
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    with pytest.raises(ValueError, match="expected 10 offsets"):
+        replay(sim.session, problem, FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(0.0,) * 4))
+    mean = np.linspace(-0.01, 0.01, 10)
+    config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=1e-5, keypoint_offsets_prior_m=tuple(mean))
+    lagged, _ = replay(sim.session, problem, config)
+    np.testing.assert_allclose(np.ravel(lagged.diagnostics["keypoint_offsets_m"]), mean, atol=1e-6)
+    # loose, the data move them off the prior mean; zero-mean, they end elsewhere
+    loose, _ = replay(sim.session, problem, replace(config, keypoint_offset_std_m=0.009))
+    zero, _ = replay(sim.session, problem, replace(config, keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=None))
+    moved = np.ravel(loose.diagnostics["keypoint_offsets_m"])
+    assert np.max(np.abs(moved - mean)) > 1e-4
+    assert np.max(np.abs(moved - np.ravel(zero.diagnostics["keypoint_offsets_m"]))) > 1e-4
+
+
 class _Values:
     """What the window reads of iSAM2's Values: states by key."""
 
