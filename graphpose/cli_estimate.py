@@ -35,6 +35,24 @@ def _non_negative(text: str) -> float:
     return value
 
 
+OFFSETS_FROM_HELP = ("fixed-lag backend, fused: the keypoint offsets' prior mean, from a smoother's summary.json "
+                     "(diagnostics.keypoint_offsets_m, e.g. of `graphpose estimate --backend smoother` on this "
+                     "session or on one recorded in the same set-up; prior deviation --keypoint-offset-mm). Online "
+                     "the offsets are otherwise known from the frames so far only: given the batch smoother's, the "
+                     "fixed-lag smoother's lagged deviations equal the batch's (bench/study_fixed_lag_offsets.py)")
+
+
+def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | None:
+    """The ``--keypoint-offsets-from`` file's offsets (None when not given)."""
+    if args.keypoint_offsets_from is None:
+        return None
+    if problem.keypoints is None:
+        raise ValueError("--keypoint-offsets-from needs the camera's keypoints (--sensors fused)")
+    from graphpose.estimate import keypoint_offsets_from_summary
+
+    return keypoint_offsets_from_summary(args.keypoint_offsets_from, len(problem.keypoints.landmarks))
+
+
 def _run_estimate(args: argparse.Namespace) -> int:
     from solvers.registry import BackendOptions, backend
 
@@ -45,6 +63,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
                              validity=args.validity, estimate_lengths=args.estimate_lengths,
                              estimate_camera=args.estimate_camera, estimate_time_offset=args.estimate_time_offset,
                              keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
+                             keypoint_offsets_prior_m=_offsets_prior(args, problem),
                              estimate_keypoint_offsets=not args.no_offset_estimate)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
@@ -136,13 +155,19 @@ def _run_track(args: argparse.Namespace) -> int:
     if not events:
         raise ValueError(f"{args.session}: no robot samples and no camera frames to replay")
     shown = [JOINTS[i] for i in (0, 3, 4, 6)]
+    if args.keypoint_offsets_from is not None and args.backend != "fixed-lag":
+        raise ValueError("--keypoint-offsets-from: only the fixed-lag backend estimates the keypoint offsets online")
     if args.backend == "fixed-lag":
         from solvers.fixed_lag import FixedLagConfig, OnlineSmoother
-        from solvers.registry import BackendOptions, smoothers_problem
+        from solvers.registry import smoothers_problem
 
         problem = smoothers_problem(problem)       # the smoothers' keypoint deviation (see BackendOptions)
+        prior = _offsets_prior(args, problem)
+        if prior is not None and not (problem.uses_stylus and problem.uses_keypoints):
+            raise ValueError("--keypoint-offsets-from: the offsets are estimated in fused mode only (--sensors fused)")
         # as the fixed-lag backend: fused, the detector's keypoint offsets estimated online
-        config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
+        config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
+                                keypoint_offsets_prior_m=prior)
         tracker = OnlineSmoother(problem, config, args.seed, events[0][0])
         header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
 
@@ -235,6 +260,7 @@ def register(commands) -> None:
                                "fused mode with this prior, its motion prior loosened meanwhile (written to "
                                "summary.json); otherwise they are counted in the reported deviations. 0: white "
                                "detection errors only, neither estimated nor counted, the paper's motion prior")
+    estimate.add_argument("--keypoint-offsets-from", metavar="SUMMARY_JSON", help=OFFSETS_FROM_HELP)
     estimate.add_argument("--no-offset-estimate", action="store_true",
                           help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
                                "deviations (the paper's motion prior throughout)")
@@ -255,6 +281,10 @@ def register(commands) -> None:
                             "the online factor-graph smoother (after a 1 s particle-filter warm-up), the current "
                             "estimate and, in brackets, the smoothed one at the lag")
     track.add_argument("--lag", type=float, default=1.0, help="fixed-lag: the smoother's lag, s (default 1)")
+    track.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
+                       help="fixed-lag, fused: the prior deviation of the keypoint offsets it estimates online, mm "
+                            "per image axis at the subject (default 9, OpenPose's; 0: not estimated)")
+    track.add_argument("--keypoint-offsets-from", metavar="SUMMARY_JSON", help=OFFSETS_FROM_HELP)
     track.add_argument("--sensors", default="fused", choices=SENSOR_MODES, help="sensor mode (default fused)")
     track.add_argument("--particles", type=int, default=500)
     track.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)

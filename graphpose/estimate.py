@@ -73,3 +73,28 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (np.floating, np.integer)):
         return value.item()
     raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def keypoint_offsets_from_summary(path: str | Path, n_keypoints: int) -> tuple[float, ...]:
+    """The keypoint offsets a smoother estimated, from its ``summary.json``
+    (``diagnostics.keypoint_offsets_m``: per keypoint, the offsets along the image's u and v, m
+    at the subject), flattened keypoint by keypoint: ``(u0, v0, u1, v1, ...)``."""
+    path = Path(path)
+    try:
+        summary = json.loads(path.read_text())
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read it ({error.strerror or error})") from None
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not JSON (line {error.lineno}: {error.msg})") from None
+    offsets = summary.get("diagnostics", {}).get("keypoint_offsets_m") if isinstance(summary, dict) else None
+    if offsets is None:
+        raise ValueError(f"{path}: no diagnostics.keypoint_offsets_m (a summary.json of the smoother or the "
+                         "fixed-lag smoother, fused, with the offsets estimated, has them)")
+    try:
+        values = np.asarray(offsets, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: diagnostics.keypoint_offsets_m is not a table of numbers") from None
+    if values.shape != (n_keypoints, 2) or not np.all(np.isfinite(values)):
+        raise ValueError(f"{path}: diagnostics.keypoint_offsets_m must be {n_keypoints} finite (u, v) pairs, "
+                         f"got shape {values.shape}")
+    return tuple(float(v) for v in values.ravel())

@@ -39,6 +39,11 @@ class BackendOptions:
     3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
     errors only. The fixed-lag smoother estimates them online in fused mode (and reports
     deviations only then)."""
+    keypoint_offsets_prior_m: tuple[float, ...] | None = None
+    """The fixed-lag smoother, fused, the offsets estimated: their prior mean (2 per keypoint, m;
+    ``FixedLagConfig.keypoint_offsets_prior_m``), e.g. from a smoother's ``summary.json``
+    (:func:`graphpose.estimate.keypoint_offsets_from_summary`); None: zero. The other backends
+    refuse it."""
     estimate_keypoint_offsets: bool = True
     """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
     posture (False: the smoother only considers them, the fixed-lag ignores them)."""
@@ -74,6 +79,9 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
         if options.session_unknowns:
             raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
                              "--estimate-lengths / --estimate-camera / --estimate-time-offset")
+        if options.keypoint_offsets_prior_m is not None:
+            raise ValueError("only the fixed-lag backend, fused and estimating the keypoint offsets, takes their prior "
+                             "mean (--keypoint-offsets-from)")
 
         base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
             ParticleFilterConfig(n_particles=options.particles)
@@ -92,7 +100,8 @@ def filter_start(session, problem: Problem, options: BackendOptions = BackendOpt
     --backend pf`` gives with the same options and seed."""
     from dataclasses import replace
 
-    plain = replace(options, estimate_lengths=False, estimate_camera=False, estimate_time_offset=False)
+    plain = replace(options, estimate_lengths=False, estimate_camera=False, estimate_time_offset=False,
+                    keypoint_offsets_prior_m=None)
     return BACKENDS["pf"].run(session, problem, plain, progress)
 
 
@@ -114,6 +123,10 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
         if options.session_unknowns and online != "nlp":
             raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
                              "--estimate-lengths / --estimate-camera / --estimate-time-offset")
+        if options.keypoint_offsets_prior_m is not None and (online is not True or not options.estimate_keypoint_offsets
+                                                             or not (problem.uses_stylus and problem.uses_keypoints)):
+            raise ValueError("only the fixed-lag backend, fused and estimating the keypoint offsets, takes their prior "
+                             "mean (--keypoint-offsets-from)")
         if options.validity and online == "nlp":
             raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
                              "or use the smoother")
@@ -164,6 +177,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             # with the offsets ignored 2.2-7.2 on two sessions (review, scratch).
             fused = problem.uses_stylus and problem.uses_keypoints
             config = FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing, keypoint_offset_std_m=offsets,
+                                    keypoint_offsets_prior_m=options.keypoint_offsets_prior_m,
                                     marginals=fused and offsets > 0)
             return run_fixed_lag(session, problem, config, options.seed, progress)
         from solvers.factor_graph import SmootherConfig, run_smoother

@@ -89,6 +89,32 @@ def test_estimate_with_the_fixed_lag_smoother_writes_deviations_and_prints_the_o
     assert "keypoint offsets estimated" in printed and "(+-" in printed
 
 
+def test_the_fixed_lag_smoother_takes_the_offsets_prior_mean_from_a_smoothers_summary(folder, tmp_path, capsys):
+    batch = tmp_path / "batch"
+    assert main(["estimate", str(folder), "--backend", "smoother", "--out", str(batch)]) == 0
+    offsets = np.array(json.loads((batch / "summary.json").read_text())["diagnostics"]["keypoint_offsets_m"])
+    online = tmp_path / "online"
+    assert main(["estimate", str(folder), "--backend", "fixed-lag", "--out", str(online), "--keypoint-offsets-from",
+                 str(batch / "summary.json"), "--keypoint-offset-mm", "0.01"]) == 0
+    summary = json.loads((online / "summary.json").read_text())
+    assert summary["settings"]["keypoint_offsets_prior_m"] == pytest.approx(offsets.ravel().tolist())
+    np.testing.assert_allclose(summary["diagnostics"]["keypoint_offsets_m"], offsets, atol=1e-4)
+    assert main(["track", str(folder), "--backend", "fixed-lag", "--every", "5", "--keypoint-offsets-from",
+                 str(batch / "summary.json")]) == 0
+    capsys.readouterr()
+    # the other backends refuse it, and a file without offsets is named
+    assert main(["estimate", str(folder), "--backend", "pf", "--out", str(tmp_path / "pf"), "--keypoint-offsets-from",
+                 str(batch / "summary.json")]) == 2
+    assert "only the fixed-lag backend" in capsys.readouterr().err and not (tmp_path / "pf").exists()
+    bare = tmp_path / "bare.json"
+    bare.write_text(json.dumps({"diagnostics": {}}))
+    assert main(["track", str(folder), "--backend", "fixed-lag", "--keypoint-offsets-from", str(bare)]) == 2
+    err = capsys.readouterr().err
+    assert str(bare) in err and "keypoint_offsets_m" in err
+    assert main(["track", str(folder), "--keypoint-offsets-from", str(batch / "summary.json")]) == 2
+    assert "only the fixed-lag backend" in capsys.readouterr().err
+
+
 def test_a_missing_session_is_an_error_and_writes_nothing(tmp_path, capsys):
     assert main(["estimate", str(tmp_path / "nowhere"), "--out", str(tmp_path / "out")]) == 2
     assert "session folder not found" in capsys.readouterr().err
@@ -157,3 +183,21 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
     monkeypatch.undo()                                       # the smoother as it is converges here: no warning
     assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "c")]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_offsets_from_a_summary_refuse_what_is_not_one(tmp_path):
+    from graphpose.estimate import keypoint_offsets_from_summary
+
+    path = tmp_path / "summary.json"
+    path.write_text(json.dumps({"diagnostics": {"keypoint_offsets_m": [[0.001, -0.002]] * 5}}))
+    assert keypoint_offsets_from_summary(path, 5) == (0.001, -0.002) * 5
+    with pytest.raises(ValueError, match="4 finite .* shape \\(5, 2\\)"):
+        keypoint_offsets_from_summary(path, 4)
+    path.write_text('{"diagnostics": {"keypoint_offsets_m": [[0.001, NaN]]}}')
+    with pytest.raises(ValueError, match="finite"):
+        keypoint_offsets_from_summary(path, 1)
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="not JSON .line 1"):
+        keypoint_offsets_from_summary(path, 5)
+    with pytest.raises(ValueError, match="cannot read"):
+        keypoint_offsets_from_summary(tmp_path / "missing.json", 5)
