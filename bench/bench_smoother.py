@@ -100,6 +100,9 @@ def main() -> None:
     parser.add_argument("--band", type=int, default=None, help="fixed-lag relinearize_band (default: none)")
     parser.add_argument("--threshold", type=float, default=FixedLagConfig().relinearize_threshold,
                         help="fixed-lag relinearisation threshold, rad (default: FixedLagConfig's)")
+    parser.add_argument("--threshold-offsets", type=float, default=FixedLagConfig().relinearize_threshold_offsets,
+                        help="fixed-lag relinearisation threshold while the keypoint offsets are estimated, rad "
+                             "(default: FixedLagConfig's)")
     parser.add_argument("--velocity-threshold", type=float, default=FixedLagConfig().relinearize_threshold_velocity,
                         help="fixed-lag relinearisation threshold of the joint rates, rad/s (default: FixedLagConfig's)")
     parser.add_argument("--partial-check", action="store_true",
@@ -169,6 +172,7 @@ def main() -> None:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=args.online))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         config = FixedLagConfig(lag_s=1.0, relinearize_band=args.band, relinearize_threshold=args.threshold,
+                                relinearize_threshold_offsets=args.threshold_offsets,
                                 relinearize_threshold_velocity=args.velocity_threshold,
                                 partial_relinearization_check=args.partial_check)
         # The backend's configuration (the offsets estimated online), and without the offsets.
@@ -200,8 +204,9 @@ def main() -> None:
             dev_f = summarise(joint_deviation_deg(filtered.t[after], filtered.q[after], sim.truth.t, sim.truth.q))
             p95 = [r[0].diagnostics["update_ms_p95"] for r in runs]
             cpu = [(r[0].diagnostics["update_cpu_ms_median"], r[0].diagnostics["update_cpu_ms_p95"]) for r in runs]
-            print(f"{name}, 1 s lag, band {args.band}, relinearisation threshold {args.threshold} rad / "
-                  f"{args.velocity_threshold or args.threshold} rad/s, partial check "
+            threshold = args.threshold_offsets if d.get("keypoint_offsets_m") is not None else args.threshold
+            print(f"{name}, 1 s lag, band {args.band}, relinearisation threshold {threshold} rad / "
+                  f"{args.velocity_threshold or threshold} rad/s, partial check "
                   f"{runs[0][0].diagnostics['config']['partial_relinearization_check']}, {args.online:.0f} s, compiled rows "
                   f"{d['compiled']}: update median {min(medians[name]):.2f} ms, p95 {min(p95):.2f} ms (best of "
                   f"{len(runs)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "

@@ -89,6 +89,16 @@ class FixedLagConfig:
     With the window linearised in one batched evaluation, relinearising more knots costs
     little: on the 20 s bench session (bench/bench_smoother.py) 0.05 rad gave a lagged median
     deviation 1.24x the batch smoother's, 0.01 1.10x, 0.005 1.08x, 0.002 1.07x."""
+    relinearize_threshold_offsets: float = 0.02
+    """... in its place while the keypoint offsets are estimated (``keypoint_offset_std_m``), rad.
+    There the knots' relinearisation mattered less than the spread between runs: on 3 x 8
+    simulated 20 s sessions (``bench/study_fixed_lag_threshold.py --seed 500 / 600 / 700``, rates
+    at 0.05 rad/s) the lagged medians were 2.03 / 1.79 / 2.77 deg at 0.005 and 1.85 / 1.85 / 2.72
+    at 0.02 (single sessions' medians moving both ways by up to 1.1 deg: the offsets and the
+    posture trade along a direction the data hardly fix), at a median update time of 5.4 / 4.3 /
+    4.3 against 4.0 / 3.3 / 3.4 ms (0.02 with the rates at 0.1: 2.05 / 2.02 / 2.88 deg, 3.4 /
+    2.9 / 2.9 ms). Without the offsets 0.02 cost accuracy (the 20 s bench session: 1.41x the
+    batch smoother's median against 1.23x)."""
     relinearize_threshold_velocity: float | None = 0.05
     """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``;
     0.05 and 0.5 gave the same estimates there)."""
@@ -189,6 +199,8 @@ class FixedLagConfig:
             raise ValueError(f"lag_s must be positive, got {self.lag_s}")
         if not self.relinearize_threshold > 0:
             raise ValueError(f"relinearize_threshold must be positive, got {self.relinearize_threshold}")
+        if not self.relinearize_threshold_offsets > 0:
+            raise ValueError(f"relinearize_threshold_offsets must be positive, got {self.relinearize_threshold_offsets}")
         if self.relinearize_threshold_velocity is not None and not self.relinearize_threshold_velocity > 0:
             raise ValueError(f"relinearize_threshold_velocity must be positive, got {self.relinearize_threshold_velocity}")
         if self.relinearize_skip < 1:
@@ -264,13 +276,13 @@ class FixedLagSmoother:
         params = gtsam.ISAM2Params()
         self.offsets = gtsam.symbol("b", 0) if estimates_offsets(problem, config) else None
         """The keypoint offsets' key (None: not estimated)."""
+        angle = config.relinearize_threshold if self.offsets is None else config.relinearize_threshold_offsets
         if config.relinearize_threshold_velocity is None and self.offsets is None:
-            params.setRelinearizeThreshold(config.relinearize_threshold)
+            params.setRelinearizeThreshold(angle)
         else:   # one threshold per entry, for the knots (plain integer keys: symbol 0) and the offsets
             thresholds = gtsam.ISAM2ThresholdMap()
-            velocity = config.relinearize_threshold_velocity or config.relinearize_threshold
-            thresholds.insert(("\x00", np.r_[np.full(N_JOINTS, config.relinearize_threshold),
-                                              np.full(N_JOINTS, velocity)]))
+            velocity = config.relinearize_threshold_velocity or angle
+            thresholds.insert(("\x00", np.r_[np.full(N_JOINTS, angle), np.full(N_JOINTS, velocity)]))
             if self.offsets is not None:
                 thresholds.insert(("b", np.full(2 * len(problem.keypoints.landmarks),
                                                 config.offsets_relinearize_threshold_m)))

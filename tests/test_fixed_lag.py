@@ -180,6 +180,29 @@ def test_velocity_relinearisation_threshold(rng):
     assert np.allclose(np.r_[s.q, s.qdot], mf[-1], atol=1e-7)   # linear: thresholds do not matter
 
 
+def test_with_the_offsets_estimated_the_knots_relinearise_at_their_own_threshold():
+    from graphpose.problem import problem_for_session
+    from graphpose.simulate import SimulationSettings, simulate_session
+
+    with pytest.raises(ValueError, match="relinearize_threshold_offsets"):
+        FixedLagConfig(relinearize_threshold_offsets=0.0)
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    base = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=0.009, relinearize_threshold_velocity=1e3)
+
+    def linearisations(config):
+        return replay(sim.session, problem, config)[0].diagnostics["interval_linearisations"]
+
+    tight, loose = (linearisations(replace(base, relinearize_threshold_offsets=v)) for v in (1e-4, 1e3))
+    assert tight > loose
+    # the plain threshold is not the one used with the offsets ...
+    assert linearisations(replace(base, relinearize_threshold_offsets=1e3, relinearize_threshold=1e-4)) == loose
+    # ... and is without them
+    plain = replace(base, keypoint_offset_std_m=0.0)
+    assert linearisations(replace(plain, relinearize_threshold=1e-4, relinearize_threshold_offsets=1e3)) > \
+        linearisations(replace(plain, relinearize_threshold=1e3, relinearize_threshold_offsets=1e-4))
+
+
 @pytest.mark.parametrize("offset_std_m", [0.0, 0.009])
 def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
     """Issue 5: the lagged estimate's median deviation at most 1.1x the batch smoother's on the

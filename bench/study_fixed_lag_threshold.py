@@ -1,0 +1,80 @@
+"""The fixed-lag smoother's relinearisation thresholds with the keypoint offsets estimated: accuracy against update time.
+
+iSAM2 relinearises a knot's factors when its joint angles (or rates) have moved more than a
+threshold since their linearisation. Per simulated session (fused, keypoints at the smoothers'
+10 px, 1 s lag, the offsets estimated online as the ``fixed-lag`` backend does), the session is
+replayed once per threshold pair (angles rad / rates rad/s, ``--thresholds``); printed per
+session its lagged median deviation (after the first second) and median update time per camera
+frame, then per pair the pooled median / q75 / whisker (deg) and the median of the sessions'
+median update times. The replays are the same code on the same frames, so a difference is the
+thresholds' (and the machine's, for the times: alternate runs on a quiet machine).
+
+Measured (defaults, 8 x 20 s; seeds 500, 600 and 700, the last two running at once on the two
+cores): see ``FixedLagConfig.relinearize_threshold_offsets``.
+
+Run: python bench/study_fixed_lag_threshold.py [--sessions 8] [--seed 500] [--duration 20]
+     [--thresholds 0.005/0.05,0.02/0.05,0.02/0.1]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import _timing  # noqa: F401  (one core)
+import numpy as np
+
+from graphpose.metrics import joint_deviation_deg, summarise
+from graphpose.problem import problem_for_session
+from graphpose.simulate import SimulationSettings, simulate_session
+from solvers.fixed_lag import FixedLagConfig, replay
+from solvers.registry import BackendOptions, smoothers_problem
+
+TASKS = "abcd"
+
+
+def pairs(text: str) -> list[tuple[float, float]]:
+    """``"a/v,a/v"`` -> [(angle, rate), ...]."""
+    try:
+        out = [tuple(float(x) for x in item.split("/")) for item in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected angle/rate pairs such as 0.005/0.05,0.02/0.05, got {text!r}") \
+            from None
+    if any(len(p) != 2 or not all(v > 0 for v in p) for p in out):
+        raise argparse.ArgumentTypeError(f"expected positive angle/rate pairs, got {text!r}")
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=8, help="simulated sessions (subjects 1.., tasks a-d)")
+    parser.add_argument("--seed", type=int, default=500)
+    parser.add_argument("--duration", type=float, default=20.0, help="session length, s")
+    parser.add_argument("--thresholds", type=pairs, default=pairs("0.005/0.05,0.02/0.05,0.02/0.1"),
+                        help="angle/rate threshold pairs, rad / rad/s, comma-separated")
+    args = parser.parse_args()
+    base = FixedLagConfig(lag_s=1.0, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
+    results = {pair: ([], []) for pair in args.thresholds}
+    for i in range(args.sessions):
+        seed = args.seed + i
+        sim = simulate_session(1 + i % 8, TASKS[i % 4], seed, SimulationSettings(duration=args.duration))
+        problem = smoothers_problem(problem_for_session(sim.session, "fused"))
+        cells = []
+        for angle, rate in args.thresholds:
+            config = FixedLagConfig(**{**base.__dict__, "relinearize_threshold_offsets": angle,
+                                       "relinearize_threshold_velocity": rate})
+            lagged, _ = replay(sim.session, problem, config, seed)
+            e = joint_deviation_deg(lagged.t, lagged.q, sim.truth.t, sim.truth.q)
+            t = lagged.t[(lagged.t >= sim.truth.t[0]) & (lagged.t <= sim.truth.t[-1])]
+            e = e[t >= lagged.t[0] + 1.0]
+            results[angle, rate][0].append(e.ravel())
+            results[angle, rate][1].append(lagged.diagnostics["update_ms_median"])
+            cells.append(f"{angle:g}/{rate:g}: {np.median(e):.2f} deg, {lagged.diagnostics['update_ms_median']:.2f} ms")
+        print(f"{sim.session.name}: " + " | ".join(cells), flush=True)
+    for (angle, rate), (errors, times) in results.items():
+        s = summarise(np.concatenate(errors))
+        print(f"thresholds {angle:g} rad / {rate:g} rad/s: median {s.median:.2f} / q75 {s.q75:.2f} / whisker "
+              f"{s.whisker:.2f} deg; update {np.median(times):.2f} ms (median of the sessions' medians)")
+
+
+if __name__ == "__main__":
+    main()
