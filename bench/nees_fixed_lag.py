@@ -7,8 +7,9 @@ estimated online) with the marginals on, in each sensor mode, and prints per joi
 right; >1: too small) and the share of frames with ``|e_j| < 1.96 sigma_j`` (95 % if right).
 Only the joint-by-joint deviations: the fixed-lag smoother reports no cross-covariances.
 
-Measured (the defaults: 8 sessions x 20 s, seed 300): fused, mean ratio 0.55-2.58 per joint
-(1.25 pooled; the shoulder's three the worst), 71-100 % inside per joint (91 % pooled); camera
+Measured (the defaults: 8 sessions x 20 s, seed 300): fused, mean ratio 0.61-2.49 per joint
+(1.33 pooled; the shoulder's three the worst), 76-100 % inside per joint (92 % pooled; 1.25 and
+91 % before the knots relinearised at 0.02 rad with the offsets estimated); camera
 alone 3.8-334 per joint (63 pooled, 48 % inside), robot alone 287-3,040 (1,099 pooled, 10 %):
 there the arm's redundancy (robot) or the wrist and the detector's offsets (camera) go unseen
 and the Gaussian marginal is far too narrow, so the backend reports deviations fused only.
