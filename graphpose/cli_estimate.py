@@ -46,8 +46,13 @@ def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | Non
     """The ``--keypoint-offsets-from`` file's offsets (None when not given)."""
     if args.keypoint_offsets_from is None:
         return None
-    if problem.keypoints is None:
-        raise ValueError("--keypoint-offsets-from needs the camera's keypoints (--sensors fused)")
+    if problem.keypoints is None or not problem.uses_stylus:
+        raise ValueError("--keypoint-offsets-from: the offsets are estimated in fused mode only (--sensors fused)")
+    if not args.keypoint_offset_mm > 0:
+        raise ValueError("--keypoint-offsets-from needs --keypoint-offset-mm > 0 (the prior deviation around them)")
+    if getattr(args, "no_offset_estimate", False):
+        raise ValueError("--keypoint-offsets-from and --no-offset-estimate: the offsets' prior mean is for estimating "
+                         "them; drop one")
     from graphpose.estimate import keypoint_offsets_from_summary
 
     return keypoint_offsets_from_summary(args.keypoint_offsets_from, len(problem.keypoints.landmarks))
@@ -124,7 +129,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
         cells = [f"{name} {1e3 * u:+.1f}/{1e3 * v:+.1f}" + ("" if std is None else
                  f" (+-{1e3 * std[k][0]:.1f}/{1e3 * std[k][1]:.1f})")
                  for k, (name, (u, v)) in enumerate(zip(problem.keypoints.landmarks, offsets))]
-        print(f"keypoint offsets estimated, mm at the subject along the image's u/v (prior 0 +- "
+        centre = "0" if args.keypoint_offsets_from is None else f"{args.keypoint_offsets_from}'s"
+        print(f"keypoint offsets estimated, mm at the subject along the image's u/v (prior {centre} +- "
               f"{1e3 * estimate.diagnostics['keypoint_offset_std_m']:.1f}): " + ", ".join(cells))
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
@@ -139,6 +145,8 @@ def _unconverged(d: dict) -> str:
     if "resmoothing_converged" not in d:
         return f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
     stages = []
+    if not d.get("start_converged", True):
+        stages.append(f"the start under the paper's prior stopped after {d.get('start_iterations')} iterations")
     if not d.get("joint_converged", True):
         stages.append(f"the joint trajectory-and-offsets stage stopped after {d.get('iterations')} iterations")
     if not d["resmoothing_converged"]:
@@ -163,8 +171,6 @@ def _run_track(args: argparse.Namespace) -> int:
 
         problem = smoothers_problem(problem)       # the smoothers' keypoint deviation (see BackendOptions)
         prior = _offsets_prior(args, problem)
-        if prior is not None and not (problem.uses_stylus and problem.uses_keypoints):
-            raise ValueError("--keypoint-offsets-from: the offsets are estimated in fused mode only (--sensors fused)")
         # as the fixed-lag backend: fused, the detector's keypoint offsets estimated online
         config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
                                 keypoint_offsets_prior_m=prior)
@@ -255,9 +261,9 @@ def register(commands) -> None:
                                "stamped t was taken at t + tau on the robot's clock; prior 0 +- 20 ms, |tau| <= "
                                "0.1 s); printed with its sd and stored in summary.json")
     estimate.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
-                          help="smoother and nlp backends: the detector's constant per-keypoint offset, mm per image "
-                               "axis at the subject (default 9, OpenPose's). The smoother estimates the offsets in "
-                               "fused mode with this prior, its motion prior loosened meanwhile (written to "
+                          help="smoother, fixed-lag and nlp backends: the detector's constant per-keypoint offset, mm "
+                               "per image axis at the subject (default 9, OpenPose's). The smoothers estimate the "
+                               "offsets in fused mode with this prior, their motion prior loosened meanwhile (written to "
                                "summary.json); otherwise they are counted in the reported deviations. 0: white "
                                "detection errors only, neither estimated nor counted, the paper's motion prior")
     estimate.add_argument("--keypoint-offsets-from", metavar="SUMMARY_JSON", help=OFFSETS_FROM_HELP)

@@ -86,7 +86,8 @@ def keypoint_offsets_from_summary(path: str | Path, n_keypoints: int) -> tuple[f
         raise ValueError(f"{path}: cannot read it ({error.strerror or error})") from None
     except json.JSONDecodeError as error:
         raise ValueError(f"{path}: not JSON (line {error.lineno}: {error.msg})") from None
-    offsets = summary.get("diagnostics", {}).get("keypoint_offsets_m") if isinstance(summary, dict) else None
+    diagnostics = summary.get("diagnostics") if isinstance(summary, dict) else None
+    offsets = diagnostics.get("keypoint_offsets_m") if isinstance(diagnostics, dict) else None
     if offsets is None:
         raise ValueError(f"{path}: no diagnostics.keypoint_offsets_m (a summary.json of the smoother or the "
                          "fixed-lag smoother, fused, with the offsets estimated, has them)")

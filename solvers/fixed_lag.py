@@ -100,7 +100,7 @@ class FixedLagConfig:
     2.9 / 2.9 ms). Without the offsets 0.02 cost accuracy (the 20 s bench session: 1.41x the
     batch smoother's median against 1.23x)."""
     relinearize_threshold_velocity: float | None = 0.05
-    """... or whose joint rates' update exceeds this (rad/s; None: ``relinearize_threshold``;
+    """... or whose joint rates' update exceeds this (rad/s; None: the angles' threshold;
     0.05 and 0.5 gave the same estimates there)."""
     relinearize_skip: int = 1
     """iSAM2 checks the relinearisation thresholds every this many updates (see below)."""
@@ -302,14 +302,9 @@ class FixedLagSmoother:
         values.insert(0, x0)
         stamps = {0: float(t0)}
         if self.offsets is not None:
-            n_b = 2 * len(problem.keypoints.landmarks)
-            mean = np.zeros(n_b) if config.keypoint_offsets_prior_m is None \
-                else np.asarray(config.keypoint_offsets_prior_m, dtype=float)
-            if mean.shape != (n_b,):
-                raise ValueError(f"keypoint_offsets_prior_m: expected {n_b} offsets (2 per keypoint of "
-                                 f"{', '.join(problem.keypoints.landmarks)}), got {mean.size}")
+            mean = offsets_prior_mean(problem, config)
             graph.add(gtsam.PriorFactorVector(self.offsets, mean,
-                                              gtsam.noiseModel.Isotropic.Sigma(n_b, config.keypoint_offset_std_m)))
+                                              gtsam.noiseModel.Isotropic.Sigma(len(mean), config.keypoint_offset_std_m)))
             values.insert(self.offsets, mean)
             stamps[self.offsets] = float(t0)
         self.smoother.update(graph, values, stamps)
@@ -520,6 +515,21 @@ def estimates_offsets(problem: Problem, config: FixedLagConfig) -> bool:
     return config.keypoint_offset_std_m > 0 and problem.uses_stylus and problem.uses_keypoints
 
 
+def offsets_prior_mean(problem: Problem, config: FixedLagConfig) -> np.ndarray | None:
+    """The offsets' prior mean (2 per keypoint; ``config.keypoint_offsets_prior_m`` or zero),
+    None when they are not estimated; ValueError when the given mean has the wrong length."""
+    if not estimates_offsets(problem, config):
+        return None
+    n = 2 * len(problem.keypoints.landmarks)
+    if config.keypoint_offsets_prior_m is None:
+        return np.zeros(n)
+    mean = np.asarray(config.keypoint_offsets_prior_m, dtype=float)
+    if mean.shape != (n,):
+        raise ValueError(f"keypoint_offsets_prior_m: expected {n} offsets (2 per keypoint of "
+                         f"{', '.join(problem.keypoints.landmarks)}), got {mean.size}")
+    return mean
+
+
 def interval_problem(problem: Problem, config: FixedLagConfig) -> Problem:
     """The problem of the fixed-lag smoother's intervals: its motion prior loosened by
     ``config.offsets_motion_psd_scale`` while the offsets are estimated."""
@@ -563,6 +573,7 @@ class OnlineSmoother:
     smoother is dropped and the warm-up filter started afresh (:attr:`restarts` records when)."""
 
     def __init__(self, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0, t0: float = 0.0):
+        offsets_prior_mean(problem, config)     # a wrong length refused now, not after the warm-up
         self.problem, self.config, self.seed = problem, config, seed
         self.restarts: list[float] = []
         """Times of the restarts, s."""

@@ -34,8 +34,10 @@ occluded sessions the joint LM often stops at its iteration limit either way (th
 posture is barely held with the prior loosened; the backend then re-smooths under the paper's
 prior): 354 against 371 iterations on the eight. Under the paper's keypoint deviation (0.17 px,
 not the 10 px the backend assumes: ``solvers.registry.smoothers_problem``) nearly every
-detection lies in the Cauchy loss's tail and the joint LM crawls either way (gain ratios near 2,
-the IRLS model too pessimistic; 50 iterations, the limit, on eight 20 s sessions of seed 1).
+detection lies in the Cauchy loss's tail and the joint LM crawls (gain ratios near 2, the IRLS
+model too pessimistic): at the iteration limit on eight 20 s sessions of seed 1 either way, and
+on the 4 s session of ``tests/test_keypoint_offsets.py``'s run_smoother test (S03_c, seed 4) at
+the limit from this start where it converged in 42 from the filter's.
 
 The motion prior is loosened while the offsets are free (``SmootherConfig.offsets_motion_psd_scale``,
 default x100 on its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
@@ -254,8 +256,10 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     ``keypoint_offsets_m`` (K, 2), ``keypoint_offsets_estimated`` (K,), ``resmoothed`` and, with
     the marginals, ``keypoint_offsets_std_m``; with ``config.offsets_start_tolerance``, the
     joint LM starts where LM under the paper's prior, the offsets at zero, stops making progress
-    (``start_iterations``, ``start_initial_cost``, ``start_final_cost``; its iterations and
-    times are counted in ``iterations``, ``accepted``, ``rejected`` and the ``*_s``)."""
+    (``start_iterations``, ``start_initial_cost``, ``start_final_cost``, ``start_converged``,
+    ``start_stop_reason``; its iterations and times are counted in ``iterations``,
+    ``accepted``, ``rejected`` and the ``*_s``, both LMs sharing ``config.max_iterations``;
+    ``initial_cost`` is then the joint cost where the joint LM started)."""
     from solvers.factor_graph import (
         _blocks_graph,
         _levenberg_marquardt,
@@ -270,15 +274,20 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     free = well_seen(loose, config.offsets_min_visible)
     X_start, joint_config, start = X0, config, None
     if config.offsets_start_tolerance is not None:
-        # the basin under the paper's prior first (SmootherConfig.offsets_start_tolerance)
+        # the basin under the paper's prior first (SmootherConfig.offsets_start_tolerance); both
+        # LMs share config.max_iterations, and the joint one starts at the first's damping, at
+        # most the configured initial one (a first LM that ended on its damping limit is at a
+        # minimum of its own problem, not a reason to damp the joint one)
         X_start, start, _ = _levenberg_marquardt(sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
-        joint_config = replace(config, initial_lambda=start["final_lambda"])
+        joint_config = replace(config, initial_lambda=min(start["final_lambda"], config.initial_lambda),
+                               max_iterations=max(1, config.max_iterations - start["iterations"]))
     X, b, diagnostics, D, B = smooth_with_offsets(loose, X_start, sigma, joint_config, estimated=free)
     if start is not None:
         diagnostics |= {key: diagnostics[key] + start[key]
                         for key in ("iterations", "accepted", "rejected", "evaluate_s", "assemble_s", "solve_s")}
         diagnostics |= {"start_iterations": start["iterations"], "start_initial_cost": start["initial_cost"],
-                        "start_final_cost": start["final_cost"]}
+                        "start_final_cost": start["final_cost"], "start_converged": start["converged"],
+                        "start_stop_reason": start["stop_reason"]}
     K = len(b) // 2
     diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
                     "keypoint_offsets_estimated": free[::2].tolist(),

@@ -62,6 +62,10 @@ class BackendOptions:
         return self.estimate_lengths or self.estimate_camera or self.estimate_time_offset
 
 
+OFFSETS_PRIOR_REFUSED = ("only the fixed-lag backend, fused and estimating the keypoint offsets, takes their prior "
+                         "mean (--keypoint-offsets-from)")
+
+
 def smoothers_problem(problem: Problem, options: BackendOptions = BackendOptions()) -> Problem:
     """``problem`` with the keypoint deviation the smoothers assume (``options.keypoint_std_px``)."""
     from dataclasses import replace
@@ -80,8 +84,7 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
             raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
                              "--estimate-lengths / --estimate-camera / --estimate-time-offset")
         if options.keypoint_offsets_prior_m is not None:
-            raise ValueError("only the fixed-lag backend, fused and estimating the keypoint offsets, takes their prior "
-                             "mean (--keypoint-offsets-from)")
+            raise ValueError(OFFSETS_PRIOR_REFUSED)
 
         base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
             ParticleFilterConfig(n_particles=options.particles)
@@ -125,8 +128,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
                              "--estimate-lengths / --estimate-camera / --estimate-time-offset")
         if options.keypoint_offsets_prior_m is not None and (online is not True or not options.estimate_keypoint_offsets
                                                              or not (problem.uses_stylus and problem.uses_keypoints)):
-            raise ValueError("only the fixed-lag backend, fused and estimating the keypoint offsets, takes their prior "
-                             "mean (--keypoint-offsets-from)")
+            raise ValueError(OFFSETS_PRIOR_REFUSED)
         if options.validity and online == "nlp":
             raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
                              "or use the smoother")

@@ -99,9 +99,16 @@ def test_the_fixed_lag_smoother_takes_the_offsets_prior_mean_from_a_smoothers_su
     summary = json.loads((online / "summary.json").read_text())
     assert summary["settings"]["keypoint_offsets_prior_m"] == pytest.approx(offsets.ravel().tolist())
     np.testing.assert_allclose(summary["diagnostics"]["keypoint_offsets_m"], offsets, atol=1e-4)
+    assert f"prior {batch / 'summary.json'}'s +- 0.0" in capsys.readouterr().out
     assert main(["track", str(folder), "--backend", "fixed-lag", "--every", "5", "--keypoint-offsets-from",
                  str(batch / "summary.json")]) == 0
     capsys.readouterr()
+    for flags, message in ((["--keypoint-offset-mm", "0"], "--keypoint-offset-mm > 0"),
+                           (["--no-offset-estimate"], "--no-offset-estimate"),
+                           (["--sensors", "camera"], "fused mode only")):
+        assert main(["estimate", str(folder), "--backend", "fixed-lag", "--out", str(tmp_path / "no"),
+                     "--keypoint-offsets-from", str(batch / "summary.json"), *flags]) == 2
+        assert message in capsys.readouterr().err
     # the other backends refuse it, and a file without offsets is named
     assert main(["estimate", str(folder), "--backend", "pf", "--out", str(tmp_path / "pf"), "--keypoint-offsets-from",
                  str(batch / "summary.json")]) == 2
@@ -196,6 +203,9 @@ def test_offsets_from_a_summary_refuse_what_is_not_one(tmp_path):
     path.write_text('{"diagnostics": {"keypoint_offsets_m": [[0.001, NaN]]}}')
     with pytest.raises(ValueError, match="finite"):
         keypoint_offsets_from_summary(path, 1)
+    path.write_text(json.dumps({"diagnostics": [1, 2]}))
+    with pytest.raises(ValueError, match="no diagnostics.keypoint_offsets_m"):
+        keypoint_offsets_from_summary(path, 5)
     path.write_text("{not json")
     with pytest.raises(ValueError, match="not JSON .line 1"):
         keypoint_offsets_from_summary(path, 5)

@@ -18,7 +18,7 @@ from test_smoother import _linear_case, _rts
 from graphpose.joints import N_JOINTS
 from graphpose.motion import STATE_SIZE
 from graphpose.smoothing import LinearObservations, SmoothingProblem
-from solvers.fixed_lag import FixedLagConfig, FixedLagSmoother, replay
+from solvers.fixed_lag import FixedLagConfig, FixedLagSmoother, OnlineSmoother, replay
 
 
 @pytest.mark.parametrize("band", [None, 1])
@@ -492,8 +492,8 @@ def test_the_offsets_prior_mean_is_where_their_estimate_starts_and_stays_under_a
         FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(float("nan"),) * 10)
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
-    with pytest.raises(ValueError, match="expected 10 offsets"):
-        replay(sim.session, problem, FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(0.0,) * 4))
+    with pytest.raises(ValueError, match="expected 10 offsets"):    # when the online smoother is made
+        OnlineSmoother(problem, FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(0.0,) * 4))
     mean = np.linspace(-0.01, 0.01, 10)
     config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=1e-5, keypoint_offsets_prior_m=tuple(mean))
     lagged, _ = replay(sim.session, problem, config)

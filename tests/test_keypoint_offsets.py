@@ -11,7 +11,12 @@ from test_smoother import _model_session
 from graphpose.problem import problem_for_session
 from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph import SmootherConfig, run_smoother, smooth
+from solvers.factor_graph import (
+    SmootherConfig,
+    _levenberg_marquardt,
+    run_smoother,
+    smooth,
+)
 from solvers.keypoint_offsets import (
     corrected,
     loosened,
@@ -98,6 +103,14 @@ def test_the_joint_lm_started_from_the_paper_priors_basin_reaches_the_same_optim
     assert warm["start_initial_cost"] > warm["start_final_cost"]
     joint = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X0, SIGMA, config)[2]
     assert plain["iterations"] == joint["iterations"]
+    # the start's LM and the joint one from where it stopped, at its damping, counted together
+    X1, first, _ = _levenberg_marquardt(sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
+    second = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X1, SIGMA,
+                                 replace(config, initial_lambda=min(first["final_lambda"], config.initial_lambda)))[2]
+    for key in ("iterations", "accepted", "rejected"):
+        assert warm[key] == first[key] + second[key]
+    assert warm["start_iterations"] == first["iterations"] and warm["start_converged"] == first["converged"]
+    assert warm["iterations"] <= config.max_iterations
     assert warm["converged"] and plain["converged"]
     np.testing.assert_allclose(warm["final_cost"], plain["final_cost"], rtol=1e-7)
     # (the valley the offsets and the posture share is flat: the same cost, angles within 0.03 deg)
