@@ -17,17 +17,19 @@ median / q75 / whisker of 1-3 after the first second (the batch's at the same fr
 to the batch's median, and the same in the first and the second half of the sessions.
 
 Measured (defaults: 8 x 20 s, seed 500), median / q75 / whisker deg after the first second: the
-fixed-lag smoother 2.03 / 3.59 / 7.72 (1.33x the batch's median; 1.45x in the sessions' first
-halves, 1.23x in their second), the batch smoother 1.53 / 3.05 / 6.62, the fixed-lag smoother
-given the batch's offsets 1.53 / 3.06 / 6.64 (1.00x in either half): given the offsets, the
+fixed-lag smoother 1.85 / 3.40 / 7.37 (1.21x the batch's median; 1.30x in the sessions' first
+halves, 1.14x in their second), the batch smoother 1.53 / 3.05 / 6.62, the fixed-lag smoother
+given the batch's offsets 1.53 / 3.06 / 6.66 (1.00x in either half): given the offsets, the
 fixed-lag smoother's 1 s lag loses nothing here, and its gap is its online estimate of them.
 That estimate comes from the frames so far (worst in the first half), and even at the end of a
-session, when it has seen every frame, it is 0.8-2.8 mm RMS from the batch's (the marginalised
+session, when it has seen every frame, it is 0.5-2.7 mm RMS from the batch's (the marginalised
 frames' rows stay linearised at the postures and weights they had then); the batch smoother on
 the first 5 s alone is 1.3-5.5 mm RMS from the whole session's. The offsets trade against the
-posture along a direction the data hardly fix, so millimetres matter: S01_a loses 2.1 deg of
-median online with its offsets 2.8 mm RMS off. Per session the online estimate is not always the
-worse: in three of the eight the fixed-lag smoother is 0.3-0.5 deg better than the batch.
+posture along a direction the data hardly fix, so millimetres matter: S01_a loses 1.9 deg of
+median online with its offsets 2.7 mm RMS off. Per session the online estimate is not always the
+worse: in three of the eight the fixed-lag smoother is 0.4-1.1 deg better than the batch. (At
+the knots' earlier relinearisation threshold, 0.005 rad: 2.03 / 3.59 / 7.72, 1.33x; given the
+offsets 1.53 / 3.06 / 6.64.)
 
 Run: python bench/study_fixed_lag_offsets.py [--sessions 8] [--duration 20] [--seed 500]
      [--early 5] [--given-std-mm 0.1]
