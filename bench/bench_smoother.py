@@ -5,8 +5,8 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
 Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 3] [--reference] [--unrefined]
-     [--band N] [--threshold RAD] [--velocity-threshold RAD_S] [--partial-check] [--fixed-lag-baseline]
-     [--online-repeat N]
+     [--band N] [--threshold RAD] [--threshold-offsets RAD] [--velocity-threshold RAD_S] [--partial-check]
+     [--fixed-lag-baseline] [--online-repeat N]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
 3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
 
@@ -50,6 +50,14 @@ The fixed-lag replay runs the backend's configuration (fused: the keypoint offse
 online, ``FixedLagConfig.keypoint_offset_std_m``) and, alternating with it, the same without
 them. Two runs: 4.64 / 4.20 ms median with them (lagged median 1.17 deg, 0.98x the batch
 smoother's 1.19), 3.28 / 2.89 ms without (1.47 deg).
+
+Since the offsets' joint LM starts from the paper's-prior basin (``SmootherConfig.offsets_start_tolerance``),
+quiet machine, alternating with the commit before: 60 s 2.86 / 2.80 s against 4.71 / 5.19 s (14
+iterations against 25, the same final cost); ``--durations 60 300 --repeat 2``: 2.72 s and
+17.51 s = 6.44x (18 iterations against 14; 5.01x per iteration). Since the fixed-lag smoother's
+knots relinearise at 0.02 rad with the offsets estimated (``--threshold-offsets``), alternating
+with the commit before: 3.61 / 3.88 ms median against 4.62 / 4.41, p95 5.8 against 7.3-7.6 ms,
+lagged median 1.20 deg (1.01x) against 1.17.
 """
 
 from __future__ import annotations
