@@ -10,10 +10,13 @@ median update times. The replays are the same code on the same frames, so a diff
 thresholds' (and the machine's, for the times: alternate runs on a quiet machine).
 
 Measured (defaults, 8 x 20 s; seeds 500, 600 and 700, the last two running at once on the two
-cores): see ``FixedLagConfig.relinearize_threshold_offsets``.
+cores): see ``FixedLagConfig.relinearize_threshold_offsets``. ``--thresholds 0.02/0.05
+--partial-check`` (seeds 500 and 600 at once): the partial check 1.94 / 3.53 / 7.61 and 1.95 /
+3.85 / 8.41 deg against 1.85 / 3.40 / 7.37 and 1.85 / 3.65 / 7.94, at the same update time
+(3.53 against 3.46 ms, 3.71 against 3.70): not worth it here.
 
 Run: python bench/study_fixed_lag_threshold.py [--sessions 8] [--seed 500] [--duration 20]
-     [--thresholds 0.005/0.05,0.02/0.05,0.02/0.1]
+     [--thresholds 0.005/0.05,0.02/0.05,0.02/0.1] [--partial-check]
 """
 
 from __future__ import annotations
@@ -51,28 +54,34 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="session length, s")
     parser.add_argument("--thresholds", type=pairs, default=pairs("0.005/0.05,0.02/0.05,0.02/0.1"),
                         help="angle/rate threshold pairs, rad / rad/s, comma-separated")
+    parser.add_argument("--partial-check", action="store_true",
+                        help="also replay each pair with iSAM2's partial relinearisation check")
     args = parser.parse_args()
     base = FixedLagConfig(lag_s=1.0, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
-    results = {pair: ([], []) for pair in args.thresholds}
+    variants = [(angle, rate, partial) for angle, rate in args.thresholds
+                for partial in ((False, True) if args.partial_check else (False,))]
+    results = {variant: ([], []) for variant in variants}
     for i in range(args.sessions):
         seed = args.seed + i
         sim = simulate_session(1 + i % 8, TASKS[i % 4], seed, SimulationSettings(duration=args.duration))
         problem = smoothers_problem(problem_for_session(sim.session, "fused"))
         cells = []
-        for angle, rate in args.thresholds:
+        for angle, rate, partial in variants:
             config = FixedLagConfig(**{**base.__dict__, "relinearize_threshold_offsets": angle,
-                                       "relinearize_threshold_velocity": rate})
+                                       "relinearize_threshold_velocity": rate,
+                                       "partial_relinearization_check": partial})
             lagged, _ = replay(sim.session, problem, config, seed)
             e = joint_deviation_deg(lagged.t, lagged.q, sim.truth.t, sim.truth.q)
             t = lagged.t[(lagged.t >= sim.truth.t[0]) & (lagged.t <= sim.truth.t[-1])]
             e = e[t >= lagged.t[0] + 1.0]
-            results[angle, rate][0].append(e.ravel())
-            results[angle, rate][1].append(lagged.diagnostics["update_ms_median"])
-            cells.append(f"{angle:g}/{rate:g}: {np.median(e):.2f} deg, {lagged.diagnostics['update_ms_median']:.2f} ms")
+            results[angle, rate, partial][0].append(e.ravel())
+            results[angle, rate, partial][1].append(lagged.diagnostics["update_ms_median"])
+            cells.append(f"{angle:g}/{rate:g}{' partial' if partial else ''}: {np.median(e):.2f} deg, "
+                         f"{lagged.diagnostics['update_ms_median']:.2f} ms")
         print(f"{sim.session.name}: " + " | ".join(cells), flush=True)
-    for (angle, rate), (errors, times) in results.items():
+    for (angle, rate, partial), (errors, times) in results.items():
         s = summarise(np.concatenate(errors))
-        print(f"thresholds {angle:g} rad / {rate:g} rad/s: median {s.median:.2f} / q75 {s.q75:.2f} / whisker "
+        print(f"thresholds {angle:g} rad / {rate:g} rad/s{', partial check' if partial else ''}: median {s.median:.2f} / q75 {s.q75:.2f} / whisker "
               f"{s.whisker:.2f} deg; update {np.median(times):.2f} ms (median of the sessions' medians)")
 
 
