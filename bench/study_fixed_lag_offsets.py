@@ -63,12 +63,6 @@ def until(session, t_end: float):
                                  linear_velocity=r.linear_velocity[mr], angular_velocity=r.angular_velocity[mr]))
 
 
-def deviations(est, sim) -> tuple[np.ndarray, np.ndarray]:
-    """(T, 10) deviations in degrees at the estimate's times inside the truth's, and those times."""
-    inside = (est.t >= sim.truth.t[0]) & (est.t <= sim.truth.t[-1])
-    return joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q), est.t[inside]
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sessions", type=int, default=8, help="simulated sessions (subjects 1.., tasks a-d)")
@@ -95,16 +89,15 @@ def main() -> None:
         early = run_smoother(until(sim.session, args.early), problem, batch_config, seed)
         b_online = np.ravel(lagged.diagnostics["keypoint_offsets_m"])
         b_early = np.ravel(early.diagnostics["keypoint_offsets_m"])
+        start = lagged.t[0] + 1.0          # after the lagged estimates' first second (the warm-up)
+        half = sim.truth.t[0] + 0.5 * (sim.truth.t[-1] - sim.truth.t[0])
         medians = []
         for name, est in zip(names, (lagged, batch, given)):
-            e, t = deviations(est, sim)
-            start = lagged.t[0] + 1.0          # the lagged estimates' first second: the warm-up
-            half = sim.truth.t[0] + 0.5 * (sim.truth.t[-1] - sim.truth.t[0])
-            keep = t >= start
-            pooled[name]["all"].append(e[keep].ravel())
-            pooled[name]["first half"].append(e[keep & (t < half)].ravel())
-            pooled[name]["second half"].append(e[t >= half].ravel())
-            medians.append(float(np.median(e[keep])))
+            for part, (lo, hi) in (("all", (start, np.inf)), ("first half", (start, half)),
+                                   ("second half", (half, np.inf))):
+                at = (est.t >= lo) & (est.t < hi)
+                pooled[name][part].append(np.ravel(joint_deviation_deg(est.t[at], est.q[at], sim.truth.t, sim.truth.q)))
+            medians.append(float(np.median(pooled[name]["all"][-1])))
         rms = lambda v: 1e3 * float(np.sqrt(np.mean(v**2)))  # noqa: E731
         print(f"{sim.session.name}: median deg " + ", ".join(f"{n} {m:.2f}" for n, m in zip(names, medians))
               + f"; offsets RMS apart from the batch's (mm): online at the end {rms(b_online - b):.1f}, "

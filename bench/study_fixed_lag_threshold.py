@@ -22,6 +22,7 @@ Run: python bench/study_fixed_lag_threshold.py [--sessions 8] [--seed 500] [--du
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import _timing  # noqa: F401  (one core)
 import numpy as np
@@ -67,13 +68,11 @@ def main() -> None:
         problem = smoothers_problem(problem_for_session(sim.session, "fused"))
         cells = []
         for angle, rate, partial in variants:
-            config = FixedLagConfig(**{**base.__dict__, "relinearize_threshold_offsets": angle,
-                                       "relinearize_threshold_velocity": rate,
-                                       "partial_relinearization_check": partial})
+            config = replace(base, relinearize_threshold_offsets=angle, relinearize_threshold_velocity=rate,
+                             partial_relinearization_check=partial)
             lagged, _ = replay(sim.session, problem, config, seed)
-            e = joint_deviation_deg(lagged.t, lagged.q, sim.truth.t, sim.truth.q)
-            t = lagged.t[(lagged.t >= sim.truth.t[0]) & (lagged.t <= sim.truth.t[-1])]
-            e = e[t >= lagged.t[0] + 1.0]
+            after = lagged.t >= lagged.t[0] + 1.0      # after the first second (the warm-up)
+            e = joint_deviation_deg(lagged.t[after], lagged.q[after], sim.truth.t, sim.truth.q)
             results[angle, rate, partial][0].append(e.ravel())
             results[angle, rate, partial][1].append(lagged.diagnostics["update_ms_median"])
             cells.append(f"{angle:g}/{rate:g}{' partial' if partial else ''}: {np.median(e):.2f} deg, "
@@ -81,8 +80,8 @@ def main() -> None:
         print(f"{sim.session.name}: " + " | ".join(cells), flush=True)
     for (angle, rate, partial), (errors, times) in results.items():
         s = summarise(np.concatenate(errors))
-        print(f"thresholds {angle:g} rad / {rate:g} rad/s{', partial check' if partial else ''}: median {s.median:.2f} / q75 {s.q75:.2f} / whisker "
-              f"{s.whisker:.2f} deg; update {np.median(times):.2f} ms (median of the sessions' medians)")
+        print(f"thresholds {angle:g} rad / {rate:g} rad/s{', partial check' if partial else ''}: median "
+              f"{s.median:.2f} / q75 {s.q75:.2f} / whisker {s.whisker:.2f} deg; update {np.median(times):.2f} ms (median of the sessions' medians)")
 
 
 if __name__ == "__main__":

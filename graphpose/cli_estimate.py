@@ -46,7 +46,7 @@ def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | Non
     """The ``--keypoint-offsets-from`` file's offsets (None when not given)."""
     if args.keypoint_offsets_from is None:
         return None
-    if problem.keypoints is None or not problem.uses_stylus:
+    if not (problem.uses_stylus and problem.uses_keypoints):      # the offsets are estimated fused only
         raise ValueError("--keypoint-offsets-from: the offsets are estimated in fused mode only (--sensors fused)")
     if not args.keypoint_offset_mm > 0:
         raise ValueError("--keypoint-offsets-from needs --keypoint-offset-mm > 0 (the prior deviation around them)")

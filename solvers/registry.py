@@ -174,7 +174,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
 
             offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
             # Deviations fused with the offsets estimated only: there the lagged estimates' e^2 /
-            # sigma^2 is about its expectation (1.25 pooled, bench/nees_fixed_lag.py); robot or
+            # sigma^2 is about its expectation (1.33 pooled, bench/nees_fixed_lag.py); robot or
             # camera alone, where the arm's redundancy or the wrist goes unseen, 1,099 and 63; fused
             # with the offsets ignored 2.2-7.2 on two sessions (review, scratch).
             fused = problem.uses_stylus and problem.uses_keypoints
