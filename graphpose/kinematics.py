@@ -301,6 +301,24 @@ def forward_kinematics(body: BodyModel, q: object, *, jacobians: bool = False) -
                       landmark_jacobian, stylus_jacobian, frames)
 
 
+def landmark_positions(body: BodyModel, q: object) -> np.ndarray:
+    """(..., 6, 3) the landmarks of postures ``q`` (..., 10): ``forward_kinematics(body, q).landmarks``.
+
+    A single posture's chain is walked on Python floats (the same operations on the same
+    cosines and sines): numpy's per-call overhead makes its walk cost ~0.3 ms whatever the batch,
+    which the fixed-lag smoother would pay at every camera frame."""
+    q = check_posture(q)
+    if q.size != N_JOINTS:
+        return forward_kinematics(body, q).landmarks
+    angles = q.reshape(N_JOINTS)
+    frames = evaluate_chain(
+        np.cos(angles).tolist(), np.sin(angles).tolist(), body.lengths.as_array().tolist(),
+        columns_from_array(body.T_world_pelvis.rotation), vec_from_array(body.T_world_pelvis.translation),
+        columns_from_array(body.T_grasp_stylus.rotation), vec_from_array(body.T_grasp_stylus.translation),
+    )
+    return np.array(frames.landmarks, dtype=float).reshape(q.shape[:-1] + (len(LANDMARKS), 3))
+
+
 def stylus_twist(kinematics: Kinematics, qdot: object) -> np.ndarray:
     """Stylus twist ``J(q) qdot`` (..., 6): linear velocity of the stylus point, then angular
     velocity, world frame. Needs ``forward_kinematics(..., jacobians=True)``."""

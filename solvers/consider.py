@@ -33,7 +33,7 @@ from typing import NamedTuple
 import numpy as np
 
 from graphpose.joints import N_JOINTS
-from graphpose.kinematics import forward_kinematics
+from graphpose.kinematics import forward_kinematics, landmark_positions
 from graphpose.motion import STATE_SIZE
 from graphpose.observations import keypoint_residual
 from graphpose.smoothing import SmoothingProblem, interpolate
@@ -59,8 +59,8 @@ def _depth(sensor, landmarks: np.ndarray) -> np.ndarray:
 def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
     """(C, K) the offsets' scale to pixels: pixels per metre across the line of sight at each
     camera frame's predicted landmarks, at the knot states ``X``."""
-    kin = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
-    return sp.problem.keypoints.camera.fx / _depth(sp.problem.keypoints, kin.landmarks)
+    landmarks = landmark_positions(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
+    return sp.problem.keypoints.camera.fx / _depth(sp.problem.keypoints, landmarks)
 
 
 def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:

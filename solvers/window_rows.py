@@ -281,18 +281,27 @@ def square_root_of_gram(G: np.ndarray, rows, keys: list[slice]) -> list[tuple]:
     if len(absent[0]):
         G = G.copy()
         G[absent[0], absent[1], absent[1]] = 1.0
-    try:
-        R = np.swapaxes(np.linalg.cholesky(G), 1, 2)
-    except np.linalg.LinAlgError:   # one at a time, to find the singular ones
+
+    def factors(G: np.ndarray) -> np.ndarray | None:
+        try:
+            return np.swapaxes(np.linalg.cholesky(G), 1, 2)
+        except np.linalg.LinAlgError:
+            return None
+
+    R, singular = factors(G), []
+    if R is None:
+        # With the offsets estimated, the window's newest interval (its knot at the motion
+        # model's guess) was the only singular one in every failed batch of the bench session
+        # (189 of 581 updates): the others batched, that one alone, before one at a time.
         R = np.empty_like(G)
-        singular = []
-        for i in range(len(G)):
+        rest = factors(G[:-1]) if len(G) > 1 else None
+        if rest is not None:
+            R[:-1] = rest
+        for i in range(len(G) - 1 if rest is not None else 0, len(G)):
             try:
                 R[i] = np.linalg.cholesky(G[i]).T
             except np.linalg.LinAlgError:
                 singular.append(i)
-    else:
-        singular = []
     R[absent[0], absent[1], :] = 0.0
     out = list(zip(*(R[:, :, key] for key in keys), R[:, :, -1]))
     for i in singular:

@@ -252,6 +252,20 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
     def no_fallback(i):
         raise AssertionError("zero columns need no QR")
 
+    # the singular one last (the window's newest interval, as found in practice): the others
+    # batched, only that one by QR
+    asked, order = [], [0, 3, 1]
+
+    def rows_of(i):
+        asked.append(i)
+        return cases[order[i]]
+
+    last = square_root_of_gram(np.stack([grams[i] for i in order]), rows_of, [slice(0, 20), slice(20, 40)])
+    assert asked == [2]
+    for (R0, R1, r), G in zip(last, [grams[i] for i in order]):
+        B = np.concatenate([R0, R1, r[:, None]], axis=1)
+        assert np.allclose(B.T @ B, G, rtol=0, atol=1e-9 * np.abs(G).max())
+
     # unseen columns alone: the batched Cholesky, exact
     for (R0, R1, r), G in zip(square_root_of_gram(np.stack([grams[0], grams[3]]), no_fallback,
                                                   [slice(0, 20), slice(20, 40)]), [grams[0], grams[3]]):

@@ -17,6 +17,7 @@ from graphpose.kinematics import (
     BodyModel,
     SegmentLengths,
     forward_kinematics,
+    landmark_positions,
     stylus_twist,
     stylus_twist_jacobian,
     zero_posture_landmarks,
@@ -409,6 +410,15 @@ def test_batched_results_equal_one_posture_at_a_time(shape):
         np.testing.assert_allclose(k.stylus_jacobian[idx], one.stylus_jacobian, rtol=0, atol=1e-15)
         np.testing.assert_allclose(twist[idx], stylus_twist(one, qdot[idx]), rtol=0, atol=1e-14)
         np.testing.assert_allclose(dtwist[idx], stylus_twist_jacobian(one, qdot[idx]), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("shape", [(), (1,), (1, 1), (7,), (3, 4)])
+def test_landmark_positions_are_the_forward_kinematics_landmarks(shape):
+    # a single posture walks the chain on Python floats: the same numbers
+    q = random_postures(np.random.default_rng(12), shape)
+    np.testing.assert_array_equal(landmark_positions(GENERAL, q), forward_kinematics(GENERAL, q).landmarks)
+    with pytest.raises(ValueError, match="q"):
+        landmark_positions(GENERAL, np.full(shape + (N_JOINTS,), np.nan))
 
 
 def test_a_single_posture_twist_broadcasts_over_a_batch_of_rates():
