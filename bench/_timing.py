@@ -20,15 +20,15 @@ def best_of(repeats: int, function: Callable[[], object]) -> float:
     return min(times)
 
 
-def fused_bench_session(duration: float):
-    """The benches' simulated session (subject 3, task c, seed 7; keypoints at 10 px), its fused
-    problem, and the particle filter's estimate on it with the filter's time (the smoothers'
-    warm start and their baseline): ``(sim, problem, pf, pf_s)``."""
+def fused_bench_session(duration: float, seed: int = 7):
+    """The benches' simulated session (subject 3, task c, seed 7 unless told; keypoints at 10 px),
+    its fused problem, and the particle filter's estimate on it with the filter's time (the
+    smoothers' warm start and their baseline): ``(sim, problem, pf, pf_s)``."""
     from graphpose.problem import problem_for_session
     from graphpose.simulate import SimulationSettings, simulate_session
     from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
 
-    sim = simulate_session(3, "c", 7, SimulationSettings(duration=duration))
+    sim = simulate_session(3, "c", seed, SimulationSettings(duration=duration))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     start = time.perf_counter()
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), 0)

@@ -4,7 +4,7 @@ Batch: LM (from the particle filter's estimate) plus marginals on simulated sess
 (1,800 knots) and 5 min (9,000 knots), with the particle filter's own time in the same run as
 the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
 
-Run: python bench/bench_smoother.py [--durations 60 300] [--online 20] [--repeat 3] [--reference] [--unrefined]
+Run: python bench/bench_smoother.py [--durations 60 300] [--sessions 1] [--online 20] [--repeat 3] [--reference] [--unrefined]
      [--band N] [--threshold RAD] [--threshold-offsets RAD] [--velocity-threshold RAD_S] [--partial-check]
      [--fixed-lag-baseline] [--online-repeat N]
 Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
@@ -103,6 +103,9 @@ def main() -> None:
                         help="also run the first implementation (GTSAM elimination, tenfold damping) and compare")
     parser.add_argument("--unrefined", action="store_true",
                         help="also run LM from the particle filter's estimate itself (no knot-by-knot refinement)")
+    parser.add_argument("--sessions", type=int, default=1,
+                        help="simulated sessions per duration (seeds 7, 8, ...): with more than one, the ratio of "
+                             "the durations' median times too (LM's iterations vary from session to session)")
     parser.add_argument("--repeat", type=int, default=3,
                         help="smoother runs per session, the lengths alternating; the fastest is reported")
     parser.add_argument("--band", type=int, default=None, help="fixed-lag relinearize_band (default: none)")
@@ -125,33 +128,37 @@ def main() -> None:
     batch: dict[tuple[str, float], dict] = {}
     sessions = {}
     for duration in args.durations:
-        sim, problem, pf, pf_s = _timing.fused_bench_session(duration)
-        dev_pf = summarise(joint_deviation_deg(pf.t, pf.q, sim.truth.t, sim.truth.q))
-        print(f"{duration:6.0f} s: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/{dev_pf.q75:.1f}/"
-              f"{dev_pf.whisker:.1f} deg", flush=True)
-        sessions[duration] = (sim, problem, pf, pf_s)
+        for seed in range(7, 7 + args.sessions):
+            sim, problem, pf, pf_s = _timing.fused_bench_session(duration, seed)
+            dev_pf = summarise(joint_deviation_deg(pf.t, pf.q, sim.truth.t, sim.truth.q))
+            print(f"{duration:6.0f} s, seed {seed}: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/"
+                  f"{dev_pf.q75:.1f}/{dev_pf.whisker:.1f} deg", flush=True)
+            sessions[duration, seed] = (sim, problem, pf, pf_s)
     # The backend's marginals: with the detector's keypoint offsets considered (solvers.consider).
     default = SmootherConfig(keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
     variants = [("smoother", default), ("offsets considered", replace(default, estimate_keypoint_offsets=False))] \
         + ([("unrefined", replace(default, refine_start=None))] if args.unrefined else [])
     # The lengths alternate within every repeat, so that a busy spell of the machine does not
     # fall on one length only; the fastest run of each is reported.
-    runs: dict[tuple[str, float], list] = {}
+    runs: dict[tuple[str, float, int], list] = {}
     for _ in range(args.repeat):
-        for duration, (sim, problem, pf, _) in sessions.items():
+        for (duration, seed), (sim, problem, pf, _) in sessions.items():
             for name, config in variants:
                 start = time.perf_counter()
                 est = run_smoother(sim.session, problem, config, 0, initial=pf)
                 total = time.perf_counter() - start
-                runs.setdefault((name, duration), []).append((total - est.diagnostics.get("marginals_s", 0.0), est))
-    for duration, (sim, problem, pf, pf_s) in sessions.items():
+                runs.setdefault((name, duration, seed), []).append((total - est.diagnostics.get("marginals_s", 0.0), est))
+    per_session: dict[tuple[str, float], list] = {}   # (LM s, iterations) of each session
+    for (duration, seed), (sim, problem, pf, pf_s) in sessions.items():
         for name, config in variants:
-            lm, est = min(runs[name, duration], key=lambda r: r[0])
+            lm, est = min(runs[name, duration, seed], key=lambda r: r[0])
             d = est.diagnostics
-            batch[name, duration] = _phases(d, lm) | {"knots": d["knots"], "pf": pf_s}
+            per_session.setdefault((name, duration), []).append((lm, d["iterations"]))
+            if seed == 7:
+                batch[name, duration] = _phases(d, lm) | {"knots": d["knots"], "pf": pf_s}
             dev = summarise(joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q))
-            print(f"{duration:6.0f} s, {d['knots']} knots, {name}: {lm:6.2f} s without marginals (fastest of "
-                  f"{args.repeat}: {', '.join(f'{r[0]:.2f}' for r in runs[name, duration])}) = {pf_s / lm:.0f}x "
+            print(f"{duration:6.0f} s, seed {seed}, {d['knots']} knots, {name}: {lm:6.2f} s without marginals (fastest of "
+                  f"{args.repeat}: {', '.join(f'{r[0]:.2f}' for r in runs[name, duration, seed])}) = {pf_s / lm:.0f}x "
                   f"faster than the PF ({d['iterations']} iterations, {d['accepted']} accepted, {d['stop_reason']}; "
                   f"build {d['build_s']:.2f}, refine {d.get('refine_s', 0.0):.2f}, evaluate {d['evaluate_s']:.2f}, "
                   f"assemble {d['assemble_s']:.2f}, solve {d['solve_s']:.2f} s), marginals {d['marginals_s']:.2f} s = "
@@ -176,6 +183,14 @@ def main() -> None:
                   + f"; iterations {B['iterations']}/{A['iterations']}; PF {B['pf'] / A['pf']:.2f}", flush=True)
             print(f"{name}: cost ratio {b:.0f} s / {a:.0f} s: {B['LM'] / A['LM']:.2f} (target < 5.5; "
                   f"per iteration {(B['LM'] / B['iterations']) / (A['LM'] / A['iterations']):.2f})", flush=True)
+            if args.sessions > 1:
+                (lm_a, it_a), (lm_b, it_b) = (np.array(per_session[name, d]).T for d in (a, b))
+                print(f"{name}, {args.sessions} sessions per duration (seeds 7-{6 + args.sessions}): LM {b:.0f} s "
+                      f"{', '.join(f'{x:.2f}' for x in lm_b)} s ({', '.join(f'{int(i)}' for i in it_b)} iterations), "
+                      f"{a:.0f} s {', '.join(f'{x:.2f}' for x in lm_a)} s ({', '.join(f'{int(i)}' for i in it_a)}); "
+                      f"ratio of the medians {np.median(lm_b) / np.median(lm_a):.2f}, of the means "
+                      f"{np.mean(lm_b) / np.mean(lm_a):.2f}, per iteration {(lm_b.sum() / it_b.sum()) / (lm_a.sum() / it_a.sum()):.2f}",
+                      flush=True)
     if args.online > 0:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=args.online))
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
