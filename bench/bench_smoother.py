@@ -58,6 +58,14 @@ iterations against 25, the same final cost); ``--durations 60 300 --repeat 2``: 
 knots relinearise at 0.02 rad with the offsets estimated (``--threshold-offsets``), alternating
 with the commit before: 3.61 / 3.88 ms median against 4.62 / 4.41, p95 5.8 against 7.3-7.6 ms,
 lagged median 1.20 deg (1.01x) against 1.17.
+
+``--sessions 3 --durations 60 300 --online 0 --repeat 2`` (seeds 7-9): LM's iterations vary from
+session to session (60 s: 14 / 15 / 33, 5 min: 18 / 13 / 14), so one pair's ratio says little
+about the growth: 60 s in 3.26 / 3.24 / 6.40 s, 5 min in 18.71 / 13.61 / 13.51 s; the seed-7
+pair 5.75x, the medians 4.18x, per iteration 4.90x (5.02x the knots). Since a frame's pixels
+per metre come from ``landmark_positions`` and a failed batched Cholesky is retried without the
+newest interval, ``--durations --online 20 --online-repeat 2`` alternating with the commit
+before: the fixed-lag update 3.48 / 3.39 ms median against 3.88 / 3.89, the same estimates.
 """
 
 from __future__ import annotations

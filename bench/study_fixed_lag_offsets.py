@@ -31,6 +31,12 @@ worse: in three of the eight the fixed-lag smoother is 0.4-1.1 deg better than t
 the knots' earlier relinearisation threshold, 0.005 rad: 2.03 / 3.59 / 7.72, 1.33x; given the
 offsets 1.53 / 3.06 / 6.64.)
 
+Longer sessions do not close the gap (``--duration 60``, 8 x 60 s, seed 500): the fixed-lag
+smoother 1.43 / 2.70 / 5.82 deg, 1.20x the batch's 1.20 / 2.34 / 5.07 (1.29x in the first
+halves, 1.11x in the second), given the batch's offsets 1.24 / 2.44 / 5.28 (1.04x); its offsets
+at the end 1.4-2.6 mm RMS from the batch's, and per session 0.5-1.1 deg better than the batch in
+two of the eight, 0.1-0.9 deg worse in the others.
+
 Run: python bench/study_fixed_lag_offsets.py [--sessions 8] [--duration 20] [--seed 500]
      [--early 5] [--given-std-mm 0.1]
 """
