@@ -37,8 +37,12 @@ halves, 1.11x in the second), given the batch's offsets 1.24 / 2.44 / 5.28 (1.04
 at the end 1.4-2.6 mm RMS from the batch's, and per session 0.5-1.1 deg better than the batch in
 two of the eight, 0.1-0.9 deg worse in the others.
 
+The fixed-lag smoother's own loosening of the motion prior is not the lever (``--online-psd-scale``,
+seeds 500 / 600): x10 1.50x / 1.31x the batch's median, x30 1.42x / 1.40x, x100 (the default,
+as the batch's) 1.21x / 1.20x, x300 1.39x / 1.26x, x1000 1.60x / 1.43x.
+
 Run: python bench/study_fixed_lag_offsets.py [--sessions 8] [--duration 20] [--seed 500]
-     [--early 5] [--given-std-mm 0.1]
+     [--early 5] [--given-std-mm 0.1] [--online-psd-scale 100]
 """
 
 from __future__ import annotations
@@ -75,11 +79,14 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="session length, s")
     parser.add_argument("--seed", type=int, default=500)
     parser.add_argument("--early", type=float, default=5.0, help="the batch smoother on the first this many seconds, s")
+    parser.add_argument("--online-psd-scale", type=float, default=FixedLagConfig().offsets_motion_psd_scale,
+                        help="the fixed-lag smoother's loosening of the motion prior while it estimates the offsets "
+                             "(FixedLagConfig.offsets_motion_psd_scale; the batch keeps SmootherConfig's)")
     parser.add_argument("--given-std-mm", type=float, default=0.1,
                         help="the prior deviation of the given offsets in run 3, mm")
     args = parser.parse_args()
     sigma = BackendOptions().keypoint_offset_std_m
-    online = FixedLagConfig(lag_s=1.0, keypoint_offset_std_m=sigma)
+    online = FixedLagConfig(lag_s=1.0, keypoint_offset_std_m=sigma, offsets_motion_psd_scale=args.online_psd_scale)
     batch_config = SmootherConfig(keypoint_offset_std_m=sigma, marginals=False)
     names = ("fixed-lag", "batch", "fixed-lag given the batch's offsets")
     pooled = {name: {"all": [], "first half": [], "second half": []} for name in names}

@@ -163,7 +163,10 @@ class FixedLagConfig:
     its own online estimate of them."""
     offsets_motion_psd_scale: float = 100.0
     """The motion prior's spectral density x this while the offsets are estimated (as
-    ``SmootherConfig.offsets_motion_psd_scale``, see :mod:`solvers.keypoint_offsets`)."""
+    ``SmootherConfig.offsets_motion_psd_scale``, see :mod:`solvers.keypoint_offsets`). Online too
+    x100 did best: on 2 x 8 simulated 20 s sessions (``bench/study_fixed_lag_offsets.py --seed 500``
+    / ``600 --online-psd-scale S``) the lagged median was 1.21x / 1.20x the batch smoother's,
+    against 1.31-1.50x at x10 and x30, 1.26-1.60x at x300 and x1000."""
     offsets_relinearize_threshold_m: float = 1e-3
     """iSAM2 relinearises the factors on the offsets when their update exceeds this, m: in the
     first ``lag_s`` only, because iSAM2 then fixes the linearisation point of every variable of
