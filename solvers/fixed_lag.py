@@ -26,8 +26,10 @@ other row assembly ~0.3 ms, iSAM2 ~0.95 ms (~0.45 of it without any relinearisat
 callbacks and bookkeeping ~0.3 ms, the new interval's attachment ~0.3 ms: 2.7 ms median
 against 5.9 ms for the numpy evaluation with full rows in the same run
 (``python bench/bench_smoother.py --durations --online 20 --fixed-lag-baseline``; with the
-keypoint offsets estimated, the fused backend's default, ~1.4x that: 51 columns per interval
-instead of 41, and the offsets in every clique of iSAM2's tree).
+keypoint offsets estimated, the fused backend's default, 2.9-3.6 ms median on the same
+session: 51 columns per interval instead of 41, the offsets in every clique of iSAM2's tree, and
+per update, on average, compiled rows ~1.6 ms with their Gram matrices and factors, iSAM2 ~1.0,
+the other callbacks ~0.3, the frame's pixels per metre ~0.2, its attachment ~0.2).
 Optionally (``FixedLagConfig.relinearize_band``) the interval
 factors older than the newest few are frozen at their last linearisation as native
 ``LinearContainerFactor`` s, which bounds the Python callbacks per frame (not exact, see there).
