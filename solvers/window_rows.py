@@ -290,9 +290,12 @@ def square_root_of_gram(G: np.ndarray, rows, keys: list[slice]) -> list[tuple]:
 
     R, singular = factors(G), []
     if R is None:
-        # With the offsets estimated, the window's newest interval (its knot at the motion
-        # model's guess) was the only singular one in every failed batch of the bench session
-        # (189 of 581 updates): the others batched, that one alone, before one at a time.
+        # With the offsets free an interval's rows hardly fix a posture shift both its knots
+        # share (each keypoint matched by its own offset, the stylus leaving the arm's
+        # redundancy): every Gram matrix is near-singular, and the window's newest (its later
+        # knot still at the motion model's guess) was the only singular one in every failed
+        # batch of the bench session (189 of 581 updates). The others batched, that one alone,
+        # before one at a time.
         R = np.empty_like(G)
         rest = factors(G[:-1]) if len(G) > 1 else None
         if rest is not None:
