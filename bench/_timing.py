@@ -33,3 +33,14 @@ def fused_bench_session(duration: float, seed: int = 7):
     start = time.perf_counter()
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), 0)
     return sim, problem, pf, time.perf_counter() - start
+
+
+def study_session(i: int, first_seed: int, duration: float, occlusion: bool = False):
+    """The ``i``-th simulated session of the offsets studies (subject ``1 + i % 8``, the tasks in
+    turn, seed ``first_seed + i``): ``(sim, seed)``."""
+    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.tasks import TASKS
+
+    seed = first_seed + i
+    return simulate_session(1 + i % 8, TASKS[i % len(TASKS)], seed,
+                            SimulationSettings(duration=duration, occlusion=occlusion)), seed

@@ -50,17 +50,14 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-import _timing  # noqa: F401  (one core)
+import _timing  # one core: imported before numpy
 import numpy as np
 
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph import SmootherConfig, run_smoother
 from solvers.fixed_lag import FixedLagConfig, replay
 from solvers.registry import BackendOptions, smoothers_problem
-
-TASKS = "abcd"
 
 
 def until(session, t_end: float):
@@ -91,8 +88,7 @@ def main() -> None:
     names = ("fixed-lag", "batch", "fixed-lag given the batch's offsets")
     pooled = {name: {"all": [], "first half": [], "second half": []} for name in names}
     for i in range(args.sessions):
-        seed = args.seed + i
-        sim = simulate_session(1 + i % 8, TASKS[i % 4], seed, SimulationSettings(duration=args.duration))
+        sim, seed = _timing.study_session(i, args.seed, args.duration)
         problem = smoothers_problem(problem_for_session(sim.session, "fused"))
         lagged, _ = replay(sim.session, problem, online, seed)
         batch = run_smoother(sim.session, problem, batch_config, seed)

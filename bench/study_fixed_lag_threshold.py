@@ -24,16 +24,13 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-import _timing  # noqa: F401  (one core)
+import _timing  # one core: imported before numpy
 import numpy as np
 
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
 from solvers.fixed_lag import FixedLagConfig, replay
 from solvers.registry import BackendOptions, smoothers_problem
-
-TASKS = "abcd"
 
 
 def pairs(text: str) -> list[tuple[float, float]]:
@@ -63,8 +60,7 @@ def main() -> None:
                 for partial in ((False, True) if args.partial_check else (False,))]
     results = {variant: ([], []) for variant in variants}
     for i in range(args.sessions):
-        seed = args.seed + i
-        sim = simulate_session(1 + i % 8, TASKS[i % 4], seed, SimulationSettings(duration=args.duration))
+        sim, seed = _timing.study_session(i, args.seed, args.duration)
         problem = smoothers_problem(problem_for_session(sim.session, "fused"))
         cells = []
         for angle, rate, partial in variants:

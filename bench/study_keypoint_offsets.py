@@ -57,13 +57,12 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-import _timing  # noqa: F401  (one core)
+import _timing  # one core: imported before numpy
 import numpy as np
 
 from graphpose.joints import N_JOINTS
 from graphpose.metrics import joint_deviation_deg, summarise
 from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
 from graphpose.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph import SmootherConfig, smooth
 from solvers.keypoint_offsets import (
@@ -75,8 +74,6 @@ from solvers.keypoint_offsets import (
 )
 from solvers.knot_init import refine_knots
 from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
-
-TASKS = "abcd"
 
 
 def true_offsets(sim, sp: SmoothingProblem) -> np.ndarray:
@@ -108,9 +105,7 @@ def main() -> None:
     true_all = []
     config = SmootherConfig(marginals=False)
     for i in range(args.sessions):
-        seed = args.seed + i
-        sim = simulate_session(1 + i % 8, TASKS[i % 4], seed,
-                               SimulationSettings(duration=args.duration, occlusion=args.occlusion))
+        sim, seed = _timing.study_session(i, args.seed, args.duration, args.occlusion)
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         sp = SmoothingProblem.from_session(sim.session, problem)
         pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
