@@ -24,9 +24,9 @@ def fused_bench_session(duration: float, seed: int = 7):
     """The benches' simulated session (subject 3, task c, seed 7 unless told; keypoints at 10 px),
     its fused problem, and the particle filter's estimate on it with the filter's time (the
     smoothers' warm start and their baseline): ``(sim, problem, pf, pf_s)``."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
     sim = simulate_session(3, "c", seed, SimulationSettings(duration=duration))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -38,8 +38,8 @@ def fused_bench_session(duration: float, seed: int = 7):
 def study_session(i: int, first_seed: int, duration: float, occlusion: bool = False):
     """The ``i``-th simulated session of the offsets studies (subject ``1 + i % 8``, the tasks in
     turn, seed ``first_seed + i``): ``(sim, seed)``."""
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from graphpose.tasks import TASKS
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from graphpose.sim.tasks import TASKS
 
     seed = first_seed + i
     return simulate_session(1 + i % 8, TASKS[i % len(TASKS)], seed,

@@ -4,7 +4,7 @@ Times ``forward_kinematics(body, q, jacobians=True)`` (6 landmarks, stylus pose,
 landmark Jacobians and the 6 x 10 stylus Jacobian) on one core for 500, 5,000 and 50,000
 postures, against two baselines run in the same process on the same postures:
 
-- ``casadi_map``: the same model traced symbolically (graphpose.symbolic) with its Jacobians by
+- ``casadi_map``: the same model traced symbolically (graphpose.model.symbolic) with its Jacobians by
   automatic differentiation, evaluated by ``Function.map(N)`` (CasADi's virtual machine);
 - ``loop``: the numpy code called once per posture (what a Python loop over particles costs).
 
@@ -20,15 +20,15 @@ from _timing import best_of  # noqa: E402  (sets one-core threading first)
 
 import numpy as np  # noqa: E402
 
-from graphpose.joints import N_JOINTS, sample_uniform  # noqa: E402
-from graphpose.kinematics import BodyModel, forward_kinematics  # noqa: E402
+from graphpose.model.joints import N_JOINTS, sample_uniform  # noqa: E402
+from graphpose.model.kinematics import BodyModel, forward_kinematics  # noqa: E402
 
 
 
 def casadi_batched(body: BodyModel, n: int):
     import casadi as ca
 
-    from graphpose.symbolic import forward_kinematics_function
+    from graphpose.model.symbolic import forward_kinematics_function
 
     fk = forward_kinematics_function(body)
     q, lengths = ca.SX.sym("q", N_JOINTS), ca.SX.sym("lengths", 5)

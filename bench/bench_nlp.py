@@ -20,9 +20,9 @@ import time
 import _timing  # one core: imported before numpy
 import numpy as np
 
-from graphpose.metrics import joint_deviation_deg, summarise
-from solvers.factor_graph import SmootherConfig, run_smoother
-from solvers.nlp import NlpConfig, run_nlp
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+from solvers.nlp.solver import NlpConfig, run_nlp
 
 
 def _deviation(estimate, truth) -> str:

@@ -77,12 +77,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from graphpose.observations import keypoint_inputs  # noqa: E402
-from graphpose.problem import problem_for_session  # noqa: E402
-from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
-from solvers.particle_filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
-from solvers.pf_compiled import compiled_model, measurement_vector  # noqa: E402
-from solvers.pf_reset import evidence_gap  # noqa: E402
+from graphpose.model.observations import keypoint_inputs  # noqa: E402
+from graphpose.model.problem import problem_for_session  # noqa: E402
+from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
+from solvers.pf.filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
+from solvers.pf.compiled import compiled_model, measurement_vector  # noqa: E402
+from solvers.pf.reset import evidence_gap  # noqa: E402
 
 FILTERS = {
     "bootstrap": ParticleFilterConfig,

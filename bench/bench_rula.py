@@ -1,7 +1,7 @@
 """RULA scoring of many postures: batched numpy against a per-posture Python loop.
 
-Times :func:`graphpose.rula.score_postures` (the chain walk, every measurement and the whole
-worksheet with Tables A, B and C) and the numpy surrogate (:func:`graphpose.rula.surrogate_scores`)
+Times :func:`graphpose.ergonomics.score_postures` (the chain walk, every measurement and the whole
+worksheet with Tables A, B and C) and the numpy surrogate (:func:`graphpose.ergonomics.surrogate_scores`)
 on one core for 100,000 postures drawn uniformly within the joint limits, against a baseline
 run in the same process: the same scoring called once per posture on 1,000 postures (what a
 Python loop over time steps costs).
@@ -18,9 +18,9 @@ from _timing import best_of  # noqa: E402  (sets one-core threading first)
 
 import numpy as np  # noqa: E402
 
-from graphpose.joints import sample_uniform  # noqa: E402
-from graphpose.kinematics import BodyModel  # noqa: E402
-from graphpose.rula import score_postures, surrogate_scores  # noqa: E402
+from graphpose.model.joints import sample_uniform  # noqa: E402
+from graphpose.model.kinematics import BodyModel  # noqa: E402
+from graphpose.ergonomics import score_postures, surrogate_scores  # noqa: E402
 
 
 

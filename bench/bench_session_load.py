@@ -27,11 +27,11 @@ from _timing import best_of  # noqa: E402  (sets one-core threading first)
 
 import numpy as np  # noqa: E402
 
-from graphpose.cli_demo import T_WORLD_ROBOT, default_camera, demo_motion  # noqa: E402
-from graphpose.keypoints import LAYOUTS, OBSERVED_LANDMARKS  # noqa: E402
-from graphpose.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist  # noqa: E402
-from graphpose.session import KeypointStream, RobotStream, Session, Subject  # noqa: E402
-from graphpose.session_io import read_session, write_session  # noqa: E402
+from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion  # noqa: E402
+from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS  # noqa: E402
+from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist  # noqa: E402
+from graphpose.io.session import KeypointStream, RobotStream, Session, Subject  # noqa: E402
+from graphpose.io.session_folder import read_session, write_session  # noqa: E402
 
 
 def generate(folder: Path, minutes: float, fps: float = 30.0, robot_rate: float = 200.0, seed: int = 0) -> None:

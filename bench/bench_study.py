@@ -2,7 +2,7 @@
 
 Simulates the paper's study (8 subjects x 4 tasks = 32 sessions; --occlusion adds the 32
 occluded ones) from one seed into a temporary folder, runs every backend of the registry in
-every sensor mode through graphpose.compare (process pool over all cores, or --scheduler for a
+every sensor mode through graphpose.app.compare (process pool over all cores, or --scheduler for a
 Dask cluster), and prints per backend and mode: median wall time per session and per step,
 the real-time factor, the deviation figures and the RULA agreement, each time and the median
 deviation also as a ratio to the particle filter ("pf") in the same run. Not run by the tests
@@ -22,9 +22,9 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from graphpose import compare  # noqa: E402
-from graphpose.cli import main as graphpose  # noqa: E402
-from graphpose.report import table_text  # noqa: E402
+from graphpose.app import compare  # noqa: E402
+from graphpose.app.cli.main import main as graphpose  # noqa: E402
+from graphpose.app.report import table_text  # noqa: E402
 
 
 def main() -> None:

@@ -19,8 +19,8 @@ from _timing import best_of  # noqa: E402  (sets one-core threading first)
 
 import numpy as np  # noqa: E402
 
-from graphpose.joints import sample_uniform  # noqa: E402
-from graphpose.validity import PostureValidity  # noqa: E402
+from graphpose.model.joints import sample_uniform  # noqa: E402
+from graphpose.model.validity import PostureValidity  # noqa: E402
 
 
 

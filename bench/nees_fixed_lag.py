@@ -24,10 +24,10 @@ import argparse
 import _timing  # noqa: F401  (one core)
 import numpy as np
 
-from graphpose.joints import JOINTS, N_JOINTS
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from solvers.fixed_lag import FixedLagConfig, replay
+from graphpose.model.joints import JOINTS, N_JOINTS
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.fixed_lag.smoother import FixedLagConfig, replay
 from solvers.registry import BackendOptions, smoothers_problem
 
 

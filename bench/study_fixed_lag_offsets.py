@@ -1,7 +1,7 @@
 """Where the fixed-lag smoother's gap to the batch smoother comes from: the keypoint offsets known online.
 
 Both estimate OpenPose's constant keypoint offsets with the posture (fused; the batch smoother
-from the whole session, :mod:`solvers.keypoint_offsets`, the fixed-lag one online from the
+from the whole session, :mod:`solvers.factor_graph.keypoint_offsets`, the fixed-lag one online from the
 frames so far, ``FixedLagConfig.keypoint_offset_std_m``). Per simulated session (fused,
 keypoints at the smoothers' 10 px, 1 s lag), this runs:
 
@@ -53,10 +53,10 @@ from dataclasses import replace
 import _timing  # one core: imported before numpy
 import numpy as np
 
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from solvers.factor_graph import SmootherConfig, run_smoother
-from solvers.fixed_lag import FixedLagConfig, replay
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import problem_for_session
+from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+from solvers.fixed_lag.smoother import FixedLagConfig, replay
 from solvers.registry import BackendOptions, smoothers_problem
 
 

@@ -27,9 +27,9 @@ from dataclasses import replace
 import _timing  # one core: imported before numpy
 import numpy as np
 
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from solvers.fixed_lag import FixedLagConfig, replay
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import problem_for_session
+from solvers.fixed_lag.smoother import FixedLagConfig, replay
 from solvers.registry import BackendOptions, smoothers_problem
 
 

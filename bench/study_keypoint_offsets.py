@@ -1,11 +1,11 @@
 """Can the smoother estimate the detector's constant keypoint offsets? Joint MAP on the simulated study.
 
 OpenPose's keypoint is not the joint centre: each keypoint of a session is off by a constant
-offset (graphpose.openpose_noise: 9 mm per image axis at the subject, measured on real
+offset (graphpose.sim.detector_noise: 9 mm per image axis at the subject, measured on real
 detections), and on the simulated study it is the largest part of the error of a smoother that
 ignores it (``python bench/bench_study.py --keypoint-offset 0``). This script estimates the ten
 offsets (five keypoints x two image axes, metres at the subject, zero-mean prior of
-``--prior-mm``) jointly with the trajectory (:func:`solvers.keypoint_offsets.smooth_with_offsets`,
+``--prior-mm``) jointly with the trajectory (:func:`solvers.factor_graph.keypoint_offsets.smooth_with_offsets`,
 Levenberg-Marquardt on both) and reports what that buys.
 
 Per session (fused, keypoints at 10 px, the smoother started as ``graphpose estimate`` starts it):
@@ -15,7 +15,7 @@ Per session (fused, keypoints at 10 px, the smoother started as ``graphpose esti
 3. the same with the prior's spectral density x ``--psd-scale`` (default 100: the ``smoother``
    backend's, ``SmootherConfig.offsets_motion_psd_scale``), and only the offsets of keypoints
    detected in most frames (``SmootherConfig.offsets_min_visible``; all on the clear sessions);
-4. the ``smoother`` backend's estimate (:func:`solvers.keypoint_offsets.smooth_estimating_offsets`:
+4. the ``smoother`` backend's estimate (:func:`solvers.factor_graph.keypoint_offsets.smooth_estimating_offsets`:
    3., then, when a keypoint is hidden most of the session, the trajectory re-smoothed under the
    paper's prior with the detections corrected);
 5. the oracle: the detections corrected by the true offsets (their median over the session of
@@ -34,7 +34,7 @@ sessions, u | v, mm) the true offsets against the estimates' errors, paper's pri
 6.8 | 10.6 -> 15.1 | 8.3 / 5.7 | 5.8, RShoulder 8.5 | 8.7 -> 15.5 | 8.9 / 4.6 | 2.9, RElbow
 7.5 | 3.9 -> 16.2 | 22.5 / 4.9 | 3.8, RWrist 8.6 | 6.8 -> 0.2 | 0.2 both, MidHip 8.3 | 14.7 ->
 0.3 | 0.4 both. Under the paper's prior the neck's, shoulder's and elbow's offsets absorb a
-posture the prior prefers (:mod:`solvers.keypoint_offsets`); loosened, the keypoints' geometry
+posture the prior prefers (:mod:`solvers.factor_graph.keypoint_offsets`); loosened, the keypoints' geometry
 recovers them to about half their size, and the wrist's and mid-hip's (the stylus and the seated
 pelvis pin them) to a fraction of a millimetre either way. The smoother backend's row equals the
 x100 one on these clear sessions (every keypoint seen).
@@ -60,20 +60,20 @@ from dataclasses import replace
 import _timing  # one core: imported before numpy
 import numpy as np
 
-from graphpose.joints import N_JOINTS
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from graphpose.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph import SmootherConfig, smooth
-from solvers.keypoint_offsets import (
+from graphpose.model.joints import N_JOINTS
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import problem_for_session
+from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+from solvers.factor_graph.smoother import SmootherConfig, smooth
+from solvers.factor_graph.keypoint_offsets import (
     corrected,
     loosened,
     smooth_estimating_offsets,
     smooth_with_offsets,
     well_seen,
 )
-from solvers.knot_init import refine_knots
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+from solvers.factor_graph.knot_init import refine_knots
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 
 def true_offsets(sim, sp: SmoothingProblem) -> np.ndarray:

@@ -28,7 +28,7 @@ Target (issue 6, lengths): every length within 1 cm of the truth; deviation bett
 wrong lengths.
 
 Unless ``--estimate-offsets``, the lengths' reported sd consider the detector's constant keypoint
-offsets (``--offsets-prior-mm``, :func:`solvers.nlp.lengths_covariance_considering_offsets`),
+offsets (``--offsets-prior-mm``, :func:`solvers.nlp.solver.lengths_covariance_considering_offsets`),
 as ``graphpose estimate --backend nlp --estimate-lengths`` reports them.
 
 Measured (defaults: 4 sessions x 30 s, seed 11, 10 % wrong start; errors after estimation, cm,
@@ -49,7 +49,7 @@ torso / shoulder / upper arm / lower arm / hand):
 - ``--what lengths --estimate-offsets``: the offsets as unknowns too make the lengths worse
   (largest 8.44 cm; ``--calibration-psd-scale 10``: 5.51 cm): under the paper's motion prior
   the offsets absorb the posture the prior prefers, as in the factor graph
-  (:mod:`solvers.keypoint_offsets`), and the lengths follow.
+  (:mod:`solvers.factor_graph.keypoint_offsets`), and the lengths follow.
 - ``--what lengths --unbiased``: S01_a +1.7/-1.0/-0.3/+0.3/-0.1, S02_b -1.4/+1.4/+0.9/-0.6/-0.2,
   S03_c -0.4/-0.0/+1.1/-0.3/-0.0, S04_d -0.7/+1.1/+0.7/+0.1/-0.0 (largest 1.65). Without the
   constant per-keypoint offsets the arm and hand lengths come within about 1 cm; the torso and
@@ -96,15 +96,15 @@ from dataclasses import replace
 import _timing  # noqa: F401  (one core)
 import numpy as np
 
-from graphpose.estimate import Estimate
-from graphpose.geometry import Transform, rotation_from_rotvec, rotvec_from_rotation
-from graphpose.kinematics import SEGMENTS, SegmentLengths
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from graphpose.smoothing import SmoothingProblem
-from solvers.nlp import LengthPrior, NlpConfig, run_nlp, unknowns_covariance_at
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+from graphpose.model.estimate import Estimate
+from graphpose.model.geometry import Transform, rotation_from_rotvec, rotvec_from_rotation
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.model.smoothing import SmoothingProblem
+from solvers.nlp.solver import LengthPrior, NlpConfig, run_nlp, unknowns_covariance_at
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 TASKS = "abcd"
 
@@ -116,7 +116,7 @@ def _stats(estimate, truth) -> tuple[str, float]:
 
 def _cost_parts(session, problem, estimate, lengths, prior_std: float) -> str:
     """The cost per residual type at ``estimate`` with ``lengths``, and the lengths' prior
-    (:class:`solvers.nlp.LengthPrior` around ``problem``'s lengths)."""
+    (:class:`solvers.nlp.solver.LengthPrior` around ``problem``'s lengths)."""
     with_lengths = replace(problem, body=replace(problem.body, lengths=SegmentLengths(*map(float, lengths))))
     X = np.concatenate([estimate.q, estimate.qdot], axis=1)
     parts = SmoothingProblem.from_session(session, with_lengths).evaluate(X, jacobians=False).parts
@@ -129,14 +129,14 @@ def lengths_bound(sim, problem, prior_std: float, offsets_std_m: float) -> tuple
     """(5, 5) the lengths' covariance bound (m^2) on ``sim`` 's data, the detector's offsets known
     (the detections corrected by the true ones) and estimated (zero-mean prior ``offsets_std_m``):
     the Laplace covariance of the NLP's linearised model at the truth
-    (:func:`solvers.nlp.unknowns_covariance_at`), the lengths' prior ``prior_std`` centred on the
+    (:func:`solvers.nlp.solver.unknowns_covariance_at`), the lengths' prior ``prior_std`` centred on the
     truth. It is the spread of an efficient estimator of these data (the Bayesian Cramer-Rao
     bound of the linearised, Gaussian model); the estimator here starts from a prior centred on
     the wrong lengths, and its robust loss weighs the detections by its own residuals."""
     from study_keypoint_offsets import true_offsets
 
-    from graphpose.smoothing import initial_trajectory
-    from solvers.keypoint_offsets import corrected
+    from graphpose.model.smoothing import initial_trajectory
+    from solvers.factor_graph.keypoint_offsets import corrected
 
     sp = SmoothingProblem.from_session(sim.session, problem)
     X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)

@@ -1,13 +1,13 @@
 """How small could the fused smoother's deviation be, given the detector's constant keypoint offsets? A bound, per study.
 
 OpenPose's keypoint is not the joint centre: every keypoint of a session is off by a constant
-offset (graphpose.openpose_noise: 9 mm per image axis at the subject, measured on real
+offset (graphpose.sim.detector_noise: 9 mm per image axis at the subject, measured on real
 detections). ``bench/study_keypoint_offsets.py`` shows that estimating the offsets jointly with
 the trajectory does not take them back; this script asks how much *any* estimator could.
 
 Per session of the simulated study (the same sessions, seeds and backends as
 ``bench/bench_study.py``: the ``pf`` backend, then the smoother from its estimate, fused), at the
-smoother's optimum, from its Gauss-Newton information (:mod:`solvers.consider`):
+smoother's optimum, from its Gauss-Newton information (:mod:`solvers.factor_graph.consider`):
 
 - ``white``: the marginals of the smoother that does not estimate the offsets
   (``--no-offset-estimate``), as if the detections' errors were white;
@@ -26,7 +26,7 @@ Each covariance's pooled median / 75th percentile / upper whisker of |deviation|
 of zero-mean normal draws with its per-joint, per-knot deviations (``--draws`` per entry, on
 the steps the comparison scores, past its burn-in), next to the actual figures of the filter
 and of the smoother both ways (the ``smoother`` backend estimates the offsets in fused mode,
-:mod:`solvers.keypoint_offsets`, under a loosened motion prior). Also printed: how many of the
+:mod:`solvers.factor_graph.keypoint_offsets`, under a loosened motion prior). Also printed: how many of the
 ten offset directions the data inform less than the prior does (eigenvalues of ``sigma^2 I_b``
 below 1), per session's median.
 
@@ -57,21 +57,21 @@ from pathlib import Path
 import _timing  # noqa: F401  (one core per worker)
 import numpy as np
 
-from graphpose import compare
-from graphpose.cli import main as graphpose
-from graphpose.joints import JOINTS, N_JOINTS
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from graphpose.session_io import read_session
-from graphpose.smoothing import SmoothingConfig, SmoothingProblem
-from solvers.consider import (
+from graphpose.app import compare
+from graphpose.app.cli.main import main as graphpose
+from graphpose.model.joints import JOINTS, N_JOINTS
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import problem_for_session
+from graphpose.io.session_folder import read_session
+from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem
+from solvers.factor_graph.consider import (
     consider_covariance,
     estimated_offsets_covariance,
     offset_columns,
     offset_information,
     offset_sensitivities,
 )
-from solvers.factor_graph import (
+from solvers.factor_graph.smoother import (
     UNOBSERVED_REGULARISATION,
     SmootherConfig,
     _NormalEquations,

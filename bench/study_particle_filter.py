@@ -43,12 +43,12 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from graphpose.joints import JOINTS  # noqa: E402
-from graphpose.metrics import joint_deviation_deg, summarise  # noqa: E402
-from graphpose.problem import SENSOR_MODES, problem_for_session  # noqa: E402
-from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
-from graphpose.tasks import TASKS  # noqa: E402
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
+from graphpose.model.joints import JOINTS  # noqa: E402
+from graphpose.app.metrics import joint_deviation_deg, summarise  # noqa: E402
+from graphpose.model.problem import SENSOR_MODES, problem_for_session  # noqa: E402
+from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
+from graphpose.sim.tasks import TASKS  # noqa: E402
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
 from solvers.registry import BackendOptions, smoothers_problem  # noqa: E402
 
 

@@ -17,7 +17,7 @@ Measured, ``--psd-scales 1 3 10`` (seed 1; clear | occluded): x1 2.28/4.51/9.78 
 3.54/8.66/19.55, x3 2.21/4.38/9.55 | 3.40/8.31/18.78, x10 2.20/4.34/9.49 | 3.29/8.14/18.42. A
 looser motion prior helps a little (most under occlusion); the default stays the paper's: the
 same command prints the maximum-likelihood spectral density of the true motion
-(:func:`graphpose.motion.fitted_acceleration_psd`), and it is below the prior's on every joint
+(:func:`graphpose.model.motion.fitted_acceleration_psd`), and it is below the prior's on every joint
 (median ratio per joint 0.012-0.87 over the clear sessions; torso and shoulder 0.01-0.13), so
 the gain is the quadratic prior over-smoothing the reaches (human motion is bursty), not a prior
 too tight on average.
@@ -48,16 +48,16 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from graphpose.estimate import Estimate  # noqa: E402
-from graphpose.joints import JOINT_NAMES  # noqa: E402
-from graphpose.metrics import joint_deviation_deg, summarise  # noqa: E402
-from graphpose.motion import fitted_acceleration_psd  # noqa: E402
-from graphpose.problem import problem_for_session  # noqa: E402
-from graphpose.simulate import SimulationSettings, simulate_session  # noqa: E402
-from graphpose.smoothing import ROBUST_LOSSES, SmoothingConfig  # noqa: E402
-from graphpose.tasks import TASKS  # noqa: E402
-from solvers.factor_graph import SmootherConfig, run_smoother  # noqa: E402
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
+from graphpose.model.estimate import Estimate  # noqa: E402
+from graphpose.model.joints import JOINT_NAMES  # noqa: E402
+from graphpose.app.metrics import joint_deviation_deg, summarise  # noqa: E402
+from graphpose.model.motion import fitted_acceleration_psd  # noqa: E402
+from graphpose.model.problem import problem_for_session  # noqa: E402
+from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
+from graphpose.model.smoothing import ROBUST_LOSSES, SmoothingConfig  # noqa: E402
+from graphpose.sim.tasks import TASKS  # noqa: E402
+from solvers.factor_graph.smoother import SmootherConfig, run_smoother  # noqa: E402
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
 
 
 def _one(job: tuple) -> dict:
@@ -128,7 +128,7 @@ def main() -> None:
         print(f"{kind:>22} {cells[0]:>20} {cells[1]:>20} {medians[1] / medians[0]:15.2f}")
     if args.psd_scales is not None:
         ratio = np.array([r["psd_ratio"] for r in results if not r["occluded"]])
-        print("the true motion's fitted spectral density / the prior's, per joint (graphpose.motion."
+        print("the true motion's fitted spectral density / the prior's, per joint (graphpose.model.motion."
               "fitted_acceleration_psd, velocities by differences), median [min, max] over the clear sessions:")
         for name, column in zip(JOINT_NAMES, ratio.T):
             print(f"{name:>26} {np.median(column):7.3f} [{column.min():.3f}, {column.max():.3f}]")

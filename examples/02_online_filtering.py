@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from graphpose.joints import joint_by_name
-from graphpose.problem import problem_for_session
-from graphpose.session_io import read_session
-from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
+from graphpose.model.joints import joint_by_name
+from graphpose.model.problem import problem_for_session
+from graphpose.io.session_folder import read_session
+from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("session")

@@ -1,6 +1,6 @@
 """Compare backends and sensor modes on a study (or one session) from Python, and write the report.
 
-The same as ``graphpose compare``, through graphpose.compare and graphpose.report: find the
+The same as ``graphpose compare``, through graphpose.app.compare and graphpose.app.report: find the
 sessions with a reference, run every (session, backend, mode) on a process pool, print the
 headline table and write the report folder.
 
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose import compare
-from graphpose.report import table_text, write_report
+from graphpose.app import compare
+from graphpose.app.report import table_text, write_report
 
 if __name__ == "__main__":  # the process pool re-imports this file in its workers
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose.kinematics import SEGMENTS
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import SENSOR_MODES, problem_for_session
-from graphpose.session_io import read_session
-from solvers.nlp import NlpConfig, run_nlp
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+from graphpose.model.kinematics import SEGMENTS
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
+from graphpose.io.session_folder import read_session
+from solvers.nlp.solver import NlpConfig, run_nlp
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("session")

@@ -1,6 +1,6 @@
 """Online smoothing: feed a live stream to the fixed-lag factor-graph smoother.
 
-As examples/02_online_filtering.py, but through solvers.fixed_lag.OnlineSmoother: each camera
+As examples/02_online_filtering.py, but through solvers.fixed_lag.smoother.OnlineSmoother: each camera
 frame returns the current (filtered) estimate and the smoothed one at the lag (1 s behind by
 default), after a short particle-filter warm-up. Fused, the smoother also estimates OpenPose's
 constant keypoint offsets online, as the `fixed-lag` backend does; their estimate is printed at
@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from graphpose.joints import joint_by_name
-from graphpose.problem import problem_for_session
-from graphpose.session_io import read_session
-from solvers.fixed_lag import FixedLagConfig, OnlineSmoother
+from graphpose.model.joints import joint_by_name
+from graphpose.model.problem import problem_for_session
+from graphpose.io.session_folder import read_session
+from solvers.fixed_lag.smoother import FixedLagConfig, OnlineSmoother
 from solvers.registry import BackendOptions, smoothers_problem
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -13,17 +13,21 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-from graphpose.camera import Camera as Camera
-from graphpose.camera import read_camera as read_camera
-from graphpose.camera import write_camera as write_camera
-from graphpose.geometry import Transform as Transform
-from graphpose.joints import JOINT_NAMES as JOINT_NAMES
-from graphpose.joints import JOINTS as JOINTS
-from graphpose.joints import Joint as Joint
-from graphpose.kinematics import LANDMARKS as LANDMARKS
-from graphpose.kinematics import SEGMENTS as SEGMENTS
-from graphpose.kinematics import BodyModel as BodyModel
-from graphpose.kinematics import Kinematics as Kinematics
-from graphpose.kinematics import SegmentLengths as SegmentLengths
-from graphpose.kinematics import forward_kinematics as forward_kinematics
-from graphpose.kinematics import stylus_twist as stylus_twist
+from graphpose.api import Estimate as Estimate
+from graphpose.api import estimate as estimate
+from graphpose.api import read_session as read_session
+from graphpose.api import rula as rula
+from graphpose.model.camera import Camera as Camera
+from graphpose.model.camera import read_camera as read_camera
+from graphpose.model.camera import write_camera as write_camera
+from graphpose.model.geometry import Transform as Transform
+from graphpose.model.joints import JOINT_NAMES as JOINT_NAMES
+from graphpose.model.joints import JOINTS as JOINTS
+from graphpose.model.joints import Joint as Joint
+from graphpose.model.kinematics import LANDMARKS as LANDMARKS
+from graphpose.model.kinematics import SEGMENTS as SEGMENTS
+from graphpose.model.kinematics import BodyModel as BodyModel
+from graphpose.model.kinematics import Kinematics as Kinematics
+from graphpose.model.kinematics import SegmentLengths as SegmentLengths
+from graphpose.model.kinematics import forward_kinematics as forward_kinematics
+from graphpose.model.kinematics import stylus_twist as stylus_twist

@@ -1,7 +1,7 @@
 """The backends graphpose can run, by name, imported only when used.
 
 Each entry runs one recorded session in one sensor mode and returns a
-:class:`graphpose.estimate.Estimate`. A backend whose solver library is missing fails with an
+:class:`graphpose.model.estimate.Estimate`. A backend whose solver library is missing fails with an
 ImportError that names the extra to install.
 """
 
@@ -11,8 +11,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from graphpose.estimate import Estimate
-from graphpose.problem import Problem
+from graphpose.model.estimate import Estimate
+from graphpose.model.problem import Problem
 
 
 @dataclass(frozen=True)
@@ -33,16 +33,16 @@ class BackendOptions:
     the paper's 0.17 px is far below real detections). The particle filters keep the problem's."""
     keypoint_offset_std_m: float = 0.009
     """The detector's constant per-keypoint offsets, m per image axis at the subject (OpenPose's
-    level, graphpose.openpose_noise). The smoother estimates them in fused mode (their prior
-    deviation, :mod:`solvers.keypoint_offsets`); otherwise, and in the NLP, they are considered
-    in the reported deviations (:mod:`solvers.consider`): without them those deviations were
+    level, graphpose.sim.detector_noise). The smoother estimates them in fused mode (their prior
+    deviation, :mod:`solvers.factor_graph.keypoint_offsets`); otherwise, and in the NLP, they are considered
+    in the reported deviations (:mod:`solvers.factor_graph.consider`): without them those deviations were
     3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
     errors only. The fixed-lag smoother estimates them online in fused mode (and reports
     deviations only then)."""
     keypoint_offsets_prior_m: tuple[float, ...] | None = None
     """The fixed-lag smoother, fused, the offsets estimated: their prior mean (2 per keypoint, m;
     ``FixedLagConfig.keypoint_offsets_prior_m``), e.g. from a smoother's ``summary.json``
-    (:func:`graphpose.estimate.keypoint_offsets_from_summary`); None: zero. The other backends
+    (:func:`graphpose.model.estimate.keypoint_offsets_from_summary`); None: zero. The other backends
     refuse it."""
     estimate_keypoint_offsets: bool = True
     """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
@@ -78,7 +78,7 @@ def smoothers_problem(problem: Problem, options: BackendOptions = BackendOptions
 
 def _particle_filter(variant: str) -> Callable[..., Estimate]:
     def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
-        from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+        from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
         if options.session_unknowns:
             raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
@@ -157,12 +157,12 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             start_s = time.perf_counter() - started
             progress = _scaled(progress, 0.7, 1.0)
         problem = smoothers_problem(problem, options)
-        from graphpose.smoothing import SmoothingConfig
+        from graphpose.model.smoothing import SmoothingConfig
 
         # v_p as the soft prior -log v_p on every knot, weighted as the paper's filter weighs it
         smoothing = SmoothingConfig(validity_weight=1.0 if options.validity else 0.0)
         if online == "nlp":
-            from solvers.nlp import NlpConfig, run_nlp
+            from solvers.nlp.solver import NlpConfig, run_nlp
 
             config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera,
                                estimate_time_offset=options.estimate_time_offset,
@@ -170,7 +170,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
             return _timed_start(run_nlp(session, problem, config, options.seed, progress, initial=initial),
                                 "warm_start_s", start_s)
         if online:
-            from solvers.fixed_lag import FixedLagConfig, run_fixed_lag
+            from solvers.fixed_lag.smoother import FixedLagConfig, run_fixed_lag
 
             offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
             # Deviations fused with the offsets estimated only: there the lagged estimates' e^2 /
@@ -182,7 +182,7 @@ def _smoother(online: bool | str) -> Callable[..., Estimate]:
                                     keypoint_offsets_prior_m=options.keypoint_offsets_prior_m,
                                     marginals=fused and offsets > 0)
             return run_fixed_lag(session, problem, config, options.seed, progress)
-        from solvers.factor_graph import SmootherConfig, run_smoother
+        from solvers.factor_graph.smoother import SmootherConfig, run_smoother
 
         config = SmootherConfig(smoothing=smoothing, keypoint_offset_std_m=options.keypoint_offset_std_m,
                                 estimate_keypoint_offsets=options.estimate_keypoint_offsets)

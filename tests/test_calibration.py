@@ -11,16 +11,16 @@ import cv2
 import numpy as np
 import pytest
 
-from graphpose import cli_calibrate
-from graphpose.calibration import (
+from graphpose.app.cli import calibrate as cli_calibrate
+from graphpose.calibrate.camera import (
     calibrate_intrinsics,
     detect_aruco_markers,
     extrinsics_from_aruco,
     extrinsics_from_points,
     read_scene_points,
 )
-from graphpose.camera import Camera, read_camera, write_camera
-from graphpose.geometry import Transform
+from graphpose.model.camera import Camera, read_camera, write_camera
+from graphpose.model.geometry import Transform
 
 DATA = Path(__file__).parent / "data" / "calibration"
 CHESSBOARD_IMAGES = sorted(DATA.glob("left[0-9][0-9].jpg"))
@@ -382,7 +382,7 @@ def test_cli_rejects_malformed_options(argv, capsys):
 
 
 def test_graphpose_main_calibrate_intrinsics(tmp_path, capsys):
-    from graphpose.cli import main
+    from graphpose.app.cli.main import main
 
     out = tmp_path / "camera.yml"
     assert main(["calibrate", "intrinsics", *map(str, CHESSBOARD_IMAGES), "--out", str(out)]) == 0

@@ -14,10 +14,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from graphpose.camera import Camera, check_camera_matrix, check_distortion, project_point, read_camera, write_camera
-from graphpose.files import atomic_path
-from graphpose.geometry import Transform
-from graphpose.ops import casadi_ops
+from graphpose.model.camera import Camera, check_camera_matrix, check_distortion, project_point, read_camera, write_camera
+from graphpose.io.files import atomic_path
+from graphpose.model.geometry import Transform
+from graphpose.model.ops import casadi_ops
 
 DATA = Path(__file__).parent / "data" / "camera"
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from graphpose.cli import main
-from graphpose.joints import JOINTS
-from graphpose.kinematics import LANDMARKS
+from graphpose.app.cli.main import main
+from graphpose.model.joints import JOINTS
+from graphpose.model.kinematics import LANDMARKS
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +182,7 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
     assert "warning: smoother did not converge within its iteration limit: stopped after 50 iterations " \
            "(max_iterations)" in err
     assert json.loads((tmp_path / "u" / "summary.json").read_text())["diagnostics"]["stop_reason"] == "max_iterations"
-    from graphpose.cli_estimate import _unconverged
+    from graphpose.app.cli.estimate import _unconverged
 
     staged = {"resmoothing_converged": True, "joint_converged": False, "iterations": 50, "resmoothing_iterations": 7}
     assert _unconverged(staged) == "the joint trajectory-and-offsets stage stopped after 50 iterations"
@@ -193,7 +193,7 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
 
 
 def test_offsets_from_a_summary_refuse_what_is_not_one(tmp_path):
-    from graphpose.estimate import keypoint_offsets_from_summary
+    from graphpose.model.estimate import keypoint_offsets_from_summary
 
     path = tmp_path / "summary.json"
     path.write_text(json.dumps({"diagnostics": {"keypoint_offsets_m": [[0.001, -0.002]] * 5}}))

@@ -1,4 +1,4 @@
-"""graphpose.compare: the statistics on hand-made runs, and real runs inline, on a process pool and on Dask."""
+"""graphpose.app.compare: the statistics on hand-made runs, and real runs inline, on a process pool and on Dask."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphpose import compare as cmp
-from graphpose.cli import main
-from graphpose.kinematics import BodyModel
-from graphpose.rula import score_postures
+from graphpose.app import compare as cmp
+from graphpose.app.cli.main import main
+from graphpose.model.kinematics import BodyModel
+from graphpose.ergonomics import score_postures
 
 SESSION = cmp.SessionEntry(Path("nowhere"), "clear/S01_a", "S01", "a", False)
 
@@ -173,7 +173,7 @@ def test_a_backend_whose_library_is_missing_is_refused_before_the_runs(study, mo
 def test_limit_table_reports_the_share_of_steps_outside_the_range_and_the_largest_excess():
     from dataclasses import replace
 
-    from graphpose.joints import JOINTS, LOWER, UPPER, limit_excess
+    from graphpose.model.joints import JOINTS, LOWER, UPPER, limit_excess
 
     inside = _fake(np.zeros((4, 10)), [3] * 4, [3] * 4, backend="nlp")
     q = np.tile(0.5 * (LOWER + UPPER), (4, 1))

@@ -1,4 +1,4 @@
-"""The smoother's marginals with the detector's constant keypoint offsets considered (solvers.consider)."""
+"""The smoother's marginals with the detector's constant keypoint offsets considered (solvers.factor_graph.consider)."""
 
 from __future__ import annotations
 
@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 from test_smoother import _model_session
 
-from graphpose.kinematics import forward_kinematics
-from graphpose.noise import paper_stylus_std
-from graphpose.smoothing import interpolate
-from solvers.consider import (
+from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.noise import paper_stylus_std
+from graphpose.model.smoothing import interpolate
+from solvers.factor_graph.consider import (
     consider_covariance,
     estimated_offsets_covariance,
     offset_columns,
     offset_information,
     offset_sensitivities,
 )
-from solvers.factor_graph import (
+from solvers.factor_graph.smoother import (
     SmootherConfig,
     _NormalEquations,
     levenberg_marquardt,
@@ -126,8 +126,8 @@ def test_a_negative_or_infinite_offset_deviation_is_refused():
 
 @pytest.mark.parametrize("name", ["smoother", "nlp"])
 def test_the_smoothing_backends_report_deviations_with_the_offsets_considered(name):
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from solvers.registry import BackendOptions, backend
 
     sim = simulate_session(2, "b", 3, SimulationSettings(duration=1.5))
@@ -145,16 +145,16 @@ def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_prob
     """What the joint LM takes from each evaluation (the camera block, its IRLS weights, the
     depths of the correction) gives :func:`offset_columns`' columns, with the rows computed in
     numpy or compiled, one frame per interval (knots at the frames) or several (12 Hz knots)."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from graphpose.smoothing import (
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from graphpose.model.smoothing import (
         SmoothingConfig,
         SmoothingProblem,
         initial_trajectory,
     )
-    from solvers.consider import columns_of, offset_derivatives, pixels_per_metre
-    from solvers.keypoint_offsets import corrected
-    from solvers.mapped_factors import CompiledObservationRows
+    from solvers.factor_graph.consider import columns_of, offset_derivatives, pixels_per_metre
+    from solvers.factor_graph.keypoint_offsets import corrected
+    from solvers.factor_graph.mapped_factors import CompiledObservationRows
 
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

@@ -17,23 +17,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphpose.cli import main
-from graphpose.cpa import (
+from graphpose.app.cli.main import main
+from graphpose.calibrate.cpa import (
     estimate_segments,
     fit_circle,
     fit_routine,
     fit_sphere,
 )
-from graphpose.cpa_files import read_cpa_dir, recordings_of, write_lengths_to_session
-from graphpose.cpa_routines import (
+from graphpose.calibrate.cpa_files import read_cpa_dir, recordings_of, write_lengths_to_session
+from graphpose.calibrate.cpa_routines import (
     ROUTINE_NAMES,
     RoutineSettings,
     routine_by_name,
     simulate_routines,
 )
-from graphpose.geometry import Transform, rotation_from_rotvec
-from graphpose.kinematics import SEGMENTS, SegmentLengths
-from graphpose.session_io import read_session_toml
+from graphpose.model.geometry import Transform, rotation_from_rotvec
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.io.session_folder import read_session_toml
 
 CHI2_4_95 = 9.487729036781154
 """95 % point of chi-square with 4 degrees of freedom."""

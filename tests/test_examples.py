@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from graphpose.cli import main
+from graphpose.app.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from test_smoother import _linear_case, _rts
 
-from graphpose.joints import N_JOINTS
-from graphpose.motion import STATE_SIZE
-from graphpose.smoothing import LinearObservations, SmoothingProblem
-from solvers.fixed_lag import FixedLagConfig, FixedLagSmoother, OnlineSmoother, replay
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.motion import STATE_SIZE
+from graphpose.model.smoothing import LinearObservations, SmoothingProblem
+from solvers.fixed_lag.smoother import FixedLagConfig, FixedLagSmoother, OnlineSmoother, replay
 
 
 @pytest.mark.parametrize("band", [None, 1])
@@ -57,9 +57,9 @@ def test_linear_gaussian_fixed_lag_equals_rts_at_the_lag(rng, band):
 
 
 def test_replay_of_a_simulated_session():
-    from graphpose.metrics import joint_deviation_deg
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.app.metrics import joint_deviation_deg
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.2))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -96,9 +96,9 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
     """Every window interval whose knots moved is linearised in one batched evaluation per
     update (numpy, or the compiled rows); the estimates equal those of one numpy evaluation per
     factor callback."""
-    import solvers.window_rows as window_rows
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    import solvers.fixed_lag.window_rows as window_rows
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -125,10 +125,10 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
 def test_compiled_rows_equal_the_numpy_evaluation():
     """The compiled rows of several intervals (robot samples, a keypoint frame with a missing
     keypoint, joints past their limits) equal the numpy evaluation's, interval by interval."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from graphpose.smoothing import SmoothingConfig, initial_trajectory
-    from solvers.window_rows import CompiledRows, IntervalData, linearise_interval
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
+    from solvers.fixed_lag.window_rows import CompiledRows, IntervalData, linearise_interval
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -181,8 +181,8 @@ def test_velocity_relinearisation_threshold(rng):
 
 
 def test_with_the_offsets_estimated_the_knots_relinearise_at_their_own_threshold():
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     with pytest.raises(ValueError, match="relinearize_threshold_offsets"):
         FixedLagConfig(relinearize_threshold_offsets=0.0)
@@ -208,10 +208,10 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
     """Issue 5: the lagged estimate's median deviation at most 1.1x the batch smoother's on the
     same frames (from the particle filter, as by default), both ignoring the detector's keypoint
     offsets or both estimating them."""
-    from graphpose.metrics import joint_deviation_deg, summarise
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from solvers.factor_graph import SmootherConfig, run_smoother
+    from graphpose.app.metrics import joint_deviation_deg, summarise
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from solvers.factor_graph.smoother import SmootherConfig, run_smoother
 
     sim = simulate_session(3, "c", 7, SimulationSettings(duration=8.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -228,7 +228,7 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
 def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
     """An interval's linearisation in 41 rows (QR, or Cholesky of its Gram matrix, with QR where
     that matrix is singular) has the same normal equations and the same squared error."""
-    from solvers.window_rows import square_root_form, square_root_of_gram
+    from solvers.fixed_lag.window_rows import square_root_form, square_root_of_gram
 
     cases = [(rng.normal(size=(m, 20)), rng.normal(size=(m, 20)), rng.normal(size=m)) for m in (120, 30)]
     H0, H1, e = cases[0]
@@ -275,8 +275,8 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
 
 @pytest.mark.parametrize("compile", ["none", "auto"])
 def test_square_root_form_gives_the_estimates_of_the_full_rows(compile):
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -288,8 +288,8 @@ def test_square_root_form_gives_the_estimates_of_the_full_rows(compile):
 
 
 def test_divergence_is_a_posture_beyond_the_joint_ranges_by_the_margin():
-    from graphpose.joints import LOWER, UPPER
-    from solvers.fixed_lag import RESTART_BEYOND_LIMITS_RAD, diverged
+    from graphpose.model.joints import LOWER, UPPER
+    from solvers.fixed_lag.smoother import RESTART_BEYOND_LIMITS_RAD, diverged
 
     inside = 0.5 * (LOWER + UPPER)
     assert not diverged(inside) and not diverged(UPPER + 0.9 * RESTART_BEYOND_LIMITS_RAD)
@@ -308,9 +308,9 @@ def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_est
     frames' lagged ones, the warm-up filter reports the next ones, a new smoother takes over
     after its warm-up, and the update times and restarts count both smoothers. (At frame 25 the
     lag moves on by two knots: the one passed over leaves the window in the restarting step.)"""
-    import solvers.fixed_lag as fixed_lag
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    import solvers.fixed_lag.smoother as fixed_lag
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -349,9 +349,9 @@ def test_a_restart_where_the_replay_starts_a_new_smoother_at_once(monkeypatch):
     """A restart at the frame where the replay ends the warm-up at once (the last but one): the
     new smoother's first knot is that frame, and the dropped window's frames keep their own
     filtered estimates and deviations (none takes the new smoother's)."""
-    import solvers.fixed_lag as fixed_lag
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    import solvers.fixed_lag.smoother as fixed_lag
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -374,9 +374,9 @@ def test_the_online_smoother_recovers_from_a_diverging_step():
     """On this simulated session a Gauss-Newton step soon after the start sends the estimate
     past the joint ranges (OnlineSmoother); restarted, it is back with the truth (here 2.1 deg
     median after 2.5 s; 8.5 without the restart)."""
-    from graphpose.metrics import joint_deviation_deg
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.app.metrics import joint_deviation_deg
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from solvers.registry import smoothers_problem
 
     sim = simulate_session(8, "d", 300, SimulationSettings(duration=6.0))
@@ -391,8 +391,8 @@ def test_the_online_smoother_recovers_from_a_diverging_step():
 def test_camera_alone_the_online_smoother_keeps_going_where_the_wrist_is_seen_by_nothing():
     """No keypoint sees the forearm's pronation or the wrist: with Cholesky elimination iSAM2
     stopped on this session after 5 s ("indeterminate linear system"); ``auto`` takes QR."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from solvers.registry import smoothers_problem
 
     sim = simulate_session(1, "a", 1, SimulationSettings(duration=8.0))
@@ -405,10 +405,10 @@ def test_camera_alone_the_online_smoother_keeps_going_where_the_wrist_is_seen_by
 
 def _offsets_case():
     """An interval with a camera frame, its states, offsets and the frame's pixels per metre."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from graphpose.smoothing import SmoothingConfig, initial_trajectory
-    from solvers.consider import pixels_per_metre
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
+    from solvers.factor_graph.consider import pixels_per_metre
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -422,9 +422,9 @@ def _offsets_case():
 def test_offsets_columns_are_the_rows_derivatives():
     """The offsets' columns of an interval's rows (the frame's rows: keypoint j // 2, axis j % 2)
     are the rows' derivatives with the IRLS weights held (no robust loss: exactly linear)."""
-    from graphpose.smoothing import SmoothingConfig
-    from solvers.consider import pixels_per_metre
-    from solvers.window_rows import linearise_interval
+    from graphpose.model.smoothing import SmoothingConfig
+    from solvers.factor_graph.consider import pixels_per_metre
+    from solvers.fixed_lag.window_rows import linearise_interval
 
     _, sp, X, b, _, _ = _offsets_case()
 
@@ -443,7 +443,7 @@ def test_offsets_columns_are_the_rows_derivatives():
 def test_compiled_rows_with_offsets_equal_the_numpy_rows():
     """The compiled keypoint type with the offsets as input gives the numpy rows with the
     detections corrected and the offsets' columns, as rows and in square-root form."""
-    from solvers.window_rows import CompiledRows, IntervalData, linearise_interval
+    from solvers.fixed_lag.window_rows import CompiledRows, IntervalData, linearise_interval
 
     problem, sp, X, b, segments, scales = _offsets_case()
     rows = CompiledRows(problem, sp.config, "auto", keypoint_offsets=True)
@@ -467,8 +467,8 @@ def test_offsets_estimated_online():
     """Fused, with the offsets' prior: the offsets stay in the window the whole session (their
     estimate reported), the compiled and numpy rows give the same estimates, and frozen bands
     (3-key linear factors) run through."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     with pytest.raises(ValueError, match="keypoint_offset_std_m"):
         FixedLagConfig(keypoint_offset_std_m=-1.0)
@@ -497,8 +497,8 @@ def test_offsets_estimated_online():
 
 
 def test_the_offsets_prior_mean_is_where_their_estimate_starts_and_stays_under_a_tight_prior():
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     with pytest.raises(ValueError, match="keypoint_offset_std_m > 0"):
         FixedLagConfig(keypoint_offsets_prior_m=(0.0,) * 10)
@@ -537,8 +537,8 @@ class _Values:
 def test_numpy_window_batch_with_offsets_equals_interval_by_interval(validity_weight):
     """The window's one combined numpy evaluation places each frame's offsets' columns on its
     own rows (also with the validity prior's rows after the camera's), as one interval alone."""
-    from graphpose.smoothing import SmoothingConfig
-    from solvers.window_rows import (
+    from graphpose.model.smoothing import SmoothingConfig
+    from solvers.fixed_lag.window_rows import (
         IntervalFactor,
         WindowLinearisation,
         linearise_interval,
@@ -565,9 +565,9 @@ def test_numpy_window_batch_with_offsets_equals_interval_by_interval(validity_we
 
 def test_full_rows_with_the_validity_prior_give_the_square_root_forms_estimates():
     """The full rows' noise model counts the validity prior's row of each interval."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from graphpose.smoothing import SmoothingConfig
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from graphpose.model.smoothing import SmoothingConfig
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

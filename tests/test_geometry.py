@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from graphpose.geometry import (
+from graphpose.model.geometry import (
     Transform,
     check_rotation_matrix,
     rotation_about,
@@ -21,7 +21,7 @@ from graphpose.geometry import (
     so3_log,
     so3_right_jacobian_inverse,
 )
-from graphpose.ops import NUMPY, casadi_ops, columns_from_array
+from graphpose.model.ops import NUMPY, casadi_ops, columns_from_array
 
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 

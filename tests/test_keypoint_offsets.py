@@ -1,4 +1,4 @@
-"""The detector's constant keypoint offsets estimated jointly with the trajectory (solvers.keypoint_offsets)."""
+"""The detector's constant keypoint offsets estimated jointly with the trajectory (solvers.factor_graph.keypoint_offsets)."""
 
 from __future__ import annotations
 
@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 from test_smoother import _model_session
 
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from graphpose.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph import (
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+from solvers.factor_graph.smoother import (
     SmootherConfig,
     _levenberg_marquardt,
     run_smoother,
     smooth,
 )
-from solvers.keypoint_offsets import (
+from solvers.factor_graph.keypoint_offsets import (
     corrected,
     loosened,
     pixels_per_metre,
@@ -135,7 +135,7 @@ def test_run_smoother_estimates_them_fused_only_and_reports_them():
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=4.0))
     config = SmootherConfig(keypoint_offset_std_m=SIGMA)
     # the keypoint deviation the smoother backend assumes (under the paper's, 0.17 px, the joint
-    # LM crawls here for 40-50 iterations: see solvers.keypoint_offsets)
+    # LM crawls here for 40-50 iterations: see solvers.factor_graph.keypoint_offsets)
     fused = run_smoother(sim.session, smoothers_problem(problem_for_session(sim.session, "fused")), config, seed=1)
     d = fused.diagnostics
     assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and d["offsets_motion_psd_scale"] == 100.0
@@ -155,7 +155,7 @@ def test_run_smoother_estimates_them_fused_only_and_reports_them():
 
 
 def test_long_sessions_are_evaluated_segment_by_segment_to_the_same_optimum(monkeypatch):
-    import solvers.factor_graph as factor_graph
+    import solvers.factor_graph.smoother as factor_graph
 
     sim = simulate_session(2, "b", 5, SimulationSettings(duration=3.0))
     problem = problem_for_session(sim.session, "fused")

@@ -9,9 +9,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from graphpose.geometry import Transform
-from graphpose.joints import JOINTS, LOWER, N_JOINTS, UPPER, check_posture, joint_by_name, sample_uniform, within_limits
-from graphpose.kinematics import (
+from graphpose.model.geometry import Transform
+from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, check_posture, joint_by_name, sample_uniform, within_limits
+from graphpose.model.kinematics import (
     LANDMARKS,
     SEGMENTS,
     BodyModel,
@@ -86,7 +86,7 @@ def symbolic():
     """CasADi functions of GENERAL's chain (segment lengths are inputs), built once."""
     import casadi as ca
 
-    from graphpose.symbolic import forward_kinematics_function, stylus_twist_function, symbolic_chain
+    from graphpose.model.symbolic import forward_kinematics_function, stylus_twist_function, symbolic_chain
 
     q, qdot, lengths = ca.SX.sym("q", N_JOINTS), ca.SX.sym("qdot", N_JOINTS), ca.SX.sym("lengths", len(SEGMENTS))
     fk = forward_kinematics_function(GENERAL)

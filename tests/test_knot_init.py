@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from test_smoother import _model_session
 
-from graphpose.joints import N_JOINTS
-from graphpose.smoothing import attach
-from solvers.factor_graph import SmootherConfig, levenberg_marquardt
-from solvers.knot_init import (
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.smoothing import attach
+from solvers.factor_graph.smoother import SmootherConfig, levenberg_marquardt
+from solvers.factor_graph.knot_init import (
     KnotRefinement,
     nearest_to_knots,
     refine_knots,

@@ -17,12 +17,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from graphpose.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
-from solvers.factor_graph import SmootherConfig, run_smoother
-from solvers.mapped_factors import CompiledObservationRows
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
+from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+from solvers.factor_graph.mapped_factors import CompiledObservationRows
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +68,7 @@ def test_compiled_rows_equal_the_numpy_evaluation(fused):
     assert part.observation_rows is rows
     _assert_same_evaluation(sp.segment(20, 60), part, X[20:60])
     # ... and so do the detections corrected by the keypoint offsets (moved every LM step)
-    from solvers.keypoint_offsets import corrected
+    from solvers.factor_graph.keypoint_offsets import corrected
 
     b = np.linspace(-0.01, 0.012, 10)
     moved = corrected(compiled, X, b)
@@ -95,9 +95,9 @@ def test_segments_evaluated_one_after_the_other_keep_their_own_rows_also_in_a_ro
     """Segments of one size share the mapped functions' buffers: each evaluation keeps its own
     rows (the merged evaluation equals the numpy one); a segment without robot samples (a gap
     in the robot's stream) or without frames is evaluated too."""
-    from graphpose.observations import StylusMeasurement
-    from graphpose.smoothing import Attachment
-    from solvers.factor_graph import _Segments
+    from graphpose.model.observations import StylusMeasurement
+    from graphpose.model.smoothing import Attachment
+    from solvers.factor_graph.smoother import _Segments
 
     _, _, sp, rows, X = fused
     att = sp.robot_attachment

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from graphpose.kinematics import LANDMARKS
-from graphpose.mocap import (
+from graphpose.model.kinematics import LANDMARKS
+from graphpose.io.mocap import (
     CMU_UNIT_M,
     DEFAULT_MAPPING,
     HAND_FRAME_CMU,

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from graphpose.joints import N_JOINTS
-from graphpose.motion import MotionModel, fitted_acceleration_psd
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.motion import MotionModel, fitted_acceleration_psd
 
 
 def test_the_fit_recovers_the_density_a_trajectory_was_drawn_with():

@@ -1,10 +1,10 @@
 """The NLP backend (solvers/nlp.py): the factor graph's problem with hard joint limits, by IPOPT.
 
 - the Gauss-Newton ``hess_lag`` callback equals ``J^T W J`` built independently from the shared
-  numpy model (graphpose.smoothing's knot Jacobians, central differences for the lengths, the
+  numpy model (graphpose.model.smoothing's knot Jacobians, central differences for the lengths, the
   robust loss's positive semi-definite curvature per keypoint), with and without estimated
   lengths, for every robust loss; the objective and its gradient are the shared model's;
-- the CasADi robust losses are graphpose.smoothing's;
+- the CasADi robust losses are graphpose.model.smoothing's;
 - no limit active: the NLP and the factor graph reach the same optimum (within 0.1 deg);
 - limits active: the NLP never leaves them, the factor graph's soft hinge does;
 - windows tile the session, restrict() keeps the right observations, and a windowed solve is
@@ -24,15 +24,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from graphpose.cli import main
-from graphpose.estimate import Estimate
-from graphpose.joints import JOINTS, LOWER, N_JOINTS, UPPER
-from graphpose.kinematics import LANDMARKS, SEGMENTS, SegmentLengths
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.motion import STATE_SIZE
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from graphpose.smoothing import (
+from graphpose.app.cli.main import main
+from graphpose.model.estimate import Estimate
+from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER
+from graphpose.model.kinematics import LANDMARKS, SEGMENTS, SegmentLengths
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.motion import STATE_SIZE
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.model.smoothing import (
     ROBUST_LOSSES,
     LinearObservations,
     SmoothingConfig,
@@ -41,8 +41,8 @@ from graphpose.smoothing import (
     initial_trajectory,
     robust_loss,
 )
-from solvers.factor_graph import SmootherConfig, run_smoother, smooth
-from solvers.nlp import (
+from solvers.factor_graph.smoother import SmootherConfig, run_smoother, smooth
+from solvers.nlp.solver import (
     LENGTH_BOUNDS,
     SUCCESS,
     LengthPrior,
@@ -54,7 +54,7 @@ from solvers.nlp import (
     solve,
     windows,
 )
-from solvers.nlp_model import TracedFactors, robust_terms
+from solvers.nlp.residuals import TracedFactors, robust_terms
 
 KEYPOINT_STD = (10.0,) * 5
 WRIST_DEVIATION = [j.name for j in JOINTS].index("wrist_deviation")
@@ -131,7 +131,7 @@ def _hessian(nlp: _Nlp, w: np.ndarray, lam_f: float = 1.0) -> np.ndarray:
 
 
 def _weight_and_slope(kind: str, s2: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
-    """The IRLS weight ``w(s^2)`` (graphpose.smoothing.robust_loss) and its derivative ``dw/ds^2``."""
+    """The IRLS weight ``w(s^2)`` (graphpose.model.smoothing.robust_loss) and its derivative ``dw/ds^2``."""
     _, w = robust_loss(kind, s2, c)
     if kind == "none":
         return w, np.zeros_like(s2)
@@ -157,7 +157,7 @@ def _keypoint_curvature(kind: str, r: np.ndarray, c: float) -> np.ndarray:
 
 
 def _stacked(sp: SmoothingProblem, X: np.ndarray, jacobians: bool = True):
-    """Every residual row of ``sp`` (robust loss off) at ``X`` from graphpose.smoothing's numpy
+    """Every residual row of ``sp`` (robust loss off) at ``X`` from graphpose.model.smoothing's numpy
     model, its Jacobian on the knots (dense) and which rows are keypoints."""
     plain = replace(sp, config=replace(sp.config, robust="none"))
     ev = plain.evaluate(X, jacobians)
@@ -185,7 +185,7 @@ def _with_lengths(sp: SmoothingProblem, lengths: np.ndarray) -> SmoothingProblem
 
 def _reference(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray, prior: LengthPrior | None):
     """Cost, gradient and Gauss-Newton matrix of the NLP at ``[X, lengths]`` built from the numpy
-    model alone: knot Jacobians analytic (graphpose.smoothing), length Jacobians by central
+    model alone: knot Jacobians analytic (graphpose.model.smoothing), length Jacobians by central
     differences, the robust loss's curvature per keypoint (:func:`_keypoint_curvature`)."""
     at = _with_lengths(sp, lengths)
     r, J, keypoint = _stacked(at, X)
@@ -315,7 +315,7 @@ def hypermobile():
     shifted below its lower limit (the keypoints, which do not see the wrist, are unchanged)."""
     from scipy.interpolate import CubicSpline
 
-    from graphpose.simulate import RobotNoise, simulated_robot_stream
+    from graphpose.sim.simulate import RobotNoise, simulated_robot_stream
 
     sim = simulate_session(2, "b", 4, SimulationSettings(duration=3.0))
     session, truth = sim.session, sim.truth
@@ -513,7 +513,7 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
 
 
 def test_compiled_and_virtual_machine_give_the_same_solution(fused, fused_vm, tmp_path, monkeypatch):
-    from solvers.pf_compiled import compiler
+    from solvers.pf.compiled import compiler
 
     monkeypatch.chdir(tmp_path)
     _, _, sp, X0 = fused

@@ -7,19 +7,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from graphpose.cli import main
-from graphpose.geometry import (
+from graphpose.app.cli.main import main
+from graphpose.model.geometry import (
     Transform,
     array_from_columns,
     cayley_rotation,
     rotation_from_rotvec,
     rotvec_from_rotation,
 )
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from solvers.nlp import CAMERA_BOUNDS, NlpConfig, corrected_extrinsics, run_nlp
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.nlp.solver import CAMERA_BOUNDS, NlpConfig, corrected_extrinsics, run_nlp
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 
 @pytest.mark.parametrize("b", [(0.0, 0.0, 0.0), (0.1, -0.2, 0.05), (1.5, 0.3, -2.0)])
@@ -94,7 +94,7 @@ def test_robot_only_problems_have_no_camera_to_correct(spoilt):
 
 
 def test_estimate_camera_writes_the_corrected_camera_and_the_filters_refuse_it(tmp_path, capsys):
-    from graphpose.camera import read_camera
+    from graphpose.model.camera import read_camera
 
     folder = tmp_path / "S04_c"
     assert main(["simulate", str(folder), "--task", "c", "--subject", "4", "--seed", "2", "--duration", "3"]) == 0
@@ -114,10 +114,10 @@ def test_estimate_camera_writes_the_corrected_camera_and_the_filters_refuse_it(t
 def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_problem():
     import casadi as ca
 
-    from graphpose.smoothing import SmoothingProblem, initial_trajectory
-    from solvers.nlp import CameraPrior, LengthPrior, _Nlp
-    from solvers.nlp_hessian import unknowns_covariance
-    from solvers.nlp_model import TracedFactors
+    from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+    from solvers.nlp.solver import CameraPrior, LengthPrior, _Nlp
+    from solvers.nlp.hessian import unknowns_covariance
+    from solvers.nlp.residuals import TracedFactors
 
     sim = simulate_session(1, "a", 3, SimulationSettings(duration=0.4))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -139,7 +139,7 @@ def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_probl
 def test_estimate_lengths_prints_them_and_draws_the_landmarks_with_them(tmp_path, capsys):
     import json
 
-    from graphpose.kinematics import LANDMARKS
+    from graphpose.model.kinematics import LANDMARKS
 
     folder = tmp_path / "S02_a"
     assert main(["simulate", str(folder), "--task", "a", "--subject", "2", "--seed", "5", "--duration", "2"]) == 0

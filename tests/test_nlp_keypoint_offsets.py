@@ -8,17 +8,17 @@ import numpy as np
 import pytest
 from test_keypoint_offsets import SIGMA, _with_offsets
 
-from graphpose.joints import N_JOINTS
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from graphpose.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph import SmootherConfig
-from solvers.keypoint_offsets import (
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+from solvers.factor_graph.smoother import SmootherConfig
+from solvers.factor_graph.keypoint_offsets import (
     corrected,
     smooth_estimating_offsets,
     smooth_with_offsets,
 )
-from solvers.nlp import (
+from solvers.nlp.solver import (
     KeypointOffsetsPrior,
     NlpConfig,
     run_nlp,
@@ -119,9 +119,9 @@ def test_keypoint_offsets_prior_bounds_the_hidden_ones_to_zero():
 
 
 def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sensitivity():
-    from graphpose.kinematics import SEGMENTS
-    from solvers.keypoint_offsets import pixels_per_metre
-    from solvers.nlp import lengths_offset_sensitivity
+    from graphpose.model.kinematics import SEGMENTS
+    from solvers.factor_graph.keypoint_offsets import pixels_per_metre
+    from solvers.nlp.solver import lengths_offset_sensitivity
 
     sp, X_true, b_true = _with_offsets(np.random.default_rng(1), duration=2.0)
     sp = corrected(sp, X_true, b_true)                          # detections without offsets
@@ -152,16 +152,16 @@ def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_
     the matrix without the held ones."""
     import casadi as ca
 
-    from graphpose.smoothing import SmoothingConfig
-    from solvers.nlp import (
+    from graphpose.model.smoothing import SmoothingConfig
+    from solvers.nlp.solver import (
         CameraPrior,
         LengthPrior,
         TimeOffsetPrior,
         _Nlp,
         shifted_camera,
     )
-    from solvers.nlp_hessian import unknowns_covariance
-    from solvers.nlp_model import TracedFactors
+    from solvers.nlp.hessian import unknowns_covariance
+    from solvers.nlp.residuals import TracedFactors
 
     sim = simulate_session(1, "c", 3, SimulationSettings(duration=0.4))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -201,14 +201,14 @@ def test_the_covariance_at_a_point_is_the_solves_own_at_its_optimum():
     at = unknowns_covariance_at(sp, solution.X, config, solution.keypoint_offsets, solution.lengths)
     np.testing.assert_allclose(at[5:, 5:], solution.keypoint_offsets_covariance, rtol=1e-3,
                                atol=1e-3 * np.abs(at[5:, 5:]).max())
-    from graphpose.kinematics import SEGMENTS
+    from graphpose.model.kinematics import SEGMENTS
 
     reported = [solution.diagnostics["segment_lengths_std_m"][s] for s in SEGMENTS]
     np.testing.assert_allclose(np.sqrt(np.diag(at)[:5]), reported, rtol=1e-3)
 
 
 def test_later_windows_see_the_detections_corrected_by_the_first_windows_offsets(monkeypatch):
-    import solvers.keypoint_offsets as keypoint_offsets
+    import solvers.factor_graph.keypoint_offsets as keypoint_offsets
 
     sp, X_true, b_true = _with_offsets(np.random.default_rng(0), duration=3.0)
     config = replace(ESTIMATING, smoothing=sp.config, window_s=1.0, overlap_s=0.3)

@@ -24,13 +24,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from graphpose.cli import main
-from graphpose.joints import N_JOINTS
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.motion import STATE_SIZE
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from graphpose.smoothing import (
+from graphpose.app.cli.main import main
+from graphpose.model.joints import N_JOINTS
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.motion import STATE_SIZE
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.model.smoothing import (
     Attachment,
     SmoothingConfig,
     SmoothingProblem,
@@ -40,10 +40,10 @@ from graphpose.smoothing import (
     interpolation_coefficient_values,
     interpolation_coefficients,
 )
-from solvers.nlp import NlpConfig, TimeOffsetPrior, _Nlp, run_nlp, shifted_camera, solve
-from solvers.nlp_hessian import unknowns_covariance
-from solvers.nlp_model import TracedFactors, offset_coefficients
-from solvers.particle_filter import ParticleFilterConfig, run_particle_filter
+from solvers.nlp.solver import NlpConfig, TimeOffsetPrior, _Nlp, run_nlp, shifted_camera, solve
+from solvers.nlp.hessian import unknowns_covariance
+from solvers.nlp.residuals import TracedFactors, offset_coefficients
+from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 KEYPOINT_STD = (10.0,) * 5
 OFFSET = 0.04
@@ -202,7 +202,7 @@ def test_the_objective_gradient_and_hessian_in_the_offset_are_the_numpy_models(s
 
 
 def test_the_covariance_of_every_unknown_with_the_offset_is_the_inverse_hessian_block(small):
-    from solvers.nlp import CameraPrior, LengthPrior
+    from solvers.nlp.solver import CameraPrior, LengthPrior
 
     sp, X = small
     problem = sp.problem

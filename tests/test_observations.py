@@ -11,13 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from graphpose.camera import Camera
-from graphpose.geometry import Transform
-from graphpose.joints import LIMIT_STD, LOWER, N_JOINTS, UPPER, limit_residual
-from graphpose.keypoints import BODY_25, BODY_25B, COCO_18, OBSERVED_LANDMARKS
-from graphpose.kinematics import LANDMARKS, BodyModel, forward_kinematics, stylus_twist
-from graphpose.motion import STATE_SIZE, MotionModel, motion_residual
-from graphpose.noise import (
+from graphpose.model.camera import Camera
+from graphpose.model.geometry import Transform
+from graphpose.model.joints import LIMIT_STD, LOWER, N_JOINTS, UPPER, limit_residual
+from graphpose.model.keypoints import BODY_25, BODY_25B, COCO_18, OBSERVED_LANDMARKS
+from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics, stylus_twist
+from graphpose.model.motion import STATE_SIZE, MotionModel, motion_residual
+from graphpose.model.noise import (
     PAPER_SIGMA_K,
     PAPER_SIGMA_P_PX2,
     PAPER_SIGMA_V_DEG2_S2,
@@ -26,14 +26,14 @@ from graphpose.noise import (
     paper_keypoint_std_px,
     paper_stylus_std,
 )
-from graphpose.observations import (
+from graphpose.model.observations import (
     KeypointSensor,
     StylusMeasurement,
     StylusSensor,
     keypoint_residual,
     stylus_residual,
 )
-from graphpose.problem import Problem
+from graphpose.model.problem import Problem
 
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 
@@ -391,7 +391,7 @@ def test_limit_residual_default_std_and_batches():
 
 @pytest.fixture(scope="module")
 def symbolic():
-    from graphpose.symbolic import (
+    from graphpose.model.symbolic import (
         keypoint_residual_function,
         limit_residual_function,
         motion_residual_function,
@@ -425,7 +425,7 @@ def test_stylus_residual_numpy_equals_casadi(symbolic, seed, angle):
 def test_stylus_residual_casadi_jacobian_equals_numpy_at_zero_error():
     import casadi as ca
 
-    from graphpose.symbolic import stylus_residual_function
+    from graphpose.model.symbolic import stylus_residual_function
 
     f = stylus_residual_function(BODY, STYLUS)
     q_sym, qdot_sym = ca.SX.sym("q", N_JOINTS), ca.SX.sym("qdot", N_JOINTS)
@@ -458,7 +458,7 @@ def test_keypoint_residual_numpy_equals_casadi(symbolic, seed):
 def test_keypoint_residual_casadi_jacobian_equals_numpy():
     import casadi as ca
 
-    from graphpose.symbolic import keypoint_residual_function
+    from graphpose.model.symbolic import keypoint_residual_function
 
     f = keypoint_residual_function(BODY, KEYPOINTS)
     q_sym = ca.SX.sym("q", N_JOINTS)

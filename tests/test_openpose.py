@@ -12,8 +12,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from graphpose.keypoints import BODY_25, BODY_25B, COCO_18
-from graphpose.openpose import (
+from graphpose.model.keypoints import BODY_25, BODY_25B, COCO_18
+from graphpose.io.openpose import (
     frame_number,
     landmark_pixels,
     openpose_json_text,

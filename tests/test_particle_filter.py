@@ -7,22 +7,22 @@ import dataclasses
 import numpy as np
 import pytest
 
-from graphpose.joints import LOWER, N_JOINTS, UPPER
-from graphpose.kinematics import forward_kinematics
-from graphpose.metrics import joint_deviation_deg, summarise
-from graphpose.motion import MotionModel
-from graphpose.observations import keypoint_inputs, keypoint_residual, stylus_residual
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from solvers.particle_filter import (
+from graphpose.model.joints import LOWER, N_JOINTS, UPPER
+from graphpose.model.kinematics import forward_kinematics
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.motion import MotionModel
+from graphpose.model.observations import keypoint_inputs, keypoint_residual, stylus_residual
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.pf.filter import (
     ColumnNormals,
     Float32Normals,
     ParticleFilter,
     ParticleFilterConfig,
     run_particle_filter,
 )
-from solvers.pf_compiled import compiled_model, measurement_vector
-from solvers.resampling import SCHEMES
+from solvers.pf.compiled import compiled_model, measurement_vector
+from solvers.pf.resampling import SCHEMES
 
 
 @pytest.fixture(scope="module")
@@ -448,7 +448,7 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
 
 
 def test_the_compiled_ik_step_matches_numpy(session):
-    from solvers.pf_reset import IK_DAMPING, IK_STYLUS_WEIGHT, ik_step
+    from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT, ik_step
 
     problem = problem_for_session(session, "fused")
     model = compiled_model(problem.keypoints.landmark_indices)
@@ -476,7 +476,7 @@ def test_the_compiled_ik_step_matches_numpy(session):
 def test_a_reset_without_a_finite_inverse_kinematics_is_skipped():
     """A frame whose inverse kinematics gives no finite cost or Jacobian draws nothing, and the
     hypotheses are restarted inside the limits."""
-    from solvers.pf_reset import SensorReset
+    from solvers.pf.reset import SensorReset
 
     reset = SensorReset(np.random.default_rng(0), 4, 1, 1.5, 30.0)
 
@@ -535,7 +535,7 @@ def test_gate_zero_is_the_ungated_reset_and_an_open_gate_draws_the_same(session,
     """reset_gate_nats = 0 (the field's default) is the reset before the gate, bit for bit; a
     gate that opens at every frame gives the same filter too (the gated path draws the same
     particles with the same weights: only the order of the likelihood and the draw differs)."""
-    import solvers.particle_filter as pf_module
+    import solvers.pf.filter as pf_module
 
     assert ParticleFilterConfig().reset_gate_nats == 0.0
     config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=150), reset_gate_nats=0.0,
@@ -597,7 +597,7 @@ def test_a_shut_gate_drops_no_more_than_its_bound_of_the_reset_posterior():
     particles' weights are inject()'s: the exact-posterior test above and the always-open test
     cover them; when it shuts, the frame's filter is the exact one for the model without the
     reset component at that frame, and this bounds what it leaves out.)"""
-    from solvers.pf_reset import evidence_gap
+    from solvers.pf.reset import evidence_gap
 
     rng = np.random.default_rng(3)
     d, n, eps, sigma = 4, 20_000, 1e-3, 0.05
@@ -649,7 +649,7 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
     limits, in one C loop without fused multiply-adds) gives numpy's states bit for bit, NaN,
     infinities and signed zeros included, from the same random stream (left in the same state),
     in one chunk and several (PREDICT_CHUNK)."""
-    from solvers.particle_filter import PREDICT_CHUNK
+    from solvers.pf.filter import PREDICT_CHUNK
 
     problem = problem_for_session(session, "fused")
     for n in (13, PREDICT_CHUNK + 5):
@@ -701,11 +701,11 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
 
 
 def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(session):
-    """The coordinate-by-coordinate limit check the filter uses (graphpose.joints.within_limits)
+    """The coordinate-by-coordinate limit check the filter uses (graphpose.model.joints.within_limits)
     gives the booleans of the closed ranges compared along the last axis (NaN, infinities and the
     limits themselves included, both memory orders, any batch shape), and the compiled systematic
-    resampling (one merge) solvers.resampling.systematic's ancestors from the same draw."""
-    from graphpose.joints import within_limits
+    resampling (one merge) solvers.pf.resampling.systematic's ancestors from the same draw."""
+    from graphpose.model.joints import within_limits
 
     rng = np.random.default_rng(8)
     q = rng.uniform(LOWER - 0.2, UPPER + 0.2, (200, N_JOINTS))

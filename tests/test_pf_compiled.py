@@ -6,21 +6,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from graphpose.joints import LOWER, N_JOINTS, UPPER
-from graphpose.kinematics import forward_kinematics
-from graphpose.observations import (
+from graphpose.model.joints import LOWER, N_JOINTS, UPPER
+from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.observations import (
     keypoint_inputs,
     keypoint_jacobian_values,
     keypoint_residual,
     stylus_jacobian_values,
     stylus_residual,
 )
-from graphpose.ops import NUMPY, columns_from_array
-from graphpose.problem import problem_for_session
-from graphpose.simulate import SimulationSettings, simulate_session
-from solvers.particle_filter import ParticleFilter, ParticleFilterConfig
-from solvers.pf_compiled import compiled_model, measurement_vector
-from solvers.pf_reset import IK_DAMPING, IK_STYLUS_WEIGHT
+from graphpose.model.ops import NUMPY, columns_from_array
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
+from solvers.pf.compiled import compiled_model, measurement_vector
+from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT
 
 RTOL = 1e-9
 
@@ -42,11 +42,11 @@ def _close(a, b):
 
 
 def _automatic(problem, measurement, pixels, weight, q, qdot):
-    """CasADi's automatic differentiation of the shared residuals (graphpose.symbolic) at each posture:
+    """CasADi's automatic differentiation of the shared residuals (graphpose.model.symbolic) at each posture:
     d pose rows / dq, d twist rows / d qdot, d keypoints / dq."""
     import casadi as ca
 
-    from graphpose.symbolic import keypoint_residual_function, stylus_residual_function
+    from graphpose.model.symbolic import keypoint_residual_function, stylus_residual_function
 
     stylus = stylus_residual_function(problem.body, problem.stylus)
     keypoints = keypoint_residual_function(problem.body, problem.keypoints)
@@ -132,7 +132,7 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
 
 def _libraries(functions):
     """The same functions compiled with and without the SIMD loop (None without a compiler)."""
-    from solvers.pf_compiled import CompiledModel, _source, compile_cached, compiler
+    from solvers.pf.compiled import CompiledModel, _source, compile_cached, compiler
 
     cc = compiler()
     if cc is None:
@@ -146,7 +146,7 @@ def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
     goes through the scalar code), in both memory orders: the vector lanes give the scalar
     code's results to round-off (fused multiply-adds may be placed differently)."""
     pytest.importorskip("casadi")
-    from solvers.pf_compiled import _functions
+    from solvers.pf.compiled import _functions
 
     session = simulated.session
     problem = problem_for_session(session, "fused")
@@ -181,7 +181,7 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
     scalar C bit for bit, NaN and infinities included; a construct the rewriting does not know
     leaves the library scalar."""
     ca = pytest.importorskip("casadi")
-    from solvers.pf_compiled import _NotVectorisable, _source, _vector_expression
+    from solvers.pf.compiled import _NotVectorisable, _source, _vector_expression
 
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     outputs = [ca.if_else(x < y, x, y), ca.if_else(x, y, 2.0), ca.fmax(x, y), ca.fmin(x, y), ca.fmax(x, 1e-300),
@@ -213,7 +213,7 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     not a multiple of the SIMD width, in both memory orders, with and without libmvec; in
     float32 (``single``), those of numpy's float32 trig to float32 round-off."""
     pytest.importorskip("casadi")
-    from solvers.pf_compiled import (
+    from solvers.pf.compiled import (
         CompiledModel,
         _functions,
         _source,

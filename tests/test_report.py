@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from graphpose import report
-from graphpose.cli import main
+from graphpose.app import report
+from graphpose.app.cli.main import main
 
 KEEP = ("clear/S01_a", "clear/S01_b", "occluded/S01_a")
 ARGS = ["--backends", "pf,pf-paper", "--particles", "20", "--risk-samples", "8", "--workers", "1"]

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from graphpose.geometry import Transform
-from graphpose.joints import JOINTS, LOWER, N_JOINTS, UPPER, joint_by_name
-from graphpose.kinematics import BodyModel, SegmentLengths, forward_kinematics
-from graphpose.mocap import ModelLandmarks, model_landmarks, read_bvh, read_c3d, read_trc
-from graphpose.retarget import (
+from graphpose.model.geometry import Transform
+from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, joint_by_name
+from graphpose.model.kinematics import BodyModel, SegmentLengths, forward_kinematics
+from graphpose.io.mocap import ModelLandmarks, model_landmarks, read_bvh, read_c3d, read_trc
+from graphpose.calibrate.retarget import (
     _rot,
     estimate_pelvis,
     euler_angles,
@@ -168,8 +168,8 @@ def test_pelvis_fit_without_hips_fits_the_arm_and_reports_the_trunk_unobserved(r
 def test_graphpose_csv_with_a_grasp_point_round_trip(tmp_path: Path):
     """graphpose's own keypoints3d.csv (the demo's motion) on the default chair: the Grasp point
     frees the wrist, which fits it, but pronation stays unseen (it turns the hand about its axis)."""
-    from graphpose.cli_demo import demo_motion
-    from graphpose.mocap import read_points_csv
+    from graphpose.app.cli.demo import demo_motion
+    from graphpose.io.mocap import read_points_csv
 
     t = np.arange(0.0, 3.0, 1 / 30)
     q, _ = demo_motion(t)
@@ -223,7 +223,7 @@ def test_initial_posture_is_exact_for_reachable_landmarks(rng):
 
 def test_residual_jacobians_match_finite_differences(rng):
     """The solver's analytic Jacobians (landmarks, hand orientation, pelvis position and heading)."""
-    from graphpose.retarget import _heading_rotation, _Problem
+    from graphpose.calibrate.retarget import _heading_rotation, _Problem
 
     T = 20
     lengths = SegmentLengths.from_stature(1.75)
@@ -387,9 +387,10 @@ def test_real_trc_markerless_clip():
 
 
 def run_cli(argv: list[str]) -> int:
-    """Through graphpose.cli.main once the lead wires the command in; until then the same
+    """Through graphpose.app.cli.main once the lead wires the command in; until then the same
     dispatch and error handling on a parser holding only this command."""
-    from graphpose import cli, cli_retarget
+    from graphpose.app.cli import main as cli
+    from graphpose.app.cli import retarget as cli_retarget
 
     parser = cli.build_parser()
     commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
@@ -426,7 +427,7 @@ def test_cli_writes_reference_residuals_and_summary(tmp_path: Path, capsys):
     kp = np.genfromtxt(tmp_path / "ref" / "kp.csv", delimiter=",", names=True)
     assert kp.dtype.names[:4] == ("t", "MidHip_x_m", "MidHip_y_m", "MidHip_z_m") and len(kp) == 180
     # The session reader takes both files as a session's reference.csv and reference_keypoints3d.csv.
-    from graphpose.session_io import read_reference_csv, read_reference_keypoints3d
+    from graphpose.io.session_folder import read_reference_csv, read_reference_keypoints3d
 
     track = read_reference_csv(out)
     assert np.allclose(track.t, result.t) and np.allclose(track.q, result.q, atol=1e-8)

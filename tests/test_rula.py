@@ -11,11 +11,11 @@ import warnings
 import numpy as np
 import pytest
 
-from graphpose import rula
-from graphpose.cli_demo import WORKING_POSTURE_DEG
-from graphpose.geometry import Transform
-from graphpose.joints import JOINT_NAMES, LOWER, UPPER, sample_uniform
-from graphpose.kinematics import BodyModel, forward_kinematics
+from graphpose import ergonomics as rula
+from graphpose.app.cli.demo import WORKING_POSTURE_DEG
+from graphpose.model.geometry import Transform
+from graphpose.model.joints import JOINT_NAMES, LOWER, UPPER, sample_uniform
+from graphpose.model.kinematics import BodyModel, forward_kinematics
 
 # --------------------------------------------------------------------------- the tables
 # An independent copy, typed as the tables are printed (McAtamney & Corlett 1993, Table 1 =
@@ -577,7 +577,7 @@ def test_surrogate_on_casadi_matches_numpy_and_has_gradients():
 
 
 def _parser():
-    from graphpose import cli_rula
+    from graphpose.app.cli import rula as cli_rula
 
     parser = argparse.ArgumentParser(prog="graphpose")
     cli_rula.register(parser.add_subparsers(dest="command", required=True))
@@ -603,7 +603,7 @@ def _row(t, degrees=None):
 
 
 def test_command_scores_a_posture_file(tmp_path, capsys):
-    from graphpose.cli_demo import demo_motion
+    from graphpose.app.cli.demo import demo_motion
 
     t = np.arange(0.0, 2.0, 1 / 30)
     q, _ = demo_motion(t)
@@ -627,7 +627,7 @@ def test_command_scores_a_posture_file(tmp_path, capsys):
 
 
 def _demo_body():
-    from graphpose.kinematics import SegmentLengths
+    from graphpose.model.kinematics import SegmentLengths
 
     return BodyModel(SegmentLengths.from_stature(1.71))
 
@@ -682,14 +682,14 @@ def test_command_warns_about_radians(tmp_path, capsys):
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, radians), _row(0.1, radians)])
     assert _run(posture_csv, "--out", tmp_path / "out") == 0
     assert "is this file in radians?" in capsys.readouterr().err
-    from graphpose.cli_rula import read_posture_csv
+    from graphpose.app.cli.rula import read_posture_csv
 
     with pytest.warns(UserWarning, match="radians"):
         read_posture_csv(posture_csv)
 
 
 def test_reader_warns_outside_the_joint_limits(tmp_path):
-    from graphpose.cli_rula import read_posture_csv
+    from graphpose.app.cli.rula import read_posture_csv
 
     degrees = np.rad2deg(_working_posture())
     degrees[6] = 175.0
@@ -700,7 +700,7 @@ def test_reader_warns_outside_the_joint_limits(tmp_path):
 
 
 def test_reader_is_quiet_on_good_files(tmp_path):
-    from graphpose.cli_rula import read_posture_csv
+    from graphpose.app.cli.rula import read_posture_csv
 
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, np.rad2deg(_working_posture())), _row(0.0333, np.zeros(10))])
     with warnings.catch_warnings():

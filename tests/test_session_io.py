@@ -23,15 +23,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from graphpose.camera import Camera, camera_pose_looking_at, read_camera
-from graphpose.cli_check import inspect_session
-from graphpose.cli_demo import T_WORLD_ROBOT, default_camera, demo_motion
-from graphpose.geometry import Transform
-from graphpose.keypoints import BODY_25, LAYOUTS, OBSERVED_LANDMARKS
-from graphpose.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist
-from graphpose.openpose import landmark_pixels, read_openpose_folder
-from graphpose.session import KeypointStream, PostureTrack, RobotStream, Session, Subject
-from graphpose.session_io import (
+from graphpose.model.camera import Camera, camera_pose_looking_at, read_camera
+from graphpose.app.cli.check import inspect_session
+from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion
+from graphpose.model.geometry import Transform
+from graphpose.model.keypoints import BODY_25, LAYOUTS, OBSERVED_LANDMARKS
+from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist
+from graphpose.io.openpose import landmark_pixels, read_openpose_folder
+from graphpose.io.session import KeypointStream, PostureTrack, RobotStream, Session, Subject
+from graphpose.io.session_folder import (
     LandmarkTrack,
     SessionWarning,
     read_frames_csv,
@@ -218,7 +218,7 @@ def test_write_session_replaces_a_session_but_nothing_else(tmp_path):
 def test_write_session_interrupted_leaves_no_half_session(tmp_path, monkeypatch):
     write_session(tmp_path / "s", make_session(n_frames=10))
     before = sorted(p.name for p in (tmp_path / "s" / "keypoints").iterdir())
-    import graphpose.session_io as session_io
+    import graphpose.io.session_folder as session_io
 
     calls = {"n": 0}
     original = session_io.openpose_json_text
@@ -769,9 +769,10 @@ def test_fuzz_empty_files(small_folder, name):
 
 
 def run_check(argv: list[str]) -> tuple[int, str, str]:
-    """``graphpose check`` through graphpose.cli.main once it is wired there, else through a parser of our own
-    that handles errors as graphpose.cli.main does."""
-    from graphpose import cli, cli_check
+    """``graphpose check`` through graphpose.app.cli.main once it is wired there, else through a parser of our own
+    that handles errors as graphpose.app.cli.main does."""
+    from graphpose.app.cli import main as cli
+    from graphpose.app.cli import check as cli_check
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -842,7 +843,7 @@ def test_check_fails_on_errors_but_reports_the_rest(valid_folder, tmp_path):
 
 
 def test_check_help():
-    from graphpose import cli_check
+    from graphpose.app.cli import check as cli_check
 
     parser = argparse.ArgumentParser(prog="graphpose")
     cli_check.register(parser.add_subparsers(dest="command"))
@@ -865,7 +866,7 @@ if __name__ == "__main__":  # python tests/test_session_io.py DIR: write the bro
 
 
 def test_a_reference_without_rows_is_an_error_naming_the_file(tmp_path):
-    from graphpose.session_tables import REFERENCE_COLUMNS, read_reference_csv
+    from graphpose.io.session_tables import REFERENCE_COLUMNS, read_reference_csv
 
     path = tmp_path / "reference.csv"
     path.write_text(",".join(REFERENCE_COLUMNS) + "\n")

@@ -10,13 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
-from graphpose.cli import main
-from graphpose.geometry import rotation_from_quaternion
-from graphpose.joints import LOWER, UPPER
-from graphpose.keypoints import BODY_25, OBSERVED_LANDMARKS
-from graphpose.kinematics import LANDMARKS, forward_kinematics
-from graphpose.session_io import read_session
-from graphpose.simulate import SimulationSettings, simulate_session
+from graphpose.app.cli.main import main
+from graphpose.model.geometry import rotation_from_quaternion
+from graphpose.model.joints import LOWER, UPPER
+from graphpose.model.keypoints import BODY_25, OBSERVED_LANDMARKS
+from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+from graphpose.io.session_folder import read_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 
 SHORT = SimulationSettings(duration=6.0)
 
@@ -84,7 +84,7 @@ def test_robot_stylus_positions_match_the_true_grasp_point_through_the_written_t
 
 
 def test_reading_back_gives_what_was_simulated(tmp_path):
-    from graphpose.cli_simulate import write_simulated
+    from graphpose.app.cli.simulate import write_simulated
 
     sim = simulate_session(2, "d", 5, SHORT)
     write_simulated(tmp_path / "s", sim)
@@ -192,8 +192,8 @@ def test_simulate_refuses_an_existing_folder(tmp_path):
 
 
 def test_simulate_stamps_the_camera_early_by_the_time_offset(tmp_path):
-    from graphpose.cli import main
-    from graphpose.session_io import read_session
+    from graphpose.app.cli.main import main
+    from graphpose.io.session_folder import read_session
 
     for name, offset in (("synced", "0"), ("late", "40")):
         assert main(["simulate", str(tmp_path / name), "--task", "b", "--subject", "2", "--seed", "3",
@@ -205,8 +205,8 @@ def test_simulate_stamps_the_camera_early_by_the_time_offset(tmp_path):
 
 
 def test_simulate_sets_the_detectors_constant_offset(tmp_path):
-    from graphpose.cli import main
-    from graphpose.openpose_noise import OpenPoseNoise
+    from graphpose.app.cli.main import main
+    from graphpose.sim.detector_noise import OpenPoseNoise
 
     for name, extra in (("default", []), ("doubled", ["--keypoint-noise", "2"]), ("none", ["--keypoint-offset", "0"]),
                         ("large", ["--keypoint-noise", "2", "--keypoint-offset", "20"])):

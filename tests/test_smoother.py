@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from graphpose.geometry import rotation_from_rotvec
-from graphpose.joints import N_JOINTS
-from graphpose.kinematics import BodyModel, forward_kinematics, stylus_twist
-from graphpose.motion import STATE_SIZE, MotionModel
-from graphpose.observations import KeypointSensor, StylusMeasurement, StylusSensor
-from graphpose.problem import Problem
-from graphpose.simulate import SimulationSettings, default_camera, robot_base
-from graphpose.smoothing import (
+from graphpose.model.geometry import rotation_from_rotvec
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.kinematics import BodyModel, forward_kinematics, stylus_twist
+from graphpose.model.motion import STATE_SIZE, MotionModel
+from graphpose.model.observations import KeypointSensor, StylusMeasurement, StylusSensor
+from graphpose.model.problem import Problem
+from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
+from graphpose.model.smoothing import (
     LinearObservations,
     SmoothingConfig,
     SmoothingProblem,
@@ -31,7 +31,7 @@ from graphpose.smoothing import (
     interpolation_coefficients,
     robust_loss,
 )
-from solvers.factor_graph import SmootherConfig, _Assembler, smooth
+from solvers.factor_graph.smoother import SmootherConfig, _Assembler, smooth
 
 Q_WORK = np.deg2rad([5, 0, 0, 20, 35, 10, 80, 0, 5, -5])
 
@@ -257,10 +257,10 @@ def test_nees_within_chi_square_bounds(rng):
 
 
 def test_smoother_on_a_simulated_session_reaches_the_same_optimum_from_a_poor_start():
-    from graphpose.estimate import Estimate
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import simulate_session
-    from solvers.factor_graph import run_smoother
+    from graphpose.model.estimate import Estimate
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import simulate_session
+    from solvers.factor_graph.smoother import run_smoother
 
     sim = simulate_session(2, "b", 4, SimulationSettings(duration=3.0))
     truth = sim.truth
@@ -276,11 +276,11 @@ def test_smoother_on_a_simulated_session_reaches_the_same_optimum_from_a_poor_st
 
 
 def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_warm_start_filter():
-    from graphpose.estimate import Estimate
-    from graphpose.joints import LOWER, UPPER
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import simulate_session
-    from solvers.factor_graph import run_smoother
+    from graphpose.model.estimate import Estimate
+    from graphpose.model.joints import LOWER, UPPER
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import simulate_session
+    from solvers.factor_graph.smoother import run_smoother
 
     sim = simulate_session(2, "b", 4, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -304,7 +304,7 @@ def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_wa
 
 
 def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
-    from solvers.factor_graph import block_tridiagonal_solve
+    from solvers.factor_graph.smoother import block_tridiagonal_solve
 
     n = 4
     for T in (1, 2, 3, 4, 7, 8, 13):
@@ -343,7 +343,7 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
 
 
 def test_numpy_normal_equations_equal_the_gtsam_graph(rng):
-    from solvers.factor_graph import _NormalEquations
+    from solvers.factor_graph.smoother import _NormalEquations
 
     sp, X_true = _model_session(rng, duration=0.5)
     # Drop two knots: one interval then holds 3 camera frames and ~20 robot samples (the
@@ -375,10 +375,10 @@ def test_fast_lm_reaches_the_optimum_of_the_first_implementation():
     1e-4, GTSAM elimination, relative tolerance 1e-7): same cost and posture, no more steps
     (within one: the count moves by one with the platform's floating point, 7 against the first
     implementation's 6 on an AVX2 machine)."""
-    from graphpose.estimate import Estimate
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import simulate_session
-    from solvers.factor_graph import run_smoother
+    from graphpose.model.estimate import Estimate
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import simulate_session
+    from solvers.factor_graph.smoother import run_smoother
 
     sim = simulate_session(3, "c", 7, SimulationSettings(duration=4.0))
     truth = sim.truth
@@ -398,7 +398,7 @@ def test_fast_lm_reaches_the_optimum_of_the_first_implementation():
 
 
 def test_robot_samples_evaluated_in_chunks_give_the_same_residuals(rng, monkeypatch):
-    import graphpose.smoothing as smoothing
+    import graphpose.model.smoothing as smoothing
 
     sp, X_true = _model_session(rng, duration=0.3)
     X = X_true + rng.normal(0, 0.02, X_true.shape)
@@ -414,9 +414,9 @@ def test_robot_samples_evaluated_in_chunks_give_the_same_residuals(rng, monkeypa
 def test_camera_only_marginals_survive_the_unobserved_wrist():
     """Regression (full simulated study): camera-only smoothing raised gtsam's
     IndeterminateSystemException in the marginals, since no factor observes the wrist there."""
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import SimulationSettings, simulate_session
-    from solvers.factor_graph import (
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from solvers.factor_graph.smoother import (
         UNOBSERVED_REGULARISATION,
         SmootherConfig,
         run_smoother,
@@ -474,7 +474,7 @@ def test_a_segment_of_observations_out_of_time_order_holds_the_same_ones(rng):
 
 
 def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
-    from solvers.factor_graph import _NormalEquations, _Segments
+    from solvers.factor_graph.smoother import _NormalEquations, _Segments
 
     sp, X_true = _model_session(rng, duration=0.6)
     sp = sp.with_prior(X_true[0])
@@ -502,7 +502,7 @@ def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
 
 
 def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, monkeypatch):
-    import graphpose.smoothing as smoothing
+    import graphpose.model.smoothing as smoothing
 
     sp, X_true = _model_session(rng, duration=0.2)
     X = X_true + rng.normal(0, 0.02, X_true.shape)
@@ -522,7 +522,7 @@ def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, m
 
 
 def test_marginals_from_the_interval_information_equal_those_from_the_stacked_rows(rng):
-    from solvers.factor_graph import marginal_covariances
+    from solvers.factor_graph.smoother import marginal_covariances
 
     sp, X_true = _model_session(rng, duration=0.5)
     sp = sp.with_prior(X_true[0])
@@ -536,7 +536,7 @@ def test_marginals_from_the_interval_information_equal_those_from_the_stacked_ro
 
 
 def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(rng, monkeypatch):
-    import graphpose.smoothing as smoothing
+    import graphpose.model.smoothing as smoothing
 
     knots, motion, obs, m0, P0 = _linear_case(rng, T=30)   # every interval its own length
     sp = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0)
@@ -551,7 +551,7 @@ def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(
 
 
 def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
-    from solvers.factor_graph import _Segments
+    from solvers.factor_graph.smoother import _Segments
 
     sp, X_true = _model_session(rng, duration=0.6)
     sp = sp.with_prior(X_true[0])
@@ -571,7 +571,7 @@ def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
 def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
     """LM on segments (evaluation and assembly fused per segment, marginals from the normal
     equations LM built) against the same problem in one piece: same steps, same result."""
-    import solvers.factor_graph as fg
+    import solvers.factor_graph.smoother as fg
 
     sp, X_true = _model_session(rng, duration=2.0)
     sp = sp.with_prior(X_true[0])
@@ -598,10 +598,10 @@ def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
 def test_segmented_marginals_regularised_when_a_direction_is_unobserved(monkeypatch):
     """The camera-only case of test_camera_only_marginals_survive_the_unobserved_wrist on
     segments: the normal equations' marginals fall back to the same regularisation."""
-    import solvers.factor_graph as fg
-    from graphpose.estimate import Estimate
-    from graphpose.problem import problem_for_session
-    from graphpose.simulate import simulate_session
+    import solvers.factor_graph.smoother as fg
+    from graphpose.model.estimate import Estimate
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import simulate_session
 
     sim = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0))
     problem = problem_for_session(sim.session, "camera", keypoint_std_px=(10.0,) * 5)

@@ -1,4 +1,4 @@
-"""Posture validity v_p (graphpose.validity): the shipped network is DART's net-larm, it gives the
+"""Posture validity v_p (graphpose.model.validity): the shipped network is DART's net-larm, it gives the
 outputs recorded with it, our right-arm angles reach it through the right mirror and Euler
 convention, and the joint box catches what it cannot see."""
 
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from graphpose.geometry import Transform
-from graphpose.joints import JOINTS, LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
-from graphpose.kinematics import LANDMARKS, BodyModel, forward_kinematics
-from graphpose.validity import (
+from graphpose.model.geometry import Transform
+from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
+from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
+from graphpose.model.validity import (
     TWIST_RANGE,
     PostureValidity,
     dart_angles_from_rotation,
@@ -150,7 +150,7 @@ def test_sanity_checks_through_our_right_arm_angles():
     """The same anatomical postures named in our joints (abduction = +q4, flexion = +q5, internal
     rotation = +q6, elbow flexion = +q7) give the recorded values. The checks at external
     rotation 60 and internal rotation 120 sit exactly on the seams between DART's two Euler
-    representations, where v_p blends both (graphpose.validity), and are left out."""
+    representations, where v_p blends both (graphpose.model.validity), and are left out."""
     recorded = META["sanity_check_this_conversion"]
     ours = {
         "hanging_elbow_10deg": posture(q7=10),

@@ -1,0 +1,57 @@
+"""graphpose's public Python API: a recorded session in, a posture estimate and its RULA scores out.
+
+    import graphpose as gp
+    session = gp.read_session("my_session")
+    estimate = gp.estimate(session, backend="smoother", sensors="fused")
+    measurements, scores = gp.rula(estimate, session.body)
+
+The backends live in the ``solvers`` package and are loaded only when one is asked for, so a user
+without GTSAM or CasADi still runs the particle filter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from graphpose.ergonomics import RulaProfile, RulaThresholds, score_postures
+from graphpose.ergonomics.posture import Measurements
+from graphpose.ergonomics.worksheet import WorksheetScores
+from graphpose.io.session import Session
+from graphpose.io.session_folder import read_session
+from graphpose.model.estimate import Estimate
+from graphpose.model.kinematics import BodyModel
+from graphpose.model.problem import SensorMode, problem_for_session
+
+__all__ = ["Estimate", "estimate", "read_session", "rula"]
+
+
+def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fused", seed: int = 0,
+             progress=None, **options) -> Estimate:
+    """Estimate the posture trajectory of ``session`` with one backend in one sensor mode.
+
+    Args:
+        session: a recorded or simulated session (:func:`read_session`).
+        backend: ``pf``, ``pf-paper``, ``smoother``, ``fixed-lag`` or ``nlp`` (``graphpose estimate
+            --help`` describes each).
+        sensors: ``fused`` (robot and camera), ``robot`` or ``camera``.
+        seed: every random choice of the run follows from it.
+        progress: a callable of the fraction done, or None.
+        **options: fields of :class:`solvers.registry.BackendOptions` (e.g. ``particles=500``,
+            ``validity=True``, ``keypoint_offset_std_m=0.009``); an unknown name is a TypeError.
+
+    Raises:
+        ValueError: an unknown backend or sensor mode, or options the backend refuses.
+        ImportError: the backend's solver library is missing (the message names the extra).
+    """
+    from solvers.registry import BackendOptions, backend as backend_named  # backends load when used
+
+    chosen = backend_named(backend)
+    problem = problem_for_session(session, sensors)
+    return chosen.run(session, problem, replace(BackendOptions(seed=seed), **options), progress)
+
+
+def rula(estimate: Estimate, body: BodyModel, profile: RulaProfile = RulaProfile(),
+         thresholds: RulaThresholds = RulaThresholds()) -> tuple[Measurements, WorksheetScores]:
+    """The RULA worksheet of every time step of ``estimate`` for the subject ``body``: the
+    measurements taken from the posture and every worksheet score (McAtamney & Corlett 1993)."""
+    return score_postures(body, estimate.q, profile, thresholds)

@@ -1,0 +1,300 @@
+"""``graphpose estimate`` (a recorded session, offline) and ``graphpose track`` (replayed online)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from graphpose import __version__
+from graphpose.model.estimate import write_estimate
+from graphpose.model.joints import JOINTS
+from graphpose.model.kinematics import SegmentLengths
+from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
+from graphpose.app.progress import ProgressBar
+
+
+def _load(path: str):
+    from graphpose.io.session_folder import read_session
+
+    return read_session(path)
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+OFFSETS_FROM_HELP = ("fixed-lag backend, fused: the keypoint offsets' prior mean, from a smoother's summary.json "
+                     "(diagnostics.keypoint_offsets_m, e.g. of `graphpose estimate --backend smoother` on this "
+                     "session or on one recorded in the same set-up; prior deviation --keypoint-offset-mm). Online "
+                     "the offsets are otherwise known from the frames so far only: given the batch smoother's, the "
+                     "fixed-lag smoother's lagged deviations equal the batch's (bench/study_fixed_lag_offsets.py)")
+
+
+def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | None:
+    """The ``--keypoint-offsets-from`` file's offsets (None when not given)."""
+    if args.keypoint_offsets_from is None:
+        return None
+    if not (problem.uses_stylus and problem.uses_keypoints):      # the offsets are estimated fused only
+        raise ValueError("--keypoint-offsets-from: the offsets are estimated in fused mode only (--sensors fused)")
+    if not args.keypoint_offset_mm > 0:
+        raise ValueError("--keypoint-offsets-from needs --keypoint-offset-mm > 0 (the prior deviation around them)")
+    if getattr(args, "no_offset_estimate", False):
+        raise ValueError("--keypoint-offsets-from and --no-offset-estimate: the offsets' prior mean is for estimating "
+                         "them; drop one")
+    from graphpose.model.estimate import keypoint_offsets_from_summary
+
+    return keypoint_offsets_from_summary(args.keypoint_offsets_from, len(problem.keypoints.landmarks))
+
+
+def _run_estimate(args: argparse.Namespace) -> int:
+    from solvers.registry import BackendOptions, backend
+
+    chosen = backend(args.backend)
+    session = _load(args.session)
+    problem = problem_for_session(session, args.sensors)
+    options = BackendOptions(seed=args.seed, particles=args.particles, precision=args.precision,
+                             validity=args.validity, estimate_lengths=args.estimate_lengths,
+                             estimate_camera=args.estimate_camera, estimate_time_offset=args.estimate_time_offset,
+                             keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
+                             keypoint_offsets_prior_m=_offsets_prior(args, problem),
+                             estimate_keypoint_offsets=not args.no_offset_estimate)
+    bar = ProgressBar(f"{chosen.name} {args.sensors}")
+    started = time.perf_counter()
+    estimate = chosen.run(session, problem, options, bar)
+    bar.close()
+    elapsed = time.perf_counter() - started
+    summary = {
+        "graphpose": __version__, "command": "graphpose estimate", "session": str(session.path),
+        "backend": chosen.name, "sensors": args.sensors, "settings": asdict(options), "seed": args.seed,
+        "timing": {"wall_s": elapsed, "session_s": session.duration,
+                   "real_time_factor": session.duration / elapsed if elapsed > 0 else None},
+        "diagnostics": estimate.diagnostics,
+    }
+    if session.reference is not None:
+        deviation = joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
+        stats = summarise(deviation)
+        summary["deviation_from_reference_deg"] = {
+            "median": stats.median, "q75": stats.q75, "whisker": stats.whisker,
+            "per_joint_median": {j.name: float(m) for j, m in zip(JOINTS, np.median(deviation, axis=0))}}
+    body = session.body
+    lengths = estimate.diagnostics.get("segment_lengths_m")
+    if lengths is not None:      # the landmarks of an estimate are those of its own lengths
+        body = replace(body, lengths=SegmentLengths(**lengths))
+    correction = estimate.diagnostics.get("camera_correction")
+    write_estimate(args.out, estimate, body, summary)
+    if correction is not None:
+        from graphpose.model.camera import write_camera
+        from graphpose.model.geometry import Transform
+
+        T = correction["T_camera_world"]
+        write_camera(Path(args.out) / "camera_estimated.yml",
+                     session.camera.with_extrinsics(Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
+                     comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
+    print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
+          f"({summary['timing']['real_time_factor']:.1f}x real time)")
+    if estimate.diagnostics.get("converged") is False:
+        print(f"warning: {chosen.name} did not converge within its iteration limit: "
+              f"{_unconverged(estimate.diagnostics)}; the estimate is written from where it stopped "
+              f"(summary.json: diagnostics)", file=sys.stderr)
+    if "deviation_from_reference_deg" in summary:
+        d = summary["deviation_from_reference_deg"]
+        print(f"deviation from the reference: median {d['median']:.1f}, q75 {d['q75']:.1f}, "
+              f"whisker {d['whisker']:.1f} deg")
+    if lengths is not None:
+        prior = estimate.diagnostics["segment_lengths_prior_m"]
+        std = estimate.diagnostics.get("segment_lengths_std_m", {})
+        print("segment lengths (estimate +- sd, from the session's): " + ", ".join(
+            f"{name} {100 * value:.1f}" + (f" +- {100 * std[name]:.1f}" if name in std else "")
+            + f" cm ({100 * prior[name]:.1f})" for name, value in lengths.items()))
+    offset = estimate.diagnostics.get("time_offset")
+    if offset is not None:
+        sd = f" +- {1e3 * offset['std_s']:.1f}" if "std_s" in offset else ""
+        print(f"camera time offset: {1e3 * offset['offset_s']:+.1f}{sd} ms (the frame stamped t was taken at "
+              f"t + offset on the robot's clock; prior 0 +- {1e3 * offset['prior_std_s']:.0f} ms)")
+    offsets = estimate.diagnostics.get("keypoint_offsets_m")
+    if offsets is not None:
+        std = estimate.diagnostics.get("keypoint_offsets_std_m")
+        cells = [f"{name} {1e3 * u:+.1f}/{1e3 * v:+.1f}" + ("" if std is None else
+                 f" (+-{1e3 * std[k][0]:.1f}/{1e3 * std[k][1]:.1f})")
+                 for k, (name, (u, v)) in enumerate(zip(problem.keypoints.landmarks, offsets))]
+        centre = "0" if args.keypoint_offsets_from is None else f"{args.keypoint_offsets_from}'s"
+        print(f"keypoint offsets estimated, mm at the subject along the image's u/v (prior {centre} +- "
+              f"{1e3 * estimate.diagnostics['keypoint_offset_std_m']:.1f}): " + ", ".join(cells))
+    if correction is not None:
+        print(f"camera correction: {correction['angle_deg']:.2f} deg, "
+              f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
+    print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json"
+          + (" camera_estimated.yml" if correction is not None else ""))
+    return 0
+
+
+def _unconverged(d: dict) -> str:
+    """Which stage of a backend stopped at its iteration limit, for the warning."""
+    if "resmoothing_converged" not in d:
+        return f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
+    stages = []
+    if not d.get("start_converged", True):
+        stages.append(f"the start under the paper's prior stopped after {d.get('start_iterations')} iterations")
+    if not d.get("joint_converged", True):
+        stages.append(f"the joint trajectory-and-offsets stage stopped after {d.get('iterations')} iterations")
+    if not d["resmoothing_converged"]:
+        stages.append(f"the re-smoothing stopped after {d.get('resmoothing_iterations')} iterations")
+    return "; ".join(stages)
+
+
+def _run_track(args: argparse.Namespace) -> int:
+    session = _load(args.session)
+    problem = problem_for_session(session, args.sensors)
+    robot, camera = session.robot, session.keypoints
+    times, kinds, index = session.observations()
+    events = list(zip(times.tolist(), kinds.tolist(), index.tolist()))
+    if not events:
+        raise ValueError(f"{args.session}: no robot samples and no camera frames to replay")
+    shown = [JOINTS[i] for i in (0, 3, 4, 6)]
+    if args.keypoint_offsets_from is not None and args.backend != "fixed-lag":
+        raise ValueError("--keypoint-offsets-from: only the fixed-lag backend estimates the keypoint offsets online")
+    if args.backend == "fixed-lag":
+        from solvers.fixed_lag.smoother import FixedLagConfig, OnlineSmoother
+        from solvers.registry import smoothers_problem
+
+        problem = smoothers_problem(problem)       # the smoothers' keypoint deviation (see BackendOptions)
+        prior = _offsets_prior(args, problem)
+        # as the fixed-lag backend: fused, the detector's keypoint offsets estimated online
+        config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
+                                keypoint_offsets_prior_m=prior)
+        tracker = OnlineSmoother(problem, config, args.seed, events[0][0])
+        header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
+
+        def cells(state) -> str:
+            return " ".join(f"{np.rad2deg(state.q[j.index]):8.1f} ({np.rad2deg(state.q_lag[j.index]):8.1f}) deg    "
+                            for j in shown) + f" {'smoothing' if state.smoothing else 'warm-up':>9}"
+    else:
+        from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
+
+        config = ParticleFilterConfig.recommended(args.particles) if args.backend == "pf" else \
+            ParticleFilterConfig(n_particles=args.particles)
+        config = replace(config, precision=args.precision)
+        tracker = ParticleFilter(problem, config, np.random.default_rng(args.seed), events[0][0])
+        header = " ".join(f"{j.name:>22}" for j in shown) + f" {'ESS':>6} {'frame ms':>9}"
+
+        def cells(state) -> str:
+            return " ".join(f"{np.rad2deg(state.q[j.index]):8.1f} +- {np.rad2deg(state.std[j.index]):5.1f} deg"
+                            for j in shown) + f" {state.ess:6.0f}"
+    print(f"{'t (s)':>7} " + header)
+    start_wall, next_print, state, update_ms = time.perf_counter(), events[0][0], None, float("nan")
+    for t, kind, i in events:
+        if args.realtime:
+            wait = (t - events[0][0]) - (time.perf_counter() - start_wall)
+            if wait > 0:
+                time.sleep(wait)
+        tick = time.perf_counter()
+        if kind == 0:
+            robot_state = tracker.update_robot(t, robot.measurement(i))
+            state = robot_state if robot_state is not None else state
+        else:
+            state = tracker.update_camera(t, camera.pixels[i], camera.confidence[i])
+            update_ms = 1e3 * (time.perf_counter() - tick)      # the last camera frame's update
+        if t >= next_print and state is not None:
+            print(f"{t:7.2f} {cells(state)} {update_ms:9.2f}", flush=True)
+            next_print = t + args.every
+    wall = time.perf_counter() - start_wall
+    diagnostics = tracker.diagnostics()
+    print(f"replayed {len(events)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
+          f"diagnostics: {diagnostics}")
+    return 0
+
+
+PRECISION_HELP = ("particle filters: float64 (default) or float32 noise and trigonometry (faster: at 50,000 "
+                  "particles about 25 ms per fused step against 44, bench/bench_particle_filter.py; the "
+                  "Monte-Carlo error far above float32's rounding; another random realisation)")
+
+
+def register(commands) -> None:
+    estimate = commands.add_parser(
+        "estimate", help="estimate the posture over a recorded session with one backend",
+        description=("Estimate the 10-DOF posture of a recorded session folder (see the README) from the robot's "
+                     "stylus trajectory, the camera's keypoints, or both, and write posture.csv (t, <joint>_deg, "
+                     "<joint>_std_deg), keypoints3d.csv (every landmark, world frame, m) and summary.json "
+                     "(backend, settings, seed, timings, diagnostics; the deviation from the session's reference "
+                     "posture when it has one)."),
+        epilog="example: graphpose estimate sim/S03_c --backend pf --sensors fused --out results/S03_c_pf",
+    )
+    estimate.add_argument("session", help="session folder")
+    from solvers.registry import (
+        BACKENDS,  # the names only; no solver library is imported here
+    )
+
+    estimate.add_argument("--backend", default="pf", choices=list(BACKENDS),
+                          help="; ".join(f"{b.name}: {b.description}" for b in BACKENDS.values()))
+    estimate.add_argument("--sensors", default="fused", choices=SENSOR_MODES,
+                          help="robot (Eq. 4), camera (Eq. 2) or fused (Eq. 5; default)")
+    estimate.add_argument("--out", required=True, help="output folder")
+    estimate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    estimate.add_argument("--particles", type=int, default=500, help="particle-filter population (default 500, the paper's)")
+    estimate.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)
+    estimate.add_argument("--validity", action="store_true",
+                          help="the posture validity v_p (Jiang & Liu's arm network): the particle filters weight "
+                               "particles by it; smoother and fixed-lag add -log v_p per knot as a soft prior; the "
+                               "nlp backend refuses it")
+    estimate.add_argument("--estimate-lengths", action="store_true",
+                          help="nlp backend: estimate the five segment lengths with the posture (prior: the session's "
+                               "lengths, 5 %% deviation; bounds +-25 %%); printed and stored in summary.json, their sd "
+                               "counting the detector's keypoint offsets (--keypoint-offset-mm), which move the "
+                               "keypoints as the lengths do")
+    estimate.add_argument("--estimate-camera", action="store_true",
+                          help="nlp backend: estimate a correction of the camera's extrinsic pose with the posture "
+                               "(prior 0.05 rad, 5 cm); written to OUT/camera_estimated.yml")
+    estimate.add_argument("--estimate-time-offset", action="store_true",
+                          help="nlp backend: estimate the camera-robot time offset tau with the posture (the frame "
+                               "stamped t was taken at t + tau on the robot's clock; prior 0 +- 20 ms, |tau| <= "
+                               "0.1 s); printed with its sd and stored in summary.json")
+    estimate.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
+                          help="smoother, fixed-lag and nlp backends: the detector's constant per-keypoint offset, mm "
+                               "per image axis at the subject (default 9, OpenPose's). The smoothers estimate the "
+                               "offsets in fused mode with this prior, their motion prior loosened meanwhile (written to "
+                               "summary.json); otherwise they are counted in the reported deviations. 0: white "
+                               "detection errors only, neither estimated nor counted, the paper's motion prior")
+    estimate.add_argument("--keypoint-offsets-from", metavar="SUMMARY_JSON", help=OFFSETS_FROM_HELP)
+    estimate.add_argument("--no-offset-estimate", action="store_true",
+                          help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
+                               "deviations (the paper's motion prior throughout)")
+    estimate.set_defaults(handler=_run_estimate)
+
+    track = commands.add_parser(
+        "track", help="replay a recorded session through the online filter, showing the live estimate",
+        description=("Feed a session's robot samples and camera frames, in time order, to an online estimator (the "
+                     "particle filter, or the fixed-lag smoother) and print its current estimate of four joints (with "
+                     "the filter's spread and effective sample size, or the smoother's estimate at the lag) and the "
+                     "update time as it goes; as fast as possible, or at the recording's pace with --realtime."),
+        epilog="examples: graphpose track sim/S03_c --realtime --every 0.5; "
+               "graphpose track sim/S03_c --backend fixed-lag --lag 1",
+    )
+    track.add_argument("session", help="session folder")
+    track.add_argument("--backend", default="pf", choices=["pf", "pf-paper", "fixed-lag"],
+                       help="pf (default) or pf-paper: the particle filters, each estimate with its spread; fixed-lag: "
+                            "the online factor-graph smoother (after a 1 s particle-filter warm-up), the current "
+                            "estimate and, in brackets, the smoothed one at the lag")
+    track.add_argument("--lag", type=float, default=1.0, help="fixed-lag: the smoother's lag, s (default 1)")
+    track.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
+                       help="fixed-lag, fused: the prior deviation of the keypoint offsets it estimates online, mm "
+                            "per image axis at the subject (default 9, OpenPose's; 0: not estimated)")
+    track.add_argument("--keypoint-offsets-from", metavar="SUMMARY_JSON", help=OFFSETS_FROM_HELP)
+    track.add_argument("--sensors", default="fused", choices=SENSOR_MODES, help="sensor mode (default fused)")
+    track.add_argument("--particles", type=int, default=500)
+    track.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)
+    track.add_argument("--seed", type=int, default=0)
+    track.add_argument("--realtime", action="store_true", help="replay at the recording's pace")
+    track.add_argument("--every", type=float, default=1.0, help="print every this many seconds of session time")
+    track.set_defaults(handler=_run_track)

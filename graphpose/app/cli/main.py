@@ -1,0 +1,64 @@
+"""The ``graphpose`` command line: the parser, each command registering itself from its own module."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Sequence
+
+from graphpose import __version__
+from graphpose.app.cli import calibrate as cli_calibrate
+from graphpose.app.cli import check as cli_check
+from graphpose.app.cli import compare as cli_compare
+from graphpose.app.cli import cpa as cli_cpa
+from graphpose.app.cli import demo as cli_demo
+from graphpose.app.cli import estimate as cli_estimate
+from graphpose.app.cli import model as cli_model
+from graphpose.app.cli import retarget as cli_retarget
+from graphpose.app.cli import rula as cli_rula
+from graphpose.app.cli import simulate as cli_simulate
+
+
+class CommandError(Exception):
+    """A user-facing failure: printed as ``graphpose: error: ...`` with exit status 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="graphpose",
+        description=(
+            "3D upper-body posture of a seated person holding a robot's stylus, from the robot's "
+            "stylus trajectory and one camera's 2D keypoints (OpenPose), and its RULA score. "
+            "Run 'graphpose COMMAND --help' for a command's options."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"graphpose {__version__}")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    cli_model.register(commands)
+    cli_calibrate.register(commands)
+    cli_simulate.register(commands)
+    cli_cpa.register(commands)
+    cli_check.register(commands)
+    cli_estimate.register(commands)
+    cli_retarget.register(commands)
+    cli_rula.register(commands)
+    cli_demo.register(commands)
+    cli_compare.register(commands)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except (CommandError, ValueError, FileNotFoundError) as exc:
+        print(f"graphpose {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into e.g. `head`
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

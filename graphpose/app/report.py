@@ -1,0 +1,412 @@
+"""The comparison report: CSV tables, figures like the paper's, and one HTML page tying them together.
+
+:func:`write_report` assembles the whole folder beside its destination and moves it into place
+in one step, so an interrupted run leaves no half report (and an existing folder is never
+overwritten). The page references its PNGs by relative path and loads nothing from the network.
+
+Folder: ``index.html``; ``summary.json`` (command, versions, settings, headline, failed runs);
+``deviation.csv``, ``rula_agreement.csv``, ``rula_trials.csv``, ``risk.csv``, ``timing.csv``,
+``timing_runs.csv``, ``runs.csv``, ``limits.csv``; ``figures/*.png``.
+"""
+
+from __future__ import annotations
+
+import csv
+import html
+import io
+import json
+import platform
+import sys
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from graphpose.app import compare as cmp
+from graphpose.app.compare import RunResult
+from graphpose.io.files import new_folder, write_text_atomic
+from graphpose.model.joints import JOINTS, joint_by_name
+from graphpose.app.plotting import save_figure
+from graphpose.ergonomics import ACTION_LEVELS, action_level
+
+MODE_COLOURS = {"robot": "tab:blue", "camera": "tab:orange", "fused": "tab:green"}
+SPREAD_JOINTS = ("shoulder_flexion", "elbow_flexion")
+"""The two joints of the posterior-over-time figure."""
+FIRST_STEPS = 45
+"""Steps shown in the "first steps" column of that figure (1.5 s at 30 Hz)."""
+_STYLES = ("-", "--", ":", "-.")
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def table_text(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> str:
+    """Rows as aligned plain text (numbers to 2 decimals)."""
+    if not rows:
+        return "(no rows)\n"
+    columns = list(columns or rows[0])
+    cells = [[_cell(r.get(c)) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(columns)]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(columns, widths))]
+    lines += ["  ".join(v.rjust(w) for v, w in zip(row, widths)) for row in cells]
+    return "\n".join(lines) + "\n"
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, (float, np.floating)):
+        return "nan" if not np.isfinite(value) else f"{value:.2f}"
+    return str(value)
+
+
+def _csv(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n", extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buffer.getvalue()
+
+
+def _html_table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> str:
+    if not rows:
+        return "<p><em>no rows</em></p>"
+    columns = list(columns or rows[0])
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in columns)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(_cell(r.get(c)))}</td>" for c in columns) + "</tr>"
+                   for r in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def run_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
+    """Every run with its status and error (failed runs are listed, never dropped)."""
+    return [{"session": r.spec.session.key, "subject": r.spec.session.subject, "task": r.spec.session.task,
+             "scene": r.spec.session.scene, "backend": r.spec.backend, "mode": r.spec.mode, "seed": r.spec.seed,
+             "status": "ok" if r.ok else "failed", "error": r.error or ""} for r in results]
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _ok(results: Sequence[RunResult], scene: str | None = None) -> list[RunResult]:
+    return [r for r in results if r.ok and (scene in (None, "all") or r.spec.session.scene == scene)]
+
+
+def _order(values) -> list:
+    return list(dict.fromkeys(values))
+
+
+def _boxes(ax, groups: list[str], series: list[tuple[str, str, dict[str, np.ndarray]]]) -> None:
+    """Box plots (Tukey whiskers, no fliers) of ``series`` (label, colour, group -> values) side by side."""
+    width = 0.8 / max(1, len(series))
+    for k, (label, colour, data) in enumerate(series):
+        present = [g for g in groups if g in data and len(data[g])]
+        if not present:
+            continue
+        positions = [groups.index(g) + (k - (len(series) - 1) / 2) * width for g in present]
+        ax.boxplot([data[g] for g in present], positions=positions, widths=width * 0.85, whis=1.5,
+                   showfliers=False, patch_artist=True, manage_ticks=False,
+                   boxprops={"facecolor": colour, "alpha": 0.6}, medianprops={"color": "k"})
+        ax.plot([], [], color=colour, lw=6, alpha=0.6, label=label)
+    ax.set_xticks(range(len(groups)), groups)
+    ax.grid(axis="y", alpha=0.3)
+
+
+def deviation_figure(results: Sequence[RunResult], by: str, scene: str) -> Figure:
+    """Deviation from the reference per task or per joint, one panel per backend, a box per mode."""
+    runs = _ok(results, scene)
+    backends = _order(r.spec.backend for r in runs)
+    figure = Figure(figsize=(4 + (1.1 if by == "joint" else 0.9) * (10 if by == "joint" else 4) * 1.2,
+                             2.8 * max(1, len(backends))), layout="constrained")
+    groups = [j.name for j in JOINTS] if by == "joint" else sorted({r.spec.session.task for r in runs})
+    for n, b in enumerate(backends):
+        ax = figure.add_subplot(max(1, len(backends)), 1, n + 1)
+        series = []
+        for mode in _order(r.spec.mode for r in runs if r.spec.backend == b):
+            mine = [r for r in runs if r.spec.backend == b and r.spec.mode == mode]
+            if by == "joint":
+                pooled = np.concatenate([r.deviation_deg for r in mine])
+                data = {j.name: pooled[:, j.index] for j in JOINTS}
+            else:
+                data = {g: np.concatenate([r.deviation_deg for r in mine if r.spec.session.task == g]).ravel()
+                        for g in groups if any(r.spec.session.task == g for r in mine)}
+            series.append((mode, MODE_COLOURS.get(mode, "tab:gray"), data))
+        _boxes(ax, groups, series)
+        ax.set(ylabel="|deviation| (deg)", title=f"{b}: deviation from the reference per {by} ({scene})")
+        if by == "joint":
+            ax.tick_params(axis="x", labelrotation=30, labelsize=7)
+        ax.legend(fontsize=8, loc="upper right")
+    return figure
+
+
+def occlusion_figure(results: Sequence[RunResult]) -> Figure:
+    """Per joint, clear versus occluded deviation: one row per backend, one column per mode."""
+    runs = _ok(results)
+    backends, modes = _order(r.spec.backend for r in runs), _order(r.spec.mode for r in runs)
+    figure = Figure(figsize=(5.5 * len(modes), 2.8 * len(backends)), layout="constrained")
+    names = [j.paper_symbol for j in JOINTS]
+    for i, b in enumerate(backends):
+        for k, mode in enumerate(modes):
+            ax = figure.add_subplot(len(backends), len(modes), i * len(modes) + k + 1)
+            series = []
+            for scene, colour in (("clear", "tab:gray"), ("occluded", "tab:red")):
+                mine = [r.deviation_deg for r in runs if r.spec.backend == b and r.spec.mode == mode
+                        and r.spec.session.scene == scene]
+                if mine:
+                    pooled = np.concatenate(mine)
+                    series.append((scene, colour, {n: pooled[:, j] for j, n in enumerate(names)}))
+            _boxes(ax, names, series)
+            ax.set(title=f"{b} {mode}", ylabel="|deviation| (deg)" if k == 0 else None)
+            ax.tick_params(axis="x", labelsize=7)
+            ax.legend(fontsize=7, loc="upper right")
+    return figure
+
+
+def rula_max_figure(results: Sequence[RunResult], scene: str) -> Figure:
+    """The task maximum of RULA per subject and task: the reference's and each mode's, per backend."""
+    rows = [r for r in cmp.rula_trials(results) if scene == "all" or r["scene"] == scene]
+    backends = _order(r["backend"] for r in rows)
+    trials = _order((r["subject"], r["task"], r["scene"]) for r in rows)
+    labels = [f"{s}_{t}" + ("*" if sc == "occluded" and scene == "all" else "") for s, t, sc in trials]
+    figure = Figure(figsize=(max(6.0, 0.5 * len(trials) + 2), 2.6 * max(1, len(backends))), layout="constrained")
+    for n, b in enumerate(backends):
+        ax = figure.add_subplot(max(1, len(backends)), 1, n + 1)
+        mine = [r for r in rows if r["backend"] == b]
+        modes = _order(r["mode"] for r in mine)
+        width = 0.8 / (len(modes) + 1)
+        ref = {(r["subject"], r["task"], r["scene"]): r["reference_max"] for r in mine}
+        ax.bar(np.arange(len(trials)) - 0.4 + width / 2, [ref.get(t, 0) for t in trials], width, color="k",
+               label="reference")
+        for k, mode in enumerate(modes):
+            est = {(r["subject"], r["task"], r["scene"]): r["estimate_max"] for r in mine if r["mode"] == mode}
+            ax.bar(np.arange(len(trials)) - 0.4 + (k + 1.5) * width, [est.get(t, 0) for t in trials], width,
+                   color=MODE_COLOURS.get(mode, "tab:gray"), label=mode)
+        ax.set_xticks(range(len(trials)), labels, rotation=60, fontsize=7)
+        ax.set(ylim=(0, 7.5), ylabel="RULA max", title=f"{b}: maximum RULA grand score per subject and task ({scene})")
+        ax.legend(fontsize=7, ncols=len(modes) + 1, loc="lower right")
+    return figure
+
+
+def _spread_session(results: Sequence[RunResult]) -> str | None:
+    with_std = [r for r in _ok(results) if r.q_std is not None]
+    clear = [r for r in with_std if not r.spec.session.occluded]
+    return (clear or with_std)[0].spec.session.key if with_std else None
+
+
+def spread_figure(results: Sequence[RunResult], session: str, reference: tuple[np.ndarray, np.ndarray] | None) -> Figure:
+    """Posterior mean +- one sd of two joints over the first steps and the whole task, every
+    sensor mode and every backend with a posterior sd (line style = backend)."""
+    runs = [r for r in _ok(results) if r.spec.session.key == session and r.q_std is not None]
+    backends = _order(r.spec.backend for r in runs)
+    figure = Figure(figsize=(13, 6), layout="constrained")
+    for row, name in enumerate(SPREAD_JOINTS):
+        j = joint_by_name(name).index
+        for col, title in enumerate(("first steps", "whole task")):
+            ax = figure.add_subplot(2, 2, 2 * row + col + 1)
+            for r in runs:
+                steps = slice(0, FIRST_STEPS) if col == 0 else slice(None)
+                t, mean, sd = r.t[steps], np.rad2deg(r.center[steps, j]), np.rad2deg(r.q_std[steps, j])
+                colour = MODE_COLOURS.get(r.spec.mode, "tab:gray")
+                style = _STYLES[backends.index(r.spec.backend) % len(_STYLES)]
+                ax.plot(t, mean, style, color=colour, lw=1.2, label=f"{r.spec.backend} {r.spec.mode}")
+                ax.fill_between(t, mean - sd, mean + sd, color=colour, alpha=0.15)
+            if reference is not None:
+                rt, rq = reference
+                end = runs[0].t[min(FIRST_STEPS, len(runs[0].t)) - 1] if col == 0 and runs else rt[-1]
+                keep = rt <= end
+                ax.plot(rt[keep], np.rad2deg(rq[keep, j]), color="k", lw=1, label="reference")
+            ax.set(title=f"{name}, {title}", xlabel="t (s)", ylabel="deg")
+            ax.grid(alpha=0.3)
+            if row == 0 and col == 1:
+                ax.legend(fontsize=7, ncols=2)
+    figure.suptitle(f"{session}: posterior mean and one standard deviation")
+    return figure
+
+
+def risk_figure(results: Sequence[RunResult], session: str) -> Figure:
+    """RULA action-level probability per step (stacked) for each backend and mode with a posterior,
+    with the reference's level."""
+    runs = [r for r in _ok(results) if r.spec.session.key == session and r.level_probability is not None]
+    figure = Figure(figsize=(12, 1.9 * max(1, len(runs)) + 0.6), layout="constrained")
+    colours = ("tab:green", "gold", "tab:orange", "tab:red")
+    for n, r in enumerate(runs):
+        ax = figure.add_subplot(len(runs), 1, n + 1)
+        t = r.t[r.used]
+        ax.stackplot(t, r.level_probability.T, colors=colours, alpha=0.7,
+                     labels=[f"level {k}" for k in ACTION_LEVELS])
+        ref_level = action_level(r.rula_reference)
+        ax.plot(t, (ref_level - 0.5) / 4, "k.", ms=3, label="reference level (height = level/4)")
+        ax.set(ylim=(0, 1), ylabel="P(level)", title=f"{r.spec.backend} {r.spec.mode}")
+        if n == 0:
+            ax.legend(fontsize=7, ncols=5, loc="upper right")
+    figure.supxlabel("t (s)")
+    return figure
+
+
+# --------------------------------------------------------------------------- the page
+
+
+def versions() -> dict[str, str]:
+    """Python, the platform and the installed version of every library a comparison may use."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("graphpose", "numpy", "scipy", "matplotlib", "opencv-python-headless", "opencv-python", "casadi",
+                 "gtsam", "distributed"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+_CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 1em}"
+        "table{border-collapse:collapse;margin:0.5em 0 1.5em;font-size:0.85em}"
+        "td,th{border:1px solid #bbb;padding:2px 6px;text-align:right}th{background:#eee}"
+        "img{max-width:100%;border:1px solid #ddd;margin:0.5em 0}code,pre{background:#f4f4f4}"
+        ".bad{color:#b00}")
+
+_COLUMNS = {
+    "headline": ["backend", "mode", "scene", "trials", "median_deg", "q75_deg", "whisker_deg", "same_max_pct",
+                 "same_level_pct", "paper_same_max_pct", "paper_same_level_pct"],
+    "deviation": ["backend", "mode", "scene", "by", "group", "median_deg", "q75_deg", "whisker_deg", "count"],
+    "rula": ["backend", "mode", "scene", "trials", "same_max_pct", "same_level_pct", "paper_same_max_pct",
+             "paper_same_level_pct"],
+    "trials": ["session", "subject", "task", "scene", "backend", "mode", "reference_max", "estimate_max",
+               "reference_level", "estimate_level"],
+    "risk": ["backend", "mode", "scene", "steps", "coverage_90_pct", "mean_p_reference_level", "mean_set_size"],
+    "timing": ["backend", "mode", "runs", "total_wall_s", "median_wall_s", "median_ms_per_step", "real_time_factor"],
+    "limits": ["backend", "mode", "steps", "steps_outside_pct", "max_excess_deg", "worst_joint"],
+    "timing_runs": ["session", "backend", "mode", "status", "wall_s", "steps", "ms_per_step", "session_s",
+                    "real_time_factor"],
+    "runs": ["session", "subject", "task", "scene", "backend", "mode", "seed", "status", "error"],
+    "findings": ["backend", "finding", "holds", "detail"],
+}
+
+
+def write_report(out: str | Path, results: Sequence[RunResult], *, command: str, settings: dict[str, Any],
+                 skipped: Sequence[str] = (), references: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> Path:
+    """Write the report folder ``out`` (which must not exist), all or nothing; returns ``out``.
+
+    ``references``: session key -> (t, q) of its reference, for the posterior-over-time figure."""
+    out = Path(out)
+    with new_folder(out) as staging:
+        _write_into(staging, results, command, settings, skipped, references or {})
+    return out
+
+
+def _write_into(folder: Path, results: Sequence[RunResult], command: str, settings: dict[str, Any],
+                skipped: Sequence[str], references: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    failed = [r for r in results if not r.ok]
+    good = _ok(results)
+    scene = cmp.headline_scene(results)
+    tables = {"runs": run_rows(results), "timing_runs": cmp.timing_rows(results)}
+    if good:
+        tables |= {"headline": cmp.headline(results), "deviation": cmp.deviation_table(results),
+                   "rula": cmp.rula_table(results), "trials": cmp.rula_trials(results),
+                   "risk": cmp.risk_table(results), "timing": cmp.timing_table(results),
+                   "limits": cmp.limit_table(results), "findings": cmp.findings(results)}
+    files = {"deviation": "deviation.csv", "rula": "rula_agreement.csv", "trials": "rula_trials.csv",
+             "risk": "risk.csv", "timing": "timing.csv", "timing_runs": "timing_runs.csv", "runs": "runs.csv",
+             "limits": "limits.csv"}
+    for key, name in files.items():
+        write_text_atomic(folder / name, _csv(tables.get(key, []), _COLUMNS[key]))
+
+    figures: list[tuple[str, str, str]] = []  # (file, caption, section)
+
+    def figure(name: str, fig: Figure, caption: str, section: str) -> None:
+        save_figure(fig, folder / "figures" / name)
+        figures.append((f"figures/{name}", caption, section))
+
+    if good:
+        figure("deviation_per_task.png", deviation_figure(results, "task", scene),
+               f"Deviation from the reference per task and sensor mode ({scene} sessions; boxes: quartiles, "
+               "whiskers: Tukey 1.5 IQR, outliers not drawn).", "deviation")
+        figure("deviation_per_joint.png", deviation_figure(results, "joint", scene),
+               f"Deviation from the reference per joint and sensor mode ({scene} sessions).", "deviation")
+        figure("rula_max.png", rula_max_figure(results, scene),
+               f"Maximum RULA grand score per subject and task ({scene} sessions).", "rula")
+        if {r.spec.session.scene for r in good} == {"clear", "occluded"}:
+            figure("occlusion.png", occlusion_figure(results),
+                   "Deviation per joint (q1 ... q10), clear versus occluded sessions.", "occlusion")
+        session = _spread_session(results)
+        if session is not None:
+            figure("posterior_spread.png", spread_figure(results, session, references.get(session)),
+                   f"{session}: posterior mean and one standard deviation of {' and '.join(SPREAD_JOINTS)} for every "
+                   "sensor mode and every backend with a posterior sd (smoothers: their marginal sd), first "
+                   f"{FIRST_STEPS} steps and whole task.", "spread")
+            if any(r.level_probability is not None for r in good if r.spec.session.key == session):
+                figure("rula_risk.png", risk_figure(results, session),
+                       f"{session}: probability of each RULA action level per step (after the burn-in), "
+                       "from Gaussian samples of the posterior.", "risk")
+
+    summary = {
+        "command": command, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "versions": versions(), "settings": settings, "runs": len(results), "failed_runs": len(failed),
+        "failed": [{"session": r.spec.session.key, "backend": r.spec.backend, "mode": r.spec.mode, "error": r.error}
+                   for r in failed],
+        "skipped_sessions_without_reference": list(skipped), "headline_scene": scene,
+        "headline": tables.get("headline", []), "findings": tables.get("findings", []),
+        "paper": {"deviation_deg": cmp.PAPER_DEVIATION_DEG, "rula_same_max_same_level_pct": cmp.PAPER_RULA_PCT},
+        "files": sorted(files.values()) + [f for f, _, _ in figures],
+    }
+    write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2, default=_plain) + "\n")
+    write_text_atomic(folder / "index.html", _page(tables, figures, summary, failed, skipped))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def _page(tables: dict[str, list], figures: list[tuple[str, str, str]], summary: dict[str, Any],
+          failed: Sequence[RunResult], skipped: Sequence[str]) -> str:
+    def figs(section: str) -> str:
+        return "".join(f'<figure><img src="{html.escape(f)}" alt="{html.escape(c)}"><figcaption>{html.escape(c)}'
+                       "</figcaption></figure>" for f, c, s in figures if s == section)
+
+    def table(key: str) -> str:
+        return _html_table(tables.get(key, []), _COLUMNS[key])
+
+    paper = cmp.PAPER_DEVIATION_DEG
+    s = summary["settings"]
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>graphpose comparison</title>",
+        f"<style>{_CSS}</style></head><body><h1>graphpose comparison</h1>",
+        f"<p>Command: <code>{html.escape(summary['command'])}</code><br>Created {summary['created']}; "
+        f"{summary['runs']} runs, {summary['failed_runs']} failed.</p>",
+        "<h2>Headline</h2>",
+        f"<p>Deviation pooled over joints, steps, subjects and tasks, {summary['headline_scene']} sessions, the first "
+        f"{100 * s.get('burn_in', 0):.0f} % of each run's steps left out. The paper (real study, robot + OpenPose "
+        f"fused): median under {paper['median']:g} deg, 75th percentile {paper['q75']:g} deg, whisker "
+        f"{paper['whisker']:g} deg; RULA same maximum / same interpretation in the paper_ columns.</p>",
+        table("headline"), "<h3>The paper's qualitative findings</h3>", table("findings"),
+        "<h2>Deviation from the reference</h2>", figs("deviation"),
+        "<p>Per backend, mode, scene (<code>all</code> pools clear and occluded) and group "
+        "(<code>deviation.csv</code>):</p>", table("deviation"),
+        "<h2>Occlusion</h2>", figs("occlusion") or "<p><em>needs clear and occluded sessions</em></p>",
+        "<h2>RULA agreement</h2><p>Share of trials whose maximum RULA grand score equals the reference's "
+        "(same max) and whose action level of that maximum does (same interpretation).</p>",
+        table("rula"), figs("rula"), "<h3>Per trial</h3>", table("trials"),
+        "<h2>Posterior spread over time</h2>", figs("spread") or "<p><em>no backend gave a posterior sd</em></p>",
+        "<h2>RULA as a risk distribution</h2>",
+        f"<p>For backends with a posterior sd: {s.get('risk_samples', 0)} postures per step drawn from a Gaussian "
+        "N(mean, sd<sup>2</sup>) per joint (joints independent: an approximation of the posterior), each scored; "
+        "coverage = share of steps whose reference action level is inside the estimate's 90 % set (the most probable "
+        "levels whose probabilities reach 0.9).</p>", table("risk"), figs("risk"),
+        "<h2>Timing</h2><p>Wall time of the backend's run (parallel runs share the cores), per step, and the "
+        "session's duration over the wall time (above 1: faster than real time).</p>", table("timing"),
+        "<h3>Per run</h3>", table("timing_runs"),
+        "<h2>Joint limits</h2><p>Share of estimated steps with a joint outside its range of motion and the largest "
+        "excess: the NLP holds the limits as hard bounds, the factor graphs as a soft hinge.</p>", table("limits"),
+        "<h2>Runs</h2>",
+        (f"<p class='bad'>{len(failed)} run(s) failed and are left out of every statistic above:</p>"
+         if failed else "<p>Every run succeeded.</p>"), table("runs"),
+        (f"<p>Sessions without a reference (not compared): {html.escape(', '.join(skipped))}</p>" if skipped else ""),
+        "<h2>Settings and versions</h2>",
+        f"<pre>{html.escape(json.dumps({'settings': s, 'versions': summary['versions']}, indent=2))}</pre>",
+        "</body></html>\n",
+    ]
+    return "".join(parts)

@@ -1,0 +1,1 @@
+"""graphpose/calibrate"""

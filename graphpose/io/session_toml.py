@@ -1,0 +1,293 @@
+"""session.toml: the subject, the files and the fixed geometry, read and written (see graphpose.io.session_folder)."""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from graphpose.model.geometry import (
+    Transform,
+    quaternion_from_rotation,
+    rotation_from_quaternion,
+)
+from graphpose.model.keypoints import LAYOUTS
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.io.session import SESSION_FORMAT, Session, Subject
+from graphpose.io.session_tables import (
+    DEFAULT_FILES,
+    QUATERNION_TOLERANCE,
+    SessionWarning,
+    _decode,
+)
+
+# session.toml
+
+
+@dataclass(frozen=True, eq=False)
+class SessionConfig:
+    """``session.toml``: what the folder holds, the subject and the fixed geometry."""
+
+    path: Path
+    name: str
+    subject: Subject
+    layout: str
+    """OpenPose model of the keypoint files (BODY_25, COCO_18 or BODY_25B)."""
+    files: Mapping[str, Path]
+    """camera, keypoints, frames, robot, reference, reference_keypoints3d: paths in the folder."""
+    T_world_pelvis: Transform
+    T_world_robot: Transform
+    T_grasp_stylus: Transform
+    task: str | None = None
+
+
+def _finite_float(value: object) -> float | None:
+    """``value`` as a finite float if it is a TOML integer or float (not a boolean), else None."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
+
+
+def _shown(value: object, limit: int = 60) -> str:
+    try:
+        text = repr(value)
+    except ValueError:  # an integer too long to print
+        text = "<a huge number>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _Toml:
+    """The parsed document with the text, to name the line of a key in error messages."""
+
+    def __init__(self, path: Path, text: str, document: dict):
+        self.path, self.text, self.document = path, text, document
+        self._lines = text.splitlines()
+
+    def line_of(self, table: str, key: str | None) -> int | None:
+        current = ""
+        for number, raw in enumerate(self._lines, start=1):
+            line = raw.split("#", 1)[0].strip()
+            if line.startswith("[") and line.endswith("]"):
+                current = line.strip("[]").strip().replace(" ", "").replace('"', "")
+                if key is None and current == table:
+                    return number
+                continue
+            if key is not None and current == table and "=" in line:
+                if line.split("=", 1)[0].strip().strip('"') == key:
+                    return number
+        return None
+
+    def where(self, table: str, key: str | None = None) -> str:
+        line = self.line_of(table, key)
+        place = f"[{table}] {key}" if table and key else f"[{table}]" if table else f"{key}"
+        return f"{self.path} line {line}: {place}" if line else f"{self.path}: {place}"
+
+    def table(self, name: str, required: bool) -> dict | None:
+        node: object = self.document
+        for part in name.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+            if node is None:
+                break
+        if node is None:
+            if required:
+                raise ValueError(f"{self.path}: no [{name}] table (see the README, 'Recorded sessions')")
+            return None
+        if not isinstance(node, dict):
+            parent, _, leaf = name.rpartition(".")
+            raise ValueError(f"{self.where(parent, leaf)}: expected a table [{name}]")
+        return node
+
+    def value(self, table: str, node: dict, key: str, types: tuple[type, ...], what: str, required: bool = True):
+        if key not in node:
+            if required:
+                raise ValueError(f"{self.where(table) if table else self.path}: no {key} (expected {what})")
+            return None
+        value = node[key]
+        if not isinstance(value, types) or isinstance(value, bool) and bool not in types:
+            raise ValueError(f"{self.where(table, key)} = {_shown(value)}: expected {what}")
+        return value
+
+    def number(self, table: str, node: dict, key: str, what: str, required: bool = True) -> float | None:
+        value = self.value(table, node, key, (int, float), what, required)
+        if value is None:
+            return None
+        if _finite_float(value) is None:
+            raise ValueError(f"{self.where(table, key)} = {_shown(value)}: expected {what}")
+        return float(value)
+
+    def vector(self, table: str, node: dict, key: str, size: int, what: str) -> np.ndarray:
+        value = self.value(table, node, key, (list,), what)
+        numbers = [_finite_float(v) for v in value]
+        if len(value) != size or any(v is None for v in numbers):
+            raise ValueError(f"{self.where(table, key)} = {_shown(value)}: expected {what}")
+        return np.array(numbers, dtype=float)
+
+    def unknown(self, table: str, node: dict, known: Sequence[str]) -> list[str]:
+        return [f"{self.where(table, key)}" for key in node if key not in known]
+
+
+def _transform(doc: _Toml, name: str, required: bool) -> Transform:
+    table_name = f"geometry.{name}"
+    node = doc.table(table_name, required)
+    if node is None:
+        return Transform.identity()
+    t = doc.vector(table_name, node, "translation_m", 3, "3 numbers, metres")
+    q = doc.vector(table_name, node, "quaternion_wxyz", 4, "a unit quaternion [w, x, y, z]")
+    if np.max(np.abs(t)) > 100.0:
+        raise ValueError(f"{doc.where(table_name, 'translation_m')} = {t.tolist()}: expected a position in metres "
+                         "(within 100 m)")
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(q))
+    if not abs(norm - 1.0) <= QUATERNION_TOLERANCE:
+        raise ValueError(f"{doc.where(table_name, 'quaternion_wxyz')} = {q.tolist()} has norm {norm:.6g}, "
+                         f"expected a unit quaternion [w, x, y, z] (within {QUATERNION_TOLERANCE:g})")
+    unknown = doc.unknown(table_name, node, ("translation_m", "quaternion_wxyz"))
+    if unknown:
+        warnings.warn(f"unknown keys ignored: {'; '.join(unknown)}", SessionWarning, stacklevel=3)
+    return Transform(rotation_from_quaternion(q / norm), t)
+
+
+def read_session_toml(path: str | os.PathLike) -> SessionConfig:
+    """Read and check ``session.toml`` (README, "Recorded sessions"); unknown keys are a warning.
+
+    Raises:
+        ValueError: not TOML, another format, a missing or invalid key (a quaternion that is not
+            unit, a stature or segment length that is not plausible, an unknown layout, ...); the
+            message names the file, the line and the key.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: not found (a session folder holds session.toml; see the README, "
+                         "'Recorded sessions')")
+    text = _decode(path, path.read_bytes())
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{path}: invalid TOML: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # e.g. an integer beyond Python's digit limit
+        raise ValueError(f"{path}: invalid TOML: {str(exc)[:200] or type(exc).__name__}") from None
+    doc = _Toml(path, text, document)
+    unknown: list[str] = []
+    fmt = doc.value("", document, "format", (str,), f'format = "{SESSION_FORMAT}"')
+    if fmt != SESSION_FORMAT:
+        raise ValueError(f"{doc.where('', 'format')} = {_shown(fmt)}: this graphpose reads {SESSION_FORMAT!r}")
+    name = doc.value("", document, "name", (str,), "the session's name, a string")
+    task = doc.value("", document, "task", (str,), "a string", required=False)
+    unknown += doc.unknown("", document, ("format", "name", "task", "subject", "files", "keypoints", "geometry"))
+
+    subject_node = doc.table("subject", required=True) or {}
+    subject_name = doc.value("subject", subject_node, "name", (str,), "the subject's name or code, a string")
+    stature = doc.number("subject", subject_node, "stature_m", "a stature in metres (1.0 to 2.5)", required=False)
+    if stature is not None and not 1.0 <= stature <= 2.5:
+        raise ValueError(f"{doc.where('subject', 'stature_m')} = {stature!r}: expected a stature in metres "
+                         "(1.0 to 2.5)")
+    sex = doc.value("subject", subject_node, "sex", (str,), '"female" or "male"', required=False)
+    if sex is not None and sex not in ("female", "male"):
+        raise ValueError(f"{doc.where('subject', 'sex')} = {_shown(sex)}: expected \"female\" or \"male\"")
+    lengths_node = doc.table("subject.segment_lengths_m", required=False)
+    if lengths_node is not None:
+        values = {}
+        for segment in SEGMENTS:
+            value = doc.number("subject.segment_lengths_m", lengths_node, segment,
+                               "a segment length in metres (0.01 to 1.5)")
+            if not 0.01 <= value <= 1.5:  # type: ignore[operator]
+                raise ValueError(f"{doc.where('subject.segment_lengths_m', segment)} = {value!r}: expected a "
+                                 "segment length in metres (0.01 to 1.5)")
+            values[segment] = value
+        unknown += doc.unknown("subject.segment_lengths_m", lengths_node, SEGMENTS)
+        lengths = SegmentLengths(**values)
+    elif stature is not None:
+        lengths = SegmentLengths.from_stature(stature)
+    else:
+        raise ValueError(f"{doc.where('subject')}: needs stature_m or a [subject.segment_lengths_m] table")
+    unknown += doc.unknown("subject", subject_node, ("name", "stature_m", "sex", "segment_lengths_m"))
+    subject = Subject(subject_name, lengths, stature, sex)
+
+    files_node = doc.table("files", required=False) or {}
+    files = {}
+    for key, default in DEFAULT_FILES.items():
+        value = doc.value("files", files_node, key, (str,), "a path in the session folder", required=False)
+        if value is not None and not value.strip():
+            raise ValueError(f"{doc.where('files', key)}: expected a path in the session folder, got an empty string")
+        files[key] = path.parent / (value if value is not None else default)
+    unknown += doc.unknown("files", files_node, tuple(DEFAULT_FILES))
+
+    keypoints_node = doc.table("keypoints", required=False) or {}
+    layout = doc.value("keypoints", keypoints_node, "layout", (str,), f"one of {', '.join(LAYOUTS)}",
+                       required=False) or "BODY_25"
+    if layout not in LAYOUTS:
+        raise ValueError(f"{doc.where('keypoints', 'layout')} = {_shown(layout)}: expected one of {', '.join(LAYOUTS)}")
+    unknown += doc.unknown("keypoints", keypoints_node, ("layout",))
+
+    geometry = doc.table("geometry", required=True) or {}
+    unknown += doc.unknown("geometry", geometry, ("world_pelvis", "world_robot", "grasp_stylus"))
+    T_world_pelvis = _transform(doc, "world_pelvis", required=True)
+    T_world_robot = _transform(doc, "world_robot", required=True)
+    T_grasp_stylus = _transform(doc, "grasp_stylus", required=False)
+    if unknown:
+        warnings.warn(f"unknown keys ignored: {'; '.join(unknown)}", SessionWarning, stacklevel=2)
+    return SessionConfig(path, name, subject, layout, files, T_world_pelvis, T_world_robot, T_grasp_stylus, task)
+
+
+
+
+def _toml_string(value: str) -> str:
+    out = ['"']
+    for ch in value:
+        code = ord(ch)
+        if ch == '"':
+            out.append('\\"')
+        elif ch == "\\":
+            out.append("\\\\")
+        elif code < 0x20 or code == 0x7F:
+            out.append({"\n": "\\n", "\t": "\\t", "\r": "\\r"}.get(ch, f"\\u{code:04X}"))
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_float(value: float) -> str:
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"cannot write the non-finite number {value!r} to session.toml")
+    return repr(value)
+
+
+def _toml_transform(name: str, T: Transform) -> list[str]:
+    q = quaternion_from_rotation(T.rotation)
+    return [f"[geometry.{name}]",
+            f"translation_m = [{', '.join(_toml_float(v) for v in T.translation)}]",
+            f"quaternion_wxyz = [{', '.join(_toml_float(v) for v in q)}]"]
+
+
+def session_toml_text(session: Session) -> str:
+    """The ``session.toml`` of ``session`` (default file names)."""
+    lines = [f"format = {_toml_string(SESSION_FORMAT)}", f"name = {_toml_string(session.name)}"]
+    if session.task is not None:
+        lines.append(f"task = {_toml_string(session.task)}")
+    subject = session.subject
+    lines += ["", "[subject]", f"name = {_toml_string(subject.name)}"]
+    if subject.stature is not None:
+        lines.append(f"stature_m = {_toml_float(subject.stature)}")
+    if subject.sex is not None:
+        lines.append(f"sex = {_toml_string(subject.sex)}")
+    lines.append("[subject.segment_lengths_m]")
+    lines += [f"{segment} = {_toml_float(getattr(subject.lengths, segment))}" for segment in SEGMENTS]
+    lines += ["", "[keypoints]", f"layout = {_toml_string(session.keypoints.layout)}", ""]
+    lines += _toml_transform("world_pelvis", session.T_world_pelvis)
+    lines += _toml_transform("world_robot", session.T_world_robot)
+    lines += _toml_transform("grasp_stylus", session.T_grasp_stylus)
+    return "\n".join(lines) + "\n"
+
+

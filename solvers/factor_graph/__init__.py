@@ -1,0 +1,1 @@
+"""solvers/factor_graph"""

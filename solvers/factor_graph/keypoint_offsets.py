@@ -1,0 +1,324 @@
+"""The detector's constant keypoint offsets estimated jointly with the trajectory (fused smoothing).
+
+OpenPose's keypoint is not the joint centre: each keypoint of a session sits off it by an offset
+that stays (graphpose.sim.detector_noise: 9 mm per image axis at the subject, measured on real
+detections), and on the simulated study it is most of the batch smoother's error
+(``bench/study_keypoint_offsets.py``: 2.3 deg median as is, 0.75 with the true offsets known).
+Here the ten offsets ``b`` (keypoint ``j // 2``, image axis ``j % 2``, metres at the subject,
+zero-mean prior of deviation ``sigma``) are unknowns of the smoother beside the knot states: a
+detection of keypoint k is modelled as its landmark's projection plus ``b_k fx / depth`` pixels
+(the depth at the current estimate).
+
+Levenberg-Marquardt on the joint cost (the smoother's plus ``|b / sigma|^2 / 2``): the normal
+equations are the trajectory's block-tridiagonal ``H`` bordered by the offsets' columns
+``G = J^T c`` (:func:`solvers.factor_graph.consider.offset_columns`); the border is eliminated exactly (one
+factorisation of ``H`` for the step and the ten columns, then a 10x10 system). Numpy's solver and
+Nielsen's damping always (``SmootherConfig.linear_solver`` and ``damping`` are not used here).
+The Jacobians leave out that the correction ``b fx / depth`` moves with the posture's depth (a
+relative effect of about 1e-3): the result is the optimum of that Gauss-Newton model, which a
+review measured within 0.1 deg and 0.15 mm of the exact stationary point on a model session
+(freezing the depths instead, for exact Jacobians, changed neither the iterations nor much else).
+
+Where the joint LM starts (:func:`smooth_estimating_offsets`, ``SmootherConfig.offsets_start_tolerance``):
+from the refined particle filter's start it took 27 iterations on the 60 s bench session,
+against 9 for the smoother ignoring the offsets, and the tail crawled: for 15 iterations the
+gain ratio stayed at 0.4-0.8 (the Gauss-Newton model of the few knots still far off, moving up
+to 0.1 rad a step, was poor), which held the damping near 0.4, while the whole trajectory and
+the offsets slid along a direction the data hardly fix (the cost fell by 22 of 4,800 in those
+steps, the posture moved 2 deg median). Under the paper's prior the far-off knots are held by
+their neighbours and come in within a few steps, so the basin is found there first (offsets at
+zero, until a step gains less than 1 %) and the joint LM continues from it at that LM's
+damping: 14 iterations in all on the 60 s session, 18 against 28 on the 5-minute one, 110
+against 148 on eight 20 s sessions (seed 100), to the same optimum (cost within 1e-3). On the
+occluded sessions the joint LM often stops at its iteration limit either way (the elbow's
+posture is barely held with the prior loosened; the backend then re-smooths under the paper's
+prior): 354 against 371 iterations on the eight. Under the paper's keypoint deviation (0.17 px,
+not the 10 px the backend assumes: ``solvers.registry.smoothers_problem``) nearly every
+detection lies in the Cauchy loss's tail and the joint LM crawls (gain ratios near 2, the IRLS
+model too pessimistic): at the iteration limit on eight 20 s sessions of seed 1 either way, and
+on the 4 s session of ``tests/test_keypoint_offsets.py``'s run_smoother test (S03_c, seed 4) at
+the limit from this start where it converged in 42 from the filter's.
+
+The motion prior is loosened while the offsets are free (``SmootherConfig.offsets_motion_psd_scale``,
+default x100 on its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
+stylus's path it also prefers some arm and torso configurations (those that follow the hand with
+the least joint acceleration). With the offsets free, the paper's prior used that preference to
+move the posture and let the offsets absorb the keypoints' disagreement: on the simulated
+session S02_b of ``bench/study_keypoint_offsets.py`` the joint optimum under the paper's prior
+lies 12.9 deg (median) from the truth, against 5.2 for the smoother ignoring the offsets, and
+(scratch diagnosis of the same session) with a lower motion cost than the truth re-smoothed with
+the true offsets, 1,446 against 1,495. Loosened x100, the keypoints' geometry decides the offsets:
+2.9 deg there, and over that script's eight sessions 1.42 / 2.95 / 6.42 deg (median / q75 /
+whisker) against 2.31 / 4.30 / 9.20 ignoring them and 3.87 / 9.74 / 21.95 under the paper's
+prior. (On data drawn from the motion prior itself the paper's prior is right and is not
+loosened in the tests.)
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+from typing import NamedTuple
+
+import numpy as np
+
+from graphpose.model.motion import STATE_SIZE
+from graphpose.model.problem import Problem
+from graphpose.model.smoothing import SmoothingProblem
+from solvers.factor_graph.consider import (
+    columns_of,
+    offset_columns,
+    offset_derivatives,
+    offset_information,
+    offset_sensitivities,
+    pixels_per_metre,
+    with_offsets_estimated,
+)
+
+
+def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray,
+              scale: np.ndarray | None = None) -> SmoothingProblem:
+    """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths
+    (``scale``: their :func:`solvers.factor_graph.consider.pixels_per_metre` there, when already computed)."""
+    scale = pixels_per_metre(sp, X) if scale is None else scale
+    return replace(sp, pixels=sp.pixels - np.asarray(b, dtype=float).reshape(-1, 2)[None] * scale[..., None])
+
+
+def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
+    """``sp`` with its motion prior's spectral density multiplied by ``scale``."""
+    return sp if scale == 1.0 else replace(sp, problem=loosened_problem(sp.problem, scale))
+
+
+def loosened_problem(problem: Problem, scale: float) -> Problem:
+    """``problem`` with its motion prior's spectral density multiplied by ``scale``."""
+    if scale == 1.0:
+        return problem
+    psd = tuple(float(v) for v in scale * np.asarray(problem.motion.acceleration_psd))
+    return replace(problem, motion=replace(problem.motion, acceleration_psd=psd))
+
+
+class JointOptimum(NamedTuple):
+    X: np.ndarray
+    """(T, 20) knot states."""
+    b: np.ndarray
+    """(2 K,) offsets, m at the subject (keypoint ``j // 2``, image axis ``j % 2``)."""
+    diagnostics: dict
+    D: np.ndarray
+    """(T, 20, 20) the trajectory's Gauss-Newton information at the optimum: diagonal blocks ..."""
+    B: np.ndarray
+    """(T-1, 20, 20) ... and upper blocks (the detections corrected by ``b``)."""
+
+
+def well_seen(sp: SmoothingProblem, min_fraction: float) -> np.ndarray:
+    """(2 K,) whether each offset's keypoint is detected (weight > 0: present, above the
+    confidence threshold) in at least ``min_fraction`` of the camera frames."""
+    weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)          # (C, K)
+    return np.repeat(np.mean(weights > 0, axis=0) >= min_fraction, 2)
+
+
+def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config,
+                        b0: np.ndarray | None = None, estimated: np.ndarray | None = None) -> JointOptimum:
+    """The joint optimum of the knot states and the offsets (prior deviation ``offset_std_m``) on
+    ``sp`` as given (loosen its prior first with :func:`loosened`), by LM from ``X0`` and ``b0``
+    (default zero) with the iteration limits and tolerances of ``config``
+    (:class:`solvers.factor_graph.smoother.SmootherConfig`, Nielsen's damping). ``estimated`` (2 K,) bool:
+    the offsets estimated (default all); the others stay at ``b0``."""
+    from solvers.factor_graph.smoother import (
+        SEGMENT_KNOTS,
+        _NormalEquations,
+        _Segments,
+        block_tridiagonal_solve,
+    )
+
+    if sp.camera_attachment is None or sp.pixels is None:
+        raise ValueError("keypoint offsets need camera frames in the smoothing problem")
+    if not (np.isfinite(offset_std_m) and offset_std_m > 0):
+        raise ValueError(f"the keypoint offsets' deviation must be finite and positive, got {offset_std_m}")
+    K2 = 2 * sp.pixels.shape[1]
+    inv_var = 1.0 / offset_std_m**2
+    timing = {"evaluate_s": 0.0, "assemble_s": 0.0, "solve_s": 0.0}
+    # As the plain smoother: long sessions evaluated and assembled segment by segment (each
+    # segment's detections corrected on its own), while its arrays are in the cache.
+    segments = _Segments(sp, SEGMENT_KNOTS) if sp.n_knots > SEGMENT_KNOTS else None
+    plain = None if segments is not None else _NormalEquations(sp)
+    base = None if segments is None else list(segments.parts)
+
+    def evaluate(X, b):
+        """The corrected problem's normal equations (D, B, g), joint cost, cost parts and the
+        offsets' side (gradient, own block, columns) at (X, b), from one evaluation: the
+        camera rows' offset columns (:func:`solvers.factor_graph.consider.columns_of`) from each segment's
+        camera block and IRLS weights, at the depths its correction used."""
+        prior = 0.5 * inv_var * float(b @ b)
+        G, cc, cr = np.zeros((K2, sp.n_knots, STATE_SIZE)), np.zeros(K2), np.zeros(K2)
+
+        def add_border(part, a, ev, scale):
+            if ev.camera is None or not len(ev.camera.interval):
+                return
+            columns = columns_of(ev.camera, offset_derivatives(part, scale, ev.camera_sqrt_weight), part.n_knots)
+            G[:, a:a + part.n_knots] += columns.g
+            cc[:] += np.sum(columns.c**2, axis=0)
+            cr[:] += np.sum(columns.c * columns.residual, axis=0)
+
+        def side():
+            return (cr + inv_var * b)[free], np.diag(cc[free] + inv_var), np.moveaxis(G[free], 0, -1)
+
+        if segments is not None:
+            start = time.perf_counter()
+            scales = [pixels_per_metre(part, X[a:stop]) for part, (a, stop) in zip(base, segments.spans)]
+            segments.parts = [corrected(part, X[a:stop], b, scale)
+                              for part, (a, stop), scale in zip(base, segments.spans, scales)]
+            timing["evaluate_s"] += time.perf_counter() - start
+            lin = segments.linearise(X, timing, lambda i, ev: add_border(segments.parts[i], segments.spans[i][0], ev,
+                                                                          scales[i]))
+            return (lin.D, lin.B, lin.g), lin.cost + prior, lin.parts, side()
+        start = time.perf_counter()
+        scale = pixels_per_metre(sp, X)
+        part = corrected(sp, X, b, scale)
+        ev = part.evaluate(X, True)
+        middle = time.perf_counter()
+        system = plain.build(ev)
+        add_border(part, 0, ev, scale)
+        timing["evaluate_s"] += middle - start
+        timing["assemble_s"] += time.perf_counter() - middle
+        return system, ev.cost + prior, ev.parts, side()
+
+    X = np.array(X0, dtype=float)
+    b = np.zeros(K2) if b0 is None else np.array(b0, dtype=float)
+    free = np.ones(K2, dtype=bool) if estimated is None else np.asarray(estimated, dtype=bool)
+    if free.shape != (K2,):
+        raise ValueError(f"estimated: expected {K2} flags (keypoint x image axis), got shape {free.shape}")
+    (D, B, g), cost, parts, offsets_side = evaluate(X, b)
+    cost0, lam, nu = cost, config.initial_lambda, 2.0
+    history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
+    steps = []
+    for _ in range(config.max_iterations):
+        gb, A, G = offsets_side
+        start = time.perf_counter()
+        # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
+        try:
+            Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
+            xg, S = Z[..., 0], Z[..., 1:]
+            schur = A + lam * np.eye(len(gb)) - np.einsum("taj,tal->jl", G, S)
+            db_free = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg)) if len(gb) else np.zeros(0)
+            dX = xg - S @ db_free
+            db = np.zeros(K2)
+            db[free] = db_free
+            ok = bool(np.all(np.isfinite(dX)) and np.all(np.isfinite(db)))
+        except np.linalg.LinAlgError:   # not positive definite at this damping: a rejected step
+            ok = False
+        timing["solve_s"] += time.perf_counter() - start
+        # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
+        trial_system, trial_cost, trial_parts, trial_side = evaluate(X + dX, b + db) if ok else (None, np.inf, None, None)
+        rho = None
+        if ok and np.isfinite(trial_cost):
+            predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))
+            rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
+        steps.append((lam, trial_cost if np.isfinite(trial_cost) else None, rho))
+        if np.isfinite(trial_cost) and trial_cost <= cost:
+            lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
+            decrease = cost - trial_cost
+            small_step = max(float(np.max(np.abs(dX))), float(np.max(np.abs(db)))) < config.step_tolerance
+            X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
+            (D, B, g), offsets_side = trial_system, trial_side
+            history.append(cost)
+            if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
+                converged, reason = True, "step" if small_step else "cost"
+                break
+        else:
+            rejected += 1
+            lam, nu = lam * nu, nu * 2.0
+            if lam > config.max_lambda:
+                converged, reason = True, "lambda"
+                break
+    diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
+                   "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
+                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": parts,
+                   "knots": sp.n_knots,
+                   "offsets_prior_cost": 0.5 * inv_var * float(b @ b), **timing}
+    return JointOptimum(X, b, diagnostics, D, B)
+
+
+def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
+                              config) -> tuple[np.ndarray, np.ndarray | None, dict]:
+    """:func:`solvers.factor_graph.smoother.smooth` with the keypoint offsets estimated (fused): the joint
+    optimum on the problem loosened by ``config.offsets_motion_psd_scale``, with the offsets' prior
+    ``config.keypoint_offset_std_m``, of the offsets of the keypoints seen in most frames
+    (``config.offsets_min_visible``). When some keypoint is hidden most of the session, the
+    trajectory is then smoothed again under the paper's prior, the detections corrected by the
+    offsets: the loosened prior lets the arm wander while the elbow is hidden
+    (``bench/study_keypoint_offsets.py --occlusion``, seed 100: 4.46 / 13.30 / 30.84 deg with the
+    loosened trajectory, 3.75 / 11.41 / 26.39 re-smoothed, 4.15 / 11.91 / 27.58 ignoring the
+    offsets; on the clear sessions the loosened one is the better, 1.42 against 1.61 median in a
+    scratch run of the same sessions).
+    With ``config.marginals``, the knots' marginal covariances carry the estimated offsets'
+    remaining uncertainty (their posterior at the joint optimum) and the others' prior, through
+    the final trajectory's sensitivities (:mod:`solvers.factor_graph.consider`). The diagnostics add
+    ``keypoint_offsets_m`` (K, 2), ``keypoint_offsets_estimated`` (K,), ``resmoothed`` and, with
+    the marginals, ``keypoint_offsets_std_m``; with ``config.offsets_start_tolerance``, the
+    joint LM starts where LM under the paper's prior, the offsets at zero, stops making progress
+    (``start_iterations``, ``start_initial_cost``, ``start_final_cost``, ``start_converged``,
+    ``start_stop_reason``; its iterations and times are counted in ``iterations``,
+    ``accepted``, ``rejected`` and the ``*_s``, both LMs sharing ``config.max_iterations``;
+    ``initial_cost`` is then the joint cost where the joint LM started)."""
+    from solvers.factor_graph.smoother import (
+        _blocks_graph,
+        _levenberg_marquardt,
+        _LinearisedSegments,
+        _marginals_of,
+        _NormalEquations,
+        marginals_or_regularised,
+    )
+
+    sigma = config.keypoint_offset_std_m
+    loose = loosened(sp, config.offsets_motion_psd_scale)
+    free = well_seen(loose, config.offsets_min_visible)
+    X_start, joint_config, start = X0, config, None
+    if config.offsets_start_tolerance is not None:
+        # the basin under the paper's prior first (SmootherConfig.offsets_start_tolerance); both
+        # LMs share config.max_iterations, and the joint one starts at the first's damping, at
+        # most the configured initial one (a first LM that ended on its damping limit is at a
+        # minimum of its own problem, not a reason to damp the joint one)
+        X_start, start, _ = _levenberg_marquardt(sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
+        joint_config = replace(config, initial_lambda=min(start["final_lambda"], config.initial_lambda),
+                               max_iterations=max(1, config.max_iterations - start["iterations"]))
+    X, b, diagnostics, D, B = smooth_with_offsets(loose, X_start, sigma, joint_config, estimated=free)
+    if start is not None:
+        diagnostics |= {key: diagnostics[key] + start[key]
+                        for key in ("iterations", "accepted", "rejected", "evaluate_s", "assemble_s", "solve_s")}
+        diagnostics |= {"start_iterations": start["iterations"], "start_initial_cost": start["initial_cost"],
+                        "start_final_cost": start["final_cost"], "start_converged": start["converged"],
+                        "start_stop_reason": start["stop_reason"]}
+    K = len(b) // 2
+    diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(), "keypoint_offset_std_m": sigma,
+                    "keypoint_offsets_estimated": free[::2].tolist(),
+                    "offsets_motion_psd_scale": config.offsets_motion_psd_scale, "resmoothed": not free.all()}
+    X_joint, final, D_final, B_final = X, loose, D, B
+    if not free.all():
+        final = corrected(sp, X, b)
+        X, again, ev = _levenberg_marquardt(final, X, config)
+        D_final, B_final = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) \
+            else _NormalEquations(final).build(ev)[:2]
+        diagnostics |= {"joint_final_cost": diagnostics["final_cost"], "final_cost": again["final_cost"],
+                        "resmoothing_iterations": again["iterations"], "cost_parts": again["cost_parts"],
+                        "joint_converged": diagnostics["converged"], "resmoothing_converged": again["converged"],
+                        "converged": diagnostics["converged"] and again["converged"]}
+    P = None
+    if config.marginals:
+        start = time.perf_counter()
+        # from the normal equations LM ended with (those of the optimum)
+        P, shift = marginals_or_regularised(
+            lambda r: _marginals_of(_blocks_graph(D_final, B_final, r), final.n_knots), diagnostics)
+        # the estimated offsets' posterior, at the joint optimum
+        at = corrected(loose, X_joint, b)
+        columns = offset_columns(at, X_joint)
+        S = offset_sensitivities(at, X_joint, D, B, shift, columns)
+        information = offset_information(columns, S)
+        posterior = np.linalg.inv(np.eye(int(free.sum())) / sigma**2 + information[np.ix_(free, free)])
+        if final is not loose:    # how the re-smoothed trajectory moves with each offset
+            S = offset_sensitivities(final, X, D_final, B_final, shift)
+        P = with_offsets_estimated(P, S, free, posterior, sigma)
+        std = np.full(2 * K, sigma)
+        std[free] = np.sqrt(np.maximum(np.diag(posterior), 0.0))
+        diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()
+        diagnostics["marginals_s"] = time.perf_counter() - start
+    return X, P, diagnostics

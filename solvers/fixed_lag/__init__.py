@@ -1,0 +1,1 @@
+"""solvers/fixed_lag"""

@@ -1,0 +1,895 @@
+"""The paper's particle filter, vectorised over particles, online and offline.
+
+The paper (Sec. 4.2, 5.3): particles drawn uniformly over the joint ranges with zero
+velocities; propagation by the constant-velocity model; weights from the robot likelihood, the
+keypoint likelihood or both, times the posture validity v_p; normalisation and resampling; the
+most probable particle reported. That is ``proposal="bootstrap"`` with the paper's noise
+(:mod:`graphpose.model.noise`), N = 500 and resampling at every update.
+
+In 20 dimensions against the paper's tight noise the bootstrap filter degenerates (the
+effective sample size falls to a handful). The documented remedies are options here:
+
+- ``likelihood_inflation`` (k): weights use every deviation multiplied by k (a tempered
+  likelihood, exponent 1/k^2);
+- ``roughening`` (K): after resampling, each state coordinate is jittered by
+  ``K * range * N^(-1/20)`` (Gordon, Salmond & Smith 1993);
+- ``proposal="manifold"``: at every robot sample each particle is moved onto the measured
+  stylus pose and twist by the smallest joint correction (Gauss-Newton on the whitened pose
+  residual, then on the twist), so the particles explore only the arm's redundancy (the null
+  space of the stylus Jacobian) and the keypoints choose among them. The first robot sample
+  projects the uniform initial particles the same way. The correction is treated as part of
+  the proposal and not weighted (the robot residual left after it is); this is an
+  approximation of the optimal proposal for a near-exact robot measurement.
+- ``reset_fraction`` (sensor resetting, :mod:`solvers.pf.reset`): at every camera frame a
+  fraction of the particles is drawn around a per-frame inverse-kinematics solution of the
+  stylus pose and the keypoints, in the null space of the stylus, with the weights of that
+  mixture proposal for a model in which the posture is, with a small probability per frame,
+  redrawn from the initial prior. It undoes sample impoverishment: under occlusion the cloud
+  can collapse on a wrong trunk-rotation / arm-swivel branch and, without it, never come back.
+  ``reset_gate_nats`` optionally draws only at the frames whose keypoints contradict the cloud.
+
+Numerics: log-weights throughout, resampling when the effective sample size falls below
+``ess_threshold * N``, and a collapse (no finite weight) re-spreads the particles around the
+last estimate and is counted in the diagnostics. Particles outside the joint limits get zero
+weight (the paper's truncated limits); the manifold proposal instead clips its predictions and
+corrections to the limits, so that a cloud still spread over the whole range (where roughening
+leaves many particles on a limit) is not wiped out by one prediction.
+
+Speed (``python bench/bench_particle_filter.py --breakdown`` prints the figures, the ratios
+against the numpy path in the same process and where the time goes):
+
+- ``compiled`` (default on): the robot and keypoint likelihoods and the manifold step run as
+  CasADi-generated C of the same scalar model (:mod:`solvers.pf.compiled`), one call per
+  update; the C loop computes the joint angles' cosines and sines itself (glibc's vector
+  cos / sin over the SIMD lanes, 10x faster than numpy's pass over an (N, 20) temporary).
+  Without CasADi or a C compiler, numpy. Both give the same estimates to round-off (tested).
+- The compiled path also runs the prediction (the motion model's step and the manifold
+  proposal's clip to the limits) as one C loop (:meth:`solvers.pf.compiled.CompiledModel.predict`,
+  the factors from :meth:`graphpose.model.motion.MotionModel.sample_factors`), and likewise the
+  systematic resampling and the roughening (:meth:`_resample`), on the same standard normals
+  drawn in the same order into a reused buffer: bit-identical to numpy's (tested). What is left
+  of a prediction or a roughening is numpy's normal draws (~10 ns each, 20 per particle): about
+  two thirds of the default filter's step at N = 50,000.
+- The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
+  prediction, limit checks and weighted moments several times faster than on ``x[:, :10]``
+  views of a row-major array.
+- ``precision="float32"``: Box-Muller noise from float32 uniforms (its transform compiled on
+  the compiled path) and float32 trig (see :class:`ParticleFilterConfig`); the likelihoods stay
+  float64.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, replace
+from typing import Callable, Literal, NamedTuple
+
+import numpy as np
+
+from graphpose.model.estimate import Estimate
+from graphpose.model.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
+from graphpose.model.kinematics import forward_kinematics, frames_numpy
+from graphpose.model.motion import STATE_SIZE
+from graphpose.model.observations import (
+    StylusMeasurement,
+    keypoint_inputs,
+    keypoint_residual,
+    stylus_residual,
+)
+from graphpose.model.problem import Problem
+from solvers.pf.compiled import (
+    DAMPING,
+    body_parameters,
+    camera_parameters,
+    compiled_model,
+    measurement_vector,
+    robot_parameters,
+)
+from solvers.pf.reset import SensorReset, evidence_gap, ik_step
+from solvers.pf.resampling import SCHEMES, Resampling
+
+Proposal = Literal["bootstrap", "manifold"]
+Precision = Literal["float64", "float32"]
+_FIRST_PROJECTION_ITERATIONS = 8
+"""Gauss-Newton steps that bring the uniform initial particles onto the first stylus pose."""
+PREDICT_CHUNK = 4096
+"""Particles per call of the motion model: its temporaries then stay small enough to be reused
+instead of freshly mapped. One prediction of 50,000 particles, fastest of 30 interleaved calls
+on the busy 2-core machine: 14.5 ms whole vs 10.9 ms in chunks of 4,096 (float32 noise),
+28.1 vs 19.6 ms (float64); chunks of 8,192 were in between."""
+_POSE_ROWS = np.eye(6, 12)
+"""Embeds the 6 pose rows of the stylus residual into its 12."""
+
+
+@dataclass(frozen=True)
+class ParticleFilterConfig:
+    """Settings of the particle filter (defaults: the paper's filter)."""
+
+    n_particles: int = 500
+    """N (the paper: 500)."""
+    proposal: Proposal = "bootstrap"
+    """``bootstrap`` (the paper) or ``manifold`` (robot-informed, see the module docstring)."""
+    likelihood_inflation: float = 1.0
+    """Deviations in the weights are multiplied by this (1: the paper's likelihood)."""
+    resampling: Resampling = "systematic"
+    ess_threshold: float = 1.0
+    """Resample when the effective sample size falls below this fraction of N (1: after every
+    update, as the paper does)."""
+    roughening: float = 0.0
+    """Gordon's K; 0 turns roughening off."""
+    roughening_unobserved: float = 1.0
+    """Fraction of the roughening given to a joint (and its rate) whose nearest keypoint down
+    the chain was not detected in the latest camera frame with detections (the shoulder's
+    three joints: the elbow; elbow flexion and pronation: the wrist; the trunk's: Neck and
+    RShoulder). The wrist's two joints move no keypoint (the stylus fixes them) and are always
+    roughened in full. 1 roughens every joint alike (Gordon's); 0 leaves such joints to the
+    motion model while their keypoint is hidden, so that the arm's swivel, which only the
+    elbow shows, is not re-spread at every resampling.
+
+    What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
+    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
+    gordon,rough-observed,rough-observed-25,rough-preserve``; measured as ``recommended`` (then
+    Gordon's), ``rough-observed``, ``rough-observed-25`` in one run and ``rough-preserve`` in
+    another, same seeds):
+
+    ============================  =====================  =====================
+    variant (seed 2026 | 77)       clear                  occluded
+    ============================  =====================  =====================
+    Gordon, every joint (1.0)      3.67/7.72/17.0 |       14.0/29.7/67.2 |
+                                   3.38/6.94/15.2         14.5/30.9/70.4
+    scaled 0 (``rough-observed``)  3.65/7.90/17.5 |       11.8/26.3/59.7 |
+                                   3.68/7.91/17.5         10.8/28.7/66.6
+    scaled 0.25                    3.91/8.58/19.0 |       9.66/21.8/49.4 |
+                                   3.50/7.22/15.9         9.99/25.1/57.6
+    ``preserve`` (the default of   3.74/8.08/17.9 |       8.18/19.0/43.2 |
+    :meth:`recommended`)           3.51/7.35/16.2         10.4/23.6/53.7
+    ============================  =====================  =====================
+
+    For scale, Gordon's with another random stream (``precision="float32"``, variant
+    ``gordon-f32``) gave occluded 12.0/26.2/59.1 | 13.4/31.2/71.5: differences of ~2 deg in the
+    occluded median are Monte-Carlo noise. Switching the roughening off where the elbow is hidden (0) lets
+    resampling collapse the cloud there; scaling it or preserving the spread helps on both
+    seeds without losing the clear headline (< 5 / < 10 / < 23). Fused still degrades under
+    occlusion (about 3.5 -> 8-10 deg): the cloud can still collapse onto a wrong trunk-rotation
+    / swivel combination while the elbow is hidden and not recover when it reappears; sensor
+    resetting (``reset_fraction``) is the remedy for that."""
+    unobserved_kernel: Literal["scaled", "preserve"] = "scaled"
+    """What the joints of ``roughening_unobserved`` get instead of Gordon's jitter: ``scaled``
+    (that fraction of it) or ``preserve``: Liu & West's (2001) shrinkage kernel, which keeps the
+    weighted mean and spread those coordinates had before resampling (``x <- m + a (x - m) +
+    h sd eps``, ``h = roughening``, ``a = sqrt(1 - h^2)``): the cloud neither grows along the
+    unobserved swivel, as ptp-scaled roughening makes it, nor collapses by resampling alone.
+    With ``preserve`` the fraction ``roughening_unobserved`` is not used. Figures: above."""
+    manifold_iterations: int = 1
+    """Gauss-Newton steps of the manifold proposal per robot sample."""
+    reset_fraction: float = 0.0
+    """Sensor resetting (:mod:`solvers.pf.reset`, manifold proposal only): at every camera frame
+    with detections, this fraction of the particles is drawn around the best per-frame inverse
+    kinematics of the stylus pose and the keypoints instead of by the motion model, with weights
+    corrected for that mixture proposal. 0 turns it off; :meth:`recommended` uses 0.1.
+
+    What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
+    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
+    no-reset,reset,...``; seed 11 chose, seeds 77 and 2026 confirmed; ``no-reset`` is the
+    previous default, bit-identical to the filter before resetting existed):
+
+    ==========================================  =====================  =====================
+    variant (seed 11 | 77 | 2026)               clear                  occluded
+    ==========================================  =====================  =====================
+    no reset                                    3.28/6.73/14.8 |       8.72/21.1/48.0 |
+                                                3.51/7.35/16.2 |       10.4/23.6/53.7 |
+                                                3.74/8.08/17.9         8.18/19.0/43.2
+    reset 0.1 (``reset``, the default)          2.77/5.57/12.1 |       4.44/11.1/25.1 |
+                                                2.83/5.61/12.2 |       5.05/12.5/28.5 |
+                                                2.97/6.08/13.3         4.53/10.5/23.7
+    reset 0.05 (``reset-05``)                   2.71/5.47/11.9         4.50/11.9/27.3
+    reset 0.2 (``reset-20``)                    2.81/5.64/12.3         4.72/12.7/29.2
+    ``reset_probability`` 1e-2 (``reset-eps2``)  2.71/5.47/11.9         4.54/11.3/25.6
+    ``reset_probability`` 1e-5 (``reset-eps5``)  2.73/5.52/12.0         4.54/11.6/26.6
+    ``reset_iterations`` 2 (``reset-it2``)       2.70/5.44/11.9         4.41/11.3/25.8
+    gated, ``reset_gate_nats`` 10                2.72/5.42/11.8 |       4.39/10.8/24.4 |
+    (``reset-gate10``)                          2.80/5.56/12.1 |       5.20/13.4/30.7 |
+                                                2.92/5.90/12.9         4.61/10.9/24.6
+    ==========================================  =====================  =====================
+
+    Re-measured with the gate in the code (``--variants no-reset,reset,reset-gate3,reset-gate10,
+    reset-gate30`` at seed 11, ``--variants reset,reset-gate10`` at 77 and 2026): ``no-reset``
+    and ``reset`` gave the figures above to the last digit. The gate (``reset_gate_nats``, its
+    margin chosen at seed 11) is within ~0.2 deg of the ungated reset but not better under
+    occlusion: see there.
+
+    The occluded median halves on every seed (and the clear one improves too: the cloud was
+    sometimes on a wrong branch there as well); the prior probability, the number of
+    Gauss-Newton steps and the fraction change the figures by less than the Monte-Carlo noise
+    (~0.2 deg), because when the cloud is on a wrong branch the keypoints favour the reset's
+    particles by a likelihood ratio of exp(100) and more. The occluded error left is mostly
+    the arm's swivel while the elbow is hidden (shoulder abduction and rotation), which no
+    sensor shows. Cost (``python bench/bench_particle_filter.py --breakdown``, compiled,
+    float64, busy 2-core machine): the reset takes 0.34 ms per fused step at N = 500 (one
+    compiled Gauss-Newton step of the 8 hypotheses 0.04, the draw 0.07, one manifold step of the
+    50 drawn particles 0.08, the rest numpy overhead), 1.0 ms at 5,000 and 8 ms at 50,000; the
+    median step in the same process went 1.20 -> 1.68 ms (1.4x) at N = 500, 10.3 -> 11.8 ms at
+    5,000 and 107 -> 120 ms at 50,000."""
+    reset_gate_nats: float = 0.0
+    """The reset's gate, nats (0: no gate, a draw at every camera frame; bit-identical to the
+    filter before the gate existed). With a margin ``m`` > 0 a camera frame draws only when its
+    best inverse-kinematics hypothesis explains the keypoints better than the predicted cloud
+    by more than ``m`` in the filter's own (inflated) log-likelihood: ``log L(q*) - log sum_i
+    w_i L_i > m`` (:func:`solvers.pf.reset.evidence_gap`), i.e. when the frame's keypoints
+    contradict the cloud. The decision is taken before drawing, from the frame and the predicted
+    particles, so the mixture fraction is ``reset_fraction`` or 0 at each frame and the weights
+    stay those of the mixture proposal; a frame gated off leaves out the reset component, whose
+    posterior probability there is below about ``reset_probability * e^m``. Gated-off frames
+    are counted in the diagnostics (``reset_gated``). The inverse kinematics runs at every
+    frame either way (its hypotheses are tracked from frame to frame).
+
+    What it gives (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
+    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
+    reset,reset-gate10 [--filter-stream 1]``; the margin chosen at seed 11 among 3, 10 and 30,
+    then 77 and 2026 run without retuning, each also with another random stream of the filter,
+    ``--filter-stream 1``; drawn: the fraction of camera frames that drew):
+
+    ===========================  ==================  ==================  ==================
+    seed, variant                clear               occluded            drawn (clr / occ)
+    ===========================  ==================  ==================  ==================
+    11  ungated (``reset``)      2.77/5.57/12.1      4.44/11.1/25.1      100 %
+    11  gate 3                   2.72/5.44/11.8      4.41/11.7/26.7      59 / 50 %
+    11  gate 10                  2.72/5.42/11.8      4.39/10.8/24.4      8.8 / 7.6 %
+    11  gate 30                  2.79/5.61/12.2      5.00/12.7/28.9      1.6 / 2.6 %
+    77  ungated | stream 1       2.83/5.61/12.2 |    5.05/12.5/28.5 |
+                                 2.89/5.74/12.5      4.79/12.1/27.6
+    77  gate 10 | stream 1       2.80/5.56/12.1 |    5.20/13.4/30.7 |    7.5 / 6.4 %
+                                 2.82/5.59/12.2      5.02/12.6/28.6
+    2026 ungated | stream 1      2.97/6.08/13.3 |    4.53/10.5/23.7 |
+                                 2.96/6.08/13.3      4.65/10.8/24.4
+    2026 gate 10 | stream 1      2.92/5.90/12.9 |    4.61/10.9/24.6 |    8.5 / 7.2 %
+                                 3.00/6.11/13.4      4.67/11.1/24.9
+    ===========================  ==================  ==================  ==================
+
+    At 10 nats about 1 camera frame in 12 draws; the clear medians are within 0.07 deg of the
+    ungated reset's (lower on 4 of the 5 runs), the occluded ones 0.02-0.23 deg worse (and
+    q75 0.2-0.9 deg worse) on the four confirmation runs, comparable to the spread between two
+    random streams of one variant (0.06-0.26 deg) but all on one side: not at least as good, so
+    :meth:`recommended` keeps the ungated reset. Where the keypoints are weak the gate does what
+    it is for: on the smoothers' problem (keypoints at 10 px, x30: 300 px; ``--keypoint-std-px
+    10``, seed 11) no frame draws (no gap reached 10 nats; on a 6 s session at 10 px the gap
+    stayed below 0.6 nats), and the gated filter gives the
+    unreset one's figures (clear 6.33/12.6/27.3 against 6.50/13.0/28.1 without resetting and
+    7.74/15.6/34.0 ungated; occluded 8.71/20.3/45.6, 9.18/20.4/45.7, 9.92/23.2/52.6); on the
+    benches' 60 s session (subject 3, task c, seed 7, the warm start's seed 0) 11.3 deg median
+    against 10.7 without resetting and 35.3 ungated. There it equals no reset (with another
+    random stream, the inverse kinematics' restarts) at the cost of the inverse kinematics, so
+    :meth:`warm_start` keeps no reset. Cost (``python bench/bench_particle_filter.py --breakdown
+    --sizes 500,5000 --filters manifold,reset-ungated,reset-gated``, compiled float64, a
+    2-core machine at load ~5, same process): the median fused step 1.17 / 1.73 / 1.44 ms at
+    N = 500 (no reset / ungated / gated, on a replay where 3 of 20 frames drew) and 10.2 / 11.5
+    / 10.6 ms at 5,000 (1 of 20 drew); a frame that does not draw costs the inverse
+    kinematics (~0.1 ms) and the gate (0.05 ms at 500, 0.13 at 5,000) instead of the ungated
+    0.32 and 1.04 ms."""
+    reset_probability: float = 1e-3
+    """The reset's model: the prior probability, per camera frame, that the posture is redrawn
+    from the initial prior (uniform over the limits, on the stylus manifold). The reset
+    particles' weights are about this small unless the keypoints favour them over the cloud."""
+    reset_hypotheses: int = 8
+    """Inverse-kinematics hypotheses tracked from frame to frame (the worst and any duplicate
+    restarted from a uniform draw at each frame, one from the filter's estimate)."""
+    reset_iterations: int = 1
+    """Gauss-Newton steps of each hypothesis per camera frame (they carry over from frame to frame)."""
+    reset_widening: float = 1.5
+    """The reset proposal's deviations are this multiple of the Laplace approximation's."""
+    use_validity: bool = False
+    """Multiply the weights by the posture validity v_p (Jiang & Liu 2018)."""
+    compiled: bool = True
+    """Evaluate the likelihoods and the manifold step with the compiled C of the same model
+    (:mod:`solvers.pf.compiled`) when CasADi and a C compiler are present; False (or neither
+    present) uses numpy. Both give the same filter to round-off (tests/test_particle_filter.py);
+    bench/bench_particle_filter.py measures the difference."""
+    precision: Precision = "float64"
+    """``float32``: the process and roughening noise are drawn by Box-Muller from float32
+    uniforms (:class:`Float32Normals`) instead of numpy's float64 ziggurat, and the compiled
+    path takes the joint angles' cosines and sines computed in float32 (the likelihood itself
+    stays float64). Faster at large N (bench/bench_particle_filter.py). What it changes: the
+    float32 trig moves a particle's log-weight by up to ~1e-3 nats in the recommended filter
+    (its x30 inflation) but up to ~0.2 nats in the paper's (its 0.17 px keypoint noise makes
+    the sums of squares ~1e6), measured on 5,000 particles of a simulated session; on the
+    study (fused, clear, 8 x 4 x 10 s; ``--variants gordon,gordon-f32``) Gordon's recommended
+    filter gave 3.67/7.72/17.0 (float64) vs 3.73/8.30/18.5 (float32) at seed 2026 and
+    3.38/6.94/15.2 vs 3.46/7.19/15.8 at seed 77: slightly worse on both seeds, so not a default
+    until a larger comparison says it is noise."""
+
+    @classmethod
+    def paper(cls) -> "ParticleFilterConfig":
+        """The paper's filter: bootstrap proposal, its likelihood, N = 500, resampling every update."""
+        return cls()
+
+    @classmethod
+    def recommended(cls, n_particles: int = 500) -> "ParticleFilterConfig":
+        """graphpose's default: the manifold proposal, deviations x30 in the weights, roughening
+        0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden),
+        resampling below half the particles and sensor resetting of 10 % of the particles at
+        each camera frame (ungated: ``reset_gate_nats`` 0, the gate was not as good under
+        occlusion), chosen on the simulated study (bench/study_particle_filter.py; figures at
+        ``roughening_unobserved``, ``reset_fraction`` and ``reset_gate_nats``)."""
+        return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
+                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
+
+    @classmethod
+    def warm_start(cls, n_particles: int = 500) -> "ParticleFilterConfig":
+        """The smoothers' warm start (factor graph, fixed-lag warm-up, NLP): :meth:`recommended`
+        without sensor resetting. The smoothers run it on their own problem, whose keypoint
+        deviation is OpenPose-level (10 px, x30 in the weights: 300 px), where the keypoints
+        say too little to choose the reset's draws: on the benches' 60 s session (subject 3,
+        task c, seed 7) resetting took the filter from 10.7 to 35.3 deg median and the batch
+        smoother from 9 LM iterations (1.9 s) to the 50-iteration cap (9.0 s). The gated reset
+        (``reset_gate_nats`` 10) avoids that harm (11.3 deg there; no frame draws, the keypoints
+        never contradict the cloud by 10 nats at 300 px) but is then no reset with extra work,
+        and :meth:`recommended` keeps the ungated reset (figures at ``reset_gate_nats``)."""
+        return replace(cls.recommended(n_particles), reset_fraction=0.0)
+
+    def __post_init__(self) -> None:
+        if self.n_particles < 2:
+            raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
+        if self.precision not in ("float64", "float32"):
+            raise ValueError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
+        if self.proposal not in ("bootstrap", "manifold"):
+            raise ValueError(f"proposal must be 'bootstrap' or 'manifold', got {self.proposal!r}")
+        if self.resampling not in SCHEMES:
+            raise ValueError(f"resampling must be one of {', '.join(SCHEMES)}, got {self.resampling!r}")
+        if not self.likelihood_inflation > 0:
+            raise ValueError(f"likelihood_inflation must be positive, got {self.likelihood_inflation}")
+        if not 0.0 < self.ess_threshold <= 1.0:
+            raise ValueError(f"ess_threshold must be in (0, 1], got {self.ess_threshold}")
+        if self.roughening < 0:
+            raise ValueError(f"roughening must be non-negative, got {self.roughening}")
+        if self.unobserved_kernel not in ("scaled", "preserve"):
+            raise ValueError(f"unobserved_kernel must be 'scaled' or 'preserve', got {self.unobserved_kernel!r}")
+        if self.unobserved_kernel == "preserve" and not self.roughening < 1.0:
+            raise ValueError(f"the preserving kernel needs roughening below 1, got {self.roughening}")
+        if not 0.0 <= self.roughening_unobserved <= 1.0:
+            raise ValueError(f"roughening_unobserved must be in [0, 1], got {self.roughening_unobserved}")
+        if not 0.0 <= self.reset_fraction < 1.0:
+            raise ValueError(f"reset_fraction must be in [0, 1), got {self.reset_fraction}")
+        if self.reset_fraction > 0:
+            if self.proposal != "manifold":
+                raise ValueError("sensor resetting (reset_fraction > 0) needs the manifold proposal")
+            if not 0.0 < self.reset_probability < 1.0:
+                raise ValueError(f"reset_probability must be in (0, 1), got {self.reset_probability}")
+            if self.reset_hypotheses < 2 or self.reset_iterations < 1 or not self.reset_widening > 0:
+                raise ValueError("reset_hypotheses must be at least 2, reset_iterations at least 1 and "
+                                 "reset_widening positive")
+        if not (np.isfinite(self.reset_gate_nats) and self.reset_gate_nats >= 0):
+            raise ValueError(f"reset_gate_nats must be finite and non-negative, got {self.reset_gate_nats}")
+
+
+class FilterState(NamedTuple):
+    """What the online filter reports after an update."""
+
+    t: float
+    q: np.ndarray
+    """(10,) the most probable particle's joint angles, rad (the paper's estimate)."""
+    qdot: np.ndarray
+    """(10,) its joint rates, rad/s."""
+    mean: np.ndarray
+    """(10,) weighted mean of the joint angles, rad."""
+    std: np.ndarray
+    """(10,) weighted standard deviation of the joint angles, rad."""
+    ess: float
+    """Effective sample size after the update (before any resampling)."""
+
+
+class ParticleFilter:
+    """Online particle filter: feed robot samples and camera frames in time order."""
+
+    def __init__(self, problem: Problem, config: ParticleFilterConfig, rng: np.random.Generator, t0: float):
+        self.problem, self.config, self.rng = problem, config, rng
+        self.normals = Float32Normals(rng) if config.precision == "float32" else ColumnNormals(rng)
+        """Where the process and roughening noise come from."""
+        self.validity = None
+        if config.use_validity:
+            from graphpose.model.validity import PostureValidity
+
+            self.validity = PostureValidity.from_package("float32")
+        n = config.n_particles
+        self._x = np.zeros((n, STATE_SIZE), order="F")
+        self._x[:, :N_JOINTS] = sample_uniform(rng, n)
+        self.log_w = np.full(n, -np.log(n))
+        self.t = float(t0)
+        self.projected = False
+        self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n),
+                      "resets": 0, "reset_takeovers": 0, "reset_gated": 0}
+        self._last = self._summary(float(n))
+        self.roughening_scale = np.ones(STATE_SIZE)
+        self.preserved = np.zeros(STATE_SIZE, dtype=bool)
+        """State coordinates that get the spread-preserving kernel (``unobserved_kernel``)."""
+        """Per state coordinate, the fraction of the roughening applied (see ``roughening_unobserved``)."""
+        self._nearest_keypoints = _nearest_keypoints(problem) if problem.keypoints is not None else None
+        self._detections: dict[bytes, tuple[np.ndarray | None, np.ndarray]] = {}
+        """:meth:`_note_detections`' results by detection pattern."""
+        self.fast = None
+        self._single = config.precision == "float32"
+        """The compiled loops compute the joint angles' cosines and sines in float32."""
+        if config.compiled:
+            indices = problem.keypoints.landmark_indices if problem.keypoints is not None else ()
+            self.fast = compiled_model(indices)
+        if self.fast is not None:
+            if isinstance(self.normals, Float32Normals):
+                self.normals.model = self.fast
+            self._body = body_parameters(problem.body)
+            self._robot = robot_parameters(problem.stylus) if problem.stylus is not None else None
+            self._camera = camera_parameters(problem.keypoints) if problem.keypoints is not None else None
+        self._measurement_cache: tuple[StylusMeasurement, np.ndarray] | None = None
+        self._noise: np.ndarray | None = None
+        """The compiled prediction's standard normals (reused)."""
+        self._measurement: StylusMeasurement | None = None
+        """The latest robot sample (the reset's inverse kinematics puts the hand there)."""
+        self.reset = None
+        if config.reset_fraction > 0 and problem.uses_stylus and problem.uses_keypoints:
+            self.reset = SensorReset(rng, config.reset_hypotheses, config.reset_iterations, config.reset_widening,
+                                     config.likelihood_inflation)
+        self._reset_rows: np.ndarray | None = None
+        """The rows drawn by the reset at the latest camera frame (for the diagnostics)."""
+
+    @property
+    def x(self) -> np.ndarray:
+        """(N, 20) the particles' states. Stored with each coordinate contiguous over the
+        particles (Fortran order): numpy's element-wise work on the joint angles or rates alone
+        (``x[:, :10]``) is then one long loop instead of N loops of 10 (2-7x faster at 50,000)."""
+        return self._x
+
+    @x.setter
+    def x(self, value: np.ndarray) -> None:
+        self._x = np.asfortranarray(value, dtype=float)
+
+    # The filter steps.
+
+    def predict(self, t: float) -> None:
+        """Propagate every particle to time ``t`` by the motion model."""
+        dt = t - self.t
+        if dt < 0:
+            raise ValueError(f"observations must come in time order: {t} s after {self.t} s")
+        if dt > 0 and self.fast is not None:
+            self._x = self.fast.predict(self.x, self._draw_motion_noise(len(self.x)), PREDICT_CHUNK,
+                                        self.problem.motion.sample_factors(dt), self.config.proposal == "manifold")
+            self.t = t
+        elif dt > 0:
+            x, n = self.x, len(self.x)
+            if n <= PREDICT_CHUNK:
+                x_new = self.problem.motion.sample(self.normals, x, dt)
+            else:
+                x_new = np.empty_like(x, order="F")
+                for start in range(0, n, PREDICT_CHUNK):
+                    x_new[start:start + PREDICT_CHUNK] = self.problem.motion.sample(
+                        self.normals, x[start:start + PREDICT_CHUNK], dt)
+            self.x = x_new
+            if self.config.proposal == "manifold":
+                # the manifold proposal keeps its particles inside the limits (see the module docstring)
+                np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
+            self.t = t
+
+    def _noise_buffer(self, n: int) -> np.ndarray:
+        """A reused (20 n,) float64 buffer for the compiled path's standard normals."""
+        if self._noise is None or len(self._noise) != STATE_SIZE * n:
+            self._noise = np.empty(STATE_SIZE * n)
+        return self._noise
+
+    def _draw_motion_noise(self, n: int) -> np.ndarray:
+        """The standard normals of one prediction of ``n`` states (the compiled path's input,
+        :meth:`solvers.pf.compiled.CompiledModel.predict`), drawn as :meth:`predict`'s numpy path
+        draws them (``MotionModel.sample`` per chunk of ``PREDICT_CHUNK``: ``n1`` then ``n2``, each
+        ``normals.standard_normal((m, 10))``): the same random stream, into a reused buffer."""
+        noise = self._noise_buffer(n)
+        for start in range(0, n, PREDICT_CHUNK):
+            m = min(PREDICT_CHUNK, n - start)
+            for block in (0, 1):
+                offset = 2 * N_JOINTS * start + block * N_JOINTS * m
+                self.normals.fill(noise[offset:offset + N_JOINTS * m].reshape(N_JOINTS, m))
+        return noise
+
+    def update_robot(self, t: float, measurement: StylusMeasurement) -> FilterState:
+        """A robot sample: predict to ``t``, then weight (and, for the manifold proposal, move)."""
+        self.predict(t)
+        if not self.problem.uses_stylus:
+            return self._last
+        self._measurement = measurement
+        self._measurement_cache = None            # (a caller may reuse a sample object with new values)
+        if self.config.proposal == "manifold":
+            squares = self._project(measurement)
+        elif self.fast is not None:
+            squares = self.fast.stylus_sum_of_squares(None, self.x, self._body, self._robot,
+                                                      self._measurement_vector(measurement), self._single)
+        else:
+            kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
+            r = stylus_residual(self.problem.stylus, kin, self.x[:, N_JOINTS:], measurement).value
+            squares = np.sum(r * r, axis=1)
+        return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
+
+    def update_likelihood(self, t: float, log_likelihood: Callable[[np.ndarray], np.ndarray]) -> FilterState:
+        """Any other measurement: predict to ``t`` and weight by ``log_likelihood(states (N, 20)) -> (N,)``."""
+        self.predict(t)
+        return self._reweight(np.asarray(log_likelihood(self.x), dtype=float) / self.config.likelihood_inflation**2)
+
+    def update_camera(self, t: float, pixels: np.ndarray, confidence: np.ndarray) -> FilterState:
+        """A camera frame's keypoints (K, 2) px and confidences (K,), in the sensor's landmark order."""
+        self.predict(t)
+        if not self.problem.uses_keypoints:
+            return self._record()
+        observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+        detected = bool(np.any(weight))
+        frame = self._frame_inputs(observed, weight)
+        refined = None
+        if self.reset is not None and self._measurement is not None and detected:
+            refined = self._refine(pixels, confidence, observed, weight, frame)
+            if refined is not None and self.config.reset_gate_nats == 0:
+                self._draw(refined)            # ungated: draw at every frame (before the likelihood)
+        if not detected:
+            return self._record()      # nothing detected: no information
+        self._note_detections(weight)
+        squares = self._keypoint_squares(self.x, pixels, confidence, frame)
+        if refined is not None and self.config.reset_gate_nats > 0:
+            squares = self._gated_draw(refined, squares, pixels, confidence, frame)
+        return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
+
+    def inject(self, rows: np.ndarray, states: np.ndarray, log_ratio: np.ndarray) -> None:
+        """The mixture proposal's weights: particles ``rows`` are replaced by ``states`` (n, 20),
+        drawn from a reset proposal ``g`` for a model in which the state is redrawn from ``r``
+        with probability ``reset_probability``; ``log_ratio`` (n,) is ``log r - log g`` of each.
+        Call after :meth:`predict` and before the likelihood (see :mod:`solvers.pf.reset`)."""
+        eps, beta = self.config.reset_probability, len(rows) / self.config.n_particles
+        log_w = self.log_w + (np.log1p(-eps) - np.log1p(-beta))
+        log_w[rows] = self.log_w[rows] + np.log(eps) - np.log(beta) + log_ratio
+        self.log_w = log_w
+        self.x[rows] = states
+        self._reset_rows = rows
+        self.stats["resets"] += 1
+
+    def _reset(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray, weight: np.ndarray) -> None:
+        """Sensor resetting at a camera frame, ungated: refine the inverse-kinematics hypotheses,
+        draw ``reset_fraction`` of the particles around the best one, move them onto the stylus
+        manifold and weight them for the mixture proposal (:meth:`inject`)."""
+        refined = self._refine(pixels, confidence, observed, weight)
+        if refined is not None:
+            self._draw(refined)
+
+    def _measurement_vector(self, measurement: StylusMeasurement) -> np.ndarray:
+        """:func:`solvers.pf.compiled.measurement_vector` of a robot sample, computed once per sample
+        (the manifold step, the inverse kinematics and the reset's manifold step take it)."""
+        cached = self._measurement_cache
+        if cached is None or cached[0] is not measurement:
+            cached = self._measurement_cache = (measurement, measurement_vector(measurement))
+        return cached[1]
+
+    def _frame_inputs(self, observed: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """A frame's keypoint inputs as the compiled functions take them (contiguous pixels (2K,)
+        and weights (K,)), None on the numpy path."""
+        if self.fast is None:
+            return None
+        return np.ascontiguousarray(observed.ravel()), np.ascontiguousarray(weight, dtype=float)
+
+    def _refine(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray,
+                weight: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The reset's inverse kinematics at a camera frame (:meth:`SensorReset.refine`): the best
+        hypothesis and its Jacobians, None when the frame gets no reset."""
+        measurement = self._measurement
+        if self.fast is not None:
+            m = self._measurement_vector(measurement)
+            cam_pixels, w = frame if frame is not None else self._frame_inputs(observed, weight)
+
+            def step(q, scales):
+                return self.fast.ik_step(q, None, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
+        else:
+            def step(q, scales):
+                return ik_step(self.problem, q, measurement, pixels, confidence, scales)
+        return self.reset.refine(self._last.q, step)
+
+    def _draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+        """Draw ``reset_fraction`` of the particles around the refined hypothesis, move them onto
+        the stylus manifold and weight them for the mixture proposal (:meth:`inject`); returns
+        the rows drawn."""
+        centre, J_pose, J_k = refined
+        n = self.config.n_particles
+        count = max(1, int(round(self.config.reset_fraction * n)))
+        # which particles the reset draws: a systematic subset, independent of their states
+        rows = (self.rng.random() + np.arange(count)) * (n / count)
+        rows = np.minimum(rows.astype(np.intp), n - 1)
+        q, log_ratio = self.reset.draw(centre, J_pose, J_k, count)
+        states = np.empty((count, STATE_SIZE), order="F")
+        states[:, :N_JOINTS] = q
+        states[:, N_JOINTS:] = self.x[rows, N_JOINTS:]
+        states, left = self._manifold_steps(states, self._measurement, 1)
+        # the residual the manifold step leaves is weighted as at a robot sample
+        self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
+        return rows
+
+    def _gated_draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray], squares: np.ndarray,
+                    pixels: np.ndarray, confidence: np.ndarray,
+                    frame: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The gated reset (``reset_gate_nats`` > 0), after the predicted cloud's keypoint sums of
+        squares ``squares`` (N,): draw only when the best hypothesis explains the frame's
+        keypoints better than the cloud by more than the margin (:func:`solvers.pf.reset.evidence_gap`);
+        returns the sums of squares of the particles as they then are (the drawn rows'
+        recomputed)."""
+        k2 = self.config.likelihood_inflation**2
+        centre = refined[0]
+        gap = evidence_gap(self.log_w, -0.5 * squares / k2,
+                           -0.5 * self._keypoint_squares(centre[None], pixels, confidence, frame)[0] / k2)
+        if not gap > self.config.reset_gate_nats:
+            self.stats["reset_gated"] += 1
+            return squares
+        rows = self._draw(refined)
+        squares = squares.copy()
+        squares[rows] = self._keypoint_squares(self.x[rows], pixels, confidence, frame)
+        return squares
+
+    def _keypoint_squares(self, x: np.ndarray, pixels: np.ndarray, confidence: np.ndarray,
+                          frame: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """The keypoint sums of squares (n,) of states or postures ``x`` (n, >= 10) at a frame
+        (``frame``: its :meth:`_frame_inputs`, computed here if not given)."""
+        if self.fast is not None:
+            if frame is None:
+                frame = self._frame_inputs(*keypoint_inputs(self.problem.keypoints, pixels, confidence))
+            return self.fast.keypoint_sum_of_squares(None, self._body, self._camera, frame[0], frame[1], q=x,
+                                                     single=self._single)
+        q = np.asfortranarray(x[:, :N_JOINTS])
+        kin = forward_kinematics(self.problem.body, q)
+        return np.sum(keypoint_residual(self.problem.keypoints, kin, pixels, confidence).value ** 2, axis=(1, 2))
+
+    def _note_detections(self, weight: np.ndarray) -> None:
+        """Which joints the frame's detections, weights (K,), inform: sets :attr:`roughening_scale`."""
+        preserve = self.config.unobserved_kernel == "preserve"
+        if self.config.roughening_unobserved == 1.0 and not preserve:
+            return
+        detected = np.asarray(weight) > 0
+        key = detected.tobytes()
+        cached = self._detections.get(key)          # a few detection patterns recur frame after frame
+        if cached is None:
+            informed = np.array([k is None or bool(np.any(detected[k])) for k in self._nearest_keypoints])
+            informed = np.concatenate([informed, informed])
+            if preserve:
+                cached = (~informed, informed.astype(float))
+            else:
+                cached = (None, np.where(informed, 1.0, self.config.roughening_unobserved))
+            self._detections[key] = cached
+        if preserve:
+            self.preserved = cached[0].copy()
+        self.roughening_scale = cached[1].copy()
+
+    def _trig(self, x: np.ndarray | None = None) -> np.ndarray:
+        """(N, 20): cosines then sines of the particles' (or ``x``'s) joint angles, by numpy (the
+        compiled functions' ``trig`` input; the filter lets their loops compute them instead)."""
+        q = (self.x if x is None else x)[:, :N_JOINTS]
+        trig = np.empty((len(q), 2 * N_JOINTS), order="F")
+        if self.config.precision == "float32":
+            q = q.astype(np.float32)
+        np.cos(q, out=trig[:, :N_JOINTS])
+        np.sin(q, out=trig[:, N_JOINTS:])
+        return trig
+
+    def _project(self, measurement: StylusMeasurement) -> np.ndarray:
+        """The manifold proposal: the smallest corrections onto the measured pose (in q) and twist
+        (in qdot); returns the sum of squares of the whitened residual left, to first order."""
+        iterations = self.config.manifold_iterations if self.projected else _FIRST_PROJECTION_ITERATIONS
+        self.projected = True
+        self.x, squares = self._manifold_steps(self.x, measurement, iterations)
+        return squares
+
+    def _manifold_steps(self, x: np.ndarray, measurement: StylusMeasurement,
+                        iterations: int) -> tuple[np.ndarray, np.ndarray]:
+        """``iterations`` Gauss-Newton steps of the manifold proposal on states ``x`` (n, 20):
+        the moved states and the sum of squares of the residual left, to first order."""
+        if self.fast is not None:
+            m = self._measurement_vector(measurement)
+            for _ in range(iterations):
+                x, squares = self.fast.project(None, x, self._body, self._robot, m, self._single)
+            return x, squares
+        q, qdot = x[:, :N_JOINTS], x[:, N_JOINTS:]
+        for _ in range(iterations):
+            kin = forward_kinematics(self.problem.body, q, jacobians=True)
+            r = stylus_residual(self.problem.stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
+            q_new = np.clip(q - _min_norm(r.d_q[:, :6], r.value[:, :6]), LOWER, UPPER)
+            dqdot = -_min_norm(r.d_qdot[:, 6:], r.value[:, 6:])
+            left = r.value + np.einsum("nij,nj->ni", r.d_q[:, :6], q_new - q) @ _POSE_ROWS \
+                + np.einsum("nij,nj->ni", r.d_qdot, dqdot)
+            q, qdot = q_new, qdot + dqdot
+        return np.asfortranarray(np.concatenate([q, qdot], axis=1)), np.sum(left * left, axis=1)
+
+    def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
+        log_w = self.log_w + log_likelihood
+        q = self.x[:, :N_JOINTS]
+        log_w = np.where(within_limits(q), log_w, -np.inf)
+        if self.validity is not None:
+            log_w = log_w + self.validity.log_validity(q)
+        finite = np.isfinite(log_w)
+        rows, self._reset_rows = self._reset_rows, None
+        if not finite.any():
+            self._recover()
+            return self._record()
+        # (the array methods: numpy's reductions without the function wrappers' overhead)
+        log_w = np.where(finite, log_w - log_w[finite].max(), -np.inf)
+        log_w -= np.log(np.exp(log_w).sum())
+        self.log_w = log_w
+        w = np.exp(log_w)
+        if rows is not None and w[rows].sum() > 0.5:
+            self.stats["reset_takeovers"] += 1     # the reset's particles carry most of the weight
+        ess = float(1.0 / (w * w).sum())
+        self.stats["updates"] += 1
+        self.stats["ess_sum"] += ess
+        self.stats["ess_min"] = min(self.stats["ess_min"], ess)
+        self._last = self._summary(ess, w)
+        state = self._last
+        if ess < self.config.ess_threshold * self.config.n_particles:
+            self._resample(w)
+        return state
+
+    def _resample(self, w: np.ndarray) -> None:
+        n = self.config.n_particles
+        keep = self.config.roughening > 0 and bool(np.any(self.preserved))
+        if keep:                                 # the spread-preserving kernel's moments, before resampling
+            kept = self.x[:, self.preserved]
+            mean = w @ kept
+            sd = np.sqrt(np.maximum(w @ (kept - mean) ** 2, 0.0))
+        if self.fast is not None and self.config.resampling == "systematic":
+            ancestors = self.fast.systematic(w, self.rng.random())     # the same draw and indices
+        else:
+            ancestors = SCHEMES[self.config.resampling](w, self.rng)
+        if self.fast is not None and self.config.roughening > 0:
+            # the same in one compiled pass, on the same draws (bit-identical)
+            z = self._noise_buffer(n)[:STATE_SIZE * n].reshape(STATE_SIZE, n)
+            self.normals.fill(z)
+            kernel = {}
+            if keep:
+                h = self.config.roughening
+                noise = np.empty(kept.shape[::-1])
+                self.normals.fill(noise)
+                kernel = dict(preserved=self.preserved, noise=noise, mean=mean, hsd=h * sd, shrink=np.sqrt(1.0 - h * h))
+            self._x = self.fast.roughen(self.x, ancestors, z, self.config.roughening, n ** (-1.0 / STATE_SIZE),
+                                        self.roughening_scale, **kernel)
+            self.log_w = np.full(n, -np.log(n))
+            self.stats["resamplings"] += 1
+            return
+        self.x = np.take(self.x.T, ancestors, axis=1).T     # keeps the memory order
+        self.log_w = np.full(n, -np.log(n))
+        self.stats["resamplings"] += 1
+        if self.config.roughening > 0:
+            spread = np.ptp(self.x, axis=0) * self.config.roughening * n ** (-1.0 / STATE_SIZE) * self.roughening_scale
+            self.x = self.x + self.normals.standard_normal(self.x.shape) * spread
+            if keep:
+                h = self.config.roughening
+                noise = self.normals.standard_normal(kept.shape)
+                self.x[:, self.preserved] = mean + np.sqrt(1.0 - h * h) * (self.x[:, self.preserved] - mean) + h * sd * noise
+            np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
+
+    def _recover(self) -> None:
+        """Every weight vanished: re-spread the particles around the last estimate."""
+        n = self.config.n_particles
+        centre = np.concatenate([self._last.q, self._last.qdot])
+        spread = np.concatenate([np.maximum(self._last.std, np.deg2rad(5.0)), np.full(N_JOINTS, 0.2)])
+        self.x = centre + self.rng.standard_normal((n, STATE_SIZE)) * spread
+        self.x[:, :N_JOINTS] = np.clip(self.x[:, :N_JOINTS], LOWER, UPPER)
+        self.log_w = np.full(n, -np.log(n))
+        self.stats["collapses"] += 1
+
+    # Reporting.
+
+    def _summary(self, ess: float, w: np.ndarray | None = None) -> FilterState:
+        """The estimate of the current particles; ``w``: ``exp(log_w)`` if already computed."""
+        w = np.exp(self.log_w) if w is None else w
+        best = int(self.log_w.argmax())
+        q = self.x[:, :N_JOINTS]
+        mean = w @ q
+        std = np.sqrt(np.maximum(w @ (q - mean) ** 2, 0.0))
+        return FilterState(self.t, q[best].copy(), self.x[best, N_JOINTS:].copy(), mean, std, ess)
+
+    def _record(self, ess: float | None = None) -> FilterState:
+        self._last = self._summary(self._last.ess if ess is None else ess)
+        return self._last
+
+    @property
+    def state(self) -> FilterState:
+        return self._last
+
+    def diagnostics(self) -> dict:
+        updates = max(1, self.stats["updates"])
+        return {"updates": self.stats["updates"], "resamplings": self.stats["resamplings"],
+                "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
+                "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
+                "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
+
+
+def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:
+    """Per joint, the sensor's keypoints nearest down the chain among those the joint moves
+    (None for a joint that moves none)."""
+    frames, _ = frames_numpy(problem.body, np.zeros(N_JOINTS))
+    moves = np.array([frames.upstream[i] for i in problem.keypoints.landmark_indices])  # joints moving each
+    nearest: list[np.ndarray | None] = []
+    for j in range(N_JOINTS):
+        downstream = moves[moves > j]
+        nearest.append(np.flatnonzero(moves == downstream.min()) if downstream.size else None)
+    return nearest
+
+
+class ColumnNormals:
+    """``rng.standard_normal`` drawn in the filter's memory order (each coordinate contiguous
+    over the particles), so that the motion model's arithmetic on them stays fast."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def standard_normal(self, size) -> np.ndarray:
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        return self.rng.standard_normal(shape[::-1]).T
+
+    def fill(self, out: np.ndarray) -> None:
+        """``out`` (k, m) float64, C-contiguous, set to ``standard_normal((m, k)).T`` (the same draws)."""
+        self.rng.standard_normal(out=out)
+
+
+class Float32Normals:
+    """Standard normal draws by the Box-Muller transform of float32 uniforms from ``rng``.
+
+    Stands in for the Generator where the filter draws noise (``MotionModel.sample`` calls its
+    ``standard_normal``). The tails end at sqrt(-2 ln 2^-24) = 5.8 sd (probability 7e-9 beyond).
+    """
+
+    def __init__(self, rng: np.random.Generator, model=None):
+        self.rng = rng
+        self.model = model
+        """A :class:`solvers.pf.compiled.CompiledModel` that does :meth:`fill`'s transform (the
+        compiled filter's), or None: numpy."""
+
+    def standard_normal(self, size) -> np.ndarray:
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
+        n = int(np.prod(shape))
+        half = (n + 1) // 2
+        u = self.rng.random(2 * half, dtype=np.float32)
+        radius = np.sqrt(np.float32(-2.0) * np.log(np.float32(1.0) - u[:half]))  # 1 - u in (0, 1]
+        angle = np.float32(2.0 * np.pi) * u[half:]
+        out = np.empty(2 * half, dtype=np.float32)
+        np.multiply(radius, np.cos(angle), out=out[:half])
+        np.multiply(radius, np.sin(angle), out=out[half:])
+        return out[:n].reshape(shape[::-1]).T      # the filter's memory order, as ColumnNormals
+
+    def fill(self, out: np.ndarray) -> None:
+        """``out`` (k, m) float64, C-contiguous, set to ``standard_normal((m, k)).T``: the same
+        uniforms and transform, by numpy or, with :attr:`model`, compiled (glibc's vector log / cos
+        / sin: a few float32 ulp from numpy's; 6.5 -> ~1.5 ms per million draws here)."""
+        if self.model is None:
+            out[...] = self.standard_normal(out.shape[::-1]).T
+            return
+        n = out.size
+        self.model.box_muller(self.rng.random(2 * ((n + 1) // 2), dtype=np.float32), out.reshape(-1))
+
+
+def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = DAMPING) -> np.ndarray:
+    """Batched ``J^T (J J^T + damping I)^-1 r``: the smallest step with ``J step = r``."""
+    A = J @ np.swapaxes(J, -1, -2) + damping * np.eye(J.shape[-2])
+    return np.einsum("nij,ni->nj", J, np.linalg.solve(A, r[..., None])[..., 0])
+
+
+def run_particle_filter(session, problem: Problem, config: ParticleFilterConfig, seed: int,
+                        progress=None) -> Estimate:
+    """Filter a recorded session; one estimate per camera frame (in robot mode too).
+
+    ``progress``, when given, is called with the fraction done now and then.
+    """
+    rng = np.random.default_rng(seed)
+    robot, camera = session.robot, session.keypoints
+    times, kinds, index = session.observations()
+    start = float(times[0]) if len(times) else 0.0
+    pf = ParticleFilter(problem, config, rng, start)
+    F = len(camera.t)
+    out_q, out_qdot, out_mean, out_std = (np.zeros((F, N_JOINTS)) for _ in range(4))
+    started = time.perf_counter()
+    for step, (t, kind, i) in enumerate(zip(times, kinds, index)):
+        if kind == 0:
+            pf.update_robot(float(t), robot.measurement(i))
+        else:
+            state = pf.update_camera(float(t), camera.pixels[i], camera.confidence[i])
+            out_q[i], out_qdot[i], out_mean[i], out_std[i] = state.q, state.qdot, state.mean, state.std
+        if progress is not None and step % 200 == 0:
+            progress(step / len(times))
+    elapsed = time.perf_counter() - started
+    diagnostics = pf.diagnostics() | {"wall_time_s": elapsed, "events": int(len(times)),
+                                      "seconds_per_event": elapsed / max(1, len(times)),
+                                      "config": asdict(config), "seed": seed}
+    return Estimate(camera.t.copy(), out_q, out_qdot, out_std, out_mean, "pf", problem.mode, diagnostics)

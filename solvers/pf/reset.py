@@ -1,0 +1,213 @@
+"""Sensor resetting for the particle filter: a mixture proposal around per-frame inverse kinematics.
+
+Why: under occlusion the manifold filter's cloud can settle, while the elbow is hidden, on a
+wrong trunk-rotation / arm-swivel combination (another branch of the arm's redundancy that
+puts the hand on the stylus). Resampling then collapses it there (spreads of ~0.3 deg), and
+when the elbow reappears 100 px from where the cloud predicts it, no particle lies near the
+truth: the motion model and Gordon's roughening (proportional to the cloud's own range) cannot
+move a collapsed cloud across 50-100 deg of the null space. The keypoints carry the
+information; the particles do not (sample impoverishment).
+
+The remedy, in the filter's model and its weights:
+
+- **Model.** At each camera frame, with a small prior probability ``epsilon``
+  (``ParticleFilterConfig.reset_probability``) the posture is redrawn from the filter's initial
+  prior, the uniform distribution over the joint limits, restricted to the postures that put
+  the hand on the measured stylus pose. Locally that set is the plane ``q* + B z`` through a
+  posture ``q*`` on the stylus manifold, ``B`` (10, 4) an orthonormal basis of the null space of
+  the stylus pose Jacobian; the uniform prior, moment-matched by a Gaussian (mean the centre of
+  the limits, variance ``range^2 / 12`` per joint), is conditioned on that plane: a Gaussian
+  ``r(z)`` in the plane's coordinates. The joint rates are the ancestor's (the twist
+  projection at the next robot sample corrects them).
+- **Proposal.** A fraction ``beta`` (``reset_fraction``) of the particles, chosen at random,
+  is drawn instead from ``g(z) = N(0, c^2 Lambda^-1)`` around the best of M inverse-kinematics
+  hypotheses ``q*``: postures that minimise the stylus pose residual and the (inflated)
+  keypoint residual of the frame, tracked from frame to frame by damped Gauss-Newton
+  (:func:`ik_step`, compiled in :mod:`solvers.pf.compiled`), the worst and any duplicate
+  restarted from a uniform draw each frame, one always restarted from the filter's estimate.
+  ``Lambda = B^T J_k^T J_k B / k^2 + r``'s precision is the Laplace precision of the frame's
+  keypoint likelihood (inflation ``k``) times ``r`` in the plane; ``c`` widens it
+  (``reset_widening``).
+- **Weights.** Each particle carries which component drew it (an auxiliary variable), so the
+  importance weight is exact on the extended space and costs O(N): a drawn-from-``g`` particle
+  gets ``w_prev * epsilon r(z) / (beta g(z))``, every other ``w_prev * (1 - epsilon) / (1 -
+  beta)``, then all get the likelihood. When the cloud explains the keypoints the reset
+  particles' weights are ~``epsilon`` small and the filter is unchanged; when the cloud is on a
+  wrong branch (a likelihood ratio of exp(100) and more), they take over at once.
+  tests/test_particle_filter.py checks these weights against the exact posterior of a
+  linear-Gaussian model with such a jump component.
+- **Gate** (``ParticleFilterConfig.reset_gate_nats``, optional). The fraction may depend on
+  the frame's data and the predicted particles, decided before drawing: ``beta_t`` is
+  ``beta`` or 0. With 0 every particle's factor is ``(1 - epsilon)``, the same for all, i.e. the
+  frame is the plain filter's (the model's reset component is left out at that frame). The gate
+  draws only when the best hypothesis explains the keypoints better than the predicted cloud
+  by more than a margin in the filter's own inflated log-likelihood (:func:`evidence_gap`):
+  the keypoints contradict the cloud. Where they say little (the smoothers' 10 px keypoints,
+  300 px in the weights), the gap stays below a nat and no frame draws.
+
+Approximations (as for the manifold proposal itself): the plane is the tangent of the stylus
+manifold at ``q*`` and each reset particle is moved onto the manifold by one Gauss-Newton step
+after it is drawn (``r`` and ``g`` are evaluated before that step); the uniform prior is
+replaced by its moment-matched Gaussian.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from graphpose.model.joints import LOWER, N_JOINTS, UPPER, sample_uniform
+from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.observations import StylusMeasurement, keypoint_residual, stylus_residual
+from graphpose.model.problem import Problem
+
+IK_STYLUS_WEIGHT = 10.0
+"""The stylus pose rows of the inverse kinematics are multiplied by this: the hand's pose is
+near-exact, the keypoints are not, so the solution lies (to ~1/10 of a deviation) on the stylus
+manifold and the keypoints choose the posture along it."""
+IK_DAMPING = 1e-2
+"""Levenberg damping of the inverse kinematics' Gauss-Newton step (whitened units)."""
+DUPLICATE_DEG = 2.0
+"""Hypotheses closer than this (every joint) to a better one are restarted: they add nothing."""
+_NULL_SIZE = N_JOINTS - 6
+_DUPLICATE_RAD = np.deg2rad(DUPLICATE_DEG)
+_PRIOR_MEAN = 0.5 * (LOWER + UPPER)
+_PRIOR_PRECISION = 12.0 / (UPPER - LOWER) ** 2
+"""The uniform prior over the joint limits, moment-matched: mean and 1 / variance per joint."""
+
+
+@lru_cache(maxsize=8)
+def _below_diagonal(m: int) -> np.ndarray:
+    """(m, m) True strictly below the diagonal (``np.tril(ones, -1)``)."""
+    mask = np.tril(np.ones((m, m), dtype=bool), -1)
+    mask.flags.writeable = False
+    return mask
+
+
+def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pixels: np.ndarray,
+            confidence: np.ndarray, scales: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """One damped Gauss-Newton step of the reset's inverse kinematics for postures ``q`` (M, 10).
+
+    The residual: the whitened stylus pose (6 rows) times ``scales[0]`` and the whitened
+    keypoint residuals (2K rows) divided by ``scales[1]``; damping ``scales[2]``. Returns the new
+    postures (clipped to the limits), the sum of squares at ``q`` (M,), and at ``q`` the whitened
+    stylus pose Jacobian (M, 6, 10) and keypoint Jacobian (M, 2K, 10), neither scaled. The
+    compiled :meth:`solvers.pf.compiled.CompiledModel.ik_step` computes the same.
+    """
+    kin = forward_kinematics(problem.body, q, jacobians=True)
+    rs = stylus_residual(problem.stylus, kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
+    M = len(q)
+    J_pose, J_k = rs.d_q[:, :6], rk.d_q.reshape(M, -1, N_JOINTS)
+    J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)
+    r = np.concatenate([scales[0] * rs.value[:, :6], rk.value.reshape(M, -1) / scales[1]], axis=1)
+    A = np.swapaxes(J, 1, 2) @ J + scales[2] * np.eye(N_JOINTS)
+    step = np.linalg.solve(A, np.einsum("mij,mi->mj", J, r)[..., None])[..., 0]
+    return np.clip(q - step, LOWER, UPPER), np.sum(r * r, axis=1), J_pose, J_k
+
+
+class SensorReset:
+    """The reset proposal of one filter: its inverse-kinematics hypotheses and the draws."""
+
+    def __init__(self, rng: np.random.Generator, hypotheses: int, iterations: int, widening: float,
+                 inflation: float):
+        self.rng, self.iterations, self.widening = rng, iterations, widening
+        self.scales = np.array([IK_STYLUS_WEIGHT, inflation, IK_DAMPING])
+        self.q = sample_uniform(rng, hypotheses)
+        """(M, 10) the hypotheses, refined at every camera frame."""
+        self.cost = np.full(hypotheses, np.inf)
+        self.best: np.ndarray | None = None
+        """The best hypothesis of the latest frame."""
+
+    def refine(self, anchor: np.ndarray, step) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """``iterations`` Gauss-Newton steps of every hypothesis (the first restarted from
+        ``anchor``, the filter's estimate); returns the best one after its steps (best by the
+        cost before the last step, where the Jacobians returned were evaluated: the proposal only
+        needs a centre and a precision, not an exact optimum). ``step(q, scales)`` is this
+        frame's :func:`ik_step` (numpy or compiled). None when no hypothesis has a finite cost
+        and Jacobians (the frame then gets no reset)."""
+        self.q[0] = anchor
+        q = self.q
+        for _ in range(self.iterations):
+            q_next, cost, J_pose, J_k = step(q, self.scales)
+            q = q_next
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        order = np.argsort(cost, kind="stable")
+        self.q, self.cost = q[order], cost[order]
+        self.best = self.q[0].copy()
+        J_pose, J_k = J_pose[order[0]], J_k[order[0]]
+        usable = np.isfinite(self.cost[0]) and np.isfinite(J_pose).all() and np.isfinite(J_k).all() \
+            and np.isfinite(self.best).all()
+        # restart the duplicates of better hypotheses and the worst one (exploration)
+        close = (np.abs(self.q[:, None, :] - self.q[None, :, :]) < _DUPLICATE_RAD).all(axis=2)
+        restart = (close & _below_diagonal(len(close))).any(axis=1)
+        restart[-1] = True
+        restart[0] = False
+        restart |= ~np.isfinite(self.q).all(axis=1)
+        if restart.any():
+            self.q[restart] = sample_uniform(self.rng, int(restart.sum()))
+            self.cost[restart] = np.inf
+        return (self.best, J_pose, J_k) if usable else None
+
+    def draw(self, centre: np.ndarray, J_pose: np.ndarray, J_k: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` postures (n, 10) from ``g`` around ``centre`` in the null space of ``J_pose``,
+        and their ``log r(z) - log g(z)`` (n,)."""
+        B = np.linalg.svd(J_pose)[2][6:].T                       # (10, 4) orthonormal null-space basis
+        prior = (B.T * _PRIOR_PRECISION) @ B                       # r's precision in the plane
+        prior_mean = np.linalg.solve(prior, B.T @ (_PRIOR_PRECISION * (_PRIOR_MEAN - centre)))
+        JB = J_k @ B / self.scales[1]
+        precision = (JB.T @ JB + prior) / self.widening**2        # g's
+        L = np.linalg.cholesky(precision)
+        e = self.rng.standard_normal((_NULL_SIZE, n))
+        z = np.linalg.solve(L.T, e).T                              # z ~ N(0, precision^-1)
+        log_g = np.log(L.diagonal()).sum() - 0.5 * (e * e).sum(axis=0)
+        L_r = np.linalg.cholesky(prior)
+        d = (z - prior_mean) @ L_r
+        log_r = np.log(L_r.diagonal()).sum() - 0.5 * (d * d).sum(axis=1)   # (the 2 pi terms cancel)
+        q = centre + z @ B.T
+        inside = ((q >= LOWER) & (q <= UPPER)).all(axis=1)       # r, the uniform prior, is 0 outside
+        return q.clip(LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)
+
+
+def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_centre: float) -> float:
+    """The reset gate's statistic, nats: how much better the frame's best inverse-kinematics
+    hypothesis explains the keypoints than the predicted cloud does.
+
+    ``log_likelihood_centre`` is the filter's (inflated) keypoint log-likelihood of the frame at
+    the best hypothesis, ``log_likelihood`` (N,) that of each predicted particle and ``log_w``
+    (N,) their log-weights before the frame: the statistic is ``log L(q*) - log sum_i w_i L_i``,
+    the hypothesis' likelihood against the cloud's predictive likelihood of the frame (the
+    evidence its update computes), -inf when the hypothesis' is not finite, +inf when no
+    particle's is.
+
+    Why it gates soundly: the posterior probability of the model's reset component at the frame
+    is ``eps E_r[L] / ((1 - eps) sum_i w_i L_i + eps E_r[L])`` and ``E_r[L] <= max L`` over the
+    stylus manifold, which ``L(q*)`` approximates (``q*`` maximises the keypoint likelihood on
+    the manifold, locally). So a frame whose gap is below ``m`` nats has a reset probability
+    below about ``eps e^m / (1 - eps + eps e^m)``: leaving out its reset component (a mixture
+    fraction of 0 at that frame, every particle's weight times ``1 - eps``) drops at most that
+    posterior mass, while the frames where the keypoints contradict the cloud (gaps of 100 nats
+    and more on a wrong branch) still draw. The bound is loose: ``E_r[L]`` is ``max L`` times
+    the prior mass of the likelihood's peak, a few degrees wide against joint ranges of 100 deg
+    and more in each of the plane's 4 coordinates (roughly 10-15 nats less), so the reset
+    component's posterior at a shut gate is far smaller than the bound; the exact posterior
+    test in tests/test_particle_filter.py checks it on a linear-Gaussian model with that
+    geometry. A cloud at the true posture still has gaps of a few nats (the inverse kinematics
+    fits the keypoints' noise with its 4 free coordinates).
+    """
+    if not np.isfinite(log_likelihood_centre):
+        return -np.inf
+    a = log_w + log_likelihood
+    top, w_top = np.max(a), np.max(log_w)
+    if not (np.isfinite(top) and np.isfinite(w_top)):       # rare: a NaN or no finite term
+        finite = np.isfinite(a)
+        if not np.any(finite):
+            return np.inf
+        top = np.max(a[finite])
+        a = np.where(finite, a, -np.inf)
+        log_w = np.where(np.isfinite(log_w), log_w, -np.inf)
+        w_top = np.max(log_w)
+    log_evidence = top + np.log(np.sum(np.exp(a - top)))    # (exp(-inf) = 0: a particle with no weight)
+    log_total = w_top + np.log(np.sum(np.exp(log_w - w_top)))
+    return float(log_likelihood_centre - (log_evidence - log_total))
