@@ -26,7 +26,7 @@ iteration 4.83x / 4.81x / 4.66x), marginals 0.07-0.10 ms per knot; with ``--onli
 --fixed-lag-baseline``: 5.33x, the fixed-lag update 2.50 ms median / 3.43 ms p95 against the
 previous configuration's 5.62 / 7.07 ms in the same run, lagged median 1.08x the batch's.
 Since the batch variant's marginals consider the detector's keypoint offsets (as the
-``smoother`` backend's, :mod:`solvers.factor_graph.consider`), two more quiet runs: 5.40x / 5.32x, marginals
+``smoother`` backend's, :mod:`solvers.numerics.consider`), two more quiet runs: 5.40x / 5.32x, marginals
 0.276 / 0.280 ms per knot (60 s / 5 min; ten extra block-tridiagonal solves).
 
 Since the smoother estimates those offsets in fused mode (:mod:`solvers.factor_graph.keypoint_offsets`), the
@@ -142,7 +142,7 @@ def main() -> None:
             print(f"{duration:6.0f} s, seed {seed}: PF {pf_s:6.1f} s, deviation median/q75/whisker {dev_pf.median:.1f}/"
                   f"{dev_pf.q75:.1f}/{dev_pf.whisker:.1f} deg", flush=True)
             sessions[duration, seed] = (sim, problem, pf, pf_s)
-    # The backend's marginals: with the detector's keypoint offsets considered (solvers.factor_graph.consider).
+    # The backend's marginals: with the detector's keypoint offsets considered (solvers.numerics.consider).
     default = SmootherConfig(keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
     variants = [("smoother", default), ("offsets considered", replace(default, estimate_keypoint_offsets=False))] \
         + ([("unrefined", replace(default, refine_start=None))] if args.unrefined else [])

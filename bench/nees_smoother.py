@@ -21,7 +21,7 @@ OpenPose detector as simulated, mean NEES 145.7 (deviations 3.8x too small; per 
 e^2/P 7.8-17.5), 6 % of knots inside the 95 % region; ``--detector unbiased`` (no constant
 offsets) 13.2 (x1.15; per joint 1.0-3.2), 57 %; ``--detector white`` 12.2 (x1.10), 55 %: the
 constant per-keypoint offsets are what the marginals miss. ``--consider 0.009`` (the offsets'
-own deviation, :mod:`solvers.factor_graph.consider`): per joint e^2/P 0.9-1.8, i.e. the reported deviations
+own deviation, :mod:`solvers.numerics.consider`): per joint e^2/P 0.9-1.8, i.e. the reported deviations
 right to within x1.34 joint by joint, but the mean NEES only 98.5 (31 % inside): some error
 lies along joint combinations the covariance calls very precise (presumably those the stylus
 pins; not traced), which the joint-by-joint deviations do not see.
@@ -50,7 +50,7 @@ from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
 from solvers.factor_graph.smoother import SmootherConfig, smooth
 from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets
-from solvers.factor_graph.knot_init import refine_knots
+from solvers.numerics.knot_init import refine_knots
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 CHI2_10_95 = (3.247, 20.483)

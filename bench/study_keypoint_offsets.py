@@ -72,7 +72,7 @@ from solvers.factor_graph.keypoint_offsets import (
     smooth_with_offsets,
     well_seen,
 )
-from solvers.factor_graph.knot_init import refine_knots
+from solvers.numerics.knot_init import refine_knots
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 

@@ -7,7 +7,7 @@ the trajectory does not take them back; this script asks how much *any* estimato
 
 Per session of the simulated study (the same sessions, seeds and backends as
 ``bench/bench_study.py``: the ``pf`` backend, then the smoother from its estimate, fused), at the
-smoother's optimum, from its Gauss-Newton information (:mod:`solvers.factor_graph.consider`):
+smoother's optimum, from its Gauss-Newton information (:mod:`solvers.numerics.consider`):
 
 - ``white``: the marginals of the smoother that does not estimate the offsets
   (``--no-offset-estimate``), as if the detections' errors were white;
@@ -64,7 +64,7 @@ from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
 from graphpose.io.session_folder import read_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem
-from solvers.factor_graph.consider import (
+from solvers.numerics.consider import (
     consider_covariance,
     estimated_offsets_covariance,
     offset_columns,

@@ -11,7 +11,7 @@ and occluded, as ``graphpose simulate-study``) the smoother is run, on the smoot
 - ``pf``: the ``pf`` backend's filter, ParticleFilterConfig.recommended() on the session's own
   problem (the filter's keypoint deviations), its posterior mean.
 
-Every start is refined knot by knot (solvers.factor_graph.knot_init) as run_smoother does. Printed per start
+Every start is refined knot by knot (solvers.numerics.knot_init) as run_smoother does. Printed per start
 and scene: the start's and the smoother's median / 75th percentile / upper whisker deviation
 from the simulated truth (deg), the sessions where this start reached the lower final cost,
 the figures of the smoother from whichever start reached the lower cost, and per session the smoother's median where the starts disagree by
@@ -36,7 +36,7 @@ from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
 from graphpose.sim.tasks import TASKS
 from solvers.factor_graph.smoother import SmootherConfig, smooth
-from solvers.factor_graph.knot_init import refine_knots
+from solvers.numerics.knot_init import refine_knots
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 from solvers.registry import smoothers_problem
 

@@ -35,7 +35,7 @@ class BackendOptions:
     """The detector's constant per-keypoint offsets, m per image axis at the subject (OpenPose's
     level, graphpose.sim.detector_noise). The smoother estimates them in fused mode (their prior
     deviation, :mod:`solvers.factor_graph.keypoint_offsets`); otherwise, and in the NLP, they are considered
-    in the reported deviations (:mod:`solvers.factor_graph.consider`): without them those deviations were
+    in the reported deviations (:mod:`solvers.numerics.consider`): without them those deviations were
     3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
     errors only. The fixed-lag smoother estimates them online in fused mode (and reports
     deviations only then)."""

@@ -1,4 +1,4 @@
-"""The smoother's marginals with the detector's constant keypoint offsets considered (solvers.factor_graph.consider)."""
+"""The smoother's marginals with the detector's constant keypoint offsets considered (solvers.numerics.consider)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from test_smoother import _model_session
 from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.noise import paper_stylus_std
 from graphpose.model.smoothing import interpolate
-from solvers.factor_graph.consider import (
+from solvers.numerics.consider import (
     consider_covariance,
     estimated_offsets_covariance,
     offset_columns,
@@ -152,9 +152,9 @@ def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_prob
         SmoothingProblem,
         initial_trajectory,
     )
-    from solvers.factor_graph.consider import columns_of, offset_derivatives, pixels_per_metre
+    from solvers.numerics.consider import columns_of, offset_derivatives, pixels_per_metre
     from solvers.factor_graph.keypoint_offsets import corrected
-    from solvers.factor_graph.mapped_factors import CompiledObservationRows
+    from solvers.numerics.mapped_factors import CompiledObservationRows
 
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

@@ -408,7 +408,7 @@ def _offsets_case():
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import SimulationSettings, simulate_session
     from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
-    from solvers.factor_graph.consider import pixels_per_metre
+    from solvers.numerics.consider import pixels_per_metre
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -423,7 +423,7 @@ def test_offsets_columns_are_the_rows_derivatives():
     """The offsets' columns of an interval's rows (the frame's rows: keypoint j // 2, axis j % 2)
     are the rows' derivatives with the IRLS weights held (no robust loss: exactly linear)."""
     from graphpose.model.smoothing import SmoothingConfig
-    from solvers.factor_graph.consider import pixels_per_metre
+    from solvers.numerics.consider import pixels_per_metre
     from solvers.fixed_lag.window_rows import linearise_interval
 
     _, sp, X, b, _, _ = _offsets_case()

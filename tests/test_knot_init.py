@@ -9,7 +9,7 @@ from test_smoother import _model_session
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.smoothing import attach
 from solvers.factor_graph.smoother import SmootherConfig, levenberg_marquardt
-from solvers.factor_graph.knot_init import (
+from solvers.numerics.knot_init import (
     KnotRefinement,
     nearest_to_knots,
     refine_knots,

@@ -21,7 +21,7 @@ from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
 from solvers.factor_graph.smoother import SmootherConfig, run_smoother
-from solvers.factor_graph.mapped_factors import CompiledObservationRows
+from solvers.numerics.mapped_factors import CompiledObservationRows
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 

@@ -54,7 +54,7 @@ from solvers.nlp.solver import (
     solve,
     windows,
 )
-from solvers.nlp.residuals import TracedFactors, robust_terms
+from solvers.numerics.traced_factors import TracedFactors, robust_terms
 
 KEYPOINT_STD = (10.0,) * 5
 WRIST_DEVIATION = [j.name for j in JOINTS].index("wrist_deviation")

@@ -117,7 +117,7 @@ def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_probl
     from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
     from solvers.nlp.solver import CameraPrior, LengthPrior, _Nlp
     from solvers.nlp.hessian import unknowns_covariance
-    from solvers.nlp.residuals import TracedFactors
+    from solvers.numerics.traced_factors import TracedFactors
 
     sim = simulate_session(1, "a", 3, SimulationSettings(duration=0.4))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

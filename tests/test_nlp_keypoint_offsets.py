@@ -161,7 +161,7 @@ def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_
         shifted_camera,
     )
     from solvers.nlp.hessian import unknowns_covariance
-    from solvers.nlp.residuals import TracedFactors
+    from solvers.numerics.traced_factors import TracedFactors
 
     sim = simulate_session(1, "c", 3, SimulationSettings(duration=0.4))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

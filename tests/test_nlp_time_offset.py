@@ -42,7 +42,7 @@ from graphpose.model.smoothing import (
 )
 from solvers.nlp.solver import NlpConfig, TimeOffsetPrior, _Nlp, run_nlp, shifted_camera, solve
 from solvers.nlp.hessian import unknowns_covariance
-from solvers.nlp.residuals import TracedFactors, offset_coefficients
+from solvers.numerics.traced_factors import TracedFactors, offset_coefficients
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
 KEYPOINT_STD = (10.0,) * 5

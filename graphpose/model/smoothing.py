@@ -337,7 +337,7 @@ class SmoothingProblem:
     linear_attachment: Attachment | None = None
     observation_rows: "ObservationRows | None" = field(default=None, compare=False)
     """Another evaluator of the robot samples' and camera frames' rows (the same residuals): the
-    smoothers' compiled ones (:class:`solvers.factor_graph.mapped_factors.CompiledObservationRows`). None (and
+    smoothers' compiled ones (:class:`solvers.numerics.mapped_factors.CompiledObservationRows`). None (and
     for an attachment without observations, as a segment in a gap): the numpy functions of
     :mod:`graphpose.model.observations`."""
 

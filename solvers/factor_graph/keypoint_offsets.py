@@ -11,7 +11,7 @@ detection of keypoint k is modelled as its landmark's projection plus ``b_k fx /
 
 Levenberg-Marquardt on the joint cost (the smoother's plus ``|b / sigma|^2 / 2``): the normal
 equations are the trajectory's block-tridiagonal ``H`` bordered by the offsets' columns
-``G = J^T c`` (:func:`solvers.factor_graph.consider.offset_columns`); the border is eliminated exactly (one
+``G = J^T c`` (:func:`solvers.numerics.consider.offset_columns`); the border is eliminated exactly (one
 factorisation of ``H`` for the step and the ten columns, then a 10x10 system). Numpy's solver and
 Nielsen's damping always (``SmootherConfig.linear_solver`` and ``damping`` are not used here).
 The Jacobians leave out that the correction ``b fx / depth`` moves with the posture's depth (a
@@ -65,7 +65,7 @@ import numpy as np
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingProblem
-from solvers.factor_graph.consider import (
+from solvers.numerics.consider import (
     columns_of,
     offset_columns,
     offset_derivatives,
@@ -79,7 +79,7 @@ from solvers.factor_graph.consider import (
 def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray,
               scale: np.ndarray | None = None) -> SmoothingProblem:
     """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths
-    (``scale``: their :func:`solvers.factor_graph.consider.pixels_per_metre` there, when already computed)."""
+    (``scale``: their :func:`solvers.numerics.consider.pixels_per_metre` there, when already computed)."""
     scale = pixels_per_metre(sp, X) if scale is None else scale
     return replace(sp, pixels=sp.pixels - np.asarray(b, dtype=float).reshape(-1, 2)[None] * scale[..., None])
 
@@ -146,7 +146,7 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     def evaluate(X, b):
         """The corrected problem's normal equations (D, B, g), joint cost, cost parts and the
         offsets' side (gradient, own block, columns) at (X, b), from one evaluation: the
-        camera rows' offset columns (:func:`solvers.factor_graph.consider.columns_of`) from each segment's
+        camera rows' offset columns (:func:`solvers.numerics.consider.columns_of`) from each segment's
         camera block and IRLS weights, at the depths its correction used."""
         prior = 0.5 * inv_var * float(b @ b)
         G, cc, cr = np.zeros((K2, sp.n_knots, STATE_SIZE)), np.zeros(K2), np.zeros(K2)
@@ -252,7 +252,7 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     scratch run of the same sessions).
     With ``config.marginals``, the knots' marginal covariances carry the estimated offsets'
     remaining uncertainty (their posterior at the joint optimum) and the others' prior, through
-    the final trajectory's sensitivities (:mod:`solvers.factor_graph.consider`). The diagnostics add
+    the final trajectory's sensitivities (:mod:`solvers.numerics.consider`). The diagnostics add
     ``keypoint_offsets_m`` (K, 2), ``keypoint_offsets_estimated`` (K,), ``resmoothed`` and, with
     the marginals, ``keypoint_offsets_std_m``; with ``config.offsets_start_tolerance``, the
     joint LM starts where LM under the paper's prior, the offsets at zero, stops making progress

@@ -3,7 +3,7 @@
 The problem (knots, attachments, residuals) is :class:`graphpose.model.smoothing.SmoothingProblem`:
 all residuals and Jacobians are evaluated in one batched call per residual type, the robot
 samples' and the camera frames' through the NLP's factor types compiled to C when a compiler
-is found (``SmootherConfig.compile``, :mod:`solvers.factor_graph.mapped_factors`; numpy otherwise). Every
+is found (``SmootherConfig.compile``, :mod:`solvers.numerics.mapped_factors`; numpy otherwise). Every
 residual touches at most two consecutive knots, so the Gauss-Newton normal equations are block
 tridiagonal (20x20 blocks): :class:`_NormalEquations` builds them in numpy (per interval, the
 rows of every factor in it stacked and multiplied in one batched product; the limit hinges,
@@ -24,7 +24,7 @@ Uncertainty: ``gtsam.Marginals`` of the undamped Gauss-Newton graph at the optim
 knot's 20x20 covariance; ``Estimate.q_std`` holds the joint angles' deviations.
 
 Initialiser: the particle filter's estimate (its posterior mean, interpolated onto the knots),
-refined knot by knot (:mod:`solvers.factor_graph.knot_init`: stylus pose, keypoints and limits per knot,
+refined knot by knot (:mod:`solvers.numerics.knot_init`: stylus pose, keypoints and limits per knot,
 batched, then a running median; velocities by finite differences), see :func:`run_smoother`.
 Why: the filter loses the directions the robot does not see on long sessions (40-55 deg off
 after 30 s on the 5-minute bench session), and LM's iteration count grew with that share of
@@ -51,7 +51,7 @@ from graphpose.model.smoothing import (
     SmoothingProblem,
     initial_trajectory,
 )
-from solvers.factor_graph.knot_init import KnotRefinement, refine_knots
+from solvers.numerics.knot_init import KnotRefinement, refine_knots
 
 
 def _gtsam():
@@ -82,7 +82,7 @@ class SmootherConfig:
     """Compute the per-knot marginal covariances (``Estimate.q_std``)."""
     keypoint_offset_std_m: float = 0.0
     """Consider the detector's constant per-keypoint offsets in the marginals
-    (:mod:`solvers.factor_graph.consider`): their deviation per image axis at the subject, m (OpenPose's is
+    (:mod:`solvers.numerics.consider`): their deviation per image axis at the subject, m (OpenPose's is
     about 0.009, graphpose.sim.detector_noise); 0 = off (the marginals assume white detection errors).
     In fused mode :func:`run_smoother` estimates them instead (``estimate_keypoint_offsets``),
     with this as their prior deviation."""
@@ -118,13 +118,13 @@ class SmootherConfig:
     ``"tenfold"``: lambda / 10 on acceptance, x 10 on rejection."""
 
     refine_start: KnotRefinement | None = field(default_factory=KnotRefinement)
-    """Refine the start knot by knot before LM (:mod:`solvers.factor_graph.knot_init`); None: start from the
+    """Refine the start knot by knot before LM (:mod:`solvers.numerics.knot_init`); None: start from the
     given estimate itself. From the particle filter's estimate this took the iterations from
     13 (60 s) and 26 (5 min) to 8 and 9 on the bench sessions."""
 
     compile: Literal["auto", "jit", "none"] = "auto"
     """Evaluate the robot samples' and camera frames' rows through the NLP's factor types
-    compiled to C (:class:`solvers.factor_graph.mapped_factors.CompiledObservationRows`; ``auto``: when a C
+    compiled to C (:class:`solvers.numerics.mapped_factors.CompiledObservationRows`; ``auto``: when a C
     compiler is found, ``jit``: required) instead of the numpy functions (``none``). The same
     scalar definitions, so the same rows to round-off; on the 60 s bench session ~41 ms against
     ~140 ms per evaluation."""
@@ -731,7 +731,7 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
 
         P, shift = marginals_or_regularised(marginals, diagnostics)
         if config.keypoint_offset_std_m > 0:
-            from solvers.factor_graph.consider import with_offsets_considered
+            from solvers.numerics.consider import with_offsets_considered
 
             D, B = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) else _NormalEquations(sp).build(ev)[:2]
             P = with_offsets_considered(sp, X, P, D, B, config.keypoint_offset_std_m, shift)
@@ -753,7 +753,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
     started = time.perf_counter()
     sp = SmoothingProblem.from_session(session, problem, config.smoothing)
     if sp.linear_attachment is None:
-        from solvers.factor_graph.mapped_factors import CompiledObservationRows
+        from solvers.numerics.mapped_factors import CompiledObservationRows
 
         sp = replace(sp, observation_rows=CompiledObservationRows.for_problem(problem, config.compile))
     build_s = time.perf_counter() - started

@@ -127,7 +127,7 @@ class FixedLagConfig:
     lagged median deviation from 3.6 to 4.4 deg (iSAM2 keeps relinearising the whole window)."""
     compile: Literal["auto", "jit", "none"] = "auto"
     """Evaluate the robot, keypoint and motion rows of the window through the NLP's traced
-    factor types compiled to C (:class:`solvers.nlp.residuals.TracedFactors`; ``auto``: when a C
+    factor types compiled to C (:class:`solvers.numerics.traced_factors.TracedFactors`; ``auto``: when a C
     compiler is found, ``jit``: required) instead of the batched numpy residuals of
     :meth:`graphpose.model.smoothing.SmoothingProblem.evaluate` (``none``). The same scalar
     definitions, so the same rows to round-off; the numpy evaluation's fixed overhead (~1.7 ms
@@ -410,7 +410,7 @@ class FixedLagSmoother:
         if self.offsets is not None:
             n_b = 2 * len(self.problem.keypoints.landmarks)
             if sp.camera_attachment is not None:   # the frame's pixels per metre, at its first guess
-                from solvers.factor_graph.consider import pixels_per_metre
+                from solvers.numerics.consider import pixels_per_metre
 
                 scale = pixels_per_metre(sp, np.array((self.x[k - 1], guess)))
         rows = SQUARE_ROOT_ROWS + n_b - N_JOINTS if self.config.square_root else _residual_rows(sp)

@@ -98,7 +98,7 @@ def linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = 
     """(H_k, H_k1[, H_b], error) of a one-interval problem at ``X`` (2, 20) (its rows, or their
     :func:`square_root_form`); with the keypoint ``offsets`` (2 K,) at the frame's ``scale`` (1, K)
     pixels per metre, the detections corrected by them and the rows' columns on them
-    (:func:`solvers.factor_graph.consider.offset_derivatives`), as :mod:`solvers.factor_graph.keypoint_offsets` has them."""
+    (:func:`solvers.numerics.consider.offset_derivatives`), as :mod:`solvers.factor_graph.keypoint_offsets` has them."""
     camera = sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0
     if offsets is not None and camera:
         from solvers.factor_graph.keypoint_offsets import corrected
@@ -116,7 +116,7 @@ def linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = 
 
 class IntervalData(NamedTuple):
     """One interval's observations as the inputs of the traced factor types
-    (:func:`solvers.nlp.residuals.robot_data`, :func:`solvers.nlp.residuals.keypoint_data`, as
+    (:func:`solvers.numerics.traced_factors.robot_data`, :func:`solvers.numerics.traced_factors.keypoint_data`, as
     :mod:`solvers.nlp.solver` packs them)."""
 
     dt: float
@@ -130,7 +130,7 @@ class IntervalData(NamedTuple):
     def of(cls, sp: SmoothingProblem, pixels_per_metre: np.ndarray | None = None) -> "IntervalData | None":
         """None for what the traced types do not cover (generic linear observations);
         ``pixels_per_metre`` (c, K): the keypoint offsets' scale, when they are estimated."""
-        from solvers.nlp.residuals import keypoint_data, robot_data
+        from solvers.numerics.traced_factors import keypoint_data, robot_data
 
         if sp.linear_attachment is not None:
             return None
@@ -144,7 +144,7 @@ class IntervalData(NamedTuple):
 
 class CompiledRows:
     """The window's interval rows from the NLP's factor types compiled to C (one mapped call per
-    residual type and per value/Jacobian, :class:`solvers.factor_graph.mapped_factors.MappedFactors`), in the
+    residual type and per value/Jacobian, :class:`solvers.numerics.mapped_factors.MappedFactors`), in the
     numpy evaluation's row order: motion (and smoothness), robot samples, keypoints
     (IRLS-weighted as :meth:`graphpose.model.smoothing.SmoothingProblem.evaluate` does, through the
     same :func:`graphpose.model.smoothing.keypoint_irls`), then the later knot's limit hinge. With
@@ -152,7 +152,7 @@ class CompiledRows:
     columns (the other rows' are zero)."""
 
     def __init__(self, problem: Problem, config: SmoothingConfig, compile: str, keypoint_offsets: bool = False):
-        from solvers.factor_graph.mapped_factors import MappedFactors
+        from solvers.numerics.mapped_factors import MappedFactors
 
         self.mapped = MappedFactors(problem, config, compile, keypoint_offsets)
         self.problem, self.config = problem, config
@@ -410,8 +410,8 @@ def offset_columns(sp: SmoothingProblem, ev, scale: np.ndarray | None, n_b: int)
     interval; ``scale`` (C, K): its frames' pixels per metre, None: no frame): the frame's 2 K
     rows (keypoint ``j // 2``, axis ``j % 2``) follow the rows its interval has in the blocks
     before the camera's (an interval's rows keep the blocks' order), each the rows' derivative
-    :func:`solvers.factor_graph.consider.offset_derivatives`."""
-    from solvers.factor_graph.consider import offset_derivatives
+    :func:`solvers.numerics.consider.offset_derivatives`."""
+    from solvers.numerics.consider import offset_derivatives
 
     if ev.camera is None or scale is None or not len(ev.camera.interval):
         return lambda i, rows: np.zeros((rows, n_b))

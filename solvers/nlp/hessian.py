@@ -3,7 +3,7 @@
 IPOPT's ``hess_lag`` is ``lam_f J^T W J``. Every factor touches two consecutive knots and,
 possibly, the session-wide unknowns, so the matrix is block tridiagonal (20x20 blocks) with an
 arrow of the unknowns last. :func:`gauss_newton_hessian` evaluates the mapped per-factor
-Jacobians of :mod:`solvers.nlp.residuals` through CasADi buffers (no copies), multiplies them per
+Jacobians of :mod:`solvers.numerics.traced_factors` through CasADi buffers (no copies), multiplies them per
 knot interval in batched numpy (:class:`Stacking`) and writes the upper triangle straight into
 IPOPT's buffer (:func:`hessian_layout`). CasADi's own Jacobian of the whole mapped graph took
 0.5 s per evaluation on a 10 s session, and its sparse ``J^T J`` as much again; this takes a
@@ -16,7 +16,7 @@ import numpy as np
 
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import SmoothingProblem
-from solvers.nlp.residuals import TracedFactors, load_casadi
+from solvers.numerics.traced_factors import TracedFactors, load_casadi
 
 
 def hessian_layout(T: int, n_lengths: int):

@@ -57,9 +57,9 @@ from graphpose.model.smoothing import (
     initial_trajectory,
     interpolation_coefficients,
 )
-from solvers.factor_graph.knot_init import KnotRefinement, refine_knots
+from solvers.numerics.knot_init import KnotRefinement, refine_knots
 from solvers.nlp.hessian import gauss_newton_hessian, unknowns_covariance
-from solvers.nlp.residuals import (
+from solvers.numerics.traced_factors import (
     TracedFactors,
     keypoint_data,
     load_casadi,
@@ -140,12 +140,12 @@ class NlpConfig:
     from the particle filter)."""
     refine_start: KnotRefinement | None = field(default_factory=KnotRefinement)
     """Refine the warm start knot by knot first, as the factor graph does
-    (:func:`solvers.factor_graph.knot_init.refine_knots`); None: start from it as it is."""
+    (:func:`solvers.numerics.knot_init.refine_knots`); None: start from it as it is."""
     marginals: bool = True
     """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
     keypoint_offset_std_m: float = 0.0
     """The detector's constant keypoint offsets considered in those deviations, m per image axis
-    at the subject (``SmootherConfig.keypoint_offset_std_m``, :mod:`solvers.factor_graph.consider`); 0 = off.
+    at the subject (``SmootherConfig.keypoint_offset_std_m``, :mod:`solvers.numerics.consider`); 0 = off.
     With :attr:`estimate_keypoint_offsets`, their zero-mean prior's deviation."""
     estimate_keypoint_offsets: bool = False
     """Fused: estimate the detector's constant keypoint offsets (two per keypoint, m per image
@@ -394,7 +394,7 @@ class _Nlp:
                 where = np.column_stack([att.tau - self.offset0, np.diff(sp.knots)[att.interval]])
             scale = None
             if n_b:
-                from solvers.factor_graph.consider import pixels_per_metre
+                from solvers.numerics.consider import pixels_per_metre
 
                 scale = pixels_per_metre(sp, np.asarray(scale_at, dtype=float))
             blocks.append(("keypoint", att.interval, keypoint_data(sp, where, scale).T))
@@ -878,7 +878,7 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
         ev = sp.evaluate(X)
         P = marginal_covariances(sp, ev)
         if keypoint_offset_std_m > 0:
-            from solvers.factor_graph.consider import offset_sensitivities, with_offsets_estimated
+            from solvers.numerics.consider import offset_sensitivities, with_offsets_estimated
             from solvers.factor_graph.smoother import _NormalEquations
 
             D, B, _ = _NormalEquations(sp).build(ev)

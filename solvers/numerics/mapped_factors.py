@@ -1,6 +1,6 @@
 """The NLP's traced factor types evaluated over many factors at once, for the factor-graph smoothers.
 
-:class:`MappedFactors` maps one type of :class:`solvers.nlp.residuals.TracedFactors` (compiled to C
+:class:`MappedFactors` maps one type of :class:`solvers.numerics.traced_factors.TracedFactors` (compiled to C
 when a compiler is found) over ``n`` factors and keeps the mapped function and its buffers per
 size, so that the next call of that size only copies its inputs in. The fixed-lag smoother's
 window rows (:class:`solvers.fixed_lag.window_rows.CompiledRows`) and the batch smoother's robot rows
@@ -28,8 +28,8 @@ class MappedFactors:
     def __init__(self, problem: Problem, config: SmoothingConfig, compile: str, keypoint_offsets: bool = False):
         """``keypoint_offsets``: the keypoint type with the detector's offsets as an input (set
         by :meth:`run`), its data ending with their scale to pixels, its Jacobians with their
-        columns after the knots' (:func:`solvers.nlp.residuals.factor_types`)."""
-        from solvers.nlp.residuals import TracedFactors
+        columns after the knots' (:func:`solvers.numerics.traced_factors.factor_types`)."""
+        from solvers.numerics.traced_factors import TracedFactors
 
         # Traced without a robust loss: the keypoint rows then are the plain whitened residual
         # and its Jacobian, which the callers' IRLS weights scale (the NLP's robust types carry
@@ -123,7 +123,7 @@ class CompiledObservationRows:
         return cls(factors, problem.keypoints) if factors.compiled else None
 
     def _robot_data(self, att: Attachment, robot) -> np.ndarray:
-        from solvers.nlp.residuals import robot_data
+        from solvers.numerics.traced_factors import robot_data
 
         hit = self._robot.get(id(att))
         if hit is not None and hit[0] is att and hit[1] is robot:
@@ -144,7 +144,7 @@ class CompiledObservationRows:
     def keypoints(self, X: np.ndarray, att: Attachment, pixels: np.ndarray, confidence: np.ndarray,
                   jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """See :class:`graphpose.model.smoothing.ObservationRows`."""
-        from solvers.nlp.residuals import frames_data
+        from solvers.numerics.traced_factors import frames_data
 
         if self.sensor is None:
             raise ValueError("camera frames given, but the problem has no keypoint sensor")

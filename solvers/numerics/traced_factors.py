@@ -65,7 +65,7 @@ def keypoint_data(sp, where: np.ndarray | None = None, pixels_per_metre: np.ndar
     (a :class:`graphpose.model.smoothing.SmoothingProblem`): ``where`` (default: the interpolation
     blocks, :func:`coefficients`), the pixels (0 where not detected), the detection weights and,
     when the keypoint offsets are estimated, their scale to pixels (C, K)
-    (:func:`solvers.factor_graph.consider.pixels_per_metre`)."""
+    (:func:`solvers.numerics.consider.pixels_per_metre`)."""
     return frames_data(sp.problem.keypoints, sp.camera_attachment, sp.pixels, sp.confidence, where,
                        pixels_per_metre)
 

@@ -1,0 +1,2 @@
+"""Numerical machinery the backends share over the one model: compiled and traced residuals,
+least squares, marginals."""
