@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose.model.estimate import write_estimate
+from graphpose.io.estimate_files import write_estimate
 from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from graphpose.io.session_folder import read_session

@@ -19,7 +19,8 @@ from graphpose.calibrate.camera import (
     extrinsics_from_points,
     read_scene_points,
 )
-from graphpose.model.camera import Camera, read_camera, write_camera
+from graphpose.io.camera_file import read_camera, write_camera
+from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform
 
 DATA = Path(__file__).parent / "data" / "calibration"

@@ -193,7 +193,7 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
 
 
 def test_offsets_from_a_summary_refuse_what_is_not_one(tmp_path):
-    from graphpose.model.estimate import keypoint_offsets_from_summary
+    from graphpose.io.estimate_files import keypoint_offsets_from_summary
 
     path = tmp_path / "summary.json"
     path.write_text(json.dumps({"diagnostics": {"keypoint_offsets_m": [[0.001, -0.002]] * 5}}))

@@ -94,7 +94,7 @@ def test_robot_only_problems_have_no_camera_to_correct(spoilt):
 
 
 def test_estimate_camera_writes_the_corrected_camera_and_the_filters_refuse_it(tmp_path, capsys):
-    from graphpose.model.camera import read_camera
+    from graphpose.io.camera_file import read_camera
 
     folder = tmp_path / "S04_c"
     assert main(["simulate", str(folder), "--task", "c", "--subject", "4", "--seed", "2", "--duration", "3"]) == 0

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphpose.model.camera import read_camera
+from graphpose.io.camera_file import read_camera
 from graphpose.model.keypoints import BODY_25B
 from graphpose.io.mocap import read_trc
 from graphpose.io.openpose import read_openpose_folder

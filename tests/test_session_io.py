@@ -23,7 +23,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from graphpose.model.camera import Camera, camera_pose_looking_at, read_camera
+from graphpose.io.camera_file import read_camera
+from graphpose.model.camera import Camera, camera_pose_looking_at
 from graphpose.app.cli.check import inspect_session
 from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion
 from graphpose.model.geometry import Transform

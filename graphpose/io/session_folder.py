@@ -23,7 +23,8 @@ from typing import Sequence
 
 import numpy as np
 
-from graphpose.model.camera import Camera, read_camera, write_camera
+from graphpose.io.camera_file import read_camera, write_camera
+from graphpose.model.camera import Camera
 from graphpose.io.files import current_umask
 from graphpose.model.geometry import Transform, quaternion_from_rotation
 from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS
@@ -69,7 +70,7 @@ from graphpose.io.session_toml import SessionConfig, read_session_toml, session_
 
 
 def read_session_camera(path: str | os.PathLike) -> Camera:
-    """:func:`graphpose.model.camera.read_camera`, requiring the extrinsics a session needs."""
+    """:func:`graphpose.io.camera_file.read_camera`, requiring the extrinsics a session needs."""
     import cv2
 
     try:

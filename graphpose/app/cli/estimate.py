@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from graphpose import __version__
-from graphpose.model.estimate import write_estimate
+from graphpose.io.estimate_files import write_estimate
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import SegmentLengths
 from graphpose.app.metrics import joint_deviation_deg, summarise
@@ -53,7 +53,7 @@ def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | Non
     if getattr(args, "no_offset_estimate", False):
         raise ValueError("--keypoint-offsets-from and --no-offset-estimate: the offsets' prior mean is for estimating "
                          "them; drop one")
-    from graphpose.model.estimate import keypoint_offsets_from_summary
+    from graphpose.io.estimate_files import keypoint_offsets_from_summary
 
     return keypoint_offsets_from_summary(args.keypoint_offsets_from, len(problem.keypoints.landmarks))
 
@@ -95,7 +95,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     correction = estimate.diagnostics.get("camera_correction")
     write_estimate(args.out, estimate, body, summary)
     if correction is not None:
-        from graphpose.model.camera import write_camera
+        from graphpose.io.camera_file import write_camera
         from graphpose.model.geometry import Transform
 
         T = correction["T_camera_world"]

@@ -1,0 +1,72 @@
+"""The files an estimate is written to, and the keypoint offsets read back from one.
+
+``posture.csv``: ``t`` then the 10 joint angles in degrees (``<joint>_deg``, model order), then
+their standard deviations (``<joint>_std_deg``) when the backend gives them.
+``keypoints3d.csv``: ``t`` then ``<landmark>_x_m, _y_m, _z_m`` of every model landmark, world frame.
+``summary.json``: backend, settings, seed, timings and diagnostics.
+All three are written atomically into the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from graphpose.io.files import write_csv_atomic, write_text_atomic
+from graphpose.model.estimate import Estimate
+from graphpose.model.joints import JOINTS
+from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
+
+
+def posture_columns(with_std: bool) -> list[str]:
+    return ["t"] + [j.column for j in JOINTS] + ([f"{j.name}_std_deg" for j in JOINTS] if with_std else [])
+
+
+def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary: dict[str, Any]) -> None:
+    """Write ``posture.csv``, ``keypoints3d.csv`` and ``summary.json`` into ``out``."""
+    out = Path(out)
+    columns = [estimate.t[:, None], np.rad2deg(estimate.q)]
+    if estimate.q_std is not None:
+        columns.append(np.rad2deg(estimate.q_std))
+    write_csv_atomic(out / "posture.csv", posture_columns(estimate.q_std is not None), np.hstack(columns))
+    landmarks = forward_kinematics(body, estimate.q).landmarks
+    write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
+                     np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(f"cannot write {type(value).__name__} to JSON")
+
+
+def keypoint_offsets_from_summary(path: str | Path, n_keypoints: int) -> tuple[float, ...]:
+    """The keypoint offsets a smoother estimated, from its ``summary.json``
+    (``diagnostics.keypoint_offsets_m``: per keypoint, the offsets along the image's u and v, m
+    at the subject), flattened keypoint by keypoint: ``(u0, v0, u1, v1, ...)``."""
+    path = Path(path)
+    try:
+        summary = json.loads(path.read_text())
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read it ({error.strerror or error})") from None
+    except json.JSONDecodeError as error:
+        raise ValueError(f"{path}: not JSON (line {error.lineno}: {error.msg})") from None
+    diagnostics = summary.get("diagnostics") if isinstance(summary, dict) else None
+    offsets = diagnostics.get("keypoint_offsets_m") if isinstance(diagnostics, dict) else None
+    if offsets is None:
+        raise ValueError(f"{path}: no diagnostics.keypoint_offsets_m (a summary.json of the smoother or the "
+                         "fixed-lag smoother, fused, with the offsets estimated, has them)")
+    try:
+        values = np.asarray(offsets, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{path}: diagnostics.keypoint_offsets_m is not a table of numbers") from None
+    if values.shape != (n_keypoints, 2) or not np.all(np.isfinite(values)):
+        raise ValueError(f"{path}: diagnostics.keypoint_offsets_m must be {n_keypoints} finite (u, v) pairs, "
+                         f"got shape {values.shape}")
+    return tuple(float(v) for v in values.ravel())
