@@ -34,6 +34,8 @@ from typing import Literal
 
 import numpy as np
 
+from graphpose.model.ops import NUMPY
+
 Axis = Literal["x", "y", "z"]
 
 _AAOS_UPPER = "AAOS 1965 normal ROM, as tabulated in Norkin & White, Measurement of Joint Motion, Table A.1"
@@ -180,8 +182,6 @@ def limit_residual_values(ops, q, std: float = LIMIT_STD) -> list:
 
 def limit_residual(q: object, std: float = LIMIT_STD) -> tuple[np.ndarray, np.ndarray]:
     """Numpy hinge residual (..., 10) and its diagonal Jacobian entries (..., 10)."""
-    from graphpose.model.ops import NUMPY
-
     q = check_posture(q)
     value = np.stack(limit_residual_values(NUMPY, np.moveaxis(q, -1, 0), std), axis=-1)
     outside = (q > UPPER) | (q < LOWER)

@@ -1,18 +1,11 @@
-"""The smoothing problem, independent of the solver: knots, attachments, interpolation, residuals.
+"""The smoothing problem, independent of the solver: knots, attachments, residuals.
 
 The state ``x = [q, qdot]`` (20) is estimated at *knots* (default: the camera frames). Every
 observation between two knots (a 200 Hz robot sample, a camera frame off the knot grid, a
 generic linear observation) is attached to its interval through the exact Gaussian-process
-interpolation of the white-noise-acceleration prior (Barfoot, Tong & Sarkka 2014; Anderson et
-al. 2015)::
-
-    x(tau) = Lambda(tau) x_k + Psi(tau) x_{k+1},
-    Psi    = Q(tau) Phi(dt - tau)^T Q(dt)^-1,    Lambda = Phi(tau) - Psi Phi(dt),
-
-the posterior mean of ``x(tau)`` given the two knots, so every robot sample is used and becomes
-a two-knot factor. With one white-acceleration density per joint the 2x2 per-joint blocks do
-not depend on ``q_c``. The interpolation's own conditional spread (about 1e-4 rad between
-30 Hz knots at the paper's ``q_c``) is neglected against the sensors' noise.
+interpolation of the white-noise-acceleration prior (:mod:`graphpose.model.interpolation`), so
+every robot sample is used and becomes a two-knot factor. The interpolation's own conditional
+spread is neglected: between camera-rate knots it is small against the sensors' noise.
 
 The cost (GTSAM's convention, half the sum of squares)::
 
@@ -30,10 +23,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Literal, NamedTuple, Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
+from graphpose.model.interpolation import (
+    Attachment,
+    attach,
+    chain_rule,
+    interpolate,
+    interpolated_values,
+    interpolation_coefficient_values,
+    interpolation_coefficients,
+    stacked_chain_rule,
+)
 from graphpose.model.joints import N_JOINTS, limit_residual
 from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.motion import (
@@ -51,156 +54,12 @@ from graphpose.model.observations import (
     keypoint_residual,
     stylus_residual,
 )
-from graphpose.model.ops import NUMPY, Ops
 from graphpose.model.problem import Problem
+from graphpose.model.robust import ROBUST_LOSSES, RobustLoss, robust_loss, robust_loss_values
+from graphpose.model.validity import PostureValidity
 
 ROBOT_CHUNK = 4096
 """Robot samples evaluated per call of the shared residuals."""
-
-RobustLoss = Literal["none", "huber", "cauchy", "geman-mcclure"]
-ROBUST_LOSSES: tuple[RobustLoss, ...] = ("none", "huber", "cauchy", "geman-mcclure")
-
-
-# Gaussian-process interpolation of the white-noise-acceleration prior.
-
-
-def interpolation_coefficient_values(tau, dt):
-    """The per-joint 2x2 blocks ``Lambda(tau)``, ``Psi(tau)`` as nested ``((a, b), (c, d))`` of
-    scalars of any namespace that multiplies and adds (floats, numpy arrays, CasADi symbols):
-    the one definition of the interpolation coefficients.
-
-    With one white-acceleration density per joint, ``Psi = Q(tau) Phi(dt - tau)^T Q(dt)^-1`` and
-    ``Lambda = Phi(tau) - Psi Phi(dt)`` reduce (``q_c`` cancels) to the cubic Hermite basis in
-    ``u = tau / dt``: ``q(tau)`` is the cubic matching both knots' angles and rates, ``qdot(tau)``
-    its derivative. Written in that form it is better conditioned than the matrix products
-    (tests/test_smoother.py checks it against motion.MotionModel's matrices). It is a polynomial
-    in ``tau``: outside ``[0, dt]`` it extrapolates the cubic (the NLP's camera time offset uses
-    it up to half an interval beyond, solvers.nlp.solver); :func:`interpolation_coefficients` checks
-    the range."""
-    u = tau / dt
-    u2 = u * u
-    u3 = u2 * u
-    lam = ((1 - 3 * u2 + 2 * u3, dt * (u - 2 * u2 + u3)), (6 * (u2 - u) / dt, 1 - 4 * u + 3 * u2))
-    psi = ((3 * u2 - 2 * u3, dt * (u3 - u2)), (6 * (u - u2) / dt, 3 * u2 - 2 * u))
-    return lam, psi
-
-
-def interpolation_coefficients(tau: object, dt: object) -> tuple[np.ndarray, np.ndarray]:
-    """Per-joint 2x2 blocks (..., 2, 2) of ``Lambda(tau)`` and ``Psi(tau)`` for ``0 <= tau <= dt``
-    (:func:`interpolation_coefficient_values` on arrays).
-
-    ``x(tau)`` of one joint, ``[q, qdot]``, is ``Lambda @ [q_k, qdot_k] + Psi @ [q_k1, qdot_k1]``.
-    """
-    tau = np.asarray(tau, dtype=float)
-    dt = np.broadcast_to(np.asarray(dt, dtype=float), tau.shape)
-    if np.any(~np.isfinite(dt)) or np.any(dt <= 0):
-        raise ValueError("knot intervals must be positive and finite")
-    if np.any(tau < -1e-9 * dt) or np.any(tau > dt * (1 + 1e-9)):
-        raise ValueError("interpolation instants must lie inside their knot interval")
-    tau = np.clip(tau, 0.0, dt)
-    out = []
-    for m in interpolation_coefficient_values(tau, dt):
-        # assigned entry by entry: stacking the broadcast entries took 1.4-1.6x as long (166 against
-        # 106 us for the 7 robot samples the fixed-lag smoother attaches per camera frame)
-        block = np.empty(tau.shape + (2, 2))
-        (block[..., 0, 0], block[..., 0, 1]), (block[..., 1, 0], block[..., 1, 1]) = m
-        out.append(block)
-    return tuple(out)
-
-
-class Attachment(NamedTuple):
-    """Where observations sit on the knot grid."""
-
-    interval: np.ndarray
-    """(n,) index k of the interval [t_k, t_{k+1}] (0 <= k <= T-2); 0 when there is one knot."""
-    lam: np.ndarray
-    """(n, 2, 2) per-joint block on x_k."""
-    psi: np.ndarray
-    """(n, 2, 2) per-joint block on x_{k+1}."""
-    tau: np.ndarray | None = None
-    """(n,) s, each instant's time from its interval's first knot, ``t - t_k`` (set by
-    :func:`attach`; None in attachments assembled without it). The NLP's camera time offset
-    re-attaches the frames from it."""
-
-
-def attach(knots: np.ndarray, t: object) -> Attachment:
-    """Attach observation times ``t`` to the knot grid (times must lie within the knots)."""
-    knots = np.asarray(knots, dtype=float)
-    t = np.asarray(t, dtype=float)
-    if len(knots) < 2:
-        raise ValueError("the smoothing problem needs at least two knots")
-    span = knots[-1] - knots[0]
-    if t.size and (t.min() < knots[0] - 1e-9 * span or t.max() > knots[-1] + 1e-9 * span):
-        raise ValueError(f"observation times [{t.min():.4f}, {t.max():.4f}] s lie outside the knots "
-                         f"[{knots[0]:.4f}, {knots[-1]:.4f}] s")
-    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-    dt = knots[k + 1] - knots[k]
-    tau = np.clip(t - knots[k], 0.0, dt)
-    lam, psi = interpolation_coefficients(tau, dt)
-    return Attachment(k, lam, psi, tau)
-
-
-def interpolated_values(lam, psi, qa, va, qb, vb):
-    """``(q(tau), qdot(tau))`` from the per-joint 2x2 blocks ``lam``, ``psi`` (nested
-    ``((a, b), (c, d))``) and the two knots' angles and rates, in any namespace that multiplies
-    and adds (numpy arrays, CasADi vectors): the one definition of applying the interpolation."""
-    q = lam[0][0] * qa + lam[0][1] * va + psi[0][0] * qb + psi[0][1] * vb
-    v = lam[1][0] * qa + lam[1][1] * va + psi[1][0] * qb + psi[1][1] * vb
-    return q, v
-
-
-def interpolate(X: np.ndarray, att: Attachment) -> np.ndarray:
-    """States (n, 20) at the attached instants from the knot states ``X`` (T, 20)."""
-    a, b = X[att.interval], X[att.interval + 1]
-    blocks = [tuple(tuple(m[:, i, j, None] for j in range(2)) for i in range(2)) for m in (att.lam, att.psi)]
-    q, v = interpolated_values(*blocks, a[:, :N_JOINTS], a[:, N_JOINTS:], b[:, :N_JOINTS], b[:, N_JOINTS:])
-    return np.concatenate([q, v], axis=1)
-
-
-def chain_rule(J: np.ndarray, att: Attachment) -> tuple[np.ndarray, np.ndarray]:
-    """Jacobians (n, m, 20) with respect to ``x_k`` and ``x_{k+1}`` from one (n, m, 20) with
-    respect to the interpolated state (views into one (n, m, 40) array ``[d_k | d_k1]``)."""
-    out = stacked_chain_rule(J, att)
-    return out[..., :STATE_SIZE], out[..., STATE_SIZE:]
-
-
-def stacked_chain_rule(J: np.ndarray, att: Attachment) -> np.ndarray:
-    """:func:`chain_rule` as one (n, m, 40) array ``[d_k | d_k1]``."""
-    n, m = J.shape[:2]
-    # The per-joint 2x2 blocks are the same for every joint: one (4, 2) map per observation
-    # from d/d[q, qdot](tau) to d/d[q_k, qdot_k, q_k1, qdot_k1], applied joint by joint.
-    M = np.swapaxes(np.concatenate([att.lam, att.psi], axis=2), 1, 2)[:, None]   # (n, 1, 4, 2)
-    return np.matmul(M, J.reshape(n, m, 2, N_JOINTS)).reshape(n, m, 2 * STATE_SIZE)
-
-
-# Robust losses on a whitened residual's norm (GTSAM's mEstimator conventions).
-
-
-def robust_loss_values(ops: Ops, kind: RobustLoss, s2, c):
-    """``rho(s^2)`` and the IRLS weight ``rho'(s) / s`` on scalars of any namespace: the one
-    definition of the losses (``kind`` "none" gives the weight 1). The square root is taken of
-    ``s2 + 1e-300``, so that its derivative stays finite at an exact zero (a missing keypoint),
-    where the other branch of ``where`` is selected anyway."""
-    if kind == "none":
-        return 0.5 * s2, 1.0
-    if kind == "huber":
-        s = ops.sqrt(s2 + 1e-300)
-        return ops.where(s <= c, 0.5 * s2, c * s - 0.5 * c * c), ops.where(s <= c, 1.0, c / s)
-    if kind == "cauchy":
-        return 0.5 * c * c * ops.log1p(s2 / (c * c)), 1.0 / (1.0 + s2 / (c * c))
-    if kind == "geman-mcclure":
-        return 0.5 * c * c * s2 / (c * c + s2), c**4 / (c * c + s2) ** 2
-    raise ValueError(f"robust loss must be one of {', '.join(ROBUST_LOSSES)}, got {kind!r}")
-
-
-def robust_loss(kind: RobustLoss, s2: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
-    """``rho(s^2)`` (equal to ``s^2 / 2`` near 0) and the IRLS weight ``rho'(s) / s`` for the
-    squared whitened norms ``s2``; ``c`` is the loss's scale in whitened units."""
-    s2 = np.asarray(s2, dtype=float)
-    if kind != "none" and not c > 0:
-        raise ValueError(f"robust loss scale must be positive, got {c}")
-    rho, weight = robust_loss_values(NUMPY, kind, s2, c)
-    return rho, np.broadcast_to(weight, s2.shape).astype(float)
 
 
 def keypoint_irls(config: "SmoothingConfig", residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -223,13 +82,8 @@ class SmoothingConfig:
     """Knots per second; None: one knot per camera frame (robot mode: 30 Hz if there are none)."""
     robust: RobustLoss = "cauchy"
     """Robust loss on each keypoint (Cauchy by default against OpenPose outliers and occlusion).
-    ``python bench/study_robust_loss.py`` (64 sessions x 10 s, seed 1, fused, scale 2; median /
-    q75 / whisker deg, clear | occluded): none 2.30/4.48/9.69 | 3.99/9.92/22.50, Huber
-    2.25/4.42/9.57 | 3.50/8.66/19.51, Cauchy 2.28/4.51/9.78 | 3.54/8.66/19.55, Geman-McClure
-    2.34/4.64/10.05 | 3.77/9.53/21.62; seed 2: none 2.19/4.25/9.12 | 3.34/6.92/15.24, Huber
-    2.13/4.06/8.70 | 2.86/5.82/12.72, Cauchy 2.14/4.09/8.75 | 2.80/5.68/12.43, Geman-McClure
-    2.17/4.17/8.94 | 3.07/6.42/14.15. A robust loss matters under occlusion (occluded median
-    -11 % / -16 % against none); Huber and Cauchy tie within the seeds' spread, so Cauchy stays."""
+    A robust loss matters under occlusion; Huber and Cauchy tie within the seeds' spread in
+    ``bench/study_robust_loss.py``, so Cauchy stays."""
     robust_scale: float = 2.0
     """The loss's scale, in keypoint deviations."""
     prior_std: tuple[float, float] = (1.0, 2.0)
@@ -516,8 +370,8 @@ class SmoothingProblem:
             n = len(x)
             value = np.empty((n, STYLUS_RESIDUAL_SIZE))
             d = np.empty((n, STYLUS_RESIDUAL_SIZE, 2 * STATE_SIZE)) if jacobians else None
-            # In chunks: the shared functions' temporaries then stay small (on 60,000 samples
-            # at once they made the evaluation 2x slower per sample).
+            # In chunks: the shared functions' temporaries then stay small (on a long session's
+            # samples at once they made the evaluation slower per sample).
             for a in range(0, n, ROBOT_CHUNK):
                 c = slice(a, min(a + ROBOT_CHUNK, n))
                 if shared is not None:
@@ -622,13 +476,12 @@ class CameraRows(NamedTuple):
 
 MOTION_GROUPS_MAX = 16
 """Up to this many distinct knot intervals, the motion residual is evaluated per interval length
-(:func:`graphpose.model.motion.motion_residual`, ~0.1 ms a call); beyond, all at once."""
+(:func:`graphpose.model.motion.motion_residual`, one call each); beyond, all at once."""
 
 
 @lru_cache(maxsize=1)
-def _posture_validity():
-    from graphpose.model.validity import PostureValidity
-
+def _posture_validity() -> PostureValidity:
+    """The packaged validity network, loaded once, when a problem first uses it."""
     return PostureValidity.from_package()
 
 
