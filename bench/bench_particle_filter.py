@@ -1,69 +1,30 @@
 """Time per particle-filter step, fused mode (a robot sample and a camera frame of 5 keypoints).
 
-For N = 500, 5,000 and 50,000 particles on one core, two filters: the paper's bootstrap step
-(predict, robot likelihood, predict, keypoint likelihood, resampling) and the manifold step of
-graphpose's default filter (predict, Gauss-Newton move onto the stylus pose and twist,
-predict, keypoint likelihood, resampling with roughening) without sensor resetting, and
-``recommended``: graphpose's default, the same with sensor resetting (``reset_fraction=0.1``,
-solvers/pf_reset.py: the per-frame inverse kinematics and the mixture proposal at each camera
-frame); on request (``--filters``) ``reset-ungated`` and ``reset-gated``: the reset without and
-with its gate (``reset_gate_nats``, GATE_NATS here), whose median step depends on how many of the
-timed frames draw (printed). Each is timed three ways in the same process, so the ratios are not disturbed by how
-busy the machine is:
+For N = 500, 5,000 and 50,000 particles on one core, the filters of ``--filters``:
 
-- ``numpy``: the numpy residuals (``compiled=False``; the implementation before the compiled path);
-- ``C f64``: the compiled C of the same model (solvers/pf_compiled.py), float64 throughout;
-- ``C f32``: the same with ``precision="float32"`` (Box-Muller float32 noise, float32 trig).
+- ``bootstrap``: the paper's step (predict, robot likelihood, predict, keypoint likelihood,
+  resampling);
+- ``manifold``: graphpose's step (predict, Gauss-Newton move onto the stylus pose and twist,
+  predict, keypoint likelihood, resampling with roughening) without sensor resetting;
+- ``recommended``: the ``pf`` backend's filter, the manifold step with sensor resetting
+  (solvers.pf.reset: a per-frame inverse kinematics and the mixture proposal at each camera frame);
+- on request ``reset-ungated`` and ``reset-gated``: the reset without and with its gate
+  (``reset_gate_nats``), whose median step depends on how many of the timed frames draw.
 
-Milliseconds per step, the median of --repeats steps on a simulated session. ``--breakdown``
-adds what one step of each compiled variant spends where (predict with its random draws, the
-draws alone, the likelihood or manifold move (with the joint angles' cosines and sines, which the
-compiled loops compute), the
-reweighting with the estimate's summary, resampling with roughening; with a reset: the reset at
-a frame that draws, its inverse kinematics alone, and the gate's own work), each the fastest of
---repeats calls.
+Each is timed three ways in the same process, so that the ratios are not disturbed by how busy
+the machine is: ``numpy`` (the numpy residuals, ``compiled=False``), ``C f64`` (the compiled C of
+the same model, solvers.pf.compiled) and ``C f32`` (the same with ``precision="float32"``:
+float32 noise and trigonometry). Without CasADi or a C compiler only numpy is timed.
+
+Output: milliseconds per step, the median of --repeats steps on a simulated session, and in
+brackets numpy's time over this path's. ``--breakdown`` adds what one step of each compiled
+variant spends where (predict with its random draws, the draws alone, the likelihood or manifold
+move, the reweighting, resampling with roughening; with a reset: the reset at a frame that draws,
+its inverse kinematics alone, the gate), each the fastest of --repeats calls.
 
 Run: python bench/bench_particle_filter.py [--repeats 20] [--breakdown] [--filters manifold,recommended]
-[--sizes 500,5000] (default: bootstrap,manifold,recommended at 500, 5,000, 50,000)
-Targets (issue 4): N = 500 under 1 ms, N = 50,000 under 33 ms per step.
-
-Figures (C f64, ms per step at N = 500 / 5,000 / 50,000, ``--repeats 30``, 2-core machine at
-load 0.1-1.5, three runs each, before = commit 3b67aa8), after the compiled path's Jacobians
-became the analytic ones, its divisions multiplications and its particle loops SIMD lanes
-(solvers/pf_compiled.py):
-
-- bootstrap    0.60-0.64 / 4.6-5.1 / 44-45   ->  0.50-0.52 / 3.7-3.9 / 35-36
-- manifold     1.20-1.27 / 10.3-10.6 / 103-105  ->  0.71-0.73 / 5.2-5.4 / 52-56
-- recommended  1.71-1.85 / 11.7-11.9 / 112-115  ->  1.16-1.22 / 6.2-6.3 / 56-69
-- the manifold move alone (``--breakdown``)  0.52 / 5.2 / 52.5  ->  0.08 / 0.75 / 7.3
-
-What the recommended step then spent (``--breakdown``, C f64, N = 500 / 50,000): predict
-0.29 / 31 (its normal draws 0.20 / 21), the reset 0.28 / 3.4 (its inverse kinematics 0.08),
-resampling with roughening 0.17 / 15.5 (mostly its normal draws), the trig 0.11 / 15, the
-reweighting 0.08 / 3.4, the manifold move 0.08 / 8.7, the keypoint likelihood 0.02 / 1.0.
-
-Then (before = 4a2bb14, after = ddd5009; the same process alternately, ``--repeats 30``, load
-2.7-2.9 on the 2-core machine: two runs before, three after), with the joint angles' cosines
-and sines computed in the compiled loops (glibc's vector cos / sin), the prediction, the
-roughening and the systematic resampling as bit-identical C loops on numpy's draws, the glue
-of a camera frame and the reweighting trimmed, and the float32 option's Box-Muller compiled:
-
-- bootstrap    C f64 0.50 / 3.69-3.71 / 36.8-37.1  ->  0.37-0.39 / 2.39-2.58 / 23.7-26.8
-               C f32 0.40 / 2.56-2.57 / 23.5-24.7  ->  0.29-0.30 / 1.68-1.76 / 15.3-17.9
-- manifold     C f64 0.70-0.71 / 5.13-5.16 / 53.5-55.4  ->  0.53-0.56 / 3.85-4.09 / 40.1-42.9
-               C f32 0.55 / 3.39-3.41 / 35.9-36.2  ->  0.38-0.40 / 2.40-2.61 / 23.2-24.0
-- recommended  C f64 1.15-1.20 / 6.05-6.17 / 58.9-61.2  ->  0.89-0.95 / 4.55-4.81 / 44.7-45.1
-               C f32 0.99-1.00 / 4.24-4.38 / 39.2-39.9  ->  0.71-0.75 / 3.12-3.32 / 27.3-28.7
-
-(at load 1.1, f276e68: recommended C f64 0.89 / 4.50 / 41.7, C f32 0.79 / 3.36 / 27.4). The
-default filter's estimates are those of 4a2bb14 to ~1e-11 rad (the vector cos / sin, a few
-ulp), and bit-identical from the second change on. What the recommended step now spends
-(``--breakdown``, C f64, N = 500 / 50,000): predict 0.24 / 24.2 (its normal draws 0.20 / 21.2),
-the reset 0.21 / 2.9 (its inverse kinematics 0.06), resampling with roughening 0.15 / 14.8 (its
-normal draws ~0.10 / ~10), the manifold move with its trig 0.08 / 7.8, the reweighting 0.07 /
-3.0, the keypoint likelihood with its trig 0.02 / 1.5: numpy's normal draws (~10 ns each, 40
-per particle and step) are a third of the step at 500 and two thirds at 50,000, so the 33 ms
-target at 50,000 needs another random stream (``precision="float32"``: 27-29 ms).
+     [--sizes 500,5000] (default: bootstrap,manifold,recommended at 500, 5,000, 50,000)
+Targets: N = 500 under 1 ms, N = 50,000 under 33 ms per step (a 30 Hz camera).
 """
 
 from __future__ import annotations
@@ -88,7 +49,7 @@ FILTERS = {
     "bootstrap": ParticleFilterConfig,
     "manifold": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles), reset_fraction=0.0),
     "recommended": ParticleFilterConfig.recommended,
-    # the reset with and without its gate (solvers/particle_filter.py, reset_gate_nats)
+    # the reset with and without its gate (ParticleFilterConfig.reset_gate_nats)
     "reset-ungated": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles),
                                                              reset_fraction=0.1, reset_gate_nats=0.0),
     "reset-gated": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles),

@@ -1,71 +1,32 @@
 """Speed of the factor-graph smoothers, fused, 30 Hz knots, one core.
 
-Batch: LM (from the particle filter's estimate) plus marginals on simulated sessions of 60 s
-(1,800 knots) and 5 min (9,000 knots), with the particle filter's own time in the same run as
-the baseline; fixed-lag: median and p95 update time per camera frame at a 1 s lag.
+Batch (solvers.factor_graph): on simulated sessions of each of ``--durations`` (default 60 s,
+1,800 knots, and 5 min, 9,000 knots; ``--sessions`` per duration, seeds 7, 8, ...), the
+``smoother`` backend's configuration (the keypoint offsets estimated) and the same with the
+offsets only considered in the marginals, each started from the particle filter's estimate
+(whose own time is printed as the baseline). The lengths alternate within every repeat, so that
+a busy spell of the machine falls on all of them; the fastest of ``--repeat`` runs is reported.
+Per run: Levenberg-Marquardt's time without the marginals, its iterations and stop reason, the
+time per phase (build, refine, evaluate, assemble, solve), the marginals per knot, the final
+cost and the deviation from the truth (median / q75 / whisker, deg). Then, between the two
+shortest durations, the ratio of every phase's time and of the time per iteration (the growth
+with the session's length); with several sessions, the ratio of the medians too, since LM's
+iterations vary from session to session.
 
-Run: python bench/bench_smoother.py [--durations 60 300] [--sessions 1] [--online 20] [--repeat 3] [--reference] [--unrefined]
-     [--band N] [--threshold RAD] [--threshold-offsets RAD] [--velocity-threshold RAD_S] [--partial-check]
-     [--fixed-lag-baseline] [--online-repeat N]
-Targets (issue 5): 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under
-3 ms median and 15 ms p95; marginals under 0.5 ms per knot.
+Fixed-lag (solvers.fixed_lag, ``--online`` s, 1 s lag): the backend's configuration (the offsets
+estimated online) and the same without them, replayed ``--online-repeat`` times alternately:
+median, p95 and maximum update time per camera frame (wall and CPU), the work per frame, and the
+lagged deviation against the batch smoother's on the same session and frames (the ratio is how
+much the online estimate loses). ``--fixed-lag-baseline`` adds the numpy evaluation of the
+window; ``--band``, ``--threshold*``, ``--partial-check`` vary iSAM2's relinearisation.
 
-Batch only: ``python bench/bench_smoother.py --online 0``. Measured so, three runs on the shared
-2-core machine (load 3-4, runs +-5-10 %): 60 s 2.00 / 1.89 / 1.90 s (9 LM iterations), 5 min
-10.99 / 10.78 / 9.78 s (10 iterations) = 5.50x / 5.69x / 5.15x the 60 s, per iteration 4.95x /
-5.12x / 4.63x for 5.02x the knots; marginals 0.06-0.15 ms per knot. The work per iteration
-now grows with the knots (each segment's Jacobians go into the normal equations while in the
-cache, the solve's damping applied chunk by chunk, the refinement in groups of knots); the
-10th iteration at 5 min is the data (the stop is on the relative decrease of the cost,
-scale-free: 3.0e-6 after the 9th step there, 7.8e-8 after the 9th at 60 s). Before (commit
-e1320b6, the same command, two runs interleaved with those): 2.02 / 2.89 s and 11.36 / 18.56 s = 5.62x /
-6.43x (5.06x / 5.78x per iteration; the second at load up to 5), marginals 0.10 / 0.17 and
-0.23 / 0.39 ms per knot. On the quiet machine (nothing else running), three runs of the same
-command: 60 s 1.77 / 1.96 / 1.93 s, 5 min 9.52 / 10.47 / 9.99 s = 5.37x / 5.35x / 5.17x (per
-iteration 4.83x / 4.81x / 4.66x), marginals 0.07-0.10 ms per knot; with ``--online 20
---fixed-lag-baseline``: 5.33x, the fixed-lag update 2.50 ms median / 3.43 ms p95 against the
-previous configuration's 5.62 / 7.07 ms in the same run, lagged median 1.08x the batch's.
-Since the batch variant's marginals consider the detector's keypoint offsets (as the
-``smoother`` backend's, :mod:`solvers.numerics.consider`), two more quiet runs: 5.40x / 5.32x, marginals
-0.276 / 0.280 ms per knot (60 s / 5 min; ten extra block-tridiagonal solves).
-
-Since the smoother estimates those offsets in fused mode (:mod:`solvers.factor_graph.keypoint_offsets`), the
-bench runs it (``smoother``) and the previous configuration (``offsets considered``) in the same
-run. Quiet machine, the segmented joint LM: 60 s 5.34 / 5.48 s (26 iterations), 5 min 29.73 /
-29.33 s (28) = 5.57x / 5.35x, marginals 0.31-0.33 ms per knot; offsets considered 1.74 / 1.84 s
-and 9.98 / 10.06 s = 5.73x / 5.47x (9 and 10 iterations), marginals 0.24-0.27. The joint LM's
-cost falls linearly (the gain ratio stays far from 1 for tens of steps with the damping
-negligible; the plain LM on the loosened problem takes 16 iterations too), hence the 60 s target
-missed with the estimate. Fixed-lag (``--online 20``): lagged median 1.51 deg, 1.32x the estimating batch
-smoother's 1.15 and 1.08x the batch without the estimate (1.40), which is its own model.
-
-Since the robot samples' and the frames' rows are the NLP's factor types compiled to C
-(``SmootherConfig.compile``), on a slower, busy AVX2 machine, interleaved with the numpy rows'
-commit (``--durations 60 --online 0``, two rounds): 5.15 / 6.24 s against 7.67 / 7.73 s with the
-estimate, 2.03 / 1.91 s against 2.49 / 2.51 s without. The fixed-lag replay's lagged median is
-1.47 deg (1.23x, 1.05x) since a knot the lag passes over keeps its estimate (it was left at a
-zero posture, ``FixedLagState.passed``).
-
-The fixed-lag replay runs the backend's configuration (fused: the keypoint offsets estimated
-online, ``FixedLagConfig.keypoint_offset_std_m``) and, alternating with it, the same without
-them. Two runs: 4.64 / 4.20 ms median with them (lagged median 1.17 deg, 0.98x the batch
-smoother's 1.19), 3.28 / 2.89 ms without (1.47 deg).
-
-Since the offsets' joint LM starts from the paper's-prior basin (``SmootherConfig.offsets_start_tolerance``),
-quiet machine, alternating with the commit before: 60 s 2.86 / 2.80 s against 4.71 / 5.19 s (14
-iterations against 25, the same final cost); ``--durations 60 300 --repeat 2``: 2.72 s and
-17.51 s = 6.44x (18 iterations against 14; 5.01x per iteration). Since the fixed-lag smoother's
-knots relinearise at 0.02 rad with the offsets estimated (``--threshold-offsets``), alternating
-with the commit before: 3.61 / 3.88 ms median against 4.62 / 4.41, p95 5.8 against 7.3-7.6 ms,
-lagged median 1.20 deg (1.01x) against 1.17.
-
-``--sessions 3 --durations 60 300 --online 0 --repeat 2`` (seeds 7-9): LM's iterations vary from
-session to session (60 s: 14 / 15 / 33, 5 min: 18 / 13 / 14), so one pair's ratio says little
-about the growth: 60 s in 3.26 / 3.24 / 6.40 s, 5 min in 18.71 / 13.61 / 13.51 s; the seed-7
-pair 5.75x, the medians 4.18x, per iteration 4.90x (5.02x the knots). Since a frame's pixels
-per metre come from ``landmark_positions`` and a failed batched Cholesky is retried without the
-newest interval, ``--durations --online 20 --online-repeat 2`` alternating with the commit
-before: the fixed-lag update 3.48 / 3.39 ms median against 3.88 / 3.89, the same estimates.
+Run: python bench/bench_smoother.py [--durations 60 300] [--sessions 1] [--online 20] [--repeat 3] [--reference]
+     [--unrefined] [--band N] [--threshold RAD] [--threshold-offsets RAD] [--velocity-threshold RAD_S]
+     [--partial-check] [--fixed-lag-baseline] [--online-repeat N]
+     (batch only: --online 0; fixed-lag only: --durations with no value)
+Targets: 60 s smoothed under 3 s, 5 min under 5.5x the 60 s; fixed-lag update under 3 ms median
+and 15 ms p95; marginals under 0.5 ms per knot; the fixed-lag's lagged median within 1.10x the
+batch's.
 """
 
 from __future__ import annotations
@@ -86,7 +47,7 @@ from solvers.registry import BackendOptions
 
 REFERENCE = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7,
                            refine_start=None)
-"""The first implementation (commit 418c942)."""
+"""The first implementation (GTSAM elimination, tenfold damping), for --reference."""
 
 
 PHASES = (("build", "build_s"), ("refine", "refine_s"), ("evaluate", "evaluate_s"), ("assemble", "assemble_s"),

@@ -5,8 +5,9 @@ occluded ones) from one seed into a temporary folder, runs every backend of the 
 every sensor mode through graphpose.app.compare (process pool over all cores, or --scheduler for a
 Dask cluster), and prints per backend and mode: median wall time per session and per step,
 the real-time factor, the deviation figures and the RULA agreement, each time and the median
-deviation also as a ratio to the particle filter ("pf") in the same run. Not run by the tests
-(about 192 runs of 20 s sessions: tens of minutes on 2 cores).
+deviation also as a ratio to the particle filter ("pf") in the same run; then the occluded
+sessions' figures against the clear ones. Not run by the tests (backends x 3 modes x 32 or 64
+sessions of 20 s at the defaults: long on 2 cores; --subjects and --duration shrink it).
 
 Run: python bench/bench_study.py [--subjects 8] [--duration 20] [--backends all] [--occlusion] [--workers N]
      [--keypoint-offset MM]

@@ -1,18 +1,15 @@
 """Consistency of the fixed-lag smoother's lagged deviations (``FixedLagConfig.marginals``).
 
-Replays simulated study sessions (the OpenPose noise model of graphpose/openpose_noise.py) as
-the ``fixed-lag`` backend does (the smoothers' keypoint deviation; fused, the keypoint offsets
-estimated online) with the marginals on, in each sensor mode, and prints per joint the mean
-``e_j^2 / sigma_j^2`` of the lagged estimates after the first second (1 if the deviations are
-right; >1: too small) and the share of frames with ``|e_j| < 1.96 sigma_j`` (95 % if right).
-Only the joint-by-joint deviations: the fixed-lag smoother reports no cross-covariances.
+Replays simulated study sessions (graphpose.sim's OpenPose-like detections) as the ``fixed-lag``
+backend does (the smoothers' keypoint deviation; fused, the keypoint offsets estimated online)
+with the marginals on, in each sensor mode of ``--modes``. Only the joint-by-joint deviations:
+the fixed-lag smoother reports no cross-covariances.
 
-Measured (the defaults: 8 sessions x 20 s, seed 300): fused, mean ratio 0.61-2.49 per joint
-(1.33 pooled; the shoulder's three the worst), 76-100 % inside per joint (92 % pooled; 1.25 and
-91 % before the knots relinearised at 0.02 rad with the offsets estimated); camera
-alone 3.8-334 per joint (63 pooled, 48 % inside), robot alone 287-3,040 (1,099 pooled, 10 %):
-there the arm's redundancy (robot) or the wrist and the detector's offsets (camera) go unseen
-and the Gaussian marginal is far too narrow, so the backend reports deviations fused only.
+Output: per session the mean ``e^2 / sigma^2`` of the lagged estimates after the first second;
+per mode, pooled, the same (1 if the deviations are right, above 1: too small) and the share of
+estimates with ``|e| < 1.96 sigma`` (95 % if right), then both per joint. The backend reports
+deviations in fused mode only; ``--modes camera,robot`` shows why (there the arm's redundancy or
+the wrist and the detector's offsets go unseen and the Gaussian marginal is far too narrow).
 
 Run: python bench/nees_fixed_lag.py [--sessions 8] [--duration 20] [--seed 300] [--modes fused,camera,robot]
 """

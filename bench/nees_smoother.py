@@ -3,32 +3,22 @@
 Two kinds of data, the same smoother and NEES formula (``e_k^T P_k^-1 e_k`` over the 10 joint
 angles of knot k, chi-square with 10 degrees of freedom when the model is right):
 
-- ``model``: data drawn from the model's own assumptions (tests/test_smoother.py's
+- ``model`` (``--runs``): data drawn from the model's own assumptions (tests/test_smoother.py's
   ``_model_session``: motion from the white-noise-acceleration prior, robot samples and
   keypoints with white Gaussian noise at the sensors' deviations), M Monte-Carlo runs; per
   knot the NEES summed over the runs is chi2(10 M);
-- ``simulator``: the study simulator (graphpose/simulate.py with the OpenPose noise of
-  graphpose/openpose_noise.py: per-session keypoint offsets, jitter, outliers, swaps), the
-  smoother started from the particle filter as ``graphpose estimate`` does.
+- ``simulator`` (``--sessions``): the study simulator (graphpose.sim, with its OpenPose-like
+  detections: per-session keypoint offsets, jitter, outliers, swaps; ``--detector`` removes
+  parts of that error), the smoother started from its warm-start particle filter, refined knot
+  by knot. ``--consider M`` counts the detector's constant keypoint offsets (deviation M per
+  image axis) in the marginals (solvers.numerics.consider); with ``--estimate-offsets`` they
+  are estimated with the trajectory, the ``smoother`` backend's fused default.
 
-For each it prints the mean NEES / 10 (the factor by which the covariances would have to be
-inflated for the mean to be right; the deviations by its square root), the share of knots
-inside chi2(10)'s two-sided 95 % region (per run), and the per-joint factors
-``mean(e_j^2 / P_jj)``.
-
-Measured (``--runs 0 --sessions 8``, seed 5, 8 x 10 s, keypoints assumed 10 px): with the
-OpenPose detector as simulated, mean NEES 145.7 (deviations 3.8x too small; per joint
-e^2/P 7.8-17.5), 6 % of knots inside the 95 % region; ``--detector unbiased`` (no constant
-offsets) 13.2 (x1.15; per joint 1.0-3.2), 57 %; ``--detector white`` 12.2 (x1.10), 55 %: the
-constant per-keypoint offsets are what the marginals miss. ``--consider 0.009`` (the offsets'
-own deviation, :mod:`solvers.numerics.consider`): per joint e^2/P 0.9-1.8, i.e. the reported deviations
-right to within x1.34 joint by joint, but the mean NEES only 98.5 (31 % inside): some error
-lies along joint combinations the covariance calls very precise (presumably those the stylus
-pins; not traced), which the joint-by-joint deviations do not see.
-
-``--consider 0.009 --estimate-offsets``: the ``smoother`` backend's fused default, the offsets
-estimated with the trajectory (:mod:`solvers.factor_graph.keypoint_offsets`), its marginals carrying their
-remaining uncertainty.
+Output, for each: the mean NEES / 10 (the factor by which the covariances would have to be
+inflated for the mean to be right; the deviations by its square root), the median NEES, the
+share of knots inside chi2(10)'s two-sided 95 % region (95 % if right), and per joint
+``mean(e_j^2 / P_jj)`` (1 if that joint's reported deviation is right). Per-joint factors near 1
+with a large mean NEES mean error along joint combinations the covariance calls precise.
 
 Run: python bench/nees_smoother.py [--runs 12] [--sessions 8] [--duration 10] [--keypoint-std 10]
      [--detector openpose|unbiased|white] [--consider 0.009 [--estimate-offsets]]

@@ -1,7 +1,7 @@
 """Where the fixed-lag smoother's gap to the batch smoother comes from: the keypoint offsets known online.
 
 Both estimate OpenPose's constant keypoint offsets with the posture (fused; the batch smoother
-from the whole session, :mod:`solvers.factor_graph.keypoint_offsets`, the fixed-lag one online from the
+from the whole session, solvers.factor_graph.keypoint_offsets, the fixed-lag one online from the
 frames so far, ``FixedLagConfig.keypoint_offset_std_m``). Per simulated session (fused,
 keypoints at the smoothers' 10 px, 1 s lag), this runs:
 
@@ -12,34 +12,12 @@ keypoints at the smoothers' 10 px, 1 s lag), this runs:
 4. the batch smoother on the first ``--early`` seconds only: how far its offsets are from the
    whole session's, i.e. how well the first seconds fix them.
 
-Printed: per session the median deviations (deg) of 1-3 and the offsets' differences; pooled, the
-median / q75 / whisker of 1-3 after the first second (the batch's at the same frames), the ratios
-to the batch's median, and the same in the first and the second half of the sessions.
-
-Measured (defaults: 8 x 20 s, seed 500), median / q75 / whisker deg after the first second: the
-fixed-lag smoother 1.85 / 3.40 / 7.37 (1.21x the batch's median; 1.30x in the sessions' first
-halves, 1.14x in their second), the batch smoother 1.53 / 3.05 / 6.62, the fixed-lag smoother
-given the batch's offsets 1.53 / 3.06 / 6.66 (1.00x in either half): given the offsets, the
-fixed-lag smoother's 1 s lag loses nothing here, and its gap is its online estimate of them.
-That estimate comes from the frames so far (worst in the first half), and even at the end of a
-session, when it has seen every frame, it is 0.5-2.7 mm RMS from the batch's (the marginalised
-frames' rows stay linearised at the postures and weights they had then); the batch smoother on
-the first 5 s alone is 1.3-5.5 mm RMS from the whole session's. The offsets trade against the
-posture along a direction the data hardly fix, so millimetres matter: S01_a loses 1.9 deg of
-median online with its offsets 2.7 mm RMS off. Per session the online estimate is not always the
-worse: in three of the eight the fixed-lag smoother is 0.4-1.1 deg better than the batch. (At
-the knots' earlier relinearisation threshold, 0.005 rad: 2.03 / 3.59 / 7.72, 1.33x; given the
-offsets 1.53 / 3.06 / 6.64.)
-
-Longer sessions do not close the gap (``--duration 60``, 8 x 60 s, seed 500): the fixed-lag
-smoother 1.43 / 2.70 / 5.82 deg, 1.20x the batch's 1.20 / 2.34 / 5.07 (1.29x in the first
-halves, 1.11x in the second), given the batch's offsets 1.24 / 2.44 / 5.28 (1.04x); its offsets
-at the end 1.4-2.6 mm RMS from the batch's, and per session 0.5-1.1 deg better than the batch in
-two of the eight, 0.1-0.9 deg worse in the others.
-
-The fixed-lag smoother's own loosening of the motion prior is not the lever (``--online-psd-scale``,
-seeds 500 / 600): x10 1.50x / 1.31x the batch's median, x30 1.42x / 1.40x, x100 (the default,
-as the batch's) 1.21x / 1.20x, x300 1.39x / 1.26x, x1000 1.60x / 1.43x.
+Output: per session the median deviations (deg) of 1-3 and the offsets' differences (mm RMS);
+pooled, the median / q75 / whisker of 1-3 after the first second (the batch's at the same
+frames), the ratios to the batch's median, and the same in the first and the second half of the
+sessions. If 3 matches 2 while 1 does not, the lag itself costs nothing and the gap is the
+online estimate of the offsets; the halves show whether it closes as the session goes on.
+``--online-psd-scale`` varies the fixed-lag smoother's own loosening of the motion prior.
 
 Run: python bench/study_fixed_lag_offsets.py [--sessions 8] [--duration 20] [--seed 500]
      [--early 5] [--given-std-mm 0.1] [--online-psd-scale 100]

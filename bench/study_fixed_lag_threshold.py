@@ -1,19 +1,16 @@
-"""The fixed-lag smoother's relinearisation thresholds with the keypoint offsets estimated: accuracy against update time.
+"""The fixed-lag smoother's relinearisation thresholds, keypoint offsets estimated: accuracy against update time.
 
 iSAM2 relinearises a knot's factors when its joint angles (or rates) have moved more than a
 threshold since their linearisation. Per simulated session (fused, keypoints at the smoothers'
 10 px, 1 s lag, the offsets estimated online as the ``fixed-lag`` backend does), the session is
-replayed once per threshold pair (angles rad / rates rad/s, ``--thresholds``); printed per
-session its lagged median deviation (after the first second) and median update time per camera
-frame, then per pair the pooled median / q75 / whisker (deg) and the median of the sessions'
-median update times. The replays are the same code on the same frames, so a difference is the
-thresholds' (and the machine's, for the times: alternate runs on a quiet machine).
+replayed once per threshold pair (angles rad / rates rad/s, ``--thresholds``).
 
-Measured (defaults, 8 x 20 s; seeds 500, 600 and 700, the last two running at once on the two
-cores): see ``FixedLagConfig.relinearize_threshold_offsets``. ``--thresholds 0.02/0.05
---partial-check`` (seeds 500 and 600 at once): the partial check 1.94 / 3.53 / 7.61 and 1.95 /
-3.85 / 8.41 deg against 1.85 / 3.40 / 7.37 and 1.85 / 3.65 / 7.94, at the same update time
-(3.53 against 3.46 ms, 3.71 against 3.70): not worth it here.
+Output: per session its lagged median deviation (after the first second) and median update time
+per camera frame, then per pair the pooled median / q75 / whisker (deg) and the median of the
+sessions' median update times. The replays are the same code on the same frames, so a
+difference in deviation is the thresholds'; a difference in time is the thresholds' and the
+machine's (alternate runs on a quiet machine). ``--partial-check`` turns on iSAM2's partial
+relinearisation check.
 
 Run: python bench/study_fixed_lag_threshold.py [--sessions 8] [--seed 500] [--duration 20]
      [--thresholds 0.005/0.05,0.02/0.05,0.02/0.1] [--partial-check]

@@ -1,52 +1,29 @@
 """Can the smoother estimate the detector's constant keypoint offsets? Joint MAP on the simulated study.
 
 OpenPose's keypoint is not the joint centre: each keypoint of a session is off by a constant
-offset (graphpose.sim.detector_noise: 9 mm per image axis at the subject, measured on real
-detections), and on the simulated study it is the largest part of the error of a smoother that
-ignores it (``python bench/bench_study.py --keypoint-offset 0``). This script estimates the ten
-offsets (five keypoints x two image axes, metres at the subject, zero-mean prior of
-``--prior-mm``) jointly with the trajectory (:func:`solvers.factor_graph.keypoint_offsets.smooth_with_offsets`,
+offset (graphpose.sim.detector_noise), which no amount of data averages out. This script
+estimates the ten offsets (five keypoints x two image axes, metres at the subject, zero-mean
+prior of ``--prior-mm``) jointly with the trajectory (solvers.factor_graph.keypoint_offsets,
 Levenberg-Marquardt on both) and reports what that buys.
 
 Per session (fused, keypoints at 10 px, the smoother started as ``graphpose estimate`` starts it):
 
 1. the batch smoother ignoring the offsets (``--no-offset-estimate``);
 2. the joint MAP of trajectory and offsets under the paper's motion prior;
-3. the same with the prior's spectral density x ``--psd-scale`` (default 100: the ``smoother``
+3. the same with the prior's spectral density x ``--psd-scale`` (default: the ``smoother``
    backend's, ``SmootherConfig.offsets_motion_psd_scale``), and only the offsets of keypoints
-   detected in most frames (``SmootherConfig.offsets_min_visible``; all on the clear sessions);
-4. the ``smoother`` backend's estimate (:func:`solvers.factor_graph.keypoint_offsets.smooth_estimating_offsets`:
-   3., then, when a keypoint is hidden most of the session, the trajectory re-smoothed under the
-   paper's prior with the detections corrected);
+   detected in most frames (``SmootherConfig.offsets_min_visible``; all on clear sessions);
+4. the ``smoother`` backend's estimate (3., then, when a keypoint is hidden most of the session,
+   the trajectory re-smoothed under the paper's prior with the detections corrected);
 5. the oracle: the detections corrected by the true offsets (their median over the session of
    the detection minus the projected true landmark), smoothed: what knowing them would give.
 
-Printed: per session the median deviation of each and the offsets' errors (mm); at the end the
+Output: per session the median deviation of each and the offsets' errors (mm); at the end the
 pooled median / 75th percentile / upper whisker (deg) of each and, per keypoint, the RMS of the
-true offsets and of each estimate's error (an offset is recovered when its error is well below
-its own size).
-
-Measured (defaults: 8 x 20 s clear, seed 100, prior 9 mm), median / q75 / whisker deg: the
-smoother 2.31 / 4.30 / 9.20; the joint MAP under the paper's prior 3.87 / 9.74 / 21.95, under
-the prior x100 1.42 / 2.95 / 6.42 (``--psd-scale 10 / 30 / 300``: 1.46 / 3.61 / 8.03, 1.25 /
-3.21 / 7.21, 1.49 / 2.95 / 6.38); the oracle 0.75 / 1.46 / 3.15. Per keypoint (RMS over the
-sessions, u | v, mm) the true offsets against the estimates' errors, paper's prior / x100: Neck
-6.8 | 10.6 -> 15.1 | 8.3 / 5.7 | 5.8, RShoulder 8.5 | 8.7 -> 15.5 | 8.9 / 4.6 | 2.9, RElbow
-7.5 | 3.9 -> 16.2 | 22.5 / 4.9 | 3.8, RWrist 8.6 | 6.8 -> 0.2 | 0.2 both, MidHip 8.3 | 14.7 ->
-0.3 | 0.4 both. Under the paper's prior the neck's, shoulder's and elbow's offsets absorb a
-posture the prior prefers (:mod:`solvers.factor_graph.keypoint_offsets`); loosened, the keypoints' geometry
-recovers them to about half their size, and the wrist's and mid-hip's (the stylus and the seated
-pelvis pin them) to a fraction of a millimetre either way. The smoother backend's row equals the
-x100 one on these clear sessions (every keypoint seen).
-
-``--occlusion`` (the same seeds with the paper's occluder; the elbow is detected in 3-48 % of
-the frames, the wrist in 18-49 %): the smoother 4.15 / 11.91 / 27.58, the joint MAP under the
-paper's prior 10.23 / 24.94 / 57.21, under the prior x100 (elbow and wrist offsets left at zero
-by the visibility rule) 4.46 / 13.30 / 30.84, the smoother backend (that, re-smoothed under the
-paper's prior) 3.75 / 11.41 / 26.39, the oracle 1.64 / 5.37 / 12.56. Under occlusion the neck's
-and shoulder's offsets come out 32 | 16 and 40 | 9 mm RMS off (u | v) at x100, in two sessions
-(S04_d, S05_a) by 40-100 mm: with the elbow hidden the torso's posture and those offsets trade
-freely, and those sessions lose 6-12 deg against the smoother that ignores the offsets.
+true offsets and of each estimate's error. An offset is recovered when its error is well below
+its own size; 5 is the floor the others approach. ``--occlusion`` runs the same seeds with the
+paper's occluder, where the hidden elbow leaves the torso's posture and some offsets free to
+trade.
 
 Run: python bench/study_keypoint_offsets.py [--sessions 8] [--duration 20] [--seed 100]
      [--prior-mm 9] [--psd-scale 100] [--occlusion]

@@ -3,10 +3,11 @@
 For each simulated session (fused):
 
 - ``lengths``: the problem is given segment lengths each off by ``--error`` (alternately + and -,
-  torso first); the NLP's prior is centred there (5 % deviation, its default) and the NLP
-  estimates the five lengths with the posture (``--prior-std`` widens that prior). Printed:
-  every length's error before and after
-  (cm).
+  torso first); the NLP's prior is centred there (``--prior-std``, relative) and the NLP
+  estimates the five lengths with the posture. Printed: every length's error before and after
+  (cm) and its reported sd. Unless ``--estimate-offsets``, that sd considers the detector's
+  constant keypoint offsets (``--offsets-prior-mm``), as ``graphpose estimate --backend nlp
+  --estimate-lengths`` reports it; with it, the offsets are estimated too.
 - ``camera``: the problem's camera extrinsics are spoilt by a rotation of ``--camera-deg``
   about a random axis and a translation of ``--camera-m`` in a random direction; the NLP
   estimates the correction. Printed: the remaining rotation (deg) and translation (cm) errors.
@@ -21,70 +22,19 @@ whisker, deg) with the wrong values held fixed, with them estimated, and with th
 wrong problem, is the warm start of every NLP run. ``both`` is lengths and camera; ``all``
 adds the time offset.
 
+To tell the estimator from the detector: ``--unbiased`` simulates detections without the
+constant offsets, ``--clean`` without any detection error. ``--bound`` prints the lengths'
+Cramer-Rao bound at the truth (offsets known and estimated) and the chance that every length
+lands within 1 cm; ``--from-truth`` also starts from the true trajectory and prints each
+solution's cost per residual type (is the lengths' error the optimum's or the start's?);
+``--calibration-psd-scale S`` estimates the lengths under a motion prior S times looser, then the
+posture at them.
+
 Run: python bench/study_nlp_calibration.py [--what lengths|camera|time-offset|both|all] [--sessions 4]
      [--duration 30] [--seed 11] [--unbiased | --clean] [--prior-std 0.05] [--offset 0.04] [--offset-prior-std 0.02]
      [--from-truth] [--calibration-psd-scale S] [--estimate-offsets] [--offsets-prior-mm 9] [--bound]
-Target (issue 6, lengths): every length within 1 cm of the truth; deviation better than with the
-wrong lengths.
-
-Unless ``--estimate-offsets``, the lengths' reported sd consider the detector's constant keypoint
-offsets (``--offsets-prior-mm``, :func:`solvers.nlp.solver.lengths_covariance_considering_offsets`),
-as ``graphpose estimate --backend nlp --estimate-lengths`` reports them.
-
-Measured (defaults: 4 sessions x 30 s, seed 11, 10 % wrong start; errors after estimation, cm,
-torso / shoulder / upper arm / lower arm / hand):
-
-- ``--what lengths --bound`` (an AVX2 machine): S01_a +1.8/-0.7/+1.7/+0.8/-0.2, S02_b
-  -0.4/+0.9/-1.9/+1.5/-1.8, S03_c -1.4/-0.1/+3.4/-0.5/-0.3, S04_d -1.5/+0.8/+3.0/-1.4/+0.8
-  (largest 3.37), posture median 3.7 / 3.8 / 4.7 / 3.2 deg against 13.1 / 11.3 / 9.8 / 12.4 with
-  the wrong lengths held. Reported sd with the offsets considered 0.7-3.4 cm (RMS of error / sd
-  1.07, largest 2.4); without them 0.1-0.4 cm (RMS 9.6, largest 25: what was reported before).
-  The bound (the Cramer-Rao bound of the NLP's linearised model at the truth, prior 5 %): with the
-  offsets known 0.06-0.39 cm per length, every length within 1 cm with probability 0.99-1.00 per
-  session; with them unknown (estimated, prior 9 mm) 0.17-0.77 cm, probability 0.68 / 0.51 /
-  0.57 / 0.65, 0.13 for all four sessions (Monte Carlo from the correlated covariance). The
-  detector's offsets move the keypoints as the lengths do (a constant shift of the neck's keypoint reads as a longer torso), so on data
-  with OpenPose's 9 mm offsets no estimator meets the 1 cm target reliably; the estimator here,
-  which ignores them, is biased by them (and by the motion prior, below) to 3.4 cm.
-- ``--what lengths --estimate-offsets``: the offsets as unknowns too make the lengths worse
-  (largest 8.44 cm; ``--calibration-psd-scale 10``: 5.51 cm): under the paper's motion prior
-  the offsets absorb the posture the prior prefers, as in the factor graph
-  (:mod:`solvers.factor_graph.keypoint_offsets`), and the lengths follow.
-- ``--what lengths --unbiased``: S01_a +1.7/-1.0/-0.3/+0.3/-0.1, S02_b -1.4/+1.4/+0.9/-0.6/-0.2,
-  S03_c -0.4/-0.0/+1.1/-0.3/-0.0, S04_d -0.7/+1.1/+0.7/+0.1/-0.0 (largest 1.65). Without the
-  constant per-keypoint offsets the arm and hand lengths come within about 1 cm; the torso and
-  shoulder do not. With ``--calibration-psd-scale 10`` (an AVX2 machine): S01_a
-  +1.3/-0.7/-0.4/+0.0/-0.0, S02_b -0.3/+0.2/+0.1/+0.3/+0.0, S03_c -0.0/-0.2/+0.2/-0.2/-0.0, S04_d
-  +0.1/-0.4/+0.3/+0.0/+0.0 (largest 1.29), posture 2.0 / 1.0 / 0.8 / 1.2 deg median.
-- ``--what lengths --clean`` (every OpenPose error off: offsets, jitter, outliers, misses, swaps):
-  S01_a +1.0/-0.8/-0.2/+0.4/-0.1, S02_b -1.1/+1.0/+0.8/-0.4/-0.2, S03_c -0.3/-0.0/+1.0/-0.4/-0.0,
-  S04_d -0.6/+1.1/+0.5/+0.1/-0.0 (largest 1.13; reported sds 0.0-0.4, so the errors are 3-7 sd):
-  with perfect detections the torso and shoulder still miss by about 1 cm, the limit of what one
-  camera and the stylus determine against the motion prior, not the detector's bias.
-- ``--what lengths --clean --prior-std 0.2 --from-truth``: a prior 4x wider changes little
-  (largest 1.38 cm: torso / shoulder S01_a +0.6/-0.5, S02_b -1.2/+1.3, S03_c -0.3/+0.1, S04_d
-  -0.7/+1.4), and the joint estimate started from the true trajectory lands on the same lengths
-  to 0.1 cm: the error is the optimum's, not the start's or the prior's. Against the optimum at
-  the true lengths the joint estimate lowers the motion prior's cost (by 9-43) and pays in the
-  keypoints' (+4 to +19; S02_b motion 2435.2 -> 2396.4, camera 163.3 -> 181.9): at 10 px the
-  keypoints let the constant-velocity prior trade torso length against shoulder width (their
-  errors have opposite signs) for a smoother joint trajectory.
-- ``--what lengths --unbiased --calibration-psd-scale 100`` (the lengths under a 100x looser
-  motion prior, then the posture at them), stopped after its first session: S01_a lengths
-  +4.4->+0.5, -2.0->-2.5, +2.9->+6.3, -2.3->-4.3, +0.8->-0.2 cm, posture 17.8 deg median (the
-  joint estimate: +1.7/-1.0/-0.3/+0.3/-0.1 and 0.7 deg): with jittery detections a loose prior
-  lets the arm wander and the arm lengths with it, although with perfect detections (scratch,
-  S02_b) it brought every length within 0.42 cm. Not pursued.
-- ``true`` column (the NLP at the true lengths), default against ``--unbiased``: median 1.3 / 4.2 /
-  2.4 / 2.1 deg against 0.7 / 0.7 / 0.6 / 1.1: the detector's constant per-keypoint offsets are
-  the largest part of the posture error too.
-- ``--what time-offset`` (40 ms): 42.6 +- 3.7, 25.1 +- 6.8, 38.3 +- 4.5, 40.7 +- 2.7 ms; RMS error /
-  reported sd 1.17; median deviation unchanged to 0.1 deg (the hands move at 0.08-0.2 m/s).
-  ``--offset 0``: +4.0 +- 3.7, -8.2 +- 6.8, +0.4 +- 4.5, +1.3 +- 2.7 ms; RMS error / sd 0.85.
-  ``--seed 12`` (40 ms): 37.5 +- 4.5, 36.7 +- 3.2, 35.6 +- 4.5, 41.6 +- 2.6 ms; RMS error / sd 0.83.
-  ``--offset 0.08``: 81.3 +- 3.7, 58.4 +- 6.7, 76.3 +- 4.5, 79.9 +- 2.7 ms (4-5 solves each); RMS
-  error / sd 1.66 (S02_b, the least informative session, is pulled toward the prior's 0 and
-  lies -3.2 sd off); ignoring 80 ms raises the upper whisker by 0.0-1.1 deg, the median not.
+Target (lengths): every length within 1 cm of the truth; the posture better than with the wrong
+lengths.
 """
 
 from __future__ import annotations

@@ -1,45 +1,30 @@
-"""How small could the fused smoother's deviation be, given the detector's constant keypoint offsets? A bound, per study.
+"""How small could the fused smoother's deviation be, given the detector's constant keypoint offsets? A bound.
 
 OpenPose's keypoint is not the joint centre: every keypoint of a session is off by a constant
-offset (graphpose.sim.detector_noise: 9 mm per image axis at the subject, measured on real
-detections). ``bench/study_keypoint_offsets.py`` shows that estimating the offsets jointly with
-the trajectory does not take them back; this script asks how much *any* estimator could.
-
-Per session of the simulated study (the same sessions, seeds and backends as
-``bench/bench_study.py``: the ``pf`` backend, then the smoother from its estimate, fused), at the
-smoother's optimum, from its Gauss-Newton information (:mod:`solvers.numerics.consider`):
+offset (graphpose.sim.detector_noise). This script asks how much of the deviation *any*
+estimator could take back. Per session of the simulated study (the same sessions, seeds and
+backends as ``bench/bench_study.py``: the ``pf`` backend, then the smoother from its estimate,
+fused), at the smoother's optimum, from its Gauss-Newton information (solvers.numerics.consider):
 
 - ``white``: the marginals of the smoother that does not estimate the offsets
   (``--no-offset-estimate``), as if the detections' errors were white;
-- ``offsets ignored``: plus the consider covariance of the offsets, which the smoother does not
-  estimate (what it reports; the spread of its actual errors, bench/nees_smoother.py);
+- ``offsets ignored``: plus the consider covariance of the offsets (what that smoother reports;
+  compare bench/nees_smoother.py);
 - ``offsets estimated``: the trajectory's covariance had the ten offsets been estimated jointly
-  with it under their 9 mm prior (the augmented information's inverse). In a linear-Gaussian
-  model this is the Bayesian Cramer-Rao bound, and for Gaussian posteriors the posterior mean
-  also maximises the probability of every symmetric interval per joint and knot (Anderson's
-  lemma), so no estimator's pooled median, quartile or whisker of |deviation| is smaller in
-  expectation. It is the bound of the *linearised smoother's model* (its 10 px white keypoints,
-  its constant-velocity prior; ``--psd-scale`` shows how it moves with that prior), not of the
+  with it under their prior (the augmented information's inverse). In a linear-Gaussian model
+  this is the Bayesian Cramer-Rao bound, and for Gaussian posteriors the posterior mean also
+  maximises the probability of every symmetric interval per joint and knot (Anderson's lemma), so
+  no estimator's pooled median, quartile or whisker of |deviation| is smaller in expectation. It
+  is the bound of the *linearised smoother's model* (its 10 px white keypoints, its
+  constant-velocity prior; ``--psd-scale`` shows how it moves with that prior), not of the
   simulator's exact noise.
 
-Each covariance's pooled median / 75th percentile / upper whisker of |deviation| is the box plot
-of zero-mean normal draws with its per-joint, per-knot deviations (``--draws`` per entry, on
-the steps the comparison scores, past its burn-in), next to the actual figures of the filter
-and of the smoother both ways (the ``smoother`` backend estimates the offsets in fused mode,
-:mod:`solvers.factor_graph.keypoint_offsets`, under a loosened motion prior). Also printed: how many of the
-ten offset directions the data inform less than the prior does (eigenvalues of ``sigma^2 I_b``
-below 1), per session's median.
-
-Measured (defaults: seed 1, 8 subjects x 4 tasks x 20 s), median / q75 / whisker deg, clear |
-occluded: the filter 2.77 / 5.50 / 11.92 | 5.40 / 13.49 / 30.74; the smoother ignoring the
-offsets 2.39 / 4.56 / 9.79 | 3.63 / 7.89 / 17.57, estimating them 1.65 / 3.36 / 7.28 | 3.02 /
-6.64 / 14.77; predicted: white 0.62 / 1.20 / 2.58 | 0.90 / 1.90 / 4.18, offsets ignored 2.02 /
-4.00 / 8.69 | 2.35 / 4.80 / 10.51, offsets estimated (the bound) 1.06 / 2.01 / 4.31 | 1.31 /
-2.63 / 5.73. The model explains most of the ignoring smoother's error on the clear sessions
-(2.02 of 2.39) and less under occlusion (2.35 of 3.63: the occluded detections' displaced
-guesses are not in it); the bound says the data, under the paper's prior, hold 0.38x the
-filter's median, the estimating smoother reaches 0.60x. One offset direction of ten per
-session (two occluded) is informed by the data less than by the prior.
+Output: each covariance's pooled median / 75th percentile / upper whisker of |deviation| (the box
+plot of zero-mean normal draws with its per-joint, per-knot deviations, ``--draws`` per entry, on
+the steps the comparison scores), clear and occluded, next to the actual figures of the filter
+and of the smoother both ways; and how many of the ten offset directions the data inform less
+than the prior does (per session's median). An actual figure near its prediction means the model
+explains the error; an estimator above the bound has room left.
 
 Run: python bench/study_offset_bound.py [--subjects 8] [--duration 20] [--seed 1] [--no-occlusion]
      [--offset-mm 9] [--psd-scale 1] [--workers N] [--draws 20]

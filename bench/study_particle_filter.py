@@ -1,34 +1,31 @@
 """The particle filter on the simulated study: deviation from the reference per sensor mode.
 
 Simulates the paper's study (8 subjects x 4 tasks, clear and occluded) from one seed, runs the
-particle filter in the three sensor modes (robot, camera, fused) for each variant asked for,
-on all cores, and prints the paper's figures (median / 75th percentile / upper whisker of the
-absolute joint-angle deviation, pooled over joints, steps, subjects and tasks), the per-joint
-medians, the occluded-versus-clear comparison and the run time.
+particle filter in the three sensor modes (robot, camera, fused) for each variant asked for
+(``VARIANTS`` below: the paper's filter, each remedy alone, the recommended one, and the
+roughening, float32 and sensor-resetting alternatives), on all cores.
 
-The first quarter of each trial (the filter's convergence from uniform particles) is left out
-of the statistics, as in the paper's plots of converged filters; --keep-start counts it.
+Output: per variant and mode the paper's figures (median / 75th percentile / upper whisker of
+the absolute joint-angle deviation, pooled over joints, steps, subjects and tasks, beside the
+paper's fused figures), the per-joint medians, the occluded-versus-clear comparison and the run
+time. The first quarter of each trial (the filter's convergence from uniform particles) is left
+out of the statistics, as in the paper's plots of converged filters; --keep-start counts it.
+``--filter-stream`` runs another random stream of the filter on the same sessions (is a
+difference the variant's or the stream's?); ``--keypoint-std-px 10`` runs the filter on the
+smoothers' problem (their warm start).
 
 Run: python bench/study_particle_filter.py [--seed 2026] [--duration 10] [--variants recommended,paper]
 Ablation: python bench/study_particle_filter.py --subjects 2 --no-occlusion --modes fused \
     --variants paper,tempered,roughened,manifold,manifold-tempered,recommended
-Occlusion (roughening of the joints whose keypoint is hidden; figures in
-solvers/particle_filter.py at ParticleFilterConfig.roughening_unobserved):
+Occlusion (roughening of the joints whose keypoint is hidden):
     python bench/study_particle_filter.py --seed 77 --duration 10 --modes fused \
     --variants gordon,rough-observed,rough-observed-25,rough-preserve
-Sensor resetting (figures in solvers/particle_filter.py at ParticleFilterConfig.reset_fraction;
-``no-reset`` is the recommended filter without it, ``reset`` with 10 % of the particles, the
-recommended filter):
+Sensor resetting (``no-reset`` is the recommended filter without it, ``reset`` the recommended
+filter) and its gate:
     python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
     --variants no-reset,reset,reset-eps2,reset-eps5,reset-it2,reset-05,reset-20
-The reset's gate (figures at ParticleFilterConfig.reset_gate_nats; the margin chosen at seed 11,
-confirmed at 77 and 2026, each also with --filter-stream 1, another random stream of the filter):
     python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
     --variants no-reset,reset,reset-gate3,reset-gate10,reset-gate30
-    python bench/study_particle_filter.py --seed 77 --duration 10 --modes fused --variants reset,reset-gate10
-On the smoothers' problem (keypoints at 10 px, their warm start's weak keypoint likelihood):
-    python bench/study_particle_filter.py --seed 11 --duration 10 --modes fused \
-    --variants no-reset,reset,reset-gate10 --keypoint-std-px 10
 """
 
 from __future__ import annotations
@@ -59,7 +56,7 @@ def _gordon() -> ParticleFilterConfig:
 
 
 VARIANTS = {
-    # what each remedy buys, one at a time (see solvers/particle_filter.py)
+    # what each remedy buys, one at a time (see ParticleFilterConfig)
     "paper": ParticleFilterConfig.paper,
     "tempered": lambda: ParticleFilterConfig(likelihood_inflation=4.0),
     "roughened": lambda: ParticleFilterConfig(roughening=0.2, ess_threshold=0.5),
@@ -72,9 +69,9 @@ VARIANTS = {
     "rough-observed": lambda: dataclasses.replace(_gordon(), roughening_unobserved=0.0),
     "rough-observed-25": lambda: dataclasses.replace(_gordon(), roughening_unobserved=0.25),
     "rough-preserve": lambda: dataclasses.replace(_gordon(), unobserved_kernel="preserve"),
-    # float32 noise and trig (solvers/particle_filter.py, precision), against "gordon"
+    # float32 noise and trig (ParticleFilterConfig.precision), against "gordon"
     "gordon-f32": lambda: dataclasses.replace(_gordon(), precision="float32"),
-    # sensor resetting (solvers/pf_reset.py): the recommended filter with a fraction of the
+    # sensor resetting (solvers.pf.reset): the recommended filter with a fraction of the
     # particles drawn around the per-frame inverse kinematics, and its prior probability
     "reset": lambda: _reset(),                      # = recommended
     "reset-05": lambda: _reset(reset_fraction=0.05),
@@ -103,7 +100,7 @@ def run_one(job):
     if particles:
         config = dataclasses.replace(config, n_particles=particles)
     problem = problem_for_session(session, mode)
-    if keypoint_std_px:         # the smoothers' problem (solvers/registry.py, smoothers_problem)
+    if keypoint_std_px:         # the smoothers' problem (solvers.registry.smoothers_problem)
         problem = smoothers_problem(problem, BackendOptions(keypoint_std_px=keypoint_std_px))
     estimate = run_particle_filter(session, problem, config, seed + subject + 1000 * stream)
     deviations = [joint_deviation_deg(estimate.t, q, session.reference.t, session.reference.q)

@@ -1,35 +1,24 @@
-"""The smoother's robust loss (or validity prior, motion prior, keypoint deviation) on the simulated study: what the default should be.
+"""The smoother's robust loss, validity prior, motion prior or keypoint deviation on the simulated study: which default.
 
 Simulates the paper's study (8 subjects x 4 tasks, clear and occluded; the same sessions for
 every variant), runs the particle filter once per session (fused) as the common start, then the
-batch factor-graph smoother with each robust loss on the keypoints (none, Huber, Cauchy,
-Geman-McClure; scale in keypoint deviations, --scale) or, with --validity-weights, with the
-default loss and each weight of the posture validity prior -log v_p
-(``SmoothingConfig.validity_weight``; 0 = off), or, with --psd-scales, with the default loss and
-the motion prior's acceleration spectral density (the paper's Sigma_v) times each factor, or,
-with --keypoint-stds, with each keypoint deviation (px; the filter's start keeps 10) -- with
---from-truth each also from the true trajectory, which tells the optimum's error from the
-start's -- and prints per variant and scene the median / 75th percentile / upper whisker of the
-joint-angle deviation (pooled over joints, steps, subjects and tasks) and the occluded-over-clear
-median ratio. Fused mode, keypoints at 10 px as the backends assume.
+batch factor-graph smoother with each variant:
 
-Measured, ``--psd-scales 1 3 10`` (seed 1; clear | occluded): x1 2.28/4.51/9.78 |
-3.54/8.66/19.55, x3 2.21/4.38/9.55 | 3.40/8.31/18.78, x10 2.20/4.34/9.49 | 3.29/8.14/18.42. A
-looser motion prior helps a little (most under occlusion); the default stays the paper's: the
-same command prints the maximum-likelihood spectral density of the true motion
-(:func:`graphpose.model.motion.fitted_acceleration_psd`), and it is below the prior's on every joint
-(median ratio per joint 0.012-0.87 over the clear sessions; torso and shoulder 0.01-0.13), so
-the gain is the quadratic prior over-smoothing the reaches (human motion is bursty), not a prior
-too tight on average.
+- by default, each robust loss on the keypoints (none, Huber, Cauchy, Geman-McClure; scale in
+  keypoint deviations, ``--scale``);
+- ``--validity-weights``: the default loss and each weight of the posture validity prior
+  -log v_p (``SmoothingConfig.validity_weight``; 0 = off);
+- ``--psd-scales``: the default loss and the motion prior's acceleration spectral density (the
+  paper's Sigma_v) times each factor; it also prints the maximum-likelihood spectral density of
+  the true motion (graphpose.model.motion.fitted_acceleration_psd) against the prior's;
+- ``--keypoint-stds``: each keypoint deviation (px; the filter's start keeps 10).
 
-Measured, ``--keypoint-stds 6 10 15`` and ``3 4.5`` (seed 1): 3 px 2.25/4.43/9.66 |
-3.27/7.88/17.72, 4.5 px 2.24/4.41/9.61 | 3.32/8.04/18.12, 6 px 2.24/4.43/9.64 | 3.39/8.25/18.60, 10 px
-2.28/4.51/9.78 | 3.54/8.66/19.55, 15 px 2.38/4.66/10.06 | 3.85/9.58/21.69. Slightly better
-tighter, though 10 px is the simulated detector's own level on this study's camera (fx 1400 px
-at ~1.8 m: 790 px/m, so its 9 mm offset and 10 mm jitter per axis are ~7 and ~8 px): the
-constant offsets do not average out, and leaning harder on the keypoints helps the arm's swivel,
-which only they see (the robust loss's scale is in deviations, so it also cuts outliers
-sooner). Left at 10 px: flat clear (2.24-2.28 from 3 to 10 px), 0.27 deg better occluded at 3 px.
+``--from-truth`` runs each also from the true trajectory, which tells the optimum's error from
+the start's. Fused mode, keypoints at 10 px as the backends assume.
+
+Output: per variant and scene the median / 75th percentile / upper whisker of the joint-angle
+deviation (deg, pooled over joints, steps, subjects and tasks) and the occluded-over-clear
+median ratio. The variants share sessions and starts, so a difference is the variant's.
 
 Run: python bench/study_robust_loss.py [--subjects 8] [--duration 10] [--seed 1] [--scale 2] [--workers 2]
                                        [--validity-weights 0 1 | --psd-scales 1 3 10 | --keypoint-stds 6 10 15]

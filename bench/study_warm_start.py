@@ -7,15 +7,18 @@ and occluded, as ``graphpose simulate-study``) the smoother is run, on the smoot
 (keypoints at 10 px), from each start of ``--starts``:
 
 - ``warm``: ParticleFilterConfig.warm_start() (no sensor resetting) run on the smoothers'
-  problem, its posterior mean (the start ``run_smoother`` used up to now);
+  problem, its posterior mean;
 - ``pf``: the ``pf`` backend's filter, ParticleFilterConfig.recommended() on the session's own
   problem (the filter's keypoint deviations), its posterior mean.
 
-Every start is refined knot by knot (solvers.numerics.knot_init) as run_smoother does. Printed per start
-and scene: the start's and the smoother's median / 75th percentile / upper whisker deviation
-from the simulated truth (deg), the sessions where this start reached the lower final cost,
-the figures of the smoother from whichever start reached the lower cost, and per session the smoother's median where the starts disagree by
-more than 0.5 deg.
+Every start is refined knot by knot (solvers.numerics.knot_init) as run_smoother does.
+
+Output: per start and scene the start's and the smoother's median / 75th percentile / upper
+whisker deviation from the simulated truth (deg), the sessions where this start reached the
+lower final cost, the figures of the smoother from whichever start reached the lower cost, and
+per session the smoother's median where the starts disagree by more than 0.5 deg. The same
+objective from different starts: the lower final cost is the better optimum, whatever the
+deviation says on one session.
 
 Run: python bench/study_warm_start.py [--subjects 8] [--duration 20] [--seed 1] [--starts warm,pf]
      [--no-occlusion] [--max-iterations 50] [--workers 1]
