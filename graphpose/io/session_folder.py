@@ -40,7 +40,7 @@ from graphpose.io.openpose import (
 )
 from graphpose.io.session import KeypointStream, Session
 from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the session API in one place)
-    _LIST_LIMIT,
+    LIST_LIMIT,
     ABSURD_FACTOR,
     DEFAULT_FILES,
     FRAME_COLUMNS,
@@ -56,9 +56,9 @@ from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the sessi
     FrameTimes,
     LandmarkTrack,
     SessionWarning,
-    _keypoint3d_columns,
-    _listing,
-    _problem,
+    keypoint3d_columns,
+    listing,
+    report_problem,
     read_frames_csv,
     read_reference_csv,
     read_reference_keypoints3d,
@@ -122,19 +122,20 @@ def operator_keypoints(openpose: OpenPoseFolder, frames: FrameTimes, camera: Cam
             raise ValueError(f"{folder}: {len(rejected)} of {total} keypoint files are unusable"
                              f"{'' if strict else f' (more than {100 * max_bad_fraction:g}%)'}; "
                              f"first: {rejected[0][2]}")
-        _problem(f"{folder}: dropped {len(rejected)} of {total} frames whose keypoint file is unusable: "
-                 f"{'; '.join(names[:_LIST_LIMIT])}{'; ...' if len(names) > _LIST_LIMIT else ''}", strict)
+        report_problem(f"{folder}: dropped {len(rejected)} of {total} frames whose keypoint file is unusable: "
+                       f"{'; '.join(names[:LIST_LIMIT])}{'; ...' if len(names) > LIST_LIMIT else ''}", strict)
     in_table = np.isin(openpose.frames, frames.frame)
     if not in_table.all():
         lost = np.flatnonzero(~in_table)
-        _problem(f"{folder}: dropped {len(lost)} frame{'s' if len(lost) > 1 else ''} with a keypoint file but no "
-                 f"time in {frames.path.name}: {_listing([f'{openpose.frames[i]} ({openpose.files[i]})' for i in lost])}",
-                 strict)
+        lost_files = [f"{openpose.frames[i]} ({openpose.files[i]})" for i in lost]
+        report_problem(f"{folder}: dropped {len(lost)} frame{'s' if len(lost) > 1 else ''} with a keypoint file but no "
+                       f"time in {frames.path.name}: {listing(lost_files)}", strict)
     rejected_frames = [frame for _, frame, _ in rejected if frame is not None]
     no_file = np.setdiff1d(frames.frame, np.concatenate([openpose.frames, np.array(rejected_frames, dtype=np.int64)]))
     if len(no_file):
-        _problem(f"{frames.path}: dropped {len(no_file)} frame{'s' if len(no_file) > 1 else ''} listed with a time "
-                 f"but without a keypoint file in {folder.name}/: frames {_listing(no_file.tolist())}", strict)
+        report_problem(f"{frames.path}: dropped {len(no_file)} frame{'s' if len(no_file) > 1 else ''} listed with a "
+                       f"time but without a keypoint file in {folder.name}/: frames {listing(no_file.tolist())}",
+                       strict)
     keep = np.flatnonzero(in_table)
     if len(keep) == 0:
         raise ValueError(f"{folder}: no frame has both a usable keypoint file and a time in {frames.path.name}")
@@ -151,9 +152,9 @@ def operator_keypoints(openpose: OpenPoseFolder, frames: FrameTimes, camera: Cam
     pixels, confidence = landmark_pixels(chosen, openpose.layout, OBSERVED_LANDMARKS)
     ambiguous = frame[track.ambiguous]
     if len(ambiguous):
-        _problem(f"{folder}: the operator is ambiguous (two people nearly equally close to the chair or to the "
-                 f"previous operator) in {len(ambiguous)} of {len(frame)} frames: {_listing(ambiguous.tolist())}",
-                 strict)
+        report_problem(f"{folder}: the operator is ambiguous (two people nearly equally close to the chair or to the "
+                       f"previous operator) in {len(ambiguous)} of {len(frame)} frames: {listing(ambiguous.tolist())}",
+                       strict)
     stream = KeypointStream(t, frame, pixels, confidence, OBSERVED_LANDMARKS, openpose.layout.name,
                             tuple(int(f) for f in ambiguous))
     return stream, track
@@ -296,7 +297,7 @@ def write_session(path: str | os.PathLike, session: Session, *,
         if reference_keypoints3d is not None:
             track = reference_keypoints3d
             (tmp / "reference_keypoints3d.csv").write_text(_csv_text(
-                ("t",) + tuple(_keypoint3d_columns(track.landmarks)),
+                ("t",) + tuple(keypoint3d_columns(track.landmarks)),
                 np.column_stack([track.t, track.points.reshape(len(track), -1)])), encoding="utf-8")
         _move_into_place(tmp, path)
     except BaseException:

@@ -43,20 +43,24 @@ SPIKE_FRACTION = 0.01
 """Angular or linear speeds above the bounds in more than this share of robot samples mean wrong units."""
 ABSURD_FACTOR = 100.0
 """A single robot sample faster than this many times the speed bounds is an error, not a glitch."""
-_LIST_LIMIT = 20
+LIST_LIMIT = 20
+"""Items an error or warning message lists before it says how many more there are."""
 
 
 class SessionWarning(UserWarning):
     """A recoverable problem in a session folder; the message names the file and frames or lines."""
 
 
-def _problem(message: str, strict: bool) -> None:
+def report_problem(message: str, strict: bool) -> None:
+    """A recoverable problem in a session folder: a :class:`SessionWarning` (for the caller's
+    caller), or a ``ValueError`` in strict mode."""
     if strict:
         raise ValueError(message + " (strict mode)")
     warnings.warn(message, SessionWarning, stacklevel=3)
 
 
-def _listing(items: Sequence[object], limit: int = _LIST_LIMIT) -> str:
+def listing(items: Sequence[object], limit: int = LIST_LIMIT) -> str:
+    """The first ``limit`` items, comma-separated, and how many more there are."""
     shown = ", ".join(str(i) for i in items[:limit])
     return shown + (f", ... and {len(items) - limit} more" if len(items) > limit else "")
 
@@ -91,7 +95,9 @@ class _Table:
         return f"{self.path} line {self.line(row)}"
 
 
-def _decode(path: Path, raw: bytes) -> str:
+def decode_text(path: Path, raw: bytes) -> str:
+    """A session file's bytes as text (UTF-8, with or without a byte-order mark); the error
+    names the file and the line."""
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -110,7 +116,7 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
         raw = path.read_bytes()
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
-    text = _decode(path, raw)
+    text = decode_text(path, raw)
     lines = text.split("\n")
     header_line = lines[0].strip() if lines else ""
     if not header_line:
@@ -347,7 +353,7 @@ def _check_rates(table: _Table, t: np.ndarray, p: np.ndarray, q: np.ndarray, v: 
                              f"{len(measured)} samples: are {names} in {wrong}?")
         if len(fast):
             warnings.warn(f"{table.path}: {kind} speed above {bound:g} {units} in {len(fast)} sample"
-                          f"{'s' if len(fast) > 1 else ''} (lines {_listing([table.line(int(r)) for r in fast])}): "
+                          f"{'s' if len(fast) > 1 else ''} (lines {listing([table.line(int(r)) for r in fast])}): "
                           "glitches?", SessionWarning, stacklevel=3)
 
 
@@ -381,7 +387,7 @@ def read_reference_csv(path: str | os.PathLike) -> PostureTrack:
     gaps = np.flatnonzero(np.isnan(q_deg).any(axis=1))
     if len(gaps):
         warnings.warn(f"{table.path}: dropped {len(gaps)} of {len(t)} rows with a missing joint angle "
-                      f"(lines {_listing([table.line(int(r)) for r in gaps])})", SessionWarning, stacklevel=2)
+                      f"(lines {listing([table.line(int(r)) for r in gaps])})", SessionWarning, stacklevel=2)
         keep = np.setdiff1d(np.arange(len(t)), gaps)
         t, q_deg = t[keep], q_deg[keep]
     if not len(t):
@@ -425,7 +431,8 @@ class LandmarkTrack:
         return len(self.t)
 
 
-def _keypoint3d_columns(landmarks: Sequence[str]) -> list[str]:
+def keypoint3d_columns(landmarks: Sequence[str]) -> list[str]:
+    """The coordinate columns of ``reference_keypoints3d.csv`` for ``landmarks``."""
     return [f"{name}_{axis}_m" for name in landmarks for axis in "xyz"]
 
 
@@ -444,14 +451,14 @@ def read_reference_keypoints3d(path: str | os.PathLike) -> LandmarkTrack:
 def _landmark_track(table: _Table) -> LandmarkTrack:
     landmarks = [name for name in LANDMARKS if any(h.startswith(f"{name}_") for h in table.header)]
     for name in landmarks:
-        missing = [c for c in _keypoint3d_columns([name]) if c not in table.header]
+        missing = [c for c in keypoint3d_columns([name]) if c not in table.header]
         if missing:
             raise ValueError(f"{table.path} line 1: {name} lacks the column{'s' if len(missing) > 1 else ''} "
                              f"{', '.join(missing)}")
     if not landmarks:
         raise ValueError(f"{table.path} line 1: no landmark columns (expected t,<landmark>_x_m,<landmark>_y_m,"
                          f"<landmark>_z_m for some of {', '.join(LANDMARKS)})")
-    columns = _keypoint3d_columns(landmarks)
+    columns = keypoint3d_columns(landmarks)
     extra = [h for h in table.header if h != "t" and h not in columns]
     if extra:
         warnings.warn(f"{table.path} line 1: ignored column{'s' if len(extra) > 1 else ''} {', '.join(extra)}",

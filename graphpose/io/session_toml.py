@@ -24,7 +24,7 @@ from graphpose.io.session_tables import (
     DEFAULT_FILES,
     QUATERNION_TOLERANCE,
     SessionWarning,
-    _decode,
+    decode_text,
 )
 
 # session.toml
@@ -169,7 +169,7 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
     if not path.is_file():
         raise ValueError(f"{path}: not found (a session folder holds session.toml; see the README, "
                          "'Recorded sessions')")
-    text = _decode(path, path.read_bytes())
+    text = decode_text(path, path.read_bytes())
     try:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
