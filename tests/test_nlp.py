@@ -513,7 +513,7 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
 
 
 def test_compiled_and_virtual_machine_give_the_same_solution(fused, fused_vm, tmp_path, monkeypatch):
-    from solvers.pf.compiled import compiler
+    from solvers.numerics.codegen import compiler
 
     monkeypatch.chdir(tmp_path)
     _, _, sp, X0 = fused

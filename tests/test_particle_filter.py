@@ -21,7 +21,8 @@ from solvers.pf.filter import (
     ParticleFilterConfig,
     run_particle_filter,
 )
-from solvers.pf.compiled import compiled_model, measurement_vector
+from graphpose.model.parameters import measurement_vector
+from solvers.pf.compiled import compiled_model
 from solvers.pf.resampling import SCHEMES
 
 

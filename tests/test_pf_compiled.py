@@ -19,7 +19,8 @@ from graphpose.model.ops import NUMPY, columns_from_array
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
-from solvers.pf.compiled import compiled_model, measurement_vector
+from graphpose.model.parameters import measurement_vector
+from solvers.pf.compiled import compiled_model
 from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT
 
 RTOL = 1e-9
@@ -132,7 +133,8 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
 
 def _libraries(functions):
     """The same functions compiled with and without the SIMD loop (None without a compiler)."""
-    from solvers.pf.compiled import CompiledModel, _source, compile_cached, compiler
+    from solvers.numerics.codegen import compile_cached, compiler
+    from solvers.pf.compiled import CompiledModel, _source
 
     cc = compiler()
     if cc is None:
@@ -213,13 +215,8 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     not a multiple of the SIMD width, in both memory orders, with and without libmvec; in
     float32 (``single``), those of numpy's float32 trig to float32 round-off."""
     pytest.importorskip("casadi")
-    from solvers.pf.compiled import (
-        CompiledModel,
-        _functions,
-        _source,
-        compile_cached,
-        compiler,
-    )
+    from solvers.numerics.codegen import compile_cached, compiler
+    from solvers.pf.compiled import CompiledModel, _functions, _source
 
     cc = compiler()
     if cc is None:

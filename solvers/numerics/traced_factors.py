@@ -9,7 +9,7 @@ keypoint offsets, camera time offset).
 Every constant of a
 session (chair, stylus, robot base, camera, deviations, loss scale) is an input, so the C that
 CasADi generates for a factor type serves every session: :class:`TracedFactors` compiles it
-once per machine into a cached library (:func:`solvers.pf.compiled.compile_cached`), or keeps
+once per machine into a cached library (:func:`solvers.numerics.codegen.compile_cached`), or keeps
 CasADi's virtual machine when there is no C compiler.
 """
 
@@ -25,6 +25,7 @@ from graphpose.model.kinematics import SEGMENTS
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import Attachment, SmoothingConfig
+from solvers.numerics.codegen import casadi_source, compile_cached, compiler
 
 
 def load_casadi():
@@ -132,7 +133,7 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     from graphpose.model.motion import motion_residual_values, velocity_smoothness_values
     from graphpose.model.observations import keypoint_residual_values, stylus_residual_values
     from graphpose.model.ops import add, casadi_ops, matvec
-    from solvers.pf.compiled import (
+    from graphpose.model.parameters import (
         body_parameters,
         camera_parameters,
         columns_from_flat,
@@ -314,8 +315,6 @@ class TracedFactors(NamedTuple):
         jacobian = {k: t.jacobian for k, t in types.items()}
         compiled = False
         if compile != "none":
-            from solvers.pf.compiled import compiler
-
             if compiler() is None:
                 if compile == "jit":
                     raise RuntimeError("compile='jit' needs a C compiler (gcc or cc on the PATH, or CC)")
@@ -334,9 +333,4 @@ class TracedFactors(NamedTuple):
 def compiled_library(functions):
     """The path of a shared library of CasADi-generated C for ``functions``, compiled once and cached on disk
     (keyed by the code, so any change of the model compiles anew)."""
-    from solvers.pf.compiled import compile_cached, compiler
-
-    generator = load_casadi().CodeGenerator("gp_nlp.c", {"with_header": False})
-    for f in functions:
-        generator.add(f)
-    return compile_cached(generator.dump(), compiler())
+    return compile_cached(casadi_source(functions, "gp_nlp.c"), compiler())

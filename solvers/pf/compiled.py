@@ -59,78 +59,32 @@ filter stays on numpy; tests/test_particle_filter.py checks that both paths agre
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import platform
 import re
-import shutil
-import subprocess
-import tempfile
 import threading
 from functools import lru_cache
 from pathlib import Path
+from subprocess import CalledProcessError
 
 import numpy as np
 
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
-from graphpose.model.kinematics import BodyModel, evaluate_chain
+from graphpose.model.kinematics import evaluate_chain
 from graphpose.model.observations import (
-    KeypointSensor,
-    StylusSensor,
     keypoint_jacobian_values,
     keypoint_residual_values,
     stylus_jacobian_values,
     stylus_residual_values,
 )
+from graphpose.model.parameters import columns_from_flat, triple_from_flat
+from solvers.numerics.codegen import casadi_source, compile_cached, compiler, load_library
 
 DAMPING = 1e-6
 """Levenberg damping of the manifold proposal's minimum-norm steps (both paths use it)."""
-COMPILER_FLAGS = ("-O2", "-march=native", "-fPIC", "-shared")
-"""No fast-math (NaN and infinity behave as in numpy); ``-march=native`` (fused multiply-adds,
-wider registers) made the manifold step 1.7x faster than ``-O2`` alone here and moves results
-by round-off only. The library is therefore cached per host (see :func:`compile_cached`)."""
 _BODY_SIZE = 5 + 9 + 3 + 9 + 3
 _ADDRESS_CACHE = 32
 _FLOAT64 = np.dtype(np.float64)
 _ROBOT_SIZE = 9 + 3 + 12
 _LOWER, _UPPER = (np.ascontiguousarray(v, dtype=float) for v in (LOWER, UPPER))
-
-
-def columns_from_flat(v, offset: int) -> tuple:
-    """Nine entries of a flat vector as a rotation's columns (row-major matrix entries); with
-    :func:`triple_from_flat`, how a traced function reads the parameter vectors packed by
-    :func:`body_parameters`, :func:`robot_parameters` and :func:`camera_parameters` (the NLP's
-    traced factors use them too)."""
-    return tuple(tuple(v[offset + 3 * i + j] for i in range(3)) for j in range(3))
-
-
-def triple_from_flat(v, offset: int) -> tuple:
-    return (v[offset], v[offset + 1], v[offset + 2])
-
-
-def body_parameters(body: BodyModel) -> np.ndarray:
-    """Lengths, ``T_world_pelvis`` and ``T_grasp_stylus`` as one vector (the ``body`` input)."""
-    return np.concatenate([body.lengths.as_array(), body.T_world_pelvis.rotation.ravel(),
-                           body.T_world_pelvis.translation, body.T_grasp_stylus.rotation.ravel(),
-                           body.T_grasp_stylus.translation])
-
-
-def robot_parameters(sensor: StylusSensor) -> np.ndarray:
-    """``T_robot_world`` and the 12 deviations (the ``robot`` input)."""
-    T = sensor.T_world_robot.inverse()
-    return np.concatenate([T.rotation.ravel(), T.translation, sensor.std])
-
-
-def camera_parameters(sensor: KeypointSensor) -> np.ndarray:
-    """fx, fy, cx, cy, 12 distortion coefficients, ``T_camera_world``, the K deviations."""
-    p = sensor.camera.parameters()
-    R = np.array(p.R_camera_world).T      # columns -> matrix
-    return np.concatenate([[p.fx, p.fy, p.cx, p.cy], p.distortion, R.ravel(), p.t_camera_world, sensor.std_px])
-
-
-def measurement_vector(measurement) -> np.ndarray:
-    return np.concatenate([np.ravel(measurement.position), np.ravel(measurement.rotation),
-                           np.ravel(measurement.linear_velocity), np.ravel(measurement.angular_velocity)])
 
 
 def _functions(landmark_indices: tuple[int, ...]):
@@ -728,12 +682,7 @@ def _source(functions, vectorise: bool = True, mvec: bool = False) -> str:
     A function with ``cos`` and ``sin`` inputs (the joint angles') can have the loop compute
     them from the angles (:meth:`CompiledModel._call`), in the lanes with glibc's vector
     functions if ``mvec`` (the library then links libmvec)."""
-    import casadi as ca
-
-    generator = ca.CodeGenerator("gp_pf_model.c", {"with_header": False})
-    for f in functions:
-        generator.add(f)
-    code = ("#define GP_MVEC 1\n" if mvec else "") + generator.dump() + _TRIG_HEADER + _MOTION + _ROUGHEN + _SYSTEMATIC + _BOX_MULLER
+    code = ("#define GP_MVEC 1\n" if mvec else "") + casadi_source(functions, "gp_pf_model.c") + _TRIG_HEADER + _MOTION + _ROUGHEN + _SYSTEMATIC + _BOX_MULLER
     vectors = {}
     if vectorise:
         try:
@@ -769,36 +718,11 @@ def _trig_inputs(f) -> tuple[int, int] | None:
     return None
 
 
-def _cache_dir() -> Path:
-    return Path(os.environ.get("GRAPHPOSE_CACHE") or Path.home() / ".cache" / "graphpose") / "compiled"
-
-
-def compile_cached(code: str, compiler: str, libraries: tuple[str, ...] = ()) -> Path:
-    """The shared library of ``code``, compiled once and cached under a hash of source and command
-    (the particle filter's and the NLP's generated C alike); ``libraries``: further linker
-    arguments (``-lmvec``) besides libm."""
-    command = (compiler,) + COMPILER_FLAGS + tuple(libraries)
-    key = hashlib.sha256((platform.node() + " " + " ".join(command) + "\n" + code).encode()).hexdigest()[:20]
-    directory = _cache_dir()
-    library = directory / f"gp_{key}.so"
-    if library.exists():
-        return library
-    directory.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=directory) as work:
-        source = Path(work) / "gp_pf_model.c"
-        source.write_text(code)
-        built = Path(work) / "lib.so"
-        subprocess.run([compiler, *COMPILER_FLAGS, str(source), "-o", str(built), *libraries, "-lm"], check=True,
-                       capture_output=True)
-        os.replace(built, library)     # atomic: parallel processes may race to build the same file
-    return library
-
-
 class CompiledModel:
     """The compiled per-particle functions, looped over a batch in C."""
 
     def __init__(self, library: Path, functions):
-        self._lib = ctypes.CDLL(str(library))
+        self._lib = load_library(library)
         self._n_in = {f.name(): f.n_in() for f in functions}
         self._n_out = {f.name(): f.n_out() for f in functions}
         self._loops = {}
@@ -1069,14 +993,6 @@ def _ik_input_scales(scales) -> np.ndarray:
     return np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float)
 
 
-def compiler() -> str | None:
-    """The C compiler to use (``CC`` or gcc / cc on the path), or None."""
-    for name in (os.environ.get("CC"), "gcc", "cc"):
-        if name and shutil.which(name):
-            return name
-    return None
-
-
 @lru_cache(maxsize=None)
 def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
     cc = compiler()
@@ -1093,7 +1009,7 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
         try:
             library = compile_cached(_source(functions, vectorise, mvec), cc, ("-lmvec",) if mvec else ())
             return CompiledModel(library, functions)
-        except (OSError, subprocess.CalledProcessError):
+        except (OSError, CalledProcessError):
             continue
     return None
 

@@ -76,17 +76,11 @@ from graphpose.model.observations import (
     keypoint_residual,
     stylus_residual,
 )
+from graphpose.model.parameters import body_parameters, camera_parameters, measurement_vector, robot_parameters
 from graphpose.model.problem import Problem
-from solvers.pf.compiled import (
-    DAMPING,
-    body_parameters,
-    camera_parameters,
-    compiled_model,
-    measurement_vector,
-    robot_parameters,
-)
-from solvers.pf.reset import SensorReset, evidence_gap, ik_step
+from solvers.pf.compiled import DAMPING, compiled_model
 from solvers.pf.resampling import SCHEMES, Resampling
+from solvers.pf.reset import SensorReset, evidence_gap, ik_step
 
 Proposal = Literal["bootstrap", "manifold"]
 Precision = Literal["float64", "float32"]
