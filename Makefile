@@ -20,9 +20,12 @@ run: $(BIN)/activate
 	$(BIN)/graphpose simulate-study $(OUT)/study --subjects 2 --duration 4 --seed 1
 	$(BIN)/graphpose compare $(OUT)/study --backends pf,pf-paper,smoother,nlp --out $(OUT)/compare
 
-# Installs graphpose with every backend and the test tools, and runs the whole test suite.
+# Installs graphpose with every backend and the test tools; lints (ruff), type-checks (pyright,
+# against this environment's packages) and runs the whole test suite.
 test: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e ".[all,test]"
+	$(BIN)/ruff check .
+	$(BIN)/pyright --pythonpath $(BIN)/python
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/activate
