@@ -5,7 +5,8 @@ Intrinsics follow OpenCV's calibration sample (``samples/cpp/calibration.cpp``):
 by ``findChessboardCorners``, refined by ``cornerSubPix`` (11x11 half-window, 30 iterations or
 0.1 px), then ``calibrateCamera`` with 5 distortion coefficients.
 
-Extrinsics are ``T_camera_world`` (world -> camera, OpenCV's rvec/tvec), metres.
+Extrinsics are ``T_camera_world`` (world -> camera, OpenCV's rvec/tvec), metres. OpenCV is
+imported inside the functions that use it, so that importing graphpose does not load it.
 """
 
 from __future__ import annotations

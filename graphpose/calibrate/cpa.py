@@ -1,7 +1,7 @@
 """Segment lengths by circle point analysis (CPA): robust sphere and circle fits, and psi from them.
 
 The subject holds the stylus and moves one joint at a time (:mod:`graphpose.calibrate.cpa_routines`
-defines the five routines, their instructions and their simulation). While only the chain distal
+defines the five routines and their instructions, :mod:`graphpose.sim.cpa` simulates them). While only the chain distal
 to a joint moves, the grasp point stays at a fixed distance from that joint's centre, so the
 stylus lies on a sphere (a joint swept in two directions) or a circle (one direction) about it.
 The radii and the *centres* (points in the world, through the robot transform) give psi:
@@ -24,8 +24,8 @@ trunk_bending    circle  the lateral bending axis: checks only (below)
 m) . n4`` with ``m`` the chair's MidHip (the model's base is by definition the MidHip of
 ``[geometry.world_pelvis]``, and the torso runs along the long axis). Why the long axis is
 *measured*, not taken as the chair's vertical: people do not sit exactly upright, and the
-shoulder segment is short and perpendicular to a long torso, so 1 deg of sideways lean moves the
-shoulder centre sideways by ``torso * 1 deg`` = 9 mm, all of it error in ``shoulder``. What no
+shoulder segment is short and perpendicular to a long torso, so a sideways lean of ``a`` moves
+the shoulder centre sideways by ``torso * a``, all of it error in ``shoulder``. What no
 fit can see is a change of lean between the shoulder routine and the twists (hence the
 instruction to sit against the backrest, and why the torso/shoulder s.d. does not include it).
 The shoulder distance is taken from the line through ``c4`` (closer to the shoulder than ``m``,
@@ -49,16 +49,16 @@ of consecutive samples when the residuals are correlated in time, each variance 
 the two; the segments' covariance propagates the fits' linearly (independent recordings).
 
 The joints meant to be held still drift (a few degrees over seconds), and a drifting joint centre
-ruins a fixed-centre fit: on the 8-9 cm sphere of the hand, 0.3 deg of drift of the trunk and
-shoulder costs 1-2 cm of radius, because the radius is read off a sagitta of a centimetre or
-two. So the routines' fits (:func:`fit_routine`) let the centre move along a cubic B-spline in
+ruins a fixed-centre fit: on the small sphere of the hand, a fraction of a degree of drift of the
+trunk and shoulder costs centimetres of radius, because the radius is read off a sagitta of a
+centimetre or two. So the routines' fits (:func:`fit_routine`) let the centre move along a cubic B-spline in
 time (knots :data:`KNOT_FRACTION` of the measured sweep period apart), the radius (and a circle's
 normal) fixed: a drift slower than the sweeps goes into the path, the sweeps into the radius.
 That needs sweeps faster than the drift, which the routines ask for and :func:`fit_routine`
 checks (``max_period_s``); the drifting fit starts from the better of a drifting algebraic fit
 (``|p|^2 = 2 p.c(t) + k(t)``, linear, so free of the local minimum where a larger sphere's centre
-chases the points) and the fixed-centre fit refined coarse to fine. With the simulator's 1 deg
-drift, the radii come out within about 0.1-3 mm instead of 1-6 cm.
+chases the points) and the fixed-centre fit refined coarse to fine. With the simulator's drift,
+the drifting fit's radii are millimetres off where a fixed centre's are centimetres off.
 
 Too little motion: what a routine swept is measured on the hand's rotation (the orientation the
 robot records: free of any fit and of the drift of position): the angles turned through along
@@ -78,6 +78,7 @@ from pathlib import Path
 import numpy as np
 
 from graphpose.calibrate.cpa_fit import CircleFit, SphereFit, fit_circle, fit_sphere  # noqa: F401  (part of the CPA API)
+from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
 from graphpose.model.geometry import Transform, rotvec_from_rotation
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 
@@ -197,8 +198,6 @@ def fit_routine(recording: RoutineRecording, *, rng: np.random.Generator | None 
             or the points span far less about its centre than the hand turned). The message names
             the routine and its file and gives the range seen and the range needed.
     """
-    from graphpose.calibrate.cpa_routines import routine_by_name
-
     routine = routine_by_name(recording.name)
     where = f"routine {routine.name!r} ({recording.source})"
     p = recording.grasp
@@ -297,8 +296,6 @@ def estimate_segments(recordings: Mapping[str, RoutineRecording], *,
         ValueError: a routine is missing or fails its checks, the routines disagree on the chair
             or the subject, or the radii do not grow from the wrist to the shoulder.
     """
-    from graphpose.calibrate.cpa_routines import ROUTINE_NAMES
-
     missing = [name for name in ROUTINE_NAMES if name not in recordings]
     if missing:
         raise ValueError(f"missing CPA routine{'s' if len(missing) > 1 else ''} {', '.join(missing)}; "

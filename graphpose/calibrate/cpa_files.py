@@ -1,5 +1,5 @@
-"""CPA folders on disk: reading the routines, writing the lengths into a subject or session file
-(see graphpose.calibrate.cpa)."""
+"""CPA folders on disk: reading the routines (``cpa.toml`` and its session folders), writing
+``cpa.toml``, and writing the lengths into a subject or session file (see graphpose.calibrate.cpa)."""
 
 from __future__ import annotations
 
@@ -18,6 +18,10 @@ from graphpose.calibrate.cpa import (
     estimate_segments,
     grasp_poses,
 )
+from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
+from graphpose.io.files import atomic_path, write_text_atomic
+from graphpose.io.session_folder import read_robot_csv, read_session_toml
+from graphpose.io.toml_text import toml_string, toml_where
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 
 CPA_FORMAT = "graphpose-cpa/1"
@@ -27,38 +31,6 @@ SUBJECT_FORMAT = "graphpose-subject/1"
 
 
 # Reading a CPA folder.
-
-
-def toml_string(value: str) -> str:
-    """``value`` as a TOML basic string."""
-    out = ['"']
-    for ch in value:
-        code = ord(ch)
-        if ch in '"\\':
-            out.append("\\" + ch)
-        elif code < 0x20 or code == 0x7F:
-            out.append({"\n": "\\n", "\t": "\\t", "\r": "\\r"}.get(ch, f"\\u{code:04X}"))
-        else:
-            out.append(ch)
-    return "".join(out) + '"'
-
-
-def _toml_where(path: Path, text: str, table: str, key: str | None = None) -> str:
-    """``FILE line N: [table] key`` for error messages (the line of the key, or of the table)."""
-    current, found = "", None
-    for number, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split("#", 1)[0].strip()
-        if line.startswith("[") and line.endswith("]"):
-            current = line.strip("[]").strip().replace(" ", "").replace('"', "")
-            if key is None and current == table:
-                found = number
-                break
-            continue
-        if key is not None and current == table and "=" in line and line.split("=", 1)[0].strip().strip('"') == key:
-            found = number
-            break
-    place = f"[{table}] {key}" if table and key else f"[{table}]" if table else f"{key}"
-    return f"{path} line {found}: {place}" if found else f"{path}: {place}"
 
 
 def read_cpa_dir(path: str | os.PathLike) -> dict[str, RoutineRecording]:
@@ -82,9 +54,6 @@ def read_cpa_dir(path: str | os.PathLike) -> dict[str, RoutineRecording]:
         ValueError: a missing file or key, an unknown routine, a window without samples; the
             message names the file and line.
     """
-    from graphpose.calibrate.cpa_routines import ROUTINE_NAMES
-    from graphpose.io.session_folder import read_robot_csv, read_session_toml
-
     folder = Path(path)
     toml_path = folder / "cpa.toml"
     if not folder.is_dir():
@@ -100,18 +69,19 @@ def read_cpa_dir(path: str | os.PathLike) -> dict[str, RoutineRecording]:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ValueError(f"{toml_path}: invalid TOML: {exc}") from None
+    lines = text.splitlines()
     if doc.get("format") != CPA_FORMAT:
-        raise ValueError(f"{_toml_where(toml_path, text, '', 'format')} = {doc.get('format')!r}: this graphpose "
+        raise ValueError(f"{toml_where(toml_path, lines, '', 'format')} = {doc.get('format')!r}: this graphpose "
                          f"reads {CPA_FORMAT!r}")
     subject = doc.get("subject")
     if subject is not None and not isinstance(subject, str):
-        raise ValueError(f"{_toml_where(toml_path, text, '', 'subject')}: expected the subject's name, a string")
+        raise ValueError(f"{toml_where(toml_path, lines, '', 'subject')}: expected the subject's name, a string")
     routines = doc.get("routines")
     if not isinstance(routines, dict):
         raise ValueError(f"{toml_path}: no [routines] table (one entry per routine: {', '.join(ROUTINE_NAMES)})")
     unknown = [k for k in routines if k not in ROUTINE_NAMES]
     if unknown:
-        raise ValueError(f"{_toml_where(toml_path, text, 'routines.' + unknown[0])}: unknown routine "
+        raise ValueError(f"{toml_where(toml_path, lines, 'routines.' + unknown[0])}: unknown routine "
                          f"{unknown[0]!r}; the routines are {', '.join(ROUTINE_NAMES)}")
     missing = [k for k in ROUTINE_NAMES if k not in routines]
     if missing:
@@ -123,14 +93,14 @@ def read_cpa_dir(path: str | os.PathLike) -> dict[str, RoutineRecording]:
         table = f"routines.{name}"
         if isinstance(entry, str):
             entry = {"folder": entry}
-            where = _toml_where(toml_path, text, "routines", name)
+            where = toml_where(toml_path, lines, "routines", name)
         elif isinstance(entry, dict):
-            where = _toml_where(toml_path, text, table)
+            where = toml_where(toml_path, lines, table)
         else:
-            raise ValueError(f"{_toml_where(toml_path, text, 'routines', name)}: expected a folder name or a table")
+            raise ValueError(f"{toml_where(toml_path, lines, 'routines', name)}: expected a folder name or a table")
         extra = [k for k in entry if k not in ("folder", "start_s", "end_s")]
         if extra:
-            raise ValueError(f"{_toml_where(toml_path, text, table, extra[0])}: unknown key {extra[0]!r} "
+            raise ValueError(f"{toml_where(toml_path, lines, table, extra[0])}: unknown key {extra[0]!r} "
                              "(expected folder, start_s, end_s)")
         if not isinstance(entry.get("folder"), str) or not entry["folder"].strip():
             raise ValueError(f"{where}: expected folder = \"<routine's session folder>\"")
@@ -139,7 +109,7 @@ def read_cpa_dir(path: str | os.PathLike) -> dict[str, RoutineRecording]:
             value = entry.get(key)
             if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
                                       or not math.isfinite(value)):
-                raise ValueError(f"{_toml_where(toml_path, text, table, key)} = {value!r}: expected seconds")
+                raise ValueError(f"{toml_where(toml_path, lines, table, key)} = {value!r}: expected seconds")
             window.append(value)
         session_dir = folder / entry["folder"]
         with warnings.catch_warnings():
@@ -192,25 +162,21 @@ def subject_toml_text(estimate: SegmentEstimate, source: str = "") -> str:
     """A subject file: ``[subject]`` and ``[subject.segment_lengths_m]`` exactly as in a
     session.toml (copy them over, or use :func:`write_lengths_to_session`), then ``[cpa]``: how
     the lengths were measured (s.d., the fits, the stature-scaling comparison)."""
-    from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
-
-    _toml_string = toml_string
-
     lines = [f"# Segment lengths by circle point analysis: graphpose calibrate segments {source}".rstrip(),
              "# [subject] and [subject.segment_lengths_m] are session.toml's tables; [cpa] tells how they were measured.",
-             f"format = {_toml_string(SUBJECT_FORMAT)}", "", "[subject]",
-             f"name = {_toml_string(estimate.subject_name or 'subject')}"]
+             f"format = {toml_string(SUBJECT_FORMAT)}", "", "[subject]",
+             f"name = {toml_string(estimate.subject_name or 'subject')}"]
     if estimate.stature is not None:
         lines.append(f"stature_m = {estimate.stature!r}")
     if estimate.sex is not None:
-        lines.append(f"sex = {_toml_string(estimate.sex)}")
+        lines.append(f"sex = {toml_string(estimate.sex)}")
     lines.append("[subject.segment_lengths_m]")
     lines += [f"{name} = {_fmt(getattr(estimate.lengths, name))}" for name in SEGMENTS]
-    lines += ["", "[cpa]", f"source = {_toml_string(source)}", f"midhip_m = [{', '.join(_fmt(v) for v in estimate.midhip)}]",
+    lines += ["", "[cpa]", f"source = {toml_string(source)}", f"midhip_m = [{', '.join(_fmt(v) for v in estimate.midhip)}]",
               f"shoulder_centre_m = [{', '.join(_fmt(v) for v in estimate.shoulder_centre)}]",
               f"trunk_axis = [{', '.join(_fmt(v) for v in estimate.trunk_axis)}]",
               f"trunk_axes_angle_deg = {estimate.axes_angle_deg:.2f}"]
-    lines += [f"checks = [{', '.join(_toml_string(c) for c in estimate.checks)}]", "",
+    lines += [f"checks = [{', '.join(toml_string(c) for c in estimate.checks)}]", "",
               "[cpa.segment_lengths_sd_m]    # from the fits' covariances (not the posture change between routines)"]
     lines += [f"{name} = {_fmt(estimate.sd[name])}" for name in SEGMENTS]
     stature = estimate.stature_lengths
@@ -221,7 +187,7 @@ def subject_toml_text(estimate: SegmentEstimate, source: str = "") -> str:
         fit = estimate.fits[name]
         routine = routine_by_name(name)
         lines += ["", f"[cpa.routines.{name}]    # {routine.title}: {routine.gives}",
-                  f"fit = {_toml_string(routine.fit)}", f"radius_m = {_fmt(fit.radius)}",
+                  f"fit = {toml_string(routine.fit)}", f"radius_m = {_fmt(fit.radius)}",
                   f"radius_sd_m = {fit.radius_sd:.3g}", f"centre_m = [{', '.join(_fmt(v) for v in fit.centre)}]",
                   f"rms_m = {fit.rms:.3g}", f"range_deg = [{', '.join(f'{v:.1f}' for v in estimate.ranges_deg[name])}]",
                   f"min_range_deg = [{', '.join(f'{v:.1f}' for v in routine.min_range_deg)}]",
@@ -232,12 +198,22 @@ def subject_toml_text(estimate: SegmentEstimate, source: str = "") -> str:
 
 def write_subject_toml(path: str | os.PathLike, estimate: SegmentEstimate, source: str = "") -> Path:
     """Write :func:`subject_toml_text` atomically (checked by reading it back)."""
-    from graphpose.io.files import write_text_atomic
-
     text = subject_toml_text(estimate, source)
     tomllib.loads(text)
     write_text_atomic(path, text)
     return Path(path)
+
+
+def cpa_toml_text(subject: str, folders: dict[str, str], comment: str = "") -> str:
+    """``cpa.toml``: which folder holds which routine."""
+    lines = [f"# {comment}" if comment else "# Circle point analysis routines: graphpose calibrate segments THIS_FOLDER",
+             "# Each routine is a session folder (session.toml for the geometry, robot.csv); optional",
+             "# start_s / end_s keys select part of its robot.csv.",
+             f"format = {toml_string(CPA_FORMAT)}", f"subject = {toml_string(subject)}", ""]
+    for name in ROUTINE_NAMES:
+        routine = routine_by_name(name)
+        lines += [f"[routines.{name}]    # {routine.title}: {routine.gives}", f"folder = {toml_string(folders[name])}", ""]
+    return "\n".join(lines)
 
 
 _HEADER = "[subject.segment_lengths_m]"
@@ -267,9 +243,6 @@ def write_lengths_to_session(session_dir: str | os.PathLike, lengths: SegmentLen
         ValueError: no session.toml, a subject of another name than ``subject_name``, or a length
             table written in a form this does not edit (inline or dotted keys); the file is untouched.
     """
-    from graphpose.io.files import atomic_path
-    from graphpose.io.session_folder import read_session_toml
-
     path = Path(session_dir) / "session.toml"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

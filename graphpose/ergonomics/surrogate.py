@@ -7,7 +7,8 @@ from typing import NamedTuple
 import numpy as np
 
 from graphpose.model.kinematics import BodyModel
-from graphpose.model.ops import NUMPY, Ops, Scalar, columns_from_array
+from graphpose.model.ops import NUMPY, Ops, Scalar, casadi_ops, columns_from_array
+from graphpose.model.symbolic import symbolic_chain
 from graphpose.ergonomics.posture import Measurements, measure, measurement_values
 from graphpose.ergonomics.worksheet import (
     TABLE_A,
@@ -175,11 +176,8 @@ def surrogate_function(body: BodyModel, profile: RulaProfile = RulaProfile(),
                        thresholds: RulaThresholds = RulaThresholds(),
                        settings: SurrogateSettings = SurrogateSettings()):
     """CasADi ``Function`` ``q[10] (rad) -> expected grand score`` (the same formulas on SX)."""
-    from graphpose.model.ops import casadi_ops
-    from graphpose.model.symbolic import symbolic_chain
-
-    ops = casadi_ops()
-    import casadi as ca
+    ops = casadi_ops()  # raises the ImportError that names the extra when CasADi is missing
+    import casadi as ca  # optional dependency: loaded only for the symbolic surrogate
 
     q = ca.SX.sym("q", 10)
     frames = symbolic_chain(body, q, body.lengths.as_array())

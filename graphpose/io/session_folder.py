@@ -71,7 +71,7 @@ from graphpose.io.session_toml import SessionConfig, read_session_toml, session_
 
 def read_session_camera(path: str | os.PathLike) -> Camera:
     """:func:`graphpose.io.camera_file.read_camera`, requiring the extrinsics a session needs."""
-    import cv2
+    import cv2  # for its error type; loaded when a camera is read, not when graphpose is imported
 
     try:
         camera = read_camera(path)

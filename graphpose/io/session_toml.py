@@ -26,6 +26,7 @@ from graphpose.io.session_tables import (
     SessionWarning,
     decode_text,
 )
+from graphpose.io.toml_text import toml_string, toml_where
 
 # session.toml
 
@@ -73,24 +74,8 @@ class _Toml:
         self.path, self.text, self.document = path, text, document
         self._lines = text.splitlines()
 
-    def line_of(self, table: str, key: str | None) -> int | None:
-        current = ""
-        for number, raw in enumerate(self._lines, start=1):
-            line = raw.split("#", 1)[0].strip()
-            if line.startswith("[") and line.endswith("]"):
-                current = line.strip("[]").strip().replace(" ", "").replace('"', "")
-                if key is None and current == table:
-                    return number
-                continue
-            if key is not None and current == table and "=" in line:
-                if line.split("=", 1)[0].strip().strip('"') == key:
-                    return number
-        return None
-
     def where(self, table: str, key: str | None = None) -> str:
-        line = self.line_of(table, key)
-        place = f"[{table}] {key}" if table and key else f"[{table}]" if table else f"{key}"
-        return f"{self.path} line {line}: {place}" if line else f"{self.path}: {place}"
+        return toml_where(self.path, self._lines, table, key)
 
     def table(self, name: str, required: bool) -> dict | None:
         node: object = self.document
@@ -241,22 +226,6 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
 
 
 
-def _toml_string(value: str) -> str:
-    out = ['"']
-    for ch in value:
-        code = ord(ch)
-        if ch == '"':
-            out.append('\\"')
-        elif ch == "\\":
-            out.append("\\\\")
-        elif code < 0x20 or code == 0x7F:
-            out.append({"\n": "\\n", "\t": "\\t", "\r": "\\r"}.get(ch, f"\\u{code:04X}"))
-        else:
-            out.append(ch)
-    out.append('"')
-    return "".join(out)
-
-
 def _toml_float(value: float) -> str:
     value = float(value)
     if not math.isfinite(value):
@@ -273,18 +242,18 @@ def _toml_transform(name: str, T: Transform) -> list[str]:
 
 def session_toml_text(session: Session) -> str:
     """The ``session.toml`` of ``session`` (default file names)."""
-    lines = [f"format = {_toml_string(SESSION_FORMAT)}", f"name = {_toml_string(session.name)}"]
+    lines = [f"format = {toml_string(SESSION_FORMAT)}", f"name = {toml_string(session.name)}"]
     if session.task is not None:
-        lines.append(f"task = {_toml_string(session.task)}")
+        lines.append(f"task = {toml_string(session.task)}")
     subject = session.subject
-    lines += ["", "[subject]", f"name = {_toml_string(subject.name)}"]
+    lines += ["", "[subject]", f"name = {toml_string(subject.name)}"]
     if subject.stature is not None:
         lines.append(f"stature_m = {_toml_float(subject.stature)}")
     if subject.sex is not None:
-        lines.append(f"sex = {_toml_string(subject.sex)}")
+        lines.append(f"sex = {toml_string(subject.sex)}")
     lines.append("[subject.segment_lengths_m]")
     lines += [f"{segment} = {_toml_float(getattr(subject.lengths, segment))}" for segment in SEGMENTS]
-    lines += ["", "[keypoints]", f"layout = {_toml_string(session.keypoints.layout)}", ""]
+    lines += ["", "[keypoints]", f"layout = {toml_string(session.keypoints.layout)}", ""]
     lines += _toml_transform("world_pelvis", session.T_world_pelvis)
     lines += _toml_transform("world_robot", session.T_world_robot)
     lines += _toml_transform("grasp_stylus", session.T_grasp_stylus)

@@ -132,12 +132,8 @@ def add_segments_subcommand(calibrate_subparsers) -> None:
 
 
 def run_simulate_cpa(args: argparse.Namespace) -> int:
-    from graphpose.calibrate.cpa_routines import (
-        ROUTINE_NAMES,
-        RoutineSettings,
-        simulate_routines,
-        write_cpa_dir,
-    )
+    from graphpose.calibrate.cpa_routines import ROUTINE_NAMES
+    from graphpose.sim.cpa import RoutineSettings, simulate_routines, write_cpa_dir
 
     settings = RoutineSettings(duration=args.duration, drift_deg=args.drift_deg, noise_scale=args.noise_scale,
                                amplitude_scale=args.amplitude_scale, pace_scale=args.pace_scale,
