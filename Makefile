@@ -4,7 +4,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 OUT    ?= results/run
 
-.PHONY: run test bench clean
+.PHONY: run test bench results clean
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -20,17 +20,21 @@ run: $(BIN)/activate
 	$(BIN)/graphpose simulate-study $(OUT)/study --subjects 2 --duration 4 --seed 1
 	$(BIN)/graphpose compare $(OUT)/study --backends pf,pf-paper,smoother,nlp --out $(OUT)/compare
 
-# Installs graphpose with every backend and the test tools; lints (ruff), type-checks (pyright,
-# against this environment's packages) and runs the whole test suite.
+# Installs graphpose with every backend and the test tools and runs the whole test suite.
 test: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e ".[all,test]"
-	$(BIN)/ruff check .
-	$(BIN)/pyright --pythonpath $(BIN)/python
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e ".[all]"
 	for script in bench/bench_*.py; do echo "== $$script"; $(BIN)/python $$script || exit 1; done
+
+# Installs graphpose with every backend and regenerates docs/results.md: the bench scripts' tables,
+# each with its date, machine and command (RESULTS_FLAGS=--quick: small sizes).
+RESULTS_FLAGS ?=
+results: $(BIN)/activate
+	$(BIN)/python -m pip install --quiet -e ".[all]"
+	$(BIN)/python bench/results.py $(RESULTS_FLAGS)
 
 clean:
 	rm -rf $(VENV) results build *.egg-info

@@ -17,12 +17,13 @@ from __future__ import annotations
 import argparse
 import time
 
-import _timing  # one core: imported before numpy
 import numpy as np
 
+import _timing  # one core: imported before numpy
 from graphpose.app.metrics import joint_deviation_deg, summarise
-from solvers.factor_graph.smoother import SmootherConfig, run_smoother
-from solvers.nlp.solver import NlpConfig, run_nlp
+from solvers.factor_graph.config import SmootherConfig
+from solvers.nlp.config import NlpConfig
+from solvers.registry import run_nlp, run_smoother
 
 
 def _deviation(estimate, truth) -> str:

@@ -35,15 +35,16 @@ import argparse
 import time
 from dataclasses import replace
 
-import _timing  # one core: imported before numpy
 import numpy as np
 
+import _timing  # one core: imported before numpy
 from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from solvers.factor_graph.smoother import SmootherConfig, run_smoother
-from solvers.fixed_lag.smoother import FixedLagConfig, replay
-from solvers.registry import BackendOptions
+from solvers.factor_graph.config import SmootherConfig
+from solvers.fixed_lag.config import FixedLagConfig
+from solvers.registry import BackendOptions, run_smoother
+from solvers.registry import replay_fixed_lag as replay
 
 REFERENCE = SmootherConfig(linear_solver="gtsam", damping="tenfold", initial_lambda=1e-4, relative_tolerance=1e-7,
                            refine_start=None)

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import argparse
 
-import _timing  # noqa: F401  (one core)
 import numpy as np
 
+import _timing  # noqa: F401  (one core)
 from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from solvers.fixed_lag.smoother import FixedLagConfig, replay
+from solvers.fixed_lag.config import FixedLagConfig
 from solvers.registry import BackendOptions, smoothers_problem
+from solvers.registry import replay_fixed_lag as replay
 
 
 def main() -> None:

@@ -31,15 +31,16 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import _timing  # noqa: F401  (one core)
 import numpy as np
 
+import _timing  # noqa: F401  (one core)
 from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
-from solvers.factor_graph.smoother import SmootherConfig, smooth
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets
+from solvers.factor_graph.smoother import smooth
 from solvers.numerics.knot_init import refine_knots
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 

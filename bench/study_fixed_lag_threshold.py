@@ -21,13 +21,14 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-import _timing  # one core: imported before numpy
 import numpy as np
 
+import _timing  # one core: imported before numpy
 from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
-from solvers.fixed_lag.smoother import FixedLagConfig, replay
+from solvers.fixed_lag.config import FixedLagConfig
 from solvers.registry import BackendOptions, smoothers_problem
+from solvers.registry import replay_fixed_lag as replay
 
 
 def pairs(text: str) -> list[tuple[float, float]]:

@@ -34,21 +34,17 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-import _timing  # one core: imported before numpy
 import numpy as np
 
-from graphpose.model.joints import N_JOINTS
+import _timing  # one core: imported before numpy
 from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.keypoint_offsets import corrected, loosened, well_seen
 from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph.smoother import SmootherConfig, smooth
-from solvers.factor_graph.keypoint_offsets import (
-    corrected,
-    loosened,
-    smooth_estimating_offsets,
-    smooth_with_offsets,
-    well_seen,
-)
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets, smooth_with_offsets
+from solvers.factor_graph.smoother import smooth
 from solvers.numerics.knot_init import refine_knots
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 

@@ -43,18 +43,19 @@ import argparse
 import time
 from dataclasses import replace
 
-import _timing  # noqa: F401  (one core)
 import numpy as np
 
+import _timing  # noqa: F401  (one core)
+from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.estimate import Estimate
 from graphpose.model.geometry import Transform, rotation_from_rotvec, rotvec_from_rotation
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
-from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingProblem
-from solvers.nlp.solver import LengthPrior, NlpConfig, run_nlp, unknowns_covariance_at
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.nlp.solver import LengthPrior, NlpConfig, unknowns_covariance_at
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
+from solvers.registry import run_nlp
 
 TASKS = "abcd"
 
@@ -83,10 +84,9 @@ def lengths_bound(sim, problem, prior_std: float, offsets_std_m: float) -> tuple
     truth. It is the spread of an efficient estimator of these data (the Bayesian Cramer-Rao
     bound of the linearised, Gaussian model); the estimator here starts from a prior centred on
     the wrong lengths, and its robust loss weighs the detections by its own residuals."""
-    from study_keypoint_offsets import true_offsets
-
+    from graphpose.model.keypoint_offsets import corrected
     from graphpose.model.smoothing import initial_trajectory
-    from solvers.factor_graph.keypoint_offsets import corrected
+    from study_keypoint_offsets import true_offsets
 
     sp = SmoothingProblem.from_session(sim.session, problem)
     X = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)

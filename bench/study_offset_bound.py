@@ -39,16 +39,17 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
-import _timing  # noqa: F401  (one core per worker)
 import numpy as np
 
+import _timing  # noqa: F401  (one core per worker)
 from graphpose.app import compare
 from graphpose.app.cli.main import main as graphpose
-from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.app.metrics import joint_deviation_deg, summarise
-from graphpose.model.problem import problem_for_session
 from graphpose.io.session_folder import read_session
+from graphpose.model.joints import JOINTS, N_JOINTS
+from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem
+from solvers.factor_graph.config import SmootherConfig
 from solvers.numerics.consider import (
     consider_covariance,
     estimated_offsets_covariance,
@@ -56,14 +57,9 @@ from solvers.numerics.consider import (
     offset_information,
     offset_sensitivities,
 )
-from solvers.factor_graph.smoother import (
-    UNOBSERVED_REGULARISATION,
-    SmootherConfig,
-    _NormalEquations,
-    marginal_covariances,
-    run_smoother,
-)
-from solvers.registry import BackendOptions, backend, smoothers_problem
+from solvers.numerics.gtsam_graphs import UNOBSERVED_REGULARISATION, marginal_covariances
+from solvers.numerics.normal_equations import NormalEquations
+from solvers.registry import BackendOptions, backend, run_smoother, smoothers_problem
 
 COVARIANCES = ("white", "offsets ignored", "offsets estimated")
 
@@ -94,7 +90,7 @@ def session_figures(path: str, key: str, seed: int, offset_m: float, psd_scale: 
     except RuntimeError:   # an unobserved direction, regularised as the smoother does
         shift = UNOBSERVED_REGULARISATION
         P = marginal_covariances(sp, ev, shift)
-    D, B, _ = _NormalEquations(sp).build(ev)
+    D, B, _ = NormalEquations(sp).build(ev)
     columns = offset_columns(sp, X)
     S = offset_sensitivities(sp, X, D, B, shift, columns)
     information = offset_information(columns, S)

@@ -37,16 +37,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from graphpose.app.metrics import joint_deviation_deg, summarise  # noqa: E402
 from graphpose.model.estimate import Estimate  # noqa: E402
 from graphpose.model.joints import JOINT_NAMES  # noqa: E402
-from graphpose.app.metrics import joint_deviation_deg, summarise  # noqa: E402
 from graphpose.model.motion import fitted_acceleration_psd  # noqa: E402
 from graphpose.model.problem import problem_for_session  # noqa: E402
-from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
 from graphpose.model.smoothing import ROBUST_LOSSES, SmoothingConfig  # noqa: E402
+from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
 from graphpose.sim.tasks import TASKS  # noqa: E402
-from solvers.factor_graph.smoother import SmootherConfig, run_smoother  # noqa: E402
+from solvers.factor_graph.config import SmootherConfig  # noqa: E402
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter  # noqa: E402
+from solvers.registry import run_smoother  # noqa: E402
 
 
 def _one(job: tuple) -> dict:

@@ -30,15 +30,16 @@ import argparse
 import os
 from concurrent.futures import ProcessPoolExecutor
 
-import _timing  # noqa: F401  (one core)
 import numpy as np
 
+import _timing  # noqa: F401  (one core)
 from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.sim.tasks import TASKS
-from solvers.factor_graph.smoother import SmootherConfig, smooth
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.smoother import smooth
 from solvers.numerics.knot_init import refine_knots
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 from solvers.registry import smoothers_problem

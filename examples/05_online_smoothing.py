@@ -1,6 +1,6 @@
 """Online smoothing: feed a live stream to the fixed-lag factor-graph smoother.
 
-As examples/02_online_filtering.py, but through solvers.fixed_lag.smoother.OnlineSmoother: each camera
+As examples/02_online_filtering.py, but through solvers.fixed_lag.online.OnlineSmoother: each camera
 frame returns the current (filtered) estimate and the smoothed one at the lag (1 s behind by
 default), after a short particle-filter warm-up. Fused, the smoother also estimates OpenPose's
 constant keypoint offsets online, as the `fixed-lag` backend does; their estimate is printed at
@@ -19,8 +19,8 @@ import numpy as np
 from graphpose.model.joints import joint_by_name
 from graphpose.model.problem import problem_for_session
 from graphpose.io.session_folder import read_session
-from solvers.fixed_lag.smoother import FixedLagConfig, OnlineSmoother
-from solvers.registry import BackendOptions, smoothers_problem
+from solvers.fixed_lag.config import FixedLagConfig
+from solvers.registry import BackendOptions, online_smoother, smoothers_problem
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("session")
@@ -34,7 +34,7 @@ robot, camera = session.robot, session.keypoints
 stream = sorted([(t, "robot", i) for i, t in enumerate(robot.t)] + [(t, "camera", i) for i, t in enumerate(camera.t)])
 problem = smoothers_problem(problem_for_session(session, "fused"))   # the smoothers' keypoint deviation
 config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
-smoother = OnlineSmoother(problem, config, seed=0, t0=stream[0][0])
+smoother = online_smoother(problem, config, seed=0, t0=stream[0][0])
 elbow = joint_by_name("elbow_flexion").index
 wall0, next_print = time.perf_counter(), stream[0][0]
 for t, sensor, i in stream:  # in a live system: the robot's and the camera's callbacks

@@ -1,18 +1,34 @@
-"""The backends graphpose can run, by name, imported only when used.
+"""The backends graphpose can run, by name, and the starts composed for them.
 
-Each entry runs one recorded session in one sensor mode and returns a
-:class:`graphpose.model.estimate.Estimate`. A backend whose solver library is missing fails with an
-ImportError that names the extra to install.
+Each entry of :data:`BACKENDS` runs one recorded session in one sensor mode with the command
+line's settings (:class:`BackendOptions`, mapped onto each backend's own typed config in one
+place below) and returns a :class:`graphpose.model.estimate.Estimate`. The backends never run one
+another: the starts they need are composed here (:func:`run_smoother`, :func:`run_nlp`,
+:func:`online_smoother`, :func:`replay_fixed_lag`, :func:`run_fixed_lag`), which is also what a
+caller without a start of its own uses. Each backend is imported when first used (its solver
+library is heavy and optional); one whose solver library is missing fails with an ImportError
+that names the extra to install.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any, Callable
 
 from graphpose.model.estimate import Estimate
 from graphpose.model.problem import Problem
+from graphpose.model.smoothing import SmoothingConfig
+from solvers.protocol import OnlineEstimator, Progress, WarmStart
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from solvers.factor_graph.config import SmootherConfig
+    from solvers.fixed_lag.config import FixedLagConfig
+    from solvers.fixed_lag.online import OnlineSmoother
+    from solvers.nlp.config import NlpConfig
+    from solvers.pf.filter import ParticleFilterConfig
 
 
 @dataclass(frozen=True)
@@ -24,7 +40,7 @@ class BackendOptions:
     """Particle-filter population."""
     precision: str = "float64"
     """The particle filters' arithmetic for noise and trigonometry, ``"float64"`` or ``"float32"``
-    (``ParticleFilterConfig.precision``; the smoothers' starting filter follows it)."""
+    (``ParticleFilterConfig.precision``)."""
     validity: bool = False
     """Use the posture validity v_p: the particle filters weigh particles by it, the smoother and
     the fixed-lag smoother add ``-log v_p`` on every knot (the nlp backend refuses it)."""
@@ -34,11 +50,10 @@ class BackendOptions:
     keypoint_offset_std_m: float = 0.009
     """The detector's constant per-keypoint offsets, m per image axis at the subject (OpenPose's
     level, graphpose.sim.detector_noise). The smoother estimates them in fused mode (their prior
-    deviation, :mod:`solvers.factor_graph.keypoint_offsets`); otherwise, and in the NLP, they are considered
-    in the reported deviations (:mod:`solvers.numerics.consider`): without them those deviations were
-    3.8x too small on the simulated study (bench/nees_smoother.py). 0: off, white detection
-    errors only. The fixed-lag smoother estimates them online in fused mode (and reports
-    deviations only then)."""
+    deviation, :mod:`solvers.factor_graph.keypoint_offsets`); otherwise, and in the NLP, they are
+    considered in the reported deviations (:mod:`solvers.numerics.consider`), which are far too
+    small without them. 0: off, white detection errors only. The fixed-lag smoother estimates
+    them online in fused mode (and reports deviations only then)."""
     keypoint_offsets_prior_m: tuple[float, ...] | None = None
     """The fixed-lag smoother, fused, the offsets estimated: their prior mean (2 per keypoint, m;
     ``FixedLagConfig.keypoint_offsets_prior_m``), e.g. from a smoother's ``summary.json``
@@ -64,53 +79,186 @@ class BackendOptions:
 
 OFFSETS_PRIOR_REFUSED = ("only the fixed-lag backend, fused and estimating the keypoint offsets, takes their prior "
                          "mean (--keypoint-offsets-from)")
+SESSION_UNKNOWNS_REFUSED = ("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
+                            "--estimate-lengths / --estimate-camera / --estimate-time-offset")
 
 
 def smoothers_problem(problem: Problem, options: BackendOptions = BackendOptions()) -> Problem:
     """``problem`` with the keypoint deviation the smoothers assume (``options.keypoint_std_px``)."""
-    from dataclasses import replace
-
     if problem.keypoints is None:
         return problem
     K = len(problem.keypoints.landmarks)
     return replace(problem, keypoints=replace(problem.keypoints, std_px=(options.keypoint_std_px,) * K))
 
 
+# The backends with the starts they need. The backends are imported inside these functions:
+# each loads its solver library (GTSAM, CasADi, compiled kernels) only when it is used.
+
+
+def filter_warm_start(session, problem: Problem, seed: int, progress: Progress | None) -> Estimate:
+    """The smoothers' own warm start: the particle filter with ``ParticleFilterConfig.warm_start()``."""
+    from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
+
+    return run_particle_filter(session, problem, ParticleFilterConfig.warm_start(), seed, progress)
+
+
+def warmup_filter(problem: Problem, rng: np.random.Generator, t0: float) -> OnlineEstimator:
+    """The fixed-lag smoother's warm-up: the online particle filter with ``ParticleFilterConfig.warm_start()``."""
+    from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
+
+    return ParticleFilter(problem, ParticleFilterConfig.warm_start(), rng, t0)
+
+
+def run_smoother(session, problem: Problem, config: SmootherConfig | None = None, seed: int = 0,
+                 progress: Progress | None = None, initial: Estimate | None = None) -> Estimate:
+    """The batch smoother (default config) from ``initial``, or from :func:`filter_warm_start`,
+    which also gives the second start of a start that fits poorly."""
+    from solvers.factor_graph import smoother
+    from solvers.factor_graph.config import SmootherConfig
+
+    return smoother.run_smoother(session, problem, SmootherConfig() if config is None else config, seed, progress,
+                                 initial, warm_start=filter_warm_start)
+
+
+def nlp_warm_start(config: NlpConfig) -> WarmStart:
+    """The NLP's start when none is given (``NlpConfig.warm_start``): the particle filter, or the
+    batch smoother on the NLP's smoothing settings without marginals (itself from the filter)."""
+    if config.warm_start != "smoother":
+        return filter_warm_start
+    from solvers.factor_graph.config import SmootherConfig
+
+    smoothing = SmootherConfig(smoothing=config.smoothing, marginals=False)
+
+    def smoothed(session, problem: Problem, seed: int, progress: Progress | None) -> Estimate:
+        return run_smoother(session, problem, smoothing, seed, progress)
+
+    return smoothed
+
+
+def run_nlp(session, problem: Problem, config: NlpConfig | None = None, seed: int = 0,
+            progress: Progress | None = None, initial: Estimate | None = None) -> Estimate:
+    """The NLP (default config) from ``initial``, or from :func:`nlp_warm_start`."""
+    from solvers.nlp import solver
+    from solvers.nlp.config import NlpConfig
+
+    config = NlpConfig() if config is None else config
+    return solver.run_nlp(session, problem, config, seed, progress, initial, warm_start=nlp_warm_start(config))
+
+
+def online_smoother(problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
+                    t0: float = 0.0) -> OnlineSmoother:
+    """The fixed-lag smoother's online API (default config) with :func:`warmup_filter` as its warm-up."""
+    from solvers.fixed_lag.config import FixedLagConfig
+    from solvers.fixed_lag.online import OnlineSmoother
+
+    return OnlineSmoother(problem, FixedLagConfig() if config is None else config, seed, t0, warmup=warmup_filter)
+
+
+def replay_fixed_lag(session, problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
+                     progress: Progress | None = None) -> tuple[Estimate, Estimate]:
+    """The fixed-lag smoother's replay of a recorded session (lagged, filtered), its warm-up
+    :func:`warmup_filter`."""
+    from solvers.fixed_lag.config import FixedLagConfig
+    from solvers.fixed_lag.online import replay
+
+    return replay(session, problem, FixedLagConfig() if config is None else config, seed, progress,
+                  warmup=warmup_filter)
+
+
+def run_fixed_lag(session, problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
+                  progress: Progress | None = None) -> Estimate:
+    """The lagged estimates of :func:`replay_fixed_lag`."""
+    return replay_fixed_lag(session, problem, config, seed, progress)[0]
+
+
+# BackendOptions onto each backend's own config: the one place that reads them.
+
+
+def particle_filter_config(options: BackendOptions, variant: str) -> ParticleFilterConfig:
+    """The ``pf`` (``"recommended"``) or ``pf-paper`` (``"paper"``) backend's filter."""
+    from solvers.pf.filter import ParticleFilterConfig
+
+    base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
+        ParticleFilterConfig(n_particles=options.particles)
+    return ParticleFilterConfig(**{**base.__dict__, "use_validity": options.validity, "precision": options.precision})
+
+
+def smoothing_config(options: BackendOptions) -> SmoothingConfig:
+    """The smoothers' problem settings: v_p as the soft prior -log v_p on every knot, weighted
+    as the paper's filter weighs it."""
+    return SmoothingConfig(validity_weight=1.0 if options.validity else 0.0)
+
+
+def smoother_config(options: BackendOptions) -> SmootherConfig:
+    from solvers.factor_graph.config import SmootherConfig
+
+    return SmootherConfig(smoothing=smoothing_config(options), keypoint_offset_std_m=options.keypoint_offset_std_m,
+                          estimate_keypoint_offsets=options.estimate_keypoint_offsets)
+
+
+def fixed_lag_config(options: BackendOptions, problem: Problem) -> FixedLagConfig:
+    """Fused with the offsets estimated, the lagged estimates' deviations too: there they are
+    about right; robot or camera alone (the arm's redundancy or the wrist unseen), or fused
+    with the offsets ignored, they would be far too small."""
+    from solvers.fixed_lag.config import FixedLagConfig
+
+    offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
+    fused = problem.uses_stylus and problem.uses_keypoints
+    return FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing_config(options), keypoint_offset_std_m=offsets,
+                          keypoint_offsets_prior_m=options.keypoint_offsets_prior_m, marginals=fused and offsets > 0)
+
+
+def nlp_config(options: BackendOptions) -> NlpConfig:
+    from solvers.nlp.config import NlpConfig
+
+    return NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera,
+                     estimate_time_offset=options.estimate_time_offset,
+                     keypoint_offset_std_m=options.keypoint_offset_std_m)
+
+
+# The command line's backends.
+
+
 def _particle_filter(variant: str) -> Callable[..., Estimate]:
-    def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
-        from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
+    def run(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:
+        from solvers.pf.filter import run_particle_filter
 
         if options.session_unknowns:
-            raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
-                             "--estimate-lengths / --estimate-camera / --estimate-time-offset")
+            raise ValueError(SESSION_UNKNOWNS_REFUSED)
         if options.keypoint_offsets_prior_m is not None:
             raise ValueError(OFFSETS_PRIOR_REFUSED)
-
-        base = ParticleFilterConfig.recommended(options.particles) if variant == "recommended" else \
-            ParticleFilterConfig(n_particles=options.particles)
-        config = ParticleFilterConfig(**{**base.__dict__, "use_validity": options.validity,
-                                         "precision": options.precision})
-        estimate = run_particle_filter(session, problem, config, options.seed, progress)
+        estimate = run_particle_filter(session, problem, particle_filter_config(options, variant), options.seed,
+                                       progress)
         return Estimate(estimate.t, estimate.q, estimate.qdot, estimate.q_std, estimate.mean,
                         "pf" if variant == "recommended" else "pf-paper", estimate.mode, estimate.diagnostics)
 
     return run
 
 
-def filter_start(session, problem: Problem, options: BackendOptions = BackendOptions(), progress=None) -> Estimate:
+def filter_start(session, problem: Problem, options: BackendOptions = BackendOptions(),
+                 progress: Progress | None = None) -> Estimate:
     """The batch smoothers' start in fused mode: the ``pf`` backend's estimate of ``session`` on ``problem`` (the
     session's own, with the filter's keypoint deviations), i.e. what ``graphpose estimate
     --backend pf`` gives with the same options and seed."""
-    from dataclasses import replace
-
     plain = replace(options, estimate_lengths=False, estimate_camera=False, estimate_time_offset=False,
                     keypoint_offsets_prior_m=None)
     return BACKENDS["pf"].run(session, problem, plain, progress)
 
 
-def _scaled(progress, start: float, stop: float):
+def _scaled(progress: Progress | None, start: float, stop: float) -> Progress | None:
     """``progress`` (a callable of a fraction, or None) mapped onto ``[start, stop]``."""
     return None if progress is None else (lambda f: progress(start + (stop - start) * f))
+
+
+def _started(start: Callable[[Progress | None], Estimate] | None, progress: Progress | None
+             ) -> tuple[Estimate | None, float, Progress | None]:
+    """The start (None: none) on the first 0.7 of ``progress``: the estimate, its seconds and
+    the progress left for the backend."""
+    if start is None:
+        return None, 0.0, progress
+    started = time.perf_counter()
+    initial = start(_scaled(progress, 0.0, 0.7))
+    return initial, time.perf_counter() - started, _scaled(progress, 0.7, 1.0)
 
 
 def _timed_start(estimate: Estimate, key: str, start_s: float) -> Estimate:
@@ -121,82 +269,63 @@ def _timed_start(estimate: Estimate, key: str, start_s: float) -> Estimate:
     return estimate
 
 
-def _smoother(online: bool | str) -> Callable[..., Estimate]:
-    def run(session, problem: Problem, options: BackendOptions, progress=None) -> Estimate:
-        if options.session_unknowns and online != "nlp":
-            raise ValueError("only the nlp backend estimates segment lengths, the camera or its time offset; drop "
-                             "--estimate-lengths / --estimate-camera / --estimate-time-offset")
-        if options.keypoint_offsets_prior_m is not None and (online is not True or not options.estimate_keypoint_offsets
-                                                             or not (problem.uses_stylus and problem.uses_keypoints)):
-            raise ValueError(OFFSETS_PRIOR_REFUSED)
-        if options.validity and online == "nlp":
-            raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
-                             "or use the smoother")
-        initial, start_s, start = None, 0.0, None
-        if online is not True and problem.uses_stylus and problem.uses_keypoints:
-            # Fused, the batch smoothers start from the pf backend's own estimate (its filter on
-            # the session's own problem, sensor resetting included): under occlusion the
-            # smoothers' weaker warm-start filter left LM in worse local optima
-            # (bench/study_warm_start.py). Camera alone, that filter's tight keypoint deviations
-            # make it a poorer start than the warm-start filter at the smoothers' 10 px (the
-            # smoother's occluded camera-only median 26.7 -> 34.0 deg from it, bench/bench_study.py);
-            # robot alone the two filters are the same.
-            start = lambda fraction: filter_start(session, problem, options, fraction)  # noqa: E731
-        elif online is False and problem.uses_keypoints and not problem.uses_stylus:
-            # Camera alone, the smoother from the fixed-lag smoother's estimate: that follows the
-            # depth-ambiguous arm causally from its warm-up and keeps to one branch, where the
-            # filter's start left LM in far worse optima (8 simulated 20 s sessions, seed 300:
-            # 25.09 / 56.18 / 129.98 deg from its warm-start filter, 7.99 / 22.67 / 53.44 from the
-            # fixed-lag's estimate, which is 9.78 / 25.01 / 58.31 itself). The NLP, whose hard
-            # joint limits keep the arm from the start it has, gained nothing from it there
-            # (5.94 / 14.67 / 33.70 against 6.05 / 14.29 / 32.75) and keeps its own filter.
-            start = lambda fraction: BACKENDS["fixed-lag"].run(session, problem, options, fraction)  # noqa: E731
-        if start is not None:
-            started = time.perf_counter()
-            initial = start(_scaled(progress, 0.0, 0.7))
-            start_s = time.perf_counter() - started
-            progress = _scaled(progress, 0.7, 1.0)
-        problem = smoothers_problem(problem, options)
-        from graphpose.model.smoothing import SmoothingConfig
+def _smoother(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:
+    if options.session_unknowns:
+        raise ValueError(SESSION_UNKNOWNS_REFUSED)
+    if options.keypoint_offsets_prior_m is not None:
+        raise ValueError(OFFSETS_PRIOR_REFUSED)
+    start = None
+    if problem.uses_stylus and problem.uses_keypoints:
+        # Fused, from the pf backend's own estimate (its filter on the session's own problem,
+        # sensor resetting included): under occlusion the weaker warm-start filter left LM in
+        # worse local optima. Camera alone, that filter's tight keypoint deviations make it a
+        # poorer start than the warm-start filter at the smoothers' deviation; robot alone the
+        # two filters are the same.
+        start = lambda fraction: filter_start(session, problem, options, fraction)  # noqa: E731
+    elif problem.uses_keypoints:
+        # Camera alone, from the fixed-lag smoother's estimate: it follows the depth-ambiguous
+        # arm causally from its warm-up and keeps to one branch, where the filter's start left
+        # LM in far worse optima.
+        start = lambda fraction: BACKENDS["fixed-lag"].run(session, problem, options, fraction)  # noqa: E731
+    initial, start_s, progress = _started(start, progress)
+    estimate = run_smoother(session, smoothers_problem(problem, options), smoother_config(options), options.seed,
+                            progress, initial=initial)
+    return _timed_start(estimate, "initialiser_s", start_s)
 
-        # v_p as the soft prior -log v_p on every knot, weighted as the paper's filter weighs it
-        smoothing = SmoothingConfig(validity_weight=1.0 if options.validity else 0.0)
-        if online == "nlp":
-            from solvers.nlp.solver import NlpConfig, run_nlp
 
-            config = NlpConfig(estimate_lengths=options.estimate_lengths, estimate_camera=options.estimate_camera,
-                               estimate_time_offset=options.estimate_time_offset,
-                               keypoint_offset_std_m=options.keypoint_offset_std_m)
-            return _timed_start(run_nlp(session, problem, config, options.seed, progress, initial=initial),
-                                "warm_start_s", start_s)
-        if online:
-            from solvers.fixed_lag.smoother import FixedLagConfig, run_fixed_lag
+def _fixed_lag(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:
+    if options.session_unknowns:
+        raise ValueError(SESSION_UNKNOWNS_REFUSED)
+    if options.keypoint_offsets_prior_m is not None and not (
+            options.estimate_keypoint_offsets and problem.uses_stylus and problem.uses_keypoints):
+        raise ValueError(OFFSETS_PRIOR_REFUSED)
+    problem = smoothers_problem(problem, options)
+    return run_fixed_lag(session, problem, fixed_lag_config(options, problem), options.seed, progress)
 
-            offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
-            # Deviations fused with the offsets estimated only: there the lagged estimates' e^2 /
-            # sigma^2 is about its expectation (1.33 pooled, bench/nees_fixed_lag.py); robot or
-            # camera alone, where the arm's redundancy or the wrist goes unseen, 1,099 and 63; fused
-            # with the offsets ignored 2.2-7.2 on two sessions (review, scratch).
-            fused = problem.uses_stylus and problem.uses_keypoints
-            config = FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing, keypoint_offset_std_m=offsets,
-                                    keypoint_offsets_prior_m=options.keypoint_offsets_prior_m,
-                                    marginals=fused and offsets > 0)
-            return run_fixed_lag(session, problem, config, options.seed, progress)
-        from solvers.factor_graph.smoother import SmootherConfig, run_smoother
 
-        config = SmootherConfig(smoothing=smoothing, keypoint_offset_std_m=options.keypoint_offset_std_m,
-                                estimate_keypoint_offsets=options.estimate_keypoint_offsets)
-        return _timed_start(run_smoother(session, problem, config, options.seed, progress, initial=initial),
-                            "initialiser_s", start_s)
-
-    return run
+def _nlp(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:
+    if options.keypoint_offsets_prior_m is not None:
+        raise ValueError(OFFSETS_PRIOR_REFUSED)
+    if options.validity:
+        raise ValueError("the nlp backend does not use the posture validity v_p yet; drop --validity "
+                         "or use the smoother")
+    # Fused, from the pf backend's estimate as the smoother; otherwise its own warm-start filter
+    # (its hard joint limits keep the arm from the start it has: the fixed-lag's start gained
+    # nothing camera alone).
+    start = None
+    if problem.uses_stylus and problem.uses_keypoints:
+        start = lambda fraction: filter_start(session, problem, options, fraction)  # noqa: E731
+    initial, start_s, progress = _started(start, progress)
+    estimate = run_nlp(session, smoothers_problem(problem, options), nlp_config(options), options.seed, progress,
+                       initial=initial)
+    return _timed_start(estimate, "warm_start_s", start_s)
 
 
 @dataclass(frozen=True)
 class Backend:
     name: str
     description: str
-    run: Callable[..., Estimate]
+    run: Callable[[Any, Problem, BackendOptions, Progress | None], Estimate]
 
 
 BACKENDS: dict[str, Backend] = {
@@ -206,13 +335,13 @@ BACKENDS: dict[str, Backend] = {
     "pf-paper": Backend("pf-paper", "the paper's bootstrap particle filter, as published", _particle_filter("paper")),
     "smoother": Backend("smoother", "batch factor-graph smoother (GTSAM, Levenberg-Marquardt from the particle "
                         "filter; camera alone, from the fixed-lag smoother), with marginal standard deviations; "
-                        "fused, it estimates OpenPose's constant keypoint offsets with the posture", _smoother(False)),
+                        "fused, it estimates OpenPose's constant keypoint offsets with the posture", _smoother),
     "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag; "
                          "fused, it estimates the keypoint offsets online and gives marginal standard deviations",
-                         _smoother(True)),
+                         _fixed_lag),
     "nlp": Backend("nlp", "whole-session NLP (CasADi + IPOPT) with hard joint limits, from the particle filter, "
                    "with marginal standard deviations; optionally estimates the segment lengths and a camera "
-                   "correction", _smoother("nlp")),
+                   "correction", _nlp),
 }
 
 

@@ -4,13 +4,19 @@
 missing: that is a broken set-up, not a pass. Set GRAPHPOSE_ALLOW_SKIPS=1 to relax the skip
 rule on a partial local install.
 
+Tests of the generated C (``@pytest.mark.needs_compiler``) need CasADi and a C compiler; without
+them they are skipped with the reason (a skip, which the rule above turns into a failure), never
+passed without testing.
+
 Property tests (Hypothesis) draw the same examples on every run (``derandomize``), so that a
 CI run is reproducible; ``HYPOTHESIS_PROFILE=explore`` draws new ones, to hunt for bugs.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -23,6 +29,30 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 DATA = Path(__file__).parent / "data"
 
 _counts = {"passed": 0, "skipped": 0}
+
+
+def compiled_path_missing() -> str | None:
+    """Why the generated C cannot be built here (None when it can): it needs CasADi and a C
+    compiler (``CC``, gcc or cc on the PATH)."""
+    if importlib.util.find_spec("casadi") is None:
+        return "CasADi is not installed (the casadi extra)"
+    if not any(shutil.which(name) for name in (os.environ.get("CC"), "gcc", "cc") if name):
+        return "no C compiler (CC, gcc or cc) on the PATH"
+    return None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "needs_compiler: tests the generated C; needs CasADi and a C compiler")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    missing = compiled_path_missing()
+    if missing is None:
+        return
+    skip = pytest.mark.skip(reason=f"the generated C cannot be built: {missing}")
+    for item in items:
+        if item.get_closest_marker("needs_compiler") is not None:
+            item.add_marker(skip)
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:

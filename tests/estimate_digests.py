@@ -26,13 +26,16 @@ SESSIONS = {"plain": [], "occluded": ["--occlusion"]}
 
 
 def platform_key() -> str:
-    """The CPU's widest vector extension and the numeric libraries' versions."""
-    flags = ""
+    """The CPU's model and widest vector extension and the numeric libraries' versions.
+
+    The model matters as well as the extension: numpy's BLAS picks its kernels per CPU family."""
+    flags, model = "", platform.processor()
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("flags"):
+            if line.startswith("flags") and not flags:
                 flags = line
-                break
+            elif line.startswith("model name") and not model:
+                model = line.split(":", 1)[1].strip()
     except OSError:
         pass
     simd = next((name for name in ("avx512f", "avx2", "avx") if f" {name}" in flags), "none")
@@ -43,7 +46,7 @@ def platform_key() -> str:
         except PackageNotFoundError:
             return "-"
 
-    return (f"{platform.machine()} {simd} numpy {np.__version__} gtsam {v('gtsam')} casadi {v('casadi')} "
+    return (f"{platform.machine()} {model} {simd} numpy {np.__version__} gtsam {v('gtsam')} casadi {v('casadi')} "
             f"opencv {v('opencv-python-headless')}")
 
 

@@ -6,11 +6,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_smoother import _model_session
 
 from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.noise import paper_stylus_std
 from graphpose.model.smoothing import interpolate
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt
+from solvers.factor_graph.smoother import smooth
 from solvers.numerics.consider import (
     consider_covariance,
     estimated_offsets_covariance,
@@ -18,12 +20,8 @@ from solvers.numerics.consider import (
     offset_information,
     offset_sensitivities,
 )
-from solvers.factor_graph.smoother import (
-    SmootherConfig,
-    _NormalEquations,
-    levenberg_marquardt,
-    smooth,
-)
+from solvers.numerics.normal_equations import NormalEquations
+from test_smoother import _model_session
 
 
 def _optimum(sp, X0):
@@ -42,7 +40,7 @@ def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(r
     sp, X_true = _model_session(rng, duration=0.4, keypoint_std=1.0, stylus_std=stylus_std)
     sp = replace(sp, config=replace(sp.config, robust="none")).with_prior(X_true[0])
     X, config = _optimum(sp, X_true)
-    D, B, _ = _NormalEquations(sp).build(sp.evaluate(X))
+    D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
     S = offset_sensitivities(sp, X, D, B)
     K = sp.pixels.shape[1]
     assert S.shape == (2 * K, sp.n_knots, 20)
@@ -74,7 +72,7 @@ def test_the_considered_marginals_add_the_offsets_spread_and_nothing_at_zero(rng
     np.testing.assert_array_equal(P, P0)
     X, P9, diagnostics = smooth(sp, X_true, SmootherConfig(keypoint_offset_std_m=0.009))
     assert diagnostics["keypoint_offset_std_m"] == 0.009
-    D, B, _ = _NormalEquations(sp).build(sp.evaluate(X))
+    D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
     np.testing.assert_allclose(P9 - P, consider_covariance(offset_sensitivities(sp, X, D, B), 0.009),
                                rtol=1e-9, atol=1e-12 * np.max(np.abs(P)))
     added = np.diagonal(P9 - P, axis1=1, axis2=2)[:, :10]
@@ -90,7 +88,7 @@ def test_estimating_the_offsets_gives_the_augmented_informations_inverse_below_t
     sp, X_true = _model_session(rng, duration=0.4)
     sp = sp.with_prior(X_true[0])
     X, P, _ = smooth(sp, X_true, SmootherConfig())
-    D, B, _ = _NormalEquations(sp).build(sp.evaluate(X))
+    D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
     columns = offset_columns(sp, X)
     S = offset_sensitivities(sp, X, D, B, columns=columns)
     T, n, J = sp.n_knots, 20, S.shape[0]
@@ -145,15 +143,15 @@ def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_prob
     """What the joint LM takes from each evaluation (the camera block, its IRLS weights, the
     depths of the correction) gives :func:`offset_columns`' columns, with the rows computed in
     numpy or compiled, one frame per interval (knots at the frames) or several (12 Hz knots)."""
+    from graphpose.model.keypoint_offsets import corrected, offset_derivatives, pixels_per_metre
     from graphpose.model.problem import problem_for_session
-    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from graphpose.model.smoothing import (
         SmoothingConfig,
         SmoothingProblem,
         initial_trajectory,
     )
-    from solvers.numerics.consider import columns_of, offset_derivatives, pixels_per_metre
-    from solvers.factor_graph.keypoint_offsets import corrected
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from solvers.numerics.consider import columns_of
     from solvers.numerics.mapped_factors import CompiledObservationRows
 
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=1.5))

@@ -13,12 +13,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_smoother import _linear_case, _rts
 
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import LinearObservations, SmoothingProblem
-from solvers.fixed_lag.smoother import FixedLagConfig, FixedLagSmoother, OnlineSmoother, replay
+from solvers.fixed_lag.config import FixedLagConfig
+from solvers.fixed_lag.smoother import FixedLagSmoother
+from solvers.registry import online_smoother
+from solvers.registry import replay_fixed_lag as replay
+from test_smoother import _linear_case, _rts
 
 
 @pytest.mark.parametrize("band", [None, 1])
@@ -126,8 +129,8 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     """The compiled rows of several intervals (robot samples, a keypoint frame with a missing
     keypoint, joints past their limits) equal the numpy evaluation's, interval by interval."""
     from graphpose.model.problem import problem_for_session
-    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from solvers.fixed_lag.window_rows import CompiledRows, IntervalData, linearise_interval
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
@@ -211,7 +214,8 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
     from graphpose.app.metrics import joint_deviation_deg, summarise
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import SimulationSettings, simulate_session
-    from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+    from solvers.factor_graph.config import SmootherConfig
+    from solvers.registry import run_smoother
 
     sim = simulate_session(3, "c", 7, SimulationSettings(duration=8.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -289,7 +293,7 @@ def test_square_root_form_gives_the_estimates_of_the_full_rows(compile):
 
 def test_divergence_is_a_posture_beyond_the_joint_ranges_by_the_margin():
     from graphpose.model.joints import LOWER, UPPER
-    from solvers.fixed_lag.smoother import RESTART_BEYOND_LIMITS_RAD, diverged
+    from solvers.fixed_lag.online import RESTART_BEYOND_LIMITS_RAD, diverged
 
     inside = 0.5 * (LOWER + UPPER)
     assert not diverged(inside) and not diverged(UPPER + 0.9 * RESTART_BEYOND_LIMITS_RAD)
@@ -308,7 +312,7 @@ def test_a_restart_hands_back_to_the_warm_up_filter_and_every_frame_keeps_an_est
     frames' lagged ones, the warm-up filter reports the next ones, a new smoother takes over
     after its warm-up, and the update times and restarts count both smoothers. (At frame 25 the
     lag moves on by two knots: the one passed over leaves the window in the restarting step.)"""
-    import solvers.fixed_lag.smoother as fixed_lag
+    import solvers.fixed_lag.online as fixed_lag
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import SimulationSettings, simulate_session
 
@@ -349,7 +353,7 @@ def test_a_restart_where_the_replay_starts_a_new_smoother_at_once(monkeypatch):
     """A restart at the frame where the replay ends the warm-up at once (the last but one): the
     new smoother's first knot is that frame, and the dropped window's frames keep their own
     filtered estimates and deviations (none takes the new smoother's)."""
-    import solvers.fixed_lag.smoother as fixed_lag
+    import solvers.fixed_lag.online as fixed_lag
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import SimulationSettings, simulate_session
 
@@ -405,10 +409,10 @@ def test_camera_alone_the_online_smoother_keeps_going_where_the_wrist_is_seen_by
 
 def _offsets_case():
     """An interval with a camera frame, its states, offsets and the frame's pixels per metre."""
+    from graphpose.model.keypoint_offsets import pixels_per_metre
     from graphpose.model.problem import problem_for_session
-    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
-    from solvers.numerics.consider import pixels_per_metre
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -422,8 +426,8 @@ def _offsets_case():
 def test_offsets_columns_are_the_rows_derivatives():
     """The offsets' columns of an interval's rows (the frame's rows: keypoint j // 2, axis j % 2)
     are the rows' derivatives with the IRLS weights held (no robust loss: exactly linear)."""
+    from graphpose.model.keypoint_offsets import pixels_per_metre
     from graphpose.model.smoothing import SmoothingConfig
-    from solvers.numerics.consider import pixels_per_metre
     from solvers.fixed_lag.window_rows import linearise_interval
 
     _, sp, X, b, _, _ = _offsets_case()
@@ -507,7 +511,7 @@ def test_the_offsets_prior_mean_is_where_their_estimate_starts_and_stays_under_a
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     with pytest.raises(ValueError, match="expected 10 offsets"):    # when the online smoother is made
-        OnlineSmoother(problem, FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(0.0,) * 4))
+        online_smoother(problem, FixedLagConfig(keypoint_offset_std_m=0.009, keypoint_offsets_prior_m=(0.0,) * 4))
     mean = np.linspace(-0.01, 0.01, 10)
     config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=1e-5, keypoint_offsets_prior_m=tuple(mean))
     lagged, _ = replay(sim.session, problem, config)
@@ -566,8 +570,8 @@ def test_numpy_window_batch_with_offsets_equals_interval_by_interval(validity_we
 def test_full_rows_with_the_validity_prior_give_the_square_root_forms_estimates():
     """The full rows' noise model counts the validity prior's row of each interval."""
     from graphpose.model.problem import problem_for_session
-    from graphpose.sim.simulate import SimulationSettings, simulate_session
     from graphpose.model.smoothing import SmoothingConfig
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)

@@ -6,26 +6,17 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_smoother import _model_session
 
+from graphpose.model.keypoint_offsets import corrected, loosened, pixels_per_metre, well_seen
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph.smoother import (
-    SmootherConfig,
-    _levenberg_marquardt,
-    run_smoother,
-    smooth,
-)
-from solvers.factor_graph.keypoint_offsets import (
-    corrected,
-    loosened,
-    pixels_per_metre,
-    smooth_estimating_offsets,
-    smooth_with_offsets,
-    well_seen,
-)
-from solvers.registry import smoothers_problem
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets, smooth_with_offsets
+from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_linearised
+from solvers.factor_graph.smoother import smooth
+from solvers.registry import run_smoother, smoothers_problem
+from test_smoother import _model_session
 
 SIGMA = 0.009
 
@@ -104,7 +95,8 @@ def test_the_joint_lm_started_from_the_paper_priors_basin_reaches_the_same_optim
     joint = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X0, SIGMA, config)[2]
     assert plain["iterations"] == joint["iterations"]
     # the start's LM and the joint one from where it stopped, at its damping, counted together
-    X1, first, _ = _levenberg_marquardt(sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
+    X1, first, _ = levenberg_marquardt_linearised(sp, X0,
+                                                  replace(config, relative_tolerance=config.offsets_start_tolerance))
     second = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X1, SIGMA,
                                  replace(config, initial_lambda=min(first["final_lambda"], config.initial_lambda)))[2]
     for key in ("iterations", "accepted", "rejected"):
@@ -155,7 +147,7 @@ def test_run_smoother_estimates_them_fused_only_and_reports_them():
 
 
 def test_long_sessions_are_evaluated_segment_by_segment_to_the_same_optimum(monkeypatch):
-    import solvers.factor_graph.smoother as factor_graph
+    import solvers.factor_graph.segments as factor_graph
 
     sim = simulate_session(2, "b", 5, SimulationSettings(duration=3.0))
     problem = problem_for_session(sim.session, "fused")

@@ -4,17 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_smoother import _model_session
 
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.smoothing import attach
-from solvers.factor_graph.smoother import SmootherConfig, levenberg_marquardt
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt
 from solvers.numerics.knot_init import (
     KnotRefinement,
     nearest_to_knots,
     refine_knots,
     running_median,
 )
+from test_smoother import _model_session
 
 
 def test_nearest_observation_per_knot():

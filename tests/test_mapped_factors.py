@@ -18,11 +18,12 @@ import numpy as np
 import pytest
 
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
-from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.factor_graph.config import SmootherConfig
 from solvers.numerics.mapped_factors import CompiledObservationRows
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
+from solvers.registry import run_smoother
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def test_compiled_rows_equal_the_numpy_evaluation(fused):
     assert part.observation_rows is rows
     _assert_same_evaluation(sp.segment(20, 60), part, X[20:60])
     # ... and so do the detections corrected by the keypoint offsets (moved every LM step)
-    from solvers.factor_graph.keypoint_offsets import corrected
+    from graphpose.model.keypoint_offsets import corrected
 
     b = np.linspace(-0.01, 0.012, 10)
     moved = corrected(compiled, X, b)
@@ -97,14 +98,14 @@ def test_segments_evaluated_one_after_the_other_keep_their_own_rows_also_in_a_ro
     in the robot's stream) or without frames is evaluated too."""
     from graphpose.model.observations import StylusMeasurement
     from graphpose.model.smoothing import Attachment
-    from solvers.factor_graph.smoother import _Segments
+    from solvers.factor_graph.segments import Segments
 
     _, _, sp, rows, X = fused
     att = sp.robot_attachment
     keep = (att.interval < 30) | (att.interval >= 60)                  # no robot samples on knots 30-59
     gap = replace(sp, robot=StylusMeasurement(*(f[keep] for f in sp.robot)),
                   robot_attachment=Attachment(att.interval[keep], att.lam[keep], att.psi[keep]))
-    plain, compiled = _Segments(gap, 21), _Segments(replace(gap, observation_rows=rows), 21)
+    plain, compiled = Segments(gap, 21), Segments(replace(gap, observation_rows=rows), 21)
     assert any(len(p.robot_attachment.interval) == 0 for p in compiled.parts)
     a, b = plain.merge(plain.evaluate(X)), compiled.merge(compiled.evaluate(X))
     assert b.cost == pytest.approx(a.cost, rel=1e-10)

@@ -41,20 +41,22 @@ from graphpose.model.smoothing import (
     initial_trajectory,
     robust_loss,
 )
-from solvers.factor_graph.smoother import SmootherConfig, run_smoother, smooth
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.smoother import smooth
 from solvers.nlp.solver import (
     LENGTH_BOUNDS,
     SUCCESS,
     LengthPrior,
     NlpConfig,
     NlpWarning,
-    _Nlp,
+    SessionNlp,
     restrict,
     run_nlp,
     solve,
     windows,
 )
 from solvers.numerics.traced_factors import TracedFactors, robust_terms
+from solvers.registry import run_smoother
 
 KEYPOINT_STD = (10.0,) * 5
 WRIST_DEVIATION = [j.name for j in JOINTS].index("wrist_deviation")
@@ -124,7 +126,7 @@ def _perturbed(rng, sp: SmoothingProblem, truth) -> np.ndarray:
     return X
 
 
-def _hessian(nlp: _Nlp, w: np.ndarray, lam_f: float = 1.0) -> np.ndarray:
+def _hessian(nlp: SessionNlp, w: np.ndarray, lam_f: float = 1.0) -> np.ndarray:
     """The callback's output (upper triangle, compressed column) as a dense matrix."""
     out = nlp.hess_lag(ca.DM(w), ca.DM.zeros(0, 1), lam_f, ca.DM.zeros(0, 1))
     return np.asarray(ca.DM(out).full())
@@ -232,7 +234,7 @@ def test_gauss_newton_hessian_objective_and_gradient_equal_an_independent_refere
     assert 8 <= sp.n_knots <= 12
     lengths = problem.body.lengths.as_array()
     prior = LengthPrior.around(problem.body.lengths, 0.05) if estimate_lengths else None
-    nlp = _Nlp(sp, lengths, prior, TracedFactors.of(problem, sp.config, estimate_lengths, "none"))
+    nlp = SessionNlp(sp, lengths, prior, TracedFactors.of(problem, sp.config, estimate_lengths, "none"))
     X = _perturbed(rng, sp, sim.truth)
     at = lengths * np.array([1.04, 0.97, 1.02, 1.05, 0.96]) if estimate_lengths else lengths  # off the prior's mean
     w = np.r_[X.ravel(), at] if estimate_lengths else X.ravel()

@@ -115,8 +115,8 @@ def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_probl
     import casadi as ca
 
     from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
-    from solvers.nlp.solver import CameraPrior, LengthPrior, _Nlp
-    from solvers.nlp.hessian import unknowns_covariance
+    from solvers.nlp.solver import CameraPrior, LengthPrior, SessionNlp
+    from solvers.numerics.block_tridiagonal import unknowns_covariance
     from solvers.numerics.traced_factors import TracedFactors
 
     sim = simulate_session(1, "a", 3, SimulationSettings(duration=0.4))
@@ -126,7 +126,7 @@ def test_the_unknowns_covariance_is_the_inverse_hessian_block_of_the_whole_probl
     sp = sp.with_prior(X0[0])
     traced = TracedFactors.of(problem, sp.config, True, "none", True)
     lengths = problem.body.lengths.as_array()
-    nlp = _Nlp(sp, lengths, LengthPrior.around(problem.body.lengths, 0.05), traced, CameraPrior.of((0.05, 0.05)))
+    nlp = SessionNlp(sp, lengths, LengthPrior.around(problem.body.lengths, 0.05), traced, CameraPrior.of((0.05, 0.05)))
     w = np.concatenate([X0.ravel(), lengths, np.full(6, 0.01)])
     H = np.array(ca.densify(nlp.hess_lag(w, [], 1.0, [])))
     H = H + np.triu(H, 1).T

@@ -12,19 +12,16 @@ from graphpose.model.joints import N_JOINTS
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
-from solvers.factor_graph.smoother import SmootherConfig
-from solvers.factor_graph.keypoint_offsets import (
-    corrected,
-    smooth_estimating_offsets,
-    smooth_with_offsets,
-)
+from graphpose.model.keypoint_offsets import corrected
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets, smooth_with_offsets
 from solvers.nlp.solver import (
     KeypointOffsetsPrior,
     NlpConfig,
-    run_nlp,
     solve,
     unknowns_covariance_at,
 )
+from solvers.registry import run_nlp
 
 ESTIMATING = NlpConfig(estimate_keypoint_offsets=True, keypoint_offset_std_m=SIGMA, marginals=False, window_s=None)
 
@@ -120,7 +117,7 @@ def test_keypoint_offsets_prior_bounds_the_hidden_ones_to_zero():
 
 def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sensitivity():
     from graphpose.model.kinematics import SEGMENTS
-    from solvers.factor_graph.keypoint_offsets import pixels_per_metre
+    from graphpose.model.keypoint_offsets import pixels_per_metre
     from solvers.nlp.solver import lengths_offset_sensitivity
 
     sp, X_true, b_true = _with_offsets(np.random.default_rng(1), duration=2.0)
@@ -156,11 +153,11 @@ def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_
     from solvers.nlp.solver import (
         CameraPrior,
         LengthPrior,
+        SessionNlp,
         TimeOffsetPrior,
-        _Nlp,
         shifted_camera,
     )
-    from solvers.nlp.hessian import unknowns_covariance
+    from solvers.numerics.block_tridiagonal import unknowns_covariance
     from solvers.numerics.traced_factors import TracedFactors
 
     sim = simulate_session(1, "c", 3, SimulationSettings(duration=0.4))
@@ -173,7 +170,7 @@ def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_
     free = np.ones(10, dtype=bool)
     free[4:6] = False                                            # the elbow's held at zero
     traced = TracedFactors.of(problem, sp.config, True, "none", True, True, True)
-    nlp = _Nlp(shifted_camera(sp, 0.0, reach), lengths, LengthPrior.around(problem.body.lengths, 0.05), traced,
+    nlp = SessionNlp(shifted_camera(sp, 0.0, reach), lengths, LengthPrior.around(problem.body.lengths, 0.05), traced,
                CameraPrior.of((0.05, 0.05)), None, TimeOffsetPrior(0.02, -reach, reach), 0.0,
                KeypointOffsetsPrior.of(free, SIGMA), X)
     b = np.where(free, np.linspace(-0.01, 0.01, 10), 0.0)
@@ -208,7 +205,7 @@ def test_the_covariance_at_a_point_is_the_solves_own_at_its_optimum():
 
 
 def test_later_windows_see_the_detections_corrected_by_the_first_windows_offsets(monkeypatch):
-    import solvers.factor_graph.keypoint_offsets as keypoint_offsets
+    import graphpose.model.keypoint_offsets as keypoint_offsets
 
     sp, X_true, b_true = _with_offsets(np.random.default_rng(0), duration=3.0)
     config = replace(ESTIMATING, smoothing=sp.config, window_s=1.0, overlap_s=0.3)

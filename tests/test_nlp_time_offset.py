@@ -40,8 +40,8 @@ from graphpose.model.smoothing import (
     interpolation_coefficient_values,
     interpolation_coefficients,
 )
-from solvers.nlp.solver import NlpConfig, TimeOffsetPrior, _Nlp, run_nlp, shifted_camera, solve
-from solvers.nlp.hessian import unknowns_covariance
+from solvers.nlp.solver import NlpConfig, SessionNlp, TimeOffsetPrior, run_nlp, shifted_camera, solve
+from solvers.numerics.block_tridiagonal import unknowns_covariance
 from solvers.numerics.traced_factors import TracedFactors, offset_coefficients
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
@@ -168,7 +168,7 @@ def test_the_objective_gradient_and_hessian_in_the_offset_are_the_numpy_models(s
     reach = 0.5 * float(np.median(np.diff(sp.knots)))
     at_ref = shifted_camera(sp, ref, reach)
     traced = TracedFactors.of(sp.problem, sp.config, False, "none", False, True)
-    nlp = _Nlp(at_ref, sp.problem.body.lengths.as_array(), None, traced, offset_prior=TimeOffsetPrior(
+    nlp = SessionNlp(at_ref, sp.problem.body.lengths.as_array(), None, traced, offset_prior=TimeOffsetPrior(
         std, ref - reach, ref + reach), offset=ref)
     w = np.concatenate([X.ravel(), [tau]])
     f = ca.Function("f", [nlp.nlp["x"]], [nlp.nlp["f"], ca.gradient(nlp.nlp["f"], nlp.nlp["x"])])
@@ -209,7 +209,7 @@ def test_the_covariance_of_every_unknown_with_the_offset_is_the_inverse_hessian_
     reach = 0.5 * float(np.median(np.diff(sp.knots)))
     traced = TracedFactors.of(problem, sp.config, True, "none", True, True)
     lengths = problem.body.lengths.as_array()
-    nlp = _Nlp(shifted_camera(sp, 0.0, reach), lengths, LengthPrior.around(problem.body.lengths, 0.05), traced,
+    nlp = SessionNlp(shifted_camera(sp, 0.0, reach), lengths, LengthPrior.around(problem.body.lengths, 0.05), traced,
                CameraPrior.of((0.05, 0.05)), None, TimeOffsetPrior(0.02, -reach, reach), 0.0)
     w = np.concatenate([X.ravel(), lengths, np.full(6, 0.01), [0.004]])
     H = np.array(ca.densify(nlp.hess_lag(w, [], 1.0, [])))
@@ -267,7 +267,7 @@ def test_the_reported_sd_is_the_curvature_of_the_profiled_cost(late):
     traced = TracedFactors.of(problem, sp.config, False, config.compile, False, True)
     costs = []
     for at in (tau - sd, tau, tau + sd):
-        nlp = _Nlp(shifted_camera(sp, tau, sd), problem.body.lengths.as_array(), None, traced,
+        nlp = SessionNlp(shifted_camera(sp, tau, sd), problem.body.lengths.as_array(), None, traced,
                    offset_prior=TimeOffsetPrior(o["prior_std_s"], at, at), offset=tau)
         _, _, report = nlp.solve(X0, problem.body.lengths.as_array(), config)
         assert report["success"]

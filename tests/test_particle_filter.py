@@ -160,16 +160,13 @@ def test_the_posture_validity_weights_the_particles(session):
 @pytest.mark.parametrize("make", [lambda: ParticleFilterConfig(n_particles=200),
                                   lambda: ParticleFilterConfig.recommended(n_particles=200)],
                          ids=["bootstrap", "manifold"])
+@pytest.mark.needs_compiler
 def test_the_compiled_path_gives_the_numpy_filter(session, mode, make):
-    """Same seed, same model: the compiled C (when CasADi and a compiler are present) and numpy
-    give the same estimates to round-off; without them the filter falls back to numpy."""
+    """Same seed, same model: the compiled C and numpy give the same estimates to round-off."""
     problem = problem_for_session(session, mode)
     config = make()
-    fast = ParticleFilter(problem, config, np.random.default_rng(0), 0.0).fast
-    if compiled_model(problem.keypoints.landmark_indices) is None:
-        assert fast is None
-    else:
-        assert fast is not None
+    assert compiled_model(problem.keypoints.landmark_indices) is not None
+    assert ParticleFilter(problem, config, np.random.default_rng(0), 0.0).fast is not None
     a = run_particle_filter(session, problem, dataclasses.replace(config, compiled=False), 4)
     b = run_particle_filter(session, problem, dataclasses.replace(config, compiled=True), 4)
     # Round-off differences can, rarely, flip one resampling draw, after which the two runs are
@@ -180,12 +177,24 @@ def test_the_compiled_path_gives_the_numpy_filter(session, mode, make):
     np.testing.assert_allclose(b.q_std[:first], a.q_std[:first], rtol=0, atol=1e-9)
 
 
+def test_without_the_compiled_functions_the_filter_runs_numpy(session, monkeypatch):
+    """Where CasADi or a C compiler is missing (compiled_model gives None) the filter falls back
+    to numpy: the estimates of ``compiled=False``, bit for bit."""
+    import solvers.pf.filter as pf_module
+
+    problem = problem_for_session(session, "fused")
+    config = ParticleFilterConfig.recommended(n_particles=100)
+    plain = run_particle_filter(session, problem, dataclasses.replace(config, compiled=False), 4)
+    monkeypatch.setattr(pf_module, "compiled_model", lambda landmark_indices: None)
+    assert ParticleFilter(problem, ParticleFilterConfig(), np.random.default_rng(0), 0.0).fast is None
+    fallback = run_particle_filter(session, problem, dataclasses.replace(config, compiled=True), 4)
+    assert np.array_equal(fallback.q, plain.q) and np.array_equal(fallback.q_std, plain.q_std)
+
+
+@pytest.mark.needs_compiler
 def test_the_compiled_functions_match_the_shared_residuals(session):
     model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
-    if model is None:          # no CasADi or compiler: nothing compiled to check
-        assert ParticleFilter(problem_for_session(session, "fused"), ParticleFilterConfig(),
-                              np.random.default_rng(0), 0.0).fast is None
-        return
+    assert model is not None
     problem = problem_for_session(session, "fused")
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=300), np.random.default_rng(3), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(4).normal(0.0, 0.5, (300, N_JOINTS))
@@ -448,15 +457,14 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
             dataclasses.replace(config, **bad)
 
 
+@pytest.mark.needs_compiler
 def test_the_compiled_ik_step_matches_numpy(session):
     from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT, ik_step
 
     problem = problem_for_session(session, "fused")
     model = compiled_model(problem.keypoints.landmark_indices)
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=20), np.random.default_rng(0), 0.0)
-    if model is None:
-        assert pf.fast is None
-        return
+    assert model is not None and pf.fast is not None
     q = np.random.default_rng(5).uniform(LOWER, UPPER, (16, N_JOINTS))
     measurement = session.robot.measurement(10)
     pixels, confidence = session.keypoints.pixels[5].copy(), session.keypoints.confidence[5].copy()
@@ -632,19 +640,20 @@ def test_a_shut_gate_drops_no_more_than_its_bound_of_the_reset_posterior():
 
 
 def _compiled_and_numpy(problem, config):
-    """The same filter twice from the same seed, compiled and numpy (None without the compiled
-    path); in float32 both draw with numpy's Box-Muller (the compiled one has its own test)."""
+    """The same filter twice from the same seed, compiled and numpy; in float32 both draw with
+    numpy's Box-Muller (the compiled one has its own test)."""
     fast = ParticleFilter(problem, config, np.random.default_rng(3), 0.0)
-    if fast.fast is None:
-        return None
+    assert fast.fast is not None, "the compiled path did not build"
     slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
     if config.precision == "float32":
         fast.normals.model = None
     return fast, slow
 
 
+@pytest.mark.needs_compiler
 @pytest.mark.parametrize("precision", ["float64", "float32"])
-@pytest.mark.parametrize("make", [ParticleFilterConfig, ParticleFilterConfig.recommended], ids=["bootstrap", "manifold"])
+@pytest.mark.parametrize("make", [ParticleFilterConfig, ParticleFilterConfig.recommended],
+                         ids=["bootstrap", "manifold"])
 def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, make):
     """The compiled prediction (motion model and, for the manifold proposal, the clip to the
     limits, in one C loop without fused multiply-adds) gives numpy's states bit for bit, NaN,
@@ -654,10 +663,7 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
 
     problem = problem_for_session(session, "fused")
     for n in (13, PREDICT_CHUNK + 5):
-        pair = _compiled_and_numpy(problem, dataclasses.replace(make(n_particles=n), precision=precision))
-        if pair is None:
-            return
-        fast, slow = pair
+        fast, slow = _compiled_and_numpy(problem, dataclasses.replace(make(n_particles=n), precision=precision))
         x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
         x0[0, 0], x0[1, 3], x0[2, 11], x0[3, 4], x0[4, 1] = np.nan, -0.0, np.inf, -np.inf, LOWER[1]
         fast.x, slow.x = x0, x0
@@ -670,6 +676,7 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
         assert fast.rng.random() == slow.rng.random()
 
 
+@pytest.mark.needs_compiler
 @pytest.mark.parametrize("precision", ["float64", "float32"])
 @pytest.mark.parametrize("kernel", ["preserve", "scaled"])
 def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(session, precision, kernel):
@@ -680,10 +687,7 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
     n = 301
     config = dataclasses.replace(ParticleFilterConfig.recommended(n_particles=n), precision=precision,
                                  unobserved_kernel=kernel, roughening_unobserved=0.3)
-    pair = _compiled_and_numpy(problem, config)
-    if pair is None:
-        return
-    fast, slow = pair
+    fast, slow = _compiled_and_numpy(problem, config)
     x0 = np.random.default_rng(5).normal(0.0, 2.0, (n, 2 * N_JOINTS))
     x0[:, 7] = -0.0
     x0[0, 15], x0[1, 16] = np.nan, np.inf
@@ -701,11 +705,10 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
         assert fast.rng.random() == slow.rng.random()
 
 
-def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(session):
+def test_the_filters_limit_check_is_the_closed_ranges():
     """The coordinate-by-coordinate limit check the filter uses (graphpose.model.joints.within_limits)
     gives the booleans of the closed ranges compared along the last axis (NaN, infinities and the
-    limits themselves included, both memory orders, any batch shape), and the compiled systematic
-    resampling (one merge) solvers.pf.resampling.systematic's ancestors from the same draw."""
+    limits themselves included, both memory orders, any batch shape)."""
     from graphpose.model.joints import within_limits
 
     rng = np.random.default_rng(8)
@@ -713,9 +716,16 @@ def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(s
     q[0, 0], q[1, 1], q[2, 2], q[3, 3], q[4, 4] = np.nan, np.inf, -np.inf, LOWER[3], UPPER[4]
     for a in (q, np.asfortranarray(q), q.reshape(20, 10, N_JOINTS), q[7]):
         np.testing.assert_array_equal(within_limits(a), np.all((a >= LOWER) & (a <= UPPER), axis=-1))
+
+
+@pytest.mark.needs_compiler
+def test_the_compiled_systematic_resampling_is_the_shared_one(session):
+    """The compiled systematic resampling (one merge): solvers.pf.resampling.systematic's
+    ancestors from the same draw."""
+    rng = np.random.default_rng(8)
+    rng.uniform(size=(200, N_JOINTS))      # the weights drawn after the limit check's postures, as ever
     model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
-    if model is None:
-        return
+    assert model is not None
     for n in (1, 2, 7, 500, 5001):
         for trial in range(10):
             w = rng.random(n) ** rng.integers(1, 30)
@@ -726,13 +736,13 @@ def test_the_filters_limit_check_and_systematic_resampling_are_the_shared_ones(s
             np.testing.assert_array_equal(model.systematic(w, np.random.default_rng(trial).random()), expected)
 
 
+@pytest.mark.needs_compiler
 def test_the_compiled_float32_normals_are_numpys_to_a_few_ulp(session):
     """Float32Normals.fill with the compiled transform (precision="float32" on the compiled path):
     the same uniforms, numpy's float32 Box-Muller to a few float32 ulp (glibc's vector log / cos /
     sin against numpy's), the random stream left in the same state, odd sizes included."""
     model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
-    if model is None:
-        return
+    assert model is not None
     for shape in ((1, 1), (3, 5), (10, 4097)):
         a, b = np.empty(shape), np.empty(shape)
         slow, fast = Float32Normals(np.random.default_rng(1)), Float32Normals(np.random.default_rng(1), model)

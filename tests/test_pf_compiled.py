@@ -134,12 +134,12 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
 def _libraries(functions):
     """The same functions compiled with and without the SIMD loop (None without a compiler)."""
     from solvers.numerics.codegen import compile_cached, compiler
-    from solvers.pf.compiled import CompiledModel, _source
+    from solvers.pf.compiled import CompiledModel, library_source
 
     cc = compiler()
     if cc is None:
         return None
-    return tuple(CompiledModel(compile_cached(_source(functions, vectorise), cc), functions)
+    return tuple(CompiledModel(compile_cached(library_source(functions, vectorise), cc), functions)
                  for vectorise in (True, False))
 
 
@@ -183,7 +183,8 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
     scalar C bit for bit, NaN and infinities included; a construct the rewriting does not know
     leaves the library scalar."""
     ca = pytest.importorskip("casadi")
-    from solvers.pf.compiled import _NotVectorisable, _source, _vector_expression
+    from solvers.numerics.batched import NotVectorisable, vector_expression
+    from solvers.pf.compiled import library_source
 
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     outputs = [ca.if_else(x < y, x, y), ca.if_else(x, y, 2.0), ca.fmax(x, y), ca.fmin(x, y), ca.fmax(x, 1e-300),
@@ -198,14 +199,14 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
     results = []
     for model in libraries:
         out = np.empty((len(grid), len(outputs)))
-        model._call("gp_test_semantics", len(grid), [(grid, 0), (grid, 1)], [(out, 0)])
+        model.call("gp_test_semantics", len(grid), [(grid, 0), (grid, 1)], [(out, 0)])
         results.append(out)
     vector, scalar = results
     same = (vector == scalar) | (np.isnan(vector) & np.isnan(scalar))
     assert np.all(same), grid[~np.all(same, axis=1)]
-    assert "gp_vec" in _source([f], True) and "gp_vec" not in _source([f], False)
-    with pytest.raises(_NotVectorisable):
-        _vector_expression("erfinv(a1)")
+    assert "gp_vec" in library_source([f], True) and "gp_vec" not in library_source([f], False)
+    with pytest.raises(NotVectorisable):
+        vector_expression("erfinv(a1)")
 
 
 def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
@@ -216,7 +217,7 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     float32 (``single``), those of numpy's float32 trig to float32 round-off."""
     pytest.importorskip("casadi")
     from solvers.numerics.codegen import compile_cached, compiler
-    from solvers.pf.compiled import CompiledModel, _functions, _source
+    from solvers.pf.compiled import CompiledModel, _functions, library_source
 
     cc = compiler()
     if cc is None:
@@ -224,9 +225,9 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     session = simulated.session
     problem = problem_for_session(session, "fused")
     functions = _functions(problem.keypoints.landmark_indices)
-    models = [CompiledModel(compile_cached(_source(functions, True, False), cc), functions)]
+    models = [CompiledModel(compile_cached(library_source(functions, True, False), cc), functions)]
     try:
-        models.append(CompiledModel(compile_cached(_source(functions, True, True), cc, ("-lmvec",)), functions))
+        models.append(CompiledModel(compile_cached(library_source(functions, True, True), cc, ("-lmvec",)), functions))
     except Exception:            # no libmvec here: libm per lane only
         pass
     n = 21

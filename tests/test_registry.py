@@ -7,7 +7,7 @@ import pytest
 
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from solvers.registry import BackendOptions, backend, filter_start, smoothers_problem
+from solvers.registry import BackendOptions, backend, filter_start, run_nlp, run_smoother, smoothers_problem
 
 
 @pytest.fixture(scope="module")
@@ -17,8 +17,8 @@ def session():
 
 @pytest.mark.parametrize("name", ["smoother", "nlp"])
 def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
-    from solvers.factor_graph.smoother import SmootherConfig, run_smoother
-    from solvers.nlp.solver import NlpConfig, run_nlp
+    from solvers.factor_graph.config import SmootherConfig
+    from solvers.nlp.solver import NlpConfig
 
     problem = problem_for_session(session, "fused")
     options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
@@ -42,7 +42,7 @@ def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
 
 
 def test_camera_alone_the_smoother_starts_from_the_fixed_lag_smoothers_estimate(session):
-    from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+    from solvers.factor_graph.config import SmootherConfig
 
     problem = problem_for_session(session, "camera")
     options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
@@ -57,7 +57,7 @@ def test_camera_alone_the_smoother_starts_from_the_fixed_lag_smoothers_estimate(
 
 
 def test_camera_alone_the_nlp_starts_from_its_own_warm_start_filter(session):
-    from solvers.nlp.solver import NlpConfig, run_nlp
+    from solvers.nlp.solver import NlpConfig
 
     problem = problem_for_session(session, "camera")
     options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)

@@ -17,8 +17,8 @@ from graphpose.model.geometry import Transform
 from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, joint_by_name
 from graphpose.model.kinematics import BodyModel, SegmentLengths, forward_kinematics
 from graphpose.io.mocap import ModelLandmarks, model_landmarks, read_bvh, read_c3d, read_trc
+from graphpose.model.geometry import rotation_about
 from graphpose.calibrate.retarget import (
-    _rot,
     estimate_pelvis,
     euler_angles,
     initial_posture,
@@ -223,7 +223,8 @@ def test_initial_posture_is_exact_for_reachable_landmarks(rng):
 
 def test_residual_jacobians_match_finite_differences(rng):
     """The solver's analytic Jacobians (landmarks, hand orientation, pelvis position and heading)."""
-    from graphpose.calibrate.retarget import _heading_rotation, _Problem
+    from graphpose.calibrate.retarget.ik import IKProblem as _Problem
+    from graphpose.calibrate.retarget.pelvis import heading_rotation as _heading_rotation
 
     T = 20
     lengths = SegmentLengths.from_stature(1.75)
@@ -257,7 +258,7 @@ def test_residual_jacobians_match_finite_differences(rng):
 @pytest.mark.parametrize("axes", ["zxy", "xzy", "yxz", "xyz", "zyx"])
 def test_euler_angles_invert_the_sequence(rng, axes):
     angles = rng.uniform(-1.4, 1.4, size=(200, 3))
-    R = _rot("xyz".index(axes[0]), angles[:, 0]) @ _rot("xyz".index(axes[1]), angles[:, 1]) @ _rot("xyz".index(axes[2]), angles[:, 2])
+    R = rotation_about(axes[0], angles[:, 0]) @ rotation_about(axes[1], angles[:, 1]) @ rotation_about(axes[2], angles[:, 2])
     assert np.allclose(euler_angles(R, axes), angles, atol=1e-12)
     assert np.allclose(R, Rotation.from_euler(axes.upper(), angles).as_matrix(), atol=1e-12)
 

@@ -21,7 +21,6 @@ from graphpose.model.kinematics import BodyModel, forward_kinematics, stylus_twi
 from graphpose.model.motion import STATE_SIZE, MotionModel
 from graphpose.model.observations import KeypointSensor, StylusMeasurement, StylusSensor
 from graphpose.model.problem import Problem
-from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
 from graphpose.model.smoothing import (
     LinearObservations,
     SmoothingConfig,
@@ -31,7 +30,10 @@ from graphpose.model.smoothing import (
     interpolation_coefficients,
     robust_loss,
 )
-from solvers.factor_graph.smoother import SmootherConfig, _Assembler, smooth
+from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.smoother import smooth
+from solvers.numerics.gtsam_graphs import GtsamAssembler
 
 Q_WORK = np.deg2rad([5, 0, 0, 20, 35, 10, 80, 0, 5, -5])
 
@@ -160,20 +162,22 @@ def _model_session(rng, duration=2.0, qc=0.005, stylus_std=None, keypoint_std=10
 def test_stacked_factors_carry_the_exact_jacobians(rng):
     from gtsam.utils.numerical_derivative import numericalDerivative11
 
+    from solvers.numerics.normal_equations import binary_rows
+
     sp, X_true = _model_session(rng, duration=0.2)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
-    asm = _Assembler(sp)
+    asm = GtsamAssembler(sp)
     ev = sp.evaluate(X)
     factors = asm.binary(ev)
-    _, _, bounds = asm.rows(ev)
+    _, _, bounds = binary_rows(ev)
     for k in (0, len(factors) - 1):
         A_gtsam, b_gtsam = factors[k].jacobian()
 
         def rows(pair):
             Y = X.copy()
             Y[k], Y[k + 1] = pair[:STATE_SIZE], pair[STATE_SIZE:]
-            return -asm.rows(sp.evaluate(Y))[1][bounds[k]:bounds[k + 1]]
+            return -binary_rows(sp.evaluate(Y))[1][bounds[k]:bounds[k + 1]]
 
         numeric = numericalDerivative11(rows, np.r_[X[k], X[k + 1]], 1e-6)
         assert np.allclose(b_gtsam, -rows(np.r_[X[k], X[k + 1]]), atol=1e-9)
@@ -260,7 +264,7 @@ def test_smoother_on_a_simulated_session_reaches_the_same_optimum_from_a_poor_st
     from graphpose.model.estimate import Estimate
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import simulate_session
-    from solvers.factor_graph.smoother import run_smoother
+    from solvers.registry import run_smoother
 
     sim = simulate_session(2, "b", 4, SimulationSettings(duration=3.0))
     truth = sim.truth
@@ -280,7 +284,7 @@ def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_wa
     from graphpose.model.joints import LOWER, UPPER
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import simulate_session
-    from solvers.factor_graph.smoother import run_smoother
+    from solvers.registry import run_smoother
 
     sim = simulate_session(2, "b", 4, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -304,7 +308,7 @@ def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_wa
 
 
 def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
-    from solvers.factor_graph.smoother import block_tridiagonal_solve
+    from solvers.numerics.block_tridiagonal import block_tridiagonal_solve
 
     n = 4
     for T in (1, 2, 3, 4, 7, 8, 13):
@@ -343,7 +347,7 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
 
 
 def test_numpy_normal_equations_equal_the_gtsam_graph(rng):
-    from solvers.factor_graph.smoother import _NormalEquations
+    from solvers.numerics.normal_equations import NormalEquations
 
     sp, X_true = _model_session(rng, duration=0.5)
     # Drop two knots: one interval then holds 3 camera frames and ~20 robot samples (the
@@ -355,9 +359,9 @@ def test_numpy_normal_equations_equal_the_gtsam_graph(rng):
                           attach(knots, t_cam), sp.config).with_prior(X_true[0])
     X = X_true[keep] + rng.normal(0, 0.02, (len(keep), STATE_SIZE))
     ev = sp.evaluate(X)
-    asm = _Assembler(sp)
+    asm = GtsamAssembler(sp)
     H_gtsam, eta = asm.graph(asm.binary(ev) + asm.unary(ev, 0.0)).hessian()
-    D, B, g = _NormalEquations(sp).build(ev)
+    D, B, g = NormalEquations(sp).build(ev)
     n, T = STATE_SIZE, sp.n_knots
     H = np.zeros((T * n, T * n))
     for k in range(T):
@@ -378,7 +382,7 @@ def test_fast_lm_reaches_the_optimum_of_the_first_implementation():
     from graphpose.model.estimate import Estimate
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import simulate_session
-    from solvers.factor_graph.smoother import run_smoother
+    from solvers.registry import run_smoother
 
     sim = simulate_session(3, "c", 7, SimulationSettings(duration=4.0))
     truth = sim.truth
@@ -416,11 +420,8 @@ def test_camera_only_marginals_survive_the_unobserved_wrist():
     IndeterminateSystemException in the marginals, since no factor observes the wrist there."""
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import SimulationSettings, simulate_session
-    from solvers.factor_graph.smoother import (
-        UNOBSERVED_REGULARISATION,
-        SmootherConfig,
-        run_smoother,
-    )
+    from solvers.numerics.gtsam_graphs import UNOBSERVED_REGULARISATION
+    from solvers.registry import run_smoother
 
     session = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0)).session   # singular at 6 s
     estimate = run_smoother(session, problem_for_session(session, "camera", keypoint_std_px=(10.0,) * 5),
@@ -474,16 +475,17 @@ def test_a_segment_of_observations_out_of_time_order_holds_the_same_ones(rng):
 
 
 def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
-    from solvers.factor_graph.smoother import _NormalEquations, _Segments
+    from solvers.factor_graph.segments import Segments
+    from solvers.numerics.normal_equations import NormalEquations
 
     sp, X_true = _model_session(rng, duration=0.6)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     X[:, 6] += 3.0   # elbow flexion beyond its range: the limit hinges are active
     whole = sp.evaluate(X)
-    D, B, g = _NormalEquations(sp).build(whole)
+    D, B, g = NormalEquations(sp).build(whole)
     for size in (2, 5, 7):
-        seg = _Segments(sp, size)
+        seg = Segments(sp, size)
         sev = seg.evaluate(X)
         assert sev.cost == pytest.approx(whole.cost, rel=1e-12)
         assert sev.parts.keys() == whole.parts.keys()
@@ -522,7 +524,7 @@ def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, m
 
 
 def test_marginals_from_the_interval_information_equal_those_from_the_stacked_rows(rng):
-    from solvers.factor_graph.smoother import marginal_covariances
+    from solvers.numerics.gtsam_graphs import marginal_covariances
 
     sp, X_true = _model_session(rng, duration=0.5)
     sp = sp.with_prior(X_true[0])
@@ -551,14 +553,14 @@ def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(
 
 
 def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
-    from solvers.factor_graph.smoother import _Segments
+    from solvers.factor_graph.segments import Segments
 
     sp, X_true = _model_session(rng, duration=0.6)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     X[:, 6] += 3.0   # active limit hinges, on the knots the segments share too
     for size in (2, 5, 7):
-        seg = _Segments(sp, size)
+        seg = Segments(sp, size)
         sev = seg.evaluate(X)
         D, B, g = seg.build(sev)
         timing = {"evaluate_s": 0.0, "assemble_s": 0.0}
@@ -571,26 +573,27 @@ def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
 def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
     """LM on segments (evaluation and assembly fused per segment, marginals from the normal
     equations LM built) against the same problem in one piece: same steps, same result."""
-    import solvers.factor_graph.smoother as fg
+    import solvers.factor_graph.segments as segments
+    from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt
 
     sp, X_true = _model_session(rng, duration=2.0)
     sp = sp.with_prior(X_true[0])
     X0 = X_true + rng.normal(0, 0.01, X_true.shape)
     X0[:, 6] += 3.0
-    _, _, ev_whole = fg.levenberg_marquardt(sp, X0, SmootherConfig())   # 60 knots: in one piece
-    assert sp.n_knots > 3 * 16 and len(fg._Segments(sp, 16).spans) >= 4
+    _, _, ev_whole = levenberg_marquardt(sp, X0, SmootherConfig())   # 60 knots: in one piece
+    assert sp.n_knots > 3 * 16 and len(segments.Segments(sp, 16).spans) >= 4
     for damping in ("nielsen", "tenfold"):
-        monkeypatch.setattr(fg, "SEGMENT_KNOTS", 10**6)
-        X_ref, P_ref, d_ref = fg.smooth(sp, X0, SmootherConfig(damping=damping))
-        monkeypatch.setattr(fg, "SEGMENT_KNOTS", 16)
-        X, P, d = fg.smooth(sp, X0, SmootherConfig(damping=damping))
+        monkeypatch.setattr(segments, "SEGMENT_KNOTS", 10**6)
+        X_ref, P_ref, d_ref = smooth(sp, X0, SmootherConfig(damping=damping))
+        monkeypatch.setattr(segments, "SEGMENT_KNOTS", 16)
+        X, P, d = smooth(sp, X0, SmootherConfig(damping=damping))
         assert d["iterations"] == d_ref["iterations"] and d["stop_reason"] == d_ref["stop_reason"]
         # Round-off only (the segments' sums are in another order): 1e-12 in the cost, 1e-11 in X.
         assert d["final_cost"] == pytest.approx(d_ref["final_cost"], rel=1e-10)
         assert np.allclose(X, X_ref, rtol=0, atol=1e-9)
         assert np.max(np.abs(P - P_ref)) < 1e-8 * np.abs(P_ref).max()
     # The public LM still returns the whole problem's evaluation.
-    X, _, ev = fg.levenberg_marquardt(sp, X0, SmootherConfig())
+    X, _, ev = levenberg_marquardt(sp, X0, SmootherConfig())
     assert ev.cost == pytest.approx(ev_whole.cost, rel=1e-12) and np.allclose(ev.limit, ev_whole.limit)
     assert sum(len(b.interval) for b in ev.binary) == sum(len(b.interval) for b in ev_whole.binary)
 
@@ -598,19 +601,21 @@ def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
 def test_segmented_marginals_regularised_when_a_direction_is_unobserved(monkeypatch):
     """The camera-only case of test_camera_only_marginals_survive_the_unobserved_wrist on
     segments: the normal equations' marginals fall back to the same regularisation."""
-    import solvers.factor_graph.smoother as fg
+    import solvers.factor_graph.segments as segments
     from graphpose.model.estimate import Estimate
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import simulate_session
+    from solvers.numerics.gtsam_graphs import UNOBSERVED_REGULARISATION
+    from solvers.registry import run_smoother
 
     sim = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0))
     problem = problem_for_session(sim.session, "camera", keypoint_std_px=(10.0,) * 5)
     start = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
-    whole = fg.run_smoother(sim.session, problem, SmootherConfig(), initial=start)
-    monkeypatch.setattr(fg, "SEGMENT_KNOTS", 64)
-    segmented = fg.run_smoother(sim.session, problem, SmootherConfig(), initial=start)
+    whole = run_smoother(sim.session, problem, SmootherConfig(), initial=start)
+    monkeypatch.setattr(segments, "SEGMENT_KNOTS", 64)
+    segmented = run_smoother(sim.session, problem, SmootherConfig(), initial=start)
     assert len(whole.t) > 64
     for est in (whole, segmented):
-        assert est.diagnostics["marginals_regularised"] == fg.UNOBSERVED_REGULARISATION
+        assert est.diagnostics["marginals_regularised"] == UNOBSERVED_REGULARISATION
     assert np.allclose(segmented.q, whole.q, rtol=0, atol=1e-9)
     assert np.allclose(segmented.q_std, whole.q_std, rtol=1e-6)

@@ -82,7 +82,8 @@ def test_validity_weight_is_checked():
 
 
 def test_the_smoother_with_the_prior_moves_toward_valid_postures(validity):
-    from solvers.factor_graph.smoother import SmootherConfig, run_smoother
+    from solvers.factor_graph.config import SmootherConfig
+    from solvers.registry import run_smoother
 
     # occluded: the elbow is mostly hidden, so the arm's swivel is left to the prior
     sim, problem = _short_session(3.0, occlusion=True)
@@ -101,14 +102,16 @@ def test_backends_take_the_validity_option():
     assert est.diagnostics["cost_parts"]["validity"] > 0.0
     with pytest.raises(ValueError, match="nlp backend does not use the posture validity"):
         BACKENDS["nlp"].run(sim.session, problem, replace(BackendOptions(), validity=True))
-    from solvers.nlp.solver import NlpConfig
+    from solvers.nlp.config import NlpConfig
 
     with pytest.raises(ValueError, match="does not use the posture validity prior"):
         NlpConfig(smoothing=SmoothingConfig(validity_weight=1.0))
 
 
 def test_the_fixed_lag_smoother_adds_the_prior(validity):
-    from solvers.fixed_lag.smoother import FixedLagConfig, FixedLagSmoother, run_fixed_lag
+    from solvers.fixed_lag.config import FixedLagConfig
+    from solvers.fixed_lag.smoother import FixedLagSmoother
+    from solvers.registry import run_fixed_lag
 
     sim, problem = _short_session(2.0, occlusion=True)
     with_prior = FixedLagConfig(smoothing=SmoothingConfig(validity_weight=20.0))

@@ -1,57 +1,30 @@
 """The detector's constant keypoint offsets estimated jointly with the trajectory (fused smoothing).
 
-OpenPose's keypoint is not the joint centre: each keypoint of a session sits off it by an offset
-that stays (graphpose.sim.detector_noise: 9 mm per image axis at the subject, measured on real
-detections), and on the simulated study it is most of the batch smoother's error
-(``bench/study_keypoint_offsets.py``: 2.3 deg median as is, 0.75 with the true offsets known).
-Here the ten offsets ``b`` (keypoint ``j // 2``, image axis ``j % 2``, metres at the subject,
-zero-mean prior of deviation ``sigma``) are unknowns of the smoother beside the knot states: a
-detection of keypoint k is modelled as its landmark's projection plus ``b_k fx / depth`` pixels
-(the depth at the current estimate).
-
-Levenberg-Marquardt on the joint cost (the smoother's plus ``|b / sigma|^2 / 2``): the normal
-equations are the trajectory's block-tridiagonal ``H`` bordered by the offsets' columns
-``G = J^T c`` (:func:`solvers.numerics.consider.offset_columns`); the border is eliminated exactly (one
-factorisation of ``H`` for the step and the ten columns, then a 10x10 system). Numpy's solver and
-Nielsen's damping always (``SmootherConfig.linear_solver`` and ``damping`` are not used here).
-The Jacobians leave out that the correction ``b fx / depth`` moves with the posture's depth (a
-relative effect of about 1e-3): the result is the optimum of that Gauss-Newton model, which a
-review measured within 0.1 deg and 0.15 mm of the exact stationary point on a model session
-(freezing the depths instead, for exact Jacobians, changed neither the iterations nor much else).
+The ten offsets ``b`` of :mod:`graphpose.model.keypoint_offsets` (keypoint ``j // 2``, image axis
+``j % 2``, metres at the subject, zero-mean prior of deviation ``sigma``) are unknowns of the
+smoother beside the knot states. Levenberg-Marquardt on the joint cost (the smoother's plus
+``|b / sigma|^2 / 2``): the normal equations are the trajectory's block-tridiagonal ``H``
+bordered by the offsets' columns ``G = J^T c`` (:func:`solvers.numerics.consider.offset_columns`);
+the border is eliminated exactly (one factorisation of ``H`` for the step and the ten columns,
+then a 10x10 system). Numpy's solver and Nielsen's damping always (``SmootherConfig.linear_solver``
+and ``damping`` are not used here). The Jacobians leave out that the correction ``b fx / depth``
+moves with the posture's depth (a small relative effect): the result is the optimum of that
+Gauss-Newton model, close to the exact stationary point.
 
 Where the joint LM starts (:func:`smooth_estimating_offsets`, ``SmootherConfig.offsets_start_tolerance``):
-from the refined particle filter's start it took 27 iterations on the 60 s bench session,
-against 9 for the smoother ignoring the offsets, and the tail crawled: for 15 iterations the
-gain ratio stayed at 0.4-0.8 (the Gauss-Newton model of the few knots still far off, moving up
-to 0.1 rad a step, was poor), which held the damping near 0.4, while the whole trajectory and
-the offsets slid along a direction the data hardly fix (the cost fell by 22 of 4,800 in those
-steps, the posture moved 2 deg median). Under the paper's prior the far-off knots are held by
+from the refined particle filter's start its tail crawled, the Gauss-Newton model of the few
+knots still far off poor, the damping held up, while the whole trajectory and the offsets slid
+along a direction the data hardly fix. Under the paper's prior the far-off knots are held by
 their neighbours and come in within a few steps, so the basin is found there first (offsets at
-zero, until a step gains less than 1 %) and the joint LM continues from it at that LM's
-damping: 14 iterations in all on the 60 s session, 18 against 28 on the 5-minute one, 110
-against 148 on eight 20 s sessions (seed 100), to the same optimum (cost within 1e-3). On the
-occluded sessions the joint LM often stops at its iteration limit either way (the elbow's
-posture is barely held with the prior loosened; the backend then re-smooths under the paper's
-prior): 354 against 371 iterations on the eight. Under the paper's keypoint deviation (0.17 px,
-not the 10 px the backend assumes: ``solvers.registry.smoothers_problem``) nearly every
-detection lies in the Cauchy loss's tail and the joint LM crawls (gain ratios near 2, the IRLS
-model too pessimistic): at the iteration limit on eight 20 s sessions of seed 1 either way, and
-on the 4 s session of ``tests/test_keypoint_offsets.py``'s run_smoother test (S03_c, seed 4) at
-the limit from this start where it converged in 42 from the filter's.
+zero, until a step gains little) and the joint LM continues from it at that LM's damping: fewer
+iterations, the same optimum. Under the paper's keypoint deviation (far below real detections)
+nearly every detection lies in the Cauchy loss's tail and the joint LM crawls either way; the
+backend assumes OpenPose-level deviations (``solvers.registry.smoothers_problem``).
 
 The motion prior is loosened while the offsets are free (``SmootherConfig.offsets_motion_psd_scale``,
-default x100 on its spectral density). The white-noise-on-acceleration prior lives in joint space, so given the
-stylus's path it also prefers some arm and torso configurations (those that follow the hand with
-the least joint acceleration). With the offsets free, the paper's prior used that preference to
-move the posture and let the offsets absorb the keypoints' disagreement: on the simulated
-session S02_b of ``bench/study_keypoint_offsets.py`` the joint optimum under the paper's prior
-lies 12.9 deg (median) from the truth, against 5.2 for the smoother ignoring the offsets, and
-(scratch diagnosis of the same session) with a lower motion cost than the truth re-smoothed with
-the true offsets, 1,446 against 1,495. Loosened x100, the keypoints' geometry decides the offsets:
-2.9 deg there, and over that script's eight sessions 1.42 / 2.95 / 6.42 deg (median / q75 /
-whisker) against 2.31 / 4.30 / 9.20 ignoring them and 3.87 / 9.74 / 21.95 under the paper's
-prior. (On data drawn from the motion prior itself the paper's prior is right and is not
-loosened in the tests.)
+:func:`graphpose.model.keypoint_offsets.loosened`: the paper's prior moved the posture to the
+configurations it prefers and let the offsets absorb the keypoints' disagreement). On data drawn
+from the motion prior itself the paper's prior is right and is not loosened in the tests.
 """
 
 from __future__ import annotations
@@ -62,39 +35,23 @@ from typing import NamedTuple
 
 import numpy as np
 
+import solvers.factor_graph.segments as segmentation
+from graphpose.model.keypoint_offsets import corrected, loosened, offset_derivatives, pixels_per_metre, well_seen
 from graphpose.model.motion import STATE_SIZE
-from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingProblem
+from solvers.factor_graph.config import SmootherConfig
+from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_linearised
+from solvers.factor_graph.segments import LinearisedSegments, Segments
+from solvers.numerics.block_tridiagonal import block_tridiagonal_solve
 from solvers.numerics.consider import (
     columns_of,
     offset_columns,
-    offset_derivatives,
     offset_information,
     offset_sensitivities,
-    pixels_per_metre,
     with_offsets_estimated,
 )
-
-
-def corrected(sp: SmoothingProblem, X: np.ndarray, b: np.ndarray,
-              scale: np.ndarray | None = None) -> SmoothingProblem:
-    """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths
-    (``scale``: their :func:`solvers.numerics.consider.pixels_per_metre` there, when already computed)."""
-    scale = pixels_per_metre(sp, X) if scale is None else scale
-    return replace(sp, pixels=sp.pixels - np.asarray(b, dtype=float).reshape(-1, 2)[None] * scale[..., None])
-
-
-def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
-    """``sp`` with its motion prior's spectral density multiplied by ``scale``."""
-    return sp if scale == 1.0 else replace(sp, problem=loosened_problem(sp.problem, scale))
-
-
-def loosened_problem(problem: Problem, scale: float) -> Problem:
-    """``problem`` with its motion prior's spectral density multiplied by ``scale``."""
-    if scale == 1.0:
-        return problem
-    psd = tuple(float(v) for v in scale * np.asarray(problem.motion.acceleration_psd))
-    return replace(problem, motion=replace(problem.motion, acceleration_psd=psd))
+from solvers.numerics.gtsam_graphs import blocks_graph, knot_marginals, marginals_or_regularised
+from solvers.numerics.normal_equations import NormalEquations
 
 
 class JointOptimum(NamedTuple):
@@ -109,27 +66,13 @@ class JointOptimum(NamedTuple):
     """(T-1, 20, 20) ... and upper blocks (the detections corrected by ``b``)."""
 
 
-def well_seen(sp: SmoothingProblem, min_fraction: float) -> np.ndarray:
-    """(2 K,) whether each offset's keypoint is detected (weight > 0: present, above the
-    confidence threshold) in at least ``min_fraction`` of the camera frames."""
-    weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)          # (C, K)
-    return np.repeat(np.mean(weights > 0, axis=0) >= min_fraction, 2)
-
-
-def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config,
+def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config: SmootherConfig,
                         b0: np.ndarray | None = None, estimated: np.ndarray | None = None) -> JointOptimum:
     """The joint optimum of the knot states and the offsets (prior deviation ``offset_std_m``) on
-    ``sp`` as given (loosen its prior first with :func:`loosened`), by LM from ``X0`` and ``b0``
-    (default zero) with the iteration limits and tolerances of ``config``
-    (:class:`solvers.factor_graph.smoother.SmootherConfig`, Nielsen's damping). ``estimated`` (2 K,) bool:
-    the offsets estimated (default all); the others stay at ``b0``."""
-    from solvers.factor_graph.smoother import (
-        SEGMENT_KNOTS,
-        _NormalEquations,
-        _Segments,
-        block_tridiagonal_solve,
-    )
-
+    ``sp`` as given (loosen its prior first with :func:`graphpose.model.keypoint_offsets.loosened`),
+    by LM from ``X0`` and ``b0`` (default zero) with the iteration limits and tolerances of
+    ``config`` (Nielsen's damping). ``estimated`` (2 K,) bool: the offsets estimated (default
+    all); the others stay at ``b0``."""
     if sp.camera_attachment is None or sp.pixels is None:
         raise ValueError("keypoint offsets need camera frames in the smoothing problem")
     if not (np.isfinite(offset_std_m) and offset_std_m > 0):
@@ -139,15 +82,16 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     timing = {"evaluate_s": 0.0, "assemble_s": 0.0, "solve_s": 0.0}
     # As the plain smoother: long sessions evaluated and assembled segment by segment (each
     # segment's detections corrected on its own), while its arrays are in the cache.
-    segments = _Segments(sp, SEGMENT_KNOTS) if sp.n_knots > SEGMENT_KNOTS else None
-    plain = None if segments is not None else _NormalEquations(sp)
+    size = segmentation.SEGMENT_KNOTS
+    segments = Segments(sp, size) if sp.n_knots > size else None
+    plain = None if segments is not None else NormalEquations(sp)
     base = None if segments is None else list(segments.parts)
 
     def evaluate(X, b):
         """The corrected problem's normal equations (D, B, g), joint cost, cost parts and the
         offsets' side (gradient, own block, columns) at (X, b), from one evaluation: the
-        camera rows' offset columns (:func:`solvers.numerics.consider.columns_of`) from each segment's
-        camera block and IRLS weights, at the depths its correction used."""
+        camera rows' offset columns (:func:`solvers.numerics.consider.columns_of`) from each
+        segment's camera block and IRLS weights, at the depths its correction used."""
         prior = 0.5 * inv_var * float(b @ b)
         G, cc, cr = np.zeros((K2, sp.n_knots, STATE_SIZE)), np.zeros(K2), np.zeros(K2)
 
@@ -239,17 +183,14 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
 
 
 def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
-                              config) -> tuple[np.ndarray, np.ndarray | None, dict]:
+                              config: SmootherConfig) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """:func:`solvers.factor_graph.smoother.smooth` with the keypoint offsets estimated (fused): the joint
     optimum on the problem loosened by ``config.offsets_motion_psd_scale``, with the offsets' prior
     ``config.keypoint_offset_std_m``, of the offsets of the keypoints seen in most frames
     (``config.offsets_min_visible``). When some keypoint is hidden most of the session, the
     trajectory is then smoothed again under the paper's prior, the detections corrected by the
-    offsets: the loosened prior lets the arm wander while the elbow is hidden
-    (``bench/study_keypoint_offsets.py --occlusion``, seed 100: 4.46 / 13.30 / 30.84 deg with the
-    loosened trajectory, 3.75 / 11.41 / 26.39 re-smoothed, 4.15 / 11.91 / 27.58 ignoring the
-    offsets; on the clear sessions the loosened one is the better, 1.42 against 1.61 median in a
-    scratch run of the same sessions).
+    offsets: the loosened prior lets the arm wander while the elbow is hidden (on the clear
+    sessions the loosened trajectory is the better one).
     With ``config.marginals``, the knots' marginal covariances carry the estimated offsets'
     remaining uncertainty (their posterior at the joint optimum) and the others' prior, through
     the final trajectory's sensitivities (:mod:`solvers.numerics.consider`). The diagnostics add
@@ -260,15 +201,6 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     ``start_stop_reason``; its iterations and times are counted in ``iterations``,
     ``accepted``, ``rejected`` and the ``*_s``, both LMs sharing ``config.max_iterations``;
     ``initial_cost`` is then the joint cost where the joint LM started)."""
-    from solvers.factor_graph.smoother import (
-        _blocks_graph,
-        _levenberg_marquardt,
-        _LinearisedSegments,
-        _marginals_of,
-        _NormalEquations,
-        marginals_or_regularised,
-    )
-
     sigma = config.keypoint_offset_std_m
     loose = loosened(sp, config.offsets_motion_psd_scale)
     free = well_seen(loose, config.offsets_min_visible)
@@ -278,7 +210,8 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
         # LMs share config.max_iterations, and the joint one starts at the first's damping, at
         # most the configured initial one (a first LM that ended on its damping limit is at a
         # minimum of its own problem, not a reason to damp the joint one)
-        X_start, start, _ = _levenberg_marquardt(sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
+        X_start, start, _ = levenberg_marquardt_linearised(
+            sp, X0, replace(config, relative_tolerance=config.offsets_start_tolerance))
         joint_config = replace(config, initial_lambda=min(start["final_lambda"], config.initial_lambda),
                                max_iterations=max(1, config.max_iterations - start["iterations"]))
     X, b, diagnostics, D, B = smooth_with_offsets(loose, X_start, sigma, joint_config, estimated=free)
@@ -295,9 +228,9 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
     X_joint, final, D_final, B_final = X, loose, D, B
     if not free.all():
         final = corrected(sp, X, b)
-        X, again, ev = _levenberg_marquardt(final, X, config)
-        D_final, B_final = (ev.D, ev.B) if isinstance(ev, _LinearisedSegments) \
-            else _NormalEquations(final).build(ev)[:2]
+        X, again, ev = levenberg_marquardt_linearised(final, X, config)
+        D_final, B_final = (ev.D, ev.B) if isinstance(ev, LinearisedSegments) \
+            else NormalEquations(final).build(ev)[:2]
         diagnostics |= {"joint_final_cost": diagnostics["final_cost"], "final_cost": again["final_cost"],
                         "resmoothing_iterations": again["iterations"], "cost_parts": again["cost_parts"],
                         "joint_converged": diagnostics["converged"], "resmoothing_converged": again["converged"],
@@ -307,7 +240,7 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
         start = time.perf_counter()
         # from the normal equations LM ended with (those of the optimum)
         P, shift = marginals_or_regularised(
-            lambda r: _marginals_of(_blocks_graph(D_final, B_final, r), final.n_knots), diagnostics)
+            lambda r: knot_marginals(blocks_graph(D_final, B_final, r), final.n_knots), diagnostics)
         # the estimated offsets' posterior, at the joint optimum
         at = corrected(loose, X_joint, b)
         columns = offset_columns(at, X_joint)

@@ -4,7 +4,7 @@ Each knot interval is one ``gtsam.CustomFactor`` (:class:`IntervalFactor`: motio
 robot samples, the frame's keypoints, the later knot's limit hinge; and the keypoint offsets'
 columns when they are estimated). iSAM2 asks for their linearisations one callback at a time
 but at one ``Values``; :class:`WindowLinearisation` answers the first callback of a pass by
-linearising every window interval whose variables moved in one batched evaluation, the NLP's
+linearising every window interval whose variables moved in one batched evaluation, the traced
 factor types compiled to C (:class:`CompiledRows`) or the numpy residuals of one combined
 problem, and hands each to iSAM2 in square-root form (:func:`square_root_form`).
 """
@@ -16,6 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, limit_residual
+from graphpose.model.keypoint_offsets import corrected, offset_derivatives
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.observations import StylusMeasurement
 from graphpose.model.problem import Problem
@@ -25,7 +26,9 @@ from graphpose.model.smoothing import (
     SmoothingProblem,
     keypoint_irls,
 )
-from solvers.factor_graph.smoother import _Assembler
+from solvers.numerics.mapped_factors import MappedFactors
+from solvers.numerics.normal_equations import binary_rows
+from solvers.numerics.traced_factors import keypoint_data, robot_data
 
 
 class IntervalFactor:
@@ -37,8 +40,8 @@ class IntervalFactor:
     interval whose point changed at once (one batched evaluation), which is what iSAM2 asks
     next (it relinearises all factors of the relinearised knots on one ``Values``)."""
 
-    def __init__(self, sp: SmoothingProblem, k: int, window: "WindowLinearisation | None" = None,
-                 data: "IntervalData | None" = None, square_root: bool = False, offsets: int | None = None,
+    def __init__(self, sp: SmoothingProblem, k: int, window: WindowLinearisation | None = None,
+                 data: IntervalData | None = None, square_root: bool = False, offsets: int | None = None,
                  scale: np.ndarray | None = None):
         self.sp, self.k, self.window, self.data, self.square_root = sp, k, window, data, square_root
         self.offsets, self.scale = offsets, scale
@@ -66,7 +69,8 @@ class IntervalFactor:
     def __call__(self, this, values, H):
         if self.window is not None:
             a, b = values.atVector(self.k - 1), values.atVector(self.k)
-            point = a.tobytes() + b.tobytes() + (b"" if self.offsets is None else values.atVector(self.offsets).tobytes())
+            tail = b"" if self.offsets is None else values.atVector(self.offsets).tobytes()
+            point = a.tobytes() + b.tobytes() + tail
             if self.point != point:
                 self.window.linearise(values, self)
         else:
@@ -98,14 +102,12 @@ def linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = 
     """(H_k, H_k1[, H_b], error) of a one-interval problem at ``X`` (2, 20) (its rows, or their
     :func:`square_root_form`); with the keypoint ``offsets`` (2 K,) at the frame's ``scale`` (1, K)
     pixels per metre, the detections corrected by them and the rows' columns on them
-    (:func:`solvers.numerics.consider.offset_derivatives`), as :mod:`solvers.factor_graph.keypoint_offsets` has them."""
+    (:func:`graphpose.model.keypoint_offsets.offset_derivatives`), as the batch smoother has them."""
     camera = sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0
     if offsets is not None and camera:
-        from solvers.factor_graph.keypoint_offsets import corrected
-
         sp = corrected(sp, X, offsets, scale)
     ev = sp.evaluate(X, jacobians=True)
-    A, rhs, bounds = _Assembler.rows(ev)
+    A, rhs, bounds = binary_rows(ev)
     bounds = np.r_[bounds[:1], len(rhs)]
     rows = interval_rows(ev, 0, A, rhs, bounds)
     if offsets is not None:
@@ -116,8 +118,8 @@ def linearise_interval(sp: SmoothingProblem, X: np.ndarray, square_root: bool = 
 
 class IntervalData(NamedTuple):
     """One interval's observations as the inputs of the traced factor types
-    (:func:`solvers.numerics.traced_factors.robot_data`, :func:`solvers.numerics.traced_factors.keypoint_data`, as
-    :mod:`solvers.nlp.solver` packs them)."""
+    (:func:`solvers.numerics.traced_factors.robot_data`,
+    :func:`solvers.numerics.traced_factors.keypoint_data`, as the NLP packs them)."""
 
     dt: float
     robot: np.ndarray | None
@@ -127,11 +129,9 @@ class IntervalData(NamedTuple):
     [, the offsets' pixels per metre]."""
 
     @classmethod
-    def of(cls, sp: SmoothingProblem, pixels_per_metre: np.ndarray | None = None) -> "IntervalData | None":
+    def of(cls, sp: SmoothingProblem, pixels_per_metre: np.ndarray | None = None) -> IntervalData | None:
         """None for what the traced types do not cover (generic linear observations);
         ``pixels_per_metre`` (c, K): the keypoint offsets' scale, when they are estimated."""
-        from solvers.numerics.traced_factors import keypoint_data, robot_data
-
         if sp.linear_attachment is not None:
             return None
         robot = keypoints = None
@@ -143,7 +143,7 @@ class IntervalData(NamedTuple):
 
 
 class CompiledRows:
-    """The window's interval rows from the NLP's factor types compiled to C (one mapped call per
+    """The window's interval rows from the traced factor types compiled to C (one mapped call per
     residual type and per value/Jacobian, :class:`solvers.numerics.mapped_factors.MappedFactors`), in the
     numpy evaluation's row order: motion (and smoothness), robot samples, keypoints
     (IRLS-weighted as :meth:`graphpose.model.smoothing.SmoothingProblem.evaluate` does, through the
@@ -152,8 +152,6 @@ class CompiledRows:
     columns (the other rows' are zero)."""
 
     def __init__(self, problem: Problem, config: SmoothingConfig, compile: str, keypoint_offsets: bool = False):
-        from solvers.numerics.mapped_factors import MappedFactors
-
         self.mapped = MappedFactors(problem, config, compile, keypoint_offsets)
         self.problem, self.config = problem, config
         self.n_offsets = self.mapped.types.n_keypoint_offsets
@@ -207,7 +205,8 @@ class CompiledRows:
         if limits:
             limit, limit_d = limit_residual(q, self.problem.limit_std)
         j = np.arange(N_JOINTS)
-        keys = [slice(0, STATE_SIZE), slice(STATE_SIZE, 2 * STATE_SIZE)] + ([slice(2 * STATE_SIZE, columns)] if n_b else [])
+        keys = [slice(0, STATE_SIZE), slice(STATE_SIZE, 2 * STATE_SIZE)] \
+            + ([slice(2 * STATE_SIZE, columns)] if n_b else [])
         if not square_root:
             L = np.zeros((S, N_JOINTS, columns))
             L[:, j, STATE_SIZE + j] = limit_d
@@ -227,7 +226,7 @@ class CompiledRows:
         width = [v.shape[1] * (1 if c is None else int(c.max())) for v, _, c in blocks]
         B = np.empty((S, columns + 1, sum(width) + (N_JOINTS if limits else 0)))
         offset = 0
-        for (value, J, counts), w in zip(blocks, width):
+        for (value, J, _), w in zip(blocks, width):
             m = value.shape[1]
             view = B[:, :, offset:offset + w].reshape(S, columns + 1, w // m, m)   # a view: the last axis split
             c = J.shape[1]           # 40, or the columns on the offsets too (zero on the others' rows)
@@ -258,7 +257,7 @@ def square_root_form(*rows: np.ndarray) -> tuple:
     column blocks replace them. The normal equations are the same, so iSAM2's step is, to
     round-off, and so is the cost (``|r|^2 = |error|^2``); what changes is what iSAM2 pays to
     re-eliminate the factor, which it does every update while its knot is in the affected part
-    of the window (~120 rows -> 41)."""
+    of the window."""
     A = np.concatenate([*rows[:-1], rows[-1][:, None]], axis=1)
     n = A.shape[1]
     if len(A) < n:   # fewer rows than columns: pad with zero rows
@@ -293,9 +292,8 @@ def square_root_of_gram(G: np.ndarray, rows, keys: list[slice]) -> list[tuple]:
         # With the offsets free an interval's rows hardly fix a posture shift both its knots
         # share (each keypoint matched by its own offset, the stylus leaving the arm's
         # redundancy): every Gram matrix is near-singular, and the window's newest (its later
-        # knot still at the motion model's guess) was the only singular one in every failed
-        # batch of the bench session (189 of 581 updates). The others batched, that one alone,
-        # before one at a time.
+        # knot still at the motion model's guess) was the only singular one in the failed
+        # batches seen. The others batched, that one alone, before one at a time.
         R = np.empty_like(G)
         rest = factors(G[:-1]) if len(G) > 1 else None
         if rest is not None:
@@ -315,7 +313,7 @@ def square_root_of_gram(G: np.ndarray, rows, keys: list[slice]) -> list[tuple]:
 class WindowLinearisation:
     """Every window interval linearised together: one batched evaluation of the shared
     residuals per iSAM2 linearisation pass instead of one Python callback evaluation per factor
-    (whose cost is mostly the residuals' fixed overhead, ~2 ms each on 7 robot samples)."""
+    (whose cost is mostly the residuals' fixed overhead)."""
 
     def __init__(self, compiled: CompiledRows | None = None, square_root: bool = False):
         self.factors: dict[int, IntervalFactor] = {}
@@ -384,12 +382,11 @@ class WindowLinearisation:
             X = np.stack([state(j) for j in range(first, last + 1)])
             parts = [f.sp for f in batchable]
             if offsets is not None:   # each frame's detections corrected, as linearise_interval does
-                from solvers.factor_graph.keypoint_offsets import corrected
-
-                parts = [p if f.scale is None else corrected(p, None, offsets, f.scale) for p, f in zip(parts, batchable)]
+                parts = [p if f.scale is None else corrected(p, None, offsets, f.scale)
+                         for p, f in zip(parts, batchable)]
             sp = combined_problem(parts, [f.k - 1 - first for f in batchable], X.shape[0])
             ev = sp.evaluate(X, jacobians=True)
-            A, rhs, bounds = _Assembler.rows(ev)
+            A, rhs, bounds = binary_rows(ev)
             bounds = np.r_[bounds, len(rhs)]
             columns = None
             if offsets is not None:   # the frames' scales in the combined problem's order
@@ -410,9 +407,7 @@ def offset_columns(sp: SmoothingProblem, ev, scale: np.ndarray | None, n_b: int)
     interval; ``scale`` (C, K): its frames' pixels per metre, None: no frame): the frame's 2 K
     rows (keypoint ``j // 2``, axis ``j % 2``) follow the rows its interval has in the blocks
     before the camera's (an interval's rows keep the blocks' order), each the rows' derivative
-    :func:`solvers.numerics.consider.offset_derivatives`."""
-    from solvers.numerics.consider import offset_derivatives
-
+    :func:`graphpose.model.keypoint_offsets.offset_derivatives`."""
     if ev.camera is None or scale is None or not len(ev.camera.interval):
         return lambda i, rows: np.zeros((rows, n_b))
     c = offset_derivatives(sp, scale, ev.camera_sqrt_weight)

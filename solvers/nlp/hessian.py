@@ -5,9 +5,8 @@ possibly, the session-wide unknowns, so the matrix is block tridiagonal (20x20 b
 arrow of the unknowns last. :func:`gauss_newton_hessian` evaluates the mapped per-factor
 Jacobians of :mod:`solvers.numerics.traced_factors` through CasADi buffers (no copies), multiplies them per
 knot interval in batched numpy (:class:`Stacking`) and writes the upper triangle straight into
-IPOPT's buffer (:func:`hessian_layout`). CasADi's own Jacobian of the whole mapped graph took
-0.5 s per evaluation on a 10 s session, and its sparse ``J^T J`` as much again; this takes a
-tenth of that.
+IPOPT's buffer (:func:`hessian_layout`), much faster than CasADi's own Jacobian of the whole mapped graph
+and its sparse ``J^T J``.
 """
 
 from __future__ import annotations
@@ -186,23 +185,3 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
             return 0
 
     return GaussNewtonHessian()
-
-
-def unknowns_covariance(blocks, fixed: np.ndarray | None = None) -> np.ndarray:
-    """The Gauss-Newton (Laplace) covariance of the session-wide unknowns from the blocks of
-    :func:`gauss_newton_hessian`: the inverse of their Schur complement
-    ``H_UU - H_Ux H_xx^-1 H_xU`` (the trajectory marginalised, by block-tridiagonal solves).
-    ``fixed`` (bool per unknown): unknowns held by their bounds (e.g. the offsets of hidden
-    keypoints), conditioned on rather than marginalised; their rows and columns are zero.
-    Raises ``numpy.linalg.LinAlgError`` when the matrix is not positive definite."""
-    from solvers.factor_graph.smoother import block_tridiagonal_solve
-
-    D, B, HxG, HGG = blocks
-    Y = block_tridiagonal_solve(D, B, HxG)
-    S = HGG - np.einsum("tiu,tiv->uv", HxG, Y)
-    free = np.ones(len(S), dtype=bool) if fixed is None else ~np.asarray(fixed, dtype=bool)
-    S = S[np.ix_(free, free)]
-    np.linalg.cholesky(S)
-    covariance = np.zeros((len(free), len(free)))
-    covariance[np.ix_(free, free)] = np.linalg.inv(S)
-    return covariance

@@ -5,23 +5,22 @@ same Gaussian-process attachment of every robot sample and camera frame, same wh
 residuals, same robust loss on the keypoints, same weak prior on the first knot, same
 knot-by-knot refinement of the warm start), but the joint limits are the paper's
 ``q_min <= q <= q_max`` as IPOPT bounds instead of hinge factors. Every residual type is traced
-on CasADi ``SX`` symbols from the shared scalar definitions (:func:`graphpose.model.kinematics.evaluate_chain`,
-:mod:`graphpose.model.observations`, :mod:`graphpose.model.motion`) and ``map`` ped over its factors, so the
-NLP has exact sparse first derivatives (reverse AD of the objective). The Hessian of the
-Lagrangian is the Gauss-Newton matrix ``J^T W J`` (``W`` the robust loss's second derivative
-per keypoint, clipped to be positive semi-definite, :func:`robust_row_weights`), assembled
-from the mapped per-factor Jacobians in numpy (:func:`gauss_newton_hessian`) and passed as
-IPOPT's ``hess_lag``: a Gauss-Newton Hessian was 4x faster than CasADi's exact one of a mapped
-graph (/work/shared/MEASUREMENTS.md), and CasADi's own Jacobian of the whole graph 10x slower
-than the per-factor one. The session's constants are inputs of the traced functions, so they
-are compiled to C once per machine and cached (:attr:`NlpConfig.compile`).
+on CasADi ``SX`` symbols from the shared scalar definitions (:mod:`solvers.numerics.traced_factors`)
+and ``map`` ped over its factors, so the NLP has exact sparse first derivatives (reverse AD of
+the objective, :class:`solvers.nlp.problem.SessionNlp`). The Hessian of the Lagrangian is the
+Gauss-Newton matrix ``J^T W J`` (``W`` the robust loss's second derivative per keypoint, clipped
+to be positive semi-definite), assembled from the mapped per-factor Jacobians in numpy
+(:func:`solvers.nlp.hessian.gauss_newton_hessian`) and passed as IPOPT's ``hess_lag``: faster
+than CasADi's exact Hessian of a mapped graph, and CasADi's own Jacobian of the whole graph was
+slower than the per-factor one. The session's constants are inputs of the traced functions, so
+they are compiled to C once per machine and cached (:attr:`NlpConfig.compile`).
 
 Extra unknowns a factor graph handles awkwardly are decision variables shared by the whole
 session: the subject's five segment lengths (the paper's psi, its Eqs. 9-10), with a Gaussian
 prior centred on the session's lengths (the stature or CPA estimate) and physiological
 bounds; a correction of the camera's extrinsic pose (:attr:`NlpConfig.estimate_camera`); the
 detector's constant keypoint offsets (:attr:`NlpConfig.estimate_keypoint_offsets`, the model
-of :mod:`solvers.factor_graph.keypoint_offsets`); and the camera-robot time offset
+of :mod:`graphpose.model.keypoint_offsets`); and the camera-robot time offset
 (:attr:`NlpConfig.estimate_time_offset`): the camera frame stamped ``t`` was taken at
 ``t + tau`` on the robot's clock. Each frame stays attached to one knot interval while
 ``tau`` moves within a trust region of half a knot interval, its interpolation coefficients
@@ -40,463 +39,39 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import asdict, dataclass, field, replace
-from typing import Literal, NamedTuple
+from dataclasses import asdict, replace
 
 import numpy as np
 
+import graphpose.model.keypoint_offsets as offsets_model
 from graphpose.model.estimate import Estimate
+from graphpose.model.geometry import array_from_columns, cayley_rotation, rotvec_from_rotation
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import Problem
-from graphpose.model.smoothing import (
-    Attachment,
-    SmoothingConfig,
-    SmoothingProblem,
-    initial_trajectory,
-    interpolation_coefficients,
+from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+from solvers.nlp.config import (
+    CAMERA_BOUNDS,
+    LENGTH_BOUNDS,
+    SUCCESS,
+    CameraPrior,
+    KeypointOffsetsPrior,
+    LengthPrior,
+    NlpConfig,
+    NlpWarning,
+    TimeOffsetPrior,
+    estimated_offsets_prior,
+    fused,
 )
-from solvers.numerics.knot_init import KnotRefinement, refine_knots
-from solvers.nlp.hessian import gauss_newton_hessian, unknowns_covariance
-from solvers.numerics.traced_factors import (
-    TracedFactors,
-    keypoint_data,
-    load_casadi,
-    robot_data,
-    robust_terms,
-)
-
-SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-"""IPOPT return statuses whose solution is kept."""
-
-CAMERA_BOUNDS = (0.5, 0.5)
-"""Largest camera correction the NLP may estimate: rotation parameter (rad) and translation (m)
-per axis; beyond that the calibration is not spoilt but wrong, and should be redone."""
-
-LENGTH_BOUNDS = (0.75, 1.25)
-"""Physiological bounds of each segment length, as fractions of its prior mean: Drillis and
-Contini's segment-to-stature ratios vary by about 5-10 % between adults (Winter, *Biomechanics
-and Motor Control of Human Movement*, Table 4.1), and statures between 1.50 and 1.92 m cover
-the paper's participants; 25 % keeps every plausible adult inside without admitting a collapsed
-or doubled segment."""
-
-
-class NlpWarning(UserWarning):
-    """IPOPT did not converge; the warm start is returned instead."""
-
-
-@dataclass(frozen=True)
-class NlpConfig:
-    """Settings of the NLP backend."""
-
-    smoothing: SmoothingConfig = field(default_factory=SmoothingConfig)
-    """Knots, robust loss and first-knot prior: the factor graph's."""
-    estimate_lengths: bool = False
-    """Estimate the five segment lengths jointly with the trajectory."""
-    length_prior_std: float = 0.05
-    """Deviation of the lengths' prior, as a fraction of each prior mean (the session's lengths):
-    stature-based regressions of segment lengths are good to about 5 %."""
-    estimate_camera: bool = False
-    """Estimate a correction of the camera's extrinsic pose jointly with the trajectory: a
-    rotation ``a`` (3, rad to first order) and a translation ``d`` (3, m) with
-    ``T_camera_world' = (Cay(a / 2), d) T_camera_world`` (``Cay`` the Cayley map,
-    :func:`graphpose.model.geometry.cayley_rotation`)."""
-    camera_prior_std: tuple[float, float] = (0.05, 0.05)
-    """Deviations of the camera correction's zero-mean prior: rotation (rad, about 3 deg) and
-    translation (m): an extrinsic calibration that a bumped tripod or a re-placed camera spoils."""
-    estimate_time_offset: bool = False
-    """Estimate the camera-robot time offset ``tau`` (s), one for the session, jointly with the
-    trajectory. Sign: the camera frame stamped ``t`` shows the operator at ``t + tau`` on the
-    robot's clock (``tau > 0``: the frames are stamped ``tau`` too early, e.g. stamped when
-    the exposure was triggered but taken later)."""
-    time_offset_prior_std: float = 0.02
-    """Deviation of the time offset's zero-mean prior, s: a camera and a robot stamped by one
-    PC's clock but through different drivers (USB capture, exposure, network) differ by tens of
-    milliseconds."""
-    time_offset_bound_s: float = 0.1
-    """Largest ``|tau|`` the NLP estimates, s (three frames at 30 Hz); a larger offset is a
-    synchronisation fault to fix at the source."""
-    window_s: float | None = 60.0
-    """Sessions longer than this are solved in overlapping windows of this length; None: one NLP."""
-    overlap_s: float = 4.0
-    """Margin on each side of a window's core, s; its knots are solved but not kept."""
-    max_iterations: int = 200
-    tolerance: float = 1e-6
-    """IPOPT's ``tol`` (scaled NLP error)."""
-    acceptable_tolerance: float = 1e-4
-    """IPOPT's ``acceptable_tol``: after 10 iterations in a row below it (a stall, e.g. on a
-    session whose model is wrong: its Gauss-Newton steps then shrink only linearly) the solve
-    ends as ``Solved_To_Acceptable_Level``, which is kept."""
-    linear_solver: Literal["mumps", "spral"] = "mumps"
-    """IPOPT's sparse symmetric solver (the HSL solvers are not shipped with CasADi's IPOPT)."""
-    compile: Literal["auto", "jit", "none"] = "auto"
-    """Compile the traced residuals and Jacobians to C (``auto``: when a C compiler is found;
-    ``jit``: required). The library is cached on disk (``GRAPHPOSE_CACHE`` or
-    ``~/.cache/graphpose``) and serves every session, since the session's constants are inputs;
-    the first compile takes tens of seconds once per machine. ``none``: CasADi's virtual machine."""
-    warm_start: Literal["pf", "smoother"] = "pf"
-    """Initialiser when none is given: the particle filter, or the factor graph (itself started
-    from the particle filter)."""
-    refine_start: KnotRefinement | None = field(default_factory=KnotRefinement)
-    """Refine the warm start knot by knot first, as the factor graph does
-    (:func:`solvers.numerics.knot_init.refine_knots`); None: start from it as it is."""
-    marginals: bool = True
-    """Joint-angle deviations (``Estimate.q_std``) from the factor graph's marginals at the optimum."""
-    keypoint_offset_std_m: float = 0.0
-    """The detector's constant keypoint offsets considered in those deviations, m per image axis
-    at the subject (``SmootherConfig.keypoint_offset_std_m``, :mod:`solvers.numerics.consider`); 0 = off.
-    With :attr:`estimate_keypoint_offsets`, their zero-mean prior's deviation."""
-    estimate_keypoint_offsets: bool = False
-    """Fused: estimate the detector's constant keypoint offsets (two per keypoint, m per image
-    axis at the subject, :mod:`solvers.factor_graph.keypoint_offsets`' model: the pixel scale held at the warm
-    start, then the solve repeated once with it at the solution) jointly with the trajectory and
-    the other unknowns, those of the keypoints detected
-    in at least :attr:`offsets_min_visible` of the frames (the others stay zero and are
-    considered in the deviations). The offsets move the keypoints as the segment lengths do, so
-    they matter most with :attr:`estimate_lengths` (``bench/study_nlp_calibration.py``)."""
-    offsets_min_visible: float = 0.8
-    """:attr:`estimate_keypoint_offsets`: the fraction of frames a keypoint must be detected in
-    (``SmootherConfig.offsets_min_visible``)."""
-    print_level: int = 0
-    """IPOPT's own iteration log (0: silent, 5: one line per iteration)."""
-    mu_init: float = 1e-4
-    """Initial barrier parameter: small, because the warm start is already near the optimum and
-    the default 0.1 would first push every joint away from its limits."""
-
-    def __post_init__(self) -> None:
-        if self.smoothing.validity_weight > 0:  # the traced factor types have no validity term
-            raise ValueError("the NLP does not use the posture validity prior (smoothing.validity_weight); "
-                             "set it to 0 or use the factor-graph smoother")
-        if len(self.camera_prior_std) != 2 or not all(s > 0 for s in self.camera_prior_std):
-            raise ValueError(f"camera_prior_std must be two positive deviations, got {self.camera_prior_std}")
-        if not self.time_offset_prior_std > 0:
-            raise ValueError(f"time_offset_prior_std must be positive (s), got {self.time_offset_prior_std}")
-        if not (np.isfinite(self.time_offset_bound_s) and self.time_offset_bound_s > 0):
-            raise ValueError(f"time_offset_bound_s must be positive and finite (s), got {self.time_offset_bound_s}")
-        if not self.length_prior_std > 0:
-            raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
-        if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
-            raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
-        if self.estimate_keypoint_offsets and not self.keypoint_offset_std_m > 0:
-            raise ValueError("estimate_keypoint_offsets needs the offsets' prior deviation keypoint_offset_std_m > 0")
-        if not 0 < self.offsets_min_visible <= 1:
-            raise ValueError(f"offsets_min_visible must be in (0, 1], got {self.offsets_min_visible}")
-        if self.window_s is not None and not self.window_s > 0:
-            raise ValueError(f"window_s must be positive or None, got {self.window_s}")
-        if not self.overlap_s >= 0:
-            raise ValueError(f"overlap_s must be non-negative, got {self.overlap_s}")
-        if self.window_s is not None and not self.window_s > 2 * self.overlap_s:
-            raise ValueError(f"window_s ({self.window_s}) must exceed twice overlap_s ({self.overlap_s})")
-        if self.compile not in ("auto", "jit", "none"):
-            raise ValueError(f"compile must be 'auto', 'jit' or 'none', got {self.compile!r}")
-        if self.warm_start not in ("pf", "smoother"):
-            raise ValueError(f"warm_start must be 'pf' or 'smoother', got {self.warm_start!r}")
-        if self.linear_solver not in ("mumps", "spral"):
-            raise ValueError(f"linear_solver must be 'mumps' or 'spral', got {self.linear_solver!r}")
-        if self.max_iterations < 1 or not self.tolerance > 0 or not self.mu_init > 0 \
-                or not self.acceptable_tolerance >= self.tolerance:
-            raise ValueError("max_iterations, tolerance and mu_init must be positive, and acceptable_tolerance "
-                             "at least tolerance")
-
-
-@dataclass(frozen=True)
-class LengthPrior:
-    """Gaussian prior and bounds of the five segment lengths (SEGMENTS order), m."""
-
-    mean: np.ndarray
-    std: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-
-    @classmethod
-    def around(cls, lengths: SegmentLengths, relative_std: float) -> "LengthPrior":
-        mean = lengths.as_array()
-        return cls(mean, relative_std * mean, LENGTH_BOUNDS[0] * mean, LENGTH_BOUNDS[1] * mean)
-
-
-@dataclass(frozen=True)
-class CameraPrior:
-    """Zero-mean Gaussian prior and bounds of the camera correction ``[a (3), d (3)]``."""
-
-    std: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-
-    @classmethod
-    def of(cls, std: tuple[float, float]) -> "CameraPrior":
-        bound = np.repeat(CAMERA_BOUNDS, 3)
-        return cls(np.repeat(np.asarray(std, dtype=float), 3), -bound, bound)
-
-
-@dataclass(frozen=True)
-class TimeOffsetPrior:
-    """Zero-mean Gaussian prior of the camera time offset, s, and the bounds of one solve."""
-
-    std: float
-    lower: float
-    upper: float
-
-
-@dataclass(frozen=True)
-class KeypointOffsetsPrior:
-    """Zero-mean Gaussian prior and bounds of the keypoint offsets (2 K,), m; the offsets not
-    estimated are bounded to zero."""
-
-    std: np.ndarray
-    lower: np.ndarray
-    upper: np.ndarray
-
-    @classmethod
-    def of(cls, estimated: np.ndarray, std: float, bound_sds: float = 6.0) -> "KeypointOffsetsPrior":
-        bound = np.where(np.asarray(estimated, dtype=bool), bound_sds * std, 0.0)
-        return cls(np.full(len(bound), float(std)), -bound, bound)
-
-    @property
-    def estimated(self) -> np.ndarray:
-        return self.upper > self.lower
-
-
-def _fused(sp: SmoothingProblem) -> bool:
-    """Whether ``sp`` has camera frames and the stylus: the keypoint offsets are estimated only
-    then (without the stylus they trade freely against the posture)."""
-    return sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0 and sp.problem.uses_stylus
-
-
-def _offsets_prior(sp: SmoothingProblem, config: "NlpConfig") -> KeypointOffsetsPrior | None:
-    """The keypoint offsets' prior when ``config`` estimates them on ``sp`` (fused): those of the
-    keypoints detected in at least ``config.offsets_min_visible`` of the frames free."""
-    if not (config.estimate_keypoint_offsets and _fused(sp)):
-        return None
-    from solvers.factor_graph.keypoint_offsets import well_seen
-
-    return KeypointOffsetsPrior.of(well_seen(sp, config.offsets_min_visible), config.keypoint_offset_std_m)
-
-
-def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> SmoothingProblem:
-    """``sp`` with its camera frames re-attached at their stamps plus ``offset`` (s), the
-    instants they show on the robot's clock (:attr:`NlpConfig.estimate_time_offset`).
-
-    Frames whose instant leaves the knots are dropped, and so, with ``reach`` > 0, are frames
-    that would move more than half their interval beyond it while the offset moves by up to
-    ``reach`` (the extrapolated cubic is only trusted that far); a frame on a knot goes to
-    whichever of its two intervals allows that (the end of the earlier one when the later is
-    too short). ``sp`` 's camera attachment must hold the frames' times in their intervals
-    (:attr:`graphpose.model.smoothing.Attachment.tau`)."""
-    att = sp.camera_attachment
-    if att is None:
-        return sp
-    if att.tau is None:
-        raise ValueError("the camera attachment has no in-interval times (Attachment.tau); build it with "
-                         "graphpose.model.smoothing.attach")
-    knots = sp.knots
-    eps = 1e-9 * (knots[-1] - knots[0])
-    t = np.clip(knots[att.interval] + att.tau + offset, knots[0] - 2 * eps, knots[-1] + 2 * eps)
-    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-    dt = knots[k + 1] - knots[k]
-    s = np.clip(t - knots[k], 0.0, dt)
-
-    def reachable(s, dt):
-        return (s - reach >= -0.5 * dt - eps) & (s + reach <= 1.5 * dt + eps)
-
-    earlier = ~reachable(s, dt) & (s <= eps) & (k > 0)
-    k = np.where(earlier, k - 1, k)
-    dt = knots[k + 1] - knots[k]
-    s = np.where(earlier, dt, s)
-    keep = np.flatnonzero((t >= knots[0] - eps) & (t <= knots[-1] + eps) & reachable(s, dt))
-    lam, psi = interpolation_coefficients(s[keep], dt[keep])
-    return replace(sp, pixels=sp.pixels[keep], confidence=sp.confidence[keep],
-                   camera_attachment=Attachment(k[keep], lam, psi, s[keep]))
-
-
-def corrected_extrinsics(T_camera_world, correction: np.ndarray):
-    """``T_camera_world`` with the correction ``[a, d]`` applied (see :attr:`NlpConfig.estimate_camera`)."""
-    from graphpose.model.geometry import Transform, array_from_columns, cayley_rotation
-
-    a, d = np.asarray(correction[:3], dtype=float), np.asarray(correction[3:], dtype=float)
-    C = array_from_columns(cayley_rotation(tuple(0.5 * a)))
-    return Transform(C @ T_camera_world.rotation, C @ T_camera_world.translation + d)
-
-
-class NlpSolution(NamedTuple):
-    X: np.ndarray
-    """(T, 20) knot states."""
-    lengths: np.ndarray
-    """(5,) segment lengths used or estimated, m."""
-    diagnostics: dict
-    camera: np.ndarray | None = None
-    """(6,) the estimated camera correction ``[a, d]``, when estimated."""
-    time_offset: float | None = None
-    """The estimated camera time offset, s, when estimated."""
-    keypoint_offsets: np.ndarray | None = None
-    """(2 K,) the estimated keypoint offsets, m (keypoint ``j // 2``, image axis ``j % 2``), when estimated."""
-    keypoint_offsets_estimated: np.ndarray | None = None
-    """(2 K,) which of them were free (the others held at zero)."""
-    keypoint_offsets_covariance: np.ndarray | None = None
-    """The free offsets' Laplace covariance (the trajectory and the other unknowns marginalised)."""
-
-
-class _Nlp:
-    """The CasADi NLP of one smoothing problem: decision variables
-    ``[vec(X), lengths?, camera?, keypoint offsets?, time offset?]``.
-
-    The objective is traced through the mapped residual functions (its gradient by reverse AD);
-    the Gauss-Newton Hessian ``J^T W J`` comes from the mapped per-factor Jacobians, multiplied
-    and summed per knot interval in numpy (:func:`gauss_newton_hessian`): CasADi's own
-    Jacobian of the whole mapped graph colours it into hundreds of directions (0.5 s per
-    evaluation on a 10 s session) and its sparse ``J^T J`` costs as much again."""
-
-    def __init__(self, sp: SmoothingProblem, lengths: np.ndarray, prior: "LengthPrior | None", types: "TracedFactors",
-                 camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None,
-                 offset_prior: TimeOffsetPrior | None = None, offset: float = 0.0,
-                 keypoint_offsets_prior: KeypointOffsetsPrior | None = None, scale_at: np.ndarray | None = None):
-        """``sp`` 's camera frames are attached at their instants with the time offset
-        ``offset`` (:func:`shifted_camera`); with ``offset_prior`` the offset is estimated from
-        there, each frame kept on its interval. With ``keypoint_offsets_prior`` the keypoint
-        offsets are estimated, their pixel scale at the knot states ``scale_at`` (the warm start)."""
-        ca = load_casadi()
-        started = time.perf_counter()
-        T = sp.n_knots
-        self.T, self.estimate_lengths, self.estimate_camera = T, prior is not None, camera_prior is not None
-        self.estimate_time_offset = offset_prior is not None
-        if T < 2:
-            raise ValueError("the NLP needs at least two knots")
-        if types.estimate_lengths != (prior is not None) or types.estimate_camera != (camera_prior is not None) \
-                or types.estimate_time_offset != (offset_prior is not None) \
-                or (types.n_keypoint_offsets > 0) != (keypoint_offsets_prior is not None):
-            raise ValueError("the traced factors and the priors of the session-wide unknowns disagree")
-        n_b = types.n_keypoint_offsets
-        self.estimate_keypoint_offsets = n_b > 0
-        if n_b and scale_at is None:
-            raise ValueError("estimating the keypoint offsets needs the knot states of their pixel scale (scale_at)")
-        self.camera0 = np.zeros(6) if camera is None else np.asarray(camera, dtype=float)
-        self.offset0 = float(offset)
-        n_lengths = len(SEGMENTS) if prior is not None else 0
-        n_camera = 6 if camera_prior is not None else 0
-        n_w = STATE_SIZE * T + types.n_globals
-        w = ca.MX.sym("w", n_w)
-        X = ca.reshape(w[:STATE_SIZE * T], STATE_SIZE, T)
-        L = w[STATE_SIZE * T:STATE_SIZE * T + n_lengths] if prior is not None else ca.DM(lengths)
-        Cam = w[STATE_SIZE * T + n_lengths:STATE_SIZE * T + n_lengths + n_camera] if camera_prior is not None \
-            else ca.DM(self.camera0)
-        Off = w[-1] if offset_prior is not None else ca.DM(self.offset0)
-        first_b = STATE_SIZE * T + n_lengths + n_camera
-        self.offsets_at = slice(first_b, first_b + n_b)
-        Kp = w[self.offsets_at] if n_b else ca.DM.zeros(types.n_keypoint_inputs, 1)
-        blocks = [("motion", np.arange(T - 1), np.diff(sp.knots)[None, :])]
-        if sp.robot_attachment is not None and len(sp.robot_attachment.interval):
-            blocks.append(("robot", sp.robot_attachment.interval, robot_data(sp.robot_attachment, sp.robot).T))
-        if sp.camera_attachment is not None and len(sp.camera_attachment.interval):
-            att, where = sp.camera_attachment, None
-            if offset_prior is not None:       # the frame's stamp in its interval and the interval's length
-                if att.tau is None:
-                    raise ValueError("estimating the time offset needs the camera attachment's in-interval times")
-                where = np.column_stack([att.tau - self.offset0, np.diff(sp.knots)[att.interval]])
-            scale = None
-            if n_b:
-                from solvers.numerics.consider import pixels_per_metre
-
-                scale = pixels_per_metre(sp, np.asarray(scale_at, dtype=float))
-            blocks.append(("keypoint", att.interval, keypoint_data(sp, where, scale).T))
-        for name, interval, _ in blocks:
-            if np.any(np.diff(interval) < 0):
-                raise ValueError(f"{name} observations must be in time order")
-        f = 0
-        for name, interval, data in blocks:
-            args = (X[:, interval.tolist()], X[:, (interval + 1).tolist()], L, Cam, Off, ca.DM(data),
-                    ca.DM(types.types[name].values), Kp)
-            value = ca.vec(types.residual[name].map(len(interval))(*args))
-            if name == "keypoint":
-                rho, _ = robust_terms(ca, sp.config.robust, value[0::2] ** 2 + value[1::2] ** 2, sp.config.robust_scale)
-                f = f + ca.sum1(rho)
-            else:
-                f = f + 0.5 * ca.sumsqr(value)
-        if sp.prior_mean is not None:
-            f = f + 0.5 * ca.sumsqr(ca.mtimes(ca.DM(sp.prior_sqrt_information), X[:, 0] - ca.DM(sp.prior_mean)))
-        if prior is not None:
-            f = f + 0.5 * ca.sumsqr((L - ca.DM(prior.mean)) / ca.DM(prior.std))
-        if camera_prior is not None:
-            f = f + 0.5 * ca.sumsqr(Cam / ca.DM(camera_prior.std))
-        if n_b:
-            f = f + 0.5 * ca.sumsqr(Kp / ca.DM(keypoint_offsets_prior.std))
-        if offset_prior is not None:
-            f = f + 0.5 * (Off / offset_prior.std) ** 2
-        self.compiled = types.compiled
-        information = np.diag(np.concatenate([[] if prior is None else 1.0 / prior.std**2,
-                                              [] if camera_prior is None else 1.0 / camera_prior.std**2,
-                                              [] if not n_b else 1.0 / keypoint_offsets_prior.std**2,
-                                              [] if offset_prior is None else [1.0 / offset_prior.std**2]]))
-        self.hess_lag = gauss_newton_hessian(sp, types, blocks, lengths, self.camera0, information, self.offset0)
-        self.nlp = {"x": w, "f": f}
-        lower = np.tile(np.concatenate([LOWER, np.full(N_JOINTS, -np.inf)]), T)
-        upper = np.tile(np.concatenate([UPPER, np.full(N_JOINTS, np.inf)]), T)
-        if prior is not None:
-            lower, upper = np.concatenate([lower, prior.lower]), np.concatenate([upper, prior.upper])
-        if camera_prior is not None:
-            lower, upper = np.concatenate([lower, camera_prior.lower]), np.concatenate([upper, camera_prior.upper])
-        if n_b:
-            lower = np.concatenate([lower, keypoint_offsets_prior.lower])
-            upper = np.concatenate([upper, keypoint_offsets_prior.upper])
-        if offset_prior is not None:
-            lower, upper = np.append(lower, offset_prior.lower), np.append(upper, offset_prior.upper)
-        self.lower, self.upper = lower, upper
-        self.fixed_unknowns = (lower == upper)[STATE_SIZE * T:]
-        """Session-wide unknowns held by their bounds (the offsets not estimated)."""
-        self.build_s = time.perf_counter() - started
-
-    def solve(self, X0: np.ndarray, lengths0: np.ndarray, config: NlpConfig,
-              keypoint_offsets0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-        ca = load_casadi()
-        started = time.perf_counter()
-        self.camera, self.offset = self.camera0, self.offset0      # unless IPOPT returns better
-        self.keypoint_offsets = None
-        options = {"hess_lag": self.hess_lag, "print_time": False,
-                   "ipopt.print_level": config.print_level, "ipopt.sb": "yes", "ipopt.tol": config.tolerance,
-                   "ipopt.max_iter": config.max_iterations, "ipopt.linear_solver": config.linear_solver,
-                   "ipopt.mu_init": config.mu_init, "ipopt.mu_strategy": "adaptive", "error_on_fail": False,
-                   # IPOPT relaxes every bound by 1e-8 while it works; the answer must honour them.
-                   "ipopt.honor_original_bounds": "yes", "ipopt.acceptable_tol": config.acceptable_tolerance,
-                   "ipopt.acceptable_iter": 10}
-        solver = ca.nlpsol("graphpose_nlp", "ipopt", self.nlp, options)
-        setup_s = time.perf_counter() - started
-        x0 = np.asarray(X0, dtype=float).copy()
-        margin = 1e-6 * (UPPER - LOWER)
-        x0[:, :N_JOINTS] = np.clip(x0[:, :N_JOINTS], LOWER + margin, UPPER - margin)
-        w0 = np.concatenate([x0.ravel()] + ([np.asarray(lengths0, dtype=float)] if self.estimate_lengths else [])
-                            + ([self.camera0] if self.estimate_camera else [])
-                            + ([np.clip(np.zeros(self.offsets_at.stop - self.offsets_at.start)
-                                        if keypoint_offsets0 is None else keypoint_offsets0,
-                                        self.lower[self.offsets_at], self.upper[self.offsets_at])]
-                               if self.estimate_keypoint_offsets else [])
-                            + ([[np.clip(self.offset0, self.lower[-1], self.upper[-1])]]
-                               if self.estimate_time_offset else []))
-        started = time.perf_counter()
-        try:
-            solution = solver(x0=w0, lbx=self.lower, ubx=self.upper)
-        except RuntimeError as error:          # an evaluation error inside IPOPT: reported, not raised
-            return x0, np.asarray(lengths0, dtype=float), {
-                "status": f"error: {str(error).splitlines()[0][:200]}", "iterations": -1, "success": False,
-                "final_cost": float("nan"), "build_s": self.build_s, "setup_s": setup_s,
-                "solve_s": time.perf_counter() - started}
-        solve_s = time.perf_counter() - started
-        stats = solver.stats()
-        w = np.asarray(solution["x"]).ravel()
-        X = w[:STATE_SIZE * self.T].reshape(self.T, STATE_SIZE)
-        n_lengths = len(SEGMENTS) if self.estimate_lengths else 0
-        lengths = w[STATE_SIZE * self.T:STATE_SIZE * self.T + n_lengths] if self.estimate_lengths \
-            else np.asarray(lengths0, dtype=float)
-        self.camera = w[STATE_SIZE * self.T + n_lengths:STATE_SIZE * self.T + n_lengths + 6] \
-            if self.estimate_camera else self.camera0
-        self.offset = float(w[-1]) if self.estimate_time_offset else self.offset0
-        self.keypoint_offsets = w[self.offsets_at].copy() if self.estimate_keypoint_offsets else None
-        self.solution = w
-        status = str(stats.get("return_status", "unknown"))
-        return X, lengths, {"status": status, "iterations": int(stats.get("iter_count", -1)),
-                            "success": status in SUCCESS, "final_cost": float(solution["f"]),
-                            "build_s": self.build_s, "setup_s": setup_s, "solve_s": solve_s}
-
-
-# Windows, the whole session, the backend.
+from solvers.nlp.problem import NlpSolution, SessionNlp, corrected_extrinsics, shifted_camera
+from solvers.numerics.block_tridiagonal import unknowns_covariance
+from solvers.numerics.consider import offset_sensitivities, with_offsets_estimated
+from solvers.numerics.gtsam_graphs import marginal_covariances
+from solvers.numerics.knot_init import refine_knots
+from solvers.numerics.normal_equations import NormalEquations
+from solvers.numerics.traced_factors import TracedFactors
+from solvers.protocol import Progress, WarmStart
 
 
 def windows(knots: np.ndarray, window_s: float | None, overlap_s: float) -> list[tuple[int, int, int, int]]:
@@ -534,7 +109,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     window's solution there. Segment lengths, the camera correction, the keypoint offsets and the
     time offset, when estimated, come from the first window and are then held for the others
     (the time offset by re-attaching their camera frames, :func:`shifted_camera`; the keypoint
-    offsets by correcting their detections, :func:`solvers.factor_graph.keypoint_offsets.corrected`). A
+    offsets by correcting their detections, :func:`graphpose.model.keypoint_offsets.corrected`). A
     window that IPOPT does not solve keeps its warm start.
     """
     X0 = np.asarray(X0, dtype=float)
@@ -552,7 +127,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     if estimate_offset and sp.camera_attachment.tau is None:
         raise ValueError("estimating the time offset needs the camera attachment's in-interval times "
                          "(graphpose.model.smoothing.attach sets them)")
-    offsets_prior = _offsets_prior(sp, config)
+    offsets_prior = estimated_offsets_prior(sp, config)
     camera, offset, unknowns_std, offset_solves, keypoint_offsets = np.zeros(6), 0.0, None, 0, None
     unknowns_cov = offsets_cov = lengths_considered = None
     X = X0.copy()
@@ -582,15 +157,15 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                                                                   camera_prior, traced[unknowns], config, offsets)
         else:
             def solved(scale_at, X_start, lengths_start, camera_start, offsets_start=None):
-                nlp = _Nlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
-                           camera_prior if unknowns[1] else None, camera_start, keypoint_offsets_prior=offsets,
-                           scale_at=scale_at)
+                nlp = SessionNlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
+                                 camera_prior if unknowns[1] else None, camera_start, keypoint_offsets_prior=offsets,
+                                 scale_at=scale_at)
                 return nlp, *nlp.solve(X_start, lengths_start, config, offsets_start)
 
             nlp, Xw, Lw, report = solved(X[start:stop], X[start:stop], lengths, camera)
             if offsets is not None and report["success"]:
                 # The offsets' pixel scale at the solution, solved once more from there: the
-                # optimum of :mod:`solvers.factor_graph.keypoint_offsets`' model (scale at the estimate).
+                # optimum of graphpose.model.keypoint_offsets' model (scale at the estimate).
                 again, Xa, La, second = solved(Xw, Xw, Lw, nlp.camera, nlp.keypoint_offsets)
                 if second["success"]:
                     totals = {key: report[key] + second[key] for key in ("iterations", "build_s", "setup_s",
@@ -607,9 +182,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                 if estimate_offset:
                     held = shifted_camera(sp, offset)
                 if keypoint_offsets is not None and len(plan) > 1:
-                    from solvers.factor_graph.keypoint_offsets import corrected
-
-                    held = corrected(held, X, keypoint_offsets)
+                    held = offsets_model.corrected(held, X, keypoint_offsets)
                 if first != none:
                     try:
                         unknowns_cov = unknowns_covariance(nlp.hess_lag.blocks(nlp.solution), nlp.fixed_unknowns)
@@ -617,7 +190,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
                     except np.linalg.LinAlgError:
                         unknowns_cov = unknowns_std = None
                 if prior is not None and offsets_prior is None and config.keypoint_offset_std_m > 0 \
-                        and _fused(sp) and camera_prior is None and not estimate_offset:
+                        and fused(sp) and camera_prior is None and not estimate_offset:
                     try:
                         lengths_considered = np.sqrt(np.diag(lengths_covariance_considering_offsets(
                             window(held), Xw, Lw, config)))
@@ -652,12 +225,6 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             diagnostics["segment_lengths_offsets_considered_m"] = config.keypoint_offset_std_m
         diagnostics["lengths_estimated"] = bool(reports[0]["success"])
     if camera_prior is not None:
-        from graphpose.model.geometry import (
-            array_from_columns,
-            cayley_rotation,
-            rotvec_from_rotation,
-        )
-
         rotation = rotvec_from_rotation(array_from_columns(cayley_rotation(tuple(0.5 * camera[:3]))))
         diagnostics["camera_correction"] = {
             "rotation_vector_deg": np.rad2deg(rotation).tolist(),
@@ -702,7 +269,7 @@ def unknowns_covariance_at(sp: SmoothingProblem, X: np.ndarray, config: NlpConfi
     information plus what the whole session's residuals carry
     once the trajectory is marginalised. At the simulated truth, with the lengths' prior centred
     there, it is the Bayesian Cramer-Rao bound of the linearised, Gaussian model: the spread of
-    an efficient estimator of these data (``bench/study_nlp_calibration.py --bound``). Raises ``numpy.linalg.LinAlgError`` when the
+    an efficient estimator of these data. Raises ``numpy.linalg.LinAlgError`` when the
     information is singular."""
     if config.estimate_camera or config.estimate_time_offset:
         raise ValueError("unknowns_covariance_at covers the lengths and the keypoint offsets only")
@@ -712,12 +279,12 @@ def unknowns_covariance_at(sp: SmoothingProblem, X: np.ndarray, config: NlpConfi
     body = sp.problem.body
     lengths = body.lengths.as_array() if lengths is None else np.asarray(lengths, dtype=float)
     prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
-    offsets_prior = _offsets_prior(sp, config)
+    offsets_prior = estimated_offsets_prior(sp, config)
     if prior is None and offsets_prior is None:
         raise ValueError("config estimates neither the lengths nor the keypoint offsets")
     traced = TracedFactors.of(sp.problem, sp.config, prior is not None, config.compile,
                               estimate_keypoint_offsets=offsets_prior is not None)
-    nlp = _Nlp(sp, lengths, prior, traced, keypoint_offsets_prior=offsets_prior, scale_at=X)
+    nlp = SessionNlp(sp, lengths, prior, traced, keypoint_offsets_prior=offsets_prior, scale_at=X)
     parts = [X.ravel()] + ([lengths] if prior is not None else [])
     if offsets_prior is not None:
         K2 = len(offsets_prior.std)
@@ -752,8 +319,8 @@ def lengths_covariance_considering_offsets(sp: SmoothingProblem, X: np.ndarray, 
     """(5, 5) the estimated lengths' covariance at the optimum ``(X, lengths)`` with the
     detector's constant keypoint offsets (deviation ``config.keypoint_offset_std_m``, not
     estimated) considered: ``C + sigma^2 A A^T`` from :func:`lengths_offset_sensitivity`. The
-    offsets move the keypoints as the lengths do; leaving them out made the reported sd
-    0.1-0.4 cm against errors up to 3.4 cm (``bench/study_nlp_calibration.py``)."""
+    offsets move the keypoints as the lengths do; leaving them out made the reported deviations
+    far smaller than the errors."""
     conditional, A = lengths_offset_sensitivity(sp, X, lengths, config)
     return conditional + config.keypoint_offset_std_m**2 * A @ A.T
 
@@ -777,7 +344,7 @@ def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np
     totals = {"iterations": 0, "build_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
     for solves in range(1, int(np.ceil(2 * bound / reach)) + 4):
         offset_prior = TimeOffsetPrior(config.time_offset_prior_std, max(-bound, ref - reach), min(bound, ref + reach))
-        nlp = _Nlp(window(shifted_camera(sp, ref, reach)), lengths, prior, traced, camera_prior, camera,
+        nlp = SessionNlp(window(shifted_camera(sp, ref, reach)), lengths, prior, traced, camera_prior, camera,
                    offset_prior, ref, keypoint_offsets_prior, X0)
         Xw, Lw, report = nlp.solve(X0, lengths, config, offsets0)
         for key in totals:
@@ -796,33 +363,25 @@ def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np
     return Xw, Lw, report | totals | {"time_offset_solves": solves}, nlp, solves
 
 
-def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: int = 0, progress=None,
-            initial: Estimate | None = None) -> Estimate:
+def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: int = 0,
+            progress: Progress | None = None, initial: Estimate | None = None,
+            warm_start: WarmStart | None = None) -> Estimate:
     """Solve a recorded session's NLP; one estimate per knot (default: the camera frames).
 
-    ``initial`` is the warm start; by default the particle filter
-    (``ParticleFilterConfig.warm_start()``, ``seed``) is run first and its posterior mean used,
-    or the factor-graph smoother when ``config.warm_start == "smoother"``.
+    ``initial`` is the warm start; without it ``warm_start`` (``seed``, the first 0.7 of the
+    progress) gives it (:func:`solvers.registry.run_nlp` passes the particle filter, or the
+    factor-graph smoother when ``config.warm_start == "smoother"``).
     """
     started = time.perf_counter()
     sp = SmoothingProblem.from_session(session, problem, config.smoothing)
     warm_s = 0.0
     if initial is None:
-        warm_start = time.perf_counter()
-        share = None if progress is None else (lambda f: progress(0.7 * f))
-        if config.warm_start == "smoother":
-            from solvers.factor_graph.smoother import SmootherConfig, run_smoother
-
-            initial = run_smoother(session, problem, SmootherConfig(smoothing=config.smoothing, marginals=False),
-                                   seed, share)
-        else:
-            from solvers.pf.filter import (
-                ParticleFilterConfig,
-                run_particle_filter,
-            )
-
-            initial = run_particle_filter(session, problem, ParticleFilterConfig.warm_start(), seed, share)
-        warm_s = time.perf_counter() - warm_start
+        if warm_start is None:
+            raise ValueError("run_nlp needs a warm start: an initial estimate or a warm_start "
+                             "(solvers.registry.run_nlp starts from the particle filter)")
+        warm_started = time.perf_counter()
+        initial = warm_start(session, problem, seed, None if progress is None else (lambda f: progress(0.7 * f)))
+        warm_s = time.perf_counter() - warm_started
     start_q = initial.mean if initial.mean is not None else initial.q
     qdot = initial.qdot if initial.backend in ("smoother", "nlp") else None
     X0 = initial_trajectory(sp.knots, initial.t, start_q, qdot)
@@ -856,8 +415,6 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
     :attr:`NlpConfig.keypoint_offset_std_m`; when ``solution`` holds estimated offsets, the
     detections corrected by them, their remaining uncertainty propagated and the others'
     considered); None when they cannot be computed."""
-    from solvers.factor_graph.smoother import marginal_covariances
-
     problem = sp.problem
     if not np.allclose(lengths, problem.body.lengths.as_array()):
         problem = replace(problem, body=replace(problem.body, lengths=SegmentLengths(*map(float, lengths))))
@@ -871,17 +428,12 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
         sp = shifted_camera(sp, offset)
     estimated = None if solution is None else solution.keypoint_offsets_estimated
     if solution is not None and solution.keypoint_offsets is not None:
-        from solvers.factor_graph.keypoint_offsets import corrected
-
-        sp = corrected(sp, X, solution.keypoint_offsets)
+        sp = offsets_model.corrected(sp, X, solution.keypoint_offsets)
     try:
         ev = sp.evaluate(X)
         P = marginal_covariances(sp, ev)
         if keypoint_offset_std_m > 0:
-            from solvers.numerics.consider import offset_sensitivities, with_offsets_estimated
-            from solvers.factor_graph.smoother import _NormalEquations
-
-            D, B, _ = _NormalEquations(sp).build(ev)
+            D, B, _ = NormalEquations(sp).build(ev)
             S = offset_sensitivities(sp, X, D, B)
             covariance = None if solution is None else solution.keypoint_offsets_covariance
             P = with_offsets_estimated(P, S, np.zeros(len(S), dtype=bool) if estimated is None else estimated,
@@ -892,6 +444,6 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
 
 
 __all__ = ["CAMERA_BOUNDS", "CameraPrior", "corrected_extrinsics", "KeypointOffsetsPrior", "LENGTH_BOUNDS",
-           "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "TimeOffsetPrior",
+           "LengthPrior", "NlpConfig", "NlpSolution", "NlpWarning", "SUCCESS", "SessionNlp", "TimeOffsetPrior",
            "lengths_covariance_considering_offsets", "lengths_offset_sensitivity", "restrict", "run_nlp",
            "shifted_camera", "solve", "unknowns_covariance_at", "windows"]

@@ -1,9 +1,11 @@
 """Code generation shared by the backends: the C compiler, C compiled once into a cached shared
 library and loaded, the package's C kernels, and CasADi's generated C.
 
-A library is cached on disk (``GRAPHPOSE_CACHE`` or ``~/.cache/graphpose``) under a hash of the
-host, the compiler command and the complete source text, so that any change of the source (a
-kernel file, the model's generated code) compiles anew and an unchanged one is compiled once.
+The C kernels are files shipped with the package (a ``kernels`` folder beside the module that
+uses them), which generated source includes by path (:func:`include`). A library is cached on
+disk (``GRAPHPOSE_CACHE`` or ``~/.cache/graphpose``) under a hash of the host, the compiler
+command, the source and the text of every kernel file it includes, so that any change of the
+source compiles anew and an unchanged one is compiled once.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -40,7 +43,10 @@ def compile_cached(code: str, compiler: str, libraries: tuple[str, ...] = ()) ->
     """The shared library of ``code``, compiled once and cached under a hash of the host, the
     command and the code; ``libraries``: further linker arguments (``-lmvec``) besides libm."""
     command = (compiler,) + COMPILER_FLAGS + tuple(libraries)
-    key = hashlib.sha256((platform.node() + " " + " ".join(command) + "\n" + code).encode()).hexdigest()[:20]
+    h = hashlib.sha256((platform.node() + " " + " ".join(command) + "\n" + code).encode())
+    for path in _included_files(code):
+        h.update(b"\0" + str(path).encode() + b"\0" + path.read_bytes())
+    key = h.hexdigest()[:20]
     directory = cache_dir()
     library = directory / f"gp_{key}.so"
     if library.exists():
@@ -61,15 +67,36 @@ def load_library(path: Path) -> ctypes.CDLL:
     return ctypes.CDLL(str(path))
 
 
-def kernel_source(package: str, name: str) -> str:
-    """The text of the C kernel file ``name`` shipped in ``package``'s ``kernels`` folder."""
-    return resources.files(package).joinpath("kernels", name).read_text()
+_LOCAL_INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.M)
+
+
+def kernel_path(package: str, name: str) -> Path:
+    """The C kernel file ``name`` shipped in ``package``'s ``kernels`` folder."""
+    return Path(str(resources.files(package).joinpath("kernels", name)))
+
+
+def include(package: str, name: str) -> str:
+    """The line that includes the kernel file ``name`` of ``package`` (:func:`kernel_path`)."""
+    return f'#include "{kernel_path(package, name)}"\n'
+
+
+def _included_files(code: str, directory: Path | None = None, seen: dict[Path, None] | None = None) -> list[Path]:
+    """The files ``code`` includes with quotes (by absolute path, as :func:`include` writes
+    them; theirs relative to their folder), and theirs, each once: what the cache key covers
+    besides the source."""
+    seen = {} if seen is None else seen
+    for name in _LOCAL_INCLUDE.findall(code):
+        path = (Path(name) if directory is None else directory / name).resolve()
+        if path not in seen and path.is_file():
+            seen[path] = None
+            _included_files(path.read_text(), path.parent, seen)
+    return list(seen)
 
 
 def casadi_source(functions, file_name: str) -> str:
     """CasADi's C for ``functions`` (one translation unit, no header); ``file_name`` prefixes
     its internal symbols."""
-    import casadi as ca      # optional: only the compiled paths need it
+    import casadi as ca  # optional: only the compiled paths need it
 
     generator = ca.CodeGenerator(file_name, {"with_header": False})
     for f in functions:

@@ -1,12 +1,9 @@
 """The smoother's marginals with the detector's constant keypoint offsets considered.
 
-OpenPose's keypoint is not the joint centre: each keypoint of a session is off by an offset
-that stays (graphpose.sim.detector_noise models it as 9 mm per image axis at the subject, measured
-on real detections). The smoother does not estimate it (per-keypoint offsets trade against the
-torso posture, which the camera alone sees), so its marginals, which assume white detection
-errors, leave it out: on the simulated study the normalised estimation error squared is
-~15x its expectation with the offsets and ~1.3x without them
-(``python bench/nees_smoother.py --runs 0 --detector openpose|unbiased``).
+A detector's keypoint is not the joint centre: each keypoint of a session is off by an offset
+that stays (:mod:`graphpose.model.keypoint_offsets`). A smoother that does not estimate it
+(per-keypoint offsets trade against the torso posture, which the camera alone sees) has
+marginals that assume white detection errors and leave it out, and so are too narrow.
 
 This module adds the offsets' effect as a *consider* covariance (Schmidt): an offset ``b_j``
 (keypoint k, image axis a, metres at the subject, zero-mean with deviation ``sigma``) shifts
@@ -33,10 +30,12 @@ from typing import NamedTuple
 import numpy as np
 
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.kinematics import forward_kinematics, landmark_positions
+from graphpose.model.keypoint_offsets import camera_depth, offset_derivatives
+from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.observations import keypoint_residual
 from graphpose.model.smoothing import SmoothingProblem, interpolate
+from solvers.numerics.block_tridiagonal import block_tridiagonal_solve
 
 
 class OffsetColumns(NamedTuple):
@@ -51,18 +50,6 @@ class OffsetColumns(NamedTuple):
     """(C, 2 K) the rows' whitened, weighted values at the optimum."""
 
 
-def _depth(sensor, landmarks: np.ndarray) -> np.ndarray:
-    """(..., K) the camera depth of the sensor's landmarks (..., L, 3), floored at 0.1 m."""
-    return np.maximum(sensor.camera.T_camera_world.apply(landmarks[..., list(sensor.landmark_indices), :])[..., 2], 0.1)
-
-
-def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
-    """(C, K) the offsets' scale to pixels: pixels per metre across the line of sight at each
-    camera frame's predicted landmarks, at the knot states ``X``."""
-    landmarks = landmark_positions(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
-    return sp.problem.keypoints.camera.fx / _depth(sp.problem.keypoints, landmarks)
-
-
 def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     """:class:`OffsetColumns` of the camera rows at the knot states ``X``."""
     T = sp.n_knots
@@ -73,23 +60,14 @@ def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     # One forward kinematics for the camera rows and the landmarks' depths.
     kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
     rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, sp.pixels, sp.confidence, jacobians=True))
-    c = offset_derivatives(sp, sensor.camera.fx / _depth(sensor, kin.landmarks), rows.sqrt_weight)
+    c = offset_derivatives(sp, sensor.camera.fx / camera_depth(sensor, kin.landmarks), rows.sqrt_weight)
     return columns_of(rows.block, c, T)
-
-
-def offset_derivatives(sp: SmoothingProblem, pixels_per_metre: np.ndarray, sqrt_weight: np.ndarray) -> np.ndarray:
-    """(C, K) each camera row's derivative with respect to its own keypoint's offset (both image
-    axes alike): the detection's weight over the deviation (the row per pixel), times the IRLS
-    weight's square root ``sqrt_weight`` (C, K), times ``pixels_per_metre`` (C, K)."""
-    sensor = sp.problem.keypoints
-    weight = sensor.weights(sp.pixels, sp.confidence)
-    return weight / np.asarray(sensor.std_px, dtype=float) * sqrt_weight * pixels_per_metre
 
 
 def columns_of(block, c: np.ndarray, T: int) -> OffsetColumns:
     """:class:`OffsetColumns` of a camera block (its rows and Jacobians on the knots, a
     :class:`graphpose.model.smoothing.Block`) with the rows' derivatives ``c`` (C, K) from
-    :func:`offset_derivatives`, on ``T`` knots."""
+    :func:`graphpose.model.keypoint_offsets.offset_derivatives`, on ``T`` knots."""
     C, K = c.shape
 
     def per_offset(d: np.ndarray) -> np.ndarray:
@@ -98,7 +76,7 @@ def columns_of(block, c: np.ndarray, T: int) -> OffsetColumns:
         return np.moveaxis(J, 0, 2).reshape(2 * K, C, STATE_SIZE)
 
     # g_j: summed over the frames, each on its interval's two knots (one frame per interval, as
-    # with knots at the camera frames: a plain indexed sum; else np.add.at, ~10x slower).
+    # with knots at the camera frames: a plain indexed sum; else np.add.at, much slower).
     G = np.zeros((2 * K, T, STATE_SIZE))
     interval = block.interval
     distinct = len(interval) < 2 or bool(np.all(np.diff(interval) > 0))
@@ -117,8 +95,6 @@ def offset_sensitivities(sp: SmoothingProblem, X: np.ndarray, D: np.ndarray, B: 
     information as block-tridiagonal ``D`` (T, 20, 20) and ``B`` (T-1, 20, 20) (plus
     ``shift`` on the diagonal, as the marginals' regularisation; ``columns``: the optimum's
     :func:`offset_columns`, when already computed)."""
-    from solvers.factor_graph.smoother import block_tridiagonal_solve
-
     G = (columns or offset_columns(sp, X)).g
     if not np.any(G):             # no keypoints, or no frame sees one
         return np.zeros_like(G)

@@ -20,12 +20,61 @@ from typing import NamedTuple
 
 import numpy as np
 
+from graphpose.model.camera import CameraParameters
+from graphpose.model.geometry import cayley_rotation
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.kinematics import SEGMENTS
-from graphpose.model.motion import STATE_SIZE
+from graphpose.model.kinematics import SEGMENTS, evaluate_chain
+from graphpose.model.motion import STATE_SIZE, motion_residual_values, velocity_smoothness_values
+from graphpose.model.observations import keypoint_residual_values, stylus_residual_values
+from graphpose.model.ops import add, casadi_ops, matvec
+from graphpose.model.parameters import (
+    BODY,
+    BODY_FRAMES,
+    MEASUREMENT,
+    ROBOT,
+    Layout,
+    body_frames_arguments,
+    body_parameters,
+    camera_layout,
+    camera_parameters,
+    robot_parameters,
+)
 from graphpose.model.problem import Problem
-from graphpose.model.smoothing import Attachment, SmoothingConfig
+from graphpose.model.smoothing import (
+    Attachment,
+    SmoothingConfig,
+    interpolated_values,
+    interpolation_coefficient_values,
+    robust_loss_values,
+)
 from solvers.numerics.codegen import casadi_source, compile_cached, compiler
+
+INTERPOLATION = 8
+"""Entries of the interpolation blocks of :func:`interpolated_state` (:func:`coefficients`)."""
+CAMERA_CORRECTION = Layout((("cayley", 3), ("translation", 3)))
+"""The camera correction unknown: a Cayley rotation vector and a translation, m."""
+ROBOT_DATA = Layout((("interpolation", INTERPOLATION), ("measurement", MEASUREMENT)))
+"""A robot sample's ``data`` row (:func:`robot_data`); its rotation stored by columns."""
+ROBOT_PARAMS = Layout((("frames", BODY_FRAMES), ("robot", ROBOT)))
+"""The robot factor type's ``params``."""
+
+
+def keypoint_data_layout(n_where: int, n_keypoints: int, scaled: bool) -> Layout:
+    """A camera frame's ``data`` row (:func:`frames_data`): where it lies between its knots
+    (``n_where`` entries), the pixels, the detection weights and, when ``scaled``, the keypoints'
+    pixels per metre."""
+    scale = (("pixels_per_metre", n_keypoints),) if scaled else ()
+    return Layout((("where", n_where), ("pixels", 2 * n_keypoints), ("weights", n_keypoints)) + scale)
+
+
+def keypoint_params_layout(n_keypoints: int) -> Layout:
+    """The keypoint factor type's ``params``: the body's transforms, the camera, the loss scale."""
+    return Layout((("frames", BODY_FRAMES), ("camera", camera_layout(n_keypoints)), ("loss_scale", 1)))
+
+
+def motion_params_layout(smooth: bool) -> Layout:
+    """The motion factor type's ``params``: the acceleration PSDs (and the velocity smoothness deviations)."""
+    return Layout((("acceleration_psd", N_JOINTS),) + ((("velocity_smoothness_std", N_JOINTS),) if smooth else ()))
 
 
 def load_casadi():
@@ -41,8 +90,6 @@ def interpolated_state(ca, xa, xb, c):
     """``x(tau)`` from the two knots and the per-joint 2x2 blocks ``c = [Lambda (row-major),
     Psi (row-major)]`` of graphpose.model.smoothing's attachment, through its
     :func:`graphpose.model.smoothing.interpolated_values`."""
-    from graphpose.model.smoothing import interpolated_values
-
     lam, psi = ((c[0], c[1]), (c[2], c[3])), ((c[4], c[5]), (c[6], c[7]))
     return ca.vertcat(*interpolated_values(lam, psi, xa[:N_JOINTS], xa[N_JOINTS:], xb[:N_JOINTS], xb[N_JOINTS:]))
 
@@ -57,8 +104,9 @@ def robot_data(att: Attachment, measurement) -> np.ndarray:
     """(n, 26) rows of the robot factor type's ``data``: interpolation blocks
     (:func:`coefficients`), stylus position, rotation (by columns), linear and angular velocity."""
     m, n = measurement, len(att.interval)
-    return np.concatenate([coefficients(att).T, m.position, np.swapaxes(m.rotation, 1, 2).reshape(n, 9),
-                           m.linear_velocity, m.angular_velocity], axis=1)
+    sample = MEASUREMENT.pack({"position": m.position, "rotation": np.swapaxes(m.rotation, 1, 2),
+                               "linear_velocity": m.linear_velocity, "angular_velocity": m.angular_velocity}, n)
+    return ROBOT_DATA.pack({"interpolation": coefficients(att).T, "measurement": sample}, n)
 
 
 def keypoint_data(sp, where: np.ndarray | None = None, pixels_per_metre: np.ndarray | None = None) -> np.ndarray:
@@ -79,16 +127,16 @@ def frames_data(sensor, att: Attachment, pixels: np.ndarray, confidence: np.ndar
     weights = sensor.weights(pixels, confidence)                                 # (C, K)
     pixels = np.where(weights[..., None] > 0, pixels, 0.0).reshape(C, 2 * K)
     where = coefficients(att).T if where is None else where
-    scale = [] if pixels_per_metre is None else [np.asarray(pixels_per_metre, dtype=float).reshape(C, K)]
-    return np.concatenate([where, pixels, weights] + scale, axis=1)
+    values = {"where": where, "pixels": pixels, "weights": weights}
+    if pixels_per_metre is not None:
+        values["pixels_per_metre"] = np.asarray(pixels_per_metre, dtype=float).reshape(C, K)
+    return keypoint_data_layout(where.shape[1], K, pixels_per_metre is not None).pack(values, C)
 
 
 def offset_coefficients(tau, dt, offset) -> list:
     """The 8 blocks of :func:`interpolated_state` at ``tau + offset`` in an interval ``dt`` long,
     as CasADi expressions of the camera time offset: graphpose.model.smoothing's one definition,
     :func:`graphpose.model.smoothing.interpolation_coefficient_values`, traced."""
-    from graphpose.model.smoothing import interpolation_coefficient_values
-
     lam, psi = interpolation_coefficient_values(tau + offset, dt)
     return [c for m in (lam, psi) for row in m for c in row]
 
@@ -127,29 +175,15 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     axis ``j % 2``) times that scale: :mod:`solvers.factor_graph.keypoint_offsets`' model, the scale held at
     the depths of the knot states the NLP is built at (:func:`solvers.nlp.solver.solve` builds it at
     the warm start, then once more at the solution)."""
-    from graphpose.model.camera import CameraParameters
-    from graphpose.model.geometry import cayley_rotation
-    from graphpose.model.kinematics import evaluate_chain
-    from graphpose.model.motion import motion_residual_values, velocity_smoothness_values
-    from graphpose.model.observations import keypoint_residual_values, stylus_residual_values
-    from graphpose.model.ops import add, casadi_ops, matvec
-    from graphpose.model.parameters import (
-        body_parameters,
-        camera_parameters,
-        columns_from_flat,
-        robot_parameters,
-        triple_from_flat,
-    )
-
     ca, ops = load_casadi(), casadi_ops()
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
-    lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", 6)
+    lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", CAMERA_CORRECTION.size)
     offset = ca.SX.sym("offset")
     K = len(problem.keypoints.landmarks) if problem.uses_keypoints else 0
     keypoint_offsets = ca.SX.sym("keypoint_offsets", 2 * K)
     entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
     n_lengths = len(SEGMENTS) if estimate_lengths else 0
-    n_camera = 6 if estimate_camera else 0
+    n_camera = CAMERA_CORRECTION.size if estimate_camera else 0
     n_keypoint_offsets = 2 * K if estimate_keypoint_offsets else 0
 
     def factor(name, data, params, values, value, uses, row_weights=None):
@@ -157,7 +191,7 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         if "lengths" in uses and estimate_lengths:
             wrt, columns, tag = wrt + [lengths], columns + list(range(n_lengths)), tag + "_L"
         if "camera" in uses and estimate_camera:
-            wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + 6)), tag + "_C"
+            wrt, columns, tag = wrt + [correction], columns + list(range(n_lengths, n_lengths + n_camera)), tag + "_C"
         if "keypoint_offsets" in uses and estimate_keypoint_offsets:
             first = n_lengths + n_camera
             wrt, columns = wrt + [keypoint_offsets], columns + list(range(first, first + n_keypoint_offsets))
@@ -175,65 +209,68 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
                            ca.Function(f"{name}_jacobian", inputs, [J, value], names, ["jacobian", "residual"]),
                            value.numel(), np.array(columns, dtype=int), np.asarray(values, dtype=float))
 
-    def chain(x, body):                       # body: T_world_pelvis and T_grasp_stylus, row-major
+    def chain(x, frames):                     # frames: a BODY_FRAMES vector
         q = x[:N_JOINTS]
         return evaluate_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
-                              entries(lengths, len(SEGMENTS)), columns_from_flat(body, 0), triple_from_flat(body, 9),
-                              columns_from_flat(body, 12), triple_from_flat(body, 21))
+                              entries(lengths, len(SEGMENTS)), *body_frames_arguments(frames))
 
     types = {}
     smooth = problem.motion.velocity_smoothness_std
-    dt, params = ca.SX.sym("dt"), ca.SX.sym("params", N_JOINTS * (2 if smooth is not None else 1))
-    value = motion_residual_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE), dt, entries(params, N_JOINTS))
-    values = list(problem.motion.acceleration_psd)
+    fields = motion_params_layout(smooth is not None)
+    dt, params = ca.SX.sym("dt"), ca.SX.sym("params", fields.size)
+    value = motion_residual_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE), dt,
+                                   fields.entries(params, "acceleration_psd"))
+    values = {"acceleration_psd": problem.motion.acceleration_psd}
     if smooth is not None:
         value += velocity_smoothness_values(entries(xa, STATE_SIZE), entries(xb, STATE_SIZE),
-                                            [params[N_JOINTS + j] for j in range(N_JOINTS)])
-        values += list(smooth)
-    types["motion"] = factor("motion" + ("_smooth" if smooth is not None else ""), dt, params, values,
+                                            fields.entries(params, "velocity_smoothness_std"))
+        values["velocity_smoothness_std"] = smooth
+    types["motion"] = factor("motion" + ("_smooth" if smooth is not None else ""), dt, params, fields.pack(values),
                              ca.vertcat(*value), ())
-    body_values = body_parameters(problem.body)[len(SEGMENTS):]
+    frames_values = BODY.part(body_parameters(problem.body), "frames")
     if problem.uses_stylus:
-        data, params = ca.SX.sym("data", 8 + 18), ca.SX.sym("params", 24 + 24)   # interpolation, sample
-        x, m = interpolated_state(ca, xa, xb, data[:8]), data[8:]
-        measured = (triple_from_flat(m, 0), tuple(tuple(m[3 + 3 * j + i] for i in range(3)) for j in range(3)),
-                    triple_from_flat(m, 12), triple_from_flat(m, 15))        # rotation stored by columns
-        robot = params[24:]
-        value = stylus_residual_values(ops, chain(x, params[:24]), entries(x[N_JOINTS:], N_JOINTS),
-                                       columns_from_flat(robot, 0), triple_from_flat(robot, 9), measured,
-                                       entries(robot[12:], 12))
-        types["robot"] = factor("robot", data, params, np.concatenate([body_values, robot_parameters(problem.stylus)]),
-                                ca.vertcat(*value), ("lengths",))
+        data, params = ca.SX.sym("data", ROBOT_DATA.size), ca.SX.sym("params", ROBOT_PARAMS.size)
+        x = interpolated_state(ca, xa, xb, ROBOT_DATA.part(data, "interpolation"))
+        m, robot = ROBOT_DATA.part(data, "measurement"), ROBOT_PARAMS.part(params, "robot")
+        measured = (MEASUREMENT.triple(m, "position"), MEASUREMENT.columns(m, "rotation", stored_by="columns"),
+                    MEASUREMENT.triple(m, "linear_velocity"), MEASUREMENT.triple(m, "angular_velocity"))
+        value = stylus_residual_values(ops, chain(x, ROBOT_PARAMS.part(params, "frames")),
+                                       entries(x[N_JOINTS:], N_JOINTS), ROBOT.columns(robot, "R_robot_world"),
+                                       ROBOT.triple(robot, "t_robot_world"), measured, ROBOT.entries(robot, "std"))
+        values = ROBOT_PARAMS.pack({"frames": frames_values, "robot": robot_parameters(problem.stylus)})
+        types["robot"] = factor("robot", data, params, values, ca.vertcat(*value), ("lengths",))
     if problem.uses_keypoints:
         sensor = problem.keypoints
         # Interpolation blocks (or, with a time offset, the frame's nominal [tau, dt]), pixels,
         # weights (and, with the keypoint offsets estimated, their pixels per metre).
-        n_att = 2 if estimate_time_offset else 8
-        data = ca.SX.sym("data", n_att + 3 * K + (K if estimate_keypoint_offsets else 0))
-        params = ca.SX.sym("params", 24 + 28 + K + 1)          # body, camera, deviations, loss scale
-        blocks = ca.vertcat(*offset_coefficients(data[0], data[1], offset)) if estimate_time_offset else data[:8]
+        data_fields = keypoint_data_layout(2 if estimate_time_offset else INTERPOLATION, K, estimate_keypoint_offsets)
+        fields, cam_fields = keypoint_params_layout(K), camera_layout(K)
+        data, params = ca.SX.sym("data", data_fields.size), ca.SX.sym("params", fields.size)
+        where = data_fields.part(data, "where")
+        blocks = ca.vertcat(*offset_coefficients(where[0], where[1], offset)) if estimate_time_offset else where
         x = interpolated_state(ca, xa, xb, blocks)
-        cam = params[24:]
+        cam = fields.part(params, "camera")
         # The corrected extrinsics (an identity correction when the camera is not estimated).
-        C = cayley_rotation(tuple(0.5 * correction[i] for i in range(3)))
-        R0 = columns_from_flat(cam, 16)
-        camera = CameraParameters(cam[0], cam[1], cam[2], cam[3], tuple(cam[4 + i] for i in range(12)),
+        C = cayley_rotation(tuple(0.5 * c for c in CAMERA_CORRECTION.entries(correction, "cayley")))
+        R0 = cam_fields.columns(cam, "R_camera_world")
+        camera = CameraParameters(*cam_fields.entries(cam, "intrinsics"), tuple(cam_fields.entries(cam, "distortion")),
                                   tuple(matvec(C, column) for column in R0),
-                                  add(matvec(C, triple_from_flat(cam, 25)), triple_from_flat(correction, 3)))
-        pixels, weights = data[n_att:n_att + 2 * K], data[n_att + 2 * K:n_att + 3 * K]
+                                  add(matvec(C, cam_fields.triple(cam, "t_camera_world")),
+                                      CAMERA_CORRECTION.triple(correction, "translation")))
+        pixels, weights = data_fields.part(data, "pixels"), data_fields.part(data, "weights")
         detected = [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)]
         if estimate_keypoint_offsets:      # the detection less its offset, in pixels at the subject
-            scale = data[n_att + 3 * K:]
+            scale = data_fields.part(data, "pixels_per_metre")
             detected = [(u - keypoint_offsets[2 * k] * scale[k], v - keypoint_offsets[2 * k + 1] * scale[k])
                         for k, (u, v) in enumerate(detected)]
         value = ca.vertcat(*keypoint_residual_values(
-            ops, chain(x, params[:24]), camera, sensor.landmark_indices, detected, entries(weights, K),
-            entries(cam[28:28 + K], K)))
+            ops, chain(x, fields.part(params, "frames")), camera, sensor.landmark_indices, detected,
+            entries(weights, K), cam_fields.entries(cam, "std_px")))
         name = "keypoint_" + "_".join(map(str, sensor.landmark_indices)) + "_" + robust.replace("-", "_")
-        types["keypoint"] = factor(name, data, params,
-                                   np.concatenate([body_values, camera_parameters(sensor), [robust_scale]]), value,
+        values = fields.pack({"frames": frames_values, "camera": camera_parameters(sensor), "loss_scale": robust_scale})
+        types["keypoint"] = factor(name, data, params, values, value,
                                    ("lengths", "camera", "keypoint_offsets", "offset"),
-                                   robust_row_weights(ca, value, robust, params[-1]))
+                                   robust_row_weights(ca, value, robust, fields.part(params, "loss_scale")))
     return types
 
 
@@ -266,9 +303,6 @@ def robust_row_weights(ca, value, kind: str, c: float):
 def robust_terms(ca, kind: str, s2, c: float):
     """CasADi ``rho(s^2)`` and IRLS weight (None for no loss): the shared definition,
     :func:`graphpose.model.smoothing.robust_loss_values`, traced."""
-    from graphpose.model.ops import casadi_ops
-    from graphpose.model.smoothing import robust_loss_values
-
     rho, weight = robust_loss_values(casadi_ops(), kind, s2, c)
     return rho, (None if kind == "none" else weight)
 

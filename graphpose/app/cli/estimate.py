@@ -166,15 +166,15 @@ def _run_track(args: argparse.Namespace) -> int:
     if args.keypoint_offsets_from is not None and args.backend != "fixed-lag":
         raise ValueError("--keypoint-offsets-from: only the fixed-lag backend estimates the keypoint offsets online")
     if args.backend == "fixed-lag":
-        from solvers.fixed_lag.smoother import FixedLagConfig, OnlineSmoother
-        from solvers.registry import smoothers_problem
+        from solvers.fixed_lag.config import FixedLagConfig
+        from solvers.registry import online_smoother, smoothers_problem
 
         problem = smoothers_problem(problem)       # the smoothers' keypoint deviation (see BackendOptions)
         prior = _offsets_prior(args, problem)
         # as the fixed-lag backend: fused, the detector's keypoint offsets estimated online
         config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
                                 keypoint_offsets_prior_m=prior)
-        tracker = OnlineSmoother(problem, config, args.seed, events[0][0])
+        tracker = online_smoother(problem, config, args.seed, events[0][0])
         header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
 
         def cells(state) -> str:
