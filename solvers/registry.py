@@ -62,6 +62,9 @@ class BackendOptions:
     estimate_keypoint_offsets: bool = True
     """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
     posture (False: the smoother only considers them, the fixed-lag ignores them)."""
+    motion_psd: str = "prior"
+    """The batch smoother's motion prior density: the problem's (``"prior"``) or estimated from
+    the session by EM (``"em"``, ``SmootherConfig.motion_psd``)."""
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
     estimate_lengths: bool = False
@@ -193,7 +196,8 @@ def smoother_config(options: BackendOptions) -> SmootherConfig:
     from solvers.factor_graph.config import SmootherConfig
 
     return SmootherConfig(smoothing=smoothing_config(options), keypoint_offset_std_m=options.keypoint_offset_std_m,
-                          estimate_keypoint_offsets=options.estimate_keypoint_offsets)
+                          estimate_keypoint_offsets=options.estimate_keypoint_offsets,
+                          motion_psd=options.motion_psd)  # type: ignore[arg-type]
 
 
 def fixed_lag_config(options: BackendOptions, problem: Problem) -> FixedLagConfig:

@@ -174,3 +174,54 @@ def velocity_smoothness_values(x0: Sequence[Scalar], x1: Sequence[Scalar],
                                std: Sequence[float]) -> list[Scalar]:
     """The paper's Sigma_4 term, whitened: ``(qdot_1 - qdot_0) / std`` (10 entries)."""
     return [(x1[N_JOINTS + j] - x0[N_JOINTS + j]) / std[j] for j in range(N_JOINTS)]
+
+
+def expected_acceleration_psd(t: object, X: object, Sigma: object, C: object) -> np.ndarray:
+    """(10,) the spectral density ``q_c`` per joint that maximises the expected log-likelihood of
+    the motion prior under a Gaussian posterior of the knot states (the M-step of EM): knot
+    states ``X`` (T, 20) at times ``t`` (T,), their marginal covariances ``Sigma`` (T, 20, 20)
+    and lag-one covariances ``C[k] = Cov(x_k, x_{k+1})`` (T-1, 20, 20).
+
+    Per joint and interval the motion residual ``r = [q' - q - dt qdot, qdot' - qdot]`` has
+    covariance ``q_c Qbar(dt)``; ``q_c = sum_k tr(Qbar_k^-1 E[r_k r_k^T]) / (2 (T-1))`` with
+    ``E[r r^T] = r r^T + Cov(r)`` (the residual at the mean plus what the posterior leaves
+    uncertain). :func:`fitted_acceleration_psd` is the same with the covariances zero."""
+    t = np.asarray(t, dtype=float)
+    X = np.asarray(X, dtype=float)
+    Sigma = np.asarray(Sigma, dtype=float)
+    C = np.asarray(C, dtype=float)
+    T = len(t)
+    if T < 2 or X.shape != (T, STATE_SIZE) or Sigma.shape != (T, STATE_SIZE, STATE_SIZE) \
+            or C.shape != (T - 1, STATE_SIZE, STATE_SIZE):
+        raise ValueError(f"expected t (T,), X (T, {STATE_SIZE}), Sigma (T, {STATE_SIZE}, {STATE_SIZE}) and "
+                         f"C (T-1, {STATE_SIZE}, {STATE_SIZE}) with T >= 2, got {t.shape}, {X.shape}, "
+                         f"{Sigma.shape}, {C.shape}")
+    dt = np.diff(t)
+    if not np.all(np.isfinite(dt) & (dt > 0)):
+        raise ValueError("knot times must be finite and strictly increasing")
+    j = np.arange(N_JOINTS)
+    q0, v0, q1, v1 = X[:-1, :N_JOINTS], X[:-1, N_JOINTS:], X[1:, :N_JOINTS], X[1:, N_JOINTS:]
+    r1 = q1 - q0 - dt[:, None] * v0
+    r2 = v1 - v0
+
+    def cov(a, b, lag):
+        """Cov(u_a, w_b) per interval and joint, u from knot k, w from knot k + lag."""
+        if lag == 0:
+            return Sigma[:-1, a, b]
+        return C[:, a, b]
+
+    def cov1(a, b):
+        return Sigma[1:, a, b]
+
+    iq, iv = j, j + N_JOINTS
+    h = dt[:, None]
+    # Var(r1), Var(r2), Cov(r1, r2) with r1 = q1 - q0 - h v0, r2 = v1 - v0
+    var_r1 = (cov1(iq, iq) + cov(iq, iq, 0) + h**2 * cov(iv, iv, 0)
+              - 2 * cov(iq, iq, 1) - 2 * h * cov(iv, iq, 1) + 2 * h * cov(iq, iv, 0))
+    var_r2 = cov1(iv, iv) + cov(iv, iv, 0) - 2 * cov(iv, iv, 1)
+    cov_r12 = (cov1(iq, iv) - cov(iv, iq, 1) - cov(iq, iv, 1) + cov(iq, iv, 0)
+               - h * cov(iv, iv, 1) + h * cov(iv, iv, 0))
+    e11, e22, e12 = r1**2 + var_r1, r2**2 + var_r2, r1 * r2 + cov_r12
+    # Qbar^-1 = 12 / h^4 [[h, -h^2 / 2], [-h^2 / 2, h^3 / 3]]
+    trace = 12.0 / h**4 * (h * e11 - h**2 * e12 + h**3 / 3.0 * e22)
+    return 0.5 * np.mean(trace, axis=0)

@@ -109,9 +109,12 @@ class SimulatedSession:
     """(F, 6, 3) true landmark positions at the camera frames, world frame."""
     occluded: np.ndarray
     """(F, 25) keypoints that were behind the occluder."""
-    subject: SimulatedSubject
+    subject: SimulatedSubject | None
+    """The simulated participant; None when the session replays recorded motion."""
     seed: int
     settings: SimulationSettings
+    motion_source: str = ""
+    """Where replayed motion came from (:mod:`graphpose.sim.replay`); empty for a task's."""
 
 
 def body_keypoints(body: BodyModel, landmarks: np.ndarray, stature: float) -> np.ndarray:

@@ -42,6 +42,16 @@ class SmootherConfig:
     """The motion prior's spectral density x this while the offsets are estimated (see
     :func:`graphpose.model.keypoint_offsets.loosened`: the paper's prior moved the posture to
     configurations it prefers and let the offsets absorb the difference)."""
+    motion_psd: Literal["prior", "em"] = "prior"
+    """The motion prior's spectral density: the problem's (``"prior"``), or estimated per joint
+    from the session itself (``"em"``, :mod:`solvers.factor_graph.motion_em`: expectation-
+    maximisation over the smoother's own Laplace posterior, started from the problem's)."""
+    motion_em_iterations: int = 12
+    """At most this many EM steps (each a warm-started LM and one M-step)."""
+    motion_em_tolerance: float = 0.1
+    """EM stops when no joint's spectral density changes by more than this fraction."""
+    motion_psd_range: tuple[float, float] = (1e-2, 1e5)
+    """The estimated spectral density stays within these multiples of the problem's."""
     offsets_min_visible: float = 0.8
     """Only the offsets of keypoints detected in at least this fraction of the camera frames are
     estimated; the others stay at zero, considered in the deviations (a keypoint hidden most of
@@ -98,5 +108,12 @@ class SmootherConfig:
         if self.offsets_start_tolerance is not None and not (
                 np.isfinite(self.offsets_start_tolerance) and self.offsets_start_tolerance > 0):
             raise ValueError(f"offsets_start_tolerance must be positive or None, got {self.offsets_start_tolerance}")
+        if self.motion_psd not in ("prior", "em"):
+            raise ValueError(f"motion_psd must be 'prior' or 'em', got {self.motion_psd!r}")
+        if self.motion_em_iterations < 1 or not self.motion_em_tolerance > 0:
+            raise ValueError("motion_em_iterations must be at least 1 and motion_em_tolerance positive")
+        low, high = self.motion_psd_range
+        if not 0 < low <= 1 <= high < np.inf:
+            raise ValueError(f"motion_psd_range must hold 1 within positive finite bounds, got {self.motion_psd_range}")
         if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
             raise ValueError(f"offsets_motion_psd_scale must be finite and positive, got {self.offsets_motion_psd_scale}")

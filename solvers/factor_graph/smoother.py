@@ -37,6 +37,7 @@ from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_lineari
 from solvers.factor_graph.segments import LinearisedSegments
 from solvers.numerics.consider import with_offsets_considered
 from solvers.numerics.gtsam_graphs import blocks_graph, knot_marginals, marginal_covariances, marginals_or_regularised
+from solvers.factor_graph.motion_em import fit_motion_psd
 from solvers.numerics.knot_init import refine_knots
 from solvers.numerics.mapped_factors import CompiledObservationRows
 from solvers.numerics.normal_equations import NormalEquations
@@ -101,6 +102,10 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         X0, refinement = refine_knots(sp, X0, config.refine_start)
         refinement["refine_s"] = time.perf_counter() - start
     sp = sp.with_prior(X0[0])
+    em = {}
+    if config.motion_psd == "em":
+        sp, X0, em = fit_motion_psd(sp, X0, config)
+        config = replace(config, offsets_motion_psd_scale=1.0)   # the density is the data's now
     if config.estimate_keypoint_offsets and config.keypoint_offset_std_m > 0 and problem.uses_stylus \
             and problem.uses_keypoints and sp.pixels is not None and len(sp.camera_attachment.interval):
         X, P, diagnostics = smooth_estimating_offsets(sp, X0, config)
@@ -117,7 +122,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
             other.diagnostics.update(poor, wall_time_s=time.perf_counter() - started)
             return other
         diagnostics |= poor
-    diagnostics |= refinement | {"build_s": build_s}
+    diagnostics |= refinement | em | {"build_s": build_s}
     if progress is not None:
         progress(1.0)
     q_std = None if P is None else np.sqrt(np.maximum(np.diagonal(P, axis1=1, axis2=2)[:, :N_JOINTS], 0.0))

@@ -108,3 +108,34 @@ def unknowns_covariance(blocks, fixed: np.ndarray | None = None) -> np.ndarray:
     covariance = np.zeros((len(free), len(free)))
     covariance[np.ix_(free, free)] = np.linalg.inv(S)
     return covariance
+
+
+def block_tridiagonal_selected_inverse(D: np.ndarray, B: np.ndarray, shift: float = 0.0
+                                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The blocks of ``(H + shift I)^-1`` on the tridiagonal band, for ``H`` as in
+    :func:`block_tridiagonal_solve`: the diagonal blocks ``Sigma[k]`` (T, n, n) and the upper
+    ones ``C[k] = Sigma[k, k+1]`` (T-1, n, n), the Laplace posterior's marginal and lag-one
+    covariances of the knots.
+
+    The forward Schur complements ``S_k = D_k - B_{k-1}^T S_{k-1}^-1 B_{k-1}``, then backwards
+    ``C_k = -S_k^-1 B_k Sigma_{k+1}`` and ``Sigma_k = S_k^-1 - C_k B_k^T S_k^-1`` (the
+    Rauch-Tung-Striebel recursion written on the information matrix). Raises
+    ``numpy.linalg.LinAlgError`` when ``H + shift I`` is not positive definite."""
+    T, n = D.shape[0], D.shape[1]
+    eye = np.eye(n)
+    S_inv = np.empty_like(D)
+    S = D[0] + shift * eye
+    for k in range(T):
+        if k:
+            S = D[k] + shift * eye - B[k - 1].T @ S_inv[k - 1] @ B[k - 1]
+        L = np.linalg.cholesky(0.5 * (S + S.T))
+        L_inv = np.linalg.inv(L)
+        S_inv[k] = L_inv.T @ L_inv
+    Sigma = np.empty_like(D)
+    C = np.empty((max(T - 1, 0), n, n))
+    Sigma[-1] = S_inv[-1]
+    for k in range(T - 2, -1, -1):
+        C[k] = -S_inv[k] @ B[k] @ Sigma[k + 1]
+        Sigma[k] = S_inv[k] - C[k] @ B[k].T @ S_inv[k]
+        Sigma[k] = 0.5 * (Sigma[k] + Sigma[k].T)
+    return Sigma, C

@@ -14,7 +14,12 @@ from graphpose import __version__
 from graphpose.io.estimate_files import write_estimate
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import SegmentLengths
-from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.app.metrics import (
+    joint_deviation_deg,
+    landmark_error_summary,
+    session_landmark_errors,
+    summarise,
+)
 from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from graphpose.app.progress import ProgressBar
 
@@ -92,6 +97,9 @@ def _run_estimate(args: argparse.Namespace) -> int:
     lengths = estimate.diagnostics.get("segment_lengths_m")
     if lengths is not None:      # the landmarks of an estimate are those of its own lengths
         body = replace(body, lengths=SegmentLengths(**lengths))
+    errors = session_landmark_errors(session, estimate.t, estimate.q, body)
+    if errors:
+        summary["landmark_error_mm"] = landmark_error_summary(errors)
     correction = estimate.diagnostics.get("camera_correction")
     write_estimate(args.out, estimate, body, summary)
     if correction is not None:
@@ -112,6 +120,9 @@ def _run_estimate(args: argparse.Namespace) -> int:
         d = summary["deviation_from_reference_deg"]
         print(f"deviation from the reference: median {d['median']:.1f}, q75 {d['q75']:.1f}, "
               f"whisker {d['whisker']:.1f} deg")
+    if "landmark_error_mm" in summary:
+        print("landmark error, median / p95 mm: " + ", ".join(
+            f"{name} {e['median_mm']:.0f} / {e['p95_mm']:.0f}" for name, e in summary["landmark_error_mm"].items()))
     if lengths is not None:
         prior = estimate.diagnostics["segment_lengths_prior_m"]
         std = estimate.diagnostics.get("segment_lengths_std_m", {})

@@ -4,15 +4,22 @@ from __future__ import annotations
 
 import argparse
 import json
+
+import numpy as np
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from graphpose.calibrate.retarget.recorded import recorded_motion
 from graphpose.io.files import new_folder, write_text_atomic
+from graphpose.io.mocap import FORMATS
+from graphpose.io.session_tables import read_reference_csv
 from graphpose.model.keypoints import BODY_25, OBSERVED_LANDMARKS
 from graphpose.model.kinematics import LANDMARKS
 from graphpose.sim.detector_noise import OpenPoseNoise
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.sim.replay import RecordedMotion, simulate_replay
 from graphpose.sim.simulate import SimulatedSession, SimulationSettings, simulate_session
-from graphpose.sim.subjects import PAPER_SUBJECTS
+from graphpose.sim.subjects import PAPER_SUBJECTS, make_subject
 from graphpose.sim.tasks import TASK_DESCRIPTIONS, TASKS
 
 
@@ -26,11 +33,18 @@ def write_simulated(out: str | Path, sim: SimulatedSession) -> Path:
     with new_folder(out) as folder:
         write_session(folder, sim.session, keypoint_json=sim.people,
                       reference_keypoints3d=LandmarkTrack(sim.truth.t, sim.truth_keypoints3d, LANDMARKS))
+        if sim.subject is not None:
+            origin = {"task": sim.session.task, "task_description": TASK_DESCRIPTIONS.get(sim.session.task or "", ""),
+                      "subject": {"number": sim.subject.number, "sex": sim.subject.sex,
+                                  "stature_m": sim.subject.stature, "segment_lengths_m": asdict(sim.subject.lengths),
+                                  "style": asdict(sim.subject.style)}}
+        else:
+            subject = sim.session.subject
+            origin = {"motion": sim.motion_source,
+                      "subject": {"name": subject.name, "stature_m": subject.stature,
+                                  "segment_lengths_m": asdict(subject.lengths)}}
         truth = {
-            "simulator": "graphpose simulate", "seed": sim.seed, "task": sim.session.task,
-            "task_description": TASK_DESCRIPTIONS[sim.session.task],
-            "subject": {"number": sim.subject.number, "sex": sim.subject.sex, "stature_m": sim.subject.stature,
-                        "segment_lengths_m": asdict(sim.subject.lengths), "style": asdict(sim.subject.style)},
+            "simulator": "graphpose simulate", "seed": sim.seed, **origin,
             "settings": asdict(sim.settings),
             "reference_is_truth": sim.settings.mocap_noise_deg == 0,
             "occluded_fraction": {name: float(sim.occluded[:, BODY_25.sources(name)[0]].mean())
@@ -71,17 +85,107 @@ def _triple(text: str | None, option: str) -> tuple[float, float, float] | None:
     return values  # type: ignore[return-value]
 
 
+MOTION_SUFFIXES = tuple(f".{f}" for f in FORMATS if f != "csv")
+
+
+def load_motion(path: str | Path, args: argparse.Namespace) -> RecordedMotion:
+    """A motion file: a MoCap clip (re-targeted, its own landmarks kept) or a reference posture
+    CSV (``t,<joint>_deg``; the body from ``<stem>_summary.json`` of ``graphpose retarget``
+    beside it, else the ``--subject``'s)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such motion file")
+    if path.suffix.lower() in MOTION_SUFFIXES:
+        motion, check = recorded_motion(path, frame_rate_hz=args.motion_rate)
+        print(f"{path}: {check.note}" + (f"; cadence {check.stroke_hz:.2f} Hz" if check.stroke_hz else ""))
+        return motion
+    if path.suffix.lower() != ".csv":
+        raise ValueError(f"{path}: a motion file is a reference posture .csv or a MoCap clip "
+                         f"({', '.join(MOTION_SUFFIXES)})")
+    track = read_reference_csv(path)
+    t = track.t if args.motion_rate is None else (track.t - track.t[0]) * (
+        1.0 / np.median(np.diff(track.t))) / args.motion_rate
+    summary = path.with_name(path.stem + "_summary.json")
+    if summary.is_file():
+        try:
+            lengths = SegmentLengths(**{k: float(v) for k, v in
+                                        json.loads(summary.read_text())["segment_lengths_m"].items()
+                                        if k in SEGMENTS})
+        except (KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"{summary}: expected graphpose retarget's summary with segment_lengths_m "
+                             f"({', '.join(SEGMENTS)}): {error}") from None
+        body = f"segment lengths from {summary.name}"
+        stature = None
+    else:
+        subject = make_subject(args.subject, args.seed)
+        lengths, stature = subject.lengths, subject.stature
+        body = f"subject {subject.name}'s body (no {summary.name} beside it)"
+    return RecordedMotion(path.stem, t, track.q, lengths, stature, None, f"{path.name}, {body}")
+
+
 def _run_simulate(args: argparse.Namespace) -> int:
-    sim = simulate_session(args.subject, args.task, args.seed, _settings(args, args.occlusion))
+    if args.motion:
+        sim = simulate_replay(load_motion(args.motion, args), args.seed, _settings(args, args.occlusion))
+    else:
+        sim = simulate_session(args.subject, args.task, args.seed, _settings(args, args.occlusion))
     out = write_simulated(args.out, sim)
     s = sim.session
-    print(f"{out}: subject {sim.subject.name} ({sim.subject.sex}, {sim.subject.stature:.2f} m), task {args.task} "
-          f"({TASK_DESCRIPTIONS[args.task]}), {s.duration:.1f} s, {len(s.keypoints)} camera frames, "
+    who = (f"subject {sim.subject.name} ({sim.subject.sex}, {sim.subject.stature:.2f} m), task {args.task} "
+           f"({TASK_DESCRIPTIONS[args.task]})" if sim.subject is not None else f"motion {sim.motion_source}")
+    print(f"{out}: {who}, {s.duration:.1f} s, {len(s.keypoints)} camera frames, "
           f"{len(s.robot)} robot samples" + (", occluded" if args.occlusion else ""))
     return 0
 
 
+def motion_files(folder: str | Path) -> list[Path]:
+    """The motion files of a folder (MoCap clips and reference CSVs), in name order."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise NotADirectoryError(f"{folder}: not a folder of motion files")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in (*MOTION_SUFFIXES, ".csv")
+                   and not p.stem.endswith(("_residuals", "_summary")))
+    if not files:
+        raise ValueError(f"{folder}: no motion file ({', '.join((*MOTION_SUFFIXES, '.csv'))})")
+    return files
+
+
+def bundled_motion_folder() -> Path:
+    """The real clips shipped with graphpose (graphpose/data/motion/SOURCES.md)."""
+    from importlib import resources
+
+    return Path(str(resources.files("graphpose") / "data" / "motion"))
+
+
+def _run_motion_study(args: argparse.Namespace, folder: Path) -> int:
+    out = Path(args.out)
+    files = motion_files(folder)
+    variants = [False, True] if not args.no_occlusion else [False]
+    motions = [load_motion(f, args) for f in files]
+    sessions = []
+    with new_folder(out) as staging:
+        for occlusion in variants:
+            settings = _settings(args, occlusion)
+            for motion in motions:
+                sim = simulate_replay(motion, args.seed, settings)
+                relative = Path("occluded" if occlusion else "clear") / motion.name
+                write_simulated(staging / relative, sim)
+                sessions.append({"path": str(relative), "subject": motion.name, "task": None,
+                                 "motion": motion.source, "occluded": occlusion})
+                print(f"\r[{len(sessions)}/{len(motions) * len(variants)}] {relative}", end="", flush=True)
+        print()
+        write_text_atomic(staging / "study.json", json.dumps(
+            {"simulator": "graphpose simulate-study", "seed": args.seed, "motion_from": str(folder),
+             "sessions": sessions}, indent=2) + "\n")
+    print(f"{out}: {len(sessions)} sessions replaying {len(motions)} recorded motions"
+          + ("" if args.no_occlusion else ", clear and occluded"))
+    return 0
+
+
 def _run_study(args: argparse.Namespace) -> int:
+    if args.motion_from or args.bundled_motion:
+        if args.motion_from and args.bundled_motion:
+            raise ValueError("give --motion-from DIR or --bundled-motion, not both")
+        return _run_motion_study(args, Path(args.motion_from) if args.motion_from else bundled_motion_folder())
     out = Path(args.out)
     sessions = []
     variants = [False, True] if not args.no_occlusion else [False]
@@ -123,6 +227,9 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-target", metavar="X,Y,Z", help="world point the camera looks at, m")
     parser.add_argument("--mocap-noise", type=float, default=0.0, metavar="DEG",
                         help="add a slowly varying MoCap-like error of DEG (s.d.) to the reference posture")
+    parser.add_argument("--motion-rate", type=float, metavar="HZ",
+                        help="with recorded motion: its true frame rate, overriding the file's header and the check "
+                             "of the header against the hand's speed")
     parser.add_argument("--camera-time-offset", type=float, default=0.0, metavar="MS",
                         help="stamp the camera frames MS milliseconds early: the frame stamped t shows the operator "
                              "at t + MS on the robot's clock (what graphpose estimate --backend nlp "
@@ -144,6 +251,10 @@ def register(commands) -> None:
                           help="; ".join(f"{k}: {v}" for k, v in TASK_DESCRIPTIONS.items()))
     simulate.add_argument("--subject", type=int, default=1, help="participant number, 1-8 in the paper's study (odd: female)")
     simulate.add_argument("--occlusion", action="store_true", help="the paper's synthetic occlusion of the forearm")
+    simulate.add_argument("--motion", metavar="FILE",
+                          help="replay recorded motion instead of a task: a MoCap clip (.bvh, .trc, .c3d; re-targeted, "
+                               "the camera sees its own joint centres) or a reference posture .csv (t,<joint>_deg, e.g. "
+                               "from graphpose retarget); the session lasts as long as the motion")
     _common(simulate)
     simulate.set_defaults(handler=_run_simulate)
 
@@ -157,5 +268,10 @@ def register(commands) -> None:
     study.add_argument("out", help="study folder to create (must not exist)")
     study.add_argument("--subjects", type=int, default=PAPER_SUBJECTS, help=f"number of subjects (default {PAPER_SUBJECTS})")
     study.add_argument("--no-occlusion", action="store_true", help="only the clear sessions")
+    study.add_argument("--motion-from", metavar="DIR",
+                       help="a study of recorded motion: one session per motion file of DIR (see simulate --motion), "
+                            "clear and occluded, instead of subjects x tasks")
+    study.add_argument("--bundled-motion", action="store_true",
+                       help="a study of the real clips shipped with graphpose (CMU subject 62's construction work)")
     _common(study)
     study.set_defaults(handler=_run_study)

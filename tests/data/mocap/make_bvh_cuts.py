@@ -3,7 +3,7 @@
 Keeps the hierarchy and the first FRAMES motion rows byte for byte (frame 0, the cgspeed
 reference pose, included) and rewrites only the ``Frames:`` line. Usage::
 
-    python tests/data/mocap/make_bvh_cuts.py /work/shared/data/mocap/cmu_bvh
+    python tests/data/mocap/make_bvh_cuts.py FOLDER_WITH_THE_CMU_CLIPS
 """
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ def cut(source: Path, target: Path, frames: int = FRAMES) -> None:
 
 
 if __name__ == "__main__":
-    folder = Path(sys.argv[1] if len(sys.argv) > 1 else "/work/shared/data/mocap/cmu_bvh")
+    if len(sys.argv) != 2:
+        sys.exit("usage: python tests/data/mocap/make_bvh_cuts.py FOLDER_WITH_THE_CMU_CLIPS")
+    folder = Path(sys.argv[1])
     here = Path(__file__).parent
     for clip in CLIPS:
         cut(folder / f"{clip}.bvh", here / f"{clip}_first{FRAMES}.bvh")
