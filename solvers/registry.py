@@ -59,12 +59,26 @@ class BackendOptions:
     ``FixedLagConfig.keypoint_offsets_prior_m``), e.g. from a smoother's ``summary.json``
     (:func:`graphpose.model.estimate.keypoint_offsets_from_summary`); None: zero. The other backends
     refuse it."""
-    estimate_keypoint_offsets: bool = True
+    estimate_keypoint_offsets: bool | None = None
     """The smoother and the fixed-lag smoother, fused: estimate the offsets jointly with the
-    posture (False: the smoother only considers them, the fixed-lag ignores them)."""
-    motion_psd: str = "prior"
-    """The batch smoother's motion prior density: the problem's (``"prior"``) or estimated from
-    the session by EM (``"em"``, ``SmootherConfig.motion_psd``)."""
+    posture (False: the smoother only considers them, the fixed-lag ignores them). None: each
+    backend's default: the fixed-lag smoother estimates them; the smoother with the density
+    estimated (``motion_psd="em"``) considers them (estimated, they absorbed the mismatch of a
+    real body and its rigid model), with the problem's density estimates them."""
+    motion_psd: str = "em"
+    """The motion prior's density for the batch smoother and the NLP: estimated from the session
+    by EM (``"em"``, ``SmootherConfig.motion_psd``; the NLP takes the smoother's, which is then its
+    start) or the problem's, the paper's (``"prior"``)."""
+
+    @property
+    def smoother_offsets(self) -> bool:
+        """Whether the batch smoother estimates the keypoint offsets (see ``estimate_keypoint_offsets``)."""
+        return self.motion_psd != "em" if self.estimate_keypoint_offsets is None else self.estimate_keypoint_offsets
+
+    @property
+    def fixed_lag_offsets(self) -> bool:
+        """Whether the fixed-lag smoother estimates the keypoint offsets."""
+        return True if self.estimate_keypoint_offsets is None else self.estimate_keypoint_offsets
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
     estimate_lengths: bool = False
@@ -196,7 +210,7 @@ def smoother_config(options: BackendOptions) -> SmootherConfig:
     from solvers.factor_graph.config import SmootherConfig
 
     return SmootherConfig(smoothing=smoothing_config(options), keypoint_offset_std_m=options.keypoint_offset_std_m,
-                          estimate_keypoint_offsets=options.estimate_keypoint_offsets,
+                          estimate_keypoint_offsets=options.smoother_offsets,
                           motion_psd=options.motion_psd)  # type: ignore[arg-type]
 
 
@@ -206,7 +220,7 @@ def fixed_lag_config(options: BackendOptions, problem: Problem) -> FixedLagConfi
     with the offsets ignored, they would be far too small."""
     from solvers.fixed_lag.config import FixedLagConfig
 
-    offsets = options.keypoint_offset_std_m if options.estimate_keypoint_offsets else 0.0
+    offsets = options.keypoint_offset_std_m if options.fixed_lag_offsets else 0.0
     fused = problem.uses_stylus and problem.uses_keypoints
     return FixedLagConfig(lag_s=options.lag_s, smoothing=smoothing_config(options), keypoint_offset_std_m=offsets,
                           keypoint_offsets_prior_m=options.keypoint_offsets_prior_m, marginals=fused and offsets > 0)
@@ -301,7 +315,7 @@ def _fixed_lag(session, problem: Problem, options: BackendOptions, progress: Pro
     if options.session_unknowns:
         raise ValueError(SESSION_UNKNOWNS_REFUSED)
     if options.keypoint_offsets_prior_m is not None and not (
-            options.estimate_keypoint_offsets and problem.uses_stylus and problem.uses_keypoints):
+            options.fixed_lag_offsets and problem.uses_stylus and problem.uses_keypoints):
         raise ValueError(OFFSETS_PRIOR_REFUSED)
     problem = smoothers_problem(problem, options)
     return run_fixed_lag(session, problem, fixed_lag_config(options, problem), options.seed, progress)
@@ -317,11 +331,22 @@ def _nlp(session, problem: Problem, options: BackendOptions, progress: Progress 
     # (its hard joint limits keep the arm from the start it has: the fixed-lag's start gained
     # nothing camera alone).
     start = None
-    if problem.uses_stylus and problem.uses_keypoints:
+    if options.motion_psd == "em":
+        # The motion prior's density estimated by the batch smoother (EM), whose estimate is
+        # then the start: the NLP solves the same argmin under the same density (the session-wide
+        # unknowns are the NLP's alone).
+        plain = replace(options, estimate_lengths=False, estimate_camera=False, estimate_time_offset=False)
+        start = lambda fraction: BACKENDS["smoother"].run(session, problem, plain, fraction)  # noqa: E731
+    elif problem.uses_stylus and problem.uses_keypoints:
         start = lambda fraction: filter_start(session, problem, options, fraction)  # noqa: E731
     initial, start_s, progress = _started(start, progress)
-    estimate = run_nlp(session, smoothers_problem(problem, options), nlp_config(options), options.seed, progress,
-                       initial=initial)
+    nlp_problem = smoothers_problem(problem, options)
+    psd = None if initial is None else initial.diagnostics.get("motion_psd")
+    if psd is not None:
+        nlp_problem = replace(nlp_problem, motion=replace(nlp_problem.motion, acceleration_psd=tuple(psd)))
+    estimate = run_nlp(session, nlp_problem, nlp_config(options), options.seed, progress, initial=initial)
+    if psd is not None:
+        estimate.diagnostics["motion_psd"] = psd
     return _timed_start(estimate, "warm_start_s", start_s)
 
 

@@ -91,7 +91,7 @@ def test_estimate_with_the_fixed_lag_smoother_writes_deviations_and_prints_the_o
 
 def test_the_fixed_lag_smoother_takes_the_offsets_prior_mean_from_a_smoothers_summary(folder, tmp_path, capsys):
     batch = tmp_path / "batch"
-    assert main(["estimate", str(folder), "--backend", "smoother", "--out", str(batch)]) == 0
+    assert main(["estimate", str(folder), "--backend", "smoother", "--offset-estimate", "--out", str(batch)]) == 0
     offsets = np.array(json.loads((batch / "summary.json").read_text())["diagnostics"]["keypoint_offsets_m"])
     online = tmp_path / "online"
     assert main(["estimate", str(folder), "--backend", "fixed-lag", "--out", str(online), "--keypoint-offsets-from",
@@ -134,7 +134,7 @@ def test_the_smoother_estimates_the_keypoint_offsets_fused_or_counts_them_in_its
         return posture[:, 1:], json.loads((out / "summary.json").read_text())
 
     runs = {}
-    for name, extra in (("estimated", []), ("considered", ["--no-offset-estimate"]),
+    for name, extra in (("estimated", ["--offset-estimate"]), ("considered", []),
                         ("white", ["--keypoint-offset-mm", "0"])):
         out = tmp_path / name
         assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(out)]
@@ -142,13 +142,14 @@ def test_the_smoother_estimates_the_keypoint_offsets_fused_or_counts_them_in_its
         runs[name] = std_columns(out)
     (q_est, estimated), (q, considered), (q_white, white) = runs["estimated"], runs["considered"], runs["white"]
     n = len(JOINTS)
-    # considered only: the white run's posture, wider deviations
+    # considered only (the default, with the motion density estimated): the white run's posture,
+    # wider deviations
     np.testing.assert_allclose(q[:, :n], q_white[:, :n])
     assert np.median(q[:, n:] / q_white[:, n:]) > 1.2
     assert considered["diagnostics"]["keypoint_offset_std_m"] == 0.009
     assert "keypoint_offset_std_m" not in white["diagnostics"]
     assert "keypoint_offsets_m" not in considered["diagnostics"] and "keypoint_offsets_m" not in white["diagnostics"]
-    # estimated (the default): another posture, the ten offsets and their deviations in summary.json
+    # estimated (asked for): another posture, the ten offsets and their deviations in summary.json
     offsets = np.array(estimated["diagnostics"]["keypoint_offsets_m"])
     offsets_std = np.array(estimated["diagnostics"]["keypoint_offsets_std_m"])
     assert offsets.shape == offsets_std.shape == (5, 2)

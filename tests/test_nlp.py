@@ -558,7 +558,7 @@ def test_estimate_with_the_nlp_backend_writes_the_usual_files(folder, tmp_path, 
     summary = json.loads((out / "summary.json").read_text())
     assert summary["backend"] == "nlp" and summary["sensors"] == "fused"
     d = summary["diagnostics"]
-    assert d["status"] == "Solve_Succeeded" and d["warm_start"] == "pf" and d["failed_windows"] == []
+    assert d["status"] == "Solve_Succeeded" and d["warm_start"] == "smoother" and d["failed_windows"] == []
     assert d["iterations"] > 0 and "segment_lengths_m" not in d
     assert 0 < summary["deviation_from_reference_deg"]["median"] < 15
 

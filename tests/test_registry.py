@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -17,11 +19,12 @@ def session():
 
 @pytest.mark.parametrize("name", ["smoother", "nlp"])
 def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
+    """Under the problem's own motion prior (the estimated density: the next test)."""
     from solvers.factor_graph.config import SmootherConfig
     from solvers.nlp.solver import NlpConfig
 
     problem = problem_for_session(session, "fused")
-    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
+    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0, motion_psd="prior")
     fractions = []
     estimate = backend(name).run(session, problem, options, fractions.append)
     pf = backend("pf").run(session, problem, options)
@@ -41,11 +44,34 @@ def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
     assert fractions[-1] == pytest.approx(1.0)
 
 
+def test_by_default_the_smoother_estimates_the_motion_density_and_the_nlp_solves_under_it_from_the_smoother(session):
+    from solvers.factor_graph.config import SmootherConfig
+    from solvers.nlp.solver import NlpConfig
+
+    problem = problem_for_session(session, "fused")
+    options = BackendOptions(particles=100, seed=4)
+    smoothed = backend("smoother").run(session, problem, options)
+    pf = backend("pf").run(session, problem, options)
+    config = SmootherConfig(motion_psd="em", keypoint_offset_std_m=options.keypoint_offset_std_m,
+                            estimate_keypoint_offsets=False)
+    direct = run_smoother(session, smoothers_problem(problem, options), config, options.seed, initial=pf)
+    np.testing.assert_allclose(smoothed.q, direct.q, atol=1e-9)
+    psd = smoothed.diagnostics["motion_psd"]
+    assert len(psd) == 10 and "keypoint_offsets_m" not in smoothed.diagnostics
+    assert not np.allclose(psd, problem.motion.acceleration_psd)
+    nlp = backend("nlp").run(session, problem, options)
+    assert nlp.diagnostics["warm_start"] == "smoother" and nlp.diagnostics["motion_psd"] == psd
+    tuned = smoothers_problem(problem, options)
+    tuned = replace(tuned, motion=replace(tuned.motion, acceleration_psd=tuple(psd)))
+    own = run_nlp(session, tuned, NlpConfig(), options.seed, initial=smoothed)
+    np.testing.assert_allclose(nlp.q, own.q, atol=1e-9)
+
+
 def test_camera_alone_the_smoother_starts_from_the_fixed_lag_smoothers_estimate(session):
     from solvers.factor_graph.config import SmootherConfig
 
     problem = problem_for_session(session, "camera")
-    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
+    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0, motion_psd="prior")
     fractions = []
     estimate = backend("smoother").run(session, problem, options, fractions.append)
     online = backend("fixed-lag").run(session, problem, options)
@@ -60,7 +86,7 @@ def test_camera_alone_the_nlp_starts_from_its_own_warm_start_filter(session):
     from solvers.nlp.solver import NlpConfig
 
     problem = problem_for_session(session, "camera")
-    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0)
+    options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0, motion_psd="prior")
     estimate = backend("nlp").run(session, problem, options)
     own = run_nlp(session, smoothers_problem(problem, options), NlpConfig(), options.seed)
     np.testing.assert_allclose(estimate.q, own.q, atol=1e-9)

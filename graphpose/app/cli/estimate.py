@@ -74,7 +74,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
                              estimate_camera=args.estimate_camera, estimate_time_offset=args.estimate_time_offset,
                              keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
                              keypoint_offsets_prior_m=_offsets_prior(args, problem),
-                             estimate_keypoint_offsets=not args.no_offset_estimate)
+                             estimate_keypoint_offsets=False if args.no_offset_estimate else
+                             True if args.offset_estimate else None, motion_psd=args.motion_psd)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
     estimate = chosen.run(session, problem, options, bar)
@@ -273,14 +274,22 @@ def register(commands) -> None:
                                "0.1 s); printed with its sd and stored in summary.json")
     estimate.add_argument("--keypoint-offset-mm", type=_non_negative, default=9.0, metavar="MM",
                           help="smoother, fixed-lag and nlp backends: the detector's constant per-keypoint offset, mm "
-                               "per image axis at the subject (default 9, OpenPose's). The smoothers estimate the "
-                               "offsets in fused mode with this prior, their motion prior loosened meanwhile (written to "
-                               "summary.json); otherwise they are counted in the reported deviations. 0: white "
-                               "detection errors only, neither estimated nor counted, the paper's motion prior")
+                               "per image axis at the subject (default 9, OpenPose's). Where they are estimated "
+                               "(--offset-estimate) this is their prior; otherwise they are counted in the reported "
+                               "deviations. 0: white detection errors only, neither estimated nor counted")
     estimate.add_argument("--keypoint-offsets-from", metavar="SUMMARY_JSON", help=OFFSETS_FROM_HELP)
-    estimate.add_argument("--no-offset-estimate", action="store_true",
-                          help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
-                               "deviations (the paper's motion prior throughout)")
+    offsets = estimate.add_mutually_exclusive_group()
+    offsets.add_argument("--no-offset-estimate", action="store_true",
+                         help="smoother and fixed-lag, fused: do not estimate the keypoint offsets (the smoother "
+                              "counts them in the deviations; the smoother's default with --motion-psd em)")
+    offsets.add_argument("--offset-estimate", action="store_true",
+                         help="smoother, fused: estimate the keypoint offsets with the posture (the fixed-lag "
+                              "smoother's default; the smoother's with --motion-psd prior)")
+    estimate.add_argument("--motion-psd", choices=("em", "prior"), default="em",
+                          help="smoother and nlp: the motion prior's spectral density per joint, estimated from the "
+                               "session by expectation-maximisation (em, default; the nlp then starts from the "
+                               "smoother) or the paper's (prior). Real strokes are faster than the paper's prior "
+                               "allows; the estimate is in summary.json (diagnostics.motion_psd)")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(
