@@ -3,12 +3,14 @@
 ``posture.csv``: ``t`` then the 10 joint angles in degrees (``<joint>_deg``, model order), then
 their standard deviations (``<joint>_std_deg``) when the backend gives them.
 ``keypoints3d.csv``: ``t`` then ``<landmark>_x_m, _y_m, _z_m`` of every model landmark, world frame.
-``summary.json``: backend, settings, seed, timings and diagnostics.
+``summary.json``: backend, settings, seed, timings and diagnostics, and the SHA-256 of the two
+tables it was written with (``files_sha256``).
 All three are written atomically into the output folder.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 from typing import Any
@@ -35,6 +37,8 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
     landmarks = forward_kinematics(body, estimate.q).landmarks
     write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
+    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in ("posture.csv", "keypoints3d.csv")}
+    summary = {**summary, "files_sha256": digests}          # which tables this summary belongs with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
 
 

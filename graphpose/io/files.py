@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import shutil
 import tempfile
@@ -34,25 +35,21 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 @contextlib.contextmanager
-def new_folder(path: str | os.PathLike) -> Iterator[Path]:
+def new_folder(path: str | os.PathLike, *, force: bool = False) -> Iterator[Path]:
     """Yield an empty staging folder beside ``path``; on success it becomes ``path`` in one rename,
-    on an exception it is removed. ``path`` must not exist: nothing is ever overwritten.
+    on an exception it is removed (:func:`replace_folder`). Without ``force``, ``path`` must not
+    exist: nothing is overwritten; with it, an existing folder is replaced as a whole.
 
     Raises:
-        ValueError: ``path`` already exists.
+        ValueError: ``path`` already exists (without ``force``), is a file, or cannot be written.
     """
     path = Path(path)
-    if path.exists():
-        raise ValueError(f"{path} already exists; choose a new folder (nothing is overwritten)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
-    try:
+    sweep_stale(path)
+    if path.exists() and not force:
+        raise ValueError(f"{path} already exists; choose a new folder, or pass --force to replace it "
+                         "(nothing is overwritten otherwise)")
+    with replace_folder(path, force=force) as staging:
         yield staging
-        os.chmod(staging, 0o777 & ~current_umask())  # mkdtemp makes 0700
-        staging.rename(path)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
 
 def current_umask() -> int:
@@ -77,3 +74,135 @@ def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: "object",
         raise ValueError(f"{path}: {len(header)} columns in the header but data of shape {rows.shape}")
     with atomic_path(path) as tmp:
         np.savetxt(tmp, rows, delimiter=",", header=",".join(header), comments="", fmt=fmt)
+
+
+# An output folder written as a set.
+
+_PARTIAL = ".partial-"
+_OLD = ".old-"
+_RENAME_EXCHANGE = 2
+_AT_FDCWD = -100
+
+
+def _staging_name(path: Path, kind: str, pid: int) -> Path:
+    return path.parent / f".{path.name}{kind}{pid}"
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_stale(path: str | os.PathLike) -> None:
+    """Remove what a killed writer of ``path`` left beside it (see :func:`replace_folder`): its
+    staging folder, or, killed between the two renames of a replacement without an atomic
+    exchange, put the old set back in place."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        return
+    prefix = f".{path.name}"
+    for entry in path.parent.iterdir():
+        name = entry.name
+        if not name.startswith(prefix):
+            continue
+        for kind in (_PARTIAL, _OLD):
+            tail = name[len(prefix):]
+            if tail.startswith(kind) and tail[len(kind):].isdigit() and not _alive(int(tail[len(kind):])):
+                if kind == _OLD and not path.exists():
+                    os.rename(entry, path)
+                else:
+                    shutil.rmtree(entry, ignore_errors=True)
+
+
+def check_output_folder(path: str | os.PathLike, *, force: bool = False) -> Path:
+    """Refuse, before any computation, an output folder that cannot be written as a set.
+
+    ``path`` may not exist (it is created), or be an empty folder; a non-empty folder is replaced
+    only with ``force``. Its parent is created, and proved writable by making a folder in it.
+
+    Raises:
+        ValueError: ``path`` is a file, a non-empty folder without ``force``, or cannot be written
+            (the message names the path and the reason).
+    """
+    path = Path(path)
+    sweep_stale(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{path}: exists and is not a folder; expected an output folder to create")
+    if path.is_dir() and not force:
+        try:
+            empty = not any(path.iterdir())
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read the folder ({exc.strerror})") from None
+        if not empty:
+            raise ValueError(f"{path}: exists and is not empty; choose a new folder, or pass --force to replace it "
+                             "(the whole folder: files in it that the command does not write are removed)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.mkdtemp(prefix=f".{path.name}.probe-", dir=path.parent)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot write the output folder there ({exc.strerror or exc})") from None
+    return path
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two paths in one step (Linux's renameat2 RENAME_EXCHANGE); False where unsupported."""
+    import ctypes  # the C library, for the one system call Python does not wrap
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    renameat2.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    if renameat2(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE) == 0:
+        return True
+    error = ctypes.get_errno()
+    if error in (errno.ENOSYS, errno.EINVAL, errno.ENOTSUP):
+        return False
+    raise OSError(error, os.strerror(error), str(b))
+
+
+@contextlib.contextmanager
+def replace_folder(path: str | os.PathLike, *, force: bool = False) -> Iterator[Path]:
+    """Yield an empty staging folder beside ``path``; on success it takes ``path``'s place as a
+    whole, so that a reader sees the old set of files or the new one, never a mix.
+
+    The staging folder is ``.<name>.partial-<pid>`` beside ``path``; an exception removes it,
+    and a later write to ``path`` (or :func:`check_output_folder`) removes one left by a killed
+    process. An existing ``path`` is swapped out in one step where the system allows it (Linux),
+    else moved aside and back on failure; then removed.
+
+    Raises:
+        ValueError: as :func:`check_output_folder`.
+    """
+    path = check_output_folder(path, force=force)
+    staging = _staging_name(path, _PARTIAL, os.getpid())
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir()
+    try:
+        yield staging
+        os.chmod(staging, 0o777 & ~current_umask())
+        if not path.exists():
+            os.rename(staging, path)
+        elif _exchange(staging, path):
+            shutil.rmtree(staging, ignore_errors=True)      # now the old set
+        else:
+            old = _staging_name(path, _OLD, os.getpid())
+            os.rename(path, old)
+            try:
+                os.rename(staging, path)
+            except BaseException:
+                os.rename(old, path)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise

@@ -43,6 +43,12 @@ SPIKE_FRACTION = 0.01
 """Angular or linear speeds above the bounds in more than this share of robot samples mean wrong units."""
 ABSURD_FACTOR = 100.0
 """A single robot sample faster than this many times the speed bounds is an error, not a glitch."""
+EXCERPT_LIMIT = 80
+"""Characters of a bad line (or header) an error message quotes."""
+CAMERA_PERIOD_S = (1e-3, 1.0)
+"""Plausible seconds per camera frame (1 to 1000 frames per second)."""
+ROBOT_PERIOD_S = (1e-5, 0.5)
+"""Plausible seconds per robot sample (2 Hz to 100 kHz)."""
 LIST_LIMIT = 20
 """Items an error or warning message lists before it says how many more there are."""
 
@@ -122,17 +128,20 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
     if not header_line:
         raise ValueError(f"{path} line 1: empty file; expected the header {','.join(required)}")
     header = tuple(h.strip().strip('"').strip() for h in header_line.split(","))
-    missing = [c for c in required if c not in header]
+    present = set(header)
+    missing = [c for c in required if c not in present]
     if missing:
         raise ValueError(f"{path} line 1: missing column{'s' if len(missing) > 1 else ''} {', '.join(missing)} "
-                         f"(expected the header {','.join(required)}; found {','.join(header)})")
-    duplicates = sorted({h for h in header if header.count(h) > 1})
+                         f"(expected the header {','.join(required)}; found {excerpt(','.join(header))})")
+    seen: set[str] = set()
+    duplicates = sorted({h for h in header if h in seen or seen.add(h)})
     if duplicates:
-        raise ValueError(f"{path} line 1: column{'s' if len(duplicates) > 1 else ''} {', '.join(duplicates)} "
+        raise ValueError(f"{path} line 1: column{'s' if len(duplicates) > 1 else ''} {excerpt(', '.join(duplicates))} "
                          "appear more than once")
-    extra = [h for h in header if h not in required]
+    wanted = set(required)
+    extra = [h for h in header if h not in wanted]
     if extra and not allow_extra:
-        raise ValueError(f"{path} line 1: unexpected column{'s' if len(extra) > 1 else ''} {', '.join(extra)} "
+        raise ValueError(f"{path} line 1: unexpected column{'s' if len(extra) > 1 else ''} {excerpt(', '.join(extra))} "
                          f"(expected the header {','.join(required)})")
     body = text[len(lines[0]) + 1:] if len(lines) > 1 else ""
     data = None
@@ -152,9 +161,10 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
     table = _Table(path, header, data, lines)
     bad = ~np.isfinite(data)
     if nan_ok == "*":
-        nan_ok = tuple(h for h in header if h not in required)
+        nan_ok = tuple(h for h in header if h not in wanted)
     if nan_ok:
-        gap_ok = np.array([h in nan_ok for h in header])
+        nan_set = set(nan_ok)
+        gap_ok = np.array([h in nan_set for h in header])
         bad &= ~(np.isnan(data) & gap_ok)
     if bad.any():
         row, col = np.argwhere(bad)[0]
@@ -172,7 +182,7 @@ def _parse_slowly(path: Path, lines: list[str], header: tuple[str, ...]) -> np.n
         fields = text.split(",")
         if len(fields) != len(header):
             raise ValueError(f"{path} line {i}: {len(fields)} comma-separated values, expected {len(header)} "
-                             f"({','.join(header)})")
+                             f"({excerpt(','.join(header))}); the line begins {excerpt(text)!r}")
         row = []
         for name, value in zip(header, fields):
             value = value.strip()
@@ -187,11 +197,18 @@ def _parse_slowly(path: Path, lines: list[str], header: tuple[str, ...]) -> np.n
     return np.array(rows, dtype=float).reshape(-1, len(header))
 
 
+def excerpt(text: str, limit: int = EXCERPT_LIMIT) -> str:
+    """``text`` cut to ``limit`` characters, saying how long it was: what a message quotes of a line."""
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
 def _check_times(table: _Table, t: np.ndarray, what: str) -> None:
     big = np.abs(t) > MAX_TIME
     if big.any():
         row = int(np.argmax(big))
-        raise ValueError(f"{table.at(row)}: t = {float(t[row])!r} s is not a plausible time (|t| <= {MAX_TIME:g} s)")
+        unit = (": it looks like epoch milliseconds; expected seconds" if 1e11 <= abs(float(t[row])) < 1e14 else "")
+        raise ValueError(f"{table.at(row)}: t = {float(t[row])!r} s is not a plausible time (|t| <= {MAX_TIME:g} s)"
+                         + unit)
     if len(t) > 1:
         step = np.diff(t)
         bad = step <= 0
@@ -266,7 +283,19 @@ def read_frames_csv(path: str | os.PathLike) -> FrameTimes:
         raise ValueError(f"{table.at(row)}: frame {int(frame[row])} {kind} frame {int(frame[row - 1])} "
                          f"(line {table.line(row - 1)}): list each frame once, in increasing order")
     _check_times(table, t, "frame")
-    return FrameTimes(table.path, frame.astype(np.int64), t.copy())
+    times = FrameTimes(table.path, frame.astype(np.int64), t.copy())
+    _check_period(table, times.frame_period, CAMERA_PERIOD_S, "frame", "frames per second")
+    return times
+
+
+def _check_period(table: _Table, period: float, bounds: tuple[float, float], what: str, rate: str) -> None:
+    """The median step between rows against the plausible ones: a step of 33 is milliseconds."""
+    low, high = bounds
+    if not np.isfinite(period) or low <= period <= high:
+        return
+    guess = "milliseconds" if period > high else "not seconds"
+    raise ValueError(f"{table.path}: a median of {period:.4g} s per {what} ({1 / period:.4g} {rate}): the times look "
+                     f"like {guess}; expected seconds ({low:g} to {high:g} s per {what})")
 
 
 # robot.csv
@@ -292,6 +321,7 @@ def read_robot_csv(path: str | os.PathLike) -> RobotStream:
     data = table.data[:, cols]
     t, p, q, v, w = data[:, 0], data[:, 1:4], data[:, 4:8], data[:, 8:11], data[:, 11:14]
     _check_times(table, t, "robot sample")
+    _check_period(table, float(np.median(np.diff(t))), ROBOT_PERIOD_S, "sample", "samples per second")
     with np.errstate(over="ignore"):  # norms of absurd values are inf, and rejected as such
         return _robot_stream(table, t, p, q, v, w)
 

@@ -154,7 +154,11 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
     if not path.is_file():
         raise ValueError(f"{path}: not found (a session folder holds session.toml; see the README, "
                          "'Recorded sessions')")
-    text = decode_text(path, path.read_bytes())
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    text = decode_text(path, raw)
     try:
         document = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -18,6 +18,7 @@ import numpy as np
 
 from graphpose.model.keypoints import OBSERVED_LANDMARKS
 from graphpose.io.openpose import read_openpose_folder
+from graphpose.io.session_plausibility import USABLE_CONFIDENCE, Findings, check_setup
 from graphpose.io.session_folder import (
     DEFAULT_FILES,
     MAX_BAD_FRACTION,
@@ -31,7 +32,7 @@ from graphpose.io.session_folder import (
     read_session_toml,
 )
 
-LOW_CONFIDENCE = 0.3
+LOW_CONFIDENCE = USABLE_CONFIDENCE
 """The observation model's default confidence threshold (README, "Observations")."""
 _SHOW = 12
 
@@ -53,8 +54,11 @@ def _span(t: np.ndarray) -> dict:
     return {"start_s": float(t[0]), "end_s": float(t[-1]), "duration_s": float(t[-1] - t[0])} if len(t) else {}
 
 
-def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION) -> dict:
+def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION, sensors: str = "fused") -> dict:
     """Read every part of a session folder and describe it; problems are collected, not raised.
+
+    Besides each file's own checks, the set-up's plausibility
+    (:func:`graphpose.io.session_plausibility.check_setup`) for the sensor mode ``sensors``.
 
     Returns:
         a JSON-able dict: one entry per part (``toml``, ``camera``, ``frames``, ``keypoints``,
@@ -76,6 +80,10 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
                 result = function(*args, **kwargs)
             except ValueError as exc:
                 report["errors"].append(str(exc))
+                result = None
+            except OSError as exc:  # unreadable (permissions, a folder for a file, ...): named, not a traceback
+                name = exc.filename if exc.filename is not None else (args[0] if args else "?")
+                report["errors"].append(f"{name}: cannot read it ({exc.strerror or exc})")
                 result = None
         report["warnings"].extend(str(w.message) for w in caught if issubclass(w.category, UserWarning))
         return result
@@ -103,14 +111,6 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
         if config is not None:
             mid, _ = chair_pixels(camera, config.T_world_pelvis, config.subject.lengths)
             entry["chair_midhip_px"] = None if mid is None else mid.tolist()
-            if mid is None:
-                report["warnings"].append(f"{files['camera']}: the chair's MidHip (geometry.world_pelvis) is behind "
-                                          "the camera: the operator cannot be tracked from the chair")
-            elif camera.image_size and not (0 <= mid[0] < camera.image_size[0] and 0 <= mid[1] < camera.image_size[1]):
-                report["warnings"].append(f"{files['camera']}: the chair's MidHip projects to ({mid[0]:.0f}, "
-                                          f"{mid[1]:.0f}) px, outside the {camera.image_size[0]}x"
-                                          f"{camera.image_size[1]} image: check geometry.world_pelvis and the "
-                                          "extrinsics")
         report["camera"] = entry
 
     frames = attempt(read_frames_csv, files["frames"])
@@ -127,6 +127,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
         }
 
     report["keypoints"] = None
+    stream = None
     openpose = attempt(read_openpose_folder, files["keypoints"], layout,
                        image_size=camera.image_size if camera else None, on_error="skip")
     if openpose is not None:
@@ -141,6 +142,8 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
                              config.subject.lengths, max_bad_fraction=max_bad_fraction)
             if result is not None:
                 stream, track = result
+                usable = stream.confidence >= USABLE_CONFIDENCE
+                entry["operator_frames"] = {"frames": len(stream), "with_usable_keypoint": int(usable.any(axis=1).sum())}
                 found = stream.confidence > 0
                 landmarks = {}
                 for j, name in enumerate(OBSERVED_LANDMARKS):
@@ -197,12 +200,13 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
         start = max(kp["start_s"], report["robot"]["start_s"])
         end = min(kp["end_s"], report["robot"]["end_s"])
         report["overlap"] = {"start_s": start, "end_s": end, "duration_s": max(0.0, end - start)}
-        if end <= start:
-            report["warnings"].append(f"{folder}: the camera frames ({kp['start_s']:.3f}-{kp['end_s']:.3f} s) and the "
-                                      f"robot samples ({report['robot']['start_s']:.3f}-{report['robot']['end_s']:.3f} s) "
-                                      "do not overlap: are frames.csv and robot.csv on the same clock?")
         if report["frames"] and report["frames"]["rate_hz"]:
             report["overlap"]["robot_per_camera_frame"] = report["robot"]["rate_hz"] / report["frames"]["rate_hz"]
+    findings = check_setup(Findings(), folder=folder, config=config, camera=camera, camera_file=files["camera"],
+                           frames=frames, openpose=openpose, stream=stream, robot=robot, robot_file=files["robot"],
+                           sensors=sensors)
+    report["errors"].extend(findings.errors)
+    report["warnings"].extend(findings.warnings)
     return report
 
 

@@ -11,7 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from graphpose import __version__
+from graphpose.app.cli.preflight import checked_session
 from graphpose.io.estimate_files import write_estimate
+from graphpose.io.files import check_output_folder, replace_folder
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import SegmentLengths
 from graphpose.app.metrics import (
@@ -24,10 +26,9 @@ from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from graphpose.app.progress import ProgressBar
 
 
-def _load(path: str):
-    from graphpose.io.session_folder import read_session
-
-    return read_session(path)
+def _load(args: argparse.Namespace):
+    """The session after the checks of ``graphpose check`` (preflight), and their record."""
+    return checked_session(args.session, args.sensors, strict=args.strict)
 
 
 def _non_negative(text: str) -> float:
@@ -67,7 +68,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     from solvers.registry import BackendOptions, backend
 
     chosen = backend(args.backend)
-    session = _load(args.session)
+    check_output_folder(args.out, force=args.force)
+    session, checks = _load(args)
     problem = problem_for_session(session, args.sensors)
     options = BackendOptions(seed=args.seed, particles=args.particles, precision=args.precision,
                              validity=args.validity, estimate_lengths=args.estimate_lengths,
@@ -85,7 +87,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
         "backend": chosen.name, "sensors": args.sensors, "settings": asdict(options), "seed": args.seed,
         "timing": {"wall_s": elapsed, "session_s": session.duration,
                    "real_time_factor": session.duration / elapsed if elapsed > 0 else None},
-        "diagnostics": estimate.diagnostics,
+        "diagnostics": estimate.diagnostics, **checks,
     }
     if session.reference is not None:
         deviation = joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
@@ -101,15 +103,16 @@ def _run_estimate(args: argparse.Namespace) -> int:
     if errors:
         summary["landmark_error_mm"] = landmark_error_summary(errors)
     correction = estimate.diagnostics.get("camera_correction")
-    write_estimate(args.out, estimate, body, summary)
-    if correction is not None:
-        from graphpose.io.camera_file import write_camera
-        from graphpose.model.geometry import Transform
+    with replace_folder(args.out, force=args.force) as staging:     # the files as one set
+        write_estimate(staging, estimate, body, summary)
+        if correction is not None:
+            from graphpose.io.camera_file import write_camera
+            from graphpose.model.geometry import Transform
 
-        T = correction["T_camera_world"]
-        write_camera(Path(args.out) / "camera_estimated.yml",
-                     session.camera.with_extrinsics(Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
-                     comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
+            T = correction["T_camera_world"]
+            write_camera(Path(staging) / "camera_estimated.yml",
+                         session.camera.with_extrinsics(Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
+                         comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
     if estimate.diagnostics.get("converged") is False:
@@ -166,7 +169,7 @@ def _unconverged(d: dict) -> str:
 
 
 def _run_track(args: argparse.Namespace) -> int:
-    session = _load(args.session)
+    session, _ = _load(args)
     problem = problem_for_session(session, args.sensors)
     robot, camera = session.robot, session.keypoints
     times, kinds, index = session.observations()
@@ -281,6 +284,7 @@ def register(commands) -> None:
     estimate.add_argument("--no-offset-estimate", action="store_true",
                           help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
                                "deviations (the paper's motion prior throughout)")
+    _add_preflight_options(estimate, writes=True)
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(
@@ -308,4 +312,14 @@ def register(commands) -> None:
     track.add_argument("--seed", type=int, default=0)
     track.add_argument("--realtime", action="store_true", help="replay at the recording's pace")
     track.add_argument("--every", type=float, default=1.0, help="print every this many seconds of session time")
+    _add_preflight_options(track, writes=False)
     track.set_defaults(handler=_run_track)
+
+
+def _add_preflight_options(parser: argparse.ArgumentParser, writes: bool) -> None:
+    parser.add_argument("--strict", action="store_true",
+                        help="stop on any warning of the session's checks (those of graphpose check), not only on "
+                             "an error")
+    if writes:
+        parser.add_argument("--force", action="store_true",
+                            help="replace an existing, non-empty output folder (as a whole)")
