@@ -330,7 +330,18 @@ def _dask_client(scheduler):
         from distributed import Client
     except ImportError:
         raise ValueError("--scheduler needs Dask distributed: pip install 'graphpose[dask]'") from None
-    return (scheduler, False) if isinstance(scheduler, Client) else (Client(scheduler), True)
+    if isinstance(scheduler, Client):
+        return scheduler, False
+    try:
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S), True
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise ValueError(f"--scheduler {scheduler}: cannot reach the Dask scheduler there within "
+                         f"{SCHEDULER_TIMEOUT_S:g} s ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+                         "; is it running, and is the address tcp://HOST:PORT?") from None
+
+
+SCHEDULER_TIMEOUT_S = 10.0
+"""How long to try to reach a Dask scheduler before giving up."""
 
 
 def _collect(future, spec: RunSpec) -> RunResult:

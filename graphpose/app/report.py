@@ -286,12 +286,14 @@ _COLUMNS = {
 
 
 def write_report(out: str | Path, results: Sequence[RunResult], *, command: str, settings: dict[str, Any],
-                 skipped: Sequence[str] = (), references: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> Path:
-    """Write the report folder ``out`` (which must not exist), all or nothing; returns ``out``.
+                 skipped: Sequence[str] = (), references: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+                 force: bool = False) -> Path:
+    """Write the report folder ``out`` (which must not exist, unless ``force``: then it is replaced
+    as a whole), all or nothing; returns ``out``.
 
     ``references``: session key -> (t, q) of its reference, for the posterior-over-time figure."""
     out = Path(out)
-    with new_folder(out) as staging:
+    with new_folder(out, force=force) as staging:
         _write_into(staging, results, command, settings, skipped, references or {})
     return out
 

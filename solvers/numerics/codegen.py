@@ -16,6 +16,7 @@ import os
 import platform
 import re
 import shutil
+import stat
 import subprocess
 import tempfile
 from importlib import resources
@@ -39,6 +40,40 @@ def cache_dir() -> Path:
     return Path(os.environ.get("GRAPHPOSE_CACHE") or Path.home() / ".cache" / "graphpose") / "compiled"
 
 
+class UnsafeCacheError(ValueError):
+    """A cached library, or a folder holding it, that another user could have written: loading
+    it would run their code."""
+
+
+def check_private(path: Path) -> None:
+    """Refuse ``path`` (a cached library or a cache folder) unless the user owns it and no one
+    else may write it; a symbolic link is refused too (where it points is not checked).
+
+    Raises:
+        UnsafeCacheError: naming the path, why, and what to do.
+    """
+    try:
+        info = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if stat.S_ISLNK(info.st_mode):
+        problem = "is a symbolic link"
+    elif hasattr(os, "getuid") and info.st_uid != os.getuid():
+        problem = f"belongs to user id {info.st_uid}, not to you ({os.getuid()})"
+    elif info.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        problem = f"is writable by {'others' if info.st_mode & stat.S_IWOTH else 'its group'} " \
+                  f"(mode {stat.filemode(info.st_mode)})"
+    else:
+        return
+    raise UnsafeCacheError(f"{path}: the compiled-kernel cache {problem}; refusing to load code from it. Remove it, "
+                           "or set GRAPHPOSE_CACHE to a folder of your own")
+
+
+def _check_cache_folders(directory: Path) -> None:
+    for folder in (directory.parent, directory):
+        check_private(folder)
+
+
 def compile_cached(code: str, compiler: str, libraries: tuple[str, ...] = ()) -> Path:
     """The shared library of ``code``, compiled once and cached under a hash of the host, the
     command and the code; ``libraries``: further linker arguments (``-lmvec``) besides libm."""
@@ -49,21 +84,28 @@ def compile_cached(code: str, compiler: str, libraries: tuple[str, ...] = ()) ->
     key = h.hexdigest()[:20]
     directory = cache_dir()
     library = directory / f"gp_{key}.so"
+    _check_cache_folders(directory)
     if library.exists():
+        check_private(library)
         return library
-    directory.mkdir(parents=True, exist_ok=True)
+    directory.mkdir(mode=0o700, parents=True, exist_ok=True)
+    _check_cache_folders(directory)
     with tempfile.TemporaryDirectory(dir=directory) as work:
         source = Path(work) / "source.c"
         source.write_text(code)
         built = Path(work) / "lib.so"
         subprocess.run([compiler, *COMPILER_FLAGS, str(source), "-o", str(built), *libraries, "-lm"], check=True,
                        capture_output=True)
+        os.chmod(built, 0o755)         # never group- or world-writable, whatever the umask
         os.replace(built, library)     # atomic: parallel processes may race to build the same file
     return library
 
 
 def load_library(path: Path) -> ctypes.CDLL:
-    """A compiled library, loaded for ``ctypes`` calls."""
+    """A compiled library, loaded for ``ctypes`` calls (refused unless it and its folder are the
+    user's own, :func:`check_private`)."""
+    check_private(Path(path).parent)
+    check_private(Path(path))
     return ctypes.CDLL(str(path))
 
 

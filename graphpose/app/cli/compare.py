@@ -8,6 +8,8 @@ import sys
 import time
 from pathlib import Path
 
+from graphpose.app.cli.preflight import session_report
+from graphpose.io.files import check_output_folder
 from graphpose.model.problem import SENSOR_MODES
 from graphpose.app.progress import ProgressBar
 
@@ -18,13 +20,17 @@ def _run_compare(args: argparse.Namespace) -> int:
     from graphpose.io.session_folder import read_reference_csv, read_session_toml
 
     out = Path(args.out)
-    if out.exists():  # refuse before hours of runs, not after
-        raise ValueError(f"{out} already exists; choose a new folder (nothing is overwritten)")
+    if out.exists() and not args.force:  # refuse before hours of runs, not after
+        raise ValueError(f"{out} already exists; choose a new folder, or pass --force to replace it "
+                         "(nothing is overwritten otherwise)")
+    check_output_folder(out, force=True)
     if args.burn_in < 0 or args.burn_in >= 1:
         raise ValueError(f"--burn-in must be in [0, 1), got {args.burn_in}")
     backends = cmp.check_backends(args.backends.split(","))
     modes = cmp.check_modes(args.sensors.split(","))
-    sessions, skipped = cmp.find_sessions(args.study)
+    sessions, skipped = cmp.find_sessions(Path(args.study).resolve())    # absolute: Dask workers run elsewhere
+    for entry in sessions:      # the checks of graphpose check, each session once, before any run
+        session_report(entry.path, "fused", strict=args.strict)
     if not sessions:
         raise ValueError(f"{args.study}: no session with a reference posture to compare against")
     specs = cmp.make_specs(sessions, backends, modes, args.seed, particles=args.particles, burn_in=args.burn_in,
@@ -51,7 +57,8 @@ def _run_compare(args: argparse.Namespace) -> int:
                 "particles": args.particles, "burn_in": args.burn_in, "risk_samples": args.risk_samples,
                 "workers": args.workers, "scheduler": args.scheduler, "wall_s": wall}
     command = _command(args)
-    write_report(out, results, command=command, settings=settings, skipped=skipped, references=references)
+    write_report(out, results, command=command, settings=settings, skipped=skipped, references=references,
+                 force=args.force)
 
     failed = [r for r in results if not r.ok]
     head = cmp.headline(results)
@@ -98,6 +105,9 @@ def register(commands) -> None:
     compare.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores; 1: inline)")
     compare.add_argument("--scheduler", metavar="ADDRESS", default=None,
                          help="run on this Dask distributed scheduler instead (needs graphpose[dask])")
+    compare.add_argument("--strict", action="store_true",
+                         help="stop on any warning of a session's checks (those of graphpose check)")
+    compare.add_argument("--force", action="store_true", help="replace an existing report folder (as a whole)")
     compare.set_defaults(handler=_run_compare)
 
 

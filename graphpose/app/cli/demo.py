@@ -18,7 +18,7 @@ import numpy as np
 
 from graphpose.io.camera_file import read_camera
 from graphpose.model.camera import Camera
-from graphpose.io.files import write_csv_atomic, write_text_atomic
+from graphpose.io.files import new_folder, write_csv_atomic, write_text_atomic
 from graphpose.model.geometry import Transform, quaternion_from_rotation
 from graphpose.model.joints import JOINTS, N_JOINTS, within_limits
 from graphpose.model.keypoints import OBSERVED_LANDMARKS
@@ -66,8 +66,13 @@ def default_camera() -> Camera:
 
 
 def _run(args: argparse.Namespace) -> int:
+    """The demo's files, written into a staging folder that becomes ``--out`` as a whole."""
+    with new_folder(args.out, force=args.force) as staging:
+        return _write_demo(args, staging)
+
+
+def _write_demo(args: argparse.Namespace, out: Path) -> int:
     started = time.perf_counter()
-    out = Path(args.out)
     camera = read_camera(args.camera) if args.camera else default_camera()
     if camera.T_camera_world is None:
         raise ValueError(f"{args.camera}: the demo needs a camera with extrinsics (rvec/tvec)")
@@ -128,7 +133,7 @@ def _run(args: argparse.Namespace) -> int:
           f"max speed {summary['stylus_speed_max_m_s']:.3f} m/s")
     print(f"camera: {len(camera_t)} frames at {args.camera_rate:g} Hz; keypoints inside the image: "
           + ", ".join(f"{n} {100 * f:.0f}%" for n, f in summary["keypoints_in_image_fraction"].items()))
-    print(f"\nwrote {out}/: posture.csv keypoints3d.csv keypoints2d.csv stylus.csv body_model.png demo.png summary.json")
+    print(f"\nwrote {args.out}/: posture.csv keypoints3d.csv keypoints2d.csv stylus.csv body_model.png demo.png summary.json")
     return 0
 
 
@@ -147,4 +152,5 @@ def register(commands) -> None:
     parser.add_argument("--duration", type=float, default=6.0, help="seconds of motion (default 6)")
     parser.add_argument("--camera-rate", type=float, default=30.0, help="camera frames per second (default 30)")
     parser.add_argument("--robot-rate", type=float, default=200.0, help="robot samples per second (default 200)")
+    parser.add_argument("--force", action="store_true", help="replace an existing output folder (as a whole)")
     parser.set_defaults(handler=_run)

@@ -76,7 +76,16 @@ def read_posture_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             angles lie more than 5 deg outside the joint ranges.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
+    if path.is_dir():
+        inside = path / "posture.csv"
+        raise ValueError(f"{path}: is a folder; expected a posture file (t,<joint>_deg, ...)"
+                         + (f": did you mean {inside}?" if inside.is_file() else ""))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     lines = text.splitlines()
     if not lines or not lines[0].strip():
         raise ValueError(f"{path}:1: empty file; expected the header {','.join(HEADER)}")

@@ -23,14 +23,14 @@ from graphpose.sim.subjects import PAPER_SUBJECTS, make_subject
 from graphpose.sim.tasks import TASK_DESCRIPTIONS, TASKS
 
 
-def write_simulated(out: str | Path, sim: SimulatedSession) -> Path:
+def write_simulated(out: str | Path, sim: SimulatedSession, *, force: bool = False) -> Path:
     """Write a simulated session folder (the session files plus ``truth.json`` and
     ``reference_keypoints3d.csv``), all or nothing: it is assembled beside ``out`` and moved
     into place."""
     from graphpose.io.session_folder import LandmarkTrack, write_session
 
     out = Path(out)
-    with new_folder(out) as folder:
+    with new_folder(out, force=force) as folder:
         write_session(folder, sim.session, keypoint_json=sim.people,
                       reference_keypoints3d=LandmarkTrack(sim.truth.t, sim.truth_keypoints3d, LANDMARKS))
         if sim.subject is not None:
@@ -128,7 +128,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         sim = simulate_replay(load_motion(args.motion, args), args.seed, _settings(args, args.occlusion))
     else:
         sim = simulate_session(args.subject, args.task, args.seed, _settings(args, args.occlusion))
-    out = write_simulated(args.out, sim)
+    out = write_simulated(args.out, sim, force=args.force)
     s = sim.session
     who = (f"subject {sim.subject.name} ({sim.subject.sex}, {sim.subject.stature:.2f} m), task {args.task} "
            f"({TASK_DESCRIPTIONS[args.task]})" if sim.subject is not None else f"motion {sim.motion_source}")
@@ -162,7 +162,7 @@ def _run_motion_study(args: argparse.Namespace, folder: Path) -> int:
     variants = [False, True] if not args.no_occlusion else [False]
     motions = [load_motion(f, args) for f in files]
     sessions = []
-    with new_folder(out) as staging:
+    with new_folder(out, force=args.force) as staging:
         for occlusion in variants:
             settings = _settings(args, occlusion)
             for motion in motions:
@@ -190,7 +190,7 @@ def _run_study(args: argparse.Namespace) -> int:
     sessions = []
     variants = [False, True] if not args.no_occlusion else [False]
     total = args.subjects * len(TASKS) * len(variants)
-    with new_folder(out) as staging:
+    with new_folder(out, force=args.force) as staging:
         for occlusion in variants:
             settings = _settings(args, occlusion)
             for subject in range(1, args.subjects + 1):
@@ -246,7 +246,8 @@ def register(commands) -> None:
                      "reference_keypoints3d.csv; reference.csv holds the true posture."),
         epilog="example: graphpose simulate sim/S03_c --task c --subject 3 --seed 7 && graphpose check sim/S03_c",
     )
-    simulate.add_argument("out", help="session folder to create (must not exist)")
+    simulate.add_argument("out", help="session folder to create (must not exist, unless --force)")
+    simulate.add_argument("--force", action="store_true", help="replace an existing folder (as a whole)")
     simulate.add_argument("--task", choices=TASKS, default="a",
                           help="; ".join(f"{k}: {v}" for k, v in TASK_DESCRIPTIONS.items()))
     simulate.add_argument("--subject", type=int, default=1, help="participant number, 1-8 in the paper's study (odd: female)")
@@ -265,7 +266,8 @@ def register(commands) -> None:
                      "study.json listing the sessions."),
         epilog="example: graphpose simulate-study study --seed 1 --duration 10",
     )
-    study.add_argument("out", help="study folder to create (must not exist)")
+    study.add_argument("out", help="study folder to create (must not exist, unless --force)")
+    study.add_argument("--force", action="store_true", help="replace an existing folder (as a whole)")
     study.add_argument("--subjects", type=int, default=PAPER_SUBJECTS, help=f"number of subjects (default {PAPER_SUBJECTS})")
     study.add_argument("--no-occlusion", action="store_true", help="only the clear sessions")
     study.add_argument("--motion-from", metavar="DIR",
