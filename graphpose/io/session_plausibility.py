@@ -89,7 +89,8 @@ def check_setup(findings: Findings, *, folder: Path, config: SessionConfig | Non
     if openpose is not None:
         _layout_pattern(findings, openpose, config)
     if stream is not None:
-        _detections(findings, stream, openpose.folder if openpose is not None else folder, sensors)
+        people = openpose is None or any(len(frame) for frame in openpose.people)
+        _detections(findings, stream, openpose.folder if openpose is not None else folder, sensors, people)
     camera_t = stream.t if stream is not None and len(stream) else (frames.t if frames is not None else None)
     if camera_t is not None and robot is not None and len(robot):
         _clocks(findings, camera_t, robot.t, frames.path if frames is not None else folder / "frames.csv",
@@ -300,14 +301,13 @@ def _reach(findings: Findings, robot: RobotStream, path: Path, config: SessionCo
 # The camera's keypoints.
 
 
-def _detections(findings: Findings, stream: KeypointStream, folder: Path, sensors: str) -> None:
+def _detections(findings: Findings, stream: KeypointStream, folder: Path, sensors: str, people: bool) -> None:
     if sensors == "robot" or not len(stream):
         return
     usable = (stream.confidence >= USABLE_CONFIDENCE) & np.all(np.isfinite(stream.pixels), axis=-1)
     if usable.any():
         return
-    what = ("no person in any frame" if not (stream.confidence > 0).any()
-            else f"every confidence below {USABLE_CONFIDENCE:g}")
+    what = "no person in any frame" if not people else f"every confidence of the operator below {USABLE_CONFIDENCE:g}"
     if sensors == "camera":
         findings.errors.append(f"{folder}: no usable detection of the operator in any of the {len(stream)} frames "
                                f"({what}): a camera-only estimate has no data")
@@ -318,20 +318,30 @@ def _detections(findings: Findings, stream: KeypointStream, folder: Path, sensor
 
 def _layout_scores(people: list[np.ndarray], layout_name: str) -> tuple[float, float, int]:
     """For ``people`` read as ``layout_name``: the mean confidence of the keypoints the model
-    observes, the share of people whose Neck lies between their shoulders, and how many people
-    had both shoulders and the Neck detected."""
+    observes; the share of people whose body is laid out as a body (the Neck between the
+    shoulders, the hips' midpoint away from it, an explicit MidHip between the hips); and how
+    many people had those keypoints detected."""
     layout = LAYOUTS[layout_name]
     sources = [i for name in OBSERVED_LANDMARKS for i in layout.sources(name)]
-    neck, right, left = (layout.sources(n)[0] for n in ("Neck", "RShoulder", "LShoulder"))
-    confidences, between, seen = [], 0, 0
+    confidences, bodies, seen = [], 0, 0
     for person in people:
         confidences.append(float(np.mean(person[sources, 2])))
-        if min(person[neck, 2], person[right, 2], person[left, 2]) > USABLE_CONFIDENCE:
-            seen += 1
-            width = np.linalg.norm(person[right, :2] - person[left, :2])
-            offset = np.linalg.norm(person[neck, :2] - 0.5 * (person[right, :2] + person[left, :2]))
-            between += bool(width > 0 and offset < 0.5 * width)
-    return float(np.mean(confidences)) if confidences else 0.0, between / seen if seen else float("nan"), seen
+        points = []
+        for name in ("Neck", "RShoulder", "LShoulder", "RHip", "LHip"):
+            index = list(layout.sources(name))
+            points.append(None if person[index, 2].min() <= USABLE_CONFIDENCE else person[index, :2].mean(axis=0))
+        if any(p is None for p in points):
+            continue
+        seen += 1
+        neck, right, left, right_hip, left_hip = points
+        width, hips = np.linalg.norm(right - left), 0.5 * (right_hip + left_hip)
+        body = (np.linalg.norm(neck - 0.5 * (right + left)) < 0.5 * width and np.linalg.norm(neck - hips) > 0.5 * width)
+        if "MidHip" in layout.names:
+            mid = person[layout.names.index("MidHip")]
+            body = body and mid[2] > USABLE_CONFIDENCE and \
+                np.linalg.norm(mid[:2] - hips) < 0.5 * np.linalg.norm(right_hip - left_hip)
+        bodies += bool(body)
+    return float(np.mean(confidences)) if confidences else 0.0, bodies / seen if seen else float("nan"), seen
 
 
 def _layout_pattern(findings: Findings, openpose: OpenPoseFolder, config: SessionConfig | None) -> None:
@@ -351,9 +361,9 @@ def _layout_pattern(findings: Findings, openpose: OpenPoseFolder, config: Sessio
         if by_confidence or by_geometry:
             findings.errors.append(
                 f"{openpose.folder}: the keypoints look like {rival}, not the {declared.name} declared in {where} "
-                f"[keypoints] layout (read as {rival}, the observed keypoints have mean confidence {conf:.2f} and the "
-                f"Neck lies between the shoulders in {_share(between)} of the people; read as {declared.name}, "
-                f"{own_conf:.2f} and {_share(own_between)})")
+                f"[keypoints] layout (read as {rival}, the observed keypoints have mean confidence {conf:.2f} and "
+                f"{_share(between)} of the people are laid out as a body; read as {declared.name}, {own_conf:.2f} and "
+                f"{_share(own_between)})")
             return
 
 
