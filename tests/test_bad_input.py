@@ -365,7 +365,10 @@ def test_a_full_disk_is_an_error_naming_the_file_and_keeps_the_old_result(valid,
 
 def test_sigint_ends_with_one_line_and_status_130(valid):
     process = _cli("track", str(valid), "--realtime", "--every", "0.5")
-    time.sleep(6.0)
+    assert process.stdout is not None
+    process.stdout.readline()      # the header and the first estimate: the replay is under way
+    process.stdout.readline()
+    time.sleep(0.5)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
     assert process.returncode == 130

@@ -96,9 +96,8 @@ def test_an_interrupted_report_leaves_nothing_behind(study, tmp_path, monkeypatc
 
     monkeypatch.setattr(report, "spread_figure", interrupted)  # after the CSVs and the first figures
     out = tmp_path / "report"
-    with pytest.raises(KeyboardInterrupt):
-        main(["compare", str(study), "--out", str(out), "--backends", "pf", "--sensors", "camera", "--particles", "20",
-              "--workers", "1"])
+    assert main(["compare", str(study), "--out", str(out), "--backends", "pf", "--sensors", "camera", "--particles",
+                 "20", "--workers", "1"]) == 130          # an interrupt ends the command with the shell's status
     assert list(tmp_path.iterdir()) == []  # neither the report nor its staging folder
 
 

@@ -53,8 +53,6 @@ STILL_STYLUS_M = 0.002
 """The stylus counts as standing still when it stays within this distance of where it starts."""
 MOVING_KEYPOINT_FRACTION = 0.02
 """... while the operator's wrist keypoint moves by more than this share of the image width."""
-REACH_FACTOR = 1.5
-"""The stylus is out of the subject's reach beyond this many arm lengths from the chair's neck."""
 
 
 @dataclass
@@ -84,8 +82,6 @@ def check_setup(findings: Findings, *, folder: Path, config: SessionConfig | Non
     if robot is not None and robot_file is not None:
         _robot_samples(findings, robot, robot_file, uses_robot)
         _rates(findings, robot, robot_file)
-        if config is not None:
-            _reach(findings, robot, robot_file, config)
     if openpose is not None:
         _layout_pattern(findings, openpose, config)
     if stream is not None:
@@ -284,18 +280,6 @@ def _rates(findings: Findings, robot: RobotStream, path: Path) -> None:
     _add(findings, f"{path}: the angular velocity (wx_rad_s, wy_rad_s, wz_rad_s) differs from the rate of change of "
          f"the stylus orientation by {100 * angular:.0f}% of the angular speed (median): expected rad/s in the robot "
          "frame, and the orientation as qw,qx,qy,qz", angular > RATE_ERROR)
-
-
-def _reach(findings: Findings, robot: RobotStream, path: Path, config: SessionConfig) -> None:
-    lengths = config.subject.lengths
-    arm = lengths.shoulder + lengths.upper_arm + lengths.lower_arm + lengths.hand
-    neck = config.T_world_pelvis.apply(np.array([[0.0, lengths.torso, 0.0]]))[0]
-    stylus = config.T_world_robot.apply(robot.position)
-    distance = float(np.median(np.linalg.norm(stylus - neck, axis=1)))
-    if distance > REACH_FACTOR * arm:
-        findings.warnings.append(f"{path}: the stylus is {distance:.2f} m (median) from the chair's neck, beyond the "
-                                 f"subject's reach ({arm:.2f} m of arm): check geometry.world_robot and "
-                                 "geometry.world_pelvis in session.toml")
 
 
 # The camera's keypoints.
