@@ -7,8 +7,8 @@ import errno
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 
 @contextlib.contextmanager
@@ -67,7 +67,7 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
-def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: "object", fmt: str = "%.9g") -> None:
+def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: object, fmt: str = "%.9g") -> None:
     """Write a numeric table with a header line, atomically."""
     import numpy as np
 

@@ -7,16 +7,16 @@ import io
 import math
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
+from graphpose.io.session import PostureTrack, RobotStream
 from graphpose.model.geometry import rotation_from_quaternion
 from graphpose.model.joints import JOINT_NAMES
 from graphpose.model.kinematics import LANDMARKS
-from graphpose.io.session import PostureTrack, RobotStream
 
 ROBOT_COLUMNS: tuple[str, ...] = ("t", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz",
                                   "vx_m_s", "vy_m_s", "vz_m_s", "wx_rad_s", "wy_rad_s", "wz_rad_s")

@@ -16,9 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphpose.model.keypoints import OBSERVED_LANDMARKS
 from graphpose.io.openpose import read_openpose_folder
-from graphpose.io.session_plausibility import USABLE_CONFIDENCE, Findings, check_setup
 from graphpose.io.session_folder import (
     DEFAULT_FILES,
     MAX_BAD_FRACTION,
@@ -31,6 +29,8 @@ from graphpose.io.session_folder import (
     read_session_camera,
     read_session_toml,
 )
+from graphpose.io.session_plausibility import USABLE_CONFIDENCE, Findings, check_setup
+from graphpose.model.keypoints import OBSERVED_LANDMARKS
 
 LOW_CONFIDENCE = USABLE_CONFIDENCE
 """The observation model's default confidence threshold (README, "Observations")."""

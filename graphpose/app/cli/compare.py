@@ -9,9 +9,9 @@ import time
 from pathlib import Path
 
 from graphpose.app.cli.preflight import session_report
+from graphpose.app.progress import ProgressBar
 from graphpose.io.files import check_output_folder
 from graphpose.model.problem import SENSOR_MODES
-from graphpose.app.progress import ProgressBar
 
 
 def _run_compare(args: argparse.Namespace) -> int:
