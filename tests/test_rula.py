@@ -173,7 +173,8 @@ def test_table_indices_out_of_range_raise(call):
 
 
 # --------------------------------------------------------------------------- the bands
-# Boundary convention: a value on an edge scores in the band farther from neutral.
+# Boundary convention (tolerance 0, the exact worksheet): a value on an edge scores in the band
+# farther from neutral; the neutral positions themselves (wrist 0, trunk 0, neck 0) score neutral.
 EPS = 1e-9
 BANDS = [
     # (function, value, expected score)
@@ -183,8 +184,8 @@ BANDS = [
     (rula.upper_arm_position, -20 + EPS, 1), (rula.upper_arm_position, -20.0, 2), (rula.upper_arm_position, -50.0, 2),
     (rula.lower_arm_position, 0.0, 2), (rula.lower_arm_position, 60 - EPS, 2), (rula.lower_arm_position, 60.0, 1),
     (rula.lower_arm_position, 100 - EPS, 1), (rula.lower_arm_position, 100.0, 2), (rula.lower_arm_position, 140.0, 2),
-    (rula.wrist_position, 0.0, 1), (rula.wrist_position, 5 - EPS, 1), (rula.wrist_position, 5.0, 2),
-    (rula.wrist_position, -5 + EPS, 1), (rula.wrist_position, -5.0, 2), (rula.wrist_position, 15 - EPS, 2),
+    (rula.wrist_position, 0.0, 1), (rula.wrist_position, EPS, 2), (rula.wrist_position, 5.0, 2),
+    (rula.wrist_position, -EPS, 2), (rula.wrist_position, -5.0, 2), (rula.wrist_position, 15 - EPS, 2),
     (rula.wrist_position, 15.0, 3), (rula.wrist_position, -15 + EPS, 2), (rula.wrist_position, -15.0, 3),
     (rula.neck_position, -EPS, 4), (rula.neck_position, 0.0, 1), (rula.neck_position, 10 - EPS, 1),
     (rula.neck_position, 10.0, 2), (rula.neck_position, 20 - EPS, 2), (rula.neck_position, 20.0, 3),
@@ -193,6 +194,20 @@ BANDS = [
     (rula.trunk_position, 60.0, 4),
     (lambda x: rula.trunk_position(x, supported=False), 0.0, 2),
     (lambda x: rula.trunk_position(x, supported=False), -10.0, 2),
+    # a tolerance moves every edge away from neutral by the same amount
+    (lambda x: rula.wrist_position(x, tolerance_deg=5.0), 5.0, 1), (lambda x: rula.wrist_position(x, 5.0), 5 + EPS, 2),
+    (lambda x: rula.wrist_position(x, 5.0), 20 - EPS, 2), (lambda x: rula.wrist_position(x, 5.0), 20.0, 3),
+    (lambda x: rula.trunk_position(x, tolerance_deg=5.0), 5.0, 1),
+    (lambda x: rula.trunk_position(x, True, 5.0), 25.0, 3),
+    (lambda x: rula.neck_position(x, tolerance_deg=5.0), -5.0, 1), (lambda x: rula.neck_position(x, 5.0), -5 - EPS, 4),
+    (lambda x: rula.upper_arm_position(x, tolerance_deg=5.0), 25 - EPS, 1),
+    (lambda x: rula.upper_arm_position(x, tolerance_deg=5.0), -25 + EPS, 1),
+    (lambda x: rula.upper_arm_position(x, tolerance_deg=5.0), 95.0, 4),
+    (lambda x: rula.lower_arm_position(x, tolerance_deg=5.0), 55.0, 1),
+    (lambda x: rula.lower_arm_position(x, tolerance_deg=5.0), 105.0, 2),
+    # extension given apart from flexion: the higher band counts
+    (lambda e: rula.upper_arm_position(0.0, e), 20 - EPS, 1), (lambda e: rula.upper_arm_position(0.0, e), 20.0, 2),
+    (lambda e: rula.upper_arm_position(60.0, e), 30.0, 3),
     (rula.force_score, 0.0, 0), (rula.force_score, 2 - EPS, 0), (rula.force_score, 2.0, 1),
     (rula.force_score, 10 - EPS, 1), (rula.force_score, 10.0, 2),
     (lambda kg: rula.force_score(kg, "static"), 2 - EPS, 0), (lambda kg: rula.force_score(kg, "static"), 2.0, 2),
@@ -217,7 +232,8 @@ def test_bands_are_batched():
     (lambda: rula.upper_arm_position(np.nan), "finite"),
     (lambda: rula.force_score(-1.0), "non-negative"),
     (lambda: rula.force_score(1.0, "sometimes"), "load pattern"),
-    (lambda: rula.wrist_position(3.0, neutral_deg=0.0), "neutral"),
+    (lambda: rula.wrist_position(3.0, tolerance_deg=-1.0), "band tolerance"),
+    (lambda: rula.trunk_position(3.0, tolerance_deg=float("nan")), "band tolerance"),
 ])
 def test_bad_step_inputs_raise(call, message):
     with pytest.raises(ValueError, match=message):
@@ -312,13 +328,25 @@ def _independent(q: np.ndarray) -> dict:
     p = forward_kinematics(BODY, q).landmarks
     axes = _thorax_axes(p)
     u = axes @ (p[3] - p[2])
+    u = u / np.linalg.norm(u)
     f = p[4] - p[3]
+    f_hat = axes @ (f / np.linalg.norm(f))
+    # the humerus's elevation from the trunk's downward axis when it is in front of the frontal
+    # plane; behind it, the elevation of its projection on the frontal plane, and the extension
+    if u[0] >= 0:
+        flexion, extension = np.degrees(np.arccos(np.clip(-u[1], -1, 1))), 0.0
+    else:
+        flexion = np.degrees(np.arctan2(abs(u[2]), -u[1]))
+        extension = np.degrees(np.arcsin(-u[0]))
+    normal = np.array([0.0, 0.0, 1.0]) - u[2] * u
+    normal /= np.linalg.norm(normal)
     return {
-        "upper_arm_flexion_deg": np.degrees(np.arctan2(u[0], -u[1])),
-        "upper_arm_abduction_deg": np.degrees(np.arcsin(np.clip(u[2] / np.linalg.norm(u), -1, 1))),
+        "upper_arm_flexion_deg": flexion,
+        "upper_arm_extension_deg": extension,
+        "upper_arm_abduction_deg": np.degrees(np.arcsin(np.clip(u[2], -1, 1))),
         "elbow_flexion_deg": np.degrees(np.arccos(np.clip(np.dot(p[3] - p[2], f) / np.linalg.norm(p[3] - p[2]) / np.linalg.norm(f), -1, 1))),
         "wrist_midline_m": float(axes[2] @ (p[4] - p[0])),
-        "wrist_lateral_m": float(axes[2] @ (p[4] - p[2])),
+        "forearm_out_deg": np.degrees(np.arcsin(np.clip(f_hat @ normal, -1, 1))),
     }
 
 
@@ -326,6 +354,8 @@ def _independent(q: np.ndarray) -> dict:
     {}, dict(shoulder_flexion=60), dict(shoulder_abduction=30), dict(shoulder_abduction=25, shoulder_flexion=50),
     dict(elbow_flexion=80, shoulder_rotation=40), dict(torso_flexion=30, shoulder_flexion=20, elbow_flexion=100),
     dict(shoulder_rotation=70, elbow_flexion=90, shoulder_flexion=30, shoulder_abduction=-20),
+    dict(shoulder_flexion=-40), dict(shoulder_flexion=-30, shoulder_abduction=50, elbow_flexion=60),
+    dict(shoulder_abduction=70, shoulder_flexion=20, shoulder_rotation=-50, elbow_flexion=80),
 ])
 def test_measurements_match_the_landmarks(degrees):
     q = posture(**degrees)
@@ -334,7 +364,11 @@ def test_measurements_match_the_landmarks(degrees):
         assert m[name] == pytest.approx(value, abs=1e-9), name
 
 
-def _scores(q, profile=rula.RulaProfile(), thresholds=rula.RulaThresholds()):
+EXACT = rula.RulaThresholds(band_tolerance_deg=0.0)
+"""The exact worksheet: no tolerance at the band edges."""
+
+
+def _scores(q, profile=rula.RulaProfile(), thresholds=EXACT):
     return rula.score_postures(BODY, q, profile, thresholds)
 
 
@@ -350,9 +384,12 @@ def test_zero_posture():
     (dict(shoulder_flexion=95.0), 4), (dict(shoulder_flexion=-15.0), 1), (dict(shoulder_flexion=-25.0), 2),
     # flexion is the angle against the trunk, not against the vertical
     (dict(torso_flexion=40.0, shoulder_flexion=10.0), 1),
-    # the sagittal projection of an abducted arm: atan2(sin 40, cos 40 cos 25) = 42.8 deg,
-    # atan2(sin 44, cos 44 cos 25) = 46.8 deg (not the joint coordinate 44)
-    (dict(shoulder_abduction=25.0, shoulder_flexion=40.0), 2), (dict(shoulder_abduction=25.0, shoulder_flexion=44.0), 3),
+    # the humerus's elevation, whatever its plane: arccos(cos 25 cos 35) = 42.1 deg,
+    # arccos(cos 25 cos 40) = 46.0 deg (not the joint coordinate 40)
+    (dict(shoulder_abduction=25.0, shoulder_flexion=35.0), 2),
+    (dict(shoulder_abduction=25.0, shoulder_flexion=40.0), 3),
+    # pure abduction is elevation too: 60 deg sideways scores as 60 deg forward
+    (dict(shoulder_abduction=60.0), 3), (dict(shoulder_abduction=95.0), 4),
     # an arm raised overhead past vertical counts as flexion, not extension
     (dict(shoulder_abduction=170.0, shoulder_flexion=-10.0), 4),
 ])
@@ -360,10 +397,12 @@ def test_upper_arm_position_from_postures(degrees, expected):
     assert int(_scores(posture(**degrees))[1].upper_arm_position) == expected
 
 
-@pytest.mark.parametrize("abduction, abducted", [(10.0, 0), (19.5, 0), (20.5, 1), (40.0, 1), (-20.0, 0)])
-def test_abduction_adds_one_above_the_threshold(abduction, abducted):
+@pytest.mark.parametrize("abduction, position, abducted", [
+    (10.0, 1, 0), (19.5, 1, 0), (20.5, 2, 1), (40.0, 2, 1), (50.0, 3, 1), (-15.0, 1, 0)])
+def test_abduction_adds_one_above_the_threshold(abduction, position, abducted):
     s = _scores(posture(shoulder_abduction=abduction))[1]
-    assert (int(s.upper_arm_adjust), int(s.upper_arm)) == (abducted, 1 + abducted)
+    assert (int(s.upper_arm_position), int(s.upper_arm_adjust), int(s.upper_arm)) == (position, abducted,
+                                                                                       position + abducted)
 
 
 @pytest.mark.parametrize("elbow, expected", [(50.0, 2), (61.0, 1), (80.0, 1), (99.0, 1), (101.0, 2), (130.0, 2)])
@@ -379,13 +418,119 @@ def test_lower_arm_across_the_midline_and_out_to_the_side():
     for q in (across, out):
         m, s = _scores(q)
         assert (int(s.lower_arm_position), int(s.lower_arm_adjust), int(s.lower_arm)) == (1, 1, 2)
-    assert _scores(across)[0].wrist_midline_m < 0 < _scores(out)[0].wrist_lateral_m - 0.1
+    assert _scores(across)[0].wrist_midline_m < 0 and _scores(out)[0].forearm_out_deg == pytest.approx(60.0)
     m, s = _scores(posture(elbow_flexion=90.0))  # forearm straight ahead: neither
     assert int(s.lower_arm_adjust) == 0
 
 
+@pytest.mark.parametrize("thresholds", [EXACT, rula.RulaThresholds()], ids=["exact", "default"])
+def test_pure_abduction_swept_0_to_120_scores_monotone(thresholds):
+    degrees = np.linspace(0.0, 120.0, 1201)
+    q = np.zeros((len(degrees), 10))
+    q[:, JOINT_NAMES.index("shoulder_abduction")] = np.deg2rad(degrees)
+    m, s = _scores(q, thresholds=thresholds)
+    np.testing.assert_allclose(m.upper_arm_flexion_deg, degrees, atol=1e-9)
+    assert np.all(np.diff(s.upper_arm_position) >= 0) and np.all(np.diff(s.upper_arm) >= 0)
+    assert set(s.upper_arm_position.tolist()) == {1, 2, 3, 4}
+    assert int(s.lower_arm_adjust.max()) == 0     # a straight arm abducted is not "out to the side" too
+
+
+def test_the_upper_arm_angle_is_continuous_across_every_plane_of_elevation():
+    """The humerus at 60 deg of elevation, its plane swept all the way round the trunk: the
+    measured flexion and extension change by small steps only (no jump at the frontal plane)."""
+    plane = np.deg2rad(np.linspace(-180.0, 180.0, 3601))
+    elevation = np.deg2rad(60.0)
+    u = np.stack([np.sin(elevation) * np.cos(plane), -np.cos(elevation) * np.ones_like(plane),
+                  np.sin(elevation) * np.sin(plane)], axis=1)
+    # abduction q4 then flexion q5 reach every direction: -u_y = cos q4 cos q5 (see the mapping)
+    q5 = np.arcsin(np.clip(u[:, 0], -1, 1))
+    q4 = np.arctan2(u[:, 2], -u[:, 1])
+    q = np.zeros((len(plane), 10))
+    q[:, 3], q[:, 4] = q4, q5
+    m, s = _scores(q)
+    assert np.max(np.abs(np.diff(m.upper_arm_flexion_deg))) < 0.2
+    assert np.max(np.abs(np.diff(m.upper_arm_extension_deg))) < 0.2
+    front = np.abs(np.rad2deg(plane)) <= 90
+    np.testing.assert_allclose(m.upper_arm_flexion_deg[front], 60.0, atol=1e-9)
+    np.testing.assert_allclose(m.upper_arm_extension_deg[np.abs(np.rad2deg(plane)) == 180], 60.0, atol=1e-9)
+    assert np.all(np.abs(np.diff(s.upper_arm_position)) <= 1)
+
+
+def test_abduction_is_counted_once():
+    """An arm abducted 60 deg with the forearm pointing forward: the wrist is far lateral of the
+    shoulder, but the forearm stays in the upper arm's plane, so only the upper arm's +1 counts."""
+    m, s = _scores(posture(shoulder_abduction=60.0, elbow_flexion=90.0))
+    assert (int(s.upper_arm_adjust), int(s.lower_arm_adjust)) == (1, 0)
+    assert m.forearm_out_deg == pytest.approx(0.0, abs=1e-9)
+    m, s = _scores(posture(shoulder_abduction=60.0, elbow_flexion=90.0, shoulder_rotation=-40.0))
+    assert int(s.lower_arm_adjust) == 1 and m.forearm_out_deg > 20.0   # the forearm swung out as well
+
+
+# The worksheet's bands as printed (McAtamney & Corlett 1993): (edge, score just below, score just above).
+WORKSHEET_EDGES = {
+    "upper_arm_flexion": [(20.0, 1, 2), (45.0, 2, 3), (90.0, 3, 4)],
+    "upper_arm_extension": [(20.0, 1, 2)],
+    "elbow_flexion": [(60.0, 2, 1), (100.0, 1, 2)],
+    "wrist_flexion": [(-15.0, 3, 2), (15.0, 2, 3)],
+    "trunk_flexion": [(0.0, 1, 2), (20.0, 2, 3), (60.0, 3, 4)],
+    "neck_flexion": [(0.0, 4, 1), (10.0, 1, 2), (20.0, 2, 3)],
+}
+
+
+def _edge_posture(quantity: str, value: float) -> tuple[np.ndarray, rula.RulaProfile]:
+    profile = rula.RulaProfile()
+    if quantity == "upper_arm_flexion":
+        return posture(shoulder_flexion=value), profile
+    if quantity == "upper_arm_extension":
+        return posture(shoulder_flexion=-value), profile
+    if quantity == "elbow_flexion":
+        return posture(shoulder_flexion=30.0, elbow_flexion=value), profile
+    if quantity == "wrist_flexion":
+        return posture(wrist_flexion=value), profile
+    if quantity == "trunk_flexion":
+        return posture(torso_flexion=value), profile
+    return posture(), rula.RulaProfile(neck_flexion_deg=value)
+
+
+_STEP = {"upper_arm_flexion": "upper_arm_position", "upper_arm_extension": "upper_arm_position",
+         "elbow_flexion": "lower_arm_position", "wrist_flexion": "wrist_position",
+         "trunk_flexion": "trunk_position", "neck_flexion": "neck_position"}
+
+
+@pytest.mark.parametrize("quantity, edge, below, above",
+                         [(k, *edge) for k, edges in WORKSHEET_EDGES.items() for edge in edges])
+def test_the_exact_worksheet_profile_reproduces_every_band_edge(quantity, edge, below, above):
+    """Tolerance 0, through the whole mapping (postures -> measurements -> worksheet): 0.01 deg
+    either side of each printed edge scores as the worksheet prints it."""
+    for value, expected in ((edge - 0.01, below), (edge + 0.01, above)):
+        q, profile = _edge_posture(quantity, value)
+        assert int(getattr(_scores(q, profile, EXACT)[1], _STEP[quantity])) == expected, (quantity, value)
+
+
+def test_the_exact_worksheet_wrist_is_neutral_only_when_straight():
+    scores = [int(_scores(posture(wrist_flexion=x), thresholds=EXACT)[1].wrist_position) for x in (-0.01, 0.0, 0.01)]
+    assert scores == [2, 1, 2]
+
+
+@pytest.mark.parametrize("quantity, value, expected", [
+    ("wrist_flexion", 4.99, 1), ("wrist_flexion", -4.99, 1), ("wrist_flexion", 5.01, 2), ("wrist_flexion", 19.99, 2),
+    ("wrist_flexion", 20.01, 3), ("upper_arm_flexion", 24.99, 1), ("upper_arm_flexion", 25.01, 2),
+    ("upper_arm_flexion", 49.99, 2), ("upper_arm_flexion", 50.01, 3), ("upper_arm_flexion", 94.99, 3),
+    ("upper_arm_flexion", 95.01, 4), ("upper_arm_extension", 24.99, 1), ("upper_arm_extension", 25.01, 2),
+    ("elbow_flexion", 54.99, 2), ("elbow_flexion", 55.01, 1), ("elbow_flexion", 104.99, 1),
+    ("elbow_flexion", 105.01, 2),
+    ("trunk_flexion", 4.99, 1), ("trunk_flexion", 5.01, 2), ("trunk_flexion", 24.99, 2), ("trunk_flexion", 25.01, 3),
+    ("trunk_flexion", 64.99, 3), ("trunk_flexion", 65.01, 4), ("neck_flexion", -4.99, 1), ("neck_flexion", -5.01, 4),
+    ("neck_flexion", 14.99, 1), ("neck_flexion", 15.01, 2), ("neck_flexion", 24.99, 2), ("neck_flexion", 25.01, 3),
+])
+def test_the_default_tolerance_moves_every_edge_away_from_neutral(quantity, value, expected):
+    assert rula.RulaThresholds().band_tolerance_deg == rula.BAND_TOLERANCE_DEG == 5.0
+    q, profile = _edge_posture(quantity, value)
+    assert int(getattr(_scores(q, profile, rula.RulaThresholds())[1], _STEP[quantity])) == expected
+
+
 @pytest.mark.parametrize("degrees, position, adjust", [
-    (dict(wrist_flexion=3.0), 1, 0), (dict(wrist_flexion=-10.0), 2, 0), (dict(wrist_flexion=20.0), 3, 0),
+    (dict(wrist_flexion=3.0), 2, 0), (dict(wrist_flexion=-10.0), 2, 0), (dict(wrist_flexion=20.0), 3, 0),
     (dict(wrist_flexion=-40.0), 3, 0), (dict(wrist_deviation=15.0), 1, 1), (dict(wrist_deviation=-12.0), 1, 1),
     (dict(wrist_deviation=8.0), 1, 0),
     (dict(wrist_flexion=10.0, wrist_deviation=-20.0, forearm_pronation=40.0, elbow_flexion=90.0), 2, 1),
@@ -463,8 +608,10 @@ def test_bad_profiles_raise(bad):
 
 
 def test_bad_thresholds_raise():
-    with pytest.raises(ValueError, match="wrist_neutral_deg"):
-        rula.RulaThresholds(wrist_neutral_deg=0.0)
+    with pytest.raises(ValueError, match="band_tolerance_deg"):
+        rula.RulaThresholds(band_tolerance_deg=-1.0)
+    with pytest.raises(ValueError, match="band_tolerance_deg"):
+        rula.RulaThresholds(band_tolerance_deg=25.0)
     with pytest.raises(ValueError, match="RulaThresholds.abducted_deg"):
         rula.RulaThresholds(abducted_deg=float("inf"))
 

@@ -46,18 +46,15 @@ Three layers, each usable alone:
    worksheet's wording; the widely shared worksheet with loads in pounds (pdfcoffee,
    studylib 25722857) says "held > 10 minutes", a copying error.
 
-   **Boundary convention** (the worksheet's bands meet at their ends): every band is
-   half-open, closed at the end nearer the neutral (zero) angle and open at the far end, so
-   *a value exactly on a boundary scores in the band farther from neutral*: upper arm
-   20 deg flexion -> 2, 45 -> 3, 90 -> 4, 20 deg extension -> 2; lower arm 60 -> 1 (the
-   60-100 band starts there), 100 -> 2; wrist 15 -> 3; neck 10 -> 2, 20 -> 3; trunk
-   20 -> 3, 60 -> 4; a 2 kg load -> the 2-10 kg row, 10 kg -> the "more than 10 kg" row;
-   every yes/no threshold of the mapping below counts as "yes" when reached. The zero
-   angle itself belongs to the band the paper writes it in: neck 0 -> 1 (0-10 deg
-   flexion, not extension), trunk 0 -> 1 (hip-trunk angle 90 deg "or more"). This matches
-   every "X or more" of the paper; it differs from the paper's wording at two points,
-   exactly 20 deg of upper-arm extension ("more than 20") and exactly 10 kg ("more than
-   10 kg"), which it scores one band higher.
+   **Band edges and the tolerance** (:attr:`RulaThresholds.band_tolerance_deg`, one rule for
+   every angle band): each edge is moved away from the neutral position by the tolerance, so an
+   angle scores in the band farther from neutral only once it is past the printed edge by that
+   much; a value exactly on a (moved) edge scores in the band farther from neutral, and the
+   neutral positions themselves (wrist straight, trunk upright, neck at 0) are closed on the
+   neutral side. Tolerance 0 is the exact worksheet (``WorksheetInput``'s default); the mapping's
+   default is :data:`BAND_TOLERANCE_DEG` (5 deg: a measured angle is never exactly on a neutral
+   position and an estimate is uncertain by several degrees). docs/rula.md cites the worksheet
+   for each choice.
 
    **Tables** (:data:`TABLE_A`, :data:`TABLE_B`, :data:`TABLE_C`). The intended source is
    the paper's Table 1 (Table A), Table 2 (Table B) and the grand-score table of its score
@@ -91,14 +88,12 @@ Three layers, each usable alone:
    read off joint coordinates), in the thorax frame built from MidHip, Neck and RShoulder
    (``y`` MidHip -> Neck, ``z`` Neck -> RShoulder, ``x = y x z``):
 
-   - upper arm flexion: the angle, in the thorax's sagittal (x-y) plane, from the trunk's
-     downward axis to the projection of the upper arm (RShoulder -> RElbow); positive
-     forward; angles below -90 deg (arm overhead and behind) are wrapped to +180..270 so an
-     overhead arm scores as flexion. It is undefined when the arm points exactly sideways
-     (pure 90 deg abduction; atan2(0, 0) gives 0 there). An arm raised sideways is
-     therefore scored by its sagittal projection: 1 (plus "abducted") below the horizontal,
-     4 once it points above the shoulder, where an elevation-based reading would give 3-4
-     earlier; seated stylus work keeps the arm forward, where the two readings agree;
+   - upper arm: the humerus's elevation (RShoulder -> RElbow) from the trunk's downward axis,
+     the plane of elevation deciding what it is: in front of or in the trunk's frontal plane
+     it is flexion (forward, sideways or across the body alike, 0-180 deg, so an arm raised
+     sideways scores as one raised forward); behind the frontal plane the elevation of its
+     projection on that plane counts as flexion and its elevation behind the plane as
+     extension, the higher band of the two counting. Both are continuous in the posture;
    - upper arm abduction: the elevation of the upper arm out of the sagittal plane toward
      the right (lateral) side; "abducted" at :attr:`RulaThresholds.abducted_deg` (20 deg,
      the edge of RULA's own neutral band, also ISO 11226's first limit for upper-arm elevation);
@@ -107,13 +102,14 @@ Three layers, each usable alone:
    - lower arm: the elbow angle between upper arm and forearm (RElbow -> RWrist), signed
      about the elbow's flexion axis; "across the midline": the wrist at or past the
      thorax's midsagittal plane by :attr:`RulaThresholds.across_midline_m` (0 m); "out to
-     the side": the wrist at least :attr:`RulaThresholds.out_to_side_m` (0.10 m) lateral
-     of the shoulder joint centre, along the thorax's ``z``;
+     the side": the forearm swung laterally out of the upper arm's plane (the plane through
+     the humerus nearest the sagittal) by :attr:`RulaThresholds.out_to_side_deg` (20 deg),
+     so an abducted arm whose forearm points forward is counted once, as abducted (that
+     plane is undefined only for a humerus pointing exactly sideways and horizontal);
    - wrist: the hand's long axis (RWrist -> Grasp) in the forearm frame (``x`` the wrist's
      flexion axis, ``y`` RWrist -> RElbow): flexion = its angle in the forearm's y-z plane
      (palm-ward positive), deviation = its elevation out of that plane (radial positive);
-     "neutral" is ``|flexion| < wrist_neutral_deg`` (5 deg; the paper gives no tolerance
-     and a measured angle is never exactly 0), "deviated" at ``|deviation| >=``
+     "neutral" is ``|flexion|`` within the band tolerance; "deviated" at ``|deviation| >=``
      ``wrist_deviated_deg`` (10 deg);
    - wrist twist: the forearm's rotation about its long axis from the elbow's flexion axis
      to the wrist's deviation axis (0 = thumb-forward mid-position); "at or near the end of
@@ -156,8 +152,8 @@ Three layers, each usable alone:
 
    The working posture sits on band edges (upper arm 40-54 deg across 45; wrist 5 deg on the
    neutral edge), which is where any blurring costs agreement. The surrogate is smooth
-   except where the measurements themselves are not: the upper-arm angle's wrap overhead
-   and its undefined direction for an arm pointing exactly sideways.
+   except where the measurements themselves are not (the upper-arm plane of a humerus
+   pointing exactly sideways).
 
 Speed (bench/bench_rula.py, one core): the exact worksheet for 100,000 postures in about
 90 ms (0.9 us per posture including the chain walk), the numpy surrogate in about 145 ms,
@@ -180,6 +176,7 @@ from graphpose.ergonomics.surrogate import (
 )
 from graphpose.ergonomics.worksheet import (
     ACTION_LEVELS,
+    BAND_TOLERANCE_DEG,
     SCORE_COLUMNS,
     TABLE_A,
     TABLE_B,
@@ -212,6 +209,7 @@ __all__ = [
     "TABLE_C",
     "TABLE_SOURCE",
     "ACTION_LEVELS",
+    "BAND_TOLERANCE_DEG",
     "RulaProfile",
     "RulaThresholds",
     "SurrogateSettings",

@@ -29,8 +29,8 @@ from graphpose.ergonomics.worksheet import (
 # --------------------------------------------------------------------------- the mapping
 
 MEASUREMENT_COLUMNS: tuple[str, ...] = (
-    "upper_arm_flexion_deg", "upper_arm_abduction_deg", "elbow_flexion_deg",
-    "wrist_midline_m", "wrist_lateral_m", "wrist_flexion_deg", "wrist_deviation_deg",
+    "upper_arm_flexion_deg", "upper_arm_extension_deg", "upper_arm_abduction_deg", "elbow_flexion_deg",
+    "wrist_midline_m", "forearm_out_deg", "wrist_flexion_deg", "wrist_deviation_deg",
     "forearm_twist_deg", "trunk_flexion_deg", "trunk_side_bend_deg", "trunk_twist_deg",
 )
 """The measured quantities, in :class:`Measurements` order (the columns of ``rula_measurements.csv``)."""
@@ -40,12 +40,18 @@ class Measurements(NamedTuple):
     """What the mapping measures on the posture (each of the batch shape); see the module docstring."""
 
     upper_arm_flexion_deg: Any
+    """Elevation of the humerus from the trunk's downward axis, its part in front of the trunk's
+    frontal plane (0-180: flexion, abduction, or both)."""
+    upper_arm_extension_deg: Any
+    """Elevation of the humerus behind the trunk's frontal plane (>= 0)."""
     upper_arm_abduction_deg: Any
+    """Elevation of the humerus out of the trunk's sagittal plane, + lateral."""
     elbow_flexion_deg: Any
     wrist_midline_m: Any
     """Signed distance of the wrist from the thorax's midsagittal plane, + toward the right side."""
-    wrist_lateral_m: Any
-    """Distance of the wrist lateral (+) of the shoulder joint centre along the thorax's z."""
+    forearm_out_deg: Any
+    """Swing of the forearm out of the upper arm's plane (the plane through the humerus nearest the
+    sagittal), + lateral."""
     wrist_flexion_deg: Any
     wrist_deviation_deg: Any
     forearm_twist_deg: Any
@@ -82,15 +88,23 @@ def measurement_values(ops: Ops, frames: ChainFrames, R_world_pelvis: tuple) -> 
 
     u = _unit(ops, sub(elbow, shoulder))
     ux, uy, uz = _in(thorax, u)
-    flexion = ops.atan2(ux, -uy) * _DEG
-    flexion = ops.where(flexion < -90.0, flexion + 360.0, flexion)
+    front = ops.fmax(ux, 0.0)
+    flexion = ops.atan2(ops.sqrt(front * front + uz * uz), -uy) * _DEG
+    extension = ops.atan2(ops.fmax(-ux, 0.0), ops.sqrt(uy * uy + uz * uz)) * _DEG
     abduction = ops.atan2(uz, ops.sqrt(ux * ux + uy * uy)) * _DEG
 
     f = _unit(ops, sub(wrist, elbow))
     z_elbow = frames.axes[6]
     elbow_flexion = ops.atan2(dot(cross(u, f), z_elbow), dot(u, f)) * _DEG
     midline = dot(sub(wrist, mid_hip), z_t)
-    lateral = dot(sub(wrist, shoulder), z_t)
+    # the upper arm's plane: through the humerus, its normal the trunk's lateral axis made
+    # orthogonal to the humerus (undefined for a humerus along that axis: the frontal-plane limit)
+    n_raw = sub(z_t, scale(dot(z_t, u), u))
+    nn = dot(n_raw, n_raw)
+    n_unit = scale(1.0 / ops.sqrt(ops.fmax(nn, 1e-24)), n_raw)
+    n = tuple(ops.where(nn > 1e-12, a, b) for a, b in zip(n_unit, y_t))
+    out_of_plane = dot(f, n)
+    forearm_out = ops.atan2(out_of_plane, ops.sqrt(ops.fmax(1.0 - out_of_plane * out_of_plane, 0.0))) * _DEG
 
     x_f = frames.axes[8]
     y_f = scale(-1.0, f)
@@ -104,7 +118,7 @@ def measurement_values(ops: Ops, frames: ChainFrames, R_world_pelvis: tuple) -> 
     trunk_flexion = ops.atan2(yp[0], yp[1]) * _DEG
     trunk_side = ops.atan2(yp[2], ops.sqrt(yp[0] * yp[0] + yp[1] * yp[1])) * _DEG
     trunk_twist = ops.atan2(xp[2], zp[2]) * _DEG
-    return Measurements(flexion, abduction, elbow_flexion, midline, lateral, wrist_flexion,
+    return Measurements(flexion, extension, abduction, elbow_flexion, midline, forearm_out, wrist_flexion,
                         wrist_deviation, twist, trunk_flexion, trunk_side, trunk_twist)
 
 
@@ -130,9 +144,10 @@ def worksheet_input(m: Measurements, profile: RulaProfile = RulaProfile(),
     else:
         trunk_flexion, trunk_twisted, trunk_side_bent = profile.trunk_flexion_deg, profile.trunk_twisted, profile.trunk_side_bent
     across = np.asarray(m.wrist_midline_m) <= -th.across_midline_m
-    out = np.asarray(m.wrist_lateral_m) >= th.out_to_side_m
+    out = np.asarray(m.forearm_out_deg) >= th.out_to_side_deg
     return WorksheetInput(
         upper_arm_flexion_deg=m.upper_arm_flexion_deg,
+        upper_arm_extension_deg=m.upper_arm_extension_deg,
         lower_arm_flexion_deg=m.elbow_flexion_deg,
         wrist_flexion_deg=m.wrist_flexion_deg,
         neck_flexion_deg=profile.neck_flexion_deg,
@@ -149,7 +164,7 @@ def worksheet_input(m: Measurements, profile: RulaProfile = RulaProfile(),
         muscle_use_a=profile.muscle_use, load_kg_a=profile.load_kg, load_pattern_a=profile.load_pattern,
         shock_a=profile.shock, muscle_use_b=profile.muscle_use, load_kg_b=profile.load_kg,
         load_pattern_b=profile.load_pattern, shock_b=profile.shock,
-        wrist_neutral_deg=th.wrist_neutral_deg,
+        band_tolerance_deg=th.band_tolerance_deg,
     )
 
 

@@ -128,27 +128,31 @@ def surrogate_values(ops: Ops, m: Measurements, profile: RulaProfile = RulaProfi
                      settings: SurrogateSettings = SurrogateSettings()) -> SurrogateValues:
     """The smooth RULA of measured quantities ``m`` (scalars of ``ops``: numpy arrays or CasADi SX)."""
     th, wa, wd = thresholds, settings.angle_width_deg, settings.distance_width_m
-    upper = _bands(ops, m.upper_arm_flexion_deg, (-20.0, 20.0, 45.0, 90.0), (2, 1, 2, 3, 4), wa)
+    tol = th.band_tolerance_deg
+    flexed = _bands(ops, m.upper_arm_flexion_deg, (20.0 + tol, 45.0 + tol, 90.0 + tol), (1, 2, 3, 4), wa)
+    extended = _sigmoid(ops, m.upper_arm_extension_deg, 20.0 + tol, wa)
+    # the higher of the two bands: band 1 of the flexion moves to 2 when the arm is also extended
+    upper = [0.0, _mul(flexed[1], 1.0 - extended), _add(flexed[2], _mul(flexed[1], extended))] + flexed[3:]
     upper = _plus(_plus(upper, _sigmoid(ops, m.upper_arm_abduction_deg, th.abducted_deg, wa)),
                   1.0 if profile.shoulder_raised else 0.0)
     upper = _shift_clip(upper, -1 if profile.arm_supported else 0, 1, 6)
     across = 1.0 - _sigmoid(ops, m.wrist_midline_m, -th.across_midline_m, wd)
-    out = _sigmoid(ops, m.wrist_lateral_m, th.out_to_side_m, wd)
-    lower = _bands(ops, m.elbow_flexion_deg, (60.0, 100.0), (2, 1, 2), wa)
+    out = _sigmoid(ops, m.forearm_out_deg, th.out_to_side_deg, wa)
+    lower = _bands(ops, m.elbow_flexion_deg, (60.0 - tol, 100.0 + tol), (2, 1, 2), wa)
     lower = _shift_clip(_plus(lower, 1.0 - (1.0 - across) * (1.0 - out)), 0, 1, 3)
-    n = th.wrist_neutral_deg
-    wrist = _bands(ops, m.wrist_flexion_deg, (-15.0, -n, n, 15.0), (3, 2, 1, 2, 3), wa)
+    wrist = _bands(ops, m.wrist_flexion_deg, (-15.0 - tol, -tol, tol, 15.0 + tol), (3, 2, 1, 2, 3), wa)
     wrist = _shift_clip(_plus(wrist, _two_sided(ops, m.wrist_deviation_deg, th.wrist_deviated_deg, wa)), 0, 1, 4)
     twist = _plus(_delta(1), _two_sided(ops, m.forearm_twist_deg, th.wrist_twist_end_deg, wa))
     posture_a = _table((upper, lower, wrist, twist), TABLE_A)
 
-    neck = _delta(int(neck_position(profile.neck_flexion_deg)) + profile.neck_twisted + profile.neck_side_bent)
+    neck = _delta(int(neck_position(profile.neck_flexion_deg, tol)) + profile.neck_twisted + profile.neck_side_bent)
     if profile.trunk == "measured":
-        trunk = _bands(ops, m.trunk_flexion_deg, (0.0, 20.0, 60.0), (1 if profile.trunk_supported else 2, 2, 3, 4), wa)
+        trunk = _bands(ops, m.trunk_flexion_deg, (tol, 20.0 + tol, 60.0 + tol),
+                       (1 if profile.trunk_supported else 2, 2, 3, 4), wa)
         trunk = _plus(_plus(trunk, _two_sided(ops, m.trunk_twist_deg, th.trunk_twisted_deg, wa)),
                       _two_sided(ops, m.trunk_side_bend_deg, th.trunk_side_bent_deg, wa))
     else:
-        trunk = _delta(int(trunk_position(profile.trunk_flexion_deg, profile.trunk_supported))
+        trunk = _delta(int(trunk_position(profile.trunk_flexion_deg, profile.trunk_supported, tol))
                        + profile.trunk_twisted + profile.trunk_side_bent)
     legs = _delta(1 if profile.legs_supported else 2)
     posture_b = _table((neck, trunk, legs), TABLE_B)

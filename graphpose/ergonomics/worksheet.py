@@ -133,14 +133,32 @@ class RulaProfile:
             raise ValueError(f"RulaProfile.load_kg must be >= 0, got {self.load_kg!r}")
 
 
+BAND_TOLERANCE_DEG = 5.0
+"""The default :attr:`RulaThresholds.band_tolerance_deg`: a measured angle is never exactly on the
+worksheet's neutral positions (wrist straight, trunk upright), and a camera-and-stylus estimate
+of a joint angle is uncertain by several degrees, so an angle within this much of a band edge is
+given the benefit of the doubt (the lower score); 0 scores the worksheet exactly."""
+
+
+def check_tolerance(tolerance_deg: Any) -> float:
+    """``tolerance_deg`` as a float, or ``ValueError`` unless it is a finite number in [0, 20) deg."""
+    if not isinstance(tolerance_deg, (int, float, np.floating)) or not np.isfinite(tolerance_deg) \
+            or not 0.0 <= tolerance_deg < 20.0:
+        raise ValueError(f"band tolerance must be a number of degrees in [0, 20) (0: the exact worksheet), "
+                         f"got {tolerance_deg!r}")
+    return float(tolerance_deg)
+
+
 @dataclass(frozen=True)
 class RulaThresholds:
-    """Where a measured quantity turns a worksheet yes/no adjustment on (graphpose's choices)."""
+    """Where a measured quantity crosses a worksheet band edge or turns a yes/no adjustment on."""
 
+    band_tolerance_deg: float = BAND_TOLERANCE_DEG
+    """The one tolerance of every angle band (upper arm, lower arm, wrist, neck, trunk): an angle
+    scores in the band farther from neutral only once it is past the worksheet's edge by this
+    much (deg; 0 = the exact worksheet; see :data:`BAND_TOLERANCE_DEG` for the default)."""
     abducted_deg: float = 20.0
     """Upper-arm abduction (elevation out of the sagittal plane, lateral) counted as abducted."""
-    wrist_neutral_deg: float = 5.0
-    """Half-width of the wrist's "neutral" band, deg (|flexion| below it scores 1)."""
     wrist_deviated_deg: float = 10.0
     """|Radial or ulnar deviation| counted as deviated, deg."""
     wrist_twist_end_deg: float = 60.0
@@ -151,16 +169,18 @@ class RulaThresholds:
     """|Trunk side-bending relative to the pelvis| counted as side-bent, deg."""
     across_midline_m: float = 0.0
     """Distance past the thorax's midsagittal plane at which the wrist works across the midline, m."""
-    out_to_side_m: float = 0.10
-    """Lateral distance of the wrist beyond the shoulder joint centre counted as out to the side, m."""
+    out_to_side_deg: float = 20.0
+    """Lateral swing of the forearm out of the upper arm's plane counted as out to the side, deg."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if not isinstance(value, (int, float)) or not np.isfinite(value):
                 raise ValueError(f"RulaThresholds.{f.name} must be a finite number, got {value!r}")
-        if self.wrist_neutral_deg <= 0 or self.wrist_neutral_deg >= 15:
-            raise ValueError(f"RulaThresholds.wrist_neutral_deg must be in (0, 15), got {self.wrist_neutral_deg!r}")
+        try:
+            check_tolerance(self.band_tolerance_deg)
+        except ValueError as error:
+            raise ValueError(f"RulaThresholds.band_tolerance_deg: {error}") from None
 
 
 @dataclass(frozen=True)
@@ -187,7 +207,7 @@ class WorksheetInput:
     """The step measurements of one worksheet (or a batch: arrays broadcast together)."""
 
     upper_arm_flexion_deg: Any
-    """Step 1: upper-arm flexion from the trunk, deg (negative = extension)."""
+    """Step 1: upper-arm flexion (elevation in front of or beside the trunk), deg (negative = extension)."""
     lower_arm_flexion_deg: Any
     """Step 2: elbow flexion, deg."""
     wrist_flexion_deg: Any
@@ -236,8 +256,12 @@ class WorksheetInput:
     """Step 14: how the group B load is held."""
     shock_b: Any = False
     """Step 14: shock or rapid build-up (group B)."""
-    wrist_neutral_deg: float = 5.0
-    """Half-width of the wrist's neutral band, deg."""
+    upper_arm_extension_deg: Any = 0.0
+    """Step 1: upper-arm extension (elevation behind the trunk's frontal plane), deg, >= 0; scored with
+    ``upper_arm_flexion_deg``, the higher of the two bands counting."""
+    band_tolerance_deg: float = 0.0
+    """The tolerance of every angle band (see :class:`RulaThresholds`); 0, the default here, is the exact
+    worksheet."""
 
 
 SCORE_COLUMNS: tuple[str, ...] = (
@@ -328,37 +352,45 @@ def _flag(x: Any) -> np.ndarray:
     return np.asarray(x, dtype=bool).astype(np.int64)
 
 
-def upper_arm_position(flexion_deg: Any) -> np.ndarray:
-    """Step 1 band: 1 for (-20, 20) deg, 2 for <= -20 (extension) or [20, 45), 3 for [45, 90), 4 for >= 90."""
+def upper_arm_position(flexion_deg: Any, extension_deg: Any = 0.0, tolerance_deg: float = 0.0) -> np.ndarray:
+    """Step 1 band: 1 for 20 deg extension to 20 deg flexion, 2 for extension of 20 or more or flexion
+    [20, 45), 3 for [45, 90), 4 for 90 or more; the edges moved ``tolerance_deg`` away from neutral.
+    A negative flexion is extension too; the higher of the flexion and extension bands counts."""
+    tol = check_tolerance(tolerance_deg)
     f = _angle(flexion_deg, "upper arm flexion")
-    return np.select([f <= -20.0, f < 20.0, f < 45.0, f < 90.0], [2, 1, 2, 3], 4)
+    e = np.maximum(_angle(extension_deg, "upper arm extension"), -f)
+    flexed = np.select([f < 20.0 + tol, f < 45.0 + tol, f < 90.0 + tol], [1, 2, 3], 4)
+    return np.maximum(flexed, np.where(e >= 20.0 + tol, 2, 1))
 
 
-def lower_arm_position(flexion_deg: Any) -> np.ndarray:
-    """Step 2 band: 1 for [60, 100) deg of elbow flexion, 2 otherwise."""
+def lower_arm_position(flexion_deg: Any, tolerance_deg: float = 0.0) -> np.ndarray:
+    """Step 2 band: 1 for [60 - tolerance, 100 + tolerance) deg of elbow flexion, 2 otherwise."""
+    tol = check_tolerance(tolerance_deg)
     f = _angle(flexion_deg, "lower arm flexion")
-    return np.where((f >= 60.0) & (f < 100.0), 1, 2)
+    return np.where((f >= 60.0 - tol) & (f < 100.0 + tol), 1, 2)
 
 
-def wrist_position(flexion_deg: Any, neutral_deg: float = 5.0) -> np.ndarray:
-    """Step 3 band: 1 for |angle| < neutral_deg, 2 for [neutral_deg, 15), 3 for >= 15 deg."""
-    if not 0.0 < neutral_deg < 15.0:
-        raise ValueError(f"the wrist's neutral half-width must be in (0, 15) deg, got {neutral_deg!r}")
+def wrist_position(flexion_deg: Any, tolerance_deg: float = 0.0) -> np.ndarray:
+    """Step 3 band: 1 for |angle| <= tolerance (neutral), 2 up to 15 + tolerance, 3 beyond, deg."""
+    tol = check_tolerance(tolerance_deg)
     a = np.abs(_angle(flexion_deg, "wrist flexion"))
-    return np.select([a < neutral_deg, a < 15.0], [1, 2], 3)
+    return np.select([a <= tol, a < 15.0 + tol], [1, 2], 3)
 
 
-def neck_position(flexion_deg: Any) -> np.ndarray:
-    """Step 9 band: 4 in extension (< 0), 1 for [0, 10), 2 for [10, 20), 3 for >= 20 deg."""
+def neck_position(flexion_deg: Any, tolerance_deg: float = 0.0) -> np.ndarray:
+    """Step 9 band: 4 in extension (< -tolerance), 1 to 10, 2 to 20, 3 for 20 deg or more (+ tolerance)."""
+    tol = check_tolerance(tolerance_deg)
     f = _angle(flexion_deg, "neck flexion")
-    return np.select([f < 0.0, f < 10.0, f < 20.0], [4, 1, 2], 3)
+    return np.select([f < -tol, f < 10.0 + tol, f < 20.0 + tol], [4, 1, 2], 3)
 
 
-def trunk_position(flexion_deg: Any, supported: Any = True) -> np.ndarray:
-    """Step 10 band: flexion <= 0 scores 1 if seated well supported (else 2), (0, 20) 2, [20, 60) 3, >= 60 4."""
+def trunk_position(flexion_deg: Any, supported: Any = True, tolerance_deg: float = 0.0) -> np.ndarray:
+    """Step 10 band: flexion <= tolerance scores 1 if seated well supported (else 2), then 2 to 20,
+    3 to 60, 4 for 60 deg or more (each edge + tolerance)."""
+    tol = check_tolerance(tolerance_deg)
     f = _angle(flexion_deg, "trunk flexion")
     upright = np.where(np.asarray(supported, dtype=bool), 1, 2)
-    return np.select([f <= 0.0, f < 20.0, f < 60.0], [upright, 2, 3], 4)
+    return np.select([f <= tol, f < 20.0 + tol, f < 60.0 + tol], [upright, 2, 3], 4)
 
 
 def force_score(load_kg: Any, pattern: LoadPattern = "intermittent", shock: Any = False) -> np.ndarray:
@@ -412,13 +444,14 @@ def worksheet(m: WorksheetInput) -> WorksheetScores:
     Raises:
         ValueError: a non-finite angle, a negative or non-finite load, an unknown load pattern.
     """
-    ua_pos = upper_arm_position(m.upper_arm_flexion_deg)
+    tol = m.band_tolerance_deg
+    ua_pos = upper_arm_position(m.upper_arm_flexion_deg, m.upper_arm_extension_deg, tol)
     ua_adj = _flag(m.shoulder_raised) + _flag(m.upper_arm_abducted) - _flag(m.arm_supported)
     ua = np.clip(ua_pos + ua_adj, 1, 6)
-    la_pos = lower_arm_position(m.lower_arm_flexion_deg)
+    la_pos = lower_arm_position(m.lower_arm_flexion_deg, tol)
     la_adj = _flag(m.lower_arm_across_or_out)
     la = np.clip(la_pos + la_adj, 1, 3)
-    w_pos = wrist_position(m.wrist_flexion_deg, m.wrist_neutral_deg)
+    w_pos = wrist_position(m.wrist_flexion_deg, tol)
     w_adj = _flag(m.wrist_deviated)
     w = np.clip(w_pos + w_adj, 1, 4)
     twist = 1 + _flag(m.wrist_twist_end)
@@ -427,10 +460,10 @@ def worksheet(m: WorksheetInput) -> WorksheetScores:
     muscle_a, force_a = _flag(m.muscle_use_a), force_score(m.load_kg_a, m.load_pattern_a, m.shock_a)
     score_c = posture_a + muscle_a + force_a
 
-    n_pos = neck_position(m.neck_flexion_deg)
+    n_pos = neck_position(m.neck_flexion_deg, tol)
     n_adj = _flag(m.neck_twisted) + _flag(m.neck_side_bent)
     neck = n_pos + n_adj
-    t_pos = trunk_position(m.trunk_flexion_deg, m.trunk_supported)
+    t_pos = trunk_position(m.trunk_flexion_deg, m.trunk_supported, tol)
     t_adj = _flag(m.trunk_twisted) + _flag(m.trunk_side_bent)
     trunk = t_pos + t_adj
     legs = 2 - _flag(m.legs_supported)
