@@ -17,9 +17,11 @@ from graphpose.api import Estimate as Estimate
 from graphpose.api import estimate as estimate
 from graphpose.api import read_session as read_session
 from graphpose.api import rula as rula
+from graphpose.api import rula_distribution as rula_distribution
 from graphpose.io.camera_file import read_camera as read_camera
 from graphpose.io.camera_file import write_camera as write_camera
 from graphpose.io.estimate_files import write_estimate as write_estimate
+from graphpose.io.posture_file import read_posture_file as read_posture_file
 from graphpose.model.camera import Camera as Camera
 from graphpose.model.geometry import Transform as Transform
 from graphpose.model.joints import JOINT_NAMES as JOINT_NAMES

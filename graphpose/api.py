@@ -13,16 +13,17 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from graphpose.ergonomics import RulaProfile, RulaThresholds, score_postures
+from graphpose.ergonomics import RulaProfile, RulaThresholds, grand_score_distribution, score_postures
 from graphpose.ergonomics.posture import Measurements
 from graphpose.ergonomics.worksheet import WorksheetScores
+from graphpose.io.posture_file import PostureFile
 from graphpose.io.session import Session
 from graphpose.io.session_folder import read_session
 from graphpose.model.estimate import Estimate
 from graphpose.model.kinematics import BodyModel
 from graphpose.model.problem import SensorMode, problem_for_session
 
-__all__ = ["Estimate", "estimate", "read_session", "rula"]
+__all__ = ["Estimate", "estimate", "read_session", "rula", "rula_distribution"]
 
 
 def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fused", seed: int = 0,
@@ -50,8 +51,24 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
     return chosen.run(session, problem, replace(BackendOptions(seed=seed), **options), progress)
 
 
-def rula(estimate: Estimate, body: BodyModel, profile: RulaProfile = RulaProfile(),
+def rula(estimate: Estimate | PostureFile, body: BodyModel, profile: RulaProfile = RulaProfile(),
          thresholds: RulaThresholds = RulaThresholds()) -> tuple[Measurements, WorksheetScores]:
-    """The RULA worksheet of every time step of ``estimate`` for the subject ``body``: the
+    """The RULA worksheet of every time step of ``estimate`` (an :class:`Estimate`, or a posture
+    file read by :func:`graphpose.io.posture_file.read_posture_file`) for the subject ``body``: the
     measurements taken from the posture and every worksheet score (McAtamney & Corlett 1993)."""
     return score_postures(body, estimate.q, profile, thresholds)
+
+
+RULA_SAMPLES = 200
+"""Posterior draws per step for :func:`rula_distribution`'s default."""
+
+
+def rula_distribution(estimate: Estimate | PostureFile, body: BodyModel, *, samples: int = RULA_SAMPLES,
+                      seed: int = 0, profile: RulaProfile = RulaProfile(),
+                      thresholds: RulaThresholds = RulaThresholds()):
+    """(T, 7) probability of each grand score per step, the posture drawn from N(q, q_std^2)
+    (independent joints, centred on the estimate as written), or None when ``estimate`` has no
+    standard deviations (``q_std``)."""
+    if estimate.q_std is None:
+        return None
+    return grand_score_distribution(body, estimate.q, estimate.q_std, samples, seed, profile, thresholds)

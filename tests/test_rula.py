@@ -13,6 +13,7 @@ import pytest
 
 from graphpose import ergonomics as rula
 from graphpose.app.cli.demo import WORKING_POSTURE_DEG
+from graphpose.io.posture_file import read_posture_file
 from graphpose.model.geometry import Transform
 from graphpose.model.joints import JOINT_NAMES, LOWER, UPPER, sample_uniform
 from graphpose.model.kinematics import BodyModel, forward_kinematics
@@ -829,28 +830,22 @@ def test_command_warns_about_radians(tmp_path, capsys):
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, radians), _row(0.1, radians)])
     assert _run(posture_csv, "--out", tmp_path / "out") == 0
     assert "is this file in radians?" in capsys.readouterr().err
-    from graphpose.app.cli.rula import read_posture_csv
-
     with pytest.warns(UserWarning, match="radians"):
-        read_posture_csv(posture_csv)
+        read_posture_file(posture_csv)
 
 
 def test_reader_warns_outside_the_joint_limits(tmp_path):
-    from graphpose.app.cli.rula import read_posture_csv
-
     degrees = np.rad2deg(_working_posture())
     degrees[6] = 175.0
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, degrees)])
     with pytest.warns(UserWarning, match=r"p\.csv:2: elbow_flexion_deg = 175 deg"):
-        t, q = read_posture_csv(posture_csv)
+        t, q, q_std = read_posture_file(posture_csv)
     assert q[0, 6] == pytest.approx(np.deg2rad(175.0))
 
 
 def test_reader_is_quiet_on_good_files(tmp_path):
-    from graphpose.app.cli.rula import read_posture_csv
-
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, np.rad2deg(_working_posture())), _row(0.0333, np.zeros(10))])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        t, q = read_posture_csv(posture_csv)
+        t, q, q_std = read_posture_file(posture_csv)
     np.testing.assert_allclose(q[0], _working_posture(), atol=1e-6)

@@ -163,6 +163,7 @@ about 600 times faster per posture than calling the same scoring once per postur
 from graphpose.ergonomics.posture import (
     MEASUREMENT_COLUMNS,
     Measurements,
+    grand_score_distribution,
     measure,
     measurement_values,
     score_postures,
@@ -231,6 +232,7 @@ __all__ = [
     "worksheet",
     "measurement_values",
     "measure",
+    "grand_score_distribution",
     "worksheet_input",
     "score_postures",
     "time_weights",

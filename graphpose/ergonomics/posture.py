@@ -175,3 +175,42 @@ def score_postures(body: BodyModel, q: object, profile: RulaProfile = RulaProfil
     return m, worksheet(worksheet_input(m, profile, thresholds))
 
 
+
+
+_CHUNK_POSTURES = 50_000
+"""Postures scored at once by :func:`grand_score_distribution` (bounds its memory)."""
+
+
+def grand_score_distribution(body: BodyModel, q: object, q_std: object, samples: int, seed: int,
+                             profile: RulaProfile = RulaProfile(),
+                             thresholds: RulaThresholds = RulaThresholds()) -> np.ndarray:
+    """(T, 7) probability of each grand score 1-7 per step under a Gaussian posterior.
+
+    Each step's posture is drawn ``samples`` times from N(q, q_std^2), independently per joint
+    (a posture file keeps no correlations), from ``numpy.random.default_rng(seed)``, and every
+    draw is scored; the probabilities are the shares of draws. The same inputs give the same
+    result (the draws are made step-block by step-block in a fixed order).
+
+    Raises:
+        ValueError: ``q`` and ``q_std`` differ in shape, a negative or non-finite deviation, or
+            ``samples`` below 1.
+    """
+    q = np.asarray(q, dtype=float)
+    q_std = np.asarray(q_std, dtype=float)
+    if q.ndim != 2 or q_std.shape != q.shape:
+        raise ValueError(f"grand_score_distribution: q {q.shape} and q_std {q_std.shape} must both be (T, 10)")
+    if not np.all(np.isfinite(q_std)) or np.any(q_std < 0):
+        raise ValueError("grand_score_distribution: the deviations must be finite and >= 0")
+    if int(samples) < 1:
+        raise ValueError(f"grand_score_distribution: samples must be >= 1, got {samples!r}")
+    samples = int(samples)
+    rng = np.random.default_rng(seed)
+    out = np.zeros((len(q), 7))
+    block = max(1, _CHUNK_POSTURES // samples)
+    for start in range(0, len(q), block):
+        stop = min(start + block, len(q))
+        draws = q[start:stop, None, :] + q_std[start:stop, None, :] * rng.standard_normal((stop - start, samples,
+                                                                                            q.shape[1]))
+        final = worksheet(worksheet_input(measure(body, draws), profile, thresholds)).final
+        out[start:stop] = (final[..., None] == np.arange(1, 8)).mean(axis=1)
+    return out

@@ -3,13 +3,14 @@
 ``posture.csv``: ``t`` then the 10 joint angles in degrees (``<joint>_deg``, model order), then
 their standard deviations (``<joint>_std_deg``) when the backend gives them.
 ``keypoints3d.csv``: ``t`` then ``<landmark>_x_m, _y_m, _z_m`` of every model landmark, world frame.
-``summary.json``: backend, settings, seed, timings and diagnostics.
+``summary.json``: backend, settings, seed, timings, diagnostics and the segment lengths used.
 All three are written atomically into the output folder.
 """
 
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,7 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
     landmarks = forward_kinematics(body, estimate.q).landmarks
     write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
+    summary = {**summary, "segment_lengths_m": asdict(body.lengths)}     # what keypoints3d.csv was computed with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
 
 

@@ -21,7 +21,9 @@ from graphpose.app.metrics import (
     summarise,
 )
 from graphpose.model.problem import SENSOR_MODES, problem_for_session
+from graphpose.app.cli.rula import summary_lines
 from graphpose.app.progress import ProgressBar
+from graphpose.app.rula_output import write_estimate_rula
 
 
 def _load(path: str):
@@ -102,6 +104,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
         summary["landmark_error_mm"] = landmark_error_summary(errors)
     correction = estimate.diagnostics.get("camera_correction")
     write_estimate(args.out, estimate, body, summary)
+    rula = write_estimate_rula(args.out, body) if args.rula else None
     if correction is not None:
         from graphpose.io.camera_file import write_camera
         from graphpose.model.geometry import Transform
@@ -146,8 +149,10 @@ def _run_estimate(args: argparse.Namespace) -> int:
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
+    if rula is not None:
+        print("\n".join(summary_lines(rula, len(estimate.t), float(estimate.t[-1] - estimate.t[0]))))
     print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json"
-          + (" camera_estimated.yml" if correction is not None else ""))
+          + (" rula.csv" if rula is not None else "") + (" camera_estimated.yml" if correction is not None else ""))
     return 0
 
 
@@ -281,6 +286,10 @@ def register(commands) -> None:
     estimate.add_argument("--no-offset-estimate", action="store_true",
                           help="smoother, fused: do not estimate the keypoint offsets, only count them in the "
                                "deviations (the paper's motion prior throughout)")
+    estimate.add_argument("--rula", action="store_true",
+                          help="also score posture.csv with RULA (the paper's profile; graphpose rula for others): "
+                               "rula.csv beside it (every worksheet step per time step and, where the backend has a "
+                               "posterior, the grand score's distribution from it) and a summary in summary.json")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(
