@@ -4,7 +4,9 @@
 their standard deviations (``<joint>_std_deg``) when the backend gives them.
 ``keypoints3d.csv``: ``t`` then ``<landmark>_x_m, _y_m, _z_m`` of every model landmark, world frame.
 ``summary.json``: backend, settings, seed, timings, diagnostics and the segment lengths used.
-All three are written atomically into the output folder.
+``keypoints3d.trc``, ``posture.mot``, ``model.osim``: the same for OpenSim and Pose2Sim
+(:mod:`graphpose.io.opensim_files`).
+All are written atomically into the output folder.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from graphpose.io.files import write_csv_atomic, write_text_atomic
+from graphpose.io.opensim_files import write_opensim_files
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
@@ -27,7 +30,7 @@ def posture_columns(with_std: bool) -> list[str]:
 
 
 def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary: dict[str, Any]) -> None:
-    """Write ``posture.csv``, ``keypoints3d.csv`` and ``summary.json`` into ``out``."""
+    """Write ``posture.csv``, ``keypoints3d.csv``, the OpenSim files and ``summary.json`` into ``out``."""
     out = Path(out)
     columns = [estimate.t[:, None], np.rad2deg(estimate.q)]
     if estimate.q_std is not None:
@@ -36,6 +39,7 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
     landmarks = forward_kinematics(body, estimate.q).landmarks
     write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
+    write_opensim_files(out, estimate.t, estimate.q, landmarks, body)
     summary = {**summary, "segment_lengths_m": asdict(body.lengths)}     # what keypoints3d.csv was computed with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
 
