@@ -23,7 +23,9 @@ from graphpose.app.metrics import (
     summarise,
 )
 from graphpose.model.problem import SENSOR_MODES, problem_for_session
+from graphpose.app.cli.rula import summary_lines
 from graphpose.app.progress import ProgressBar
+from graphpose.app.rula_output import write_estimate_rula
 
 
 def _load(args: argparse.Namespace):
@@ -106,6 +108,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     correction = estimate.diagnostics.get("camera_correction")
     with replace_folder(args.out, force=args.force) as staging:     # the files as one set
         write_estimate(staging, estimate, body, summary)
+        rula = write_estimate_rula(staging, body) if args.rula else None
         if correction is not None:
             from graphpose.io.camera_file import write_camera
             from graphpose.model.geometry import Transform
@@ -150,8 +153,10 @@ def _run_estimate(args: argparse.Namespace) -> int:
     if correction is not None:
         print(f"camera correction: {correction['angle_deg']:.2f} deg, "
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
+    if rula is not None:
+        print("\n".join(summary_lines(rula, len(estimate.t), float(estimate.t[-1] - estimate.t[0]))))
     print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json"
-          + (" camera_estimated.yml" if correction is not None else ""))
+          + (" rula.csv" if rula is not None else "") + (" camera_estimated.yml" if correction is not None else ""))
     return 0
 
 
@@ -294,6 +299,10 @@ def register(commands) -> None:
                                "smoother) or the paper's (prior). Real strokes are faster than the paper's prior "
                                "allows; the estimate is in summary.json (diagnostics.motion_psd)")
     _add_preflight_options(estimate, writes=True)
+    estimate.add_argument("--rula", action="store_true",
+                          help="also score posture.csv with RULA (the paper's profile; graphpose rula for others): "
+                               "rula.csv beside it (every worksheet step per time step and, where the backend has a "
+                               "posterior, the grand score's distribution from it) and a summary in summary.json")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(
