@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from graphpose.io.estimate_files import ESTIMATE_FILES
+
 ROOT = Path(__file__).resolve().parents[1]
 CLI = "import sys; from graphpose.app.cli.main import main; sys.exit(main(sys.argv[1:]))"
 
@@ -31,7 +33,7 @@ def run(*args: str) -> subprocess.Popen:
 def whole_set(out: Path) -> str | None:
     """The backend of the whole set in ``out``, or None when it is not one."""
     names = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    if names != ["keypoints3d.csv", "posture.csv", "summary.json"]:
+    if names != sorted(ESTIMATE_FILES):
         return None
     summary = json.loads((out / "summary.json").read_text())
     for name, digest in summary["files_sha256"].items():

@@ -20,6 +20,7 @@ import pytest
 from graphpose.app.cli.check import inspect_session
 from graphpose.app.cli.main import main
 from graphpose.io.camera_file import read_camera, write_camera
+from graphpose.io.estimate_files import ESTIMATE_FILES
 from graphpose.io.session_tables import read_robot_csv
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform
@@ -334,7 +335,7 @@ def test_out_that_is_a_file_or_unwritable_is_refused_before_computing(valid, tmp
     assert code == 2 and "exists and is not empty" in err and "--force" in err
     assert (occupied / "mine.txt").read_text() == "keep"
     code, _ = _estimate(valid, occupied, "--force", capsys=capsys)
-    assert code == 0 and sorted(p.name for p in occupied.iterdir()) == ["keypoints3d.csv", "posture.csv", "summary.json"]
+    assert code == 0 and sorted(p.name for p in occupied.iterdir()) == sorted(ESTIMATE_FILES)
     assert main(["simulate", str(occupied), "--duration", "1"]) == 2
     assert "--force" in capsys.readouterr().err
 
@@ -418,7 +419,7 @@ def _whole_set(out: Path) -> str:
     import hashlib
 
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["keypoints3d.csv", "posture.csv", "summary.json"], names
+    assert names == sorted(ESTIMATE_FILES), names
     summary = json.loads((out / "summary.json").read_text())
     for name, digest in summary["files_sha256"].items():
         assert hashlib.sha256((out / name).read_bytes()).hexdigest() == digest, name

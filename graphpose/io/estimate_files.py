@@ -4,7 +4,7 @@
 their standard deviations (``<joint>_std_deg``) when the backend gives them.
 ``keypoints3d.csv``: ``t`` then ``<landmark>_x_m, _y_m, _z_m`` of every model landmark, world frame.
 ``summary.json``: backend, settings, seed, timings, diagnostics, the segment lengths used and the
-SHA-256 of the two tables it was written with (``files_sha256``).
+SHA-256 of the other files it was written with (``files_sha256``).
 ``keypoints3d.trc``, ``posture.mot``, ``model.osim``: the same for OpenSim and Pose2Sim
 (:mod:`graphpose.io.opensim_files`).
 All are written atomically into the output folder.
@@ -27,6 +27,12 @@ from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
 
 
+TABLES = ("posture.csv", "keypoints3d.csv", "keypoints3d.trc", "posture.mot", "model.osim")
+"""The files of an estimate beside its ``summary.json``, which records their SHA-256."""
+ESTIMATE_FILES = (*TABLES, "summary.json")
+"""Every file :func:`write_estimate` writes."""
+
+
 def posture_columns(with_std: bool) -> list[str]:
     return ["t"] + [j.column for j in JOINTS] + ([f"{j.name}_std_deg" for j in JOINTS] if with_std else [])
 
@@ -42,7 +48,7 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
     write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
     write_opensim_files(out, estimate.t, estimate.q, landmarks, body)
-    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in ("posture.csv", "keypoints3d.csv")}
+    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in TABLES}
     summary = {**summary, "segment_lengths_m": asdict(body.lengths),     # what keypoints3d.csv was computed with
                "files_sha256": digests}                                  # which tables this summary belongs with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")

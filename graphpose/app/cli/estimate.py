@@ -12,7 +12,7 @@ import numpy as np
 
 from graphpose import __version__
 from graphpose.app.cli.preflight import checked_session
-from graphpose.io.estimate_files import write_estimate
+from graphpose.io.estimate_files import ESTIMATE_FILES, write_estimate
 from graphpose.io.files import check_output_folder, replace_folder
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import SegmentLengths
@@ -155,7 +155,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
               f"{100 * np.linalg.norm(correction['translation_m']):.1f} cm (written to camera_estimated.yml)")
     if rula is not None:
         print("\n".join(summary_lines(rula, len(estimate.t), float(estimate.t[-1] - estimate.t[0]))))
-    print(f"wrote {args.out}/: posture.csv keypoints3d.csv summary.json"
+    print(f"wrote {args.out}/: {' '.join(ESTIMATE_FILES)}"
           + (" rula.csv" if rula is not None else "") + (" camera_estimated.yml" if correction is not None else ""))
     return 0
 
