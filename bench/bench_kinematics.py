@@ -16,13 +16,11 @@ from __future__ import annotations
 
 import argparse
 
-from _timing import best_of  # noqa: E402  (sets one-core threading first)
-
 import numpy as np  # noqa: E402
 
+from _timing import best_of  # noqa: E402  (sets one-core threading first)
 from graphpose.model.joints import N_JOINTS, sample_uniform  # noqa: E402
 from graphpose.model.kinematics import BodyModel, forward_kinematics  # noqa: E402
-
 
 
 def casadi_batched(body: BodyModel, n: int):

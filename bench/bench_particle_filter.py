@@ -39,11 +39,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from graphpose.model.observations import keypoint_inputs  # noqa: E402
+from graphpose.model.parameters import measurement_vector  # noqa: E402
 from graphpose.model.problem import problem_for_session  # noqa: E402
 from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
-from solvers.pf.filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
-from graphpose.model.parameters import measurement_vector  # noqa: E402
 from solvers.pf.compiled import compiled_model  # noqa: E402
+from solvers.pf.filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
 from solvers.pf.reset import evidence_gap  # noqa: E402
 
 FILTERS = {

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import argparse
 
-from _timing import best_of  # noqa: E402  (sets one-core threading first)
-
 import numpy as np  # noqa: E402
 
+from _timing import best_of  # noqa: E402  (sets one-core threading first)
+from graphpose.ergonomics import score_postures, surrogate_scores  # noqa: E402
 from graphpose.model.joints import sample_uniform  # noqa: E402
 from graphpose.model.kinematics import BodyModel  # noqa: E402
-from graphpose.ergonomics import score_postures, surrogate_scores  # noqa: E402
-
 
 
 def main() -> None:

@@ -23,15 +23,14 @@ import time
 import warnings
 from pathlib import Path
 
-from _timing import best_of  # noqa: E402  (sets one-core threading first)
-
 import numpy as np  # noqa: E402
 
+from _timing import best_of  # noqa: E402  (sets one-core threading first)
 from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion  # noqa: E402
-from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS  # noqa: E402
-from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist  # noqa: E402
 from graphpose.io.session import KeypointStream, RobotStream, Session, Subject  # noqa: E402
 from graphpose.io.session_folder import read_session, write_session  # noqa: E402
+from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS  # noqa: E402
+from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist  # noqa: E402
 
 
 def generate(folder: Path, minutes: float, fps: float = 30.0, robot_rate: float = 200.0, seed: int = 0) -> None:

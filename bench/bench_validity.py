@@ -15,13 +15,11 @@ from __future__ import annotations
 
 import argparse
 
-from _timing import best_of  # noqa: E402  (sets one-core threading first)
-
 import numpy as np  # noqa: E402
 
+from _timing import best_of  # noqa: E402  (sets one-core threading first)
 from graphpose.model.joints import sample_uniform  # noqa: E402
 from graphpose.model.validity import PostureValidity  # noqa: E402
-
 
 
 def main() -> None:

@@ -40,8 +40,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from graphpose.model.joints import JOINTS  # noqa: E402
 from graphpose.app.metrics import joint_deviation_deg, summarise  # noqa: E402
+from graphpose.model.joints import JOINTS  # noqa: E402
 from graphpose.model.problem import SENSOR_MODES, problem_for_session  # noqa: E402
 from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
 from graphpose.sim.tasks import TASKS  # noqa: E402

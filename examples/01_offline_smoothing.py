@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose.io.estimate_files import write_estimate
 from graphpose.app.metrics import joint_deviation_deg, summarise
-from graphpose.model.problem import SENSOR_MODES, problem_for_session
+from graphpose.io.estimate_files import write_estimate
 from graphpose.io.session_folder import read_session
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from solvers.registry import BACKENDS, BackendOptions
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
+from graphpose.io.session_folder import read_session
 from graphpose.model.joints import joint_by_name
 from graphpose.model.problem import problem_for_session
-from graphpose.io.session_folder import read_session
 from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose.model.kinematics import SEGMENTS
 from graphpose.app.metrics import joint_deviation_deg, summarise
-from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from graphpose.io.session_folder import read_session
+from graphpose.model.kinematics import SEGMENTS
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from solvers.nlp.solver import NlpConfig, run_nlp
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 

@@ -43,7 +43,8 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
         ValueError: an unknown backend or sensor mode, or options the backend refuses.
         ImportError: the backend's solver library is missing (the message names the extra).
     """
-    from solvers.registry import BackendOptions, backend as backend_named  # backends load when used
+    from solvers.registry import BackendOptions  # backends load when used
+    from solvers.registry import backend as backend_named
 
     chosen = backend_named(backend)
     problem = problem_for_session(session, sensors)

@@ -13,8 +13,9 @@ that names the extra to install.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 from graphpose.model.estimate import Estimate
 from graphpose.model.problem import Problem

@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from graphpose.io.camera_file import read_camera, write_camera
-from graphpose.model.camera import Camera, check_camera_matrix, check_distortion, project_point
 from graphpose.io.files import atomic_path
+from graphpose.model.camera import Camera, check_camera_matrix, check_distortion, project_point
 from graphpose.model.geometry import Transform
 from graphpose.model.ops import casadi_ops
 

@@ -11,8 +11,8 @@ import pytest
 
 from graphpose.app import compare as cmp
 from graphpose.app.cli.main import main
-from graphpose.model.kinematics import BodyModel
 from graphpose.ergonomics import score_postures
+from graphpose.model.kinematics import BodyModel
 
 SESSION = cmp.SessionEntry(Path("nowhere"), "clear/S01_a", "S01", "a", False)
 

@@ -26,9 +26,9 @@ from graphpose.calibrate.cpa import (
 )
 from graphpose.calibrate.cpa_files import read_cpa_dir, recordings_of, write_lengths_to_session
 from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
+from graphpose.io.session_folder import read_session_toml
 from graphpose.model.geometry import Transform, rotation_from_rotvec
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
-from graphpose.io.session_folder import read_session_toml
 from graphpose.sim.cpa import RoutineSettings, simulate_routines
 
 CHI2_4_95 = 9.487729036781154

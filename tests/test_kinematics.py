@@ -10,7 +10,16 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from graphpose.model.geometry import Transform
-from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, check_posture, joint_by_name, sample_uniform, within_limits
+from graphpose.model.joints import (
+    JOINTS,
+    LOWER,
+    N_JOINTS,
+    UPPER,
+    check_posture,
+    joint_by_name,
+    sample_uniform,
+    within_limits,
+)
 from graphpose.model.kinematics import (
     LANDMARKS,
     SEGMENTS,

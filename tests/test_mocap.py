@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from graphpose.model.kinematics import LANDMARKS
 from graphpose.io.mocap import (
     CMU_UNIT_M,
     DEFAULT_MAPPING,
@@ -27,6 +26,7 @@ from graphpose.io.mocap import (
     read_points_csv,
     read_trc,
 )
+from graphpose.model.kinematics import LANDMARKS
 
 MOCAP = Path(__file__).parent / "data" / "mocap"
 BVH = MOCAP / "62_01_first181.bvh"

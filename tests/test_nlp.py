@@ -25,13 +25,12 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
+from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import LANDMARKS, SEGMENTS, SegmentLengths
-from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import (
     ROBUST_LOSSES,
     LinearObservations,
@@ -41,6 +40,7 @@ from graphpose.model.smoothing import (
     initial_trajectory,
     robust_loss,
 )
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.smoother import smooth
 from solvers.nlp.solver import (

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
+from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.geometry import (
     Transform,
     array_from_columns,
@@ -15,7 +16,6 @@ from graphpose.model.geometry import (
     rotation_from_rotvec,
     rotvec_from_rotation,
 )
-from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.nlp.solver import CAMERA_BOUNDS, NlpConfig, corrected_extrinsics, run_nlp

@@ -6,13 +6,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_keypoint_offsets import SIGMA, _with_offsets
 
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
-from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
 from graphpose.model.keypoint_offsets import corrected
+from graphpose.model.problem import problem_for_session
+from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets, smooth_with_offsets
 from solvers.nlp.solver import (
@@ -22,6 +21,7 @@ from solvers.nlp.solver import (
     unknowns_covariance_at,
 )
 from solvers.registry import run_nlp
+from test_keypoint_offsets import SIGMA, _with_offsets
 
 ESTIMATING = NlpConfig(estimate_keypoint_offsets=True, keypoint_offset_std_m=SIGMA, marginals=False, window_s=None)
 
@@ -116,8 +116,8 @@ def test_keypoint_offsets_prior_bounds_the_hidden_ones_to_zero():
 
 
 def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sensitivity():
-    from graphpose.model.kinematics import SEGMENTS
     from graphpose.model.keypoint_offsets import pixels_per_metre
+    from graphpose.model.kinematics import SEGMENTS
     from solvers.nlp.solver import lengths_offset_sensitivity
 
     sp, X_true, b_true = _with_offsets(np.random.default_rng(1), duration=2.0)

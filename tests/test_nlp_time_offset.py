@@ -25,11 +25,10 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
-from graphpose.model.joints import N_JOINTS
 from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.model.joints import N_JOINTS
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import (
     Attachment,
     SmoothingConfig,
@@ -40,6 +39,7 @@ from graphpose.model.smoothing import (
     interpolation_coefficient_values,
     interpolation_coefficients,
 )
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.nlp.solver import NlpConfig, SessionNlp, TimeOffsetPrior, run_nlp, shifted_camera, solve
 from solvers.numerics.block_tridiagonal import unknowns_covariance
 from solvers.numerics.traced_factors import TracedFactors, offset_coefficients

@@ -12,7 +12,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from graphpose.model.keypoints import BODY_25, BODY_25B, COCO_18
 from graphpose.io.openpose import (
     frame_number,
     landmark_pixels,
@@ -23,6 +22,7 @@ from graphpose.io.openpose import (
     track_operator,
     write_openpose_json,
 )
+from graphpose.model.keypoints import BODY_25, BODY_25B, COCO_18
 
 DATA = Path(__file__).parent / "data" / "openpose"
 RAGA_1 = DATA / "raga_1person"

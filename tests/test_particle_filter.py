@@ -7,13 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 
+from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import forward_kinematics
-from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.motion import MotionModel
 from graphpose.model.observations import keypoint_inputs, keypoint_residual, stylus_residual
+from graphpose.model.parameters import measurement_vector
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.pf.compiled import compiled_model
 from solvers.pf.filter import (
     ColumnNormals,
     Float32Normals,
@@ -21,8 +23,6 @@ from solvers.pf.filter import (
     ParticleFilterConfig,
     run_particle_filter,
 )
-from graphpose.model.parameters import measurement_vector
-from solvers.pf.compiled import compiled_model
 from solvers.pf.resampling import SCHEMES
 
 

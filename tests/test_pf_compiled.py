@@ -16,11 +16,11 @@ from graphpose.model.observations import (
     stylus_residual,
 )
 from graphpose.model.ops import NUMPY, columns_from_array
+from graphpose.model.parameters import measurement_vector
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
-from graphpose.model.parameters import measurement_vector
 from solvers.pf.compiled import compiled_model
+from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
 from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT
 
 RTOL = 1e-9

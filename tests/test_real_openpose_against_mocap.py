@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from graphpose.io.camera_file import read_camera
-from graphpose.model.keypoints import BODY_25B
 from graphpose.io.mocap import read_trc
 from graphpose.io.openpose import read_openpose_folder
+from graphpose.model.keypoints import BODY_25B
 
 DATA = Path(__file__).parent / "data"
 POSE2SIM = DATA / "openpose" / "pose2sim_balancing_body25b"

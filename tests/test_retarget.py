@@ -13,11 +13,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from graphpose.model.geometry import Transform
-from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, joint_by_name
-from graphpose.model.kinematics import BodyModel, SegmentLengths, forward_kinematics
-from graphpose.io.mocap import ModelLandmarks, model_landmarks, read_bvh, read_c3d, read_trc
-from graphpose.model.geometry import rotation_about
 from graphpose.calibrate.retarget import (
     estimate_pelvis,
     euler_angles,
@@ -27,6 +22,10 @@ from graphpose.calibrate.retarget import (
     solve_ik,
     subject_lengths,
 )
+from graphpose.io.mocap import ModelLandmarks, model_landmarks, read_bvh, read_c3d, read_trc
+from graphpose.model.geometry import Transform, rotation_about
+from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER, joint_by_name
+from graphpose.model.kinematics import BodyModel, SegmentLengths, forward_kinematics
 
 MOCAP = Path(__file__).parent / "data" / "mocap"
 CLIPS = ("62_01", "62_03", "62_04", "62_07")

@@ -23,13 +23,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from graphpose.io.camera_file import read_camera
-from graphpose.model.camera import Camera, camera_pose_looking_at
 from graphpose.app.cli.check import inspect_session
 from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion
-from graphpose.model.geometry import Transform
-from graphpose.model.keypoints import BODY_25, LAYOUTS, OBSERVED_LANDMARKS
-from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist
+from graphpose.io.camera_file import read_camera
 from graphpose.io.openpose import landmark_pixels, read_openpose_folder
 from graphpose.io.session import KeypointStream, PostureTrack, RobotStream, Session, Subject
 from graphpose.io.session_folder import (
@@ -42,6 +38,10 @@ from graphpose.io.session_folder import (
     read_session_toml,
     write_session,
 )
+from graphpose.model.camera import Camera, camera_pose_looking_at
+from graphpose.model.geometry import Transform
+from graphpose.model.keypoints import BODY_25, LAYOUTS, OBSERVED_LANDMARKS
+from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist
 
 DATA = Path(__file__).parent / "data"
 OPENPOSE = DATA / "openpose"
@@ -772,8 +772,8 @@ def test_fuzz_empty_files(small_folder, name):
 def run_check(argv: list[str]) -> tuple[int, str, str]:
     """``graphpose check`` through graphpose.app.cli.main once it is wired there, else through a parser of our own
     that handles errors as graphpose.app.cli.main does."""
-    from graphpose.app.cli import main as cli
     from graphpose.app.cli import check as cli_check
+    from graphpose.app.cli import main as cli
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):

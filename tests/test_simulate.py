@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
+from graphpose.io.session_folder import read_session
 from graphpose.model.geometry import rotation_from_quaternion
 from graphpose.model.joints import LOWER, UPPER
 from graphpose.model.keypoints import BODY_25, OBSERVED_LANDMARKS
 from graphpose.model.kinematics import LANDMARKS, forward_kinematics
-from graphpose.io.session_folder import read_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 
 SHORT = SimulationSettings(duration=6.0)

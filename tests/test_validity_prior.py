@@ -11,9 +11,9 @@ import pytest
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem
 from graphpose.model.validity import SEAM_BLEND, PostureValidity
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 
 
 @pytest.fixture(scope="module")

@@ -33,16 +33,17 @@ import time
 import traceback
 import warnings
 import zlib
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
-from graphpose.model.joints import JOINTS, N_JOINTS, limit_excess
 from graphpose.app.metrics import joint_deviation_deg, summarise
-from graphpose.model.problem import SENSOR_MODES
 from graphpose.ergonomics import ACTION_LEVELS, action_level, score_postures
+from graphpose.model.joints import JOINTS, N_JOINTS, limit_excess
+from graphpose.model.problem import SENSOR_MODES
 
 PAPER_DEVIATION_DEG = {"median": 5.0, "q75": 10.0, "whisker": 23.0}
 """The paper's deviation figures (robot + OpenPose fused, real study; the median is "under 5")."""
@@ -208,8 +209,8 @@ def credible_levels(probability: np.ndarray, mass: float = RISK_SET) -> np.ndarr
 
 def run_one(spec: RunSpec) -> RunResult:
     """Run one backend on one session in one mode and score it; never raises (errors are kept)."""
-    from graphpose.model.problem import problem_for_session
     from graphpose.io.session_folder import read_session
+    from graphpose.model.problem import problem_for_session
     from solvers.registry import BackendOptions, backend
 
     started = time.perf_counter()
@@ -300,9 +301,9 @@ def preflight(specs: Sequence[RunSpec], seconds: float = 0.3) -> None:
     whose library is missing or that is not implemented is refused before the comparison starts."""
     from dataclasses import replace
 
-    from graphpose.model.problem import problem_for_session
     from graphpose.io.session import KeypointStream, RobotStream
     from graphpose.io.session_folder import read_session
+    from graphpose.model.problem import problem_for_session
     from solvers.registry import BackendOptions, backend
 
     if not specs:

@@ -12,8 +12,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from graphpose.model.camera import Camera
 from graphpose.io.files import atomic_path
+from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform
 from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics

@@ -17,20 +17,21 @@ import io
 import json
 import platform
 import sys
-from datetime import datetime, timezone
+from collections.abc import Sequence
+from datetime import UTC, datetime
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from graphpose.app import compare as cmp
 from graphpose.app.compare import RunResult
-from graphpose.io.files import new_folder, write_text_atomic
-from graphpose.model.joints import JOINTS, joint_by_name
 from graphpose.app.plotting import save_figure
 from graphpose.ergonomics import ACTION_LEVELS, action_level
+from graphpose.io.files import new_folder, write_text_atomic
+from graphpose.model.joints import JOINTS, joint_by_name
 
 MODE_COLOURS = {"robot": "tab:blue", "camera": "tab:orange", "fused": "tab:green"}
 SPREAD_JOINTS = ("shoulder_flexion", "elbow_flexion")
@@ -344,7 +345,7 @@ def _write_into(folder: Path, results: Sequence[RunResult], command: str, settin
                        "from Gaussian samples of the posterior.", "risk")
 
     summary = {
-        "command": command, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "command": command, "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "versions": versions(), "settings": settings, "runs": len(results), "failed_runs": len(failed),
         "failed": [{"session": r.spec.session.key, "backend": r.spec.backend, "mode": r.spec.mode, "error": r.error}
                    for r in failed],

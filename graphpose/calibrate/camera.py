@@ -12,9 +12,9 @@ imported inside the functions that use it, so that importing graphpose does not 
 from __future__ import annotations
 
 import csv
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 

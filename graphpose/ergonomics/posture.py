@@ -6,6 +6,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from graphpose.ergonomics.worksheet import (
+    RulaProfile,
+    RulaThresholds,
+    WorksheetInput,
+    WorksheetScores,
+    worksheet,
+)
 from graphpose.model.kinematics import BodyModel, ChainFrames, frames_numpy
 from graphpose.model.ops import (
     NUMPY,
@@ -17,13 +24,6 @@ from graphpose.model.ops import (
     matTvec,
     scale,
     sub,
-)
-from graphpose.ergonomics.worksheet import (
-    RulaProfile,
-    RulaThresholds,
-    WorksheetInput,
-    WorksheetScores,
-    worksheet,
 )
 
 # --------------------------------------------------------------------------- the mapping

@@ -6,9 +6,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from graphpose.model.kinematics import BodyModel
-from graphpose.model.ops import NUMPY, Ops, Scalar, casadi_ops, columns_from_array
-from graphpose.model.symbolic import symbolic_chain
 from graphpose.ergonomics.posture import Measurements, measure, measurement_values
 from graphpose.ergonomics.worksheet import (
     TABLE_A,
@@ -21,6 +18,9 @@ from graphpose.ergonomics.worksheet import (
     neck_position,
     trunk_position,
 )
+from graphpose.model.kinematics import BodyModel
+from graphpose.model.ops import NUMPY, Ops, Scalar, casadi_ops, columns_from_array
+from graphpose.model.symbolic import symbolic_chain
 
 # --------------------------------------------------------------------------- the surrogate
 

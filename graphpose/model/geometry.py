@@ -74,11 +74,11 @@ class Transform:
                            _frozen(check_finite_vector(self.translation, 3, "Transform.translation")))
 
     @classmethod
-    def identity(cls) -> "Transform":
+    def identity(cls) -> Transform:
         return cls(np.eye(3), np.zeros(3))
 
     @classmethod
-    def from_matrix(cls, T: object, name: str = "transform") -> "Transform":
+    def from_matrix(cls, T: object, name: str = "transform") -> Transform:
         """From a 4x4 homogeneous matrix whose last row is (0, 0, 0, 1)."""
         T = np.asarray(T, dtype=float)
         if T.shape != (4, 4):
@@ -89,7 +89,7 @@ class Transform:
                    check_finite_vector(T[:3, 3], 3, f"{name} translation"))
 
     @classmethod
-    def from_rvec_tvec(cls, rvec: object, tvec: object) -> "Transform":
+    def from_rvec_tvec(cls, rvec: object, tvec: object) -> Transform:
         """From OpenCV's rotation vector and translation (as returned by ``cv2.solvePnP``)."""
         return cls(rotation_from_rotvec(check_finite_vector(np.ravel(rvec), 3, "rvec")),
                    check_finite_vector(np.ravel(tvec), 3, "tvec"))
@@ -106,11 +106,11 @@ class Transform:
         """Rotation vector (axis times angle, radians) of :attr:`rotation`."""
         return rotvec_from_rotation(self.rotation)
 
-    def inverse(self) -> "Transform":
+    def inverse(self) -> Transform:
         Rt = self.rotation.T
         return Transform(Rt, -Rt @ self.translation)
 
-    def __matmul__(self, other: "Transform") -> "Transform":
+    def __matmul__(self, other: Transform) -> Transform:
         return Transform(self.rotation @ other.rotation,
                          self.rotation @ other.translation + self.translation)
 

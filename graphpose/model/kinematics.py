@@ -23,8 +23,9 @@ The stylus frame is fixed to the hand at the grasp point by ``T_grasp_stylus``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class SegmentLengths:
             object.__setattr__(self, name, float(value))
 
     @classmethod
-    def from_stature(cls, stature: float) -> "SegmentLengths":
+    def from_stature(cls, stature: float) -> SegmentLengths:
         """Lengths scaled from stature (metres) by the Drillis & Contini (1966) ratios as given in
         Winter, *Biomechanics and Motor Control of Human Movement* (4th ed., 2009), Fig. 4.1:
         torso = shoulder height - hip height = (0.818 - 0.530) H, shoulder = half the

@@ -62,7 +62,7 @@ ROBOT_CHUNK = 4096
 """Robot samples evaluated per call of the shared residuals."""
 
 
-def keypoint_irls(config: "SmoothingConfig", residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def keypoint_irls(config: SmoothingConfig, residual: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(rho, sqrt_weight)`` (C, K) of whitened keypoint residuals ``residual`` (C, K, 2) or
     (C, 2 K) (u then v of each keypoint): each keypoint's robust cost and the square root of its
     IRLS weight under ``config``'s loss, the same for its two rows."""
@@ -163,7 +163,7 @@ class Evaluation(NamedTuple):
     """(20,) whitened prior on knot 0 (Jacobian: ``SmoothingProblem.prior_sqrt_information``)."""
     parts: dict[str, float]
     """Cost per residual type."""
-    camera: "Block | None" = None
+    camera: Block | None = None
     """The camera frames' block of ``binary`` (None: no camera frames)."""
     camera_sqrt_weight: np.ndarray | None = None
     """(C, K) the square roots of its IRLS weights."""
@@ -189,14 +189,14 @@ class SmoothingProblem:
     """(20, 20) whitening of the prior."""
     linear: LinearObservations | None = None
     linear_attachment: Attachment | None = None
-    observation_rows: "ObservationRows | None" = field(default=None, compare=False)
+    observation_rows: ObservationRows | None = field(default=None, compare=False)
     """Another evaluator of the robot samples' and camera frames' rows (the same residuals): the
     smoothers' compiled ones (:class:`solvers.numerics.mapped_factors.CompiledObservationRows`). None (and
     for an attachment without observations, as a segment in a gap): the numpy functions of
     :mod:`graphpose.model.observations`."""
 
     @classmethod
-    def from_session(cls, session, problem: Problem, config: SmoothingConfig = SmoothingConfig()) -> "SmoothingProblem":
+    def from_session(cls, session, problem: Problem, config: SmoothingConfig = SmoothingConfig()) -> SmoothingProblem:
         """The problem of a recorded session (robot samples and camera frames per ``problem.mode``)."""
         robot, camera = session.robot, session.keypoints
         times = [a for a, used in ((robot.t, problem.uses_stylus), (camera.t, problem.uses_keypoints)) if used and len(a)]
@@ -218,7 +218,7 @@ class SmoothingProblem:
     @classmethod
     def linear_problem(cls, knots: np.ndarray, motion: MotionModel, observations: LinearObservations,
                        prior_mean: np.ndarray | None = None, prior_covariance: np.ndarray | None = None,
-                       limit_std: float = 1e6) -> "SmoothingProblem":
+                       limit_std: float = 1e6) -> SmoothingProblem:
         """A linear-Gaussian problem: the motion model and linear observations only (the
         joint limits' hinge made negligible by ``limit_std``)."""
         # mode "robot" without robot samples: only the motion model, the linear observations
@@ -231,7 +231,7 @@ class SmoothingProblem:
             sp = sp.with_prior(prior_mean, np.linalg.inv(np.linalg.cholesky(prior_covariance)))
         return sp
 
-    def with_prior(self, mean: np.ndarray, sqrt_information: np.ndarray | None = None) -> "SmoothingProblem":
+    def with_prior(self, mean: np.ndarray, sqrt_information: np.ndarray | None = None) -> SmoothingProblem:
         """The same problem with a Gaussian prior on the first knot (default deviations: the config's)."""
         if sqrt_information is None:
             std = np.repeat(np.asarray(self.config.prior_std, dtype=float), N_JOINTS)
@@ -259,7 +259,7 @@ class SmoothingProblem:
             rows += 2 * int(np.count_nonzero(self.problem.keypoints.weights(self.pixels, self.confidence)))
         return rows
 
-    def segment(self, first: int, stop: int) -> "SmoothingProblem":
+    def segment(self, first: int, stop: int) -> SmoothingProblem:
         """The problem of knots ``first .. stop - 1`` alone: the observations attached to its
         intervals (an observation on a knot shared with a neighbouring segment stays with the
         interval it was attached to), the first knot's prior only if ``first`` is 0."""
@@ -425,7 +425,7 @@ class SmoothingProblem:
                           camera, camera_sw)
 
     def camera_rows(self, X: np.ndarray, jacobians: bool = True, residual: KeypointResidual | None = None
-                    ) -> "CameraRows":
+                    ) -> CameraRows:
         """The camera frames' rows at the knot states ``X``: the keypoint residuals with their
         robust (IRLS) weights, attached to the knots (``residual``: the frames' keypoint
         residual, when already computed)."""

@@ -57,10 +57,10 @@ the forearm and wrist. :meth:`PostureValidity.is_valid` therefore also requires 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 
@@ -295,7 +295,7 @@ class PostureValidity:
             raise ValueError(f"the logit can reach {self.logit_bound:.0f}; the sigmoid needs |logit| <= 700")
 
     @classmethod
-    def from_npz(cls, path: str | Path, dtype: str = "float64") -> "PostureValidity":
+    def from_npz(cls, path: str | Path, dtype: str = "float64") -> PostureValidity:
         """Read ``W0, b0, ..., activations`` as written in ``larm_mlp.npz``.
 
         Raises:
@@ -320,13 +320,13 @@ class PostureValidity:
             raise ValueError(f"{path}: {exc}") from exc
 
     @classmethod
-    def from_package(cls, dtype: str = "float64") -> "PostureValidity":
+    def from_package(cls, dtype: str = "float64") -> PostureValidity:
         """DART's ``net-larm`` as shipped in ``graphpose/data/jiang2018/larm_mlp.npz``."""
         resource = resources.files("graphpose") / "data" / "jiang2018" / "larm_mlp.npz"
         with resources.as_file(resource) as path:
             return cls.from_npz(path, dtype)
 
-    def astype(self, dtype: str) -> "PostureValidity":
+    def astype(self, dtype: str) -> PostureValidity:
         """The same network evaluated in another numpy dtype."""
         return PostureValidity(self.weights, self.biases, dtype, self.source)
 

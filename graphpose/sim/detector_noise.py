@@ -54,7 +54,7 @@ class OpenPoseNoise:
     confidence_mean: float = 0.68
     confidence_sd: float = 0.06
 
-    def scaled(self, factor: float) -> "OpenPoseNoise":
+    def scaled(self, factor: float) -> OpenPoseNoise:
         """The same model with every displacement multiplied by ``factor``."""
         if not factor >= 0:
             raise ValueError(f"noise scale must be non-negative, got {factor}")

@@ -21,9 +21,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from graphpose.io.session import (
+    KeypointStream,
+    PostureTrack,
+    RobotStream,
+    Session,
+    Subject,
+)
 from graphpose.model.camera import Camera, camera_pose_looking_at
 from graphpose.model.geometry import Transform, rotation_from_rotvec
-from graphpose.sim.human_motion import Motion, preferred_posture, simulate_motion
 from graphpose.model.keypoints import BODY_25, OBSERVED_LANDMARKS
 from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics, stylus_twist
 from graphpose.sim.detector_noise import (
@@ -32,13 +38,7 @@ from graphpose.sim.detector_noise import (
     detect,
     occluder_in_front_of,
 )
-from graphpose.io.session import (
-    KeypointStream,
-    PostureTrack,
-    RobotStream,
-    Session,
-    Subject,
-)
+from graphpose.sim.human_motion import Motion, preferred_posture, simulate_motion
 from graphpose.sim.subjects import SimulatedSubject, make_subject
 from graphpose.sim.tasks import Task, smooth_noise
 

@@ -108,7 +108,7 @@ class CompiledObservationRows:
         self._robot: dict[int, tuple] = {}
 
     @classmethod
-    def for_problem(cls, problem: Problem, compile: str) -> "CompiledObservationRows | None":
+    def for_problem(cls, problem: Problem, compile: str) -> CompiledObservationRows | None:
         """The compiled rows of ``problem``'s observations; None when ``compile`` is ``"none"``,
         or when no C compiler (or no CasADi) is found and ``compile`` is ``"auto"`` (CasADi's
         virtual machine would be no faster than the numpy functions)."""

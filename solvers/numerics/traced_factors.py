@@ -338,7 +338,7 @@ class TracedFactors(NamedTuple):
     @classmethod
     def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
            estimate_camera: bool = False, estimate_time_offset: bool = False,
-           estimate_keypoint_offsets: bool = False) -> "TracedFactors":
+           estimate_keypoint_offsets: bool = False) -> TracedFactors:
         """The problem's factor types, as C compiled once per machine (cached, see
         :func:`compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
         (``"jit"`` then raises), else CasADi's virtual machine."""

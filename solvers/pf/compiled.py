@@ -33,7 +33,7 @@ a few float32 ulp only. The library is compiled once per host and source and cac
 from __future__ import annotations
 
 import ctypes
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from subprocess import CalledProcessError
 
@@ -385,7 +385,7 @@ def _ik_input_scales(scales) -> np.ndarray:
     return np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
     cc = compiler()
     if cc is None:

@@ -61,8 +61,9 @@ against the numpy path in the same process and where the time goes):
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
-from typing import Callable, Literal, NamedTuple
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -292,12 +293,12 @@ class ParticleFilterConfig:
     until a larger comparison says it is noise."""
 
     @classmethod
-    def paper(cls) -> "ParticleFilterConfig":
+    def paper(cls) -> ParticleFilterConfig:
         """The paper's filter: bootstrap proposal, its likelihood, N = 500, resampling every update."""
         return cls()
 
     @classmethod
-    def recommended(cls, n_particles: int = 500) -> "ParticleFilterConfig":
+    def recommended(cls, n_particles: int = 500) -> ParticleFilterConfig:
         """graphpose's default: the manifold proposal, deviations x30 in the weights, roughening
         0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden),
         resampling below half the particles and sensor resetting of 10 % of the particles at
@@ -308,7 +309,7 @@ class ParticleFilterConfig:
                    roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
 
     @classmethod
-    def warm_start(cls, n_particles: int = 500) -> "ParticleFilterConfig":
+    def warm_start(cls, n_particles: int = 500) -> ParticleFilterConfig:
         """The smoothers' warm start (factor graph, fixed-lag warm-up, NLP): :meth:`recommended`
         without sensor resetting. The smoothers run it on their own problem, whose keypoint
         deviation is OpenPose-level (10 px, x30 in the weights: 300 px), where the keypoints

@@ -5,7 +5,8 @@ Each takes normalised weights (N,) and a Generator and returns N ancestor indice
 
 from __future__ import annotations
 
-from typing import Callable, Literal
+from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from graphpose.io.camera_file import read_camera
-from graphpose.model.camera import Camera
 from graphpose.io.files import new_folder, write_csv_atomic, write_text_atomic
+from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform, quaternion_from_rotation
 from graphpose.model.joints import JOINTS, N_JOINTS, within_limits
 from graphpose.model.keypoints import OBSERVED_LANDMARKS

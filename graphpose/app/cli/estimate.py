@@ -12,18 +12,18 @@ import numpy as np
 
 from graphpose import __version__
 from graphpose.app.cli.preflight import checked_session
-from graphpose.io.estimate_files import write_estimate
-from graphpose.io.files import check_output_folder, replace_folder
-from graphpose.model.joints import JOINTS
-from graphpose.model.kinematics import SegmentLengths
 from graphpose.app.metrics import (
     joint_deviation_deg,
     landmark_error_summary,
     session_landmark_errors,
     summarise,
 )
-from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from graphpose.app.progress import ProgressBar
+from graphpose.io.estimate_files import write_estimate
+from graphpose.io.files import check_output_folder, replace_folder
+from graphpose.model.joints import JOINTS
+from graphpose.model.kinematics import SegmentLengths
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
 
 
 def _load(args: argparse.Namespace):

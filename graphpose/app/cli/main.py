@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from graphpose import __version__
 from graphpose.app.cli import calibrate as cli_calibrate

@@ -8,10 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from graphpose.calibrate.retarget import PELVIS_MODES, Retargeted, retarget
 from graphpose.io.files import write_csv_atomic, write_text_atomic
-from graphpose.model.geometry import Transform, rotation_from_quaternion
-from graphpose.model.joints import JOINTS
-from graphpose.model.kinematics import LANDMARKS, SEGMENTS
 from graphpose.io.mocap import (
     DEFAULT_MAPPING,
     FORMATS,
@@ -19,7 +17,9 @@ from graphpose.io.mocap import (
     model_landmarks,
     read_mocap,
 )
-from graphpose.calibrate.retarget import PELVIS_MODES, Retargeted, retarget
+from graphpose.model.geometry import Transform, rotation_from_quaternion
+from graphpose.model.joints import JOINTS
+from graphpose.model.kinematics import LANDMARKS, SEGMENTS
 
 
 def parse_lengths(text: str) -> dict[str, float]:

@@ -11,9 +11,6 @@ from pathlib import Path
 
 import numpy as np
 
-from graphpose.io.files import write_csv_atomic, write_text_atomic
-from graphpose.model.joints import JOINTS, LOWER, UPPER
-from graphpose.model.kinematics import BodyModel, SegmentLengths
 from graphpose.ergonomics import (
     ACTION_LEVELS,
     MEASUREMENT_COLUMNS,
@@ -25,6 +22,9 @@ from graphpose.ergonomics import (
     score_postures,
     summarize,
 )
+from graphpose.io.files import write_csv_atomic, write_text_atomic
+from graphpose.model.joints import JOINTS, LOWER, UPPER
+from graphpose.model.kinematics import BodyModel, SegmentLengths
 
 HEADER: tuple[str, ...] = ("t",) + tuple(j.column for j in JOINTS)
 """The posture file's header: ``t`` then every ``<joint>_deg`` in model order."""
