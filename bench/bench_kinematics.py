@@ -46,10 +46,11 @@ def main() -> None:
     for n in (500, 5_000, 50_000):
         q = sample_uniform(rng, n)
         forward_kinematics(body, q, jacobians=True)  # warm the allocator
-        t_numpy = best_of(args.repeats, lambda: forward_kinematics(body, q, jacobians=True))
+        t_numpy = best_of(args.repeats, lambda q=q: forward_kinematics(body, q, jacobians=True))
         mapped, lengths = casadi_batched(body, n)
         q_columns = np.ascontiguousarray(q.T)
-        t_casadi = best_of(max(1, args.repeats // 2), lambda: mapped(q_columns, lengths))
+        t_casadi = best_of(max(1, args.repeats // 2),
+                           lambda mapped=mapped, q_columns=q_columns, lengths=lengths: mapped(q_columns, lengths))
         print(f"{n:>9} {1e6 * t_numpy / n:>17.2f} {1e6 * t_casadi / n:>22.2f} {t_casadi / t_numpy:>5.1f}x")
     n_loop = 500
     q = sample_uniform(rng, n_loop)

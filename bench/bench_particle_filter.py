@@ -48,7 +48,8 @@ from solvers.pf.reset import evidence_gap  # noqa: E402
 
 FILTERS = {
     "bootstrap": ParticleFilterConfig,
-    "manifold": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles), reset_fraction=0.0),
+    "manifold": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles),
+                                                        reset_fraction=0.0),
     "recommended": ParticleFilterConfig.recommended,
     # the reset with and without its gate (ParticleFilterConfig.reset_gate_nats)
     "reset-ungated": lambda n_particles: dataclasses.replace(ParticleFilterConfig.recommended(n_particles),

@@ -85,13 +85,14 @@ def main() -> None:
                         help="fixed-lag relinearisation threshold while the keypoint offsets are estimated, rad "
                              "(default: FixedLagConfig's)")
     parser.add_argument("--velocity-threshold", type=float, default=FixedLagConfig().relinearize_threshold_velocity,
-                        help="fixed-lag relinearisation threshold of the joint rates, rad/s (default: FixedLagConfig's)")
+                        help="fixed-lag relinearisation threshold of the joint rates, rad/s "
+                             "(default: FixedLagConfig's)")
     parser.add_argument("--partial-check", action="store_true",
                         help="fixed-lag: iSAM2's partial relinearisation check (not exact, see FixedLagConfig)")
     parser.add_argument("--fixed-lag-baseline", action="store_true",
-                        help="also replay the fixed-lag smoother as configured before the compiled rows (numpy evaluation "
-                             "of the window, full rows: compile='none', square_root=False) in the same process, runs "
-                             "alternating")
+                        help="also replay the fixed-lag smoother as configured before the compiled rows (numpy "
+                             "evaluation of the window, full rows: compile='none', square_root=False) in the same "
+                             "process, runs alternating")
     parser.add_argument("--online-repeat", type=int, default=1,
                         help="fixed-lag replays per configuration (alternating with the baseline's)")
     args = parser.parse_args()
@@ -117,19 +118,21 @@ def main() -> None:
                 start = time.perf_counter()
                 est = run_smoother(sim.session, problem, config, 0, initial=pf)
                 total = time.perf_counter() - start
-                runs.setdefault((name, duration, seed), []).append((total - est.diagnostics.get("marginals_s", 0.0), est))
+                without_marginals = total - est.diagnostics.get("marginals_s", 0.0)
+                runs.setdefault((name, duration, seed), []).append((without_marginals, est))
     per_session: dict[tuple[str, float], list] = {}   # (LM s, iterations) of each session
     for (duration, seed), (sim, problem, pf, pf_s) in sessions.items():
-        for name, config in variants:
+        for name, _ in variants:
             lm, est = min(runs[name, duration, seed], key=lambda r: r[0])
             d = est.diagnostics
             per_session.setdefault((name, duration), []).append((lm, d["iterations"]))
             if seed == 7:
                 batch[name, duration] = _phases(d, lm) | {"knots": d["knots"], "pf": pf_s}
             dev = summarise(joint_deviation_deg(est.t, est.q, sim.truth.t, sim.truth.q))
-            print(f"{duration:6.0f} s, seed {seed}, {d['knots']} knots, {name}: {lm:6.2f} s without marginals (fastest of "
-                  f"{args.repeat}: {', '.join(f'{r[0]:.2f}' for r in runs[name, duration, seed])}) = {pf_s / lm:.0f}x "
-                  f"faster than the PF ({d['iterations']} iterations, {d['accepted']} accepted, {d['stop_reason']}; "
+            print(f"{duration:6.0f} s, seed {seed}, {d['knots']} knots, {name}: {lm:6.2f} s without marginals "
+                  f"(fastest of {args.repeat}: {', '.join(f'{r[0]:.2f}' for r in runs[name, duration, seed])}) = "
+                  f"{pf_s / lm:.0f}x faster than the PF ({d['iterations']} iterations, {d['accepted']} accepted, "
+                  f"{d['stop_reason']}; "
                   f"build {d['build_s']:.2f}, refine {d.get('refine_s', 0.0):.2f}, evaluate {d['evaluate_s']:.2f}, "
                   f"assemble {d['assemble_s']:.2f}, solve {d['solve_s']:.2f} s), marginals {d['marginals_s']:.2f} s = "
                   f"{1e3 * d['marginals_s'] / d['knots']:.3f} ms/knot | final cost {d['final_cost']:.2f} | deviation "
@@ -159,7 +162,8 @@ def main() -> None:
                       f"{', '.join(f'{x:.2f}' for x in lm_b)} s ({', '.join(f'{int(i)}' for i in it_b)} iterations), "
                       f"{a:.0f} s {', '.join(f'{x:.2f}' for x in lm_a)} s ({', '.join(f'{int(i)}' for i in it_a)}); "
                       f"ratio of the medians {np.median(lm_b) / np.median(lm_a):.2f}, of the means "
-                      f"{np.mean(lm_b) / np.mean(lm_a):.2f}, per iteration {(lm_b.sum() / it_b.sum()) / (lm_a.sum() / it_a.sum()):.2f}",
+                      f"{np.mean(lm_b) / np.mean(lm_a):.2f}, per iteration "
+                      f"{(lm_b.sum() / it_b.sum()) / (lm_a.sum() / it_a.sum()):.2f}",
                       flush=True)
     if args.online > 0:
         sim = simulate_session(3, "c", 7, SimulationSettings(duration=args.online))
@@ -181,8 +185,8 @@ def main() -> None:
                 replays[name].append(replay(sim.session, problem, c))
         # The batch smoother on the same session and frames (from the particle filter, as the default).
         batch_est = run_smoother(sim.session, problem, replace(default, marginals=False), 0)
-        plain_est = run_smoother(sim.session, problem, replace(default, marginals=False, estimate_keypoint_offsets=False),
-                                 0)
+        plain_est = run_smoother(sim.session, problem,
+                                 replace(default, marginals=False, estimate_keypoint_offsets=False), 0)
         first = replays["fixed-lag"][0][0]
         keep = batch_est.t > first.t[0] + 1.0
         dev_b = summarise(joint_deviation_deg(batch_est.t[keep], batch_est.q[keep], sim.truth.t, sim.truth.q))
@@ -200,9 +204,9 @@ def main() -> None:
             threshold = args.threshold_offsets if d.get("keypoint_offsets_m") is not None else args.threshold
             print(f"{name}, 1 s lag, band {args.band}, relinearisation threshold {threshold} rad / "
                   f"{args.velocity_threshold or threshold} rad/s, partial check "
-                  f"{runs[0][0].diagnostics['config']['partial_relinearization_check']}, {args.online:.0f} s, compiled rows "
-                  f"{d['compiled']}: update median {min(medians[name]):.2f} ms, p95 {min(p95):.2f} ms (best of "
-                  f"{len(runs)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "
+                  f"{runs[0][0].diagnostics['config']['partial_relinearization_check']}, {args.online:.0f} s, "
+                  f"compiled rows {d['compiled']}: update median {min(medians[name]):.2f} ms, p95 {min(p95):.2f} ms "
+                  f"(best of {len(runs)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "
                   f"{', '.join(f'{m:.2f}' for m in p95)}), max {d['update_ms_max']:.1f} ms per camera frame; CPU "
                   f"time median/p95 {', '.join(f'{a:.2f}/{b:.2f}' for a, b in cpu)} ms "
                   f"({d['batched_evaluations'] / d['updates']:.2f} batched evaluations and "
@@ -219,7 +223,8 @@ def main() -> None:
             cpu_ratios = [a[0].diagnostics["update_cpu_ms_median"] / b[0].diagnostics["update_cpu_ms_median"]
                           for a, b in zip(replays["fixed-lag, offsets not estimated"], base)]
             dq = max(np.max(np.abs(a[0].q - b[0].q)) for a, b in zip(replays["fixed-lag, offsets not estimated"], base))
-            print(f"fixed-lag (offsets not estimated) / baseline update median, replay by replay: wall {', '.join(f'{r:.2f}' for r in ratios)}, "
+            print("fixed-lag (offsets not estimated) / baseline update median, replay by replay: "
+                  f"wall {', '.join(f'{r:.2f}' for r in ratios)}, "
                   f"CPU {', '.join(f'{r:.2f}' for r in cpu_ratios)}; "
                   f"lagged estimates differ by at most {dq:.1e} rad")
 

@@ -49,14 +49,16 @@ def main() -> None:
                    "--seed", str(args.seed)] + ([] if args.occlusion else ["--no-occlusion"])
                   + ([] if args.keypoint_offset is None else ["--keypoint-offset", args.keypoint_offset]))
         sessions, _ = compare.find_sessions(study)
-        specs = compare.make_specs(sessions, backends, ["robot", "camera", "fused"], args.seed, particles=args.particles)
+        specs = compare.make_specs(sessions, backends, ["robot", "camera", "fused"], args.seed,
+                                   particles=args.particles)
         compare.preflight(specs)
         started = time.perf_counter()
         results = compare.execute(specs, args.workers, args.scheduler)
         wall = time.perf_counter() - started
     failed = [r for r in results if not r.ok]
-    print(f"{len(results)} runs ({len(sessions)} sessions x {len(backends)} backends x 3 modes, {args.duration:g} s each) "
-          f"in {wall:.0f} s wall on {args.scheduler or (args.workers or os.cpu_count())} workers; {len(failed)} failed")
+    print(f"{len(results)} runs ({len(sessions)} sessions x {len(backends)} backends x 3 modes, "
+          f"{args.duration:g} s each) in {wall:.0f} s wall on {args.scheduler or (args.workers or os.cpu_count())} "
+          f"workers; {len(failed)} failed")
     timing = {(t["backend"], t["mode"]): t for t in compare.timing_table(results)}
     rows = []
     for h in compare.headline(results):

@@ -36,7 +36,7 @@ def main() -> None:
     results = {}
     for name, net in (("numpy float64", net64), ("numpy float32", net32)):
         net(q)  # warm up
-        results[name] = best_of(args.repeats, lambda: net(q))
+        results[name] = best_of(args.repeats, lambda net=net: net(q))
     print(f"max |v_p(float32) - v_p(float64)| = {np.abs(net32(q) - net64(q)).max():.1e}")
 
     mapped = net64.casadi_function().map(n)

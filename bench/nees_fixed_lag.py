@@ -46,16 +46,18 @@ def main() -> None:
             lagged, _ = replay(sim.session, problem, FixedLagConfig(lag_s=options.lag_s, keypoint_offset_std_m=offsets,
                                                                     marginals=True), options.seed)
             keep = lagged.t > lagged.t[0] + 1.0
-            truth = np.column_stack([np.interp(lagged.t[keep], sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])
+            truth = np.column_stack([np.interp(lagged.t[keep], sim.truth.t, sim.truth.q[:, j])
+                                     for j in range(N_JOINTS)])
             z = (lagged.q[keep] - truth) / lagged.q_std[keep]
             ratio.append(z**2)
             inside.append(np.abs(z) < 1.96)
             print(f"  {mode} {sim.session.name}: mean e^2/sigma^2 {np.mean(z**2):.2f}", flush=True)
         ratio, inside = np.concatenate(ratio), np.concatenate(inside)
-        print(f"{mode}, {args.sessions} sessions x {args.duration:g} s: mean e^2/sigma^2 {ratio.mean():.2f} pooled (1 if "
-              f"right); inside 1.96 sigma {100 * inside.mean():.0f} % (95 %)", flush=True)
+        print(f"{mode}, {args.sessions} sessions x {args.duration:g} s: mean e^2/sigma^2 {ratio.mean():.2f} "
+              f"pooled (1 if right); inside 1.96 sigma {100 * inside.mean():.0f} % (95 %)", flush=True)
         print("    per joint e^2/sigma^2: " + ", ".join(f"{j.name} {r:.2f}" for j, r in zip(JOINTS, ratio.mean(axis=0)))
-              + "\n    per joint inside: " + ", ".join(f"{j.name} {100 * r:.0f} %" for j, r in zip(JOINTS, inside.mean(axis=0))),
+              + "\n    per joint inside: "
+              + ", ".join(f"{j.name} {100 * r:.0f} %" for j, r in zip(JOINTS, inside.mean(axis=0))),
               flush=True)
 
 

@@ -121,8 +121,8 @@ def main() -> None:
             eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))
             ratio.append(e**2 / np.diagonal(Pq, axis1=1, axis2=2))
         _summary(f"study simulator (detector: {args.detector}), {args.sessions} sessions x {args.duration:.0f} s, "
-                 f"keypoints assumed {args.keypoint_std:g} px, offsets {'estimated' if args.estimate_offsets else 'considered'} "
-                 f"{1e3 * args.consider:g} mm",
+                 f"keypoints assumed {args.keypoint_std:g} px, offsets "
+                 f"{'estimated' if args.estimate_offsets else 'considered'} {1e3 * args.consider:g} mm",
                  np.concatenate(eps), np.concatenate(ratio))
 
 

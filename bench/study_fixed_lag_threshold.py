@@ -75,7 +75,8 @@ def main() -> None:
     for (angle, rate, partial), (errors, times) in results.items():
         s = summarise(np.concatenate(errors))
         print(f"thresholds {angle:g} rad / {rate:g} rad/s{', partial check' if partial else ''}: median "
-              f"{s.median:.2f} / q75 {s.q75:.2f} / whisker {s.whisker:.2f} deg; update {np.median(times):.2f} ms (median of the sessions' medians)")
+              f"{s.median:.2f} / q75 {s.q75:.2f} / whisker {s.whisker:.2f} deg; update {np.median(times):.2f} ms "
+              "(median of the sessions' medians)")
 
 
 if __name__ == "__main__":

@@ -132,8 +132,8 @@ def main() -> None:
                         help="lengths: estimate them with the motion prior's spectral density times S, then the "
                              "posture at them with the prior as is (two NLP solves; 1: one joint solve)")
     parser.add_argument("--estimate-offsets", action="store_true",
-                        help="estimate the detector's constant keypoint offsets too (NlpConfig.estimate_keypoint_offsets, "
-                             "prior --offsets-prior-mm)")
+                        help="estimate the detector's constant keypoint offsets too "
+                             "(NlpConfig.estimate_keypoint_offsets, prior --offsets-prior-mm)")
     parser.add_argument("--offsets-prior-mm", type=float, default=9.0,
                         help="the detector's keypoint offsets' deviation per image axis, mm: their prior with "
                              "--estimate-offsets, else considered in the lengths' reported sd")
@@ -252,7 +252,8 @@ def main() -> None:
             offset_z.append(z)
             notes.append(f"time offset: {1e3 * args.offset:+.1f} -> {1e3 * o['offset_s']:+.1f} +- "
                          f"{1e3 * o.get('std_s', float('nan')):.1f} ms (error {z:+.1f} sd, {o['solves']} solves)")
-        (a, m_fixed), (b, m_joint), (c_, _) = _stats(fixed, sim.truth), _stats(joint, sim.truth), _stats(exact, sim.truth)
+        (a, m_fixed), (b, m_joint), (c_, _) = (_stats(fixed, sim.truth), _stats(joint, sim.truth),
+                                               _stats(exact, sim.truth))
         improved += m_joint < m_fixed
         print(f"{sim.session.name}: {a} | {b} | {c_}  ({time.perf_counter() - started:.0f} s); " + "; ".join(notes),
               flush=True)
@@ -261,10 +262,12 @@ def main() -> None:
         if length_z:
             print(f"lengths: RMS of error / reported sd {np.sqrt(np.mean(np.square(length_z))):.2f}, "
                   f"largest {np.max(np.abs(length_z)):.1f}"
-                  + ("" if not length_z_white else f"; without the offsets considered "
-                     f"{np.sqrt(np.mean(np.square(length_z_white))):.2f}, largest {np.max(np.abs(length_z_white)):.1f}"))
+                  + ("" if not length_z_white else "; without the offsets considered "
+                     f"{np.sqrt(np.mean(np.square(length_z_white))):.2f}, "
+                     f"largest {np.max(np.abs(length_z_white)):.1f}"))
     if camera:
-        print(f"largest camera error after estimation: {max(worst_angle):.2f} deg, centre {100 * max(worst_shift):.1f} cm")
+        print(f"largest camera error after estimation: {max(worst_angle):.2f} deg, "
+              f"centre {100 * max(worst_shift):.1f} cm")
     if offset:
         e = 1e3 * np.array(offset_errors)
         print(f"time offset error: mean {e.mean():+.1f} ms, largest {np.max(np.abs(e)):.1f} ms; "

@@ -152,7 +152,8 @@ def main() -> None:
     rng = np.random.default_rng(0)
     scenes = ["clear", "occluded"] if any(r["occluded"] for r in results) else ["clear"]
     figures = {}
-    print(f"\npooled median / q75 / whisker, deg (fused; offsets {args.offset_mm:g} mm, motion prior x{args.psd_scale:g})")
+    print(f"\npooled median / q75 / whisker, deg (fused; offsets {args.offset_mm:g} mm, "
+          f"motion prior x{args.psd_scale:g})")
     for scene in scenes:
         runs = [r for r in results if r["occluded"] == (scene == "occluded")]
         rows = {"pf (actual)": summarise(np.concatenate([r["pf"] for r in runs])),

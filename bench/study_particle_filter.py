@@ -51,8 +51,8 @@ from solvers.registry import BackendOptions, smoothers_problem  # noqa: E402
 
 def _gordon() -> ParticleFilterConfig:
     """The recommended filter before the spread-preserving kernel and sensor resetting."""
-    return dataclasses.replace(ParticleFilterConfig.recommended(), unobserved_kernel="scaled", roughening_unobserved=1.0,
-                               reset_fraction=0.0)
+    return dataclasses.replace(ParticleFilterConfig.recommended(), unobserved_kernel="scaled",
+                               roughening_unobserved=1.0, reset_fraction=0.0)
 
 
 VARIANTS = {
@@ -151,7 +151,8 @@ def main() -> None:
     problem = (f"keypoints at {args.keypoint_std_px:g} px (the smoothers' problem)" if args.keypoint_std_px
                else "the paper's keypoint deviation")
     print(f"\n{len(jobs)} runs, seed {args.seed}, {args.subjects} subjects x {len(TASKS)} tasks x {args.duration:g} s, "
-          f"{problem}, filter stream {args.filter_stream}; filter time {cpu:.0f} s on {args.workers} workers, wall {wall:.0f} s; collapses {collapses}")
+          f"{problem}, filter stream {args.filter_stream}; filter time {cpu:.0f} s on {args.workers} workers, "
+          f"wall {wall:.0f} s; collapses {collapses}")
     print("estimate: the most probable particle (the paper's); mean: the posterior mean (the smoothers' warm start); "
           "frames drawn / gated off by the reset")
     print(f"\n{'variant':<12} {'scene':<9} {'mode':<7} {'median':>7} {'q75':>7} {'whisker':>8}   "

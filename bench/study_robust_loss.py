@@ -109,7 +109,8 @@ def main() -> None:
     print(f"{len(jobs)} sessions x {len(variants)} variants (scale {args.scale:g}) in "
           f"{time.perf_counter() - started:.0f} s; fused, median/q75/whisker deg")
     print(f"{'variant':>22} {'clear':>20} {'occluded':>20} {'occluded/clear':>15}")
-    for kind in [label for name, *_ in variants for label in (name, name + " from truth")[:2 if args.from_truth else 1]]:
+    labels_per_variant = 2 if args.from_truth else 1
+    for kind in [label for name, *_ in variants for label in (name, name + " from truth")[:labels_per_variant]]:
         cells, medians = [], []
         for occluded in (False, True):
             s = summarise(np.concatenate([r["deviation"][kind] for r in results if r["occluded"] == occluded]))

@@ -37,7 +37,8 @@ d = joint.diagnostics
 std = d.get("segment_lengths_std_m", {})
 for name in SEGMENTS:
     sd = f" +- {100 * std[name]:.1f}" if name in std else ""
-    print(f"{name:>10}: {100 * d['segment_lengths_m'][name]:6.1f}{sd} cm   (prior {100 * d['segment_lengths_prior_m'][name]:.1f})")
+    prior = 100 * d["segment_lengths_prior_m"][name]
+    print(f"{name:>10}: {100 * d['segment_lengths_m'][name]:6.1f}{sd} cm   (prior {prior:.1f})")
 if "camera_correction" in d:
     c = d["camera_correction"]
     print(f"camera correction: {c['angle_deg']:.2f} deg, translation "

@@ -354,7 +354,8 @@ def test_a_well_formed_handwritten_file_is_read(tmp_path):
 def test_missing_camera_matrix_is_rejected_naming_the_file(tmp_path):
     path = tmp_path / "no_matrix.yml"
     path.write_text("%YAML:1.0\n---\nimage_width: 640\nimage_height: 480\n")
-    with pytest.raises(ValueError, match=rf"{re.escape(str(path))}: no camera matrix \(expected a node named camera_matrix"):
+    with pytest.raises(ValueError,
+                       match=rf"{re.escape(str(path))}: no camera matrix \(expected a node named camera_matrix"):
         read_camera(path)
 
 
@@ -371,14 +372,16 @@ def test_a_non_yaml_file_is_rejected_naming_the_file(tmp_path, content):
 def test_a_14_coefficient_distortion_is_rejected_naming_the_file(tmp_path):
     path = tmp_path / "tilted.yml"
     path.write_text(camera_yaml(n=14))
-    with pytest.raises(ValueError, match=rf"{re.escape(str(path))}: distortion_coefficients: the 14-coefficient tilted-sensor model"):
+    with pytest.raises(ValueError, match=rf"{re.escape(str(path))}: distortion_coefficients: "
+                                         r"the 14-coefficient tilted-sensor model"):
         read_camera(path)
 
 
 def test_a_skewed_camera_matrix_is_rejected_naming_the_file(tmp_path):
     path = tmp_path / "skewed.yml"
     path.write_text(camera_yaml(skew=1.5))
-    with pytest.raises(ValueError, match=rf"{re.escape(str(path))}: camera_matrix: skew K\[0,1\] = 1.5 is not supported"):
+    with pytest.raises(ValueError,
+                       match=rf"{re.escape(str(path))}: camera_matrix: skew K\[0,1\] = 1.5 is not supported"):
         read_camera(path)
 
 
@@ -399,8 +402,10 @@ def test_a_non_existent_path_is_rejected_naming_the_file(tmp_path):
 
 def test_half_extrinsics_are_rejected_naming_the_file(tmp_path):
     path = tmp_path / "rvec_only.yml"
-    path.write_text(camera_yaml() + "rvec: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0. ]\n")
-    with pytest.raises(ValueError, match=rf"{re.escape(str(path))}: extrinsics need both rvec and tvec, found only rvec"):
+    path.write_text(camera_yaml()
+                    + "rvec: !!opencv-matrix\n   rows: 3\n   cols: 1\n   dt: d\n   data: [ 0., 0., 0. ]\n")
+    with pytest.raises(ValueError,
+                       match=rf"{re.escape(str(path))}: extrinsics need both rvec and tvec, found only rvec"):
         read_camera(path)
 
 

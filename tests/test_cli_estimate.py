@@ -178,7 +178,8 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
         return estimate
 
     monkeypatch.setitem(registry.BACKENDS, "smoother", dataclasses.replace(original, run=unconverged))
-    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "u")]) == 0
+    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100",
+                 "--out", str(tmp_path / "u")]) == 0
     err = capsys.readouterr().err
     assert "warning: smoother did not converge within its iteration limit: stopped after 50 iterations " \
            "(max_iterations)" in err
@@ -187,9 +188,11 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
 
     staged = {"resmoothing_converged": True, "joint_converged": False, "iterations": 50, "resmoothing_iterations": 7}
     assert _unconverged(staged) == "the joint trajectory-and-offsets stage stopped after 50 iterations"
-    assert _unconverged(staged | {"resmoothing_converged": False}).endswith("; the re-smoothing stopped after 7 iterations")
+    assert _unconverged(staged | {"resmoothing_converged": False}).endswith(
+        "; the re-smoothing stopped after 7 iterations")
     monkeypatch.undo()                                       # the smoother as it is converges here: no warning
-    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(tmp_path / "c")]) == 0
+    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100",
+                 "--out", str(tmp_path / "c")]) == 0
     assert "warning" not in capsys.readouterr().err
 
 

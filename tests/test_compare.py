@@ -84,7 +84,8 @@ def test_findings_and_headline_on_hand_made_runs():
         runs.append(_fake(np.full((5, 10), float(occluded)), [3] * 5, [est] * 5, mode=mode, session=occ))
     assert all(f["holds"] for f in cmp.findings(runs))
     head = {r["mode"]: r for r in cmp.headline(runs)}
-    assert head["fused"]["median_deg"] == 4 and head["fused"]["same_max_pct"] == 100 and head["robot"]["scene"] == "clear"
+    assert head["fused"]["median_deg"] == 4 and head["fused"]["same_max_pct"] == 100
+    assert head["robot"]["scene"] == "clear"
 
 
 def test_unknown_backend_and_mode_are_refused_listing_the_known():
@@ -116,7 +117,8 @@ def test_seeds_depend_on_the_session_only():
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("cmp") / "study"
-    assert main(["simulate-study", str(out), "--subjects", "1", "--duration", "1.2", "--seed", "3", "--robot-rate", "60"]) == 0
+    assert main(["simulate-study", str(out), "--subjects", "1", "--duration", "1.2", "--seed", "3",
+                 "--robot-rate", "60"]) == 0
     return out
 
 

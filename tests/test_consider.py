@@ -165,7 +165,8 @@ def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_prob
     scale = pixels_per_metre(sp, X)
     moved = corrected(sp, X, b, scale)
     expected = offset_columns(moved, X)
-    assert (len(np.unique(sp.camera_attachment.interval)) < len(sp.camera_attachment.interval)) == (knot_rate is not None)
+    interval = sp.camera_attachment.interval
+    assert (len(np.unique(interval)) < len(interval)) == (knot_rate is not None)
     rows = CompiledObservationRows.for_problem(problem, "auto")
     for evaluator in [None] + ([rows] if rows is not None else []):
         ev = replace(moved, observation_rows=evaluator).evaluate(X)

@@ -250,7 +250,8 @@ def test_calibrate_segments_writes_into_a_session_and_keeps_the_rest(cpa_dir, tm
     before = toml.read_text().replace("[subject]\n", "# a comment the lab wrote\n[subject]\n", 1)
     assert "# a comment the lab wrote" in before
     toml.write_text(before)
-    assert _run("calibrate", "segments", str(cpa_dir), "--out", str(tmp_path / "s.toml"), "--session", str(session)) == 0
+    assert _run("calibrate", "segments", str(cpa_dir), "--out", str(tmp_path / "s.toml"),
+                "--session", str(session)) == 0
     after = toml.read_text()
     written = tomllib.loads((tmp_path / "s.toml").read_text())["subject"]["segment_lengths_m"]
     np.testing.assert_allclose(read_session_toml(toml).subject.lengths.as_array(), [written[n] for n in SEGMENTS],

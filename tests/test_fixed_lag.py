@@ -246,7 +246,7 @@ def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
         grams.append(A.T @ A)
     results = [square_root_form(*c) for c in cases]
     results_gram = square_root_of_gram(np.stack(grams), lambda i: cases[i], [slice(0, 20), slice(20, 40)])
-    for (H0, H1, e), G, *forms in zip(cases, grams, results, results_gram):
+    for (_, _, e), G, *forms in zip(cases, grams, results, results_gram):
         for R0, R1, r in forms:
             assert R0.shape == R1.shape == (41, 20) and r.shape == (41,)
             B = np.concatenate([R0, R1, r[:, None]], axis=1)

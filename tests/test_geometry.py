@@ -126,9 +126,9 @@ def test_transform_compose_inverse_apply_identities(seed):
     homogeneous = np.c_[points, np.ones(5)] @ A.matrix.T
     np.testing.assert_allclose(homogeneous[:, :3], A.apply(points), atol=1e-12)
     # identity
-    I = Transform.identity()
-    np.testing.assert_allclose((I @ A).matrix, A.matrix, atol=0)
-    np.testing.assert_allclose(I.apply(points), points, atol=0)
+    identity = Transform.identity()
+    np.testing.assert_allclose((identity @ A).matrix, A.matrix, atol=0)
+    np.testing.assert_allclose(identity.apply(points), points, atol=0)
 
 
 def test_transform_apply_keeps_batch_shape():

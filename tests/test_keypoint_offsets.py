@@ -1,4 +1,5 @@
-"""The detector's constant keypoint offsets estimated jointly with the trajectory (solvers.factor_graph.keypoint_offsets)."""
+"""The detector's constant keypoint offsets estimated jointly with the trajectory
+(solvers.factor_graph.keypoint_offsets)."""
 
 from __future__ import annotations
 
@@ -73,7 +74,7 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
         assert np.max(np.abs(X_given - X)[:, :10]) < 1e-3
 
         # ... and no single offset lowers the joint cost from it
-        def joint_cost(bb):
+        def joint_cost(bb, sp=sp, X=X):
             return corrected(sp, X, bb).evaluate(X, False).cost + 0.5 * np.sum((bb / SIGMA) ** 2)
 
         best = joint_cost(b)

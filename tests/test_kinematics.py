@@ -319,12 +319,13 @@ def test_jacobians_match_casadi_and_finite_differences(symbolic, seed):
     k = forward_kinematics(body, q, jacobians=True)
     assert k.landmark_jacobian.shape == (6, 3, N_JOINTS) and k.stylus_jacobian.shape == (6, N_JOINTS)
 
-    l = lengths.as_array()
-    L_ca = np.array(symbolic["landmark_jacobian"](q, l)).reshape(len(LANDMARKS), 3, N_JOINTS)
+    ell = lengths.as_array()
+    L_ca = np.array(symbolic["landmark_jacobian"](q, ell)).reshape(len(LANDMARKS), 3, N_JOINTS)
     np.testing.assert_allclose(k.landmark_jacobian, L_ca, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(k.stylus_jacobian[:3], np.array(symbolic["position_jacobian"](q, l)), rtol=0, atol=1e-9)
-    dR = np.array(symbolic["rotation_jacobian"](q, l))  # d vec(R) / dq, column-major vec
-    R = np.array(symbolic["fk"](q, l)[2])
+    np.testing.assert_allclose(k.stylus_jacobian[:3], np.array(symbolic["position_jacobian"](q, ell)),
+                               rtol=0, atol=1e-9)
+    dR = np.array(symbolic["rotation_jacobian"](q, ell))  # d vec(R) / dq, column-major vec
+    R = np.array(symbolic["fk"](q, ell)[2])
     omega = np.stack([vee_of_derivative(dR[:, i].reshape(3, 3, order="F"), R) for i in range(N_JOINTS)], axis=-1)
     np.testing.assert_allclose(k.stylus_jacobian[3:], omega, rtol=0, atol=1e-9)
 

@@ -65,8 +65,8 @@ def test_bvh_known_values_units_and_axes():
     m = read_bvh(BVH)
     # MOTION rows 1 and 2 of 62_01 start "5.1638 17.4712 -14.0208" and "5.1714 17.4854 -14.0329":
     # the root position, CMU units, y up.
-    assert np.allclose(m.point("Hips")[:2], y_up([[5.1638, 17.4712, -14.0208], [5.1714, 17.4854, -14.0329]]) * CMU_UNIT_M,
-                       atol=1e-12)
+    assert np.allclose(m.point("Hips")[:2],
+                       y_up([[5.1638, 17.4712, -14.0208], [5.1714, 17.4854, -14.0329]]) * CMU_UNIT_M, atol=1e-12)
     in_file_units = read_bvh(BVH, scale=1.0)
     assert np.allclose(in_file_units.positions * CMU_UNIT_M, m.positions)
     assert np.allclose(read_bvh(BVH, scale="cm").positions, in_file_units.positions * 0.01)
@@ -152,8 +152,8 @@ def test_bvh_mapping_onto_the_model_landmarks():
     (lambda lines: lines[:-40], r"the header promises 181 frames but the file ends after 141"),
     (lambda lines: lines[:-1] + [" ".join(lines[-1].split()[:50])], r"frame 180 has 50 values, the hierarchy has 96"),
     (lambda lines: lines[:100], r"no MOTION section"),
-    (lambda lines: [l.replace("OFFSET -5.25035", "OFFSET -5.2x035") for l in lines], r"expected a number"),
-    (lambda lines: [l.replace("Frame Time: .0083333", "Frame Time: 0") for l in lines], r"positive frame time"),
+    (lambda lines: [line.replace("OFFSET -5.25035", "OFFSET -5.2x035") for line in lines], r"expected a number"),
+    (lambda lines: [line.replace("Frame Time: .0083333", "Frame Time: 0") for line in lines], r"positive frame time"),
     (lambda lines: ["HIERARCHY", "ROOT Hips", "{", "\tOFFSET 0 0 0", "MOTION", "Frames: 1", "Frame Time: 0.1", "0"],
      r"ends early"),
 ])
@@ -364,4 +364,5 @@ def test_read_mocap_dispatch_and_errors(tmp_path: Path):
         read_bvh(BVH, scale="furlong")
     with pytest.raises(ValueError, match="up must be 'y' or 'z'"):
         read_trc(TRC, up="x")  # type: ignore[arg-type]
-    assert math.isclose(read_bvh(BVH, scale="in").positions[0, 0, 0] / read_bvh(BVH, scale=1.0).positions[0, 0, 0], 0.0254)
+    inches, units = read_bvh(BVH, scale="in"), read_bvh(BVH, scale=1.0)
+    assert math.isclose(inches.positions[0, 0, 0] / units.positions[0, 0, 0], 0.0254)

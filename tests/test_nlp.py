@@ -397,7 +397,8 @@ def test_restrict_keeps_the_observations_of_its_intervals(fused):
     # the same interpolated states as the whole problem's
     X = np.random.default_rng(3).normal(size=(sp.n_knots, STATE_SIZE)) * 0.1
     whole, cut = sp.evaluate(X), part.evaluate(X[start:stop])
-    robot = 1 if sp.problem.motion.velocity_smoothness_std is None else 2       # the block after motion (and smoothness)
+    # the block after motion (and smoothness)
+    robot = 1 if sp.problem.motion.velocity_smoothness_std is None else 2
     assert len(cut.binary[robot].value) == keep_r.sum()
     assert np.allclose(cut.binary[robot].value, whole.binary[robot].value[keep_r], atol=1e-12)
     linear = SmoothingProblem.linear_problem(sp.knots[:5], sp.problem.motion, LinearObservations(

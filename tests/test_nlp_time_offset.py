@@ -78,10 +78,10 @@ def test_the_coefficients_are_exact_for_cubics_inside_and_beyond_the_interval(u)
     q = lambda t: a + b * t + c * t**2 + e * t**3          # noqa: E731
     v = lambda t: b + 2 * c * t + 3 * e * t**2             # noqa: E731
     t0, dt = 0.2, 0.04
-    (l, p) = interpolation_coefficient_values(u * dt, dt)
+    (lam, p) = interpolation_coefficient_values(u * dt, dt)
     xa, xb = (q(t0), v(t0)), (q(t0 + dt), v(t0 + dt))
     for row, expected in ((0, q(t0 + u * dt)), (1, v(t0 + u * dt))):
-        got = l[row][0] * xa[0] + l[row][1] * xa[1] + p[row][0] * xb[0] + p[row][1] * xb[1]
+        got = lam[row][0] * xa[0] + lam[row][1] * xa[1] + p[row][0] * xb[0] + p[row][1] * xb[1]
         assert got == pytest.approx(expected, rel=1e-12, abs=1e-12)
     if not 0.0 <= u <= 1.0:
         with pytest.raises(ValueError, match="inside their knot interval"):

@@ -218,13 +218,16 @@ ERRORS = [
     ("odd count", _doc(pose_keypoints_2d=[0.5] * 74).encode(), r"has 74 numbers, expected 75"),
     ("nan", _doc(pose_keypoints_2d=[float("nan")] + PERSON["pose_keypoints_2d"][1:]).encode(),
      r"people\[1\]\.pose_keypoints_2d\[0\] \(keypoint 0 Nose, x\) is nan, expected a finite number"),
-    ("infinity", _doc(pose_keypoints_2d=PERSON["pose_keypoints_2d"][:4] + [1e999] + PERSON["pose_keypoints_2d"][5:]).encode(),
+    ("infinity",
+     _doc(pose_keypoints_2d=PERSON["pose_keypoints_2d"][:4] + [1e999] + PERSON["pose_keypoints_2d"][5:]).encode(),
      r"pose_keypoints_2d\[4\] \(keypoint 1 Neck, y\) is inf"),
-    ("string", _doc(pose_keypoints_2d=PERSON["pose_keypoints_2d"][:5] + ["0.8"] + PERSON["pose_keypoints_2d"][6:]).encode(),
+    ("string",
+     _doc(pose_keypoints_2d=PERSON["pose_keypoints_2d"][:5] + ["0.8"] + PERSON["pose_keypoints_2d"][6:]).encode(),
      r"pose_keypoints_2d\[5\] \(keypoint 1 Neck, c\) is \"0.8\", expected a number"),
     ("null", _doc(pose_keypoints_2d=[None] + PERSON["pose_keypoints_2d"][1:]).encode(), r"\[0\] .* is null"),
     ("bool", _doc(pose_keypoints_2d=[True] + PERSON["pose_keypoints_2d"][1:]).encode(), r"\[0\] .* is true"),
-    ("confidence", _doc(pose_keypoints_2d=PERSON["pose_keypoints_2d"][:5] + [1.5] + PERSON["pose_keypoints_2d"][6:]).encode(),
+    ("confidence",
+     _doc(pose_keypoints_2d=PERSON["pose_keypoints_2d"][:5] + [1.5] + PERSON["pose_keypoints_2d"][6:]).encode(),
      r"people\[1\] keypoint 1 Neck: confidence 1.5 is outside \[0, 1\]"),
     ("huge pixel", _doc(pose_keypoints_2d=[1e300] + PERSON["pose_keypoints_2d"][1:]).encode(),
      r"people\[1\] keypoint 0 Nose: x = 1e\+300 px is far outside"),
@@ -278,7 +281,8 @@ def test_folder_skip_collects_the_unusable_files(tmp_path):
     (tmp_path / "video_000000000002_keypoints.json").write_bytes(VALID[:500])
     (tmp_path / "video_000000000004_keypoints.json").write_text(_doc(pose_keypoints_2d=[2.0] * 75))
     (tmp_path / "calibration.json").write_text("{}")
-    with pytest.raises(ValueError, match=r"video_000000000002_keypoints.json \(frame 2\): line 1 column 501: truncated"):
+    with pytest.raises(ValueError,
+                       match=r"video_000000000002_keypoints.json \(frame 2\): line 1 column 501: truncated"):
         read_openpose_folder(tmp_path, BODY_25)
     folder = read_openpose_folder(tmp_path, BODY_25, on_error="skip")
     assert folder.frames.tolist() == [0, 1, 3]

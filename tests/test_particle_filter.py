@@ -206,7 +206,8 @@ def test_the_compiled_functions_match_the_shared_residuals(session):
     pixels, confidence = session.keypoints.pixels[5], session.keypoints.confidence[5]
     k = keypoint_residual(problem.keypoints, kin, pixels, confidence).value
     observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
-    kss = model.keypoint_sum_of_squares(pf._trig(), pf._body, pf._camera, np.ascontiguousarray(observed.ravel()), weight)
+    kss = model.keypoint_sum_of_squares(pf._trig(), pf._body, pf._camera, np.ascontiguousarray(observed.ravel()),
+                                        weight)
     np.testing.assert_allclose(kss, np.sum(k * k, axis=(1, 2)), rtol=1e-12)
     # the manifold step, in both memory orders
     x_numpy = ParticleFilter(problem, dataclasses.replace(pf.config, compiled=False), np.random.default_rng(0), 0.0)
@@ -377,7 +378,8 @@ def test_the_mixture_weights_give_the_exact_posterior_of_a_model_with_resets(ses
 def _filter_with_a_wrong_cloud(session, config, frame, seed=1, steps=7):
     """Filter the session, replacing the cloud at camera frame ``frame`` by one concentrated on
     another posture that holds the stylus (a walk along the stylus manifold: shoulder rotation
-    in ``steps`` steps of 10 deg, each put back on the measured pose); returns the deviation per camera frame (deg, mean over joints) and the filter."""
+    in ``steps`` steps of 10 deg, each put back on the measured pose); returns the deviation per
+    camera frame (deg, mean over joints) and the filter."""
     problem = problem_for_session(session, "fused")
     times, kinds, index = session.observations()
     pf = ParticleFilter(problem, config, np.random.default_rng(seed), float(times[0]))
@@ -445,11 +447,12 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
     # the numpy path (no compiler) resets too, and as accurately
     c = run_particle_filter(session, problem, dataclasses.replace(with_reset, compiled=False), 3)
     assert c.diagnostics["resets"] == a.diagnostics["resets"] and np.all(np.isfinite(c.q))
-    deviation = [summarise(joint_deviation_deg(e.t, e.q, session.reference.t, session.reference.q)[len(e.t) // 4:]).median
-                 for e in (a, c)]
+    deviation = [summarise(joint_deviation_deg(e.t, e.q, session.reference.t, session.reference.q)[len(e.t) // 4:])
+                 .median for e in (a, c)]
     assert deviation[1] < 1.5 * deviation[0] + 1.0
     # camera or robot alone: nothing to reset from
-    assert ParticleFilter(problem_for_session(session, "camera"), with_reset, np.random.default_rng(0), 0.0).reset is None
+    camera_only = ParticleFilter(problem_for_session(session, "camera"), with_reset, np.random.default_rng(0), 0.0)
+    assert camera_only.reset is None
     for bad in (dict(reset_fraction=1.0), dict(reset_fraction=0.1, proposal="bootstrap"),
                 dict(reset_fraction=0.1, reset_probability=0.0), dict(reset_fraction=0.1, reset_hypotheses=1),
                 dict(reset_gate_nats=-1.0), dict(reset_gate_nats=float("nan"))):
@@ -621,7 +624,7 @@ def test_a_shut_gate_drops_no_more_than_its_bound_of_the_reset_posterior():
         log_likelihood = -0.5 * np.sum((x - z) ** 2, axis=1) / sigma**2
         gap = evidence_gap(log_w, log_likelihood, 0.0)          # the likelihood's maximum, at x = z
         # exact evidences (log, up to the same constant as the likelihood's)
-        def log_evidence(m, c):
+        def log_evidence(m, c, z=z):
             S = c + np.eye(d) * sigma**2
             return (-0.5 * (z - m) @ np.linalg.solve(S, z - m) - 0.5 * np.linalg.slogdet(S)[1]
                     + d * np.log(sigma))

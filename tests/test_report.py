@@ -43,7 +43,8 @@ class _Page(HTMLParser):
 @pytest.fixture(scope="module")
 def study(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("rep") / "study"
-    assert main(["simulate-study", str(out), "--subjects", "1", "--duration", "1.0", "--seed", "4", "--robot-rate", "60"]) == 0
+    assert main(["simulate-study", str(out), "--subjects", "1", "--duration", "1.0", "--seed", "4",
+                 "--robot-rate", "60"]) == 0
     listing = json.loads((out / "study.json").read_text())  # keep three sessions: the tests stay fast
     listing["sessions"] = [s for s in listing["sessions"] if s["path"] in KEEP]
     (out / "study.json").write_text(json.dumps(listing))

@@ -50,7 +50,8 @@ def synthetic_points(body: BodyModel, q: np.ndarray, *, hand: bool, pelvis=None)
     T = len(q)
     if pelvis is None:
         kin = forward_kinematics(body, q)
-        R, p = np.broadcast_to(body.T_world_pelvis.rotation, (T, 3, 3)), np.broadcast_to(body.T_world_pelvis.translation, (T, 3))
+        R = np.broadcast_to(body.T_world_pelvis.rotation, (T, 3, 3))
+        p = np.broadcast_to(body.T_world_pelvis.translation, (T, 3))
         landmarks, R_hand = kin.landmarks.copy(), kin.stylus_rotation
     else:
         R, p = pelvis
@@ -126,9 +127,11 @@ def test_smooth_motion_round_trip_with_a_walking_pelvis(rng):
                                     "shoulder_abduction": (30, 25), "shoulder_flexion": (20, 30),
                                     "shoulder_rotation": (10, 20), "elbow_flexion": (60, 58),
                                     "forearm_pronation": (20, 40), "wrist_flexion": (0, 30)}.items():
-        q[:, joint_by_name(joint).index] = np.deg2rad(mid + amplitude * np.sin(2 * np.pi * t / 2.5 + joint_by_name(joint).index))
+        index = joint_by_name(joint).index
+        q[:, index] = np.deg2rad(mid + amplitude * np.sin(2 * np.pi * t / 2.5 + index))
     heading = 0.4 * np.sin(t)
-    R = np.stack([Rotation.from_rotvec([0.0, 0.0, h]).as_matrix() @ BodyModel().T_world_pelvis.rotation for h in heading])
+    R = np.stack([Rotation.from_rotvec([0.0, 0.0, h]).as_matrix() @ BodyModel().T_world_pelvis.rotation
+                  for h in heading])
     p = np.column_stack([0.5 * t, 0.1 * np.sin(t), 0.9 + 0.02 * np.cos(3 * t)])
     points = synthetic_points(body, q, hand=True, pelvis=(R, p))
     result = retarget(points, pelvis="per-frame")
@@ -257,7 +260,8 @@ def test_residual_jacobians_match_finite_differences(rng):
 @pytest.mark.parametrize("axes", ["zxy", "xzy", "yxz", "xyz", "zyx"])
 def test_euler_angles_invert_the_sequence(rng, axes):
     angles = rng.uniform(-1.4, 1.4, size=(200, 3))
-    R = rotation_about(axes[0], angles[:, 0]) @ rotation_about(axes[1], angles[:, 1]) @ rotation_about(axes[2], angles[:, 2])
+    R = (rotation_about(axes[0], angles[:, 0]) @ rotation_about(axes[1], angles[:, 1])
+         @ rotation_about(axes[2], angles[:, 2]))
     assert np.allclose(euler_angles(R, axes), angles, atol=1e-12)
     assert np.allclose(R, Rotation.from_euler(axes.upper(), angles).as_matrix(), atol=1e-12)
 

@@ -245,7 +245,8 @@ def test_write_session_checks_keypoint_json(tmp_path):
     session = make_session(n_frames=4)
     with pytest.raises(ValueError, match="keypoint_json has 3 frames, the keypoint stream 4"):
         write_session(tmp_path / "s", session, keypoint_json=[np.zeros((1, 25, 3))] * 3)
-    with pytest.raises(ValueError, match=r"keypoint_json frame 0: expected shape \(P, 25, 3\) for BODY_25, got \(1, 18, 3\)"):
+    with pytest.raises(ValueError,
+                       match=r"keypoint_json frame 0: expected shape \(P, 25, 3\) for BODY_25, got \(1, 18, 3\)"):
         write_session(tmp_path / "s", session, keypoint_json=[np.zeros((1, 18, 3))] * 4)
     bad = np.zeros((1, 25, 3))
     bad[0, 3] = (10.0, 10.0, 1.2)
@@ -441,7 +442,8 @@ P = r"[^ ]*"  # the folder part of a path
 BROKEN: list[tuple[str, object, str, dict]] = [
     # name, mutation, the error (regex), read_session keyword arguments
     ("json_truncated", _edit_json([7], lambda d: d[:300]),
-     rf"{P}keypoints/video_000000000007_keypoints.json \(frame 7\): line 1 column 301: truncated JSON", {"strict": True}),
+     rf"{P}keypoints/video_000000000007_keypoints.json \(frame 7\): line 1 column 301: truncated JSON",
+     {"strict": True}),
     ("json_malformed", _edit_json([3], lambda d: d.replace(b",", b";", 1)),
      r"video_000000000003_keypoints.json \(frame 3\): line 1 column 15: invalid JSON: Expecting ',' delimiter",
      {"strict": True}),
@@ -456,7 +458,8 @@ BROKEN: list[tuple[str, object, str, dict]] = [
      r"25 of 25 keypoint files are unusable.*\(frame 0\): people\[0\]\.pose_keypoints_2d has 54 numbers, expected 75 "
      r"\(BODY_25: 25 keypoints x \(x, y, c\)\); 18 keypoints is COCO_18", {}),
     ("json_layout_mismatch", _replace("session.toml", 'layout = "BODY_25"', 'layout = "COCO_18"'),
-     r"\(frame 0\): people\[0\]\.pose_keypoints_2d has 75 numbers, expected 54 .*25 keypoints is BODY_25 or BODY_25B", {}),
+     r"\(frame 0\): people\[0\]\.pose_keypoints_2d has 75 numbers, expected 54 "
+     r".*25 keypoints is BODY_25 or BODY_25B", {}),
     ("json_nan", _edit_keypoints([4], lambda v: _nan_at(v, 3)),
      r"video_000000000004_keypoints.json \(frame 4\): people\[0\]\.pose_keypoints_2d\[3\] \(keypoint 1 Neck, x\) is "
      r"nan, expected a finite number", {"strict": True}),
@@ -497,7 +500,8 @@ BROKEN: list[tuple[str, object, str, dict]] = [
     ("robot_millimetres", _scale_columns("robot.csv", ("x_m", "y_m", "z_m"), 1000.0),
      r"robot.csv line 2: the stylus point \(x_m, y_m, z_m\) = .* is \d+ m from the robot base \(at most 5 m\): "
      r"are these millimetres\?", {}),
-    ("robot_nan", _set_field("robot.csv", 12, "x_m", "nan"), r"robot.csv line 12: x_m = nan: expected a finite number", {}),
+    ("robot_nan", _set_field("robot.csv", 12, "x_m", "nan"),
+     r"robot.csv line 12: x_m = nan: expected a finite number", {}),
     ("robot_infinite", _set_field("robot.csv", 12, "vy_m_s", "1e999"),
      r"robot.csv line 12: vy_m_s = inf: expected a finite number", {}),
     ("robot_not_increasing", lambda f: _set_field("robot.csv", 20, "t", _lines(f / "robot.csv")[18].split(",")[0])(f),
@@ -522,7 +526,8 @@ BROKEN: list[tuple[str, object, str, dict]] = [
                                           "quaternion_wxyz = [1.0, 1.0"),
      r"session.toml line 21: \[geometry.world_pelvis\] quaternion_wxyz = \[1.0, 1.0, 0.0, 0.0\] has norm 1.41421, "
      r"expected a unit quaternion", {}),
-    ("toml_translation", _replace("session.toml", "translation_m = [0.65, -0.25, 0.72]", "translation_m = [0.65, -0.25]"),
+    ("toml_translation",
+     _replace("session.toml", "translation_m = [0.65, -0.25, 0.72]", "translation_m = [0.65, -0.25]"),
      r"session.toml line 23: \[geometry.world_robot\] translation_m = \[0.65, -0.25\]: expected 3 numbers, metres", {}),
     ("toml_format", _replace("session.toml", "graphpose-session/1", "graphpose-session/9"),
      r"session.toml line 1: format = 'graphpose-session/9': this graphpose reads 'graphpose-session/1'", {}),
@@ -661,7 +666,8 @@ def test_files_table_and_stature_only(copy_of):
     (folder / "keypoints").rename(folder / "openpose_json")
     text = (folder / "session.toml").read_text()
     text = text.replace("[subject.segment_lengths_m]\ntorso", "[unused]\ntorso")
-    text = text.replace("[keypoints]", '[files]\nrobot = "stylus_200hz.csv"\nkeypoints = "openpose_json"\n\n[keypoints]')
+    text = text.replace("[keypoints]",
+                        '[files]\nrobot = "stylus_200hz.csv"\nkeypoints = "openpose_json"\n\n[keypoints]')
     (folder / "session.toml").write_text(text.replace("[unused]", "[subject.unused]"))
     session, messages = read_quietly(folder)
     assert session.subject.lengths == SegmentLengths.from_stature(1.68)

@@ -174,7 +174,7 @@ def test_stacked_factors_carry_the_exact_jacobians(rng):
     for k in (0, len(factors) - 1):
         A_gtsam, b_gtsam = factors[k].jacobian()
 
-        def rows(pair):
+        def rows(pair, k=k):
             Y = X.copy()
             Y[k], Y[k + 1] = pair[:STATE_SIZE], pair[STATE_SIZE:]
             return -binary_rows(sp.evaluate(Y))[1][bounds[k]:bounds[k + 1]]
@@ -273,7 +273,8 @@ def test_smoother_on_a_simulated_session_reaches_the_same_optimum_from_a_poor_st
                          initial=Estimate(truth.t, q, np.zeros_like(q), backend="start"))
             for q in (truth.q, truth.q + np.deg2rad(8.0))]
     for est in runs:
-        assert est.diagnostics["converged"] and est.diagnostics["final_cost"] < 1e-3 * est.diagnostics["initial_cost"] + 1e3
+        d = est.diagnostics
+        assert d["converged"] and d["final_cost"] < 1e-3 * d["initial_cost"] + 1e3
         assert est.q_std is not None and np.all(est.q_std > 0) and est.backend == "smoother"
     assert runs[1].diagnostics["final_cost"] == pytest.approx(runs[0].diagnostics["final_cost"], rel=1e-3)
     assert np.max(np.abs(runs[1].q - runs[0].q)) < np.deg2rad(0.5)

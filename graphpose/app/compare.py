@@ -292,7 +292,8 @@ def check_modes(modes: Iterable[str]) -> list[str]:
     modes = list(modes)
     unknown = [m for m in modes if m not in SENSOR_MODES]
     if unknown or not modes:
-        raise ValueError(f"unknown sensor mode(s) {', '.join(unknown) or '(none)'}; choose from {', '.join(SENSOR_MODES)}")
+        raise ValueError(f"unknown sensor mode(s) {', '.join(unknown) or '(none)'}; "
+                         f"choose from {', '.join(SENSOR_MODES)}")
     return modes
 
 

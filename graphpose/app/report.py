@@ -197,7 +197,8 @@ def _spread_session(results: Sequence[RunResult]) -> str | None:
     return (clear or with_std)[0].spec.session.key if with_std else None
 
 
-def spread_figure(results: Sequence[RunResult], session: str, reference: tuple[np.ndarray, np.ndarray] | None) -> Figure:
+def spread_figure(results: Sequence[RunResult], session: str,
+                  reference: tuple[np.ndarray, np.ndarray] | None) -> Figure:
     """Posterior mean +- one sd of two joints over the first steps and the whole task, every
     sensor mode and every backend with a posterior sd (line style = backend)."""
     runs = [r for r in _ok(results) if r.spec.session.key == session and r.q_std is not None]

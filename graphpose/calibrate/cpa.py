@@ -194,8 +194,9 @@ def fit_routine(recording: RoutineRecording, *, rng: np.random.Generator | None 
 
     Raises:
         ValueError: the stylus hardly moved; the hand turned through less than the routine's
-            minimum, or too slowly (``max_period_s``); or the fit found no sphere (circle) about the joint (its radius is no adult's,
-            or the points span far less about its centre than the hand turned). The message names
+            minimum, or too slowly (``max_period_s``); or the fit found no sphere (circle) about the
+            joint (its radius is no adult's, or the points span far less about its centre than the
+            hand turned). The message names
             the routine and its file and gives the range seen and the range needed.
     """
     routine = routine_by_name(recording.name)

@@ -163,7 +163,8 @@ def subject_toml_text(estimate: SegmentEstimate, source: str = "") -> str:
     session.toml (copy them over, or use :func:`write_lengths_to_session`), then ``[cpa]``: how
     the lengths were measured (s.d., the fits, the stature-scaling comparison)."""
     lines = [f"# Segment lengths by circle point analysis: graphpose calibrate segments {source}".rstrip(),
-             "# [subject] and [subject.segment_lengths_m] are session.toml's tables; [cpa] tells how they were measured.",
+             "# [subject] and [subject.segment_lengths_m] are session.toml's tables; "
+             "[cpa] tells how they were measured.",
              f"format = {toml_string(SUBJECT_FORMAT)}", "", "[subject]",
              f"name = {toml_string(estimate.subject_name or 'subject')}"]
     if estimate.stature is not None:
@@ -172,7 +173,8 @@ def subject_toml_text(estimate: SegmentEstimate, source: str = "") -> str:
         lines.append(f"sex = {toml_string(estimate.sex)}")
     lines.append("[subject.segment_lengths_m]")
     lines += [f"{name} = {_fmt(getattr(estimate.lengths, name))}" for name in SEGMENTS]
-    lines += ["", "[cpa]", f"source = {toml_string(source)}", f"midhip_m = [{', '.join(_fmt(v) for v in estimate.midhip)}]",
+    lines += ["", "[cpa]", f"source = {toml_string(source)}",
+              f"midhip_m = [{', '.join(_fmt(v) for v in estimate.midhip)}]",
               f"shoulder_centre_m = [{', '.join(_fmt(v) for v in estimate.shoulder_centre)}]",
               f"trunk_axis = [{', '.join(_fmt(v) for v in estimate.trunk_axis)}]",
               f"trunk_axes_angle_deg = {estimate.axes_angle_deg:.2f}"]
@@ -206,13 +208,15 @@ def write_subject_toml(path: str | os.PathLike, estimate: SegmentEstimate, sourc
 
 def cpa_toml_text(subject: str, folders: dict[str, str], comment: str = "") -> str:
     """``cpa.toml``: which folder holds which routine."""
-    lines = [f"# {comment}" if comment else "# Circle point analysis routines: graphpose calibrate segments THIS_FOLDER",
+    lines = [f"# {comment}" if comment
+             else "# Circle point analysis routines: graphpose calibrate segments THIS_FOLDER",
              "# Each routine is a session folder (session.toml for the geometry, robot.csv); optional",
              "# start_s / end_s keys select part of its robot.csv.",
              f"format = {toml_string(CPA_FORMAT)}", f"subject = {toml_string(subject)}", ""]
     for name in ROUTINE_NAMES:
         routine = routine_by_name(name)
-        lines += [f"[routines.{name}]    # {routine.title}: {routine.gives}", f"folder = {toml_string(folders[name])}", ""]
+        lines += [f"[routines.{name}]    # {routine.title}: {routine.gives}",
+                  f"folder = {toml_string(folders[name])}", ""]
     return "\n".join(lines)
 
 
@@ -229,7 +233,8 @@ def _header_name(line: str) -> str:
 
 
 def lengths_table_text(lengths: SegmentLengths, note: str) -> list[str]:
-    return [_HEADER + (f"    # {note}" if note else "")] + [f"{name} = {_fmt(getattr(lengths, name))}" for name in SEGMENTS]
+    header = _HEADER + (f"    # {note}" if note else "")
+    return [header] + [f"{name} = {_fmt(getattr(lengths, name))}" for name in SEGMENTS]
 
 
 def write_lengths_to_session(session_dir: str | os.PathLike, lengths: SegmentLengths, *, subject_name: str = "",

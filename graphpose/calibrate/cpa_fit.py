@@ -177,7 +177,8 @@ def _minimal_circles(q: np.ndarray, rng: np.random.Generator, n: int) -> tuple[n
     area2 = np.sum(axb * axb, axis=1)
     ok = area2 > 1e-9
     area2 = np.where(ok, area2, 1.0)
-    offset = np.cross(np.sum(a * a, axis=1)[:, None] * b - np.sum(b * b, axis=1)[:, None] * a, axb) / (2.0 * area2[:, None])
+    offset = (np.cross(np.sum(a * a, axis=1)[:, None] * b - np.sum(b * b, axis=1)[:, None] * a, axb)
+              / (2.0 * area2[:, None]))
     normal = axb / np.sqrt(area2)[:, None]
     return (p1 + offset)[ok], normal[ok], np.linalg.norm(offset, axis=1)[ok]
 
@@ -404,8 +405,8 @@ def _fit(kind: str, points: object, t: object, knot_s: float | None, rng: np.ran
     q = (p - mean) / scale
     singular = np.linalg.svd(q, compute_uv=False)
     if singular[2 if kind == "sphere" else 1] <= 1e-9 * singular[0]:
-        raise ValueError(f"{name}: the points fit no {kind} (they lie "
-                         f"{'in one plane' if kind == 'sphere' and singular[1] > 1e-9 * singular[0] else 'on one line'})")
+        planar = kind == "sphere" and singular[1] > 1e-9 * singular[0]
+        raise ValueError(f"{name}: the points fit no {kind} (they lie {'in one plane' if planar else 'on one line'})")
     start = _start(q, rng, kind)
     if start is None:
         raise ValueError(f"{name}: the points fit no {kind} (they lie "

@@ -128,7 +128,8 @@ def worksheet_input(m: Measurements, profile: RulaProfile = RulaProfile(),
         trunk_twisted = np.abs(m.trunk_twist_deg) >= th.trunk_twisted_deg
         trunk_side_bent = np.abs(m.trunk_side_bend_deg) >= th.trunk_side_bent_deg
     else:
-        trunk_flexion, trunk_twisted, trunk_side_bent = profile.trunk_flexion_deg, profile.trunk_twisted, profile.trunk_side_bent
+        trunk_flexion = profile.trunk_flexion_deg
+        trunk_twisted, trunk_side_bent = profile.trunk_twisted, profile.trunk_side_bent
     across = np.asarray(m.wrist_midline_m) <= -th.across_midline_m
     out = np.asarray(m.wrist_lateral_m) >= th.out_to_side_m
     return WorksheetInput(

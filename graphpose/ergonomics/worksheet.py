@@ -124,7 +124,8 @@ class RulaProfile:
         if self.trunk not in ("measured", "profile"):
             raise ValueError(f"RulaProfile.trunk must be 'measured' or 'profile', got {self.trunk!r}")
         if self.load_pattern not in _PATTERNS:
-            raise ValueError(f"RulaProfile.load_pattern must be one of {', '.join(_PATTERNS)}, got {self.load_pattern!r}")
+            raise ValueError(f"RulaProfile.load_pattern must be one of {', '.join(_PATTERNS)}, "
+                             f"got {self.load_pattern!r}")
         for name in ("trunk_flexion_deg", "neck_flexion_deg", "load_kg"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not np.isfinite(value):
@@ -451,7 +452,8 @@ def worksheet(m: WorksheetInput) -> WorksheetScores:
         final=final, action_level=action_level(final),
     )
     full = np.broadcast_shapes(*(np.shape(v) for v in values.values()))
-    return WorksheetScores(**{k: np.broadcast_to(np.asarray(v, dtype=np.int64), full).copy() for k, v in values.items()})
+    return WorksheetScores(**{k: np.broadcast_to(np.asarray(v, dtype=np.int64), full).copy()
+                              for k, v in values.items()})
 
 
 # --------------------------------------------------------------------------- over a task

@@ -275,7 +275,8 @@ def read_frames_csv(path: str | os.PathLike) -> FrameTimes:
     bad = (frame != np.round(frame)) | (frame < 0) | (frame >= 2**53)
     if bad.any():
         row = int(np.argmax(bad))
-        raise ValueError(f"{table.at(row)}: frame = {float(frame[row])!r} is not a frame number (a non-negative integer)")
+        raise ValueError(f"{table.at(row)}: frame = {float(frame[row])!r} is not a frame number "
+                         "(a non-negative integer)")
     step = np.diff(frame)
     if (step <= 0).any():
         row = int(np.argmax(step <= 0)) + 1
@@ -421,8 +422,8 @@ def read_reference_csv(path: str | os.PathLike) -> PostureTrack:
         keep = np.setdiff1d(np.arange(len(t)), gaps)
         t, q_deg = t[keep], q_deg[keep]
     if not len(t):
-        raise ValueError(f"{table.path}: no reference posture (expected at least one row of {', '.join(REFERENCE_COLUMNS)} "
-                         "after the header)")
+        raise ValueError(f"{table.path}: no reference posture (expected at least one row of "
+                         f"{', '.join(REFERENCE_COLUMNS)} after the header)")
     if len(t) > 10 and np.max(np.abs(q_deg)) <= math.pi:
         warnings.warn(f"{table.path}: every joint angle lies within +-pi degrees: are the <joint>_deg columns "
                       "radians?", SessionWarning, stacklevel=2)

@@ -270,7 +270,7 @@ def so3_right_jacobian_inverse(ops: Ops, phi: Vec3) -> Mat3:
                      1.0 / t2_safe - ops.cos(half) / (ops.sin(half) * 2.0 * theta),
                      1.0 / 12.0 + t2 / 720.0)
     columns = []
-    for j, e in enumerate(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))):
+    for e in ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)):
         pe = cross(phi, e)            # [phi] e_j
         ppe = cross(phi, pe)          # [phi]^2 e_j
         columns.append(tuple(e[i] + 0.5 * pe[i] + beta * ppe[i] for i in range(3)))

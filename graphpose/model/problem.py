@@ -63,7 +63,8 @@ def problem_for_session(session, mode: SensorMode = "fused", *, motion: MotionMo
                         confidence_threshold: float = 0.3) -> Problem:
     """The problem of one recorded session (:class:`graphpose.io.session.Session`) in ``mode``;
     noise defaults are the paper's."""
-    stylus = StylusSensor(session.T_world_robot) if stylus_std is None else StylusSensor(session.T_world_robot, stylus_std)
+    stylus = (StylusSensor(session.T_world_robot) if stylus_std is None
+              else StylusSensor(session.T_world_robot, stylus_std))
     landmarks = session.keypoints.landmarks
     keypoints = KeypointSensor(session.camera, landmarks, confidence_threshold=confidence_threshold) \
         if keypoint_std_px is None else KeypointSensor(session.camera, landmarks, keypoint_std_px,

@@ -199,7 +199,8 @@ class SmoothingProblem:
     def from_session(cls, session, problem: Problem, config: SmoothingConfig = SmoothingConfig()) -> SmoothingProblem:
         """The problem of a recorded session (robot samples and camera frames per ``problem.mode``)."""
         robot, camera = session.robot, session.keypoints
-        times = [a for a, used in ((robot.t, problem.uses_stylus), (camera.t, problem.uses_keypoints)) if used and len(a)]
+        times = [a for a, used in ((robot.t, problem.uses_stylus), (camera.t, problem.uses_keypoints))
+                 if used and len(a)]
         if not times:
             raise ValueError(f"session {session.name}: no {problem.mode} observations to smooth")
         t0 = min(float(a[0]) for a in times)

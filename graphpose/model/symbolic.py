@@ -128,8 +128,8 @@ def limit_residual_function(std: float):
     """``q[10] -> residual[10]``, the signed joint-limit hinge."""
     ca = _ca()
     q = ca.SX.sym("q", N_JOINTS)
-    return ca.Function("limit_residual", [q], [_vector(limit_residual_values(casadi_ops(), _entries(q, N_JOINTS), std))],
-                       ["q"], ["residual"])
+    residual = _vector(limit_residual_values(casadi_ops(), _entries(q, N_JOINTS), std))
+    return ca.Function("limit_residual", [q], [residual], ["q"], ["residual"])
 
 
 __all__ = [

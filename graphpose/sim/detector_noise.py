@@ -33,7 +33,8 @@ from graphpose.model.keypoints import BODY_25
 from graphpose.sim.tasks import smooth_noise
 
 _LEFT_RIGHT = [(BODY_25.names.index("R" + n), BODY_25.names.index("L" + n))
-               for n in ("Shoulder", "Elbow", "Wrist", "Hip", "Knee", "Ankle", "Eye", "Ear", "BigToe", "SmallToe", "Heel")]
+               for n in ("Shoulder", "Elbow", "Wrist", "Hip", "Knee", "Ankle", "Eye", "Ear", "BigToe", "SmallToe",
+                         "Heel")]
 
 
 @dataclass(frozen=True)
@@ -125,9 +126,9 @@ def detect(camera: Camera, points: np.ndarray, t: np.ndarray, rng: np.random.Gen
         missing |= hidden
     detected = uv + error_m * metres_to_px[..., None]
     swap = rng.random(T) < noise.swap_rate
-    for r, l in _LEFT_RIGHT:
-        detected[swap, r], detected[swap, l] = detected[swap, l].copy(), detected[swap, r].copy()
-        confidence[swap, r], confidence[swap, l] = confidence[swap, l].copy(), confidence[swap, r].copy()
+    for r, left in _LEFT_RIGHT:
+        detected[swap, r], detected[swap, left] = detected[swap, left].copy(), detected[swap, r].copy()
+        confidence[swap, r], confidence[swap, left] = confidence[swap, left].copy(), confidence[swap, r].copy()
     if camera.image_size is not None:
         w, h = camera.image_size
         missing |= (detected[..., 0] < 0) | (detected[..., 0] >= w) | (detected[..., 1] < 0) | (detected[..., 1] >= h)

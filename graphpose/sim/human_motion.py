@@ -5,8 +5,9 @@ preferred posture, which drifts slowly (trunk lean, bend and twist, the arm's sw
 turns the hand as the task asks (forearm and wrist): at every instant the posture is the one
 closest to the preference, in a metric that makes the trunk ``trunk_stiffness`` times stiffer
 than the arm, among those that put the stylus on its target (weighted least-norm inverse
-kinematics with a null-space preference; Whitney 1969, Liegeois 1977). This is deliberately *not* the estimators' prior (a constant-velocity random
-walk inside the box limits), so a benchmark on it does not test an estimator against itself.
+kinematics with a null-space preference; Whitney 1969, Liegeois 1977). This is deliberately
+*not* the estimators' prior (a constant-velocity random walk inside the box limits), so a
+benchmark on it does not test an estimator against itself.
 
 The inverse kinematics runs for all instants at once (batched Gauss-Newton from the
 preference), so it costs a few array calls per iteration, not a loop over time.

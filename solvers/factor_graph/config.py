@@ -116,4 +116,5 @@ class SmootherConfig:
         if not 0 < low <= 1 <= high < np.inf:
             raise ValueError(f"motion_psd_range must hold 1 within positive finite bounds, got {self.motion_psd_range}")
         if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
-            raise ValueError(f"offsets_motion_psd_scale must be finite and positive, got {self.offsets_motion_psd_scale}")
+            raise ValueError("offsets_motion_psd_scale must be finite and positive, "
+                             f"got {self.offsets_motion_psd_scale}")

@@ -152,7 +152,8 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
             ok = False
         timing["solve_s"] += time.perf_counter() - start
         # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
-        trial_system, trial_cost, trial_parts, trial_side = evaluate(X + dX, b + db) if ok else (None, np.inf, None, None)
+        trial_system, trial_cost, trial_parts, trial_side = (evaluate(X + dX, b + db) if ok
+                                                             else (None, np.inf, None, None))
         rho = None
         if ok and np.isfinite(trial_cost):
             predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))

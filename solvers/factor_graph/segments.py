@@ -17,6 +17,11 @@ SEGMENT_KNOTS = 256
 """Knots per segment of the numpy path's evaluation and normal-equation assembly."""
 
 
+def _concatenated(blocks, name: str):
+    """The segments' ``name`` arrays of one block type end to end (None when they have none)."""
+    return None if getattr(blocks[0], name) is None else np.concatenate([getattr(b, name) for b in blocks])
+
+
 class SegmentEvaluation(NamedTuple):
     """An :class:`Evaluation` kept per segment (see :class:`Segments`)."""
 
@@ -95,8 +100,8 @@ class Segments:
         Jacobians are multiplied into the normal equations right after they are evaluated,
         while they are in the cache, and then dropped. Keeping every segment's Jacobians until
         the assembly (two trajectories' worth alive in LM) and concatenating them for the final
-        evaluation made both grow faster than the session. Equal to ``build(evaluate(X))``; ``timing`` (when given) gets the
-        seconds of the evaluation and the assembly added to its ``evaluate_s`` and
+        evaluation made both grow faster than the session. Equal to ``build(evaluate(X))``;
+        ``timing`` (when given) gets the seconds of the evaluation and the assembly added to its ``evaluate_s`` and
         ``assemble_s``; ``each`` (when given) is called as ``each(i, evaluation)`` with every
         segment's evaluation before it is dropped (its time counted as the assembly's)."""
         X = np.asarray(X, dtype=float)
@@ -128,12 +133,11 @@ class Segments:
         evs = sev.evaluations
         binary = []
         for blocks in zip(*(ev.binary for ev in evs)):
-            cat = lambda name: (None if getattr(blocks[0], name) is None  # noqa: E731
-                                else np.concatenate([getattr(b, name) for b in blocks]))
             interval = np.concatenate([b.interval + a for b, (a, _) in zip(blocks, self.spans)])
-            d = cat("d")
-            d_k, d_k1 = (d[..., :STATE_SIZE], d[..., STATE_SIZE:]) if d is not None else (cat("d_k"), cat("d_k1"))
-            binary.append(Block(cat("value"), d_k, d_k1, interval, d))
+            d = _concatenated(blocks, "d")
+            d_k, d_k1 = ((d[..., :STATE_SIZE], d[..., STATE_SIZE:]) if d is not None
+                         else (_concatenated(blocks, "d_k"), _concatenated(blocks, "d_k1")))
+            binary.append(Block(_concatenated(blocks, "value"), d_k, d_k1, interval, d))
         limit = np.concatenate([evs[0].limit] + [ev.limit[1:] for ev in evs[1:]])
         limit_d = None if evs[0].limit_d is None else \
             np.concatenate([evs[0].limit_d] + [ev.limit_d[1:] for ev in evs[1:]])

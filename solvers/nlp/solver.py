@@ -145,7 +145,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     for number, (start, stop, keep_start, keep_stop) in enumerate(plan):
         unknowns = first if number == 0 else none
 
-        def window(at: SmoothingProblem) -> SmoothingProblem:
+        def window(at: SmoothingProblem, start: int = start, stop: int = stop) -> SmoothingProblem:
             part = restrict(at, start, stop)
             if start == 0 and sp.prior_mean is not None:
                 return part.with_prior(sp.prior_mean, sp.prior_sqrt_information)
@@ -156,7 +156,8 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             Xw, Lw, report, nlp, offset_solves = _solve_with_offset(window, sp, X[start:stop], lengths, prior,
                                                                   camera_prior, traced[unknowns], config, offsets)
         else:
-            def solved(scale_at, X_start, lengths_start, camera_start, offsets_start=None):
+            def solved(scale_at, X_start, lengths_start, camera_start, offsets_start=None, *,
+                       window=window, held=held, lengths=lengths, unknowns=unknowns, offsets=offsets):
                 nlp = SessionNlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
                                  camera_prior if unknowns[1] else None, camera_start, keypoint_offsets_prior=offsets,
                                  scale_at=scale_at)
@@ -342,7 +343,9 @@ def _solve_with_offset(window, sp: SmoothingProblem, X0: np.ndarray, lengths: np
     # once with their pixel scale at its solution (as :func:`solve` does without a time offset).
     rescaled = keypoint_offsets_prior is None
     totals = {"iterations": 0, "build_s": 0.0, "setup_s": 0.0, "solve_s": 0.0}
-    for solves in range(1, int(np.ceil(2 * bound / reach)) + 4):
+    solves = 0
+    for _ in range(int(np.ceil(2 * bound / reach)) + 3):
+        solves += 1
         offset_prior = TimeOffsetPrior(config.time_offset_prior_std, max(-bound, ref - reach), min(bound, ref + reach))
         nlp = SessionNlp(window(shifted_camera(sp, ref, reach)), lengths, prior, traced, camera_prior, camera,
                    offset_prior, ref, keypoint_offsets_prior, X0)

@@ -67,7 +67,7 @@ def vector_expression(expression: str) -> str:
             if index == 0:                      # an input entry
                 return match.expand(replacement)
             groups = [f"gp_splat({g})" if g and _LITERAL.fullmatch(g) else g for g in match.groups()]
-            return re.sub(r"\\(\d)", lambda m: groups[int(m.group(1)) - 1], replacement)
+            return re.sub(r"\\(\d)", lambda m, groups=groups: groups[int(m.group(1)) - 1], replacement)
     raise NotVectorisable(expression)
 
 

@@ -24,8 +24,9 @@ def block_tridiagonal_solve(D: np.ndarray, B: np.ndarray, b: np.ndarray, chunk: 
     ``chunk`` blocks at a time, default :data:`SOLVE_CHUNK`, so that every step's arrays stay
     in the cache: eliminating all of them at once streams the whole session's blocks through
     memory many times per level, and the solve grew faster than the session), which leaves a
-    block-tridiagonal system half the size on the even blocks; log2(T) levels. The shift, and for an even T an identity block appended at the end (so that every odd block
-    has two even neighbours), are applied chunk by chunk as the blocks are read, not to copies
+    block-tridiagonal system half the size on the even blocks; log2(T) levels. The shift, and
+    for an even T an identity block appended at the end (so that every odd block has two even
+    neighbours), are applied chunk by chunk as the blocks are read, not to copies
     of the whole ``D`` and ``B`` (three passes over the session's blocks per solve). Raises
     ``numpy.linalg.LinAlgError`` when ``H + shift I`` is not positive definite (a pivot block's
     Cholesky factorisation fails).

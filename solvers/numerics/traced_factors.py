@@ -146,8 +146,9 @@ class FactorType:
     """One residual type on ``(x_k, x_k1, lengths, camera, offset, data, params, keypoint_offsets)``:
     its value and its (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the
     session-wide unknowns it depends on, when they are estimated), the latter with the value as
-    a second output (one pass of the generated code for both). ``params`` holds the session's constants (chair, stylus, robot base, camera,
-    deviations), so that the compiled code serves every session; ``values`` is this problem's."""
+    a second output (one pass of the generated code for both). ``params`` holds the session's
+    constants (chair, stylus, robot base, camera, deviations), so that the compiled code serves
+    every session; ``values`` is this problem's."""
 
     residual: object
     jacobian: object

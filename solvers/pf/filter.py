@@ -751,7 +751,8 @@ class ParticleFilter:
             if keep:
                 h = self.config.roughening
                 noise = self.normals.standard_normal(kept.shape)
-                self.x[:, self.preserved] = mean + np.sqrt(1.0 - h * h) * (self.x[:, self.preserved] - mean) + h * sd * noise
+                self.x[:, self.preserved] = (mean + np.sqrt(1.0 - h * h) * (self.x[:, self.preserved] - mean)
+                                             + h * sd * noise)
             np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
 
     def _recover(self) -> None:

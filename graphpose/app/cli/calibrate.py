@@ -216,7 +216,8 @@ def _add_aruco(commands) -> None:
 
 def register(commands) -> None:
     """Add ``calibrate`` and its subcommands to the ``graphpose`` subparsers ``commands``."""
-    parser = commands.add_parser("calibrate", help="calibrate the camera (intrinsics, extrinsics) and the subject's segment lengths",
+    parser = commands.add_parser("calibrate",
+                                 help="calibrate the camera (intrinsics, extrinsics) and the subject's segment lengths",
                                  description=_CALIBRATE_HELP, epilog=_CALIBRATE_EXAMPLE, formatter_class=_RAW)
     sub = parser.add_subparsers(dest="calibrate_command", metavar="SUBCOMMAND", required=True)
     _add_intrinsics(sub)

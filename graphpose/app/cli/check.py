@@ -174,15 +174,17 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
             "gaps": _gaps(robot.t, period),
             "speed_m_s": {"median": float(np.median(speed)), "max": float(speed.max())},
             "angular_speed_rad_s": {"median": float(np.median(spin)), "max": float(spin.max())},
-            "position_min_m": robot.position.min(axis=0).tolist(), "position_max_m": robot.position.max(axis=0).tolist(),
+            "position_min_m": robot.position.min(axis=0).tolist(),
+            "position_max_m": robot.position.max(axis=0).tolist(),
         }
 
     report["reference"] = None
     if files["reference"].exists():
         reference = attempt(read_reference_csv, files["reference"])
         if reference is not None:
+            rate = 1.0 / float(np.median(np.diff(reference.t))) if len(reference.t) > 1 else None
             report["reference"] = {"file": str(files["reference"]), "rows": len(reference.t), **_span(reference.t),
-                                   "rate_hz": 1.0 / float(np.median(np.diff(reference.t))) if len(reference.t) > 1 else None,
+                                   "rate_hz": rate,
                                    "range_deg": {"min": np.rad2deg(reference.q.min(axis=0)).tolist(),
                                                  "max": np.rad2deg(reference.q.max(axis=0)).tolist()}}
     report["reference_keypoints3d"] = None
@@ -230,13 +232,13 @@ def format_report(report: dict) -> str:
                    + f"; keypoint layout {toml['layout']}")
         out.append(f"  subject {s['name']!r}: stature {_fmt(s['stature_m'], ' m', 2)}, sex {s['sex'] or '-'}; "
                    f"segments (m) {lengths}")
-        out.append(f"  chair (MidHip) at {_vec(toml['world_pelvis_m'])} m, robot base at {_vec(toml['world_robot_m'])} m "
-                   "(world)")
+        out.append(f"  chair (MidHip) at {_vec(toml['world_pelvis_m'])} m, "
+                   f"robot base at {_vec(toml['world_robot_m'])} m (world)")
     cam = report["camera"]
     if cam:
         size = f"{cam['image_size'][0]}x{cam['image_size'][1]}" if cam["image_size"] else "size unknown"
-        chair = (f"; the chair's MidHip projects to ({cam['chair_midhip_px'][0]:.0f}, {cam['chair_midhip_px'][1]:.0f}) px"
-                 if cam["chair_midhip_px"] else "")
+        midhip = cam["chair_midhip_px"]
+        chair = f"; the chair's MidHip projects to ({midhip[0]:.0f}, {midhip[1]:.0f}) px" if midhip else ""
         out.append(f"camera: {size}, fx {cam['fx']:.1f} fy {cam['fy']:.1f} px, {cam['distortion_coefficients']} "
                    f"distortion coefficients, at {_vec(cam['position_world_m'])} m{chair}")
     fr = report["frames"]
@@ -251,8 +253,10 @@ def format_report(report: dict) -> str:
             f", largest {gaps['largest_s']:.3f} s at {gaps['at_s']:.3f} s" if gaps["count"] else ""))
     kp = report["keypoints"]
     if kp:
-        people = ", ".join(f"{c} with {n} {'person' if n == '1' else 'people'}" for n, c in kp["people_per_frame"].items())
-        out.append(f"keypoints/ ({kp['layout']}): {kp['files']} files (frames {kp['first_frame']}..{kp['last_frame']}), "
+        people = ", ".join(f"{c} with {n} {'person' if n == '1' else 'people'}"
+                           for n, c in kp["people_per_frame"].items())
+        out.append(f"keypoints/ ({kp['layout']}): {kp['files']} files "
+                   f"(frames {kp['first_frame']}..{kp['last_frame']}), "
                    f"{len(kp['unusable_files'])} unusable" + (f", {len(kp['ignored_files'])} other .json ignored"
                                                               if kp["ignored_files"] else ""))
         out.append(f"  frames: {people}")
@@ -277,7 +281,8 @@ def format_report(report: dict) -> str:
                    f"rad/s; stylus within {_vec(rb['position_min_m'])} .. {_vec(rb['position_max_m'])} m")
     ov = report["overlap"]
     if ov:
-        ratio = f"; {ov['robot_per_camera_frame']:.1f} robot samples per camera frame" if "robot_per_camera_frame" in ov else ""
+        ratio = (f"; {ov['robot_per_camera_frame']:.1f} robot samples per camera frame"
+                 if "robot_per_camera_frame" in ov else "")
         out.append(f"camera and robot overlap: {_fmt(ov['start_s'], ' s')} to {_fmt(ov['end_s'], ' s')} "
                    f"({_fmt(ov['duration_s'], ' s', 2)}){ratio}")
     ref = report["reference"]
@@ -286,7 +291,8 @@ def format_report(report: dict) -> str:
                f"{_fmt(ref['rate_hz'], ' Hz', 1)}"))
     ref3 = report["reference_keypoints3d"]
     out.append("reference_keypoints3d.csv: " + ("none" if ref3 is None else
-               f"{ref3['rows']} rows, landmarks " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in ref3["coverage"].items())))
+               f"{ref3['rows']} rows, landmarks "
+               + ", ".join(f"{k} {100 * v:.0f}%" for k, v in ref3["coverage"].items())))
     problems = [f"  error: {e}" for e in report["errors"]] + [f"  warning: {w}" for w in report["warnings"]]
     out.append(f"problems: {len(report['errors'])} error(s), {len(report['warnings'])} warning(s)")
     out.extend(problems)

@@ -62,8 +62,9 @@ def _run_compare(args: argparse.Namespace) -> int:
 
     failed = [r for r in results if not r.ok]
     head = cmp.headline(results)
-    print(f"\n{len(results) - len(failed)}/{len(results)} runs in {wall:.0f} s; headline ({cmp.headline_scene(results)} "
-          f"sessions, deviation in deg, RULA agreement in %; paper: median < 5, q75 10, whisker 23 deg):")
+    print(f"\n{len(results) - len(failed)}/{len(results)} runs in {wall:.0f} s; "
+          f"headline ({cmp.headline_scene(results)} sessions, deviation in deg, RULA agreement in %; "
+          "paper: median < 5, q75 10, whisker 23 deg):")
     print(table_text(head, ["backend", "mode", "trials", "median_deg", "q75_deg", "whisker_deg", "same_max_pct",
                             "same_level_pct", "paper_same_max_pct", "paper_same_level_pct"]), end="")
     for f in cmp.findings(results):

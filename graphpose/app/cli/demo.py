@@ -104,7 +104,8 @@ def _write_demo(args: argparse.Namespace, out: Path) -> int:
                      np.column_stack([camera_t, kin.landmarks.reshape(len(camera_t), -1)]))
     write_csv_atomic(out / "keypoints2d.csv",
                      ["t"] + [f"{n}_{c}" for n in LANDMARKS for c in ("u_px", "v_px", "in_image")],
-                     np.column_stack([camera_t, np.concatenate([uv, in_image[..., None]], -1).reshape(len(camera_t), -1)]))
+                     np.column_stack([camera_t,
+                                      np.concatenate([uv, in_image[..., None]], -1).reshape(len(camera_t), -1)]))
     write_csv_atomic(out / "stylus.csv",
                      ["t", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
                       "wx_rad_s", "wy_rad_s", "wz_rad_s"],
@@ -116,7 +117,8 @@ def _write_demo(args: argparse.Namespace, out: Path) -> int:
     summary = {
         "command": "graphpose demo", "duration_s": args.duration, "camera_rate_hz": args.camera_rate,
         "robot_rate_hz": args.robot_rate, "stature_m": args.stature,
-        "segment_lengths_m": {k: getattr(body.lengths, k) for k in ("torso", "shoulder", "upper_arm", "lower_arm", "hand")},
+        "segment_lengths_m": {k: getattr(body.lengths, k)
+                              for k in ("torso", "shoulder", "upper_arm", "lower_arm", "hand")},
         "camera": args.camera or "bundled default_camera.yml",
         "keypoints_in_image_fraction": {n: float(in_image[:, LANDMARKS.index(n)].mean()) for n in OBSERVED_LANDMARKS},
         "stylus_speed_max_m_s": float(np.linalg.norm(v, axis=1).max()),
@@ -148,7 +150,8 @@ def register(commands) -> None:
     )
     parser.add_argument("--out", required=True, help="output folder (created)")
     parser.add_argument("--camera", help="OpenCV FileStorage YAML with intrinsics and extrinsics (default: bundled)")
-    parser.add_argument("--stature", type=float, default=1.71, help="subject stature in metres (default 1.71, the paper's mean)")
+    parser.add_argument("--stature", type=float, default=1.71,
+                        help="subject stature in metres (default 1.71, the paper's mean)")
     parser.add_argument("--duration", type=float, default=6.0, help="seconds of motion (default 6)")
     parser.add_argument("--camera-rate", type=float, default=30.0, help="camera frames per second (default 30)")
     parser.add_argument("--robot-rate", type=float, default=200.0, help="robot samples per second (default 200)")

@@ -257,7 +257,8 @@ def register(commands) -> None:
                           help="robot (Eq. 4), camera (Eq. 2) or fused (Eq. 5; default)")
     estimate.add_argument("--out", required=True, help="output folder")
     estimate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    estimate.add_argument("--particles", type=int, default=500, help="particle-filter population (default 500, the paper's)")
+    estimate.add_argument("--particles", type=int, default=500,
+                          help="particle-filter population (default 500, the paper's)")
     estimate.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)
     estimate.add_argument("--validity", action="store_true",
                           help="the posture validity v_p (Jiang & Liu's arm network): the particle filters weight "

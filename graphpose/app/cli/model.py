@@ -30,7 +30,8 @@ def model_description(lengths: SegmentLengths) -> dict:
         "landmarks": list(LANDMARKS),
         "zero_posture_pelvis_frame_m": dict(zip(LANDMARKS, zero_posture_landmarks(lengths).tolist())),
         "conventions": {
-            "segment_frames": "ISB: x anterior, y superior, z to the subject's right; aligned with the pelvis frame at q = 0",
+            "segment_frames": "ISB: x anterior, y superior, z to the subject's right; "
+                              "aligned with the pelvis frame at q = 0",
             "rotation_order": "chain order = q order; joint i rotates about sign * axis of the segment before it",
             "angles": "radians inside graphpose, degrees in files (<joint>_deg columns)",
             "transforms": "T_a_b maps frame-b coordinates to frame a",
@@ -74,9 +75,12 @@ def register(commands) -> None:
         description=("Print the joint table of graphpose's seated 10-DOF torso + right-arm model (model "
                      "order = state order = rotation order), with each joint's axis, sign convention, range "
                      "of motion in degrees and the source of that range, plus the segment lengths."),
-        epilog="example: graphpose model --json | python -c 'import json,sys; print(json.load(sys.stdin)[\"joints\"][0])'",
+        epilog="example: graphpose model --json | "
+               "python -c 'import json,sys; print(json.load(sys.stdin)[\"joints\"][0])'",
     )
-    parser.add_argument("--json", action="store_true", help="print JSON (an object whose 'joints' list holds the 10 joints in model order)")
-    parser.add_argument("--figure", metavar="PNG", help="also draw the zero posture and each joint's positive direction to this PNG")
+    parser.add_argument("--json", action="store_true",
+                        help="print JSON (an object whose 'joints' list holds the 10 joints in model order)")
+    parser.add_argument("--figure", metavar="PNG",
+                        help="also draw the zero posture and each joint's positive direction to this PNG")
     parser.add_argument("--stature", type=float, metavar="M", help="scale the segment lengths from a stature in metres")
     parser.set_defaults(handler=_run)

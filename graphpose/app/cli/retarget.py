@@ -138,7 +138,8 @@ def _run(args: argparse.Namespace) -> int:
         if stats:
             print(f"{name:<10} {result.landmark_sources.get(name, '')[:44]:<44} {1e3 * stats['median_m']:8.1f} "
                   f"{1e3 * stats['p95_m']:8.1f} {1e3 * stats['max_m']:8.1f}")
-    print(f"{'RMS':<10} {'per frame':<44} {1e3 * rms['median_m']:8.1f} {1e3 * rms['p95_m']:8.1f} {1e3 * rms['max_m']:8.1f}")
+    print(f"{'RMS':<10} {'per frame':<44} {1e3 * rms['median_m']:8.1f} {1e3 * rms['p95_m']:8.1f} "
+          f"{1e3 * rms['max_m']:8.1f}")
     if summary["not_observed_joints"]:
         print(f"\nnot observed: {', '.join(summary['not_observed_joints'])}")
     for note in result.notes:
@@ -177,22 +178,35 @@ def register(commands) -> None:
             "  graphpose retarget racing.c3d --up y --pelvis fit --out ref/reference.csv"),
     )
     parser.add_argument("mocap", metavar="MOCAP_FILE", help="motion-capture file (.bvh, .trc, .c3d or graphpose .csv)")
-    parser.add_argument("--out", required=True, metavar="CSV", help="reference posture to write: t,<joint>_deg ... (fitted frames)")
-    parser.add_argument("--format", choices=FORMATS, help="file format (default: from the suffix); c3d needs ezc3d: pip install 'graphpose[c3d]'")
-    parser.add_argument("--up", choices=("y", "z"), help="the file's vertical axis (default: y for BVH and TRC, z for C3D and CSV)")
-    parser.add_argument("--units", metavar="UNIT", help=f"BVH only: metres per file unit, or one of {', '.join(LENGTH_UNITS_M)} (default cmu = 0.056444 m)")
+    parser.add_argument("--out", required=True, metavar="CSV",
+                        help="reference posture to write: t,<joint>_deg ... (fitted frames)")
+    parser.add_argument("--format", choices=FORMATS,
+                        help="file format (default: from the suffix); c3d needs ezc3d: pip install 'graphpose[c3d]'")
+    parser.add_argument("--up", choices=("y", "z"),
+                        help="the file's vertical axis (default: y for BVH and TRC, z for C3D and CSV)")
+    parser.add_argument("--units", metavar="UNIT",
+                        help=f"BVH only: metres per file unit, or one of {', '.join(LENGTH_UNITS_M)} "
+                             "(default cmu = 0.056444 m)")
     parser.add_argument("--reference-frame", choices=("auto", "keep", "drop"), default="auto",
-                        help="BVH only: drop frame 0 when it is the cgspeed reference pose (auto, default), always or never")
-    parser.add_argument("--lengths", metavar="SEG=M,...", help=f"the subject's segment lengths in m ({', '.join(SEGMENTS)}); "
-                        "unnamed ones are the MoCap's median distances or scaled from the stature")
-    parser.add_argument("--stature", type=float, metavar="M", help="stature in m, to scale the segments the MoCap cannot measure")
-    parser.add_argument("--pelvis", default="fixed", metavar="MODE", help="fixed (default), per-frame, fit, or x,y,z[,qw,qx,qy,qz]; see below")
-    parser.add_argument("--facing", type=float, metavar="DEG", help="with --pelvis fit: the subject's heading, degrees about the vertical from world +x (default: fitted)")
+                        help="BVH only: drop frame 0 when it is the cgspeed reference pose (auto, default), "
+                             "always or never")
+    parser.add_argument("--lengths", metavar="SEG=M,...",
+                        help=f"the subject's segment lengths in m ({', '.join(SEGMENTS)}); "
+                             "unnamed ones are the MoCap's median distances or scaled from the stature")
+    parser.add_argument("--stature", type=float, metavar="M",
+                        help="stature in m, to scale the segments the MoCap cannot measure")
+    parser.add_argument("--pelvis", default="fixed", metavar="MODE",
+                        help="fixed (default), per-frame, fit, or x,y,z[,qw,qx,qy,qz]; see below")
+    parser.add_argument("--facing", type=float, metavar="DEG",
+                        help="with --pelvis fit: the subject's heading, degrees about the vertical from world +x "
+                             "(default: fitted)")
     parser.add_argument("--map", action="append", default=[], metavar="LANDMARK=NAME[+NAME]",
-                        help="use the mean of these file names for a landmark (MidHip, Neck, RShoulder, RElbow, RWrist, Grasp, RHip, LHip); repeatable")
+                        help="use the mean of these file names for a landmark (MidHip, Neck, RShoulder, RElbow, "
+                             "RWrist, Grasp, RHip, LHip); repeatable")
     parser.add_argument("--residuals", metavar="CSV", help="per-frame residuals to write (default: OUT_residuals.csv)")
     parser.add_argument("--summary", metavar="JSON", help="summary to write (default: OUT_summary.json)")
-    parser.add_argument("--keypoints3d", metavar="CSV", help="also write the MoCap's landmarks, world frame (t,<landmark>_x_m, ...)")
+    parser.add_argument("--keypoints3d", metavar="CSV",
+                        help="also write the MoCap's landmarks, world frame (t,<landmark>_x_m, ...)")
     parser.add_argument("--unobserved", choices=("keep", "nan"), default="keep",
                         help="joints the data does not determine (see the summary's not_observed_joints): write the "
                              "fitted value, 0 for those the fit keeps at 0 (keep, default), or NaN (for analysis: a "

@@ -108,7 +108,8 @@ def read_posture_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     step = np.diff(t)
     if np.any(step <= 0):
         row = int(np.argmax(step <= 0)) + 1
-        raise ValueError(f"{path}:{numbered[row][0]}: t = {t[row]:g} s does not increase (previous t = {t[row - 1]:g} s)")
+        raise ValueError(f"{path}:{numbered[row][0]}: t = {t[row]:g} s does not increase "
+                         f"(previous t = {t[row - 1]:g} s)")
     largest = float(np.abs(degrees).max())
     if 0.0 < largest < RADIAN_LOOKING:
         warnings.warn(f"{path}: every joint angle is below {RADIAN_LOOKING} in magnitude (largest {largest:.3g}): "

@@ -250,7 +250,8 @@ def register(commands) -> None:
     simulate.add_argument("--force", action="store_true", help="replace an existing folder (as a whole)")
     simulate.add_argument("--task", choices=TASKS, default="a",
                           help="; ".join(f"{k}: {v}" for k, v in TASK_DESCRIPTIONS.items()))
-    simulate.add_argument("--subject", type=int, default=1, help="participant number, 1-8 in the paper's study (odd: female)")
+    simulate.add_argument("--subject", type=int, default=1,
+                          help="participant number, 1-8 in the paper's study (odd: female)")
     simulate.add_argument("--occlusion", action="store_true", help="the paper's synthetic occlusion of the forearm")
     simulate.add_argument("--motion", metavar="FILE",
                           help="replay recorded motion instead of a task: a MoCap clip (.bvh, .trc, .c3d; re-targeted, "
@@ -268,7 +269,8 @@ def register(commands) -> None:
     )
     study.add_argument("out", help="study folder to create (must not exist, unless --force)")
     study.add_argument("--force", action="store_true", help="replace an existing folder (as a whole)")
-    study.add_argument("--subjects", type=int, default=PAPER_SUBJECTS, help=f"number of subjects (default {PAPER_SUBJECTS})")
+    study.add_argument("--subjects", type=int, default=PAPER_SUBJECTS,
+                       help=f"number of subjects (default {PAPER_SUBJECTS})")
     study.add_argument("--no-occlusion", action="store_true", help="only the clear sessions")
     study.add_argument("--motion-from", metavar="DIR",
                        help="a study of recorded motion: one session per motion file of DIR (see simulate --motion), "

@@ -125,8 +125,9 @@ def _lm(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, q0: np.ndarray
     r, J = problem.residuals(q, R_pel, p_pel)
     c = cost(r, q, np.arange(T))
     converged = np.zeros(T, dtype=bool)
-    iteration = 0
-    for iteration in range(1, options.max_iterations + 1):
+    iterations = 0
+    for _ in range(options.max_iterations):
+        iterations += 1
         i = np.flatnonzero(~converged)
         qi, ri, Ji = q[i], r[i], J[i]
         g = np.einsum("tni,tn->ti", Ji, ri) + rho2 * (qi - prior[i])
@@ -149,7 +150,7 @@ def _lm(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, q0: np.ndarray
         converged[i[~better & (lam[i] > 1e8)]] = True  # no descent left: a (local) minimum
         if np.all(converged):
             break
-    return q, converged, iteration
+    return q, converged, iterations
 
 
 def _best_of(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, starts: list[np.ndarray],

@@ -147,7 +147,8 @@ def parse_bvh(path: str | Path) -> BvhClip:
         number_ = motion_line + offset
         text = lines[number_ - 1] if number_ <= len(lines) else ""
         if not text.strip().lower().startswith(key):
-            raise ValueError(f"{where}:{number_}: expected '{key.capitalize()} ...' after MOTION, found {text.strip()!r}")
+            raise ValueError(f"{where}:{number_}: expected '{key.capitalize()} ...' after MOTION, "
+                             f"found {text.strip()!r}")
         value = text.split(":", 1)[1].strip()
         try:
             header[key] = int(value) if key == "frames:" else float(value)

@@ -25,7 +25,8 @@ def read_c3d(path: str | Path, *, up: Up = "z") -> MarkerTrajectories:
     try:
         import ezc3d
     except ImportError:
-        raise ValueError(f"{where}: reading C3D needs ezc3d: pip install 'graphpose[c3d]' (or pip install ezc3d)") from None
+        raise ValueError(f"{where}: reading C3D needs ezc3d: pip install 'graphpose[c3d]' "
+                         "(or pip install ezc3d)") from None
     if not Path(path).is_file():
         raise FileNotFoundError(f"{where}: no such file")
     try:
@@ -44,7 +45,8 @@ def read_c3d(path: str | Path, *, up: Up = "z") -> MarkerTrajectories:
     units = str(point["UNITS"]["value"][0]).strip().lower() if "UNITS" in point else "mm"
     if units not in ("m", "mm", "cm"):
         raise ValueError(f"{where}: unknown POINT:UNITS {units!r} (m, mm or cm)")
-    rate = float(np.ravel(point["RATE"]["value"])[0]) if "RATE" in point else float(c3d["header"]["points"]["frame_rate"])
+    rate = (float(np.ravel(point["RATE"]["value"])[0]) if "RATE" in point
+            else float(c3d["header"]["points"]["frame_rate"]))
     if not rate > 0:
         raise ValueError(f"{where}: POINT:RATE must be positive, got {rate}")
     xyz = np.moveaxis(data[:3], 0, -1).transpose(1, 0, 2) * LENGTH_UNITS_M[units]  # (F, M, 3)

@@ -138,8 +138,9 @@ def model_landmarks(trajectories: MarkerTrajectories, mapping: LandmarkMapping =
     missing = [k for k in require if not sources.get(k)]
     if missing:
         where = trajectories.source + (f":{trajectories.names_line}" if trajectories.names_line else "")
+        looked_for = "; ".join("/".join("+".join(a) for a in mapping.points.get(k, ())) for k in missing)
         raise ValueError(f"{where}: cannot find the landmark(s) {', '.join(missing)} "
-                         f"(looked for {'; '.join('/'.join('+'.join(a) for a in mapping.points.get(k, ())) for k in missing)}); "
+                         f"(looked for {looked_for}); "
                          f"the file has {', '.join(trajectories.names)}")
     hand_rotation = None
     sources["hand"] = ""
