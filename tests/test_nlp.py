@@ -515,21 +515,31 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
 # Compiled and interpreted.
 
 
+@pytest.mark.needs_compiler
 def test_compiled_and_virtual_machine_give_the_same_solution(fused, fused_vm, tmp_path, monkeypatch):
-    from solvers.numerics.codegen import compiler
-
     monkeypatch.chdir(tmp_path)
     _, _, sp, X0 = fused
-    if compiler() is None:       # a machine without a C compiler: "jit" says so, "auto" falls back
-        with pytest.raises(RuntimeError, match="C compiler"):
-            solve(sp, X0, NlpConfig(compile="jit"))
-        assert solve(sp, X0, NlpConfig(compile="auto")).diagnostics["windows"][0]["compiled"] is False
-        return
     jit = solve(sp, X0, NlpConfig(compile="jit"))
     assert jit.diagnostics["windows"][0]["compiled"] is True
     assert fused_vm.diagnostics["windows"][0]["compiled"] is False
     assert jit.diagnostics["status"] == "Solve_Succeeded"
     assert np.max(np.abs(jit.X[:, :N_JOINTS] - fused_vm.X[:, :N_JOINTS])) < 1e-8
+
+
+def test_without_a_compiler_jit_fails_and_auto_uses_the_virtual_machine(fused, fused_vm, tmp_path, monkeypatch):
+    """A machine without a C compiler (none on the PATH, no CC): "jit" says so, "auto" solves in
+    CasADi's virtual machine, the same solution as ``compile="none"``."""
+    from solvers.numerics.codegen import compiler
+
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    assert compiler() is None
+    _, _, sp, X0 = fused
+    with pytest.raises(RuntimeError, match="compile='jit' needs a C compiler"):
+        solve(sp, X0, NlpConfig(compile="jit"))
+    auto = solve(sp, X0, NlpConfig(compile="auto"))
+    assert auto.diagnostics["windows"][0]["compiled"] is False
+    np.testing.assert_allclose(auto.X, fused_vm.X, rtol=0, atol=1e-12)
 
 
 # The command line and the configuration.

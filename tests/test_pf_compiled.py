@@ -101,6 +101,7 @@ def test_the_analytic_jacobians_equal_automatic_differentiation_and_numpy(simula
     _close(d_keypoints, ad_keypoints)
 
 
+@pytest.mark.needs_compiler
 def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(simulated):
     """The compiled IK step's Jacobians (the same expressions as the manifold step's pose rows)
     against the numpy path's and CasADi's automatic differentiation at random postures."""
@@ -108,9 +109,7 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
     problem = problem_for_session(session, "fused")
     model = compiled_model(problem.keypoints.landmark_indices)
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=20), np.random.default_rng(0), 0.0)
-    if model is None:              # no CasADi or compiler: nothing compiled to check
-        assert pf.fast is None
-        return
+    assert model is not None and pf.fast is model
     rng = np.random.default_rng(12)
     q = _postures(simulated, rng, 12)
     measurement = session.robot.measurement(len(session.robot.t) // 2)
@@ -132,17 +131,17 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
 
 
 def _libraries(functions):
-    """The same functions compiled with and without the SIMD loop (None without a compiler)."""
+    """The same functions compiled with and without the SIMD loop."""
     from solvers.numerics.codegen import compile_cached, compiler
     from solvers.pf.compiled import CompiledModel, library_source
 
     cc = compiler()
-    if cc is None:
-        return None
+    assert cc is not None, "needs_compiler: the marker skips this test without a C compiler"
     return tuple(CompiledModel(compile_cached(library_source(functions, vectorise), cc), functions)
                  for vectorise in (True, False))
 
 
+@pytest.mark.needs_compiler
 def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
     """Every compiled function, on a batch that is not a multiple of the SIMD width (the rest
     goes through the scalar code), in both memory orders: the vector lanes give the scalar
@@ -152,10 +151,7 @@ def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
 
     session = simulated.session
     problem = problem_for_session(session, "fused")
-    libraries = _libraries(_functions(problem.keypoints.landmark_indices))
-    if libraries is None:
-        return
-    vector, scalar = libraries
+    vector, scalar = _libraries(_functions(problem.keypoints.landmark_indices))
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=13), np.random.default_rng(1), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(2).normal(0.0, 0.5, (13, N_JOINTS))
     m = measurement_vector(session.robot.measurement(10))
@@ -178,6 +174,7 @@ def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
 
 
+@pytest.mark.needs_compiler
 def test_the_simd_rewriting_keeps_c_semantics_nan_included():
     """Selects, comparisons, logic, fmin / fmax and the libm functions, lane by lane, equal the
     scalar C bit for bit, NaN and infinities included; a construct the rewriting does not know
@@ -192,8 +189,6 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
                ca.atan2(x, y), ca.sqrt(x), ca.sin(x), ca.cos(y), -x, x / y, x * x]
     f = ca.Function("gp_test_semantics", [x, y], [ca.vertcat(*outputs)])
     libraries = _libraries([f])
-    if libraries is None:
-        return
     values = np.array([np.nan, np.inf, -np.inf, 0.0, -0.0, 1.0, -2.5, 1e-300, 3.0])
     grid = np.array([(a, b) for a in values for b in values])
     results = []
@@ -209,6 +204,7 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
         vector_expression("erfinv(a1)")
 
 
+@pytest.mark.needs_compiler
 def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     """The compiled loops computing the joint angles' cosines and sines themselves (``trig=None``:
     libm per particle, glibc's vector functions over the SIMD lanes) give the results of the
@@ -220,8 +216,7 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     from solvers.pf.compiled import CompiledModel, _functions, library_source
 
     cc = compiler()
-    if cc is None:
-        return
+    assert cc is not None, "needs_compiler: the marker skips this test without a C compiler"
     session = simulated.session
     problem = problem_for_session(session, "fused")
     functions = _functions(problem.keypoints.landmark_indices)

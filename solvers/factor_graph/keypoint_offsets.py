@@ -38,7 +38,7 @@ import numpy as np
 import solvers.factor_graph.segments as segmentation
 from graphpose.model.keypoint_offsets import corrected, loosened, offset_derivatives, pixels_per_metre, well_seen
 from graphpose.model.motion import STATE_SIZE
-from graphpose.model.smoothing import SmoothingProblem
+from graphpose.model.smoothing import Evaluation, SmoothingProblem
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_linearised
 from solvers.factor_graph.segments import LinearisedSegments, Segments
@@ -53,6 +53,11 @@ from solvers.numerics.consider import (
 from solvers.numerics.gtsam_graphs import blocks_graph, knot_marginals, marginals_or_regularised
 from solvers.numerics.normal_equations import NormalEquations
 
+System = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""The normal equations' diagonal blocks ``D``, upper blocks ``B`` and gradient ``g``."""
+OffsetsSide = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""The offsets' gradient, their own block and their columns in the bordered system."""
+
 
 class JointOptimum(NamedTuple):
     X: np.ndarray
@@ -64,6 +69,25 @@ class JointOptimum(NamedTuple):
     """(T, 20, 20) the trajectory's Gauss-Newton information at the optimum: diagonal blocks ..."""
     B: np.ndarray
     """(T-1, 20, 20) ... and upper blocks (the detections corrected by ``b``)."""
+
+
+def _bordered_step(D: np.ndarray, B: np.ndarray, g: np.ndarray, offsets_side: OffsetsSide, lam: float,
+                   free: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The damped step of the bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], the border
+    eliminated: ``(dX, db, db_free)``, or None when it is not positive definite at this damping
+    or not finite (a rejected step)."""
+    gb, A, G = offsets_side
+    try:
+        Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
+        xg, S = Z[..., 0], Z[..., 1:]
+        schur = A + lam * np.eye(len(gb)) - np.einsum("taj,tal->jl", G, S)
+        db_free = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg)) if len(gb) else np.zeros(0)
+    except np.linalg.LinAlgError:
+        return None
+    dX = xg - S @ db_free
+    db = np.zeros(len(free))
+    db[free] = db_free
+    return (dX, db, db_free) if np.all(np.isfinite(dX)) and np.all(np.isfinite(db)) else None
 
 
 def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: float, config: SmootherConfig,
@@ -85,9 +109,9 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     size = segmentation.SEGMENT_KNOTS
     segments = Segments(sp, size) if sp.n_knots > size else None
     plain = None if segments is not None else NormalEquations(sp)
-    base = None if segments is None else list(segments.parts)
+    base = [] if segments is None else list(segments.parts)     # the segments as given
 
-    def evaluate(X, b):
+    def evaluate(X: np.ndarray, b: np.ndarray) -> tuple[System, float, dict[str, float], OffsetsSide]:
         """The corrected problem's normal equations (D, B, g), joint cost, cost parts and the
         offsets' side (gradient, own block, columns) at (X, b), from one evaluation: the
         camera rows' offset columns (:func:`solvers.numerics.consider.columns_of`) from each
@@ -95,26 +119,27 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
         prior = 0.5 * inv_var * float(b @ b)
         G, cc, cr = np.zeros((K2, sp.n_knots, STATE_SIZE)), np.zeros(K2), np.zeros(K2)
 
-        def add_border(part, a, ev, scale):
-            if ev.camera is None or not len(ev.camera.interval):
+        def add_border(part: SmoothingProblem, a: int, ev: Evaluation, scale: np.ndarray) -> None:
+            if ev.camera is None or ev.camera_sqrt_weight is None or not len(ev.camera.interval):
                 return
             columns = columns_of(ev.camera, offset_derivatives(part, scale, ev.camera_sqrt_weight), part.n_knots)
             G[:, a:a + part.n_knots] += columns.g
             cc[:] += np.sum(columns.c**2, axis=0)
             cr[:] += np.sum(columns.c * columns.residual, axis=0)
 
-        def side():
+        def side() -> OffsetsSide:
             return (cr + inv_var * b)[free], np.diag(cc[free] + inv_var), np.moveaxis(G[free], 0, -1)
 
         if segments is not None:
             start = time.perf_counter()
-            scales = [pixels_per_metre(part, X[a:stop]) for part, (a, stop) in zip(base, segments.spans)]
-            segments.parts = [corrected(part, X[a:stop], b, scale)
-                              for part, (a, stop), scale in zip(base, segments.spans, scales)]
+            spans = segments.spans
+            scales = [pixels_per_metre(part, X[a:stop]) for part, (a, stop) in zip(base, spans)]
+            moved = [corrected(part, X[a:stop], b, scale) for part, (a, stop), scale in zip(base, spans, scales)]
+            segments.parts = moved
             timing["evaluate_s"] += time.perf_counter() - start
-            lin = segments.linearise(X, timing, lambda i, ev: add_border(segments.parts[i], segments.spans[i][0], ev,
-                                                                          scales[i]))
+            lin = segments.linearise(X, timing, lambda i, ev: add_border(moved[i], spans[i][0], ev, scales[i]))
             return (lin.D, lin.B, lin.g), lin.cost + prior, lin.parts, side()
+        assert plain is not None        # one problem: not segmented
         start = time.perf_counter()
         scale = pixels_per_metre(sp, X)
         part = corrected(sp, X, b, scale)
@@ -136,45 +161,36 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
     steps = []
     for _ in range(config.max_iterations):
-        gb, A, G = offsets_side
         start = time.perf_counter()
-        # The bordered system [[H, G], [G^T, A]] [dX; db] = -[g; gb], damped: the border eliminated.
-        try:
-            Z = block_tridiagonal_solve(D, B, np.concatenate([-g[..., None], G], axis=2), shift=lam)
-            xg, S = Z[..., 0], Z[..., 1:]
-            schur = A + lam * np.eye(len(gb)) - np.einsum("taj,tal->jl", G, S)
-            db_free = np.linalg.solve(schur, -gb - np.einsum("taj,ta->j", G, xg)) if len(gb) else np.zeros(0)
-            dX = xg - S @ db_free
-            db = np.zeros(K2)
-            db[free] = db_free
-            ok = bool(np.all(np.isfinite(dX)) and np.all(np.isfinite(db)))
-        except np.linalg.LinAlgError:   # not positive definite at this damping: a rejected step
-            ok = False
+        step = _bordered_step(D, B, g, offsets_side, lam, free)
         timing["solve_s"] += time.perf_counter() - start
         # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
-        trial_system, trial_cost, trial_parts, trial_side = (evaluate(X + dX, b + db) if ok
-                                                             else (None, np.inf, None, None))
-        rho = None
-        if ok and np.isfinite(trial_cost):
+        trial = None if step is None else evaluate(X + step[0], b + step[1])
+        if step is not None and trial is not None and np.isfinite(trial[1]):
+            dX, db, db_free = step
+            trial_system, trial_cost, trial_parts, trial_side = trial
+            gb = offsets_side[0]
             predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))
             rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
-        steps.append((lam, trial_cost if np.isfinite(trial_cost) else None, rho))
-        if np.isfinite(trial_cost) and trial_cost <= cost:
-            lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
-            decrease = cost - trial_cost
-            small_step = max(float(np.max(np.abs(dX))), float(np.max(np.abs(db)))) < config.step_tolerance
-            X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
-            (D, B, g), offsets_side = trial_system, trial_side
-            history.append(cost)
-            if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
-                converged, reason = True, "step" if small_step else "cost"
-                break
+            steps.append((lam, trial_cost, rho))
+            if trial_cost <= cost:
+                lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
+                decrease = cost - trial_cost
+                small_step = max(float(np.max(np.abs(dX))), float(np.max(np.abs(db)))) < config.step_tolerance
+                X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
+                (D, B, g), offsets_side = trial_system, trial_side
+                history.append(cost)
+                if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
+                    converged, reason = True, "step" if small_step else "cost"
+                    break
+                continue
         else:
-            rejected += 1
-            lam, nu = lam * nu, nu * 2.0
-            if lam > config.max_lambda:
-                converged, reason = True, "lambda"
-                break
+            steps.append((lam, None, None))
+        rejected += 1
+        lam, nu = lam * nu, nu * 2.0
+        if lam > config.max_lambda:
+            converged, reason = True, "lambda"
+            break
     diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
                    "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": parts,

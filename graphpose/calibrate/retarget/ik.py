@@ -72,7 +72,8 @@ class IKProblem:
         return IKProblem(self.lengths, np.tile(self.targets, (k, 1, 1)), np.tile(self.weights, (k, 1)),
                         None if self.hand is None else np.tile(self.hand, (k, 1, 1)), self.hand_weight, self.free)
 
-    def residuals(self, q, R_pel, p_pel, global_jacobian: bool = False):
+    def residuals(self, q: np.ndarray, R_pel: np.ndarray, p_pel: np.ndarray,
+                  global_jacobian: bool = False) -> tuple[np.ndarray, ...]:
         """Residual (T, n), Jacobian wrt q (T, n, 10) [and wrt (pelvis position, heading) (T, n, 4)]."""
         kin = forward_kinematics(BodyModel(self.lengths, Transform.identity()), q, jacobians=True)
         L = np.einsum("tij,tlj->tli", R_pel, kin.landmarks) + p_pel[:, None, :]
@@ -96,7 +97,8 @@ class IKProblem:
         J_all = np.concatenate(J, axis=1) * self.free
         return (r_all, J_all, np.concatenate(Jg, axis=1)) if global_jacobian else (r_all, J_all)
 
-    def cost(self, q, R_pel, p_pel, prior, prior_weight) -> np.ndarray:
+    def cost(self, q: np.ndarray, R_pel: np.ndarray, p_pel: np.ndarray, prior: np.ndarray,
+             prior_weight: float) -> np.ndarray:
         r, _ = self.residuals(q, R_pel, p_pel)
         return np.sum(r * r, axis=1) + prior_weight ** 2 * np.sum(np.where(self.free, q - prior, 0.0) ** 2, axis=1)
 
@@ -119,7 +121,7 @@ def _lm(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, q0: np.ndarray
     fixed = ~problem.free
     diagonal = np.arange(N_JOINTS)
 
-    def cost(r, q_, index):
+    def cost(r: np.ndarray, q_: np.ndarray, index: np.ndarray) -> np.ndarray:
         return np.sum(r * r, axis=1) + rho2 * np.sum((q_ - prior[index]) ** 2, axis=1)
 
     r, J = problem.residuals(q, R_pel, p_pel)

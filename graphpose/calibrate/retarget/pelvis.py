@@ -112,6 +112,30 @@ def heading_rotation(heading: float) -> np.ndarray:
     return rotation_about("z", np.array(heading)) @ np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
+def _schur_step(problem: IKProblem, q: np.ndarray, r: np.ndarray, J: np.ndarray, G: np.ndarray, lam: float,
+                rho2: float, keep_heading: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One damped Gauss-Newton step of :func:`_fit_pelvis`: the postures' step (T, 10) and the
+    global unknowns' (4,), by the Schur complement on the latter."""
+    diagonal = np.arange(N_JOINTS)
+    g = np.einsum("tni,tn->ti", J, r) + rho2 * q
+    gg = np.einsum("tnk,tn->k", G, r)
+    A = np.einsum("tni,tnj->tij", J, J) + rho2 * np.eye(N_JOINTS)
+    blocked = at_active_limit(q, g) | ~problem.free
+    A = np.where(blocked[:, :, None] | blocked[:, None, :], 0.0, A)
+    B = np.where(blocked[:, :, None], 0.0, np.einsum("tni,tnk->tik", J, G))
+    C = np.einsum("tnk,tnl->kl", G, G)
+    A[:, diagonal, diagonal] *= 1.0 + lam
+    A[:, diagonal, diagonal] += lam * 1e-6 + blocked
+    C = C + lam * (1e-6 + np.diag(np.diag(C))) + keep_heading
+    g = np.where(blocked, 0.0, g)
+    Ainv_B = np.linalg.solve(A, B)
+    Ainv_g = np.linalg.solve(A, g[..., None])[..., 0]
+    S = C - np.einsum("tik,til->kl", B, Ainv_B)
+    d_global = -np.linalg.solve(S, gg - np.einsum("tik,ti->k", B, Ainv_g))
+    d_q = -(Ainv_g + np.einsum("tik,k->ti", Ainv_B, d_global))
+    return d_q, d_global
+
+
 def _fit_pelvis(problem: IKProblem, q0: np.ndarray, p0: np.ndarray, heading0: float,
                 options: IKOptions, iterations: int, fit_heading: bool = True
                 ) -> tuple[np.ndarray, np.ndarray, float, float]:
@@ -120,11 +144,9 @@ def _fit_pelvis(problem: IKProblem, q0: np.ndarray, p0: np.ndarray, heading0: fl
     rho2 = options.prior_weight ** 2
     T = len(q0)
     q, p, heading = q0.copy(), p0.astype(float).copy(), float(heading0)
-    eye = np.eye(N_JOINTS)
-    diagonal = np.arange(N_JOINTS)
     keep_heading = np.diag([0.0, 0.0, 0.0, 0.0 if fit_heading else 1.0])
 
-    def evaluate(q_, p_, h_):
+    def evaluate(q_: np.ndarray, p_: np.ndarray, h_: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
         R = np.broadcast_to(heading_rotation(h_), (T, 3, 3))
         r, J, G = problem.residuals(q_, R, np.broadcast_to(p_, (T, 3)), global_jacobian=True)
         if not fit_heading:
@@ -134,27 +156,12 @@ def _fit_pelvis(problem: IKProblem, q0: np.ndarray, p0: np.ndarray, heading0: fl
     r, J, G, c = evaluate(q, p, heading)
     lam = 1e-3
     for _ in range(iterations):
-        g = np.einsum("tni,tn->ti", J, r) + rho2 * q
-        gg = np.einsum("tnk,tn->k", G, r)
-        A = np.einsum("tni,tnj->tij", J, J) + rho2 * eye
-        blocked = at_active_limit(q, g) | ~problem.free
-        A = np.where(blocked[:, :, None] | blocked[:, None, :], 0.0, A)
-        B = np.where(blocked[:, :, None], 0.0, np.einsum("tni,tnk->tik", J, G))
-        C = np.einsum("tnk,tnl->kl", G, G)
-        A[:, diagonal, diagonal] *= 1.0 + lam
-        A[:, diagonal, diagonal] += lam * 1e-6 + blocked
-        C = C + lam * (1e-6 + np.diag(np.diag(C))) + keep_heading
-        g = np.where(blocked, 0.0, g)
-        Ainv_B = np.linalg.solve(A, B)
-        Ainv_g = np.linalg.solve(A, g[..., None])[..., 0]
-        S = C - np.einsum("tik,til->kl", B, Ainv_B)
-        d_global = -np.linalg.solve(S, gg - np.einsum("tik,ti->k", B, Ainv_g))
-        d_q = -(Ainv_g + np.einsum("tik,k->ti", Ainv_B, d_global))
+        d_q, d_global = _schur_step(problem, q, r, J, G, lam, rho2, keep_heading)
         q_new = np.clip(q + d_q, LOWER, UPPER)
-        p_new, h_new = p + d_global[:3], heading + d_global[3]
+        p_new, h_new = p + d_global[:3], heading + float(d_global[3])
         r_new, J_new, G_new, c_new = evaluate(q_new, p_new, h_new)
         if c_new <= c:
-            small = max(np.max(np.abs(q_new - q)), np.max(np.abs(d_global))) < options.step_tolerance
+            small = max(float(np.max(np.abs(q_new - q))), float(np.max(np.abs(d_global)))) < options.step_tolerance
             small |= c - c_new <= 1e-14 * c
             q, p, heading, r, J, G, c = q_new, p_new, h_new, r_new, J_new, G_new, c_new
             lam = max(lam / 3.0, 1e-9)
