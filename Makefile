@@ -20,9 +20,11 @@ run: $(BIN)/activate
 	$(BIN)/graphpose simulate-study $(OUT)/study --subjects 2 --duration 4 --seed 1
 	$(BIN)/graphpose compare $(OUT)/study --backends pf,pf-paper,smoother,nlp --out $(OUT)/compare
 
-# Installs graphpose with every backend and the test tools and runs the whole test suite.
+# Installs graphpose with every backend and the test tools, lints (ruff) and runs the whole test
+# suite. pyright joins once it is clean (pyproject's [tool.pyright]; run it by hand meanwhile).
 test: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e ".[all,test]"
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/activate
