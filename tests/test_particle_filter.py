@@ -16,13 +16,8 @@ from graphpose.model.parameters import measurement_vector
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.pf.compiled import compiled_model
-from solvers.pf.filter import (
-    ColumnNormals,
-    Float32Normals,
-    ParticleFilter,
-    ParticleFilterConfig,
-    run_particle_filter,
-)
+from solvers.pf.filter import ParticleFilter, ParticleFilterConfig, run_particle_filter
+from solvers.pf.normals import ColumnNormals, Float32Normals
 from solvers.pf.resampling import SCHEMES
 
 

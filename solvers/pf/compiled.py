@@ -66,8 +66,9 @@ _KERNELS = "solvers.pf"
 _LOWER, _UPPER = (np.ascontiguousarray(v, dtype=float) for v in (LOWER, UPPER))
 
 
-def _functions(landmark_indices: tuple[int, ...]):
-    """The CasADi functions, traced from the shared scalar definitions."""
+def traced_functions(landmark_indices: tuple[int, ...]):
+    """The CasADi functions the compiled model is generated from, traced from the shared scalar
+    definitions (for keypoints at ``landmark_indices``)."""
     import casadi as ca
 
     from graphpose.model.ops import casadi_ops

@@ -41,29 +41,33 @@ against the numpy path in the same process and where the time goes):
 - ``compiled`` (default on): the robot and keypoint likelihoods and the manifold step run as
   CasADi-generated C of the same scalar model (:mod:`solvers.pf.compiled`), one call per
   update; the C loop computes the joint angles' cosines and sines itself (glibc's vector
-  cos / sin over the SIMD lanes, 10x faster than numpy's pass over an (N, 20) temporary).
+  cos / sin over the SIMD lanes, instead of numpy's pass over an (N, 20) temporary).
   Without CasADi or a C compiler, numpy. Both give the same estimates to round-off (tested).
 - The compiled path also runs the prediction (the motion model's step and the manifold
   proposal's clip to the limits) as one C loop (:meth:`solvers.pf.compiled.CompiledModel.predict`,
   the factors from :meth:`graphpose.model.motion.MotionModel.sample_factors`), and likewise the
   systematic resampling and the roughening (:meth:`_resample`), on the same standard normals
   drawn in the same order into a reused buffer: bit-identical to numpy's (tested). What is left
-  of a prediction or a roughening is numpy's normal draws (~10 ns each, 20 per particle): about
-  two thirds of the default filter's step at N = 50,000.
+  of a prediction or a roughening is numpy's normal draws (20 per particle), most of the
+  default filter's step at large N.
 - The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
-  prediction, limit checks and weighted moments several times faster than on ``x[:, :10]``
-  views of a row-major array.
+  prediction, limit checks and weighted moments faster than on ``x[:, :10]`` views of a
+  row-major array.
 - ``precision="float32"``: Box-Muller noise from float32 uniforms (its transform compiled on
   the compiled path) and float32 trig (see :class:`ParticleFilterConfig`); the likelihoods stay
   float64.
+
+The settings are :class:`solvers.pf.config.ParticleFilterConfig` (importable from here too), the
+noise draws :mod:`solvers.pf.normals`; the figures behind the defaults are in
+docs/particle_filter.md.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
-from typing import Literal, NamedTuple
+from dataclasses import asdict
+from typing import NamedTuple
 
 import numpy as np
 
@@ -80,280 +84,21 @@ from graphpose.model.observations import (
 from graphpose.model.parameters import body_parameters, camera_parameters, measurement_vector, robot_parameters
 from graphpose.model.problem import Problem
 from solvers.pf.compiled import DAMPING, compiled_model
-from solvers.pf.resampling import SCHEMES, Resampling
+from solvers.pf.config import ParticleFilterConfig, Precision, Proposal
+from solvers.pf.normals import ColumnNormals, Float32Normals
+from solvers.pf.resampling import SCHEMES
 from solvers.pf.reset import SensorReset, evidence_gap, ik_step
 
-Proposal = Literal["bootstrap", "manifold"]
-Precision = Literal["float64", "float32"]
+__all__ = ["ColumnNormals", "FilterState", "Float32Normals", "ParticleFilter", "ParticleFilterConfig",
+           "PREDICT_CHUNK", "Precision", "Proposal", "run_particle_filter"]
+
 _FIRST_PROJECTION_ITERATIONS = 8
 """Gauss-Newton steps that bring the uniform initial particles onto the first stylus pose."""
 PREDICT_CHUNK = 4096
 """Particles per call of the motion model: its temporaries then stay small enough to be reused
-instead of freshly mapped. One prediction of 50,000 particles, fastest of 30 interleaved calls
-on the busy 2-core machine: 14.5 ms whole vs 10.9 ms in chunks of 4,096 (float32 noise),
-28.1 vs 19.6 ms (float64); chunks of 8,192 were in between."""
+instead of freshly mapped (the timing that chose it: docs/particle_filter.md)."""
 _POSE_ROWS = np.eye(6, 12)
 """Embeds the 6 pose rows of the stylus residual into its 12."""
-
-
-@dataclass(frozen=True)
-class ParticleFilterConfig:
-    """Settings of the particle filter (defaults: the paper's filter)."""
-
-    n_particles: int = 500
-    """N (the paper: 500)."""
-    proposal: Proposal = "bootstrap"
-    """``bootstrap`` (the paper) or ``manifold`` (robot-informed, see the module docstring)."""
-    likelihood_inflation: float = 1.0
-    """Deviations in the weights are multiplied by this (1: the paper's likelihood)."""
-    resampling: Resampling = "systematic"
-    ess_threshold: float = 1.0
-    """Resample when the effective sample size falls below this fraction of N (1: after every
-    update, as the paper does)."""
-    roughening: float = 0.0
-    """Gordon's K; 0 turns roughening off."""
-    roughening_unobserved: float = 1.0
-    """Fraction of the roughening given to a joint (and its rate) whose nearest keypoint down
-    the chain was not detected in the latest camera frame with detections (the shoulder's
-    three joints: the elbow; elbow flexion and pronation: the wrist; the trunk's: Neck and
-    RShoulder). The wrist's two joints move no keypoint (the stylus fixes them) and are always
-    roughened in full. 1 roughens every joint alike (Gordon's); 0 leaves such joints to the
-    motion model while their keypoint is hidden, so that the arm's swivel, which only the
-    elbow shows, is not re-spread at every resampling.
-
-    What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
-    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
-    gordon,rough-observed,rough-observed-25,rough-preserve``; measured as ``recommended`` (then
-    Gordon's), ``rough-observed``, ``rough-observed-25`` in one run and ``rough-preserve`` in
-    another, same seeds):
-
-    ============================  =====================  =====================
-    variant (seed 2026 | 77)       clear                  occluded
-    ============================  =====================  =====================
-    Gordon, every joint (1.0)      3.67/7.72/17.0 |       14.0/29.7/67.2 |
-                                   3.38/6.94/15.2         14.5/30.9/70.4
-    scaled 0 (``rough-observed``)  3.65/7.90/17.5 |       11.8/26.3/59.7 |
-                                   3.68/7.91/17.5         10.8/28.7/66.6
-    scaled 0.25                    3.91/8.58/19.0 |       9.66/21.8/49.4 |
-                                   3.50/7.22/15.9         9.99/25.1/57.6
-    ``preserve`` (the default of   3.74/8.08/17.9 |       8.18/19.0/43.2 |
-    :meth:`recommended`)           3.51/7.35/16.2         10.4/23.6/53.7
-    ============================  =====================  =====================
-
-    For scale, Gordon's with another random stream (``precision="float32"``, variant
-    ``gordon-f32``) gave occluded 12.0/26.2/59.1 | 13.4/31.2/71.5: differences of ~2 deg in the
-    occluded median are Monte-Carlo noise. Switching the roughening off where the elbow is hidden (0) lets
-    resampling collapse the cloud there; scaling it or preserving the spread helps on both
-    seeds without losing the clear headline (< 5 / < 10 / < 23). Fused still degrades under
-    occlusion (about 3.5 -> 8-10 deg): the cloud can still collapse onto a wrong trunk-rotation
-    / swivel combination while the elbow is hidden and not recover when it reappears; sensor
-    resetting (``reset_fraction``) is the remedy for that."""
-    unobserved_kernel: Literal["scaled", "preserve"] = "scaled"
-    """What the joints of ``roughening_unobserved`` get instead of Gordon's jitter: ``scaled``
-    (that fraction of it) or ``preserve``: Liu & West's (2001) shrinkage kernel, which keeps the
-    weighted mean and spread those coordinates had before resampling (``x <- m + a (x - m) +
-    h sd eps``, ``h = roughening``, ``a = sqrt(1 - h^2)``): the cloud neither grows along the
-    unobserved swivel, as ptp-scaled roughening makes it, nor collapses by resampling alone.
-    With ``preserve`` the fraction ``roughening_unobserved`` is not used. Figures: above."""
-    manifold_iterations: int = 1
-    """Gauss-Newton steps of the manifold proposal per robot sample."""
-    reset_fraction: float = 0.0
-    """Sensor resetting (:mod:`solvers.pf.reset`, manifold proposal only): at every camera frame
-    with detections, this fraction of the particles is drawn around the best per-frame inverse
-    kinematics of the stylus pose and the keypoints instead of by the motion model, with weights
-    corrected for that mixture proposal. 0 turns it off; :meth:`recommended` uses 0.1.
-
-    What it buys (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
-    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
-    no-reset,reset,...``; seed 11 chose, seeds 77 and 2026 confirmed; ``no-reset`` is the
-    previous default, bit-identical to the filter before resetting existed):
-
-    ==========================================  =====================  =====================
-    variant (seed 11 | 77 | 2026)               clear                  occluded
-    ==========================================  =====================  =====================
-    no reset                                    3.28/6.73/14.8 |       8.72/21.1/48.0 |
-                                                3.51/7.35/16.2 |       10.4/23.6/53.7 |
-                                                3.74/8.08/17.9         8.18/19.0/43.2
-    reset 0.1 (``reset``, the default)          2.77/5.57/12.1 |       4.44/11.1/25.1 |
-                                                2.83/5.61/12.2 |       5.05/12.5/28.5 |
-                                                2.97/6.08/13.3         4.53/10.5/23.7
-    reset 0.05 (``reset-05``)                   2.71/5.47/11.9         4.50/11.9/27.3
-    reset 0.2 (``reset-20``)                    2.81/5.64/12.3         4.72/12.7/29.2
-    ``reset_probability`` 1e-2 (``reset-eps2``)  2.71/5.47/11.9         4.54/11.3/25.6
-    ``reset_probability`` 1e-5 (``reset-eps5``)  2.73/5.52/12.0         4.54/11.6/26.6
-    ``reset_iterations`` 2 (``reset-it2``)       2.70/5.44/11.9         4.41/11.3/25.8
-    gated, ``reset_gate_nats`` 10                2.72/5.42/11.8 |       4.39/10.8/24.4 |
-    (``reset-gate10``)                          2.80/5.56/12.1 |       5.20/13.4/30.7 |
-                                                2.92/5.90/12.9         4.61/10.9/24.6
-    ==========================================  =====================  =====================
-
-    Re-measured with the gate in the code (``--variants no-reset,reset,reset-gate3,reset-gate10,
-    reset-gate30`` at seed 11, ``--variants reset,reset-gate10`` at 77 and 2026): ``no-reset``
-    and ``reset`` gave the figures above to the last digit. The gate (``reset_gate_nats``, its
-    margin chosen at seed 11) is within ~0.2 deg of the ungated reset but not better under
-    occlusion: see there.
-
-    The occluded median halves on every seed (and the clear one improves too: the cloud was
-    sometimes on a wrong branch there as well); the prior probability, the number of
-    Gauss-Newton steps and the fraction change the figures by less than the Monte-Carlo noise
-    (~0.2 deg), because when the cloud is on a wrong branch the keypoints favour the reset's
-    particles by a likelihood ratio of exp(100) and more. The occluded error left is mostly
-    the arm's swivel while the elbow is hidden (shoulder abduction and rotation), which no
-    sensor shows. Cost (``python bench/bench_particle_filter.py --breakdown``, compiled,
-    float64, busy 2-core machine): the reset takes 0.34 ms per fused step at N = 500 (one
-    compiled Gauss-Newton step of the 8 hypotheses 0.04, the draw 0.07, one manifold step of the
-    50 drawn particles 0.08, the rest numpy overhead), 1.0 ms at 5,000 and 8 ms at 50,000; the
-    median step in the same process went 1.20 -> 1.68 ms (1.4x) at N = 500, 10.3 -> 11.8 ms at
-    5,000 and 107 -> 120 ms at 50,000."""
-    reset_gate_nats: float = 0.0
-    """The reset's gate, nats (0: no gate, a draw at every camera frame; bit-identical to the
-    filter before the gate existed). With a margin ``m`` > 0 a camera frame draws only when its
-    best inverse-kinematics hypothesis explains the keypoints better than the predicted cloud
-    by more than ``m`` in the filter's own (inflated) log-likelihood: ``log L(q*) - log sum_i
-    w_i L_i > m`` (:func:`solvers.pf.reset.evidence_gap`), i.e. when the frame's keypoints
-    contradict the cloud. The decision is taken before drawing, from the frame and the predicted
-    particles, so the mixture fraction is ``reset_fraction`` or 0 at each frame and the weights
-    stay those of the mixture proposal; a frame gated off leaves out the reset component, whose
-    posterior probability there is below about ``reset_probability * e^m``. Gated-off frames
-    are counted in the diagnostics (``reset_gated``). The inverse kinematics runs at every
-    frame either way (its hypotheses are tracked from frame to frame).
-
-    What it gives (fused, 8 subjects x 4 tasks x 10 s, median / q75 / upper whisker, deg;
-    ``python bench/study_particle_filter.py --seed S --duration 10 --modes fused --variants
-    reset,reset-gate10 [--filter-stream 1]``; the margin chosen at seed 11 among 3, 10 and 30,
-    then 77 and 2026 run without retuning, each also with another random stream of the filter,
-    ``--filter-stream 1``; drawn: the fraction of camera frames that drew):
-
-    ===========================  ==================  ==================  ==================
-    seed, variant                clear               occluded            drawn (clr / occ)
-    ===========================  ==================  ==================  ==================
-    11  ungated (``reset``)      2.77/5.57/12.1      4.44/11.1/25.1      100 %
-    11  gate 3                   2.72/5.44/11.8      4.41/11.7/26.7      59 / 50 %
-    11  gate 10                  2.72/5.42/11.8      4.39/10.8/24.4      8.8 / 7.6 %
-    11  gate 30                  2.79/5.61/12.2      5.00/12.7/28.9      1.6 / 2.6 %
-    77  ungated | stream 1       2.83/5.61/12.2 |    5.05/12.5/28.5 |
-                                 2.89/5.74/12.5      4.79/12.1/27.6
-    77  gate 10 | stream 1       2.80/5.56/12.1 |    5.20/13.4/30.7 |    7.5 / 6.4 %
-                                 2.82/5.59/12.2      5.02/12.6/28.6
-    2026 ungated | stream 1      2.97/6.08/13.3 |    4.53/10.5/23.7 |
-                                 2.96/6.08/13.3      4.65/10.8/24.4
-    2026 gate 10 | stream 1      2.92/5.90/12.9 |    4.61/10.9/24.6 |    8.5 / 7.2 %
-                                 3.00/6.11/13.4      4.67/11.1/24.9
-    ===========================  ==================  ==================  ==================
-
-    At 10 nats about 1 camera frame in 12 draws; the clear medians are within 0.07 deg of the
-    ungated reset's (lower on 4 of the 5 runs), the occluded ones 0.02-0.23 deg worse (and
-    q75 0.2-0.9 deg worse) on the four confirmation runs, comparable to the spread between two
-    random streams of one variant (0.06-0.26 deg) but all on one side: not at least as good, so
-    :meth:`recommended` keeps the ungated reset. Where the keypoints are weak the gate does what
-    it is for: on the smoothers' problem (keypoints at 10 px, x30: 300 px; ``--keypoint-std-px
-    10``, seed 11) no frame draws (no gap reached 10 nats; on a 6 s session at 10 px the gap
-    stayed below 0.6 nats), and the gated filter gives the
-    unreset one's figures (clear 6.33/12.6/27.3 against 6.50/13.0/28.1 without resetting and
-    7.74/15.6/34.0 ungated; occluded 8.71/20.3/45.6, 9.18/20.4/45.7, 9.92/23.2/52.6); on the
-    benches' 60 s session (subject 3, task c, seed 7, the warm start's seed 0) 11.3 deg median
-    against 10.7 without resetting and 35.3 ungated. There it equals no reset (with another
-    random stream, the inverse kinematics' restarts) at the cost of the inverse kinematics, so
-    :meth:`warm_start` keeps no reset. Cost (``python bench/bench_particle_filter.py --breakdown
-    --sizes 500,5000 --filters manifold,reset-ungated,reset-gated``, compiled float64, a
-    2-core machine at load ~5, same process): the median fused step 1.17 / 1.73 / 1.44 ms at
-    N = 500 (no reset / ungated / gated, on a replay where 3 of 20 frames drew) and 10.2 / 11.5
-    / 10.6 ms at 5,000 (1 of 20 drew); a frame that does not draw costs the inverse
-    kinematics (~0.1 ms) and the gate (0.05 ms at 500, 0.13 at 5,000) instead of the ungated
-    0.32 and 1.04 ms."""
-    reset_probability: float = 1e-3
-    """The reset's model: the prior probability, per camera frame, that the posture is redrawn
-    from the initial prior (uniform over the limits, on the stylus manifold). The reset
-    particles' weights are about this small unless the keypoints favour them over the cloud."""
-    reset_hypotheses: int = 8
-    """Inverse-kinematics hypotheses tracked from frame to frame (the worst and any duplicate
-    restarted from a uniform draw at each frame, one from the filter's estimate)."""
-    reset_iterations: int = 1
-    """Gauss-Newton steps of each hypothesis per camera frame (they carry over from frame to frame)."""
-    reset_widening: float = 1.5
-    """The reset proposal's deviations are this multiple of the Laplace approximation's."""
-    use_validity: bool = False
-    """Multiply the weights by the posture validity v_p (Jiang & Liu 2018)."""
-    compiled: bool = True
-    """Evaluate the likelihoods and the manifold step with the compiled C of the same model
-    (:mod:`solvers.pf.compiled`) when CasADi and a C compiler are present; False (or neither
-    present) uses numpy. Both give the same filter to round-off (tests/test_particle_filter.py);
-    bench/bench_particle_filter.py measures the difference."""
-    precision: Precision = "float64"
-    """``float32``: the process and roughening noise are drawn by Box-Muller from float32
-    uniforms (:class:`Float32Normals`) instead of numpy's float64 ziggurat, and the compiled
-    path takes the joint angles' cosines and sines computed in float32 (the likelihood itself
-    stays float64). Faster at large N (bench/bench_particle_filter.py). What it changes: the
-    float32 trig moves a particle's log-weight by up to ~1e-3 nats in the recommended filter
-    (its x30 inflation) but up to ~0.2 nats in the paper's (its 0.17 px keypoint noise makes
-    the sums of squares ~1e6), measured on 5,000 particles of a simulated session; on the
-    study (fused, clear, 8 x 4 x 10 s; ``--variants gordon,gordon-f32``) Gordon's recommended
-    filter gave 3.67/7.72/17.0 (float64) vs 3.73/8.30/18.5 (float32) at seed 2026 and
-    3.38/6.94/15.2 vs 3.46/7.19/15.8 at seed 77: slightly worse on both seeds, so not a default
-    until a larger comparison says it is noise."""
-
-    @classmethod
-    def paper(cls) -> ParticleFilterConfig:
-        """The paper's filter: bootstrap proposal, its likelihood, N = 500, resampling every update."""
-        return cls()
-
-    @classmethod
-    def recommended(cls, n_particles: int = 500) -> ParticleFilterConfig:
-        """graphpose's default: the manifold proposal, deviations x30 in the weights, roughening
-        0.2 (with the spread-preserving kernel for the joints whose keypoint is hidden),
-        resampling below half the particles and sensor resetting of 10 % of the particles at
-        each camera frame (ungated: ``reset_gate_nats`` 0, the gate was not as good under
-        occlusion), chosen on the simulated study (bench/study_particle_filter.py; figures at
-        ``roughening_unobserved``, ``reset_fraction`` and ``reset_gate_nats``)."""
-        return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
-                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
-
-    @classmethod
-    def warm_start(cls, n_particles: int = 500) -> ParticleFilterConfig:
-        """The smoothers' warm start (factor graph, fixed-lag warm-up, NLP): :meth:`recommended`
-        without sensor resetting. The smoothers run it on their own problem, whose keypoint
-        deviation is OpenPose-level (10 px, x30 in the weights: 300 px), where the keypoints
-        say too little to choose the reset's draws: on the benches' 60 s session (subject 3,
-        task c, seed 7) resetting took the filter from 10.7 to 35.3 deg median and the batch
-        smoother from 9 LM iterations (1.9 s) to the 50-iteration cap (9.0 s). The gated reset
-        (``reset_gate_nats`` 10) avoids that harm (11.3 deg there; no frame draws, the keypoints
-        never contradict the cloud by 10 nats at 300 px) but is then no reset with extra work,
-        and :meth:`recommended` keeps the ungated reset (figures at ``reset_gate_nats``)."""
-        return replace(cls.recommended(n_particles), reset_fraction=0.0)
-
-    def __post_init__(self) -> None:
-        if self.n_particles < 2:
-            raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
-        if self.precision not in ("float64", "float32"):
-            raise ValueError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
-        if self.proposal not in ("bootstrap", "manifold"):
-            raise ValueError(f"proposal must be 'bootstrap' or 'manifold', got {self.proposal!r}")
-        if self.resampling not in SCHEMES:
-            raise ValueError(f"resampling must be one of {', '.join(SCHEMES)}, got {self.resampling!r}")
-        if not self.likelihood_inflation > 0:
-            raise ValueError(f"likelihood_inflation must be positive, got {self.likelihood_inflation}")
-        if not 0.0 < self.ess_threshold <= 1.0:
-            raise ValueError(f"ess_threshold must be in (0, 1], got {self.ess_threshold}")
-        if self.roughening < 0:
-            raise ValueError(f"roughening must be non-negative, got {self.roughening}")
-        if self.unobserved_kernel not in ("scaled", "preserve"):
-            raise ValueError(f"unobserved_kernel must be 'scaled' or 'preserve', got {self.unobserved_kernel!r}")
-        if self.unobserved_kernel == "preserve" and not self.roughening < 1.0:
-            raise ValueError(f"the preserving kernel needs roughening below 1, got {self.roughening}")
-        if not 0.0 <= self.roughening_unobserved <= 1.0:
-            raise ValueError(f"roughening_unobserved must be in [0, 1], got {self.roughening_unobserved}")
-        if not 0.0 <= self.reset_fraction < 1.0:
-            raise ValueError(f"reset_fraction must be in [0, 1), got {self.reset_fraction}")
-        if self.reset_fraction > 0:
-            if self.proposal != "manifold":
-                raise ValueError("sensor resetting (reset_fraction > 0) needs the manifold proposal")
-            if not 0.0 < self.reset_probability < 1.0:
-                raise ValueError(f"reset_probability must be in (0, 1), got {self.reset_probability}")
-            if self.reset_hypotheses < 2 or self.reset_iterations < 1 or not self.reset_widening > 0:
-                raise ValueError("reset_hypotheses must be at least 2, reset_iterations at least 1 and "
-                                 "reset_widening positive")
-        if not (np.isfinite(self.reset_gate_nats) and self.reset_gate_nats >= 0):
-            raise ValueError(f"reset_gate_nats must be finite and non-negative, got {self.reset_gate_nats}")
 
 
 class FilterState(NamedTuple):
@@ -428,7 +173,7 @@ class ParticleFilter:
     def x(self) -> np.ndarray:
         """(N, 20) the particles' states. Stored with each coordinate contiguous over the
         particles (Fortran order): numpy's element-wise work on the joint angles or rates alone
-        (``x[:, :10]``) is then one long loop instead of N loops of 10 (2-7x faster at 50,000)."""
+        (``x[:, :10]``) is then one long loop instead of N loops of 10."""
         return self._x
 
     @x.setter
@@ -802,58 +547,6 @@ def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:
         downstream = moves[moves > j]
         nearest.append(np.flatnonzero(moves == downstream.min()) if downstream.size else None)
     return nearest
-
-
-class ColumnNormals:
-    """``rng.standard_normal`` drawn in the filter's memory order (each coordinate contiguous
-    over the particles), so that the motion model's arithmetic on them stays fast."""
-
-    def __init__(self, rng: np.random.Generator):
-        self.rng = rng
-
-    def standard_normal(self, size) -> np.ndarray:
-        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
-        return self.rng.standard_normal(shape[::-1]).T
-
-    def fill(self, out: np.ndarray) -> None:
-        """``out`` (k, m) float64, C-contiguous, set to ``standard_normal((m, k)).T`` (the same draws)."""
-        self.rng.standard_normal(out=out)
-
-
-class Float32Normals:
-    """Standard normal draws by the Box-Muller transform of float32 uniforms from ``rng``.
-
-    Stands in for the Generator where the filter draws noise (``MotionModel.sample`` calls its
-    ``standard_normal``). The tails end at sqrt(-2 ln 2^-24) = 5.8 sd (probability 7e-9 beyond).
-    """
-
-    def __init__(self, rng: np.random.Generator, model=None):
-        self.rng = rng
-        self.model = model
-        """A :class:`solvers.pf.compiled.CompiledModel` that does :meth:`fill`'s transform (the
-        compiled filter's), or None: numpy."""
-
-    def standard_normal(self, size) -> np.ndarray:
-        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
-        n = int(np.prod(shape))
-        half = (n + 1) // 2
-        u = self.rng.random(2 * half, dtype=np.float32)
-        radius = np.sqrt(np.float32(-2.0) * np.log(np.float32(1.0) - u[:half]))  # 1 - u in (0, 1]
-        angle = np.float32(2.0 * np.pi) * u[half:]
-        out = np.empty(2 * half, dtype=np.float32)
-        np.multiply(radius, np.cos(angle), out=out[:half])
-        np.multiply(radius, np.sin(angle), out=out[half:])
-        return out[:n].reshape(shape[::-1]).T      # the filter's memory order, as ColumnNormals
-
-    def fill(self, out: np.ndarray) -> None:
-        """``out`` (k, m) float64, C-contiguous, set to ``standard_normal((m, k)).T``: the same
-        uniforms and transform, by numpy or, with :attr:`model`, compiled (glibc's vector log / cos
-        / sin: a few float32 ulp from numpy's; 6.5 -> ~1.5 ms per million draws here)."""
-        if self.model is None:
-            out[...] = self.standard_normal(out.shape[::-1]).T
-            return
-        n = out.size
-        self.model.box_muller(self.rng.random(2 * ((n + 1) // 2), dtype=np.float32), out.reshape(-1))
 
 
 def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = DAMPING) -> np.ndarray:
