@@ -10,6 +10,10 @@ passed without testing.
 
 Property tests (Hypothesis) draw the same examples on every run (``derandomize``), so that a
 CI run is reproducible; ``HYPOTHESIS_PROFILE=explore`` draws new ones, to hunt for bugs.
+
+The model cases several test modules share (``from conftest import model_session``) are at the
+end: a session drawn from the model's own noise, a linear-Gaussian case with its exact
+Kalman/RTS solution, and a session whose detections carry constant offsets.
 """
 
 from __future__ import annotations
@@ -17,10 +21,22 @@ from __future__ import annotations
 import importlib.util
 import os
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import settings
+
+from graphpose.model.geometry import rotation_from_rotvec
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.keypoint_offsets import pixels_per_metre
+from graphpose.model.kinematics import BodyModel, forward_kinematics, stylus_twist
+from graphpose.model.motion import STATE_SIZE, MotionModel
+from graphpose.model.observations import KeypointSensor, StylusMeasurement, StylusSensor
+from graphpose.model.problem import Problem
+from graphpose.model.smoothing import LinearObservations, SmoothingConfig, SmoothingProblem, attach
+from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
 
 settings.register_profile("ci", derandomize=True, deadline=None, database=None)
 settings.register_profile("explore", deadline=None)
@@ -80,3 +96,105 @@ def rng():
     import numpy as np
 
     return np.random.default_rng(20221213)
+
+
+# Shared model cases (tests import them from here).
+
+Q_WORK = np.deg2rad([5, 0, 0, 20, 35, 10, 80, 0, 5, -5])
+"""A working posture near the middle of the joint ranges."""
+OFFSET_SIGMA = 0.009
+"""The detector's constant keypoint offsets' deviation (m) the offset tests draw from."""
+
+
+def rts(knots, motion, obs: LinearObservations, m0, P0):
+    """Kalman filter + RTS on the knot grid (observations at the knots): means and covariances."""
+    T = len(knots)
+    by_knot = {int(np.argmin(np.abs(knots - t))): i for i, t in enumerate(obs.t)}
+    R = np.diag(obs.std**2)
+    mf, Pf, mp, Pp = [], [], [], []
+    m, P = m0, P0
+    for k in range(T):
+        if k:
+            dt = knots[k] - knots[k - 1]
+            F, Q = motion.transition(dt), motion.covariance(dt)
+            m, P = F @ m, F @ P @ F.T + Q
+        mp.append(m), Pp.append(P)
+        if k in by_knot:
+            H, y = obs.H, obs.y[by_knot[k]]
+            S = H @ P @ H.T + R
+            K = P @ H.T @ np.linalg.inv(S)
+            m, P = m + K @ (y - H @ m), (np.eye(STATE_SIZE) - K @ H) @ P
+        mf.append(m), Pf.append(P)
+    ms, Ps = [mf[-1]], [Pf[-1]]
+    for k in range(T - 2, -1, -1):
+        F = motion.transition(knots[k + 1] - knots[k])
+        G = Pf[k] @ F.T @ np.linalg.inv(Pp[k + 1])
+        ms.insert(0, mf[k] + G @ (ms[0] - mp[k + 1]))
+        Ps.insert(0, Pf[k] + G @ (Ps[0] - Pp[k + 1]) @ G.T)
+    return np.array(ms), np.array(Ps), np.array(mf), np.array(Pf)
+
+
+def linear_case(rng, T=40, irregular=True):
+    motion = MotionModel(tuple(rng.uniform(0.05, 0.5, N_JOINTS)))
+    dts = rng.uniform(0.02, 0.06, T - 1) if irregular else np.full(T - 1, 1 / 30)
+    knots = np.concatenate([[0.0], np.cumsum(dts)])
+    H = np.zeros((N_JOINTS, STATE_SIZE))
+    H[:, :N_JOINTS] = np.eye(N_JOINTS)
+    std = rng.uniform(0.01, 0.05, N_JOINTS)
+    x = np.zeros((T, STATE_SIZE))
+    x[0, N_JOINTS:] = 0.3
+    for k in range(1, T):
+        x[k] = motion.transition(dts[k - 1]) @ x[k - 1] + rng.multivariate_normal(
+            np.zeros(STATE_SIZE), motion.covariance(dts[k - 1]))
+    observed = np.sort(rng.choice(T, size=int(0.8 * T), replace=False))
+    y = x[observed] @ H.T + rng.normal(0, std, (len(observed), N_JOINTS))
+    obs = LinearObservations(knots[observed], y, H, std)
+    m0, P0 = np.zeros(STATE_SIZE), np.diag(np.r_[np.full(N_JOINTS, 0.3**2), np.full(N_JOINTS, 1.0)])
+    return knots, motion, obs, m0, P0
+
+
+def model_session(rng, duration=2.0, qc=0.005, stylus_std=None, keypoint_std=10.0):
+    """States drawn from the motion model, robot samples at 200 Hz and keypoints at 30 Hz with
+    exactly the sensors' Gaussian noise; returns the smoothing problem and the true knot states."""
+    body = BodyModel()
+    motion = MotionModel(tuple(np.full(N_JOINTS, qc)))
+    camera = default_camera(body, Q_WORK, SimulationSettings())
+    stylus = StylusSensor(robot_base(body, Q_WORK)) if stylus_std is None else \
+        StylusSensor(robot_base(body, Q_WORK), stylus_std)
+    keypoints = KeypointSensor(camera, std_px=(keypoint_std,) * 5, confidence_threshold=0.3)
+    problem = Problem(body, motion, stylus, keypoints, "fused")
+    t_cam = np.arange(0.0, duration, 1 / 30)
+    t_rob = np.arange(0.0, t_cam[-1] + 1e-9, 1 / 200)
+    t_all = np.unique(np.r_[t_cam, t_rob])
+    x = np.zeros((len(t_all), STATE_SIZE))
+    x[0, :N_JOINTS] = Q_WORK
+    x[0, N_JOINTS:] = rng.normal(0, 0.1, N_JOINTS)
+    for i in range(1, len(t_all)):
+        dt = t_all[i] - t_all[i - 1]
+        x[i] = motion.sample(rng, x[i - 1], dt)
+    idx_r, idx_c = np.searchsorted(t_all, t_rob), np.searchsorted(t_all, t_cam)
+    kin = forward_kinematics(body, x[idx_r, :N_JOINTS], jacobians=True)
+    twist = stylus_twist(kin, x[idx_r, N_JOINTS:])
+    T_rw = stylus.T_world_robot.inverse()
+    s = np.asarray(stylus.std)
+    n = len(t_rob)
+    meas = StylusMeasurement(
+        T_rw.apply(kin.stylus_position) + rng.normal(0, s[:3], (n, 3)),
+        T_rw.rotation @ kin.stylus_rotation @ rotation_from_rotvec(rng.normal(0, s[3:6], (n, 3))),
+        twist[:, :3] @ T_rw.rotation.T + rng.normal(0, s[6:9], (n, 3)),
+        twist[:, 3:] @ T_rw.rotation.T + rng.normal(0, s[9:], (n, 3)))
+    kc = forward_kinematics(body, x[idx_c, :N_JOINTS])
+    uv, _ = camera.project(kc.landmarks[:, list(keypoints.landmark_indices)])
+    pixels = uv + rng.normal(0, keypoint_std, uv.shape)
+    sp = SmoothingProblem(problem, t_cam, meas, attach(t_cam, t_rob), pixels, np.ones(pixels.shape[:2]),
+                          attach(t_cam, t_cam), SmoothingConfig(robust="none"))
+    return sp, x[idx_c]
+
+
+def session_with_offsets(rng, duration=3.0):
+    """A session on the model's own noise (states from the motion prior) whose detections carry
+    constant offsets drawn from their prior; the problem, the true knots and the offsets."""
+    sp, X_true = model_session(rng, duration=duration)
+    b_true = rng.normal(0.0, OFFSET_SIGMA, 2 * sp.pixels.shape[1])
+    shifted = sp.pixels + b_true.reshape(-1, 2)[None] * pixels_per_metre(sp, X_true)[..., None]
+    return replace(sp, pixels=shifted).with_prior(X_true[0]), X_true, b_true

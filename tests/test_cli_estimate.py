@@ -184,11 +184,11 @@ def test_estimate_warns_when_the_smoother_stopped_before_converging(folder, tmp_
     assert "warning: smoother did not converge within its iteration limit: stopped after 50 iterations " \
            "(max_iterations)" in err
     assert json.loads((tmp_path / "u" / "summary.json").read_text())["diagnostics"]["stop_reason"] == "max_iterations"
-    from graphpose.app.cli.estimate import _unconverged
+    from graphpose.app.cli.estimate import unconverged_stage
 
     staged = {"resmoothing_converged": True, "joint_converged": False, "iterations": 50, "resmoothing_iterations": 7}
-    assert _unconverged(staged) == "the joint trajectory-and-offsets stage stopped after 50 iterations"
-    assert _unconverged(staged | {"resmoothing_converged": False}).endswith(
+    assert unconverged_stage(staged) == "the joint trajectory-and-offsets stage stopped after 50 iterations"
+    assert unconverged_stage(staged | {"resmoothing_converged": False}).endswith(
         "; the re-smoothing stopped after 7 iterations")
     monkeypatch.undo()                                       # the smoother as it is converges here: no warning
     assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100",

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import model_session
 from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.noise import paper_stylus_std
 from graphpose.model.smoothing import interpolate
@@ -21,7 +22,6 @@ from solvers.numerics.consider import (
     offset_sensitivities,
 )
 from solvers.numerics.normal_equations import NormalEquations
-from test_smoother import _model_session
 
 
 def _optimum(sp, X0):
@@ -37,7 +37,7 @@ def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(r
     # of them), so the check runs at a tenth, without a robust loss (its weights' change is
     # left out the same way).
     stylus_std = tuple(0.1 * np.asarray(paper_stylus_std()))
-    sp, X_true = _model_session(rng, duration=0.4, keypoint_std=1.0, stylus_std=stylus_std)
+    sp, X_true = model_session(rng, duration=0.4, keypoint_std=1.0, stylus_std=stylus_std)
     sp = replace(sp, config=replace(sp.config, robust="none")).with_prior(X_true[0])
     X, config = _optimum(sp, X_true)
     D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
@@ -65,7 +65,7 @@ def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(r
 
 
 def test_the_considered_marginals_add_the_offsets_spread_and_nothing_at_zero(rng):
-    sp, X_true = _model_session(rng, duration=0.4)
+    sp, X_true = model_session(rng, duration=0.4)
     sp = sp.with_prior(X_true[0])
     _, P, _ = smooth(sp, X_true, SmootherConfig())
     _, P0, _ = smooth(sp, X_true, SmootherConfig(keypoint_offset_std_m=0.0))
@@ -85,7 +85,7 @@ def test_the_considered_marginals_add_the_offsets_spread_and_nothing_at_zero(rng
 def test_estimating_the_offsets_gives_the_augmented_informations_inverse_below_the_consider_covariance(rng):
     # The bound's definition: the trajectory block of the inverse of the Gauss-Newton information
     # of trajectory and offsets together, the offsets with their zero-mean prior (dense here).
-    sp, X_true = _model_session(rng, duration=0.4)
+    sp, X_true = model_session(rng, duration=0.4)
     sp = sp.with_prior(X_true[0])
     X, P, _ = smooth(sp, X_true, SmootherConfig())
     D, B, _ = NormalEquations(sp).build(sp.evaluate(X))

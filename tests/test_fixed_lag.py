@@ -14,6 +14,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import linear_case, rts
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import LinearObservations, SmoothingProblem
@@ -21,13 +22,12 @@ from solvers.fixed_lag.config import FixedLagConfig
 from solvers.fixed_lag.smoother import FixedLagSmoother
 from solvers.registry import online_smoother
 from solvers.registry import replay_fixed_lag as replay
-from test_smoother import _linear_case, _rts
 
 
 @pytest.mark.parametrize("band", [None, 1])
 def test_linear_gaussian_fixed_lag_equals_rts_at_the_lag(rng, band):
     """Also with the older interval factors frozen as linear factors (exact on a linear problem)."""
-    knots, motion, obs, m0, P0 = _linear_case(rng, T=50)
+    knots, motion, obs, m0, P0 = linear_case(rng, T=50)
     keep = obs.t > knots[0]
     obs = LinearObservations(obs.t[keep], obs.y[keep], obs.H, obs.std)
     problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
@@ -40,18 +40,18 @@ def test_linear_gaussian_fixed_lag_equals_rts_at_the_lag(rng, band):
         if k % 7 and k != len(knots) - 1:
             continue
         seen = obs.t <= knots[k] + 1e-12
-        ms, _, mf, _ = _rts(knots[:k + 1], motion, LinearObservations(obs.t[seen], obs.y[seen], obs.H, obs.std), m0, P0)
+        ms, _, mf, _ = rts(knots[:k + 1], motion, LinearObservations(obs.t[seen], obs.y[seen], obs.H, obs.std), m0, P0)
         j = int(np.argmin(np.abs(knots - s.t_lag)))
         assert knots[k] - s.t_lag <= config.lag_s + 1e-9
         assert np.allclose(np.r_[s.q, s.qdot], mf[k], atol=1e-7)
         assert np.allclose(np.r_[s.q_lag, s.qdot_lag], ms[j], atol=1e-7)
         # the lag's marginal deviations: RTS's on the data seen so far
-        _, Ps, _, _ = _rts(knots[:k + 1], motion, LinearObservations(obs.t[seen], obs.y[seen], obs.H, obs.std), m0, P0)
+        _, Ps, _, _ = rts(knots[:k + 1], motion, LinearObservations(obs.t[seen], obs.y[seen], obs.H, obs.std), m0, P0)
         assert np.allclose(s.q_std_lag, np.sqrt(np.diag(Ps[j])[:N_JOINTS]), rtol=1e-6, atol=1e-9)
         checked += 1
     assert checked >= 5
     window, window_std = fls.window(), fls.window_std()
-    ms, Ps, _, _ = _rts(knots, motion, obs, m0, P0)
+    ms, Ps, _, _ = rts(knots, motion, obs, m0, P0)
     assert window.keys() == window_std.keys()
     for j, x in window.items():
         assert np.allclose(x, ms[j], atol=1e-7)
@@ -85,7 +85,7 @@ def test_online_errors():
         FixedLagConfig(compile="yes")
     with pytest.raises(ValueError, match="relinearize_skip"):
         FixedLagConfig(relinearize_skip=0)
-    knots, motion, obs, m0, P0 = _linear_case(np.random.default_rng(0), T=5)
+    knots, motion, obs, m0, P0 = linear_case(np.random.default_rng(0), T=5)
     problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
     fls = FixedLagSmoother(problem, FixedLagConfig(), 1.0, np.zeros(STATE_SIZE))
     with pytest.raises(ValueError, match="not after the last knot"):
@@ -170,7 +170,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
 def test_velocity_relinearisation_threshold(rng):
     with pytest.raises(ValueError, match="relinearize_threshold_velocity"):
         FixedLagConfig(relinearize_threshold_velocity=0.0)
-    knots, motion, obs, m0, P0 = _linear_case(rng, T=12)
+    knots, motion, obs, m0, P0 = linear_case(rng, T=12)
     keep = obs.t > knots[0]
     obs = LinearObservations(obs.t[keep], obs.y[keep], obs.H, obs.std)
     problem = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0).problem
@@ -179,7 +179,7 @@ def test_velocity_relinearisation_threshold(rng):
     for k in range(1, len(knots)):
         at = np.isclose(obs.t, knots[k])
         s = fls.update_linear(knots[k], LinearObservations(obs.t[at], obs.y[at], obs.H, obs.std))
-    _, _, mf, _ = _rts(knots, motion, obs, m0, P0)
+    _, _, mf, _ = rts(knots, motion, obs, m0, P0)
     assert np.allclose(np.r_[s.q, s.qdot], mf[-1], atol=1e-7)   # linear: thresholds do not matter
 
 

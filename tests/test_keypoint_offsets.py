@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import OFFSET_SIGMA, model_session, session_with_offsets
 from graphpose.model.keypoint_offsets import corrected, loosened, pixels_per_metre, well_seen
 from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
@@ -17,22 +18,10 @@ from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets, smo
 from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_linearised
 from solvers.factor_graph.smoother import smooth
 from solvers.registry import run_smoother, smoothers_problem
-from test_smoother import _model_session
-
-SIGMA = 0.009
-
-
-def _with_offsets(rng, duration=3.0):
-    """A session on the model's own noise (states from the motion prior) whose detections carry
-    constant offsets drawn from their prior; the problem, the true knots and the offsets."""
-    sp, X_true = _model_session(rng, duration=duration)
-    b_true = rng.normal(0.0, SIGMA, 2 * sp.pixels.shape[1])
-    shifted = sp.pixels + b_true.reshape(-1, 2)[None] * pixels_per_metre(sp, X_true)[..., None]
-    return replace(sp, pixels=shifted).with_prior(X_true[0]), X_true, b_true
 
 
 def test_corrected_detections_move_by_the_offsets_in_pixels_at_the_landmarks_depth(rng):
-    sp, X_true = _model_session(rng, duration=0.4)
+    sp, X_true = model_session(rng, duration=0.4)
     b = np.arange(10) * 1e-3
     moved = corrected(sp, X_true, b)
     per_metre = pixels_per_metre(sp, X_true)
@@ -42,7 +31,7 @@ def test_corrected_detections_move_by_the_offsets_in_pixels_at_the_landmarks_dep
 
 
 def test_loosened_scales_only_the_motion_priors_spectral_density(rng):
-    sp, _ = _model_session(rng, duration=0.4)
+    sp, _ = model_session(rng, duration=0.4)
     loose = loosened(sp, 100.0)
     np.testing.assert_allclose(loose.problem.motion.acceleration_psd,
                                100.0 * np.asarray(sp.problem.motion.acceleration_psd))
@@ -54,12 +43,12 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
     # States from the motion prior itself: the paper's prior is right here, so it is not loosened.
     # Three fixed sessions in the linear regime (the model's random walk can end near a
     # singularity, where even the plain smoother's errors are hundreds of times its variances).
-    config = SmootherConfig(marginals=False, keypoint_offset_std_m=SIGMA, offsets_motion_psd_scale=1.0,
+    config = SmootherConfig(marginals=False, keypoint_offset_std_m=OFFSET_SIGMA, offsets_motion_psd_scale=1.0,
                             offsets_start_tolerance=None)
     ratios = []
     for seed in (0, 1, 2):
-        sp, X_true, b_true = _with_offsets(np.random.default_rng(seed))
-        X, b, diagnostics = smooth_with_offsets(sp, X_true, SIGMA, config)[:3]
+        sp, X_true, b_true = session_with_offsets(np.random.default_rng(seed))
+        X, b, diagnostics = smooth_with_offsets(sp, X_true, OFFSET_SIGMA, config)[:3]
         assert diagnostics["converged"] and b.shape == (10,)
         X_reported, P, reported = smooth_estimating_offsets(sp, X_true, replace(config, marginals=True))
         np.testing.assert_array_equal(X_reported, X)
@@ -75,7 +64,7 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
 
         # ... and no single offset lowers the joint cost from it
         def joint_cost(bb, sp=sp, X=X):
-            return corrected(sp, X, bb).evaluate(X, False).cost + 0.5 * np.sum((bb / SIGMA) ** 2)
+            return corrected(sp, X, bb).evaluate(X, False).cost + 0.5 * np.sum((bb / OFFSET_SIGMA) ** 2)
 
         best = joint_cost(b)
         for j in range(10):
@@ -86,19 +75,19 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
 
 
 def test_the_joint_lm_started_from_the_paper_priors_basin_reaches_the_same_optimum(rng):
-    sp, X_true, _ = _with_offsets(rng)
+    sp, X_true, _ = session_with_offsets(rng)
     X0 = X_true + rng.normal(0.0, 0.05, X_true.shape) * np.r_[np.ones(10), np.zeros(10)]
-    config = SmootherConfig(marginals=False, keypoint_offset_std_m=SIGMA, relative_tolerance=1e-10)
+    config = SmootherConfig(marginals=False, keypoint_offset_std_m=OFFSET_SIGMA, relative_tolerance=1e-10)
     direct, _, plain = smooth_estimating_offsets(sp, X0, replace(config, offsets_start_tolerance=None))
     started, _, warm = smooth_estimating_offsets(sp, X0, config)
     assert "start_iterations" not in plain and warm["start_iterations"] >= 1
     assert warm["start_initial_cost"] > warm["start_final_cost"]
-    joint = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X0, SIGMA, config)[2]
+    joint = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X0, OFFSET_SIGMA, config)[2]
     assert plain["iterations"] == joint["iterations"]
     # the start's LM and the joint one from where it stopped, at its damping, counted together
     X1, first, _ = levenberg_marquardt_linearised(sp, X0,
                                                   replace(config, relative_tolerance=config.offsets_start_tolerance))
-    second = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X1, SIGMA,
+    second = smooth_with_offsets(loosened(sp, config.offsets_motion_psd_scale), X1, OFFSET_SIGMA,
                                  replace(config, initial_lambda=min(first["final_lambda"], config.initial_lambda)))[2]
     for key in ("iterations", "accepted", "rejected"):
         assert warm[key] == first[key] + second[key]
@@ -114,19 +103,19 @@ def test_the_joint_lm_started_from_the_paper_priors_basin_reaches_the_same_optim
 
 
 def test_a_bad_offset_deviation_or_a_problem_without_camera_frames_is_refused(rng):
-    sp, X_true = _model_session(rng, duration=0.4)
+    sp, X_true = model_session(rng, duration=0.4)
     for bad in (0.0, -0.01, float("nan")):
         with pytest.raises(ValueError, match="deviation"):
             smooth_with_offsets(sp, X_true, bad, SmootherConfig())
     with pytest.raises(ValueError, match="camera frames"):
-        smooth_with_offsets(replace(sp, camera_attachment=None, pixels=None), X_true, SIGMA, SmootherConfig())
+        smooth_with_offsets(replace(sp, camera_attachment=None, pixels=None), X_true, OFFSET_SIGMA, SmootherConfig())
     with pytest.raises(ValueError, match="offsets_motion_psd_scale"):
         SmootherConfig(offsets_motion_psd_scale=0.0)
 
 
 def test_run_smoother_estimates_them_fused_only_and_reports_them():
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=4.0))
-    config = SmootherConfig(keypoint_offset_std_m=SIGMA)
+    config = SmootherConfig(keypoint_offset_std_m=OFFSET_SIGMA)
     # the keypoint deviation the smoother backend assumes (under the paper's, 0.17 px, the joint
     # LM crawls here for 40-50 iterations: see solvers.factor_graph.keypoint_offsets)
     fused = run_smoother(sim.session, smoothers_problem(problem_for_session(sim.session, "fused")), config, seed=1)
@@ -156,9 +145,9 @@ def test_long_sessions_are_evaluated_segment_by_segment_to_the_same_optimum(monk
     X0 = initial_trajectory(sp.knots, sim.truth.t, sim.truth.q)
     sp = loosened(sp.with_prior(X0[0]), 100.0)
     config = SmootherConfig(max_iterations=8)
-    whole = smooth_with_offsets(sp, X0, SIGMA, config)
+    whole = smooth_with_offsets(sp, X0, OFFSET_SIGMA, config)
     monkeypatch.setattr(factor_graph, "SEGMENT_KNOTS", 32)       # 91 knots: three segments
-    parts = smooth_with_offsets(sp, X0, SIGMA, config)
+    parts = smooth_with_offsets(sp, X0, OFFSET_SIGMA, config)
     np.testing.assert_allclose(parts.X, whole.X, atol=1e-9)
     np.testing.assert_allclose(parts.b, whole.b, atol=1e-10)
     np.testing.assert_allclose(parts.diagnostics["cost_history"], whole.diagnostics["cost_history"], rtol=1e-9)
@@ -174,7 +163,7 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     visible = np.mean(problem.keypoints.weights(sp.pixels, sp.confidence) > 0, axis=0)
     np.testing.assert_array_equal(seen, np.repeat(visible >= 0.8, 2))
     assert seen.any() and not seen.all()                     # the occluder hides the elbow (and wrist)
-    config = SmootherConfig(keypoint_offset_std_m=SIGMA)
+    config = SmootherConfig(keypoint_offset_std_m=OFFSET_SIGMA)
     est = run_smoother(sim.session, problem, config, seed=1)
     d = est.diagnostics
     assert d["keypoint_offsets_estimated"] == list(seen[::2])
@@ -185,8 +174,8 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     short = run_smoother(sim.session, problem, replace(config, max_iterations=2, marginals=False), seed=1)
     assert short.diagnostics["joint_converged"] is False and short.diagnostics["converged"] is False
     b, std = np.ravel(d["keypoint_offsets_m"]), np.ravel(d["keypoint_offsets_std_m"])
-    assert np.all(b[~seen] == 0.0) and np.all(std[~seen] == SIGMA)      # left at the prior ...
-    assert np.any(b[seen] != 0.0) and np.all(std[seen] < SIGMA)
+    assert np.all(b[~seen] == 0.0) and np.all(std[~seen] == OFFSET_SIGMA)      # left at the prior ...
+    assert np.any(b[seen] != 0.0) and np.all(std[seen] < OFFSET_SIGMA)
     everything = run_smoother(sim.session, problem, replace(config, offsets_min_visible=0.0), seed=1)
     assert all(everything.diagnostics["keypoint_offsets_estimated"]) and not everything.diagnostics["resmoothed"]
     # ... and counted in the deviations: wider than had they been estimated too
@@ -194,5 +183,5 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     with pytest.raises(ValueError, match="offsets_min_visible"):
         SmootherConfig(offsets_min_visible=1.5)
     with pytest.raises(ValueError, match="estimated"):
-        smooth_with_offsets(sp.with_prior(np.zeros(20)), np.zeros((sp.n_knots, 20)), SIGMA, config,
+        smooth_with_offsets(sp.with_prior(np.zeros(20)), np.zeros((sp.n_knots, 20)), OFFSET_SIGMA, config,
                             estimated=np.ones(3, dtype=bool))

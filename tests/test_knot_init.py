@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from conftest import model_session
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.smoothing import attach
 from solvers.factor_graph.config import SmootherConfig
@@ -15,7 +16,6 @@ from solvers.numerics.knot_init import (
     refine_knots,
     running_median,
 )
-from test_smoother import _model_session
 
 
 def test_nearest_observation_per_knot():
@@ -41,7 +41,7 @@ def test_running_median_removes_an_isolated_flip_and_keeps_a_ramp():
 
 
 def test_refinement_brings_a_poor_start_close_and_lm_needs_fewer_iterations(rng):
-    sp, X_true = _model_session(rng, duration=2.0)
+    sp, X_true = model_session(rng, duration=2.0)
     # The directions the robot does not see: torso axial rotation, shoulder abduction and
     # rotation, 30 deg off (what the particle filter does on long sessions).
     X0 = X_true.copy()
@@ -61,7 +61,7 @@ def test_refinement_brings_a_poor_start_close_and_lm_needs_fewer_iterations(rng)
 
 
 def test_refinement_in_groups_of_knots_equals_all_at_once(rng):
-    sp, X_true = _model_session(rng, duration=1.0)
+    sp, X_true = model_session(rng, duration=1.0)
     X0 = X_true.copy()
     X0[:, [2, 3, 5]] += np.deg2rad(30.0)
     X_all, info_all = refine_knots(sp, X0, KnotRefinement(chunk=None))

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from conftest import OFFSET_SIGMA, session_with_offsets
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.keypoint_offsets import corrected
 from graphpose.model.problem import problem_for_session
@@ -21,18 +22,18 @@ from solvers.nlp.solver import (
     unknowns_covariance_at,
 )
 from solvers.registry import run_nlp
-from test_keypoint_offsets import SIGMA, _with_offsets
 
-ESTIMATING = NlpConfig(estimate_keypoint_offsets=True, keypoint_offset_std_m=SIGMA, marginals=False, window_s=None)
+ESTIMATING = NlpConfig(estimate_keypoint_offsets=True, keypoint_offset_std_m=OFFSET_SIGMA, marginals=False,
+                       window_s=None)
 
 
 def test_the_nlp_and_the_smoother_reach_the_same_joint_optimum_of_trajectory_and_offsets():
     # The paper's prior (not loosened) on the model's own data: one model, two solvers.
-    config = SmootherConfig(marginals=True, keypoint_offset_std_m=SIGMA, offsets_motion_psd_scale=1.0,
+    config = SmootherConfig(marginals=True, keypoint_offset_std_m=OFFSET_SIGMA, offsets_motion_psd_scale=1.0,
                             relative_tolerance=1e-12)
     for seed in (0, 1, 2):
-        sp, X_true, b_true = _with_offsets(np.random.default_rng(seed))
-        X, b = smooth_with_offsets(sp, X_true, SIGMA, config)[:2]
+        sp, X_true, b_true = session_with_offsets(np.random.default_rng(seed))
+        X, b = smooth_with_offsets(sp, X_true, OFFSET_SIGMA, config)[:2]
         _, _, smoothed = smooth_estimating_offsets(sp, X_true, config)
         solution = solve(sp, X_true, replace(ESTIMATING, smoothing=sp.config))
         assert solution.diagnostics["status"] == "Solve_Succeeded"
@@ -49,7 +50,7 @@ def test_the_nlp_and_the_smoother_reach_the_same_joint_optimum_of_trajectory_and
 
 
 def test_the_offsets_of_keypoints_hidden_most_of_the_session_stay_zero_and_out_of_the_covariance(rng):
-    sp, X_true, _ = _with_offsets(rng, duration=2.0)
+    sp, X_true, _ = session_with_offsets(rng, duration=2.0)
     confidence = sp.confidence.copy()
     confidence[: int(0.7 * len(confidence)), 2] = 0.0                 # the elbow missed in 70 % of the frames
     sp = replace(sp, confidence=confidence)
@@ -60,8 +61,8 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_stay_zero_and_out_o
     assert np.all(solution.keypoint_offsets[[0, 1, 2, 3, 6, 7, 8, 9]] != 0.0)
     # the hidden ones are reported at their prior deviation, the others below it
     std = np.array(d["keypoint_offsets_std_m"])
-    np.testing.assert_allclose(std[2], SIGMA)
-    assert np.all(std[[0, 1, 3, 4]] < SIGMA)
+    np.testing.assert_allclose(std[2], OFFSET_SIGMA)
+    assert np.all(std[[0, 1, 3, 4]] < OFFSET_SIGMA)
     assert solution.keypoint_offsets_covariance.shape == (8, 8)
 
 
@@ -90,11 +91,11 @@ def test_a_missing_offsets_prior_is_refused():
 
 
 def test_the_bound_is_the_laplace_covariance_at_the_point_and_estimating_the_offsets_widens_it():
-    sp, X_true, b_true = _with_offsets(np.random.default_rng(0), duration=2.0)
+    sp, X_true, b_true = session_with_offsets(np.random.default_rng(0), duration=2.0)
     lengths = NlpConfig(estimate_lengths=True)
     known = unknowns_covariance_at(corrected(sp, X_true, b_true), X_true, lengths)
     both = unknowns_covariance_at(sp, X_true, replace(lengths, estimate_keypoint_offsets=True,
-                                                      keypoint_offset_std_m=SIGMA), b_true)
+                                                      keypoint_offset_std_m=OFFSET_SIGMA), b_true)
     assert known.shape == (5, 5) and both.shape == (15, 15)
     np.testing.assert_allclose(known, known.T, atol=1e-15)
     # marginalising more unknowns can only widen the lengths' deviations
@@ -103,7 +104,7 @@ def test_the_bound_is_the_laplace_covariance_at_the_point_and_estimating_the_off
     prior_var = (lengths.length_prior_std * sp.problem.body.lengths.as_array()) ** 2
     assert np.all(np.diag(both)[:5] <= prior_var)
     offsets = unknowns_covariance_at(sp, X_true, replace(ESTIMATING), b_true)
-    assert offsets.shape == (10, 10) and np.all(np.diag(offsets) < SIGMA**2)
+    assert offsets.shape == (10, 10) and np.all(np.diag(offsets) < OFFSET_SIGMA**2)
     with pytest.raises(ValueError, match="neither"):
         unknowns_covariance_at(sp, X_true, NlpConfig())
 
@@ -120,18 +121,18 @@ def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sens
     from graphpose.model.kinematics import SEGMENTS
     from solvers.nlp.solver import lengths_offset_sensitivity
 
-    sp, X_true, b_true = _with_offsets(np.random.default_rng(1), duration=2.0)
+    sp, X_true, b_true = session_with_offsets(np.random.default_rng(1), duration=2.0)
     sp = corrected(sp, X_true, b_true)                          # detections without offsets
-    config = NlpConfig(estimate_lengths=True, keypoint_offset_std_m=SIGMA, marginals=False, window_s=None,
+    config = NlpConfig(estimate_lengths=True, keypoint_offset_std_m=OFFSET_SIGMA, marginals=False, window_s=None,
                        smoothing=sp.config)
     solution = solve(sp, X_true, config)
     d = solution.diagnostics
     considered = np.array([d["segment_lengths_std_m"][s] for s in SEGMENTS])
     white = np.array([d["segment_lengths_std_white_m"][s] for s in SEGMENTS])
-    assert np.all(considered > white) and d["segment_lengths_offsets_considered_m"] == SIGMA
+    assert np.all(considered > white) and d["segment_lengths_offsets_considered_m"] == OFFSET_SIGMA
     conditional, A = lengths_offset_sensitivity(sp, solution.X, solution.lengths, config)
     np.testing.assert_allclose(np.sqrt(np.diag(conditional)), white, rtol=1e-3)
-    np.testing.assert_allclose(considered, np.sqrt(np.diag(conditional + SIGMA**2 * A @ A.T)), rtol=1e-9)
+    np.testing.assert_allclose(considered, np.sqrt(np.diag(conditional + OFFSET_SIGMA**2 * A @ A.T)), rtol=1e-9)
     # A is the lengths' first-order response: detections moved by 3 mm offsets, solved again
     shift = np.zeros(10)
     shift[[1, 2, 4]] = (0.003, -0.003, 0.003)                   # neck v, shoulder u, elbow u
@@ -172,7 +173,7 @@ def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_
     traced = TracedFactors.of(problem, sp.config, True, "none", True, True, True)
     nlp = SessionNlp(shifted_camera(sp, 0.0, reach), lengths, LengthPrior.around(problem.body.lengths, 0.05), traced,
                CameraPrior.of((0.05, 0.05)), None, TimeOffsetPrior(0.02, -reach, reach), 0.0,
-               KeypointOffsetsPrior.of(free, SIGMA), X)
+               KeypointOffsetsPrior.of(free, OFFSET_SIGMA), X)
     b = np.where(free, np.linspace(-0.01, 0.01, 10), 0.0)
     w = np.concatenate([X.ravel(), 1.01 * lengths, np.full(6, 0.002), b, [0.003]])
     assert len(w) == nlp.nlp["x"].numel() == len(nlp.lower)
@@ -192,7 +193,7 @@ def test_with_every_unknown_the_offsets_columns_are_the_exact_hessians_and_held_
 
 def test_the_covariance_at_a_point_is_the_solves_own_at_its_optimum():
     # (the solve's pixel scale is its first solution's, this one's the final's: 1e-5 apart)
-    sp, X_true, _ = _with_offsets(np.random.default_rng(2), duration=2.0)
+    sp, X_true, _ = session_with_offsets(np.random.default_rng(2), duration=2.0)
     config = replace(ESTIMATING, estimate_lengths=True, smoothing=sp.config)
     solution = solve(sp, X_true, config)
     at = unknowns_covariance_at(sp, solution.X, config, solution.keypoint_offsets, solution.lengths)
@@ -207,7 +208,7 @@ def test_the_covariance_at_a_point_is_the_solves_own_at_its_optimum():
 def test_later_windows_see_the_detections_corrected_by_the_first_windows_offsets(monkeypatch):
     import graphpose.model.keypoint_offsets as keypoint_offsets
 
-    sp, X_true, b_true = _with_offsets(np.random.default_rng(0), duration=3.0)
+    sp, X_true, b_true = session_with_offsets(np.random.default_rng(0), duration=3.0)
     config = replace(ESTIMATING, smoothing=sp.config, window_s=1.0, overlap_s=0.3)
     windowed = solve(sp, X_true, config)
     assert len(windowed.diagnostics["windows"]) > 2 and windowed.diagnostics["status"] == "Solve_Succeeded"

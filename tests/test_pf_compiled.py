@@ -147,11 +147,11 @@ def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
     goes through the scalar code), in both memory orders: the vector lanes give the scalar
     code's results to round-off (fused multiply-adds may be placed differently)."""
     pytest.importorskip("casadi")
-    from solvers.pf.compiled import _functions
+    from solvers.pf.compiled import traced_functions
 
     session = simulated.session
     problem = problem_for_session(session, "fused")
-    vector, scalar = _libraries(_functions(problem.keypoints.landmark_indices))
+    vector, scalar = _libraries(traced_functions(problem.keypoints.landmark_indices))
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=13), np.random.default_rng(1), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(2).normal(0.0, 0.5, (13, N_JOINTS))
     m = measurement_vector(session.robot.measurement(10))
@@ -213,13 +213,13 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     float32 (``single``), those of numpy's float32 trig to float32 round-off."""
     pytest.importorskip("casadi")
     from solvers.numerics.codegen import compile_cached, compiler
-    from solvers.pf.compiled import CompiledModel, _functions, library_source
+    from solvers.pf.compiled import CompiledModel, library_source, traced_functions
 
     cc = compiler()
     assert cc is not None, "needs_compiler: the marker skips this test without a C compiler"
     session = simulated.session
     problem = problem_for_session(session, "fused")
-    functions = _functions(problem.keypoints.landmark_indices)
+    functions = traced_functions(problem.keypoints.landmark_indices)
     models = [CompiledModel(compile_cached(library_source(functions, True, False), cc), functions)]
     try:
         models.append(CompiledModel(compile_cached(library_source(functions, True, True), cc, ("-lmvec",)), functions))

@@ -225,20 +225,20 @@ def test_initial_posture_is_exact_for_reachable_landmarks(rng):
 
 def test_residual_jacobians_match_finite_differences(rng):
     """The solver's analytic Jacobians (landmarks, hand orientation, pelvis position and heading)."""
-    from graphpose.calibrate.retarget.ik import IKProblem as _Problem
-    from graphpose.calibrate.retarget.pelvis import heading_rotation as _heading_rotation
+    from graphpose.calibrate.retarget.ik import IKProblem
+    from graphpose.calibrate.retarget.pelvis import heading_rotation
 
     T = 20
     lengths = SegmentLengths.from_stature(1.75)
     targets = rng.normal(size=(T, 6, 3))
     weights = (rng.uniform(size=(T, 6)) > 0.3).astype(float)
     hand = Rotation.random(T, random_state=1).as_matrix()
-    problem = _Problem(lengths, targets * weights[..., None], weights, hand, 0.1, np.ones(N_JOINTS, dtype=bool))
+    problem = IKProblem(lengths, targets * weights[..., None], weights, hand, 0.1, np.ones(N_JOINTS, dtype=bool))
     q = rng.uniform(LOWER, UPPER, size=(T, N_JOINTS))
     p, heading = rng.normal(size=3), 0.7
 
     def residual(q_, p_, h_):
-        R = np.broadcast_to(_heading_rotation(h_), (T, 3, 3))
+        R = np.broadcast_to(heading_rotation(h_), (T, 3, 3))
         return problem.residuals(q_, R, np.broadcast_to(p_, (T, 3)), global_jacobian=True)
 
     r, J, G = residual(q, p, heading)

@@ -15,14 +15,10 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from graphpose.model.geometry import rotation_from_rotvec
+from conftest import linear_case, model_session, rts
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.kinematics import BodyModel, forward_kinematics, stylus_twist
 from graphpose.model.motion import STATE_SIZE, MotionModel
-from graphpose.model.observations import KeypointSensor, StylusMeasurement, StylusSensor
-from graphpose.model.problem import Problem
 from graphpose.model.smoothing import (
-    LinearObservations,
     SmoothingConfig,
     SmoothingProblem,
     attach,
@@ -30,60 +26,10 @@ from graphpose.model.smoothing import (
     interpolation_coefficients,
     robust_loss,
 )
-from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
+from graphpose.sim.simulate import SimulationSettings
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.smoother import smooth
 from solvers.numerics.gtsam_graphs import GtsamAssembler
-
-Q_WORK = np.deg2rad([5, 0, 0, 20, 35, 10, 80, 0, 5, -5])
-
-
-def _rts(knots, motion, obs: LinearObservations, m0, P0):
-    """Kalman filter + RTS on the knot grid (observations at the knots): means and covariances."""
-    T = len(knots)
-    by_knot = {int(np.argmin(np.abs(knots - t))): i for i, t in enumerate(obs.t)}
-    R = np.diag(obs.std**2)
-    mf, Pf, mp, Pp = [], [], [], []
-    m, P = m0, P0
-    for k in range(T):
-        if k:
-            dt = knots[k] - knots[k - 1]
-            F, Q = motion.transition(dt), motion.covariance(dt)
-            m, P = F @ m, F @ P @ F.T + Q
-        mp.append(m), Pp.append(P)
-        if k in by_knot:
-            H, y = obs.H, obs.y[by_knot[k]]
-            S = H @ P @ H.T + R
-            K = P @ H.T @ np.linalg.inv(S)
-            m, P = m + K @ (y - H @ m), (np.eye(STATE_SIZE) - K @ H) @ P
-        mf.append(m), Pf.append(P)
-    ms, Ps = [mf[-1]], [Pf[-1]]
-    for k in range(T - 2, -1, -1):
-        F = motion.transition(knots[k + 1] - knots[k])
-        G = Pf[k] @ F.T @ np.linalg.inv(Pp[k + 1])
-        ms.insert(0, mf[k] + G @ (ms[0] - mp[k + 1]))
-        Ps.insert(0, Pf[k] + G @ (Ps[0] - Pp[k + 1]) @ G.T)
-    return np.array(ms), np.array(Ps), np.array(mf), np.array(Pf)
-
-
-def _linear_case(rng, T=40, irregular=True):
-    motion = MotionModel(tuple(rng.uniform(0.05, 0.5, N_JOINTS)))
-    dts = rng.uniform(0.02, 0.06, T - 1) if irregular else np.full(T - 1, 1 / 30)
-    knots = np.concatenate([[0.0], np.cumsum(dts)])
-    H = np.zeros((N_JOINTS, STATE_SIZE))
-    H[:, :N_JOINTS] = np.eye(N_JOINTS)
-    std = rng.uniform(0.01, 0.05, N_JOINTS)
-    x = np.zeros((T, STATE_SIZE))
-    x[0, N_JOINTS:] = 0.3
-    for k in range(1, T):
-        x[k] = motion.transition(dts[k - 1]) @ x[k - 1] + rng.multivariate_normal(
-            np.zeros(STATE_SIZE), motion.covariance(dts[k - 1]))
-    observed = np.sort(rng.choice(T, size=int(0.8 * T), replace=False))
-    y = x[observed] @ H.T + rng.normal(0, std, (len(observed), N_JOINTS))
-    obs = LinearObservations(knots[observed], y, H, std)
-    m0, P0 = np.zeros(STATE_SIZE), np.diag(np.r_[np.full(N_JOINTS, 0.3**2), np.full(N_JOINTS, 1.0)])
-    return knots, motion, obs, m0, P0
-
 
 # The interpolation.
 
@@ -121,50 +67,12 @@ def test_robust_losses_are_quadratic_near_zero_and_bounded_weights():
 # A small problem drawn from the shared model itself.
 
 
-def _model_session(rng, duration=2.0, qc=0.005, stylus_std=None, keypoint_std=10.0):
-    """States drawn from the motion model, robot samples at 200 Hz and keypoints at 30 Hz with
-    exactly the sensors' Gaussian noise; returns the smoothing problem and the true knot states."""
-    body = BodyModel()
-    motion = MotionModel(tuple(np.full(N_JOINTS, qc)))
-    camera = default_camera(body, Q_WORK, SimulationSettings())
-    stylus = StylusSensor(robot_base(body, Q_WORK)) if stylus_std is None else \
-        StylusSensor(robot_base(body, Q_WORK), stylus_std)
-    keypoints = KeypointSensor(camera, std_px=(keypoint_std,) * 5, confidence_threshold=0.3)
-    problem = Problem(body, motion, stylus, keypoints, "fused")
-    t_cam = np.arange(0.0, duration, 1 / 30)
-    t_rob = np.arange(0.0, t_cam[-1] + 1e-9, 1 / 200)
-    t_all = np.unique(np.r_[t_cam, t_rob])
-    x = np.zeros((len(t_all), STATE_SIZE))
-    x[0, :N_JOINTS] = Q_WORK
-    x[0, N_JOINTS:] = rng.normal(0, 0.1, N_JOINTS)
-    for i in range(1, len(t_all)):
-        dt = t_all[i] - t_all[i - 1]
-        x[i] = motion.sample(rng, x[i - 1], dt)
-    idx_r, idx_c = np.searchsorted(t_all, t_rob), np.searchsorted(t_all, t_cam)
-    kin = forward_kinematics(body, x[idx_r, :N_JOINTS], jacobians=True)
-    twist = stylus_twist(kin, x[idx_r, N_JOINTS:])
-    T_rw = stylus.T_world_robot.inverse()
-    s = np.asarray(stylus.std)
-    n = len(t_rob)
-    meas = StylusMeasurement(
-        T_rw.apply(kin.stylus_position) + rng.normal(0, s[:3], (n, 3)),
-        T_rw.rotation @ kin.stylus_rotation @ rotation_from_rotvec(rng.normal(0, s[3:6], (n, 3))),
-        twist[:, :3] @ T_rw.rotation.T + rng.normal(0, s[6:9], (n, 3)),
-        twist[:, 3:] @ T_rw.rotation.T + rng.normal(0, s[9:], (n, 3)))
-    kc = forward_kinematics(body, x[idx_c, :N_JOINTS])
-    uv, _ = camera.project(kc.landmarks[:, list(keypoints.landmark_indices)])
-    pixels = uv + rng.normal(0, keypoint_std, uv.shape)
-    sp = SmoothingProblem(problem, t_cam, meas, attach(t_cam, t_rob), pixels, np.ones(pixels.shape[:2]),
-                          attach(t_cam, t_cam), SmoothingConfig(robust="none"))
-    return sp, x[idx_c]
-
-
 def test_stacked_factors_carry_the_exact_jacobians(rng):
     from gtsam.utils.numerical_derivative import numericalDerivative11
 
     from solvers.numerics.normal_equations import binary_rows
 
-    sp, X_true = _model_session(rng, duration=0.2)
+    sp, X_true = model_session(rng, duration=0.2)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     asm = GtsamAssembler(sp)
@@ -189,11 +97,11 @@ def test_stacked_factors_carry_the_exact_jacobians(rng):
 
 
 def test_linear_gaussian_smoother_equals_rts(rng):
-    knots, motion, obs, m0, P0 = _linear_case(rng)
+    knots, motion, obs, m0, P0 = linear_case(rng)
     sp = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0)
     # The damped first steps stop short of the exact optimum by the relative tolerance: tighten it.
     X, P, diagnostics = smooth(sp, np.zeros((len(knots), STATE_SIZE)), SmootherConfig(relative_tolerance=1e-12))
-    ms, Ps, _, _ = _rts(knots, motion, obs, m0, P0)
+    ms, Ps, _, _ = rts(knots, motion, obs, m0, P0)
     assert diagnostics["converged"]
     assert np.max(np.abs(X - ms)) < 1e-7 * max(1.0, np.abs(ms).max())
     assert np.max(np.abs(P - Ps)) < 1e-8 * max(1.0, np.abs(Ps).max())
@@ -202,7 +110,7 @@ def test_linear_gaussian_smoother_equals_rts(rng):
 def test_result_does_not_depend_on_the_knot_rate(rng):
     """Observations off the knot grid enter through the GP interpolation: halving the knots
     (every other observation now between two knots) keeps the smoothed states at the kept knots."""
-    knots, motion, obs, m0, P0 = _linear_case(rng, T=41, irregular=False)
+    knots, motion, obs, m0, P0 = linear_case(rng, T=41, irregular=False)
     fine = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0)
     coarse = SmoothingProblem.linear_problem(knots[::2], motion, obs, m0, P0)
     X_fine, _, _ = smooth(fine, np.zeros((41, STATE_SIZE)), SmootherConfig(marginals=False))
@@ -232,7 +140,7 @@ def test_nees_within_chi_square_bounds(rng):
     runs, eps = 12, []
     prior_std = np.repeat(SmoothingConfig().prior_std, N_JOINTS)
     for _ in range(runs):
-        sp, X_true = _model_session(rng, duration=1.5)
+        sp, X_true = model_session(rng, duration=1.5)
         sp = sp.with_prior(X_true[0] + rng.normal(0, prior_std))
         X, P, diagnostics = smooth(sp, X_true.copy(), SmootherConfig())
         assert diagnostics["converged"]
@@ -350,7 +258,7 @@ def test_block_tridiagonal_solve_matches_a_dense_solve(rng):
 def test_numpy_normal_equations_equal_the_gtsam_graph(rng):
     from solvers.numerics.normal_equations import NormalEquations
 
-    sp, X_true = _model_session(rng, duration=0.5)
+    sp, X_true = model_session(rng, duration=0.5)
     # Drop two knots: one interval then holds 3 camera frames and ~20 robot samples (the
     # stacking's overflow path).
     t_cam, keep = sp.knots, np.r_[0:4, 6:len(sp.knots)]
@@ -405,7 +313,7 @@ def test_fast_lm_reaches_the_optimum_of_the_first_implementation():
 def test_robot_samples_evaluated_in_chunks_give_the_same_residuals(rng, monkeypatch):
     import graphpose.model.smoothing as smoothing
 
-    sp, X_true = _model_session(rng, duration=0.3)
+    sp, X_true = model_session(rng, duration=0.3)
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     whole = sp.evaluate(X)
     monkeypatch.setattr(smoothing, "ROBOT_CHUNK", 7)
@@ -435,7 +343,7 @@ def test_camera_only_marginals_survive_the_unobserved_wrist():
 
 
 def test_a_segment_holds_its_intervals_observations(rng):
-    sp, X_true = _model_session(rng, duration=0.5)
+    sp, X_true = model_session(rng, duration=0.5)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     whole = sp.evaluate(X)
@@ -458,7 +366,7 @@ def test_a_segment_of_observations_out_of_time_order_holds_the_same_ones(rng):
     general path and give the same segment, their in-interval times (tau) carried along."""
     from dataclasses import replace
 
-    sp, X_true = _model_session(rng, duration=0.5)
+    sp, X_true = model_session(rng, duration=0.5)
     order = rng.permutation(len(sp.robot_attachment.interval))
     att = sp.robot_attachment
     shuffled = replace(sp, robot=type(sp.robot)(*(f[order] for f in sp.robot)),
@@ -479,7 +387,7 @@ def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
     from solvers.factor_graph.segments import Segments
     from solvers.numerics.normal_equations import NormalEquations
 
-    sp, X_true = _model_session(rng, duration=0.6)
+    sp, X_true = model_session(rng, duration=0.6)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     X[:, 6] += 3.0   # elbow flexion beyond its range: the limit hinges are active
@@ -507,7 +415,7 @@ def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
 def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, monkeypatch):
     import graphpose.model.smoothing as smoothing
 
-    sp, X_true = _model_session(rng, duration=0.2)
+    sp, X_true = model_session(rng, duration=0.2)
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     assert sp._shared_kinematics(X, True) is not None
     calls = []
@@ -527,7 +435,7 @@ def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, m
 def test_marginals_from_the_interval_information_equal_those_from_the_stacked_rows(rng):
     from solvers.numerics.gtsam_graphs import marginal_covariances
 
-    sp, X_true = _model_session(rng, duration=0.5)
+    sp, X_true = model_session(rng, duration=0.5)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     X[:, 6] += 3.0   # an active limit hinge
@@ -541,7 +449,7 @@ def test_marginals_from_the_interval_information_equal_those_from_the_stacked_ro
 def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(rng, monkeypatch):
     import graphpose.model.smoothing as smoothing
 
-    knots, motion, obs, m0, P0 = _linear_case(rng, T=30)   # every interval its own length
+    knots, motion, obs, m0, P0 = linear_case(rng, T=30)   # every interval its own length
     sp = SmoothingProblem.linear_problem(knots, motion, obs, m0, P0)
     X = rng.normal(size=(30, STATE_SIZE))
     monkeypatch.setattr(smoothing, "MOTION_GROUPS_MAX", 10**6)
@@ -556,7 +464,7 @@ def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(
 def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
     from solvers.factor_graph.segments import Segments
 
-    sp, X_true = _model_session(rng, duration=0.6)
+    sp, X_true = model_session(rng, duration=0.6)
     sp = sp.with_prior(X_true[0])
     X = X_true + rng.normal(0, 0.02, X_true.shape)
     X[:, 6] += 3.0   # active limit hinges, on the knots the segments share too
@@ -577,7 +485,7 @@ def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
     import solvers.factor_graph.segments as segments
     from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt
 
-    sp, X_true = _model_session(rng, duration=2.0)
+    sp, X_true = model_session(rng, duration=2.0)
     sp = sp.with_prior(X_true[0])
     X0 = X_true + rng.normal(0, 0.01, X_true.shape)
     X0[:, 6] += 3.0

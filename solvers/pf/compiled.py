@@ -237,7 +237,7 @@ class CompiledModel(BatchedFunctions):
         return out
 
     def box_muller(self, uniforms: np.ndarray, out: np.ndarray) -> None:
-        """:class:`solvers.pf.filter.Float32Normals`' transform of ``2 half`` float32
+        """:class:`solvers.pf.normals.Float32Normals`' transform of ``2 half`` float32
         ``uniforms`` into the first ``out.size`` standard normals, written to ``out`` (float64,
         C-contiguous, at most ``2 half`` entries) in its order; float32 arithmetic as numpy's, glibc's
         vector log / cos / sin (a few float32 ulp from numpy's)."""
@@ -395,7 +395,7 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
         import casadi  # noqa: F401
     except ImportError:
         return None
-    functions = _functions(landmark_indices)
+    functions = traced_functions(landmark_indices)
     # the vector trig from libmvec; without it libm per lane; the scalar code alone if a compiler
     # refuses the vectors
     for vectorise, mvec in ((True, True), (True, False), (False, False)):

@@ -118,7 +118,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
     if estimate.diagnostics.get("converged") is False:
         print(f"warning: {chosen.name} did not converge within its iteration limit: "
-              f"{_unconverged(estimate.diagnostics)}; the estimate is written from where it stopped "
+              f"{unconverged_stage(estimate.diagnostics)}; the estimate is written from where it stopped "
               f"(summary.json: diagnostics)", file=sys.stderr)
     if "deviation_from_reference_deg" in summary:
         d = summary["deviation_from_reference_deg"]
@@ -155,7 +155,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _unconverged(d: dict) -> str:
+def unconverged_stage(d: dict) -> str:
     """Which stage of a backend stopped at its iteration limit, for the warning."""
     if "resmoothing_converged" not in d:
         return f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
