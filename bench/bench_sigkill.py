@@ -50,7 +50,8 @@ def main() -> int:
         base = Path(tmp)
         session, out = base / "session", base / "results" / "out"
         assert run("simulate", str(session), "--duration", "4", "--seed", "3").wait() == 0
-        assert run("estimate", str(session), "--out", str(out), "--backend", "pf-paper", "--particles", "50").wait() == 0
+        assert run("estimate", str(session), "--out", str(out), "--backend", "pf-paper",
+                   "--particles", "50").wait() == 0
         started = time.perf_counter()
         assert run("estimate", str(session), "--out", str(out), "--particles", "50", "--force").wait() == 0
         duration = time.perf_counter() - started

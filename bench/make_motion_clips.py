@@ -10,9 +10,8 @@ tests/data/mocap/make_bvh_cuts.py does for the tests' shorter cuts. Usage::
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-
 import importlib.util
+from pathlib import Path
 
 CLIPS = ("62_01", "62_03", "62_04", "62_07", "62_18")
 SECONDS = 6.0

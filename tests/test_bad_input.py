@@ -334,7 +334,8 @@ def test_out_that_is_a_file_or_unwritable_is_refused_before_computing(valid, tmp
     assert code == 2 and "exists and is not empty" in err and "--force" in err
     assert (occupied / "mine.txt").read_text() == "keep"
     code, _ = _estimate(valid, occupied, "--force", capsys=capsys)
-    assert code == 0 and sorted(p.name for p in occupied.iterdir()) == ["keypoints3d.csv", "posture.csv", "summary.json"]
+    assert code == 0
+    assert sorted(p.name for p in occupied.iterdir()) == ["keypoints3d.csv", "posture.csv", "summary.json"]
     assert main(["simulate", str(occupied), "--duration", "1"]) == 2
     assert "--force" in capsys.readouterr().err
 

@@ -338,7 +338,8 @@ def _dask_client(scheduler):
         return Client(scheduler, timeout=SCHEDULER_TIMEOUT_S), True
     except (OSError, TimeoutError, ValueError) as exc:
         raise ValueError(f"--scheduler {scheduler}: cannot reach the Dask scheduler there within "
-                         f"{SCHEDULER_TIMEOUT_S:g} s ({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+                         f"{SCHEDULER_TIMEOUT_S:g} s "
+                         f"({type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
                          "; is it running, and is the address tcp://HOST:PORT?") from None
 
 

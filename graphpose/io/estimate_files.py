@@ -37,7 +37,8 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
     landmarks = forward_kinematics(body, estimate.q).landmarks
     write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
-    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in ("posture.csv", "keypoints3d.csv")}
+    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest()
+               for name in ("posture.csv", "keypoints3d.csv")}
     summary = {**summary, "files_sha256": digests}          # which tables this summary belongs with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
 

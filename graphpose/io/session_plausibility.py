@@ -176,12 +176,12 @@ def _lengths_against_stature(findings: Findings, config: SessionConfig) -> None:
             value, expected = getattr(lengths, name), getattr(nominal, name)
             ratio = value / expected
             if ratio > LENGTH_ERROR_RATIO or ratio < 1 / LENGTH_ERROR_RATIO:
-                findings.errors.append(f"{where}: {name} = {value:.3g} m is {ratio:.2g} times the {expected:.3g} m of a "
-                                       f"{stature:.3g} m stature (Drillis & Contini): expected within "
+                findings.errors.append(f"{where}: {name} = {value:.3g} m is {ratio:.2g} times the {expected:.3g} m "
+                                       f"of a {stature:.3g} m stature (Drillis & Contini): expected within "
                                        f"{1 / LENGTH_ERROR_RATIO:g} to {LENGTH_ERROR_RATIO:g} times")
             elif ratio > LENGTH_WARNING_RATIO or ratio < 1 / LENGTH_WARNING_RATIO:
-                findings.warnings.append(f"{where}: {name} = {value:.3g} m is {ratio:.2g} times the {expected:.3g} m of "
-                                         f"a {stature:.3g} m stature: used as given")
+                findings.warnings.append(f"{where}: {name} = {value:.3g} m is {ratio:.2g} times the "
+                                         f"{expected:.3g} m of a {stature:.3g} m stature: used as given")
         return
     short, tall = SegmentLengths.from_stature(1.0), SegmentLengths.from_stature(2.5)
     for name in SEGMENTS:
@@ -372,8 +372,8 @@ def _still_stylus(findings: Findings, stream: KeypointStream, robot: RobotStream
     width = _image_size(camera)[0]
     if moved > MOVING_KEYPOINT_FRACTION * width:
         findings.warnings.append(f"{path}: the stylus stays within {1e3 * spread:.1f} mm over the overlap while the "
-                                 f"operator's RWrist keypoint moves by {moved:.0f} px: a frozen robot stream, or another "
-                                 "recording's? The estimate trusts the stylus")
+                                 f"operator's RWrist keypoint moves by {moved:.0f} px: a frozen robot stream, or "
+                                 "another recording's? The estimate trusts the stylus")
 
 
 # The clocks.
@@ -390,7 +390,8 @@ def _clocks(findings: Findings, camera_t: np.ndarray, robot_t: np.ndarray, frame
             hint = (f": {path.name}'s times look like epoch seconds ({first:.4g} s) while {other.name}'s start at "
                     f"{other_first:.3g} s; expected both on one clock, in seconds")
     if end <= start:
-        _add(findings, f"{frames_path.parent}: {spans} do not overlap{hint or ': are frames.csv and robot.csv on the same clock?'}"
+        clock = hint or ": are frames.csv and robot.csv on the same clock?"
+        _add(findings, f"{frames_path.parent}: {spans} do not overlap{clock}"
              + ("" if both_used else " (one stream is not used in this sensor mode)"), both_used)
         return
     camera_share = float(np.mean((camera_t >= start) & (camera_t <= end)))

@@ -77,7 +77,7 @@ class RecordedMotion:
 
 def _spline(t: np.ndarray, y: np.ndarray):
     """A C2 cubic spline through the samples (natural ends), evaluated with its derivative."""
-    from scipy.interpolate import CubicSpline   # scipy: a dependency of the replay alone
+    from scipy.interpolate import CubicSpline  # scipy: a dependency of the replay alone
 
     return CubicSpline(t, y, axis=0, bc_type="natural")
 

@@ -47,7 +47,8 @@ def fit_motion_psd(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig
     psd, X = prior.copy(), np.array(X0, dtype=float)
     lm = replace(config, marginals=False)
     lm_iterations, converged, steps = 0, False, 0
-    for steps in range(1, config.motion_em_iterations + 1):
+    for _ in range(config.motion_em_iterations):
+        steps += 1
         current = with_psd(sp, psd)
         X, diagnostics, ev = levenberg_marquardt_linearised(current, X, lm)
         lm_iterations += diagnostics["iterations"]

@@ -34,10 +34,10 @@ from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets
 from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_linearised
+from solvers.factor_graph.motion_em import fit_motion_psd
 from solvers.factor_graph.segments import LinearisedSegments
 from solvers.numerics.consider import with_offsets_considered
 from solvers.numerics.gtsam_graphs import blocks_graph, knot_marginals, marginal_covariances, marginals_or_regularised
-from solvers.factor_graph.motion_em import fit_motion_psd
 from solvers.numerics.knot_init import refine_knots
 from solvers.numerics.mapped_factors import CompiledObservationRows
 from solvers.numerics.normal_equations import NormalEquations

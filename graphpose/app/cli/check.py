@@ -143,7 +143,8 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
             if result is not None:
                 stream, track = result
                 usable = stream.confidence >= USABLE_CONFIDENCE
-                entry["operator_frames"] = {"frames": len(stream), "with_usable_keypoint": int(usable.any(axis=1).sum())}
+                entry["operator_frames"] = {"frames": len(stream),
+                                            "with_usable_keypoint": int(usable.any(axis=1).sum())}
                 found = stream.confidence > 0
                 landmarks = {}
                 for j, name in enumerate(OBSERVED_LANDMARKS):

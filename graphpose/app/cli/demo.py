@@ -135,7 +135,8 @@ def _write_demo(args: argparse.Namespace, out: Path) -> int:
           f"max speed {summary['stylus_speed_max_m_s']:.3f} m/s")
     print(f"camera: {len(camera_t)} frames at {args.camera_rate:g} Hz; keypoints inside the image: "
           + ", ".join(f"{n} {100 * f:.0f}%" for n, f in summary["keypoints_in_image_fraction"].items()))
-    print(f"\nwrote {args.out}/: posture.csv keypoints3d.csv keypoints2d.csv stylus.csv body_model.png demo.png summary.json")
+    print(f"\nwrote {args.out}/: posture.csv keypoints3d.csv keypoints2d.csv stylus.csv body_model.png demo.png "
+          "summary.json")
     return 0
 
 

@@ -112,7 +112,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
 
             T = correction["T_camera_world"]
             write_camera(Path(staging) / "camera_estimated.yml",
-                         session.camera.with_extrinsics(Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
+                         session.camera.with_extrinsics(Transform(np.array(T["rotation"]),
+                                                                  np.array(T["translation_m"]))),
                          comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")

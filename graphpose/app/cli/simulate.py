@@ -4,19 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
-
-import numpy as np
 from dataclasses import asdict, replace
 from pathlib import Path
+
+import numpy as np
 
 from graphpose.calibrate.retarget.recorded import recorded_motion
 from graphpose.io.files import new_folder, write_text_atomic
 from graphpose.io.mocap import FORMATS
 from graphpose.io.session_tables import read_reference_csv
 from graphpose.model.keypoints import BODY_25, OBSERVED_LANDMARKS
-from graphpose.model.kinematics import LANDMARKS
+from graphpose.model.kinematics import LANDMARKS, SEGMENTS, SegmentLengths
 from graphpose.sim.detector_noise import OpenPoseNoise
-from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 from graphpose.sim.replay import RecordedMotion, simulate_replay
 from graphpose.sim.simulate import SimulatedSession, SimulationSettings, simulate_session
 from graphpose.sim.subjects import PAPER_SUBJECTS, make_subject
@@ -255,8 +254,8 @@ def register(commands) -> None:
     simulate.add_argument("--occlusion", action="store_true", help="the paper's synthetic occlusion of the forearm")
     simulate.add_argument("--motion", metavar="FILE",
                           help="replay recorded motion instead of a task: a MoCap clip (.bvh, .trc, .c3d; re-targeted, "
-                               "the camera sees its own joint centres) or a reference posture .csv (t,<joint>_deg, e.g. "
-                               "from graphpose retarget); the session lasts as long as the motion")
+                               "the camera sees its own joint centres) or a reference posture .csv (t,<joint>_deg, "
+                               "e.g. from graphpose retarget); the session lasts as long as the motion")
     _common(simulate)
     simulate.set_defaults(handler=_run_simulate)
 
