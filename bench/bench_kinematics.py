@@ -16,13 +16,11 @@ from __future__ import annotations
 
 import argparse
 
-from _timing import best_of  # noqa: E402  (sets one-core threading first)
-
 import numpy as np  # noqa: E402
 
+from _timing import best_of  # noqa: E402  (sets one-core threading first)
 from graphpose.model.joints import N_JOINTS, sample_uniform  # noqa: E402
 from graphpose.model.kinematics import BodyModel, forward_kinematics  # noqa: E402
-
 
 
 def casadi_batched(body: BodyModel, n: int):
@@ -48,10 +46,11 @@ def main() -> None:
     for n in (500, 5_000, 50_000):
         q = sample_uniform(rng, n)
         forward_kinematics(body, q, jacobians=True)  # warm the allocator
-        t_numpy = best_of(args.repeats, lambda: forward_kinematics(body, q, jacobians=True))
+        t_numpy = best_of(args.repeats, lambda q=q: forward_kinematics(body, q, jacobians=True))
         mapped, lengths = casadi_batched(body, n)
         q_columns = np.ascontiguousarray(q.T)
-        t_casadi = best_of(max(1, args.repeats // 2), lambda: mapped(q_columns, lengths))
+        t_casadi = best_of(max(1, args.repeats // 2),
+                           lambda mapped=mapped, q_columns=q_columns, lengths=lengths: mapped(q_columns, lengths))
         print(f"{n:>9} {1e6 * t_numpy / n:>17.2f} {1e6 * t_casadi / n:>22.2f} {t_casadi / t_numpy:>5.1f}x")
     n_loop = 500
     q = sample_uniform(rng, n_loop)

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose.model.kinematics import SEGMENTS
 from graphpose.app.metrics import joint_deviation_deg, summarise
-from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from graphpose.io.session_folder import read_session
+from graphpose.model.kinematics import SEGMENTS
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
 from solvers.nlp.solver import NlpConfig, run_nlp
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 
@@ -37,7 +37,8 @@ d = joint.diagnostics
 std = d.get("segment_lengths_std_m", {})
 for name in SEGMENTS:
     sd = f" +- {100 * std[name]:.1f}" if name in std else ""
-    print(f"{name:>10}: {100 * d['segment_lengths_m'][name]:6.1f}{sd} cm   (prior {100 * d['segment_lengths_prior_m'][name]:.1f})")
+    prior = 100 * d["segment_lengths_prior_m"][name]
+    print(f"{name:>10}: {100 * d['segment_lengths_m'][name]:6.1f}{sd} cm   (prior {prior:.1f})")
 if "camera_correction" in d:
     c = d["camera_correction"]
     print(f"camera correction: {c['angle_deg']:.2f} deg, translation "

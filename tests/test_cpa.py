@@ -26,9 +26,9 @@ from graphpose.calibrate.cpa import (
 )
 from graphpose.calibrate.cpa_files import read_cpa_dir, recordings_of, write_lengths_to_session
 from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
+from graphpose.io.session_folder import read_session_toml
 from graphpose.model.geometry import Transform, rotation_from_rotvec
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
-from graphpose.io.session_folder import read_session_toml
 from graphpose.sim.cpa import RoutineSettings, simulate_routines
 
 CHI2_4_95 = 9.487729036781154
@@ -250,7 +250,8 @@ def test_calibrate_segments_writes_into_a_session_and_keeps_the_rest(cpa_dir, tm
     before = toml.read_text().replace("[subject]\n", "# a comment the lab wrote\n[subject]\n", 1)
     assert "# a comment the lab wrote" in before
     toml.write_text(before)
-    assert _run("calibrate", "segments", str(cpa_dir), "--out", str(tmp_path / "s.toml"), "--session", str(session)) == 0
+    assert _run("calibrate", "segments", str(cpa_dir), "--out", str(tmp_path / "s.toml"),
+                "--session", str(session)) == 0
     after = toml.read_text()
     written = tomllib.loads((tmp_path / "s.toml").read_text())["subject"]["segment_lengths_m"]
     np.testing.assert_allclose(read_session_toml(toml).subject.lengths.as_array(), [written[n] for n in SEGMENTS],

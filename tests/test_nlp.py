@@ -25,13 +25,12 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
+from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import LANDMARKS, SEGMENTS, SegmentLengths
-from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import problem_for_session
-from graphpose.sim.simulate import SimulationSettings, simulate_session
 from graphpose.model.smoothing import (
     ROBUST_LOSSES,
     LinearObservations,
@@ -41,6 +40,7 @@ from graphpose.model.smoothing import (
     initial_trajectory,
     robust_loss,
 )
+from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.smoother import smooth
 from solvers.nlp.solver import (
@@ -397,7 +397,8 @@ def test_restrict_keeps_the_observations_of_its_intervals(fused):
     # the same interpolated states as the whole problem's
     X = np.random.default_rng(3).normal(size=(sp.n_knots, STATE_SIZE)) * 0.1
     whole, cut = sp.evaluate(X), part.evaluate(X[start:stop])
-    robot = 1 if sp.problem.motion.velocity_smoothness_std is None else 2       # the block after motion (and smoothness)
+    # the block after motion (and smoothness)
+    robot = 1 if sp.problem.motion.velocity_smoothness_std is None else 2
     assert len(cut.binary[robot].value) == keep_r.sum()
     assert np.allclose(cut.binary[robot].value, whole.binary[robot].value[keep_r], atol=1e-12)
     linear = SmoothingProblem.linear_problem(sp.knots[:5], sp.problem.motion, LinearObservations(
@@ -514,21 +515,31 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
 # Compiled and interpreted.
 
 
+@pytest.mark.needs_compiler
 def test_compiled_and_virtual_machine_give_the_same_solution(fused, fused_vm, tmp_path, monkeypatch):
-    from solvers.numerics.codegen import compiler
-
     monkeypatch.chdir(tmp_path)
     _, _, sp, X0 = fused
-    if compiler() is None:       # a machine without a C compiler: "jit" says so, "auto" falls back
-        with pytest.raises(RuntimeError, match="C compiler"):
-            solve(sp, X0, NlpConfig(compile="jit"))
-        assert solve(sp, X0, NlpConfig(compile="auto")).diagnostics["windows"][0]["compiled"] is False
-        return
     jit = solve(sp, X0, NlpConfig(compile="jit"))
     assert jit.diagnostics["windows"][0]["compiled"] is True
     assert fused_vm.diagnostics["windows"][0]["compiled"] is False
     assert jit.diagnostics["status"] == "Solve_Succeeded"
     assert np.max(np.abs(jit.X[:, :N_JOINTS] - fused_vm.X[:, :N_JOINTS])) < 1e-8
+
+
+def test_without_a_compiler_jit_fails_and_auto_uses_the_virtual_machine(fused, fused_vm, tmp_path, monkeypatch):
+    """A machine without a C compiler (none on the PATH, no CC): "jit" says so, "auto" solves in
+    CasADi's virtual machine, the same solution as ``compile="none"``."""
+    from solvers.numerics.codegen import compiler
+
+    monkeypatch.setenv("PATH", str(tmp_path))
+    monkeypatch.delenv("CC", raising=False)
+    assert compiler() is None
+    _, _, sp, X0 = fused
+    with pytest.raises(RuntimeError, match="compile='jit' needs a C compiler"):
+        solve(sp, X0, NlpConfig(compile="jit"))
+    auto = solve(sp, X0, NlpConfig(compile="auto"))
+    assert auto.diagnostics["windows"][0]["compiled"] is False
+    np.testing.assert_allclose(auto.X, fused_vm.X, rtol=0, atol=1e-12)
 
 
 # The command line and the configuration.

@@ -6,6 +6,13 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from graphpose.ergonomics.worksheet import (
+    RulaProfile,
+    RulaThresholds,
+    WorksheetInput,
+    WorksheetScores,
+    worksheet,
+)
 from graphpose.model.kinematics import BodyModel, ChainFrames, frames_numpy
 from graphpose.model.ops import (
     NUMPY,
@@ -17,13 +24,6 @@ from graphpose.model.ops import (
     matTvec,
     scale,
     sub,
-)
-from graphpose.ergonomics.worksheet import (
-    RulaProfile,
-    RulaThresholds,
-    WorksheetInput,
-    WorksheetScores,
-    worksheet,
 )
 
 # --------------------------------------------------------------------------- the mapping
@@ -142,7 +142,8 @@ def worksheet_input(m: Measurements, profile: RulaProfile = RulaProfile(),
         trunk_twisted = np.abs(m.trunk_twist_deg) >= th.trunk_twisted_deg
         trunk_side_bent = np.abs(m.trunk_side_bend_deg) >= th.trunk_side_bent_deg
     else:
-        trunk_flexion, trunk_twisted, trunk_side_bent = profile.trunk_flexion_deg, profile.trunk_twisted, profile.trunk_side_bent
+        trunk_flexion = profile.trunk_flexion_deg
+        trunk_twisted, trunk_side_bent = profile.trunk_twisted, profile.trunk_side_bent
     across = np.asarray(m.wrist_midline_m) <= -th.across_midline_m
     out = np.asarray(m.forearm_out_deg) >= th.out_to_side_deg
     return WorksheetInput(

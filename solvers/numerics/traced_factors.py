@@ -146,8 +146,9 @@ class FactorType:
     """One residual type on ``(x_k, x_k1, lengths, camera, offset, data, params, keypoint_offsets)``:
     its value and its (robust-weighted) Jacobian with respect to ``[x_k, x_k1]`` (and the
     session-wide unknowns it depends on, when they are estimated), the latter with the value as
-    a second output (one pass of the generated code for both). ``params`` holds the session's constants (chair, stylus, robot base, camera,
-    deviations), so that the compiled code serves every session; ``values`` is this problem's."""
+    a second output (one pass of the generated code for both). ``params`` holds the session's
+    constants (chair, stylus, robot base, camera, deviations), so that the compiled code serves
+    every session; ``values`` is this problem's."""
 
     residual: object
     jacobian: object
@@ -338,7 +339,7 @@ class TracedFactors(NamedTuple):
     @classmethod
     def of(cls, problem: Problem, config: SmoothingConfig, estimate_lengths: bool, compile: str,
            estimate_camera: bool = False, estimate_time_offset: bool = False,
-           estimate_keypoint_offsets: bool = False) -> "TracedFactors":
+           estimate_keypoint_offsets: bool = False) -> TracedFactors:
         """The problem's factor types, as C compiled once per machine (cached, see
         :func:`compiled_library`) unless ``compile`` is ``"none"`` or no compiler is found
         (``"jit"`` then raises), else CasADi's virtual machine."""

@@ -33,7 +33,7 @@ a few float32 ulp only. The library is compiled once per host and source and cac
 from __future__ import annotations
 
 import ctypes
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 from subprocess import CalledProcessError
 
@@ -66,8 +66,9 @@ _KERNELS = "solvers.pf"
 _LOWER, _UPPER = (np.ascontiguousarray(v, dtype=float) for v in (LOWER, UPPER))
 
 
-def _functions(landmark_indices: tuple[int, ...]):
-    """The CasADi functions, traced from the shared scalar definitions."""
+def traced_functions(landmark_indices: tuple[int, ...]):
+    """The CasADi functions the compiled model is generated from, traced from the shared scalar
+    definitions (for keypoints at ``landmark_indices``)."""
     import casadi as ca
 
     from graphpose.model.ops import casadi_ops
@@ -236,7 +237,7 @@ class CompiledModel(BatchedFunctions):
         return out
 
     def box_muller(self, uniforms: np.ndarray, out: np.ndarray) -> None:
-        """:class:`solvers.pf.filter.Float32Normals`' transform of ``2 half`` float32
+        """:class:`solvers.pf.normals.Float32Normals`' transform of ``2 half`` float32
         ``uniforms`` into the first ``out.size`` standard normals, written to ``out`` (float64,
         C-contiguous, at most ``2 half`` entries) in its order; float32 arithmetic as numpy's, glibc's
         vector log / cos / sin (a few float32 ulp from numpy's)."""
@@ -385,7 +386,7 @@ def _ik_input_scales(scales) -> np.ndarray:
     return np.array([scales[0], scales[1], scales[2], 1.0 / scales[1]], dtype=float)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
     cc = compiler()
     if cc is None:
@@ -394,7 +395,7 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
         import casadi  # noqa: F401
     except ImportError:
         return None
-    functions = _functions(landmark_indices)
+    functions = traced_functions(landmark_indices)
     # the vector trig from libmvec; without it libm per lane; the scalar code alone if a compiler
     # refuses the vectors
     for vectorise, mvec in ((True, True), (True, False), (False, False)):
