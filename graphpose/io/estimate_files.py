@@ -26,7 +26,6 @@ from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
 
-
 TABLES = ("posture.csv", "keypoints3d.csv", "keypoints3d.trc", "posture.mot", "model.osim")
 """The files of an estimate beside its ``summary.json``, which records their SHA-256."""
 ESTIMATE_FILES = (*TABLES, "summary.json")

@@ -12,20 +12,20 @@ import numpy as np
 
 from graphpose import __version__
 from graphpose.app.cli.preflight import checked_session
-from graphpose.io.estimate_files import ESTIMATE_FILES, write_estimate
-from graphpose.io.files import check_output_folder, replace_folder
-from graphpose.model.joints import JOINTS
-from graphpose.model.kinematics import SegmentLengths
+from graphpose.app.cli.rula import summary_lines
 from graphpose.app.metrics import (
     joint_deviation_deg,
     landmark_error_summary,
     session_landmark_errors,
     summarise,
 )
-from graphpose.model.problem import SENSOR_MODES, problem_for_session
-from graphpose.app.cli.rula import summary_lines
 from graphpose.app.progress import ProgressBar
 from graphpose.app.rula_output import write_estimate_rula
+from graphpose.io.estimate_files import ESTIMATE_FILES, write_estimate
+from graphpose.io.files import check_output_folder, replace_folder
+from graphpose.model.joints import JOINTS
+from graphpose.model.kinematics import SegmentLengths
+from graphpose.model.problem import SENSOR_MODES, problem_for_session
 
 
 def _load(args: argparse.Namespace):
