@@ -1,4 +1,5 @@
-"""The camera's file: OpenCV FileStorage YAML (or XML), as OpenCV's calibration writes it.
+"""The camera's file: OpenCV FileStorage YAML (or XML), as OpenCV's calibration writes it, or a
+Pose2Sim calibration (``Calib*.toml``: one ``[cam_NN]`` table per camera).
 
 OpenCV (``cv2``) is imported inside the functions that use it, so that importing graphpose does
 not load it.
@@ -37,6 +38,131 @@ def _read_node(fs, keys: Sequence[str]) -> tuple[str, np.ndarray] | None:
                 value = [data.at(i).real() for i in range(data.size())] if data.isSeq() else [data.real()]
             return key, np.asarray(value, dtype=float)
     return None
+
+
+POSE2SIM_KEYS = ("matrix", "distortions", "rotation", "translation")
+"""The keys of one camera's table in a Pose2Sim ``Calib*.toml`` (besides ``name``, ``size``, ``fisheye``)."""
+_EXPECTED = ("expected OpenCV FileStorage YAML or XML (camera_matrix, distortion_coefficients, rvec, tvec) or a "
+             "Pose2Sim Calib*.toml ([cam_NN] tables with matrix, distortions, rotation, translation, size)")
+
+
+def _looks_like_toml(path: Path) -> bool:
+    if path.suffix.lower() == ".toml":
+        return True
+    try:
+        head = path.read_bytes()[:4096].decode("utf-8", errors="replace")
+    except OSError:
+        return False
+    first = next((line.strip() for line in head.splitlines() if line.strip() and not line.lstrip().startswith("#")), "")
+    return first.startswith("[") and not first.startswith("[ ")
+
+
+def pose2sim_camera_names(path: str | Path) -> list[str]:
+    """The cameras of a Pose2Sim calibration file: the names of its tables holding a camera.
+
+    Raises:
+        ValueError: not TOML, or no table holds a camera.
+    """
+    return list(_pose2sim_tables(Path(path)))
+
+
+def _pose2sim_tables(path: Path) -> dict[str, dict]:
+    import tomllib
+
+    try:
+        document = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: not a readable camera file: {exc}; {_EXPECTED}") from None
+    tables = {key: value for key, value in document.items()
+              if isinstance(value, dict) and any(k in value for k in POSE2SIM_KEYS)}
+    if not tables:
+        raise ValueError(f"{path}: TOML without a camera table; {_EXPECTED}")
+    return tables
+
+
+def read_pose2sim_camera(path: str | Path, camera_name: str | None = None) -> Camera:
+    """One camera of a Pose2Sim calibration file (``Calib*.toml``, as Pose2Sim's calibration writes it).
+
+    Each camera is a table: ``size = [width, height]`` (px), ``matrix`` (3x3), ``distortions``
+    (k1, k2, p1, p2), ``rotation`` and ``translation`` (OpenCV's rvec and tvec, world -> camera,
+    metres), ``fisheye`` (must be false). ``camera_name`` is the table's key or its ``name``; it
+    may be left out when the file holds one camera.
+
+    Raises:
+        ValueError: not such a file, the camera is not in it (the message lists those that are), or
+            a key is missing or invalid; the message names the file and the table.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: camera file not found")
+    tables = _pose2sim_tables(path)
+    if camera_name is None:
+        if len(tables) > 1:
+            raise ValueError(f"{path}: holds {len(tables)} cameras ({', '.join(tables)}): choose one "
+                             "(--camera-name NAME)")
+        key = next(iter(tables))
+    else:
+        matches = [k for k, v in tables.items() if camera_name in (k, v.get("name"))]
+        if not matches:
+            raise ValueError(f"{path}: no camera named {camera_name!r} (it holds {', '.join(tables)})")
+        key = matches[0]
+    table = tables[key]
+    where = f"{path} [{key}]"
+    missing = [k for k in POSE2SIM_KEYS if k not in table]
+    if missing:
+        raise ValueError(f"{where}: no {', '.join(missing)} (a Pose2Sim camera has {', '.join(POSE2SIM_KEYS)})")
+    if table.get("fisheye", False):
+        raise ValueError(f"{where}: fisheye = true: graphpose's camera model is OpenCV's pinhole with radial and "
+                         "tangential distortion, not the fisheye model")
+
+    def array(name: str, shape: tuple[int, ...]) -> np.ndarray:
+        try:
+            value = np.array(table[name], dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {name} = {str(table[name])[:60]}: expected numbers") from None
+        if value.shape != shape or not np.all(np.isfinite(value)):
+            raise ValueError(f"{where}: {name}: expected {' x '.join(map(str, shape))} finite numbers, got "
+                             f"shape {value.shape}")
+        return value
+
+    K = check_camera_matrix(array("matrix", (3, 3)), f"[{key}] matrix")
+    try:
+        d = check_distortion(np.array(table["distortions"], dtype=float), f"[{key}] distortions")
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    image_size = None
+    if "size" in table:
+        size = array("size", (2,))
+        if not np.all(size > 0) or not np.all(size == np.round(size)):
+            raise ValueError(f"{where}: size = {size.tolist()}: expected [width, height] in whole pixels")
+        image_size = (int(size[0]), int(size[1]))
+    try:
+        T = Transform.from_rvec_tvec(array("rotation", (3,)), array("translation", (3,)))
+    except ValueError as exc:
+        raise ValueError(f"{where}: invalid extrinsics: {exc}") from None
+    return Camera(K, d, image_size, T)
+
+
+def read_any_camera(path: str | Path, camera_name: str | None = None) -> Camera:
+    """A camera from OpenCV FileStorage (:func:`read_camera`) or a Pose2Sim ``Calib*.toml``
+    (:func:`read_pose2sim_camera`, ``camera_name`` choosing the camera), told apart by the content.
+
+    Raises:
+        ValueError: a file of neither kind (the message says what was expected), or an invalid one.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: camera file not found")
+    if _looks_like_toml(path):
+        return read_pose2sim_camera(path, camera_name)
+    if camera_name is not None:
+        raise ValueError(f"{path}: --camera-name chooses a camera of a Pose2Sim Calib*.toml; this is not TOML")
+    try:
+        return read_camera(path)
+    except ValueError as exc:
+        if "not a readable OpenCV FileStorage" in str(exc):
+            raise ValueError(f"{exc}, nor a Pose2Sim calibration; {_EXPECTED}") from None
+        raise
 
 
 def read_camera(path: str | Path) -> Camera:

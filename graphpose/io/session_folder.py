@@ -23,7 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
-from graphpose.io.camera_file import read_camera, write_camera
+from graphpose.io.camera_file import read_any_camera, write_camera
 from graphpose.model.camera import Camera
 from graphpose.io.files import current_umask
 from graphpose.model.geometry import Transform, quaternion_from_rotation
@@ -70,11 +70,12 @@ from graphpose.io.session_toml import SessionConfig, read_session_toml, session_
 
 
 def read_session_camera(path: str | os.PathLike) -> Camera:
-    """:func:`graphpose.io.camera_file.read_camera`, requiring the extrinsics a session needs."""
+    """:func:`graphpose.io.camera_file.read_any_camera` (OpenCV FileStorage or a one-camera Pose2Sim
+    ``Calib*.toml``), requiring the extrinsics a session needs."""
     import cv2  # for its error type; loaded when a camera is read, not when graphpose is imported
 
     try:
-        camera = read_camera(path)
+        camera = read_any_camera(path)
     except cv2.error as exc:  # a node OpenCV cannot read (e.g. a truncated matrix)
         lines = [line for line in str(exc).strip().splitlines() if line.strip()]
         raise ValueError(f"{path}: not a readable OpenCV FileStorage file ({lines[-1] if lines else exc})") from None

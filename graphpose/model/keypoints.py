@@ -61,7 +61,21 @@ BODY_25B = KeypointLayout("BODY_25B", (
 ), derived=(("MidHip", ("RHip", "LHip")),))
 """OpenPose's experimental BODY_25B model (COCO-like order, Neck at 17)."""
 
-LAYOUTS: dict[str, KeypointLayout] = {layout.name: layout for layout in (BODY_25, COCO_18, BODY_25B)}
+COCO_17 = KeypointLayout("COCO_17", (
+    "Nose", "LEye", "REye", "LEar", "REar", "LShoulder", "RShoulder", "LElbow", "RElbow",
+    "LWrist", "RWrist", "LHip", "RHip", "LKnee", "RKnee", "LAnkle", "RAnkle",
+), derived=(("Neck", ("RShoulder", "LShoulder")), ("MidHip", ("RHip", "LHip"))))
+"""The COCO keypoints (MS COCO's 17, as RTMPose / rtmlib and Pose2Sim write them in OpenPose-style
+JSON): no Neck and no MidHip, each the mean of the two shoulders or hips."""
+
+HALPE_26 = KeypointLayout("HALPE_26", COCO_17.names + (
+    "Head", "Neck", "Hip", "LBigToe", "RBigToe", "LSmallToe", "RSmallToe", "LHeel", "RHeel",
+), derived=(("MidHip", ("Hip",)),))
+"""Halpe's 26 keypoints (Pose2Sim's default with RTMPose): COCO's 17, then Head, Neck, Hip (the
+hips' midpoint, the model's MidHip) and the feet."""
+
+LAYOUTS: dict[str, KeypointLayout] = {layout.name: layout
+                                      for layout in (BODY_25, COCO_18, BODY_25B, COCO_17, HALPE_26)}
 
 OBSERVED_LANDMARKS: tuple[str, ...] = ("Neck", "RShoulder", "RElbow", "RWrist", "MidHip")
 """What the paper observes: BODY_25 keypoints 1, 2, 3, 4 and 8 (the torso and the right arm)."""
