@@ -38,7 +38,7 @@ from graphpose.io.openpose import (
     read_openpose_folder,
     track_operator,
 )
-from graphpose.io.session import KeypointStream, Session
+from graphpose.io.session import KeypointStream, RobotStream, Session
 from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the session API in one place)
     LIST_LIMIT,
     ABSURD_FACTOR,
@@ -65,6 +65,20 @@ from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the sessi
     read_robot_csv,
 )
 from graphpose.io.session_toml import SessionConfig, read_session_toml, session_toml_text  # noqa: F401
+
+DEFAULT_CAMERA = Path(__file__).resolve().parent.parent / "data" / "default_camera.yml"
+"""The bundled camera: the stand-in camera of a robot-only session (which has no frames to project)."""
+
+
+def session_streams(config: SessionConfig) -> tuple[bool, bool]:
+    """Which streams a session folder holds: (camera, robot). A camera-only session has no robot
+    file and no robot base (no ``[geometry.world_robot]``, or it is listed ``unknown``): with a
+    robot base the robot file is expected. A robot-only session has neither a keypoint folder nor a
+    frame time table."""
+    files = config.files
+    robot = files["robot"].exists() or "geometry.world_robot" not in config.unknown
+    return files["keypoints"].exists() or files["frames"].exists(), robot
+
 
 # camera.yml
 
@@ -183,13 +197,25 @@ def read_session(path: str | os.PathLike, *, strict: bool = False,
     if not folder.is_dir():
         raise ValueError(f"{folder}: session folder not found")
     config = read_session_toml(folder / "session.toml")
-    camera = read_session_camera(config.files["camera"])
-    frames = read_frames_csv(config.files["frames"])
-    openpose = read_openpose_folder(config.files["keypoints"], config.layout, image_size=camera.image_size,
-                                    on_error="skip")
-    keypoints, _ = operator_keypoints(openpose, frames, camera, config.T_world_pelvis, config.subject.lengths,
-                                      strict=strict, max_bad_fraction=max_bad_fraction)
-    robot = read_robot_csv(config.files["robot"])
+    has_camera, has_robot = session_streams(config)
+    if not has_camera and not has_robot:
+        raise ValueError(f"{folder}: neither keypoints ({config.files['keypoints'].name}/ and "
+                         f"{config.files['frames'].name}) nor {config.files['robot'].name}: nothing to estimate from")
+    if has_camera or config.files["camera"].exists():
+        camera = read_session_camera(config.files["camera"])
+    else:   # robot-only: the keypoint sensor is never used; the bundled camera stands in for it
+        camera = read_session_camera(DEFAULT_CAMERA)
+    if has_camera:
+        frames = read_frames_csv(config.files["frames"])
+        openpose = read_openpose_folder(config.files["keypoints"], config.layout, image_size=camera.image_size,
+                                        on_error="skip")
+        keypoints, _ = operator_keypoints(openpose, frames, camera, config.T_world_pelvis, config.subject.lengths,
+                                          strict=strict, max_bad_fraction=max_bad_fraction)
+    else:
+        keypoints = KeypointStream(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, len(OBSERVED_LANDMARKS), 2)),
+                                   np.zeros((0, len(OBSERVED_LANDMARKS))), OBSERVED_LANDMARKS, config.layout)
+    robot = read_robot_csv(config.files["robot"]) if has_robot else RobotStream(
+        np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
     reference = read_reference_csv(config.files["reference"]) if config.files["reference"].exists() else None
     return Session(config.name, config.subject, camera, keypoints, robot, config.T_world_pelvis,
                    config.T_world_robot, config.T_grasp_stylus, config.task, reference, folder)

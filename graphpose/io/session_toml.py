@@ -46,6 +46,22 @@ class SessionConfig:
     T_world_robot: Transform
     T_grasp_stylus: Transform
     task: str | None = None
+    unknown: tuple[str, ...] = ()
+    """The values that are placeholders, not measurements (``unknown = [...]`` in session.toml, and
+    ``geometry.world_robot`` when its table is absent): dotted names of :data:`UNKNOWN_NAMES`."""
+    unknown_line: str = ""
+    """Where ``unknown`` is (``session.toml line N``), for messages."""
+
+
+UNKNOWN_NAMES: dict[str, str] = {
+    "geometry.world_pelvis": "the chair: where the pelvis (MidHip) is and which way it faces, in the world",
+    "geometry.world_robot": "where the robot's base is in the world",
+    "geometry.grasp_stylus": "how the hand holds the stylus",
+    "subject.stature_m": "the subject's stature",
+    "subject.segment_lengths_m": "the subject's segment lengths (scaled from the stature)",
+}
+"""What ``unknown = [...]`` in session.toml may name: values written as placeholders because nobody
+measured them (``graphpose init`` writes them so), each with what it is."""
 
 
 def _finite_float(value: object) -> float | None:
@@ -172,7 +188,14 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
         raise ValueError(f"{doc.where('', 'format')} = {_shown(fmt)}: this graphpose reads {SESSION_FORMAT!r}")
     name = doc.value("", document, "name", (str,), "the session's name, a string")
     task = doc.value("", document, "task", (str,), "a string", required=False)
-    unknown += doc.unknown("", document, ("format", "name", "task", "subject", "files", "keypoints", "geometry"))
+    unknown += doc.unknown("", document, ("format", "name", "task", "unknown", "subject", "files", "keypoints",
+                                          "geometry"))
+    placeholders = doc.value("", document, "unknown", (list,), "a list of the names of placeholder values",
+                             required=False) or []
+    for item in placeholders:
+        if item not in UNKNOWN_NAMES:
+            raise ValueError(f"{doc.where('', 'unknown')}: {_shown(item)} is not a value that can be unknown "
+                             f"(expected some of {', '.join(UNKNOWN_NAMES)})")
 
     subject_node = doc.table("subject", required=True) or {}
     subject_name = doc.value("subject", subject_node, "name", (str,), "the subject's name or code, a string")
@@ -221,11 +244,15 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
     geometry = doc.table("geometry", required=True) or {}
     unknown += doc.unknown("geometry", geometry, ("world_pelvis", "world_robot", "grasp_stylus"))
     T_world_pelvis = _transform(doc, "world_pelvis", required=True)
-    T_world_robot = _transform(doc, "world_robot", required=True)
+    T_world_robot = _transform(doc, "world_robot", required=False)   # a camera-only session has no robot
+    if doc.table("geometry.world_robot", required=False) is None and "geometry.world_robot" not in placeholders:
+        placeholders = [*placeholders, "geometry.world_robot"]
     T_grasp_stylus = _transform(doc, "grasp_stylus", required=False)
     if unknown:
         warnings.warn(f"unknown keys ignored: {'; '.join(unknown)}", SessionWarning, stacklevel=2)
-    return SessionConfig(path, name, subject, layout, files, T_world_pelvis, T_world_robot, T_grasp_stylus, task)
+    unknown_line = doc.where("", "unknown") if "unknown" in document else str(path)
+    return SessionConfig(path, name, subject, layout, files, T_world_pelvis, T_world_robot, T_grasp_stylus, task,
+                         tuple(dict.fromkeys(placeholders)), unknown_line)
 
 
 

@@ -28,7 +28,9 @@ from graphpose.io.session_folder import (
     read_robot_csv,
     read_session_camera,
     read_session_toml,
+    session_streams,
 )
+from graphpose.io.session_toml import UNKNOWN_NAMES
 from graphpose.io.session_plausibility import USABLE_CONFIDENCE, Findings, check_setup
 from graphpose.model.keypoints import OBSERVED_LANDMARKS
 
@@ -54,7 +56,7 @@ def _span(t: np.ndarray) -> dict:
     return {"start_s": float(t[0]), "end_s": float(t[-1]), "duration_s": float(t[-1] - t[0])} if len(t) else {}
 
 
-def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION, sensors: str = "fused") -> dict:
+def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION, sensors: str | None = None) -> dict:
     """Read every part of a session folder and describe it; problems are collected, not raised.
 
     Besides each file's own checks, the set-up's plausibility
@@ -100,7 +102,34 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
         "world_robot_m": config.T_world_robot.translation.tolist(),
     }
 
-    camera = attempt(read_session_camera, files["camera"])
+    has_camera, has_robot = session_streams(config) if config else (True, True)
+    report["streams"] = {"camera": has_camera, "robot": has_robot}
+    if sensors is None:
+        sensors = "fused" if has_camera and has_robot else "camera" if has_camera else "robot"
+    for stream_name, present, needed_by in (("robot", has_robot, ("robot", "fused")),
+                                            ("camera", has_camera, ("camera", "fused"))):
+        if present:
+            continue
+        what = (f"no {files['robot'].name}: a camera-only session" if stream_name == "robot" else
+                f"no {files['keypoints'].name}/ and no {files['frames'].name}: a robot-only session")
+        if not has_camera and not has_robot:
+            report["errors"].append(f"{folder}: neither keypoints nor a robot trajectory: nothing to estimate from")
+            break
+        if sensors in needed_by:
+            report["errors"].append(f"{folder}: {what}; --sensors {sensors} needs the {stream_name} "
+                                    f"(use --sensors {'camera' if stream_name == 'robot' else 'robot'})")
+        else:
+            report["warnings"].append(f"{folder}: {what} (estimate with --sensors "
+                                      f"{'camera' if stream_name == 'robot' else 'robot'})")
+    if config is not None:
+        for name in config.unknown:
+            if name == "geometry.world_robot" and not has_robot:
+                continue        # a camera-only session has no robot to place
+            report["warnings"].append(f"{config.unknown_line}: {name} is a placeholder, not a measurement "
+                                      f"({UNKNOWN_NAMES[name]}); measure it and remove it from unknown "
+                                      "(docs/your-own-recording.md)")
+
+    camera = attempt(read_session_camera, files["camera"]) if has_camera or files["camera"].exists() else None
     report["camera"] = None
     if camera is not None:
         T_world_camera = camera.T_camera_world.inverse()  # type: ignore[union-attr]
@@ -113,7 +142,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
             entry["chair_midhip_px"] = None if mid is None else mid.tolist()
         report["camera"] = entry
 
-    frames = attempt(read_frames_csv, files["frames"])
+    frames = attempt(read_frames_csv, files["frames"]) if has_camera else None
     report["frames"] = None
     if frames is not None:
         missing = frames.missing_frames(limit=1000)
@@ -129,7 +158,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
     report["keypoints"] = None
     stream = None
     openpose = attempt(read_openpose_folder, files["keypoints"], layout,
-                       image_size=camera.image_size if camera else None, on_error="skip")
+                       image_size=camera.image_size if camera else None, on_error="skip") if has_camera else None
     if openpose is not None:
         counts = openpose.people_counts
         entry = {"folder": str(files["keypoints"]), "layout": layout, "files": len(openpose) + len(openpose.rejected),
@@ -162,7 +191,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
                 })
         report["keypoints"] = entry
 
-    robot = attempt(read_robot_csv, files["robot"])
+    robot = attempt(read_robot_csv, files["robot"]) if has_robot else None
     report["robot"] = None
     if robot is not None:
         dt = np.diff(robot.t)
