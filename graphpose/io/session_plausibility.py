@@ -300,7 +300,7 @@ def _detections(findings: Findings, stream: KeypointStream, folder: Path, sensor
                                  f"({what}): the fused estimate becomes robot-only")
 
 
-def _layout_scores(people: list[np.ndarray], layout_name: str) -> tuple[float, float, int]:
+def layout_scores(people: list[np.ndarray], layout_name: str) -> tuple[float, float, int]:
     """For ``people`` read as ``layout_name``: the mean confidence of the keypoints the model
     observes; the share of people whose body is laid out as a body (the Neck between the
     shoulders, the hips' midpoint away from it, an explicit MidHip between the hips); and how
@@ -336,10 +336,10 @@ def _layout_pattern(findings: Findings, openpose: OpenPoseFolder, config: Sessio
     people = [p for frame in openpose.people[:300] for p in frame if (p[:, 2] > 0).any()]
     if len(people) < 5:
         return
-    own_conf, own_between, own_seen = _layout_scores(people, declared.name)
+    own_conf, own_between, own_seen = layout_scores(people, declared.name)
     where = config.path if config is not None else "session.toml"
     for rival in rivals:
-        conf, between, seen = _layout_scores(people, rival)
+        conf, between, seen = layout_scores(people, rival)
         by_confidence = conf > own_conf + 0.3
         by_geometry = (seen >= 5 and between > 0.8 and (own_seen < 5 or own_between < 0.3))
         if by_confidence or by_geometry:
