@@ -13,6 +13,7 @@ from graphpose.app.cli import compare as cli_compare
 from graphpose.app.cli import cpa as cli_cpa
 from graphpose.app.cli import demo as cli_demo
 from graphpose.app.cli import estimate as cli_estimate
+from graphpose.app.cli import importing as cli_import
 from graphpose.app.cli import init as cli_init
 from graphpose.app.cli import model as cli_model
 from graphpose.app.cli import retarget as cli_retarget
@@ -40,6 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_simulate.register(commands)
     cli_cpa.register(commands)
     cli_init.register(commands)
+    cli_import.register(commands)
     cli_check.register(commands)
     cli_estimate.register(commands)
     cli_retarget.register(commands)

@@ -1,0 +1,194 @@
+"""A robot's own log as robot.csv (``graphpose import robot``): its columns, units and quaternion order.
+
+A log with poses only is enough: the twist is their rate of change in the model's convention
+(:class:`graphpose.io.session.RobotStream`): the linear velocity of the stylus point and the
+angular velocity, both in the robot base frame, on the robot's own clock. The angular velocity
+is the spatial one, ``dR/dt = [w]x R``: the increments ``log(R[k+1] R[k]^T)`` are summed into a
+rotation path whose derivative it is. Both derivatives are local quadratic fits
+(Savitzky-Golay) over a window of ``smooth_s`` seconds, which also smooths encoder noise; a
+window of under 5 samples is plain central differences.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from graphpose.io.files import atomic_path
+from graphpose.io.session import RobotStream
+from graphpose.io.session_tables import ROBOT_COLUMNS
+from graphpose.model.geometry import quaternion_from_rotation, rotation_from_quaternion, rotvec_from_rotation
+
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+LENGTH_UNITS = {"m": 1.0, "mm": 1e-3}
+SPEED_UNITS = {"m/s": 1.0, "mm/s": 1e-3}
+ANGULAR_UNITS = {"rad/s": 1.0, "deg/s": math.pi / 180.0}
+QUATERNION_ORDERS = ("wxyz", "xyzw")
+DEFAULT_SMOOTH_S = 0.03
+"""The default differentiation window, s: short against a hand's motion (its strokes last tenths
+of a second and more), long enough to average a few encoder samples."""
+UNEVEN_TIMES = 0.25
+"""Sample intervals varying by more than this share of the median are differentiated pointwise."""
+
+
+@dataclass(frozen=True)
+class ColumnSpec:
+    """Column names of a log and the unit (or order) they are in."""
+
+    names: tuple[str, ...]
+    unit: str
+
+
+def parse_columns(text: str, count: int, units: dict | tuple, default: str, option: str) -> ColumnSpec:
+    """``A,B,C[:unit]`` as a :class:`ColumnSpec` of ``count`` names.
+
+    Raises:
+        ValueError: another number of names, or a unit not among ``units``.
+    """
+    names_text, _, unit = text.rpartition(":") if ":" in text else (text, "", default)
+    names = tuple(n.strip() for n in names_text.split(","))
+    if len(names) != count or not all(names):
+        raise ValueError(f"{option} {text!r}: expected {count} column name{'s' if count > 1 else ''} separated by "
+                         f"commas, optionally followed by :UNIT ({'|'.join(units)})")
+    if unit not in units:
+        raise ValueError(f"{option} {text!r}: unknown unit {unit!r}; expected one of {', '.join(units)}")
+    return ColumnSpec(names, unit)
+
+
+def _read_log(path: Path) -> tuple[list[str], list[list[str]], str]:
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"{path}: not UTF-8 text (byte offset {exc.start})") from None
+    sample = text[:4096]
+    try:
+        dialect = csv.Sniffer().sniff(sample, delimiters=",;\t ")
+        delimiter = dialect.delimiter
+    except csv.Error:
+        delimiter = ","
+    rows = [row for row in csv.reader(text.splitlines(), delimiter=delimiter, skipinitialspace=True) if row]
+    if len(rows) < 2:
+        raise ValueError(f"{path}: expected a header line and at least one sample")
+    return [h.strip() for h in rows[0]], rows[1:], delimiter
+
+
+def _columns(path: Path, header: list[str], rows: list[list[str]], spec: ColumnSpec, option: str) -> np.ndarray:
+    missing = [n for n in spec.names if n not in header]
+    if missing:
+        raise ValueError(f"{path} line 1: no column {', '.join(missing)} ({option}); the columns are "
+                         f"{', '.join(header[:40])}")
+    index = [header.index(n) for n in spec.names]
+    out = np.empty((len(rows), len(index)))
+    for r, row in enumerate(rows):
+        if len(row) != len(header):
+            raise ValueError(f"{path} line {r + 2}: {len(row)} values, expected {len(header)} (as in the header)")
+        for c, i in enumerate(index):
+            try:
+                out[r, c] = float(row[i])
+            except ValueError:
+                raise ValueError(f"{path} line {r + 2}: {header[i]} = {row[i]!r} is not a number") from None
+            if not math.isfinite(out[r, c]):
+                raise ValueError(f"{path} line {r + 2}: {header[i]} = {row[i]}: expected a finite number")
+    return out
+
+
+def _derivative(t: np.ndarray, values: np.ndarray, smooth_s: float) -> tuple[np.ndarray, str]:
+    """d values / dt (N, 3) and how it was computed."""
+    from scipy.signal import savgol_filter
+
+    dt = np.diff(t)
+    median = float(np.median(dt))
+    even = float(np.max(np.abs(dt - median))) <= UNEVEN_TIMES * median
+    window = int(round(smooth_s / median)) // 2 * 2 + 1 if even else 0
+    if window >= 5 and window <= len(t):
+        return (savgol_filter(values, window, 2, deriv=1, delta=median, axis=0, mode="interp"),
+                f"local quadratic fits over {window} samples ({window * median:.3g} s)")
+    how = "central differences" + ("" if even else " (uneven sample times)")
+    return np.gradient(values, t, axis=0, edge_order=2 if len(t) > 2 else 1), how
+
+
+def twist_from_poses(t: np.ndarray, position: np.ndarray, rotation: np.ndarray,
+                     smooth_s: float = DEFAULT_SMOOTH_S) -> tuple[np.ndarray, np.ndarray, str]:
+    """The stylus twist of poses in the robot base frame (see the module).
+
+    Returns:
+        linear velocity (N, 3) m/s, angular velocity (N, 3) rad/s (both in the base frame) and a
+        sentence saying how they were differentiated.
+    """
+    if len(t) < 2:
+        raise ValueError("a twist needs at least 2 poses")
+    increments = rotvec_from_rotation(rotation[1:] @ np.swapaxes(rotation[:-1], -1, -2))
+    path = np.concatenate([np.zeros((1, 3)), np.cumsum(increments, axis=0)])
+    v, how = _derivative(t, position, smooth_s)
+    w, _ = _derivative(t, path, smooth_s)
+    return v, w, how
+
+
+def import_robot_log(path: str | os.PathLike, *, time: str, position: str, quaternion: str,
+                     velocity: str | None = None, angular_velocity: str | None = None,
+                     smooth_s: float = DEFAULT_SMOOTH_S) -> tuple[RobotStream, str]:
+    """A robot log (CSV with a header; comma, semicolon, tab or space separated) as a robot stream.
+
+    Args:
+        time: ``COL[:s|ms|us|ns]``; position: ``X,Y,Z[:m|mm]``; quaternion: ``A,B,C,D[:wxyz|xyzw]``
+            (the columns in the order named by the suffix); velocity: ``VX,VY,VZ[:m/s|mm/s]`` and
+            angular_velocity ``WX,WY,WZ[:rad/s|deg/s]``, base frame, when the log has them (else
+            computed, :func:`twist_from_poses`).
+
+    Returns:
+        the stream (times as logged, s) and a sentence on where the twist came from.
+
+    Raises:
+        ValueError: a missing column or a bad value (naming the file and line), times not strictly
+            increasing, a quaternion far from unit.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: robot log not found")
+    time_spec = parse_columns(time, 1, TIME_UNITS, "s", "--time")
+    pos_spec = parse_columns(position, 3, LENGTH_UNITS, "m", "--position")
+    quat_spec = parse_columns(quaternion, 4, QUATERNION_ORDERS, "wxyz", "--quaternion")
+    header, rows, _ = _read_log(path)
+    t = _columns(path, header, rows, time_spec, "--time")[:, 0] * TIME_UNITS[time_spec.unit]
+    bad = np.flatnonzero(np.diff(t) <= 0)
+    if len(bad):
+        raise ValueError(f"{path} line {bad[0] + 3}: {time_spec.names[0]} is not after line {bad[0] + 2}'s: the sample "
+                         "times must strictly increase")
+    p = _columns(path, header, rows, pos_spec, "--position") * LENGTH_UNITS[pos_spec.unit]
+    q = _columns(path, header, rows, quat_spec, "--quaternion")
+    if quat_spec.unit == "xyzw":
+        q = q[:, [3, 0, 1, 2]]
+    norm = np.linalg.norm(q, axis=1)
+    far = np.flatnonzero(np.abs(norm - 1.0) > 1e-2)
+    if len(far):
+        raise ValueError(f"{path} line {far[0] + 2}: the quaternion {', '.join(quat_spec.names)} has norm "
+                         f"{norm[far[0]]:.4g}, expected a unit quaternion")
+    R = rotation_from_quaternion(q / norm[:, None])
+    if (velocity is None) != (angular_velocity is None):
+        raise ValueError("give both --velocity and --angular-velocity, or neither (then both are computed)")
+    if velocity is not None:
+        v_spec = parse_columns(velocity, 3, SPEED_UNITS, "m/s", "--velocity")
+        w_spec = parse_columns(angular_velocity, 3, ANGULAR_UNITS, "rad/s", "--angular-velocity")  # type: ignore
+        v = _columns(path, header, rows, v_spec, "--velocity") * SPEED_UNITS[v_spec.unit]
+        w = _columns(path, header, rows, w_spec, "--angular-velocity") * ANGULAR_UNITS[w_spec.unit]
+        how = "the twist as logged"
+    else:
+        v, w, how = twist_from_poses(t, p, R, smooth_s)
+        how = f"the twist differentiated from the poses: {how}"
+    return RobotStream(t, p, R, v, w), how
+
+
+def write_robot_csv(path: str | os.PathLike, robot: RobotStream) -> None:
+    """``robot.csv`` (:data:`ROBOT_COLUMNS`), atomically, every number exactly."""
+    q = quaternion_from_rotation(robot.rotation)
+    rows = np.column_stack([robot.t, robot.position, q, robot.linear_velocity, robot.angular_velocity])
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(",".join(ROBOT_COLUMNS) + "\n")
+            for row in rows.tolist():
+                f.write(",".join(repr(v) for v in row) + "\n")

@@ -1,0 +1,128 @@
+"""graphpose import robot: a robot's own log (columns, units, quaternion order) as robot.csv, the
+twist computed from the poses in the model's convention."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graphpose.app.cli.main import main
+from graphpose.io.robot_import import import_robot_log, twist_from_poses
+from graphpose.io.session_folder import read_robot_csv
+from graphpose.model.geometry import Transform, quaternion_from_rotation, rotation_about
+from graphpose.model.joints import N_JOINTS
+from graphpose.model.kinematics import BodyModel
+from graphpose.sim.simulate import RobotNoise, simulated_robot_stream
+
+RATE_HZ = 500.0
+
+
+def smooth_motion(duration: float = 3.0, noise: RobotNoise | None = None, seed: int = 0):
+    """A smooth stylus motion (every joint a slow sinusoid about a mid posture) and its exact twist."""
+    t = np.arange(0.0, duration, 1.0 / RATE_HZ)
+    rng = np.random.default_rng(seed)
+    mid = np.deg2rad([10, 0, 0, 40, 10, 0, 60, 0, 0, 0])[:N_JOINTS]
+    amplitude, frequency, phase = np.deg2rad(rng.uniform(5, 20, N_JOINTS)), rng.uniform(0.2, 0.8, N_JOINTS), \
+        rng.uniform(0, 2 * np.pi, N_JOINTS)
+    arg = 2 * np.pi * frequency * t[:, None] + phase
+    q = mid + amplitude * np.sin(arg)
+    qdot = amplitude * 2 * np.pi * frequency * np.cos(arg)
+    T_world_robot = Transform(rotation_about("z", np.deg2rad(30.0)), np.array([0.6, -0.2, 0.7]))
+    robot = simulated_robot_stream(BodyModel(), T_world_robot, t, q, qdot, noise or RobotNoise(0, 0, 0, 0),
+                                   np.random.default_rng(seed))
+    return robot
+
+
+def write_log(path, robot, t0_ns: int = 1_700_000_000_000_000_000):
+    """The poses only, as another tool logs them: nanoseconds, millimetres, x y z w, semicolons."""
+    q = quaternion_from_rotation(robot.rotation)
+    lines = ["stamp_ns;px;py;pz;ox;oy;oz;ow"]
+    for k in range(len(robot)):
+        stamp = t0_ns + int(round(robot.t[k] * 1e9))
+        p = (1000.0 * robot.position[k]).tolist()
+        o = q[k].tolist()
+        lines.append(f"{stamp};{p[0]!r};{p[1]!r};{p[2]!r};{o[1]!r};{o[2]!r};{o[3]!r};{o[0]!r}")
+    path.write_text("\n".join(lines) + "\n")
+    return t0_ns * 1e-9
+
+
+def rms_relative(estimate, exact, trim: int = 0):
+    sl = slice(trim, len(exact) - trim if trim else None)
+    return float(np.sqrt(np.mean(np.sum((estimate[sl] - exact[sl]) ** 2, axis=1))) /
+                 np.sqrt(np.mean(np.sum(exact[sl] ** 2, axis=1))))
+
+
+def test_the_twist_of_the_poses_is_the_models(tmp_path):
+    robot = smooth_motion()
+    log = tmp_path / "log.csv"
+    t0 = write_log(log, robot)
+    out = tmp_path / "robot.csv"
+    assert main(["import", "robot", str(log), "--out", str(out), "--time", "stamp_ns:ns",
+                 "--position", "px,py,pz:mm", "--quaternion", "ox,oy,oz,ow:xyzw"]) == 0
+    imported = read_robot_csv(out)
+    assert len(imported) == len(robot)
+    np.testing.assert_allclose(imported.t - imported.t[0], robot.t - robot.t[0], atol=1e-6)
+    assert abs(imported.t[0] - t0) < 1e-6            # the robot's own clock, in seconds
+    assert np.max(np.abs(imported.position - robot.position)) < 1e-4
+    np.testing.assert_allclose(imported.rotation, robot.rotation, atol=1e-9)
+    assert rms_relative(imported.linear_velocity, robot.linear_velocity) < 0.02
+    assert rms_relative(imported.angular_velocity, robot.angular_velocity) < 0.02
+
+
+def test_noisy_poses_are_smoothed_and_the_smoothing_is_stated(tmp_path, capsys):
+    noise = RobotNoise(position_m=5e-5, rotation_rad=np.deg2rad(0.05), velocity_m_s=0, angular_velocity_rad_s=0)
+    robot = smooth_motion(noise=noise, seed=1)
+    exact = smooth_motion(seed=1)
+    pointwise_v, pointwise_w, how = twist_from_poses(robot.t, robot.position, robot.rotation, smooth_s=0.0)
+    assert how == "central differences"
+    v, w, how = twist_from_poses(robot.t, robot.position, robot.rotation)
+    assert how.startswith("local quadratic fits over 15 samples")
+    assert rms_relative(v, exact.linear_velocity, 10) < 0.5 * rms_relative(pointwise_v, exact.linear_velocity, 10)
+    assert rms_relative(w, exact.angular_velocity, 10) < 0.5 * rms_relative(pointwise_w, exact.angular_velocity, 10)
+    log = tmp_path / "log.csv"
+    write_log(log, robot)
+    assert main(["import", "robot", str(log), "--out", str(tmp_path / "robot.csv"), "--time", "stamp_ns:ns",
+                 "--position", "px,py,pz:mm", "--quaternion", "ox,oy,oz,ow:xyzw", "--smooth", "0.05"]) == 0
+    assert "local quadratic fits over 25 samples" in capsys.readouterr().out
+
+
+def test_logged_velocities_are_taken_as_they_are(tmp_path):
+    robot = smooth_motion(duration=0.5)
+    q = quaternion_from_rotation(robot.rotation)
+    rows = ["t,x,y,z,qw,qx,qy,qz,vx,vy,vz,wx,wy,wz"]
+    for k in range(len(robot)):
+        rows.append(",".join(repr(float(v)) for v in (robot.t[k], *robot.position[k], *q[k],
+                                                       *(1000 * robot.linear_velocity[k]),
+                                                       *np.rad2deg(robot.angular_velocity[k]))))
+    (tmp_path / "log.csv").write_text("\n".join(rows) + "\n")
+    stream, how = import_robot_log(tmp_path / "log.csv", time="t", position="x,y,z", quaternion="qw,qx,qy,qz",
+                                   velocity="vx,vy,vz:mm/s", angular_velocity="wx,wy,wz:deg/s")
+    assert how == "the twist as logged"
+    np.testing.assert_allclose(stream.linear_velocity, robot.linear_velocity, atol=1e-12)
+    np.testing.assert_allclose(stream.angular_velocity, robot.angular_velocity, atol=1e-12)
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--time", "nope:ns"], r"log.csv line 1: no column nope \(--time\); the columns are stamp_ns, px"),
+    (["--time", "stamp_ns:min"], r"--time 'stamp_ns:min': unknown unit 'min'; expected one of s, ms, us, ns"),
+    (["--position", "px,py:mm"], r"--position 'px,py:mm': expected 3 column names"),
+    (["--quaternion", "ow,ox,oy,oz:zyxw"], r"unknown unit 'zyxw'; expected one of wxyz, xyzw"),
+])
+def test_bad_options_name_what_was_expected(tmp_path, capsys, options, message):
+    import re
+
+    write_log(tmp_path / "log.csv", smooth_motion(duration=0.1))
+    base = {"--time": "stamp_ns:ns", "--position": "px,py,pz:mm", "--quaternion": "ox,oy,oz,ow:xyzw"}
+    base.update(dict(zip(options[::2], options[1::2])))
+    argv = ["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv")]
+    assert main(argv + [x for kv in base.items() for x in kv]) == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+def test_a_bad_value_names_the_line(tmp_path):
+    write_log(tmp_path / "log.csv", smooth_motion(duration=0.1))
+    lines = (tmp_path / "log.csv").read_text().splitlines()
+    lines[5] = lines[5].replace(";", ";x", 1)
+    (tmp_path / "log.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"log.csv line 6: px = 'x.*' is not a number"):
+        import_robot_log(tmp_path / "log.csv", time="stamp_ns:ns", position="px,py,pz:mm", quaternion="ox,oy,oz,ow:xyzw")
