@@ -99,17 +99,33 @@ def _columns(path: Path, header: list[str], rows: list[list[str]], spec: ColumnS
 
 def _derivative(t: np.ndarray, values: np.ndarray, smooth_s: float) -> tuple[np.ndarray, str]:
     """d values / dt (N, 3) and how it was computed."""
-    from scipy.signal import savgol_filter
-
     dt = np.diff(t)
     median = float(np.median(dt))
     even = float(np.max(np.abs(dt - median))) <= UNEVEN_TIMES * median
     window = int(round(smooth_s / median)) // 2 * 2 + 1 if even else 0
     if window >= 5 and window <= len(t):
-        return (savgol_filter(values, window, 2, deriv=1, delta=median, axis=0, mode="interp"),
+        return (_quadratic_slopes(values, window, median),
                 f"local quadratic fits over {window} samples ({window * median:.3g} s)")
     how = "central differences" + ("" if even else " (uneven sample times)")
     return np.gradient(values, t, axis=0, edge_order=2 if len(t) > 2 else 1), how
+
+
+def _quadratic_slopes(values: np.ndarray, window: int, dt: float) -> np.ndarray:
+    """Savitzky-Golay: the slope of a least-squares quadratic over ``window`` evenly spaced
+    samples, at the centre (``sum i y_i / sum i^2``), and at the first and last ``window // 2``
+    samples the slope of the quadratic of the first or last window."""
+    half = window // 2
+    offsets = np.arange(-half, half + 1, dtype=float)
+    kernel = offsets / (dt * float(np.sum(offsets ** 2)))
+    out = np.empty_like(values)
+    for c in range(values.shape[1]):
+        out[half:len(values) - half, c] = np.correlate(values[:, c], kernel, mode="valid")
+    x = np.arange(window, dtype=float) * dt
+    for rows, at in ((slice(0, window), np.arange(half)), (slice(len(values) - window, len(values)),
+                                                             np.arange(window - half, window))):
+        coefficients = np.polyfit(x, values[rows], 2)              # (3, columns): a x^2 + b x + c
+        out[rows][at] = 2.0 * coefficients[0] * x[at, None] + coefficients[1]
+    return out
 
 
 def twist_from_poses(t: np.ndarray, position: np.ndarray, rotation: np.ndarray,
