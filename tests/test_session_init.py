@@ -149,3 +149,21 @@ def test_camera_only_and_robot_only_sessions(tmp_path):
     assert any("a robot-only session" in w for w in report["warnings"])
     s = read_session(robot_only)
     assert len(s.keypoints) == 0 and len(s.robot) == 50
+
+
+def test_a_solver_failure_is_one_clear_line_and_exit_2(tmp_path, capsys, monkeypatch):
+    from solvers import registry
+
+    session = tmp_path / "s"
+    assert main(["init", str(session), "--keypoints", str(JSON), "--fps", "60", "--camera", str(YML)]) == 0
+    from dataclasses import replace
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("Indeterminate linear system detected while working near variable 98. Thrown when ...")
+
+    monkeypatch.setitem(registry.BACKENDS, "smoother", replace(registry.BACKENDS["smoother"], run=fail))
+    assert main(["estimate", str(session), "--backend", "smoother", "--sensors", "camera",
+                 "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("graphpose estimate: error: smoother (camera) on ") and "Traceback" not in err
+    assert "the solver failed (Indeterminate linear system detected while working near variable 98)" in err

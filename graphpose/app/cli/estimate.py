@@ -82,7 +82,13 @@ def _run_estimate(args: argparse.Namespace) -> int:
                              True if args.offset_estimate else None, motion_psd=args.motion_psd)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
     started = time.perf_counter()
-    estimate = chosen.run(session, problem, options, bar)
+    try:
+        estimate = chosen.run(session, problem, options, bar)
+    except RuntimeError as exc:     # a solver's failure (e.g. GTSAM's indeterminate system): one clear line
+        bar.close()
+        reason = " ".join(str(exc).split()).split(". ")[0][:200] or type(exc).__name__
+        raise ValueError(f"{chosen.name} ({args.sensors}) on {args.session}: the solver failed ({reason}); the data "
+                         f"leave a direction of the posture undetermined; try another backend or --sensors") from None
     bar.close()
     elapsed = time.perf_counter() - started
     summary = {
