@@ -18,17 +18,13 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
 from graphpose.io.camera_file import read_any_camera, write_camera
-from graphpose.model.camera import Camera
 from graphpose.io.files import current_umask
-from graphpose.model.geometry import Transform, quaternion_from_rotation
-from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS
-from graphpose.model.kinematics import SegmentLengths
 from graphpose.io.openpose import (
     OpenPoseFolder,
     OperatorTrack,
@@ -40,10 +36,10 @@ from graphpose.io.openpose import (
 )
 from graphpose.io.session import KeypointStream, RobotStream, Session
 from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the session API in one place)
-    LIST_LIMIT,
     ABSURD_FACTOR,
     DEFAULT_FILES,
     FRAME_COLUMNS,
+    LIST_LIMIT,
     MAX_ANGULAR_SPEED,
     MAX_BAD_FRACTION,
     MAX_LINEAR_SPEED,
@@ -58,13 +54,17 @@ from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the sessi
     SessionWarning,
     keypoint3d_columns,
     listing,
-    report_problem,
     read_frames_csv,
     read_reference_csv,
     read_reference_keypoints3d,
     read_robot_csv,
+    report_problem,
 )
 from graphpose.io.session_toml import SessionConfig, read_session_toml, session_toml_text  # noqa: F401
+from graphpose.model.camera import Camera
+from graphpose.model.geometry import Transform, quaternion_from_rotation
+from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS
+from graphpose.model.kinematics import SegmentLengths
 
 DEFAULT_CAMERA = Path(__file__).resolve().parent.parent / "data" / "default_camera.yml"
 """The bundled camera: the stand-in camera of a robot-only session (which has no frames to project)."""

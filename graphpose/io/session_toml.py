@@ -6,19 +6,12 @@ import math
 import os
 import tomllib
 import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
 
 import numpy as np
 
-from graphpose.model.geometry import (
-    Transform,
-    quaternion_from_rotation,
-    rotation_from_quaternion,
-)
-from graphpose.model.keypoints import LAYOUTS
-from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 from graphpose.io.session import SESSION_FORMAT, Session, Subject
 from graphpose.io.session_tables import (
     DEFAULT_FILES,
@@ -27,6 +20,13 @@ from graphpose.io.session_tables import (
     decode_text,
 )
 from graphpose.io.toml_text import toml_string, toml_where
+from graphpose.model.geometry import (
+    Transform,
+    quaternion_from_rotation,
+    rotation_from_quaternion,
+)
+from graphpose.model.keypoints import LAYOUTS
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 
 # session.toml
 

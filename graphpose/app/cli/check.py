@@ -30,8 +30,8 @@ from graphpose.io.session_folder import (
     read_session_toml,
     session_streams,
 )
-from graphpose.io.session_toml import UNKNOWN_NAMES
 from graphpose.io.session_plausibility import USABLE_CONFIDENCE, Findings, check_setup
+from graphpose.io.session_toml import UNKNOWN_NAMES
 from graphpose.model.keypoints import OBSERVED_LANDMARKS
 
 LOW_CONFIDENCE = USABLE_CONFIDENCE
