@@ -148,6 +148,11 @@ def test_results_are_identical_inline_on_a_process_pool_and_on_dask(study):
     stds = [r for r in inline if r.level_probability is not None]
     assert stds and all(np.allclose(r.level_probability.sum(axis=1), 1) for r in stds)
     assert {row["scene"] for row in cmp.deviation_table(inline)} == {"clear", "occluded", "all"}
+    for r in inline:      # the 3D landmark errors against the reference posture's landmarks, every used step
+        assert set(r.landmark_error_m) == {"Neck", "RShoulder", "RElbow", "RWrist", "Grasp"}
+        assert len(r.landmark_error_m["RElbow"]) == int(r.used.sum()) and np.all(r.landmark_error_m["RElbow"] >= 0)
+    assert all(np.isfinite(h["elbow_median_mm"]) and h["elbow_max_mm"] >= h["elbow_median_mm"]
+               for h in cmp.headline(inline))
 
 
 def test_a_failed_run_is_kept_with_its_error(study):

@@ -40,7 +40,13 @@ from typing import Any
 
 import numpy as np
 
-from graphpose.app.metrics import joint_deviation_deg, summarise
+from graphpose.app.metrics import (
+    LANDMARK_COLUMNS,
+    joint_deviation_deg,
+    landmark_columns,
+    reference_landmark_errors,
+    summarise,
+)
 from graphpose.ergonomics import ACTION_LEVELS, action_level, score_postures
 from graphpose.model.joints import JOINTS, N_JOINTS, limit_excess
 from graphpose.model.problem import SENSOR_MODES
@@ -167,6 +173,8 @@ class RunResult:
     wall_s: float = float("nan")
     session_s: float = float("nan")
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    landmark_error_m: dict[str, np.ndarray] | None = None
+    """Scored landmark -> (S,) 3D distance from the reference's at the used steps, m, or None."""
 
     @property
     def ok(self) -> bool:
@@ -244,7 +252,8 @@ def run_one(spec: RunSpec) -> RunResult:
             diagnostics["warnings"] = " | ".join(messages)
         return RunResult(spec, None, estimate.t, estimate.q, center, estimate.q_std, used, deviation,
                          score_postures(body, ref_q)[1].final, score_postures(body, estimate.q[used])[1].final,
-                         probability, wall, session.duration, diagnostics)
+                         probability, wall, session.duration, diagnostics,
+                         reference_landmark_errors(session, estimate.t[used], estimate.q[used], body))
     except Exception as exc:  # noqa: BLE001 -- a failed run is reported, not fatal
         lines = traceback.format_exception_only(type(exc), exc)
         return RunResult(spec, "".join(lines).strip(), wall_s=time.perf_counter() - started)
@@ -419,18 +428,22 @@ def _groups(results: Sequence[RunResult]) -> dict[tuple[str, str, str], list[Run
 
 def deviation_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     """Rows backend, mode, scene, by (``all``, ``task`` or ``joint``), group, median, q75,
-    whisker (deg) and count, pooling joints, steps, subjects and tasks within each group."""
+    whisker (deg) and count, pooling joints, steps, subjects and tasks within each group; the
+    ``all`` and ``task`` rows also the 3D landmark errors (mm, :func:`landmark_columns`)."""
     rows = []
     for (b, m, scene), runs in _groups(results).items():
         pooled = np.concatenate([r.deviation_deg for r in runs])
-        parts: list[tuple[str, str, np.ndarray]] = [("all", "all", pooled)]
+        parts: list[tuple[str, str, np.ndarray, dict]] = [("all", "all", pooled, landmark_columns(
+            [r.landmark_error_m for r in runs]))]
         for task in sorted({r.spec.session.task for r in runs}):
-            parts.append(("task", task, np.concatenate([r.deviation_deg for r in runs if r.spec.session.task == task])))
-        parts += [("joint", j.name, pooled[:, j.index]) for j in JOINTS]
-        for by, group, values in parts:
+            mine = [r for r in runs if r.spec.session.task == task]
+            parts.append(("task", task, np.concatenate([r.deviation_deg for r in mine]),
+                          landmark_columns([r.landmark_error_m for r in mine])))
+        parts += [("joint", j.name, pooled[:, j.index], {}) for j in JOINTS]
+        for by, group, values, landmarks in parts:
             s = summarise(values)
-            rows.append({"backend": b, "mode": m, "scene": scene, "by": by, "group": group,
-                         "median_deg": s.median, "q75_deg": s.q75, "whisker_deg": s.whisker, "count": s.count})
+            rows.append({"backend": b, "mode": m, "scene": scene, "by": by, "group": group, "median_deg": s.median,
+                         "q75_deg": s.q75, "whisker_deg": s.whisker, "count": s.count, **landmarks})
     return rows
 
 
@@ -548,7 +561,8 @@ def headline(results: Sequence[RunResult]) -> list[dict[str, Any]]:
                          "median_deg": d["median_deg"], "q75_deg": d["q75_deg"], "whisker_deg": d["whisker_deg"],
                          "same_max_pct": a["same_max_pct"], "same_level_pct": a["same_level_pct"],
                          "paper_same_max_pct": a["paper_same_max_pct"],
-                         "paper_same_level_pct": a["paper_same_level_pct"]})
+                         "paper_same_level_pct": a["paper_same_level_pct"],
+                         **{c: d[c] for c in LANDMARK_COLUMNS}})
     return rows
 
 

@@ -90,3 +90,37 @@ def session_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> dict
     reference = read_reference_keypoints3d(path)
     points = forward_kinematics(body, q).landmarks
     return landmark_error_m(t, points, LANDMARKS, reference.t, reference.points, reference.landmarks)
+
+
+def reference_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> dict[str, np.ndarray] | None:
+    """The landmark errors of postures ``q`` at ``t``: against ``reference_keypoints3d.csv`` when
+    the folder has it, else against the landmarks of the session's reference posture through the
+    same body (a simulated session's truth); None when the session has neither."""
+    from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+
+    errors = session_landmark_errors(session, t, q, body)
+    if errors is not None or session.reference is None:
+        return errors
+    reference = forward_kinematics(body, session.reference.q).landmarks
+    points = forward_kinematics(body, q).landmarks
+    return landmark_error_m(t, points, LANDMARKS, session.reference.t, reference, LANDMARKS)
+
+
+def landmark_columns(errors: Sequence[dict[str, np.ndarray] | None]) -> dict[str, float]:
+    """Table columns of landmark errors pooled over runs (each landmark -> distances, m):
+    ``elbow_median_mm``, ``elbow_max_mm`` and ``<landmark>_median_mm`` per scored landmark
+    (NaN where no run has it)."""
+    pooled = {}
+    for name in SCORED_LANDMARKS:
+        parts = [e[name] for e in errors if e and name in e]
+        values = np.concatenate(parts) if parts else np.empty(0)
+        pooled[name] = 1e3 * values[np.isfinite(values)]
+    columns = {"elbow_median_mm": float(np.median(pooled["RElbow"])) if pooled["RElbow"].size else float("nan"),
+               "elbow_max_mm": float(pooled["RElbow"].max()) if pooled["RElbow"].size else float("nan")}
+    for name in SCORED_LANDMARKS:
+        columns[f"{name}_median_mm"] = float(np.median(pooled[name])) if pooled[name].size else float("nan")
+    return columns
+
+
+LANDMARK_COLUMNS = ("elbow_median_mm", "elbow_max_mm", *(f"{n}_median_mm" for n in SCORED_LANDMARKS))
+"""The columns of :func:`landmark_columns`, in order."""

@@ -17,6 +17,7 @@ import io
 import json
 import platform
 import sys
+import textwrap
 from collections.abc import Sequence
 from datetime import UTC, datetime
 from importlib import metadata
@@ -28,10 +29,12 @@ from matplotlib.figure import Figure
 
 from graphpose.app import compare as cmp
 from graphpose.app.compare import RunResult
+from graphpose.app.metrics import LANDMARK_COLUMNS
 from graphpose.app.plotting import save_figure
 from graphpose.ergonomics import ACTION_LEVELS, action_level
 from graphpose.io.files import new_folder, write_text_atomic
 from graphpose.model.joints import JOINTS, joint_by_name
+from graphpose.sim.tasks import TASK_DESCRIPTIONS
 
 MODE_COLOURS = {"robot": "tab:blue", "camera": "tab:orange", "fused": "tab:green"}
 SPREAD_JOINTS = ("shoulder_flexion", "elbow_flexion")
@@ -116,15 +119,37 @@ def _boxes(ax, groups: list[str], series: list[tuple[str, str, dict[str, np.ndar
     ax.grid(axis="y", alpha=0.3)
 
 
+def _legend_outside(ax, **kwargs) -> None:
+    """The axes' legend to the right of the axes, never over the data."""
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
+
+
+def paper_lines(ax) -> None:
+    """The paper's deviation figures (median under 5, 75th percentile 10, whisker 23 deg) as
+    horizontal lines, labelled in the legend."""
+    for (key, value), style in zip(cmp.PAPER_DEVIATION_DEG.items(), (":", "--", "-.")):
+        ax.axhline(value, color="0.35", ls=style, lw=0.9, label=f"paper {_PAPER_NAMES[key]} {value:g} deg")
+
+
+_PAPER_NAMES = {"median": "median <", "q75": "75th pct.", "whisker": "whisker"}
+
+
+def task_label(task: str, width: int = 28) -> str:
+    """A task's letter with its description (graphpose.sim.tasks), wrapped for a tick label."""
+    description = TASK_DESCRIPTIONS.get(task)
+    return task if description is None else "\n".join(textwrap.wrap(f"{task}: {description}", width))
+
+
 def deviation_figure(results: Sequence[RunResult], by: str, scene: str) -> Figure:
-    """Deviation from the reference per task or per joint, one panel per backend, a box per mode."""
+    """Deviation from the reference per task or per joint, one panel per backend (one y scale),
+    a box per mode, the paper's figures as lines."""
     runs = _ok(results, scene)
     backends = _order(r.spec.backend for r in runs)
-    figure = Figure(figsize=(4 + (1.1 if by == "joint" else 0.9) * (10 if by == "joint" else 4) * 1.2,
-                             2.8 * max(1, len(backends))), layout="constrained")
+    figure = Figure(figsize=(6 + (1.3 if by == "joint" else 1.6) * (10 if by == "joint" else 4),
+                             3.0 * max(1, len(backends)) + 0.4), layout="constrained")
     groups = [j.name for j in JOINTS] if by == "joint" else sorted({r.spec.session.task for r in runs})
-    for n, b in enumerate(backends):
-        ax = figure.add_subplot(max(1, len(backends)), 1, n + 1)
+    axes = figure.subplots(max(1, len(backends)), 1, sharey=True, squeeze=False)[:, 0]
+    for ax, b in zip(axes, backends):
         series = []
         for mode in _order(r.spec.mode for r in runs if r.spec.backend == b):
             mine = [r for r in runs if r.spec.backend == b and r.spec.mode == mode]
@@ -136,22 +161,30 @@ def deviation_figure(results: Sequence[RunResult], by: str, scene: str) -> Figur
                         for g in groups if any(r.spec.session.task == g for r in mine)}
             series.append((mode, MODE_COLOURS.get(mode, "tab:gray"), data))
         _boxes(ax, groups, series)
+        paper_lines(ax)
         ax.set(ylabel="|deviation| (deg)", title=f"{b}: deviation from the reference per {by} ({scene})")
         if by == "joint":
-            ax.tick_params(axis="x", labelrotation=30, labelsize=7)
-        ax.legend(fontsize=8, loc="upper right")
+            ax.set_xticks(range(len(groups)), [g.replace("_", " ") for g in groups], rotation=25, ha="right",
+                          fontsize=7)
+        else:
+            ax.set_xticks(range(len(groups)), [task_label(g) for g in groups], fontsize=7)
+        _legend_outside(ax)
+    axes[-1].set_ylim(bottom=0)      # once, after every panel's data: the shared scale covers them all
+    axes[-1].set_xlabel("joint" if by == "joint" else "task")
     return figure
 
 
 def occlusion_figure(results: Sequence[RunResult]) -> Figure:
-    """Per joint, clear versus occluded deviation: one row per backend, one column per mode."""
+    """Per joint, clear versus occluded deviation: one row per backend, one column per mode, one
+    y scale for every panel."""
     runs = _ok(results)
     backends, modes = _order(r.spec.backend for r in runs), _order(r.spec.mode for r in runs)
-    figure = Figure(figsize=(5.5 * len(modes), 2.8 * len(backends)), layout="constrained")
-    names = [j.paper_symbol for j in JOINTS]
+    figure = Figure(figsize=(7.5 * len(modes) + 1.5, 3.2 * len(backends)), layout="constrained")
+    names = [j.name for j in JOINTS]
+    axes = figure.subplots(len(backends), len(modes), sharey=True, squeeze=False)
     for i, b in enumerate(backends):
         for k, mode in enumerate(modes):
-            ax = figure.add_subplot(len(backends), len(modes), i * len(modes) + k + 1)
+            ax = axes[i, k]
             series = []
             for scene, colour in (("clear", "tab:gray"), ("occluded", "tab:red")):
                 mine = [r.deviation_deg for r in runs if r.spec.backend == b and r.spec.mode == mode
@@ -160,9 +193,13 @@ def occlusion_figure(results: Sequence[RunResult]) -> Figure:
                     pooled = np.concatenate(mine)
                     series.append((scene, colour, {n: pooled[:, j] for j, n in enumerate(names)}))
             _boxes(ax, names, series)
+            paper_lines(ax)
             ax.set(title=f"{b} {mode}", ylabel="|deviation| (deg)" if k == 0 else None)
-            ax.tick_params(axis="x", labelsize=7)
-            ax.legend(fontsize=7, loc="upper right")
+            ax.set_xticks(range(len(names)), [n.replace("_", " ") for n in names], rotation=35, ha="right",
+                          fontsize=6)
+            if k == len(modes) - 1:
+                _legend_outside(ax)
+    axes[-1, -1].set_ylim(bottom=0)
     return figure
 
 
@@ -172,7 +209,8 @@ def rula_max_figure(results: Sequence[RunResult], scene: str) -> Figure:
     backends = _order(r["backend"] for r in rows)
     trials = _order((r["subject"], r["task"], r["scene"]) for r in rows)
     labels = [f"{s}_{t}" + ("*" if sc == "occluded" and scene == "all" else "") for s, t, sc in trials]
-    figure = Figure(figsize=(max(6.0, 0.5 * len(trials) + 2), 2.6 * max(1, len(backends))), layout="constrained")
+    figure = Figure(figsize=(max(9.0, 0.5 * len(trials) + 3), 2.6 * max(1, len(backends)) + 0.5),
+                    layout="constrained")
     for n, b in enumerate(backends):
         ax = figure.add_subplot(max(1, len(backends)), 1, n + 1)
         mine = [r for r in rows if r["backend"] == b]
@@ -186,8 +224,13 @@ def rula_max_figure(results: Sequence[RunResult], scene: str) -> Figure:
             ax.bar(np.arange(len(trials)) - 0.4 + (k + 1.5) * width, [est.get(t, 0) for t in trials], width,
                    color=MODE_COLOURS.get(mode, "tab:gray"), label=mode)
         ax.set_xticks(range(len(trials)), labels, rotation=60, fontsize=7)
-        ax.set(ylim=(0, 7.5), ylabel="RULA max", title=f"{b}: maximum RULA grand score per subject and task ({scene})")
-        ax.legend(fontsize=7, ncols=len(modes) + 1, loc="lower right")
+        ax.set(ylim=(0, 7.5), ylabel="RULA max (grand score 1-7)",
+               title=f"{b}: maximum RULA grand score per subject and task ({scene})")
+        _legend_outside(ax)
+    tasks = "; ".join(f"{t}: {TASK_DESCRIPTIONS[t]}" for t in sorted({t for _, t, _ in trials})
+                      if t in TASK_DESCRIPTIONS)
+    figure.supxlabel("\n".join(textwrap.wrap("subject_task" + (" (* occluded)" if scene == "all" else "")
+                                             + (f"; tasks: {tasks}" if tasks else ""), 140)), fontsize=7)
     return figure
 
 
@@ -220,32 +263,44 @@ def spread_figure(results: Sequence[RunResult], session: str,
                 end = runs[0].t[min(FIRST_STEPS, len(runs[0].t)) - 1] if col == 0 and runs else rt[-1]
                 keep = rt <= end
                 ax.plot(rt[keep], np.rad2deg(rq[keep, j]), color="k", lw=1, label="reference")
-            ax.set(title=f"{name}, {title}", xlabel="t (s)", ylabel="deg")
+            ax.set(title=f"{name}, {title}", xlabel="t (s)", ylabel=f"{name.replace('_', ' ')} (deg)")
             ax.grid(alpha=0.3)
-            if row == 0 and col == 1:
-                ax.legend(fontsize=7, ncols=2)
+            if col == 1 and row == 0:
+                _legend_outside(ax)
     figure.suptitle(f"{session}: posterior mean and one standard deviation")
     return figure
 
 
 def risk_figure(results: Sequence[RunResult], session: str) -> Figure:
     """RULA action-level probability per step (stacked) for each backend and mode with a posterior,
-    with the reference's level."""
+    and the reference's action level on a second axis (level k drawn at the middle of the k-th
+    quarter, labelled k)."""
     runs = [r for r in _ok(results) if r.spec.session.key == session and r.level_probability is not None]
-    figure = Figure(figsize=(12, 1.9 * max(1, len(runs)) + 0.6), layout="constrained")
+    figure = Figure(figsize=(13, 1.9 * max(1, len(runs)) + 0.6), layout="constrained")
     colours = ("tab:green", "gold", "tab:orange", "tab:red")
     for n, r in enumerate(runs):
         ax = figure.add_subplot(len(runs), 1, n + 1)
         t = r.t[r.used]
         ax.stackplot(t, r.level_probability.T, colors=colours, alpha=0.7,
-                     labels=[f"level {k}" for k in ACTION_LEVELS])
-        ref_level = action_level(r.rula_reference)
-        ax.plot(t, (ref_level - 0.5) / 4, "k.", ms=3, label="reference level (height = level/4)")
+                     labels=[f"P(level {k})" for k in ACTION_LEVELS])
         ax.set(ylim=(0, 1), ylabel="P(level)", title=f"{r.spec.backend} {r.spec.mode}")
+        right = ax.twinx()
+        right.plot(t, level_height(action_level(r.rula_reference)), "k.", ms=3, label="reference level (right axis)")
+        right.set(ylim=(0, 1), ylabel="reference level")
+        right.set_yticks(level_height(np.array(list(ACTION_LEVELS))), [str(k) for k in ACTION_LEVELS])
         if n == 0:
-            ax.legend(fontsize=7, ncols=5, loc="upper right")
+            handles = ax.get_legend_handles_labels()
+            more = right.get_legend_handles_labels()
+            right.legend(handles[0] + more[0], handles[1] + more[1], fontsize=7, loc="upper left",
+                         bbox_to_anchor=(1.06, 1.0), borderaxespad=0.0)
     figure.supxlabel("t (s)")
     return figure
+
+
+def level_height(level: np.ndarray) -> np.ndarray:
+    """Where action level k (1-4) is drawn on the risk figure's right axis: the middle of the
+    k-th quarter of [0, 1], where its tick labelled k is."""
+    return (np.asarray(level, dtype=float) - 0.5) / len(ACTION_LEVELS)
 
 
 # --------------------------------------------------------------------------- the page
@@ -270,9 +325,10 @@ _CSS = ("body{font-family:sans-serif;max-width:1300px;margin:2em auto;padding:0 
         ".bad{color:#b00}")
 
 _COLUMNS = {
-    "headline": ["backend", "mode", "scene", "trials", "median_deg", "q75_deg", "whisker_deg", "same_max_pct",
-                 "same_level_pct", "paper_same_max_pct", "paper_same_level_pct"],
-    "deviation": ["backend", "mode", "scene", "by", "group", "median_deg", "q75_deg", "whisker_deg", "count"],
+    "headline": ["backend", "mode", "scene", "trials", "median_deg", "q75_deg", "whisker_deg", *LANDMARK_COLUMNS,
+                 "same_max_pct", "same_level_pct", "paper_same_max_pct", "paper_same_level_pct"],
+    "deviation": ["backend", "mode", "scene", "by", "group", "median_deg", "q75_deg", "whisker_deg", "count",
+                  *LANDMARK_COLUMNS],
     "rula": ["backend", "mode", "scene", "trials", "same_max_pct", "same_level_pct", "paper_same_max_pct",
              "paper_same_level_pct"],
     "trials": ["session", "subject", "task", "scene", "backend", "mode", "reference_max", "estimate_max",
@@ -333,7 +389,7 @@ def _write_into(folder: Path, results: Sequence[RunResult], command: str, settin
                f"Maximum RULA grand score per subject and task ({scene} sessions).", "rula")
         if {r.spec.session.scene for r in good} == {"clear", "occluded"}:
             figure("occlusion.png", occlusion_figure(results),
-                   "Deviation per joint (q1 ... q10), clear versus occluded sessions.", "occlusion")
+                   "Deviation per joint, clear versus occluded sessions (one y scale; the paper's 5 / 10 / 23 deg as lines).", "occlusion")
         session = _spread_session(results)
         if session is not None:
             figure("posterior_spread.png", spread_figure(results, session, references.get(session)),
@@ -385,7 +441,11 @@ def _page(tables: dict[str, list], figures: list[tuple[str, str, str]], summary:
         f"<p>Deviation pooled over joints, steps, subjects and tasks, {summary['headline_scene']} sessions, the first "
         f"{100 * s.get('burn_in', 0):.0f} % of each run's steps left out. The paper (real study, robot + OpenPose "
         f"fused): median under {paper['median']:g} deg, 75th percentile {paper['q75']:g} deg, whisker "
-        f"{paper['whisker']:g} deg; RULA same maximum / same interpretation in the paper_ columns.</p>",
+        f"{paper['whisker']:g} deg; RULA same maximum / same interpretation in the paper_ columns. Beside the "
+        "angles, the 3D landmark error (mm, the estimate's landmarks against the session's reference_keypoints3d.csv, "
+        "or the reference posture's landmarks): the elbow's median and maximum, and each landmark's median (Grasp: "
+        "the stylus point).</p>",
+        "<p>Tasks: " + "; ".join(f"<b>{k}</b>: {html.escape(v)}" for k, v in TASK_DESCRIPTIONS.items()) + ".</p>",
         table("headline"), "<h3>The paper's qualitative findings</h3>", table("findings"),
         "<h2>Deviation from the reference</h2>", figs("deviation"),
         "<p>Per backend, mode, scene (<code>all</code> pools clear and occluded) and group "

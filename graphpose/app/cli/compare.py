@@ -62,11 +62,12 @@ def _run_compare(args: argparse.Namespace) -> int:
 
     failed = [r for r in results if not r.ok]
     head = cmp.headline(results)
-    print(f"\n{len(results) - len(failed)}/{len(results)} runs in {wall:.0f} s; "
-          f"headline ({cmp.headline_scene(results)} sessions, deviation in deg, RULA agreement in %; "
+    print(f"\n{len(results) - len(failed)}/{len(results)} runs in {wall:.0f} s; headline "
+          f"({cmp.headline_scene(results)} sessions, deviation in deg, elbow error in mm, RULA agreement in %; "
           "paper: median < 5, q75 10, whisker 23 deg):")
-    print(table_text(head, ["backend", "mode", "trials", "median_deg", "q75_deg", "whisker_deg", "same_max_pct",
-                            "same_level_pct", "paper_same_max_pct", "paper_same_level_pct"]), end="")
+    print(table_text(head, ["backend", "mode", "trials", "median_deg", "q75_deg", "whisker_deg", "elbow_median_mm",
+                            "elbow_max_mm", "same_max_pct", "same_level_pct", "paper_same_max_pct",
+                            "paper_same_level_pct"]), end="")
     for f in cmp.findings(results):
         print(f"  [{'yes' if f['holds'] else 'NO '}] {f['backend']}: {f['finding']} ({f['detail']})")
     if failed:
