@@ -7,20 +7,22 @@ their standard deviations (``<joint>_std_deg``) when the backend gives them.
 SHA-256 of the other files it was written with (``files_sha256``).
 ``keypoints3d.trc``, ``posture.mot``, ``model.osim``: the same for OpenSim and Pose2Sim
 (:mod:`graphpose.io.opensim_files`).
-All are written atomically into the output folder.
+All are written atomically into the output folder. :class:`EstimateStream` writes the same
+files step by step, for an online estimator (``graphpose track --out``).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import shutil
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
-from graphpose.io.files import write_csv_atomic, write_text_atomic
+from graphpose.io.files import check_output_folder, write_csv_atomic, write_text_atomic
 from graphpose.io.opensim_files import write_opensim_files
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS
@@ -44,13 +46,76 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
         columns.append(np.rad2deg(estimate.q_std))
     write_csv_atomic(out / "posture.csv", posture_columns(estimate.q_std is not None), np.hstack(columns))
     landmarks = forward_kinematics(body, estimate.q).landmarks
-    write_csv_atomic(out / "keypoints3d.csv", ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"],
+    write_csv_atomic(out / "keypoints3d.csv", keypoint_columns(),
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
     write_opensim_files(out, estimate.t, estimate.q, landmarks, body)
     digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in TABLES}
     summary = {**summary, "segment_lengths_m": asdict(body.lengths),     # what keypoints3d.csv was computed with
                "files_sha256": digests}                                  # which tables this summary belongs with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
+
+
+def keypoint_columns() -> list[str]:
+    return ["t"] + [f"{n}_{a}_m" for n in LANDMARKS for a in "xyz"]
+
+
+class EstimateStream:
+    """The files of :func:`write_estimate`, written as an online estimator goes: each step's row
+    is appended to ``posture.csv`` and ``keypoints3d.csv`` and flushed at once, so a replay that
+    is killed keeps every step it had (its ``summary.json`` then says ``"complete": false``).
+    :meth:`close` rewrites the whole set with :func:`write_estimate` (the OpenSim files, the
+    digests), each file atomically.
+
+    ``out`` must be new or empty (``force``: its contents are removed first)."""
+
+    def __init__(self, out: str | Path, body: BodyModel, with_std: bool, summary: dict[str, Any],
+                 force: bool = False) -> None:
+        self.out, self.body, self.with_std = check_output_folder(out, force=force), body, with_std
+        self.summary = dict(summary)
+        if self.out.is_dir():
+            shutil.rmtree(self.out)
+        self.out.mkdir()
+        self.t: list[float] = []
+        self.q: list[np.ndarray] = []
+        self.q_std: list[np.ndarray] = []
+        self._files: dict[str, TextIO] = {}
+        for name, columns in (("posture.csv", posture_columns(with_std)), ("keypoints3d.csv", keypoint_columns())):
+            self._files[name] = open(self.out / name, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
+            self._files[name].write(",".join(columns) + "\n")
+            self._files[name].flush()
+        write_text_atomic(self.out / "summary.json", json.dumps({**summary, "complete": False}, indent=2,
+                                                                default=_jsonable) + "\n")
+
+    def append(self, t: float, q: np.ndarray, q_std: np.ndarray | None = None) -> np.ndarray:
+        """Write one step (rad) and flush it; returns its landmarks (L, 3), world frame, m."""
+        if self.with_std != (q_std is not None):
+            raise ValueError(f"{self.out}: the stream was opened {'with' if self.with_std else 'without'} "
+                             "standard deviations")
+        q = np.asarray(q, dtype=float)
+        landmarks = forward_kinematics(self.body, q[None]).landmarks[0]
+        row = [t, *np.rad2deg(q)] + ([] if q_std is None else list(np.rad2deg(q_std)))
+        for name, values in (("posture.csv", row), ("keypoints3d.csv", [t, *landmarks.ravel()])):
+            self._files[name].write(",".join(f"{v:.9g}" for v in values) + "\n")
+            self._files[name].flush()
+        self.t.append(float(t))
+        self.q.append(q)
+        if q_std is not None:
+            self.q_std.append(np.asarray(q_std, dtype=float))
+        return landmarks
+
+    def close(self, summary: dict[str, Any], backend: str = "", mode: str = "") -> None:
+        """Close the tables and write the whole set: the opening summary updated with ``summary``
+        and ``"complete": true``."""
+        for f in self._files.values():
+            f.close()
+        summary = {**self.summary, **summary, "complete": True, "steps": len(self.t)}
+        if not self.t:      # nothing estimated: the headers stay, the summary says so
+            write_text_atomic(self.out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
+            return
+        q = np.array(self.q)
+        estimate = Estimate(np.array(self.t), q, np.zeros_like(q), np.array(self.q_std) if self.with_std else None,
+                            None, backend, mode)
+        write_estimate(self.out, estimate, self.body, summary)
 
 
 def _jsonable(value: Any) -> Any:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import asdict, replace
@@ -24,7 +25,7 @@ from graphpose.app.rula_output import write_estimate_rula
 from graphpose.io.estimate_files import ESTIMATE_FILES, write_estimate
 from graphpose.io.files import check_output_folder, replace_folder
 from graphpose.model.joints import JOINTS
-from graphpose.model.kinematics import SegmentLengths
+from graphpose.model.kinematics import LANDMARKS, SegmentLengths, forward_kinematics
 from graphpose.model.problem import SENSOR_MODES, problem_for_session
 
 
@@ -218,28 +219,92 @@ def _run_track(args: argparse.Namespace) -> int:
         def cells(state) -> str:
             return " ".join(f"{np.rad2deg(state.q[j.index]):8.1f} +- {np.rad2deg(state.std[j.index]):5.1f} deg"
                             for j in shown) + f" {state.ess:6.0f}"
-    print(f"{'t (s)':>7} " + header)
+    # the fixed-lag smoother's filtered estimate has no sd without its marginals (off online: their cost)
+    stream = _track_stream(args, session, config, with_std=args.backend != "fixed-lag")
+    if not args.jsonl:
+        print(f"{'t (s)':>7} " + header)
     start_wall, next_print, state, update_ms = time.perf_counter(), events[0][0], None, float("nan")
-    for t, kind, i in events:
-        if args.realtime:
-            wait = (t - events[0][0]) - (time.perf_counter() - start_wall)
-            if wait > 0:
-                time.sleep(wait)
-        tick = time.perf_counter()
-        if kind == 0:
-            robot_state = tracker.update_robot(t, robot.measurement(i))
-            state = robot_state if robot_state is not None else state
-        else:
-            state = tracker.update_camera(t, camera.pixels[i], camera.confidence[i])
-            update_ms = 1e3 * (time.perf_counter() - tick)      # the last camera frame's update
-        if t >= next_print and state is not None:
-            print(f"{t:7.2f} {cells(state)} {update_ms:9.2f}", flush=True)
-            next_print = t + args.every
+    try:
+        for t, kind, i in events:
+            if args.realtime:
+                wait = (t - events[0][0]) - (time.perf_counter() - start_wall)
+                if wait > 0:
+                    time.sleep(wait)
+            tick = time.perf_counter()
+            if kind == 0:
+                robot_state = tracker.update_robot(t, robot.measurement(i))
+                state = robot_state if robot_state is not None else state
+            else:
+                state = tracker.update_camera(t, camera.pixels[i], camera.confidence[i])
+                update_ms = 1e3 * (time.perf_counter() - tick)      # the last camera frame's update
+                _emit(args, stream, session.body, t, state, update_ms)
+            if not args.jsonl and t >= next_print and state is not None:
+                print(f"{t:7.2f} {cells(state)} {update_ms:9.2f}", flush=True)
+                next_print = t + args.every
+    except KeyboardInterrupt:      # the steps so far are kept as a complete set, then the usual status 130
+        if stream is not None:
+            stream.close(_track_summary(args, session, tracker, start_wall, interrupted=True), args.backend,
+                         args.sensors)
+        raise
     wall = time.perf_counter() - start_wall
     diagnostics = tracker.diagnostics()
+    if stream is not None:
+        stream.close(_track_summary(args, session, tracker, start_wall, interrupted=False), args.backend,
+                     args.sensors)
     print(f"replayed {len(events)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
-          f"diagnostics: {diagnostics}")
+          f"diagnostics: {diagnostics}" + (f"; wrote {args.out}/: {' '.join(ESTIMATE_FILES)}"
+                                           if stream is not None else ""),
+          file=sys.stderr if args.jsonl else sys.stdout)
     return 0
+
+
+def _track_stream(args: argparse.Namespace, session, config, with_std: bool):
+    """The ``--out`` folder's :class:`EstimateStream` (None without ``--out``)."""
+    if args.out is None:
+        return None
+    from graphpose.io.estimate_files import EstimateStream
+
+    summary = {"graphpose": __version__, "command": "graphpose track", "session": str(session.path),
+               "backend": args.backend, "sensors": args.sensors, "seed": args.seed, "settings": asdict(config),
+               "estimate": TRACK_ESTIMATE[args.backend]}
+    return EstimateStream(args.out, session.body, with_std, summary, force=args.force)
+
+
+TRACK_ESTIMATE = {"pf": "the filter's estimate at each camera frame", "pf-paper": "the filter's estimate at each "
+                  "camera frame", "fixed-lag": "the current (filtered: the newest knot) estimate at each camera "
+                  "frame; the smoothed estimate at the lag is in the --jsonl lines"}
+"""What ``track --out``'s posture.csv holds per backend."""
+
+
+def _emit(args: argparse.Namespace, stream, body, t: float, state, update_ms: float) -> None:
+    """One camera frame's estimate: a row of the ``--out`` files and a ``--jsonl`` line."""
+    std = getattr(state, "std", None) if args.backend != "fixed-lag" else state.q_std
+    landmarks = None
+    if stream is not None:
+        landmarks = stream.append(t, state.q, std if stream.with_std else None)
+    if not args.jsonl:
+        return
+    if landmarks is None:
+        landmarks = forward_kinematics(body, state.q[None]).landmarks[0]
+    line = {"t": float(t), "q_deg": _degrees(state.q), "q_std_deg": None if std is None else _degrees(std),
+            "landmarks_m": {name: [float(v) for v in p] for name, p in zip(LANDMARKS, landmarks)},
+            "update_ms": float(update_ms)}
+    if args.backend == "fixed-lag":
+        line |= {"smoothing": bool(state.smoothing), "t_lag": float(state.t_lag), "q_lag_deg": _degrees(state.q_lag),
+                 "q_std_lag_deg": None if state.q_std_lag is None else _degrees(state.q_std_lag)}
+    else:
+        line["ess"] = float(state.ess)
+    print(json.dumps(line), flush=True)
+
+
+def _degrees(q) -> dict[str, float]:
+    return {j.name: float(np.rad2deg(q[j.index])) for j in JOINTS}
+
+
+def _track_summary(args: argparse.Namespace, session, tracker, start_wall: float, interrupted: bool) -> dict:
+    elapsed = time.perf_counter() - start_wall
+    return {"timing": {"wall_s": elapsed, "session_s": session.duration, "realtime": args.realtime},
+            "interrupted": interrupted, "diagnostics": tracker.diagnostics()}
 
 
 PRECISION_HELP = ("particle filters: float64 (default) or float32 noise and trigonometry (faster: at 50,000 "
@@ -316,9 +381,12 @@ def register(commands) -> None:
         description=("Feed a session's robot samples and camera frames, in time order, to an online estimator (the "
                      "particle filter, or the fixed-lag smoother) and print its current estimate of four joints (with "
                      "the filter's spread and effective sample size, or the smoother's estimate at the lag) and the "
-                     "update time as it goes; as fast as possible, or at the recording's pace with --realtime."),
+                     "update time as it goes; as fast as possible, or at the recording's pace with --realtime. "
+                     "With --out, the estimate at each camera frame is also written as graphpose estimate writes "
+                     "it; with --jsonl, streamed as JSON lines on stdout."),
         epilog="examples: graphpose track sim/S03_c --realtime --every 0.5; "
-               "graphpose track sim/S03_c --backend fixed-lag --lag 1",
+               "graphpose track sim/S03_c --backend fixed-lag --lag 1; "
+               "graphpose track sim/S03_c --realtime --out live --jsonl | my-consumer",
     )
     track.add_argument("session", help="session folder")
     track.add_argument("--backend", default="pf", choices=["pf", "pf-paper", "fixed-lag"],
@@ -336,7 +404,15 @@ def register(commands) -> None:
     track.add_argument("--seed", type=int, default=0)
     track.add_argument("--realtime", action="store_true", help="replay at the recording's pace")
     track.add_argument("--every", type=float, default=1.0, help="print every this many seconds of session time")
-    _add_preflight_options(track, writes=False)
+    track.add_argument("--out", metavar="DIR", default=None,
+                       help="also write the estimate at each camera frame to DIR as graphpose estimate does "
+                            "(posture.csv, keypoints3d.csv, summary.json; the OpenSim files at the end), each row "
+                            "flushed as it comes: a replay that is killed keeps its steps (summary.json: complete "
+                            "false); an interrupt (Ctrl-C) writes the complete set of the steps so far")
+    track.add_argument("--jsonl", action="store_true",
+                       help="stream each camera frame's estimate as one JSON line on stdout (t, q_deg, q_std_deg, "
+                            "landmarks_m, update_ms; fixed-lag: also t_lag, q_lag_deg; pf: ess) instead of the table")
+    _add_preflight_options(track, writes=True)
     track.set_defaults(handler=_run_track)
 
 
