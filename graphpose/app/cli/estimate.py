@@ -164,6 +164,10 @@ def _run_estimate(args: argparse.Namespace) -> int:
         print("\n".join(summary_lines(rula, len(estimate.t), float(estimate.t[-1] - estimate.t[0]))))
     print(f"wrote {args.out}/: {' '.join(ESTIMATE_FILES)}"
           + (" rula.csv" if rula is not None else "") + (" camera_estimated.yml" if correction is not None else ""))
+    if args.report:      # after the set is in place: the report reads the folder as graphpose report does
+        from graphpose.app.run_report import write_run_report
+
+        print(f"report: {' '.join(p.name for p in write_run_report(args.out, session.path))}")
     return 0
 
 
@@ -374,6 +378,8 @@ def register(commands) -> None:
                           help="also score posture.csv with RULA (the paper's profile; graphpose rula for others): "
                                "rula.csv beside it (every worksheet step per time step and, where the backend has a "
                                "posterior, the grand score's distribution from it) and a summary in summary.json")
+    estimate.add_argument("--report", action="store_true",
+                          help="also write report.html and report_*.png into the output folder (graphpose report)")
     estimate.set_defaults(handler=_run_estimate)
 
     track = commands.add_parser(

@@ -16,6 +16,7 @@ from graphpose.app.cli import estimate as cli_estimate
 from graphpose.app.cli import importing as cli_import
 from graphpose.app.cli import init as cli_init
 from graphpose.app.cli import model as cli_model
+from graphpose.app.cli import report as cli_report
 from graphpose.app.cli import retarget as cli_retarget
 from graphpose.app.cli import rula as cli_rula
 from graphpose.app.cli import simulate as cli_simulate
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     cli_estimate.register(commands)
     cli_retarget.register(commands)
     cli_rula.register(commands)
+    cli_report.register(commands)
     cli_demo.register(commands)
     cli_compare.register(commands)
     return parser
