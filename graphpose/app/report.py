@@ -389,7 +389,8 @@ def _write_into(folder: Path, results: Sequence[RunResult], command: str, settin
                f"Maximum RULA grand score per subject and task ({scene} sessions).", "rula")
         if {r.spec.session.scene for r in good} == {"clear", "occluded"}:
             figure("occlusion.png", occlusion_figure(results),
-                   "Deviation per joint, clear versus occluded sessions (one y scale; the paper's 5 / 10 / 23 deg as lines).", "occlusion")
+                   "Deviation per joint, clear versus occluded sessions (one y scale; the paper's 5 / 10 / 23 deg "
+                   "as lines).", "occlusion")
         session = _spread_session(results)
         if session is not None:
             figure("posterior_spread.png", spread_figure(results, session, references.get(session)),
