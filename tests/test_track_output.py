@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
+from graphpose.io.estimate_files import TABLES
 from graphpose.io.posture_file import read_posture_file
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS
@@ -50,7 +51,7 @@ def test_track_out_writes_the_files_of_estimate(folder, tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is True and summary["interrupted"] is False and summary["steps"] == len(posture.t)
     assert summary["command"] == "graphpose track" and summary["backend"] == "pf"
-    assert set(summary["files_sha256"]) == {"posture.csv", "keypoints3d.csv"}
+    assert set(summary["files_sha256"]) == set(TABLES)
     points = np.loadtxt(out / "keypoints3d.csv", delimiter=",", skiprows=1)
     assert points.shape == (len(posture.t), 1 + 3 * len(LANDMARKS))
     assert main(["rula", str(out / "posture.csv"), "--out", str(tmp_path / "rula")]) == 0      # the chain holds
