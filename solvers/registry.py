@@ -15,16 +15,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+import numpy as np
 
 from graphpose.model.estimate import Estimate
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingConfig
-from solvers.protocol import OnlineEstimator, Progress, WarmStart
+from solvers.protocol import OnlineEstimator, OnlineEstimatorFactory, Progress, WarmStart
 
 if TYPE_CHECKING:
-    import numpy as np
-
     from solvers.factor_graph.config import SmootherConfig
     from solvers.fixed_lag.config import FixedLagConfig
     from solvers.fixed_lag.online import OnlineSmoother
@@ -71,6 +71,18 @@ class BackendOptions:
     by EM (``"em"``, ``SmootherConfig.motion_psd``; the NLP takes the smoother's, which is then its
     start) or the problem's, the paper's (``"prior"``)."""
 
+    motion_psd_given: tuple[float, ...] | None = None
+    """A motion density to use (10 values, rad^2/s^3, e.g. a smoother's ``summary.json``
+    ``diagnostics.motion_psd`` from a recording in the same set-up): the problem's prior replaced
+    by it for every backend but the particle filters (the smoother's EM then starts from it, the
+    fixed-lag smoother needs no calibration)."""
+    calibration_s: float = 2.0
+    """The fixed-lag smoother with ``motion_psd="em"`` and no density given: its warm-up filter
+    runs this long, then the density is estimated by the batch smoother's EM on what was seen
+    until then (causal: nothing later is used), the frames until then get that smoother's
+    estimates (reported then, later than the lag), and the fixed-lag smoother starts from it
+    under that density."""
+
     @property
     def smoother_offsets(self) -> bool:
         """Whether the batch smoother estimates the keypoint offsets (see ``estimate_keypoint_offsets``)."""
@@ -78,7 +90,8 @@ class BackendOptions:
 
     @property
     def fixed_lag_offsets(self) -> bool:
-        """Whether the fixed-lag smoother estimates the keypoint offsets."""
+        """Whether the fixed-lag smoother estimates the keypoint offsets (by default it does: its
+        deviations hold only with them)."""
         return True if self.estimate_keypoint_offsets is None else self.estimate_keypoint_offsets
     lag_s: float = 1.0
     """Window of the fixed-lag smoother, s."""
@@ -173,20 +186,59 @@ def online_smoother(problem: Problem, config: FixedLagConfig | None = None, seed
 
 
 def replay_fixed_lag(session, problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
-                     progress: Progress | None = None) -> tuple[Estimate, Estimate]:
+                     progress: Progress | None = None, warmup: OnlineEstimatorFactory | None = None
+                     ) -> tuple[Estimate, Estimate]:
     """The fixed-lag smoother's replay of a recorded session (lagged, filtered), its warm-up
-    :func:`warmup_filter`."""
+    ``warmup`` (default :func:`warmup_filter`)."""
     from solvers.fixed_lag.config import FixedLagConfig
     from solvers.fixed_lag.online import replay
 
     return replay(session, problem, FixedLagConfig() if config is None else config, seed, progress,
-                  warmup=warmup_filter)
+                  warmup=warmup_filter if warmup is None else warmup)
 
 
 def run_fixed_lag(session, problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
-                  progress: Progress | None = None) -> Estimate:
+                  progress: Progress | None = None, warmup: OnlineEstimatorFactory | None = None) -> Estimate:
     """The lagged estimates of :func:`replay_fixed_lag`."""
-    return replay_fixed_lag(session, problem, config, seed, progress)[0]
+    return replay_fixed_lag(session, problem, config, seed, progress, warmup)[0]
+
+
+class _Reported(NamedTuple):
+    mean: np.ndarray
+    qdot: np.ndarray
+    std: np.ndarray
+
+
+class _ReplayedEstimate:
+    """An online estimator that reports a batch estimate computed from the data up to its end
+    (the fixed-lag smoother's calibration, :func:`_calibrated_density`)."""
+
+    def __init__(self, estimate: Estimate):
+        self.estimate = estimate
+
+    def update_robot(self, t: float, measurement) -> None:
+        return None
+
+    def update_camera(self, t: float, pixels: np.ndarray, confidence: np.ndarray) -> _Reported:
+        e = self.estimate
+
+        def at(values: np.ndarray) -> np.ndarray:
+            return np.array([np.interp(t, e.t, values[:, j]) for j in range(values.shape[1])])
+
+        std = at(e.q_std) if e.q_std is not None else np.full(len(e.q[0]), np.nan)
+        return _Reported(at(e.q), at(e.qdot), std)
+
+
+def _calibration_then_filter(estimate: Estimate) -> OnlineEstimatorFactory:
+    """The fixed-lag smoother's warm-up after a calibration: until the calibration's end, its
+    smoothed estimate (reported when the calibration ends); after it (a restart), the particle
+    filter of :func:`warmup_filter`."""
+    end = float(estimate.t[-1])
+
+    def make(problem: Problem, rng: np.random.Generator, t0: float) -> OnlineEstimator:
+        return _ReplayedEstimate(estimate) if t0 < end else warmup_filter(problem, rng, t0)
+
+    return make
 
 
 # BackendOptions onto each backend's own config: the one place that reads them.
@@ -288,6 +340,13 @@ def _timed_start(estimate: Estimate, key: str, start_s: float) -> Estimate:
     return estimate
 
 
+def _given_density(problem: Problem, options: BackendOptions) -> Problem:
+    """``problem`` with ``options.motion_psd_given`` as its motion prior's density, when given."""
+    if options.motion_psd_given is None:
+        return problem
+    return replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(options.motion_psd_given)))
+
+
 def _smoother(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:
     if options.session_unknowns:
         raise ValueError(SESSION_UNKNOWNS_REFUSED)
@@ -307,8 +366,8 @@ def _smoother(session, problem: Problem, options: BackendOptions, progress: Prog
         # LM in far worse optima.
         start = lambda fraction: BACKENDS["fixed-lag"].run(session, problem, options, fraction)  # noqa: E731
     initial, start_s, progress = _started(start, progress)
-    estimate = run_smoother(session, smoothers_problem(problem, options), smoother_config(options), options.seed,
-                            progress, initial=initial)
+    estimate = run_smoother(session, _given_density(smoothers_problem(problem, options), options),
+                            smoother_config(options), options.seed, progress, initial=initial)
     return _timed_start(estimate, "initialiser_s", start_s)
 
 
@@ -318,8 +377,43 @@ def _fixed_lag(session, problem: Problem, options: BackendOptions, progress: Pro
     if options.keypoint_offsets_prior_m is not None and not (
             options.fixed_lag_offsets and problem.uses_stylus and problem.uses_keypoints):
         raise ValueError(OFFSETS_PRIOR_REFUSED)
+    psd, calibration = options.motion_psd_given, {}
+    if psd is None and options.motion_psd == "em":     # the smoother backend's, on the session's problem
+        psd, calibration, progress = _calibrated_density(session, problem, options, progress)
     problem = smoothers_problem(problem, options)
-    return run_fixed_lag(session, problem, fixed_lag_config(options, problem), options.seed, progress)
+    config = fixed_lag_config(options, problem)
+    if psd is not None:
+        problem = replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(psd)))
+        config = replace(config, offsets_motion_psd_scale=1.0,
+                         warmup_s=max(config.warmup_s, calibration.get("calibration_s", 0.0)))
+    warmup = None
+    if calibration.get("estimate") is not None:
+        warmup = _calibration_then_filter(calibration.pop("estimate"))
+    estimate = run_fixed_lag(session, problem, config, options.seed, progress, warmup)
+    if psd is not None:
+        estimate.diagnostics.update({"motion_psd": list(psd), **calibration})
+    return estimate
+
+
+def _calibrated_density(session, problem: Problem, options: BackendOptions, progress: Progress | None
+                        ) -> tuple[tuple[float, ...] | None, dict, Progress | None]:
+    """The fixed-lag smoother's density from its first ``options.calibration_s`` of data (the
+    batch smoother's EM on them; ``BackendOptions.calibration_s``), with that smoother's estimate
+    of them (``"estimate"``: the warm-up, reported at the calibration's end); None when the
+    session is too short to leave anything after it."""
+    from graphpose.io.session import session_until
+
+    start = min(s.t[0] for s in (session.keypoints, session.robot) if len(s))
+    if session.duration < options.calibration_s + options.lag_s:
+        return None, {}, progress
+    started = time.perf_counter()
+    prefix = session_until(session, start + options.calibration_s)
+    plain = replace(options, motion_psd_given=None)
+    smoothed = BACKENDS["smoother"].run(prefix, problem, plain, _scaled(progress, 0.0, 0.3))
+    psd = smoothed.diagnostics.get("motion_psd")
+    info = {"calibration_s": options.calibration_s, "calibration_wall_s": time.perf_counter() - started,
+            "estimate": smoothed}
+    return (None if psd is None else tuple(psd)), info, _scaled(progress, 0.3, 1.0)
 
 
 def _nlp(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:
@@ -341,7 +435,7 @@ def _nlp(session, problem: Problem, options: BackendOptions, progress: Progress 
     elif problem.uses_stylus and problem.uses_keypoints:
         start = lambda fraction: filter_start(session, problem, options, fraction)  # noqa: E731
     initial, start_s, progress = _started(start, progress)
-    nlp_problem = smoothers_problem(problem, options)
+    nlp_problem = _given_density(smoothers_problem(problem, options), options)
     psd = None if initial is None else initial.diagnostics.get("motion_psd")
     if psd is not None:
         nlp_problem = replace(nlp_problem, motion=replace(nlp_problem.motion, acceleration_psd=tuple(psd)))

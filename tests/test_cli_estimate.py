@@ -215,3 +215,19 @@ def test_offsets_from_a_summary_refuse_what_is_not_one(tmp_path):
         keypoint_offsets_from_summary(path, 5)
     with pytest.raises(ValueError, match="cannot read"):
         keypoint_offsets_from_summary(tmp_path / "missing.json", 5)
+
+
+def test_the_motion_density_of_a_smoothers_summary_is_given_to_the_fixed_lag_smoother(folder, tmp_path, capsys):
+    batch = tmp_path / "batch"
+    assert main(["estimate", str(folder), "--backend", "smoother", "--particles", "100", "--out", str(batch)]) == 0
+    psd = json.loads((batch / "summary.json").read_text())["diagnostics"]["motion_psd"]
+    online = tmp_path / "online"
+    assert main(["estimate", str(folder), "--backend", "fixed-lag", "--particles", "100", "--out", str(online),
+                 "--motion-psd-from", str(batch / "summary.json")]) == 0
+    diagnostics = json.loads((online / "summary.json").read_text())["diagnostics"]
+    assert diagnostics["motion_psd"] == psd and "calibration_s" not in diagnostics
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"diagnostics": {}}')
+    assert main(["estimate", str(folder), "--backend", "fixed-lag", "--out", str(tmp_path / "x"),
+                 "--motion-psd-from", str(bad)]) == 2
+    assert "diagnostics.motion_psd" in capsys.readouterr().err

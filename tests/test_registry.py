@@ -113,3 +113,28 @@ def test_the_fixed_lag_backend_reports_deviations_and_estimates_the_offsets_fuse
     ignored = backend("fixed-lag").run(session, problem_for_session(session, "fused"),
                                        BackendOptions(particles=100, estimate_keypoint_offsets=False))
     assert ignored.q_std is None and "keypoint_offsets_m" not in ignored.diagnostics
+
+
+def test_the_fixed_lag_smoother_calibrates_its_density_on_its_first_seconds_causally():
+    """With the density estimated (the default) and none given, the fixed-lag smoother's first
+    ``calibration_s`` are the batch smoother's estimate of them, whose EM density it then runs
+    under; what comes later changes neither."""
+    from graphpose.io.session import session_until
+
+    session = simulate_session(3, "c", 5, SimulationSettings(duration=3.5)).session
+    problem = problem_for_session(session, "fused")
+    options = BackendOptions(particles=100, seed=2, calibration_s=1.5)
+    online = backend("fixed-lag").run(session, problem, options)
+    prefix = session_until(session, 1.5)
+    batch = backend("smoother").run(prefix, problem, options)
+    assert online.diagnostics["motion_psd"] == batch.diagnostics["motion_psd"]
+    assert online.diagnostics["calibration_s"] == 1.5
+    early = online.t <= batch.t[-1] - 1e-9
+    assert early.sum() >= 40
+    np.testing.assert_allclose(online.q[early], batch.q[:early.sum()], atol=1e-12)
+    shorter = backend("fixed-lag").run(session_until(session, 3.0), problem, options)
+    assert shorter.diagnostics["motion_psd"] == online.diagnostics["motion_psd"]
+    given = backend("fixed-lag").run(session, problem, replace(options, motion_psd_given=tuple(batch.diagnostics["motion_psd"])))
+    assert "calibration_s" not in given.diagnostics and given.diagnostics["motion_psd"] == batch.diagnostics["motion_psd"]
+    paper = backend("fixed-lag").run(session, problem, replace(options, motion_psd="prior"))
+    assert "motion_psd" not in paper.diagnostics

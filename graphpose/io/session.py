@@ -170,3 +170,19 @@ class Session:
         starts = [s.t[0] for s in (self.keypoints, self.robot) if len(s)]
         ends = [s.t[-1] for s in (self.keypoints, self.robot) if len(s)]
         return float(max(ends) - min(starts)) if starts else 0.0
+
+
+def session_until(session: Session, t_end: float) -> Session:
+    """The part of ``session`` up to ``t_end`` (inclusive): what an online estimator has seen by
+    then (both streams and the reference cut there)."""
+    from dataclasses import replace
+
+    kp, rb = session.keypoints, session.robot
+    k, r = kp.t <= t_end, rb.t <= t_end
+    keypoints = replace(kp, t=kp.t[k], frame=kp.frame[k], pixels=kp.pixels[k], confidence=kp.confidence[k])
+    robot = RobotStream(rb.t[r], rb.position[r], rb.rotation[r], rb.linear_velocity[r], rb.angular_velocity[r])
+    reference = None
+    if session.reference is not None:
+        keep = session.reference.t <= t_end
+        reference = PostureTrack(session.reference.t[keep], session.reference.q[keep]) if keep.any() else None
+    return replace(session, keypoints=keypoints, robot=robot, reference=reference)

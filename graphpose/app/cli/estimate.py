@@ -51,6 +51,26 @@ OFFSETS_FROM_HELP = ("fixed-lag backend, fused: the keypoint offsets' prior mean
                      "fixed-lag smoother's lagged deviations equal the batch's (bench/study_fixed_lag_offsets.py)")
 
 
+def motion_psd_from(path: str | None) -> tuple[float, ...] | None:
+    """``--motion-psd-from``: the density a smoother estimated (``diagnostics.motion_psd`` of its
+    ``summary.json``), None when not given."""
+    if path is None:
+        return None
+    import json
+
+    try:
+        document = json.loads(Path(path).read_text(encoding="utf-8"))
+        psd = tuple(float(v) for v in document["diagnostics"]["motion_psd"])
+    except OSError as error:
+        raise ValueError(f"{path}: cannot read it ({error.strerror or error})") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: expected the summary.json of graphpose estimate --backend smoother "
+                         f"(with diagnostics.motion_psd, 10 positive numbers)") from None
+    if len(psd) != len(JOINTS) or not all(np.isfinite(v) and v > 0 for v in psd):
+        raise ValueError(f"{path}: diagnostics.motion_psd must be {len(JOINTS)} positive numbers, got {list(psd)}")
+    return psd
+
+
 def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | None:
     """The ``--keypoint-offsets-from`` file's offsets (None when not given)."""
     if args.keypoint_offsets_from is None:
@@ -79,6 +99,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
                              estimate_camera=args.estimate_camera, estimate_time_offset=args.estimate_time_offset,
                              keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
                              keypoint_offsets_prior_m=_offsets_prior(args, problem),
+                             motion_psd_given=motion_psd_from(args.motion_psd_from),
                              estimate_keypoint_offsets=False if args.no_offset_estimate else
                              True if args.offset_estimate else None, motion_psd=args.motion_psd)
     bar = ProgressBar(f"{chosen.name} {args.sensors}")
@@ -128,7 +149,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
     if estimate.diagnostics.get("converged") is False:
         print(f"warning: {chosen.name} did not converge within its iteration limit: "
-              f"{_unconverged(estimate.diagnostics)}; the estimate is written from where it stopped "
+              f"{unconverged_stage(estimate.diagnostics)}; the estimate is written from where it stopped "
               f"(summary.json: diagnostics)", file=sys.stderr)
     if "deviation_from_reference_deg" in summary:
         d = summary["deviation_from_reference_deg"]
@@ -171,7 +192,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _unconverged(d: dict) -> str:
+def unconverged_stage(d: dict) -> str:
     """Which stage of a backend stopped at its iteration limit, for the warning."""
     if "resmoothing_converged" not in d:
         return f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
@@ -372,7 +393,12 @@ def register(commands) -> None:
                           help="smoother and nlp: the motion prior's spectral density per joint, estimated from the "
                                "session by expectation-maximisation (em, default; the nlp then starts from the "
                                "smoother) or the paper's (prior). Real strokes are faster than the paper's prior "
-                               "allows; the estimate is in summary.json (diagnostics.motion_psd)")
+                               "allows; the estimate is in summary.json (diagnostics.motion_psd). The fixed-lag "
+                               "smoother estimates it from its first 2 s (causally) and reports those seconds then")
+    estimate.add_argument("--motion-psd-from", metavar="SUMMARY_JSON",
+                          help="smoother, fixed-lag and nlp: the motion density a smoother estimated on a recording "
+                               "of the same set-up (diagnostics.motion_psd of its summary.json); the fixed-lag "
+                               "smoother then needs no calibration")
     _add_preflight_options(estimate, writes=True)
     estimate.add_argument("--rula", action="store_true",
                           help="also score posture.csv with RULA (the paper's profile; graphpose rula for others): "
