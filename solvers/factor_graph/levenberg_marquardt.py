@@ -120,7 +120,10 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
             if lam > config.max_lambda:
                 converged, reason = True, "lambda"  # no descent left at any damping: a minimum
                 break
-    diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
+    recent = history[-6:]
+    last_decrease = (recent[0] - recent[-1]) / (len(recent) - 1) / max(recent[-1], 1e-300) if len(recent) > 1 else 0.0
+    diagnostics = {"last_relative_decrease": float(last_decrease),      # per step, over the last five accepted
+                   "iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": ev.cost,
                    "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts,
                    "knots": sp.n_knots, "linear_solver": config.linear_solver, "damping": config.damping, **timing}

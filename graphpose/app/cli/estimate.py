@@ -195,7 +195,12 @@ def _run_estimate(args: argparse.Namespace) -> int:
 def unconverged_stage(d: dict) -> str:
     """Which stage of a backend stopped at its iteration limit, for the warning."""
     if "resmoothing_converged" not in d:
-        return f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
+        why = f"stopped after {d.get('iterations')} iterations ({d.get('stop_reason', 'iteration limit')})"
+        decrease = d.get("last_relative_decrease")
+        if decrease is not None and d.get("stop_reason") == "max_iterations":
+            why += (f", still lowering the cost by {decrease:.1e} of itself per step: a shallow valley along what "
+                    "the sensors leave to the motion prior (robot alone: the trunk and the arm's swivel)")
+        return why
     stages = []
     if not d.get("start_converged", True):
         stages.append(f"the start under the paper's prior stopped after {d.get('start_iterations')} iterations")
