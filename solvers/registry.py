@@ -366,9 +366,27 @@ def _smoother(session, problem: Problem, options: BackendOptions, progress: Prog
         # LM in far worse optima.
         start = lambda fraction: BACKENDS["fixed-lag"].run(session, problem, options, fraction)  # noqa: E731
     initial, start_s, progress = _started(start, progress)
-    estimate = run_smoother(session, _given_density(smoothers_problem(problem, options), options),
-                            smoother_config(options), options.seed, progress, initial=initial)
+    smoothing_problem = _given_density(smoothers_problem(problem, options), options)
+    estimate = run_smoother(session, smoothing_problem, smoother_config(options), options.seed, progress,
+                            initial=initial)
+    if initial is not None and problem.uses_keypoints and not problem.uses_stylus:
+        estimate = _both_depth_branches(session, smoothing_problem, options, estimate)
     return _timed_start(estimate, "initialiser_s", start_s)
+
+
+def _both_depth_branches(session, problem: Problem, options: BackendOptions, estimate: Estimate) -> Estimate:
+    """Camera alone: the smoother from the other depth branch of its estimate too, and the
+    better fit kept, with deviations that hold the other when the fits tie
+    (:mod:`solvers.depth_branches`)."""
+    from solvers.depth_branches import choose_branch, mirrored_start
+
+    started = time.perf_counter()
+    mirrored = mirrored_start(estimate, problem.body, session.camera)
+    other = run_smoother(session, problem, smoother_config(options), options.seed, initial=mirrored)
+    rows = int(np.isfinite(session.keypoints.pixels).sum()) + 2 * len(estimate.q[0]) * max(len(estimate.t) - 1, 1)
+    chosen = choose_branch(estimate, other, rows)
+    chosen.diagnostics["depth_branches"]["seconds"] = time.perf_counter() - started
+    return chosen
 
 
 def _fixed_lag(session, problem: Problem, options: BackendOptions, progress: Progress | None = None) -> Estimate:

@@ -1,0 +1,97 @@
+"""The two depth branches of a monocular arm, for camera-only estimates.
+
+One camera sees each arm segment's direction only up to a reflection in depth: the elbow may lie
+at either intersection of its viewing ray with the sphere of the upper arm's length about the
+shoulder, and the wrist likewise about the elbow. An estimate that fits the images equally well on
+the other branch is not known to be right, and its spread must say so. :func:`mirrored_start`
+builds the other branch of a trajectory (the elbow and wrist moved to their rays' other
+intersections, the posture refitted by inverse kinematics), the smoother is run from it, and
+:func:`choose_branch` keeps the better fit; when the two fits differ by less than the cost's
+own sampling spread, the reported deviations are widened to hold the other branch too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from graphpose.model.estimate import Estimate
+from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+
+SPREAD_SIGMAS = 2.0
+"""The branches are told apart when their costs differ by more than this many standard
+deviations of the cost itself (a chi-square cost of ``n`` rows, scaled to its observed level)."""
+
+
+def _ray_sphere(camera_centre: np.ndarray, point: np.ndarray, centre: np.ndarray, radius: float):
+    """Per frame, the unit ray from the camera through ``point``, the depth along it of the foot
+    of ``centre`` and the half-chord where the ray meets the sphere (NaN where it misses)."""
+    d = point - camera_centre
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    foot = np.sum(d * (centre - camera_centre), axis=-1, keepdims=True)
+    disc = foot**2 - (np.sum((centre - camera_centre) ** 2, axis=-1, keepdims=True) - radius**2)
+    return d, foot, np.sqrt(np.where(disc > 0, disc, np.nan))
+
+
+def _flipped(camera_centre: np.ndarray, point: np.ndarray, old_centre: np.ndarray, new_centre: np.ndarray,
+             radius: float) -> np.ndarray:
+    """``point`` (at ``radius`` from ``old_centre``) moved along its ray to ``radius`` from
+    ``new_centre`` on the other side in depth: nearer the camera than the new centre's foot where
+    it was farther than the old one's, and the reverse (the ray's nearest point to the new centre
+    where it misses the sphere: moving the elbow can put the wrist out of the forearm's reach,
+    and inverse kinematics then fits the start as near as it goes)."""
+    d, old_foot, _ = _ray_sphere(camera_centre, point, old_centre, radius)
+    _, new_foot, half = _ray_sphere(camera_centre, point, new_centre, radius)
+    side = np.sign(np.sum(d * (point - camera_centre), axis=-1, keepdims=True) - old_foot)
+    depth = new_foot - side * np.nan_to_num(half)
+    return camera_centre + depth * d
+
+
+def mirrored_landmarks(estimate: Estimate, body, camera) -> np.ndarray:
+    """(T, 6, 3) world landmarks of ``estimate`` with the elbow and the wrist (and the grasp
+    point with it) moved to the other branch."""
+    points = forward_kinematics(body, estimate.q).landmarks.copy()
+    T_world_camera = camera.T_camera_world.inverse()
+    centre = np.broadcast_to(T_world_camera.translation, points[:, 0].shape)
+    i_s, i_e, i_w, i_g = (LANDMARKS.index(n) for n in ("RShoulder", "RElbow", "RWrist", "Grasp"))
+    lengths = body.lengths
+    elbow = _flipped(centre, points[:, i_e], points[:, i_s], points[:, i_s], lengths.upper_arm)
+    wrist = _flipped(centre, points[:, i_w], points[:, i_e], elbow, lengths.lower_arm)
+    points[:, i_g] = wrist + (points[:, i_g] - points[:, i_w])
+    points[:, i_e], points[:, i_w] = elbow, wrist
+    return points
+
+
+def mirrored_start(estimate: Estimate, body, camera) -> Estimate:
+    """The other branch of ``estimate`` as a start: postures fitted to :func:`mirrored_landmarks`
+    by the re-targeting's inverse kinematics (the trunk kept where it was)."""
+    from graphpose.calibrate.retarget.ik import solve_ik  # the posture from landmarks: re-targeting's IK
+
+    targets = mirrored_landmarks(estimate, body, camera)
+    targets[:, LANDMARKS.index("MidHip")] = np.nan
+    q, _, _ = solve_ik(body.lengths, targets, body.T_world_pelvis, free=np.ones(len(estimate.q[0]), dtype=bool))
+    qdot = np.gradient(q, estimate.t, axis=0) if len(estimate.t) > 1 else np.zeros_like(q)
+    return Estimate(estimate.t, q, qdot, None, None, "mirrored " + (estimate.backend or "start"), estimate.mode)
+
+
+def choose_branch(first: Estimate, second: Estimate, rows: int) -> Estimate:
+    """The lower-cost of two smoothed estimates of one session (``diagnostics["final_cost"]``),
+    its deviations widened to hold the other when the data cannot tell them apart (cost
+    difference under :data:`SPREAD_SIGMAS` sampling deviations of a cost of ``rows`` rows).
+    ``diagnostics["depth_branches"]`` says what was compared and decided."""
+    best, other = sorted((first, second), key=lambda e: e.diagnostics["final_cost"])
+    c_best, c_other = best.diagnostics["final_cost"], other.diagnostics["final_cost"]
+    spread = SPREAD_SIGMAS * np.sqrt(2.0 * max(rows, 1)) * max(c_best / max(rows, 1), 1.0)
+    ambiguous = bool(c_other - c_best < spread)
+    difference = np.abs(best.q - np.array([np.interp(best.t, other.t, other.q[:, j])
+                                           for j in range(best.q.shape[1])]).T)
+    report = {"costs": [c_best, c_other], "cost_spread": float(spread), "ambiguous": ambiguous,
+              "chosen": best.diagnostics.get("initialiser", ""),
+              "joint_difference_deg_median": np.rad2deg(np.median(difference, axis=0)).tolist()}
+    q_std = best.q_std
+    if ambiguous:
+        base = np.zeros_like(best.q) if q_std is None else q_std
+        q_std = np.sqrt(base**2 + difference**2)
+    diagnostics = dict(best.diagnostics, depth_branches=report)
+    return replace(best, q_std=q_std, diagnostics=diagnostics)

@@ -1,0 +1,78 @@
+"""The two depth branches of a monocular arm (camera-only estimates)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphpose.model.estimate import Estimate
+from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+from graphpose.model.problem import problem_for_session
+from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.depth_branches import choose_branch, mirrored_landmarks, mirrored_start
+from solvers.registry import BackendOptions, backend
+
+S, E, W = (LANDMARKS.index(n) for n in ("RShoulder", "RElbow", "RWrist"))
+
+
+def _session():
+    return simulate_session(4, "a", 2, SimulationSettings(duration=2.0)).session
+
+
+def test_the_mirrored_arm_projects_where_the_arm_does_with_its_segment_lengths():
+    session = _session()
+    truth = session.reference
+    estimate = Estimate(truth.t, truth.q, np.gradient(truth.q, truth.t, axis=0), backend="truth")
+    body, camera = session.body, session.camera
+    original = forward_kinematics(body, truth.q).landmarks
+    mirrored = mirrored_landmarks(estimate, body, camera)
+    np.testing.assert_allclose(np.linalg.norm(mirrored[:, E] - mirrored[:, S], axis=1), body.lengths.upper_arm,
+                               rtol=1e-9)
+    # the wrist on its own ray at the forearm's length from the moved elbow, or as near as the ray comes
+    assert np.all(np.linalg.norm(mirrored[:, W] - mirrored[:, E], axis=1) >= body.lengths.lower_arm - 1e-9)
+    centre = camera.T_camera_world.inverse().translation
+    ray = (original[:, E] - centre) / np.linalg.norm(original[:, E] - centre, axis=1, keepdims=True)
+    foot = np.sum(ray * (original[:, S] - centre), axis=1)       # the shoulder's depth along the elbow's ray
+
+    def side(points):
+        return np.sign(np.sum(ray * (points[:, E] - centre), axis=1) - foot)
+
+    assert np.all(side(original) != side(mirrored))     # the elbow on the other side of the shoulder in depth
+    for i in (E, W):
+        np.testing.assert_allclose(camera.project(mirrored[:, i])[0], camera.project(original[:, i])[0], atol=1e-6)
+    depth = np.linalg.norm(original[:, E] - centre, axis=1) - np.linalg.norm(mirrored[:, E] - centre, axis=1)
+    assert np.median(np.abs(depth)) > 0.02          # the other branch is elsewhere in depth
+    start = mirrored_start(estimate, body, camera)
+    fitted = forward_kinematics(body, start.q).landmarks
+    # the start is on the other branch in most frames (its elbow nearer the mirrored elbow than the
+    # original; where the wrist is out of reach, the fit compromises)
+    assert np.mean(np.linalg.norm(fitted[:, E] - mirrored[:, E], axis=1)
+                   < np.linalg.norm(fitted[:, E] - original[:, E], axis=1)) > 0.5
+
+
+def _smoothed(q, cost, std=0.01):
+    t = np.arange(len(q)) / 30.0
+    return Estimate(t, q, np.zeros_like(q), np.full_like(q, std), None, "smoother", "camera",
+                    {"final_cost": cost, "initialiser": "x"})
+
+
+def test_tied_branches_widen_the_deviations_to_hold_both_and_a_clear_winner_keeps_its_own():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(20, 10))
+    b = a + rng.normal(0, 0.3, a.shape)
+    tied = choose_branch(_smoothed(a, 500.0), _smoothed(b, 510.0), rows=1000)
+    assert tied.diagnostics["depth_branches"]["ambiguous"] and np.array_equal(tied.q, a)
+    assert np.all(tied.q_std >= np.abs(a - b))
+    clear = choose_branch(_smoothed(a, 500.0), _smoothed(b, 900.0), rows=1000)
+    assert not clear.diagnostics["depth_branches"]["ambiguous"]
+    np.testing.assert_array_equal(clear.q_std, np.full_like(a, 0.01))
+    swapped = choose_branch(_smoothed(b, 900.0), _smoothed(a, 500.0), rows=1000)
+    np.testing.assert_array_equal(swapped.q, a)
+
+
+def test_camera_alone_the_smoother_compares_both_branches():
+    session = _session()
+    estimate = backend("smoother").run(session, problem_for_session(session, "camera"),
+                                       BackendOptions(particles=100, seed=1))
+    report = estimate.diagnostics["depth_branches"]
+    assert len(report["costs"]) == 2 and report["costs"][0] <= report["costs"][1]
+    assert report["cost_spread"] > 0 and estimate.q_std is not None
