@@ -65,6 +65,18 @@ TABLES = (
           "clear ones.",
           ("bench/bench_study.py", "--backends", "all", "--occlusion", "--subjects", "2", "--duration", "10"),
           ("bench/bench_study.py", "--backends", "all", "--occlusion", "--subjects", "1", "--duration", "4")),
+    Table("real-motion", "Accuracy of every backend on replayed real motion (mm at the landmarks)",
+          "The real clips shipped with graphpose (CMU subject 62: loosening a bolt, sawing, screwing, hammering, "
+          "closing a box; graphpose/data/motion) replayed through the simulator's camera and stylus, clear and "
+          "occluded: the camera sees the clips' own joint centres, so the estimators meet a body that is not their "
+          "rigid chain and motion no task generator made. Fused, per backend and scene: the elbow error's median "
+          "over the clips of each clip's median, each clip's median, the largest elbow error of any frame, the "
+          "elbow keypoint's reprojection error, the mean NEES against the re-targeted posture (10 if right) and "
+          "its share inside chi2(10)'s 95 % region, the wall time per session; then robot alone (LM's "
+          "convergence) and camera alone (the share of frames whose true elbow lies in the reported spread's "
+          "95 % region).",
+          ("bench/study_real_motion.py",),
+          ("bench/study_real_motion.py", "--backends", "pf,smoother,fixed-lag", "--camera-samples", "100")),
     Table("particle-filter", "Particle filter: time per fused step",
           "Milliseconds per fused step (one robot sample and one camera frame), the median over repeated steps, "
           "one core, at each particle count: the paper's bootstrap filter, the manifold proposal without and "
@@ -88,8 +100,8 @@ TABLES = (
           ("bench/bench_nlp.py", "--durations", "60"),
           ("bench/bench_nlp.py", "--durations", "20")),
     Table("nees-smoother", "Batch smoother: are its standard deviations right?",
-          "NEES of the batch smoother's marginal covariances (the `smoother` backend's fused default: keypoint "
-          "offsets estimated, their prior 9 mm) on simulated study sessions: the mean NEES over 10 (the factor by "
+          "NEES of the batch smoother's marginal covariances (under the paper's motion prior, the keypoint "
+          "offsets estimated with their prior 9 mm: `--motion-psd prior --offset-estimate`) on simulated study sessions: the mean NEES over 10 (the factor by "
           "which the covariances would have to be inflated; 1 if right), the share of knots inside chi2(10)'s "
           "two-sided 95 % region (95 % if right), and per joint the mean squared error over the reported "
           "variance (1 if right, above 1: the reported deviation too small).",
