@@ -39,7 +39,8 @@ def test_the_trc_has_pose2sims_header_mm_and_y_up(run):
     lines = (run / "keypoints3d.trc").read_text().splitlines()
     t, points = _keypoints(run)
     assert lines[0] == "PathFileType\t4\t(X/Y/Z)\tkeypoints3d.trc"
-    assert lines[1] == "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames"
+    assert lines[1] == ("DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame"
+                        "\tOrigNumFrames")
     values = lines[2].split("\t")
     assert values[2:5] == [str(len(t)), str(len(LANDMARKS)), "mm"] and values[6:] == ["0", str(len(t))]
     assert float(values[0]) == pytest.approx((len(t) - 1) / (t[-1] - t[0]), rel=1e-5)
@@ -70,7 +71,8 @@ def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
 
 def _xyz(angles) -> np.ndarray:
     a, b, c = angles
-    return _rotation(np.array([1.0, 0, 0]), a) @ _rotation(np.array([0, 1.0, 0]), b) @ _rotation(np.array([0, 0, 1.0]), c)
+    return (_rotation(np.array([1.0, 0, 0]), a) @ _rotation(np.array([0, 1.0, 0]), b)
+            @ _rotation(np.array([0, 0, 1.0]), c))
 
 
 def _numbers(element, tag):

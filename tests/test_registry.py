@@ -134,7 +134,9 @@ def test_the_fixed_lag_smoother_calibrates_its_density_on_its_first_seconds_caus
     np.testing.assert_allclose(online.q[early], batch.q[:early.sum()], atol=1e-12)
     shorter = backend("fixed-lag").run(session_until(session, 3.0), problem, options)
     assert shorter.diagnostics["motion_psd"] == online.diagnostics["motion_psd"]
-    given = backend("fixed-lag").run(session, problem, replace(options, motion_psd_given=tuple(batch.diagnostics["motion_psd"])))
-    assert "calibration_s" not in given.diagnostics and given.diagnostics["motion_psd"] == batch.diagnostics["motion_psd"]
+    given = backend("fixed-lag").run(session, problem,
+                                     replace(options, motion_psd_given=tuple(batch.diagnostics["motion_psd"])))
+    assert "calibration_s" not in given.diagnostics
+    assert given.diagnostics["motion_psd"] == batch.diagnostics["motion_psd"]
     paper = backend("fixed-lag").run(session, problem, replace(options, motion_psd="prior"))
     assert "motion_psd" not in paper.diagnostics

@@ -125,4 +125,5 @@ def test_a_bad_value_names_the_line(tmp_path):
     lines[5] = lines[5].replace(";", ";x", 1)
     (tmp_path / "log.csv").write_text("\n".join(lines) + "\n")
     with pytest.raises(ValueError, match=r"log.csv line 6: px = 'x.*' is not a number"):
-        import_robot_log(tmp_path / "log.csv", time="stamp_ns:ns", position="px,py,pz:mm", quaternion="ox,oy,oz,ow:xyzw")
+        import_robot_log(tmp_path / "log.csv", time="stamp_ns:ns", position="px,py,pz:mm",
+                         quaternion="ox,oy,oz,ow:xyzw")

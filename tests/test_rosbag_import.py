@@ -21,7 +21,8 @@ def _messages(store, robot, kind: str):
     """(stamp in ns, message type, message) of every sample: a PoseStamped, a TFMessage or a TwistStamped."""
     m = store.types
     Header, Time = m["std_msgs/msg/Header"], m["builtin_interfaces/msg/Time"]
-    Point, Quaternion, Vector3 = m["geometry_msgs/msg/Point"], m["geometry_msgs/msg/Quaternion"], m["geometry_msgs/msg/Vector3"]
+    Point, Quaternion = m["geometry_msgs/msg/Point"], m["geometry_msgs/msg/Quaternion"]
+    Vector3 = m["geometry_msgs/msg/Vector3"]
     q = quaternion_from_rotation(robot.rotation)
     for k in range(len(robot)):
         ns = int(round((T0 + robot.t[k]) * 1e9))
@@ -33,11 +34,11 @@ def _messages(store, robot, kind: str):
                 position=Point(x=p[0], y=p[1], z=p[2]), orientation=Quaternion(x=o[1], y=o[2], z=o[3], w=o[0])))
             yield ns, "geometry_msgs/msg/PoseStamped", msg
         elif kind == "tf":
-            def stamped(child, translation, rotation):
-                return m["geometry_msgs/msg/TransformStamped"](header=header, child_frame_id=child,
-                                                               transform=m["geometry_msgs/msg/Transform"](
-                                                                   translation=Vector3(x=translation[0], y=translation[1], z=translation[2]),
-                                                                   rotation=Quaternion(x=rotation[1], y=rotation[2], z=rotation[3], w=rotation[0])))
+            def stamped(child, translation, rotation, header=header):
+                transform = m["geometry_msgs/msg/Transform"](
+                    translation=Vector3(x=translation[0], y=translation[1], z=translation[2]),
+                    rotation=Quaternion(x=rotation[1], y=rotation[2], z=rotation[3], w=rotation[0]))
+                return m["geometry_msgs/msg/TransformStamped"](header=header, child_frame_id=child, transform=transform)
             msg = m["tf2_msgs/msg/TFMessage"](transforms=[stamped("camera_link", [1.0, 2.0, 3.0], [1.0, 0, 0, 0]),
                                                           stamped("stylus", p, o)])
             yield ns, "tf2_msgs/msg/TFMessage", msg
@@ -109,5 +110,6 @@ def test_bag_errors_name_what_is_there(tmp_path, capsys, argv, message):
 
 def test_not_a_bag(tmp_path, capsys):
     (tmp_path / "x.bag").write_text("hello")
-    assert main(["import", "rosbag", str(tmp_path / "x.bag"), "--pose-topic", "/p", "--out", str(tmp_path / "r.csv")]) == 2
+    assert main(["import", "rosbag", str(tmp_path / "x.bag"), "--pose-topic", "/p",
+                 "--out", str(tmp_path / "r.csv")]) == 2
     assert "not a readable ROS 1 or ROS 2 bag" in capsys.readouterr().err

@@ -345,7 +345,8 @@ def _independent(q: np.ndarray) -> dict:
         "upper_arm_flexion_deg": flexion,
         "upper_arm_extension_deg": extension,
         "upper_arm_abduction_deg": np.degrees(np.arcsin(np.clip(u[2], -1, 1))),
-        "elbow_flexion_deg": np.degrees(np.arccos(np.clip(np.dot(p[3] - p[2], f) / np.linalg.norm(p[3] - p[2]) / np.linalg.norm(f), -1, 1))),
+        "elbow_flexion_deg": np.degrees(np.arccos(np.clip(
+            np.dot(p[3] - p[2], f) / np.linalg.norm(p[3] - p[2]) / np.linalg.norm(f), -1, 1))),
         "wrist_midline_m": float(axes[2] @ (p[4] - p[0])),
         "forearm_out_deg": np.degrees(np.arcsin(np.clip(f_hat @ normal, -1, 1))),
     }
@@ -701,7 +702,8 @@ def test_surrogate_tends_to_the_exact_score():
 def test_surrogate_follows_the_profile():
     q = _working_posture()
     light = float(rula.surrogate_scores(BODY, q))
-    heavy = float(rula.surrogate_scores(BODY, q, rula.RulaProfile(load_kg=12.0, load_pattern="static", muscle_use=True)))
+    heavy = float(rula.surrogate_scores(BODY, q,
+                                        rula.RulaProfile(load_kg=12.0, load_pattern="static", muscle_use=True)))
     assert 1.0 <= light < heavy <= 7.0
 
 
@@ -769,7 +771,8 @@ def test_command_scores_a_posture_file(tmp_path, capsys):
     assert summary["max_score"] == int(scores[:, 1 + rula.SCORE_COLUMNS.index("final")].max())
     assert set(summary["fraction_of_time_per_action_level"]) == {"1", "2", "3", "4"}
     assert sum(summary["fraction_of_time_per_action_level"].values()) == pytest.approx(1.0)
-    assert summary["profile"] == json.loads(json.dumps(rula.profile_description(rula.RulaProfile(), rula.RulaThresholds())["profile"]))
+    profile = rula.profile_description(rula.RulaProfile(), rula.RulaThresholds())["profile"]
+    assert summary["profile"] == json.loads(json.dumps(profile))
     measured = (tmp_path / "out" / "rula_measurements.csv").read_text().splitlines()[0].split(",")
     assert measured == ["t", *rula.MEASUREMENT_COLUMNS]
 
@@ -781,7 +784,8 @@ def _demo_body():
 
 
 def test_command_profile_options(tmp_path):
-    posture_csv = _write(tmp_path / "p.csv", [_row(0.0, np.rad2deg(_working_posture())), _row(0.1, np.rad2deg(_working_posture()))])
+    posture_csv = _write(tmp_path / "p.csv",
+                         [_row(0.0, np.rad2deg(_working_posture())), _row(0.1, np.rad2deg(_working_posture()))])
     _run(posture_csv, "--out", tmp_path / "a")
     _run(posture_csv, "--out", tmp_path / "b", "--load-kg", "12", "--load-pattern", "static", "--muscle-use",
          "--neck-flexion", "25", "--trunk", "profile")
@@ -806,11 +810,13 @@ def test_command_help_mentions_the_outputs(capsys):
 
 
 @pytest.mark.parametrize("header, rows, message", [
-    (HEADER.replace(",wrist_deviation_deg", ""), ["0" + ",0" * 9], r"p\.csv:1: missing column\(s\) wrist_deviation_deg"),
+    (HEADER.replace(",wrist_deviation_deg", ""), ["0" + ",0" * 9],
+     r"p\.csv:1: missing column\(s\) wrist_deviation_deg"),
     (HEADER.replace("elbow_flexion_deg,forearm_pronation_deg", "forearm_pronation_deg,elbow_flexion_deg"),
      [_row(0.0)], r"p\.csv:1: columns out of order: column 8 is 'forearm_pronation_deg'"),
     (HEADER + ",extra_deg", [_row(0.0) + ",0"], r"p\.csv:1: unexpected column\(s\) extra_deg"),
-    (HEADER, [_row(0.0), "0.1,1,2,x,4,5,6,7,8,9,10"], r"p\.csv:3: column torso_axial_rotation_deg: 'x' is not a number"),
+    (HEADER, [_row(0.0), "0.1,1,2,x,4,5,6,7,8,9,10"],
+     r"p\.csv:3: column torso_axial_rotation_deg: 'x' is not a number"),
     (HEADER, [_row(0.0), "", _row(0.1).replace(",0,0,0", ",nan,0,0", 1)], r"p\.csv:4: column \w+: nan is not a finite"),
     (HEADER, [_row(0.0), "0.1,1,2"], r"p\.csv:3: 3 values where the header has 11"),
     (HEADER, [_row(0.0), _row(0.0)], r"p\.csv:3: t = 0 s does not increase"),

@@ -44,7 +44,8 @@ def test_pose2sim_camera_choice(name, message):
 
 def test_a_camera_file_of_neither_kind_says_what_was_expected(tmp_path):
     (tmp_path / "cam.txt").write_text("fx 1000\nfy 1000\n")
-    with pytest.raises(ValueError, match=r"cam.txt: not a readable OpenCV FileStorage file .*nor a Pose2Sim calibration; "
+    with pytest.raises(ValueError, match=r"cam.txt: not a readable OpenCV FileStorage file "
+                                         r".*nor a Pose2Sim calibration; "
                                          r"expected OpenCV FileStorage YAML or XML .* or a Pose2Sim Calib\*.toml"):
         read_any_camera(tmp_path / "cam.txt")
 
@@ -87,7 +88,8 @@ def test_halpe_and_coco17_give_the_models_landmarks_like_body25b(tmp_path, layou
 
 def test_a_keypoint_count_no_layout_has_is_refused(tmp_path):
     (tmp_path / "a_000000000000_keypoints.json").write_text(json.dumps({"people": [{"pose_keypoints_2d": [1.0] * 60}]}))
-    with pytest.raises(ValueError, match=r"60 numbers per person \(20 keypoints x \(x, y, c\)\) is none of the layouts"):
+    with pytest.raises(ValueError,
+                       match=r"60 numbers per person \(20 keypoints x \(x, y, c\)\) is none of the layouts"):
         detect_layout(tmp_path)
 
 
@@ -129,7 +131,8 @@ def test_init_with_measured_geometry_and_a_robot_leaves_nothing_unknown(tmp_path
     (["--layout", "COCO_18"], r"cam01.0000.json .*75 numbers, expected 54"),
 ])
 def test_init_refuses_bad_input_clearly(tmp_path, capsys, argv, message):
-    assert main(["init", str(tmp_path / "s"), "--keypoints", str(JSON), "--fps", "60", "--camera", str(YML), *argv]) == 2
+    assert main(["init", str(tmp_path / "s"), "--keypoints", str(JSON), "--fps", "60", "--camera", str(YML),
+                 *argv]) == 2
     assert re.search(message, capsys.readouterr().err)
     assert not (tmp_path / "s").exists()
 

@@ -56,7 +56,8 @@ def _span(t: np.ndarray) -> dict:
     return {"start_s": float(t[0]), "end_s": float(t[-1]), "duration_s": float(t[-1] - t[0])} if len(t) else {}
 
 
-def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION, sensors: str | None = None) -> dict:
+def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION,
+                    sensors: str | None = None) -> dict:
     """Read every part of a session folder and describe it; problems are collected, not raised.
 
     Besides each file's own checks, the set-up's plausibility

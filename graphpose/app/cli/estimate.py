@@ -143,7 +143,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
 
             T = correction["T_camera_world"]
             write_camera(Path(staging) / "camera_estimated.yml",
-                         session.camera.with_extrinsics(Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
+                         session.camera.with_extrinsics(
+                             Transform(np.array(T["rotation"]), np.array(T["translation_m"]))),
                          comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
@@ -363,7 +364,8 @@ def register(commands) -> None:
                           help="robot (Eq. 4), camera (Eq. 2) or fused (Eq. 5; default)")
     estimate.add_argument("--out", required=True, help="output folder")
     estimate.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    estimate.add_argument("--particles", type=int, default=500, help="particle-filter population (default 500, the paper's)")
+    estimate.add_argument("--particles", type=int, default=500,
+                          help="particle-filter population (default 500, the paper's)")
     estimate.add_argument("--precision", choices=["float64", "float32"], default="float64", help=PRECISION_HELP)
     estimate.add_argument("--validity", action="store_true",
                           help="the posture validity v_p (Jiang & Liu's arm network): the particle filters weight "

@@ -61,7 +61,8 @@ def register(commands) -> None:
     robot.add_argument("--quaternion", required=True, metavar="A,B,C,D[:wxyz|xyzw]",
                        help="the orientation's columns, in the order the suffix names (default wxyz)")
     robot.add_argument("--velocity", metavar="VX,VY,VZ[:m/s|mm/s]", help="logged linear velocity, base frame")
-    robot.add_argument("--angular-velocity", metavar="WX,WY,WZ[:rad/s|deg/s]", help="logged angular velocity, base frame")
+    robot.add_argument("--angular-velocity", metavar="WX,WY,WZ[:rad/s|deg/s]",
+                       help="logged angular velocity, base frame")
     robot.add_argument("--smooth", type=_smooth, default=DEFAULT_SMOOTH_S, metavar="S", help=smooth_help)
     robot.set_defaults(handler=_run_robot)
 

@@ -37,7 +37,8 @@ def register(commands) -> None:
         epilog=("example: graphpose init my_session --keypoints pose/cam01_json --fps 60 --camera Calib.toml "
                 "--camera-name cam_01 --subject-stature 1.75"))
     parser.add_argument("session", metavar="SESSION", help="the session folder to write (must not exist)")
-    parser.add_argument("--keypoints", required=True, metavar="DIR", help="the keypoint JSON folder, one file per frame")
+    parser.add_argument("--keypoints", required=True, metavar="DIR",
+                        help="the keypoint JSON folder, one file per frame")
     times = parser.add_mutually_exclusive_group(required=True)
     times.add_argument("--fps", type=float, metavar="F", help="frame n was taken at n / F s (on the robot's clock)")
     times.add_argument("--frames", metavar="FRAMES.csv", help="the time of every frame: frame,t (s)")

@@ -107,8 +107,9 @@ def register(commands) -> None:
             "(1993); with <joint>_std_deg columns (graphpose estimate's posture.csv) also the grand score's "
             "distribution from the posterior. Upper arm, lower arm, wrist, wrist twist and (by default) trunk "
             "are measured on the posture; the neck, shoulder elevation, arm support, legs, muscle use and load "
-            "come from a profile whose defaults are the paper's study assumptions (seated, load under 2 kg intermittent, muscle "
-            "use under 4 times per minute, neck 0-10 deg flexion and untwisted, legs and feet supported). "
+            "come from a profile whose defaults are the paper's study assumptions (seated, load under 2 kg "
+            "intermittent, muscle use under 4 times per minute, neck 0-10 deg flexion and untwisted, legs and "
+            "feet supported). "
             "Writes rula_scores.csv (every worksheet score per step), rula_measurements.csv (the measured "
             "angles and distances) and rula_summary.json (maximum grand score, its action level, the fraction "
             "of time at each action level, the profile used). Thresholds and definitions: docs/rula.md."),
