@@ -101,7 +101,8 @@ TABLES = (
           ("bench/bench_nlp.py", "--durations", "20")),
     Table("nees-smoother", "Batch smoother: are its standard deviations right?",
           "NEES of the batch smoother's marginal covariances (under the paper's motion prior, the keypoint "
-          "offsets estimated with their prior 9 mm: `--motion-psd prior --offset-estimate`) on simulated study sessions: the mean NEES over 10 (the factor by "
+          "offsets estimated with their prior 9 mm: `--motion-psd prior --offset-estimate`) on simulated "
+          "study sessions: the mean NEES over 10 (the factor by "
           "which the covariances would have to be inflated; 1 if right), the share of knots inside chi2(10)'s "
           "two-sided 95 % region (95 % if right), and per joint the mean squared error over the reported "
           "variance (1 if right, above 1: the reported deviation too small).",
