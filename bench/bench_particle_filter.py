@@ -108,7 +108,7 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
     robot, camera = session.robot, session.keypoints
     x0, n = pf.x.copy(order="K"), config.n_particles    # keeps the filter's memory order
     m = measurement_vector(robot.measurement(5))
-    sensor = pf.problem.keypoints
+    sensor = pf.problem.require_keypoints()
     pixels = np.ascontiguousarray(np.nan_to_num(camera.pixels[3]).ravel())
     weights = sensor.weights(camera.pixels[3], camera.confidence[3])
     w = np.random.default_rng(2).random(n)

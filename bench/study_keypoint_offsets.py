@@ -52,7 +52,7 @@ from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 def true_offsets(sim, sp: SmoothingProblem) -> np.ndarray:
     """(2 K,) m: per keypoint and image axis, the median over the session of the detection
     minus the projected true landmark, divided by the pixels per metre there."""
-    sensor = sp.problem.keypoints
+    sensor = sp.problem.require_keypoints()
     points = sim.truth_keypoints3d[:, list(sensor.landmark_indices)]
     uv, _ = sensor.camera.project(points)
     depth = sensor.camera.T_camera_world.apply(points)[..., 2]
@@ -114,7 +114,7 @@ def main() -> None:
     for name, miss in offset_errors.items():
         print(f"{name}, per keypoint, RMS over sessions of the true offset -> of the estimate's error (mm, u | v): "
               + "; ".join(f"{k} {1e3 * s[0]:.1f}->{1e3 * m[0]:.1f} | {1e3 * s[1]:.1f}->{1e3 * m[1]:.1f}"
-                          for k, s, m in zip(problem.keypoints.landmarks, size, rms(miss))))
+                          for k, s, m in zip(problem.require_keypoints().landmarks, size, rms(miss))))
 
 
 if __name__ == "__main__":

@@ -176,7 +176,7 @@ def main() -> None:
             axis, direction = rng.normal(size=3), rng.normal(size=3)
             spoil = Transform(rotation_from_rotvec(np.deg2rad(args.camera_deg) * axis / np.linalg.norm(axis)),
                               args.camera_m * direction / np.linalg.norm(direction))
-            sensor = problem.keypoints
+            sensor = problem.require_keypoints()
             problem = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(spoil @ T_true)))
         started = time.perf_counter()
         pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), args.seed)

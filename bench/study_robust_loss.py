@@ -55,13 +55,13 @@ def _one(job: tuple) -> dict:
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
-    K = len(problem.keypoints.std_px)
+    K = len(problem.require_keypoints().std_px)
     out = {}
     truth = Estimate(sim.truth.t, sim.truth.q, np.zeros_like(sim.truth.q), backend="truth")
     for name, smoothing, psd_scale, keypoint_std in variants:
         scaled = replace(problem, motion=replace(problem.motion, acceleration_psd=tuple(
             psd_scale * np.asarray(problem.motion.acceleration_psd))),
-            keypoints=replace(problem.keypoints, std_px=(keypoint_std,) * K))
+            keypoints=replace(problem.require_keypoints(), std_px=(keypoint_std,) * K))
         for start, label in ((pf, name), (truth, name + " from truth"))[:2 if from_truth else 1]:
             est = run_smoother(sim.session, scaled, SmootherConfig(smoothing=smoothing, marginals=False), seed,
                                initial=start)

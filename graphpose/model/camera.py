@@ -240,13 +240,13 @@ def camera_pose_looking_at(position: Sequence[float], target: Sequence[float],
                            up: Sequence[float] = (0.0, 0.0, 1.0)) -> Transform:
     """``T_world_camera`` of a camera at ``position`` whose optical axis points at ``target``,
     image ``v`` axis (down) opposite to ``up`` (OpenCV: x right, y down, z forward)."""
-    position, target, up = (np.asarray(a, dtype=float) for a in (position, target, up))
-    forward = target - position
+    p, target_, up_ = (np.asarray(a, dtype=float) for a in (position, target, up))
+    forward = target_ - p
     if np.linalg.norm(forward) < 1e-9:
         raise ValueError("camera position and target coincide")
     z = forward / np.linalg.norm(forward)
-    x = np.cross(z, up)
+    x = np.cross(z, up_)
     if np.linalg.norm(x) < 1e-9:
         raise ValueError("the optical axis is parallel to 'up'; choose another up direction")
     x /= np.linalg.norm(x)
-    return Transform(np.column_stack([x, np.cross(z, x), z]), position)
+    return Transform(np.column_stack([x, np.cross(z, x), z]), p)

@@ -9,8 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
-from graphpose.model.ops import NUMPY, Mat3, Ops, Vec3, cross, dot, scale
+from graphpose.model.ops import NUMPY, Mat3, Ops, Vec3, cross, dot, mat3, scale
 
 ROTATION_TOLERANCE = 1e-6
 """Largest accepted entry of ``|R^T R - I|`` and of ``|det R - 1|``."""
@@ -89,7 +90,7 @@ class Transform:
                    check_finite_vector(T[:3, 3], 3, f"{name} translation"))
 
     @classmethod
-    def from_rvec_tvec(cls, rvec: object, tvec: object) -> Transform:
+    def from_rvec_tvec(cls, rvec: npt.ArrayLike, tvec: npt.ArrayLike) -> Transform:
         """From OpenCV's rotation vector and translation (as returned by ``cv2.solvePnP``)."""
         return cls(rotation_from_rotvec(check_finite_vector(np.ravel(rvec), 3, "rvec")),
                    check_finite_vector(np.ravel(tvec), 3, "tvec"))
@@ -171,8 +172,7 @@ def cayley_rotation(b: Vec3) -> Mat3:
     n = b[0] * b[0] + b[1] * b[1] + b[2] * b[2]
     s = 2.0 / (1.0 + n)
     S = ((0.0, b[2], -b[1]), (-b[2], 0.0, b[0]), (b[1], -b[0], 0.0))      # columns of [b]x
-    return tuple(tuple((1.0 if i == j else 0.0) + s * (S[j][i] + b[i] * b[j] - (n if i == j else 0.0))
-                       for i in range(3)) for j in range(3))
+    return mat3(lambda i, j: (1.0 if i == j else 0.0) + s * (S[j][i] + b[i] * b[j] - (n if i == j else 0.0)))
 
 
 def rotation_from_quaternion(quaternion: object, *, scalar_first: bool = True,
@@ -280,8 +280,7 @@ def so3_right_jacobian_inverse(ops: Ops, phi: Vec3) -> Mat3:
 def rotvec_from_rotation(R: np.ndarray) -> np.ndarray:
     """Batched numpy :func:`so3_log`: (..., 3, 3) -> (..., 3)."""
     R = np.asarray(R, dtype=float)
-    cols = tuple(tuple(R[..., i, j] for i in range(3)) for j in range(3))
-    return np.stack(np.broadcast_arrays(*so3_log(NUMPY, cols)), axis=-1)
+    return np.stack(np.broadcast_arrays(*so3_log(NUMPY, mat3(lambda i, j: R[..., i, j]))), axis=-1)
 
 
 def columns_of(R: np.ndarray) -> Mat3:

@@ -110,7 +110,7 @@ def interpolate(X: np.ndarray, att: Attachment) -> np.ndarray:
     """States (n, 20) at the attached instants from the knot states ``X`` (T, 20)."""
     a, b = X[att.interval], X[att.interval + 1]
     blocks = [tuple(tuple(m[:, i, j, None] for j in range(2)) for i in range(2)) for m in (att.lam, att.psi)]
-    q, v = interpolated_values(*blocks, a[:, :N_JOINTS], a[:, N_JOINTS:], b[:, :N_JOINTS], b[:, N_JOINTS:])
+    q, v = interpolated_values(blocks[0], blocks[1], a[:, :N_JOINTS], a[:, N_JOINTS:], b[:, :N_JOINTS], b[:, N_JOINTS:])
     return np.concatenate([q, v], axis=1)
 
 

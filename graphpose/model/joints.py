@@ -145,7 +145,7 @@ def check_posture(q: object, name: str = "q") -> np.ndarray:
     return q
 
 
-def within_limits(q: np.ndarray) -> np.ndarray:
+def within_limits(q: np.ndarray) -> np.ndarray | np.bool_:
     """Boolean (...,) array: every angle of the posture inside its closed range.
 
     Compared joint by joint (the joint axis first), which is contiguous for coordinate-major

@@ -37,14 +37,14 @@ def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
     """(C, K) the offsets' scale to pixels: pixels per metre across the line of sight at each
     camera frame's predicted landmarks, at the knot states ``X``."""
     landmarks = landmark_positions(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
-    return sp.problem.keypoints.camera.fx / camera_depth(sp.problem.keypoints, landmarks)
+    return sp.problem.require_keypoints().camera.fx / camera_depth(sp.problem.require_keypoints(), landmarks)
 
 
 def offset_derivatives(sp: SmoothingProblem, pixels_per_metre: np.ndarray, sqrt_weight: np.ndarray) -> np.ndarray:
     """(C, K) each camera row's derivative with respect to its own keypoint's offset (both image
     axes alike): the detection's weight over the deviation (the row per pixel), times the IRLS
     weight's square root ``sqrt_weight`` (C, K), times ``pixels_per_metre`` (C, K)."""
-    sensor = sp.problem.keypoints
+    sensor = sp.problem.require_keypoints()
     weight = sensor.weights(sp.pixels, sp.confidence)
     return weight / np.asarray(sensor.std_px, dtype=float) * sqrt_weight * pixels_per_metre
 
@@ -73,5 +73,5 @@ def loosened_problem(problem: Problem, scale: float) -> Problem:
 def well_seen(sp: SmoothingProblem, min_fraction: float) -> np.ndarray:
     """(2 K,) whether each offset's keypoint is detected (weight > 0: present, above the
     confidence threshold) in at least ``min_fraction`` of the camera frames."""
-    weights = sp.problem.keypoints.weights(sp.pixels, sp.confidence)          # (C, K)
+    weights = sp.problem.require_keypoints().weights(sp.pixels, sp.confidence)          # (C, K)
     return np.repeat(np.mean(weights > 0, axis=0) >= min_fraction, 2)

@@ -34,6 +34,7 @@ from graphpose.model.joints import JOINTS, N_JOINTS, check_posture
 from graphpose.model.ops import (
     Mat3,
     Scalar,
+    Scalars,
     Vec3,
     add,
     columns_from_array,
@@ -160,7 +161,7 @@ def _rotate(R: Mat3, axis: int, c: Scalar, s: Scalar) -> Mat3:
     return tuple(cols)  # type: ignore[return-value]
 
 
-def evaluate_chain(cos_q: Sequence[Scalar], sin_q: Sequence[Scalar], lengths: Sequence[Scalar],
+def evaluate_chain(cos_q: Scalars, sin_q: Scalars, lengths: Scalars,
                    R_world_pelvis: Mat3, p_world_pelvis: Vec3,
                    R_grasp_stylus: Mat3, p_grasp_stylus: Vec3) -> ChainFrames:
     """Walk :data:`CHAIN`: the one forward-kinematics definition.
@@ -208,7 +209,7 @@ def point_jacobian(frames: ChainFrames, point: Vec3, upstream: int) -> list[Vec3
     return columns
 
 
-def stylus_twist_of(frames: ChainFrames, qdot: Sequence[Scalar]) -> tuple[Vec3, Vec3]:
+def stylus_twist_of(frames: ChainFrames, qdot: Scalars) -> tuple[Vec3, Vec3]:
     """Linear velocity of the stylus point and angular velocity of the hand (world frame)."""
     v: Vec3 = (0.0, 0.0, 0.0)
     w: Vec3 = (0.0, 0.0, 0.0)
@@ -242,6 +243,12 @@ class Kinematics:
     (3), then angular velocity (3), both in the world frame, when asked for."""
     frames: ChainFrames | None = None
     """The same results as scalars (batch-shaped arrays), for the shared residual formulas."""
+
+    def scalar_frames(self) -> ChainFrames:
+        """:attr:`frames`, which :func:`forward_kinematics` always fills (a clear error otherwise)."""
+        if self.frames is None:
+            raise ValueError("these kinematics have no scalar frames: compute them with forward_kinematics")
+        return self.frames
 
 
 def _stack(vectors: Sequence[Vec3], batch: tuple[int, ...]) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.noise import paper_acceleration_psd
-from graphpose.model.ops import Scalar
+from graphpose.model.ops import Scalar, Scalars
 
 STATE_SIZE = 2 * N_JOINTS
 
@@ -114,8 +114,8 @@ class MotionResidual(NamedTuple):
     """(20, 20)."""
 
 
-def motion_residual_values(x0: Sequence[Scalar], x1: Sequence[Scalar], dt: Scalar,
-                           acceleration_psd: Sequence[float]) -> list[Scalar]:
+def motion_residual_values(x0: Scalars, x1: Scalars, dt: Scalar,
+                           acceleration_psd: Sequence[float] | np.ndarray) -> list[Scalar]:
     """The whitened motion residual on scalars of any namespace (20 entries, position rows
     first): the one definition that every backend evaluates."""
     out_q, out_v = [], []
@@ -161,7 +161,7 @@ def fitted_acceleration_psd(t: object, q: object, qdot: object | None = None) ->
     dt = np.diff(t)
     if not np.all(np.isfinite(dt) & (dt > 0)):
         raise ValueError("times must be finite and strictly increasing")
-    qdot = np.gradient(q, t, axis=0) if qdot is None else np.asarray(qdot, dtype=float)
+    qdot = np.asarray(np.gradient(q, t, axis=0) if qdot is None else qdot, dtype=float)
     if qdot.shape != q.shape:
         raise ValueError(f"qdot must have the shape of q {q.shape}, got {qdot.shape}")
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))):
@@ -171,8 +171,8 @@ def fitted_acceleration_psd(t: object, q: object, qdot: object | None = None) ->
     return 0.5 * np.mean(w[:, :N_JOINTS] ** 2 + w[:, N_JOINTS:] ** 2, axis=0)
 
 
-def velocity_smoothness_values(x0: Sequence[Scalar], x1: Sequence[Scalar],
-                               std: Sequence[float]) -> list[Scalar]:
+def velocity_smoothness_values(x0: Scalars, x1: Scalars,
+                               std: Sequence[float] | np.ndarray) -> list[Scalar]:
     """The paper's Sigma_4 term, whitened: ``(qdot_1 - qdot_0) / std`` (10 entries)."""
     return [(x1[N_JOINTS + j] - x0[N_JOINTS + j]) / std[j] for j in range(N_JOINTS)]
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from graphpose.model.camera import (
     Camera,
@@ -51,6 +52,7 @@ from graphpose.model.ops import (
     Mat3,
     Ops,
     Scalar,
+    Scalars,
     Vec3,
     add,
     columns_from_array,
@@ -117,7 +119,7 @@ class KeypointSensor:
     def landmark_indices(self) -> tuple[int, ...]:
         return tuple(landmark_index(name) for name in self.landmarks)
 
-    def weights(self, pixels: np.ndarray, confidence: np.ndarray) -> np.ndarray:
+    def weights(self, pixels: np.ndarray, confidence: npt.ArrayLike) -> np.ndarray:
         """(..., K) weights of detections; 0 for missing or low-confidence keypoints."""
         confidence = np.asarray(confidence, dtype=float)
         present = (np.all(np.isfinite(pixels), axis=-1) & np.isfinite(confidence)
@@ -143,7 +145,7 @@ class StylusMeasurement(NamedTuple):
 # The residuals on scalars: one definition for every backend.
 
 
-def stylus_prediction_values(frames: ChainFrames, qdot: Sequence[Scalar], R_robot_world: Mat3,
+def stylus_prediction_values(frames: ChainFrames, qdot: Scalars, R_robot_world: Mat3,
                              t_robot_world: Vec3) -> tuple[Vec3, Mat3, Vec3, Vec3]:
     """Predicted stylus position, rotation, linear and angular velocity in the robot frame."""
     v_world, w_world = stylus_twist_of(frames, qdot)
@@ -152,9 +154,9 @@ def stylus_prediction_values(frames: ChainFrames, qdot: Sequence[Scalar], R_robo
             matvec(R_robot_world, v_world), matvec(R_robot_world, w_world))
 
 
-def stylus_residual_values(ops: Ops, frames: ChainFrames, qdot: Sequence[Scalar], R_robot_world: Mat3,
+def stylus_residual_values(ops: Ops, frames: ChainFrames, qdot: Scalars, R_robot_world: Mat3,
                            t_robot_world: Vec3, measured: tuple[Vec3, Mat3, Vec3, Vec3],
-                           std: Sequence[Scalar]) -> list[Scalar]:
+                           std: Scalars) -> list[Scalar]:
     """The 12 whitened stylus residual entries (see the module docstring)."""
     p, R, v, w = stylus_prediction_values(frames, qdot, R_robot_world, t_robot_world)
     p_m, R_m, v_m, w_m = measured
@@ -166,7 +168,7 @@ def stylus_residual_values(ops: Ops, frames: ChainFrames, qdot: Sequence[Scalar]
 
 def keypoint_residual_values(ops: Ops, frames: ChainFrames, camera: CameraParameters,
                              landmark_indices: Sequence[int], pixels: Sequence[tuple[Scalar, Scalar]],
-                             weights: Sequence[Scalar], std_px: Sequence[Scalar]) -> list[Scalar]:
+                             weights: Scalars, std_px: Scalars) -> list[Scalar]:
     """Whitened keypoint residuals, ``2 K`` entries (u then v of each keypoint).
 
     ``pixels`` of a keypoint with weight 0 must still be finite (any value): the residual is
@@ -180,7 +182,7 @@ def keypoint_residual_values(ops: Ops, frames: ChainFrames, camera: CameraParame
 
 
 def stylus_jacobian_values(ops: Ops, frames: ChainFrames, R_robot_world: Mat3, rotation_error: Vec3,
-                           inverse_std: Sequence[Scalar]) -> tuple[list[list[Scalar]], list[list[Scalar]]]:
+                           inverse_std: Scalars) -> tuple[list[list[Scalar]], list[list[Scalar]]]:
     """The whitened stylus residual's analytic Jacobians on scalars, ``(d_pose, d_twist)``: for
     each joint ``i`` (10 columns), ``d_pose[i]`` the 6 entries ``d (pose rows) / d q_i`` and
     ``d_twist[i]`` the 6 entries ``d (twist rows) / d qdot_i``.
@@ -206,8 +208,8 @@ def stylus_jacobian_values(ops: Ops, frames: ChainFrames, R_robot_world: Mat3, r
 
 
 def keypoint_jacobian_values(ops: Ops, frames: ChainFrames, camera: CameraParameters,
-                             landmark_indices: Sequence[int], weights: Sequence[Scalar],
-                             std_px: Sequence[Scalar]) -> list[list[Scalar]]:
+                             landmark_indices: Sequence[int], weights: Scalars,
+                             std_px: Scalars) -> list[list[Scalar]]:
     """The analytic Jacobian ``d / d q`` of :func:`keypoint_residual_values` on scalars: ``2 K``
     rows (u then v of each keypoint) of 10 entries, 0.0 for the joints that do not move the
     landmark.
@@ -265,7 +267,7 @@ def stylus_residual(sensor: StylusSensor, kinematics: Kinematics, qdot: object,
     the costliest), for callers that only correct the pose in q.
     """
     qdot = check_posture(qdot, "qdot")
-    frames = kinematics.frames
+    frames = kinematics.scalar_frames()
     T_robot_world = sensor.T_world_robot.inverse()
     R_rw = columns_from_array(T_robot_world.rotation)
     measured_scalars = (_triple(np.asarray(measured.position, dtype=float)),
@@ -300,7 +302,8 @@ def stylus_residual(sensor: StylusSensor, kinematics: Kinematics, qdot: object,
     return StylusResidual(value, d_q * inv_std, d_qdot * inv_std)
 
 
-def keypoint_inputs(sensor: KeypointSensor, pixels: np.ndarray, confidence: object) -> tuple[np.ndarray, np.ndarray]:
+def keypoint_inputs(sensor: KeypointSensor, pixels: npt.ArrayLike, confidence: npt.ArrayLike
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """What the keypoint residual formula takes: pixels with undetected (NaN) ones set to 0,
     and the weights (0 for a keypoint not detected or below the confidence threshold)."""
     pixels = np.asarray(pixels, dtype=float)
@@ -321,7 +324,7 @@ def keypoint_residual(sensor: KeypointSensor, kinematics: Kinematics, pixels: ob
                          f"got {pixels.shape}")
     observed, weight = keypoint_inputs(sensor, pixels, confidence)
     values = keypoint_residual_values(
-        NUMPY, kinematics.frames, sensor.camera.parameters(), sensor.landmark_indices,
+        NUMPY, kinematics.scalar_frames(), sensor.camera.parameters(), sensor.landmark_indices,
         [(observed[..., k, 0], observed[..., k, 1]) for k in range(K)],
         [weight[..., k] for k in range(K)], sensor.std_px)
     value = np.stack(np.broadcast_arrays(*values), axis=-1)

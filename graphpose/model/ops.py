@@ -12,7 +12,7 @@ nothing here depends on how a backend lays out its arrays.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +20,8 @@ import numpy as np
 
 Scalar = Any
 """A float, a numpy array (element-wise) or a CasADi symbolic scalar."""
+Scalars = Sequence[Scalar] | np.ndarray
+"""An indexable run of scalars: a tuple or list of them, or a numpy array (its leading axis)."""
 Vec3 = tuple[Scalar, Scalar, Scalar]
 Mat3 = tuple[Vec3, Vec3, Vec3]
 """A rotation matrix stored as its three columns."""
@@ -129,6 +131,12 @@ def columns_from_array(R: np.ndarray) -> Mat3:
     """Columns of a constant (3, 3) matrix as plain floats."""
     R = np.asarray(R, dtype=float)
     return tuple(tuple(float(R[i, j]) for i in range(3)) for j in range(3))  # type: ignore[return-value]
+
+
+def mat3(entry: Callable[[int, int], Scalar]) -> Mat3:
+    """The matrix whose row ``i``, column ``j`` is ``entry(i, j)``, as its columns."""
+    c0, c1, c2 = ((entry(0, j), entry(1, j), entry(2, j)) for j in range(3))
+    return (c0, c1, c2)
 
 
 def vec_from_array(v: np.ndarray) -> Vec3:

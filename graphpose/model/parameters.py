@@ -108,7 +108,8 @@ def camera_layout(n_keypoints: int) -> Layout:
 
 def camera_arguments(v, layout: Layout) -> CameraParameters:
     """The camera of a :func:`camera_layout` vector as the shared formulas take it."""
-    return CameraParameters(*layout.entries(v, "intrinsics"), tuple(layout.entries(v, "distortion")),
+    fx, fy, cx, cy = layout.entries(v, "intrinsics")
+    return CameraParameters(fx, fy, cx, cy, tuple(layout.entries(v, "distortion")),
                             layout.columns(v, "R_camera_world"), layout.triple(v, "t_camera_world"))
 
 

@@ -56,6 +56,18 @@ class Problem:
     def uses_keypoints(self) -> bool:
         return self.mode in ("camera", "fused")
 
+    def require_stylus(self) -> StylusSensor:
+        """The robot sensor, for code that uses it (a clear error if this problem has none)."""
+        if self.stylus is None:
+            raise ValueError(f"this {self.mode!r} problem has no robot StylusSensor")
+        return self.stylus
+
+    def require_keypoints(self) -> KeypointSensor:
+        """The camera sensor, for code that uses it (a clear error if this problem has none)."""
+        if self.keypoints is None:
+            raise ValueError(f"this {self.mode!r} problem has no camera KeypointSensor")
+        return self.keypoints
+
 
 def problem_for_session(session, mode: SensorMode = "fused", *, motion: MotionModel | None = None,
                         stylus_std: tuple[float, ...] | None = None,

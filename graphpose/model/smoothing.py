@@ -195,6 +195,14 @@ class SmoothingProblem:
     for an attachment without observations, as a segment in a gap): the numpy functions of
     :mod:`graphpose.model.observations`."""
 
+    def __post_init__(self) -> None:
+        for name, given in (("robot", (self.robot, self.robot_attachment)),
+                            ("camera", (self.pixels, self.confidence, self.camera_attachment)),
+                            ("linear", (self.linear, self.linear_attachment)),
+                            ("prior", (self.prior_mean, self.prior_sqrt_information))):
+            if len({g is None for g in given}) > 1:
+                raise ValueError(f"smoothing problem: the {name} fields must all be given or all be None")
+
     @classmethod
     def from_session(cls, session, problem: Problem, config: SmoothingConfig = SmoothingConfig()) -> SmoothingProblem:
         """The problem of a recorded session (robot samples and camera frames per ``problem.mode``)."""
@@ -229,6 +237,8 @@ class SmoothingProblem:
                  SmoothingConfig(robust="none"), linear=observations,
                  linear_attachment=attach(knots, observations.t))
         if prior_mean is not None:
+            if prior_covariance is None:
+                raise ValueError("linear_problem: prior_mean given without its prior_covariance")
             sp = sp.with_prior(prior_mean, np.linalg.inv(np.linalg.cholesky(prior_covariance)))
         return sp
 
@@ -254,10 +264,10 @@ class SmoothingProblem:
         keypoints contribute: a trajectory that fits them has a cost (half the sum of squares)
         near half this, and one far above it does not fit its data."""
         rows = (self.n_knots - 1) * STATE_SIZE
-        if self.robot is not None and self.problem.uses_stylus:
+        if self.robot_attachment is not None and self.problem.uses_stylus:
             rows += len(self.robot_attachment.interval) * STYLUS_RESIDUAL_SIZE
-        if self.pixels is not None and self.problem.uses_keypoints:
-            rows += 2 * int(np.count_nonzero(self.problem.keypoints.weights(self.pixels, self.confidence)))
+        if self.pixels is not None and self.confidence is not None and self.problem.uses_keypoints:
+            rows += 2 * int(np.count_nonzero(self.problem.require_keypoints().weights(self.pixels, self.confidence)))
         return rows
 
     def segment(self, first: int, stop: int) -> SmoothingProblem:
@@ -284,13 +294,16 @@ class SmoothingProblem:
         keep_r, robot_att = cut(self.robot_attachment)
         keep_c, camera_att = cut(self.camera_attachment)
         keep_l, linear_att = cut(self.linear_attachment)
-        robot = None if keep_r is None else StylusMeasurement(*(f[keep_r] for f in self.robot))
-        linear = None if keep_l is None else LinearObservations(self.linear.t[keep_l], self.linear.y[keep_l],
-                                                                self.linear.H, self.linear.std)
+        # Each attachment is given with its observations (__post_init__).
+        robot = None if keep_r is None or self.robot is None else StylusMeasurement(*(f[keep_r] for f in self.robot))
+        lin = self.linear
+        linear = None if keep_l is None or lin is None else LinearObservations(lin.t[keep_l], lin.y[keep_l], lin.H,
+                                                                               lin.std)
         prior = first == 0 and self.prior_mean is not None
+        camera = keep_c is not None and self.pixels is not None and self.confidence is not None
         return SmoothingProblem(self.problem, self.knots[first:stop], robot, robot_att,
-                                None if keep_c is None else self.pixels[keep_c],
-                                None if keep_c is None else self.confidence[keep_c], camera_att, self.config,
+                                self.pixels[keep_c] if camera else None,
+                                self.confidence[keep_c] if camera else None, camera_att, self.config,
                                 self.prior_mean if prior else None, self.prior_sqrt_information if prior else None,
                                 linear, linear_att, self.observation_rows)
 
@@ -301,8 +314,9 @@ class SmoothingProblem:
         is evaluated on all the states and its own rows kept (the camera rows' stylus residual
         against a robot sample of the same interval, the robot rows' keypoints undetected).
         None: evaluate them apart."""
-        ra, ca = self.robot_attachment, self.camera_attachment
-        if ra is None or ca is None:
+        ra, ca, robot, pixels, confidence = (self.robot_attachment, self.camera_attachment, self.robot, self.pixels,
+                                             self.confidence)
+        if ra is None or ca is None or robot is None or pixels is None or confidence is None:
             return None
         n, m = len(ra.interval), len(ca.interval)
         if n == 0 or m == 0 or n + m > SHARED_KINEMATICS_MAX or n > ROBOT_CHUNK:
@@ -311,12 +325,12 @@ class SmoothingProblem:
         x = np.concatenate([interpolate(X, ra), interpolate(X, ca)])
         kin = forward_kinematics(problem.body, x[:, :N_JOINTS], jacobians=jacobians)
         near = np.minimum(np.searchsorted(ra.interval, ca.interval), n - 1)
-        measured = StylusMeasurement(*(np.concatenate([f, f[near]]) for f in self.robot))
-        r = stylus_residual(problem.stylus, kin, x[:, N_JOINTS:], measured, jacobians=jacobians)
-        K = self.pixels.shape[1]
-        pixels = np.concatenate([np.full((n, K, 2), np.nan), self.pixels])
-        confidence = np.concatenate([np.zeros((n, K)), self.confidence])
-        k = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=jacobians)
+        measured = StylusMeasurement(*(np.concatenate([f, f[near]]) for f in robot))
+        r = stylus_residual(problem.require_stylus(), kin, x[:, N_JOINTS:], measured, jacobians=jacobians)
+        K = pixels.shape[1]
+        pixels = np.concatenate([np.full((n, K, 2), np.nan), pixels])
+        confidence = np.concatenate([np.zeros((n, K)), confidence])
+        k = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=jacobians)
         return (type(r)(*(None if f is None else f[:n] for f in r)),
                 type(k)(*(None if f is None else f[n:] for f in k)))
 
@@ -360,13 +374,12 @@ class SmoothingProblem:
 
         other = self.observation_rows
         shared = None if other is not None else self._shared_kinematics(X, jacobians)
-        if self.robot_attachment is not None and other is not None and len(self.robot_attachment.interval):
-            att = self.robot_attachment
-            value, d = other.stylus(X, att, self.robot, jacobians)
+        robot, att = self.robot, self.robot_attachment
+        if robot is not None and att is not None and other is not None and len(att.interval):
+            value, d = other.stylus(X, att, robot, jacobians)
             binary.append(_block(value, d, att.interval))
             parts["robot"] = 0.5 * float(np.sum(value**2))
-        elif self.robot_attachment is not None:
-            att = self.robot_attachment
+        elif robot is not None and att is not None:
             x = interpolate(X, att)
             n = len(x)
             value = np.empty((n, STYLUS_RESIDUAL_SIZE))
@@ -379,24 +392,26 @@ class SmoothingProblem:
                     r = shared[0]
                 else:
                     kin = forward_kinematics(problem.body, x[c, :N_JOINTS], jacobians=jacobians)
-                    measured = StylusMeasurement(*(f[c] for f in self.robot))
-                    r = stylus_residual(problem.stylus, kin, x[c, N_JOINTS:], measured, jacobians=jacobians)
+                    measured = StylusMeasurement(*(f[c] for f in robot))
+                    r = stylus_residual(problem.require_stylus(), kin, x[c, N_JOINTS:], measured, jacobians=jacobians)
                 value[c] = r.value
-                if jacobians:
+                if d is not None:
+                    assert r.d_q is not None and r.d_qdot is not None   # evaluated with its Jacobians
                     d[c] = stacked_chain_rule(np.concatenate([r.d_q, r.d_qdot], axis=-1),
                                               Attachment(att.interval[c], att.lam[c], att.psi[c]))
             binary.append(_block(value, d, att.interval))
             parts["robot"] = 0.5 * float(np.sum(value**2))
 
-        if self.camera_attachment is not None and other is not None and len(self.camera_attachment.interval):
-            att = self.camera_attachment
-            value, d = other.keypoints(X, att, self.pixels, self.confidence, jacobians)
+        pixels, confidence, att = self.pixels, self.confidence, self.camera_attachment
+        if (pixels is not None and confidence is not None and att is not None and other is not None
+                and len(att.interval)):
+            value, d = other.keypoints(X, att, pixels, confidence, jacobians)
             rho, camera_sw = keypoint_irls(self.config, value)
             sw = np.repeat(camera_sw, 2, axis=1)
             camera = _block(value * sw, None if d is None else d * sw[..., None], att.interval)
             binary.append(camera)
             parts["camera"] = float(np.sum(rho))
-        elif self.camera_attachment is not None:
+        elif att is not None:
             rows = self.camera_rows(X, jacobians, None if shared is None else shared[1])
             camera, camera_sw = rows.block, rows.sqrt_weight
             binary.append(camera)
@@ -404,8 +419,8 @@ class SmoothingProblem:
         else:
             camera = camera_sw = None
 
-        if self.linear_attachment is not None:
-            att, lin = self.linear_attachment, self.linear
+        att, lin = self.linear_attachment, self.linear
+        if att is not None and lin is not None:
             x = interpolate(X, att)
             value = (x @ lin.H.T - lin.y) / lin.std
             J = np.broadcast_to(lin.H / lin.std[:, None], (len(x),) + lin.H.shape) if jacobians else None
@@ -419,7 +434,7 @@ class SmoothingProblem:
         limit, limit_d = limit_residual(X[:, :N_JOINTS], problem.limit_std)
         parts["limits"] = 0.5 * float(np.sum(limit**2))
         prior = np.zeros(STATE_SIZE)
-        if self.prior_mean is not None:
+        if self.prior_mean is not None and self.prior_sqrt_information is not None:
             prior = self.prior_sqrt_information @ (X[0] - self.prior_mean)
             parts["prior"] = 0.5 * float(prior @ prior)
         return Evaluation(float(sum(parts.values())), binary, limit, limit_d if jacobians else None, prior, parts,
@@ -430,12 +445,13 @@ class SmoothingProblem:
         """The camera frames' rows at the knot states ``X``: the keypoint residuals with their
         robust (IRLS) weights, attached to the knots (``residual``: the frames' keypoint
         residual, when already computed)."""
-        att = self.camera_attachment
+        att, pixels, confidence = self.camera_attachment, self.pixels, self.confidence
+        if att is None or pixels is None or confidence is None:
+            raise ValueError("camera_rows: this smoothing problem has no camera frames")
         if residual is None:
             x = interpolate(X, att)
             kin = forward_kinematics(self.problem.body, x[:, :N_JOINTS], jacobians=jacobians)
-            residual = keypoint_residual(self.problem.keypoints, kin, self.pixels, self.confidence,
-                                         jacobians=jacobians)
+            residual = keypoint_residual(self.problem.require_keypoints(), kin, pixels, confidence, jacobians=jacobians)
         r = residual
         rho, sw = keypoint_irls(self.config, r.value)                     # (C, K)
         C, K = r.value.shape[:2]

@@ -181,13 +181,13 @@ def offsets_prior_mean(problem: Problem, config: FixedLagConfig) -> np.ndarray |
     None when they are not estimated; ValueError when the given mean has the wrong length."""
     if not estimates_offsets(problem, config):
         return None
-    n = 2 * len(problem.keypoints.landmarks)
+    n = 2 * len(problem.require_keypoints().landmarks)
     if config.keypoint_offsets_prior_m is None:
         return np.zeros(n)
     mean = np.asarray(config.keypoint_offsets_prior_m, dtype=float)
     if mean.shape != (n,):
         raise ValueError(f"keypoint_offsets_prior_m: expected {n} offsets (2 per keypoint of "
-                         f"{', '.join(problem.keypoints.landmarks)}), got {mean.size}")
+                         f"{', '.join(problem.require_keypoints().landmarks)}), got {mean.size}")
     return mean
 
 

@@ -68,7 +68,7 @@ def residual_rows(sp: SmoothingProblem) -> int:
     if sp.robot_attachment is not None:
         rows += STYLUS_RESIDUAL_SIZE * len(sp.robot_attachment.interval)
     if sp.camera_attachment is not None:
-        rows += 2 * len(sp.problem.keypoints.landmarks) * len(sp.camera_attachment.interval)
+        rows += 2 * len(sp.problem.require_keypoints().landmarks) * len(sp.camera_attachment.interval)
     if sp.linear_attachment is not None:
         rows += sp.linear.H.shape[0] * len(sp.linear_attachment.interval)
     if sp.config.validity_weight > 0:                                    # one per interval
@@ -101,7 +101,7 @@ class FixedLagSmoother:
             velocity = config.relinearize_threshold_velocity or angle
             thresholds.insert(("\x00", np.r_[np.full(N_JOINTS, angle), np.full(N_JOINTS, velocity)]))
             if self.offsets is not None:
-                thresholds.insert(("b", np.full(2 * len(problem.keypoints.landmarks),
+                thresholds.insert(("b", np.full(2 * len(problem.require_keypoints().landmarks),
                                                 config.offsets_relinearize_threshold_m)))
             params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = config.relinearize_skip
@@ -220,7 +220,7 @@ class FixedLagSmoother:
         guess = self.problem.motion.transition(t - self.t[-1]) @ self.x[k - 1]
         scale, n_b = None, 0
         if self.offsets is not None:
-            n_b = 2 * len(self.problem.keypoints.landmarks)
+            n_b = 2 * len(self.problem.require_keypoints().landmarks)
             if sp.camera_attachment is not None:   # the frame's pixels per metre, at its first guess
                 scale = pixels_per_metre(sp, np.array((self.x[k - 1], guess)))
         rows = SQUARE_ROOT_ROWS + n_b - N_JOINTS if self.config.square_root else residual_rows(sp)

@@ -398,7 +398,7 @@ def run_nlp(session, problem: Problem, config: NlpConfig = NlpConfig(), seed: in
     X, diagnostics = solution.X, solution.diagnostics
     q_std = None
     if solution.camera is not None:
-        corrected = corrected_extrinsics(problem.keypoints.camera.T_camera_world, solution.camera)
+        corrected = corrected_extrinsics(problem.require_keypoints().camera.T_camera_world, solution.camera)
         diagnostics["camera_correction"]["T_camera_world"] = {"rotation": corrected.rotation.tolist(),
                                                               "translation_m": corrected.translation.tolist()}
     if config.marginals:
@@ -422,7 +422,7 @@ def _marginal_std(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray,
     if not np.allclose(lengths, problem.body.lengths.as_array()):
         problem = replace(problem, body=replace(problem.body, lengths=SegmentLengths(*map(float, lengths))))
     if camera is not None:
-        sensor = problem.keypoints
+        sensor = problem.require_keypoints()
         T = corrected_extrinsics(sensor.camera.T_camera_world, camera)
         problem = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(T)))
     if problem is not sp.problem:

@@ -56,7 +56,7 @@ def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     K = len(sp.problem.keypoints.std_px) if sp.problem.keypoints is not None else 0
     if sp.camera_attachment is None or not len(sp.camera_attachment.interval) or K == 0:
         return OffsetColumns(np.zeros((2 * K, T, STATE_SIZE)), np.zeros((0, 2 * K)), np.zeros((0, 2 * K)))
-    sensor, att = sp.problem.keypoints, sp.camera_attachment
+    sensor, att = sp.problem.require_keypoints(), sp.camera_attachment
     # One forward kinematics for the camera rows and the landmarks' depths.
     kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
     rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, sp.pixels, sp.confidence, jacobians=True))

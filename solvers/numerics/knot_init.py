@@ -114,7 +114,7 @@ def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement 
         H[:, idx, idx] = prior_w**2 + lim_d**2
         g = prior_w * prior + lim_d * lim
         if robot is not None:
-            r = stylus_residual(problem.stylus, kin, np.zeros_like(Q), StylusMeasurement(*(f[ix] for f in robot)),
+            r = stylus_residual(problem.require_stylus(), kin, np.zeros_like(Q), StylusMeasurement(*(f[ix] for f in robot)),
                                 jacobians=True, twist_jacobian=False)
             on = has_robot[ix, None]
             value, J = np.where(on, r.value[:, :6], 0.0), np.where(on[..., None], r.d_q[:, :6], 0.0)
@@ -122,7 +122,7 @@ def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement 
             H += np.swapaxes(J, 1, 2) @ J
             g += (np.swapaxes(J, 1, 2) @ value[..., None])[..., 0]
         if sp.pixels is not None:
-            k = keypoint_residual(problem.keypoints, kin, pixels[ix], confidence[ix], jacobians=True)
+            k = keypoint_residual(problem.require_keypoints(), kin, pixels[ix], confidence[ix], jacobians=True)
             rho, w = robust_loss(config.robust, np.sum(k.value**2, axis=-1), config.robust_scale)
             sw = np.sqrt(w)
             value = (k.value * sw[..., None]).reshape(len(Q), -1)

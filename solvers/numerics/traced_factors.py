@@ -115,7 +115,7 @@ def keypoint_data(sp, where: np.ndarray | None = None, pixels_per_metre: np.ndar
     blocks, :func:`coefficients`), the pixels (0 where not detected), the detection weights and,
     when the keypoint offsets are estimated, their scale to pixels (C, K)
     (:func:`solvers.numerics.consider.pixels_per_metre`)."""
-    return frames_data(sp.problem.keypoints, sp.camera_attachment, sp.pixels, sp.confidence, where,
+    return frames_data(sp.problem.require_keypoints(), sp.camera_attachment, sp.pixels, sp.confidence, where,
                        pixels_per_metre)
 
 
@@ -180,7 +180,7 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     xa, xb = ca.SX.sym("xa", STATE_SIZE), ca.SX.sym("xb", STATE_SIZE)
     lengths, correction = ca.SX.sym("lengths", len(SEGMENTS)), ca.SX.sym("camera", CAMERA_CORRECTION.size)
     offset = ca.SX.sym("offset")
-    K = len(problem.keypoints.landmarks) if problem.uses_keypoints else 0
+    K = len(problem.require_keypoints().landmarks) if problem.uses_keypoints else 0
     keypoint_offsets = ca.SX.sym("keypoint_offsets", 2 * K)
     entries = lambda v, n: [v[i] for i in range(n)]  # noqa: E731
     n_lengths = len(SEGMENTS) if estimate_lengths else 0
@@ -238,10 +238,10 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         value = stylus_residual_values(ops, chain(x, ROBOT_PARAMS.part(params, "frames")),
                                        entries(x[N_JOINTS:], N_JOINTS), ROBOT.columns(robot, "R_robot_world"),
                                        ROBOT.triple(robot, "t_robot_world"), measured, ROBOT.entries(robot, "std"))
-        values = ROBOT_PARAMS.pack({"frames": frames_values, "robot": robot_parameters(problem.stylus)})
+        values = ROBOT_PARAMS.pack({"frames": frames_values, "robot": robot_parameters(problem.require_stylus())})
         types["robot"] = factor("robot", data, params, values, ca.vertcat(*value), ("lengths",))
     if problem.uses_keypoints:
-        sensor = problem.keypoints
+        sensor = problem.require_keypoints()
         # Interpolation blocks (or, with a time offset, the frame's nominal [tau, dt]), pixels,
         # weights (and, with the keypoint offsets estimated, their pixels per metre).
         data_fields = keypoint_data_layout(2 if estimate_time_offset else INTERPOLATION, K, estimate_keypoint_offsets)
@@ -360,7 +360,7 @@ class TracedFactors(NamedTuple):
                     residual[k] = ca.external(t.residual.name(), str(library))
                     jacobian[k] = ca.external(t.jacobian.name(), str(library))
                 compiled = True
-        n_offsets = 2 * len(problem.keypoints.landmarks) if estimate_keypoint_offsets else 0
+        n_offsets = 2 * len(problem.require_keypoints().landmarks) if estimate_keypoint_offsets else 0
         return cls(residual, jacobian, types, estimate_lengths, compiled, estimate_camera, estimate_time_offset,
                    n_offsets)
 

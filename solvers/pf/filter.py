@@ -239,7 +239,7 @@ class ParticleFilter:
                                                       self._measurement_vector(measurement), self._single)
         else:
             kin = forward_kinematics(self.problem.body, self.x[:, :N_JOINTS])
-            r = stylus_residual(self.problem.stylus, kin, self.x[:, N_JOINTS:], measurement).value
+            r = stylus_residual(self.problem.require_stylus(), kin, self.x[:, N_JOINTS:], measurement).value
             squares = np.sum(r * r, axis=1)
         return self._reweight(-0.5 * squares / self.config.likelihood_inflation**2)
 
@@ -253,7 +253,7 @@ class ParticleFilter:
         self.predict(t)
         if not self.problem.uses_keypoints:
             return self._record()
-        observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+        observed, weight = keypoint_inputs(self.problem.require_keypoints(), pixels, confidence)
         detected = bool(np.any(weight))
         frame = self._frame_inputs(observed, weight)
         refined = None
@@ -367,12 +367,12 @@ class ParticleFilter:
         (``frame``: its :meth:`_frame_inputs`, computed here if not given)."""
         if self.fast is not None:
             if frame is None:
-                frame = self._frame_inputs(*keypoint_inputs(self.problem.keypoints, pixels, confidence))
+                frame = self._frame_inputs(*keypoint_inputs(self.problem.require_keypoints(), pixels, confidence))
             return self.fast.keypoint_sum_of_squares(None, self._body, self._camera, frame[0], frame[1], q=x,
                                                      single=self._single)
         q = np.asfortranarray(x[:, :N_JOINTS])
         kin = forward_kinematics(self.problem.body, q)
-        return np.sum(keypoint_residual(self.problem.keypoints, kin, pixels, confidence).value ** 2, axis=(1, 2))
+        return np.sum(keypoint_residual(self.problem.require_keypoints(), kin, pixels, confidence).value ** 2, axis=(1, 2))
 
     def _note_detections(self, weight: np.ndarray) -> None:
         """Which joints the frame's detections, weights (K,), inform: sets :attr:`roughening_scale`."""
@@ -425,7 +425,7 @@ class ParticleFilter:
         q, qdot = x[:, :N_JOINTS], x[:, N_JOINTS:]
         for _ in range(iterations):
             kin = forward_kinematics(self.problem.body, q, jacobians=True)
-            r = stylus_residual(self.problem.stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
+            r = stylus_residual(self.problem.require_stylus(), kin, qdot, measurement, jacobians=True, twist_jacobian=False)
             q_new = np.clip(q - _min_norm(r.d_q[:, :6], r.value[:, :6]), LOWER, UPPER)
             dqdot = -_min_norm(r.d_qdot[:, 6:], r.value[:, 6:])
             left = r.value + np.einsum("nij,nj->ni", r.d_q[:, :6], q_new - q) @ _POSE_ROWS \
@@ -541,7 +541,7 @@ def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:
     """Per joint, the sensor's keypoints nearest down the chain among those the joint moves
     (None for a joint that moves none)."""
     frames, _ = frames_numpy(problem.body, np.zeros(N_JOINTS))
-    moves = np.array([frames.upstream[i] for i in problem.keypoints.landmark_indices])  # joints moving each
+    moves = np.array([frames.upstream[i] for i in problem.require_keypoints().landmark_indices])  # joints moving each
     nearest: list[np.ndarray | None] = []
     for j in range(N_JOINTS):
         downstream = moves[moves > j]

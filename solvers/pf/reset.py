@@ -96,8 +96,8 @@ def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pix
     compiled :meth:`solvers.pf.compiled.CompiledModel.ik_step` computes the same.
     """
     kin = forward_kinematics(problem.body, q, jacobians=True)
-    rs = stylus_residual(problem.stylus, kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
-    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
+    rs = stylus_residual(problem.require_stylus(), kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=True)
     M = len(q)
     J_pose, J_k = rs.d_q[:, :6], rk.d_q.reshape(M, -1, N_JOINTS)
     J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)

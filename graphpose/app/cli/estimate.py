@@ -84,7 +84,7 @@ def _offsets_prior(args: argparse.Namespace, problem) -> tuple[float, ...] | Non
                          "them; drop one")
     from graphpose.io.estimate_files import keypoint_offsets_from_summary
 
-    return keypoint_offsets_from_summary(args.keypoint_offsets_from, len(problem.keypoints.landmarks))
+    return keypoint_offsets_from_summary(args.keypoint_offsets_from, len(problem.require_keypoints().landmarks))
 
 
 def _run_estimate(args: argparse.Namespace) -> int:
@@ -175,7 +175,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
         std = estimate.diagnostics.get("keypoint_offsets_std_m")
         cells = [f"{name} {1e3 * u:+.1f}/{1e3 * v:+.1f}" + ("" if std is None else
                  f" (+-{1e3 * std[k][0]:.1f}/{1e3 * std[k][1]:.1f})")
-                 for k, (name, (u, v)) in enumerate(zip(problem.keypoints.landmarks, offsets))]
+                 for k, (name, (u, v)) in enumerate(zip(problem.require_keypoints().landmarks, offsets))]
         centre = "0" if args.keypoint_offsets_from is None else f"{args.keypoint_offsets_from}'s"
         print(f"keypoint offsets estimated, mm at the subject along the image's u/v (prior {centre} +- "
               f"{1e3 * estimate.diagnostics['keypoint_offset_std_m']:.1f}): " + ", ".join(cells))
