@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -27,6 +27,13 @@ from graphpose.model.noise import paper_acceleration_psd
 from graphpose.model.ops import Scalar, Scalars
 
 STATE_SIZE = 2 * N_JOINTS
+
+
+class NormalSource(Protocol):
+    """What :meth:`MotionModel.sample` draws from: a numpy Generator, or a stand-in drawing the
+    same way (the particle filter's :mod:`solvers.pf.normals`)."""
+
+    def standard_normal(self, size: tuple[int, ...]) -> np.ndarray: ...
 
 
 def _positive_tuple(values: Sequence[float], size: int, name: str) -> tuple[float, ...]:
@@ -72,7 +79,7 @@ class MotionModel:
         Q[i + N_JOINTS, i + N_JOINTS] = qc * dt
         return Q
 
-    def sample(self, rng: np.random.Generator, x: np.ndarray, dt: float) -> np.ndarray:
+    def sample(self, rng: NormalSource, x: np.ndarray, dt: float) -> np.ndarray:
         """Draw ``x'`` for every state in ``x`` (..., 20): the particle filter's prediction."""
         x = np.asarray(x, dtype=float)
         a, b, c = _cholesky_entries(np.asarray(self.acceleration_psd), dt)

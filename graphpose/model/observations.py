@@ -240,6 +240,12 @@ class StylusResidual(NamedTuple):
     d_qdot: np.ndarray | None
     """(..., 12, 10)."""
 
+    def jacobians(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(d_q, d_qdot)``, for a residual evaluated with ``jacobians=True`` (a clear error otherwise)."""
+        if self.d_q is None or self.d_qdot is None:
+            raise ValueError("this stylus residual was evaluated without its Jacobians (jacobians=True)")
+        return self.d_q, self.d_qdot
+
 
 class KeypointResidual(NamedTuple):
     value: np.ndarray
@@ -250,6 +256,12 @@ class KeypointResidual(NamedTuple):
     """(..., K) whether the predicted landmark lies in front of the camera."""
     d_q: np.ndarray | None
     """(..., K, 2, 10)."""
+
+    def jacobian(self) -> np.ndarray:
+        """``d_q``, for a residual evaluated with ``jacobians=True`` (a clear error otherwise)."""
+        if self.d_q is None:
+            raise ValueError("this keypoint residual was evaluated without its Jacobian (jacobians=True)")
+        return self.d_q
 
 
 def _triple(a: np.ndarray) -> Vec3:

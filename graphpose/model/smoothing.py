@@ -147,6 +147,12 @@ class Block(NamedTuple):
     """(n, m, 40) ``[d_k | d_k1]`` in one array when the evaluation has it (``d_k``, ``d_k1``
     are then views into it); None otherwise."""
 
+    def jacobian(self) -> np.ndarray:
+        """(n, m, 40) ``[d_k | d_k1]``, of a block evaluated with Jacobians (a clear error otherwise)."""
+        if self.d_k is None or self.d_k1 is None:
+            raise ValueError("this residual block was evaluated without its Jacobians")
+        return self.d if self.d is not None else np.concatenate([self.d_k, self.d_k1], axis=-1)
+
 
 class Evaluation(NamedTuple):
     """Every residual of the problem at one trajectory, IRLS-weighted where robust."""
@@ -167,6 +173,12 @@ class Evaluation(NamedTuple):
     """The camera frames' block of ``binary`` (None: no camera frames)."""
     camera_sqrt_weight: np.ndarray | None = None
     """(C, K) the square roots of its IRLS weights."""
+
+    def limit_jacobian(self) -> np.ndarray:
+        """:attr:`limit_d`, of an evaluation with Jacobians (a clear error otherwise)."""
+        if self.limit_d is None:
+            raise ValueError("this evaluation has no Jacobians (evaluate with jacobians=True)")
+        return self.limit_d
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,11 +208,11 @@ class SmoothingProblem:
     :mod:`graphpose.model.observations`."""
 
     def __post_init__(self) -> None:
-        for name, given in (("robot", (self.robot, self.robot_attachment)),
-                            ("camera", (self.pixels, self.confidence, self.camera_attachment)),
-                            ("linear", (self.linear, self.linear_attachment)),
-                            ("prior", (self.prior_mean, self.prior_sqrt_information))):
-            if len({g is None for g in given}) > 1:
+        for name, f in (("robot", (self.robot, self.robot_attachment)),
+                        ("camera", (self.pixels, self.confidence, self.camera_attachment)),
+                        ("linear", (self.linear, self.linear_attachment)),
+                        ("prior", (self.prior_mean, self.prior_sqrt_information))):
+            if len({g is None for g in f}) > 1:
                 raise ValueError(f"smoothing problem: the {name} fields must all be given or all be None")
 
     @classmethod
@@ -294,18 +306,17 @@ class SmoothingProblem:
         keep_r, robot_att = cut(self.robot_attachment)
         keep_c, camera_att = cut(self.camera_attachment)
         keep_l, linear_att = cut(self.linear_attachment)
-        # Each attachment is given with its observations (__post_init__).
         robot = None if keep_r is None or self.robot is None else StylusMeasurement(*(f[keep_r] for f in self.robot))
         lin = self.linear
         linear = None if keep_l is None or lin is None else LinearObservations(lin.t[keep_l], lin.y[keep_l], lin.H,
                                                                                lin.std)
         prior = first == 0 and self.prior_mean is not None
-        camera = keep_c is not None and self.pixels is not None and self.confidence is not None
         return SmoothingProblem(self.problem, self.knots[first:stop], robot, robot_att,
-                                self.pixels[keep_c] if camera else None,
-                                self.confidence[keep_c] if camera else None, camera_att, self.config,
-                                self.prior_mean if prior else None, self.prior_sqrt_information if prior else None,
-                                linear, linear_att, self.observation_rows)
+                                None if keep_c is None or self.pixels is None else self.pixels[keep_c],
+                                None if keep_c is None or self.confidence is None else self.confidence[keep_c],
+                                camera_att, self.config, self.prior_mean if prior else None,
+                                self.prior_sqrt_information if prior else None, linear, linear_att,
+                                self.observation_rows)
 
     def _shared_kinematics(self, X: np.ndarray, jacobians: bool) -> tuple | None:
         """(stylus residual, keypoint residual) from ONE forward-kinematics call on the robot
@@ -314,9 +325,8 @@ class SmoothingProblem:
         is evaluated on all the states and its own rows kept (the camera rows' stylus residual
         against a robot sample of the same interval, the robot rows' keypoints undetected).
         None: evaluate them apart."""
-        ra, ca, robot, pixels, confidence = (self.robot_attachment, self.camera_attachment, self.robot, self.pixels,
-                                             self.confidence)
-        if ra is None or ca is None or robot is None or pixels is None or confidence is None:
+        ra, ca, robot = self.robot_attachment, self.camera_attachment, self.robot
+        if ra is None or ca is None or robot is None or self.pixels is None or self.confidence is None:
             return None
         n, m = len(ra.interval), len(ca.interval)
         if n == 0 or m == 0 or n + m > SHARED_KINEMATICS_MAX or n > ROBOT_CHUNK:
@@ -327,9 +337,9 @@ class SmoothingProblem:
         near = np.minimum(np.searchsorted(ra.interval, ca.interval), n - 1)
         measured = StylusMeasurement(*(np.concatenate([f, f[near]]) for f in robot))
         r = stylus_residual(problem.require_stylus(), kin, x[:, N_JOINTS:], measured, jacobians=jacobians)
-        K = pixels.shape[1]
-        pixels = np.concatenate([np.full((n, K, 2), np.nan), pixels])
-        confidence = np.concatenate([np.zeros((n, K)), confidence])
+        K = self.pixels.shape[1]
+        pixels = np.concatenate([np.full((n, K, 2), np.nan), self.pixels])
+        confidence = np.concatenate([np.zeros((n, K)), self.confidence])
         k = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=jacobians)
         return (type(r)(*(None if f is None else f[:n] for f in r)),
                 type(k)(*(None if f is None else f[n:] for f in k)))
@@ -396,8 +406,7 @@ class SmoothingProblem:
                     r = stylus_residual(problem.require_stylus(), kin, x[c, N_JOINTS:], measured, jacobians=jacobians)
                 value[c] = r.value
                 if d is not None:
-                    assert r.d_q is not None and r.d_qdot is not None   # evaluated with its Jacobians
-                    d[c] = stacked_chain_rule(np.concatenate([r.d_q, r.d_qdot], axis=-1),
+                    d[c] = stacked_chain_rule(np.concatenate(r.jacobians(), axis=-1),
                                               Attachment(att.interval[c], att.lam[c], att.psi[c]))
             binary.append(_block(value, d, att.interval))
             parts["robot"] = 0.5 * float(np.sum(value**2))
@@ -459,7 +468,7 @@ class SmoothingProblem:
         J = None
         if jacobians:
             J = np.zeros((C, K, 2, STATE_SIZE))
-            J[..., :N_JOINTS] = r.d_q * sw[..., None, None]
+            J[..., :N_JOINTS] = r.jacobian() * sw[..., None, None]
             J = J.reshape(C, 2 * K, STATE_SIZE)
         return CameraRows(_attached_block(value, J, att), rho, r, sw)
 

@@ -19,7 +19,7 @@ import solvers.factor_graph.segments as segmentation
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import Evaluation, SmoothingProblem
 from solvers.factor_graph.config import SmootherConfig
-from solvers.factor_graph.segments import LinearisedSegments, Segments
+from solvers.factor_graph.segments import LinearisedSegments, SegmentEvaluation, Segments
 from solvers.numerics.gtsam_graphs import GtsamAssembler
 from solvers.numerics.normal_equations import NormalEquations
 
@@ -59,7 +59,7 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
 
     def linearise(ev):
         D, B, g = ne.build(ev) if ne is not None else (None, None, None)
-        return D, B, g, (None if in_numpy else asm.binary(ev))
+        return D, B, g, (None if asm is None else asm.binary(ev))
 
     # Segments: with Jacobians, evaluation and assembly fused per segment (Segments.linearise).
     def evaluation(X, jacobians):
@@ -74,8 +74,10 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
 
     def step(system, lam):
         D, B, g, binary = system
-        if in_numpy:
+        if asm is None:         # the numpy path, which always has its normal equations
+            assert ne is not None
             return ne.solve(D, B, g, lam)
+        assert isinstance(ev, Evaluation)       # GTSAM's path evaluates the problem whole
         graph = asm.graph(binary + asm.unary(ev, lam))
         return graph.optimize().vector().reshape(sp.n_knots, STATE_SIZE)
 
@@ -91,13 +93,14 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
         # which the next iteration then reuses.
         trial = evaluation(X + delta, nielsen) if ok else None
         rho = None
-        if trial is not None and system[2] is not None:
+        if trial is not None and delta is not None and system[2] is not None:
             predicted = 0.5 * float(np.sum(delta * (lam * delta - system[2])))
             rho = (ev.cost - trial.cost) / predicted if predicted > 0 else 0.0
         steps.append((lam, None if trial is None else trial.cost, rho))
-        if trial is not None and trial.cost <= ev.cost:
+        if trial is not None and delta is not None and trial.cost <= ev.cost:
             decrease = ev.cost - trial.cost
             if nielsen:
+                assert rho is not None          # Nielsen's schedule always has the normal equations' gradient
                 lam, nu = lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 2.0
             else:
                 lam = lam / 10.0
@@ -127,4 +130,5 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
                    "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": ev.cost,
                    "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts,
                    "knots": sp.n_knots, "linear_solver": config.linear_solver, "damping": config.damping, **timing}
+    assert not isinstance(ev, SegmentEvaluation)    # ev is always evaluated with its Jacobians
     return X, diagnostics, ev

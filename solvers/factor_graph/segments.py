@@ -77,6 +77,7 @@ class Segments:
         a, stop = self.spans[i]
         Di, Bi, gi = self.normal[i].build(ev)
         if i:   # the previous segment has the shared knot's hinge already
+            assert ev.limit_d is not None       # build (above) needs the Jacobians
             j = np.arange(N_JOINTS)
             Di[0, j, j] -= ev.limit_d[0] ** 2
             gi[0, :N_JOINTS] -= ev.limit_d[0] * ev.limit[0]
@@ -137,8 +138,9 @@ class Segments:
             d = _concatenated(blocks, "d")
             d_k, d_k1 = ((d[..., :STATE_SIZE], d[..., STATE_SIZE:]) if d is not None
                          else (_concatenated(blocks, "d_k"), _concatenated(blocks, "d_k1")))
-            binary.append(Block(_concatenated(blocks, "value"), d_k, d_k1, interval, d))
+            binary.append(Block(np.concatenate([b.value for b in blocks]), d_k, d_k1, interval, d))
         limit = np.concatenate([evs[0].limit] + [ev.limit[1:] for ev in evs[1:]])
-        limit_d = None if evs[0].limit_d is None else \
-            np.concatenate([evs[0].limit_d] + [ev.limit_d[1:] for ev in evs[1:]])
+        limit_ds = [ev.limit_d for ev in evs]
+        limit_d = None if any(d is None for d in limit_ds) else \
+            np.concatenate([limit_ds[0]] + [d[1:] for d in limit_ds[1:] if d is not None])
         return Evaluation(sev.cost, binary, limit, limit_d, evs[0].prior, sev.parts)

@@ -99,7 +99,8 @@ def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement 
     camera_at = nearest_to_knots(sp.camera_attachment, T) if sp.camera_attachment is not None else np.full(T, -1)
     has_robot, has_camera = robot_at >= 0, camera_at >= 0
     robot = None if sp.robot is None else StylusMeasurement(*(f[np.maximum(robot_at, 0)] for f in sp.robot))
-    if sp.pixels is not None:
+    pixels = confidence = None
+    if sp.pixels is not None and sp.confidence is not None:
         pixels = np.where(has_camera[:, None, None], sp.pixels[np.maximum(camera_at, 0)], np.nan)
         confidence = np.where(has_camera[:, None], sp.confidence[np.maximum(camera_at, 0)], 0.0)
 
@@ -114,19 +115,19 @@ def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement 
         H[:, idx, idx] = prior_w**2 + lim_d**2
         g = prior_w * prior + lim_d * lim
         if robot is not None:
-            r = stylus_residual(problem.require_stylus(), kin, np.zeros_like(Q), StylusMeasurement(*(f[ix] for f in robot)),
-                                jacobians=True, twist_jacobian=False)
+            r = stylus_residual(problem.require_stylus(), kin, np.zeros_like(Q),
+                                StylusMeasurement(*(f[ix] for f in robot)), jacobians=True, twist_jacobian=False)
             on = has_robot[ix, None]
-            value, J = np.where(on, r.value[:, :6], 0.0), np.where(on[..., None], r.d_q[:, :6], 0.0)
+            value, J = np.where(on, r.value[:, :6], 0.0), np.where(on[..., None], r.jacobians()[0][:, :6], 0.0)
             cost += 0.5 * np.sum(value**2, axis=1)
             H += np.swapaxes(J, 1, 2) @ J
             g += (np.swapaxes(J, 1, 2) @ value[..., None])[..., 0]
-        if sp.pixels is not None:
+        if pixels is not None and confidence is not None:
             k = keypoint_residual(problem.require_keypoints(), kin, pixels[ix], confidence[ix], jacobians=True)
             rho, w = robust_loss(config.robust, np.sum(k.value**2, axis=-1), config.robust_scale)
             sw = np.sqrt(w)
             value = (k.value * sw[..., None]).reshape(len(Q), -1)
-            J = (k.d_q * sw[..., None, None]).reshape(len(Q), -1, N_JOINTS)
+            J = (k.jacobian() * sw[..., None, None]).reshape(len(Q), -1, N_JOINTS)
             cost += np.sum(rho, axis=1)
             H += np.swapaxes(J, 1, 2) @ J
             g += (np.swapaxes(J, 1, 2) @ value[..., None])[..., 0]

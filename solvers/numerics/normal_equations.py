@@ -20,8 +20,7 @@ from solvers.numerics.block_tridiagonal import block_tridiagonal_solve
 
 def binary_rows(ev: Evaluation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every binary row of ``ev`` (A (N, 40), rhs (N,)) sorted by interval, and each interval's first row."""
-    A = np.concatenate([np.concatenate([b.d_k, b.d_k1], axis=-1).reshape(-1, 2 * STATE_SIZE)
-                        for b in ev.binary])
+    A = np.concatenate([b.jacobian().reshape(-1, 2 * STATE_SIZE) for b in ev.binary])
     rhs = np.concatenate([-b.value.reshape(-1) for b in ev.binary])
     rows = np.concatenate([np.repeat(b.interval, b.value.shape[1]) for b in ev.binary])
     order = np.argsort(rows, kind="stable")
@@ -84,8 +83,9 @@ class NormalEquations:
         g[:-1] += gi[:, :n, 0]
         g[1:] += gi[:, n:, 0]
         j = np.arange(N_JOINTS)
-        D[:, j, j] += ev.limit_d**2
-        g[:, :N_JOINTS] += ev.limit_d * ev.limit
+        limit_d = ev.limit_jacobian()
+        D[:, j, j] += limit_d**2
+        g[:, :N_JOINTS] += limit_d * ev.limit
         if self.sp.prior_mean is not None:
             L = self.sp.prior_sqrt_information
             D[0] += L.T @ L
@@ -102,7 +102,7 @@ class NormalEquations:
             m = blk.value.shape[1]
             if not len(blk.interval) or m == 0:
                 continue
-            d = blk.d if blk.d is not None else np.concatenate([blk.d_k, blk.d_k1], axis=-1)
+            d = blk.jacobian()
             order, dest, S, overflow = self._layout(blk.interval)
             if order is None:
                 P, r = d, blk.value

@@ -67,7 +67,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -310,17 +310,24 @@ class ParticleFilter:
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The reset's inverse kinematics at a camera frame (:meth:`SensorReset.refine`): the best
         hypothesis and its Jacobians, None when the frame gets no reset."""
-        measurement = self._measurement
-        if self.fast is not None:
+        reset, measurement = self._reset_inputs()
+        fast = self.fast
+        if fast is not None:
             m = self._measurement_vector(measurement)
             cam_pixels, w = frame if frame is not None else self._frame_inputs(observed, weight)
 
             def step(q, scales):
-                return self.fast.ik_step(q, None, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
+                return fast.ik_step(q, None, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
         else:
             def step(q, scales):
                 return ik_step(self.problem, q, measurement, pixels, confidence, scales)
-        return self.reset.refine(self._last.q, step)
+        return reset.refine(self._last.q, step)
+
+    def _reset_inputs(self) -> tuple[SensorReset, StylusMeasurement]:
+        """The reset and the latest robot sample: a frame's reset runs only with both."""
+        if self.reset is None or self._measurement is None:
+            raise ValueError("a camera frame's reset needs the reset enabled and a robot sample before the frame")
+        return self.reset, self._measurement
 
     def _draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
         """Draw ``reset_fraction`` of the particles around the refined hypothesis, move them onto
@@ -332,11 +339,12 @@ class ParticleFilter:
         # which particles the reset draws: a systematic subset, independent of their states
         rows = (self.rng.random() + np.arange(count)) * (n / count)
         rows = np.minimum(rows.astype(np.intp), n - 1)
-        q, log_ratio = self.reset.draw(centre, J_pose, J_k, count)
+        reset, measurement = self._reset_inputs()
+        q, log_ratio = reset.draw(centre, J_pose, J_k, count)
         states = np.empty((count, STATE_SIZE), order="F")
         states[:, :N_JOINTS] = q
         states[:, N_JOINTS:] = self.x[rows, N_JOINTS:]
-        states, left = self._manifold_steps(states, self._measurement, 1)
+        states, left = self._manifold_steps(states, measurement, 1)
         # the residual the manifold step leaves is weighted as at a robot sample
         self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
         return rows
@@ -372,7 +380,8 @@ class ParticleFilter:
                                                      single=self._single)
         q = np.asfortranarray(x[:, :N_JOINTS])
         kin = forward_kinematics(self.problem.body, q)
-        return np.sum(keypoint_residual(self.problem.require_keypoints(), kin, pixels, confidence).value ** 2, axis=(1, 2))
+        r = keypoint_residual(self.problem.require_keypoints(), kin, pixels, confidence)
+        return np.sum(r.value ** 2, axis=(1, 2))
 
     def _note_detections(self, weight: np.ndarray) -> None:
         """Which joints the frame's detections, weights (K,), inform: sets :attr:`roughening_scale`."""
@@ -383,6 +392,8 @@ class ParticleFilter:
         key = detected.tobytes()
         cached = self._detections.get(key)          # a few detection patterns recur frame after frame
         if cached is None:
+            if self._nearest_keypoints is None:
+                raise ValueError("keypoint detections given to a filter whose problem has no camera sensor")
             informed = np.array([k is None or bool(np.any(detected[k])) for k in self._nearest_keypoints])
             informed = np.concatenate([informed, informed])
             if preserve:
@@ -391,7 +402,9 @@ class ParticleFilter:
                 cached = (None, np.where(informed, 1.0, self.config.roughening_unobserved))
             self._detections[key] = cached
         if preserve:
-            self.preserved = cached[0].copy()
+            preserved = cached[0]
+            assert preserved is not None        # cached with the preserve kernel's mask
+            self.preserved = preserved.copy()
         self.roughening_scale = cached[1].copy()
 
     def _trig(self, x: np.ndarray | None = None) -> np.ndarray:
@@ -425,11 +438,13 @@ class ParticleFilter:
         q, qdot = x[:, :N_JOINTS], x[:, N_JOINTS:]
         for _ in range(iterations):
             kin = forward_kinematics(self.problem.body, q, jacobians=True)
-            r = stylus_residual(self.problem.require_stylus(), kin, qdot, measurement, jacobians=True, twist_jacobian=False)
-            q_new = np.clip(q - _min_norm(r.d_q[:, :6], r.value[:, :6]), LOWER, UPPER)
-            dqdot = -_min_norm(r.d_qdot[:, 6:], r.value[:, 6:])
-            left = r.value + np.einsum("nij,nj->ni", r.d_q[:, :6], q_new - q) @ _POSE_ROWS \
-                + np.einsum("nij,nj->ni", r.d_qdot, dqdot)
+            r = stylus_residual(self.problem.require_stylus(), kin, qdot, measurement, jacobians=True,
+                                twist_jacobian=False)
+            d_q, d_qdot = r.jacobians()
+            q_new = np.clip(q - _min_norm(d_q[:, :6], r.value[:, :6]), LOWER, UPPER)
+            dqdot = -_min_norm(d_qdot[:, 6:], r.value[:, 6:])
+            left = r.value + np.einsum("nij,nj->ni", d_q[:, :6], q_new - q) @ _POSE_ROWS \
+                + np.einsum("nij,nj->ni", d_qdot, dqdot)
             q, qdot = q_new, qdot + dqdot
         return np.asfortranarray(np.concatenate([q, qdot], axis=1)), np.sum(left * left, axis=1)
 
@@ -476,7 +491,7 @@ class ParticleFilter:
             # the same in one compiled pass, on the same draws (bit-identical)
             z = self._noise_buffer(n)[:STATE_SIZE * n].reshape(STATE_SIZE, n)
             self.normals.fill(z)
-            kernel = {}
+            kernel: dict[str, Any] = {}
             if keep:
                 h = self.config.roughening
                 noise = np.empty(kept.shape[::-1])

@@ -96,10 +96,11 @@ def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pix
     compiled :meth:`solvers.pf.compiled.CompiledModel.ik_step` computes the same.
     """
     kin = forward_kinematics(problem.body, q, jacobians=True)
-    rs = stylus_residual(problem.require_stylus(), kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
+    rs = stylus_residual(problem.require_stylus(), kin, np.zeros_like(q), measurement, jacobians=True,
+                         twist_jacobian=False)
     rk = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=True)
     M = len(q)
-    J_pose, J_k = rs.d_q[:, :6], rk.d_q.reshape(M, -1, N_JOINTS)
+    J_pose, J_k = rs.jacobians()[0][:, :6], rk.jacobian().reshape(M, -1, N_JOINTS)
     J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)
     r = np.concatenate([scales[0] * rs.value[:, :6], rk.value.reshape(M, -1) / scales[1]], axis=1)
     A = np.swapaxes(J, 1, 2) @ J + scales[2] * np.eye(N_JOINTS)
@@ -135,10 +136,10 @@ class SensorReset:
         cost = np.where(np.isfinite(cost), cost, np.inf)
         order = np.argsort(cost, kind="stable")
         self.q, self.cost = q[order], cost[order]
-        self.best = self.q[0].copy()
+        best = self.best = self.q[0].copy()
         J_pose, J_k = J_pose[order[0]], J_k[order[0]]
         usable = np.isfinite(self.cost[0]) and np.isfinite(J_pose).all() and np.isfinite(J_k).all() \
-            and np.isfinite(self.best).all()
+            and np.isfinite(best).all()
         # restart the duplicates of better hypotheses and the worst one (exploration)
         close = (np.abs(self.q[:, None, :] - self.q[None, :, :]) < _DUPLICATE_RAD).all(axis=2)
         restart = (close & _below_diagonal(len(close))).any(axis=1)
@@ -148,7 +149,7 @@ class SensorReset:
         if restart.any():
             self.q[restart] = sample_uniform(self.rng, int(restart.sum()))
             self.cost[restart] = np.inf
-        return (self.best, J_pose, J_k) if usable else None
+        return (best, J_pose, J_k) if usable else None
 
     def draw(self, centre: np.ndarray, J_pose: np.ndarray, J_k: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``n`` postures (n, 10) from ``g`` around ``centre`` in the null space of ``J_pose``,
