@@ -55,7 +55,7 @@ def true_offsets(sim, sp: SmoothingProblem) -> np.ndarray:
     sensor = sp.problem.require_keypoints()
     points = sim.truth_keypoints3d[:, list(sensor.landmark_indices)]
     uv, _ = sensor.camera.project(points)
-    depth = sensor.camera.T_camera_world.apply(points)[..., 2]
+    depth = sensor.camera.require_extrinsics().apply(points)[..., 2]
     error = (sim.session.keypoints.pixels - uv) / (sensor.camera.fx / depth)[..., None]
     return np.nanmedian(error, axis=0).ravel()
 

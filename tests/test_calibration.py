@@ -281,11 +281,11 @@ def test_aruco_marker_pose_in_the_world(aruco_camera):
     placed = extrinsics_from_aruco(aruco_camera, ARUCO_IMAGE, marker_id=23, marker_length=MARKER_LENGTH,
                                    T_world_marker=T_world_marker)
     T_camera_marker = placed.camera.T_camera_world @ T_world_marker
-    np.testing.assert_allclose(T_camera_marker.matrix, plain.camera.T_camera_world.matrix, atol=1e-12)
+    np.testing.assert_allclose(T_camera_marker.matrix, plain.camera.require_extrinsics().matrix, atol=1e-12)
     assert placed.rms == pytest.approx(plain.rms)
     half = extrinsics_from_aruco(aruco_camera, ARUCO_IMAGE, marker_id=23, marker_length=MARKER_LENGTH / 2)
-    np.testing.assert_allclose(half.camera.T_camera_world.translation,
-                               plain.camera.T_camera_world.translation / 2, rtol=1e-6)
+    np.testing.assert_allclose(half.camera.require_extrinsics().translation,
+                               plain.camera.require_extrinsics().translation / 2, rtol=1e-6)
 
 
 def test_aruco_errors(aruco_camera, tmp_path):
@@ -360,7 +360,7 @@ def test_cli_points_and_aruco_handlers(tmp_path, camera, scene, capsys):
     T_camera_marker = read_camera(out).T_camera_world @ T_world_marker
     direct = extrinsics_from_aruco(read_camera(DATA / "tutorial_camera_params.yml"), ARUCO_IMAGE,
                                    marker_id=40, marker_length=0.05)
-    np.testing.assert_allclose(T_camera_marker.matrix, direct.camera.T_camera_world.matrix, atol=1e-9)
+    np.testing.assert_allclose(T_camera_marker.matrix, direct.camera.require_extrinsics().matrix, atol=1e-9)
 
 
 def test_cli_handler_bad_input_raises_and_writes_nothing(tmp_path):

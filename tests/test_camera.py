@@ -44,7 +44,7 @@ def points_in_front(rng: np.random.Generator, camera: Camera, n: int) -> np.ndar
     """World points whose normalised image coordinates are within +-0.6 at depths 0.3-6 m."""
     z = rng.uniform(0.3, 6.0, n)
     xy = rng.uniform(-0.6, 0.6, (n, 2)) * z[:, None]
-    return camera.T_camera_world.inverse().apply(np.c_[xy, z])
+    return camera.require_extrinsics().inverse().apply(np.c_[xy, z])
 
 
 def opencv_project(camera: Camera, points: np.ndarray) -> np.ndarray:
@@ -141,13 +141,13 @@ def test_casadi_projection_matches_numpy_values_and_jacobian(n_distortion):
         np.testing.assert_allclose(uv.ravel(), uv_np, rtol=1e-12, atol=1e-9)
         np.testing.assert_allclose(J, J_np, rtol=1e-9, atol=1e-9)
         assert bool(in_front) and depth.item() > 0
-        np.testing.assert_allclose(depth.item(), camera.T_camera_world.apply(point)[2], atol=1e-12)
+        np.testing.assert_allclose(depth.item(), camera.require_extrinsics().apply(point)[2], atol=1e-12)
 
 
 def test_points_behind_or_on_the_camera_plane_are_not_in_front():
     rng = np.random.default_rng(16)
     camera = random_camera(rng, 5)
-    inverse = camera.T_camera_world.inverse()
+    inverse = camera.require_extrinsics().inverse()
     points_camera = np.array([[0.1, 0.2, -1.0], [0.0, 0.0, 0.0], [0.3, -0.1, 1e-9], [0.1, 0.1, 2.0],
                               [0.0, 0.0, -1e-3]])
     uv, in_front = camera.project(inverse.apply(points_camera))
@@ -248,9 +248,9 @@ def test_read_pose2sim_camera_with_extrinsics():
                                                    9.5000000000000005e-06, 1.0781249999999999e-05], rtol=1e-15)
     rvec = np.array([1.6882754799999993, 1.0483220499999997, -0.41955852000000016])
     tvec = np.array([0.32110488999999959, 0.95633206000000093, 2.8907130499999996])
-    np.testing.assert_allclose(camera.T_camera_world.rotation, cv2.Rodrigues(rvec)[0], atol=1e-14)
-    np.testing.assert_allclose(camera.T_camera_world.translation, tvec, rtol=1e-15)
-    np.testing.assert_allclose(camera.T_camera_world.rvec, rvec, atol=1e-12)
+    np.testing.assert_allclose(camera.require_extrinsics().rotation, cv2.Rodrigues(rvec)[0], atol=1e-14)
+    np.testing.assert_allclose(camera.require_extrinsics().translation, tvec, rtol=1e-15)
+    np.testing.assert_allclose(camera.require_extrinsics().rvec, rvec, atol=1e-12)
 
 
 # Writing
@@ -273,7 +273,8 @@ def test_write_read_round_trip(tmp_path, extrinsics, n_distortion):
     np.testing.assert_array_equal(back.distortion, camera.distortion)
     assert back.image_size == camera.image_size
     if extrinsics:
-        np.testing.assert_allclose(back.T_camera_world.matrix, camera.T_camera_world.matrix, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(back.require_extrinsics().matrix, camera.require_extrinsics().matrix,
+                                   rtol=0, atol=1e-14)
     else:
         assert back.T_camera_world is None
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
@@ -303,7 +304,7 @@ def test_write_read_round_trip_of_a_half_turn_extrinsic_rotation(tmp_path, R):
     camera = example_camera(False).with_extrinsics(Transform(R, np.array([0.1, 0.2, 1.5])))
     path = tmp_path / "down.yml"
     write_camera(path, camera)
-    np.testing.assert_allclose(read_camera(path).T_camera_world.rotation, R, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(read_camera(path).require_extrinsics().rotation, R, rtol=0, atol=1e-12)
 
 
 def test_a_file_without_distortion_node_has_no_distortion(tmp_path):
@@ -424,7 +425,7 @@ def test_read_xml_with_alternative_node_names_and_a_4x4_extrinsic_matrix(tmp_pat
     np.testing.assert_array_equal(camera.camera_matrix, K)
     np.testing.assert_array_equal(camera.distortion, [0.1, 0.01, 0.0, 0.0])
     assert camera.image_size == (640, 480)
-    np.testing.assert_allclose(camera.T_camera_world.matrix, T.matrix, atol=1e-15)
+    np.testing.assert_allclose(camera.require_extrinsics().matrix, T.matrix, atol=1e-15)
 
 
 def test_invalid_extrinsics_are_rejected_naming_the_file(tmp_path):

@@ -46,7 +46,7 @@ def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(r
     assert S.shape == (2 * K, sp.n_knots, 20)
     camera = sp.problem.keypoints.camera
     landmarks = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :10]).landmarks
-    depth = camera.T_camera_world.apply(landmarks[:, list(sp.problem.keypoints.landmark_indices)])[..., 2]
+    depth = camera.require_extrinsics().apply(landmarks[:, list(sp.problem.keypoints.landmark_indices)])[..., 2]
     b = 1e-4                                          # m at the subject: ~0.1 px
     moving = 0
     for j in range(2 * K):

@@ -105,7 +105,8 @@ def test_estimate_camera_writes_the_corrected_camera_and_the_filters_refuse_it(t
     original = read_camera(folder / "camera.yml")
     np.testing.assert_allclose(camera.camera_matrix, original.camera_matrix)
     assert camera.T_camera_world is not None
-    assert not np.allclose(camera.T_camera_world.translation, original.T_camera_world.translation, atol=1e-9)
+    assert not np.allclose(camera.require_extrinsics().translation, original.require_extrinsics().translation,
+                           atol=1e-9)
     assert main(["estimate", str(folder), "--backend", "pf", "--estimate-camera", "--out", str(tmp_path / "pf")]) == 2
     assert "only the nlp backend" in capsys.readouterr().err
     assert not (tmp_path / "pf").exists()

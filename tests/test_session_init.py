@@ -29,7 +29,7 @@ def test_pose2sim_calibration_is_the_same_camera_as_its_opencv_conversion():
     a, b = read_any_camera(CALIB, "cam_01"), read_any_camera(YML)
     np.testing.assert_array_equal(a.camera_matrix, b.camera_matrix)
     np.testing.assert_array_equal(a.distortion, b.distortion)
-    np.testing.assert_allclose(a.T_camera_world.rotation, b.T_camera_world.rotation, atol=1e-15)
+    np.testing.assert_allclose(a.require_extrinsics().rotation, b.require_extrinsics().rotation, atol=1e-15)
     assert a.image_size == b.image_size == (1088, 1920)
 
 

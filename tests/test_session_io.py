@@ -90,7 +90,8 @@ def assert_sessions_equal(a: Session, b: Session) -> None:
         np.testing.assert_allclose(getattr(a, name).matrix, getattr(b, name).matrix, rtol=0, atol=1e-15)
     np.testing.assert_array_equal(a.camera.camera_matrix, b.camera.camera_matrix)
     np.testing.assert_array_equal(a.camera.distortion, b.camera.distortion)
-    np.testing.assert_allclose(a.camera.T_camera_world.matrix, b.camera.T_camera_world.matrix, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.camera.require_extrinsics().matrix, b.camera.require_extrinsics().matrix,
+                               rtol=0, atol=1e-15)
     assert a.camera.image_size == b.camera.image_size
     assert (a.reference is None) == (b.reference is None)
     if a.reference is not None:
@@ -272,7 +273,7 @@ def real_session(folder: Path, keypoints: Path, layout: str, image_size: tuple[i
                         T_world_camera.inverse())
     if chair_world is None:
         ray = np.array([(chair_px[0] - camera.cx) / camera.fx, (chair_px[1] - camera.cy) / camera.fy, 1.0])
-        chair_world = camera.T_camera_world.inverse().apply(3.0 * ray)  # type: ignore[union-attr]
+        chair_world = camera.require_extrinsics().inverse().apply(3.0 * ray)  # type: ignore[union-attr]
     session = make_session(n_frames=2, reference=False)
     pelvis = Transform(session.T_world_pelvis.rotation, chair_world)
     frames = np.array(sorted(int(p.name.rsplit(".", 2)[-2].split("_")[-2] if "_keypoints" in p.name

@@ -129,7 +129,7 @@ def posture_figure(body: BodyModel, camera: Camera, q: np.ndarray, times: np.nda
             ax3.plot(*points[[a, b]].T, color="tab:blue", alpha=alpha)
     grasp = kin.landmarks[:, LANDMARKS.index("Grasp")]
     ax3.plot(*grasp.T, color="tab:red", lw=1, label="grasp point path")
-    T_world_camera = camera.T_camera_world.inverse()
+    T_world_camera = camera.require_extrinsics().inverse()
     ax3.scatter(*T_world_camera.translation, color="k", marker="^", label="camera")
     ax3.quiver(*T_world_camera.translation, *(T_world_camera.rotation[:, 2] * 0.3), color="k")
     ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)", title="posture over time (world frame)")

@@ -244,8 +244,8 @@ def write_camera(path: str | Path, camera: Camera, *, comment: str | None = None
             fs.write("distortion_coefficients", camera.distortion.reshape(-1, 1))
             if camera.T_camera_world is not None:
                 fs.writeComment("extrinsics: world -> camera (x_camera = R(rvec) x_world + tvec), metres")
-                fs.write("rvec", camera.T_camera_world.rvec.reshape(3, 1))
-                fs.write("tvec", camera.T_camera_world.translation.reshape(3, 1))
+                fs.write("rvec", camera.require_extrinsics().rvec.reshape(3, 1))
+                fs.write("tvec", camera.require_extrinsics().translation.reshape(3, 1))
             for key, value in (extra or {}).items():
                 fs.write(key, float(value))
         finally:

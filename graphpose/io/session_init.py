@@ -126,7 +126,7 @@ def guess_pelvis(camera: Camera, people: list[np.ndarray], layout: str, torso_m:
     pixel = np.median(np.array(mids), axis=0)
     depth = math.sqrt(camera.fx * camera.fy) * torso_m / float(np.median(spans))
     ray = cv2.undistortPoints(pixel.reshape(1, 1, 2), camera.camera_matrix, camera.distortion).reshape(2)
-    T_world_camera = camera.T_camera_world.inverse()
+    T_world_camera = camera.require_extrinsics().inverse()
     position = T_world_camera.apply((depth * np.array([ray[0], ray[1], 1.0]))[None])[0]
     forward = T_world_camera.translation - position
     forward[2] = 0.0

@@ -196,7 +196,8 @@ class Camera:
     def with_extrinsics(self, T_camera_world: Transform) -> Camera:
         return Camera(self.camera_matrix, self.distortion, self.image_size, T_camera_world)
 
-    def _require_extrinsics(self) -> Transform:
+    def require_extrinsics(self) -> Transform:
+        """:attr:`T_camera_world`, for code that needs the extrinsics (a clear error if there are none)."""
         if self.T_camera_world is None:
             raise ValueError("this camera has no extrinsics (T_camera_world); calibrate them first "
                              "(graphpose calibrate points / aruco)")
@@ -204,7 +205,7 @@ class Camera:
 
     def parameters(self) -> CameraParameters:
         """The camera as float scalars, for the shared formulas."""
-        T = self._require_extrinsics()
+        T = self.require_extrinsics()
         d = np.zeros(12)
         d[: self.distortion.size] = self.distortion
         return CameraParameters(self.fx, self.fy, self.cx, self.cy, tuple(float(c) for c in d),

@@ -30,7 +30,8 @@ from graphpose.model.smoothing import SmoothingProblem, interpolate
 
 def camera_depth(sensor, landmarks: np.ndarray) -> np.ndarray:
     """(..., K) the camera depth of the keypoint sensor's landmarks (..., L, 3), floored at 0.1 m."""
-    return np.maximum(sensor.camera.T_camera_world.apply(landmarks[..., list(sensor.landmark_indices), :])[..., 2], 0.1)
+    in_camera = sensor.camera.require_extrinsics().apply(landmarks[..., list(sensor.landmark_indices), :])
+    return np.maximum(in_camera[..., 2], 0.1)
 
 
 def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:

@@ -88,7 +88,7 @@ def occluder_in_front_of(camera: Camera, points: np.ndarray, size: tuple[float, 
     camera and the mean of ``points`` (T, K, 3), ``toward_camera`` of the way to the camera;
     returned as its image outline."""
     centre = points.reshape(-1, 3).mean(axis=0)
-    T_world_camera = camera.T_camera_world.inverse()
+    T_world_camera = camera.require_extrinsics().inverse()
     centre = centre + toward_camera * (T_world_camera.translation - centre)
     right, down = T_world_camera.rotation[:, 0], T_world_camera.rotation[:, 1]
     w, h = size[0] / 2.0, size[1] / 2.0
@@ -105,7 +105,7 @@ def detect(camera: Camera, points: np.ndarray, t: np.ndarray, rng: np.random.Gen
     OpenPose writes it) and the (T, 25) occlusion mask.
     """
     T, K, _ = points.shape
-    depth = camera.T_camera_world.apply(points)[..., 2]
+    depth = camera.require_extrinsics().apply(points)[..., 2]
     metres_to_px = camera.fx / np.maximum(depth, 0.1)                         # (T, K)
     bias = rng.normal(0.0, noise.bias_m, size=(1, K, 2))
     jitter = _jitter(rng, t, K, noise.jitter_m, noise.jitter_time_s)

@@ -91,7 +91,7 @@ def interval_rows(ev, i: int, A: np.ndarray, rhs: np.ndarray, bounds: np.ndarray
     n = N_JOINTS
     rows = slice(bounds[i], bounds[i + 1])
     L = np.zeros((n, STATE_SIZE))
-    L[np.arange(n), np.arange(n)] = ev.limit_d[i + 1]
+    L[np.arange(n), np.arange(n)] = ev.limit_jacobian()[i + 1]
     H0 = np.vstack([A[rows, :STATE_SIZE], np.zeros((n, STATE_SIZE))])
     H1 = np.vstack([A[rows, STATE_SIZE:], L])
     return H0, H1, np.concatenate([-rhs[rows], ev.limit[i + 1]])

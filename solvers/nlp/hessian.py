@@ -115,11 +115,11 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
         buffer.set_res(0, memoryview(arrays[8]))
         evaluations.append((run, arrays, Stacking(interval, T), ft.globals))
         keep_alive.append((mapped, buffer))   # the buffer points into them
-    prior_block = None if sp.prior_mean is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
+    prior_block = None if sp.prior_sqrt_information is None else sp.prior_sqrt_information.T @ sp.prior_sqrt_information
     global_block = np.asarray(unknowns_information, dtype=float).reshape(n_g, n_g)
     rows_of_state = np.arange(n)[None, :, None]
 
-    def blocks(w: np.ndarray):
+    def knot_blocks(w: np.ndarray):
         """``(D, B, H_xU, H_UU)`` of ``J^T W J`` at ``w``: diagonal (T, 20, 20) and upper
         (T-1, 20, 20) knot blocks, the knots' coupling to the unknowns (T, 20, U) and theirs."""
         X = w[:n * T].reshape(T, n)
@@ -154,7 +154,7 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
             ca.Callback.__init__(self)
             self.construct("gauss_newton_hessian", {})
             self.keep_alive = keep_alive
-            self.blocks = blocks
+            self.blocks = knot_blocks
 
         def get_n_in(self):
             return 4
@@ -178,7 +178,7 @@ def gauss_newton_hessian(sp: SmoothingProblem, types: TracedFactors, blocks: lis
             return True
 
         def eval_buffer(self, arg, res):
-            D, B, HxG, HGG = blocks(np.frombuffer(arg[0], dtype=np.float64))
+            D, B, HxG, HGG = knot_blocks(np.frombuffer(arg[0], dtype=np.float64))
             out = np.frombuffer(res[0], dtype=np.float64)
             np.take(np.concatenate([D.ravel(), B.ravel(), HxG.ravel(), HGG.ravel()]), source, out=out)
             out *= np.frombuffer(arg[2], dtype=np.float64)[0]

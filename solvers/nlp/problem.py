@@ -154,20 +154,21 @@ class SessionNlp:
                 f = f + ca.sum1(rho)
             else:
                 f = f + 0.5 * ca.sumsqr(value)
-        if sp.prior_mean is not None:
+        if sp.prior_mean is not None and sp.prior_sqrt_information is not None:
             f = f + 0.5 * ca.sumsqr(ca.mtimes(ca.DM(sp.prior_sqrt_information), X[:, 0] - ca.DM(sp.prior_mean)))
         if prior is not None:
             f = f + 0.5 * ca.sumsqr((L - ca.DM(prior.mean)) / ca.DM(prior.std))
         if camera_prior is not None:
             f = f + 0.5 * ca.sumsqr(Cam / ca.DM(camera_prior.std))
-        if n_b:
+        if keypoint_offsets_prior is not None:      # given exactly when n_b > 0 (checked above)
             f = f + 0.5 * ca.sumsqr(Kp / ca.DM(keypoint_offsets_prior.std))
         if offset_prior is not None:
             f = f + 0.5 * (Off / offset_prior.std) ** 2
         self.compiled = types.compiled
+        kp = keypoint_offsets_prior
         information = np.diag(np.concatenate([[] if prior is None else 1.0 / prior.std**2,
                                               [] if camera_prior is None else 1.0 / camera_prior.std**2,
-                                              [] if not n_b else 1.0 / keypoint_offsets_prior.std**2,
+                                              [] if kp is None else 1.0 / kp.std**2,
                                               [] if offset_prior is None else [1.0 / offset_prior.std**2]]))
         self.hess_lag = gauss_newton_hessian(sp, types, blocks, lengths, self.camera0, information, self.offset0)
         self.nlp = {"x": w, "f": f}
@@ -177,7 +178,7 @@ class SessionNlp:
             lower, upper = np.concatenate([lower, prior.lower]), np.concatenate([upper, prior.upper])
         if camera_prior is not None:
             lower, upper = np.concatenate([lower, camera_prior.lower]), np.concatenate([upper, camera_prior.upper])
-        if n_b:
+        if keypoint_offsets_prior is not None:
             lower = np.concatenate([lower, keypoint_offsets_prior.lower])
             upper = np.concatenate([upper, keypoint_offsets_prior.upper])
         if offset_prior is not None:

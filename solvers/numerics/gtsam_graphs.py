@@ -6,6 +6,8 @@ GTSAM is an optional dependency, imported when first used (:func:`load_gtsam`).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from graphpose.model.joints import N_JOINTS
@@ -31,7 +33,7 @@ class GtsamAssembler:
         self.gtsam = load_gtsam()
         self.sp = sp
         self.T = sp.n_knots
-        self._models: dict[int, object] = {}
+        self._models: dict[int, Any] = {}     # gtsam noise models
 
     def _unit(self, m: int):
         model = self._models.get(m)
@@ -55,14 +57,14 @@ class GtsamAssembler:
         U = np.zeros((T, m, STATE_SIZE))
         b = np.zeros((T, m))
         idx = np.arange(n)
-        U[:, idx, idx] = ev.limit_d
+        U[:, idx, idx] = ev.limit_jacobian()
         b[:, :n] = -ev.limit
         if lam > 0:
             j = np.arange(STATE_SIZE)
             U[:, n + j, j] = np.sqrt(lam)
         JF, model = self.gtsam.JacobianFactor, self._unit(m)
         factors = [JF(k, U[k], b[k], model) for k in range(T)]
-        if self.sp.prior_mean is not None:
+        if self.sp.prior_sqrt_information is not None:     # given with the prior mean
             factors.append(JF(0, self.sp.prior_sqrt_information, -ev.prior, self._unit(STATE_SIZE)))
         return factors
 
@@ -90,9 +92,9 @@ def information_graph(sp: SmoothingProblem, ev: Evaluation, regularisation: floa
     Hi, _ = NormalEquations(sp).intervals(ev)
     U = np.zeros((T, n, n))
     j = np.arange(N_JOINTS)
-    U[:, j, j] = ev.limit_d**2
+    U[:, j, j] = ev.limit_jacobian()**2
     U[:, np.arange(n), np.arange(n)] += regularisation
-    if sp.prior_mean is not None:
+    if sp.prior_sqrt_information is not None:     # given with the prior mean
         L = sp.prior_sqrt_information
         U[0] += L.T @ L
     Hi[:, :n, :n] += U[:-1]

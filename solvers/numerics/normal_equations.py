@@ -86,7 +86,7 @@ class NormalEquations:
         limit_d = ev.limit_jacobian()
         D[:, j, j] += limit_d**2
         g[:, :N_JOINTS] += limit_d * ev.limit
-        if self.sp.prior_mean is not None:
+        if self.sp.prior_sqrt_information is not None:     # given with the prior mean
             L = self.sp.prior_sqrt_information
             D[0] += L.T @ L
             g[0] += L.T @ ev.prior

@@ -146,7 +146,7 @@ def run_intrinsics(args: argparse.Namespace) -> int:
 def _write_extrinsics(args: argparse.Namespace, camera: Camera, rms: float, comment: str) -> None:
     extra = {**_intrinsic_rms(args.camera), "extrinsic_reprojection_error": rms}
     write_camera(args.out, camera, comment=comment, extra=extra)
-    t = camera.T_camera_world.inverse().translation
+    t = camera.require_extrinsics().inverse().translation
     print(f"camera position in the world: {t[0]:.4f} {t[1]:.4f} {t[2]:.4f} m")
     print(f"wrote {args.out}")
 

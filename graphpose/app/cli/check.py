@@ -133,7 +133,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
     camera = attempt(read_session_camera, files["camera"]) if has_camera or files["camera"].exists() else None
     report["camera"] = None
     if camera is not None:
-        T_world_camera = camera.T_camera_world.inverse()  # type: ignore[union-attr]
+        T_world_camera = camera.require_extrinsics().inverse()  # type: ignore[union-attr]
         entry = {"file": str(files["camera"]), "image_size": list(camera.image_size) if camera.image_size else None,
                  "fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
                  "distortion_coefficients": int(camera.distortion.size),

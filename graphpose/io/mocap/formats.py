@@ -22,8 +22,8 @@ def read_mocap(path: str | Path, format: str | None = None, *, up: Up | None = N
         raise ValueError(f"{path}: unknown motion-capture format {fmt!r}; use one of {', '.join(FORMATS)}")
     if scale is not None and fmt != "bvh":
         raise ValueError(f"{path}: a scale applies to BVH files only ({fmt} files carry their units)")
-    default_up = {"bvh": "y", "trc": "y", "c3d": "z", "csv": "z"}[fmt]
-    up = up or default_up
+    default_up: dict[str, Up] = {"bvh": "y", "trc": "y", "c3d": "z", "csv": "z"}
+    up = up or default_up[fmt]
     if fmt == "bvh":
         return read_bvh(path, scale=CMU_UNIT_M if scale is None else scale, up=up,
                         reference_frame=reference_frame)  # type: ignore[arg-type]
