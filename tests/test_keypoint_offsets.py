@@ -108,7 +108,8 @@ def test_a_bad_offset_deviation_or_a_problem_without_camera_frames_is_refused(rn
         with pytest.raises(ValueError, match="deviation"):
             smooth_with_offsets(sp, X_true, bad, SmootherConfig())
     with pytest.raises(ValueError, match="camera frames"):
-        smooth_with_offsets(replace(sp, camera_attachment=None, pixels=None), X_true, OFFSET_SIGMA, SmootherConfig())
+        smooth_with_offsets(replace(sp, camera_attachment=None, pixels=None, confidence=None), X_true, OFFSET_SIGMA,
+                            SmootherConfig())
     with pytest.raises(ValueError, match="offsets_motion_psd_scale"):
         SmootherConfig(offsets_motion_psd_scale=0.0)
 

@@ -242,10 +242,11 @@ def write_camera(path: str | Path, camera: Camera, *, comment: str | None = None
                 fs.write("image_height", camera.image_size[1])
             fs.write("camera_matrix", camera.camera_matrix)
             fs.write("distortion_coefficients", camera.distortion.reshape(-1, 1))
-            if camera.T_camera_world is not None:
+            T = camera.T_camera_world
+            if T is not None:
                 fs.writeComment("extrinsics: world -> camera (x_camera = R(rvec) x_world + tvec), metres")
-                fs.write("rvec", camera.require_extrinsics().rvec.reshape(3, 1))
-                fs.write("tvec", camera.require_extrinsics().translation.reshape(3, 1))
+                fs.write("rvec", T.rvec.reshape(3, 1))
+                fs.write("tvec", T.translation.reshape(3, 1))
             for key, value in (extra or {}).items():
                 fs.write(key, float(value))
         finally:
