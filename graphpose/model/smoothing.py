@@ -366,7 +366,7 @@ class SmoothingProblem:
                 idx = np.flatnonzero(keys == dt)
                 m = motion_residual(problem.motion, X[idx], X[idx + 1], float(dts[idx[0]]))
                 value[idx] = m.value
-                if jacobians:
+                if d_k is not None and d_k1 is not None:
                     d_k[idx], d_k1[idx] = m.d_x0, m.d_x1
         else:   # every interval its own length (camera timestamps with jitter): one call with dt per interval
             value[:], d_k, d_k1 = _motion_by_interval(problem.motion, X, dts, jacobians)

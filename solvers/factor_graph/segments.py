@@ -140,7 +140,6 @@ class Segments:
                          else (_concatenated(blocks, "d_k"), _concatenated(blocks, "d_k1")))
             binary.append(Block(np.concatenate([b.value for b in blocks]), d_k, d_k1, interval, d))
         limit = np.concatenate([evs[0].limit] + [ev.limit[1:] for ev in evs[1:]])
-        limit_ds = [ev.limit_d for ev in evs]
-        limit_d = None if any(d is None for d in limit_ds) else \
-            np.concatenate([limit_ds[0]] + [d[1:] for d in limit_ds[1:] if d is not None])
+        limit_ds = [ev.limit_d for ev in evs if ev.limit_d is not None]
+        limit_d = None if len(limit_ds) < len(evs) else np.concatenate([limit_ds[0]] + [d[1:] for d in limit_ds[1:]])
         return Evaluation(sev.cost, binary, limit, limit_d, evs[0].prior, sev.parts)

@@ -255,7 +255,7 @@ class ParticleFilter:
             return self._record()
         observed, weight = keypoint_inputs(self.problem.require_keypoints(), pixels, confidence)
         detected = bool(np.any(weight))
-        frame = self._frame_inputs(observed, weight)
+        frame = None if self.fast is None else _contiguous_inputs(observed, weight)
         refined = None
         if self.reset is not None and self._measurement is not None and detected:
             refined = self._refine(pixels, confidence, observed, weight, frame)
@@ -298,13 +298,6 @@ class ParticleFilter:
             cached = self._measurement_cache = (measurement, measurement_vector(measurement))
         return cached[1]
 
-    def _frame_inputs(self, observed: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-        """A frame's keypoint inputs as the compiled functions take them (contiguous pixels (2K,)
-        and weights (K,)), None on the numpy path."""
-        if self.fast is None:
-            return None
-        return np.ascontiguousarray(observed.ravel()), np.ascontiguousarray(weight, dtype=float)
-
     def _refine(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray,
                 weight: np.ndarray, frame: tuple[np.ndarray, np.ndarray] | None = None,
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -314,7 +307,7 @@ class ParticleFilter:
         fast = self.fast
         if fast is not None:
             m = self._measurement_vector(measurement)
-            cam_pixels, w = frame if frame is not None else self._frame_inputs(observed, weight)
+            cam_pixels, w = frame if frame is not None else _contiguous_inputs(observed, weight)
 
             def step(q, scales):
                 return fast.ik_step(q, None, self._body, self._robot, m, self._camera, cam_pixels, w, scales)
@@ -372,10 +365,10 @@ class ParticleFilter:
     def _keypoint_squares(self, x: np.ndarray, pixels: np.ndarray, confidence: np.ndarray,
                           frame: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The keypoint sums of squares (n,) of states or postures ``x`` (n, >= 10) at a frame
-        (``frame``: its :meth:`_frame_inputs`, computed here if not given)."""
+        (``frame``: its :func:`_contiguous_inputs`, computed here if not given)."""
         if self.fast is not None:
             if frame is None:
-                frame = self._frame_inputs(*keypoint_inputs(self.problem.require_keypoints(), pixels, confidence))
+                frame = _contiguous_inputs(*keypoint_inputs(self.problem.require_keypoints(), pixels, confidence))
             return self.fast.keypoint_sum_of_squares(None, self._body, self._camera, frame[0], frame[1], q=x,
                                                      single=self._single)
         q = np.asfortranarray(x[:, :N_JOINTS])
@@ -597,3 +590,8 @@ def run_particle_filter(session, problem: Problem, config: ParticleFilterConfig,
                                       "seconds_per_event": elapsed / max(1, len(times)),
                                       "config": asdict(config), "seed": seed}
     return Estimate(camera.t.copy(), out_q, out_qdot, out_std, out_mean, "pf", problem.mode, diagnostics)
+
+
+def _contiguous_inputs(observed: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A frame's keypoint inputs as the compiled functions take them: contiguous pixels (2K,), weights (K,)."""
+    return np.ascontiguousarray(observed.ravel()), np.ascontiguousarray(weight, dtype=float)
