@@ -1,8 +1,8 @@
 """The particle filter's settings (:class:`ParticleFilterConfig`): the paper's filter by default,
 the remedies for its degeneracy in 20 dimensions as options (see :mod:`solvers.pf.filter`).
 
-How the defaults of :meth:`ParticleFilterConfig.recommended` were chosen, with the study's
-figures, is in docs/particle_filter.md.
+How the defaults of :meth:`ParticleFilterConfig.recommended` were chosen
+is in docs/particle_filter.md (the reasons and the commands that measure them).
 """
 
 from __future__ import annotations
