@@ -76,6 +76,28 @@ def test_replay_of_a_simulated_session():
     assert np.all(np.isfinite(dev))
 
 
+def test_the_online_smoother_holds_the_window_not_the_session():
+    """Memory independent of the session's length: the factors of marginalised intervals go."""
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+
+    session = simulate_session(4, "a", 2, SimulationSettings(duration=3.0)).session
+    problem = problem_for_session(session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2)
+    online = online_smoother(problem, config, 0, float(session.robot.t[0]))
+    times, kinds, index = session.observations()
+    held = []
+    for t, kind, i in zip(times.tolist(), kinds, index):
+        if kind == 0:
+            online.update_robot(t, session.robot.measurement(i))
+        else:
+            online.update_camera(t, session.keypoints.pixels[i], session.keypoints.confidence[i])
+            if online.smoother is not None:
+                held.append(online.smoother.intervals_held)
+    window = int(np.ceil(config.lag_s * 30)) + 2          # the camera's 30 Hz knots within the lag
+    assert len(held) > 60 and max(held) <= window and max(held[len(held) // 2:]) <= max(held[:len(held) // 2])
+
+
 def test_online_errors():
     with pytest.raises(ValueError, match="lag_s"):
         FixedLagConfig(lag_s=0.0)

@@ -253,6 +253,9 @@ class FixedLagSmoother:
         self._estimate = estimate
         self.x = {k: estimate.atVector(k), lag: estimate.atVector(lag)}   # what the next guess and the answer use
         self._window.drop_before(lag)
+        # the marginalised intervals' factors go too (each holds its linearisation): memory stays
+        # that of the window, however long the session
+        self._band = [entry for entry in self._band if entry[0] - 1 >= lag]
         self.update_times.append(time.perf_counter() - self._start)
         self.update_cpu_times.append(time.thread_time() - self._start_cpu)
         if self.config.marginals:   # the lag's, the next two (which a lag jump passes over), the newest's
@@ -291,6 +294,12 @@ class FixedLagSmoother:
             graph.add(gtsam.LinearContainerFactor(linear, at))
             remove.append(index)
         return remove
+
+    @property
+    def intervals_held(self) -> int:
+        """Interval factors this smoother holds (with their linearisations): the window's, not
+        the session's."""
+        return len(self._band)
 
     def window(self) -> dict[int, np.ndarray]:
         """Current estimates of the knots in the window, by knot index."""
