@@ -12,13 +12,16 @@ $(BIN)/activate:
 
 # Installs graphpose with every backend and runs the main job: the paper's comparison on a freshly
 # simulated small study (2 subjects x 4 tasks, clear and occluded, from a fixed seed), every
-# backend in every sensor mode, with the report; plus the body model's figures.
+# backend in every sensor mode, with the report; the same, fused, on the bundled real motion
+# capture replayed through the camera and the stylus; plus the body model's figures.
 run: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e ".[all]"
 	rm -rf $(OUT)
 	$(BIN)/graphpose demo --out $(OUT)/demo
 	$(BIN)/graphpose simulate-study $(OUT)/study --subjects 2 --duration 4 --seed 1
 	$(BIN)/graphpose compare $(OUT)/study --backends pf,pf-paper,smoother,nlp --out $(OUT)/compare
+	$(BIN)/graphpose simulate-study $(OUT)/real-motion --bundled-motion --seed 1
+	$(BIN)/graphpose compare $(OUT)/real-motion --backends pf,smoother,fixed-lag,nlp --sensors fused --burn-in 0 --out $(OUT)/compare-real-motion
 
 # Installs graphpose with every backend and the test tools, lints (ruff) and runs the whole test
 # suite. pyright joins once it is clean (pyproject's [tool.pyright]; run it by hand meanwhile).
