@@ -59,9 +59,9 @@ def test_robust_losses_are_quadratic_near_zero_and_bounded_weights():
         assert rho[0] == pytest.approx(0.5e-8, rel=1e-6) and w[0] == pytest.approx(1.0, rel=1e-6)
         assert w[2] < 0.5 and rho[2] < 50.0
     with pytest.raises(ValueError, match="robust loss"):
-        robust_loss("tukey", s2, 1.0)
+        robust_loss("tukey", s2, 1.0)   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="robust"):
-        SmoothingConfig(robust="l1")
+        SmoothingConfig(robust="l1")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
 
 
 # A small problem drawn from the shared model itself.
@@ -143,7 +143,7 @@ def test_nees_within_chi_square_bounds(rng):
         sp, X_true = model_session(rng, duration=1.5)
         sp = sp.with_prior(X_true[0] + rng.normal(0, prior_std))
         X, P, diagnostics = smooth(sp, X_true.copy(), SmootherConfig())
-        assert diagnostics["converged"]
+        assert diagnostics["converged"] and P is not None
         e = (X - X_true)[:, :N_JOINTS]
         eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(P[:, :N_JOINTS, :N_JOINTS]), e))
     eps = np.array(eps)                                                     # (runs, knots)
@@ -199,8 +199,9 @@ def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_wa
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     config = SmootherConfig(max_iterations=3, marginals=False)
     sp = SmoothingProblem.from_session(sim.session, problem)
+    assert sp.pixels is not None and sp.confidence is not None
     assert sp.data_rows() == ((sp.n_knots - 1) * STATE_SIZE + 12 * len(sim.session.robot.t)
-                              + 2 * int(np.count_nonzero(problem.keypoints.weights(sp.pixels, sp.confidence))))
+                              + 2 * int(np.count_nonzero(problem.require_keypoints().weights(sp.pixels, sp.confidence))))
     rng = np.random.default_rng(0)
     t = sim.truth.t
     jumping = rng.uniform(LOWER, UPPER, size=(len(t), N_JOINTS))      # a posture drawn anew every frame
@@ -303,6 +304,7 @@ def test_fast_lm_reaches_the_optimum_of_the_first_implementation():
     old, new = (run_smoother(sim.session, problem, c, initial=start)
                 for c in (reference, SmootherConfig(refine_start=None)))
     assert old.diagnostics["converged"] and new.diagnostics["converged"]
+    assert old.q_std is not None and new.q_std is not None
     assert new.diagnostics["final_cost"] == pytest.approx(old.diagnostics["final_cost"], rel=1e-6)
     # Both stop within their tolerances of the optimum: well inside its deviations (0.006 here).
     assert np.max(np.abs(new.q - old.q) / old.q_std) < 0.02
@@ -320,8 +322,8 @@ def test_robot_samples_evaluated_in_chunks_give_the_same_residuals(rng, monkeypa
     chunked = sp.evaluate(X)
     assert chunked.cost == pytest.approx(whole.cost, rel=1e-12)
     for a, b in zip(whole.binary, chunked.binary):
-        assert np.allclose(a.value, b.value, atol=1e-12) and np.allclose(a.d_k, b.d_k, atol=1e-12)
-        assert np.allclose(a.d_k1, b.d_k1, atol=1e-12) and np.array_equal(a.interval, b.interval)
+        assert np.allclose(a.value, b.value, atol=1e-12) and np.allclose(a.jacobian(), b.jacobian(), atol=1e-12)
+        assert np.array_equal(a.interval, b.interval)
 
 
 def test_camera_only_marginals_survive_the_unobserved_wrist():
@@ -335,7 +337,7 @@ def test_camera_only_marginals_survive_the_unobserved_wrist():
     session = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0)).session   # singular at 6 s
     estimate = run_smoother(session, problem_for_session(session, "camera", keypoint_std_px=(10.0,) * 5),
                             SmootherConfig(), seed=0)
-    assert np.all(np.isfinite(estimate.q_std))
+    assert estimate.q_std is not None and np.all(np.isfinite(estimate.q_std))
     wrist = [7, 8, 9]   # forearm pronation, wrist flexion and deviation: no keypoint sees them
     observed = [0, 3, 4, 6]
     assert np.median(estimate.q_std[:, wrist]) > 10 * np.median(estimate.q_std[:, observed])
@@ -355,7 +357,7 @@ def test_a_segment_holds_its_intervals_observations(rng):
             mine = (w.interval >= first) & (w.interval < stop - 1)
             assert np.array_equal(w.interval[mine] - first, p.interval)
             assert np.allclose(w.value[mine], p.value, atol=1e-12)
-            assert np.allclose(w.d_k[mine], p.d_k, atol=1e-12) and np.allclose(w.d_k1[mine], p.d_k1, atol=1e-12)
+            assert np.allclose(w.jacobian()[mine], p.jacobian(), atol=1e-12)
         assert np.allclose(part.limit, whole.limit[first:stop])
     with pytest.raises(ValueError, match="segment"):
         sp.segment(3, 4)
@@ -367,12 +369,18 @@ def test_a_segment_of_observations_out_of_time_order_holds_the_same_ones(rng):
     from dataclasses import replace
 
     sp, X_true = model_session(rng, duration=0.5)
-    order = rng.permutation(len(sp.robot_attachment.interval))
-    att = sp.robot_attachment
-    shuffled = replace(sp, robot=type(sp.robot)(*(f[order] for f in sp.robot)),
-                       robot_attachment=type(att)(*(None if a is None else a[order] for a in att)))
+    att, robot = sp.robot_attachment, sp.robot
+    assert att is not None and robot is not None and sp.camera_attachment is not None
+    order = rng.permutation(len(att.interval))
+    shuffled = replace(sp, robot=type(robot)(*(f[order] for f in robot)),
+                       robot_attachment=att._replace(tau=None if att.tau is None else att.tau[order],
+                                                     **{k: getattr(att, k)[order] for k in ("interval", "lam", "psi")}))
     for first, stop in ((0, 5), (4, 11), (10, sp.n_knots)):
         a, b = sp.segment(first, stop), shuffled.segment(first, stop)
+        assert a.robot_attachment is not None and b.robot_attachment is not None and a.robot is not None
+        assert b.robot is not None and a.camera_attachment is not None
+        assert a.robot_attachment.tau is not None and b.robot_attachment.tau is not None
+        assert sp.camera_attachment.tau is not None and a.camera_attachment.tau is not None
         back = np.lexsort((b.robot_attachment.tau, b.robot_attachment.interval))   # time order
         assert np.array_equal(a.robot_attachment.interval, b.robot_attachment.interval[back])
         assert np.array_equal(a.robot_attachment.tau, b.robot_attachment.tau[back])
@@ -409,7 +417,7 @@ def test_segment_by_segment_evaluation_and_assembly_equal_the_whole(rng):
             order = np.argsort(b.interval, kind="stable")
             assert np.array_equal(a.interval, b.interval[order])
             assert np.allclose(a.value, b.value[order], atol=1e-12)
-            assert np.allclose(a.d_k, b.d_k[order], atol=1e-12) and np.allclose(a.d_k1, b.d_k1[order], atol=1e-12)
+            assert np.allclose(a.jacobian(), b.jacobian()[order], atol=1e-12)
 
 
 def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, monkeypatch):
@@ -429,7 +437,7 @@ def test_small_problems_share_one_kinematics_call_with_the_same_residuals(rng, m
     assert shared.cost == pytest.approx(apart.cost, rel=1e-13)
     for a, b in zip(shared.binary, apart.binary):
         assert np.allclose(a.value, b.value, rtol=0, atol=1e-12)
-        assert np.allclose(a.d_k, b.d_k, rtol=0, atol=1e-12) and np.allclose(a.d_k1, b.d_k1, rtol=0, atol=1e-12)
+        assert np.allclose(a.jacobian(), b.jacobian(), rtol=0, atol=1e-12)
 
 
 def test_marginals_from_the_interval_information_equal_those_from_the_stacked_rows(rng):
@@ -457,8 +465,7 @@ def test_motion_residual_with_one_dt_per_interval_equals_the_grouped_evaluation(
     monkeypatch.setattr(smoothing, "MOTION_GROUPS_MAX", 0)
     at_once = sp.evaluate(X).binary[0]
     assert np.allclose(at_once.value, grouped.value, rtol=1e-12, atol=1e-12)
-    assert np.allclose(at_once.d_k, grouped.d_k, rtol=1e-12, atol=1e-9)
-    assert np.allclose(at_once.d_k1, grouped.d_k1, rtol=1e-12, atol=1e-9)
+    assert np.allclose(at_once.jacobian(), grouped.jacobian(), rtol=1e-12, atol=1e-9)
 
 
 def test_fused_segment_linearisation_equals_evaluation_then_assembly(rng):
@@ -500,6 +507,7 @@ def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
         # Round-off only (the segments' sums are in another order): 1e-12 in the cost, 1e-11 in X.
         assert d["final_cost"] == pytest.approx(d_ref["final_cost"], rel=1e-10)
         assert np.allclose(X, X_ref, rtol=0, atol=1e-9)
+        assert P is not None and P_ref is not None
         assert np.max(np.abs(P - P_ref)) < 1e-8 * np.abs(P_ref).max()
     # The public LM still returns the whole problem's evaluation.
     X, _, ev = levenberg_marquardt(sp, X0, SmootherConfig())
@@ -527,4 +535,5 @@ def test_segmented_marginals_regularised_when_a_direction_is_unobserved(monkeypa
     for est in (whole, segmented):
         assert est.diagnostics["marginals_regularised"] == UNOBSERVED_REGULARISATION
     assert np.allclose(segmented.q, whole.q, rtol=0, atol=1e-9)
+    assert segmented.q_std is not None and whole.q_std is not None
     assert np.allclose(segmented.q_std, whole.q_std, rtol=1e-6)
