@@ -15,7 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -463,11 +463,18 @@ def _nlp(session, problem: Problem, options: BackendOptions, progress: Progress 
     return _timed_start(estimate, "warm_start_s", start_s)
 
 
+class BackendRun(Protocol):
+    """A backend's entry point: ``run(session, problem, options, progress=None)``."""
+
+    def __call__(self, session: Any, problem: Problem, options: BackendOptions,
+                 progress: Progress | None = None, /) -> Estimate: ...
+
+
 @dataclass(frozen=True)
 class Backend:
     name: str
     description: str
-    run: Callable[[Any, Problem, BackendOptions, Progress | None], Estimate]
+    run: BackendRun
 
 
 BACKENDS: dict[str, Backend] = {

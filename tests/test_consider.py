@@ -42,11 +42,13 @@ def test_the_sensitivities_are_how_the_optimum_moves_when_a_keypoint_is_offset(r
     X, config = _optimum(sp, X_true)
     D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
     S = offset_sensitivities(sp, X, D, B)
+    assert sp.pixels is not None and sp.camera_attachment is not None
     K = sp.pixels.shape[1]
     assert S.shape == (2 * K, sp.n_knots, 20)
-    camera = sp.problem.keypoints.camera
+    keypoints = sp.problem.require_keypoints()
+    camera = keypoints.camera
     landmarks = forward_kinematics(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :10]).landmarks
-    depth = camera.require_extrinsics().apply(landmarks[:, list(sp.problem.keypoints.landmark_indices)])[..., 2]
+    depth = camera.require_extrinsics().apply(landmarks[:, list(keypoints.landmark_indices)])[..., 2]
     b = 1e-4                                          # m at the subject: ~0.1 px
     moving = 0
     for j in range(2 * K):
@@ -71,6 +73,7 @@ def test_the_considered_marginals_add_the_offsets_spread_and_nothing_at_zero(rng
     _, P0, _ = smooth(sp, X_true, SmootherConfig(keypoint_offset_std_m=0.0))
     np.testing.assert_array_equal(P, P0)
     X, P9, diagnostics = smooth(sp, X_true, SmootherConfig(keypoint_offset_std_m=0.009))
+    assert P is not None and P9 is not None
     assert diagnostics["keypoint_offset_std_m"] == 0.009
     D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
     np.testing.assert_allclose(P9 - P, consider_covariance(offset_sensitivities(sp, X, D, B), 0.009),
@@ -88,6 +91,7 @@ def test_estimating_the_offsets_gives_the_augmented_informations_inverse_below_t
     sp, X_true = model_session(rng, duration=0.4)
     sp = sp.with_prior(X_true[0])
     X, P, _ = smooth(sp, X_true, SmootherConfig())
+    assert P is not None
     D, B, _ = NormalEquations(sp).build(sp.evaluate(X))
     columns = offset_columns(sp, X)
     S = offset_sensitivities(sp, X, D, B, columns=columns)
@@ -135,6 +139,7 @@ def test_the_smoothing_backends_report_deviations_with_the_offsets_considered(na
     considered = backend(name).run(sim.session, problem, BackendOptions(particles=100, estimate_keypoint_offsets=False))
     assert BackendOptions().keypoint_offset_std_m == 0.009
     np.testing.assert_allclose(considered.q, white.q)          # the estimate itself is unchanged
+    assert considered.q_std is not None and white.q_std is not None
     assert np.all(considered.q_std >= white.q_std - 1e-12) and np.median(considered.q_std / white.q_std) > 1.2
 
 
@@ -157,6 +162,7 @@ def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_prob
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=1.5))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(knot_rate=knot_rate, robust_scale=1.0))
+    assert sp.pixels is not None and sp.camera_attachment is not None
     pixels = sp.pixels.copy()
     pixels[5, 2] = np.nan
     sp = replace(sp, pixels=pixels)
@@ -165,11 +171,13 @@ def test_offset_columns_from_an_evaluations_camera_block_equal_those_of_the_prob
     scale = pixels_per_metre(sp, X)
     moved = corrected(sp, X, b, scale)
     expected = offset_columns(moved, X)
+    assert sp.camera_attachment is not None
     interval = sp.camera_attachment.interval
     assert (len(np.unique(interval)) < len(interval)) == (knot_rate is not None)
     rows = CompiledObservationRows.for_problem(problem, "auto")
     for evaluator in [None] + ([rows] if rows is not None else []):
         ev = replace(moved, observation_rows=evaluator).evaluate(X)
+        assert ev.camera is not None and ev.camera_sqrt_weight is not None
         got = columns_of(ev.camera, offset_derivatives(moved, scale, ev.camera_sqrt_weight), sp.n_knots)
         for a, e in zip(got, expected):
             np.testing.assert_allclose(a, e, rtol=1e-9, atol=1e-9 * np.abs(e).max())

@@ -161,7 +161,7 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     problem = problem_for_session(sim.session, "fused")
     sp = SmoothingProblem.from_session(sim.session, problem)
     seen = well_seen(sp, 0.8)
-    visible = np.mean(problem.keypoints.weights(sp.pixels, sp.confidence) > 0, axis=0)
+    visible = np.mean(problem.require_keypoints().weights(sp.pixels, sp.confidence) > 0, axis=0)
     np.testing.assert_array_equal(seen, np.repeat(visible >= 0.8, 2))
     assert seen.any() and not seen.all()                     # the occluder hides the elbow (and wrist)
     config = SmootherConfig(keypoint_offset_std_m=OFFSET_SIGMA)

@@ -317,6 +317,7 @@ def test_jacobians_match_casadi_and_finite_differences(symbolic, seed):
     body = with_lengths(GENERAL, lengths)
     q = random_postures(rng)
     k = forward_kinematics(body, q, jacobians=True)
+    assert k.landmark_jacobian is not None and k.stylus_jacobian is not None
     assert k.landmark_jacobian.shape == (6, 3, N_JOINTS) and k.stylus_jacobian.shape == (6, N_JOINTS)
 
     ell = lengths.as_array()
@@ -336,6 +337,7 @@ def test_jacobians_match_casadi_and_finite_differences(symbolic, seed):
 
 def test_jacobians_at_the_zero_posture_and_the_joint_structure():
     k = forward_kinematics(DEFAULT, np.zeros(N_JOINTS), jacobians=True)
+    assert k.landmark_jacobian is not None and k.stylus_jacobian is not None
     L_fd, S_fd = numeric_jacobians(DEFAULT, np.zeros(N_JOINTS))
     np.testing.assert_allclose(k.landmark_jacobian, L_fd, atol=1e-6)
     np.testing.assert_allclose(k.stylus_jacobian, S_fd, atol=1e-6)
@@ -403,6 +405,7 @@ def test_batched_results_equal_one_posture_at_a_time(shape):
     q = random_postures(rng, shape)
     qdot = rng.normal(size=shape + (N_JOINTS,))
     k = forward_kinematics(GENERAL, q, jacobians=True)
+    assert k.landmark_jacobian is not None and k.stylus_jacobian is not None
     twist, dtwist = stylus_twist(k, qdot), stylus_twist_jacobian(k, qdot)
     assert k.landmarks.shape == shape + (6, 3)
     assert k.stylus_position.shape == shape + (3,)
@@ -413,6 +416,7 @@ def test_batched_results_equal_one_posture_at_a_time(shape):
     assert twist.shape == shape + (6,) and dtwist.shape == shape + (6, N_JOINTS)
     for idx in np.ndindex(*shape):
         one = forward_kinematics(GENERAL, q[idx], jacobians=True)
+        assert one.landmark_jacobian is not None and one.stylus_jacobian is not None
         np.testing.assert_allclose(k.landmarks[idx], one.landmarks, rtol=0, atol=1e-15)
         np.testing.assert_allclose(k.stylus_position[idx], one.stylus_position, rtol=0, atol=1e-15)
         np.testing.assert_allclose(k.stylus_rotation[idx], one.stylus_rotation, rtol=0, atol=1e-15)
@@ -436,6 +440,7 @@ def test_a_single_posture_twist_broadcasts_over_a_batch_of_rates():
     q = random_postures(rng)
     qdot = rng.normal(size=(5, N_JOINTS))
     k = forward_kinematics(GENERAL, q, jacobians=True)
+    assert k.landmark_jacobian is not None and k.stylus_jacobian is not None
     np.testing.assert_allclose(stylus_twist(k, qdot), qdot @ k.stylus_jacobian.T, atol=1e-14)
 
 
@@ -580,11 +585,11 @@ def test_segment_lengths_accept_numpy_scalars():
 
 def test_body_model_rejects_a_non_transform():
     with pytest.raises(ValueError, match="T_world_pelvis must be a graphpose Transform, got ndarray"):
-        BodyModel(T_world_pelvis=np.eye(4))
+        BodyModel(T_world_pelvis=np.eye(4))   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="T_grasp_stylus must be a graphpose Transform"):
-        BodyModel(T_grasp_stylus=None)
+        BodyModel(T_grasp_stylus=None)   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="lengths must be SegmentLengths, got tuple"):
-        BodyModel(lengths=(0.5, 0.2, 0.3, 0.25, 0.1))
+        BodyModel(lengths=(0.5, 0.2, 0.3, 0.25, 0.1))   # pyright: ignore[reportArgumentType]  (deliberately invalid)
 
 
 def test_a_non_rotation_in_a_transform_is_rejected():

@@ -42,7 +42,7 @@ def test_matches_a_kalman_filter_on_a_linear_gaussian_problem(session):
     rng = np.random.default_rng(5)
     # Slow enough that no particle comes near a joint limit (the filter truncates there, the
     # Kalman filter does not).
-    motion = MotionModel(acceleration_psd=np.full(N_JOINTS, 0.02))
+    motion = MotionModel(acceleration_psd=(0.02,) * N_JOINTS)
     problem = problem_for_session(session, "fused", motion=motion)
     n = 40_000
     # Importance weighting without resampling here: its Monte-Carlo error is ~ 1 / sqrt(ESS)
@@ -132,7 +132,8 @@ def test_fusion_beats_either_sensor_alone(session):
     # The simulated study gives about 3 deg (bench/study_particle_filter.py); one short session
     # with 300 particles is noisier.
     assert fused < 8.0
-    assert np.all(np.isfinite(estimate.q_std)) and estimate.diagnostics["collapses"] == 0
+    assert estimate.q_std is not None and np.all(np.isfinite(estimate.q_std))
+    assert estimate.diagnostics["collapses"] == 0
 
 
 def test_the_paper_filter_runs_and_stays_finite(session):
@@ -145,6 +146,7 @@ def test_the_posture_validity_weights_the_particles(session):
     config = ParticleFilterConfig(n_particles=200, use_validity=True, ess_threshold=1e-6)  # no resampling
     pf = ParticleFilter(problem, config, np.random.default_rng(2), 0.0)
     pf.update_likelihood(0.01, lambda x: np.zeros(len(x)))   # only the validity speaks
+    assert pf.validity is not None
     valid = pf.validity(pf.x[:, :N_JOINTS])
     inside = np.all((pf.x[:, :N_JOINTS] >= LOWER) & (pf.x[:, :N_JOINTS] <= UPPER), axis=1)
     expected = np.where(inside, valid, 0.0)
@@ -160,7 +162,7 @@ def test_the_compiled_path_gives_the_numpy_filter(session, mode, make):
     """Same seed, same model: the compiled C and numpy give the same estimates to round-off."""
     problem = problem_for_session(session, mode)
     config = make()
-    assert compiled_model(problem.keypoints.landmark_indices) is not None
+    assert compiled_model(problem.require_keypoints().landmark_indices) is not None
     assert ParticleFilter(problem, config, np.random.default_rng(0), 0.0).fast is not None
     a = run_particle_filter(session, problem, dataclasses.replace(config, compiled=False), 4)
     b = run_particle_filter(session, problem, dataclasses.replace(config, compiled=True), 4)
@@ -169,6 +171,7 @@ def test_the_compiled_path_gives_the_numpy_filter(session, mode, make):
     # first quarter must agree to round-off.
     first = len(a.t) // 4
     np.testing.assert_allclose(b.q[:first], a.q[:first], rtol=0, atol=1e-9)
+    assert a.q_std is not None and b.q_std is not None
     np.testing.assert_allclose(b.q_std[:first], a.q_std[:first], rtol=0, atol=1e-9)
 
 
@@ -183,24 +186,25 @@ def test_without_the_compiled_functions_the_filter_runs_numpy(session, monkeypat
     monkeypatch.setattr(pf_module, "compiled_model", lambda landmark_indices: None)
     assert ParticleFilter(problem, ParticleFilterConfig(), np.random.default_rng(0), 0.0).fast is None
     fallback = run_particle_filter(session, problem, dataclasses.replace(config, compiled=True), 4)
+    assert fallback.q_std is not None and plain.q_std is not None
     assert np.array_equal(fallback.q, plain.q) and np.array_equal(fallback.q_std, plain.q_std)
 
 
 @pytest.mark.needs_compiler
 def test_the_compiled_functions_match_the_shared_residuals(session):
-    model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
+    model = compiled_model(problem_for_session(session, "fused").require_keypoints().landmark_indices)
     assert model is not None
     problem = problem_for_session(session, "fused")
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=300), np.random.default_rng(3), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(4).normal(0.0, 0.5, (300, N_JOINTS))
     measurement = session.robot.measurement(10)
     kin = forward_kinematics(problem.body, pf.x[:, :N_JOINTS])
-    r = stylus_residual(problem.stylus, kin, pf.x[:, N_JOINTS:], measurement).value
+    r = stylus_residual(problem.require_stylus(), kin, pf.x[:, N_JOINTS:], measurement).value
     ss = model.stylus_sum_of_squares(pf._trig(), pf.x, pf._body, pf._robot, measurement_vector(measurement))
     np.testing.assert_allclose(ss, np.sum(r * r, axis=1), rtol=1e-12)
     pixels, confidence = session.keypoints.pixels[5], session.keypoints.confidence[5]
-    k = keypoint_residual(problem.keypoints, kin, pixels, confidence).value
-    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    k = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence).value
+    observed, weight = keypoint_inputs(problem.require_keypoints(), pixels, confidence)
     kss = model.keypoint_sum_of_squares(pf._trig(), pf._body, pf._camera, np.ascontiguousarray(observed.ravel()),
                                         weight)
     np.testing.assert_allclose(kss, np.sum(k * k, axis=(1, 2)), rtol=1e-12)
@@ -239,7 +243,7 @@ def test_float32_precision_runs_and_is_refused_when_misspelt(session):
     estimate = run_particle_filter(session, problem_for_session(session, "fused"), config, 2)
     assert np.all(np.isfinite(estimate.q)) and estimate.diagnostics["collapses"] == 0
     with pytest.raises(ValueError, match="precision"):
-        ParticleFilterConfig(precision="float16")
+        ParticleFilterConfig(precision="float16")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
 
 
 @pytest.mark.parametrize("compiled", [False, True], ids=["numpy", "compiled-if-present"])
@@ -251,7 +255,7 @@ def test_roughening_spares_the_joints_whose_keypoint_is_hidden(session, compiled
     config = ParticleFilterConfig(n_particles=400, roughening=0.2, ess_threshold=1e-9, roughening_unobserved=0.0,
                                   compiled=compiled)
     pf = ParticleFilter(problem, config, np.random.default_rng(0), 0.0)
-    elbow = problem.keypoints.landmarks.index("RElbow")
+    elbow = problem.require_keypoints().landmarks.index("RElbow")
     pixels, confidence = session.keypoints.pixels[3].copy(), session.keypoints.confidence[3].copy()
     pixels[elbow] = np.nan
     pf.update_camera(0.0, pixels, confidence)
@@ -288,7 +292,7 @@ def test_the_preserving_kernel_keeps_the_hidden_joints_mean_and_spread(session):
     hidden have the weighted mean and sd they had before (Liu & West); Gordon's roughening
     widens them."""
     problem = problem_for_session(session, "camera")
-    elbow = problem.keypoints.landmarks.index("RElbow")
+    elbow = problem.require_keypoints().landmarks.index("RElbow")
     pixels = session.keypoints.pixels[3].copy()
     pixels[elbow] = np.nan
     n, rng = 40_000, np.random.default_rng(7)
@@ -329,7 +333,7 @@ def test_the_mixture_weights_give_the_exact_posterior_of_a_model_with_resets(ses
     weighted particles must give the exact posterior: a two-component Gaussian mixture (two
     Kalman updates, mixed by their evidence), in the reset's posterior probability and the mean."""
     rng = np.random.default_rng(11)
-    motion = MotionModel(acceleration_psd=np.full(N_JOINTS, 0.02))
+    motion = MotionModel(acceleration_psd=(0.02,) * N_JOINTS)
     problem = problem_for_session(session, "fused", motion=motion)
     n, eps, beta, dt = 40_000, 0.05, 0.3, 0.05
     pf = ParticleFilter(problem, ParticleFilterConfig(n_particles=n, ess_threshold=1e-3, reset_probability=eps),
@@ -388,6 +392,7 @@ def _filter_with_a_wrong_cloud(session, config, frame, seed=1, steps=7):
         if i == frame:
             # walk along the stylus manifold: shoulder rotation in steps, each put back on the pose
             x = np.asfortranarray(np.concatenate([pf.state.q, pf.state.qdot])[None])
+            assert measurement is not None, "the session starts with a robot sample"
             for _ in range(steps):
                 x[:, 5] = np.clip(x[:, 5] + np.deg2rad(10.0), LOWER[5], UPPER[5])
                 x, _ = pf._manifold_steps(x, measurement, 4)
@@ -438,7 +443,8 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
     with_reset = dataclasses.replace(config, reset_fraction=0.1)
     a, b = (run_particle_filter(session, problem, with_reset, 3) for _ in range(2))
     np.testing.assert_array_equal(a.q, b.q)
-    assert np.all(np.isfinite(a.q)) and np.all(np.isfinite(a.q_std)) and a.diagnostics["resets"] > 0
+    assert a.q_std is not None and np.all(np.isfinite(a.q_std))
+    assert np.all(np.isfinite(a.q)) and a.diagnostics["resets"] > 0
     # the numpy path (no compiler) resets too, and as accurately
     c = run_particle_filter(session, problem, dataclasses.replace(with_reset, compiled=False), 3)
     assert c.diagnostics["resets"] == a.diagnostics["resets"] and np.all(np.isfinite(c.q))
@@ -460,7 +466,7 @@ def test_the_compiled_ik_step_matches_numpy(session):
     from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT, ik_step
 
     problem = problem_for_session(session, "fused")
-    model = compiled_model(problem.keypoints.landmark_indices)
+    model = compiled_model(problem.require_keypoints().landmark_indices)
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=20), np.random.default_rng(0), 0.0)
     assert model is not None and pf.fast is not None
     q = np.random.default_rng(5).uniform(LOWER, UPPER, (16, N_JOINTS))
@@ -469,7 +475,7 @@ def test_the_compiled_ik_step_matches_numpy(session):
     confidence[2] = 0.0                                   # one keypoint not detected
     scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
     expected = ik_step(problem, q, measurement, pixels, confidence, scales)
-    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    observed, weight = keypoint_inputs(problem.require_keypoints(), pixels, confidence)
     trig = np.concatenate([np.cos(q), np.sin(q)], axis=1)
     got = model.ik_step(q, trig, pf._body, pf._robot, measurement_vector(measurement), pf._camera,
                         np.ascontiguousarray(observed.ravel()), weight, scales)
@@ -514,7 +520,7 @@ class _UngatedBeforeTheGate(ParticleFilter):
 
     def update_camera(self, t, pixels, confidence):
         self.predict(t)
-        observed, weight = keypoint_inputs(self.problem.keypoints, pixels, confidence)
+        observed, weight = keypoint_inputs(self.problem.require_keypoints(), pixels, confidence)
         if np.any(weight) and self.reset is not None and self._measurement is not None:
             self._reset(pixels, confidence, observed, weight)
         if not np.any(weight):
@@ -581,6 +587,7 @@ def test_the_gate_stays_shut_for_a_cloud_at_the_truth(session, margin, most):
             q = np.array([np.interp(t, session.reference.t, session.reference.q[:, j]) for j in range(N_JOINTS)])
             x = np.tile(np.concatenate([q, np.zeros(N_JOINTS)]), (len(pf.x), 1))
             x[:, :N_JOINTS] += np.random.default_rng(i).normal(0.0, np.deg2rad(0.5), (len(x), N_JOINTS))
+            assert measurement is not None, "the session starts with a robot sample"
             pf.x, _ = pf._manifold_steps(np.asfortranarray(x), measurement, 4)
             pf.log_w = np.full(len(x), -np.log(len(x)))
             frames += 1
@@ -644,6 +651,7 @@ def _compiled_and_numpy(problem, config):
     assert fast.fast is not None, "the compiled path did not build"
     slow = ParticleFilter(problem, dataclasses.replace(config, compiled=False), np.random.default_rng(3), 0.0)
     if config.precision == "float32":
+        assert isinstance(fast.normals, Float32Normals)
         fast.normals.model = None
     return fast, slow
 
@@ -722,7 +730,7 @@ def test_the_compiled_systematic_resampling_is_the_shared_one(session):
     ancestors from the same draw."""
     rng = np.random.default_rng(8)
     rng.uniform(size=(200, N_JOINTS))      # the weights drawn after the limit check's postures, as ever
-    model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
+    model = compiled_model(problem_for_session(session, "fused").require_keypoints().landmark_indices)
     assert model is not None
     for n in (1, 2, 7, 500, 5001):
         for trial in range(10):
@@ -739,7 +747,7 @@ def test_the_compiled_float32_normals_are_numpys_to_a_few_ulp(session):
     """Float32Normals.fill with the compiled transform (precision="float32" on the compiled path):
     the same uniforms, numpy's float32 Box-Muller to a few float32 ulp (glibc's vector log / cos /
     sin against numpy's), the random stream left in the same state, odd sizes included."""
-    model = compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices)
+    model = compiled_model(problem_for_session(session, "fused").require_keypoints().landmark_indices)
     assert model is not None
     for shape in ((1, 1), (3, 5), (10, 4097)):
         a, b = np.empty(shape), np.empty(shape)

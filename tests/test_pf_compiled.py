@@ -68,31 +68,32 @@ def test_the_analytic_jacobians_equal_automatic_differentiation_and_numpy(simula
     CasADi's automatic differentiation of the residuals, to ~1e-9 relative."""
     session = simulated.session
     problem = problem_for_session(session, "fused")
+    stylus, keypoints = problem.require_stylus(), problem.require_keypoints()
     rng = np.random.default_rng(11)
     q = _postures(simulated, rng, 12)
     qdot = rng.normal(0.0, 0.5, q.shape)
     measurement = session.robot.measurement(len(session.robot.t) // 2)
     pixels, confidence = session.keypoints.pixels[5].copy(), session.keypoints.confidence[5].copy()
     confidence[1] = 0.0                                   # one keypoint not detected
-    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    observed, weight = keypoint_inputs(keypoints, pixels, confidence)
 
     kin = forward_kinematics(problem.body, q, jacobians=True)
-    rs = stylus_residual(problem.stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
-    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
+    rs = stylus_residual(stylus, kin, qdot, measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(keypoints, kin, pixels, confidence, jacobians=True)
     assert np.all(rk.in_front)
-    std = np.asarray(problem.stylus.std)
+    std = np.asarray(stylus.std)
     d_pose, d_twist = stylus_jacobian_values(
-        NUMPY, kin.frames, columns_from_array(problem.stylus.T_world_robot.inverse().rotation),
+        NUMPY, kin.scalar_frames(), columns_from_array(stylus.T_world_robot.inverse().rotation),
         tuple(rs.value[:, 3 + i] * std[3 + i] for i in range(3)), 1.0 / std)
     d_pose, d_twist = (np.moveaxis(np.array(np.broadcast_arrays(*[x for c in d for x in c])).reshape(
         N_JOINTS, 6, len(q)), -1, 0).swapaxes(1, 2) for d in (d_pose, d_twist))
-    rows = keypoint_jacobian_values(NUMPY, kin.frames, problem.keypoints.camera.parameters(),
-                                    problem.keypoints.landmark_indices, list(weight), problem.keypoints.std_px)
+    rows = keypoint_jacobian_values(NUMPY, kin.scalar_frames(), keypoints.camera.parameters(),
+                                    keypoints.landmark_indices, list(weight), keypoints.std_px)
     d_keypoints = np.stack([np.stack(np.broadcast_arrays(*[np.zeros(len(q)) + x for x in row]), -1)
                             for row in rows], axis=1)
-    _close(d_pose, rs.d_q[:, :6])
-    _close(d_twist, rs.d_qdot[:, 6:])
-    _close(d_keypoints, rk.d_q.reshape(len(q), -1, N_JOINTS))
+    _close(d_pose, rs.jacobians()[0][:, :6])
+    _close(d_twist, rs.jacobians()[1][:, 6:])
+    _close(d_keypoints, rk.jacobian().reshape(len(q), -1, N_JOINTS))
     assert np.all(d_keypoints[:, 2:4] == 0.0)             # the undetected keypoint's rows
 
     ad_pose, ad_twist, ad_keypoints = _automatic(problem, measurement, observed.ravel(), weight, q, qdot)
@@ -107,7 +108,8 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
     against the numpy path's and CasADi's automatic differentiation at random postures."""
     session = simulated.session
     problem = problem_for_session(session, "fused")
-    model = compiled_model(problem.keypoints.landmark_indices)
+    stylus, keypoints = problem.require_stylus(), problem.require_keypoints()
+    model = compiled_model(keypoints.landmark_indices)
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=20), np.random.default_rng(0), 0.0)
     assert model is not None and pf.fast is model
     rng = np.random.default_rng(12)
@@ -115,16 +117,16 @@ def test_the_compiled_ik_jacobians_equal_automatic_differentiation_and_numpy(sim
     measurement = session.robot.measurement(len(session.robot.t) // 2)
     pixels, confidence = session.keypoints.pixels[5].copy(), session.keypoints.confidence[5].copy()
     confidence[3] = 0.0
-    observed, weight = keypoint_inputs(problem.keypoints, pixels, confidence)
+    observed, weight = keypoint_inputs(keypoints, pixels, confidence)
     scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
     trig = np.concatenate([np.cos(q), np.sin(q)], axis=1)
     _, _, J_pose, J_k = model.ik_step(q, trig, pf._body, pf._robot, measurement_vector(measurement), pf._camera,
                                       np.ascontiguousarray(observed.ravel()), weight, scales)
     kin = forward_kinematics(problem.body, q, jacobians=True)
-    rs = stylus_residual(problem.stylus, kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
-    rk = keypoint_residual(problem.keypoints, kin, pixels, confidence, jacobians=True)
-    _close(J_pose, rs.d_q[:, :6])
-    _close(J_k, rk.d_q.reshape(len(q), -1, N_JOINTS))
+    rs = stylus_residual(stylus, kin, np.zeros_like(q), measurement, jacobians=True, twist_jacobian=False)
+    rk = keypoint_residual(keypoints, kin, pixels, confidence, jacobians=True)
+    _close(J_pose, rs.jacobians()[0][:, :6])
+    _close(J_k, rk.jacobian().reshape(len(q), -1, N_JOINTS))
     ad_pose, _, ad_keypoints = _automatic(problem, measurement, observed.ravel(), weight, q, np.zeros_like(q))
     _close(J_pose, ad_pose)
     _close(J_k, ad_keypoints)
@@ -151,11 +153,12 @@ def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
 
     session = simulated.session
     problem = problem_for_session(session, "fused")
-    vector, scalar = _libraries(traced_functions(problem.keypoints.landmark_indices))
+    keypoints = problem.require_keypoints()
+    vector, scalar = _libraries(traced_functions(keypoints.landmark_indices))
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=13), np.random.default_rng(1), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(2).normal(0.0, 0.5, (13, N_JOINTS))
     m = measurement_vector(session.robot.measurement(10))
-    observed, weight = keypoint_inputs(problem.keypoints, session.keypoints.pixels[5], session.keypoints.confidence[5])
+    observed, weight = keypoint_inputs(keypoints, session.keypoints.pixels[5], session.keypoints.confidence[5])
     pixels = np.ascontiguousarray(observed.ravel())
     scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
     for x in (pf.x, np.ascontiguousarray(pf.x)):
@@ -219,7 +222,8 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     assert cc is not None, "needs_compiler: the marker skips this test without a C compiler"
     session = simulated.session
     problem = problem_for_session(session, "fused")
-    functions = traced_functions(problem.keypoints.landmark_indices)
+    keypoints = problem.require_keypoints()
+    functions = traced_functions(keypoints.landmark_indices)
     models = [CompiledModel(compile_cached(library_source(functions, True, False), cc), functions)]
     try:
         models.append(CompiledModel(compile_cached(library_source(functions, True, True), cc, ("-lmvec",)), functions))
@@ -229,7 +233,7 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=n), np.random.default_rng(1), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(2).normal(0.0, 0.5, (n, N_JOINTS))
     m = measurement_vector(session.robot.measurement(10))
-    observed, weight = keypoint_inputs(problem.keypoints, session.keypoints.pixels[5], session.keypoints.confidence[5])
+    observed, weight = keypoint_inputs(keypoints, session.keypoints.pixels[5], session.keypoints.confidence[5])
     pixels = np.ascontiguousarray(observed.ravel())
     scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
     for model in models:

@@ -200,8 +200,9 @@ def test_a_start_that_leaves_lm_far_from_fitting_its_data_is_retried_from_the_wa
     config = SmootherConfig(max_iterations=3, marginals=False)
     sp = SmoothingProblem.from_session(sim.session, problem)
     assert sp.pixels is not None and sp.confidence is not None
+    weights = problem.require_keypoints().weights(sp.pixels, sp.confidence)
     assert sp.data_rows() == ((sp.n_knots - 1) * STATE_SIZE + 12 * len(sim.session.robot.t)
-                              + 2 * int(np.count_nonzero(problem.require_keypoints().weights(sp.pixels, sp.confidence))))
+                              + 2 * int(np.count_nonzero(weights)))
     rng = np.random.default_rng(0)
     t = sim.truth.t
     jumping = rng.uniform(LOWER, UPPER, size=(len(t), N_JOINTS))      # a posture drawn anew every frame
