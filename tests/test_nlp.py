@@ -31,6 +31,7 @@ from graphpose.model.joints import JOINTS, LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import LANDMARKS, SEGMENTS, SegmentLengths
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.problem import problem_for_session
+from graphpose.model.robust import RobustLoss
 from graphpose.model.smoothing import (
     ROBUST_LOSSES,
     LinearObservations,
@@ -103,7 +104,7 @@ def fused_vm(fused):
 # The Gauss-Newton Hessian, the objective and the robust losses.
 
 
-def _tiny(fused, robust: str) -> SmoothingProblem:
+def _tiny(fused, robust: RobustLoss) -> SmoothingProblem:
     """About 10 knots of the fused session, one interval three frames wide (so that one interval
     holds more robot samples than the stacking's usual width), with a prior on the first knot."""
     sim, problem, _, X0 = fused
@@ -132,7 +133,7 @@ def _hessian(nlp: SessionNlp, w: np.ndarray, lam_f: float = 1.0) -> np.ndarray:
     return np.asarray(ca.DM(out).full())
 
 
-def _weight_and_slope(kind: str, s2: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
+def _weight_and_slope(kind: RobustLoss, s2: np.ndarray, c: float) -> tuple[np.ndarray, np.ndarray]:
     """The IRLS weight ``w(s^2)`` (graphpose.model.smoothing.robust_loss) and its derivative ``dw/ds^2``."""
     _, w = robust_loss(kind, s2, c)
     if kind == "none":
@@ -144,7 +145,7 @@ def _weight_and_slope(kind: str, s2: np.ndarray, c: float) -> tuple[np.ndarray, 
     return w, -2.0 * c**4 / (c * c + s2) ** 3                                    # geman-mcclure
 
 
-def _keypoint_curvature(kind: str, r: np.ndarray, c: float) -> np.ndarray:
+def _keypoint_curvature(kind: RobustLoss, r: np.ndarray, c: float) -> np.ndarray:
     """(K, 2, 2) Gauss-Newton curvature of ``rho(|r|^2)`` in each keypoint's 2-vector ``r`` (K, 2):
     the robust loss's own Hessian ``w I + 2 w' r r^T`` made positive semi-definite, i.e. ``w``
     across ``r`` and ``max(w + 2 w' s^2, 0)`` along it (Triggs et al. 2000, Ceres's correction;
@@ -173,7 +174,7 @@ def _stacked(sp: SmoothingProblem, X: np.ndarray, jacobians: bool = True):
         if jacobians:
             m = block.value.shape[1]
             J = np.zeros((len(block.interval), m, T * n))
-            d = np.concatenate([block.d_k, block.d_k1], axis=-1)
+            d = block.jacobian()
             for i, k in enumerate(block.interval):
                 J[i, :, k * n:(k + 2) * n] = d[i]
             rows.append(J.reshape(-1, T * n))
@@ -191,6 +192,7 @@ def _reference(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray, prior: 
     differences, the robust loss's curvature per keypoint (:func:`_keypoint_curvature`)."""
     at = _with_lengths(sp, lengths)
     r, J, keypoint = _stacked(at, X)
+    assert J is not None
     if prior is not None:
         h = 1e-6
         columns = []
@@ -213,6 +215,7 @@ def _reference(sp: SmoothingProblem, X: np.ndarray, lengths: np.ndarray, prior: 
     cost = 0.5 * np.sum(r[~keypoint] ** 2) + np.sum(rho)
     n = STATE_SIZE
     S = sp.prior_sqrt_information
+    assert S is not None and sp.prior_mean is not None
     e = S @ (X[0] - sp.prior_mean)
     H[:n, :n] += S.T @ S
     g[:n] += S.T @ e
@@ -383,11 +386,15 @@ def test_restrict_keeps_the_observations_of_its_intervals(fused):
     part = restrict(sp, start, stop)
     assert np.array_equal(part.knots, sp.knots[start:stop]) and part.prior_mean is None
     for att, sub in ((sp.robot_attachment, part.robot_attachment), (sp.camera_attachment, part.camera_attachment)):
+        assert att is not None and sub is not None
         keep = (att.interval >= start) & (att.interval <= stop - 2)
         assert keep.sum() > 0 and len(sub.interval) == keep.sum()
         assert np.array_equal(sub.interval, att.interval[keep] - start)
         assert sub.interval.min() == 0 and sub.interval.max() == stop - start - 2
         assert np.array_equal(sub.lam, att.lam[keep]) and np.array_equal(sub.psi, att.psi[keep])
+    assert sp.robot_attachment is not None and sp.camera_attachment is not None
+    assert sp.robot is not None and part.robot is not None and sp.pixels is not None and sp.confidence is not None
+    assert part.pixels is not None and part.confidence is not None
     keep_r = (sp.robot_attachment.interval >= start) & (sp.robot_attachment.interval <= stop - 2)
     for whole, kept in zip(sp.robot, part.robot):
         assert np.array_equal(kept, whole[keep_r])
@@ -504,6 +511,7 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
     prior_mean = truth_problem.body.lengths.as_array() * 0.75
     problem = replace(truth_problem, body=replace(truth_problem.body, lengths=SegmentLengths(*prior_mean)))
     sp, X0 = _problem_and_start(sim.session, problem, sim.truth)
+    assert sp.prior_mean is not None
     sp, X0 = restrict(sp, 0, 30).with_prior(sp.prior_mean, sp.prior_sqrt_information), X0[:30]   # 1 s is enough
     solution = solve(sp, X0, NlpConfig(compile="none", estimate_lengths=True))
     assert solution.diagnostics["status"] == "Solve_Succeeded" and solution.diagnostics["lengths_estimated"] is True

@@ -37,7 +37,7 @@ def test_the_nlp_and_the_smoother_reach_the_same_joint_optimum_of_trajectory_and
         _, _, smoothed = smooth_estimating_offsets(sp, X_true, config)
         solution = solve(sp, X_true, replace(ESTIMATING, smoothing=sp.config))
         assert solution.diagnostics["status"] == "Solve_Succeeded"
-        assert solution.diagnostics["active_bounds"] == 0
+        assert solution.diagnostics["active_bounds"] == 0 and solution.keypoint_offsets is not None
         assert np.rad2deg(np.max(np.abs(solution.X - X)[:, :N_JOINTS])) < 0.1
         assert np.max(np.abs(solution.keypoint_offsets - b)) < 1e-4                      # 0.1 mm
         np.testing.assert_allclose(np.ravel(solution.diagnostics["keypoint_offsets_m"]), solution.keypoint_offsets)
@@ -51,11 +51,13 @@ def test_the_nlp_and_the_smoother_reach_the_same_joint_optimum_of_trajectory_and
 
 def test_the_offsets_of_keypoints_hidden_most_of_the_session_stay_zero_and_out_of_the_covariance(rng):
     sp, X_true, _ = session_with_offsets(rng, duration=2.0)
+    assert sp.confidence is not None
     confidence = sp.confidence.copy()
     confidence[: int(0.7 * len(confidence)), 2] = 0.0                 # the elbow missed in 70 % of the frames
     sp = replace(sp, confidence=confidence)
     solution = solve(sp, X_true, replace(ESTIMATING, smoothing=sp.config))
     d = solution.diagnostics
+    assert solution.keypoint_offsets is not None and solution.keypoint_offsets_covariance is not None
     assert d["keypoint_offsets_estimated"] == [True, True, False, True, True]
     assert np.all(solution.keypoint_offsets[4:6] == 0.0)
     assert np.all(solution.keypoint_offsets[[0, 1, 2, 3, 6, 7, 8, 9]] != 0.0)
@@ -75,6 +77,7 @@ def test_run_nlp_estimates_them_fused_only_and_propagates_their_uncertainty():
     d = estimated.diagnostics
     assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and all(d["keypoint_offsets_estimated"])
     assert "keypoint_offsets_m" not in considered.diagnostics
+    assert estimated.q_std is not None and considered.q_std is not None
     assert np.all(np.isfinite(estimated.q_std)) and np.all(estimated.q_std > 0)
     # the estimated offsets' remaining uncertainty is smaller than their prior's, so are the deviations
     assert np.mean(estimated.q_std) < np.mean(considered.q_std)
@@ -136,6 +139,7 @@ def test_the_lengths_reported_deviations_consider_the_offsets_through_their_sens
     # A is the lengths' first-order response: detections moved by 3 mm offsets, solved again
     shift = np.zeros(10)
     shift[[1, 2, 4]] = (0.003, -0.003, 0.003)                   # neck v, shoulder u, elbow u
+    assert sp.pixels is not None
     moved = replace(sp, pixels=sp.pixels + shift.reshape(-1, 2)[None] * pixels_per_metre(sp, solution.X)[..., None])
     again = solve(moved, solution.X, config)
     predicted = A @ shift
@@ -197,6 +201,7 @@ def test_the_covariance_at_a_point_is_the_solves_own_at_its_optimum():
     config = replace(ESTIMATING, estimate_lengths=True, smoothing=sp.config)
     solution = solve(sp, X_true, config)
     at = unknowns_covariance_at(sp, solution.X, config, solution.keypoint_offsets, solution.lengths)
+    assert solution.keypoint_offsets_covariance is not None
     np.testing.assert_allclose(at[5:, 5:], solution.keypoint_offsets_covariance, rtol=1e-3,
                                atol=1e-3 * np.abs(at[5:, 5:]).max())
     from graphpose.model.kinematics import SEGMENTS
@@ -214,6 +219,7 @@ def test_later_windows_see_the_detections_corrected_by_the_first_windows_offsets
     assert len(windowed.diagnostics["windows"]) > 2 and windowed.diagnostics["status"] == "Solve_Succeeded"
     monkeypatch.setattr(keypoint_offsets, "corrected", lambda problem, X, b: problem)
     uncorrected = solve(sp, X_true, config)
+    assert uncorrected.keypoint_offsets is not None and windowed.keypoint_offsets is not None
     np.testing.assert_allclose(uncorrected.keypoint_offsets, windowed.keypoint_offsets)    # the first window's
     first = windowed.diagnostics["windows"][0]
     core = sp.knots < first["t_stop"] - config.overlap_s

@@ -103,31 +103,38 @@ def test_the_simulated_offset_moves_only_the_camera_stamps():
         SimulationSettings(camera_time_offset_s=float("nan"))
 
 
+def _camera(sp: SmoothingProblem) -> Attachment:
+    """The camera frames' attachment of a problem that has them."""
+    assert sp.camera_attachment is not None
+    return sp.camera_attachment
+
+
 def test_shifted_camera_attaches_the_frames_at_their_instants_and_drops_those_off_the_knots():
     sim = simulate_session(1, "a", 3, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=KEYPOINT_STD)
     sp = SmoothingProblem.from_session(sim.session, problem)
     t = sim.session.keypoints.t
+    assert sp.pixels is not None
     X = np.random.default_rng(0).normal(size=(sp.n_knots, STATE_SIZE))
     same = shifted_camera(sp, 0.0)
-    np.testing.assert_allclose(interpolate(X, same.camera_attachment), interpolate(X, sp.camera_attachment),
+    np.testing.assert_allclose(interpolate(X, _camera(same)), interpolate(X, _camera(sp)),
                                atol=1e-12)
     moved = shifted_camera(sp, -0.05)
     inside = t - 0.05 >= sp.knots[0]
-    assert len(moved.camera_attachment.interval) == inside.sum() < len(t)
+    assert len(_camera(moved).interval) == inside.sum() < len(t)
     np.testing.assert_array_equal(moved.pixels, sp.pixels[inside])
-    np.testing.assert_allclose(interpolate(X, moved.camera_attachment),
+    np.testing.assert_allclose(interpolate(X, _camera(moved)),
                                interpolate(X, attach(sp.knots, t[inside] - 0.05)), atol=1e-12)
     # A frame on a knot before a short last interval goes to the end of the one before, so
     # that half a regular interval of reach keeps every frame; a longer reach drops it.
     assert sp.knots[-1] - t[-1] < np.median(np.diff(sp.knots))
     reached = shifted_camera(sp, 0.0, 0.5 * np.median(np.diff(sp.knots)))
-    assert len(reached.camera_attachment.interval) == len(t)
-    assert reached.camera_attachment.interval[-1] == sp.n_knots - 3
-    np.testing.assert_allclose(interpolate(X, reached.camera_attachment), interpolate(X, sp.camera_attachment),
+    assert len(_camera(reached).interval) == len(t)
+    assert _camera(reached).interval[-1] == sp.n_knots - 3
+    np.testing.assert_allclose(interpolate(X, _camera(reached)), interpolate(X, _camera(sp)),
                                atol=1e-9)
-    assert len(shifted_camera(sp, 0.0, 0.6 * np.max(np.diff(sp.knots))).camera_attachment.interval) < len(t)
-    bare = replace(sp, camera_attachment=Attachment(*sp.camera_attachment[:3]))
+    assert len(_camera(shifted_camera(sp, 0.0, 0.6 * np.max(np.diff(sp.knots)))).interval) < len(t)
+    bare = replace(sp, camera_attachment=Attachment(*_camera(sp)[:3]))
     with pytest.raises(ValueError, match="in-interval times"):
         shifted_camera(bare, 0.01)
 
@@ -155,7 +162,7 @@ def _rows(sp: SmoothingProblem, X: np.ndarray, jacobians: bool = True):
     if jacobians:
         for b in ev.binary:
             J = np.zeros((len(b.interval), b.value.shape[1], T * STATE_SIZE))
-            d = np.concatenate([b.d_k, b.d_k1], axis=-1)
+            d = b.jacobian()
             for i, k in enumerate(b.interval):
                 J[i, :, k * STATE_SIZE:(k + 2) * STATE_SIZE] = d[i]
             rows.append(J.reshape(-1, T * STATE_SIZE))
@@ -177,13 +184,15 @@ def test_the_objective_gradient_and_hessian_in_the_offset_are_the_numpy_models(s
     def model(offset: float, jacobians: bool = False):
         """The numpy model with the frames on the NLP's intervals at their instants (the
         coefficients from the one scalar definition, extrapolated where the NLP's are)."""
-        att = at_ref.camera_attachment
+        att = _camera(at_ref)
+        assert att.tau is not None
         tau_k = att.tau + offset - ref
         lam, psi = (np.stack([np.stack(np.broadcast_arrays(*row), -1) for row in m], -2)
                     for m in interpolation_coefficient_values(tau_k, np.diff(at_ref.knots)[att.interval]))
         return _rows(replace(at_ref, camera_attachment=Attachment(att.interval, lam, psi, tau_k)), X, jacobians)
 
     r, J, ev = model(tau, True)
+    assert J is not None and sp.prior_sqrt_information is not None
     assert value == pytest.approx(ev.cost + 0.5 * (tau / std) ** 2, rel=1e-10)
     h = 1e-6
     dr = (model(tau + h)[0] - model(tau - h)[0]) / (2 * h)

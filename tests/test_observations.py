@@ -50,7 +50,7 @@ def facing_camera(n_distortion: int = 5) -> Camera:
     T_world_camera = Transform(R_world_camera, np.array([2.0, -0.3, 0.9]))
     distortion = [-0.05, 0.02, 1e-3, -5e-4, 0.01, 0.02, 0.01, 0.005][:n_distortion]
     K = np.array([[1400.0, 0.0, 960.0], [0.0, 1390.0, 540.0], [0.0, 0.0, 1.0]])
-    return Camera(K, distortion, (1920, 1080), T_world_camera.inverse())
+    return Camera(K, np.array(distortion), (1920, 1080), T_world_camera.inverse())
 
 
 KEYPOINTS = KeypointSensor(facing_camera())
@@ -107,9 +107,10 @@ def unit(rng: np.random.Generator) -> np.ndarray:
 
 def check_stylus_jacobians(q, qdot, measured):
     r = stylus_residual(STYLUS, forward_kinematics(BODY, q, jacobians=True), qdot, measured, jacobians=True)
-    assert r.value.shape == (12,) and r.d_q.shape == (12, N_JOINTS) and r.d_qdot.shape == (12, N_JOINTS)
-    assert_jacobian_close(r.d_q, central_difference(lambda x: stylus_value(x, qdot, measured), q, 1e-6))
-    assert_jacobian_close(r.d_qdot, central_difference(lambda x: stylus_value(q, x, measured), qdot, 1e-6))
+    d_q, d_qdot = r.jacobians()
+    assert r.value.shape == (12,) and d_q.shape == (12, N_JOINTS) and d_qdot.shape == (12, N_JOINTS)
+    assert_jacobian_close(d_q, central_difference(lambda x: stylus_value(x, qdot, measured), q, 1e-6))
+    assert_jacobian_close(d_qdot, central_difference(lambda x: stylus_value(q, x, measured), qdot, 1e-6))
     return r
 
 
@@ -160,12 +161,13 @@ def test_stylus_residual_broadcasts_one_measurement_over_particles():
     qdot = rng.normal(size=(4, 3, N_JOINTS))
     measured = perturbed(rng, predicted_measurement(BODY, STYLUS, q[0, 0], qdot[0, 0]), np.array([0.1, 0.2, 0.3]))
     r = stylus_residual(STYLUS, forward_kinematics(BODY, q, jacobians=True), qdot, measured, jacobians=True)
-    assert r.value.shape == (4, 3, 12) and r.d_q.shape == (4, 3, 12, N_JOINTS)
+    d_q, d_qdot = r.jacobians()
+    assert r.value.shape == (4, 3, 12) and d_q.shape == (4, 3, 12, N_JOINTS)
     one = stylus_residual(STYLUS, forward_kinematics(BODY, q[2, 1], jacobians=True), qdot[2, 1], measured,
                           jacobians=True)
     np.testing.assert_allclose(r.value[2, 1], one.value, atol=1e-12)
-    np.testing.assert_allclose(r.d_q[2, 1], one.d_q, atol=1e-12)
-    np.testing.assert_allclose(r.d_qdot[2, 1], one.d_qdot, atol=1e-12)
+    np.testing.assert_allclose(d_q[2, 1], one.jacobians()[0], atol=1e-12)
+    np.testing.assert_allclose(d_qdot[2, 1], one.jacobians()[1], atol=1e-12)
 
 
 def test_stylus_jacobians_need_the_kinematics_jacobians():
@@ -197,7 +199,7 @@ def test_keypoint_residual_jacobian_matches_finite_differences(seed):
     pixels, confidence = detections(rng, q)
     r = keypoint_residual(KEYPOINTS, forward_kinematics(BODY, q, jacobians=True), pixels, confidence, jacobians=True)
     K = len(KEYPOINTS.landmarks)
-    assert r.value.shape == (K, 2) and r.d_q.shape == (K, 2, N_JOINTS) and r.weight.shape == (K,)
+    assert r.value.shape == (K, 2) and r.jacobian().shape == (K, 2, N_JOINTS) and r.weight.shape == (K,)
     assert np.all(r.in_front)
     numeric = central_difference(lambda x: keypoint_value(x, pixels, confidence), q, 1e-6)
     assert_jacobian_close(r.d_q, numeric)
@@ -229,8 +231,8 @@ def test_missing_and_low_confidence_keypoints_have_weight_zero_and_residual_exac
     np.testing.assert_allclose(r.weight, expected_weight, rtol=1e-15)
     for k in np.flatnonzero(~present):
         assert np.all(r.value[k] == 0.0), (k, r.value[k])
-        assert np.all(r.d_q[k] == 0.0), k
-    assert np.all(np.isfinite(r.value)) and np.all(np.isfinite(r.d_q))
+        assert np.all(r.jacobian()[k] == 0.0), k
+    assert np.all(np.isfinite(r.value)) and np.all(np.isfinite(r.jacobian()))
     assert np.all(r.value[present] != 0.0)
 
 
@@ -253,7 +255,7 @@ def test_keypoint_residual_rejects_wrong_pixel_shape():
 
 
 def test_keypoint_sensor_validation():
-    intrinsic_only = Camera(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), [])
+    intrinsic_only = Camera(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), np.zeros(0))
     with pytest.raises(ValueError, match=r"KeypointSensor needs a Camera with extrinsics"):
         KeypointSensor(intrinsic_only)
     with pytest.raises(ValueError, match="unknown landmark 'LEar'"):
@@ -263,7 +265,7 @@ def test_keypoint_sensor_validation():
     with pytest.raises(ValueError, match=r"confidence_threshold must be in \[0, 1\]"):
         KeypointSensor(facing_camera(), confidence_threshold=1.5)
     with pytest.raises(ValueError, match="confidence_weighting must be 'weight' or 'mask'"):
-        KeypointSensor(facing_camera(), confidence_weighting="soft")
+        KeypointSensor(facing_camera(), confidence_weighting="soft")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="StylusSensor.std: expected 12 positive finite deviations"):
         StylusSensor(std=(0.01,) * 11)
     with pytest.raises(ValueError, match="StylusSensor.std"):
@@ -324,7 +326,7 @@ def test_motion_residual_whitens_the_sampled_noise(dt):
 
 def test_motion_covariance_is_the_documented_white_acceleration_model():
     qc = np.arange(1.0, N_JOINTS + 1.0)
-    model = MotionModel(acceleration_psd=qc)
+    model = MotionModel(acceleration_psd=tuple(qc))
     dt = 0.1
     Q = model.covariance(dt)
     i = np.arange(N_JOINTS)
@@ -468,7 +470,7 @@ def test_keypoint_residual_casadi_jacobian_equals_numpy():
     out = f(q_sym, BODY.lengths.as_array(), pixels.ravel(), KEYPOINTS.weights(pixels, confidence))
     d_q = np.array(ca.Function("keypoint_jacobian", [q_sym], [ca.jacobian(out, q_sym)])(q))
     r = keypoint_residual(KEYPOINTS, forward_kinematics(BODY, q, jacobians=True), pixels, confidence, jacobians=True)
-    assert_same(r.d_q.reshape(-1, N_JOINTS), d_q)
+    assert_same(r.jacobian().reshape(-1, N_JOINTS), d_q)
 
 
 @settings(max_examples=20, deadline=None)
@@ -540,7 +542,7 @@ def test_problem_modes_need_their_sensors():
     with pytest.raises(ValueError, match="mode 'fused' needs"):
         Problem()
     with pytest.raises(ValueError, match="mode must be one of robot, camera, fused, got 'both'"):
-        Problem(mode="both", stylus=stylus, keypoints=keypoints)
+        Problem(mode="both", stylus=stylus, keypoints=keypoints)   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="limit_std must be positive"):
         Problem(mode="robot", stylus=stylus, limit_std=0.0)
 
