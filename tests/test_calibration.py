@@ -116,7 +116,9 @@ def test_intrinsics_unreadable_missing_and_mixed_size_images(tmp_path):
     with pytest.raises(ValueError, match=r"missing\.jpg: image file not found"):
         calibrate_intrinsics([tmp_path / "missing.jpg"])
     small = tmp_path / "small.png"
-    cv2.imwrite(str(small), cv2.resize(cv2.imread(str(CHESSBOARD_IMAGES[0])), (320, 240)))
+    image = cv2.imread(str(CHESSBOARD_IMAGES[0]))
+    assert image is not None
+    cv2.imwrite(str(small), cv2.resize(image, (320, 240)))
     with pytest.raises(ValueError, match=r"small\.png: image is 320x240 px but .*left01\.jpg is 640x480"):
         calibrate_intrinsics([*CHESSBOARD_IMAGES[:3], small])
     with pytest.raises(ValueError, match="no calibration images"):
@@ -150,7 +152,7 @@ def scene(camera):
 def test_points_recover_the_pose_exactly(camera, scene):
     points, pixels = scene
     result = extrinsics_from_points(camera, points, pixels, [f"p{i}" for i in range(10)])
-    T = result.camera.T_camera_world
+    T = result.camera.require_extrinsics()
     assert _rotation_angle_deg(T.rotation, T_TRUE.rotation) < 1e-4
     assert np.linalg.norm(T.translation - T_TRUE.translation) < 1e-6
     assert result.rms < 1e-4
@@ -165,7 +167,7 @@ def test_points_with_pixel_noise(camera, scene):
     points, pixels = scene
     noisy = pixels + np.random.default_rng(7).normal(0.0, 0.5, pixels.shape)
     result = extrinsics_from_points(camera, points, noisy)
-    T = result.camera.T_camera_world
+    T = result.camera.require_extrinsics()
     assert _rotation_angle_deg(T.rotation, T_TRUE.rotation) < 1.0
     assert np.linalg.norm(T.translation - T_TRUE.translation) < 0.015
     assert 0.25 < result.rms < 0.9
@@ -176,7 +178,7 @@ def test_points_with_pixel_noise(camera, scene):
 def test_points_planar_minimum_of_four(camera):
     points = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.5, 0.4, 0.0], [0.0, 0.4, 0.0]])
     pixels, _ = camera.with_extrinsics(T_TRUE).project(points)
-    T = extrinsics_from_points(camera, points, pixels).camera.T_camera_world
+    T = extrinsics_from_points(camera, points, pixels).camera.require_extrinsics()
     assert _rotation_angle_deg(T.rotation, T_TRUE.rotation) < 0.1
     assert np.linalg.norm(T.translation - T_TRUE.translation) < 1e-3
 
@@ -266,7 +268,7 @@ def test_aruco_marker_poses_reproject_and_are_coplanar(aruco_camera):
         result = extrinsics_from_aruco(aruco_camera, ARUCO_IMAGE, marker_id=marker_id, marker_length=MARKER_LENGTH)
         assert result.detected_ids == ARUCO_IDS
         assert result.rms < 1.0
-        T_camera_marker = result.camera.T_camera_world
+        T_camera_marker = result.camera.require_extrinsics()
         assert 0.5 < T_camera_marker.translation[2] < 1.0
         normals.append(T_camera_marker.rotation[:, 2])
     normals = np.array(normals)
@@ -280,7 +282,7 @@ def test_aruco_marker_pose_in_the_world(aruco_camera):
     T_world_marker = Transform.from_rvec_tvec([0.1, -0.2, 1.5], [0.4, 0.0, 0.75])
     placed = extrinsics_from_aruco(aruco_camera, ARUCO_IMAGE, marker_id=23, marker_length=MARKER_LENGTH,
                                    T_world_marker=T_world_marker)
-    T_camera_marker = placed.camera.T_camera_world @ T_world_marker
+    T_camera_marker = placed.camera.require_extrinsics() @ T_world_marker
     np.testing.assert_allclose(T_camera_marker.matrix, plain.camera.require_extrinsics().matrix, atol=1e-12)
     assert placed.rms == pytest.approx(plain.rms)
     half = extrinsics_from_aruco(aruco_camera, ARUCO_IMAGE, marker_id=23, marker_length=MARKER_LENGTH / 2)
@@ -345,7 +347,7 @@ def test_cli_points_and_aruco_handlers(tmp_path, camera, scene, capsys):
     assert _run(["calibrate", "points", "--camera", str(camera_path), "--points", str(csv_path),
                  "--out", str(camera_path)]) == 0
     assert "p9" in capsys.readouterr().out
-    T = read_camera(camera_path).T_camera_world
+    T = read_camera(camera_path).require_extrinsics()
     np.testing.assert_allclose(T.matrix, T_TRUE.matrix, atol=1e-6)
     fs = cv2.FileStorage(str(camera_path), cv2.FILE_STORAGE_READ)
     assert fs.getNode("avg_reprojection_error").real() == 0.39
@@ -357,7 +359,7 @@ def test_cli_points_and_aruco_handlers(tmp_path, camera, scene, capsys):
                  "--marker-id", "40", "--marker-length", "0.05", "--marker-pose=-0.1,0,0,0,0,0.5",
                  "--out", str(out)]) == 0
     T_world_marker = Transform.from_rvec_tvec([0, 0, 0.5], [-0.1, 0, 0])
-    T_camera_marker = read_camera(out).T_camera_world @ T_world_marker
+    T_camera_marker = read_camera(out).require_extrinsics() @ T_world_marker
     direct = extrinsics_from_aruco(read_camera(DATA / "tutorial_camera_params.yml"), ARUCO_IMAGE,
                                    marker_id=40, marker_length=0.05)
     np.testing.assert_allclose(T_camera_marker.matrix, direct.camera.require_extrinsics().matrix, atol=1e-9)

@@ -35,8 +35,8 @@ def random_camera(rng: np.random.Generator, n_distortion: int) -> Camera:
     f = rng.uniform(300, 2000)
     K = np.array([[f, 0.0, rng.uniform(200, 1000)], [0.0, f * rng.uniform(0.95, 1.05), rng.uniform(200, 1000)],
                   [0.0, 0.0, 1.0]])
-    d = rng.uniform(-1, 1, n_distortion) * np.array(DISTORTION_SCALES[n_distortion]) if n_distortion else []
-    T = Transform(Rotation.random(random_state=rng).as_matrix(), rng.normal(size=3))
+    d = rng.uniform(-1, 1, n_distortion) * np.array(DISTORTION_SCALES[n_distortion]) if n_distortion else np.zeros(0)
+    T = Transform(Rotation.random(rng=rng).as_matrix(), rng.normal(size=3))
     return Camera(K, d, (1280, 960), T)
 
 
@@ -48,7 +48,7 @@ def points_in_front(rng: np.random.Generator, camera: Camera, n: int) -> np.ndar
 
 
 def opencv_project(camera: Camera, points: np.ndarray) -> np.ndarray:
-    T = camera.T_camera_world
+    T = camera.require_extrinsics()
     uv, _ = cv2.projectPoints(points.reshape(-1, 1, 3), T.rvec, T.translation, camera.camera_matrix,
                               camera.distortion if camera.distortion.size else None)
     return uv.reshape(points.shape[:-1] + (2,))
@@ -118,7 +118,7 @@ def test_project_with_jacobian_matches_opencv_jacobian():
     camera = random_camera(rng, 8)
     points = points_in_front(rng, camera, 6)
     _, _, J = camera.project_with_jacobian(points)
-    T = camera.T_camera_world
+    T = camera.require_extrinsics()
     for p, Jp in zip(points, J):
         _, jac = cv2.projectPoints(p.reshape(1, 1, 3), T.rvec, T.translation, camera.camera_matrix, camera.distortion)
         d_tvec = jac[:, 3:6]
@@ -169,7 +169,7 @@ def test_project_rejects_bad_points():
 
 
 def test_projection_needs_extrinsics():
-    camera = Camera(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), [])
+    camera = Camera(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), np.zeros(0))
     with pytest.raises(ValueError, match=r"this camera has no extrinsics \(T_camera_world\)"):
         camera.project([[0.0, 0.0, 1.0]])
 
@@ -182,15 +182,15 @@ def test_camera_rejects_invalid_intrinsics():
     skewed = good.copy()
     skewed[0, 1] = 2.0
     with pytest.raises(ValueError, match=r"skew K\[0,1\] = 2.0 is not supported"):
-        Camera(skewed, [])
+        Camera(skewed, np.zeros(0))
     negative = good.copy()
     negative[1, 1] = -500
     with pytest.raises(ValueError, match="focal lengths fx = 500.0, fy = -500.0 must be positive"):
-        Camera(negative, [])
+        Camera(negative, np.zeros(0))
     bottom = good.copy()
     bottom[2, 0] = 0.1
     with pytest.raises(ValueError, match=r"expected \[\[fx, 0, cx\], \[0, fy, cy\], \[0, 0, 1\]\]"):
-        Camera(bottom, [])
+        Camera(bottom, np.zeros(0))
     with pytest.raises(ValueError, match="expected a 3x3 camera matrix"):
         check_camera_matrix(np.eye(4))
     with pytest.raises(ValueError, match="non-finite entries"):
@@ -206,13 +206,13 @@ def test_camera_rejects_unsupported_distortion_lengths(n):
 def test_camera_rejects_bad_image_size_and_extrinsics():
     K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
     with pytest.raises(ValueError, match="image_size must be two positive integers"):
-        Camera(K, [], (640.5, 480))
+        Camera(K, np.zeros(0), (640.5, 480))   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="image_size must be two positive integers"):
-        Camera(K, [], (0, 480))
+        Camera(K, np.zeros(0), (0, 480))
     with pytest.raises(ValueError, match="T_camera_world must be a graphpose Transform"):
-        Camera(K, [], (640, 480), np.eye(4))
+        Camera(K, np.zeros(0), (640, 480), np.eye(4))   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="non-finite coefficient"):
-        Camera(K, [0.1, np.nan, 0.0, 0.0])
+        Camera(K, np.array([0.1, np.nan, 0.0, 0.0]))
 
 
 # Reading the real files

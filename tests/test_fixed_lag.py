@@ -47,6 +47,7 @@ def test_linear_gaussian_fixed_lag_equals_rts_at_the_lag(rng, band):
         assert np.allclose(np.r_[s.q_lag, s.qdot_lag], ms[j], atol=1e-7)
         # the lag's marginal deviations: RTS's on the data seen so far
         _, Ps, _, _ = rts(knots[:k + 1], motion, LinearObservations(obs.t[seen], obs.y[seen], obs.H, obs.std), m0, P0)
+        assert s.q_std_lag is not None
         assert np.allclose(s.q_std_lag, np.sqrt(np.diag(Ps[j])[:N_JOINTS]), rtol=1e-6, atol=1e-9)
         checked += 1
     assert checked >= 5
@@ -104,7 +105,7 @@ def test_online_errors():
     with pytest.raises(ValueError, match="relinearize_band"):
         FixedLagConfig(relinearize_band=-1)
     with pytest.raises(ValueError, match="compile"):
-        FixedLagConfig(compile="yes")
+        FixedLagConfig(compile="yes")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
     with pytest.raises(ValueError, match="relinearize_skip"):
         FixedLagConfig(relinearize_skip=0)
     knots, motion, obs, m0, P0 = linear_case(np.random.default_rng(0), T=5)
@@ -147,17 +148,27 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
     assert np.max(np.abs(batched_f.q - single_f.q)) < tolerance
 
 
+def _interval_data(sp, pixels_per_metre=None):
+    """The traced types' data of one interval's problem (which they cover here)."""
+    from solvers.fixed_lag.window_rows import IntervalData
+
+    data = IntervalData.of(sp, pixels_per_metre)
+    assert data is not None
+    return data
+
+
 def test_compiled_rows_equal_the_numpy_evaluation():
     """The compiled rows of several intervals (robot samples, a keypoint frame with a missing
     keypoint, joints past their limits) equal the numpy evaluation's, interval by interval."""
     from graphpose.model.problem import problem_for_session
     from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
     from graphpose.sim.simulate import SimulationSettings, simulate_session
-    from solvers.fixed_lag.window_rows import CompiledRows, IntervalData, linearise_interval
+    from solvers.fixed_lag.window_rows import CompiledRows, linearise_interval
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(robust="cauchy", robust_scale=1.0))
+    assert sp.pixels is not None
     pixels = sp.pixels.copy()
     pixels[6, 1] = np.nan
     object.__setattr__(sp, "pixels", pixels)
@@ -169,7 +180,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     knots = range(3, 10)
     segments = [sp.segment(k, k + 2) for k in knots]
     assert any(np.isnan(s.pixels).any() for s in segments if s.pixels is not None)
-    out = rows.linearise(X[3:10], X[4:11], [IntervalData.of(s) for s in segments])
+    out = rows.linearise(X[3:10], X[4:11], [_interval_data(s) for s in segments])
     for s, k, (H0, H1, error) in zip(segments, knots, out):
         R0, R1, r = linearise_interval(s, X[k:k + 2])
         scale = max(np.abs(R0).max(), np.abs(R1).max())
@@ -181,7 +192,7 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     for first in (3, 12):
         batch = range(first, first + 6)
         segments = [sp.segment(k, k + 2) for k in batch]
-        out = rows.linearise(X[first:first + 6], X[first + 1:first + 7], [IntervalData.of(s) for s in segments], True)
+        out = rows.linearise(X[first:first + 6], X[first + 1:first + 7], [_interval_data(s) for s in segments], True)
         for s, k, (H0, H1, error) in zip(segments, batch, out):
             R0, R1, r = linearise_interval(s, X[k:k + 2])
             A, B = np.concatenate([R0, R1, r[:, None]], axis=1), np.concatenate([H0, H1, error[:, None]], axis=1)
@@ -389,6 +400,7 @@ def test_a_restart_where_the_replay_starts_a_new_smoother_at_once(monkeypatch):
     assert lagged.diagnostics["restarts"] == [pytest.approx(t[-2])]
     before = lagged.t < t[-2] - config.lag_s - 0.05      # reached the lag before the restart: unchanged
     np.testing.assert_allclose(lagged.q[before], plain.q[before], rtol=0, atol=1e-9)
+    assert lagged.q_std is not None and plain.q_std is not None and filtered.q_std is not None
     np.testing.assert_allclose(lagged.q_std[before], plain.q_std[before], rtol=0, atol=1e-12)
     window = (lagged.t > t[-2] - config.lag_s + 0.05) & (lagged.t < t[-2])
     assert window.sum() >= 5
@@ -426,7 +438,7 @@ def test_camera_alone_the_online_smoother_keeps_going_where_the_wrist_is_seen_by
     lagged, _ = replay(sim.session, problem, FixedLagConfig())
     assert np.all(np.isfinite(lagged.q)) and lagged.diagnostics["updates"] > 200
     with pytest.raises(ValueError, match="factorization"):
-        FixedLagConfig(factorization="lu")
+        FixedLagConfig(factorization="lu")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
 
 
 def _offsets_case():
@@ -469,13 +481,13 @@ def test_offsets_columns_are_the_rows_derivatives():
 def test_compiled_rows_with_offsets_equal_the_numpy_rows():
     """The compiled keypoint type with the offsets as input gives the numpy rows with the
     detections corrected and the offsets' columns, as rows and in square-root form."""
-    from solvers.fixed_lag.window_rows import CompiledRows, IntervalData, linearise_interval
+    from solvers.fixed_lag.window_rows import CompiledRows, linearise_interval
 
     problem, sp, X, b, segments, scales = _offsets_case()
     rows = CompiledRows(problem, sp.config, "auto", keypoint_offsets=True)
     if not rows.compiled:
         pytest.skip("no C compiler: the compiled rows are not available")
-    data = [IntervalData.of(s, scale) for s, scale in zip(segments, scales)]
+    data = [_interval_data(s, scale) for s, scale in zip(segments, scales)]
     for square_root in (False, True):
         out = rows.linearise(X[3:9], X[4:10], data, square_root, b)
         for s, k, scale, got in zip(segments, range(3, 9), scales, out):
@@ -505,7 +517,8 @@ def test_offsets_estimated_online():
     config = FixedLagConfig(lag_s=0.5, warmup_s=0.2, keypoint_offset_std_m=0.009, marginals=True)
     lagged, filtered = replay(sim.session, problem, config)
     # every frame's deviations (the warm-up's the filter's spread), the smoothed below the filtered
-    assert lagged.q_std is not None and np.all(lagged.q_std > 0) and np.all(filtered.q_std > 0)
+    assert lagged.q_std is not None and filtered.q_std is not None
+    assert np.all(lagged.q_std > 0) and np.all(filtered.q_std > 0)
     smoothing = lagged.t >= lagged.diagnostics["first_knot_s"] + 0.1
     assert np.median(lagged.q_std[smoothing] / filtered.q_std[smoothing]) < 1.0
     assert lagged.diagnostics["marginals_ms_median"] > 0
@@ -584,6 +597,7 @@ def test_numpy_window_batch_with_offsets_equals_interval_by_interval(validity_we
     assert window.evaluations == 1
     for f, s, k, scale in zip(factors, segments, range(3, 9), scales):
         want = linearise_interval(s, X[k:k + 2], False, b, scale)
+        assert f.linearisation is not None
         _, jacobians, error = f.linearisation
         for got, expected in zip((*jacobians, error), want):
             assert np.allclose(got, expected, rtol=0, atol=1e-9 * max(1.0, np.abs(expected).max()))

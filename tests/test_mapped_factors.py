@@ -34,6 +34,7 @@ def fused():
     if rows is None:
         pytest.skip("no C compiler: the compiled rows are not available")
     sp = SmoothingProblem.from_session(sim.session, problem, SmoothingConfig(robust="cauchy", robust_scale=1.0))
+    assert sp.pixels is not None and sp.confidence is not None
     pixels, confidence = sp.pixels.copy(), sp.confidence.copy()
     pixels[6, 1] = np.nan                                  # not detected
     confidence[9, 3] = 0.1                                 # below the threshold: weight 0
@@ -87,6 +88,7 @@ def test_the_smoother_reaches_the_same_estimate_with_the_compiled_rows(fused):
     assert a.diagnostics["iterations"] == b.diagnostics["iterations"] > 1
     assert b.diagnostics["final_cost"] == pytest.approx(a.diagnostics["final_cost"], rel=1e-9)
     np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-8)
+    assert a.q_std is not None and b.q_std is not None
     np.testing.assert_allclose(b.q_std, a.q_std, rtol=1e-6, atol=1e-10)
     np.testing.assert_allclose(b.diagnostics["keypoint_offsets_m"], a.diagnostics["keypoint_offsets_m"],
                                rtol=0, atol=1e-9)
@@ -106,11 +108,12 @@ def test_segments_evaluated_one_after_the_other_keep_their_own_rows_also_in_a_ro
     gap = replace(sp, robot=StylusMeasurement(*(f[keep] for f in sp.robot)),
                   robot_attachment=Attachment(att.interval[keep], att.lam[keep], att.psi[keep]))
     plain, compiled = Segments(gap, 21), Segments(replace(gap, observation_rows=rows), 21)
-    assert any(len(p.robot_attachment.interval) == 0 for p in compiled.parts)
+    assert any(p.robot_attachment is not None and len(p.robot_attachment.interval) == 0 for p in compiled.parts)
     a, b = plain.merge(plain.evaluate(X)), compiled.merge(compiled.evaluate(X))
     assert b.cost == pytest.approx(a.cost, rel=1e-10)
     for p, q in zip(a.binary, b.binary):
         np.testing.assert_allclose(q.value, p.value, rtol=0, atol=1e-10 * max(1.0, np.abs(p.value).max()))
+        assert q.d_k1 is not None and p.d_k1 is not None
         np.testing.assert_allclose(q.d_k1, p.d_k1, rtol=0, atol=1e-10 * max(1.0, np.abs(p.d_k1).max()))
 
 
@@ -126,4 +129,4 @@ def test_without_casadi_auto_falls_back_to_numpy_and_jit_says_what_is_missing(fu
 
 def test_a_misnamed_compile_is_refused():
     with pytest.raises(ValueError, match="compile must be"):
-        SmootherConfig(compile="yes")
+        SmootherConfig(compile="yes")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
