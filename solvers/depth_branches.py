@@ -35,63 +35,73 @@ def _ray_sphere(camera_centre: np.ndarray, point: np.ndarray, centre: np.ndarray
 
 
 def _flipped(camera_centre: np.ndarray, point: np.ndarray, old_centre: np.ndarray, new_centre: np.ndarray,
-             radius: float) -> np.ndarray:
+             radius: float, flip: bool = True) -> np.ndarray:
     """``point`` (at ``radius`` from ``old_centre``) moved along its ray to ``radius`` from
-    ``new_centre`` on the other side in depth: nearer the camera than the new centre's foot where
-    it was farther than the old one's, and the reverse (the ray's nearest point to the new centre
+    ``new_centre``, on the other side in depth (``flip``: nearer the camera than the new centre's
+    foot where it was farther than the old one's, and the reverse) or on the same side (the ray's nearest point to the new centre
     where it misses the sphere: moving the elbow can put the wrist out of the forearm's reach,
     and inverse kinematics then fits the start as near as it goes)."""
     d, old_foot, _ = _ray_sphere(camera_centre, point, old_centre, radius)
     _, new_foot, half = _ray_sphere(camera_centre, point, new_centre, radius)
     side = np.sign(np.sum(d * (point - camera_centre), axis=-1, keepdims=True) - old_foot)
-    depth = new_foot - side * np.nan_to_num(half)
+    depth = new_foot + (-side if flip else side) * np.nan_to_num(half)
     return camera_centre + depth * d
 
 
-def mirrored_landmarks(estimate: Estimate, body, camera) -> np.ndarray:
-    """(T, 6, 3) world landmarks of ``estimate`` with the elbow and the wrist (and the grasp
-    point with it) moved to the other branch."""
+BRANCHES = ((True, True), (True, False), (False, True))
+"""The other branches of an arm, as (upper arm flipped, forearm flipped) in depth."""
+
+
+def mirrored_landmarks(estimate: Estimate, body, camera, elbow: bool = True, wrist: bool = True) -> np.ndarray:
+    """(T, 6, 3) world landmarks of ``estimate`` with the upper arm (``elbow``) and the forearm
+    (``wrist``) flipped in depth about their proximal joints, the grasp point moved with the
+    wrist."""
     points = forward_kinematics(body, estimate.q).landmarks.copy()
     T_world_camera = camera.T_camera_world.inverse()
     centre = np.broadcast_to(T_world_camera.translation, points[:, 0].shape)
     i_s, i_e, i_w, i_g = (LANDMARKS.index(n) for n in ("RShoulder", "RElbow", "RWrist", "Grasp"))
     lengths = body.lengths
-    elbow = _flipped(centre, points[:, i_e], points[:, i_s], points[:, i_s], lengths.upper_arm)
-    wrist = _flipped(centre, points[:, i_w], points[:, i_e], elbow, lengths.lower_arm)
-    points[:, i_g] = wrist + (points[:, i_g] - points[:, i_w])
-    points[:, i_e], points[:, i_w] = elbow, wrist
+    e = _flipped(centre, points[:, i_e], points[:, i_s], points[:, i_s], lengths.upper_arm) if elbow \
+        else points[:, i_e]
+    w = _flipped(centre, points[:, i_w], points[:, i_e], e, lengths.lower_arm, flip=wrist)
+    points[:, i_g] = w + (points[:, i_g] - points[:, i_w])
+    points[:, i_e], points[:, i_w] = e, w
     return points
 
 
-def mirrored_start(estimate: Estimate, body, camera) -> Estimate:
-    """The other branch of ``estimate`` as a start: postures fitted to :func:`mirrored_landmarks`
+def mirrored_start(estimate: Estimate, body, camera, elbow: bool = True, wrist: bool = True) -> Estimate:
+    """Another branch of ``estimate`` as a start: postures fitted to :func:`mirrored_landmarks`
     by the re-targeting's inverse kinematics (the trunk kept where it was)."""
     from graphpose.calibrate.retarget.ik import solve_ik  # the posture from landmarks: re-targeting's IK
 
-    targets = mirrored_landmarks(estimate, body, camera)
+    targets = mirrored_landmarks(estimate, body, camera, elbow, wrist)
     targets[:, LANDMARKS.index("MidHip")] = np.nan
     q, _, _ = solve_ik(body.lengths, targets, body.T_world_pelvis, free=np.ones(len(estimate.q[0]), dtype=bool))
     qdot = np.gradient(q, estimate.t, axis=0) if len(estimate.t) > 1 else np.zeros_like(q)
     return Estimate(estimate.t, q, qdot, None, None, "mirrored " + (estimate.backend or "start"), estimate.mode)
 
 
-def choose_branch(first: Estimate, second: Estimate, rows: int) -> Estimate:
-    """The lower-cost of two smoothed estimates of one session (``diagnostics["final_cost"]``),
-    its deviations widened to hold the other when the data cannot tell them apart (cost
+def choose_branch(first: Estimate, *others: Estimate, rows: int) -> Estimate:
+    """The lowest-cost of smoothed estimates of one session (``diagnostics["final_cost"]``), its
+    deviations widened to hold every other whose cost the data cannot tell from it (a cost
     difference under :data:`SPREAD_SIGMAS` sampling deviations of a cost of ``rows`` rows).
     ``diagnostics["depth_branches"]`` says what was compared and decided."""
-    best, other = sorted((first, second), key=lambda e: e.diagnostics["final_cost"])
-    c_best, c_other = best.diagnostics["final_cost"], other.diagnostics["final_cost"]
+    ranked = sorted((first, *others), key=lambda e: e.diagnostics["final_cost"])
+    best, rest = ranked[0], ranked[1:]
+    c_best = best.diagnostics["final_cost"]
     spread = SPREAD_SIGMAS * np.sqrt(2.0 * max(rows, 1)) * max(c_best / max(rows, 1), 1.0)
-    ambiguous = bool(c_other - c_best < spread)
-    difference = np.abs(best.q - np.array([np.interp(best.t, other.t, other.q[:, j])
-                                           for j in range(best.q.shape[1])]).T)
-    report = {"costs": [c_best, c_other], "cost_spread": float(spread), "ambiguous": ambiguous,
-              "chosen": best.diagnostics.get("initialiser", ""),
-              "joint_difference_deg_median": np.rad2deg(np.median(difference, axis=0)).tolist()}
+    tied = [e for e in rest if e.diagnostics["final_cost"] - c_best < spread]
     q_std = best.q_std
-    if ambiguous:
+    widest = np.zeros_like(best.q)
+    for other in tied:
+        difference = np.abs(best.q - np.array([np.interp(best.t, other.t, other.q[:, j])
+                                               for j in range(best.q.shape[1])]).T)
+        widest = np.maximum(widest, difference)
+    if tied:
         base = np.zeros_like(best.q) if q_std is None else q_std
-        q_std = np.sqrt(base**2 + difference**2)
+        q_std = np.sqrt(base**2 + widest**2)
+    report = {"costs": [e.diagnostics["final_cost"] for e in ranked], "cost_spread": float(spread),
+              "ambiguous": bool(tied), "tied": len(tied), "chosen": best.diagnostics.get("initialiser", ""),
+              "joint_difference_deg_median": np.rad2deg(np.median(widest, axis=0)).tolist()}
     diagnostics = dict(best.diagnostics, depth_branches=report)
     return replace(best, q_std=q_std, diagnostics=diagnostics)

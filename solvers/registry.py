@@ -375,16 +375,17 @@ def _smoother(session, problem: Problem, options: BackendOptions, progress: Prog
 
 
 def _both_depth_branches(session, problem: Problem, options: BackendOptions, estimate: Estimate) -> Estimate:
-    """Camera alone: the smoother from the other depth branch of its estimate too, and the
-    better fit kept, with deviations that hold the other when the fits tie
+    """Camera alone: the smoother from the other depth branches of its estimate too (each arm
+    segment flipped in depth), the best fit kept, with deviations that hold the others whose fits tie
     (:mod:`solvers.depth_branches`)."""
-    from solvers.depth_branches import choose_branch, mirrored_start
+    from solvers.depth_branches import BRANCHES, choose_branch, mirrored_start
 
     started = time.perf_counter()
-    mirrored = mirrored_start(estimate, problem.body, session.camera)
-    other = run_smoother(session, problem, smoother_config(options), options.seed, initial=mirrored)
+    others = [run_smoother(session, problem, smoother_config(options), options.seed,
+                           initial=mirrored_start(estimate, problem.body, session.camera, elbow, wrist))
+              for elbow, wrist in BRANCHES]
     rows = int(np.isfinite(session.keypoints.pixels).sum()) + 2 * len(estimate.q[0]) * max(len(estimate.t) - 1, 1)
-    chosen = choose_branch(estimate, other, rows)
+    chosen = choose_branch(estimate, *others, rows=rows)
     chosen.diagnostics["depth_branches"]["seconds"] = time.perf_counter() - started
     return chosen
 

@@ -67,12 +67,28 @@ def test_tied_branches_widen_the_deviations_to_hold_both_and_a_clear_winner_keep
     np.testing.assert_array_equal(clear.q_std, np.full_like(a, 0.01))
     swapped = choose_branch(_smoothed(b, 900.0), _smoothed(a, 500.0), rows=1000)
     np.testing.assert_array_equal(swapped.q, a)
+    c = a + rng.normal(0, 0.6, a.shape)       # of several tied branches, the widest difference counts
+    many = choose_branch(_smoothed(a, 500.0), _smoothed(b, 505.0), _smoothed(c, 510.0), rows=1000)
+    assert many.diagnostics["depth_branches"]["tied"] == 2
+    assert np.all(many.q_std >= np.maximum(np.abs(a - b), np.abs(a - c)))
 
 
-def test_camera_alone_the_smoother_compares_both_branches():
+def test_camera_alone_the_smoother_compares_every_branch():
     session = _session()
     estimate = backend("smoother").run(session, problem_for_session(session, "camera"),
                                        BackendOptions(particles=100, seed=1))
     report = estimate.diagnostics["depth_branches"]
-    assert len(report["costs"]) == 2 and report["costs"][0] <= report["costs"][1]
+    assert len(report["costs"]) == 4 and report["costs"] == sorted(report["costs"])   # the start and 3 flips
     assert report["cost_spread"] > 0 and estimate.q_std is not None
+
+
+def test_each_arm_segment_flips_on_its_own():
+    session = _session()
+    truth = session.reference
+    estimate = Estimate(truth.t, truth.q, np.gradient(truth.q, truth.t, axis=0), backend="truth")
+    body, camera = session.body, session.camera
+    original = forward_kinematics(body, truth.q).landmarks
+    forearm_only = mirrored_landmarks(estimate, body, camera, elbow=False, wrist=True)
+    np.testing.assert_allclose(forearm_only[:, E], original[:, E])
+    assert np.median(np.linalg.norm(forearm_only[:, W] - original[:, W], axis=1)) > 0.01
+    np.testing.assert_allclose(camera.project(forearm_only[:, W])[0], camera.project(original[:, W])[0], atol=1e-6)

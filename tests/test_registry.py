@@ -76,8 +76,12 @@ def test_camera_alone_the_smoother_starts_from_the_fixed_lag_smoothers_estimate(
     estimate = backend("smoother").run(session, problem, options, fractions.append)
     online = backend("fixed-lag").run(session, problem, options)
     direct = run_smoother(session, smoothers_problem(problem, options), SmootherConfig(), options.seed, initial=online)
-    np.testing.assert_allclose(estimate.q, direct.q, atol=1e-9)
-    assert estimate.diagnostics["initialiser"] == "fixed-lag"
+    # the smoother from the fixed-lag's estimate is one of the depth branches compared; the best is kept
+    branches = estimate.diagnostics["depth_branches"]
+    assert any(abs(c - direct.diagnostics["final_cost"]) < 1e-6 for c in branches["costs"])
+    assert estimate.diagnostics["final_cost"] == branches["costs"][0] <= direct.diagnostics["final_cost"]
+    if branches["chosen"] == "fixed-lag":
+        np.testing.assert_allclose(estimate.q, direct.q, atol=1e-9)
     assert 0 < estimate.diagnostics["initialiser_s"] < estimate.diagnostics["wall_time_s"]
     assert fractions == sorted(fractions) and fractions[-1] == pytest.approx(1.0)
 
