@@ -38,9 +38,10 @@ def _flipped(camera_centre: np.ndarray, point: np.ndarray, old_centre: np.ndarra
              radius: float, flip: bool = True) -> np.ndarray:
     """``point`` (at ``radius`` from ``old_centre``) moved along its ray to ``radius`` from
     ``new_centre``, on the other side in depth (``flip``: nearer the camera than the new centre's
-    foot where it was farther than the old one's, and the reverse) or on the same side (the ray's nearest point to the new centre
-    where it misses the sphere: moving the elbow can put the wrist out of the forearm's reach,
-    and inverse kinematics then fits the start as near as it goes)."""
+    foot where it was farther than the old one's, and the reverse) or on the same side. Where the
+    ray misses the sphere, its nearest point to the new centre: moving the elbow can put the
+    wrist out of the forearm's reach, and inverse kinematics then fits the start as near as it
+    goes."""
     d, old_foot, _ = _ray_sphere(camera_centre, point, old_centre, radius)
     _, new_foot, half = _ray_sphere(camera_centre, point, new_centre, radius)
     side = np.sign(np.sum(d * (point - camera_centre), axis=-1, keepdims=True) - old_foot)
