@@ -8,6 +8,7 @@ import hashlib
 import json
 import struct
 from importlib import resources
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -98,7 +99,8 @@ def test_shipped_files_are_the_recorded_ones():
     for name, key in (("net-larm", "original_sha256"), ("larm_mlp.npz", "converted_sha256")):
         assert hashlib.sha256((DATA / name).read_bytes()).hexdigest() == META["files"][key], name
     assert "BSD 2-Clause" in (DATA / "SOURCES.md").read_text(encoding="utf-8")
-    assert "/work/shared" not in NET.source and NET.source.endswith("larm_mlp.npz")
+    # the network is the package's own copy, not a file elsewhere on the machine
+    assert Path(NET.source).resolve() == (DATA / "larm_mlp.npz").resolve()
 
 
 def test_npz_holds_the_numbers_of_dart_net_larm():
