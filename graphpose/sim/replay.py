@@ -19,13 +19,11 @@ from graphpose.io.session import PostureTrack, Session, Subject
 from graphpose.model.geometry import Transform
 from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics
-from graphpose.sim.detector_noise import Occluder, detect, occluder_in_front_of
 from graphpose.sim.simulate import (
     SimulatedSession,
     SimulationSettings,
-    body_keypoints,
+    camera_stream,
     default_camera,
-    observed_keypoint_stream,
     robot_base,
     simulated_robot_stream,
 )
@@ -117,16 +115,8 @@ def simulate_replay(motion: RecordedMotion, seed: int,
     camera = default_camera(body, q_work, settings)
     landmarks = _landmarks_at(motion, camera_t, body)
     stature = motion.stature or _stature_from(motion.lengths)
-    points = body_keypoints(body, landmarks, stature)
-    occluder: Occluder | None = None
-    if settings.occlusion:
-        arm = landmarks[:, [LANDMARKS.index("RElbow"), LANDMARKS.index("RWrist")]]
-        occluder = occluder_in_front_of(camera, arm)
-    detections, occluded = detect(camera, points, camera_t, rng, settings.openpose, occluder)
-    kept = rng.random(len(camera_t)) >= settings.frame_drop_rate
-    kept[0] = True
+    detections, occluded, kept, keypoints = camera_stream(camera, body, landmarks, stature, camera_t, rng, settings)
     frames = np.flatnonzero(kept)
-    keypoints = observed_keypoint_stream(detections[kept], camera_t[kept] - settings.camera_time_offset_s, frames)
 
     q_cam = spline(camera_t)
     session = Session(

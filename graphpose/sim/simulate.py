@@ -199,16 +199,9 @@ def simulate_session(subject_number: int, task: Task, seed: int,
 
     camera = default_camera(body, q_work, settings)
     kin = forward_kinematics(body, q_cam)
-    points = body_keypoints(body, kin.landmarks, subject.stature)
-    occluder: Occluder | None = None
-    if settings.occlusion:
-        arm = kin.landmarks[:, [LANDMARKS.index("RElbow"), LANDMARKS.index("RWrist")]]
-        occluder = occluder_in_front_of(camera, arm)
-    detections, occluded = detect(camera, points, camera_t, rng, settings.openpose, occluder)
-    kept = rng.random(len(camera_t)) >= settings.frame_drop_rate
-    kept[0] = True
+    detections, occluded, kept, keypoints = camera_stream(camera, body, kin.landmarks, subject.stature, camera_t,
+                                                          rng, settings)
     frames = np.flatnonzero(kept)
-    keypoints = observed_keypoint_stream(detections[kept], camera_t[kept] - settings.camera_time_offset_s, frames)
 
     reference_q = q_cam[kept]
     if settings.mocap_noise_deg > 0:
@@ -224,6 +217,25 @@ def simulate_session(subject_number: int, task: Task, seed: int,
     return SimulatedSession(session, [detections[i][None] for i in frames],
                             PostureTrack(camera_t[kept], q_cam[kept]), kin.landmarks[kept],
                             occluded[kept], subject, seed, settings)
+
+
+def camera_stream(camera: Camera, body: BodyModel, landmarks: np.ndarray, stature: float, camera_t: np.ndarray,
+                  rng: np.random.Generator, settings: SimulationSettings
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, KeypointStream]:
+    """What the camera records of ``landmarks`` (F, 6, 3) at ``camera_t``: OpenPose-like
+    detections (F, 25, 3) of the whole body, which keypoints the occluder hid (F, 25), which
+    frames were kept (F,) and the session's keypoint stream of those."""
+    points = body_keypoints(body, landmarks, stature)
+    occluder: Occluder | None = None
+    if settings.occlusion:
+        arm = landmarks[:, [LANDMARKS.index("RElbow"), LANDMARKS.index("RWrist")]]
+        occluder = occluder_in_front_of(camera, arm)
+    detections, occluded = detect(camera, points, camera_t, rng, settings.openpose, occluder)
+    kept = rng.random(len(camera_t)) >= settings.frame_drop_rate
+    kept[0] = True
+    frames = np.flatnonzero(kept)
+    keypoints = observed_keypoint_stream(detections[kept], camera_t[kept] - settings.camera_time_offset_s, frames)
+    return detections, occluded, kept, keypoints
 
 
 def simulated_robot_stream(body: BodyModel, T_world_robot: Transform, t: np.ndarray, q: np.ndarray,
