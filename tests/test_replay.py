@@ -34,7 +34,8 @@ def test_the_header_rate_is_kept_where_the_hand_moves_as_a_hand_does_and_rescale
 
 def test_a_clip_becomes_motion_with_its_own_landmarks_in_the_pelvis_frame():
     motion, check = recorded_motion(CLIP)
-    assert check.chosen_hz == pytest.approx(120.0, rel=1e-4) and motion.t[0] == 0.0 and motion.duration == pytest.approx(1.5, abs=0.02)
+    assert check.chosen_hz == pytest.approx(120.0, rel=1e-4) and motion.t[0] == 0.0
+    assert motion.duration == pytest.approx(1.5, abs=0.02)
     assert motion.landmarks is not None and motion.landmarks.shape == (len(motion.t), len(LANDMARKS), 3)
     # MidHip sits at the pelvis origin in every frame (the pelvis followed per frame)
     np.testing.assert_allclose(motion.landmarks[:, 0], 0.0, atol=1e-9)
