@@ -1,8 +1,9 @@
-"""Offline: estimate the posture over a whole recorded session with the best backend available.
+"""Offline: estimate the posture over a whole recorded session with the batch smoother.
 
-Uses the smoother when the registry has one (it sees the whole session, so every step uses the
-observations before and after it), else the particle filter; writes posture.csv,
-keypoints3d.csv and summary.json, and prints the deviation from the session's reference.
+The smoother sees the whole session, so every step uses the observations before and after it;
+without GTSAM the particle filter stands in. Writes the estimate's files (posture.csv,
+keypoints3d.csv, the OpenSim files, summary.json) and prints the deviation from the session's
+reference when it has one.
 
 Run: python examples/01_offline_smoothing.py SESSION --out DIR [--sensors fused] [--particles 500]
 """
@@ -11,25 +12,29 @@ from __future__ import annotations
 
 import argparse
 
-from graphpose.app.metrics import joint_deviation_deg, summarise
-from graphpose.io.estimate_files import write_estimate
-from graphpose.io.session_folder import read_session
-from graphpose.model.problem import SENSOR_MODES, problem_for_session
-from solvers.registry import BACKENDS, BackendOptions
+import numpy as np
+
+import graphpose as gp
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("session")
 parser.add_argument("--out", required=True)
-parser.add_argument("--sensors", default="fused", choices=SENSOR_MODES)
+parser.add_argument("--sensors", default="fused", choices=("fused", "robot", "camera"))
 parser.add_argument("--particles", type=int, default=500)
 args = parser.parse_args()
 
-session = read_session(args.session)
-chosen = BACKENDS["smoother"] if "smoother" in BACKENDS else BACKENDS["pf"]
-estimate = chosen.run(session, problem_for_session(session, args.sensors), BackendOptions(particles=args.particles))
-write_estimate(args.out, estimate, session.body, {"backend": chosen.name, "sensors": args.sensors,
-                                                  "session": str(session.path), "diagnostics": estimate.diagnostics})
-print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps -> {args.out}/posture.csv")
+session = gp.read_session(args.session)
+try:
+    estimate = gp.estimate(session, backend="smoother", sensors=args.sensors, particles=args.particles)
+except ImportError:                       # no GTSAM: the particle filter
+    estimate = gp.estimate(session, backend="pf", sensors=args.sensors, particles=args.particles)
+gp.write_estimate(args.out, estimate, session.body, {"backend": estimate.backend, "sensors": args.sensors,
+                                                     "session": str(session.path), "diagnostics": estimate.diagnostics})
+print(f"{estimate.backend} ({args.sensors}) on {session.name}: {len(estimate.t)} steps -> {args.out}/posture.csv")
 if session.reference is not None:
-    s = summarise(joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q))
-    print(f"deviation from the reference: median {s.median:.1f}, q75 {s.q75:.1f}, whisker {s.whisker:.1f} deg")
+    ref = session.reference
+    inside = (estimate.t >= ref.t[0]) & (estimate.t <= ref.t[-1])
+    truth = np.column_stack([np.interp(estimate.t[inside], ref.t, ref.q[:, j]) for j in range(len(gp.JOINTS))])
+    deviation = np.rad2deg(np.abs(estimate.q[inside] - truth))
+    print(f"deviation from the reference: median {np.median(deviation):.1f}, "
+          f"q75 {np.percentile(deviation, 75):.1f} deg")

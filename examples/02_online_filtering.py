@@ -2,7 +2,7 @@
 
 A recorded session stands in for the live robot and camera: its robot samples and camera
 frames are replayed in time order (optionally at the recording's pace) through
-ParticleFilter.update_robot / update_camera, and the current estimate of the elbow is printed
+the online estimator's update_robot / update_camera, and the current estimate of the elbow is printed
 as it arrives. In a live set-up, call the same two methods from the robot's and the camera's
 callbacks.
 
@@ -16,10 +16,7 @@ import time
 
 import numpy as np
 
-from graphpose.io.session_folder import read_session
-from graphpose.model.joints import joint_by_name
-from graphpose.model.problem import problem_for_session
-from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
+import graphpose as gp
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("session")
@@ -28,12 +25,11 @@ parser.add_argument("--realtime", action="store_true", help="replay at the recor
 parser.add_argument("--every", type=float, default=0.5, help="print every this many seconds")
 args = parser.parse_args()
 
-session = read_session(args.session)
+session = gp.read_session(args.session)
 robot, camera = session.robot, session.keypoints
 stream = sorted([(t, "robot", i) for i, t in enumerate(robot.t)] + [(t, "camera", i) for i, t in enumerate(camera.t)])
-pf = ParticleFilter(problem_for_session(session, "fused"), ParticleFilterConfig.recommended(args.particles),
-                    np.random.default_rng(0), stream[0][0])
-elbow = joint_by_name("elbow_flexion").index
+pf = gp.online_estimator(session, backend="pf", particles=args.particles, t0=stream[0][0])
+elbow = gp.JOINT_NAMES.index("elbow_flexion")
 wall0, next_print = time.perf_counter(), stream[0][0]
 for t, sensor, i in stream:  # in a live system: the robot's and the camera's callbacks
     if args.realtime:

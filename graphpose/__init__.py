@@ -15,6 +15,7 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 
 from graphpose.api import Estimate as Estimate
 from graphpose.api import estimate as estimate
+from graphpose.api import online_estimator as online_estimator
 from graphpose.api import read_session as read_session
 from graphpose.api import rula as rula
 from graphpose.api import rula_distribution as rula_distribution

@@ -23,7 +23,7 @@ from graphpose.model.estimate import Estimate
 from graphpose.model.kinematics import BodyModel
 from graphpose.model.problem import SensorMode, problem_for_session
 
-__all__ = ["Estimate", "estimate", "read_session", "rula", "rula_distribution"]
+__all__ = ["Estimate", "estimate", "online_estimator", "read_session", "rula", "rula_distribution"]
 
 
 def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fused", seed: int = 0,
@@ -50,6 +50,23 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
     chosen = backend_named(backend)
     problem = problem_for_session(session, sensors)
     return chosen.run(session, problem, replace(BackendOptions(seed=seed), **options), progress)
+
+
+def online_estimator(session: Session, *, backend: str = "pf", sensors: SensorMode = "fused", seed: int = 0,
+                     t0: float | None = None, **options):
+    """An online estimator for live data in the set-up of ``session`` (its subject, camera and
+    robot base; the session's streams are not used): call ``update_robot(t, measurement)`` and
+    ``update_camera(t, pixels, confidence)`` in time order; the second returns the current
+    estimate (``.q``, ``.std``). ``backend``: ``pf``, ``pf-paper`` or ``fixed-lag``; ``t0``
+    (default: the session's first sample) is when the stream starts; ``**options`` as for
+    :func:`estimate`."""
+    from solvers.registry import BackendOptions
+    from solvers.registry import online_estimator as registry_online  # backends load when used
+
+    if t0 is None:
+        t0 = min(float(s.t[0]) for s in (session.robot, session.keypoints) if len(s))
+    problem = problem_for_session(session, sensors)
+    return registry_online(backend, problem, replace(BackendOptions(seed=seed), **options), t0)
 
 
 def rula(estimate: Estimate | PostureFile, body: BodyModel, profile: RulaProfile = RulaProfile(),

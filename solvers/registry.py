@@ -176,6 +176,25 @@ def run_nlp(session, problem: Problem, config: NlpConfig | None = None, seed: in
     return solver.run_nlp(session, problem, config, seed, progress, initial, warm_start=nlp_warm_start(config))
 
 
+ONLINE = ("pf", "pf-paper", "fixed-lag")
+"""The backends with an online estimator (:func:`online_estimator`)."""
+
+
+def online_estimator(name: str, problem: Problem, options: BackendOptions, t0: float) -> OnlineEstimator:
+    """A backend's online estimator (``update_robot``, ``update_camera`` in time order): the
+    ``pf`` backend's particle filter, the paper's, or the fixed-lag smoother under the problem's
+    own motion density (the online stream has no past to calibrate on)."""
+    if name not in ONLINE:
+        raise ValueError(f"no online estimator for backend {name!r}; online: {', '.join(ONLINE)}")
+    if name == "fixed-lag":
+        smoothing = smoothers_problem(problem, options)
+        return online_smoother(smoothing, fixed_lag_config(options, smoothing), options.seed, t0)
+    from solvers.pf.filter import ParticleFilter
+
+    config = particle_filter_config(options, "recommended" if name == "pf" else "paper")
+    return ParticleFilter(problem, config, np.random.default_rng(options.seed), t0)
+
+
 def online_smoother(problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
                     t0: float = 0.0) -> OnlineSmoother:
     """The fixed-lag smoother's online API (default config) with :func:`warmup_filter` as its warm-up."""
