@@ -1,6 +1,6 @@
 """Online smoothing: feed a live stream to the fixed-lag factor-graph smoother.
 
-As examples/02_online_filtering.py, but through solvers.fixed_lag.online.OnlineSmoother: each camera
+As examples/02_online_filtering.py, but the fixed-lag factor-graph smoother (gp.online_estimator): each camera
 frame returns the current (filtered) estimate and the smoothed one at the lag (1 s behind by
 default), after a short particle-filter warm-up. Fused, the smoother also estimates OpenPose's
 constant keypoint offsets online, as the `fixed-lag` backend does; their estimate is printed at
@@ -16,11 +16,7 @@ import time
 
 import numpy as np
 
-from graphpose.io.session_folder import read_session
-from graphpose.model.joints import joint_by_name
-from graphpose.model.problem import problem_for_session
-from solvers.fixed_lag.config import FixedLagConfig
-from solvers.registry import BackendOptions, online_smoother, smoothers_problem
+import graphpose as gp
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("session")
@@ -29,13 +25,11 @@ parser.add_argument("--every", type=float, default=0.5, help="print every this m
 parser.add_argument("--realtime", action="store_true", help="replay at the recording's pace")
 args = parser.parse_args()
 
-session = read_session(args.session)
+session = gp.read_session(args.session)
 robot, camera = session.robot, session.keypoints
 stream = sorted([(t, "robot", i) for i, t in enumerate(robot.t)] + [(t, "camera", i) for i, t in enumerate(camera.t)])
-problem = smoothers_problem(problem_for_session(session, "fused"))   # the smoothers' keypoint deviation
-config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=BackendOptions().keypoint_offset_std_m)
-smoother = online_smoother(problem, config, seed=0, t0=stream[0][0])
-elbow = joint_by_name("elbow_flexion").index
+smoother = gp.online_estimator(session, backend="fixed-lag", lag_s=args.lag, t0=stream[0][0])
+elbow = gp.JOINT_NAMES.index("elbow_flexion")
 wall0, next_print = time.perf_counter(), stream[0][0]
 for t, sensor, i in stream:  # in a live system: the robot's and the camera's callbacks
     if args.realtime:
