@@ -37,7 +37,7 @@ def casadi_batched(body: BodyModel, n: int):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     body = BodyModel()

@@ -32,7 +32,7 @@ def _deviation(estimate, truth) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--durations", type=float, nargs="+", default=[60.0])
     parser.add_argument("--vm", action="store_true", help="also solve in CasADi's virtual machine (no compilation)")
     parser.add_argument("--window", type=float, default=60.0, help="NLP window, s (sessions longer are windowed)")

@@ -167,7 +167,7 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--breakdown", action="store_true", help="per-component times of the compiled steps")
     parser.add_argument("--filters", default="bootstrap,manifold,recommended", help=f"of {', '.join(FILTERS)}")

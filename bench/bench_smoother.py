@@ -66,7 +66,7 @@ def _phases(d: dict, lm_s: float) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--durations", type=float, nargs="*", default=[60.0, 300.0])
     parser.add_argument("--online", type=float, default=20.0, help="session length for the fixed-lag run, s (0: none)")
     parser.add_argument("--reference", action="store_true",

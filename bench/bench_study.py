@@ -29,7 +29,7 @@ from graphpose.app.report import table_text  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--subjects", type=int, default=8)
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per session (default 20)")
     parser.add_argument("--seed", type=int, default=1)

@@ -23,7 +23,7 @@ from graphpose.model.validity import PostureValidity  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--postures", type=int, default=50_000)
     args = parser.parse_args()

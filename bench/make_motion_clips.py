@@ -27,7 +27,7 @@ def _cut():
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("source", type=Path, help="folder holding the CMU clips 62_01.bvh ... 62_18.bvh")
     args = parser.parse_args()
     cut = _cut()

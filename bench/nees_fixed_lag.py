@@ -30,7 +30,7 @@ from solvers.registry import replay_fixed_lag as replay
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--sessions", type=int, default=8)
     parser.add_argument("--duration", type=float, default=20.0, help="simulated session length, s")
     parser.add_argument("--seed", type=int, default=300)

@@ -60,7 +60,7 @@ def _summary(name: str, eps: np.ndarray, ratio: np.ndarray) -> None:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--runs", type=int, default=12, help="Monte-Carlo runs on the model's own data (0: none)")
     parser.add_argument("--sessions", type=int, default=8, help="simulated study sessions (0: none)")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated session length, s")

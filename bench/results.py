@@ -233,7 +233,7 @@ Tables: {index}
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--quick", action="store_true", help="small sizes: a check that the page can be made")
     parser.add_argument("--only", default=None, help="comma-separated table names to re-run; the others are kept")
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "results.md")

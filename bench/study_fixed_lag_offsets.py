@@ -50,7 +50,7 @@ def until(session, t_end: float):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--sessions", type=int, default=8, help="simulated sessions (subjects 1.., tasks a-d)")
     parser.add_argument("--duration", type=float, default=20.0, help="session length, s")
     parser.add_argument("--seed", type=int, default=500)

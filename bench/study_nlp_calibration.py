@@ -108,7 +108,7 @@ def _within(covariance: np.ndarray, tolerance: float, draws: int = 200_000) -> f
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--what", choices=["lengths", "camera", "time-offset", "both", "all"], default="lengths")
     parser.add_argument("--sessions", type=int, default=4, help="simulated sessions (subjects 1.., tasks a-d)")
     parser.add_argument("--duration", type=float, default=30.0, help="session length, s")

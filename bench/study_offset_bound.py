@@ -119,7 +119,7 @@ def predicted(std_deg: np.ndarray, draws: int, rng: np.random.Generator):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--subjects", type=int, default=8)
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per session")
     parser.add_argument("--seed", type=int, default=1, help="the study's seed (bench_study.py's)")

@@ -112,7 +112,7 @@ def run_one(job):
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--seed", type=int, default=2026)
     parser.add_argument("--duration", type=float, default=10.0, help="seconds per trial")
     parser.add_argument("--subjects", type=int, default=8)

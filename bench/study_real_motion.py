@@ -74,7 +74,7 @@ def elbow_coverage(session, estimate, samples: int, rng: np.random.Generator) ->
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--backends", default="pf,pf-paper,smoother,fixed-lag,nlp")
     parser.add_argument("--seed", type=int, default=1, help="the study's seed (camera noise, detections)")
     parser.add_argument("--motion-from", metavar="DIR", help="a folder of clips instead of the bundled ones")

@@ -74,7 +74,7 @@ def _figures(e: np.ndarray) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--subjects", type=int, default=8)
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per session")
     parser.add_argument("--seed", type=int, default=1)

@@ -16,7 +16,7 @@ import numpy as np
 
 import graphpose as gp
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
 parser.add_argument("session")
 parser.add_argument("--out", required=True)
 parser.add_argument("--sensors", default="fused", choices=("fused", "robot", "camera"))

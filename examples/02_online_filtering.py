@@ -18,7 +18,7 @@ import numpy as np
 
 import graphpose as gp
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
 parser.add_argument("session")
 parser.add_argument("--particles", type=int, default=500)
 parser.add_argument("--realtime", action="store_true", help="replay at the recording's pace")

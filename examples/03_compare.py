@@ -15,7 +15,7 @@ from graphpose.app import compare
 from graphpose.app.report import table_text, write_report
 
 if __name__ == "__main__":  # the process pool re-imports this file in its workers
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("study")
     parser.add_argument("--out", required=True)
     parser.add_argument("--backends", default="all")

@@ -18,7 +18,7 @@ import numpy as np
 
 import graphpose as gp
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
 parser.add_argument("session")
 parser.add_argument("--sensors", default="fused", choices=("fused", "robot", "camera"))
 parser.add_argument("--camera", action="store_true", help="also estimate the camera-extrinsics correction")

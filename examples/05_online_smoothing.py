@@ -18,7 +18,7 @@ import numpy as np
 
 import graphpose as gp
 
-parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
 parser.add_argument("session")
 parser.add_argument("--lag", type=float, default=1.0, help="the smoother's lag, s (default 1)")
 parser.add_argument("--every", type=float, default=0.5, help="print every this many seconds (default 0.5)")

@@ -84,7 +84,7 @@ def stored() -> dict[str, dict[str, str]]:
 
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--record", action="store_true", help="store this platform's digests")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
