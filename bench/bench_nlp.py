@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from typing import Literal
 
 import numpy as np
 
@@ -51,7 +52,9 @@ def main() -> None:
               f"particle filter {pf_s:.1f} s | factor graph {fg_s:.2f} s ({fg.diagnostics['iterations']} LM steps), "
               f"deviation median/q75/whisker PF {_deviation(pf, sim.truth)}, FG {_deviation(fg, sim.truth)} deg",
               flush=True)
-        variants = [("compiled", "auto")] + ([("virtual machine", "none")] if args.vm else [])
+        variants: list[tuple[str, Literal["auto", "none"]]] = [("compiled", "auto")]
+        if args.vm:
+            variants.append(("virtual machine", "none"))
         for label, compile in variants:
             start = time.perf_counter()
             est = run_nlp(sim.session, problem, NlpConfig(compile=compile, marginals=False, window_s=args.window),

@@ -105,6 +105,9 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
     """Milliseconds per fused step spent in each part (two predictions and two trig evaluations
     per step: one before each sensor's update)."""
     pf = _filter(session, config)
+    fast = pf.fast
+    if fast is None:
+        raise ValueError("the breakdown times the compiled steps: it needs CasADi and a C compiler (compiled=True)")
     robot, camera = session.robot, session.keypoints
     x0, n = pf.x.copy(order="K"), config.n_particles    # keeps the filter's memory order
     m = measurement_vector(robot.measurement(5))
@@ -129,17 +132,17 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
 
     single = config.precision == "float32"
     if config.proposal == "manifold":
-        robot_update = ("manifold move", lambda: pf.fast.project(None, x0, pf._body, pf._robot, m, single))
+        robot_update = ("manifold move", lambda: fast.project(None, x0, pf._body, pf._robot, m, single))
     else:
         robot_update = ("robot likelihood",
-                        lambda: pf.fast.stylus_sum_of_squares(None, x0, pf._body, pf._robot, m, single))
+                        lambda: fast.stylus_sum_of_squares(None, x0, pf._body, pf._robot, m, single))
     parts = {
         "predict x2": 2 * _fastest(predict, repeats),
         "  of which draws": 2 * _fastest(lambda: pf._draw_motion_noise(n), repeats),
         robot_update[0]: _fastest(robot_update[1], repeats),
-        "keypoint likelihood": _fastest(lambda: pf.fast.keypoint_sum_of_squares(None, pf._body, pf._camera,
-                                                                                pixels, weights, q=x0,
-                                                                                single=single), repeats),
+        "keypoint likelihood": _fastest(lambda: fast.keypoint_sum_of_squares(None, pf._body, pf._camera,
+                                                                             pixels, weights, q=x0,
+                                                                             single=single), repeats),
         "reweight+summary x2": 2 * _fastest(reweight, repeats),
         "resample" + ("+roughen" if config.roughening > 0 else ""): _fastest(resample, repeats),
     }
@@ -155,7 +158,9 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
         parts["  of which IK"] = _fastest(lambda: pf._refine(pixels3, confidence3, observed, weight), repeats)
         if config.reset_gate_nats > 0:
             refined = pf._refine(pixels3, confidence3, observed, weight)
-            squares = pf.fast.keypoint_sum_of_squares(None, pf._body, pf._camera, pixels, weights, q=x0)
+            if refined is None:
+                raise ValueError("the gate's breakdown needs a camera frame the reset refines (frame 3 got none)")
+            squares = fast.keypoint_sum_of_squares(None, pf._body, pf._camera, pixels, weights, q=x0)
 
             def gate():       # the gate's own work (the cloud's likelihood is computed anyway)
                 k2 = config.likelihood_inflation**2
@@ -176,7 +181,7 @@ def main() -> None:
     sizes = [int(n) for n in args.sizes.split(",")]
     session = simulate_session(1, "c", 0, SimulationSettings(duration=4.0)).session
     paths = dict(PATHS)
-    if compiled_model(problem_for_session(session, "fused").keypoints.landmark_indices) is None:
+    if compiled_model(problem_for_session(session, "fused").require_keypoints().landmark_indices) is None:
         print("no CasADi or C compiler: numpy only")
         paths = {"numpy": PATHS["numpy"]}
     filters = {name: FILTERS[name] for name in args.filters.split(",")}

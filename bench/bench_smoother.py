@@ -192,21 +192,21 @@ def main() -> None:
         dev_b = summarise(joint_deviation_deg(batch_est.t[keep], batch_est.q[keep], sim.truth.t, sim.truth.q))
         dev_p = summarise(joint_deviation_deg(plain_est.t[keep], plain_est.q[keep], sim.truth.t, sim.truth.q))
         medians = {}
-        for name, runs in replays.items():
-            lagged, filtered = runs[0]
+        for name, replayed in replays.items():
+            lagged, filtered = replayed[0]
             d = lagged.diagnostics
-            medians[name] = [r[0].diagnostics["update_ms_median"] for r in runs]
+            medians[name] = [r[0].diagnostics["update_ms_median"] for r in replayed]
             after = lagged.t > lagged.t[0] + 1.0
             dev = summarise(joint_deviation_deg(lagged.t[after], lagged.q[after], sim.truth.t, sim.truth.q))
             dev_f = summarise(joint_deviation_deg(filtered.t[after], filtered.q[after], sim.truth.t, sim.truth.q))
-            p95 = [r[0].diagnostics["update_ms_p95"] for r in runs]
-            cpu = [(r[0].diagnostics["update_cpu_ms_median"], r[0].diagnostics["update_cpu_ms_p95"]) for r in runs]
+            p95 = [r[0].diagnostics["update_ms_p95"] for r in replayed]
+            cpu = [(r[0].diagnostics["update_cpu_ms_median"], r[0].diagnostics["update_cpu_ms_p95"]) for r in replayed]
             threshold = args.threshold_offsets if d.get("keypoint_offsets_m") is not None else args.threshold
             print(f"{name}, 1 s lag, band {args.band}, relinearisation threshold {threshold} rad / "
                   f"{args.velocity_threshold or threshold} rad/s, partial check "
-                  f"{runs[0][0].diagnostics['config']['partial_relinearization_check']}, {args.online:.0f} s, "
+                  f"{replayed[0][0].diagnostics['config']['partial_relinearization_check']}, {args.online:.0f} s, "
                   f"compiled rows {d['compiled']}: update median {min(medians[name]):.2f} ms, p95 {min(p95):.2f} ms "
-                  f"(best of {len(runs)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "
+                  f"(best of {len(replayed)}: medians {', '.join(f'{m:.2f}' for m in medians[name])}; p95 "
                   f"{', '.join(f'{m:.2f}' for m in p95)}), max {d['update_ms_max']:.1f} ms per camera frame; CPU "
                   f"time median/p95 {', '.join(f'{a:.2f}/{b:.2f}' for a, b in cpu)} ms "
                   f"({d['batched_evaluations'] / d['updates']:.2f} batched evaluations and "

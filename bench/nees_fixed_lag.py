@@ -24,6 +24,7 @@ import _timing  # noqa: F401  (one core)
 from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.sim.tasks import TASKS
 from solvers.fixed_lag.config import FixedLagConfig
 from solvers.registry import BackendOptions, smoothers_problem
 from solvers.registry import replay_fixed_lag as replay
@@ -40,7 +41,7 @@ def main() -> None:
     for mode in args.modes.split(","):
         ratio, inside = [], []
         for i in range(args.sessions):
-            sim = simulate_session(1 + i % 8, "abcd"[i % 4], args.seed + i, SimulationSettings(duration=args.duration))
+            sim = simulate_session(1 + i % 8, TASKS[i % 4], args.seed + i, SimulationSettings(duration=args.duration))
             problem = smoothers_problem(problem_for_session(sim.session, mode), options)
             offsets = options.keypoint_offset_std_m if mode == "fused" else 0.0
             lagged, _ = replay(sim.session, problem, FixedLagConfig(lag_s=options.lag_s, keypoint_offset_std_m=offsets,
@@ -48,6 +49,8 @@ def main() -> None:
             keep = lagged.t > lagged.t[0] + 1.0
             truth = np.column_stack([np.interp(lagged.t[keep], sim.truth.t, sim.truth.q[:, j])
                                      for j in range(N_JOINTS)])
+            if lagged.q_std is None:
+                raise ValueError("the NEES needs the fixed-lag smoother's marginals (FixedLagConfig.marginals)")
             z = (lagged.q[keep] - truth) / lagged.q_std[keep]
             ratio.append(z**2)
             inside.append(np.abs(z) < 1.96)

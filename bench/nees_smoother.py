@@ -3,8 +3,8 @@
 Two kinds of data, the same smoother and NEES formula (``e_k^T P_k^-1 e_k`` over the 10 joint
 angles of knot k, chi-square with 10 degrees of freedom when the model is right):
 
-- ``model`` (``--runs``): data drawn from the model's own assumptions (tests/test_smoother.py's
-  ``_model_session``: motion from the white-noise-acceleration prior, robot samples and
+- ``model`` (``--runs``): data drawn from the model's own assumptions (tests/conftest.py's
+  ``model_session``: motion from the white-noise-acceleration prior, robot samples and
   keypoints with white Gaussian noise at the sensors' deviations), M Monte-Carlo runs; per
   knot the NEES summed over the runs is chi2(10 M);
 - ``simulator`` (``--sessions``): the study simulator (graphpose.sim, with its OpenPose-like
@@ -38,6 +38,7 @@ from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.sim.tasks import TASKS
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.keypoint_offsets import smooth_estimating_offsets
 from solvers.factor_graph.smoother import smooth
@@ -82,14 +83,16 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     if args.runs:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-        from test_smoother import _model_session
+        from conftest import model_session
 
         eps, ratio = [], []
         prior_std = np.repeat(SmoothingConfig().prior_std, N_JOINTS)
         for _ in range(args.runs):
-            sp, X_true = _model_session(rng, duration=1.5, keypoint_std=args.keypoint_std)
+            sp, X_true = model_session(rng, duration=1.5, keypoint_std=args.keypoint_std)
             sp = sp.with_prior(X_true[0] + rng.normal(0, prior_std))
             X, P, _ = smooth(sp, X_true.copy(), SmootherConfig())
+            if P is None:
+                raise ValueError("the NEES needs the smoother's marginals (SmootherConfig.marginals)")
             e, Pq = (X - X_true)[:, :N_JOINTS], P[:, :N_JOINTS, :N_JOINTS]
             eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))
             ratio.append(e**2 / np.diagonal(Pq, axis1=1, axis2=2))
@@ -101,7 +104,7 @@ def main() -> None:
         print(f"    per knot, summed over the runs: inside chi2({dof}) 95 % region "
               f"{100 * np.mean((per_knot > lo) & (per_knot < hi)):.0f} % of {len(per_knot)} knots", flush=True)
     if args.sessions:
-        tasks = "abcd"
+        tasks = TASKS
         eps, ratio = [], []
         for i in range(args.sessions):
             sim = simulate_session(1 + i % 8, tasks[i % 4], args.seed + i, _settings(args.detector, args.duration))
@@ -110,12 +113,14 @@ def main() -> None:
             # the whole 20x20 covariance of every knot.
             sp = SmoothingProblem.from_session(sim.session, problem)
             pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), args.seed)
-            X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean))
+            X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean if pf.mean is not None else pf.q))
             config = SmootherConfig(keypoint_offset_std_m=args.consider)
             if args.estimate_offsets:
                 X, P, _ = smooth_estimating_offsets(sp.with_prior(X0[0]), X0, config)
             else:
                 X, P, _ = smooth(sp.with_prior(X0[0]), X0, config)
+            if P is None:
+                raise ValueError("the NEES needs the smoother's marginals (SmootherConfig.marginals)")
             truth = np.column_stack([np.interp(sp.knots, sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])
             e, Pq = X[:, :N_JOINTS] - truth, P[:, :N_JOINTS, :N_JOINTS]
             eps.append(np.einsum("ti,tij,tj->t", e, np.linalg.inv(Pq), e))

@@ -40,7 +40,7 @@ def pairs(text: str) -> list[tuple[float, float]]:
             from None
     if any(len(p) != 2 or not all(v > 0 for v in p) for p in out):
         raise argparse.ArgumentTypeError(f"expected positive angle/rate pairs, got {text!r}")
-    return out
+    return [(angle, rate) for angle, rate in out]
 
 
 def main() -> None:

@@ -82,7 +82,7 @@ def main() -> None:
         problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
         sp = SmoothingProblem.from_session(sim.session, problem)
         pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
-        X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean))
+        X0, _ = refine_knots(sp, initial_trajectory(sp.knots, pf.t, pf.mean if pf.mean is not None else pf.q))
         sp = sp.with_prior(X0[0])
         X, _, _ = smooth(sp, X0, config)
         b_true = true_offsets(sim, sp)

@@ -53,11 +53,10 @@ from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingProblem
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from graphpose.sim.tasks import TASKS
 from solvers.nlp.solver import LengthPrior, NlpConfig, unknowns_covariance_at
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 from solvers.registry import run_nlp
-
-TASKS = "abcd"
 
 
 def _stats(estimate, truth) -> tuple[str, float]:
@@ -171,7 +170,7 @@ def main() -> None:
         if lengths:
             wrong = SegmentLengths(*map(float, sim.session.body.lengths.as_array() * (1 + args.error * signs)))
             problem = replace(problem, body=replace(problem.body, lengths=wrong))
-        T_true = sim.session.camera.T_camera_world
+        T_true = sim.session.camera.require_extrinsics()
         if camera:
             axis, direction = rng.normal(size=3), rng.normal(size=3)
             spoil = Transform(rotation_from_rotvec(np.deg2rad(args.camera_deg) * axis / np.linalg.norm(axis)),

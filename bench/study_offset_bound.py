@@ -97,6 +97,8 @@ def session_figures(path: str, key: str, seed: int, offset_m: float, psd_scale: 
     covariances = {"white": P, "offsets ignored": P + consider_covariance(S, offset_m),
                    "offsets estimated": P + estimated_offsets_covariance(S, information, offset_m)}
     ref = session.reference
+    if ref is None:
+        raise ValueError(f"{path}: the study scores against the session's reference posture, it has none")
 
     def used(t: np.ndarray) -> np.ndarray:          # compare.run_one's scored steps
         covered = (t >= ref.t[0]) & (t <= ref.t[-1])

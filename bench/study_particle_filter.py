@@ -103,8 +103,10 @@ def run_one(job):
     if keypoint_std_px:         # the smoothers' problem (solvers.registry.smoothers_problem)
         problem = smoothers_problem(problem, BackendOptions(keypoint_std_px=keypoint_std_px))
     estimate = run_particle_filter(session, problem, config, seed + subject + 1000 * stream)
-    deviations = [joint_deviation_deg(estimate.t, q, session.reference.t, session.reference.q)
-                  for q in (estimate.q, estimate.mean)]
+    ref = session.reference
+    if ref is None or estimate.mean is None:
+        raise ValueError(f"{session.name}: the study needs the simulator's reference and the filter's mean")
+    deviations = [joint_deviation_deg(estimate.t, q, ref.t, ref.q) for q in (estimate.q, estimate.mean)]
     if not keep_start:
         deviations = [d[len(d) // 4:] for d in deviations]
     d = estimate.diagnostics

@@ -58,6 +58,14 @@ def nees(session, estimate) -> tuple[float, float]:
     return float(np.mean(value)), float(np.mean((value > CHI2_10_95[0]) & (value < CHI2_10_95[1])))
 
 
+def elbow_errors_mm(session, estimate) -> np.ndarray:
+    """The estimate's elbow errors, mm, against the session folder's MoCap landmarks."""
+    errors = session_landmark_errors(session, estimate.t, estimate.q, session.body)
+    if errors is None:
+        raise ValueError(f"{session.path}: no reference_keypoints3d.csv to score the elbow against")
+    return 1e3 * errors["RElbow"]
+
+
 def elbow_coverage(session, estimate, samples: int, rng: np.random.Generator) -> float:
     """Share of frames whose MoCap elbow lies in the 95 % ellipsoid of the elbow positions of
     postures drawn from the reported deviations."""
@@ -117,11 +125,11 @@ def main() -> int:
             session = gp.read_session(folder)
             robot = gp.estimate(session, backend="smoother", sensors="robot", seed=args.seed)
             d = robot.diagnostics
-            e = 1e3 * session_landmark_errors(session, robot.t, robot.q, session.body)["RElbow"]
+            e = elbow_errors_mm(session, robot)
             print(f"  {folder.parent.name}/{folder.name:<8} converged {d.get('converged')} ({d.get('stop_reason')}, "
                   f"{d.get('iterations')} iterations), elbow {np.median(e):.0f} mm", flush=True)
             camera = gp.estimate(session, backend="smoother", sensors="camera", seed=args.seed)
-            e = 1e3 * session_landmark_errors(session, camera.t, camera.q, session.body)["RElbow"]
+            e = elbow_errors_mm(session, camera)
             branches = camera.diagnostics.get("depth_branches", {})
             covered = elbow_coverage(session, camera, args.camera_samples, rng) if camera.q_std is not None else np.nan
             camera_rows.append((float(np.median(e)), covered, bool(branches.get("ambiguous"))))

@@ -37,7 +37,7 @@ from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from graphpose.sim.tasks import TASKS
+from graphpose.sim.tasks import TASKS, Task
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.smoother import smooth
 from solvers.numerics.knot_init import refine_knots
@@ -47,7 +47,7 @@ from solvers.registry import smoothers_problem
 STARTS = ("warm", "pf")
 
 
-def run_session(job: tuple[int, str, bool, int, float, tuple[str, ...], int]) -> dict:
+def run_session(job: tuple[int, Task, bool, int, float, tuple[str, ...], int]) -> dict:
     subject, task, occluded, seed, duration, starts, max_iterations = job
     sim = simulate_session(subject, task, seed, SimulationSettings(duration=duration, occlusion=occluded))
     native = problem_for_session(sim.session, "fused")
@@ -59,10 +59,11 @@ def run_session(job: tuple[int, str, bool, int, float, tuple[str, ...], int]) ->
             pf = run_particle_filter(sim.session, problem, ParticleFilterConfig.warm_start(), seed)
         else:
             pf = run_particle_filter(sim.session, native, ParticleFilterConfig.recommended(), seed)
-        X0, _ = refine_knots(sp0, initial_trajectory(sp0.knots, pf.t, pf.mean))
+        start_q = pf.mean if pf.mean is not None else pf.q
+        X0, _ = refine_knots(sp0, initial_trajectory(sp0.knots, pf.t, start_q))
         X, _, diagnostics = smooth(sp0.with_prior(X0[0]), X0,
                                    SmootherConfig(marginals=False, max_iterations=max_iterations))
-        out[start] = {"start": joint_deviation_deg(pf.t, pf.mean, sim.truth.t, sim.truth.q).ravel(),
+        out[start] = {"start": joint_deviation_deg(pf.t, start_q, sim.truth.t, sim.truth.q).ravel(),
                       "smoother": joint_deviation_deg(sp0.knots, X[:, :10], sim.truth.t, sim.truth.q).ravel(),
                       "cost": diagnostics["final_cost"], "iterations": diagnostics["iterations"]}
     return out
