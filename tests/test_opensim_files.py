@@ -75,36 +75,56 @@ def _xyz(angles) -> np.ndarray:
             @ _rotation(np.array([0, 0, 1.0]), c))
 
 
-def _numbers(element, tag):
-    return np.array(element.find(tag).text.split(), dtype=float)
+def _find(element: ET.Element, path: str) -> ET.Element:
+    """``element.find(path)``, failing with the element's tag and name when the .osim lacks it."""
+    found = element.find(path)
+    if found is None:
+        raise AssertionError(f"the .osim has no <{path}> in <{element.tag} name={element.get('name')!r}>")
+    return found
+
+
+def _text(element: ET.Element, path: str) -> str:
+    """The text of ``element``'s ``path`` child ("" when the tag is empty)."""
+    return _find(element, path).text or ""
+
+
+def _name(element: ET.Element) -> str:
+    name = element.get("name")
+    if name is None:
+        raise AssertionError(f"the .osim's <{element.tag}> has no name attribute")
+    return name
+
+
+def _numbers(element: ET.Element, tag: str) -> np.ndarray:
+    return np.array(_text(element, tag).split(), dtype=float)
 
 
 def _markers_by_walking_the_osim(text: str, values: dict[str, float]) -> dict[str, np.ndarray]:
     """Ground positions of the .osim's markers at coordinate ``values`` (rad), from its XML alone:
     each joint's parent offset frame, then its rotations in order about their (body-fixed) axes."""
-    model = ET.fromstring(text).find("Model")
+    model = _find(ET.fromstring(text), "Model")
     pose = {"ground": (np.eye(3), np.zeros(3))}
-    joints = list(model.find("JointSet/objects"))
+    joints = list(_find(model, "JointSet/objects"))
     while len(pose) < len(joints) + 1:
         for joint in joints:
-            frames = {f.get("name"): f for f in joint.find("frames")}
-            parent_frame = frames[joint.find("socket_parent_frame").text]
-            child = frames[joint.find("socket_child_frame").text].find("socket_parent").text.split("/")[-1]
-            parent = parent_frame.find("socket_parent").text.split("/")[-1]
+            frames = {_name(f): f for f in _find(joint, "frames")}
+            parent_frame = frames[_text(joint, "socket_parent_frame")]
+            child = _text(frames[_text(joint, "socket_child_frame")], "socket_parent").split("/")[-1]
+            parent = _text(parent_frame, "socket_parent").split("/")[-1]
             if parent not in pose or child in pose:
                 continue
             R, p = pose[parent]
             p = p + R @ _numbers(parent_frame, "translation")
             R = R @ _xyz(_numbers(parent_frame, "orientation"))
             transform = joint.find("SpatialTransform")
-            for axis in (transform or []):
-                names = (axis.find("coordinates").text or "").split()
-                if axis.get("name").startswith("rotation") and names:
+            for axis in (transform if transform is not None else []):
+                names = _text(axis, "coordinates").split()
+                if _name(axis).startswith("rotation") and names:
                     R = R @ _rotation(_numbers(axis, "axis"), values[names[0]])
             pose[child] = (R, p)
-    return {m.get("name"): pose[m.find("socket_parent_frame").text.split("/")[-1]][1]
-            + pose[m.find("socket_parent_frame").text.split("/")[-1]][0] @ _numbers(m, "location")
-            for m in model.find("MarkerSet/objects")}
+    return {_name(m): pose[_text(m, "socket_parent_frame").split("/")[-1]][1]
+            + pose[_text(m, "socket_parent_frame").split("/")[-1]][0] @ _numbers(m, "location")
+            for m in _find(model, "MarkerSet/objects")}
 
 
 @pytest.mark.parametrize("seed", [0, 1])
