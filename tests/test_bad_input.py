@@ -214,7 +214,7 @@ def _write_camera(folder: Path, **change) -> None:
 
 def test_a_camera_of_another_scene_is_an_error_naming_camera_yml(copy_of, tmp_path, capsys):
     folder = copy_of("far")
-    T = read_camera(folder / "camera.yml").T_camera_world
+    T = read_camera(folder / "camera.yml").require_extrinsics()
     _write_camera(folder, T_camera_world=Transform(T.rotation, T.translation + np.array([3e5, 2e5, 0.0])))
     errors, _ = _problems(folder)
     _one(errors, "camera.yml: the chair's MidHip projects to", "by more than an image size")

@@ -136,8 +136,10 @@ def test_results_are_identical_inline_on_a_process_pool_and_on_dask(study):
     inline = cmp.execute(specs, workers=1)
     assert all(r.ok for r in inline), [r.error for r in inline]
     pooled = cmp.execute(specs[:3], workers=2)
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    # distributed documents dashboard_address=None (no dashboard) but annotates it as str
+    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                           dashboard_address=None)  # pyright: ignore[reportArgumentType]
+    with cluster, Client(cluster) as client:
         on_dask = cmp.execute(specs[:3], scheduler=cluster.scheduler_address)
         assert client.status == "running"
     for other in (pooled, on_dask):
@@ -145,10 +147,11 @@ def test_results_are_identical_inline_on_a_process_pool_and_on_dask(study):
             assert a.spec == b.spec and b.ok
             for name in ("q", "q_std", "deviation_deg", "rula_estimate", "level_probability"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
-    stds = [r for r in inline if r.level_probability is not None]
-    assert stds and all(np.allclose(r.level_probability.sum(axis=1), 1) for r in stds)
+    probabilities = [r.level_probability for r in inline if r.level_probability is not None]
+    assert probabilities and all(np.allclose(p.sum(axis=1), 1) for p in probabilities)
     assert {row["scene"] for row in cmp.deviation_table(inline)} == {"clear", "occluded", "all"}
     for r in inline:      # the 3D landmark errors against the reference posture's landmarks, every used step
+        assert r.landmark_error_m is not None
         assert set(r.landmark_error_m) == {"Neck", "RShoulder", "RElbow", "RWrist", "Grasp"}
         assert len(r.landmark_error_m["RElbow"]) == int(r.used.sum()) and np.all(r.landmark_error_m["RElbow"] >= 0)
     assert all(np.isfinite(h["elbow_median_mm"]) and h["elbow_max_mm"] >= h["elbow_median_mm"]
@@ -159,7 +162,7 @@ def test_a_failed_run_is_kept_with_its_error(study):
     specs = _specs(study)[:1]
     broken = cmp.RunSpec(cmp.SessionEntry(study / "gone", "gone", "S09", "a", False), "pf", "fused", 1)
     results = cmp.execute(specs + [broken], workers=1)
-    assert results[0].ok and not results[1].ok and "session folder not found" in results[1].error
+    assert results[0].ok and not results[1].ok and "session folder not found" in (results[1].error or "")
     assert len(cmp.rula_trials(results)) == 1
 
 
@@ -199,8 +202,8 @@ def test_limit_table_reports_the_share_of_steps_outside_the_range_and_the_larges
 def test_a_backends_warning_names_the_run_and_is_kept_with_it(study, monkeypatch):
     from solvers import registry
 
-    def warns(session, problem, options):
-        estimate = registry.BACKENDS["pf"].run(session, problem, options)
+    def warns(session, problem, options, progress=None, /):
+        estimate = registry.BACKENDS["pf"].run(session, problem, options, progress)
         warnings.warn("window 0: IPOPT returned Maximum_Iterations_Exceeded", UserWarning, stacklevel=2)
         return estimate
 

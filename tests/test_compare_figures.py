@@ -54,7 +54,8 @@ def test_deviation_panels_share_one_scale_with_the_papers_lines_and_task_descrip
         assert axes[0].get_ylim()[1] >= 150 * 0.9            # the pf panel's data fits the shared scale
         for ax in axes:
             assert ax.get_ylabel() == "|deviation| (deg)"
-            levels = sorted(line.get_ydata()[0] for line in ax.get_lines() if line.get_label().startswith("paper"))
+            levels = sorted(np.asarray(line.get_ydata())[0] for line in ax.get_lines()
+                            if str(line.get_label()).startswith("paper"))
             assert levels == [5.0, 10.0, 23.0]
             ticks = [t.get_text() for t in ax.get_xticklabels()]
             if by == "task":
@@ -64,6 +65,7 @@ def test_deviation_panels_share_one_scale_with_the_papers_lines_and_task_descrip
                 assert ticks == [j.name.replace("_", " ") for j in JOINTS]
                 assert not any(t.startswith("q") and t[1:].isdigit() for t in ticks)
             legend = ax.get_legend()
+            assert legend is not None
             assert legend.get_window_extent().x0 >= ax.get_window_extent().x1 - 1     # beside the data
         assert axes[-1].get_xlabel() in ("task", "joint")
 
@@ -74,8 +76,9 @@ def test_occlusion_figure_uses_joint_names_and_one_scale(runs):
     assert len(figure.axes) == 4 and len(limits) == 1
     assert [t.get_text() for t in figure.axes[0].get_xticklabels()] == [j.name.replace("_", " ") for j in JOINTS]
     for ax in figure.axes:
-        if ax.get_legend() is not None:
-            assert ax.get_legend().get_window_extent().x0 >= ax.get_window_extent().x1 - 1
+        legend = ax.get_legend()
+        if legend is not None:
+            assert legend.get_window_extent().x0 >= ax.get_window_extent().x1 - 1
 
 
 def test_rula_max_figure_names_the_tasks_and_keeps_legends_outside(runs):
@@ -83,7 +86,9 @@ def test_rula_max_figure_names_the_tasks_and_keeps_legends_outside(runs):
     assert TASK_DESCRIPTIONS["b"][:20] in figure.get_supxlabel().replace("\n", " ")
     for ax in figure.axes:
         assert "RULA" in ax.get_ylabel()
-        assert ax.get_legend().get_window_extent().x0 >= ax.get_window_extent().x1 - 1
+        legend = ax.get_legend()
+        assert legend is not None
+        assert legend.get_window_extent().x0 >= ax.get_window_extent().x1 - 1
 
 
 def test_risk_reference_level_is_drawn_where_its_tick_says(runs):
@@ -92,10 +97,12 @@ def test_risk_reference_level_is_drawn_where_its_tick_says(runs):
     assert twins
     for ax in twins:
         ticks = {t.get_text(): v for t, v in zip(ax.get_yticklabels(), ax.get_yticks())}
-        dots = ax.get_lines()[0].get_ydata()
+        dots = np.asarray(ax.get_lines()[0].get_ydata())
         assert set(np.round(dots, 9)) == {round(ticks["2"], 9)}     # the reference level 2 sits on tick "2"
         assert ax.get_ylim() == (0.0, 1.0)
-    legend = next(ax.get_legend() for ax in twins if ax.get_legend() is not None)
+    legends = [legend for legend in (ax.get_legend() for ax in twins) if legend is not None]
+    assert legends
+    legend = legends[0]
     assert legend.get_window_extent().x0 >= twins[0].get_window_extent().x1 - 1
 
 

@@ -21,6 +21,7 @@ def _session():
 def test_the_mirrored_arm_projects_where_the_arm_does_with_its_segment_lengths():
     session = _session()
     truth = session.reference
+    assert truth is not None
     estimate = Estimate(truth.t, truth.q, np.gradient(truth.q, truth.t, axis=0), backend="truth")
     body, camera = session.body, session.camera
     original = forward_kinematics(body, truth.q).landmarks
@@ -29,7 +30,7 @@ def test_the_mirrored_arm_projects_where_the_arm_does_with_its_segment_lengths()
                                rtol=1e-9)
     # the wrist on its own ray at the forearm's length from the moved elbow, or as near as the ray comes
     assert np.all(np.linalg.norm(mirrored[:, W] - mirrored[:, E], axis=1) >= body.lengths.lower_arm - 1e-9)
-    centre = camera.T_camera_world.inverse().translation
+    centre = camera.require_extrinsics().inverse().translation
     ray = (original[:, E] - centre) / np.linalg.norm(original[:, E] - centre, axis=1, keepdims=True)
     foot = np.sum(ray * (original[:, S] - centre), axis=1)       # the shoulder's depth along the elbow's ray
 

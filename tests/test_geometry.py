@@ -21,7 +21,7 @@ from graphpose.model.geometry import (
     so3_log,
     so3_right_jacobian_inverse,
 )
-from graphpose.model.ops import NUMPY, casadi_ops, columns_from_array
+from graphpose.model.ops import NUMPY, Mat3, casadi_ops, columns_from_array, mat3, vec_from_array
 
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 
@@ -32,7 +32,8 @@ def random_unit_vectors(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
-    return Rotation.random(n, random_state=rng).as_matrix()
+    # scipy takes random_state through a decorator: its signature shows only rng
+    return Rotation.random(n, random_state=rng).as_matrix()  # pyright: ignore[reportCallIssue]
 
 
 def same_rotation_vector(a: np.ndarray, b: np.ndarray, atol: float) -> bool:
@@ -47,8 +48,13 @@ def log_numpy(R: np.ndarray) -> np.ndarray:
     return np.array(so3_log(NUMPY, columns_from_array(R)), dtype=float)
 
 
+def casadi_columns(M) -> Mat3:
+    """The columns of a (3, 3) CasADi matrix, as the ops functions take a matrix."""
+    return mat3(lambda i, j: M[i, j])
+
+
 def jr_inv_numpy(phi: np.ndarray) -> np.ndarray:
-    columns = so3_right_jacobian_inverse(NUMPY, tuple(float(x) for x in phi))
+    columns = so3_right_jacobian_inverse(NUMPY, vec_from_array(phi))
     return np.array(columns, dtype=float).T
 
 
@@ -192,7 +198,7 @@ def test_transform_constructor_names_what_is_wrong():
     with pytest.raises(ValueError, match=r"Transform.translation: expected shape \(3,\), got shape \(2,\)"):
         Transform(np.eye(3), np.zeros(2))
     with pytest.raises(ValueError, match="Transform.translation: non-finite value"):
-        Transform(np.eye(3), [0.0, np.inf, 0.0])
+        Transform(np.eye(3), np.array([0.0, np.inf, 0.0]))
 
 
 def test_rotation_about_matches_scipy_and_rejects_unknown_axes():
@@ -226,7 +232,8 @@ def test_rotation_from_rotvec_at_zero_is_the_identity():
 @given(seed=SEEDS)
 def test_rotation_from_rotvec_matches_scipy_on_random_rotations(seed):
     rng = np.random.default_rng(seed)
-    rotvecs = Rotation.random(20, random_state=rng).as_rotvec()
+    # scipy takes random_state through a decorator: its signature shows only rng
+    rotvecs = Rotation.random(20, random_state=rng).as_rotvec()  # pyright: ignore[reportCallIssue]
     np.testing.assert_allclose(rotation_from_rotvec(rotvecs),
                                Rotation.from_rotvec(rotvecs).as_matrix(), rtol=0, atol=1e-14)
 
@@ -343,7 +350,8 @@ def test_so3_right_jacobian_inverse_at_zero_is_the_identity():
 @given(seed=SEEDS)
 def test_rotation_from_quaternion_matches_scipy_in_both_orders(seed):
     rng = np.random.default_rng(seed)
-    rotations = Rotation.random(10, random_state=rng)
+    # scipy takes random_state through a decorator: its signature shows only rng
+    rotations = Rotation.random(10, random_state=rng)  # pyright: ignore[reportCallIssue]
     xyzw = rotations.as_quat()
     wxyz = np.roll(xyzw, 1, axis=-1)
     expected = rotations.as_matrix()
@@ -397,7 +405,7 @@ def test_casadi_so3_log_gradient_at_the_identity_is_finite():
     for phi0 in ([0.0, 0.0, 0.0], [1e-9, -2e-9, 0.5e-9], [0.3, -0.2, 0.1], [0.3, 2.9, 0.1],
                  [0.0, np.pi - 1e-3, 0.0]):
         R = ca.mtimes(ca.DM(rotation_from_rotvec(np.array(phi0))), exp_d)
-        columns = tuple(tuple(R[i, j] for i in range(3)) for j in range(3))
+        columns = casadi_columns(R)
         log = ca.vertcat(*so3_log(ops, columns))
         jac = ca.Function("log_jacobian", [d], [ca.jacobian(log, d)])
         J = np.array(jac([0.0, 0.0, 0.0]))
@@ -406,7 +414,7 @@ def test_casadi_so3_log_gradient_at_the_identity_is_finite():
 
     # The gradient of a scalar of the log with respect to the matrix entries, at R = I.
     M = ca.SX.sym("M", 3, 3)
-    cols = tuple(tuple(M[i, j] for i in range(3)) for j in range(3))
+    cols = casadi_columns(M)
     out = ca.vertcat(*so3_log(ops, cols))
     grad = ca.Function("log_gradient", [M], [ca.jacobian(out, ca.vec(M))])
     G = np.array(grad(np.eye(3)))
@@ -426,7 +434,7 @@ def test_casadi_so3_log_derivative_is_finite_at_a_half_turn(R):
     import casadi as ca
 
     M = ca.SX.sym("M", 3, 3)
-    cols = tuple(tuple(M[i, j] for i in range(3)) for j in range(3))
+    cols = casadi_columns(M)
     out = ca.vertcat(*so3_log(casadi_ops(), cols))
     value, J = (np.array(x) for x in ca.Function("log_at_pi", [M], [out, ca.jacobian(out, ca.vec(M))])(R))
     assert np.all(np.isfinite(J)), J
@@ -438,7 +446,7 @@ def test_casadi_so3_log_matches_numpy_at_half_turn_and_random_rotations():
 
     ops = casadi_ops()
     M = ca.SX.sym("M", 3, 3)
-    cols = tuple(tuple(M[i, j] for i in range(3)) for j in range(3))
+    cols = casadi_columns(M)
     f = ca.Function("log", [M], [ca.vertcat(*so3_log(ops, cols))])
     rng = np.random.default_rng(8)
     for R in list(random_rotations(rng, 10)) + [np.diag([1.0, -1.0, -1.0]),

@@ -232,7 +232,8 @@ def test_residual_jacobians_match_finite_differences(rng):
     lengths = SegmentLengths.from_stature(1.75)
     targets = rng.normal(size=(T, 6, 3))
     weights = (rng.uniform(size=(T, 6)) > 0.3).astype(float)
-    hand = Rotation.random(T, random_state=1).as_matrix()
+    # scipy takes random_state through a decorator: its signature shows only rng
+    hand = Rotation.random(T, random_state=1).as_matrix()  # pyright: ignore[reportCallIssue]
     problem = IKProblem(lengths, targets * weights[..., None], weights, hand, 0.1, np.ones(N_JOINTS, dtype=bool))
     q = rng.uniform(LOWER, UPPER, size=(T, N_JOINTS))
     p, heading = rng.normal(size=3), 0.7

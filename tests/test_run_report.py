@@ -26,10 +26,11 @@ def real_run(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("real")
     camera = read_camera(POSE2SIM / "cam01_opencv.yml")
+    assert camera.image_size is not None
     folder = real_session(root / "p2s", POSE2SIM / "cam01_json", "BODY_25B", camera.image_size, 60.0, camera=camera,
                           chair_world=POSE2SIM_MIDHIP_WORLD)
     width, height = camera.image_size
-    writer = cv2.VideoWriter(str(folder / "cam01.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 60.0, (width, height))
+    writer = cv2.VideoWriter(str(folder / "cam01.mp4"), cv2.VideoWriter.fourcc(*"mp4v"), 60.0, (width, height))
     for frame in range(100):
         writer.write(np.full((height, width, 3), 40 + frame, np.uint8))
     writer.release()

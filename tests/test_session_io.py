@@ -95,6 +95,7 @@ def assert_sessions_equal(a: Session, b: Session) -> None:
     assert a.camera.image_size == b.camera.image_size
     assert (a.reference is None) == (b.reference is None)
     if a.reference is not None:
+        assert b.reference is not None
         np.testing.assert_array_equal(a.reference.t, b.reference.t)
         np.testing.assert_allclose(a.reference.q, b.reference.q, rtol=0, atol=1e-15)
 
@@ -162,8 +163,9 @@ def test_round_trip_dropped_frames_undetected_landmarks_and_references(tmp_path)
     confidence[4] = 0.0
     k = session.keypoints
     stream = KeypointStream(k.t, k.frame, pixels, confidence, k.landmarks, k.layout)
+    grasp = Transform(np.eye(3), np.array([0.01, 0.0, -0.02]))
     session = Session(session.name, session.subject, session.camera, stream, session.robot, session.T_world_pelvis,
-                      session.T_world_robot, Transform(np.eye(3), [0.01, 0.0, -0.02]), None, session.reference)
+                      session.T_world_robot, grasp, None, session.reference)
     points = np.random.default_rng(1).normal(size=(len(frames), 6, 3))
     points[3, 2] = np.nan
     track = LandmarkTrack(k.t, points, LANDMARKS)
@@ -269,13 +271,17 @@ def real_session(folder: Path, keypoints: Path, layout: str, image_size: tuple[i
     if camera is None:
         w, h = image_size
         T_world_camera = camera_pose_looking_at((-3.0, 0.0, 1.2), (0.0, 0.0, 0.8))
-        camera = Camera(np.array([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]]), [], image_size,
+        camera = Camera(np.array([[0.9 * w, 0, w / 2], [0, 0.9 * w, h / 2], [0, 0, 1.0]]), np.zeros(0), image_size,
                         T_world_camera.inverse())
-    if chair_world is None:
+    if chair_world is not None:
+        chair = np.asarray(chair_world, dtype=float)
+    elif chair_px is not None:
         ray = np.array([(chair_px[0] - camera.cx) / camera.fx, (chair_px[1] - camera.cy) / camera.fy, 1.0])
-        chair_world = camera.require_extrinsics().inverse().apply(3.0 * ray)  # type: ignore[union-attr]
+        chair = camera.require_extrinsics().inverse().apply(3.0 * ray)
+    else:
+        raise ValueError("real_session needs the chair's pixel (chair_px) or its world position (chair_world)")
     session = make_session(n_frames=2, reference=False)
-    pelvis = Transform(session.T_world_pelvis.rotation, chair_world)
+    pelvis = Transform(session.T_world_pelvis.rotation, chair)
     frames = np.array(sorted(int(p.name.rsplit(".", 2)[-2].split("_")[-2] if "_keypoints" in p.name
                                  else p.name.split(".")[1]) for p in (folder / "keypoints").iterdir()))
     t = frames / fps
@@ -319,6 +325,7 @@ def test_raga_3people_session_tracks_the_person_at_the_chair(tmp_path):
 
 def test_pose2sim_body25b_session_with_its_real_camera(tmp_path):
     camera = read_camera(OPENPOSE / "pose2sim_balancing_body25b" / "cam01_opencv.yml")
+    assert camera.image_size is not None
     folder = real_session(tmp_path / "p2s", OPENPOSE / "pose2sim_balancing_body25b" / "cam01_json", "BODY_25B",
                           camera.image_size, 60.0, camera=camera, chair_world=POSE2SIM_MIDHIP_WORLD)
     session, messages = read_quietly(folder)
@@ -736,10 +743,10 @@ def test_fuzz_truncated_files(small_folder, name, fraction):
 @given(st.sampled_from(FUZZED_FILES), st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), min_size=1, max_size=4))
 def test_fuzz_random_bytes_in_files(small_folder, name, changes):
     def mutate(data: bytes) -> bytes:
-        data = bytearray(data)
+        mutated = bytearray(data)
         for where, value in changes:
-            data[min(int(where * len(data)), len(data) - 1)] = value
-        return bytes(data)
+            mutated[min(int(where * len(mutated)), len(mutated) - 1)] = value
+        return bytes(mutated)
     _fuzz_file(small_folder, name, mutate)
 
 
@@ -802,6 +809,7 @@ def run_check(argv: list[str]) -> tuple[int, str, str]:
 
 def test_check_reports_a_real_session(tmp_path):
     camera = read_camera(OPENPOSE / "pose2sim_balancing_body25b" / "cam01_opencv.yml")
+    assert camera.image_size is not None
     folder = real_session(tmp_path / "p2s", OPENPOSE / "pose2sim_balancing_body25b" / "cam01_json", "BODY_25B",
                           camera.image_size, 60.0, camera=camera, chair_world=POSE2SIM_MIDHIP_WORLD)
     code, out, err = run_check([str(folder)])
