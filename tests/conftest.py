@@ -195,6 +195,7 @@ def session_with_offsets(rng, duration=3.0):
     """A session on the model's own noise (states from the motion prior) whose detections carry
     constant offsets drawn from their prior; the problem, the true knots and the offsets."""
     sp, X_true = model_session(rng, duration=duration)
+    assert sp.pixels is not None
     b_true = rng.normal(0.0, OFFSET_SIGMA, 2 * sp.pixels.shape[1])
     shifted = sp.pixels + b_true.reshape(-1, 2)[None] * pixels_per_metre(sp, X_true)[..., None]
     return replace(sp, pixels=shifted).with_prior(X_true[0]), X_true, b_true

@@ -220,6 +220,7 @@ def test_simulate_cpa_writes_sessions_cpa_toml_and_truth(cpa_dir, capsys):
         config = read_session_toml(cpa_dir / name / "session.toml")
         assert config.subject.name == "S03"
         # What the lab knew before calibrating: the stature, not the true lengths.
+        assert config.subject.stature is not None
         np.testing.assert_allclose(config.subject.lengths.as_array(),
                                    SegmentLengths.from_stature(config.subject.stature).as_array())
         assert (cpa_dir / name / "robot.csv").is_file() and any((cpa_dir / name / "keypoints").iterdir())

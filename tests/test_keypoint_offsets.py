@@ -26,6 +26,7 @@ def test_corrected_detections_move_by_the_offsets_in_pixels_at_the_landmarks_dep
     moved = corrected(sp, X_true, b)
     per_metre = pixels_per_metre(sp, X_true)
     assert np.all((per_metre > 100) & (per_metre < 5000))              # fx / depth, px per m
+    assert sp.pixels is not None and moved.pixels is not None
     np.testing.assert_allclose(sp.pixels - moved.pixels, b.reshape(5, 2)[None] * per_metre[..., None])
     assert moved.camera_attachment is sp.camera_attachment             # the same problem otherwise
 
@@ -51,6 +52,7 @@ def test_on_the_models_own_data_the_offsets_come_back_within_their_reported_devi
         X, b, diagnostics = smooth_with_offsets(sp, X_true, OFFSET_SIGMA, config)[:3]
         assert diagnostics["converged"] and b.shape == (10,)
         X_reported, P, reported = smooth_estimating_offsets(sp, X_true, replace(config, marginals=True))
+        assert P is not None
         np.testing.assert_array_equal(X_reported, X)
         np.testing.assert_allclose(np.ravel(reported["keypoint_offsets_m"]), b)
         std = np.ravel(reported["keypoint_offsets_std_m"])
@@ -122,7 +124,7 @@ def test_run_smoother_estimates_them_fused_only_and_reports_them():
     fused = run_smoother(sim.session, smoothers_problem(problem_for_session(sim.session, "fused")), config, seed=1)
     d = fused.diagnostics
     assert np.array(d["keypoint_offsets_m"]).shape == (5, 2) and d["offsets_motion_psd_scale"] == 100.0
-    assert np.all(np.isfinite(fused.q_std)) and d["converged"]
+    assert fused.q_std is not None and np.all(np.isfinite(fused.q_std)) and d["converged"]
     off = run_smoother(sim.session, problem_for_session(sim.session, "fused"),
                        replace(config, estimate_keypoint_offsets=False), seed=1)
     assert "keypoint_offsets_m" not in off.diagnostics
@@ -160,6 +162,7 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     sim = simulate_session(3, "c", 4, SimulationSettings(duration=4.0, occlusion=True))
     problem = problem_for_session(sim.session, "fused")
     sp = SmoothingProblem.from_session(sim.session, problem)
+    assert sp.pixels is not None and sp.confidence is not None
     seen = well_seen(sp, 0.8)
     visible = np.mean(problem.require_keypoints().weights(sp.pixels, sp.confidence) > 0, axis=0)
     np.testing.assert_array_equal(seen, np.repeat(visible >= 0.8, 2))
@@ -180,6 +183,7 @@ def test_the_offsets_of_keypoints_hidden_most_of_the_session_are_not_estimated_b
     everything = run_smoother(sim.session, problem, replace(config, offsets_min_visible=0.0), seed=1)
     assert all(everything.diagnostics["keypoint_offsets_estimated"]) and not everything.diagnostics["resmoothed"]
     # ... and counted in the deviations: wider than had they been estimated too
+    assert est.q_std is not None and everything.q_std is not None
     assert np.median(est.q_std / everything.q_std) > 1.0
     with pytest.raises(ValueError, match="offsets_min_visible"):
         SmootherConfig(offsets_min_visible=1.5)

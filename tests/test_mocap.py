@@ -47,7 +47,7 @@ def test_bvh_clip_header_names_rate_and_the_dropped_reference_pose():
     m = read_bvh(BVH)
     assert m.format == "bvh"
     assert len(m) == 180                          # 181 rows, frame 0 (the cgspeed reference pose) dropped
-    assert m.frame[0] == 1 and m.frame[-1] == 180
+    assert m.frame is not None and m.frame[0] == 1 and m.frame[-1] == 180
     assert m.rate == pytest.approx(120.0, rel=1e-4)
     assert m.t[0] == pytest.approx(0.0083333)     # the file's clock: frame 1
     assert np.allclose(np.diff(m.t), 0.0083333)
@@ -118,6 +118,7 @@ def test_bvh_hand_orientation_in_the_model_convention():
     points = model_landmarks(m)
     assert points.sources["hand"] == "orientation of RightHand"
     R = points.hand_rotation
+    assert R is not None
     assert np.allclose(R @ np.swapaxes(R, -1, -2), np.eye(3), atol=1e-12)
     # y of the hand is along the forearm, toward the elbow (CMU's wrists barely bend) ...
     forearm = m.point("RightForeArm") - m.point("RightHand")
@@ -181,7 +182,7 @@ def test_trc_header_names_rate_units_and_known_values():
     m = read_trc(TRC)
     assert m.format == "trc" and len(m) == 100 and m.rate == 60.0
     assert m.names[:3] == ("RHip", "RKnee", "RAnkle") and m.names[-1] == "LWrist" and len(m.names) == 21
-    assert m.frame[0] == 1 and m.t[0] == pytest.approx(1 / 60)
+    assert m.frame is not None and m.frame[0] == 1 and m.t[0] == pytest.approx(1 / 60)
     # Row 1: RHip -0.06497214796810755 0.9015045550714222 -1.4005886926185436 (m, y up).
     assert np.allclose(m.point("RHip")[0], y_up([-0.06497214796810755, 0.9015045550714222, -1.4005886926185436]))
     assert not np.isnan(m.positions).any()
@@ -342,7 +343,7 @@ def test_missing_landmark_raises_naming_the_file_and_header_line(tmp_path: Path)
 def test_mapping_overrides_prefixes_and_case():
     names = ("Subj:rsho", "Subj:RELB", "Subj:RWRA", "Subj:RWRB", "Subj:LSHO", "Subj:Other")
     points = np.arange(6 * 3, dtype=float).reshape(1, 6, 3)
-    m = MarkerTrajectories([0.0], names, points, "x.c3d", "c3d")
+    m = MarkerTrajectories(np.array([0.0]), names, points, "x.c3d", "c3d")
     mapped = model_landmarks(m)
     assert mapped.sources["RShoulder"] == "Subj:rsho"
     assert mapped.sources["RWrist"] == "mean(Subj:RWRA + Subj:RWRB)"

@@ -61,9 +61,9 @@ def spoilt():
     sim = simulate_session(2, "b", 21, SimulationSettings(duration=5.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
     spoil = Transform(rotation_from_rotvec(np.deg2rad(2.0) * np.array([0.6, 0.8, 0.0])), np.array([0.03, 0.0, 0.0]))
-    sensor = problem.keypoints
+    sensor = problem.require_keypoints()
     wrong = replace(problem, keypoints=replace(sensor, camera=sensor.camera.with_extrinsics(
-        spoil @ sim.session.camera.T_camera_world)))
+        spoil @ sim.session.camera.require_extrinsics())))
     pf = run_particle_filter(sim.session, wrong, ParticleFilterConfig.warm_start(), 0)
     return sim, wrong, pf
 

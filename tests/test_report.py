@@ -27,7 +27,9 @@ class _Page(HTMLParser):
 
     def handle_starttag(self, tag, attrs):
         if tag == "img":
-            self.images.append(dict(attrs)["src"])
+            src = dict(attrs)["src"]
+            assert src is not None, "an <img> without its src"
+            self.images.append(src)
         elif tag == "table":
             self.tables.append(0)
         elif tag == "tbody":

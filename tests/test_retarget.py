@@ -94,6 +94,7 @@ def test_round_trip_recovers_the_landmarks_and_the_observable_joints(rng, hand):
     assert np.max(error[well][:, observable]) < 0.5
     assert np.median(error[:, observable]) < 0.01
     if hand:
+        assert result.hand_residual_deg is not None
         assert np.nanmax(result.hand_residual_deg) < 0.1
         assert result.observed_joints == (True,) * 10
     else:
@@ -336,6 +337,7 @@ def test_real_bvh_clips_retarget_with_a_small_residual(clip):
     assert np.nanmax(result.landmark_residual[:, 1:5]) < 0.04
     assert np.all(result.landmark_residual[:, 0] < 1e-12)        # the pelvis sits on MidHip
     # The wrist takes any hand orientation, except where pronation reaches its 80 deg limit.
+    assert result.hand_residual_deg is not None
     assert np.median(result.hand_residual_deg) < 0.01 and np.max(result.hand_residual_deg) < 1.0
     assert result.observed_joints == (True,) * 10
     assert np.all(result.q >= LOWER - 1e-12) and np.all(result.q <= UPPER + 1e-12)
@@ -430,6 +432,7 @@ def test_cli_writes_reference_residuals_and_summary(tmp_path: Path, capsys):
     assert summary["fitted_frames"] == 180 and summary["pelvis"]["mode"] == "per-frame"
     assert summary["rms_residual"]["median_m"] == pytest.approx(np.median(result.rms), abs=1e-9)
     kp = np.genfromtxt(tmp_path / "ref" / "kp.csv", delimiter=",", names=True)
+    assert kp.dtype.names is not None
     assert kp.dtype.names[:4] == ("t", "MidHip_x_m", "MidHip_y_m", "MidHip_z_m") and len(kp) == 180
     # The session reader takes both files as a session's reference.csv and reference_keypoints3d.csv.
     from graphpose.io.session_folder import read_reference_csv, read_reference_keypoints3d

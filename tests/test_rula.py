@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -133,8 +134,9 @@ NECK_FOR = {1: dict(neck_flexion_deg=5.0), 2: dict(neck_flexion_deg=15.0), 3: di
 TRUNK_FOR = {1: dict(trunk_flexion_deg=0.0), 2: dict(trunk_flexion_deg=10.0), 3: dict(trunk_flexion_deg=40.0),
              4: dict(trunk_flexion_deg=70.0), 5: dict(trunk_flexion_deg=70.0, trunk_side_bent=True),
              6: dict(trunk_flexion_deg=70.0, trunk_side_bent=True, trunk_twisted=True)}
-NEUTRAL = dict(upper_arm_flexion_deg=0.0, lower_arm_flexion_deg=80.0, wrist_flexion_deg=0.0,
-               neck_flexion_deg=5.0, trunk_flexion_deg=0.0)
+# keyword arguments of WorksheetInput (Any: spread beside its typed keywords)
+NEUTRAL: dict[str, Any] = dict(upper_arm_flexion_deg=0.0, lower_arm_flexion_deg=80.0, wrist_flexion_deg=0.0,
+                               neck_flexion_deg=5.0, trunk_flexion_deg=0.0)
 
 
 def test_table_a_every_cell_through_the_worksheet():
@@ -232,7 +234,8 @@ def test_bands_are_batched():
 @pytest.mark.parametrize("call, message", [
     (lambda: rula.upper_arm_position(np.nan), "finite"),
     (lambda: rula.force_score(-1.0), "non-negative"),
-    (lambda: rula.force_score(1.0, "sometimes"), "load pattern"),
+    # "sometimes" is not a LoadPattern: the bad input under test
+    (lambda: rula.force_score(1.0, "sometimes"), "load pattern"),  # pyright: ignore[reportArgumentType]
     (lambda: rula.wrist_position(3.0, tolerance_deg=-1.0), "band tolerance"),
     (lambda: rula.trunk_position(3.0, tolerance_deg=float("nan")), "band tolerance"),
 ])

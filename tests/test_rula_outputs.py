@@ -86,6 +86,7 @@ def _write(path, header, rows):
 def test_the_reader_takes_the_standard_deviations(tmp_path):
     row = "0," + ",".join(["10"] * 10) + "," + ",".join(["2"] * 10)
     posture = read_posture_file(_write(tmp_path / "p.csv", HEADER + "," + ",".join(STD_COLUMNS), [row]))
+    assert posture.q_std is not None
     np.testing.assert_allclose(posture.q_std, np.deg2rad(2.0))
     assert read_posture_file(_write(tmp_path / "r.csv", HEADER, ["0," + ",".join(["10"] * 10)])).q_std is None
 

@@ -97,6 +97,7 @@ def test_reading_back_gives_what_was_simulated(tmp_path):
     np.testing.assert_array_equal(back.robot.position, s.robot.position)
     np.testing.assert_allclose(back.robot.rotation, s.robot.rotation, atol=1e-14)
     np.testing.assert_array_equal(back.robot.angular_velocity, s.robot.angular_velocity)
+    assert back.reference is not None and s.reference is not None
     np.testing.assert_allclose(back.reference.q, s.reference.q, atol=1e-14)
     assert back.subject.lengths == s.subject.lengths
     np.testing.assert_allclose(back.T_world_robot.matrix, s.T_world_robot.matrix, atol=1e-15)

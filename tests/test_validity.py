@@ -9,6 +9,7 @@ import json
 import struct
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -439,7 +440,8 @@ def test_float32_evaluation_agrees(rng):
 def test_loading_errors_name_the_problem(tmp_path):
     with pytest.raises(ValueError, match="cannot read"):
         PostureValidity.from_npz(tmp_path / "missing.npz")
-    arrays = {f"W{k}": W for k, W in enumerate(NET.weights)} | {f"b{k}": b for k, b in enumerate(NET.biases)}
+    arrays: dict[str, Any] = ({f"W{k}": W for k, W in enumerate(NET.weights)}
+                              | {f"b{k}": b for k, b in enumerate(NET.biases)})
     np.savez(tmp_path / "relu.npz", **arrays, activations=np.array(["relu", "tanh", "tanh", "sigmoid"]))
     with pytest.raises(ValueError, match="activations"):
         PostureValidity.from_npz(tmp_path / "relu.npz")

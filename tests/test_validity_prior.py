@@ -72,7 +72,7 @@ def test_validity_rows_are_minus_log_v_on_every_knot_but_the_last(validity, rng)
         step[:, j] = h
         numeric = (sp.evaluate(X + step, jacobians=False).binary[-1].value
                    - sp.evaluate(X - step, jacobians=False).binary[-1].value)[:, 0] / (2 * h)
-        assert np.allclose(block.d_k[:, 0, j], numeric, rtol=1e-5, atol=1e-6)
+        assert np.allclose(block.jacobian()[:, 0, j], numeric, rtol=1e-5, atol=1e-6)
 
 
 def test_validity_weight_is_checked():
