@@ -118,13 +118,15 @@ def rts(knots, motion, obs: LinearObservations, m0, P0):
             dt = knots[k] - knots[k - 1]
             F, Q = motion.transition(dt), motion.covariance(dt)
             m, P = F @ m, F @ P @ F.T + Q
-        mp.append(m), Pp.append(P)
+        mp.append(m)
+        Pp.append(P)
         if k in by_knot:
             H, y = obs.H, obs.y[by_knot[k]]
             S = H @ P @ H.T + R
             K = P @ H.T @ np.linalg.inv(S)
             m, P = m + K @ (y - H @ m), (np.eye(STATE_SIZE) - K @ H) @ P
-        mf.append(m), Pf.append(P)
+        mf.append(m)
+        Pf.append(P)
     ms, Ps = [mf[-1]], [Pf[-1]]
     for k in range(T - 2, -1, -1):
         F = motion.transition(knots[k + 1] - knots[k])

@@ -151,7 +151,7 @@ def test_results_are_identical_inline_on_a_process_pool_and_on_dask(study):
     assert probabilities and all(np.allclose(p.sum(axis=1), 1) for p in probabilities)
     assert {row["scene"] for row in cmp.deviation_table(inline)} == {"clear", "occluded", "all"}
     for r in inline:      # the 3D landmark errors against the reference posture's landmarks, every used step
-        assert r.landmark_error_m is not None
+        assert r.landmark_error_m is not None and r.used is not None
         assert set(r.landmark_error_m) == {"Neck", "RShoulder", "RElbow", "RWrist", "Grasp"}
         assert len(r.landmark_error_m["RElbow"]) == int(r.used.sum()) and np.all(r.landmark_error_m["RElbow"] >= 0)
     assert all(np.isfinite(h["elbow_median_mm"]) and h["elbow_max_mm"] >= h["elbow_median_mm"]

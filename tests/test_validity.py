@@ -449,7 +449,8 @@ def test_loading_errors_name_the_problem(tmp_path):
     np.savez(tmp_path / "short.npz", **{k: v for k, v in arrays.items() if k != "b2"}, activations=activations)
     with pytest.raises(ValueError, match="b2"):
         PostureValidity.from_npz(tmp_path / "short.npz")
-    np.savez(tmp_path / "shape.npz", **(arrays | {"W1": NET.weights[1][:5]}), activations=activations)
+    spoilt: dict[str, Any] = arrays | {"W1": NET.weights[1][:5]}
+    np.savez(tmp_path / "shape.npz", **spoilt, activations=activations)
     with pytest.raises(ValueError, match="layer 1"):
         PostureValidity.from_npz(tmp_path / "shape.npz")
     with pytest.raises(ValueError, match="dtype"):
