@@ -86,6 +86,7 @@ def test_camera_alone_the_smoother_compares_every_branch():
 def test_each_arm_segment_flips_on_its_own():
     session = _session()
     truth = session.reference
+    assert truth is not None
     estimate = Estimate(truth.t, truth.q, np.gradient(truth.q, truth.t, axis=0), backend="truth")
     body, camera = session.body, session.camera
     original = forward_kinematics(body, truth.q).landmarks
