@@ -59,6 +59,7 @@ def test_a_replayed_session_sees_the_recordings_landmarks_and_follows_its_postur
     session = sim.session
     assert sim.subject is None and session.task is None and "62_07" in sim.motion_source
     assert session.duration == pytest.approx(motion.duration, abs=0.05)
+    assert motion.landmarks is not None                          # a recorded clip keeps its own landmarks
     world = session.body.T_world_pelvis.apply(motion.landmarks)
     e = LANDMARKS.index("RElbow")
     at = np.column_stack([np.interp(sim.truth.t, motion.t, world[:, e, a]) for a in range(3)])

@@ -101,7 +101,7 @@ def test_shipped_files_are_the_recorded_ones():
         assert hashlib.sha256((DATA / name).read_bytes()).hexdigest() == META["files"][key], name
     assert "BSD 2-Clause" in (DATA / "SOURCES.md").read_text(encoding="utf-8")
     # the network is the package's own copy, not a file elsewhere on the machine
-    assert Path(NET.source).resolve() == (DATA / "larm_mlp.npz").resolve()
+    assert Path(NET.source).resolve() == Path(str(DATA / "larm_mlp.npz")).resolve()
 
 
 def test_npz_holds_the_numbers_of_dart_net_larm():
