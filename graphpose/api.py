@@ -12,6 +12,7 @@ without GTSAM or CasADi still runs the particle filter.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import TYPE_CHECKING, Literal, cast, overload
 
 from graphpose.ergonomics import RulaProfile, RulaThresholds, grand_score_distribution, score_postures
 from graphpose.ergonomics.posture import Measurements
@@ -22,6 +23,10 @@ from graphpose.io.session_folder import read_session
 from graphpose.model.estimate import Estimate
 from graphpose.model.kinematics import BodyModel
 from graphpose.model.problem import SensorMode, problem_for_session
+
+if TYPE_CHECKING:   # the backends' online classes, for the annotations only (they load when used)
+    from solvers.fixed_lag.online import OnlineSmoother
+    from solvers.pf.filter import ParticleFilter
 
 __all__ = ["Estimate", "estimate", "online_estimator", "read_session", "rula", "rula_distribution"]
 
@@ -52,12 +57,23 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
     return chosen.run(session, problem, replace(BackendOptions(seed=seed), **options), progress)
 
 
+@overload
+def online_estimator(session: Session, *, backend: Literal["fixed-lag"], sensors: SensorMode = "fused",
+                     seed: int = 0, t0: float | None = None, **options) -> OnlineSmoother: ...
+
+
+@overload
+def online_estimator(session: Session, *, backend: Literal["pf", "pf-paper"] = "pf", sensors: SensorMode = "fused",
+                     seed: int = 0, t0: float | None = None, **options) -> ParticleFilter: ...
+
+
 def online_estimator(session: Session, *, backend: str = "pf", sensors: SensorMode = "fused", seed: int = 0,
-                     t0: float | None = None, **options):
+                     t0: float | None = None, **options) -> ParticleFilter | OnlineSmoother:
     """An online estimator for live data in the set-up of ``session`` (its subject, camera and
     robot base; the session's streams are not used): call ``update_robot(t, measurement)`` and
     ``update_camera(t, pixels, confidence)`` in time order; the second returns the current
-    estimate (``.q``, ``.std``). ``backend``: ``pf``, ``pf-paper`` or ``fixed-lag``; ``t0``
+    estimate (``.q``; the particle filter's ``.std`` and ``.ess``, the fixed-lag smoother's
+    ``.q_lag`` at ``.t_lag``). ``backend``: ``pf``, ``pf-paper`` or ``fixed-lag``; ``t0``
     (default: the session's first sample) is when the stream starts; ``**options`` as for
     :func:`estimate`."""
     from solvers.registry import BackendOptions
@@ -66,7 +82,8 @@ def online_estimator(session: Session, *, backend: str = "pf", sensors: SensorMo
     if t0 is None:
         t0 = min(float(s.t[0]) for s in (session.robot, session.keypoints) if len(s))
     problem = problem_for_session(session, sensors)
-    return registry_online(backend, problem, replace(BackendOptions(seed=seed), **options), t0)
+    online = registry_online(backend, problem, replace(BackendOptions(seed=seed), **options), t0)
+    return cast("ParticleFilter | OnlineSmoother", online)     # the registry's, by the backend's name
 
 
 def rula(estimate: Estimate | PostureFile, body: BodyModel, profile: RulaProfile = RulaProfile(),
