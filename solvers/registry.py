@@ -180,7 +180,8 @@ ONLINE = ("pf", "pf-paper", "fixed-lag")
 """The backends with an online estimator (:func:`online_estimator`)."""
 
 
-def online_estimator(name: str, problem: Problem, options: BackendOptions, t0: float) -> OnlineEstimator:
+def online_estimator(name: str, problem: Problem, options: BackendOptions, t0: float
+                     ) -> OnlineEstimator | OnlineSmoother:
     """A backend's online estimator (``update_robot``, ``update_camera`` in time order): the
     ``pf`` backend's particle filter, the paper's, or the fixed-lag smoother under the problem's
     own motion density (the online stream has no past to calibrate on)."""

@@ -50,4 +50,4 @@ def test_an_online_estimator_replays_to_the_batch_filters_estimate(session, name
 
 def test_an_online_estimator_exists_for_the_online_backends_only(session):
     with pytest.raises(ValueError, match="no online estimator for backend 'smoother'"):
-        gp.online_estimator(session, backend="smoother")
+        gp.online_estimator(session, backend="smoother")  # pyright: ignore[reportCallIssue, reportArgumentType]  (deliberately invalid)
