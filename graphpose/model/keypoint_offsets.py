@@ -34,9 +34,18 @@ def camera_depth(sensor, landmarks: np.ndarray) -> np.ndarray:
     return np.maximum(in_camera[..., 2], 0.1)
 
 
+def _detections(sp: SmoothingProblem) -> tuple[np.ndarray, np.ndarray]:
+    """``(pixels, confidence)`` of ``sp``'s camera frames (a clear error when it has none)."""
+    if sp.pixels is None or sp.confidence is None:
+        raise ValueError("keypoint offsets: this smoothing problem has no camera frames")
+    return sp.pixels, sp.confidence
+
+
 def pixels_per_metre(sp: SmoothingProblem, X: np.ndarray) -> np.ndarray:
     """(C, K) the offsets' scale to pixels: pixels per metre across the line of sight at each
     camera frame's predicted landmarks, at the knot states ``X``."""
+    if sp.camera_attachment is None:
+        raise ValueError("keypoint offsets: this smoothing problem has no camera frames")
     landmarks = landmark_positions(sp.problem.body, interpolate(X, sp.camera_attachment)[:, :N_JOINTS])
     return sp.problem.require_keypoints().camera.fx / camera_depth(sp.problem.require_keypoints(), landmarks)
 
@@ -46,7 +55,7 @@ def offset_derivatives(sp: SmoothingProblem, pixels_per_metre: np.ndarray, sqrt_
     axes alike): the detection's weight over the deviation (the row per pixel), times the IRLS
     weight's square root ``sqrt_weight`` (C, K), times ``pixels_per_metre`` (C, K)."""
     sensor = sp.problem.require_keypoints()
-    weight = sensor.weights(sp.pixels, sp.confidence)
+    weight = sensor.weights(*_detections(sp))
     return weight / np.asarray(sensor.std_px, dtype=float) * sqrt_weight * pixels_per_metre
 
 
@@ -54,8 +63,11 @@ def corrected(sp: SmoothingProblem, X: np.ndarray | None, b: np.ndarray,
               scale: np.ndarray | None = None) -> SmoothingProblem:
     """``sp`` with its detections moved by minus the offsets ``b`` (2 K,) m, at ``X``'s depths
     (``scale``: their :func:`pixels_per_metre` there, when already computed; ``X`` is then not read)."""
-    scale = pixels_per_metre(sp, X) if scale is None else scale
-    return replace(sp, pixels=sp.pixels - np.asarray(b, dtype=float).reshape(-1, 2)[None] * scale[..., None])
+    if scale is None:
+        if X is None:
+            raise ValueError("corrected: give the knot states X or their pixels_per_metre scale")
+        scale = pixels_per_metre(sp, X)
+    return replace(sp, pixels=_detections(sp)[0] - np.asarray(b, dtype=float).reshape(-1, 2)[None] * scale[..., None])
 
 
 def loosened(sp: SmoothingProblem, scale: float) -> SmoothingProblem:
@@ -74,5 +86,5 @@ def loosened_problem(problem: Problem, scale: float) -> Problem:
 def well_seen(sp: SmoothingProblem, min_fraction: float) -> np.ndarray:
     """(2 K,) whether each offset's keypoint is detected (weight > 0: present, above the
     confidence threshold) in at least ``min_fraction`` of the camera frames."""
-    weights = sp.problem.require_keypoints().weights(sp.pixels, sp.confidence)          # (C, K)
+    weights = sp.problem.require_keypoints().weights(*_detections(sp))                 # (C, K)
     return np.repeat(np.mean(weights > 0, axis=0) >= min_fraction, 2)

@@ -322,8 +322,8 @@ def keypoint_inputs(sensor: KeypointSensor, pixels: npt.ArrayLike, confidence: n
     return np.where(np.isfinite(pixels), pixels, 0.0), sensor.weights(pixels, confidence)
 
 
-def keypoint_residual(sensor: KeypointSensor, kinematics: Kinematics, pixels: object,
-                      confidence: object, *, jacobians: bool = False) -> KeypointResidual:
+def keypoint_residual(sensor: KeypointSensor, kinematics: Kinematics, pixels: npt.ArrayLike,
+                      confidence: npt.ArrayLike, *, jacobians: bool = False) -> KeypointResidual:
     """Whitened keypoint residuals for a batch of postures against detections.
 
     ``pixels`` (..., K, 2) and ``confidence`` (..., K) follow ``sensor.landmarks``; NaN

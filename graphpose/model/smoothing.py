@@ -50,6 +50,7 @@ from graphpose.model.observations import (
     STYLUS_RESIDUAL_SIZE,
     KeypointResidual,
     StylusMeasurement,
+    StylusResidual,
     StylusSensor,
     keypoint_residual,
     stylus_residual,
@@ -341,8 +342,9 @@ class SmoothingProblem:
         pixels = np.concatenate([np.full((n, K, 2), np.nan), self.pixels])
         confidence = np.concatenate([np.zeros((n, K)), self.confidence])
         k = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=jacobians)
-        return (type(r)(*(None if f is None else f[:n] for f in r)),
-                type(k)(*(None if f is None else f[n:] for f in k)))
+        head, tail = slice(None, n), slice(n, None)
+        return (StylusResidual(r.value[head], _rows(r.d_q, head), _rows(r.d_qdot, head)),
+                KeypointResidual(k.value[tail], k.weight[tail], k.in_front[tail], _rows(k.d_q, tail)))
 
     def evaluate(self, X: np.ndarray, jacobians: bool = True) -> Evaluation:
         """Every residual (and its Jacobians on the knots) at the knot states ``X`` (T, 20)."""
@@ -480,11 +482,13 @@ class ObservationRows(Protocol):
     def stylus(self, X: np.ndarray, att: Attachment, robot: StylusMeasurement, jacobians: bool
                ) -> tuple[np.ndarray, np.ndarray | None]:
         """(n, 12) the robot samples' whitened residuals and (n, 12, 40) Jacobians."""
+        ...
 
     def keypoints(self, X: np.ndarray, att: Attachment, pixels: np.ndarray, confidence: np.ndarray,
                   jacobians: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """(C, 2 K) the camera frames' whitened, confidence-weighted residuals (u then v of each
         keypoint; 0 where not detected) and (C, 2 K, 40) Jacobians."""
+        ...
 
 
 class CameraRows(NamedTuple):
@@ -503,6 +507,11 @@ class CameraRows(NamedTuple):
 MOTION_GROUPS_MAX = 16
 """Up to this many distinct knot intervals, the motion residual is evaluated per interval length
 (:func:`graphpose.model.motion.motion_residual`, one call each); beyond, all at once."""
+
+
+def _rows(a: np.ndarray | None, rows: slice) -> np.ndarray | None:
+    """``a[rows]``, or None for a Jacobian not evaluated."""
+    return None if a is None else a[rows]
 
 
 @lru_cache(maxsize=1)

@@ -211,9 +211,12 @@ def write_cpa_dir(out: str | Path, sim: SimulatedRoutines) -> Path:
         folder = staging / out.name
         folder.mkdir()
         for name, session in sim.sessions.items():
-            kin = forward_kinematics(sim.body, session.reference.q)
+            reference = session.reference
+            if reference is None:
+                raise ValueError(f"simulated routine {name}: its session has no reference posture to write")
+            kin = forward_kinematics(sim.body, reference.q)
             write_session(folder / name, session, keypoint_json=sim.people[name],
-                          reference_keypoints3d=LandmarkTrack(session.reference.t, kin.landmarks, LANDMARKS))
+                          reference_keypoints3d=LandmarkTrack(reference.t, kin.landmarks, LANDMARKS))
         s = sim.subject
         write_text_atomic(folder / "cpa.toml", cpa_toml_text(
             s.name, {name: name for name in ROUTINE_NAMES},

@@ -91,6 +91,7 @@ def follow(body: BodyModel, targets: np.ndarray, q_pref: np.ndarray, weights: np
     lower, upper = LOWER + LIMIT_MARGIN, UPPER - LIMIT_MARGIN
     for _ in range(iterations):
         kin = forward_kinematics(body, q, jacobians=True)
+        assert kin.stylus_jacobian is not None                             # asked for above
         J = kin.stylus_jacobian[:, :3, :]                                  # (T, 3, 10)
         d = 0.5 * (q_pref - q)
         JW = J * W_inv

@@ -107,7 +107,7 @@ def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherCon
         sp, X0, em = fit_motion_psd(sp, X0, config)
         config = replace(config, offsets_motion_psd_scale=1.0)   # the density is the data's now
     if config.estimate_keypoint_offsets and config.keypoint_offset_std_m > 0 and problem.uses_stylus \
-            and problem.uses_keypoints and sp.pixels is not None and len(sp.camera_attachment.interval):
+            and problem.uses_keypoints and sp.camera_attachment is not None and len(sp.camera_attachment.interval):
         X, P, diagnostics = smooth_estimating_offsets(sp, X0, config)
     else:
         X, P, diagnostics = smooth(sp, X0, config)

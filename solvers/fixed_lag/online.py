@@ -148,6 +148,7 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
             if fls is not None:
                 frame_of_knot = {0: i}
         else:
+            assert fls is not None          # neither warming up nor restarted: the same smoother
             frame_of_knot[len(fls.t) - 1] = i
             lagged = (bisect.bisect_left(fls.t, s.t_lag), np.r_[s.q_lag, s.qdot_lag], s.q_std_lag)
             for j, x, std in s.passed + (lagged,):

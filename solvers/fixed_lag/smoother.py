@@ -34,6 +34,7 @@ The warm-up filter, the restarts and the replay of a recorded session: :mod:`sol
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -59,6 +60,9 @@ from solvers.fixed_lag.window_rows import (
 )
 from solvers.numerics.gtsam_graphs import load_gtsam
 
+if TYPE_CHECKING:
+    from gtsam.noiseModel import Base as NoiseModel
+
 
 def residual_rows(sp: SmoothingProblem) -> int:
     """Number of binary residual rows of a one-interval problem (what ``sp.evaluate`` stacks)."""
@@ -69,7 +73,7 @@ def residual_rows(sp: SmoothingProblem) -> int:
         rows += STYLUS_RESIDUAL_SIZE * len(sp.robot_attachment.interval)
     if sp.camera_attachment is not None:
         rows += 2 * len(sp.problem.require_keypoints().landmarks) * len(sp.camera_attachment.interval)
-    if sp.linear_attachment is not None:
+    if sp.linear is not None and sp.linear_attachment is not None:
         rows += sp.linear.H.shape[0] * len(sp.linear_attachment.interval)
     if sp.config.validity_weight > 0:                                    # one per interval
         rows += 1
@@ -120,11 +124,13 @@ class FixedLagSmoother:
         stamps = {0: float(t0)}
         if self.offsets is not None:
             mean = offsets_prior_mean(problem, config)
+            assert mean is not None                     # the offsets are estimated
             noise = gtsam.noiseModel.Isotropic.Sigma(len(mean), config.keypoint_offset_std_m)
             graph.add(gtsam.PriorFactorVector(self.offsets, mean, noise))
             values.insert(self.offsets, mean)
             stamps[self.offsets] = float(t0)
-        self.smoother.update(graph, values, stamps)
+        # gtsam's stub keys the stamps by a protocol, which an (invariant) dict[int, float] does not match
+        self.smoother.update(graph, values, stamps)  # pyright: ignore[reportArgumentType]
         self.interval_problem = interval_problem(problem, config)
         """The problem of each interval (the motion prior loosened while the offsets are estimated)."""
         if isinstance(compiled_rows, str):
@@ -133,7 +139,7 @@ class FixedLagSmoother:
         self._oldest = 0
         self._estimate = None
         """iSAM2's estimate after the last update (the passed knots' values)."""
-        self._models: dict[int, object] = {}
+        self._models: dict[int, NoiseModel] = {}
         self._band: list[tuple[int, IntervalFactor, int]] = []
         """(knot, factor, iSAM2 factor index) of the nonlinear interval factors, oldest first."""
         self._robot_t: list[float] = []
@@ -238,7 +244,7 @@ class FixedLagSmoother:
         values.insert(k, guess)
         self.t.append(t)
         stamps = {k: t} if self.offsets is None else {k: t, self.offsets: t}   # the offsets stay in the window
-        self.smoother.update(graph, values, stamps, remove)
+        self.smoother.update(graph, values, stamps, remove)  # pyright: ignore[reportArgumentType] (as above)
         self._band.append((k, interval, int(self.smoother.getISAM2Result().getNewFactorsIndices()[0])))
         for _ in range(self.config.extra_iterations):
             self.smoother.update()
@@ -319,6 +325,8 @@ class FixedLagSmoother:
     def _offsets_diagnostics(self, offsets: np.ndarray) -> dict:
         """The offsets' estimate (K, 2), their marginal deviations and their prior's, m."""
         out = {"keypoint_offsets_m": offsets.tolist(), "keypoint_offset_std_m": self.config.keypoint_offset_std_m}
+        if self.offsets is None:
+            raise ValueError("the keypoint offsets are not estimated by this smoother")
         try:
             std = np.sqrt(np.maximum(np.diag(self.smoother.marginalCovariance(self.offsets)), 0.0))
         except RuntimeError:   # a window that ran off (a smoother dropped at a restart) may not factor

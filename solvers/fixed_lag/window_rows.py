@@ -11,7 +11,7 @@ problem, and hands each to iSAM2 in square-root form (:func:`square_root_form`).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, cast
 
 import numpy as np
 
@@ -78,6 +78,7 @@ class IntervalFactor:
             if self.point != point:
                 self.linearised_at(point, X, linearise_interval(self.sp, X, self.square_root, offsets, self.scale),
                                    offsets)
+        assert self.linearisation is not None          # taken above, or at this point before
         _, jacobians, error = self.linearisation
         if H is not None:
             for i, J in enumerate(jacobians):
@@ -174,7 +175,8 @@ class CompiledRows:
             return J if J.shape[1] == columns else np.concatenate([J, np.zeros((len(J), n_b, J.shape[2]))], axis=1)
 
         mv, mJ = self.mapped.run("motion", XA, XB, np.array([[d.dt] for d in data]))
-        blocks = [(mv, mJ, None)]                        # (values, transposed Jacobians, factors per interval)
+        # (values, transposed Jacobians, factors per interval)
+        blocks: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = [(mv, mJ, None)]
         for name, attribute in (("robot", "robot"), ("keypoint", "keypoints")):
             parts = [getattr(d, attribute) for d in data]
             counts = np.array([0 if p is None else len(p) for p in parts])
@@ -262,7 +264,7 @@ def square_root_form(*rows: np.ndarray) -> tuple:
     n = A.shape[1]
     if len(A) < n:   # fewer rows than columns: pad with zero rows
         A = np.vstack([A, np.zeros((n - len(A), n))])
-    R = np.linalg.qr(A, mode="r")
+    R = cast(np.ndarray, np.linalg.qr(A, mode="r"))   # numpy's stubs type every mode as (Q, R); "r" returns R
     edges = np.cumsum([0] + [H.shape[1] for H in rows[:-1]])
     return tuple(R[:, a:b] for a, b in zip(edges[:-1], edges[1:])) + (R[:, -1],)
 
@@ -337,7 +339,7 @@ class WindowLinearisation:
 
     def linearise(self, values, requested: IntervalFactor) -> None:
         """Linearise ``requested`` and every other interval whose variables in ``values`` moved."""
-        states: dict[int, np.ndarray] = {}
+        states: dict[int, np.ndarray | None] = {}
 
         def state(j: int) -> np.ndarray | None:
             if j not in states:
@@ -372,14 +374,17 @@ class WindowLinearisation:
         if not batchable:
             return
         batchable.sort(key=lambda f: f.k)
-        if compiled:
+        if self.compiled is not None:
             X = np.array([points[f.k][1] for f in batchable])
             for f, rows in zip(batchable, self.compiled.linearise(X[:, 0], X[:, 1], [f.data for f in batchable],
                                                                   self.square_root, offsets)):
                 f.linearised_at(*points[f.k], rows, offsets)
         else:
             first, last = batchable[0].k - 1, batchable[-1].k
-            X = np.stack([state(j) for j in range(first, last + 1)])
+            present = [x for x in (state(j) for j in range(first, last + 1)) if x is not None]
+            if len(present) != last + 1 - first:
+                raise ValueError(f"window linearisation: a knot of intervals {first + 1}..{last} is not in the values")
+            X = np.stack(present)
             parts = [f.sp for f in batchable]
             if offsets is not None:   # each frame's detections corrected, as linearise_interval does
                 parts = [p if f.scale is None else corrected(p, None, offsets, f.scale)
@@ -410,6 +415,7 @@ def offset_columns(sp: SmoothingProblem, ev, scale: np.ndarray | None, n_b: int)
     :func:`graphpose.model.keypoint_offsets.offset_derivatives`."""
     if ev.camera is None or scale is None or not len(ev.camera.interval):
         return lambda i, rows: np.zeros((rows, n_b))
+    assert ev.camera_sqrt_weight is not None                # evaluated with the camera block
     c = offset_derivatives(sp, scale, ev.camera_sqrt_weight)
     frame = dict(zip(ev.camera.interval.tolist(), c))      # one frame per interval, by interval
     intervals = len(ev.limit) - 1
@@ -446,14 +452,15 @@ def combined_problem(parts: list[SmoothingProblem], at: list[int], n_knots: int)
                           np.concatenate([a.lam for a in atts]), np.concatenate([a.psi for a in atts]))
 
     robot = [p for p, sp in enumerate(parts) if sp.robot_attachment is not None]
-    camera = [p for p, sp in enumerate(parts) if sp.camera_attachment is not None]
+    camera = [(p, sp.pixels, sp.confidence, sp.camera_attachment) for p, sp in enumerate(parts)
+              if sp.pixels is not None and sp.confidence is not None and sp.camera_attachment is not None]
     sp = SmoothingProblem(first.problem, knots, None, None, None, None, None, first.config)
     if robot:
         object.__setattr__(sp, "robot", StylusMeasurement(*(np.concatenate([getattr(parts[p].robot, f) for p in robot])
                                                             for f in StylusMeasurement._fields)))
         object.__setattr__(sp, "robot_attachment", shifted([parts[p].robot_attachment for p in robot], robot))
     if camera:
-        object.__setattr__(sp, "pixels", np.concatenate([parts[p].pixels for p in camera]))
-        object.__setattr__(sp, "confidence", np.concatenate([parts[p].confidence for p in camera]))
-        object.__setattr__(sp, "camera_attachment", shifted([parts[p].camera_attachment for p in camera], camera))
+        object.__setattr__(sp, "pixels", np.concatenate([pixels for _, pixels, _, _ in camera]))
+        object.__setattr__(sp, "confidence", np.concatenate([confidence for _, _, confidence, _ in camera]))
+        object.__setattr__(sp, "camera_attachment", shifted([att for _, _, _, att in camera], [p for p, *_ in camera]))
     return sp

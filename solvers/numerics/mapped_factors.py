@@ -11,6 +11,8 @@ round-off.
 
 from __future__ import annotations
 
+from typing import Literal, overload
+
 import numpy as np
 
 from graphpose.model.motion import STATE_SIZE
@@ -43,6 +45,15 @@ class MappedFactors:
     def compiled(self) -> bool:
         """Whether the types run as C (else CasADi's virtual machine)."""
         return self.types.compiled
+
+    @overload
+    def run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray,
+            jacobians: Literal[True] = True, keypoint_offsets: np.ndarray | None = None
+            ) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @overload
+    def run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray,
+            jacobians: bool, keypoint_offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]: ...
 
     def run(self, name: str, xa: np.ndarray, xb: np.ndarray, data: np.ndarray,
             jacobians: bool = True, keypoint_offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
@@ -85,7 +96,8 @@ class MappedFactors:
             for i, a in enumerate(inputs):
                 buffer.set_arg(i, memoryview(a))
             for i, out in enumerate(outputs):
-                buffer.set_res(i, memoryview(out))
+                # numpy's stubs give ndarray __buffer__ only for Python >= 3.12; it is a buffer on every version
+                buffer.set_res(i, memoryview(out))  # pyright: ignore[reportArgumentType]
             runs.append(run)
             keep.append((mapped, buffer))
         keep.append(inputs)   # the buffers point into every one of them
