@@ -30,8 +30,8 @@ def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> S
     whichever of its two intervals allows that (the end of the earlier one when the later is
     too short). ``sp`` 's camera attachment must hold the frames' times in their intervals
     (:attr:`graphpose.model.smoothing.Attachment.tau`)."""
-    att = sp.camera_attachment
-    if att is None:
+    att, pixels, confidence = sp.camera_attachment, sp.pixels, sp.confidence
+    if att is None or pixels is None or confidence is None:
         return sp
     if att.tau is None:
         raise ValueError("the camera attachment has no in-interval times (Attachment.tau); build it with "
@@ -52,7 +52,7 @@ def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> S
     s = np.where(earlier, dt, s)
     keep = np.flatnonzero((t >= knots[0] - eps) & (t <= knots[-1] + eps) & reachable(s, dt))
     lam, psi = interpolation_coefficients(s[keep], dt[keep])
-    return replace(sp, pixels=sp.pixels[keep], confidence=sp.confidence[keep],
+    return replace(sp, pixels=pixels[keep], confidence=confidence[keep],
                    camera_attachment=Attachment(k[keep], lam, psi, s[keep]))
 
 

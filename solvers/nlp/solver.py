@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, replace
 
 import numpy as np
@@ -118,13 +119,13 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     if not np.all(np.isfinite(X0)):
         raise ValueError("warm start contains non-finite values")
     body = sp.problem.body
-    lengths = body.lengths.as_array()
+    lengths: np.ndarray = body.lengths.as_array()
     has_camera = sp.camera_attachment is not None and len(sp.camera_attachment.interval) > 0
     prior = LengthPrior.around(body.lengths, config.length_prior_std) if config.estimate_lengths else None
     camera_prior = CameraPrior.of(config.camera_prior_std) \
         if config.estimate_camera and sp.camera_attachment is not None else None
     estimate_offset = config.estimate_time_offset and has_camera
-    if estimate_offset and sp.camera_attachment.tau is None:
+    if estimate_offset and (sp.camera_attachment is None or sp.camera_attachment.tau is None):
         raise ValueError("estimating the time offset needs the camera attachment's in-interval times "
                          "(graphpose.model.smoothing.attach sets them)")
     offsets_prior = estimated_offsets_prior(sp, config)
@@ -141,7 +142,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
     if len(plan) > 1 and first != none:
         traced[none] = TracedFactors.of(sp.problem, sp.config, False, config.compile)
     trace_s = time.perf_counter() - started
-    held = sp                          # the problem the later windows see (frames at the estimated offset)
+    held: SmoothingProblem = sp        # the problem the later windows see (frames at the estimated offset)
     for number, (start, stop, keep_start, keep_stop) in enumerate(plan):
         unknowns = first if number == 0 else none
 
@@ -156,18 +157,22 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
             Xw, Lw, report, nlp, offset_solves = _solve_with_offset(window, sp, X[start:stop], lengths, prior,
                                                                   camera_prior, traced[unknowns], config, offsets)
         else:
-            def solved(scale_at, X_start, lengths_start, camera_start, offsets_start=None, *,
-                       window=window, held=held, lengths=lengths, unknowns=unknowns, offsets=offsets):
+            def solved(held: SmoothingProblem, scale_at: np.ndarray, X_start: np.ndarray, lengths_start: np.ndarray,
+                       camera_start: np.ndarray, offsets_start: np.ndarray | None = None, *,
+                       window: Callable[[SmoothingProblem], SmoothingProblem] = window, lengths: np.ndarray = lengths,
+                       unknowns: tuple[bool, bool, bool, bool] = unknowns,
+                       offsets: KeypointOffsetsPrior | None = offsets
+                       ) -> tuple[SessionNlp, np.ndarray, np.ndarray, dict]:
                 nlp = SessionNlp(window(held), lengths, prior if unknowns[0] else None, traced[unknowns],
                                  camera_prior if unknowns[1] else None, camera_start, keypoint_offsets_prior=offsets,
                                  scale_at=scale_at)
                 return nlp, *nlp.solve(X_start, lengths_start, config, offsets_start)
 
-            nlp, Xw, Lw, report = solved(X[start:stop], X[start:stop], lengths, camera)
+            nlp, Xw, Lw, report = solved(held, X[start:stop], X[start:stop], lengths, camera)
             if offsets is not None and report["success"]:
                 # The offsets' pixel scale at the solution, solved once more from there: the
                 # optimum of graphpose.model.keypoint_offsets' model (scale at the estimate).
-                again, Xa, La, second = solved(Xw, Xw, Lw, nlp.camera, nlp.keypoint_offsets)
+                again, Xa, La, second = solved(held, Xw, Xw, Lw, nlp.camera, nlp.keypoint_offsets)
                 if second["success"]:
                     totals = {key: report[key] + second[key] for key in ("iterations", "build_s", "setup_s",
                                                                          "solve_s")}
@@ -239,7 +244,8 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
         diagnostics["time_offset"] = {
             "offset_s": float(offset), "estimated": bool(reports[0]["success"]),
             "prior_std_s": config.time_offset_prior_std, "bound_s": config.time_offset_bound_s,
-            "solves": offset_solves, "frames": int(len(held.camera_attachment.interval)),
+            "solves": offset_solves,
+            "frames": 0 if held.camera_attachment is None else int(len(held.camera_attachment.interval)),
             "convention": "the camera frame stamped t was taken at t + offset_s on the robot's clock"}
         if unknowns_std is not None:
             diagnostics["time_offset"]["std_s"] = float(unknowns_std[-1])
@@ -250,7 +256,7 @@ def solve(sp: SmoothingProblem, X0: np.ndarray, config: NlpConfig = NlpConfig(),
         diagnostics |= {"keypoint_offsets_m": b.reshape(K, 2).tolist(),
                         "keypoint_offsets_estimated": estimated[::2].tolist(),
                         "keypoint_offset_std_m": config.keypoint_offset_std_m}
-        if unknowns_std is not None:
+        if unknowns_std is not None and unknowns_cov is not None:      # (computed together)
             at = n_lengths + (6 if camera_prior is not None else 0)
             std = np.where(estimated, unknowns_std[at:at + 2 * K], config.keypoint_offset_std_m)
             diagnostics["keypoint_offsets_std_m"] = std.reshape(K, 2).tolist()

@@ -54,12 +54,13 @@ def offset_columns(sp: SmoothingProblem, X: np.ndarray) -> OffsetColumns:
     """:class:`OffsetColumns` of the camera rows at the knot states ``X``."""
     T = sp.n_knots
     K = len(sp.problem.keypoints.std_px) if sp.problem.keypoints is not None else 0
-    if sp.camera_attachment is None or not len(sp.camera_attachment.interval) or K == 0:
+    att, pixels, confidence = sp.camera_attachment, sp.pixels, sp.confidence
+    if att is None or pixels is None or confidence is None or not len(att.interval) or K == 0:
         return OffsetColumns(np.zeros((2 * K, T, STATE_SIZE)), np.zeros((0, 2 * K)), np.zeros((0, 2 * K)))
-    sensor, att = sp.problem.require_keypoints(), sp.camera_attachment
+    sensor = sp.problem.require_keypoints()
     # One forward kinematics for the camera rows and the landmarks' depths.
     kin = forward_kinematics(sp.problem.body, interpolate(X, att)[:, :N_JOINTS], jacobians=True)
-    rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, sp.pixels, sp.confidence, jacobians=True))
+    rows = sp.camera_rows(X, True, keypoint_residual(sensor, kin, pixels, confidence, jacobians=True))
     c = offset_derivatives(sp, sensor.camera.fx / camera_depth(sensor, kin.landmarks), rows.sqrt_weight)
     return columns_of(rows.block, c, T)
 
@@ -84,7 +85,8 @@ def columns_of(block, c: np.ndarray, T: int) -> OffsetColumns:
         if distinct:
             G[:, at] += per_offset(d)
         else:
-            np.add.at(G, (slice(None), at), per_offset(d))
+            # numpy's stubs type ufunc.at's indices as an integer array; a tuple of index objects is valid
+            np.add.at(G, (slice(None), at), per_offset(d))  # pyright: ignore[reportArgumentType]
     return OffsetColumns(G, np.repeat(c, 2, axis=1), block.value)
 
 
@@ -119,7 +121,7 @@ def with_offsets_estimated(P: np.ndarray, S: np.ndarray, estimated: np.ndarray, 
     estimated ones' adjustment left out)."""
     free = np.asarray(estimated, dtype=bool) if covariance is not None else np.zeros(len(S), dtype=bool)
     out = P + consider_covariance(S[~free], offset_std_m)
-    return out + offsets_covariance(S[free], covariance) if free.any() else out
+    return out if covariance is None or not free.any() else out + offsets_covariance(S[free], covariance)
 
 
 def offset_information(columns: OffsetColumns, S: np.ndarray) -> np.ndarray:

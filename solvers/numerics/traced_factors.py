@@ -26,7 +26,7 @@ from graphpose.model.joints import N_JOINTS
 from graphpose.model.kinematics import SEGMENTS, evaluate_chain
 from graphpose.model.motion import STATE_SIZE, motion_residual_values, velocity_smoothness_values
 from graphpose.model.observations import keypoint_residual_values, stylus_residual_values
-from graphpose.model.ops import add, casadi_ops, matvec
+from graphpose.model.ops import Scalar, add, casadi_ops, matvec
 from graphpose.model.parameters import (
     BODY,
     BODY_FRAMES,
@@ -40,6 +40,7 @@ from graphpose.model.parameters import (
     robot_parameters,
 )
 from graphpose.model.problem import Problem
+from graphpose.model.robust import RobustLoss
 from graphpose.model.smoothing import (
     Attachment,
     SmoothingConfig,
@@ -159,7 +160,7 @@ class FactorType:
     values: np.ndarray
 
 
-def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_scale: float,
+def factor_types(problem: Problem, estimate_lengths: bool, robust: RobustLoss, robust_scale: float,
                   estimate_camera: bool = False, estimate_time_offset: bool = False,
                   estimate_keypoint_offsets: bool = False) -> dict:
     """The factor types of ``problem`` (``motion``, ``robot``, ``keypoint``), traced on CasADi
@@ -254,8 +255,9 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
         # The corrected extrinsics (an identity correction when the camera is not estimated).
         C = cayley_rotation(tuple(0.5 * c for c in CAMERA_CORRECTION.entries(correction, "cayley")))
         R0 = cam_fields.columns(cam, "R_camera_world")
-        camera = CameraParameters(*cam_fields.entries(cam, "intrinsics"), tuple(cam_fields.entries(cam, "distortion")),
-                                  tuple(matvec(C, column) for column in R0),
+        fx, fy, cx, cy = cam_fields.entries(cam, "intrinsics")
+        camera = CameraParameters(fx, fy, cx, cy, tuple(cam_fields.entries(cam, "distortion")),
+                                  (matvec(C, R0[0]), matvec(C, R0[1]), matvec(C, R0[2])),
                                   add(matvec(C, cam_fields.triple(cam, "t_camera_world")),
                                       CAMERA_CORRECTION.triple(correction, "translation")))
         pixels, weights = data_fields.part(data, "pixels"), data_fields.part(data, "weights")
@@ -275,7 +277,7 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: str, robust_s
     return types
 
 
-def robust_row_weights(ca, value, kind: str, c: float):
+def robust_row_weights(ca, value, kind: RobustLoss, c: Scalar):
     """``A`` (2K x 2K, block diagonal) with ``A^T A`` the robust loss's Hessian with respect to
     each keypoint's 2-vector ``r``, clipped to be positive semi-definite:
     ``rho'' = w I + 2 w'(s^2) r r^T`` (``w`` the IRLS weight), i.e. ``w`` across ``r`` and
@@ -301,7 +303,7 @@ def robust_row_weights(ca, value, kind: str, c: float):
     return ca.diagcat(*blocks)
 
 
-def robust_terms(ca, kind: str, s2, c: float):
+def robust_terms(ca, kind: RobustLoss, s2, c: Scalar):
     """CasADi ``rho(s^2)`` and IRLS weight (None for no loss): the shared definition,
     :func:`graphpose.model.smoothing.robust_loss_values`, traced."""
     rho, weight = robust_loss_values(casadi_ops(), kind, s2, c)
@@ -368,4 +370,7 @@ class TracedFactors(NamedTuple):
 def compiled_library(functions):
     """The path of a shared library of CasADi-generated C for ``functions``, compiled once and cached on disk
     (keyed by the code, so any change of the model compiles anew)."""
-    return compile_cached(casadi_source(functions, "gp_nlp.c"), compiler())
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("compiling the NLP's factor types needs a C compiler (gcc or cc on the PATH, or CC)")
+    return compile_cached(casadi_source(functions, "gp_nlp.c"), cc)

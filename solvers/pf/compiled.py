@@ -36,6 +36,7 @@ import ctypes
 from functools import cache
 from pathlib import Path
 from subprocess import CalledProcessError
+from typing import Any, cast
 
 import numpy as np
 
@@ -113,7 +114,7 @@ def traced_functions(landmark_indices: tuple[int, ...]):
     dqdot = -_min_norm(J_twist, r[6:12])
     left = r + ca.vertcat(J_pose @ (q_new - q), J_twist @ dqdot)
     project = ca.Function("gp_pf_project", [q, c, s, qdot, body, robot, inverse_std, meas],
-                          ca.cse([ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)]))
+                          _cse([ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)]))
 
     # One damped Gauss-Newton step of the reset's inverse kinematics (the numpy path's
     # solvers.pf.reset.ik_step): the stylus pose rows times ``scales[0]``, the keypoint rows
@@ -127,9 +128,17 @@ def traced_functions(landmark_indices: tuple[int, ...]):
     ik_step = _solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
     q_ik = ca.fmin(ca.fmax(q - ik_step, ca.DM(LOWER)), ca.DM(UPPER))
     ik = ca.Function("gp_pf_ik", [q, c, s, body, robot, inverse_std, meas, cam, pixels, weights, scales],
-                     ca.cse([ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
+                     _cse([ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
                              ca.densify(ca.reshape(J_k.T, -1, 1))]))
     return stylus, keypoints, project, ik
+
+
+def _cse(expressions: list) -> list:
+    """``casadi.cse`` of the SX ``expressions`` (their common subexpressions shared); casadi's
+    stubs type its result as a DM, it is the list of SX expressions."""
+    import casadi as ca
+
+    return cast(list, ca.cse(expressions))
 
 
 def _from_columns(columns):
@@ -163,8 +172,8 @@ def _cholesky_solve(A, r):
     import casadi as ca
 
     m = len(A)
-    L = [[None] * m for _ in range(m)]       # A = L L^T
-    inv = [None] * m                         # 1 / L[j][j], as sqrt(1 / a): CasADi would turn
+    L: list[list[Any]] = [[None] * m for _ in range(m)]       # A = L L^T (SX entries)
+    inv: list[Any] = [None] * m                         # 1 / L[j][j], as sqrt(1 / a): CasADi would turn
     for i in range(m):                       # x * (1 / d) back into a division, x * sqrt(1 / a) it keeps
         for j in range(i + 1):
             acc = A[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))
@@ -172,10 +181,10 @@ def _cholesky_solve(A, r):
                 inv[j] = ca.sqrt(1.0 / acc)
             else:
                 L[i][j] = acc * inv[j]
-    y = [None] * m
+    y: list[Any] = [None] * m
     for i in range(m):
         y[i] = (r[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) * inv[i]
-    z = [None] * m
+    z: list[Any] = [None] * m
     for i in reversed(range(m)):
         z[i] = (y[i] - sum((L[k][i] * z[k] for k in range(i + 1, m)), ca.SX(0))) * inv[i]
     return ca.vertcat(*z)
@@ -331,9 +340,12 @@ class CompiledModel(BatchedFunctions):
                                 q: np.ndarray | None = None, single: bool = False) -> np.ndarray:
         """(N,) sum of squares of the whitened, weighted keypoint residuals; ``trig`` None: the
         cosines and sines computed in the loop from ``q`` (N, >= 10), the joint angles first."""
-        n = len(trig) if trig is not None else len(q)
+        given = trig if trig is not None else q
+        if given is None:
+            raise ValueError("keypoint_sum_of_squares: give the joint angles' cosines and sines (trig) or the angles q")
+        n = len(given)
         out = np.empty((n, 1))
-        trig_in, angles = _trig_arguments(trig, q, single)
+        trig_in, angles = _trig_arguments(trig, given, single)
         self.call("gp_pf_keypoints", n, [*trig_in, (body, None), (camera, None), (pixels, None),
                                           (weights, None)], [(out, 0)], angles)
         return out[:, 0]

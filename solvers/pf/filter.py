@@ -439,7 +439,8 @@ class ParticleFilter:
             left = r.value + np.einsum("nij,nj->ni", d_q[:, :6], q_new - q) @ _POSE_ROWS \
                 + np.einsum("nij,nj->ni", d_qdot, dqdot)
             q, qdot = q_new, qdot + dqdot
-        return np.asfortranarray(np.concatenate([q, qdot], axis=1)), np.sum(left * left, axis=1)
+            squares = np.sum(left * left, axis=1)
+        return np.asfortranarray(np.concatenate([q, qdot], axis=1)), squares
 
     def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
         log_w = self.log_w + log_likelihood
