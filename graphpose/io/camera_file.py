@@ -7,6 +7,7 @@ not load it.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -143,7 +144,7 @@ def read_pose2sim_camera(path: str | Path, camera_name: str | None = None) -> Ca
     return Camera(K, d, image_size, T)
 
 
-def read_any_camera(path: str | Path, camera_name: str | None = None) -> Camera:
+def read_any_camera(path: str | os.PathLike, camera_name: str | None = None) -> Camera:
     """A camera from OpenCV FileStorage (:func:`read_camera`) or a Pose2Sim ``Calib*.toml``
     (:func:`read_pose2sim_camera`, ``camera_name`` choosing the camera), told apart by the content.
 

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from graphpose.io.files import atomic_path
 from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS, KeypointLayout
@@ -189,7 +190,7 @@ def _values_ok(people: np.ndarray, image_size: tuple[int, int] | None) -> np.nda
         ok = np.isfinite(people).all(axis=(1, 2)) & ((conf >= 0.0) & (conf <= 1.0)).all(axis=1)
         inside = (xy >= low) & (xy <= high)
         ok &= (inside.all(axis=-1) | ~(conf > 0)).all(axis=1)
-    return ok
+    return np.asarray(ok)
 
 
 def check_keypoint_values(people: np.ndarray, layout: KeypointLayout, where: str,
@@ -447,7 +448,7 @@ def _person_point(people: np.ndarray, sources: Sequence[int]) -> np.ndarray:
 
 
 def track_operator(people: Sequence[np.ndarray], layout: KeypointLayout | str,
-                   anchor_px: Sequence[float] | None, *, anchor_neck_px: Sequence[float] | None = None,
+                   anchor_px: npt.ArrayLike | None, *, anchor_neck_px: npt.ArrayLike | None = None,
                    ambiguity_ratio: float = 0.8, gate_px: float = 150.0) -> OperatorTrack:
     """Pick the operator among the people of each frame.
 

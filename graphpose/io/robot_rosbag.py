@@ -12,12 +12,18 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from graphpose.io.robot_import import DEFAULT_SMOOTH_S, twist_from_poses
 from graphpose.io.session import RobotStream
 from graphpose.model.geometry import rotation_from_quaternion
+
+if TYPE_CHECKING:   # the messages' types (deserialize returns object; the ROS 1 classes have the same fields)
+    from rosbags.typesys.stores.ros2_humble import geometry_msgs__msg__PoseStamped as PoseStamped
+    from rosbags.typesys.stores.ros2_humble import geometry_msgs__msg__TwistStamped as TwistStamped
+    from rosbags.typesys.stores.ros2_humble import tf2_msgs__msg__TFMessage as TFMessage
 
 POSE = "geometry_msgs/msg/PoseStamped"
 TF = "tf2_msgs/msg/TFMessage"
@@ -77,7 +83,7 @@ def read_rosbag_robot(bag: str | os.PathLike, *, pose_topic: str, parent: str | 
                                  "--child (the stylus frame)")
             frames: set[tuple[str, str]] = set()
             for connection, _, raw in reader.messages(connections=pose_connections):
-                for tf in reader.deserialize(raw, connection.msgtype).transforms:
+                for tf in cast("TFMessage", reader.deserialize(raw, connection.msgtype)).transforms:
                     pair = (_strip(tf.header.frame_id), _strip(tf.child_frame_id))
                     frames.add(pair)
                     if pair == (_strip(parent), _strip(child)):
@@ -89,13 +95,13 @@ def read_rosbag_robot(bag: str | os.PathLike, *, pose_topic: str, parent: str | 
                 raise ValueError(f"{path}: no transform {parent} -> {child} on {pose_topic}; it holds {found}")
         else:
             for connection, _, raw in reader.messages(connections=pose_connections):
-                msg = reader.deserialize(raw, connection.msgtype)
+                msg = cast("PoseStamped", reader.deserialize(raw, connection.msgtype))
                 p, o = msg.pose.position, msg.pose.orientation
                 samples.append((_stamp(msg.header), np.array([p.x, p.y, p.z]), np.array([o.w, o.x, o.y, o.z])))
         twists: list[tuple[float, np.ndarray]] = []
         if twist_topic is not None:
             for connection, _, raw in reader.messages(connections=connections(twist_topic, (TWIST,), "--twist-topic")):
-                msg = reader.deserialize(raw, connection.msgtype)
+                msg = cast("TwistStamped", reader.deserialize(raw, connection.msgtype))
                 lin, ang = msg.twist.linear, msg.twist.angular
                 twists.append((_stamp(msg.header), np.array([lin.x, lin.y, lin.z, ang.x, ang.y, ang.z])))
     finally:

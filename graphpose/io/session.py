@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform
@@ -22,7 +23,7 @@ from graphpose.model.observations import StylusMeasurement
 SESSION_FORMAT = "graphpose-session/1"
 
 
-def _frozen(a, dtype=float) -> np.ndarray:
+def _frozen(a, dtype: npt.DTypeLike = float) -> np.ndarray:
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a

@@ -9,6 +9,7 @@ import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, TypeVar, overload
 
 import numpy as np
 
@@ -27,6 +28,8 @@ from graphpose.model.geometry import (
 )
 from graphpose.model.keypoints import LAYOUTS
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+
+_T = TypeVar("_T")
 
 # session.toml
 
@@ -108,7 +111,16 @@ class _Toml:
             raise ValueError(f"{self.where(parent, leaf)}: expected a table [{name}]")
         return node
 
-    def value(self, table: str, node: dict, key: str, types: tuple[type, ...], what: str, required: bool = True):
+    @overload
+    def value(self, table: str, node: dict, key: str, types: tuple[type[_T], ...], what: str,
+              required: Literal[True] = True) -> _T: ...
+
+    @overload
+    def value(self, table: str, node: dict, key: str, types: tuple[type[_T], ...], what: str,
+              required: bool) -> _T | None: ...
+
+    def value(self, table: str, node: dict, key: str, types: tuple[type[_T], ...], what: str,
+              required: bool = True) -> _T | None:
         if key not in node:
             if required:
                 raise ValueError(f"{self.where(table) if table else self.path}: no {key} (expected {what})")
@@ -117,6 +129,12 @@ class _Toml:
         if not isinstance(value, types) or isinstance(value, bool) and bool not in types:
             raise ValueError(f"{self.where(table, key)} = {_shown(value)}: expected {what}")
         return value
+
+    @overload
+    def number(self, table: str, node: dict, key: str, what: str, required: Literal[True] = True) -> float: ...
+
+    @overload
+    def number(self, table: str, node: dict, key: str, what: str, required: bool) -> float | None: ...
 
     def number(self, table: str, node: dict, key: str, what: str, required: bool = True) -> float | None:
         value = self.value(table, node, key, (int, float), what, required)
@@ -212,7 +230,7 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
         for segment in SEGMENTS:
             value = doc.number("subject.segment_lengths_m", lengths_node, segment,
                                "a segment length in metres (0.01 to 1.5)")
-            if not 0.01 <= value <= 1.5:  # type: ignore[operator]
+            if not 0.01 <= value <= 1.5:
                 raise ValueError(f"{doc.where('subject.segment_lengths_m', segment)} = {value!r}: expected a "
                                  "segment length in metres (0.01 to 1.5)")
             values[segment] = value

@@ -74,11 +74,11 @@ def parse_bvh(path: str | Path) -> BvhClip:
 
     tokens: list[tuple[str, int]] = []
     motion_line = None
-    for number, text in enumerate(lines, 1):
+    for line_number, text in enumerate(lines, 1):
         if text.strip().upper() == "MOTION":
-            motion_line = number
+            motion_line = line_number
             break
-        tokens.extend((tok, number) for tok in text.replace("{", " { ").replace("}", " } ").split())
+        tokens.extend((tok, line_number) for tok in text.replace("{", " { ").replace("}", " } ").split())
     if not tokens or tokens[0][0].upper() != "HIERARCHY":
         raise ValueError(f"{where}:1: not a BVH file (it must start with HIERARCHY)")
     if motion_line is None:
@@ -254,7 +254,7 @@ def read_bvh(path: str | Path, *, scale: float | str = CMU_UNIT_M, up: Up = "y",
         duplicate = next(n for n in names if names.count(n) > 1)
         line = [j.line for j in clip.joints if j.name == duplicate][1]
         raise ValueError(f"{clip.path}:{line}: joint name {duplicate!r} appears twice")
-    return MarkerTrajectories(frames * clip.frame_time, names, world, clip.path, "bvh",
+    return MarkerTrajectories(frames * clip.frame_time, tuple(names), world, clip.path, "bvh",
                               1.0 / clip.frame_time, frames,
                               {name: world_R[:, j] for j, name in enumerate(names)
                                if clip.joints[j].channels}, tuple(notes), clip.joints[0].line)

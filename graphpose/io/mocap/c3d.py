@@ -59,4 +59,4 @@ def read_c3d(path: str | Path, *, up: Up = "z") -> MarkerTrajectories:
     world = to_world(xyz, up)
     gaps = float(np.mean(np.isnan(xyz)))
     notes = (f"{100 * gaps:.1f}% of marker coordinates are gaps",) if gaps else ()
-    return MarkerTrajectories(frames / rate, labels, world, where, "c3d", rate, frames, {}, notes)
+    return MarkerTrajectories(frames / rate, tuple(labels), world, where, "c3d", rate, frames, {}, notes)

@@ -127,10 +127,11 @@ def model_landmarks(trajectories: MarkerTrajectories, mapping: LandmarkMapping =
         value = np.full((T, 3), np.nan)
         sources[key] = ""
         for alternative in mapping.points.get(key, ()):
-            idx = [by_name.get(_normalise(n)) for n in alternative]
-            if all(i is not None for i in idx):
+            found = [by_name.get(_normalise(n)) for n in alternative]
+            idx = [i for i in found if i is not None]
+            if len(idx) == len(found):
                 value = trajectories.positions[:, idx].mean(axis=1)  # NaN if any is a gap
-                sources[key] = " + ".join(trajectories.names[i] for i in idx)  # type: ignore[index]
+                sources[key] = " + ".join(trajectories.names[i] for i in idx)
                 if len(idx) > 1:
                     sources[key] = f"mean({sources[key]})"
                 break

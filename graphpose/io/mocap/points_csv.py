@@ -63,4 +63,4 @@ def read_points_csv(path: str | Path, *, up: Up = "z") -> MarkerTrajectories:
     points = to_world(table[:, index], up)
     dt = np.diff(t)
     rate = float(1.0 / np.median(dt)) if len(t) > 1 and np.median(dt) > 0 else None
-    return MarkerTrajectories(t, names, points, where, "csv", rate, names_line=1)
+    return MarkerTrajectories(t, tuple(names), points, where, "csv", rate, names_line=1)

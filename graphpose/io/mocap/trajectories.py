@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 CMU_UNIT_M = 0.056444
 """Metres per CMU BVH unit (the cgspeed conversion of the CMU Graphics Lab database)."""
@@ -27,7 +28,7 @@ LENGTH_UNITS_M = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254, "cmu": CMU_UN
 """Length units the readers accept, metres per unit."""
 
 
-def frozen_array(a, dtype=float) -> np.ndarray:
+def frozen_array(a, dtype: npt.DTypeLike = float) -> np.ndarray:
     """A read-only copy of ``a`` (the readers' results are immutable)."""
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)

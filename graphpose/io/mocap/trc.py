@@ -90,5 +90,5 @@ def read_trc(path: str | Path, *, up: Up = "y") -> MarkerTrajectories:
     world = to_world(points, up)
     gaps = float(np.mean(np.isnan(points)))
     notes = (f"{100 * gaps:.1f}% of marker coordinates are gaps",) if gaps else ()
-    return MarkerTrajectories(t, names, world, where, "trc", rate if math.isfinite(rate) else None,
+    return MarkerTrajectories(t, tuple(names), world, where, "trc", rate if math.isfinite(rate) else None,
                               np.asarray(frames), {}, notes, 4)
