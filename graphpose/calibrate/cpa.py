@@ -321,6 +321,7 @@ def estimate_segments(recordings: Mapping[str, RoutineRecording], *,
     m = chair.translation
     up = chair.rotation[:, 1]
     rotation_fit = fits["trunk_rotation"]
+    assert isinstance(rotation_fit, CircleFit)          # the trunk rotation routine is a circle
     axes = {}
     for name in ("trunk_rotation", "trunk_bending"):
         rec = recordings[name]

@@ -20,6 +20,7 @@ from graphpose.calibrate.cpa import (
 )
 from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
 from graphpose.io.files import atomic_path, write_text_atomic
+from graphpose.io.session import Session
 from graphpose.io.session_folder import read_robot_csv, read_session_toml
 from graphpose.io.toml_text import toml_string, toml_where
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
@@ -140,7 +141,7 @@ def calibrate_segments(cpa_dir: str | os.PathLike, *, rng: np.random.Generator |
     return estimate_segments(read_cpa_dir(cpa_dir), rng=rng)
 
 
-def recordings_of(sessions: Mapping[str, object]) -> dict[str, RoutineRecording]:
+def recordings_of(sessions: Mapping[str, Session]) -> dict[str, RoutineRecording]:
     """In-memory routines (``name -> graphpose.io.session.Session``, e.g. a simulation's) as recordings."""
     out = {}
     for name, session in sessions.items():

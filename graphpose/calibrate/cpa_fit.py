@@ -378,6 +378,8 @@ def _drifting_kasa(kind: str, q: np.ndarray, B: np.ndarray, normal: np.ndarray |
     if kind == "sphere":
         x = q
     else:
+        if normal is None:
+            raise ValueError("the algebraic start of a drifting circle needs its plane's normal")
         T = _tangent_basis(normal)
         x = q @ T.T                                               # in-plane coordinates
     dim = x.shape[1]
@@ -389,7 +391,7 @@ def _drifting_kasa(kind: str, q: np.ndarray, B: np.ndarray, normal: np.ndarray |
     if not np.any(r2 > 0):
         return None
     r = float(np.sqrt(np.median(r2[r2 > 0])))
-    if kind == "sphere":
+    if kind == "sphere" or normal is None:
         return C, r
     offset, *_ = np.linalg.lstsq(B, q @ normal, rcond=None)
     return C @ T + offset[:, None] * normal, normal, r
@@ -437,7 +439,8 @@ def _fit(kind: str, points: object, t: object, knot_s: float | None, rng: np.ran
         # the knot spacing from the whole span).
         span = float(np.ptp(np.asarray(t, dtype=float)))
         candidates = []
-        algebraic = _drifting_kasa(kind, q[inliers], B_all[inliers], None if kind == "sphere" else state[1])
+        algebraic = _drifting_kasa(kind, q[inliers], B_all[inliers],
+                                   None if kind == "sphere" else np.asarray(state[1]))
         if algebraic is not None:
             candidates.append(fitter(B_all)(algebraic, inliers))
         current, B_previous = state, ones
@@ -473,11 +476,11 @@ def _fit(kind: str, points: object, t: object, knot_s: float | None, rng: np.ran
     rms = float(scale * np.sqrt(np.mean(e * e) * dof))
     if kind == "sphere":
         cov *= scale**2
-        residuals = scale * all_e
+        scaled = scale * all_e
         centre = path[inliers].mean(axis=0)
-        return SphereFit(centre, float(scale * r), cov, rms, inliers, residuals, path,
+        return SphereFit(centre, float(scale * r), cov, rms, inliers, scaled, path,
                          _cap_range(p[inliers] - centre), knot_s)
-    n = state[1]
+    n = np.asarray(state[1])
     T = _tangent_basis(n)
     S = np.diag([scale, scale, scale, 1.0, 1.0, scale])     # the normal's tangent parameters are angles
     cov = S @ cov @ S
@@ -485,9 +488,9 @@ def _fit(kind: str, points: object, t: object, knot_s: float | None, rng: np.ran
     N7[:3, :3] = np.eye(3)
     N7[3:6, 3:5] = T.T
     N7[6, 5] = 1.0
-    residuals = scale * np.hypot(all_e[:len(q)], all_e[len(q):])
+    scaled = scale * np.hypot(all_e[:len(q)], all_e[len(q):])
     centre = path[inliers].mean(axis=0)
-    return CircleFit(centre, n, float(scale * r), N7 @ cov @ N7.T, rms, inliers, residuals,
+    return CircleFit(centre, n, float(scale * r), N7 @ cov @ N7.T, rms, inliers, scaled,
                      path, (_arc_range(p[inliers] - centre, n),), knot_s)
 
 
@@ -509,7 +512,9 @@ def fit_sphere(points: object, *, t: object = None, knot_s: float | None = None,
         ValueError: too few points, non-finite ones, or points that fit no sphere (all in one plane
             or on one line).
     """
-    return _fit("sphere", points, t, knot_s, rng, block, name)
+    fit = _fit("sphere", points, t, knot_s, rng, block, name)
+    assert isinstance(fit, SphereFit)
+    return fit
 
 
 def fit_circle(points: object, *, t: object = None, knot_s: float | None = None,
@@ -521,7 +526,9 @@ def fit_circle(points: object, *, t: object = None, knot_s: float | None = None,
     Raises:
         ValueError: too few points (3), non-finite ones, or points on one line.
     """
-    return _fit("circle", points, t, knot_s, rng, block, name)
+    fit = _fit("circle", points, t, knot_s, rng, block, name)
+    assert isinstance(fit, CircleFit)
+    return fit
 
 
 def _cap_range(v: np.ndarray) -> tuple[float, float]:

@@ -76,6 +76,7 @@ class IKProblem:
                   global_jacobian: bool = False) -> tuple[np.ndarray, ...]:
         """Residual (T, n), Jacobian wrt q (T, n, 10) [and wrt (pelvis position, heading) (T, n, 4)]."""
         kin = forward_kinematics(BodyModel(self.lengths, Transform.identity()), q, jacobians=True)
+        assert kin.landmark_jacobian is not None and kin.stylus_jacobian is not None   # asked for
         L = np.einsum("tij,tlj->tli", R_pel, kin.landmarks) + p_pel[:, None, :]
         w = self.weights[..., None]
         r = [((L - self.targets) * w).reshape(len(q), -1)]
