@@ -36,7 +36,7 @@ import zlib
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -49,7 +49,7 @@ from graphpose.app.metrics import (
 )
 from graphpose.ergonomics import ACTION_LEVELS, action_level, score_postures
 from graphpose.model.joints import JOINTS, N_JOINTS, limit_excess
-from graphpose.model.problem import SENSOR_MODES
+from graphpose.model.problem import SENSOR_MODES, SensorMode
 
 PAPER_DEVIATION_DEG = {"median": 5.0, "q75": 10.0, "whisker": 23.0}
 """The paper's deviation figures (robot + OpenPose fused, real study; the median is "under 5")."""
@@ -227,7 +227,7 @@ def run_one(spec: RunSpec) -> RunResult:
         if session.reference is None:
             raise ValueError(f"{spec.session.path}: no reference posture")
         chosen = backend(spec.backend)
-        problem = problem_for_session(session, spec.mode)
+        problem = problem_for_session(session, cast(SensorMode, spec.mode))   # Problem checks the mode
         run_started = time.perf_counter()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -416,6 +416,13 @@ def execute(specs: Sequence[RunSpec], workers: int | None = None, scheduler: Any
 # --------------------------------------------------------------------------- statistics
 
 
+def _scored(r: RunResult, values: np.ndarray | None, what: str) -> np.ndarray:
+    """``values``, a field of the successful run ``r`` (a clear error for a run without it)."""
+    if values is None:
+        raise ValueError(f"{r.spec.session.key}, {r.spec.backend}, {r.spec.mode}: a successful run without its {what}")
+    return values
+
+
 def _groups(results: Sequence[RunResult]) -> dict[tuple[str, str, str], list[RunResult]]:
     """Successful runs by (backend, mode, scene), scene ``all`` pooling both."""
     out: dict[tuple[str, str, str], list[RunResult]] = {}
@@ -432,12 +439,12 @@ def deviation_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     ``all`` and ``task`` rows also the 3D landmark errors (mm, :func:`landmark_columns`)."""
     rows = []
     for (b, m, scene), runs in _groups(results).items():
-        pooled = np.concatenate([r.deviation_deg for r in runs])
+        pooled = np.concatenate([_scored(r, r.deviation_deg, "deviations") for r in runs])
         parts: list[tuple[str, str, np.ndarray, dict]] = [("all", "all", pooled, landmark_columns(
             [r.landmark_error_m for r in runs]))]
         for task in sorted({r.spec.session.task for r in runs}):
             mine = [r for r in runs if r.spec.session.task == task]
-            parts.append(("task", task, np.concatenate([r.deviation_deg for r in mine]),
+            parts.append(("task", task, np.concatenate([_scored(r, r.deviation_deg, "deviations") for r in mine]),
                           landmark_columns([r.landmark_error_m for r in mine])))
         parts += [("joint", j.name, pooled[:, j.index], {}) for j in JOINTS]
         for by, group, values, landmarks in parts:
@@ -462,7 +469,8 @@ def rula_trials(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     for r in results:
         if r.ok:
             s = r.spec.session
-            ref, est = int(r.rula_reference.max()), int(r.rula_estimate.max())
+            ref = int(_scored(r, r.rula_reference, "reference RULA").max())
+            est = int(_scored(r, r.rula_estimate, "estimate's RULA").max())
             rows.append({"session": s.key, "subject": s.subject, "task": s.task, "scene": s.scene,
                          "backend": r.spec.backend, "mode": r.spec.mode, "reference_max": ref, "estimate_max": est,
                          "reference_level": int(action_level(ref)), "estimate_level": int(action_level(est))})
@@ -473,8 +481,8 @@ def rula_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     """The paper's RULA table per backend, mode and scene (% same maximum, % same interpretation)."""
     rows = []
     for (b, m, scene), runs in _groups(results).items():
-        same_max, same_level = rula_agreement([int(r.rula_reference.max()) for r in runs],
-                                              [int(r.rula_estimate.max()) for r in runs])
+        same_max, same_level = rula_agreement([int(_scored(r, r.rula_reference, "reference RULA").max()) for r in runs],
+                                              [int(_scored(r, r.rula_estimate, "estimate's RULA").max()) for r in runs])
         paper = PAPER_RULA_PCT.get(m, (None, None))
         rows.append({"backend": b, "mode": m, "scene": scene, "trials": len(runs), "same_max_pct": same_max,
                      "same_level_pct": same_level, "paper_same_max_pct": paper[0], "paper_same_level_pct": paper[1]})
@@ -489,8 +497,8 @@ def risk_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
         runs = [r for r in runs if r.level_probability is not None]
         if not runs:
             continue
-        p = np.concatenate([r.level_probability for r in runs])
-        ref = np.concatenate([action_level(r.rula_reference) for r in runs]) - 1
+        p = np.concatenate([_scored(r, r.level_probability, "level probabilities") for r in runs])
+        ref = np.concatenate([action_level(_scored(r, r.rula_reference, "reference RULA")) for r in runs]) - 1
         inside = credible_levels(p)
         rows.append({"backend": b, "mode": m, "scene": scene, "steps": len(p),
                      "coverage_90_pct": float(100 * inside[np.arange(len(p)), ref].mean()),
@@ -589,6 +597,6 @@ def findings(results: Sequence[RunResult]) -> list[dict[str, Any]]:
                 if (b, m, "occluded") in dev and (b, m, "clear") in dev}
         if "camera" in gain and len(gain) > 1:
             out.append({"backend": b, "finding": "camera-only is hurt most by occlusion",
-                        "holds": bool(max(gain, key=gain.get) == "camera"),
+                        "holds": bool(max(gain, key=lambda mode: gain[mode]) == "camera"),
                         "detail": "; ".join(f"{m} {g:+.1f} deg" for m, g in gain.items())})
     return out

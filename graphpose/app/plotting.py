@@ -81,7 +81,8 @@ def body_model_figure(body: BodyModel) -> Figure:
         _draw_view(ax, zero.landmarks, view, color="k", marker="o", lw=2)
         h, v, title, xlabel, ylabel = _VIEWS[view]
         for k, name in enumerate(LANDMARKS):
-            ax.annotate(name, zero.landmarks[k, [h, v]], textcoords="offset points", xytext=(4, 2), fontsize=7)
+            ax.annotate(name, (zero.landmarks[k, h], zero.landmarks[k, v]), textcoords="offset points",
+                        xytext=(4, 2), fontsize=7)
         ax.set(title=f"zero posture, {title}", xlabel=xlabel, ylabel=ylabel, aspect="equal")
         ax.grid(alpha=0.3)
     for n, joint in enumerate(JOINTS):

@@ -28,7 +28,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from graphpose.app import compare as cmp
-from graphpose.app.compare import RunResult
+from graphpose.app.compare import RunResult, _scored
 from graphpose.app.metrics import LANDMARK_COLUMNS
 from graphpose.app.plotting import save_figure
 from graphpose.ergonomics import ACTION_LEVELS, action_level
@@ -95,6 +95,11 @@ def run_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
 # --------------------------------------------------------------------------- figures
 
 
+def _deviations(r: RunResult) -> np.ndarray:
+    """The successful run ``r``'s deviations from the reference (S, 10), deg."""
+    return _scored(r, r.deviation_deg, "deviations")
+
+
 def _ok(results: Sequence[RunResult], scene: str | None = None) -> list[RunResult]:
     return [r for r in results if r.ok and (scene in (None, "all") or r.spec.session.scene == scene)]
 
@@ -154,10 +159,10 @@ def deviation_figure(results: Sequence[RunResult], by: str, scene: str) -> Figur
         for mode in _order(r.spec.mode for r in runs if r.spec.backend == b):
             mine = [r for r in runs if r.spec.backend == b and r.spec.mode == mode]
             if by == "joint":
-                pooled = np.concatenate([r.deviation_deg for r in mine])
+                pooled = np.concatenate([_deviations(r) for r in mine])
                 data = {j.name: pooled[:, j.index] for j in JOINTS}
             else:
-                data = {g: np.concatenate([r.deviation_deg for r in mine if r.spec.session.task == g]).ravel()
+                data = {g: np.concatenate([_deviations(r) for r in mine if r.spec.session.task == g]).ravel()
                         for g in groups if any(r.spec.session.task == g for r in mine)}
             series.append((mode, MODE_COLOURS.get(mode, "tab:gray"), data))
         _boxes(ax, groups, series)
@@ -187,7 +192,7 @@ def occlusion_figure(results: Sequence[RunResult]) -> Figure:
             ax = axes[i, k]
             series = []
             for scene, colour in (("clear", "tab:gray"), ("occluded", "tab:red")):
-                mine = [r.deviation_deg for r in runs if r.spec.backend == b and r.spec.mode == mode
+                mine = [_deviations(r) for r in runs if r.spec.backend == b and r.spec.mode == mode
                         and r.spec.session.scene == scene]
                 if mine:
                     pooled = np.concatenate(mine)
@@ -253,14 +258,20 @@ def spread_figure(results: Sequence[RunResult], session: str,
             ax = figure.add_subplot(2, 2, 2 * row + col + 1)
             for r in runs:
                 steps = slice(0, FIRST_STEPS) if col == 0 else slice(None)
-                t, mean, sd = r.t[steps], np.rad2deg(r.center[steps, j]), np.rad2deg(r.q_std[steps, j])
+                t = _scored(r, r.t, "times")[steps]
+                mean = np.rad2deg(_scored(r, r.center, "posterior mean")[steps, j])
+                sd = np.rad2deg(_scored(r, r.q_std, "posterior sd")[steps, j])
                 colour = MODE_COLOURS.get(r.spec.mode, "tab:gray")
                 style = _STYLES[backends.index(r.spec.backend) % len(_STYLES)]
                 ax.plot(t, mean, style, color=colour, lw=1.2, label=f"{r.spec.backend} {r.spec.mode}")
                 ax.fill_between(t, mean - sd, mean + sd, color=colour, alpha=0.15)
             if reference is not None:
                 rt, rq = reference
-                end = runs[0].t[min(FIRST_STEPS, len(runs[0].t)) - 1] if col == 0 and runs else rt[-1]
+                if col == 0 and runs:
+                    first_t = _scored(runs[0], runs[0].t, "times")
+                    end = first_t[min(FIRST_STEPS, len(first_t)) - 1]
+                else:
+                    end = rt[-1]
                 keep = rt <= end
                 ax.plot(rt[keep], np.rad2deg(rq[keep, j]), color="k", lw=1, label="reference")
             ax.set(title=f"{name}, {title}", xlabel="t (s)", ylabel=f"{name.replace('_', ' ')} (deg)")
@@ -280,12 +291,13 @@ def risk_figure(results: Sequence[RunResult], session: str) -> Figure:
     colours = ("tab:green", "gold", "tab:orange", "tab:red")
     for n, r in enumerate(runs):
         ax = figure.add_subplot(len(runs), 1, n + 1)
-        t = r.t[r.used]
-        ax.stackplot(t, r.level_probability.T, colors=colours, alpha=0.7,
+        t = _scored(r, r.t, "times")[_scored(r, r.used, "used steps")]
+        ax.stackplot(t, _scored(r, r.level_probability, "level probabilities").T, colors=colours, alpha=0.7,
                      labels=[f"P(level {k})" for k in ACTION_LEVELS])
         ax.set(ylim=(0, 1), ylabel="P(level)", title=f"{r.spec.backend} {r.spec.mode}")
         right = ax.twinx()
-        right.plot(t, level_height(action_level(r.rula_reference)), "k.", ms=3, label="reference level (right axis)")
+        reference_level = action_level(_scored(r, r.rula_reference, "reference RULA"))
+        right.plot(t, level_height(reference_level), "k.", ms=3, label="reference level (right axis)")
         right.set(ylim=(0, 1), ylabel="reference level")
         right.set_yticks(level_height(np.array(list(ACTION_LEVELS))), [str(k) for k in ACTION_LEVELS])
         if n == 0:

@@ -141,7 +141,8 @@ def _rula(folder: Path, posture: PostureFile, body) -> tuple[np.ndarray, np.ndar
 def _legend_right(figure_or_axes, handles=None, labels=None, **kwargs) -> None:
     """A legend to the right of the axes (or the figure), never over the data."""
     if isinstance(figure_or_axes, Figure):
-        figure_or_axes.legend(handles, labels, loc="outside right upper", fontsize=8, **kwargs)
+        figure_or_axes.legend(*(() if handles is None or labels is None else (handles, labels)),
+                              loc="outside right upper", fontsize=8, **kwargs)
     else:
         figure_or_axes.legend(*(() if handles is None else (handles, labels)), fontsize=8, loc="upper left",
                               bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
@@ -249,6 +250,8 @@ def _frame_image(kind: str, where: Path, frame: int, capture=None) -> np.ndarray
     import cv2
 
     if kind == "video":
+        if capture is None:
+            raise ValueError(f"{where}: reading a video frame needs its opened cv2.VideoCapture")
         capture.set(cv2.CAP_PROP_POS_FRAMES, frame)
         ok, image = capture.read()
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if ok else None

@@ -73,7 +73,8 @@ def _run_compare(args: argparse.Namespace) -> int:
     if failed:
         print(f"{len(failed)} run(s) FAILED (left out of the statistics, listed in the report):", file=sys.stderr)
         for r in failed:
-            print(f"  {r.spec.session.key} {r.spec.backend} {r.spec.mode}: {r.error.splitlines()[-1]}", file=sys.stderr)
+            last = (r.error or "no message").splitlines()[-1]
+            print(f"  {r.spec.session.key} {r.spec.backend} {r.spec.mode}: {last}", file=sys.stderr)
     print(f"report: {out / 'index.html'}")
     return 1 if failed else 0
 

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
 from graphpose.calibrate.retarget import PELVIS_MODES, Retargeted, retarget
+from graphpose.calibrate.retarget.pelvis import PelvisMode
 from graphpose.io.files import write_csv_atomic, write_text_atomic
 from graphpose.io.mocap import (
     DEFAULT_MAPPING,
@@ -43,10 +45,10 @@ def parse_lengths(text: str) -> dict[str, float]:
     return lengths
 
 
-def parse_pelvis(text: str) -> str | Transform:
+def parse_pelvis(text: str) -> PelvisMode | Transform:
     """A mode name, or ``x,y,z`` / ``x,y,z,qw,qx,qy,qz`` (``T_world_pelvis``, m, unit quaternion)."""
     if text in PELVIS_MODES:
-        return text
+        return cast(PelvisMode, text)
     try:
         numbers = [float(v) for v in text.split(",")]
     except ValueError:

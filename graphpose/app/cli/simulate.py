@@ -195,6 +195,7 @@ def _run_study(args: argparse.Namespace) -> int:
             for subject in range(1, args.subjects + 1):
                 for task in TASKS:
                     sim = simulate_session(subject, task, args.seed, settings)
+                    assert sim.subject is not None          # a simulated participant, not a replay
                     relative = Path("occluded" if occlusion else "clear") / f"{sim.subject.name}_{task}"
                     write_simulated(staging / relative, sim)
                     sessions.append({"path": str(relative), "subject": sim.subject.name, "task": task,
