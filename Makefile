@@ -23,11 +23,13 @@ run: $(BIN)/activate
 	$(BIN)/graphpose simulate-study $(OUT)/real-motion --bundled-motion --seed 1
 	$(BIN)/graphpose compare $(OUT)/real-motion --backends pf,smoother,fixed-lag,nlp --sensors fused --burn-in 0 --out $(OUT)/compare-real-motion
 
-# Installs graphpose with every backend and the test tools, lints (ruff) and runs the whole test
-# suite. pyright joins once it is clean (pyproject's [tool.pyright]; run it by hand meanwhile).
+# Installs graphpose with every backend and the test tools; lints (ruff), type-checks (pyright,
+# basic, against this environment's packages, with its own Node from PyPI) and runs the whole
+# test suite.
 test: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e ".[all,test]"
 	$(BIN)/ruff check .
+	$(BIN)/pyright --pythonpath $(BIN)/python
 	$(BIN)/python -m pytest
 
 bench: $(BIN)/activate

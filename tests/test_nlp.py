@@ -276,7 +276,7 @@ def test_casadi_robust_terms_equal_the_numpy_losses(kind):
     if kind == "huber":     # both sides of the threshold are exercised
         assert weight[3] == 1.0 and weight[5] < 1.0
     with pytest.raises(ValueError, match="robust loss"):
-        robust_terms(ca, "tukey", ca.DM(s2), c)
+        robust_terms(ca, "tukey", ca.DM(s2), c)  # pyright: ignore[reportArgumentType]  (deliberately invalid)
 
 
 # The optimum: the factor graph's where no limit is active, the limits' where they are.
