@@ -760,3 +760,11 @@ def test_the_compiled_float32_normals_are_numpys_to_a_few_ulp(session):
         assert ulp.max() <= 8, ulp.max()
         np.testing.assert_array_equal(b, b.astype(np.float32))        # float32 values
         assert slow.rng.random() == fast.rng.random()
+
+
+@pytest.mark.parametrize("field, value, message", [("n_particles", 1, "n_particles must be at least 2"),
+                                                   ("manifold_iterations", 0, "manifold_iterations must be at least 1"),
+                                                   ("precision", "float16", "precision must be")])
+def test_a_configuration_that_cannot_run_is_refused(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        ParticleFilterConfig(**{field: value})

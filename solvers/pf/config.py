@@ -116,6 +116,8 @@ class ParticleFilterConfig:
     def __post_init__(self) -> None:
         if self.n_particles < 2:
             raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
+        if self.manifold_iterations < 1:
+            raise ValueError(f"manifold_iterations must be at least 1, got {self.manifold_iterations}")
         if self.precision not in ("float64", "float32"):
             raise ValueError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
         if self.proposal not in ("bootstrap", "manifold"):
