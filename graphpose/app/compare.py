@@ -416,7 +416,7 @@ def execute(specs: Sequence[RunSpec], workers: int | None = None, scheduler: Any
 # --------------------------------------------------------------------------- statistics
 
 
-def _scored(r: RunResult, values: np.ndarray | None, what: str) -> np.ndarray:
+def scored_values(r: RunResult, values: np.ndarray | None, what: str) -> np.ndarray:
     """``values``, a field of the successful run ``r`` (a clear error for a run without it)."""
     if values is None:
         raise ValueError(f"{r.spec.session.key}, {r.spec.backend}, {r.spec.mode}: a successful run without its {what}")
@@ -439,12 +439,12 @@ def deviation_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     ``all`` and ``task`` rows also the 3D landmark errors (mm, :func:`landmark_columns`)."""
     rows = []
     for (b, m, scene), runs in _groups(results).items():
-        pooled = np.concatenate([_scored(r, r.deviation_deg, "deviations") for r in runs])
+        pooled = np.concatenate([scored_values(r, r.deviation_deg, "deviations") for r in runs])
         parts: list[tuple[str, str, np.ndarray, dict]] = [("all", "all", pooled, landmark_columns(
             [r.landmark_error_m for r in runs]))]
         for task in sorted({r.spec.session.task for r in runs}):
             mine = [r for r in runs if r.spec.session.task == task]
-            parts.append(("task", task, np.concatenate([_scored(r, r.deviation_deg, "deviations") for r in mine]),
+            parts.append(("task", task, np.concatenate([scored_values(r, r.deviation_deg, "deviations") for r in mine]),
                           landmark_columns([r.landmark_error_m for r in mine])))
         parts += [("joint", j.name, pooled[:, j.index], {}) for j in JOINTS]
         for by, group, values, landmarks in parts:
@@ -469,8 +469,8 @@ def rula_trials(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     for r in results:
         if r.ok:
             s = r.spec.session
-            ref = int(_scored(r, r.rula_reference, "reference RULA").max())
-            est = int(_scored(r, r.rula_estimate, "estimate's RULA").max())
+            ref = int(scored_values(r, r.rula_reference, "reference RULA").max())
+            est = int(scored_values(r, r.rula_estimate, "estimate's RULA").max())
             rows.append({"session": s.key, "subject": s.subject, "task": s.task, "scene": s.scene,
                          "backend": r.spec.backend, "mode": r.spec.mode, "reference_max": ref, "estimate_max": est,
                          "reference_level": int(action_level(ref)), "estimate_level": int(action_level(est))})
@@ -481,8 +481,9 @@ def rula_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
     """The paper's RULA table per backend, mode and scene (% same maximum, % same interpretation)."""
     rows = []
     for (b, m, scene), runs in _groups(results).items():
-        same_max, same_level = rula_agreement([int(_scored(r, r.rula_reference, "reference RULA").max()) for r in runs],
-                                              [int(_scored(r, r.rula_estimate, "estimate's RULA").max()) for r in runs])
+        reference = [int(scored_values(r, r.rula_reference, "reference RULA").max()) for r in runs]
+        estimated = [int(scored_values(r, r.rula_estimate, "estimate's RULA").max()) for r in runs]
+        same_max, same_level = rula_agreement(reference, estimated)
         paper = PAPER_RULA_PCT.get(m, (None, None))
         rows.append({"backend": b, "mode": m, "scene": scene, "trials": len(runs), "same_max_pct": same_max,
                      "same_level_pct": same_level, "paper_same_max_pct": paper[0], "paper_same_level_pct": paper[1]})
@@ -497,8 +498,8 @@ def risk_table(results: Sequence[RunResult]) -> list[dict[str, Any]]:
         runs = [r for r in runs if r.level_probability is not None]
         if not runs:
             continue
-        p = np.concatenate([_scored(r, r.level_probability, "level probabilities") for r in runs])
-        ref = np.concatenate([action_level(_scored(r, r.rula_reference, "reference RULA")) for r in runs]) - 1
+        p = np.concatenate([scored_values(r, r.level_probability, "level probabilities") for r in runs])
+        ref = np.concatenate([action_level(scored_values(r, r.rula_reference, "reference RULA")) for r in runs]) - 1
         inside = credible_levels(p)
         rows.append({"backend": b, "mode": m, "scene": scene, "steps": len(p),
                      "coverage_90_pct": float(100 * inside[np.arange(len(p)), ref].mean()),

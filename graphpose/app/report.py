@@ -28,7 +28,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from graphpose.app import compare as cmp
-from graphpose.app.compare import RunResult, _scored
+from graphpose.app.compare import RunResult, scored_values
 from graphpose.app.metrics import LANDMARK_COLUMNS
 from graphpose.app.plotting import save_figure
 from graphpose.ergonomics import ACTION_LEVELS, action_level
@@ -97,7 +97,7 @@ def run_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
 
 def _deviations(r: RunResult) -> np.ndarray:
     """The successful run ``r``'s deviations from the reference (S, 10), deg."""
-    return _scored(r, r.deviation_deg, "deviations")
+    return scored_values(r, r.deviation_deg, "deviations")
 
 
 def _ok(results: Sequence[RunResult], scene: str | None = None) -> list[RunResult]:
@@ -258,9 +258,9 @@ def spread_figure(results: Sequence[RunResult], session: str,
             ax = figure.add_subplot(2, 2, 2 * row + col + 1)
             for r in runs:
                 steps = slice(0, FIRST_STEPS) if col == 0 else slice(None)
-                t = _scored(r, r.t, "times")[steps]
-                mean = np.rad2deg(_scored(r, r.center, "posterior mean")[steps, j])
-                sd = np.rad2deg(_scored(r, r.q_std, "posterior sd")[steps, j])
+                t = scored_values(r, r.t, "times")[steps]
+                mean = np.rad2deg(scored_values(r, r.center, "posterior mean")[steps, j])
+                sd = np.rad2deg(scored_values(r, r.q_std, "posterior sd")[steps, j])
                 colour = MODE_COLOURS.get(r.spec.mode, "tab:gray")
                 style = _STYLES[backends.index(r.spec.backend) % len(_STYLES)]
                 ax.plot(t, mean, style, color=colour, lw=1.2, label=f"{r.spec.backend} {r.spec.mode}")
@@ -268,7 +268,7 @@ def spread_figure(results: Sequence[RunResult], session: str,
             if reference is not None:
                 rt, rq = reference
                 if col == 0 and runs:
-                    first_t = _scored(runs[0], runs[0].t, "times")
+                    first_t = scored_values(runs[0], runs[0].t, "times")
                     end = first_t[min(FIRST_STEPS, len(first_t)) - 1]
                 else:
                     end = rt[-1]
@@ -291,12 +291,12 @@ def risk_figure(results: Sequence[RunResult], session: str) -> Figure:
     colours = ("tab:green", "gold", "tab:orange", "tab:red")
     for n, r in enumerate(runs):
         ax = figure.add_subplot(len(runs), 1, n + 1)
-        t = _scored(r, r.t, "times")[_scored(r, r.used, "used steps")]
-        ax.stackplot(t, _scored(r, r.level_probability, "level probabilities").T, colors=colours, alpha=0.7,
+        t = scored_values(r, r.t, "times")[scored_values(r, r.used, "used steps")]
+        ax.stackplot(t, scored_values(r, r.level_probability, "level probabilities").T, colors=colours, alpha=0.7,
                      labels=[f"P(level {k})" for k in ACTION_LEVELS])
         ax.set(ylim=(0, 1), ylabel="P(level)", title=f"{r.spec.backend} {r.spec.mode}")
         right = ax.twinx()
-        reference_level = action_level(_scored(r, r.rula_reference, "reference RULA"))
+        reference_level = action_level(scored_values(r, r.rula_reference, "reference RULA"))
         right.plot(t, level_height(reference_level), "k.", ms=3, label="reference level (right axis)")
         right.set(ylim=(0, 1), ylabel="reference level")
         right.set_yticks(level_height(np.array(list(ACTION_LEVELS))), [str(k) for k in ACTION_LEVELS])
