@@ -75,7 +75,7 @@ class RecordedMotion:
 
 def _spline(t: np.ndarray, y: np.ndarray):
     """A C2 cubic spline through the samples (natural ends), evaluated with its derivative."""
-    from scipy.interpolate import CubicSpline  # scipy: a dependency of the replay alone
+    from scipy.interpolate import CubicSpline  # loaded when motion is replayed, not with every command
 
     return CubicSpline(t, y, axis=0, bc_type="natural")
 
