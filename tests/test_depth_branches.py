@@ -18,13 +18,17 @@ def _session():
     return simulate_session(4, "a", 2, SimulationSettings(duration=2.0)).session
 
 
-def test_the_mirrored_arm_projects_where_the_arm_does_with_its_segment_lengths():
+def _true_arm():
+    """The simulated session's true posture as an estimate, its body, camera and landmarks."""
     session = _session()
     truth = session.reference
     assert truth is not None
     estimate = Estimate(truth.t, truth.q, np.gradient(truth.q, truth.t, axis=0), backend="truth")
-    body, camera = session.body, session.camera
-    original = forward_kinematics(body, truth.q).landmarks
+    return estimate, session.body, session.camera, forward_kinematics(session.body, truth.q).landmarks
+
+
+def test_the_mirrored_arm_projects_where_the_arm_does_with_its_segment_lengths():
+    estimate, body, camera, original = _true_arm()
     mirrored = mirrored_landmarks(estimate, body, camera)
     np.testing.assert_allclose(np.linalg.norm(mirrored[:, E] - mirrored[:, S], axis=1), body.lengths.upper_arm,
                                rtol=1e-9)
@@ -84,12 +88,7 @@ def test_camera_alone_the_smoother_compares_every_branch():
 
 
 def test_each_arm_segment_flips_on_its_own():
-    session = _session()
-    truth = session.reference
-    assert truth is not None
-    estimate = Estimate(truth.t, truth.q, np.gradient(truth.q, truth.t, axis=0), backend="truth")
-    body, camera = session.body, session.camera
-    original = forward_kinematics(body, truth.q).landmarks
+    estimate, body, camera, original = _true_arm()
     forearm_only = mirrored_landmarks(estimate, body, camera, elbow=False, wrist=True)
     np.testing.assert_allclose(forearm_only[:, E], original[:, E])
     assert np.median(np.linalg.norm(forearm_only[:, W] - original[:, W], axis=1)) > 0.01

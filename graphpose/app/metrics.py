@@ -12,6 +12,9 @@ from typing import NamedTuple
 
 import numpy as np
 
+from graphpose.io.session_tables import read_reference_keypoints3d
+from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+
 
 class DeviationSummary(NamedTuple):
     median: float
@@ -81,9 +84,6 @@ def session_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> dict
     """The landmark errors of postures ``q`` at ``t`` (of ``body``: the session's, or with the
     estimate's own segment lengths) against the session folder's ``reference_keypoints3d.csv``;
     None when the folder has none."""
-    from graphpose.io.session_tables import read_reference_keypoints3d
-    from graphpose.model.kinematics import LANDMARKS, forward_kinematics
-
     path = None if session.path is None else session.path / "reference_keypoints3d.csv"
     if path is None or not path.is_file():
         return None
@@ -96,8 +96,6 @@ def reference_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> di
     """The landmark errors of postures ``q`` at ``t``: against ``reference_keypoints3d.csv`` when
     the folder has it, else against the landmarks of the session's reference posture through the
     same body (a simulated session's truth); None when the session has neither."""
-    from graphpose.model.kinematics import LANDMARKS, forward_kinematics
-
     errors = session_landmark_errors(session, t, q, body)
     if errors is not None or session.reference is None:
         return errors

@@ -7,7 +7,7 @@ consume them as they are, in time order.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -176,8 +176,6 @@ class Session:
 def session_until(session: Session, t_end: float) -> Session:
     """The part of ``session`` up to ``t_end`` (inclusive): what an online estimator has seen by
     then (both streams and the reference cut there)."""
-    from dataclasses import replace
-
     kp, rb = session.keypoints, session.robot
     k, r = kp.t <= t_end, rb.t <= t_end
     keypoints = replace(kp, t=kp.t[k], frame=kp.frame[k], pixels=kp.pixels[k], confidence=kp.confidence[k])
