@@ -16,6 +16,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from graphpose.calibrate.retarget.ik import solve_ik  # the posture from landmarks: re-targeting's IK
 from graphpose.model.estimate import Estimate
 from graphpose.model.kinematics import LANDMARKS, forward_kinematics
 
@@ -73,8 +74,6 @@ def mirrored_landmarks(estimate: Estimate, body, camera, elbow: bool = True, wri
 def mirrored_start(estimate: Estimate, body, camera, elbow: bool = True, wrist: bool = True) -> Estimate:
     """Another branch of ``estimate`` as a start: postures fitted to :func:`mirrored_landmarks`
     by the re-targeting's inverse kinematics (the trunk kept where it was)."""
-    from graphpose.calibrate.retarget.ik import solve_ik  # the posture from landmarks: re-targeting's IK
-
     targets = mirrored_landmarks(estimate, body, camera, elbow, wrist)
     targets[:, LANDMARKS.index("MidHip")] = np.nan
     q, _, _ = solve_ik(body.lengths, targets, body.T_world_pelvis, free=np.ones(len(estimate.q[0]), dtype=bool))

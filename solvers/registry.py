@@ -19,9 +19,11 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
+from graphpose.io.session import session_until
 from graphpose.model.estimate import Estimate
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingConfig
+from solvers.depth_branches import BRANCHES, choose_branch, mirrored_start
 from solvers.protocol import OnlineEstimator, OnlineEstimatorFactory, Progress, WarmStart
 
 if TYPE_CHECKING:
@@ -398,8 +400,6 @@ def _both_depth_branches(session, problem: Problem, options: BackendOptions, est
     """Camera alone: the smoother from the other depth branches of its estimate too (each arm
     segment flipped in depth), the best fit kept, with deviations that hold the others whose fits tie
     (:mod:`solvers.depth_branches`)."""
-    from solvers.depth_branches import BRANCHES, choose_branch, mirrored_start
-
     started = time.perf_counter()
     others = [run_smoother(session, problem, smoother_config(options), options.seed,
                            initial=mirrored_start(estimate, problem.body, session.camera, elbow, wrist))
@@ -440,8 +440,6 @@ def _calibrated_density(session, problem: Problem, options: BackendOptions, prog
     batch smoother's EM on them; ``BackendOptions.calibration_s``), with that smoother's estimate
     of them (``"estimate"``: the warm-up, reported at the calibration's end); None when the
     session is too short to leave anything after it."""
-    from graphpose.io.session import session_until
-
     start = min(s.t[0] for s in (session.keypoints, session.robot) if len(s))
     if session.duration < options.calibration_s + options.lag_s:
         return None, {}, progress
