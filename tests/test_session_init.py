@@ -170,3 +170,30 @@ def test_a_solver_failure_is_one_clear_line_and_exit_2(tmp_path, capsys, monkeyp
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("graphpose estimate: error: smoother (camera) on ") and "Traceback" not in err
     assert "the solver failed (Indeterminate linear system detected while working near variable 98)" in err
+
+
+def test_a_session_given_the_pose2sim_file_estimates_what_its_opencv_conversion_does(tmp_path, capsys):
+    """Calib_qualisys.toml's cam_01 and cam01_opencv.yml hold the same numbers, which read as the same
+    doubles (compared exactly here), so the two sessions' camera-only estimates agree exactly."""
+    a, b = read_any_camera(CALIB, "cam_01"), read_any_camera(YML)
+    for name in ("camera_matrix", "distortion"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    np.testing.assert_array_equal(a.require_extrinsics().rotation, b.require_extrinsics().rotation)
+    np.testing.assert_array_equal(a.require_extrinsics().translation, b.require_extrinsics().translation)
+    outputs = {}
+    for label, camera in (("toml", ["--camera", str(CALIB), "--camera-name", "cam_01"]),
+                          ("yml", ["--camera", str(YML)])):
+        session = tmp_path / label
+        assert main(["init", str(session), "--keypoints", str(JSON), "--fps", "60", "--subject-stature", "1.72",
+                     *camera]) == 0
+        out = tmp_path / f"{label}_pf"
+        assert main(["estimate", str(session), "--sensors", "camera", "--backend", "pf", "--particles", "100",
+                     "--seed", "3", "--out", str(out)]) == 0
+        outputs[label] = out
+    capsys.readouterr()
+    assert (tmp_path / "toml" / "session.toml").read_text().replace('"toml"', '"yml"') == \
+        (tmp_path / "yml" / "session.toml").read_text()
+    for name in ("posture.csv", "keypoints3d.csv"):
+        text = (outputs["toml"] / name).read_text()
+        assert len(text.splitlines()) == 101, name
+        assert text == (outputs["yml"] / name).read_text(), name
