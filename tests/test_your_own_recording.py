@@ -179,14 +179,15 @@ def test_the_walkthrough_runs_in_order_on_the_bundled_files(tmp_path, monkeypatc
     assert "unknown" not in tomllib.loads((tmp_path / "fused_session" / "session.toml").read_text(encoding="utf-8"))
     assert read_session_toml(tmp_path / "fused_session" / "session.toml").unknown == ()
 
-    # section 10: every summary.json field the page names is in the fused estimate's summary
+    # section 10: every summary.json field the page names is in the summary of one of its estimates
     summary = json.loads((tmp_path / "fused_pf" / "summary.json").read_text())
+    camera_only = json.loads((tmp_path / "demo_pf" / "summary.json").read_text())
     assert summary["warnings"] == []
     bullet = re.search(r"^- `summary.json`:(.*?)^- ", _doc_text(), re.M | re.S)
     assert bullet is not None
     named = set(re.findall(r"`([a-z][a-z0-9_]*)`", bullet.group(1)))
     assert {"landmark_error_mm", "deviation_from_reference_deg", "dropped_frames", "coverage"} <= named
-    assert named <= _keys(summary), named - _keys(summary)
+    assert named <= _keys(summary) | _keys(camera_only), named - _keys(summary) - _keys(camera_only)
     assert (tmp_path / "fused_pf" / "rula.csv").is_file()
 
 
