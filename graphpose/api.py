@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import TYPE_CHECKING, Literal, cast, overload
 
+from graphpose.calibrate.chair import with_estimated_chair
 from graphpose.ergonomics import RulaProfile, RulaThresholds, grand_score_distribution, score_postures
 from graphpose.ergonomics.posture import Measurements
 from graphpose.ergonomics.worksheet import WorksheetScores
@@ -45,6 +46,10 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
         **options: fields of :class:`solvers.registry.BackendOptions` (e.g. ``particles=500``,
             ``validity=True``, ``keypoint_offset_std_m=0.009``); an unknown name is a TypeError.
 
+    A camera-only estimate of a session whose chair nobody measured (session.toml lists
+    ``geometry.world_pelvis`` as unknown) first estimates the chair from the keypoints
+    (:func:`graphpose.calibrate.chair.estimate_chair`; ``diagnostics["chair_estimate"]``).
+
     Raises:
         ValueError: an unknown backend or sensor mode, or options the backend refuses.
         ImportError: the backend's solver library is missing (the message names the extra).
@@ -53,8 +58,13 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
     from solvers.registry import backend as backend_named
 
     chosen = backend_named(backend)
+    settings = replace(BackendOptions(seed=seed), **options)
+    session, chair = with_estimated_chair(session, sensors, settings.keypoint_std_px)
     problem = problem_for_session(session, sensors)
-    return chosen.run(session, problem, replace(BackendOptions(seed=seed), **options), progress)
+    result = chosen.run(session, problem, settings, progress)
+    if chair is not None:
+        result.diagnostics["chair_estimate"] = chair.summary()
+    return result
 
 
 @overload

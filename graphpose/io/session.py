@@ -148,6 +148,9 @@ class Session:
     """Reference posture for evaluation, when recorded."""
     path: Path | None = None
     """Folder the session was read from."""
+    unknown: tuple[str, ...] = ()
+    """The geometry and subject values that are placeholders, not measurements (session.toml's
+    ``unknown``), e.g. ``geometry.world_pelvis`` when nobody measured the chair."""
 
     def __post_init__(self) -> None:
         if self.camera.T_camera_world is None:

@@ -218,7 +218,8 @@ def read_session(path: str | os.PathLike, *, strict: bool = False,
         np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
     reference = read_reference_csv(config.files["reference"]) if config.files["reference"].exists() else None
     return Session(config.name, config.subject, camera, keypoints, robot, config.T_world_pelvis,
-                   config.T_world_robot, config.T_grasp_stylus, config.task, reference, folder)
+                   config.T_world_robot, config.T_grasp_stylus, config.task, reference, folder,
+                   config.unknown)
 
 
 # Writing.

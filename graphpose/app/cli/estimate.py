@@ -22,6 +22,7 @@ from graphpose.app.metrics import (
 )
 from graphpose.app.progress import ProgressBar
 from graphpose.app.rula_output import write_estimate_rula
+from graphpose.calibrate.chair import with_estimated_chair
 from graphpose.io.estimate_files import ESTIMATE_FILES, write_estimate
 from graphpose.io.files import check_output_folder, replace_folder
 from graphpose.model.joints import JOINTS
@@ -93,6 +94,14 @@ def _run_estimate(args: argparse.Namespace) -> int:
     chosen = backend(args.backend)
     check_output_folder(args.out, force=args.force)
     session, checks = _load(args)
+    session, chair = with_estimated_chair(session, args.sensors, BackendOptions.keypoint_std_px)
+    if chair is not None:
+        print(chair.line())
+        if chair.warning() is not None:
+            if args.strict:
+                raise ValueError(f"{args.session}: {chair.warning()} (--strict)")
+            checks["warnings"].append(chair.warning())
+            print(f"warning: {chair.warning()}", file=sys.stderr)
     problem = problem_for_session(session, args.sensors)
     options = BackendOptions(seed=args.seed, particles=args.particles, precision=args.precision,
                              validity=args.validity, estimate_lengths=args.estimate_lengths,
@@ -120,6 +129,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
                    "real_time_factor": session.duration / elapsed if elapsed > 0 else None},
         "diagnostics": estimate.diagnostics, **checks,
     }
+    if chair is not None:
+        summary["chair_estimate"] = chair.summary()
     if session.reference is not None:
         deviation = joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
         stats = summarise(deviation)

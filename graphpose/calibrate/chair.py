@@ -1,0 +1,303 @@
+"""The chair from the camera alone: the pelvis pose of a camera-only session nobody measured.
+
+A user with only a video does not know where the chair stands. The pelvis (MidHip) frame is then
+estimated with the posture from the keypoints: its position and its heading about the world's
+vertical (the pelvis upright, as the model's seated operator is), jointly with one posture per
+frame over up to :data:`MAX_FRAMES` frames spread over the session. The scale, and so the depth
+along the camera's rays, comes from the subject's segment lengths. The residuals are the model's
+own (:func:`graphpose.model.observations.keypoint_residual`) and the smoothers' joint-limit hinge,
+and a detection far from the first fit is left out of the second. The reported standard deviations are
+the Laplace approximation's with the postures marginalised, scaled up by the fit's reduced
+chi-square when the detections scatter more than the keypoint noise says.
+
+The heading is observed only through the trunk's axial rotation range (the model observes no
+hip keypoints), so its deviation is honestly large unless the shoulders face the camera squarely.
+The model holds the pelvis fixed: a subject who walks about (seen as the chairs of the session's
+two halves disagreeing) is reported (:attr:`ChairEstimate.moving`) rather than silently averaged.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from graphpose.model.geometry import Transform
+from graphpose.model.joints import LOWER, N_JOINTS, UPPER, limit_residual
+from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.observations import KeypointSensor, keypoint_residual
+from graphpose.model.problem import problem_for_session
+
+MAX_FRAMES = 30
+"""Frames used at most (evenly spread over the session): enough to average the detector's noise."""
+MIN_LANDMARKS = 3
+"""A frame is used when at least this many observed landmarks are detected."""
+FITTED_JOINTS = 7
+"""The joints that move an observed landmark (trunk, shoulder, elbow); pronation and the wrist
+move only the hand, which the camera does not observe, and stay at 0."""
+POSTURE_PRIOR_STD = 1.0
+"""A weak prior on each fitted joint angle about 0, rad: it only settles directions the frame leaves open."""
+OUTLIER_STD = 4.0
+"""A detection further than this many keypoint deviations from the first fit is left out of the
+second (a swapped or wandering keypoint must not pull the chair)."""
+MOVING_PELVIS_M = 0.10
+"""Chairs of the session's two halves further apart than this (and than their deviations allow)
+mean the subject does not sit still: a warning, since the model holds the pelvis fixed."""
+HEADING_GRID_DEG = 30.0
+"""The heading is first chosen on this grid: the cost is flat along it (trunk rotation trades for
+heading), so a local start from a guess stalls."""
+GRID_FRAMES = 12
+GRID_ITERATIONS = 30
+REFINE_ITERATIONS = 150
+
+
+@dataclass(frozen=True)
+class ChairEstimate:
+    """The estimated pelvis frame and how well the camera determines it."""
+
+    T_world_pelvis: Transform
+    translation_sd_m: np.ndarray
+    """(3,) standard deviation of the position, world axes."""
+    heading_deg: float
+    """The pelvis's anterior axis about the world's vertical, from +x towards +y."""
+    heading_sd_deg: float
+    frames_used: int
+    reprojection_px: float
+    """Median distance of the fitted landmarks from their detections."""
+    halves_apart_m: float
+    """How far apart the chairs fitted on the first and the second half of the frames are."""
+    moving: bool
+    """Whether the halves disagree beyond their deviations and :data:`MOVING_PELVIS_M`: the subject
+    does not sit still (graphpose's model holds the pelvis fixed)."""
+
+    def summary(self) -> dict:
+        """The record for summary.json."""
+        return {"translation_m": self.T_world_pelvis.translation.tolist(),
+                "translation_sd_m": self.translation_sd_m.tolist(),
+                "heading_deg": self.heading_deg, "heading_sd_deg": self.heading_sd_deg,
+                "frames_used": self.frames_used, "reprojection_median_px": self.reprojection_px,
+                "halves_apart_m": self.halves_apart_m, "moving": self.moving}
+
+    def line(self) -> str:
+        """One console line."""
+        p, s = self.T_world_pelvis.translation, self.translation_sd_m
+        return ("chair (pelvis) estimated from the camera: " + ", ".join(
+            f"{axis} {v:.3f} +- {e:.3f}" for axis, v, e in zip("xyz", p, s))
+            + f" m, heading {self.heading_deg:.0f} +- {self.heading_sd_deg:.0f} deg "
+              f"({self.frames_used} frames, landmarks {self.reprojection_px:.1f} px from the detections)")
+
+    def warning(self) -> str | None:
+        """The warning when the subject's pelvis moves about, else None."""
+        if not self.moving:
+            return None
+        return (f"the chair estimated from the first and from the second half of the frames are "
+                f"{self.halves_apart_m:.2f} m apart: the subject does not sit still, and graphpose's model holds "
+                "the pelvis fixed; the chair is the session's compromise and its deviation covers the difference")
+
+
+def upright_pelvis(position: np.ndarray, heading: float) -> Transform:
+    """The pelvis frame at ``position`` facing ``heading`` (rad about world z, from +x): ``x``
+    anterior and horizontal, ``y`` up, ``z`` to the subject's right."""
+    c, s = math.cos(heading), math.sin(heading)
+    return Transform(np.array([[c, 0.0, s], [s, 0.0, -c], [0.0, 1.0, 0.0]]), np.asarray(position, float))
+
+
+def heading_of(T_world_pelvis: Transform) -> float:
+    """The heading (rad) of a pelvis frame's anterior axis about world z."""
+    x = T_world_pelvis.rotation[:, 0]
+    return math.atan2(float(x[1]), float(x[0]))
+
+
+def usable_frames(sensor: KeypointSensor, pixels: np.ndarray, confidence: np.ndarray,
+                  max_frames: int = MAX_FRAMES) -> np.ndarray:
+    """Indices of at most ``max_frames`` frames, evenly spread, with at least
+    :data:`MIN_LANDMARKS` detected landmarks."""
+    detected = (sensor.weights(pixels, confidence) > 0).sum(axis=-1)
+    good = np.flatnonzero(detected >= MIN_LANDMARKS)
+    if len(good) > max_frames:
+        good = good[np.round(np.linspace(0, len(good) - 1, max_frames)).astype(int)]
+    return good
+
+
+class _Fit:
+    """The joint problem: unknowns (x, y, z, heading, then FITTED_JOINTS angles per frame); with
+    ``heading`` given, the heading is held there and left out of the unknowns."""
+
+    def __init__(self, body, sensor: KeypointSensor, pixels: np.ndarray, confidence: np.ndarray,
+                 heading: float | None = None):
+        self.body, self.sensor, self.pixels, self.confidence = body, sensor, pixels, confidence
+        self.N, self.K = pixels.shape[0], pixels.shape[1]
+        self.heading = heading
+        self.rows_per_frame = 2 * self.K + 2 * FITTED_JOINTS
+        self.globals = 3 if heading is not None else 4
+
+    def split(self, u: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        q = np.zeros((self.N, N_JOINTS))
+        q[:, :FITTED_JOINTS] = u[self.globals:].reshape(self.N, FITTED_JOINTS)
+        return u[:3], float(u[3]) if self.heading is None else self.heading, q
+
+    def residual(self, u: np.ndarray) -> np.ndarray:
+        return self.evaluate(u, False)[0]
+
+    def jacobian(self, u: np.ndarray) -> np.ndarray:
+        J = self.evaluate(u, True)[1]
+        assert J is not None
+        return J
+
+    def evaluate(self, u: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """The residuals per frame (keypoints, the joint-limit hinge, the posture prior) and their Jacobian."""
+        position, heading, q = self.split(u)
+        body = replace(self.body, T_world_pelvis=upright_pelvis(position, heading))
+        kin = forward_kinematics(body, q, jacobians=jacobian)
+        res = keypoint_residual(self.sensor, kin, self.pixels, self.confidence, jacobians=jacobian)
+        limit, limit_slope = limit_residual(q)
+        prior = q[:, :FITTED_JOINTS] / POSTURE_PRIOR_STD
+        r = np.concatenate([res.value.reshape(self.N, 2 * self.K), limit[:, :FITTED_JOINTS], prior], axis=1).ravel()
+        if not jacobian:
+            return r, None
+        points = kin.landmarks[:, list(self.sensor.landmark_indices)]                  # (N, K, 3)
+        _, _, d_uv = self.sensor.camera.project_with_jacobian(points)                  # (N, K, 2, 3)
+        d_uv = d_uv * (res.weight / np.asarray(self.sensor.std_px))[..., None, None]
+        rows, g = 2 * self.K, self.globals
+        J = np.zeros((self.N, self.rows_per_frame, g + FITTED_JOINTS * self.N))
+        J[:, :rows, :3] = d_uv.reshape(self.N, rows, 3)
+        if self.heading is None:
+            lever = points - position                                                  # d/d heading: ez x lever
+            d_heading = d_uv[..., 0] * -lever[..., None, 1] + d_uv[..., 1] * lever[..., None, 0]
+            J[:, :rows, 3] = d_heading.reshape(self.N, rows)
+        d_q = res.jacobian()[..., :FITTED_JOINTS].reshape(self.N, rows, FITTED_JOINTS)
+        for t in range(self.N):
+            columns = slice(g + FITTED_JOINTS * t, g + FITTED_JOINTS * (t + 1))
+            J[t, :rows, columns] = d_q[t]
+            J[t, rows:rows + FITTED_JOINTS, columns] = np.diag(limit_slope[t, :FITTED_JOINTS])
+            J[t, rows + FITTED_JOINTS:, columns] = np.eye(FITTED_JOINTS) / POSTURE_PRIOR_STD
+        return r, J.reshape(self.N * self.rows_per_frame, -1)
+
+
+def _solve(fit: _Fit, u0: np.ndarray, iterations: int):
+    from scipy.optimize import least_squares  # Levenberg-Marquardt (MINPACK); loaded when used
+
+    return least_squares(fit.residual, u0, jac=fit.jacobian, method="lm", max_nfev=iterations)
+
+
+@dataclass(frozen=True)
+class _ChairFit:
+    position: np.ndarray
+    heading: float
+    covariance: np.ndarray
+    """(4, 4) position and heading, with the postures marginalised and the reduced chi-square applied."""
+    reprojection_px: float
+
+
+def _fit_chair(body, sensor: KeypointSensor, pixels: np.ndarray, confidence: np.ndarray,
+               start: np.ndarray, heading: float | None = None) -> _ChairFit:
+    """One chair fit on the frames given (see :func:`estimate_chair`); the heading grid is
+    searched unless a starting ``heading`` is given."""
+    posture = np.clip(np.zeros(FITTED_JOINTS), LOWER[:FITTED_JOINTS], UPPER[:FITTED_JOINTS])
+    position = start
+    if heading is None:
+        few = usable_frames(sensor, pixels, confidence, GRID_FRAMES)
+        best = None
+        for candidate in np.radians(np.arange(-180.0, 180.0, HEADING_GRID_DEG)):
+            fit = _Fit(body, sensor, pixels[few], confidence[few], float(candidate))
+            result = _solve(fit, np.concatenate([start, np.tile(posture, fit.N)]), GRID_ITERATIONS)
+            if best is None or result.cost < best[0]:
+                best = (result.cost, float(candidate), result.x[:3])
+        assert best is not None
+        _, heading, position = best
+    fit = _Fit(body, sensor, pixels, confidence)
+    u = _solve(fit, np.concatenate([position, [heading], np.tile(posture, fit.N)]), REFINE_ITERATIONS).x
+    position, heading, q = fit.split(u)
+    error = _pixel_errors(body, upright_pelvis(position, heading), q, sensor, pixels)
+    keep = np.where(error > OUTLIER_STD * np.asarray(sensor.std_px), 0.0, confidence)
+    fit = _Fit(body, sensor, pixels, keep)
+    u = _solve(fit, u, REFINE_ITERATIONS).x
+    position, heading, q = fit.split(u)
+    r, J = fit.evaluate(u, True)
+    assert J is not None
+    covariance = _chair_covariance(J, FITTED_JOINTS * fit.N)
+    detected = sensor.weights(pixels, keep) > 0
+    keypoint_rows = r.reshape(fit.N, fit.rows_per_frame)[:, :2 * fit.K]
+    covariance *= max(1.0, float(np.sum(keypoint_rows ** 2)) / max(2 * int(detected.sum()) - 4, 1))
+    error = _pixel_errors(body, upright_pelvis(position, heading), q, sensor, pixels)
+    return _ChairFit(position, math.atan2(math.sin(heading), math.cos(heading)), covariance,
+                     float(np.median(error[detected])))
+
+
+def estimate_chair(session, sensor: KeypointSensor, *, max_frames: int = MAX_FRAMES) -> ChairEstimate:
+    """The pelvis frame of a camera-only ``session`` (:class:`graphpose.io.session.Session`)
+    from its keypoints, starting from its placeholder chair's position (see the module).
+
+    The heading is chosen on a grid with the position and postures fitted on a few frames, then
+    everything is refined together on all frames used, and once more without the detections that
+    stray more than :data:`OUTLIER_STD` keypoint deviations. The same fit on the first and on the
+    second half of those frames tells whether the chair stays put: where the halves disagree
+    beyond their deviations, the subject moved, the deviation reported covers the disagreement
+    and :meth:`ChairEstimate.warning` says so.
+
+    Raises:
+        ValueError: fewer than four frames with :data:`MIN_LANDMARKS` detected landmarks.
+    """
+    stream = session.keypoints
+    frames = usable_frames(sensor, stream.pixels, stream.confidence, max_frames)
+    if len(frames) < 4:
+        raise ValueError(f"session {session.name}: {len(frames)} frame(s) with {MIN_LANDMARKS} or more detected "
+                         "landmarks; the chair cannot be estimated from the camera (measure it: "
+                         "[geometry.world_pelvis] in session.toml)")
+    pixels, confidence = stream.pixels[frames], stream.confidence[frames]
+    start = session.T_world_pelvis.translation
+    whole = _fit_chair(session.body, sensor, pixels, confidence, start)
+    half = len(frames) // 2
+    first, second = (_fit_chair(session.body, sensor, pixels[part], confidence[part], whole.position,
+                                whole.heading)
+                     for part in (slice(None, half), slice(half, None)))
+    moved = float(np.linalg.norm(first.position - second.position))
+    variance = np.diag(whole.covariance).copy()
+    variance[:3] += ((first.position - second.position) / 2) ** 2
+    sd = np.sqrt(variance)
+    return ChairEstimate(upright_pelvis(whole.position, whole.heading), sd[:3], math.degrees(whole.heading),
+                         math.degrees(sd[3]), len(frames), whole.reprojection_px, moved,
+                         _halves_disagree(first, second))
+
+
+def _halves_disagree(first: _ChairFit, second: _ChairFit) -> bool:
+    """Whether the two halves' chairs differ by more than :data:`MOVING_PELVIS_M` and more than
+    three deviations of their difference."""
+    difference = first.position - second.position
+    covariance = first.covariance[:3, :3] + second.covariance[:3, :3]
+    mahalanobis = float(np.sqrt(difference @ np.linalg.solve(covariance, difference)))
+    return bool(np.linalg.norm(difference) > MOVING_PELVIS_M and mahalanobis > 3.0)
+
+
+def _chair_covariance(J: np.ndarray, n_q: int) -> np.ndarray:
+    """The (4, 4) covariance of position and heading with the postures marginalised: the inverse of
+    the Schur complement of the Gauss-Newton information, one posture block at a time."""
+    A = J.T @ J
+    S = A[:4, :4].copy()
+    for start in range(4, 4 + n_q, FITTED_JOINTS):
+        block = slice(start, start + FITTED_JOINTS)
+        S -= A[:4, block] @ np.linalg.solve(A[block, block], A[block, :4])
+    return np.linalg.inv(S)
+
+
+def _pixel_errors(body, T_world_pelvis: Transform, q: np.ndarray, sensor: KeypointSensor,
+                  pixels: np.ndarray) -> np.ndarray:
+    """(N, K) pixel distances of the detections from the fitted landmarks (NaN where not detected)."""
+    kin = forward_kinematics(replace(body, T_world_pelvis=T_world_pelvis), q)
+    uv, _ = sensor.camera.project(kin.landmarks[:, list(sensor.landmark_indices)])
+    return np.linalg.norm(uv - pixels, axis=-1)
+
+
+def with_estimated_chair(session, sensors: str, keypoint_std_px: float):
+    """``session`` with its chair estimated from the camera when it needs one: ``sensors`` is
+    ``camera`` and session.toml lists ``geometry.world_pelvis`` as unknown. ``keypoint_std_px``:
+    the detections' deviation the estimators assume. Returns the session (changed or not) and the
+    :class:`ChairEstimate` (None when nothing was estimated)."""
+    if sensors != "camera" or "geometry.world_pelvis" not in session.unknown:
+        return session, None
+    sensor = problem_for_session(session, "camera",
+                                 keypoint_std_px=(keypoint_std_px,) * len(session.keypoints.landmarks)).keypoints
+    assert sensor is not None
+    chair = estimate_chair(session, sensor)
+    return replace(session, T_world_pelvis=chair.T_world_pelvis), chair
