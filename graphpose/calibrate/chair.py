@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -178,7 +179,8 @@ class _Fit:
 def _solve(fit: _Fit, u0: np.ndarray, iterations: int):
     from scipy.optimize import least_squares  # Levenberg-Marquardt (MINPACK); loaded when used
 
-    return least_squares(fit.residual, u0, jac=fit.jacobian, method="lm", max_nfev=iterations)
+    jacobian: Any = fit.jacobian     # scipy's stubs type ``jac`` as a method name only; a callable is documented
+    return least_squares(fit.residual, u0, jac=jacobian, method="lm", max_nfev=iterations)
 
 
 @dataclass(frozen=True)
