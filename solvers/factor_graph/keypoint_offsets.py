@@ -257,7 +257,8 @@ def smooth_estimating_offsets(sp: SmoothingProblem, X0: np.ndarray,
         start = time.perf_counter()
         # from the normal equations LM ended with (those of the optimum)
         P, shift = marginals_or_regularised(
-            lambda r: knot_marginals(blocks_graph(D_final, B_final, r), final.n_knots), diagnostics)
+            lambda r: knot_marginals(blocks_graph(D_final, B_final, r), final.n_knots), diagnostics,
+            lambda: (D_final, B_final))
         # the estimated offsets' posterior, at the joint optimum
         at = corrected(loose, X_joint, b)
         columns = offset_columns(at, X_joint)

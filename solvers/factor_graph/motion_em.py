@@ -6,7 +6,7 @@ motion the trunk drifts and the keypoint offsets absorb the rest). The density `
 joint is instead the one that makes the session most likely: EM over the smoother's own Laplace
 posterior. E-step: the MAP trajectory (Levenberg-Marquardt, warm-started) and, from the
 Gauss-Newton information at it, the knots' marginal and lag-one covariances
-(:func:`solvers.numerics.block_tridiagonal.block_tridiagonal_selected_inverse`). M-step:
+(:func:`solvers.numerics.block_tridiagonal.selected_inverse_or_shifted`). M-step:
 :func:`graphpose.model.motion.expected_acceleration_psd`. The covariance term is what keeps EM
 from following the noise (the MAP alone fits a density that grows with every pass).
 """
@@ -24,7 +24,7 @@ from graphpose.model.smoothing import SmoothingProblem
 from solvers.factor_graph.config import SmootherConfig
 from solvers.factor_graph.levenberg_marquardt import levenberg_marquardt_linearised
 from solvers.factor_graph.segments import LinearisedSegments
-from solvers.numerics.block_tridiagonal import block_tridiagonal_selected_inverse
+from solvers.numerics.block_tridiagonal import selected_inverse_or_shifted
 from solvers.numerics.normal_equations import NormalEquations
 
 
@@ -53,7 +53,7 @@ def fit_motion_psd(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig
         X, diagnostics, ev = levenberg_marquardt_linearised(current, X, lm)
         lm_iterations += diagnostics["iterations"]
         D, B = (ev.D, ev.B) if isinstance(ev, LinearisedSegments) else NormalEquations(current).build(ev)[:2]
-        Sigma, C = _selected_inverse(D, B)
+        Sigma, C, _ = selected_inverse_or_shifted(D, B)
         new = np.clip(expected_acceleration_psd(current.knots, X, Sigma, C), low, high)
         change = float(np.max(np.abs(np.log(new / psd))))
         psd = new
@@ -64,14 +64,3 @@ def fit_motion_psd(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig
         "motion_psd": psd.tolist(), "motion_psd_ratio": (psd / prior).tolist(), "em_iterations": steps,
         "em_converged": converged, "em_lm_iterations": lm_iterations, "em_s": time.perf_counter() - started}
 
-
-def _selected_inverse(D: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The band of the inverse; a directions the data and the prior leave flat (a singular
-    information matrix) is regularised by the smallest shift that makes it definite."""
-    scale = float(np.mean(np.abs(np.diagonal(D, axis1=1, axis2=2))))
-    for shift in (0.0, 1e-9, 1e-7, 1e-5):
-        try:
-            return block_tridiagonal_selected_inverse(D, B, shift * scale)
-        except np.linalg.LinAlgError:
-            continue
-    raise np.linalg.LinAlgError("the smoother's information matrix is not positive definite even when shifted")

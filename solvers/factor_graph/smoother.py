@@ -60,9 +60,12 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
                 return knot_marginals(blocks_graph(ev.D, ev.B, regularisation), sp.n_knots)
             return marginal_covariances(sp, ev, regularisation)
 
-        P, shift = marginals_or_regularised(marginals, diagnostics)
+        def blocks() -> tuple[np.ndarray, np.ndarray]:
+            return (ev.D, ev.B) if isinstance(ev, LinearisedSegments) else NormalEquations(sp).build(ev)[:2]
+
+        P, shift = marginals_or_regularised(marginals, diagnostics, blocks)
         if config.keypoint_offset_std_m > 0:
-            D, B = (ev.D, ev.B) if isinstance(ev, LinearisedSegments) else NormalEquations(sp).build(ev)[:2]
+            D, B = blocks()
             P = with_offsets_considered(sp, X, P, D, B, config.keypoint_offset_std_m, shift)
             diagnostics["keypoint_offset_std_m"] = config.keypoint_offset_std_m
         diagnostics["marginals_s"] = time.perf_counter() - start

@@ -140,3 +140,23 @@ def block_tridiagonal_selected_inverse(D: np.ndarray, B: np.ndarray, shift: floa
         Sigma[k] = S_inv[k] - C[k] @ B[k].T @ S_inv[k]
         Sigma[k] = 0.5 * (Sigma[k] + Sigma[k].T)
     return Sigma, C
+
+
+SELECTED_INVERSE_SHIFTS = (0.0, 1e-9, 1e-7, 1e-5)
+"""The shifts :func:`selected_inverse_or_shifted` tries, as fractions of the mean diagonal."""
+
+
+def selected_inverse_or_shifted(D: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """:func:`block_tridiagonal_selected_inverse` of ``H``, or, when ``H`` is not numerically
+    definite (a direction that the data and the priors leave flat), of ``H + shift I`` with the
+    smallest of :data:`SELECTED_INVERSE_SHIFTS` (times the mean of ``H``'s diagonal) that is;
+    returns the band and the absolute shift used. Raises ``numpy.linalg.LinAlgError`` when
+    none is."""
+    scale = float(np.mean(np.abs(np.diagonal(D, axis1=1, axis2=2))))
+    for shift in SELECTED_INVERSE_SHIFTS:
+        try:
+            Sigma, C = block_tridiagonal_selected_inverse(D, B, shift * scale)
+            return Sigma, C, shift * scale
+        except np.linalg.LinAlgError:
+            continue
+    raise np.linalg.LinAlgError("the smoother's information matrix is not positive definite even when shifted")

@@ -13,6 +13,7 @@ import numpy as np
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import Evaluation, SmoothingProblem
+from solvers.numerics.block_tridiagonal import selected_inverse_or_shifted
 from solvers.numerics.normal_equations import NormalEquations, binary_rows
 
 
@@ -77,9 +78,10 @@ class GtsamAssembler:
 
 UNOBSERVED_REGULARISATION = 1e-2
 """Hessian damping (whitened units: a prior of 10 rad and 10 rad/s on every knot) used for the
-marginals only when the Gauss-Newton system is singular, e.g. the wrist in camera-only mode, which
-no factor observes. Such directions then report tens of degrees (the weak priors of all knots
-add up along the motion model): read them as unknown; diagnostics say when this was needed."""
+marginals only when the Gauss-Newton system is singular even to the block-tridiagonal inverse
+(:func:`marginals_or_regularised`). Such directions then report tens of degrees (the weak priors
+of all knots add up along the motion model): read them as unknown; diagnostics say when this was
+needed."""
 
 
 def information_graph(sp: SmoothingProblem, ev: Evaluation, regularisation: float):
@@ -148,14 +150,34 @@ def marginal_covariances(sp: SmoothingProblem, ev: Evaluation, regularisation: f
     return knot_marginals(g, sp.n_knots)
 
 
-def marginals_or_regularised(marginals, diagnostics: dict) -> tuple[np.ndarray, float]:
-    """``marginals(0.0)`` (a callable of the regularisation), or, when the system has an
-    unobserved direction (gtsam's IndeterminateSystemException), ``marginals`` with
-    :data:`UNOBSERVED_REGULARISATION` (noted in ``diagnostics``); and the regularisation used."""
+def marginals_or_regularised(marginals, diagnostics: dict, blocks=None) -> tuple[np.ndarray, float]:
+    """``marginals(0.0)`` (a callable of the regularisation) and the regularisation used.
+
+    GTSAM refuses a definite system whose dense Cholesky it judges nearly indeterminate
+    (IndeterminateSystemException): camera alone, forearm pronation and the wrist move no
+    landmark and only the first knot's prior and the motion prior hold them, so their
+    information is orders of magnitude below the observed joints' and falls further with the
+    knot rate. Then, given ``blocks`` (a callable returning the same information as the
+    diagonal and upper blocks ``D``, ``B``), the marginals are the diagonal blocks of its
+    block-tridiagonal inverse
+    (:func:`solvers.numerics.block_tridiagonal.selected_inverse_or_shifted`, the smallest shift
+    that makes it definite), ``diagnostics["marginals_from"] = "block-tridiagonal"``; when that
+    too fails, or without ``blocks``, ``marginals`` with :data:`UNOBSERVED_REGULARISATION`. A
+    regularisation used is noted in ``diagnostics["marginals_regularised"]``."""
     try:
         return marginals(0.0), 0.0
     except RuntimeError as exc:
         if "Indeterminate" not in str(exc):
             raise
-        diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
-        return marginals(UNOBSERVED_REGULARISATION), UNOBSERVED_REGULARISATION
+    if blocks is not None:
+        try:
+            Sigma, _, shift = selected_inverse_or_shifted(*blocks())
+        except np.linalg.LinAlgError:
+            pass
+        else:
+            diagnostics["marginals_from"] = "block-tridiagonal"
+            if shift:
+                diagnostics["marginals_regularised"] = shift
+            return Sigma, shift
+    diagnostics["marginals_regularised"] = UNOBSERVED_REGULARISATION
+    return marginals(UNOBSERVED_REGULARISATION), UNOBSERVED_REGULARISATION
