@@ -329,10 +329,10 @@ def test_robot_samples_evaluated_in_chunks_give_the_same_residuals(rng, monkeypa
 
 def test_camera_only_marginals_survive_the_unobserved_wrist():
     """Regression (full simulated study): camera-only smoothing raised gtsam's
-    IndeterminateSystemException in the marginals, since no factor observes the wrist there."""
+    IndeterminateSystemException in the marginals, since no factor observes the wrist there; the
+    marginals are then the block-tridiagonal inverse's, unregularised."""
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import SimulationSettings, simulate_session
-    from solvers.numerics.gtsam_graphs import UNOBSERVED_REGULARISATION
     from solvers.registry import run_smoother
 
     session = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0)).session   # singular at 6 s
@@ -342,7 +342,8 @@ def test_camera_only_marginals_survive_the_unobserved_wrist():
     wrist = [7, 8, 9]   # forearm pronation, wrist flexion and deviation: no keypoint sees them
     observed = [0, 3, 4, 6]
     assert np.median(estimate.q_std[:, wrist]) > 10 * np.median(estimate.q_std[:, observed])
-    assert estimate.diagnostics["marginals_regularised"] == UNOBSERVED_REGULARISATION
+    assert estimate.diagnostics["marginals_from"] == "block-tridiagonal"
+    assert "marginals_regularised" not in estimate.diagnostics
 
 
 def test_a_segment_holds_its_intervals_observations(rng):
@@ -516,14 +517,13 @@ def test_segmented_smoothing_equals_the_whole(rng, monkeypatch):
     assert sum(len(b.interval) for b in ev.binary) == sum(len(b.interval) for b in ev_whole.binary)
 
 
-def test_segmented_marginals_regularised_when_a_direction_is_unobserved(monkeypatch):
+def test_segmented_marginals_from_the_band_when_a_direction_is_unobserved(monkeypatch):
     """The camera-only case of test_camera_only_marginals_survive_the_unobserved_wrist on
-    segments: the normal equations' marginals fall back to the same regularisation."""
+    segments: the normal equations' marginals fall back to the same block-tridiagonal inverse."""
     import solvers.factor_graph.segments as segments
     from graphpose.model.estimate import Estimate
     from graphpose.model.problem import problem_for_session
     from graphpose.sim.simulate import simulate_session
-    from solvers.numerics.gtsam_graphs import UNOBSERVED_REGULARISATION
     from solvers.registry import run_smoother
 
     sim = simulate_session(1, "a", 2026, SimulationSettings(duration=6.0))
@@ -534,7 +534,8 @@ def test_segmented_marginals_regularised_when_a_direction_is_unobserved(monkeypa
     segmented = run_smoother(sim.session, problem, SmootherConfig(), initial=start)
     assert len(whole.t) > 64
     for est in (whole, segmented):
-        assert est.diagnostics["marginals_regularised"] == UNOBSERVED_REGULARISATION
+        assert est.diagnostics["marginals_from"] == "block-tridiagonal"
+        assert "marginals_regularised" not in est.diagnostics
     assert np.allclose(segmented.q, whole.q, rtol=0, atol=1e-9)
     assert segmented.q_std is not None and whole.q_std is not None
     assert np.allclose(segmented.q_std, whole.q_std, rtol=1e-6)
