@@ -77,6 +77,15 @@ TABLES = (
           "95 % region).",
           ("bench/study_real_motion.py",),
           ("bench/study_real_motion.py", "--backends", "pf,smoother,fixed-lag", "--camera-samples", "100")),
+    Table("chair", "The chair from the camera alone (camera-only sessions nobody measured)",
+          "Simulated seated sessions re-made with `graphpose init` from their keypoints, frame times, camera and "
+          "subject only (the chair is init's guess, listed unknown), the chair then estimated as a camera-only "
+          "`graphpose estimate` does: per session the guess's and the estimate's distance from the true pelvis, "
+          "the error per axis over the reported deviation (the detector's constant keypoint offsets considered), "
+          "the heading's error and deviation, the split-half check's verdict and the seconds taken; then the real "
+          "Pose2Sim trial in tests/data, whose participant stands and walks.",
+          ("bench/study_chair.py", "--subjects", "4"),
+          ("bench/study_chair.py", "--subjects", "2", "--duration", "4")),
     Table("particle-filter", "Particle filter: time per fused step",
           "Milliseconds per fused step (one robot sample and one camera frame), the median over repeated steps, "
           "one core, at each particle count: the paper's bootstrap filter, the manifold proposal without and "

@@ -59,7 +59,8 @@ def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fu
 
     chosen = backend_named(backend)
     settings = replace(BackendOptions(seed=seed), **options)
-    session, chair = with_estimated_chair(session, sensors, settings.keypoint_std_px)
+    session, chair = with_estimated_chair(session, sensors, settings.keypoint_std_px,
+                                          settings.keypoint_offset_std_m)
     problem = problem_for_session(session, sensors)
     result = chosen.run(session, problem, settings, progress)
     if chair is not None:

@@ -14,6 +14,7 @@ from graphpose.app.cli.main import main
 from graphpose.calibrate.chair import estimate_chair, heading_of, upright_pelvis, with_estimated_chair
 from graphpose.io.session_folder import read_session
 from graphpose.model.problem import problem_for_session
+from graphpose.sim.detector_noise import OpenPoseNoise
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 
 DATA = Path(__file__).parent / "data"
@@ -35,7 +36,7 @@ def _sensor(session):
 
 def test_the_chair_of_a_seated_subject_is_found_within_its_deviation():
     session, truth = _unmeasured(simulate_session(2, "b", 5, SimulationSettings(duration=4.0)).session)
-    chair = estimate_chair(session, _sensor(session))
+    chair = estimate_chair(session, _sensor(session), offset_std_m=OpenPoseNoise().bias_m)
     error = chair.T_world_pelvis.translation - truth.translation
     assert np.linalg.norm(error) < 0.04, error
     assert np.all(np.abs(error) < 3 * chair.translation_sd_m), (error, chair.translation_sd_m)

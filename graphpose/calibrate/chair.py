@@ -26,6 +26,7 @@ import numpy as np
 
 from graphpose.model.geometry import Transform
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, limit_residual
+from graphpose.model.keypoint_offsets import camera_depth
 from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.observations import KeypointSensor, keypoint_residual
 from graphpose.model.problem import problem_for_session
@@ -189,11 +190,13 @@ class _ChairFit:
     heading: float
     covariance: np.ndarray
     """(4, 4) position and heading, with the postures marginalised and the reduced chi-square applied."""
+    considered: np.ndarray
+    """(4, 4) what the detector's constant keypoint offsets add (common to any part of the session)."""
     reprojection_px: float
 
 
 def _fit_chair(body, sensor: KeypointSensor, pixels: np.ndarray, confidence: np.ndarray,
-               start: np.ndarray, heading: float | None = None) -> _ChairFit:
+               start: np.ndarray, offset_std_m: float, heading: float | None = None) -> _ChairFit:
     """One chair fit on the frames given (see :func:`estimate_chair`); the heading grid is
     searched unless a starting ``heading`` is given."""
     posture = np.clip(np.zeros(FITTED_JOINTS), LOWER[:FITTED_JOINTS], UPPER[:FITTED_JOINTS])
@@ -222,18 +225,44 @@ def _fit_chair(body, sensor: KeypointSensor, pixels: np.ndarray, confidence: np.
     detected = sensor.weights(pixels, keep) > 0
     keypoint_rows = r.reshape(fit.N, fit.rows_per_frame)[:, :2 * fit.K]
     covariance *= max(1.0, float(np.sum(keypoint_rows ** 2)) / max(2 * int(detected.sum()) - 4, 1))
+    considered = _considered_offsets(fit, u, J, keep, offset_std_m)
     error = _pixel_errors(body, upright_pelvis(position, heading), q, sensor, pixels)
-    return _ChairFit(position, math.atan2(math.sin(heading), math.cos(heading)), covariance,
+    return _ChairFit(position, math.atan2(math.sin(heading), math.cos(heading)), covariance, considered,
                      float(np.median(error[detected])))
 
 
-def estimate_chair(session, sensor: KeypointSensor, *, max_frames: int = MAX_FRAMES) -> ChairEstimate:
+def _considered_offsets(fit: _Fit, u: np.ndarray, J: np.ndarray, confidence: np.ndarray,
+                        offset_std_m: float) -> np.ndarray:
+    """(4, 4) the chair's covariance from the detector's constant keypoint offsets held at 0 with
+    deviation ``offset_std_m`` (:mod:`graphpose.model.keypoint_offsets`' model: a detection is its
+    landmark's projection plus ``b fx / depth`` pixels): the least-squares sensitivity of the chair
+    to the offsets, with the postures free, times the offsets' covariance. A constant offset does not
+    average out over frames, so it bounds how well any number of frames can place the chair."""
+    if offset_std_m <= 0:
+        return np.zeros((4, 4))
+    position, heading, q = fit.split(u)
+    kin = forward_kinematics(replace(fit.body, T_world_pelvis=upright_pelvis(position, heading)), q)
+    scale = fit.sensor.camera.fx / camera_depth(fit.sensor, kin.landmarks)                      # (N, K) px per m
+    row = fit.sensor.weights(fit.pixels, confidence) / np.asarray(fit.sensor.std_px) * scale   # (N, K)
+    B = np.zeros((fit.N, fit.rows_per_frame, 2 * fit.K))
+    for k in range(fit.K):
+        for axis in range(2):
+            B[:, 2 * k + axis, 2 * k + axis] = row[:, k]
+    B = B.reshape(fit.N * fit.rows_per_frame, 2 * fit.K)
+    sensitivity = np.linalg.solve(J.T @ J, J.T @ B)[:4]
+    return offset_std_m ** 2 * sensitivity @ sensitivity.T
+
+
+def estimate_chair(session, sensor: KeypointSensor, *, offset_std_m: float = 0.0,
+                   max_frames: int = MAX_FRAMES) -> ChairEstimate:
     """The pelvis frame of a camera-only ``session`` (:class:`graphpose.io.session.Session`)
     from its keypoints, starting from its placeholder chair's position (see the module).
 
     The heading is chosen on a grid with the position and postures fitted on a few frames, then
     everything is refined together on all frames used, and once more without the detections that
-    stray more than :data:`OUTLIER_STD` keypoint deviations. The same fit on the first and on the
+    stray more than :data:`OUTLIER_STD` keypoint deviations. The reported deviation adds what the
+    detector's constant keypoint offsets (deviation ``offset_std_m``, metres at the subject) leave
+    open (:func:`_considered_offsets`). The same fit on the first and on the
     second half of those frames tells whether the chair stays put: where the halves disagree
     beyond their deviations, the subject moved, the deviation reported covers the disagreement
     and :meth:`ChairEstimate.warning` says so.
@@ -249,13 +278,13 @@ def estimate_chair(session, sensor: KeypointSensor, *, max_frames: int = MAX_FRA
                          "[geometry.world_pelvis] in session.toml)")
     pixels, confidence = stream.pixels[frames], stream.confidence[frames]
     start = session.T_world_pelvis.translation
-    whole = _fit_chair(session.body, sensor, pixels, confidence, start)
+    whole = _fit_chair(session.body, sensor, pixels, confidence, start, offset_std_m)
     half = len(frames) // 2
-    first, second = (_fit_chair(session.body, sensor, pixels[part], confidence[part], whole.position,
+    first, second = (_fit_chair(session.body, sensor, pixels[part], confidence[part], whole.position, 0.0,
                                 whole.heading)
                      for part in (slice(None, half), slice(half, None)))
     moved = float(np.linalg.norm(first.position - second.position))
-    variance = np.diag(whole.covariance).copy()
+    variance = np.diag(whole.covariance + whole.considered).copy()
     variance[:3] += ((first.position - second.position) / 2) ** 2
     sd = np.sqrt(variance)
     return ChairEstimate(upright_pelvis(whole.position, whole.heading), sd[:3], math.degrees(whole.heading),
@@ -291,15 +320,16 @@ def _pixel_errors(body, T_world_pelvis: Transform, q: np.ndarray, sensor: Keypoi
     return np.linalg.norm(uv - pixels, axis=-1)
 
 
-def with_estimated_chair(session, sensors: str, keypoint_std_px: float):
+def with_estimated_chair(session, sensors: str, keypoint_std_px: float, keypoint_offset_std_m: float = 0.0):
     """``session`` with its chair estimated from the camera when it needs one: ``sensors`` is
-    ``camera`` and session.toml lists ``geometry.world_pelvis`` as unknown. ``keypoint_std_px``:
-    the detections' deviation the estimators assume. Returns the session (changed or not) and the
+    ``camera`` and session.toml lists ``geometry.world_pelvis`` as unknown. ``keypoint_std_px``
+    and ``keypoint_offset_std_m``: the detections' deviation and that of their constant offsets,
+    as the estimators assume them. Returns the session (changed or not) and the
     :class:`ChairEstimate` (None when nothing was estimated)."""
     if sensors != "camera" or "geometry.world_pelvis" not in session.unknown:
         return session, None
     sensor = problem_for_session(session, "camera",
                                  keypoint_std_px=(keypoint_std_px,) * len(session.keypoints.landmarks)).keypoints
     assert sensor is not None
-    chair = estimate_chair(session, sensor)
+    chair = estimate_chair(session, sensor, offset_std_m=keypoint_offset_std_m)
     return replace(session, T_world_pelvis=chair.T_world_pelvis), chair

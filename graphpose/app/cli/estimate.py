@@ -94,7 +94,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
     chosen = backend(args.backend)
     check_output_folder(args.out, force=args.force)
     session, checks = _load(args)
-    session, chair = with_estimated_chair(session, args.sensors, BackendOptions.keypoint_std_px)
+    session, chair = with_estimated_chair(session, args.sensors, BackendOptions.keypoint_std_px,
+                                          args.keypoint_offset_mm / 1000.0)
     if chair is not None:
         print(chair.line())
         if chair.warning() is not None:
