@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from graphpose.model.least_squares import Damping, Stopping, damped_least_squares
+
 _GAUSS_MEDIAN = {1: 0.6744897501960817, 2: 1.1774100225154747}
 """Median of the distance |x| of a standard normal vector x of dimension 1 and 2."""
 _GAUSS_999 = {1: 3.2905267314918945, 2: 3.7169221888498383}
@@ -272,30 +274,27 @@ def _gram(J: np.ndarray, e: np.ndarray | None = None):
     return H, g
 
 
-def _levenberg_marquardt(state, residual_jacobian: Callable, retract: Callable, iterations: int = 40):
-    e, J = residual_jacobian(state)
-    cost = float(e @ e)
-    lam = 1e-6
-    for _ in range(iterations):
-        H, g = _gram(J, e)
-        try:
-            step = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12 * np.trace(H) / len(g)), -g)
-        except np.linalg.LinAlgError:
-            break
-        candidate = retract(state, step)
-        e2, J2 = residual_jacobian(candidate)
-        cost2 = float(e2 @ e2)
-        if np.isfinite(cost2) and cost2 <= cost:
-            converged = cost - cost2 <= 1e-9 * cost or float(np.abs(step).max()) < 1e-12
-            state, e, J, cost = candidate, e2, J2, cost2
-            lam = max(lam / 10.0, 1e-12)
-            if converged:
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e10:
-                break
-    return state, e, J
+LM_DAMPING = Damping(initial=1e-6, decrease=10.0, increase=10.0, floor=1e-12, ceiling=1e10)
+"""Marquardt's schedule of the circle and sphere fits (the damping scales ``diag(J^T J)``)."""
+LM_STOPPING = Stopping(max_iterations=40, relative_tolerance=1e-9, step_tolerance=1e-12, on_singular="stop")
+
+
+def _marquardt_step(state, ej: tuple[np.ndarray, np.ndarray], lam: float) -> np.ndarray | None:
+    """The step of ``(J^T J + lam diag(J^T J + eps)) step = -J^T e`` (None: singular)."""
+    e, J = ej
+    H, g = _gram(J, e)
+    try:
+        return np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12 * np.trace(H) / len(g)), -g)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def _levenberg_marquardt(state, residual_jacobian: Callable, retract: Callable):
+    """The least-squares fit from ``state``: the state, its residuals and Jacobian."""
+    fit = damped_least_squares(state, residual_jacobian, lambda ej: float(ej[0] @ ej[0]), _marquardt_step,
+                               retract, LM_DAMPING, LM_STOPPING)
+    e, J = fit.linearisation
+    return fit.x, e, J
 
 
 def _covariance(e: np.ndarray, J: np.ndarray, rows_per_point: int, block: int | None) -> np.ndarray:

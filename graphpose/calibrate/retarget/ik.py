@@ -11,6 +11,7 @@ from graphpose.calibrate.retarget.closed_form import initial_posture
 from graphpose.model.geometry import Transform, rotvec_from_rotation, skew
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import BodyModel, SegmentLengths, forward_kinematics
+from graphpose.model.least_squares import Damping, Stopping, damped_least_squares_batched
 
 WRIST_JOINTS = (7, 8, 9)
 """forearm_pronation, wrist_flexion, wrist_deviation: need the hand's orientation (or Grasp)."""
@@ -109,6 +110,10 @@ def at_active_limit(q: np.ndarray, gradient: np.ndarray) -> np.ndarray:
     return ((q <= LOWER + 1e-12) & (gradient > 0)) | ((q >= UPPER - 1e-12) & (gradient < 0))
 
 
+IK_DAMPING = Damping(initial=1e-3, decrease=3.0, increase=5.0, floor=1e-9, ceiling=1e8)
+"""The damping schedule of the inverse kinematics (one damping per frame)."""
+
+
 def _lm(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, q0: np.ndarray, prior: np.ndarray,
         options: IKOptions) -> tuple[np.ndarray, np.ndarray, int]:
     """Batched projected Levenberg-Marquardt, one damping per frame, iterating only on the
@@ -117,43 +122,37 @@ def _lm(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, q0: np.ndarray
     q = np.clip(np.where(problem.free, q0, 0.0), LOWER, UPPER)
     prior = np.where(problem.free, prior, 0.0)
     T = len(q)
-    lam = np.full(T, 1e-3)
     eye = np.eye(N_JOINTS)
     fixed = ~problem.free
     diagonal = np.arange(N_JOINTS)
 
-    def cost(r: np.ndarray, q_: np.ndarray, index: np.ndarray) -> np.ndarray:
-        return np.sum(r * r, axis=1) + rho2 * np.sum((q_ - prior[index]) ** 2, axis=1)
+    def linearise(q_: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """The frames' costs and their residuals and Jacobians (all frames at the start)."""
+        if len(index) == T:
+            r, J = problem.residuals(q_, R_pel, p_pel)
+        else:
+            r, J = problem.subset(index).residuals(q_, R_pel[index], p_pel[index])
+        return np.sum(r * r, axis=1) + rho2 * np.sum((q_ - prior[index]) ** 2, axis=1), (r, J)
 
-    r, J = problem.residuals(q, R_pel, p_pel)
-    c = cost(r, q, np.arange(T))
-    converged = np.zeros(T, dtype=bool)
-    iterations = 0
-    for _ in range(options.max_iterations):
-        iterations += 1
-        i = np.flatnonzero(~converged)
-        qi, ri, Ji = q[i], r[i], J[i]
+    def solve(qi: np.ndarray, rj: tuple[np.ndarray, np.ndarray], lam: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """The damped step with the joints at an active limit (and the fixed ones) held."""
+        ri, Ji = rj
         g = np.einsum("tni,tn->ti", Ji, ri) + rho2 * (qi - prior[i])
         A = np.einsum("tni,tnj->tij", Ji, Ji) + rho2 * eye
         blocked = at_active_limit(qi, g) | fixed
         A = np.where(blocked[:, :, None] | blocked[:, None, :], 0.0, A)
-        A[:, diagonal, diagonal] *= 1.0 + lam[i, None]
-        A[:, diagonal, diagonal] += lam[i, None] * 1e-6 + blocked
-        step = -np.linalg.solve(A, np.where(blocked, 0.0, g)[..., None])[..., 0]
-        q_new = np.clip(qi + step, LOWER, UPPER)
-        r_new, J_new = problem.subset(i).residuals(q_new, R_pel[i], p_pel[i])
-        c_new = cost(r_new, q_new, i)
-        better = c_new <= c[i]
-        moved = np.max(np.abs(q_new - qi), axis=1)
-        stalled = better & ((moved < options.step_tolerance) | (c[i] - c_new <= 1e-14 * c[i] + 1e-20))
-        accepted = i[better]
-        q[accepted], r[accepted], J[accepted], c[accepted] = q_new[better], r_new[better], J_new[better], c_new[better]
-        lam[i] = np.where(better, np.maximum(lam[i] / 3.0, 1e-9), lam[i] * 5.0)
-        converged[i[stalled]] = True
-        converged[i[~better & (lam[i] > 1e8)]] = True  # no descent left: a (local) minimum
-        if np.all(converged):
-            break
-    return q, converged, iterations
+        A[:, diagonal, diagonal] *= 1.0 + lam[:, None]
+        A[:, diagonal, diagonal] += lam[:, None] * 1e-6 + blocked
+        return -np.linalg.solve(A, np.where(blocked, 0.0, g)[..., None])[..., 0]
+
+    def moved(qi: np.ndarray, q_new: np.ndarray, step: np.ndarray) -> np.ndarray:
+        return np.max(np.abs(q_new - qi), axis=1)
+
+    fit = damped_least_squares_batched(
+        q, linearise, solve, lambda qi, step: np.clip(qi + step, LOWER, UPPER), IK_DAMPING,
+        Stopping(options.max_iterations, relative_tolerance=1e-14, absolute_tolerance=1e-20,
+                 step_tolerance=options.step_tolerance), step_size=moved)
+    return fit.x, fit.converged, fit.iterations
 
 
 def _best_of(problem: IKProblem, R_pel: np.ndarray, p_pel: np.ndarray, starts: list[np.ndarray],

@@ -10,6 +10,7 @@ import numpy as np
 
 from graphpose.calibrate.retarget.closed_form import initial_posture, unit
 from graphpose.calibrate.retarget.ik import (
+    IK_DAMPING,
     UP,
     IKOptions,
     IKProblem,
@@ -21,6 +22,7 @@ from graphpose.io.mocap import ModelLandmarks
 from graphpose.model.geometry import Transform, rotation_about
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.kinematics import SegmentLengths
+from graphpose.model.least_squares import Stopping, damped_least_squares
 
 PelvisMode = Literal["fixed", "per-frame", "fit"]
 PELVIS_MODES = ("fixed", "per-frame", "fit")
@@ -153,24 +155,21 @@ def _fit_pelvis(problem: IKProblem, q0: np.ndarray, p0: np.ndarray, heading0: fl
             G = G * [1.0, 1.0, 1.0, 0.0]
         return r, J, G, float(np.sum(r * r) + rho2 * np.sum(np.where(problem.free, q_, 0.0) ** 2))
 
-    r, J, G, c = evaluate(q, p, heading)
-    lam = 1e-3
-    for _ in range(iterations):
-        d_q, d_global = _schur_step(problem, q, r, J, G, lam, rho2, keep_heading)
-        q_new = np.clip(q + d_q, LOWER, UPPER)
-        p_new, h_new = p + d_global[:3], heading + float(d_global[3])
-        r_new, J_new, G_new, c_new = evaluate(q_new, p_new, h_new)
-        if c_new <= c:
-            small = max(float(np.max(np.abs(q_new - q))), float(np.max(np.abs(d_global)))) < options.step_tolerance
-            small |= c - c_new <= 1e-14 * c
-            q, p, heading, r, J, G, c = q_new, p_new, h_new, r_new, J_new, G_new, c_new
-            lam = max(lam / 3.0, 1e-9)
-            if small:
-                break
-        else:
-            lam *= 5.0
-            if lam > 1e8:
-                break
+    def solve(x, rjgc, lam: float) -> tuple[np.ndarray, np.ndarray]:
+        r, J, G, _ = rjgc
+        return _schur_step(problem, x[0], r, J, G, lam, rho2, keep_heading)
+
+    def retract(x, step):
+        (q_, p_, h_), (d_q, d_global) = x, step
+        return np.clip(q_ + d_q, LOWER, UPPER), p_ + d_global[:3], h_ + float(d_global[3])
+
+    def step_size(x, x_new, step) -> float:
+        return max(float(np.max(np.abs(x_new[0] - x[0]))), float(np.max(np.abs(step[1]))))
+
+    fit = damped_least_squares((q, p, heading), lambda x: evaluate(*x), lambda rjgc: rjgc[3], solve, retract,
+                               IK_DAMPING, Stopping(iterations, relative_tolerance=1e-14,
+                                                    step_tolerance=options.step_tolerance), step_size=step_size)
+    (q, p, heading), c = fit.x, fit.cost
     return q, p, heading, c
 
 
