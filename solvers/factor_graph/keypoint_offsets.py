@@ -37,6 +37,7 @@ import numpy as np
 
 import solvers.factor_graph.segments as segmentation
 from graphpose.model.keypoint_offsets import corrected, loosened, offset_derivatives, pixels_per_metre, well_seen
+from graphpose.model.least_squares import Damping, Stopping, damped_least_squares
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import Evaluation, SmoothingProblem
 from solvers.factor_graph.config import SmootherConfig
@@ -156,45 +157,34 @@ def smooth_with_offsets(sp: SmoothingProblem, X0: np.ndarray, offset_std_m: floa
     free = np.ones(K2, dtype=bool) if estimated is None else np.asarray(estimated, dtype=bool)
     if free.shape != (K2,):
         raise ValueError(f"estimated: expected {K2} flags (keypoint x image axis), got shape {free.shape}")
-    (D, B, g), cost, parts, offsets_side = evaluate(X, b)
-    cost0, lam, nu = cost, config.initial_lambda, 2.0
-    history, accepted, rejected, converged, reason = [cost], 0, 0, False, "max_iterations"
-    steps = []
-    for _ in range(config.max_iterations):
+
+    def solve(x, evaluated, lam: float):
+        (D, B, g), _, _, offsets_side = evaluated
         start = time.perf_counter()
         step = _bordered_step(D, B, g, offsets_side, lam, free)
         timing["solve_s"] += time.perf_counter() - start
-        # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
-        trial = None if step is None else evaluate(X + step[0], b + step[1])
-        if step is not None and trial is not None and np.isfinite(trial[1]):
-            dX, db, db_free = step
-            trial_system, trial_cost, trial_parts, trial_side = trial
-            gb = offsets_side[0]
-            predicted = 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))
-            rho = (cost - trial_cost) / predicted if predicted > 0 else 0.0
-            steps.append((lam, trial_cost, rho))
-            if trial_cost <= cost:
-                lam, nu = max(lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12), 2.0
-                decrease = cost - trial_cost
-                small_step = max(float(np.max(np.abs(dX))), float(np.max(np.abs(db)))) < config.step_tolerance
-                X, b, cost, parts, accepted = X + dX, b + db, trial_cost, trial_parts, accepted + 1
-                (D, B, g), offsets_side = trial_system, trial_side
-                history.append(cost)
-                if small_step or decrease <= config.relative_tolerance * max(cost, 1e-300):
-                    converged, reason = True, "step" if small_step else "cost"
-                    break
-                continue
-        else:
-            steps.append((lam, None, None))
-        rejected += 1
-        lam, nu = lam * nu, nu * 2.0
-        if lam > config.max_lambda:
-            converged, reason = True, "lambda"
-            break
-    diagnostics = {"iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
-                   "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": cost,
-                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": parts,
-                   "knots": sp.n_knots,
+        return step
+
+    def predicted_decrease(evaluated, step, lam: float) -> float:
+        (_, _, g), _, _, (gb, _, _) = evaluated
+        dX, _, db_free = step
+        return 0.5 * (float(np.sum(dX * (lam * dX - g))) + float(db_free @ (lam * db_free - gb)))
+
+    # Nielsen's schedule rarely rejects a step: the trial is linearised, and reused once accepted.
+    fit = damped_least_squares(
+        (X, b), lambda x: evaluate(*x), lambda evaluated: evaluated[1], solve,
+        lambda x, step: (x[0] + step[0], x[1] + step[1]),
+        Damping(config.initial_lambda, floor=1e-12, ceiling=config.max_lambda, nielsen=True,
+                min_factor=config.min_lambda_factor),
+        Stopping(config.max_iterations, relative_tolerance=config.relative_tolerance,
+                 step_tolerance=config.step_tolerance, cost_floor=1e-300, relative_to="new"),
+        predicted_decrease=predicted_decrease,
+        step_size=lambda x, x_new, step: max(float(np.max(np.abs(step[0]))), float(np.max(np.abs(step[1])))))
+    (X, b), ((D, B, _), cost, parts, _) = fit.x, fit.linearisation
+    diagnostics = {"iterations": fit.iterations, "accepted": fit.accepted, "rejected": fit.rejected,
+                   "converged": fit.converged, "stop_reason": fit.stop_reason, "initial_cost": fit.initial_cost,
+                   "final_cost": cost, "cost_history": fit.cost_history, "steps": fit.steps,
+                   "final_lambda": fit.damping, "cost_parts": parts, "knots": sp.n_knots,
                    "offsets_prior_cost": 0.5 * inv_var * float(b @ b), **timing}
     return JointOptimum(X, b, diagnostics, D, B)
 

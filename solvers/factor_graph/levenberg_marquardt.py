@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 import solvers.factor_graph.segments as segmentation
+from graphpose.model.least_squares import Damping, Stopping, damped_least_squares
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.smoothing import Evaluation, SmoothingProblem
 from solvers.factor_graph.config import SmootherConfig
@@ -47,8 +48,6 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
     segments = Segments(sp, size) if in_numpy and sp.n_knots > size else None
     ne = segments if segments is not None else NormalEquations(sp) if in_numpy or nielsen else None
     evaluate = segments.evaluate if segments is not None else sp.evaluate
-    X = np.array(X0, dtype=float)
-    lam, nu = config.initial_lambda, 2.0
     timing = {"evaluate_s": 0.0, "assemble_s": 0.0, "solve_s": 0.0}
 
     def timed(key, f, *args):
@@ -72,63 +71,45 @@ def levenberg_marquardt_linearised(sp: SmoothingProblem, X0: np.ndarray, config:
             return ev.D, ev.B, ev.g, None
         return timed("assemble_s", linearise, ev)
 
-    def step(system, lam):
-        D, B, g, binary = system
-        if asm is None:         # the numpy path, which always has its normal equations
-            assert ne is not None
-            return ne.solve(D, B, g, lam)
-        assert isinstance(ev, Evaluation)       # GTSAM's path evaluates the problem whole
-        graph = asm.graph(binary + asm.unary(ev, lam))
-        return graph.optimize().vector().reshape(sp.n_knots, STATE_SIZE)
+    def solve(X, ev, lam):
+        """The damped step from ``ev``'s normal equations, built once per evaluation (None: not
+        positive definite, or not finite)."""
+        if systems[0] is not ev:
+            systems[:] = [ev, system_of(ev)]
+        D, B, g, binary = systems[1]
 
-    ev = evaluation(X, True)
-    cost0 = ev.cost
-    system = system_of(ev)
-    history, accepted, rejected, converged, reason = [ev.cost], 0, 0, False, "max_iterations"
-    steps = []  # (lambda, trial cost, gain ratio) of every step tried (None: not available)
-    for _ in range(config.max_iterations):
-        delta = timed("solve_s", step, system, lam)
-        ok = delta is not None and bool(np.all(np.isfinite(delta)))
-        # Nielsen's schedule rarely rejects a step: evaluate the trial with its Jacobians,
-        # which the next iteration then reuses.
-        trial = evaluation(X + delta, nielsen) if ok else None
-        rho = None
-        if trial is not None and delta is not None and system[2] is not None:
-            predicted = 0.5 * float(np.sum(delta * (lam * delta - system[2])))
-            rho = (ev.cost - trial.cost) / predicted if predicted > 0 else 0.0
-        steps.append((lam, None if trial is None else trial.cost, rho))
-        if trial is not None and delta is not None and trial.cost <= ev.cost:
-            decrease = ev.cost - trial.cost
-            if nielsen:
-                assert rho is not None          # Nielsen's schedule always has the normal equations' gradient
-                lam, nu = lam * max(config.min_lambda_factor, 1.0 - (2.0 * rho - 1.0) ** 3), 2.0
-            else:
-                lam = lam / 10.0
-            lam = max(lam, 1e-12)
-            X, accepted = X + delta, accepted + 1
-            small_step = float(np.max(np.abs(delta))) < config.step_tolerance
-            small_decrease = decrease <= config.relative_tolerance * max(ev.cost, 1e-300)
-            ev = trial if nielsen else evaluation(X, True)
-            history.append(ev.cost)
-            if small_step or small_decrease:
-                converged, reason = True, "step" if small_step else "cost"
-                break
-            system = system_of(ev)
-        else:
-            rejected += 1
-            if nielsen:
-                lam, nu = lam * nu, nu * 2.0
-            else:
-                lam *= 10.0
-            if lam > config.max_lambda:
-                converged, reason = True, "lambda"  # no descent left at any damping: a minimum
-                break
-    recent = history[-6:]
-    last_decrease = (recent[0] - recent[-1]) / (len(recent) - 1) / max(recent[-1], 1e-300) if len(recent) > 1 else 0.0
-    diagnostics = {"last_relative_decrease": float(last_decrease),      # per step, over the last five accepted
-                   "iterations": accepted + rejected, "accepted": accepted, "rejected": rejected,
-                   "converged": converged, "stop_reason": reason, "initial_cost": cost0, "final_cost": ev.cost,
-                   "cost_history": history, "steps": steps, "final_lambda": lam, "cost_parts": ev.parts,
-                   "knots": sp.n_knots, "linear_solver": config.linear_solver, "damping": config.damping, **timing}
+        def step():
+            if asm is None:         # the numpy path, which always has its normal equations
+                assert ne is not None
+                return ne.solve(D, B, g, lam)
+            assert isinstance(ev, Evaluation)       # GTSAM's path evaluates the problem whole
+            graph = asm.graph(binary + asm.unary(ev, lam))
+            return graph.optimize().vector().reshape(sp.n_knots, STATE_SIZE)
+
+        delta = timed("solve_s", step)
+        return delta if delta is not None and bool(np.all(np.isfinite(delta))) else None
+
+    def predicted_decrease(ev, delta, lam):
+        g = systems[1][2]
+        return None if g is None else 0.5 * float(np.sum(delta * (lam * delta - g)))
+
+    systems: list = [None, None]      # the evaluation whose normal equations were built, and them
+    damping = Damping(config.initial_lambda, floor=1e-12, ceiling=config.max_lambda, nielsen=nielsen,
+                      min_factor=config.min_lambda_factor)
+    stopping = Stopping(config.max_iterations, relative_tolerance=config.relative_tolerance,
+                        step_tolerance=config.step_tolerance, cost_floor=1e-300)
+    # Nielsen's schedule rarely rejects a step: every trial is evaluated with its Jacobians, which
+    # the next iteration then reuses; tenfold's trials are evaluated without them.
+    fit = damped_least_squares(np.array(X0, dtype=float), lambda X: evaluation(X, True), lambda ev: ev.cost,
+                               solve, lambda X, delta: X + delta, damping, stopping,
+                               predicted_decrease=predicted_decrease,
+                               trial=None if nielsen else (lambda X: evaluation(X, False).cost))
+    ev = fit.linearisation
+    diagnostics = {"last_relative_decrease": fit.last_relative_decrease,      # per step, over the last five accepted
+                   "iterations": fit.iterations, "accepted": fit.accepted, "rejected": fit.rejected,
+                   "converged": fit.converged, "stop_reason": fit.stop_reason, "initial_cost": fit.initial_cost,
+                   "final_cost": ev.cost, "cost_history": fit.cost_history, "steps": fit.steps,
+                   "final_lambda": fit.damping, "cost_parts": ev.parts, "knots": sp.n_knots,
+                   "linear_solver": config.linear_solver, "damping": config.damping, **timing}
     assert not isinstance(ev, SegmentEvaluation)    # ev is always evaluated with its Jacobians
-    return X, diagnostics, ev
+    return fit.x, diagnostics, ev

@@ -30,6 +30,7 @@ import numpy as np
 
 from graphpose.model.joints import N_JOINTS, limit_residual
 from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.least_squares import Damping, Stopping, damped_least_squares_batched
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.observations import StylusMeasurement, keypoint_residual, stylus_residual
 from graphpose.model.smoothing import Attachment, SmoothingProblem, robust_loss
@@ -136,27 +137,21 @@ def refine_knots(sp: SmoothingProblem, X0: np.ndarray, settings: KnotRefinement 
     def refine(ix: np.ndarray) -> tuple[np.ndarray, int, int]:
         """The knots ``ix`` refined together: their joint angles, the iterations, the knots
         still moving at the end."""
-        n = len(ix)
-        Q = Q0[ix].copy()
-        cost, H, g = linearise(Q, ix)
-        lam = np.full(n, settings.initial_lambda)
-        active, iterations, eye = np.arange(n), 0, np.eye(N_JOINTS)
-        while len(active) and iterations < settings.max_iterations:
-            iterations += 1
-            step = -np.linalg.solve(H[active] + lam[active, None, None] * eye, g[active][..., None])[..., 0]
-            trial = Q[active] + step
-            c, Ht, gt = linearise(trial, ix[active])
-            better = c <= cost[active]
-            a = active[better]
-            small = cost[a] - c[better] <= settings.relative_tolerance * np.maximum(cost[a], 1e-300)
-            Q[a], cost[a], H[a], g[a] = trial[better], c[better], Ht[better], gt[better]
-            lam[a] /= 3.0
-            lam[active[~better]] *= 4.0
-            done = np.zeros(n, dtype=bool)
-            done[a[small]] = True
-            done[active[lam[active] > 1e8]] = True
-            active = active[~done[active]]
-        return Q, iterations, len(active)
+        eye = np.eye(N_JOINTS)
+
+        def linearised(Q: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+            cost, H, g = linearise(Q, ix[index])
+            return cost, (H, g)
+
+        def solve(Q: np.ndarray, Hg: tuple[np.ndarray, np.ndarray], lam: np.ndarray, index: np.ndarray) -> np.ndarray:
+            H, g = Hg
+            return -np.linalg.solve(H + lam[:, None, None] * eye, g[..., None])[..., 0]
+
+        fit = damped_least_squares_batched(
+            Q0[ix], linearised, solve, lambda Q, step: Q + step,
+            Damping(settings.initial_lambda, decrease=3.0, increase=4.0, ceiling=1e8),
+            Stopping(settings.max_iterations, relative_tolerance=settings.relative_tolerance, cost_floor=1e-300))
+        return fit.x, fit.iterations, int(np.sum(~fit.converged))
 
     Q = np.empty_like(Q0)
     iterations = unconverged = 0
