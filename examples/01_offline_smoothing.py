@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
 import graphpose as gp
 
 parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
@@ -32,9 +30,5 @@ gp.write_estimate(args.out, estimate, session.body, {"backend": estimate.backend
                                                      "session": str(session.path), "diagnostics": estimate.diagnostics})
 print(f"{estimate.backend} ({args.sensors}) on {session.name}: {len(estimate.t)} steps -> {args.out}/posture.csv")
 if session.reference is not None:
-    ref = session.reference
-    inside = (estimate.t >= ref.t[0]) & (estimate.t <= ref.t[-1])
-    truth = np.column_stack([np.interp(estimate.t[inside], ref.t, ref.q[:, j]) for j in range(len(gp.JOINTS))])
-    deviation = np.rad2deg(np.abs(estimate.q[inside] - truth))
-    print(f"deviation from the reference: median {np.median(deviation):.1f}, "
-          f"q75 {np.percentile(deviation, 75):.1f} deg")
+    d = gp.deviation(estimate, session.reference)
+    print(f"deviation from the reference: median {d.median:.1f}, q75 {d.q75:.1f} deg")

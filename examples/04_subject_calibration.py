@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
 import graphpose as gp
 
 parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
@@ -39,10 +37,6 @@ if "camera_correction" in d:
     print(f"camera correction: {c['angle_deg']:.2f} deg, translation "
           + ", ".join(f"{100 * x:+.1f}" for x in c["translation_m"]) + " cm")
 if session.reference is not None:
-    ref = session.reference
     for label, est in (("lengths estimated", joint), ("lengths fixed", fixed)):
-        inside = (est.t >= ref.t[0]) & (est.t <= ref.t[-1])
-        truth = np.column_stack([np.interp(est.t[inside], ref.t, ref.q[:, j]) for j in range(len(gp.JOINTS))])
-        deviation = np.rad2deg(np.abs(est.q[inside] - truth))
-        print(f"deviation from the reference, {label}: median {np.median(deviation):.1f}, "
-              f"q75 {np.percentile(deviation, 75):.1f} deg")
+        deviation = gp.deviation(est, session.reference)
+        print(f"deviation from the reference, {label}: median {deviation.median:.1f}, q75 {deviation.q75:.1f} deg")

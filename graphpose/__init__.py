@@ -13,7 +13,9 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
+from graphpose.api import DeviationSummary as DeviationSummary
 from graphpose.api import Estimate as Estimate
+from graphpose.api import deviation as deviation
 from graphpose.api import estimate as estimate
 from graphpose.api import online_estimator as online_estimator
 from graphpose.api import read_session as read_session

@@ -14,14 +14,16 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import TYPE_CHECKING, Literal, cast, overload
 
+import numpy as np
+
 from graphpose.calibrate.chair import with_estimated_chair
 from graphpose.ergonomics import RulaProfile, RulaThresholds, grand_score_distribution, score_postures
 from graphpose.ergonomics.posture import Measurements
 from graphpose.ergonomics.worksheet import WorksheetScores
 from graphpose.io.posture_file import PostureFile
-from graphpose.io.session import Session
+from graphpose.io.session import PostureTrack, Session
 from graphpose.io.session_folder import read_session
-from graphpose.model.estimate import Estimate
+from graphpose.model.estimate import DeviationSummary, Estimate, joint_deviation_deg, summarise
 from graphpose.model.kinematics import BodyModel
 from graphpose.model.problem import SensorMode, problem_for_session
 
@@ -29,7 +31,8 @@ if TYPE_CHECKING:   # the backends' online classes, for the annotations only (th
     from solvers.fixed_lag.online import OnlineSmoother
     from solvers.pf.filter import ParticleFilter
 
-__all__ = ["Estimate", "estimate", "online_estimator", "read_session", "rula", "rula_distribution"]
+__all__ = ["DeviationSummary", "Estimate", "deviation", "estimate", "online_estimator", "read_session", "rula",
+           "rula_distribution"]
 
 
 def estimate(session: Session, *, backend: str = "pf", sensors: SensorMode = "fused", seed: int = 0,
@@ -117,3 +120,20 @@ def rula_distribution(estimate: Estimate | PostureFile, body: BodyModel, *, samp
     if estimate.q_std is None:
         return None
     return grand_score_distribution(body, estimate.q, estimate.q_std, samples, seed, profile, thresholds)
+
+
+def deviation(estimate: Estimate | PostureFile, reference: PostureTrack | PostureFile) -> DeviationSummary:
+    """How far ``estimate`` is from ``reference`` (a session's ``reference``: MoCap re-targeted, or
+    the simulator's truth), as the paper reports it: the absolute joint-angle deviation, degrees,
+    pooled over the joints and the estimate's steps that the reference covers (interpolated
+    linearly), as the median, the 75th percentile and the upper whisker of its box plot.
+
+    Raises:
+        ValueError: the reference covers none of the estimate's steps.
+    """
+    d = joint_deviation_deg(np.asarray(estimate.t), np.asarray(estimate.q), np.asarray(reference.t),
+                            np.asarray(reference.q))
+    if d.size == 0:
+        span = f"{reference.t[0]:.2f}-{reference.t[-1]:.2f} s" if len(reference.t) else "empty"
+        raise ValueError(f"the reference ({span}) covers none of the estimate's {len(estimate.t)} steps")
+    return summarise(d)

@@ -33,6 +33,23 @@ def test_rula_scores_every_step_of_an_estimate(session):
     assert len(scores.final) == len(est.t) and np.all((1 <= scores.final) & (scores.final <= 7))
 
 
+def test_deviation_is_the_papers_box_plot_of_the_joint_angle_deviation(session):
+    ref = session.reference
+    assert ref is not None
+    t = ref.t[::3] + 0.004                                   # between the reference's samples
+    t = t[t <= ref.t[-1]]
+    offset = np.deg2rad(np.linspace(1.0, 10.0, len(gp.JOINTS)))
+    q = np.column_stack([np.interp(t, ref.t, ref.q[:, j]) for j in range(len(gp.JOINTS))]) + offset
+    est = gp.Estimate(t, q, np.zeros_like(q))
+    d = gp.deviation(est, ref)
+    assert isinstance(d, gp.DeviationSummary) and d.count == q.size
+    # 1, 2, ..., 10 deg at every step
+    np.testing.assert_allclose([d.median, d.q75, d.whisker], [5.5, 8.0, 10.0], atol=1e-9)
+    later = gp.Estimate(t + 100.0, q, np.zeros_like(q))
+    with pytest.raises(ValueError, match="covers none of the estimate's"):
+        gp.deviation(later, ref)
+
+
 @pytest.mark.parametrize("name", ["pf", "pf-paper"])
 def test_an_online_estimator_replays_to_the_batch_filters_estimate(session, name):
     online = gp.online_estimator(session, backend=name, seed=5, particles=60)

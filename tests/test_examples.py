@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -42,11 +41,11 @@ def test_online_filtering(session):
     assert "elbow" in printed and "observations in" in printed
 
 
-def test_compare(session, tmp_path):
-    printed = _run("03_compare.py", str(session), "--out", str(tmp_path / "rep"), "--backends", "pf",
-                   "--particles", "30", "--workers", "1")
-    assert "fused" in printed and (tmp_path / "rep" / "index.html").is_file()
-    assert json.loads((tmp_path / "rep" / "summary.json").read_text())["runs"] == 3
+def test_compare(session):
+    printed = _run("03_compare.py", str(session), "--backends", "pf", "--particles", "30")
+    rows = [line.split() for line in printed.splitlines() if line.startswith("S01_a")]
+    assert sorted(row[2] for row in rows) == ["camera", "fused", "robot"]
+    assert all(row[1] == "pf" and 0.0 <= float(row[3]) <= float(row[4]) <= float(row[5]) for row in rows)
 
 
 def test_subject_calibration(session):
