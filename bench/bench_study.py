@@ -24,6 +24,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 from graphpose.app import compare  # noqa: E402
+from graphpose.app import statistics as stats  # noqa: E402
 from graphpose.app.cli.main import main as graphpose  # noqa: E402
 from graphpose.app.report import table_text  # noqa: E402
 
@@ -59,11 +60,11 @@ def main() -> None:
     print(f"{len(results)} runs ({len(sessions)} sessions x {len(backends)} backends x 3 modes, "
           f"{args.duration:g} s each) in {wall:.0f} s wall on {args.scheduler or (args.workers or os.cpu_count())} "
           f"workers; {len(failed)} failed")
-    timing = {(t["backend"], t["mode"]): t for t in compare.timing_table(results)}
+    timing = {(t["backend"], t["mode"]): t for t in stats.timing_table(results)}
     rows = []
-    for h in compare.headline(results):
+    for h in stats.headline(results):
         t, pf_t = timing[(h["backend"], h["mode"])], timing.get(("pf", h["mode"]))
-        pf_h = next((p for p in compare.headline(results) if p["backend"] == "pf" and p["mode"] == h["mode"]), None)
+        pf_h = next((p for p in stats.headline(results) if p["backend"] == "pf" and p["mode"] == h["mode"]), None)
         rows.append({**h, "s_per_session": t["median_wall_s"], "ms_per_step": t["median_ms_per_step"],
                      "x_real_time": t["real_time_factor"],
                      "time_vs_pf": t["median_wall_s"] / pf_t["median_wall_s"] if pf_t else None,
@@ -71,7 +72,7 @@ def main() -> None:
     print(table_text(rows, ["backend", "mode", "s_per_session", "ms_per_step", "x_real_time", "time_vs_pf",
                             "median_deg", "q75_deg", "whisker_deg", "median_vs_pf", "same_max_pct", "same_level_pct"]),
           end="")
-    deviation = {(d["backend"], d["mode"], d["scene"]): d for d in compare.deviation_table(results) if d["by"] == "all"}
+    deviation = {(d["backend"], d["mode"], d["scene"]): d for d in stats.deviation_table(results) if d["by"] == "all"}
     occluded = [{**d, "median_vs_clear": d["median_deg"] / deviation[(b, m, "clear")]["median_deg"]}
                 for (b, m, scene), d in deviation.items() if scene == "occluded" and (b, m, "clear") in deviation]
     if occluded:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from graphpose.app import compare as cmp
+from graphpose.app import statistics as stats
 from graphpose.app.cli.main import main
 from graphpose.ergonomics import score_postures
 from graphpose.model.kinematics import BodyModel
@@ -32,7 +33,7 @@ def test_deviation_quartiles_and_whisker_match_numpy_on_known_data(rng):
     b = rng.gamma(2.0, 4.0, size=(150, 10))
     b[0, 3] = 500.0  # an outlier beyond the whisker
     other = cmp.SessionEntry(Path("x"), "clear/S02_b", "S02", "b", False)
-    rows = cmp.deviation_table([_fake(a, [3] * 200, [3] * 200), _fake(b, [3] * 150, [3] * 150, session=other)])
+    rows = stats.deviation_table([_fake(a, [3] * 200, [3] * 200), _fake(b, [3] * 150, [3] * 150, session=other)])
     overall = next(r for r in rows if r["scene"] == "clear" and r["by"] == "all")
     pooled = np.concatenate([a, b]).ravel()
     q1, med, q3 = np.percentile(pooled, [25, 50, 75])
@@ -48,16 +49,16 @@ def test_deviation_quartiles_and_whisker_match_numpy_on_known_data(rng):
 
 def test_rula_agreement_on_a_hand_made_example():
     # maxima 3, 5, 7, 4 against 3, 6, 7, 2: two equal maxima; action levels 2 3 4 2 vs 2 3 4 1: three equal
-    assert cmp.rula_agreement([3, 5, 7, 4], [3, 6, 7, 2]) == (50.0, 75.0)
+    assert stats.rula_agreement([3, 5, 7, 4], [3, 6, 7, 2]) == (50.0, 75.0)
     sessions = [cmp.SessionEntry(Path(k), k, "S01", k[-1], False) for k in ("s_a", "s_b", "s_c", "s_d")]
     runs = [_fake(np.ones((3, 10)), [1, ref, 2], [est, 1, 1], session=s)
             for s, ref, est in zip(sessions, (3, 5, 7, 4), (3, 6, 7, 2))]
     runs.append(cmp.RunResult(cmp.RunSpec(sessions[0], "pf", "fused", 1), "RuntimeError: boom"))
-    (row,) = [r for r in cmp.rula_table(runs) if r["scene"] == "clear"]
+    (row,) = [r for r in stats.rula_table(runs) if r["scene"] == "clear"]
     assert (row["trials"], row["same_max_pct"], row["same_level_pct"]) == (4, 50.0, 75.0)
     assert (row["paper_same_max_pct"], row["paper_same_level_pct"]) == (75.0, 87.5)
-    assert len(cmp.rula_trials(runs)) == 4  # the failed run is kept out of the statistics ...
-    assert [r["status"] for r in cmp.timing_rows(runs)].count("failed") == 1  # ... but listed
+    assert len(stats.rula_trials(runs)) == 4  # the failed run is kept out of the statistics ...
+    assert [r["status"] for r in stats.timing_rows(runs)].count("failed") == 1  # ... but listed
 
 
 def test_credible_level_set():
@@ -82,8 +83,8 @@ def test_findings_and_headline_on_hand_made_runs():
     for mode, clear, occluded, est in (("robot", 10, 12, 2), ("camera", 12, 30, 2), ("fused", 4, 6, 3)):
         runs.append(_fake(np.full((5, 10), float(clear)), [3] * 5, [est] * 5, mode=mode))
         runs.append(_fake(np.full((5, 10), float(occluded)), [3] * 5, [est] * 5, mode=mode, session=occ))
-    assert all(f["holds"] for f in cmp.findings(runs))
-    head = {r["mode"]: r for r in cmp.headline(runs)}
+    assert all(f["holds"] for f in stats.findings(runs))
+    head = {r["mode"]: r for r in stats.headline(runs)}
     assert head["fused"]["median_deg"] == 4 and head["fused"]["same_max_pct"] == 100
     assert head["robot"]["scene"] == "clear"
 
@@ -149,13 +150,13 @@ def test_results_are_identical_inline_on_a_process_pool_and_on_dask(study):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
     probabilities = [r.level_probability for r in inline if r.level_probability is not None]
     assert probabilities and all(np.allclose(p.sum(axis=1), 1) for p in probabilities)
-    assert {row["scene"] for row in cmp.deviation_table(inline)} == {"clear", "occluded", "all"}
+    assert {row["scene"] for row in stats.deviation_table(inline)} == {"clear", "occluded", "all"}
     for r in inline:      # the 3D landmark errors against the reference posture's landmarks, every used step
         assert r.landmark_error_m is not None and r.used is not None
         assert set(r.landmark_error_m) == {"Neck", "RShoulder", "RElbow", "RWrist", "Grasp"}
         assert len(r.landmark_error_m["RElbow"]) == int(r.used.sum()) and np.all(r.landmark_error_m["RElbow"] >= 0)
     assert all(np.isfinite(h["elbow_median_mm"]) and h["elbow_max_mm"] >= h["elbow_median_mm"]
-               for h in cmp.headline(inline))
+               for h in stats.headline(inline))
 
 
 def test_a_failed_run_is_kept_with_its_error(study):
@@ -163,7 +164,7 @@ def test_a_failed_run_is_kept_with_its_error(study):
     broken = cmp.RunSpec(cmp.SessionEntry(study / "gone", "gone", "S09", "a", False), "pf", "fused", 1)
     results = cmp.execute(specs + [broken], workers=1)
     assert results[0].ok and not results[1].ok and "session folder not found" in (results[1].error or "")
-    assert len(cmp.rula_trials(results)) == 1
+    assert len(stats.rula_trials(results)) == 1
 
 
 def test_a_backend_whose_library_is_missing_is_refused_before_the_runs(study, monkeypatch, tmp_path, capsys):
@@ -191,7 +192,7 @@ def test_limit_table_reports_the_share_of_steps_outside_the_range_and_the_larges
     q[3, 0] = LOWER[0] - np.deg2rad(0.5)
     outside = replace(_fake(np.zeros((4, 10)), [3] * 4, [3] * 4, backend="smoother"), q=q)
     assert np.allclose(np.rad2deg(limit_excess(q))[[1, 3], [6, 0]], [2.0, 0.5])
-    rows = {r["backend"]: r for r in cmp.limit_table([replace(inside, q=np.tile(0.5 * (LOWER + UPPER), (4, 1))),
+    rows = {r["backend"]: r for r in stats.limit_table([replace(inside, q=np.tile(0.5 * (LOWER + UPPER), (4, 1))),
                                                       outside])}
     assert rows["nlp"]["steps_outside_pct"] == 0.0 and rows["nlp"]["max_excess_deg"] == 0.0
     assert rows["smoother"]["steps_outside_pct"] == pytest.approx(50.0)

@@ -10,6 +10,7 @@ import pytest
 
 from graphpose.app import compare as cmp
 from graphpose.app import report
+from graphpose.app import statistics as stats
 from graphpose.app.metrics import landmark_columns
 from graphpose.model.joints import JOINTS
 from graphpose.sim.tasks import TASK_DESCRIPTIONS
@@ -110,9 +111,9 @@ def test_landmark_columns_pool_the_runs_and_appear_in_the_tables(runs):
     columns = landmark_columns([{"RElbow": np.array([0.01, 0.03, np.nan])}, {"RElbow": np.array([0.02])}, None])
     assert columns["elbow_median_mm"] == pytest.approx(20.0) and columns["elbow_max_mm"] == pytest.approx(30.0)
     assert columns["RElbow_median_mm"] == pytest.approx(20.0) and np.isnan(columns["Grasp_median_mm"])
-    head = {(h["backend"], h["mode"]): h for h in cmp.headline(runs)}
+    head = {(h["backend"], h["mode"]): h for h in stats.headline(runs)}
     assert head[("pf", "fused")]["elbow_median_mm"] == pytest.approx(10.0)
     assert head[("pf", "robot")]["elbow_max_mm"] == pytest.approx(40.0)
     assert head[("pf", "robot")]["Neck_median_mm"] == pytest.approx(2.0)
-    rows = [r for r in cmp.deviation_table(runs) if r["by"] == "task" and r["mode"] == "fused"]
+    rows = [r for r in stats.deviation_table(runs) if r["by"] == "task" and r["mode"] == "fused"]
     assert rows and all(r["elbow_median_mm"] == pytest.approx(10.0) for r in rows)

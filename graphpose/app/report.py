@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from graphpose.app import compare as cmp
-from graphpose.app.compare import RunResult, scored_values
+from graphpose.app import statistics as stats
+from graphpose.app.compare import RunResult
 from graphpose.app.metrics import LANDMARK_COLUMNS
 from graphpose.app.plotting import save_figure
 from graphpose.ergonomics import ACTION_LEVELS, action_level
@@ -97,7 +97,7 @@ def run_rows(results: Sequence[RunResult]) -> list[dict[str, Any]]:
 
 def _deviations(r: RunResult) -> np.ndarray:
     """The successful run ``r``'s deviations from the reference (S, 10), deg."""
-    return scored_values(r, r.deviation_deg, "deviations")
+    return stats.scored_values(r, r.deviation_deg, "deviations")
 
 
 def _ok(results: Sequence[RunResult], scene: str | None = None) -> list[RunResult]:
@@ -132,7 +132,7 @@ def _legend_outside(ax, **kwargs) -> None:
 def paper_lines(ax) -> None:
     """The paper's deviation figures (median under 5, 75th percentile 10, whisker 23 deg) as
     horizontal lines, labelled in the legend."""
-    for (key, value), style in zip(cmp.PAPER_DEVIATION_DEG.items(), (":", "--", "-.")):
+    for (key, value), style in zip(stats.PAPER_DEVIATION_DEG.items(), (":", "--", "-.")):
         ax.axhline(value, color="0.35", ls=style, lw=0.9, label=f"paper {_PAPER_NAMES[key]} {value:g} deg")
 
 
@@ -210,7 +210,7 @@ def occlusion_figure(results: Sequence[RunResult]) -> Figure:
 
 def rula_max_figure(results: Sequence[RunResult], scene: str) -> Figure:
     """The task maximum of RULA per subject and task: the reference's and each mode's, per backend."""
-    rows = [r for r in cmp.rula_trials(results) if scene == "all" or r["scene"] == scene]
+    rows = [r for r in stats.rula_trials(results) if scene == "all" or r["scene"] == scene]
     backends = _order(r["backend"] for r in rows)
     trials = _order((r["subject"], r["task"], r["scene"]) for r in rows)
     labels = [f"{s}_{t}" + ("*" if sc == "occluded" and scene == "all" else "") for s, t, sc in trials]
@@ -258,9 +258,9 @@ def spread_figure(results: Sequence[RunResult], session: str,
             ax = figure.add_subplot(2, 2, 2 * row + col + 1)
             for r in runs:
                 steps = slice(0, FIRST_STEPS) if col == 0 else slice(None)
-                t = scored_values(r, r.t, "times")[steps]
-                mean = np.rad2deg(scored_values(r, r.center, "posterior mean")[steps, j])
-                sd = np.rad2deg(scored_values(r, r.q_std, "posterior sd")[steps, j])
+                t = stats.scored_values(r, r.t, "times")[steps]
+                mean = np.rad2deg(stats.scored_values(r, r.center, "posterior mean")[steps, j])
+                sd = np.rad2deg(stats.scored_values(r, r.q_std, "posterior sd")[steps, j])
                 colour = MODE_COLOURS.get(r.spec.mode, "tab:gray")
                 style = _STYLES[backends.index(r.spec.backend) % len(_STYLES)]
                 ax.plot(t, mean, style, color=colour, lw=1.2, label=f"{r.spec.backend} {r.spec.mode}")
@@ -268,7 +268,7 @@ def spread_figure(results: Sequence[RunResult], session: str,
             if reference is not None:
                 rt, rq = reference
                 if col == 0 and runs:
-                    first_t = scored_values(runs[0], runs[0].t, "times")
+                    first_t = stats.scored_values(runs[0], runs[0].t, "times")
                     end = first_t[min(FIRST_STEPS, len(first_t)) - 1]
                 else:
                     end = rt[-1]
@@ -291,12 +291,12 @@ def risk_figure(results: Sequence[RunResult], session: str) -> Figure:
     colours = ("tab:green", "gold", "tab:orange", "tab:red")
     for n, r in enumerate(runs):
         ax = figure.add_subplot(len(runs), 1, n + 1)
-        t = scored_values(r, r.t, "times")[scored_values(r, r.used, "used steps")]
-        ax.stackplot(t, scored_values(r, r.level_probability, "level probabilities").T, colors=colours, alpha=0.7,
+        t = stats.scored_values(r, r.t, "times")[stats.scored_values(r, r.used, "used steps")]
+        ax.stackplot(t, stats.scored_values(r, r.level_probability, "level probabilities").T, colors=colours, alpha=0.7,
                      labels=[f"P(level {k})" for k in ACTION_LEVELS])
         ax.set(ylim=(0, 1), ylabel="P(level)", title=f"{r.spec.backend} {r.spec.mode}")
         right = ax.twinx()
-        reference_level = action_level(scored_values(r, r.rula_reference, "reference RULA"))
+        reference_level = action_level(stats.scored_values(r, r.rula_reference, "reference RULA"))
         right.plot(t, level_height(reference_level), "k.", ms=3, label="reference level (right axis)")
         right.set(ylim=(0, 1), ylabel="reference level")
         right.set_yticks(level_height(np.array(list(ACTION_LEVELS))), [str(k) for k in ACTION_LEVELS])
@@ -372,13 +372,13 @@ def _write_into(folder: Path, results: Sequence[RunResult], command: str, settin
                 skipped: Sequence[str], references: dict[str, tuple[np.ndarray, np.ndarray]]) -> None:
     failed = [r for r in results if not r.ok]
     good = _ok(results)
-    scene = cmp.headline_scene(results)
-    tables = {"runs": run_rows(results), "timing_runs": cmp.timing_rows(results)}
+    scene = stats.headline_scene(results)
+    tables = {"runs": run_rows(results), "timing_runs": stats.timing_rows(results)}
     if good:
-        tables |= {"headline": cmp.headline(results), "deviation": cmp.deviation_table(results),
-                   "rula": cmp.rula_table(results), "trials": cmp.rula_trials(results),
-                   "risk": cmp.risk_table(results), "timing": cmp.timing_table(results),
-                   "limits": cmp.limit_table(results), "findings": cmp.findings(results)}
+        tables |= {"headline": stats.headline(results), "deviation": stats.deviation_table(results),
+                   "rula": stats.rula_table(results), "trials": stats.rula_trials(results),
+                   "risk": stats.risk_table(results), "timing": stats.timing_table(results),
+                   "limits": stats.limit_table(results), "findings": stats.findings(results)}
     files = {"deviation": "deviation.csv", "rula": "rula_agreement.csv", "trials": "rula_trials.csv",
              "risk": "risk.csv", "timing": "timing.csv", "timing_runs": "timing_runs.csv", "runs": "runs.csv",
              "limits": "limits.csv"}
@@ -421,7 +421,7 @@ def _write_into(folder: Path, results: Sequence[RunResult], command: str, settin
                    for r in failed],
         "skipped_sessions_without_reference": list(skipped), "headline_scene": scene,
         "headline": tables.get("headline", []), "findings": tables.get("findings", []),
-        "paper": {"deviation_deg": cmp.PAPER_DEVIATION_DEG, "rula_same_max_same_level_pct": cmp.PAPER_RULA_PCT},
+        "paper": {"deviation_deg": stats.PAPER_DEVIATION_DEG, "rula_same_max_same_level_pct": stats.PAPER_RULA_PCT},
         "files": sorted(files.values()) + [f for f, _, _ in figures],
     }
     write_text_atomic(folder / "summary.json", json.dumps(summary, indent=2, default=_plain) + "\n")
@@ -443,7 +443,7 @@ def _page(tables: dict[str, list], figures: list[tuple[str, str, str]], summary:
     def table(key: str) -> str:
         return _html_table(tables.get(key, []), _COLUMNS[key])
 
-    paper = cmp.PAPER_DEVIATION_DEG
+    paper = stats.PAPER_DEVIATION_DEG
     s = summary["settings"]
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>graphpose comparison</title>",

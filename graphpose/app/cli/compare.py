@@ -16,6 +16,7 @@ from graphpose.model.problem import SENSOR_MODES
 
 def _run_compare(args: argparse.Namespace) -> int:
     from graphpose.app import compare as cmp
+    from graphpose.app import statistics as stats
     from graphpose.app.report import table_text, write_report
     from graphpose.io.session_folder import read_reference_csv, read_session_toml
 
@@ -61,14 +62,14 @@ def _run_compare(args: argparse.Namespace) -> int:
                  force=args.force)
 
     failed = [r for r in results if not r.ok]
-    head = cmp.headline(results)
+    head = stats.headline(results)
     print(f"\n{len(results) - len(failed)}/{len(results)} runs in {wall:.0f} s; headline "
-          f"({cmp.headline_scene(results)} sessions, deviation in deg, elbow error in mm, RULA agreement in %; "
+          f"({stats.headline_scene(results)} sessions, deviation in deg, elbow error in mm, RULA agreement in %; "
           "paper: median < 5, q75 10, whisker 23 deg):")
     print(table_text(head, ["backend", "mode", "trials", "median_deg", "q75_deg", "whisker_deg", "elbow_median_mm",
                             "elbow_max_mm", "same_max_pct", "same_level_pct", "paper_same_max_pct",
                             "paper_same_level_pct"]), end="")
-    for f in cmp.findings(results):
+    for f in stats.findings(results):
         print(f"  [{'yes' if f['holds'] else 'NO '}] {f['backend']}: {f['finding']} ({f['detail']})")
     if failed:
         print(f"{len(failed)} run(s) FAILED (left out of the statistics, listed in the report):", file=sys.stderr)
