@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from graphpose.model.geometry import Transform
+from graphpose.model.geometry import Transform, array_from_columns, cayley_rotation
 from graphpose.model.ops import (
     NUMPY,
     Mat3,
@@ -251,3 +251,11 @@ def camera_pose_looking_at(position: Sequence[float], target: Sequence[float],
         raise ValueError("the optical axis is parallel to 'up'; choose another up direction")
     x /= np.linalg.norm(x)
     return Transform(np.column_stack([x, np.cross(z, x), z]), p)
+
+
+def corrected_extrinsics(T_camera_world: Transform, correction: np.ndarray) -> Transform:
+    """``T_camera_world`` with a small correction ``[a, d]`` (6) applied on the camera's side: the
+    rotation ``cayley(a / 2)`` and the translation ``d`` (the NLP estimates it, ``estimate_camera``)."""
+    a, d = np.asarray(correction[:3], dtype=float), np.asarray(correction[3:], dtype=float)
+    C = array_from_columns(cayley_rotation(tuple(0.5 * a)))
+    return Transform(C @ T_camera_world.rotation, C @ T_camera_world.translation + d)

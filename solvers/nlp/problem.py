@@ -1,66 +1,20 @@
-"""The CasADi NLP of one smoothing problem (:class:`SessionNlp`), the camera frames re-attached at a
-time offset (:func:`shifted_camera`) and the camera correction applied (:func:`corrected_extrinsics`)."""
+"""The CasADi NLP of one smoothing problem (:class:`SessionNlp`)."""
 
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from typing import NamedTuple
 
 import numpy as np
 
-from graphpose.model.geometry import Transform, array_from_columns, cayley_rotation
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.keypoint_offsets import pixels_per_metre
 from graphpose.model.kinematics import SEGMENTS
 from graphpose.model.motion import STATE_SIZE
-from graphpose.model.smoothing import Attachment, SmoothingProblem, interpolation_coefficients
+from graphpose.model.smoothing import SmoothingProblem
 from solvers.nlp.config import SUCCESS, CameraPrior, KeypointOffsetsPrior, LengthPrior, NlpConfig, TimeOffsetPrior
 from solvers.nlp.hessian import gauss_newton_hessian
 from solvers.numerics.traced_factors import TracedFactors, keypoint_data, load_casadi, robot_data, robust_terms
-
-
-def shifted_camera(sp: SmoothingProblem, offset: float, reach: float = 0.0) -> SmoothingProblem:
-    """``sp`` with its camera frames re-attached at their stamps plus ``offset`` (s), the
-    instants they show on the robot's clock (:attr:`NlpConfig.estimate_time_offset`).
-
-    Frames whose instant leaves the knots are dropped, and so, with ``reach`` > 0, are frames
-    that would move more than half their interval beyond it while the offset moves by up to
-    ``reach`` (the extrapolated cubic is only trusted that far); a frame on a knot goes to
-    whichever of its two intervals allows that (the end of the earlier one when the later is
-    too short). ``sp`` 's camera attachment must hold the frames' times in their intervals
-    (:attr:`graphpose.model.smoothing.Attachment.tau`)."""
-    att, pixels, confidence = sp.camera_attachment, sp.pixels, sp.confidence
-    if att is None or pixels is None or confidence is None:
-        return sp
-    if att.tau is None:
-        raise ValueError("the camera attachment has no in-interval times (Attachment.tau); build it with "
-                         "graphpose.model.smoothing.attach")
-    knots = sp.knots
-    eps = 1e-9 * (knots[-1] - knots[0])
-    t = np.clip(knots[att.interval] + att.tau + offset, knots[0] - 2 * eps, knots[-1] + 2 * eps)
-    k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-    dt = knots[k + 1] - knots[k]
-    s = np.clip(t - knots[k], 0.0, dt)
-
-    def reachable(s, dt):
-        return (s - reach >= -0.5 * dt - eps) & (s + reach <= 1.5 * dt + eps)
-
-    earlier = ~reachable(s, dt) & (s <= eps) & (k > 0)
-    k = np.where(earlier, k - 1, k)
-    dt = knots[k + 1] - knots[k]
-    s = np.where(earlier, dt, s)
-    keep = np.flatnonzero((t >= knots[0] - eps) & (t <= knots[-1] + eps) & reachable(s, dt))
-    lam, psi = interpolation_coefficients(s[keep], dt[keep])
-    return replace(sp, pixels=pixels[keep], confidence=confidence[keep],
-                   camera_attachment=Attachment(k[keep], lam, psi, s[keep]))
-
-
-def corrected_extrinsics(T_camera_world, correction: np.ndarray):
-    """``T_camera_world`` with the correction ``[a, d]`` applied (see :attr:`NlpConfig.estimate_camera`)."""
-    a, d = np.asarray(correction[:3], dtype=float), np.asarray(correction[3:], dtype=float)
-    C = array_from_columns(cayley_rotation(tuple(0.5 * a)))
-    return Transform(C @ T_camera_world.rotation, C @ T_camera_world.translation + d)
 
 
 class NlpSolution(NamedTuple):
@@ -95,9 +49,9 @@ class SessionNlp:
                  camera_prior: CameraPrior | None = None, camera: np.ndarray | None = None,
                  offset_prior: TimeOffsetPrior | None = None, offset: float = 0.0,
                  keypoint_offsets_prior: KeypointOffsetsPrior | None = None, scale_at: np.ndarray | None = None):
-        """``sp`` 's camera frames are attached at their instants with the time offset
-        ``offset`` (:func:`shifted_camera`); with ``offset_prior`` the offset is estimated from
-        there, each frame kept on its interval. With ``keypoint_offsets_prior`` the keypoint
+        """``sp`` 's camera frames are attached at their instants with the time offset ``offset``
+        (:func:`graphpose.model.camera_time.shifted_camera`); with ``offset_prior`` the offset is
+        estimated from there, each frame kept on its interval. With ``keypoint_offsets_prior`` the keypoint
         offsets are estimated, their pixel scale at the knot states ``scale_at`` (the warm start)."""
         ca = load_casadi()
         started = time.perf_counter()

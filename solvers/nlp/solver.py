@@ -45,6 +45,8 @@ from dataclasses import asdict, replace
 import numpy as np
 
 import graphpose.model.keypoint_offsets as offsets_model
+from graphpose.model.camera import corrected_extrinsics
+from graphpose.model.camera_time import shifted_camera
 from graphpose.model.estimate import Estimate
 from graphpose.model.geometry import array_from_columns, cayley_rotation, rotvec_from_rotation
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
@@ -65,7 +67,7 @@ from solvers.nlp.config import (
     estimated_offsets_prior,
     fused,
 )
-from solvers.nlp.problem import NlpSolution, SessionNlp, corrected_extrinsics, shifted_camera
+from solvers.nlp.problem import NlpSolution, SessionNlp
 from solvers.numerics.block_tridiagonal import unknowns_covariance
 from solvers.numerics.consider import offset_sensitivities, with_offsets_estimated
 from solvers.numerics.gtsam_graphs import marginal_covariances
