@@ -60,7 +60,7 @@ class FixedLagConfig:
 
     square_root: bool = True
     """Hand iSAM2 each interval's linearisation in square-root form, as many rows as columns
-    (:func:`solvers.fixed_lag.window_rows.square_root_form`): the same normal equations, so the
+    (:func:`solvers.numerics.square_root.square_root_form`): the same normal equations, so the
     same estimates to round-off, but iSAM2 re-eliminates every factor of the affected window at
     each update and pays per row."""
 

@@ -51,14 +51,9 @@ from solvers.fixed_lag.config import (
     interval_problem,
     offsets_prior_mean,
 )
-from solvers.fixed_lag.window_rows import (
-    SQUARE_ROOT_ROWS,
-    CompiledRows,
-    IntervalData,
-    IntervalFactor,
-    WindowLinearisation,
-)
+from solvers.fixed_lag.window_rows import SQUARE_ROOT_ROWS, IntervalFactor, WindowLinearisation
 from solvers.numerics.gtsam_graphs import load_gtsam
+from solvers.numerics.interval_rows import CompiledRows, IntervalData
 
 if TYPE_CHECKING:
     from gtsam.noiseModel import Base as NoiseModel
