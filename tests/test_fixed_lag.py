@@ -150,7 +150,7 @@ def test_window_linearised_in_one_batch_equals_factor_by_factor(monkeypatch, com
 
 def _interval_data(sp, pixels_per_metre=None):
     """The traced types' data of one interval's problem (which they cover here)."""
-    from solvers.fixed_lag.window_rows import IntervalData
+    from solvers.numerics.interval_rows import IntervalData
 
     data = IntervalData.of(sp, pixels_per_metre)
     assert data is not None
@@ -163,7 +163,8 @@ def test_compiled_rows_equal_the_numpy_evaluation():
     from graphpose.model.problem import problem_for_session
     from graphpose.model.smoothing import SmoothingConfig, initial_trajectory
     from graphpose.sim.simulate import SimulationSettings, simulate_session
-    from solvers.fixed_lag.window_rows import CompiledRows, linearise_interval
+    from solvers.fixed_lag.window_rows import linearise_interval
+    from solvers.numerics.interval_rows import CompiledRows
 
     sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
@@ -265,7 +266,7 @@ def test_lagged_estimate_within_ten_percent_of_the_batch_smoother(offset_std_m):
 def test_square_root_form_keeps_the_normal_equations_and_the_cost(rng):
     """An interval's linearisation in 41 rows (QR, or Cholesky of its Gram matrix, with QR where
     that matrix is singular) has the same normal equations and the same squared error."""
-    from solvers.fixed_lag.window_rows import square_root_form, square_root_of_gram
+    from solvers.numerics.square_root import square_root_form, square_root_of_gram
 
     cases = [(rng.normal(size=(m, 20)), rng.normal(size=(m, 20)), rng.normal(size=m)) for m in (120, 30)]
     H0, H1, e = cases[0]
@@ -481,7 +482,8 @@ def test_offsets_columns_are_the_rows_derivatives():
 def test_compiled_rows_with_offsets_equal_the_numpy_rows():
     """The compiled keypoint type with the offsets as input gives the numpy rows with the
     detections corrected and the offsets' columns, as rows and in square-root form."""
-    from solvers.fixed_lag.window_rows import CompiledRows, linearise_interval
+    from solvers.fixed_lag.window_rows import linearise_interval
+    from solvers.numerics.interval_rows import CompiledRows
 
     problem, sp, X, b, segments, scales = _offsets_case()
     rows = CompiledRows(problem, sp.config, "auto", keypoint_offsets=True)

@@ -15,10 +15,10 @@ from graphpose.model.observations import keypoint_inputs, keypoint_residual, sty
 from graphpose.model.parameters import measurement_vector
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.numerics.normals import ColumnNormals, Float32Normals
+from solvers.numerics.resampling import SCHEMES
 from solvers.pf.compiled import compiled_model
 from solvers.pf.filter import ParticleFilter, ParticleFilterConfig, run_particle_filter
-from solvers.pf.normals import ColumnNormals, Float32Normals
-from solvers.pf.resampling import SCHEMES
 
 
 @pytest.fixture(scope="module")
@@ -726,7 +726,7 @@ def test_the_filters_limit_check_is_the_closed_ranges():
 
 @pytest.mark.needs_compiler
 def test_the_compiled_systematic_resampling_is_the_shared_one(session):
-    """The compiled systematic resampling (one merge): solvers.pf.resampling.systematic's
+    """The compiled systematic resampling (one merge): solvers.numerics.resampling.systematic's
     ancestors from the same draw."""
     rng = np.random.default_rng(8)
     rng.uniform(size=(200, N_JOINTS))      # the weights drawn after the limit check's postures, as ever

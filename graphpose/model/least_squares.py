@@ -274,5 +274,19 @@ def damped_least_squares_batched(
     return BatchedResult(x, current, lin, converged, lam, iterations, last)
 
 
+def gauss_newton_step(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
+    """Batched damped Gauss-Newton steps ``(J^T J + damping I)^-1 J^T r`` (M, n) of residuals ``r``
+    (M, m) with Jacobians ``J`` (M, m, n): subtracted from the unknowns, they lower ``|r|^2``."""
+    A = np.swapaxes(J, 1, 2) @ J + damping * np.eye(J.shape[-1])
+    return np.linalg.solve(A, np.einsum("mij,mi->mj", J, r)[..., None])[..., 0]
+
+
+def minimum_norm_step(J: np.ndarray, r: np.ndarray, damping: float) -> np.ndarray:
+    """Batched damped minimum-norm steps ``J^T (J J^T + damping I)^-1 r`` (M, n): the smallest
+    ``x`` with ``J x = r`` (M, m, n Jacobians, m <= n), for an underdetermined residual."""
+    A = J @ np.swapaxes(J, -1, -2) + damping * np.eye(J.shape[-2])
+    return np.einsum("nij,ni->nj", J, np.linalg.solve(A, r[..., None])[..., 0])
+
+
 __all__ = ["BatchedResult", "Damping", "LeastSquaresResult", "Stopping", "damped_least_squares",
-           "damped_least_squares_batched", "largest_component"]
+           "damped_least_squares_batched", "gauss_newton_step", "largest_component", "minimum_norm_step"]

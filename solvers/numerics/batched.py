@@ -23,11 +23,16 @@ from __future__ import annotations
 import ctypes
 import re
 import threading
+from collections.abc import Callable
 from pathlib import Path
+from subprocess import CalledProcessError
+from typing import Any, TypeVar
 
 import numpy as np
 
-from solvers.numerics.codegen import casadi_source, include, load_library
+from solvers.numerics.codegen import casadi_source, compile_cached, include, load_library
+
+T = TypeVar("T")
 
 ADDRESS_CACHE = 32
 """Shared inputs whose data address is kept (see :meth:`BatchedFunctions.shared_address`)."""
@@ -138,6 +143,18 @@ def batched_source(functions, file_name: str, vectorise: bool = True, mvec: bool
     return code + "".join(loop_instance(f) for f in functions)
 
 
+def compile_batched(source: Callable[[bool, bool], str], cc: str, load: Callable[[Path], T]) -> T | None:
+    """``load`` of the library of ``source(vectorise, mvec)`` (:func:`batched_source`): with the
+    vector trig from libmvec; without it libm per lane; the scalar code alone if a compiler
+    refuses the vectors. None when none of them compiles and loads."""
+    for vectorise, mvec in ((True, True), (True, False), (False, False)):
+        try:
+            return load(compile_cached(source(vectorise, mvec), cc, ("-lmvec",) if mvec else ()))
+        except (OSError, CalledProcessError):
+            continue
+    return None
+
+
 class BatchedFunctions:
     """The loops of a library built from :func:`batched_source`, called on numpy arrays."""
 
@@ -158,6 +175,27 @@ class BatchedFunctions:
         """Data addresses of recently passed shared inputs (a caller passes the same vectors at
         every call and reading an address is not free), by ``id``, with the array itself (kept
         alive, so that the ``id`` is not reused while cached)."""
+        self._derived: dict[tuple, tuple] = {}
+        """Inputs derived from shared ones (:meth:`derived`)."""
+
+    def kernel(self, name: str, argtypes: list) -> Any:
+        """A hand-written C function of the library (returning an ``int`` status) with its
+        ``ctypes`` argument types."""
+        function = getattr(self.library, name)
+        function.restype = ctypes.c_int
+        function.argtypes = argtypes
+        return function
+
+    def derived(self, key: tuple, make: Callable[[], np.ndarray], source: np.ndarray | None = None) -> np.ndarray:
+        """The input ``make()`` derived from a shared one, kept under ``key`` (while ``source``, when
+        given, is the same array with the same values), so that the same array object is passed
+        again and its address found in :meth:`shared_address`'s cache."""
+        hit = self._derived.get(key)
+        if hit is None or (source is not None and (hit[0] is not source or hit[2] != source.tobytes())):
+            if len(self._derived) >= ADDRESS_CACHE:
+                self._derived.clear()
+            hit = self._derived[key] = (source, make(), None if source is None else source.tobytes())
+        return hit[1]
 
     def shared_address(self, name: str, a: np.ndarray) -> int:
         """The address of a shared input (checked when first seen)."""

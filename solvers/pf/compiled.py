@@ -35,8 +35,6 @@ from __future__ import annotations
 import ctypes
 from functools import cache
 from pathlib import Path
-from subprocess import CalledProcessError
-from typing import Any, cast
 
 import numpy as np
 
@@ -57,8 +55,9 @@ from graphpose.model.parameters import (
     camera_arguments,
     camera_layout,
 )
-from solvers.numerics.batched import ADDRESS_CACHE, BatchedFunctions, batched_source
-from solvers.numerics.codegen import compile_cached, compiler, include
+from solvers.numerics.batched import BatchedFunctions, batched_source, compile_batched
+from solvers.numerics.codegen import compiler, include
+from solvers.numerics.symbolic_linalg import cse, from_columns, min_norm, solve_spd
 
 DAMPING = 1e-6
 """Levenberg damping of the manifold proposal's minimum-norm steps (both paths use it)."""
@@ -108,13 +107,13 @@ def traced_functions(landmark_indices: tuple[int, ...]):
     rotation_error = tuple(r[3 + i] * std[3 + i] for i in range(3))
     d_pose, d_twist = stylus_jacobian_values(ops, frames, R_rw, rotation_error,
                                              entries(inverse_std, STYLUS_RESIDUAL_SIZE))
-    J_pose, J_twist = _from_columns(d_pose), _from_columns(d_twist)
-    step = _min_norm(J_pose, r[0:6])
+    J_pose, J_twist = from_columns(d_pose), from_columns(d_twist)
+    step = min_norm(J_pose, r[0:6], DAMPING)
     q_new = ca.fmin(ca.fmax(q - step, ca.DM(LOWER)), ca.DM(UPPER))
-    dqdot = -_min_norm(J_twist, r[6:12])
+    dqdot = -min_norm(J_twist, r[6:12], DAMPING)
     left = r + ca.vertcat(J_pose @ (q_new - q), J_twist @ dqdot)
     project = ca.Function("gp_pf_project", [q, c, s, qdot, body, robot, inverse_std, meas],
-                          _cse([ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)]))
+                          cse([ca.densify(q_new), ca.densify(qdot + dqdot), ca.sumsqr(left)]))
 
     # One damped Gauss-Newton step of the reset's inverse kinematics (the numpy path's
     # solvers.pf.reset.ik_step): the stylus pose rows times ``scales[0]``, the keypoint rows
@@ -125,69 +124,12 @@ def traced_functions(landmark_indices: tuple[int, ...]):
                        keypoint_jacobian_values(ops, frames, camera, landmark_indices, entries(weights, K), std_px)])
     J_ik = ca.vertcat(scales[0] * J_pose, J_k * scales[3])
     r_ik = ca.vertcat(scales[0] * pose, k * scales[3])
-    ik_step = _solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
+    ik_step = solve_spd(J_ik.T @ J_ik + scales[2] * ca.SX.eye(N_JOINTS), J_ik.T @ r_ik)
     q_ik = ca.fmin(ca.fmax(q - ik_step, ca.DM(LOWER)), ca.DM(UPPER))
     ik = ca.Function("gp_pf_ik", [q, c, s, body, robot, inverse_std, meas, cam, pixels, weights, scales],
-                     _cse([ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
+                     cse([ca.densify(q_ik), ca.sumsqr(r_ik), ca.densify(ca.reshape(J_pose.T, -1, 1)),
                              ca.densify(ca.reshape(J_k.T, -1, 1))]))
     return stylus, keypoints, project, ik
-
-
-def _cse(expressions: list) -> list:
-    """``casadi.cse`` of the SX ``expressions`` (their common subexpressions shared); casadi's
-    stubs type its result as a DM, it is the list of SX expressions."""
-    import casadi as ca
-
-    return cast(list, ca.cse(expressions))
-
-
-def _from_columns(columns):
-    """An SX matrix from a list of columns (lists of SX entries or floats)."""
-    import casadi as ca
-
-    return ca.horzcat(*[ca.vertcat(*column) for column in columns])
-
-
-def _min_norm(J, r):
-    """``J^T (J J^T + DAMPING I)^-1 r`` on SX, by Cholesky (the matrix is symmetric positive definite)."""
-    import casadi as ca
-
-    m = J.shape[0]
-    rows = [J[i, :] for i in range(m)]
-    A = [[None] * m for _ in range(m)]
-    for i in range(m):
-        for j in range(i + 1):
-            A[i][j] = ca.dot(rows[i], rows[j]) + (DAMPING if i == j else 0.0)
-    return J.T @ _cholesky_solve(A, r)
-
-
-def _solve_spd(A, b):
-    """``A^-1 b`` on SX for a symmetric positive definite ``A`` (its lower triangle is read)."""
-    m = A.shape[0]
-    return _cholesky_solve([[A[i, j] for j in range(i + 1)] for i in range(m)], b)
-
-
-def _cholesky_solve(A, r):
-    """``A^-1 r`` by Cholesky; ``A`` given as its lower triangle (a list of rows of SX entries)."""
-    import casadi as ca
-
-    m = len(A)
-    L: list[list[Any]] = [[None] * m for _ in range(m)]       # A = L L^T (SX entries)
-    inv: list[Any] = [None] * m                         # 1 / L[j][j], as sqrt(1 / a): CasADi would turn
-    for i in range(m):                       # x * (1 / d) back into a division, x * sqrt(1 / a) it keeps
-        for j in range(i + 1):
-            acc = A[i][j] - sum((L[i][k] * L[j][k] for k in range(j)), ca.SX(0))
-            if i == j:
-                inv[j] = ca.sqrt(1.0 / acc)
-            else:
-                L[i][j] = acc * inv[j]
-    y: list[Any] = [None] * m
-    for i in range(m):
-        y[i] = (r[i] - sum((L[i][k] * y[k] for k in range(i)), ca.SX(0))) * inv[i]
-    z: list[Any] = [None] * m
-    for i in reversed(range(m)):
-        z[i] = (y[i] - sum((L[k][i] * z[k] for k in range(i + 1, m)), ca.SX(0))) * inv[i]
-    return ca.vertcat(*z)
 
 
 def library_source(functions, vectorise: bool = True, mvec: bool = False) -> str:
@@ -203,27 +145,13 @@ class CompiledModel(BatchedFunctions):
 
     def __init__(self, library: Path, functions):
         super().__init__(library, functions)
-        lib = self.library
-        self._motion = lib.gp_pf_motion
-        self._motion.restype = ctypes.c_int
-        self._motion.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong,
-                                 ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong,
-                                 ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
-        self._roughen = lib.gp_pf_roughen
-        self._roughen.restype = ctypes.c_int
-        self._roughen.argtypes = ([ctypes.c_longlong, ctypes.c_void_p, ctypes.c_longlong, ctypes.c_longlong]
-                                  + [ctypes.c_void_p] * 3 + [ctypes.c_double] * 2 + [ctypes.c_void_p] * 5
-                                  + [ctypes.c_double] + [ctypes.c_void_p] * 2)
-        self._systematic = lib.gp_pf_systematic
-        self._systematic.restype = ctypes.c_int
-        self._systematic.argtypes = [ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double, ctypes.c_void_p,
-                                     ctypes.c_void_p]
-        self._box_muller = lib.gp_pf_box_muller
-        self._box_muller.restype = ctypes.c_int
-        self._box_muller.argtypes = [ctypes.c_longlong, ctypes.c_longlong, ctypes.c_void_p, ctypes.c_void_p]
-        self._derived: dict[tuple, tuple] = {}
-        """Inputs derived from shared ones (the reciprocal deviations, the IK's scales), kept so that
-        the same array is passed again (and its address found in the shared addresses' cache)."""
+        i64, ptr, double = ctypes.c_longlong, ctypes.c_void_p, ctypes.c_double
+        self._motion = self.kernel("gp_pf_motion", [i64, i64, ptr, i64, i64, ptr, i64, i64, ptr, ptr, ptr, ptr,
+                                                    ctypes.c_int])
+        self._roughen = self.kernel("gp_pf_roughen", [i64, ptr, i64, i64] + [ptr] * 3 + [double] * 2 + [ptr] * 5
+                                    + [double] + [ptr] * 2)
+        self._systematic = self.kernel("gp_pf_systematic", [i64, ptr, double, ptr, ptr])
+        self._box_muller = self.kernel("gp_pf_box_muller", [i64, i64, ptr, ptr])
 
     def predict(self, x: np.ndarray, noise: np.ndarray, chunk: int, factors, clip: bool) -> np.ndarray:
         """The motion model's draw for every state in ``x`` (N, 20), float64, any layout: ``q' = q +
@@ -246,7 +174,7 @@ class CompiledModel(BatchedFunctions):
         return out
 
     def box_muller(self, uniforms: np.ndarray, out: np.ndarray) -> None:
-        """:class:`solvers.pf.normals.Float32Normals`' transform of ``2 half`` float32
+        """:class:`solvers.numerics.normals.Float32Normals`' transform of ``2 half`` float32
         ``uniforms`` into the first ``out.size`` standard normals, written to ``out`` (float64,
         C-contiguous, at most ``2 half`` entries) in its order; float32 arithmetic as numpy's, glibc's
         vector log / cos / sin (a few float32 ulp from numpy's)."""
@@ -257,7 +185,7 @@ class CompiledModel(BatchedFunctions):
         self._box_muller(len(uniforms) // 2, out.size, uniforms.ctypes.data, out.ctypes.data)
 
     def systematic(self, weights: np.ndarray, u: float) -> np.ndarray:
-        """:func:`solvers.pf.resampling.systematic`'s ancestors (N,) for normalised ``weights`` (N,)
+        """:func:`solvers.numerics.resampling.systematic`'s ancestors (N,) for normalised ``weights`` (N,)
         and its uniform draw ``u``, by one merge instead of a binary search per particle: the
         same indices."""
         weights = np.ascontiguousarray(weights, dtype=float)
@@ -307,23 +235,11 @@ class CompiledModel(BatchedFunctions):
         return out
 
     def _inverse_std(self, robot: np.ndarray) -> np.ndarray:
-        """:func:`_inverse_std` of a shared ``robot`` vector, kept while the vector is (the same
-        array object is then passed at every call and its address cached)."""
-        hit = self._derived.get(("inverse_std", id(robot)))
-        if hit is None or hit[0] is not robot or hit[2] != robot.tobytes():     # (its values checked)
-            if len(self._derived) >= ADDRESS_CACHE:
-                self._derived.clear()
-            hit = self._derived[("inverse_std", id(robot))] = (robot, _inverse_std(robot), robot.tobytes())
-        return hit[1]
+        """:func:`_inverse_std` of a shared ``robot`` vector, the same array while the vector is."""
+        return self.derived(("inverse_std", id(robot)), lambda: _inverse_std(robot), robot)
 
     def _ik_scales(self, scales) -> np.ndarray:
-        key = ("ik_scales",) + tuple(float(v) for v in scales[:3])
-        hit = self._derived.get(key)
-        if hit is None:
-            if len(self._derived) >= ADDRESS_CACHE:
-                self._derived.clear()
-            hit = self._derived[key] = (None, _ik_input_scales(scales), None)
-        return hit[1]
+        return self.derived(("ik_scales",) + tuple(float(v) for v in scales[:3]), lambda: _ik_input_scales(scales))
 
     def stylus_sum_of_squares(self, trig: np.ndarray | None, x: np.ndarray, body, robot, measurement,
                               single: bool = False) -> np.ndarray:
@@ -404,19 +320,12 @@ def _model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:
     if cc is None:
         return None
     try:
-        import casadi  # noqa: F401
+        import casadi  # noqa: F401  (optional: without it the filter runs in numpy)
     except ImportError:
         return None
     functions = traced_functions(landmark_indices)
-    # the vector trig from libmvec; without it libm per lane; the scalar code alone if a compiler
-    # refuses the vectors
-    for vectorise, mvec in ((True, True), (True, False), (False, False)):
-        try:
-            library = compile_cached(library_source(functions, vectorise, mvec), cc, ("-lmvec",) if mvec else ())
-            return CompiledModel(library, functions)
-        except (OSError, CalledProcessError):
-            continue
-    return None
+    return compile_batched(lambda vectorise, mvec: library_source(functions, vectorise, mvec), cc,
+                           lambda library: CompiledModel(library, functions))
 
 
 def compiled_model(landmark_indices: tuple[int, ...]) -> CompiledModel | None:

@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from solvers.pf.resampling import SCHEMES, Resampling
+from solvers.numerics.resampling import SCHEMES, Resampling
 
 Proposal = Literal["bootstrap", "manifold"]
 Precision = Literal["float64", "float32"]
@@ -84,7 +84,7 @@ class ParticleFilterConfig:
     present) uses numpy. Both give the same filter to round-off (tests/test_particle_filter.py)."""
     precision: Precision = "float64"
     """``float32``: the process and roughening noise are drawn by Box-Muller from float32
-    uniforms (:class:`solvers.pf.normals.Float32Normals`) instead of numpy's float64 ziggurat,
+    uniforms (:class:`solvers.numerics.normals.Float32Normals`) instead of numpy's float64 ziggurat,
     and the compiled path takes the joint angles' cosines and sines computed in float32 (the
     likelihood itself stays float64): faster at large N, a different random stream and a
     slightly perturbed log-weight, so not the default."""

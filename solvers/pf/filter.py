@@ -35,30 +35,11 @@ weight (the paper's truncated limits); the manifold proposal instead clips its p
 corrections to the limits, so that a cloud still spread over the whole range (where roughening
 leaves many particles on a limit) is not wiped out by one prediction.
 
-Speed (``python bench/bench_particle_filter.py --breakdown`` prints the figures, the ratios
-against the numpy path in the same process and where the time goes):
-
-- ``compiled`` (default on): the robot and keypoint likelihoods and the manifold step run as
-  CasADi-generated C of the same scalar model (:mod:`solvers.pf.compiled`), one call per
-  update; the C loop computes the joint angles' cosines and sines itself (glibc's vector
-  cos / sin over the SIMD lanes, instead of numpy's pass over an (N, 20) temporary).
-  Without CasADi or a C compiler, numpy. Both give the same estimates to round-off (tested).
-- The compiled path also runs the prediction (the motion model's step and the manifold
-  proposal's clip to the limits) as one C loop (:meth:`solvers.pf.compiled.CompiledModel.predict`,
-  the factors from :meth:`graphpose.model.motion.MotionModel.sample_factors`), and likewise the
-  systematic resampling and the roughening (:meth:`_resample`), on the same standard normals
-  drawn in the same order into a reused buffer: bit-identical to numpy's (tested). What is left
-  of a prediction or a roughening is numpy's normal draws (20 per particle), most of the
-  default filter's step at large N.
-- The particles are stored coordinate-major (``x`` is Fortran-ordered), which makes numpy's
-  prediction, limit checks and weighted moments faster than on ``x[:, :10]`` views of a
-  row-major array.
-- ``precision="float32"``: Box-Muller noise from float32 uniforms (its transform compiled on
-  the compiled path) and float32 trig (see :class:`ParticleFilterConfig`); the likelihoods stay
-  float64.
+How the fast path works (compiled C of the same model, bit-identical kernels, the particles'
+memory order, float32): docs/particle_filter.md.
 
 The settings are :class:`solvers.pf.config.ParticleFilterConfig` (importable from here too), the
-noise draws :mod:`solvers.pf.normals`; the figures behind the defaults are in
+noise draws :mod:`solvers.numerics.normals`; the figures behind the defaults are in
 docs/particle_filter.md.
 """
 
@@ -74,6 +55,7 @@ import numpy as np
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
 from graphpose.model.kinematics import forward_kinematics, frames_numpy
+from graphpose.model.least_squares import minimum_norm_step
 from graphpose.model.motion import STATE_SIZE
 from graphpose.model.observations import (
     StylusMeasurement,
@@ -83,10 +65,10 @@ from graphpose.model.observations import (
 )
 from graphpose.model.parameters import body_parameters, camera_parameters, measurement_vector, robot_parameters
 from graphpose.model.problem import Problem
+from solvers.numerics.normals import ColumnNormals, Float32Normals
+from solvers.numerics.resampling import SCHEMES
 from solvers.pf.compiled import DAMPING, compiled_model
 from solvers.pf.config import ParticleFilterConfig, Precision, Proposal
-from solvers.pf.normals import ColumnNormals, Float32Normals
-from solvers.pf.resampling import SCHEMES
 from solvers.pf.reset import SensorReset, evidence_gap, ik_step
 
 __all__ = ["ColumnNormals", "FilterState", "Float32Normals", "ParticleFilter", "ParticleFilterConfig",
@@ -434,8 +416,8 @@ class ParticleFilter:
             r = stylus_residual(self.problem.require_stylus(), kin, qdot, measurement, jacobians=True,
                                 twist_jacobian=False)
             d_q, d_qdot = r.jacobians()
-            q_new = np.clip(q - _min_norm(d_q[:, :6], r.value[:, :6]), LOWER, UPPER)
-            dqdot = -_min_norm(d_qdot[:, 6:], r.value[:, 6:])
+            q_new = np.clip(q - minimum_norm_step(d_q[:, :6], r.value[:, :6], DAMPING), LOWER, UPPER)
+            dqdot = -minimum_norm_step(d_qdot[:, 6:], r.value[:, 6:], DAMPING)
             left = r.value + np.einsum("nij,nj->ni", d_q[:, :6], q_new - q) @ _POSE_ROWS \
                 + np.einsum("nij,nj->ni", d_qdot, dqdot)
             q, qdot = q_new, qdot + dqdot
@@ -556,12 +538,6 @@ def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:
         downstream = moves[moves > j]
         nearest.append(np.flatnonzero(moves == downstream.min()) if downstream.size else None)
     return nearest
-
-
-def _min_norm(J: np.ndarray, r: np.ndarray, damping: float = DAMPING) -> np.ndarray:
-    """Batched ``J^T (J J^T + damping I)^-1 r``: the smallest step with ``J step = r``."""
-    A = J @ np.swapaxes(J, -1, -2) + damping * np.eye(J.shape[-2])
-    return np.einsum("nij,ni->nj", J, np.linalg.solve(A, r[..., None])[..., 0])
 
 
 def run_particle_filter(session, problem: Problem, config: ParticleFilterConfig, seed: int,

@@ -1,54 +1,13 @@
 """Sensor resetting for the particle filter: a mixture proposal around per-frame inverse kinematics.
 
-Why: under occlusion the manifold filter's cloud can settle, while the elbow is hidden, on a
-wrong trunk-rotation / arm-swivel combination (another branch of the arm's redundancy that
-puts the hand on the stylus). Resampling then collapses it there (spreads of ~0.3 deg), and
-when the elbow reappears 100 px from where the cloud predicts it, no particle lies near the
-truth: the motion model and Gordon's roughening (proportional to the cloud's own range) cannot
-move a collapsed cloud across 50-100 deg of the null space. The keypoints carry the
-information; the particles do not (sample impoverishment).
-
-The remedy, in the filter's model and its weights:
-
-- **Model.** At each camera frame, with a small prior probability ``epsilon``
-  (``ParticleFilterConfig.reset_probability``) the posture is redrawn from the filter's initial
-  prior, the uniform distribution over the joint limits, restricted to the postures that put
-  the hand on the measured stylus pose. Locally that set is the plane ``q* + B z`` through a
-  posture ``q*`` on the stylus manifold, ``B`` (10, 4) an orthonormal basis of the null space of
-  the stylus pose Jacobian; the uniform prior, moment-matched by a Gaussian (mean the centre of
-  the limits, variance ``range^2 / 12`` per joint), is conditioned on that plane: a Gaussian
-  ``r(z)`` in the plane's coordinates. The joint rates are the ancestor's (the twist
-  projection at the next robot sample corrects them).
-- **Proposal.** A fraction ``beta`` (``reset_fraction``) of the particles, chosen at random,
-  is drawn instead from ``g(z) = N(0, c^2 Lambda^-1)`` around the best of M inverse-kinematics
-  hypotheses ``q*``: postures that minimise the stylus pose residual and the (inflated)
-  keypoint residual of the frame, tracked from frame to frame by damped Gauss-Newton
-  (:func:`ik_step`, compiled in :mod:`solvers.pf.compiled`), the worst and any duplicate
-  restarted from a uniform draw each frame, one always restarted from the filter's estimate.
-  ``Lambda = B^T J_k^T J_k B / k^2 + r``'s precision is the Laplace precision of the frame's
-  keypoint likelihood (inflation ``k``) times ``r`` in the plane; ``c`` widens it
-  (``reset_widening``).
-- **Weights.** Each particle carries which component drew it (an auxiliary variable), so the
-  importance weight is exact on the extended space and costs O(N): a drawn-from-``g`` particle
-  gets ``w_prev * epsilon r(z) / (beta g(z))``, every other ``w_prev * (1 - epsilon) / (1 -
-  beta)``, then all get the likelihood. When the cloud explains the keypoints the reset
-  particles' weights are ~``epsilon`` small and the filter is unchanged; when the cloud is on a
-  wrong branch (a likelihood ratio of exp(100) and more), they take over at once.
-  tests/test_particle_filter.py checks these weights against the exact posterior of a
-  linear-Gaussian model with such a jump component.
-- **Gate** (``ParticleFilterConfig.reset_gate_nats``, optional). The fraction may depend on
-  the frame's data and the predicted particles, decided before drawing: ``beta_t`` is
-  ``beta`` or 0. With 0 every particle's factor is ``(1 - epsilon)``, the same for all, i.e. the
-  frame is the plain filter's (the model's reset component is left out at that frame). The gate
-  draws only when the best hypothesis explains the keypoints better than the predicted cloud
-  by more than a margin in the filter's own inflated log-likelihood (:func:`evidence_gap`):
-  the keypoints contradict the cloud. Where they say little (the smoothers' 10 px keypoints,
-  300 px in the weights), the gap stays below a nat and no frame draws.
-
-Approximations (as for the manifold proposal itself): the plane is the tangent of the stylus
-manifold at ``q*`` and each reset particle is moved onto the manifold by one Gauss-Newton step
-after it is drawn (``r`` and ``g`` are evaluated before that step); the uniform prior is
-replaced by its moment-matched Gaussian.
+At each camera frame a fraction of the particles is drawn around the best of a few
+inverse-kinematics hypotheses of the stylus pose and the frame's keypoints (:func:`ik_step`,
+tracked from frame to frame, :class:`SensorReset`), in the null space of the stylus pose
+Jacobian, with exact importance weights for a model in which the posture is, with a small
+probability per frame, redrawn from the initial prior; optionally only at the frames whose
+keypoints contradict the cloud (:func:`evidence_gap`). Why (sample impoverishment under
+occlusion), the model, the proposal, the weights, the gate and the approximations:
+docs/particle_filter.md.
 """
 
 from __future__ import annotations
@@ -59,6 +18,7 @@ import numpy as np
 
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, sample_uniform
 from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.least_squares import gauss_newton_step
 from graphpose.model.observations import StylusMeasurement, keypoint_residual, stylus_residual
 from graphpose.model.problem import Problem
 
@@ -103,9 +63,7 @@ def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pix
     J_pose, J_k = rs.jacobians()[0][:, :6], rk.jacobian().reshape(M, -1, N_JOINTS)
     J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)
     r = np.concatenate([scales[0] * rs.value[:, :6], rk.value.reshape(M, -1) / scales[1]], axis=1)
-    A = np.swapaxes(J, 1, 2) @ J + scales[2] * np.eye(N_JOINTS)
-    step = np.linalg.solve(A, np.einsum("mij,mi->mj", J, r)[..., None])[..., 0]
-    return np.clip(q - step, LOWER, UPPER), np.sum(r * r, axis=1), J_pose, J_k
+    return np.clip(q - gauss_newton_step(J, r, scales[2]), LOWER, UPPER), np.sum(r * r, axis=1), J_pose, J_k
 
 
 class SensorReset:
@@ -180,22 +138,7 @@ def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_c
     (N,) their log-weights before the frame: the statistic is ``log L(q*) - log sum_i w_i L_i``,
     the hypothesis' likelihood against the cloud's predictive likelihood of the frame (the
     evidence its update computes), -inf when the hypothesis' is not finite, +inf when no
-    particle's is.
-
-    Why it gates soundly: the posterior probability of the model's reset component at the frame
-    is ``eps E_r[L] / ((1 - eps) sum_i w_i L_i + eps E_r[L])`` and ``E_r[L] <= max L`` over the
-    stylus manifold, which ``L(q*)`` approximates (``q*`` maximises the keypoint likelihood on
-    the manifold, locally). So a frame whose gap is below ``m`` nats has a reset probability
-    below about ``eps e^m / (1 - eps + eps e^m)``: leaving out its reset component (a mixture
-    fraction of 0 at that frame, every particle's weight times ``1 - eps``) drops at most that
-    posterior mass, while the frames where the keypoints contradict the cloud (gaps of 100 nats
-    and more on a wrong branch) still draw. The bound is loose: ``E_r[L]`` is ``max L`` times
-    the prior mass of the likelihood's peak, a few degrees wide against joint ranges of 100 deg
-    and more in each of the plane's 4 coordinates (roughly 10-15 nats less), so the reset
-    component's posterior at a shut gate is far smaller than the bound; the exact posterior
-    test in tests/test_particle_filter.py checks it on a linear-Gaussian model with that
-    geometry. A cloud at the true posture still has gaps of a few nats (the inverse kinematics
-    fits the keypoints' noise with its 4 free coordinates).
+    particle's is. Why it gates soundly: docs/particle_filter.md.
     """
     if not np.isfinite(log_likelihood_centre):
         return -np.inf

@@ -1,6 +1,6 @@
-"""The particle filter's standard normal draws: numpy's, in the filter's memory order
-(:class:`ColumnNormals`), or Box-Muller from float32 uniforms (:class:`Float32Normals`,
-``precision="float32"``)."""
+"""Standard normal draws for a cloud of states stored coordinate-major: numpy's, in that memory
+order (:class:`ColumnNormals`), or Box-Muller from float32 uniforms (:class:`Float32Normals`, the
+particle filter's ``precision="float32"``)."""
 
 from __future__ import annotations
 
@@ -33,8 +33,8 @@ class Float32Normals:
     def __init__(self, rng: np.random.Generator, model=None):
         self.rng = rng
         self.model = model
-        """A :class:`solvers.pf.compiled.CompiledModel` that does :meth:`fill`'s transform (the
-        compiled filter's), or None: numpy."""
+        """What does :meth:`fill`'s transform in compiled code (its ``box_muller(uniforms, out)``,
+        e.g. the particle filter's :class:`solvers.pf.compiled.CompiledModel`), or None: numpy."""
 
     def standard_normal(self, size) -> np.ndarray:
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size)
