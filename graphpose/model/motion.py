@@ -31,7 +31,7 @@ STATE_SIZE = 2 * N_JOINTS
 
 class NormalSource(Protocol):
     """What :meth:`MotionModel.sample` draws from: a numpy Generator, or a stand-in drawing the
-    same way (the particle filter's :mod:`solvers.pf.normals`)."""
+    same way (the particle filter's :mod:`solvers.numerics.normals`)."""
 
     def standard_normal(self, size: tuple[int, ...]) -> np.ndarray: ...
 
