@@ -253,7 +253,7 @@ def camera_pose_looking_at(position: Sequence[float], target: Sequence[float],
     return Transform(np.column_stack([x, np.cross(z, x), z]), p)
 
 
-def corrected_extrinsics(T_camera_world: Transform, correction: np.ndarray) -> Transform:
+def corrected_extrinsics(T_camera_world, correction: np.ndarray) -> Transform:
     """``T_camera_world`` with a small correction ``[a, d]`` (6) applied on the camera's side: the
     rotation ``cayley(a / 2)`` and the translation ``d`` (the NLP estimates it, ``estimate_camera``)."""
     a, d = np.asarray(correction[:3], dtype=float), np.asarray(correction[3:], dtype=float)

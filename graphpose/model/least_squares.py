@@ -18,12 +18,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Generic, Literal, TypeVar
+from typing import Any, Generic, Literal, TypeVar, cast
 
 import numpy as np
 
 X = TypeVar("X")
 L = TypeVar("L")
+B = TypeVar("B", bound=tuple)
 
 
 @dataclass(frozen=True)
@@ -222,8 +223,8 @@ class BatchedResult:
 
 
 def damped_least_squares_batched(
-        x0: np.ndarray, linearise: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, tuple[np.ndarray, ...]]],
-        solve: Callable[[np.ndarray, tuple[np.ndarray, ...], np.ndarray, np.ndarray], np.ndarray],
+        x0: np.ndarray, linearise: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, B]],
+        solve: Callable[[np.ndarray, B, np.ndarray, np.ndarray], np.ndarray],
         retract: Callable[[np.ndarray, np.ndarray], np.ndarray], damping: Damping, stopping: Stopping, *,
         step_size: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None) -> BatchedResult:
     """Minimise ``n`` independent sums of squares, stacked along the leading axis of ``x0``.
@@ -239,8 +240,8 @@ def damped_least_squares_batched(
         raise ValueError("the batched routine takes a fixed-factor damping schedule")
     x = np.array(x0, dtype=float)
     n = len(x)
-    current, lin = linearise(x, np.arange(n))
-    lin = tuple(np.array(a) for a in lin)
+    current, first = linearise(x, np.arange(n))
+    lin = tuple(np.array(a) for a in first)     # the routine's own copies, updated row by row
     current = np.array(current, dtype=float)
     lam = np.full(n, damping.initial)
     last = np.zeros(n)
@@ -248,7 +249,7 @@ def damped_least_squares_batched(
     while len(active) and iterations < stopping.max_iterations:
         iterations += 1
         xa = x[active]
-        step = solve(xa, tuple(a[active] for a in lin), lam[active], active)
+        step = solve(xa, cast(B, tuple(a[active] for a in lin)), lam[active], active)
         candidate = retract(xa, step)
         c, lin_new = linearise(candidate, active)
         better = c <= current[active]
