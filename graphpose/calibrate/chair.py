@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,6 +28,7 @@ from graphpose.model.geometry import Transform
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, limit_residual
 from graphpose.model.keypoint_offsets import camera_depth
 from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.least_squares import Damping, Stopping, damped_least_squares
 from graphpose.model.observations import KeypointSensor, keypoint_residual
 from graphpose.model.problem import problem_for_session
 
@@ -142,11 +143,6 @@ class _Fit:
     def residual(self, u: np.ndarray) -> np.ndarray:
         return self.evaluate(u, False)[0]
 
-    def jacobian(self, u: np.ndarray) -> np.ndarray:
-        J = self.evaluate(u, True)[1]
-        assert J is not None
-        return J
-
     def evaluate(self, u: np.ndarray, jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         """The residuals per frame (keypoints, the joint-limit hinge, the posture prior) and their Jacobian."""
         position, heading, q = self.split(u)
@@ -177,11 +173,32 @@ class _Fit:
         return r, J.reshape(self.N * self.rows_per_frame, -1)
 
 
-def _solve(fit: _Fit, u0: np.ndarray, iterations: int):
-    from scipy.optimize import least_squares  # Levenberg-Marquardt (MINPACK); loaded when used
+class _Solved(NamedTuple):
+    x: np.ndarray
+    cost: float
 
-    jacobian: Any = fit.jacobian     # scipy's stubs type ``jac`` as a method name only; a callable is documented
-    return least_squares(fit.residual, u0, jac=jacobian, method="lm", max_nfev=iterations)
+
+def _solve(fit: _Fit, u0: np.ndarray, iterations: int) -> _Solved:
+    """Levenberg-Marquardt (graphpose's one routine) with Marquardt's diagonal scaling: the
+    unknowns mix metres and radians."""
+
+    def solve(u, lin, lam):
+        r, J = lin
+        A = J.T @ J
+        step = np.linalg.solve(A + lam * np.diag(np.diag(A)), J.T @ r)
+        return step if np.all(np.isfinite(step)) else None
+
+    def predicted(lin, step, lam):
+        r, J = lin
+        A = J.T @ J
+        return 0.5 * float(step @ (lam * np.diag(A) * step + J.T @ r))
+
+    result = damped_least_squares(
+        u0, lambda u: fit.evaluate(u, True), lambda lin: 0.5 * float(lin[0] @ lin[0]), solve,
+        lambda u, step: u - step, Damping(1e-3, nielsen=True), Stopping(iterations, relative_tolerance=1e-6,
+                                                                         step_tolerance=1e-7),
+        predicted_decrease=predicted, trial=lambda u: 0.5 * float(np.sum(fit.residual(u) ** 2)))
+    return _Solved(result.x, result.cost)
 
 
 @dataclass(frozen=True)
