@@ -142,6 +142,72 @@ def test_a_robot_track_of_two_samples_is_an_error(copy_of):
     _one(errors, "robot.csv: 2 robot samples", "at least 10")
 
 
+def _move_robot_base(folder: Path, by: np.ndarray) -> None:
+    path = folder / "session.toml"
+    lines, table = path.read_text().splitlines(), ""
+    for n, line in enumerate(lines):
+        table = line.strip("[]") if line.startswith("[") else table
+        if table == "geometry.world_robot" and line.startswith("translation_m"):
+            moved = np.array(json.loads(line.split("=", 1)[1])) + by
+            lines[n] = f"translation_m = {json.dumps(moved.tolist())}"
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_a_stylus_beyond_the_subjects_reach_is_a_warning(copy_of, tmp_path, capsys):
+    folder = copy_of()
+    _move_robot_base(folder, np.array([2.0, 0.0, 0.0]))
+    errors, warnings = _problems(folder)
+    assert not errors, errors
+    message = _one(warnings, "robot.csv: the stylus is beyond the subject's reach in 100% of samples",
+                   "session.toml [geometry.world_robot] right")
+    far = float(message.split("up to ")[1].split(" m")[0])
+    assert 1.5 < far < 2.5 and "reach 0.7" in message
+    _, warnings = _problems(folder, "camera")        # the robot is not used: its placement does not matter
+    assert not any("reach" in w for w in warnings)
+    code, err = _estimate(folder, tmp_path / "strict", "--strict", capsys=capsys)
+    assert code == 2 and "beyond the subject's reach" in err and "(--strict)" in err
+    assert not (tmp_path / "strict").exists()
+
+
+@pytest.mark.parametrize("task, subject", [("b", 2), ("c", 7), ("d", 4)])
+def test_the_simulators_sessions_are_within_reach(tmp_path, valid, task, subject):
+    if task == "b":     # the module's session (task a) too
+        assert not any("reach" in w for w in _problems(valid)[1])
+    folder = tmp_path / task
+    assert main(["simulate", str(folder), "--task", task, "--subject", str(subject), "--duration", "3"]) == 0
+    errors, warnings = _problems(folder)
+    assert not errors and not any("reach" in w for w in warnings), warnings
+
+
+def test_the_reach_is_measured_from_the_grasp_point_not_the_stylus():
+    from graphpose.io.session import RobotStream, Subject
+    from graphpose.io.session_plausibility import reach_distances, shoulder_positions
+    from graphpose.io.session_toml import SessionConfig
+    from graphpose.model.geometry import rotation_from_quaternion
+    from graphpose.model.kinematics import BodyModel, SegmentLengths, forward_kinematics
+
+    lengths = SegmentLengths.from_stature(1.7)
+    turn = np.array([0.9, 0.3, -0.2, 0.25])
+    grasp = Transform(rotation_from_quaternion(turn / np.linalg.norm(turn)), np.array([0.02, -0.15, 0.04]))
+    T_world_pelvis = Transform.identity()
+    T_world_robot = Transform(rotation_from_quaternion(np.array([0.0, 0.0, 0.0, 1.0])), np.array([0.7, -0.2, 0.4]))
+    body = BodyModel(lengths=lengths, T_world_pelvis=T_world_pelvis, T_grasp_stylus=grasp)
+    q = np.deg2rad(np.array([[10, 0, 5, 30, 60, 10, 80, 0, 10, 0], [0, 0, 0, 20, 90, 0, 0, 0, 0, 0]], dtype=float))
+    kinematics = forward_kinematics(body, q)
+    to_robot = T_world_robot.inverse()
+    stylus_world = kinematics.stylus_position
+    robot = RobotStream(np.array([0.0, 0.01]), to_robot.apply(stylus_world),
+                        to_robot.rotation @ kinematics.stylus_rotation, np.zeros((2, 3)), np.zeros((2, 3)))
+    config = SessionConfig(Path("session.toml"), "s", Subject("S", lengths, None, None), "BODY_25", {},
+                           T_world_pelvis, T_world_robot, grasp)
+    distance, reach = reach_distances(robot, config)
+    true_grasp = kinematics.landmarks[:, -1]
+    expected = np.min(np.linalg.norm(true_grasp[:, None] - shoulder_positions(lengths)[None], axis=2), axis=1)
+    np.testing.assert_allclose(distance, expected, atol=1e-12)
+    assert reach == pytest.approx(1.25 * (lengths.upper_arm + lengths.lower_arm + lengths.hand))
+    assert np.all(distance < reach)
+
+
 # The camera's keypoints.
 
 

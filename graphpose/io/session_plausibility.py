@@ -23,9 +23,10 @@ from graphpose.io.session_folder import chair_pixels
 from graphpose.io.session_tables import FrameTimes, listing
 from graphpose.io.session_toml import SessionConfig
 from graphpose.model.camera import Camera
-from graphpose.model.geometry import quaternion_from_rotation, rotation_from_quaternion
+from graphpose.model.geometry import Transform, quaternion_from_rotation, rotation_from_quaternion
+from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS
-from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.model.kinematics import LANDMARKS, SEGMENTS, BodyModel, SegmentLengths, landmark_positions
 
 USABLE_CONFIDENCE = 0.3
 """The observation model's default confidence threshold: detections below it are not used."""
@@ -53,6 +54,13 @@ STILL_STYLUS_M = 0.002
 """The stylus counts as standing still when it stays within this distance of where it starts."""
 MOVING_KEYPOINT_FRACTION = 0.02
 """... while the operator's wrist keypoint moves by more than this share of the image width."""
+REACH_MARGIN = 1.25
+"""The subject's reach: this many times the arm (shoulder to grasp point), from the nearest place
+the trunk's range puts the shoulder (room for lengths and a chair placed a little off)."""
+REACH_WARNING_FRACTION = 0.05
+"""The stylus out of reach in more than this share of the robot samples is a warning."""
+TRUNK_JOINTS = 3
+"""The chain's first joints, the trunk's: they carry the shoulder about MidHip."""
 
 
 @dataclass
@@ -82,6 +90,8 @@ def check_setup(findings: Findings, *, folder: Path, config: SessionConfig | Non
     if robot is not None and robot_file is not None:
         _robot_samples(findings, robot, robot_file, uses_robot)
         _rates(findings, robot, robot_file)
+        if config is not None and "geometry.world_robot" not in config.unknown and uses_robot:
+            _reach(findings, robot, robot_file, config)
     if openpose is not None:
         _layout_pattern(findings, openpose, config)
     if stream is not None:
@@ -280,6 +290,47 @@ def _rates(findings: Findings, robot: RobotStream, path: Path) -> None:
     _add(findings, f"{path}: the angular velocity (wx_rad_s, wy_rad_s, wz_rad_s) differs from the rate of change of "
          f"the stylus orientation by {100 * angular:.0f}% of the angular speed (median): expected rad/s in the robot "
          "frame, and the orientation as qw,qx,qy,qz", angular > RATE_ERROR)
+
+
+def shoulder_positions(lengths: SegmentLengths, steps: int = 9) -> np.ndarray:
+    """(n, 3) the right shoulder's positions, pelvis frame, over a grid of the trunk joints' ranges
+    (the arm at rest): where the trunk can carry the shoulder."""
+    grid = np.meshgrid(*(np.linspace(LOWER[j], UPPER[j], steps) for j in range(TRUNK_JOINTS)), indexing="ij")
+    q = np.zeros((grid[0].size, N_JOINTS))
+    q[:, :TRUNK_JOINTS] = np.stack([g.ravel() for g in grid], axis=1)
+    body = BodyModel(lengths=lengths, T_world_pelvis=Transform.identity())
+    return landmark_positions(body, q)[:, LANDMARKS.index("RShoulder")]
+
+
+def reach_distances(robot: RobotStream, config: SessionConfig, samples: int = 4000) -> tuple[np.ndarray, float]:
+    """The grasp point's distance (the stylus less the grasp offset, at up to ``samples`` robot
+    samples spread over the stream) from the nearest shoulder position the trunk's range allows,
+    m, and the subject's reach (:data:`REACH_MARGIN` times the arm), m."""
+    lengths = config.subject.lengths
+    arm = lengths.upper_arm + lengths.lower_arm + lengths.hand
+    pick = np.unique(np.linspace(0, len(robot) - 1, min(samples, len(robot))).round().astype(int))
+    grasp = config.T_grasp_stylus
+    # stylus = grasp + R_hand t_gs and R_stylus = R_hand R_gs, so grasp = stylus - R_stylus R_gs^T t_gs
+    offset = robot.rotation[pick] @ (grasp.rotation.T @ grasp.translation)
+    in_pelvis = (config.T_world_pelvis.inverse() @ config.T_world_robot).apply(robot.position[pick] - offset)
+    shoulders = shoulder_positions(lengths)
+    distance = np.min(np.linalg.norm(in_pelvis[:, None, :] - shoulders[None, :, :], axis=2), axis=1)
+    return distance, REACH_MARGIN * arm
+
+
+def _reach(findings: Findings, robot: RobotStream, path: Path, config: SessionConfig) -> None:
+    if not len(robot):
+        return
+    distance, reach = reach_distances(robot, config)
+    out = float(np.mean(distance > reach))
+    if out <= REACH_WARNING_FRACTION:
+        return
+    arm = reach / REACH_MARGIN
+    findings.warnings.append(f"{path}: the stylus is beyond the subject's reach in {100 * out:.0f}% of samples "
+                             f"(up to {distance.max():.2f} m from the right shoulder, the trunk leaning towards it; "
+                             f"reach {reach:.2f} m, {REACH_MARGIN:g} times the {arm:.2f} m arm): is "
+                             f"{config.path.name} [geometry.world_robot] right (and [geometry.world_pelvis], "
+                             "[geometry.grasp_stylus])?")
 
 
 # The camera's keypoints.
