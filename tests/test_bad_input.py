@@ -203,7 +203,7 @@ def test_the_reach_is_measured_from_the_grasp_point_not_the_stylus():
     distance, reach = reach_distances(robot, config)
     true_grasp = kinematics.landmarks[:, -1]
     expected = np.min(np.linalg.norm(true_grasp[:, None] - shoulder_positions(lengths)[None], axis=2), axis=1)
-    np.testing.assert_allclose(distance, expected, atol=1e-12)
+    np.testing.assert_allclose(distance, expected, atol=1e-7)
     assert reach == pytest.approx(1.25 * (lengths.upper_arm + lengths.lower_arm + lengths.hand))
     assert np.all(distance < reach)
 

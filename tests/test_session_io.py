@@ -287,7 +287,8 @@ def real_session(folder: Path, keypoints: Path, layout: str, image_size: tuple[i
     t = frames / fps
     stub = Session("real", session.subject, camera, KeypointStream(t, frames, np.zeros((len(t), 5, 2)),
                                                                       np.zeros((len(t), 5)), layout=layout),
-                   make_session(n_frames=int(len(t) * 25 / fps) + 2, reference=False).robot, pelvis, T_WORLD_ROBOT)
+                   make_session(n_frames=int(len(t) * 25 / fps) + 2, reference=False).robot, pelvis,
+                   pelvis @ session.T_world_pelvis.inverse() @ T_WORLD_ROBOT)   # the robot moves with the chair
     scratch = folder.parent / f"{folder.name}-scratch"
     write_session(scratch, stub)
     for name in ("session.toml", "camera.yml", "frames.csv", "robot.csv"):

@@ -314,7 +314,11 @@ def reach_distances(robot: RobotStream, config: SessionConfig, samples: int = 40
     offset = robot.rotation[pick] @ (grasp.rotation.T @ grasp.translation)
     in_pelvis = (config.T_world_pelvis.inverse() @ config.T_world_robot).apply(robot.position[pick] - offset)
     shoulders = shoulder_positions(lengths)
-    distance = np.min(np.linalg.norm(in_pelvis[:, None, :] - shoulders[None, :, :], axis=2), axis=1)
+    # |p - s|^2 = |p|^2 - 2 p.s + |s|^2, over blocks of samples (the grid has hundreds of shoulders)
+    s2 = np.sum(shoulders * shoulders, axis=1)
+    squared = np.concatenate([np.sum(part * part, axis=1) + np.min(s2[None, :] - 2.0 * part @ shoulders.T, axis=1)
+                              for part in np.array_split(in_pelvis, max(1, len(in_pelvis) // 256))])
+    distance = np.sqrt(np.maximum(squared, 0.0))
     return distance, REACH_MARGIN * arm
 
 
