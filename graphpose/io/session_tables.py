@@ -6,6 +6,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -80,7 +81,12 @@ class _Table:
     header: tuple[str, ...]
     data: np.ndarray
     """(N, C) floats in header order."""
-    text_lines: list[str]
+    raw: bytes
+    """The file's bytes (UTF-8, checked), split into lines only when a message names one."""
+
+    @property
+    def text_lines(self) -> list[str]:
+        return decode_text(self.path, self.raw).split("\n")
 
     def column(self, name: str) -> np.ndarray:
         return self.data[:, self.header.index(name)]
@@ -111,6 +117,10 @@ def decode_text(path: Path, raw: bytes) -> str:
         raise ValueError(f"{path} line {line}: not UTF-8 text (byte {raw[exc.start:exc.start + 1]!r})") from None
 
 
+_NOT_BLANK = re.compile(rb"\S")
+"""Any byte that is not whitespace."""
+
+
 def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
                 allow_extra: bool = True, nan_ok: Sequence[str] | str = ()) -> _Table:
     """A comma-separated numeric table with a header line; every value finite, except NaN (a gap)
@@ -122,9 +132,12 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
         raw = path.read_bytes()
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
-    text = decode_text(path, raw)
-    lines = text.split("\n")
-    header_line = lines[0].strip() if lines else ""
+    # The bytes are checked as UTF-8 and parsed line by line, never held as one text and its
+    # lines at once: a long recording's table would take several times its size to read.
+    if not raw.isascii():
+        decode_text(path, raw)
+    first = raw.find(b"\n")
+    header_line = decode_text(path, raw[:first if first >= 0 else len(raw)]).strip()
     if not header_line:
         raise ValueError(f"{path} line 1: empty file; expected the header {','.join(required)}")
     header = tuple(h.strip().strip('"').strip() for h in header_line.split(","))
@@ -143,22 +156,22 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
     if extra and not allow_extra:
         raise ValueError(f"{path} line 1: unexpected column{'s' if len(extra) > 1 else ''} {excerpt(', '.join(extra))} "
                          f"(expected the header {','.join(required)})")
-    body = text[len(lines[0]) + 1:] if len(lines) > 1 else ""
     data = None
-    if body.strip():
+    if first >= 0 and _NOT_BLANK.search(raw, first + 1):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                data = np.loadtxt(io.StringIO(body), delimiter=",", dtype=float, ndmin=2, comments=None)
+                data = np.loadtxt(io.BytesIO(raw), delimiter=",", dtype=float, ndmin=2, comments=None,
+                                  skiprows=1, encoding="utf-8")
         except ValueError:
             data = None
         if data is not None and data.shape[1] != len(header):
             data = None
         if data is None:
-            data = _parse_slowly(path, lines, header)
+            data = _parse_slowly(path, decode_text(path, raw).split("\n"), header)
     else:
         data = np.zeros((0, len(header)))
-    table = _Table(path, header, data, lines)
+    table = _Table(path, header, data, raw)
     bad = ~np.isfinite(data)
     if nan_ok == "*":
         nan_ok = tuple(h for h in header if h not in wanted)
