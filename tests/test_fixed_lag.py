@@ -99,6 +99,47 @@ def test_the_online_smoother_holds_the_window_not_the_session():
     assert len(held) > 60 and max(held) <= window and max(held[len(held) // 2:]) <= max(held[:len(held) // 2])
 
 
+def _held_over_a_feed(duration: float, offsets: bool) -> tuple[dict[str, int], int, int]:
+    """Feed a simulated session of ``duration`` s to the online smoother: the largest of each
+    held size over the second half of the feed, the knots fed and the restarts."""
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+
+    session = simulate_session(4, "a", 2, SimulationSettings(duration=duration)).session
+    problem = problem_for_session(session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, keypoint_offset_std_m=0.009 if offsets else 0.0,
+                            relinearize_band=2)
+    online = online_smoother(problem, config, 0, float(session.robot.t[0]))
+    times, kinds, index = session.observations()
+    most: dict[str, int] = {}
+    frames = int(np.sum(kinds == 1))
+    for t, kind, i in zip(times.tolist(), kinds, index):
+        if kind == 0:
+            online.update_robot(t, session.robot.measurement(i))
+            continue
+        online.update_camera(t, session.keypoints.pixels[i], session.keypoints.confidence[i])
+        if online.smoother is not None and online.smoother.knots > frames // 2:
+            for name, size in online.smoother.held().items():
+                most[name] = max(most.get(name, 0), size)
+    assert online.smoother is not None
+    return most, online.smoother.knots, len(online.restarts)
+
+
+@pytest.mark.parametrize("offsets", [False, True])
+def test_the_held_state_does_not_grow_with_the_steps_fed(offsets):
+    """Every size the smoother holds (interval factors, window linearisations, knot times, iSAM2's
+    values, factors and timestamps, buffers) is the window's: a feed four times as long holds no
+    more of any."""
+    short, short_knots, restarts = _held_over_a_feed(1.5, offsets)
+    long, long_knots, long_restarts = _held_over_a_feed(6.0, offsets)
+    assert restarts == long_restarts == 0 and long_knots > 3.5 * short_knots
+    assert short.keys() == long.keys() and {"intervals", "isam2_factors", "knot_times"} <= set(long)
+    window = int(np.ceil(0.3 * 30)) + 2                    # the camera's 30 Hz knots within the lag
+    assert long["isam2_values"] <= window + offsets and long["knot_times"] <= window
+    grown = {name: (short[name], long[name]) for name in long if long[name] > short[name]}
+    assert not grown, grown
+
+
 def test_online_errors():
     with pytest.raises(ValueError, match="lag_s"):
         FixedLagConfig(lag_s=0.0)

@@ -3,10 +3,8 @@ validated (see graphpose.io.session_folder); errors name the file and the line."
 
 from __future__ import annotations
 
-import io
 import math
 import os
-import re
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -81,12 +79,11 @@ class _Table:
     header: tuple[str, ...]
     data: np.ndarray
     """(N, C) floats in header order."""
-    raw: bytes
-    """The file's bytes (UTF-8, checked), split into lines only when a message names one."""
 
     @property
     def text_lines(self) -> list[str]:
-        return decode_text(self.path, self.raw).split("\n")
+        """The file's lines, read again when a message names one."""
+        return _text_lines(self.path)
 
     def column(self, name: str) -> np.ndarray:
         return self.data[:, self.header.index(name)]
@@ -117,8 +114,12 @@ def decode_text(path: Path, raw: bytes) -> str:
         raise ValueError(f"{path} line {line}: not UTF-8 text (byte {raw[exc.start:exc.start + 1]!r})") from None
 
 
-_NOT_BLANK = re.compile(rb"\S")
-"""Any byte that is not whitespace."""
+def _text_lines(path: Path) -> list[str]:
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+    return decode_text(path, raw).split("\n")
 
 
 def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
@@ -128,16 +129,15 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: {what} not found")
+    # numpy parses the file in blocks: a long recording's table is never held as bytes, text and
+    # lines at once (which took several times the file's size); the bytes are read again only to
+    # say where a line is wrong
     try:
-        raw = path.read_bytes()
+        with path.open("rb") as file:
+            first = file.readline()
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
-    # The bytes are checked as UTF-8 and parsed line by line, never held as one text and its
-    # lines at once: a long recording's table would take several times its size to read.
-    if not raw.isascii():
-        decode_text(path, raw)
-    first = raw.find(b"\n")
-    header_line = decode_text(path, raw[:first if first >= 0 else len(raw)]).strip()
+    header_line = decode_text(path, first).strip()
     if not header_line:
         raise ValueError(f"{path} line 1: empty file; expected the header {','.join(required)}")
     header = tuple(h.strip().strip('"').strip() for h in header_line.split(","))
@@ -156,22 +156,20 @@ def _read_table(path: str | os.PathLike, required: Sequence[str], what: str, *,
     if extra and not allow_extra:
         raise ValueError(f"{path} line 1: unexpected column{'s' if len(extra) > 1 else ''} {excerpt(', '.join(extra))} "
                          f"(expected the header {','.join(required)})")
-    data = None
-    if first >= 0 and _NOT_BLANK.search(raw, first + 1):
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                data = np.loadtxt(io.BytesIO(raw), delimiter=",", dtype=float, ndmin=2, comments=None,
-                                  skiprows=1, encoding="utf-8")
-        except ValueError:
-            data = None
-        if data is not None and data.shape[1] != len(header):
-            data = None
-        if data is None:
-            data = _parse_slowly(path, decode_text(path, raw).split("\n"), header)
-    else:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")       # an empty body is a zero-row table, not a warning
+            data = np.loadtxt(path, delimiter=",", dtype=float, ndmin=2, comments=None, skiprows=1,
+                              encoding="utf-8-sig")
+    except ValueError:                            # (a byte that is not UTF-8 too)
+        data = None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
+    if data is not None and data.size == 0:
         data = np.zeros((0, len(header)))
-    table = _Table(path, header, data, raw)
+    if data is None or data.shape[1] != len(header):
+        data = _parse_slowly(path, _text_lines(path), header)
+    table = _Table(path, header, data)
     bad = ~np.isfinite(data)
     if nan_ok == "*":
         nan_ok = tuple(h for h in header if h not in wanted)

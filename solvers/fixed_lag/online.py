@@ -3,7 +3,6 @@ of a recorded session (the ``fixed-lag`` backend)."""
 
 from __future__ import annotations
 
-import bisect
 import time
 from dataclasses import asdict
 
@@ -122,7 +121,7 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
     q_f, v_f, q_l, v_l, s_f, s_l = (np.full((F, N_JOINTS), np.nan) for _ in range(6))
     frame_of_knot: dict[int, int] = {}
     online = OnlineSmoother(problem, config, seed, float(times[0]), warmup=warmup)
-    for step, (t, kind, i) in enumerate(zip(times.tolist(), kinds, index)):
+    for step, (t, kind, i) in enumerate(zip(map(float, times), kinds, index)):
         if kind == 0:
             online.update_robot(t, robot.measurement(i))
             continue
@@ -149,11 +148,13 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
                 frame_of_knot = {0: i}
         else:
             assert fls is not None          # neither warming up nor restarted: the same smoother
-            frame_of_knot[len(fls.t) - 1] = i
-            lagged = (bisect.bisect_left(fls.t, s.t_lag), np.r_[s.q_lag, s.qdot_lag], s.q_std_lag)
+            frame_of_knot[fls.knots - 1] = i
+            lagged = (fls.lag_knot, np.r_[s.q_lag, s.qdot_lag], s.q_std_lag)
             for j, x, std in s.passed + (lagged,):
                 f = frame_of_knot[j]   # (a knot passed over without a marginal: its filtered one, wider)
                 q_l[f], v_l[f], s_l[f] = x[:N_JOINTS], x[N_JOINTS:], s_f[f] if std is None else std
+            for j in [j for j in frame_of_knot if j < fls.lag_knot]:
+                del frame_of_knot[j]    # written: the map holds the window's frames, not the session's
         if progress is not None and step % 200 == 0:
             progress(step / len(times))
     fls = online.smoother
@@ -165,8 +166,8 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
                 s_l[frame_of_knot[j]] = std
     smoothers = online.previous + ([fls] if fls is not None else [])
     diagnostics = online.diagnostics() | {"wall_time_s": time.perf_counter() - started,
-                                          "knots": sum(len(f.t) for f in smoothers),
-                                          "first_knot_s": smoothers[0].t[0], "config": asdict(config), "seed": seed}
+                                          "knots": sum(f.knots for f in smoothers),
+                                          "first_knot_s": smoothers[0].t0, "config": asdict(config), "seed": seed}
     t = camera.t.copy()
     return (Estimate(t, q_l, v_l, s_l if config.marginals else None, None, "fixed-lag", problem.mode, diagnostics),
             Estimate(t, q_f, v_f, s_f if config.marginals else None, None, "fixed-lag-filtered", problem.mode,

@@ -34,6 +34,8 @@ The warm-up filter, the restarts and the replay of a recorded session: :mod:`sol
 from __future__ import annotations
 
 import time
+from array import array
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -113,7 +115,12 @@ class FixedLagSmoother:
         params.setFactorization("QR" if qr else "CHOLESKY")
         params.enablePartialRelinearizationCheck = config.partial_relinearization_check
         self.smoother = gtsam.IncrementalFixedLagSmoother(config.lag_s, params)
-        self.t = [float(t0)]
+        self.t0 = float(t0)
+        """The first knot's time, s."""
+        self.knots = 1
+        """Knots added so far (their indices are 0 .. knots - 1)."""
+        self._times = {0: float(t0)}
+        """The window's knot times by knot index, s (the marginalised knots' are dropped)."""
         self.x = {0: x0.copy()}
         std = np.repeat(np.asarray(config.smoothing.prior_std, dtype=float), N_JOINTS)
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -144,12 +151,12 @@ class FixedLagSmoother:
         """(knot, factor, iSAM2 factor index) of the nonlinear interval factors, oldest first."""
         self._robot_t: list[float] = []
         self._robot: list[StylusMeasurement] = []
-        self.update_times: list[float] = []
+        self.update_times = array("d")
         """Wall time of each update, s."""
-        self.update_cpu_times: list[float] = []
+        self.update_cpu_times = array("d")
         """This thread's CPU time of each update, s: on a shared machine, what the update
         would take on a quiet one, less disturbed by the other jobs than the wall time."""
-        self.marginal_times: list[float] = []
+        self.marginal_times = array("d")
         """Wall time of each update's marginals (``config.marginals``), s."""
         self._std: dict[int, np.ndarray] = {}
         """The joint deviations of the last update's lag knot, the two after it and the newest."""
@@ -173,8 +180,8 @@ class FixedLagSmoother:
 
     def update_robot(self, t: float, measurement: StylusMeasurement) -> None:
         """Buffer a robot sample until the next camera frame."""
-        if t < self.t[-1]:
-            raise ValueError(f"robot sample at {t} s is older than the last knot at {self.t[-1]} s")
+        if t < self.t_last:
+            raise ValueError(f"robot sample at {t} s is older than the last knot at {self.t_last} s")
         if self.problem.uses_stylus:
             self._robot_t.append(float(t))
             self._robot.append(measurement)
@@ -201,9 +208,9 @@ class FixedLagSmoother:
         attachment of a camera frame at ``t`` (one :func:`attach` for both)."""
         self._start, self._start_cpu = time.perf_counter(), time.thread_time()
         t = float(t)
-        if not t > self.t[-1]:
-            raise ValueError(f"observation at {t} s is not after the last knot at {self.t[-1]} s")
-        knots = np.array([self.t[-1], t])
+        if not t > self.t_last:
+            raise ValueError(f"observation at {t} s is not after the last knot at {self.t_last} s")
+        knots = np.array([self.t_last, t])
         sp = SmoothingProblem(self.interval_problem, knots, None, None, None, None, None, self.config.smoothing)
         n = len(self._robot)
         camera = None
@@ -222,8 +229,8 @@ class FixedLagSmoother:
 
     def _add_knot(self, sp: SmoothingProblem) -> FixedLagState:
         gtsam = self.gtsam
-        t, k = float(sp.knots[1]), len(self.t)
-        guess = self.problem.motion.transition(t - self.t[-1]) @ self.x[k - 1]
+        t, k = float(sp.knots[1]), self.knots
+        guess = self.problem.motion.transition(t - self.t_last) @ self.x[k - 1]
         scale, n_b = None, 0
         if self.offsets is not None:
             n_b = 2 * len(self.problem.require_keypoints().landmarks)
@@ -242,7 +249,8 @@ class FixedLagSmoother:
         graph.add(factor)
         remove = self._freeze(graph)
         values.insert(k, guess)
-        self.t.append(t)
+        self._times[k] = t
+        self.knots += 1
         stamps = {k: t} if self.offsets is None else {k: t, self.offsets: t}   # the offsets stay in the window
         self.smoother.update(graph, values, stamps, remove)  # pyright: ignore[reportArgumentType] (as above)
         self._band.append((k, interval, int(self.smoother.getISAM2Result().getNewFactorsIndices()[0])))
@@ -259,6 +267,8 @@ class FixedLagSmoother:
         self._estimate = estimate
         self.x = {k: estimate.atVector(k), lag: estimate.atVector(lag)}   # what the next guess and the answer use
         self._window.drop_before(lag)
+        for j in [j for j in self._times if j < lag]:
+            del self._times[j]
         # the marginalised intervals' factors go too (each holds its linearisation): memory stays
         # that of the window, however long the session
         self._band = [entry for entry in self._band if entry[0] - 1 >= lag]
@@ -269,7 +279,7 @@ class FixedLagSmoother:
             self._std = {j: self.joint_std(j) for j in {lag, min(lag + 1, k), min(lag + 2, k), k}}
             self.marginal_times.append(time.perf_counter() - start)
         x, xl = self.x[k], self.x[lag]
-        return FixedLagState(t, x[:N_JOINTS], x[N_JOINTS:], self.t[lag], xl[:N_JOINTS], xl[N_JOINTS:],
+        return FixedLagState(t, x[:N_JOINTS], x[N_JOINTS:], self._times[lag], xl[:N_JOINTS], xl[N_JOINTS:],
                              passed=tuple(passed), q_std_lag=self._std.get(lag), q_std=self._std.get(k))
 
     def joint_std(self, knot: int) -> np.ndarray:
@@ -302,6 +312,29 @@ class FixedLagSmoother:
         return remove
 
     @property
+    def t_last(self) -> float:
+        """The newest knot's time, s."""
+        return self._times[self.knots - 1]
+
+    @property
+    def lag_knot(self) -> int:
+        """The index of the oldest knot in the window (the last update's lag)."""
+        return self._oldest
+
+    def held(self) -> dict[str, int]:
+        """The sizes of everything this smoother holds that could grow with the knots fed: each
+        is the window's, however long the session. Not counted: the update timings (one float
+        each, compact arrays: the diagnostics' record) and iSAM2's empty factor slots (a null
+        pointer per removed factor; reusing them, ``findUnusedFactorSlots``, changes the
+        elimination's round-off and so the estimates' bits)."""
+        factors = self.smoother.getFactors()
+        return {"intervals": len(self._band), "window_factors": len(self._window.factors),
+                "knot_times": len(self._times), "estimates": len(self.x), "deviations": len(self._std),
+                "noise_models": len(self._models), "robot_buffer": len(self._robot),
+                "isam2_values": self.smoother.getLinearizationPoint().size(),
+                "isam2_factors": factors.nrFactors(), "isam2_timestamps": len(self.smoother.timestamps())}
+
+    @property
     def intervals_held(self) -> int:
         """Interval factors this smoother holds (with their linearisations): the window's, not
         the session's."""
@@ -310,7 +343,7 @@ class FixedLagSmoother:
     def window(self) -> dict[int, np.ndarray]:
         """Current estimates of the knots in the window, by knot index."""
         estimate = self.smoother.calculateEstimate()
-        return {j: estimate.atVector(j) for j in range(len(self.t)) if estimate.exists(j)}
+        return {j: estimate.atVector(j) for j in range(self._oldest, self.knots) if estimate.exists(j)}
 
     def window_std(self) -> dict[int, np.ndarray]:
         """The joint deviations (10,) of the knots in the window, by knot index."""
@@ -342,7 +375,7 @@ class FixedLagSmoother:
             {} if not self.marginal_times else {"marginals_ms_median": 1e3 * float(np.median(self.marginal_times))})
 
 
-def update_times_summary(wall_s: list[float], cpu_s: list[float]) -> dict:
+def update_times_summary(wall_s: Sequence[float], cpu_s: Sequence[float]) -> dict:
     """Median, p95 and maximum of updates' wall and CPU times, ms."""
     u, c = np.array(wall_s) * 1e3, np.array(cpu_s) * 1e3
     return {"updates": len(u), "update_ms_median": float(np.median(u)) if len(u) else None,

@@ -228,9 +228,11 @@ def _run_track(args: argparse.Namespace) -> int:
     problem = problem_for_session(session, args.sensors)
     robot, camera = session.robot, session.keypoints
     times, kinds, index = session.observations()
-    events = list(zip(times.tolist(), kinds.tolist(), index.tolist()))
-    if not events:
+    # one event at a time: a list of the session's events would be Python objects per sample
+    events = zip(map(float, times), map(int, kinds), map(int, index))
+    if not len(times):
         raise ValueError(f"{args.session}: no robot samples and no camera frames to replay")
+    first_t = float(times[0])
     shown = [JOINTS[i] for i in (0, 3, 4, 6)]
     if args.keypoint_offsets_from is not None and args.backend != "fixed-lag":
         raise ValueError("--keypoint-offsets-from: only the fixed-lag backend estimates the keypoint offsets online")
@@ -243,7 +245,7 @@ def _run_track(args: argparse.Namespace) -> int:
         # as the fixed-lag backend: fused, the detector's keypoint offsets estimated online
         config = FixedLagConfig(lag_s=args.lag, keypoint_offset_std_m=args.keypoint_offset_mm / 1000.0,
                                 keypoint_offsets_prior_m=prior)
-        tracker = online_smoother(problem, config, args.seed, events[0][0])
+        tracker = online_smoother(problem, config, args.seed, first_t)
         header = " ".join(f"{j.name + ' (at the lag)':>30}" for j in shown) + f" {'phase':>9} {'frame ms':>9}"
 
         def cells(state) -> str:
@@ -255,7 +257,7 @@ def _run_track(args: argparse.Namespace) -> int:
         config = ParticleFilterConfig.recommended(args.particles) if args.backend == "pf" else \
             ParticleFilterConfig(n_particles=args.particles)
         config = replace(config, precision=args.precision)
-        tracker = ParticleFilter(problem, config, np.random.default_rng(args.seed), events[0][0])
+        tracker = ParticleFilter(problem, config, np.random.default_rng(args.seed), first_t)
         header = " ".join(f"{j.name:>22}" for j in shown) + f" {'ESS':>6} {'frame ms':>9}"
 
         def cells(state) -> str:
@@ -265,11 +267,11 @@ def _run_track(args: argparse.Namespace) -> int:
     stream = _track_stream(args, session, config, with_std=args.backend != "fixed-lag")
     if not args.jsonl:
         print(f"{'t (s)':>7} " + header)
-    start_wall, next_print, state, update_ms = time.perf_counter(), events[0][0], None, float("nan")
+    start_wall, next_print, state, update_ms = time.perf_counter(), first_t, None, float("nan")
     try:
         for t, kind, i in events:
             if args.realtime:
-                wait = (t - events[0][0]) - (time.perf_counter() - start_wall)
+                wait = (t - first_t) - (time.perf_counter() - start_wall)
                 if wait > 0:
                     time.sleep(wait)
             tick = time.perf_counter()
@@ -293,7 +295,7 @@ def _run_track(args: argparse.Namespace) -> int:
     if stream is not None:
         stream.close(_track_summary(args, session, tracker, start_wall, interrupted=False), args.backend,
                      args.sensors)
-    print(f"replayed {len(events)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
+    print(f"replayed {len(times)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
           f"diagnostics: {diagnostics}" + (f"; wrote {args.out}/: {' '.join(ESTIMATE_FILES)}"
                                            if stream is not None else ""),
           file=sys.stderr if args.jsonl else sys.stdout)
