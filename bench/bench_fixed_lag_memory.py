@@ -44,7 +44,7 @@ def graphpose(*args: str) -> tuple[float, float, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--durations", type=float, nargs="+", default=[60.0, 600.0],
                         help="session lengths, s; the first is the baseline (default 60 600)")
     parser.add_argument("--seed", type=int, default=3)
