@@ -129,17 +129,27 @@ def smoothers_problem(problem: Problem, options: BackendOptions = BackendOptions
 
 
 def filter_warm_start(session, problem: Problem, seed: int, progress: Progress | None) -> Estimate:
-    """The smoothers' own warm start: the particle filter with ``ParticleFilterConfig.warm_start()``."""
-    from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
+    """The smoothers' own warm start: the particle filter with :func:`warm_start_config`."""
+    from solvers.pf.filter import run_particle_filter
 
-    return run_particle_filter(session, problem, ParticleFilterConfig.warm_start(), seed, progress)
+    return run_particle_filter(session, problem, warm_start_config(problem), seed, progress)
 
 
 def warmup_filter(problem: Problem, rng: np.random.Generator, t0: float) -> OnlineEstimator:
-    """The fixed-lag smoother's warm-up: the online particle filter with ``ParticleFilterConfig.warm_start()``."""
-    from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
+    """The fixed-lag smoother's warm-up: the online particle filter with :func:`warm_start_config`."""
+    from solvers.pf.filter import ParticleFilter
 
-    return ParticleFilter(problem, ParticleFilterConfig.warm_start(), rng, t0)
+    return ParticleFilter(problem, warm_start_config(problem), rng, t0)
+
+
+def warm_start_config(problem: Problem) -> ParticleFilterConfig:
+    """The smoothers' warm-start filter: ``ParticleFilterConfig.warm_start()``, camera alone
+    ``camera_warm_start()``."""
+    from solvers.pf.filter import ParticleFilterConfig
+
+    if problem.uses_keypoints and not problem.uses_stylus:
+        return ParticleFilterConfig.camera_warm_start()
+    return ParticleFilterConfig.warm_start()
 
 
 def run_smoother(session, problem: Problem, config: SmootherConfig | None = None, seed: int = 0,

@@ -49,6 +49,12 @@ class ParticleFilterConfig:
     h sd eps``, ``h = roughening``, ``a = sqrt(1 - h^2)``): the cloud neither grows along the
     unobserved swivel, as ptp-scaled roughening makes it, nor collapses by resampling alone.
     With ``preserve`` the fraction ``roughening_unobserved`` is not used."""
+    decouple_unseen: bool = False
+    """Camera alone, resampling leaves the joints no keypoint moves (forearm pronation, the
+    wrist's two) and their rates as they were: no weight depends on them (the prior and the
+    motion model are independent per joint), so their posterior is their prior, and resampling
+    them with the observed joints' weights only collapsed them onto a few ancestors (a spread of
+    a degree where nothing is known). Off with ``use_validity`` (v_p couples the joints)."""
     manifold_iterations: int = 1
     """Gauss-Newton steps of the manifold proposal per robot sample."""
     reset_fraction: float = 0.0
@@ -56,7 +62,10 @@ class ParticleFilterConfig:
     with detections, this fraction of the particles is drawn around the best per-frame inverse
     kinematics of the stylus pose and the keypoints instead of by the motion model, with weights
     corrected for that mixture proposal. It lets a cloud that collapsed on a wrong branch of the
-    arm's redundancy (under occlusion) come back. 0 turns it off; :meth:`recommended` uses 0.1."""
+    arm's redundancy (under occlusion) come back. Camera alone (no stylus to project
+    onto, so the prediction is the bootstrap one) the inverse kinematics fits the keypoints alone and the draws set the joints a
+    keypoint observes: the filter's only proposal informed by the data. 0 turns it off;
+    :meth:`recommended` uses 0.1."""
     reset_gate_nats: float = 0.0
     """The reset's gate, nats (0: no gate, a draw at every camera frame). With a margin ``m`` > 0
     a camera frame draws only when its best inverse-kinematics hypothesis explains the keypoints
@@ -102,7 +111,8 @@ class ParticleFilterConfig:
         each camera frame (ungated), chosen on the simulated study (bench/study_particle_filter.py,
         docs/particle_filter.md)."""
         return cls(n_particles=n_particles, proposal="manifold", likelihood_inflation=30.0,
-                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1)
+                   roughening=0.2, ess_threshold=0.5, unobserved_kernel="preserve", reset_fraction=0.1,
+                   decouple_unseen=True)
 
     @classmethod
     def warm_start(cls, n_particles: int = 500) -> ParticleFilterConfig:
@@ -112,6 +122,16 @@ class ParticleFilterConfig:
         little to choose the reset's draws, and resetting there made the filter and the smoother
         started from it worse (docs/particle_filter.md)."""
         return replace(cls.recommended(n_particles), reset_fraction=0.0)
+
+    @classmethod
+    def camera_warm_start(cls, n_particles: int = 500) -> ParticleFilterConfig:
+        """The smoothers' warm start camera alone (the fixed-lag warm-up, and through it the
+        smoother's and the NLP's start): :meth:`recommended`, sensor resetting included (the
+        only proposal the keypoints inform without a stylus), with the inflation 0.5 that
+        weighs the smoothers' 10 px keypoints at the deviation the pf backend's filter gives
+        the paper's (0.17 px x 30): at 10 px x 30 the keypoints hardly weigh, and the
+        warm-up followed its prior instead of the images (docs/particle_filter.md)."""
+        return replace(cls.recommended(n_particles), likelihood_inflation=0.5)
 
     def __post_init__(self) -> None:
         if self.n_particles < 2:

@@ -119,6 +119,10 @@ class ParticleFilter:
         self.projected = False
         self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n),
                       "resets": 0, "reset_takeovers": 0, "reset_gated": 0}
+        unseen = _unseen_joints(problem)
+        self.unseen = np.concatenate([unseen, unseen]) if config.decouple_unseen and self.validity is None \
+            else np.zeros(STATE_SIZE, dtype=bool)
+        """State coordinates no sensor observes, kept through resampling (``decouple_unseen``)."""
         self._last = self._summary(float(n))
         self.roughening_scale = np.ones(STATE_SIZE)
         self.preserved = np.zeros(STATE_SIZE, dtype=bool)
@@ -145,9 +149,9 @@ class ParticleFilter:
         self._measurement: StylusMeasurement | None = None
         """The latest robot sample (the reset's inverse kinematics puts the hand there)."""
         self.reset = None
-        if config.reset_fraction > 0 and problem.uses_stylus and problem.uses_keypoints:
+        if config.reset_fraction > 0 and problem.uses_keypoints:
             self.reset = SensorReset(rng, config.reset_hypotheses, config.reset_iterations, config.reset_widening,
-                                     config.likelihood_inflation)
+                                     config.likelihood_inflation, np.flatnonzero(~unseen))
         self._reset_rows: np.ndarray | None = None
         """The rows drawn by the reset at the latest camera frame (for the diagnostics)."""
 
@@ -239,7 +243,7 @@ class ParticleFilter:
         detected = bool(np.any(weight))
         frame = None if self.fast is None else _contiguous_inputs(observed, weight)
         refined = None
-        if self.reset is not None and self._measurement is not None and detected:
+        if self.reset is not None and (self._measurement is not None or not self.problem.uses_stylus) and detected:
             refined = self._refine(pixels, confidence, observed, weight, frame)
             if refined is not None and self.config.reset_gate_nats == 0:
                 self._draw(refined)            # ungated: draw at every frame (before the likelihood)
@@ -264,14 +268,6 @@ class ParticleFilter:
         self._reset_rows = rows
         self.stats["resets"] += 1
 
-    def _reset(self, pixels: np.ndarray, confidence: np.ndarray, observed: np.ndarray, weight: np.ndarray) -> None:
-        """Sensor resetting at a camera frame, ungated: refine the inverse-kinematics hypotheses,
-        draw ``reset_fraction`` of the particles around the best one, move them onto the stylus
-        manifold and weight them for the mixture proposal (:meth:`inject`)."""
-        refined = self._refine(pixels, confidence, observed, weight)
-        if refined is not None:
-            self._draw(refined)
-
     def _measurement_vector(self, measurement: StylusMeasurement) -> np.ndarray:
         """:func:`solvers.pf.compiled.measurement_vector` of a robot sample, computed once per sample
         (the manifold step, the inverse kinematics and the reset's manifold step take it)."""
@@ -287,7 +283,7 @@ class ParticleFilter:
         hypothesis and its Jacobians, None when the frame gets no reset."""
         reset, measurement = self._reset_inputs()
         fast = self.fast
-        if fast is not None:
+        if fast is not None and measurement is not None:
             m = self._measurement_vector(measurement)
             cam_pixels, w = frame if frame is not None else _contiguous_inputs(observed, weight)
 
@@ -298,9 +294,9 @@ class ParticleFilter:
                 return ik_step(self.problem, q, measurement, pixels, confidence, scales)
         return reset.refine(self._last.q, step)
 
-    def _reset_inputs(self) -> tuple[SensorReset, StylusMeasurement]:
-        """The reset and the latest robot sample: a frame's reset runs only with both."""
-        if self.reset is None or self._measurement is None:
+    def _reset_inputs(self) -> tuple[SensorReset, StylusMeasurement | None]:
+        """The reset and the latest robot sample (None camera alone): a fused frame's reset runs only with both."""
+        if self.reset is None or (self._measurement is None and self.problem.uses_stylus):
             raise ValueError("a camera frame's reset needs the reset enabled and a robot sample before the frame")
         return self.reset, self._measurement
 
@@ -316,9 +312,11 @@ class ParticleFilter:
         rows = np.minimum(rows.astype(np.intp), n - 1)
         reset, measurement = self._reset_inputs()
         q, log_ratio = reset.draw(centre, J_pose, J_k, count)
-        states = np.empty((count, STATE_SIZE), order="F")
-        states[:, :N_JOINTS] = q
-        states[:, N_JOINTS:] = self.x[rows, N_JOINTS:]
+        states = np.asfortranarray(self.x[rows])    # the rates, and the joints no draw sets, are the particle's
+        states[:, reset.free] = q[:, reset.free]
+        if measurement is None:                     # camera alone: no stylus manifold to move onto
+            self.inject(rows, states, log_ratio)
+            return rows
         states, left = self._manifold_steps(states, measurement, 1)
         # the residual the manifold step leaves is weighted as at a robot sample
         self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
@@ -453,6 +451,12 @@ class ParticleFilter:
         return state
 
     def _resample(self, w: np.ndarray) -> None:
+        unseen = self.x[:, self.unseen].copy() if self.unseen.any() else None
+        self._resample_all(w)
+        if unseen is not None:       # their posterior is their prior: the weights do not depend on them
+            self.x[:, self.unseen] = unseen
+
+    def _resample_all(self, w: np.ndarray) -> None:
         n = self.config.n_particles
         keep = self.config.roughening > 0 and bool(np.any(self.preserved))
         if keep:                                 # the spread-preserving kernel's moments, before resampling
@@ -510,6 +514,10 @@ class ParticleFilter:
         q = self.x[:, :N_JOINTS]
         mean = w @ q
         std = np.sqrt(np.maximum(w @ (q - mean) ** 2, 0.0))
+        unseen = self.unseen[:N_JOINTS]
+        if unseen.any():        # their weights carry nothing about them: the cloud's own spread
+            u = q[:, unseen]
+            mean[unseen], std[unseen] = u.mean(axis=0), u.std(axis=0)
         return FilterState(self.t, q[best].copy(), self.x[best, N_JOINTS:].copy(), mean, std, ess)
 
     def _record(self, ess: float | None = None) -> FilterState:
@@ -526,6 +534,19 @@ class ParticleFilter:
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
                 "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
+
+
+def _unseen_joints(problem: Problem) -> np.ndarray:
+    """(10,) the joints no sensor of ``problem`` observes: camera alone, those that move no
+    keypoint at any posture (no keypoint beyond the wrist; pronation turns the forearm about
+    the segment that ends at the wrist's keypoint), found from the keypoints' Jacobian."""
+    if problem.uses_stylus or not problem.uses_keypoints:
+        return np.zeros(N_JOINTS, dtype=bool)
+    postures = sample_uniform(np.random.default_rng(0), 4)
+    J = forward_kinematics(problem.body, postures, jacobians=True).landmark_jacobian
+    assert J is not None
+    moved = np.abs(J[:, list(problem.require_keypoints().landmark_indices)]).max(axis=(0, 1, 2))
+    return moved < 1e-9
 
 
 def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:

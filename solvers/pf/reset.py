@@ -30,7 +30,6 @@ IK_DAMPING = 1e-2
 """Levenberg damping of the inverse kinematics' Gauss-Newton step (whitened units)."""
 DUPLICATE_DEG = 2.0
 """Hypotheses closer than this (every joint) to a better one are restarted: they add nothing."""
-_NULL_SIZE = N_JOINTS - 6
 _DUPLICATE_RAD = np.deg2rad(DUPLICATE_DEG)
 _PRIOR_MEAN = 0.5 * (LOWER + UPPER)
 _PRIOR_PRECISION = 12.0 / (UPPER - LOWER) ** 2
@@ -45,7 +44,7 @@ def _below_diagonal(m: int) -> np.ndarray:
     return mask
 
 
-def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pixels: np.ndarray,
+def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement | None, pixels: np.ndarray,
             confidence: np.ndarray, scales: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One damped Gauss-Newton step of the reset's inverse kinematics for postures ``q`` (M, 10).
 
@@ -53,16 +52,21 @@ def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement, pix
     keypoint residuals (2K rows) divided by ``scales[1]``; damping ``scales[2]``. Returns the new
     postures (clipped to the limits), the sum of squares at ``q`` (M,), and at ``q`` the whitened
     stylus pose Jacobian (M, 6, 10) and keypoint Jacobian (M, 2K, 10), neither scaled. The
-    compiled :meth:`solvers.pf.compiled.CompiledModel.ik_step` computes the same.
+    compiled :meth:`solvers.pf.compiled.CompiledModel.ik_step` computes the same. Camera alone
+    (``measurement`` None) the keypoint rows only, and a pose Jacobian of no rows (M, 0, 10).
     """
     kin = forward_kinematics(problem.body, q, jacobians=True)
-    rs = stylus_residual(problem.require_stylus(), kin, np.zeros_like(q), measurement, jacobians=True,
-                         twist_jacobian=False)
     rk = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=True)
     M = len(q)
-    J_pose, J_k = rs.jacobians()[0][:, :6], rk.jacobian().reshape(M, -1, N_JOINTS)
+    J_k = rk.jacobian().reshape(M, -1, N_JOINTS)
+    if measurement is None:         # camera alone: no stylus rows (an empty pose Jacobian)
+        J_pose, r_pose = np.zeros((M, 0, N_JOINTS)), np.zeros((M, 0))
+    else:
+        rs = stylus_residual(problem.require_stylus(), kin, np.zeros_like(q), measurement, jacobians=True,
+                             twist_jacobian=False)
+        J_pose, r_pose = rs.jacobians()[0][:, :6], rs.value[:, :6]
     J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)
-    r = np.concatenate([scales[0] * rs.value[:, :6], rk.value.reshape(M, -1) / scales[1]], axis=1)
+    r = np.concatenate([scales[0] * r_pose, rk.value.reshape(M, -1) / scales[1]], axis=1)
     return np.clip(q - gauss_newton_step(J, r, scales[2]), LOWER, UPPER), np.sum(r * r, axis=1), J_pose, J_k
 
 
@@ -70,8 +74,11 @@ class SensorReset:
     """The reset proposal of one filter: its inverse-kinematics hypotheses and the draws."""
 
     def __init__(self, rng: np.random.Generator, hypotheses: int, iterations: int, widening: float,
-                 inflation: float):
+                 inflation: float, free: np.ndarray | None = None):
         self.rng, self.iterations, self.widening = rng, iterations, widening
+        self.free = np.arange(N_JOINTS) if free is None else np.asarray(free)
+        """The joints a draw sets (camera alone: those a keypoint observes); the others keep the
+        particle's value."""
         self.scales = np.array([IK_STYLUS_WEIGHT, inflation, IK_DAMPING])
         self.q = sample_uniform(rng, hypotheses)
         """(M, 10) the hypotheses, refined at every camera frame."""
@@ -111,14 +118,18 @@ class SensorReset:
 
     def draw(self, centre: np.ndarray, J_pose: np.ndarray, J_k: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
         """``n`` postures (n, 10) from ``g`` around ``centre`` in the null space of ``J_pose``,
-        and their ``log r(z) - log g(z)`` (n,)."""
-        B = np.linalg.svd(J_pose)[2][6:].T                       # (10, 4) orthonormal null-space basis
+        and their ``log r(z) - log g(z)`` (n,). Camera alone (``J_pose`` of no rows) the plane is
+        that of the :attr:`free` joints: ``r`` is the prior of those, the others stay ``centre``'s."""
+        if len(J_pose) == 0:
+            B = np.eye(N_JOINTS)[:, self.free]
+        else:
+            B = np.linalg.svd(J_pose)[2][6:].T                   # (10, 4) orthonormal null-space basis
         prior = (B.T * _PRIOR_PRECISION) @ B                       # r's precision in the plane
         prior_mean = np.linalg.solve(prior, B.T @ (_PRIOR_PRECISION * (_PRIOR_MEAN - centre)))
         JB = J_k @ B / self.scales[1]
         precision = (JB.T @ JB + prior) / self.widening**2        # g's
         L = np.linalg.cholesky(precision)
-        e = self.rng.standard_normal((_NULL_SIZE, n))
+        e = self.rng.standard_normal((B.shape[1], n))
         z = np.linalg.solve(L.T, e).T                              # z ~ N(0, precision^-1)
         log_g = np.log(L.diagonal()).sum() - 0.5 * (e * e).sum(axis=0)
         L_r = np.linalg.cholesky(prior)
