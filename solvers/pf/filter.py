@@ -69,7 +69,7 @@ from solvers.numerics.normals import ColumnNormals, Float32Normals
 from solvers.numerics.resampling import SCHEMES
 from solvers.pf.compiled import DAMPING, compiled_model
 from solvers.pf.config import ParticleFilterConfig, Precision, Proposal
-from solvers.pf.reset import SensorReset, evidence_gap, ik_step
+from solvers.pf.reset import SensorReset, evidence_gap, ik_step, unseen_joints
 
 __all__ = ["ColumnNormals", "FilterState", "Float32Normals", "ParticleFilter", "ParticleFilterConfig",
            "PREDICT_CHUNK", "Precision", "Proposal", "run_particle_filter"]
@@ -119,15 +119,13 @@ class ParticleFilter:
         self.projected = False
         self.stats = {"updates": 0, "resamplings": 0, "collapses": 0, "ess_sum": 0.0, "ess_min": float(n),
                       "resets": 0, "reset_takeovers": 0, "reset_gated": 0}
-        unseen = _unseen_joints(problem)
-        self.unseen = np.concatenate([unseen, unseen]) if config.decouple_unseen and self.validity is None \
-            else np.zeros(STATE_SIZE, dtype=bool)
+        unseen = unseen_joints(problem)
+        self.unseen = np.tile(unseen & (config.decouple_unseen and self.validity is None), 2)
         """State coordinates no sensor observes, kept through resampling (``decouple_unseen``)."""
         self._last = self._summary(float(n))
         self.roughening_scale = np.ones(STATE_SIZE)
         self.preserved = np.zeros(STATE_SIZE, dtype=bool)
         """State coordinates that get the spread-preserving kernel (``unobserved_kernel``)."""
-        """Per state coordinate, the fraction of the roughening applied (see ``roughening_unobserved``)."""
         self._nearest_keypoints = _nearest_keypoints(problem) if problem.keypoints is not None else None
         self._detections: dict[bytes, tuple[np.ndarray | None, np.ndarray]] = {}
         """:meth:`_note_detections`' results by detection pattern."""
@@ -314,12 +312,11 @@ class ParticleFilter:
         q, log_ratio = reset.draw(centre, J_pose, J_k, count)
         states = np.asfortranarray(self.x[rows])    # the rates, and the joints no draw sets, are the particle's
         states[:, reset.free] = q[:, reset.free]
-        if measurement is None:                     # camera alone: no stylus manifold to move onto
-            self.inject(rows, states, log_ratio)
-            return rows
-        states, left = self._manifold_steps(states, measurement, 1)
-        # the residual the manifold step leaves is weighted as at a robot sample
-        self.inject(rows, states, log_ratio - 0.5 * left / self.config.likelihood_inflation**2)
+        if measurement is not None:                 # (camera alone: no stylus manifold to move onto)
+            states, left = self._manifold_steps(states, measurement, 1)
+            # the residual the manifold step leaves is weighted as at a robot sample
+            log_ratio = log_ratio - 0.5 * left / self.config.likelihood_inflation**2
+        self.inject(rows, states, log_ratio)
         return rows
 
     def _gated_draw(self, refined: tuple[np.ndarray, np.ndarray, np.ndarray], squares: np.ndarray,
@@ -447,16 +444,12 @@ class ParticleFilter:
         self._last = self._summary(ess, w)
         state = self._last
         if ess < self.config.ess_threshold * self.config.n_particles:
+            unseen = self.x[:, self.unseen]      # (a copy) no weight depends on them: their posterior is their prior
             self._resample(w)
+            self.x[:, self.unseen] = unseen
         return state
 
     def _resample(self, w: np.ndarray) -> None:
-        unseen = self.x[:, self.unseen].copy() if self.unseen.any() else None
-        self._resample_all(w)
-        if unseen is not None:       # their posterior is their prior: the weights do not depend on them
-            self.x[:, self.unseen] = unseen
-
-    def _resample_all(self, w: np.ndarray) -> None:
         n = self.config.n_particles
         keep = self.config.roughening > 0 and bool(np.any(self.preserved))
         if keep:                                 # the spread-preserving kernel's moments, before resampling
@@ -534,19 +527,6 @@ class ParticleFilter:
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
                 "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
-
-
-def _unseen_joints(problem: Problem) -> np.ndarray:
-    """(10,) the joints no sensor of ``problem`` observes: camera alone, those that move no
-    keypoint at any posture (no keypoint beyond the wrist; pronation turns the forearm about
-    the segment that ends at the wrist's keypoint), found from the keypoints' Jacobian."""
-    if problem.uses_stylus or not problem.uses_keypoints:
-        return np.zeros(N_JOINTS, dtype=bool)
-    postures = sample_uniform(np.random.default_rng(0), 4)
-    J = forward_kinematics(problem.body, postures, jacobians=True).landmark_jacobian
-    assert J is not None
-    moved = np.abs(J[:, list(problem.require_keypoints().landmark_indices)]).max(axis=(0, 1, 2))
-    return moved < 1e-9
 
 
 def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:

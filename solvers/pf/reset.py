@@ -140,6 +140,19 @@ class SensorReset:
         return q.clip(LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)
 
 
+def unseen_joints(problem: Problem) -> np.ndarray:
+    """(10,) the joints no sensor of ``problem`` observes: camera alone, those that move no
+    keypoint at any posture (no keypoint beyond the wrist; pronation turns the forearm about
+    the segment that ends at the wrist's keypoint), found from the keypoints' Jacobian."""
+    if problem.uses_stylus or not problem.uses_keypoints:
+        return np.zeros(N_JOINTS, dtype=bool)
+    postures = sample_uniform(np.random.default_rng(0), 4)
+    J = forward_kinematics(problem.body, postures, jacobians=True).landmark_jacobian
+    assert J is not None
+    moved = np.abs(J[:, list(problem.require_keypoints().landmark_indices)]).max(axis=(0, 1, 2))
+    return moved < 1e-9
+
+
 def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_centre: float) -> float:
     """The reset gate's statistic, nats: how much better the frame's best inverse-kinematics
     hypothesis explains the keypoints than the predicted cloud does.
