@@ -451,9 +451,9 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
     deviation = [summarise(joint_deviation_deg(e.t, e.q, session.reference.t, session.reference.q)[len(e.t) // 4:])
                  .median for e in (a, c)]
     assert deviation[1] < 1.5 * deviation[0] + 1.0
-    # camera or robot alone: nothing to reset from
+    # robot alone: nothing to reset from; camera alone: the keypoints alone, drawing the joints they observe
     camera_only = ParticleFilter(problem_for_session(session, "camera"), with_reset, np.random.default_rng(0), 0.0)
-    assert camera_only.reset is None
+    assert camera_only.reset is not None and camera_only.reset.free.tolist() == list(range(7))
     for bad in (dict(reset_fraction=1.0), dict(reset_fraction=0.1, proposal="bootstrap"),
                 dict(reset_fraction=0.1, reset_probability=0.0), dict(reset_fraction=0.1, reset_hypotheses=1),
                 dict(reset_gate_nats=-1.0), dict(reset_gate_nats=float("nan"))):
@@ -522,7 +522,9 @@ class _UngatedBeforeTheGate(ParticleFilter):
         self.predict(t)
         observed, weight = keypoint_inputs(self.problem.require_keypoints(), pixels, confidence)
         if np.any(weight) and self.reset is not None and self._measurement is not None:
-            self._reset(pixels, confidence, observed, weight)
+            refined = self._refine(pixels, confidence, observed, weight)
+            if refined is not None:
+                self._draw(refined)
         if not np.any(weight):
             return self._record()
         self._note_detections(weight)
