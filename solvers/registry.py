@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 
-from graphpose.io.session import session_until
+from graphpose.io.session import session_until, thinned_robot
 from graphpose.model.estimate import Estimate
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingConfig
@@ -341,11 +341,16 @@ def _particle_filter(variant: str) -> Callable[..., Estimate]:
 def filter_start(session, problem: Problem, options: BackendOptions = BackendOptions(),
                  progress: Progress | None = None) -> Estimate:
     """The batch smoothers' start in fused mode: the ``pf`` backend's estimate of ``session`` on ``problem`` (the
-    session's own, with the filter's keypoint deviations), i.e. what ``graphpose estimate
-    --backend pf`` gives with the same options and seed."""
+    session's own, with the filter's keypoint deviations) with the same options and seed, the robot
+    thinned to at most :data:`START_ROBOT_RATE_HZ` (a start only has to lie in the right basin, and
+    the filter's time goes with the robot's rate)."""
     plain = replace(options, estimate_lengths=False, estimate_camera=False, estimate_time_offset=False,
                     keypoint_offsets_prior_m=None)
-    return BACKENDS["pf"].run(session, problem, plain, progress)
+    return BACKENDS["pf"].run(thinned_robot(session, START_ROBOT_RATE_HZ), problem, plain, progress)
+
+
+START_ROBOT_RATE_HZ = 100.0
+"""The robot rate the fused smoothers' starting filter sees at most."""
 
 
 def _scaled(progress: Progress | None, start: float, stop: float) -> Progress | None:

@@ -9,7 +9,16 @@ import pytest
 
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from solvers.registry import BackendOptions, backend, filter_start, run_nlp, run_smoother, smoothers_problem
+from graphpose.io.session import thinned_robot
+from solvers.registry import (
+    START_ROBOT_RATE_HZ,
+    BackendOptions,
+    backend,
+    filter_start,
+    run_nlp,
+    run_smoother,
+    smoothers_problem,
+)
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +36,8 @@ def test_the_batch_smoothers_start_from_the_pf_backends_estimate(session, name):
     options = BackendOptions(particles=100, seed=4, keypoint_offset_std_m=0.0, motion_psd="prior")
     fractions = []
     estimate = backend(name).run(session, problem, options, fractions.append)
-    pf = backend("pf").run(session, problem, options)
+    pf = backend("pf").run(thinned_robot(session, START_ROBOT_RATE_HZ), problem, options)   # the robot at 100 Hz
+    assert session.robot.t.size > thinned_robot(session, START_ROBOT_RATE_HZ).robot.t.size
     np.testing.assert_array_equal(filter_start(session, problem, options).q, pf.q)
     if name == "smoother":
         direct = run_smoother(session, smoothers_problem(problem, options), SmootherConfig(), options.seed,
@@ -51,7 +61,7 @@ def test_by_default_the_smoother_estimates_the_motion_density_and_the_nlp_solves
     problem = problem_for_session(session, "fused")
     options = BackendOptions(particles=100, seed=4)
     smoothed = backend("smoother").run(session, problem, options)
-    pf = backend("pf").run(session, problem, options)
+    pf = filter_start(session, problem, options)
     config = SmootherConfig(motion_psd="em", keypoint_offset_std_m=options.keypoint_offset_std_m,
                             estimate_keypoint_offsets=False)
     direct = run_smoother(session, smoothers_problem(problem, options), config, options.seed, initial=pf)

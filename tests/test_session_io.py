@@ -889,3 +889,17 @@ def test_a_reference_without_rows_is_an_error_naming_the_file(tmp_path):
     path.write_text(",".join(REFERENCE_COLUMNS) + "\n")
     with pytest.raises(ValueError, match=r"reference\.csv: no reference posture"):
         read_reference_csv(path)
+
+
+def test_thinned_robot_keeps_every_kth_sample_down_to_the_rate_asked():
+    from graphpose.io.session import thinned_robot
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+
+    session = simulate_session(1, "a", 1, SimulationSettings(duration=1.0)).session      # the robot at 200 Hz
+    for rate, k in ((100.0, 2), (80.0, 3), (200.0, 1), (1000.0, 1)):
+        thinned = thinned_robot(session, rate)
+        np.testing.assert_array_equal(thinned.robot.t, session.robot.t[::k])
+        np.testing.assert_array_equal(thinned.robot.angular_velocity, session.robot.angular_velocity[::k])
+        assert thinned.keypoints is session.keypoints
+    with pytest.raises(ValueError, match="max_rate_hz must be positive"):
+        thinned_robot(session, 0.0)

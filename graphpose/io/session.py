@@ -7,6 +7,7 @@ consume them as they are, in time order.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -174,6 +175,23 @@ class Session:
         starts = [s.t[0] for s in (self.keypoints, self.robot) if len(s)]
         ends = [s.t[-1] for s in (self.keypoints, self.robot) if len(s)]
         return float(max(ends) - min(starts)) if starts else 0.0
+
+
+def thinned_robot(session: Session, max_rate_hz: float) -> Session:
+    """``session`` with every k-th robot sample only, k the smallest that brings the robot's median
+    rate to at most ``max_rate_hz`` (the session itself when it already is)."""
+    if not max_rate_hz > 0:
+        raise ValueError(f"max_rate_hz must be positive, got {max_rate_hz}")
+    rb = session.robot
+    if len(rb.t) < 2:
+        return session
+    rate = 1.0 / float(np.median(np.diff(rb.t)))
+    k = max(1, math.ceil(rate / max_rate_hz - 1e-9))
+    if k == 1:
+        return session
+    robot = RobotStream(rb.t[::k], rb.position[::k], rb.rotation[::k], rb.linear_velocity[::k],
+                        rb.angular_velocity[::k])
+    return replace(session, robot=robot)
 
 
 def session_until(session: Session, t_end: float) -> Session:

@@ -62,9 +62,9 @@ class ParticleFilterConfig:
     with detections, this fraction of the particles is drawn around the best per-frame inverse
     kinematics of the stylus pose and the keypoints instead of by the motion model, with weights
     corrected for that mixture proposal. It lets a cloud that collapsed on a wrong branch of the
-    arm's redundancy (under occlusion) come back. Camera alone (no stylus to project
-    onto, so the prediction is the bootstrap one) the inverse kinematics fits the keypoints alone and the draws set the joints a
-    keypoint observes: the filter's only proposal informed by the data. 0 turns it off;
+    arm's redundancy (under occlusion) come back. Camera alone (no stylus to project onto, so
+    the prediction is the bootstrap one) the inverse kinematics fits the keypoints alone and the
+    draws set the joints a keypoint observes: the filter's only proposal informed by the data. 0 turns it off;
     :meth:`recommended` uses 0.1."""
     reset_gate_nats: float = 0.0
     """The reset's gate, nats (0: no gate, a draw at every camera frame). With a margin ``m`` > 0
