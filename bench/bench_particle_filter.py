@@ -38,12 +38,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
+from graphpose.model.joints import N_JOINTS  # noqa: E402
 from graphpose.model.observations import keypoint_inputs  # noqa: E402
 from graphpose.model.parameters import measurement_vector  # noqa: E402
 from graphpose.model.problem import problem_for_session  # noqa: E402
 from graphpose.sim.simulate import SimulationSettings, simulate_session  # noqa: E402
+from solvers.numerics.particle_kernels import motion_noise  # noqa: E402
 from solvers.pf.compiled import compiled_model  # noqa: E402
-from solvers.pf.filter import ParticleFilter, ParticleFilterConfig  # noqa: E402
+from solvers.pf.filter import PREDICT_CHUNK, ParticleFilter, ParticleFilterConfig  # noqa: E402
 from solvers.pf.reset import evidence_gap  # noqa: E402
 
 FILTERS = {
@@ -138,7 +140,8 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
                         lambda: fast.stylus_sum_of_squares(None, x0, pf._body, pf._robot, m, single))
     parts = {
         "predict x2": 2 * _fastest(predict, repeats),
-        "  of which draws": 2 * _fastest(lambda: pf._draw_motion_noise(n), repeats),
+        "  of which draws": 2 * _fastest(
+            lambda: motion_noise(pf.normals, n, PREDICT_CHUNK, np.empty(2 * N_JOINTS * n)), repeats),
         robot_update[0]: _fastest(robot_update[1], repeats),
         "keypoint likelihood": _fastest(lambda: fast.keypoint_sum_of_squares(None, pf._body, pf._camera,
                                                                              pixels, weights, q=x0,

@@ -19,8 +19,8 @@ from graphpose.app.cli.main import main
 from graphpose.calibrate.chair import with_estimated_chair
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+from graphpose.model.observability import unseen_joints
 from graphpose.model.problem import problem_for_session
-from solvers.pf.reset import unseen_joints
 
 POSE2SIM = Path(__file__).parent / "data" / "openpose" / "pose2sim_balancing_body25b"
 DETECTOR_NOISE_PX = {"RShoulder": 10.0, "RElbow": 7.0, "RWrist": 8.0}

@@ -15,6 +15,7 @@ from graphpose.model.observations import keypoint_inputs, keypoint_residual, sty
 from graphpose.model.parameters import measurement_vector
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.numerics.batched import trig_columns
 from solvers.numerics.normals import ColumnNormals, Float32Normals
 from solvers.numerics.resampling import SCHEMES
 from solvers.pf.compiled import compiled_model
@@ -197,15 +198,16 @@ def test_the_compiled_functions_match_the_shared_residuals(session):
     problem = problem_for_session(session, "fused")
     pf = ParticleFilter(problem, ParticleFilterConfig.recommended(n_particles=300), np.random.default_rng(3), 0.0)
     pf.x[:, N_JOINTS:] = np.random.default_rng(4).normal(0.0, 0.5, (300, N_JOINTS))
+    trig = trig_columns(pf.x[:, :N_JOINTS])
     measurement = session.robot.measurement(10)
     kin = forward_kinematics(problem.body, pf.x[:, :N_JOINTS])
     r = stylus_residual(problem.require_stylus(), kin, pf.x[:, N_JOINTS:], measurement).value
-    ss = model.stylus_sum_of_squares(pf._trig(), pf.x, pf._body, pf._robot, measurement_vector(measurement))
+    ss = model.stylus_sum_of_squares(trig, pf.x, pf._body, pf._robot, measurement_vector(measurement))
     np.testing.assert_allclose(ss, np.sum(r * r, axis=1), rtol=1e-12)
     pixels, confidence = session.keypoints.pixels[5], session.keypoints.confidence[5]
     k = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence).value
     observed, weight = keypoint_inputs(problem.require_keypoints(), pixels, confidence)
-    kss = model.keypoint_sum_of_squares(pf._trig(), pf._body, pf._camera, np.ascontiguousarray(observed.ravel()),
+    kss = model.keypoint_sum_of_squares(trig, pf._body, pf._camera, np.ascontiguousarray(observed.ravel()),
                                         weight)
     np.testing.assert_allclose(kss, np.sum(k * k, axis=(1, 2)), rtol=1e-12)
     # the manifold step, in both memory orders
@@ -213,7 +215,7 @@ def test_the_compiled_functions_match_the_shared_residuals(session):
     x_numpy.x, x_numpy.projected = pf.x.copy(), True
     left = x_numpy._project(measurement)
     for x in (pf.x, np.ascontiguousarray(pf.x)):
-        x_new, squares = model.project(pf._trig(), x, pf._body, pf._robot, measurement_vector(measurement))
+        x_new, squares = model.project(trig, x, pf._body, pf._robot, measurement_vector(measurement))
         np.testing.assert_allclose(x_new, x_numpy.x, rtol=0, atol=1e-10)
         np.testing.assert_allclose(squares, left, rtol=1e-6, atol=1e-12)
 
@@ -463,7 +465,8 @@ def test_reset_off_leaves_the_filter_unchanged_and_on_is_reproducible(session):
 
 @pytest.mark.needs_compiler
 def test_the_compiled_ik_step_matches_numpy(session):
-    from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT, ik_step
+    from graphpose.model.inverse_kinematics import ik_step
+    from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT
 
     problem = problem_for_session(session, "fused")
     model = compiled_model(problem.require_keypoints().landmark_indices)

@@ -19,6 +19,7 @@ from graphpose.model.ops import NUMPY, columns_from_array
 from graphpose.model.parameters import measurement_vector
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
+from solvers.numerics.batched import trig_columns
 from solvers.pf.compiled import compiled_model
 from solvers.pf.filter import ParticleFilter, ParticleFilterConfig
 from solvers.pf.reset import IK_DAMPING, IK_STYLUS_WEIGHT
@@ -162,7 +163,7 @@ def test_the_simd_loop_gives_the_scalar_functions_results(simulated):
     pixels = np.ascontiguousarray(observed.ravel())
     scales = np.array([IK_STYLUS_WEIGHT, 30.0, IK_DAMPING])
     for x in (pf.x, np.ascontiguousarray(pf.x)):
-        trig = pf._trig(x)
+        trig = trig_columns(x[:, :N_JOINTS], pf.config.precision == "float32")
         q = x[:, :N_JOINTS]
         got, expected = ([model.stylus_sum_of_squares(trig, x, pf._body, pf._robot, m),
                           model.keypoint_sum_of_squares(trig, pf._body, pf._camera, pixels, weight),
@@ -249,7 +250,7 @@ def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
                                  for t in (None, trig))
                 for a, b in zip(got, expected):
                     np.testing.assert_allclose(a, b, rtol=rtol, atol=rtol * np.max(np.abs(b)))
-            trig = pf._trig(x)
+            trig = trig_columns(x[:, :N_JOINTS], pf.config.precision == "float32")
             got, expected = (model.ik_step(q, t, pf._body, pf._robot, m, pf._camera, pixels, weight, scales)
                              for t in (None, trig))
             # the step solves a damped system, which amplifies the vector trig's last-ulp

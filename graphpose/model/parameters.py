@@ -15,8 +15,13 @@ from typing import Union
 import numpy as np
 
 from graphpose.model.camera import CameraParameters
-from graphpose.model.kinematics import SEGMENTS, BodyModel
-from graphpose.model.observations import STYLUS_RESIDUAL_SIZE, KeypointSensor, StylusSensor
+from graphpose.model.kinematics import SEGMENTS, BodyModel, ChainFrames, evaluate_chain
+from graphpose.model.observations import (
+    STYLUS_RESIDUAL_SIZE,
+    KeypointSensor,
+    StylusSensor,
+    stylus_residual_values,
+)
 
 Size = Union[int, "Layout"]
 
@@ -118,6 +123,22 @@ def body_frames_arguments(frames) -> tuple:
     :func:`graphpose.model.kinematics.evaluate_chain` takes them."""
     return (BODY_FRAMES.columns(frames, "R_world_pelvis"), BODY_FRAMES.triple(frames, "t_world_pelvis"),
             BODY_FRAMES.columns(frames, "R_grasp_stylus"), BODY_FRAMES.triple(frames, "t_grasp_stylus"))
+
+
+def packed_chain(cos, sin, lengths, frames) -> ChainFrames:
+    """:func:`graphpose.model.kinematics.evaluate_chain` with the fixed transforms as a
+    :data:`BODY_FRAMES` vector (the joint angles' ``cos`` and ``sin`` and the ``lengths`` entry by entry)."""
+    return evaluate_chain(cos, sin, lengths, *body_frames_arguments(frames))
+
+
+def packed_stylus_residual(ops, frames: ChainFrames, qdot, robot, measurement, stored_by: str = "rows") -> list:
+    """:func:`graphpose.model.observations.stylus_residual_values` with the robot base and the
+    deviations as a :data:`ROBOT` vector and the sample as a :data:`MEASUREMENT` vector (its
+    rotation stored by rows or, ``stored_by="columns"``, by columns)."""
+    measured = (MEASUREMENT.triple(measurement, "position"), MEASUREMENT.columns(measurement, "rotation", stored_by),
+                MEASUREMENT.triple(measurement, "linear_velocity"), MEASUREMENT.triple(measurement, "angular_velocity"))
+    return stylus_residual_values(ops, frames, qdot, ROBOT.columns(robot, "R_robot_world"),
+                                  ROBOT.triple(robot, "t_robot_world"), measured, ROBOT.entries(robot, "std"))
 
 
 def body_parameters(body: BodyModel) -> np.ndarray:

@@ -58,6 +58,18 @@ _VECTOR_RULES = [(re.compile(pattern.replace("OP", _OPERAND)), replacement) for 
 )]
 
 
+def trig_columns(q: np.ndarray, single: bool = False) -> np.ndarray:
+    """(N, 2 n): the cosines then the sines of the angles ``q`` (N, n) by numpy (in float32 if
+    ``single``), Fortran-ordered: the ``cos`` / ``sin`` inputs a loop otherwise computes itself."""
+    n = q.shape[1]
+    trig = np.empty((len(q), 2 * n), order="F")
+    if single:
+        q = q.astype(np.float32)
+    np.cos(q, out=trig[:, :n])
+    np.sin(q, out=trig[:, n:])
+    return trig
+
+
 class NotVectorisable(ValueError):
     """CasADi's C holds a construct :func:`vector_function` does not know (the batch then stays scalar)."""
 

@@ -48,15 +48,16 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import asdict
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from graphpose.model.estimate import Estimate
+from graphpose.model.inverse_kinematics import ik_step, manifold_step
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, sample_uniform, within_limits
-from graphpose.model.kinematics import forward_kinematics, frames_numpy
-from graphpose.model.least_squares import minimum_norm_step
+from graphpose.model.kinematics import forward_kinematics
 from graphpose.model.motion import STATE_SIZE
+from graphpose.model.observability import nearest_keypoints, unseen_joints
 from graphpose.model.observations import (
     StylusMeasurement,
     keypoint_inputs,
@@ -66,10 +67,11 @@ from graphpose.model.observations import (
 from graphpose.model.parameters import body_parameters, camera_parameters, measurement_vector, robot_parameters
 from graphpose.model.problem import Problem
 from solvers.numerics.normals import ColumnNormals, Float32Normals
-from solvers.numerics.resampling import SCHEMES
-from solvers.pf.compiled import DAMPING, compiled_model
+from solvers.numerics.particle_kernels import motion_noise
+from solvers.numerics.resampling import SCHEMES, preserved_moments, roughen
+from solvers.pf.compiled import compiled_model
 from solvers.pf.config import ParticleFilterConfig, Precision, Proposal
-from solvers.pf.reset import SensorReset, evidence_gap, ik_step, unseen_joints
+from solvers.pf.reset import SensorReset, evidence_gap
 
 __all__ = ["ColumnNormals", "FilterState", "Float32Normals", "ParticleFilter", "ParticleFilterConfig",
            "PREDICT_CHUNK", "Precision", "Proposal", "run_particle_filter"]
@@ -79,8 +81,6 @@ _FIRST_PROJECTION_ITERATIONS = 8
 PREDICT_CHUNK = 4096
 """Particles per call of the motion model: its temporaries then stay small enough to be reused
 instead of freshly mapped (the timing that chose it: docs/particle_filter.md)."""
-_POSE_ROWS = np.eye(6, 12)
-"""Embeds the 6 pose rows of the stylus residual into its 12."""
 
 
 class FilterState(NamedTuple):
@@ -126,7 +126,7 @@ class ParticleFilter:
         self.roughening_scale = np.ones(STATE_SIZE)
         self.preserved = np.zeros(STATE_SIZE, dtype=bool)
         """State coordinates that get the spread-preserving kernel (``unobserved_kernel``)."""
-        self._nearest_keypoints = _nearest_keypoints(problem) if problem.keypoints is not None else None
+        self._nearest_keypoints = nearest_keypoints(problem) if problem.keypoints is not None else None
         self._detections: dict[bytes, tuple[np.ndarray | None, np.ndarray]] = {}
         """:meth:`_note_detections`' results by detection pattern."""
         self.fast = None
@@ -172,7 +172,8 @@ class ParticleFilter:
         if dt < 0:
             raise ValueError(f"observations must come in time order: {t} s after {self.t} s")
         if dt > 0 and self.fast is not None:
-            self._x = self.fast.predict(self.x, self._draw_motion_noise(len(self.x)), PREDICT_CHUNK,
+            noise = motion_noise(self.normals, len(self.x), PREDICT_CHUNK, self._noise_buffer(len(self.x)))
+            self._x = self.fast.predict(self.x, noise, PREDICT_CHUNK,
                                         self.problem.motion.sample_factors(dt), self.config.proposal == "manifold")
             self.t = t
         elif dt > 0:
@@ -195,19 +196,6 @@ class ParticleFilter:
         if self._noise is None or len(self._noise) != STATE_SIZE * n:
             self._noise = np.empty(STATE_SIZE * n)
         return self._noise
-
-    def _draw_motion_noise(self, n: int) -> np.ndarray:
-        """The standard normals of one prediction of ``n`` states (the compiled path's input,
-        :meth:`solvers.pf.compiled.CompiledModel.predict`), drawn as :meth:`predict`'s numpy path
-        draws them (``MotionModel.sample`` per chunk of ``PREDICT_CHUNK``: ``n1`` then ``n2``, each
-        ``normals.standard_normal((m, 10))``): the same random stream, into a reused buffer."""
-        noise = self._noise_buffer(n)
-        for start in range(0, n, PREDICT_CHUNK):
-            m = min(PREDICT_CHUNK, n - start)
-            for block in (0, 1):
-                offset = 2 * N_JOINTS * start + block * N_JOINTS * m
-                self.normals.fill(noise[offset:offset + N_JOINTS * m].reshape(N_JOINTS, m))
-        return noise
 
     def update_robot(self, t: float, measurement: StylusMeasurement) -> FilterState:
         """A robot sample: predict to ``t``, then weight (and, for the manifold proposal, move)."""
@@ -377,17 +365,6 @@ class ParticleFilter:
             self.preserved = preserved.copy()
         self.roughening_scale = cached[1].copy()
 
-    def _trig(self, x: np.ndarray | None = None) -> np.ndarray:
-        """(N, 20): cosines then sines of the particles' (or ``x``'s) joint angles, by numpy (the
-        compiled functions' ``trig`` input; the filter lets their loops compute them instead)."""
-        q = (self.x if x is None else x)[:, :N_JOINTS]
-        trig = np.empty((len(q), 2 * N_JOINTS), order="F")
-        if self.config.precision == "float32":
-            q = q.astype(np.float32)
-        np.cos(q, out=trig[:, :N_JOINTS])
-        np.sin(q, out=trig[:, N_JOINTS:])
-        return trig
-
     def _project(self, measurement: StylusMeasurement) -> np.ndarray:
         """The manifold proposal: the smallest corrections onto the measured pose (in q) and twist
         (in qdot); returns the sum of squares of the whitened residual left, to first order."""
@@ -407,16 +384,7 @@ class ParticleFilter:
             return x, squares
         q, qdot = x[:, :N_JOINTS], x[:, N_JOINTS:]
         for _ in range(iterations):
-            kin = forward_kinematics(self.problem.body, q, jacobians=True)
-            r = stylus_residual(self.problem.require_stylus(), kin, qdot, measurement, jacobians=True,
-                                twist_jacobian=False)
-            d_q, d_qdot = r.jacobians()
-            q_new = np.clip(q - minimum_norm_step(d_q[:, :6], r.value[:, :6], DAMPING), LOWER, UPPER)
-            dqdot = -minimum_norm_step(d_qdot[:, 6:], r.value[:, 6:], DAMPING)
-            left = r.value + np.einsum("nij,nj->ni", d_q[:, :6], q_new - q) @ _POSE_ROWS \
-                + np.einsum("nij,nj->ni", d_qdot, dqdot)
-            q, qdot = q_new, qdot + dqdot
-            squares = np.sum(left * left, axis=1)
+            q, qdot, squares = manifold_step(self.problem, q, qdot, measurement)
         return np.asfortranarray(np.concatenate([q, qdot], axis=1)), squares
 
     def _reweight(self, log_likelihood: np.ndarray) -> FilterState:
@@ -450,43 +418,23 @@ class ParticleFilter:
         return state
 
     def _resample(self, w: np.ndarray) -> None:
-        n = self.config.n_particles
-        keep = self.config.roughening > 0 and bool(np.any(self.preserved))
-        if keep:                                 # the spread-preserving kernel's moments, before resampling
-            kept = self.x[:, self.preserved]
-            mean = w @ kept
-            sd = np.sqrt(np.maximum(w @ (kept - mean) ** 2, 0.0))
+        n, factor = self.config.n_particles, self.config.roughening
+        moments = None                          # the spread-preserving kernel's, before resampling
+        if factor > 0 and bool(np.any(self.preserved)):
+            moments = preserved_moments(self.x, w, self.preserved)
         if self.fast is not None and self.config.resampling == "systematic":
             ancestors = self.fast.systematic(w, self.rng.random())     # the same draw and indices
         else:
             ancestors = SCHEMES[self.config.resampling](w, self.rng)
-        if self.fast is not None and self.config.roughening > 0:
-            # the same in one compiled pass, on the same draws (bit-identical)
-            z = self._noise_buffer(n)[:STATE_SIZE * n].reshape(STATE_SIZE, n)
-            self.normals.fill(z)
-            kernel: dict[str, Any] = {}
-            if keep:
-                h = self.config.roughening
-                noise = np.empty(kept.shape[::-1])
-                self.normals.fill(noise)
-                kernel = dict(preserved=self.preserved, noise=noise, mean=mean, hsd=h * sd, shrink=np.sqrt(1.0 - h * h))
-            self._x = self.fast.roughen(self.x, ancestors, z, self.config.roughening, n ** (-1.0 / STATE_SIZE),
-                                        self.roughening_scale, **kernel)
-            self.log_w = np.full(n, -np.log(n))
-            self.stats["resamplings"] += 1
-            return
-        self.x = np.take(self.x.T, ancestors, axis=1).T     # keeps the memory order
+        rate = n ** (-1.0 / STATE_SIZE)
+        if self.fast is not None and factor > 0:     # the same in one compiled pass, on the same draws
+            self._x = self.fast.roughen_drawn(self.x, ancestors, self.normals, self._noise_buffer(n), factor, rate,
+                                              self.roughening_scale, self.preserved, moments)
+        else:
+            self.x = roughen(self.x, ancestors, self.normals, factor, rate, self.roughening_scale, self.preserved,
+                             moments)
         self.log_w = np.full(n, -np.log(n))
         self.stats["resamplings"] += 1
-        if self.config.roughening > 0:
-            spread = np.ptp(self.x, axis=0) * self.config.roughening * n ** (-1.0 / STATE_SIZE) * self.roughening_scale
-            self.x = self.x + self.normals.standard_normal(self.x.shape) * spread
-            if keep:
-                h = self.config.roughening
-                noise = self.normals.standard_normal(kept.shape)
-                self.x[:, self.preserved] = (mean + np.sqrt(1.0 - h * h) * (self.x[:, self.preserved] - mean)
-                                             + h * sd * noise)
-            np.clip(self.x[:, :N_JOINTS], LOWER, UPPER, out=self.x[:, :N_JOINTS])
 
     def _recover(self) -> None:
         """Every weight vanished: re-spread the particles around the last estimate."""
@@ -527,18 +475,6 @@ class ParticleFilter:
                 "collapses": self.stats["collapses"], "ess_mean": self.stats["ess_sum"] / updates,
                 "ess_min": self.stats["ess_min"], "resets": self.stats["resets"],
                 "reset_takeovers": self.stats["reset_takeovers"], "reset_gated": self.stats["reset_gated"]}
-
-
-def _nearest_keypoints(problem: Problem) -> list[np.ndarray | None]:
-    """Per joint, the sensor's keypoints nearest down the chain among those the joint moves
-    (None for a joint that moves none)."""
-    frames, _ = frames_numpy(problem.body, np.zeros(N_JOINTS))
-    moves = np.array([frames.upstream[i] for i in problem.require_keypoints().landmark_indices])  # joints moving each
-    nearest: list[np.ndarray | None] = []
-    for j in range(N_JOINTS):
-        downstream = moves[moves > j]
-        nearest.append(np.flatnonzero(moves == downstream.min()) if downstream.size else None)
-    return nearest
 
 
 def run_particle_filter(session, problem: Problem, config: ParticleFilterConfig, seed: int,

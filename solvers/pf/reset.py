@@ -1,10 +1,11 @@
 """Sensor resetting for the particle filter: a mixture proposal around per-frame inverse kinematics.
 
 At each camera frame a fraction of the particles is drawn around the best of a few
-inverse-kinematics hypotheses of the stylus pose and the frame's keypoints (:func:`ik_step`,
-tracked from frame to frame, :class:`SensorReset`), in the null space of the stylus pose
-Jacobian, with exact importance weights for a model in which the posture is, with a small
-probability per frame, redrawn from the initial prior; optionally only at the frames whose
+inverse-kinematics hypotheses of the stylus pose and the frame's keypoints
+(:func:`graphpose.model.inverse_kinematics.ik_step`, tracked from frame to frame,
+:class:`SensorReset`), in the null space of the stylus pose Jacobian, with exact importance
+weights for a model in which the posture is, with a small probability per frame, redrawn from
+the initial prior; optionally only at the frames whose
 keypoints contradict the cloud (:func:`evidence_gap`). Why (sample impoverishment under
 occlusion), the model, the proposal, the weights, the gate and the approximations:
 docs/particle_filter.md.
@@ -17,10 +18,6 @@ from functools import lru_cache
 import numpy as np
 
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, sample_uniform
-from graphpose.model.kinematics import forward_kinematics
-from graphpose.model.least_squares import gauss_newton_step
-from graphpose.model.observations import StylusMeasurement, keypoint_residual, stylus_residual
-from graphpose.model.problem import Problem
 
 IK_STYLUS_WEIGHT = 10.0
 """The stylus pose rows of the inverse kinematics are multiplied by this: the hand's pose is
@@ -44,32 +41,6 @@ def _below_diagonal(m: int) -> np.ndarray:
     return mask
 
 
-def ik_step(problem: Problem, q: np.ndarray, measurement: StylusMeasurement | None, pixels: np.ndarray,
-            confidence: np.ndarray, scales: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """One damped Gauss-Newton step of the reset's inverse kinematics for postures ``q`` (M, 10).
-
-    The residual: the whitened stylus pose (6 rows) times ``scales[0]`` and the whitened
-    keypoint residuals (2K rows) divided by ``scales[1]``; damping ``scales[2]``. Returns the new
-    postures (clipped to the limits), the sum of squares at ``q`` (M,), and at ``q`` the whitened
-    stylus pose Jacobian (M, 6, 10) and keypoint Jacobian (M, 2K, 10), neither scaled. The
-    compiled :meth:`solvers.pf.compiled.CompiledModel.ik_step` computes the same. Camera alone
-    (``measurement`` None) the keypoint rows only, and a pose Jacobian of no rows (M, 0, 10).
-    """
-    kin = forward_kinematics(problem.body, q, jacobians=True)
-    rk = keypoint_residual(problem.require_keypoints(), kin, pixels, confidence, jacobians=True)
-    M = len(q)
-    J_k = rk.jacobian().reshape(M, -1, N_JOINTS)
-    if measurement is None:         # camera alone: no stylus rows (an empty pose Jacobian)
-        J_pose, r_pose = np.zeros((M, 0, N_JOINTS)), np.zeros((M, 0))
-    else:
-        rs = stylus_residual(problem.require_stylus(), kin, np.zeros_like(q), measurement, jacobians=True,
-                             twist_jacobian=False)
-        J_pose, r_pose = rs.jacobians()[0][:, :6], rs.value[:, :6]
-    J = np.concatenate([scales[0] * J_pose, J_k / scales[1]], axis=1)
-    r = np.concatenate([scales[0] * r_pose, rk.value.reshape(M, -1) / scales[1]], axis=1)
-    return np.clip(q - gauss_newton_step(J, r, scales[2]), LOWER, UPPER), np.sum(r * r, axis=1), J_pose, J_k
-
-
 class SensorReset:
     """The reset proposal of one filter: its inverse-kinematics hypotheses and the draws."""
 
@@ -91,8 +62,8 @@ class SensorReset:
         ``anchor``, the filter's estimate); returns the best one after its steps (best by the
         cost before the last step, where the Jacobians returned were evaluated: the proposal only
         needs a centre and a precision, not an exact optimum). ``step(q, scales)`` is this
-        frame's :func:`ik_step` (numpy or compiled). None when no hypothesis has a finite cost
-        and Jacobians (the frame then gets no reset)."""
+        frame's :func:`graphpose.model.inverse_kinematics.ik_step` (numpy or compiled). None when
+        no hypothesis has a finite cost and Jacobians (the frame then gets no reset)."""
         self.q[0] = anchor
         q = self.q
         for _ in range(self.iterations):
@@ -138,19 +109,6 @@ class SensorReset:
         q = centre + z @ B.T
         inside = ((q >= LOWER) & (q <= UPPER)).all(axis=1)       # r, the uniform prior, is 0 outside
         return q.clip(LOWER, UPPER), np.where(inside, log_r - log_g, -np.inf)
-
-
-def unseen_joints(problem: Problem) -> np.ndarray:
-    """(10,) the joints no sensor of ``problem`` observes: camera alone, those that move no
-    keypoint at any posture (no keypoint beyond the wrist; pronation turns the forearm about
-    the segment that ends at the wrist's keypoint), found from the keypoints' Jacobian."""
-    if problem.uses_stylus or not problem.uses_keypoints:
-        return np.zeros(N_JOINTS, dtype=bool)
-    postures = sample_uniform(np.random.default_rng(0), 4)
-    J = forward_kinematics(problem.body, postures, jacobians=True).landmark_jacobian
-    assert J is not None
-    moved = np.abs(J[:, list(problem.require_keypoints().landmark_indices)]).max(axis=(0, 1, 2))
-    return moved < 1e-9
 
 
 def evidence_gap(log_w: np.ndarray, log_likelihood: np.ndarray, log_likelihood_centre: float) -> float:

@@ -1,4 +1,4 @@
-/* Systematic resampling (solvers/pf/resampling.py, systematic): the cumulative weights as
+/* Systematic resampling (solvers/numerics/resampling.py, systematic): the cumulative weights as
    np.cumsum (sequential sums) with the last set to 1, the positions (u + i) / n, and
    np.searchsorted(side="right") as one merge (both sorted), capped at n - 1: the same indices. */
 #include "exact.h"

@@ -1,4 +1,4 @@
-/* Box-Muller from float32 uniforms (solvers/pf/noise.py, Float32Normals: the filter's
+/* Box-Muller from float32 uniforms (solvers/numerics/normals.py, Float32Normals: the filter's
    precision="float32" noise): for i < half, r = sqrt(-2 log(1 - u[i])), a = 2 pi u[half + i],
    out[i] = r cos a and out[half + i] = r sin a (those below n), each operation in float32 as
    numpy does it; log / cos / sin are glibc's vector functions (libmvec) where linked, else

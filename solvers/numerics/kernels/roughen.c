@@ -1,4 +1,4 @@
-/* Resampling with roughening (solvers/pf/filter.py, ParticleFilter._resample): the states
+/* Resampling with roughening (solvers/numerics/resampling.py, roughen): the states
    of the ancestors (np.take), each coordinate's range over them (np.ptp; NaN if any), the
    jitter x + z * spread with spread = ptp * r * c * scale (Gordon's roughening), for the
    preserved coordinates Liu & West's kernel m + s (x - m) + hsd * noise, and np.clip of the joint

@@ -1,4 +1,4 @@
-/* The particle filter's prediction (solvers/pf/compiled.py, CompiledModel.predict): per joint j
+/* The particle filter's prediction (solvers/numerics/particle_kernels.py, ParticleKernels.predict): per joint j
    q' = q + dt qdot + a_j n1, qdot' = qdot + b_j n1 + c_j n2 (graphpose.model.motion.MotionModel.sample,
    its factors given by MotionModel.sample_factors), then optionally np.clip's to [lo_j, hi_j]
    (NaN kept; the max first, comparisons as numpy's). The operations and their order are numpy's
