@@ -20,12 +20,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from graphpose.model.camera import CameraParameters
 from graphpose.model.geometry import cayley_rotation
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.kinematics import SEGMENTS, evaluate_chain
+from graphpose.model.kinematics import SEGMENTS
 from graphpose.model.motion import STATE_SIZE, motion_residual_values, velocity_smoothness_values
-from graphpose.model.observations import keypoint_residual_values, stylus_residual_values
+from graphpose.model.observations import keypoint_residual_values
 from graphpose.model.ops import Scalar, add, casadi_ops, matvec
 from graphpose.model.parameters import (
     BODY,
@@ -33,10 +32,12 @@ from graphpose.model.parameters import (
     MEASUREMENT,
     ROBOT,
     Layout,
-    body_frames_arguments,
     body_parameters,
+    camera_arguments,
     camera_layout,
     camera_parameters,
+    packed_chain,
+    packed_stylus_residual,
     robot_parameters,
 )
 from graphpose.model.problem import Problem
@@ -213,8 +214,8 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: RobustLoss, r
 
     def chain(x, frames):                     # frames: a BODY_FRAMES vector
         q = x[:N_JOINTS]
-        return evaluate_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
-                              entries(lengths, len(SEGMENTS)), *body_frames_arguments(frames))
+        return packed_chain([ca.cos(q[i]) for i in range(N_JOINTS)], [ca.sin(q[i]) for i in range(N_JOINTS)],
+                            entries(lengths, len(SEGMENTS)), frames)
 
     types = {}
     smooth = problem.motion.velocity_smoothness_std
@@ -233,12 +234,9 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: RobustLoss, r
     if problem.uses_stylus:
         data, params = ca.SX.sym("data", ROBOT_DATA.size), ca.SX.sym("params", ROBOT_PARAMS.size)
         x = interpolated_state(ca, xa, xb, ROBOT_DATA.part(data, "interpolation"))
-        m, robot = ROBOT_DATA.part(data, "measurement"), ROBOT_PARAMS.part(params, "robot")
-        measured = (MEASUREMENT.triple(m, "position"), MEASUREMENT.columns(m, "rotation", stored_by="columns"),
-                    MEASUREMENT.triple(m, "linear_velocity"), MEASUREMENT.triple(m, "angular_velocity"))
-        value = stylus_residual_values(ops, chain(x, ROBOT_PARAMS.part(params, "frames")),
-                                       entries(x[N_JOINTS:], N_JOINTS), ROBOT.columns(robot, "R_robot_world"),
-                                       ROBOT.triple(robot, "t_robot_world"), measured, ROBOT.entries(robot, "std"))
+        value = packed_stylus_residual(ops, chain(x, ROBOT_PARAMS.part(params, "frames")),
+                                       entries(x[N_JOINTS:], N_JOINTS), ROBOT_PARAMS.part(params, "robot"),
+                                       ROBOT_DATA.part(data, "measurement"), stored_by="columns")
         values = ROBOT_PARAMS.pack({"frames": frames_values, "robot": robot_parameters(problem.require_stylus())})
         types["robot"] = factor("robot", data, params, values, ca.vertcat(*value), ("lengths",))
     if problem.uses_keypoints:
@@ -254,12 +252,11 @@ def factor_types(problem: Problem, estimate_lengths: bool, robust: RobustLoss, r
         cam = fields.part(params, "camera")
         # The corrected extrinsics (an identity correction when the camera is not estimated).
         C = cayley_rotation(tuple(0.5 * c for c in CAMERA_CORRECTION.entries(correction, "cayley")))
-        R0 = cam_fields.columns(cam, "R_camera_world")
-        fx, fy, cx, cy = cam_fields.entries(cam, "intrinsics")
-        camera = CameraParameters(fx, fy, cx, cy, tuple(cam_fields.entries(cam, "distortion")),
-                                  (matvec(C, R0[0]), matvec(C, R0[1]), matvec(C, R0[2])),
-                                  add(matvec(C, cam_fields.triple(cam, "t_camera_world")),
-                                      CAMERA_CORRECTION.triple(correction, "translation")))
+        p = camera_arguments(cam, cam_fields)
+        R0 = p.R_camera_world
+        camera = p._replace(R_camera_world=(matvec(C, R0[0]), matvec(C, R0[1]), matvec(C, R0[2])),
+                            t_camera_world=add(matvec(C, p.t_camera_world),
+                                               CAMERA_CORRECTION.triple(correction, "translation")))
         pixels, weights = data_fields.part(data, "pixels"), data_fields.part(data, "weights")
         detected = [(pixels[2 * k], pixels[2 * k + 1]) for k in range(K)]
         if estimate_keypoint_offsets:      # the detection less its offset, in pixels at the subject
