@@ -10,6 +10,7 @@ import numpy as np
 from graphpose.model.keypoint_offsets import loosened_problem
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingConfig
+from solvers.protocol import check_fields
 
 
 @dataclass(frozen=True)
@@ -104,9 +105,14 @@ class FixedLagConfig:
     with the offsets estimated, where they are about right)."""
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
-            raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
-        if not (np.isfinite(self.offsets_motion_psd_scale) and self.offsets_motion_psd_scale > 0):
+        check_fields(self, positive=("lag_s", "relinearize_threshold", "relinearize_threshold_offsets",
+                                     "relinearize_threshold_velocity", "offsets_motion_psd_scale",
+                                     "offsets_relinearize_threshold_m"),
+                     non_negative=("extra_iterations", "warmup_s", "relinearize_band"),
+                     finite_non_negative=("keypoint_offset_std_m",), at_least={"relinearize_skip": 1},
+                     choices={"factorization": ("auto", "cholesky", "qr"), "compile": ("auto", "jit", "none")},
+                     optional=("relinearize_threshold_velocity", "relinearize_band"))
+        if not np.isfinite(self.offsets_motion_psd_scale):
             raise ValueError(f"offsets_motion_psd_scale must be positive, got {self.offsets_motion_psd_scale}")
         if self.keypoint_offsets_prior_m is not None:
             prior = np.asarray(self.keypoint_offsets_prior_m, dtype=float)
@@ -116,31 +122,6 @@ class FixedLagConfig:
             if not self.keypoint_offset_std_m > 0:
                 raise ValueError("keypoint_offsets_prior_m needs keypoint_offset_std_m > 0 (the offsets estimated)")
             object.__setattr__(self, "keypoint_offsets_prior_m", tuple(float(v) for v in prior))
-        if not self.offsets_relinearize_threshold_m > 0:
-            raise ValueError("offsets_relinearize_threshold_m must be positive, "
-                             f"got {self.offsets_relinearize_threshold_m}")
-        if self.factorization not in ("auto", "cholesky", "qr"):
-            raise ValueError(f"factorization must be 'auto', 'cholesky' or 'qr', got {self.factorization!r}")
-        if not self.lag_s > 0:
-            raise ValueError(f"lag_s must be positive, got {self.lag_s}")
-        if not self.relinearize_threshold > 0:
-            raise ValueError(f"relinearize_threshold must be positive, got {self.relinearize_threshold}")
-        if not self.relinearize_threshold_offsets > 0:
-            raise ValueError("relinearize_threshold_offsets must be positive, "
-                             f"got {self.relinearize_threshold_offsets}")
-        if self.relinearize_threshold_velocity is not None and not self.relinearize_threshold_velocity > 0:
-            raise ValueError("relinearize_threshold_velocity must be positive, "
-                             f"got {self.relinearize_threshold_velocity}")
-        if self.relinearize_skip < 1:
-            raise ValueError(f"relinearize_skip must be at least 1, got {self.relinearize_skip}")
-        if self.extra_iterations < 0:
-            raise ValueError(f"extra_iterations must be non-negative, got {self.extra_iterations}")
-        if self.warmup_s < 0:
-            raise ValueError(f"warmup_s must be non-negative, got {self.warmup_s}")
-        if self.relinearize_band is not None and self.relinearize_band < 0:
-            raise ValueError(f"relinearize_band must be non-negative or None, got {self.relinearize_band}")
-        if self.compile not in ("auto", "jit", "none"):
-            raise ValueError(f"compile must be 'auto', 'jit' or 'none', got {self.compile!r}")
 
 
 class FixedLagState(NamedTuple):

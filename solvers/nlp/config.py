@@ -11,6 +11,7 @@ from graphpose.model.keypoint_offsets import well_seen
 from graphpose.model.kinematics import SegmentLengths
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem
 from solvers.numerics.knot_init import KnotRefinement
+from solvers.protocol import check_fields
 
 SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 """IPOPT return statuses whose solution is kept."""
@@ -115,34 +116,20 @@ class NlpConfig:
                              "set it to 0 or use the factor-graph smoother")
         if len(self.camera_prior_std) != 2 or not all(s > 0 for s in self.camera_prior_std):
             raise ValueError(f"camera_prior_std must be two positive deviations, got {self.camera_prior_std}")
-        if not self.time_offset_prior_std > 0:
-            raise ValueError(f"time_offset_prior_std must be positive (s), got {self.time_offset_prior_std}")
         if not (np.isfinite(self.time_offset_bound_s) and self.time_offset_bound_s > 0):
             raise ValueError(f"time_offset_bound_s must be positive and finite (s), got {self.time_offset_bound_s}")
-        if not self.length_prior_std > 0:
-            raise ValueError(f"length_prior_std must be positive, got {self.length_prior_std}")
-        if not (np.isfinite(self.keypoint_offset_std_m) and self.keypoint_offset_std_m >= 0):
-            raise ValueError(f"keypoint_offset_std_m must be finite and non-negative, got {self.keypoint_offset_std_m}")
+        check_fields(self, positive=("time_offset_prior_std", "length_prior_std", "window_s", "tolerance", "mu_init"),
+                     non_negative=("overlap_s",), finite_non_negative=("keypoint_offset_std_m",),
+                     at_least={"max_iterations": 1}, within={"offsets_min_visible": "(0, 1]"},
+                     choices={"compile": ("auto", "jit", "none"), "warm_start": ("pf", "smoother"),
+                              "linear_solver": ("mumps", "spral")}, optional=("window_s",))
         if self.estimate_keypoint_offsets and not self.keypoint_offset_std_m > 0:
             raise ValueError("estimate_keypoint_offsets needs the offsets' prior deviation keypoint_offset_std_m > 0")
-        if not 0 < self.offsets_min_visible <= 1:
-            raise ValueError(f"offsets_min_visible must be in (0, 1], got {self.offsets_min_visible}")
-        if self.window_s is not None and not self.window_s > 0:
-            raise ValueError(f"window_s must be positive or None, got {self.window_s}")
-        if not self.overlap_s >= 0:
-            raise ValueError(f"overlap_s must be non-negative, got {self.overlap_s}")
         if self.window_s is not None and not self.window_s > 2 * self.overlap_s:
             raise ValueError(f"window_s ({self.window_s}) must exceed twice overlap_s ({self.overlap_s})")
-        if self.compile not in ("auto", "jit", "none"):
-            raise ValueError(f"compile must be 'auto', 'jit' or 'none', got {self.compile!r}")
-        if self.warm_start not in ("pf", "smoother"):
-            raise ValueError(f"warm_start must be 'pf' or 'smoother', got {self.warm_start!r}")
-        if self.linear_solver not in ("mumps", "spral"):
-            raise ValueError(f"linear_solver must be 'mumps' or 'spral', got {self.linear_solver!r}")
-        if self.max_iterations < 1 or not self.tolerance > 0 or not self.mu_init > 0 \
-                or not self.acceptable_tolerance >= self.tolerance:
-            raise ValueError("max_iterations, tolerance and mu_init must be positive, and acceptable_tolerance "
-                             "at least tolerance")
+        if not self.acceptable_tolerance >= self.tolerance:
+            raise ValueError(f"acceptable_tolerance must be at least tolerance ({self.tolerance}), "
+                             f"got {self.acceptable_tolerance}")
 
 
 @dataclass(frozen=True)

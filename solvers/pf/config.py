@@ -10,9 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Literal
 
-import numpy as np
-
 from solvers.numerics.resampling import SCHEMES, Resampling
+from solvers.protocol import check_fields
 
 Proposal = Literal["bootstrap", "manifold"]
 Precision = Literal["float64", "float32"]
@@ -134,37 +133,16 @@ class ParticleFilterConfig:
         return replace(cls.recommended(n_particles), likelihood_inflation=0.5)
 
     def __post_init__(self) -> None:
-        if self.n_particles < 2:
-            raise ValueError(f"n_particles must be at least 2, got {self.n_particles}")
-        if self.manifold_iterations < 1:
-            raise ValueError(f"manifold_iterations must be at least 1, got {self.manifold_iterations}")
-        if self.precision not in ("float64", "float32"):
-            raise ValueError(f"precision must be 'float64' or 'float32', got {self.precision!r}")
-        if self.proposal not in ("bootstrap", "manifold"):
-            raise ValueError(f"proposal must be 'bootstrap' or 'manifold', got {self.proposal!r}")
-        if self.resampling not in SCHEMES:
-            raise ValueError(f"resampling must be one of {', '.join(SCHEMES)}, got {self.resampling!r}")
-        if not self.likelihood_inflation > 0:
-            raise ValueError(f"likelihood_inflation must be positive, got {self.likelihood_inflation}")
-        if not 0.0 < self.ess_threshold <= 1.0:
-            raise ValueError(f"ess_threshold must be in (0, 1], got {self.ess_threshold}")
-        if self.roughening < 0:
-            raise ValueError(f"roughening must be non-negative, got {self.roughening}")
-        if self.unobserved_kernel not in ("scaled", "preserve"):
-            raise ValueError(f"unobserved_kernel must be 'scaled' or 'preserve', got {self.unobserved_kernel!r}")
+        check_fields(self, positive=("likelihood_inflation",), non_negative=("roughening",),
+                     at_least={"n_particles": 2, "manifold_iterations": 1},
+                     within={"ess_threshold": "(0, 1]", "roughening_unobserved": "[0, 1]", "reset_fraction": "[0, 1)"},
+                     choices={"precision": ("float64", "float32"), "proposal": ("bootstrap", "manifold"),
+                              "resampling": tuple(SCHEMES), "unobserved_kernel": ("scaled", "preserve")})
         if self.unobserved_kernel == "preserve" and not self.roughening < 1.0:
             raise ValueError(f"the preserving kernel needs roughening below 1, got {self.roughening}")
-        if not 0.0 <= self.roughening_unobserved <= 1.0:
-            raise ValueError(f"roughening_unobserved must be in [0, 1], got {self.roughening_unobserved}")
-        if not 0.0 <= self.reset_fraction < 1.0:
-            raise ValueError(f"reset_fraction must be in [0, 1), got {self.reset_fraction}")
         if self.reset_fraction > 0:
             if self.proposal != "manifold":
                 raise ValueError("sensor resetting (reset_fraction > 0) needs the manifold proposal")
-            if not 0.0 < self.reset_probability < 1.0:
-                raise ValueError(f"reset_probability must be in (0, 1), got {self.reset_probability}")
-            if self.reset_hypotheses < 2 or self.reset_iterations < 1 or not self.reset_widening > 0:
-                raise ValueError("reset_hypotheses must be at least 2, reset_iterations at least 1 and "
-                                 "reset_widening positive")
-        if not (np.isfinite(self.reset_gate_nats) and self.reset_gate_nats >= 0):
-            raise ValueError(f"reset_gate_nats must be finite and non-negative, got {self.reset_gate_nats}")
+            check_fields(self, positive=("reset_widening",), at_least={"reset_hypotheses": 2, "reset_iterations": 1},
+                         within={"reset_probability": "(0, 1)"})
+        check_fields(self, finite_non_negative=("reset_gate_nats",))
