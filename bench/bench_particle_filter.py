@@ -155,7 +155,9 @@ def breakdown(session, config: ParticleFilterConfig, repeats: int) -> dict[str, 
 
         def reset():
             pf.x, pf.log_w = x0, np.full(n, -np.log(n))
-            pf._reset(pixels3, confidence3, observed, weight)
+            refined = pf._refine(pixels3, confidence3, observed, weight)
+            if refined is not None:
+                pf._draw(refined)
 
         parts["reset (IK + draw)"] = _fastest(reset, repeats)
         parts["  of which IK"] = _fastest(lambda: pf._refine(pixels3, confidence3, observed, weight), repeats)

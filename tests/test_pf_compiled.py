@@ -212,7 +212,7 @@ def test_the_simd_rewriting_keeps_c_semantics_nan_included():
 def test_the_loops_trig_gives_the_given_cosines_and_sines_results(simulated):
     """The compiled loops computing the joint angles' cosines and sines themselves (``trig=None``:
     libm per particle, glibc's vector functions over the SIMD lanes) give the results of the
-    cosines and sines numpy computes (``ParticleFilter._trig``) to round-off, on a batch that is
+    cosines and sines numpy computes (``solvers.numerics.batched.trig_columns``) to round-off, on a batch that is
     not a multiple of the SIMD width, in both memory orders, with and without libmvec; in
     float32 (``single``), those of numpy's float32 trig to float32 round-off."""
     pytest.importorskip("casadi")
