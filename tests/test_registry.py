@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from graphpose.io.session import thinned_robot
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from graphpose.io.session import thinned_robot
 from solvers.registry import (
     START_ROBOT_RATE_HZ,
     BackendOptions,
