@@ -57,7 +57,7 @@ def _unmeasured_copy(simulated: Path, folder: Path) -> None:
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     parser.add_argument("--subjects", type=int, default=4)
     parser.add_argument("--duration", type=float, default=6.0)
     parser.add_argument("--seed", type=int, default=1)
