@@ -13,7 +13,9 @@ CI run is reproducible; ``HYPOTHESIS_PROFILE=explore`` draws new ones, to hunt f
 
 The model cases several test modules share (``from conftest import model_session``) are at the
 end: a session drawn from the model's own noise, a linear-Gaussian case with its exact
-Kalman/RTS solution, and a session whose detections carry constant offsets.
+Kalman/RTS solution, and a session whose detections carry constant offsets; then the fixtures
+that several test modules of one subject share (session folders). Larger shared helpers are
+modules of their own (session_cases.py).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from graphpose.io.session_folder import write_session
 from graphpose.model.geometry import rotation_from_rotvec
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.keypoint_offsets import pixels_per_metre
@@ -37,6 +40,7 @@ from graphpose.model.observations import KeypointSensor, StylusMeasurement, Styl
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import LinearObservations, SmoothingConfig, SmoothingProblem, attach
 from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
+from session_cases import make_session
 
 settings.register_profile("ci", derandomize=True, deadline=None, database=None)
 settings.register_profile("explore", deadline=None)
@@ -201,3 +205,23 @@ def session_with_offsets(rng, duration=3.0):
     b_true = rng.normal(0.0, OFFSET_SIGMA, 2 * sp.pixels.shape[1])
     shifted = sp.pixels + b_true.reshape(-1, 2)[None] * pixels_per_metre(sp, X_true)[..., None]
     return replace(sp, pixels=shifted).with_prior(X_true[0]), X_true, b_true
+
+
+# Session folders (test_session_io.py, test_session_checks.py): session_cases.py's tiny valid
+# session written once per module, and a copy of it for one test to break.
+
+
+@pytest.fixture(scope="module")
+def valid_folder(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("valid") / "session"
+    write_session(folder, make_session())
+    return folder
+
+
+@pytest.fixture
+def copy_of(valid_folder, tmp_path):
+    def copy(name: str = "session") -> Path:
+        target = tmp_path / name
+        shutil.copytree(valid_folder, target)
+        return target
+    return copy

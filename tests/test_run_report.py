@@ -13,7 +13,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from graphpose.app.cli.main import main
 from graphpose.app.run_report import find_footage, load_run, report_figures
 from graphpose.io.camera_file import read_camera
-from test_session_io import OPENPOSE, POSE2SIM_MIDHIP_WORLD, real_session
+from session_cases import OPENPOSE, POSE2SIM_MIDHIP_WORLD, real_session
 
 POSE2SIM = OPENPOSE / "pose2sim_balancing_body25b"
 
