@@ -13,9 +13,9 @@ CI run is reproducible; ``HYPOTHESIS_PROFILE=explore`` draws new ones, to hunt f
 
 The model cases several test modules share (``from conftest import model_session``) are at the
 end: a session drawn from the model's own noise, a linear-Gaussian case with its exact
-Kalman/RTS solution, and a session whose detections carry constant offsets; then the fixtures
-that several test modules of one subject share (session folders). Larger shared helpers are
-modules of their own (session_cases.py).
+Kalman/RTS solution, a session whose detections carry constant offsets, and postures by joint
+name; then the fixtures that several test modules of one subject share (session folders).
+Larger shared helpers are modules of their own (session_cases.py).
 """
 
 from __future__ import annotations
@@ -30,9 +30,10 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from graphpose.app.cli.demo import WORKING_POSTURE_DEG
 from graphpose.io.session_folder import write_session
 from graphpose.model.geometry import rotation_from_rotvec
-from graphpose.model.joints import N_JOINTS
+from graphpose.model.joints import JOINT_NAMES, N_JOINTS
 from graphpose.model.keypoint_offsets import pixels_per_metre
 from graphpose.model.kinematics import BodyModel, forward_kinematics, stylus_twist
 from graphpose.model.motion import STATE_SIZE, MotionModel
@@ -205,6 +206,23 @@ def session_with_offsets(rng, duration=3.0):
     b_true = rng.normal(0.0, OFFSET_SIGMA, 2 * sp.pixels.shape[1])
     shifted = sp.pixels + b_true.reshape(-1, 2)[None] * pixels_per_metre(sp, X_true)[..., None]
     return replace(sp, pixels=shifted).with_prior(X_true[0]), X_true, b_true
+
+
+# Postures by joint name (the RULA tests): the default body, a posture from degrees by joint
+# name (the others 0), and the demo's working posture.
+
+BODY = BodyModel()
+
+
+def posture(**degrees) -> np.ndarray:
+    q = np.zeros(10)
+    for name, value in degrees.items():
+        q[JOINT_NAMES.index(name)] = np.deg2rad(value)
+    return q
+
+
+def _working_posture() -> np.ndarray:
+    return posture(**WORKING_POSTURE_DEG)
 
 
 # Session folders (test_session_io.py, test_session_checks.py): session_cases.py's tiny valid

@@ -139,7 +139,7 @@ Three layers, each usable alone:
    grand score if every measured quantity were blurred by the sigmoid's (Student-t, 2
    degrees of freedom) noise. It tends to the exact score as the widths go to zero. Profile
    inputs are used exactly. Distance to the exact grand score on 20,000 postures each (see
-   tests/test_rula.py; "agreement" = the rounded surrogate equals the exact score):
+   tests/test_rula_surrogate.py; "agreement" = the rounded surrogate equals the exact score):
 
    ==============  =====================================  ======================================
    angle width     uniform within the joint limits        demo working posture +-10 deg
