@@ -14,8 +14,8 @@ CI run is reproducible; ``HYPOTHESIS_PROFILE=explore`` draws new ones, to hunt f
 The model cases several test modules share (``from conftest import model_session``) are at the
 end: a session drawn from the model's own noise, a linear-Gaussian case with its exact
 Kalman/RTS solution, a session whose detections carry constant offsets, and postures by joint
-name; then the fixtures that several test modules of one subject share (session folders).
-Larger shared helpers are modules of their own (session_cases.py).
+name; then the fixtures that several test modules of one subject share (the NLP's fused
+session, session folders). Larger shared helpers are modules of their own (session_cases.py).
 """
 
 from __future__ import annotations
@@ -38,9 +38,15 @@ from graphpose.model.keypoint_offsets import pixels_per_metre
 from graphpose.model.kinematics import BodyModel, forward_kinematics, stylus_twist
 from graphpose.model.motion import STATE_SIZE, MotionModel
 from graphpose.model.observations import KeypointSensor, StylusMeasurement, StylusSensor
-from graphpose.model.problem import Problem
-from graphpose.model.smoothing import LinearObservations, SmoothingConfig, SmoothingProblem, attach
-from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base
+from graphpose.model.problem import Problem, problem_for_session
+from graphpose.model.smoothing import (
+    LinearObservations,
+    SmoothingConfig,
+    SmoothingProblem,
+    attach,
+    initial_trajectory,
+)
+from graphpose.sim.simulate import SimulationSettings, default_camera, robot_base, simulate_session
 from session_cases import make_session
 
 settings.register_profile("ci", derandomize=True, deadline=None, database=None)
@@ -223,6 +229,29 @@ def posture(**degrees) -> np.ndarray:
 
 def _working_posture() -> np.ndarray:
     return posture(**WORKING_POSTURE_DEG)
+
+
+# The NLP tests' fused session (test_nlp.py, test_nlp_hessian.py; test_mapped_factors.py has a
+# fused fixture of its own): the keypoints' deviation, the smoothing problem as run_nlp builds
+# it, and the 3 s session with its problem, smoothing problem and warm start.
+
+KEYPOINT_STD = (10.0,) * 5
+
+
+def _problem_and_start(session, problem, truth, config: SmoothingConfig = SmoothingConfig()):
+    """The smoothing problem as run_nlp builds it (prior on the first knot at the warm start) and the warm start."""
+    sp = SmoothingProblem.from_session(session, problem, config)
+    X0 = initial_trajectory(sp.knots, truth.t, truth.q)
+    return sp.with_prior(X0[0]), X0
+
+
+@pytest.fixture(scope="module")
+def fused():
+    """A 3 s fused session: the simulation, its problem, the smoothing problem and the warm start."""
+    sim = simulate_session(2, "b", 4, SimulationSettings(duration=3.0))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=KEYPOINT_STD)
+    sp, X0 = _problem_and_start(sim.session, problem, sim.truth)
+    return sim, problem, sp, X0
 
 
 # Session folders (test_session_io.py, test_session_checks.py): session_cases.py's tiny valid
