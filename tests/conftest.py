@@ -15,7 +15,8 @@ The model cases several test modules share (``from conftest import model_session
 end: a session drawn from the model's own noise, a linear-Gaussian case with its exact
 Kalman/RTS solution, a session whose detections carry constant offsets, and postures by joint
 name; then the fixtures that several test modules of one subject share (the NLP's fused
-session, session folders). Larger shared helpers are modules of their own (session_cases.py).
+session, the particle filter's session, session folders). Larger shared helpers are modules
+of their own (session_cases.py).
 """
 
 from __future__ import annotations
@@ -252,6 +253,16 @@ def fused():
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=KEYPOINT_STD)
     sp, X0 = _problem_and_start(sim.session, problem, sim.truth)
     return sim, problem, sp, X0
+
+
+# The particle filter tests' simulated session (test_particle_filter.py, test_pf_reset.py,
+# test_pf_compiled_matches_numpy.py; test_api.py, test_examples.py and test_registry.py have a
+# session fixture of their own).
+
+
+@pytest.fixture(scope="module")
+def session():
+    return simulate_session(2, "c", 21, SimulationSettings(duration=6.0)).session
 
 
 # Session folders (test_session_io.py, test_session_checks.py): session_cases.py's tiny valid
