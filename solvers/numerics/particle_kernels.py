@@ -1,8 +1,8 @@
 """The particle filter's numpy work outside the model's residuals, as hand-written C (kernels/*.c).
 
 Each kernel is bit-identical to the numpy code it replaces (numpy's operations in numpy's order,
-no fused multiply-adds; tests/test_particle_filter.py compares bit for bit): the motion model's
-draw (:meth:`ParticleKernels.predict`, :meth:`graphpose.model.motion.MotionModel.sample`),
+no fused multiply-adds; tests/test_pf_compiled_matches_numpy.py compares bit for bit): the
+motion model's draw (:meth:`ParticleKernels.predict`, :meth:`graphpose.model.motion.MotionModel.sample`),
 resampling with roughening (:meth:`ParticleKernels.roughen`,
 :func:`solvers.numerics.resampling.roughen`) and systematic resampling
 (:meth:`ParticleKernels.systematic`); the random draws stay numpy's, in the same order. The

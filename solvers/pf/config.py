@@ -89,7 +89,7 @@ class ParticleFilterConfig:
     compiled: bool = True
     """Evaluate the likelihoods and the manifold step with the compiled C of the same model
     (:mod:`solvers.pf.compiled`) when CasADi and a C compiler are present; False (or neither
-    present) uses numpy. Both give the same filter to round-off (tests/test_particle_filter.py)."""
+    present) uses numpy. Both give the same filter to round-off (tests/test_pf_compiled_matches_numpy.py)."""
     precision: Precision = "float64"
     """``float32``: the process and roughening noise are drawn by Box-Muller from float32
     uniforms (:class:`solvers.numerics.normals.Float32Normals`) instead of numpy's float64 ziggurat,
