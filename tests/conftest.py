@@ -228,7 +228,7 @@ def posture(**degrees) -> np.ndarray:
     return q
 
 
-def _working_posture() -> np.ndarray:
+def working_posture() -> np.ndarray:
     return posture(**WORKING_POSTURE_DEG)
 
 
@@ -239,7 +239,7 @@ def _working_posture() -> np.ndarray:
 KEYPOINT_STD = (10.0,) * 5
 
 
-def _problem_and_start(session, problem, truth, config: SmoothingConfig = SmoothingConfig()):
+def problem_and_start(session, problem, truth, config: SmoothingConfig = SmoothingConfig()):
     """The smoothing problem as run_nlp builds it (prior on the first knot at the warm start) and the warm start."""
     sp = SmoothingProblem.from_session(session, problem, config)
     X0 = initial_trajectory(sp.knots, truth.t, truth.q)
@@ -251,7 +251,7 @@ def fused():
     """A 3 s fused session: the simulation, its problem, the smoothing problem and the warm start."""
     sim = simulate_session(2, "b", 4, SimulationSettings(duration=3.0))
     problem = problem_for_session(sim.session, "fused", keypoint_std_px=KEYPOINT_STD)
-    sp, X0 = _problem_and_start(sim.session, problem, sim.truth)
+    sp, X0 = problem_and_start(sim.session, problem, sim.truth)
     return sim, problem, sp, X0
 
 

@@ -102,76 +102,76 @@ def real_session(folder: Path, keypoints: Path, layout: str, image_size: tuple[i
 # Edits that break one file of a session folder (each returns a mutation of a folder).
 
 
-def _lines(path: Path) -> list[str]:
+def file_lines(path: Path) -> list[str]:
     return path.read_text().splitlines()
 
 
-def _set_lines(path: Path, lines: list[str]) -> None:
+def set_file_lines(path: Path, lines: list[str]) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def _edit_line(name: str, line: int, edit):
+def edit_line(name: str, line: int, edit):
     def mutate(folder: Path) -> None:
-        lines = _lines(folder / name)
+        lines = file_lines(folder / name)
         lines[line - 1] = edit(lines[line - 1])
-        _set_lines(folder / name, lines)
+        set_file_lines(folder / name, lines)
     return mutate
 
 
-def _set_field(name: str, line: int, column: str, value: str):
+def set_field(name: str, line: int, column: str, value: str):
     def mutate(folder: Path) -> None:
-        lines = _lines(folder / name)
+        lines = file_lines(folder / name)
         index = lines[0].split(",").index(column)
         fields = lines[line - 1].split(",")
         fields[index] = value
         lines[line - 1] = ",".join(fields)
-        _set_lines(folder / name, lines)
+        set_file_lines(folder / name, lines)
     return mutate
 
 
-def _scale_columns(name: str, columns: tuple[str, ...], factor: float, line: int | None = None):
+def scale_columns(name: str, columns: tuple[str, ...], factor: float, line: int | None = None):
     def mutate(folder: Path) -> None:
-        lines = _lines(folder / name)
+        lines = file_lines(folder / name)
         header = lines[0].split(",")
         for i in range(1, len(lines)) if line is None else (line - 1,):
             fields = lines[i].split(",")
             for c in columns:
                 fields[header.index(c)] = repr(float(fields[header.index(c)]) * factor)
             lines[i] = ",".join(fields)
-        _set_lines(folder / name, lines)
+        set_file_lines(folder / name, lines)
     return mutate
 
 
-def _drop_columns(name: str, columns: tuple[str, ...]):
+def drop_columns(name: str, columns: tuple[str, ...]):
     def mutate(folder: Path) -> None:
-        lines = _lines(folder / name)
+        lines = file_lines(folder / name)
         keep = [i for i, h in enumerate(lines[0].split(",")) if h not in columns]
-        _set_lines(folder / name, [",".join(line.split(",")[i] for i in keep) for line in lines])
+        set_file_lines(folder / name, [",".join(line.split(",")[i] for i in keep) for line in lines])
     return mutate
 
 
-def _json(frame: int) -> str:
+def json_file_name(frame: int) -> str:
     return f"keypoints/video_{frame:012d}_keypoints.json"
 
 
-def _edit_json(frames, edit):
+def edit_json(frames, edit):
     def mutate(folder: Path) -> None:
         for frame in frames:
-            path = folder / _json(frame)
+            path = folder / json_file_name(frame)
             path.write_bytes(edit(path.read_bytes()))
     return mutate
 
 
-def _edit_keypoints(frames, edit):
+def edit_keypoints(frames, edit):
     def change(data: bytes) -> bytes:
         document = json.loads(data)
         values = document["people"][0]["pose_keypoints_2d"]
         document["people"][0]["pose_keypoints_2d"] = edit(values)
         return json.dumps(document).encode()
-    return _edit_json(frames, change)
+    return edit_json(frames, change)
 
 
-def _replace(name: str, old: str, new: str):
+def replace_text(name: str, old: str, new: str):
     def mutate(folder: Path) -> None:
         text = (folder / name).read_text()
         assert old in text, (name, old)
@@ -179,17 +179,17 @@ def _replace(name: str, old: str, new: str):
     return mutate
 
 
-def _remove(name: str):
+def remove_file(name: str):
     def mutate(folder: Path) -> None:
         path = folder / name
         shutil.rmtree(path) if path.is_dir() else path.unlink()
     return mutate
 
 
-def _yaml_without(*nodes: str):
+def yaml_without(*nodes: str):
     def mutate(folder: Path) -> None:
         out, skipping = [], False
-        for line in _lines(folder / "camera.yml"):
+        for line in file_lines(folder / "camera.yml"):
             if any(line.startswith(f"{node}:") for node in nodes):
                 skipping = True
                 continue
@@ -197,13 +197,13 @@ def _yaml_without(*nodes: str):
                 continue
             skipping = False
             out.append(line)
-        _set_lines(folder / "camera.yml", out)
+        set_file_lines(folder / "camera.yml", out)
     return mutate
 
 
-def _nan_at(values, index=0):
+def nan_at(values, index=0):
     return values[:index] + [float("nan")] + values[index + 1:]
 
 
-def _robot_spinning(folder: Path) -> None:
-    _scale_columns("robot.csv", ("wx_rad_s", "wy_rad_s", "wz_rad_s"), 35.0)(folder)
+def robot_spinning(folder: Path) -> None:
+    scale_columns("robot.csv", ("wx_rad_s", "wy_rad_s", "wz_rad_s"), 35.0)(folder)

@@ -20,7 +20,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from conftest import KEYPOINT_STD, _problem_and_start
+from conftest import KEYPOINT_STD, problem_and_start
 from graphpose.app.cli.main import main
 from graphpose.app.metrics import joint_deviation_deg, summarise
 from graphpose.model.estimate import Estimate
@@ -118,7 +118,7 @@ def hypermobile():
 
 def test_active_limits_bind_the_nlp_and_not_the_soft_hinge(hypermobile):
     session, problem, truth = hypermobile
-    sp, X0 = _problem_and_start(session, problem, truth)
+    sp, X0 = problem_and_start(session, problem, truth)
     solution = solve(sp, X0, NlpConfig(compile="none"))
     X_fg, _, fg = smooth(sp, X0, SmootherConfig(marginals=False))
     q = solution.X[:, :N_JOINTS]
@@ -291,7 +291,7 @@ def test_estimated_lengths_stop_at_their_bounds(fused):
     sim, truth_problem, _, _ = fused
     prior_mean = truth_problem.body.lengths.as_array() * 0.75
     problem = replace(truth_problem, body=replace(truth_problem.body, lengths=SegmentLengths(*prior_mean)))
-    sp, X0 = _problem_and_start(sim.session, problem, sim.truth)
+    sp, X0 = problem_and_start(sim.session, problem, sim.truth)
     assert sp.prior_mean is not None
     sp, X0 = restrict(sp, 0, 30).with_prior(sp.prior_mean, sp.prior_sqrt_information), X0[:30]   # 1 s is enough
     solution = solve(sp, X0, NlpConfig(compile="none", estimate_lengths=True))

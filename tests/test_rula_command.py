@@ -10,7 +10,7 @@ import warnings
 import numpy as np
 import pytest
 
-from conftest import _working_posture
+from conftest import working_posture
 from graphpose import ergonomics as rula
 from graphpose.io.posture_file import read_posture_file
 from graphpose.model.joints import JOINT_NAMES
@@ -78,7 +78,7 @@ def _demo_body():
 
 def test_command_profile_options(tmp_path):
     posture_csv = _write(tmp_path / "p.csv",
-                         [_row(0.0, np.rad2deg(_working_posture())), _row(0.1, np.rad2deg(_working_posture()))])
+                         [_row(0.0, np.rad2deg(working_posture())), _row(0.1, np.rad2deg(working_posture()))])
     _run(posture_csv, "--out", tmp_path / "a")
     _run(posture_csv, "--out", tmp_path / "b", "--load-kg", "12", "--load-pattern", "static", "--muscle-use",
          "--neck-flexion", "25", "--trunk", "profile")
@@ -125,7 +125,7 @@ def test_command_rejects_bad_files(tmp_path, header, rows, message):
 
 
 def test_command_warns_about_radians(tmp_path, capsys):
-    radians = _working_posture()
+    radians = working_posture()
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, radians), _row(0.1, radians)])
     assert _run(posture_csv, "--out", tmp_path / "out") == 0
     assert "is this file in radians?" in capsys.readouterr().err
@@ -134,7 +134,7 @@ def test_command_warns_about_radians(tmp_path, capsys):
 
 
 def test_reader_warns_outside_the_joint_limits(tmp_path):
-    degrees = np.rad2deg(_working_posture())
+    degrees = np.rad2deg(working_posture())
     degrees[6] = 175.0
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0, degrees)])
     with pytest.warns(UserWarning, match=r"p\.csv:2: elbow_flexion_deg = 175 deg"):
@@ -143,8 +143,8 @@ def test_reader_warns_outside_the_joint_limits(tmp_path):
 
 
 def test_reader_is_quiet_on_good_files(tmp_path):
-    posture_csv = _write(tmp_path / "p.csv", [_row(0.0, np.rad2deg(_working_posture())), _row(0.0333, np.zeros(10))])
+    posture_csv = _write(tmp_path / "p.csv", [_row(0.0, np.rad2deg(working_posture())), _row(0.0333, np.zeros(10))])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         t, q, q_std = read_posture_file(posture_csv)
-    np.testing.assert_allclose(q[0], _working_posture(), atol=1e-6)
+    np.testing.assert_allclose(q[0], working_posture(), atol=1e-6)

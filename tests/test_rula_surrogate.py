@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import BODY, _working_posture
+from conftest import BODY, working_posture
 from graphpose import ergonomics as rula
 from graphpose.model.joints import LOWER, UPPER, sample_uniform
 
@@ -26,7 +26,7 @@ def test_surrogate_distance_on_uniform_postures():
 
 def test_surrogate_distance_near_the_working_posture():
     rng = np.random.default_rng(20221214)
-    q = np.clip(_working_posture() + np.deg2rad(rng.uniform(-10.0, 10.0, (20_000, 10))), LOWER, UPPER)
+    q = np.clip(working_posture() + np.deg2rad(rng.uniform(-10.0, 10.0, (20_000, 10))), LOWER, UPPER)
     mae, agreement = _distance(q)
     print(f"\nsurrogate vs exact, working posture +-10 deg: mean |diff| {mae:.3f}, agreement {agreement:.1%}")
     assert mae < 0.25 and agreement > 0.8
@@ -42,7 +42,7 @@ def test_surrogate_tends_to_the_exact_score():
 
 
 def test_surrogate_follows_the_profile():
-    q = _working_posture()
+    q = working_posture()
     light = float(rula.surrogate_scores(BODY, q))
     heavy = float(rula.surrogate_scores(BODY, q,
                                         rula.RulaProfile(load_kg=12.0, load_pattern="static", muscle_use=True)))
@@ -56,10 +56,10 @@ def test_surrogate_on_casadi_matches_numpy_and_has_gradients():
     np.testing.assert_allclose([float(f(x)) for x in q], rula.surrogate_scores(BODY, q), rtol=1e-12, atol=1e-12)
     x = ca.SX.sym("x", 10)
     gradient = ca.Function("g", [x], [ca.gradient(f(x), x)])
-    g = np.array(gradient(_working_posture())).ravel()
+    g = np.array(gradient(working_posture())).ravel()
     assert np.all(np.isfinite(g)) and np.linalg.norm(g) > 0
     step = 1e-6
     e = np.zeros(10)
     e[4] = step  # shoulder flexion
-    numeric = (float(f(_working_posture() + e)) - float(f(_working_posture() - e))) / (2 * step)
+    numeric = (float(f(working_posture() + e)) - float(f(working_posture() - e))) / (2 * step)
     assert g[4] == pytest.approx(numeric, rel=1e-5, abs=1e-8)

@@ -29,23 +29,23 @@ from session_cases import (
     DATA,
     OPENPOSE,
     POSE2SIM_MIDHIP_WORLD,
-    _drop_columns,
-    _edit_json,
-    _edit_keypoints,
-    _edit_line,
-    _json,
-    _lines,
-    _nan_at,
-    _remove,
-    _replace,
-    _robot_spinning,
-    _scale_columns,
-    _set_field,
-    _set_lines,
-    _yaml_without,
+    drop_columns,
+    edit_json,
+    edit_keypoints,
+    edit_line,
+    file_lines,
+    json_file_name,
     make_session,
+    nan_at,
     read_quietly,
     real_session,
+    remove_file,
+    replace_text,
+    robot_spinning,
+    scale_columns,
+    set_field,
+    set_file_lines,
+    yaml_without,
 )
 
 # The broken sessions: each bad input, one at a time, with its error (file and line or frame).
@@ -54,112 +54,115 @@ from session_cases import (
 P = r"[^ ]*"  # the folder part of a path
 BROKEN: list[tuple[str, object, str, dict]] = [
     # name, mutation, the error (regex), read_session keyword arguments
-    ("json_truncated", _edit_json([7], lambda d: d[:300]),
+    ("json_truncated", edit_json([7], lambda d: d[:300]),
      rf"{P}keypoints/video_000000000007_keypoints.json \(frame 7\): line 1 column 301: truncated JSON",
      {"strict": True}),
-    ("json_malformed", _edit_json([3], lambda d: d.replace(b",", b";", 1)),
+    ("json_malformed", edit_json([3], lambda d: d.replace(b",", b";", 1)),
      r"video_000000000003_keypoints.json \(frame 3\): line 1 column 15: invalid JSON: Expecting ',' delimiter",
      {"strict": True}),
-    ("json_many_truncated", _edit_json([2, 5, 9], lambda d: d[:-40]),
+    ("json_many_truncated", edit_json([2, 5, 9], lambda d: d[:-40]),
      r"keypoints: 3 of 25 keypoint files are unusable \(more than 5%\); first: "
      r"\S*video_000000000002_keypoints.json \(frame 2\): line 1 column \d+: truncated JSON", {}),
-    ("json_random_bytes", _edit_json([4, 8], lambda d: bytes(0x80 + i % 64 for i in range(500))),
+    ("json_random_bytes", edit_json([4, 8], lambda d: bytes(0x80 + i % 64 for i in range(500))),
      r"2 of 25 keypoint files are unusable.*video_000000000004_keypoints.json \(frame 4\): not UTF-8 text", {}),
-    ("json_empty", _edit_json([1, 11], lambda d: b""),
+    ("json_empty", edit_json([1, 11], lambda d: b""),
      r"video_000000000001_keypoints.json \(frame 1\): empty file", {}),
-    ("json_wrong_keypoint_count", _edit_keypoints(range(25), lambda v: v[:54]),
+    ("json_wrong_keypoint_count", edit_keypoints(range(25), lambda v: v[:54]),
      r"25 of 25 keypoint files are unusable.*\(frame 0\): people\[0\]\.pose_keypoints_2d has 54 numbers, expected 75 "
      r"\(BODY_25: 25 keypoints x \(x, y, c\)\); 18 keypoints is COCO_18", {}),
-    ("json_layout_mismatch", _replace("session.toml", 'layout = "BODY_25"', 'layout = "COCO_18"'),
+    ("json_layout_mismatch", replace_text("session.toml", 'layout = "BODY_25"', 'layout = "COCO_18"'),
      r"\(frame 0\): people\[0\]\.pose_keypoints_2d has 75 numbers, expected 54 "
      r".*25 keypoints is BODY_25 or BODY_25B", {}),
-    ("json_nan", _edit_keypoints([4], lambda v: _nan_at(v, 3)),
+    ("json_nan", edit_keypoints([4], lambda v: nan_at(v, 3)),
      r"video_000000000004_keypoints.json \(frame 4\): people\[0\]\.pose_keypoints_2d\[3\] \(keypoint 1 Neck, x\) is "
      r"nan, expected a finite number", {"strict": True}),
-    ("json_confidence_above_1", _edit_keypoints([6], lambda v: v[:5] + [7.5] + v[6:]),
+    ("json_confidence_above_1", edit_keypoints([6], lambda v: v[:5] + [7.5] + v[6:]),
      r"\(frame 6\): people\[0\] keypoint 1 Neck: confidence 7.5 is outside \[0, 1\]", {"strict": True}),
-    ("json_outside_image", _edit_keypoints([6], lambda v: v[:3] + [99999.0] + v[4:]),
+    ("json_outside_image", edit_keypoints([6], lambda v: v[:3] + [99999.0] + v[4:]),
      r"\(frame 6\): people\[0\] keypoint 1 Neck: x = 99999.0 px is far outside the 640x480 image", {"strict": True}),
-    ("keypoints_missing", _remove("keypoints"), rf"{P}keypoints: keypoint folder not found", {}),
-    ("frames_out_of_order", _replace("frames.csv", "frame,t\n0,", "frame,t\n1000,"),
+    ("keypoints_missing", remove_file("keypoints"), rf"{P}keypoints: keypoint folder not found", {}),
+    ("frames_out_of_order", replace_text("frames.csv", "frame,t\n0,", "frame,t\n1000,"),
      r"frames.csv line 3: frame 1 comes after frame 1000 \(line 2\): list each frame once, in increasing order", {}),
-    ("frames_match_no_keypoints", lambda f: _set_lines(f / "frames.csv", _lines(f / "frames.csv")[:1] + [
-        f"{int(line.split(',')[0]) + 1000},{line.split(',')[1]}" for line in _lines(f / "frames.csv")[1:]]),
+    ("frames_match_no_keypoints", lambda f: set_file_lines(f / "frames.csv", file_lines(f / "frames.csv")[:1] + [
+        f"{int(line.split(',')[0]) + 1000},{line.split(',')[1]}" for line in file_lines(f / "frames.csv")[1:]]),
      r"keypoints: no frame has both a usable keypoint file and a time in frames.csv", {}),
-    ("frames_nan_time", _set_field("frames.csv", 5, "t", "nan"),
+    ("frames_nan_time", set_field("frames.csv", 5, "t", "nan"),
      rf"{P}frames.csv line 5: t = nan: expected a finite number", {}),
-    ("frames_not_increasing", _set_field("frames.csv", 8, "t", "0.1"),
+    ("frames_not_increasing", set_field("frames.csv", 8, "t", "0.1"),
      r"frames.csv line 8: t = 0.1 s is not after 0.213\d* s \(line 7\): frame times must strictly increase", {}),
-    ("frames_repeated", _set_field("frames.csv", 6, "frame", "3"),
+    ("frames_repeated", set_field("frames.csv", 6, "frame", "3"),
      r"frames.csv line 6: frame 3 repeats frame 3 \(line 5\): list each frame once, in increasing order", {}),
-    ("frames_not_integer", _set_field("frames.csv", 4, "frame", "2.5"),
+    ("frames_not_integer", set_field("frames.csv", 4, "frame", "2.5"),
      r"frames.csv line 4: frame = 2.5 is not a frame number", {}),
-    ("frames_missing_column", _replace("frames.csv", "frame,t", "frame,time"),
+    ("frames_missing_column", replace_text("frames.csv", "frame,t", "frame,time"),
      r"frames.csv line 1: missing column t \(expected the header frame,t; found frame,time\)", {}),
-    ("frames_text", _set_field("frames.csv", 4, "t", "abc"), r"frames.csv line 4: t = 'abc' is not a number", {}),
+    ("frames_text", set_field("frames.csv", 4, "t", "abc"), r"frames.csv line 4: t = 'abc' is not a number", {}),
     ("frames_empty", lambda f: (f / "frames.csv").write_text(""), r"frames.csv line 1: empty file", {}),
-    ("robot_missing_columns", _drop_columns("robot.csv", ("wx_rad_s", "wy_rad_s", "wz_rad_s")),
+    ("robot_missing_columns", drop_columns("robot.csv", ("wx_rad_s", "wy_rad_s", "wz_rad_s")),
      rf"{P}robot.csv line 1: missing columns wx_rad_s, wy_rad_s, wz_rad_s \(expected the header t,x_m,", {}),
-    ("robot_quaternion_not_unit", _scale_columns("robot.csv", ("qw", "qx", "qy", "qz"), 1.1, line=10),
+    ("robot_quaternion_not_unit", scale_columns("robot.csv", ("qw", "qx", "qy", "qz"), 1.1, line=10),
      r"robot.csv line 10: quaternion \(qw, qx, qy, qz\) = \[.*\] has norm 1.1, expected a unit quaternion", {}),
-    ("robot_angular_velocity_in_deg_s", _scale_columns("robot.csv", ("wx_rad_s", "wy_rad_s", "wz_rad_s"), 180 / np.pi),
+    ("robot_angular_velocity_in_deg_s", scale_columns("robot.csv", ("wx_rad_s", "wy_rad_s", "wz_rad_s"), 180 / np.pi),
      r"robot.csv: the angular velocity \(wx_rad_s, wy_rad_s, wz_rad_s\) is 57.\d times the rate of change of the "
      r"stylus orientation: it looks like deg/s, but robot.csv holds rad/s", {}),
-    ("robot_angular_velocity_too_fast", _robot_spinning,
+    ("robot_angular_velocity_too_fast", robot_spinning,
      r"robot.csv line \d+: angular speed [\d.]+ rad/s exceeds 20 rad/s \(a hand-held stylus does not move that "
      r"fast\) in \d+ of \d+ samples: are wx_rad_s, wy_rad_s, wz_rad_s in deg/s\?", {}),
-    ("robot_velocity_in_mm_s", _scale_columns("robot.csv", ("vx_m_s", "vy_m_s", "vz_m_s"), 1000.0),
+    ("robot_velocity_in_mm_s", scale_columns("robot.csv", ("vx_m_s", "vy_m_s", "vz_m_s"), 1000.0),
      r"robot.csv: the linear velocity \(vx_m_s, vy_m_s, vz_m_s\) is 1\d\d\d.\d times .* it looks like mm/s", {}),
-    ("robot_millimetres", _scale_columns("robot.csv", ("x_m", "y_m", "z_m"), 1000.0),
+    ("robot_millimetres", scale_columns("robot.csv", ("x_m", "y_m", "z_m"), 1000.0),
      r"robot.csv line 2: the stylus point \(x_m, y_m, z_m\) = .* is \d+ m from the robot base \(at most 5 m\): "
      r"are these millimetres\?", {}),
-    ("robot_nan", _set_field("robot.csv", 12, "x_m", "nan"),
+    ("robot_nan", set_field("robot.csv", 12, "x_m", "nan"),
      r"robot.csv line 12: x_m = nan: expected a finite number", {}),
-    ("robot_infinite", _set_field("robot.csv", 12, "vy_m_s", "1e999"),
+    ("robot_infinite", set_field("robot.csv", 12, "vy_m_s", "1e999"),
      r"robot.csv line 12: vy_m_s = inf: expected a finite number", {}),
-    ("robot_not_increasing", lambda f: _set_field("robot.csv", 20, "t", _lines(f / "robot.csv")[18].split(",")[0])(f),
+    ("robot_not_increasing",
+     lambda f: set_field("robot.csv", 20, "t", file_lines(f / "robot.csv")[18].split(",")[0])(f),
      r"robot.csv line 20: t = 0.085 s is not after 0.085 s \(line 19\): robot sample times must strictly increase", {}),
-    ("robot_huge_time", _set_field("robot.csv", 3, "t", "1e300"),
+    ("robot_huge_time", set_field("robot.csv", 3, "t", "1e300"),
      r"robot.csv line 3: t = 1e\+300 s is not a plausible time", {}),
-    ("robot_short_row", _edit_line("robot.csv", 30, lambda s: s.rsplit(",", 1)[0]),
+    ("robot_short_row", edit_line("robot.csv", 30, lambda s: s.rsplit(",", 1)[0]),
      r"robot.csv line 30: 13 comma-separated values, expected 14", {}),
-    ("robot_text", _set_field("robot.csv", 7, "qx", "0.1.2"), r"robot.csv line 7: qx = '0.1.2' is not a number", {}),
-    ("robot_no_samples", lambda f: _set_lines(f / "robot.csv", _lines(f / "robot.csv")[:1]),
+    ("robot_text", set_field("robot.csv", 7, "qx", "0.1.2"), r"robot.csv line 7: qx = '0.1.2' is not a number", {}),
+    ("robot_no_samples", lambda f: set_file_lines(f / "robot.csv", file_lines(f / "robot.csv")[:1]),
      r"robot.csv: 0 samples; a robot trajectory needs at least 2", {}),
-    ("robot_missing", _remove("robot.csv"), r"robot.csv: robot trajectory \(robot.csv\) not found", {}),
-    ("camera_no_intrinsics", _yaml_without("camera_matrix"),
+    ("robot_missing", remove_file("robot.csv"), r"robot.csv: robot trajectory \(robot.csv\) not found", {}),
+    ("camera_no_intrinsics", yaml_without("camera_matrix"),
      rf"{P}camera.yml: no camera matrix \(expected a node named camera_matrix", {}),
-    ("camera_no_extrinsics", _yaml_without("rvec", "tvec"),
+    ("camera_no_extrinsics", yaml_without("rvec", "tvec"),
      r"camera.yml: no extrinsics \(rvec and tvec\): a session's camera must be placed in the world", {}),
     ("camera_not_yaml", lambda f: (f / "camera.yml").write_text("{{{ not yaml"),
      r"camera.yml: not a readable OpenCV FileStorage file", {}),
-    ("toml_invalid", _replace("session.toml", 'task = "a"', 'task = "a'),
+    ("toml_invalid", replace_text("session.toml", 'task = "a"', 'task = "a'),
      rf"{P}session.toml: invalid TOML: .*\(at line 3, column \d+\)", {}),
-    ("toml_quaternion_not_unit", _replace("session.toml", "quaternion_wxyz = [0.7071067811865476, 0.7071067811865475",
-                                          "quaternion_wxyz = [1.0, 1.0"),
+    ("toml_quaternion_not_unit",
+     replace_text("session.toml", "quaternion_wxyz = [0.7071067811865476, 0.7071067811865475",
+                  "quaternion_wxyz = [1.0, 1.0"),
      r"session.toml line 21: \[geometry.world_pelvis\] quaternion_wxyz = \[1.0, 1.0, 0.0, 0.0\] has norm 1.41421, "
      r"expected a unit quaternion", {}),
     ("toml_translation",
-     _replace("session.toml", "translation_m = [0.65, -0.25, 0.72]", "translation_m = [0.65, -0.25]"),
+     replace_text("session.toml", "translation_m = [0.65, -0.25, 0.72]", "translation_m = [0.65, -0.25]"),
      r"session.toml line 23: \[geometry.world_robot\] translation_m = \[0.65, -0.25\]: expected 3 numbers, metres", {}),
-    ("toml_format", _replace("session.toml", "graphpose-session/1", "graphpose-session/9"),
+    ("toml_format", replace_text("session.toml", "graphpose-session/1", "graphpose-session/9"),
      r"session.toml line 1: format = 'graphpose-session/9': this graphpose reads 'graphpose-session/1'", {}),
-    ("toml_no_stature_or_lengths", lambda f: (_replace("session.toml", "stature_m = 1.68\n", "")(f),
-                                              _replace("session.toml", "[subject.segment_lengths_m]", "[unused]")(f)),
+    ("toml_no_stature_or_lengths",
+     lambda f: (replace_text("session.toml", "stature_m = 1.68\n", "")(f),
+                replace_text("session.toml", "[subject.segment_lengths_m]", "[unused]")(f)),
      r"session.toml line 5: \[subject\]: needs stature_m or a \[subject.segment_lengths_m\] table", {}),
-    ("toml_stature_in_cm", _replace("session.toml", "stature_m = 1.68", "stature_m = 168"),
+    ("toml_stature_in_cm", replace_text("session.toml", "stature_m = 1.68", "stature_m = 168"),
      r"session.toml line 7: \[subject\] stature_m = 168.0: expected a stature in metres", {}),
-    ("toml_bad_layout", _replace("session.toml", 'layout = "BODY_25"', 'layout = "BODY_18"'),
+    ("toml_bad_layout", replace_text("session.toml", 'layout = "BODY_25"', 'layout = "BODY_18"'),
      r"session.toml line 17: \[keypoints\] layout = 'BODY_18': expected one of BODY_25, COCO_18, BODY_25B", {}),
     ("toml_no_geometry", lambda f: (f / "session.toml").write_text(
         (f / "session.toml").read_text().split("[geometry.world_pelvis]")[0]),
      r"session.toml: no \[geometry\] table", {}),
-    ("toml_missing", _remove("session.toml"), r"session.toml: not found", {}),
-    ("reference_not_degrees", _set_field("reference.csv", 4, "torso_flexion_deg", "5000"),
+    ("toml_missing", remove_file("session.toml"), r"session.toml: not found", {}),
+    ("reference_not_degrees", set_field("reference.csv", 4, "torso_flexion_deg", "5000"),
      r"reference.csv line 4: torso_flexion_deg = 5000.0 is not an angle in degrees \(expected within \+-360\)", {}),
-    ("reference_missing_column", _drop_columns("reference.csv", ("wrist_deviation_deg",)),
+    ("reference_missing_column", drop_columns("reference.csv", ("wrist_deviation_deg",)),
      r"reference.csv line 1: missing column wrist_deviation_deg", {}),
-    ("reference_time_nan", _set_field("reference.csv", 3, "t", "nan"),
+    ("reference_time_nan", set_field("reference.csv", 3, "t", "nan"),
      r"reference.csv line 3: t = nan: expected a finite number", {}),
 ]
 
@@ -202,7 +205,7 @@ def test_a_reference_without_rows_is_an_error_naming_the_file(tmp_path):
 
 def test_a_few_bad_keypoint_files_are_dropped_with_a_warning(copy_of):
     folder = copy_of()
-    (folder / _json(7)).write_bytes((folder / _json(7)).read_bytes()[:200])
+    (folder / json_file_name(7)).write_bytes((folder / json_file_name(7)).read_bytes()[:200])
     with pytest.warns(SessionWarning, match=r"keypoints: dropped 1 of 25 frames whose keypoint file is unusable: "
                                             r"video_000000000007_keypoints.json: line 1 column 201: truncated JSON"):
         session = read_session(folder)
@@ -215,9 +218,9 @@ def test_a_few_bad_keypoint_files_are_dropped_with_a_warning(copy_of):
 
 def test_frames_without_time_or_without_file_are_dropped_with_a_warning(copy_of):
     folder = copy_of()
-    lines = _lines(folder / "frames.csv")
-    _set_lines(folder / "frames.csv", lines[:4] + lines[6:])  # no time for frames 3 and 4
-    (folder / _json(10)).unlink()
+    lines = file_lines(folder / "frames.csv")
+    set_file_lines(folder / "frames.csv", lines[:4] + lines[6:])  # no time for frames 3 and 4
+    (folder / json_file_name(10)).unlink()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UserWarning)
         session = read_session(folder)
@@ -252,11 +255,11 @@ def test_ambiguous_frames_are_kept_listed_and_warned(tmp_path):
 
 def test_unknown_keys_and_columns_and_reference_gaps_are_warnings(copy_of):
     folder = copy_of()
-    _replace("session.toml", "stature_m = 1.68", "stature_m = 1.68\nheight = 1.68")(folder)
-    _replace("robot.csv", "wz_rad_s\n", "wz_rad_s,force_n\n")(folder)
-    lines = _lines(folder / "robot.csv")
-    _set_lines(folder / "robot.csv", lines[:1] + [line + ",0.5" for line in lines[1:]])
-    _set_field("reference.csv", 6, "elbow_flexion_deg", "nan")(folder)
+    replace_text("session.toml", "stature_m = 1.68", "stature_m = 1.68\nheight = 1.68")(folder)
+    replace_text("robot.csv", "wz_rad_s\n", "wz_rad_s,force_n\n")(folder)
+    lines = file_lines(folder / "robot.csv")
+    set_file_lines(folder / "robot.csv", lines[:1] + [line + ",0.5" for line in lines[1:]])
+    set_field("reference.csv", 6, "elbow_flexion_deg", "nan")(folder)
     _, messages = read_quietly(folder)
     assert any(re.search(r"unknown keys ignored: \S*session.toml line 8: \[subject\] height", m) for m in messages)
     assert any(re.search(r"robot.csv line 1: ignored column force_n", m) for m in messages)
@@ -266,7 +269,7 @@ def test_unknown_keys_and_columns_and_reference_gaps_are_warnings(copy_of):
 
 def test_angular_spikes_are_a_warning(copy_of):
     folder = copy_of()
-    _set_field("robot.csv", 40, "wx_rad_s", "30.0")(folder)
+    set_field("robot.csv", 40, "wx_rad_s", "30.0")(folder)
     with pytest.warns(SessionWarning, match=r"robot.csv: angular speed above 20 rad/s in 1 sample \(lines 40\)"):
         read_session(folder)
 
@@ -320,11 +323,11 @@ def test_check_reports_a_real_session(tmp_path):
 
 def test_check_lists_dropped_frames_and_gaps(copy_of):
     folder = copy_of()
-    lines = _lines(folder / "frames.csv")
-    _set_lines(folder / "frames.csv", lines[:6] + lines[9:])  # frames 5, 6, 7 dropped by the camera
+    lines = file_lines(folder / "frames.csv")
+    set_file_lines(folder / "frames.csv", lines[:6] + lines[9:])  # frames 5, 6, 7 dropped by the camera
     for frame in (5, 6, 7):
-        (folder / _json(frame)).unlink()
-    (folder / _json(12)).write_text("{")
+        (folder / json_file_name(frame)).unlink()
+    (folder / json_file_name(12)).write_text("{")
     code, out, err = run_check([str(folder)])
     assert code == 0, err
     assert "dropped frames (numbers missing): 3 (5, 6, 7)" in out

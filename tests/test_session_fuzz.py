@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from graphpose.app.cli.check import inspect_session
 from graphpose.io.session_folder import SessionWarning, read_session, write_session
-from session_cases import _json, make_session
+from session_cases import json_file_name, make_session
 
 # Fuzzing: every failure is the documented ValueError naming the file, never another exception;
 # whatever loads is finite where an estimator will read it.
@@ -64,7 +64,7 @@ def _fuzz_file(small_folder: Path, name: str, mutate) -> None:
         assert isinstance(report["errors"], list)
 
 
-FUZZED_FILES = ["frames.csv", "robot.csv", "session.toml", "reference.csv", _json(3), "camera.yml"]
+FUZZED_FILES = ["frames.csv", "robot.csv", "session.toml", "reference.csv", json_file_name(3), "camera.yml"]
 HUGE = [b"1e308", b"-1e308", b"4503599627370495", b"1e400", b"nan", b"inf", b"9" * 400, b"1e-400", b"-0", b"0x10", b""]
 
 

@@ -27,7 +27,7 @@ from graphpose.io.session_folder import (
 from graphpose.model.geometry import Transform
 from graphpose.model.keypoints import BODY_25, LAYOUTS, OBSERVED_LANDMARKS
 from graphpose.model.kinematics import LANDMARKS, SegmentLengths
-from session_cases import OPENPOSE, POSE2SIM_MIDHIP_WORLD, _lines, make_session, read_quietly, real_session
+from session_cases import OPENPOSE, POSE2SIM_MIDHIP_WORLD, file_lines, make_session, read_quietly, real_session
 
 
 def assert_sessions_equal(a: Session, b: Session) -> None:
@@ -243,7 +243,7 @@ def test_pieces_read_alone(valid_folder):
     assert len(frames) == 25 and frames.missing_count == 0 and frames.frame_period == pytest.approx(0.04)
     assert frames.missing_frames().size == 0
     robot = read_robot_csv(valid_folder / "robot.csv")
-    assert len(robot) == len(_lines(valid_folder / "robot.csv")) - 1 == 205 and robot.rotation.shape == (205, 3, 3)
+    assert len(robot) == len(file_lines(valid_folder / "robot.csv")) - 1 == 205 and robot.rotation.shape == (205, 3, 3)
 
 
 def test_files_table_and_stature_only(copy_of):
