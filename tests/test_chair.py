@@ -60,6 +60,17 @@ def test_a_subject_who_walks_about_is_reported_not_averaged_silently(tmp_path):
     assert session.T_world_pelvis is chair.T_world_pelvis
 
 
+def test_strict_refuses_an_unmeasured_chair_before_fitting_it(tmp_path, capsys):
+    folder = tmp_path / "walk"
+    assert main(["init", str(folder), "--keypoints", str(POSE2SIM / "cam01_json"), "--fps", "60",
+                 "--camera", str(POSE2SIM / "cam01_opencv.yml"), "--subject-stature", "1.72"]) == 0
+    capsys.readouterr()
+    assert main(["estimate", str(folder), "--sensors", "camera", "--strict", "--out", str(tmp_path / "out")]) == 2
+    captured = capsys.readouterr()
+    assert "graphpose estimate: error:" in captured.err and "chair (pelvis) estimated" not in captured.out
+    assert not (tmp_path / "out").exists()
+
+
 def test_only_an_unmeasured_chair_in_camera_mode_is_estimated():
     simulated = simulate_session(1, "a", 2, SimulationSettings(duration=1.0)).session
     measured = replace(simulated, unknown=())

@@ -6,9 +6,10 @@ vertical (the pelvis upright, as the model's seated operator is), jointly with o
 frame over up to :data:`MAX_FRAMES` frames spread over the session. The scale, and so the depth
 along the camera's rays, comes from the subject's segment lengths. The residuals are the model's
 own (:func:`graphpose.model.observations.keypoint_residual`) and the smoothers' joint-limit hinge,
-and a detection far from the first fit is left out of the second. The reported standard deviations are
-the Laplace approximation's with the postures marginalised, scaled up by the fit's reduced
-chi-square when the detections scatter more than the keypoint noise says.
+and a detection far from the first fit is left out of the second. The reported standard deviations
+are the Laplace approximation's with the postures marginalised, scaled up by the fit's reduced
+chi-square when the detections scatter more than the keypoint noise says, plus what the detector's
+constant keypoint offsets leave open (they do not average out over frames).
 
 The heading is observed only through the trunk's axial rotation range (the model observes no
 hip keypoints), so its deviation is honestly large unless the shoulders face the camera squarely.
@@ -51,8 +52,10 @@ HEADING_GRID_DEG = 30.0
 """The heading is first chosen on this grid: the cost is flat along it (trunk rotation trades for
 heading), so a local start from a guess stalls."""
 GRID_FRAMES = 12
+"""Frames (of those used) on which each heading of the grid is tried."""
 GRID_ITERATIONS = 30
 REFINE_ITERATIONS = 150
+"""Iteration limits of a grid point's fit and of the refinements."""
 
 
 @dataclass(frozen=True)

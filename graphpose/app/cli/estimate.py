@@ -98,9 +98,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
                                           args.keypoint_offset_mm / 1000.0)
     if chair is not None:
         print(chair.line())
-        if chair.warning() is not None:
-            if args.strict:
-                raise ValueError(f"{args.session}: {chair.warning()} (--strict)")
+        if chair.warning() is not None:     # (--strict never gets here: an unmeasured chair is a warning itself)
             checks["warnings"].append(chair.warning())
             print(f"warning: {chair.warning()}", file=sys.stderr)
     problem = problem_for_session(session, args.sensors)
