@@ -32,7 +32,8 @@ import pytest
 from hypothesis import settings
 
 from graphpose.app.cli.demo import WORKING_POSTURE_DEG
-from graphpose.io.session_folder import write_session
+from graphpose.app.cli.main import main
+from graphpose.io.session_folder import read_session, write_session
 from graphpose.model.geometry import rotation_from_rotvec
 from graphpose.model.joints import JOINT_NAMES, N_JOINTS
 from graphpose.model.keypoint_offsets import pixels_per_metre
@@ -283,3 +284,17 @@ def copy_of(valid_folder, tmp_path):
         shutil.copytree(valid_folder, target)
         return target
     return copy
+
+
+POSE2SIM = DATA / "openpose" / "pose2sim_balancing_body25b"
+"""The real Pose2Sim trial (BODY_25B JSON and its OpenCV camera): a standing, walking participant."""
+
+
+@pytest.fixture(scope="session")
+def real_camera_session(tmp_path_factory):
+    """The Pose2Sim trial made a camera-only session by ``graphpose init`` (stature 1.72 m, no chair
+    given), read back."""
+    folder = tmp_path_factory.mktemp("pose2sim") / "session"
+    assert main(["init", str(folder), "--keypoints", str(POSE2SIM / "cam01_json"), "--fps", "60",
+                 "--camera", str(POSE2SIM / "cam01_opencv.yml"), "--subject-stature", "1.72"]) == 0
+    return read_session(folder)

@@ -9,31 +9,20 @@ inverse kinematics, and the joints no keypoint moves keep their prior spread thr
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 import graphpose as gp
-from graphpose.app.cli.main import main
 from graphpose.calibrate.chair import with_estimated_chair
 from graphpose.model.joints import N_JOINTS
 from graphpose.model.kinematics import LANDMARKS, forward_kinematics
 from graphpose.model.observability import unseen_joints
 from graphpose.model.problem import problem_for_session
 
-POSE2SIM = Path(__file__).parent / "data" / "openpose" / "pose2sim_balancing_body25b"
 DETECTOR_NOISE_PX = {"RShoulder": 10.0, "RElbow": 7.0, "RWrist": 8.0}
 """The bundled TRC's median reprojection onto these detections, px, rounded."""
 UNSEEN = [7, 8, 9]      # forearm pronation, wrist flexion and deviation: no keypoint moves with them
 
-
-@pytest.fixture(scope="module")
-def real_camera_session(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("pose2sim") / "session"
-    assert main(["init", str(folder), "--keypoints", str(POSE2SIM / "cam01_json"), "--fps", "60",
-                 "--camera", str(POSE2SIM / "cam01_opencv.yml"), "--subject-stature", "1.72"]) == 0
-    return gp.read_session(folder)
 
 
 def _median_reprojection_px(session, estimate) -> dict[str, float]:

@@ -9,17 +9,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 import graphpose as gp
-from graphpose.app.cli.main import main
 from graphpose.model.joints import N_JOINTS
 from solvers.numerics.gtsam_graphs import UNOBSERVED_REGULARISATION, marginals_or_regularised
 
-POSE2SIM = Path(__file__).parent / "data" / "openpose" / "pose2sim_balancing_body25b"
 UNOBSERVED = [7, 8]     # forearm pronation, wrist flexion: no keypoint of the layout moves with them
 OBSERVED = [0, 1, 2, 3, 4, 5, 6]
 
@@ -82,13 +78,6 @@ def test_other_solver_errors_are_not_hidden(rng):
     with pytest.raises(RuntimeError, match="out of memory"):
         marginals_or_regularised(broken, {}, lambda: (D, B))
 
-
-@pytest.fixture(scope="module")
-def real_camera_session(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("pose2sim") / "session"
-    assert main(["init", str(folder), "--keypoints", str(POSE2SIM / "cam01_json"), "--fps", "60",
-                 "--camera", str(POSE2SIM / "cam01_opencv.yml"), "--subject-stature", "1.72"]) == 0
-    return gp.read_session(folder)
 
 
 def test_the_camera_only_smoother_on_real_files_reports_the_unobserved_wrist_as_unknown(real_camera_session):

@@ -48,12 +48,9 @@ def test_the_chair_of_a_seated_subject_is_found_within_its_deviation():
     assert chair.reprojection_px < 2 * STD_PX
 
 
-def test_a_subject_who_walks_about_is_reported_not_averaged_silently(tmp_path):
+def test_a_subject_who_walks_about_is_reported_not_averaged_silently(real_camera_session):
     # The Pose2Sim trial: the participant stands and walks about 0.75 m (its TRC), no chair at all.
-    folder = tmp_path / "walk"
-    assert main(["init", str(folder), "--keypoints", str(POSE2SIM / "cam01_json"), "--fps", "60",
-                 "--camera", str(POSE2SIM / "cam01_opencv.yml"), "--subject-stature", "1.72"]) == 0
-    session, chair = with_estimated_chair(read_session(folder), "camera", STD_PX)
+    session, chair = with_estimated_chair(real_camera_session, "camera", STD_PX)
     assert chair is not None and chair.moving
     assert "does not sit still" in (chair.warning() or "")
     assert chair.halves_apart_m > 0.10
