@@ -92,6 +92,7 @@ class FixedLagSmoother:
         if x0.shape != (STATE_SIZE,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be a finite state of shape ({STATE_SIZE},)")
         params = gtsam.ISAM2Params()
+        params.findUnusedFactorSlots = True     # a removed factor's slot is reused: memory stays the window's
         self.offsets = gtsam.symbol("b", 0) if estimates_offsets(problem, config) else None
         """The keypoint offsets' key (None: not estimated)."""
         angle = config.relinearize_threshold if self.offsets is None else config.relinearize_threshold_offsets
@@ -318,16 +319,16 @@ class FixedLagSmoother:
 
     def held(self) -> dict[str, int]:
         """The sizes of everything this smoother holds that could grow with the knots fed: each
-        is the window's, however long the session. Not counted: the update timings (one float
-        each, compact arrays: the diagnostics' record) and iSAM2's empty factor slots (a null
-        pointer per removed factor; reusing them, ``findUnusedFactorSlots``, changes the
-        elimination's round-off and so the estimates' bits)."""
+        is the window's, however long the session (iSAM2's factor slots too: a removed factor's
+        slot is reused). Not counted: the update timings (one float each, compact arrays: the
+        diagnostics' record)."""
         factors = self.smoother.getFactors()
         return {"intervals": len(self._band), "window_factors": len(self._window.factors),
                 "knot_times": len(self._times), "estimates": len(self.x), "deviations": len(self._std),
                 "noise_models": len(self._models), "robot_buffer": len(self._robot),
                 "isam2_values": self.smoother.getLinearizationPoint().size(),
-                "isam2_factors": factors.nrFactors(), "isam2_timestamps": len(self.smoother.timestamps())}
+                "isam2_factors": factors.nrFactors(), "isam2_factor_slots": factors.size(),
+                "isam2_timestamps": len(self.smoother.timestamps())}
 
     @property
     def intervals_held(self) -> int:
