@@ -30,9 +30,10 @@ import numpy as np
 
 import _timing  # noqa: F401  (one core)
 from graphpose.app.cli.main import main as cli
-from graphpose.calibrate.chair import heading_of, with_estimated_chair
+from graphpose.calibrate.chair import with_estimated_chair
 from graphpose.io.mocap import read_trc
 from graphpose.io.session_folder import read_session
+from graphpose.model.kinematics import pelvis_heading
 from solvers.registry import BackendOptions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -85,7 +86,7 @@ def main() -> int:
             error = chair.T_world_pelvis.translation - truth.translation
             guess = np.linalg.norm(session.T_world_pelvis.translation - truth.translation)
             z = error / chair.translation_sd_m
-            turn = (chair.heading_deg - math.degrees(heading_of(truth)) + 180.0) % 360.0 - 180.0
+            turn = (chair.heading_deg - math.degrees(pelvis_heading(truth)) + 180.0) % 360.0 - 180.0
             errors.append(np.linalg.norm(error))
             z_scores.append(z)
             sd = ",".join(f"{1e3 * s:.0f}" for s in chair.translation_sd_m)

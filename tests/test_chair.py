@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from graphpose.app.cli.main import main
-from graphpose.calibrate.chair import estimate_chair, heading_of, upright_pelvis, with_estimated_chair
+from graphpose.calibrate.chair import estimate_chair, upright_pelvis, with_estimated_chair
 from graphpose.io.session_folder import read_session
+from graphpose.model.kinematics import pelvis_heading
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.detector_noise import OpenPoseNoise
 from graphpose.sim.simulate import SimulationSettings, simulate_session
@@ -25,7 +26,7 @@ STD_PX = 10.0
 def _unmeasured(session, shift=(0.15, -0.10, 0.05), turn_deg=-35.0):
     """``session`` as ``graphpose init`` leaves it without --pelvis: a wrong chair, listed unknown."""
     truth = session.T_world_pelvis
-    guess = upright_pelvis(truth.translation + np.array(shift), heading_of(truth) + math.radians(turn_deg))
+    guess = upright_pelvis(truth.translation + np.array(shift), pelvis_heading(truth) + math.radians(turn_deg))
     return replace(session, T_world_pelvis=guess, unknown=("geometry.world_pelvis",)), truth
 
 
@@ -41,7 +42,7 @@ def test_the_chair_of_a_seated_subject_is_found_within_its_deviation():
     assert np.linalg.norm(error) < 0.04, error
     assert np.all(np.abs(error) < 3 * chair.translation_sd_m), (error, chair.translation_sd_m)
     assert np.all(chair.translation_sd_m > 0.001)
-    heading_error = (chair.heading_deg - math.degrees(heading_of(truth)) + 180) % 360 - 180
+    heading_error = (chair.heading_deg - math.degrees(pelvis_heading(truth)) + 180) % 360 - 180
     assert abs(heading_error) < max(3 * chair.heading_sd_deg, 5.0)
     np.testing.assert_allclose(chair.T_world_pelvis.rotation[:, 1], [0, 0, 1], atol=1e-12)   # upright
     assert not chair.moving and chair.warning() is None

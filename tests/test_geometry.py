@@ -452,3 +452,16 @@ def test_casadi_so3_log_matches_numpy_at_half_turn_and_random_rotations():
     for R in list(random_rotations(rng, 10)) + [np.diag([1.0, -1.0, -1.0]),
                                                  Rotation.from_rotvec([0, 0, 3.0]).as_matrix()]:
         np.testing.assert_allclose(np.array(f(R)).ravel(), rotvec_from_rotation(R), rtol=0, atol=1e-14)
+
+
+def test_the_upright_pelvis_facing_a_direction_and_its_heading():
+    from graphpose.model.kinematics import default_pelvis, pelvis_facing, pelvis_heading
+
+    np.testing.assert_array_equal(default_pelvis().rotation, [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+    np.testing.assert_array_equal(default_pelvis().translation, [0.0, 0.0, 0.55])
+    for heading in (0.3, -2.0, 3.0):
+        T = pelvis_facing([1.0, 2.0, 0.5], [np.cos(heading), np.sin(heading), 0.0])
+        np.testing.assert_allclose(T.rotation.T @ T.rotation, np.eye(3), atol=1e-15)
+        assert np.linalg.det(T.rotation) == pytest.approx(1.0)
+        np.testing.assert_array_equal(T.rotation[:, 1], [0.0, 0.0, 1.0])        # y up
+        assert pelvis_heading(T) == pytest.approx(heading)

@@ -28,7 +28,7 @@ import numpy as np
 from graphpose.model.geometry import Transform
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER, limit_residual
 from graphpose.model.keypoint_offsets import camera_depth
-from graphpose.model.kinematics import forward_kinematics
+from graphpose.model.kinematics import forward_kinematics, pelvis_facing
 from graphpose.model.least_squares import Damping, Stopping, damped_least_squares
 from graphpose.model.observations import KeypointSensor, keypoint_residual
 from graphpose.model.problem import problem_for_session
@@ -103,16 +103,8 @@ class ChairEstimate:
 
 
 def upright_pelvis(position: np.ndarray, heading: float) -> Transform:
-    """The pelvis frame at ``position`` facing ``heading`` (rad about world z, from +x): ``x``
-    anterior and horizontal, ``y`` up, ``z`` to the subject's right."""
-    c, s = math.cos(heading), math.sin(heading)
-    return Transform(np.array([[c, 0.0, s], [s, 0.0, -c], [0.0, 1.0, 0.0]]), np.asarray(position, float))
-
-
-def heading_of(T_world_pelvis: Transform) -> float:
-    """The heading (rad) of a pelvis frame's anterior axis about world z."""
-    x = T_world_pelvis.rotation[:, 0]
-    return math.atan2(float(x[1]), float(x[0]))
+    """:func:`graphpose.model.kinematics.pelvis_facing` ``heading`` (rad about world z, from +x)."""
+    return pelvis_facing(position, [math.cos(heading), math.sin(heading), 0.0])
 
 
 def usable_frames(sensor: KeypointSensor, pixels: np.ndarray, confidence: np.ndarray,

@@ -28,7 +28,7 @@ from graphpose.io.toml_text import toml_string
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform, quaternion_from_rotation, rotation_from_quaternion
 from graphpose.model.keypoints import LAYOUTS
-from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths, default_pelvis, pelvis_facing
 
 PLACEHOLDER_STATURE_M = 1.70
 """The stature written when none is given (a placeholder, listed as unknown)."""
@@ -132,9 +132,7 @@ def guess_pelvis(camera: Camera, people: list[np.ndarray], layout: str, torso_m:
     forward[2] = 0.0
     if np.linalg.norm(forward) < 1e-9:
         forward = np.array([1.0, 0.0, 0.0])
-    x = forward / np.linalg.norm(forward)
-    y = np.array([0.0, 0.0, 1.0])
-    return Transform(np.column_stack([x, y, np.cross(x, y)]), position)
+    return pelvis_facing(position, forward / np.linalg.norm(forward))
 
 
 @dataclass(frozen=True)
@@ -229,7 +227,7 @@ def init_session(path: str | Path, inputs: InitInputs) -> list[str]:
         T_pelvis = guess_pelvis(camera, largest, layout, subject.lengths.torso)
         pelvis_comment = "a guess from the keypoints, not measured (see unknown)"
         if T_pelvis is None:
-            T_pelvis = Transform(np.column_stack([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), np.array([0, 0, 0.55]))
+            T_pelvis = default_pelvis()
             pelvis_comment = "the default chair, not measured (see unknown)"
     lines = [f"format = {toml_string(SESSION_FORMAT)}", f"name = {toml_string(path.name)}"]
     geometry = _transform_lines("world_pelvis", T_pelvis, pelvis_comment)

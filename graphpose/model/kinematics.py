@@ -23,6 +23,7 @@ The stylus frame is fixed to the hand at the grasp point by ``T_grasp_stylus``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -93,10 +94,24 @@ class SegmentLengths:
         return np.array([getattr(self, name) for name in SEGMENTS])
 
 
-def _default_pelvis() -> Transform:
-    # World: z up, the subject faces +x, so the subject's right is -y; MidHip 0.55 m above the floor.
-    return Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
-                     np.array([0.0, 0.0, 0.55]))
+def pelvis_facing(position: object, forward: object) -> Transform:
+    """The upright pelvis frame at ``position`` (world, m) facing the horizontal unit vector
+    ``forward``: ``x`` anterior (``forward``), ``y`` up (world z), ``z`` to the subject's right."""
+    x = np.asarray(forward, dtype=float)
+    y = np.array([0.0, 0.0, 1.0])
+    return Transform(np.column_stack([x, y, np.cross(x, y)]), np.asarray(position, dtype=float))
+
+
+def pelvis_heading(T_world_pelvis: Transform) -> float:
+    """The heading (rad about world z, from +x towards +y) of a pelvis frame's anterior axis."""
+    x = T_world_pelvis.rotation[:, 0]
+    return math.atan2(float(x[1]), float(x[0]))
+
+
+def default_pelvis() -> Transform:
+    """The default chair. World: z up, the subject faces +x, so the subject's right is -y; MidHip
+    0.55 m above the floor."""
+    return pelvis_facing([0.0, 0.0, 0.55], [1.0, 0.0, 0.0])
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,7 +119,7 @@ class BodyModel:
     """The subject on the chair: segment lengths, where the chair is, how the stylus is held."""
 
     lengths: SegmentLengths = field(default_factory=SegmentLengths)
-    T_world_pelvis: Transform = field(default_factory=_default_pelvis)
+    T_world_pelvis: Transform = field(default_factory=default_pelvis)
     """Pelvis (chair) frame in the world frame."""
     T_grasp_stylus: Transform = field(default_factory=Transform.identity)
     """Stylus frame in the hand frame at the grasp point (the fixed hand-to-stylus offset)."""
