@@ -160,11 +160,11 @@ class _Fit:
             d_heading = d_uv[..., 0] * -lever[..., None, 1] + d_uv[..., 1] * lever[..., None, 0]
             J[:, :rows, 3] = d_heading.reshape(self.N, rows)
         d_q = res.jacobian()[..., :FITTED_JOINTS].reshape(self.N, rows, FITTED_JOINTS)
-        for t in range(self.N):
-            columns = slice(g + FITTED_JOINTS * t, g + FITTED_JOINTS * (t + 1))
-            J[t, :rows, columns] = d_q[t]
-            J[t, rows:rows + FITTED_JOINTS, columns] = np.diag(limit_slope[t, :FITTED_JOINTS])
-            J[t, rows + FITTED_JOINTS:, columns] = np.eye(FITTED_JOINTS) / POSTURE_PRIOR_STD
+        frames, joints = np.arange(self.N)[:, None], np.arange(FITTED_JOINTS)
+        columns = g + FITTED_JOINTS * frames + joints                           # (N, 7): each frame's own posture
+        J[frames[:, :, None], np.arange(rows)[None, :, None], columns[:, None, :]] = d_q
+        J[frames, rows + joints, columns] = limit_slope[:, :FITTED_JOINTS]
+        J[frames, rows + FITTED_JOINTS + joints, columns] = 1.0 / POSTURE_PRIOR_STD
         return r, J.reshape(self.N * self.rows_per_frame, -1)
 
 
@@ -315,12 +315,13 @@ def _halves_disagree(first: _ChairFit, second: _ChairFit) -> bool:
 
 def _chair_covariance(J: np.ndarray, n_q: int) -> np.ndarray:
     """The (4, 4) covariance of position and heading with the postures marginalised: the inverse of
-    the Schur complement of the Gauss-Newton information, one posture block at a time."""
+    the Schur complement of the Gauss-Newton information (the postures' blocks are independent)."""
     A = J.T @ J
-    S = A[:4, :4].copy()
-    for start in range(4, 4 + n_q, FITTED_JOINTS):
-        block = slice(start, start + FITTED_JOINTS)
-        S -= A[:4, block] @ np.linalg.solve(A[block, block], A[block, :4])
+    N = n_q // FITTED_JOINTS
+    frames = np.arange(N)
+    postures = A[4:, 4:].reshape(N, FITTED_JOINTS, N, FITTED_JOINTS)[frames, :, frames]    # (N, 7, 7)
+    coupling = A[4:, :4].reshape(N, FITTED_JOINTS, 4)
+    S = A[:4, :4] - np.einsum("nji,njk->ik", coupling, np.linalg.solve(postures, coupling))
     return np.linalg.inv(S)
 
 
