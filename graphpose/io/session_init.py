@@ -23,12 +23,12 @@ from graphpose.io.openpose import list_openpose_files, read_openpose_folder
 from graphpose.io.session import SESSION_FORMAT, Subject
 from graphpose.io.session_folder import read_frames_csv, read_robot_csv
 from graphpose.io.session_plausibility import USABLE_CONFIDENCE, layout_scores
-from graphpose.io.session_toml import read_session_toml
+from graphpose.io.session_toml import read_session_toml, subject_table_lines
 from graphpose.io.toml_text import toml_string
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform, quaternion_from_rotation, rotation_from_quaternion
 from graphpose.model.keypoints import LAYOUTS
-from graphpose.model.kinematics import SEGMENTS, SegmentLengths, default_pelvis, pelvis_facing
+from graphpose.model.kinematics import SegmentLengths, default_pelvis, pelvis_facing
 
 PLACEHOLDER_STATURE_M = 1.70
 """The stature written when none is given (a placeholder, listed as unknown)."""
@@ -245,13 +245,7 @@ def init_session(path: str | Path, inputs: InitInputs) -> list[str]:
         lines += ["# unknown: values graphpose init could not know, written as placeholders; measure them, then",
                   "# remove them from this list (docs/your-own-recording.md)",
                   f"unknown = [{', '.join(toml_string(u) for u in unknown)}]"]
-    lines += ["", "[subject]", f"name = {toml_string(subject.name)}"]
-    if subject.stature is not None:
-        lines.append(f"stature_m = {float(subject.stature)!r}")
-    if subject.sex is not None:
-        lines.append(f"sex = {toml_string(subject.sex)}")
-    lines.append("[subject.segment_lengths_m]")
-    lines += [f"{s} = {float(getattr(subject.lengths, s))!r}" for s in SEGMENTS]
+    lines += ["", *subject_table_lines(subject)]
     lines += ["", "[keypoints]", f"layout = {toml_string(layout)}", ""] + geometry
 
     path.parent.mkdir(parents=True, exist_ok=True)

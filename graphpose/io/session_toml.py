@@ -275,6 +275,17 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
 
 
 
+def subject_table_lines(subject: Subject) -> list[str]:
+    """session.toml's ``[subject]`` table (name, stature and sex when known, the segment lengths)."""
+    lines = ["[subject]", f"name = {toml_string(subject.name)}"]
+    if subject.stature is not None:
+        lines.append(f"stature_m = {_toml_float(subject.stature)}")
+    if subject.sex is not None:
+        lines.append(f"sex = {toml_string(subject.sex)}")
+    lines.append("[subject.segment_lengths_m]")
+    return lines + [f"{segment} = {_toml_float(getattr(subject.lengths, segment))}" for segment in SEGMENTS]
+
+
 def _toml_float(value: float) -> str:
     value = float(value)
     if not math.isfinite(value):
@@ -294,14 +305,7 @@ def session_toml_text(session: Session) -> str:
     lines = [f"format = {toml_string(SESSION_FORMAT)}", f"name = {toml_string(session.name)}"]
     if session.task is not None:
         lines.append(f"task = {toml_string(session.task)}")
-    subject = session.subject
-    lines += ["", "[subject]", f"name = {toml_string(subject.name)}"]
-    if subject.stature is not None:
-        lines.append(f"stature_m = {_toml_float(subject.stature)}")
-    if subject.sex is not None:
-        lines.append(f"sex = {toml_string(subject.sex)}")
-    lines.append("[subject.segment_lengths_m]")
-    lines += [f"{segment} = {_toml_float(getattr(subject.lengths, segment))}" for segment in SEGMENTS]
+    lines += ["", *subject_table_lines(session.subject)]
     lines += ["", "[keypoints]", f"layout = {toml_string(session.keypoints.layout)}", ""]
     lines += _toml_transform("world_pelvis", session.T_world_pelvis)
     lines += _toml_transform("world_robot", session.T_world_robot)
