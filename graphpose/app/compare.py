@@ -46,8 +46,11 @@ from graphpose.app.metrics import (
     reference_landmark_errors,
 )
 from graphpose.ergonomics import ACTION_LEVELS, score_postures
+from graphpose.io.session import session_until
+from graphpose.io.session_folder import read_session, read_session_toml
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.problem import SENSOR_MODES, SensorMode
+from graphpose.model.problem import SENSOR_MODES, SensorMode, problem_for_session
+from solvers.registry import BackendOptions, backend
 
 RISK_SET = 0.9
 """Probability mass of the action-level set checked against the reference."""
@@ -74,14 +77,10 @@ class SessionEntry:
 
 
 def _has_reference(folder: Path) -> bool:
-    from graphpose.io.session_folder import read_session_toml
-
     return read_session_toml(folder / "session.toml").files["reference"].exists()
 
 
 def _single_session(folder: Path) -> SessionEntry:
-    from graphpose.io.session_folder import read_session_toml
-
     config = read_session_toml(folder / "session.toml")
     occluded = False
     truth = folder / "truth.json"
@@ -211,10 +210,6 @@ def credible_levels(probability: np.ndarray, mass: float = RISK_SET) -> np.ndarr
 
 def run_one(spec: RunSpec) -> RunResult:
     """Run one backend on one session in one mode and score it; never raises (errors are kept)."""
-    from graphpose.io.session_folder import read_session
-    from graphpose.model.problem import problem_for_session
-    from solvers.registry import BackendOptions, backend
-
     started = time.perf_counter()
     try:
         session = read_session(spec.session.path)
@@ -303,24 +298,11 @@ def check_modes(modes: Iterable[str]) -> list[str]:
 def preflight(specs: Sequence[RunSpec], seconds: float = 0.3) -> None:
     """Run each backend once on the first ``seconds`` of the first session, so that a backend
     whose library is missing or that is not implemented is refused before the comparison starts."""
-    from dataclasses import replace
-
-    from graphpose.io.session import KeypointStream, RobotStream
-    from graphpose.io.session_folder import read_session
-    from graphpose.model.problem import problem_for_session
-    from solvers.registry import BackendOptions, backend
-
     if not specs:
         return
     session = read_session(specs[0].session.path)
     start = min(s.t[0] for s in (session.robot, session.keypoints) if len(s))
-    k = session.keypoints.t <= start + seconds
-    r = session.robot.t <= start + seconds
-    kp, rb = session.keypoints, session.robot
-    short = replace(session, keypoints=KeypointStream(kp.t[k], kp.frame[k], kp.pixels[k], kp.confidence[k],
-                                                      kp.landmarks, kp.layout),
-                    robot=RobotStream(rb.t[r], rb.position[r], rb.rotation[r], rb.linear_velocity[r],
-                                      rb.angular_velocity[r]))
+    short = session_until(session, start + seconds)
     for name in dict.fromkeys(s.backend for s in specs):
         try:
             backend(name).run(short, problem_for_session(short, "fused"), BackendOptions(particles=20))

@@ -29,10 +29,12 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
+from graphpose.api import rula
 from graphpose.app.plotting import BONES, save_figure
 from graphpose.ergonomics import ACTION_LEVELS
 from graphpose.io.files import write_text_atomic
 from graphpose.io.posture_file import PostureFile, read_posture_file
+from graphpose.io.session_folder import read_session
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS, SegmentLengths
 
@@ -70,8 +72,6 @@ def load_run(folder: str | Path, session: str | Path | None = None) -> RunData:
 
     Raises:
         ValueError: a missing or unreadable file, naming it and what was expected."""
-    from graphpose.io.session_folder import read_session
-
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f"{folder}: not a folder; expected the output folder of graphpose estimate")
@@ -128,8 +128,6 @@ def _rula(folder: Path, posture: PostureFile, body) -> tuple[np.ndarray, np.ndar
         rows = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
         pick = {name: rows[:, header.index(name)] for name in ("t", "final", "action_level")}
         return pick["t"], pick["final"].astype(int), pick["action_level"].astype(int), "rula.csv"
-    from graphpose.api import rula
-
     scores = rula(posture, body)[1]
     return posture.t, np.asarray(scores.final), np.asarray(scores.action_level), \
         "scored now (the paper's profile; estimate --rula or graphpose rula for rula.csv)"

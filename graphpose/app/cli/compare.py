@@ -15,6 +15,7 @@ from graphpose.model.problem import SENSOR_MODES
 
 
 def _run_compare(args: argparse.Namespace) -> int:
+    # The comparison, its statistics and its report (matplotlib) load when the command runs, not for --help.
     from graphpose.app import compare as cmp
     from graphpose.app import statistics as stats
     from graphpose.app.report import table_text, write_report

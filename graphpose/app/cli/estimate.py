@@ -23,7 +23,7 @@ from graphpose.app.metrics import (
 from graphpose.app.progress import ProgressBar
 from graphpose.app.rula_output import write_estimate_rula
 from graphpose.calibrate.chair import with_estimated_chair
-from graphpose.io.estimate_files import ESTIMATE_FILES, write_estimate
+from graphpose.io.estimate_files import ESTIMATE_FILES, EstimateStream, write_estimate
 from graphpose.io.files import check_output_folder, replace_folder
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS, SegmentLengths, forward_kinematics
@@ -197,7 +197,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}/: {' '.join(ESTIMATE_FILES)}"
           + (" rula.csv" if rula is not None else "") + (" camera_estimated.yml" if correction is not None else ""))
     if args.report:      # after the set is in place: the report reads the folder as graphpose report does
-        from graphpose.app.run_report import write_run_report
+        from graphpose.app.run_report import write_run_report  # matplotlib: loaded when a report is asked for
 
         print(f"report: {' '.join(p.name for p in write_run_report(args.out, session.path))}")
     return 0
@@ -305,8 +305,6 @@ def _track_stream(args: argparse.Namespace, session, config, with_std: bool):
     """The ``--out`` folder's :class:`EstimateStream` (None without ``--out``)."""
     if args.out is None:
         return None
-    from graphpose.io.estimate_files import EstimateStream
-
     summary = {"graphpose": __version__, "command": "graphpose track", "session": str(session.path),
                "backend": args.backend, "sensors": args.sensors, "seed": args.seed, "settings": asdict(config),
                "estimate": TRACK_ESTIMATE[args.backend]}

@@ -31,7 +31,7 @@ def _run_robot(args: argparse.Namespace) -> int:
 
 
 def _run_rosbag(args: argparse.Namespace) -> int:
-    from graphpose.io.robot_rosbag import read_rosbag_robot
+    from graphpose.io.robot_rosbag import read_rosbag_robot  # the optional rosbags library: loaded when used
 
     robot, how = read_rosbag_robot(args.bag, pose_topic=args.pose_topic, parent=args.parent, child=args.child,
                                    twist_topic=args.twist_topic, smooth_s=args.smooth)

@@ -6,7 +6,7 @@ import argparse
 
 
 def _run_report(args: argparse.Namespace) -> int:
-    from graphpose.app.run_report import write_run_report
+    from graphpose.app.run_report import write_run_report  # matplotlib: loaded when the command runs
 
     written = write_run_report(args.run, args.session)
     print(f"wrote {args.run}/: " + " ".join(p.name for p in written))
