@@ -285,7 +285,8 @@ def estimate_chair(session, sensor: KeypointSensor, *, offset_std_m: float = 0.0
     stream = session.keypoints
     frames = usable_frames(sensor, stream.pixels, stream.confidence, max_frames)
     if len(frames) < 4:
-        raise ValueError(f"session {session.name}: {len(frames)} frame(s) with {MIN_LANDMARKS} or more detected "
+        where = session.path if session.path is not None else f"session {session.name}"
+        raise ValueError(f"{where}: {len(frames)} frame(s) with {MIN_LANDMARKS} or more detected "
                          "landmarks; the chair cannot be estimated from the camera (measure it: "
                          "[geometry.world_pelvis] in session.toml)")
     pixels, confidence = stream.pixels[frames], stream.confidence[frames]
