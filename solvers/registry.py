@@ -25,6 +25,7 @@ from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingConfig
 from solvers.depth_branches import BRANCHES, choose_branch, mirrored_start
 from solvers.protocol import OnlineEstimator, OnlineEstimatorFactory, Progress, WarmStart
+from solvers.shoulder_branch import with_other_shoulder_branch
 
 if TYPE_CHECKING:
     from solvers.factor_graph.config import SmootherConfig
@@ -408,7 +409,25 @@ def _smoother(session, problem: Problem, options: BackendOptions, progress: Prog
                             initial=initial)
     if initial is not None and problem.uses_keypoints and not problem.uses_stylus:
         estimate = _both_depth_branches(session, smoothing_problem, options, estimate)
+    elif initial is not None and problem.uses_keypoints:
+        estimate = with_other_shoulder_branch(estimate, lambda start: _smoothed_again(session, problem, options,
+                                                                                      estimate, start))
     return _timed_start(estimate, "initialiser_s", start_s)
+
+
+def _smoothed_again(session, problem: Problem, options: BackendOptions, first: Estimate, start: Estimate
+                    ) -> Estimate:
+    """The batch smoother from ``start`` under ``first``'s motion prior (its EM density, not
+    estimated again, so that the two fits' costs compare) and offset handling."""
+    psd = first.diagnostics.get("motion_psd")
+    if psd is not None:
+        options = replace(options, motion_psd="prior", motion_psd_given=tuple(psd),
+                          estimate_keypoint_offsets=options.smoother_offsets)
+    smoothing_problem = _given_density(smoothers_problem(problem, options), options)
+    estimate = run_smoother(session, smoothing_problem, smoother_config(options), options.seed, initial=start)
+    if psd is not None:
+        estimate.diagnostics["motion_psd"] = psd
+    return estimate
 
 
 def _both_depth_branches(session, problem: Problem, options: BackendOptions, estimate: Estimate) -> Estimate:
