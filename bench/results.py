@@ -118,6 +118,14 @@ TABLES = (
           ("bench/nees_smoother.py", "--runs", "0", "--sessions", "8", "--consider", "0.009", "--estimate-offsets"),
           ("bench/nees_smoother.py", "--runs", "0", "--sessions", "2", "--duration", "5", "--consider", "0.009",
            "--estimate-offsets")),
+    Table("nees-real-motion", "Batch smoother on replayed real motion: are its standard deviations right?",
+          "The `smoother` backend with its defaults (fused, as `graphpose estimate` runs it) on each bundled real "
+          "clip replayed through the simulator's camera and stylus once per seed: the mean over knots of "
+          "sum_j (error_j / reported sd_j)^2 against the re-targeted posture (10 if right) per clip and seed and "
+          "its mean over seeds; pooled over every knot, its mean, median and share inside chi2(10)'s two-sided "
+          "95 % region; how many sessions entered the shoulder's twin corner and kept the twin branch's fit.",
+          ("bench/nees_real_motion.py", "--seeds", "1,2,3,4"),
+          ("bench/nees_real_motion.py", "--seeds", "1,2")),
     Table("nees-fixed-lag", "Fixed-lag smoother: are its standard deviations right?",
           "The fixed-lag smoother's lagged estimates (fused, keypoint offsets estimated online) on simulated "
           "study sessions: per session and pooled, the mean squared error over the reported variance (1 if "

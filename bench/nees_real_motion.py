@@ -1,0 +1,73 @@
+"""Consistency of the ``smoother`` backend's reported deviations on replayed real motion, over detector draws.
+
+Each bundled real clip (graphpose/data/motion) is replayed through the simulator's camera and
+stylus (:func:`graphpose.sim.replay.simulate_replay`, as ``graphpose simulate-study
+--bundled-motion``) once per seed, and the ``smoother`` backend estimates it fused with its
+defaults, as ``graphpose estimate`` runs it. The NEES of a knot is ``sum_j (e_j / sd_j)^2`` over the
+10 joint angles against the re-targeted posture the stylus followed (what ``posture.csv``'s
+``*_std_deg`` columns allow; 10 on average if the deviations are right). One session's constant
+keypoint offsets are one draw, which every knot of it shares, so one seed says little: the
+table gives each clip's NEES per seed and the mean over seeds, then the pooled mean and median
+over every knot of every session and the share of knots inside chi2(10)'s two-sided 95 %
+region, and the sessions whose estimate sits on the shoulder's twin branch
+(:mod:`solvers.shoulder_branch`) before and after its check.
+
+Run: python bench/nees_real_motion.py [--seeds 1,2,3,4] [--clips 62_01,62_03,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+import _timing  # noqa: F401  (one core)
+import graphpose as gp
+from graphpose.calibrate.retarget.recorded import recorded_motion
+from graphpose.model.joints import N_JOINTS
+from graphpose.sim.replay import simulate_replay
+
+MOTION = Path(__file__).resolve().parents[1] / "graphpose" / "data" / "motion"
+CHI2_10_95 = (3.247, 20.483)
+"""chi2(10)'s two-sided 95 % region."""
+
+
+def knot_nees(session, estimate) -> np.ndarray:
+    ref = session.reference
+    q = np.column_stack([np.interp(estimate.t, ref.t, ref.q[:, j]) for j in range(N_JOINTS)])
+    return np.sum(((estimate.q - q) / estimate.q_std) ** 2, axis=1)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
+    parser.add_argument("--seeds", default="1,2,3,4", help="replay seeds (camera noise, detections), comma-separated")
+    parser.add_argument("--clips", default=",".join(sorted(p.stem for p in MOTION.glob("*.bvh"))),
+                        help="bundled clips, comma-separated (default: all)")
+    args = parser.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    pooled, tried, twin = [], 0, 0
+    print(f"{'clip':<7} " + " ".join(f"{'seed ' + str(s):>8}" for s in seeds) + f" {'mean':>8}")
+    for clip in args.clips.split(","):
+        motion, _ = recorded_motion(MOTION / f"{clip}.bvh")
+        means = []
+        for seed in seeds:
+            session = simulate_replay(motion, seed).session
+            estimate = gp.estimate(session, backend="smoother", sensors="fused", seed=seed)
+            nees = knot_nees(session, estimate)
+            pooled.append(nees)
+            means.append(float(nees.mean()))
+            branch = estimate.diagnostics.get("shoulder_branch", {})
+            tried += bool(branch.get("tried"))
+            twin += branch.get("chosen") == "twin"
+        print(f"{clip:<7} " + " ".join(f"{m:8.1f}" for m in means) + f" {np.mean(means):8.1f}", flush=True)
+    knots = np.concatenate(pooled)
+    inside = np.mean((knots > CHI2_10_95[0]) & (knots < CHI2_10_95[1]))
+    print(f"\npooled over {len(pooled)} sessions, {len(knots)} knots: mean NEES {knots.mean():.1f} (10 if right), "
+          f"median {np.median(knots):.1f} (9.34), inside chi2(10)'s 95 % region {100 * inside:.0f} % (95 %)")
+    print(f"shoulder twin corner entered in {tried} sessions, the twin branch's fit kept in {twin}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
