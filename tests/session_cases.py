@@ -96,6 +96,10 @@ def real_session(folder: Path, keypoints: Path, layout: str, image_size: tuple[i
     for name in ("session.toml", "camera.yml", "frames.csv", "robot.csv"):
         shutil.copy(scratch / name, folder / name)
     shutil.rmtree(scratch)
+    # the robot is a stand-in (the demo motion, not this person's): its base is no measurement
+    toml = (folder / "session.toml").read_text().splitlines()
+    toml.insert(1, 'unknown = ["geometry.world_robot"]')
+    (folder / "session.toml").write_text("\n".join(toml) + "\n")
     return folder
 
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from graphpose.io.openpose import OpenPoseFolder
 from graphpose.io.session import KeypointStream, RobotStream
+from graphpose.io.session_agreement import check_agreement
 from graphpose.io.session_folder import chair_pixels
 from graphpose.io.session_tables import FrameTimes, listing
 from graphpose.io.session_toml import SessionConfig
@@ -74,11 +75,12 @@ class Findings:
 def check_setup(findings: Findings, *, folder: Path, config: SessionConfig | None, camera: Camera | None,
                 camera_file: Path | None, frames: FrameTimes | None, openpose: OpenPoseFolder | None,
                 stream: KeypointStream | None, robot: RobotStream | None, robot_file: Path | None,
-                sensors: str = "fused") -> Findings:
-    """Run every set-up check whose inputs could be read (None: a part that could not be read).
+                sensors: str = "fused", references: tuple[tuple[Path, np.ndarray], ...] = ()) -> Findings:
+    """Run every set-up check whose inputs could be read (None: a part that could not be read),
+    then the streams' agreement (:func:`graphpose.io.session_agreement.check_agreement`).
 
     ``sensors`` (robot, camera or fused) decides whether a problem of a stream the estimate does
-    not use is an error or a warning.
+    not use is an error or a warning; ``references`` are the reference files read, with their times.
     """
     uses_robot, uses_camera = sensors in ("robot", "fused"), sensors in ("camera", "fused")
     if camera is not None and camera_file is not None:
@@ -103,6 +105,11 @@ def check_setup(findings: Findings, *, folder: Path, config: SessionConfig | Non
                 robot_file or folder / "robot.csv", uses_robot and uses_camera)
     if stream is not None and robot is not None and camera is not None and uses_robot and uses_camera:
         _still_stylus(findings, stream, robot, camera, robot_file or folder / "robot.csv")
+    check_agreement(findings, config=config, camera=camera, stream=stream,
+                    keypoint_folder=openpose.folder if openpose is not None else folder / "keypoints",
+                    frames_path=frames.path if frames is not None else folder / "frames.csv", robot=robot,
+                    robot_path=robot_file or folder / "robot.csv", references=references,
+                    uses_robot=uses_robot, uses_camera=uses_camera)
     return findings
 
 

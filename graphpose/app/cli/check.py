@@ -210,9 +210,11 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
         }
 
     report["reference"] = None
+    references = []
     if files["reference"].exists():
         reference = attempt(read_reference_csv, files["reference"])
         if reference is not None:
+            references.append((files["reference"], reference.t))
             rate = 1.0 / float(np.median(np.diff(reference.t))) if len(reference.t) > 1 else None
             report["reference"] = {"file": str(files["reference"]), "rows": len(reference.t), **_span(reference.t),
                                    "rate_hz": rate,
@@ -222,6 +224,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
     if files["reference_keypoints3d"].exists():
         points = attempt(read_reference_keypoints3d, files["reference_keypoints3d"])
         if points is not None:
+            references.append((files["reference_keypoints3d"], points.t))
             present = np.all(np.isfinite(points.points), axis=-1)
             report["reference_keypoints3d"] = {
                 "file": str(files["reference_keypoints3d"]), "rows": len(points), **_span(points.t),
@@ -237,7 +240,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
             report["overlap"]["robot_per_camera_frame"] = report["robot"]["rate_hz"] / report["frames"]["rate_hz"]
     findings = check_setup(Findings(), folder=folder, config=config, camera=camera, camera_file=files["camera"],
                            frames=frames, openpose=openpose, stream=stream, robot=robot, robot_file=files["robot"],
-                           sensors=sensors)
+                           sensors=sensors, references=tuple(references))
     report["errors"].extend(findings.errors)
     report["warnings"].extend(findings.warnings)
     return report

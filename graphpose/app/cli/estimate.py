@@ -130,8 +130,9 @@ def _run_estimate(args: argparse.Namespace) -> int:
     }
     if chair is not None:
         summary["chair_estimate"] = chair.summary()
-    if session.reference is not None:
-        deviation = joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
+    deviation = (joint_deviation_deg(estimate.t, estimate.q, session.reference.t, session.reference.q)
+                 if session.reference is not None else np.zeros((0, 0)))
+    if deviation.size:      # (a reference that overlaps nothing is a warning of the checks)
         stats = summarise(deviation)
         summary["deviation_from_reference_deg"] = {
             "median": stats.median, "q75": stats.q75, "whisker": stats.whisker,

@@ -1,0 +1,237 @@
+"""Sessions whose files each pass their own checks but disagree with each other or over time
+(graphpose.io.session_agreement): keypoints in normalised coordinates, of a resized, mirrored or
+flipped video, a camera file of another set-up, clocks offset, a robot stream that jumps, stalls
+or is slower than the camera, a reference on another clock, a grasp offset in millimetres, a
+chair quaternion in x, y, z, w order. Each is built from a valid simulated session by breaking one
+thing, and its outcome asserted (the corpus of issue 22, kept as tests)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from graphpose.app.cli.check import inspect_session
+from graphpose.app.cli.main import main
+
+
+@pytest.fixture(scope="module")
+def valid(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("agree") / "valid"
+    assert main(["simulate", str(out), "--duration", "4", "--seed", "1"]) == 0
+    return out
+
+
+@pytest.fixture
+def copy_of(valid, tmp_path):
+    def make(name: str = "s") -> Path:
+        folder = tmp_path / name
+        shutil.copytree(valid, folder)
+        return folder
+    return make
+
+
+def _edit_table(path: Path, edit, integer_columns: int = 0) -> None:
+    lines = path.read_text().splitlines()
+    data = edit(np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2))
+    rows = [",".join([str(int(v)) for v in row[:integer_columns]] + [repr(float(v)) for v in row[integer_columns:]])
+            for row in data]
+    path.write_text(lines[0] + "\n" + "\n".join(rows) + "\n")
+
+
+def _edit_keypoints(folder: Path, edit) -> None:
+    """Apply ``edit`` to every person's (25, 3) keypoints of every frame."""
+    for path in sorted((folder / "keypoints").glob("*_keypoints.json")):
+        doc = json.loads(path.read_text())
+        for person in doc["people"]:
+            k = np.array(person["pose_keypoints_2d"], dtype=float).reshape(-1, 3)
+            person["pose_keypoints_2d"] = edit(k).ravel().tolist()
+        path.write_text(json.dumps(doc))
+
+
+def _replace(path: Path, old: str, new: str) -> None:
+    text = path.read_text()
+    assert old in text, old
+    path.write_text(text.replace(old, new))
+
+
+def _problems(folder: Path, sensors: str = "fused") -> tuple[list[str], list[str]]:
+    report = inspect_session(folder, sensors=sensors)
+    return report["errors"], report["warnings"]
+
+
+def _one(messages: list[str], *parts: str) -> str:
+    found = [m for m in messages if all(p in m for p in parts)]
+    assert len(found) == 1, (parts, messages)
+    return found[0]
+
+
+def _estimate(folder: Path, out: Path, *extra: str) -> int:
+    return main(["estimate", str(folder), "--out", str(out), "--particles", "50", *extra])
+
+
+def test_the_valid_session_agrees(valid):
+    assert _problems(valid) == ([], [])
+    assert _problems(valid, "camera") == ([], [])
+
+
+# The keypoints against the camera, the chair and the robot.
+
+
+@pytest.mark.parametrize("low, edit", [
+    ("0", lambda k: k / [1920.0, 1080.0, 1.0]),
+    ("-1", lambda k: np.where(k[:, 2:] > 0, k / [960.0, 540.0, 1.0] - [1.0, 1.0, 0.0], k)),
+], ids=["keypoint_scale_3", "keypoint_scale_4"])
+def test_normalised_keypoints_are_an_error_naming_the_option(copy_of, tmp_path, capsys, low, edit):
+    folder = copy_of()
+    _edit_keypoints(folder, edit)
+    errors, _ = _problems(folder)
+    message = _one(errors, "normalised coordinates")
+    assert f"{folder / 'keypoints'}: every keypoint lies within [{low}, 1]" in message
+    assert "1920x1080" in message and "--keypoint_scale" in message
+    assert _estimate(folder, tmp_path / "out") == 2
+    assert "normalised coordinates" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    assert _problems(folder, "robot")[0] == []      # the camera unused: a warning
+    _one(_problems(folder, "robot")[1], "normalised coordinates")
+
+
+def test_keypoints_of_a_half_size_video_name_the_scale(copy_of, tmp_path, capsys):
+    folder = copy_of()
+    _edit_keypoints(folder, lambda k: k * [0.5, 0.5, 1.0])
+    errors, _ = _problems(folder)
+    chair = _one(errors, "MidHip keypoints")
+    assert re.search(r"lie a median 0\.\d\d m \(at the chair's depth\).*they would agree scaled by 2 "
+                     r"\(keypoints of a 9\d\dx5\d\d video\?\)", chair), chair
+    wrist = _one(errors, "RWrist keypoints")
+    assert "from where robot.csv's stylus puts the wrist" in wrist and "expected a median within 0.3 m" in wrist
+    assert _estimate(folder, tmp_path / "out", "--sensors", "camera") == 2
+    assert "MidHip keypoints" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("how, edit, outcome", [
+    ("mirrored left to right", lambda k: np.where(k[:, 2:] > 0, [1920.0, 0.0, 0.0] + k * [-1.0, 1.0, 1.0], k),
+     "warning"),
+    ("flipped upside down", lambda k: np.where(k[:, 2:] > 0, [0.0, 1080.0, 0.0] + k * [1.0, -1.0, 1.0], k), "error"),
+], ids=["mirrored", "flipped"])
+def test_a_mirrored_or_flipped_video_is_named(copy_of, how, edit, outcome):
+    folder = copy_of()
+    _edit_keypoints(folder, edit)
+    errors, warnings = _problems(folder)
+    message = _one(errors if outcome == "error" else warnings, "MidHip keypoints")
+    assert f"they would agree {how}" in message
+
+
+def test_a_camera_file_of_another_setup_is_an_error_even_where_the_chair_is_in_view(copy_of, tmp_path, capsys):
+    folder = copy_of()
+    text = (folder / "camera.yml").read_text()
+    rvec = re.search(r"rvec:.*?data: \[([^\]]*)\]", text, re.S)
+    degrees = ", ".join(repr(float(v) * 180 / np.pi) for v in rvec.group(1).split(","))
+    (folder / "camera.yml").write_text(text[:rvec.start(1)] + " " + degrees + " " + text[rvec.end(1):])
+    errors, _ = _problems(folder)
+    _one(errors, "RWrist keypoints", "the camera does not see what the robot measures")
+    assert _estimate(folder, tmp_path / "out") == 2
+    assert "RWrist keypoints" in capsys.readouterr().err
+    # camera alone, the robot's disagreement is a warning (the robot may be the wrong one)
+    _, warnings = _problems(folder, "camera")
+    assert "is not used with --sensors camera" in _one(warnings, "RWrist keypoints")
+
+
+def test_a_stand_in_robot_listed_unknown_is_not_compared(copy_of):
+    folder = copy_of()
+    _edit_keypoints(folder, lambda k: k * [0.5, 0.5, 1.0])
+    _replace(folder / "session.toml", 'task = "a"', 'task = "a"\nunknown = ["geometry.world_robot"]')
+    errors, _ = _problems(folder)
+    assert not [m for m in errors if "RWrist keypoints" in m]
+    _one(errors, "MidHip keypoints")
+
+
+# The clocks.
+
+
+@pytest.mark.parametrize("offset", [0.3, -0.5])
+def test_camera_and_robot_clocks_offset_are_a_warning_with_the_offset(copy_of, tmp_path, offset):
+    folder = copy_of()
+    _edit_table(folder / "frames.csv", lambda d: d + [0.0, offset], integer_columns=1)
+    _, warnings = _problems(folder)
+    message = _one(warnings, "agree best with the stylus")
+    found = re.search(r"taken at t ([+-]) ([\d.]+) s on the robot's clock", message)
+    shift = float(found.group(2)) * (1 if found.group(1) == "+" else -1)
+    assert abs(shift + offset) <= 0.07, message       # within two frames of the offset made
+    assert str(folder / "frames.csv") in message and "--estimate-time-offset" in message
+    assert _estimate(folder, tmp_path / "out") == 0
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    _one(summary["warnings"], "agree best with the stylus")
+    assert _estimate(folder, tmp_path / "strict", "--strict") == 2
+
+
+def test_a_reference_on_another_clock_is_a_warning_and_no_deviation(copy_of, tmp_path):
+    folder = copy_of()
+    _edit_table(folder / "reference.csv", lambda d: d + np.eye(1, d.shape[1]) * 100.0)
+    _, warnings = _problems(folder)
+    message = _one(warnings, "reference.csv")
+    assert "do not overlap the camera frames" in message and "no comparison with it is reported" in message
+    assert _estimate(folder, tmp_path / "out") == 0          # was: a bare "no deviations to summarise"
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert "deviation_from_reference_deg" not in summary
+    _one(summary["warnings"], "reference.csv", "do not overlap")
+
+
+# The robot over time.
+
+
+def test_a_jump_in_the_robot_positions_is_a_warning_naming_the_line(copy_of):
+    folder = copy_of()
+    _edit_table(folder / "robot.csv", lambda d: d + (np.arange(len(d)) >= 300)[:, None] * np.eye(1, d.shape[1], 1)
+                * 0.3)
+    _, warnings = _problems(folder)
+    message = _one(warnings, "a tracking glitch or a re-homed robot")
+    assert re.search(r"robot.csv line 302: the stylus point moves 0.3\d* m in 0.005 s from line 301", message)
+
+
+def test_a_stalled_robot_logger_is_a_warning_naming_the_lines(copy_of):
+    folder = copy_of()
+
+    def stall(d):
+        d[200:400, 1:] = d[200, 1:]
+        return d
+    _edit_table(folder / "robot.csv", stall)
+    _, warnings = _problems(folder)
+    message = _one(warnings, "a stalled logger")
+    assert "robot.csv lines 202 to 401: the same pose repeats for 0.995 s" in message
+
+
+def test_a_robot_slower_than_the_camera_is_a_warning(copy_of, tmp_path):
+    folder = copy_of()
+    _edit_table(folder / "robot.csv", lambda d: d[::40])
+    _, warnings = _problems(folder)
+    assert "5 robot samples per second, fewer than the camera's 30 frames per second" in \
+        _one(warnings, "robot samples per second")
+    assert _problems(folder, "robot")[1] == []
+
+
+# The fixed geometry.
+
+
+def test_a_grasp_offset_beyond_the_hand_is_an_error(copy_of):
+    folder = copy_of()
+    text = (folder / "session.toml").read_text()
+    head, tail = text.split("[geometry.grasp_stylus]")
+    (folder / "session.toml").write_text(head + "[geometry.grasp_stylus]" +
+                                         tail.replace("translation_m = [0.0, 0.0, 0.0]", "translation_m = [0.0, 0.0, 0.5]"))
+    errors, _ = _problems(folder)
+    assert "[geometry.grasp_stylus] translation_m = [0.0, 0.0, 0.5] puts the stylus point 0.5 m from the grasp " \
+        "point: expected metres, within 0.25 m" in _one(errors, "grasp_stylus")
+
+
+def test_a_chair_quaternion_in_xyzw_order_is_a_warning_naming_the_order(copy_of):
+    folder = copy_of()
+    _replace(folder / "session.toml", "quaternion_wxyz = [0.7071067811865476, 0.7071067811865475, 0.0, 0.0]",
+             "quaternion_wxyz = [0.7071067811865475, 0.0, 0.0, 0.7071067811865476]")
+    _, warnings = _problems(folder)
+    message = _one(warnings, "[geometry.world_pelvis]")
+    assert "up axis (y) is 90 deg from the world's up (z)" in message and "read as [x, y, z, w]" in message
