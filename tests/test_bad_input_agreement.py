@@ -235,3 +235,35 @@ def test_a_chair_quaternion_in_xyzw_order_is_a_warning_naming_the_order(copy_of)
     _, warnings = _problems(folder)
     message = _one(warnings, "[geometry.world_pelvis]")
     assert "up axis (y) is 90 deg from the world's up (z)" in message and "read as [x, y, z, w]" in message
+
+
+# graphpose import robot of a log whose columns or units were given wrong.
+
+
+def _log_from(valid: Path, path: Path, rows: slice = slice(None)) -> None:
+    data = np.loadtxt(valid / "robot.csv", delimiter=",", skiprows=1, ndmin=2)[rows, :8]
+    path.write_text("t,x,y,z,qw,qx,qy,qz\n" + "\n".join(",".join(repr(float(v)) for v in row) for row in data) + "\n")
+
+
+def test_an_import_with_swapped_position_columns_is_caught_by_the_check(valid, copy_of, tmp_path):
+    folder = copy_of()
+    _log_from(valid, tmp_path / "log.csv")
+    assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), "--time", "t",
+                 "--position", "y,x,z", "--quaternion", "qw,qx,qy,qz"]) == 0
+    shutil.copy(tmp_path / "robot.csv", folder / "robot.csv")
+    _, warnings = _problems(folder)
+    assert "from where robot.csv's stylus puts the wrist" in _one(warnings, "RWrist keypoints")
+
+
+def test_an_import_of_one_pose_or_of_times_in_a_wrong_unit_names_the_file(valid, copy_of, tmp_path, capsys):
+    _log_from(valid, tmp_path / "one.csv", slice(0, 1))
+    argv = ["--time", "t", "--position", "x,y,z", "--quaternion", "qw,qx,qy,qz"]
+    assert main(["import", "robot", str(tmp_path / "one.csv"), "--out", str(tmp_path / "r1.csv"), *argv]) == 2
+    assert f"{tmp_path / 'one.csv'}: 1 pose; differentiating a twist needs at least 2" in capsys.readouterr().err
+    _log_from(valid, tmp_path / "log.csv")
+    argv[1] = "t:ms"                                   # the log is in seconds
+    assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), *argv]) == 0
+    folder = copy_of()
+    shutil.copy(tmp_path / "robot.csv", folder / "robot.csv")
+    errors, _ = _problems(folder)
+    assert "the times are too close together to be seconds" in _one(errors, "robot.csv")

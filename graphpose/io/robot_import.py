@@ -194,6 +194,9 @@ def import_robot_log(path: str | os.PathLike, *, time: str, position: str, quate
         w = _columns(path, header, rows, w_spec, "--angular-velocity") * ANGULAR_UNITS[w_spec.unit]
         how = "the twist as logged"
     else:
+        if len(t) < 2:
+            raise ValueError(f"{path}: {len(t)} pose{'s' if len(t) != 1 else ''}; differentiating a twist needs at "
+                             "least 2")
         v, w, how = twist_from_poses(t, p, R, smooth_s)
         how = f"the twist differentiated from the poses: {how}"
     return RobotStream(t, p, R, v, w), how

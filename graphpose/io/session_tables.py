@@ -305,9 +305,9 @@ def _check_period(table: _Table, period: float, bounds: tuple[float, float], wha
     low, high = bounds
     if not np.isfinite(period) or low <= period <= high:
         return
-    guess = "milliseconds" if period > high else "not seconds"
-    raise ValueError(f"{table.path}: a median of {period:.4g} s per {what} ({1 / period:.4g} {rate}): the times look "
-                     f"like {guess}; expected seconds ({low:g} to {high:g} s per {what})")
+    guess = "look like milliseconds" if period > high else "are too close together to be seconds"
+    raise ValueError(f"{table.path}: a median of {period:.4g} s per {what} ({1 / period:.4g} {rate}): the times "
+                     f"{guess}; expected seconds ({low:g} to {high:g} s per {what})")
 
 
 # robot.csv
