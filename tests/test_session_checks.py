@@ -314,8 +314,10 @@ def test_check_reports_a_real_session(tmp_path):
     assert re.search(r"frames.csv: 100 frames \(0..99\), 0.000 s to 1.650 s \(1.65 s\), 60.00 fps", out)
     assert re.search(r"RShoulder\s+100.0%\s+\d+.\d%\s+0.\d{3}", out)
     assert re.search(r"MidHip\s+\d+.\d%", out)
-    assert "problems: 0 error(s), 1 warning(s)" in out     # the stand-in robot's base, listed unknown
+    # the stand-in robot's base, listed unknown; a balancing (standing) participant's hips off the "chair"
+    assert "problems: 0 error(s), 2 warning(s)" in out
     assert "geometry.world_robot" in out.split("problems:")[1]
+    assert "MidHip keypoints lie a median 0.1" in out.split("problems:")[1]
     code, out, _ = run_check(["--json", str(folder)])
     report = json.loads(out)
     assert code == 0 and report["keypoints"]["people_per_frame"] == {"2": 99, "3": 1}
