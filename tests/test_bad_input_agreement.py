@@ -221,8 +221,8 @@ def test_a_grasp_offset_beyond_the_hand_is_an_error(copy_of):
     folder = copy_of()
     text = (folder / "session.toml").read_text()
     head, tail = text.split("[geometry.grasp_stylus]")
-    (folder / "session.toml").write_text(head + "[geometry.grasp_stylus]" +
-                                         tail.replace("translation_m = [0.0, 0.0, 0.0]", "translation_m = [0.0, 0.0, 0.5]"))
+    tail = tail.replace("translation_m = [0.0, 0.0, 0.0]", "translation_m = [0.0, 0.0, 0.5]")
+    (folder / "session.toml").write_text(head + "[geometry.grasp_stylus]" + tail)
     errors, _ = _problems(folder)
     assert "[geometry.grasp_stylus] translation_m = [0.0, 0.0, 0.5] puts the stylus point 0.5 m from the grasp " \
         "point: expected metres, within 0.25 m" in _one(errors, "grasp_stylus")
