@@ -130,6 +130,7 @@ def test_a_camera_file_of_another_setup_is_an_error_even_where_the_chair_is_in_v
     folder = copy_of()
     text = (folder / "camera.yml").read_text()
     rvec = re.search(r"rvec:.*?data: \[([^\]]*)\]", text, re.S)
+    assert rvec is not None, text
     degrees = ", ".join(repr(float(v) * 180 / np.pi) for v in rvec.group(1).split(","))
     (folder / "camera.yml").write_text(text[:rvec.start(1)] + " " + degrees + " " + text[rvec.end(1):])
     errors, _ = _problems(folder)
@@ -160,6 +161,7 @@ def test_camera_and_robot_clocks_offset_are_a_warning_with_the_offset(copy_of, t
     _, warnings = _problems(folder)
     message = _one(warnings, "agree best with the stylus")
     found = re.search(r"taken at t ([+-]) ([\d.]+) s on the robot's clock", message)
+    assert found is not None, message
     shift = float(found.group(2)) * (1 if found.group(1) == "+" else -1)
     assert abs(shift + offset) <= 0.07, message       # within two frames of the offset made
     assert str(folder / "frames.csv") in message and "--estimate-time-offset" in message
