@@ -539,3 +539,30 @@ def test_segmented_marginals_from_the_band_when_a_direction_is_unobserved(monkey
     assert np.allclose(segmented.q, whole.q, rtol=0, atol=1e-9)
     assert segmented.q_std is not None and whole.q_std is not None
     assert np.allclose(segmented.q_std, whole.q_std, rtol=1e-6)
+
+
+def test_the_marginals_leave_out_the_limit_hinges_curvature(rng):
+    """An optimum pressing on a joint limit reports the data's deviation there, not the hinge's
+    stiffness; inside the limits nothing changes."""
+    from solvers.factor_graph.segments import Segments
+    from solvers.factor_graph.smoother import without_limit_curvature
+    from solvers.numerics.gtsam_graphs import marginal_covariances
+
+    sp, X_true = model_session(rng, duration=0.5)
+    sp = sp.with_prior(X_true[0])
+    limit_std = sp.problem.limit_std
+    inside = sp.evaluate(X_true)
+    assert without_limit_curvature(inside, X_true, limit_std) is inside
+    X = X_true.copy()
+    X[:, 6] = -1e-3                                   # elbow just past its lower limit (0), at every knot
+    ev = sp.evaluate(X)
+    free = without_limit_curvature(ev, X, limit_std)
+    assert np.all(ev.limit_jacobian()[:, 6] > 0) and not free.limit_jacobian().any()
+    with_hinge = np.sqrt(marginal_covariances(sp, ev)[:, 6, 6])
+    data_only = np.sqrt(marginal_covariances(sp, free)[:, 6, 6])
+    assert np.all(with_hinge < 1.01 * limit_std) and np.all(data_only > 3 * with_hinge)
+    # the same on the segmented problem's assembled blocks
+    linearised = Segments(sp, 8).linearise(X)
+    blocks = without_limit_curvature(linearised, X, limit_std)
+    j = np.arange(N_JOINTS)
+    np.testing.assert_allclose(linearised.D[:, j, j] - blocks.D[:, j, j], ev.limit_jacobian() ** 2)

@@ -28,7 +28,7 @@ from dataclasses import asdict, replace
 import numpy as np
 
 from graphpose.model.estimate import Estimate
-from graphpose.model.joints import N_JOINTS
+from graphpose.model.joints import N_JOINTS, limit_residual
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingProblem, initial_trajectory
 from solvers.factor_graph.config import SmootherConfig
@@ -54,6 +54,7 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
     P = None
     if config.marginals:
         start = time.perf_counter()
+        ev = without_limit_curvature(ev, X, sp.problem.limit_std)
 
         def marginals(regularisation: float) -> np.ndarray:
             if isinstance(ev, LinearisedSegments):
@@ -70,6 +71,24 @@ def smooth(sp: SmoothingProblem, X0: np.ndarray, config: SmootherConfig = Smooth
             diagnostics["keypoint_offset_std_m"] = config.keypoint_offset_std_m
         diagnostics["marginals_s"] = time.perf_counter() - start
     return X, P, diagnostics
+
+
+def without_limit_curvature(ev, X: np.ndarray, limit_std: float):
+    """The Gauss-Newton information at the optimum ``X`` without the joint-limit hinges' curvature,
+    for the marginals. The hinge stands in for a hard limit; where an optimum presses on one, its
+    curvature (1 / ``limit_std`` squared) would report the joint known to a fraction of a degree,
+    where the posterior is the data's, cut off at the limit. Without it the deviation is the
+    data's own: at a limit an upper bound of the truncated posterior's, elsewhere unchanged (the
+    hinge is zero inside the limits)."""
+    _, hinge = limit_residual(X[:, :N_JOINTS], limit_std)
+    if not hinge.any():
+        return ev
+    if isinstance(ev, LinearisedSegments):
+        D = ev.D.copy()
+        j = np.arange(N_JOINTS)
+        D[:, j, j] -= hinge**2
+        return ev._replace(D=D)
+    return ev._replace(limit_d=np.zeros_like(ev.limit_jacobian()))
 
 
 def run_smoother(session, problem: Problem, config: SmootherConfig = SmootherConfig(), seed: int = 0,
