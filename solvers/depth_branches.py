@@ -105,3 +105,37 @@ def choose_branch(first: Estimate, *others: Estimate, rows: int) -> Estimate:
               "joint_difference_deg_median": np.rad2deg(np.median(widest, axis=0)).tolist()}
     diagnostics = dict(best.diagnostics, depth_branches=report)
     return replace(best, q_std=q_std, diagnostics=diagnostics)
+
+
+MIRROR_REACH_M = 0.02
+"""A mirrored posture counts where inverse kinematics puts its elbow and wrist within this of
+their mirrored positions (elsewhere the joint limits or the segment lengths rule the mirror out)."""
+
+
+def with_mirror_spread(estimate: Estimate, body, camera) -> Estimate:
+    """``estimate`` (camera alone) with deviations that hold its arm's depth mirrors too.
+
+    One camera sees the elbow and the wrist only along their rays: each segment's mirror in
+    depth projects onto the same pixels, so only the joint limits, the motion prior and the
+    model's rigid body tell the branches apart, and on real bodies the smoother's pick is
+    wrong often enough (an arm mirrored 0.2 m off, reported to a few degrees). So wherever a
+    mirror is kinematically possible (:data:`MIRROR_REACH_M`), the joints' deviations grow to
+    the distance from it, for every branch of :data:`BRANCHES`: ``q_std = sqrt(q_std^2 + d^2)``
+    with ``d`` the largest difference. The point estimate stays the best fit.
+    ``diagnostics["depth_branches"]["mirror_frames"]`` is the share of frames widened."""
+    widest = np.zeros_like(estimate.q)
+    reached_any = np.zeros(len(estimate.t), dtype=bool)
+    i_e, i_w = LANDMARKS.index("RElbow"), LANDMARKS.index("RWrist")
+    for elbow, wrist in BRANCHES:
+        targets = mirrored_landmarks(estimate, body, camera, elbow, wrist)
+        mirror = mirrored_start(estimate, body, camera, elbow, wrist)
+        reached = forward_kinematics(body, mirror.q).landmarks
+        miss = np.maximum(np.linalg.norm(reached[:, i_e] - targets[:, i_e], axis=1),
+                          np.linalg.norm(reached[:, i_w] - targets[:, i_w], axis=1))
+        ok = miss < MIRROR_REACH_M
+        reached_any |= ok
+        widest = np.maximum(widest, np.where(ok[:, None], np.abs(mirror.q - estimate.q), 0.0))
+    base = np.zeros_like(estimate.q) if estimate.q_std is None else estimate.q_std
+    report = dict(estimate.diagnostics.get("depth_branches", {}), mirror_frames=float(np.mean(reached_any)))
+    return replace(estimate, q_std=np.sqrt(base**2 + widest**2),
+                   diagnostics=dict(estimate.diagnostics, depth_branches=report))

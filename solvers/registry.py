@@ -23,7 +23,7 @@ from graphpose.io.session import session_until, thinned_robot
 from graphpose.model.estimate import Estimate
 from graphpose.model.problem import Problem
 from graphpose.model.smoothing import SmoothingConfig
-from solvers.depth_branches import BRANCHES, choose_branch, mirrored_start
+from solvers.depth_branches import BRANCHES, choose_branch, mirrored_start, with_mirror_spread
 from solvers.protocol import OnlineEstimator, OnlineEstimatorFactory, Progress, WarmStart
 from solvers.shoulder_branch import with_other_shoulder_branch
 
@@ -439,7 +439,7 @@ def _both_depth_branches(session, problem: Problem, options: BackendOptions, est
                            initial=mirrored_start(estimate, problem.body, session.camera, elbow, wrist))
               for elbow, wrist in BRANCHES]
     rows = int(np.isfinite(session.keypoints.pixels).sum()) + 2 * len(estimate.q[0]) * max(len(estimate.t) - 1, 1)
-    chosen = choose_branch(estimate, *others, rows=rows)
+    chosen = with_mirror_spread(choose_branch(estimate, *others, rows=rows), problem.body, session.camera)
     chosen.diagnostics["depth_branches"]["seconds"] = time.perf_counter() - started
     return chosen
 
@@ -513,6 +513,8 @@ def _nlp(session, problem: Problem, options: BackendOptions, progress: Progress 
     estimate = run_nlp(session, nlp_problem, nlp_config(options), options.seed, progress, initial=initial)
     if psd is not None:
         estimate.diagnostics["motion_psd"] = psd
+    if problem.uses_keypoints and not problem.uses_stylus and estimate.q_std is not None:
+        estimate = with_mirror_spread(estimate, nlp_problem.body, session.camera)
     return _timed_start(estimate, "warm_start_s", start_s)
 
 

@@ -89,7 +89,8 @@ def test_the_camera_only_smoother_on_real_files_reports_the_unobserved_wrist_as_
     assert estimate.diagnostics["marginals_from"] == "block-tridiagonal"
     unobserved = np.median(estimate.q_std[:, UNOBSERVED])
     assert unobserved > np.radians(30.0)
-    assert unobserved > 10 * np.median(estimate.q_std[:, OBSERVED])
+    # the observed arm joints' deviations hold the arm's depth mirrors (tens of degrees), still far below
+    assert unobserved > 3 * np.median(estimate.q_std[:, OBSERVED])
 
 
 def test_the_camera_only_nlp_on_real_files_estimates_every_frame(real_camera_session):

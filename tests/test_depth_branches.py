@@ -8,7 +8,7 @@ from graphpose.model.estimate import Estimate
 from graphpose.model.kinematics import LANDMARKS, forward_kinematics
 from graphpose.model.problem import problem_for_session
 from graphpose.sim.simulate import SimulationSettings, simulate_session
-from solvers.depth_branches import choose_branch, mirrored_landmarks, mirrored_start
+from solvers.depth_branches import BRANCHES, choose_branch, mirrored_landmarks, mirrored_start
 from solvers.registry import BackendOptions, backend
 
 S, E, W = (LANDMARKS.index(n) for n in ("RShoulder", "RElbow", "RWrist"))
@@ -93,3 +93,30 @@ def test_each_arm_segment_flips_on_its_own():
     np.testing.assert_allclose(forearm_only[:, E], original[:, E])
     assert np.median(np.linalg.norm(forearm_only[:, W] - original[:, W], axis=1)) > 0.01
     np.testing.assert_allclose(camera.project(forearm_only[:, W])[0], camera.project(original[:, W])[0], atol=1e-6)
+
+
+def test_the_reported_spread_holds_the_arms_depth_mirror():
+    from solvers.depth_branches import MIRROR_REACH_M, with_mirror_spread
+
+    estimate, body, camera, _ = _true_arm()
+    narrow = Estimate(estimate.t, estimate.q, estimate.qdot, np.full_like(estimate.q, np.deg2rad(1.0)),
+                      backend="smoother", diagnostics={"depth_branches": {"tied": 0}})
+    wide = with_mirror_spread(narrow, body, camera)
+    assert wide.diagnostics["depth_branches"]["tied"] == 0           # the report is extended, not replaced
+    share = wide.diagnostics["depth_branches"]["mirror_frames"]
+    assert 0.5 < share <= 1.0
+    np.testing.assert_array_equal(wide.q, narrow.q)                  # the point estimate stays
+    assert np.all(wide.q_std >= narrow.q_std)
+    reached_somewhere = False
+    for elbow, wrist in BRANCHES:
+        mirror = mirrored_start(estimate, body, camera, elbow, wrist)
+        reached = forward_kinematics(body, mirror.q).landmarks
+        target = mirrored_landmarks(estimate, body, camera, elbow, wrist)
+        ok = (np.linalg.norm(reached[:, E] - target[:, E], axis=1) < MIRROR_REACH_M) & \
+            (np.linalg.norm(reached[:, W] - target[:, W], axis=1) < MIRROR_REACH_M)
+        reached_somewhere |= bool(ok.any())
+        # where a mirror is reached, each joint's deviation covers the distance to it
+        assert np.all(wide.q_std[ok] >= np.abs(mirror.q[ok] - narrow.q[ok]) - 1e-12)
+    assert reached_somewhere
+    # the arm's deviations grew well beyond the 1 deg given (the mirrors are far in depth)
+    assert np.median(np.rad2deg(wide.q_std[:, 3:7])) > 5.0
