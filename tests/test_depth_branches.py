@@ -106,6 +106,7 @@ def test_the_reported_spread_holds_the_arms_depth_mirror():
     share = wide.diagnostics["depth_branches"]["mirror_frames"]
     assert 0.5 < share <= 1.0
     np.testing.assert_array_equal(wide.q, narrow.q)                  # the point estimate stays
+    assert wide.q_std is not None and narrow.q_std is not None
     assert np.all(wide.q_std >= narrow.q_std)
     reached_somewhere = False
     for elbow, wrist in BRANCHES:
