@@ -227,8 +227,8 @@ def check_keypoint_values(people: np.ndarray, layout: KeypointLayout, where: str
 
 def _read_bytes(path: str) -> bytes:
     try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_JSON_BYTES + 1)
+        with open(path, "rb") as f:     # a buffer of the file's size, not of the largest one accepted
+            data = f.read(min(os.fstat(f.fileno()).st_size, MAX_JSON_BYTES) + 1)
     except OSError as exc:
         raise ValueError(f"{path}: cannot read ({exc.strerror})") from None
     if len(data) > MAX_JSON_BYTES:
@@ -254,6 +254,46 @@ def read_openpose_json(path: str | os.PathLike, layout: KeypointLayout | str, *,
                                                                 image_size=image_size))
 
 
+class FramePeople(Sequence[np.ndarray]):
+    """The people of each frame, as views into one packed array (no array object per frame held).
+
+    ``packed`` is (N, K, 3), the people of every frame one after the other; ``counts`` (F,) how
+    many belong to each frame. Item ``f`` is frame ``f``'s (counts[f], K, 3) view; a slice gives a
+    tuple of views."""
+
+    def __init__(self, packed: np.ndarray, counts: np.ndarray):
+        counts = np.asarray(counts, dtype=np.int64)
+        if counts.ndim != 1 or np.any(counts < 0) or int(counts.sum()) != len(packed):
+            raise ValueError(f"frame people: {len(packed)} people, but counts {counts.shape} summing to "
+                             f"{int(counts.sum()) if counts.ndim == 1 else '?'}")
+        self.packed, self.counts = packed, counts
+        self.starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64) if len(counts) else counts
+
+    def __len__(self) -> int:
+        return len(self.counts)
+
+    def __getitem__(self, index):  # type: ignore[override]
+        if isinstance(index, slice):
+            return tuple(self[f] for f in range(*index.indices(len(self))))
+        f = range(len(self))[index]     # an IndexError past either end, negative indices from the end
+        start = int(self.starts[f])
+        return self.packed[start:start + int(self.counts[f])]
+
+    def take(self, frames: np.ndarray) -> FramePeople:
+        """The people of ``frames`` (indices), in that order."""
+        frames = np.asarray(frames, dtype=np.int64)
+        if np.array_equal(frames, np.arange(len(self))):
+            return self
+        counts = self.counts[frames]
+        rows = np.repeat(self.starts[frames] - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) \
+            + np.arange(int(counts.sum()))
+        return FramePeople(self.packed[rows], counts)
+
+    def row(self, frames: np.ndarray, person: np.ndarray) -> np.ndarray:
+        """Indices into ``packed`` of person ``person[i]`` of frame ``frames[i]``."""
+        return self.starts[np.asarray(frames, dtype=np.int64)] + np.asarray(person, dtype=np.int64)
+
+
 @dataclass(frozen=True, eq=False)
 class OpenPoseFolder:
     """The readable frames of an OpenPose output folder, sorted by frame number."""
@@ -264,8 +304,8 @@ class OpenPoseFolder:
     """(F,) frame numbers, strictly increasing."""
     files: tuple[str, ...]
     """(F,) file names (in ``folder``)."""
-    people: tuple[np.ndarray, ...]
-    """(F,) arrays (P_f, layout.size, 3), see :class:`OpenPoseFrame`."""
+    people: FramePeople
+    """(F,) arrays (P_f, layout.size, 3), see :class:`OpenPoseFrame`, packed in one array."""
     rejected: tuple[tuple[str, int | None, str], ...] = ()
     """Files that could not be used: (file name, frame number or None, the error message)."""
     ignored: tuple[str, ...] = ()
@@ -277,7 +317,7 @@ class OpenPoseFolder:
     @property
     def people_counts(self) -> np.ndarray:
         """(F,) number of people per frame."""
-        return np.array([len(p) for p in self.people], dtype=np.int64)
+        return self.people.counts
 
 
 def list_openpose_files(folder: str | os.PathLike) -> tuple[list[str], list[str]]:
@@ -333,7 +373,11 @@ def read_openpose_folder(folder: str | os.PathLike, layout: KeypointLayout | str
         if f0 == f1:
             raise ValueError(f"{folder}: {n0} and {n1} both hold frame {f0}")
     base = os.fspath(folder)
-    frames, files, people = [], [], []
+    # Each file's people go straight into one growing array: a long recording's frames are not
+    # held as an array object each beside the parser's short-lived ones.
+    packed = np.empty((len(numbered), layout.size, 3))
+    used = 0
+    frames, files, counts = [], [], []
     for frame, name in numbered:
         path = os.path.join(base, name)
         try:
@@ -344,14 +388,19 @@ def read_openpose_folder(folder: str | os.PathLike, layout: KeypointLayout | str
                 raise
             rejected.append((name, frame, str(exc)))
             continue
+        if used + len(arr) > len(packed):
+            packed = np.concatenate([packed[:used], np.empty((max(len(packed), len(arr)), layout.size, 3))])
+        packed[used:used + len(arr)] = arr
+        used += len(arr)
         frames.append(frame)
         files.append(name)
-        people.append(arr)
+        counts.append(len(arr))
+    packed = packed[:used].copy() if used < len(packed) else packed
+    people = FramePeople(packed, np.array(counts, dtype=np.int64))
     # The numbers of every frame at once; a frame that fails is checked again for its message.
-    counts = [len(p) for p in people]
-    if sum(counts):
-        ok = _values_ok(np.concatenate(people), image_size)
-        bad_frames = np.unique(np.repeat(np.arange(len(people)), counts)[~ok])
+    if used:
+        ok = _values_ok(packed, image_size)
+        bad_frames = np.unique(np.repeat(np.arange(len(people)), people.counts)[~ok])
         drop = set()
         for i in bad_frames.tolist():
             try:
@@ -363,9 +412,9 @@ def read_openpose_folder(folder: str | os.PathLike, layout: KeypointLayout | str
                 drop.add(i)
         if drop:
             keep = [i for i in range(len(people)) if i not in drop]
-            frames, files, people = [frames[i] for i in keep], [files[i] for i in keep], [people[i] for i in keep]
+            frames, files, people = [frames[i] for i in keep], [files[i] for i in keep], people.take(np.array(keep))
     rejected.sort(key=lambda r: (r[1] is None, r[1] if r[1] is not None else 0, r[0]))
-    return OpenPoseFolder(folder, layout, np.array(frames, dtype=np.int64), tuple(files), tuple(people),
+    return OpenPoseFolder(folder, layout, np.array(frames, dtype=np.int64), tuple(files), people,
                           tuple(rejected), tuple(ignored))
 
 

@@ -34,7 +34,7 @@ from graphpose.io.openpose import (
     read_openpose_folder,
     track_operator,
 )
-from graphpose.io.session import KeypointStream, RobotStream, Session
+from graphpose.io.session import KeypointStream, PostureTrack, RobotStream, Session
 from graphpose.io.session_tables import (  # noqa: F401  (re-exported: the session API in one place)
     ABSURD_FACTOR,
     DEFAULT_FILES,
@@ -156,14 +156,13 @@ def operator_keypoints(openpose: OpenPoseFolder, frames: FrameTimes, camera: Cam
         raise ValueError(f"{folder}: no frame has both a usable keypoint file and a time in {frames.path.name}")
     frame = openpose.frames[keep]
     t = frames.t[np.searchsorted(frames.frame, frame)]
-    people = [openpose.people[i] for i in keep]
+    people = openpose.people.take(keep)
     anchor, anchor_neck = chair_pixels(camera, T_world_pelvis, lengths)
     track = track_operator(people, openpose.layout, anchor, anchor_neck_px=anchor_neck)
     K = openpose.layout.size
     chosen = np.zeros((len(keep), K, 3))
-    detected = track.index >= 0
-    if detected.any():
-        chosen[detected] = np.stack([people[i][track.index[i]] for i in np.flatnonzero(detected)])
+    detected = np.flatnonzero(track.index >= 0)
+    chosen[detected] = people.packed[people.row(detected, track.index[detected])]
     pixels, confidence = landmark_pixels(chosen, openpose.layout, OBSERVED_LANDMARKS)
     ambiguous = frame[track.ambiguous]
     if len(ambiguous):
@@ -201,22 +200,34 @@ def read_session(path: str | os.PathLike, *, strict: bool = False,
     if not has_camera and not has_robot:
         raise ValueError(f"{folder}: neither keypoints ({config.files['keypoints'].name}/ and "
                          f"{config.files['frames'].name}) nor {config.files['robot'].name}: nothing to estimate from")
-    if has_camera or config.files["camera"].exists():
-        camera = read_session_camera(config.files["camera"])
-    else:   # robot-only: the keypoint sensor is never used; the bundled camera stands in for it
-        camera = read_session_camera(DEFAULT_CAMERA)
+    camera = read_session_camera(config.files["camera"]) if has_camera or config.files["camera"].exists() else None
+    keypoints = None
     if has_camera:
+        assert camera is not None
         frames = read_frames_csv(config.files["frames"])
         openpose = read_openpose_folder(config.files["keypoints"], config.layout, image_size=camera.image_size,
                                         on_error="skip")
         keypoints, _ = operator_keypoints(openpose, frames, camera, config.T_world_pelvis, config.subject.lengths,
                                           strict=strict, max_bad_fraction=max_bad_fraction)
-    else:
+        del openpose        # the operator's landmarks are kept, not every person's keypoints
+    robot = read_robot_csv(config.files["robot"]) if has_robot else None
+    reference = read_reference_csv(config.files["reference"]) if config.files["reference"].exists() else None
+    return session_of_parts(folder, config, camera, keypoints, robot, reference)
+
+
+def session_of_parts(folder: Path, config: SessionConfig, camera: Camera | None, keypoints: KeypointStream | None,
+                     robot: RobotStream | None, reference: PostureTrack | None) -> Session:
+    """The :class:`Session` of a folder's parts, read (as :func:`read_session` reads them, or
+    ``graphpose check`` does): ``None`` for a stream the folder does not hold (an empty stream), or
+    for the camera of a robot-only session (the bundled camera stands in: its keypoints are never
+    used)."""
+    if camera is None:
+        camera = read_session_camera(DEFAULT_CAMERA)
+    if keypoints is None:
         keypoints = KeypointStream(np.zeros(0), np.zeros(0, np.int64), np.zeros((0, len(OBSERVED_LANDMARKS), 2)),
                                    np.zeros((0, len(OBSERVED_LANDMARKS))), OBSERVED_LANDMARKS, config.layout)
-    robot = read_robot_csv(config.files["robot"]) if has_robot else RobotStream(
-        np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
-    reference = read_reference_csv(config.files["reference"]) if config.files["reference"].exists() else None
+    if robot is None:
+        robot = RobotStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 3)))
     return Session(config.name, config.subject, camera, keypoints, robot, config.T_world_pelvis,
                    config.T_world_robot, config.T_grasp_stylus, config.task, reference, folder,
                    config.unknown)

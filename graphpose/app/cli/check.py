@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from graphpose.io.openpose import read_openpose_folder
+from graphpose.io.session import Session
 from graphpose.io.session_folder import (
     DEFAULT_FILES,
     MAX_BAD_FRACTION,
@@ -28,6 +29,7 @@ from graphpose.io.session_folder import (
     read_robot_csv,
     read_session_camera,
     read_session_toml,
+    session_of_parts,
     session_streams,
 )
 from graphpose.io.session_plausibility import USABLE_CONFIDENCE, Findings, check_setup
@@ -71,6 +73,14 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
     Raises:
         ValueError: ``path`` is not a folder.
     """
+    return inspected_session(path, max_bad_fraction=max_bad_fraction, sensors=sensors)[0]
+
+
+def inspected_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACTION,
+                      sensors: str | None = None) -> tuple[dict, Session | None]:
+    """:func:`inspect_session`'s report, and the session of the parts it read (what
+    :func:`graphpose.io.session_folder.read_session` reads; None when the report has an error):
+    a command that checks a session before using it reads the folder once."""
     folder = Path(path)
     if not folder.is_dir():
         raise ValueError(f"{folder}: session folder not found")
@@ -209,7 +219,7 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
             "position_max_m": robot.position.max(axis=0).tolist(),
         }
 
-    report["reference"] = None
+    report["reference"] = reference = None
     references = []
     if files["reference"].exists():
         reference = attempt(read_reference_csv, files["reference"])
@@ -243,7 +253,9 @@ def inspect_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRACT
                            sensors=sensors, references=tuple(references))
     report["errors"].extend(findings.errors)
     report["warnings"].extend(findings.warnings)
-    return report
+    if report["errors"] or config is None or (has_camera and stream is None) or (has_robot and robot is None):
+        return report, None
+    return report, session_of_parts(folder, config, camera, stream, robot, reference)
 
 
 def _fmt(value: float | None, unit: str = "", digits: int = 3) -> str:

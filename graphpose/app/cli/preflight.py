@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from graphpose.app.cli.check import inspect_session
+from graphpose.app.cli.check import inspect_session, inspected_session
 from graphpose.io.session import Session
 from graphpose.io.session_folder import SessionWarning, read_session
 from graphpose.io.session_plausibility import ROBOT_GAP_S, USABLE_CONFIDENCE
@@ -31,24 +31,31 @@ def session_report(path: str | Path, sensors: str, *, strict: bool = False) -> d
         ValueError: the first problem, naming its file, and how many more there are.
     """
     report = inspect_session(path, sensors=sensors)
-    problems = list(report["errors"]) + [f"{w} (--strict)" for w in report["warnings"] if strict]
-    if problems:
-        raise ValueError(problems_text(problems, path))
+    _raise_problems(report, path, strict)
     return report
 
 
+def _raise_problems(report: dict, path: str | Path, strict: bool) -> None:
+    problems = list(report["errors"]) + [f"{w} (--strict)" for w in report["warnings"] if strict]
+    if problems:
+        raise ValueError(problems_text(problems, path))
+
+
 def checked_session(path: str | Path, sensors: str, *, strict: bool = False) -> tuple[Session, dict]:
-    """The session at ``path``, read after :func:`session_report` passed; its warnings printed
-    (``warning: ...`` on stderr, one line each).
+    """The session at ``path`` after :func:`session_report`'s checks passed (the session of the
+    parts the checks read: the folder is read once); its warnings printed (``warning: ...`` on
+    stderr, one line each).
 
     Returns:
         the session, and the checks' record for summary.json: ``warnings`` (every message),
         ``dropped_frames`` and per-sensor ``coverage``.
     """
-    report = session_report(path, sensors, strict=strict)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", SessionWarning)    # the same problems, already in the report
-        session = read_session(path)
+    report, session = inspected_session(path, sensors=sensors)
+    _raise_problems(report, path, strict)
+    if session is None:     # (no error reported, yet a part missing: read_session names what is wrong)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", SessionWarning)    # the same problems, already in the report
+            session = read_session(path)
     for message in report["warnings"]:
         print(f"warning: {message}", file=sys.stderr)
     return session, {"warnings": list(report["warnings"]), "dropped_frames": _dropped(report),
