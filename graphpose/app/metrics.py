@@ -11,7 +11,7 @@ from graphpose.io.session_tables import read_reference_keypoints3d
 from graphpose.model.estimate import DeviationSummary as DeviationSummary  # the app's metrics in one place
 from graphpose.model.estimate import joint_deviation_deg as joint_deviation_deg
 from graphpose.model.estimate import summarise as summarise
-from graphpose.model.kinematics import LANDMARKS, forward_kinematics
+from graphpose.model.kinematics import LANDMARKS, landmark_track
 
 SCORED_LANDMARKS = ("Neck", "RShoulder", "RElbow", "RWrist", "Grasp")
 """The landmarks whose 3D error is reported (MidHip sits on the chair; Grasp is the stylus point)."""
@@ -56,7 +56,7 @@ def session_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> dict
     if path is None or not path.is_file():
         return None
     reference = read_reference_keypoints3d(path)
-    points = forward_kinematics(body, q).landmarks
+    points = landmark_track(body, q)
     return landmark_error_m(t, points, LANDMARKS, reference.t, reference.points, reference.landmarks)
 
 
@@ -67,8 +67,8 @@ def reference_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> di
     errors = session_landmark_errors(session, t, q, body)
     if errors is not None or session.reference is None:
         return errors
-    reference = forward_kinematics(body, session.reference.q).landmarks
-    points = forward_kinematics(body, q).landmarks
+    reference = landmark_track(body, session.reference.q)
+    points = landmark_track(body, q)
     return landmark_error_m(t, points, LANDMARKS, session.reference.t, reference, LANDMARKS)
 
 

@@ -26,7 +26,7 @@ from graphpose.io.files import check_output_folder, write_csv_atomic, write_text
 from graphpose.io.opensim_files import write_opensim_files
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS
-from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
+from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics, landmark_track
 
 TABLES = ("posture.csv", "keypoints3d.csv", "keypoints3d.trc", "posture.mot", "model.osim")
 """The files of an estimate beside its ``summary.json``, which records their SHA-256."""
@@ -45,14 +45,19 @@ def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary
     if estimate.q_std is not None:
         columns.append(np.rad2deg(estimate.q_std))
     write_csv_atomic(out / "posture.csv", posture_columns(estimate.q_std is not None), np.hstack(columns))
-    landmarks = forward_kinematics(body, estimate.q).landmarks
+    landmarks = landmark_track(body, estimate.q)
     write_csv_atomic(out / "keypoints3d.csv", keypoint_columns(),
                      np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
     write_opensim_files(out, estimate.t, estimate.q, landmarks, body)
-    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in TABLES}
+    digests = {name: _sha256(out / name) for name in TABLES}
     summary = {**summary, "segment_lengths_m": asdict(body.lengths),     # what keypoints3d.csv was computed with
                "files_sha256": digests}                                  # which tables this summary belongs with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
+
+
+def _sha256(path: Path) -> str:
+    with open(path, "rb") as f:     # in blocks: a long session's table is not held as bytes
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def keypoint_columns() -> list[str]:

@@ -7,7 +7,7 @@ import errno
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 
@@ -65,6 +65,15 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
     """Write ``text`` to ``path`` atomically (UTF-8)."""
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def write_lines_atomic(path: str | os.PathLike, lines: Iterable[str]) -> None:
+    """Write ``lines`` (each without its line end) to ``path`` atomically (UTF-8), one at a time:
+    the same file as :func:`write_text_atomic` of ``"\\n".join(lines) + "\\n"``."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        for line in lines:
+            f.write(line)
+            f.write("\n")
 
 
 def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: object, fmt: str = "%.9g") -> None:

@@ -20,12 +20,13 @@ Loading ``model.osim`` and playing ``posture.mot`` in OpenSim puts the markers o
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 from xml.sax.saxutils import escape
 
 import numpy as np
 
-from graphpose.io.files import write_text_atomic
+from graphpose.io.files import write_lines_atomic, write_text_atomic
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import CHAIN, LANDMARKS, BodyModel
 
@@ -51,32 +52,40 @@ def _check(t: np.ndarray, values: np.ndarray, shape_tail: tuple[int, ...], what:
 
 def trc_text(name: str, t: object, landmarks_world_m: object) -> str:
     """The ``.trc`` text of landmark trajectories ``(T, len(LANDMARKS), 3)`` (world frame, m)."""
+    return "\n".join(trc_lines(name, t, landmarks_world_m)) + "\n"
+
+
+def trc_lines(name: str, t: object, landmarks_world_m: object) -> Iterator[str]:
+    """The lines of :func:`trc_text` (without their line ends), one at a time."""
     t = np.asarray(t, dtype=float)
     points = np.asarray(landmarks_world_m, dtype=float)
     _check(t, points, (len(LANDMARKS), 3), "keypoints3d.trc")
     rate = f"{_nominal_rate(t):g}"
     markers = len(LANDMARKS)
     mm = 1000.0 * points @ Y_UP.T
-    lines = [f"PathFileType\t4\t(X/Y/Z)\t{name}",
-             "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
-             "\t".join([rate, rate, str(len(t)), str(markers), "mm", rate, "0", str(len(t))]),
-             "Frame#\tTime\t" + "\t\t\t".join(LANDMARKS) + "\t\t",
-             "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(markers))]
+    yield from [f"PathFileType\t4\t(X/Y/Z)\t{name}",
+                "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+                "\t".join([rate, rate, str(len(t)), str(markers), "mm", rate, "0", str(len(t))]),
+                "Frame#\tTime\t" + "\t\t\t".join(LANDMARKS) + "\t\t",
+                "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(markers))]
     for frame, (time, row) in enumerate(zip(t, mm.reshape(len(t), -1)), start=1):
-        lines.append(f"{frame}\t{time:.9g}\t" + "\t".join(f"{v:.9g}" for v in row))
-    return "\n".join(lines) + "\n"
+        yield f"{frame}\t{time:.9g}\t" + "\t".join(f"{v:.9g}" for v in row)
 
 
 def mot_text(name: str, t: object, q: object) -> str:
     """The ``.mot`` text of joint angles ``q`` (T, 10), rad, written in degrees."""
+    return "\n".join(mot_lines(name, t, q)) + "\n"
+
+
+def mot_lines(name: str, t: object, q: object) -> Iterator[str]:
+    """The lines of :func:`mot_text` (without their line ends), one at a time."""
     t = np.asarray(t, dtype=float)
     q = np.asarray(q, dtype=float)
     _check(t, q, (len(JOINTS),), "posture.mot")
-    lines = [name, "version=1", f"nRows={len(t)}", f"nColumns={1 + len(JOINTS)}", "inDegrees=yes", "endheader",
-             "\t".join(["time", *(j.name for j in JOINTS)])]
+    yield from [name, "version=1", f"nRows={len(t)}", f"nColumns={1 + len(JOINTS)}", "inDegrees=yes", "endheader",
+                "\t".join(["time", *(j.name for j in JOINTS)])]
     for time, row in zip(t, np.rad2deg(q)):
-        lines.append("\t".join([f"{time:.9g}", *(f"{v:.9g}" for v in row)]))
-    return "\n".join(lines) + "\n"
+        yield "\t".join([f"{time:.9g}", *(f"{v:.9g}" for v in row)])
 
 
 def _vec(v) -> str:
@@ -169,6 +178,7 @@ def osim_text(body: BodyModel, name: str = "graphpose") -> str:
 def write_opensim_files(out: str | Path, t: object, q: object, landmarks_world_m: object, body: BodyModel) -> None:
     """Write ``keypoints3d.trc``, ``posture.mot`` and ``model.osim`` into ``out`` (atomically)."""
     out = Path(out)
-    write_text_atomic(out / "keypoints3d.trc", trc_text("keypoints3d.trc", t, landmarks_world_m))
-    write_text_atomic(out / "posture.mot", mot_text("posture", t, q))
+    # line by line: a long session's text is never held whole
+    write_lines_atomic(out / "keypoints3d.trc", trc_lines("keypoints3d.trc", t, landmarks_world_m))
+    write_lines_atomic(out / "posture.mot", mot_lines("posture", t, q))
     write_text_atomic(out / "model.osim", osim_text(body))

@@ -342,6 +342,23 @@ def landmark_positions(body: BodyModel, q: object) -> np.ndarray:
     return np.array(frames.landmarks, dtype=float).reshape(q.shape[:-1] + (len(LANDMARKS), 3))
 
 
+LANDMARK_BLOCK = 2048
+"""Postures per block of :func:`landmark_track`."""
+
+
+def landmark_track(body: BodyModel, q: object) -> np.ndarray:
+    """(T, 6, 3) the landmarks of postures ``q`` (T, 10): ``forward_kinematics(body, q).landmarks``
+    (the same numbers), evaluated :data:`LANDMARK_BLOCK` postures at a time, so that a long
+    session's chain (a few dozen arrays of its length) is never held at once."""
+    q = np.asarray(q, dtype=float)
+    if q.ndim != 2 or q.shape[1] != N_JOINTS:
+        raise ValueError(f"expected postures of shape (T, {N_JOINTS}), got {q.shape}")
+    out = np.empty((len(q), len(LANDMARKS), 3))
+    for start in range(0, len(q), LANDMARK_BLOCK):
+        out[start:start + LANDMARK_BLOCK] = forward_kinematics(body, q[start:start + LANDMARK_BLOCK]).landmarks
+    return out
+
+
 def stylus_twist(kinematics: Kinematics, qdot: object) -> np.ndarray:
     """Stylus twist ``J(q) qdot`` (..., 6): linear velocity of the stylus point, then angular
     velocity, world frame. Needs ``forward_kinematics(..., jacobians=True)``."""
