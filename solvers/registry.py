@@ -232,8 +232,12 @@ def replay_fixed_lag(session, problem: Problem, config: FixedLagConfig | None = 
 
 def run_fixed_lag(session, problem: Problem, config: FixedLagConfig | None = None, seed: int = 0,
                   progress: Progress | None = None, warmup: OnlineEstimatorFactory | None = None) -> Estimate:
-    """The lagged estimates of :func:`replay_fixed_lag`."""
-    return replay_fixed_lag(session, problem, config, seed, progress, warmup)[0]
+    """The lagged estimates of :func:`replay_fixed_lag` (the filtered ones not kept)."""
+    from solvers.fixed_lag.config import FixedLagConfig
+    from solvers.fixed_lag.online import run_fixed_lag as run
+
+    return run(session, problem, FixedLagConfig() if config is None else config, seed, progress,
+               warmup=warmup_filter if warmup is None else warmup)
 
 
 class _Reported(NamedTuple):

@@ -307,6 +307,34 @@ def test_a_restart_where_the_replay_starts_a_new_smoother_at_once(monkeypatch):
     assert np.array_equal(lagged.q_std[window], filtered.q_std[window])
 
 
+@pytest.mark.parametrize("restart", [False, True])
+def test_the_lagged_only_run_is_the_replays_lagged_estimate(monkeypatch, restart):
+    """run_fixed_lag holds the filtered estimates of the window's frames only (not the session's):
+    its lagged estimate is the replay's bit for bit, through a restart too (where the dropped
+    window's frames take their filtered estimates and deviations)."""
+    import solvers.fixed_lag.online as fixed_lag
+    from graphpose.model.problem import problem_for_session
+    from graphpose.sim.simulate import SimulationSettings, simulate_session
+    from solvers.registry import run_fixed_lag
+
+    sim = simulate_session(4, "a", 2, SimulationSettings(duration=1.5))
+    problem = problem_for_session(sim.session, "fused", keypoint_std_px=(10.0,) * 5)
+    config = FixedLagConfig(lag_s=0.3, warmup_s=0.2, keypoint_offset_std_m=0.009, marginals=True)
+    t_restart = float(sim.session.keypoints.t[25])
+    runs = []
+    for run in (lambda: replay(sim.session, problem, config)[0], lambda: run_fixed_lag(sim.session, problem, config)):
+        if restart:
+            monkeypatch.setattr(fixed_lag, "diverged",
+                                lambda q, _t=iter(sim.session.keypoints.t[7:]): abs(next(_t) - t_restart) < 1e-9)
+        runs.append(run())
+    full, lagged_only = runs
+    assert full.diagnostics["restarts"] == ([pytest.approx(t_restart)] if restart else [])
+    assert lagged_only.diagnostics["restarts"] == full.diagnostics["restarts"]
+    assert full.q_std is not None and lagged_only.q_std is not None
+    for name in ("t", "q", "qdot", "q_std"):
+        assert np.array_equal(getattr(lagged_only, name), getattr(full, name)), name
+
+
 def test_the_online_smoother_recovers_from_a_diverging_step():
     """On this simulated session a Gauss-Newton step soon after the start sends the estimate
     past the joint ranges (OnlineSmoother); restarted, it is back with the truth (here 2.1 deg

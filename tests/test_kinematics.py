@@ -25,8 +25,10 @@ from graphpose.model.kinematics import (
     SEGMENTS,
     BodyModel,
     SegmentLengths,
+    LANDMARK_BLOCK,
     forward_kinematics,
     landmark_positions,
+    landmark_track,
     stylus_twist,
     stylus_twist_jacobian,
     zero_posture_landmarks,
@@ -595,3 +597,11 @@ def test_body_model_rejects_a_non_transform():
 def test_a_non_rotation_in_a_transform_is_rejected():
     with pytest.raises(ValueError, match="Transform.rotation is not a rotation matrix"):
         BodyModel(T_grasp_stylus=Transform(np.diag([1.0, 1.0, -1.0]), np.zeros(3)))
+
+
+def test_landmark_track_in_blocks_is_forward_kinematics_bit_for_bit(rng):
+    q = rng.uniform(-1.0, 1.0, (2 * LANDMARK_BLOCK + 7, 10))
+    np.testing.assert_array_equal(landmark_track(GENERAL, q), forward_kinematics(GENERAL, q).landmarks)
+    assert landmark_track(GENERAL, q[:0]).shape == (0, len(LANDMARKS), 3)
+    with pytest.raises(ValueError, match=r"expected postures of shape \(T, 10\)"):
+        landmark_track(GENERAL, q[0])

@@ -13,6 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from graphpose.io.openpose import (
+    FramePeople,
     frame_number,
     landmark_pixels,
     openpose_json_text,
@@ -290,6 +291,54 @@ def test_folder_skip_collects_the_unusable_files(tmp_path):
         ("video_000000000002_keypoints.json", 2), ("video_000000000004_keypoints.json", 4)]
     assert "confidence 2.0 is outside [0, 1]" in folder.rejected[1][2]
     assert folder.ignored == ("calibration.json",)
+
+
+def test_frame_people_are_views_of_one_packed_array():
+    packed = np.arange(6 * 2 * 3, dtype=float).reshape(6, 2, 3)
+    people = FramePeople(packed, np.array([2, 0, 3, 1]))
+    assert len(people) == 4 and [len(p) for p in people] == [2, 0, 3, 1]
+    np.testing.assert_array_equal(people[2], packed[2:5])
+    np.testing.assert_array_equal(people[-1], packed[5:])
+    assert np.shares_memory(people[0], packed)
+    assert [len(p) for p in people[1:3]] == [0, 3]
+    with pytest.raises(IndexError):
+        people[4]
+    taken = people.take(np.array([3, 0]))     # another order, frames dropped
+    assert [len(p) for p in taken] == [1, 2]
+    np.testing.assert_array_equal(taken[0], packed[5:])
+    np.testing.assert_array_equal(taken[1], packed[0:2])
+    assert people.take(np.arange(4)) is people
+    np.testing.assert_array_equal(people.row(np.array([0, 2, 3]), np.array([1, 2, 0])), [1, 4, 5])
+    with pytest.raises(ValueError, match="6 people, but counts"):
+        FramePeople(packed, np.array([2, 2]))
+
+
+def test_a_folder_with_several_people_and_a_rejected_frame_keeps_each_frames_people(tmp_path, rng):
+    """The packed reader: each kept frame's people as written, a frame rejected for its numbers
+    dropped with the people of the others in place."""
+    written = []
+    for k, n in enumerate([2, 0, 3, 1, 2]):
+        people = np.zeros((n, 25, 3))
+        people[..., :2] = rng.uniform(10, 500, (n, 25, 2))
+        people[..., 2] = rng.uniform(0.1, 1.0, (n, 25))
+        if k == 2:
+            people[1, 4, 2] = 0.0      # an undetected keypoint keeps 0, 0, 0
+            people[1, 4, :2] = 0.0
+        write_openpose_json(tmp_path / f"video_{k:012d}_keypoints.json", people)
+        written.append(people)
+    folder = read_openpose_folder(tmp_path, BODY_25, image_size=(640, 480))
+    assert folder.people_counts.tolist() == [2, 0, 3, 1, 2]
+    for k, people in enumerate(written):
+        np.testing.assert_array_equal(folder.people[k], people)
+    bad = written[3].copy()
+    bad[0, 7, 0] = 5000.0      # far outside the 640x480 image
+    write_openpose_json(tmp_path / "video_000000000003_keypoints.json", bad)
+    folder = read_openpose_folder(tmp_path, BODY_25, image_size=(640, 480), on_error="skip")
+    assert folder.frames.tolist() == [0, 1, 2, 4]
+    assert folder.rejected[0][:2] == ("video_000000000003_keypoints.json", 3)
+    assert "far outside the 640x480 image" in folder.rejected[0][2]
+    for k, f in enumerate([0, 1, 2, 4]):
+        np.testing.assert_array_equal(folder.people[k], written[f])
 
 
 # Fuzzing: every failure is the documented ValueError with its location, never another exception,

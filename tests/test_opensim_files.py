@@ -203,3 +203,19 @@ def test_opensim_plays_the_mot_onto_the_keypoints_within_1_mm(run):
 def test_bad_input_is_refused(call, message):
     with pytest.raises(ValueError, match=message):
         call()
+
+
+def test_the_tables_written_line_by_line_are_the_texts(tmp_path, rng):
+    from graphpose.io.files import write_lines_atomic
+    from graphpose.io.opensim_files import mot_lines, trc_lines, write_opensim_files
+
+    t = np.arange(5) / 30.0
+    q = sample_uniform(rng, 5)
+    points = forward_kinematics(BodyModel(), q).landmarks
+    write_opensim_files(tmp_path, t, q, points, BodyModel())
+    assert (tmp_path / "keypoints3d.trc").read_text() == trc_text("keypoints3d.trc", t, points)
+    assert (tmp_path / "posture.mot").read_text() == mot_text("posture", t, q)
+    assert list(mot_lines("posture", t, q)) == mot_text("posture", t, q).split("\n")[:-1]
+    assert len(list(trc_lines("x.trc", t, points))) == 5 + len(t)
+    write_lines_atomic(tmp_path / "lines.txt", iter(["a", "", "b"]))
+    assert (tmp_path / "lines.txt").read_text() == "a\n\nb\n"

@@ -9,6 +9,7 @@ test_session_fuzz.py; the sessions they share are in session_cases.py.
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -272,3 +273,57 @@ def test_thinned_robot_keeps_every_kth_sample_down_to_the_rate_asked():
         assert thinned.keypoints is session.keypoints
     with pytest.raises(ValueError, match="max_rate_hz must be positive"):
         thinned_robot(session, 0.0)
+
+
+def test_the_checks_session_is_the_one_read_session_reads(copy_of):
+    """``estimate`` reads the folder once: the session of the parts ``graphpose check`` read is
+    read_session's, with the checks' warnings too (a dropped keypoint file), and robot-only (the
+    bundled camera standing in); none when the checks found an error."""
+    from graphpose.app.cli.check import inspected_session
+
+    folder = copy_of()
+    (folder / "keypoints" / "video_000000000007_keypoints.json").write_text("{")
+    report, session = inspected_session(folder)
+    assert report["errors"] == [] and any("dropped 1 of 25" in w for w in report["warnings"])
+    read, _ = read_quietly(folder)
+    assert session is not None and session.path == read.path and session.unknown == read.unknown
+    assert_sessions_equal(session, read)
+    np.testing.assert_array_equal(session.robot.rotation, read.robot.rotation)
+    robot_only = copy_of("robot_only")
+    shutil.rmtree(robot_only / "keypoints")
+    (robot_only / "frames.csv").unlink()
+    report, session = inspected_session(robot_only, sensors="robot")
+    read, _ = read_quietly(robot_only)
+    assert report["errors"] == [] and session is not None and len(session.keypoints) == 0
+    assert_sessions_equal(session, read)
+    assert session.camera.fx == read.camera.fx
+    (robot_only / "robot.csv").write_text("t,x_m\n")
+    report, session = inspected_session(robot_only, sensors="robot")
+    assert report["errors"] and session is None
+
+
+def test_events_are_the_observations_one_at_a_time():
+    """Time order, the robot first at equal times; the same as observations()."""
+    from dataclasses import replace
+
+    from graphpose.io.session import RobotStream
+
+    base = make_session(n_frames=4, reference=False)
+    kp = base.keypoints
+    keypoints = replace(kp, t=np.array([0.0, 0.1, 0.2, 0.25]))
+    robot_t = np.array([0.0, 0.05, 0.1, 0.3, 0.4])
+    n = len(robot_t)
+    robot = RobotStream(robot_t, np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3)), np.zeros((n, 3)))
+    session = replace(base, keypoints=keypoints, robot=robot)
+    events = list(session.events())
+    assert events == [(0.0, 0, 0), (0.0, 1, 0), (0.05, 0, 1), (0.1, 0, 2), (0.1, 1, 1), (0.2, 1, 2),
+                      (0.25, 1, 3), (0.3, 0, 3), (0.4, 0, 4)]
+    times, kinds, index = session.observations()
+    assert events == list(zip(times.tolist(), kinds.tolist(), index.tolist()))
+    assert session.n_observations == len(events) and session.start == 0.0
+    no_robot = replace(session, robot=RobotStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                                                  np.zeros((0, 3)), np.zeros((0, 3))))
+    assert [e[1] for e in no_robot.events()] == [1, 1, 1, 1] and no_robot.start == 0.0
+    empty = replace(no_robot, keypoints=replace(kp, t=np.zeros(0), frame=np.zeros(0, np.int64),
+                                                pixels=np.zeros((0, 5, 2)), confidence=np.zeros((0, 5))))
+    assert list(empty.events()) == [] and empty.start is None

@@ -8,6 +8,7 @@ consume them as they are, in time order.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -169,6 +170,31 @@ class Session:
         index = np.concatenate([np.arange(len(self.robot)), np.arange(len(self.keypoints))])
         order = np.lexsort((kinds, times))
         return times[order], kinds[order], index[order]
+
+    def events(self) -> Iterator[tuple[float, int, int]]:
+        """:meth:`observations` one at a time, in the same order, without arrays of the session's
+        length: (time, kind, index in its stream)."""
+        robot_t, camera_t = self.robot.t, self.keypoints.t
+        before = np.searchsorted(robot_t, camera_t, side="right")   # robot samples up to each frame's time
+        r = 0
+        for i, n in enumerate(before.tolist()):
+            while r < n:
+                yield float(robot_t[r]), 0, r
+                r += 1
+            yield float(camera_t[i]), 1, i
+        for r in range(r, len(robot_t)):
+            yield float(robot_t[r]), 0, r
+
+    @property
+    def n_observations(self) -> int:
+        """Robot samples and camera frames: the length of :meth:`events`."""
+        return len(self.robot) + len(self.keypoints)
+
+    @property
+    def start(self) -> float | None:
+        """The first robot sample's or camera frame's time, s (None when the session has neither)."""
+        starts = [float(s.t[0]) for s in (self.keypoints, self.robot) if len(s)]
+        return min(starts) if starts else None
 
     @property
     def duration(self) -> float:

@@ -105,32 +105,69 @@ def diverged(q: np.ndarray) -> bool:
                 and np.all(q <= UPPER + RESTART_BEYOND_LIMITS_RAD))
 
 
+class _Filtered:
+    """The filtered estimate (q, qdot, std) of each camera frame of a replay: every frame's (to
+    return), or only those of the frames the window still holds (a lagged estimate falls back
+    to its frame's filtered one), so a lagged-only replay holds nothing of the session's length
+    for them."""
+
+    def __init__(self, frames: int, every_frame: bool):
+        self.every_frame = every_frame
+        self.q, self.qdot, self.std = (np.full((frames if every_frame else 0, N_JOINTS), np.nan) for _ in range(3))
+        self._rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def set(self, i: int, q: np.ndarray, qdot: np.ndarray, std: np.ndarray | None) -> None:
+        if self.every_frame:
+            self.q[i], self.qdot[i] = q, qdot
+            if std is not None:
+                self.std[i] = std
+        else:
+            self._rows[i] = (np.array(q, dtype=float), np.array(qdot, dtype=float),
+                             np.full(N_JOINTS, np.nan) if std is None else np.array(std, dtype=float))
+
+    def get(self, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (self.q[f], self.qdot[f], self.std[f]) if self.every_frame else self._rows[f]
+
+    def keep(self, frames) -> None:
+        """Forget every frame but ``frames`` (those the window holds), unless every frame is kept."""
+        if not self.every_frame:
+            self._rows = {f: self._rows[f] for f in frames}
+
+
 def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,
            progress: Progress | None = None, *, warmup: OnlineEstimatorFactory) -> tuple[Estimate, Estimate]:
     """Replay a recorded session online: (lagged, filtered) estimates at the camera frames.
 
     The lagged estimate of a frame is the smoothed one when the frame reached the lag (frames
     within the last ``lag_s`` take the final window's estimates)."""
+    lagged, filtered = _replay(session, problem, config, seed, progress, warmup, every_filtered=True)
+    assert filtered is not None
+    return lagged, filtered
+
+
+def _replay(session, problem: Problem, config: FixedLagConfig, seed: int, progress: Progress | None,
+            warmup: OnlineEstimatorFactory, every_filtered: bool) -> tuple[Estimate, Estimate | None]:
+    """:func:`replay`; the filtered estimate None unless ``every_filtered`` (without it the
+    filtered estimates are held for the window's frames only)."""
     started = time.perf_counter()
     robot, camera = session.robot, session.keypoints
-    times, kinds, index = session.observations()
     if len(camera.t) < 2:
         raise ValueError(f"session {session.name}: the online smoother needs at least two camera frames")
-    F = len(camera.t)
+    F, total = len(camera.t), session.n_observations
     # NaN until written: every frame gets a lagged estimate (a zero posture would look like one)
-    q_f, v_f, q_l, v_l, s_f, s_l = (np.full((F, N_JOINTS), np.nan) for _ in range(6))
+    q_l, v_l, s_l = (np.full((F, N_JOINTS), np.nan) for _ in range(3))
+    filtered = _Filtered(F, every_filtered)
     frame_of_knot: dict[int, int] = {}
-    online = OnlineSmoother(problem, config, seed, float(times[0]), warmup=warmup)
-    for step, (t, kind, i) in enumerate(zip(map(float, times), kinds, index)):
+    online = OnlineSmoother(problem, config, seed, session.start, warmup=warmup)
+    # one event at a time: arrays of every event would be the session's length
+    for step, (t, kind, i) in enumerate(session.events()):
         if kind == 0:
             online.update_robot(t, robot.measurement(i))
             continue
         warming, restarts = online.smoother is None, len(online.restarts)
         s = online.update_camera(t, camera.pixels[i], camera.confidence[i], start=i == F - 2)
         fls = online.smoother
-        q_f[i], v_f[i] = s.q, s.qdot
-        if s.q_std is not None:
-            s_f[i] = s.q_std
+        filtered.set(i, s.q, s.qdot, s.q_std)
         if len(online.restarts) > restarts:
             # The dropped smoother's window ran off with the step that diverged: its frames keep
             # their filtered estimates (each from when it was the newest knot), as does any of its
@@ -138,7 +175,7 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
             window = online.previous[-1].window()
             for j, f in frame_of_knot.items():
                 if j in window or np.isnan(q_l[f, 0]):
-                    q_l[f], v_l[f], s_l[f] = q_f[f], v_f[f], s_f[f]
+                    q_l[f], v_l[f], s_l[f] = filtered.get(f)
             q_l[i], v_l[i], s_l[i] = s.q_lag, s.qdot_lag, s.q_std_lag
             # the dropped smoother's knots are gone; a new one may start at this very frame
             frame_of_knot = {0: i} if fls is not None else {}
@@ -152,11 +189,12 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
             lagged = (fls.lag_knot, np.r_[s.q_lag, s.qdot_lag], s.q_std_lag)
             for j, x, std in s.passed + (lagged,):
                 f = frame_of_knot[j]   # (a knot passed over without a marginal: its filtered one, wider)
-                q_l[f], v_l[f], s_l[f] = x[:N_JOINTS], x[N_JOINTS:], s_f[f] if std is None else std
+                q_l[f], v_l[f], s_l[f] = x[:N_JOINTS], x[N_JOINTS:], filtered.get(f)[2] if std is None else std
             for j in [j for j in frame_of_knot if j < fls.lag_knot]:
                 del frame_of_knot[j]    # written: the map holds the window's frames, not the session's
+        filtered.keep(frame_of_knot.values())
         if progress is not None and step % 200 == 0:
-            progress(step / len(times))
+            progress(step / total)
     fls = online.smoother
     if fls is not None:      # the frames that have not reached the lag: the window's current estimates
         for j, x in fls.window().items():
@@ -169,12 +207,16 @@ def replay(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(),
                                           "knots": sum(f.knots for f in smoothers),
                                           "first_knot_s": smoothers[0].t0, "config": asdict(config), "seed": seed}
     t = camera.t.copy()
-    return (Estimate(t, q_l, v_l, s_l if config.marginals else None, None, "fixed-lag", problem.mode, diagnostics),
-            Estimate(t, q_f, v_f, s_f if config.marginals else None, None, "fixed-lag-filtered", problem.mode,
-                     diagnostics))
+    lagged_estimate = Estimate(t, q_l, v_l, s_l if config.marginals else None, None, "fixed-lag", problem.mode,
+                               diagnostics)
+    if not every_filtered:
+        return lagged_estimate, None
+    return lagged_estimate, Estimate(t, filtered.q, filtered.qdot, filtered.std if config.marginals else None, None,
+                                     "fixed-lag-filtered", problem.mode, diagnostics)
 
 
 def run_fixed_lag(session, problem: Problem, config: FixedLagConfig = FixedLagConfig(), seed: int = 0,
                   progress: Progress | None = None, *, warmup: OnlineEstimatorFactory) -> Estimate:
-    """The lagged (smoothed at ``lag_s``) estimates of an online replay, one per camera frame."""
-    return replay(session, problem, config, seed, progress, warmup=warmup)[0]
+    """The lagged (smoothed at ``lag_s``) estimates of an online replay, one per camera frame
+    (:func:`replay`'s first; the filtered ones are not kept)."""
+    return _replay(session, problem, config, seed, progress, warmup, every_filtered=False)[0]

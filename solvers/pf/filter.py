@@ -485,23 +485,23 @@ def run_particle_filter(session, problem: Problem, config: ParticleFilterConfig,
     """
     rng = np.random.default_rng(seed)
     robot, camera = session.robot, session.keypoints
-    times, kinds, index = session.observations()
-    start = float(times[0]) if len(times) else 0.0
+    start = session.start if session.start is not None else 0.0
+    total = session.n_observations
     pf = ParticleFilter(problem, config, rng, start)
     F = len(camera.t)
     out_q, out_qdot, out_mean, out_std = (np.zeros((F, N_JOINTS)) for _ in range(4))
     started = time.perf_counter()
-    for step, (t, kind, i) in enumerate(zip(times, kinds, index)):
+    for step, (t, kind, i) in enumerate(session.events()):     # one at a time: no arrays of every event
         if kind == 0:
             pf.update_robot(float(t), robot.measurement(i))
         else:
             state = pf.update_camera(float(t), camera.pixels[i], camera.confidence[i])
             out_q[i], out_qdot[i], out_mean[i], out_std[i] = state.q, state.qdot, state.mean, state.std
         if progress is not None and step % 200 == 0:
-            progress(step / len(times))
+            progress(step / total)
     elapsed = time.perf_counter() - started
-    diagnostics = pf.diagnostics() | {"wall_time_s": elapsed, "events": int(len(times)),
-                                      "seconds_per_event": elapsed / max(1, len(times)),
+    diagnostics = pf.diagnostics() | {"wall_time_s": elapsed, "events": total,
+                                      "seconds_per_event": elapsed / max(1, total),
                                       "config": asdict(config), "seed": seed}
     return Estimate(camera.t.copy(), out_q, out_qdot, out_std, out_mean, "pf", problem.mode, diagnostics)
 

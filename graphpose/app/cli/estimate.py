@@ -227,12 +227,11 @@ def _run_track(args: argparse.Namespace) -> int:
     session, _ = _load(args)
     problem = problem_for_session(session, args.sensors)
     robot, camera = session.robot, session.keypoints
-    times, kinds, index = session.observations()
-    # one event at a time: a list of the session's events would be Python objects per sample
-    events = zip(map(float, times), map(int, kinds), map(int, index))
-    if not len(times):
+    # one event at a time: arrays (or a list) of the session's events would be its length
+    events = session.events()
+    if session.start is None:
         raise ValueError(f"{args.session}: no robot samples and no camera frames to replay")
-    first_t = float(times[0])
+    first_t = session.start
     shown = [JOINTS[i] for i in (0, 3, 4, 6)]
     if args.keypoint_offsets_from is not None and args.backend != "fixed-lag":
         raise ValueError("--keypoint-offsets-from: only the fixed-lag backend estimates the keypoint offsets online")
@@ -295,7 +294,7 @@ def _run_track(args: argparse.Namespace) -> int:
     if stream is not None:
         stream.close(_track_summary(args, session, tracker, start_wall, interrupted=False), args.backend,
                      args.sensors)
-    print(f"replayed {len(times)} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
+    print(f"replayed {session.n_observations} observations ({session.duration:.1f} s of session) in {wall:.1f} s; "
           f"diagnostics: {diagnostics}" + (f"; wrote {args.out}/: {' '.join(ESTIMATE_FILES)}"
                                            if stream is not None else ""),
           file=sys.stderr if args.jsonl else sys.stdout)
