@@ -177,7 +177,8 @@ class Session:
         robot_t, camera_t = self.robot.t, self.keypoints.t
         before = np.searchsorted(robot_t, camera_t, side="right")   # robot samples up to each frame's time
         r = 0
-        for i, n in enumerate(before.tolist()):
+        for i in range(len(camera_t)):
+            n = int(before[i])
             while r < n:
                 yield float(robot_t[r]), 0, r
                 r += 1

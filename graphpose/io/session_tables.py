@@ -507,8 +507,11 @@ def _landmark_track(table: _Table) -> LandmarkTrack:
                       SessionWarning, stacklevel=3)
     t = table.column("t")
     _check_times(table, t, "reference keypoint")
-    points = table.data[:, [table.header.index(c) for c in columns]].reshape(len(t), len(landmarks), 3)
-    huge = np.abs(np.nan_to_num(points)) > 100.0
+    at = [table.header.index(c) for c in columns]
+    # the columns in the file's order are a view (LandmarkTrack copies them once), not another copy
+    picked = table.data[:, at[0]:at[-1] + 1] if at == list(range(at[0], at[-1] + 1)) else table.data[:, at]
+    points = picked.reshape(len(t), len(landmarks), 3)
+    huge = (points > 100.0) | (points < -100.0)     # (NaN, a gap, is neither)
     if huge.any():
         row, j, axis = np.argwhere(huge)[0]
         raise ValueError(f"{table.at(row)}: {landmarks[j]}_{'xyz'[axis]}_m = {float(points[row, j, axis])!r} is not a "
