@@ -22,7 +22,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from graphpose.io.files import check_output_folder, write_csv_atomic, write_text_atomic
+from graphpose.io.files import check_output_folder, write_csv_blocks_atomic, write_text_atomic
 from graphpose.io.opensim_files import write_opensim_files
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS
@@ -32,6 +32,8 @@ TABLES = ("posture.csv", "keypoints3d.csv", "keypoints3d.trc", "posture.mot", "m
 """The files of an estimate beside its ``summary.json``, which records their SHA-256."""
 ESTIMATE_FILES = (*TABLES, "summary.json")
 """Every file :func:`write_estimate` writes."""
+ROW_BLOCK = 2048
+"""Rows :func:`write_estimate` formats at a time."""
 
 
 def posture_columns(with_std: bool) -> list[str]:
@@ -41,14 +43,15 @@ def posture_columns(with_std: bool) -> list[str]:
 def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary: dict[str, Any]) -> None:
     """Write ``posture.csv``, ``keypoints3d.csv``, the OpenSim files and ``summary.json`` into ``out``."""
     out = Path(out)
-    columns = [estimate.t[:, None], np.rad2deg(estimate.q)]
-    if estimate.q_std is not None:
-        columns.append(np.rad2deg(estimate.q_std))
-    write_csv_atomic(out / "posture.csv", posture_columns(estimate.q_std is not None), np.hstack(columns))
-    landmarks = landmark_track(body, estimate.q)
-    write_csv_atomic(out / "keypoints3d.csv", keypoint_columns(),
-                     np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
-    write_opensim_files(out, estimate.t, estimate.q, landmarks, body)
+    t, q, std = estimate.t, estimate.q, estimate.q_std
+    # the tables' rows a block at a time: a long session's tables are not held again, whole, as rows
+    blocks = [slice(start, start + ROW_BLOCK) for start in range(0, len(t), ROW_BLOCK)]
+    write_csv_blocks_atomic(out / "posture.csv", posture_columns(std is not None), (np.hstack(
+        [t[b, None], np.rad2deg(q[b])] + ([] if std is None else [np.rad2deg(std[b])])) for b in blocks))
+    landmarks = landmark_track(body, q)
+    write_csv_blocks_atomic(out / "keypoints3d.csv", keypoint_columns(),
+                            (np.column_stack([t[b], landmarks[b].reshape(len(t[b]), -1)]) for b in blocks))
+    write_opensim_files(out, t, q, landmarks, body)
     digests = {name: _sha256(out / name) for name in TABLES}
     summary = {**summary, "segment_lengths_m": asdict(body.lengths),     # what keypoints3d.csv was computed with
                "files_sha256": digests}                                  # which tables this summary belongs with

@@ -87,6 +87,21 @@ def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: object, f
         np.savetxt(tmp, rows, delimiter=",", header=",".join(header), comments="", fmt=fmt)
 
 
+def write_csv_blocks_atomic(path: str | os.PathLike, header: list[str], blocks: Iterable[object],
+                            fmt: str = "%.9g") -> None:
+    """:func:`write_csv_atomic` of the rows of ``blocks`` (2-D tables, one after the other), each
+    block formatted and written before the next is made: the same file as of their concatenation."""
+    import numpy as np
+
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(",".join(header) + "\n")
+        for block in blocks:
+            rows = np.asarray(block, dtype=float)
+            if rows.ndim != 2 or rows.shape[1] != len(header):
+                raise ValueError(f"{path}: {len(header)} columns in the header but data of shape {rows.shape}")
+            np.savetxt(f, rows, delimiter=",", comments="", fmt=fmt)
+
+
 # An output folder written as a set.
 
 _PARTIAL = ".partial-"

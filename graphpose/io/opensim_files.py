@@ -39,6 +39,10 @@ OSIM_JOINTS: tuple[str, ...] = ("torso", "shoulder", "elbow", "wrist")
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 
+_LINE_BLOCK = 2048
+"""Rows the line writers convert at a time."""
+
+
 def _nominal_rate(t: np.ndarray) -> float:
     return float((len(t) - 1) / (t[-1] - t[0])) if len(t) > 1 and t[-1] > t[0] else 0.0
 
@@ -62,14 +66,16 @@ def trc_lines(name: str, t: object, landmarks_world_m: object) -> Iterator[str]:
     _check(t, points, (len(LANDMARKS), 3), "keypoints3d.trc")
     rate = f"{_nominal_rate(t):g}"
     markers = len(LANDMARKS)
-    mm = 1000.0 * points @ Y_UP.T
     yield from [f"PathFileType\t4\t(X/Y/Z)\t{name}",
                 "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
                 "\t".join([rate, rate, str(len(t)), str(markers), "mm", rate, "0", str(len(t))]),
                 "Frame#\tTime\t" + "\t\t\t".join(LANDMARKS) + "\t\t",
                 "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(markers))]
-    for frame, (time, row) in enumerate(zip(t, mm.reshape(len(t), -1)), start=1):
-        yield f"{frame}\t{time:.9g}\t" + "\t".join(f"{v:.9g}" for v in row)
+    for start in range(0, len(t), _LINE_BLOCK):     # millimetres, Y up, a block of rows at a time
+        mm = 1000.0 * points[start:start + _LINE_BLOCK] @ Y_UP.T
+        for frame, (time, row) in enumerate(zip(t[start:start + _LINE_BLOCK], mm.reshape(len(mm), -1)),
+                                            start=start + 1):
+            yield f"{frame}\t{time:.9g}\t" + "\t".join(f"{v:.9g}" for v in row)
 
 
 def mot_text(name: str, t: object, q: object) -> str:
@@ -84,8 +90,9 @@ def mot_lines(name: str, t: object, q: object) -> Iterator[str]:
     _check(t, q, (len(JOINTS),), "posture.mot")
     yield from [name, "version=1", f"nRows={len(t)}", f"nColumns={1 + len(JOINTS)}", "inDegrees=yes", "endheader",
                 "\t".join(["time", *(j.name for j in JOINTS)])]
-    for time, row in zip(t, np.rad2deg(q)):
-        yield "\t".join([f"{time:.9g}", *(f"{v:.9g}" for v in row)])
+    for start in range(0, len(t), _LINE_BLOCK):
+        for time, row in zip(t[start:start + _LINE_BLOCK], np.rad2deg(q[start:start + _LINE_BLOCK])):
+            yield "\t".join([f"{time:.9g}", *(f"{v:.9g}" for v in row)])
 
 
 def _vec(v) -> str:
