@@ -20,8 +20,23 @@ from graphpose.model.problem import Problem
 from graphpose.model.smoothing import Attachment, SmoothingConfig
 
 MAPPED_SIZE_STEP = 32
-"""The compiled types are mapped over a multiple of this many factors (the rest evaluated on
-copies and ignored): creating a mapped function costs ~0.4 ms, more than 32 robot samples."""
+"""The compiled types are mapped over at least this many factors (the rest evaluated on copies
+and ignored): creating a mapped function costs ~0.4 ms, more than 32 robot samples."""
+MAPPED_SIZE_LARGE = 4096
+"""Up to this many factors the mapped sizes double (:func:`mapped_size`); beyond, they are its
+multiples."""
+
+
+def mapped_size(n: int) -> int:
+    """The size the compiled types are mapped over for ``n`` factors: :data:`MAPPED_SIZE_STEP`
+    doubled until it holds them, or beyond :data:`MAPPED_SIZE_LARGE` a multiple of that. Each size
+    keeps its mapped function and buffers (and CasADi's work memory), so an online window whose
+    factor count varies maps to a few sizes, not one per step of 32; the padding rows cost less
+    than a mapped function's creation, and a batch's at most a few percent."""
+    M = MAPPED_SIZE_STEP
+    while M < n and M < MAPPED_SIZE_LARGE:
+        M *= 2
+    return M if M >= n else -(-n // MAPPED_SIZE_LARGE) * MAPPED_SIZE_LARGE
 
 
 class MappedFactors:
@@ -62,7 +77,7 @@ class MappedFactors:
         (views into buffers that the next call of the type and size overwrites; Jacobians None
         without ``jacobians``). ``keypoint_offsets`` (2 K,): their values (default zero)."""
         n = len(xa)
-        M = -(-n // MAPPED_SIZE_STEP) * MAPPED_SIZE_STEP
+        M = mapped_size(n)
         entry = self._mapped.get((name, M))
         if entry is None:   # mapped functions and their buffers per size, reused call to call
             entry = self._mapped[name, M] = self._map(name, M)
