@@ -21,7 +21,7 @@ from graphpose.model.problem import problem_for_session
 from graphpose.model.smoothing import SmoothingConfig, SmoothingProblem, initial_trajectory
 from graphpose.sim.simulate import SimulationSettings, simulate_session
 from solvers.factor_graph.config import SmootherConfig
-from solvers.numerics.mapped_factors import CompiledObservationRows
+from solvers.numerics.mapped_factors import CompiledObservationRows, mapped_size
 from solvers.pf.filter import ParticleFilterConfig, run_particle_filter
 from solvers.registry import run_smoother
 
@@ -130,3 +130,21 @@ def test_without_casadi_auto_falls_back_to_numpy_and_jit_says_what_is_missing(fu
 def test_a_misnamed_compile_is_refused():
     with pytest.raises(ValueError, match="compile must be"):
         SmootherConfig(compile="yes")   # pyright: ignore[reportArgumentType]  (deliberately invalid)
+
+
+def test_mapped_sizes_double_and_a_larger_map_gives_the_same_rows(fused, rng):
+    """Few mapped sizes (doubling, then multiples of 4096); factors evaluated in a larger map (the
+    padding rows ignored) give the same values and Jacobians bit for bit."""
+    assert [mapped_size(n) for n in (1, 32, 33, 100, 300, 4096, 4097, 10000)] == \
+        [32, 32, 64, 128, 512, 4096, 8192, 12288]
+    factors = fused[3].factors
+    for name in ("motion", "robot"):
+        f = factors.types.residual[name]
+        width = {n: f.size1_in(i) * f.size2_in(i) for i, n in enumerate(f.name_in())}
+        xa, xb = rng.normal(0, 0.3, (70, width["xa"])), rng.normal(0, 0.3, (70, width["xb"]))
+        data = rng.uniform(0.1, 1.0, (70, width["data"]))
+        small = [a.copy() for a in factors.run(name, xa[:5], xb[:5], data[:5])]
+        large = [a.copy() for a in factors.run(name, xa, xb, data)]       # mapped over 128
+        assert (name, 32) in factors._mapped and (name, 128) in factors._mapped
+        for a, b in zip(small, large):
+            assert np.array_equal(a, b[:5])
