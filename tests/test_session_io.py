@@ -327,3 +327,39 @@ def test_events_are_the_observations_one_at_a_time():
     empty = replace(no_robot, keypoints=replace(kp, t=np.zeros(0), frame=np.zeros(0, np.int64),
                                                 pixels=np.zeros((0, 5, 2)), confidence=np.zeros((0, 5))))
     assert list(empty.events()) == [] and empty.start is None
+
+
+def test_a_landmark_track_shares_read_only_arrays_and_copies_the_others():
+    t = np.arange(3.0)
+    points = np.zeros((3, 2, 3))
+    track = LandmarkTrack(t, points, ("Neck", "RElbow"))
+    assert not np.shares_memory(track.points, points) and not track.points.flags.writeable
+    points.setflags(write=False)
+    shared = LandmarkTrack(t, points, ("Neck", "RElbow"))
+    assert shared.points is points
+
+
+def test_session_landmark_errors_in_blocks_are_the_whole_tracks(tmp_path, rng):
+    """The landmark errors against reference_keypoints3d.csv, the estimate's landmarks taken a
+    block at a time: those of landmark_error_m on the whole track (gaps, times outside the
+    reference's span)."""
+    from dataclasses import replace
+
+    from graphpose.app.metrics import landmark_error_m, session_landmark_errors
+    from graphpose.model.kinematics import LANDMARK_BLOCK, forward_kinematics
+    from graphpose.model.joints import sample_uniform
+
+    session = make_session(n_frames=4, reference=False)
+    n = LANDMARK_BLOCK + 300
+    t = np.arange(n) / 30.0
+    q = sample_uniform(rng, n)
+    ref_t = t[100:-50] + 0.01
+    ref = forward_kinematics(session.body, sample_uniform(rng, len(ref_t))).landmarks
+    ref[200:260, 2] = np.nan     # a gap
+    write_session(tmp_path / "s", session, reference_keypoints3d=LandmarkTrack(ref_t, ref, LANDMARKS))
+    session = replace(session, path=tmp_path / "s")
+    errors = session_landmark_errors(session, t, q, session.body)
+    whole = landmark_error_m(t, forward_kinematics(session.body, q).landmarks, LANDMARKS, ref_t, ref, LANDMARKS)
+    assert errors is not None and errors.keys() == whole.keys() and len(errors)
+    for name in whole:
+        np.testing.assert_array_equal(errors[name], whole[name])

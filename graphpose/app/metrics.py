@@ -11,7 +11,7 @@ from graphpose.io.session_tables import read_reference_keypoints3d
 from graphpose.model.estimate import DeviationSummary as DeviationSummary  # the app's metrics in one place
 from graphpose.model.estimate import joint_deviation_deg as joint_deviation_deg
 from graphpose.model.estimate import summarise as summarise
-from graphpose.model.kinematics import LANDMARKS, landmark_track
+from graphpose.model.kinematics import LANDMARK_BLOCK, LANDMARKS, landmark_track
 
 SCORED_LANDMARKS = ("Neck", "RShoulder", "RElbow", "RWrist", "Grasp")
 """The landmarks whose 3D error is reported (MidHip sits on the chair; Grasp is the stylus point)."""
@@ -56,8 +56,14 @@ def session_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> dict
     if path is None or not path.is_file():
         return None
     reference = read_reference_keypoints3d(path)
-    points = landmark_track(body, q)
-    return landmark_error_m(t, points, LANDMARKS, reference.t, reference.points, reference.landmarks)
+    parts: dict[str, list[np.ndarray]] = {}
+    for start in range(0, len(t), LANDMARK_BLOCK):     # the estimate's landmarks a block at a time
+        block = slice(start, start + LANDMARK_BLOCK)
+        errors = landmark_error_m(t[block], landmark_track(body, q[block]), LANDMARKS, reference.t,
+                                  reference.points, reference.landmarks)
+        for name, e in errors.items():
+            parts.setdefault(name, []).append(e)
+    return {name: np.concatenate(e) for name, e in parts.items()}
 
 
 def reference_landmark_errors(session, t: np.ndarray, q: np.ndarray, body) -> dict[str, np.ndarray] | None:

@@ -441,6 +441,14 @@ def read_reference_csv(path: str | os.PathLike) -> PostureTrack:
     return PostureTrack(t, np.deg2rad(q_deg))
 
 
+def _frozen_or_copied(a: object) -> np.ndarray:
+    """``a`` itself when it is a read-only float array (nothing can change it through it; a long
+    table's columns are not copied again), else a float copy of it."""
+    if isinstance(a, np.ndarray) and a.dtype == np.float64 and not a.flags.writeable:
+        return a
+    return np.array(a, dtype=float)
+
+
 @dataclass(frozen=True, eq=False)
 class LandmarkTrack:
     """3D landmarks over time, world frame (``reference_keypoints3d.csv``)."""
@@ -453,8 +461,7 @@ class LandmarkTrack:
     """Model landmark names (:data:`graphpose.model.kinematics.LANDMARKS`) in the order of the L axis."""
 
     def __post_init__(self) -> None:
-        t = np.array(self.t, dtype=float)
-        points = np.array(self.points, dtype=float)
+        t, points = (_frozen_or_copied(a) for a in (self.t, self.points))
         if points.shape != (len(t), len(self.landmarks), 3):
             raise ValueError(f"landmark track: expected points of shape ({len(t)}, {len(self.landmarks)}, 3), "
                              f"got {points.shape}")
@@ -508,7 +515,8 @@ def _landmark_track(table: _Table) -> LandmarkTrack:
     t = table.column("t")
     _check_times(table, t, "reference keypoint")
     at = [table.header.index(c) for c in columns]
-    # the columns in the file's order are a view (LandmarkTrack copies them once), not another copy
+    # the columns in the file's order: a read-only view of the table (LandmarkTrack keeps it), not a copy
+    table.data.setflags(write=False)
     picked = table.data[:, at[0]:at[-1] + 1] if at == list(range(at[0], at[-1] + 1)) else table.data[:, at]
     points = picked.reshape(len(t), len(landmarks), 3)
     huge = (points > 100.0) | (points < -100.0)     # (NaN, a gap, is neither)
