@@ -21,11 +21,11 @@ from graphpose.model.joints import (
     within_limits,
 )
 from graphpose.model.kinematics import (
+    LANDMARK_BLOCK,
     LANDMARKS,
     SEGMENTS,
     BodyModel,
     SegmentLengths,
-    LANDMARK_BLOCK,
     forward_kinematics,
     landmark_positions,
     landmark_track,

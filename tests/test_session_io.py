@@ -346,8 +346,8 @@ def test_session_landmark_errors_in_blocks_are_the_whole_tracks(tmp_path, rng):
     from dataclasses import replace
 
     from graphpose.app.metrics import landmark_error_m, session_landmark_errors
-    from graphpose.model.kinematics import LANDMARK_BLOCK, forward_kinematics
     from graphpose.model.joints import sample_uniform
+    from graphpose.model.kinematics import LANDMARK_BLOCK, forward_kinematics
 
     session = make_session(n_frames=4, reference=False)
     n = LANDMARK_BLOCK + 300

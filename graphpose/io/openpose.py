@@ -24,7 +24,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -272,7 +272,13 @@ class FramePeople(Sequence[np.ndarray]):
     def __len__(self) -> int:
         return len(self.counts)
 
-    def __getitem__(self, index):  # type: ignore[override]
+    @overload
+    def __getitem__(self, index: int) -> np.ndarray: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> tuple[np.ndarray, ...]: ...
+
+    def __getitem__(self, index: int | slice) -> np.ndarray | tuple[np.ndarray, ...]:
         if isinstance(index, slice):
             return tuple(self[f] for f in range(*index.indices(len(self))))
         f = range(len(self))[index]     # an IndexError past either end, negative indices from the end

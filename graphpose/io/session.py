@@ -183,8 +183,8 @@ class Session:
                 yield float(robot_t[r]), 0, r
                 r += 1
             yield float(camera_t[i]), 1, i
-        for r in range(r, len(robot_t)):
-            yield float(robot_t[r]), 0, r
+        for rest in range(r, len(robot_t)):
+            yield float(robot_t[rest]), 0, rest
 
     @property
     def n_observations(self) -> int:
