@@ -83,9 +83,10 @@ class EstimateStream:
         if self.out.is_dir():
             shutil.rmtree(self.out)
         self.out.mkdir()
-        self.t: list[float] = []
-        self.q: list[np.ndarray] = []
-        self.q_std: list[np.ndarray] = []
+        # the steps so far, one row (t, q, q_std) each in one growing array: a long replay's steps
+        # are not an array object each
+        self._steps = np.empty((256, 1 + 2 * len(JOINTS)))
+        self._n = 0
         self._files: dict[str, TextIO] = {}
         for name, columns in (("posture.csv", posture_columns(with_std)), ("keypoints3d.csv", keypoint_columns())):
             self._files[name] = open(self.out / name, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
@@ -105,23 +106,25 @@ class EstimateStream:
         for name, values in (("posture.csv", row), ("keypoints3d.csv", [t, *landmarks.ravel()])):
             self._files[name].write(",".join(f"{v:.9g}" for v in values) + "\n")
             self._files[name].flush()
-        self.t.append(float(t))
-        self.q.append(q)
+        if self._n == len(self._steps):
+            self._steps = np.concatenate([self._steps, np.empty_like(self._steps)])
+        self._steps[self._n, 0], self._steps[self._n, 1:1 + len(JOINTS)] = t, q
         if q_std is not None:
-            self.q_std.append(np.asarray(q_std, dtype=float))
+            self._steps[self._n, 1 + len(JOINTS):] = q_std
+        self._n += 1
         return landmarks
-
     def close(self, summary: dict[str, Any], backend: str = "", mode: str = "") -> None:
         """Close the tables and write the whole set: the opening summary updated with ``summary``
         and ``"complete": true``."""
         for f in self._files.values():
             f.close()
-        summary = {**self.summary, **summary, "complete": True, "steps": len(self.t)}
-        if not self.t:      # nothing estimated: the headers stay, the summary says so
+        summary = {**self.summary, **summary, "complete": True, "steps": self._n}
+        if not self._n:      # nothing estimated: the headers stay, the summary says so
             write_text_atomic(self.out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
             return
-        q = np.array(self.q)
-        estimate = Estimate(np.array(self.t), q, np.zeros_like(q), np.array(self.q_std) if self.with_std else None,
+        steps, J = self._steps[:self._n], len(JOINTS)
+        q = steps[:, 1:1 + J].copy()
+        estimate = Estimate(steps[:, 0].copy(), q, np.zeros_like(q), steps[:, 1 + J:].copy() if self.with_std else None,
                             None, backend, mode)
         write_estimate(self.out, estimate, self.body, summary)
 
