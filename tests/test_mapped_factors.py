@@ -133,10 +133,10 @@ def test_a_misnamed_compile_is_refused():
 
 
 def test_mapped_sizes_double_and_a_larger_map_gives_the_same_rows(fused, rng):
-    """Few mapped sizes (doubling, then multiples of 4096); factors evaluated in a larger map (the
+    """Few mapped sizes (doubling, then multiples of 512); factors evaluated in a larger map (the
     padding rows ignored) give the same values and Jacobians bit for bit."""
     assert [mapped_size(n) for n in (1, 32, 33, 100, 300, 4096, 4097, 10000)] == \
-        [32, 32, 64, 128, 512, 4096, 8192, 12288]
+        [32, 32, 64, 128, 512, 4096, 4608, 10240]
     factors = fused[3].factors
     for name in ("motion", "robot"):
         f = factors.types.residual[name]

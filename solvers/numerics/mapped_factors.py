@@ -22,7 +22,7 @@ from graphpose.model.smoothing import Attachment, SmoothingConfig
 MAPPED_SIZE_STEP = 32
 """The compiled types are mapped over at least this many factors (the rest evaluated on copies
 and ignored): creating a mapped function costs ~0.4 ms, more than 32 robot samples."""
-MAPPED_SIZE_LARGE = 4096
+MAPPED_SIZE_LARGE = 512
 """Up to this many factors the mapped sizes double (:func:`mapped_size`); beyond, they are its
 multiples."""
 
@@ -31,8 +31,8 @@ def mapped_size(n: int) -> int:
     """The size the compiled types are mapped over for ``n`` factors: :data:`MAPPED_SIZE_STEP`
     doubled until it holds them, or beyond :data:`MAPPED_SIZE_LARGE` a multiple of that. Each size
     keeps its mapped function and buffers (and CasADi's work memory), so an online window whose
-    factor count varies maps to a few sizes, not one per step of 32; the padding rows cost less
-    than a mapped function's creation, and a batch's at most a few percent."""
+    factor count varies maps to a few sizes, not one per step of 32. The padding rows are fewer
+    than the factors below :data:`MAPPED_SIZE_LARGE`, and fewer than it beyond (a long batch's)."""
     M = MAPPED_SIZE_STEP
     while M < n and M < MAPPED_SIZE_LARGE:
         M *= 2
