@@ -9,6 +9,7 @@ test_session_fuzz.py; the sessions they share are in session_cases.py.
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -272,3 +273,93 @@ def test_thinned_robot_keeps_every_kth_sample_down_to_the_rate_asked():
         assert thinned.keypoints is session.keypoints
     with pytest.raises(ValueError, match="max_rate_hz must be positive"):
         thinned_robot(session, 0.0)
+
+
+def test_the_checks_session_is_the_one_read_session_reads(copy_of):
+    """``estimate`` reads the folder once: the session of the parts ``graphpose check`` read is
+    read_session's, with the checks' warnings too (a dropped keypoint file), and robot-only (the
+    bundled camera standing in); none when the checks found an error."""
+    from graphpose.app.cli.check import inspected_session
+
+    folder = copy_of()
+    (folder / "keypoints" / "video_000000000007_keypoints.json").write_text("{")
+    report, session = inspected_session(folder)
+    assert report["errors"] == [] and any("dropped 1 of 25" in w for w in report["warnings"])
+    read, _ = read_quietly(folder)
+    assert session is not None and session.path == read.path and session.unknown == read.unknown
+    assert_sessions_equal(session, read)
+    np.testing.assert_array_equal(session.robot.rotation, read.robot.rotation)
+    robot_only = copy_of("robot_only")
+    shutil.rmtree(robot_only / "keypoints")
+    (robot_only / "frames.csv").unlink()
+    report, session = inspected_session(robot_only, sensors="robot")
+    read, _ = read_quietly(robot_only)
+    assert report["errors"] == [] and session is not None and len(session.keypoints) == 0
+    assert_sessions_equal(session, read)
+    assert session.camera.fx == read.camera.fx
+    (robot_only / "robot.csv").write_text("t,x_m\n")
+    report, session = inspected_session(robot_only, sensors="robot")
+    assert report["errors"] and session is None
+
+
+def test_events_are_the_observations_one_at_a_time():
+    """Time order, the robot first at equal times; the same as observations()."""
+    from dataclasses import replace
+
+    from graphpose.io.session import RobotStream
+
+    base = make_session(n_frames=4, reference=False)
+    kp = base.keypoints
+    keypoints = replace(kp, t=np.array([0.0, 0.1, 0.2, 0.25]))
+    robot_t = np.array([0.0, 0.05, 0.1, 0.3, 0.4])
+    n = len(robot_t)
+    robot = RobotStream(robot_t, np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3)), np.zeros((n, 3)))
+    session = replace(base, keypoints=keypoints, robot=robot)
+    events = list(session.events())
+    assert events == [(0.0, 0, 0), (0.0, 1, 0), (0.05, 0, 1), (0.1, 0, 2), (0.1, 1, 1), (0.2, 1, 2),
+                      (0.25, 1, 3), (0.3, 0, 3), (0.4, 0, 4)]
+    times, kinds, index = session.observations()
+    assert events == list(zip(times.tolist(), kinds.tolist(), index.tolist()))
+    assert session.n_observations == len(events) and session.start == 0.0
+    no_robot = replace(session, robot=RobotStream(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3, 3)),
+                                                  np.zeros((0, 3)), np.zeros((0, 3))))
+    assert [e[1] for e in no_robot.events()] == [1, 1, 1, 1] and no_robot.start == 0.0
+    empty = replace(no_robot, keypoints=replace(kp, t=np.zeros(0), frame=np.zeros(0, np.int64),
+                                                pixels=np.zeros((0, 5, 2)), confidence=np.zeros((0, 5))))
+    assert list(empty.events()) == [] and empty.start is None
+
+
+def test_a_landmark_track_shares_read_only_arrays_and_copies_the_others():
+    t = np.arange(3.0)
+    points = np.zeros((3, 2, 3))
+    track = LandmarkTrack(t, points, ("Neck", "RElbow"))
+    assert not np.shares_memory(track.points, points) and not track.points.flags.writeable
+    points.setflags(write=False)
+    shared = LandmarkTrack(t, points, ("Neck", "RElbow"))
+    assert shared.points is points
+
+
+def test_session_landmark_errors_in_blocks_are_the_whole_tracks(tmp_path, rng):
+    """The landmark errors against reference_keypoints3d.csv, the estimate's landmarks taken a
+    block at a time: those of landmark_error_m on the whole track (gaps, times outside the
+    reference's span)."""
+    from dataclasses import replace
+
+    from graphpose.app.metrics import landmark_error_m, session_landmark_errors
+    from graphpose.model.joints import sample_uniform
+    from graphpose.model.kinematics import LANDMARK_BLOCK, forward_kinematics
+
+    session = make_session(n_frames=4, reference=False)
+    n = LANDMARK_BLOCK + 300
+    t = np.arange(n) / 30.0
+    q = sample_uniform(rng, n)
+    ref_t = t[100:-50] + 0.01
+    ref = forward_kinematics(session.body, sample_uniform(rng, len(ref_t))).landmarks
+    ref[200:260, 2] = np.nan     # a gap
+    write_session(tmp_path / "s", session, reference_keypoints3d=LandmarkTrack(ref_t, ref, LANDMARKS))
+    session = replace(session, path=tmp_path / "s")
+    errors = session_landmark_errors(session, t, q, session.body)
+    whole = landmark_error_m(t, forward_kinematics(session.body, q).landmarks, LANDMARKS, ref_t, ref, LANDMARKS)
+    assert errors is not None and errors.keys() == whole.keys() and len(errors)
+    for name in whole:
+        np.testing.assert_array_equal(errors[name], whole[name])

@@ -22,16 +22,18 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from graphpose.io.files import check_output_folder, write_csv_atomic, write_text_atomic
+from graphpose.io.files import check_output_folder, write_csv_blocks_atomic, write_text_atomic
 from graphpose.io.opensim_files import write_opensim_files
 from graphpose.model.estimate import Estimate
 from graphpose.model.joints import JOINTS
-from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics
+from graphpose.model.kinematics import LANDMARKS, BodyModel, forward_kinematics, landmark_track
 
 TABLES = ("posture.csv", "keypoints3d.csv", "keypoints3d.trc", "posture.mot", "model.osim")
 """The files of an estimate beside its ``summary.json``, which records their SHA-256."""
 ESTIMATE_FILES = (*TABLES, "summary.json")
 """Every file :func:`write_estimate` writes."""
+ROW_BLOCK = 2048
+"""Rows :func:`write_estimate` formats at a time."""
 
 
 def posture_columns(with_std: bool) -> list[str]:
@@ -41,18 +43,24 @@ def posture_columns(with_std: bool) -> list[str]:
 def write_estimate(out: str | Path, estimate: Estimate, body: BodyModel, summary: dict[str, Any]) -> None:
     """Write ``posture.csv``, ``keypoints3d.csv``, the OpenSim files and ``summary.json`` into ``out``."""
     out = Path(out)
-    columns = [estimate.t[:, None], np.rad2deg(estimate.q)]
-    if estimate.q_std is not None:
-        columns.append(np.rad2deg(estimate.q_std))
-    write_csv_atomic(out / "posture.csv", posture_columns(estimate.q_std is not None), np.hstack(columns))
-    landmarks = forward_kinematics(body, estimate.q).landmarks
-    write_csv_atomic(out / "keypoints3d.csv", keypoint_columns(),
-                     np.column_stack([estimate.t, landmarks.reshape(len(estimate.t), -1)]))
-    write_opensim_files(out, estimate.t, estimate.q, landmarks, body)
-    digests = {name: hashlib.sha256((out / name).read_bytes()).hexdigest() for name in TABLES}
+    t, q, std = estimate.t, estimate.q, estimate.q_std
+    # the tables' rows a block at a time: a long session's tables are not held again, whole, as rows
+    blocks = [slice(start, start + ROW_BLOCK) for start in range(0, len(t), ROW_BLOCK)]
+    write_csv_blocks_atomic(out / "posture.csv", posture_columns(std is not None), (np.hstack(
+        [t[b, None], np.rad2deg(q[b])] + ([] if std is None else [np.rad2deg(std[b])])) for b in blocks))
+    landmarks = landmark_track(body, q)
+    write_csv_blocks_atomic(out / "keypoints3d.csv", keypoint_columns(),
+                            (np.column_stack([t[b], landmarks[b].reshape(len(t[b]), -1)]) for b in blocks))
+    write_opensim_files(out, t, q, landmarks, body)
+    digests = {name: _sha256(out / name) for name in TABLES}
     summary = {**summary, "segment_lengths_m": asdict(body.lengths),     # what keypoints3d.csv was computed with
                "files_sha256": digests}                                  # which tables this summary belongs with
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
+
+
+def _sha256(path: Path) -> str:
+    with open(path, "rb") as f:     # in blocks: a long session's table is not held as bytes
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def keypoint_columns() -> list[str]:
@@ -75,9 +83,10 @@ class EstimateStream:
         if self.out.is_dir():
             shutil.rmtree(self.out)
         self.out.mkdir()
-        self.t: list[float] = []
-        self.q: list[np.ndarray] = []
-        self.q_std: list[np.ndarray] = []
+        # the steps so far, one row (t, q, q_std) each in one growing array: a long replay's steps
+        # are not an array object each
+        self._steps = np.empty((256, 1 + 2 * len(JOINTS)))
+        self._n = 0
         self._files: dict[str, TextIO] = {}
         for name, columns in (("posture.csv", posture_columns(with_std)), ("keypoints3d.csv", keypoint_columns())):
             self._files[name] = open(self.out / name, "w", encoding="utf-8", newline="\n")  # noqa: SIM115
@@ -97,23 +106,25 @@ class EstimateStream:
         for name, values in (("posture.csv", row), ("keypoints3d.csv", [t, *landmarks.ravel()])):
             self._files[name].write(",".join(f"{v:.9g}" for v in values) + "\n")
             self._files[name].flush()
-        self.t.append(float(t))
-        self.q.append(q)
+        if self._n == len(self._steps):
+            self._steps = np.concatenate([self._steps, np.empty_like(self._steps)])
+        self._steps[self._n, 0], self._steps[self._n, 1:1 + len(JOINTS)] = t, q
         if q_std is not None:
-            self.q_std.append(np.asarray(q_std, dtype=float))
+            self._steps[self._n, 1 + len(JOINTS):] = q_std
+        self._n += 1
         return landmarks
-
     def close(self, summary: dict[str, Any], backend: str = "", mode: str = "") -> None:
         """Close the tables and write the whole set: the opening summary updated with ``summary``
         and ``"complete": true``."""
         for f in self._files.values():
             f.close()
-        summary = {**self.summary, **summary, "complete": True, "steps": len(self.t)}
-        if not self.t:      # nothing estimated: the headers stay, the summary says so
+        summary = {**self.summary, **summary, "complete": True, "steps": self._n}
+        if not self._n:      # nothing estimated: the headers stay, the summary says so
             write_text_atomic(self.out / "summary.json", json.dumps(summary, indent=2, default=_jsonable) + "\n")
             return
-        q = np.array(self.q)
-        estimate = Estimate(np.array(self.t), q, np.zeros_like(q), np.array(self.q_std) if self.with_std else None,
+        steps, J = self._steps[:self._n], len(JOINTS)
+        q = steps[:, 1:1 + J].copy()
+        estimate = Estimate(steps[:, 0].copy(), q, np.zeros_like(q), steps[:, 1 + J:].copy() if self.with_std else None,
                             None, backend, mode)
         write_estimate(self.out, estimate, self.body, summary)
 

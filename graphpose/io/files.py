@@ -7,7 +7,7 @@ import errno
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 
@@ -67,6 +67,15 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
         tmp.write_text(text, encoding="utf-8")
 
 
+def write_lines_atomic(path: str | os.PathLike, lines: Iterable[str]) -> None:
+    """Write ``lines`` (each without its line end) to ``path`` atomically (UTF-8), one at a time:
+    the same file as :func:`write_text_atomic` of ``"\\n".join(lines) + "\\n"``."""
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        for line in lines:
+            f.write(line)
+            f.write("\n")
+
+
 def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: object, fmt: str = "%.9g") -> None:
     """Write a numeric table with a header line, atomically."""
     import numpy as np
@@ -76,6 +85,21 @@ def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: object, f
         raise ValueError(f"{path}: {len(header)} columns in the header but data of shape {rows.shape}")
     with atomic_path(path) as tmp:
         np.savetxt(tmp, rows, delimiter=",", header=",".join(header), comments="", fmt=fmt)
+
+
+def write_csv_blocks_atomic(path: str | os.PathLike, header: list[str], blocks: Iterable[object],
+                            fmt: str = "%.9g") -> None:
+    """:func:`write_csv_atomic` of the rows of ``blocks`` (2-D tables, one after the other), each
+    block formatted and written before the next is made: the same file as of their concatenation."""
+    import numpy as np
+
+    with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(",".join(header) + "\n")
+        for block in blocks:
+            rows = np.asarray(block, dtype=float)
+            if rows.ndim != 2 or rows.shape[1] != len(header):
+                raise ValueError(f"{path}: {len(header)} columns in the header but data of shape {rows.shape}")
+            np.savetxt(f, rows, delimiter=",", comments="", fmt=fmt)
 
 
 # An output folder written as a set.
