@@ -532,3 +532,18 @@ def test_the_compiled_cache_refuses_what_others_may_write(tmp_path, monkeypatch)
     monkeypatch.setattr(os, "getuid", lambda: os.stat(library).st_uid + 1)
     with pytest.raises(codegen.UnsafeCacheError, match="belongs to user id"):
         codegen.compile_cached("int f(void) { return 1; }\n", "cc")
+
+
+def test_warnings_reach_the_console_as_one_line_each_and_the_formatter_is_restored(capsys):
+    import warnings
+
+    from graphpose.app.cli.main import main, one_line_warning
+    from graphpose.io.session_tables import SessionWarning
+
+    before = warnings.formatwarning
+    text = one_line_warning(SessionWarning("robot.csv: angular speed above 20 rad/s in 10 samples (lines 8, 9)"),
+                            SessionWarning, "/somewhere/session_tables.py", 338, "return _robot_stream(...)")
+    assert text == "warning: robot.csv: angular speed above 20 rad/s in 10 samples (lines 8, 9)\n"
+    assert main(["rula", "no-such-posture.csv"]) == 2       # any command; an error, then the formatter back
+    assert warnings.formatwarning is before
+    assert "no-such-posture.csv" in capsys.readouterr().err

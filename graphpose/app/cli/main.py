@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 
 from graphpose import __version__
@@ -53,9 +54,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def one_line_warning(message, category, filename, lineno, line=None) -> str:
+    """A warning as the console line ``warning: MESSAGE``: graphpose's messages name their file,
+    frame or run; the path and source line of the code that issued them help nobody reading the
+    console (``warnings.formatwarning``'s signature)."""
+    return f"warning: {message}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = warnings.formatwarning
+    warnings.formatwarning = one_line_warning
     try:
         return int(args.handler(args) or 0)
     except KeyboardInterrupt:  # Ctrl-C: one line, the shell's status for SIGINT
@@ -70,6 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # a file that cannot be read or written (permissions, a full disk, a folder, ...)
         print(f"graphpose {args.command}: error: {os_error_text(exc)}", file=sys.stderr)
         return 2
+    finally:
+        warnings.formatwarning = previous
 
 
 def os_error_text(exc: OSError) -> str:
