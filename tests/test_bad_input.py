@@ -537,7 +537,8 @@ def test_the_compiled_cache_refuses_what_others_may_write(tmp_path, monkeypatch)
 def test_warnings_reach_the_console_as_one_line_each_and_the_formatter_is_restored(capsys):
     import warnings
 
-    from graphpose.app.cli.main import main, one_line_warning
+    from graphpose.app.cli.main import main
+    from graphpose.app.console import one_line_warning
     from graphpose.io.session_tables import SessionWarning
 
     before = warnings.formatwarning

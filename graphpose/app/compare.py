@@ -41,6 +41,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from graphpose.app.console import use_one_line_warnings
 from graphpose.app.metrics import (
     joint_deviation_deg,
     reference_landmark_errors,
@@ -377,7 +378,8 @@ def execute(specs: Sequence[RunSpec], workers: int | None = None, scheduler: Any
         saved = os.environ.get("OMP_NUM_THREADS")
         os.environ["OMP_NUM_THREADS"] = "1"  # one BLAS thread per worker: the runs are the parallelism
         try:
-            with ProcessPoolExecutor(workers or os.cpu_count() or 1, multiprocessing.get_context("spawn")) as pool:
+            with ProcessPoolExecutor(workers or os.cpu_count() or 1, multiprocessing.get_context("spawn"),
+                                     initializer=use_one_line_warnings) as pool:
                 futures = {pool.submit(run_one, spec): i for i, spec in enumerate(specs)}
                 for future in completed(futures):
                     finished(futures[future], _collect(future, specs[futures[future]]))

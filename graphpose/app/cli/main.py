@@ -21,6 +21,7 @@ from graphpose.app.cli import report as cli_report
 from graphpose.app.cli import retarget as cli_retarget
 from graphpose.app.cli import rula as cli_rula
 from graphpose.app.cli import simulate as cli_simulate
+from graphpose.app.console import one_line_warning
 
 
 class CommandError(Exception):
@@ -52,13 +53,6 @@ def build_parser() -> argparse.ArgumentParser:
     cli_demo.register(commands)
     cli_compare.register(commands)
     return parser
-
-
-def one_line_warning(message, category, filename, lineno, line=None) -> str:
-    """A warning as the console line ``warning: MESSAGE``: graphpose's messages name their file,
-    frame or run; the path and source line of the code that issued them help nobody reading the
-    console (``warnings.formatwarning``'s signature)."""
-    return f"warning: {message}\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
