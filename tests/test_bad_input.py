@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
@@ -36,13 +35,10 @@ def valid(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.fixture
-def copy_of(valid, tmp_path):
-    def make(name: str = "s") -> Path:
-        folder = tmp_path / name
-        shutil.copytree(valid, folder)
-        return folder
-    return make
+@pytest.fixture(scope="module")
+def valid_folder(valid) -> Path:
+    """The session conftest's ``copy_of`` copies: this module's simulated one."""
+    return valid
 
 
 def _table(path: Path) -> tuple[list[str], np.ndarray]:

@@ -26,13 +26,10 @@ def valid(tmp_path_factory) -> Path:
     return out
 
 
-@pytest.fixture
-def copy_of(valid, tmp_path):
-    def make(name: str = "s") -> Path:
-        folder = tmp_path / name
-        shutil.copytree(valid, folder)
-        return folder
-    return make
+@pytest.fixture(scope="module")
+def valid_folder(valid) -> Path:
+    """The session conftest's ``copy_of`` copies: this module's simulated one."""
+    return valid
 
 
 def _edit_table(path: Path, edit, integer_columns: int = 0) -> None:
