@@ -27,10 +27,11 @@ import numpy as np  # noqa: E402
 
 from _timing import best_of  # noqa: E402  (sets one-core threading first)
 from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion  # noqa: E402
-from graphpose.io.session import KeypointStream, RobotStream, Session, Subject  # noqa: E402
+from graphpose.io.session import KeypointStream, Session, Subject  # noqa: E402
 from graphpose.io.session_folder import read_session, write_session  # noqa: E402
 from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS  # noqa: E402
-from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist  # noqa: E402
+from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics  # noqa: E402
+from graphpose.sim.simulate import exact_robot_stream  # noqa: E402
 
 
 def generate(folder: Path, minutes: float, fps: float = 30.0, robot_rate: float = 200.0, seed: int = 0) -> None:
@@ -60,12 +61,7 @@ def generate(folder: Path, minutes: float, fps: float = 30.0, robot_rate: float 
         else:
             people.append(operator[None])
     t_rob = np.arange(int(round(minutes * 60 * robot_rate))) / robot_rate
-    q_rob, qdot_rob = demo_motion(t_rob)
-    robot_kin = forward_kinematics(body, q_rob, jacobians=True)
-    twist = stylus_twist(robot_kin, qdot_rob)
-    T = T_WORLD_ROBOT.inverse()
-    robot = RobotStream(t_rob, T.apply(robot_kin.stylus_position), T.rotation @ robot_kin.stylus_rotation,
-                        twist[:, :3] @ T.rotation.T, twist[:, 3:] @ T.rotation.T)
+    robot = exact_robot_stream(body, T_WORLD_ROBOT, t_rob, *demo_motion(t_rob))
     session = Session("bench", Subject("B01", lengths, 1.71), camera, keypoints, robot, body.T_world_pelvis,
                       T_WORLD_ROBOT)
     write_session(folder, session, keypoint_json=people)

@@ -13,12 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from graphpose.app.cli.demo import T_WORLD_ROBOT, default_camera, demo_motion
-from graphpose.io.session import KeypointStream, PostureTrack, RobotStream, Session, Subject
+from graphpose.io.session import KeypointStream, PostureTrack, Session, Subject
 from graphpose.io.session_folder import SessionWarning, read_session, write_session
 from graphpose.model.camera import Camera, camera_pose_looking_at
 from graphpose.model.geometry import Transform
 from graphpose.model.keypoints import OBSERVED_LANDMARKS
-from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics, stylus_twist
+from graphpose.model.kinematics import LANDMARKS, BodyModel, SegmentLengths, forward_kinematics
+from graphpose.sim.simulate import exact_robot_stream
 
 DATA = Path(__file__).parent / "data"
 OPENPOSE = DATA / "openpose"
@@ -41,12 +42,7 @@ def make_session(n_frames: int = 25, fps: float = 25.0, robot_rate: float = 200.
     confidence = 0.5 + 0.4 * np.abs(np.sin(np.arange(uv[..., 0].size))).reshape(uv.shape[:2])
     keypoints = KeypointStream(t_cam, frame, uv, confidence, OBSERVED_LANDMARKS, layout)
     t_rob = np.arange(int(np.ceil((t_cam[-1] + 0.05) * robot_rate))) / robot_rate
-    q_rob, qdot_rob = demo_motion(t_rob)
-    robot_kin = forward_kinematics(body, q_rob, jacobians=True)
-    twist = stylus_twist(robot_kin, qdot_rob)
-    T = T_WORLD_ROBOT.inverse()
-    robot = RobotStream(t_rob, T.apply(robot_kin.stylus_position), T.rotation @ robot_kin.stylus_rotation,
-                        twist[:, :3] @ T.rotation.T, twist[:, 3:] @ T.rotation.T)
+    robot = exact_robot_stream(body, T_WORLD_ROBOT, t_rob, *demo_motion(t_rob))
     return Session(name, Subject("S01", lengths, 1.68, "female"), camera, keypoints, robot, body.T_world_pelvis,
                    T_WORLD_ROBOT, Transform.identity(), task="a",
                    reference=PostureTrack(t_cam, q) if reference else None)

@@ -218,3 +218,24 @@ def test_simulate_sets_the_detectors_constant_offset(tmp_path):
                     "large": 0.020}
     assert main(["simulate", str(tmp_path / "bad"), "--duration", "1", "--keypoint-offset", "-1"]) == 2
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_exact_robot_stream_is_the_model_stylus_and_the_noisy_one_is_it_plus_encoder_noise():
+    from graphpose.model.geometry import Transform
+    from graphpose.model.kinematics import BodyModel, forward_kinematics
+    from graphpose.sim.simulate import RobotNoise, exact_robot_stream, simulated_robot_stream
+
+    sim = simulate_session(1, "a", 2, SimulationSettings(duration=1.0))
+    body, T_world_robot = sim.session.body, sim.session.T_world_robot
+    assert isinstance(body, BodyModel) and isinstance(T_world_robot, Transform)
+    t, q = sim.truth.t, sim.truth.q
+    qdot = np.gradient(q, t, axis=0)
+    exact = exact_robot_stream(body, T_world_robot, t, q, qdot)
+    world = forward_kinematics(body, q).stylus_position
+    np.testing.assert_allclose(T_world_robot.apply(exact.position), world, atol=1e-12)
+    silent = simulated_robot_stream(body, T_world_robot, t, q, qdot, RobotNoise(0.0, 0.0, 0.0, 0.0),
+                                    np.random.default_rng(0))
+    for name in ("position", "rotation", "linear_velocity", "angular_velocity"):
+        np.testing.assert_array_equal(getattr(silent, name), getattr(exact, name))
+    noisy = simulated_robot_stream(body, T_world_robot, t, q, qdot, RobotNoise(), np.random.default_rng(0))
+    assert 1e-5 < np.std(noisy.position - exact.position) < 2e-4

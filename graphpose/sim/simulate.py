@@ -238,18 +238,27 @@ def camera_stream(camera: Camera, body: BodyModel, landmarks: np.ndarray, statur
     return detections, occluded, kept, keypoints
 
 
-def simulated_robot_stream(body: BodyModel, T_world_robot: Transform, t: np.ndarray, q: np.ndarray,
-                           qdot: np.ndarray, noise: RobotNoise, rng: np.random.Generator) -> RobotStream:
-    """The robot's stylus samples of postures ``q`` and rates ``qdot`` at times ``t``, with encoder noise."""
+def exact_robot_stream(body: BodyModel, T_world_robot: Transform, t: np.ndarray, q: np.ndarray,
+                       qdot: np.ndarray) -> RobotStream:
+    """The robot's stylus samples of postures ``q`` and rates ``qdot`` at times ``t``, in the
+    robot's frame, as the model gives them (no encoder noise)."""
     kin = forward_kinematics(body, q, jacobians=True)
     twist = stylus_twist(kin, qdot)
     T_robot_world = T_world_robot.inverse()
     R_rw = T_robot_world.rotation
+    return RobotStream(t, T_robot_world.apply(kin.stylus_position), R_rw @ kin.stylus_rotation,
+                       twist[:, :3] @ R_rw.T, twist[:, 3:] @ R_rw.T)
+
+
+def simulated_robot_stream(body: BodyModel, T_world_robot: Transform, t: np.ndarray, q: np.ndarray,
+                           qdot: np.ndarray, noise: RobotNoise, rng: np.random.Generator) -> RobotStream:
+    """The robot's stylus samples of postures ``q`` and rates ``qdot`` at times ``t``, with encoder noise."""
+    exact = exact_robot_stream(body, T_world_robot, t, q, qdot)
     n = len(t)
-    position = T_robot_world.apply(kin.stylus_position) + rng.normal(0.0, noise.position_m, (n, 3))
-    rotation = rotation_from_rotvec(rng.normal(0.0, noise.rotation_rad, (n, 3))) @ (R_rw @ kin.stylus_rotation)
-    velocity = twist[:, :3] @ R_rw.T + rng.normal(0.0, noise.velocity_m_s, (n, 3))
-    angular = twist[:, 3:] @ R_rw.T + rng.normal(0.0, noise.angular_velocity_rad_s, (n, 3))
+    position = exact.position + rng.normal(0.0, noise.position_m, (n, 3))
+    rotation = rotation_from_rotvec(rng.normal(0.0, noise.rotation_rad, (n, 3))) @ exact.rotation
+    velocity = exact.linear_velocity + rng.normal(0.0, noise.velocity_m_s, (n, 3))
+    angular = exact.angular_velocity + rng.normal(0.0, noise.angular_velocity_rad_s, (n, 3))
     return RobotStream(t, position, rotation, velocity, angular)
 
 

@@ -27,8 +27,8 @@ from graphpose.model.kinematics import (
     BodyModel,
     SegmentLengths,
     forward_kinematics,
-    stylus_twist,
 )
+from graphpose.sim.simulate import exact_robot_stream
 
 # The demonstration motion: a working posture (deg) and the swing about it of a stylus moved
 # back and forth over the table, period 2.5 s.
@@ -88,12 +88,8 @@ def _write_demo(args: argparse.Namespace, out: Path) -> int:
         raise ValueError("the demonstration motion leaves the joint limits")
 
     kin = forward_kinematics(body, q_cam)
-    robot_kin = forward_kinematics(body, q_rob, jacobians=True)
-    T_robot_world = T_WORLD_ROBOT.inverse()
-    twist = stylus_twist(robot_kin, qdot_rob)
-    stylus_p = T_robot_world.apply(robot_kin.stylus_position)
-    stylus_R = T_robot_world.rotation @ robot_kin.stylus_rotation
-    v, w = twist[:, :3] @ T_robot_world.rotation.T, twist[:, 3:] @ T_robot_world.rotation.T
+    robot = exact_robot_stream(body, T_WORLD_ROBOT, robot_t, q_rob, qdot_rob)
+    stylus_p = robot.position
     uv, in_front = camera.project(kin.landmarks)
     width, height = camera.image_size or (np.inf, np.inf)
     in_image = in_front & (uv[..., 0] >= 0) & (uv[..., 0] < width) & (uv[..., 1] >= 0) & (uv[..., 1] < height)
@@ -109,7 +105,8 @@ def _write_demo(args: argparse.Namespace, out: Path) -> int:
     write_csv_atomic(out / "stylus.csv",
                      ["t", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz", "vx_m_s", "vy_m_s", "vz_m_s",
                       "wx_rad_s", "wy_rad_s", "wz_rad_s"],
-                     np.column_stack([robot_t, stylus_p, quaternion_from_rotation(stylus_R), v, w]))
+                     np.column_stack([robot_t, stylus_p, quaternion_from_rotation(robot.rotation),
+                                      robot.linear_velocity, robot.angular_velocity]))
     from graphpose.app.plotting import body_model_figure, posture_figure, save_figure
 
     save_figure(body_model_figure(body), out / "body_model.png")
@@ -121,7 +118,7 @@ def _write_demo(args: argparse.Namespace, out: Path) -> int:
                               for k in ("torso", "shoulder", "upper_arm", "lower_arm", "hand")},
         "camera": args.camera or "bundled default_camera.yml",
         "keypoints_in_image_fraction": {n: float(in_image[:, LANDMARKS.index(n)].mean()) for n in OBSERVED_LANDMARKS},
-        "stylus_speed_max_m_s": float(np.linalg.norm(v, axis=1).max()),
+        "stylus_speed_max_m_s": float(np.linalg.norm(robot.linear_velocity, axis=1).max()),
         "wall_time_s": round(time.perf_counter() - started, 3),
     }
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
