@@ -145,10 +145,16 @@ def test_the_compiled_prediction_is_bit_identical_to_numpys(session, precision, 
         for t in (0.004, 0.011, 0.0305):
             fast.predict(t)
             slow.predict(t)
-            assert fast.x.flags.f_contiguous
-            assert np.array_equal(fast.x, slow.x, equal_nan=True)
-            assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
+            _assert_same_states(fast, slow)
         assert fast.rng.random() == slow.rng.random()
+
+
+def _assert_same_states(fast, slow) -> None:
+    """The compiled filter's states are numpy's bit for bit (NaN, infinities and signed zeros
+    included) and stay in the particles' column-major order."""
+    assert fast.x.flags.f_contiguous
+    assert np.array_equal(fast.x, slow.x, equal_nan=True)
+    assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
 
 
 @pytest.mark.needs_compiler
@@ -174,9 +180,7 @@ def test_the_compiled_resampling_with_roughening_is_bit_identical_to_numpys(sess
             pf._note_detections(weight)
             with np.errstate(invalid="ignore"):          # the infinite coordinate's moments and range
                 pf._resample(w)
-        assert fast.x.flags.f_contiguous
-        assert np.array_equal(fast.x, slow.x, equal_nan=True)
-        assert np.array_equal(np.signbit(fast.x), np.signbit(slow.x))
+        _assert_same_states(fast, slow)
         assert fast.rng.random() == slow.rng.random()
 
 
