@@ -112,7 +112,7 @@ MIRROR_REACH_M = 0.02
 their mirrored positions (elsewhere the joint limits or the segment lengths rule the mirror out)."""
 
 
-def with_mirror_spread(estimate: Estimate, body, camera) -> Estimate:
+def with_mirror_spread(estimate: Estimate, body, camera, mirrors: list[Estimate] | None = None) -> Estimate:
     """``estimate`` (camera alone) with deviations that hold its arm's depth mirrors too.
 
     One camera sees the elbow and the wrist only along their rays: each segment's mirror in
@@ -121,14 +121,16 @@ def with_mirror_spread(estimate: Estimate, body, camera) -> Estimate:
     wrong often enough (an arm mirrored 0.2 m off, reported to a few degrees). So wherever a
     mirror is kinematically possible (:data:`MIRROR_REACH_M`), the joints' deviations grow to
     the distance from it, for every branch of :data:`BRANCHES`: ``q_std = sqrt(q_std^2 + d^2)``
-    with ``d`` the largest difference. The point estimate stays the best fit.
+    with ``d`` the largest difference. The point estimate stays the best fit. ``mirrors``: the
+    :func:`mirrored_start` of ``estimate`` for each of :data:`BRANCHES` in order, when already
+    computed (their inverse kinematics is the cost here).
     ``diagnostics["depth_branches"]["mirror_frames"]`` is the share of frames widened."""
     widest = np.zeros_like(estimate.q)
     reached_any = np.zeros(len(estimate.t), dtype=bool)
     i_e, i_w = LANDMARKS.index("RElbow"), LANDMARKS.index("RWrist")
-    for elbow, wrist in BRANCHES:
+    for k, (elbow, wrist) in enumerate(BRANCHES):
         targets = mirrored_landmarks(estimate, body, camera, elbow, wrist)
-        mirror = mirrored_start(estimate, body, camera, elbow, wrist)
+        mirror = mirrored_start(estimate, body, camera, elbow, wrist) if mirrors is None else mirrors[k]
         reached = forward_kinematics(body, mirror.q).landmarks
         miss = np.maximum(np.linalg.norm(reached[:, i_e] - targets[:, i_e], axis=1),
                           np.linalg.norm(reached[:, i_w] - targets[:, i_w], axis=1))

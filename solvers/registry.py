@@ -439,11 +439,13 @@ def _both_depth_branches(session, problem: Problem, options: BackendOptions, est
     segment flipped in depth), the best fit kept, with deviations that hold the others whose fits tie
     (:mod:`solvers.depth_branches`)."""
     started = time.perf_counter()
-    others = [run_smoother(session, problem, smoother_config(options), options.seed,
-                           initial=mirrored_start(estimate, problem.body, session.camera, elbow, wrist))
-              for elbow, wrist in BRANCHES]
+    starts = [mirrored_start(estimate, problem.body, session.camera, elbow, wrist) for elbow, wrist in BRANCHES]
+    others = [run_smoother(session, problem, smoother_config(options), options.seed, initial=start)
+              for start in starts]
     rows = int(np.isfinite(session.keypoints.pixels).sum()) + 2 * len(estimate.q[0]) * max(len(estimate.t) - 1, 1)
-    chosen = with_mirror_spread(choose_branch(estimate, *others, rows=rows), problem.body, session.camera)
+    chosen = choose_branch(estimate, *others, rows=rows)
+    # the first fit kept (its very array): its mirrors are the starts already made
+    chosen = with_mirror_spread(chosen, problem.body, session.camera, starts if chosen.q is estimate.q else None)
     chosen.diagnostics["depth_branches"]["seconds"] = time.perf_counter() - started
     return chosen
 

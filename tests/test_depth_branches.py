@@ -121,3 +121,15 @@ def test_the_reported_spread_holds_the_arms_depth_mirror():
     assert reached_somewhere
     # the arm's deviations grew well beyond the 1 deg given (the mirrors are far in depth)
     assert np.median(np.rad2deg(wide.q_std[:, 3:7])) > 5.0
+
+
+def test_the_mirror_spread_from_given_mirrors_is_the_same_as_from_its_own():
+    from solvers.depth_branches import with_mirror_spread
+
+    estimate, body, camera, _ = _true_arm()
+    narrow = Estimate(estimate.t, estimate.q, estimate.qdot, np.full_like(estimate.q, np.deg2rad(1.0)))
+    mirrors = [mirrored_start(narrow, body, camera, elbow, wrist) for elbow, wrist in BRANCHES]
+    given, own = with_mirror_spread(narrow, body, camera, mirrors), with_mirror_spread(narrow, body, camera)
+    assert given.q_std is not None and own.q_std is not None
+    np.testing.assert_array_equal(given.q_std, own.q_std)
+    assert given.diagnostics == own.diagnostics
