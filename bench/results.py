@@ -132,6 +132,13 @@ TABLES = (
           "right) and the share of estimates within 1.96 reported deviations (95 % if right), then per joint.",
           ("bench/nees_fixed_lag.py", "--modes", "fused", "--sessions", "8", "--duration", "20"),
           ("bench/nees_fixed_lag.py", "--modes", "fused", "--sessions", "2", "--duration", "8")),
+    Table("fixed-lag-memory", "Fixed-lag smoother online: memory and time against the session's length",
+          "`graphpose estimate SESSION --backend fixed-lag` on simulated fused sessions of each length, each run "
+          "in a subprocess of its own: its peak resident memory, wall and CPU time (user + system) per second of "
+          "session, and their ratios to the shortest session of the same run (1 if the smoother's memory and "
+          "time per second do not grow with the session).",
+          ("bench/bench_fixed_lag_memory.py", "--durations", "60", "600"),
+          ("bench/bench_fixed_lag_memory.py", "--durations", "20", "120")),
     Table("rula", "RULA scoring: time",
           "RULA worksheets for postures drawn uniformly within the joint limits, one core: the exact worksheet "
           "batched over all postures, the smooth surrogate, and the same exact scoring called once per posture.",
