@@ -10,7 +10,11 @@ keypoint offsets are one draw, which every knot of it shares, so one seed says l
 table gives each clip's NEES per seed and the mean over seeds, then the pooled mean and median
 over every knot of every session and the share of knots inside chi2(10)'s two-sided 95 %
 region, and the sessions whose estimate sits on the shoulder's twin branch
-(:mod:`solvers.shoulder_branch`) before and after its check.
+(:mod:`solvers.shoulder_branch`) before and after its check. Then where the excess comes from:
+the knots by the true elbow flexion (a nearly straight arm lets shoulder rotation and
+pronation trade against each other) with their share of the NEES sum and their per-joint mean
+squared error over the reported variance, and the knots whose NEES exceeds
+:data:`GROSS_NEES` (a branch the Gaussian deviation cannot hold) with the mean without them.
 
 Run: python bench/nees_real_motion.py [--seeds 1,2,3,4] [--clips 62_01,62_03,...]
 """
@@ -25,18 +29,45 @@ import numpy as np
 import _timing  # noqa: F401  (one core)
 import graphpose as gp
 from graphpose.calibrate.retarget.recorded import recorded_motion
-from graphpose.model.joints import N_JOINTS
+from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.sim.replay import simulate_replay
 
 MOTION = Path(__file__).resolve().parents[1] / "graphpose" / "data" / "motion"
 CHI2_10_95 = (3.247, 20.483)
 """chi2(10)'s two-sided 95 % region."""
+GROSS_NEES = 100.0
+"""A knot this far outside chi2(10) (p < 1e-16) is a wrong branch, not a deviation too small."""
+FLEXION_BANDS_DEG = ((-180.0, 25.0), (25.0, 45.0), (45.0, 70.0), (70.0, 180.0))
+ELBOW = 6
+"""Index of elbow flexion in the model's joint order."""
 
 
-def knot_nees(session, estimate) -> np.ndarray:
+def knot_z2(session, estimate) -> tuple[np.ndarray, np.ndarray]:
+    """(T, 10) squared error over reported variance per knot and joint, and (T,) the true elbow
+    flexion, degrees, at the estimate's knots."""
     ref = session.reference
     q = np.column_stack([np.interp(estimate.t, ref.t, ref.q[:, j]) for j in range(N_JOINTS)])
-    return np.sum(((estimate.q - q) / estimate.q_std) ** 2, axis=1)
+    return ((estimate.q - q) / estimate.q_std) ** 2, np.rad2deg(q[:, ELBOW])
+
+
+def where_it_comes_from(z2: np.ndarray, flexion: np.ndarray) -> list[str]:
+    """Lines splitting the pooled NEES by true elbow flexion and by gross knots."""
+    nees = z2.sum(axis=1)
+    names = [j.name for j in JOINTS]
+    lines = [f"{'elbow flexion':<16} {'knots':>6} {'mean NEES':>10} {'share of sum':>13}  mean z^2 per joint ("
+             + ", ".join(names) + ")"]
+    for low, high in FLEXION_BANDS_DEG:
+        m = (flexion >= low) & (flexion < high)
+        if not m.any():
+            continue
+        label = f"under {high:.0f} deg" if low <= -180 else f"{low:.0f}-{high:.0f} deg"
+        lines.append(f"{label:<16} {m.mean():6.2f} {nees[m].mean():10.1f} {nees[m].sum() / nees.sum():13.2f}  "
+                     + " ".join(f"{v:.1f}" for v in z2[m].mean(axis=0)))
+    gross = nees > GROSS_NEES
+    lines.append(f"knots with NEES over {GROSS_NEES:.0f}: {100 * gross.mean():.1f} % of knots, "
+                 f"{100 * nees[gross].sum() / nees.sum():.0f} % of the NEES sum; mean NEES without them "
+                 f"{nees[~gross].mean():.1f}")
+    return lines
 
 
 def main() -> int:
@@ -46,7 +77,7 @@ def main() -> int:
                         help="bundled clips, comma-separated (default: all)")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    pooled, tried, twin = [], 0, 0
+    pooled, flexions, tried, twin = [], [], 0, 0
     print(f"{'clip':<7} " + " ".join(f"{'seed ' + str(s):>8}" for s in seeds) + f" {'mean':>8}")
     for clip in args.clips.split(","):
         motion, _ = recorded_motion(MOTION / f"{clip}.bvh")
@@ -54,18 +85,23 @@ def main() -> int:
         for seed in seeds:
             session = simulate_replay(motion, seed).session
             estimate = gp.estimate(session, backend="smoother", sensors="fused", seed=seed)
-            nees = knot_nees(session, estimate)
-            pooled.append(nees)
+            z2, flexion = knot_z2(session, estimate)
+            nees = z2.sum(axis=1)
+            pooled.append(z2)
+            flexions.append(flexion)
             means.append(float(nees.mean()))
             branch = estimate.diagnostics.get("shoulder_branch", {})
             tried += bool(branch.get("tried"))
             twin += branch.get("chosen") == "twin"
         print(f"{clip:<7} " + " ".join(f"{m:8.1f}" for m in means) + f" {np.mean(means):8.1f}", flush=True)
-    knots = np.concatenate(pooled)
+    z2 = np.concatenate(pooled)
+    knots = z2.sum(axis=1)
     inside = np.mean((knots > CHI2_10_95[0]) & (knots < CHI2_10_95[1]))
     print(f"\npooled over {len(pooled)} sessions, {len(knots)} knots: mean NEES {knots.mean():.1f} (10 if right), "
           f"median {np.median(knots):.1f} (9.34), inside chi2(10)'s 95 % region {100 * inside:.0f} % (95 %)")
     print(f"shoulder twin corner entered in {tried} sessions, the twin branch's fit kept in {twin}")
+    print("\nwhere the excess comes from (pooled knots):")
+    print("\n".join(where_it_comes_from(z2, np.concatenate(flexions))))
     return 0
 
 
