@@ -123,7 +123,10 @@ TABLES = (
           "clip replayed through the simulator's camera and stylus once per seed: the mean over knots of "
           "sum_j (error_j / reported sd_j)^2 against the re-targeted posture (10 if right) per clip and seed and "
           "its mean over seeds; pooled over every knot, its mean, median and share inside chi2(10)'s two-sided "
-          "95 % region; how many sessions entered the shoulder's twin corner and kept the twin branch's fit.",
+          "95 % region; how many sessions entered the shoulder's twin corner and kept the twin branch's fit; then "
+          "where the excess comes from: the knots by true elbow flexion (their share, mean NEES, share of the NEES "
+          "sum and per-joint mean squared error over the reported variance) and the knots with NEES over 100 "
+          "(a wrong branch rather than a deviation too small) with the mean without them.",
           ("bench/nees_real_motion.py", "--seeds", "1,2,3,4"),
           ("bench/nees_real_motion.py", "--seeds", "1,2")),
     Table("nees-fixed-lag", "Fixed-lag smoother: are its standard deviations right?",

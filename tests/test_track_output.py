@@ -116,3 +116,34 @@ def test_an_interrupted_replay_writes_the_complete_set_of_its_steps(folder, tmp_
     assert summary["complete"] is True and summary["interrupted"] is True
     assert summary["steps"] == len(read_posture_file(out / "posture.csv").t) >= 3
     assert (out / "posture.mot").is_file() and (out / "model.osim").is_file()
+
+
+def test_realtime_paces_the_replay_after_a_slow_first_update(folder, monkeypatch, capsys):
+    # a fake clock: it moves only when the replay sleeps, and by 10 s in the filter's first robot
+    # update (a kernel compiled on first use); --realtime must still pace the rest of the replay
+    import solvers.pf.filter as pf_filter
+    from graphpose.io.session_folder import read_session
+
+    clock, slept = [0.0], []
+    first_update = pf_filter.ParticleFilter.update_robot
+
+    def slow_first(self, *args, **kwargs):
+        if not hasattr(slow_first, "done"):
+            slow_first.done = True
+            clock[0] += 10.0
+        return first_update(self, *args, **kwargs)
+
+    def sleep(seconds):
+        slept.append(seconds)
+        clock[0] += seconds
+
+    monkeypatch.setattr(pf_filter.ParticleFilter, "update_robot", slow_first)
+    monkeypatch.setattr(time, "perf_counter", lambda: clock[0])
+    monkeypatch.setattr(time, "sleep", sleep)
+    assert main(["track", str(folder), "--realtime", "--particles", "30", "--jsonl"]) == 0
+    capsys.readouterr()
+    session = read_session(folder)
+    events = np.sort(np.concatenate([session.robot.t, session.keypoints.t]))
+    # paced from the slow update on: the replay waits out the session's remaining time (without
+    # the later start it would have slept only once its clock caught up, here never)
+    assert sum(slept) == pytest.approx(events[-1] - session.robot.t[0], abs=1e-6)

@@ -267,10 +267,15 @@ def _run_track(args: argparse.Namespace) -> int:
     if not args.jsonl:
         print(f"{'t (s)':>7} " + header)
     start_wall, next_print, state, update_ms = time.perf_counter(), first_t, None, float("nan")
+    # --realtime's clock starts once each kind of observation has had its first update, which carries
+    # the one-time set-up (compiling its kernel, the first linearisation): a slow start must not turn
+    # the rest of the replay into a burst
+    paced_from: float | None = None
+    first_of_kind = {kind for kind, n in ((0, len(robot.t)), (1, len(camera.t))) if n}
     try:
         for t, kind, i in events:
-            if args.realtime:
-                wait = (t - first_t) - (time.perf_counter() - start_wall)
+            if args.realtime and paced_from is not None:
+                wait = (t - first_t) - (time.perf_counter() - paced_from)
                 if wait > 0:
                     time.sleep(wait)
             tick = time.perf_counter()
@@ -281,6 +286,9 @@ def _run_track(args: argparse.Namespace) -> int:
                 state = tracker.update_camera(t, camera.pixels[i], camera.confidence[i])
                 update_ms = 1e3 * (time.perf_counter() - tick)      # the last camera frame's update
                 _emit(args, stream, session.body, t, state, update_ms)
+            if first_of_kind:
+                first_of_kind.discard(kind)
+                paced_from = time.perf_counter() - (t - first_t)
             if not args.jsonl and t >= next_print and state is not None:
                 print(f"{t:7.2f} {cells(state)} {update_ms:9.2f}", flush=True)
                 next_print = t + args.every
