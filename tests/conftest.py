@@ -24,6 +24,9 @@ from __future__ import annotations
 import importlib.util
 import os
 import shutil
+import signal
+import subprocess
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -58,6 +61,23 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 DATA = Path(__file__).parent / "data"
 
 _counts = {"passed": 0, "skipped": 0}
+
+
+def cli_process(*args: str, preexec_fn=None, **kwargs) -> subprocess.Popen:
+    """``graphpose ARGS`` in a subprocess of its own (this checkout's code), text pipes for its
+    output, and SIGINT at its default whatever this run inherited (a shell that starts the tests
+    in the background ignores SIGINT, and so would the CLI, never seeing a test's Ctrl-C);
+    ``preexec_fn`` runs in the child after that."""
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    code = "import sys; from graphpose.app.cli.main import main; sys.exit(main(sys.argv[1:]))"
+
+    def child_setup() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if preexec_fn is not None:
+            preexec_fn()
+
+    return subprocess.Popen([sys.executable, "-c", code, *args], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=child_setup, **kwargs)
 
 
 def compiled_path_missing() -> str | None:

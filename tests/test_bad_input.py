@@ -8,14 +8,13 @@ import json
 import os
 import random
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import cli_process
 from graphpose.app.cli.check import inspect_session
 from graphpose.app.cli.main import main
 from graphpose.io.camera_file import read_camera, write_camera
@@ -24,8 +23,6 @@ from graphpose.io.session_tables import read_robot_csv
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform
 from graphpose.model.keypoints import BODY_25, BODY_25B
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -402,13 +399,6 @@ def test_out_that_is_a_file_or_unwritable_is_refused_before_computing(valid, tmp
     assert "--force" in capsys.readouterr().err
 
 
-def _cli(*args: str, **kwargs) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    code = "import sys; from graphpose.app.cli.main import main; sys.exit(main(sys.argv[1:]))"
-    return subprocess.Popen([sys.executable, "-c", code, *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kwargs)
-
-
 def test_a_full_disk_is_an_error_naming_the_file_and_keeps_the_old_result(valid, tmp_path):
     import resource
 
@@ -418,7 +408,7 @@ def test_a_full_disk_is_an_error_naming_the_file_and_keeps_the_old_result(valid,
 
     def limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
-    process = _cli("estimate", str(valid), "--out", str(out), "--particles", "50", "--force", preexec_fn=limit)
+    process = cli_process("estimate", str(valid), "--out", str(out), "--particles", "50", "--force", preexec_fn=limit)
     _, err = process.communicate(timeout=300)
     assert process.returncode == 2, err
     assert "File too large" in err and ".csv" in err and "Traceback" not in err
@@ -427,7 +417,7 @@ def test_a_full_disk_is_an_error_naming_the_file_and_keeps_the_old_result(valid,
 
 
 def test_sigint_ends_with_one_line_and_status_130(valid):
-    process = _cli("track", str(valid), "--realtime", "--every", "0.5")
+    process = cli_process("track", str(valid), "--realtime", "--every", "0.5")
     assert process.stdout is not None
     process.stdout.readline()      # the header and the first estimate: the replay is under way
     process.stdout.readline()
@@ -493,7 +483,7 @@ def test_sigkill_while_writing_leaves_one_whole_set_and_no_temporary_file(valid,
     assert main(["estimate", str(valid), "--out", str(out), "--backend", "pf-paper", "--particles", "50"]) == 0
     rng = random.Random(22)
     for _ in range(3):
-        process = _cli("estimate", str(valid), "--out", str(out), "--particles", "50", "--force")
+        process = cli_process("estimate", str(valid), "--out", str(out), "--particles", "50", "--force")
         time.sleep(rng.uniform(1.0, 5.0))
         process.kill()
         process.communicate()

@@ -3,23 +3,18 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import cli_process
 from graphpose.app.cli.main import main
 from graphpose.io.estimate_files import TABLES
 from graphpose.io.posture_file import read_posture_file
 from graphpose.model.joints import JOINTS
 from graphpose.model.kinematics import LANDMARKS
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -27,13 +22,6 @@ def folder(tmp_path_factory):
     out = tmp_path_factory.mktemp("trk") / "S02_a"
     assert main(["simulate", str(out), "--task", "a", "--subject", "2", "--seed", "7", "--duration", "2"]) == 0
     return out
-
-
-def _cli(*args: str) -> subprocess.Popen:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    code = "import sys; from graphpose.app.cli.main import main; sys.exit(main(sys.argv[1:]))"
-    return subprocess.Popen([sys.executable, "-c", code, *args], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
 
 
 def test_track_out_writes_the_files_of_estimate(folder, tmp_path, capsys):
@@ -84,7 +72,7 @@ def test_jsonl_streams_one_estimate_per_camera_frame(folder, capsys):
 
 def test_a_killed_replay_keeps_the_steps_it_had(folder, tmp_path):
     out = tmp_path / "live"
-    process = _cli("track", str(folder), "--realtime", "--particles", "30", "--out", str(out), "--jsonl")
+    process = cli_process("track", str(folder), "--realtime", "--particles", "30", "--out", str(out), "--jsonl")
     assert process.stdout is not None
     for _ in range(5):                       # five camera frames estimated (and flushed)
         process.stdout.readline()
@@ -104,7 +92,7 @@ def test_a_killed_replay_keeps_the_steps_it_had(folder, tmp_path):
 
 def test_an_interrupted_replay_writes_the_complete_set_of_its_steps(folder, tmp_path):
     out = tmp_path / "stopped"
-    process = _cli("track", str(folder), "--realtime", "--particles", "30", "--out", str(out), "--jsonl")
+    process = cli_process("track", str(folder), "--realtime", "--particles", "30", "--out", str(out), "--jsonl")
     assert process.stdout is not None
     for _ in range(3):
         process.stdout.readline()
