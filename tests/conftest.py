@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
+from graphpose.app.cli.check import inspect_session
 from graphpose.app.cli.demo import WORKING_POSTURE_DEG
 from graphpose.app.cli.main import main
 from graphpose.io.session_folder import read_session, write_session
@@ -304,6 +305,38 @@ def copy_of(valid_folder, tmp_path):
         shutil.copytree(valid_folder, target)
         return target
     return copy
+
+
+def read_table(path: Path) -> tuple[list[str], np.ndarray]:
+    """A session CSV table's header and its rows as numbers."""
+    lines = path.read_text().splitlines()
+    return lines[0].split(","), np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+
+
+def write_table(path: Path, header: list[str], data: np.ndarray, integer_columns: int = 0) -> None:
+    """A session CSV table, its first ``integer_columns`` written as integers."""
+    rows = [",".join([str(int(v)) for v in row[:integer_columns]] + [repr(float(v)) for v in row[integer_columns:]])
+            for row in data]
+    path.write_text(",".join(header) + "\n" + "\n".join(rows) + "\n")
+
+
+def edit_table(path: Path, edit, integer_columns: int = 0) -> None:
+    """Rewrite a session CSV table with ``edit(header, data)``'s rows (the header kept)."""
+    header, data = read_table(path)
+    write_table(path, header, edit(header, data.copy()), integer_columns)
+
+
+def session_problems(folder: Path, sensors: str = "fused") -> tuple[list[str], list[str]]:
+    """``graphpose check``'s errors and warnings of a session folder."""
+    report = inspect_session(folder, sensors=sensors)
+    return report["errors"], report["warnings"]
+
+
+def only_message(messages: list[str], *parts: str) -> str:
+    """The one message holding every one of ``parts`` (a failed assertion if none or several do)."""
+    found = [m for m in messages if all(p in m for p in parts)]
+    assert len(found) == 1, (parts, messages)
+    return found[0]
 
 
 POSE2SIM = DATA / "openpose" / "pose2sim_balancing_body25b"

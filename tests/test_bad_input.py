@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import cli_process
-from graphpose.app.cli.check import inspect_session
+from conftest import cli_process, edit_table, only_message, session_problems
 from graphpose.app.cli.main import main
 from graphpose.io.camera_file import read_camera, write_camera
 from graphpose.io.estimate_files import ESTIMATE_FILES
@@ -38,35 +37,8 @@ def valid_folder(valid) -> Path:
     return valid
 
 
-def _table(path: Path) -> tuple[list[str], np.ndarray]:
-    lines = path.read_text().splitlines()
-    return lines[0].split(","), np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-
-
-def _write_table(path: Path, header: list[str], data: np.ndarray, integer_columns: int = 0) -> None:
-    rows = [",".join([str(int(v)) for v in row[:integer_columns]] + [repr(float(v)) for v in row[integer_columns:]])
-            for row in data]
-    path.write_text(",".join(header) + "\n" + "\n".join(rows) + "\n")
-
-
-def _edit_table(path: Path, edit, integer_columns: int = 0) -> None:
-    header, data = _table(path)
-    _write_table(path, header, edit(header, data.copy()), integer_columns)
-
-
 def _column(header: list[str], name: str) -> int:
     return header.index(name)
-
-
-def _problems(folder: Path, sensors: str = "fused") -> tuple[list[str], list[str]]:
-    report = inspect_session(folder, sensors=sensors)
-    return report["errors"], report["warnings"]
-
-
-def _one(messages: list[str], *parts: str) -> str:
-    found = [m for m in messages if all(p in m for p in parts)]
-    assert len(found) == 1, (parts, messages)
-    return found[0]
 
 
 def _estimate(folder: Path, out: Path, *extra: str, capsys=None) -> tuple[int, str]:
@@ -80,59 +52,59 @@ def _estimate(folder: Path, out: Path, *extra: str, capsys=None) -> tuple[int, s
 
 def test_clocks_that_do_not_overlap_are_an_error_fused_and_a_warning_for_one_sensor(copy_of, tmp_path, capsys):
     folder = copy_of()
-    _edit_table(folder / "robot.csv", lambda h, d: d + np.eye(1, d.shape[1]) * 100.0)
-    errors, _ = _problems(folder)
-    _one(errors, "do not overlap", "robot samples (100.000")
-    errors, warnings = _problems(folder, "camera")
-    assert not errors and _one(warnings, "do not overlap", "not used in this sensor mode")
+    edit_table(folder / "robot.csv", lambda h, d: d + np.eye(1, d.shape[1]) * 100.0)
+    errors, _ = session_problems(folder)
+    only_message(errors, "do not overlap", "robot samples (100.000")
+    errors, warnings = session_problems(folder, "camera")
+    assert not errors and only_message(warnings, "do not overlap", "not used in this sensor mode")
     code, err = _estimate(folder, tmp_path / "out", capsys=capsys)
     assert code == 2 and "do not overlap" in err and not (tmp_path / "out").exists()
 
 
 def test_frames_in_epoch_seconds_name_the_clock(copy_of):
     folder = copy_of()
-    _edit_table(folder / "frames.csv", lambda h, d: d + np.array([0.0, 1382862717.0]), integer_columns=1)
-    errors, _ = _problems(folder)
-    _one(errors, "frames.csv's times look like epoch seconds", "do not overlap")
+    edit_table(folder / "frames.csv", lambda h, d: d + np.array([0.0, 1382862717.0]), integer_columns=1)
+    errors, _ = session_problems(folder)
+    only_message(errors, "frames.csv's times look like epoch seconds", "do not overlap")
 
 
 def test_times_in_milliseconds_or_epoch_milliseconds_are_refused(copy_of):
     folder = copy_of("ms")
-    _edit_table(folder / "frames.csv", lambda h, d: d * np.array([1.0, 1000.0]), integer_columns=1)
-    errors, _ = _problems(folder)
-    _one(errors, "frames.csv", "look like milliseconds; expected seconds")
+    edit_table(folder / "frames.csv", lambda h, d: d * np.array([1.0, 1000.0]), integer_columns=1)
+    errors, _ = session_problems(folder)
+    only_message(errors, "frames.csv", "look like milliseconds; expected seconds")
     folder = copy_of("robot_ms")
-    _edit_table(folder / "robot.csv", lambda h, d: np.column_stack([d[:, 0] * 1000.0, d[:, 1:]]))
-    errors, _ = _problems(folder)
-    _one(errors, "robot.csv", "look like milliseconds; expected seconds")
+    edit_table(folder / "robot.csv", lambda h, d: np.column_stack([d[:, 0] * 1000.0, d[:, 1:]]))
+    errors, _ = session_problems(folder)
+    only_message(errors, "robot.csv", "look like milliseconds; expected seconds")
     folder = copy_of("epoch_ms")
-    _edit_table(folder / "frames.csv", lambda h, d: d + np.array([0.0, 1.7e12]), integer_columns=1)
-    errors, _ = _problems(folder)
-    _one(errors, "frames.csv line 2", "epoch milliseconds; expected seconds")
+    edit_table(folder / "frames.csv", lambda h, d: d + np.array([0.0, 1.7e12]), integer_columns=1)
+    errors, _ = session_problems(folder)
+    only_message(errors, "frames.csv line 2", "epoch milliseconds; expected seconds")
 
 
 def test_a_partial_overlap_is_a_warning_with_the_fractions(copy_of):
     folder = copy_of()
-    _edit_table(folder / "robot.csv", lambda h, d: d + np.eye(1, d.shape[1]) * 2.0)
-    errors, warnings = _problems(folder)
+    edit_table(folder / "robot.csv", lambda h, d: d + np.eye(1, d.shape[1]) * 2.0)
+    errors, warnings = session_problems(folder)
     assert not errors
-    message = _one(warnings, "overlap only partly")
+    message = only_message(warnings, "overlap only partly")
     assert "50% of the frames" in message
 
 
 def test_a_gap_in_the_robot_stream_is_a_warning_saying_where(copy_of):
     folder = copy_of()
-    _edit_table(folder / "robot.csv", lambda h, d: d[(d[:, 0] < 0.5) | (d[:, 0] > 3.5)])
-    errors, warnings = _problems(folder)
+    edit_table(folder / "robot.csv", lambda h, d: d[(d[:, 0] < 0.5) | (d[:, 0] > 3.5)])
+    errors, warnings = session_problems(folder)
     assert not errors
-    _one(warnings, "robot.csv: 1 gap longer than 0.5 s", "after t = 0.495 s")
+    only_message(warnings, "robot.csv: 1 gap longer than 0.5 s", "after t = 0.495 s")
 
 
 def test_a_robot_track_of_two_samples_is_an_error(copy_of):
     folder = copy_of()
-    _edit_table(folder / "robot.csv", lambda h, d: d[:2])
-    errors, _ = _problems(folder)
-    _one(errors, "robot.csv: 2 robot samples", "at least 10")
+    edit_table(folder / "robot.csv", lambda h, d: d[:2])
+    errors, _ = session_problems(folder)
+    only_message(errors, "robot.csv: 2 robot samples", "at least 10")
 
 
 def _move_robot_base(folder: Path, by: np.ndarray) -> None:
@@ -149,13 +121,13 @@ def _move_robot_base(folder: Path, by: np.ndarray) -> None:
 def test_a_stylus_beyond_the_subjects_reach_is_a_warning(copy_of, tmp_path, capsys):
     folder = copy_of()
     _move_robot_base(folder, np.array([2.0, 0.0, 0.0]))
-    errors, warnings = _problems(folder)
+    errors, warnings = session_problems(folder)
     assert not errors, errors
-    message = _one(warnings, "robot.csv: the stylus is beyond the subject's reach in 100% of samples",
+    message = only_message(warnings, "robot.csv: the stylus is beyond the subject's reach in 100% of samples",
                    "session.toml [geometry.world_robot] right")
     far = float(message.split("up to ")[1].split(" m")[0])
     assert 1.5 < far < 2.5 and "reach 0.7" in message
-    _, warnings = _problems(folder, "camera")        # the robot is not used: its placement does not matter
+    _, warnings = session_problems(folder, "camera")        # the robot is not used: its placement does not matter
     assert not any("reach" in w for w in warnings)
     code, err = _estimate(folder, tmp_path / "strict", "--strict", capsys=capsys)
     assert code == 2 and "beyond the subject's reach" in err and "(--strict)" in err
@@ -165,10 +137,10 @@ def test_a_stylus_beyond_the_subjects_reach_is_a_warning(copy_of, tmp_path, caps
 @pytest.mark.parametrize("task, subject", [("b", 2), ("c", 7), ("d", 4)])
 def test_the_simulators_sessions_are_within_reach(tmp_path, valid, task, subject):
     if task == "b":     # the module's session (task a) too
-        assert not any("reach" in w for w in _problems(valid)[1])
+        assert not any("reach" in w for w in session_problems(valid)[1])
     folder = tmp_path / task
     assert main(["simulate", str(folder), "--task", task, "--subject", str(subject), "--duration", "3"]) == 0
-    errors, warnings = _problems(folder)
+    errors, warnings = session_problems(folder)
     assert not errors and not any("reach" in w for w in warnings), warnings
 
 
@@ -214,10 +186,10 @@ def _rewrite_json(folder: Path, edit) -> None:
 def test_no_person_in_any_frame_is_an_error_camera_only_and_a_warning_fused(copy_of, tmp_path, capsys):
     folder = copy_of()
     _rewrite_json(folder, lambda people: [])
-    errors, _ = _problems(folder, "camera")
-    _one(errors, "no usable detection of the operator in any of the 120 frames", "no person in any frame")
-    errors, warnings = _problems(folder, "fused")
-    assert not errors and _one(warnings, "the fused estimate becomes robot-only")
+    errors, _ = session_problems(folder, "camera")
+    only_message(errors, "no usable detection of the operator in any of the 120 frames", "no person in any frame")
+    errors, warnings = session_problems(folder, "fused")
+    assert not errors and only_message(warnings, "the fused estimate becomes robot-only")
     code, err = _estimate(folder, tmp_path / "cam", "--sensors", "camera", capsys=capsys)
     assert code == 2 and "a camera-only estimate has no data" in err
     code, err = _estimate(folder, tmp_path / "fused", capsys=capsys)
@@ -238,8 +210,8 @@ def test_confidence_zero_everywhere_is_no_usable_detection(copy_of):
             person["pose_keypoints_2d"] = [0.0 if i % 3 == 2 else v for i, v in enumerate(values)]
         return people
     _rewrite_json(folder, zero)
-    errors, _ = _problems(folder, "camera")
-    _one(errors, "no usable detection", "every confidence of the operator below 0.3")
+    errors, _ = session_problems(folder, "camera")
+    only_message(errors, "no usable detection", "every confidence of the operator below 0.3")
 
 
 def test_body_25b_declared_as_body_25_is_named(copy_of):
@@ -257,8 +229,8 @@ def test_body_25b_declared_as_body_25_is_named(copy_of):
             person["pose_keypoints_2d"] = new.ravel().tolist()
         return people
     _rewrite_json(folder, to_b)
-    errors, _ = _problems(folder)
-    _one(errors, "the keypoints look like BODY_25B, not the BODY_25 declared", "session.toml")
+    errors, _ = session_problems(folder)
+    only_message(errors, "the keypoints look like BODY_25B, not the BODY_25 declared", "session.toml")
 
 
 # The camera file.
@@ -275,13 +247,13 @@ def test_a_camera_of_another_scene_is_an_error_naming_camera_yml(copy_of, tmp_pa
     folder = copy_of("far")
     T = read_camera(folder / "camera.yml").require_extrinsics()
     _write_camera(folder, T_camera_world=Transform(T.rotation, T.translation + np.array([3e5, 2e5, 0.0])))
-    errors, _ = _problems(folder)
-    _one(errors, "camera.yml: the chair's MidHip projects to", "by more than an image size")
+    errors, _ = session_problems(folder)
+    only_message(errors, "camera.yml: the chair's MidHip projects to", "by more than an image size")
     folder = copy_of("behind")
     flip = np.diag([-1.0, 1.0, -1.0])
     _write_camera(folder, T_camera_world=Transform(flip @ T.rotation, flip @ T.translation))
-    errors, _ = _problems(folder)
-    _one(errors, "camera.yml: the chair's MidHip", "is behind the camera")
+    errors, _ = session_problems(folder)
+    only_message(errors, "camera.yml: the chair's MidHip", "is behind the camera")
     code, err = _estimate(folder, tmp_path / "out", "--backend", "smoother", capsys=capsys)
     assert code == 2 and "camera.yml" in err and "positive definite" not in err
 
@@ -291,12 +263,12 @@ def test_focal_length_and_distortion_against_the_image_size(copy_of):
     K = read_camera(folder / "camera.yml").camera_matrix.copy()
     K[0, 0] = 1e-9
     _write_camera(folder, camera_matrix=K)
-    errors, _ = _problems(folder)
-    _one(errors, "camera.yml: fx = 1e-09 px is not a focal length for a 1920x1080 image")
+    errors, _ = session_problems(folder)
+    only_message(errors, "camera.yml: fx = 1e-09 px is not a focal length for a 1920x1080 image")
     folder = copy_of("k1")
     _write_camera(folder, distortion=np.array([-80.0, 0.0, 0.0, 0.0, 0.0]))
-    errors, _ = _problems(folder)
-    _one(errors, "camera.yml: the radial distortion (k1 = -80", "folds the image")
+    errors, _ = session_problems(folder)
+    only_message(errors, "camera.yml: the radial distortion (k1 = -80", "folds the image")
 
 
 # session.toml.
@@ -309,8 +281,8 @@ def test_segment_lengths_against_the_stature(copy_of):
     lines = [("stature_m = 1.51" if line.startswith("stature_m") else
               "lower_arm = 1.45" if line.startswith("lower_arm") else line) for line in lines]
     path.write_text("\n".join(lines) + "\n")
-    errors, _ = _problems(folder)
-    _one(errors, "session.toml [subject.segment_lengths_m]: lower_arm = 1.45 m is 6.6 times", "1.51 m stature")
+    errors, _ = session_problems(folder)
+    only_message(errors, "session.toml [subject.segment_lengths_m]: lower_arm = 1.45 m is 6.6 times", "1.51 m stature")
 
 
 # The robot's rates and orientation.
@@ -323,9 +295,9 @@ def test_quaternions_in_xyzw_order_are_detected(copy_of):
         q = [_column(header, c) for c in ("qw", "qx", "qy", "qz")]
         data[:, q] = data[:, [q[1], q[2], q[3], q[0]]]
         return data
-    _edit_table(folder / "robot.csv", swap)
-    errors, _ = _problems(folder)
-    _one(errors, "robot.csv: the quaternion columns look like (qx, qy, qz, qw) order")
+    edit_table(folder / "robot.csv", swap)
+    errors, _ = session_problems(folder)
+    only_message(errors, "robot.csv: the quaternion columns look like (qx, qy, qz, qw) order")
 
 
 def test_velocities_inconsistent_with_the_poses_are_an_error(copy_of):
@@ -335,18 +307,19 @@ def test_velocities_inconsistent_with_the_poses_are_an_error(copy_of):
         v = [_column(header, c) for c in ("vx_m_s", "vy_m_s", "vz_m_s")]
         data[:, v] = -data[:, v]
         return data
-    _edit_table(folder / "robot.csv", reverse)
-    errors, _ = _problems(folder)
-    _one(errors, "robot.csv: the linear velocity", "differs from the rate of change of the stylus position by 19")
+    edit_table(folder / "robot.csv", reverse)
+    errors, _ = session_problems(folder)
+    only_message(errors, "robot.csv: the linear velocity",
+                 "differs from the rate of change of the stylus position by 19")
     folder = copy_of("angular")
 
     def spin(header, data):
         w = [_column(header, c) for c in ("wx_rad_s", "wy_rad_s", "wz_rad_s")]
         data[:, w] = data[::-1][:, w]
         return data
-    _edit_table(folder / "robot.csv", spin)
-    errors, _ = _problems(folder)
-    _one(errors, "robot.csv: the angular velocity", "rate of change of the stylus orientation")
+    edit_table(folder / "robot.csv", spin)
+    errors, _ = session_problems(folder)
+    only_message(errors, "robot.csv: the angular velocity", "rate of change of the stylus orientation")
 
 
 def test_a_stylus_standing_still_while_the_keypoints_move_is_a_warning(copy_of):
@@ -356,10 +329,10 @@ def test_a_stylus_standing_still_while_the_keypoints_move_is_a_warning(copy_of):
         data[:, 1:8] = data[0, 1:8]
         data[:, 8:] = 0.0
         return data
-    _edit_table(folder / "robot.csv", freeze)
-    errors, warnings = _problems(folder)
+    edit_table(folder / "robot.csv", freeze)
+    errors, warnings = session_problems(folder)
     assert not errors, errors
-    _one(warnings, "robot.csv: the stylus stays within 0.0 mm", "RWrist keypoint moves")
+    only_message(warnings, "robot.csv: the stylus stays within 0.0 mm", "RWrist keypoint moves")
 
 
 # Files that cannot be read or written, and interrupts.
@@ -374,8 +347,8 @@ def test_an_unreadable_session_toml_is_an_error_naming_it(copy_of, tmp_path, cap
             raise PermissionError(13, "Permission denied", str(self))
         return real(self)
     monkeypatch.setattr(Path, "read_bytes", refuse)
-    errors, _ = _problems(folder)
-    _one(errors, "session.toml: cannot read it (Permission denied)")
+    errors, _ = session_problems(folder)
+    only_message(errors, "session.toml: cannot read it (Permission denied)")
     code, err = _estimate(folder, tmp_path / "out", capsys=capsys)
     assert code == 2 and "session.toml: cannot read it (Permission denied)" in err
 

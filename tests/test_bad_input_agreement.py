@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphpose.app.cli.check import inspect_session
+from conftest import edit_table, only_message, session_problems
 from graphpose.app.cli.main import main
 
 
@@ -30,14 +30,6 @@ def valid(tmp_path_factory) -> Path:
 def valid_folder(valid) -> Path:
     """The session conftest's ``copy_of`` copies: this module's simulated one."""
     return valid
-
-
-def _edit_table(path: Path, edit, integer_columns: int = 0) -> None:
-    lines = path.read_text().splitlines()
-    data = edit(np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2))
-    rows = [",".join([str(int(v)) for v in row[:integer_columns]] + [repr(float(v)) for v in row[integer_columns:]])
-            for row in data]
-    path.write_text(lines[0] + "\n" + "\n".join(rows) + "\n")
 
 
 def _edit_keypoints(folder: Path, edit) -> None:
@@ -56,24 +48,13 @@ def _replace(path: Path, old: str, new: str) -> None:
     path.write_text(text.replace(old, new))
 
 
-def _problems(folder: Path, sensors: str = "fused") -> tuple[list[str], list[str]]:
-    report = inspect_session(folder, sensors=sensors)
-    return report["errors"], report["warnings"]
-
-
-def _one(messages: list[str], *parts: str) -> str:
-    found = [m for m in messages if all(p in m for p in parts)]
-    assert len(found) == 1, (parts, messages)
-    return found[0]
-
-
 def _estimate(folder: Path, out: Path, *extra: str) -> int:
     return main(["estimate", str(folder), "--out", str(out), "--particles", "50", *extra])
 
 
 def test_the_valid_session_agrees(valid):
-    assert _problems(valid) == ([], [])
-    assert _problems(valid, "camera") == ([], [])
+    assert session_problems(valid) == ([], [])
+    assert session_problems(valid, "camera") == ([], [])
 
 
 # The keypoints against the camera, the chair and the robot.
@@ -86,25 +67,25 @@ def test_the_valid_session_agrees(valid):
 def test_normalised_keypoints_are_an_error_naming_the_option(copy_of, tmp_path, capsys, low, edit):
     folder = copy_of()
     _edit_keypoints(folder, edit)
-    errors, _ = _problems(folder)
-    message = _one(errors, "normalised coordinates")
+    errors, _ = session_problems(folder)
+    message = only_message(errors, "normalised coordinates")
     assert f"{folder / 'keypoints'}: every keypoint lies within [{low}, 1]" in message
     assert "1920x1080" in message and "--keypoint_scale" in message
     assert _estimate(folder, tmp_path / "out") == 2
     assert "normalised coordinates" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
-    assert _problems(folder, "robot")[0] == []      # the camera unused: a warning
-    _one(_problems(folder, "robot")[1], "normalised coordinates")
+    assert session_problems(folder, "robot")[0] == []      # the camera unused: a warning
+    only_message(session_problems(folder, "robot")[1], "normalised coordinates")
 
 
 def test_keypoints_of_a_half_size_video_name_the_scale(copy_of, tmp_path, capsys):
     folder = copy_of()
     _edit_keypoints(folder, lambda k: k * [0.5, 0.5, 1.0])
-    errors, _ = _problems(folder)
-    chair = _one(errors, "MidHip keypoints")
+    errors, _ = session_problems(folder)
+    chair = only_message(errors, "MidHip keypoints")
     assert re.search(r"lie a median 0\.\d\d m \(at the chair's depth\).*they would agree scaled by 2 "
                      r"\(keypoints of a 9\d\dx5\d\d video\?\)", chair), chair
-    wrist = _one(errors, "RWrist keypoints")
+    wrist = only_message(errors, "RWrist keypoints")
     assert "from where robot.csv's stylus puts the wrist" in wrist and "expected a median within 0.3 m" in wrist
     assert _estimate(folder, tmp_path / "out", "--sensors", "camera") == 2
     assert "MidHip keypoints" in capsys.readouterr().err
@@ -118,8 +99,8 @@ def test_keypoints_of_a_half_size_video_name_the_scale(copy_of, tmp_path, capsys
 def test_a_mirrored_or_flipped_video_is_named(copy_of, how, edit, outcome):
     folder = copy_of()
     _edit_keypoints(folder, edit)
-    errors, warnings = _problems(folder)
-    message = _one(errors if outcome == "error" else warnings, "MidHip keypoints")
+    errors, warnings = session_problems(folder)
+    message = only_message(errors if outcome == "error" else warnings, "MidHip keypoints")
     assert f"they would agree {how}" in message
 
 
@@ -130,22 +111,22 @@ def test_a_camera_file_of_another_setup_is_an_error_even_where_the_chair_is_in_v
     assert rvec is not None, text
     degrees = ", ".join(repr(float(v) * 180 / np.pi) for v in rvec.group(1).split(","))
     (folder / "camera.yml").write_text(text[:rvec.start(1)] + " " + degrees + " " + text[rvec.end(1):])
-    errors, _ = _problems(folder)
-    _one(errors, "RWrist keypoints", "the camera does not see what the robot measures")
+    errors, _ = session_problems(folder)
+    only_message(errors, "RWrist keypoints", "the camera does not see what the robot measures")
     assert _estimate(folder, tmp_path / "out") == 2
     assert "RWrist keypoints" in capsys.readouterr().err
     # camera alone, the robot's disagreement is a warning (the robot may be the wrong one)
-    _, warnings = _problems(folder, "camera")
-    assert "is not used with --sensors camera" in _one(warnings, "RWrist keypoints")
+    _, warnings = session_problems(folder, "camera")
+    assert "is not used with --sensors camera" in only_message(warnings, "RWrist keypoints")
 
 
 def test_a_stand_in_robot_listed_unknown_is_not_compared(copy_of):
     folder = copy_of()
     _edit_keypoints(folder, lambda k: k * [0.5, 0.5, 1.0])
     _replace(folder / "session.toml", 'task = "a"', 'task = "a"\nunknown = ["geometry.world_robot"]')
-    errors, _ = _problems(folder)
+    errors, _ = session_problems(folder)
     assert not [m for m in errors if "RWrist keypoints" in m]
-    _one(errors, "MidHip keypoints")
+    only_message(errors, "MidHip keypoints")
 
 
 # The clocks.
@@ -154,9 +135,9 @@ def test_a_stand_in_robot_listed_unknown_is_not_compared(copy_of):
 @pytest.mark.parametrize("offset", [0.3, -0.5])
 def test_camera_and_robot_clocks_offset_are_a_warning_with_the_offset(copy_of, tmp_path, offset):
     folder = copy_of()
-    _edit_table(folder / "frames.csv", lambda d: d + [0.0, offset], integer_columns=1)
-    _, warnings = _problems(folder)
-    message = _one(warnings, "agree best with the stylus")
+    edit_table(folder / "frames.csv", lambda _, d: d + [0.0, offset], integer_columns=1)
+    _, warnings = session_problems(folder)
+    message = only_message(warnings, "agree best with the stylus")
     found = re.search(r"taken at t ([+-]) ([\d.]+) s on the robot's clock", message)
     assert found is not None, message
     shift = float(found.group(2)) * (1 if found.group(1) == "+" else -1)
@@ -164,20 +145,20 @@ def test_camera_and_robot_clocks_offset_are_a_warning_with_the_offset(copy_of, t
     assert str(folder / "frames.csv") in message and "--estimate-time-offset" in message
     assert _estimate(folder, tmp_path / "out") == 0
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
-    _one(summary["warnings"], "agree best with the stylus")
+    only_message(summary["warnings"], "agree best with the stylus")
     assert _estimate(folder, tmp_path / "strict", "--strict") == 2
 
 
 def test_a_reference_on_another_clock_is_a_warning_and_no_deviation(copy_of, tmp_path):
     folder = copy_of()
-    _edit_table(folder / "reference.csv", lambda d: d + np.eye(1, d.shape[1]) * 100.0)
-    _, warnings = _problems(folder)
-    message = _one(warnings, "reference.csv")
+    edit_table(folder / "reference.csv", lambda _, d: d + np.eye(1, d.shape[1]) * 100.0)
+    _, warnings = session_problems(folder)
+    message = only_message(warnings, "reference.csv")
     assert "do not overlap the camera frames" in message and "no comparison with it is reported" in message
     assert _estimate(folder, tmp_path / "out") == 0          # was: a bare "no deviations to summarise"
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert "deviation_from_reference_deg" not in summary
-    _one(summary["warnings"], "reference.csv", "do not overlap")
+    only_message(summary["warnings"], "reference.csv", "do not overlap")
 
 
 # The robot over time.
@@ -185,32 +166,32 @@ def test_a_reference_on_another_clock_is_a_warning_and_no_deviation(copy_of, tmp
 
 def test_a_jump_in_the_robot_positions_is_a_warning_naming_the_line(copy_of):
     folder = copy_of()
-    _edit_table(folder / "robot.csv", lambda d: d + (np.arange(len(d)) >= 300)[:, None] * np.eye(1, d.shape[1], 1)
+    edit_table(folder / "robot.csv", lambda _, d: d + (np.arange(len(d)) >= 300)[:, None] * np.eye(1, d.shape[1], 1)
                 * 0.3)
-    _, warnings = _problems(folder)
-    message = _one(warnings, "a tracking glitch or a re-homed robot")
+    _, warnings = session_problems(folder)
+    message = only_message(warnings, "a tracking glitch or a re-homed robot")
     assert re.search(r"robot.csv line 302: the stylus point moves 0.3\d* m in 0.005 s from line 301", message)
 
 
 def test_a_stalled_robot_logger_is_a_warning_naming_the_lines(copy_of):
     folder = copy_of()
 
-    def stall(d):
+    def stall(_, d):
         d[200:400, 1:] = d[200, 1:]
         return d
-    _edit_table(folder / "robot.csv", stall)
-    _, warnings = _problems(folder)
-    message = _one(warnings, "a stalled logger")
+    edit_table(folder / "robot.csv", stall)
+    _, warnings = session_problems(folder)
+    message = only_message(warnings, "a stalled logger")
     assert "robot.csv lines 202 to 401: the same pose repeats for 0.995 s" in message
 
 
 def test_a_robot_slower_than_the_camera_is_a_warning(copy_of, tmp_path):
     folder = copy_of()
-    _edit_table(folder / "robot.csv", lambda d: d[::40])
-    _, warnings = _problems(folder)
+    edit_table(folder / "robot.csv", lambda _, d: d[::40])
+    _, warnings = session_problems(folder)
     assert "5 robot samples per second, fewer than the camera's 30 frames per second" in \
-        _one(warnings, "robot samples per second")
-    assert _problems(folder, "robot")[1] == []
+        only_message(warnings, "robot samples per second")
+    assert session_problems(folder, "robot")[1] == []
 
 
 # The fixed geometry.
@@ -222,17 +203,17 @@ def test_a_grasp_offset_beyond_the_hand_is_an_error(copy_of):
     head, tail = text.split("[geometry.grasp_stylus]")
     tail = tail.replace("translation_m = [0.0, 0.0, 0.0]", "translation_m = [0.0, 0.0, 0.5]")
     (folder / "session.toml").write_text(head + "[geometry.grasp_stylus]" + tail)
-    errors, _ = _problems(folder)
+    errors, _ = session_problems(folder)
     assert "[geometry.grasp_stylus] translation_m = [0.0, 0.0, 0.5] puts the stylus point 0.5 m from the grasp " \
-        "point: expected metres, within 0.25 m" in _one(errors, "grasp_stylus")
+        "point: expected metres, within 0.25 m" in only_message(errors, "grasp_stylus")
 
 
 def test_a_chair_quaternion_in_xyzw_order_is_a_warning_naming_the_order(copy_of):
     folder = copy_of()
     _replace(folder / "session.toml", "quaternion_wxyz = [0.7071067811865476, 0.7071067811865475, 0.0, 0.0]",
              "quaternion_wxyz = [0.7071067811865475, 0.0, 0.0, 0.7071067811865476]")
-    _, warnings = _problems(folder)
-    message = _one(warnings, "[geometry.world_pelvis]")
+    _, warnings = session_problems(folder)
+    message = only_message(warnings, "[geometry.world_pelvis]")
     assert "up axis (y) is 90 deg from the world's up (z)" in message and "read as [x, y, z, w]" in message
 
 
@@ -250,8 +231,8 @@ def test_an_import_with_swapped_position_columns_is_caught_by_the_check(valid, c
     assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), "--time", "t",
                  "--position", "y,x,z", "--quaternion", "qw,qx,qy,qz"]) == 0
     shutil.copy(tmp_path / "robot.csv", folder / "robot.csv")
-    _, warnings = _problems(folder)
-    assert "from where robot.csv's stylus puts the wrist" in _one(warnings, "RWrist keypoints")
+    _, warnings = session_problems(folder)
+    assert "from where robot.csv's stylus puts the wrist" in only_message(warnings, "RWrist keypoints")
 
 
 def test_an_import_of_one_pose_or_of_times_in_a_wrong_unit_names_the_file(valid, copy_of, tmp_path, capsys):
@@ -264,5 +245,5 @@ def test_an_import_of_one_pose_or_of_times_in_a_wrong_unit_names_the_file(valid,
     assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), *argv]) == 0
     folder = copy_of()
     shutil.copy(tmp_path / "robot.csv", folder / "robot.csv")
-    errors, _ = _problems(folder)
-    assert "the times are too close together to be seconds" in _one(errors, "robot.csv")
+    errors, _ = session_problems(folder)
+    assert "the times are too close together to be seconds" in only_message(errors, "robot.csv")
