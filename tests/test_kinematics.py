@@ -26,10 +26,12 @@ from graphpose.model.kinematics import (
     BodyModel,
     SegmentLengths,
     forward_kinematics,
+    grasp_from_stylus,
     landmark_positions,
     landmark_track,
     stylus_twist,
     stylus_twist_jacobian,
+    wrist_from_grasp,
     zero_posture_landmarks,
 )
 
@@ -548,3 +550,12 @@ def test_landmark_track_in_blocks_is_forward_kinematics_bit_for_bit(rng):
     assert landmark_track(GENERAL, q[:0]).shape == (0, len(LANDMARKS), 3)
     with pytest.raises(ValueError, match=r"expected postures of shape \(T, 10\)"):
         landmark_track(GENERAL, q[0])
+
+
+def test_the_grasp_and_the_wrist_walked_back_from_the_stylus_are_the_chains():
+    q = np.random.default_rng(5).uniform(np.deg2rad(-40.0), np.deg2rad(40.0), size=(50, 10))
+    kin = forward_kinematics(GENERAL, q)
+    grasp, R_hand = grasp_from_stylus(kin.stylus_position, kin.stylus_rotation, GENERAL.T_grasp_stylus)
+    np.testing.assert_allclose(grasp, kin.landmarks[:, LANDMARKS.index("Grasp")], atol=1e-12)
+    wrist = wrist_from_grasp(grasp, R_hand, GENERAL.lengths.hand)
+    np.testing.assert_allclose(wrist, kin.landmarks[:, LANDMARKS.index("RWrist")], atol=1e-12)

@@ -80,7 +80,7 @@ import numpy as np
 from graphpose.calibrate.cpa_fit import CircleFit, SphereFit, fit_circle, fit_sphere  # noqa: F401  (part of the CPA API)
 from graphpose.calibrate.cpa_routines import ROUTINE_NAMES, routine_by_name
 from graphpose.model.geometry import Transform, rotvec_from_rotation
-from graphpose.model.kinematics import SEGMENTS, SegmentLengths
+from graphpose.model.kinematics import SEGMENTS, SegmentLengths, grasp_from_stylus
 
 AXIS_MISS_WARNING = 0.05
 """m: a trunk axis farther than this from the chair's MidHip is reported."""
@@ -168,8 +168,7 @@ def grasp_poses(position: np.ndarray, rotation: np.ndarray, T_world_robot: Trans
     """Grasp points (N, 3) and hand orientations ``R_world_hand`` (N, 3, 3) in the world from
     stylus poses in the robot frame (position (N, 3), ``R_robot_stylus`` (N, 3, 3)): the stylus
     frame sits at ``T_grasp_stylus`` in the hand frame."""
-    R_world_hand = T_world_robot.rotation @ rotation @ T_grasp_stylus.rotation.T
-    return T_world_robot.apply(position) - R_world_hand @ T_grasp_stylus.translation, R_world_hand
+    return grasp_from_stylus(T_world_robot.apply(position), T_world_robot.rotation @ rotation, T_grasp_stylus)
 
 
 def hand_range_deg(rotation: np.ndarray, components: int) -> tuple[float, ...]:

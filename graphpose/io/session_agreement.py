@@ -21,6 +21,7 @@ from graphpose.io.session import KeypointStream, RobotStream
 from graphpose.io.session_toml import SessionConfig
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import quaternion_from_rotation, rotation_from_quaternion
+from graphpose.model.kinematics import grasp_from_stylus, wrist_from_grasp
 
 USABLE_CONFIDENCE = 0.3
 """Detections below this confidence are not compared (the observation model's default)."""
@@ -197,9 +198,8 @@ def predicted_wrist(robot: RobotStream, config: SessionConfig, t: np.ndarray) ->
     """(n, 3) the right wrist, world frame, where the stylus (linearly interpolated at ``t``) and
     the fixed geometry put it: the grasp point less the grasp offset, then the hand along the hand
     frame's y axis (the model's chain)."""
-    grasp = config.T_grasp_stylus
-    R_hand = robot.rotation @ grasp.rotation.T                          # R_robot_hand
-    wrist = robot.position - R_hand @ grasp.translation + config.subject.lengths.hand * R_hand[:, :, 1]
+    grasp, R_hand = grasp_from_stylus(robot.position, robot.rotation, config.T_grasp_stylus)
+    wrist = wrist_from_grasp(grasp, R_hand, config.subject.lengths.hand)
     at = np.column_stack([np.interp(t, robot.t, wrist[:, k]) for k in range(3)])
     return config.T_world_robot.apply(at)
 

@@ -27,7 +27,14 @@ from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform, quaternion_from_rotation, rotation_from_quaternion
 from graphpose.model.joints import LOWER, N_JOINTS, UPPER
 from graphpose.model.keypoints import LAYOUTS, OBSERVED_LANDMARKS
-from graphpose.model.kinematics import LANDMARKS, SEGMENTS, BodyModel, SegmentLengths, landmark_positions
+from graphpose.model.kinematics import (
+    LANDMARKS,
+    SEGMENTS,
+    BodyModel,
+    SegmentLengths,
+    grasp_from_stylus,
+    landmark_positions,
+)
 
 USABLE_CONFIDENCE = 0.3
 """The observation model's default confidence threshold: detections below it are not used."""
@@ -316,10 +323,8 @@ def reach_distances(robot: RobotStream, config: SessionConfig, samples: int = 40
     lengths = config.subject.lengths
     arm = lengths.upper_arm + lengths.lower_arm + lengths.hand
     pick = np.unique(np.linspace(0, len(robot) - 1, min(samples, len(robot))).round().astype(int))
-    grasp = config.T_grasp_stylus
-    # stylus = grasp + R_hand t_gs and R_stylus = R_hand R_gs, so grasp = stylus - R_stylus R_gs^T t_gs
-    offset = robot.rotation[pick] @ (grasp.rotation.T @ grasp.translation)
-    in_pelvis = (config.T_world_pelvis.inverse() @ config.T_world_robot).apply(robot.position[pick] - offset)
+    grasp, _ = grasp_from_stylus(robot.position[pick], robot.rotation[pick], config.T_grasp_stylus)
+    in_pelvis = (config.T_world_pelvis.inverse() @ config.T_world_robot).apply(grasp)
     shoulders = shoulder_positions(lengths)
     # |p - s|^2 = |p|^2 - 2 p.s + |s|^2, over blocks of samples (the grid has hundreds of shoulders)
     s2 = np.sum(shoulders * shoulders, axis=1)

@@ -359,6 +359,22 @@ def landmark_track(body: BodyModel, q: object) -> np.ndarray:
     return out
 
 
+def grasp_from_stylus(position: np.ndarray, rotation: np.ndarray,
+                      T_grasp_stylus: Transform) -> tuple[np.ndarray, np.ndarray]:
+    """The chain's last step undone: grasp points (N, 3) and hand orientations (N, 3, 3) from
+    stylus positions (N, 3) and orientations (N, 3, 3), all in the stylus poses' frame (the
+    stylus frame sits at ``T_grasp_stylus`` in the hand frame at the grasp point)."""
+    R_hand = rotation @ T_grasp_stylus.rotation.T
+    return position - R_hand @ T_grasp_stylus.translation, R_hand
+
+
+def wrist_from_grasp(grasp: np.ndarray, R_hand: np.ndarray, hand_length: float) -> np.ndarray:
+    """(N, 3) the right wrist behind grasp points (N, 3) of hands oriented ``R_hand`` (N, 3, 3):
+    the :data:`CHAIN`'s hand segment walked back."""
+    _, _, axis, sign = next(step for step in CHAIN if step[:2] == ("translate", "hand"))
+    return grasp - sign * hand_length * R_hand[:, :, _AXIS[axis]]
+
+
 def stylus_twist(kinematics: Kinematics, qdot: object) -> np.ndarray:
     """Stylus twist ``J(q) qdot`` (..., 6): linear velocity of the stylus point, then angular
     velocity, world frame. Needs ``forward_kinematics(..., jacobians=True)``."""
