@@ -83,8 +83,7 @@ def write_csv_atomic(path: str | os.PathLike, header: list[str], rows: object, f
     rows = np.asarray(rows, dtype=float)
     if rows.ndim != 2 or rows.shape[1] != len(header):
         raise ValueError(f"{path}: {len(header)} columns in the header but data of shape {rows.shape}")
-    with atomic_path(path) as tmp:
-        np.savetxt(tmp, rows, delimiter=",", header=",".join(header), comments="", fmt=fmt)
+    write_csv_blocks_atomic(path, header, (rows,), fmt)
 
 
 def write_csv_blocks_atomic(path: str | os.PathLike, header: list[str], blocks: Iterable[object],
