@@ -15,22 +15,33 @@ the knots by the true elbow flexion (a nearly straight arm lets shoulder rotatio
 pronation trade against each other) with their share of the NEES sum and their per-joint mean
 squared error over the reported variance, and the knots whose NEES exceeds
 :data:`GROSS_NEES` (a branch the Gaussian deviation cannot hold) with the mean without them.
+Last, with ``--psd-scales``, what consistency costs in accuracy: each session smoothed again
+under its own EM density times each scale (a looser motion prior), with the pooled NEES, the
+share inside and the elbow error in mm (median over clips of each clip's median, against the
+clip's own joint centres). With ``--ideal``, the pooled NEES again with nothing the
+smoother does not model: the camera sees the rigid model's own landmarks, with white jitter
+only (no constant offsets, outliers, misses or swaps): what is left is the estimator's own.
 
-Run: python bench/nees_real_motion.py [--seeds 1,2,3,4] [--clips 62_01,62_03,...]
+Run: python bench/nees_real_motion.py [--seeds 1,2,3,4] [--clips 62_01,62_03,...] [--psd-scales 1,10,100] [--ideal]
 """
 
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 import _timing  # noqa: F401  (one core)
 import graphpose as gp
+from graphpose.app.metrics import landmark_error_m
 from graphpose.calibrate.retarget.recorded import recorded_motion
 from graphpose.model.joints import JOINTS, N_JOINTS
+from graphpose.model.kinematics import LANDMARKS, landmark_track
+from graphpose.sim.detector_noise import OpenPoseNoise
 from graphpose.sim.replay import simulate_replay
+from graphpose.sim.simulate import SimulationSettings
 
 MOTION = Path(__file__).resolve().parents[1] / "graphpose" / "data" / "motion"
 CHI2_10_95 = (3.247, 20.483)
@@ -70,20 +81,71 @@ def where_it_comes_from(z2: np.ndarray, flexion: np.ndarray) -> list[str]:
     return lines
 
 
+def elbow_error_mm(simulated, estimate) -> np.ndarray:
+    """(T,) the estimate's elbow distance from the replayed clip's own elbow, mm."""
+    truth = simulated.truth
+    errors = landmark_error_m(estimate.t, landmark_track(simulated.session.body, estimate.q), LANDMARKS, truth.t,
+                              simulated.truth_keypoints3d, LANDMARKS)
+    return 1e3 * errors["RElbow"]
+
+
+def scaled_density(simulated, estimate, scale: float, seed: int):
+    """The smoother again on ``simulated`` under ``estimate``'s EM density times ``scale`` (its
+    offsets considered, as with the density estimated)."""
+    psd = tuple(scale * v for v in estimate.diagnostics["motion_psd"])
+    return gp.estimate(simulated.session, backend="smoother", sensors="fused", seed=seed, motion_psd="prior",
+                       motion_psd_given=psd, estimate_keypoint_offsets=False)
+
+
+def trade_off_lines(rows: dict[float, list[tuple[str, np.ndarray, np.ndarray]]]) -> list[str]:
+    """Per density scale: pooled mean NEES, share inside chi2(10)'s 95 % region, elbow mm
+    (median over clips of each clip's median) and its largest."""
+    lines = [f"{'density x':>9} {'mean NEES':>10} {'inside':>7} {'elbow mm':>9} {'elbow max':>10}"]
+    for scale, runs in rows.items():
+        nees = np.concatenate([n for _, n, _ in runs])
+        clips = sorted({c for c, _, _ in runs})
+        medians = [np.median(np.concatenate([e for c, _, e in runs if c == clip])) for clip in clips]
+        inside = np.mean((nees > CHI2_10_95[0]) & (nees < CHI2_10_95[1]))
+        largest = max(float(np.nanmax(e)) for _, _, e in runs)
+        lines.append(f"{scale:9g} {nees.mean():10.1f} {100 * inside:6.0f}% {np.median(medians):9.1f} {largest:10.0f}")
+    return lines
+
+
+IDEAL = SimulationSettings(openpose=replace(OpenPoseNoise(), bias_m=0.0, jitter_time_s=1e-6, outlier_rate=0.0,
+                                             miss_rate=0.0, swap_rate=0.0))
+"""A detector the smoother models exactly: white jitter at the simulator's level, nothing else."""
+
+
+def pooled_line(z2: np.ndarray, label: str) -> str:
+    """Pooled mean, median and share inside chi2(10)'s 95 % region of knots' NEES (rows of ``z2`` summed)."""
+    knots = z2.sum(axis=1)
+    inside = np.mean((knots > CHI2_10_95[0]) & (knots < CHI2_10_95[1]))
+    return (f"{label}, {len(knots)} knots: mean NEES {knots.mean():.1f} (10 if right), median "
+            f"{np.median(knots):.1f} (9.34), inside chi2(10)'s 95 % region {100 * inside:.0f} % (95 %)")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     parser.add_argument("--seeds", default="1,2,3,4", help="replay seeds (camera noise, detections), comma-separated")
     parser.add_argument("--clips", default=",".join(sorted(p.stem for p in MOTION.glob("*.bvh"))),
                         help="bundled clips, comma-separated (default: all)")
+    parser.add_argument("--psd-scales", default="",
+                        help="also smooth each session under its EM density times each of these (comma-separated, "
+                             "e.g. 1,10,100) and tabulate NEES against the elbow error")
+    parser.add_argument("--ideal", action="store_true",
+                        help="also replay each clip with the model's own landmarks and white detector jitter only")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    pooled, flexions, tried, twin = [], [], 0, 0
+    scales = [float(v) for v in args.psd_scales.split(",") if v]
+    trade: dict[float, list[tuple[str, np.ndarray, np.ndarray]]] = {scale: [] for scale in scales}
+    pooled, flexions, tried, twin, ideal = [], [], 0, 0, []
     print(f"{'clip':<7} " + " ".join(f"{'seed ' + str(s):>8}" for s in seeds) + f" {'mean':>8}")
     for clip in args.clips.split(","):
         motion, _ = recorded_motion(MOTION / f"{clip}.bvh")
         means = []
         for seed in seeds:
-            session = simulate_replay(motion, seed).session
+            simulated = simulate_replay(motion, seed)
+            session = simulated.session
             estimate = gp.estimate(session, backend="smoother", sensors="fused", seed=seed)
             z2, flexion = knot_z2(session, estimate)
             nees = z2.sum(axis=1)
@@ -93,15 +155,23 @@ def main() -> int:
             branch = estimate.diagnostics.get("shoulder_branch", {})
             tried += bool(branch.get("tried"))
             twin += branch.get("chosen") == "twin"
+            for scale in scales:
+                other = estimate if scale == 1 else scaled_density(simulated, estimate, scale, seed)
+                trade[scale].append((clip, knot_z2(session, other)[0].sum(axis=1), elbow_error_mm(simulated, other)))
+            if args.ideal:
+                rigid = simulate_replay(replace(motion, landmarks=None), seed, IDEAL).session
+                ideal.append(knot_z2(rigid, gp.estimate(rigid, backend="smoother", sensors="fused", seed=seed))[0])
         print(f"{clip:<7} " + " ".join(f"{m:8.1f}" for m in means) + f" {np.mean(means):8.1f}", flush=True)
     z2 = np.concatenate(pooled)
-    knots = z2.sum(axis=1)
-    inside = np.mean((knots > CHI2_10_95[0]) & (knots < CHI2_10_95[1]))
-    print(f"\npooled over {len(pooled)} sessions, {len(knots)} knots: mean NEES {knots.mean():.1f} (10 if right), "
-          f"median {np.median(knots):.1f} (9.34), inside chi2(10)'s 95 % region {100 * inside:.0f} % (95 %)")
+    print("\n" + pooled_line(z2, f"pooled over {len(pooled)} sessions"))
+    if ideal:
+        print(pooled_line(np.concatenate(ideal), "the same replays, the model's own landmarks, white jitter only"))
     print(f"shoulder twin corner entered in {tried} sessions, the twin branch's fit kept in {twin}")
     print("\nwhere the excess comes from (pooled knots):")
     print("\n".join(where_it_comes_from(z2, np.concatenate(flexions))))
+    if scales:
+        print("\nconsistency against accuracy: every session again under its EM density times a scale")
+        print("\n".join(trade_off_lines(trade)))
     return 0
 
 

@@ -126,9 +126,12 @@ TABLES = (
           "95 % region; how many sessions entered the shoulder's twin corner and kept the twin branch's fit; then "
           "where the excess comes from: the knots by true elbow flexion (their share, mean NEES, share of the NEES "
           "sum and per-joint mean squared error over the reported variance) and the knots with NEES over 100 "
-          "(a wrong branch rather than a deviation too small) with the mean without them.",
-          ("bench/nees_real_motion.py", "--seeds", "1,2,3,4"),
-          ("bench/nees_real_motion.py", "--seeds", "1,2")),
+          "(a wrong branch rather than a deviation too small) with the mean without them; the same replays with "
+          "nothing the smoother does not model (the rigid model's own landmarks, white detector jitter only); and "
+          "what consistency costs: every session again under its own EM density times 10 and 100 (a looser motion "
+          "prior), its NEES beside the elbow error in mm.",
+          ("bench/nees_real_motion.py", "--seeds", "1,2,3,4", "--psd-scales", "1,10,100", "--ideal"),
+          ("bench/nees_real_motion.py", "--seeds", "1,2", "--psd-scales", "1,10", "--ideal")),
     Table("nees-fixed-lag", "Fixed-lag smoother: are its standard deviations right?",
           "The fixed-lag smoother's lagged estimates (fused, keypoint offsets estimated online) on simulated "
           "study sessions: per session and pooled, the mean squared error over the reported variance (1 if "

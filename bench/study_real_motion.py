@@ -83,12 +83,13 @@ def elbow_coverage(session, estimate, samples: int, rng: np.random.Generator) ->
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
-    parser.add_argument("--backends", default="pf,pf-paper,smoother,fixed-lag,nlp")
+    parser.add_argument("--backends", default="pf,pf-paper,smoother,fixed-lag,nlp",
+                        help="fused backends to score, comma-separated (empty: robot and camera alone only)")
     parser.add_argument("--seed", type=int, default=1, help="the study's seed (camera noise, detections)")
     parser.add_argument("--motion-from", metavar="DIR", help="a folder of clips instead of the bundled ones")
     parser.add_argument("--camera-samples", type=int, default=200, help="postures drawn per frame for the coverage")
     args = parser.parse_args()
-    backends = args.backends.split(",")
+    backends = [b for b in args.backends.split(",") if b]     # none: robot and camera alone only
     with tempfile.TemporaryDirectory() as tmp:
         study = Path(tmp) / "study"
         source = ["--motion-from", args.motion_from] if args.motion_from else ["--bundled-motion"]
@@ -132,12 +133,14 @@ def main() -> int:
             e = elbow_errors_mm(session, camera)
             branches = camera.diagnostics.get("depth_branches", {})
             covered = elbow_coverage(session, camera, args.camera_samples, rng) if camera.q_std is not None else np.nan
-            camera_rows.append((float(np.median(e)), covered, bool(branches.get("ambiguous"))))
+            camera_rows.append((float(np.median(e)), covered, bool(branches.get("ambiguous")), len(camera.t)))
         print("\ncamera alone (smoother): elbow median mm, share of frames with the true elbow in the reported "
               "spread's 95 % region, branches tied")
-        for folder, (e, covered, tied) in zip(folders, camera_rows):
+        for folder, (e, covered, tied, _) in zip(folders, camera_rows):
             print(f"  {folder.parent.name}/{folder.name:<8} elbow {e:5.0f} mm, covered {covered:.2f}, tied {tied}")
-        print(f"  median covered {np.median([c for _, c, _ in camera_rows]):.2f}")
+        covered, frames = np.array([c for _, c, _, _ in camera_rows]), np.array([n for *_, n in camera_rows])
+        print(f"  median covered {np.median(covered):.2f}; over every frame of every session "
+              f"{np.sum(covered * frames) / np.sum(frames):.2f}")
     return 0
 
 

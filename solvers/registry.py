@@ -437,11 +437,11 @@ def _smoothed_again(session, problem: Problem, options: BackendOptions, first: E
 def _both_depth_branches(session, problem: Problem, options: BackendOptions, estimate: Estimate) -> Estimate:
     """Camera alone: the smoother from the other depth branches of its estimate too (each arm
     segment flipped in depth), the best fit kept, with deviations that hold the others whose fits tie
-    (:mod:`solvers.depth_branches`)."""
+    (:mod:`solvers.depth_branches`). The other branches are fitted under the first fit's motion
+    density (:func:`_smoothed_again`): the costs compared are then of one problem."""
     started = time.perf_counter()
     starts = [mirrored_start(estimate, problem.body, session.camera, elbow, wrist) for elbow, wrist in BRANCHES]
-    others = [run_smoother(session, problem, smoother_config(options), options.seed, initial=start)
-              for start in starts]
+    others = [_smoothed_again(session, problem, options, estimate, start) for start in starts]
     rows = int(np.isfinite(session.keypoints.pixels).sum()) + 2 * len(estimate.q[0]) * max(len(estimate.t) - 1, 1)
     chosen = choose_branch(estimate, *others, rows=rows)
     # the first fit kept (its very array): its mirrors are the starts already made

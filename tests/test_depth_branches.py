@@ -87,6 +87,28 @@ def test_camera_alone_the_smoother_compares_every_branch():
     assert report["cost_spread"] > 0 and estimate.q_std is not None
 
 
+def test_camera_alone_every_branch_is_fitted_under_the_first_fits_motion_density(monkeypatch):
+    """The costs compared are of one problem: a branch fitted under a density of its own would
+    pay a different motion prior (a looser density, a lower cost for the same fit)."""
+    import solvers.factor_graph.smoother as smoother
+
+    fits, run = [], smoother.run_smoother
+
+    def recorded(session, problem, config, *args, **kwargs):
+        estimate = run(session, problem, config, *args, **kwargs)
+        fits.append((config.motion_psd, problem.motion.acceleration_psd, estimate))
+        return estimate
+
+    monkeypatch.setattr(smoother, "run_smoother", recorded)
+    session = _session()
+    backend("smoother").run(session, problem_for_session(session, "camera"), BackendOptions(particles=100, seed=1))
+    (first_density, _, first), *branches = fits
+    assert first_density == "em" and len(branches) == 3
+    for density, psd, _ in branches:
+        assert density == "prior"
+        np.testing.assert_allclose(psd, first.diagnostics["motion_psd"], rtol=1e-12)
+
+
 def test_each_arm_segment_flips_on_its_own():
     estimate, body, camera, original = _true_arm()
     forearm_only = mirrored_landmarks(estimate, body, camera, elbow=False, wrist=True)
