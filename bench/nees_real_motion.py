@@ -13,7 +13,8 @@ region, and the sessions whose estimate sits on the shoulder's twin branch
 (:mod:`solvers.shoulder_branch`) before and after its check. Then where the excess comes from:
 the knots by the true elbow flexion (a nearly straight arm lets shoulder rotation and
 pronation trade against each other) with their share of the NEES sum and their per-joint mean
-squared error over the reported variance, and the knots whose NEES exceeds
+squared error over the reported variance, how the clips' own accelerations compare with the
+prior's white Gaussian ones, and the knots whose NEES exceeds
 :data:`GROSS_NEES` (a branch the Gaussian deviation cannot hold) with the mean without them.
 Last, with ``--psd-scales``, what consistency costs in accuracy: each session smoothed again
 under its own EM density times each scale (a looser motion prior), with the pooled NEES, the
@@ -39,6 +40,7 @@ from graphpose.app.metrics import landmark_error_m
 from graphpose.calibrate.retarget.recorded import recorded_motion
 from graphpose.model.joints import JOINTS, N_JOINTS
 from graphpose.model.kinematics import LANDMARKS, landmark_track
+from graphpose.model.motion import motion_residual_values
 from graphpose.sim.detector_noise import OpenPoseNoise
 from graphpose.sim.replay import simulate_replay
 from graphpose.sim.simulate import SimulationSettings
@@ -111,6 +113,24 @@ def trade_off_lines(rows: dict[float, list[tuple[str, np.ndarray, np.ndarray]]])
     return lines
 
 
+def true_motion_line(name: str, t: np.ndarray, q: np.ndarray, rate: float = 30.0) -> str:
+    """How a true motion ``q`` (N, 10) at ``t`` looks to the motion prior at the knot rate: the
+    velocity rows of its whitened motion residual (the acceleration over each interval) per
+    joint, their lag-one autocorrelation (0 if white, as the prior has it) and kurtosis (3 if
+    Gaussian), medians over joints."""
+    from scipy.interpolate import CubicSpline  # the replay's own interpolation of a clip
+
+    spline = CubicSpline(t, q, axis=0, bc_type="natural")
+    t = np.arange(t[0], t[-1], 1.0 / rate)
+    x = np.concatenate([spline(t), spline.derivative()(t)], axis=1)
+    rows = np.stack(motion_residual_values(x[:-1].T, x[1:].T, np.diff(t), np.ones(N_JOINTS)), axis=-1)[:, N_JOINTS:]
+    z = (rows - rows.mean(axis=0)) / rows.std(axis=0)
+    lag1 = np.mean(z[:-1] * z[1:], axis=0)
+    return (f"{name}: accelerations at {rate:g} Hz, lag-one autocorrelation {np.median(lag1):.2f} "
+            f"(0 if white), kurtosis {np.median(np.mean(z**4, axis=0)):.1f} (3 if Gaussian; largest joint "
+            f"{np.max(np.mean(z**4, axis=0)):.1f})")
+
+
 IDEAL = SimulationSettings(openpose=replace(OpenPoseNoise(), bias_m=0.0, jitter_time_s=1e-6, outlier_rate=0.0,
                                              miss_rate=0.0, swap_rate=0.0))
 """A detector the smoother models exactly: white jitter at the simulator's level, nothing else."""
@@ -138,10 +158,11 @@ def main() -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     scales = [float(v) for v in args.psd_scales.split(",") if v]
     trade: dict[float, list[tuple[str, np.ndarray, np.ndarray]]] = {scale: [] for scale in scales}
-    pooled, flexions, tried, twin, ideal = [], [], 0, 0, []
+    pooled, flexions, tried, twin, ideal, truths = [], [], 0, 0, [], []
     print(f"{'clip':<7} " + " ".join(f"{'seed ' + str(s):>8}" for s in seeds) + f" {'mean':>8}")
     for clip in args.clips.split(","):
         motion, _ = recorded_motion(MOTION / f"{clip}.bvh")
+        truths.append(true_motion_line(motion.name, motion.t, motion.q))
         means = []
         for seed in seeds:
             simulated = simulate_replay(motion, seed)
@@ -167,6 +188,7 @@ def main() -> int:
     if ideal:
         print(pooled_line(np.concatenate(ideal), "the same replays, the model's own landmarks, white jitter only"))
     print(f"shoulder twin corner entered in {tried} sessions, the twin branch's fit kept in {twin}")
+    print("\nthe motion prior's form against the clips' own motion:\n" + "\n".join(truths))
     print("\nwhere the excess comes from (pooled knots):")
     print("\n".join(where_it_comes_from(z2, np.concatenate(flexions))))
     if scales:

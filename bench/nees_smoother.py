@@ -12,7 +12,10 @@ angles of knot k, chi-square with 10 degrees of freedom when the model is right)
   parts of that error), the smoother started from its warm-start particle filter, refined knot
   by knot. ``--consider M`` counts the detector's constant keypoint offsets (deviation M per
   image axis) in the marginals (solvers.numerics.consider); with ``--estimate-offsets`` they
-  are estimated with the trajectory, the ``smoother`` backend's fused default.
+  are estimated with the trajectory. With ``--as-estimated`` the sessions are estimated as
+  ``graphpose estimate --backend smoother`` does it, with the backend's defaults (the motion
+  density by EM, the offsets considered), and the NEES is the one its reported deviations allow
+  (``sum_j (e_j / sd_j)^2``, as bench/nees_real_motion.py on replayed real motion).
 
 Output, for each: the mean NEES / 10 (the factor by which the covariances would have to be
 inflated for the mean to be right; the deviations by its square root), the median NEES, the
@@ -21,7 +24,7 @@ share of knots inside chi2(10)'s two-sided 95 % region (95 % if right), and per 
 with a large mean NEES mean error along joint combinations the covariance calls precise.
 
 Run: python bench/nees_smoother.py [--runs 12] [--sessions 8] [--duration 10] [--keypoint-std 10]
-     [--detector openpose|unbiased|white] [--consider 0.009 [--estimate-offsets]]
+     [--detector openpose|unbiased|white] [--consider 0.009 [--estimate-offsets] | --as-estimated]
 """
 
 from __future__ import annotations
@@ -77,7 +80,12 @@ def main() -> None:
     parser.add_argument("--estimate-offsets", action="store_true",
                         help="simulator: estimate those offsets with the trajectory (the smoother backend's fused "
                              "default, SmootherConfig.estimate_keypoint_offsets); needs --consider > 0")
+    parser.add_argument("--as-estimated", action="store_true",
+                        help="simulator: estimate with the smoother backend's defaults (graphpose estimate --backend "
+                             "smoother) and score its reported deviations (the NEES of their squares summed)")
     args = parser.parse_args()
+    if args.as_estimated and (args.consider or args.estimate_offsets):
+        parser.error("--as-estimated runs the backend's own defaults: no --consider or --estimate-offsets")
     if args.estimate_offsets and not args.consider > 0:
         parser.error("--estimate-offsets needs --consider M > 0 (the offsets' prior deviation)")
     rng = np.random.default_rng(args.seed)
@@ -103,7 +111,9 @@ def main() -> None:
         lo, hi = (dof * (1 - 2 / (9 * dof) + z * np.sqrt(2 / (9 * dof))) ** 3 for z in (-1.96, 1.96))
         print(f"    per knot, summed over the runs: inside chi2({dof}) 95 % region "
               f"{100 * np.mean((per_knot > lo) & (per_knot < hi)):.0f} % of {len(per_knot)} knots", flush=True)
-    if args.sessions:
+    if args.sessions and args.as_estimated:
+        as_estimated(args)
+    elif args.sessions:
         tasks = TASKS
         eps, ratio = [], []
         for i in range(args.sessions):
@@ -129,6 +139,30 @@ def main() -> None:
                  f"keypoints assumed {args.keypoint_std:g} px, offsets "
                  f"{'estimated' if args.estimate_offsets else 'considered'} {1e3 * args.consider:g} mm",
                  np.concatenate(eps), np.concatenate(ratio))
+
+
+def as_estimated(args: argparse.Namespace) -> None:
+    """The simulator sessions estimated by the ``smoother`` backend with its defaults; the NEES of
+    the deviations it reports (per joint, as posture.csv has them)."""
+    import graphpose as gp
+    from nees_real_motion import true_motion_line
+
+    eps, ratio, truths = [], [], []
+    for i in range(args.sessions):
+        sim = simulate_session(1 + i % 8, TASKS[i % 4], args.seed + i, _settings(args.detector, args.duration))
+        estimate = gp.estimate(sim.session, backend="smoother", sensors="fused", seed=args.seed + i,
+                               keypoint_std_px=args.keypoint_std)
+        if estimate.q_std is None:
+            raise ValueError("the smoother backend reported no deviations")
+        truth = np.column_stack([np.interp(estimate.t, sim.truth.t, sim.truth.q[:, j]) for j in range(N_JOINTS)])
+        z2 = ((estimate.q - truth) / estimate.q_std) ** 2
+        eps.append(z2.sum(axis=1))
+        ratio.append(z2)
+        truths.append(true_motion_line(sim.session.name, sim.truth.t, sim.truth.q))
+    print("the motion prior's form against the simulated motion:\n" + "\n".join(truths))
+    _summary(f"study simulator (detector: {args.detector}), {args.sessions} sessions x {args.duration:.0f} s, "
+             f"estimated as `graphpose estimate --backend smoother` (its defaults), NEES of its reported deviations",
+             np.concatenate(eps), np.concatenate(ratio))
 
 
 def _settings(detector: str, duration: float) -> SimulationSettings:

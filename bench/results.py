@@ -109,15 +109,15 @@ TABLES = (
           ("bench/bench_nlp.py", "--durations", "60"),
           ("bench/bench_nlp.py", "--durations", "20")),
     Table("nees-smoother", "Batch smoother: are its standard deviations right?",
-          "NEES of the batch smoother's marginal covariances (under the paper's motion prior, the keypoint "
-          "offsets estimated with their prior 9 mm: `--motion-psd prior --offset-estimate`) on simulated "
-          "study sessions: the mean NEES over 10 (the factor by "
-          "which the covariances would have to be inflated; 1 if right), the share of knots inside chi2(10)'s "
-          "two-sided 95 % region (95 % if right), and per joint the mean squared error over the reported "
-          "variance (1 if right, above 1: the reported deviation too small).",
-          ("bench/nees_smoother.py", "--runs", "0", "--sessions", "8", "--consider", "0.009", "--estimate-offsets"),
-          ("bench/nees_smoother.py", "--runs", "0", "--sessions", "2", "--duration", "5", "--consider", "0.009",
-           "--estimate-offsets")),
+          "The `smoother` backend with its defaults (fused, as `graphpose estimate` runs it: the motion density "
+          "by EM, the detector's constant keypoint offsets considered) on simulated study sessions with the "
+          "simulator's OpenPose-like detections: the NEES its reported deviations allow per knot, "
+          "sum_j (error_j / sd_j)^2 over the 10 joint angles (10 if right); its mean over 10 (the factor by which "
+          "the variances would have to be inflated; 1 if right), median, the share of knots inside chi2(10)'s "
+          "two-sided 95 % region (95 % if right), and per joint the mean squared error over the reported variance "
+          "(1 if right, above 1: the reported deviation too small).",
+          ("bench/nees_smoother.py", "--runs", "0", "--sessions", "8", "--as-estimated"),
+          ("bench/nees_smoother.py", "--runs", "0", "--sessions", "2", "--duration", "5", "--as-estimated")),
     Table("nees-real-motion", "Batch smoother on replayed real motion: are its standard deviations right?",
           "The `smoother` backend with its defaults (fused, as `graphpose estimate` runs it) on each bundled real "
           "clip replayed through the simulator's camera and stylus once per seed: the mean over knots of "
@@ -126,10 +126,11 @@ TABLES = (
           "95 % region; how many sessions entered the shoulder's twin corner and kept the twin branch's fit; then "
           "where the excess comes from: the knots by true elbow flexion (their share, mean NEES, share of the NEES "
           "sum and per-joint mean squared error over the reported variance) and the knots with NEES over 100 "
-          "(a wrong branch rather than a deviation too small) with the mean without them; the same replays with "
-          "nothing the smoother does not model (the rigid model's own landmarks, white detector jitter only); and "
-          "what consistency costs: every session again under its own EM density times 10 and 100 (a looser motion "
-          "prior), its NEES beside the elbow error in mm.",
+          "(a wrong branch rather than a deviation too small) with the mean without them; the clips' own "
+          "accelerations against the prior's white Gaussian ones (lag-one autocorrelation, kurtosis); the same "
+          "replays with nothing the smoother does not model (the rigid model's own landmarks, white detector "
+          "jitter only); and what consistency costs: every session again under its own EM density times 10 and "
+          "100 (a looser motion prior), its NEES beside the elbow error in mm.",
           ("bench/nees_real_motion.py", "--seeds", "1,2,3,4", "--psd-scales", "1,10,100", "--ideal"),
           ("bench/nees_real_motion.py", "--seeds", "1,2", "--psd-scales", "1,10", "--ideal")),
     Table("nees-fixed-lag", "Fixed-lag smoother: are its standard deviations right?",
