@@ -115,3 +115,19 @@ def test_rula_reads_a_session_reference_and_the_band_tolerance_is_an_option(fold
     assert exact["thresholds"]["band_tolerance_deg"] == 0.0
     assert default["thresholds"]["band_tolerance_deg"] == ergonomics.BAND_TOLERANCE_DEG
     assert exact["max_score"] >= default["max_score"]       # a tolerance only ever lowers a band
+
+
+def test_estimate_rula_names_the_output_folder_not_its_staging_folder(tmp_path):
+    """estimate writes into a staging folder that then takes the output folder's place: a warning
+    about posture.csv names the folder the user asked for, which exists afterwards."""
+    from graphpose.app.rula_output import write_estimate_rula
+    from graphpose.model.kinematics import BodyModel
+
+    staging = tmp_path / ".out.partial-123"
+    staging.mkdir()
+    _write(staging / "posture.csv", HEADER, ["0," + ",".join(["10"] * 6 + ["170"] + ["10"] * 3)])   # elbow > 150
+    (staging / "summary.json").write_text("{}", encoding="utf-8")
+    with pytest.warns(UserWarning, match="outside the joint range") as caught:
+        write_estimate_rula(staging, BodyModel(), samples=10, shown_as=tmp_path / "out")
+    message = str(caught[0].message)
+    assert message.startswith(str(tmp_path / "out" / "posture.csv")) and "partial" not in message

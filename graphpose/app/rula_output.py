@@ -13,6 +13,7 @@ the posture has standard deviations, the grand score's distribution from the pos
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -111,12 +112,21 @@ def rula_summary(result: RulaResult) -> dict:
     return summary
 
 
-def write_estimate_rula(out: str | Path, body: BodyModel, samples: int = RULA_SAMPLES, seed: int = 0) -> dict:
+def write_estimate_rula(out: str | Path, body: BodyModel, samples: int = RULA_SAMPLES, seed: int = 0,
+                        shown_as: str | Path | None = None) -> dict:
     """``estimate --rula``: score the ``posture.csv`` just written in ``out`` (as written, so that
     ``graphpose rula`` on it gives the same scores), write ``rula.csv`` beside it and add the
-    summary to ``summary.json`` under ``"rula"``; returns that summary."""
+    summary to ``summary.json`` under ``"rula"``; returns that summary. ``shown_as``: the folder
+    the posture file's warnings name instead of ``out`` (the output folder a staging folder becomes)."""
     out = Path(out)
-    result = score_posture_file(read_posture_file(out / "posture.csv"), body, samples=samples, seed=seed)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        posture = read_posture_file(out / "posture.csv")
+    for warning in caught:
+        text = str(warning.message)
+        warnings.warn(text if shown_as is None else text.replace(str(out), str(shown_as)), warning.category,
+                      stacklevel=2)
+    result = score_posture_file(posture, body, samples=samples, seed=seed)
     write_rula_table(out / "rula.csv", result)
     summary = rula_summary(result)
     document = json.loads((out / "summary.json").read_text(encoding="utf-8"))

@@ -147,7 +147,7 @@ def _run_estimate(args: argparse.Namespace) -> int:
     correction = estimate.diagnostics.get("camera_correction")
     with replace_folder(args.out, force=args.force) as staging:     # the files as one set
         write_estimate(staging, estimate, body, summary)
-        rula = write_estimate_rula(staging, body) if args.rula else None
+        rula = write_estimate_rula(staging, body, shown_as=args.out) if args.rula else None
         if correction is not None:
             from graphpose.io.camera_file import write_camera
             from graphpose.model.geometry import Transform
