@@ -241,9 +241,14 @@ def test_an_import_of_one_pose_or_of_times_in_a_wrong_unit_names_the_file(valid,
     assert main(["import", "robot", str(tmp_path / "one.csv"), "--out", str(tmp_path / "r1.csv"), *argv]) == 2
     assert f"{tmp_path / 'one.csv'}: 1 pose; differentiating a twist needs at least 2" in capsys.readouterr().err
     _log_from(valid, tmp_path / "log.csv")
-    argv[1] = "t:ms"                                   # the log is in seconds
-    assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), *argv]) == 0
-    folder = copy_of()
-    shutil.copy(tmp_path / "robot.csv", folder / "robot.csv")
+    argv[1] = "t:ms"                                   # the log is in seconds: the import names the unit that fits
+    assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), *argv]) == 2
+    assert "t read as ms gives a median of" in capsys.readouterr().err and not (tmp_path / "robot.csv").exists()
+    folder = copy_of()                                 # and a robot.csv written so anyway is refused by the check
+    data = np.loadtxt(valid / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
+    data[:, 0] *= 1e-3
+    header = (valid / "robot.csv").read_text().splitlines()[0]
+    (folder / "robot.csv").write_text(header + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
+                                                                  for row in data) + "\n")
     errors, _ = session_problems(folder)
     assert "the times are too close together to be seconds" in only_message(errors, "robot.csv")

@@ -127,3 +127,24 @@ def test_a_bad_value_names_the_line(tmp_path):
     with pytest.raises(ValueError, match=r"log.csv line 6: px = 'x.*' is not a number"):
         import_robot_log(tmp_path / "log.csv", time="stamp_ns:ns", position="px,py,pz:mm",
                          quaternion="ox,oy,oz,ow:xyzw")
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--position", "px,py,pz:m"], r"log.csv line 2: the stylus point \(px, py, pz\) read as m is .* m from the robot "
+                                   r"base \(at most 5 m\): are these millimetres\? \(--position px,py,pz:mm\)"),
+    (["--time", "stamp_ns:ms"], r"log.csv: stamp_ns read as ms gives a median of 2000 s per sample .*: is stamp_ns in "
+                                r"ns\? \(--time stamp_ns:ns\)"),
+    (["--time", "stamp_ns"], r"stamp_ns read as s gives a median of 2e\+06 s per sample"),
+])
+def test_a_wrong_unit_is_refused_before_robot_csv_is_written(tmp_path, capsys, options, message):
+    """What graphpose init and check would refuse in robot.csv (a stylus metres away from the base,
+    a sample every few seconds) is refused by the import, naming the option to correct."""
+    import re
+
+    write_log(tmp_path / "log.csv", smooth_motion(duration=0.1))
+    base = {"--time": "stamp_ns:ns", "--position": "px,py,pz:mm", "--quaternion": "ox,oy,oz,ow:xyzw"}
+    base.update(dict(zip(options[::2], options[1::2])))
+    argv = ["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv")]
+    assert main(argv + [x for kv in base.items() for x in kv]) == 2
+    assert re.search(message, capsys.readouterr().err)
+    assert not (tmp_path / "robot.csv").exists()

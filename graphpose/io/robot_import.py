@@ -21,7 +21,7 @@ import numpy as np
 
 from graphpose.io.files import atomic_path
 from graphpose.io.session import RobotStream
-from graphpose.io.session_tables import ROBOT_COLUMNS
+from graphpose.io.session_tables import MAX_REACH, ROBOT_COLUMNS, ROBOT_PERIOD_S
 from graphpose.model.geometry import quaternion_from_rotation, rotation_from_quaternion, rotvec_from_rotation
 
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
@@ -145,6 +145,33 @@ def twist_from_poses(t: np.ndarray, position: np.ndarray, rotation: np.ndarray,
     return v, w, how
 
 
+def _check_time_unit(path: Path, t: np.ndarray, spec: ColumnSpec) -> None:
+    """The median sample interval in the unit given must be one of robot.csv's (as graphpose init
+    and check require), else the unit is wrong: say which one fits."""
+    if len(t) < 2:
+        return
+    low, high = ROBOT_PERIOD_S
+    period = float(np.median(np.diff(t)))
+    if low <= period <= high:
+        return
+    raw = period / TIME_UNITS[spec.unit]
+    fits = [unit for unit, factor in TIME_UNITS.items() if low <= raw * factor <= high]
+    hint = f": is {spec.names[0]} in {fits[0]}? (--time {spec.names[0]}:{fits[0]})" if fits else ""
+    raise ValueError(f"{path}: {spec.names[0]} read as {spec.unit} gives a median of {period:.4g} s per sample "
+                     f"({1 / period:.4g} samples per second); expected {low:g} to {high:g} s per sample{hint}")
+
+
+def _check_length_unit(path: Path, p: np.ndarray, spec: ColumnSpec) -> None:
+    """The stylus point within robot.csv's reach of the robot base (as graphpose init and check require)."""
+    reach = np.linalg.norm(p, axis=1)
+    far = np.flatnonzero(reach > MAX_REACH)
+    if not len(far):
+        return
+    hint = (f": are these millimetres? (--position {','.join(spec.names)}:mm)" if spec.unit == "m" else "")
+    raise ValueError(f"{path} line {far[0] + 2}: the stylus point ({', '.join(spec.names)}) read as {spec.unit} is "
+                     f"{reach[far[0]]:.4g} m from the robot base (at most {MAX_REACH:g} m){hint}")
+
+
 def import_robot_log(path: str | os.PathLike, *, time: str, position: str, quaternion: str,
                      velocity: str | None = None, angular_velocity: str | None = None,
                      smooth_s: float = DEFAULT_SMOOTH_S) -> tuple[RobotStream, str]:
@@ -175,7 +202,9 @@ def import_robot_log(path: str | os.PathLike, *, time: str, position: str, quate
     if len(bad):
         raise ValueError(f"{path} line {bad[0] + 3}: {time_spec.names[0]} is not after line {bad[0] + 2}'s: the sample "
                          "times must strictly increase")
+    _check_time_unit(path, t, time_spec)
     p = _columns(path, header, rows, pos_spec, "--position") * LENGTH_UNITS[pos_spec.unit]
+    _check_length_unit(path, p, pos_spec)
     q = _columns(path, header, rows, quat_spec, "--quaternion")
     if quat_spec.unit == "xyzw":
         q = q[:, [3, 0, 1, 2]]
