@@ -127,6 +127,8 @@ def test_init_with_measured_geometry_and_a_robot_leaves_nothing_unknown(tmp_path
 @pytest.mark.parametrize("argv, message", [
     (["--pelvis", "1,2,3"], r"--pelvis '1,2,3': expected X,Y,Z,QW,QX,QY,QZ"),
     (["--pelvis", "0,0,0,2,0,0,0"], r"the quaternion has norm 2, expected a unit quaternion"),
+    (["--pelvis", "0,0,550,1,0,0,0"], r"--pelvis '0,0,550,1,0,0,0': the translation \[0.0, 0.0, 550.0\] is not in "
+                                      r"metres \(expected each coordinate within 100 m\): millimetres\?"),
     (["--robot-base", "0,0,0,1,0,0,0"], r"--robot-base and --grasp place a robot: give its log too"),
     (["--layout", "COCO_18"], r"cam01.0000.json .*75 numbers, expected 54"),
 ])

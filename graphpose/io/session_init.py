@@ -23,7 +23,7 @@ from graphpose.io.openpose import list_openpose_files, read_openpose_folder
 from graphpose.io.session import SESSION_FORMAT, Subject
 from graphpose.io.session_folder import read_frames_csv, read_robot_csv
 from graphpose.io.session_plausibility import USABLE_CONFIDENCE, layout_scores
-from graphpose.io.session_toml import read_session_toml, subject_table_lines
+from graphpose.io.session_toml import MAX_POSITION_M, read_session_toml, subject_table_lines
 from graphpose.io.toml_text import toml_string
 from graphpose.model.camera import Camera
 from graphpose.model.geometry import Transform, quaternion_from_rotation, rotation_from_quaternion
@@ -40,7 +40,8 @@ def parse_pose(text: str, option: str) -> Transform:
     """``X,Y,Z,QW,QX,QY,QZ`` (metres, unit quaternion scalar first) as a transform.
 
     Raises:
-        ValueError: not 7 finite numbers, or a quaternion that is not unit (within 1e-3).
+        ValueError: not 7 finite numbers, a translation that is not in metres (a coordinate beyond
+            100 m, as session.toml refuses), or a quaternion that is not unit (within 1e-3).
     """
     try:
         values = [float(v) for v in text.split(",")]
@@ -48,6 +49,9 @@ def parse_pose(text: str, option: str) -> Transform:
         values = []
     if len(values) != 7 or not all(math.isfinite(v) for v in values):
         raise ValueError(f"{option} {text!r}: expected X,Y,Z,QW,QX,QY,QZ (7 numbers: metres, a unit quaternion)")
+    if max(abs(v) for v in values[:3]) > MAX_POSITION_M:
+        raise ValueError(f"{option} {text!r}: the translation {values[:3]} is not in metres (expected each coordinate "
+                         f"within {MAX_POSITION_M:g} m): millimetres?")
     q = np.array(values[3:])
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > 1e-3:

@@ -30,6 +30,8 @@ from graphpose.model.keypoints import LAYOUTS
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 
 _T = TypeVar("_T")
+MAX_POSITION_M = 100.0
+"""Largest plausible |coordinate| of a [geometry] translation, m (a larger one is millimetres)."""
 
 # session.toml
 
@@ -162,9 +164,9 @@ def _transform(doc: _Toml, name: str, required: bool) -> Transform:
         return Transform.identity()
     t = doc.vector(table_name, node, "translation_m", 3, "3 numbers, metres")
     q = doc.vector(table_name, node, "quaternion_wxyz", 4, "a unit quaternion [w, x, y, z]")
-    if np.max(np.abs(t)) > 100.0:
+    if np.max(np.abs(t)) > MAX_POSITION_M:
         raise ValueError(f"{doc.where(table_name, 'translation_m')} = {t.tolist()}: expected a position in metres "
-                         "(within 100 m)")
+                         f"(within {MAX_POSITION_M:g} m)")
     with np.errstate(over="ignore"):
         norm = float(np.linalg.norm(q))
     if not abs(norm - 1.0) <= QUATERNION_TOLERANCE:
