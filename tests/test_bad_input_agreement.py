@@ -129,6 +129,20 @@ def test_a_stand_in_robot_listed_unknown_is_not_compared(copy_of):
     only_message(errors, "MidHip keypoints")
 
 
+def test_a_missing_robot_base_table_is_compared_and_named(copy_of, tmp_path, capsys):
+    """A misspelt or forgotten [geometry.world_robot] is not a stand-in listed unknown: the identity
+    it falls back to must agree with the camera like a measured base, and the messages say the
+    table is missing (not that it is listed in unknown)."""
+    folder = copy_of()
+    _replace(folder / "session.toml", "[geometry.world_robot]", "[geometry.world_robott]")
+    errors, warnings = session_problems(folder)
+    only_message(errors, "RWrist keypoints", "session.toml has no [geometry.world_robot]: the robot base is taken "
+                 "as the world's origin", "the camera does not see what the robot measures")
+    assert "remove it from unknown" not in only_message(warnings, "no [geometry.world_robot] table", "add the table")
+    assert _estimate(folder, tmp_path / "out") == 2 and not (tmp_path / "out").exists()
+    assert "has no [geometry.world_robot]" in capsys.readouterr().err
+
+
 # The clocks.
 
 

@@ -81,7 +81,8 @@ def check_agreement(findings, *, config: SessionConfig | None, camera: Camera | 
     if not normalised and config is not None and camera is not None and stream is not None and uses_camera:
         _chair_agreement(findings, config, camera, stream, keypoint_folder)
     if (normalised or config is None or camera is None or stream is None or robot is None or len(robot) < 2
-            or not uses_camera or "geometry.world_robot" in config.unknown
+            or not uses_camera or ("geometry.world_robot" in config.unknown      # a stand-in robot, listed unknown
+                                   and "geometry.world_robot" not in config.absent)
             or "RWrist" not in stream.landmarks or camera.T_camera_world is None):
         return
     _wrist_agreement(findings, config, camera, stream, robot, keypoint_folder, frames_path, uses_robot)
@@ -235,7 +236,9 @@ def _wrist_agreement(findings, config: SessionConfig, camera: Camera, stream: Ke
         error = stamped > WRIST_ERROR_M and uses_robot
         message = (f"{folder}: the operator's RWrist keypoints lie a median {stamped:.2f} m (at the wrist's depth) "
                    f"from where robot.csv's stylus puts the wrist through {config.path.name} [geometry] and "
-                   f"{config.files['camera'].name}{_explanation(camera, world, observed)}")
+                   f"{config.files['camera'].name}{_explanation(camera, world, observed)}"
+                   + (f" ({config.path.name} has no [geometry.world_robot]: the robot base is taken as the world's "
+                      "origin)" if "geometry.world_robot" in config.absent else ""))
         if error:
             findings.errors.append(message + ": the camera does not see what the robot measures; expected a "
                                    f"median within {WRIST_ERROR_M:g} m")

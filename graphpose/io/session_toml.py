@@ -56,6 +56,9 @@ class SessionConfig:
     ``geometry.world_robot`` when its table is absent): dotted names of :data:`UNKNOWN_NAMES`."""
     unknown_line: str = ""
     """Where ``unknown`` is (``session.toml line N``), for messages."""
+    absent: tuple[str, ...] = ()
+    """The placeholders of :attr:`unknown` that are there because their table is absent, not because
+    ``unknown = [...]`` lists them (``geometry.world_robot``: a missing or misspelt table)."""
 
 
 UNKNOWN_NAMES: dict[str, str] = {
@@ -265,14 +268,16 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
     unknown += doc.unknown("geometry", geometry, ("world_pelvis", "world_robot", "grasp_stylus"))
     T_world_pelvis = _transform(doc, "world_pelvis", required=True)
     T_world_robot = _transform(doc, "world_robot", required=False)   # a camera-only session has no robot
+    absent: tuple[str, ...] = ()
     if doc.table("geometry.world_robot", required=False) is None and "geometry.world_robot" not in placeholders:
         placeholders = [*placeholders, "geometry.world_robot"]
+        absent = ("geometry.world_robot",)
     T_grasp_stylus = _transform(doc, "grasp_stylus", required=False)
     if unknown:
         warnings.warn(f"unknown keys ignored: {'; '.join(unknown)}", SessionWarning, stacklevel=2)
     unknown_line = doc.where("", "unknown") if "unknown" in document else str(path)
     return SessionConfig(path, name, subject, layout, files, T_world_pelvis, T_world_robot, T_grasp_stylus, task,
-                         tuple(dict.fromkeys(placeholders)), unknown_line)
+                         tuple(dict.fromkeys(placeholders)), unknown_line, absent)
 
 
 

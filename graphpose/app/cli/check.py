@@ -136,6 +136,11 @@ def inspected_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRA
         for name in config.unknown:
             if name == "geometry.world_robot" and not has_robot:
                 continue        # a camera-only session has no robot to place
+            if name in config.absent:
+                report["warnings"].append(f"{config.path}: no [{name}] table ({UNKNOWN_NAMES[name]}): the identity "
+                                          "is used, a placeholder, not a measurement; measure it and add the table "
+                                          "(docs/file-formats.md)")
+                continue
             report["warnings"].append(f"{config.unknown_line}: {name} is a placeholder, not a measurement "
                                       f"({UNKNOWN_NAMES[name]}); measure it and remove it from unknown "
                                       "(docs/your-own-recording.md)")
