@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import edit_table
 from graphpose.io.camera_file import read_camera
 from graphpose.io.session_folder import SessionWarning, read_session, write_session
 from graphpose.model.keypoints import BODY_25, OBSERVED_LANDMARKS
@@ -376,3 +377,12 @@ if __name__ == "__main__":  # python tests/test_session_checks.py DIR: write the
         for case in BROKEN:
             build_broken(valid, target / case[0], case[0])
     print(f"wrote {len(BROKEN)} broken sessions and the valid one to {target}/")
+
+
+def test_clocks_that_do_not_overlap_print_no_overlap_span(copy_of):
+    """The overlap line says there is none, not a span that ends before it starts."""
+    folder = copy_of()
+    edit_table(folder / "robot.csv", lambda h, d: d + np.eye(len(h))[0] * 1000.0)     # the robot 1000 s later
+    code, out, _ = run_check([str(folder)])
+    assert code == 2 and "do not overlap" in out
+    assert "camera and robot overlap: none\n" in out and "robot samples per camera frame" not in out

@@ -331,7 +331,9 @@ def format_report(report: dict) -> str:
                    f"speed median {rb['angular_speed_rad_s']['median']:.3f} max {rb['angular_speed_rad_s']['max']:.3f} "
                    f"rad/s; stylus within {_vec(rb['position_min_m'])} .. {_vec(rb['position_max_m'])} m")
     ov = report["overlap"]
-    if ov:
+    if ov and ov["end_s"] < ov["start_s"]:      # the error below says how the two clocks differ
+        out.append("camera and robot overlap: none")
+    elif ov:
         ratio = (f"; {ov['robot_per_camera_frame']:.1f} robot samples per camera frame"
                  if "robot_per_camera_frame" in ov else "")
         out.append(f"camera and robot overlap: {_fmt(ov['start_s'], ' s')} to {_fmt(ov['end_s'], ' s')} "
