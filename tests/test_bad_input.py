@@ -507,3 +507,14 @@ def test_warnings_reach_the_console_as_one_line_each_and_the_formatter_is_restor
     assert main(["rula", "no-such-posture.csv"]) == 2       # any command; an error, then the formatter back
     assert warnings.formatwarning is before
     assert "no-such-posture.csv" in capsys.readouterr().err
+
+
+def test_python_m_graphpose_is_the_command(tmp_path):
+    """``python -m graphpose`` runs the command line (where the venv's scripts are not on the PATH)."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    done = subprocess.run([sys.executable, "-m", "graphpose", "rula", str(tmp_path / "none.csv")], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.startswith("graphpose rula: error: ") and "none.csv" in done.stderr
