@@ -249,6 +249,10 @@ def test_a_camera_of_another_scene_is_an_error_naming_camera_yml(copy_of, tmp_pa
     _write_camera(folder, T_camera_world=Transform(T.rotation, T.translation + np.array([3e5, 2e5, 0.0])))
     errors, _ = session_problems(folder)
     only_message(errors, "camera.yml: the chair's MidHip projects to", "by more than an image size")
+    folder = copy_of("mm")                       # extrinsics calibrated in millimetres
+    _write_camera(folder, T_camera_world=Transform(T.rotation, 1000.0 * T.translation))
+    errors, _ = session_problems(folder)
+    only_message(errors, "camera.yml: the camera is", "m from the chair", "is tvec in millimetres?")
     folder = copy_of("behind")
     flip = np.diag([-1.0, 1.0, -1.0])
     _write_camera(folder, T_camera_world=Transform(flip @ T.rotation, flip @ T.translation))

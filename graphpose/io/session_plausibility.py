@@ -46,6 +46,9 @@ MIN_OVERLAP_FRACTION = 0.9
 """Below this share of either stream's span inside the other's, the overlap is partial."""
 FOCAL_RANGE = (0.05, 50.0)
 """Focal length in image widths: a horizontal field of view of about 170 down to 1 deg."""
+MAX_CAMERA_DISTANCE_M = 50.0
+"""The camera farther than this from the chair: its extrinsics are not in metres (a camera that
+films an operator stands a few metres away)."""
 CHAIR_MARGIN = 1.0
 """The chair's MidHip may project this many image sizes outside the image before the camera is
 taken for another scene's (a seated operator's hips are often just below the frame)."""
@@ -166,6 +169,12 @@ def _intrinsics(findings: Findings, camera: Camera, path: Path) -> None:
 
 
 def _chair_in_view(findings: Findings, camera: Camera, path: Path, config: SessionConfig) -> None:
+    T = camera.T_camera_world
+    distance = 0.0 if T is None else float(np.linalg.norm(T.apply(config.T_world_pelvis.translation[None, :])[0]))
+    if distance > MAX_CAMERA_DISTANCE_M:
+        findings.errors.append(f"{path}: the camera is {distance:.4g} m from the chair (session.toml "
+                               f"geometry.world_pelvis), expected a few metres (at most {MAX_CAMERA_DISTANCE_M:g} m): "
+                               "is tvec in millimetres? (a calibration given its target's size in mm)")
     mid, _ = chair_pixels(camera, config.T_world_pelvis, config.subject.lengths)
     if mid is None:
         findings.errors.append(f"{path}: the chair's MidHip (session.toml geometry.world_pelvis) is behind the camera: "
