@@ -249,6 +249,10 @@ def test_a_camera_of_another_scene_is_an_error_naming_camera_yml(copy_of, tmp_pa
     _write_camera(folder, T_camera_world=Transform(T.rotation, T.translation + np.array([3e5, 2e5, 0.0])))
     errors, _ = session_problems(folder)
     only_message(errors, "camera.yml: the chair's MidHip projects to", "by more than an image size")
+    folder = copy_of("mm")                       # extrinsics calibrated in millimetres
+    _write_camera(folder, T_camera_world=Transform(T.rotation, 1000.0 * T.translation))
+    errors, _ = session_problems(folder)
+    only_message(errors, "camera.yml: the camera is", "m from the chair", "is tvec in millimetres?")
     folder = copy_of("behind")
     flip = np.diag([-1.0, 1.0, -1.0])
     _write_camera(folder, T_camera_world=Transform(flip @ T.rotation, flip @ T.translation))
@@ -507,3 +511,14 @@ def test_warnings_reach_the_console_as_one_line_each_and_the_formatter_is_restor
     assert main(["rula", "no-such-posture.csv"]) == 2       # any command; an error, then the formatter back
     assert warnings.formatwarning is before
     assert "no-such-posture.csv" in capsys.readouterr().err
+
+
+def test_python_m_graphpose_is_the_command(tmp_path):
+    """``python -m graphpose`` runs the command line (where the venv's scripts are not on the PATH)."""
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    done = subprocess.run([sys.executable, "-m", "graphpose", "rula", str(tmp_path / "none.csv")], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and done.stderr.startswith("graphpose rula: error: ") and "none.csv" in done.stderr

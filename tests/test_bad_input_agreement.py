@@ -129,6 +129,20 @@ def test_a_stand_in_robot_listed_unknown_is_not_compared(copy_of):
     only_message(errors, "MidHip keypoints")
 
 
+def test_a_missing_robot_base_table_is_compared_and_named(copy_of, tmp_path, capsys):
+    """A misspelt or forgotten [geometry.world_robot] is not a stand-in listed unknown: the identity
+    it falls back to must agree with the camera like a measured base, and the messages say the
+    table is missing (not that it is listed in unknown)."""
+    folder = copy_of()
+    _replace(folder / "session.toml", "[geometry.world_robot]", "[geometry.world_robott]")
+    errors, warnings = session_problems(folder)
+    only_message(errors, "RWrist keypoints", "session.toml has no [geometry.world_robot]: the robot base is taken "
+                 "as the world's origin", "the camera does not see what the robot measures")
+    assert "remove it from unknown" not in only_message(warnings, "no [geometry.world_robot] table", "add the table")
+    assert _estimate(folder, tmp_path / "out") == 2 and not (tmp_path / "out").exists()
+    assert "has no [geometry.world_robot]" in capsys.readouterr().err
+
+
 # The clocks.
 
 
@@ -241,9 +255,14 @@ def test_an_import_of_one_pose_or_of_times_in_a_wrong_unit_names_the_file(valid,
     assert main(["import", "robot", str(tmp_path / "one.csv"), "--out", str(tmp_path / "r1.csv"), *argv]) == 2
     assert f"{tmp_path / 'one.csv'}: 1 pose; differentiating a twist needs at least 2" in capsys.readouterr().err
     _log_from(valid, tmp_path / "log.csv")
-    argv[1] = "t:ms"                                   # the log is in seconds
-    assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), *argv]) == 0
-    folder = copy_of()
-    shutil.copy(tmp_path / "robot.csv", folder / "robot.csv")
+    argv[1] = "t:ms"                                   # the log is in seconds: the import names the unit that fits
+    assert main(["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv"), *argv]) == 2
+    assert "t read as ms gives a median of" in capsys.readouterr().err and not (tmp_path / "robot.csv").exists()
+    folder = copy_of()                                 # and a robot.csv written so anyway is refused by the check
+    data = np.loadtxt(valid / "robot.csv", delimiter=",", skiprows=1, ndmin=2)
+    data[:, 0] *= 1e-3
+    header = (valid / "robot.csv").read_text().splitlines()[0]
+    (folder / "robot.csv").write_text(header + "\n" + "\n".join(",".join(repr(float(v)) for v in row)
+                                                                  for row in data) + "\n")
     errors, _ = session_problems(folder)
     assert "the times are too close together to be seconds" in only_message(errors, "robot.csv")

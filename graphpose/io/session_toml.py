@@ -30,6 +30,8 @@ from graphpose.model.keypoints import LAYOUTS
 from graphpose.model.kinematics import SEGMENTS, SegmentLengths
 
 _T = TypeVar("_T")
+MAX_POSITION_M = 100.0
+"""Largest plausible |coordinate| of a [geometry] translation, m (a larger one is millimetres)."""
 
 # session.toml
 
@@ -54,6 +56,9 @@ class SessionConfig:
     ``geometry.world_robot`` when its table is absent): dotted names of :data:`UNKNOWN_NAMES`."""
     unknown_line: str = ""
     """Where ``unknown`` is (``session.toml line N``), for messages."""
+    absent: tuple[str, ...] = ()
+    """The placeholders of :attr:`unknown` that are there because their table is absent, not because
+    ``unknown = [...]`` lists them (``geometry.world_robot``: a missing or misspelt table)."""
 
 
 UNKNOWN_NAMES: dict[str, str] = {
@@ -162,9 +167,9 @@ def _transform(doc: _Toml, name: str, required: bool) -> Transform:
         return Transform.identity()
     t = doc.vector(table_name, node, "translation_m", 3, "3 numbers, metres")
     q = doc.vector(table_name, node, "quaternion_wxyz", 4, "a unit quaternion [w, x, y, z]")
-    if np.max(np.abs(t)) > 100.0:
+    if np.max(np.abs(t)) > MAX_POSITION_M:
         raise ValueError(f"{doc.where(table_name, 'translation_m')} = {t.tolist()}: expected a position in metres "
-                         "(within 100 m)")
+                         f"(within {MAX_POSITION_M:g} m)")
     with np.errstate(over="ignore"):
         norm = float(np.linalg.norm(q))
     if not abs(norm - 1.0) <= QUATERNION_TOLERANCE:
@@ -263,14 +268,16 @@ def read_session_toml(path: str | os.PathLike) -> SessionConfig:
     unknown += doc.unknown("geometry", geometry, ("world_pelvis", "world_robot", "grasp_stylus"))
     T_world_pelvis = _transform(doc, "world_pelvis", required=True)
     T_world_robot = _transform(doc, "world_robot", required=False)   # a camera-only session has no robot
+    absent: tuple[str, ...] = ()
     if doc.table("geometry.world_robot", required=False) is None and "geometry.world_robot" not in placeholders:
         placeholders = [*placeholders, "geometry.world_robot"]
+        absent = ("geometry.world_robot",)
     T_grasp_stylus = _transform(doc, "grasp_stylus", required=False)
     if unknown:
         warnings.warn(f"unknown keys ignored: {'; '.join(unknown)}", SessionWarning, stacklevel=2)
     unknown_line = doc.where("", "unknown") if "unknown" in document else str(path)
     return SessionConfig(path, name, subject, layout, files, T_world_pelvis, T_world_robot, T_grasp_stylus, task,
-                         tuple(dict.fromkeys(placeholders)), unknown_line)
+                         tuple(dict.fromkeys(placeholders)), unknown_line, absent)
 
 
 
