@@ -544,8 +544,9 @@ BACKENDS: dict[str, Backend] = {
                   _particle_filter("recommended")),
     "pf-paper": Backend("pf-paper", "the paper's bootstrap particle filter, as published", _particle_filter("paper")),
     "smoother": Backend("smoother", "batch factor-graph smoother (GTSAM, Levenberg-Marquardt from the particle "
-                        "filter; camera alone, from the fixed-lag smoother), with marginal standard deviations; "
-                        "fused, it estimates OpenPose's constant keypoint offsets with the posture", _smoother),
+                        "filter; camera alone, from the fixed-lag smoother), its motion density per joint "
+                        "estimated from the session (EM), with marginal standard deviations that count OpenPose's "
+                        "constant keypoint offsets", _smoother),
     "fixed-lag": Backend("fixed-lag", "online fixed-lag factor-graph smoother (GTSAM iSAM2), estimate at the lag; "
                          "fused, it estimates the keypoint offsets online and gives marginal standard deviations",
                          _fixed_lag),

@@ -231,3 +231,18 @@ def test_the_motion_density_of_a_smoothers_summary_is_given_to_the_fixed_lag_smo
     assert main(["estimate", str(folder), "--backend", "fixed-lag", "--out", str(tmp_path / "x"),
                  "--motion-psd-from", str(bad)]) == 2
     assert "diagnostics.motion_psd" in capsys.readouterr().err
+
+
+def test_an_interrupted_report_says_the_estimate_is_complete(folder, tmp_path, capsys, monkeypatch):
+    import graphpose.app.run_report as run_report
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(run_report, "write_run_report", interrupted)
+    out = tmp_path / "out"
+    assert main(["estimate", str(folder), "--backend", "pf", "--particles", "100", "--report",
+                 "--out", str(out)]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted while writing the report" in err and f"graphpose report {out}" in err
+    assert (out / "posture.csv").is_file() and (out / "summary.json").is_file()

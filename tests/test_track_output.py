@@ -99,7 +99,9 @@ def test_an_interrupted_replay_writes_the_complete_set_of_its_steps(folder, tmp_
     time.sleep(0.2)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=60)
-    assert process.returncode == 130 and err.strip().splitlines() == ["graphpose track: interrupted"]
+    assert process.returncode == 130 and err.strip().splitlines() == [
+        f"graphpose track: the estimates until then are in {out}/ (summary.json: interrupted)",
+        "graphpose track: interrupted"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["complete"] is True and summary["interrupted"] is True
     assert summary["steps"] == len(read_posture_file(out / "posture.csv").t) >= 3

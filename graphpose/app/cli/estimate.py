@@ -14,6 +14,7 @@ import numpy as np
 from graphpose import __version__
 from graphpose.app.cli.preflight import checked_session
 from graphpose.app.cli.rula import summary_lines
+from graphpose.app.data_fit import data_fit, misfit_warnings
 from graphpose.app.metrics import (
     joint_deviation_deg,
     landmark_error_summary,
@@ -144,6 +145,12 @@ def _run_estimate(args: argparse.Namespace) -> int:
     errors = session_landmark_errors(session, estimate.t, estimate.q, body)
     if errors:
         summary["landmark_error_mm"] = landmark_error_summary(errors)
+    summary["data_fit"] = data_fit(session, estimate.t, estimate.q, body,
+                                   problem.keypoints.confidence_threshold if problem.keypoints is not None else 0.3)
+    misfits = misfit_warnings(summary["data_fit"], problem.uses_stylus, problem.uses_keypoints)
+    if misfits and args.strict:     # nothing written: the estimate cannot be right
+        raise ValueError(f"{args.session}: " + "; ".join(misfits) + " (--strict)")
+    summary["warnings"] = list(summary.get("warnings", [])) + misfits
     correction = estimate.diagnostics.get("camera_correction")
     with replace_folder(args.out, force=args.force) as staging:     # the files as one set
         write_estimate(staging, estimate, body, summary)
@@ -159,6 +166,8 @@ def _run_estimate(args: argparse.Namespace) -> int:
                          comment=f"extrinsics corrected by graphpose estimate --estimate-camera from {session.path}")
     print(f"{chosen.name} ({args.sensors}) on {session.name}: {len(estimate.t)} steps in {elapsed:.1f} s "
           f"({summary['timing']['real_time_factor']:.1f}x real time)")
+    for line in misfits:
+        print(f"warning: {line}", file=sys.stderr)
     if estimate.diagnostics.get("converged") is False:
         print(f"warning: {chosen.name} did not converge within its iteration limit: "
               f"{unconverged_stage(estimate.diagnostics)}; the estimate is written from where it stopped "
@@ -200,7 +209,12 @@ def _run_estimate(args: argparse.Namespace) -> int:
     if args.report:      # after the set is in place: the report reads the folder as graphpose report does
         from graphpose.app.run_report import write_run_report  # matplotlib: loaded when a report is asked for
 
-        print(f"report: {' '.join(p.name for p in write_run_report(args.out, session.path))}")
+        try:
+            print(f"report: {' '.join(p.name for p in write_run_report(args.out, session.path))}")
+        except KeyboardInterrupt:
+            print(f"graphpose estimate: interrupted while writing the report; the estimate in {args.out} is "
+                  f"complete (graphpose report {args.out} writes the report)", file=sys.stderr)
+            return 130
     return 0
 
 
@@ -296,6 +310,8 @@ def _run_track(args: argparse.Namespace) -> int:
         if stream is not None:
             stream.close(_track_summary(args, session, tracker, start_wall, interrupted=True), args.backend,
                          args.sensors)
+            print(f"graphpose track: the estimates until then are in {args.out}/ (summary.json: interrupted)",
+                  file=sys.stderr)
         raise
     wall = time.perf_counter() - start_wall
     diagnostics = tracker.diagnostics()
