@@ -89,6 +89,15 @@ def test_command_profile_options(tmp_path):
     assert b["step_score_max"]["neck"] == 3 and b["step_score_max"]["force_a"] == 3
 
 
+def test_a_stature_in_centimetres_is_refused_naming_the_option(tmp_path, capsys):
+    from graphpose.app.cli.main import main
+
+    posture_csv = _write(tmp_path / "p.csv", [_row(0.0), _row(0.1)])
+    assert main(["rula", str(posture_csv), "--stature", "175", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--stature 175" in err and "--stature 1.75" in err and not (tmp_path / "out").exists()
+
+
 def test_command_writes_next_to_the_input_by_default(tmp_path):
     posture_csv = _write(tmp_path / "p.csv", [_row(0.0), _row(0.5)])
     assert _run(posture_csv) == 0

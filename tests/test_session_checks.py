@@ -386,3 +386,14 @@ def test_clocks_that_do_not_overlap_print_no_overlap_span(copy_of):
     code, out, _ = run_check([str(folder)])
     assert code == 2 and "do not overlap" in out
     assert "camera and robot overlap: none\n" in out and "robot samples per camera frame" not in out
+
+
+def test_an_unreadable_session_toml_is_the_only_error_of_a_camera_only_folder(copy_of):
+    """Its defaults are no declaration: no robot.csv is asked for, no layout compared with."""
+    folder = copy_of()
+    (folder / "robot.csv").unlink()
+    replace_text("session.toml", 'task = "a"', 'task = "a')(folder)
+    code, out, _ = run_check([str(folder)])
+    errors = [line for line in out.splitlines() if line.strip().startswith("error:")]
+    assert code == 2 and len(errors) == 1 and "session.toml: invalid TOML" in errors[0], out
+    assert "no robot.csv: a camera-only session" in out

@@ -405,6 +405,8 @@ def layout_scores(people: list[np.ndarray], layout_name: str) -> tuple[float, fl
 
 
 def _layout_pattern(findings: Findings, openpose: OpenPoseFolder, config: SessionConfig | None) -> None:
+    if config is None:      # session.toml unreadable (its own error): no layout was declared to compare with
+        return
     declared = openpose.layout
     rivals = [name for name, layout in LAYOUTS.items() if layout.size == declared.size and name != declared.name]
     if not rivals:
@@ -413,7 +415,7 @@ def _layout_pattern(findings: Findings, openpose: OpenPoseFolder, config: Sessio
     if len(people) < 5:
         return
     own_conf, own_between, own_seen = layout_scores(people, declared.name)
-    where = config.path if config is not None else "session.toml"
+    where = config.path
     for rival in rivals:
         conf, between, seen = layout_scores(people, rival)
         by_confidence = conf > own_conf + 0.3

@@ -113,7 +113,9 @@ def inspected_session(path: str | Path, *, max_bad_fraction: float = MAX_BAD_FRA
         "world_robot_m": config.T_world_robot.translation.tolist(),
     }
 
-    has_camera, has_robot = session_streams(config) if config else (True, True)
+    # session.toml unreadable (its own error): the streams are the files the folder holds
+    has_camera, has_robot = session_streams(config) if config else (
+        files["keypoints"].exists() or files["frames"].exists(), files["robot"].exists())
     report["streams"] = {"camera": has_camera, "robot": has_robot}
     if sensors is None:
         sensors = "fused" if has_camera and has_robot else "camera" if has_camera else "robot"

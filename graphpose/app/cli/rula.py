@@ -30,7 +30,11 @@ def body_for(posture: Path, stature: float | None) -> tuple[BodyModel, str]:
             positive numbers.
     """
     if stature is not None:
-        return BodyModel(SegmentLengths.from_stature(stature)), f"stature {stature:g} m"
+        try:
+            return BodyModel(SegmentLengths.from_stature(stature)), f"stature {stature:g} m"
+        except ValueError as exc:       # e.g. centimetres
+            raise ValueError(f"--stature {stature:g}: {exc}" + (" (centimetres? give metres, e.g. "
+                             f"--stature {stature / 100:g})" if 100 <= stature <= 250 else "")) from None
     summary_path = posture.parent / "summary.json"
     if summary_path.is_file():
         try:
