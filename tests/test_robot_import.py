@@ -102,6 +102,15 @@ def test_logged_velocities_are_taken_as_they_are(tmp_path):
     np.testing.assert_allclose(stream.angular_velocity, robot.angular_velocity, atol=1e-12)
 
 
+def _import_with(tmp_path, options: list[str]) -> int:
+    """``graphpose import robot`` of a written log with its right options, ``options`` replacing some."""
+    write_log(tmp_path / "log.csv", smooth_motion(duration=0.1))
+    base = {"--time": "stamp_ns:ns", "--position": "px,py,pz:mm", "--quaternion": "ox,oy,oz,ow:xyzw"}
+    base.update(dict(zip(options[::2], options[1::2])))
+    argv = ["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv")]
+    return main(argv + [x for kv in base.items() for x in kv])
+
+
 @pytest.mark.parametrize("options, message", [
     (["--time", "nope:ns"], r"log.csv line 1: no column nope \(--time\); the columns are stamp_ns, px"),
     (["--time", "stamp_ns:min"], r"--time 'stamp_ns:min': unknown unit 'min'; expected one of s, ms, us, ns"),
@@ -111,11 +120,7 @@ def test_logged_velocities_are_taken_as_they_are(tmp_path):
 def test_bad_options_name_what_was_expected(tmp_path, capsys, options, message):
     import re
 
-    write_log(tmp_path / "log.csv", smooth_motion(duration=0.1))
-    base = {"--time": "stamp_ns:ns", "--position": "px,py,pz:mm", "--quaternion": "ox,oy,oz,ow:xyzw"}
-    base.update(dict(zip(options[::2], options[1::2])))
-    argv = ["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv")]
-    assert main(argv + [x for kv in base.items() for x in kv]) == 2
+    assert _import_with(tmp_path, options) == 2
     assert re.search(message, capsys.readouterr().err)
 
 
@@ -141,10 +146,6 @@ def test_a_wrong_unit_is_refused_before_robot_csv_is_written(tmp_path, capsys, o
     a sample every few seconds) is refused by the import, naming the option to correct."""
     import re
 
-    write_log(tmp_path / "log.csv", smooth_motion(duration=0.1))
-    base = {"--time": "stamp_ns:ns", "--position": "px,py,pz:mm", "--quaternion": "ox,oy,oz,ow:xyzw"}
-    base.update(dict(zip(options[::2], options[1::2])))
-    argv = ["import", "robot", str(tmp_path / "log.csv"), "--out", str(tmp_path / "robot.csv")]
-    assert main(argv + [x for kv in base.items() for x in kv]) == 2
+    assert _import_with(tmp_path, options) == 2
     assert re.search(message, capsys.readouterr().err)
     assert not (tmp_path / "robot.csv").exists()

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from graphpose.model.joints import N_JOINTS
-from graphpose.model.kinematics import LANDMARK_BLOCK, LANDMARKS, BodyModel, forward_kinematics
+from graphpose.model.kinematics import LANDMARK_BLOCK, LANDMARKS, BodyModel, forward_kinematics, landmark_track
 
 STYLUS_MISFIT_M = 0.025
 """The estimate's stylus point farther than this from the robot's (median over the samples):
@@ -108,17 +108,12 @@ def _stylus_misfit(session, robot, samples: np.ndarray, t: np.ndarray, q: np.nda
 def _keypoint_misfit(keypoints, camera, t: np.ndarray, q: np.ndarray, body: BodyModel, confidence_threshold: float
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Per detection inside ``t``: its distance from its landmark's projection, px and m at the landmark's depth."""
-    inside = np.flatnonzero((keypoints.t >= t[0]) & (keypoints.t <= t[-1]))
+    frames = np.flatnonzero((keypoints.t >= t[0]) & (keypoints.t <= t[-1]))
     columns = [LANDMARKS.index(name) for name in keypoints.landmarks]
-    px, metres = [], []
-    for start in range(0, len(inside), LANDMARK_BLOCK):
-        frames = inside[start:start + LANDMARK_BLOCK]
-        points = forward_kinematics(body, _at(keypoints.t[frames], t, q)).landmarks[:, columns]
-        uv, in_front = camera.project(points)
-        depth = camera.require_extrinsics().apply(points)[..., 2]
-        detected = (np.isfinite(keypoints.pixels[frames, :, 0]) & (keypoints.confidence[frames] >= confidence_threshold)
-                    & in_front)
-        error = np.linalg.norm(uv - keypoints.pixels[frames], axis=-1)
-        px.append(error[detected])
-        metres.append((error * depth / camera.fx)[detected])
-    return np.concatenate(px), np.concatenate(metres)
+    points = landmark_track(body, _at(keypoints.t[frames], t, q))[:, columns]
+    uv, in_front = camera.project(points)
+    depth = camera.require_extrinsics().apply(points)[..., 2]
+    detected = (np.isfinite(keypoints.pixels[frames, :, 0]) & (keypoints.confidence[frames] >= confidence_threshold)
+                & in_front)
+    error = np.linalg.norm(uv - keypoints.pixels[frames], axis=-1)
+    return error[detected], (error * depth / camera.fx)[detected]
